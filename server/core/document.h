@@ -1,0 +1,149 @@
+// One paintable document: mesh, patches, face entries and history (the paper's section 4.1 and
+// DESIGN.md). apply() runs one operation and returns its delta; operations run one at a time
+// (the caller serialises them, and calls apply() on the thread that owns the Renderer).
+#pragma once
+#include <array>
+#include <cstdint>
+#include <map>
+#include <memory>
+#include <optional>
+#include <string>
+#include <unordered_map>
+#include <variant>
+#include <vector>
+
+#include <glm/glm.hpp>
+
+#include "mesh.h"
+#include "ops.h"
+#include "render_api.h"
+
+namespace chameleon {
+
+class RayCaster;
+
+// (patch, three UVs) of one face. UVs are in [0,1] of the patch, v = 0 at its top row.
+struct FaceEntry {
+  PatchId patch = 0;
+  std::array<glm::vec2, 3> uv{};
+  friend bool operator==(const FaceEntry&, const FaceEntry&) = default;
+};
+
+struct FaceChange {
+  uint32_t face = 0;
+  FaceEntry before;
+  FaceEntry after;
+};
+
+struct BoundaryChange {
+  uint32_t a = 0, b = 0;  // file vertex indices as given
+  bool before = false;
+  bool after = false;
+};
+
+// Wall-clock cost of an operation's phases, milliseconds.
+struct PhaseTimes {
+  double face_search = 0, patch_allocation = 0, reprojection = 0, brush = 0, uv_update = 0;
+  double total = 0;
+};
+
+using UserId = uint32_t;
+
+// What one operation changed. Applying `after` of every FaceChange to the state before gives the
+// state after; new_patches are the patches the operation created (immutable from now on).
+struct Delta {
+  uint64_t seq = 0;          // 1, 2, 3 ... in the document's order
+  std::string op;            // "stroke", "fill", "dunk", "undo", "redo", "boundary"
+  UserId user = 0;
+  std::optional<uint64_t> target_seq;  // for undo / redo: the operation undone or redone
+  std::vector<PatchPtr> new_patches;
+  std::vector<FaceChange> faces;       // sorted by face index
+  std::vector<BoundaryChange> boundaries;
+  std::optional<Rgba8> base_before, base_after;
+  PhaseTimes times;
+  size_t painted_faces() const { return faces.size(); }
+};
+
+struct OpError {
+  std::string code;    // "bad_camera", "nothing_to_undo", ...
+  std::string reason;  // human-readable
+};
+
+struct DocumentOptions {
+  Topology::Options topology;
+  // A face counts as "of the clicked colour" for flood fill when every texel it covers is within
+  // this distance of that colour on each of R, G, B (0..255).
+  int fill_tolerance = 8;
+  int max_patch_size = 4096;   // texels per side
+  int gutter = 2;              // texels of neighbour colour around each new patch
+};
+
+class Document {
+ public:
+  // The renderer must outlive the document; it may be shared by several documents (one thread).
+  Document(Mesh mesh, DocumentOptions options, Renderer& renderer);
+  ~Document();
+  Document(const Document&) = delete;
+  Document& operator=(const Document&) = delete;
+
+  // Runs one operation as `user`. On error nothing changes. Undo / redo act on that user's own
+  // operations: an undo restores only the faces whose entry is still what the undone operation
+  // set (work painted since by anyone is kept), a redo only faces still as the undo left them.
+  std::variant<Delta, OpError> apply(const Operation& op, UserId user = 0);
+
+  // Eye dropper: colour of the nearest surface under a screen point, nullopt off the model.
+  std::optional<Rgba8> pick_color(const Camera& camera, glm::vec2 point) const;
+  // Face under a screen point (nearest hit), kNoFace off the model.
+  uint32_t pick_face(const Camera& camera, glm::vec2 point) const;
+
+  const Mesh& mesh() const { return mesh_; }
+  const Topology& topology() const { return topology_; }
+  const std::vector<FaceEntry>& entries() const { return entries_; }
+  const std::unordered_map<PatchId, PatchPtr>& patches() const { return patches_; }
+  PatchPtr patch(PatchId id) const;
+  Rgba8 base_color() const { return base_color_; }
+  uint64_t seq() const { return seq_; }
+  const std::vector<Delta>& history() const { return history_; }
+  const DocumentOptions& options() const { return options_; }
+
+  // Unlit render of the whole document from a camera (both sides, background alpha 0).
+  Image render(const Camera& camera) const;
+
+  // Hash over face entries and patch bytes in canonical order (faces in index order; each
+  // referenced patch's id, size and pixels in id order). Equal documents hash equal.
+  uint64_t state_hash() const;
+
+  // Count of faces whose entry is not the base patch / the imported texture.
+  size_t painted_face_count() const;
+  size_t live_patch_count() const;   // patches some face uses now
+  size_t live_texel_count() const;   // texels of those patches
+
+ private:
+  std::variant<Delta, OpError> apply_stroke(const StrokeOp& op, Delta& d);
+  std::variant<Delta, OpError> apply_fill(const FillOp& op, Delta& d);
+  std::variant<Delta, OpError> apply_dunk(const DunkOp& op, Delta& d);
+  std::variant<Delta, OpError> apply_undo(UserId user, Delta& d);
+  std::variant<Delta, OpError> apply_redo(UserId user, Delta& d);
+  std::variant<Delta, OpError> apply_boundary(const BoundaryOp& op, Delta& d);
+  PatchPtr add_patch(Image image);
+  void set_entry(Delta& d, uint32_t face, const FaceEntry& e);
+  void commit(Delta& d);
+
+  Mesh mesh_;
+  DocumentOptions options_;
+  Renderer* renderer_;
+  Topology topology_;
+  std::unique_ptr<RayCaster> rays_;
+  std::vector<FaceEntry> entries_;
+  std::unordered_map<PatchId, PatchPtr> patches_;
+  PatchId next_patch_ = 1;
+  PatchId base_patch_ = 0;
+  PatchId texture_patch_ = 0;
+  Rgba8 base_color_{255, 255, 255, 255};
+  uint64_t seq_ = 0;
+  std::vector<Delta> history_;
+  // Per user: seqs of their undoable operations (undo stack) and of undone ones (redo stack).
+  std::unordered_map<UserId, std::vector<uint64_t>> undo_, redo_;
+};
+
+}  // namespace chameleon

@@ -1,0 +1,80 @@
+// The triangle mesh a document paints on, and its topology (welded adjacency, boundary edges).
+#pragma once
+#include <cstdint>
+#include <optional>
+#include <string>
+#include <unordered_set>
+#include <vector>
+
+#include <glm/glm.hpp>
+
+#include "image.h"
+
+namespace chameleon {
+
+constexpr uint32_t kNoFace = 0xffffffffu;
+
+// A mesh as read from a file: the file's own vertices (in file order) and its triangles.
+// Polygons are fan-triangulated by the loaders; nothing is welded here (see Topology).
+struct Mesh {
+  std::vector<glm::vec3> positions;
+  std::vector<glm::uvec3> faces;        // indices into positions
+  std::vector<uint32_t> face_group;     // per face: source group / object / material / primitive id
+  std::vector<std::string> group_names; // indexed by face_group
+  // Optional per-corner texture coordinates (3 per face, glTF convention: v = 0 at the image's top
+  // row) and the base-colour texture they address. Empty when the file has none.
+  std::vector<glm::vec2> corner_uvs;
+  std::optional<Image> texture;
+
+  size_t face_count() const { return faces.size(); }
+  bool has_texture() const { return texture.has_value() && corner_uvs.size() == faces.size() * 3; }
+};
+
+// Result of checking a mesh for use by a document: faces that are unusable (an index out of range,
+// a NaN/inf coordinate) make the mesh invalid; degenerate faces (zero area) are kept but never
+// painted. Returns an empty string when the mesh is usable, else the reason.
+std::string validate_mesh(const Mesh& mesh);
+
+// Canonical undirected edge between two welded vertices, as a 64-bit key (min << 32 | max).
+inline uint64_t edge_key(uint32_t a, uint32_t b) {
+  if (a > b) std::swap(a, b);
+  return (uint64_t(a) << 32) | b;
+}
+
+// Adjacency over welded vertices: coincident positions are one vertex for adjacency while the
+// file's geometry (and vertex indices) stay as they were.
+class Topology {
+ public:
+  struct Options {
+    bool group_boundaries = true;  // edges between different face_group values are boundaries
+  };
+  Topology() = default;
+  Topology(const Mesh& mesh, Options options);
+
+  // Welded id of a file vertex.
+  uint32_t weld(uint32_t vertex) const { return weld_[vertex]; }
+  // Neighbour across edge k (corners k, k+1) of face f, or kNoFace when that edge is a boundary
+  // (open border, non-manifold, group change, or marked by the user).
+  uint32_t neighbour(uint32_t f, int k) const;
+  // True when edge k of face f is a boundary edge for painting.
+  bool is_boundary(uint32_t f, int k) const { return neighbour(f, k) == kNoFace; }
+  // Raw manifold neighbour ignoring user marks and group boundaries (kNoFace on open/non-manifold).
+  uint32_t raw_neighbour(uint32_t f, int k) const { return adj_[size_t(f) * 3 + size_t(k)]; }
+
+  // User-marked boundary edges, keyed by edge_key over welded ids.
+  bool set_user_boundary(uint64_t key, bool on);  // returns the previous state
+  bool user_boundary(uint64_t key) const { return user_.count(key) != 0; }
+  const std::unordered_set<uint64_t>& user_boundaries() const { return user_; }
+
+  size_t welded_vertex_count() const { return welded_count_; }
+
+ private:
+  const Mesh* mesh_ = nullptr;
+  std::vector<uint32_t> weld_;
+  std::vector<uint32_t> adj_;         // 3 per face; kNoFace for open / non-manifold
+  std::vector<uint8_t> group_edge_;   // 3 per face; 1 when the edge separates groups (if enabled)
+  std::unordered_set<uint64_t> user_;
+  size_t welded_count_ = 0;
+};
+
+}  // namespace chameleon

@@ -1,0 +1,44 @@
+// Mesh loaders: OBJ (+MTL map_Kd), PLY (ASCII / binary, faces or tristrips), glTF 2.0 / GLB
+// (incl. KHR_draco_mesh_compression), STL (ASCII / binary), raw Draco (.drc).
+//
+// Contract: safe on untrusted input. A broken or unsupported file is refused with a MeshError
+// naming the file, the position (line for text formats, byte offset for binary ones) and the
+// reason; loaders never crash, never read out of bounds, and never return a mesh with an index
+// out of range or a non-finite coordinate. Polygons are fan-triangulated; faces keep file order.
+#pragma once
+#include <cstdint>
+#include <optional>
+#include <string>
+#include <string_view>
+#include <variant>
+
+#include "mesh.h"
+
+namespace chameleon {
+
+struct MeshError {
+  std::string file;      // as given by the caller
+  std::string position;  // "line 12", "byte 4096", or "" when the whole file is at fault
+  std::string reason;    // "face index 7 out of range (file has 5 vertices)"
+  std::string message() const;  // "FILE: POSITION: REASON"
+};
+
+struct LoadOptions {
+  // Base-colour texture for a mesh whose file names none (for instance an OBJ without MTL).
+  std::optional<std::string> texture_path;
+  // Upper bound on faces and vertices accepted (hostile input guard).
+  size_t max_faces = 20'000'000;
+  size_t max_vertices = 20'000'000;
+};
+
+using LoadResult = std::variant<Mesh, MeshError>;
+
+// Picks the format from the extension (case-insensitive), falling back to the content's magic.
+LoadResult load_mesh_file(const std::string& path, const LoadOptions& options = {});
+
+// Loads from memory: `name` is used in errors and its extension picks the format; `base_dir`
+// resolves relative texture / MTL / buffer files (empty: external files are not read).
+LoadResult load_mesh_bytes(std::string_view bytes, const std::string& name,
+                           const std::string& base_dir, const LoadOptions& options = {});
+
+}  // namespace chameleon

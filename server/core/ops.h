@@ -1,0 +1,62 @@
+// Operations a document applies, as plain C++ values (protocol/ turns JSON into these).
+// Coordinates: screen points are CSS pixels, origin top-left, x right, y down; pixel (i, j) has
+// its centre at (i + 0.5, j + 0.5); x_ndc = 2x/W - 1, y_ndc = 1 - 2y/H.
+#pragma once
+#include <cstdint>
+#include <string>
+#include <utility>
+#include <variant>
+#include <vector>
+
+#include <glm/glm.hpp>
+
+#include "image.h"
+
+namespace chameleon {
+
+// Column-major OpenGL matrices (three.js camera.matrixWorldInverse / projectionMatrix) and the
+// viewport in CSS pixels. The mesh's model matrix is the identity.
+struct Camera {
+  glm::mat4 view{1.0f};
+  glm::mat4 proj{1.0f};
+  int width = 0;
+  int height = 0;
+};
+
+struct StrokeOp {
+  Camera camera;
+  std::vector<glm::vec2> points;  // one polyline
+  float radius = 10.0f;           // screen pixels, 0 < r <= 4096
+  Rgba8 color{0, 0, 0, 255};
+  float opacity = 1.0f;           // 0..1, composited once per stroke
+  bool laser = false;             // paint through the model (both sides, every layer)
+};
+
+struct FillOp {
+  Camera camera;
+  glm::vec2 point{0.0f};
+  Rgba8 color{0, 0, 0, 255};
+};
+
+struct DunkOp {
+  Rgba8 color{255, 255, 255, 255};
+};
+
+struct UndoOp {};
+struct RedoOp {};
+
+struct BoundaryOp {
+  std::vector<std::pair<uint32_t, uint32_t>> edges;  // file vertex indices (0-based)
+  bool on = true;
+};
+
+using Operation = std::variant<StrokeOp, FillOp, DunkOp, UndoOp, RedoOp, BoundaryOp>;
+
+const char* op_name(const Operation& op);
+
+// Limits shared by the protocol decoder and the engine.
+constexpr float kMaxRadius = 4096.0f;
+constexpr size_t kMaxStrokePoints = 100'000;
+constexpr int kMaxViewport = 16384;
+
+}  // namespace chameleon

@@ -1,0 +1,51 @@
+// The narrow interface between the paint engine and the GPU. The engine builds draw lists;
+// an implementation (server/gl: EGL + OpenGL) rasterises them offscreen. Implementations own a
+// GL context bound to one thread: call render() from that thread only.
+#pragma once
+#include <cstdint>
+#include <memory>
+#include <vector>
+
+#include <glm/glm.hpp>
+
+#include "image.h"
+
+namespace chameleon {
+
+using PatchId = uint64_t;
+
+// An immutable RGBA8 bitmap that faces map into. Never edited after creation, so its id is a
+// valid cache key for GPU textures.
+struct Patch {
+  PatchId id = 0;
+  Image image;
+};
+using PatchPtr = std::shared_ptr<const Patch>;
+
+struct RenderBatch {
+  PatchPtr patch;              // texture for these triangles (sampled bilinear, clamp to edge)
+  std::vector<float> corners;  // 5 floats per corner: x y z (world), u v (v = 0 at the top row)
+};
+
+struct RenderRequest {
+  glm::mat4 view{1.0f};
+  glm::mat4 proj{1.0f};
+  int width = 0;
+  int height = 0;
+  // Batches are drawn in order. With depth_test the nearest surface wins; without it later
+  // batches overwrite earlier ones (used to draw a patch's neighbour ring under its faces).
+  bool depth_test = true;
+  std::vector<RenderBatch> batches;
+};
+
+class Renderer {
+ public:
+  virtual ~Renderer() = default;
+  // Unlit ("bright light") render, no culling, background (0,0,0,0); returns width x height
+  // pixels, top row first. Texture colour is written as sampled, straight alpha.
+  virtual Image render(const RenderRequest& request) = 0;
+  // Drops any cached texture of a patch that no longer exists.
+  virtual void forget_patch(PatchId) {}
+};
+
+}  // namespace chameleon
