@@ -119,12 +119,13 @@ class Document {
   size_t live_texel_count() const;   // texels of those patches
 
  private:
-  std::variant<Delta, OpError> apply_stroke(const StrokeOp& op, Delta& d);
-  std::variant<Delta, OpError> apply_fill(const FillOp& op, Delta& d);
-  std::variant<Delta, OpError> apply_dunk(const DunkOp& op, Delta& d);
-  std::variant<Delta, OpError> apply_undo(UserId user, Delta& d);
-  std::variant<Delta, OpError> apply_redo(UserId user, Delta& d);
-  std::variant<Delta, OpError> apply_boundary(const BoundaryOp& op, Delta& d);
+  std::optional<OpError> apply_stroke(const StrokeOp& op, Delta& d);
+  std::optional<OpError> apply_fill(const FillOp& op, Delta& d);
+  std::optional<OpError> apply_dunk(const DunkOp& op, Delta& d);
+  std::optional<OpError> apply_undo(UserId user, Delta& d);
+  std::optional<OpError> apply_redo(UserId user, Delta& d);
+  std::optional<OpError> apply_boundary(const BoundaryOp& op, Delta& d);
+  bool face_is_colour(uint32_t face, Rgba8 colour) const;
   PatchPtr add_patch(Image image);
   void set_entry(Delta& d, uint32_t face, const FaceEntry& e);
   void commit(Delta& d);
@@ -144,6 +145,11 @@ class Document {
   std::vector<Delta> history_;
   // Per user: seqs of their undoable operations (undo stack) and of undone ones (redo stack).
   std::unordered_map<UserId, std::vector<uint64_t>> undo_, redo_;
+  // Scratch for walks over faces: stamp_[f] == stamp_counter_ marks "seen in this walk", so no
+  // per-operation clearing is needed and the cost follows the painted area, not the mesh.
+  mutable std::vector<uint32_t> stamp_;
+  mutable uint32_t stamp_counter_ = 0;
+  uint32_t next_stamp() const;
 };
 
 }  // namespace chameleon

@@ -67,10 +67,11 @@ class Topology {
   const std::unordered_set<uint64_t>& user_boundaries() const { return user_; }
 
   size_t welded_vertex_count() const { return welded_count_; }
+  const glm::uvec3& welded_face(uint32_t f) const { return wfaces_[f]; }
 
  private:
-  const Mesh* mesh_ = nullptr;
   std::vector<uint32_t> weld_;
+  std::vector<glm::uvec3> wfaces_;    // faces over welded ids
   std::vector<uint32_t> adj_;         // 3 per face; kNoFace for open / non-manifold
   std::vector<uint8_t> group_edge_;   // 3 per face; 1 when the edge separates groups (if enabled)
   std::unordered_set<uint64_t> user_;

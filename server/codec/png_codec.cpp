@@ -1,0 +1,116 @@
+#include "png_codec.h"
+
+#include <png.h>
+
+#include <cerrno>
+#include <csetjmp>
+#include <cstdio>
+#include <cstring>
+#include <fstream>
+#include <vector>
+
+namespace chameleon {
+
+namespace {
+void write_cb(png_structp png, png_bytep data, png_size_t len) {
+  auto* out = static_cast<std::string*>(png_get_io_ptr(png));
+  out->append(reinterpret_cast<const char*>(data), len);
+}
+void flush_cb(png_structp) {}
+
+struct ReadState {
+  std::string_view bytes;
+  size_t pos = 0;
+};
+void read_cb(png_structp png, png_bytep data, png_size_t len) {
+  auto* st = static_cast<ReadState*>(png_get_io_ptr(png));
+  if (st->pos + len > st->bytes.size()) png_error(png, "truncated PNG");
+  std::memcpy(data, st->bytes.data() + st->pos, len);
+  st->pos += len;
+}
+void error_cb(png_structp png, png_const_charp msg) {
+  auto* err = static_cast<std::string*>(png_get_error_ptr(png));
+  if (err) *err = msg;
+  png_longjmp(png, 1);
+}
+void warn_cb(png_structp, png_const_charp) {}
+}  // namespace
+
+std::string encode_png(const Image& image, int level) {
+  std::string out;
+  if (image.empty()) return out;
+  std::string err;
+  png_structp png = png_create_write_struct(PNG_LIBPNG_VER_STRING, &err, error_cb, warn_cb);
+  png_infop info = png_create_info_struct(png);
+  if (setjmp(png_jmpbuf(png))) {
+    png_destroy_write_struct(&png, &info);
+    return {};
+  }
+  png_set_write_fn(png, &out, write_cb, flush_cb);
+  png_set_compression_level(png, level);
+  // Patches are small and mostly flat: the Up/Sub filters win over adaptive at low levels.
+  png_set_filter(png, 0, level <= 3 ? PNG_FILTER_SUB : PNG_ALL_FILTERS);
+  png_set_IHDR(png, info, png_uint_32(image.width), png_uint_32(image.height), 8,
+               PNG_COLOR_TYPE_RGBA, PNG_INTERLACE_NONE, PNG_COMPRESSION_TYPE_DEFAULT,
+               PNG_FILTER_TYPE_DEFAULT);
+  png_write_info(png, info);
+  for (int y = 0; y < image.height; ++y)
+    png_write_row(png, reinterpret_cast<png_const_bytep>(&image.pixels[size_t(y) * size_t(image.width)]));
+  png_write_end(png, nullptr);
+  png_destroy_write_struct(&png, &info);
+  return out;
+}
+
+std::variant<Image, std::string> decode_png(std::string_view bytes) {
+  if (bytes.size() < 8 || png_sig_cmp(reinterpret_cast<png_const_bytep>(bytes.data()), 0, 8) != 0)
+    return std::string("not a PNG file (bad signature)");
+  std::string err = "corrupt PNG";
+  png_structp png = png_create_read_struct(PNG_LIBPNG_VER_STRING, &err, error_cb, warn_cb);
+  png_infop info = png_create_info_struct(png);
+  ReadState st{bytes, 0};
+  Image img;
+  if (setjmp(png_jmpbuf(png))) {
+    png_destroy_read_struct(&png, &info, nullptr);
+    return "PNG: " + err;
+  }
+  png_set_read_fn(png, &st, read_cb);
+  png_set_user_limits(png, 16384, 16384);
+  png_read_info(png, info);
+  png_set_expand(png);
+  png_set_strip_16(png);
+  png_set_gray_to_rgb(png);
+  png_set_add_alpha(png, 0xff, PNG_FILLER_AFTER);
+  png_set_interlace_handling(png);
+  png_read_update_info(png, info);
+  const int w = int(png_get_image_width(png, info)), h = int(png_get_image_height(png, info));
+  if (png_get_rowbytes(png, info) != size_t(w) * 4) png_error(png, "unsupported PNG layout");
+  img = Image(w, h);
+  std::vector<png_bytep> rows(static_cast<size_t>(h));
+  for (int y = 0; y < h; ++y) rows[size_t(y)] = reinterpret_cast<png_bytep>(&img.at(0, y));
+  png_read_image(png, rows.data());
+  png_read_end(png, nullptr);
+  png_destroy_read_struct(&png, &info, nullptr);
+  return img;
+}
+
+bool write_file(const std::string& path, std::string_view bytes, std::string* error) {
+  std::ofstream f(path, std::ios::binary | std::ios::trunc);
+  if (f) f.write(bytes.data(), std::streamsize(bytes.size()));
+  if (!f) {
+    if (error) *error = path + ": " + std::strerror(errno);
+    return false;
+  }
+  return true;
+}
+
+bool read_file(const std::string& path, std::string& out, std::string* error) {
+  std::ifstream f(path, std::ios::binary);
+  if (!f) {
+    if (error) *error = path + ": " + std::strerror(errno);
+    return false;
+  }
+  out.assign(std::istreambuf_iterator<char>(f), std::istreambuf_iterator<char>());
+  return true;
+}
+
+}  // namespace chameleon

@@ -1,0 +1,53 @@
+// Screen-space building blocks of a stroke (paper 4.1, DESIGN.md "Notes for the implementer"):
+// projecting faces, triangle-to-polyline distance, the anti-aliased capsule brush, patch gutters.
+#pragma once
+#include <span>
+#include <vector>
+
+#include <glm/glm.hpp>
+
+#include "image.h"
+#include "mesh.h"
+
+namespace chameleon {
+
+// A face projected to the screen: corners in pixels (y down) and clip w (view depth).
+struct ScreenTri {
+  glm::vec2 s[3];
+  float w[3];
+  // Twice the signed area in screen pixels; negative for faces that are front-facing in GL's
+  // convention (counter-clockwise in NDC, which is clockwise once y points down).
+  float area2 = 0;
+  bool front() const { return area2 < 0; }
+};
+
+// False when the face cannot be projected: a corner is behind the near plane or past the far one.
+bool project_face(const Mesh& mesh, uint32_t face, const glm::mat4& view_proj, int width, int height,
+                  ScreenTri& out);
+
+// Distance in the plane between a triangle and a segment (0 if they meet).
+float triangle_segment_distance(const glm::vec2 t[3], glm::vec2 a, glm::vec2 b);
+// Distance between a triangle and a polyline (a single point is a polyline too).
+float triangle_polyline_distance(const glm::vec2 t[3], std::span<const glm::vec2> line);
+
+// Where a patch lies on the screen: box [x0, x1] x [y0, y1] in pixels covered by image.width x
+// image.height texels (so sx = width / (x1 - x0) texels per pixel).
+struct PatchFrame {
+  float x0 = 0, y0 = 0, x1 = 1, y1 = 1;
+  int width = 1, height = 1;
+  float sx() const { return float(width) / (x1 - x0); }
+  float sy() const { return float(height) / (y1 - y0); }
+};
+
+// Composites the capsule of radius `radius` px around `line` over the image with the given
+// colour and opacity, once: coverage is the anti-aliased distance field (one texel ramp), the
+// maximum over segments, not accumulated dab by dab.
+void paint_capsule(Image& image, const PatchFrame& frame, std::span<const glm::vec2> line, float radius,
+                   Rgba8 colour, float opacity);
+
+// Fills texels with alpha 0 from their covered neighbours, ring by ring (up to `rings`), then
+// any still empty with the mean covered colour; leaves every texel opaque. Keeps bilinear
+// filtering at a patch's edge from reading undefined colour.
+void dilate_uncovered(Image& image, int rings);
+
+}  // namespace chameleon
