@@ -1,0 +1,502 @@
+#include "ops_json.h"
+
+#include <charconv>
+#include <cmath>
+#include <exception>
+#include <limits>
+#include <new>
+
+#include <glm/gtc/type_ptr.hpp>
+
+namespace chameleon::protocol {
+namespace {
+
+using nlohmann::json;
+
+// ---------------------------------------------------------------------------------------------
+// Small helpers
+
+// Shortest decimal that round-trips: "3", "-0.5", "1e+30", "inf".
+std::string fmt_num(double v) {
+  if (std::isnan(v)) return "NaN";
+  if (std::isinf(v)) return v > 0 ? "inf" : "-inf";
+  char buf[64];
+  auto res = std::to_chars(buf, buf + sizeof buf, v);
+  return std::string(buf, res.ptr);
+}
+
+// A float as the double with the shortest decimal form, so that encoded JSON reads "0.1", not
+// "0.10000000149011612"; converting it back to float gives the same float.
+double nice_double(float f) {
+  if (!std::isfinite(f)) return double(f);
+  char buf[64];
+  auto res = std::to_chars(buf, buf + sizeof buf, f);
+  double d = 0.0;
+  auto back = std::from_chars(buf, res.ptr, d);
+  if (back.ec != std::errc()) return double(f);
+  return d;
+}
+
+// A short, printable rendering of a JSON value for error reasons.
+std::string show(const json& v) {
+  std::string s;
+  try {
+    s = v.dump(-1, ' ', true, json::error_handler_t::replace);
+  } catch (...) {
+    s = v.type_name();
+  }
+  if (s.size() > 40) s = s.substr(0, 37) + "...";
+  return s;
+}
+
+DecodeError err(const char* code, std::string reason) { return DecodeError{code, std::move(reason)}; }
+
+const json* field(const json& obj, const char* name) {
+  auto it = obj.find(name);
+  return it == obj.end() ? nullptr : &*it;
+}
+
+std::string type_of(const json& v) { return v.type_name(); }
+
+// Reads an integer (3 and 3.0 both count; 3.5 does not) within [lo, hi].
+std::optional<DecodeError> read_int(const json& v, const std::string& what, int64_t lo, int64_t hi,
+                                    int64_t& out) {
+  if (!v.is_number()) return err(code::kBadType, what + " must be an integer, got " + type_of(v));
+  auto range_err = [&](const std::string& got) {
+    return err(code::kBadValue, what + " must be an integer in " + std::to_string(lo) + ".." +
+                                    std::to_string(hi) + ", got " + got);
+  };
+  if (v.is_number_unsigned()) {
+    uint64_t u = v.get<uint64_t>();
+    if (u > uint64_t(hi)) return range_err(std::to_string(u));
+    out = int64_t(u);
+  } else if (v.is_number_integer()) {
+    int64_t i = v.get<int64_t>();
+    if (i < lo || i > hi) return range_err(std::to_string(i));
+    out = i;
+  } else {
+    double d = v.get<double>();
+    if (!std::isfinite(d) || d != std::floor(d)) return range_err(fmt_num(d));
+    if (d < double(lo) || d > double(hi)) return range_err(fmt_num(d));
+    out = int64_t(d);
+  }
+  if (out < lo || out > hi) return range_err(std::to_string(out));
+  return std::nullopt;
+}
+
+// A screen point [x, y]: exactly two finite numbers within +-kMaxScreenCoordinate.
+std::optional<DecodeError> read_point(const json& v, const std::string& what, glm::vec2& out) {
+  if (!v.is_array() || v.size() != 2 || !v[0].is_number() || !v[1].is_number())
+    return err(code::kBadType, what + " is not an array of 2 numbers (got " + show(v) + ")");
+  for (int k = 0; k < 2; ++k) {
+    double d = v[size_t(k)].get<double>();
+    if (!std::isfinite(d) || std::fabs(d) > kMaxScreenCoordinate)
+      return err(code::kBadValue, what + " must hold finite coordinates within +-" +
+                                      fmt_num(kMaxScreenCoordinate) + " px, got " + fmt_num(d));
+    out[k] = float(d);
+  }
+  return std::nullopt;
+}
+
+std::optional<DecodeError> read_color(const json& obj, Rgba8& out) {
+  const json* c = field(obj, "color");
+  if (!c) return err(code::kMissingField, "missing field \"color\" (\"#rrggbb\")");
+  if (!c->is_string())
+    return err(code::kBadType, "color must be a string \"#rrggbb\", got " + type_of(*c));
+  auto rgba = color_from_hex(c->get_ref<const std::string&>());
+  if (!rgba) return err(code::kBadValue, "color must be \"#rrggbb\" (6 hex digits), got " + show(*c));
+  out = *rgba;
+  return std::nullopt;
+}
+
+std::optional<DecodeError> read_optional_bool(const json& obj, const char* name, bool& out) {
+  const json* v = field(obj, name);
+  if (!v) return std::nullopt;
+  if (!v->is_boolean())
+    return err(code::kBadType, std::string(name) + " must be true or false, got " + type_of(*v));
+  out = v->get<bool>();
+  return std::nullopt;
+}
+
+std::optional<DecodeError> read_matrix(const json& cam, const char* name, glm::mat4& out) {
+  const json* m = field(cam, name);
+  std::string what = std::string("camera.") + name;
+  if (!m) return err(code::kMissingField, "missing field \"" + what + "\" (16 numbers, column-major)");
+  if (!m->is_array())
+    return err(code::kBadType, what + " must be an array of 16 numbers, got " + type_of(*m));
+  if (m->size() != 16)
+    return err(code::kBadCamera,
+               what + " must have 16 numbers (column-major 4x4), got " + std::to_string(m->size()));
+  float e[16];
+  for (size_t i = 0; i < 16; ++i) {
+    const json& v = (*m)[i];
+    std::string wi = what + "[" + std::to_string(i) + "]";
+    if (!v.is_number()) return err(code::kBadType, wi + " must be a number, got " + type_of(v));
+    double d = v.get<double>();
+    if (!std::isfinite(d) || std::fabs(d) > double(std::numeric_limits<float>::max()))
+      return err(code::kBadCamera, wi + " must be a finite number, got " + fmt_num(d));
+    e[i] = float(d);
+  }
+  out = glm::make_mat4(e);
+  return std::nullopt;
+}
+
+std::optional<DecodeError> read_camera_field(const json& obj, Camera& out) {
+  const json* c = field(obj, "camera");
+  if (!c) return err(code::kMissingField, "missing field \"camera\"");
+  auto cam = decode_camera(*c);
+  if (auto* e = std::get_if<DecodeError>(&cam)) return *e;
+  out = std::get<Camera>(cam);
+  return std::nullopt;
+}
+
+// ---------------------------------------------------------------------------------------------
+// Operations
+
+std::variant<Operation, DecodeError> decode_stroke(const json& j) {
+  StrokeOp op;
+  if (auto e = read_camera_field(j, op.camera)) return *e;
+
+  const json* pts = field(j, "points");
+  if (!pts) return err(code::kMissingField, "missing field \"points\" ([[x,y],...])");
+  if (!pts->is_array())
+    return err(code::kBadType, "points must be an array of [x,y] pairs, got " + type_of(*pts));
+  if (pts->empty()) return err(code::kBadValue, "points must hold at least 1 point, got 0");
+  if (pts->size() > kMaxStrokePoints)
+    return err(code::kTooManyPoints, "points must hold at most " + std::to_string(kMaxStrokePoints) +
+                                         " points, got " + std::to_string(pts->size()));
+  op.points.resize(pts->size());
+  for (size_t i = 0; i < pts->size(); ++i)
+    if (auto e = read_point((*pts)[i], "points[" + std::to_string(i) + "]", op.points[i])) return *e;
+
+  const json* r = field(j, "radius");
+  if (!r) return err(code::kMissingField, "missing field \"radius\" (pixels, > 0 and <= 4096)");
+  if (!r->is_number()) return err(code::kBadType, "radius must be a number, got " + type_of(*r));
+  double rd = r->get<double>();
+  if (!(std::isfinite(rd) && rd > 0.0 && rd <= double(kMaxRadius)))
+    return err(code::kBadValue,
+               "radius must be > 0 and <= " + fmt_num(kMaxRadius) + ", got " + fmt_num(rd));
+  op.radius = float(rd);
+  if (!(op.radius > 0.0f)) op.radius = std::numeric_limits<float>::denorm_min();  // tiny doubles
+
+  if (auto e = read_color(j, op.color)) return *e;
+
+  if (const json* o = field(j, "opacity")) {
+    if (!o->is_number()) return err(code::kBadType, "opacity must be a number, got " + type_of(*o));
+    double od = o->get<double>();
+    if (!(std::isfinite(od) && od >= 0.0 && od <= 1.0))
+      return err(code::kBadValue, "opacity must be in 0..1, got " + fmt_num(od));
+    op.opacity = float(od);
+  }
+  if (auto e = read_optional_bool(j, "laser", op.laser)) return *e;
+  return Operation{std::move(op)};
+}
+
+std::variant<Operation, DecodeError> decode_fill(const json& j) {
+  FillOp op;
+  if (auto e = read_camera_field(j, op.camera)) return *e;
+  const json* p = field(j, "point");
+  if (!p) return err(code::kMissingField, "missing field \"point\" ([x,y])");
+  if (auto e = read_point(*p, "point", op.point)) return *e;
+  if (auto e = read_color(j, op.color)) return *e;
+  return Operation{op};
+}
+
+std::variant<Operation, DecodeError> decode_dunk(const json& j) {
+  DunkOp op;
+  if (auto e = read_color(j, op.color)) return *e;
+  return Operation{op};
+}
+
+std::variant<Operation, DecodeError> decode_boundary(const json& j) {
+  BoundaryOp op;
+  const json* edges = field(j, "edges");
+  if (!edges) return err(code::kMissingField, "missing field \"edges\" ([[i,j],...])");
+  if (!edges->is_array())
+    return err(code::kBadType, "edges must be an array of [i,j] pairs, got " + type_of(*edges));
+  if (edges->size() > kMaxBoundaryEdges)
+    return err(code::kTooManyEdges, "edges must hold at most " + std::to_string(kMaxBoundaryEdges) +
+                                        " edges, got " + std::to_string(edges->size()));
+  op.edges.reserve(edges->size());
+  constexpr int64_t kMaxIndex = int64_t(std::numeric_limits<uint32_t>::max());
+  for (size_t k = 0; k < edges->size(); ++k) {
+    const json& e = (*edges)[k];
+    std::string what = "edges[" + std::to_string(k) + "]";
+    if (!e.is_array() || e.size() != 2 || !e[0].is_number() || !e[1].is_number())
+      return err(code::kBadType, what + " is not an array of 2 vertex indices (got " + show(e) + ")");
+    int64_t a = 0, b = 0;
+    if (auto x = read_int(e[0], what + "[0]", 0, kMaxIndex, a)) return *x;
+    if (auto x = read_int(e[1], what + "[1]", 0, kMaxIndex, b)) return *x;
+    if (a == b)
+      return err(code::kBadValue, what + " joins vertex " + std::to_string(a) + " to itself");
+    op.edges.emplace_back(uint32_t(a), uint32_t(b));
+  }
+  if (auto e = read_optional_bool(j, "on", op.on)) return *e;
+  return Operation{std::move(op)};
+}
+
+template <class T>
+std::variant<T, DecodeError> with_json(std::string_view text,
+                                       std::variant<T, DecodeError> (*f)(const json&)) {
+  auto parsed = parse_json(text);
+  if (auto* e = std::get_if<DecodeError>(&parsed)) return *e;
+  return f(std::get<json>(parsed));
+}
+
+json matrix_json(const glm::mat4& m) {
+  json a = json::array();
+  const float* p = glm::value_ptr(m);
+  for (int i = 0; i < 16; ++i) a.push_back(nice_double(p[i]));
+  return a;
+}
+
+json point_json(glm::vec2 p) { return json::array({nice_double(p.x), nice_double(p.y)}); }
+
+}  // namespace
+
+// -----------------------------------------------------------------------------------------------
+
+std::variant<nlohmann::json, DecodeError> parse_json(std::string_view text) {
+  // nlohmann's parser is iterative, but walking and dumping a value are recursive; refuse absurd
+  // nesting up front. The scan skips strings, so brackets inside them do not count. It is only a
+  // bound: anything it lets through is still checked by the parser.
+  size_t depth = 0;
+  bool in_string = false;
+  for (size_t i = 0; i < text.size(); ++i) {
+    char c = text[i];
+    if (c == '\0')  // never valid in JSON, and nlohmann would take it for the end of input
+      return err(code::kBadJson, "JSON text contains a NUL byte at byte " + std::to_string(i));
+    if (in_string) {
+      if (c == '\\' && i + 1 < text.size() && text[i + 1] != '\0') ++i;
+      else if (c == '"') in_string = false;
+      continue;
+    }
+    if (c == '"') {
+      in_string = true;
+    } else if (c == '[' || c == '{') {
+      if (++depth > kMaxJsonDepth)
+        return err(code::kBadJson, "JSON nests deeper than " + std::to_string(kMaxJsonDepth) +
+                                       " levels (at byte " + std::to_string(i) + ")");
+    } else if (c == ']' || c == '}') {
+      if (depth > 0) --depth;
+    }
+  }
+  try {
+    return json::parse(text.begin(), text.end(), nullptr, /*allow_exceptions=*/true,
+                       /*ignore_comments=*/false);
+  } catch (const json::out_of_range& e) {
+    // 406: a number too large for a double, e.g. 1e999.
+    std::string what = e.what();
+    auto pos = what.find("] ");
+    if (pos != std::string::npos) what = what.substr(pos + 2);
+    if (e.id == 406) return err(code::kBadValue, "a number is too large to represent (" + what + ")");
+    return err(code::kBadJson, what);
+  } catch (const json::exception& e) {
+    std::string what = e.what();
+    auto pos = what.find("] ");
+    if (pos != std::string::npos) what = what.substr(pos + 2);
+    return err(code::kBadJson, what);
+  } catch (const std::bad_alloc&) {
+    return err(code::kBadJson, "out of memory while parsing JSON");
+  } catch (const std::exception& e) {
+    return err(code::kBadJson, std::string("cannot parse JSON: ") + e.what());
+  } catch (...) {
+    return err(code::kBadJson, "cannot parse JSON");
+  }
+}
+
+std::optional<Rgba8> color_from_hex(std::string_view s) {
+  if (s.size() != 7 || s[0] != '#') return std::nullopt;
+  auto hex = [](char c) -> int {
+    if (c >= '0' && c <= '9') return c - '0';
+    if (c >= 'a' && c <= 'f') return c - 'a' + 10;
+    if (c >= 'A' && c <= 'F') return c - 'A' + 10;
+    return -1;
+  };
+  uint8_t v[3];
+  for (int k = 0; k < 3; ++k) {
+    int hi = hex(s[size_t(1 + 2 * k)]), lo = hex(s[size_t(2 + 2 * k)]);
+    if (hi < 0 || lo < 0) return std::nullopt;
+    v[k] = uint8_t(hi * 16 + lo);
+  }
+  return Rgba8{v[0], v[1], v[2], 255};
+}
+
+std::string color_to_hex(Rgba8 c) {
+  static const char* digits = "0123456789abcdef";
+  std::string s = "#";
+  for (uint8_t v : {c.r, c.g, c.b}) {
+    s += digits[v >> 4];
+    s += digits[v & 15];
+  }
+  return s;
+}
+
+bool camera_is_singular(const glm::mat4& view, const glm::mat4& proj) {
+  // In double: M = proj * view (column-major, m[col][row]).
+  double m[4][4];
+  for (int c = 0; c < 4; ++c)
+    for (int r = 0; r < 4; ++r) {
+      double s = 0.0;
+      for (int k = 0; k < 4; ++k) s += double(proj[k][r]) * double(view[c][k]);
+      m[c][r] = s;
+    }
+  double norms = 1.0;
+  for (int c = 0; c < 4; ++c) {
+    double n2 = 0.0;
+    for (int r = 0; r < 4; ++r) {
+      if (!std::isfinite(m[c][r])) return true;
+      n2 += m[c][r] * m[c][r];
+    }
+    if (!(n2 > 0.0) || !std::isfinite(n2)) return true;
+    norms *= std::sqrt(n2);
+  }
+  // Determinant by Gaussian elimination with partial pivoting.
+  double a[4][4];
+  for (int c = 0; c < 4; ++c)
+    for (int r = 0; r < 4; ++r) a[r][c] = m[c][r];
+  double det = 1.0;
+  for (int i = 0; i < 4; ++i) {
+    int p = i;
+    for (int r = i + 1; r < 4; ++r)
+      if (std::fabs(a[r][i]) > std::fabs(a[p][i])) p = r;
+    if (a[p][i] == 0.0) return true;
+    if (p != i) {
+      for (int c = 0; c < 4; ++c) std::swap(a[i][c], a[p][c]);
+      det = -det;
+    }
+    det *= a[i][i];
+    for (int r = i + 1; r < 4; ++r) {
+      double f = a[r][i] / a[i][i];
+      for (int c = i; c < 4; ++c) a[r][c] -= f * a[i][c];
+    }
+  }
+  // Hadamard: |det| <= product of column lengths, so the ratio is a scale-free measure in [0, 1].
+  double ratio = std::fabs(det) / norms;
+  return !std::isfinite(ratio) || ratio < 1e-10;
+}
+
+std::variant<Camera, DecodeError> decode_camera(const nlohmann::json& j) {
+  try {
+    if (!j.is_object())
+      return err(code::kBadType,
+                 "camera must be an object {\"view\",\"proj\",\"width\",\"height\"}, got " + type_of(j));
+    Camera cam;
+    if (auto e = read_matrix(j, "view", cam.view)) return *e;
+    if (auto e = read_matrix(j, "proj", cam.proj)) return *e;
+    for (const char* name : {"width", "height"}) {
+      const json* v = field(j, name);
+      std::string what = std::string("camera.") + name;
+      if (!v) return err(code::kMissingField, "missing field \"" + what + "\" (CSS pixels)");
+      int64_t n = 0;
+      if (auto e = read_int(*v, what, 1, kMaxViewport, n)) return *e;
+      (name[0] == 'w' ? cam.width : cam.height) = int(n);
+    }
+    if (camera_is_singular(cam.view, cam.proj))
+      return err(code::kBadCamera, "camera is singular: proj * view has (nearly) zero determinant");
+    return cam;
+  } catch (const std::exception& e) {  // not expected: every access above is type-checked
+    return err(code::kBadValue, std::string("cannot decode camera: ") + e.what());
+  }
+}
+
+nlohmann::json encode_camera(const Camera& camera) {
+  return json{{"view", matrix_json(camera.view)},
+              {"proj", matrix_json(camera.proj)},
+              {"width", camera.width},
+              {"height", camera.height}};
+}
+
+std::variant<Operation, DecodeError> decode_operation(const nlohmann::json& j) {
+  try {
+    if (!j.is_object())
+      return err(code::kBadType, "an operation must be a JSON object, got " + type_of(j));
+    const json* op = field(j, "op");
+    if (!op) return err(code::kMissingField, "missing field \"op\"");
+    if (!op->is_string()) return err(code::kBadType, "op must be a string, got " + type_of(*op));
+    const std::string& name = op->get_ref<const std::string&>();
+    if (name == "stroke") return decode_stroke(j);
+    if (name == "fill") return decode_fill(j);
+    if (name == "dunk") return decode_dunk(j);
+    if (name == "undo") return Operation{UndoOp{}};
+    if (name == "redo") return Operation{RedoOp{}};
+    if (name == "boundary") return decode_boundary(j);
+    if (name == "pick")
+      return err(code::kUnknownOp, "\"pick\" (eye dropper) is a query, not an operation");
+    return err(code::kUnknownOp,
+               "unknown op " + show(*op) + " (expected stroke, fill, dunk, undo, redo or boundary)");
+  } catch (const std::bad_alloc&) {
+    return err(code::kBadValue, "out of memory while decoding the operation");
+  } catch (const std::exception& e) {  // not expected: every access is type-checked
+    return err(code::kBadValue, std::string("cannot decode operation: ") + e.what());
+  }
+}
+
+std::variant<Operation, DecodeError> decode_operation(std::string_view text) {
+  return with_json<Operation>(text, &decode_operation);
+}
+
+nlohmann::json encode_operation(const Operation& op) {
+  struct V {
+    json operator()(const StrokeOp& s) const {
+      json pts = json::array();
+      for (auto p : s.points) pts.push_back(point_json(p));
+      return json{{"op", "stroke"},
+                  {"camera", encode_camera(s.camera)},
+                  {"points", std::move(pts)},
+                  {"radius", nice_double(s.radius)},
+                  {"color", color_to_hex(s.color)},
+                  {"opacity", nice_double(s.opacity)},
+                  {"laser", s.laser}};
+    }
+    json operator()(const FillOp& f) const {
+      return json{{"op", "fill"},
+                  {"camera", encode_camera(f.camera)},
+                  {"point", point_json(f.point)},
+                  {"color", color_to_hex(f.color)}};
+    }
+    json operator()(const DunkOp& d) const { return json{{"op", "dunk"}, {"color", color_to_hex(d.color)}}; }
+    json operator()(const UndoOp&) const { return json{{"op", "undo"}}; }
+    json operator()(const RedoOp&) const { return json{{"op", "redo"}}; }
+    json operator()(const BoundaryOp& b) const {
+      json edges = json::array();
+      for (auto [a, c] : b.edges) edges.push_back(json::array({a, c}));
+      return json{{"op", "boundary"}, {"edges", std::move(edges)}, {"on", b.on}};
+    }
+  };
+  return std::visit(V{}, op);
+}
+
+std::variant<PickQuery, DecodeError> decode_pick(const nlohmann::json& j) {
+  try {
+    if (!j.is_object())
+      return err(code::kBadType, "a pick query must be a JSON object, got " + type_of(j));
+    if (const json* op = field(j, "op")) {
+      if (!op->is_string()) return err(code::kBadType, "op must be a string, got " + type_of(*op));
+      if (op->get_ref<const std::string&>() != "pick")
+        return err(code::kUnknownOp, "a pick query has op \"pick\", got " + show(*op));
+    }
+    PickQuery q;
+    if (auto e = read_camera_field(j, q.camera)) return *e;
+    const json* p = field(j, "point");
+    if (!p) return err(code::kMissingField, "missing field \"point\" ([x,y])");
+    if (auto e = read_point(*p, "point", q.point)) return *e;
+    return q;
+  } catch (const std::exception& e) {
+    return err(code::kBadValue, std::string("cannot decode pick query: ") + e.what());
+  }
+}
+
+std::variant<PickQuery, DecodeError> decode_pick(std::string_view text) {
+  return with_json<PickQuery>(text, &decode_pick);
+}
+
+nlohmann::json encode_pick(const PickQuery& q) {
+  return json{{"op", "pick"}, {"camera", encode_camera(q.camera)}, {"point", point_json(q.point)}};
+}
+
+nlohmann::json encode_error(const DecodeError& e, const nlohmann::json& id) {
+  return json{{"type", "error"}, {"id", id}, {"code", e.code}, {"reason", e.reason}};
+}
+
+}  // namespace chameleon::protocol
