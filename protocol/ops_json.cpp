@@ -373,7 +373,7 @@ bool camera_is_singular(const glm::mat4& view, const glm::mat4& proj) {
   }
   // Hadamard: |det| <= product of column lengths, so the ratio is a scale-free measure in [0, 1].
   double ratio = std::fabs(det) / norms;
-  return !std::isfinite(ratio) || ratio < 1e-10;
+  return !std::isfinite(ratio) || ratio < 1e-9;
 }
 
 std::variant<Camera, DecodeError> decode_camera(const nlohmann::json& j) {

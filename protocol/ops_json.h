@@ -77,7 +77,7 @@ std::string color_to_hex(Rgba8 c);  // lower-case "#rrggbb"; alpha is not writte
 nlohmann::json encode_error(const DecodeError& e, const nlohmann::json& id = nullptr);
 
 // True when the camera would be rejected as singular (non-finite entries, or
-// |det(proj*view)| below 1e-10 of the product of its column lengths).
+// |det(proj*view)| below 1e-9 of the product of its column lengths).
 bool camera_is_singular(const glm::mat4& view, const glm::mat4& proj);
 
 }  // namespace chameleon::protocol
