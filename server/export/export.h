@@ -1,0 +1,105 @@
+// Export (issue 3; the paper's section 4.3): pack the patches that faces still use into one atlas,
+// remap the UVs, and write a standard textured model (GLB, or OBJ + MTL + PNG).
+//
+//   ExportInput in = export_input(doc);
+//   auto atlas = build_atlas(in, opts);                 // or an error string
+//   std::string glb = encode_glb(in, std::get<Atlas>(atlas), opts);
+//   auto err = export_to_file(in, "out.glb", opts);     // atomic; nullopt on success
+//
+// Atlas layout: every used patch is trimmed to the texels its faces' UV triangles can sample
+// (bilinear taps included), surrounded by `gutter` texels that repeat its border texels (so
+// bilinear filtering and the first mip levels never pull in a neighbour), and packed with MaxRects
+// (pack.h). Faces on 1x1 colour patches share one block: one texel per distinct colour, each in
+// its own gutter. The atlas's outer gutter is cut away (clamp-to-edge repeats the edge anyway).
+// Over max_size the patches are resampled at a lower scale, re-packed and re-dilated (never the
+// finished atlas shrunk), so seams stay clean. UVs use glTF's convention: v = 0 at the top row.
+#pragma once
+#include <array>
+#include <optional>
+#include <string>
+#include <unordered_map>
+#include <variant>
+#include <vector>
+
+#include <glm/glm.hpp>
+
+#include "document.h"
+#include "image.h"
+#include "mesh.h"
+#include "pack.h"
+#include "render_api.h"
+
+namespace chameleon {
+
+// What an export reads: plain data, so tests and tools need no Document.
+struct ExportInput {
+  const Mesh* mesh = nullptr;
+  const std::vector<FaceEntry>* entries = nullptr;                   // one per face
+  const std::unordered_map<PatchId, PatchPtr>* patches = nullptr;
+};
+inline ExportInput export_input(const Document& d) { return {&d.mesh(), &d.entries(), &d.patches()}; }
+
+struct ExportOptions {
+  int max_size = 4096;        // atlas width and height limit, texels
+  bool power_of_two = false;  // round atlas sides up to powers of two
+  int gutter = 2;             // texels around every patch, filled with its own border
+  bool draco = false;         // GLB only: KHR_draco_mesh_compression
+  pack::Method method = pack::Method::MaxRects;
+  int png_level = 6;          // zlib level of the atlas PNG
+};
+
+// Where one patch (or the colour block) went.
+struct AtlasItem {
+  PatchId patch = 0;          // 0 for the colour block
+  int x = 0, y = 0;           // top-left of the content (no gutter) in the atlas, as placed
+  int w = 0, h = 0;           // content size in the atlas before rotation
+  bool rotated = false;       // turned 90 degrees clockwise
+  int src_x = 0, src_y = 0, src_w = 0, src_h = 0;  // the trimmed region of the patch
+};
+
+struct Atlas {
+  Image image;
+  std::vector<std::array<glm::vec2, 3>> uvs;  // per face, into image, v = 0 at the top row
+  double efficiency = 0;     // content texels / (width * height)
+  double scale = 1;          // texel scale applied to the patches (< 1 when over max_size)
+  size_t content_texels = 0;
+  size_t patch_count = 0;    // textured patches packed (the colour block not counted)
+  size_t colour_count = 0;   // distinct colours of 1x1 patches
+  std::vector<AtlasItem> items;
+};
+
+std::variant<Atlas, std::string> build_atlas(const ExportInput& in, const ExportOptions& opts);
+
+// GLB bytes: one mesh, one primitive (3 unwelded vertices per face), one material whose
+// baseColorTexture is the atlas as an embedded PNG; POSITION (min/max), NORMAL (area-weighted
+// within welded vertices whose faces bend less than 30 degrees), TEXCOORD_0.
+std::string encode_glb(const ExportInput& in, const Atlas& atlas, const ExportOptions& opts);
+
+// OBJ + MTL + PNG (OBJ's vt has v = 0 at the bottom: written as 1 - v). basename names the
+// mtllib and map_Kd files ("model" -> model.mtl, model.png).
+struct ObjFiles {
+  std::string obj, mtl, png;
+};
+ObjFiles encode_obj(const ExportInput& in, const Atlas& atlas, const std::string& basename,
+                    const ExportOptions& opts = {});
+
+// The three OBJ files in one zip archive (stored, CRC-32), for downloads.
+std::string encode_obj_zip(const ObjFiles& files, const std::string& basename);
+// A zip of stored entries (name, bytes).
+std::string zip_store(const std::vector<std::pair<std::string, std::string>>& entries);
+uint32_t crc32(const std::string& bytes);
+
+// Builds the atlas and writes `path` by its extension: .glb, .obj (with .mtl and .png beside
+// it) or .zip (OBJ + MTL + PNG). Atomic: every file goes to a temporary beside it, is fsynced, then
+// renamed; on any failure nothing new is left. Returns nullopt on success, else the error.
+std::optional<std::string> export_to_file(const ExportInput& in, const std::string& path,
+                                          const ExportOptions& opts);
+inline std::optional<std::string> export_to_file(const Document& d, const std::string& path,
+                                                 const ExportOptions& opts) {
+  return export_to_file(export_input(d), path, opts);
+}
+
+// Writes bytes to path atomically (temp + fsync + rename + fsync of the directory).
+std::optional<std::string> write_file_atomic(const std::string& path, const std::string& bytes);
+
+}  // namespace chameleon

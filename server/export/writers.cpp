@@ -1,0 +1,350 @@
+// GLB (tinygltf), OBJ + MTL + PNG, zip, and atomic file writes.
+#include <fcntl.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <atomic>
+#include <cmath>
+#include <cstdio>
+#include <cstring>
+#include <filesystem>
+#include <sstream>
+#include <unordered_map>
+
+#include <tiny_gltf.h>
+
+#include "export.h"
+#include "png_codec.h"
+
+namespace chameleon {
+
+namespace {
+
+// Per-corner normals: area-weighted face normals of the faces around a welded vertex whose
+// normal is within 30 degrees of this face's; a degenerate face borrows its neighbours'.
+std::vector<glm::vec3> corner_normals(const Mesh& m) {
+  const size_t nf = m.faces.size();
+  std::vector<glm::vec3> fn(nf);  // area-weighted (length = 2 * area)
+  for (size_t f = 0; f < nf; ++f) {
+    const glm::uvec3& t = m.faces[f];
+    fn[f] = glm::cross(m.positions[t[1]] - m.positions[t[0]], m.positions[t[2]] - m.positions[t[0]]);
+    if (!std::isfinite(fn[f].x + fn[f].y + fn[f].z)) fn[f] = glm::vec3(0.0f);
+  }
+  // Weld by exact position.
+  struct Hash {
+    size_t operator()(const glm::vec3& p) const {
+      uint32_t b[3];
+      std::memcpy(b, &p, sizeof b);
+      return (size_t(b[0]) * 73856093u) ^ (size_t(b[1]) * 19349663u) ^ (size_t(b[2]) * 83492791u);
+    }
+  };
+  std::unordered_map<glm::vec3, uint32_t, Hash> weld;
+  std::vector<uint32_t> wid(m.positions.size());
+  for (size_t v = 0; v < m.positions.size(); ++v) {
+    glm::vec3 p = m.positions[v] + glm::vec3(0.0f);  // -0 -> +0
+    wid[v] = weld.emplace(p, uint32_t(weld.size())).first->second;
+  }
+  std::vector<std::vector<uint32_t>> around(weld.size());
+  for (size_t f = 0; f < nf; ++f)
+    for (int k = 0; k < 3; ++k) around[wid[m.faces[f][k]]].push_back(uint32_t(f));
+  const float cos_limit = std::cos(glm::radians(30.0f));
+  std::vector<glm::vec3> out(nf * 3);
+  for (size_t f = 0; f < nf; ++f) {
+    float lf = glm::length(fn[f]);
+    glm::vec3 nf_unit = lf > 0 ? fn[f] / lf : glm::vec3(0.0f);
+    for (int k = 0; k < 3; ++k) {
+      glm::vec3 sum(0.0f), any(0.0f);
+      for (uint32_t o : around[wid[m.faces[f][k]]]) {
+        float lo = glm::length(fn[o]);
+        if (lo <= 0) continue;
+        any += fn[o];
+        if (lf > 0 && glm::dot(nf_unit, fn[o] / lo) >= cos_limit) sum += fn[o];
+      }
+      glm::vec3 n = lf > 0 ? sum : any;
+      float ln = glm::length(n);
+      out[f * 3 + size_t(k)] = ln > 1e-30f && std::isfinite(ln) ? n / ln : (lf > 0 ? nf_unit : glm::vec3(0, 0, 1));
+    }
+  }
+  return out;
+}
+
+template <class T>
+void append(std::vector<unsigned char>& buf, const T* data, size_t count) {
+  const auto* p = reinterpret_cast<const unsigned char*>(data);
+  buf.insert(buf.end(), p, p + count * sizeof(T));
+}
+
+void pad4(std::vector<unsigned char>& buf) {
+  while (buf.size() % 4) buf.push_back(0);
+}
+
+std::string lower_ext(const std::string& path) {
+  std::string e = std::filesystem::path(path).extension().string();
+  std::transform(e.begin(), e.end(), e.begin(), [](unsigned char c) { return char(std::tolower(c)); });
+  return e;
+}
+
+std::string temp_name(const std::string& path) {
+  static std::atomic<uint64_t> counter{0};
+  return path + ".tmp." + std::to_string(::getpid()) + "." + std::to_string(counter++);
+}
+
+std::optional<std::string> write_temp(const std::string& tmp, const std::string& bytes) {
+  int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644);
+  if (fd < 0) return "cannot create " + tmp + ": " + std::strerror(errno);
+  size_t done = 0;
+  while (done < bytes.size()) {
+    ssize_t n = ::write(fd, bytes.data() + done, bytes.size() - done);
+    if (n < 0) {
+      if (errno == EINTR) continue;
+      std::string e = "cannot write " + tmp + ": " + std::strerror(errno);
+      ::close(fd);
+      ::unlink(tmp.c_str());
+      return e;
+    }
+    done += size_t(n);
+  }
+  if (::fsync(fd) != 0 || ::close(fd) != 0) {
+    std::string e = "cannot flush " + tmp + ": " + std::strerror(errno);
+    ::unlink(tmp.c_str());
+    return e;
+  }
+  return std::nullopt;
+}
+
+void fsync_dir(const std::string& path) {
+  std::string dir = std::filesystem::path(path).parent_path().string();
+  if (dir.empty()) dir = ".";
+  int fd = ::open(dir.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+  if (fd >= 0) {
+    ::fsync(fd);
+    ::close(fd);
+  }
+}
+
+// Writes every (path, bytes) to temporaries, then renames them all; on failure removes what it
+// made (files already renamed are removed too, so a partial set is never left).
+std::optional<std::string> write_all_atomic(const std::vector<std::pair<std::string, std::string>>& files) {
+  std::vector<std::string> temps;
+  for (const auto& [path, bytes] : files) {
+    std::string tmp = temp_name(path);
+    if (auto e = write_temp(tmp, bytes)) {
+      for (const auto& t : temps) ::unlink(t.c_str());
+      return e;
+    }
+    temps.push_back(tmp);
+  }
+  for (size_t i = 0; i < files.size(); ++i) {
+    if (::rename(temps[i].c_str(), files[i].first.c_str()) != 0) {
+      std::string e = "cannot rename to " + files[i].first + ": " + std::strerror(errno);
+      for (size_t j = 0; j < files.size(); ++j) {
+        if (j < i) ::unlink(files[j].first.c_str());
+        else ::unlink(temps[j].c_str());
+      }
+      return e;
+    }
+  }
+  for (const auto& f : files) fsync_dir(f.first);
+  return std::nullopt;
+}
+
+}  // namespace
+
+std::string encode_glb(const ExportInput& in, const Atlas& atlas, const ExportOptions& opts) {
+  const Mesh& m = *in.mesh;
+  const size_t nf = m.faces.size();
+  std::vector<glm::vec3> pos(nf * 3);
+  for (size_t f = 0; f < nf; ++f)
+    for (int k = 0; k < 3; ++k) pos[f * 3 + size_t(k)] = m.positions[m.faces[f][k]];
+  std::vector<glm::vec3> nrm = corner_normals(m);
+  std::vector<glm::vec2> uv(nf * 3);
+  for (size_t f = 0; f < nf; ++f)
+    for (int k = 0; k < 3; ++k) uv[f * 3 + size_t(k)] = atlas.uvs[f][size_t(k)];
+  glm::vec3 lo(std::numeric_limits<float>::max()), hi(-std::numeric_limits<float>::max());
+  for (const glm::vec3& p : pos) { lo = glm::min(lo, p); hi = glm::max(hi, p); }
+  const std::string png = encode_png(atlas.image, opts.png_level);
+
+  tinygltf::Model model;
+  model.asset.version = "2.0";
+  model.asset.generator = "Chameleon export";
+  tinygltf::Buffer buffer;
+  auto view = [&](const void* data, size_t bytes, int target) {
+    pad4(buffer.data);
+    tinygltf::BufferView v;
+    v.buffer = 0;
+    v.byteOffset = buffer.data.size();
+    v.byteLength = bytes;
+    v.target = target;
+    append(buffer.data, static_cast<const unsigned char*>(data), bytes);
+    model.bufferViews.push_back(v);
+    return int(model.bufferViews.size() - 1);
+  };
+  auto accessor = [&](int bv, int type, size_t count, std::vector<double> mn, std::vector<double> mx) {
+    tinygltf::Accessor a;
+    a.bufferView = bv;
+    a.byteOffset = 0;
+    a.componentType = TINYGLTF_COMPONENT_TYPE_FLOAT;
+    a.count = count;
+    a.type = type;
+    a.minValues = std::move(mn);
+    a.maxValues = std::move(mx);
+    model.accessors.push_back(a);
+    return int(model.accessors.size() - 1);
+  };
+  tinygltf::Primitive prim;
+  prim.mode = TINYGLTF_MODE_TRIANGLES;
+  prim.material = 0;
+  prim.attributes["POSITION"] = accessor(view(pos.data(), pos.size() * 12, TINYGLTF_TARGET_ARRAY_BUFFER),
+                                         TINYGLTF_TYPE_VEC3, pos.size(), {lo.x, lo.y, lo.z}, {hi.x, hi.y, hi.z});
+  prim.attributes["NORMAL"] = accessor(view(nrm.data(), nrm.size() * 12, TINYGLTF_TARGET_ARRAY_BUFFER),
+                                       TINYGLTF_TYPE_VEC3, nrm.size(), {}, {});
+  prim.attributes["TEXCOORD_0"] = accessor(view(uv.data(), uv.size() * 8, TINYGLTF_TARGET_ARRAY_BUFFER),
+                                           TINYGLTF_TYPE_VEC2, uv.size(), {}, {});
+  int png_view = view(png.data(), png.size(), 0);
+  pad4(buffer.data);
+  model.buffers.push_back(std::move(buffer));
+
+  tinygltf::Image image;
+  image.mimeType = "image/png";
+  image.bufferView = png_view;
+  model.images.push_back(image);
+  tinygltf::Sampler sampler;
+  sampler.magFilter = TINYGLTF_TEXTURE_FILTER_LINEAR;
+  sampler.minFilter = TINYGLTF_TEXTURE_FILTER_LINEAR_MIPMAP_LINEAR;
+  sampler.wrapS = TINYGLTF_TEXTURE_WRAP_CLAMP_TO_EDGE;
+  sampler.wrapT = TINYGLTF_TEXTURE_WRAP_CLAMP_TO_EDGE;
+  model.samplers.push_back(sampler);
+  tinygltf::Texture tex;
+  tex.source = 0;
+  tex.sampler = 0;
+  model.textures.push_back(tex);
+  tinygltf::Material mat;
+  mat.name = "painted";
+  mat.pbrMetallicRoughness.baseColorTexture.index = 0;
+  mat.pbrMetallicRoughness.metallicFactor = 0.0;
+  mat.pbrMetallicRoughness.roughnessFactor = 1.0;
+  mat.doubleSided = true;
+  model.materials.push_back(mat);
+  tinygltf::Mesh mesh;
+  mesh.name = "painted";
+  mesh.primitives.push_back(prim);
+  model.meshes.push_back(mesh);
+  tinygltf::Node node;
+  node.mesh = 0;
+  model.nodes.push_back(node);
+  tinygltf::Scene scene;
+  scene.nodes.push_back(0);
+  model.scenes.push_back(scene);
+  model.defaultScene = 0;
+
+  tinygltf::TinyGLTF writer;
+  std::ostringstream os;
+  writer.WriteGltfSceneToStream(&model, os, false, true);
+  return os.str();
+}
+
+ObjFiles encode_obj(const ExportInput& in, const Atlas& atlas, const std::string& basename,
+                    const ExportOptions& opts) {
+  const Mesh& m = *in.mesh;
+  const size_t nf = m.faces.size();
+  std::vector<glm::vec3> nrm = corner_normals(m);
+  ObjFiles out;
+  std::string& s = out.obj;
+  s.reserve(nf * 120);
+  char line[160];
+  s += "# Chameleon export\nmtllib " + basename + ".mtl\no painted\n";
+  for (const glm::vec3& p : m.positions) {
+    std::snprintf(line, sizeof line, "v %.9g %.9g %.9g\n", p.x, p.y, p.z);
+    s += line;
+  }
+  for (size_t f = 0; f < nf; ++f)
+    for (int k = 0; k < 3; ++k) {
+      glm::vec2 t = atlas.uvs[f][size_t(k)];
+      std::snprintf(line, sizeof line, "vt %.9g %.9g\n", t.x, 1.0 - double(t.y));
+      s += line;
+    }
+  for (const glm::vec3& n : nrm) {
+    std::snprintf(line, sizeof line, "vn %.7g %.7g %.7g\n", n.x, n.y, n.z);
+    s += line;
+  }
+  s += "usemtl painted\ns off\n";
+  for (size_t f = 0; f < nf; ++f) {
+    size_t c = f * 3 + 1;
+    std::snprintf(line, sizeof line, "f %u/%zu/%zu %u/%zu/%zu %u/%zu/%zu\n", m.faces[f][0] + 1, c, c,
+                  m.faces[f][1] + 1, c + 1, c + 1, m.faces[f][2] + 1, c + 2, c + 2);
+    s += line;
+  }
+  out.mtl = "# Chameleon export\nnewmtl painted\nKa 0 0 0\nKd 1 1 1\nKs 0 0 0\nd 1\nillum 1\nmap_Kd " +
+            basename + ".png\n";
+  out.png = encode_png(atlas.image, opts.png_level);
+  return out;
+}
+
+uint32_t crc32(const std::string& bytes) {
+  static uint32_t table[256];
+  static bool init = [] {
+    for (uint32_t i = 0; i < 256; ++i) {
+      uint32_t c = i;
+      for (int k = 0; k < 8; ++k) c = c & 1 ? 0xEDB88320u ^ (c >> 1) : c >> 1;
+      table[i] = c;
+    }
+    return true;
+  }();
+  (void)init;
+  uint32_t c = 0xFFFFFFFFu;
+  for (unsigned char b : bytes) c = table[(c ^ b) & 0xFF] ^ (c >> 8);
+  return c ^ 0xFFFFFFFFu;
+}
+
+std::string zip_store(const std::vector<std::pair<std::string, std::string>>& entries) {
+  std::string out, central;
+  auto u16 = [](std::string& s, uint32_t v) { s += char(v & 0xFF); s += char((v >> 8) & 0xFF); };
+  auto u32 = [&](std::string& s, uint32_t v) { u16(s, v & 0xFFFF); u16(s, v >> 16); };
+  const uint32_t dos_time = 0, dos_date = (1 << 5) | 1 | ((2020 - 1980) << 9);  // 2020-01-01
+  for (const auto& [name, data] : entries) {
+    uint32_t crc = crc32(data), off = uint32_t(out.size()), size = uint32_t(data.size());
+    u32(out, 0x04034b50); u16(out, 20); u16(out, 0); u16(out, 0); u16(out, dos_time); u16(out, dos_date);
+    u32(out, crc); u32(out, size); u32(out, size); u16(out, uint32_t(name.size())); u16(out, 0);
+    out += name;
+    out += data;
+    u32(central, 0x02014b50); u16(central, 20); u16(central, 20); u16(central, 0); u16(central, 0);
+    u16(central, dos_time); u16(central, dos_date); u32(central, crc); u32(central, size); u32(central, size);
+    u16(central, uint32_t(name.size())); u16(central, 0); u16(central, 0); u16(central, 0); u16(central, 0);
+    u32(central, 0); u32(central, off);
+    central += name;
+  }
+  uint32_t cd_off = uint32_t(out.size());
+  out += central;
+  u32(out, 0x06054b50); u16(out, 0); u16(out, 0); u16(out, uint32_t(entries.size()));
+  u16(out, uint32_t(entries.size())); u32(out, uint32_t(central.size())); u32(out, cd_off); u16(out, 0);
+  return out;
+}
+
+std::string encode_obj_zip(const ObjFiles& files, const std::string& basename) {
+  return zip_store({{basename + ".obj", files.obj}, {basename + ".mtl", files.mtl}, {basename + ".png", files.png}});
+}
+
+std::optional<std::string> write_file_atomic(const std::string& path, const std::string& bytes) {
+  return write_all_atomic({{path, bytes}});
+}
+
+std::optional<std::string> export_to_file(const ExportInput& in, const std::string& path,
+                                          const ExportOptions& opts) {
+  const std::string ext = lower_ext(path);
+  if (ext != ".glb" && ext != ".obj" && ext != ".zip")
+    return "unknown export format '" + ext + "' (use .glb, .obj or .zip)";
+  auto built = build_atlas(in, opts);
+  if (auto* e = std::get_if<std::string>(&built)) return *e;
+  const Atlas& atlas = std::get<Atlas>(built);
+  if (ext == ".glb") return write_file_atomic(path, encode_glb(in, atlas, opts));
+  std::filesystem::path p(path);
+  const std::string base = p.stem().string();
+  ObjFiles files = encode_obj(in, atlas, base, opts);
+  if (ext == ".zip") return write_file_atomic(path, encode_obj_zip(files, base));
+  std::filesystem::path dir = p.parent_path();
+  return write_all_atomic({{path, files.obj},
+                           {(dir / (base + ".mtl")).string(), files.mtl},
+                           {(dir / (base + ".png")).string(), files.png}});
+}
+
+}  // namespace chameleon
