@@ -94,7 +94,7 @@ if(CHAMELEON_TESTS)
   target_compile_definitions(chameleon_testlib INTERFACE
     CHAMELEON_MESH_DIR="${CHAMELEON_MESH_DIR}" CHAMELEON_SOURCE_DIR="${CMAKE_SOURCE_DIR}"
     CHAMELEON_BINARY_DIR="${CMAKE_BINARY_DIR}")
-  target_include_directories(chameleon_testlib INTERFACE tests)
+  target_include_directories(chameleon_testlib INTERFACE tests tests/support)
   target_link_libraries(chameleon_testlib INTERFACE chameleon_protocol chameleon_gl GTest::gtest_main
                         nlohmann_json::nlohmann_json)
   if(CHAMELEON_HAVE_EXPORT)

@@ -60,7 +60,7 @@ uint64_t fnv(uint64_t h, const void* data, size_t n) {
 void append_corners(std::vector<float>& out, const Mesh& m, uint32_t f, const FaceEntry& e) {
   for (int k = 0; k < 3; ++k) {
     const glm::vec3& p = m.positions[m.faces[f][k]];
-    out.insert(out.end(), {p.x, p.y, p.z, e.uv[k].x, e.uv[k].y});
+    out.insert(out.end(), {p.x, p.y, p.z, e.uv[k].x * e.q[k], e.uv[k].y * e.q[k], e.q[k]});
   }
 }
 
@@ -421,8 +421,11 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
       const ScreenTri& st = painted[i].st;
       FaceEntry e;
       e.patch = patch->id;
-      for (int k = 0; k < 3; ++k)
+      const float wmax = std::max({st.w[0], st.w[1], st.w[2]});
+      for (int k = 0; k < 3; ++k) {
         e.uv[k] = {(st.s[k].x - fr.x0) / (fr.x1 - fr.x0), (st.s[k].y - fr.y0) / (fr.y1 - fr.y0)};
+        e.q[k] = st.w[k] / wmax;
+      }
       set_entry(d, painted[i].face, e);
     }
   }
@@ -456,8 +459,7 @@ std::optional<Rgba8> Document::pick_color(const Camera& camera, glm::vec2 point)
   auto hit = rays_->first_hit(ray_through(camera, point));
   if (!hit) return std::nullopt;
   const FaceEntry& e = entries_[hit->face];
-  const glm::vec2 uv = e.uv[0] * hit->bary[0] + e.uv[1] * hit->bary[1] + e.uv[2] * hit->bary[2];
-  return sample_nearest(*patches_.at(e.patch), uv);
+  return sample_nearest(*patches_.at(e.patch), e.uv_at(hit->bary));
 }
 
 bool Document::face_is_colour(uint32_t f, Rgba8 colour) const {
@@ -495,8 +497,7 @@ std::optional<OpError> Document::apply_fill(const FillOp& op, Delta& d) {
   if (!hit) return OpError{"off_model", "nothing of the model under the fill point"};
   const uint32_t seed = hit->face;
   const FaceEntry& se = entries_[seed];
-  const glm::vec2 uv = se.uv[0] * hit->bary[0] + se.uv[1] * hit->bary[1] + se.uv[2] * hit->bary[2];
-  const Rgba8 clicked = sample_nearest(*patches_.at(se.patch), uv);
+  const Rgba8 clicked = sample_nearest(*patches_.at(se.patch), se.uv_at(hit->bary));
 
   // The paper's rule (section 3): the contiguous faces enclosed by boundary edges, or those of
   // the clicked colour, whichever is smaller. Both are found over the mesh, so the fill is
@@ -642,6 +643,7 @@ uint64_t Document::state_hash() const {
   for (const FaceEntry& e : entries_) {
     h = fnv(h, &e.patch, sizeof e.patch);
     h = fnv(h, e.uv.data(), sizeof e.uv);
+    h = fnv(h, e.q.data(), sizeof e.q);
     used.push_back(e.patch);
   }
   std::sort(used.begin(), used.end());

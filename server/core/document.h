@@ -23,9 +23,22 @@ namespace chameleon {
 class RayCaster;
 
 // (patch, three UVs) of one face. UVs are in [0,1] of the patch, v = 0 at its top row.
+//
+// q makes the mapping exact under any camera: a stroke's patch is painted in the screen space of
+// its camera, so UVs are affine on *that* screen, not on the surface. With q_k = the patch
+// camera's clip w at corner k (normalised), interpolating (u q, v q, q) perspective-correctly
+// and dividing reproduces the patch camera's screen mapping everywhere on the face (DESIGN.md
+// "Perspective"). Imported UVs and flat patches have q = 1. Formats without it (glTF, OBJ) use
+// uv alone, which is off by at most a quarter of the face's relative depth change.
 struct FaceEntry {
   PatchId patch = 0;
   std::array<glm::vec2, 3> uv{};
+  std::array<float, 3> q{1.0f, 1.0f, 1.0f};
+  // The UV at barycentric weights b (over the face's corners 0, 1, 2), honouring q.
+  glm::vec2 uv_at(glm::vec3 b) const {
+    const float w0 = b[0] * q[0], w1 = b[1] * q[1], w2 = b[2] * q[2];
+    return (uv[0] * w0 + uv[1] * w1 + uv[2] * w2) / (w0 + w1 + w2);
+  }
   friend bool operator==(const FaceEntry&, const FaceEntry&) = default;
 };
 

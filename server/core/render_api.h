@@ -2,6 +2,7 @@
 // an implementation (server/gl: EGL + OpenGL) rasterises them offscreen. Implementations own a
 // GL context bound to one thread: call render() from that thread only.
 #pragma once
+#include <atomic>
 #include <cstdint>
 #include <memory>
 #include <vector>
@@ -14,17 +15,27 @@ namespace chameleon {
 
 using PatchId = uint64_t;
 
-// An immutable RGBA8 bitmap that faces map into. Never edited after creation, so its id is a
-// valid cache key for GPU textures.
+// Process-wide unique key for GPU texture caches: patch ids are per document (documents share
+// one renderer), so caches key on this instead.
+inline uint64_t next_texture_key() {
+  static std::atomic<uint64_t> next{1};
+  return next.fetch_add(1, std::memory_order_relaxed);
+}
+
+// An immutable RGBA8 bitmap that faces map into. Never edited after creation, so texture_key
+// is a valid cache key for its GPU texture.
 struct Patch {
   PatchId id = 0;
   Image image;
+  uint64_t texture_key = next_texture_key();
 };
 using PatchPtr = std::shared_ptr<const Patch>;
 
 struct RenderBatch {
   PatchPtr patch;              // texture for these triangles (sampled bilinear, clamp to edge)
-  std::vector<float> corners;  // 5 floats per corner: x y z (world), u v (v = 0 at the top row)
+  // 6 floats per corner: x y z (world), u*q v*q q (v = 0 at the top row; the fragment's UV is
+  // the perspective-correct interpolation of the last three, divided: see FaceEntry::q).
+  std::vector<float> corners;
 };
 
 struct RenderRequest {
@@ -44,8 +55,8 @@ class Renderer {
   // Unlit ("bright light") render, no culling, background (0,0,0,0); returns width x height
   // pixels, top row first. Texture colour is written as sampled, straight alpha.
   virtual Image render(const RenderRequest& request) = 0;
-  // Drops any cached texture of a patch that no longer exists.
-  virtual void forget_patch(PatchId) {}
+  // Drops any cached texture of a patch (by Patch::texture_key) that no longer exists.
+  virtual void forget_patch(uint64_t texture_key) {}
 };
 
 }  // namespace chameleon

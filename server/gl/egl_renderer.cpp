@@ -57,20 +57,20 @@ using VertexArray = GlName<del_vao>;
 
 const char* kVertexShader = R"(#version 330 core
 layout(location = 0) in vec3 position;
-layout(location = 1) in vec2 uv;
+layout(location = 1) in vec3 uvq;
 uniform mat4 view_proj;
-out vec2 v_uv;
+out vec3 v_uvq;
 void main() {
-  v_uv = uv;
+  v_uvq = uvq;
   gl_Position = view_proj * vec4(position, 1.0);
 })";
 
 // Bright-light rendering (paper 4.1): texture colour only, no shading.
 const char* kFragmentShader = R"(#version 330 core
-in vec2 v_uv;
+in vec3 v_uvq;
 uniform sampler2D tex;
 out vec4 colour;
-void main() { colour = texture(tex, v_uv); })";
+void main() { colour = texture(tex, v_uvq.xy / v_uvq.z); })";
 
 GLuint compile(GLenum type, const char* src, std::string* error) {
   GLuint s = glCreateShader(type);
@@ -114,8 +114,8 @@ struct EglRenderer::Impl {
     size_t bytes;
     std::list<PatchId>::iterator lru;
   };
-  std::unordered_map<PatchId, Cached> textures;
-  std::list<PatchId> lru;
+  std::unordered_map<uint64_t, Cached> textures;
+  std::list<uint64_t> lru;
   size_t texture_bytes = 0, texture_budget = size_t(1) << 30;
 
   ~Impl() {
@@ -218,8 +218,8 @@ struct EglRenderer::Impl {
     glBindBuffer(GL_ARRAY_BUFFER, vbo.get());
     glEnableVertexAttribArray(0);
     glEnableVertexAttribArray(1);
-    glVertexAttribPointer(0, 3, GL_FLOAT, GL_FALSE, 5 * sizeof(float), nullptr);
-    glVertexAttribPointer(1, 2, GL_FLOAT, GL_FALSE, 5 * sizeof(float),
+    glVertexAttribPointer(0, 3, GL_FLOAT, GL_FALSE, 6 * sizeof(float), nullptr);
+    glVertexAttribPointer(1, 3, GL_FLOAT, GL_FALSE, 6 * sizeof(float),
                           reinterpret_cast<void*>(3 * sizeof(float)));
     glGenFramebuffers(1, &n);
     fbo.reset(n);
@@ -250,7 +250,7 @@ struct EglRenderer::Impl {
   }
 
   GLuint texture_for(const PatchPtr& patch) {
-    auto it = textures.find(patch->id);
+    auto it = textures.find(patch->texture_key);
     if (it != textures.end()) {
       lru.splice(lru.begin(), lru, it->second.lru);
       return it->second.tex.get();
@@ -267,8 +267,8 @@ struct EglRenderer::Impl {
     glTexImage2D(GL_TEXTURE_2D, 0, GL_RGBA8, img.width, img.height, 0, GL_RGBA, GL_UNSIGNED_BYTE,
                  img.pixels.data());
     const size_t bytes = size_t(img.width) * size_t(img.height) * 4;
-    lru.push_front(patch->id);
-    textures.emplace(patch->id, Cached{Texture(n), bytes, lru.begin()});
+    lru.push_front(patch->texture_key);
+    textures.emplace(patch->texture_key, Cached{Texture(n), bytes, lru.begin()});
     texture_bytes += bytes;
     evict();
     return n;
@@ -277,7 +277,7 @@ struct EglRenderer::Impl {
   void evict() {
     // Keep at least the most recent few so a single large draw never thrashes its own textures.
     while (texture_bytes > texture_budget && lru.size() > 64) {
-      PatchId id = lru.back();
+      uint64_t id = lru.back();
       lru.pop_back();
       auto it = textures.find(id);
       texture_bytes -= it->second.bytes;
@@ -285,7 +285,7 @@ struct EglRenderer::Impl {
     }
   }
 
-  void forget(PatchId id) {
+  void forget(uint64_t id) {
     auto it = textures.find(id);
     if (it == textures.end()) return;
     lru.erase(it->second.lru);
@@ -311,7 +311,7 @@ void EglRenderer::set_texture_budget(size_t bytes) {
   impl_->texture_budget = bytes;
   impl_->evict();
 }
-void EglRenderer::forget_patch(PatchId id) { impl_->forget(id); }
+void EglRenderer::forget_patch(uint64_t key) { impl_->forget(key); }
 
 Image EglRenderer::render(const RenderRequest& req) {
   Impl& m = *impl_;
@@ -346,10 +346,10 @@ Image EglRenderer::render(const RenderRequest& req) {
   glActiveTexture(GL_TEXTURE0);
   offset = 0;
   for (const RenderBatch& b : req.batches) {
-    const GLsizei count = GLsizei(b.corners.size() / 5);
+    const GLsizei count = GLsizei(b.corners.size() / 6);
     if (count > 0 && b.patch) {
       glBindTexture(GL_TEXTURE_2D, m.texture_for(b.patch));
-      glDrawArrays(GL_TRIANGLES, GLint(offset / 5), count);
+      glDrawArrays(GL_TRIANGLES, GLint(offset / 6), count);
     }
     offset += b.corners.size();
   }

@@ -21,7 +21,7 @@ class EglRenderer final : public Renderer {
   EglRenderer& operator=(const EglRenderer&) = delete;
 
   Image render(const RenderRequest& request) override;
-  void forget_patch(PatchId id) override;
+  void forget_patch(uint64_t texture_key) override;
 
   // "llvmpipe (LLVM 15.0.6, 256 bits)" or the NVIDIA renderer string; and the platform used.
   const std::string& gl_renderer() const;

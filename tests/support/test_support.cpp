@@ -1,0 +1,116 @@
+#include "test_support.h"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <filesystem>
+#include <limits>
+
+#include "png_codec.h"
+
+namespace chameleon::test {
+
+EglRenderer& renderer() {
+  static std::unique_ptr<EglRenderer> r = [] {
+    std::string err;
+    auto p = EglRenderer::create(&err);
+    if (!p) {
+      std::fprintf(stderr, "EGL renderer unavailable: %s\n", err.c_str());
+      std::abort();
+    }
+    return p;
+  }();
+  return *r;
+}
+
+std::string mesh_path(const std::string& name) { return std::string(CHAMELEON_MESH_DIR) + "/" + name; }
+
+Mesh load(const std::string& name, const LoadOptions& options) {
+  LoadResult r = load_mesh_file(mesh_path(name), options);
+  if (auto* e = std::get_if<MeshError>(&r)) {
+    ADD_FAILURE() << e->message();
+    return {};
+  }
+  return std::move(std::get<Mesh>(r));
+}
+
+std::unique_ptr<Document> open_document(Mesh mesh, DocumentOptions options) {
+  return std::make_unique<Document>(std::move(mesh), options, renderer());
+}
+
+std::unique_ptr<Document> open_document(const std::string& name, DocumentOptions options) {
+  return open_document(load(name), options);
+}
+
+Camera view(const Document& doc, const char* name, int w, int h, float zoom) {
+  return *preset_view(name, mesh_bounds(doc.mesh()), w, h, zoom);
+}
+
+StrokeOp stroke(const Camera& cam, std::vector<glm::vec2> points, float radius, Rgba8 colour, bool laser,
+                float opacity) {
+  StrokeOp s;
+  s.camera = cam;
+  s.points = std::move(points);
+  s.radius = radius;
+  s.color = colour;
+  s.laser = laser;
+  s.opacity = opacity;
+  return s;
+}
+
+std::vector<glm::vec2> line_points(glm::vec2 a, glm::vec2 b, int n) {
+  std::vector<glm::vec2> pts;
+  for (int i = 0; i < n; ++i) pts.push_back(a + (b - a) * (float(i) / float(std::max(1, n - 1))));
+  return pts;
+}
+
+Delta apply_ok(Document& doc, const Operation& op, UserId user) {
+  auto r = doc.apply(op, user);
+  if (auto* e = std::get_if<OpError>(&r)) {
+    ADD_FAILURE() << op_name(op) << " refused: " << e->code << ": " << e->reason;
+    return {};
+  }
+  return std::get<Delta>(r);
+}
+
+int max_channel_diff(Rgba8 a, Rgba8 b) {
+  return std::max({std::abs(a.r - b.r), std::abs(a.g - b.g), std::abs(a.b - b.b), std::abs(a.a - b.a)});
+}
+
+bool same_rgb(Rgba8 a, Rgba8 b, int tol) {
+  return std::abs(a.r - b.r) <= tol && std::abs(a.g - b.g) <= tol && std::abs(a.b - b.b) <= tol;
+}
+
+double distance_to_polyline(glm::vec2 p, const std::vector<glm::vec2>& line) {
+  double best = std::numeric_limits<double>::max();
+  for (size_t i = 0; i + 1 < line.size() || i == 0; ++i) {
+    const glm::vec2 a = line[i], b = line.size() > 1 ? line[i + 1] : line[i];
+    const glm::vec2 ab = b - a;
+    const float len2 = glm::dot(ab, ab);
+    const float t = len2 > 0 ? std::clamp(glm::dot(p - a, ab) / len2, 0.0f, 1.0f) : 0.0f;
+    best = std::min(best, double(glm::length(p - (a + ab * t))));
+    if (line.size() == 1) break;
+  }
+  return best;
+}
+
+double psnr_covered(const Image& a, const Image& b) {
+  double se = 0;
+  size_t n = 0;
+  for (size_t i = 0; i < a.pixels.size() && i < b.pixels.size(); ++i) {
+    const Rgba8 p = a.pixels[i], q = b.pixels[i];
+    if (p.a == 0 && q.a == 0) continue;
+    se += double((p.r - q.r) * (p.r - q.r) + (p.g - q.g) * (p.g - q.g) + (p.b - q.b) * (p.b - q.b));
+    n += 3;
+  }
+  if (n == 0 || se == 0) return std::numeric_limits<double>::infinity();
+  return 10.0 * std::log10(255.0 * 255.0 / (se / double(n)));
+}
+
+void save(const Image& img, const std::string& name) {
+  const std::filesystem::path dir = std::filesystem::path(CHAMELEON_BINARY_DIR) / "test-output";
+  std::filesystem::create_directories(dir);
+  write_file((dir / name).string(), encode_png(img, 3));
+}
+
+}  // namespace chameleon::test

@@ -1,0 +1,44 @@
+// Shared helpers for engine tests: one EGL renderer per test process, real meshes, cameras.
+#pragma once
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "camera.h"
+#include "document.h"
+#include "egl_renderer.h"
+#include "mesh_io.h"
+
+namespace chameleon::test {
+
+// The process's renderer (EGL on llvmpipe here); created on first use, on the calling thread.
+EglRenderer& renderer();
+
+std::string mesh_path(const std::string& name);  // CHAMELEON_MESH_DIR + "/" + name
+Mesh load(const std::string& name, const LoadOptions& options = {});
+std::unique_ptr<Document> open_document(const std::string& name, DocumentOptions options = {});
+std::unique_ptr<Document> open_document(Mesh mesh, DocumentOptions options = {});
+
+Camera view(const Document& doc, const char* name, int w = 640, int h = 480, float zoom = 1.0f);
+
+StrokeOp stroke(const Camera& cam, std::vector<glm::vec2> points, float radius, Rgba8 colour,
+                bool laser = false, float opacity = 1.0f);
+std::vector<glm::vec2> line_points(glm::vec2 a, glm::vec2 b, int n);
+
+// Applies an operation and fails the test (returning an empty delta) if the document refused it.
+Delta apply_ok(Document& doc, const Operation& op, UserId user = 0);
+
+int max_channel_diff(Rgba8 a, Rgba8 b);  // over r, g, b, a
+bool same_rgb(Rgba8 a, Rgba8 b, int tol);
+double distance_to_polyline(glm::vec2 p, const std::vector<glm::vec2>& line);
+// PSNR (dB) over pixels covered (alpha > 0) in either image, RGB; +inf when identical.
+double psnr_covered(const Image& a, const Image& b);
+// Writes a PNG next to the test binary (build/test-output/NAME) for looking at by hand.
+void save(const Image& img, const std::string& name);
+
+constexpr Rgba8 kRed{255, 0, 0, 255};
+constexpr Rgba8 kBlue{0, 0, 255, 255};
+constexpr Rgba8 kGreen{0, 200, 0, 255};
+constexpr Rgba8 kWhite{255, 255, 255, 255};
+
+}  // namespace chameleon::test

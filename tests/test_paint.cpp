@@ -1,0 +1,457 @@
+// Paint engine behaviour, checked the way a user would see it: renders from the stroke's own
+// camera (EGL on llvmpipe, the product's path) of real meshes from ../shared/meshes.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <fstream>
+#include <sstream>
+
+#include <glm/gtc/matrix_transform.hpp>
+
+#include "test_support.h"
+
+using namespace chameleon;
+using namespace chameleon::test;
+
+namespace {
+
+constexpr int W = 640, H = 480;
+
+// The bunny split into two OBJ groups by the sign of x (relative to its centre), written as a
+// real OBJ file and read back through the loader.
+std::string write_two_group_bunny() {
+  const Mesh m = load("bunny-npm-lowres.obj");
+  const Bounds b = mesh_bounds(m);
+  const std::string path = std::string(CHAMELEON_BINARY_DIR) + "/bunny-two-groups.obj";
+  std::ofstream f(path);
+  for (const glm::vec3& p : m.positions) f << "v " << p.x << " " << p.y << " " << p.z << "\n";
+  for (int g = 0; g < 2; ++g) {
+    f << "g " << (g == 0 ? "left" : "right") << "\n";
+    for (const glm::uvec3& t : m.faces) {
+      const float cx = (m.positions[t[0]].x + m.positions[t[1]].x + m.positions[t[2]].x) / 3.0f;
+      if ((cx < b.centre().x) == (g == 0)) f << "f " << t[0] + 1 << " " << t[1] + 1 << " " << t[2] + 1 << "\n";
+    }
+  }
+  return path;
+}
+
+// Face under every pixel centre (kNoFace off the model).
+std::vector<uint32_t> face_ids(const Document& doc, const Camera& cam) {
+  std::vector<uint32_t> ids(size_t(cam.width) * size_t(cam.height));
+  for (int y = 0; y < cam.height; ++y)
+    for (int x = 0; x < cam.width; ++x)
+      ids[size_t(y) * size_t(cam.width) + size_t(x)] = doc.pick_face(cam, {x + 0.5f, y + 0.5f});
+  return ids;
+}
+
+// Group of the face under each pixel, -1 off the model; pixels next to a different group are
+// marked -2 (the rasteriser and the ray cast may disagree on which face owns an edge pixel).
+std::vector<int> group_map(const Document& doc, const Camera& cam) {
+  const auto ids = face_ids(doc, cam);
+  std::vector<int> g(ids.size());
+  for (size_t i = 0; i < ids.size(); ++i) g[i] = ids[i] == kNoFace ? -1 : int(doc.mesh().face_group[ids[i]]);
+  std::vector<int> out = g;
+  for (int y = 0; y < cam.height; ++y)
+    for (int x = 0; x < cam.width; ++x)
+      for (int dy = -1; dy <= 1; ++dy)
+        for (int dx = -1; dx <= 1; ++dx) {
+          const int xx = std::clamp(x + dx, 0, cam.width - 1), yy = std::clamp(y + dy, 0, cam.height - 1);
+          if (g[size_t(yy) * size_t(cam.width) + size_t(xx)] != g[size_t(y) * size_t(cam.width) + size_t(x)])
+            out[size_t(y) * size_t(cam.width) + size_t(x)] = -2;
+        }
+  return out;
+}
+
+size_t count_rgb(const Image& img, Rgba8 c, int tol) {
+  size_t n = 0;
+  for (const Rgba8& p : img.pixels) n += p.a != 0 && same_rgb(p, c, tol);
+  return n;
+}
+
+}  // namespace
+
+// Tolerance: 2 levels per channel (bilinear sampling at texel centres is exact up to rounding).
+TEST(Stroke, PaintsInsideTheCapsuleAndNowhereElse) {
+  auto doc = open_document("bunny-npm-lowres.obj");
+  const Camera cam = view(*doc, "front", W, H);
+  const Image before = doc->render(cam);
+  const auto pts = line_points({260, 300}, {400, 310}, 50);
+  const float R = 10;
+  const Delta d = apply_ok(*doc, stroke(cam, pts, R, kRed));
+  EXPECT_GT(d.faces.size(), 10u);
+  const Image after = doc->render(cam);
+  save(after, "stroke_capsule.png");
+  size_t inside = 0, outside = 0;
+  for (int y = 0; y < H; ++y)
+    for (int x = 0; x < W; ++x) {
+      const Rgba8 b = before.at(x, y), a = after.at(x, y);
+      const double dist = distance_to_polyline({x + 0.5f, y + 0.5f}, pts);
+      if (b.a == 0) {
+        ASSERT_EQ(a.a, 0) << "paint outside the model at " << x << "," << y;
+      } else if (dist <= R - 1.0) {
+        ++inside;
+        ASSERT_TRUE(same_rgb(a, kRed, 2)) << "unpainted pixel inside the capsule at " << x << "," << y;
+      } else if (dist >= R + 1.0) {
+        ++outside;
+        ASSERT_LE(max_channel_diff(a, b), 2) << "paint outside the capsule at " << x << "," << y;
+      }
+    }
+  EXPECT_GT(inside, 2000u);
+  EXPECT_GT(outside, 50000u);
+}
+
+TEST(Stroke, NeverCrossesAGroupBoundary) {
+  auto doc = open_document(std::get<Mesh>(load_mesh_file(write_two_group_bunny())));
+  const Camera cam = view(*doc, "front", W, H);
+  const auto groups = group_map(*doc, cam);
+  const Image before = doc->render(cam);
+  // Starts on the left group (smaller screen x is -x in the front view) and runs across.
+  const auto pts = line_points({250, 300}, {420, 300}, 50);
+  apply_ok(*doc, stroke(cam, pts, 12, kRed));
+  const Image after = doc->render(cam);
+  save(after, "stroke_boundary.png");
+  size_t red_left = 0, right_pixels = 0;
+  for (int y = 0; y < H; ++y)
+    for (int x = 0; x < W; ++x) {
+      const int g = groups[size_t(y) * W + size_t(x)];
+      const Rgba8 a = after.at(x, y);
+      if (g == 0 && same_rgb(a, kRed, 2)) ++red_left;
+      if (g == 1) {
+        ++right_pixels;
+        ASSERT_EQ(max_channel_diff(a, before.at(x, y)), 0) << "paint crossed the boundary at " << x << "," << y;
+      }
+    }
+  EXPECT_GT(red_left, 1000u);
+  EXPECT_GT(right_pixels, 10000u);
+}
+
+TEST(Stroke, BoundaryOperationStopsPaintAndUndoReopensIt) {
+  // The same cut as the two OBJ groups, but marked with a boundary operation on a plain mesh.
+  Mesh split = std::get<Mesh>(load_mesh_file(write_two_group_bunny()));
+  BoundaryOp cut;  // the edges between the groups, found from the grouped copy's topology
+  {
+    DocumentOptions o;
+    Document grouped(split, o, renderer());
+    for (uint32_t f = 0; f < grouped.mesh().faces.size(); ++f)
+      for (int k = 0; k < 3; ++k)
+        if (grouped.topology().is_boundary(f, k) && grouped.topology().raw_neighbour(f, k) != kNoFace)
+          cut.edges.push_back({grouped.mesh().faces[f][k], grouped.mesh().faces[f][(k + 1) % 3]});
+  }
+  ASSERT_GT(cut.edges.size(), 20u);
+  DocumentOptions plain;
+  plain.topology.group_boundaries = false;
+  auto doc = open_document(split, plain);
+  const Camera cam = view(*doc, "front", W, H);
+  const auto groups = group_map(*doc, cam);
+  const Image before = doc->render(cam);
+  apply_ok(*doc, cut);
+  const auto pts = line_points({250, 300}, {420, 300}, 50);
+  apply_ok(*doc, stroke(cam, pts, 12, kRed));
+  Image after = doc->render(cam);
+  for (size_t i = 0; i < groups.size(); ++i)
+    if (groups[i] == 1) ASSERT_EQ(max_channel_diff(after.pixels[i], before.pixels[i]), 0);
+  // Undo the stroke and the cut: now the same stroke paints both sides.
+  apply_ok(*doc, UndoOp{});
+  apply_ok(*doc, UndoOp{});
+  apply_ok(*doc, stroke(cam, pts, 12, kRed));
+  after = doc->render(cam);
+  size_t red_right = 0;
+  for (size_t i = 0; i < groups.size(); ++i) red_right += groups[i] == 1 && same_rgb(after.pixels[i], kRed, 2);
+  EXPECT_GT(red_right, 1000u);
+}
+
+TEST(Stroke, NormalModeLeavesTheFarSideAndLaserPaintsIt) {
+  auto doc = open_document("bunny-npm-lowres.obj");
+  const Camera front = view(*doc, "front", W, H), back = view(*doc, "back", W, H);
+  const Image back0 = doc->render(back);
+  const auto pts = line_points({320, 200}, {320, 360}, 50);
+  apply_ok(*doc, stroke(front, pts, 10, kRed));
+  EXPECT_EQ(doc->render(back), back0) << "a normal stroke reached the far side";
+  const Delta laser = apply_ok(*doc, stroke(front, pts, 10, kBlue, /*laser=*/true));
+  EXPECT_GE(laser.new_patches.size(), 2u) << "front and back layers must get patches of their own";
+  const Image back1 = doc->render(back);
+  save(back1, "laser_back.png");
+  EXPECT_GT(count_rgb(back1, kBlue, 2), 1000u);
+  EXPECT_GT(count_rgb(doc->render(front), kBlue, 2), 1000u);
+}
+
+TEST(Stroke, LaserKeepsTheFarSidesEarlierPaint) {
+  auto doc = open_document("bunny-npm-lowres.obj");
+  const Camera front = view(*doc, "front", W, H), back = view(*doc, "back", W, H);
+  // Blue band on the back, then a red laser line through the middle (x = W/2 is the plane x =
+  // centre, which both cameras see as the vertical line through the image centre).
+  apply_ok(*doc, stroke(back, line_points({220, 300}, {420, 300}, 50), 14, kBlue));
+  const Image b1 = doc->render(back);
+  apply_ok(*doc, stroke(front, line_points({320, 150}, {320, 380}, 50), 6, kRed, true));
+  const Image b2 = doc->render(back);
+  save(b2, "laser_keeps_back.png");
+  // Interior of the blue band (the pixel and its 8 neighbours blue), away from the laser line:
+  // re-projection resamples, so the one-pixel anti-aliased rim may shift by a few levels.
+  size_t kept = 0, lost = 0;
+  for (int y = 1; y < H - 1; ++y)
+    for (int x = 1; x < W - 1; ++x) {
+      if (std::abs(x + 0.5 - W / 2.0) < 6 + 4) continue;
+      bool interior = true;
+      for (int dy = -1; dy <= 1; ++dy)
+        for (int dx = -1; dx <= 1; ++dx) interior = interior && same_rgb(b1.at(x + dx, y + dy), kBlue, 2);
+      if (!interior) continue;
+      (same_rgb(b2.at(x, y), kBlue, 2) ? kept : lost)++;
+    }
+  EXPECT_GT(kept, 2000u);
+  EXPECT_EQ(lost, 0u);
+  EXPECT_GT(count_rgb(b2, kRed, 2), 300u);
+}
+
+TEST(History, UndoAndRedoArePixelIdentical) {
+  auto doc = open_document("bunny-npm-lowres.obj");
+  const Camera cam = view(*doc, "front", W, H);
+  const Image r0 = doc->render(cam);
+  const uint64_t h0 = doc->state_hash();
+  apply_ok(*doc, stroke(cam, line_points({260, 280}, {380, 330}, 50), 10, kRed));
+  apply_ok(*doc, stroke(cam, line_points({300, 250}, {300, 350}, 50), 8, kBlue));
+  const Image r2 = doc->render(cam);
+  const uint64_t h2 = doc->state_hash();
+  const Delta u = apply_ok(*doc, UndoOp{});
+  EXPECT_TRUE(u.new_patches.empty()) << "undo re-renders nothing";
+  apply_ok(*doc, UndoOp{});
+  EXPECT_EQ(doc->render(cam), r0);  // tolerance 0
+  EXPECT_EQ(doc->state_hash(), h0);
+  apply_ok(*doc, RedoOp{});
+  apply_ok(*doc, RedoOp{});
+  EXPECT_EQ(doc->render(cam), r2);
+  EXPECT_EQ(doc->state_hash(), h2);
+  auto none = doc->apply(RedoOp{});
+  ASSERT_TRUE(std::holds_alternative<OpError>(none));
+  EXPECT_EQ(std::get<OpError>(none).code, "nothing_to_redo");
+}
+
+TEST(History, UndoIsPerUserAndKeepsOthersWork) {
+  auto doc = open_document("bunny-npm-lowres.obj");
+  const Camera cam = view(*doc, "front", W, H);
+  const auto pts = line_points({260, 300}, {380, 300}, 50);
+  apply_ok(*doc, stroke(cam, pts, 10, kRed), /*user=*/1);
+  apply_ok(*doc, stroke(cam, line_points({320, 260}, {320, 340}, 50), 8, kBlue), /*user=*/2);
+  const Image both = doc->render(cam);
+  apply_ok(*doc, UndoOp{}, 1);  // user 1 takes back the red stroke
+  const Image after = doc->render(cam);
+  size_t blue_before = count_rgb(both, kBlue, 2), blue_after = count_rgb(after, kBlue, 2);
+  EXPECT_GT(blue_before, 500u);
+  EXPECT_EQ(blue_after, blue_before) << "user 2's stroke was damaged by user 1's undo";
+  EXPECT_LT(count_rgb(after, kRed, 2), count_rgb(both, kRed, 2));
+}
+
+TEST(Fill, FillsOnePartAndLeavesTheRestFromEveryPresetView) {
+  auto doc = open_document(std::get<Mesh>(load_mesh_file(write_two_group_bunny())));
+  const int w = 320, h = 240;
+  std::vector<Image> before;
+  for (const char* v : kPresetViews) before.push_back(doc->render(view(*doc, v, w, h)));
+  FillOp fill;
+  fill.camera = view(*doc, "front", w, h);
+  fill.point = {130, 150};  // on the left group
+  ASSERT_EQ(doc->mesh().face_group[doc->pick_face(fill.camera, fill.point)], 0u);
+  fill.color = kGreen;
+  apply_ok(*doc, fill);
+  size_t green = 0;
+  for (size_t vi = 0; vi < std::size(kPresetViews); ++vi) {
+    const Camera cam = view(*doc, kPresetViews[vi], w, h);
+    const auto groups = group_map(*doc, cam);
+    const Image after = doc->render(cam);
+    for (size_t i = 0; i < groups.size(); ++i) {
+      if (groups[i] == 1) ASSERT_EQ(max_channel_diff(after.pixels[i], before[vi].pixels[i]), 0) << kPresetViews[vi];
+      if (groups[i] == 0) {
+        ASSERT_TRUE(same_rgb(after.pixels[i], kGreen, 0)) << kPresetViews[vi];
+        ++green;
+      }
+    }
+  }
+  EXPECT_GT(green, 5000u);
+}
+
+TEST(Fill, ByColourFillsOnlyTheClickedColour) {
+  auto doc = open_document("bunny-npm-lowres.obj");
+  const Camera cam = view(*doc, "front", W, H);
+  const auto pts = line_points({260, 300}, {400, 300}, 50);
+  apply_ok(*doc, stroke(cam, pts, 16, kRed));
+  FillOp fill;
+  fill.camera = cam;
+  fill.point = {330, 300};
+  fill.color = kBlue;
+  const Delta d = apply_ok(*doc, fill);
+  EXPECT_GT(d.faces.size(), 5u);
+  const Image img = doc->render(cam);
+  // Far from the stroke nothing changes; the filled faces are inside the red band.
+  for (int y = 0; y < H; ++y)
+    for (int x = 0; x < W; ++x)
+      if (img.at(x, y).a && distance_to_polyline({x + 0.5f, y + 0.5f}, pts) > 17)
+        ASSERT_TRUE(same_rgb(img.at(x, y), kWhite, 0)) << x << "," << y;
+  EXPECT_GT(count_rgb(img, kBlue, 0), 300u);
+}
+
+TEST(Dunk, ReplacesEverythingAndUndoBringsTheTextureBack) {
+  LoadOptions lo;
+  lo.texture_path = mesh_path("spot/spot_texture.png");
+  auto doc = open_document(load("spot/spot_triangulated.obj", lo));
+  const Camera cam = view(*doc, "left", W, H);
+  const Image textured = doc->render(cam);
+  save(textured, "spot_textured.png");
+  EXPECT_LT(count_rgb(textured, kWhite, 10), count_rgb(textured, {0, 0, 0, 255}, 255) / 2)
+      << "spot should show its texture";
+  DunkOp dunk;
+  dunk.color = kGreen;
+  apply_ok(*doc, dunk);
+  const Image green = doc->render(cam);
+  size_t covered = 0;
+  for (const Rgba8& p : green.pixels)
+    if (p.a) {
+      ++covered;
+      ASSERT_TRUE(same_rgb(p, kGreen, 0));
+    }
+  EXPECT_GT(covered, 10000u);
+  EXPECT_EQ(doc->base_color(), kGreen);
+  apply_ok(*doc, UndoOp{});
+  EXPECT_EQ(doc->render(cam), textured);
+}
+
+TEST(Zoom, ThinStrokeAtSixTimesZoomHasNoBlur) {
+  auto doc = open_document("bunny-npm-lowres.obj");
+  const Camera cam = view(*doc, "front", W, H, 6.0f);
+  const auto pts = line_points({100, 300}, {540, 300}, 50);
+  const float R = 2.0f;
+  apply_ok(*doc, stroke(cam, pts, R, kRed));
+  const Image img = doc->render(cam);
+  save(img, "zoom6_thin.png");
+  size_t core = 0;
+  for (int y = 0; y < H; ++y)
+    for (int x = 0; x < W; ++x) {
+      if (!img.at(x, y).a) continue;
+      const double dist = distance_to_polyline({x + 0.5f, y + 0.5f}, pts);
+      // The edge ramp is one pixel wide: full colour within R - 0.5, none past R + 1.
+      if (dist <= R - 0.5) {
+        ++core;
+        ASSERT_TRUE(same_rgb(img.at(x, y), kRed, 2)) << x << "," << y;
+      }
+      if (dist >= R + 1.0) {
+        ASSERT_TRUE(same_rgb(img.at(x, y), kWhite, 2)) << x << "," << y;
+      }
+    }
+  EXPECT_GT(core, 800u);
+}
+
+TEST(Zoom, DetailSurvivesALaterZoomedOutStroke) {
+  auto doc = open_document("bunny-npm-lowres.obj");
+  const Camera close_cam = view(*doc, "front", W, H, 6.0f);
+  const Camera far_cam = view(*doc, "front", W, H, 1.0f);
+  // Fine detail painted close up: thin lines 12 px apart.
+  for (int i = 0; i < 4; ++i)
+    apply_ok(*doc, stroke(close_cam, line_points({150, 180.f + 12 * i}, {490, 180.f + 12 * i}, 30), 1.5f, kRed));
+  const Image detail = doc->render(close_cam);
+  // A zoomed-out stroke just below: its capsule stays below y = 244 (the close view's y = 264
+  // and beyond), but it is within reach of the faces that carry the detail.
+  const Delta d = apply_ok(*doc, stroke(far_cam, line_points({270, 254}, {370, 254}, 50), 10, kBlue));
+  const Image after = doc->render(close_cam);
+  save(detail, "detail_before.png");
+  save(after, "detail_after.png");
+  // The detail's faces were re-projected by the zoomed-out stroke...
+  size_t detail_faces_touched = 0;
+  for (const FaceChange& c : d.faces) detail_faces_touched += c.before.patch != 1;
+  EXPECT_GT(detail_faces_touched, 0u);
+  // ...and still look the same close up (PSNR over the detail band, above the new stroke).
+  Image a(W, 200), b(W, 200);
+  for (int y = 0; y < 200; ++y)
+    for (int x = 0; x < W; ++x) a.at(x, y) = detail.at(x, y + 60), b.at(x, y) = after.at(x, y + 60);
+  const double psnr = psnr_covered(a, b);
+  std::printf("detail PSNR after zoomed-out stroke: %.1f dB\n", psnr);
+  EXPECT_GE(psnr, 35.0);
+}
+
+TEST(Reprojection, TwentyReprojectionsFromVariedViewsStayAbove35dB) {
+  LoadOptions lo;
+  lo.texture_path = mesh_path("spot/spot_texture.png");
+  auto doc = open_document(load("spot/spot_triangulated.obj", lo));
+  const Camera cam = view(*doc, "left", W, H);
+  const Image first = doc->render(cam);
+  const Bounds b = mesh_bounds(doc->mesh());
+  const float dist = glm::length(glm::vec3(cam.view[3]));
+  for (int i = 0; i < 20; ++i) {
+    // Views swinging around the model; each stroke (opacity 0) re-projects the same region.
+    const float a = glm::radians(-90.0f + float((i * 7) % 41) - 20.0f);
+    const float e = glm::radians(float((i * 5) % 21) - 10.0f);
+    const glm::vec3 eye = b.centre() + dist * glm::vec3(std::cos(e) * std::sin(a), std::sin(e), std::cos(e) * std::cos(a));
+    const Camera c = look_at_camera(eye, b.centre(), {0, 1, 0}, 35.0f, W, H, dist * 0.1f, dist * 3.0f);
+    apply_ok(*doc, stroke(c, line_points({220, 240}, {420, 250}, 50), 40, kRed, false, 0.0f));
+  }
+  const Image last = doc->render(cam);
+  save(first, "reproject_first.png");
+  save(last, "reproject_last.png");
+  const double psnr = psnr_covered(first, last);
+  std::printf("PSNR after 20 re-projections: %.1f dB\n", psnr);
+  EXPECT_GE(psnr, 35.0);
+}
+
+TEST(EyeDropper, ReturnsThePaintedColour) {
+  auto doc = open_document("bunny-npm-lowres.obj");
+  const Camera cam = view(*doc, "front", W, H);
+  apply_ok(*doc, stroke(cam, line_points({260, 300}, {400, 300}, 50), 10, {12, 200, 99, 255}));
+  auto c = doc->pick_color(cam, {330, 300});
+  ASSERT_TRUE(c.has_value());
+  EXPECT_TRUE(same_rgb(*c, {12, 200, 99, 255}, 0));
+  auto w = doc->pick_color(cam, {330, 380});
+  ASSERT_TRUE(w.has_value());
+  EXPECT_TRUE(same_rgb(*w, kWhite, 0));
+  EXPECT_FALSE(doc->pick_color(cam, {5, 5}).has_value()) << "off the model there is no colour";
+}
+
+TEST(BadInput, EachGetsItsErrorAndChangesNothing) {
+  auto doc = open_document("bunny-npm-lowres.obj");
+  const Camera cam = view(*doc, "front", W, H);
+  apply_ok(*doc, stroke(cam, line_points({260, 300}, {400, 300}, 10), 10, kRed));
+  const uint64_t h = doc->state_hash();
+  const uint64_t seq = doc->seq();
+  auto expect_error = [&](const Operation& op, const std::string& code) {
+    auto r = doc->apply(op);
+    ASSERT_TRUE(std::holds_alternative<OpError>(r)) << "accepted: " << code;
+    EXPECT_EQ(std::get<OpError>(r).code, code) << std::get<OpError>(r).reason;
+    EXPECT_FALSE(std::get<OpError>(r).reason.empty());
+    EXPECT_EQ(doc->state_hash(), h);
+    EXPECT_EQ(doc->seq(), seq);
+  };
+  const auto pts = line_points({260, 300}, {400, 300}, 10);
+  expect_error(stroke(cam, pts, 0.0f, kRed), "bad_value");
+  expect_error(stroke(cam, pts, -3.0f, kRed), "bad_value");
+  expect_error(stroke(cam, pts, 5000.0f, kRed), "bad_value");
+  expect_error(stroke(cam, std::vector<glm::vec2>(kMaxStrokePoints + 1, {300, 300}), 5, kRed), "bad_value");
+  expect_error(stroke(cam, {{NAN, 3}}, 5, kRed), "bad_value");
+  expect_error(stroke(cam, {}, 5, kRed), "bad_value");
+  Camera singular = cam;
+  singular.proj = glm::mat4(0.0f);
+  expect_error(stroke(singular, pts, 5, kRed), "bad_camera");
+  Camera nan_cam = cam;
+  nan_cam.view[3][0] = NAN;
+  expect_error(stroke(nan_cam, pts, 5, kRed), "bad_camera");
+  expect_error(stroke(cam, line_points({1, 1}, {30, 2}, 5), 5, kRed), "off_model");
+  BoundaryOp bad;
+  bad.edges = {{0, 1u << 30}};
+  expect_error(bad, "bad_value");
+  FillOp miss;
+  miss.camera = cam;
+  miss.point = {2, 2};
+  expect_error(miss, "off_model");
+  // The document is still usable.
+  apply_ok(*doc, UndoOp{});
+}
+
+TEST(Mesh, DegenerateAndBrokenMeshesDoNotCrash) {
+  Mesh m;
+  m.positions = {{0, 0, 0}, {1, 0, 0}, {0, 1, 0}, {1, 1, 0}};
+  m.faces = {{0, 1, 2}, {1, 1, 2}, {0, 0, 0}, {1, 3, 2}};
+  auto doc = open_document(m);
+  Camera cam = look_at_camera({0.5f, 0.5f, 3}, {0.5f, 0.5f, 0}, {0, 1, 0}, 35, 200, 200, 0.1f, 10);
+  apply_ok(*doc, stroke(cam, line_points({20, 100}, {180, 100}, 20), 20, kRed));
+  Mesh bad = m;
+  bad.faces.push_back({0, 1, 99});
+  EXPECT_THROW(open_document(bad), std::invalid_argument);
+  Mesh nan_mesh = m;
+  nan_mesh.positions[0].x = NAN;
+  EXPECT_THROW(open_document(nan_mesh), std::invalid_argument);
+  EXPECT_THROW(open_document(Mesh{}), std::invalid_argument);
+}
