@@ -11,7 +11,7 @@
 #include <sstream>
 
 #include <nlohmann/json.hpp>
-#include <tiny_gltf.h>
+#include <cstring>
 
 #include "export.h"
 #include "pack.h"
@@ -357,22 +357,28 @@ TEST(Writers, GlbUvConventionRoundTrip) {
   ExportOptions o;
   Atlas a = build_ok(s.input(), o);
   std::string glb = encode_glb(s.input(), a, o);
-  tinygltf::TinyGLTF loader;
-  tinygltf::Model model;
-  std::string err, warn;
-  ASSERT_TRUE(loader.LoadBinaryFromMemory(&model, &err, &warn, reinterpret_cast<const unsigned char*>(glb.data()),
-                                          unsigned(glb.size())))
-      << err;
-  ASSERT_EQ(model.meshes.size(), 1u);
-  const auto& prim = model.meshes[0].primitives[0];
-  const auto& acc = model.accessors[size_t(prim.attributes.at("TEXCOORD_0"))];
-  const auto& bv = model.bufferViews[size_t(acc.bufferView)];
-  const float* uv = reinterpret_cast<const float*>(model.buffers[0].data.data() + bv.byteOffset + acc.byteOffset);
-  ASSERT_EQ(acc.count, 6u);
+  // Parse the GLB by hand: header, JSON chunk, BIN chunk.
+  auto u32 = [&](size_t off) { uint32_t v; std::memcpy(&v, glb.data() + off, 4); return v; };
+  ASSERT_GE(glb.size(), 20u);
+  ASSERT_EQ(glb.substr(0, 4), "glTF");
+  ASSERT_EQ(u32(4), 2u);
+  ASSERT_EQ(u32(8), glb.size());
+  const uint32_t jlen = u32(12);
+  ASSERT_EQ(u32(16), 0x4E4F534Au);
+  nlohmann::json j = nlohmann::json::parse(glb.substr(20, jlen));
+  const size_t bin = 20 + jlen + 8;
+  ASSERT_EQ(u32(20 + jlen + 4), 0x004E4942u);
+  ASSERT_EQ(j["meshes"].size(), 1u);
+  const auto& prim = j["meshes"][0]["primitives"][0];
+  const auto& acc = j["accessors"][prim["attributes"]["TEXCOORD_0"].get<int>()];
+  const auto& bv = j["bufferViews"][acc["bufferView"].get<int>()];
+  ASSERT_EQ(acc["count"].get<int>(), 6);
+  std::vector<float> uv(12);
+  std::memcpy(uv.data(), glb.data() + bin + bv.value("byteOffset", 0) + acc.value("byteOffset", 0), 48);
   // The embedded PNG, decoded on its own (top row first).
-  const auto& ibv = model.bufferViews[size_t(model.images[0].bufferView)];
-  auto img = decode_png(std::string_view(reinterpret_cast<const char*>(model.buffers[0].data.data() + ibv.byteOffset),
-                                         ibv.byteLength));
+  const auto& ibv = j["bufferViews"][j["images"][0]["bufferView"].get<int>()];
+  EXPECT_EQ(j["images"][0]["mimeType"], "image/png");
+  auto img = decode_png(std::string_view(glb.data() + bin + ibv.value("byteOffset", 0), ibv["byteLength"].get<size_t>()));
   ASSERT_TRUE(std::holds_alternative<Image>(img));
   const Image& tex = std::get<Image>(img);
   for (int f = 0; f < 2; ++f) {

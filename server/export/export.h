@@ -43,7 +43,8 @@ struct ExportOptions {
   int max_size = 4096;        // atlas width and height limit, texels
   bool power_of_two = false;  // round atlas sides up to powers of two
   int gutter = 2;             // texels around every patch, filled with its own border
-  bool draco = false;         // GLB only: KHR_draco_mesh_compression
+  bool draco = false;         // GLB only: KHR_draco_mesh_compression (not implemented yet:
+                              // export_to_file refuses it)
   pack::Method method = pack::Method::MaxRects;
   int png_level = 6;          // zlib level of the atlas PNG
 };

@@ -219,7 +219,7 @@ Result skyline_fixed(const std::vector<Size>& sizes, int bin_w, int bin_h, bool 
   if (sizes.empty()) { r.ok = true; return r; }
   std::vector<stbrp_rect> rects(sizes.size());
   for (size_t i = 0; i < sizes.size(); ++i) {
-    bool rot = allow_rotate && sizes[i].w > sizes[i].h && sizes[i].w <= bin_w;  // lie flat... tall
+    bool rot = allow_rotate && sizes[i].w > sizes[i].h;  // stand every rect up (tall)
     rects[i].id = int(i);
     rects[i].w = rot ? sizes[i].h : sizes[i].w;
     rects[i].h = rot ? sizes[i].w : sizes[i].h;

@@ -333,6 +333,7 @@ std::optional<std::string> export_to_file(const ExportInput& in, const std::stri
   const std::string ext = lower_ext(path);
   if (ext != ".glb" && ext != ".obj" && ext != ".zip")
     return "unknown export format '" + ext + "' (use .glb, .obj or .zip)";
+  if (opts.draco) return std::string("Draco-compressed GLB export is not implemented yet");
   auto built = build_atlas(in, opts);
   if (auto* e = std::get_if<std::string>(&built)) return *e;
   const Atlas& atlas = std::get<Atlas>(built);
