@@ -322,6 +322,22 @@ TEST(Obj, MtllibMapKd) {
   EXPECT_EQ(mem.corner_uvs.size(), 3u);
 }
 
+TEST(Obj, MixedTexturesGiveNoTexture) {
+  TempDir dir;
+  dir.write("tex.png", read_bytes(path_of("spot/spot_texture.png")));
+  dir.write("a.mtl", "newmtl one\nmap_Kd tex.png\n");
+  dir.write("b.mtl", "newmtl two\nKd 1 0 0\n");
+  std::string body = "v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\n"
+                     "usemtl one\nf 1/1 2/2 3/3\nusemtl two\nf 1/1 3/3 2/2\n";
+  Mesh m = load_ok(dir.write("mixed.obj", "mtllib a.mtl b.mtl\n" + body));
+  EXPECT_EQ(m.corner_uvs.size(), 6u);
+  EXPECT_FALSE(m.has_texture());  // "two" has no map_Kd: one image cannot serve both
+  ASSERT_EQ(m.group_names.size(), 2u);
+  Mesh one = load_ok(dir.write("one.obj", "mtllib a.mtl b.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\n"
+                                          "usemtl one\nf 1/1 2/1 3/1\n"));
+  EXPECT_TRUE(one.has_texture());
+}
+
 TEST(Obj, DegenerateFacesKept) {
   Mesh m = bytes_ok("v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 1 2\nf 1 2 3\n", "degenerate.obj");
   EXPECT_EQ(m.face_count(), 2u);

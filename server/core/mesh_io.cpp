@@ -394,7 +394,7 @@ class ObjParser {
         for (const std::string* s : {&object_, &group_, &material_})
           if (!s->empty()) label += (label.empty() ? "" : "/") + *s;
         group_names_.push_back(label.empty() ? "default" : label);
-        if (!material_.empty()) used_materials_.push_back(material_);
+        used_materials_.push_back(material_);
       }
       current_group_ = it->second;
       group_dirty_ = false;
@@ -414,7 +414,24 @@ class ObjParser {
 
   // Reads the MTL libraries; returns material -> map_Kd path and the first map_Kd seen.
   void read_mtl(std::unordered_map<std::string, std::string>& kd, std::string& first_kd) {
+    // "mtllib a.mtl b.mtl" names several files, but a single name may contain blanks too.
+    std::vector<std::string> libs;
     for (const std::string& lib : mtllibs_) {
+      std::error_code ec;
+      if (std::filesystem::is_regular_file(join_path(base_dir_, lib), ec)) {
+        libs.push_back(lib);
+        continue;
+      }
+      size_t i = 0;
+      while (i < lib.size()) {
+        while (i < lib.size() && is_blank(lib[i])) ++i;
+        size_t j = i;
+        while (j < lib.size() && !is_blank(lib[j])) ++j;
+        if (j > i) libs.push_back(lib.substr(i, j - i));
+        i = j;
+      }
+    }
+    for (const std::string& lib : libs) {
       std::string bytes;
       std::string path = join_path(base_dir_, lib);
       if (!read_whole_file(path, bytes, nullptr)) continue;
@@ -497,15 +514,25 @@ class ObjParser {
         std::unordered_map<std::string, std::string> kd;
         std::string first_kd;
         read_mtl(kd, first_kd);
+        // One texture for the mesh: every face's material must name the same map_Kd (a file
+        // without usemtl takes the first map_Kd of its MTL).
         std::string tex;
-        for (const std::string& mat : used_materials_) {
-          auto it = kd.find(mat);
-          if (it != kd.end()) {
-            tex = it->second;
-            break;
+        bool any_material = false;
+        for (const std::string& mat : used_materials_) any_material |= !mat.empty();
+        if (!any_material) {
+          tex = first_kd;
+        } else {
+          bool same = true;
+          for (size_t i = 0; i < used_materials_.size(); ++i) {
+            auto it = kd.find(used_materials_[i]);
+            std::string t = it == kd.end() ? std::string() : it->second;
+            if (i == 0)
+              tex = t;
+            else if (t != tex)
+              same = false;
           }
+          if (!same) tex.clear();
         }
-        if (tex.empty() && used_materials_.empty()) tex = first_kd;
         if (!tex.empty()) {
           Image img;
           std::string why;
