@@ -455,6 +455,95 @@ TEST(Stl, AsciiAndBinary) {
   EXPECT_EQ(b.positions[5], glm::vec3(0, 1, 1));
 }
 
+std::string base64(const std::string& in) {
+  static const char* k = "ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+  std::string out;
+  size_t i = 0;
+  for (; i + 2 < in.size(); i += 3) {
+    uint32_t v = uint32_t(uint8_t(in[i])) << 16 | uint32_t(uint8_t(in[i + 1])) << 8 | uint8_t(in[i + 2]);
+    for (int s = 18; s >= 0; s -= 6) out.push_back(k[(v >> s) & 63]);
+  }
+  if (i + 1 == in.size()) {
+    uint32_t v = uint32_t(uint8_t(in[i])) << 16;
+    out += {k[(v >> 18) & 63], k[(v >> 12) & 63], '=', '='};
+  } else if (i + 2 == in.size()) {
+    uint32_t v = uint32_t(uint8_t(in[i])) << 16 | uint32_t(uint8_t(in[i + 1])) << 8;
+    out += {k[(v >> 18) & 63], k[(v >> 12) & 63], k[(v >> 6) & 63], '='};
+  }
+  return out;
+}
+
+// A .gltf with one buffer: 4 positions (a unit quad) then 4 uint16 indices.
+std::string quad_gltf(const std::string& buffer_uri, size_t* buffer_len = nullptr) {
+  std::string bin;
+  const float p[12] = {0, 0, 0, 1, 0, 0, 0, 1, 0, 1, 1, 0};
+  for (float f : p) put<float>(bin, f);
+  for (uint16_t i : {0, 1, 2, 3}) put<uint16_t>(bin, i);
+  if (buffer_len) *buffer_len = bin.size();
+  std::string uri = buffer_uri.empty() ? "data:application/octet-stream;base64," + base64(bin) : buffer_uri;
+  return R"({"asset":{"version":"2.0"},"scene":0,"scenes":[{"nodes":[0]}],
+  "nodes":[{"children":[1,2]},{"mesh":0,"translation":[10,0,0]},{"mesh":0,"scale":[-1,1,1]}],
+  "meshes":[{"name":"quad","primitives":[{"attributes":{"POSITION":0},"indices":1,"mode":5},
+                                          {"attributes":{"POSITION":0},"indices":1,"mode":0}]}],
+  "buffers":[{"byteLength":56,"uri":")" + uri + R"("}],
+  "bufferViews":[{"buffer":0,"byteOffset":0,"byteLength":48},{"buffer":0,"byteOffset":48,"byteLength":8}],
+  "accessors":[{"bufferView":0,"componentType":5126,"count":4,"type":"VEC3"},
+               {"bufferView":1,"componentType":5123,"count":4,"type":"SCALAR"}]})";
+}
+
+TEST(Gltf, StripsNodesMirrorAndDataUri) {
+  Mesh m = bytes_ok(quad_gltf(""), "quad.gltf");
+  // Two instances of a 4-index strip (2 triangles each); the POINTS primitive is skipped.
+  ASSERT_EQ(m.face_count(), 4u);
+  ASSERT_EQ(m.positions.size(), 8u);
+  EXPECT_EQ(m.positions[1], glm::vec3(11, 0, 0));  // translated instance
+  EXPECT_EQ(m.positions[5], glm::vec3(-1, 0, 0));  // mirrored instance
+  EXPECT_EQ(m.faces[0], glm::uvec3(0, 1, 2));
+  EXPECT_EQ(m.faces[1], glm::uvec3(1, 3, 2));      // odd strip triangle
+  EXPECT_EQ(m.faces[2], glm::uvec3(4, 6, 5));      // mirrored: winding flipped
+  EXPECT_EQ(m.face_group, (std::vector<uint32_t>{0, 0, 1, 1}));
+  EXPECT_EQ(m.group_names.size(), 2u);
+}
+
+TEST(Gltf, ExternalBufferNeedsBaseDir) {
+  TempDir dir;
+  size_t len = 0;
+  std::string text = quad_gltf("quad.bin", &len);
+  std::string bin;
+  const float p[12] = {0, 0, 0, 1, 0, 0, 0, 1, 0, 1, 1, 0};
+  for (float f : p) put<float>(bin, f);
+  for (uint16_t i : {0, 1, 2, 3}) put<uint16_t>(bin, i);
+  dir.write("quad.bin", bin);
+  Mesh m = load_ok(dir.write("quad.gltf", text));
+  EXPECT_EQ(m.face_count(), 4u);
+  MeshError e = load_err(text, "quad.gltf");  // from memory, no base directory
+  EXPECT_TRUE(contains(e.reason, "not read")) << e.message();
+}
+
+TEST(Gltf, BadJsonAndIndices) {
+  MeshError j = load_err("{\"asset\": {\"version\": \"2.0\"},\n \"meshes\": [}", "broken.gltf");
+  EXPECT_EQ(j.position, "line 2");
+  std::string text = quad_gltf("");
+  std::string bad = text;
+  bad.replace(bad.find("\"count\":4,\"type\":\"VEC3\""), 23, "\"count\":2,\"type\":\"VEC3\"");
+  MeshError e = load_err(bad, "oor.gltf");
+  EXPECT_TRUE(contains(e.reason, "index 2 out of range (2 vertices)")) << e.message();
+  std::string past = text;
+  past.replace(past.find("\"count\":4,\"type\":\"SCALAR\""), 25, "\"count\":9,\"type\":\"SCALAR\"");
+  MeshError p = load_err(past, "past.gltf");
+  EXPECT_TRUE(contains(p.reason, "runs past")) << p.message();
+  // GLB whose JSON chunk is not JSON: the byte offset is in the file.
+  std::string glb = "glTF";
+  std::string json = "{ nope }";
+  put<uint32_t>(glb, 2);
+  put<uint32_t>(glb, uint32_t(20 + json.size()));
+  put<uint32_t>(glb, uint32_t(json.size()));
+  put<uint32_t>(glb, 0x4E4F534Au);
+  glb += json;
+  MeshError g = load_err(glb, "nojson.glb");
+  EXPECT_EQ(g.position, "byte 23");  // the "o" of "nope", where the literal goes wrong
+}
+
 // ---- errors --------------------------------------------------------------------------------
 
 TEST(Errors, EmptyFile) {
