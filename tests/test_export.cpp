@@ -489,6 +489,13 @@ TEST(Writers, ValidatorAndAssimpAcceptSyntheticExports) {
   std::printf("gltf-validator: %s\n", r.dump().substr(0, 600).c_str());
   EXPECT_EQ(r.value("errors", -1), 0) << r.dump(1);
   EXPECT_EQ(r.value("warnings", -1), 0) << r.dump(1);
+  o.draco = true;
+  ASSERT_FALSE(export_to_file(s.input(), dir + "/synth_draco.glb", o).has_value());
+  EXPECT_LT(fs::file_size(dir + "/synth_draco.glb"), fs::file_size(dir + "/synth.glb"));
+  r = validate(dir + "/synth_draco.glb");
+  EXPECT_EQ(r.value("errors", -1), 0) << r.dump(1);
+  EXPECT_EQ(r.value("warnings", -1), 0) << r.dump(1);
+  EXPECT_TRUE(export_to_file(s.input(), dir + "/synth_draco.obj", o).has_value());  // Draco is GLB only
 }
 
 TEST(Writers, DegenerateFacesStillValid) {

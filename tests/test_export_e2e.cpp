@@ -89,9 +89,12 @@ TEST(ExportE2E, PaintedBunnyMatchesLiveRender) {
   // The files, read back through the project's own loaders.
   const std::string dir = std::string(CHAMELEON_BINARY_DIR) + "/test_export_out";
   fs::create_directories(dir);
-  for (const char* ext : {".glb", ".obj"}) {
+  for (const char* ext : {".glb", ".obj", "_draco.glb"}) {
     const std::string path = dir + "/bunny" + ext;
-    ASSERT_FALSE(export_to_file(*doc, path, o).has_value());
+    ExportOptions oe = o;
+    oe.draco = std::string(ext) == "_draco.glb";
+    ASSERT_FALSE(export_to_file(*doc, path, oe).has_value());
+    std::printf("  %s: %zu bytes\n", ext, size_t(fs::file_size(path)));
     LoadResult r = load_mesh_file(path);
     ASSERT_TRUE(std::holds_alternative<Mesh>(r)) << std::get<MeshError>(r).message();
     Mesh m = std::get<Mesh>(std::move(r));
@@ -99,7 +102,7 @@ TEST(ExportE2E, PaintedBunnyMatchesLiveRender) {
     ASSERT_TRUE(m.has_texture());
     auto back = open_document(std::move(m));
     EXPECT_GE(worst_psnr(*doc, *back, std::string("file") + ext), 35.0) << ext;
-    if (std::system("command -v assimp >/dev/null 2>&1") == 0) {
+    if (!oe.draco && std::system("command -v assimp >/dev/null 2>&1") == 0) {
       std::string out = run("assimp info '" + path + "' 2>&1");
       EXPECT_NE(out.find("Faces:              " + std::to_string(doc->mesh().faces.size()) + "\n"), std::string::npos)
           << out;
@@ -109,14 +112,16 @@ TEST(ExportE2E, PaintedBunnyMatchesLiveRender) {
   const fs::path validator = fs::path(CHAMELEON_SOURCE_DIR) / "node_modules" / "gltf-validator";
   if (!fs::exists(validator) || std::system("command -v node >/dev/null 2>&1") != 0)
     GTEST_SKIP() << "gltf-validator not installed";
-  std::string out = run("node '" + std::string(CHAMELEON_SOURCE_DIR) + "/tests/validate_gltf.mjs' '" + dir +
-                        "/bunny.glb' 2>&1");
-  nlohmann::json j = nlohmann::json::parse(out, nullptr, false);
-  ASSERT_FALSE(j.is_discarded()) << out;
-  std::printf("gltf-validator on bunny.glb: errors %d warnings %d infos %d hints %d\n", j.value("errors", -1),
-              j.value("warnings", -1), j.value("infos", -1), j.value("hints", -1));
-  EXPECT_EQ(j.value("errors", -1), 0) << j.dump(1);
-  EXPECT_EQ(j.value("warnings", -1), 0) << j.dump(1);
+  for (const char* name : {"bunny.glb", "bunny_draco.glb"}) {
+    std::string out = run("node '" + std::string(CHAMELEON_SOURCE_DIR) + "/tests/validate_gltf.mjs' '" + dir + "/" +
+                          name + "' 2>&1");
+    nlohmann::json j = nlohmann::json::parse(out, nullptr, false);
+    ASSERT_FALSE(j.is_discarded()) << out;
+    std::printf("gltf-validator on %s: errors %d warnings %d infos %d hints %d\n", name, j.value("errors", -1),
+                j.value("warnings", -1), j.value("infos", -1), j.value("hints", -1));
+    EXPECT_EQ(j.value("errors", -1), 0) << j.dump(1);
+    EXPECT_EQ(j.value("warnings", -1), 0) << j.dump(1);
+  }
 }
 
 TEST(ExportE2E, DownscaledExportStaysClose) {

@@ -43,8 +43,8 @@ struct ExportOptions {
   int max_size = 4096;        // atlas width and height limit, texels
   bool power_of_two = false;  // round atlas sides up to powers of two
   int gutter = 2;             // texels around every patch, filled with its own border
-  bool draco = false;         // GLB only: KHR_draco_mesh_compression (not implemented yet:
-                              // export_to_file refuses it)
+  bool draco = false;         // GLB only: KHR_draco_mesh_compression (16-bit positions and
+                              // UVs, 12-bit normals)
   pack::Method method = pack::Method::MaxRects;
   int png_level = 6;          // zlib level of the atlas PNG
 };
@@ -73,7 +73,8 @@ std::variant<Atlas, std::string> build_atlas(const ExportInput& in, const Export
 
 // GLB bytes: one mesh, one primitive (3 unwelded vertices per face), one material whose
 // baseColorTexture is the atlas as an embedded PNG; POSITION (min/max), NORMAL (area-weighted
-// within welded vertices whose faces bend less than 30 degrees), TEXCOORD_0.
+// within welded vertices whose faces bend less than 30 degrees), TEXCOORD_0. With opts.draco the
+// attributes are Draco-compressed (KHR_draco_mesh_compression, listed as required). Empty on failure.
 std::string encode_glb(const ExportInput& in, const Atlas& atlas, const ExportOptions& opts);
 
 // OBJ + MTL + PNG (OBJ's vt has v = 0 at the bottom: written as 1 - v). basename names the

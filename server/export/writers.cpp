@@ -11,6 +11,8 @@
 #include <sstream>
 #include <unordered_map>
 
+#include <draco/compression/encode.h>
+#include <draco/mesh/triangle_soup_mesh_builder.h>
 #include <tiny_gltf.h>
 
 #include "export.h"
@@ -194,12 +196,59 @@ std::string encode_glb(const ExportInput& in, const Atlas& atlas, const ExportOp
   tinygltf::Primitive prim;
   prim.mode = TINYGLTF_MODE_TRIANGLES;
   prim.material = 0;
-  prim.attributes["POSITION"] = accessor(view(pos.data(), pos.size() * 12, TINYGLTF_TARGET_ARRAY_BUFFER),
-                                         TINYGLTF_TYPE_VEC3, pos.size(), {lo.x, lo.y, lo.z}, {hi.x, hi.y, hi.z});
-  prim.attributes["NORMAL"] = accessor(view(nrm.data(), nrm.size() * 12, TINYGLTF_TARGET_ARRAY_BUFFER),
-                                       TINYGLTF_TYPE_VEC3, nrm.size(), {}, {});
-  prim.attributes["TEXCOORD_0"] = accessor(view(uv.data(), uv.size() * 8, TINYGLTF_TARGET_ARRAY_BUFFER),
-                                           TINYGLTF_TYPE_VEC2, uv.size(), {}, {});
+  if (!opts.draco) {
+    prim.attributes["POSITION"] = accessor(view(pos.data(), pos.size() * 12, TINYGLTF_TARGET_ARRAY_BUFFER),
+                                           TINYGLTF_TYPE_VEC3, pos.size(), {lo.x, lo.y, lo.z}, {hi.x, hi.y, hi.z});
+    prim.attributes["NORMAL"] = accessor(view(nrm.data(), nrm.size() * 12, TINYGLTF_TARGET_ARRAY_BUFFER),
+                                         TINYGLTF_TYPE_VEC3, nrm.size(), {}, {});
+    prim.attributes["TEXCOORD_0"] = accessor(view(uv.data(), uv.size() * 8, TINYGLTF_TARGET_ARRAY_BUFFER),
+                                             TINYGLTF_TYPE_VEC2, uv.size(), {}, {});
+  } else {
+    // KHR_draco_mesh_compression: the attributes live in one Draco bufferView; the accessors keep
+    // count, type and (for POSITION) min/max, without a bufferView of their own.
+    draco::TriangleSoupMeshBuilder b;
+    b.Start(int(nf));
+    const int pa = b.AddAttribute(draco::GeometryAttribute::POSITION, 3, draco::DT_FLOAT32);
+    const int na = b.AddAttribute(draco::GeometryAttribute::NORMAL, 3, draco::DT_FLOAT32);
+    const int ta = b.AddAttribute(draco::GeometryAttribute::TEX_COORD, 2, draco::DT_FLOAT32);
+    for (size_t f = 0; f < nf; ++f) {
+      draco::FaceIndex fi(static_cast<uint32_t>(f));
+      b.SetAttributeValuesForFace(pa, fi, &pos[f * 3], &pos[f * 3 + 1], &pos[f * 3 + 2]);
+      b.SetAttributeValuesForFace(na, fi, &nrm[f * 3], &nrm[f * 3 + 1], &nrm[f * 3 + 2]);
+      b.SetAttributeValuesForFace(ta, fi, &uv[f * 3], &uv[f * 3 + 1], &uv[f * 3 + 2]);
+    }
+    std::unique_ptr<draco::Mesh> dm = b.Finalize();
+    draco::Encoder enc;
+    enc.SetAttributeQuantization(draco::GeometryAttribute::POSITION, 16);
+    enc.SetAttributeQuantization(draco::GeometryAttribute::NORMAL, 12);
+    // 16 bits over [0,1]: 1/16 texel on a 4096 atlas.
+    enc.SetAttributeQuantization(draco::GeometryAttribute::TEX_COORD, 16);
+    enc.SetSpeedOptions(5, 5);
+    draco::EncoderBuffer eb;
+    if (!dm || !enc.EncodeMeshToBuffer(*dm, &eb).ok()) return {};
+    const int dv = view(eb.data(), eb.size(), 0);
+    const size_t np = dm->num_points();
+    prim.attributes["POSITION"] = accessor(-1, TINYGLTF_TYPE_VEC3, np, {lo.x, lo.y, lo.z}, {hi.x, hi.y, hi.z});
+    prim.attributes["NORMAL"] = accessor(-1, TINYGLTF_TYPE_VEC3, np, {}, {});
+    prim.attributes["TEXCOORD_0"] = accessor(-1, TINYGLTF_TYPE_VEC2, np, {}, {});
+    tinygltf::Accessor idx;
+    idx.bufferView = -1;
+    idx.componentType = np < 65536 ? TINYGLTF_COMPONENT_TYPE_UNSIGNED_SHORT : TINYGLTF_COMPONENT_TYPE_UNSIGNED_INT;
+    idx.count = size_t(dm->num_faces()) * 3;
+    idx.type = TINYGLTF_TYPE_SCALAR;
+    model.accessors.push_back(idx);
+    prim.indices = int(model.accessors.size() - 1);
+    tinygltf::Value::Object attrs;
+    attrs["NORMAL"] = tinygltf::Value(int(dm->attribute(na)->unique_id()));
+    attrs["TEXCOORD_0"] = tinygltf::Value(int(dm->attribute(ta)->unique_id()));
+    attrs["POSITION"] = tinygltf::Value(int(dm->attribute(pa)->unique_id()));
+    tinygltf::Value::Object ext;
+    ext["bufferView"] = tinygltf::Value(dv);
+    ext["attributes"] = tinygltf::Value(attrs);
+    prim.extensions["KHR_draco_mesh_compression"] = tinygltf::Value(ext);
+    model.extensionsUsed.push_back("KHR_draco_mesh_compression");
+    model.extensionsRequired.push_back("KHR_draco_mesh_compression");
+  }
   int png_view = view(png.data(), png.size(), 0);
   pad4(buffer.data);
   model.buffers.push_back(std::move(buffer));
@@ -333,11 +382,15 @@ std::optional<std::string> export_to_file(const ExportInput& in, const std::stri
   const std::string ext = lower_ext(path);
   if (ext != ".glb" && ext != ".obj" && ext != ".zip")
     return "unknown export format '" + ext + "' (use .glb, .obj or .zip)";
-  if (opts.draco) return std::string("Draco-compressed GLB export is not implemented yet");
+  if (opts.draco && ext != ".glb") return std::string("Draco compression applies to .glb exports only");
   auto built = build_atlas(in, opts);
   if (auto* e = std::get_if<std::string>(&built)) return *e;
   const Atlas& atlas = std::get<Atlas>(built);
-  if (ext == ".glb") return write_file_atomic(path, encode_glb(in, atlas, opts));
+  if (ext == ".glb") {
+    std::string glb = encode_glb(in, atlas, opts);
+    if (glb.empty()) return std::string("GLB encoding failed");
+    return write_file_atomic(path, glb);
+  }
   std::filesystem::path p(path);
   const std::string base = p.stem().string();
   ObjFiles files = encode_obj(in, atlas, base, opts);
