@@ -28,6 +28,10 @@ double ms_since(Clock::time_point t0) {
 }
 
 constexpr float kMaxDensity = 16.0f;  // texels per screen pixel a patch may reach
+// A group whose box is this many times larger than its faces' projected area (a diagonal or
+// curved stroke) is split, so that texels follow the painted area, not its bounding box.
+constexpr float kMaxBoxWaste = 3.0f;
+constexpr float kMinSplitTexels = 128.0f * 128.0f;
 constexpr int kMaxLayers = 16;
 
 // Largest singular value of the map from screen pixels to the face's current patch texels
@@ -214,7 +218,7 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
     if (!project_face(mesh_, f, vp, cam.width, cam.height, st)) continue;
     if (std::abs(st.area2) < 1e-6f) continue;  // edge-on or degenerate: nothing to paint
     if (!op.laser && st.front() != seed_front) continue;
-    if (triangle_polyline_distance(st.s, line) > reach) continue;
+    if (!triangle_within(st.s, line, reach)) continue;
     painted.push_back({f, st});
     for (int k = 0; k < 3; ++k) {
       const uint32_t n = topology_.neighbour(f, k);
@@ -333,7 +337,11 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
     fr.x0 = std::floor(lo.x - pad), fr.y0 = std::floor(lo.y - pad);
     fr.x1 = std::ceil(hi.x + pad), fr.y1 = std::ceil(hi.y + pad);
     const float bw = fr.x1 - fr.x0, bh = fr.y1 - fr.y0;
-    if ((bw * g.s > float(max_size) || bh * g.s > float(max_size)) && g.members.size() > 1) {
+    float face_area = 0;
+    for (uint32_t i : g.members) face_area += std::abs(painted[i].st.area2) * 0.5f;
+    const bool too_big = bw * g.s > float(max_size) || bh * g.s > float(max_size);
+    const bool wasteful = bw * bh * g.s * g.s > kMinSplitTexels && bw * bh > kMaxBoxWaste * face_area;
+    if ((too_big || wasteful) && g.members.size() > 1) {
       const int axis = bw >= bh ? 0 : 1;
       std::sort(g.members.begin(), g.members.end(), [&](uint32_t a, uint32_t b) {
         const ScreenTri &sa = painted[a].st, &sb = painted[b].st;

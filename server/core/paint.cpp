@@ -76,6 +76,21 @@ float triangle_polyline_distance(const glm::vec2 t[3], std::span<const glm::vec2
   return best;
 }
 
+bool triangle_within(const glm::vec2 t[3], std::span<const glm::vec2> line, float reach) {
+  if (line.empty()) return false;
+  if (line.size() == 1) return triangle_segment_distance(t, line[0], line[0]) <= reach;
+  const glm::vec2 lo = glm::min(glm::min(t[0], t[1]), t[2]) - reach;
+  const glm::vec2 hi = glm::max(glm::max(t[0], t[1]), t[2]) + reach;
+  for (size_t i = 0; i + 1 < line.size(); ++i) {
+    const glm::vec2 a = line[i], b = line[i + 1];
+    if (std::max(a.x, b.x) < lo.x || std::min(a.x, b.x) > hi.x || std::max(a.y, b.y) < lo.y ||
+        std::min(a.y, b.y) > hi.y)
+      continue;
+    if (triangle_segment_distance(t, a, b) <= reach) return true;
+  }
+  return false;
+}
+
 void paint_capsule(Image& img, const PatchFrame& fr, std::span<const glm::vec2> line, float radius,
                    Rgba8 colour, float opacity) {
   if (img.empty() || line.empty() || opacity <= 0.0f) return;
@@ -83,69 +98,121 @@ void paint_capsule(Image& img, const PatchFrame& fr, std::span<const glm::vec2> 
   // Coverage ramps over one texel (in the denser direction) around the radius.
   const float ramp = 1.0f / std::max(sx, sy);
   const float reach = radius + ramp;
-  std::vector<float> cover(size_t(img.width) * size_t(img.height), 0.0f);
+  // Coverage is kept only over the stroke's own rectangle of texels, not the whole patch.
+  glm::vec2 slo(1e30f), shi(-1e30f);
+  for (const glm::vec2& p : line) slo = glm::min(slo, p), shi = glm::max(shi, p);
+  const int ri0 = std::max(0, int(std::floor((slo.x - reach - fr.x0) * sx)));
+  const int ri1 = std::min(img.width - 1, int(std::ceil((shi.x + reach - fr.x0) * sx)));
+  const int rj0 = std::max(0, int(std::floor((slo.y - reach - fr.y0) * sy)));
+  const int rj1 = std::min(img.height - 1, int(std::ceil((shi.y + reach - fr.y0) * sy)));
+  if (ri0 > ri1 || rj0 > rj1) return;
+  const int rw = ri1 - ri0 + 1, rh = rj1 - rj0 + 1;
+  std::vector<float> cover(size_t(rw) * size_t(rh), 0.0f);
   const size_t nseg = line.size() == 1 ? 1 : line.size() - 1;
   for (size_t i = 0; i < nseg; ++i) {
     const glm::vec2 a = line[i], b = line.size() == 1 ? line[0] : line[i + 1];
     const glm::vec2 lo = glm::min(a, b) - reach, hi = glm::max(a, b) + reach;
-    const int i0 = std::max(0, int(std::floor((lo.x - fr.x0) * sx)));
-    const int i1 = std::min(img.width - 1, int(std::ceil((hi.x - fr.x0) * sx)));
-    const int j0 = std::max(0, int(std::floor((lo.y - fr.y0) * sy)));
-    const int j1 = std::min(img.height - 1, int(std::ceil((hi.y - fr.y0) * sy)));
+    const int i0 = std::max(ri0, int(std::floor((lo.x - fr.x0) * sx)));
+    const int i1 = std::min(ri1, int(std::ceil((hi.x - fr.x0) * sx)));
+    const int j0 = std::max(rj0, int(std::floor((lo.y - fr.y0) * sy)));
+    const int j1 = std::min(rj1, int(std::ceil((hi.y - fr.y0) * sy)));
+    const glm::vec2 ab = b - a;
+    const float len2 = glm::dot(ab, ab);
+    const float inv_len2 = len2 > 0.0f ? 1.0f / len2 : 0.0f;
+    const float reach2 = reach * reach;
     for (int j = j0; j <= j1; ++j) {
       const float y = fr.y0 + (float(j) + 0.5f) / sy;
+      float* row = &cover[size_t(j - rj0) * size_t(rw)];
       for (int ii = i0; ii <= i1; ++ii) {
-        const float x = fr.x0 + (float(ii) + 0.5f) / sx;
-        const float d = point_segment_distance({x, y}, a, b);
-        const float c = std::clamp((radius - d) / ramp + 0.5f, 0.0f, 1.0f);
-        float& cv = cover[size_t(j) * size_t(img.width) + size_t(ii)];
+        float& cv = row[ii - ri0];
+        if (cv >= 1.0f) continue;  // consecutive segments overlap: most texels are done already
+        const glm::vec2 ap = glm::vec2(fr.x0 + (float(ii) + 0.5f) / sx, y) - a;
+        const float t = std::clamp(glm::dot(ap, ab) * inv_len2, 0.0f, 1.0f);
+        const glm::vec2 off = ap - ab * t;
+        const float d2 = glm::dot(off, off);
+        if (d2 >= reach2) continue;
+        const float c = std::clamp((radius - std::sqrt(d2)) / ramp + 0.5f, 0.0f, 1.0f);
         cv = std::max(cv, c);
       }
     }
   }
-  for (size_t k = 0; k < cover.size(); ++k) {
-    const float a = cover[k] * opacity;
-    if (a <= 0.0f) continue;
-    Rgba8& p = img.pixels[k];
-    auto mix = [a](uint8_t d, uint8_t s) {
-      return uint8_t(std::lround(float(d) + (float(s) - float(d)) * a));
-    };
-    p.r = mix(p.r, colour.r);
-    p.g = mix(p.g, colour.g);
-    p.b = mix(p.b, colour.b);
-    p.a = 255;
-  }
+  auto mix = [](uint8_t d, uint8_t s, float a) {
+    return uint8_t(float(d) + (float(s) - float(d)) * a + 0.5f);
+  };
+  for (int j = 0; j < rh; ++j)
+    for (int ii = 0; ii < rw; ++ii) {
+      const float a = cover[size_t(j) * size_t(rw) + size_t(ii)] * opacity;
+      if (a <= 0.0f) continue;
+      Rgba8& p = img.at(ri0 + ii, rj0 + j);
+      p.r = mix(p.r, colour.r, a);
+      p.g = mix(p.g, colour.g, a);
+      p.b = mix(p.b, colour.b, a);
+      p.a = 255;
+    }
 }
 
 void dilate_uncovered(Image& img, int rings) {
   const int w = img.width, h = img.height;
   if (img.empty()) return;
-  std::vector<Rgba8> next;
-  for (int ring = 0; ring < rings; ++ring) {
-    bool any_empty = false;
-    next = img.pixels;
-    for (int y = 0; y < h; ++y)
-      for (int x = 0; x < w; ++x) {
-        if (img.at(x, y).a != 0) continue;
-        int r = 0, g = 0, b = 0, n = 0;
-        for (int dy = -1; dy <= 1; ++dy)
-          for (int dx = -1; dx <= 1; ++dx) {
-            const int xx = x + dx, yy = y + dy;
-            if (xx < 0 || yy < 0 || xx >= w || yy >= h) continue;
-            const Rgba8& q = img.at(xx, yy);
-            if (q.a == 0) continue;
-            r += q.r, g += q.g, b += q.b, ++n;
-          }
-        if (n) next[size_t(y) * size_t(w) + size_t(x)] = {uint8_t(r / n), uint8_t(g / n), uint8_t(b / n), 255};
-        else any_empty = true;
+  // Grow colour out of the covered texels ring by ring, visiting only the frontier (a texel
+  // takes the mean of its covered 8-neighbours as they were before this ring); whatever no
+  // ring reaches is never sampled and takes the mean colour.
+  auto covered_mean = [&](int x, int y, Rgba8& out) {
+    int r = 0, g = 0, b = 0, n = 0;
+    for (int dy = -1; dy <= 1; ++dy)
+      for (int dx = -1; dx <= 1; ++dx) {
+        const int xx = x + dx, yy = y + dy;
+        if (xx < 0 || yy < 0 || xx >= w || yy >= h) continue;
+        const Rgba8& q = img.at(xx, yy);
+        if (q.a == 0) continue;
+        r += q.r, g += q.g, b += q.b, ++n;
       }
-    img.pixels.swap(next);
-    if (!any_empty) return;
+    if (n) out = {uint8_t(r / n), uint8_t(g / n), uint8_t(b / n), 255};
+    return n > 0;
+  };
+  std::vector<uint32_t> frontier;
+  size_t empties = 0;
+  uint64_t sr = 0, sg = 0, sb = 0, sn = 0;
+  for (int y = 0; y < h; ++y)
+    for (int x = 0; x < w; ++x) {
+      const Rgba8& p = img.at(x, y);
+      if (p.a) {
+        sr += p.r, sg += p.g, sb += p.b, ++sn;
+        continue;
+      }
+      ++empties;
+      bool near = false;
+      for (int dy = -1; dy <= 1 && !near; ++dy)
+        for (int dx = -1; dx <= 1 && !near; ++dx) {
+          const int xx = x + dx, yy = y + dy;
+          near = xx >= 0 && yy >= 0 && xx < w && yy < h && img.at(xx, yy).a != 0;
+        }
+      if (near) frontier.push_back(uint32_t(y) * uint32_t(w) + uint32_t(x));
+    }
+  if (empties == 0) return;
+  std::vector<std::pair<uint32_t, Rgba8>> filled;
+  std::vector<uint8_t> queued(img.pixels.size(), 0);
+  for (uint32_t i : frontier) queued[i] = 1;
+  for (int ring = 0; ring < rings && !frontier.empty(); ++ring) {
+    filled.clear();
+    for (uint32_t i : frontier) {
+      Rgba8 c;
+      if (covered_mean(int(i % uint32_t(w)), int(i / uint32_t(w)), c)) filled.push_back({i, c});
+    }
+    for (const auto& [i, c] : filled) img.pixels[i] = c;
+    frontier.clear();
+    for (const auto& [i, c] : filled) {
+      const int x = int(i % uint32_t(w)), y = int(i / uint32_t(w));
+      for (int dy = -1; dy <= 1; ++dy)
+        for (int dx = -1; dx <= 1; ++dx) {
+          const int xx = x + dx, yy = y + dy;
+          if (xx < 0 || yy < 0 || xx >= w || yy >= h) continue;
+          const uint32_t k = uint32_t(yy) * uint32_t(w) + uint32_t(xx);
+          if (img.pixels[k].a == 0 && !queued[k]) queued[k] = 1, frontier.push_back(k);
+        }
+    }
   }
-  uint64_t r = 0, g = 0, b = 0, n = 0;
-  for (const Rgba8& p : img.pixels)
-    if (p.a) r += p.r, g += p.g, b += p.b, ++n;
-  const Rgba8 mean = n ? Rgba8{uint8_t(r / n), uint8_t(g / n), uint8_t(b / n), 255} : Rgba8{255, 255, 255, 255};
+  const Rgba8 mean = sn ? Rgba8{uint8_t(sr / sn), uint8_t(sg / sn), uint8_t(sb / sn), 255} : Rgba8{255, 255, 255, 255};
   for (Rgba8& p : img.pixels)
     if (p.a == 0) p = mean;
 }

@@ -1,0 +1,105 @@
+// One stroke's latency on real meshes: median and p99 in total and per phase (face search,
+// patch allocation, re-projection, brush, UV update) for a 50-point stroke of radius 10 px in a
+// 1280x720 view. Prints JSON.
+//   build/bench_paint [--strokes N] [MESH ...]      (default: spot, armadillo-50k, igea-tris)
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <cstring>
+#include <random>
+#include <string>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+#include "camera.h"
+#include "document.h"
+#include "egl_renderer.h"
+#include "mesh_io.h"
+
+using namespace chameleon;
+
+namespace {
+nlohmann::json summary(std::vector<double> v) {
+  std::sort(v.begin(), v.end());
+  auto q = [&](double p) { return v.empty() ? 0.0 : v[std::min(v.size() - 1, size_t(std::ceil(p * double(v.size()))) - 1)]; };
+  double sum = 0;
+  for (double x : v) sum += x;
+  return {{"median", q(0.5)}, {"p99", q(0.99)}, {"max", v.empty() ? 0.0 : v.back()}, {"mean", v.empty() ? 0.0 : sum / double(v.size())}};
+}
+}  // namespace
+
+int main(int argc, char** argv) {
+  int strokes = 100;
+  std::vector<std::string> meshes;
+  for (int i = 1; i < argc; ++i) {
+    if (!std::strcmp(argv[i], "--strokes") && i + 1 < argc) strokes = std::atoi(argv[++i]);
+    else meshes.push_back(argv[i]);
+  }
+  const std::string dir = CHAMELEON_MESH_DIR;
+  if (meshes.empty()) meshes = {dir + "/spot/spot_triangulated.obj", dir + "/armadillo-50k.obj", dir + "/igea-tris.ply"};
+  std::string err;
+  auto renderer = EglRenderer::create(&err);
+  if (!renderer) {
+    std::fprintf(stderr, "bench_paint: %s\n", err.c_str());
+    return 1;
+  }
+  nlohmann::json out = {{"bench", "paint_stroke"}, {"gl_renderer", renderer->gl_renderer()},
+                        {"viewport", "1280x720"}, {"points", 50}, {"radius_px", 10}, {"results", nlohmann::json::array()}};
+  for (const std::string& path : meshes) {
+    LoadOptions lo;
+    if (path.find("spot_triangulated") != std::string::npos) lo.texture_path = dir + "/spot/spot_texture.png";
+    LoadResult r = load_mesh_file(path, lo);
+    if (auto* e = std::get_if<MeshError>(&r)) {
+      std::fprintf(stderr, "bench_paint: %s\n", e->message().c_str());
+      return 1;
+    }
+    Document doc(std::move(std::get<Mesh>(r)), {}, *renderer);
+    const Camera cam = *preset_view("front", mesh_bounds(doc.mesh()), 1280, 720);
+    std::mt19937 rng(1234);
+    std::uniform_real_distribution<float> ux(0, 1280), uy(0, 720), ua(0, 6.2831853f);
+    std::vector<double> total, search, alloc, reproj, brush, uv, faces, texels;
+    for (int i = 0; i < strokes + 3; ++i) {
+      glm::vec2 start;
+      do start = {ux(rng), uy(rng)};
+      while (doc.pick_face(cam, start) == kNoFace);
+      const float a = ua(rng);
+      StrokeOp op;
+      op.camera = cam;
+      op.radius = 10;
+      op.color = {uint8_t(rng() & 255), uint8_t(rng() & 255), uint8_t(rng() & 255), 255};
+      for (int k = 0; k < 50; ++k)  // a gentle curve about 150 px long
+        op.points.push_back(start + 3.0f * float(k) * glm::vec2(std::cos(a + 0.01f * k), std::sin(a + 0.01f * k)));
+      auto res = doc.apply(op);
+      if (!std::holds_alternative<Delta>(res) || i < 3) continue;  // the first strokes pay shader JIT
+      const Delta& d = std::get<Delta>(res);
+      total.push_back(d.times.total);
+      search.push_back(d.times.face_search);
+      alloc.push_back(d.times.patch_allocation);
+      reproj.push_back(d.times.reprojection);
+      brush.push_back(d.times.brush);
+      uv.push_back(d.times.uv_update);
+      faces.push_back(double(d.faces.size()));
+      size_t t = 0;
+      for (const PatchPtr& p : d.new_patches) t += size_t(p->image.width) * size_t(p->image.height);
+      texels.push_back(double(t));
+    }
+    out["results"].push_back({{"mesh", path.substr(path.find_last_of('/') + 1)},
+                              {"faces", doc.mesh().faces.size()},
+                              {"strokes", total.size()},
+                              {"total_ms", summary(total)},
+                              {"face_search_ms", summary(search)},
+                              {"patch_allocation_ms", summary(alloc)},
+                              {"reprojection_ms", summary(reproj)},
+                              {"brush_ms", summary(brush)},
+                              {"uv_update_ms", summary(uv)},
+                              {"painted_faces", summary(faces)},
+                              {"new_texels", summary(texels)}});
+  }
+  const auto& res = out["results"];
+  if (res.size() >= 2)
+    out["ratio_p99_last_vs_first"] = res.back()["total_ms"]["p99"].get<double>() / res.front()["total_ms"]["p99"].get<double>();
+  std::printf("%s\n", out.dump(2).c_str());
+  return 0;
+}
