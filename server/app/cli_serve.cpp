@@ -1,0 +1,120 @@
+// `chameleon serve`: the paint server (server/net, PROTOCOL.md §9).
+#ifdef CHAMELEON_HAVE_NET
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <filesystem>
+#include <string>
+
+#include "cli.h"
+#include "server.h"
+
+namespace chameleon {
+
+namespace {
+
+const char* kServeUsage = R"(Usage: chameleon serve [options]
+
+Runs the paint server on one port: the web client's static files, the WebSocket sessions
+(/ws?doc=ID) and the HTTP document API (/api/documents), as protocol/PROTOCOL.md section 9 says.
+
+Options:
+  --host ADDR        address to listen on (default 127.0.0.1)
+  --port N           TCP port (default 8080; 0 picks a free one)
+  --data DIR         keep documents (mesh, name, operation log) under DIR and reload them
+  --web DIR          web client to serve (default: web_client/ beside the binary's source tree)
+  --sample MESH      mesh of the public document "sample"
+  --threads N        network threads (default 2)
+  --ops-per-second N operations per second per connection (default 60)
+  --queue-mib N      bytes queued per client before it is cut off, MiB (default 64)
+  --upload-mib N     largest upload, MiB (default 256)
+  -h, --help         this text
+
+Ctrl-C or SIGTERM shuts the server down cleanly.
+)";
+
+// web_client/ of the source tree: beside the working directory, or above the binary's folder.
+std::string default_web_root(const char* argv0) {
+  namespace fs = std::filesystem;
+  std::error_code ec;
+  if (fs::is_directory("web_client", ec)) return "web_client";
+  fs::path exe = fs::read_symlink("/proc/self/exe", ec);
+  if (ec) exe = argv0;
+  for (fs::path p = exe.parent_path(); !p.empty() && p != p.root_path(); p = p.parent_path())
+    if (fs::is_regular_file(p / "web_client" / "index.html", ec)) return (p / "web_client").string();
+  return {};
+}
+
+}  // namespace
+
+int serve_main(int argc, char** argv) {
+  net::ServerOptions o;
+  o.handle_signals = true;
+  bool web_given = false;
+  for (int i = 1; i < argc; ++i) {
+    const std::string a = argv[i];
+    auto value = [&]() -> std::string {
+      if (i + 1 >= argc) {
+        std::fprintf(stderr, "chameleon serve: %s needs a value\n", a.c_str());
+        std::exit(2);
+      }
+      return argv[++i];
+    };
+    auto number = [&](long lo, long hi) -> long {
+      const std::string v = value();
+      char* end = nullptr;
+      const long n = std::strtol(v.c_str(), &end, 10);
+      if (v.empty() || *end || n < lo || n > hi) {
+        std::fprintf(stderr, "chameleon serve: %s must be %ld..%ld, got %s\n", a.c_str(), lo, hi, v.c_str());
+        std::exit(2);
+      }
+      return n;
+    };
+    if (a == "-h" || a == "--help") {
+      std::fputs(kServeUsage, stdout);
+      return 0;
+    } else if (a == "--host") {
+      o.host = value();
+    } else if (a == "--port") {
+      o.port = uint16_t(number(0, 65535));
+    } else if (a == "--data") {
+      o.hub.data_dir = value();
+    } else if (a == "--web") {
+      o.web_root = value();
+      web_given = true;
+    } else if (a == "--sample") {
+      o.sample_path = value();
+    } else if (a == "--threads") {
+      o.io_threads = int(number(1, 64));
+    } else if (a == "--ops-per-second") {
+      o.hub.limits.ops_per_second = double(number(1, 100000));
+    } else if (a == "--queue-mib") {
+      o.hub.limits.queue_bytes = size_t(number(1, 4096)) << 20;
+    } else if (a == "--upload-mib") {
+      o.hub.limits.upload_bytes = size_t(number(1, 4096)) << 20;
+    } else {
+      std::fprintf(stderr, "chameleon serve: unknown option %s (see --help)\n", a.c_str());
+      return 2;
+    }
+  }
+  if (!web_given) o.web_root = default_web_root(argv[0]);
+
+  std::string error;
+  auto server = net::Server::create(o, &error);
+  if (!server) {
+    std::fprintf(stderr, "chameleon serve: %s\n", error.c_str());
+    return 1;
+  }
+  server->start();
+  std::printf("chameleon serve: listening on http://%s:%u/ (GL: %s; web: %s%s)\n", o.host.c_str(),
+              unsigned(server->port()), server->hub().gl_renderer().c_str(),
+              o.web_root.empty() ? "none" : o.web_root.c_str(), o.sample_path.empty() ? "" : "; sample: /ws?doc=sample");
+  std::fflush(stdout);
+  server->wait();
+  server.reset();
+  std::printf("chameleon serve: stopped\n");
+  return 0;
+}
+
+}  // namespace chameleon
+#endif

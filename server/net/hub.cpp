@@ -1,0 +1,848 @@
+#include "hub.h"
+
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <condition_variable>
+#include <cstdio>
+#include <deque>
+#include <filesystem>
+#include <fstream>
+#include <future>
+#include <map>
+#include <mutex>
+#include <random>
+#include <thread>
+#include <unordered_map>
+#include <unordered_set>
+
+#include "egl_renderer.h"
+#include "mesh_io.h"
+#include "png_codec.h"
+#if __has_include("export.h")
+#include "export.h"
+#define CHAMELEON_NET_EXPORT 1
+#endif
+
+namespace chameleon::net {
+
+using nlohmann::json;
+namespace fs = std::filesystem;
+
+nlohmann::json Limits::to_json() const {
+  return json{{"message_bytes", message_bytes},   {"stroke_points", stroke_points},
+              {"ops_per_second", ops_per_second}, {"queue_bytes", queue_bytes},
+              {"upload_bytes", upload_bytes},     {"presence_per_second", presence_per_second}};
+}
+
+nlohmann::json DocInfo::to_json() const {
+  return json{{"id", id},           {"name", name},       {"faces", faces}, {"vertices", vertices},
+              {"seq", seq},         {"patches", patches}, {"clients", clients}};
+}
+
+namespace {
+
+// A FIFO of tasks run by one or more threads.
+class TaskQueue {
+ public:
+  void push(std::function<void()> f) {
+    {
+      std::lock_guard<std::mutex> lk(mu_);
+      q_.push_back(std::move(f));
+    }
+    cv_.notify_one();
+  }
+  // Returns false once stopped and empty.
+  bool pop(std::function<void()>& f) {
+    std::unique_lock<std::mutex> lk(mu_);
+    cv_.wait(lk, [&] { return stop_ || !q_.empty(); });
+    if (q_.empty()) return false;
+    f = std::move(q_.front());
+    q_.pop_front();
+    return true;
+  }
+  void stop() {
+    {
+      std::lock_guard<std::mutex> lk(mu_);
+      stop_ = true;
+    }
+    cv_.notify_all();
+  }
+
+ private:
+  std::mutex mu_;
+  std::condition_variable cv_;
+  std::deque<std::function<void()>> q_;
+  bool stop_ = false;
+};
+
+// One outgoing action of a slot. Frames left null are being encoded by a worker.
+struct Out {
+  enum Kind { All, One, Subscribe, CloseAll };
+  Out(Kind k, uint32_t c = 0, FramePtr f = nullptr, uint16_t cd = 0, std::string why = {})
+      : kind(k), client(c), frame(std::move(f)), code(cd), reason(std::move(why)) {}
+  Kind kind = All;
+  uint32_t client = 0;
+  FramePtr frame;
+  uint16_t code = 0;
+  std::string reason;
+};
+
+struct Slot {
+  std::vector<Out> outs;
+  std::atomic<int> pending{0};
+};
+
+json error_json(const json& id, const std::string& code, const std::string& reason) {
+  return json{{"type", "error"}, {"id", id}, {"code", code}, {"reason", reason}};
+}
+
+std::string dump(const json& j) { return j.dump(-1, ' ', false, json::error_handler_t::replace); }
+
+std::string extension_of(const std::string& name) {
+  const auto dot = name.rfind('.');
+  if (dot == std::string::npos) return {};
+  std::string e = name.substr(dot);
+  for (char& c : e) c = char(std::tolower(static_cast<unsigned char>(c)));
+  return e;
+}
+
+}  // namespace
+
+struct Channel::Doc {
+  std::string id;
+  bool is_sample = false;
+  std::shared_ptr<const Mesh> mesh;           // immutable copy, for export off the GL thread
+  std::shared_ptr<const std::string> draco;   // encoded once
+  uint32_t faces = 0, vertices = 0;
+  std::atomic<bool> deleted{false};
+  std::atomic<size_t> pending_ops{0};
+  std::atomic<uint64_t> seq{0};
+  std::atomic<size_t> live_patches{0};
+
+  std::mutex meta_mu;
+  std::string name;
+  std::string filename;  // as uploaded; its extension names the stored mesh file
+
+  // GL thread only.
+  std::unique_ptr<Document> doc;
+  std::unordered_map<PatchId, uint32_t> live;  // faces per patch in use
+  std::unordered_map<PatchId, uint32_t> born;  // seq of the operation that made a patch
+  std::FILE* log = nullptr;                    // --data: operation log
+
+  // Encoded PATCH messages, shared by every delta and snapshot that sends them.
+  std::mutex frames_mu;
+  std::unordered_map<PatchId, FramePtr> patch_frames;
+
+  // Outbox and clients.
+  struct Client {
+    PeerPtr peer;
+    uint32_t user = 0;
+    bool subscribed = false;
+    json presence;  // null until the client sends one
+  };
+  std::mutex out_mu;
+  std::deque<std::shared_ptr<Slot>> outbox;
+  std::map<uint32_t, Client> clients;
+  uint32_t next_client = 1;
+  std::unordered_map<std::string, uint32_t> users;  // token -> user
+  uint32_t next_user = 1;
+
+  ~Doc() {
+    if (log) std::fclose(log);
+  }
+};
+
+struct Hub::Impl {
+  Hub* hub = nullptr;
+  TaskQueue gl;
+  TaskQueue work;
+  std::thread gl_thread;
+  std::vector<std::thread> workers;
+  std::unique_ptr<EglRenderer> renderer;  // GL thread only
+  std::string gl_name;
+
+  std::mutex docs_mu;
+  std::unordered_map<std::string, std::shared_ptr<Channel::Doc>> docs;
+
+  using DocPtr = std::shared_ptr<Channel::Doc>;
+
+  void flush(Channel::Doc& d) {
+    std::lock_guard<std::mutex> lk(d.out_mu);
+    while (!d.outbox.empty() && d.outbox.front()->pending.load(std::memory_order_acquire) == 0) {
+      std::shared_ptr<Slot> s = std::move(d.outbox.front());
+      d.outbox.pop_front();
+      for (Out& o : s->outs) deliver(d, o);
+    }
+  }
+
+  // Called with out_mu held.
+  void deliver(Channel::Doc& d, Out& o) {
+    switch (o.kind) {
+      case Out::All:
+        for (auto& [c, cl] : d.clients)
+          if (cl.subscribed) cl.peer->send(o.frame);
+        break;
+      case Out::One: {
+        auto it = d.clients.find(o.client);
+        if (it != d.clients.end()) it->second.peer->send(o.frame);
+        break;
+      }
+      case Out::Subscribe: {
+        auto it = d.clients.find(o.client);
+        if (it == d.clients.end()) break;
+        it->second.subscribed = true;
+        for (auto& [c, cl] : d.clients)
+          if (c != o.client && !cl.presence.is_null())
+            it->second.peer->send(text_frame(dump(presence_json(c, cl))));
+        break;
+      }
+      case Out::CloseAll:
+        for (auto& [c, cl] : d.clients) cl.peer->close(o.code, o.reason);
+        break;
+    }
+  }
+
+  static json presence_json(uint32_t client, const Channel::Doc::Client& cl) {
+    json j = {{"type", "presence"}, {"client", client}, {"user", cl.user}};
+    for (auto& [k, v] : cl.presence.items()) j[k] = v;
+    return j;
+  }
+
+  // GL thread: appends a slot in document order, then hands its encodings to the workers.
+  void push_slot(const DocPtr& d, std::shared_ptr<Slot> s, std::vector<std::pair<size_t, PatchPtr>> encode) {
+    s->pending.store(int(encode.size()), std::memory_order_release);
+    {
+      std::lock_guard<std::mutex> lk(d->out_mu);
+      d->outbox.push_back(s);
+    }
+    if (encode.empty()) {
+      flush(*d);
+      return;
+    }
+    const int level = hub->options_.png_level;
+    for (auto& [index, patch] : encode) {
+      const uint32_t born = d->born.count(patch->id) ? d->born[patch->id] : 0;
+      work.push([this, d, s, index = index, patch = patch, born, level] {
+        FramePtr f = binary_frame(patch_message(*patch, born, level));
+        {
+          std::lock_guard<std::mutex> lk(d->frames_mu);
+          d->patch_frames.emplace(patch->id, f);
+        }
+        s->outs[index].frame = std::move(f);
+        if (s->pending.fetch_sub(1, std::memory_order_acq_rel) == 1) flush(*d);
+      });
+    }
+  }
+
+  // GL thread: an Out for patch `id`, from the cache or queued for encoding.
+  void add_patch_out(const DocPtr& d, Slot& s, Out::Kind kind, uint32_t client, PatchId id,
+                     std::vector<std::pair<size_t, PatchPtr>>& encode) {
+    Out o{kind, client, nullptr};
+    {
+      std::lock_guard<std::mutex> lk(d->frames_mu);
+      auto it = d->patch_frames.find(id);
+      if (it != d->patch_frames.end()) o.frame = it->second;
+    }
+    if (!o.frame) {
+      PatchPtr p = d->doc->patch(id);
+      if (!p) return;  // not expected: every entry names a patch the document holds
+      encode.emplace_back(s.outs.size(), std::move(p));
+    }
+    s.outs.push_back(std::move(o));
+  }
+
+  void one(const DocPtr& d, uint32_t client, json j) {
+    auto s = std::make_shared<Slot>();
+    s->outs.push_back({Out::One, client, text_frame(dump(j))});
+    push_slot(d, s, {});
+  }
+
+  void update_counters(Channel::Doc& d) {
+    d.seq.store(d.doc->seq());
+    size_t n = 0;
+    for (auto& [id, c] : d.live) n += c > 0;
+    d.live_patches.store(n);
+  }
+
+  // ---- GL thread tasks ---------------------------------------------------------------------
+
+  void gl_join(const DocPtr& d, uint32_t client, uint32_t user) {
+    if (!d->doc) return;
+    const Document& doc = *d->doc;
+    const uint32_t seq = uint32_t(doc.seq());
+    std::string name;
+    {
+      std::lock_guard<std::mutex> lk(d->meta_mu);
+      name = d->name;
+    }
+    auto s = std::make_shared<Slot>();
+    std::vector<std::pair<size_t, PatchPtr>> encode;
+    json welcome = {{"type", "welcome"}, {"v", kSessionVersion}, {"doc", d->id},     {"name", name},
+                    {"client", client},  {"user", user},         {"seq", seq},       {"faces", d->faces},
+                    {"vertices", d->vertices}, {"base", protocol::color_to_hex(doc.base_color())},
+                    {"limits", hub->options_.limits.to_json()}};
+    s->outs.push_back({Out::One, client, text_frame(dump(welcome))});
+    s->outs.push_back({Out::One, client, binary_frame(mesh_message(seq, d->faces, d->vertices, *d->draco))});
+    std::vector<PatchId> ids;
+    for (auto& [id, c] : d->live)
+      if (c > 0) ids.push_back(id);
+    std::sort(ids.begin(), ids.end());
+    for (PatchId id : ids) add_patch_out(d, *s, Out::One, client, id, encode);
+    std::vector<uint32_t> all(doc.entries().size());
+    for (uint32_t f = 0; f < all.size(); ++f) all[f] = f;
+    s->outs.push_back({Out::One, client, binary_frame(faces_message(seq, true, all, doc.entries()))});
+    s->outs.push_back({Out::One, client,
+                       text_frame(dump({{"type", "snapshot"}, {"seq", seq}, {"patches", ids.size()}}))});
+    s->outs.push_back({Out::Subscribe, client, nullptr});
+    push_slot(d, s, std::move(encode));
+  }
+
+  void gl_op(const DocPtr& d, uint32_t client, uint32_t user, json id, Operation op) {
+    d->pending_ops.fetch_sub(1);
+    if (!d->doc) return;
+    std::variant<Delta, OpError> r;
+    try {
+      r = d->doc->apply(op, user);
+    } catch (const std::exception& e) {
+      r = OpError{"internal", std::string("the engine failed: ") + e.what()};
+    }
+    if (auto* e = std::get_if<OpError>(&r)) {
+      one(d, client, error_json(id, e->code, e->reason));
+      return;
+    }
+    const Delta& delta = std::get<Delta>(r);
+    const uint32_t seq = uint32_t(delta.seq);
+    for (const PatchPtr& p : delta.new_patches) d->born[p->id] = seq;
+    // Patches the faces now use that were not in use before the operation: the clients may not
+    // hold them (new ones, or old ones an undo brings back).
+    std::vector<PatchId> send;
+    {
+      std::unordered_set<PatchId> seen;
+      for (const FaceChange& c : delta.faces) {
+        auto it = d->live.find(c.after.patch);
+        if ((it == d->live.end() || it->second == 0) && seen.insert(c.after.patch).second)
+          send.push_back(c.after.patch);
+      }
+      for (const FaceChange& c : delta.faces) {
+        auto it = d->live.find(c.before.patch);
+        if (it != d->live.end() && it->second > 0 && --it->second == 0) d->live.erase(it);
+        ++d->live[c.after.patch];
+      }
+    }
+    std::sort(send.begin(), send.end());
+    update_counters(*d);
+    if (d->log) {
+      const std::string line = dump({{"user", user}, {"op", protocol::encode_operation(op)}}) + "\n";
+      std::fwrite(line.data(), 1, line.size(), d->log);
+      std::fflush(d->log);
+    }
+
+    auto s = std::make_shared<Slot>();
+    std::vector<std::pair<size_t, PatchPtr>> encode;
+    for (PatchId p : send) add_patch_out(d, *s, Out::All, 0, p, encode);
+    s->outs.push_back({Out::All, 0, binary_frame(faces_message(seq, delta.faces))});
+    json dj = {{"type", "delta"}, {"seq", seq},     {"op", delta.op},         {"user", user},
+               {"client", client}, {"faces", delta.faces.size()}, {"patches", send}};
+    if (delta.target_seq) dj["target_seq"] = *delta.target_seq;
+    if (delta.base_after) dj["base"] = protocol::color_to_hex(*delta.base_after);
+    if (!delta.boundaries.empty()) {
+      json b = json::array();
+      for (const BoundaryChange& c : delta.boundaries) b.push_back(json::array({c.a, c.b, c.after}));
+      dj["boundaries"] = std::move(b);
+    }
+    s->outs.push_back({Out::All, 0, text_frame(dump(dj))});
+    s->outs.push_back({Out::One, client, text_frame(dump({{"type", "ack"}, {"id", id}, {"seq", seq}}))});
+    push_slot(d, s, std::move(encode));
+  }
+
+  void gl_pick(const DocPtr& d, uint32_t client, json id, const protocol::PickQuery& q) {
+    if (!d->doc) return;
+    json j = {{"type", "pick"}, {"id", id}};
+    const auto c = d->doc->pick_color(q.camera, q.point);
+    j["hit"] = c.has_value();
+    if (c) {
+      j["color"] = protocol::color_to_hex(*c);
+      const uint32_t f = d->doc->pick_face(q.camera, q.point);
+      if (f != kNoFace) j["face"] = f;
+    }
+    one(d, client, std::move(j));
+  }
+
+  void gl_hash(const DocPtr& d, uint32_t client, json id) {
+    if (!d->doc) return;
+    one(d, client, {{"type", "hash"}, {"id", id}, {"seq", d->doc->seq()}, {"hash", hash_hex(d->doc->state_hash())}});
+  }
+
+  void gl_rename(const DocPtr& d, uint32_t client, json id, std::string name) {
+    if (!d->doc) return;
+    auto s = std::make_shared<Slot>();
+    s->outs.push_back({Out::All, 0, text_frame(dump({{"type", "renamed"}, {"name", name}}))});
+    if (client) s->outs.push_back({Out::One, client, text_frame(dump({{"type", "ack"}, {"id", id}}))});
+    push_slot(d, s, {});
+  }
+
+  void gl_delete(const DocPtr& d) {
+    auto s = std::make_shared<Slot>();
+    s->outs.push_back({Out::All, 0, text_frame(dump({{"type", "closed"}, {"reason", "deleted"}}))});
+    s->outs.push_back({Out::CloseAll, 0, nullptr, 4410, "document deleted"});
+    push_slot(d, s, {});
+    if (d->log) {
+      std::fclose(d->log);
+      d->log = nullptr;
+    }
+    d->doc.reset();  // on the GL thread, as every Document call
+    d->live.clear();
+  }
+
+  // ---- store -------------------------------------------------------------------------------
+
+  fs::path doc_dir(const std::string& id) const { return fs::path(hub->options_.data_dir) / id; }
+
+  void write_meta(Channel::Doc& d) {
+    if (hub->options_.data_dir.empty() || d.is_sample) return;
+    json meta;
+    {
+      std::lock_guard<std::mutex> lk(d.meta_mu);
+      meta = {{"id", d.id}, {"name", d.name}, {"file", d.filename}};
+    }
+    std::ofstream(doc_dir(d.id) / "meta.json.tmp") << meta.dump();
+    std::error_code ec;
+    fs::rename(doc_dir(d.id) / "meta.json.tmp", doc_dir(d.id) / "meta.json", ec);
+  }
+};
+
+// ---- Channel ---------------------------------------------------------------------------------
+
+Channel::Channel(std::shared_ptr<Doc> doc, Hub* hub, uint32_t client, uint32_t user)
+    : doc_(std::move(doc)), hub_(hub), client_(client), user_(user) {}
+
+Channel::~Channel() { leave(); }
+
+const std::string& Channel::doc_id() const { return doc_->id; }
+
+void Channel::op(nlohmann::json id, Operation op) {
+  const Limits& lim = hub_->options_.limits;
+  if (doc_->pending_ops.load() >= lim.pending_ops_per_document) {
+    std::lock_guard<std::mutex> lk(doc_->out_mu);
+    auto it = doc_->clients.find(client_);
+    if (it != doc_->clients.end())
+      it->second.peer->send(text_frame(dump(error_json(id, "busy", "the document's operation queue is full; try again"))));
+    return;
+  }
+  doc_->pending_ops.fetch_add(1);
+  auto* impl = hub_->impl_.get();
+  impl->gl.push([impl, d = doc_, c = client_, u = user_, id = std::move(id), op = std::move(op)]() mutable {
+    impl->gl_op(d, c, u, std::move(id), std::move(op));
+  });
+}
+
+void Channel::pick(nlohmann::json id, protocol::PickQuery q) {
+  auto* impl = hub_->impl_.get();
+  impl->gl.push([impl, d = doc_, c = client_, id = std::move(id), q] { impl->gl_pick(d, c, id, q); });
+}
+
+void Channel::hash(nlohmann::json id) {
+  auto* impl = hub_->impl_.get();
+  impl->gl.push([impl, d = doc_, c = client_, id = std::move(id)] { impl->gl_hash(d, c, id); });
+}
+
+void Channel::rename(nlohmann::json id, std::string name) {
+  {
+    std::lock_guard<std::mutex> lk(doc_->meta_mu);
+    doc_->name = name;
+  }
+  auto* impl = hub_->impl_.get();
+  impl->write_meta(*doc_);
+  impl->gl.push([impl, d = doc_, c = client_, id = std::move(id), name = std::move(name)] {
+    impl->gl_rename(d, c, id, name);
+  });
+}
+
+void Channel::presence(nlohmann::json state) {
+  std::lock_guard<std::mutex> lk(doc_->out_mu);
+  auto me = doc_->clients.find(client_);
+  if (me == doc_->clients.end()) return;
+  if (me->second.presence.is_null()) me->second.presence = json::object();
+  for (auto& [k, v] : state.items()) me->second.presence[k] = v;
+  FramePtr f = text_frame(dump(Hub::Impl::presence_json(client_, me->second)));
+  for (auto& [c, cl] : doc_->clients)
+    if (c != client_ && cl.subscribed) cl.peer->send(f);
+}
+
+void Channel::leave() {
+  if (left_) return;
+  left_ = true;
+  std::lock_guard<std::mutex> lk(doc_->out_mu);
+  auto me = doc_->clients.find(client_);
+  if (me == doc_->clients.end()) return;
+  const bool announce = !me->second.presence.is_null();
+  doc_->clients.erase(me);
+  if (!announce) return;
+  FramePtr f = text_frame(dump({{"type", "leave"}, {"client", client_}}));
+  for (auto& [c, cl] : doc_->clients)
+    if (cl.subscribed) cl.peer->send(f);
+}
+
+// ---- Hub -------------------------------------------------------------------------------------
+
+Hub::Hub(HubOptions options) : options_(std::move(options)), impl_(std::make_unique<Impl>()) {
+  impl_->hub = this;
+}
+
+std::unique_ptr<Hub> Hub::create(HubOptions options, std::string* error) {
+  std::unique_ptr<Hub> hub(new Hub(std::move(options)));
+  Impl* impl = hub->impl_.get();
+  std::promise<std::string> started;
+  auto fut = started.get_future();
+  impl->gl_thread = std::thread([impl, &started] {
+    std::string why;
+    impl->renderer = EglRenderer::create(&why);
+    if (impl->renderer) impl->gl_name = impl->renderer->gl_renderer();
+    const bool ok = impl->renderer != nullptr;
+    started.set_value(ok ? std::string() : (why.empty() ? std::string("EGL failed") : why));
+    if (!ok) return;
+    std::function<void()> f;
+    while (impl->gl.pop(f)) f();
+  });
+  std::string why = fut.get();
+  if (!why.empty()) {
+    impl->gl_thread.join();
+    if (error) *error = "no OpenGL through EGL: " + why;
+    hub->impl_->gl.stop();
+    return nullptr;
+  }
+  const int n = std::max(1, hub->options_.workers);
+  for (int i = 0; i < n; ++i)
+    impl->workers.emplace_back([impl] {
+      std::function<void()> f;
+      while (impl->work.pop(f)) f();
+    });
+
+  // Reload the store.
+  if (!hub->options_.data_dir.empty()) {
+    std::error_code ec;
+    fs::create_directories(hub->options_.data_dir, ec);
+    for (const auto& ent : fs::directory_iterator(hub->options_.data_dir, ec)) {
+      if (!ent.is_directory()) continue;
+      std::ifstream mf(ent.path() / "meta.json");
+      if (!mf) continue;
+      std::string text((std::istreambuf_iterator<char>(mf)), std::istreambuf_iterator<char>());
+      auto pj = protocol::parse_json(text);
+      if (!std::holds_alternative<json>(pj)) continue;
+      const json& meta = std::get<json>(pj);
+      if (!meta.is_object() || !meta.contains("file") || !meta["file"].is_string()) continue;
+      const std::string id = ent.path().filename().string();
+      const std::string file = meta["file"].get<std::string>();
+      const std::string name = meta.value("name", file);
+      auto r = hub->create_document_from_file((ent.path() / ("mesh" + extension_of(file))).string(), id, name);
+      if (auto* e = std::get_if<HubError>(&r)) {
+        std::fprintf(stderr, "chameleon serve: store: %s: %s\n", id.c_str(), e->reason.c_str());
+        continue;
+      }
+      // Replay the log on the GL thread, then keep appending to it.
+      std::promise<void> done;
+      auto dfut = done.get_future();
+      std::shared_ptr<Channel::Doc> d;
+      {
+        std::lock_guard<std::mutex> lk(impl->docs_mu);
+        d = impl->docs[id];
+      }
+      const fs::path log = ent.path() / "ops.jsonl";
+      impl->gl.push([impl, d, log, &done] {
+        std::ifstream in(log);
+        std::string line;
+        uint32_t max_user = 0;
+        while (std::getline(in, line)) {
+          auto pl = protocol::parse_json(line);
+          if (!std::holds_alternative<json>(pl)) continue;
+          const json& j = std::get<json>(pl);
+          if (!j.is_object() || !j.contains("op") || !j.contains("user") || !j["user"].is_number_unsigned()) continue;
+          auto op = protocol::decode_operation(j["op"]);
+          if (!std::holds_alternative<Operation>(op)) continue;
+          const uint32_t u = j["user"].get<uint32_t>();
+          max_user = std::max(max_user, u);
+          auto r = d->doc->apply(std::get<Operation>(op), u);
+          if (auto* delta = std::get_if<Delta>(&r)) {
+            for (const PatchPtr& p : delta->new_patches) d->born[p->id] = uint32_t(delta->seq);
+            for (const FaceChange& c : delta->faces) {
+              auto it = d->live.find(c.before.patch);
+              if (it != d->live.end() && it->second > 0 && --it->second == 0) d->live.erase(it);
+              ++d->live[c.after.patch];
+            }
+          }
+        }
+        {
+          std::lock_guard<std::mutex> lk(d->out_mu);
+          d->next_user = max_user + 1;
+        }
+        impl->update_counters(*d);
+        d->log = std::fopen(log.string().c_str(), "ab");
+        done.set_value();
+      });
+      dfut.wait();
+    }
+  }
+  return hub;
+}
+
+Hub::~Hub() {
+  Impl* impl = impl_.get();
+  std::vector<std::shared_ptr<Channel::Doc>> docs;
+  {
+    std::lock_guard<std::mutex> lk(impl->docs_mu);
+    for (auto& [id, d] : impl->docs) docs.push_back(d);
+    impl->docs.clear();
+  }
+  for (auto& d : docs) {
+    std::lock_guard<std::mutex> lk(d->out_mu);
+    for (auto& [c, cl] : d->clients) cl.peer->close(1001, "server shutting down");
+  }
+  impl->gl.push([impl, docs] {
+    for (auto& d : docs) {
+      d->doc.reset();
+      d->live.clear();
+    }
+    impl->renderer.reset();
+  });
+  impl->gl.stop();
+  if (impl->gl_thread.joinable()) impl->gl_thread.join();
+  impl->work.stop();
+  for (auto& t : impl->workers) t.join();
+  for (auto& d : docs) {
+    std::lock_guard<std::mutex> lk(d->out_mu);
+    d->clients.clear();  // breaks the peer <-> document cycle
+    d->outbox.clear();
+  }
+}
+
+std::string Hub::gl_renderer() const { return impl_->gl_name; }
+
+std::string Hub::random_id() {
+  std::random_device rd;
+  std::string s;
+  char buf[9];
+  for (int i = 0; i < 4; ++i) {
+    std::snprintf(buf, sizeof buf, "%08x", static_cast<unsigned>(rd()));
+    s += buf;
+  }
+  return s;
+}
+
+void Hub::create_document(std::string bytes, std::string filename, std::string name, std::string id,
+                          CreateDone done) {
+  Impl* impl = impl_.get();
+  impl->work.push([this, impl, bytes = std::move(bytes), filename = std::move(filename), name = std::move(name),
+                   id = std::move(id), done = std::move(done)]() mutable {
+    LoadResult loaded = load_mesh_bytes(bytes, filename, "");
+    if (auto* e = std::get_if<MeshError>(&loaded)) return done(HubError{400, "bad_mesh", e->message()});
+    Mesh& mesh = std::get<Mesh>(loaded);
+    if (std::string why = validate_mesh(mesh); !why.empty()) return done(HubError{400, "bad_mesh", filename + ": " + why});
+    if (mesh.faces.empty()) return done(HubError{400, "bad_mesh", filename + ": the mesh has no faces"});
+    std::string err;
+    auto draco = std::make_shared<const std::string>(encode_draco(mesh, 16, &err));
+    if (draco->empty()) return done(HubError{500, "internal", err});
+    auto d = std::make_shared<Channel::Doc>();
+    d->is_sample = id == "sample";
+    d->id = id.empty() ? random_id() : id;
+    d->name = name.empty() ? filename : name;
+    d->filename = filename;
+    d->faces = uint32_t(mesh.faces.size());
+    d->vertices = uint32_t(mesh.positions.size());
+    d->draco = std::move(draco);
+    d->mesh = std::make_shared<const Mesh>(mesh);
+    const bool persist = !options_.data_dir.empty() && !d->is_sample && id.empty();
+    impl->gl.push([this, impl, d, mesh = std::move(mesh), bytes = persist ? std::move(bytes) : std::string(),
+                   filename, persist, done = std::move(done)]() mutable {
+      try {
+        d->doc = std::make_unique<Document>(std::move(mesh), options_.document, *impl->renderer);
+      } catch (const std::exception& e) {
+        return done(HubError{400, "bad_mesh", filename + ": " + e.what()});
+      }
+      for (const FaceEntry& e : d->doc->entries()) ++d->live[e.patch];
+      impl->update_counters(*d);
+      if (persist) {
+        std::error_code ec;
+        fs::create_directories(impl->doc_dir(d->id), ec);
+        write_file((impl->doc_dir(d->id) / ("mesh" + extension_of(filename))).string(), bytes);
+        impl->write_meta(*d);
+        d->log = std::fopen((impl->doc_dir(d->id) / "ops.jsonl").string().c_str(), "ab");
+      }  // a document reloaded from the store gets its log back in Hub::create, after replay
+      {
+        std::lock_guard<std::mutex> lk(impl->docs_mu);
+        while (impl->docs.count(d->id)) d->id = random_id();  // 2^-128: never, but cheap
+        impl->docs[d->id] = d;
+      }
+      done(*info(d->id));
+    });
+  });
+}
+
+std::variant<DocInfo, HubError> Hub::create_document_from_file(const std::string& path, std::string id,
+                                                               std::string name) {
+  std::string bytes, why;
+  if (!read_file(path, bytes, &why)) return HubError{404, "not_found", why};
+  std::promise<std::variant<DocInfo, HubError>> p;
+  auto f = p.get_future();
+  const std::string filename = fs::path(path).filename().string();
+  create_document(std::move(bytes), filename, name.empty() ? fs::path(path).stem().string() : name,
+                  std::move(id), [&p](std::variant<DocInfo, HubError> r) { p.set_value(std::move(r)); });
+  return f.get();
+}
+
+std::optional<DocInfo> Hub::info(const std::string& id) {
+  std::shared_ptr<Channel::Doc> d;
+  {
+    std::lock_guard<std::mutex> lk(impl_->docs_mu);
+    auto it = impl_->docs.find(id);
+    if (it == impl_->docs.end()) return std::nullopt;
+    d = it->second;
+  }
+  DocInfo i;
+  i.id = d->id;
+  {
+    std::lock_guard<std::mutex> lk(d->meta_mu);
+    i.name = d->name;
+  }
+  i.faces = d->faces;
+  i.vertices = d->vertices;
+  i.seq = d->seq.load();
+  i.patches = d->live_patches.load();
+  {
+    std::lock_guard<std::mutex> lk(d->out_mu);
+    i.clients = d->clients.size();
+  }
+  return i;
+}
+
+std::optional<DocInfo> Hub::rename(const std::string& id, std::string name) {
+  std::shared_ptr<Channel::Doc> d;
+  {
+    std::lock_guard<std::mutex> lk(impl_->docs_mu);
+    auto it = impl_->docs.find(id);
+    if (it == impl_->docs.end()) return std::nullopt;
+    d = it->second;
+  }
+  {
+    std::lock_guard<std::mutex> lk(d->meta_mu);
+    d->name = name;
+  }
+  impl_->write_meta(*d);
+  Impl* impl = impl_.get();
+  impl->gl.push([impl, d, name] { impl->gl_rename(d, 0, nullptr, name); });
+  return info(id);
+}
+
+int Hub::remove(const std::string& id) {
+  std::shared_ptr<Channel::Doc> d;
+  {
+    std::lock_guard<std::mutex> lk(impl_->docs_mu);
+    auto it = impl_->docs.find(id);
+    if (it == impl_->docs.end()) return 404;
+    if (it->second->is_sample) return 403;
+    d = it->second;
+    impl_->docs.erase(it);
+  }
+  d->deleted = true;
+  Impl* impl = impl_.get();
+  impl->gl.push([impl, d] { impl->gl_delete(d); });
+  if (!options_.data_dir.empty()) {
+    std::error_code ec;
+    fs::remove_all(impl->doc_dir(id), ec);
+  }
+  return 0;
+}
+
+bool Hub::export_available() {
+#ifdef CHAMELEON_NET_EXPORT
+  return true;
+#else
+  return false;
+#endif
+}
+
+void Hub::export_document(const std::string& id, const std::string& format, ExportDone done) {
+#ifdef CHAMELEON_NET_EXPORT
+  std::shared_ptr<Channel::Doc> d;
+  {
+    std::lock_guard<std::mutex> lk(impl_->docs_mu);
+    auto it = impl_->docs.find(id);
+    if (it == impl_->docs.end()) return done(HubError{404, "not_found", "no such document"});
+    d = it->second;
+  }
+  Impl* impl = impl_.get();
+  // Copy the state on the GL thread (entries by value, patches by shared pointer), pack and
+  // encode on a worker so painting goes on meanwhile.
+  impl->gl.push([impl, d, format, done = std::move(done)]() mutable {
+    if (!d->doc) return done(HubError{404, "not_found", "no such document"});
+    auto entries = std::make_shared<std::vector<FaceEntry>>(d->doc->entries());
+    auto patches = std::make_shared<std::unordered_map<PatchId, PatchPtr>>(d->doc->patches());
+    impl->work.push([d, entries, patches, format, done = std::move(done)] {
+      try {
+        ExportInput in{d->mesh.get(), entries.get(), patches.get()};
+        ExportOptions eo;
+        auto atlas = build_atlas(in, eo);
+        if (auto* e = std::get_if<std::string>(&atlas)) return done(HubError{500, "export_failed", *e});
+        const Atlas& a = std::get<Atlas>(atlas);
+        if (format == "glb") return done(encode_glb(in, a, eo));
+        ObjFiles files = encode_obj(in, a, "model", eo);
+        return done(encode_obj_zip(files, "model"));
+      } catch (const std::exception& e) {
+        return done(HubError{500, "export_failed", e.what()});
+      }
+    });
+  });
+#else
+  (void)id;
+  (void)format;
+  done(HubError{501, "not_implemented", "this build has no exporter"});
+#endif
+}
+
+std::shared_ptr<Channel> Hub::join(const std::string& id, const std::string& user_token, PeerPtr peer) {
+  std::shared_ptr<Channel::Doc> d;
+  {
+    std::lock_guard<std::mutex> lk(impl_->docs_mu);
+    auto it = impl_->docs.find(id);
+    if (it == impl_->docs.end()) return nullptr;
+    d = it->second;
+  }
+  uint32_t client, user;
+  {
+    std::lock_guard<std::mutex> lk(d->out_mu);
+    client = d->next_client++;
+    if (user_token.empty()) {
+      user = d->next_user++;
+    } else {
+      auto [it, fresh] = d->users.emplace(user_token, 0);
+      if (fresh) it->second = d->next_user++;
+      user = it->second;
+    }
+    d->clients[client] = Channel::Doc::Client{std::move(peer), user, false, nullptr};
+  }
+  Impl* impl = impl_.get();
+  impl->gl.push([impl, d, client, user] { impl->gl_join(d, client, user); });
+  return std::shared_ptr<Channel>(new Channel(d, this, client, user));
+}
+
+void Hub::drain() {
+  std::promise<void> p;
+  auto f = p.get_future();
+  impl_->gl.push([&p] { p.set_value(); });
+  f.wait();
+  std::vector<std::shared_ptr<Channel::Doc>> docs;
+  {
+    std::lock_guard<std::mutex> lk(impl_->docs_mu);
+    for (auto& [id, d] : impl_->docs) docs.push_back(d);
+  }
+  for (auto& d : docs)
+    for (;;) {
+      {
+        std::lock_guard<std::mutex> lk(d->out_mu);
+        if (d->outbox.empty()) break;
+      }
+      std::this_thread::sleep_for(std::chrono::milliseconds(1));
+    }
+}
+
+}  // namespace chameleon::net

@@ -1,0 +1,51 @@
+// `chameleon serve`: one TCP port for the web client's static files, the WebSocket sessions and
+// the HTTP document API (PROTOCOL.md §9). This header has no Beast in it; Beast lives in
+// server_beast.cpp alone (each Beast translation unit costs ~20 s and 1 GB to compile).
+//
+// Threads: Asio runs on `io_threads` threads (every connection on its own strand); the Hub owns
+// the GL thread and the encoder pool. Server is created, run and stopped from one thread;
+// stop() may be called from any thread (and from a signal handler's Asio wake-up).
+#pragma once
+#include <cstdint>
+#include <memory>
+#include <string>
+
+#include "hub.h"
+
+namespace chameleon::net {
+
+struct ServerOptions {
+  std::string host = "127.0.0.1";
+  uint16_t port = 8080;       // 0: an ephemeral port (see Server::port())
+  std::string web_root;       // static files; empty: none served
+  std::string sample_path;    // mesh of the public document "sample"; empty: none
+  int io_threads = 2;
+  bool handle_signals = false;  // SIGINT / SIGTERM stop the server (the CLI sets it)
+  int socket_send_buffer = 0;   // SO_SNDBUF of accepted sockets; 0: the kernel's (tests lower it)
+  bool check_origin = true;     // refuse WebSocket upgrades from another origin
+  HubOptions hub;
+};
+
+class Server {
+ public:
+  // Binds, starts the Hub (GL thread) and loads the sample; null + *error on failure.
+  static std::unique_ptr<Server> create(ServerOptions options, std::string* error);
+  ~Server();  // stops and joins everything
+  Server(const Server&) = delete;
+  Server& operator=(const Server&) = delete;
+
+  uint16_t port() const;
+  Hub& hub();
+
+  void start();  // runs the Asio threads in the background and returns
+  void wait();   // blocks until stop() (or a signal) has shut the server down
+  void stop();   // closes the listener and every connection (1001), then ends the Asio threads
+
+  struct Impl;  // server_beast.cpp only
+
+ private:
+  Server();
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace chameleon::net

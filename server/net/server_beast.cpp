@@ -1,0 +1,789 @@
+// The only server translation unit with Beast in it: listener, HTTP session (static files,
+// document API, exports), WebSocket session. Shaped after Beast's example/websocket/server/
+// chat-multi: one class per job, errors as error_code to one quiet fail(), broadcasts share one
+// immutable frame, each session keeps a queue with one write in flight.
+#include "server.h"
+
+#include <algorithm>
+#include <atomic>
+#include <map>
+#include <optional>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <deque>
+#include <filesystem>
+#include <mutex>
+#include <thread>
+#include <vector>
+
+#include <boost/asio/signal_set.hpp>
+#include <boost/asio/steady_timer.hpp>
+#include <boost/asio/strand.hpp>
+#include <boost/beast/core.hpp>
+#include <boost/beast/http.hpp>
+#include <boost/beast/websocket.hpp>
+
+#include "png_codec.h"
+
+namespace chameleon::net {
+
+namespace beast = boost::beast;
+namespace http = beast::http;
+namespace websocket = beast::websocket;
+namespace asio = boost::asio;
+using tcp = asio::ip::tcp;
+using nlohmann::json;
+namespace fs = std::filesystem;
+
+namespace {
+
+void fail(beast::error_code ec, const char* what) {
+  if (ec == asio::error::operation_aborted || ec == websocket::error::closed || ec == asio::error::eof ||
+      ec == http::error::end_of_stream || ec == asio::error::connection_reset ||
+      ec == asio::error::broken_pipe || ec == beast::error::timeout || ec == asio::error::bad_descriptor)
+    return;
+  std::fprintf(stderr, "chameleon serve: %s: %s\n", what, ec.message().c_str());
+}
+
+std::string dump(const json& j) { return j.dump(-1, ' ', false, json::error_handler_t::replace); }
+
+json error_json(const json& id, const std::string& code, const std::string& reason) {
+  return json{{"type", "error"}, {"id", id}, {"code", code}, {"reason", reason}};
+}
+
+int hex_digit(char c) {
+  if (c >= '0' && c <= '9') return c - '0';
+  if (c >= 'a' && c <= 'f') return c - 'a' + 10;
+  if (c >= 'A' && c <= 'F') return c - 'A' + 10;
+  return -1;
+}
+
+// Percent-decoding; nullopt on a malformed escape or an encoded NUL.
+std::optional<std::string> url_decode(std::string_view s, bool plus_is_space) {
+  std::string out;
+  out.reserve(s.size());
+  for (size_t i = 0; i < s.size(); ++i) {
+    char c = s[i];
+    if (c == '%') {
+      if (i + 2 >= s.size()) return std::nullopt;
+      const int h = hex_digit(s[i + 1]), l = hex_digit(s[i + 2]);
+      if (h < 0 || l < 0) return std::nullopt;
+      c = char(h * 16 + l);
+      if (c == '\0') return std::nullopt;
+      i += 2;
+    } else if (c == '+' && plus_is_space) {
+      c = ' ';
+    } else if (c == '\0') {
+      return std::nullopt;
+    }
+    out.push_back(c);
+  }
+  return out;
+}
+
+struct Target {
+  std::string path;
+  std::map<std::string, std::string> query;
+  bool ok = true;
+};
+
+Target split_target(std::string_view t) {
+  Target out;
+  const size_t q = t.find('?');
+  auto p = url_decode(t.substr(0, q), false);
+  if (!p) {
+    out.ok = false;
+    return out;
+  }
+  out.path = *p;
+  if (q == std::string_view::npos) return out;
+  std::string_view rest = t.substr(q + 1);
+  while (!rest.empty()) {
+    const size_t amp = rest.find('&');
+    std::string_view kv = rest.substr(0, amp);
+    const size_t eq = kv.find('=');
+    auto k = url_decode(kv.substr(0, eq), true);
+    auto v = url_decode(eq == std::string_view::npos ? std::string_view() : kv.substr(eq + 1), true);
+    if (!k || !v) {
+      out.ok = false;
+      return out;
+    }
+    out.query.emplace(*k, *v);
+    if (amp == std::string_view::npos) break;
+    rest = rest.substr(amp + 1);
+  }
+  return out;
+}
+
+std::string_view mime_type(const std::string& path) {
+  const auto dot = path.rfind('.');
+  std::string ext = dot == std::string::npos ? "" : path.substr(dot);
+  for (char& c : ext) c = char(std::tolower(static_cast<unsigned char>(c)));
+  if (ext == ".html" || ext == ".htm") return "text/html; charset=utf-8";
+  if (ext == ".js" || ext == ".mjs") return "text/javascript; charset=utf-8";
+  if (ext == ".wasm") return "application/wasm";
+  if (ext == ".json" || ext == ".map") return "application/json";
+  if (ext == ".css") return "text/css; charset=utf-8";
+  if (ext == ".png") return "image/png";
+  if (ext == ".jpg" || ext == ".jpeg") return "image/jpeg";
+  if (ext == ".svg") return "image/svg+xml";
+  if (ext == ".ico") return "image/x-icon";
+  if (ext == ".txt" || ext == ".md") return "text/plain; charset=utf-8";
+  if (ext == ".glb") return "model/gltf-binary";
+  if (ext == ".gltf") return "model/gltf+json";
+  if (ext == ".drc") return "application/octet-stream";
+  return "application/octet-stream";
+}
+
+bool valid_user_token(const std::string& s) {
+  if (s.empty() || s.size() > 64) return false;
+  for (char c : s)
+    if (!(std::isalnum(static_cast<unsigned char>(c)) || c == '_' || c == '-')) return false;
+  return true;
+}
+
+bool valid_utf8(std::string_view s) {
+  size_t i = 0;
+  while (i < s.size()) {
+    const unsigned char c = static_cast<unsigned char>(s[i]);
+    size_t n = c < 0x80 ? 1 : (c >> 5) == 6 ? 2 : (c >> 4) == 14 ? 3 : (c >> 3) == 30 ? 4 : 0;
+    if (n == 0 || i + n > s.size()) return false;
+    for (size_t k = 1; k < n; ++k)
+      if ((static_cast<unsigned char>(s[i + k]) >> 6) != 2) return false;
+    i += n;
+  }
+  return true;
+}
+
+}  // namespace
+
+class WsSession;
+
+struct Server::Impl {
+  ServerOptions options;
+  asio::io_context ioc;
+  std::unique_ptr<Hub> hub;
+  std::optional<tcp::acceptor> acceptor;
+  std::optional<asio::signal_set> signals;
+  std::vector<std::thread> threads;
+  std::mutex sessions_mu;
+  std::vector<std::weak_ptr<WsSession>> sessions;
+  std::atomic<bool> stopping{false};
+  uint16_t port = 0;
+  fs::path web_root;  // canonical, or empty
+
+  explicit Impl(int threads) : ioc(std::max(1, threads)) {}
+  void do_accept();
+  void on_accept(beast::error_code ec, tcp::socket socket);
+  void register_session(const std::shared_ptr<WsSession>& s);
+  void stop();
+};
+
+// ---- WebSocket session -----------------------------------------------------------------------
+
+class WsSession : public Peer, public std::enable_shared_from_this<WsSession> {
+ public:
+  WsSession(tcp::socket&& socket, Server::Impl& srv)
+      : ws_(std::move(socket)), srv_(srv), presence_timer_(ws_.get_executor()) {
+    const Limits& lim = srv_.options.hub.limits;
+    tokens_ = lim.ops_per_second;
+    last_refill_ = std::chrono::steady_clock::now();
+  }
+
+  void run(http::request<http::string_body> req, std::string doc, std::string user) {
+    doc_ = std::move(doc);
+    user_ = std::move(user);
+    ws_.set_option(websocket::stream_base::timeout::suggested(beast::role_type::server));
+    ws_.set_option(websocket::stream_base::decorator(
+        [](websocket::response_type& res) { res.set(http::field::server, "chameleon"); }));
+    ws_.read_message_max(0);  // sizes are enforced per message below, so that a big one is skipped
+    ws_.auto_fragment(false);
+    ws_.async_accept(req, beast::bind_front_handler(&WsSession::on_accept, shared_from_this()));
+  }
+
+  // Peer: any thread.
+  void send(FramePtr f) override {
+    if (dead_.load()) return;
+    const size_t q = queued_.fetch_add(f->bytes.size()) + f->bytes.size();
+    if (q > srv_.options.hub.limits.queue_bytes) {
+      if (!dead_.exchange(true))
+        asio::post(ws_.get_executor(), [self = shared_from_this()] { self->cut("send queue overflow"); });
+      return;
+    }
+    asio::post(ws_.get_executor(), [self = shared_from_this(), f = std::move(f)] { self->on_send(f); });
+  }
+
+  void close(uint16_t code, std::string reason) override {
+    asio::post(ws_.get_executor(), [self = shared_from_this(), code, reason = std::move(reason)] {
+      if (self->dead_ || self->close_code_) return;
+      self->close_code_ = code;
+      self->close_reason_ = reason;
+      if (!self->writing_) self->start_close();
+    });
+  }
+
+ private:
+  void on_accept(beast::error_code ec) {
+    if (ec) return fail(ec, "websocket accept");
+    accepted_ = true;
+    srv_.register_session(shared_from_this());
+    channel_ = srv_.hub->join(doc_, user_, shared_from_this());
+    if (!channel_) {
+      on_send(text_frame(dump(error_json(nullptr, "unknown_document", "no document with that id"))));
+      close_code_ = 4404;
+      close_reason_ = "unknown document";
+      if (!writing_) start_close();
+    }
+    do_read();
+  }
+
+  void do_read() {
+    ws_.async_read_some(buf_, 64 * 1024, beast::bind_front_handler(&WsSession::on_read, shared_from_this()));
+  }
+
+  void on_read(beast::error_code ec, std::size_t) {
+    if (ec) {
+      fail(ec, "websocket read");
+      return end();
+    }
+    const Limits& lim = srv_.options.hub.limits;
+    if (oversize_ || buf_.size() > lim.message_bytes) {
+      oversize_ = true;
+      buf_.consume(buf_.size());
+    }
+    if (ws_.is_message_done()) {
+      if (oversize_)
+        reply(error_json(nullptr, "message_too_large",
+                         "a message may be at most " + std::to_string(lim.message_bytes) + " bytes"));
+      else
+        handle(ws_.got_text());
+      buf_.consume(buf_.size());
+      oversize_ = false;
+    }
+    if (!dead_) do_read();
+  }
+
+  void reply(const json& j) { send(text_frame(dump(j))); }
+
+  bool take_token() {
+    const Limits& lim = srv_.options.hub.limits;
+    const auto now = std::chrono::steady_clock::now();
+    tokens_ = std::min(lim.ops_per_second,
+                       tokens_ + std::chrono::duration<double>(now - last_refill_).count() * lim.ops_per_second);
+    last_refill_ = now;
+    if (tokens_ < 1.0) return false;
+    tokens_ -= 1.0;
+    return true;
+  }
+
+  void handle(bool text) {
+    if (!text) return reply(error_json(nullptr, "binary_not_expected", "clients send text messages only"));
+    if (!channel_) return;
+    const auto data = buf_.data();
+    std::string_view sv(static_cast<const char*>(data.data()), data.size());
+    auto parsed = protocol::parse_json(sv);
+    if (auto* e = std::get_if<protocol::DecodeError>(&parsed)) return reply(protocol::encode_error(*e, nullptr));
+    json& j = std::get<json>(parsed);
+    if (!j.is_object()) return reply(error_json(nullptr, "bad_type", "a message must be a JSON object, got " + std::string(j.type_name())));
+    json id = nullptr;
+    if (auto it = j.find("id"); it != j.end() && (it->is_number() || it->is_string())) id = *it;
+    auto t = j.find("type");
+    if (t == j.end()) return reply(error_json(id, "missing_field", "missing field \"type\""));
+    if (!t->is_string()) return reply(error_json(id, "bad_type", "type must be a string"));
+    const std::string& type = t->get_ref<const std::string&>();
+    const Limits& lim = srv_.options.hub.limits;
+    if (type == "op") {
+      if (!take_token())
+        return reply(error_json(id, "rate_limited", "more than " + std::to_string(int(lim.ops_per_second)) +
+                                                        " requests per second; operation dropped"));
+      auto o = j.find("op");
+      if (o == j.end()) return reply(error_json(id, "missing_field", "missing field \"op\" (the operation)"));
+      auto op = protocol::decode_operation(*o);
+      if (auto* e = std::get_if<protocol::DecodeError>(&op)) return reply(protocol::encode_error(*e, id));
+      Operation& opv = std::get<Operation>(op);
+      if (auto* s = std::get_if<StrokeOp>(&opv); s && s->points.size() > lim.stroke_points)
+        return reply(error_json(id, "too_many_points",
+                                "a stroke may have at most " + std::to_string(lim.stroke_points) + " points"));
+      return channel_->op(std::move(id), std::move(opv));
+    }
+    if (type == "pick") {
+      if (!take_token()) return reply(error_json(id, "rate_limited", "too many requests per second"));
+      auto q = protocol::decode_pick(j);
+      if (auto* e = std::get_if<protocol::DecodeError>(&q)) return reply(protocol::encode_error(*e, id));
+      return channel_->pick(std::move(id), std::get<protocol::PickQuery>(q));
+    }
+    if (type == "hash") {
+      if (!take_token()) return reply(error_json(id, "rate_limited", "too many requests per second"));
+      return channel_->hash(std::move(id));
+    }
+    if (type == "ping") return reply(json{{"type", "pong"}, {"id", id}});
+    if (type == "rename") {
+      auto n = j.find("name");
+      if (n == j.end()) return reply(error_json(id, "missing_field", "missing field \"name\""));
+      if (!n->is_string()) return reply(error_json(id, "bad_type", "name must be a string"));
+      const std::string& name = n->get_ref<const std::string&>();
+      if (name.empty() || name.size() > 200) return reply(error_json(id, "bad_value", "name must be 1..200 bytes"));
+      return channel_->rename(std::move(id), name);
+    }
+    if (type == "presence") return on_presence(j, id);
+    return reply(error_json(id, "unknown_type", "unknown message type \"" + type.substr(0, 40) + "\""));
+  }
+
+  void on_presence(const json& j, const json& id) {
+    json state = json::object();
+    if (auto it = j.find("name"); it != j.end()) {
+      if (!it->is_string()) return reply(error_json(id, "bad_type", "presence name must be a string"));
+      if (it->get_ref<const std::string&>().size() > 64)
+        return reply(error_json(id, "bad_value", "presence name may be at most 64 bytes"));
+      state["name"] = *it;
+    }
+    if (auto it = j.find("color"); it != j.end()) {
+      if (!it->is_string()) return reply(error_json(id, "bad_type", "presence color must be a string \"#rrggbb\""));
+      auto c = protocol::color_from_hex(it->get_ref<const std::string&>());
+      if (!c) return reply(error_json(id, "bad_value", "presence color must be \"#rrggbb\""));
+      state["color"] = protocol::color_to_hex(*c);
+    }
+    if (auto it = j.find("cursor"); it != j.end()) {
+      if (it->is_null()) {
+        state["cursor"] = nullptr;
+      } else {
+        if (!it->is_array() || it->size() != 3)
+          return reply(error_json(id, "bad_type", "presence cursor must be [x,y,z] or null"));
+        json c = json::array();
+        for (const json& v : *it) {
+          if (!v.is_number()) return reply(error_json(id, "bad_type", "presence cursor must hold numbers"));
+          const double d = v.get<double>();
+          if (!std::isfinite(d) || std::fabs(d) > 3.0e38) return reply(error_json(id, "bad_value", "presence cursor must be finite"));
+          c.push_back(d);
+        }
+        state["cursor"] = std::move(c);
+      }
+    }
+    if (presence_pending_.is_null()) presence_pending_ = json::object();
+    for (auto& [k, v] : state.items()) presence_pending_[k] = v;
+    const auto interval = std::chrono::duration_cast<std::chrono::steady_clock::duration>(
+        std::chrono::duration<double>(1.0 / std::max(0.1, srv_.options.hub.limits.presence_per_second)));
+    const auto now = std::chrono::steady_clock::now();
+    if (now - last_presence_ >= interval) return flush_presence();
+    if (presence_armed_) return;
+    presence_armed_ = true;
+    presence_timer_.expires_at(last_presence_ + interval);
+    presence_timer_.async_wait([self = shared_from_this()](beast::error_code ec) {
+      self->presence_armed_ = false;
+      if (!ec && !self->dead_) self->flush_presence();
+    });
+  }
+
+  void flush_presence() {
+    if (presence_pending_.is_null() || !channel_) return;
+    last_presence_ = std::chrono::steady_clock::now();
+    channel_->presence(std::move(presence_pending_));
+    presence_pending_ = nullptr;
+  }
+
+  // Strand only.
+  void on_send(const FramePtr& f) {
+    if (dead_) return;
+    queue_.push_back(f);
+    if (!writing_) do_write();
+  }
+
+  void do_write() {
+    writing_ = true;
+    const FramePtr& f = queue_.front();
+    ws_.binary(f->binary);
+    ws_.async_write(asio::buffer(f->bytes), beast::bind_front_handler(&WsSession::on_write, shared_from_this()));
+  }
+
+  void on_write(beast::error_code ec, std::size_t) {
+    if (!queue_.empty()) {
+      queued_.fetch_sub(queue_.front()->bytes.size());
+      queue_.pop_front();
+    }
+    if (ec) {
+      fail(ec, "websocket write");
+      return cut(nullptr);
+    }
+    if (!queue_.empty() && !dead_) return do_write();
+    writing_ = false;
+    if (close_code_ && !closing_) start_close();
+  }
+
+  void start_close() {
+    closing_ = true;
+    ws_.async_close(websocket::close_reason(websocket::close_code(close_code_), close_reason_),
+                    [self = shared_from_this()](beast::error_code ec) {
+                      if (ec) fail(ec, "websocket close");
+                      self->end();
+                    });
+  }
+
+  // Drops the connection at once (a client that stopped reading cannot take a close frame).
+  void cut(const char* why) {
+    dead_ = true;
+    if (why) std::fprintf(stderr, "chameleon serve: dropping a client of %s: %s\n", doc_.c_str(), why);
+    beast::error_code ec;
+    beast::get_lowest_layer(ws_).socket().shutdown(tcp::socket::shutdown_both, ec);
+    beast::get_lowest_layer(ws_).socket().close(ec);
+    queue_.clear();
+    end();
+  }
+
+  void end() {
+    presence_timer_.cancel();
+    if (channel_) {
+      channel_->leave();
+      channel_.reset();
+    }
+  }
+
+  websocket::stream<beast::tcp_stream> ws_;
+  Server::Impl& srv_;
+  std::string doc_, user_;
+  std::shared_ptr<Channel> channel_;
+  beast::flat_buffer buf_;
+  bool oversize_ = false;
+  bool accepted_ = false;
+  std::deque<FramePtr> queue_;
+  std::atomic<size_t> queued_{0};
+  std::atomic<bool> dead_{false};
+  bool writing_ = false;
+  bool closing_ = false;
+  uint16_t close_code_ = 0;
+  std::string close_reason_;
+  double tokens_ = 0;
+  std::chrono::steady_clock::time_point last_refill_;
+  asio::steady_timer presence_timer_;
+  json presence_pending_;
+  bool presence_armed_ = false;
+  std::chrono::steady_clock::time_point last_presence_{};
+  friend struct Server::Impl;
+};
+
+// ---- HTTP session ----------------------------------------------------------------------------
+
+class HttpSession : public std::enable_shared_from_this<HttpSession> {
+ public:
+  HttpSession(tcp::socket&& socket, Server::Impl& srv) : stream_(std::move(socket)), srv_(srv) {}
+
+  void run() {
+    asio::dispatch(stream_.get_executor(), beast::bind_front_handler(&HttpSession::do_read, shared_from_this()));
+  }
+
+ private:
+  using Response = http::response<http::string_body>;
+
+  void do_read() {
+    parser_.emplace();
+    parser_->body_limit(srv_.options.hub.limits.upload_bytes);
+    stream_.expires_after(std::chrono::seconds(300));
+    http::async_read(stream_, buf_, *parser_, beast::bind_front_handler(&HttpSession::on_read, shared_from_this()));
+  }
+
+  void on_read(beast::error_code ec, std::size_t) {
+    if (ec == http::error::end_of_stream) return shutdown();
+    if (ec == http::error::body_limit) {
+      keep_alive_ = false;
+      return send(error(413, "too_large",
+                        "an upload may be at most " + std::to_string(srv_.options.hub.limits.upload_bytes) + " bytes"));
+    }
+    if (ec) return fail(ec, "http read");
+    req_ = parser_->release();
+    keep_alive_ = req_.keep_alive();
+    if (websocket::is_upgrade(req_)) return upgrade();
+    route();
+  }
+
+  Response error(int status, const std::string& code, const std::string& reason) {
+    return make(status, dump({{"code", code}, {"reason", reason}}), "application/json");
+  }
+
+  Response make(int status, std::string body, std::string_view type) {
+    Response res{http::status(status), req_.version()};
+    res.set(http::field::server, "chameleon");
+    res.set(http::field::content_type, type);
+    res.set(http::field::cache_control, "no-store");
+    res.body() = std::move(body);
+    res.prepare_payload();
+    return res;
+  }
+
+  // Any thread: hands a response back to this session's strand.
+  void respond_later(Response res) {
+    asio::post(stream_.get_executor(), [self = shared_from_this(), res = std::move(res)]() mutable {
+      self->send(std::move(res));
+    });
+  }
+
+  void send(Response res) {
+    res.keep_alive(keep_alive_);
+    auto sp = std::make_shared<Response>(std::move(res));
+    http::async_write(stream_, *sp, [self = shared_from_this(), sp](beast::error_code ec, std::size_t) {
+      if (ec) return fail(ec, "http write");
+      if (!self->keep_alive_ || sp->need_eof()) return self->shutdown();
+      self->do_read();
+    });
+  }
+
+  void shutdown() {
+    beast::error_code ec;
+    stream_.socket().shutdown(tcp::socket::shutdown_send, ec);
+  }
+
+  void upgrade() {
+    Target t = split_target(req_.target());
+    if (!t.ok || t.path != "/ws") return send(error(404, "not_found", "WebSocket endpoint is /ws?doc=ID"));
+    if (srv_.options.check_origin) {
+      auto origin = req_.find(http::field::origin);
+      auto host = req_.find(http::field::host);
+      if (origin != req_.end() && host != req_.end()) {
+        std::string_view o = origin->value();
+        const auto p = o.find("://");
+        if (p != std::string_view::npos) o = o.substr(p + 3);
+        if (o != host->value()) return send(error(403, "forbidden", "cross-origin WebSocket refused"));
+      }
+    }
+    std::string user = t.query.count("user") ? t.query["user"] : "";
+    if (!user.empty() && !valid_user_token(user)) user.clear();
+    stream_.expires_never();
+    auto ws = std::make_shared<WsSession>(stream_.release_socket(), srv_);
+    ws->run(std::move(req_), t.query.count("doc") ? t.query["doc"] : "", std::move(user));
+  }
+
+  void route() {
+    Target t = split_target(req_.target());
+    if (!t.ok) return send(error(400, "bad_request", "malformed request target"));
+    const std::string& p = t.path;
+    const std::string api = "/api/documents";
+    if (p.rfind(api, 0) == 0 && (p.size() == api.size() || p[api.size()] == '/')) return route_api(t);
+    if (req_.method() != http::verb::get && req_.method() != http::verb::head)
+      return send(error(405, "method_not_allowed", "static files are GET only"));
+    return serve_static(p);
+  }
+
+  void route_api(Target& t) {
+    const std::string api = "/api/documents";
+    std::string rest = t.path.substr(api.size());
+    Hub& hub = *srv_.hub;
+    if (rest.empty() || rest == "/") {
+      if (req_.method() != http::verb::post) return send(error(404, "not_found", "documents are not listed"));
+      std::string filename = t.query.count("name") ? t.query["name"] : "";
+      if (filename.empty()) {
+        auto h = req_.find("X-Filename");
+        if (h != req_.end()) filename = std::string(h->value());
+      }
+      filename = fs::path(filename).filename().string();
+      if (filename.empty() || filename.size() > 200 || !valid_utf8(filename))
+        return send(error(400, "bad_request", "name the file: POST /api/documents?name=FILE.obj (or X-Filename)"));
+      std::string title = t.query.count("title") ? t.query["title"] : fs::path(filename).stem().string();
+      if (title.size() > 200 || !valid_utf8(title)) title = fs::path(filename).stem().string();
+      hub.create_document(std::move(req_.body()), filename, title, "",
+                          [self = shared_from_this()](std::variant<DocInfo, HubError> r) {
+                            if (auto* e = std::get_if<HubError>(&r))
+                              return self->respond_later(self->error(e->http_status, e->code, e->reason));
+                            self->respond_later(self->make(201, dump(std::get<DocInfo>(r).to_json()), "application/json"));
+                          });
+      return;
+    }
+    rest = rest.substr(1);
+    const auto slash = rest.find('/');
+    const std::string id = rest.substr(0, slash);
+    const std::string sub = slash == std::string::npos ? "" : rest.substr(slash + 1);
+    if (sub.empty()) {
+      switch (req_.method()) {
+        case http::verb::get: {
+          auto i = hub.info(id);
+          if (!i) return send(error(404, "not_found", "no such document"));
+          return send(make(200, dump(i->to_json()), "application/json"));
+        }
+        case http::verb::patch: {
+          auto pj = protocol::parse_json(req_.body());
+          if (!std::holds_alternative<json>(pj)) return send(error(400, "bad_request", "body must be {\"name\":...}"));
+          const json& j = std::get<json>(pj);
+          if (!j.is_object() || !j.contains("name") || !j["name"].is_string())
+            return send(error(400, "bad_request", "body must be {\"name\":...}"));
+          std::string name = j["name"].get<std::string>();
+          if (name.empty() || name.size() > 200) return send(error(400, "bad_request", "name must be 1..200 bytes"));
+          auto i = hub.rename(id, std::move(name));
+          if (!i) return send(error(404, "not_found", "no such document"));
+          return send(make(200, dump(i->to_json()), "application/json"));
+        }
+        case http::verb::delete_: {
+          const int r = hub.remove(id);
+          if (r == 404) return send(error(404, "not_found", "no such document"));
+          if (r == 403) return send(error(403, "forbidden", "the sample cannot be deleted"));
+          return send(make(204, "", "application/json"));
+        }
+        default:
+          return send(error(405, "method_not_allowed", "GET, PATCH or DELETE"));
+      }
+    }
+    if (sub == "export.glb" || sub == "export.zip") {
+      if (req_.method() != http::verb::get) return send(error(405, "method_not_allowed", "GET only"));
+      if (!hub.info(id)) return send(error(404, "not_found", "no such document"));
+      const std::string fmt = sub == "export.glb" ? "glb" : "zip";
+      hub.export_document(id, fmt, [self = shared_from_this(), fmt](std::variant<std::string, HubError> r) {
+        if (auto* e = std::get_if<HubError>(&r))
+          return self->respond_later(self->error(e->http_status, e->code, e->reason));
+        Response res = self->make(200, std::move(std::get<std::string>(r)),
+                                  fmt == "glb" ? "model/gltf-binary" : "application/zip");
+        res.set(http::field::content_disposition,
+                std::string("attachment; filename=\"model.") + fmt + "\"");
+        self->respond_later(std::move(res));
+      });
+      return;
+    }
+    return send(error(404, "not_found", "no such resource"));
+  }
+
+  void serve_static(const std::string& path) {
+    if (srv_.web_root.empty()) return send(error(404, "not_found", "this server has no web client (--web DIR)"));
+    if (path.empty() || path[0] != '/' || path.find("..") != std::string::npos ||
+        path.find('\\') != std::string::npos || path.find('\0') != std::string::npos)
+      return send(error(404, "not_found", "no such file"));
+    std::string rel = path.substr(1);
+    if (rel.empty() || rel.back() == '/') rel += "index.html";
+    std::error_code ec;
+    fs::path full = fs::weakly_canonical(srv_.web_root / rel, ec);
+    const std::string root = srv_.web_root.string() + "/";
+    if (ec || full.string().rfind(root, 0) != 0 || !fs::is_regular_file(full, ec))
+      return send(error(404, "not_found", "no such file"));
+    std::string body, why;
+    if (!read_file(full.string(), body, &why)) return send(error(404, "not_found", "no such file"));
+    Response res = make(200, req_.method() == http::verb::head ? std::string() : std::move(body), mime_type(full.string()));
+    res.set(http::field::cache_control, "no-cache");
+    send(std::move(res));
+  }
+
+  beast::tcp_stream stream_;
+  Server::Impl& srv_;
+  beast::flat_buffer buf_;
+  std::optional<http::request_parser<http::string_body>> parser_;
+  http::request<http::string_body> req_;
+  bool keep_alive_ = true;
+};
+
+// ---- Listener and Server ---------------------------------------------------------------------
+
+void Server::Impl::do_accept() {
+  acceptor->async_accept(asio::make_strand(ioc), beast::bind_front_handler(&Server::Impl::on_accept, this));
+}
+
+void Server::Impl::on_accept(beast::error_code ec, tcp::socket socket) {
+  if (ec) {
+    if (stopping) return;
+    fail(ec, "accept");
+  } else {
+    beast::error_code e2;
+    socket.set_option(tcp::no_delay(true), e2);  // deltas are ~20 KB: Nagle + delayed ACK adds 40 ms
+    if (options.socket_send_buffer > 0) socket.set_option(asio::socket_base::send_buffer_size(options.socket_send_buffer), e2);
+    std::make_shared<HttpSession>(std::move(socket), *this)->run();
+  }
+  if (!stopping) do_accept();
+}
+
+void Server::Impl::register_session(const std::shared_ptr<WsSession>& s) {
+  std::lock_guard<std::mutex> lk(sessions_mu);
+  sessions.erase(std::remove_if(sessions.begin(), sessions.end(), [](auto& w) { return w.expired(); }), sessions.end());
+  sessions.push_back(s);
+}
+
+void Server::Impl::stop() {
+  if (stopping.exchange(true)) return;
+  asio::post(ioc, [this] {
+    beast::error_code ec;
+    if (acceptor) acceptor->close(ec);
+    if (signals) signals->cancel(ec);
+    std::vector<std::shared_ptr<WsSession>> live;
+    {
+      std::lock_guard<std::mutex> lk(sessions_mu);
+      for (auto& w : sessions)
+        if (auto s = w.lock()) live.push_back(std::move(s));
+    }
+    for (auto& s : live) s->close(1001, "server shutting down");
+    // Give the close handshakes a moment, then stop whatever is left.
+    auto t = std::make_shared<asio::steady_timer>(ioc, std::chrono::milliseconds(300));
+    t->async_wait([this, t](beast::error_code) { ioc.stop(); });
+  });
+}
+
+Server::Server() = default;
+
+Server::~Server() {
+  stop();
+  wait();
+  impl_->hub.reset();  // joins the GL thread and the workers
+}
+
+std::unique_ptr<Server> Server::create(ServerOptions options, std::string* error) {
+  std::unique_ptr<Server> s(new Server());
+  s->impl_ = std::make_unique<Impl>(options.io_threads);
+  Impl& impl = *s->impl_;
+  impl.options = std::move(options);
+  if (!impl.options.web_root.empty()) {
+    std::error_code ec;
+    impl.web_root = fs::canonical(impl.options.web_root, ec);
+    if (ec) {
+      if (error) *error = "--web " + impl.options.web_root + ": " + ec.message();
+      return nullptr;
+    }
+  }
+  std::string why;
+  impl.hub = Hub::create(impl.options.hub, &why);
+  if (!impl.hub) {
+    if (error) *error = why;
+    return nullptr;
+  }
+  if (!impl.options.sample_path.empty()) {
+    auto r = impl.hub->create_document_from_file(impl.options.sample_path, "sample");
+    if (auto* e = std::get_if<HubError>(&r)) {
+      if (error) *error = "--sample " + impl.options.sample_path + ": " + e->reason;
+      return nullptr;
+    }
+  }
+  beast::error_code ec;
+  auto addr = asio::ip::make_address(impl.options.host, ec);
+  if (ec) {
+    if (error) *error = "--host " + impl.options.host + ": " + ec.message();
+    return nullptr;
+  }
+  tcp::endpoint ep(addr, impl.options.port);
+  impl.acceptor.emplace(asio::make_strand(impl.ioc));
+  impl.acceptor->open(ep.protocol(), ec);
+  if (!ec) impl.acceptor->set_option(asio::socket_base::reuse_address(true), ec);
+  if (!ec) impl.acceptor->bind(ep, ec);
+  if (!ec) impl.acceptor->listen(asio::socket_base::max_listen_connections, ec);
+  if (ec) {
+    if (error) *error = "cannot listen on " + impl.options.host + ":" + std::to_string(impl.options.port) + ": " + ec.message();
+    return nullptr;
+  }
+  impl.port = impl.acceptor->local_endpoint().port();
+  if (impl.options.handle_signals) {
+    impl.signals.emplace(impl.ioc, SIGINT, SIGTERM);
+    impl.signals->async_wait([&impl](beast::error_code ec, int) {
+      if (!ec) impl.stop();
+    });
+  }
+  return s;
+}
+
+uint16_t Server::port() const { return impl_->port; }
+Hub& Server::hub() { return *impl_->hub; }
+
+void Server::start() {
+  Impl& impl = *impl_;
+  impl.do_accept();
+  const int n = std::max(1, impl.options.io_threads);
+  for (int i = 0; i < n; ++i) impl.threads.emplace_back([&impl] { impl.ioc.run(); });
+}
+
+void Server::wait() {
+  for (auto& t : impl_->threads)
+    if (t.joinable()) t.join();
+  impl_->threads.clear();
+}
+
+void Server::stop() { impl_->stop(); }
+
+}  // namespace chameleon::net

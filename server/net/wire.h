@@ -1,0 +1,79 @@
+// Wire framing of the session protocol (protocol/PROTOCOL.md §9.3): the 16-byte binary header and
+// the MESH (Draco), PATCH (PNG) and FACES (face entries) messages. No sockets here, no Beast.
+//
+// Encoders assert on misuse only; the decoders (parse_header, decode_*) are safe on untrusted
+// input: they return nullopt / an error string and never read out of bounds.
+#pragma once
+#include <cstdint>
+#include <memory>
+#include <optional>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include <glm/glm.hpp>
+
+#include "document.h"
+#include "mesh.h"
+#include "render_api.h"
+
+namespace chameleon::net {
+
+constexpr int kSessionVersion = 1;     // "v" of the welcome message
+constexpr uint8_t kBinaryVersion = 1;  // byte 2 of every binary header
+constexpr size_t kHeaderBytes = 16;
+constexpr size_t kFaceBytes = 44;  // per face in FACES: u32 face, u32 patch, 6 f32 uv, 3 f32 q
+
+enum class Kind : uint8_t { Mesh = 1, Patch = 2, Faces = 3 };
+
+// One outgoing WebSocket message, shared immutable between every connection it goes to.
+struct Frame {
+  std::string bytes;
+  bool binary = false;
+};
+using FramePtr = std::shared_ptr<const Frame>;
+inline FramePtr text_frame(std::string s) { return std::make_shared<const Frame>(Frame{std::move(s), false}); }
+inline FramePtr binary_frame(std::string s) { return std::make_shared<const Frame>(Frame{std::move(s), true}); }
+
+struct Header {
+  Kind kind = Kind::Mesh;
+  uint32_t seq = 0, a = 0, b = 0;
+};
+
+void put_header(std::string& out, const Header& h);  // appends 16 bytes
+std::optional<Header> parse_header(std::string_view bytes);
+
+// Draco bitstream of the mesh's positions and faces, MESH_SEQUENTIAL_ENCODING (face i and point j
+// keep their indices), positions quantised to `quantization_bits`. Empty string + *error on failure.
+std::string encode_draco(const Mesh& mesh, int quantization_bits, std::string* error,
+                         bool sequential = true);
+
+// MESH message: header (seq, faces, points) + the cached Draco bytes.
+std::string mesh_message(uint32_t seq, uint32_t faces, uint32_t points, const std::string& draco);
+// PATCH message: header (seq of the operation that made it, id, width | height << 16) + PNG.
+std::string patch_message(const Patch& patch, uint32_t seq, int png_level);
+// FACES message for the listed faces (ascending) with their entries taken from `entries`.
+std::string faces_message(uint32_t seq, bool snapshot, const std::vector<uint32_t>& faces,
+                          const std::vector<FaceEntry>& entries);
+std::string faces_message(uint32_t seq, const std::vector<FaceChange>& changes);
+
+// Decoders, for tests, benchmarks and tools.
+struct DecodedMesh {
+  std::vector<glm::vec3> positions;
+  std::vector<glm::uvec3> faces;
+};
+std::optional<DecodedMesh> decode_draco(std::string_view bytes, std::string* error);
+struct DecodedFaces {
+  uint32_t seq = 0;
+  bool snapshot = false;
+  std::vector<uint32_t> faces;
+  std::vector<FaceEntry> entries;  // parallel to faces
+};
+std::optional<DecodedFaces> decode_faces(std::string_view message);
+
+// State hash of PROTOCOL.md §9.4 (equal to Document::state_hash) over client-side state.
+uint64_t state_hash(const std::vector<FaceEntry>& entries,
+                    const std::vector<std::pair<PatchId, const Image*>>& used_patches_sorted);
+std::string hash_hex(uint64_t h);
+
+}  // namespace chameleon::net

@@ -1,0 +1,163 @@
+// A Node client of the paint server, written from protocol/PROTOCOL.md §9 alone: joins the public
+// "sample" document, decodes the snapshot (Draco mesh with npm draco3d, PNG patches with npm pngjs,
+// FACES), checks the state hash against the server's, paints (dunk), applies the delta, undoes it,
+// and checks again. Prints "ok" and exits 0 on success.
+//
+//   node tests/node/snapshot_client.mjs PORT [MESH.obj]   (needs: npm install ws draco3d pngjs)
+import fs from 'node:fs';
+import WebSocket from 'ws';
+import draco3d from 'draco3d';
+import pngjs from 'pngjs';
+
+const port = Number(process.argv[2] || 8080);
+const objPath = process.argv[3];
+const fail = (msg) => { console.error('snapshot_client: ' + msg); process.exit(1); };
+setTimeout(() => fail('timed out'), 60000).unref();
+
+const decoderModule = await draco3d.createDecoderModule({});
+
+// ---- FNV-1a 64 (PROTOCOL.md §9.4) ----
+const FNV_PRIME = 0x100000001b3n, MASK = (1n << 64n) - 1n;
+function fnv(h, bytes) {
+  for (let i = 0; i < bytes.length; ++i) h = ((h ^ BigInt(bytes[i])) * FNV_PRIME) & MASK;
+  return h;
+}
+const u64 = (v) => { const b = new Uint8Array(8); new DataView(b.buffer).setBigUint64(0, BigInt(v), true); return b; };
+const i32x2 = (a, b) => { const u = new Uint8Array(8); const d = new DataView(u.buffer); d.setInt32(0, a, true); d.setInt32(4, b, true); return u; };
+
+// ---- client state ----
+const state = { faces: 0, patch: null, uvq: null, patches: new Map(), seq: 0, pending: null };
+const copy = (buf) => { const ab = new ArrayBuffer(buf.length); new Uint8Array(ab).set(buf); return ab; };
+
+function header(ab) {
+  const d = new DataView(ab);
+  if (d.getUint8(0) !== 0x43 || d.getUint8(1) !== 0x48) fail('bad magic');
+  if (d.getUint8(2) !== 1) fail('bad binary version');
+  return { kind: d.getUint8(3), seq: d.getUint32(4, true), a: d.getUint32(8, true), b: d.getUint32(12, true) };
+}
+
+function decodeFaces(ab, h) {
+  const n = h.a;
+  if (ab.byteLength !== 16 + 44 * n) fail(`FACES size ${ab.byteLength} != 16 + 44*${n}`);
+  return {
+    face: new Uint32Array(ab, 16, n), patch: new Uint32Array(ab, 16 + 4 * n, n),
+    uv: new Uint8Array(ab, 16 + 8 * n, 24 * n), q: new Uint8Array(ab, 16 + 32 * n, 12 * n), n,
+    snapshot: (h.b & 1) !== 0, seq: h.seq,
+  };
+}
+
+function applyFaces(f) {
+  for (let i = 0; i < f.n; ++i) {
+    const face = f.face[i];
+    if (face >= state.faces) fail(`face ${face} out of range`);
+    state.patch[face] = f.patch[i];
+    state.uvq.set(f.uv.subarray(24 * i, 24 * i + 24), 36 * face);
+    state.uvq.set(f.q.subarray(12 * i, 12 * i + 12), 36 * face + 24);
+    if (!state.patches.has(f.patch[i])) fail(`face ${face} points at patch ${f.patch[i]} never sent`);
+  }
+}
+
+function localHash() {
+  let h = 0xcbf29ce484222325n;
+  const used = new Set();
+  for (let f = 0; f < state.faces; ++f) {
+    h = fnv(h, u64(state.patch[f]));
+    h = fnv(h, state.uvq.subarray(36 * f, 36 * f + 36));
+    used.add(state.patch[f]);
+  }
+  for (const id of [...used].sort((a, b) => a - b)) {
+    const p = state.patches.get(id);
+    h = fnv(h, u64(id));
+    h = fnv(h, i32x2(p.width, p.height));
+    h = fnv(h, p.data);
+  }
+  return h.toString(16).padStart(16, '0');
+}
+
+function decodeMesh(ab, h) {
+  const M = decoderModule;
+  const decoder = new M.Decoder();
+  const mesh = new M.Mesh();
+  const bytes = new Int8Array(ab, 16);
+  const status = decoder.DecodeArrayToMesh(bytes, bytes.length, mesh);
+  if (!status.ok()) fail('draco: ' + status.error_msg());
+  if (mesh.num_faces() !== h.a) fail(`draco faces ${mesh.num_faces()} != header ${h.a}`);
+  if (mesh.num_points() !== h.b) fail(`draco points ${mesh.num_points()} != header ${h.b}`);
+  const faces = new Uint32Array(3 * mesh.num_faces());
+  const ia = new M.DracoInt32Array();
+  for (let f = 0; f < mesh.num_faces(); ++f) {
+    decoder.GetFaceFromMesh(mesh, f, ia);
+    for (let k = 0; k < 3; ++k) faces[3 * f + k] = ia.GetValue(k);
+  }
+  M.destroy(ia); M.destroy(mesh); M.destroy(decoder);
+  return faces;
+}
+
+// ---- session ----
+const ws = new WebSocket(`ws://127.0.0.1:${port}/ws?doc=sample`);
+const texts = [];
+let waiter = null;
+ws.on('error', (e) => fail('ws: ' + e.message));
+ws.on('message', (data, isBinary) => {
+  if (isBinary) {
+    const ab = copy(data);  // ws hands out a Buffer that may be a slice: copy so arrays are aligned
+    const h = header(ab);
+    if (h.kind === 1) {
+      const faces = decodeMesh(ab, h);
+      state.faces = h.a;
+      state.patch = new Uint32Array(h.a);
+      state.uvq = new Uint8Array(36 * h.a);
+      if (objPath) {
+        const ref = [];
+        for (const line of fs.readFileSync(objPath, 'utf8').split('\n'))
+          if (line.startsWith('f ')) for (const t of line.trim().split(/\s+/).slice(1, 4)) ref.push(parseInt(t, 10) - 1);
+        if (ref.length !== faces.length) fail(`OBJ has ${ref.length / 3} faces, Draco ${faces.length / 3}`);
+        for (let i = 0; i < ref.length; ++i) if (ref[i] !== faces[i]) fail(`face order differs at corner ${i}`);
+      }
+    } else if (h.kind === 2) {
+      const png = pngjs.PNG.sync.read(Buffer.from(ab, 16));
+      if (png.width !== (h.b & 0xffff) || png.height !== (h.b >>> 16)) fail('patch size mismatch');
+      state.patches.set(h.a, { width: png.width, height: png.height, data: new Uint8Array(png.data) });
+    } else if (h.kind === 3) {
+      const f = decodeFaces(ab, h);
+      if (f.snapshot) { applyFaces(f); state.seq = f.seq; } else state.pending = f;
+    } else fail('unknown kind ' + h.kind);
+    return;
+  }
+  const j = JSON.parse(data.toString('utf8'));
+  if (j.type === 'delta') {
+    if (j.seq !== state.seq + 1) fail(`delta ${j.seq} after ${state.seq}`);
+    if (!state.pending || state.pending.seq !== j.seq) fail('delta without its FACES');
+    applyFaces(state.pending);
+    state.pending = null;
+    state.seq = j.seq;
+  }
+  texts.push(j);
+  if (waiter && waiter.pred(j)) { const w = waiter; waiter = null; w.resolve(j); }
+});
+const wait = (pred) => new Promise((resolve) => {
+  const hit = texts.find(pred);
+  if (hit) { texts.splice(texts.indexOf(hit), 1); return resolve(hit); }
+  waiter = { pred, resolve };
+});
+const request = async (msg) => { ws.send(JSON.stringify(msg)); return wait((j) => j.id === msg.id); };
+
+await new Promise((r) => ws.once('open', r));
+const welcome = await wait((j) => j.type === 'welcome');
+if (welcome.v !== 1) fail('session version ' + welcome.v);
+await wait((j) => j.type === 'snapshot');
+let h = await request({ type: 'hash', id: 1 });
+if (h.hash !== localHash()) fail(`snapshot hash ${localHash()} != server ${h.hash}`);
+const ack = await request({ type: 'op', id: 2, op: { op: 'dunk', color: '#336699' } });
+if (ack.type !== 'ack') fail('dunk: ' + JSON.stringify(ack));
+h = await request({ type: 'hash', id: 3 });
+if (h.hash !== localHash()) fail(`after dunk: ${localHash()} != server ${h.hash}`);
+const undo = await request({ type: 'op', id: 4, op: { op: 'undo' } });
+if (undo.type !== 'ack') fail('undo: ' + JSON.stringify(undo));
+h = await request({ type: 'hash', id: 5 });
+if (h.hash !== localHash()) fail(`after undo: ${localHash()} != server ${h.hash}`);
+const bad = await request({ type: 'op', id: 6, op: { op: 'stroke' } });
+if (bad.type !== 'error' || !bad.code || !bad.reason) fail('bad op: ' + JSON.stringify(bad));
+console.log(`ok: ${state.faces} faces, ${state.patches.size} patches, seq ${state.seq}, hash ${h.hash}`);
+ws.close();
+process.exit(0);
