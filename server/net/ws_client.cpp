@@ -19,6 +19,8 @@ struct WsClient::Impl {
   websocket::stream<tcp::socket> ws{ioc};
   beast::flat_buffer buf;
   uint16_t close_code = 0;
+  bool pending = false, done = false;
+  beast::error_code result;
 };
 
 WsClient::WsClient() : impl_(std::make_unique<Impl>()) {}
@@ -63,26 +65,25 @@ bool WsClient::send_binary(std::string_view bytes, std::string* error) {
 
 std::optional<WsClient::Message> WsClient::read(std::chrono::milliseconds timeout, std::string* error) {
   Impl& m = *impl_;
-  m.buf.consume(m.buf.size());
-  bool done = false;
-  beast::error_code result;
-  m.ws.async_read(m.buf, [&](beast::error_code ec, std::size_t) {
-    done = true;
-    result = ec;
-  });
+  if (!m.pending) {
+    m.buf.consume(m.buf.size());
+    m.pending = true;
+    m.done = false;
+    m.ws.async_read(m.buf, [&m](beast::error_code ec, std::size_t) {
+      m.done = true;
+      m.result = ec;
+    });
+  }
   m.ioc.restart();
   m.ioc.run_for(timeout);
-  if (!done) {
-    beast::error_code ec;
-    m.ws.next_layer().cancel(ec);
-    m.ioc.restart();
-    m.ioc.run();
+  if (!m.done) {
     if (error) *error = "timed out";
-    return std::nullopt;
+    return std::nullopt;  // the read stays pending: the next call goes on with it
   }
-  if (result) {
-    if (result == websocket::error::closed) m.close_code = uint16_t(m.ws.reason().code);
-    if (error) *error = result.message();
+  m.pending = false;
+  if (m.result) {
+    if (m.result == websocket::error::closed) m.close_code = uint16_t(m.ws.reason().code);
+    if (error) *error = m.result.message();
     return std::nullopt;
   }
   Message msg;
@@ -120,16 +121,14 @@ std::optional<HttpResult> http_request(const std::string& host, uint16_t port, c
   req.body() = std::move(body);
   req.prepare_payload();
   http::write(sock, req, ec);
-  if (ec) {
-    if (error) *error = ec.message();
-    return std::nullopt;
-  }
+  beast::error_code write_ec = ec;  // a server may answer (413) before the body is all sent: read on
+  ec = {};
   beast::flat_buffer buf;
   http::response_parser<http::string_body> parser;
   parser.body_limit(1u << 30);
   http::read(sock, buf, parser, ec);
   if (ec) {
-    if (error) *error = ec.message();
+    if (error) *error = write_ec ? write_ec.message() : ec.message();
     return std::nullopt;
   }
   auto res = parser.release();

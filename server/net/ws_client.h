@@ -26,7 +26,7 @@ class WsClient {
   bool send_text(std::string_view text, std::string* error = nullptr);
   bool send_binary(std::string_view bytes, std::string* error = nullptr);
   // Waits at most `timeout` for the next message; nullopt on timeout, close or error (*error says).
-  // After a timeout the connection is no longer usable.
+  // After a timeout the read stays pending and the next call goes on with it.
   std::optional<Message> read(std::chrono::milliseconds timeout, std::string* error = nullptr);
   // Close code the server sent, once read() has failed because of a close (0 otherwise).
   uint16_t close_code() const;

@@ -1,0 +1,574 @@
+// The paint server over real loopback sockets (PROTOCOL.md §9): one in-process server on an
+// ephemeral port for the whole binary, Beast WebSocket clients (server/net/ws_client.h).
+#include <gtest/gtest.h>
+
+#include <atomic>
+#include <chrono>
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <memory>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+#include "camera.h"
+#include "mesh_io.h"
+#include "ops_json.h"
+#include "png_codec.h"
+#include "server.h"
+#include "wire.h"
+#include "ws_client.h"
+
+using namespace chameleon;
+using namespace chameleon::net;
+using nlohmann::json;
+namespace fs = std::filesystem;
+using namespace std::chrono_literals;
+
+namespace {
+
+const std::string kMeshDir = CHAMELEON_MESH_DIR;
+const std::string kBunny = kMeshDir + "/bunny-npm-lowres.obj";
+
+struct Env {
+  std::unique_ptr<Server> server;
+  fs::path web;
+  uint16_t port = 0;
+};
+Env* g_env = nullptr;
+
+class ServerEnvironment : public ::testing::Environment {
+ public:
+  void SetUp() override {
+    g_env = new Env();
+    g_env->web = fs::temp_directory_path() / ("chameleon-web-" + std::to_string(::getpid()));
+    fs::create_directories(g_env->web / "lib");
+    std::ofstream(g_env->web / "index.html") << "<!doctype html><title>chameleon</title>";
+    std::ofstream(g_env->web / "lib" / "app.mjs") << "export const x = 1;";
+    std::ofstream(g_env->web / "lib" / "d.wasm") << std::string("\0asm\1\0\0\0", 8);
+    std::ofstream(g_env->web.parent_path() / ("chameleon-secret-" + std::to_string(::getpid()))) << "secret";
+    std::error_code ec;
+    fs::create_symlink(g_env->web.parent_path(), g_env->web / "escape", ec);
+
+    ServerOptions o;
+    o.port = 0;
+    o.web_root = g_env->web.string();
+    o.sample_path = kBunny;
+    o.socket_send_buffer = 16 * 1024;
+    o.hub.limits.ops_per_second = 1000;
+    o.hub.limits.queue_bytes = 1u << 20;  // 1 MiB so that a stalled client backs up quickly
+    o.hub.limits.upload_bytes = 8u << 20;
+    std::string err;
+    g_env->server = Server::create(o, &err);
+    ASSERT_TRUE(g_env->server) << err;
+    g_env->server->start();
+    g_env->port = g_env->server->port();
+  }
+  void TearDown() override {
+    if (g_env) {
+      g_env->server.reset();
+      std::error_code ec;
+      fs::remove_all(g_env->web, ec);
+      fs::remove(g_env->web.parent_path() / ("chameleon-secret-" + std::to_string(::getpid())), ec);
+      delete g_env;
+      g_env = nullptr;
+    }
+  }
+};
+const auto* const kEnv = ::testing::AddGlobalTestEnvironment(new ServerEnvironment);
+
+std::string read_all(const std::string& path) {
+  std::string s, why;
+  EXPECT_TRUE(read_file(path, s, &why)) << why;
+  return s;
+}
+
+HttpResult http(const std::string& method, const std::string& target, std::string body = {},
+                std::map<std::string, std::string> headers = {}) {
+  std::string err;
+  auto r = http_request("127.0.0.1", g_env->port, method, target, std::move(body), headers, &err);
+  EXPECT_TRUE(r) << method << " " << target << ": " << err;
+  return r ? *r : HttpResult{};
+}
+
+std::string upload(const std::string& path, const std::string& name) {
+  HttpResult r = http("POST", "/api/documents?name=" + name, read_all(path));
+  EXPECT_EQ(r.status, 201) << r.body;
+  auto j = json::parse(r.body, nullptr, false);
+  return j.is_object() ? j.value("id", "") : "";
+}
+
+// What a client holds: face entries, patches, the mesh; updated from the server's messages.
+struct Painter {
+  std::unique_ptr<WsClient> ws;
+  json welcome;
+  std::optional<DecodedMesh> mesh;
+  std::vector<FaceEntry> entries;
+  std::map<PatchId, Image> patches;
+  uint64_t seq = 0;
+  std::vector<json> texts;          // every text message, in order
+  std::vector<uint64_t> delta_seqs;  // seqs of the deltas seen
+  std::optional<DecodedFaces> pending_faces;
+  int next_id = 1;
+
+  static std::unique_ptr<Painter> join(const std::string& doc, const std::string& extra = "", int rcvbuf = 0) {
+    auto p = std::make_unique<Painter>();
+    std::string err;
+    p->ws = WsClient::connect("127.0.0.1", g_env->port, "/ws?doc=" + doc + extra, &err, rcvbuf);
+    EXPECT_TRUE(p->ws) << err;
+    return p;
+  }
+
+  // Reads and applies one message; false on timeout / close.
+  bool pump(std::chrono::milliseconds timeout = 20s) {
+    std::string err;
+    auto m = ws->read(timeout, &err);
+    if (!m) return false;
+    if (m->binary) {
+      auto h = parse_header(m->data);
+      EXPECT_TRUE(h);
+      if (!h) return true;
+      if (h->kind == Kind::Mesh) {
+        mesh = decode_draco(std::string_view(m->data).substr(kHeaderBytes), &err);
+        EXPECT_TRUE(mesh) << err;
+        if (mesh) EXPECT_EQ(mesh->faces.size(), h->a);
+      } else if (h->kind == Kind::Patch) {
+        auto img = decode_png(std::string_view(m->data).substr(kHeaderBytes));
+        EXPECT_TRUE(std::holds_alternative<Image>(img));
+        if (auto* i = std::get_if<Image>(&img)) {
+          EXPECT_EQ(uint32_t(i->width), h->b & 0xffff);
+          EXPECT_EQ(uint32_t(i->height), h->b >> 16);
+          patches[h->a] = std::move(*i);
+        }
+      } else {
+        auto f = decode_faces(m->data);
+        EXPECT_TRUE(f);
+        if (f && f->snapshot) {
+          entries.assign(f->faces.size(), FaceEntry{});
+          for (size_t i = 0; i < f->faces.size(); ++i) entries[f->faces[i]] = f->entries[i];
+          seq = f->seq;
+        } else if (f) {
+          pending_faces = std::move(f);
+        }
+      }
+      return true;
+    }
+    json j = json::parse(m->data, nullptr, false);
+    EXPECT_TRUE(j.is_object()) << m->data;
+    texts.push_back(j);
+    const std::string type = j.value("type", "");
+    if (type == "welcome") welcome = j;
+    if (type == "delta") {
+      EXPECT_TRUE(pending_faces) << "delta without FACES";
+      EXPECT_EQ(j["seq"].get<uint64_t>(), seq + 1) << "deltas out of order";
+      if (pending_faces) {
+        EXPECT_EQ(pending_faces->seq, j["seq"].get<uint32_t>());
+        for (size_t i = 0; i < pending_faces->faces.size(); ++i) {
+          const uint32_t f = pending_faces->faces[i];
+          EXPECT_LT(f, entries.size());
+          if (f < entries.size()) entries[f] = pending_faces->entries[i];
+          EXPECT_TRUE(patches.count(pending_faces->entries[i].patch))
+              << "face " << f << " points at patch " << pending_faces->entries[i].patch << " never sent";
+        }
+        pending_faces.reset();
+      }
+      seq = j["seq"].get<uint64_t>();
+      delta_seqs.push_back(seq);
+    }
+    return true;
+  }
+
+  // Pumps until a text message satisfies pred; returns it (null json on timeout).
+  // Only messages that arrive from now on count, unless from_start.
+  json until(const std::function<bool(const json&)>& pred, std::chrono::milliseconds timeout = 30s,
+             bool from_start = false) {
+    const auto end = std::chrono::steady_clock::now() + timeout;
+    size_t seen = from_start ? 0 : texts.size();
+    for (;;) {
+      for (; seen < texts.size(); ++seen)
+        if (pred(texts[seen])) return texts[seen];
+      const auto left = std::chrono::duration_cast<std::chrono::milliseconds>(end - std::chrono::steady_clock::now());
+      if (left <= 0ms || !pump(left)) return nullptr;
+    }
+  }
+  json until_type(const std::string& type, std::chrono::milliseconds timeout = 30s) {
+    return until([&](const json& j) { return j.value("type", "") == type; }, timeout);
+  }
+  json reply_to(int id, std::chrono::milliseconds timeout = 30s) {
+    return until([&](const json& j) { return j.contains("id") && j["id"] == id; }, timeout, true);
+  }
+
+  void snapshot() { ASSERT_FALSE(until_type("snapshot").is_null()) << "no snapshot"; }
+
+  int send(json j) {
+    const int id = next_id++;
+    j["id"] = id;
+    std::string err;
+    EXPECT_TRUE(ws->send_text(j.dump(), &err)) << err;
+    return id;
+  }
+  int op(const json& op) { return send({{"type", "op"}, {"op", op}}); }
+
+  std::string local_hash() const {
+    std::vector<PatchId> used;
+    for (const FaceEntry& e : entries) used.push_back(e.patch);
+    std::sort(used.begin(), used.end());
+    used.erase(std::unique(used.begin(), used.end()), used.end());
+    std::vector<std::pair<PatchId, const Image*>> u;
+    for (PatchId id : used) {
+      auto it = patches.find(id);
+      if (it == patches.end()) return "missing patch " + std::to_string(id);
+      u.emplace_back(id, &it->second);
+    }
+    return hash_hex(state_hash(entries, u));
+  }
+  std::string server_hash() {
+    const int id = send({{"type", "hash"}});
+    json r = reply_to(id);
+    EXPECT_EQ(r.value("type", ""), "hash") << r.dump();
+    return r.value("hash", "");
+  }
+};
+
+Mesh load(const std::string& path) {
+  auto r = load_mesh_file(path);
+  EXPECT_TRUE(std::holds_alternative<Mesh>(r));
+  return std::holds_alternative<Mesh>(r) ? std::get<Mesh>(std::move(r)) : Mesh{};
+}
+
+json stroke(const Mesh& mesh, const std::string& view, std::vector<glm::vec2> pts, float radius,
+            const std::string& color) {
+  auto cam = preset_view(view, mesh_bounds(mesh), 640, 480);
+  EXPECT_TRUE(cam);
+  json p = json::array();
+  for (auto v : pts) p.push_back({v.x, v.y});
+  return {{"op", "stroke"}, {"camera", protocol::encode_camera(*cam)}, {"points", p}, {"radius", radius},
+          {"color", color}};
+}
+
+std::vector<glm::vec2> line(glm::vec2 a, glm::vec2 b, int n) {
+  std::vector<glm::vec2> v;
+  for (int i = 0; i < n; ++i) v.push_back(a + (b - a) * (float(i) / float(std::max(1, n - 1))));
+  return v;
+}
+
+}  // namespace
+
+TEST(ServerHttp, ServesStaticFilesWithMimeTypesAndNeverEscapesTheRoot) {
+  HttpResult r = http("GET", "/");
+  EXPECT_EQ(r.status, 200);
+  EXPECT_EQ(r.headers["content-type"].rfind("text/html", 0), 0u);
+  r = http("GET", "/lib/app.mjs");
+  EXPECT_EQ(r.status, 200);
+  EXPECT_EQ(r.headers["content-type"].rfind("text/javascript", 0), 0u);
+  r = http("GET", "/lib/d.wasm");
+  EXPECT_EQ(r.status, 200);
+  EXPECT_EQ(r.headers["content-type"], "application/wasm");
+  EXPECT_EQ(r.body.size(), 8u);
+  const std::string secret = "chameleon-secret-" + std::to_string(::getpid());
+  for (const std::string& bad : std::vector<std::string>{"/../" + secret, "/%2e%2e/" + secret, "/lib/..%2f..%2f" + secret, "/escape/" + secret,
+                          "/lib%5c..%5c" + secret, std::string("/index.html%00.png"), std::string("/nope.html")}) {
+    r = http("GET", bad);
+    EXPECT_TRUE(r.status == 404 || r.status == 400) << bad << " gave " << r.status;
+    EXPECT_EQ(r.body.find("secret"), std::string::npos) << bad;
+  }
+  EXPECT_EQ(http("POST", "/index.html").status, 405);
+}
+
+TEST(ServerHttp, DocumentsAreCreatedRenamedDeletedAndNeverListed) {
+  EXPECT_EQ(http("GET", "/api/documents").status, 404);
+  const std::string id = upload(kBunny, "bunny.obj");
+  ASSERT_EQ(id.size(), 32u);
+  EXPECT_EQ(id.find_first_not_of("0123456789abcdef"), std::string::npos);
+  EXPECT_NE(upload(kBunny, "bunny.obj"), id);
+  HttpResult r = http("GET", "/api/documents/" + id);
+  ASSERT_EQ(r.status, 200);
+  json j = json::parse(r.body);
+  EXPECT_EQ(j["faces"], 3674);
+  EXPECT_EQ(j["name"], "bunny");
+  r = http("PATCH", "/api/documents/" + id, R"({"name":"Bun"})");
+  EXPECT_EQ(r.status, 200);
+  EXPECT_EQ(json::parse(r.body)["name"], "Bun");
+  EXPECT_EQ(http("DELETE", "/api/documents/" + id).status, 204);
+  EXPECT_EQ(http("GET", "/api/documents/" + id).status, 404);
+  EXPECT_EQ(http("DELETE", "/api/documents/sample").status, 403);
+  EXPECT_EQ(http("GET", "/api/documents/sample").status, 200);
+  // Bad uploads.
+  r = http("POST", "/api/documents?name=junk.obj", "f 1 2 3\nthis is not a mesh\n");
+  EXPECT_EQ(r.status, 400);
+  EXPECT_EQ(json::parse(r.body)["code"], "bad_mesh");
+  EXPECT_EQ(http("POST", "/api/documents", read_all(kBunny)).status, 400);  // no name
+  EXPECT_EQ(http("POST", "/api/documents", read_all(kBunny), {{"X-Filename", "b.obj"}}).status, 201);
+  r = http("POST", "/api/documents?name=big.obj", std::string(9u << 20, ' '));
+  EXPECT_EQ(r.status, 413);
+}
+
+TEST(ServerSession, SnapshotCarriesTheMeshInOrderAndTheState) {
+  auto a = Painter::join("sample");
+  a->snapshot();
+  ASSERT_FALSE(a->welcome.is_null());
+  EXPECT_EQ(a->welcome["v"], 1);
+  EXPECT_EQ(a->welcome["doc"], "sample");
+  Mesh m = load(kBunny);
+  ASSERT_TRUE(a->mesh);
+  ASSERT_EQ(a->mesh->faces.size(), m.faces.size());
+  ASSERT_EQ(a->mesh->positions.size(), m.positions.size());
+  for (size_t f = 0; f < m.faces.size(); ++f) ASSERT_EQ(a->mesh->faces[f], m.faces[f]) << "face " << f;
+  const Bounds b = mesh_bounds(m);
+  const float tol = glm::length(b.hi - b.lo) / 65535.0f * 2.0f;
+  for (size_t v = 0; v < m.positions.size(); ++v)
+    ASSERT_LE(glm::length(a->mesh->positions[v] - m.positions[v]), tol) << "vertex " << v;
+  EXPECT_EQ(a->entries.size(), m.faces.size());
+  EXPECT_EQ(a->local_hash(), a->server_hash());
+}
+
+TEST(ServerSession, TwoPaintersSeeEachOthersStrokesAndConvergeAndALateJoinerMatches) {
+  const std::string id = upload(kBunny, "bunny.obj");
+  Mesh m = load(kBunny);
+  auto a = Painter::join(id);
+  auto b = Painter::join(id);
+  a->snapshot();
+  b->snapshot();
+  const int ia = a->op(stroke(m, "front", line({250, 200}, {390, 260}, 40), 12, "#ff0000"));
+  const int ib = b->op(stroke(m, "front", line({300, 150}, {330, 330}, 40), 9, "#0000ff"));
+  json acka = a->reply_to(ia);
+  json ackb = b->reply_to(ib);
+  ASSERT_EQ(acka.value("type", ""), "ack") << acka.dump();
+  ASSERT_EQ(ackb.value("type", ""), "ack") << ackb.dump();
+  EXPECT_NE(acka["seq"], ackb["seq"]);
+  // Each sees both deltas, in the same order, the sender included.
+  const uint64_t last = std::max(acka["seq"].get<uint64_t>(), ackb["seq"].get<uint64_t>());
+  for (auto* p : {a.get(), b.get()})
+    ASSERT_FALSE(p->until([&](const json& j) { return j.value("type", "") == "delta" && j["seq"] == last; }, 30s, true)
+                     .is_null());
+  EXPECT_EQ(a->delta_seqs, b->delta_seqs);
+  EXPECT_EQ(a->delta_seqs.size(), 2u);
+  // A fill and an undo too, then compare.
+  a->op(stroke(m, "left", line({280, 240}, {360, 240}, 10), 20, "#00ff00"));
+  const int iu = b->op({{"op", "undo"}});
+  ASSERT_EQ(b->reply_to(iu).value("type", ""), "ack");
+  const std::string ha = a->server_hash();
+  const std::string hb = b->server_hash();
+  EXPECT_EQ(ha, hb);
+  EXPECT_EQ(a->local_hash(), ha);
+  EXPECT_EQ(b->local_hash(), hb);
+  EXPECT_EQ(a->delta_seqs, b->delta_seqs);
+  // Late joiner.
+  auto c = Painter::join(id);
+  c->snapshot();
+  EXPECT_EQ(c->seq, a->seq);
+  EXPECT_EQ(c->local_hash(), ha);
+  // Everyone still converges after the joiner paints.
+  const int ic = c->op(stroke(m, "front", line({200, 240}, {440, 240}, 60), 15, "#ffff00"));
+  ASSERT_EQ(c->reply_to(ic).value("type", ""), "ack");
+  const std::string h2 = c->server_hash();
+  a->server_hash();
+  b->server_hash();
+  EXPECT_EQ(a->local_hash(), h2);
+  EXPECT_EQ(b->local_hash(), h2);
+  EXPECT_EQ(c->local_hash(), h2);
+}
+
+TEST(ServerSession, UndoIsPerUserAndTokensShareAUser) {
+  const std::string id = upload(kBunny, "bunny.obj");
+  Mesh m = load(kBunny);
+  auto a = Painter::join(id, "&user=alice");
+  auto b = Painter::join(id);
+  a->snapshot();
+  b->snapshot();
+  const int is = a->op(stroke(m, "front", line({260, 220}, {380, 220}, 20), 10, "#ff00ff"));
+  const uint64_t s = a->reply_to(is)["seq"].get<uint64_t>();
+  json e = b->reply_to(b->op({{"op", "undo"}}));
+  EXPECT_EQ(e.value("type", ""), "error");
+  EXPECT_EQ(e.value("code", ""), "nothing_to_undo");
+  // A second connection with the same token is the same user: it can undo alice's stroke.
+  auto a2 = Painter::join(id, "&user=alice");
+  a2->snapshot();
+  EXPECT_EQ(a2->welcome["user"], a->welcome["user"]);
+  const int iu = a2->op({{"op", "undo"}});
+  ASSERT_EQ(a2->reply_to(iu).value("type", ""), "ack");
+  json d = a->until([&](const json& j) { return j.value("type", "") == "delta" && j.value("op", "") == "undo"; }, 30s,
+                     true);
+  ASSERT_FALSE(d.is_null());
+  EXPECT_EQ(d["target_seq"], s);
+  EXPECT_EQ(a->local_hash(), a->server_hash());
+}
+
+TEST(ServerSession, EyeDropperAnswersWithTheColour) {
+  const std::string id = upload(kBunny, "bunny.obj");
+  Mesh m = load(kBunny);
+  auto a = Painter::join(id);
+  a->snapshot();
+  a->reply_to(a->op({{"op", "dunk"}, {"color", "#123456"}}));
+  auto cam = preset_view("front", mesh_bounds(m), 640, 480);
+  json r = a->reply_to(a->send({{"type", "pick"}, {"camera", protocol::encode_camera(*cam)}, {"point", {320, 240}}}));
+  EXPECT_EQ(r.value("type", ""), "pick");
+  EXPECT_EQ(r.value("hit", false), true);
+  EXPECT_EQ(r.value("color", ""), "#123456");
+  r = a->reply_to(a->send({{"type", "pick"}, {"camera", protocol::encode_camera(*cam)}, {"point", {2, 2}}}));
+  EXPECT_EQ(r.value("hit", true), false);
+}
+
+TEST(ServerSession, BadMessagesGetErrorsAndTheConnectionGoesOn) {
+  const std::string id = upload(kBunny, "bunny.obj");
+  Mesh m = load(kBunny);
+  auto a = Painter::join(id);
+  a->snapshot();
+  const std::string suite = std::string(CHAMELEON_SOURCE_DIR) + "/../shared/json-test-suite/test_parsing/";
+  int n = 0;
+  for (const char* f : {"n_structure_unclosed_array.json", "n_object_trailing_comma.json", "n_string_single_quote.json",
+                        "n_number_NaN.json", "n_structure_open_object.json", "n_array_extra_comma.json",
+                        "n_structure_100000_opening_arrays.json", "n_string_unescaped_ctrl_char.json"}) {
+    std::string text;
+    if (!read_file(suite + f, text)) continue;
+    ++n;
+    ASSERT_TRUE(a->ws->send_text(text));
+    json e = a->until_type("error");
+    ASSERT_FALSE(e.is_null()) << f;
+    EXPECT_EQ(e["code"], "bad_json") << f << ": " << e.dump();
+    EXPECT_TRUE(e["id"].is_null());
+    EXPECT_FALSE(e.value("reason", "").empty());
+  }
+  EXPECT_GE(n, 6) << "json-test-suite files not found under " << suite;
+  auto expect_error = [&](json msg, const std::string& code) {
+    const int i = a->send(std::move(msg));
+    json e = a->reply_to(i);
+    EXPECT_EQ(e.value("type", ""), "error") << e.dump();
+    EXPECT_EQ(e.value("code", ""), code) << e.dump();
+  };
+  expect_error({{"what", 1}}, "missing_field");
+  expect_error({{"type", 7}}, "bad_type");
+  expect_error({{"type", "dance"}}, "unknown_type");
+  expect_error({{"type", "op"}}, "missing_field");
+  expect_error({{"type", "op"}, {"op", {{"op", "paint"}}}}, "unknown_op");
+  json s = stroke(m, "front", line({1, 1}, {2, 2}, 2), 5, "#ff0000");
+  s["camera"]["view"] = json::array({1, 2, 3});
+  expect_error({{"type", "op"}, {"op", s}}, "bad_camera");
+  s = stroke(m, "front", line({1, 1}, {2, 2}, 2), -3, "#ff0000");
+  expect_error({{"type", "op"}, {"op", s}}, "bad_value");
+  expect_error({{"type", "op"}, {"op", stroke(m, "front", line({1, 1}, {5, 5}, 3), 2, "#ff0000")}}, "off_model");
+  expect_error({{"type", "op"}, {"op", {{"op", "redo"}}}}, "nothing_to_redo");
+  expect_error({{"type", "presence"}, {"color", "red"}}, "bad_value");
+  ASSERT_TRUE(a->ws->send_binary("CH\1\1garbage"));
+  EXPECT_EQ(a->until_type("error").value("code", ""), "binary_not_expected");
+  ASSERT_TRUE(a->ws->send_text(std::string(5u << 20, ' ')));
+  EXPECT_EQ(a->until_type("error").value("code", ""), "message_too_large");
+  // Still usable, and the document is unharmed.
+  const int ok = a->op(stroke(m, "front", line({250, 240}, {390, 240}, 20), 10, "#00ffff"));
+  EXPECT_EQ(a->reply_to(ok).value("type", ""), "ack");
+  EXPECT_EQ(a->local_hash(), a->server_hash());
+  const int p = a->send({{"type", "ping"}});
+  EXPECT_EQ(a->reply_to(p).value("type", ""), "pong");
+}
+
+TEST(ServerSession, UnknownDocumentIsRefusedWith4404) {
+  auto a = Painter::join("0123456789abcdef0123456789abcdef");
+  json e = a->until_type("error", 10s);
+  EXPECT_EQ(e.value("code", ""), "unknown_document");
+  while (a->pump(10s)) {
+  }
+  EXPECT_EQ(a->ws->close_code(), 4404);
+}
+
+TEST(ServerSession, PresenceIsForwardedToOthers) {
+  const std::string id = upload(kBunny, "bunny.obj");
+  auto a = Painter::join(id);
+  auto b = Painter::join(id);
+  a->snapshot();
+  b->snapshot();
+  for (int i = 0; i < 30; ++i) a->send({{"type", "presence"}, {"name", "Ann"}, {"color", "#FF8800"}, {"cursor", {0.1 * i, 0.2, 0.3}}});
+  json p = b->until([](const json& j) {
+    return j.value("type", "") == "presence" && j.contains("cursor") && j["cursor"][0].get<double>() > 2.8;
+  });
+  ASSERT_FALSE(p.is_null()) << "the last presence must arrive (coalesced, never lost)";
+  EXPECT_EQ(p["name"], "Ann");
+  EXPECT_EQ(p["color"], "#ff8800");
+  size_t seen = 0;
+  for (const json& j : b->texts) seen += j.value("type", "") == "presence";
+  EXPECT_LT(seen, 30u) << "presence must be rate-limited";
+  a.reset();
+  EXPECT_FALSE(b->until_type("leave").is_null());
+}
+
+TEST(ServerSession, AClientThatNeverReadsIsDroppedWhileAnotherKeepsPainting) {
+  const std::string id = upload(kBunny, "bunny.obj");
+  Mesh m = load(kBunny);
+  auto fast = Painter::join(id);
+  fast->snapshot();
+  auto slow = Painter::join(id, "", 4096);  // never reads
+  std::this_thread::sleep_for(100ms);
+  const char* colours[] = {"#ff0000", "#00ff00", "#0000ff", "#ffffff"};
+  double worst_ms = 0;
+  bool dropped = false;
+  for (int i = 0; i < 40 && !dropped; ++i) {
+    const auto t0 = std::chrono::steady_clock::now();
+    const int op = fast->op({{"op", "dunk"}, {"color", colours[i % 4]}});  // ~160 KB of FACES each
+    ASSERT_EQ(fast->reply_to(op).value("type", ""), "ack");
+    worst_ms = std::max(worst_ms, std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+    auto info = http("GET", "/api/documents/" + id);
+    dropped = json::parse(info.body)["clients"] == 1;
+  }
+  EXPECT_TRUE(dropped) << "the stalled client was never cut off";
+  EXPECT_LT(worst_ms, 2000.0);
+  const int op = fast->op(stroke(m, "front", line({250, 240}, {390, 240}, 20), 10, "#00ffff"));
+  EXPECT_EQ(fast->reply_to(op).value("type", ""), "ack");
+  EXPECT_EQ(fast->local_hash(), fast->server_hash());
+}
+
+TEST(ServerHttp, ExportsGlbAndZip) {
+  const std::string id = upload(kBunny, "bunny.obj");
+  Mesh m = load(kBunny);
+  {
+    auto a = Painter::join(id);
+    a->snapshot();
+    ASSERT_EQ(a->reply_to(a->op(stroke(m, "front", line({250, 240}, {390, 240}, 20), 10, "#00ffff"))).value("type", ""), "ack");
+  }
+  if (!Hub::export_available()) {
+    EXPECT_EQ(http("GET", "/api/documents/" + id + "/export.glb").status, 501);
+    GTEST_SKIP() << "this build has no exporter";
+  }
+  HttpResult r = http("GET", "/api/documents/" + id + "/export.glb");
+  ASSERT_EQ(r.status, 200) << r.body.substr(0, 200);
+  EXPECT_EQ(r.headers["content-type"], "model/gltf-binary");
+  EXPECT_EQ(r.body.substr(0, 4), "glTF");
+  r = http("GET", "/api/documents/" + id + "/export.zip");
+  ASSERT_EQ(r.status, 200) << r.body.substr(0, 200);
+  EXPECT_EQ(r.body.substr(0, 2), "PK");
+  EXPECT_EQ(http("GET", "/api/documents/nope/export.glb").status, 404);
+}
+
+TEST(ServerSession, DeletingADocumentClosesItsClientsWith4410) {
+  const std::string id = upload(kBunny, "bunny.obj");
+  auto a = Painter::join(id);
+  a->snapshot();
+  EXPECT_EQ(http("DELETE", "/api/documents/" + id).status, 204);
+  EXPECT_FALSE(a->until_type("closed").is_null());
+  while (a->pump(10s)) {
+  }
+  EXPECT_EQ(a->ws->close_code(), 4410);
+}
+
+// The Node client (tests/node/snapshot_client.mjs: npm ws, draco3d, pngjs) decodes a snapshot
+// and a delta and checks the state hash. Skipped where node or those packages are missing.
+TEST(ServerNode, NodeClientDecodesTheSnapshot) {
+  const std::string src = CHAMELEON_SOURCE_DIR;
+  const std::string script = src + "/tests/node/snapshot_client.mjs";
+  if (std::system("node --version > /dev/null 2>&1") != 0) GTEST_SKIP() << "no node";
+  for (const char* pkg : {"ws", "draco3d", "pngjs"})
+    if (!fs::exists(src + "/node_modules/" + pkg + "/package.json"))
+      GTEST_SKIP() << "npm package " << pkg << " not installed (npm install ws draco3d pngjs)";
+  const std::string cmd = "node " + script + " " + std::to_string(g_env->port) + " " + kBunny + " 2>&1";
+  std::FILE* p = ::popen(cmd.c_str(), "r");
+  ASSERT_TRUE(p);
+  std::string out;
+  char buf[4096];
+  while (size_t n = std::fread(buf, 1, sizeof buf, p)) out.append(buf, n);
+  const int rc = ::pclose(p);
+  EXPECT_EQ(rc, 0) << out;
+  EXPECT_NE(out.find("ok"), std::string::npos) << out;
+}
