@@ -455,3 +455,53 @@ TEST(Mesh, DegenerateAndBrokenMeshesDoNotCrash) {
   EXPECT_THROW(open_document(nan_mesh), std::invalid_argument);
   EXPECT_THROW(open_document(Mesh{}), std::invalid_argument);
 }
+
+// Three parallel sheets seen face-on: a laser stroke reaches all of them in one operation, and
+// overlapping faces must not copy each other's texture (DESIGN.md "Overlap").
+TEST(Stroke, OverlappingLayersKeepTheirOwnTexture) {
+  Mesh m;
+  const int n = 10;
+  const Rgba8 colours[3] = {kRed, kGreen, kBlue};
+  for (int layer = 0; layer < 3; ++layer) {
+    const uint32_t base = uint32_t(m.positions.size());
+    for (int j = 0; j <= n; ++j)
+      for (int i = 0; i <= n; ++i)
+        m.positions.push_back({-1.0f + 2.0f * i / n, -1.0f + 2.0f * j / n, -0.3f * float(layer)});
+    for (int j = 0; j < n; ++j)
+      for (int i = 0; i < n; ++i) {
+        const uint32_t a = base + uint32_t(j * (n + 1) + i), b = a + 1, c = a + uint32_t(n + 1), d = c + 1;
+        m.faces.push_back({a, b, d});
+        m.faces.push_back({a, d, c});
+        for (int k = 0; k < 6; ++k) m.corner_uvs.push_back({(float(layer) + 0.5f) / 3.0f, 0.5f});
+      }
+  }
+  m.texture = Image(3, 1);
+  for (int k = 0; k < 3; ++k) m.texture->at(k, 0) = colours[k];
+  auto doc = open_document(m);
+  const Camera cam = look_at_camera({0.1f, 0.05f, 4}, {0, 0, -0.3f}, {0, 1, 0}, 35, 400, 400, 0.5f, 10);
+  const auto pts = line_points({200, 60}, {200, 340}, 50);
+  const float R = 8;
+  const Delta d = apply_ok(*doc, stroke(cam, pts, R, {255, 255, 0, 255}, /*laser=*/true));
+  int reached[3] = {0, 0, 0};
+  for (const FaceChange& c : d.faces) reached[c.face / uint32_t(2 * n * n)]++;
+  EXPECT_GT(reached[0], 0);
+  EXPECT_GT(reached[1], 0);
+  EXPECT_GT(reached[2], 0);
+  EXPECT_GE(d.new_patches.size(), 3u) << "each overlapping layer needs its own patch";
+  const glm::mat4 vp = cam.proj * cam.view;
+  size_t checked = 0;
+  for (const FaceChange& c : d.faces) {
+    const glm::uvec3& f = doc->mesh().faces[c.face];
+    const glm::vec3 centroid = (m.positions[f[0]] + m.positions[f[1]] + m.positions[f[2]]) / 3.0f;
+    const glm::vec2 s = clip_to_screen(vp * glm::vec4(centroid, 1.0f), cam.width, cam.height);
+    if (distance_to_polyline(s, pts) < R + 2) continue;
+    const FaceEntry& e = doc->entries()[c.face];
+    const Patch& p = *doc->patch(e.patch);
+    const glm::vec2 uv = e.uv_at(glm::vec3(1.0f / 3.0f));
+    const Rgba8 got = p.image.at(std::clamp(int(uv.x * p.image.width), 0, p.image.width - 1),
+                                 std::clamp(int(uv.y * p.image.height), 0, p.image.height - 1));
+    ASSERT_TRUE(same_rgb(got, colours[c.face / uint32_t(2 * n * n)], 0)) << "face " << c.face << " copied another layer";
+    ++checked;
+  }
+  EXPECT_GT(checked, 20u);
+}
