@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <atomic>
 #include <chrono>
+#include <cmath>
 #include <condition_variable>
 #include <cstdio>
 #include <deque>
@@ -298,15 +299,19 @@ struct Hub::Impl {
     push_slot(d, s, std::move(encode));
   }
 
-  void gl_op(const DocPtr& d, uint32_t client, uint32_t user, json id, Operation op) {
+  void gl_op(const DocPtr& d, uint32_t client, uint32_t user, json id, Operation op,
+             std::chrono::steady_clock::time_point queued) {
     d->pending_ops.fetch_sub(1);
     if (!d->doc) return;
+    const auto t0 = std::chrono::steady_clock::now();
+    const double queue_ms = std::chrono::duration<double, std::milli>(t0 - queued).count();
     std::variant<Delta, OpError> r;
     try {
       r = d->doc->apply(op, user);
     } catch (const std::exception& e) {
       r = OpError{"internal", std::string("the engine failed: ") + e.what()};
     }
+    const double apply_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
     if (auto* e = std::get_if<OpError>(&r)) {
       one(d, client, error_json(id, e->code, e->reason));
       return;
@@ -344,6 +349,8 @@ struct Hub::Impl {
     s->outs.push_back({Out::All, 0, binary_frame(faces_message(seq, delta.faces))});
     json dj = {{"type", "delta"}, {"seq", seq},     {"op", delta.op},         {"user", user},
                {"client", client}, {"faces", delta.faces.size()}, {"patches", send}};
+    dj["apply_ms"] = std::round(apply_ms * 1000.0) / 1000.0;
+    dj["queue_ms"] = std::round(queue_ms * 1000.0) / 1000.0;
     if (delta.target_seq) dj["target_seq"] = *delta.target_seq;
     if (delta.base_after) dj["base"] = protocol::color_to_hex(*delta.base_after);
     if (!delta.boundaries.empty()) {
@@ -432,9 +439,8 @@ void Channel::op(nlohmann::json id, Operation op) {
   }
   doc_->pending_ops.fetch_add(1);
   auto* impl = hub_->impl_.get();
-  impl->gl.push([impl, d = doc_, c = client_, u = user_, id = std::move(id), op = std::move(op)]() mutable {
-    impl->gl_op(d, c, u, std::move(id), std::move(op));
-  });
+  impl->gl.push([impl, d = doc_, c = client_, u = user_, id = std::move(id), op = std::move(op),
+                 t = std::chrono::steady_clock::now()]() mutable { impl->gl_op(d, c, u, std::move(id), std::move(op), t); });
 }
 
 void Channel::pick(nlohmann::json id, protocol::PickQuery q) {
