@@ -178,28 +178,37 @@ TEST(Stroke, NormalModeLeavesTheFarSideAndLaserPaintsIt) {
 TEST(Stroke, LaserKeepsTheFarSidesEarlierPaint) {
   auto doc = open_document("bunny-npm-lowres.obj");
   const Camera front = view(*doc, "front", W, H), back = view(*doc, "back", W, H);
-  // Blue band on the back, then a red laser line through the middle (x = W/2 is the plane x =
-  // centre, which both cameras see as the vertical line through the image centre).
-  apply_ok(*doc, stroke(back, line_points({220, 300}, {420, 300}, 50), 14, kBlue));
-  const Image b1 = doc->render(back);
+  // A green band on the front and a blue band on the back, where the two sides overlap on
+  // screen; then a red laser line through the middle (x = W/2 is the plane x = centre, which both
+  // cameras see as the vertical line through the image centre). The paper shared one bitmap
+  // between front and back, so one side took the other's colour; here each side keeps its own.
+  apply_ok(*doc, stroke(front, line_points({220, 250}, {420, 250}, 50), 14, kGreen));
+  apply_ok(*doc, stroke(back, line_points({220, 250}, {420, 250}, 50), 14, kBlue));
+  const Image f1 = doc->render(front), b1 = doc->render(back);
   apply_ok(*doc, stroke(front, line_points({320, 150}, {320, 380}, 50), 6, kRed, true));
-  const Image b2 = doc->render(back);
+  const Image f2 = doc->render(front), b2 = doc->render(back);
   save(b2, "laser_keeps_back.png");
-  // Interior of the blue band (the pixel and its 8 neighbours blue), away from the laser line:
-  // re-projection resamples, so the one-pixel anti-aliased rim may shift by a few levels.
-  size_t kept = 0, lost = 0;
-  for (int y = 1; y < H - 1; ++y)
-    for (int x = 1; x < W - 1; ++x) {
-      if (std::abs(x + 0.5 - W / 2.0) < 6 + 4) continue;
-      bool interior = true;
-      for (int dy = -1; dy <= 1; ++dy)
-        for (int dx = -1; dx <= 1; ++dx) interior = interior && same_rgb(b1.at(x + dx, y + dy), kBlue, 2);
-      if (!interior) continue;
-      (same_rgb(b2.at(x, y), kBlue, 2) ? kept : lost)++;
-    }
-  EXPECT_GT(kept, 2000u);
-  EXPECT_EQ(lost, 0u);
+  save(f2, "laser_keeps_front.png");
+  // Interior of each band (the pixel and its 8 neighbours in the band's colour), away from the
+  // laser line: re-projection resamples, so the one-pixel anti-aliased rim may shift a little.
+  auto check = [&](const Image& before, const Image& after, Rgba8 colour) {
+    size_t kept = 0, lost = 0;
+    for (int y = 1; y < H - 1; ++y)
+      for (int x = 1; x < W - 1; ++x) {
+        if (std::abs(x + 0.5 - W / 2.0) < 6 + 2) continue;  // the laser's capsule and its rim
+        bool interior = true;
+        for (int dy = -1; dy <= 1; ++dy)
+          for (int dx = -1; dx <= 1; ++dx) interior = interior && same_rgb(before.at(x + dx, y + dy), colour, 2);
+        if (!interior) continue;
+        (same_rgb(after.at(x, y), colour, 2) ? kept : lost)++;
+      }
+    EXPECT_GT(kept, 2000u);
+    EXPECT_EQ(lost, 0u);
+  };
+  check(b1, b2, kBlue);
+  check(f1, f2, kGreen);
   EXPECT_GT(count_rgb(b2, kRed, 2), 300u);
+  EXPECT_GT(count_rgb(f2, kRed, 2), 300u);
 }
 
 TEST(History, UndoAndRedoArePixelIdentical) {
