@@ -144,12 +144,8 @@ std::variant<Delta, OpError> Document::apply(const Operation& op, UserId user) {
       },
       op);
   if (err) return *err;
-  const bool is_history_op = std::holds_alternative<UndoOp>(op) || std::holds_alternative<RedoOp>(op);
   commit(d);
-  if (!is_history_op) {
-    undo_[user].push_back(d.seq);
-    redo_[user].clear();
-  }
+  update_stacks(history_.back());
   history_.back().times.total = ms_since(t0);
   Delta out = history_.back();
   return out;
@@ -556,12 +552,101 @@ std::optional<OpError> Document::apply_dunk(const DunkOp& op, Delta& d) {
 // ---------------------------------------------------------------------------------------------
 // Undo / redo (per user) and boundary edges.
 
+void Document::update_stacks(const Delta& d) {
+  auto& undo = undo_[d.user];
+  auto& redo = redo_[d.user];
+  if (d.op == "undo") {
+    undo.pop_back();
+    redo.push_back(*d.target_seq);
+  } else if (d.op == "redo") {
+    redo.pop_back();
+    undo.push_back(*d.target_seq);
+  } else {
+    undo.push_back(d.seq);
+    redo.clear();
+    if (options_.max_undo_steps && undo.size() > options_.max_undo_steps) undo.erase(undo.begin());
+  }
+}
+
+std::optional<OpError> Document::replay(const Delta& d) {
+  auto bad = [](std::string why) { return OpError{"bad_delta", std::move(why)}; };
+  if (d.seq != seq_ + 1) return bad("delta " + std::to_string(d.seq) + " does not follow " + std::to_string(seq_));
+  static const char* kOps[] = {"stroke", "fill", "dunk", "undo", "redo", "boundary"};
+  if (std::find_if(std::begin(kOps), std::end(kOps), [&](const char* o) { return d.op == o; }) == std::end(kOps))
+    return bad("unknown operation '" + d.op + "'");
+  if (d.op == "undo" || d.op == "redo") {
+    const auto& stack = d.op == "undo" ? undo_[d.user] : redo_[d.user];
+    if (!d.target_seq || stack.empty() || stack.back() != *d.target_seq)
+      return bad(d.op + " of seq " + (d.target_seq ? std::to_string(*d.target_seq) : "?") + " does not match the user's history");
+  }
+  for (const PatchPtr& p : d.new_patches)
+    if (!p || p->id == 0 || patches_.count(p->id) || p->image.empty())
+      return bad("delta " + std::to_string(d.seq) + " brings an invalid or duplicate patch");
+  auto known = [&](PatchId id) {
+    return patches_.count(id) || std::any_of(d.new_patches.begin(), d.new_patches.end(), [&](const PatchPtr& p) { return p->id == id; });
+  };
+  for (const FaceChange& c : d.faces)
+    if (c.face >= entries_.size() || !known(c.after.patch))
+      return bad("delta " + std::to_string(d.seq) + " sets face " + std::to_string(c.face) + " to an unknown patch or past the last face");
+  for (const BoundaryChange& b : d.boundaries)
+    if (b.a >= mesh_.positions.size() || b.b >= mesh_.positions.size())
+      return bad("delta " + std::to_string(d.seq) + " names a vertex past the last");
+  for (const PatchPtr& p : d.new_patches) {
+    patches_.emplace(p->id, p);
+    next_patch_ = std::max(next_patch_, p->id + 1);
+  }
+  for (const FaceChange& c : d.faces) entries_[c.face] = c.after;
+  for (const BoundaryChange& b : d.boundaries)
+    topology_.set_user_boundary(edge_key(topology_.weld(b.a), topology_.weld(b.b)), b.after);
+  if (d.base_after) base_color_ = *d.base_after;
+  seq_ = d.seq;
+  history_.push_back(d);
+  update_stacks(d);
+  return std::nullopt;
+}
+
+std::vector<PatchId> Document::reachable_patches() const {
+  std::unordered_set<PatchId> live{base_patch_};
+  if (texture_patch_) live.insert(texture_patch_);
+  for (const FaceEntry& e : entries_) live.insert(e.patch);
+  // An undo brings back `before`, a redo `after`: what the stacks still allow stays alive.
+  for (const auto& [user, stack] : undo_)
+    for (uint64_t seq : stack)
+      for (const FaceChange& c : history_[seq - 1].faces) live.insert(c.before.patch);
+  for (const auto& [user, stack] : redo_)
+    for (uint64_t seq : stack)
+      for (const FaceChange& c : history_[seq - 1].faces) live.insert(c.after.patch);
+  std::vector<PatchId> out(live.begin(), live.end());
+  std::sort(out.begin(), out.end());
+  return out;
+}
+
+std::vector<PatchId> Document::collect_garbage() {
+  const std::vector<PatchId> live = reachable_patches();
+  std::vector<PatchId> dead;
+  for (auto it = patches_.begin(); it != patches_.end();) {
+    if (!std::binary_search(live.begin(), live.end(), it->first)) {
+      dead.push_back(it->first);
+      renderer_->forget_patch(it->second->texture_key);
+      it = patches_.erase(it);
+    } else {
+      ++it;
+    }
+  }
+  // History keeps its record of what changed, but no longer holds dead patches' pixels.
+  if (!dead.empty()) {
+    std::sort(dead.begin(), dead.end());
+    for (Delta& d : history_)
+      std::erase_if(d.new_patches, [&](const PatchPtr& p) { return std::binary_search(dead.begin(), dead.end(), p->id); });
+  }
+  std::sort(dead.begin(), dead.end());
+  return dead;
+}
+
 std::optional<OpError> Document::apply_undo(UserId user, Delta& d) {
   auto& stack = undo_[user];
   if (stack.empty()) return OpError{"nothing_to_undo", "there is no operation of yours to undo"};
   const uint64_t target = stack.back();
-  stack.pop_back();
-  redo_[user].push_back(target);
   const Delta& t = history_[target - 1];
   d.target_seq = target;
   // Only faces still as the undone operation left them go back: paint laid since, by anyone,
@@ -587,8 +672,6 @@ std::optional<OpError> Document::apply_redo(UserId user, Delta& d) {
   auto& stack = redo_[user];
   if (stack.empty()) return OpError{"nothing_to_redo", "there is no undone operation of yours to redo"};
   const uint64_t target = stack.back();
-  stack.pop_back();
-  undo_[user].push_back(target);
   const Delta& t = history_[target - 1];
   d.target_seq = target;
   for (const FaceChange& c : t.faces)

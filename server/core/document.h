@@ -89,6 +89,9 @@ struct DocumentOptions {
   int fill_tolerance = 8;
   int max_patch_size = 4096;   // texels per side
   int gutter = 2;              // texels of neighbour colour around each new patch
+  // Undo steps kept per user (0: unlimited). Older steps can no longer be undone, so their
+  // patches become collectable (collect_garbage) and storage stays bounded.
+  size_t max_undo_steps = 10000;
 };
 
 class Document {
@@ -103,6 +106,19 @@ class Document {
   // operations: an undo restores only the faces whose entry is still what the undone operation
   // set (work painted since by anyone is kept), a redo only faces still as the undo left them.
   std::variant<Delta, OpError> apply(const Operation& op, UserId user = 0);
+
+  // Re-applies a stored delta without rendering anything (restoring a document from its log):
+  // registers its new patches under their ids, sets the faces, boundaries and base colour to
+  // `after`, and rebuilds history and the undo / redo stacks exactly as apply() left them.
+  // Deltas must come in seq order, starting from a fresh document; a delta that does not fit
+  // (wrong seq, unknown patch, face out of range) is refused with the reason and changes nothing.
+  std::optional<OpError> replay(const Delta& delta);
+
+  // Patches reachable now or through an undo / redo that is still possible.
+  std::vector<PatchId> reachable_patches() const;
+  // Drops every patch no face and no possible undo / redo can reach (also from the renderer's
+  // cache); returns their ids.
+  std::vector<PatchId> collect_garbage();
 
   // Eye dropper: colour of the nearest surface under a screen point, nullopt off the model.
   std::optional<Rgba8> pick_color(const Camera& camera, glm::vec2 point) const;
@@ -142,6 +158,7 @@ class Document {
   PatchPtr add_patch(Image image);
   void set_entry(Delta& d, uint32_t face, const FaceEntry& e);
   void commit(Delta& d);
+  void update_stacks(const Delta& d);
 
   Mesh mesh_;
   DocumentOptions options_;

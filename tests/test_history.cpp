@@ -1,0 +1,116 @@
+// Restoring a document from its deltas (what the store keeps) and collecting patches that no
+// face and no possible undo / redo can reach.
+#include <gtest/gtest.h>
+
+#include <algorithm>
+
+#include "test_support.h"
+
+using namespace chameleon;
+using namespace chameleon::test;
+
+namespace {
+constexpr int W = 640, H = 480;
+
+void paint_session(Document& doc) {
+  const Camera front = view(doc, "front", W, H), back = view(doc, "back", W, H);
+  apply_ok(doc, stroke(front, line_points({260, 300}, {400, 300}, 50), 10, kRed), 1);
+  apply_ok(doc, stroke(back, line_points({250, 250}, {390, 260}, 50), 12, kBlue, true), 2);
+  FillOp fill;
+  fill.camera = front;
+  fill.point = {330, 300};
+  fill.color = kGreen;
+  apply_ok(doc, fill, 2);
+  apply_ok(doc, UndoOp{}, 1);
+  apply_ok(doc, RedoOp{}, 1);
+  BoundaryOp b;
+  b.edges = {{doc.mesh().faces[10][0], doc.mesh().faces[10][1]}};
+  apply_ok(doc, b, 1);
+  DunkOp dunk;
+  dunk.color = {10, 20, 30, 255};
+  apply_ok(doc, dunk, 2);
+  apply_ok(doc, UndoOp{}, 2);
+}
+}  // namespace
+
+TEST(Replay, RestoresTheSameStateAndHistory) {
+  auto a = open_document("bunny-npm-lowres.obj");
+  paint_session(*a);
+  auto b = open_document("bunny-npm-lowres.obj");
+  for (const Delta& d : a->history()) {
+    auto err = b->replay(d);
+    ASSERT_FALSE(err.has_value()) << err->reason;
+  }
+  EXPECT_EQ(b->state_hash(), a->state_hash());
+  EXPECT_EQ(b->seq(), a->seq());
+  const Camera cam = view(*a, "front", W, H);
+  EXPECT_EQ(b->render(cam), a->render(cam));
+  // The undo / redo stacks came back too: the same undo gives the same state on both.
+  apply_ok(*a, UndoOp{}, 2);
+  apply_ok(*b, UndoOp{}, 2);
+  apply_ok(*a, UndoOp{}, 1);
+  apply_ok(*b, UndoOp{}, 1);
+  EXPECT_EQ(b->state_hash(), a->state_hash());
+  // A new operation after the restore continues the patch ids without clashing.
+  const Delta da = apply_ok(*a, stroke(cam, line_points({280, 280}, {380, 320}, 20), 6, kRed), 3);
+  const Delta db = apply_ok(*b, stroke(cam, line_points({280, 280}, {380, 320}, 20), 6, kRed), 3);
+  ASSERT_EQ(da.new_patches.size(), db.new_patches.size());
+  EXPECT_EQ(da.new_patches[0]->id, db.new_patches[0]->id);
+  EXPECT_EQ(b->state_hash(), a->state_hash());
+}
+
+TEST(Replay, RefusesADeltaThatDoesNotFit) {
+  auto a = open_document("bunny-npm-lowres.obj");
+  paint_session(*a);
+  auto b = open_document("bunny-npm-lowres.obj");
+  const uint64_t h = b->state_hash();
+  auto err = b->replay(a->history()[1]);  // skips seq 1
+  ASSERT_TRUE(err.has_value());
+  EXPECT_EQ(err->code, "bad_delta");
+  Delta bad = a->history()[0];
+  bad.faces[0].face = 1u << 30;
+  err = b->replay(bad);
+  ASSERT_TRUE(err.has_value());
+  EXPECT_EQ(b->state_hash(), h);
+  EXPECT_EQ(b->seq(), 0u);
+}
+
+TEST(Garbage, CollectsPatchesNoUndoCanReach) {
+  auto doc = open_document("bunny-npm-lowres.obj");
+  const Camera cam = view(*doc, "front", W, H);
+  const Delta x = apply_ok(*doc, stroke(cam, line_points({260, 300}, {400, 300}, 50), 10, kRed), 1);
+  apply_ok(*doc, UndoOp{}, 1);
+  // Still redoable: nothing may go.
+  EXPECT_TRUE(doc->collect_garbage().empty());
+  // A new stroke clears user 1's redo: the undone stroke's patch can never come back.
+  apply_ok(*doc, stroke(cam, line_points({300, 250}, {300, 350}, 50), 8, kBlue), 1);
+  const Image before = doc->render(cam);
+  const std::vector<PatchId> dead = doc->collect_garbage();
+  ASSERT_EQ(dead.size(), x.new_patches.size());
+  EXPECT_EQ(dead[0], x.new_patches[0]->id);
+  EXPECT_EQ(doc->patch(dead[0]), nullptr);
+  EXPECT_EQ(doc->render(cam), before);
+  apply_ok(*doc, UndoOp{}, 1);  // undoing what is left still works
+}
+
+TEST(Garbage, StorageStaysBoundedWithACappedUndoDepth) {
+  DocumentOptions o;
+  o.max_undo_steps = 2;
+  auto doc = open_document("bunny-npm-lowres.obj", o);
+  const Camera cam = view(*doc, "front", W, H);
+  const auto pts = line_points({260, 300}, {400, 300}, 50);
+  std::vector<Delta> strokes;
+  size_t max_live = 0;
+  for (int i = 0; i < 12; ++i) {
+    strokes.push_back(apply_ok(*doc, stroke(cam, pts, 12, Rgba8{uint8_t(20 * i), 0, 0, 255}), 1));
+    doc->collect_garbage();
+    max_live = std::max(max_live, doc->patches().size());
+  }
+  // Base patch + the current stroke + the two strokes undo can still bring back.
+  EXPECT_LE(max_live, 1 + 3 * strokes.back().new_patches.size() + 2);
+  EXPECT_EQ(doc->patch(strokes[0].new_patches[0]->id), nullptr);
+  apply_ok(*doc, UndoOp{}, 1);
+  apply_ok(*doc, UndoOp{}, 1);
+  auto none = doc->apply(UndoOp{}, 1);
+  EXPECT_TRUE(std::holds_alternative<OpError>(none)) << "only two undo steps are kept";
+}
