@@ -1,7 +1,9 @@
 // One stroke's latency on real meshes: median and p99 in total and per phase (face search,
 // patch allocation, re-projection, brush, UV update) for a 50-point stroke of radius 10 px in a
 // 1280x720 view. Prints JSON.
-//   build/bench_paint [--strokes N] [MESH ...]      (default: spot, armadillo-50k, igea-tris)
+//   build/bench_paint [--strokes N] [MESH ...]      (default: spot with and without its texture,
+//                                                    armadillo-50k, igea-tris)
+// A MESH ending in "+texture" loads spot's texture (spot_texture.png beside it).
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -38,7 +40,9 @@ int main(int argc, char** argv) {
     else meshes.push_back(argv[i]);
   }
   const std::string dir = CHAMELEON_MESH_DIR;
-  if (meshes.empty()) meshes = {dir + "/spot/spot_triangulated.obj", dir + "/armadillo-50k.obj", dir + "/igea-tris.ply"};
+  if (meshes.empty())
+    meshes = {dir + "/spot/spot_triangulated.obj", dir + "/spot/spot_triangulated.obj+texture",
+              dir + "/armadillo-50k.obj", dir + "/igea-tris.ply"};
   std::string err;
   auto renderer = EglRenderer::create(&err);
   if (!renderer) {
@@ -47,9 +51,13 @@ int main(int argc, char** argv) {
   }
   nlohmann::json out = {{"bench", "paint_stroke"}, {"gl_renderer", renderer->gl_renderer()},
                         {"viewport", "1280x720"}, {"points", 50}, {"radius_px", 10}, {"results", nlohmann::json::array()}};
-  for (const std::string& path : meshes) {
+  for (std::string path : meshes) {
     LoadOptions lo;
-    if (path.find("spot_triangulated") != std::string::npos) lo.texture_path = dir + "/spot/spot_texture.png";
+    const bool textured = path.size() > 8 && path.ends_with("+texture");
+    if (textured) {
+      path.resize(path.size() - 8);
+      lo.texture_path = path.substr(0, path.find_last_of('/')) + "/spot_texture.png";
+    }
     LoadResult r = load_mesh_file(path, lo);
     if (auto* e = std::get_if<MeshError>(&r)) {
       std::fprintf(stderr, "bench_paint: %s\n", e->message().c_str());
@@ -85,7 +93,7 @@ int main(int argc, char** argv) {
       for (const PatchPtr& p : d.new_patches) t += size_t(p->image.width) * size_t(p->image.height);
       texels.push_back(double(t));
     }
-    out["results"].push_back({{"mesh", path.substr(path.find_last_of('/') + 1)},
+    out["results"].push_back({{"mesh", path.substr(path.find_last_of('/') + 1) + (textured ? " (textured)" : "")},
                               {"faces", doc.mesh().faces.size()},
                               {"strokes", total.size()},
                               {"total_ms", summary(total)},
@@ -98,8 +106,9 @@ int main(int argc, char** argv) {
                               {"new_texels", summary(texels)}});
   }
   const auto& res = out["results"];
+  // The scaling target: 270k faces within 1.5x of 6k (both untextured).
   if (res.size() >= 2)
-    out["ratio_p99_last_vs_first"] = res.back()["total_ms"]["p99"].get<double>() / res.front()["total_ms"]["p99"].get<double>();
+    out["p99_ratio_last_vs_first"] = res.back()["total_ms"]["p99"].get<double>() / res.front()["total_ms"]["p99"].get<double>();
   std::printf("%s\n", out.dump(2).c_str());
   return 0;
 }

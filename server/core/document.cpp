@@ -34,9 +34,12 @@ constexpr float kMaxBoxWaste = 3.0f;
 constexpr float kMinSplitTexels = 128.0f * 128.0f;
 constexpr int kMaxLayers = 16;
 
-// Largest singular value of the map from screen pixels to the face's current patch texels
-// (DESIGN.md "Texel density"): how many texels of its present patch the face spends per pixel.
-float face_density(const ScreenTri& st, const FaceEntry& e, const Patch& p) {
+// How many texels of its present patch the face spends per screen pixel (DESIGN.md "Texel
+// density"), along the screen's x and y axes: the column lengths of the map A from screen pixels
+// to patch texels. Each is at most A's largest singular value (the largest stretch), and a new
+// patch sampled at least this densely along x and along y resamples nothing downwards; taking
+// the two apart keeps foreshortened faces (stretched one way only) from costing s^2 texels.
+glm::vec2 face_density(const ScreenTri& st, const FaceEntry& e, const Patch& p) {
   const glm::vec2 size(float(p.image.width), float(p.image.height));
   const glm::vec2 t0 = e.uv[0] * size, t1 = e.uv[1] * size, t2 = e.uv[2] * size;
   const glm::mat2 T(t1 - t0, t2 - t0);
@@ -45,14 +48,9 @@ float face_density(const ScreenTri& st, const FaceEntry& e, const Patch& p) {
   // Grazing faces (projected nearly to a line) would claim a huge density: they are clamped by
   // ignoring them here rather than letting one inflate the patch.
   const float scale = glm::length(S[0]) * glm::length(S[1]);
-  if (!(std::abs(det) > 0.05f * scale) || std::abs(det) < 1e-6f) return 0.0f;
+  if (!(std::abs(det) > 0.05f * scale) || std::abs(det) < 1e-6f) return glm::vec2(0.0f);
   const glm::mat2 A = T * glm::inverse(S);
-  // sigma_max of a 2x2: sqrt of the largest eigenvalue of A^T A.
-  const float a = A[0][0], b = A[1][0], c = A[0][1], d = A[1][1];
-  const float s1 = a * a + b * b + c * c + d * d;
-  const float s2 = std::sqrt(std::max(0.0f, (a * a + b * b - c * c - d * d) * (a * a + b * b - c * c - d * d) +
-                                             4.0f * (a * c + b * d) * (a * c + b * d)));
-  return std::sqrt(std::max(0.0f, (s1 + s2) * 0.5f));
+  return {glm::length(A[0]), glm::length(A[1])};
 }
 
 uint64_t fnv(uint64_t h, const void* data, size_t n) {
@@ -191,7 +189,7 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
   struct Painted {
     uint32_t face;
     ScreenTri st;
-    float density = 0;
+    glm::vec2 density{0.0f};
     int layer = 0;
   };
   std::vector<Painted> painted;
@@ -297,19 +295,19 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
   //     density"); faces of very different density go to different patches (by power of two).
   for (Painted& p : painted) {
     const FaceEntry& e = entries_[p.face];
-    p.density = std::min(kMaxDensity, face_density(p.st, e, *patches_.at(e.patch)));
+    p.density = glm::min(glm::vec2(kMaxDensity), face_density(p.st, e, *patches_.at(e.patch)));
   }
   struct Group {
     std::vector<uint32_t> members;  // indices into painted
-    float s = 1.0f;
+    glm::vec2 s{1.0f};              // texels per screen pixel along x and y
   };
   std::map<std::pair<int, int>, Group> by_key;
   for (uint32_t i = 0; i < painted.size(); ++i) {
-    const float dens = std::max(1.0f, painted[i].density);
-    const int level = int(std::ceil(std::log2(dens) - 1e-4f));
+    const glm::vec2 dens = glm::max(glm::vec2(1.0f), painted[i].density);
+    const int level = int(std::ceil(std::log2(std::max(dens.x, dens.y)) - 1e-4f));
     Group& g = by_key[{painted[i].layer, level}];
     g.members.push_back(i);
-    g.s = std::max(g.s, dens);
+    g.s = glm::max(g.s, dens);
   }
   // Boxes: the group's screen box plus the gutter, rounded out to whole pixels; a box over the
   // size limit is split in two along its longer side rather than lowering the density.
@@ -328,15 +326,15 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
     glm::vec2 lo(1e30f), hi(-1e30f);
     for (uint32_t i : g.members)
       for (const glm::vec2& s : painted[i].st.s) lo = glm::min(lo, s), hi = glm::max(hi, s);
-    const float pad = gutter / g.s;
+    const glm::vec2 pad = gutter / g.s;
     PatchFrame fr;
-    fr.x0 = std::floor(lo.x - pad), fr.y0 = std::floor(lo.y - pad);
-    fr.x1 = std::ceil(hi.x + pad), fr.y1 = std::ceil(hi.y + pad);
+    fr.x0 = std::floor(lo.x - pad.x), fr.y0 = std::floor(lo.y - pad.y);
+    fr.x1 = std::ceil(hi.x + pad.x), fr.y1 = std::ceil(hi.y + pad.y);
     const float bw = fr.x1 - fr.x0, bh = fr.y1 - fr.y0;
     float face_area = 0;
     for (uint32_t i : g.members) face_area += std::abs(painted[i].st.area2) * 0.5f;
-    const bool too_big = bw * g.s > float(max_size) || bh * g.s > float(max_size);
-    const bool wasteful = bw * bh * g.s * g.s > kMinSplitTexels && bw * bh > kMaxBoxWaste * face_area;
+    const bool too_big = bw * g.s.x > float(max_size) || bh * g.s.y > float(max_size);
+    const bool wasteful = bw * bh * g.s.x * g.s.y > kMinSplitTexels && bw * bh > kMaxBoxWaste * face_area;
     if ((too_big || wasteful) && g.members.size() > 1) {
       const int axis = bw >= bh ? 0 : 1;
       std::sort(g.members.begin(), g.members.end(), [&](uint32_t a, uint32_t b) {
@@ -353,8 +351,8 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
       continue;
     }
     // A single face larger than the limit keeps the limit (it cannot be split without re-meshing).
-    fr.width = std::clamp(int(std::lround(bw * g.s)), 1, max_size);
-    fr.height = std::clamp(int(std::lround(bh * g.s)), 1, max_size);
+    fr.width = std::clamp(int(std::lround(bw * g.s.x)), 1, max_size);
+    fr.height = std::clamp(int(std::lround(bh * g.s.y)), 1, max_size);
     plans.push_back({std::move(g.members), fr});
   }
   d.times.patch_allocation = ms_since(t);
