@@ -142,3 +142,20 @@ foreach(src ${BENCH_SOURCES})
     target_link_libraries(${name} PRIVATE chameleon_net)
   endif()
 endforeach()
+
+# Script-driven suites (headless Chromium end-to-end, libFuzzer with sanitizers) run by ctest
+# too, so the one test command covers everything. Each prints "N passed, M failed".
+if(CHAMELEON_TESTS)
+  if(EXISTS ${CMAKE_SOURCE_DIR}/tests/e2e/run.sh AND CHAMELEON_HAVE_NET)
+    add_test(NAME e2e_browser COMMAND bash ${CMAKE_SOURCE_DIR}/tests/e2e/run.sh
+             WORKING_DIRECTORY ${CMAKE_SOURCE_DIR})
+    set_tests_properties(e2e_browser PROPERTIES TIMEOUT 900
+      ENVIRONMENT "CHAMELEON_BIN=$<TARGET_FILE:chameleon>;CHAMELEON_MESH_DIR=${CHAMELEON_MESH_DIR}")
+  endif()
+  set(CHAMELEON_FUZZ_SECONDS 30 CACHE STRING "Seconds per fuzz harness in the test run (0: skip)")
+  if(EXISTS ${CMAKE_SOURCE_DIR}/tests/fuzz/run.sh AND CHAMELEON_FUZZ_SECONDS GREATER 0)
+    add_test(NAME fuzz_sanitized COMMAND bash ${CMAKE_SOURCE_DIR}/tests/fuzz/run.sh ${CHAMELEON_FUZZ_SECONDS}
+             WORKING_DIRECTORY ${CMAKE_SOURCE_DIR})
+    set_tests_properties(fuzz_sanitized PROPERTIES TIMEOUT 1800)
+  endif()
+endif()
