@@ -1,0 +1,90 @@
+// Documents this browser created or opened (localStorage; ids are capabilities, the server has no
+// listing), uploads with progress, downloads with progress.
+const KEY = 'chameleon.docs';
+
+export function list() {
+  try { return JSON.parse(localStorage.getItem(KEY) || '[]').filter((d) => d && typeof d.id === 'string'); } catch (e) { return []; }
+}
+function save(l) { try { localStorage.setItem(KEY, JSON.stringify(l.slice(0, 50))); } catch (e) { /* ignore */ } }
+
+export function remember(id, name) {
+  const l = list().filter((d) => d.id !== id);
+  l.unshift({ id, name: name || id, at: Date.now() });
+  save(l);
+}
+export function forget(id) { save(list().filter((d) => d.id !== id)); }
+
+function ago(t) {
+  const s = (Date.now() - t) / 1000;
+  if (s < 60) return 'just now';
+  if (s < 3600) return Math.round(s / 60) + ' min ago';
+  if (s < 86400) return Math.round(s / 3600) + ' h ago';
+  return Math.round(s / 86400) + ' d ago';
+}
+
+export function renderList(el, current) {
+  el.innerHTML = '';
+  const l = list();
+  if (!l.length) {
+    const e = document.createElement('div');
+    e.className = 'empty';
+    e.textContent = 'No documents yet. Upload a model to start one.';
+    el.appendChild(e);
+    return;
+  }
+  for (const d of l) {
+    const b = document.createElement('button');
+    b.className = 'menu-item' + (d.id === current ? ' current' : '');
+    const name = document.createElement('span');
+    name.textContent = d.name;
+    const when = document.createElement('small');
+    when.textContent = d.id === 'sample' ? 'sample' : ago(d.at);
+    b.append(name, when);
+    b.onclick = () => { location.href = '/?doc=' + encodeURIComponent(d.id) + location.search.replace(/^\?/, '&').replace(/&doc=[^&]*/g, ''); };
+    el.appendChild(b);
+  }
+}
+
+function errorOf(xhr) {
+  try {
+    const j = JSON.parse(xhr.responseText || (xhr.response && typeof xhr.response === 'string' ? xhr.response : ''));
+    if (j && j.reason) return `${j.reason} (${j.code}, HTTP ${xhr.status})`;
+  } catch (e) { /* not JSON */ }
+  return xhr.status ? `HTTP ${xhr.status} ${xhr.statusText}` : 'the server could not be reached';
+}
+
+export function upload(file, onProgress) {
+  return new Promise((resolve, reject) => {
+    const xhr = new XMLHttpRequest();
+    xhr.open('POST', '/api/documents?name=' + encodeURIComponent(file.name));
+    xhr.setRequestHeader('Content-Type', 'application/octet-stream');
+    xhr.upload.onprogress = (e) => onProgress?.(e.loaded, e.lengthComputable ? e.total : file.size);
+    xhr.upload.onload = () => onProgress?.(file.size, file.size);
+    xhr.onload = () => {
+      if (xhr.status === 201 || xhr.status === 200) {
+        try { resolve(JSON.parse(xhr.responseText)); } catch (e) { reject(new Error('the server answered with something that is not JSON')); }
+      } else reject(new Error(errorOf(xhr)));
+    };
+    xhr.onerror = () => reject(new Error('the connection failed'));
+    xhr.send(file);
+  });
+}
+
+export function download(url, onProgress) {
+  return new Promise((resolve, reject) => {
+    const xhr = new XMLHttpRequest();
+    xhr.open('GET', url);
+    xhr.responseType = 'blob';
+    xhr.onprogress = (e) => onProgress?.(e.loaded, e.lengthComputable ? e.total : 0);
+    xhr.onload = async () => {
+      if (xhr.status === 200) return resolve(xhr.response);
+      let text = '';
+      try { text = await xhr.response.text(); } catch (e) { /* ignore */ }
+      let msg = `HTTP ${xhr.status}`;
+      try { const j = JSON.parse(text); if (j.reason) msg = `${j.reason} (${j.code})`; } catch (e) { /* ignore */ }
+      reject(new Error(msg));
+    };
+    xhr.onerror = () => reject(new Error('the connection failed'));
+    xhr.send();
+  });
+}

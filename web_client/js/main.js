@@ -1,0 +1,650 @@
+// Chameleon browser client: a thin view of the server's document. It never computes paint; it
+// shows the snapshot and the deltas, and draws strokes in flight as a screen-space overlay
+// projected onto the model until the server's delta replaces them.
+import * as THREE from 'three';
+import { Session } from './session.js';
+import { Atlas, decodePatch } from './atlas.js';
+import { Model } from './model.js';
+import { CameraRig, PRESETS } from './camera.js';
+import { decodeMesh, dracoModule } from './draco.js';
+import { Overlay } from './overlay.js';
+import { Presence } from './presence.js';
+import * as docs from './docs.js';
+
+const $ = (id) => document.getElementById(id);
+const params = new URLSearchParams(location.search);
+const hash = new URLSearchParams(location.hash.slice(1));
+const docId = params.get('doc') || hash.get('doc') || 'sample';
+const flat = params.get('flat') === '1';
+
+// ---- app state, exposed for tests and debugging -------------------------------------------------
+const app = window.chameleon = {
+  doc: docId, ready: false, seq: 0, name: '', client: null, user: null, flat,
+  acks: 0, deltas: 0, errors: [], lastError: null, pending: 0, status: 'connecting', faces: 0,
+};
+
+// ---- input state ----------------------------------------------------------------------------
+let tool = 'brush', prevPaintTool = 'brush';
+const pointers = new Map();   // pointerId -> {x, y}
+let drag = null;              // {kind: 'paint'|'rotate'|'pan'|'pinch', ...}
+let stroke = null;            // {points, radius, color, opacity, laser, view, wireCamera, ...}
+let pauseTimer = 0;
+
+// ---- identity (kept per browser) ----------------------------------------------------------------
+function stored(key, make) {
+  let v = null;
+  try { v = localStorage.getItem(key); } catch (e) { /* private mode */ }
+  if (!v) { v = make(); try { localStorage.setItem(key, v); } catch (e) { /* ignore */ } }
+  return v;
+}
+const userToken = stored('chameleon.user', () => Array.from(crypto.getRandomValues(new Uint8Array(12)), (b) => b.toString(16).padStart(2, '0')).join(''));
+const ANIMALS = ['Gecko', 'Anole', 'Iguana', 'Skink', 'Agama', 'Basilisk', 'Tegu', 'Monitor', 'Dragon', 'Newt'];
+let myName = stored('chameleon.name', () => ANIMALS[Math.floor(Math.random() * ANIMALS.length)] + ' ' + (100 + Math.floor(Math.random() * 900)));
+const myColor = stored('chameleon.color', () => '#' + new THREE.Color().setHSL(Math.random(), 0.7, 0.6).getHexString());
+if (params.get('name')) myName = params.get('name');
+
+// ---- renderer, scene, camera --------------------------------------------------------------------
+const stage = $('stage');
+const canvas = $('view');
+const renderer = new THREE.WebGLRenderer({ canvas, antialias: true, alpha: true });
+renderer.setPixelRatio(Math.min(window.devicePixelRatio || 1, 2));
+renderer.setClearColor(0x000000, 0);
+const scene = new THREE.Scene();
+const camera = new THREE.PerspectiveCamera(35, 1, 0.01, 100);
+const rig = new CameraRig(camera);
+const atlas = new Atlas(renderer, { size: 2048, layers: 1 });
+const overlay = new Overlay($('overlay'));
+const model = new Model(atlas, overlay.texture, { flat });
+const presence = new Presence(scene, $('labels'), $('people'), $('people-count'));
+presence.setMe(myName, myColor);
+let meshBuilt = null;   // {doc, faces, vertices} of the geometry in the scene
+let needRender = true;
+const render = () => { needRender = true; };
+
+function resize() {
+  const w = Math.max(1, Math.floor(stage.clientWidth)), h = Math.max(1, Math.floor(stage.clientHeight));
+  canvas.style.width = w + 'px';
+  canvas.style.height = h + 'px';
+  renderer.setSize(w, h, false);
+  rig.setSize(w, h);
+  overlay.setSize(w, h, renderer.getPixelRatio());
+  model.material.uniforms.viewport.value.set(w * renderer.getPixelRatio(), h * renderer.getPixelRatio());
+  render();
+}
+new ResizeObserver(resize).observe(stage);
+resize();
+
+rig.onChange = () => {
+  render();
+  flushStroke('view');        // strokes are sent when the view changes
+  overlay.setView(rig.version);
+};
+
+function frame() {
+  requestAnimationFrame(frame);
+  if (!needRender) return;
+  needRender = false;
+  if (overlay.dirty) overlay.upload();
+  model.material.uniforms.overlayOn.value = overlay.active ? 1 : 0;
+  presence.update(camera, rig, model.radius || 1);
+  renderer.render(scene, camera);
+}
+requestAnimationFrame(frame);
+
+// ---- UI helpers ---------------------------------------------------------------------------------
+function toast(text, kind = '') {
+  const t = document.createElement('div');
+  t.className = 'toast ' + kind;
+  t.textContent = text;
+  $('toasts').appendChild(t);
+  setTimeout(() => t.remove(), kind === 'error' ? 6000 : 3000);
+  while ($('toasts').children.length > 4) $('toasts').firstChild.remove();
+}
+
+const ERROR_TEXT = {
+  off_model: 'That missed the model.',
+  nothing_to_undo: 'Nothing to undo.',
+  nothing_to_redo: 'Nothing to redo.',
+  rate_limited: 'Too many operations at once — slow down a little.',
+  busy: 'The server is busy with this document; try again.',
+  message_too_large: 'That stroke was too large to send.',
+  too_many_points: 'That stroke has too many points.',
+  offline: 'Not connected to the server.',
+  timeout: 'The server did not answer in time.',
+};
+function reportError(e, quietCodes = []) {
+  const code = e.code || 'client';
+  app.lastError = { code, reason: e.message };
+  app.errors.push(app.lastError);
+  if (quietCodes.includes(code)) return;
+  toast(ERROR_TEXT[code] || `Server error (${code}): ${e.message}`, 'error');
+}
+
+function setLoading(text, frac) {
+  const box = $('loading');
+  if (text === null) { box.classList.add('done'); return; }
+  box.classList.remove('done');
+  $('loading-text').textContent = text;
+  if (frac !== undefined) $('loading-bar').style.width = Math.round(100 * Math.max(0, Math.min(1, frac))) + '%';
+}
+
+function setStatus(s) {
+  app.status = s.state;
+  const el = $('conn');
+  el.className = 'conn ' + s.state;
+  $('conn-text').textContent = s.state === 'online' ? 'Live' : s.state === 'loading' ? 'Loading…' : s.state === 'connecting' ? s.text : s.state === 'closed' ? 'Closed' : 'Offline';
+  const banner = $('banner');
+  if (s.state === 'offline') {
+    banner.hidden = false;
+    banner.innerHTML = '';
+    const span = document.createElement('span');
+    span.textContent = s.text;
+    const b = document.createElement('button');
+    b.textContent = 'Retry now';
+    b.onclick = () => session.retryNow();
+    banner.append(span, b);
+  } else if (s.state === 'closed') {
+    banner.hidden = false;
+    banner.textContent = s.text.charAt(0).toUpperCase() + s.text.slice(1) + '.';
+    const b = document.createElement('button');
+    b.textContent = 'Open the sample';
+    b.onclick = () => { location.href = '/?doc=sample'; };
+    banner.append(' ', b);
+  } else if (s.state === 'online') banner.hidden = true;
+}
+
+// ---- the session ----------------------------------------------------------------------------
+let docInfo = null;
+let patchesExpected = 0, patchesSeen = 0;
+let decodes = [];          // pending patch decodes of the message being assembled
+let snapshotFaces = null;
+let firstSnapshot = true;
+
+function loadProgress() {
+  if (app.ready) return;
+  const total = Math.max(1, patchesExpected);
+  setLoading(`Loading ${app.name || 'model'}… ${meshBuilt ? `${Math.min(patchesSeen, total)} / ${total} patches` : 'mesh'}`,
+    (meshBuilt ? 0.25 : 0.05) + 0.75 * Math.min(1, patchesSeen / total));
+}
+
+const session = new Session(docId, userToken, {
+  onStatus(s) {
+    setStatus(s);
+    if (s.state === 'offline' || s.state === 'connecting') app.ready = false;
+    if (!app.ready && s.state !== 'closed' && s.state !== 'offline') setLoading(s.text, 0.02);
+    if (s.state === 'offline' && !meshBuilt) setLoading(s.text, 0);
+  },
+  onClosed(code, text) {
+    app.ready = false;
+    setLoading(null);
+    toast(text.charAt(0).toUpperCase() + text.slice(1) + '.', 'error');
+    if (code === 4404) docs.forget(docId);
+  },
+  onWelcome(j) {
+    app.client = j.client; app.user = j.user; app.seq = j.seq; app.faces = j.faces;
+    setName(j.name);
+    docs.remember(docId, j.name);
+    patchesSeen = 0;
+    decodes = [];
+    snapshotFaces = null;
+    presence.clear();
+    fetch(`/api/documents/${encodeURIComponent(docId)}`).then((r) => r.ok ? r.json() : null).then((i) => {
+      if (i) { docInfo = i; patchesExpected = i.patches; loadProgress(); }
+    }).catch(() => {});
+    loadProgress();
+  },
+  async onMesh(h, bytes) {
+    const same = meshBuilt && meshBuilt.doc === docId && meshBuilt.faces === h.a && meshBuilt.vertices === h.b;
+    if (same) return;   // a reconnect: same mesh, the snapshot's FACES re-point every face
+    const { positions, index } = await decodeMesh(bytes, h.a, h.b);
+    const mesh = model.build(positions, index);
+    if (!mesh.parent) scene.add(mesh);
+    rig.setModel(model.centre, model.radius);
+    meshBuilt = { doc: docId, faces: h.a, vertices: h.b };
+    loadProgress();
+  },
+  onPatch(h, png) {
+    patchesSeen++;
+    if (patchesSeen % 16 === 0) loadProgress();
+    const id = h.a;
+    if (atlas.has(id)) { atlas.get(id).fresh = true; return; }   // immutable: cached by id
+    const w = h.b & 0xffff, hh = h.b >>> 16;
+    const bytes = png.slice();
+    decodes.push(decodePatch(bytes, w, hh, atlas.maxSide).then((bmp) => {
+      if (!atlas.has(id)) atlas.add(id, bmp, w, hh);
+      atlas.get(id).fresh = true;
+    }, (e) => { throw new Error(`patch ${id}: could not decode its PNG (${e.message || e})`); }));
+  },
+  onFaces(f) { snapshotFaces = f; },
+  async onSnapshot(j) {
+    const d = decodes; decodes = [];
+    await Promise.all(d);
+    if (snapshotFaces) model.applyFaces(snapshotFaces);
+    snapshotFaces = null;
+    app.seq = j.seq;
+    app.ready = true;
+    setLoading(null);
+    if (firstSnapshot) {
+      firstSnapshot = false;
+      rig.preset(params.get('view') && PRESETS[params.get('view')] ? params.get('view') : 'front');
+    }
+    sendPresence(true);
+    updateStats();
+    render();
+  },
+  async onDelta(j, f) {
+    const d = decodes; decodes = [];
+    await Promise.all(d);
+    if (f) model.applyFaces(f);
+    app.seq = j.seq;
+    app.deltas++;
+    if (j.base) app.base = j.base;
+    if (j.client !== app.client) presence.flash(j.client);
+    updateStats();
+    render();
+  },
+  onPresence(j) { presence.set(j); render(); },
+  onLeave(j) { presence.remove(j.client); render(); },
+  onRenamed(j) { setName(j.name); docs.remember(docId, j.name); },
+  onError(j) { reportError({ code: j.code, message: j.reason }); },
+});
+session.connect();
+
+function setName(n) {
+  app.name = n;
+  if (document.activeElement !== $('doc-name')) $('doc-name').value = n;
+  document.title = n + ' — Chameleon';
+}
+
+function updateStats() {
+  const s = atlas.stats();
+  $('stats').textContent = `${model.faces.toLocaleString()} faces · ${model.refs.size} patches · atlas ${s.layers}×${s.size}² ${(100 * s.fill).toFixed(0)}% · seq ${app.seq}`;
+}
+
+// ---- operations -----------------------------------------------------------------------------
+const undoGroups = [];   // ops per gesture, so that one Ctrl+Z undoes one gesture
+const redoGroups = [];
+let gestureOps = null;   // {count, sent} of the gesture being drawn
+
+function sendOp(op) {
+  app.pending++;
+  return session.request({ type: 'op', op }).then((ack) => { app.acks++; return ack; }).finally(() => { app.pending--; });
+}
+
+async function runGroup(kind, n) {
+  let done = 0;
+  for (let i = 0; i < n; i++) {
+    try { await sendOp({ op: kind }); done++; } catch (e) { reportError(e, done > 0 ? ['nothing_to_undo', 'nothing_to_redo'] : []); break; }
+  }
+  return done;
+}
+async function undo() {
+  const n = undoGroups.pop() || 1;
+  const done = await runGroup('undo', n);
+  if (done) redoGroups.push(done);
+}
+async function redo() {
+  const n = redoGroups.pop() || 1;
+  const done = await runGroup('redo', n);
+  if (done) undoGroups.push(done);
+}
+
+// ---- tools ---------------------------------------------------------------------------------------
+const colorInputs = [$('color'), $('color2')];
+function color() { return $('color').value.toLowerCase(); }
+function setColor(c) {
+  c = c.toLowerCase();
+  for (const i of colorInputs) i.value = c;
+  $('color-hex').textContent = c;
+  overlay.redraw();
+}
+for (const i of colorInputs) i.addEventListener('input', () => setColor(i.value));
+const SWATCHES = ['#e8463c', '#f08a24', '#f4d03f', '#7bc043', '#34c38f', '#2e9fd8', '#4b5fd6', '#9b59b6',
+  '#ec7ab8', '#8b5a2b', '#f5e6cf', '#ffffff', '#bfc5cf', '#7f8793', '#3d434f', '#111111'];
+for (const c of SWATCHES) {
+  const b = document.createElement('button');
+  b.style.background = c; b.title = c;
+  b.onclick = () => setColor(c);
+  $('swatches').appendChild(b);
+}
+function size() { return Number($('size').value); }
+function setSize(v) {
+  v = Math.max(1, Math.min(120, Math.round(v)));
+  $('size').value = v; $('size-out').textContent = v;
+  updateBrushCursor();
+}
+$('size').addEventListener('input', () => setSize(size()));
+function opacity() { return Number($('opacity').value) / 100; }
+$('opacity').addEventListener('input', () => { $('opacity-out').textContent = $('opacity').value + '%'; });
+
+function setTool(t) {
+  tool = t;
+  for (const b of document.querySelectorAll('.tool[data-tool]')) b.classList.toggle('active', b.dataset.tool === t);
+  canvas.className = 'tool-' + t;
+  updateBrushCursor();
+}
+for (const b of document.querySelectorAll('.tool[data-tool]')) b.addEventListener('click', () => setTool(b.dataset.tool));
+setTool('brush');
+$('btn-undo').onclick = undo;
+$('btn-redo').onclick = redo;
+$('btn-dunk').onclick = async () => {
+  if (!app.ready) return;
+  try { await sendOp({ op: 'dunk', color: color() }); undoGroups.push(1); } catch (e) { reportError(e); }
+};
+for (const b of document.querySelectorAll('[data-view]')) b.addEventListener('click', () => { if (model.mesh) rig.preset(b.dataset.view); });
+$('shade').checked = !flat;
+$('shade').addEventListener('change', () => { model.material.uniforms.flatShade.value = $('shade').checked ? 0 : 1; render(); });
+
+// ---- keyboard ------------------------------------------------------------------------------------
+let spaceDown = false;
+window.addEventListener('keydown', (e) => {
+  const t = e.target;
+  if (t instanceof HTMLInputElement && (t.type === 'text' || t.type === 'search' || !t.type)) return;
+  const mod = e.ctrlKey || e.metaKey;
+  const k = e.key.toLowerCase();
+  if (mod && k === 'z') { e.preventDefault(); if (e.shiftKey) redo(); else undo(); return; }
+  if (mod && k === 'y') { e.preventDefault(); redo(); return; }
+  if (mod) return;
+  if (e.key === '[') { setSize(size() > 10 ? size() - Math.max(1, Math.round(size() * 0.15)) : size() - 1); e.preventDefault(); }
+  else if (e.key === ']') { setSize(size() >= 10 ? size() + Math.max(1, Math.round(size() * 0.15)) : size() + 1); e.preventDefault(); }
+  else if (k === 'b') setTool('brush');
+  else if (k === 'l') setTool('laser');
+  else if (k === 'f') setTool('fill');
+  else if (k === 'i') setTool('dropper');
+  else if (k === 'd') $('btn-dunk').click();
+  else if (e.key >= '1' && e.key <= '6') rig.preset(['front', 'back', 'left', 'right', 'top', 'bottom'][Number(e.key) - 1]);
+  else if (e.key === ' ') { spaceDown = true; canvas.classList.add('camera'); e.preventDefault(); }
+});
+window.addEventListener('keyup', (e) => { if (e.key === ' ') { spaceDown = false; canvas.classList.remove('camera'); } });
+
+// ---- picking the model under a screen point --------------------------------------------------
+const raycaster = new THREE.Raycaster();
+function hitTest(x, y) {
+  if (!model.mesh) return null;
+  const ndc = new THREE.Vector2(2 * x / rig.width - 1, 1 - 2 * y / rig.height);
+  raycaster.setFromCamera(ndc, camera);
+  const hits = raycaster.intersectObject(model.mesh, false);
+  return hits.length ? hits[0] : null;
+}
+
+// ---- pointer input: paint with the left button, camera with right / middle / Space / Alt -----
+const PAUSE_MS = 250, CHUNK_MS = 1000;
+
+function local(e) { return { x: e.offsetX, y: e.offsetY }; }
+
+canvas.addEventListener('contextmenu', (e) => e.preventDefault());
+canvas.addEventListener('pointerdown', (e) => {
+  if (!app.ready) return;
+  canvas.setPointerCapture(e.pointerId);
+  const p = local(e);
+  pointers.set(e.pointerId, p);
+  if (pointers.size === 2) {
+    // A second finger: the gesture is a pinch; a stroke just begun is dropped.
+    if (drag && drag.kind === 'paint' && stroke && !stroke.sentAny) { stroke = null; overlay.setCurrent(null); }
+    else if (drag && drag.kind === 'paint') finishStroke();
+    const [a, b] = [...pointers.values()];
+    drag = { kind: 'pinch', dist: Math.hypot(a.x - b.x, a.y - b.y), mid: { x: (a.x + b.x) / 2, y: (a.y + b.y) / 2 } };
+    return;
+  }
+  if (pointers.size > 2) return;
+  const cameraButton = e.button === 2 || e.button === 1 || (e.button === 0 && (e.altKey || spaceDown));
+  if (cameraButton) {
+    const pan = e.button === 1 || e.shiftKey || !hitTest(p.x, p.y);
+    drag = { kind: pan ? 'pan' : 'rotate', x: p.x, y: p.y };
+    canvas.classList.add('dragging');
+    return;
+  }
+  if (e.button !== 0) return;
+  if (tool === 'fill') { doFill(p); return; }
+  if (tool === 'dropper') { doPick(p); return; }
+  drag = { kind: 'paint' };
+  const pressure = e.pointerType === 'pen' && $('pressure').checked ? Math.max(0.1, e.pressure || 0.5) : 1;
+  stroke = {
+    points: [[p.x, p.y]], radius: Math.max(0.5, size() / 2), color: color(), opacity: opacity(), laser: tool === 'laser',
+    pressure, pen: e.pointerType === 'pen', lastMove: performance.now(), started: performance.now(), view: rig.version,
+    wireCamera: rig.wire(),
+  };
+  gestureOps = { count: 0, pending: [] };
+  overlay.setCurrent(stroke);
+  armPause();
+  render();
+});
+
+canvas.addEventListener('pointermove', (e) => {
+  const p = local(e);
+  moveBrushCursor(p, e.pointerType);
+  if (pointers.has(e.pointerId)) pointers.set(e.pointerId, p);
+  if (!drag) { hoverPresence(p); return; }
+  if (drag.kind === 'paint' && stroke) {
+    const evs = e.getCoalescedEvents ? e.getCoalescedEvents() : [e];
+    for (const ce of (evs.length ? evs : [e])) {
+      const q = [ce.offsetX, ce.offsetY];
+      const last = stroke.points[stroke.points.length - 1];
+      if (Math.hypot(q[0] - last[0], q[1] - last[1]) < 0.75) continue;
+      stroke.points.push(q);
+      if (stroke.pen && $('pressure').checked) stroke.pressure = Math.max(stroke.pressure, ce.pressure || 0.5);
+    }
+    stroke.lastMove = performance.now();
+    overlay.setCurrent(stroke);
+    armPause();
+    if (stroke.opacity >= 1 && performance.now() - stroke.started > CHUNK_MS) flushStroke('chunk');
+    hoverPresence(p);
+    render();
+  } else if (drag.kind === 'rotate') {
+    rig.rotate(drag.x, drag.y, p.x, p.y); drag.x = p.x; drag.y = p.y;
+  } else if (drag.kind === 'pan') {
+    rig.pan(p.x - drag.x, p.y - drag.y); drag.x = p.x; drag.y = p.y;
+  } else if (drag.kind === 'pinch' && pointers.size >= 2) {
+    const [a, b] = [...pointers.values()];
+    const dist = Math.hypot(a.x - b.x, a.y - b.y), mid = { x: (a.x + b.x) / 2, y: (a.y + b.y) / 2 };
+    if (dist > 0 && drag.dist > 0) rig.zoom(drag.dist / dist, mid.x, mid.y);
+    rig.pan(mid.x - drag.mid.x, mid.y - drag.mid.y);
+    drag.dist = dist; drag.mid = mid;
+  }
+});
+
+function endPointer(e) {
+  pointers.delete(e.pointerId);
+  if (!drag) return;
+  if (drag.kind === 'paint') { if (stroke) stroke.points.length && finishStroke(); }
+  if (drag.kind === 'pinch' && pointers.size > 0) { drag = { kind: 'idle' }; return; }
+  drag = null;
+  canvas.classList.remove('dragging');
+}
+canvas.addEventListener('pointerup', endPointer);
+canvas.addEventListener('pointercancel', endPointer);
+canvas.addEventListener('pointerleave', () => { $('brush-cursor').hidden = true; if (!drag) hoverPresence(null); });
+canvas.addEventListener('wheel', (e) => {
+  e.preventDefault();
+  if (!model.mesh) return;
+  const dy = e.deltaMode === 1 ? e.deltaY * 16 : e.deltaY;
+  rig.zoom(Math.exp(dy * 0.0015), e.offsetX, e.offsetY);
+}, { passive: false });
+
+function armPause() {
+  clearTimeout(pauseTimer);
+  pauseTimer = setTimeout(() => { if (stroke && drag && drag.kind === 'paint') flushStroke('pause'); }, PAUSE_MS);
+}
+
+function finishStroke() {
+  clearTimeout(pauseTimer);
+  flushStroke('up');
+  stroke = null;
+  overlay.setCurrent(null);
+  const g = gestureOps;
+  gestureOps = null;
+  if (g) Promise.allSettled(g.pending).then(() => { if (g.count > 0) undoGroups.push(g.count); });
+}
+
+// Sends the stroke drawn so far as one operation; drawing goes on from its last point.
+function flushStroke(why) {
+  if (!stroke || stroke.points.length === 0) return;
+  if (app.holdStrokes && why !== 'up') return;   // test hook: keep the stroke local (feedback only)
+  if (why === 'view' && stroke.view === rig.version) return;
+  if (stroke.sentAny && stroke.points.length === 1) { if (why === 'up' || why === 'view') stroke.points = []; return; }
+  const s = stroke;
+  const radius = s.pen ? Math.max(0.5, s.radius * s.pressure) : s.radius;
+  const op = { op: 'stroke', camera: s.wireCamera, points: s.points, radius, color: s.color, opacity: s.opacity, laser: s.laser };
+  const shown = overlay.addPending({ points: s.points, radius, color: s.color, opacity: s.opacity, view: s.view });
+  const g = gestureOps;
+  const req = sendOp(op).then(() => { if (g) g.count++; }, (e) => reportError(e)).finally(() => { overlay.removePending(shown); render(); });
+  if (g) g.pending.push(req);
+  const last = s.points[s.points.length - 1];
+  // The next piece starts where this one ended, in the current view.
+  stroke = { ...s, points: why === 'up' ? [] : [last], started: performance.now(), view: rig.version, wireCamera: rig.wire(), sentAny: true, pressure: s.pen ? 0.1 : 1 };
+  if (why === 'view') { stroke.points = []; }
+  overlay.setCurrent(stroke.points.length ? stroke : null);
+  render();
+}
+
+async function doFill(p) {
+  try { await sendOp({ op: 'fill', camera: rig.wire(), point: [p.x, p.y], color: color() }); undoGroups.push(1); } catch (e) { reportError(e); }
+}
+async function doPick(p) {
+  try {
+    const r = await session.request({ type: 'pick', camera: rig.wire(), point: [p.x, p.y] });
+    if (r.hit) { setColor(r.color); toast('Picked ' + r.color, 'ok'); setTool(prevPaintTool); } else toast('Nothing there to pick.');
+  } catch (e) { reportError(e); }
+}
+
+// ---- brush cursor ------------------------------------------------------------------------------
+let cursorPos = null;
+function moveBrushCursor(p, type) {
+  cursorPos = p;
+  const el = $('brush-cursor');
+  el.hidden = !(tool === 'brush' || tool === 'laser') || type === 'touch';
+  el.style.left = p.x + 'px'; el.style.top = p.y + 'px';
+}
+function updateBrushCursor() {
+  const el = $('brush-cursor');
+  const d = Math.max(4, size());
+  el.style.width = d + 'px'; el.style.height = d + 'px';
+  if (!(tool === 'brush' || tool === 'laser')) el.hidden = true;
+  if (tool === 'brush' || tool === 'laser') prevPaintTool = tool;
+}
+
+// ---- presence: rate-limited to 20 per second (the server coalesces too) ---------------------------
+let presenceTimer = 0, presenceDue = null, lastPresenceAt = 0;
+function sendPresence(full) {
+  const msg = { type: 'presence' };
+  if (full) { msg.name = myName; msg.color = myColor; }
+  if (presenceDue !== null) msg.cursor = presenceDue;
+  else if (full) msg.cursor = null;
+  presenceDue = null;
+  lastPresenceAt = performance.now();
+  session.send(msg);
+}
+function hoverPresence(p) {
+  if (!app.ready) return;
+  const hit = p ? hitTest(p.x, p.y) : null;
+  presenceDue = hit ? [hit.point.x, hit.point.y, hit.point.z].map((v) => Math.round(v * 1e5) / 1e5) : null;
+  const wait = 50 - (performance.now() - lastPresenceAt);
+  if (wait <= 0) sendPresence(false);
+  else if (!presenceTimer) presenceTimer = setTimeout(() => { presenceTimer = 0; sendPresence(false); }, wait);
+}
+$('my-name').value = myName;
+$('my-name').addEventListener('change', () => {
+  myName = $('my-name').value.trim().slice(0, 40) || myName;
+  $('my-name').value = myName;
+  try { localStorage.setItem('chameleon.name', myName); } catch (e) { /* ignore */ }
+  presence.setMe(myName, myColor);
+  session.send({ type: 'presence', name: myName });
+});
+
+// ---- documents: rename, list, upload, share, export -------------------------------------------
+$('doc-name').addEventListener('keydown', (e) => { if (e.key === 'Enter') $('doc-name').blur(); if (e.key === 'Escape') { $('doc-name').value = app.name; $('doc-name').blur(); } });
+$('doc-name').addEventListener('change', async () => {
+  const n = $('doc-name').value.trim();
+  if (!n || n === app.name) { $('doc-name').value = app.name; return; }
+  try { await session.request({ type: 'rename', name: n }); toast('Renamed to “' + n + '”', 'ok'); } catch (e) { reportError(e); $('doc-name').value = app.name; }
+});
+
+function toggleMenu(menu, show) {
+  for (const m of document.querySelectorAll('.menu')) if (m !== menu) m.hidden = true;
+  menu.hidden = show === undefined ? !menu.hidden : !show;
+}
+document.addEventListener('pointerdown', (e) => { if (!e.target.closest('.menu-wrap')) for (const m of document.querySelectorAll('.menu')) m.hidden = true; });
+$('btn-docs').onclick = () => { docs.renderList($('docs-list'), docId); toggleMenu($('docs-menu')); };
+$('btn-open-sample').onclick = () => { location.href = '/?doc=sample'; };
+$('btn-export').onclick = () => toggleMenu($('export-menu'));
+$('btn-export-glb').onclick = () => { toggleMenu($('export-menu'), false); exportDoc('glb'); };
+$('btn-export-zip').onclick = () => { toggleMenu($('export-menu'), false); exportDoc('zip'); };
+$('btn-share').onclick = async () => {
+  const url = `${location.origin}/?doc=${encodeURIComponent(docId)}`;
+  app.shareUrl = url;
+  try { await navigator.clipboard.writeText(url); toast('Share link copied: ' + url, 'ok'); } catch (e) { window.prompt('Copy this link to share the document:', url); }
+};
+
+function progressBox(text, frac) {
+  const box = $('upload-box');
+  if (text === null) { box.hidden = true; return; }
+  box.hidden = false;
+  $('upload-text').textContent = text;
+  $('upload-bar').style.width = (frac === undefined ? 0 : Math.round(100 * frac)) + '%';
+}
+
+async function exportDoc(fmt) {
+  const label = fmt === 'glb' ? 'GLB' : 'OBJ zip';
+  progressBox(`Exporting ${label}…`, 0);
+  try {
+    const blob = await docs.download(`/api/documents/${encodeURIComponent(docId)}/export.${fmt}`, (loaded, total) => {
+      progressBox(total ? `Downloading ${label}… ${(loaded / 1048576).toFixed(1)} of ${(total / 1048576).toFixed(1)} MB` : `Preparing ${label}…`, total ? loaded / total : 0.05);
+    });
+    const a = document.createElement('a');
+    a.href = URL.createObjectURL(blob);
+    a.download = (app.name || 'model').replace(/[\\/:*?"<>|]+/g, '_') + (fmt === 'glb' ? '.glb' : '.zip');
+    document.body.appendChild(a);
+    a.click();
+    setTimeout(() => { URL.revokeObjectURL(a.href); a.remove(); }, 10000);
+    progressBox(null);
+    toast(`Exported ${a.download}`, 'ok');
+  } catch (e) {
+    progressBox(null);
+    toast(`Export failed: ${e.message}`, 'error');
+  }
+}
+
+async function uploadFile(file) {
+  if (!file) return;
+  progressBox(`Uploading ${file.name}…`, 0);
+  try {
+    const r = await docs.upload(file, (loaded, total) => {
+      const f = total ? loaded / total : 0;
+      progressBox(f < 1 ? `Uploading ${file.name}… ${Math.round(100 * f)}%` : `Unwrapping ${file.name} on the server…`, f);
+    });
+    docs.remember(r.id, r.name);
+    progressBox(`Opening ${r.name}…`, 1);
+    location.href = `/?doc=${r.id}${flat ? '&flat=1' : ''}`;
+  } catch (e) {
+    progressBox(null);
+    toast(`Upload failed: ${e.message}`, 'error');
+  }
+}
+$('btn-upload').onclick = () => $('file').click();
+$('file').addEventListener('change', () => { uploadFile($('file').files[0]); $('file').value = ''; });
+let dragDepth = 0;
+window.addEventListener('dragenter', (e) => { if ([...e.dataTransfer.types].includes('Files')) { dragDepth++; $('drop').hidden = false; e.preventDefault(); } });
+window.addEventListener('dragover', (e) => { if ([...e.dataTransfer.types].includes('Files')) e.preventDefault(); });
+window.addEventListener('dragleave', () => { if (--dragDepth <= 0) { dragDepth = 0; $('drop').hidden = true; } });
+window.addEventListener('drop', (e) => {
+  e.preventDefault();
+  dragDepth = 0; $('drop').hidden = true;
+  const f = e.dataTransfer.files && e.dataTransfer.files[0];
+  if (f) uploadFile(f);
+});
+
+// ---- test hooks -------------------------------------------------------------------------------
+Object.assign(app, {
+  camera: () => rig.wire(),
+  hit: (x, y) => !!hitTest(x, y),
+  overlayActive: () => overlay.active,
+  preset: (n) => rig.preset(n),
+  bounds: () => model.centre ? { centre: model.centre.toArray(), radius: model.radius } : null,
+  atlasStats: () => atlas.stats(),
+  patchesInUse: () => model.refs.size,
+  hash: () => session.request({ type: 'hash' }),
+  others: () => presence.list(),
+  renderNow: () => { needRender = true; },
+  session,
+});
+dracoModule().catch((e) => toast(e.message, 'error'));

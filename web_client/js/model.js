@@ -1,0 +1,225 @@
+// The painted model as the server describes it: Draco mesh (positions, faces in the server's
+// order), and per face a (patch, three UVs, three q). One non-indexed BufferGeometry, one
+// ShaderMaterial sampling the atlas with perspective-correct (u q, v q, q), and a screen-space
+// overlay term that shows strokes in flight on the model's surface only.
+import * as THREE from 'three';
+
+const vertexShader = /* glsl */`
+attribute vec3 uvq;
+attribute vec4 slot;
+attribute float layer;
+varying vec3 vUvq;
+flat varying vec4 vSlot;
+flat varying float vLayer;
+varying vec3 vNormal;
+void main() {
+  vUvq = uvq;
+  vSlot = slot;
+  vLayer = layer;
+  vNormal = normalMatrix * normal;
+  gl_Position = projectionMatrix * modelViewMatrix * vec4(position, 1.0);
+}`;
+
+const fragmentShader = /* glsl */`
+precision highp float;
+precision highp sampler2DArray;
+uniform sampler2DArray atlas;
+uniform float atlasSize;
+uniform sampler2D overlay;
+uniform vec2 viewport;
+uniform float overlayOn;
+uniform float flatShade;
+varying vec3 vUvq;
+flat varying vec4 vSlot;
+flat varying float vLayer;
+varying vec3 vNormal;
+void main() {
+  vec2 uv = vUvq.xy / vUvq.z;
+  vec2 t = vSlot.xy + clamp(uv * vSlot.zw, vec2(0.5), max(vSlot.zw - 0.5, vec2(0.5)));
+  vec3 c = texture(atlas, vec3(t / atlasSize, vLayer)).rgb;
+  if (overlayOn > 0.5) {
+    vec4 o = texture(overlay, gl_FragCoord.xy / viewport);
+    c = mix(c, o.rgb, o.a);
+  }
+  if (flatShade < 0.5) {
+    vec3 n = normalize(vNormal);
+    if (!gl_FrontFacing) n = -n;
+    float l = max(n.z, 0.0);
+    c *= 0.5 + 0.5 * l + 0.08 * pow(1.0 - l, 3.0);
+  }
+  gl_FragColor = vec4(c, 1.0);
+}`;
+
+export class Model {
+  constructor(atlas, overlayTexture, { flat = false } = {}) {
+    this.atlas = atlas;
+    this.faces = 0;
+    this.mesh = null;
+    this.refs = new Map();   // patch id -> number of faces using it
+    this.material = new THREE.ShaderMaterial({
+      vertexShader, fragmentShader,
+      uniforms: {
+        atlas: { value: atlas.texture },
+        atlasSize: { value: atlas.size },
+        overlay: { value: overlayTexture },
+        viewport: { value: new THREE.Vector2(1, 1) },
+        overlayOn: { value: 0 },
+        flatShade: { value: flat ? 1 : 0 },
+      },
+      side: THREE.DoubleSide,
+    });
+    atlas.onRelayout = () => this.refreshSlots();
+  }
+
+  // positions: Float32Array(3N); index: Uint32Array(3F) in the server's face order.
+  build(positions, index) {
+    const F = index.length / 3;
+    this.faces = F;
+    this.index = index;
+    this.points = positions;
+    const pos = new Float32Array(9 * F);
+    for (let f = 0; f < F; f++) {
+      for (let k = 0; k < 3; k++) {
+        const v = index[3 * f + k];
+        pos[9 * f + 3 * k] = positions[3 * v];
+        pos[9 * f + 3 * k + 1] = positions[3 * v + 1];
+        pos[9 * f + 3 * k + 2] = positions[3 * v + 2];
+      }
+    }
+    const g = new THREE.BufferGeometry();
+    g.setAttribute('position', new THREE.BufferAttribute(pos, 3));
+    g.setAttribute('normal', new THREE.BufferAttribute(smoothNormals(positions, index), 3));
+    this.uvq = new THREE.BufferAttribute(new Float32Array(9 * F).fill(0.5), 3);
+    this.slot = new THREE.BufferAttribute(new Float32Array(12 * F), 4);
+    this.layer = new THREE.BufferAttribute(new Float32Array(3 * F), 1);
+    for (const a of [this.uvq, this.slot, this.layer]) a.setUsage(THREE.DynamicDrawUsage);
+    for (let i = 0; i < 3 * F; i++) this.uvq.array[3 * i + 2] = 1;
+    g.setAttribute('uvq', this.uvq);
+    g.setAttribute('slot', this.slot);
+    g.setAttribute('layer', this.layer);
+    g.computeBoundingBox();
+    g.computeBoundingSphere();
+    this.facePatch = new Uint32Array(F).fill(0xffffffff);
+    if (this.mesh) { this.mesh.geometry.dispose(); this.mesh.geometry = g; } else {
+      this.mesh = new THREE.Mesh(g, this.material);
+      this.mesh.frustumCulled = false;
+    }
+    this.refs.clear();
+    const bb = g.boundingBox;
+    this.centre = bb.getCenter(new THREE.Vector3());
+    this.radius = Math.max(bb.getSize(new THREE.Vector3()).length() / 2, 1e-6);
+    return this.mesh;
+  }
+
+  live(id) {
+    const p = this.atlas.get(id);
+    return (this.refs.get(id) || 0) > 0 || (p && p.fresh);
+  }
+
+  // Applies a FACES message (snapshot or delta). Patches it points at are in the atlas already.
+  applyFaces(m) {
+    const { n, face, patch, uv, q } = m;
+    const uvq = this.uvq.array, slot = this.slot.array, layer = this.layer.array;
+    const live = (id) => this.live(id);
+    const freed = new Set();
+    for (let i = 0; i < n; i++) this.atlas.ensure(patch[i], live);
+    for (let i = 0; i < n; i++) {
+      const f = face[i];
+      if (f >= this.faces) continue;
+      const old = this.facePatch[f];
+      const p = patch[i];
+      if (old !== p) {
+        if (old !== 0xffffffff) {
+          const r = (this.refs.get(old) || 0) - 1;
+          if (r <= 0) { this.refs.delete(old); freed.add(old); } else this.refs.set(old, r);
+        }
+        this.refs.set(p, (this.refs.get(p) || 0) + 1);
+        this.facePatch[f] = p;
+      }
+      for (let k = 0; k < 3; k++) {
+        const qq = q[3 * i + k];
+        uvq[9 * f + 3 * k] = uv[6 * i + 2 * k] * qq;
+        uvq[9 * f + 3 * k + 1] = uv[6 * i + 2 * k + 1] * qq;
+        uvq[9 * f + 3 * k + 2] = qq;
+      }
+      this.writeSlot(f, p, slot, layer);
+    }
+    for (const id of freed) if (!this.refs.has(id)) this.atlas.free(id);
+    for (let i = 0; i < n; i++) { const p = this.atlas.get(patch[i]); if (p) p.fresh = false; }
+    if (m.snapshot || n > this.faces / 4) {
+      for (const a of [this.uvq, this.slot, this.layer]) { a.clearUpdateRanges(); a.needsUpdate = true; }
+    } else if (n > 0) {
+      // Face indices ascend: one update range per run of nearby faces.
+      let start = face[0], end = face[0];
+      const flush = () => {
+        this.uvq.addUpdateRange(9 * start, 9 * (end - start + 1));
+        this.slot.addUpdateRange(12 * start, 12 * (end - start + 1));
+        this.layer.addUpdateRange(3 * start, 3 * (end - start + 1));
+      };
+      for (let i = 1; i < n; i++) {
+        if (face[i] - end <= 64) end = face[i];
+        else { flush(); start = end = face[i]; }
+      }
+      flush();
+      for (const a of [this.uvq, this.slot, this.layer]) a.needsUpdate = true;
+    }
+  }
+
+  writeSlot(f, p, slot, layer) {
+    const e = this.atlas.get(p);
+    const s = e && e.slot;
+    for (let k = 0; k < 3; k++) {
+      if (s) {
+        slot[12 * f + 4 * k] = s.x; slot[12 * f + 4 * k + 1] = s.y;
+        slot[12 * f + 4 * k + 2] = s.w; slot[12 * f + 4 * k + 3] = s.h;
+        layer[3 * f + k] = s.layer;
+      } else {
+        slot[12 * f + 4 * k + 2] = 1; slot[12 * f + 4 * k + 3] = 1;
+      }
+    }
+  }
+
+  refreshSlots() {
+    this.material.uniforms.atlas.value = this.atlas.texture;
+    if (!this.mesh) return;
+    const slot = this.slot.array, layer = this.layer.array;
+    for (let f = 0; f < this.faces; f++) if (this.facePatch[f] !== 0xffffffff) this.writeSlot(f, this.facePatch[f], slot, layer);
+    for (const a of [this.slot, this.layer]) { a.clearUpdateRanges(); a.needsUpdate = true; }
+  }
+}
+
+// Area-weighted vertex normals, shared by points at the same position (seams, duplicated points).
+function smoothNormals(positions, index) {
+  const N = positions.length / 3, F = index.length / 3;
+  const key = new Map();
+  const rep = new Uint32Array(N);
+  for (let v = 0; v < N; v++) {
+    const k = positions[3 * v] + ',' + positions[3 * v + 1] + ',' + positions[3 * v + 2];
+    let r = key.get(k);
+    if (r === undefined) { r = v; key.set(k, v); }
+    rep[v] = r;
+  }
+  const acc = new Float32Array(3 * N);
+  const fn = new Float32Array(3 * F);
+  for (let f = 0; f < F; f++) {
+    const a = index[3 * f], b = index[3 * f + 1], c = index[3 * f + 2];
+    const ux = positions[3 * b] - positions[3 * a], uy = positions[3 * b + 1] - positions[3 * a + 1], uz = positions[3 * b + 2] - positions[3 * a + 2];
+    const vx = positions[3 * c] - positions[3 * a], vy = positions[3 * c + 1] - positions[3 * a + 1], vz = positions[3 * c + 2] - positions[3 * a + 2];
+    const nx = uy * vz - uz * vy, ny = uz * vx - ux * vz, nz = ux * vy - uy * vx;
+    fn[3 * f] = nx; fn[3 * f + 1] = ny; fn[3 * f + 2] = nz;
+    for (const v of [a, b, c]) { const r = rep[v]; acc[3 * r] += nx; acc[3 * r + 1] += ny; acc[3 * r + 2] += nz; }
+  }
+  const out = new Float32Array(9 * F);
+  for (let f = 0; f < F; f++) {
+    for (let k = 0; k < 3; k++) {
+      const r = rep[index[3 * f + k]];
+      let x = acc[3 * r], y = acc[3 * r + 1], z = acc[3 * r + 2];
+      // A corner whose smoothed normal turns away from its face (a crease) keeps the face normal.
+      const d = x * fn[3 * f] + y * fn[3 * f + 1] + z * fn[3 * f + 2];
+      if (!(d > 0)) { x = fn[3 * f]; y = fn[3 * f + 1]; z = fn[3 * f + 2]; }
+      const l = Math.hypot(x, y, z) || 1;
+      out[9 * f + 3 * k] = x / l; out[9 * f + 3 * k + 1] = y / l; out[9 * f + 3 * k + 2] = z / l;
+    }
+  }
+  return out;
+}

@@ -1,0 +1,182 @@
+// The WebSocket session of one document (protocol/PROTOCOL.md §9): handshake, snapshot, binary
+// frames (MESH, PATCH, FACES), deltas, presence, requests with ids, automatic reconnect.
+// It decodes frames and hands them to the callbacks; it computes no paint.
+
+export const KIND_MESH = 1, KIND_PATCH = 2, KIND_FACES = 3;
+
+export function parseHeader(ab) {
+  if (ab.byteLength < 16) throw new Error('binary message shorter than its header');
+  const d = new DataView(ab);
+  if (d.getUint8(0) !== 0x43 || d.getUint8(1) !== 0x48) throw new Error('binary message without the "CH" magic');
+  if (d.getUint8(2) !== 1) throw new Error('binary format version ' + d.getUint8(2) + ' (this client speaks 1)');
+  return { kind: d.getUint8(3), seq: d.getUint32(4, true), a: d.getUint32(8, true), b: d.getUint32(12, true) };
+}
+
+// FACES (§9.3): u32 face[n], u32 patch[n], f32 uv[6n], f32 q[3n] from offset 16.
+export function parseFaces(ab, h) {
+  const n = h.a;
+  if (ab.byteLength !== 16 + 44 * n) throw new Error(`FACES of ${n} faces has ${ab.byteLength} bytes`);
+  return {
+    n, seq: h.seq, snapshot: (h.b & 1) !== 0,
+    face: new Uint32Array(ab, 16, n),
+    patch: new Uint32Array(ab, 16 + 4 * n, n),
+    uv: new Float32Array(ab, 16 + 8 * n, 6 * n),
+    q: new Float32Array(ab, 16 + 32 * n, 3 * n),
+  };
+}
+
+const CLOSE_TEXT = {
+  1000: 'closed', 1001: 'the server is shutting down', 1006: 'the connection was lost',
+  1008: 'the connection was too slow to keep up', 4404: 'no such document', 4410: 'this document was deleted',
+};
+
+export class Session {
+  // handlers: onWelcome(j), onMesh(h, bytes), onPatch(h, pngBytes) -> Promise|void, onFaces(faces),
+  // onSnapshot(j), onDelta(j, faces), onPresence(j), onLeave(j), onRenamed(j), onError(j),
+  // onStatus({state, text, retryIn}), onClosed(code, reason)
+  constructor(doc, user, handlers) {
+    this.doc = doc;
+    this.user = user;
+    this.h = handlers;
+    this.ws = null;
+    this.nextId = 1;
+    this.waiting = new Map();   // request id -> {resolve, reject, timer}
+    this.pendingFaces = null;   // FACES of a delta, applied when its text arrives
+    this.attempt = 0;
+    this.stopped = false;
+    this.live = false;          // snapshot done
+    this.seq = 0;
+    this.chain = Promise.resolve();   // keeps message handling in arrival order across async decodes
+  }
+
+  url() {
+    const proto = location.protocol === 'https:' ? 'wss:' : 'ws:';
+    let u = `${proto}//${location.host}/ws?doc=${encodeURIComponent(this.doc)}`;
+    if (this.user) u += `&user=${encodeURIComponent(this.user)}`;
+    return u;
+  }
+
+  connect() {
+    if (this.stopped) return;
+    this.live = false;
+    this.pendingFaces = null;
+    this.chain = Promise.resolve();
+    this.h.onStatus?.({ state: 'connecting', text: this.attempt ? 'Reconnecting…' : 'Connecting…' });
+    const ws = new WebSocket(this.url());
+    ws.binaryType = 'arraybuffer';
+    this.ws = ws;
+    ws.onopen = () => { this.h.onStatus?.({ state: 'loading', text: 'Loading the model…' }); };
+    ws.onmessage = (ev) => {
+      if (ws !== this.ws) return;
+      const data = ev.data;
+      this.chain = this.chain.then(() => this.handle(data)).catch((e) => {
+        console.error(e);
+        this.h.onError?.({ code: 'client', reason: String(e.message || e) });
+      });
+    };
+    ws.onclose = (ev) => {
+      if (ws !== this.ws) return;
+      this.ws = null;
+      this.live = false;
+      for (const [, w] of this.waiting) { clearTimeout(w.timer); w.reject(new Error('connection closed')); }
+      this.waiting.clear();
+      const code = ev.code;
+      if (code === 4404 || code === 4410) {
+        this.stopped = true;
+        this.h.onClosed?.(code, CLOSE_TEXT[code]);
+        this.h.onStatus?.({ state: 'closed', text: CLOSE_TEXT[code] });
+        return;
+      }
+      if (this.stopped) return;
+      const delay = Math.min(10000, 500 * Math.pow(2, this.attempt));
+      this.attempt++;
+      const why = CLOSE_TEXT[code] || `the connection closed (${code})`;
+      this.h.onStatus?.({ state: 'offline', text: `Offline: ${why}. Reconnecting in ${Math.round(delay / 1000)} s…`, retryIn: delay });
+      this.retryTimer = setTimeout(() => this.connect(), delay);
+    };
+  }
+
+  retryNow() {
+    if (this.ws || this.stopped) return;
+    clearTimeout(this.retryTimer);
+    this.connect();
+  }
+
+  close() {
+    this.stopped = true;
+    clearTimeout(this.retryTimer);
+    if (this.ws) { const ws = this.ws; this.ws = null; ws.close(1000); }
+  }
+
+  async handle(data) {
+    if (data instanceof ArrayBuffer) {
+      const h = parseHeader(data);
+      if (h.kind === KIND_MESH) return this.h.onMesh?.(h, new Int8Array(data, 16));
+      if (h.kind === KIND_PATCH) return this.h.onPatch?.(h, new Uint8Array(data, 16));
+      if (h.kind === KIND_FACES) {
+        const f = parseFaces(data, h);
+        if (f.snapshot) { this.h.onFaces?.(f); return; }
+        this.pendingFaces = f;
+        return;
+      }
+      throw new Error('unknown binary kind ' + h.kind);
+    }
+    let j;
+    try { j = JSON.parse(data); } catch (e) { throw new Error('the server sent text that is not JSON'); }
+    switch (j.type) {
+      case 'welcome':
+        this.attempt = 0;
+        this.seq = j.seq;
+        this.h.onWelcome?.(j);
+        break;
+      case 'snapshot':
+        this.live = true;
+        this.h.onStatus?.({ state: 'online', text: 'Connected' });
+        return this.h.onSnapshot?.(j);
+      case 'delta': {
+        let f = this.pendingFaces;
+        this.pendingFaces = null;
+        if (f && f.seq !== j.seq) f = null;
+        this.seq = j.seq;
+        return this.h.onDelta?.(j, f);
+      }
+      case 'presence': this.h.onPresence?.(j); break;
+      case 'leave': this.h.onLeave?.(j); break;
+      case 'renamed': this.h.onRenamed?.(j); break;
+      case 'closed': this.h.onStatus?.({ state: 'closed', text: 'This document was deleted' }); break;
+      case 'error':
+      case 'ack':
+      case 'pick':
+      case 'hash':
+      case 'pong': {
+        const w = j.id != null ? this.waiting.get(j.id) : null;
+        if (w) {
+          this.waiting.delete(j.id);
+          clearTimeout(w.timer);
+          if (j.type === 'error') w.reject(Object.assign(new Error(j.reason || j.code), { code: j.code, reply: j }));
+          else w.resolve(j);
+        } else if (j.type === 'error') this.h.onError?.(j);
+        break;
+      }
+      default: break;   // unknown types are ignored (§1)
+    }
+  }
+
+  get open() { return !!this.ws && this.ws.readyState === WebSocket.OPEN; }
+
+  send(obj) {
+    if (!this.open) return false;
+    this.ws.send(JSON.stringify(obj));
+    return true;
+  }
+
+  // Sends a request with a fresh id; resolves with the reply (ack, pick, hash, pong), rejects on error.
+  request(obj, timeoutMs = 60000) {
+    const id = this.nextId++;
+    return new Promise((resolve, reject) => {
+      if (!this.send({ ...obj, id })) return reject(Object.assign(new Error('not connected'), { code: 'offline' }));
+      const timer = setTimeout(() => { this.waiting.delete(id); reject(Object.assign(new Error('the server did not answer'), { code: 'timeout' })); }, timeoutMs);
+      this.waiting.set(id, { resolve, reject, timer });
+    });
+  }
+}

@@ -1,0 +1,18 @@
+#!/bin/sh
+# Puts the npm three.js files the client imports under web_client/vendor/three/ (the server serves
+# only --web DIR, and refuses symlinks that lead out of it, so they are hard links or copies).
+#   web_client/vendor.sh            (after `npm install` at the repository root)
+set -e
+here=$(cd "$(dirname "$0")" && pwd)
+src=${THREE_DIR:-$here/../node_modules/three}
+[ -f "$src/build/three.module.js" ] || { echo "vendor.sh: $src has no three.js (run npm install)" >&2; exit 1; }
+dst=$here/vendor/three
+rm -rf "$dst"
+mkdir -p "$dst/build" "$dst/examples/jsm/libs/draco"
+put() { ln -f "$1" "$2" 2>/dev/null || cp -f "$1" "$2"; }
+put "$src/build/three.module.js" "$dst/build/three.module.js"
+put "$src/build/three.core.js" "$dst/build/three.core.js"
+put "$src/LICENSE" "$dst/LICENSE"
+for f in draco_decoder.wasm draco_wasm_wrapper.js; do
+  put "$src/examples/jsm/libs/draco/$f" "$dst/examples/jsm/libs/draco/$f"
+done
