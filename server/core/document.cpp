@@ -122,7 +122,7 @@ void Document::set_entry(Delta& d, uint32_t face, const FaceEntry& e) {
 void Document::commit(Delta& d) {
   std::sort(d.faces.begin(), d.faces.end(), [](const FaceChange& a, const FaceChange& b) { return a.face < b.face; });
   d.seq = ++seq_;
-  history_.push_back(d);
+  history_.push_back(std::move(d));
 }
 
 std::variant<Delta, OpError> Document::apply(const Operation& op, UserId user) {
@@ -230,8 +230,9 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
     std::vector<uint32_t> remaining(painted.size());
     for (uint32_t i = 0; i < remaining.size(); ++i) remaining[i] = i;
     int layer = 0;
-    std::vector<int32_t> owner;
-    std::vector<float> depth;
+    // Scratch kept across operations: a fresh full-view buffer per stroke costs page faults.
+    std::vector<int32_t>& owner = layer_owner_;
+    std::vector<float>& depth = layer_depth_;
     std::vector<uint8_t> loses(painted.size(), 0);
     while (!remaining.empty()) {
       glm::vec2 lo(1e30f), hi(-1e30f);

@@ -180,6 +180,8 @@ class Document {
   mutable std::vector<uint32_t> stamp_;
   mutable uint32_t stamp_counter_ = 0;
   uint32_t next_stamp() const;
+  std::vector<int32_t> layer_owner_;
+  std::vector<float> layer_depth_;
 };
 
 }  // namespace chameleon
