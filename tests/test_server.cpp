@@ -16,6 +16,10 @@
 
 #include <nlohmann/json.hpp>
 
+#include <csignal>
+#include <sys/wait.h>
+#include <unistd.h>
+
 #include "camera.h"
 #include "mesh_io.h"
 #include "ops_json.h"
@@ -89,9 +93,9 @@ std::string read_all(const std::string& path) {
 }
 
 HttpResult http(const std::string& method, const std::string& target, std::string body = {},
-                std::map<std::string, std::string> headers = {}) {
+                std::map<std::string, std::string> headers = {}, uint16_t port = 0) {
   std::string err;
-  auto r = http_request("127.0.0.1", g_env->port, method, target, std::move(body), headers, &err);
+  auto r = http_request("127.0.0.1", port ? port : g_env->port, method, target, std::move(body), headers, &err);
   EXPECT_TRUE(r) << method << " " << target << ": " << err;
   return r ? *r : HttpResult{};
 }
@@ -116,10 +120,11 @@ struct Painter {
   std::optional<DecodedFaces> pending_faces;
   int next_id = 1;
 
-  static std::unique_ptr<Painter> join(const std::string& doc, const std::string& extra = "", int rcvbuf = 0) {
+  static std::unique_ptr<Painter> join(const std::string& doc, const std::string& extra = "", int rcvbuf = 0,
+                                       uint16_t port = 0) {
     auto p = std::make_unique<Painter>();
     std::string err;
-    p->ws = WsClient::connect("127.0.0.1", g_env->port, "/ws?doc=" + doc + extra, &err, rcvbuf);
+    p->ws = WsClient::connect("127.0.0.1", port ? port : g_env->port, "/ws?doc=" + doc + extra, &err, rcvbuf);
     EXPECT_TRUE(p->ws) << err;
     return p;
   }
@@ -571,4 +576,96 @@ TEST(ServerNode, NodeClientDecodesTheSnapshot) {
   const int rc = ::pclose(p);
   EXPECT_EQ(rc, 0) << out;
   EXPECT_NE(out.find("ok"), std::string::npos) << out;
+}
+
+// The real binary: SIGTERM shuts it down with status 0, and with --data a document (mesh, name,
+// operations) survives a restart with the same state hash.
+namespace {
+struct Child {
+  pid_t pid = -1;
+  uint16_t port = 0;
+};
+Child start_server(const std::string& bin, const std::string& data, const std::string& web) {
+  int fds[2];
+  if (::pipe(fds) != 0) return {};
+  Child c;
+  c.pid = ::fork();
+  if (c.pid == 0) {
+    ::dup2(fds[1], 1);
+    ::close(fds[0]);
+    ::close(fds[1]);
+    ::execl(bin.c_str(), "chameleon", "serve", "--port", "0", "--data", data.c_str(), "--web", web.c_str(),
+            static_cast<char*>(nullptr));
+    ::_exit(127);
+  }
+  ::close(fds[1]);
+  std::FILE* f = ::fdopen(fds[0], "r");
+  char line[512];
+  while (f && std::fgets(line, sizeof line, f)) {
+    unsigned port = 0;
+    if (std::sscanf(line, "chameleon serve: listening on http://127.0.0.1:%u/", &port) == 1) {
+      c.port = uint16_t(port);
+      break;
+    }
+  }
+  if (f) std::fclose(f);
+  return c;
+}
+int stop_server(const Child& c) {
+  ::kill(c.pid, SIGTERM);
+  int status = 0;
+  for (int i = 0; i < 200; ++i) {
+    if (::waitpid(c.pid, &status, WNOHANG) == c.pid) return WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
+    std::this_thread::sleep_for(50ms);
+  }
+  ::kill(c.pid, SIGKILL);
+  ::waitpid(c.pid, &status, 0);
+  return -1;  // did not stop within 10 s
+}
+}  // namespace
+
+TEST(ServerProcess, SigtermStopsCleanlyAndDataSurvivesARestart) {
+  const std::string bin = std::string(CHAMELEON_BINARY_DIR) + "/chameleon";
+  if (!fs::exists(bin)) GTEST_SKIP() << bin << " not built";
+  const fs::path data = fs::temp_directory_path() / ("chameleon-data-" + std::to_string(::getpid()));
+  fs::remove_all(data);
+  Child c = start_server(bin, data.string(), g_env->web.string());
+  if (c.port == 0) {
+    if (c.pid > 0) stop_server(c);
+    FAIL() << "the server did not start";
+  }
+  Mesh m = load(kBunny);
+  HttpResult up = http("POST", "/api/documents?name=bunny.obj", read_all(kBunny), {}, c.port);
+  ASSERT_EQ(up.status, 201) << up.body;
+  const std::string id = json::parse(up.body)["id"];
+  std::string hash;
+  {
+    auto a = Painter::join(id, "", 0, c.port);
+    a->snapshot();
+    ASSERT_EQ(a->reply_to(a->op(stroke(m, "front", line({250, 240}, {390, 240}, 20), 10, "#00ffff"))).value("type", ""), "ack");
+    ASSERT_EQ(a->reply_to(a->op({{"op", "dunk"}, {"color", "#808000"}})).value("type", ""), "ack");
+    ASSERT_EQ(a->reply_to(a->op({{"op", "undo"}})).value("type", ""), "ack");
+    ASSERT_EQ(http("PATCH", "/api/documents/" + id, R"({"name":"kept"})", {}, c.port).status, 200);
+    hash = a->server_hash();
+    EXPECT_EQ(a->local_hash(), hash);
+  }
+  EXPECT_EQ(stop_server(c), 0);
+  Child c2 = start_server(bin, data.string(), g_env->web.string());
+  ASSERT_NE(c2.port, 0);
+  HttpResult info = http("GET", "/api/documents/" + id, {}, {}, c2.port);
+  EXPECT_EQ(info.status, 200);
+  if (info.status == 200) {
+    EXPECT_EQ(json::parse(info.body)["name"], "kept");
+    EXPECT_EQ(json::parse(info.body)["seq"], 3);
+  }
+  {
+    auto b = Painter::join(id, "", 0, c2.port);
+    b->snapshot();
+    EXPECT_EQ(b->local_hash(), hash);
+    EXPECT_EQ(b->server_hash(), hash);
+  }
+  EXPECT_EQ(http("DELETE", "/api/documents/" + id, {}, {}, c2.port).status, 204);
+  EXPECT_FALSE(fs::exists(data / id));
+  EXPECT_EQ(stop_server(c2), 0);
+  fs::remove_all(data);
 }

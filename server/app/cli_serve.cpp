@@ -1,5 +1,6 @@
 // `chameleon serve`: the paint server (server/net, PROTOCOL.md §9).
 #ifdef CHAMELEON_HAVE_NET
+#include <csignal>
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
@@ -48,6 +49,9 @@ std::string default_web_root(const char* argv0) {
 }  // namespace
 
 int serve_main(int argc, char** argv) {
+  // Sockets never raise SIGPIPE (Asio sends with MSG_NOSIGNAL), but a closed stdout would: a
+  // server must not die for printing "stopped" into a pipe nobody reads.
+  std::signal(SIGPIPE, SIG_IGN);
   net::ServerOptions o;
   o.handle_signals = true;
   bool web_given = false;
