@@ -7,7 +7,7 @@ import { chromium } from 'playwright-core';
 import pngjs from 'pngjs';
 
 export const ROOT = path.resolve(path.dirname(fileURLToPath(import.meta.url)), '../..');
-export const MESHES = process.env.CHAMELEON_MESHES || path.resolve(ROOT, '../shared/meshes');
+export const MESHES = process.env.CHAMELEON_MESH_DIR || path.resolve(ROOT, '../shared/meshes');
 export const BASE = process.env.CHAMELEON_URL || 'http://127.0.0.1:8080';
 export const SHOTS = process.env.CHAMELEON_SHOTS || '';   // a folder to keep screenshots in, if set
 

@@ -178,7 +178,7 @@ const session = new Session(docId, userToken, {
     app.ready = false;
     setLoading(null);
     toast(text.charAt(0).toUpperCase() + text.slice(1) + '.', 'error');
-    if (code === 4404) docs.forget(docId);
+    if (code === 4404) { docs.forget(docId); setName('Unknown document'); }
   },
   onWelcome(j) {
     app.client = j.client; app.user = j.user; app.seq = j.seq; app.faces = j.faces;
@@ -246,7 +246,7 @@ const session = new Session(docId, userToken, {
   onPresence(j) { presence.set(j); render(); },
   onLeave(j) { presence.remove(j.client); render(); },
   onRenamed(j) { setName(j.name); docs.remember(docId, j.name); },
-  onError(j) { reportError({ code: j.code, message: j.reason }); },
+  onError(j) { if (j.code !== 'unknown_document') reportError({ code: j.code, message: j.reason }); },
 });
 session.connect();
 
@@ -340,6 +340,7 @@ let spaceDown = false;
 window.addEventListener('keydown', (e) => {
   const t = e.target;
   if (t instanceof HTMLInputElement && (t.type === 'text' || t.type === 'search' || !t.type)) return;
+  if (e.key === 'Escape') { for (const m of document.querySelectorAll('.menu')) m.hidden = true; return; }
   const mod = e.ctrlKey || e.metaKey;
   const k = e.key.toLowerCase();
   if (mod && k === 'z') { e.preventDefault(); if (e.shiftKey) redo(); else undo(); return; }

@@ -1,0 +1,90 @@
+// Two browser contexts (two users) on one document: each sees the other's strokes, name, 3D cursor
+// and the list of who is here; a client that loses its connection reconnects and shows the strokes
+// painted meanwhile.
+import { VIEWPORT, createDoc, openDoc, shot, pixel, hex, near, fmt, drag, along, lineOnModel, settle, check, pageShot } from './lib.mjs';
+
+async function colour(page, c) {
+  await page.locator('#color').evaluate((el, c) => { el.value = c; el.dispatchEvent(new Event('input', { bubbles: true })); }, c);
+}
+async function paint(page, pts) {
+  const seq = await page.evaluate(() => window.chameleon.seq);
+  await drag(page, pts);
+  await page.waitForFunction((s) => window.chameleon.seq > s, seq, { timeout: 20000 });
+  await settle(page);
+  return page.evaluate(() => window.chameleon.seq);
+}
+function colourAlong(img, pts, c, label) {
+  const bad = [];
+  for (const [x, y] of along(pts, 6, 12)) { const p = pixel(img, x, y); if (!near(p, hex(c), 12)) bad.push(`${fmt(p)} at (${x | 0}, ${y | 0})`); }
+  check(bad.length === 0, `${label}: not ${c} along the stroke: ${bad.slice(0, 4).join('; ')}`);
+}
+
+export const tests = [
+  {
+    name: 'two users see each other\'s strokes, names and cursors',
+    async run(browser) {
+      const doc = await createDoc('bunny-npm-lowres.obj');
+      const a = await openDoc(browser, doc.id, { query: 'flat=1&name=Alice' });
+      const b = await openDoc(browser, doc.id, { query: 'flat=1&name=Bob', hide: false });
+      await b.addStyleTag({ content: '#brush-cursor, #hint, #toasts { display: none !important; }' });
+      // Presence: each is listed by the other.
+      await a.waitForFunction(() => window.chameleon.others().some((o) => o.name === 'Bob'), null, { timeout: 10000 });
+      await b.waitForFunction(() => window.chameleon.others().some((o) => o.name === 'Alice'), null, { timeout: 10000 });
+      check((await b.locator('#people li').count()) === 2, 'Bob\'s list of people has two entries');
+      check((await b.locator('#people').innerText()).includes('Alice'), 'Bob\'s list names Alice');
+
+      // Alice paints; Bob (same viewport, same front view) sees it at the same place.
+      await colour(a, '#d02090');
+      await a.locator('#size').evaluate((el) => { el.value = '18'; el.dispatchEvent(new Event('input', { bubbles: true })); });
+      const pts = await lineOnModel(a);
+      const seq = await paint(a, pts);
+      await b.waitForFunction((s) => window.chameleon.seq >= s, seq, { timeout: 20000 });
+      await settle(b);
+      colourAlong(await shot(b, 'collab-0-bob-sees-alice'), pts, '#d02090', 'Bob\'s view of Alice\'s stroke');
+
+      // Alice's cursor over the model reaches Bob as a 3D point with her name on it.
+      const box = await a.locator('#view').boundingBox();
+      const [cx, cy] = pts[1];
+      await a.mouse.move(box.x + cx + 4, box.y + cy - 30, { steps: 3 });
+      await a.mouse.move(box.x + cx, box.y + cy - 40, { steps: 3 });
+      await b.waitForFunction(() => window.chameleon.others().some((o) => o.name === 'Alice' && o.cursor), null, { timeout: 10000 });
+      await b.waitForFunction(() => [...document.querySelectorAll('#labels .label')].some((l) => !l.hidden && l.textContent === 'Alice'), null, { timeout: 10000 });
+      await pageShot(b, 'collab-1-bob-page');
+
+      // Bob paints back; Alice sees it.
+      await colour(b, '#10b0c0');
+      const pts2 = pts.map(([x, y]) => [x, y + 40]);
+      const ok = await b.evaluate((ps) => ps.every(([x, y]) => window.chameleon.hit(x, y)), along(pts2, 3));
+      const line2 = ok ? pts2 : pts;
+      const seq2 = await paint(b, line2);
+      await a.waitForFunction((s) => window.chameleon.seq >= s, seq2, { timeout: 20000 });
+      await settle(a);
+      colourAlong(await shot(a, 'collab-2-alice-sees-bob'), line2, '#10b0c0', 'Alice\'s view of Bob\'s stroke');
+
+      // Bob leaves: Alice's list shrinks.
+      await b.context().close();
+      await a.waitForFunction(() => window.chameleon.others().length === 0, null, { timeout: 10000 });
+      check(a.errors.length === 0, 'page errors: ' + a.errors.join(' | '));
+    },
+  },
+  {
+    name: 'a lost connection reconnects and resumes from the document\'s current state',
+    async run(browser) {
+      const doc = await createDoc('bunny-npm-lowres.obj');
+      const a = await openDoc(browser, doc.id);
+      const b = await openDoc(browser, doc.id);
+      // Alice's connection drops; she keeps retrying.
+      await a.evaluate(() => { window.chameleon.session.ws.close(); });
+      await a.waitForFunction(() => window.chameleon.status !== 'online', null, { timeout: 5000 });
+      check(await a.locator('#banner').isVisible() || (await a.evaluate(() => window.chameleon.status)) !== 'online', 'a lost connection is shown');
+      await colour(b, '#e0a010');
+      const pts = await lineOnModel(b);
+      const seq = await paint(b, pts);
+      await a.waitForFunction((s) => window.chameleon.ready && window.chameleon.seq >= s, seq, { timeout: 20000 });
+      await settle(a);
+      colourAlong(await shot(a, 'reconnect-0-after'), pts, '#e0a010', 'after reconnecting');
+      check(await a.locator('#banner').isHidden(), 'the offline banner goes away once reconnected');
+    },
+  },
+];
+void VIEWPORT;

@@ -1,0 +1,107 @@
+// Preset views (PROTOCOL.md §6) and camera controls: a preset button puts the camera exactly where
+// the spec says (computed here independently with three.js from the OBJ's own bounding box), the
+// picture changes; right-drag rotates, wheel zooms, and the camera sent with an operation is the
+// one on screen.
+import fs from 'node:fs';
+import path from 'node:path';
+import * as THREE from 'three';
+import { MESHES, createDoc, openDoc, shot, diffAway, check, settle } from './lib.mjs';
+
+const TABLE = {
+  front: [[0, 0, 1], [0, 1, 0]], back: [[0, 0, -1], [0, 1, 0]], left: [[-1, 0, 0], [0, 1, 0]],
+  right: [[1, 0, 0], [0, 1, 0]], top: [[0, 1, 0], [0, 0, -1]], bottom: [[0, -1, 0], [0, 0, 1]],
+};
+
+function objBounds(file) {
+  const min = [Infinity, Infinity, Infinity], max = [-Infinity, -Infinity, -Infinity];
+  for (const line of fs.readFileSync(file, 'utf8').split('\n')) {
+    if (!line.startsWith('v ')) continue;
+    const v = line.trim().split(/\s+/).slice(1, 4).map(Number);
+    for (let i = 0; i < 3; i++) { min[i] = Math.min(min[i], v[i]); max[i] = Math.max(max[i], v[i]); }
+  }
+  const c = new THREE.Vector3((min[0] + max[0]) / 2, (min[1] + max[1]) / 2, (min[2] + max[2]) / 2);
+  const r = Math.hypot(max[0] - min[0], max[1] - min[1], max[2] - min[2]) / 2;
+  return { c, r };
+}
+
+function specCamera(name, { c, r }, W, H) {
+  const [dir, up] = TABLE[name];
+  const halfV = THREE.MathUtils.degToRad(35) / 2, halfH = Math.atan(Math.tan(halfV) * W / H);
+  const d = r / Math.sin(Math.min(halfV, halfH));
+  const cam = new THREE.PerspectiveCamera(35, W / H, Math.max(d - 1.5 * r, 0.01 * d), d + 1.5 * r);
+  cam.position.set(c.x + d * dir[0], c.y + d * dir[1], c.z + d * dir[2]);
+  cam.up.set(...up);
+  cam.lookAt(c);
+  cam.updateMatrixWorld(true);
+  cam.updateProjectionMatrix();
+  return { view: cam.matrixWorldInverse.elements, proj: cam.projectionMatrix.elements, r };
+}
+
+function closeMatrix(a, b, scale, tol) {
+  let worst = 0;
+  for (let i = 0; i < 16; i++) worst = Math.max(worst, Math.abs(a[i] - b[i]) / (i >= 12 ? scale : 1));
+  return { ok: worst <= tol, worst };
+}
+
+export const tests = [
+  {
+    name: 'preset view buttons put the camera where PROTOCOL.md §6 says',
+    async run(browser) {
+      const doc = await createDoc('bunny-npm-lowres.obj');
+      const page = await openDoc(browser, doc.id);
+      const bounds = objBounds(path.join(MESHES, 'bunny-npm-lowres.obj'));
+      let prev = await shot(page, 'views-front');
+      for (const name of ['top', 'left', 'back', 'right', 'bottom', 'front']) {
+        await page.click(`[data-view="${name}"]`);
+        await settle(page);
+        const cam = await page.evaluate(() => window.chameleon.camera());
+        const want = specCamera(name, bounds, cam.width, cam.height);
+        const v = closeMatrix(cam.view, want.view, want.r, 2e-3);
+        check(v.ok, `${name}: view differs from the spec by ${v.worst.toExponential(2)}\n got  ${cam.view.map((x) => x.toFixed(4))}\n want ${Array.from(want.view, (x) => x.toFixed(4))}`);
+        const p = closeMatrix(cam.proj, want.proj, 1, 2e-3 * Math.abs(want.proj[14]) + 1e-6);
+        check(p.ok, `${name}: projection differs from the spec by ${p.worst.toExponential(2)}`);
+        const img = await shot(page, 'views-' + name);
+        const d = diffAway(prev, img, null, 0, 16);
+        check(d.changed > 500, `${name}: the picture hardly changed (${d.changed} pixels)`);
+        prev = img;
+      }
+    },
+  },
+  {
+    name: 'right-drag rotates, wheel zooms, and operations carry the camera on screen',
+    async run(browser) {
+      const doc = await createDoc('bunny-npm-lowres.obj');
+      const page = await openDoc(browser, doc.id);
+      const box = await page.locator('#view').boundingBox();
+      const c0 = await page.evaluate(() => window.chameleon.camera());
+      const cx = box.x + box.width / 2, cy = box.y + box.height * 0.6;
+      await page.mouse.move(cx, cy);
+      await page.mouse.down({ button: 'right' });
+      await page.mouse.move(cx + 120, cy + 10, { steps: 8 });
+      await page.mouse.up({ button: 'right' });
+      const c1 = await page.evaluate(() => window.chameleon.camera());
+      check(Math.abs(c1.view[8] - c0.view[8]) > 0.1 || Math.abs(c1.view[0] - c0.view[0]) > 0.1, 'right-drag on the model rotates the view');
+      await page.mouse.wheel(0, -400);
+      await page.waitForTimeout(100);
+      const c2 = await page.evaluate(() => window.chameleon.camera());
+      const dist = (c) => Math.hypot(c.view[12], c.view[13], c.view[14]);
+      check(dist(c2) < dist(c1) * 0.9, `wheel up zooms in (${dist(c1).toFixed(3)} -> ${dist(c2).toFixed(3)})`);
+      // The camera the stroke is sent with is the one on screen.
+      const probe = page.evaluate(() => new Promise((resolve) => {
+        const ws = window.chameleon.session.ws;
+        const orig = ws.send.bind(ws);
+        ws.send = (m) => { const j = JSON.parse(m); if (j.type === 'op') resolve(j.op); orig(m); };
+      }));
+      await page.mouse.move(cx - 20, cy);
+      await page.mouse.down();
+      await page.mouse.move(cx + 20, cy, { steps: 4 });
+      await page.mouse.up();
+      const op = await probe;
+      check(op.op === 'stroke', 'a stroke was sent');
+      const c3 = await page.evaluate(() => window.chameleon.camera());
+      check(JSON.stringify(op.camera) === JSON.stringify(c3), 'the stroke carries the camera on screen');
+      check(Number.isInteger(op.camera.width) && op.camera.width === Math.round(box.width), `camera width ${op.camera.width} is the canvas CSS width ${box.width}`);
+      check(op.points.every(([x, y]) => x >= 0 && y >= 0 && x <= box.width && y <= box.height), 'points are canvas CSS pixels');
+    },
+  },
+];
