@@ -1,6 +1,7 @@
 // Export benchmark (issue 3): paint a real mesh until about a quarter of its faces are painted
 // (the paper's 24.3 %), export, and report the atlas's texel utilisation and the texture bytes
-// against covering the whole surface at the same texel density. Prints JSON.
+// against covering the whole surface at the same texel density, for patches trimmed to one box
+// ("one_box", the earlier layout) and split into several rectangles ("split", the default). JSON.
 //
 //   bench_export [MESH (default bunny-npm-lowres.obj)] [--target 0.25]
 #include <chrono>
@@ -83,37 +84,6 @@ int main(int argc, char** argv) {
     doc.apply(s);
     ++strokes;
   }
-  ExportOptions o;
-  auto t0 = std::chrono::steady_clock::now();
-  auto built = build_atlas(export_input(doc), o);
-  double atlas_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
-  if (auto* e = std::get_if<std::string>(&built)) { std::fprintf(stderr, "%s\n", e->c_str()); return 1; }
-  const Atlas& atlas = std::get<Atlas>(built);
-  const std::string png = encode_png(atlas.image, o.png_level);
-  t0 = std::chrono::steady_clock::now();
-  std::string glb = encode_glb(export_input(doc), atlas, o);
-  double glb_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
-
-  // Texel density of the painted faces (atlas texels per unit of surface area), and what the whole
-  // surface would need at that density.
-  double painted_uv = 0, painted_area = 0, total_area = 0;
-  const auto& m = doc.mesh();
-  const auto& base = doc.patches().at(doc.entries()[0].patch);
-  (void)base;
-  for (size_t f = 0; f < nf; ++f) {
-    glm::vec3 p0 = m.positions[m.faces[f][0]], p1 = m.positions[m.faces[f][1]], p2 = m.positions[m.faces[f][2]];
-    double area = 0.5 * glm::length(glm::cross(p1 - p0, p2 - p0));
-    total_area += area;
-    const Image& im = doc.patches().at(doc.entries()[f].patch)->image;
-    if (im.width == 1 && im.height == 1) continue;
-    glm::vec2 s(atlas.image.width, atlas.image.height);
-    painted_uv += 0.5 * tri_area2(atlas.uvs[f][0] * s, atlas.uvs[f][1] * s, atlas.uvs[f][2] * s);
-    painted_area += area;
-  }
-  const double density = painted_area > 0 ? painted_uv / painted_area : 0;
-  const double whole_texels = density * total_area;
-  const size_t covered = covered_texels(atlas);
-
   nlohmann::json out;
   out["mesh"] = name;
   out["faces"] = nf;
@@ -122,15 +92,52 @@ int main(int argc, char** argv) {
   out["painted_share"] = double(doc.painted_face_count()) / double(nf);
   out["live_patches"] = doc.live_patch_count();
   out["live_patch_texels"] = doc.live_texel_count();
-  out["atlas"] = {{"width", atlas.image.width}, {"height", atlas.image.height}, {"patches", atlas.patch_count},
-                  {"colours", atlas.colour_count}, {"packing_efficiency", atlas.efficiency},
-                  {"texels_sampled_by_faces", covered},
-                  {"texel_utilisation", double(covered) / (double(atlas.image.width) * atlas.image.height)},
-                  {"raw_bytes", size_t(atlas.image.width) * size_t(atlas.image.height) * 4},
-                  {"png_bytes", png.size()}, {"glb_bytes", glb.size()}, {"build_ms", atlas_ms}, {"glb_ms", glb_ms}};
-  out["whole_surface_same_density"] = {{"texels", whole_texels}, {"raw_bytes", whole_texels * 4},
-                                       {"note", "an ideal unwrap with no packing loss, at the painted faces' density"}};
-  out["ratio_atlas_to_whole_raw"] = double(atlas.image.width) * atlas.image.height / std::max(1.0, whole_texels);
+  // "split": each patch trimmed into several rectangles (the default); "one_box": each patch
+  // trimmed to one bounding rectangle (the earlier layout), for comparison.
+  for (bool split : {false, true}) {
+    ExportOptions o;
+    o.split_patches = split;
+    auto t0 = std::chrono::steady_clock::now();
+    auto built = build_atlas(export_input(doc), o);
+    double atlas_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+    if (auto* e = std::get_if<std::string>(&built)) { std::fprintf(stderr, "%s\n", e->c_str()); return 1; }
+    const Atlas& atlas = std::get<Atlas>(built);
+    const std::string png = encode_png(atlas.image, o.png_level);
+    t0 = std::chrono::steady_clock::now();
+    std::string glb = encode_glb(export_input(doc), atlas, o);
+    double glb_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+
+    // Texel density of the painted faces (atlas texels per unit of surface area), and what the
+    // whole surface would need at that density.
+    double painted_uv = 0, painted_area = 0, total_area = 0;
+    const auto& m = doc.mesh();
+    for (size_t f = 0; f < nf; ++f) {
+      glm::vec3 p0 = m.positions[m.faces[f][0]], p1 = m.positions[m.faces[f][1]], p2 = m.positions[m.faces[f][2]];
+      double area = 0.5 * glm::length(glm::cross(p1 - p0, p2 - p0));
+      total_area += area;
+      const Image& im = doc.patches().at(doc.entries()[f].patch)->image;
+      if (im.width == 1 && im.height == 1) continue;
+      glm::vec2 s(atlas.image.width, atlas.image.height);
+      painted_uv += 0.5 * tri_area2(atlas.uvs[f][0] * s, atlas.uvs[f][1] * s, atlas.uvs[f][2] * s);
+      painted_area += area;
+    }
+    const double density = painted_area > 0 ? painted_uv / painted_area : 0;
+    const double whole_texels = density * total_area;
+    const size_t covered = covered_texels(atlas);
+    const char* key = split ? "split" : "one_box";
+    out[key]["atlas"] = {{"width", atlas.image.width}, {"height", atlas.image.height},
+                         {"patches", atlas.patch_count}, {"rects", atlas.rect_count},
+                         {"colours", atlas.colour_count}, {"packing_efficiency", atlas.efficiency},
+                         {"texels_sampled_by_faces", covered},
+                         {"texel_utilisation", double(covered) / (double(atlas.image.width) * atlas.image.height)},
+                         {"raw_bytes", size_t(atlas.image.width) * size_t(atlas.image.height) * 4},
+                         {"png_bytes", png.size()}, {"glb_bytes", glb.size()}, {"build_ms", atlas_ms},
+                         {"glb_ms", glb_ms}};
+    out[key]["whole_surface_same_density"] = {
+        {"texels", whole_texels}, {"raw_bytes", whole_texels * 4},
+        {"note", "an ideal unwrap with no packing loss, at the painted faces' density"}};
+    out[key]["ratio_atlas_to_whole_raw"] = double(atlas.image.width) * atlas.image.height / std::max(1.0, whole_texels);
+  }
   std::printf("%s\n", out.dump(1).c_str());
   return 0;
 }

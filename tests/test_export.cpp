@@ -3,6 +3,7 @@
 // without the paint engine.
 #include <gtest/gtest.h>
 
+#include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
@@ -335,6 +336,153 @@ TEST(Atlas, Errors) {
 
 namespace {
 
+// One patch (id 7) of size w x h whose faces form a thin diagonal band of quads from the top-left
+// to the bottom-right, plus two isolated faces in the far corners: one bounding box would be
+// nearly the whole patch. Texels carry a pattern (or one colour when solid).
+Synth diagonal_band(int w, int h, int quads, bool solid, Rgba8 colour = {30, 140, 220, 255}) {
+  Synth s;
+  Image im(w, h);
+  for (int y = 0; y < h; ++y)
+    for (int x = 0; x < w; ++x)
+      im.at(x, y) = solid ? colour : Rgba8{uint8_t(x * 3), uint8_t(y * 5), uint8_t((x * y) & 0xFF), 255};
+  s.patches[7] = make_patch(7, std::move(im));
+  s.patches[1] = make_patch(1, Image(1, 1, Rgba8{200, 200, 200, 255}));
+  auto quad = [&](glm::vec2 a, glm::vec2 b, glm::vec2 c, glm::vec2 d, PatchId id) {
+    uint32_t v = uint32_t(s.mesh.positions.size());
+    for (glm::vec2 p : {a, b, c, d}) s.mesh.positions.push_back({p.x, p.y, 0.0f});
+    s.mesh.faces.push_back({v, v + 1, v + 2});
+    s.entries.push_back({id, {a, b, c}});
+    s.mesh.faces.push_back({v, v + 2, v + 3});
+    s.entries.push_back({id, {a, c, d}});
+  };
+  const float bw = 0.04f;  // band width in uv
+  for (int i = 0; i < quads; ++i) {
+    float t0 = 0.05f + 0.9f * float(i) / quads, t1 = 0.05f + 0.9f * float(i + 1) / quads;
+    quad({t0, t0}, {t1, t1}, {t1, t1 + bw}, {t0, t0 + bw}, 7);
+  }
+  quad({0.90f, 0.02f}, {0.94f, 0.02f}, {0.94f, 0.06f}, {0.90f, 0.06f}, 7);
+  quad({0.02f, 0.90f}, {0.06f, 0.90f}, {0.06f, 0.94f}, {0.02f, 0.94f}, 7);
+  quad({0.5f, 0.5f}, {0.5f, 0.5f}, {0.5f, 0.5f}, {0.5f, 0.5f}, 1);
+  return s;
+}
+
+float worst_remap_diff(const Synth& s, const Atlas& a) {
+  float worst = 0;
+  for (size_t f = 0; f < s.entries.size(); ++f) {
+    const Image& src = s.patches.at(s.entries[f].patch)->image;
+    for (glm::vec3 b : bary_points(6))
+      worst = std::max(worst, max_diff(sample(src, at_bary(s.entries[f].uv, b)), sample(a.image, at_bary(a.uvs[f], b))));
+  }
+  return worst;
+}
+
+}  // namespace
+
+TEST(Atlas, SplitsPatchIntoSeveralRectangles) {
+  Synth s = diagonal_band(300, 300, 30, false);
+  ExportOptions one;
+  one.split_patches = false;
+  Atlas box = build_ok(s.input(), one);
+  Atlas split = build_ok(s.input(), ExportOptions{});
+  const double box_area = double(box.image.width) * box.image.height;
+  const double split_area = double(split.image.width) * split.image.height;
+  std::printf("diagonal band: one box %dx%d (%zu rects), split %dx%d (%zu rects), %.1f%% of the texels\n",
+              box.image.width, box.image.height, box.rect_count, split.image.width, split.image.height,
+              split.rect_count, 100 * split_area / box_area);
+  EXPECT_EQ(box.rect_count, 1u);
+  EXPECT_EQ(split.patch_count, 1u);
+  EXPECT_GE(split.rect_count, 4u);                 // the corners on their own, the band cut up
+  EXPECT_LE(split.rect_count, 64u);
+  EXPECT_LT(split_area, 0.35 * box_area);
+  // Every face still samples exactly what it sampled in its patch.
+  EXPECT_LT(worst_remap_diff(s, split), 0.02f);
+  EXPECT_LT(worst_remap_diff(s, box), 0.02f);
+}
+
+TEST(Atlas, SplitRectanglesGetTheirOwnGutters) {
+  // Each rectangle's gutter repeats its own border texels: the texel just outside a rectangle's
+  // content equals the content's edge texel (not whatever its neighbour holds).
+  Synth s = diagonal_band(200, 200, 20, false);
+  Atlas a = build_ok(s.input(), ExportOptions{});
+  ASSERT_GT(a.rect_count, 2u);
+  const int g = ExportOptions{}.gutter;
+  size_t checked = 0;
+  for (const AtlasItem& it : a.items) {
+    if (it.patch == 0) continue;
+    const int pw = it.rotated ? it.h : it.w, ph = it.rotated ? it.w : it.h;  // as placed
+    for (int d = 1; d <= g; ++d)
+      for (int j = 0; j < ph; ++j) {
+        int yy = it.y + j;
+        if (it.x - d >= 0) { EXPECT_EQ(a.image.at(it.x - d, yy), a.image.at(it.x, yy)); ++checked; }
+        if (it.x + pw - 1 + d < a.image.width) {
+          EXPECT_EQ(a.image.at(it.x + pw - 1 + d, yy), a.image.at(it.x + pw - 1, yy));
+          ++checked;
+        }
+      }
+  }
+  EXPECT_GT(checked, 100u);
+}
+
+TEST(Atlas, SplitPatchesDownscaleWithoutBleeding) {
+  // Two solid patches, each cut into several rectangles, downscaled 4x seam-safely: no face
+  // samples the other patch's colour.
+  Synth s = diagonal_band(400, 400, 24, true, Rgba8{250, 10, 10, 255});
+  Synth t = diagonal_band(400, 400, 24, true, Rgba8{10, 10, 250, 255});
+  s.patches[8] = t.patches.at(7);
+  const uint32_t off = uint32_t(s.mesh.positions.size());
+  s.mesh.positions.insert(s.mesh.positions.end(), t.mesh.positions.begin(), t.mesh.positions.end());
+  for (size_t f = 0; f < t.mesh.faces.size(); ++f) {
+    s.mesh.faces.push_back(t.mesh.faces[f] + glm::uvec3(off));
+    FaceEntry e = t.entries[f];
+    if (e.patch == 7) e.patch = 8;
+    s.entries.push_back(e);
+  }
+  ExportOptions o;
+  Atlas full = build_ok(s.input(), o);
+  o.max_size = std::max(full.image.width, full.image.height) / 4;
+  Atlas small = build_ok(s.input(), o);
+  ASSERT_LT(small.scale, 0.3);
+  EXPECT_GT(small.rect_count, 4u);
+  float worst = 0;
+  for (size_t f = 0; f < s.entries.size(); ++f) {
+    glm::vec4 want = sample(s.patches.at(s.entries[f].patch)->image, {0.5f, 0.5f});
+    for (const Image* im : {&small.image}) {
+      Image mip = box_down(*im, 2);
+      for (glm::vec3 b : bary_points(4)) {
+        worst = std::max(worst, max_diff(want, sample(*im, at_bary(small.uvs[f], b))));
+        worst = std::max(worst, max_diff(want, sample(mip, at_bary(small.uvs[f], b))));
+      }
+    }
+  }
+  std::printf("split patches 4x downscale (atlas %dx%d -> %dx%d, %zu rects): worst bleed %.1f\n", full.image.width,
+              full.image.height, small.image.width, small.image.height, small.rect_count, worst);
+  EXPECT_LE(worst, 1.0f);
+}
+
+TEST(Atlas, SplitDoesNotExplode) {
+  // 2000 isolated single faces scattered over one patch: far more clusters than the per-patch
+  // limit, so the patch keeps one box rather than thousands of gutter-wrapped scraps.
+  Synth s;
+  s.patches[3] = make_patch(3, Image(512, 512, Rgba8{5, 6, 7, 255}));
+  std::mt19937 rng(9);
+  std::uniform_real_distribution<float> u(0.01f, 0.98f);
+  for (int i = 0; i < 2000; ++i) {
+    uint32_t v = uint32_t(s.mesh.positions.size());
+    glm::vec2 a(u(rng), u(rng));
+    s.mesh.positions.insert(s.mesh.positions.end(), {{a.x, a.y, 0}, {a.x + 0.003f, a.y, 0}, {a.x, a.y + 0.003f, 0}});
+    s.mesh.faces.push_back({v, v + 1, v + 2});
+    s.entries.push_back({3, {a, a + glm::vec2(0.003f, 0), a + glm::vec2(0, 0.003f)}});
+  }
+  auto t0 = std::chrono::steady_clock::now();
+  Atlas a = build_ok(s.input(), ExportOptions{});
+  double ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+  EXPECT_LE(a.rect_count, 64u);
+  EXPECT_LT(worst_remap_diff(s, a), 0.02f);
+  EXPECT_LT(ms, 2000.0);
+}
+
+namespace {
+
 // A two-face document whose patch is red in its top half and blue in its bottom half; face 0 maps
 // into the top half (small v), face 1 into the bottom half.
 Synth red_top() {
@@ -404,6 +552,77 @@ TEST(Writers, GlbUvConventionRoundTrip) {
   EXPECT_EQ(k, 6u);
 }
 
+namespace {
+
+nlohmann::json glb_json(const std::string& glb, size_t* bin_len = nullptr) {
+  auto u32 = [&](size_t off) { uint32_t v; std::memcpy(&v, glb.data() + off, 4); return v; };
+  if (glb.size() < 28 || glb.substr(0, 4) != "glTF") return {};
+  const uint32_t jlen = u32(12);
+  if (bin_len) *bin_len = u32(20 + jlen);
+  return nlohmann::json::parse(glb.substr(20, jlen));
+}
+
+}  // namespace
+
+TEST(Writers, GlbLayout) {
+  // The hand-written GLB: aligned, padded chunks; accessors, views and the painted material.
+  Synth s = make_synth(8, 2, 4, false);
+  Atlas a = build_ok(s.input(), ExportOptions{});
+  for (bool draco : {false, true}) {
+    ExportOptions o;
+    o.draco = draco;
+    std::string glb = encode_glb(s.input(), a, o);
+    ASSERT_FALSE(glb.empty());
+    auto u32 = [&](size_t off) { uint32_t v; std::memcpy(&v, glb.data() + off, 4); return v; };
+    const uint32_t jlen = u32(12);
+    EXPECT_EQ(jlen % 4, 0u);
+    EXPECT_EQ(glb[20 + jlen - 1] == ' ' || glb[20 + jlen - 1] == '}', true);
+    size_t bin_len = 0;
+    nlohmann::json j = glb_json(glb, &bin_len);
+    EXPECT_EQ(bin_len % 4, 0u);
+    EXPECT_EQ(glb.size(), 20 + jlen + 8 + bin_len);
+    EXPECT_LE(j["buffers"][0]["byteLength"].get<size_t>(), bin_len);
+    EXPECT_GT(j["buffers"][0]["byteLength"].get<size_t>() + 4, bin_len);
+    EXPECT_FALSE(j["buffers"][0].contains("uri"));
+    EXPECT_EQ(j["asset"]["version"], "2.0");
+    const auto& mat = j["materials"][0]["pbrMetallicRoughness"];
+    EXPECT_EQ(mat["baseColorTexture"]["index"], 0);
+    EXPECT_EQ(mat["metallicFactor"].get<double>(), 0.0);
+    EXPECT_EQ(mat["roughnessFactor"].get<double>(), 1.0);
+    EXPECT_EQ(j["textures"][0]["source"], 0);
+    EXPECT_EQ(j["textures"][0]["sampler"], 0);
+    EXPECT_EQ(j["images"][0]["mimeType"], "image/png");
+    EXPECT_EQ(j["scenes"][0]["nodes"], nlohmann::json::array({0}));
+    EXPECT_EQ(j["nodes"][0]["mesh"], 0);
+    for (const auto& v : j["bufferViews"]) EXPECT_EQ(v["byteOffset"].get<size_t>() % 4, 0u);
+    const auto& prim = j["meshes"][0]["primitives"][0];
+    const auto& pos = j["accessors"][prim["attributes"]["POSITION"].get<int>()];
+    ASSERT_EQ(pos["min"].size(), 3u);
+    ASSERT_EQ(pos["max"].size(), 3u);
+    EXPECT_EQ(pos["min"][0].get<double>(), 0.0);
+    EXPECT_EQ(pos["max"][1].get<double>(), 8.0);
+    if (!draco) {
+      EXPECT_FALSE(j.contains("extensionsUsed"));
+      for (const char* attr : {"POSITION", "NORMAL", "TEXCOORD_0"}) {
+        const auto& acc = j["accessors"][prim["attributes"][attr].get<int>()];
+        const auto& bv = j["bufferViews"][acc["bufferView"].get<int>()];
+        EXPECT_EQ(bv["target"], 34962) << attr;
+        EXPECT_EQ(bv["byteStride"], std::string(attr) == "TEXCOORD_0" ? 8 : 12) << attr;
+        EXPECT_EQ(acc["count"].get<size_t>(), s.mesh.faces.size() * 3);
+      }
+      EXPECT_FALSE(j["bufferViews"][j["images"][0]["bufferView"].get<int>()].contains("target"));
+    } else {
+      EXPECT_EQ(j["extensionsUsed"], nlohmann::json::array({"KHR_draco_mesh_compression"}));
+      EXPECT_EQ(j["extensionsRequired"], nlohmann::json::array({"KHR_draco_mesh_compression"}));
+      const auto& ext = prim["extensions"]["KHR_draco_mesh_compression"];
+      EXPECT_TRUE(ext.contains("bufferView"));
+      EXPECT_EQ(ext["attributes"].size(), 3u);
+      EXPECT_FALSE(pos.contains("bufferView"));
+      EXPECT_TRUE(prim.contains("indices"));
+    }
+  }
+}
+
 TEST(Writers, ZipHoldsTheThreeFiles) {
   Synth s = make_synth(6, 2, 2, false);
   Atlas a = build_ok(s.input(), ExportOptions{});
@@ -470,7 +689,9 @@ void check_assimp(const std::string& path, size_t faces, bool embedded) {
   if (std::system("command -v assimp >/dev/null 2>&1") != 0) return;
   std::string out = run("assimp info '" + path + "' 2>&1");
   EXPECT_NE(out.find("Faces:              " + std::to_string(faces) + "\n"), std::string::npos) << out;
-  if (embedded) EXPECT_NE(out.find("Textures (embed.):  1\n"), std::string::npos) << out;
+  if (embedded) {
+    EXPECT_NE(out.find("Textures (embed.):  1\n"), std::string::npos) << out;
+  }
   EXPECT_NE(out.find("$tex.file"), std::string::npos) << out;
 }
 

@@ -76,10 +76,11 @@ TEST(ExportE2E, PaintedBunnyMatchesLiveRender) {
   auto built = build_atlas(export_input(*doc), o);
   ASSERT_TRUE(std::holds_alternative<Atlas>(built)) << std::get<std::string>(built);
   const Atlas& atlas = std::get<Atlas>(built);
-  std::printf("bunny: %zu faces, %zu painted, %zu live patches (%zu texels); atlas %dx%d, %zu patches + %zu colours, "
-              "efficiency %.3f\n",
+  std::printf("bunny: %zu faces, %zu painted, %zu live patches (%zu texels); atlas %dx%d, %zu patches (%zu rects) + %zu "
+              "colours, efficiency %.3f\n",
               doc->mesh().faces.size(), doc->painted_face_count(), doc->live_patch_count(), doc->live_texel_count(),
-              atlas.image.width, atlas.image.height, atlas.patch_count, atlas.colour_count, atlas.efficiency);
+              atlas.image.width, atlas.image.height, atlas.patch_count, atlas.rect_count, atlas.colour_count,
+              atlas.efficiency);
   RecordProperty("atlas_efficiency", std::to_string(atlas.efficiency));
 
   // The atlas itself (the UVs as exported) against the live document.

@@ -1,7 +1,9 @@
 // Atlas building: trim, pack, resample (over the size limit), fill gutters, remap UVs.
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <map>
+#include <numeric>
 #include <unordered_map>
 
 #include "export.h"
@@ -10,15 +12,163 @@ namespace chameleon {
 
 namespace {
 
+// One rectangle of one patch, packed on its own: the inclusive texel box its faces can sample.
 struct Source {
   PatchId id = 0;
   const Image* image = nullptr;
-  int x0 = 0, y0 = 0, x1 = 0, y1 = 0;  // inclusive texel bbox its faces can sample
+  int x0 = 0, y0 = 0, x1 = 0, y1 = 0;
   int w() const { return x1 - x0 + 1; }
   int h() const { return y1 - y0 + 1; }
 };
 
 int floor_i(double v) { return int(std::floor(v)); }
+
+// Inclusive texel box.
+struct Box {
+  int x0 = std::numeric_limits<int>::max(), y0 = std::numeric_limits<int>::max();
+  int x1 = std::numeric_limits<int>::min(), y1 = std::numeric_limits<int>::min();
+  bool empty() const { return x1 < x0; }
+  void add(const Box& b) {
+    x0 = std::min(x0, b.x0); y0 = std::min(y0, b.y0);
+    x1 = std::max(x1, b.x1); y1 = std::max(y1, b.y1);
+  }
+  // Atlas texels the box takes with its gutter.
+  double cost(int g) const { return empty() ? 0.0 : double(x1 - x0 + 1 + 2 * g) * double(y1 - y0 + 1 + 2 * g); }
+};
+Box unite(Box a, const Box& b) { a.add(b); return a; }
+// True when the boxes, each grown by `pad`, touch or overlap.
+bool near(const Box& a, const Box& b, int pad) {
+  return a.x0 - pad <= b.x1 + pad && b.x0 - pad <= a.x1 + pad && a.y0 - pad <= b.y1 + pad && b.y0 - pad <= a.y1 + pad;
+}
+
+struct UnionFind {
+  std::vector<uint32_t> p;
+  explicit UnionFind(size_t n) : p(n) { std::iota(p.begin(), p.end(), 0u); }
+  uint32_t find(uint32_t a) {
+    while (p[a] != a) a = p[a] = p[p[a]];
+    return a;
+  }
+  bool unite(uint32_t a, uint32_t b) {
+    a = find(a); b = find(b);
+    if (a == b) return false;
+    p[std::max(a, b)] = std::min(a, b);
+    return true;
+  }
+};
+
+// Splitting a patch into rectangles. Splits must save at least this share of the parent's
+// atlas texels (gutters included), and a patch never yields more than kMaxRectsPerPatch.
+constexpr double kSplitGain = 0.08;
+constexpr size_t kMaxRectsPerPatch = 64;
+constexpr size_t kMaxRects = 4000;  // over all patches; past it the most split patches collapse
+
+// Recursive bisection of one cluster (SAH-like): along x and along y, faces ordered by their
+// box centres, the cut minimising the two halves' atlas texels. Splits while that saves at least
+// kSplitGain of the parent's texels. The halves may overlap (faces straddling the cut keep their
+// whole footprint), which only duplicates texels.
+void bisect(const std::vector<Box>& fbox, std::vector<uint32_t>& faces, size_t lo, size_t hi, int g,
+            std::vector<std::pair<size_t, size_t>>& out, size_t budget, int depth) {
+  Box all;
+  for (size_t i = lo; i < hi; ++i) all.add(fbox[faces[i]]);
+  const size_t n = hi - lo;
+  if (n < 2 || depth > 20 || out.size() + 2 > budget) { out.push_back({lo, hi}); return; }
+  double best = all.cost(g) * (1.0 - kSplitGain);
+  int best_axis = -1;
+  size_t best_cut = 0;
+  std::vector<double> prefix(n);
+  for (int axis = 0; axis < 2; ++axis) {
+    auto centre = [&](uint32_t f) { const Box& b = fbox[f]; return axis == 0 ? b.x0 + b.x1 : b.y0 + b.y1; };
+    std::stable_sort(faces.begin() + long(lo), faces.begin() + long(hi),
+                     [&](uint32_t a, uint32_t b) { return centre(a) < centre(b); });
+    Box acc;
+    for (size_t i = 0; i < n; ++i) { acc.add(fbox[faces[lo + i]]); prefix[i] = acc.cost(g); }
+    acc = Box{};
+    for (size_t i = n - 1; i >= 1; --i) {
+      acc.add(fbox[faces[lo + i]]);
+      double c = prefix[i - 1] + acc.cost(g);
+      if (c < best) { best = c; best_axis = axis; best_cut = i; }
+    }
+  }
+  if (best_axis < 0) { out.push_back({lo, hi}); return; }
+  if (best_axis == 0) {  // the faces are sorted by y now: sort again by x
+    std::stable_sort(faces.begin() + long(lo), faces.begin() + long(hi), [&](uint32_t a, uint32_t b) {
+      return fbox[a].x0 + fbox[a].x1 < fbox[b].x0 + fbox[b].x1;
+    });
+  }
+  bisect(fbox, faces, lo, lo + best_cut, g, out, budget, depth + 1);
+  bisect(fbox, faces, lo + best_cut, hi, g, out, budget, depth + 1);
+}
+
+// Splits the faces of one patch (their footprint boxes fbox[faces[i]]) into rectangles: connected
+// components of footprints that lie within 2 gutters of each other (so a split never pays a gutter
+// it could share), clusters merged while their padded boxes overlap and merging costs no texels,
+// then each cluster bisected where that saves texels. Returns, per face of `faces`, its group.
+std::vector<std::vector<uint32_t>> split_patch(const std::vector<Box>& fbox, const std::vector<uint32_t>& faces,
+                                               int g) {
+  const size_t n = faces.size();
+  if (n <= 1) return {faces};
+  // Connected components over a grid of cells about one footprint in size.
+  std::vector<int> sides;
+  Box all;
+  for (uint32_t f : faces) {
+    const Box& b = fbox[f];
+    all.add(b);
+    sides.push_back(std::max(b.x1 - b.x0, b.y1 - b.y0) + 1 + 2 * g);
+  }
+  std::nth_element(sides.begin(), sides.begin() + long(n / 2), sides.end());
+  const int cell = std::max(4, sides[n / 2]);
+  const int cols = (all.x1 - all.x0 + 2 * g) / cell + 1, rows = (all.y1 - all.y0 + 2 * g) / cell + 1;
+  UnionFind uf(n);
+  std::unordered_map<uint64_t, std::vector<uint32_t>> grid;
+  for (uint32_t i = 0; i < n; ++i) {
+    const Box& b = fbox[faces[i]];
+    const int cx0 = std::max(0, (b.x0 - g - all.x0 + g) / cell), cx1 = std::min(cols - 1, (b.x1 + g - all.x0 + g) / cell);
+    const int cy0 = std::max(0, (b.y0 - g - all.y0 + g) / cell), cy1 = std::min(rows - 1, (b.y1 + g - all.y0 + g) / cell);
+    for (int cy = cy0; cy <= cy1; ++cy)
+      for (int cx = cx0; cx <= cx1; ++cx) {
+        auto& list = grid[uint64_t(cy) * uint64_t(cols) + uint64_t(cx)];
+        for (uint32_t j : list)
+          if (uf.find(i) != uf.find(j) && near(b, fbox[faces[j]], g)) uf.unite(i, j);
+        list.push_back(i);
+      }
+  }
+  std::unordered_map<uint32_t, size_t> comp_of;
+  std::vector<std::vector<uint32_t>> comps;
+  std::vector<Box> cbox;
+  for (uint32_t i = 0; i < n; ++i) {
+    auto [it, fresh] = comp_of.emplace(uf.find(i), comps.size());
+    if (fresh) { comps.emplace_back(); cbox.emplace_back(); }
+    comps[it->second].push_back(faces[i]);
+    cbox[it->second].add(fbox[faces[i]]);
+  }
+  // Merge clusters whose padded boxes overlap when the merged box costs no more than the two.
+  if (comps.size() <= 512) {
+    for (bool changed = true; changed;) {
+      changed = false;
+      for (size_t a = 0; a < comps.size(); ++a)
+        for (size_t b = a + 1; b < comps.size(); ++b) {
+          if (!near(cbox[a], cbox[b], g)) continue;
+          if (unite(cbox[a], cbox[b]).cost(g) > cbox[a].cost(g) + cbox[b].cost(g)) continue;
+          cbox[a].add(cbox[b]);
+          comps[a].insert(comps[a].end(), comps[b].begin(), comps[b].end());
+          comps.erase(comps.begin() + long(b));
+          cbox.erase(cbox.begin() + long(b));
+          changed = true;
+          --b;
+        }
+    }
+  }
+  if (comps.size() > kMaxRectsPerPatch) return {faces};  // scattered: one box (explosion guard)
+  // Bisect each cluster, within the per-patch budget.
+  std::vector<std::vector<uint32_t>> out;
+  for (size_t c = 0; c < comps.size(); ++c) {
+    std::vector<std::pair<size_t, size_t>> parts;
+    const size_t budget = kMaxRectsPerPatch - out.size() - (comps.size() - c - 1);
+    bisect(fbox, comps[c], 0, comps[c].size(), g, parts, std::max<size_t>(1, budget), 0);
+    for (auto [lo, hi] : parts) out.emplace_back(comps[c].begin() + long(lo), comps[c].begin() + long(hi));
+  }
+  return out;
+}
 
 // Area-average resampling of src's region (x0, y0, w, h) to dw x dh.
 Image resample(const Image& src, int x0, int y0, int w, int h, int dw, int dh) {
@@ -81,9 +231,15 @@ std::variant<Atlas, std::string> build_atlas(const ExportInput& in, const Export
   const int g = std::max(0, opts.gutter);
   const int max_size = opts.max_size > 0 ? opts.max_size : 4096;
 
-  // Used patches, colours, and each patch's sampled bbox.
-  std::vector<Source> sources;
-  std::unordered_map<PatchId, size_t> source_of;
+  // Used patches, colours, and each face's sampled texel box.
+  struct Used {
+    PatchId id = 0;
+    const Image* image = nullptr;
+    std::vector<uint32_t> faces;
+  };
+  std::vector<Used> used;
+  std::unordered_map<PatchId, size_t> used_of;
+  std::vector<Box> fbox(nf);
   std::vector<Rgba8> colours;
   std::vector<int> face_item(nf, -1), face_colour(nf, -1);
   std::map<uint32_t, int> colour_index;
@@ -99,26 +255,54 @@ std::variant<Atlas, std::string> build_atlas(const ExportInput& in, const Export
       face_colour[f] = ci->second;
       continue;
     }
-    auto [si, fresh] = source_of.emplace(entries[f].patch, sources.size());
-    if (fresh) {
-      Source s;
-      s.id = entries[f].patch;
-      s.image = &im;
-      s.x0 = im.width; s.y0 = im.height; s.x1 = -1; s.y1 = -1;
-      sources.push_back(s);
-    }
-    Source& s = sources[si->second];
-    face_item[f] = int(si->second);
+    auto [ui, fresh] = used_of.emplace(entries[f].patch, used.size());
+    if (fresh) used.push_back({entries[f].patch, &im, {}});
+    used[ui->second].faces.push_back(uint32_t(f));
+    Box& b = fbox[f];
     for (const glm::vec2& uv : entries[f].uv) {
       double px = std::isfinite(uv.x) ? double(uv.x) * im.width : 0.5 * im.width;
       double py = std::isfinite(uv.y) ? double(uv.y) * im.height : 0.5 * im.height;
       // Bilinear taps at p are floor(p - 0.5) and the next texel (clamped to the image).
-      s.x0 = std::min(s.x0, std::clamp(floor_i(px - 0.5), 0, im.width - 1));
-      s.x1 = std::max(s.x1, std::clamp(floor_i(px - 0.5) + 1, 0, im.width - 1));
-      s.y0 = std::min(s.y0, std::clamp(floor_i(py - 0.5), 0, im.height - 1));
-      s.y1 = std::max(s.y1, std::clamp(floor_i(py - 0.5) + 1, 0, im.height - 1));
+      b.x0 = std::min(b.x0, std::clamp(floor_i(px - 0.5), 0, im.width - 1));
+      b.x1 = std::max(b.x1, std::clamp(floor_i(px - 0.5) + 1, 0, im.width - 1));
+      b.y0 = std::min(b.y0, std::clamp(floor_i(py - 0.5), 0, im.height - 1));
+      b.y1 = std::max(b.y1, std::clamp(floor_i(py - 0.5) + 1, 0, im.height - 1));
     }
   }
+
+  // Each patch trimmed into one or more rectangles (split_patch); past kMaxRects in all, the
+  // patches split into the most rectangles fall back to one box each.
+  std::vector<std::vector<std::vector<uint32_t>>> groups(used.size());
+  size_t total_rects = 0;
+  for (size_t u = 0; u < used.size(); ++u) {
+    groups[u] = opts.split_patches ? split_patch(fbox, used[u].faces, g)
+                                   : std::vector<std::vector<uint32_t>>{used[u].faces};
+    total_rects += groups[u].size();
+  }
+  if (total_rects > kMaxRects) {
+    std::vector<size_t> order(used.size());
+    std::iota(order.begin(), order.end(), size_t(0));
+    std::sort(order.begin(), order.end(), [&](size_t a, size_t b) { return groups[a].size() > groups[b].size(); });
+    for (size_t u : order) {
+      if (total_rects <= kMaxRects || groups[u].size() <= 1) break;
+      total_rects -= groups[u].size() - 1;
+      groups[u] = {used[u].faces};
+    }
+  }
+  std::vector<Source> sources;
+  for (size_t u = 0; u < used.size(); ++u)
+    for (const auto& grp : groups[u]) {
+      Source s;
+      s.id = used[u].id;
+      s.image = used[u].image;
+      Box b;
+      for (uint32_t f : grp) {
+        b.add(fbox[f]);
+        face_item[f] = int(sources.size());
+      }
+      s.x0 = b.x0; s.y0 = b.y0; s.x1 = b.x1; s.y1 = b.y1;
+      sources.push_back(s);
+    }
 
   // The colour block: one texel per colour, each inside its own gutter.
   const int cell = 1 + 2 * g;
@@ -160,7 +344,8 @@ std::variant<Atlas, std::string> build_atlas(const ExportInput& in, const Export
 
   Atlas atlas;
   atlas.scale = scale;
-  atlas.patch_count = sources.size();
+  atlas.patch_count = used.size();
+  atlas.rect_count = sources.size();
   atlas.colour_count = colours.size();
   const int W = std::max(1, packed.width), H = std::max(1, packed.height);
   atlas.image = Image(W, H, Rgba8{0, 0, 0, 0});

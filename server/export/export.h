@@ -7,12 +7,20 @@
 //   auto err = export_to_file(in, "out.glb", opts);     // atomic; nullopt on success
 //
 // Atlas layout: every used patch is trimmed to the texels its faces' UV triangles can sample
-// (bilinear taps included), surrounded by `gutter` texels that repeat its border texels (so
-// bilinear filtering and the first mip levels never pull in a neighbour), and packed with MaxRects
-// (pack.h). Faces on 1x1 colour patches share one block: one texel per distinct colour, each in
-// its own gutter. The atlas's outer gutter is cut away (clamp-to-edge repeats the edge anyway).
-// Over max_size the patches are resampled at a lower scale, re-packed and re-dilated (never the
-// finished atlas shrunk), so seams stay clean. UVs use glTF's convention: v = 0 at the top row.
+// (bilinear taps included). A patch is a screen rectangle of which its faces often use a thin,
+// bent band or scattered islands, so it is cut into several rectangles: its faces are clustered
+// (connected components of their texel footprints grown by the gutter, then clusters merged
+// while their boxes overlap at no cost), and each cluster is bisected while a cut saves at least
+// 8 % of its texels, gutters included (at most 64 rectangles a patch, 4000 in all; past that a
+// patch keeps one box). Each rectangle is surrounded by `gutter` texels that repeat its border
+// texels (so bilinear filtering and the first mip levels never pull in a neighbour), and all are
+// packed with MaxRects (pack.h); a face's UVs are remapped into its own rectangle. Faces on 1x1
+// colour patches share one block: one texel per distinct colour, each in its own gutter. The
+// atlas's outer gutter is cut away (clamp-to-edge repeats the edge anyway). Over max_size the
+// patches are resampled at a lower scale, re-packed and re-dilated (never the finished atlas
+// shrunk), so seams stay clean. UVs use glTF's convention: v = 0 at the top row.
+// Exports carry plain per-corner uv: FaceEntry::q (perspective-correct interpolation in the live
+// render) has no glTF / OBJ equivalent and is not baked.
 #pragma once
 #include <array>
 #include <optional>
@@ -47,11 +55,12 @@ struct ExportOptions {
                               // UVs, 12-bit normals)
   pack::Method method = pack::Method::MaxRects;
   int png_level = 6;          // zlib level of the atlas PNG
+  bool split_patches = true;  // trim each patch into several rectangles (false: one box per patch)
 };
 
-// Where one patch (or the colour block) went.
+// Where one rectangle of a patch (or the colour block) went.
 struct AtlasItem {
-  PatchId patch = 0;          // 0 for the colour block
+  PatchId patch = 0;          // 0 for the colour block; a patch split in several rects repeats
   int x = 0, y = 0;           // top-left of the content (no gutter) in the atlas, as placed
   int w = 0, h = 0;           // content size in the atlas before rotation
   bool rotated = false;       // turned 90 degrees clockwise
@@ -65,6 +74,7 @@ struct Atlas {
   double scale = 1;          // texel scale applied to the patches (< 1 when over max_size)
   size_t content_texels = 0;
   size_t patch_count = 0;    // textured patches packed (the colour block not counted)
+  size_t rect_count = 0;     // rectangles they were trimmed into (>= patch_count)
   size_t colour_count = 0;   // distinct colours of 1x1 patches
   std::vector<AtlasItem> items;
 };
@@ -74,7 +84,9 @@ std::variant<Atlas, std::string> build_atlas(const ExportInput& in, const Export
 // GLB bytes: one mesh, one primitive (3 unwelded vertices per face), one material whose
 // baseColorTexture is the atlas as an embedded PNG; POSITION (min/max), NORMAL (area-weighted
 // within welded vertices whose faces bend less than 30 degrees), TEXCOORD_0. With opts.draco the
-// attributes are Draco-compressed (KHR_draco_mesh_compression, listed as required). Empty on failure.
+// attributes are Draco-compressed (KHR_draco_mesh_compression, listed as required). Written by
+// hand (12-byte header, JSON chunk padded with spaces, BIN chunk padded with zeros), not through
+// tinygltf, whose symbols Debian's libdraco also exports. Empty on failure.
 std::string encode_glb(const ExportInput& in, const Atlas& atlas, const ExportOptions& opts);
 
 // OBJ + MTL + PNG (OBJ's vt has v = 0 at the bottom: written as 1 - v). basename names the

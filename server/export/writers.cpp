@@ -1,4 +1,4 @@
-// GLB (tinygltf), OBJ + MTL + PNG, zip, and atomic file writes.
+// GLB (written by hand: header, JSON chunk, BIN chunk), OBJ + MTL + PNG, zip, and atomic file writes.
 #include <fcntl.h>
 #include <unistd.h>
 
@@ -8,12 +8,12 @@
 #include <cstdio>
 #include <cstring>
 #include <filesystem>
-#include <sstream>
+#include <limits>
 #include <unordered_map>
 
 #include <draco/compression/encode.h>
 #include <draco/mesh/triangle_soup_mesh_builder.h>
-#include <tiny_gltf.h>
+#include <nlohmann/json.hpp>
 
 #include "export.h"
 #include "png_codec.h"
@@ -153,8 +153,15 @@ std::optional<std::string> write_all_atomic(const std::vector<std::pair<std::str
 }  // namespace
 
 std::string encode_glb(const ExportInput& in, const Atlas& atlas, const ExportOptions& opts) {
+  // Written by hand (nlohmann::json for the JSON chunk), not through tinygltf: Debian's
+  // libdraco.so exports its own embedded tinygltf with different struct layouts, and depending on
+  // link order calls could bind to it.
+  using nlohmann::json;
+  constexpr int kFloat = 5126, kUShort = 5123, kUInt = 5125;
+  constexpr int kArrayBuffer = 34962;
   const Mesh& m = *in.mesh;
   const size_t nf = m.faces.size();
+  if (atlas.uvs.size() != nf) return {};
   std::vector<glm::vec3> pos(nf * 3);
   for (size_t f = 0; f < nf; ++f)
     for (int k = 0; k < 3; ++k) pos[f * 3 + size_t(k)] = m.positions[m.faces[f][k]];
@@ -165,44 +172,42 @@ std::string encode_glb(const ExportInput& in, const Atlas& atlas, const ExportOp
   glm::vec3 lo(std::numeric_limits<float>::max()), hi(-std::numeric_limits<float>::max());
   for (const glm::vec3& p : pos) { lo = glm::min(lo, p); hi = glm::max(hi, p); }
   const std::string png = encode_png(atlas.image, opts.png_level);
+  if (png.empty()) return {};
 
-  tinygltf::Model model;
-  model.asset.version = "2.0";
-  model.asset.generator = "Chameleon export";
-  tinygltf::Buffer buffer;
-  auto view = [&](const void* data, size_t bytes, int target) {
-    pad4(buffer.data);
-    tinygltf::BufferView v;
-    v.buffer = 0;
-    v.byteOffset = buffer.data.size();
-    v.byteLength = bytes;
-    v.target = target;
-    append(buffer.data, static_cast<const unsigned char*>(data), bytes);
-    model.bufferViews.push_back(v);
-    return int(model.bufferViews.size() - 1);
+  std::vector<unsigned char> bin;
+  json views = json::array(), accessors = json::array();
+  // A bufferView over bytes appended to the BIN chunk (4-byte aligned); stride and target only
+  // for vertex attributes.
+  auto view = [&](const void* data, size_t bytes, int stride, int target) {
+    pad4(bin);
+    json v = {{"buffer", 0}, {"byteOffset", bin.size()}, {"byteLength", bytes}};
+    if (stride > 0) v["byteStride"] = stride;
+    if (target > 0) v["target"] = target;
+    append(bin, static_cast<const unsigned char*>(data), bytes);
+    views.push_back(std::move(v));
+    return int(views.size() - 1);
   };
-  auto accessor = [&](int bv, int type, size_t count, std::vector<double> mn, std::vector<double> mx) {
-    tinygltf::Accessor a;
-    a.bufferView = bv;
-    a.byteOffset = 0;
-    a.componentType = TINYGLTF_COMPONENT_TYPE_FLOAT;
-    a.count = count;
-    a.type = type;
-    a.minValues = std::move(mn);
-    a.maxValues = std::move(mx);
-    model.accessors.push_back(a);
-    return int(model.accessors.size() - 1);
+  auto accessor = [&](int bv, int component, size_t count, const char* type) {
+    json a = {{"componentType", component}, {"count", count}, {"type", type}};
+    if (bv >= 0) {
+      a["bufferView"] = bv;
+      a["byteOffset"] = 0;
+    }
+    accessors.push_back(std::move(a));
+    return int(accessors.size() - 1);
   };
-  tinygltf::Primitive prim;
-  prim.mode = TINYGLTF_MODE_TRIANGLES;
-  prim.material = 0;
+  const json pmin = {double(lo.x), double(lo.y), double(lo.z)}, pmax = {double(hi.x), double(hi.y), double(hi.z)};
+  json prim = {{"mode", 4}, {"material", 0}, {"attributes", json::object()}};
+  json root = {{"asset", {{"version", "2.0"}, {"generator", "Chameleon export"}}}};
   if (!opts.draco) {
-    prim.attributes["POSITION"] = accessor(view(pos.data(), pos.size() * 12, TINYGLTF_TARGET_ARRAY_BUFFER),
-                                           TINYGLTF_TYPE_VEC3, pos.size(), {lo.x, lo.y, lo.z}, {hi.x, hi.y, hi.z});
-    prim.attributes["NORMAL"] = accessor(view(nrm.data(), nrm.size() * 12, TINYGLTF_TARGET_ARRAY_BUFFER),
-                                         TINYGLTF_TYPE_VEC3, nrm.size(), {}, {});
-    prim.attributes["TEXCOORD_0"] = accessor(view(uv.data(), uv.size() * 8, TINYGLTF_TARGET_ARRAY_BUFFER),
-                                             TINYGLTF_TYPE_VEC2, uv.size(), {}, {});
+    int a = accessor(view(pos.data(), pos.size() * 12, 12, kArrayBuffer), kFloat, pos.size(), "VEC3");
+    accessors[size_t(a)]["min"] = pmin;
+    accessors[size_t(a)]["max"] = pmax;
+    prim["attributes"]["POSITION"] = a;
+    prim["attributes"]["NORMAL"] =
+        accessor(view(nrm.data(), nrm.size() * 12, 12, kArrayBuffer), kFloat, nrm.size(), "VEC3");
+    prim["attributes"]["TEXCOORD_0"] =
+        accessor(view(uv.data(), uv.size() * 8, 8, kArrayBuffer), kFloat, uv.size(), "VEC2");
   } else {
     // KHR_draco_mesh_compression: the attributes live in one Draco bufferView; the accessors keep
     // count, type and (for POSITION) min/max, without a bufferView of their own.
@@ -226,70 +231,68 @@ std::string encode_glb(const ExportInput& in, const Atlas& atlas, const ExportOp
     enc.SetSpeedOptions(5, 5);
     draco::EncoderBuffer eb;
     if (!dm || !enc.EncodeMeshToBuffer(*dm, &eb).ok()) return {};
-    const int dv = view(eb.data(), eb.size(), 0);
+    const int dv = view(eb.data(), eb.size(), 0, 0);
     const size_t np = dm->num_points();
-    prim.attributes["POSITION"] = accessor(-1, TINYGLTF_TYPE_VEC3, np, {lo.x, lo.y, lo.z}, {hi.x, hi.y, hi.z});
-    prim.attributes["NORMAL"] = accessor(-1, TINYGLTF_TYPE_VEC3, np, {}, {});
-    prim.attributes["TEXCOORD_0"] = accessor(-1, TINYGLTF_TYPE_VEC2, np, {}, {});
-    tinygltf::Accessor idx;
-    idx.bufferView = -1;
-    idx.componentType = np < 65536 ? TINYGLTF_COMPONENT_TYPE_UNSIGNED_SHORT : TINYGLTF_COMPONENT_TYPE_UNSIGNED_INT;
-    idx.count = size_t(dm->num_faces()) * 3;
-    idx.type = TINYGLTF_TYPE_SCALAR;
-    model.accessors.push_back(idx);
-    prim.indices = int(model.accessors.size() - 1);
-    tinygltf::Value::Object attrs;
-    attrs["NORMAL"] = tinygltf::Value(int(dm->attribute(na)->unique_id()));
-    attrs["TEXCOORD_0"] = tinygltf::Value(int(dm->attribute(ta)->unique_id()));
-    attrs["POSITION"] = tinygltf::Value(int(dm->attribute(pa)->unique_id()));
-    tinygltf::Value::Object ext;
-    ext["bufferView"] = tinygltf::Value(dv);
-    ext["attributes"] = tinygltf::Value(attrs);
-    prim.extensions["KHR_draco_mesh_compression"] = tinygltf::Value(ext);
-    model.extensionsUsed.push_back("KHR_draco_mesh_compression");
-    model.extensionsRequired.push_back("KHR_draco_mesh_compression");
+    int a = accessor(-1, kFloat, np, "VEC3");
+    accessors[size_t(a)]["min"] = pmin;
+    accessors[size_t(a)]["max"] = pmax;
+    prim["attributes"]["POSITION"] = a;
+    prim["attributes"]["NORMAL"] = accessor(-1, kFloat, np, "VEC3");
+    prim["attributes"]["TEXCOORD_0"] = accessor(-1, kFloat, np, "VEC2");
+    prim["indices"] = accessor(-1, np < 65536 ? kUShort : kUInt, size_t(dm->num_faces()) * 3, "SCALAR");
+    prim["extensions"]["KHR_draco_mesh_compression"] = {
+        {"bufferView", dv},
+        {"attributes",
+         {{"POSITION", int(dm->attribute(pa)->unique_id())},
+          {"NORMAL", int(dm->attribute(na)->unique_id())},
+          {"TEXCOORD_0", int(dm->attribute(ta)->unique_id())}}}};
+    root["extensionsUsed"] = json::array({"KHR_draco_mesh_compression"});
+    root["extensionsRequired"] = json::array({"KHR_draco_mesh_compression"});
   }
-  int png_view = view(png.data(), png.size(), 0);
-  pad4(buffer.data);
-  model.buffers.push_back(std::move(buffer));
+  const int png_view = view(png.data(), png.size(), 0, 0);
+  const size_t bin_length = bin.size();
+  pad4(bin);  // the BIN chunk is padded with zeros
 
-  tinygltf::Image image;
-  image.mimeType = "image/png";
-  image.bufferView = png_view;
-  model.images.push_back(image);
-  tinygltf::Sampler sampler;
-  sampler.magFilter = TINYGLTF_TEXTURE_FILTER_LINEAR;
-  sampler.minFilter = TINYGLTF_TEXTURE_FILTER_LINEAR_MIPMAP_LINEAR;
-  sampler.wrapS = TINYGLTF_TEXTURE_WRAP_CLAMP_TO_EDGE;
-  sampler.wrapT = TINYGLTF_TEXTURE_WRAP_CLAMP_TO_EDGE;
-  model.samplers.push_back(sampler);
-  tinygltf::Texture tex;
-  tex.source = 0;
-  tex.sampler = 0;
-  model.textures.push_back(tex);
-  tinygltf::Material mat;
-  mat.name = "painted";
-  mat.pbrMetallicRoughness.baseColorTexture.index = 0;
-  mat.pbrMetallicRoughness.metallicFactor = 0.0;
-  mat.pbrMetallicRoughness.roughnessFactor = 1.0;
-  mat.doubleSided = true;
-  model.materials.push_back(mat);
-  tinygltf::Mesh mesh;
-  mesh.name = "painted";
-  mesh.primitives.push_back(prim);
-  model.meshes.push_back(mesh);
-  tinygltf::Node node;
-  node.mesh = 0;
-  model.nodes.push_back(node);
-  tinygltf::Scene scene;
-  scene.nodes.push_back(0);
-  model.scenes.push_back(scene);
-  model.defaultScene = 0;
+  root["buffers"] = json::array({{{"byteLength", bin_length}}});
+  root["bufferViews"] = std::move(views);
+  root["accessors"] = std::move(accessors);
+  root["images"] = json::array({{{"bufferView", png_view}, {"mimeType", "image/png"}}});
+  root["samplers"] = json::array({{{"magFilter", 9729},     // LINEAR
+                                   {"minFilter", 9987},     // LINEAR_MIPMAP_LINEAR
+                                   {"wrapS", 33071},        // CLAMP_TO_EDGE
+                                   {"wrapT", 33071}}});
+  root["textures"] = json::array({{{"source", 0}, {"sampler", 0}}});
+  // A painted look: no metal, fully rough.
+  root["materials"] = json::array({{{"name", "painted"},
+                                    {"pbrMetallicRoughness",
+                                     {{"baseColorTexture", {{"index", 0}}},
+                                      {"metallicFactor", 0.0},
+                                      {"roughnessFactor", 1.0}}},
+                                    {"doubleSided", true}}});
+  root["meshes"] = json::array({{{"name", "painted"}, {"primitives", json::array({std::move(prim)})}}});
+  root["nodes"] = json::array({{{"mesh", 0}}});
+  root["scenes"] = json::array({{{"nodes", json::array({0})}}});
+  root["scene"] = 0;
 
-  tinygltf::TinyGLTF writer;
-  std::ostringstream os;
-  writer.WriteGltfSceneToStream(&model, os, false, true);
-  return os.str();
+  std::string js = root.dump();
+  while (js.size() % 4) js += ' ';  // the JSON chunk is padded with spaces
+  const uint64_t total = 12 + 8 + js.size() + 8 + bin.size();
+  if (total > 0xFFFFFFFFull) return {};
+  std::string out;
+  out.reserve(size_t(total));
+  auto u32 = [&](uint32_t v) {
+    for (int i = 0; i < 4; ++i) out += char((v >> (8 * i)) & 0xFF);
+  };
+  u32(0x46546C67u);  // "glTF"
+  u32(2);
+  u32(uint32_t(total));
+  u32(uint32_t(js.size()));
+  u32(0x4E4F534Au);  // "JSON"
+  out += js;
+  u32(uint32_t(bin.size()));
+  u32(0x004E4942u);  // "BIN\0"
+  out.append(reinterpret_cast<const char*>(bin.data()), bin.size());
+  return out;
 }
 
 ObjFiles encode_obj(const ExportInput& in, const Atlas& atlas, const std::string& basename,
