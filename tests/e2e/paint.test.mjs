@@ -2,7 +2,7 @@
 // feedback drawn before the server answers stays on the model; undo and redo (shortcuts);
 // the eye dropper picks the painted colour; `[` and `]` change the size.
 import {
-  createDoc, openDoc, shot, pageShot, pixel, hex, near, fmt, drag, along, diffAway, lineOnModel, settle, check,
+  VIEWPORT, createDoc, openDoc, shot, pageShot, pixel, hex, near, fmt, drag, along, diffAway, lineOnModel, settle, check,
 } from './lib.mjs';
 
 const RED = '#e02020';
@@ -126,6 +126,81 @@ export const tests = [
       await page.keyboard.press('[');
       const s2 = Number(await page.locator('#size').inputValue());
       check(s1 > 24 && s2 < s1, `size after ] was ${s1}, after [ [ ${s2}`);
+    },
+  },
+  {
+    name: 'dunk paints the whole model; flood fill paints the clicked region; laser paints through',
+    async run(browser) {
+      const { page } = await paintedDoc(browser);
+      const box = await page.locator('#view').boundingBox();
+      const pts = await lineOnModel(page);
+      const [mx, my] = pts[1];
+      let seq = await page.evaluate(() => window.chameleon.seq);
+      await setColor(page, '#3060c0');
+      await page.click('#btn-dunk');
+      await page.waitForFunction((s) => window.chameleon.seq > s, seq, { timeout: 20000 });
+      await settle(page);
+      let img = await shot(page, 'dunk-0');
+      for (const [x, y] of along(pts, 20, 0)) check(near(pixel(img, x, y), hex('#3060c0'), 10), `dunk: ${fmt(pixel(img, x, y))} at (${x | 0}, ${y | 0})`);
+
+      seq = await page.evaluate(() => window.chameleon.seq);
+      await setColor(page, '#f0c020');
+      await page.click('.tool[data-tool="fill"]');
+      await page.mouse.click(box.x + mx, box.y + my);
+      await page.waitForFunction((s) => window.chameleon.seq > s, seq, { timeout: 20000 });
+      await settle(page);
+      img = await shot(page, 'fill-0');
+      check(near(pixel(img, mx, my), hex('#f0c020'), 10), `fill: ${fmt(pixel(img, mx, my))} where clicked`);
+
+      // Laser: a stroke from the front shows on the back too.
+      await page.click('.tool[data-tool="laser"]');
+      await setColor(page, '#c02060');
+      await setSize(page, 30);
+      seq = await page.evaluate(() => window.chameleon.seq);
+      await drag(page, pts);
+      await page.waitForFunction((s) => window.chameleon.seq > s, seq, { timeout: 20000 });
+      await settle(page);
+      const front = await shot(page, 'laser-0-front');
+      for (const [x, y] of along(pts, 10, 18)) check(near(pixel(front, x, y), hex('#c02060'), 12), `laser front: ${fmt(pixel(front, x, y))} at (${x | 0}, ${y | 0})`);
+      await page.click('[data-view="back"]');
+      await settle(page);
+      const back = await shot(page, 'laser-1-back');
+      // Seen from the back the stroke is mirrored: x -> W - x.
+      let hits = 0;
+      for (const [x, y] of along(pts, 10, 18)) if (near(pixel(back, box.width - x, y), hex('#c02060'), 16)) hits++;
+      check(hits >= 3, `laser: the back shows the stroke at only ${hits} mirrored points`);
+    },
+  },
+  {
+    name: 'atlas compaction and growth keep the picture (thousands of patches share a few textures)',
+    async run(browser) {
+      const { doc, page } = await paintedDoc(browser);
+      // 50 small dabs over the model, sent as operations with the camera on screen.
+      const n = await page.evaluate(async () => {
+        const app = window.chameleon;
+        const cam = app.camera();
+        let ok = 0;
+        const rnd = (() => { let s = 7; return () => (s = (s * 16807) % 2147483647) / 2147483647; })();
+        const jobs = [];
+        for (let i = 0; i < 400 && jobs.length < 50; i++) {
+          const x = cam.width * (0.25 + 0.5 * rnd()), y = cam.height * (0.25 + 0.6 * rnd());
+          if (!app.hit(x, y)) continue;
+          const color = '#' + Math.floor(rnd() * 0xffffff).toString(16).padStart(6, '0');
+          jobs.push(app.session.request({ type: 'op', op: { op: 'stroke', camera: cam, points: [[x, y]], radius: 5, color } }).then(() => ok++, () => {}));
+        }
+        await Promise.all(jobs);
+        return ok;
+      });
+      check(n >= 40, `only ${n} dabs landed`);
+      await settle(page);
+      const ref = await shot(page, 'atlas-0-default');
+      const small = await openDoc(browser, doc.id, { query: 'flat=1&atlas=256', context: await browser.newContext({ viewport: VIEWPORT }) });
+      const st = await small.evaluate(() => window.chameleon.atlasStats());
+      check(st.layers > 1, `a 256² atlas needed more layers (${JSON.stringify(st)})`);
+      const img = await shot(small, 'atlas-1-small');
+      const d = diffAway(ref, img, null, 0, 12);
+      check(d.changed <= 0.002 * d.total, `${d.changed} pixels differ between atlas layouts (largest ${d.maxd})`);
+      check(small.errors.length === 0, 'page errors: ' + small.errors.join(' | '));
     },
   },
 ];

@@ -104,4 +104,37 @@ export const tests = [
       check(op.points.every(([x, y]) => x >= 0 && y >= 0 && x <= box.width && y <= box.height), 'points are canvas CSS pixels');
     },
   },
+  {
+    name: 'right-drag on the background pans; a two-finger pinch zooms',
+    async run(browser) {
+      const doc = await createDoc('bunny-npm-lowres.obj');
+      const page = await openDoc(browser, doc.id);
+      const box = await page.locator('#view').boundingBox();
+      const c0 = await page.evaluate(() => window.chameleon.camera());
+      check(!(await page.evaluate(() => window.chameleon.hit(12, 12))), 'the corner is background');
+      await page.mouse.move(box.x + 12, box.y + 12);
+      await page.mouse.down({ button: 'right' });
+      await page.mouse.move(box.x + 112, box.y + 52, { steps: 5 });
+      await page.mouse.up({ button: 'right' });
+      const c1 = await page.evaluate(() => window.chameleon.camera());
+      const rot = Math.max(...[0, 1, 2, 4, 5, 6, 8, 9, 10].map((i) => Math.abs(c1.view[i] - c0.view[i])));
+      check(rot < 1e-9, `panning does not rotate (${rot})`);
+      check(c1.view[12] > c0.view[12] && c1.view[13] < c0.view[13], 'the model follows the pointer (right, down)');
+      // Pinch: two touch pointers moving apart.
+      const before = Math.hypot(c1.view[12], c1.view[13], c1.view[14]);
+      await page.evaluate(({ w, h }) => {
+        const cv = document.getElementById('view');
+        const ev = (type, id, x, y) => cv.dispatchEvent(new PointerEvent(type, { pointerId: id, pointerType: 'touch', isPrimary: id === 11, clientX: x, clientY: y, bubbles: true, button: 0, buttons: type === 'pointerup' ? 0 : 1 }));
+        const r = cv.getBoundingClientRect();
+        const cx = r.left + w / 2, cy = r.top + h / 2;
+        ev('pointerdown', 11, cx - 40, cy); ev('pointerdown', 12, cx + 40, cy);
+        for (let i = 1; i <= 5; i++) { ev('pointermove', 11, cx - 40 - 16 * i, cy); ev('pointermove', 12, cx + 40 + 16 * i, cy); }
+        ev('pointerup', 11, cx - 120, cy); ev('pointerup', 12, cx + 120, cy);
+      }, { w: box.width, h: box.height });
+      const c2 = await page.evaluate(() => window.chameleon.camera());
+      const after = Math.hypot(c2.view[12], c2.view[13], c2.view[14]);
+      check(after < before * 0.8, `pinching out zooms in (${before.toFixed(3)} -> ${after.toFixed(3)})`);
+      check((await page.evaluate(() => window.chameleon.seq)) === 0, 'a pinch paints nothing');
+    },
+  },
 ];

@@ -46,13 +46,13 @@ if (params.get('name')) myName = params.get('name');
 // ---- renderer, scene, camera --------------------------------------------------------------------
 const stage = $('stage');
 const canvas = $('view');
-const renderer = new THREE.WebGLRenderer({ canvas, antialias: true, alpha: true });
+const renderer = new THREE.WebGLRenderer({ canvas, antialias: params.get('aa') !== '0', alpha: true });
 renderer.setPixelRatio(Math.min(window.devicePixelRatio || 1, 2));
 renderer.setClearColor(0x000000, 0);
 const scene = new THREE.Scene();
 const camera = new THREE.PerspectiveCamera(35, 1, 0.01, 100);
 const rig = new CameraRig(camera);
-const atlas = new Atlas(renderer, { size: 2048, layers: 1 });
+const atlas = new Atlas(renderer, { size: Number(params.get('atlas')) || 2048, layers: 1 });
 const overlay = new Overlay($('overlay'));
 const model = new Model(atlas, overlay.texture, { flat });
 const presence = new Presence(scene, $('labels'), $('people'), $('people-count'));
@@ -376,7 +376,7 @@ function local(e) { return { x: e.offsetX, y: e.offsetY }; }
 canvas.addEventListener('contextmenu', (e) => e.preventDefault());
 canvas.addEventListener('pointerdown', (e) => {
   if (!app.ready) return;
-  canvas.setPointerCapture(e.pointerId);
+  try { canvas.setPointerCapture(e.pointerId); } catch (err) { /* a synthetic or vanished pointer */ }
   const p = local(e);
   pointers.set(e.pointerId, p);
   if (pointers.size === 2) {
@@ -488,7 +488,8 @@ function flushStroke(why) {
   const op = { op: 'stroke', camera: s.wireCamera, points: s.points, radius, color: s.color, opacity: s.opacity, laser: s.laser };
   const shown = overlay.addPending({ points: s.points, radius, color: s.color, opacity: s.opacity, view: s.view });
   const g = gestureOps;
-  const req = sendOp(op).then(() => { if (g) g.count++; }, (e) => reportError(e)).finally(() => { overlay.removePending(shown); render(); });
+  const quiet = s.sentAny ? ['off_model'] : [];   // a later piece of a stroke may leave the model
+  const req = sendOp(op).then(() => { if (g) g.count++; }, (e) => reportError(e, quiet)).finally(() => { overlay.removePending(shown); render(); });
   if (g) g.pending.push(req);
   const last = s.points[s.points.length - 1];
   // The next piece starts where this one ended, in the current view.

@@ -27,6 +27,7 @@ export class Overlay {
     this.canvas.height = Math.max(1, Math.round(h * dpr));
     // A resized canvas needs a fresh texture allocation.
     this.texture.dispose();
+    this.active = true;   // force one upload of the cleared canvas
     this.redraw();
   }
 
@@ -36,6 +37,9 @@ export class Overlay {
   setView(v) { if (v !== this.view) { this.view = v; this.redraw(); } }
 
   redraw() {
+    const want = (this.current && this.current.points.length && this.current.view === this.view) ||
+      [...this.pending].some((s) => s.view === this.view);
+    if (!want && !this.active) return;   // empty and already uploaded empty: nothing to do
     const ctx = this.ctx;
     ctx.setTransform(1, 0, 0, 1, 0, 0);
     ctx.clearRect(0, 0, this.canvas.width, this.canvas.height);
