@@ -84,6 +84,11 @@ export const tests = [
       await settle(a);
       colourAlong(await shot(a, 'reconnect-0-after'), pts, '#e0a010', 'after reconnecting');
       check(await a.locator('#banner').isHidden(), 'the offline banner goes away once reconnected');
+      // Renaming in one client renames it in the other.
+      await a.fill('#doc-name', 'Painted bunny');
+      await a.press('#doc-name', 'Enter');
+      await b.waitForFunction(() => window.chameleon.name === 'Painted bunny', null, { timeout: 10000 });
+      check((await b.locator('#doc-name').inputValue()) === 'Painted bunny', 'the other client shows the new name');
     },
   },
 ];

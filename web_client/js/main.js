@@ -388,6 +388,7 @@ canvas.addEventListener('pointerdown', (e) => {
     return;
   }
   if (pointers.size > 2) return;
+  $('hint').classList.add('gone');
   const cameraButton = e.button === 2 || e.button === 1 || (e.button === 0 && (e.altKey || spaceDown));
   if (cameraButton) {
     const pan = e.button === 1 || e.shiftKey || !hitTest(p.x, p.y);

@@ -78,7 +78,7 @@ export class Session {
       if (ws !== this.ws) return;
       this.ws = null;
       this.live = false;
-      for (const [, w] of this.waiting) { clearTimeout(w.timer); w.reject(new Error('connection closed')); }
+      for (const [, w] of this.waiting) { clearTimeout(w.timer); w.reject(Object.assign(new Error('the connection closed before the server answered'), { code: 'offline' })); }
       this.waiting.clear();
       const code = ev.code;
       if (code === 4404 || code === 4410) {
