@@ -1,0 +1,787 @@
+// SQLite persistence of documents (see store.h and PROTOCOL.md §9.8).
+#include "store.h"
+
+#include <sqlite3.h>
+#include <zlib.h>
+
+#include <algorithm>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <unordered_map>
+#include <unordered_set>
+
+#include <nlohmann/json.hpp>
+
+#include "png_codec.h"
+
+namespace chameleon::store {
+
+namespace fs = std::filesystem;
+
+namespace {
+
+// Schema version 1. Ids, names and tokens are data (TEXT), never paths.
+const char* kSchema = R"SQL(
+CREATE TABLE documents (
+  id          TEXT PRIMARY KEY,
+  name        TEXT NOT NULL,
+  mesh_name   TEXT NOT NULL,
+  mesh_format TEXT NOT NULL,
+  mesh        BLOB NOT NULL,
+  options     TEXT NOT NULL,
+  created     INTEGER NOT NULL
+);
+CREATE TABLE patches (
+  doc    TEXT NOT NULL REFERENCES documents(id) ON DELETE CASCADE,
+  id     INTEGER NOT NULL,
+  seq    INTEGER NOT NULL,
+  width  INTEGER NOT NULL,
+  height INTEGER NOT NULL,
+  png    BLOB NOT NULL,
+  PRIMARY KEY (doc, id)
+);
+CREATE TABLE deltas (
+  doc         TEXT NOT NULL REFERENCES documents(id) ON DELETE CASCADE,
+  seq         INTEGER NOT NULL,
+  user        INTEGER NOT NULL,
+  op          TEXT NOT NULL,
+  target_seq  INTEGER,
+  new_patches BLOB,
+  faces       BLOB,
+  nfaces      INTEGER NOT NULL,
+  folded      INTEGER NOT NULL DEFAULT 0,
+  boundaries  BLOB,
+  base_before INTEGER,
+  base_after  INTEGER,
+  total_ms    REAL,
+  PRIMARY KEY (doc, seq)
+);
+CREATE TABLE users (
+  doc   TEXT NOT NULL REFERENCES documents(id) ON DELETE CASCADE,
+  token TEXT NOT NULL,
+  user  INTEGER NOT NULL,
+  PRIMARY KEY (doc, token)
+);
+)SQL";
+
+// RAII statement.
+class Stmt {
+ public:
+  Stmt(sqlite3* db, const char* sql) { rc_ = sqlite3_prepare_v2(db, sql, -1, &s_, nullptr); }
+  ~Stmt() { sqlite3_finalize(s_); }
+  bool ok() const { return rc_ == SQLITE_OK && s_; }
+  sqlite3_stmt* get() { return s_; }
+  void bind(int i, const std::string& v) { sqlite3_bind_text(s_, i, v.data(), int(v.size()), SQLITE_TRANSIENT); }
+  void bind_blob(int i, std::string_view v) {
+    sqlite3_bind_blob64(s_, i, v.data(), v.size(), SQLITE_TRANSIENT);
+  }
+  void bind(int i, int64_t v) { sqlite3_bind_int64(s_, i, v); }
+  void bind(int i, double v) { sqlite3_bind_double(s_, i, v); }
+  void bind_null(int i) { sqlite3_bind_null(s_, i); }
+  int step() { return sqlite3_step(s_); }
+  void reset() { sqlite3_reset(s_); sqlite3_clear_bindings(s_); }
+  int64_t i64(int c) { return sqlite3_column_int64(s_, c); }
+  bool null(int c) { return sqlite3_column_type(s_, c) == SQLITE_NULL; }
+  std::string text(int c) {
+    const auto* p = reinterpret_cast<const char*>(sqlite3_column_text(s_, c));
+    return p ? std::string(p, size_t(sqlite3_column_bytes(s_, c))) : std::string();
+  }
+  std::string blob(int c) {
+    const auto* p = static_cast<const char*>(sqlite3_column_blob(s_, c));
+    return p ? std::string(p, size_t(sqlite3_column_bytes(s_, c))) : std::string();
+  }
+
+ private:
+  sqlite3_stmt* s_ = nullptr;
+  int rc_ = SQLITE_ERROR;
+};
+
+void put_u32(std::string& o, uint32_t v) { o.append(reinterpret_cast<const char*>(&v), 4); }
+void put_u64(std::string& o, uint64_t v) { o.append(reinterpret_cast<const char*>(&v), 8); }
+void put_f32(std::string& o, float v) { o.append(reinterpret_cast<const char*>(&v), 4); }
+
+struct Reader {
+  std::string_view s;
+  size_t at = 0;
+  bool fail = false;
+  template <class T>
+  T get() {
+    T v{};
+    if (at + sizeof(T) > s.size()) {
+      fail = true;
+      return v;
+    }
+    std::memcpy(&v, s.data() + at, sizeof(T));
+    at += sizeof(T);
+    return v;
+  }
+};
+
+void put_entry(std::string& o, const FaceEntry& e) {
+  put_u64(o, e.patch);
+  for (const glm::vec2& uv : e.uv) {
+    put_f32(o, uv.x);
+    put_f32(o, uv.y);
+  }
+  for (float q : e.q) put_f32(o, q);
+}
+
+FaceEntry get_entry(Reader& r) {
+  FaceEntry e;
+  e.patch = r.get<uint64_t>();
+  for (glm::vec2& uv : e.uv) {
+    uv.x = r.get<float>();
+    uv.y = r.get<float>();
+  }
+  for (float& q : e.q) q = r.get<float>();
+  return e;
+}
+
+uint32_t pack(Rgba8 c) { return uint32_t(c.r) | uint32_t(c.g) << 8 | uint32_t(c.b) << 16 | uint32_t(c.a) << 24; }
+Rgba8 unpack(uint32_t v) { return {uint8_t(v), uint8_t(v >> 8), uint8_t(v >> 16), uint8_t(v >> 24)}; }
+
+std::string encode_boundaries(const std::vector<BoundaryChange>& b) {
+  std::string o;
+  for (const BoundaryChange& c : b) {
+    put_u32(o, c.a);
+    put_u32(o, c.b);
+    o.push_back(char(c.before));
+    o.push_back(char(c.after));
+  }
+  return o;
+}
+
+bool decode_boundaries(std::string_view s, std::vector<BoundaryChange>& out) {
+  if (s.size() % 10) return false;
+  Reader r{s};
+  while (r.at < s.size()) {
+    BoundaryChange c;
+    c.a = r.get<uint32_t>();
+    c.b = r.get<uint32_t>();
+    c.before = r.get<uint8_t>() != 0;
+    c.after = r.get<uint8_t>() != 0;
+    out.push_back(c);
+  }
+  return !r.fail;
+}
+
+std::string encode_ids(const std::vector<PatchPtr>& ps) {
+  std::string o;
+  for (const PatchPtr& p : ps) put_u64(o, p->id);
+  return o;
+}
+
+// Reads the 100-byte header of an existing file: a clear message for "not SQLite" and for a file
+// shorter than the size its header declares (truncated). Empty string: looks fine.
+std::string check_header(const std::string& path) {
+  std::error_code ec;
+  const uint64_t size = fs::file_size(path, ec);
+  if (ec) return "cannot read its size: " + ec.message();
+  if (size == 0) return "the file is empty (truncated?); move it away to start a new store";
+  std::ifstream f(path, std::ios::binary);
+  unsigned char h[100] = {};
+  f.read(reinterpret_cast<char*>(h), sizeof h);
+  if (size_t(f.gcount()) < sizeof h)
+    return "the file is " + std::to_string(size) + " bytes, shorter than a SQLite header (truncated or not a database)";
+  if (std::memcmp(h, "SQLite format 3\0", 16) != 0) return "not a SQLite database (bad magic)";
+  auto be32 = [&](int o) { return uint32_t(h[o]) << 24 | uint32_t(h[o + 1]) << 16 | uint32_t(h[o + 2]) << 8 | h[o + 3]; };
+  uint32_t page = uint32_t(h[16]) << 8 | h[17];
+  if (page == 1) page = 65536;
+  if (page < 512 || (page & (page - 1))) return "not a SQLite database (bad page size " + std::to_string(page) + ")";
+  const uint32_t pages = be32(28);
+  // The in-header size is valid when "version-valid-for" equals the change counter.
+  if (pages && be32(92) == be32(24)) {
+    const uint64_t want = uint64_t(pages) * page;
+    if (size < want)
+      return "truncated: the header declares " + std::to_string(want) + " bytes (" + std::to_string(pages) +
+             " pages), the file has " + std::to_string(size);
+  }
+  if (size % page) return "truncated: " + std::to_string(size) + " bytes is not a whole number of " + std::to_string(page) + "-byte pages";
+  return {};
+}
+
+// Undo / redo stacks as Document::update_stacks() leaves them, recomputed from the history.
+void simulate_stacks(const Document& doc, std::unordered_set<uint64_t>& held) {
+  std::unordered_map<UserId, std::vector<uint64_t>> undo, redo;
+  const size_t cap = doc.options().max_undo_steps;
+  for (const Delta& d : doc.history()) {
+    auto& u = undo[d.user];
+    auto& r = redo[d.user];
+    if (d.op == "undo") {
+      if (!u.empty()) u.pop_back();
+      if (d.target_seq) r.push_back(*d.target_seq);
+    } else if (d.op == "redo") {
+      if (!r.empty()) r.pop_back();
+      if (d.target_seq) u.push_back(*d.target_seq);
+    } else {
+      u.push_back(d.seq);
+      r.clear();
+      if (cap && u.size() > cap) u.erase(u.begin());
+    }
+  }
+  for (auto& [_, s] : undo) held.insert(s.begin(), s.end());
+  for (auto& [_, s] : redo) held.insert(s.begin(), s.end());
+}
+
+}  // namespace
+
+// ---------------------------------------------------------------------------------------------
+
+std::string encode_faces(const std::vector<FaceChange>& faces, bool with_before) {
+  std::string raw;
+  raw.reserve(faces.size() * (with_before ? 92 : 48) + 8);
+  raw.push_back(char(with_before ? 1 : 0));
+  put_u32(raw, uint32_t(faces.size()));
+  for (const FaceChange& c : faces) {
+    put_u32(raw, c.face);
+    if (with_before) put_entry(raw, c.before);
+    put_entry(raw, c.after);
+  }
+  uLongf cap = compressBound(uLong(raw.size()));
+  std::string out(8 + cap, '\0');
+  const uint64_t n = raw.size();
+  std::memcpy(out.data(), &n, 8);
+  if (compress2(reinterpret_cast<Bytef*>(out.data() + 8), &cap, reinterpret_cast<const Bytef*>(raw.data()),
+                uLong(raw.size()), 1) != Z_OK)
+    return {};
+  out.resize(8 + cap);
+  return out;
+}
+
+bool decode_faces(std::string_view blob, std::vector<FaceChange>& out, std::string* error) {
+  auto fail = [&](const char* why) {
+    if (error) *error = why;
+    return false;
+  };
+  if (blob.empty()) return true;
+  if (blob.size() < 8) return fail("face blob too short");
+  uint64_t n = 0;
+  std::memcpy(&n, blob.data(), 8);
+  if (n > (1ull << 32)) return fail("face blob declares an absurd size");
+  std::string raw(n, '\0');
+  uLongf len = uLongf(n);
+  if (uncompress(reinterpret_cast<Bytef*>(raw.data()), &len, reinterpret_cast<const Bytef*>(blob.data() + 8),
+                 uLong(blob.size() - 8)) != Z_OK ||
+      len != n)
+    return fail("face blob does not decompress");
+  Reader r{raw};
+  const bool with_before = r.get<uint8_t>() != 0;
+  const uint32_t count = r.get<uint32_t>();
+  if (r.fail || uint64_t(count) * (with_before ? 92 : 48) + 5 != n) return fail("face blob has the wrong length");
+  out.resize(count);
+  for (FaceChange& c : out) {
+    c.face = r.get<uint32_t>();
+    if (with_before) c.before = get_entry(r);
+    c.after = get_entry(r);
+  }
+  return !r.fail || fail("face blob cut short");
+}
+
+std::string options_to_json(const DocumentOptions& o) {
+  return nlohmann::json{{"group_boundaries", o.topology.group_boundaries},
+                        {"fill_tolerance", o.fill_tolerance},
+                        {"max_patch_size", o.max_patch_size},
+                        {"gutter", o.gutter},
+                        {"max_undo_steps", o.max_undo_steps}}
+      .dump();
+}
+
+bool options_from_json(const std::string& s, DocumentOptions& o, std::string* error) {
+  auto j = nlohmann::json::parse(s, nullptr, false);
+  if (!j.is_object()) {
+    if (error) *error = "document options are not a JSON object";
+    return false;
+  }
+  try {
+    o.topology.group_boundaries = j.value("group_boundaries", o.topology.group_boundaries);
+    o.fill_tolerance = j.value("fill_tolerance", o.fill_tolerance);
+    o.max_patch_size = j.value("max_patch_size", o.max_patch_size);
+    o.gutter = j.value("gutter", o.gutter);
+    o.max_undo_steps = j.value("max_undo_steps", o.max_undo_steps);
+  } catch (const std::exception& e) {
+    if (error) *error = std::string("document options: ") + e.what();
+    return false;
+  }
+  return true;
+}
+
+// ---------------------------------------------------------------------------------------------
+
+std::string Store::err(const std::string& what) const {
+  return path_ + ": " + what + (db_ ? std::string(": ") + sqlite3_errmsg(db_) : std::string());
+}
+
+bool Store::exec(const char* sql, std::string* error) {
+  char* msg = nullptr;
+  if (sqlite3_exec(db_, sql, nullptr, nullptr, &msg) != SQLITE_OK) {
+    if (error) *error = path_ + ": " + (msg ? msg : "error") + " (in: " + std::string(sql).substr(0, 60) + ")";
+    sqlite3_free(msg);
+    return false;
+  }
+  return true;
+}
+
+std::unique_ptr<Store> Store::open(const std::string& data_dir, const StoreOptions& options, std::string* error) {
+  auto fail = [&](std::string why) -> std::unique_ptr<Store> {
+    if (error) *error = std::move(why);
+    return nullptr;
+  };
+  std::error_code ec;
+  fs::create_directories(data_dir, ec);
+  const std::string path = (fs::path(data_dir) / kDatabaseFile).string();
+  const bool exists = fs::exists(path, ec);
+
+  std::unique_ptr<Store> s(new Store());
+  s->options_ = options;
+  s->options_.png_level = std::clamp(options.png_level, 1, 3);
+
+  if (!exists) {
+    // Created under a temporary name and renamed once the schema is in, so that a chameleon.db
+    // that exists is always a complete store (an empty one is a truncation, refused below).
+    const std::string tmp = path + ".init";
+    fs::remove(tmp, ec);
+    fs::remove(tmp + "-wal", ec);
+    fs::remove(tmp + "-shm", ec);
+    sqlite3* db = nullptr;
+    if (sqlite3_open_v2(tmp.c_str(), &db, SQLITE_OPEN_READWRITE | SQLITE_OPEN_CREATE | SQLITE_OPEN_NOMUTEX, nullptr) !=
+        SQLITE_OK) {
+      std::string m = db ? sqlite3_errmsg(db) : "out of memory";
+      sqlite3_close(db);
+      return fail(path + ": cannot create the database: " + m);
+    }
+    s->db_ = db;
+    s->path_ = tmp;
+    std::string e;
+    const std::string create = std::string("PRAGMA journal_mode=DELETE; BEGIN;") + kSchema +
+                               "PRAGMA user_version=" + std::to_string(kSchemaVersion) + "; COMMIT;";
+    if (!s->exec(create.c_str(), &e)) return fail(path + ": cannot create the schema: " + e);
+    sqlite3_close(s->db_);
+    s->db_ = nullptr;
+    fs::rename(tmp, path, ec);
+    if (ec) return fail(path + ": cannot move the new database into place: " + ec.message());
+  } else {
+    std::string h = check_header(path);
+    if (!h.empty()) return fail(path + ": " + h);
+  }
+
+  s->path_ = path;
+  if (sqlite3_open_v2(path.c_str(), &s->db_, SQLITE_OPEN_READWRITE | SQLITE_OPEN_NOMUTEX, nullptr) != SQLITE_OK)
+    return fail(s->err("cannot open the database"));
+  sqlite3_busy_timeout(s->db_, 5000);
+  sqlite3_extended_result_codes(s->db_, 1);
+
+  std::string e;
+  // journal_mode is the first statement that reads the file: "file is not a database" shows here.
+  {
+    Stmt st(s->db_, "PRAGMA journal_mode=WAL");
+    if (!st.ok() || st.step() != SQLITE_ROW) return fail(s->err("not a usable SQLite database"));
+    if (st.text(0) != "wal") return fail(path + ": cannot switch to WAL mode (got " + st.text(0) + ")");
+  }
+  {
+    Stmt st(s->db_, options.full_integrity_check ? "PRAGMA integrity_check" : "PRAGMA quick_check");
+    if (!st.ok()) return fail(s->err("integrity check failed"));
+    std::string problems;
+    int rc;
+    while ((rc = st.step()) == SQLITE_ROW) {
+      const std::string line = st.text(0);
+      if (line == "ok") continue;
+      if (problems.size() < 400) problems += (problems.empty() ? "" : "; ") + line;
+    }
+    if (rc != SQLITE_DONE) return fail(s->err("damaged database (integrity check could not run)"));
+    if (!problems.empty()) return fail(path + ": damaged database: " + problems);
+  }
+  {
+    Stmt st(s->db_, "PRAGMA user_version");
+    if (!st.ok() || st.step() != SQLITE_ROW) return fail(s->err("cannot read the schema version"));
+    const int64_t v = st.i64(0);
+    if (v != kSchemaVersion)
+      return fail(path + ": schema version " + std::to_string(v) + ", this server reads version " +
+                  std::to_string(kSchemaVersion) + (v == 0 ? " (not a chameleon store?)" : ""));
+  }
+  {
+    // The tables this version needs, with the columns it uses.
+    Stmt st(s->db_, "SELECT doc, seq, user, op, target_seq, new_patches, faces, nfaces, folded, boundaries, "
+                    "base_before, base_after, total_ms FROM deltas LIMIT 0");
+    Stmt st2(s->db_, "SELECT doc, id, seq, width, height, png FROM patches LIMIT 0");
+    Stmt st3(s->db_, "SELECT id, name, mesh_name, mesh_format, mesh, options, created FROM documents LIMIT 0");
+    Stmt st4(s->db_, "SELECT doc, token, user FROM users LIMIT 0");
+    if (!st.ok() || !st2.ok() || !st3.ok() || !st4.ok()) return fail(s->err("wrong schema"));
+  }
+  const std::string pragmas = std::string("PRAGMA foreign_keys=ON; PRAGMA synchronous=") +
+                              (options.synchronous_full ? "FULL" : "NORMAL") + ";";
+  if (!s->exec(pragmas.c_str(), &e)) return fail(e);
+  return s;
+}
+
+Store::~Store() {
+  if (db_) sqlite3_close(db_);
+}
+
+bool Store::create_document(const DocumentRecord& r, std::string* error) {
+  std::lock_guard lock(mu_);
+  Stmt st(db_, "INSERT INTO documents(id, name, mesh_name, mesh_format, mesh, options, created) VALUES (?,?,?,?,?,?,?)");
+  if (!st.ok()) return error && (*error = err("prepare"), false);
+  st.bind(1, r.id);
+  st.bind(2, r.name);
+  st.bind(3, r.mesh_name);
+  st.bind(4, r.mesh_format);
+  st.bind_blob(5, r.mesh_bytes);
+  st.bind(6, options_to_json(r.options));
+  st.bind(7, int64_t(r.created_unix_ms));
+  if (st.step() != SQLITE_DONE) {
+    if (error) *error = err("cannot store document " + r.id);
+    return false;
+  }
+  return true;
+}
+
+bool Store::rename_document(const std::string& doc_id, const std::string& name, std::string* error) {
+  std::lock_guard lock(mu_);
+  Stmt st(db_, "UPDATE documents SET name = ? WHERE id = ?");
+  st.bind(1, name);
+  st.bind(2, doc_id);
+  if (!st.ok() || st.step() != SQLITE_DONE) {
+    if (error) *error = err("cannot rename document " + doc_id);
+    return false;
+  }
+  return true;
+}
+
+bool Store::remove_document(const std::string& doc_id, std::string* error) {
+  std::lock_guard lock(mu_);
+  Stmt st(db_, "DELETE FROM documents WHERE id = ?");  // cascades to patches, deltas, users
+  st.bind(1, doc_id);
+  if (!st.ok() || st.step() != SQLITE_DONE) {
+    if (error) *error = err("cannot remove document " + doc_id);
+    return false;
+  }
+  return true;
+}
+
+std::vector<std::string> Store::document_ids(std::string* error) {
+  std::lock_guard lock(mu_);
+  std::vector<std::string> ids;
+  Stmt st(db_, "SELECT id FROM documents ORDER BY created, rowid");
+  if (!st.ok()) {
+    if (error) *error = err("cannot list documents");
+    return ids;
+  }
+  while (st.step() == SQLITE_ROW) ids.push_back(st.text(0));
+  return ids;
+}
+
+bool Store::append(const std::string& doc_id, const Delta& d, std::string* error) {
+  // Encoding happens outside the lock and before BEGIN: the transaction only writes.
+  std::vector<std::string> pngs;
+  pngs.reserve(d.new_patches.size());
+  for (const PatchPtr& p : d.new_patches) pngs.push_back(encode_png(p->image, options_.png_level));
+  const std::string faces = encode_faces(d.faces, true);
+  const std::string bounds = encode_boundaries(d.boundaries);
+  const std::string ids = encode_ids(d.new_patches);
+
+  std::lock_guard lock(mu_);
+  auto fail = [&](const std::string& what) {
+    if (error) *error = err(what);
+    sqlite3_exec(db_, "ROLLBACK", nullptr, nullptr, nullptr);
+    return false;
+  };
+  if (sqlite3_exec(db_, "BEGIN IMMEDIATE", nullptr, nullptr, nullptr) != SQLITE_OK) return fail("begin");
+  {
+    Stmt st(db_, "INSERT INTO deltas(doc, seq, user, op, target_seq, new_patches, faces, nfaces, boundaries, "
+                 "base_before, base_after, total_ms) VALUES (?,?,?,?,?,?,?,?,?,?,?,?)");
+    if (!st.ok()) return fail("prepare delta");
+    st.bind(1, doc_id);
+    st.bind(2, int64_t(d.seq));
+    st.bind(3, int64_t(d.user));
+    st.bind(4, d.op);
+    if (d.target_seq) st.bind(5, int64_t(*d.target_seq)); else st.bind_null(5);
+    st.bind_blob(6, ids);
+    st.bind_blob(7, faces);
+    st.bind(8, int64_t(d.faces.size()));
+    st.bind_blob(9, bounds);
+    if (d.base_before) st.bind(10, int64_t(pack(*d.base_before))); else st.bind_null(10);
+    if (d.base_after) st.bind(11, int64_t(pack(*d.base_after))); else st.bind_null(11);
+    st.bind(12, d.times.total);
+    if (st.step() != SQLITE_DONE) return fail("cannot store delta " + std::to_string(d.seq) + " of " + doc_id);
+  }
+  if (!d.new_patches.empty()) {
+    Stmt st(db_, "INSERT INTO patches(doc, id, seq, width, height, png) VALUES (?,?,?,?,?,?)");
+    if (!st.ok()) return fail("prepare patch");
+    for (size_t i = 0; i < d.new_patches.size(); ++i) {
+      const Patch& p = *d.new_patches[i];
+      st.reset();
+      st.bind(1, doc_id);
+      st.bind(2, int64_t(p.id));
+      st.bind(3, int64_t(d.seq));
+      st.bind(4, int64_t(p.image.width));
+      st.bind(5, int64_t(p.image.height));
+      st.bind_blob(6, pngs[i]);
+      if (st.step() != SQLITE_DONE) return fail("cannot store patch " + std::to_string(p.id) + " of " + doc_id);
+    }
+  }
+  if (sqlite3_exec(db_, "COMMIT", nullptr, nullptr, nullptr) != SQLITE_OK) return fail("commit");
+  return true;
+}
+
+bool Store::put_user(const std::string& doc_id, const std::string& token, UserId user, std::string* error) {
+  std::lock_guard lock(mu_);
+  Stmt st(db_, "INSERT INTO users(doc, token, user) VALUES (?,?,?) ON CONFLICT(doc, token) DO UPDATE SET user = excluded.user");
+  st.bind(1, doc_id);
+  st.bind(2, token);
+  st.bind(3, int64_t(user));
+  if (!st.ok() || st.step() != SQLITE_DONE) {
+    if (error) *error = err("cannot store a user of " + doc_id);
+    return false;
+  }
+  return true;
+}
+
+std::optional<StoredDocument> Store::load_locked(const std::string& doc_id, std::string* error) {
+  auto fail = [&](const std::string& why) -> std::optional<StoredDocument> {
+    if (error) *error = path_ + ": document " + doc_id + ": " + why;
+    return std::nullopt;
+  };
+  StoredDocument out;
+  {
+    Stmt st(db_, "SELECT id, name, mesh_name, mesh_format, mesh, options, created FROM documents WHERE id = ?");
+    st.bind(1, doc_id);
+    if (!st.ok()) return fail(sqlite3_errmsg(db_));
+    const int rc = st.step();
+    if (rc != SQLITE_ROW) return fail(rc == SQLITE_DONE ? "not in the store" : sqlite3_errmsg(db_));
+    DocumentRecord& r = out.record;
+    r.id = st.text(0);
+    r.name = st.text(1);
+    r.mesh_name = st.text(2);
+    r.mesh_format = st.text(3);
+    r.mesh_bytes = st.blob(4);
+    r.created_unix_ms = st.i64(6);
+    std::string e;
+    if (!options_from_json(st.text(5), r.options, &e)) return fail(e);
+  }
+  // Patches, decoded, by id.
+  std::unordered_map<PatchId, PatchPtr> patches;
+  {
+    Stmt st(db_, "SELECT id, width, height, png FROM patches WHERE doc = ?");
+    st.bind(1, doc_id);
+    if (!st.ok()) return fail(sqlite3_errmsg(db_));
+    int rc;
+    while ((rc = st.step()) == SQLITE_ROW) {
+      const PatchId id = PatchId(st.i64(0));
+      auto img = decode_png(st.blob(3));
+      if (auto* e = std::get_if<std::string>(&img)) return fail("patch " + std::to_string(id) + ": " + *e);
+      auto p = std::make_shared<Patch>();
+      p->id = id;
+      p->image = std::move(std::get<Image>(img));
+      if (p->image.width != st.i64(1) || p->image.height != st.i64(2))
+        return fail("patch " + std::to_string(id) + " is not the size recorded");
+      patches.emplace(id, std::move(p));
+    }
+    if (rc != SQLITE_DONE) return fail(std::string("reading patches: ") + sqlite3_errmsg(db_));
+  }
+  {
+    Stmt st(db_, "SELECT seq, user, op, target_seq, new_patches, faces, boundaries, base_before, base_after, total_ms "
+                 "FROM deltas WHERE doc = ? ORDER BY seq");
+    st.bind(1, doc_id);
+    if (!st.ok()) return fail(sqlite3_errmsg(db_));
+    int rc;
+    while ((rc = st.step()) == SQLITE_ROW) {
+      Delta d;
+      d.seq = uint64_t(st.i64(0));
+      if (d.seq != out.deltas.size() + 1)
+        return fail("the operation log jumps from seq " + std::to_string(out.deltas.size()) + " to " + std::to_string(d.seq));
+      d.user = UserId(st.i64(1));
+      d.op = st.text(2);
+      if (!st.null(3)) d.target_seq = uint64_t(st.i64(3));
+      const std::string ids = st.blob(4);
+      if (ids.size() % 8) return fail("delta " + std::to_string(d.seq) + ": bad patch list");
+      for (size_t i = 0; i < ids.size(); i += 8) {
+        PatchId id;
+        std::memcpy(&id, ids.data() + i, 8);
+        auto it = patches.find(id);
+        if (it != patches.end()) {
+          d.new_patches.push_back(it->second);
+        } else {
+          // Collected: no face and no possible undo / redo reaches it; a stand-in keeps the id.
+          auto p = std::make_shared<Patch>();
+          p->id = id;
+          p->image = Image(1, 1, Rgba8{255, 0, 255, 255});
+          d.new_patches.push_back(std::move(p));
+          out.placeholders.push_back(id);
+        }
+      }
+      std::string e;
+      if (!decode_faces(st.blob(5), d.faces, &e)) return fail("delta " + std::to_string(d.seq) + ": " + e);
+      if (!decode_boundaries(st.blob(6), d.boundaries)) return fail("delta " + std::to_string(d.seq) + ": bad boundaries");
+      if (!st.null(7)) d.base_before = unpack(uint32_t(st.i64(7)));
+      if (!st.null(8)) d.base_after = unpack(uint32_t(st.i64(8)));
+      d.times.total = sqlite3_column_double(st.get(), 9);
+      out.deltas.push_back(std::move(d));
+    }
+    if (rc != SQLITE_DONE) return fail(std::string("reading the operation log: ") + sqlite3_errmsg(db_));
+  }
+  {
+    Stmt st(db_, "SELECT token, user FROM users WHERE doc = ? ORDER BY user");
+    st.bind(1, doc_id);
+    if (!st.ok()) return fail(sqlite3_errmsg(db_));
+    while (st.step() == SQLITE_ROW) out.users.push_back({st.text(0), UserId(st.i64(1))});
+  }
+  return out;
+}
+
+std::optional<StoredDocument> Store::load(const std::string& doc_id, std::string* error) {
+  std::lock_guard lock(mu_);
+  sqlite3_exec(db_, "BEGIN", nullptr, nullptr, nullptr);  // one consistent snapshot
+  auto r = load_locked(doc_id, error);
+  sqlite3_exec(db_, "COMMIT", nullptr, nullptr, nullptr);
+  return r;
+}
+
+std::optional<std::vector<StoredDocument>> Store::load_all(std::string* error) {
+  std::string e;
+  const std::vector<std::string> ids = document_ids(&e);
+  if (!e.empty()) {
+    if (error) *error = e;
+    return std::nullopt;
+  }
+  std::vector<StoredDocument> out;
+  for (const std::string& id : ids) {
+    auto d = load(id, error);
+    if (!d) return std::nullopt;
+    out.push_back(std::move(*d));
+  }
+  return out;
+}
+
+long Store::collect(const std::string& doc_id, const std::vector<PatchId>& live, std::string* error) {
+  std::unordered_set<PatchId> keep(live.begin(), live.end());
+  std::lock_guard lock(mu_);
+  auto fail = [&](const std::string& what) {
+    if (error) *error = err(what);
+    sqlite3_exec(db_, "ROLLBACK", nullptr, nullptr, nullptr);
+    return -1L;
+  };
+  if (sqlite3_exec(db_, "BEGIN IMMEDIATE", nullptr, nullptr, nullptr) != SQLITE_OK) return fail("begin");
+  std::vector<int64_t> dead;
+  {
+    Stmt st(db_, "SELECT id FROM patches WHERE doc = ?");
+    st.bind(1, doc_id);
+    if (!st.ok()) return fail("collect");
+    while (st.step() == SQLITE_ROW)
+      if (!keep.count(PatchId(st.i64(0)))) dead.push_back(st.i64(0));
+  }
+  {
+    Stmt st(db_, "DELETE FROM patches WHERE doc = ? AND id = ?");
+    if (!st.ok()) return fail("collect");
+    for (int64_t id : dead) {
+      st.reset();
+      st.bind(1, doc_id);
+      st.bind(2, id);
+      if (st.step() != SQLITE_DONE) return fail("collect");
+    }
+  }
+  if (sqlite3_exec(db_, "COMMIT", nullptr, nullptr, nullptr) != SQLITE_OK) return fail("commit");
+  return long(dead.size());
+}
+
+std::optional<CompactStats> Store::compact(const std::string& doc_id, const Document& doc, std::string* error) {
+  // Which deltas an undo / redo may still read, and which delta set each face last.
+  std::unordered_set<uint64_t> held;
+  simulate_stacks(doc, held);
+  const auto& hist = doc.history();
+  std::vector<uint64_t> last(doc.entries().size(), 0);
+  for (const Delta& d : hist)
+    for (const FaceChange& c : d.faces)
+      if (c.face < last.size()) last[c.face] = d.seq;
+
+  std::lock_guard lock(mu_);
+  auto fail = [&](const std::string& what) -> std::optional<CompactStats> {
+    if (error) *error = err(what);
+    sqlite3_exec(db_, "ROLLBACK", nullptr, nullptr, nullptr);
+    return std::nullopt;
+  };
+  if (sqlite3_exec(db_, "BEGIN IMMEDIATE", nullptr, nullptr, nullptr) != SQLITE_OK) return fail("begin");
+  struct Row { uint64_t seq; int64_t nfaces; bool folded; };
+  std::vector<Row> rows;
+  {
+    Stmt st(db_, "SELECT seq, nfaces, folded FROM deltas WHERE doc = ? AND seq <= ?");
+    st.bind(1, doc_id);
+    st.bind(2, int64_t(doc.seq()));
+    if (!st.ok()) return fail("compact");
+    while (st.step() == SQLITE_ROW) rows.push_back({uint64_t(st.i64(0)), st.i64(1), st.i64(2) != 0});
+  }
+  CompactStats stats;
+  Stmt up(db_, "UPDATE deltas SET faces = ?, nfaces = ?, folded = 1 WHERE doc = ? AND seq = ?");
+  if (!up.ok()) return fail("compact");
+  for (const Row& r : rows) {
+    if (held.count(r.seq) || r.seq == 0 || r.seq > hist.size()) continue;
+    const Delta& d = hist[r.seq - 1];
+    std::vector<FaceChange> kept;
+    for (const FaceChange& c : d.faces)
+      if (last[c.face] == r.seq) kept.push_back(c);
+    if (r.folded && int64_t(kept.size()) == r.nfaces) continue;
+    up.reset();
+    up.bind_blob(1, kept.empty() ? std::string() : encode_faces(kept, false));
+    up.bind(2, int64_t(kept.size()));
+    up.bind(3, doc_id);
+    up.bind(4, int64_t(r.seq));
+    if (up.step() != SQLITE_DONE) return fail("compact");
+    ++stats.deltas_folded;
+    stats.faces_dropped += size_t(std::max<int64_t>(0, r.nfaces - int64_t(kept.size())));
+  }
+  if (sqlite3_exec(db_, "COMMIT", nullptr, nullptr, nullptr) != SQLITE_OK) return fail("commit");
+  return stats;
+}
+
+bool Store::collect_and_compact(const std::string& doc_id, const Document& doc, std::string* error) {
+  if (collect(doc_id, doc.reachable_patches(), error) < 0) return false;
+  return compact(doc_id, doc, error).has_value();
+}
+
+StoreStats Store::stats(std::string* error) {
+  std::lock_guard lock(mu_);
+  StoreStats s;
+  std::error_code ec;
+  s.file_bytes = fs::file_size(path_, ec);
+  if (ec) s.file_bytes = 0;
+  const uint64_t wal = fs::file_size(path_ + "-wal", ec);
+  if (!ec) s.file_bytes += wal;
+  auto one = [&](const char* sql) -> int64_t {
+    Stmt st(db_, sql);
+    return st.ok() && st.step() == SQLITE_ROW ? st.i64(0) : 0;
+  };
+  s.used_bytes = uint64_t(one("PRAGMA page_count") - one("PRAGMA freelist_count")) * uint64_t(one("PRAGMA page_size"));
+  s.patches = uint64_t(one("SELECT count(*) FROM patches"));
+  s.patch_bytes = uint64_t(one("SELECT coalesce(sum(length(png)), 0) FROM patches"));
+  s.deltas = uint64_t(one("SELECT count(*) FROM deltas"));
+  s.delta_bytes = uint64_t(one("SELECT coalesce(sum(length(faces) + length(new_patches) + length(boundaries) + 40), 0) FROM deltas"));
+  return s;
+}
+
+bool Store::checkpoint(std::string* error) {
+  std::lock_guard lock(mu_);
+  return exec("PRAGMA wal_checkpoint(TRUNCATE)", error);
+}
+
+// ---------------------------------------------------------------------------------------------
+
+std::variant<std::unique_ptr<Document>, std::string> restore_document(const StoredDocument& s, Renderer& renderer,
+                                                                      const LoadOptions& load) {
+  const std::string who = "document " + s.record.id;
+  LoadResult r = load_mesh_bytes(s.record.mesh_bytes, s.record.mesh_name, std::string(), load);
+  if (auto* e = std::get_if<MeshError>(&r)) return who + ": stored mesh: " + e->message();
+  auto doc = std::make_unique<Document>(std::move(std::get<Mesh>(r)), s.record.options, renderer);
+  for (const Delta& d : s.deltas)
+    if (auto e = doc->replay(d)) return who + ": cannot replay seq " + std::to_string(d.seq) + ": " + e->reason;
+  if (!s.placeholders.empty()) {
+    // Stand-ins for collected patches must be unreachable (else the store lost a live patch).
+    const std::unordered_set<PatchId> stand_ins(s.placeholders.begin(), s.placeholders.end());
+    for (PatchId id : doc->reachable_patches())
+      if (stand_ins.count(id))
+        return who + ": patch " + std::to_string(id) + " is missing from the store but still in use";
+    doc->collect_garbage();
+  }
+  return doc;
+}
+
+}  // namespace chameleon::store

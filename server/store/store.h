@@ -1,0 +1,165 @@
+// Durable documents: one SQLite database (WAL) under the data dir holds every document's mesh
+// file, its patches (PNG), its operation log (deltas with face entries before / after) and the
+// user tokens that own undo history. See PROTOCOL.md §9.8.
+//
+// Restoring: load() gives the mesh bytes and the deltas in seq order with their patches decoded;
+// restore_document() builds a Document from the mesh and Document::replay()s each delta (nothing
+// is rendered). The result has the same state_hash() and the same per-user undo / redo stacks as
+// the document that produced the deltas.
+//
+// Durability: append() writes one delta and its new patches in ONE transaction and returns only
+// after COMMIT; with synchronous=FULL (the default) the delta survives a crash or power loss
+// from then on, so the caller acknowledges the operation after append() returns.
+//
+// Storage stays bounded (what grows, and how it is kept down):
+//  - patches: collect() deletes the rows of patches that no face and no possible undo / redo
+//    reaches (Document::reachable_patches()). Their ids stay listed in the delta that made them;
+//    at load such a delta gets a 1x1 placeholder under that id (replay needs the id to exist;
+//    nothing reachable ever shows it, and restore_document() drops placeholders again with
+//    collect_garbage(), failing if one is still reachable).
+//  - deltas: compact() folds every delta that no user's undo / redo stack still holds (older
+//    than every user's kept undo depth, DocumentOptions::max_undo_steps, or undone and then
+//    overwritten by a new operation): its `before` entries are dropped and so are the `after`
+//    entries of faces a later delta sets again. What remains of all folded deltas together is at
+//    most one entry per face (a checkpoint of the face entries, spread over the deltas that set
+//    them last), plus one small fixed row per operation (seq, user, op, target: ~40 bytes with
+//    SQLite's overhead) — that row is what still grows, linearly in operations; everything else
+//    is bounded by faces + kept undo steps + live texels.
+//  - the mesh file is stored once, as uploaded.
+//
+// Safety: nothing given by a client becomes a path; document ids, names and tokens are stored as
+// data. Only `data_dir/chameleon.db` (plus SQLite's -wal / -shm beside it) is a file.
+//
+// Threads: every method takes an internal mutex; one Store can be used from several threads.
+#pragma once
+#include <cstdint>
+#include <memory>
+#include <mutex>
+#include <optional>
+#include <string>
+#include <string_view>
+#include <utility>
+#include <variant>
+#include <vector>
+
+#include "document.h"
+#include "mesh_io.h"
+
+struct sqlite3;
+
+namespace chameleon::store {
+
+constexpr int kSchemaVersion = 1;
+constexpr const char* kDatabaseFile = "chameleon.db";
+
+struct StoreOptions {
+  bool synchronous_full = true;  // false: synchronous=NORMAL (WAL: durable against process
+                                 // crashes, a power loss may drop the last commits)
+  int png_level = 1;             // zlib level of stored patches, clamped to 1..3
+  bool full_integrity_check = false;  // integrity_check at open instead of quick_check
+};
+
+// A document's fixed part, written once by create_document().
+struct DocumentRecord {
+  std::string id;          // opaque, chosen by the server (never a path)
+  std::string name;        // display name
+  std::string mesh_name;   // file name as uploaded ("bunny.obj"): its extension picks the loader
+  std::string mesh_format; // "obj", "ply", "glb", ... (informational)
+  std::string mesh_bytes;  // the uploaded file, byte for byte
+  DocumentOptions options;
+  int64_t created_unix_ms = 0;
+};
+
+struct StoredUser {
+  std::string token;
+  UserId user = 0;
+};
+
+struct StoredDocument {
+  DocumentRecord record;
+  std::vector<Delta> deltas;       // seq 1, 2, 3 ... with new_patches decoded
+  std::vector<StoredUser> users;   // tokens and the user ids they stand for
+  std::vector<PatchId> placeholders;  // collected patches given a 1x1 stand-in (see above)
+};
+
+struct StoreStats {
+  uint64_t file_bytes = 0;   // chameleon.db + -wal on disk
+  uint64_t used_bytes = 0;   // (page_count - freelist_count) * page_size
+  uint64_t patches = 0, patch_bytes = 0;
+  uint64_t deltas = 0, delta_bytes = 0;
+};
+
+struct CompactStats {
+  size_t deltas_folded = 0;     // deltas rewritten this time
+  size_t faces_dropped = 0;     // face changes removed from them
+};
+
+class Store {
+ public:
+  // Opens (or creates, with the schema) data_dir/chameleon.db. Refuses, with an error naming the
+  // file and the problem, a file that is not a SQLite database, a truncated or damaged one
+  // (header size check + PRAGMA quick_check / integrity_check), an empty file, and a database of
+  // another schema version or of something else.
+  static std::unique_ptr<Store> open(const std::string& data_dir, const StoreOptions& options,
+                                     std::string* error);
+  ~Store();
+  Store(const Store&) = delete;
+  Store& operator=(const Store&) = delete;
+
+  const std::string& path() const { return path_; }
+  const StoreOptions& options() const { return options_; }
+
+  bool create_document(const DocumentRecord& record, std::string* error = nullptr);
+  bool rename_document(const std::string& doc_id, const std::string& name, std::string* error = nullptr);
+  bool remove_document(const std::string& doc_id, std::string* error = nullptr);
+  std::vector<std::string> document_ids(std::string* error = nullptr);
+
+  // One transaction: the delta row and its new patches (PNG). Returns after COMMIT.
+  bool append(const std::string& doc_id, const Delta& delta, std::string* error = nullptr);
+  // Records that `token` stands for `user` in the document (idempotent).
+  bool put_user(const std::string& doc_id, const std::string& token, UserId user, std::string* error = nullptr);
+
+  // Every document, ordered by creation; nullopt + *error on a read or decode failure.
+  std::optional<std::vector<StoredDocument>> load_all(std::string* error = nullptr);
+  std::optional<StoredDocument> load(const std::string& doc_id, std::string* error = nullptr);
+
+  // Deletes the document's patch rows whose ids are not in `live` (sorted or not). Returns how
+  // many were deleted, or -1 on error.
+  long collect(const std::string& doc_id, const std::vector<PatchId>& live, std::string* error = nullptr);
+  // Folds deltas no undo / redo can reach any more (see the header comment); `doc` is the
+  // document the deltas were appended from, at its current seq.
+  std::optional<CompactStats> compact(const std::string& doc_id, const Document& doc, std::string* error = nullptr);
+  // collect(reachable_patches) + compact in one call.
+  bool collect_and_compact(const std::string& doc_id, const Document& doc, std::string* error = nullptr);
+
+  StoreStats stats(std::string* error = nullptr);
+  // Moves the WAL into the database file (PRAGMA wal_checkpoint(TRUNCATE)).
+  bool checkpoint(std::string* error = nullptr);
+
+ private:
+  Store() = default;
+  bool exec(const char* sql, std::string* error);
+  std::optional<StoredDocument> load_locked(const std::string& doc_id, std::string* error);
+  std::string err(const std::string& what) const;  // "PATH: WHAT: sqlite message"
+
+  sqlite3* db_ = nullptr;
+  std::string path_;
+  StoreOptions options_;
+  std::mutex mu_;
+};
+
+// Builds the document from a stored one: parses the mesh bytes (load_mesh_bytes, no external
+// files), replays every delta, drops placeholder patches. Error strings name the document.
+std::variant<std::unique_ptr<Document>, std::string> restore_document(const StoredDocument& stored,
+                                                                      Renderer& renderer,
+                                                                      const LoadOptions& load = {});
+
+// The compact binary form of face changes (exposed for tests): per face u32 face, then the
+// entries (u64 patch, 6 x f32 uv, 3 x f32 q) before (unless folded) and after; zlib-compressed.
+std::string encode_faces(const std::vector<FaceChange>& faces, bool with_before);
+bool decode_faces(std::string_view blob, std::vector<FaceChange>& out, std::string* error);
+
+std::string options_to_json(const DocumentOptions& o);
+bool options_from_json(const std::string& s, DocumentOptions& o, std::string* error);
+
+}  // namespace chameleon::store

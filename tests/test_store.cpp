@@ -1,0 +1,395 @@
+// The SQLite store: a painted document survives a fresh Store (same state hash, renders and
+// undo stacks), corrupt / truncated / foreign databases are refused with a clear error, and
+// collection keeps storage bounded.
+#include <gtest/gtest.h>
+
+#include <sqlite3.h>
+
+#include <filesystem>
+#include <fstream>
+#include <random>
+
+#include "png_codec.h"
+#include "store.h"
+#include "test_support.h"
+
+using namespace chameleon;
+using namespace chameleon::test;
+namespace fs = std::filesystem;
+
+namespace {
+constexpr int W = 640, H = 480;
+const char* kMesh = "bunny-npm-lowres.obj";
+
+struct TempDir {
+  fs::path path;
+  TempDir() {
+    std::random_device rd;
+    path = fs::temp_directory_path() / ("chameleon-store-test-" + std::to_string(rd()) + std::to_string(rd()));
+    fs::create_directories(path);
+  }
+  ~TempDir() {
+    std::error_code ec;
+    fs::remove_all(path, ec);
+  }
+  std::string str() const { return path.string(); }
+};
+
+std::unique_ptr<store::Store> open_ok(const std::string& dir, store::StoreOptions o = {}) {
+  std::string err;
+  auto s = store::Store::open(dir, o, &err);
+  EXPECT_TRUE(s) << err;
+  return s;
+}
+
+std::string read_all(const std::string& path) {
+  std::string out;
+  EXPECT_TRUE(read_file(path, out));
+  return out;
+}
+
+store::DocumentRecord record_for(const std::string& id, const std::string& mesh_file, DocumentOptions o = {}) {
+  store::DocumentRecord r;
+  r.id = id;
+  r.name = "painted " + mesh_file;
+  r.mesh_name = mesh_file;
+  r.mesh_format = fs::path(mesh_file).extension().string().substr(1);
+  r.mesh_bytes = read_all(mesh_path(mesh_file));
+  r.options = o;
+  r.created_unix_ms = 1234;
+  return r;
+}
+
+// Applies op as user and appends the delta; returns it.
+Delta apply_store(Document& doc, store::Store& s, const std::string& id, const Operation& op, UserId user) {
+  Delta d = apply_ok(doc, op, user);
+  std::string err;
+  EXPECT_TRUE(s.append(id, d, &err)) << err;
+  return d;
+}
+
+// Two users: strokes, laser, fill, undo / redo, boundary, dunk + undo.
+void paint_session(Document& doc, store::Store& s, const std::string& id) {
+  const Camera front = view(doc, "front", W, H), back = view(doc, "back", W, H);
+  apply_store(doc, s, id, stroke(front, line_points({260, 300}, {400, 300}, 50), 10, kRed), 1);
+  apply_store(doc, s, id, stroke(back, line_points({250, 250}, {390, 260}, 50), 12, kBlue, true), 2);
+  FillOp fill;
+  fill.camera = front;
+  fill.point = {330, 300};
+  fill.color = kGreen;
+  apply_store(doc, s, id, fill, 2);
+  apply_store(doc, s, id, stroke(front, line_points({280, 200}, {360, 340}, 30), 8, kBlue), 1);
+  apply_store(doc, s, id, UndoOp{}, 1);
+  apply_store(doc, s, id, UndoOp{}, 1);
+  apply_store(doc, s, id, RedoOp{}, 1);
+  BoundaryOp b;
+  b.edges = {{doc.mesh().faces[10][0], doc.mesh().faces[10][1]}};
+  apply_store(doc, s, id, b, 1);
+  DunkOp dunk;
+  dunk.color = {10, 20, 30, 255};
+  apply_store(doc, s, id, dunk, 2);
+  apply_store(doc, s, id, UndoOp{}, 2);
+  apply_store(doc, s, id, stroke(front, line_points({300, 250}, {330, 330}, 20), 14, {200, 100, 0, 255}, false, 0.6f), 2);
+}
+
+std::unique_ptr<Document> restore_ok(const store::StoredDocument& sd) {
+  auto r = store::restore_document(sd, renderer());
+  if (auto* e = std::get_if<std::string>(&r)) {
+    ADD_FAILURE() << *e;
+    return nullptr;
+  }
+  return std::move(std::get<std::unique_ptr<Document>>(r));
+}
+
+std::string open_error(const std::string& dir) {
+  std::string err;
+  auto s = store::Store::open(dir, {}, &err);
+  EXPECT_FALSE(s) << "opened a database that should be refused";
+  return err;
+}
+}  // namespace
+
+TEST(Store, CreatesTheSchemaOnce) {
+  TempDir dir;
+  { auto s = open_ok(dir.str()); ASSERT_TRUE(s); EXPECT_EQ(s->path(), (dir.path / "chameleon.db").string()); }
+  EXPECT_TRUE(fs::exists(dir.path / "chameleon.db"));
+  EXPECT_FALSE(fs::exists(dir.path / "chameleon.db.init"));
+  auto s = open_ok(dir.str());
+  ASSERT_TRUE(s);
+  std::string err;
+  auto all = s->load_all(&err);
+  ASSERT_TRUE(all) << err;
+  EXPECT_TRUE(all->empty());
+}
+
+TEST(Store, RestoresStateHashRendersAndUndoAfterReopen) {
+  TempDir dir;
+  const std::string id = "0123456789abcdef0123456789abcdef";
+  uint64_t hash = 0;
+  Image before_front, before_back;
+  std::unique_ptr<Document> doc;
+  {
+    auto s = open_ok(dir.str());
+    ASSERT_TRUE(s);
+    std::string err;
+    ASSERT_TRUE(s->create_document(record_for(id, kMesh), &err)) << err;
+    ASSERT_TRUE(s->put_user(id, "token-of-alice", 1, &err)) << err;
+    ASSERT_TRUE(s->put_user(id, "token-of-bob", 2, &err)) << err;
+    doc = open_document(kMesh);
+    paint_session(*doc, *s, id);
+    hash = doc->state_hash();
+    before_front = doc->render(view(*doc, "front", W, H));
+    before_back = doc->render(view(*doc, "back", W, H));
+  }
+  // A fresh Store object on the same file, as after a restart.
+  auto s = open_ok(dir.str());
+  ASSERT_TRUE(s);
+  std::string err;
+  auto all = s->load_all(&err);
+  ASSERT_TRUE(all) << err;
+  ASSERT_EQ(all->size(), 1u);
+  const store::StoredDocument& sd = (*all)[0];
+  EXPECT_EQ(sd.record.id, id);
+  EXPECT_EQ(sd.record.name, std::string("painted ") + kMesh);
+  EXPECT_EQ(sd.deltas.size(), doc->seq());
+  ASSERT_EQ(sd.users.size(), 2u);
+  EXPECT_EQ(sd.users[0].token, "token-of-alice");
+  EXPECT_EQ(sd.users[1].user, 2u);
+  auto back = restore_ok(sd);
+  ASSERT_TRUE(back);
+  EXPECT_EQ(back->state_hash(), hash);
+  EXPECT_EQ(back->seq(), doc->seq());
+  EXPECT_EQ(back->render(view(*back, "front", W, H)), before_front);
+  EXPECT_EQ(back->render(view(*back, "back", W, H)), before_back);
+  EXPECT_EQ(back->reachable_patches(), doc->reachable_patches());
+  // Undo history per user came back: the same undo / redo on both gives the same state.
+  for (UserId u : {2u, 1u, 2u}) {
+    apply_ok(*doc, UndoOp{}, u);
+    apply_ok(*back, UndoOp{}, u);
+    EXPECT_EQ(back->state_hash(), doc->state_hash());
+  }
+  apply_ok(*doc, RedoOp{}, 1);
+  apply_ok(*back, RedoOp{}, 1);
+  EXPECT_EQ(back->state_hash(), doc->state_hash());
+  // A single document loads by id; an unknown id is an error, not an empty document.
+  EXPECT_TRUE(s->load(id, &err)) << err;
+  EXPECT_FALSE(s->load("nope", &err));
+  EXPECT_NE(err.find("not in the store"), std::string::npos) << err;
+}
+
+TEST(Store, CollectAndCompactKeepRestoreExact) {
+  TempDir dir;
+  const std::string id = "doc-gc";
+  DocumentOptions o;
+  o.max_undo_steps = 3;  // older steps fold and their patches go
+  auto s = open_ok(dir.str());
+  ASSERT_TRUE(s);
+  std::string err;
+  ASSERT_TRUE(s->create_document(record_for(id, kMesh, o), &err)) << err;
+  auto doc = open_document(kMesh, o);
+  const Camera front = view(*doc, "front", W, H);
+  // The same small area painted over and over: without collection storage grows per stroke.
+  for (int i = 0; i < 30; ++i) {
+    const float y = 280 + float(i % 3) * 6;
+    apply_store(*doc, *s, id, stroke(front, line_points({270, y}, {390, y + 10}, 30), 16, {uint8_t(i * 8), 0, 200, 255}), 1 + i % 2);
+    if (i % 7 == 6) apply_store(*doc, *s, id, UndoOp{}, 1 + i % 2);
+  }
+  const store::StoreStats no_gc = s->stats();
+  EXPECT_EQ(no_gc.deltas, doc->seq());
+  ASSERT_TRUE(s->collect_and_compact(id, *doc, &err)) << err;
+  doc->collect_garbage();
+  const store::StoreStats gc = s->stats();
+  EXPECT_LT(gc.patches, no_gc.patches);
+  EXPECT_LT(gc.patch_bytes + gc.delta_bytes, (no_gc.patch_bytes + no_gc.delta_bytes) / 2)
+      << "gc " << gc.patch_bytes << "+" << gc.delta_bytes << " vs " << no_gc.patch_bytes << "+" << no_gc.delta_bytes;
+  // Restore after collection: same hash, and the kept undo steps still work.
+  auto sd = s->load(id, &err);
+  ASSERT_TRUE(sd) << err;
+  EXPECT_FALSE(sd->placeholders.empty());
+  auto back = restore_ok(*sd);
+  ASSERT_TRUE(back);
+  EXPECT_EQ(back->state_hash(), doc->state_hash());
+  EXPECT_EQ(back->reachable_patches(), doc->reachable_patches());
+  for (UserId u : {1u, 2u, 1u}) {
+    apply_store(*doc, *s, id, UndoOp{}, u);
+    apply_ok(*back, UndoOp{}, u);
+    EXPECT_EQ(back->state_hash(), doc->state_hash());
+  }
+  // Storage stays bounded: 60 more strokes with collection every 10 add about nothing to patches.
+  for (int i = 0; i < 60; ++i) {
+    const float y = 280 + float(i % 3) * 6;
+    apply_store(*doc, *s, id, stroke(front, line_points({270, y}, {390, y + 10}, 30), 16, {0, uint8_t(i * 4), 100, 255}), 1);
+    if (i % 10 == 9) {
+      ASSERT_TRUE(s->collect_and_compact(id, *doc, &err)) << err;
+      doc->collect_garbage();
+    }
+  }
+  const store::StoreStats later = s->stats();
+  EXPECT_LT(later.patch_bytes, gc.patch_bytes * 3 + 20000) << later.patch_bytes << " vs " << gc.patch_bytes;
+  auto sd2 = s->load(id, &err);
+  ASSERT_TRUE(sd2) << err;
+  auto back2 = restore_ok(*sd2);
+  ASSERT_TRUE(back2);
+  EXPECT_EQ(back2->state_hash(), doc->state_hash());
+}
+
+TEST(Store, FaceBlobRoundTrips) {
+  std::vector<FaceChange> f(3);
+  for (uint32_t i = 0; i < 3; ++i) {
+    f[i].face = i * 7;
+    f[i].before.patch = 1;
+    f[i].after.patch = 100 + i;
+    f[i].after.uv = {glm::vec2(0.1f * i, 0.2f), glm::vec2(0.3f, 0.4f), glm::vec2(0.5f, 0.6f)};
+    f[i].after.q = {1.0f, 0.9f, 1.1f};
+  }
+  std::vector<FaceChange> g;
+  std::string err;
+  ASSERT_TRUE(store::decode_faces(store::encode_faces(f, true), g, &err)) << err;
+  ASSERT_EQ(g.size(), 3u);
+  for (size_t i = 0; i < 3; ++i) {
+    EXPECT_EQ(g[i].face, f[i].face);
+    EXPECT_EQ(g[i].before, f[i].before);
+    EXPECT_EQ(g[i].after, f[i].after);
+  }
+  std::string blob = store::encode_faces(f, false);
+  g.clear();
+  ASSERT_TRUE(store::decode_faces(blob, g, &err)) << err;
+  EXPECT_EQ(g[2].after, f[2].after);
+  EXPECT_EQ(g[2].before, FaceEntry{});
+  blob[blob.size() / 2] ^= 0x5a;
+  g.clear();
+  EXPECT_FALSE(store::decode_faces(blob, g, &err));
+}
+
+TEST(Store, RefusesAFileThatIsNotADatabase) {
+  TempDir dir;
+  {
+    std::ofstream f(dir.path / "chameleon.db", std::ios::binary);
+    std::mt19937 rng(7);
+    for (int i = 0; i < 8192; ++i) f.put(char(rng()));
+  }
+  const std::string err = open_error(dir.str());
+  std::printf("  refused: %s\n", err.c_str());
+  EXPECT_NE(err.find("chameleon.db"), std::string::npos) << err;
+  EXPECT_NE(err.find("not a SQLite database"), std::string::npos) << err;
+}
+
+TEST(Store, RefusesAnEmptyFile) {
+  TempDir dir;
+  { std::ofstream f(dir.path / "chameleon.db", std::ios::binary); }
+  const std::string err = open_error(dir.str());
+  std::printf("  refused: %s\n", err.c_str());
+  EXPECT_NE(err.find("chameleon.db"), std::string::npos) << err;
+  EXPECT_NE(err.find("empty"), std::string::npos) << err;
+}
+
+TEST(Store, RefusesATruncatedDatabase) {
+  TempDir dir;
+  const std::string id = "doc-trunc";
+  {
+    auto s = open_ok(dir.str());
+    ASSERT_TRUE(s);
+    std::string err;
+    ASSERT_TRUE(s->create_document(record_for(id, kMesh), &err)) << err;
+    auto doc = open_document(kMesh);
+    paint_session(*doc, *s, id);
+    ASSERT_TRUE(s->checkpoint(&err)) << err;
+  }
+  const fs::path db = dir.path / "chameleon.db";
+  ASSERT_FALSE(fs::exists(dir.path / "chameleon.db-wal") && fs::file_size(dir.path / "chameleon.db-wal") > 0);
+  const auto size = fs::file_size(db);
+  ASSERT_GT(size, 8192u);
+  fs::resize_file(db, size / 2);
+  const std::string err = open_error(dir.str());
+  std::printf("  refused: %s\n", err.c_str());
+  EXPECT_NE(err.find("chameleon.db"), std::string::npos) << err;
+  EXPECT_NE(err.find("truncated"), std::string::npos) << err;
+}
+
+TEST(Store, RefusesADamagedDatabase) {
+  TempDir dir;
+  const std::string id = "doc-damaged";
+  {
+    auto s = open_ok(dir.str());
+    ASSERT_TRUE(s);
+    std::string err;
+    ASSERT_TRUE(s->create_document(record_for(id, kMesh), &err)) << err;
+    auto doc = open_document(kMesh);
+    paint_session(*doc, *s, id);
+    ASSERT_TRUE(s->checkpoint(&err)) << err;
+  }
+  // Garbage over pages in the middle (same length): only the integrity check can tell.
+  const fs::path db = dir.path / "chameleon.db";
+  std::string bytes = read_all(db.string());
+  std::mt19937 rng(11);
+  for (size_t i = 4096; i < bytes.size() && i < 4096 * 5; ++i) bytes[i] = char(rng());
+  ASSERT_TRUE(write_file(db.string(), bytes));
+  const std::string err = open_error(dir.str());
+  std::printf("  refused: %s\n", err.c_str());
+  EXPECT_NE(err.find("chameleon.db"), std::string::npos) << err;
+  EXPECT_TRUE(err.find("damaged") != std::string::npos || err.find("malformed") != std::string::npos) << err;
+}
+
+TEST(Store, RefusesAnotherSchemaVersionOrAForeignDatabase) {
+  TempDir dir;
+  { auto s = open_ok(dir.str()); ASSERT_TRUE(s); }
+  const std::string path = (dir.path / "chameleon.db").string();
+  sqlite3* db = nullptr;
+  ASSERT_EQ(sqlite3_open(path.c_str(), &db), SQLITE_OK);
+  ASSERT_EQ(sqlite3_exec(db, "PRAGMA user_version=99", nullptr, nullptr, nullptr), SQLITE_OK);
+  sqlite3_close(db);
+  std::string err = open_error(dir.str());
+  std::printf("  refused: %s\n", err.c_str());
+  EXPECT_NE(err.find("chameleon.db"), std::string::npos) << err;
+  EXPECT_NE(err.find("schema version 99"), std::string::npos) << err;
+
+  TempDir other;
+  const std::string p2 = (other.path / "chameleon.db").string();
+  ASSERT_EQ(sqlite3_open(p2.c_str(), &db), SQLITE_OK);
+  ASSERT_EQ(sqlite3_exec(db, "CREATE TABLE t(x); INSERT INTO t VALUES (1);", nullptr, nullptr, nullptr), SQLITE_OK);
+  sqlite3_close(db);
+  err = open_error(other.str());
+  EXPECT_NE(err.find("schema version 0"), std::string::npos) << err;
+}
+
+TEST(Store, IdsAreDataNotPaths) {
+  TempDir dir;
+  auto s = open_ok(dir.str());
+  ASSERT_TRUE(s);
+  std::string err;
+  const std::string id = "../../etc/passwd\n'; DROP TABLE documents; --";
+  ASSERT_TRUE(s->create_document(record_for(id, kMesh), &err)) << err;
+  ASSERT_TRUE(s->put_user(id, "../x", 1, &err)) << err;
+  std::vector<std::string> names;
+  for (const auto& e : fs::directory_iterator(dir.path)) names.push_back(e.path().filename().string());
+  for (const std::string& n : names) EXPECT_EQ(n.rfind("chameleon.db", 0), 0u) << n;
+  auto ids = s->document_ids(&err);
+  ASSERT_EQ(ids.size(), 1u);
+  EXPECT_EQ(ids[0], id);
+  EXPECT_TRUE(s->remove_document(id, &err)) << err;
+  EXPECT_TRUE(s->document_ids(&err).empty());
+}
+
+TEST(Store, NormalSynchronousAlsoRestores) {
+  TempDir dir;
+  store::StoreOptions o;
+  o.synchronous_full = false;
+  o.png_level = 3;
+  uint64_t hash;
+  {
+    auto s = open_ok(dir.str(), o);
+    ASSERT_TRUE(s);
+    std::string err;
+    ASSERT_TRUE(s->create_document(record_for("n", kMesh), &err)) << err;
+    auto doc = open_document(kMesh);
+    paint_session(*doc, *s, "n");
+    hash = doc->state_hash();
+  }
+  auto s = open_ok(dir.str(), o);
+  ASSERT_TRUE(s);
+  auto sd = s->load("n");
+  ASSERT_TRUE(sd);
+  auto back = restore_ok(*sd);
+  ASSERT_TRUE(back);
+  EXPECT_EQ(back->state_hash(), hash);
+}
