@@ -1,0 +1,7 @@
+// libFuzzer harness: the PLY loader (server/core/mesh_io.cpp) through load_mesh_bytes.
+#include "mesh_check.h"
+
+extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
+  fuzz::load_and_check(data, size, "fuzz.ply");
+  return 0;
+}
