@@ -26,6 +26,8 @@ if [ ! -f node_modules/.chameleon-installed ] || [ package.json -nt node_modules
   npm install --no-audit --no-fund --loglevel=error
   touch node_modules/.chameleon-installed
 fi
+# The server serves only web_client/: put the three.js files it imports there (git-ignored).
+sh web_client/vendor.sh
 
 BUILD_DIR=${BUILD_DIR:-build}
 cmake -S . -B "$BUILD_DIR" -DCMAKE_BUILD_TYPE=RelWithDebInfo -DCHAMELEON_WITH_NET=ON -DCHAMELEON_WITH_EXPORT=ON > /dev/null
