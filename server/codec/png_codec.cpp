@@ -18,16 +18,6 @@ void write_cb(png_structp png, png_bytep data, png_size_t len) {
 }
 void flush_cb(png_structp) {}
 
-struct ReadState {
-  std::string_view bytes;
-  size_t pos = 0;
-};
-void read_cb(png_structp png, png_bytep data, png_size_t len) {
-  auto* st = static_cast<ReadState*>(png_get_io_ptr(png));
-  if (st->pos + len > st->bytes.size()) png_error(png, "truncated PNG");
-  std::memcpy(data, st->bytes.data() + st->pos, len);
-  st->pos += len;
-}
 void error_cb(png_structp png, png_const_charp msg) {
   auto* err = static_cast<std::string*>(png_get_error_ptr(png));
   if (err) *err = msg;
@@ -64,32 +54,25 @@ std::string encode_png(const Image& image, int level) {
 std::variant<Image, std::string> decode_png(std::string_view bytes) {
   if (bytes.size() < 8 || png_sig_cmp(reinterpret_cast<png_const_bytep>(bytes.data()), 0, 8) != 0)
     return std::string("not a PNG file (bad signature)");
-  std::string err = "corrupt PNG";
-  png_structp png = png_create_read_struct(PNG_LIBPNG_VER_STRING, &err, error_cb, warn_cb);
-  png_infop info = png_create_info_struct(png);
-  ReadState st{bytes, 0};
-  Image img;
-  if (setjmp(png_jmpbuf(png))) {
-    png_destroy_read_struct(&png, &info, nullptr);
-    return "PNG: " + err;
+  // libpng's simplified API: no setjmp in our frames (a longjmp past C++ objects would skip
+  // their destructors), every format expanded to RGBA8, errors reported in image.message.
+  png_image image;
+  std::memset(&image, 0, sizeof image);
+  image.version = PNG_IMAGE_VERSION;
+  if (!png_image_begin_read_from_memory(&image, bytes.data(), bytes.size()))
+    return std::string("PNG: ") + image.message;
+  if (image.width == 0 || image.height == 0 || image.width > 16384 || image.height > 16384) {
+    png_image_free(&image);
+    return std::string("PNG: image size out of range (1..16384 per side)");
   }
-  png_set_read_fn(png, &st, read_cb);
-  png_set_user_limits(png, 16384, 16384);
-  png_read_info(png, info);
-  png_set_expand(png);
-  png_set_strip_16(png);
-  png_set_gray_to_rgb(png);
-  png_set_add_alpha(png, 0xff, PNG_FILLER_AFTER);
-  png_set_interlace_handling(png);
-  png_read_update_info(png, info);
-  const int w = int(png_get_image_width(png, info)), h = int(png_get_image_height(png, info));
-  if (png_get_rowbytes(png, info) != size_t(w) * 4) png_error(png, "unsupported PNG layout");
-  img = Image(w, h);
-  std::vector<png_bytep> rows(static_cast<size_t>(h));
-  for (int y = 0; y < h; ++y) rows[size_t(y)] = reinterpret_cast<png_bytep>(&img.at(0, y));
-  png_read_image(png, rows.data());
-  png_read_end(png, nullptr);
-  png_destroy_read_struct(&png, &info, nullptr);
+  image.format = PNG_FORMAT_RGBA;
+  Image img(int(image.width), int(image.height));
+  if (!png_image_finish_read(&image, nullptr, img.pixels.data(), 0, nullptr)) {
+    std::string why = std::string("PNG: ") + image.message;
+    png_image_free(&image);
+    return why;
+  }
+  png_image_free(&image);
   return img;
 }
 
