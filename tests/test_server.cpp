@@ -141,7 +141,9 @@ struct Painter {
       if (h->kind == Kind::Mesh) {
         mesh = decode_draco(std::string_view(m->data).substr(kHeaderBytes), &err);
         EXPECT_TRUE(mesh) << err;
-        if (mesh) EXPECT_EQ(mesh->faces.size(), h->a);
+        if (mesh) {
+          EXPECT_EQ(mesh->faces.size(), h->a);
+        }
       } else if (h->kind == Kind::Patch) {
         auto img = decode_png(std::string_view(m->data).substr(kHeaderBytes));
         EXPECT_TRUE(std::holds_alternative<Image>(img));
@@ -640,7 +642,7 @@ TEST(ServerProcess, SigtermStopsCleanlyAndDataSurvivesARestart) {
   const std::string id = json::parse(up.body)["id"];
   std::string hash;
   {
-    auto a = Painter::join(id, "", 0, c.port);
+    auto a = Painter::join(id, "&user=painter1", 0, c.port);
     a->snapshot();
     ASSERT_EQ(a->reply_to(a->op(stroke(m, "front", line({250, 240}, {390, 240}, 20), 10, "#00ffff"))).value("type", ""), "ack");
     ASSERT_EQ(a->reply_to(a->op({{"op", "dunk"}, {"color", "#808000"}})).value("type", ""), "ack");
@@ -663,9 +665,50 @@ TEST(ServerProcess, SigtermStopsCleanlyAndDataSurvivesARestart) {
     b->snapshot();
     EXPECT_EQ(b->local_hash(), hash);
     EXPECT_EQ(b->server_hash(), hash);
+    // The token's undo history came back too: it undoes the stroke (seq 1).
+    auto a = Painter::join(id, "&user=painter1", 0, c2.port);
+    a->snapshot();
+    json u = a->reply_to(a->op({{"op", "undo"}}));
+    EXPECT_EQ(u.value("type", ""), "ack") << u.dump();
+    json d = a->until([](const json& j) { return j.value("type", "") == "delta"; }, 30s, true);
+    EXPECT_EQ(d.value("target_seq", 0), 1) << d.dump();
+    EXPECT_EQ(a->local_hash(), a->server_hash());
   }
   EXPECT_EQ(http("DELETE", "/api/documents/" + id, {}, {}, c2.port).status, 204);
-  EXPECT_FALSE(fs::exists(data / id));
   EXPECT_EQ(stop_server(c2), 0);
+  // Deleted for good: a third start does not bring it back.
+  Child c3 = start_server(bin, data.string(), g_env->web.string());
+  ASSERT_NE(c3.port, 0);
+  EXPECT_EQ(http("GET", "/api/documents/" + id, {}, {}, c3.port).status, 404);
+  EXPECT_EQ(stop_server(c3), 0);
   fs::remove_all(data);
+}
+
+TEST(ServerSession, RequestsOverTheRateLimitAreRefusedAndTheConnectionGoesOn) {
+  const std::string id = upload(kBunny, "bunny.obj");
+  auto a = Painter::join(id);
+  a->snapshot();
+  // The test server allows 1000 requests per second (burst 1000): 1500 at once must hit it.
+  std::string burst;
+  int first = 0;
+  for (int i = 0; i < 1500; ++i) {
+    const int rid = a->next_id++;
+    if (!first) first = rid;
+    ASSERT_TRUE(a->ws->send_text(json{{"type", "hash"}, {"id", rid}}.dump()));
+  }
+  int limited = 0, answered = 0;
+  while (answered + limited < 1500) {
+    json j = a->until([](const json& m) { return m.value("type", "") == "hash" || m.value("type", "") == "error"; });
+    ASSERT_FALSE(j.is_null());
+    if (j["type"] == "error") {
+      EXPECT_EQ(j["code"], "rate_limited");
+      ++limited;
+    } else {
+      ++answered;
+    }
+  }
+  EXPECT_GT(limited, 0);
+  EXPECT_GE(answered, 1000);
+  std::this_thread::sleep_for(1100ms);
+  EXPECT_FALSE(a->server_hash().empty());
 }

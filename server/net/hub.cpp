@@ -20,6 +20,7 @@
 #include "egl_renderer.h"
 #include "mesh_io.h"
 #include "png_codec.h"
+#include "store.h"
 #if __has_include("export.h")
 #include "export.h"
 #define CHAMELEON_NET_EXPORT 1
@@ -129,7 +130,8 @@ struct Channel::Doc {
   std::unique_ptr<Document> doc;
   std::unordered_map<PatchId, uint32_t> live;  // faces per patch in use
   std::unordered_map<PatchId, uint32_t> born;  // seq of the operation that made a patch
-  std::FILE* log = nullptr;                    // --data: operation log
+  bool stored = false;                         // kept in the Store (--data)
+  uint64_t ops_since_compact = 0;
 
   // Encoded PATCH messages, shared by every delta and snapshot that sends them.
   std::mutex frames_mu;
@@ -148,10 +150,6 @@ struct Channel::Doc {
   uint32_t next_client = 1;
   std::unordered_map<std::string, uint32_t> users;  // token -> user
   uint32_t next_user = 1;
-
-  ~Doc() {
-    if (log) std::fclose(log);
-  }
 };
 
 struct Hub::Impl {
@@ -162,6 +160,11 @@ struct Hub::Impl {
   std::vector<std::thread> workers;
   std::unique_ptr<EglRenderer> renderer;  // GL thread only
   std::string gl_name;
+  // --data: the durable store, written by one thread in GL order (so an operation's delta goes
+  // out, and is acknowledged, only after its COMMIT).
+  std::unique_ptr<store::Store> store;
+  TaskQueue store_q;
+  std::thread store_thread;
 
   std::mutex docs_mu;
   std::unordered_map<std::string, std::shared_ptr<Channel::Doc>> docs;
@@ -211,14 +214,20 @@ struct Hub::Impl {
   }
 
   // GL thread: appends a slot in document order, then hands its encodings to the workers.
-  void push_slot(const DocPtr& d, std::shared_ptr<Slot> s, std::vector<std::pair<size_t, PatchPtr>> encode) {
-    s->pending.store(int(encode.size()), std::memory_order_release);
+  void push_slot(const DocPtr& d, std::shared_ptr<Slot> s, std::vector<std::pair<size_t, PatchPtr>> encode,
+                 std::function<void()> durable = {}) {
+    s->pending.store(int(encode.size()) + (durable ? 1 : 0), std::memory_order_release);
     {
       std::lock_guard<std::mutex> lk(d->out_mu);
       d->outbox.push_back(s);
     }
+    if (durable)
+      store_q.push([this, d, s, durable = std::move(durable)] {
+        durable();
+        if (s->pending.fetch_sub(1, std::memory_order_acq_rel) == 1) flush(*d);
+      });
     if (encode.empty()) {
-      flush(*d);
+      if (!durable) flush(*d);
       return;
     }
     const int level = hub->options_.png_level;
@@ -337,12 +346,6 @@ struct Hub::Impl {
     }
     std::sort(send.begin(), send.end());
     update_counters(*d);
-    if (d->log) {
-      const std::string line = dump({{"user", user}, {"op", protocol::encode_operation(op)}}) + "\n";
-      std::fwrite(line.data(), 1, line.size(), d->log);
-      std::fflush(d->log);
-    }
-
     auto s = std::make_shared<Slot>();
     std::vector<std::pair<size_t, PatchPtr>> encode;
     for (PatchId p : send) add_patch_out(d, *s, Out::All, 0, p, encode);
@@ -360,7 +363,28 @@ struct Hub::Impl {
     }
     s->outs.push_back({Out::All, 0, text_frame(dump(dj))});
     s->outs.push_back({Out::One, client, text_frame(dump({{"type", "ack"}, {"id", id}, {"seq", seq}}))});
-    push_slot(d, s, std::move(encode));
+    std::function<void()> durable;
+    if (store && d->stored) {
+      durable = [this, d, delta = std::make_shared<const Delta>(delta)] {
+        std::string why;
+        if (!store->append(d->id, *delta, &why))
+          std::fprintf(stderr, "chameleon serve: store: %s: seq %llu: %s\n", d->id.c_str(),
+                       static_cast<unsigned long long>(delta->seq), why.c_str());
+      };
+      // Keep the database bounded now and then (the store's collect + compact reads the
+      // document, so it runs here on the GL thread, queued behind the appends before it).
+      if (++d->ops_since_compact >= 500) {
+        d->ops_since_compact = 0;
+        std::string why;
+        std::promise<void> flushed;
+        auto f = flushed.get_future();
+        store_q.push([&flushed] { flushed.set_value(); });
+        f.wait();
+        if (!store->collect_and_compact(d->id, *d->doc, &why))
+          std::fprintf(stderr, "chameleon serve: store: compact %s: %s\n", d->id.c_str(), why.c_str());
+      }
+    }
+    push_slot(d, s, std::move(encode), std::move(durable));
   }
 
   void gl_pick(const DocPtr& d, uint32_t client, json id, const protocol::PickQuery& q) {
@@ -394,28 +418,23 @@ struct Hub::Impl {
     s->outs.push_back({Out::All, 0, text_frame(dump({{"type", "closed"}, {"reason", "deleted"}}))});
     s->outs.push_back({Out::CloseAll, 0, nullptr, 4410, "document deleted"});
     push_slot(d, s, {});
-    if (d->log) {
-      std::fclose(d->log);
-      d->log = nullptr;
-    }
     d->doc.reset();  // on the GL thread, as every Document call
     d->live.clear();
   }
 
   // ---- store -------------------------------------------------------------------------------
 
-  fs::path doc_dir(const std::string& id) const { return fs::path(hub->options_.data_dir) / id; }
-
-  void write_meta(Channel::Doc& d) {
-    if (hub->options_.data_dir.empty() || d.is_sample) return;
-    json meta;
-    {
-      std::lock_guard<std::mutex> lk(d.meta_mu);
-      meta = {{"id", d.id}, {"name", d.name}, {"file", d.filename}};
-    }
-    std::ofstream(doc_dir(d.id) / "meta.json.tmp") << meta.dump();
-    std::error_code ec;
-    fs::rename(doc_dir(d.id) / "meta.json.tmp", doc_dir(d.id) / "meta.json", ec);
+  // Any thread: queued behind the appends already queued.
+  void store_later(std::function<void(store::Store&)> f) {
+    if (!store) return;
+    store_q.push([this, f = std::move(f)] { f(*store); });
+  }
+  void store_rename(const Channel::Doc& d, const std::string& name) {
+    if (!d.stored) return;
+    store_later([id = d.id, name](store::Store& st) {
+      std::string why;
+      if (!st.rename_document(id, name, &why)) std::fprintf(stderr, "chameleon serve: store: %s\n", why.c_str());
+    });
   }
 };
 
@@ -459,7 +478,7 @@ void Channel::rename(nlohmann::json id, std::string name) {
     doc_->name = name;
   }
   auto* impl = hub_->impl_.get();
-  impl->write_meta(*doc_);
+  impl->store_rename(*doc_, name);
   impl->gl.push([impl, d = doc_, c = client_, id = std::move(id), name = std::move(name)] {
     impl->gl_rename(d, c, id, name);
   });
@@ -525,69 +544,63 @@ std::unique_ptr<Hub> Hub::create(HubOptions options, std::string* error) {
       while (impl->work.pop(f)) f();
     });
 
-  // Reload the store.
+  // Reload the store: every document, rebuilt on the GL thread by replaying its deltas.
   if (!hub->options_.data_dir.empty()) {
     std::error_code ec;
     fs::create_directories(hub->options_.data_dir, ec);
-    for (const auto& ent : fs::directory_iterator(hub->options_.data_dir, ec)) {
-      if (!ent.is_directory()) continue;
-      std::ifstream mf(ent.path() / "meta.json");
-      if (!mf) continue;
-      std::string text((std::istreambuf_iterator<char>(mf)), std::istreambuf_iterator<char>());
-      auto pj = protocol::parse_json(text);
-      if (!std::holds_alternative<json>(pj)) continue;
-      const json& meta = std::get<json>(pj);
-      if (!meta.is_object() || !meta.contains("file") || !meta["file"].is_string()) continue;
-      const std::string id = ent.path().filename().string();
-      const std::string file = meta["file"].get<std::string>();
-      const std::string name = meta.value("name", file);
-      auto r = hub->create_document_from_file((ent.path() / ("mesh" + extension_of(file))).string(), id, name);
-      if (auto* e = std::get_if<HubError>(&r)) {
-        std::fprintf(stderr, "chameleon serve: store: %s: %s\n", id.c_str(), e->reason.c_str());
-        continue;
-      }
-      // Replay the log on the GL thread, then keep appending to it.
-      std::promise<void> done;
-      auto dfut = done.get_future();
-      std::shared_ptr<Channel::Doc> d;
-      {
-        std::lock_guard<std::mutex> lk(impl->docs_mu);
-        d = impl->docs[id];
-      }
-      const fs::path log = ent.path() / "ops.jsonl";
-      impl->gl.push([impl, d, log, &done] {
-        std::ifstream in(log);
-        std::string line;
-        uint32_t max_user = 0;
-        while (std::getline(in, line)) {
-          auto pl = protocol::parse_json(line);
-          if (!std::holds_alternative<json>(pl)) continue;
-          const json& j = std::get<json>(pl);
-          if (!j.is_object() || !j.contains("op") || !j.contains("user") || !j["user"].is_number_unsigned()) continue;
-          auto op = protocol::decode_operation(j["op"]);
-          if (!std::holds_alternative<Operation>(op)) continue;
-          const uint32_t u = j["user"].get<uint32_t>();
-          max_user = std::max(max_user, u);
-          auto r = d->doc->apply(std::get<Operation>(op), u);
-          if (auto* delta = std::get_if<Delta>(&r)) {
-            for (const PatchPtr& p : delta->new_patches) d->born[p->id] = uint32_t(delta->seq);
-            for (const FaceChange& c : delta->faces) {
-              auto it = d->live.find(c.before.patch);
-              if (it != d->live.end() && it->second > 0 && --it->second == 0) d->live.erase(it);
-              ++d->live[c.after.patch];
-            }
-          }
-        }
-        {
-          std::lock_guard<std::mutex> lk(d->out_mu);
-          d->next_user = max_user + 1;
-        }
-        impl->update_counters(*d);
-        d->log = std::fopen(log.string().c_str(), "ab");
-        done.set_value();
-      });
-      dfut.wait();
+    std::string why;
+    impl->store = store::Store::open(hub->options_.data_dir, store::StoreOptions{}, &why);
+    if (!impl->store) {
+      if (error) *error = "--data " + hub->options_.data_dir + ": " + why;
+      return nullptr;  // ~Hub stops the threads
     }
+    impl->store_thread = std::thread([impl] {
+      std::function<void()> f;
+      while (impl->store_q.pop(f)) f();
+    });
+    auto all = impl->store->load_all(&why);
+    if (!all) {
+      if (error) *error = "--data " + hub->options_.data_dir + ": " + why;
+      return nullptr;
+    }
+    std::promise<std::string> done;
+    auto fut = done.get_future();
+    impl->gl.push([impl, all = std::move(*all), &done]() mutable {
+      for (store::StoredDocument& sd : all) {
+        auto r = store::restore_document(sd, *impl->renderer);
+        if (auto* e = std::get_if<std::string>(&r)) {
+          std::fprintf(stderr, "chameleon serve: store: %s (skipped)\n", e->c_str());
+          continue;
+        }
+        auto d = std::make_shared<Channel::Doc>();
+        d->id = sd.record.id;
+        d->name = sd.record.name;
+        d->filename = sd.record.mesh_name;
+        d->stored = true;
+        d->doc = std::move(std::get<std::unique_ptr<Document>>(r));
+        d->mesh = std::make_shared<const Mesh>(d->doc->mesh());
+        d->faces = uint32_t(d->mesh->faces.size());
+        d->vertices = uint32_t(d->mesh->positions.size());
+        std::string derr;
+        d->draco = std::make_shared<const std::string>(encode_draco(*d->mesh, 16, &derr));
+        for (const FaceEntry& e : d->doc->entries()) ++d->live[e.patch];
+        uint32_t max_user = 0;
+        for (const Delta& delta : sd.deltas) {
+          for (const PatchPtr& p : delta.new_patches) d->born[p->id] = uint32_t(delta.seq);
+          max_user = std::max(max_user, delta.user);
+        }
+        for (const store::StoredUser& u : sd.users) {
+          d->users[u.token] = u.user;
+          max_user = std::max(max_user, u.user);
+        }
+        d->next_user = max_user + 1;
+        impl->update_counters(*d);
+        std::lock_guard<std::mutex> lk(impl->docs_mu);
+        impl->docs[d->id] = d;
+      }
+      done.set_value({});
+    });
+    fut.wait();
   }
   return hub;
 }
@@ -613,6 +626,8 @@ Hub::~Hub() {
   });
   impl->gl.stop();
   if (impl->gl_thread.joinable()) impl->gl_thread.join();
+  impl->store_q.stop();  // after the GL thread: it queues the appends
+  if (impl->store_thread.joinable()) impl->store_thread.join();
   impl->work.stop();
   for (auto& t : impl->workers) t.join();
   for (auto& d : docs) {
@@ -668,12 +683,23 @@ void Hub::create_document(std::string bytes, std::string filename, std::string n
       for (const FaceEntry& e : d->doc->entries()) ++d->live[e.patch];
       impl->update_counters(*d);
       if (persist) {
-        std::error_code ec;
-        fs::create_directories(impl->doc_dir(d->id), ec);
-        write_file((impl->doc_dir(d->id) / ("mesh" + extension_of(filename))).string(), bytes);
-        impl->write_meta(*d);
-        d->log = std::fopen((impl->doc_dir(d->id) / "ops.jsonl").string().c_str(), "ab");
-      }  // a document reloaded from the store gets its log back in Hub::create, after replay
+        store::DocumentRecord rec;
+        rec.id = d->id;
+        rec.name = d->name;
+        rec.mesh_name = filename;
+        rec.mesh_format = extension_of(filename).substr(std::min<size_t>(1, extension_of(filename).size()));
+        rec.mesh_bytes = std::move(bytes);
+        rec.options = options_.document;
+        rec.created_unix_ms = std::chrono::duration_cast<std::chrono::milliseconds>(
+                                  std::chrono::system_clock::now().time_since_epoch()).count();
+        // The document (and its mesh bytes) is written before anyone can paint on it; the
+        // appends that follow are queued behind it on the same store thread.
+        d->stored = true;
+        impl->store_later([rec = std::move(rec)](store::Store& st) {
+          std::string why;
+          if (!st.create_document(rec, &why)) std::fprintf(stderr, "chameleon serve: store: %s\n", why.c_str());
+        });
+      }
       {
         std::lock_guard<std::mutex> lk(impl->docs_mu);
         while (impl->docs.count(d->id)) d->id = random_id();  // 2^-128: never, but cheap
@@ -733,8 +759,8 @@ std::optional<DocInfo> Hub::rename(const std::string& id, std::string name) {
     std::lock_guard<std::mutex> lk(d->meta_mu);
     d->name = name;
   }
-  impl_->write_meta(*d);
   Impl* impl = impl_.get();
+  impl->store_rename(*d, name);
   impl->gl.push([impl, d, name] { impl->gl_rename(d, 0, nullptr, name); });
   return info(id);
 }
@@ -752,10 +778,11 @@ int Hub::remove(const std::string& id) {
   d->deleted = true;
   Impl* impl = impl_.get();
   impl->gl.push([impl, d] { impl->gl_delete(d); });
-  if (!options_.data_dir.empty()) {
-    std::error_code ec;
-    fs::remove_all(impl->doc_dir(id), ec);
-  }
+  if (d->stored)
+    impl->store_later([id](store::Store& st) {
+      std::string why;
+      if (!st.remove_document(id, &why)) std::fprintf(stderr, "chameleon serve: store: %s\n", why.c_str());
+    });
   return 0;
 }
 
@@ -821,7 +848,14 @@ std::shared_ptr<Channel> Hub::join(const std::string& id, const std::string& use
       user = d->next_user++;
     } else {
       auto [it, fresh] = d->users.emplace(user_token, 0);
-      if (fresh) it->second = d->next_user++;
+      if (fresh) {
+        it->second = d->next_user++;
+        if (d->stored)
+          impl_->store_later([id = d->id, tok = user_token, u = it->second](store::Store& st) {
+            std::string why;
+            if (!st.put_user(id, tok, u, &why)) std::fprintf(stderr, "chameleon serve: store: %s\n", why.c_str());
+          });
+      }
       user = it->second;
     }
     d->clients[client] = Channel::Doc::Client{std::move(peer), user, false, nullptr};
