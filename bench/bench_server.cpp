@@ -3,7 +3,7 @@
 // every 250 ms; snapshot bytes and time for a painted 50k-face model; Draco bytes against raw
 // arrays. Prints one JSON object.
 //
-//   bench_server [--seconds S] [--mesh-dir DIR] [--strokes N]
+//   bench_server [--seconds S] [--mesh-dir DIR] [--strokes N] [--data DIR]
 #include <algorithm>
 #include <atomic>
 #include <chrono>
@@ -188,12 +188,14 @@ int main(int argc, char** argv) {
   double seconds = 10;
   int paint_strokes = 150;
   std::string mesh_dir = CHAMELEON_MESH_DIR;
+  std::string data_dir;  // --data: documents go through the SQLite store (commit before the delta)
   for (int i = 1; i < argc; ++i) {
     if (!std::strcmp(argv[i], "--seconds") && i + 1 < argc) seconds = std::atof(argv[++i]);
     else if (!std::strcmp(argv[i], "--mesh-dir") && i + 1 < argc) mesh_dir = argv[++i];
     else if (!std::strcmp(argv[i], "--strokes") && i + 1 < argc) paint_strokes = std::atoi(argv[++i]);
+    else if (!std::strcmp(argv[i], "--data") && i + 1 < argc) data_dir = argv[++i];
     else {
-      std::fprintf(stderr, "usage: bench_server [--seconds S] [--mesh-dir DIR] [--strokes N]\n");
+      std::fprintf(stderr, "usage: bench_server [--seconds S] [--mesh-dir DIR] [--strokes N] [--data DIR]\n");
       return 2;
     }
   }
@@ -203,6 +205,7 @@ int main(int argc, char** argv) {
   ServerOptions o;
   o.port = 0;
   o.hub.limits.ops_per_second = 1000;
+  o.hub.data_dir = data_dir;
   std::string err;
   auto srv = Server::create(o, &err);
   if (!srv) {
@@ -213,6 +216,7 @@ int main(int argc, char** argv) {
   json out;
   out["gl_renderer"] = srv->hub().gl_renderer();
   out["hardware_threads"] = std::thread::hardware_concurrency();
+  out["store"] = data_dir.empty() ? "none (memory only)" : "SQLite, synchronous=FULL, in " + data_dir;
 
   // Draco against raw arrays.
   json draco = json::array();
