@@ -249,7 +249,7 @@ std::string encode_faces(const std::vector<FaceChange>& faces, bool with_before)
   return out;
 }
 
-bool decode_faces(std::string_view blob, std::vector<FaceChange>& out, std::string* error) {
+bool decode_faces(std::string_view blob, std::vector<FaceChange>& out, std::string* error, bool* had_before) {
   auto fail = [&](const char* why) {
     if (error) *error = why;
     return false;
@@ -267,6 +267,7 @@ bool decode_faces(std::string_view blob, std::vector<FaceChange>& out, std::stri
     return fail("face blob does not decompress");
   Reader r{raw};
   const bool with_before = r.get<uint8_t>() != 0;
+  if (had_before) *had_before = with_before;
   const uint32_t count = r.get<uint32_t>();
   if (r.fail || uint64_t(count) * (with_before ? 92 : 48) + 5 != n) return fail("face blob has the wrong length");
   out.resize(count);
@@ -476,7 +477,11 @@ bool Store::append(const std::string& doc_id, const Delta& d, std::string* error
   std::vector<std::string> pngs;
   pngs.reserve(d.new_patches.size());
   for (const PatchPtr& p : d.new_patches) pngs.push_back(encode_png(p->image, options_.png_level));
-  const std::string faces = encode_faces(d.faces, true);
+  // `before` of a face is what the state held just before the delta, so restore_document()
+  // rebuilds it while replaying; it is stored only if a face appears twice in one delta.
+  bool dup = false;
+  for (size_t i = 1; i < d.faces.size() && !dup; ++i) dup = d.faces[i].face == d.faces[i - 1].face;
+  const std::string faces = encode_faces(d.faces, dup);
   const std::string bounds = encode_boundaries(d.boundaries);
   const std::string ids = encode_ids(d.new_patches);
 
@@ -611,7 +616,9 @@ std::optional<StoredDocument> Store::load_locked(const std::string& doc_id, std:
         }
       }
       std::string e;
-      if (!decode_faces(st.blob(5), d.faces, &e)) return fail("delta " + std::to_string(d.seq) + ": " + e);
+      bool had_before = false;
+      if (!decode_faces(st.blob(5), d.faces, &e, &had_before)) return fail("delta " + std::to_string(d.seq) + ": " + e);
+      out.befores_stored.push_back(had_before);
       if (!decode_boundaries(st.blob(6), d.boundaries)) return fail("delta " + std::to_string(d.seq) + ": bad boundaries");
       if (!st.null(7)) d.base_before = unpack(uint32_t(st.i64(7)));
       if (!st.null(8)) d.base_after = unpack(uint32_t(st.i64(8)));
@@ -689,10 +696,20 @@ std::optional<CompactStats> Store::compact(const std::string& doc_id, const Docu
   std::unordered_set<uint64_t> held;
   simulate_stacks(doc, held);
   const auto& hist = doc.history();
-  std::vector<uint64_t> last(doc.entries().size(), 0);
-  for (const Delta& d : hist)
-    for (const FaceChange& c : d.faces)
-      if (c.face < last.size()) last[c.face] = d.seq;
+  // A folded delta keeps the change of face f only when the next delta that sets f is held
+  // (its `before`, rebuilt at restore, must be right) or when there is none (the current state).
+  std::vector<uint64_t> next(doc.entries().size(), 0);
+  std::vector<std::vector<FaceChange>> kept_of(hist.size() + 1);
+  for (size_t i = hist.size(); i-- > 0;) {
+    const Delta& d = hist[i];
+    const bool is_held = held.count(d.seq) > 0;
+    for (const FaceChange& c : d.faces) {
+      if (c.face >= next.size()) continue;
+      const uint64_t ns = next[c.face];
+      if (!is_held && (ns == 0 || held.count(ns))) kept_of[d.seq].push_back(c);
+      next[c.face] = d.seq;
+    }
+  }
 
   std::lock_guard lock(mu_);
   auto fail = [&](const std::string& what) -> std::optional<CompactStats> {
@@ -715,10 +732,7 @@ std::optional<CompactStats> Store::compact(const std::string& doc_id, const Docu
   if (!up.ok()) return fail("compact");
   for (const Row& r : rows) {
     if (held.count(r.seq) || r.seq == 0 || r.seq > hist.size()) continue;
-    const Delta& d = hist[r.seq - 1];
-    std::vector<FaceChange> kept;
-    for (const FaceChange& c : d.faces)
-      if (last[c.face] == r.seq) kept.push_back(c);
+    const std::vector<FaceChange>& kept = kept_of[r.seq];
     if (r.folded && int64_t(kept.size()) == r.nfaces) continue;
     up.reset();
     up.bind_blob(1, kept.empty() ? std::string() : encode_faces(kept, false));
@@ -771,14 +785,27 @@ std::variant<std::unique_ptr<Document>, std::string> restore_document(const Stor
   LoadResult r = load_mesh_bytes(s.record.mesh_bytes, s.record.mesh_name, std::string(), load);
   if (auto* e = std::get_if<MeshError>(&r)) return who + ": stored mesh: " + e->message();
   auto doc = std::make_unique<Document>(std::move(std::get<Mesh>(r)), s.record.options, renderer);
-  for (const Delta& d : s.deltas)
-    if (auto e = doc->replay(d)) return who + ": cannot replay seq " + std::to_string(d.seq) + ": " + e->reason;
+  for (size_t i = 0; i < s.deltas.size(); ++i) {
+    const Delta& stored = s.deltas[i];
+    std::optional<OpError> e;
+    if (i < s.befores_stored.size() && !s.befores_stored[i]) {
+      Delta d = stored;
+      for (FaceChange& c : d.faces)
+        if (c.face < doc->entries().size()) c.before = doc->entries()[c.face];
+      e = doc->replay(d);
+    } else {
+      e = doc->replay(stored);
+    }
+    if (e) return who + ": cannot replay seq " + std::to_string(stored.seq) + ": " + e->reason;
+  }
   if (!s.placeholders.empty()) {
-    // Stand-ins for collected patches must be unreachable (else the store lost a live patch).
+    // A stand-in for a collected patch must not be on any face (else the store lost a live
+    // patch). One an undo / redo stack still names is kept (1x1; it can never be shown, see
+    // Document's undo / redo rules); the others go.
     const std::unordered_set<PatchId> stand_ins(s.placeholders.begin(), s.placeholders.end());
-    for (PatchId id : doc->reachable_patches())
-      if (stand_ins.count(id))
-        return who + ": patch " + std::to_string(id) + " is missing from the store but still in use";
+    for (const FaceEntry& fe : doc->entries())
+      if (stand_ins.count(fe.patch))
+        return who + ": patch " + std::to_string(fe.patch) + " is missing from the store but still on a face";
     doc->collect_garbage();
   }
   return doc;

@@ -17,14 +17,17 @@
 //    at load such a delta gets a 1x1 placeholder under that id (replay needs the id to exist;
 //    nothing reachable ever shows it, and restore_document() drops placeholders again with
 //    collect_garbage(), failing if one is still reachable).
-//  - deltas: compact() folds every delta that no user's undo / redo stack still holds (older
-//    than every user's kept undo depth, DocumentOptions::max_undo_steps, or undone and then
-//    overwritten by a new operation): its `before` entries are dropped and so are the `after`
-//    entries of faces a later delta sets again. What remains of all folded deltas together is at
-//    most one entry per face (a checkpoint of the face entries, spread over the deltas that set
-//    them last), plus one small fixed row per operation (seq, user, op, target: ~40 bytes with
-//    SQLite's overhead) — that row is what still grows, linearly in operations; everything else
-//    is bounded by faces + kept undo steps + live texels.
+//  - deltas: `before` entries are never stored (they are what the state held just before the
+//    delta, rebuilt while replaying), only `after` (u32 face + 44 bytes, zlib). compact() folds
+//    every delta that no user's undo / redo stack still holds (older than every user's kept undo
+//    depth, DocumentOptions::max_undo_steps, or undone and then overwritten by a new
+//    operation): it drops the changes of faces that a later delta sets again, except where that
+//    later delta is still held (its rebuilt `before` must stay exact). What remains of all
+//    folded deltas together is about one entry per face (a checkpoint of the face entries,
+//    spread over the deltas that set them last), plus one small fixed row per operation (seq,
+//    user, op, target, patch ids: ~50 bytes with SQLite's overhead) — that row is what still
+//    grows, linearly in operations; everything else is bounded by faces + kept undo steps +
+//    live texels.
 //  - the mesh file is stored once, as uploaded.
 //
 // Safety: nothing given by a client becomes a path; document ids, names and tokens are stored as
@@ -77,7 +80,11 @@ struct StoredUser {
 
 struct StoredDocument {
   DocumentRecord record;
-  std::vector<Delta> deltas;       // seq 1, 2, 3 ... with new_patches decoded
+  // seq 1, 2, 3 ... with new_patches decoded. FaceChange::before is stored only where
+  // befores_stored[i]; elsewhere it is left empty and restore_document() rebuilds it while
+  // replaying (it is the entry the face held just before the delta).
+  std::vector<Delta> deltas;
+  std::vector<bool> befores_stored;
   std::vector<StoredUser> users;   // tokens and the user ids they stand for
   std::vector<PatchId> placeholders;  // collected patches given a 1x1 stand-in (see above)
 };
@@ -155,9 +162,13 @@ std::variant<std::unique_ptr<Document>, std::string> restore_document(const Stor
                                                                       const LoadOptions& load = {});
 
 // The compact binary form of face changes (exposed for tests): per face u32 face, then the
-// entries (u64 patch, 6 x f32 uv, 3 x f32 q) before (unless folded) and after; zlib-compressed.
+// entries (u64 patch, 6 x f32 uv, 3 x f32 q) before (unless folded) and after, row by row,
+// zlib-compressed (level 1). Exact: floats keep their bits. (Row-major beats a column-major,
+// byte-plane split layout here by ~1.5x: neighbouring faces share corner UVs bit for bit, which
+// zlib finds as repeats.)
 std::string encode_faces(const std::vector<FaceChange>& faces, bool with_before);
-bool decode_faces(std::string_view blob, std::vector<FaceChange>& out, std::string* error);
+bool decode_faces(std::string_view blob, std::vector<FaceChange>& out, std::string* error,
+                  bool* had_before = nullptr);
 
 std::string options_to_json(const DocumentOptions& o);
 bool options_from_json(const std::string& s, DocumentOptions& o, std::string* error);
