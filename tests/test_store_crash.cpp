@@ -1,0 +1,417 @@
+// Crash safety of `chameleon serve --data` (the SQLite store): the real binary, 8 painting
+// clients, SIGKILL mid-run, restart; every acknowledged operation is there and the state hash is
+// the one the clients saw. A corrupt or truncated database makes the server refuse to start with
+// a message naming the file.
+#include <gtest/gtest.h>
+
+#include <atomic>
+#include <chrono>
+#include <csignal>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <mutex>
+#include <random>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <nlohmann/json.hpp>
+
+#include "camera.h"
+#include "mesh_io.h"
+#include "ops_json.h"
+#include "png_codec.h"
+#include "wire.h"
+#include "ws_client.h"
+
+using namespace chameleon;
+using namespace chameleon::net;
+using nlohmann::json;
+namespace fs = std::filesystem;
+using namespace std::chrono_literals;
+
+namespace {
+
+const std::string kBunny = std::string(CHAMELEON_MESH_DIR) + "/bunny-npm-lowres.obj";
+const std::string kBin = std::string(CHAMELEON_BINARY_DIR) + "/chameleon";
+constexpr int kPainters = 8;
+
+struct Server {
+  pid_t pid = -1;
+  uint16_t port = 0;
+};
+
+// Starts `chameleon serve --port 0 --data DATA`; the port is read from its first stdout line.
+// stderr goes to `log`.
+Server start(const fs::path& data, const fs::path& web, const fs::path& log) {
+  int fds[2];
+  if (::pipe(fds) != 0) return {};
+  Server s;
+  s.pid = ::fork();
+  if (s.pid == 0) {
+    ::dup2(fds[1], 1);
+    ::close(fds[0]);
+    ::close(fds[1]);
+    std::FILE* e = std::fopen(log.c_str(), "a");
+    if (e) ::dup2(::fileno(e), 2);
+    ::execl(kBin.c_str(), "chameleon", "serve", "--port", "0", "--data", data.c_str(), "--web", web.c_str(),
+            "--ops-per-second", "1000", static_cast<char*>(nullptr));
+    ::_exit(127);
+  }
+  ::close(fds[1]);
+  std::FILE* f = ::fdopen(fds[0], "r");
+  char line[512];
+  while (f && std::fgets(line, sizeof line, f)) {
+    unsigned port = 0;
+    if (std::sscanf(line, "chameleon serve: listening on http://127.0.0.1:%u/", &port) == 1) {
+      s.port = uint16_t(port);
+      break;
+    }
+  }
+  if (f) std::fclose(f);
+  return s;
+}
+
+int wait_exit(pid_t pid, std::chrono::milliseconds timeout = 20s) {
+  int status = 0;
+  const auto end = std::chrono::steady_clock::now() + timeout;
+  while (std::chrono::steady_clock::now() < end) {
+    if (::waitpid(pid, &status, WNOHANG) == pid) return WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
+    std::this_thread::sleep_for(20ms);
+  }
+  ::kill(pid, SIGKILL);
+  ::waitpid(pid, &status, 0);
+  return -1;
+}
+
+std::string slurp(const fs::path& p) {
+  std::ifstream f(p, std::ios::binary);
+  return std::string(std::istreambuf_iterator<char>(f), {});
+}
+
+// A client's copy of the document, from the snapshot and every delta; hash per seq.
+struct Copy {
+  std::vector<FaceEntry> entries;
+  std::map<PatchId, Image> patches;
+  std::optional<DecodedFaces> pending;
+  uint64_t seq = 0;
+  bool have_snapshot = false;
+
+  // Applies one message; returns the parsed text (null for binary).
+  json take(const WsClient::Message& m) {
+    if (m.binary) {
+      auto h = parse_header(m.data);
+      if (!h) return nullptr;
+      if (h->kind == Kind::Patch) {
+        auto img = decode_png(std::string_view(m.data).substr(kHeaderBytes));
+        if (auto* i = std::get_if<Image>(&img)) patches[h->a] = std::move(*i);
+      } else if (h->kind == Kind::Faces) {
+        auto f = decode_faces(m.data);
+        if (f && f->snapshot) {
+          entries.assign(f->faces.size(), FaceEntry{});
+          for (size_t i = 0; i < f->faces.size(); ++i) entries[f->faces[i]] = f->entries[i];
+          seq = f->seq;
+        } else if (f) {
+          pending = std::move(f);
+        }
+      }
+      return nullptr;
+    }
+    json j = json::parse(m.data, nullptr, false);
+    if (!j.is_object()) return nullptr;
+    const std::string type = j.value("type", "");
+    if (type == "snapshot") have_snapshot = true;
+    if (type == "delta" && pending) {
+      for (size_t i = 0; i < pending->faces.size(); ++i)
+        if (pending->faces[i] < entries.size()) entries[pending->faces[i]] = pending->entries[i];
+      pending.reset();
+      seq = j.value("seq", uint64_t(0));
+    }
+    return j;
+  }
+
+  std::string hash() const {
+    std::vector<PatchId> used;
+    for (const FaceEntry& e : entries) used.push_back(e.patch);
+    std::sort(used.begin(), used.end());
+    used.erase(std::unique(used.begin(), used.end()), used.end());
+    std::vector<std::pair<PatchId, const Image*>> u;
+    for (PatchId id : used) {
+      auto it = patches.find(id);
+      if (it == patches.end()) return "missing patch " + std::to_string(id);
+      u.emplace_back(id, &it->second);
+    }
+    return hash_hex(state_hash(entries, u));
+  }
+};
+
+std::unique_ptr<WsClient> join(uint16_t port, const std::string& doc, const std::string& token, Copy& copy,
+                               json* welcome = nullptr) {
+  std::string err;
+  auto ws = WsClient::connect("127.0.0.1", port, "/ws?doc=" + doc + (token.empty() ? "" : "&user=" + token), &err);
+  if (!ws) {
+    ADD_FAILURE() << err;
+    return nullptr;
+  }
+  while (!copy.have_snapshot) {
+    auto m = ws->read(30s, &err);
+    if (!m) {
+      ADD_FAILURE() << "no snapshot: " << err;
+      return nullptr;
+    }
+    json j = copy.take(*m);
+    if (welcome && j.is_object() && j.value("type", "") == "welcome") *welcome = j;
+  }
+  return ws;
+}
+
+// Sends a request and reads (applying deltas) until its reply.
+json request(WsClient& ws, Copy& copy, json j, int id, std::chrono::milliseconds timeout = 30s) {
+  j["id"] = id;
+  if (!ws.send_text(j.dump())) return nullptr;
+  const auto end = std::chrono::steady_clock::now() + timeout;
+  for (;;) {
+    const auto left = std::chrono::duration_cast<std::chrono::milliseconds>(end - std::chrono::steady_clock::now());
+    if (left <= 0ms) return nullptr;
+    auto m = ws.read(left);
+    if (!m) return nullptr;
+    json r = copy.take(*m);
+    if (r.is_object() && r.contains("id") && r["id"] == id) return r;
+  }
+}
+
+struct PainterResult {
+  uint64_t last_acked = 0;
+  int acked = 0, refused = 0;
+  bool connected = false;
+};
+
+// Paints until the connection drops or `stop`: strokes, and every 6th an undo.
+void paint(uint16_t port, std::string doc, std::string token, int seed, const Camera& cam,
+           std::atomic<bool>& stop, std::atomic<int>& total_acks, PainterResult& out) {
+  Copy copy;
+  auto ws = join(port, doc, token, copy);
+  if (!ws) return;
+  out.connected = true;
+  std::mt19937 rng{uint32_t(seed)};
+  std::uniform_real_distribution<float> x(220, 420), y(200, 330);
+  for (int n = 1; !stop.load(); ++n) {
+    json op;
+    if (n % 6 == 0) {
+      op = {{"op", "undo"}};
+    } else {
+      StrokeOp s;
+      s.camera = cam;
+      const glm::vec2 a(x(rng), y(rng)), b(x(rng), y(rng));
+      for (int k = 0; k < 12; ++k) s.points.push_back(a + (b - a) * (float(k) / 11.0f));
+      s.radius = 6;
+      s.color = {uint8_t(rng()), uint8_t(rng()), uint8_t(rng()), 255};
+      op = protocol::encode_operation(s);
+    }
+    json r = request(*ws, copy, {{"type", "op"}, {"op", op}}, n, 20s);
+    if (r.is_null()) return;  // the server is gone
+    if (r.value("type", "") == "ack") {
+      out.last_acked = std::max(out.last_acked, r.value("seq", uint64_t(0)));
+      ++out.acked;
+      total_acks.fetch_add(1);
+    } else {
+      ++out.refused;
+    }
+  }
+}
+
+struct TempDir {
+  fs::path path;
+  TempDir() {
+    std::random_device rd;
+    path = fs::temp_directory_path() / ("chameleon-crash-" + std::to_string(rd()) + std::to_string(::getpid()));
+    fs::create_directories(path / "web");
+    std::ofstream(path / "web" / "index.html") << "<!doctype html><title>chameleon</title>";
+  }
+  ~TempDir() {
+    std::error_code ec;
+    fs::remove_all(path, ec);
+  }
+};
+
+}  // namespace
+
+TEST(StoreCrash, SigkillMidRunLosesNoAcknowledgedOperation) {
+  if (!fs::exists(kBin)) GTEST_SKIP() << kBin << " not built";
+  TempDir tmp;
+  const fs::path data = tmp.path / "data", web = tmp.path / "web", log = tmp.path / "serve.log";
+  auto lr = load_mesh_file(kBunny);
+  ASSERT_TRUE(std::holds_alternative<Mesh>(lr));
+  const Camera cam = *preset_view("front", mesh_bounds(std::get<Mesh>(lr)), 640, 480);
+
+  Server srv = start(data, web, log);
+  ASSERT_NE(srv.port, 0) << slurp(log);
+  std::string err;
+  auto up = http_request("127.0.0.1", srv.port, "POST", "/api/documents?name=bunny.obj", slurp(kBunny), {}, &err);
+  ASSERT_TRUE(up) << err;
+  ASSERT_EQ(up->status, 201) << up->body;
+  const std::string doc = json::parse(up->body)["id"];
+
+  // Rounds 0 and 1 kill with requests in flight; round 2 lets the painters finish their last
+  // request first (still SIGKILL, no clean shutdown), so the restored hash can be compared with
+  // the one the clients computed at exactly that seq.
+  for (int round = 0; round < 3; ++round) {
+    const bool quiesced = round == 2;
+    // A watcher keeps a copy and its hash at every seq it saw (a delta goes out only after its
+    // commit, so everything it saw must come back).
+    std::atomic<bool> stop{false};
+    std::atomic<int> total_acks{0};
+    std::map<uint64_t, std::string> watched;  // seq -> hash after it
+    std::mutex watched_mu;
+    std::thread watcher([&] {
+      Copy copy;
+      auto ws = join(srv.port, doc, "", copy);
+      if (!ws) return;
+      {
+        std::lock_guard l(watched_mu);
+        watched[copy.seq] = copy.hash();
+      }
+      for (;;) {
+        auto m = ws->read(20s);
+        if (!m) return;
+        json j = copy.take(*m);
+        if (j.is_object() && j.value("type", "") == "delta") {
+          std::lock_guard l(watched_mu);
+          watched[copy.seq] = copy.hash();
+        }
+      }
+    });
+    std::vector<PainterResult> res(kPainters);
+    std::vector<std::thread> painters;
+    for (int i = 0; i < kPainters; ++i)
+      painters.emplace_back(paint, srv.port, doc, "painter" + std::to_string(i), round * 100 + i, std::cref(cam),
+                            std::ref(stop), std::ref(total_acks), std::ref(res[i]));
+    // Kill mid-run: once the painters are well under way, with requests in flight.
+    const auto t0 = std::chrono::steady_clock::now();
+    while (total_acks.load() < 120 + round * 40 && std::chrono::steady_clock::now() - t0 < 60s)
+      std::this_thread::sleep_for(5ms);
+    if (quiesced) {
+      stop = true;
+      for (auto& t : painters) t.join();
+      uint64_t want = 0;
+      for (const PainterResult& r : res) want = std::max(want, r.last_acked);
+      for (int i = 0; i < 500; ++i) {
+        {
+          std::lock_guard l(watched_mu);
+          if (!watched.empty() && watched.rbegin()->first >= want) break;
+        }
+        std::this_thread::sleep_for(10ms);
+      }
+    }
+    ASSERT_EQ(::kill(srv.pid, SIGKILL), 0);
+    EXPECT_EQ(wait_exit(srv.pid), 128 + SIGKILL);
+    if (!quiesced)
+      for (auto& t : painters) t.join();
+    watcher.join();
+
+    uint64_t max_acked = 0;
+    int acked = 0;
+    for (int i = 0; i < kPainters; ++i) {
+      EXPECT_TRUE(res[i].connected) << "painter " << i;
+      max_acked = std::max(max_acked, res[i].last_acked);
+      acked += res[i].acked;
+    }
+    ASSERT_FALSE(watched.empty());
+    const uint64_t watched_last = watched.rbegin()->first;
+
+    srv = start(data, web, log);
+    ASSERT_NE(srv.port, 0) << "the server did not restart after SIGKILL:\n" << slurp(log);
+    Copy copy;
+    json welcome;
+    auto ws = join(srv.port, doc, "", copy, &welcome);
+    ASSERT_TRUE(ws);
+    const uint64_t found = welcome.value("seq", uint64_t(0));
+    json h = request(*ws, copy, {{"type", "hash"}}, 1);
+    ASSERT_EQ(h.value("type", ""), "hash") << h.dump();
+    std::printf("round %d%s: %d operations acknowledged (highest seq %llu), watcher saw up to seq %llu; "
+                "after SIGKILL + restart the document is at seq %llu, hash %s\n",
+                round, quiesced ? " (painters idle at the kill)" : "", acked, (unsigned long long)max_acked, (unsigned long long)watched_last,
+                (unsigned long long)found, h.value("hash", "").c_str());
+    for (int i = 0; i < kPainters; ++i)
+      EXPECT_GE(found, res[i].last_acked) << "painter " << i << " lost an acknowledged operation";
+    EXPECT_GE(found, watched_last) << "a delta that went out before the kill is gone";
+    EXPECT_GE(acked, 100);
+    // The restored state is exactly the one the clients saw at that seq.
+    EXPECT_EQ(copy.hash(), h.value("hash", "")) << "the snapshot does not match the server's hash";
+    EXPECT_EQ(h.value("seq", uint64_t(0)), found);
+    if (quiesced) {
+      EXPECT_EQ(found, watched_last);
+    }
+    if (watched.count(found)) {
+      EXPECT_EQ(watched[found], h.value("hash", "")) << "state at seq " << found << " differs after the restart";
+    } else {
+      // Committed but killed before it went out: allowed (nobody was told), at most one in-flight
+      // operation per painter.
+      EXPECT_LE(found - watched_last, uint64_t(kPainters));
+      std::printf("  (seq %llu..%llu were committed but not yet broadcast at the kill)\n",
+                  (unsigned long long)watched_last + 1, (unsigned long long)found);
+    }
+    // Undo history per user token survived: painter0 can undo one of its own operations.
+    {
+      Copy c0;
+      auto w0 = join(srv.port, doc, "painter0", c0);
+      ASSERT_TRUE(w0);
+      json u = request(*w0, c0, {{"type", "op"}, {"op", {{"op", "undo"}}}}, 7);
+      EXPECT_EQ(u.value("type", ""), "ack") << u.dump();
+    }
+  }
+  // A clean stop afterwards, and the database is still good.
+  ::kill(srv.pid, SIGTERM);
+  EXPECT_EQ(wait_exit(srv.pid), 0) << slurp(log);
+}
+
+TEST(StoreCrash, CorruptOrTruncatedDatabaseStopsTheServerWithTheReason) {
+  if (!fs::exists(kBin)) GTEST_SKIP() << kBin << " not built";
+  TempDir tmp;
+  const fs::path data = tmp.path / "data", web = tmp.path / "web";
+  // A real database with a document in it.
+  {
+    Server srv = start(data, web, tmp.path / "ok.log");
+    ASSERT_NE(srv.port, 0) << slurp(tmp.path / "ok.log");
+    std::string err;
+    auto up = http_request("127.0.0.1", srv.port, "POST", "/api/documents?name=bunny.obj", slurp(kBunny), {}, &err);
+    ASSERT_TRUE(up && up->status == 201) << err;
+    ::kill(srv.pid, SIGTERM);
+    ASSERT_EQ(wait_exit(srv.pid), 0);
+  }
+  const fs::path db = data / "chameleon.db";
+  ASSERT_TRUE(fs::exists(db));
+  const std::string good = slurp(db);
+  ASSERT_GT(good.size(), 4096u);
+  auto refused = [&](const std::string& what, const std::string& expect) {
+    const fs::path log = tmp.path / (what + ".log");
+    Server srv = start(data, web, log);
+    EXPECT_EQ(srv.port, 0) << what << ": the server started on a bad database";
+    const int rc = wait_exit(srv.pid);
+    const std::string msg = slurp(log);
+    std::printf("%s: exit %d: %s", what.c_str(), rc, msg.c_str());
+    EXPECT_NE(rc, 0) << what;
+    EXPECT_NE(msg.find("chameleon.db"), std::string::npos) << what << ": " << msg;
+    EXPECT_NE(msg.find(expect), std::string::npos) << what << ": " << msg;
+  };
+  // Truncated to half.
+  fs::remove(data / "chameleon.db-wal");
+  fs::remove(data / "chameleon.db-shm");
+  fs::resize_file(db, good.size() / 2);
+  refused("truncated", "truncated");
+  // Not a database at all.
+  {
+    std::ofstream f(db, std::ios::binary | std::ios::trunc);
+    std::mt19937 rng(3);
+    for (size_t i = 0; i < good.size(); ++i) f.put(char(rng()));
+  }
+  refused("garbage", "not a SQLite database");
+  // Empty.
+  { std::ofstream f(db, std::ios::binary | std::ios::trunc); }
+  refused("empty", "empty");
+}
