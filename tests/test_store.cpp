@@ -393,3 +393,88 @@ TEST(Store, NormalSynchronousAlsoRestores) {
   ASSERT_TRUE(back);
   EXPECT_EQ(back->state_hash(), hash);
 }
+
+// Random sessions (3 users, strokes / fills / undo / redo / dunk, a short undo depth) with
+// collection + compaction at random points: a document restored from the store at any point
+// behaves exactly like the original from then on (same hash after every further operation).
+TEST(Store, RandomSessionsWithCompactionRestoreExactly) {
+  for (uint32_t seed : {1u, 2u, 3u}) {
+    TempDir dir;
+    const std::string id = "rand" + std::to_string(seed);
+    DocumentOptions o;
+    o.max_undo_steps = 4;
+    auto s = open_ok(dir.str());
+    ASSERT_TRUE(s);
+    std::string err;
+    ASSERT_TRUE(s->create_document(record_for(id, kMesh, o), &err)) << err;
+    auto doc = open_document(kMesh, o);
+    const Camera front = view(*doc, "front", W, H), side = view(*doc, "left", W, H);
+    std::mt19937 rng(seed);
+    std::uniform_real_distribution<float> x(240, 400), y(200, 330);
+    auto random_op = [&]() -> Operation {
+      const int k = int(rng() % 10);
+      if (k < 5) {
+        const glm::vec2 a(x(rng), y(rng)), b(x(rng), y(rng));
+        return stroke(k == 4 ? side : front, line_points(a, b, 10), 5.0f + float(rng() % 20),
+                      {uint8_t(rng()), uint8_t(rng()), uint8_t(rng()), 255}, k == 3);
+      }
+      if (k == 5) {
+        FillOp f;
+        f.camera = front;
+        f.point = {x(rng), y(rng)};
+        f.color = {uint8_t(rng()), 40, 40, 255};
+        return f;
+      }
+      if (k == 6 && rng() % 4 == 0) return DunkOp{{uint8_t(rng()), 200, 10, 255}};
+      if (k <= 7) return UndoOp{};
+      return RedoOp{};
+    };
+    for (int i = 0; i < 100; ++i) {
+      const Operation op = random_op();
+      const UserId u = 1 + rng() % 3;
+      auto r = doc->apply(op, u);
+      if (auto* d = std::get_if<Delta>(&r)) {
+        ASSERT_TRUE(s->append(id, *d, &err)) << err;
+      }
+      if (rng() % 6 == 0) {
+        ASSERT_TRUE(s->collect_and_compact(id, *doc, &err)) << err;
+        doc->collect_garbage();
+      }
+      if (i % 20 == 19) {
+        // Restore now and run the same 15 operations on both: same hash after each.
+        auto sd = s->load(id, &err);
+        ASSERT_TRUE(sd) << err;
+        auto back = restore_ok(*sd);
+        ASSERT_TRUE(back);
+        ASSERT_EQ(back->state_hash(), doc->state_hash()) << "seed " << seed << " op " << i;
+        ASSERT_EQ(back->reachable_patches(), doc->reachable_patches()) << "seed " << seed << " op " << i;
+        std::mt19937 rng2(seed * 1000 + uint32_t(i));
+        for (int k = 0; k < 15; ++k) {
+          std::swap(rng, rng2);
+          const Operation op2 = random_op();
+          const UserId u2 = 1 + rng() % 3;
+          std::swap(rng, rng2);
+          auto ra = doc->apply(op2, u2);
+          auto rb = back->apply(op2, u2);
+          ASSERT_EQ(ra.index(), rb.index()) << "seed " << seed << " op " << i << "+" << k;
+          if (auto* d = std::get_if<Delta>(&ra)) {
+            ASSERT_TRUE(s->append(id, *d, &err)) << err;
+          }
+          ASSERT_EQ(back->state_hash(), doc->state_hash()) << "seed " << seed << " op " << i << "+" << k;
+        }
+      }
+    }
+    auto sd = s->load(id, &err);
+    ASSERT_TRUE(sd) << err;
+    auto back = restore_ok(*sd);
+    ASSERT_TRUE(back);
+    EXPECT_EQ(back->state_hash(), doc->state_hash());
+    size_t undos = 0, redos = 0;
+    for (const Delta& d : doc->history()) undos += d.op == "undo", redos += d.op == "redo";
+    std::printf("  seed %u: %llu operations (%zu undo, %zu redo), %zu collected patches restored as stand-ins\n",
+                seed, (unsigned long long)doc->seq(), undos, redos, sd->placeholders.size());
+    EXPECT_GT(undos, 5u);
+    EXPECT_GT(redos, 2u);
+    EXPECT_FALSE(sd->placeholders.empty());
+  }
+}
