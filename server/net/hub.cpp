@@ -8,7 +8,6 @@
 #include <cstdio>
 #include <deque>
 #include <filesystem>
-#include <fstream>
 #include <future>
 #include <map>
 #include <mutex>
@@ -371,20 +370,20 @@ struct Hub::Impl {
           std::fprintf(stderr, "chameleon serve: store: %s: seq %llu: %s\n", d->id.c_str(),
                        static_cast<unsigned long long>(delta->seq), why.c_str());
       };
-      // Keep the database bounded now and then (the store's collect + compact reads the
-      // document, so it runs here on the GL thread, queued behind the appends before it).
-      if (++d->ops_since_compact >= 500) {
-        d->ops_since_compact = 0;
-        std::string why;
-        std::promise<void> flushed;
-        auto f = flushed.get_future();
-        store_q.push([&flushed] { flushed.set_value(); });
-        f.wait();
-        if (!store->collect_and_compact(d->id, *d->doc, &why))
-          std::fprintf(stderr, "chameleon serve: store: compact %s: %s\n", d->id.c_str(), why.c_str());
-      }
     }
     push_slot(d, s, std::move(encode), std::move(durable));
+    // Keep the database bounded now and then. The store's collect + compact reads the document,
+    // so it runs here on the GL thread, once every append so far (this one included) is in.
+    if (store && d->stored && ++d->ops_since_compact >= 500) {
+      d->ops_since_compact = 0;
+      std::promise<void> flushed;
+      auto f = flushed.get_future();
+      store_q.push([&flushed] { flushed.set_value(); });
+      f.wait();
+      std::string why;
+      if (!store->collect_and_compact(d->id, *d->doc, &why))
+        std::fprintf(stderr, "chameleon serve: store: compact %s: %s\n", d->id.c_str(), why.c_str());
+    }
   }
 
   void gl_pick(const DocPtr& d, uint32_t client, json id, const protocol::PickQuery& q) {
