@@ -478,3 +478,44 @@ TEST(Store, RandomSessionsWithCompactionRestoreExactly) {
     EXPECT_FALSE(sd->placeholders.empty());
   }
 }
+
+// A crash image (the database and its WAL copied while the store is open, as SIGKILL leaves
+// them) restores everything committed; the same image with the main file cut in half is refused.
+TEST(Store, CrashImageWithWalRestoresAndATruncatedOneIsRefused) {
+  TempDir dir, image, cut;
+  const std::string id = "doc-wal";
+  auto s = open_ok(dir.str());
+  ASSERT_TRUE(s);
+  std::string err;
+  ASSERT_TRUE(s->create_document(record_for(id, kMesh), &err)) << err;
+  auto doc = open_document(kMesh);
+  paint_session(*doc, *s, id);
+  ASSERT_TRUE(s->checkpoint(&err)) << err;
+  paint_session(*doc, *s, id);  // these commits are in the WAL only
+  ASSERT_TRUE(fs::exists(dir.path / "chameleon.db-wal"));
+  ASSERT_GT(fs::file_size(dir.path / "chameleon.db-wal"), 0u);
+  for (const char* f : {"chameleon.db", "chameleon.db-wal"}) {
+    fs::copy_file(dir.path / f, image.path / f);
+    fs::copy_file(dir.path / f, cut.path / f);
+  }
+  {
+    auto s2 = open_ok(image.str());
+    ASSERT_TRUE(s2);
+    auto sd = s2->load(id, &err);
+    ASSERT_TRUE(sd) << err;
+    EXPECT_EQ(sd->deltas.size(), doc->seq());
+    auto back = restore_ok(*sd);
+    ASSERT_TRUE(back);
+    EXPECT_EQ(back->state_hash(), doc->state_hash());
+  }
+  fs::resize_file(cut.path / "chameleon.db", fs::file_size(cut.path / "chameleon.db") / 2);
+  std::string e;
+  auto s3 = store::Store::open(cut.str(), {}, &e);
+  if (s3) {
+    // SQLite may take the pages it needs from the WAL; then loading must still not be silent.
+    auto sd = s3->load(id, &e);
+    EXPECT_FALSE(sd && restore_ok(*sd)) << "a truncated crash image loaded as if complete";
+  }
+  std::printf("  refused: %s\n", e.c_str());
+  EXPECT_NE(e.find("chameleon.db"), std::string::npos) << e;
+}

@@ -189,6 +189,11 @@ std::string check_header(const std::string& path) {
   uint32_t page = uint32_t(h[16]) << 8 | h[17];
   if (page == 1) page = 65536;
   if (page < 512 || (page & (page - 1))) return "not a SQLite database (bad page size " + std::to_string(page) + ")";
+  // With a non-empty -wal beside it (a crash), the WAL is authoritative and a checkpoint may
+  // have been cut short (pages are copied in ascending order, page 1 first, so the header can
+  // declare more than the file holds yet): SQLite's recovery and quick_check judge it then.
+  const uint64_t wal = fs::file_size(path + "-wal", ec);
+  if (!ec && wal > 0) return {};
   const uint32_t pages = be32(28);
   // The in-header size is valid when "version-valid-for" equals the change counter.
   if (pages && be32(92) == be32(24)) {
