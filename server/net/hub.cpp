@@ -372,17 +372,27 @@ struct Hub::Impl {
       };
     }
     push_slot(d, s, std::move(encode), std::move(durable));
-    // Keep the database bounded now and then. The store's collect + compact reads the document,
-    // so it runs here on the GL thread, once every append so far (this one included) is in.
-    if (store && d->stored && ++d->ops_since_compact >= 500) {
+    // Keep memory and the database bounded now and then: patches that no face and no possible
+    // undo / redo reaches go, from the document, the renderer, our PNG cache and the store. The
+    // store's collect + compact reads the document, so it runs here on the GL thread, once every
+    // append so far (this one included) is in.
+    if (++d->ops_since_compact >= 500) {
       d->ops_since_compact = 0;
-      std::promise<void> flushed;
-      auto f = flushed.get_future();
-      store_q.push([&flushed] { flushed.set_value(); });
-      f.wait();
-      std::string why;
-      if (!store->collect_and_compact(d->id, *d->doc, &why))
-        std::fprintf(stderr, "chameleon serve: store: compact %s: %s\n", d->id.c_str(), why.c_str());
+      if (store && d->stored) {
+        std::promise<void> flushed;
+        auto f = flushed.get_future();
+        store_q.push([&flushed] { flushed.set_value(); });
+        f.wait();
+        std::string why;
+        if (!store->collect_and_compact(d->id, *d->doc, &why))
+          std::fprintf(stderr, "chameleon serve: store: compact %s: %s\n", d->id.c_str(), why.c_str());
+      }
+      const std::vector<PatchId> gone = d->doc->collect_garbage();
+      std::lock_guard<std::mutex> lk(d->frames_mu);
+      for (PatchId p : gone) {
+        d->patch_frames.erase(p);
+        d->born.erase(p);
+      }
     }
   }
 

@@ -1,16 +1,17 @@
 // A Node client of the paint server, written from protocol/PROTOCOL.md §9 alone: joins the public
-// "sample" document, decodes the snapshot (Draco mesh with npm draco3d, PNG patches with npm pngjs,
+// "sample" document (or DOC), decodes the snapshot (Draco mesh with npm draco3d, PNG patches with npm pngjs,
 // FACES), checks the state hash against the server's, paints (dunk), applies the delta, undoes it,
 // and checks again. Prints "ok" and exits 0 on success.
 //
-//   node tests/node/snapshot_client.mjs PORT [MESH.obj]   (needs: npm install ws draco3d pngjs)
+//   node tests/node/snapshot_client.mjs PORT [MESH.obj|-] [DOC]   (needs: npm install ws draco3d pngjs)
 import fs from 'node:fs';
 import WebSocket from 'ws';
 import draco3d from 'draco3d';
 import pngjs from 'pngjs';
 
 const port = Number(process.argv[2] || 8080);
-const objPath = process.argv[3];
+const objPath = process.argv[3] && process.argv[3] !== '-' ? process.argv[3] : null;
+const docId = process.argv[4] || 'sample';
 const fail = (msg) => { console.error('snapshot_client: ' + msg); process.exit(1); };
 setTimeout(() => fail('timed out'), 60000).unref();
 
@@ -94,7 +95,7 @@ function decodeMesh(ab, h) {
 }
 
 // ---- session ----
-const ws = new WebSocket(`ws://127.0.0.1:${port}/ws?doc=sample`);
+const ws = new WebSocket(`ws://127.0.0.1:${port}/ws?doc=${docId}`);
 const texts = [];
 let waiter = null;
 ws.on('error', (e) => fail('ws: ' + e.message));
@@ -125,6 +126,7 @@ ws.on('message', (data, isBinary) => {
     return;
   }
   const j = JSON.parse(data.toString('utf8'));
+  if (j.type === 'error' && j.code === 'unknown_document') fail('unknown document ' + docId);
   if (j.type === 'delta') {
     if (j.seq !== state.seq + 1) fail(`delta ${j.seq} after ${state.seq}`);
     if (!state.pending || state.pending.seq !== j.seq) fail('delta without its FACES');
