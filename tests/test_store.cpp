@@ -519,3 +519,46 @@ TEST(Store, CrashImageWithWalRestoresAndATruncatedOneIsRefused) {
   std::printf("  refused: %s\n", e.c_str());
   EXPECT_NE(e.find("chameleon.db"), std::string::npos) << e;
 }
+
+// Rows lost from a sound database (a delta in the middle, the last delta, a patch in use) are
+// reported when loading, never a silently shorter document.
+TEST(Store, LostRowsAreReportedAtLoad) {
+  TempDir dir;
+  const std::string id = "doc-lost";
+  uint64_t seq = 0;
+  {
+    auto s = open_ok(dir.str());
+    ASSERT_TRUE(s);
+    std::string err;
+    ASSERT_TRUE(s->create_document(record_for(id, kMesh), &err)) << err;
+    auto doc = open_document(kMesh);
+    paint_session(*doc, *s, id);
+    seq = doc->seq();
+  }
+  const std::string path = (dir.path / "chameleon.db").string();
+  const std::string good = read_all(path);
+  auto try_with = [&](const std::string& sql, const std::string& expect) {
+    ASSERT_TRUE(write_file(path, good));
+    fs::remove(dir.path / "chameleon.db-wal");
+    fs::remove(dir.path / "chameleon.db-shm");
+    sqlite3* db = nullptr;
+    ASSERT_EQ(sqlite3_open(path.c_str(), &db), SQLITE_OK);
+    ASSERT_EQ(sqlite3_exec(db, sql.c_str(), nullptr, nullptr, nullptr), SQLITE_OK) << sqlite3_errmsg(db);
+    sqlite3_close(db);
+    auto s = open_ok(dir.str());
+    ASSERT_TRUE(s);
+    std::string err;
+    auto sd = s->load(id, &err);
+    if (sd) {
+      auto r = store::restore_document(*sd, renderer());
+      ASSERT_TRUE(std::holds_alternative<std::string>(r)) << sql << ": restored as if complete";
+      err = std::get<std::string>(r);
+    }
+    std::printf("  %s -> %s\n", sql.c_str(), err.c_str());
+    EXPECT_NE(err.find(expect), std::string::npos) << err;
+    EXPECT_NE(err.find(id), std::string::npos) << err;
+  };
+  try_with("DELETE FROM deltas WHERE seq = 3", "jumps");
+  try_with("DELETE FROM deltas WHERE seq = " + std::to_string(seq), "deltas lost");
+  try_with("DELETE FROM patches WHERE id IN (SELECT max(id) FROM patches)", "patch");
+}

@@ -17,6 +17,7 @@
 #include <thread>
 #include <vector>
 
+#include <sqlite3.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -381,6 +382,20 @@ TEST(StoreCrash, CorruptOrTruncatedDatabaseStopsTheServerWithTheReason) {
     std::string err;
     auto up = http_request("127.0.0.1", srv.port, "POST", "/api/documents?name=bunny.obj", slurp(kBunny), {}, &err);
     ASSERT_TRUE(up && up->status == 201) << err;
+    // One stroke, so that there are a delta and live patches to lose.
+    auto lr = load_mesh_file(kBunny);
+    ASSERT_TRUE(std::holds_alternative<Mesh>(lr));
+    StrokeOp st;
+    st.camera = *preset_view("front", mesh_bounds(std::get<Mesh>(lr)), 640, 480);
+    for (int k = 0; k < 20; ++k) st.points.push_back({260.0f + 6.0f * float(k), 260.0f});
+    st.radius = 10;
+    st.color = {255, 0, 0, 255};
+    Copy copy;
+    auto ws = join(srv.port, json::parse(up->body)["id"], "", copy);
+    ASSERT_TRUE(ws);
+    json r = request(*ws, copy, {{"type", "op"}, {"op", protocol::encode_operation(st)}}, 1);
+    ASSERT_EQ(r.value("type", ""), "ack") << r.dump();
+    ws.reset();
     ::kill(srv.pid, SIGTERM);
     ASSERT_EQ(wait_exit(srv.pid), 0);
   }
@@ -399,6 +414,24 @@ TEST(StoreCrash, CorruptOrTruncatedDatabaseStopsTheServerWithTheReason) {
     EXPECT_NE(msg.find("chameleon.db"), std::string::npos) << what << ": " << msg;
     EXPECT_NE(msg.find(expect), std::string::npos) << what << ": " << msg;
   };
+  auto edit = [&](const char* sql) {
+    sqlite3* h = nullptr;
+    ASSERT_EQ(sqlite3_open(db.c_str(), &h), SQLITE_OK);
+    ASSERT_EQ(sqlite3_exec(h, sql, nullptr, nullptr, nullptr), SQLITE_OK) << sqlite3_errmsg(h);
+    sqlite3_close(h);
+  };
+  auto put_back = [&] {
+    std::ofstream(db, std::ios::binary | std::ios::trunc) << good;
+    fs::remove(data / "chameleon.db-wal");
+    fs::remove(data / "chameleon.db-shm");
+  };
+  // A sound database whose document cannot be rebuilt: a patch in use is gone, or a delta.
+  edit("DELETE FROM patches");
+  refused("lost-patch", "still on a face");
+  put_back();
+  edit("DELETE FROM deltas WHERE seq = 1");
+  refused("lost-delta", "deltas lost");
+  put_back();
   // Truncated to half.
   fs::remove(data / "chameleon.db-wal");
   fs::remove(data / "chameleon.db-shm");

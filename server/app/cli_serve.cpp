@@ -22,7 +22,12 @@ Runs the paint server on one port: the web client's static files, the WebSocket 
 Options:
   --host ADDR        address to listen on (default 127.0.0.1)
   --port N           TCP port (default 8080; 0 picks a free one)
-  --data DIR         keep documents (mesh, name, operation log) under DIR and reload them
+  --data DIR         keep documents in DIR/chameleon.db (SQLite: mesh, name, patches, operation
+                     log, user tokens) and restore them at start; a damaged database stops the
+                     server with the reason (exit 1)
+  --sync full|normal SQLite synchronous mode of --data (default full: an operation is
+                     acknowledged once it survives a power loss; normal: once it survives a crash
+                     of the server)
   --web DIR          web client to serve (default: web_client/ beside the binary's source tree)
   --sample MESH      mesh of the public document "sample"
   --threads N        network threads (default 2)
@@ -83,6 +88,13 @@ int serve_main(int argc, char** argv) {
       o.port = uint16_t(number(0, 65535));
     } else if (a == "--data") {
       o.hub.data_dir = value();
+    } else if (a == "--sync") {
+      const std::string v = value();
+      if (v != "full" && v != "normal") {
+        std::fprintf(stderr, "chameleon serve: --sync must be full or normal, got %s\n", v.c_str());
+        return 2;
+      }
+      o.hub.store_synchronous_full = v == "full";
     } else if (a == "--web") {
       o.web_root = value();
       web_given = true;

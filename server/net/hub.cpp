@@ -6,6 +6,7 @@
 #include <cmath>
 #include <condition_variable>
 #include <cstdio>
+#include <cstdlib>
 #include <deque>
 #include <filesystem>
 #include <future>
@@ -366,9 +367,15 @@ struct Hub::Impl {
     if (store && d->stored) {
       durable = [this, d, delta = std::make_shared<const Delta>(delta)] {
         std::string why;
-        if (!store->append(d->id, *delta, &why))
-          std::fprintf(stderr, "chameleon serve: store: %s: seq %llu: %s\n", d->id.c_str(),
-                       static_cast<unsigned long long>(delta->seq), why.c_str());
+        if (!store->append(d->id, *delta, &why)) {
+          // Crash-only: the operation was neither sent nor acknowledged (its slot never
+          // completes), and memory is now ahead of the database; stopping keeps "everything
+          // anyone was told is durable". A restart comes back at the last commit.
+          std::fprintf(stderr, "chameleon serve: store: %s: seq %llu: %s; stopping (nothing that is not stored was sent)\n",
+                       d->id.c_str(), static_cast<unsigned long long>(delta->seq), why.c_str());
+          std::fflush(stderr);
+          std::_Exit(70);
+        }
       };
     }
     push_slot(d, s, std::move(encode), std::move(durable));
@@ -558,7 +565,9 @@ std::unique_ptr<Hub> Hub::create(HubOptions options, std::string* error) {
     std::error_code ec;
     fs::create_directories(hub->options_.data_dir, ec);
     std::string why;
-    impl->store = store::Store::open(hub->options_.data_dir, store::StoreOptions{}, &why);
+    store::StoreOptions so;
+    so.synchronous_full = hub->options_.store_synchronous_full;
+    impl->store = store::Store::open(hub->options_.data_dir, so, &why);
     if (!impl->store) {
       if (error) *error = "--data " + hub->options_.data_dir + ": " + why;
       return nullptr;  // ~Hub stops the threads
@@ -578,8 +587,9 @@ std::unique_ptr<Hub> Hub::create(HubOptions options, std::string* error) {
       for (store::StoredDocument& sd : all) {
         auto r = store::restore_document(sd, *impl->renderer);
         if (auto* e = std::get_if<std::string>(&r)) {
-          std::fprintf(stderr, "chameleon serve: store: %s (skipped)\n", e->c_str());
-          continue;
+          // Never a silently missing document: the server does not start.
+          done.set_value(impl->store->path() + ": " + *e);
+          return;
         }
         auto d = std::make_shared<Channel::Doc>();
         d->id = sd.record.id;
@@ -609,7 +619,10 @@ std::unique_ptr<Hub> Hub::create(HubOptions options, std::string* error) {
       }
       done.set_value({});
     });
-    fut.wait();
+    if (std::string bad = fut.get(); !bad.empty()) {
+      if (error) *error = "--data " + hub->options_.data_dir + ": " + bad;
+      return nullptr;  // ~Hub destroys the documents restored so far on the GL thread
+    }
   }
   return hub;
 }
@@ -701,13 +714,30 @@ void Hub::create_document(std::string bytes, std::string filename, std::string n
         rec.options = options_.document;
         rec.created_unix_ms = std::chrono::duration_cast<std::chrono::milliseconds>(
                                   std::chrono::system_clock::now().time_since_epoch()).count();
-        // The document (and its mesh bytes) is written before anyone can paint on it; the
-        // appends that follow are queued behind it on the same store thread.
         d->stored = true;
-        impl->store_later([rec = std::move(rec)](store::Store& st) {
+        {
+          std::lock_guard<std::mutex> lk(impl->docs_mu);
+          while (impl->docs.count(d->id)) d->id = random_id();  // 2^-128: never, but cheap
+          rec.id = d->id;
+          impl->docs[d->id] = d;
+        }
+        // The upload is answered (201, the id) only once the document and its mesh bytes are
+        // committed; nobody can paint on it before, and the appends that follow are queued
+        // behind it on the same store thread.
+        impl->store_later([this, impl, d, rec = std::move(rec), done = std::move(done)](store::Store& st) mutable {
           std::string why;
-          if (!st.create_document(rec, &why)) std::fprintf(stderr, "chameleon serve: store: %s\n", why.c_str());
+          if (!st.create_document(rec, &why)) {
+            std::fprintf(stderr, "chameleon serve: store: %s\n", why.c_str());
+            {
+              std::lock_guard<std::mutex> lk(impl->docs_mu);
+              impl->docs.erase(d->id);
+            }
+            impl->gl.push([d] { d->doc.reset(); });
+            return done(HubError{503, "unavailable", "the document could not be stored"});
+          }
+          done(*info(d->id));
         });
+        return;
       }
       {
         std::lock_guard<std::mutex> lk(impl->docs_mu);

@@ -54,7 +54,9 @@ struct HubOptions {
   DocumentOptions document;
   int workers = 2;       // PNG / Draco / export pool
   int png_level = 1;     // zlib level of streamed patches
-  std::string data_dir;  // empty: memory only
+  std::string data_dir;  // empty: memory only; else DIR/chameleon.db (server/store)
+  bool store_synchronous_full = true;  // false: synchronous=NORMAL (a power loss may drop the
+                                       // last acknowledged operations; a process crash does not)
 };
 
 struct DocInfo {

@@ -30,7 +30,8 @@ CREATE TABLE documents (
   mesh_format TEXT NOT NULL,
   mesh        BLOB NOT NULL,
   options     TEXT NOT NULL,
-  created     INTEGER NOT NULL
+  created     INTEGER NOT NULL,
+  seq         INTEGER NOT NULL DEFAULT 0  -- last appended delta: a log that ends early is damage
 );
 CREATE TABLE patches (
   doc    TEXT NOT NULL REFERENCES documents(id) ON DELETE CASCADE,
@@ -410,7 +411,7 @@ std::unique_ptr<Store> Store::open(const std::string& data_dir, const StoreOptio
     Stmt st(s->db_, "SELECT doc, seq, user, op, target_seq, new_patches, faces, nfaces, folded, boundaries, "
                     "base_before, base_after, total_ms FROM deltas LIMIT 0");
     Stmt st2(s->db_, "SELECT doc, id, seq, width, height, png FROM patches LIMIT 0");
-    Stmt st3(s->db_, "SELECT id, name, mesh_name, mesh_format, mesh, options, created FROM documents LIMIT 0");
+    Stmt st3(s->db_, "SELECT id, name, mesh_name, mesh_format, mesh, options, created, seq FROM documents LIMIT 0");
     Stmt st4(s->db_, "SELECT doc, token, user FROM users LIMIT 0");
     if (!st.ok() || !st2.ok() || !st3.ok() || !st4.ok()) return fail(s->err("wrong schema"));
   }
@@ -515,6 +516,13 @@ bool Store::append(const std::string& doc_id, const Delta& d, std::string* error
     st.bind(12, d.times.total);
     if (st.step() != SQLITE_DONE) return fail("cannot store delta " + std::to_string(d.seq) + " of " + doc_id);
   }
+  {
+    Stmt st(db_, "UPDATE documents SET seq = ? WHERE id = ?");
+    if (!st.ok()) return fail("prepare seq");
+    st.bind(1, int64_t(d.seq));
+    st.bind(2, doc_id);
+    if (st.step() != SQLITE_DONE || sqlite3_changes(db_) != 1) return fail("no document " + doc_id + " to append to");
+  }
   if (!d.new_patches.empty()) {
     Stmt st(db_, "INSERT INTO patches(doc, id, seq, width, height, png) VALUES (?,?,?,?,?,?)");
     if (!st.ok()) return fail("prepare patch");
@@ -553,8 +561,9 @@ std::optional<StoredDocument> Store::load_locked(const std::string& doc_id, std:
     return std::nullopt;
   };
   StoredDocument out;
+  uint64_t last_seq = 0;
   {
-    Stmt st(db_, "SELECT id, name, mesh_name, mesh_format, mesh, options, created FROM documents WHERE id = ?");
+    Stmt st(db_, "SELECT id, name, mesh_name, mesh_format, mesh, options, created, seq FROM documents WHERE id = ?");
     st.bind(1, doc_id);
     if (!st.ok()) return fail(sqlite3_errmsg(db_));
     const int rc = st.step();
@@ -566,13 +575,15 @@ std::optional<StoredDocument> Store::load_locked(const std::string& doc_id, std:
     r.mesh_format = st.text(3);
     r.mesh_bytes = st.blob(4);
     r.created_unix_ms = st.i64(6);
+    last_seq = uint64_t(st.i64(7));
     std::string e;
     if (!options_from_json(st.text(5), r.options, &e)) return fail(e);
   }
   // Patches, decoded, by id.
   std::unordered_map<PatchId, PatchPtr> patches;
+  std::unordered_map<PatchId, uint64_t> patch_seq;
   {
-    Stmt st(db_, "SELECT id, width, height, png FROM patches WHERE doc = ?");
+    Stmt st(db_, "SELECT id, width, height, png, seq FROM patches WHERE doc = ?");
     st.bind(1, doc_id);
     if (!st.ok()) return fail(sqlite3_errmsg(db_));
     int rc;
@@ -586,6 +597,7 @@ std::optional<StoredDocument> Store::load_locked(const std::string& doc_id, std:
       if (p->image.width != st.i64(1) || p->image.height != st.i64(2))
         return fail("patch " + std::to_string(id) + " is not the size recorded");
       patches.emplace(id, std::move(p));
+      patch_seq[id] = uint64_t(st.i64(4));
     }
     if (rc != SQLITE_DONE) return fail(std::string("reading patches: ") + sqlite3_errmsg(db_));
   }
@@ -631,6 +643,18 @@ std::optional<StoredDocument> Store::load_locked(const std::string& doc_id, std:
       out.deltas.push_back(std::move(d));
     }
     if (rc != SQLITE_DONE) return fail(std::string("reading the operation log: ") + sqlite3_errmsg(db_));
+  }
+  if (out.deltas.size() != last_seq)
+    return fail("the operation log ends at seq " + std::to_string(out.deltas.size()) + " but the document was at seq " +
+                std::to_string(last_seq) + " (deltas lost)");
+  {
+    // Every stored patch belongs to a delta that lists it.
+    std::unordered_set<PatchId> listed;
+    for (const Delta& d : out.deltas)
+      for (const PatchPtr& p : d.new_patches) listed.insert(p->id);
+    for (const auto& [id, seq] : patch_seq)
+      if (!listed.count(id))
+        return fail("patch " + std::to_string(id) + " of seq " + std::to_string(seq) + " belongs to no stored delta");
   }
   {
     Stmt st(db_, "SELECT token, user FROM users WHERE doc = ? ORDER BY user");
