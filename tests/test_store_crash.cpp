@@ -47,7 +47,8 @@ struct Server {
   uint16_t port = 0;
 };
 
-// Starts `chameleon serve --port 0 --data DATA`; the port is read from its first stdout line.
+// Starts `chameleon serve --port 0 --data DATA` (collecting every 40 operations, so that restarts
+// also read compacted logs); the port is read from its first stdout line.
 // stderr goes to `log`.
 Server start(const fs::path& data, const fs::path& web, const fs::path& log) {
   int fds[2];
@@ -61,7 +62,7 @@ Server start(const fs::path& data, const fs::path& web, const fs::path& log) {
     std::FILE* e = std::fopen(log.c_str(), "a");
     if (e) ::dup2(::fileno(e), 2);
     ::execl(kBin.c_str(), "chameleon", "serve", "--port", "0", "--data", data.c_str(), "--web", web.c_str(),
-            "--ops-per-second", "1000", static_cast<char*>(nullptr));
+            "--ops-per-second", "1000", "--collect-every", "40", static_cast<char*>(nullptr));
     ::_exit(127);
   }
   ::close(fds[1]);

@@ -28,6 +28,8 @@ Options:
   --sync full|normal SQLite synchronous mode of --data (default full: an operation is
                      acknowledged once it survives a power loss; normal: once it survives a crash
                      of the server)
+  --collect-every N  drop unreachable patches (memory and --data) every N operations of a
+                     document (default 500)
   --web DIR          web client to serve (default: web_client/ beside the binary's source tree)
   --sample MESH      mesh of the public document "sample"
   --threads N        network threads (default 2)
@@ -95,6 +97,8 @@ int serve_main(int argc, char** argv) {
         return 2;
       }
       o.hub.store_synchronous_full = v == "full";
+    } else if (a == "--collect-every") {
+      o.hub.collect_every_ops = size_t(number(1, 1000000));
     } else if (a == "--web") {
       o.web_root = value();
       web_given = true;

@@ -383,7 +383,7 @@ struct Hub::Impl {
     // undo / redo reaches go, from the document, the renderer, our PNG cache and the store. The
     // store's collect + compact reads the document, so it runs here on the GL thread, once every
     // append so far (this one included) is in.
-    if (++d->ops_since_compact >= 500) {
+    if (++d->ops_since_compact >= std::max<size_t>(1, hub->options_.collect_every_ops)) {
       d->ops_since_compact = 0;
       if (store && d->stored) {
         std::promise<void> flushed;

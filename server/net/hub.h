@@ -55,6 +55,7 @@ struct HubOptions {
   int workers = 2;       // PNG / Draco / export pool
   int png_level = 1;     // zlib level of streamed patches
   std::string data_dir;  // empty: memory only; else DIR/chameleon.db (server/store)
+  size_t collect_every_ops = 500;  // per document: collect unreachable patches (+ compact the store)
   bool store_synchronous_full = true;  // false: synchronous=NORMAL (a power loss may drop the
                                        // last acknowledged operations; a process crash does not)
 };
