@@ -9,12 +9,15 @@ APT_PACKAGES=(
   libboost-dev nlohmann-json3-dev libglm-dev libdraco-dev libembree-dev
   libegl-dev libgl-dev libgles-dev libopengl-dev libgl1-mesa-dri libegl-mesa0
   libpng-dev libstb-dev libtinygltf-dev libsqlite3-dev libgtest-dev
-  nodejs npm chromium assimp-utils clang libclang-rt-14-dev
+  chromium assimp-utils clang libclang-rt-14-dev
 )
 missing=()
 for p in "${APT_PACKAGES[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
 done
+# Node.js may come from another packaging (npm bundled with nodejs): ask for the commands.
+command -v node >/dev/null 2>&1 || missing+=(nodejs)
+command -v npm >/dev/null 2>&1 || missing+=(npm)
 if [ ${#missing[@]} -gt 0 ]; then
   echo "setup: installing ${missing[*]}"
   apt-get update -qq
