@@ -562,3 +562,31 @@ TEST(Store, LostRowsAreReportedAtLoad) {
   try_with("DELETE FROM deltas WHERE seq = " + std::to_string(seq), "deltas lost");
   try_with("DELETE FROM patches WHERE id IN (SELECT max(id) FROM patches)", "patch");
 }
+
+// Redo puts an operation back on the undo stack; undoing it again brings back its `before`
+// patches. Document::reachable_patches() does not count those for redo-stack entries, so the
+// store keeps them itself: the log still restores (and the patch is really there).
+TEST(Store, KeepsBeforePatchesOfRedoableOperations) {
+  TempDir dir;
+  const std::string id = "doc-redo";
+  auto s = open_ok(dir.str());
+  ASSERT_TRUE(s);
+  std::string err;
+  ASSERT_TRUE(s->create_document(record_for(id, kMesh), &err)) << err;
+  auto doc = open_document(kMesh);
+  const Camera front = view(*doc, "front", W, H);
+  auto st = [&](Rgba8 c) { return stroke(front, line_points({280, 280}, {380, 300}, 20), 12, c); };
+  apply_store(*doc, *s, id, st(kRed), 2);    // s: base -> P
+  apply_store(*doc, *s, id, st(kBlue), 1);   // t: P -> Q
+  apply_store(*doc, *s, id, st(kGreen), 3);  // u: Q -> R
+  apply_store(*doc, *s, id, UndoOp{}, 1);    // undo t: no face (they are R); t is redoable
+  apply_store(*doc, *s, id, UndoOp{}, 3);    // undo u: R -> Q
+  ASSERT_TRUE(s->collect_and_compact(id, *doc, &err)) << err;
+  apply_store(*doc, *s, id, RedoOp{}, 1);    // redo t: no face (they are Q, not P)
+  apply_store(*doc, *s, id, UndoOp{}, 1);    // undo t: Q -> P, which must still exist
+  auto sd = s->load(id, &err);
+  ASSERT_TRUE(sd) << err;
+  auto back = restore_ok(*sd);
+  ASSERT_TRUE(back);
+  EXPECT_EQ(back->state_hash(), doc->state_hash());
+}

@@ -777,7 +777,19 @@ std::optional<CompactStats> Store::compact(const std::string& doc_id, const Docu
 }
 
 bool Store::collect_and_compact(const std::string& doc_id, const Document& doc, std::string* error) {
-  if (collect(doc_id, doc.reachable_patches(), error) < 0) return false;
+  // Document::reachable_patches() plus both sides of every delta an undo / redo stack holds: a
+  // redo puts an operation back on the undo stack, and undoing it again brings back its
+  // `before` patches, which reachable_patches() does not count for redo-stack entries.
+  std::vector<PatchId> live = doc.reachable_patches();
+  std::unordered_set<uint64_t> held;
+  simulate_stacks(doc, held);
+  for (uint64_t seq : held)
+    if (seq >= 1 && seq <= doc.history().size())
+      for (const FaceChange& c : doc.history()[seq - 1].faces) {
+        live.push_back(c.before.patch);
+        live.push_back(c.after.patch);
+      }
+  if (collect(doc_id, live, error) < 0) return false;
   return compact(doc_id, doc, error).has_value();
 }
 

@@ -136,7 +136,8 @@ class Store {
   // Folds deltas no undo / redo can reach any more (see the header comment); `doc` is the
   // document the deltas were appended from, at its current seq.
   std::optional<CompactStats> compact(const std::string& doc_id, const Document& doc, std::string* error = nullptr);
-  // collect(reachable_patches) + compact in one call.
+  // collect() of Document::reachable_patches() and of both sides of every delta still on an
+  // undo / redo stack (a little more than reachable_patches(): see the .cpp), then compact().
   bool collect_and_compact(const std::string& doc_id, const Document& doc, std::string* error = nullptr);
 
   StoreStats stats(std::string* error = nullptr);
