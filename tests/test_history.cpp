@@ -114,3 +114,22 @@ TEST(Garbage, StorageStaysBoundedWithACappedUndoDepth) {
   auto none = doc->apply(UndoOp{}, 1);
   EXPECT_TRUE(std::holds_alternative<OpError>(none)) << "only two undo steps are kept";
 }
+
+// Three painters on the same faces; undo / redo toggles after a collection must find every
+// patch they bring back (a redone operation can be undone again, bringing its `before` back).
+TEST(Garbage, ToggledUndoAfterCollectionFindsItsPatches) {
+  auto doc = open_document("bunny-npm-lowres.obj");
+  const Camera cam = view(*doc, "front", W, H);
+  const auto pts = line_points({260, 300}, {400, 300}, 50);
+  apply_ok(*doc, stroke(cam, pts, 12, kRed), 2);
+  apply_ok(*doc, stroke(cam, pts, 12, kGreen), 1);
+  apply_ok(*doc, stroke(cam, pts, 12, kBlue), 3);
+  apply_ok(*doc, UndoOp{}, 1);  // changes nothing: user 3 painted over
+  apply_ok(*doc, UndoOp{}, 3);  // back to user 1's green
+  doc->collect_garbage();
+  apply_ok(*doc, RedoOp{}, 1);
+  apply_ok(*doc, UndoOp{}, 1);  // back to user 2's red
+  const Image img = doc->render(cam);
+  EXPECT_GT(std::count_if(img.pixels.begin(), img.pixels.end(), [](Rgba8 p) { return same_rgb(p, kRed, 2); }), 1000);
+  EXPECT_NO_THROW(doc->state_hash());
+}

@@ -608,13 +608,15 @@ std::vector<PatchId> Document::reachable_patches() const {
   std::unordered_set<PatchId> live{base_patch_};
   if (texture_patch_) live.insert(texture_patch_);
   for (const FaceEntry& e : entries_) live.insert(e.patch);
-  // An undo brings back `before`, a redo `after`: what the stacks still allow stays alive.
-  for (const auto& [user, stack] : undo_)
-    for (uint64_t seq : stack)
-      for (const FaceChange& c : history_[seq - 1].faces) live.insert(c.before.patch);
-  for (const auto& [user, stack] : redo_)
-    for (uint64_t seq : stack)
-      for (const FaceChange& c : history_[seq - 1].faces) live.insert(c.after.patch);
+  // An operation on an undo or redo stack can be toggled any number of times (undo, redo, undo
+  // ...), each bringing back its `before` or its `after`: both stay alive while it is held.
+  for (const auto* stacks : {&undo_, &redo_})
+    for (const auto& [user, stack] : *stacks)
+      for (uint64_t seq : stack)
+        for (const FaceChange& c : history_[seq - 1].faces) {
+          live.insert(c.before.patch);
+          live.insert(c.after.patch);
+        }
   std::vector<PatchId> out(live.begin(), live.end());
   std::sort(out.begin(), out.end());
   return out;
