@@ -36,6 +36,10 @@ Options:
   --ops-per-second N operations per second per connection (default 60)
   --queue-mib N      bytes queued per client before it is cut off, MiB (default 64)
   --upload-mib N     largest upload, MiB (default 256)
+  --allow-origin O   also accept WebSocket upgrades from browser origin O (e.g.
+                     https://paint.example.org; repeatable; * allows any). By default only the
+                     server's own origin (http://HOST:PORT, and 127.0.0.1/localhost on loopback);
+                     a client that sends no Origin header is always accepted
   -h, --help         this text
 
 Ctrl-C or SIGTERM shuts the server down cleanly.
@@ -112,6 +116,8 @@ int serve_main(int argc, char** argv) {
       o.hub.limits.queue_bytes = size_t(number(1, 4096)) << 20;
     } else if (a == "--upload-mib") {
       o.hub.limits.upload_bytes = size_t(number(1, 4096)) << 20;
+    } else if (a == "--allow-origin") {
+      o.allowed_origins.push_back(value());
     } else {
       std::fprintf(stderr, "chameleon serve: unknown option %s (see --help)\n", a.c_str());
       return 2;

@@ -9,6 +9,7 @@
 #include <cstdint>
 #include <memory>
 #include <string>
+#include <vector>
 
 #include "hub.h"
 
@@ -22,7 +23,20 @@ struct ServerOptions {
   int io_threads = 2;
   bool handle_signals = false;  // SIGINT / SIGTERM stop the server (the CLI sets it)
   int socket_send_buffer = 0;   // SO_SNDBUF of accepted sockets; 0: the kernel's (tests lower it)
-  bool check_origin = true;     // refuse WebSocket upgrades from another origin
+  // WebSocket Origin check (PROTOCOL.md §9.1; issue 6). An upgrade is refused with HTTP 403
+  // {"code":"forbidden_origin",...} unless
+  //   - it has no Origin header (non-browser clients: tools, tests; a browser always sends one), or
+  //   - its Origin (compared case-insensitively, a trailing "/" ignored) is one of the server's own:
+  //       http://HOST:PORT as bound (HOST = --host, IPv6 in brackets; no ":80" when PORT is 80);
+  //       bound to a loopback address: also http://127.0.0.1:PORT, http://localhost:PORT,
+  //       http://[::1]:PORT;
+  //       bound to a wildcard address (0.0.0.0, ::, e.g. inside a container): the loopback ones, and
+  //       an Origin equal to http:// or https:// + the request's Host header (the page was loaded
+  //       from this server under the name the browser used; needed behind port mappings), or
+  //   - it is in allowed_origins (--allow-origin, repeatable), where "*" allows any Origin.
+  // A loopback server never trusts the Host header for this (DNS rebinding would defeat it).
+  bool check_origin = true;              // false: no Origin check at all (same as "*")
+  std::vector<std::string> allowed_origins;  // extra origins, e.g. "https://paint.example.org"
   HubOptions hub;
 };
 

@@ -156,6 +156,25 @@ bool valid_utf8(std::string_view s) {
   return true;
 }
 
+// A document id as it may appear in a request: 1..64 of A-Z a-z 0-9 _ - (random ids are 32 hex
+// digits; "sample"). Anything else ("..", "/", "%2e", NUL, very long) is refused before the hub
+// sees it; ids are never paths anyway (the store keeps them as data).
+bool valid_doc_id(const std::string& s) { return valid_user_token(s); }
+
+std::string lower(std::string_view s) {
+  std::string out(s);
+  for (char& c : out) c = char(std::tolower(static_cast<unsigned char>(c)));
+  return out;
+}
+
+// An Origin header value as compared: lower case, surrounding blanks and one trailing '/' gone.
+std::string normal_origin(std::string_view o) {
+  while (!o.empty() && (o.front() == ' ' || o.front() == '\t')) o.remove_prefix(1);
+  while (!o.empty() && (o.back() == ' ' || o.back() == '\t')) o.remove_suffix(1);
+  if (!o.empty() && o.back() == '/') o.remove_suffix(1);
+  return lower(o);
+}
+
 }  // namespace
 
 class WsSession;
@@ -172,6 +191,14 @@ struct Server::Impl {
   std::atomic<bool> stopping{false};
   uint16_t port = 0;
   fs::path web_root;  // canonical, or empty
+  // Origin check (server.h): normalised allowed origins; any_origin for "*" or check_origin off;
+  // wildcard_bind: also an Origin matching the request's Host.
+  std::vector<std::string> origins;
+  bool any_origin = false;
+  bool wildcard_bind = false;
+
+  void set_origins(const asio::ip::address& addr);
+  bool origin_allowed(std::string_view origin, std::string_view host_header) const;
 
   explicit Impl(int threads) : ioc(std::max(1, threads)) {}
   void do_accept();
@@ -197,7 +224,11 @@ class WsSession : public Peer, public std::enable_shared_from_this<WsSession> {
     ws_.set_option(websocket::stream_base::timeout::suggested(beast::role_type::server));
     ws_.set_option(websocket::stream_base::decorator(
         [](websocket::response_type& res) { res.set(http::field::server, "chameleon"); }));
-    ws_.read_message_max(0);  // sizes are enforced per message below, so that a big one is skipped
+    // Sizes are enforced per message below (on_read), so that a message over the limit is skipped
+    // with an error and the connection goes on. Beast's own bound is only a backstop: a message (or
+    // a frame header announcing one) of more than 64 times the limit, up to 2^64 - 1 bytes, would
+    // keep the connection busy for ever, so it is closed with 1009 (message too big) at once.
+    ws_.read_message_max(std::max<uint64_t>(uint64_t(srv_.options.hub.limits.message_bytes) * 64, 64u << 20));
     ws_.auto_fragment(false);
     ws_.async_accept(req, beast::bind_front_handler(&WsSession::on_accept, shared_from_this()));
   }
@@ -228,7 +259,7 @@ class WsSession : public Peer, public std::enable_shared_from_this<WsSession> {
     if (ec) return fail(ec, "websocket accept");
     accepted_ = true;
     srv_.register_session(shared_from_this());
-    channel_ = srv_.hub->join(doc_, user_, shared_from_this());
+    if (valid_doc_id(doc_)) channel_ = srv_.hub->join(doc_, user_, shared_from_this());
     if (!channel_) {
       on_send(text_frame(dump(error_json(nullptr, "unknown_document", "no document with that id"))));
       close_code_ = 4404;
@@ -473,10 +504,12 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
 
  private:
   using Response = http::response<http::string_body>;
+  static constexpr uint32_t kHeaderLimit = 16 * 1024;  // request line + headers
 
   void do_read() {
     parser_.emplace();
     parser_->body_limit(srv_.options.hub.limits.upload_bytes);
+    parser_->header_limit(kHeaderLimit);
     stream_.expires_after(std::chrono::seconds(300));
     http::async_read(stream_, buf_, *parser_, beast::bind_front_handler(&HttpSession::on_read, shared_from_this()));
   }
@@ -487,6 +520,16 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
       keep_alive_ = false;
       return send(error(413, "too_large",
                         "an upload may be at most " + std::to_string(srv_.options.hub.limits.upload_bytes) + " bytes"));
+    }
+    if (ec == http::error::header_limit) {
+      keep_alive_ = false;
+      return send(error(431, "headers_too_large",
+                        "the request line and headers may be at most " + std::to_string(kHeaderLimit) + " bytes"));
+    }
+    if (ec && ec != http::error::partial_message &&
+        ec.category() == http::make_error_code(http::error::bad_version).category()) {
+      keep_alive_ = false;  // any other malformed request: 400, then close
+      return send(error(400, "bad_request", "malformed HTTP request: " + ec.message()));
     }
     if (ec) return fail(ec, "http read");
     req_ = parser_->release();
@@ -534,14 +577,14 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
   void upgrade() {
     Target t = split_target(req_.target());
     if (!t.ok || t.path != "/ws") return send(error(404, "not_found", "WebSocket endpoint is /ws?doc=ID"));
-    if (srv_.options.check_origin) {
-      auto origin = req_.find(http::field::origin);
+    if (auto origin = req_.find(http::field::origin); origin != req_.end()) {
       auto host = req_.find(http::field::host);
-      if (origin != req_.end() && host != req_.end()) {
-        std::string_view o = origin->value();
-        const auto p = o.find("://");
-        if (p != std::string_view::npos) o = o.substr(p + 3);
-        if (o != host->value()) return send(error(403, "forbidden", "cross-origin WebSocket refused"));
+      const std::string_view h = host == req_.end() ? std::string_view() : host->value();
+      if (!srv_.origin_allowed(origin->value(), h)) {
+        keep_alive_ = false;
+        return send(error(403, "forbidden_origin",
+                          "WebSocket upgrade from origin " + std::string(origin->value().substr(0, 200)) +
+                              " refused: not this server's origin (start the server with --allow-origin ORIGIN to allow it)"));
       }
     }
     std::string user = t.query.count("user") ? t.query["user"] : "";
@@ -590,6 +633,7 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
     const auto slash = rest.find('/');
     const std::string id = rest.substr(0, slash);
     const std::string sub = slash == std::string::npos ? "" : rest.substr(slash + 1);
+    if (!valid_doc_id(id)) return send(error(404, "not_found", "no such document"));
     if (sub.empty()) {
       switch (req_.method()) {
         case http::verb::get: {
@@ -665,6 +709,37 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
 };
 
 // ---- Listener and Server ---------------------------------------------------------------------
+
+void Server::Impl::set_origins(const asio::ip::address& addr) {
+  any_origin = !options.check_origin;
+  for (const std::string& o : options.allowed_origins) {
+    if (o == "*") any_origin = true;
+    else if (!o.empty()) origins.push_back(normal_origin(o));
+  }
+  const std::string p = port == 80 ? "" : ":" + std::to_string(port);
+  auto host_of = [](const asio::ip::address& a) {
+    return a.is_v6() ? "[" + a.to_string() + "]" : a.to_string();
+  };
+  origins.push_back(normal_origin("http://" + host_of(addr) + p));
+  wildcard_bind = addr.is_unspecified();
+  if (addr.is_loopback() || wildcard_bind) {
+    origins.push_back("http://127.0.0.1" + p);
+    origins.push_back("http://localhost" + p);
+    origins.push_back("http://[::1]" + p);
+  }
+}
+
+bool Server::Impl::origin_allowed(std::string_view origin, std::string_view host_header) const {
+  if (any_origin) return true;
+  const std::string o = normal_origin(origin);
+  for (const std::string& a : origins)
+    if (o == a) return true;
+  if (wildcard_bind && !host_header.empty()) {
+    const std::string h = normal_origin(host_header);
+    if (o == "http://" + h || o == "https://" + h) return true;
+  }
+  return false;
+}
 
 void Server::Impl::do_accept() {
   acceptor->async_accept(asio::make_strand(ioc), beast::bind_front_handler(&Server::Impl::on_accept, this));
@@ -759,6 +834,7 @@ std::unique_ptr<Server> Server::create(ServerOptions options, std::string* error
     return nullptr;
   }
   impl.port = impl.acceptor->local_endpoint().port();
+  impl.set_origins(addr);
   if (impl.options.handle_signals) {
     impl.signals.emplace(impl.ioc, SIGINT, SIGTERM);
     impl.signals->async_wait([&impl](beast::error_code ec, int) {
