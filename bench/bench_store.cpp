@@ -126,7 +126,10 @@ int main(int argc, char** argv) {
     if (!std::strcmp(argv[i], "--strokes") && i + 1 < argc) strokes = std::atoi(argv[++i]);
     else if (!std::strcmp(argv[i], "--undo-steps") && i + 1 < argc) undo_steps = size_t(std::atol(argv[++i]));
     else if (!std::strcmp(argv[i], "--dir") && i + 1 < argc) dir = argv[++i];
-    else mesh_file = argv[i];
+    else if (argv[i][0] == '-') {
+      std::fprintf(stderr, "usage: bench_store [--strokes N] [--undo-steps N] [--dir DIR] [MESH]\n");
+      return 2;
+    } else mesh_file = argv[i];
   }
   std::string err;
   auto renderer = EglRenderer::create(&err);
