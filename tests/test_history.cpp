@@ -133,3 +133,35 @@ TEST(Garbage, ToggledUndoAfterCollectionFindsItsPatches) {
   EXPECT_GT(std::count_if(img.pixels.begin(), img.pixels.end(), [](Rgba8 p) { return same_rgb(p, kRed, 2); }), 1000);
   EXPECT_NO_THROW(doc->state_hash());
 }
+
+// Trimming the history of operations no undo / redo can reach keeps every later undo, redo and
+// restore exact: a trimmed document and an untrimmed copy stay identical through more painting.
+TEST(Garbage, TrimmedHistoryBehavesLikeTheFullOne) {
+  DocumentOptions o;
+  o.max_undo_steps = 3;
+  auto a = open_document("bunny-npm-lowres.obj", o);
+  auto b = open_document("bunny-npm-lowres.obj", o);
+  const Camera cam = view(*a, "front", W, H);
+  size_t faces_before = 0, faces_after = 0;
+  for (int i = 0; i < 16; ++i) {
+    const UserId user = UserId(1 + i % 2);
+    const auto pts = line_points({260.f + 4 * i, 280.f + 3 * i}, {380.f, 320.f - 2 * i}, 30);
+    const Operation op = i % 5 == 4 ? Operation(UndoOp{}) : Operation(stroke(cam, pts, 10, Rgba8{uint8_t(15 * i), 90, 200, 255}));
+    apply_ok(*a, op, user);
+    apply_ok(*b, op, user);
+    if (i % 4 == 3) {
+      for (const Delta& d : a->history()) faces_before += d.faces.size();
+      a->collect_garbage();
+      for (const Delta& d : a->history()) faces_after += d.faces.size();
+    }
+    ASSERT_EQ(a->state_hash(), b->state_hash()) << "after op " << i;
+  }
+  EXPECT_LT(faces_after, faces_before) << "trimming dropped nothing";
+  for (UserId u : {1u, 2u})
+    for (int k = 0; k < 3; ++k) {
+      auto ra = a->apply(UndoOp{}, u), rb = b->apply(UndoOp{}, u);
+      ASSERT_EQ(ra.index(), rb.index());
+      ASSERT_EQ(a->state_hash(), b->state_hash());
+    }
+  EXPECT_EQ(a->render(cam), b->render(cam));
+}

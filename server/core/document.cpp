@@ -604,6 +604,15 @@ std::optional<OpError> Document::replay(const Delta& d) {
   return std::nullopt;
 }
 
+std::vector<uint64_t> Document::held_seqs() const {
+  std::vector<uint64_t> out;
+  for (const auto* stacks : {&undo_, &redo_})
+    for (const auto& [user, stack] : *stacks) out.insert(out.end(), stack.begin(), stack.end());
+  std::sort(out.begin(), out.end());
+  out.erase(std::unique(out.begin(), out.end()), out.end());
+  return out;
+}
+
 std::vector<PatchId> Document::reachable_patches() const {
   std::unordered_set<PatchId> live{base_patch_};
   if (texture_patch_) live.insert(texture_patch_);
@@ -640,8 +649,34 @@ std::vector<PatchId> Document::collect_garbage() {
     for (Delta& d : history_)
       std::erase_if(d.new_patches, [&](const PatchPtr& p) { return std::binary_search(dead.begin(), dead.end(), p->id); });
   }
-  std::sort(dead.begin(), dead.end());
+  trim_history();
   return dead;
+}
+
+void Document::trim_history() {
+  // An operation no stack holds is never undone or redone again (it cannot return to a stack),
+  // so its face changes matter only as the record of the current state: keep the change of face
+  // f only where the next operation that sets f is held (its `before` must stay exact) or there
+  // is none. The store folds its deltas by the same rule (Store::compact), so memory stays
+  // bounded by the undo depth, not by the length of the painting.
+  const std::vector<uint64_t> held = held_seqs();
+  auto is_held = [&](uint64_t seq) { return std::binary_search(held.begin(), held.end(), seq); };
+  std::vector<uint64_t> next(entries_.size(), 0);
+  for (size_t i = history_.size(); i-- > 0;) {
+    Delta& d = history_[i];
+    const bool keep_all = is_held(d.seq);
+    size_t w = 0;
+    for (size_t r = 0; r < d.faces.size(); ++r) {
+      const FaceChange& c = d.faces[r];
+      const uint64_t ns = next[c.face];
+      next[c.face] = d.seq;
+      if (keep_all || ns == 0 || is_held(ns)) d.faces[w++] = c;
+    }
+    if (w != d.faces.size()) {
+      d.faces.resize(w);
+      d.faces.shrink_to_fit();
+    }
+  }
 }
 
 std::optional<OpError> Document::apply_undo(UserId user, Delta& d) {

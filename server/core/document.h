@@ -114,11 +114,16 @@ class Document {
   // (wrong seq, unknown patch, face out of range) is refused with the reason and changes nothing.
   std::optional<OpError> replay(const Delta& delta);
 
+  // Seqs of the operations some user can still undo or redo (on an undo or redo stack).
+  std::vector<uint64_t> held_seqs() const;
   // Patches reachable now or through an undo / redo that is still possible.
   std::vector<PatchId> reachable_patches() const;
   // Drops every patch no face and no possible undo / redo can reach (also from the renderer's
-  // cache); returns their ids.
+  // cache), and the face changes of operations no undo / redo can reach that the current state
+  // does not need (trim_history); returns the dropped patch ids. Memory then stays bounded by
+  // the undo depth rather than by the length of the painting.
   std::vector<PatchId> collect_garbage();
+  void trim_history();
 
   // Eye dropper: colour of the nearest surface under a screen point, nullopt off the model.
   std::optional<Rgba8> pick_color(const Camera& camera, glm::vec2 point) const;

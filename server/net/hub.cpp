@@ -278,7 +278,15 @@ struct Hub::Impl {
   // ---- GL thread tasks ---------------------------------------------------------------------
 
   void gl_join(const DocPtr& d, uint32_t client, uint32_t user) {
-    if (!d->doc) return;
+    if (!d->doc) {
+      // The document was deleted between the join and now: say so rather than leave the
+      // client waiting for a snapshot that will never come.
+      auto s = std::make_shared<Slot>();
+      s->outs.push_back({Out::One, client, text_frame(dump({{"type", "closed"}, {"reason", "deleted"}}))});
+      s->outs.push_back({Out::CloseAll, 0, nullptr, 4410, "document deleted"});
+      push_slot(d, s, {});
+      return;
+    }
     const Document& doc = *d->doc;
     const uint32_t seq = uint32_t(doc.seq());
     std::string name;
@@ -436,6 +444,14 @@ struct Hub::Impl {
     push_slot(d, s, {});
     d->doc.reset();  // on the GL thread, as every Document call
     d->live.clear();
+    // Queued from here, the removal comes after the appends of every operation applied before
+    // it (they were queued by this thread); queued from the caller's thread it could overtake
+    // them, and a late append would then fail and stop the server.
+    if (d->stored)
+      store_later([id = d->id](store::Store& st) {
+        std::string why;
+        if (!st.remove_document(id, &why)) std::fprintf(stderr, "chameleon serve: store: %s\n", why.c_str());
+      });
   }
 
   // ---- store -------------------------------------------------------------------------------
@@ -817,11 +833,6 @@ int Hub::remove(const std::string& id) {
   d->deleted = true;
   Impl* impl = impl_.get();
   impl->gl.push([impl, d] { impl->gl_delete(d); });
-  if (d->stored)
-    impl->store_later([id](store::Store& st) {
-      std::string why;
-      if (!st.remove_document(id, &why)) std::fprintf(stderr, "chameleon serve: store: %s\n", why.c_str());
-    });
   return 0;
 }
 

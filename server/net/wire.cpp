@@ -34,26 +34,6 @@ float get_f32(const unsigned char* p) {
   return f;
 }
 
-// FaceEntry::q (perspective weights) is newer than the first engine; read it where it exists.
-template <class E>
-auto q_of(const E& e, int) -> decltype(std::array<float, 3>{e.q[0], e.q[1], e.q[2]}) {
-  return {e.q[0], e.q[1], e.q[2]};
-}
-template <class E>
-std::array<float, 3> q_of(const E&, long) {
-  return {1.0f, 1.0f, 1.0f};
-}
-template <class E>
-auto set_q(E& e, const std::array<float, 3>& q, int) -> decltype(void(e.q[0] = 0.0f)) {
-  for (int k = 0; k < 3; ++k) e.q[size_t(k)] = q[size_t(k)];
-}
-template <class E>
-void set_q(E&, const std::array<float, 3>&, long) {}
-template <class E>
-constexpr auto has_q(int) -> decltype(std::declval<E>().q, true) { return true; }
-template <class E>
-constexpr bool has_q(long) { return false; }
-
 uint64_t fnv(uint64_t h, const void* data, size_t n) {
   const auto* p = static_cast<const unsigned char*>(data);
   for (size_t i = 0; i < n; ++i) h = (h ^ p[i]) * 0x100000001b3ull;
@@ -140,7 +120,7 @@ std::string faces_message(uint32_t seq, bool snapshot, const std::vector<uint32_
       put_f32(out, uv.y);
     }
   for (uint32_t f : faces)
-    for (float q : q_of(entries[f], 0)) put_f32(out, q);
+    for (float q : entries[f].q) put_f32(out, q);
   return out;
 }
 
@@ -156,7 +136,7 @@ std::string faces_message(uint32_t seq, const std::vector<FaceChange>& changes) 
       put_f32(out, uv.y);
     }
   for (const FaceChange& c : changes)
-    for (float q : q_of(c.after, 0)) put_f32(out, q);
+    for (float q : c.after.q) put_f32(out, q);
   return out;
 }
 
@@ -210,7 +190,7 @@ std::optional<DecodedFaces> decode_faces(std::string_view message) {
     }
   for (size_t i = 0; i < n; ++i) {
     const unsigned char* q = p + 32 * n + 12 * i;
-    set_q(out.entries[i], {get_f32(q), get_f32(q + 4), get_f32(q + 8)}, 0);
+    out.entries[i].q = {get_f32(q), get_f32(q + 4), get_f32(q + 8)};
   }
   return out;
 }
@@ -222,10 +202,7 @@ uint64_t state_hash(const std::vector<FaceEntry>& entries,
     const uint64_t id = e.patch;
     h = fnv(h, &id, sizeof id);
     h = fnv(h, e.uv.data(), sizeof e.uv);
-    if constexpr (has_q<FaceEntry>(0)) {
-      const std::array<float, 3> q = q_of(e, 0);
-      h = fnv(h, q.data(), sizeof q);
-    }
+    h = fnv(h, e.q.data(), sizeof e.q);
   }
   for (const auto& [id, img] : used) {
     const uint64_t id64 = id;

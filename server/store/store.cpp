@@ -207,27 +207,10 @@ std::string check_header(const std::string& path) {
   return {};
 }
 
-// Undo / redo stacks as Document::update_stacks() leaves them, recomputed from the history.
+// Operations some user can still undo or redo.
 void simulate_stacks(const Document& doc, std::unordered_set<uint64_t>& held) {
-  std::unordered_map<UserId, std::vector<uint64_t>> undo, redo;
-  const size_t cap = doc.options().max_undo_steps;
-  for (const Delta& d : doc.history()) {
-    auto& u = undo[d.user];
-    auto& r = redo[d.user];
-    if (d.op == "undo") {
-      if (!u.empty()) u.pop_back();
-      if (d.target_seq) r.push_back(*d.target_seq);
-    } else if (d.op == "redo") {
-      if (!r.empty()) r.pop_back();
-      if (d.target_seq) u.push_back(*d.target_seq);
-    } else {
-      u.push_back(d.seq);
-      r.clear();
-      if (cap && u.size() > cap) u.erase(u.begin());
-    }
-  }
-  for (auto& [_, s] : undo) held.insert(s.begin(), s.end());
-  for (auto& [_, s] : redo) held.insert(s.begin(), s.end());
+  // The document's own stacks: one rule for what undo / redo can still reach.
+  for (uint64_t seq : doc.held_seqs()) held.insert(seq);
 }
 
 }  // namespace
@@ -777,19 +760,8 @@ std::optional<CompactStats> Store::compact(const std::string& doc_id, const Docu
 }
 
 bool Store::collect_and_compact(const std::string& doc_id, const Document& doc, std::string* error) {
-  // Document::reachable_patches() plus both sides of every delta an undo / redo stack holds: a
-  // redo puts an operation back on the undo stack, and undoing it again brings back its
-  // `before` patches, which reachable_patches() does not count for redo-stack entries.
-  std::vector<PatchId> live = doc.reachable_patches();
-  std::unordered_set<uint64_t> held;
-  simulate_stacks(doc, held);
-  for (uint64_t seq : held)
-    if (seq >= 1 && seq <= doc.history().size())
-      for (const FaceChange& c : doc.history()[seq - 1].faces) {
-        live.push_back(c.before.patch);
-        live.push_back(c.after.patch);
-      }
-  if (collect(doc_id, live, error) < 0) return false;
+  // reachable_patches() counts both sides of every operation an undo / redo stack holds.
+  if (collect(doc_id, doc.reachable_patches(), error) < 0) return false;
   return compact(doc_id, doc, error).has_value();
 }
 
