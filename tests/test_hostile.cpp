@@ -832,3 +832,25 @@ TEST(HostileAccess, DocumentsAreNotListed) {
       EXPECT_EQ(r->body.find("sample"), std::string::npos) << m << " " << t;
     }
 }
+
+// A document deleted while its operations are still queued: the deletion waits for their
+// appends, the painter is told, and the server (every other document) goes on. Queued from the
+// HTTP thread, the store's removal used to overtake the appends, whose failure stopped the server.
+TEST(HostileAccess, DeletingADocumentMidPaintingKeepsTheServerUp) {
+  const std::string doc = upload_bunny();
+  ASSERT_FALSE(doc.empty());
+  auto painter = Client::join(doc);
+  ASSERT_TRUE(painter->snapshot());
+  for (int i = 0; i < 40; ++i) painter->send({{"type", "op"}, {"op", stroke_op(float(i % 8))}});
+  EXPECT_EQ(http("DELETE", "/api/documents/" + doc).status, 204);
+  painter->until([](const json&) { return false; }, nullptr, 10s);  // read to the end
+  EXPECT_TRUE(painter->closed);
+  EXPECT_EQ(painter->close_code, 4410);
+  // Still serving: another document paints and the sample answers.
+  const std::string other = upload_bunny();
+  auto c = Client::join(other);
+  ASSERT_TRUE(c->snapshot());
+  EXPECT_TRUE(c->paint());
+  EXPECT_EQ(http("GET", "/api/documents/sample").status, 200);
+  EXPECT_EQ(http("GET", "/api/documents/" + doc).status, 404);
+}
