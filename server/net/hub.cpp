@@ -155,9 +155,22 @@ struct Channel::Doc {
 struct Hub::Impl {
   Hub* hub = nullptr;
   TaskQueue gl;
-  TaskQueue work;
+  TaskQueue work;  // PNG / Draco encoding of deltas and snapshots: the painting path
   std::thread gl_thread;
   std::vector<std::thread> workers;
+  // Uploads and exports run on a thread of their own, at most kMaxBulkJobs queued, so that a
+  // stream of export requests (the sample's is public) never delays anyone's deltas.
+  static constexpr int kMaxBulkJobs = 8;
+  TaskQueue bulk;
+  std::thread bulk_thread;
+  std::atomic<int> bulk_jobs{0};
+  bool reserve_bulk() {
+    if (bulk_jobs.fetch_add(1) >= kMaxBulkJobs) {
+      bulk_jobs.fetch_sub(1);
+      return false;
+    }
+    return true;
+  }
   std::unique_ptr<EglRenderer> renderer;  // GL thread only
   std::string gl_name;
   // --data: the durable store, written by one thread in GL order (so an operation's delta goes
@@ -575,6 +588,13 @@ std::unique_ptr<Hub> Hub::create(HubOptions options, std::string* error) {
       std::function<void()> f;
       while (impl->work.pop(f)) f();
     });
+  impl->bulk_thread = std::thread([impl] {
+    std::function<void()> f;
+    while (impl->bulk.pop(f)) {
+      f();
+      impl->bulk_jobs.fetch_sub(1);
+    }
+  });
 
   // Reload the store: every document, rebuilt on the GL thread by replaying its deltas.
   if (!hub->options_.data_dir.empty()) {
@@ -668,6 +688,8 @@ Hub::~Hub() {
   if (impl->store_thread.joinable()) impl->store_thread.join();
   impl->work.stop();
   for (auto& t : impl->workers) t.join();
+  impl->bulk.stop();
+  if (impl->bulk_thread.joinable()) impl->bulk_thread.join();
   for (auto& d : docs) {
     std::lock_guard<std::mutex> lk(d->out_mu);
     d->clients.clear();  // breaks the peer <-> document cycle
@@ -691,7 +713,9 @@ std::string Hub::random_id() {
 void Hub::create_document(std::string bytes, std::string filename, std::string name, std::string id,
                           CreateDone done) {
   Impl* impl = impl_.get();
-  impl->work.push([this, impl, bytes = std::move(bytes), filename = std::move(filename), name = std::move(name),
+  if (!impl->reserve_bulk())
+    return done(HubError{503, "unavailable", "too many uploads and exports in progress; try again shortly"});
+  impl->bulk.push([this, impl, bytes = std::move(bytes), filename = std::move(filename), name = std::move(name),
                    id = std::move(id), done = std::move(done)]() mutable {
     LoadResult loaded = load_mesh_bytes(bytes, filename, "");
     if (auto* e = std::get_if<MeshError>(&loaded)) return done(HubError{400, "bad_mesh", e->message()});
@@ -854,13 +878,18 @@ void Hub::export_document(const std::string& id, const std::string& format, Expo
     d = it->second;
   }
   Impl* impl = impl_.get();
+  if (!impl->reserve_bulk())
+    return done(HubError{503, "unavailable", "too many uploads and exports in progress; try again shortly"});
   // Copy the state on the GL thread (entries by value, patches by shared pointer), pack and
-  // encode on a worker so painting goes on meanwhile.
+  // encode on the bulk thread so painting goes on meanwhile.
   impl->gl.push([impl, d, format, done = std::move(done)]() mutable {
-    if (!d->doc) return done(HubError{404, "not_found", "no such document"});
+    if (!d->doc) {
+      impl->bulk_jobs.fetch_sub(1);
+      return done(HubError{404, "not_found", "no such document"});
+    }
     auto entries = std::make_shared<std::vector<FaceEntry>>(d->doc->entries());
     auto patches = std::make_shared<std::unordered_map<PatchId, PatchPtr>>(d->doc->patches());
-    impl->work.push([d, entries, patches, format, done = std::move(done)] {
+    impl->bulk.push([d, entries, patches, format, done = std::move(done)] {
       try {
         ExportInput in{d->mesh.get(), entries.get(), patches.get()};
         ExportOptions eo;
