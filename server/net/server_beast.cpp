@@ -261,7 +261,10 @@ class WsSession : public Peer, public std::enable_shared_from_this<WsSession> {
     srv_.register_session(shared_from_this());
     if (valid_doc_id(doc_)) channel_ = srv_.hub->join(doc_, user_, shared_from_this());
     if (!channel_) {
-      on_send(text_frame(dump(error_json(nullptr, "unknown_document", "no document with that id"))));
+      // Queued now (before the close starts) and counted, as on_write() subtracts what it sent.
+      FramePtr f = text_frame(dump(error_json(nullptr, "unknown_document", "no document with that id")));
+      queued_.fetch_add(f->bytes.size());
+      on_send(f);
       close_code_ = 4404;
       close_reason_ = "unknown document";
       if (!writing_) start_close();
@@ -355,6 +358,8 @@ class WsSession : public Peer, public std::enable_shared_from_this<WsSession> {
       if (!n->is_string()) return reply(error_json(id, "bad_type", "name must be a string"));
       const std::string& name = n->get_ref<const std::string&>();
       if (name.empty() || name.size() > 200) return reply(error_json(id, "bad_value", "name must be 1..200 bytes"));
+      // A rename is a durable commit and a broadcast: it counts against the request rate too.
+      if (!take_token()) return reply(error_json(id, "rate_limited", "too many requests per second"));
       return channel_->rename(std::move(id), name);
     }
     if (type == "presence") return on_presence(j, id);
