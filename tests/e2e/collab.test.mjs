@@ -76,7 +76,7 @@ export const tests = [
       // Alice's connection drops; she keeps retrying.
       await a.evaluate(() => { window.chameleon.session.ws.close(); });
       await a.waitForFunction(() => window.chameleon.status !== 'online', null, { timeout: 5000 });
-      check(await a.locator('#banner').isVisible() || (await a.evaluate(() => window.chameleon.status)) !== 'online', 'a lost connection is shown');
+      await a.locator('#banner').waitFor({ state: 'visible', timeout: 5000 });  // the user is told
       await colour(b, '#e0a010');
       const pts = await lineOnModel(b);
       const seq = await paint(b, pts);

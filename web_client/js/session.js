@@ -96,6 +96,18 @@ export class Session {
     };
   }
 
+  // Drops the connection and reconnects at once; the new snapshot replaces the state.
+  resync() {
+    if (!this.ws) return;
+    const ws = this.ws;
+    this.ws = null;
+    ws.close(1000);
+    for (const [, w] of this.waiting) { clearTimeout(w.timer); w.reject(Object.assign(new Error('resynchronising with the server'), { code: 'offline' })); }
+    this.waiting.clear();
+    this.attempt = 0;
+    this.connect();
+  }
+
   retryNow() {
     if (this.ws || this.stopped) return;
     clearTimeout(this.retryTimer);
@@ -134,9 +146,16 @@ export class Session {
         this.h.onStatus?.({ state: 'online', text: 'Connected' });
         return this.h.onSnapshot?.(j);
       case 'delta': {
-        let f = this.pendingFaces;
+        const f = this.pendingFaces;
         this.pendingFaces = null;
-        if (f && f.seq !== j.seq) f = null;
+        // Every delta after the snapshot's seq arrives, in order, each with its FACES (§9.5).
+        // Anything else means this copy has drifted from the server's: start over from a fresh
+        // snapshot rather than show a state nobody else has.
+        if (!f || f.seq !== j.seq || j.seq !== this.seq + 1) {
+          console.error(`delta ${j.seq} after ${this.seq}${f ? '' : ' without its faces'}: resynchronising`);
+          this.resync();
+          return;
+        }
         this.seq = j.seq;
         return this.h.onDelta?.(j, f);
       }
