@@ -246,13 +246,14 @@ TEST(MeshIo, TristripsMatchFaceList) {
   EXPECT_TRUE(a == b) << "oriented triangle sets differ";
 }
 
-TEST(MeshIo, LoadTimes) {
+// Loads the two large meshes and prints the time (no timed assertion: figures are bench work).
+TEST(MeshIo, LargeMeshesLoad) {
   for (const char* f : {"igea-tris.ply", "armadillo-50k.obj"}) {
     auto t0 = std::chrono::steady_clock::now();
     Mesh m = load_ok(path_of(f));
     double ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
     std::printf("[ timing ] %s: %.1f ms (%zu faces)\n", f, ms, m.face_count());
-    EXPECT_LT(ms, 3000.0) << f;  // "well under a second" at -O2; generous for loaded CI / sanitizers
+    EXPECT_GT(m.face_count(), 50000u) << f;
   }
 }
 

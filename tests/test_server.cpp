@@ -510,18 +510,17 @@ TEST(ServerSession, AClientThatNeverReadsIsDroppedWhileAnotherKeepsPainting) {
   auto slow = Painter::join(id, "", 4096);  // never reads
   std::this_thread::sleep_for(100ms);
   const char* colours[] = {"#ff0000", "#00ff00", "#0000ff", "#ffffff"};
-  double worst_ms = 0;
+  // Every operation of the painter who reads is acknowledged while the stalled client's queue
+  // fills and it is cut off (latency under load is bench_server's and bench_load's to measure:
+  // tests make no timed assertions).
   bool dropped = false;
   for (int i = 0; i < 40 && !dropped; ++i) {
-    const auto t0 = std::chrono::steady_clock::now();
     const int op = fast->op({{"op", "dunk"}, {"color", colours[i % 4]}});  // ~160 KB of FACES each
     ASSERT_EQ(fast->reply_to(op).value("type", ""), "ack");
-    worst_ms = std::max(worst_ms, std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
     auto info = http("GET", "/api/documents/" + id);
     dropped = json::parse(info.body)["clients"] == 1;
   }
   EXPECT_TRUE(dropped) << "the stalled client was never cut off";
-  EXPECT_LT(worst_ms, 2000.0);
   const int op = fast->op(stroke(m, "front", line({250, 240}, {390, 240}, 20), 10, "#00ffff"));
   EXPECT_EQ(fast->reply_to(op).value("type", ""), "ack");
   EXPECT_EQ(fast->local_hash(), fast->server_hash());
