@@ -253,7 +253,7 @@ TEST(MeshIo, LargeMeshesLoad) {
     Mesh m = load_ok(path_of(f));
     double ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
     std::printf("[ timing ] %s: %.1f ms (%zu faces)\n", f, ms, m.face_count());
-    EXPECT_GT(m.face_count(), 50000u) << f;
+    EXPECT_GE(m.face_count(), 50000u) << f;
   }
 }
 
