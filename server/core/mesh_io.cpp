@@ -4,6 +4,7 @@
 // Every parser throws a MeshError (caught in load_mesh_bytes); reads are bounds-checked against
 // the input, allocations are bounded by what the input can actually hold.
 #include "mesh_io.h"
+#include "mesh_io_detail.h"
 
 #include <png.h>
 
@@ -41,7 +42,7 @@ std::string MeshError::message() const {
   return s;
 }
 
-// Shared with mesh_io_gltf.cpp (declared there too).
+// Shared with mesh_io_gltf.cpp through mesh_io_detail.h.
 namespace meshio_detail {
 
 [[noreturn]] void fail(const std::string& file, std::string position, std::string reason) {
@@ -180,10 +181,6 @@ void finish_mesh(Mesh& m, const std::string& file, const LoadOptions& opt) {
     m.texture = std::move(img);
   }
 }
-
-Mesh load_gltf(std::string_view bytes, const std::string& name, const std::string& base_dir,
-               const LoadOptions& opt, bool binary);
-Mesh load_drc(std::string_view bytes, const std::string& name, const LoadOptions& opt);
 
 }  // namespace meshio_detail
 

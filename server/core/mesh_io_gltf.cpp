@@ -22,17 +22,9 @@
 #include <glm/gtc/type_ptr.hpp>
 
 #include "mesh_io.h"
+#include "mesh_io_detail.h"
 
 namespace chameleon {
-namespace meshio_detail {
-// Defined in mesh_io.cpp.
-[[noreturn]] void fail(const std::string& file, std::string position, std::string reason);
-std::string byte_pos(size_t byte);
-bool decode_image(std::string_view bytes, Image& out, std::string& why);
-Mesh load_gltf(std::string_view bytes, const std::string& name, const std::string& base_dir,
-               const LoadOptions& opt, bool binary);
-Mesh load_drc(std::string_view bytes, const std::string& name, const LoadOptions& opt);
-}  // namespace meshio_detail
 
 using namespace meshio_detail;
 
