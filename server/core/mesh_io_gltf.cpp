@@ -23,6 +23,7 @@
 
 #include "mesh_io.h"
 #include "mesh_io_detail.h"
+#include "draco_guard.h"
 
 namespace chameleon {
 
@@ -40,6 +41,8 @@ std::unique_ptr<draco::Mesh> decode_draco(const uint8_t* data, size_t size, cons
   if (!type.ok()) fail(name, "", what + ": not a Draco bitstream (" + type.status().error_msg_string() + ")");
   if (type.value() != draco::TRIANGULAR_MESH)
     fail(name, "", what + ": Draco point cloud has no faces");
+  if (std::string why = draco_size_problem({reinterpret_cast<const char*>(data), size}); !why.empty())
+    fail(name, "", what + ": " + why);
   draco::Decoder dec;
   auto res = dec.DecodeMeshFromBuffer(&buf);
   if (!res.ok()) fail(name, "", what + ": Draco decoding failed: " + res.status().error_msg_string());

@@ -1,5 +1,7 @@
 #include "wire.h"
 
+#include "draco_guard.h"
+
 #include <array>
 #include <cassert>
 #include <cstdio>
@@ -141,6 +143,10 @@ std::string faces_message(uint32_t seq, const std::vector<FaceChange>& changes) 
 }
 
 std::optional<DecodedMesh> decode_draco(std::string_view bytes, std::string* error) {
+  if (std::string why = draco_size_problem(bytes); !why.empty()) {
+    if (error) *error = "draco: " + why;
+    return std::nullopt;
+  }
   draco::DecoderBuffer buf;
   buf.Init(bytes.data(), bytes.size());
   draco::Decoder dec;

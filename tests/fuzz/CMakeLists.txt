@@ -46,7 +46,7 @@ target_link_libraries(fuzz_protocol_lib PUBLIC glm::glm nlohmann_json::nlohmann_
 
 add_library(fuzz_mesh_lib STATIC
   ${ROOT}/server/core/mesh_io.cpp ${ROOT}/server/core/mesh_io_gltf.cpp ${ROOT}/server/core/mesh.cpp)
-target_include_directories(fuzz_mesh_lib PUBLIC ${ROOT}/server/core)
+target_include_directories(fuzz_mesh_lib PUBLIC ${ROOT}/server/core ${ROOT}/server/codec)
 target_link_libraries(fuzz_mesh_lib PUBLIC glm::glm PRIVATE nlohmann_json::nlohmann_json PNG::PNG ${DRACO_LIB})
 
 function(fuzz_harness name)

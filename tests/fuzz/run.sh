@@ -85,7 +85,9 @@ for h in $HARNESSES; do
   fi
   # 2. Fuzz for SECS seconds.
   dict=$(dict_of "$h")
-  args=(-max_total_time="$SECS" -timeout=10 -rss_limit_mb=2048 -print_final_stats=1
+  # A fixed seed: every run explores the same sequence of inputs (a slower machine a prefix of
+  # it), so the test command gives the same verdict each time on the same code.
+  args=(-seed=1 -max_total_time="$SECS" -timeout=10 -rss_limit_mb=2048 -print_final_stats=1
         -artifact_prefix="$art/")
   [ -n "$dict" ] && [ -f "$dict" ] && args+=(-dict="$dict")
   "$bin" "${args[@]}" "$work" >"$log" 2>&1
