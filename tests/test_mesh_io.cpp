@@ -725,3 +725,18 @@ TEST(Robustness, TruncationsAndCorruptions) {
   EXPECT_GT(refused, 0u);
   std::printf("[ fuzz ] %zu loaded, %zu refused\n", loaded, refused);
 }
+
+// A tiny Draco stream whose header claims millions of faces (found by the fuzzer: Draco itself
+// would allocate gigabytes for it) is refused before decoding, with the reason.
+TEST(MeshIo, DracoStreamClaimingHugeCountsIsRefused) {
+  // Edgebreaker, bitstream 2.2: traversal 0, then varint vertices and faces (2^28 each).
+  std::string drc = std::string("DRACO") + char(2) + char(2) + char(1) + char(1) + char(0) + char(0);
+  drc += char(0);
+  for (int k = 0; k < 2; ++k) drc += std::string("\x80\x80\x80\x80\x01", 5);
+  drc += std::string(40, '\x1a');
+  MeshError e = load_err(drc, "huge.drc");
+  EXPECT_NE(e.message().find("claims"), std::string::npos) << e.message();
+  // Real Draco files still load (bitstream 1.1 edgebreaker and 2.2 inside glTF).
+  EXPECT_EQ(load_ok(path_of("draco/bunny.drc")).face_count(), 69451u);
+  EXPECT_EQ(load_ok(path_of("gltf/Box-draco.glb")).face_count(), 12u);
+}
