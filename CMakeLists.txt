@@ -30,15 +30,13 @@ find_package(draco REQUIRED)
 find_package(embree 3 REQUIRED)
 set(OpenGL_GL_PREFERENCE GLVND)
 find_package(OpenGL REQUIRED COMPONENTS OpenGL EGL)
-find_package(TinyGLTF CONFIG REQUIRED)
 find_package(Boost 1.74 REQUIRED)
 
 # Sources are picked up per folder so a new file needs no edit here.
 file(GLOB CORE_SOURCES CONFIGURE_DEPENDS server/core/*.cpp server/codec/*.cpp)
 add_library(chameleon_core STATIC ${CORE_SOURCES})
 target_include_directories(chameleon_core PUBLIC server/core server/codec)
-target_link_libraries(chameleon_core PUBLIC glm::glm PRIVATE PNG::PNG embree draco::draco
-                      TinyGLTF::TinyGLTF Threads::Threads)
+target_link_libraries(chameleon_core PUBLIC glm::glm PRIVATE PNG::PNG embree draco::draco Threads::Threads)
 
 file(GLOB GL_SOURCES CONFIGURE_DEPENDS server/gl/*.cpp)
 add_library(chameleon_gl STATIC ${GL_SOURCES})
@@ -56,7 +54,7 @@ if(EXPORT_SOURCES AND CHAMELEON_WITH_EXPORT)
   add_library(chameleon_export STATIC ${EXPORT_SOURCES})
   target_include_directories(chameleon_export PUBLIC server/export)
   target_link_libraries(chameleon_export PUBLIC chameleon_core PRIVATE PNG::PNG draco::draco
-                        TinyGLTF::TinyGLTF nlohmann_json::nlohmann_json)
+                        nlohmann_json::nlohmann_json)
   set(CHAMELEON_HAVE_EXPORT 1)
 endif()
 

@@ -59,23 +59,6 @@ float triangle_segment_distance(const glm::vec2 t[3], glm::vec2 a, glm::vec2 b) 
   return best;
 }
 
-float triangle_polyline_distance(const glm::vec2 t[3], std::span<const glm::vec2> line) {
-  if (line.empty()) return std::numeric_limits<float>::max();
-  if (line.size() == 1) return triangle_segment_distance(t, line[0], line[0]);
-  // Cheap rejection per segment with the triangle's box before the exact distance.
-  glm::vec2 lo = glm::min(glm::min(t[0], t[1]), t[2]), hi = glm::max(glm::max(t[0], t[1]), t[2]);
-  float best = std::numeric_limits<float>::max();
-  for (size_t i = 0; i + 1 < line.size(); ++i) {
-    const glm::vec2 a = line[i], b = line[i + 1];
-    const glm::vec2 slo = glm::min(a, b), shi = glm::max(a, b);
-    const float gap = std::max({slo.x - hi.x, lo.x - shi.x, slo.y - hi.y, lo.y - shi.y, 0.0f});
-    if (gap >= best) continue;
-    best = std::min(best, triangle_segment_distance(t, a, b));
-    if (best == 0.0f) break;
-  }
-  return best;
-}
-
 bool triangle_within(const glm::vec2 t[3], std::span<const glm::vec2> line, float reach) {
   if (line.empty()) return false;
   if (line.size() == 1) return triangle_segment_distance(t, line[0], line[0]) <= reach;

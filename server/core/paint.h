@@ -27,8 +27,6 @@ bool project_face(const Mesh& mesh, uint32_t face, const glm::mat4& view_proj, i
 
 // Distance in the plane between a triangle and a segment (0 if they meet).
 float triangle_segment_distance(const glm::vec2 t[3], glm::vec2 a, glm::vec2 b);
-// Distance between a triangle and a polyline (a single point is a polyline too).
-float triangle_polyline_distance(const glm::vec2 t[3], std::span<const glm::vec2> line);
 // Whether the triangle comes within `reach` of the polyline; stops at the first segment that
 // does and skips segments whose boxes are farther than reach (the face walk's hot test).
 bool triangle_within(const glm::vec2 t[3], std::span<const glm::vec2> line, float reach);
