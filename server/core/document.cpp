@@ -31,26 +31,42 @@ constexpr float kMaxDensity = 16.0f;  // texels per screen pixel a patch may rea
 // A group whose box is this many times larger than its faces' projected area (a diagonal or
 // curved stroke) is split, so that texels follow the painted area, not its bounding box.
 constexpr float kMaxBoxWaste = 3.0f;
-constexpr float kMinSplitTexels = 128.0f * 128.0f;
+constexpr float kMinSplitTexels = 32.0f * 32.0f;
 constexpr int kMaxLayers = 16;
 
-// How many texels of its present patch the face spends per screen pixel (DESIGN.md "Texel
-// density"), along the screen's x and y axes: the column lengths of the map A from screen pixels
-// to patch texels. Each is at most A's largest singular value (the largest stretch), and a new
-// patch sampled at least this densely along x and along y resamples nothing downwards; taking
-// the two apart keeps foreshortened faces (stretched one way only) from costing s^2 texels.
-glm::vec2 face_density(const ScreenTri& st, const FaceEntry& e, const Patch& p) {
-  const glm::vec2 size(float(p.image.width), float(p.image.height));
-  const glm::vec2 t0 = e.uv[0] * size, t1 = e.uv[1] * size, t2 = e.uv[2] * size;
-  const glm::mat2 T(t1 - t0, t2 - t0);
-  const glm::mat2 S(st.s[1] - st.s[0], st.s[2] - st.s[0]);
-  const float det = glm::determinant(S);
-  // Grazing faces (projected nearly to a line) would claim a huge density: they are clamped by
-  // ignoring them here rather than letting one inflate the patch.
-  const float scale = glm::length(S[0]) * glm::length(S[1]);
-  if (!(std::abs(det) > 0.05f * scale) || std::abs(det) < 1e-6f) return glm::vec2(0.0f);
-  const glm::mat2 A = T * glm::inverse(S);
-  return {glm::length(A[0]), glm::length(A[1])};
+// A face on a 1x1 patch (one colour: no detail).
+FaceEntry flat_entry(PatchId patch) {
+  FaceEntry e;
+  e.patch = patch;
+  e.uv = {glm::vec2(0.5f), glm::vec2(0.5f), glm::vec2(0.5f)};
+  return e;
+}
+
+// A face's screen edge matrix [s1 - s0, s2 - s0] (pixels per unit of its affine parameter).
+glm::mat2 screen_edges(const ScreenTri& st) { return glm::mat2(st.s[1] - st.s[0], st.s[2] - st.s[0]); }
+
+// A face seen exactly edge-on has no screen area to sample it by. Any other face, however
+// foreshortened or thin, keeps its detail up to kMaxDensity: it goes to a density level (and so a
+// patch) of its own instead of inflating its neighbours' (a thin face that lost its detail here
+// showed as a notch in fine lines).
+bool grazing(const ScreenTri& st) { return !(std::abs(glm::determinant(screen_edges(st))) > 1e-4f); }
+
+// Every point of the triangle gets the brush's full coverage: all corners within the opaque core
+// of one segment's capsule (a capsule is convex, so the triangle is inside it).
+bool inside_core(const ScreenTri& st, std::span<const glm::vec2> line, float core) {
+  const size_t nseg = line.size() == 1 ? 1 : line.size() - 1;
+  for (size_t i = 0; i < nseg; ++i) {
+    const glm::vec2 a = line[i], b = line.size() == 1 ? line[0] : line[i + 1];
+    bool all = true;
+    for (int k = 0; k < 3 && all; ++k) {
+      const glm::vec2 ab = b - a, ap = st.s[k] - a;
+      const float len2 = glm::dot(ab, ab);
+      const float t = len2 > 0.0f ? std::clamp(glm::dot(ap, ab) / len2, 0.0f, 1.0f) : 0.0f;
+      all = glm::length(ap - ab * t) <= core;
+    }
+    if (all) return true;
+  }
+  return false;
 }
 
 uint64_t fnv(uint64_t h, const void* data, size_t n) {
@@ -77,15 +93,22 @@ Document::Document(Mesh mesh, DocumentOptions options, Renderer& renderer)
   stamp_.assign(mesh_.faces.size(), 0);
   // A fresh model points every face at one 1x1 patch of the base colour, UV (0.5, 0.5) (paper 4.1).
   base_patch_ = add_patch(Image(1, 1, base_color_))->id;
-  entries_.assign(mesh_.faces.size(), FaceEntry{base_patch_, {glm::vec2(0.5f), glm::vec2(0.5f), glm::vec2(0.5f)}});
+  entries_.assign(mesh_.faces.size(), flat_entry(base_patch_));
   if (mesh_.has_texture()) {
     // The file's own texture starts out as a patch like any other. Paint is opaque, so its
     // alpha is dropped (a transparent texel would read as "not covered" in re-projection).
     Image tex = *mesh_.texture;
     for (Rgba8& p : tex.pixels) p.a = 255;
     texture_patch_ = add_patch(std::move(tex))->id;
-    for (size_t f = 0; f < mesh_.faces.size(); ++f)
-      entries_[f] = FaceEntry{texture_patch_, {mesh_.corner_uvs[f * 3], mesh_.corner_uvs[f * 3 + 1], mesh_.corner_uvs[f * 3 + 2]}};
+    const Image& timg = patches_.at(texture_patch_)->image;
+    const glm::vec2 size(float(timg.width), float(timg.height));
+    for (size_t f = 0; f < mesh_.faces.size(); ++f) {
+      FaceEntry& e = entries_[f];
+      e.patch = texture_patch_;
+      e.uv = {mesh_.corner_uvs[f * 3], mesh_.corner_uvs[f * 3 + 1], mesh_.corner_uvs[f * 3 + 2]};
+      // An imported texture counts as painted at its own density (detail.h).
+      e.detail = metric_of(glm::mat2((e.uv[1] - e.uv[0]) * size, (e.uv[2] - e.uv[0]) * size));
+    }
     mesh_.texture.reset();  // the patch owns the pixels now
   }
 }
@@ -122,7 +145,123 @@ void Document::set_entry(Delta& d, uint32_t face, const FaceEntry& e) {
 void Document::commit(Delta& d) {
   std::sort(d.faces.begin(), d.faces.end(), [](const FaceChange& a, const FaceChange& b) { return a.face < b.face; });
   d.seq = ++seq_;
+  note_new_patches(d);
   history_.push_back(std::move(d));
+}
+
+void Document::note_new_patches(const Delta& d) {
+  for (const PatchPtr& p : d.new_patches) {
+    if (size_t(p->image.width) * size_t(p->image.height) <= 1) continue;
+    std::vector<uint32_t>& faces = patch_faces_[p->id];
+    for (const FaceChange& c : d.faces)
+      if (c.after.patch == p->id) faces.push_back(c.face);
+  }
+}
+
+// Repacking (what keeps live texels following the painted surface, not the history): a stroke
+// or fill that takes faces off a patch leaves the rest of that patch in place, and a patch stays
+// whole while any face shows it, so over a session patches turn into mostly-dead boxes. When
+// what is left of a patch would fit in under kRepackRatio of its texels, the same operation
+// copies the texels of the remaining faces (each face's texel box plus the gutter, boxes that
+// overlap merged) into one new compact patch and moves those faces there. The copy is texel for
+// texel at integer offsets: the faces look exactly as before (no resampling), their q and detail
+// are unchanged, and undoing the operation puts them back on the old patch.
+namespace {
+constexpr double kRepackRatio = 0.6;
+constexpr size_t kMinRepackTexels = 64 * 64;
+constexpr size_t kMaxRepackFaces = 4096;
+}  // namespace
+
+void Document::repack_sources(Delta& d) {
+  std::vector<PatchId> sources;
+  for (const FaceChange& c : d.faces)
+    if (c.before.patch != c.after.patch && c.before.patch != base_patch_ && c.before.patch != texture_patch_)
+      sources.push_back(c.before.patch);
+  std::sort(sources.begin(), sources.end());
+  sources.erase(std::unique(sources.begin(), sources.end()), sources.end());
+  const int m = std::max(1, options_.gutter);
+  for (PatchId pid : sources) {
+    auto pf = patch_faces_.find(pid);
+    auto pp = patches_.find(pid);
+    if (pf == patch_faces_.end() || pp == patches_.end()) continue;
+    const Image& src = pp->second->image;
+    const size_t total = size_t(src.width) * size_t(src.height);
+    if (total < kMinRepackTexels) continue;
+    std::vector<uint32_t> rest;
+    for (uint32_t f : pf->second)
+      if (entries_[f].patch == pid) rest.push_back(f);
+    if (rest.empty() || rest.size() > kMaxRepackFaces) continue;
+    // Texel boxes [x0, x1) x [y0, y1) of each face, plus the gutter.
+    struct Box {
+      int x0, y0, x1, y1;
+      std::vector<uint32_t> faces;
+    };
+    std::vector<Box> boxes;
+    const glm::vec2 size(float(src.width), float(src.height));
+    for (uint32_t f : rest) {
+      const FaceEntry& e = entries_[f];
+      glm::vec2 lo(1e30f), hi(-1e30f);
+      for (const glm::vec2& uv : e.uv) lo = glm::min(lo, uv * size), hi = glm::max(hi, uv * size);
+      boxes.push_back({std::max(0, int(std::floor(lo.x)) - m), std::max(0, int(std::floor(lo.y)) - m),
+                       std::min(src.width, int(std::ceil(hi.x)) + m), std::min(src.height, int(std::ceil(hi.y)) + m),
+                       {f}});
+    }
+    for (bool merged = true; merged;) {
+      merged = false;
+      for (size_t i = 0; i < boxes.size() && !merged; ++i)
+        for (size_t j = i + 1; j < boxes.size(); ++j) {
+          Box &a = boxes[i], &b = boxes[j];
+          // Merge only where it costs nothing: the union is no bigger than the two apart (faces
+          // that share texels get one copy; a chain of faces does not become its bounding box).
+          auto area = [](int x0, int y0, int x1, int y1) { return int64_t(x1 - x0) * int64_t(y1 - y0); };
+          if (area(std::min(a.x0, b.x0), std::min(a.y0, b.y0), std::max(a.x1, b.x1), std::max(a.y1, b.y1)) >
+              area(a.x0, a.y0, a.x1, a.y1) + area(b.x0, b.y0, b.x1, b.y1))
+            continue;
+          a.x0 = std::min(a.x0, b.x0), a.y0 = std::min(a.y0, b.y0);
+          a.x1 = std::max(a.x1, b.x1), a.y1 = std::max(a.y1, b.y1);
+          a.faces.insert(a.faces.end(), b.faces.begin(), b.faces.end());
+          boxes.erase(boxes.begin() + ptrdiff_t(j));
+          merged = true;
+          break;
+        }
+    }
+    size_t kept = 0;
+    int widest = 0;
+    for (const Box& b : boxes) kept += size_t(b.x1 - b.x0) * size_t(b.y1 - b.y0), widest = std::max(widest, b.x1 - b.x0);
+    if (double(kept) > kRepackRatio * double(total)) continue;
+    // Shelves, tallest first.
+    std::sort(boxes.begin(), boxes.end(), [](const Box& a, const Box& b) {
+      return a.y1 - a.y0 != b.y1 - b.y0 ? a.y1 - a.y0 > b.y1 - b.y0 : a.x0 < b.x0;
+    });
+    const int shelf = std::max(widest, int(std::ceil(std::sqrt(double(kept)) * 1.15)));
+    std::vector<glm::ivec2> at(boxes.size());
+    int x = 0, y = 0, row_h = 0, used_w = 0;
+    for (size_t i = 0; i < boxes.size(); ++i) {
+      const int w = boxes[i].x1 - boxes[i].x0, h = boxes[i].y1 - boxes[i].y0;
+      if (x + w > shelf) x = 0, y += row_h, row_h = 0;
+      at[i] = {x, y};
+      x += w, row_h = std::max(row_h, h), used_w = std::max(used_w, x);
+    }
+    Image img(used_w, y + row_h);
+    for (size_t i = 0; i < boxes.size(); ++i) {
+      const Box& b = boxes[i];
+      for (int yy = b.y0; yy < b.y1; ++yy)
+        std::copy(&src.at(b.x0, yy), &src.at(b.x0, yy) + (b.x1 - b.x0), &img.at(at[i].x, at[i].y + yy - b.y0));
+    }
+    dilate_uncovered(img, 1);  // the space between boxes is never sampled; keep it opaque
+    PatchPtr np = add_patch(std::move(img));
+    d.new_patches.push_back(np);
+    const glm::vec2 nsize(float(np->image.width), float(np->image.height));
+    for (size_t i = 0; i < boxes.size(); ++i) {
+      const glm::vec2 shift(float(at[i].x - boxes[i].x0), float(at[i].y - boxes[i].y0));
+      for (uint32_t f : boxes[i].faces) {
+        FaceEntry e = entries_[f];
+        e.patch = np->id;
+        for (glm::vec2& uv : e.uv) uv = (uv * size + shift) / nsize;
+        set_entry(d, f, e);
+      }
+    }
+  }
 }
 
 std::variant<Delta, OpError> Document::apply(const Operation& op, UserId user) {
@@ -189,7 +328,9 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
   struct Painted {
     uint32_t face;
     ScreenTri st;
-    glm::vec2 density{0.0f};
+    Detail detail{};
+    bool grazing = false;
+    bool solid = false;  // wholly under the opaque core: one colour, a 1x1 patch
     int layer = 0;
   };
   std::vector<Painted> painted;
@@ -292,58 +433,122 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
     }
   }
 
-  // 2b. Density: a new patch is never coarser than what its faces had (DESIGN.md "Texel
-  //     density"); faces of very different density go to different patches (by power of two).
+  // 2b. Density (detail.h): each face's detail requirement is raised by what this stroke paints
+  //     on it (one texel per pixel; nothing for a face wholly under the opaque core, which is one
+  //     colour afterwards, and nothing at opacity 0), and a new patch samples each face at least
+  //     as densely as that requirement asks, along screen x and y. The requirement, not the
+  //     density a patch happened to get, is what later patches must keep, so nothing compounds.
+  //     Faces of very different density go to different patches (by power of two).
+  const float core = op.radius - 1.0f;
   for (Painted& p : painted) {
-    const FaceEntry& e = entries_[p.face];
-    p.density = glm::min(glm::vec2(kMaxDensity), face_density(p.st, e, *patches_.at(e.patch)));
+    const glm::mat2 S = screen_edges(p.st);
+    Detail k = entries_[p.face].detail;
+    if (op.opacity > 0.0f) {
+      if (op.opacity >= 1.0f && core > 0.0f && inside_core(p.st, line, core)) k = Detail{}, p.solid = true;
+      else k = intersect(k, metric_of(S));
+    }
+    p.detail = k;
+    p.grazing = grazing(p.st);
   }
+  // Each patch is a box in a frame of its own: rotated on the screen to whichever of a few
+  // angles needs the fewest texels (a diagonal sliver, or faces foreshortened along a diagonal,
+  // would waste most of a screen-aligned box), then sampled along the frame's axes at the least
+  // density that keeps every member's detail (screen_density in that frame), never below one
+  // texel per pixel (the brush's own detail) and at most kMaxDensity.
+  auto member_density = [&](const Painted& p, const glm::mat2& R) {
+    if (p.grazing || p.detail.empty()) return glm::vec2(1.0f);
+    const glm::vec2 dens = screen_density(p.detail, R * screen_edges(p.st));
+    if (dens.x < 0.0f) return glm::vec2(1.0f);
+    return glm::clamp(dens, glm::vec2(1.0f), glm::vec2(kMaxDensity));
+  };
+  const float gutter = float(options_.gutter);
+  struct Framed {
+    PatchFrame frame;
+    glm::vec2 s{1.0f};
+    double texels = 0;
+  };
+  auto frame_at = [&](const std::vector<uint32_t>& members, float angle) {
+    Framed f;
+    f.frame.ax = {std::cos(angle), std::sin(angle)};
+    const glm::vec2 ay = f.frame.ay();
+    const glm::mat2 R(f.frame.ax.x, ay.x, f.frame.ax.y, ay.y);  // rows ax, ay
+    glm::vec2 lo(1e30f), hi(-1e30f);
+    for (uint32_t i : members) {
+      for (const glm::vec2& c : painted[i].st.s) {
+        const glm::vec2 u = R * c;
+        lo = glm::min(lo, u), hi = glm::max(hi, u);
+      }
+      f.s = glm::max(f.s, member_density(painted[i], R));
+    }
+    // Densities in steps of 1/8 and boxes on the lattice of texel centres (k + 1/2) / s of
+    // their frame: patches of the same density from the same camera and frame angle share one
+    // texel grid, so re-projecting a patch from the camera it was made from copies its texels
+    // instead of resampling them (repeated strokes from one view lose nothing).
+    f.s = glm::ceil(f.s * 8.0f - 1e-3f) / 8.0f;
+    const glm::vec2 pad = gutter / f.s;
+    f.frame.x0 = std::floor((lo.x - pad.x) * f.s.x) / f.s.x, f.frame.y0 = std::floor((lo.y - pad.y) * f.s.y) / f.s.y;
+    f.frame.x1 = std::ceil((hi.x + pad.x) * f.s.x) / f.s.x, f.frame.y1 = std::ceil((hi.y + pad.y) * f.s.y) / f.s.y;
+    f.texels = double(f.frame.x1 - f.frame.x0) * f.s.x * double(f.frame.y1 - f.frame.y0) * f.s.y;
+    return f;
+  };
+  auto best_frame = [&](const std::vector<uint32_t>& members) {
+    Framed best = frame_at(members, 0.0f);
+    std::vector<float> angles;
+    for (int k = 1; k < 12; ++k) angles.push_back(float(k) * 3.14159265f / 24.0f);
+    if (members.size() == 1) {  // a lone face: also along each of its edges
+      const ScreenTri& st = painted[members[0]].st;
+      for (int k = 0; k < 3; ++k) {
+        const glm::vec2 e = st.s[(k + 1) % 3] - st.s[k];
+        angles.push_back(std::atan2(e.y, e.x));
+      }
+    }
+    for (float a : angles) {
+      Framed f = frame_at(members, a);
+      // A rotated frame resamples the pixel grid: take it only for a real saving.
+      if (f.texels < 0.85 * best.texels) best = f;
+    }
+    return best;
+  };
   struct Group {
     std::vector<uint32_t> members;  // indices into painted
-    glm::vec2 s{1.0f};              // texels per screen pixel along x and y
   };
   std::map<std::pair<int, int>, Group> by_key;
   for (uint32_t i = 0; i < painted.size(); ++i) {
-    const glm::vec2 dens = glm::max(glm::vec2(1.0f), painted[i].density);
-    const int level = int(std::ceil(std::log2(std::max(dens.x, dens.y)) - 1e-4f));
-    Group& g = by_key[{painted[i].layer, level}];
-    g.members.push_back(i);
-    g.s = glm::max(g.s, dens);
+    if (painted[i].solid) continue;  // no texels of its own (below)
+    // Level: the requirement's largest stretch, in half powers of two (a patch samples all its
+    // faces at its densest member's density, so a coarser member pays at most sqrt(2) per axis).
+    const glm::vec2 d0 = member_density(painted[i], glm::mat2(1.0f));
+    const int level = int(std::ceil(2.0f * std::log2(std::max(d0.x, d0.y)) - 1e-4f));
+    by_key[{painted[i].layer, level}].members.push_back(i);
   }
-  // Boxes: the group's screen box plus the gutter, rounded out to whole pixels; a box over the
-  // size limit is split in two along its longer side rather than lowering the density.
+  // Boxes: the group's box in its frame plus the gutter, rounded out to whole texels; a box over
+  // the size limit is split in two along its longer side rather than lowering the density.
   struct Planned {
     std::vector<uint32_t> members;
     PatchFrame frame;
   };
   std::vector<Planned> plans;
-  const float gutter = float(options_.gutter);
   const int max_size = options_.max_patch_size;
   std::vector<Group> work;
   for (auto& [key, g] : by_key) work.push_back(std::move(g));
   while (!work.empty()) {
     Group g = std::move(work.back());
     work.pop_back();
-    glm::vec2 lo(1e30f), hi(-1e30f);
-    for (uint32_t i : g.members)
-      for (const glm::vec2& s : painted[i].st.s) lo = glm::min(lo, s), hi = glm::max(hi, s);
-    const glm::vec2 pad = gutter / g.s;
-    PatchFrame fr;
-    fr.x0 = std::floor(lo.x - pad.x), fr.y0 = std::floor(lo.y - pad.y);
-    fr.x1 = std::ceil(hi.x + pad.x), fr.y1 = std::ceil(hi.y + pad.y);
+    const Framed f = best_frame(g.members);
+    PatchFrame fr = f.frame;
     const float bw = fr.x1 - fr.x0, bh = fr.y1 - fr.y0;
     float face_area = 0;
     for (uint32_t i : g.members) face_area += std::abs(painted[i].st.area2) * 0.5f;
-    const bool too_big = bw * g.s.x > float(max_size) || bh * g.s.y > float(max_size);
-    const bool wasteful = bw * bh * g.s.x * g.s.y > kMinSplitTexels && bw * bh > kMaxBoxWaste * face_area;
+    const bool too_big = bw * f.s.x > float(max_size) || bh * f.s.y > float(max_size);
+    const bool wasteful = f.texels > kMinSplitTexels && bw * bh > kMaxBoxWaste * face_area;
     if ((too_big || wasteful) && g.members.size() > 1) {
-      const int axis = bw >= bh ? 0 : 1;
-      std::sort(g.members.begin(), g.members.end(), [&](uint32_t a, uint32_t b) {
-        const ScreenTri &sa = painted[a].st, &sb = painted[b].st;
-        return sa.s[0][axis] + sa.s[1][axis] + sa.s[2][axis] < sb.s[0][axis] + sb.s[1][axis] + sb.s[2][axis];
-      });
+      const glm::vec2 axis = bw >= bh ? fr.ax : fr.ay();
+      auto key = [&](uint32_t i) {
+        const ScreenTri& st = painted[i].st;
+        return glm::dot(st.s[0] + st.s[1] + st.s[2], axis);
+      };
+      std::sort(g.members.begin(), g.members.end(), [&](uint32_t a, uint32_t b) { return key(a) < key(b); });
       Group a, b;
-      a.s = b.s = g.s;
       const size_t half = g.members.size() / 2;
       a.members.assign(g.members.begin(), g.members.begin() + ptrdiff_t(half));
       b.members.assign(g.members.begin() + ptrdiff_t(half), g.members.end());
@@ -352,8 +557,8 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
       continue;
     }
     // A single face larger than the limit keeps the limit (it cannot be split without re-meshing).
-    fr.width = std::clamp(int(std::lround(bw * g.s.x)), 1, max_size);
-    fr.height = std::clamp(int(std::lround(bh * g.s.y)), 1, max_size);
+    fr.width = std::clamp(int(std::lround(bw * f.s.x)), 1, max_size);
+    fr.height = std::clamp(int(std::lround(bh * f.s.y)), 1, max_size);
     plans.push_back({std::move(g.members), fr});
   }
   d.times.patch_allocation = ms_since(t);
@@ -367,18 +572,14 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
   for (size_t pi = 0; pi < plans.size(); ++pi) {
     const Planned& plan = plans[pi];
     const PatchFrame& fr = plan.frame;
-    glm::mat4 M(1.0f);
-    const float cx = (fr.x0 + fr.x1) * 0.5f, cy = (fr.y0 + fr.y1) * 0.5f;
-    M[0][0] = float(cam.width) / (fr.x1 - fr.x0);
-    M[1][1] = float(cam.height) / (fr.y1 - fr.y0);
-    M[3][0] = -(2.0f * cx / float(cam.width) - 1.0f) * M[0][0];
-    M[3][1] = (2.0f * cy / float(cam.height) - 1.0f) * M[1][1];
+    const glm::mat4 M = frame_projection(fr, cam.width, cam.height);
     RenderRequest req;
     req.view = cam.view;
     req.proj = M * cam.proj;
     req.width = fr.width;
     req.height = fr.height;
     req.depth_test = false;
+    req.resample = true;
     std::unordered_map<PatchId, size_t> ring_batch, face_batch;
     std::vector<RenderBatch> ring, own;
     auto add = [&](std::unordered_map<PatchId, size_t>& idx, std::vector<RenderBatch>& list, uint32_t f) {
@@ -424,14 +625,27 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
       const ScreenTri& st = painted[i].st;
       FaceEntry e;
       e.patch = patch->id;
+      e.detail = painted[i].detail;
       const float wmax = std::max({st.w[0], st.w[1], st.w[2]});
       for (int k = 0; k < 3; ++k) {
-        e.uv[k] = {(st.s[k].x - fr.x0) / (fr.x1 - fr.x0), (st.s[k].y - fr.y0) / (fr.y1 - fr.y0)};
+        e.uv[k] = fr.uv(st.s[k]);
         e.q[k] = st.w[k] / wmax;
       }
       set_entry(d, painted[i].face, e);
     }
   }
+  // Faces wholly under the opaque core are the brush colour everywhere: they share one 1x1
+  // patch, as a fill's faces do, and hold no texels of the stroke's boxes.
+  PatchPtr solid;
+  for (const Painted& p : painted) {
+    if (!p.solid) continue;
+    if (!solid) {
+      solid = add_patch(Image(1, 1, Rgba8{op.color.r, op.color.g, op.color.b, 255}));
+      d.new_patches.push_back(solid);
+    }
+    set_entry(d, p.face, flat_entry(solid->id));
+  }
+  repack_sources(d);
   d.times.uv_update = ms_since(t);
   return std::nullopt;
 }
@@ -529,8 +743,9 @@ std::optional<OpError> Document::apply_fill(const FillOp& op, Delta& d) {
   std::vector<uint32_t> faces = face_is_colour(seed, clicked) ? region(true) : region(false);
   PatchPtr p = add_patch(Image(1, 1, op.color));
   d.new_patches.push_back(p);
-  const FaceEntry e{p->id, {glm::vec2(0.5f), glm::vec2(0.5f), glm::vec2(0.5f)}};
+  const FaceEntry e = flat_entry(p->id);
   for (uint32_t f : faces) set_entry(d, f, e);
+  repack_sources(d);
   return std::nullopt;
 }
 
@@ -542,7 +757,7 @@ std::optional<OpError> Document::apply_dunk(const DunkOp& op, Delta& d) {
   d.base_before = base_color_;
   d.base_after = c;
   base_color_ = c;
-  const FaceEntry e{p->id, {glm::vec2(0.5f), glm::vec2(0.5f), glm::vec2(0.5f)}};
+  const FaceEntry e = flat_entry(p->id);
   d.faces.reserve(entries_.size());
   for (uint32_t f = 0; f < entries_.size(); ++f) set_entry(d, f, e);
   return std::nullopt;
@@ -567,7 +782,29 @@ void Document::update_stacks(const Delta& d) {
   }
 }
 
-std::optional<OpError> Document::replay(const Delta& d) {
+std::optional<OpError> Document::replay(const Delta& stored) {
+  // A delta from before faces carried their detail: each face's detail is what its patch holds
+  // (texel metric of its UVs), the old rule's estimate.
+  std::optional<Delta> derived;
+  if (!stored.detail_stored) {
+    derived = stored;
+    derived->detail_stored = true;
+    auto find = [&](PatchId id) -> const Patch* {
+      for (const PatchPtr& p : stored.new_patches)
+        if (p && p->id == id) return p.get();
+      auto it = patches_.find(id);
+      return it == patches_.end() ? nullptr : it->second.get();
+    };
+    for (FaceChange& c : derived->faces)
+      for (FaceEntry* e : {&c.before, &c.after})
+        if (const Patch* p = find(e->patch)) {
+          const glm::vec2 size(float(p->image.width), float(p->image.height));
+          e->detail = p->image.width * p->image.height > 1
+                          ? metric_of(glm::mat2((e->uv[1] - e->uv[0]) * size, (e->uv[2] - e->uv[0]) * size))
+                          : Detail{};
+        }
+  }
+  const Delta& d = derived ? *derived : stored;
   auto bad = [](std::string why) { return OpError{"bad_delta", std::move(why)}; };
   if (d.seq != seq_ + 1) return bad("delta " + std::to_string(d.seq) + " does not follow " + std::to_string(seq_));
   static const char* kOps[] = {"stroke", "fill", "dunk", "undo", "redo", "boundary"};
@@ -594,6 +831,7 @@ std::optional<OpError> Document::replay(const Delta& d) {
     patches_.emplace(p->id, p);
     next_patch_ = std::max(next_patch_, p->id + 1);
   }
+  note_new_patches(d);
   for (const FaceChange& c : d.faces) entries_[c.face] = c.after;
   for (const BoundaryChange& b : d.boundaries)
     topology_.set_user_boundary(edge_key(topology_.weld(b.a), topology_.weld(b.b)), b.after);
@@ -638,6 +876,7 @@ std::vector<PatchId> Document::collect_garbage() {
     if (!std::binary_search(live.begin(), live.end(), it->first)) {
       dead.push_back(it->first);
       renderer_->forget_patch(it->second->texture_key);
+      patch_faces_.erase(it->first);
       it = patches_.erase(it);
     } else {
       ++it;

@@ -14,6 +14,7 @@
 
 #include <glm/glm.hpp>
 
+#include "detail.h"
 #include "mesh.h"
 #include "ops.h"
 #include "render_api.h"
@@ -34,6 +35,10 @@ struct FaceEntry {
   PatchId patch = 0;
   std::array<glm::vec2, 3> uv{};
   std::array<float, 3> q{1.0f, 1.0f, 1.0f};
+  // The finest detail painted on the face (detail.h): what any later patch of it must keep.
+  // Server-side only: not sent to clients and not in the state hash (it does not change the
+  // look); stored with the deltas, so replay and restart keep it.
+  Detail detail{};
   // The UV at barycentric weights b (over the face's corners 0, 1, 2), honouring q.
   glm::vec2 uv_at(glm::vec3 b) const {
     const float w0 = b[0] * q[0], w1 = b[1] * q[1], w2 = b[2] * q[2];
@@ -74,6 +79,9 @@ struct Delta {
   std::vector<BoundaryChange> boundaries;
   std::optional<Rgba8> base_before, base_after;
   PhaseTimes times;
+  // False for a delta read from a store written before faces carried their detail: replay then
+  // derives each face's detail from the patch it shows (the density that patch has).
+  bool detail_stored = true;
   size_t painted_faces() const { return faces.size(); }
 };
 
@@ -163,6 +171,8 @@ class Document {
   PatchPtr add_patch(Image image);
   void set_entry(Delta& d, uint32_t face, const FaceEntry& e);
   void commit(Delta& d);
+  void note_new_patches(const Delta& d);
+  void repack_sources(Delta& d);
   void update_stacks(const Delta& d);
 
   Mesh mesh_;
@@ -172,6 +182,9 @@ class Document {
   std::unique_ptr<RayCaster> rays_;
   std::vector<FaceEntry> entries_;
   std::unordered_map<PatchId, PatchPtr> patches_;
+  // Faces each multi-texel patch was made for (by the operation that created it): the faces that
+  // can ever show it. Lets a stroke find what is left on a patch it takes faces from.
+  std::unordered_map<PatchId, std::vector<uint32_t>> patch_faces_;
   PatchId next_patch_ = 1;
   PatchId base_patch_ = 0;
   PatchId texture_patch_ = 0;

@@ -74,9 +74,30 @@ bool triangle_within(const glm::vec2 t[3], std::span<const glm::vec2> line, floa
   return false;
 }
 
-void paint_capsule(Image& img, const PatchFrame& fr, std::span<const glm::vec2> line, float radius,
+glm::mat4 frame_projection(const PatchFrame& fr, int view_width, int view_height) {
+  // Camera NDC -> screen pixels -> frame coordinates -> patch NDC, all affine in (x, y):
+  // [X, Y] = L [x, y] + t, applied to clip coordinates as X_c = L00 x_c + L01 y_c + t0 w_c.
+  const float W = float(view_width), H = float(view_height);
+  const glm::vec2 ax = fr.ax, ay = fr.ay();
+  const float kx = 2.0f / (fr.x1 - fr.x0), ky = -2.0f / (fr.y1 - fr.y0);
+  // screen = (W/2 (x + 1), H/2 (1 - y)); frame = (ax . screen, ay . screen).
+  const float l00 = kx * ax.x * W * 0.5f, l01 = kx * ax.y * -H * 0.5f;
+  const float l10 = ky * ay.x * W * 0.5f, l11 = ky * ay.y * -H * 0.5f;
+  const float t0 = kx * (ax.x * W * 0.5f + ax.y * H * 0.5f - fr.x0) - 1.0f;
+  const float t1 = ky * (ay.x * W * 0.5f + ay.y * H * 0.5f - fr.y0) + 1.0f;
+  glm::mat4 M(1.0f);
+  M[0][0] = l00, M[1][0] = l01, M[3][0] = t0;
+  M[0][1] = l10, M[1][1] = l11, M[3][1] = t1;
+  return M;
+}
+
+void paint_capsule(Image& img, const PatchFrame& fr, std::span<const glm::vec2> screen_line, float radius,
                    Rgba8 colour, float opacity) {
-  if (img.empty() || line.empty() || opacity <= 0.0f) return;
+  if (img.empty() || screen_line.empty() || opacity <= 0.0f) return;
+  // Work in frame coordinates (a rotation of the screen: distances are unchanged).
+  std::vector<glm::vec2> frame_line(screen_line.size());
+  for (size_t i = 0; i < screen_line.size(); ++i) frame_line[i] = fr.to_frame(screen_line[i]);
+  const std::span<const glm::vec2> line(frame_line);
   const float sx = fr.sx(), sy = fr.sy();
   // Coverage ramps over one texel (in the denser direction) around the radius.
   const float ramp = 1.0f / std::max(sx, sy);

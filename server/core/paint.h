@@ -33,12 +33,28 @@ bool triangle_within(const glm::vec2 t[3], std::span<const glm::vec2> line, floa
 
 // Where a patch lies on the screen: box [x0, x1] x [y0, y1] in pixels covered by image.width x
 // image.height texels (so sx = width / (x1 - x0) texels per pixel).
+// A patch's frame on the screen: axes ax and ay = ax rotated a quarter turn (screen y points
+// down, so ax = (1, 0) gives the screen's own axes), the box [x0, x1] x [y0, y1] in those frame
+// coordinates (pixels), sampled by width x height texels. Texel (i, j) has its centre at frame
+// point (x0 + (i + 0.5) / sx, y0 + (j + 0.5) / sy).
 struct PatchFrame {
   float x0 = 0, y0 = 0, x1 = 1, y1 = 1;
   int width = 1, height = 1;
+  glm::vec2 ax{1.0f, 0.0f};
+  glm::vec2 ay() const { return {-ax.y, ax.x}; }
   float sx() const { return float(width) / (x1 - x0); }
   float sy() const { return float(height) / (y1 - y0); }
+  glm::vec2 to_frame(glm::vec2 screen) const { return {glm::dot(screen, ax), glm::dot(screen, ay())}; }
+  // Patch UV of a screen point (v = 0 at the top row).
+  glm::vec2 uv(glm::vec2 screen) const {
+    const glm::vec2 f = to_frame(screen);
+    return {(f.x - x0) / (x1 - x0), (f.y - y0) / (y1 - y0)};
+  }
 };
+
+// Maps a camera's clip space to the patch's: applied after the camera's projection, it renders
+// exactly the frame's box into a width x height target (row 0 at the box's y0 side).
+glm::mat4 frame_projection(const PatchFrame& frame, int view_width, int view_height);
 
 // Composites the capsule of radius `radius` px around `line` over the image with the given
 // colour and opacity, once: coverage is the anti-aliased distance field (one texel ramp), the

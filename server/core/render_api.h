@@ -46,6 +46,9 @@ struct RenderRequest {
   // Batches are drawn in order. With depth_test the nearest surface wins; without it later
   // batches overwrite earlier ones (used to draw a patch's neighbour ring under its faces).
   bool depth_test = true;
+  // Re-projection into a new patch: sample with an interpolating cubic (Catmull-Rom) rather than
+  // bilinear, so that resampling a patch at about its own density keeps its edges.
+  bool resample = false;
   std::vector<RenderBatch> batches;
 };
 

@@ -65,12 +65,38 @@ void main() {
   gl_Position = view_proj * vec4(position, 1.0);
 })";
 
-// Bright-light rendering (paper 4.1): texture colour only, no shading.
+// Bright-light rendering (paper 4.1): texture colour only, no shading. Views sample bilinear;
+// re-projection (RenderRequest::resample) samples Catmull-Rom, an interpolating cubic: a texel
+// grid resampled at about its own density keeps its edges (bilinear halves the contrast of a
+// one-texel line at half a texel's offset, and repeated re-projections compound it). Nine
+// bilinear taps give the sixteen-tap filter (the weights are positive in the middle pair).
 const char* kFragmentShader = R"(#version 330 core
 in vec3 v_uvq;
 uniform sampler2D tex;
+uniform int cubic;
 out vec4 colour;
-void main() { colour = texture(tex, v_uvq.xy / v_uvq.z); })";
+vec4 catmull_rom(vec2 uv) {
+  vec2 size = vec2(textureSize(tex, 0));
+  vec2 p = uv * size;
+  vec2 t1 = floor(p - 0.5) + 0.5;
+  vec2 f = p - t1;
+  vec2 w0 = f * (-0.5 + f * (1.0 - 0.5 * f));
+  vec2 w1 = 1.0 + f * f * (-2.5 + 1.5 * f);
+  vec2 w2 = f * (0.5 + f * (2.0 - 1.5 * f));
+  vec2 w3 = f * f * (-0.5 + 0.5 * f);
+  vec2 w12 = w1 + w2;
+  vec2 c0 = (t1 - 1.0) / size, c3 = (t1 + 2.0) / size, c12 = (t1 + w2 / w12) / size;
+  vec4 r = texture(tex, vec2(c0.x, c0.y)) * (w0.x * w0.y) + texture(tex, vec2(c12.x, c0.y)) * (w12.x * w0.y) +
+           texture(tex, vec2(c3.x, c0.y)) * (w3.x * w0.y) + texture(tex, vec2(c0.x, c12.y)) * (w0.x * w12.y) +
+           texture(tex, vec2(c12.x, c12.y)) * (w12.x * w12.y) + texture(tex, vec2(c3.x, c12.y)) * (w3.x * w12.y) +
+           texture(tex, vec2(c0.x, c3.y)) * (w0.x * w3.y) + texture(tex, vec2(c12.x, c3.y)) * (w12.x * w3.y) +
+           texture(tex, vec2(c3.x, c3.y)) * (w3.x * w3.y);
+  return clamp(r, 0.0, 1.0);
+}
+void main() {
+  vec2 uv = v_uvq.xy / v_uvq.z;
+  colour = cubic != 0 ? catmull_rom(uv) : texture(tex, uv);
+})";
 
 GLuint compile(GLenum type, const char* src, std::string* error) {
   GLuint s = glCreateShader(type);
@@ -101,7 +127,7 @@ struct EglRenderer::Impl {
   EGLContext context = EGL_NO_CONTEXT;
   std::string renderer_name, platform_name;
   GLuint program = 0;
-  GLint loc_view_proj = -1;
+  GLint loc_view_proj = -1, loc_cubic = -1;
   VertexArray vao;
   Buffer vbo;
   Framebuffer fbo;
@@ -206,6 +232,7 @@ struct EglRenderer::Impl {
     glGetProgramiv(program, GL_LINK_STATUS, &ok);
     if (!ok) return *error = "shader link failed", false;
     loc_view_proj = glGetUniformLocation(program, "view_proj");
+    loc_cubic = glGetUniformLocation(program, "cubic");
     glUseProgram(program);
     glUniform1i(glGetUniformLocation(program, "tex"), 0);
 
@@ -320,6 +347,10 @@ Image EglRenderer::render(const RenderRequest& req) {
   m.ensure_framebuffer(req.width, req.height);
   glBindFramebuffer(GL_FRAMEBUFFER, m.fbo.get());
   glViewport(0, 0, req.width, req.height);
+  // The framebuffer is as large as the largest render so far: clear only this render's corner
+  // (an unscissored clear of a 4096² buffer for every small patch cost more than the patch).
+  glEnable(GL_SCISSOR_TEST);
+  glScissor(0, 0, req.width, req.height);
   glClearColor(0, 0, 0, 0);
   glClearDepth(1.0);
   glClear(GL_COLOR_BUFFER_BIT | GL_DEPTH_BUFFER_BIT);
@@ -332,6 +363,7 @@ Image EglRenderer::render(const RenderRequest& req) {
   glUseProgram(m.program);
   const glm::mat4 vp = req.proj * req.view;
   glUniformMatrix4fv(m.loc_view_proj, 1, GL_FALSE, glm::value_ptr(vp));
+  glUniform1i(m.loc_cubic, req.resample ? 1 : 0);
   glBindVertexArray(m.vao.get());
   glBindBuffer(GL_ARRAY_BUFFER, m.vbo.get());
   size_t total = 0;

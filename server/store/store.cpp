@@ -126,9 +126,14 @@ void put_entry(std::string& o, const FaceEntry& e) {
     put_f32(o, uv.y);
   }
   for (float q : e.q) put_f32(o, q);
+  put_f32(o, e.detail.xx);
+  put_f32(o, e.detail.xy);
+  put_f32(o, e.detail.yy);
 }
 
-FaceEntry get_entry(Reader& r) {
+// Blobs written before schema 2 have no detail (44 bytes an entry): detail is then left empty,
+// and Store::load derives it from the patch the face shows (Document::replay's rule).
+FaceEntry get_entry(Reader& r, bool with_detail) {
   FaceEntry e;
   e.patch = r.get<uint64_t>();
   for (glm::vec2& uv : e.uv) {
@@ -136,6 +141,11 @@ FaceEntry get_entry(Reader& r) {
     uv.y = r.get<float>();
   }
   for (float& q : e.q) q = r.get<float>();
+  if (with_detail) {
+    e.detail.xx = r.get<float>();
+    e.detail.xy = r.get<float>();
+    e.detail.yy = r.get<float>();
+  }
   return e;
 }
 
@@ -219,8 +229,9 @@ void simulate_stacks(const Document& doc, std::unordered_set<uint64_t>& held) {
 
 std::string encode_faces(const std::vector<FaceChange>& faces, bool with_before) {
   std::string raw;
-  raw.reserve(faces.size() * (with_before ? 92 : 48) + 8);
-  raw.push_back(char(with_before ? 1 : 0));
+  raw.reserve(faces.size() * (with_before ? 116 : 60) + 8);
+  // Flags: bit 0 befores stored, bit 1 entries carry their detail (schema 2).
+  raw.push_back(char((with_before ? 1 : 0) | 2));
   put_u32(raw, uint32_t(faces.size()));
   for (const FaceChange& c : faces) {
     put_u32(raw, c.face);
@@ -238,7 +249,8 @@ std::string encode_faces(const std::vector<FaceChange>& faces, bool with_before)
   return out;
 }
 
-bool decode_faces(std::string_view blob, std::vector<FaceChange>& out, std::string* error, bool* had_before) {
+bool decode_faces(std::string_view blob, std::vector<FaceChange>& out, std::string* error, bool* had_before,
+                  bool* had_detail) {
   auto fail = [&](const char* why) {
     if (error) *error = why;
     return false;
@@ -255,15 +267,19 @@ bool decode_faces(std::string_view blob, std::vector<FaceChange>& out, std::stri
       len != n)
     return fail("face blob does not decompress");
   Reader r{raw};
-  const bool with_before = r.get<uint8_t>() != 0;
+  const uint8_t flags = r.get<uint8_t>();
+  if (flags > 3) return fail("face blob has unknown flags");
+  const bool with_before = flags & 1, with_detail = flags & 2;
   if (had_before) *had_before = with_before;
+  if (had_detail) *had_detail = with_detail;
   const uint32_t count = r.get<uint32_t>();
-  if (r.fail || uint64_t(count) * (with_before ? 92 : 48) + 5 != n) return fail("face blob has the wrong length");
+  const uint64_t entry = with_detail ? 56 : 44;
+  if (r.fail || uint64_t(count) * (4 + entry * (with_before ? 2 : 1)) + 5 != n) return fail("face blob has the wrong length");
   out.resize(count);
   for (FaceChange& c : out) {
     c.face = r.get<uint32_t>();
-    if (with_before) c.before = get_entry(r);
-    c.after = get_entry(r);
+    if (with_before) c.before = get_entry(r, with_detail);
+    c.after = get_entry(r, with_detail);
   }
   return !r.fail || fail("face blob cut short");
 }
@@ -385,9 +401,12 @@ std::unique_ptr<Store> Store::open(const std::string& data_dir, const StoreOptio
     Stmt st(s->db_, "PRAGMA user_version");
     if (!st.ok() || st.step() != SQLITE_ROW) return fail(s->err("cannot read the schema version"));
     const int64_t v = st.i64(0);
-    if (v != kSchemaVersion)
-      return fail(path + ": schema version " + std::to_string(v) + ", this server reads version " +
+    if (v != kSchemaVersion && v != 1)
+      return fail(path + ": schema version " + std::to_string(v) + ", this server reads versions 1.." +
                   std::to_string(kSchemaVersion) + (v == 0 ? " (not a chameleon store?)" : ""));
+    st.reset();
+    // Version 1 differs only inside face blobs, which say which form they are in (decode_faces).
+    if (v == 1 && !s->exec(("PRAGMA user_version=" + std::to_string(kSchemaVersion)).c_str(), &e)) return fail(e);
   }
   {
     // The tables this version needs, with the columns it uses.
@@ -616,8 +635,9 @@ std::optional<StoredDocument> Store::load_locked(const std::string& doc_id, std:
         }
       }
       std::string e;
-      bool had_before = false;
-      if (!decode_faces(st.blob(5), d.faces, &e, &had_before)) return fail("delta " + std::to_string(d.seq) + ": " + e);
+      bool had_before = false, had_detail = true;
+      if (!decode_faces(st.blob(5), d.faces, &e, &had_before, &had_detail)) return fail("delta " + std::to_string(d.seq) + ": " + e);
+      d.detail_stored = had_detail || st.blob(5).empty();
       out.befores_stored.push_back(had_before);
       if (!decode_boundaries(st.blob(6), d.boundaries)) return fail("delta " + std::to_string(d.seq) + ": bad boundaries");
       if (!st.null(7)) d.base_before = unpack(uint32_t(st.i64(7)));

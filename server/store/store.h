@@ -52,7 +52,9 @@ struct sqlite3;
 
 namespace chameleon::store {
 
-constexpr int kSchemaVersion = 1;
+// 2: face entries in delta blobs carry their detail requirement (detail.h). Version 1 files are
+// read (their faces' detail is derived from the patches they show) and marked 2 on open.
+constexpr int kSchemaVersion = 2;
 constexpr const char* kDatabaseFile = "chameleon.db";
 
 struct StoreOptions {
@@ -163,13 +165,14 @@ std::variant<std::unique_ptr<Document>, std::string> restore_document(const Stor
                                                                       const LoadOptions& load = {});
 
 // The compact binary form of face changes (exposed for tests): per face u32 face, then the
-// entries (u64 patch, 6 x f32 uv, 3 x f32 q) before (unless folded) and after, row by row,
+// entries (u64 patch, 6 x f32 uv, 3 x f32 q, 3 x f32 detail since schema 2) before (unless
+// folded) and after, row by row,
 // zlib-compressed (level 1). Exact: floats keep their bits. (Row-major beats a column-major,
 // byte-plane split layout here by ~1.5x: neighbouring faces share corner UVs bit for bit, which
 // zlib finds as repeats.)
 std::string encode_faces(const std::vector<FaceChange>& faces, bool with_before);
 bool decode_faces(std::string_view blob, std::vector<FaceChange>& out, std::string* error,
-                  bool* had_before = nullptr);
+                  bool* had_before = nullptr, bool* had_detail = nullptr);
 
 std::string options_to_json(const DocumentOptions& o);
 bool options_from_json(const std::string& s, DocumentOptions& o, std::string* error);

@@ -1,0 +1,187 @@
+// The density rule over whole sessions (detail.h): what a painter would notice after hundreds of
+// strokes from every side. Memory follows what was painted (live texels against the surface
+// bound), fine detail survives later zoomed-out strokes over its faces, and the rule survives
+// replay.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <unordered_set>
+
+#include "random_session.h"
+#include "test_support.h"
+
+using namespace chameleon;
+using namespace chameleon::test;
+
+namespace {
+
+struct BandDiff {
+  double changed = 0;  // fraction of band pixels whose largest channel change is over 24 levels
+  double psnr = 0;
+  size_t pixels = 0;
+};
+
+// Compares two renders over the pixels of `keep` (a mask), where both are on the model.
+BandDiff compare(const Image& a, const Image& b, const std::vector<uint8_t>& keep) {
+  BandDiff r;
+  double se = 0;
+  size_t over = 0;
+  for (size_t i = 0; i < a.pixels.size(); ++i) {
+    if (!keep[i] || !a.pixels[i].a || !b.pixels[i].a) continue;
+    const Rgba8 p = a.pixels[i], q = b.pixels[i];
+    ++r.pixels;
+    over += max_channel_diff(p, q) > 24;
+    se += double((p.r - q.r) * (p.r - q.r) + (p.g - q.g) * (p.g - q.g) + (p.b - q.b) * (p.b - q.b));
+  }
+  r.changed = r.pixels ? double(over) / double(r.pixels) : 1.0;
+  r.psnr = se == 0 ? 99.0 : 10.0 * std::log10(255.0 * 255.0 * 3.0 * double(r.pixels) / se);
+  return r;
+}
+
+}  // namespace
+
+// A long seeded random-view session (zoom 1-3, radius 4-20 px, 1280x720): live texels stay
+// within 3x the surface bound (the whole surface at the finest zoom used), and each face's
+// detail requirement never exceeds what the finest stroke on it asked for.
+TEST(Session, LiveTexelsStayWithinThreeTimesTheSurfaceBound) {
+  for (const char* name : {"spot/spot_triangulated.obj", "bunny-npm-lowres.obj", "beetle.obj"}) {
+    auto doc = open_document(name);
+    apply_ok(*doc, DunkOp{Rgba8{230, 230, 230, 255}});
+    session::SessionOptions so;
+    so.seed = 7;
+    session::RandomSession s(*doc, so);
+    size_t applied = 0;
+    double worst = 0;
+    for (int i = 0; i < 400; ++i) {
+      auto res = doc->apply(s.next());
+      applied += std::holds_alternative<Delta>(res);
+      if ((i + 1) % 100 == 0) {
+        const double ratio = double(doc->live_texel_count()) / session::surface_bound(doc->mesh(), so, s.finest_zoom());
+        worst = std::max(worst, ratio);
+        std::printf("%s: %d strokes, live texels %.2f x the surface bound\n", name, i + 1, ratio);
+      }
+    }
+    EXPECT_GT(applied, 390u) << name;
+    EXPECT_LE(worst, 3.0) << name;
+  }
+}
+
+// Re-projection carries a face's requirement forward: strokes at opacity 0 (re-projection only)
+// from far away never lower it, so the close-up detail stays at its density.
+TEST(Session, ReprojectionCarriesTheRequirementUnchanged) {
+  auto doc = open_document("bunny-npm-lowres.obj");
+  const Camera close_cam = view(*doc, "front", 640, 480, 6.0f);
+  const Camera far_cam = view(*doc, "front", 640, 480, 1.0f);
+  const Delta d = apply_ok(*doc, stroke(close_cam, line_points({200, 240}, {440, 240}, 30), 1.5f, kRed));
+  std::vector<Detail> before;
+  for (const FaceChange& c : d.faces) before.push_back(doc->entries()[c.face].detail);
+  for (int i = 0; i < 5; ++i) apply_ok(*doc, stroke(far_cam, line_points({300, 240}, {340, 240}, 20), 20, kBlue, false, 0.0f));
+  for (size_t i = 0; i < d.faces.size(); ++i) EXPECT_EQ(doc->entries()[d.faces[i].face].detail, before[i]);
+  // The close-up strokes' own requirement: one texel per close-up pixel.
+  EXPECT_FALSE(before.front().empty());
+}
+
+// Detail painted at 6x zoom, then zoomed-out strokes beside it whose faces overlap it: the
+// detail looks the same close up after one, six and twenty such re-projections from one view
+// (after the first, later ones copy texels: the patch lattice is shared), and after one and six
+// from views a few degrees apart each time (each one resamples; Catmull-Rom keeps the edges).
+void zoomed_detail(bool vary_views) {
+  constexpr int W = 800, H = 600;
+  auto doc = open_document("beetle.obj");
+  // The close-up: the eye moved to a sixth of its distance from the surface point at the far
+  // view's centre (a real zoom: perspective changes, pixel grids do not line up).
+  const Camera far_cam = view(*doc, "front", W, H, 1.0f);
+  const glm::vec3 eye = glm::vec3(glm::inverse(far_cam.view)[3]);
+  const glm::vec3 centre = mesh_bounds(doc->mesh()).centre();
+  const Ray ray = ray_through(far_cam, {W * 0.5f, H * 0.5f});
+  auto hit = doc->pick_face(far_cam, {W * 0.5f, H * 0.5f});
+  ASSERT_NE(hit, kNoFace);
+  // Depth of the hit along the ray: intersect with the hit face's plane.
+  const glm::uvec3 tri = doc->mesh().faces[hit];
+  const glm::vec3 p0 = doc->mesh().positions[tri[0]];
+  const glm::vec3 n = glm::cross(doc->mesh().positions[tri[1]] - p0, doc->mesh().positions[tri[2]] - p0);
+  const glm::vec3 target = ray.origin + ray.dir * (glm::dot(p0 - ray.origin, n) / glm::dot(ray.dir, n));
+  const float dist = glm::length(eye - target);
+  const Camera close_cam = look_at_camera(target + (eye - target) / 6.0f, target, {0, 1, 0}, 35.0f, W, H,
+                                          dist * 0.01f, dist * 3.0f);
+  (void)centre;
+  // A thin line through the middle of the close view, kept on the model.
+  std::vector<glm::vec2> line;
+  for (int k = 0; k <= 40; ++k) {
+    const glm::vec2 p(W * 0.5f - 200.0f + 10.0f * float(k), H * 0.5f);
+    if (doc->pick_face(close_cam, p) != kNoFace) line.push_back(p);
+  }
+  ASSERT_GT(line.size(), 10u);
+  const Delta thin = apply_ok(*doc, stroke(close_cam, line, 1.5f, kRed));
+  const Image detail = doc->render(close_cam);
+  std::vector<uint8_t> band(size_t(W) * H, 0);
+  for (int y = 0; y < H; ++y)
+    for (int x = 0; x < W; ++x) band[size_t(y) * W + x] = distance_to_polyline({x + 0.5f, y + 0.5f}, line) <= 6.0;
+
+  // Zoomed-out strokes: the far view of the line is 1/6 its size; strokes run parallel below it,
+  // far enough that their capsules stay off the band, near enough to take the line's faces.
+  std::unordered_set<uint32_t> thin_faces;
+  for (const FaceChange& fc : thin.faces) thin_faces.insert(fc.face);
+  const float R = 3.0f;
+  const glm::vec2 c(W * 0.5f, H * 0.5f);
+  int done = 0;
+  size_t overlapping = 0;
+  for (int i = 0; i < 20; ++i) {
+    const float off = 6.0f + float(i % 3);  // far pixels below the line (>= 18 close-up px)
+    const float shift = float(i % 5) - 2.0f;
+    // Each from a slightly different far view (a degree or so around the target).
+    const float a = vary_views ? glm::radians(float(i % 7) - 3.0f) : 0.0f;
+    const float e = vary_views ? glm::radians(float(i % 4) - 1.5f) : 0.0f;
+    const glm::vec3 dir = glm::normalize(eye - target);
+    const glm::vec3 side = glm::normalize(glm::cross(glm::vec3(0, 1, 0), dir));
+    const glm::vec3 up = glm::cross(dir, side);
+    const glm::vec3 eye_i = target + dist * glm::normalize(dir + side * std::tan(a) + up * std::tan(e));
+    const Camera far_i = look_at_camera(eye_i, target, {0, 1, 0}, 35.0f, W, H, dist * 0.01f, dist * 3.0f);
+    const Delta d = apply_ok(*doc, stroke(far_i, line_points(c + glm::vec2(-20 + shift, off), c + glm::vec2(20 + shift, off), 20), R, kBlue));
+    for (const FaceChange& fc : d.faces) overlapping += thin_faces.count(fc.face);
+    ++done;
+    if (done == 1 || done == 6 || done == 20) {
+      const Image after = doc->render(close_cam);
+      save(after, std::string("zoomed_detail_") + (vary_views ? "varied" : "same") + "_after_" + std::to_string(done) + ".png");
+      const BandDiff r = compare(detail, after, band);
+      std::printf("%s views, after %2d zoomed-out re-projections: %.2f %% changed > 24 levels, %.1f dB over %zu px\n",
+                  vary_views ? "varied" : "one", done, 100.0 * r.changed, r.psnr, r.pixels);
+      EXPECT_GT(r.pixels, 1000u);
+      if (vary_views && done == 20) continue;  // reported, not a goal (see README "How painting works")
+      EXPECT_LE(r.changed, 0.01) << done;
+      EXPECT_GE(r.psnr, 35.0) << done;
+    }
+  }
+  save(detail, std::string("zoomed_detail_") + (vary_views ? "varied" : "same") + "_before.png");
+  std::printf("%zu re-projections of the line's %zu faces\n", overlapping, thin_faces.size());
+  EXPECT_GT(overlapping, 20u) << "the zoomed-out strokes must re-project the detail's faces";
+}
+
+TEST(Session, ZoomedDetailSurvivesZoomedOutReprojectionsFromOneView) { zoomed_detail(false); }
+TEST(Session, ZoomedDetailSurvivesZoomedOutReprojectionsFromNearbyViews) { zoomed_detail(true); }
+
+// The requirement is stored with the deltas: a document rebuilt by replay paints the next
+// strokes exactly as the original does (same patches, same state hash).
+TEST(Session, ReplayedDocumentKeepsTheRequirement) {
+  auto doc = open_document("spot/spot_triangulated.obj");
+  session::SessionOptions so;
+  so.seed = 3;
+  session::RandomSession s(*doc, so);
+  std::vector<Delta> log;
+  for (int i = 0; i < 40; ++i) {
+    auto res = doc->apply(s.next());
+    if (auto* d = std::get_if<Delta>(&res)) log.push_back(*d);
+  }
+  ASSERT_GT(log.size(), 30u);
+  auto copy = open_document("spot/spot_triangulated.obj");
+  for (const Delta& d : log) ASSERT_FALSE(copy->replay(d).has_value());
+  EXPECT_EQ(copy->state_hash(), doc->state_hash());
+  for (size_t f = 0; f < doc->entries().size(); ++f) ASSERT_EQ(copy->entries()[f].detail, doc->entries()[f].detail) << f;
+  for (int i = 0; i < 10; ++i) {
+    const StrokeOp op = s.next();
+    auto a = doc->apply(op), b = copy->apply(op);
+    ASSERT_EQ(a.index(), b.index());
+  }
+  EXPECT_EQ(copy->state_hash(), doc->state_hash());
+}
+
