@@ -4,7 +4,12 @@
 // and p99 stroke cost, cost per painted face and per new texel, new texels, live texels against
 // the surface bound, resident memory. Prints JSON.
 //   build/bench_session [--strokes N] [--seed S] [--block B] [MESH[+texture] ...]
-// Default meshes: armadillo-50k, spot with its texture, igea-tris.
+//   build/bench_session --server [--painters N] [--strokes N] [--data DIR] [--undo-mib N] [MESH]
+// Default meshes: armadillo-50k, spot with its texture, igea-tris (engine); spot (server).
+// --server runs `chameleon serve`'s server in a child process (forked before any thread) and N
+// painters over WebSocket on one document, each painting its own seeded session, one stroke at
+// a time (send, wait for its own delta): per block, the round trip median / p99 and the
+// server's RSS (VmRSS; VmHWM at the end).
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
@@ -20,7 +25,16 @@
 #include "document.h"
 #include "egl_renderer.h"
 #include "mesh_io.h"
+#include "ops_json.h"
+#include "server.h"
 #include "tune.h"
+#include "ws_client.h"
+
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <atomic>
+#include <thread>
 
 using namespace chameleon;
 
@@ -32,12 +46,155 @@ double quantile(std::vector<double> v, double p) {
 }
 nlohmann::json summary(const std::vector<double>& v) { return {{"median", quantile(v, 0.5)}, {"p99", quantile(v, 0.99)}}; }
 
-double rss_mib() {
-  std::ifstream f("/proc/self/status");
+double status_mib(const std::string& pid, const char* field) {
+  std::ifstream f("/proc/" + pid + "/status");
   std::string line;
+  const std::string key = std::string(field) + ":";
   while (std::getline(f, line))
-    if (line.rfind("VmRSS:", 0) == 0) return std::atof(line.c_str() + 6) / 1024.0;
+    if (line.rfind(key, 0) == 0) return std::atof(line.c_str() + key.size()) / 1024.0;
   return 0.0;
+}
+double rss_mib() { return status_mib("self", "VmRSS"); }
+
+std::string read_all(const std::string& path) {
+  std::ifstream f(path, std::ios::binary);
+  return std::string(std::istreambuf_iterator<char>(f), std::istreambuf_iterator<char>());
+}
+
+// The same session through the server: N painters on one document.
+int run_server(const std::string& mesh_path, int painters, int strokes, int block, uint32_t seed,
+               const std::string& data_dir, long undo_mib) {
+  using namespace chameleon::net;
+  using nlohmann::json;
+  int to_parent[2], to_child[2];
+  if (::pipe(to_parent) != 0 || ::pipe(to_child) != 0) return 1;
+  const pid_t pid = ::fork();
+  if (pid < 0) return 1;
+  if (pid == 0) {
+    ::close(to_parent[0]);
+    ::close(to_child[1]);
+    tune_allocator();
+    ServerOptions o;
+    o.port = 0;
+    o.hub.data_dir = data_dir;
+    o.hub.limits.ops_per_second = 1e6;  // painters send as fast as deltas come back
+    if (undo_mib >= 0) o.hub.document.undo_bytes = size_t(undo_mib) << 20;
+    std::string err;
+    auto srv = Server::create(o, &err);
+    uint16_t port = 0;
+    if (srv) srv->start(), port = srv->port();
+    else std::fprintf(stderr, "bench_session: server: %s\n", err.c_str());
+    if (::write(to_parent[1], &port, sizeof port) != sizeof port) _exit(1);
+    char c;
+    while (::read(to_child[0], &c, 1) > 0) {
+    }
+    srv.reset();
+    _exit(0);
+  }
+  ::close(to_parent[1]);
+  ::close(to_child[0]);
+  uint16_t port = 0;
+  if (::read(to_parent[0], &port, sizeof port) != sizeof port || port == 0) return 1;
+  const std::string spid = std::to_string(pid);
+  const std::string name = mesh_path.substr(mesh_path.find_last_of('/') + 1);
+  std::string err;
+  auto up = http_request("127.0.0.1", port, "POST", "/api/documents?name=" + name, read_all(mesh_path), {}, &err);
+  if (!up || up->status != 201) {
+    std::fprintf(stderr, "bench_session: upload failed: %s\n", err.c_str());
+    return 1;
+  }
+  const std::string doc_id = json::parse(up->body).value("id", "");
+  // Strokes need the model under their first point: a local document answers pick_face.
+  std::string rerr;
+  auto renderer = EglRenderer::create(&rerr);
+  LoadResult r = load_mesh_file(mesh_path);
+  if (!renderer || !std::holds_alternative<Mesh>(r)) return 1;
+  Document local(std::move(std::get<Mesh>(r)), {}, *renderer);
+  std::vector<std::vector<std::string>> scripts{size_t(painters)};
+  const int per = strokes / painters;
+  for (int p = 0; p < painters; ++p) {
+    session::SessionOptions so;
+    so.seed = seed + uint32_t(p) * 7919u;
+    session::RandomSession s(local, so);
+    for (int i = 0; i < per; ++i)
+      scripts[size_t(p)].push_back(json{{"type", "op"}, {"id", i + 1}, {"op", protocol::encode_operation(Operation{s.next()})}}.dump());
+  }
+  std::vector<std::vector<double>> rtt{size_t(painters)};
+  std::atomic<int> errors{0}, progress{0};
+  std::vector<std::thread> ts;
+  for (int p = 0; p < painters; ++p)
+    ts.emplace_back([&, p] {
+      std::string e;
+      auto ws = WsClient::connect("127.0.0.1", port, "/ws?doc=" + doc_id, &e);
+      if (!ws) return void(++errors);
+      long me = -1;
+      for (;;) {
+        auto m = ws->read(std::chrono::seconds(60), &e);
+        if (!m) return void(++errors);
+        if (m->binary) continue;
+        json j = json::parse(m->data, nullptr, false);
+        if (j.value("type", "") == "welcome") me = j.value("client", -1L);
+        if (j.value("type", "") == "snapshot") break;
+      }
+      for (const std::string& msg : scripts[size_t(p)]) {
+        const auto t0 = std::chrono::steady_clock::now();
+        if (!ws->send_text(msg, &e)) return void(++errors);
+        for (;;) {
+          auto m = ws->read(std::chrono::seconds(120), &e);
+          if (!m) return void(++errors);
+          if (m->binary) continue;
+          json j = json::parse(m->data, nullptr, false);
+          const std::string type = j.value("type", "");
+          if (type == "delta" && j.value("client", -2L) == me) {
+            rtt[size_t(p)].push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+            break;
+          }
+          if (type == "error" && j.contains("id")) {
+            if (j.value("code", "") != "off_model") {
+              ++errors;
+              std::fprintf(stderr, "bench_session: %s\n", m->data.c_str());
+            }
+            break;
+          }
+        }
+        ++progress;
+      }
+      ws->close();
+    });
+  nlohmann::json blocks = nlohmann::json::array();
+  int reported = 0;
+  while (reported < per * painters) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+    const int done = progress.load();
+    if (done >= reported + block || done >= per * painters) {
+      reported = std::min(per * painters, (done / block) * block);
+      if (done >= per * painters) reported = per * painters;
+      blocks.push_back({{"strokes", done}, {"server_rss_mib", status_mib(spid, "VmRSS")}});
+    }
+    if (errors.load() > 0 && done + errors.load() >= per * painters) break;
+  }
+  for (auto& t : ts) t.join();
+  std::vector<double> all;
+  for (auto& v : rtt) all.insert(all.end(), v.begin(), v.end());
+  // Round trips per block of the session, in stroke order per painter.
+  nlohmann::json rtt_blocks = nlohmann::json::array();
+  for (int b = 0; b * block < per; ++b) {
+    std::vector<double> v;
+    for (auto& pr : rtt)
+      for (int i = b * block; i < std::min(per, (b + 1) * block) && i < int(pr.size()); ++i) v.push_back(pr[size_t(i)]);
+    rtt_blocks.push_back({{"strokes_per_painter", std::min(per, (b + 1) * block)}, {"round_trip_ms", summary(v)}});
+  }
+  const double hwm = status_mib(spid, "VmHWM");
+  ::close(to_child[1]);
+  int st = 0;
+  ::waitpid(pid, &st, 0);
+  nlohmann::json out = {{"bench", "paint_session_server"}, {"mesh", name}, {"painters", painters},
+                        {"strokes", per * painters}, {"seed", seed}, {"data_dir", data_dir},
+                        {"undo_mib", undo_mib >= 0 ? nlohmann::json(undo_mib) : nlohmann::json("server default")},
+                        {"errors", errors.load()}, {"round_trip_ms", summary(all)}, {"blocks", rtt_blocks},
+                        {"server_rss", blocks}, {"server_peak_rss_mib", hwm}};
+  std::printf("%s\n", out.dump(2).c_str());
+  return errors.load() ? 1 : 0;
 }
 }  // namespace
 
@@ -45,17 +202,26 @@ int main(int argc, char** argv) {
   tune_allocator();
   int strokes = 300, block = 50;
   uint32_t seed = 1;
+  bool server = false;
+  int painters = 1;
+  long undo_mib = -1;
+  std::string data_dir;
   std::vector<std::string> meshes;
   for (int i = 1; i < argc; ++i) {
     if (!std::strcmp(argv[i], "--strokes") && i + 1 < argc) strokes = std::atoi(argv[++i]);
     else if (!std::strcmp(argv[i], "--seed") && i + 1 < argc) seed = uint32_t(std::atoi(argv[++i]));
     else if (!std::strcmp(argv[i], "--block") && i + 1 < argc) block = std::max(1, std::atoi(argv[++i]));
+    else if (!std::strcmp(argv[i], "--server")) server = true;
+    else if (!std::strcmp(argv[i], "--painters") && i + 1 < argc) painters = std::max(1, std::atoi(argv[++i]));
+    else if (!std::strcmp(argv[i], "--data") && i + 1 < argc) data_dir = argv[++i];
+    else if (!std::strcmp(argv[i], "--undo-mib") && i + 1 < argc) undo_mib = std::atol(argv[++i]);
     else if (argv[i][0] == '-') {
       std::fprintf(stderr, "bench_session: unknown option %s\n", argv[i]);
       return 2;
     } else meshes.push_back(argv[i]);
   }
   const std::string dir = CHAMELEON_MESH_DIR;
+  if (server) return run_server(meshes.empty() ? dir + "/spot/spot_triangulated.obj" : meshes[0], painters, strokes, block, seed, data_dir, undo_mib);
   if (meshes.empty())
     meshes = {dir + "/armadillo-50k.obj", dir + "/spot/spot_triangulated.obj+texture", dir + "/igea-tris.ply"};
   std::string err;

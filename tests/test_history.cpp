@@ -3,7 +3,9 @@
 #include <gtest/gtest.h>
 
 #include <algorithm>
+#include <unordered_map>
 
+#include "random_session.h"
 #include "test_support.h"
 
 using namespace chameleon;
@@ -164,4 +166,103 @@ TEST(Garbage, TrimmedHistoryBehavesLikeTheFullOne) {
       ASSERT_EQ(a->state_hash(), b->state_hash());
     }
   EXPECT_EQ(a->render(cam), b->render(cam));
+}
+
+// History's memory (DocumentOptions::undo_bytes). With a patch source (the store), patches only
+// undo can reach leave memory and come back when undone to: undoing the whole session gives the
+// untouched model, pixel for pixel.
+TEST(UndoBudget, EvictedPatchesComeBackOnUndo) {
+  DocumentOptions o;
+  o.undo_bytes = 256 << 10;
+  auto doc = open_document("spot/spot_triangulated.obj", o);
+  std::unordered_map<PatchId, PatchPtr> store;  // stands for the store: every committed patch
+  int reads = 0;
+  doc->set_patch_source([&](PatchId id) -> PatchPtr {
+    ++reads;
+    auto it = store.find(id);
+    return it == store.end() ? nullptr : it->second;
+  });
+  const Camera cam = view(*doc, "left", W, H, 2.0f);
+  const Image untouched = doc->render(cam);
+  const uint64_t untouched_hash = doc->state_hash();
+  session::SessionOptions so;
+  so.width = W, so.height = H, so.seed = 11;
+  session::RandomSession s(*doc, so);
+  int painted = 0;
+  size_t evicted = 0;
+  for (int i = 0; i < 60; ++i) {
+    auto r = doc->apply(s.next());
+    if (auto* d = std::get_if<Delta>(&r)) {
+      ++painted;
+      for (const PatchPtr& p : d->new_patches) store[p->id] = p;
+    }
+    const UndoBudgetResult b = doc->enforce_undo_budget();
+    evicted += b.evicted.size();
+    EXPECT_TRUE(b.collected.empty() && b.undo_depth.empty());
+  }
+  EXPECT_GT(evicted, 0u);
+  EXPECT_GT(doc->evicted_patch_count(), 0u);
+  // Undo reads back what it needs; memory for history was within budget (+ one step's growth).
+  for (int i = 0; i < painted; ++i) apply_ok(*doc, UndoOp{});
+  EXPECT_GT(reads, 0);
+  EXPECT_EQ(doc->state_hash(), untouched_hash);
+  EXPECT_EQ(doc->render(cam), untouched);
+  // A patch that cannot be read back makes the undo fail with a reason, changing nothing.
+  for (int i = 0; i < painted; ++i) apply_ok(*doc, RedoOp{});
+  store.clear();
+  doc->enforce_undo_budget();
+  bool refused = false;
+  for (int i = 0; i < painted && !refused; ++i) {
+    const uint64_t before = doc->state_hash();
+    auto r = doc->apply(UndoOp{});
+    if (auto* e = std::get_if<OpError>(&r)) {
+      refused = true;
+      EXPECT_EQ(e->code, "undo_unavailable");
+      EXPECT_EQ(doc->state_hash(), before);
+    }
+  }
+  EXPECT_TRUE(refused);
+}
+
+// Without a store the oldest undo steps go instead; what is left undoes exactly, and the
+// document says how deep undo now goes.
+TEST(UndoBudget, WithoutAStoreTheOldestStepsGo) {
+  DocumentOptions o;
+  o.undo_bytes = 256 << 10;
+  auto doc = open_document("spot/spot_triangulated.obj", o);
+  auto ref = open_document("spot/spot_triangulated.obj", {});  // the same strokes, unlimited
+  session::SessionOptions so;
+  so.width = W, so.height = H, so.seed = 12;
+  session::RandomSession s(*doc, so);
+  std::vector<StrokeOp> ops;
+  std::vector<uint64_t> hash_after;  // reference state after k strokes
+  hash_after.push_back(ref->state_hash());
+  size_t depth = 0;
+  bool told = false;
+  for (int i = 0; i < 60; ++i) {
+    const StrokeOp op = s.next();
+    auto a = doc->apply(op);
+    auto b = ref->apply(op);
+    ASSERT_EQ(a.index(), b.index());
+    if (a.index() != 0) continue;
+    ops.push_back(op);
+    hash_after.push_back(ref->state_hash());
+    const UndoBudgetResult r = doc->enforce_undo_budget();
+    for (const auto& [user, d] : r.undo_depth) {
+      told = true;
+      depth = d;
+      EXPECT_EQ(user, 0u);
+    }
+    EXPECT_TRUE(r.evicted.empty());
+  }
+  ASSERT_TRUE(told);
+  depth = doc->undo_depth(0);
+  ASSERT_LT(depth, ops.size());
+  ASSERT_GT(depth, 0u);
+  EXPECT_EQ(doc->state_hash(), ref->state_hash());
+  for (size_t i = 0; i < depth; ++i) apply_ok(*doc, UndoOp{});
+  EXPECT_EQ(doc->state_hash(), hash_after[ops.size() - depth]);
+  auto r = doc->apply(UndoOp{});
+  ASSERT_TRUE(std::holds_alternative<OpError>(r));
+  EXPECT_EQ(std::get<OpError>(r).code, "nothing_to_undo");
 }

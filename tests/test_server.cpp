@@ -711,3 +711,68 @@ TEST(ServerSession, RequestsOverTheRateLimitAreRefusedAndTheConnectionGoesOn) {
   std::this_thread::sleep_for(1100ms);
   EXPECT_FALSE(a->server_hash().empty());
 }
+
+// History's memory (--undo-mib) as a client sees it. With --data, patches only undo can reach
+// leave memory and are read back from the store: undoing a whole session brings back the
+// untouched model, and every client agrees. Without --data the oldest steps go and the user is
+// told how deep undo goes (undo_depth), and welcome says the budget.
+TEST(ServerSession, UndoBeyondTheMemoryBudgetIsExact) {
+  for (const bool with_data : {true, false}) {
+    const fs::path data = fs::temp_directory_path() / ("chameleon-undo-" + std::to_string(::getpid()));
+    fs::remove_all(data);
+    ServerOptions o;
+    o.port = 0;
+    o.hub.limits.ops_per_second = 1000;
+    o.hub.document.undo_bytes = 192 << 10;
+    if (with_data) o.hub.data_dir = data.string();
+    std::string err;
+    auto srv = Server::create(o, &err);
+    ASSERT_TRUE(srv) << err;
+    srv->start();
+    HttpResult up = http("POST", "/api/documents?name=bunny.obj", read_all(kBunny), {}, srv->port());
+    ASSERT_EQ(up.status, 201) << up.body;
+    const std::string id = json::parse(up.body)["id"];
+    auto a = Painter::join(id, "&user=u1", 0, srv->port());
+    a->snapshot();
+    EXPECT_EQ(a->welcome["limits"].value("undo_mib", -1), 0);  // 192 KiB rounds down
+    const std::string fresh = a->server_hash();
+    Mesh m = load(kBunny);
+    const char* views[] = {"front", "left", "back", "right"};
+    int strokes = 0;
+    for (int i = 0; i < 40; ++i) {
+      const float y = 200.0f + float((i * 37) % 90), x = 230.0f + float((i * 53) % 80);
+      json r = a->reply_to(a->op(stroke(m, views[i % 4], line({x, y}, {x + 90, y + 15}, 20), 14, "#ff0000")));
+      if (r.value("type", "") == "ack") ++strokes;
+    }
+    ASSERT_GT(strokes, 30);
+    int undone = 0;
+    for (int i = 0; i < strokes; ++i) {
+      json r = a->reply_to(a->op({{"op", "undo"}}));
+      if (r.value("type", "") != "ack") {
+        EXPECT_FALSE(with_data) << r.dump();
+        EXPECT_EQ(r.value("code", ""), "nothing_to_undo") << r.dump();
+        break;
+      }
+      ++undone;
+    }
+    EXPECT_EQ(a->local_hash(), a->server_hash());
+    if (with_data) {
+      EXPECT_EQ(undone, strokes);
+      EXPECT_EQ(a->server_hash(), fresh);
+    } else {
+      EXPECT_LT(undone, strokes);
+      json told = a->until([](const json& j) { return j.value("type", "") == "undo_depth"; }, 1s, true);
+      ASSERT_FALSE(told.is_null()) << "the user was not told that undo steps were dropped";
+      EXPECT_EQ(told.value("user", 0u), a->welcome.value("user", 1u));
+      EXPECT_EQ(told.value("reason", ""), "memory");
+    }
+    // A late joiner sees the same state.
+    auto b = Painter::join(id, "", 0, srv->port());
+    b->snapshot();
+    EXPECT_EQ(b->local_hash(), a->server_hash());
+    a.reset();
+    b.reset();
+    srv.reset();
+    fs::remove_all(data);
+  }
+}

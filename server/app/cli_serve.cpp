@@ -30,6 +30,10 @@ Options:
                      of the server)
   --collect-every N  drop unreachable patches (memory and --data) every N operations of a
                      document (default 500)
+  --undo-mib N       memory per document for patches only undo / redo can reach, MiB (default
+                     256; 0: no limit). Past it, with --data those patches leave memory and are
+                     read back from the store when an undo needs them; without --data the oldest
+                     undo steps are dropped and their users told how deep undo goes
   --web DIR          web client to serve (default: web_client/ beside the binary's source tree)
   --sample MESH      mesh of the public document "sample"
   --threads N        network threads (default 2)
@@ -103,6 +107,8 @@ int serve_main(int argc, char** argv) {
       o.hub.store_synchronous_full = v == "full";
     } else if (a == "--collect-every") {
       o.hub.collect_every_ops = size_t(number(1, 1000000));
+    } else if (a == "--undo-mib") {
+      o.hub.document.undo_bytes = size_t(number(0, 1 << 20)) << 20;
     } else if (a == "--web") {
       o.web_root = value();
       web_given = true;

@@ -3,6 +3,7 @@
 #include <string>
 
 #include "cli.h"
+#include "tune.h"
 
 namespace {
 const char* kUsage = R"(chameleon - paint on 3D models without a UV map (adaptive unwrapping)
@@ -23,6 +24,7 @@ int main(int argc, char** argv) {
     std::fputs(kUsage, argc < 2 ? stderr : stdout);
     return argc < 2 ? 2 : 0;
   }
+  chameleon::tune_allocator();
   const std::string cmd = argv[1];
   if (cmd == "paint") return chameleon::paint_main(argc - 1, argv + 1);
   if (cmd == "view") return chameleon::view_main(argc - 1, argv + 1);

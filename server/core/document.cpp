@@ -133,8 +133,23 @@ PatchPtr Document::add_patch(Image image) {
   p->id = next_patch_++;
   p->image = std::move(image);
   PatchPtr cp = p;
-  patches_.emplace(cp->id, cp);
+  insert_patch(cp);
   return cp;
+}
+
+namespace {
+size_t patch_bytes(const Patch& p) { return size_t(p.image.width) * size_t(p.image.height) * sizeof(Rgba8); }
+}  // namespace
+
+void Document::insert_patch(PatchPtr p) {
+  const PatchId id = p->id;
+  if (patches_.emplace(id, p).second) resident_bytes_ += patch_bytes(*p);
+}
+
+void Document::erase_patch(std::unordered_map<PatchId, PatchPtr>::iterator it) {
+  resident_bytes_ -= patch_bytes(*it->second);
+  renderer_->forget_patch(it->second->texture_key);
+  patches_.erase(it);
 }
 
 void Document::set_entry(Delta& d, uint32_t face, const FaceEntry& e) {
@@ -828,7 +843,7 @@ std::optional<OpError> Document::replay(const Delta& stored) {
     if (b.a >= mesh_.positions.size() || b.b >= mesh_.positions.size())
       return bad("delta " + std::to_string(d.seq) + " names a vertex past the last");
   for (const PatchPtr& p : d.new_patches) {
-    patches_.emplace(p->id, p);
+    insert_patch(p);
     next_patch_ = std::max(next_patch_, p->id + 1);
   }
   note_new_patches(d);
@@ -873,11 +888,19 @@ std::vector<PatchId> Document::collect_garbage() {
   const std::vector<PatchId> live = reachable_patches();
   std::vector<PatchId> dead;
   for (auto it = patches_.begin(); it != patches_.end();) {
+    auto next = std::next(it);
     if (!std::binary_search(live.begin(), live.end(), it->first)) {
       dead.push_back(it->first);
-      renderer_->forget_patch(it->second->texture_key);
       patch_faces_.erase(it->first);
-      it = patches_.erase(it);
+      erase_patch(it);
+    }
+    it = next;
+  }
+  for (auto it = evicted_.begin(); it != evicted_.end();) {
+    if (!std::binary_search(live.begin(), live.end(), it->first)) {
+      dead.push_back(it->first);
+      patch_faces_.erase(it->first);
+      it = evicted_.erase(it);
     } else {
       ++it;
     }
@@ -918,6 +941,100 @@ void Document::trim_history() {
   }
 }
 
+// ---------------------------------------------------------------------------------------------
+// Memory for history (DocumentOptions::undo_bytes).
+
+size_t Document::undo_depth(UserId user) const {
+  auto it = undo_.find(user);
+  return it == undo_.end() ? 0 : it->second.size();
+}
+
+bool Document::make_resident(PatchId id) {
+  auto it = evicted_.find(id);
+  if (it == evicted_.end()) return patches_.count(id) > 0;
+  PatchPtr p = patch_source_ ? patch_source_(id) : nullptr;
+  if (!p || p->id != id || p->image.empty()) return false;
+  evicted_.erase(it);
+  insert_patch(std::move(p));
+  return true;
+}
+
+size_t Document::held_only_bytes(std::vector<PatchId>* held_only) const {
+  std::unordered_set<PatchId> shown{base_patch_, texture_patch_};
+  for (const FaceEntry& e : entries_) shown.insert(e.patch);
+  size_t bytes = 0;
+  for (PatchId id : reachable_patches()) {
+    if (shown.count(id)) continue;
+    auto it = patches_.find(id);
+    if (it == patches_.end()) continue;  // evicted already
+    bytes += patch_bytes(*it->second);
+    if (held_only) held_only->push_back(id);
+  }
+  return bytes;
+}
+
+UndoBudgetResult Document::enforce_undo_budget() {
+  UndoBudgetResult r;
+  const size_t budget = options_.undo_bytes;
+  // Every resident byte not shown by a face is either held by undo / redo or collectable: a
+  // cheap upper bound that needs no walk while memory is within budget.
+  if (budget == 0 || resident_bytes_ <= budget || resident_bytes_ < next_budget_check_) return r;
+  std::vector<PatchId> held;
+  size_t bytes = held_only_bytes(&held);
+  // Shown patches are the rest of what is resident: look again only once memory has grown by
+  // an eighth of the budget past this point (the walk over history is not free).
+  next_budget_check_ = resident_bytes_ + budget / 8;
+  if (bytes <= budget) return r;
+  const size_t target = budget - budget / 4;  // some headroom, so this runs now and then
+  if (patch_source_) {
+    // Oldest first (ids grow with time): they are the least likely to be undone back to.
+    std::sort(held.begin(), held.end());
+    for (PatchId id : held) {
+      if (bytes <= target) break;
+      auto it = patches_.find(id);
+      const size_t b = patch_bytes(*it->second);
+      evicted_.emplace(id, b);
+      erase_patch(it);
+      bytes -= b;
+      r.evicted.push_back(id);
+    }
+    next_budget_check_ = resident_bytes_ + budget / 8;
+    // History must not keep the pixels alive either.
+    std::sort(r.evicted.begin(), r.evicted.end());
+    for (Delta& d : history_)
+      std::erase_if(d.new_patches, [&](const PatchPtr& p) { return std::binary_search(r.evicted.begin(), r.evicted.end(), p->id); });
+    return r;
+  }
+  // No store to read them back from: the oldest undo steps (over all users) go, then redo
+  // steps, until what they held is within the target.
+  std::unordered_map<UserId, size_t> depth_before;
+  for (const auto& [user, stack] : undo_) depth_before[user] = stack.size();
+  while (bytes > target) {
+    size_t total = 0;
+    for (const auto& [user, stack] : undo_) total += stack.size();
+    for (const auto& [user, stack] : redo_) total += stack.size();
+    if (total == 0) break;
+    // Drop about a tenth of the remaining steps at a time, oldest seq first.
+    size_t drop = std::max<size_t>(1, total / 10);
+    while (drop-- > 0) {
+      std::vector<uint64_t>* oldest = nullptr;
+      for (auto* stacks : {&undo_, &redo_})
+        for (auto& [user, stack] : *stacks)
+          if (!stack.empty() && (!oldest || stack.front() < oldest->front())) oldest = &stack;
+      if (!oldest) break;
+      oldest->erase(oldest->begin());
+    }
+    std::vector<PatchId> gone = collect_garbage();
+    r.collected.insert(r.collected.end(), gone.begin(), gone.end());
+    bytes = held_only_bytes();
+  }
+  next_budget_check_ = resident_bytes_ + budget / 8;
+  for (const auto& [user, before] : depth_before)
+    if (undo_depth(user) < before) r.undo_depth.emplace_back(user, undo_depth(user));
+  std::sort(r.undo_depth.begin(), r.undo_depth.end());
+  return r;
+}
+
 std::optional<OpError> Document::apply_undo(UserId user, Delta& d) {
   auto& stack = undo_[user];
   if (stack.empty()) return OpError{"nothing_to_undo", "there is no operation of yours to undo"};
@@ -925,7 +1042,11 @@ std::optional<OpError> Document::apply_undo(UserId user, Delta& d) {
   const Delta& t = history_[target - 1];
   d.target_seq = target;
   // Only faces still as the undone operation left them go back: paint laid since, by anyone,
-  // is never damaged. Nothing is re-rendered; the earlier entries and patches still exist.
+  // is never damaged. Nothing is re-rendered; the earlier entries and patches still exist
+  // (in memory, or read back from the store first).
+  for (const FaceChange& c : t.faces)
+    if (entries_[c.face] == c.after && !make_resident(c.before.patch))
+      return OpError{"undo_unavailable", "patch " + std::to_string(c.before.patch) + " of the state to go back to cannot be read back"};
   for (const FaceChange& c : t.faces)
     if (entries_[c.face] == c.after) set_entry(d, c.face, c.before);
   for (const BoundaryChange& b : t.boundaries) {
@@ -949,6 +1070,9 @@ std::optional<OpError> Document::apply_redo(UserId user, Delta& d) {
   const uint64_t target = stack.back();
   const Delta& t = history_[target - 1];
   d.target_seq = target;
+  for (const FaceChange& c : t.faces)
+    if (entries_[c.face] == c.before && !make_resident(c.after.patch))
+      return OpError{"undo_unavailable", "patch " + std::to_string(c.after.patch) + " of the state to go back to cannot be read back"};
   for (const FaceChange& c : t.faces)
     if (entries_[c.face] == c.before) set_entry(d, c.face, c.after);
   for (const BoundaryChange& b : t.boundaries) {

@@ -3,6 +3,7 @@
 // (the caller serialises them, and calls apply() on the thread that owns the Renderer).
 #pragma once
 #include <array>
+#include <functional>
 #include <cstdint>
 #include <map>
 #include <memory>
@@ -100,6 +101,22 @@ struct DocumentOptions {
   // Undo steps kept per user (0: unlimited). Older steps can no longer be undone, so their
   // patches become collectable (collect_garbage) and storage stays bounded.
   size_t max_undo_steps = 10000;
+  // Bytes of patches that only undo / redo can reach (no face shows them) kept in memory per
+  // document; 0: no limit. Past it (enforce_undo_budget): with a patch source (a store that
+  // holds every committed patch), the oldest of them leave memory and are read back when an
+  // undo or redo needs them; without one, the oldest undo steps are dropped. Undo stays exact.
+  size_t undo_bytes = size_t(256) << 20;
+};
+
+// Reads back a patch that left memory (Document::enforce_undo_budget); null if it cannot.
+using PatchSource = std::function<PatchPtr(PatchId)>;
+
+// What enforce_undo_budget did.
+struct UndoBudgetResult {
+  std::vector<PatchId> evicted;    // left memory (still reachable: read back on demand)
+  std::vector<PatchId> collected;  // unreachable after dropped undo steps: gone for good
+  std::vector<std::pair<UserId, size_t>> undo_depth;  // users whose undo depth shrank: new depth
+  bool empty() const { return evicted.empty() && collected.empty() && undo_depth.empty(); }
 };
 
 class Document {
@@ -132,6 +149,15 @@ class Document {
   // the undo depth rather than by the length of the painting.
   std::vector<PatchId> collect_garbage();
   void trim_history();
+
+  // Keeps the pixels of patches reachable only through undo / redo within options().undo_bytes
+  // (see DocumentOptions::undo_bytes). Cheap when within budget (a running byte count).
+  void set_patch_source(PatchSource source) { patch_source_ = std::move(source); }
+  void set_undo_bytes(size_t bytes) { options_.undo_bytes = bytes; }
+  UndoBudgetResult enforce_undo_budget();
+  size_t resident_patch_bytes() const { return resident_bytes_; }
+  size_t evicted_patch_count() const { return evicted_.size(); }
+  size_t undo_depth(UserId user) const;
 
   // Eye dropper: colour of the nearest surface under a screen point, nullopt off the model.
   std::optional<Rgba8> pick_color(const Camera& camera, glm::vec2 point) const;
@@ -169,6 +195,11 @@ class Document {
   std::optional<OpError> apply_boundary(const BoundaryOp& op, Delta& d);
   bool face_is_colour(uint32_t face, Rgba8 colour) const;
   PatchPtr add_patch(Image image);
+  void insert_patch(PatchPtr p);
+  void erase_patch(std::unordered_map<PatchId, PatchPtr>::iterator it);
+  // Brings back an evicted patch through the patch source; false if it cannot.
+  bool make_resident(PatchId id);
+  size_t held_only_bytes(std::vector<PatchId>* held_only = nullptr) const;
   void set_entry(Delta& d, uint32_t face, const FaceEntry& e);
   void commit(Delta& d);
   void note_new_patches(const Delta& d);
@@ -185,6 +216,10 @@ class Document {
   // Faces each multi-texel patch was made for (by the operation that created it): the faces that
   // can ever show it. Lets a stroke find what is left on a patch it takes faces from.
   std::unordered_map<PatchId, std::vector<uint32_t>> patch_faces_;
+  size_t resident_bytes_ = 0;                   // pixel bytes of patches_
+  size_t next_budget_check_ = 0;                // enforce_undo_budget looks again past this
+  std::unordered_map<PatchId, size_t> evicted_;  // reachable patches not in memory: bytes
+  PatchSource patch_source_;
   PatchId next_patch_ = 1;
   PatchId base_patch_ = 0;
   PatchId texture_patch_ = 0;

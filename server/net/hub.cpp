@@ -290,6 +290,42 @@ struct Hub::Impl {
 
   // ---- GL thread tasks ---------------------------------------------------------------------
 
+  // History's memory (DocumentOptions::undo_bytes): a stored document reads evicted patches back
+  // from the store (after the appends queued so far, so that the patch is committed).
+  void attach_history_memory(const DocPtr& d) {
+    d->doc->set_undo_bytes(hub->options_.document.undo_bytes);
+    if (!store || !d->stored) return;
+    d->doc->set_patch_source([this, id = d->id](PatchId pid) -> PatchPtr {
+      std::promise<void> flushed;
+      auto f = flushed.get_future();
+      store_q.push([&flushed] { flushed.set_value(); });
+      f.wait();
+      std::string why;
+      PatchPtr p = store->load_patch(id, pid, &why);
+      if (!p) std::fprintf(stderr, "chameleon serve: store: %s: %s\n", id.c_str(), why.c_str());
+      return p;
+    });
+  }
+
+  // After each operation: keep history's pixels within the budget. Evicted and collected patches
+  // leave the PNG cache too; users whose oldest undo steps were dropped are told how deep their
+  // undo now goes.
+  void enforce_history_memory(const DocPtr& d) {
+    const UndoBudgetResult r = d->doc->enforce_undo_budget();
+    if (r.empty()) return;
+    {
+      std::lock_guard<std::mutex> lk(d->frames_mu);
+      for (PatchId p : r.evicted) d->patch_frames.erase(p);
+      for (PatchId p : r.collected) d->patch_frames.erase(p), d->born.erase(p);
+    }
+    if (r.undo_depth.empty()) return;
+    auto s = std::make_shared<Slot>();
+    for (const auto& [user, depth] : r.undo_depth)
+      s->outs.push_back({Out::All, 0, text_frame(dump({{"type", "undo_depth"}, {"user", user}, {"depth", depth},
+                                                         {"reason", "memory"}}))});
+    push_slot(d, s, {});
+  }
+
   void gl_join(const DocPtr& d, uint32_t client, uint32_t user) {
     if (!d->doc) {
       // The document was deleted between the join and now: say so rather than leave the
@@ -313,6 +349,8 @@ struct Hub::Impl {
                     {"client", client},  {"user", user},         {"seq", seq},       {"faces", d->faces},
                     {"vertices", d->vertices}, {"base", protocol::color_to_hex(doc.base_color())},
                     {"limits", hub->options_.limits.to_json()}};
+    welcome["limits"]["undo_mib"] = hub->options_.document.undo_bytes >> 20;
+    welcome["limits"]["undo_steps"] = hub->options_.document.max_undo_steps;
     s->outs.push_back({Out::One, client, text_frame(dump(welcome))});
     s->outs.push_back({Out::One, client, binary_frame(mesh_message(seq, d->faces, d->vertices, *d->draco))});
     std::vector<PatchId> ids;
@@ -400,6 +438,7 @@ struct Hub::Impl {
       };
     }
     push_slot(d, s, std::move(encode), std::move(durable));
+    enforce_history_memory(d);
     // Keep memory and the database bounded now and then: patches that no face and no possible
     // undo / redo reaches go, from the document, the renderer, our PNG cache and the store. The
     // store's collect + compact reads the document, so it runs here on the GL thread, once every
@@ -633,6 +672,7 @@ std::unique_ptr<Hub> Hub::create(HubOptions options, std::string* error) {
         d->filename = sd.record.mesh_name;
         d->stored = true;
         d->doc = std::move(std::get<std::unique_ptr<Document>>(r));
+        impl->attach_history_memory(d);
         d->mesh = std::make_shared<const Mesh>(d->doc->mesh());
         d->faces = uint32_t(d->mesh->faces.size());
         d->vertices = uint32_t(d->mesh->positions.size());
@@ -761,6 +801,7 @@ void Hub::create_document(std::string bytes, std::string filename, std::string n
           rec.id = d->id;
           impl->docs[d->id] = d;
         }
+        impl->attach_history_memory(d);
         // The upload is answered (201, the id) only once the document and its mesh bytes are
         // committed; nobody can paint on it before, and the appends that follow are queued
         // behind it on the same store thread.
@@ -784,6 +825,7 @@ void Hub::create_document(std::string bytes, std::string filename, std::string n
         while (impl->docs.count(d->id)) d->id = random_id();  // 2^-128: never, but cheap
         impl->docs[d->id] = d;
       }
+      impl->attach_history_memory(d);
       done(*info(d->id));
     });
   });

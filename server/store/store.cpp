@@ -723,6 +723,30 @@ long Store::collect(const std::string& doc_id, const std::vector<PatchId>& live,
   return long(dead.size());
 }
 
+PatchPtr Store::load_patch(const std::string& doc_id, PatchId id, std::string* error) {
+  std::lock_guard lock(mu_);
+  Stmt st(db_, "SELECT width, height, png FROM patches WHERE doc = ? AND id = ?");
+  st.bind(1, doc_id);
+  st.bind(2, int64_t(id));
+  if (!st.ok() || st.step() != SQLITE_ROW) {
+    if (error) *error = err("patch " + std::to_string(id) + " is not in the store");
+    return nullptr;
+  }
+  auto img = decode_png(st.blob(2));
+  if (auto* e = std::get_if<std::string>(&img)) {
+    if (error) *error = "patch " + std::to_string(id) + ": " + *e;
+    return nullptr;
+  }
+  auto p = std::make_shared<Patch>();
+  p->id = id;
+  p->image = std::move(std::get<Image>(img));
+  if (p->image.width != st.i64(0) || p->image.height != st.i64(1)) {
+    if (error) *error = "patch " + std::to_string(id) + " is not the size recorded";
+    return nullptr;
+  }
+  return p;
+}
+
 std::optional<CompactStats> Store::compact(const std::string& doc_id, const Document& doc, std::string* error) {
   // Which deltas an undo / redo may still read, and which delta set each face last.
   std::unordered_set<uint64_t> held;

@@ -131,6 +131,8 @@ class Store {
   // Every document, ordered by creation; nullopt + *error on a read or decode failure.
   std::optional<std::vector<StoredDocument>> load_all(std::string* error = nullptr);
   std::optional<StoredDocument> load(const std::string& doc_id, std::string* error = nullptr);
+  // One committed patch (PNG decoded); null + *error if it is not there or does not decode.
+  PatchPtr load_patch(const std::string& doc_id, PatchId id, std::string* error = nullptr);
 
   // Deletes the document's patch rows whose ids are not in `live` (sorted or not). Returns how
   // many were deleted, or -1 on error.
