@@ -29,9 +29,9 @@ double ms_since(Clock::time_point t0) {
 
 constexpr float kMaxDensity = 16.0f;  // texels per screen pixel a patch may reach
 // A group whose box is this many times larger than its faces' projected area (a diagonal or
-// curved stroke) is split, so that texels follow the painted area, not its bounding box.
-constexpr float kMaxBoxWaste = 3.0f;
-constexpr float kMinSplitTexels = 32.0f * 32.0f;
+// curved stroke) is considered for a split (taken when the halves cost less), so that texels
+// follow the painted area, not its bounding box.
+constexpr float kMaxBoxWaste = 1.5f;
 constexpr int kMaxLayers = 16;
 
 // A face on a 1x1 patch (one colour: no detail).
@@ -206,22 +206,58 @@ void Document::repack_sources(Delta& d) {
     for (uint32_t f : pf->second)
       if (entries_[f].patch == pid) rest.push_back(f);
     if (rest.empty() || rest.size() > kMaxRepackFaces) continue;
-    // Texel boxes [x0, x1) x [y0, y1) of each face, plus the gutter.
+    // Texel boxes [x0, x1) x [y0, y1) of each face (or connected piece), plus the gutter.
     struct Box {
       int x0, y0, x1, y1;
       std::vector<uint32_t> faces;
     };
     std::vector<Box> boxes;
     const glm::vec2 size(float(src.width), float(src.height));
+    // No repack can keep fewer texels than the faces cover: most patches stop here, cheaply.
+    double covered = 0;
     for (uint32_t f : rest) {
+      const FaceEntry& e = entries_[f];
+      const glm::vec2 a = (e.uv[1] - e.uv[0]) * size, b = (e.uv[2] - e.uv[0]) * size;
+      covered += 0.5 * std::abs(double(a.x) * b.y - double(a.y) * b.x);
+    }
+    if (covered > kRepackRatio * double(total)) continue;
+    auto face_box = [&](uint32_t f) {
       const FaceEntry& e = entries_[f];
       glm::vec2 lo(1e30f), hi(-1e30f);
       for (const glm::vec2& uv : e.uv) lo = glm::min(lo, uv * size), hi = glm::max(hi, uv * size);
-      boxes.push_back({std::max(0, int(std::floor(lo.x)) - m), std::max(0, int(std::floor(lo.y)) - m),
-                       std::min(src.width, int(std::ceil(hi.x)) + m), std::min(src.height, int(std::ceil(hi.y)) + m),
-                       {f}});
+      return Box{std::max(0, int(std::floor(lo.x)) - m), std::max(0, int(std::floor(lo.y)) - m),
+                 std::min(src.width, int(std::ceil(hi.x)) + m), std::min(src.height, int(std::ceil(hi.y)) + m), {f}};
+    };
+    if (rest.size() <= 32) {
+      for (uint32_t f : rest) boxes.push_back(face_box(f));
+    } else {
+      // Many faces: one box per connected piece (faces that share an edge share texels).
+      std::unordered_map<uint32_t, uint32_t> parent;
+      for (uint32_t f : rest) parent[f] = f;
+      std::function<uint32_t(uint32_t)> root = [&](uint32_t f) {
+        while (parent[f] != f) f = parent[f] = parent[parent[f]];
+        return f;
+      };
+      for (uint32_t f : rest)
+        for (int k = 0; k < 3; ++k) {
+          const uint32_t n = topology_.raw_neighbour(f, k);
+          if (n != kNoFace && parent.count(n)) parent[root(f)] = root(n);
+        }
+      std::unordered_map<uint32_t, size_t> piece;
+      for (uint32_t f : rest) {
+        const Box fb = face_box(f);
+        auto [it, fresh] = piece.try_emplace(root(f), boxes.size());
+        if (fresh) {
+          boxes.push_back(fb);
+          continue;
+        }
+        Box& b = boxes[it->second];
+        b.x0 = std::min(b.x0, fb.x0), b.y0 = std::min(b.y0, fb.y0);
+        b.x1 = std::max(b.x1, fb.x1), b.y1 = std::max(b.y1, fb.y1);
+        b.faces.push_back(f);
+      }
     }
-    for (bool merged = true; merged;) {
+    for (bool merged = boxes.size() <= 64; merged;) {
       merged = false;
       for (size_t i = 0; i < boxes.size() && !merged; ++i)
         for (size_t j = i + 1; j < boxes.size(); ++j) {
@@ -509,53 +545,102 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
   auto best_frame = [&](const std::vector<uint32_t>& members) {
     Framed best = frame_at(members, 0.0f);
     std::vector<float> angles;
-    for (int k = 1; k < 12; ++k) angles.push_back(float(k) * 3.14159265f / 24.0f);
-    if (members.size() == 1) {  // a lone face: also along each of its edges
-      const ScreenTri& st = painted[members[0]].st;
-      for (int k = 0; k < 3; ++k) {
-        const glm::vec2 e = st.s[(k + 1) % 3] - st.s[k];
-        angles.push_back(std::atan2(e.y, e.x));
+    if (members.size() <= 16) {
+      for (int k = 1; k < 12; ++k) angles.push_back(float(k) * 3.14159265f / 24.0f);
+      for (uint32_t i : members) {  // along the faces' own edges
+        const ScreenTri& st = painted[i].st;
+        for (int k = 0; k < 3 && members.size() <= 4; ++k) {
+          const glm::vec2 e = st.s[(k + 1) % 3] - st.s[k];
+          angles.push_back(std::atan2(e.y, e.x));
+        }
       }
+    } else {
+      // Many faces: the stroke's own direction (principal axis of the face centres) and the
+      // diagonals; the box of a curve of small faces follows the curve, not the faces.
+      glm::vec2 mean(0.0f);
+      for (uint32_t i : members) mean += (painted[i].st.s[0] + painted[i].st.s[1] + painted[i].st.s[2]) / 3.0f;
+      mean /= float(members.size());
+      float sxx = 0, sxy = 0, syy = 0;
+      for (uint32_t i : members) {
+        const glm::vec2 c = (painted[i].st.s[0] + painted[i].st.s[1] + painted[i].st.s[2]) / 3.0f - mean;
+        sxx += c.x * c.x, sxy += c.x * c.y, syy += c.y * c.y;
+      }
+      const float axis = 0.5f * std::atan2(2.0f * sxy, sxx - syy);
+      angles = {axis, 3.14159265f / 4.0f, -3.14159265f / 4.0f};
     }
-    for (float a : angles) {
-      Framed f = frame_at(members, a);
+    for (float ang : angles) {
+      Framed f = frame_at(members, ang);
       // A rotated frame resamples the pixel grid: take it only for a real saving.
       if (f.texels < 0.85 * best.texels) best = f;
     }
     return best;
   };
+  // What a patch costs: its texels, plus a fixed price for being one more patch (one more render,
+  // readback, PNG, upload and atlas slot; on llvmpipe a small render costs what ~2k texels do).
+  constexpr double kPatchCost = 1024.0;
+  auto cost = [&](const Framed& f) { return f.texels + kPatchCost; };
   struct Group {
     std::vector<uint32_t> members;  // indices into painted
+    Framed frame;
   };
-  std::map<std::pair<int, int>, Group> by_key;
+  // Layers first (faces that overlap on screen never share a patch), then density levels in
+  // half powers of two (a patch samples all its faces at its densest member's density, so a
+  // coarser member pays at most sqrt(2) per axis); neighbouring levels merge back together
+  // whenever one patch costs less than two.
+  std::map<std::pair<int, int>, std::vector<uint32_t>> by_key;
   for (uint32_t i = 0; i < painted.size(); ++i) {
     if (painted[i].solid) continue;  // no texels of its own (below)
-    // Level: the requirement's largest stretch, in half powers of two (a patch samples all its
-    // faces at its densest member's density, so a coarser member pays at most sqrt(2) per axis).
     const glm::vec2 d0 = member_density(painted[i], glm::mat2(1.0f));
     const int level = int(std::ceil(2.0f * std::log2(std::max(d0.x, d0.y)) - 1e-4f));
-    by_key[{painted[i].layer, level}].members.push_back(i);
+    by_key[{painted[i].layer, level}].push_back(i);
   }
-  // Boxes: the group's box in its frame plus the gutter, rounded out to whole texels; a box over
-  // the size limit is split in two along its longer side rather than lowering the density.
+  std::vector<Group> work;
+  {
+    std::vector<std::pair<int, Group>> row;  // (layer, group) in key order
+    for (auto& [key, members] : by_key) {
+      Group g;
+      g.members = std::move(members);
+      g.frame = best_frame(g.members);
+      row.emplace_back(key.first, std::move(g));
+    }
+    for (bool merged = true; merged;) {
+      merged = false;
+      for (size_t i = 0; i + 1 < row.size(); ++i) {
+        if (row[i].first != row[i + 1].first) continue;
+        std::vector<uint32_t> both = row[i].second.members;
+        both.insert(both.end(), row[i + 1].second.members.begin(), row[i + 1].second.members.end());
+        Framed f = best_frame(both);
+        if (cost(f) < cost(row[i].second.frame) + cost(row[i + 1].second.frame)) {
+          row[i].second.members = std::move(both);
+          row[i].second.frame = f;
+          row.erase(row.begin() + ptrdiff_t(i) + 1);
+          merged = true;
+          break;
+        }
+      }
+    }
+    for (auto& [layer, g] : row) work.push_back(std::move(g));
+  }
+  // Boxes: the group's box in its frame plus the gutter, rounded out to whole texels. A box over
+  // the size limit is split in two along its longer side rather than lowering the density; a
+  // box much larger than its faces (a curved or diagonal stroke) is split when the halves cost
+  // less.
   struct Planned {
     std::vector<uint32_t> members;
     PatchFrame frame;
   };
   std::vector<Planned> plans;
   const int max_size = options_.max_patch_size;
-  std::vector<Group> work;
-  for (auto& [key, g] : by_key) work.push_back(std::move(g));
   while (!work.empty()) {
     Group g = std::move(work.back());
     work.pop_back();
-    const Framed f = best_frame(g.members);
+    const Framed& f = g.frame;
     PatchFrame fr = f.frame;
     const float bw = fr.x1 - fr.x0, bh = fr.y1 - fr.y0;
     float face_area = 0;
     for (uint32_t i : g.members) face_area += std::abs(painted[i].st.area2) * 0.5f;
     const bool too_big = bw * f.s.x > float(max_size) || bh * f.s.y > float(max_size);
-    const bool wasteful = f.texels > kMinSplitTexels && bw * bh > kMaxBoxWaste * face_area;
+    const bool wasteful = bw * bh > kMaxBoxWaste * face_area;
     if ((too_big || wasteful) && g.members.size() > 1) {
       const glm::vec2 axis = bw >= bh ? fr.ax : fr.ay();
       auto key = [&](uint32_t i) {
@@ -567,9 +652,13 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
       const size_t half = g.members.size() / 2;
       a.members.assign(g.members.begin(), g.members.begin() + ptrdiff_t(half));
       b.members.assign(g.members.begin() + ptrdiff_t(half), g.members.end());
-      work.push_back(std::move(a));
-      work.push_back(std::move(b));
-      continue;
+      a.frame = best_frame(a.members);
+      b.frame = best_frame(b.members);
+      if (too_big || cost(a.frame) + cost(b.frame) < cost(f)) {
+        work.push_back(std::move(a));
+        work.push_back(std::move(b));
+        continue;
+      }
     }
     // A single face larger than the limit keeps the limit (it cannot be split without re-meshing).
     fr.width = std::clamp(int(std::lround(bw * f.s.x)), 1, max_size);

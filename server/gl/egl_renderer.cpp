@@ -5,6 +5,7 @@
 #include <GL/gl.h>
 #include <GL/glext.h>
 
+#include <cstdlib>
 #include <cstring>
 #include <list>
 #include <unordered_map>
@@ -327,6 +328,11 @@ EglRenderer::~EglRenderer() = default;
 std::unique_ptr<EglRenderer> EglRenderer::create(std::string* error) {
   std::string local;
   if (!error) error = &local;
+  // Mesa llvmpipe: rasterise on the calling thread. Re-projection renders are small (a few
+  // thousand texels) and many; handing each to rasteriser threads and waiting for them cost
+  // more than the rasterising (bench_paint: armadillo median 1.37 -> 1.17 ms; docs/FINDINGS.md).
+  // Ignored by other drivers; an LP_NUM_THREADS already set wins.
+  ::setenv("LP_NUM_THREADS", "0", 0);
   std::unique_ptr<EglRenderer> r(new EglRenderer());
   if (!r->impl_->init(error)) return nullptr;
   return r;
