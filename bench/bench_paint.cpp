@@ -1,6 +1,7 @@
 // One stroke's latency on real meshes: median and p99 in total and per phase (face search,
 // patch allocation, re-projection, brush, UV update) for a 50-point stroke of radius 10 px in a
-// 1280x720 view. Prints JSON.
+// 1280x720 view, and the cost per painted face and per new texel (meshes of different density
+// paint different numbers of faces under the same stroke). Prints JSON.
 //   build/bench_paint [--strokes N] [MESH ...]      (default: spot with and without its texture,
 //                                                    armadillo-50k, igea-tris)
 // A MESH ending in "+texture" loads spot's texture (spot_texture.png beside it).
@@ -67,7 +68,7 @@ int main(int argc, char** argv) {
     const Camera cam = *preset_view("front", mesh_bounds(doc.mesh()), 1280, 720);
     std::mt19937 rng(1234);
     std::uniform_real_distribution<float> ux(0, 1280), uy(0, 720), ua(0, 6.2831853f);
-    std::vector<double> total, search, alloc, reproj, brush, uv, faces, texels;
+    std::vector<double> total, search, alloc, reproj, brush, uv, faces, texels, per_face_us, per_texel_ns;
     for (int i = 0; i < strokes + 3; ++i) {
       glm::vec2 start;
       do start = {ux(rng), uy(rng)};
@@ -92,6 +93,9 @@ int main(int argc, char** argv) {
       size_t t = 0;
       for (const PatchPtr& p : d.new_patches) t += size_t(p->image.width) * size_t(p->image.height);
       texels.push_back(double(t));
+      // Cost per unit of what was painted: growth with the mesh (not with the painting) shows here.
+      per_face_us.push_back(1000.0 * d.times.total / double(std::max<size_t>(1, d.faces.size())));
+      per_texel_ns.push_back(1e6 * d.times.total / double(std::max<size_t>(1, t)));
     }
     out["results"].push_back({{"mesh", path.substr(path.find_last_of('/') + 1) + (textured ? " (textured)" : "")},
                               {"faces", doc.mesh().faces.size()},
@@ -103,7 +107,9 @@ int main(int argc, char** argv) {
                               {"brush_ms", summary(brush)},
                               {"uv_update_ms", summary(uv)},
                               {"painted_faces", summary(faces)},
-                              {"new_texels", summary(texels)}});
+                              {"new_texels", summary(texels)},
+                              {"us_per_painted_face", summary(per_face_us)},
+                              {"ns_per_new_texel", summary(per_texel_ns)}});
   }
   const auto& res = out["results"];
   // The scaling target: 270k faces within 1.5x of 6k (both untextured).

@@ -4,6 +4,9 @@
 #include <gtest/gtest.h>
 
 #include <sqlite3.h>
+#include <zlib.h>
+
+#include <cstring>
 
 #include <filesystem>
 #include <fstream>
@@ -241,6 +244,7 @@ TEST(Store, FaceBlobRoundTrips) {
     f[i].after.patch = 100 + i;
     f[i].after.uv = {glm::vec2(0.1f * i, 0.2f), glm::vec2(0.3f, 0.4f), glm::vec2(0.5f, 0.6f)};
     f[i].after.q = {1.0f, 0.9f, 1.1f};
+    f[i].after.detail = {4.0f + float(i), 0.5f, 9.0f};
   }
   std::vector<FaceChange> g;
   std::string err;
@@ -259,6 +263,36 @@ TEST(Store, FaceBlobRoundTrips) {
   blob[blob.size() / 2] ^= 0x5a;
   g.clear();
   EXPECT_FALSE(store::decode_faces(blob, g, &err));
+}
+
+// A face blob written by schema 1 (entries without detail) still reads: the detail is left empty
+// and the delta says so (Document::replay derives it).
+TEST(Store, FaceBlobOfSchemaOneReads) {
+  std::string raw;
+  auto put = [&](const void* p, size_t n) { raw.append(static_cast<const char*>(p), n); };
+  const uint8_t flags = 0;  // no befores, no detail
+  const uint32_t count = 1, face = 5;
+  const uint64_t patch = 42;
+  const float uvq[9] = {0.1f, 0.2f, 0.3f, 0.4f, 0.5f, 0.6f, 1.0f, 1.0f, 1.0f};
+  put(&flags, 1), put(&count, 4), put(&face, 4), put(&patch, 8), put(uvq, sizeof uvq);
+  uLongf cap = compressBound(uLong(raw.size()));
+  std::string blob(8 + cap, '\0');
+  const uint64_t n = raw.size();
+  std::memcpy(blob.data(), &n, 8);
+  ASSERT_EQ(compress2(reinterpret_cast<Bytef*>(blob.data() + 8), &cap, reinterpret_cast<const Bytef*>(raw.data()),
+                      uLong(raw.size()), 1), Z_OK);
+  blob.resize(8 + cap);
+  std::vector<FaceChange> g;
+  std::string err;
+  bool had_before = true, had_detail = true;
+  ASSERT_TRUE(store::decode_faces(blob, g, &err, &had_before, &had_detail)) << err;
+  EXPECT_FALSE(had_before);
+  EXPECT_FALSE(had_detail);
+  ASSERT_EQ(g.size(), 1u);
+  EXPECT_EQ(g[0].face, 5u);
+  EXPECT_EQ(g[0].after.patch, 42u);
+  EXPECT_EQ(g[0].after.uv[2], glm::vec2(0.5f, 0.6f));
+  EXPECT_TRUE(g[0].after.detail.empty());
 }
 
 TEST(Store, RefusesAFileThatIsNotADatabase) {
@@ -448,6 +482,8 @@ TEST(Store, RandomSessionsWithCompactionRestoreExactly) {
         ASSERT_TRUE(back);
         ASSERT_EQ(back->state_hash(), doc->state_hash()) << "seed " << seed << " op " << i;
         ASSERT_EQ(back->reachable_patches(), doc->reachable_patches()) << "seed " << seed << " op " << i;
+        for (size_t f = 0; f < doc->entries().size(); ++f)
+          ASSERT_EQ(back->entries()[f], doc->entries()[f]) << "face " << f << " seed " << seed << " op " << i;
         std::mt19937 rng2(seed * 1000 + uint32_t(i));
         for (int k = 0; k < 15; ++k) {
           std::swap(rng, rng2);

@@ -160,16 +160,18 @@ void Document::set_entry(Delta& d, uint32_t face, const FaceEntry& e) {
 void Document::commit(Delta& d) {
   std::sort(d.faces.begin(), d.faces.end(), [](const FaceChange& a, const FaceChange& b) { return a.face < b.face; });
   d.seq = ++seq_;
-  note_new_patches(d);
+  note_patch_faces(d);
   history_.push_back(std::move(d));
 }
 
-void Document::note_new_patches(const Delta& d) {
-  for (const PatchPtr& p : d.new_patches) {
-    if (size_t(p->image.width) * size_t(p->image.height) <= 1) continue;
-    std::vector<uint32_t>& faces = patch_faces_[p->id];
-    for (const FaceChange& c : d.faces)
-      if (c.after.patch == p->id) faces.push_back(c.face);
+void Document::note_patch_faces(const Delta& d) {
+  // Every face an operation puts on a multi-texel patch (its creator, or an undo / redo bringing
+  // it back): a superset of the faces on it now, whatever history was folded away before replay.
+  for (const FaceChange& c : d.faces) {
+    if (c.after.patch == c.before.patch) continue;
+    auto it = patches_.find(c.after.patch);
+    if (it == patches_.end() || size_t(it->second->image.width) * size_t(it->second->image.height) <= 1) continue;
+    patch_faces_[c.after.patch].push_back(c.face);
   }
 }
 
@@ -205,6 +207,8 @@ void Document::repack_sources(Delta& d) {
     std::vector<uint32_t> rest;
     for (uint32_t f : pf->second)
       if (entries_[f].patch == pid) rest.push_back(f);
+    std::sort(rest.begin(), rest.end());
+    rest.erase(std::unique(rest.begin(), rest.end()), rest.end());
     if (rest.empty() || rest.size() > kMaxRepackFaces) continue;
     // Texel boxes [x0, x1) x [y0, y1) of each face (or connected piece), plus the gutter.
     struct Box {
@@ -935,7 +939,7 @@ std::optional<OpError> Document::replay(const Delta& stored) {
     insert_patch(p);
     next_patch_ = std::max(next_patch_, p->id + 1);
   }
-  note_new_patches(d);
+  note_patch_faces(d);
   for (const FaceChange& c : d.faces) entries_[c.face] = c.after;
   for (const BoundaryChange& b : d.boundaries)
     topology_.set_user_boundary(edge_key(topology_.weld(b.a), topology_.weld(b.b)), b.after);

@@ -202,7 +202,7 @@ class Document {
   size_t held_only_bytes(std::vector<PatchId>* held_only = nullptr) const;
   void set_entry(Delta& d, uint32_t face, const FaceEntry& e);
   void commit(Delta& d);
-  void note_new_patches(const Delta& d);
+  void note_patch_faces(const Delta& d);
   void repack_sources(Delta& d);
   void update_stacks(const Delta& d);
 

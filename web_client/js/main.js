@@ -111,6 +111,7 @@ const ERROR_TEXT = {
   too_many_points: 'That stroke has too many points.',
   offline: 'Not connected to the server.',
   timeout: 'The server did not answer in time.',
+  undo_unavailable: 'That undo step could not be read back from storage.',
 };
 function reportError(e, quietCodes = []) {
   const code = e.code || 'client';
@@ -246,6 +247,8 @@ const session = new Session(docId, userToken, {
   onPresence(j) { presence.set(j); render(); },
   onLeave(j) { presence.remove(j.client); render(); },
   onRenamed(j) { setName(j.name); docs.remember(docId, j.name); },
+  // The server dropped our oldest undo steps to stay within its memory budget (no --data).
+  onUndoDepth(j) { if (j.user === app.user) toast(`Undo now goes back ${j.depth} step${j.depth === 1 ? '' : 's'} (server memory limit).`); },
   onError(j) { if (j.code !== 'unknown_document') reportError({ code: j.code, message: j.reason }); },
 });
 session.connect();
