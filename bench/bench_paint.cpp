@@ -20,6 +20,7 @@
 #include "document.h"
 #include "egl_renderer.h"
 #include "mesh_io.h"
+#include "tune.h"
 
 using namespace chameleon;
 
@@ -34,6 +35,7 @@ nlohmann::json summary(std::vector<double> v) {
 }  // namespace
 
 int main(int argc, char** argv) {
+  tune_allocator();  // as chameleon itself does
   int strokes = 100;
   std::vector<std::string> meshes;
   for (int i = 1; i < argc; ++i) {
