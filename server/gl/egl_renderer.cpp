@@ -69,12 +69,20 @@ void main() {
 // Bright-light rendering (paper 4.1): texture colour only, no shading. Views sample bilinear;
 // re-projection (RenderRequest::resample) samples Catmull-Rom, an interpolating cubic: a texel
 // grid resampled at about its own density keeps its edges (bilinear halves the contrast of a
-// one-texel line at half a texel's offset, and repeated re-projections compound it). Nine
-// bilinear taps give the sixteen-tap filter (the weights are positive in the middle pair).
+// one-texel line at half a texel's offset, and repeated re-projections compound it). Bilinear
+// taps between texel pairs give the sixteen-tap filter (the weights are positive in the middle
+// pair).
+// Two programs, not a uniform branch: llvmpipe ran the cubic path's cost (34 ns a texel against
+// 9) even when the branch skipped it. One-texel patches (flat colour) always take the plain one.
 const char* kFragmentShader = R"(#version 330 core
 in vec3 v_uvq;
 uniform sampler2D tex;
-uniform int cubic;
+out vec4 colour;
+void main() { colour = texture(tex, v_uvq.xy / v_uvq.z); })";
+
+const char* kCubicFragmentShader = R"(#version 330 core
+in vec3 v_uvq;
+uniform sampler2D tex;
 out vec4 colour;
 vec4 catmull_rom(vec2 uv) {
   vec2 size = vec2(textureSize(tex, 0));
@@ -87,17 +95,14 @@ vec4 catmull_rom(vec2 uv) {
   vec2 w3 = f * f * (-0.5 + 0.5 * f);
   vec2 w12 = w1 + w2;
   vec2 c0 = (t1 - 1.0) / size, c3 = (t1 + 2.0) / size, c12 = (t1 + w2 / w12) / size;
-  vec4 r = texture(tex, vec2(c0.x, c0.y)) * (w0.x * w0.y) + texture(tex, vec2(c12.x, c0.y)) * (w12.x * w0.y) +
-           texture(tex, vec2(c3.x, c0.y)) * (w3.x * w0.y) + texture(tex, vec2(c0.x, c12.y)) * (w0.x * w12.y) +
-           texture(tex, vec2(c12.x, c12.y)) * (w12.x * w12.y) + texture(tex, vec2(c3.x, c12.y)) * (w3.x * w12.y) +
-           texture(tex, vec2(c0.x, c3.y)) * (w0.x * w3.y) + texture(tex, vec2(c12.x, c3.y)) * (w12.x * w3.y) +
-           texture(tex, vec2(c3.x, c3.y)) * (w3.x * w3.y);
-  return clamp(r, 0.0, 1.0);
+  // The four corner taps carry weights of at most 1/64 and are left out (five bilinear taps,
+  // renormalised), as real-time renderers do for their temporal resolve.
+  float a = w12.x * w0.y, b = w0.x * w12.y, c = w12.x * w12.y, d = w3.x * w12.y, e = w12.x * w3.y;
+  vec4 r = texture(tex, vec2(c12.x, c0.y)) * a + texture(tex, vec2(c0.x, c12.y)) * b +
+           texture(tex, c12) * c + texture(tex, vec2(c3.x, c12.y)) * d + texture(tex, vec2(c12.x, c3.y)) * e;
+  return clamp(r / (a + b + c + d + e), 0.0, 1.0);
 }
-void main() {
-  vec2 uv = v_uvq.xy / v_uvq.z;
-  colour = cubic != 0 ? catmull_rom(uv) : texture(tex, uv);
-})";
+void main() { colour = catmull_rom(v_uvq.xy / v_uvq.z); })";
 
 GLuint compile(GLenum type, const char* src, std::string* error) {
   GLuint s = glCreateShader(type);
@@ -127,8 +132,8 @@ struct EglRenderer::Impl {
   EGLDisplay display = EGL_NO_DISPLAY;
   EGLContext context = EGL_NO_CONTEXT;
   std::string renderer_name, platform_name;
-  GLuint program = 0;
-  GLint loc_view_proj = -1, loc_cubic = -1;
+  GLuint program = 0, cubic_program = 0;
+  GLint loc_view_proj = -1, loc_cubic_view_proj = -1;
   VertexArray vao;
   Buffer vbo;
   Framebuffer fbo;
@@ -154,6 +159,7 @@ struct EglRenderer::Impl {
       color_rb.reset(0);
       depth_rb.reset(0);
       if (program) glDeleteProgram(program);
+      if (cubic_program) glDeleteProgram(cubic_program);
       eglMakeCurrent(display, EGL_NO_SURFACE, EGL_NO_SURFACE, EGL_NO_CONTEXT);
       if (context != EGL_NO_CONTEXT) eglDestroyContext(display, context);
       eglTerminate(display);
@@ -202,6 +208,29 @@ struct EglRenderer::Impl {
     return true;
   }
 
+  static GLuint link(const char* fragment, std::string* error) {
+    GLuint vs = compile(GL_VERTEX_SHADER, kVertexShader, error);
+    if (!vs) return 0;
+    GLuint fs = compile(GL_FRAGMENT_SHADER, fragment, error);
+    if (!fs) return glDeleteShader(vs), 0;
+    GLuint p = glCreateProgram();
+    glAttachShader(p, vs);
+    glAttachShader(p, fs);
+    glLinkProgram(p);
+    glDeleteShader(vs);
+    glDeleteShader(fs);
+    GLint ok = 0;
+    glGetProgramiv(p, GL_LINK_STATUS, &ok);
+    if (!ok) {
+      glDeleteProgram(p);
+      *error = "shader link failed";
+      return 0;
+    }
+    glUseProgram(p);
+    glUniform1i(glGetUniformLocation(p, "tex"), 0);
+    return p;
+  }
+
   bool init(std::string* error) {
     if (!open_display(error)) return false;
     if (!eglBindAPI(EGL_OPENGL_API)) return *error = egl_error("eglBindAPI(EGL_OPENGL_API)"), false;
@@ -219,23 +248,12 @@ struct EglRenderer::Impl {
       return *error = egl_error("eglMakeCurrent(no surface)"), false;
     if (const char* r = reinterpret_cast<const char*>(glGetString(GL_RENDERER))) renderer_name = r;
 
-    GLuint vs = compile(GL_VERTEX_SHADER, kVertexShader, error);
-    if (!vs) return false;
-    GLuint fs = compile(GL_FRAGMENT_SHADER, kFragmentShader, error);
-    if (!fs) return false;
-    program = glCreateProgram();
-    glAttachShader(program, vs);
-    glAttachShader(program, fs);
-    glLinkProgram(program);
-    glDeleteShader(vs);
-    glDeleteShader(fs);
-    GLint ok = 0;
-    glGetProgramiv(program, GL_LINK_STATUS, &ok);
-    if (!ok) return *error = "shader link failed", false;
+    program = link(kFragmentShader, error);
+    if (!program) return false;
+    cubic_program = link(kCubicFragmentShader, error);
+    if (!cubic_program) return false;
     loc_view_proj = glGetUniformLocation(program, "view_proj");
-    loc_cubic = glGetUniformLocation(program, "cubic");
-    glUseProgram(program);
-    glUniform1i(glGetUniformLocation(program, "tex"), 0);
+    loc_cubic_view_proj = glGetUniformLocation(cubic_program, "view_proj");
 
     GLuint n = 0;
     glGenVertexArrays(1, &n);
@@ -366,10 +384,12 @@ Image EglRenderer::render(const RenderRequest& req) {
   } else {
     glDisable(GL_DEPTH_TEST);
   }
-  glUseProgram(m.program);
   const glm::mat4 vp = req.proj * req.view;
+  glUseProgram(m.cubic_program);
+  glUniformMatrix4fv(m.loc_cubic_view_proj, 1, GL_FALSE, glm::value_ptr(vp));
+  glUseProgram(m.program);
   glUniformMatrix4fv(m.loc_view_proj, 1, GL_FALSE, glm::value_ptr(vp));
-  glUniform1i(m.loc_cubic, req.resample ? 1 : 0);
+  GLuint bound = m.program;
   glBindVertexArray(m.vao.get());
   glBindBuffer(GL_ARRAY_BUFFER, m.vbo.get());
   size_t total = 0;
@@ -386,6 +406,9 @@ Image EglRenderer::render(const RenderRequest& req) {
   for (const RenderBatch& b : req.batches) {
     const GLsizei count = GLsizei(b.corners.size() / 6);
     if (count > 0 && b.patch) {
+      const bool flat = size_t(b.patch->image.width) * size_t(b.patch->image.height) <= 1;
+      const GLuint want = req.resample && !flat ? m.cubic_program : m.program;
+      if (want != bound) glUseProgram(bound = want);
       glBindTexture(GL_TEXTURE_2D, m.texture_for(b.patch));
       glDrawArrays(GL_TRIANGLES, GLint(offset / 6), count);
     }
