@@ -148,7 +148,7 @@ struct EglRenderer::Impl {
   };
   std::unordered_map<uint64_t, Cached> textures;
   std::list<uint64_t> lru;
-  size_t texture_bytes = 0, texture_budget = size_t(256) << 20;
+  size_t texture_bytes = 0, texture_budget = size_t(128) << 20;
 
   ~Impl() {
     if (display != EGL_NO_DISPLAY) {
