@@ -249,6 +249,15 @@ int main(int argc, char** argv) {
       return 1;
     }
     Document doc(std::move(std::get<Mesh>(r)), {}, *renderer);
+    {
+      // Warm-up on a throwaway copy: the first strokes pay llvmpipe's shader compilation (as in
+      // bench_paint, which drops its first three), which is not the session's cost.
+      Document scratch(Mesh(doc.mesh()), {}, *renderer);
+      session::SessionOptions wo = so;
+      wo.seed = seed + 1000;
+      session::RandomSession w(scratch, wo);
+      for (int i = 0; i < 3; ++i) scratch.apply(w.next());
+    }
     if (!textured) doc.apply(DunkOp{Rgba8{230, 230, 230, 255}});
     session::RandomSession s(doc, so);
     nlohmann::json blocks = nlohmann::json::array();

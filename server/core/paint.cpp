@@ -160,50 +160,58 @@ void dilate_uncovered(Image& img, int rings) {
   if (img.empty()) return;
   // Grow colour out of the covered texels ring by ring, visiting only the frontier (a texel
   // takes the mean of its covered 8-neighbours as they were before this ring); whatever no
-  // ring reaches is never sampled and takes the mean colour.
-  auto covered_mean = [&](int x, int y, Rgba8& out) {
-    int r = 0, g = 0, b = 0, n = 0;
-    for (int dy = -1; dy <= 1; ++dy)
-      for (int dx = -1; dx <= 1; ++dx) {
-        const int xx = x + dx, yy = y + dy;
-        if (xx < 0 || yy < 0 || xx >= w || yy >= h) continue;
-        const Rgba8& q = img.at(xx, yy);
-        if (q.a == 0) continue;
-        r += q.r, g += q.g, b += q.b, ++n;
-      }
-    if (n) out = {uint8_t(r / n), uint8_t(g / n), uint8_t(b / n), 255};
-    return n > 0;
-  };
-  std::vector<uint32_t> frontier;
-  size_t empties = 0;
+  // ring reaches is never sampled and takes the mean colour. A padded byte mask (0 empty,
+  // 1 covered, 2 queued) keeps the neighbour tests free of bounds checks, and rows with no
+  // covered texel near them are skipped whole.
+  const int pw = w + 2;
+  std::vector<uint8_t> mask(size_t(pw) * size_t(h + 2), 0);
+  std::vector<int> row_covered(size_t(h) + 2, 0);
   uint64_t sr = 0, sg = 0, sb = 0, sn = 0;
-  for (int y = 0; y < h; ++y)
-    for (int x = 0; x < w; ++x) {
-      const Rgba8& p = img.at(x, y);
-      if (p.a) {
-        sr += p.r, sg += p.g, sb += p.b, ++sn;
-        continue;
+  for (int y = 0; y < h; ++y) {
+    const Rgba8* row = &img.at(0, y);
+    uint8_t* m = &mask[size_t(y + 1) * size_t(pw) + 1];
+    int n = 0;
+    for (int x = 0; x < w; ++x)
+      if (row[x].a) {
+        m[x] = 1, ++n;
+        sr += row[x].r, sg += row[x].g, sb += row[x].b;
       }
-      ++empties;
-      bool near = false;
-      for (int dy = -1; dy <= 1 && !near; ++dy)
-        for (int dx = -1; dx <= 1 && !near; ++dx) {
-          const int xx = x + dx, yy = y + dy;
-          near = xx >= 0 && yy >= 0 && xx < w && yy < h && img.at(xx, yy).a != 0;
-        }
-      if (near) frontier.push_back(uint32_t(y) * uint32_t(w) + uint32_t(x));
+    row_covered[size_t(y) + 1] = n;
+    sn += uint64_t(n);
+  }
+  if (sn == size_t(w) * size_t(h)) return;
+  auto at = [&](int x, int y) -> uint8_t& { return mask[size_t(y + 1) * size_t(pw) + size_t(x + 1)]; };
+  std::vector<uint32_t> frontier;
+  for (int y = 0; y < h && rings > 0; ++y) {
+    if (!row_covered[size_t(y)] && !row_covered[size_t(y) + 1] && !row_covered[size_t(y) + 2]) continue;
+    const uint8_t* up = &mask[size_t(y) * size_t(pw) + 1];
+    const uint8_t* mid = up + pw;
+    const uint8_t* dn = mid + pw;
+    for (int x = 0; x < w; ++x) {
+      if (mid[x]) continue;
+      if (up[x - 1] | up[x] | up[x + 1] | mid[x - 1] | mid[x + 1] | dn[x - 1] | dn[x] | dn[x + 1])
+        frontier.push_back(uint32_t(y) * uint32_t(w) + uint32_t(x));
     }
-  if (empties == 0) return;
+  }
+  for (uint32_t i : frontier) at(int(i % uint32_t(w)), int(i / uint32_t(w))) = 2;
   std::vector<std::pair<uint32_t, Rgba8>> filled;
-  std::vector<uint8_t> queued(img.pixels.size(), 0);
-  for (uint32_t i : frontier) queued[i] = 1;
   for (int ring = 0; ring < rings && !frontier.empty(); ++ring) {
     filled.clear();
     for (uint32_t i : frontier) {
-      Rgba8 c;
-      if (covered_mean(int(i % uint32_t(w)), int(i / uint32_t(w)), c)) filled.push_back({i, c});
+      const int x = int(i % uint32_t(w)), y = int(i / uint32_t(w));
+      int r = 0, g = 0, b = 0, n = 0;
+      for (int dy = -1; dy <= 1; ++dy)
+        for (int dx = -1; dx <= 1; ++dx)
+          if (at(x + dx, y + dy) == 1) {
+            const Rgba8& q = img.at(x + dx, y + dy);
+            r += q.r, g += q.g, b += q.b, ++n;
+          }
+      if (n) filled.push_back({i, Rgba8{uint8_t(r / n), uint8_t(g / n), uint8_t(b / n), 255}});
     }
-    for (const auto& [i, c] : filled) img.pixels[i] = c;
+    for (const auto& [i, c] : filled) {
+      img.pixels[i] = c;
+      at(int(i % uint32_t(w)), int(i / uint32_t(w))) = 1;
+    }
     frontier.clear();
     for (const auto& [i, c] : filled) {
       const int x = int(i % uint32_t(w)), y = int(i / uint32_t(w));
@@ -211,8 +219,8 @@ void dilate_uncovered(Image& img, int rings) {
         for (int dx = -1; dx <= 1; ++dx) {
           const int xx = x + dx, yy = y + dy;
           if (xx < 0 || yy < 0 || xx >= w || yy >= h) continue;
-          const uint32_t k = uint32_t(yy) * uint32_t(w) + uint32_t(xx);
-          if (img.pixels[k].a == 0 && !queued[k]) queued[k] = 1, frontier.push_back(k);
+          uint8_t& m = at(xx, yy);
+          if (m == 0) m = 2, frontier.push_back(uint32_t(yy) * uint32_t(w) + uint32_t(xx));
         }
     }
   }
