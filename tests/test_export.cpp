@@ -608,8 +608,15 @@ TEST(Writers, GlbLayout) {
         const auto& bv = j["bufferViews"][acc["bufferView"].get<int>()];
         EXPECT_EQ(bv["target"], 34962) << attr;
         EXPECT_EQ(bv["byteStride"], std::string(attr) == "TEXCOORD_0" ? 8 : 12) << attr;
-        EXPECT_EQ(acc["count"].get<size_t>(), s.mesh.faces.size() * 3);
+        // Welded: corners that share position, normal and UV are one vertex.
+        EXPECT_LT(acc["count"].get<size_t>(), s.mesh.faces.size() * 3) << attr;
+        EXPECT_EQ(acc["count"], j["accessors"][prim["attributes"]["POSITION"].get<int>()]["count"]) << attr;
       }
+      ASSERT_TRUE(prim.contains("indices"));
+      const auto& idx = j["accessors"][prim["indices"].get<int>()];
+      EXPECT_EQ(idx["count"].get<size_t>(), s.mesh.faces.size() * 3);
+      EXPECT_EQ(idx["componentType"], 5123);  // unsigned short: few vertices
+      EXPECT_EQ(j["bufferViews"][idx["bufferView"].get<int>()]["target"], 34963);
       EXPECT_FALSE(j["bufferViews"][j["images"][0]["bufferView"].get<int>()].contains("target"));
     } else {
       EXPECT_EQ(j["extensionsUsed"], nlohmann::json::array({"KHR_draco_mesh_compression"}));
@@ -629,6 +636,12 @@ TEST(Writers, ZipHoldsTheThreeFiles) {
   ObjFiles f = encode_obj(s.input(), a, "painted");
   std::string zip = encode_obj_zip(f, "painted");
   EXPECT_EQ(crc32("123456789"), 0xCBF43926u);
+  // The OBJ text is deflated: the archive is smaller than its files.
+  EXPECT_LT(zip.size(), f.obj.size() + f.mtl.size() + f.png.size());
+  // One vt per distinct UV, one vn per distinct normal: fewer lines than corners.
+  size_t vts = 0;
+  for (size_t at = f.obj.find("\nvt "); at != std::string::npos; at = f.obj.find("\nvt ", at + 1)) ++vts;
+  EXPECT_LT(vts, s.mesh.faces.size() * 3);
   std::string path = out_dir() + "/zip_test.zip";
   ASSERT_FALSE(write_file_atomic(path, zip).has_value());
   if (std::system("command -v unzip >/dev/null 2>&1") == 0) {

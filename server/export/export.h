@@ -81,7 +81,8 @@ struct Atlas {
 
 std::variant<Atlas, std::string> build_atlas(const ExportInput& in, const ExportOptions& opts);
 
-// GLB bytes: one mesh, one primitive (3 unwelded vertices per face), one material whose
+// GLB bytes: one mesh, one indexed primitive (corners with the same position, normal and UV
+// welded into one vertex; 16-bit indices below 65536 vertices), one material whose
 // baseColorTexture is the atlas as an embedded PNG; POSITION (min/max), NORMAL (area-weighted
 // within welded vertices whose faces bend less than 30 degrees), TEXCOORD_0. With opts.draco the
 // attributes are Draco-compressed (KHR_draco_mesh_compression, listed as required). Written by
@@ -89,7 +90,8 @@ std::variant<Atlas, std::string> build_atlas(const ExportInput& in, const Export
 // tinygltf, whose symbols Debian's libdraco also exports. Empty on failure.
 std::string encode_glb(const ExportInput& in, const Atlas& atlas, const ExportOptions& opts);
 
-// OBJ + MTL + PNG (OBJ's vt has v = 0 at the bottom: written as 1 - v). basename names the
+// OBJ + MTL + PNG (OBJ's vt has v = 0 at the bottom: written as 1 - v; one vt per distinct UV,
+// one vn per distinct normal). basename names the
 // mtllib and map_Kd files ("model" -> model.mtl, model.png).
 struct ObjFiles {
   std::string obj, mtl, png;
@@ -97,8 +99,10 @@ struct ObjFiles {
 ObjFiles encode_obj(const ExportInput& in, const Atlas& atlas, const std::string& basename,
                     const ExportOptions& opts = {});
 
-// The three OBJ files in one zip archive (stored, CRC-32), for downloads.
+// The three OBJ files in one zip archive (deflated where that helps, CRC-32), for downloads.
 std::string encode_obj_zip(const ObjFiles& files, const std::string& basename);
+// A zip of entries (name, bytes): deflated (method 8) where smaller, else stored.
+std::string zip_archive(const std::vector<std::pair<std::string, std::string>>& entries, bool deflate);
 // A zip of stored entries (name, bytes).
 std::string zip_store(const std::vector<std::pair<std::string, std::string>>& entries);
 uint32_t crc32(const std::string& bytes);

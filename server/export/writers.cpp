@@ -14,6 +14,7 @@
 #include <draco/compression/encode.h>
 #include <draco/mesh/triangle_soup_mesh_builder.h>
 #include <nlohmann/json.hpp>
+#include <zlib.h>
 
 #include "export.h"
 #include "png_codec.h"
@@ -68,6 +69,72 @@ std::vector<glm::vec3> corner_normals(const Mesh& m) {
     }
   }
   return out;
+}
+
+// Corners welded into vertices: equal position, normal and UV (compared bit for bit, so the
+// export looks exactly as unwelded) become one vertex.
+struct Welded {
+  std::vector<glm::vec3> pos, nrm;
+  std::vector<glm::vec2> uv;
+  std::vector<uint32_t> index;  // per corner
+};
+Welded weld_corners(const std::vector<glm::vec3>& pos, const std::vector<glm::vec3>& nrm,
+                    const std::vector<glm::vec2>& uv) {
+  struct Key {
+    uint32_t b[8];
+    bool operator==(const Key& o) const { return std::memcmp(b, o.b, sizeof b) == 0; }
+  };
+  struct KeyHash {
+    size_t operator()(const Key& k) const {
+      uint64_t h = 0xcbf29ce484222325ull;
+      for (uint32_t v : k.b) h = (h ^ v) * 0x100000001b3ull;
+      return size_t(h);
+    }
+  };
+  Welded w;
+  std::unordered_map<Key, uint32_t, KeyHash> seen;
+  seen.reserve(pos.size());
+  w.index.resize(pos.size());
+  for (size_t c = 0; c < pos.size(); ++c) {
+    Key k;
+    const glm::vec3 p = pos[c] + glm::vec3(0.0f), n = nrm[c] + glm::vec3(0.0f);  // -0 -> +0
+    const glm::vec2 t = uv[c] + glm::vec2(0.0f);
+    std::memcpy(k.b, &p, 12);
+    std::memcpy(k.b + 3, &n, 12);
+    std::memcpy(k.b + 6, &t, 8);
+    auto [it, fresh] = seen.try_emplace(k, uint32_t(w.pos.size()));
+    if (fresh) {
+      w.pos.push_back(pos[c]);
+      w.nrm.push_back(nrm[c]);
+      w.uv.push_back(uv[c]);
+    }
+    w.index[c] = it->second;
+  }
+  return w;
+}
+
+// Indices of distinct values (bit for bit) in first-seen order, and each item's index.
+template <class V>
+std::vector<uint32_t> dedupe(const std::vector<V>& v, std::vector<V>& unique) {
+  struct Hash {
+    size_t operator()(const V& x) const {
+      uint64_t h = 0xcbf29ce484222325ull;
+      const auto* p = reinterpret_cast<const unsigned char*>(&x);
+      for (size_t i = 0; i < sizeof(V); ++i) h = (h ^ p[i]) * 0x100000001b3ull;
+      return size_t(h);
+    }
+  };
+  struct Eq {
+    bool operator()(const V& a, const V& b) const { return std::memcmp(&a, &b, sizeof(V)) == 0; }
+  };
+  std::unordered_map<V, uint32_t, Hash, Eq> seen;
+  std::vector<uint32_t> idx(v.size());
+  for (size_t i = 0; i < v.size(); ++i) {
+    auto [it, fresh] = seen.try_emplace(v[i], uint32_t(unique.size()));
+    if (fresh) unique.push_back(v[i]);
+    idx[i] = it->second;
+  }
+  return idx;
 }
 
 template <class T>
@@ -158,7 +225,7 @@ std::string encode_glb(const ExportInput& in, const Atlas& atlas, const ExportOp
   // link order calls could bind to it.
   using nlohmann::json;
   constexpr int kFloat = 5126, kUShort = 5123, kUInt = 5125;
-  constexpr int kArrayBuffer = 34962;
+  constexpr int kArrayBuffer = 34962, kElementArrayBuffer = 34963;
   const Mesh& m = *in.mesh;
   const size_t nf = m.faces.size();
   if (atlas.uvs.size() != nf) return {};
@@ -169,6 +236,8 @@ std::string encode_glb(const ExportInput& in, const Atlas& atlas, const ExportOp
   std::vector<glm::vec2> uv(nf * 3);
   for (size_t f = 0; f < nf; ++f)
     for (int k = 0; k < 3; ++k) uv[f * 3 + size_t(k)] = atlas.uvs[f][size_t(k)];
+  // Indexed: corners with the same position, normal and UV (bit for bit) share one vertex.
+  const Welded w = weld_corners(pos, nrm, uv);
   glm::vec3 lo(std::numeric_limits<float>::max()), hi(-std::numeric_limits<float>::max());
   for (const glm::vec3& p : pos) { lo = glm::min(lo, p); hi = glm::max(hi, p); }
   const std::string png = encode_png(atlas.image, opts.png_level);
@@ -200,14 +269,19 @@ std::string encode_glb(const ExportInput& in, const Atlas& atlas, const ExportOp
   json prim = {{"mode", 4}, {"material", 0}, {"attributes", json::object()}};
   json root = {{"asset", {{"version", "2.0"}, {"generator", "Chameleon export"}}}};
   if (!opts.draco) {
-    int a = accessor(view(pos.data(), pos.size() * 12, 12, kArrayBuffer), kFloat, pos.size(), "VEC3");
+    const size_t nv = w.pos.size();
+    int a = accessor(view(w.pos.data(), nv * 12, 12, kArrayBuffer), kFloat, nv, "VEC3");
     accessors[size_t(a)]["min"] = pmin;
     accessors[size_t(a)]["max"] = pmax;
     prim["attributes"]["POSITION"] = a;
-    prim["attributes"]["NORMAL"] =
-        accessor(view(nrm.data(), nrm.size() * 12, 12, kArrayBuffer), kFloat, nrm.size(), "VEC3");
-    prim["attributes"]["TEXCOORD_0"] =
-        accessor(view(uv.data(), uv.size() * 8, 8, kArrayBuffer), kFloat, uv.size(), "VEC2");
+    prim["attributes"]["NORMAL"] = accessor(view(w.nrm.data(), nv * 12, 12, kArrayBuffer), kFloat, nv, "VEC3");
+    prim["attributes"]["TEXCOORD_0"] = accessor(view(w.uv.data(), nv * 8, 8, kArrayBuffer), kFloat, nv, "VEC2");
+    if (nv < 65536) {
+      std::vector<uint16_t> idx(w.index.begin(), w.index.end());
+      prim["indices"] = accessor(view(idx.data(), idx.size() * 2, 0, kElementArrayBuffer), kUShort, idx.size(), "SCALAR");
+    } else {
+      prim["indices"] = accessor(view(w.index.data(), w.index.size() * 4, 0, kElementArrayBuffer), kUInt, w.index.size(), "SCALAR");
+    }
   } else {
     // KHR_draco_mesh_compression: the attributes live in one Draco bufferView; the accessors keep
     // count, type and (for POSITION) min/max, without a bufferView of their own.
@@ -309,21 +383,26 @@ ObjFiles encode_obj(const ExportInput& in, const Atlas& atlas, const std::string
     std::snprintf(line, sizeof line, "v %.9g %.9g %.9g\n", p.x, p.y, p.z);
     s += line;
   }
+  // One vt per distinct UV and one vn per distinct normal (corners share them, as they share v).
+  std::vector<glm::vec2> corner_uv(nf * 3), vts;
   for (size_t f = 0; f < nf; ++f)
-    for (int k = 0; k < 3; ++k) {
-      glm::vec2 t = atlas.uvs[f][size_t(k)];
-      std::snprintf(line, sizeof line, "vt %.9g %.9g\n", t.x, 1.0 - double(t.y));
-      s += line;
-    }
-  for (const glm::vec3& n : nrm) {
+    for (int k = 0; k < 3; ++k) corner_uv[f * 3 + size_t(k)] = atlas.uvs[f][size_t(k)] + glm::vec2(0.0f);
+  for (glm::vec3& n : nrm) n += glm::vec3(0.0f);
+  std::vector<glm::vec3> vns;
+  const std::vector<uint32_t> ti = dedupe(corner_uv, vts), ni = dedupe(nrm, vns);
+  for (const glm::vec2& t : vts) {
+    std::snprintf(line, sizeof line, "vt %.9g %.9g\n", t.x, 1.0 - double(t.y));
+    s += line;
+  }
+  for (const glm::vec3& n : vns) {
     std::snprintf(line, sizeof line, "vn %.7g %.7g %.7g\n", n.x, n.y, n.z);
     s += line;
   }
   s += "usemtl painted\ns off\n";
   for (size_t f = 0; f < nf; ++f) {
-    size_t c = f * 3 + 1;
-    std::snprintf(line, sizeof line, "f %u/%zu/%zu %u/%zu/%zu %u/%zu/%zu\n", m.faces[f][0] + 1, c, c,
-                  m.faces[f][1] + 1, c + 1, c + 1, m.faces[f][2] + 1, c + 2, c + 2);
+    const size_t c = f * 3;
+    std::snprintf(line, sizeof line, "f %u/%u/%u %u/%u/%u %u/%u/%u\n", m.faces[f][0] + 1, ti[c] + 1, ni[c] + 1,
+                  m.faces[f][1] + 1, ti[c + 1] + 1, ni[c + 1] + 1, m.faces[f][2] + 1, ti[c + 2] + 1, ni[c + 2] + 1);
     s += line;
   }
   out.mtl = "# Chameleon export\nnewmtl painted\nKa 0 0 0\nKd 1 1 1\nKs 0 0 0\nd 1\nillum 1\nmap_Kd " +
@@ -348,19 +427,45 @@ uint32_t crc32(const std::string& bytes) {
   return c ^ 0xFFFFFFFFu;
 }
 
-std::string zip_store(const std::vector<std::pair<std::string, std::string>>& entries) {
+namespace {
+// Raw deflate (RFC 1951) of bytes, as zip's method 8 wants; empty when zlib fails.
+std::string raw_deflate(const std::string& in) {
+  z_stream z{};
+  if (deflateInit2(&z, 6, Z_DEFLATED, -15, 8, Z_DEFAULT_STRATEGY) != Z_OK) return {};
+  std::string out(deflateBound(&z, uLong(in.size())), '\0');
+  z.next_in = reinterpret_cast<Bytef*>(const_cast<char*>(in.data()));
+  z.avail_in = uInt(in.size());
+  z.next_out = reinterpret_cast<Bytef*>(out.data());
+  z.avail_out = uInt(out.size());
+  const int rc = deflate(&z, Z_FINISH);
+  const size_t n = z.total_out;
+  deflateEnd(&z);
+  if (rc != Z_STREAM_END) return {};
+  out.resize(n);
+  return out;
+}
+}  // namespace
+
+std::string zip_store(const std::vector<std::pair<std::string, std::string>>& entries) { return zip_archive(entries, false); }
+
+std::string zip_archive(const std::vector<std::pair<std::string, std::string>>& entries, bool deflate) {
   std::string out, central;
   auto u16 = [](std::string& s, uint32_t v) { s += char(v & 0xFF); s += char((v >> 8) & 0xFF); };
   auto u32 = [&](std::string& s, uint32_t v) { u16(s, v & 0xFFFF); u16(s, v >> 16); };
   const uint32_t dos_time = 0, dos_date = (1 << 5) | 1 | ((2020 - 1980) << 9);  // 2020-01-01
   for (const auto& [name, data] : entries) {
     uint32_t crc = crc32(data), off = uint32_t(out.size()), size = uint32_t(data.size());
-    u32(out, 0x04034b50); u16(out, 20); u16(out, 0); u16(out, 0); u16(out, dos_time); u16(out, dos_date);
-    u32(out, crc); u32(out, size); u32(out, size); u16(out, uint32_t(name.size())); u16(out, 0);
+    // Deflated where that is smaller (the OBJ text), stored otherwise (the PNG is compressed).
+    std::string packed = deflate ? raw_deflate(data) : std::string();
+    const bool deflated = deflate && !packed.empty() && packed.size() < data.size();
+    const std::string& body = deflated ? packed : data;
+    const uint32_t method = deflated ? 8 : 0, csize = uint32_t(body.size());
+    u32(out, 0x04034b50); u16(out, 20); u16(out, 0); u16(out, method); u16(out, dos_time); u16(out, dos_date);
+    u32(out, crc); u32(out, csize); u32(out, size); u16(out, uint32_t(name.size())); u16(out, 0);
     out += name;
-    out += data;
-    u32(central, 0x02014b50); u16(central, 20); u16(central, 20); u16(central, 0); u16(central, 0);
-    u16(central, dos_time); u16(central, dos_date); u32(central, crc); u32(central, size); u32(central, size);
+    out += body;
+    u32(central, 0x02014b50); u16(central, 20); u16(central, 20); u16(central, 0); u16(central, method);
+    u16(central, dos_time); u16(central, dos_date); u32(central, crc); u32(central, csize); u32(central, size);
     u16(central, uint32_t(name.size())); u16(central, 0); u16(central, 0); u16(central, 0); u16(central, 0);
     u32(central, 0); u32(central, off);
     central += name;
@@ -373,7 +478,7 @@ std::string zip_store(const std::vector<std::pair<std::string, std::string>>& en
 }
 
 std::string encode_obj_zip(const ObjFiles& files, const std::string& basename) {
-  return zip_store({{basename + ".obj", files.obj}, {basename + ".mtl", files.mtl}, {basename + ".png", files.png}});
+  return zip_archive({{basename + ".obj", files.obj}, {basename + ".mtl", files.mtl}, {basename + ".png", files.png}}, true);
 }
 
 std::optional<std::string> write_file_atomic(const std::string& path, const std::string& bytes) {
