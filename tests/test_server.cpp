@@ -734,7 +734,7 @@ TEST(ServerSession, UndoBeyondTheMemoryBudgetIsExact) {
     const std::string id = json::parse(up.body)["id"];
     auto a = Painter::join(id, "&user=u1", 0, srv->port());
     a->snapshot();
-    EXPECT_EQ(a->welcome["limits"].value("undo_mib", -1), 0);  // 192 KiB rounds down
+    EXPECT_EQ(a->welcome["limits"].value("undo_bytes", 0), 192 << 10);
     const std::string fresh = a->server_hash();
     Mesh m = load(kBunny);
     const char* views[] = {"front", "left", "back", "right"};

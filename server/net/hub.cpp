@@ -349,7 +349,7 @@ struct Hub::Impl {
                     {"client", client},  {"user", user},         {"seq", seq},       {"faces", d->faces},
                     {"vertices", d->vertices}, {"base", protocol::color_to_hex(doc.base_color())},
                     {"limits", hub->options_.limits.to_json()}};
-    welcome["limits"]["undo_mib"] = hub->options_.document.undo_bytes >> 20;
+    welcome["limits"]["undo_bytes"] = hub->options_.document.undo_bytes;  // 0: no limit
     welcome["limits"]["undo_steps"] = hub->options_.document.max_undo_steps;
     s->outs.push_back({Out::One, client, text_frame(dump(welcome))});
     s->outs.push_back({Out::One, client, binary_frame(mesh_message(seq, d->faces, d->vertices, *d->draco))});
