@@ -296,6 +296,82 @@ TEST(Fill, ByColourFillsOnlyTheClickedColour) {
   EXPECT_GT(count_rgb(img, kBlue, 0), 300u);
 }
 
+// Texel-exact fill (PROTOCOL.md §4.2): beside a stroke the fill reaches the stroke's painted
+// edge; on the stroke it recolours the stroke's texels and nothing beside them. The ring is the
+// 10 px band just outside the stroke's anti-aliased edge, where the model faces the camera.
+namespace {
+struct RingCounts {
+  size_t ring = 0, ring_hit = 0, core = 0, core_hit = 0;
+};
+RingCounts ring_counts(const Image& img, const std::vector<glm::vec2>& pts, float R, Rgba8 colour) {
+  RingCounts c;
+  for (int y = 0; y < img.height; ++y)
+    for (int x = 0; x < img.width; ++x) {
+      const Rgba8 p = img.at(x, y);
+      if (p.a != 255) continue;
+      const double dist = distance_to_polyline({x + 0.5f, y + 0.5f}, pts);
+      if (dist >= R + 2 && dist <= R + 12) ++c.ring, c.ring_hit += same_rgb(p, colour, 8);
+      if (dist <= R - 2) ++c.core, c.core_hit += same_rgb(p, colour, 8);
+    }
+  return c;
+}
+}  // namespace
+
+TEST(Fill, BesideAStrokeReachesItsEdgeAndOnItRecoloursItOnly) {
+  for (const bool on_stroke : {false, true}) {
+    auto doc = open_document("bunny-npm-lowres.obj");
+    const Camera cam = view(*doc, "front", W, H);
+    const auto pts = line_points({270, 300}, {390, 290}, 40);
+    const float R = 10;
+    apply_ok(*doc, stroke(cam, pts, R, kRed));
+    FillOp fill;
+    fill.camera = cam;
+    fill.point = on_stroke ? glm::vec2(330, 295) : glm::vec2(330, 265);  // on it, or 30 px beside it
+    ASSERT_NE(doc->pick_face(cam, fill.point), kNoFace);
+    fill.color = kBlue;
+    apply_ok(*doc, fill);
+    const Image img = doc->render(cam);
+    save(img, on_stroke ? "fill_on_stroke.png" : "fill_beside_stroke.png");
+    const RingCounts c = ring_counts(img, pts, R, kBlue);
+    ASSERT_GT(c.ring, 1500u);
+    ASSERT_GT(c.core, 1000u);
+    const double ring = double(c.ring_hit) / double(c.ring), core = double(c.core_hit) / double(c.core);
+    std::printf("fill %s the stroke: ring beside it %.1f %% filled, stroke core %.1f %% filled\n",
+                on_stroke ? "on" : "beside", 100 * ring, 100 * core);
+    if (!on_stroke) {
+      EXPECT_GE(ring, 0.98);  // reaches the painted edge, all around
+      EXPECT_LE(core, 0.02);  // and leaves the stroke
+    } else {
+      EXPECT_LE(ring, 0.02);  // the ring beside it untouched
+      EXPECT_GE(core, 0.98);
+    }
+  }
+}
+
+// The fill follows the clicked colour's texels from patch to patch: two red strokes that cross,
+// painted from different views (so in different patches), fill as one.
+TEST(Fill, CrossesFromPatchToPatchAlongTheColour) {
+  auto doc = open_document("bunny-npm-lowres.obj");
+  const Camera cam = view(*doc, "front", W, H);
+  const Bounds b = mesh_bounds(doc->mesh());
+  const float dist = glm::length(glm::vec3(glm::inverse(cam.view)[3]) - b.centre());
+  const glm::vec3 eye = b.centre() + dist * glm::normalize(glm::vec3(0.25f, 0.1f, 1.0f));
+  const Camera other = look_at_camera(eye, b.centre(), {0, 1, 0}, 35.0f, W, H, dist * 0.1f, dist * 3.0f);
+  const auto a = line_points({260, 300}, {400, 300}, 40);
+  apply_ok(*doc, stroke(cam, a, 8, kRed));
+  const Delta second = apply_ok(*doc, stroke(other, line_points({330, 220}, {330, 360}, 40), 8, kRed));
+  ASSERT_FALSE(second.new_patches.empty());
+  FillOp fill;
+  fill.camera = cam;
+  fill.point = {270, 300};  // on the first stroke, far from the crossing
+  fill.color = kBlue;
+  apply_ok(*doc, fill);
+  const Image img = doc->render(cam);
+  save(img, "fill_across_patches.png");
+  EXPECT_EQ(count_rgb(img, kRed, 8), 0u) << "red left over: the fill stopped at a patch's edge";
+  EXPECT_GT(count_rgb(img, kBlue, 8), 2000u);
+}
+
 TEST(Dunk, ReplacesEverythingAndUndoBringsTheTextureBack) {
   LoadOptions lo;
   lo.texture_path = mesh_path("spot/spot_texture.png");

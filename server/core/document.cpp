@@ -211,10 +211,7 @@ void Document::repack_sources(Delta& d) {
     rest.erase(std::unique(rest.begin(), rest.end()), rest.end());
     if (rest.empty() || rest.size() > kMaxRepackFaces) continue;
     // Texel boxes [x0, x1) x [y0, y1) of each face (or connected piece), plus the gutter.
-    struct Box {
-      int x0, y0, x1, y1;
-      std::vector<uint32_t> faces;
-    };
+    using Box = TexelBox;
     std::vector<Box> boxes;
     const glm::vec2 size(float(src.width), float(src.height));
     // No repack can keep fewer texels than the faces cover: most patches stop here, cheaply.
@@ -229,7 +226,7 @@ void Document::repack_sources(Delta& d) {
       const FaceEntry& e = entries_[f];
       glm::vec2 lo(1e30f), hi(-1e30f);
       for (const glm::vec2& uv : e.uv) lo = glm::min(lo, uv * size), hi = glm::max(hi, uv * size);
-      return Box{std::max(0, int(std::floor(lo.x)) - m), std::max(0, int(std::floor(lo.y)) - m),
+      return Box{&src, std::max(0, int(std::floor(lo.x)) - m), std::max(0, int(std::floor(lo.y)) - m),
                  std::min(src.width, int(std::ceil(hi.x)) + m), std::min(src.height, int(std::ceil(hi.y)) + m), {f}};
     };
     if (rest.size() <= 32) {
@@ -281,40 +278,55 @@ void Document::repack_sources(Delta& d) {
         }
     }
     size_t kept = 0;
-    int widest = 0;
-    for (const Box& b : boxes) kept += size_t(b.x1 - b.x0) * size_t(b.y1 - b.y0), widest = std::max(widest, b.x1 - b.x0);
+    for (const Box& b : boxes) kept += size_t(b.x1 - b.x0) * size_t(b.y1 - b.y0);
     if (double(kept) > kRepackRatio * double(total)) continue;
-    // Shelves, tallest first.
-    std::sort(boxes.begin(), boxes.end(), [](const Box& a, const Box& b) {
-      return a.y1 - a.y0 != b.y1 - b.y0 ? a.y1 - a.y0 > b.y1 - b.y0 : a.x0 < b.x0;
-    });
-    const int shelf = std::max(widest, int(std::ceil(std::sqrt(double(kept)) * 1.15)));
-    std::vector<glm::ivec2> at(boxes.size());
-    int x = 0, y = 0, row_h = 0, used_w = 0;
-    for (size_t i = 0; i < boxes.size(); ++i) {
-      const int w = boxes[i].x1 - boxes[i].x0, h = boxes[i].y1 - boxes[i].y0;
-      if (x + w > shelf) x = 0, y += row_h, row_h = 0;
-      at[i] = {x, y};
-      x += w, row_h = std::max(row_h, h), used_w = std::max(used_w, x);
-    }
-    Image img(used_w, y + row_h);
-    for (size_t i = 0; i < boxes.size(); ++i) {
-      const Box& b = boxes[i];
-      for (int yy = b.y0; yy < b.y1; ++yy)
-        std::copy(&src.at(b.x0, yy), &src.at(b.x0, yy) + (b.x1 - b.x0), &img.at(at[i].x, at[i].y + yy - b.y0));
-    }
-    dilate_uncovered(img, 1);  // the space between boxes is never sampled; keep it opaque
-    PatchPtr np = add_patch(std::move(img));
+    std::vector<glm::ivec2> at;
+    PatchPtr np = add_patch(pack_texel_boxes(boxes, at));
     d.new_patches.push_back(np);
-    const glm::vec2 nsize(float(np->image.width), float(np->image.height));
-    for (size_t i = 0; i < boxes.size(); ++i) {
-      const glm::vec2 shift(float(at[i].x - boxes[i].x0), float(at[i].y - boxes[i].y0));
-      for (uint32_t f : boxes[i].faces) {
-        FaceEntry e = entries_[f];
-        e.patch = np->id;
-        for (glm::vec2& uv : e.uv) uv = (uv * size + shift) / nsize;
-        set_entry(d, f, e);
-      }
+    remap_to_packed(d, boxes, at, *np);
+  }
+}
+
+Image Document::pack_texel_boxes(std::vector<TexelBox>& boxes, std::vector<glm::ivec2>& at) {
+  // Shelves, tallest first; each box copied texel for texel.
+  std::sort(boxes.begin(), boxes.end(), [](const TexelBox& a, const TexelBox& b) {
+    return a.y1 - a.y0 != b.y1 - b.y0 ? a.y1 - a.y0 > b.y1 - b.y0 : a.faces.front() < b.faces.front();
+  });
+  size_t kept = 0;
+  int widest = 0;
+  for (const TexelBox& b : boxes) kept += size_t(b.x1 - b.x0) * size_t(b.y1 - b.y0), widest = std::max(widest, b.x1 - b.x0);
+  const int shelf = std::max(widest, int(std::ceil(std::sqrt(double(kept)) * 1.15)));
+  at.assign(boxes.size(), glm::ivec2(0));
+  int x = 0, y = 0, row_h = 0, used_w = 0;
+  for (size_t i = 0; i < boxes.size(); ++i) {
+    const int w = boxes[i].x1 - boxes[i].x0, h = boxes[i].y1 - boxes[i].y0;
+    if (x + w > shelf) x = 0, y += row_h, row_h = 0;
+    at[i] = {x, y};
+    x += w, row_h = std::max(row_h, h), used_w = std::max(used_w, x);
+  }
+  Image img(used_w, y + row_h);
+  for (size_t i = 0; i < boxes.size(); ++i) {
+    const TexelBox& b = boxes[i];
+    for (int yy = b.y0; yy < b.y1; ++yy)
+      std::copy(&b.src->at(b.x0, yy), &b.src->at(b.x0, yy) + (b.x1 - b.x0), &img.at(at[i].x, at[i].y + yy - b.y0));
+  }
+  dilate_uncovered(img, 1);  // the space between boxes is never sampled; keep it opaque
+  return img;
+}
+
+void Document::remap_to_packed(Delta& d, const std::vector<TexelBox>& boxes, const std::vector<glm::ivec2>& at,
+                               const Patch& packed) {
+  // The copy is at integer offsets: each face's UVs move by a whole number of texels (exact;
+  // q and detail unchanged: an affine change of UV commutes with the perspective divide).
+  const glm::vec2 nsize(float(packed.image.width), float(packed.image.height));
+  for (size_t i = 0; i < boxes.size(); ++i) {
+    const glm::vec2 size(float(boxes[i].src->width), float(boxes[i].src->height));
+    const glm::vec2 shift(float(at[i].x - boxes[i].x0), float(at[i].y - boxes[i].y0));
+    for (uint32_t f : boxes[i].faces) {
+      FaceEntry e = entries_[f];
+      e.patch = packed.id;
+      for (glm::vec2& uv : e.uv) uv = (uv * size + shift) / nsize;
+      set_entry(d, f, e);
     }
   }
 }
@@ -824,35 +836,168 @@ std::optional<OpError> Document::apply_fill(const FillOp& op, Delta& d) {
   const FaceEntry& se = entries_[seed];
   const Rgba8 clicked = sample_nearest(*patches_.at(se.patch), se.uv_at(hit->bary));
 
-  // The paper's rule (section 3): the contiguous faces enclosed by boundary edges, or those of
-  // the clicked colour, whichever is smaller. Both are found over the mesh, so the fill is
-  // consistent across patches (the limit the paper's section 6 names). Colour regions never
-  // cross boundary edges either, so the colour region, when the clicked face is uniform, is
-  // the smaller one; a clicked face of mixed colour fills its whole bounded region.
-  auto region = [&](bool by_colour) {
-    std::vector<uint32_t> out;
-    const uint32_t cur = next_stamp();
-    std::vector<uint32_t> stack{seed};
-    stamp_[seed] = cur;
-    while (!stack.empty()) {
-      const uint32_t f = stack.back();
-      stack.pop_back();
-      out.push_back(f);
-      for (int k = 0; k < 3; ++k) {
-        const uint32_t n = topology_.neighbour(f, k);
-        if (n == kNoFace || stamp_[n] == cur) continue;
-        stamp_[n] = cur;
-        if (by_colour && !face_is_colour(n, clicked)) continue;
-        stack.push_back(n);
+  // Texel-exact (beyond the paper's per-face rule, PROTOCOL.md §4.2): the filled region is the
+  // clicked colour's connected texels, within the region bounded by boundary edges, across faces
+  // and patches. Each face's footprint is the texels of its patch within half a texel of its UV
+  // triangle; the flood runs 4-connected inside a footprint and crosses to a neighbour face
+  // along their shared edge (sampled perspective-correctly in both faces' UVs). A face whose
+  // whole footprint filled becomes one 1x1 patch of the colour; a face filled in part gets a
+  // copy of its texels with the filled ones recoloured (one new patch for all such faces).
+  const int tol = options_.fill_tolerance;
+  struct FaceFill {
+    int x0 = 0, y0 = 0, x1 = 0, y1 = 0;  // texel box [x0, x1) x [y0, y1) in its patch
+    std::vector<uint8_t> state;          // 0 outside the footprint, 1 unfilled, 2 filled
+    size_t footprint = 0, filled = 0;
+    bool dirty = false;                  // gained texels since its edges were last swept
+    const Patch* patch = nullptr;
+    int w() const { return x1 - x0; }
+  };
+  std::unordered_map<uint32_t, FaceFill> fills;
+  auto texel_of = [](const Patch& p, glm::vec2 uv) {
+    return glm::ivec2(std::clamp(int(std::floor(uv.x * float(p.image.width))), 0, p.image.width - 1),
+                      std::clamp(int(std::floor(uv.y * float(p.image.height))), 0, p.image.height - 1));
+  };
+  auto fill_of = [&](uint32_t f) -> FaceFill& {
+    auto [it, fresh] = fills.try_emplace(f);
+    FaceFill& ff = it->second;
+    if (!fresh) return ff;
+    const FaceEntry& e = entries_[f];
+    ff.patch = patches_.at(e.patch).get();
+    const Image& im = ff.patch->image;
+    const glm::vec2 size(float(im.width), float(im.height));
+    const glm::vec2 t[3] = {e.uv[0] * size, e.uv[1] * size, e.uv[2] * size};
+    const glm::vec2 lo = glm::min(glm::min(t[0], t[1]), t[2]), hi = glm::max(glm::max(t[0], t[1]), t[2]);
+    ff.x0 = std::clamp(int(std::floor(lo.x - 0.5f)), 0, im.width - 1);
+    ff.y0 = std::clamp(int(std::floor(lo.y - 0.5f)), 0, im.height - 1);
+    ff.x1 = std::clamp(int(std::ceil(hi.x + 0.5f)), ff.x0 + 1, im.width);
+    ff.y1 = std::clamp(int(std::ceil(hi.y + 0.5f)), ff.y0 + 1, im.height);
+    ff.state.assign(size_t(ff.w()) * size_t(ff.y1 - ff.y0), 0);
+    for (int y = ff.y0; y < ff.y1; ++y)
+      for (int x = ff.x0; x < ff.x1; ++x) {
+        const glm::vec2 c(float(x) + 0.5f, float(y) + 0.5f);
+        if (triangle_segment_distance(t, c, c) <= 0.5f)
+          ff.state[size_t(y - ff.y0) * size_t(ff.w()) + size_t(x - ff.x0)] = 1, ++ff.footprint;
+      }
+    if (ff.footprint == 0) {  // smaller than a texel: the texel at its centroid
+      const glm::ivec2 c = texel_of(*ff.patch, (e.uv[0] + e.uv[1] + e.uv[2]) / 3.0f);
+      ff.state[size_t(c.y - ff.y0) * size_t(ff.w()) + size_t(c.x - ff.x0)] = 1, ff.footprint = 1;
+    }
+    return ff;
+  };
+  std::vector<std::pair<uint32_t, uint32_t>> work;  // (face, texel index in its box)
+  std::vector<uint32_t> grew;                         // faces that gained texels: sweep their edges
+  auto try_fill = [&](uint32_t f, glm::ivec2 texel) {
+    FaceFill& ff = fill_of(f);
+    if (texel.x < ff.x0 || texel.y < ff.y0 || texel.x >= ff.x1 || texel.y >= ff.y1) return;
+    const uint32_t i = uint32_t(texel.y - ff.y0) * uint32_t(ff.w()) + uint32_t(texel.x - ff.x0);
+    if (ff.state[i] != 1 || !close(ff.patch->image.at(texel.x, texel.y), clicked, tol)) return;
+    ff.state[i] = 2;
+    ++ff.filled;
+    if (!ff.dirty) ff.dirty = true, grew.push_back(f);
+    work.emplace_back(f, i);
+  };
+  // The surface point at parameter m along edge k of face f, as a UV of f (perspective-correct).
+  auto edge_uv = [&](uint32_t f, int a, int b, float m) {
+    const FaceEntry& e = entries_[f];
+    const float wa = (1.0f - m) * e.q[size_t(a)], wb = m * e.q[size_t(b)];
+    return (e.uv[size_t(a)] * wa + e.uv[size_t(b)] * wb) / (wa + wb);
+  };
+  auto sweep_edges = [&](uint32_t f) {
+    const glm::uvec3 wf = topology_.welded_face(f);
+    for (int k = 0; k < 3; ++k) {
+      const uint32_t n = topology_.neighbour(f, k);
+      if (n == kNoFace) continue;
+      const glm::uvec3 wn = topology_.welded_face(n);
+      int na = -1, nb = -1;
+      for (int j = 0; j < 3; ++j) {
+        if (wn[j] == wf[k]) na = j;
+        if (wn[j] == wf[(k + 1) % 3]) nb = j;
+      }
+      if (na < 0 || nb < 0) continue;
+      FaceFill& ff = fill_of(f);
+      const FaceFill& nf = fill_of(n);
+      // Enough samples for a texel step in either face.
+      auto len = [&](uint32_t g, int a, int b, const Patch& p) {
+        const glm::vec2 size(float(p.image.width), float(p.image.height));
+        return glm::length((entries_[g].uv[size_t(b)] - entries_[g].uv[size_t(a)]) * size);
+      };
+      const int steps = std::clamp(int(std::ceil(2.0f * std::max(len(f, k, (k + 1) % 3, *ff.patch), len(n, na, nb, *nf.patch)))) + 1, 2, 1 << 16);
+      for (int i = 0; i <= steps; ++i) {
+        const float m = float(i) / float(steps);
+        const glm::ivec2 tf = texel_of(*ff.patch, edge_uv(f, k, (k + 1) % 3, m));
+        if (tf.x < ff.x0 || tf.y < ff.y0 || tf.x >= ff.x1 || tf.y >= ff.y1) continue;
+        if (ff.state[size_t(tf.y - ff.y0) * size_t(ff.w()) + size_t(tf.x - ff.x0)] != 2) continue;
+        try_fill(n, texel_of(*fill_of(n).patch, edge_uv(n, na, nb, m)));
       }
     }
-    return out;
   };
-  std::vector<uint32_t> faces = face_is_colour(seed, clicked) ? region(true) : region(false);
-  PatchPtr p = add_patch(Image(1, 1, op.color));
-  d.new_patches.push_back(p);
-  const FaceEntry e = flat_entry(p->id);
-  for (uint32_t f : faces) set_entry(d, f, e);
+  try_fill(seed, texel_of(*patches_.at(se.patch), se.uv_at(hit->bary)));
+  if (work.empty()) {  // the clicked texel is outside the face's footprint (rounding): nothing else
+    FaceFill& ff = fill_of(seed);
+    for (size_t i = 0; i < ff.state.size(); ++i)
+      if (ff.state[i] == 1) {
+        ff.state[i] = 2, ++ff.filled, ff.dirty = true, grew.push_back(seed), work.emplace_back(seed, uint32_t(i));
+        break;
+      }
+  }
+  while (!work.empty() || !grew.empty()) {
+    while (!work.empty()) {
+      const auto [f, i] = work.back();
+      work.pop_back();
+      const FaceFill& ff = fills.at(f);
+      const int x = ff.x0 + int(i % uint32_t(ff.w())), y = ff.y0 + int(i / uint32_t(ff.w()));
+      try_fill(f, {x + 1, y});
+      try_fill(f, {x - 1, y});
+      try_fill(f, {x, y + 1});
+      try_fill(f, {x, y - 1});
+    }
+    std::vector<uint32_t> faces;
+    faces.swap(grew);
+    std::sort(faces.begin(), faces.end());
+    for (uint32_t f : faces) fills.at(f).dirty = false;
+    for (uint32_t f : faces) sweep_edges(f);
+  }
+
+  PatchPtr flat;
+  std::vector<TexelBox> partial;
+  std::vector<uint32_t> order;
+  for (const auto& [f, ff] : fills)
+    if (ff.filled) order.push_back(f);
+  std::sort(order.begin(), order.end());
+  const int m = std::max(1, options_.gutter);
+  for (uint32_t f : order) {
+    const FaceFill& ff = fills.at(f);
+    if (ff.filled == ff.footprint) {
+      if (!flat) {
+        flat = add_patch(Image(1, 1, Rgba8{op.color.r, op.color.g, op.color.b, 255}));
+        d.new_patches.push_back(flat);
+      }
+      set_entry(d, f, flat_entry(flat->id));
+      continue;
+    }
+    TexelBox b;
+    b.src = &ff.patch->image;
+    b.x0 = std::max(0, ff.x0 - m), b.y0 = std::max(0, ff.y0 - m);
+    b.x1 = std::min(b.src->width, ff.x1 + m), b.y1 = std::min(b.src->height, ff.y1 + m);
+    b.faces = {f};
+    partial.push_back(std::move(b));
+  }
+  if (!partial.empty()) {
+    std::vector<glm::ivec2> at;
+    Image img = pack_texel_boxes(partial, at);
+    // Recolour each face's filled texels in its copy.
+    for (size_t i = 0; i < partial.size(); ++i) {
+      const FaceFill& ff = fills.at(partial[i].faces[0]);
+      for (int y = ff.y0; y < ff.y1; ++y)
+        for (int x = ff.x0; x < ff.x1; ++x)
+          if (ff.state[size_t(y - ff.y0) * size_t(ff.w()) + size_t(x - ff.x0)] == 2)
+            img.at(at[i].x + x - partial[i].x0, at[i].y + y - partial[i].y0) = Rgba8{op.color.r, op.color.g, op.color.b, 255};
+    }
+    PatchPtr np = add_patch(std::move(img));
+    d.new_patches.push_back(np);
+    remap_to_packed(d, partial, at, *np);
+  }
+  if (d.faces.empty()) return OpError{"off_model", "nothing of the clicked colour to fill"};
   repack_sources(d);
   return std::nullopt;
 }

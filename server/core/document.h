@@ -204,6 +204,17 @@ class Document {
   void commit(Delta& d);
   void note_patch_faces(const Delta& d);
   void repack_sources(Delta& d);
+  // A rectangle of texels [x0, x1) x [y0, y1) of a patch image, and the faces that sample it.
+  struct TexelBox {
+    const Image* src = nullptr;
+    int x0 = 0, y0 = 0, x1 = 0, y1 = 0;
+    std::vector<uint32_t> faces;
+  };
+  // Copies the boxes into one new image (shelf-packed; `at` receives each box's corner, in the
+  // order the boxes are left in) and points their faces at the patch made of it.
+  static Image pack_texel_boxes(std::vector<TexelBox>& boxes, std::vector<glm::ivec2>& at);
+  void remap_to_packed(Delta& d, const std::vector<TexelBox>& boxes, const std::vector<glm::ivec2>& at,
+                       const Patch& packed);
   void update_stacks(const Delta& d);
 
   Mesh mesh_;
