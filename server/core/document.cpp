@@ -886,7 +886,22 @@ std::optional<OpError> Document::apply_fill(const FillOp& op, Delta& d) {
   };
   std::vector<std::pair<uint32_t, uint32_t>> work;  // (face, texel index in its box)
   std::vector<uint32_t> grew;                         // faces that gained texels: sweep their edges
+  // Faces on a 1x1 patch are one texel: filled or not, tracked by stamp (no per-face state), so
+  // a fill over a large plain region costs what the per-face rule did.
+  const uint32_t flat_stamp = next_stamp();
+  std::vector<uint32_t> flat_filled;
+  auto is_flat = [&](uint32_t f) {
+    const Image& im = patches_.at(entries_[f].patch)->image;
+    return size_t(im.width) * size_t(im.height) <= 1;
+  };
   auto try_fill = [&](uint32_t f, glm::ivec2 texel) {
+    if (is_flat(f)) {
+      if (stamp_[f] == flat_stamp || !close(patches_.at(entries_[f].patch)->image.pixels[0], clicked, tol)) return;
+      stamp_[f] = flat_stamp;
+      flat_filled.push_back(f);
+      grew.push_back(f);
+      return;
+    }
     FaceFill& ff = fill_of(f);
     if (texel.x < ff.x0 || texel.y < ff.y0 || texel.x >= ff.x1 || texel.y >= ff.y1) return;
     const uint32_t i = uint32_t(texel.y - ff.y0) * uint32_t(ff.w()) + uint32_t(texel.x - ff.x0);
@@ -896,17 +911,25 @@ std::optional<OpError> Document::apply_fill(const FillOp& op, Delta& d) {
     if (!ff.dirty) ff.dirty = true, grew.push_back(f);
     work.emplace_back(f, i);
   };
-  // The surface point at parameter m along edge k of face f, as a UV of f (perspective-correct).
+  // The surface point at parameter m along edge (a, b) of face f, as a UV of f (perspective-correct).
   auto edge_uv = [&](uint32_t f, int a, int b, float m) {
     const FaceEntry& e = entries_[f];
     const float wa = (1.0f - m) * e.q[size_t(a)], wb = m * e.q[size_t(b)];
     return (e.uv[size_t(a)] * wa + e.uv[size_t(b)] * wb) / (wa + wb);
   };
+  auto edge_texels = [&](uint32_t g, int a, int b) {
+    const Image& im = patches_.at(entries_[g].patch)->image;
+    const glm::vec2 size(float(im.width), float(im.height));
+    return glm::length((entries_[g].uv[size_t(b)] - entries_[g].uv[size_t(a)]) * size);
+  };
   auto sweep_edges = [&](uint32_t f) {
+    const bool f_flat = is_flat(f);
     const glm::uvec3 wf = topology_.welded_face(f);
     for (int k = 0; k < 3; ++k) {
       const uint32_t n = topology_.neighbour(f, k);
       if (n == kNoFace) continue;
+      const bool n_flat = is_flat(n);
+      if (n_flat && stamp_[n] == flat_stamp) continue;
       const glm::uvec3 wn = topology_.welded_face(n);
       int na = -1, nb = -1;
       for (int j = 0; j < 3; ++j) {
@@ -914,25 +937,31 @@ std::optional<OpError> Document::apply_fill(const FillOp& op, Delta& d) {
         if (wn[j] == wf[(k + 1) % 3]) nb = j;
       }
       if (na < 0 || nb < 0) continue;
-      FaceFill& ff = fill_of(f);
-      const FaceFill& nf = fill_of(n);
+      if (f_flat && n_flat) {
+        try_fill(n, {0, 0});
+        continue;
+      }
       // Enough samples for a texel step in either face.
-      auto len = [&](uint32_t g, int a, int b, const Patch& p) {
-        const glm::vec2 size(float(p.image.width), float(p.image.height));
-        return glm::length((entries_[g].uv[size_t(b)] - entries_[g].uv[size_t(a)]) * size);
-      };
-      const int steps = std::clamp(int(std::ceil(2.0f * std::max(len(f, k, (k + 1) % 3, *ff.patch), len(n, na, nb, *nf.patch)))) + 1, 2, 1 << 16);
+      const float len = std::max(f_flat ? 0.0f : edge_texels(f, k, (k + 1) % 3), n_flat ? 0.0f : edge_texels(n, na, nb));
+      const int steps = std::clamp(int(std::ceil(2.0f * len)) + 1, 2, 1 << 16);
+      const FaceFill* ff = f_flat ? nullptr : &fill_of(f);
       for (int i = 0; i <= steps; ++i) {
         const float m = float(i) / float(steps);
-        const glm::ivec2 tf = texel_of(*ff.patch, edge_uv(f, k, (k + 1) % 3, m));
-        if (tf.x < ff.x0 || tf.y < ff.y0 || tf.x >= ff.x1 || tf.y >= ff.y1) continue;
-        if (ff.state[size_t(tf.y - ff.y0) * size_t(ff.w()) + size_t(tf.x - ff.x0)] != 2) continue;
+        if (ff) {
+          const glm::ivec2 tf = texel_of(*ff->patch, edge_uv(f, k, (k + 1) % 3, m));
+          if (tf.x < ff->x0 || tf.y < ff->y0 || tf.x >= ff->x1 || tf.y >= ff->y1) continue;
+          if (ff->state[size_t(tf.y - ff->y0) * size_t(ff->w()) + size_t(tf.x - ff->x0)] != 2) continue;
+        }
+        if (n_flat) {
+          try_fill(n, {0, 0});
+          break;
+        }
         try_fill(n, texel_of(*fill_of(n).patch, edge_uv(n, na, nb, m)));
       }
     }
   };
   try_fill(seed, texel_of(*patches_.at(se.patch), se.uv_at(hit->bary)));
-  if (work.empty()) {  // the clicked texel is outside the face's footprint (rounding): nothing else
+  if (work.empty() && flat_filled.empty()) {  // the clicked texel is outside the face's footprint (rounding)
     FaceFill& ff = fill_of(seed);
     for (size_t i = 0; i < ff.state.size(); ++i)
       if (ff.state[i] == 1) {
@@ -953,21 +982,22 @@ std::optional<OpError> Document::apply_fill(const FillOp& op, Delta& d) {
     }
     std::vector<uint32_t> faces;
     faces.swap(grew);
-    std::sort(faces.begin(), faces.end());
-    for (uint32_t f : faces) fills.at(f).dirty = false;
+    for (uint32_t f : faces)
+      if (auto it = fills.find(f); it != fills.end()) it->second.dirty = false;
     for (uint32_t f : faces) sweep_edges(f);
   }
 
   PatchPtr flat;
   std::vector<TexelBox> partial;
-  std::vector<uint32_t> order;
+  std::vector<uint32_t> order = flat_filled;
   for (const auto& [f, ff] : fills)
     if (ff.filled) order.push_back(f);
   std::sort(order.begin(), order.end());
+  d.faces.reserve(d.faces.size() + order.size());
   const int m = std::max(1, options_.gutter);
   for (uint32_t f : order) {
-    const FaceFill& ff = fills.at(f);
-    if (ff.filled == ff.footprint) {
+    auto fit = fills.find(f);
+    if (fit == fills.end() || fit->second.filled == fit->second.footprint) {
       if (!flat) {
         flat = add_patch(Image(1, 1, Rgba8{op.color.r, op.color.g, op.color.b, 255}));
         d.new_patches.push_back(flat);
@@ -975,6 +1005,7 @@ std::optional<OpError> Document::apply_fill(const FillOp& op, Delta& d) {
       set_entry(d, f, flat_entry(flat->id));
       continue;
     }
+    const FaceFill& ff = fit->second;
     TexelBox b;
     b.src = &ff.patch->image;
     b.x0 = std::max(0, ff.x0 - m), b.y0 = std::max(0, ff.y0 - m);
