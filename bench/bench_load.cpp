@@ -41,7 +41,7 @@
 #include "camera.h"
 #include "mesh_io.h"
 #include "ops_json.h"
-#include "server.h"
+#include "server_child.h"
 #include "ws_client.h"
 
 using namespace chameleon;
@@ -61,15 +61,6 @@ json stats(std::vector<double> v) {
               {"max_ms", v.back()}, {"mean_ms", sum / double(v.size())}};
 }
 
-// kB of a /proc/PID/status field (VmHWM, VmRSS); -1 if unreadable.
-long status_kb(pid_t pid, const char* field) {
-  std::ifstream f("/proc/" + std::to_string(pid) + "/status");
-  std::string line;
-  const size_t n = std::strlen(field);
-  while (std::getline(f, line))
-    if (line.compare(0, n, field) == 0 && line.size() > n && line[n] == ':') return std::atol(line.c_str() + n + 1);
-  return -1;
-}
 
 std::string read_all(const std::string& path) {
   std::ifstream f(path, std::ios::binary);
@@ -227,43 +218,19 @@ int main(int argc, char** argv) {
   }
 
   // The server, in a child: fork first, before this process has any thread.
-  int to_parent[2], to_child[2];
-  if (::pipe(to_parent) != 0 || ::pipe(to_child) != 0) return 1;
-  const pid_t pid = ::fork();
-  if (pid < 0) return 1;
-  if (pid == 0) {
-    ::close(to_parent[0]);
-    ::close(to_child[1]);
-    ServerOptions o;
-    o.port = 0;
-    o.io_threads = threads;
-    o.hub.data_dir = data_dir;
-    if (undo_steps >= 0) o.hub.document.max_undo_steps = size_t(undo_steps);
-    if (collect_every > 0) o.hub.collect_every_ops = size_t(collect_every);
-    std::string err;
-    auto srv = Server::create(o, &err);
-    uint16_t port = 0;
-    if (srv) {
-      srv->start();
-      port = srv->port();
-    } else {
-      std::fprintf(stderr, "bench_load: server: %s\n", err.c_str());
-    }
-    if (::write(to_parent[1], &port, sizeof port) != sizeof port) _exit(1);
-    char c;
-    while (::read(to_child[0], &c, 1) > 0) {
-    }  // until the parent closes the pipe
-    srv.reset();
-    _exit(0);
-  }
-  ::close(to_parent[1]);
-  ::close(to_child[0]);
-  uint16_t port = 0;
-  if (::read(to_parent[0], &port, sizeof port) != sizeof port || port == 0) {
+  ServerOptions o;
+  o.port = 0;
+  o.io_threads = threads;
+  o.hub.data_dir = data_dir;
+  if (undo_steps >= 0) o.hub.document.max_undo_steps = size_t(undo_steps);
+  if (collect_every > 0) o.hub.collect_every_ops = size_t(collect_every);
+  bench::ServerChild child = bench::start_server_child(o, "bench_load", [] {});
+  const uint16_t port = child.port;
+  if (port == 0) {
     std::fprintf(stderr, "bench_load: the server did not start\n");
     return 1;
   }
-  const long rss_idle_kb = status_kb(pid, "VmRSS");
+  const long rss_idle_kb = child.status_kb("VmRSS");
 
   auto mesh_r = load_mesh_file(mesh_path);
   if (!std::holds_alternative<Mesh>(mesh_r)) {
@@ -286,7 +253,7 @@ int main(int argc, char** argv) {
     }
     docs.push_back(json::parse(r->body).value("id", ""));
   }
-  const long rss_docs_kb = status_kb(pid, "VmRSS");
+  const long rss_docs_kb = child.status_kb("VmRSS");
 
   std::vector<Result> results(static_cast<size_t>(clients));
   std::vector<std::thread> ts;
@@ -300,15 +267,13 @@ int main(int argc, char** argv) {
   std::vector<long> rss_samples;  // kB, one per second while painting
   while (Clock::now() < end + std::chrono::seconds(1)) {
     std::this_thread::sleep_for(std::chrono::seconds(1));
-    rss_samples.push_back(status_kb(pid, "VmRSS"));
+    rss_samples.push_back(child.status_kb("VmRSS"));
   }
   for (auto& t : ts) t.join();
-  const long hwm_kb = status_kb(pid, "VmHWM");
-  const long rss_end_kb = status_kb(pid, "VmRSS");
+  const long hwm_kb = child.status_kb("VmHWM");
+  const long rss_end_kb = child.status_kb("VmRSS");
 
-  ::close(to_child[1]);  // the server stops
-  int st = 0;
-  ::waitpid(pid, &st, 0);
+  const int server_exit = child.stop();
 
   Result all;
   for (Result& r : results) {
@@ -362,7 +327,7 @@ int main(int argc, char** argv) {
            for (size_t i = 4; i < rss_samples.size(); i += 5) a.push_back(std::round(double(rss_samples[i]) / 1024.0));
            return a;
          }()}}},
-      {"server_exit", WIFEXITED(st) ? WEXITSTATUS(st) : -1},
+      {"server_exit", server_exit},
   };
   std::printf("%s\n", out.dump(2).c_str());
   return 0;

@@ -26,12 +26,9 @@
 #include "egl_renderer.h"
 #include "mesh_io.h"
 #include "ops_json.h"
-#include "server.h"
+#include "server_child.h"
 #include "tune.h"
 #include "ws_client.h"
-
-#include <sys/wait.h>
-#include <unistd.h>
 
 #include <atomic>
 #include <thread>
@@ -46,15 +43,13 @@ double quantile(std::vector<double> v, double p) {
 }
 nlohmann::json summary(const std::vector<double>& v) { return {{"median", quantile(v, 0.5)}, {"p99", quantile(v, 0.99)}}; }
 
-double status_mib(const std::string& pid, const char* field) {
-  std::ifstream f("/proc/" + pid + "/status");
+double rss_mib() {
+  std::ifstream f("/proc/self/status");
   std::string line;
-  const std::string key = std::string(field) + ":";
   while (std::getline(f, line))
-    if (line.rfind(key, 0) == 0) return std::atof(line.c_str() + key.size()) / 1024.0;
+    if (line.rfind("VmRSS:", 0) == 0) return std::atof(line.c_str() + 6) / 1024.0;
   return 0.0;
 }
-double rss_mib() { return status_mib("self", "VmRSS"); }
 
 std::string read_all(const std::string& path) {
   std::ifstream f(path, std::ios::binary);
@@ -66,36 +61,14 @@ int run_server(const std::string& mesh_path, int painters, int strokes, int bloc
                const std::string& data_dir, long undo_mib) {
   using namespace chameleon::net;
   using nlohmann::json;
-  int to_parent[2], to_child[2];
-  if (::pipe(to_parent) != 0 || ::pipe(to_child) != 0) return 1;
-  const pid_t pid = ::fork();
-  if (pid < 0) return 1;
-  if (pid == 0) {
-    ::close(to_parent[0]);
-    ::close(to_child[1]);
-    tune_allocator();
-    ServerOptions o;
-    o.port = 0;
-    o.hub.data_dir = data_dir;
-    o.hub.limits.ops_per_second = 1e6;  // painters send as fast as deltas come back
-    if (undo_mib >= 0) o.hub.document.undo_bytes = size_t(undo_mib) << 20;
-    std::string err;
-    auto srv = Server::create(o, &err);
-    uint16_t port = 0;
-    if (srv) srv->start(), port = srv->port();
-    else std::fprintf(stderr, "bench_session: server: %s\n", err.c_str());
-    if (::write(to_parent[1], &port, sizeof port) != sizeof port) _exit(1);
-    char c;
-    while (::read(to_child[0], &c, 1) > 0) {
-    }
-    srv.reset();
-    _exit(0);
-  }
-  ::close(to_parent[1]);
-  ::close(to_child[0]);
-  uint16_t port = 0;
-  if (::read(to_parent[0], &port, sizeof port) != sizeof port || port == 0) return 1;
-  const std::string spid = std::to_string(pid);
+  ServerOptions o;
+  o.port = 0;
+  o.hub.data_dir = data_dir;
+  o.hub.limits.ops_per_second = 1e6;  // painters send as fast as deltas come back
+  if (undo_mib >= 0) o.hub.document.undo_bytes = size_t(undo_mib) << 20;
+  bench::ServerChild child = bench::start_server_child(o, "bench_session", [] { tune_allocator(); });
+  if (child.port == 0) return 1;
+  const uint16_t port = child.port;
   const std::string name = mesh_path.substr(mesh_path.find_last_of('/') + 1);
   std::string err;
   auto up = http_request("127.0.0.1", port, "POST", "/api/documents?name=" + name, read_all(mesh_path), {}, &err);
@@ -169,7 +142,7 @@ int run_server(const std::string& mesh_path, int painters, int strokes, int bloc
     if (done >= reported + block || done >= per * painters) {
       reported = std::min(per * painters, (done / block) * block);
       if (done >= per * painters) reported = per * painters;
-      blocks.push_back({{"strokes", done}, {"server_rss_mib", status_mib(spid, "VmRSS")}});
+      blocks.push_back({{"strokes", done}, {"server_rss_mib", double(child.status_kb("VmRSS")) / 1024.0}});
     }
     if (errors.load() > 0 && done + errors.load() >= per * painters) break;
   }
@@ -184,10 +157,8 @@ int run_server(const std::string& mesh_path, int painters, int strokes, int bloc
       for (int i = b * block; i < std::min(per, (b + 1) * block) && i < int(pr.size()); ++i) v.push_back(pr[size_t(i)]);
     rtt_blocks.push_back({{"strokes_per_painter", std::min(per, (b + 1) * block)}, {"round_trip_ms", summary(v)}});
   }
-  const double hwm = status_mib(spid, "VmHWM");
-  ::close(to_child[1]);
-  int st = 0;
-  ::waitpid(pid, &st, 0);
+  const double hwm = double(child.status_kb("VmHWM")) / 1024.0;
+  child.stop();
   nlohmann::json out = {{"bench", "paint_session_server"}, {"mesh", name}, {"painters", painters},
                         {"strokes", per * painters}, {"seed", seed}, {"data_dir", data_dir},
                         {"undo_mib", undo_mib >= 0 ? nlohmann::json(undo_mib) : nlohmann::json("server default")},
