@@ -960,15 +960,17 @@ std::optional<OpError> Document::apply_fill(const FillOp& op, Delta& d) {
       }
     }
   };
-  try_fill(seed, texel_of(*patches_.at(se.patch), se.uv_at(hit->bary)));
-  if (work.empty() && flat_filled.empty()) {  // the clicked texel is outside the face's footprint (rounding)
+  const glm::ivec2 clicked_texel = texel_of(*patches_.at(se.patch), se.uv_at(hit->bary));
+  if (!is_flat(seed)) {
+    // The clicked texel belongs to the face even where it lies just past the footprint's
+    // half-texel margin (at a sharp corner).
     FaceFill& ff = fill_of(seed);
-    for (size_t i = 0; i < ff.state.size(); ++i)
-      if (ff.state[i] == 1) {
-        ff.state[i] = 2, ++ff.filled, ff.dirty = true, grew.push_back(seed), work.emplace_back(seed, uint32_t(i));
-        break;
-      }
+    if (clicked_texel.x >= ff.x0 && clicked_texel.y >= ff.y0 && clicked_texel.x < ff.x1 && clicked_texel.y < ff.y1) {
+      uint8_t& st = ff.state[size_t(clicked_texel.y - ff.y0) * size_t(ff.w()) + size_t(clicked_texel.x - ff.x0)];
+      if (st == 0) st = 1, ++ff.footprint;
+    }
   }
+  try_fill(seed, clicked_texel);
   while (!work.empty() || !grew.empty()) {
     while (!work.empty()) {
       const auto [f, i] = work.back();
