@@ -5,6 +5,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <random>
 #include <unordered_set>
 
 #include "random_session.h"
@@ -185,3 +186,39 @@ TEST(Session, ReplayedDocumentKeepsTheRequirement) {
   EXPECT_EQ(copy->state_hash(), doc->state_hash());
 }
 
+
+// The metric algebra of detail.h: an intersection dominates both sides along every direction
+// and is no larger than needed where one side already dominates; a patch density dominates the
+// requirement along every direction.
+TEST(Detail, IntersectionAndScreenDensityDominate) {
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<float> u(-3.0f, 3.0f);
+  auto quad = [](const Detail& k, glm::vec2 t) { return k.xx * t.x * t.x + 2.0f * k.xy * t.x * t.y + k.yy * t.y * t.y; };
+  for (int i = 0; i < 2000; ++i) {
+    const Detail a = metric_of(glm::mat2(u(rng), u(rng), u(rng), u(rng)));
+    const Detail b = metric_of(glm::mat2(u(rng), u(rng), u(rng), u(rng)));
+    const Detail r = intersect(a, b);
+    for (int k = 0; k < 16; ++k) {
+      const float ang = float(k) * 3.14159265f / 16.0f;
+      const glm::vec2 t(std::cos(ang), std::sin(ang));
+      const float need = std::max(quad(a, t), quad(b, t));
+      ASSERT_GE(quad(r, t), need * (1.0f - 1e-3f) - 1e-4f) << i;
+    }
+    // A side that is dominated adds nothing.
+    const Detail half{a.xx * 0.25f, a.xy * 0.25f, a.yy * 0.25f};
+    const Detail same = intersect(a, half);
+    EXPECT_NEAR(same.xx, a.xx, 1e-3f * (1.0f + std::abs(a.xx)));
+    EXPECT_NEAR(same.yy, a.yy, 1e-3f * (1.0f + std::abs(a.yy)));
+    // Screen density: texels per unit along every direction t of the face reach sqrt(t K t).
+    const glm::mat2 S(u(rng), u(rng), u(rng), u(rng));
+    if (std::abs(glm::determinant(S)) < 0.1f) continue;
+    const glm::vec2 s = screen_density(r, S);
+    const glm::mat2 D(s.x, 0.0f, 0.0f, s.y);
+    for (int k = 0; k < 16; ++k) {
+      const float ang = float(k) * 3.14159265f / 16.0f;
+      const glm::vec2 t(std::cos(ang), std::sin(ang));
+      const float got = glm::dot(D * S * t, D * S * t);
+      ASSERT_GE(got, quad(r, t) * (1.0f - 1e-3f) - 1e-4f) << i;
+    }
+  }
+}
