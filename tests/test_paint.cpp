@@ -372,6 +372,51 @@ TEST(Fill, CrossesFromPatchToPatchAlongTheColour) {
   EXPECT_GT(count_rgb(img, kBlue, 8), 2000u);
 }
 
+// A fill that covers faces in part copies their texels into a new patch: the copies keep what
+// the source's clamp-to-edge gave at its border (no bleeding from the box packed beside it), and
+// the recoloured texels leave no seam of the old colour along the diagonal the two faces share.
+TEST(Fill, PartialCopiesKeepTheirEdgesAndLeaveNoSeam) {
+  Mesh m;
+  m.positions = {{-1, -1, 0}, {1, -1, 0}, {1, 1, 0}, {-1, 1, 0}};
+  m.faces = {{0, 1, 2}, {0, 2, 3}};
+  m.face_group = {0, 0};
+  m.group_names = {"g"};
+  m.corner_uvs = {{0, 1}, {1, 1}, {1, 0}, {0, 1}, {1, 0}, {0, 0}};
+  const int N = 64;
+  Image tex(N, N, kWhite);
+  for (int y = 0; y < N; ++y)
+    for (int x = N / 2; x < N; ++x) tex.at(x, y) = Rgba8{0, 0, 0, 255};
+  for (int x = 0; x < N; ++x) tex.at(x, 0) = Rgba8{0, 255, 0, 255}, tex.at(x, N - 1) = Rgba8{0, 0, 255, 255};
+  for (int y = 0; y < N; ++y) tex.at(0, y) = Rgba8{255, 255, 0, 255}, tex.at(N - 1, y) = Rgba8{0, 255, 255, 255};
+  m.texture = tex;
+  auto doc = open_document(std::move(m));
+  const Camera cam = view(*doc, "front", W, H);
+  const Image before = doc->render(cam);
+  FillOp f;
+  f.camera = cam;
+  f.point = {250, 240};  // the white half
+  f.color = kRed;
+  apply_ok(*doc, f);
+  const Image after = doc->render(cam);
+  save(after, "fill_partial_quad.png");
+  size_t kept_changed = 0, white_left = 0, white = 0;
+  for (size_t i = 0; i < before.pixels.size(); ++i) {
+    const Rgba8 a = before.pixels[i], b = after.pixels[i];
+    if (a.a == 0) continue;
+    const bool was_white = a.r > 200 && a.g > 200 && a.b > 200;
+    if (!was_white) {
+      // Pure texels of the other colours (not blends with the filled white) stay as they were.
+      if (max_channel_diff(a, kWhite) >= 250) kept_changed += max_channel_diff(a, b) > 40;
+      continue;
+    }
+    ++white;
+    white_left += b.g > 200 && b.b > 200;
+  }
+  EXPECT_GT(white, 20000u);
+  EXPECT_EQ(kept_changed, 0u) << "texels of other colours changed (bleeding at a copied box's edge)";
+  EXPECT_EQ(white_left, 0u) << "white left inside the filled region (a seam)";
+}
+
 TEST(Dunk, ReplacesEverythingAndUndoBringsTheTextureBack) {
   LoadOptions lo;
   lo.texture_path = mesh_path("spot/spot_texture.png");

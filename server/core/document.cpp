@@ -171,7 +171,13 @@ void Document::note_patch_faces(const Delta& d) {
     if (c.after.patch == c.before.patch) continue;
     auto it = patches_.find(c.after.patch);
     if (it == patches_.end() || size_t(it->second->image.width) * size_t(it->second->image.height) <= 1) continue;
-    patch_faces_[c.after.patch].push_back(c.face);
+    std::vector<uint32_t>& faces = patch_faces_[c.after.patch];
+    faces.push_back(c.face);
+    // Undo / redo put the same faces back again and again: dedupe whenever a list doubles.
+    if (faces.size() >= 64 && (faces.size() & (faces.size() - 1)) == 0) {
+      std::sort(faces.begin(), faces.end());
+      faces.erase(std::unique(faces.begin(), faces.end()), faces.end());
+    }
   }
 }
 
@@ -226,8 +232,10 @@ void Document::repack_sources(Delta& d) {
       const FaceEntry& e = entries_[f];
       glm::vec2 lo(1e30f), hi(-1e30f);
       for (const glm::vec2& uv : e.uv) lo = glm::min(lo, uv * size), hi = glm::max(hi, uv * size);
-      return Box{&src, std::max(0, int(std::floor(lo.x)) - m), std::max(0, int(std::floor(lo.y)) - m),
-                 std::min(src.width, int(std::ceil(hi.x)) + m), std::min(src.height, int(std::ceil(hi.y)) + m), {f}};
+      // Not clipped to the image: past its edge the copy repeats the edge texels, as the
+      // source's clamp-to-edge sampling did.
+      return Box{&src, int(std::floor(lo.x)) - m, int(std::floor(lo.y)) - m, int(std::ceil(hi.x)) + m,
+                 int(std::ceil(hi.y)) + m, {f}};
     };
     if (rest.size() <= 32) {
       for (uint32_t f : rest) boxes.push_back(face_box(f));
@@ -307,8 +315,16 @@ Image Document::pack_texel_boxes(std::vector<TexelBox>& boxes, std::vector<glm::
   Image img(used_w, y + row_h);
   for (size_t i = 0; i < boxes.size(); ++i) {
     const TexelBox& b = boxes[i];
-    for (int yy = b.y0; yy < b.y1; ++yy)
-      std::copy(&b.src->at(b.x0, yy), &b.src->at(b.x0, yy) + (b.x1 - b.x0), &img.at(at[i].x, at[i].y + yy - b.y0));
+    const Image& src = *b.src;
+    for (int yy = b.y0; yy < b.y1; ++yy) {
+      const int sy = std::clamp(yy, 0, src.height - 1);
+      Rgba8* out = &img.at(at[i].x, at[i].y + yy - b.y0);
+      if (b.x0 >= 0 && b.x1 <= src.width) {
+        std::copy(&src.at(b.x0, sy), &src.at(b.x0, sy) + (b.x1 - b.x0), out);
+        continue;
+      }
+      for (int xx = b.x0; xx < b.x1; ++xx) out[xx - b.x0] = src.at(std::clamp(xx, 0, src.width - 1), sy);
+    }
   }
   dilate_uncovered(img, 1);  // the space between boxes is never sampled; keep it opaque
   return img;
@@ -838,8 +854,8 @@ std::optional<OpError> Document::apply_fill(const FillOp& op, Delta& d) {
 
   // Texel-exact (beyond the paper's per-face rule, PROTOCOL.md §4.2): the filled region is the
   // clicked colour's connected texels, within the region bounded by boundary edges, across faces
-  // and patches. Each face's footprint is the texels of its patch within half a texel of its UV
-  // triangle; the flood runs 4-connected inside a footprint and crosses to a neighbour face
+  // and patches. Each face's footprint is the texels of its patch within 3/4 of a texel of its UV
+  // triangle (every texel bilinear filtering reads for a point of the face); the flood runs 4-connected inside a footprint and crosses to a neighbour face
   // along their shared edge (sampled perspective-correctly in both faces' UVs). A face whose
   // whole footprint filled becomes one 1x1 patch of the colour; a face filled in part gets a
   // copy of its texels with the filled ones recoloured (one new patch for all such faces).
@@ -875,7 +891,7 @@ std::optional<OpError> Document::apply_fill(const FillOp& op, Delta& d) {
     for (int y = ff.y0; y < ff.y1; ++y)
       for (int x = ff.x0; x < ff.x1; ++x) {
         const glm::vec2 c(float(x) + 0.5f, float(y) + 0.5f);
-        if (triangle_segment_distance(t, c, c) <= 0.5f)
+        if (triangle_segment_distance(t, c, c) <= 0.75f)
           ff.state[size_t(y - ff.y0) * size_t(ff.w()) + size_t(x - ff.x0)] = 1, ++ff.footprint;
       }
     if (ff.footprint == 0) {  // smaller than a texel: the texel at its centroid
@@ -943,7 +959,14 @@ std::optional<OpError> Document::apply_fill(const FillOp& op, Delta& d) {
       }
       // Enough samples for a texel step in either face.
       const float len = std::max(f_flat ? 0.0f : edge_texels(f, k, (k + 1) % 3), n_flat ? 0.0f : edge_texels(n, na, nb));
-      const int steps = std::clamp(int(std::ceil(2.0f * len)) + 1, 2, 1 << 16);
+      // Samples are even in the surface parameter; under perspective (q) their UV spacing varies
+      // by up to the ratio of the corners' q, so take that many more.
+      auto q_ratio = [&](uint32_t g, int a, int b) {
+        const float qa = entries_[g].q[size_t(a)], qb = entries_[g].q[size_t(b)];
+        return std::max(qa, qb) / std::max(1e-6f, std::min(qa, qb));
+      };
+      const float stretch = std::max(q_ratio(f, k, (k + 1) % 3), q_ratio(n, na, nb));
+      const int steps = std::clamp(int(std::ceil(2.0f * len * std::min(stretch, 64.0f))) + 1, 2, 1 << 16);
       const FaceFill* ff = f_flat ? nullptr : &fill_of(f);
       for (int i = 0; i <= steps; ++i) {
         const float m = float(i) / float(steps);
@@ -989,33 +1012,36 @@ std::optional<OpError> Document::apply_fill(const FillOp& op, Delta& d) {
     for (uint32_t f : faces) sweep_edges(f);
   }
 
-  PatchPtr flat;
-  std::vector<TexelBox> partial;
-  std::vector<uint32_t> order = flat_filled;
+  // Every new patch is made before any face changes (an allocation that fails leaves the
+  // document as it was); partial copies go in patches of at most max_patch_size² texels each.
+  std::vector<uint32_t> order = flat_filled, whole;
   for (const auto& [f, ff] : fills)
     if (ff.filled) order.push_back(f);
   std::sort(order.begin(), order.end());
-  d.faces.reserve(d.faces.size() + order.size());
   const int m = std::max(1, options_.gutter);
+  std::vector<std::vector<TexelBox>> chunks(1);
+  double chunk_texels = 0;
+  const double chunk_limit = double(options_.max_patch_size) * double(options_.max_patch_size);
   for (uint32_t f : order) {
     auto fit = fills.find(f);
     if (fit == fills.end() || fit->second.filled == fit->second.footprint) {
-      if (!flat) {
-        flat = add_patch(Image(1, 1, Rgba8{op.color.r, op.color.g, op.color.b, 255}));
-        d.new_patches.push_back(flat);
-      }
-      set_entry(d, f, flat_entry(flat->id));
+      whole.push_back(f);
       continue;
     }
     const FaceFill& ff = fit->second;
     TexelBox b;
     b.src = &ff.patch->image;
-    b.x0 = std::max(0, ff.x0 - m), b.y0 = std::max(0, ff.y0 - m);
-    b.x1 = std::min(b.src->width, ff.x1 + m), b.y1 = std::min(b.src->height, ff.y1 + m);
+    b.x0 = ff.x0 - m, b.y0 = ff.y0 - m, b.x1 = ff.x1 + m, b.y1 = ff.y1 + m;  // edge texels repeat past the image
     b.faces = {f};
-    partial.push_back(std::move(b));
+    const double texels = double(b.x1 - b.x0) * double(b.y1 - b.y0);
+    if (!chunks.back().empty() && chunk_texels + texels > chunk_limit) chunks.emplace_back(), chunk_texels = 0;
+    chunk_texels += texels;
+    chunks.back().push_back(std::move(b));
   }
-  if (!partial.empty()) {
+  const Rgba8 colour{op.color.r, op.color.g, op.color.b, 255};
+  std::vector<std::pair<Image, std::vector<glm::ivec2>>> made;  // per chunk: image, box corners
+  for (std::vector<TexelBox>& partial : chunks) {
+    if (partial.empty()) continue;
     std::vector<glm::ivec2> at;
     Image img = pack_texel_boxes(partial, at);
     // Recolour each face's filled texels in its copy.
@@ -1024,8 +1050,20 @@ std::optional<OpError> Document::apply_fill(const FillOp& op, Delta& d) {
       for (int y = ff.y0; y < ff.y1; ++y)
         for (int x = ff.x0; x < ff.x1; ++x)
           if (ff.state[size_t(y - ff.y0) * size_t(ff.w()) + size_t(x - ff.x0)] == 2)
-            img.at(at[i].x + x - partial[i].x0, at[i].y + y - partial[i].y0) = Rgba8{op.color.r, op.color.g, op.color.b, 255};
+            img.at(at[i].x + x - partial[i].x0, at[i].y + y - partial[i].y0) = colour;
     }
+    made.emplace_back(std::move(img), std::move(at));
+  }
+  d.faces.reserve(d.faces.size() + order.size());
+  if (!whole.empty()) {
+    PatchPtr flat = add_patch(Image(1, 1, colour));
+    d.new_patches.push_back(flat);
+    for (uint32_t f : whole) set_entry(d, f, flat_entry(flat->id));
+  }
+  size_t ci = 0;
+  for (std::vector<TexelBox>& partial : chunks) {
+    if (partial.empty()) continue;
+    auto& [img, at] = made[ci++];
     PatchPtr np = add_patch(std::move(img));
     d.new_patches.push_back(np);
     remap_to_packed(d, partial, at, *np);
@@ -1249,7 +1287,11 @@ UndoBudgetResult Document::enforce_undo_budget() {
   const size_t budget = options_.undo_bytes;
   // Every resident byte not shown by a face is either held by undo / redo or collectable: a
   // cheap upper bound that needs no walk while memory is within budget.
-  if (budget == 0 || resident_bytes_ <= budget || resident_bytes_ < next_budget_check_) return r;
+  // Between looks, memory growth triggers one; so does every 32nd operation (a dunk or a big
+  // undo turns shown patches into held ones without growing memory).
+  if (budget == 0 || resident_bytes_ <= budget) return r;
+  if (resident_bytes_ < next_budget_check_ && ++ops_since_budget_check_ < 32) return r;
+  ops_since_budget_check_ = 0;
   std::vector<PatchId> held;
   size_t bytes = held_only_bytes(&held);
   // Shown patches are the rest of what is resident: look again only once memory has grown by

@@ -229,6 +229,7 @@ class Document {
   std::unordered_map<PatchId, std::vector<uint32_t>> patch_faces_;
   size_t resident_bytes_ = 0;                   // pixel bytes of patches_
   size_t next_budget_check_ = 0;                // enforce_undo_budget looks again past this
+  size_t ops_since_budget_check_ = 0;
   std::unordered_map<PatchId, size_t> evicted_;  // reachable patches not in memory: bytes
   PatchSource patch_source_;
   PatchId next_patch_ = 1;
