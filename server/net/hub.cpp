@@ -305,6 +305,8 @@ struct Hub::Impl {
       if (!p) std::fprintf(stderr, "chameleon serve: store: %s: %s\n", id.c_str(), why.c_str());
       return p;
     });
+    // A restored document replayed its whole history into memory: within budget from the start.
+    d->doc->enforce_undo_budget();
   }
 
   // After each operation: keep history's pixels within the budget. Evicted and collected patches
