@@ -19,20 +19,13 @@
 #include "camera.h"
 #include "document.h"
 #include "egl_renderer.h"
+#include "bench_util.h"
 #include "mesh_io.h"
 #include "tune.h"
 
 using namespace chameleon;
 
-namespace {
-nlohmann::json summary(std::vector<double> v) {
-  std::sort(v.begin(), v.end());
-  auto q = [&](double p) { return v.empty() ? 0.0 : v[std::min(v.size() - 1, size_t(std::ceil(p * double(v.size()))) - 1)]; };
-  double sum = 0;
-  for (double x : v) sum += x;
-  return {{"median", q(0.5)}, {"p99", q(0.99)}, {"max", v.empty() ? 0.0 : v.back()}, {"mean", v.empty() ? 0.0 : sum / double(v.size())}};
-}
-}  // namespace
+using bench::summary;
 
 int main(int argc, char** argv) {
   tune_allocator();  // as chameleon itself does
@@ -55,18 +48,9 @@ int main(int argc, char** argv) {
   nlohmann::json out = {{"bench", "paint_stroke"}, {"gl_renderer", renderer->gl_renderer()},
                         {"viewport", "1280x720"}, {"points", 50}, {"radius_px", 10}, {"results", nlohmann::json::array()}};
   for (std::string path : meshes) {
-    LoadOptions lo;
-    const bool textured = path.size() > 8 && path.ends_with("+texture");
-    if (textured) {
-      path.resize(path.size() - 8);
-      lo.texture_path = path.substr(0, path.find_last_of('/')) + "/spot_texture.png";
-    }
-    LoadResult r = load_mesh_file(path, lo);
-    if (auto* e = std::get_if<MeshError>(&r)) {
-      std::fprintf(stderr, "bench_paint: %s\n", e->message().c_str());
-      return 1;
-    }
-    Document doc(std::move(std::get<Mesh>(r)), {}, *renderer);
+    std::optional<bench::BenchMesh> bm = bench::load_bench_mesh(path, "bench_paint");
+    if (!bm) return 1;
+    Document doc(std::move(bm->mesh), {}, *renderer);
     const Camera cam = *preset_view("front", mesh_bounds(doc.mesh()), 1280, 720);
     std::mt19937 rng(1234);
     std::uniform_real_distribution<float> ux(0, 1280), uy(0, 720), ua(0, 6.2831853f);
@@ -99,7 +83,7 @@ int main(int argc, char** argv) {
       per_face_us.push_back(1000.0 * d.times.total / double(std::max<size_t>(1, d.faces.size())));
       per_texel_ns.push_back(1e6 * d.times.total / double(std::max<size_t>(1, t)));
     }
-    out["results"].push_back({{"mesh", path.substr(path.find_last_of('/') + 1) + (textured ? " (textured)" : "")},
+    out["results"].push_back({{"mesh", bm->label},
                               {"faces", doc.mesh().faces.size()},
                               {"strokes", total.size()},
                               {"total_ms", summary(total)},

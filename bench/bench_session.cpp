@@ -24,6 +24,7 @@
 #include "camera.h"
 #include "document.h"
 #include "egl_renderer.h"
+#include "bench_util.h"
 #include "mesh_io.h"
 #include "ops_json.h"
 #include "server_child.h"
@@ -36,12 +37,8 @@
 using namespace chameleon;
 
 namespace {
-double quantile(std::vector<double> v, double p) {
-  if (v.empty()) return 0.0;
-  std::sort(v.begin(), v.end());
-  return v[std::min(v.size() - 1, size_t(std::max(1.0, std::ceil(p * double(v.size())))) - 1)];
-}
-nlohmann::json summary(const std::vector<double>& v) { return {{"median", quantile(v, 0.5)}, {"p99", quantile(v, 0.99)}}; }
+using bench::quantile;
+using bench::summary;
 
 double rss_mib() {
   std::ifstream f("/proc/self/status");
@@ -208,18 +205,12 @@ int main(int argc, char** argv) {
                         {"session", "random directions, zoom 1-3, 30 points, radius 4-20 px"},
                         {"results", nlohmann::json::array()}};
   for (std::string path : meshes) {
-    LoadOptions lo;
-    const bool textured = path.ends_with("+texture");
-    if (textured) {
-      path.resize(path.size() - 8);
-      lo.texture_path = path.substr(0, path.find_last_of('/')) + "/spot_texture.png";
-    }
-    LoadResult r = load_mesh_file(path, lo);
-    if (auto* e = std::get_if<MeshError>(&r)) {
-      std::fprintf(stderr, "bench_session: %s\n", e->message().c_str());
-      return 1;
-    }
-    Document doc(std::move(std::get<Mesh>(r)), {}, *renderer);
+    std::optional<bench::BenchMesh> bm = bench::load_bench_mesh(path, "bench_session");
+    if (!bm) return 1;
+    // A model with a texture of its own keeps it (painting keeps its density); one without is
+    // dunked first, as a painter would start.
+    const bool textured = bm->mesh.has_texture();
+    Document doc(std::move(bm->mesh), {}, *renderer);
     {
       // Warm-up on a throwaway copy: the first strokes pay llvmpipe's shader compilation (as in
       // bench_paint, which drops its first three), which is not the session's cost.
@@ -292,7 +283,7 @@ int main(int argc, char** argv) {
         fill.clear(), cost.clear(), per_face_us.clear(), per_texel_ns.clear(), texels.clear(), reproj.clear();
       }
     }
-    out["results"].push_back({{"mesh", path.substr(path.find_last_of('/') + 1) + (textured ? " (textured)" : "")},
+    out["results"].push_back({{"mesh", bm->label}, {"textured", textured},
                               {"faces", doc.mesh().faces.size()},
                               {"ms", summary(all_cost)},
                               {"last_over_first_median", first_median > 0 ? last_median / first_median : 0.0},
