@@ -223,7 +223,7 @@ int main(int argc, char** argv) {
     if (!textured) doc.apply(DunkOp{Rgba8{230, 230, 230, 255}});
     session::RandomSession s(doc, so);
     nlohmann::json blocks = nlohmann::json::array();
-    std::vector<double> fill, cost, per_face_us, per_texel_ns, texels, reproj;
+    std::vector<double> fill, cost, per_face_us, per_texel_ns, texels, reproj, search, alloc, brush, uvs;
     std::vector<double> all_cost;
     double first_median = 0, last_median = 0, worst_p99 = 0, worst_ratio = 0;
     for (int i = 0; i < strokes; ++i) {
@@ -242,6 +242,10 @@ int main(int argc, char** argv) {
         fill.push_back(t ? cov / double(t) : 1.0);
         cost.push_back(d->times.total);
         reproj.push_back(d->times.reprojection);
+        search.push_back(d->times.face_search);
+        alloc.push_back(d->times.patch_allocation);
+        brush.push_back(d->times.brush);
+        uvs.push_back(d->times.uv_update);
         texels.push_back(double(t));
         per_face_us.push_back(1000.0 * d->times.total / double(std::max<size_t>(1, d->faces.size())));
         per_texel_ns.push_back(1e6 * d->times.total / double(std::max<size_t>(1, t)));
@@ -269,6 +273,10 @@ int main(int argc, char** argv) {
         blocks.push_back({{"strokes", i + 1},
                           {"ms", summary(cost)},
                           {"reprojection_ms", summary(reproj)},
+                          {"face_search_ms", summary(search)},
+                          {"patch_allocation_ms", summary(alloc)},
+                          {"brush_ms", summary(brush)},
+                          {"uv_update_ms", summary(uvs)},
                           {"us_per_painted_face", summary(per_face_us)},
                           {"ns_per_new_texel", summary(per_texel_ns)},
                           {"new_texels", summary(texels)},
@@ -281,6 +289,7 @@ int main(int argc, char** argv) {
                           {"rss_mib", rss_mib()}});
         all_cost.insert(all_cost.end(), cost.begin(), cost.end());
         fill.clear(), cost.clear(), per_face_us.clear(), per_texel_ns.clear(), texels.clear(), reproj.clear();
+        search.clear(), alloc.clear(), brush.clear(), uvs.clear();
       }
     }
     out["results"].push_back({{"mesh", bm->label}, {"textured", textured},

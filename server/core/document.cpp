@@ -702,14 +702,14 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
   // 2c. Re-projection: render what the faces look like now, unlit, from the stroke's camera into
   //     each patch (paper 4.1 "bright light rendering"), with one ring of neighbours underneath
   //     so that the gutter holds real colour.
-  std::vector<Image> images(plans.size());
   double brush_ms = 0;
   t = Clock::now();
+  std::vector<RenderRequest> reqs(plans.size());
   for (size_t pi = 0; pi < plans.size(); ++pi) {
     const Planned& plan = plans[pi];
     const PatchFrame& fr = plan.frame;
     const glm::mat4 M = frame_projection(fr, cam.width, cam.height);
-    RenderRequest req;
+    RenderRequest& req = reqs[pi];
     req.view = cam.view;
     req.proj = M * cam.proj;
     req.width = fr.width;
@@ -737,11 +737,12 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
         if (project_face(mesh_, n, vp, cam.width, cam.height, st)) add(ring_batch, ring, n);
       }
     }
+    req.underlay = ring.size();
     req.batches = std::move(ring);
     for (RenderBatch& b : own) req.batches.push_back(std::move(b));
-    images[pi] = renderer_->render(req);
-    dilate_uncovered(images[pi], 4);
   }
+  std::vector<Image> images = renderer_->render_all(reqs);
+  for (Image& im : images) dilate_uncovered(im, 4);
   d.times.reprojection = ms_since(t);
 
   // 3. The stroke, drawn with an ordinary anti-aliased 2D brush into every new patch.

@@ -43,9 +43,13 @@ struct RenderRequest {
   glm::mat4 proj{1.0f};
   int width = 0;
   int height = 0;
-  // Batches are drawn in order. With depth_test the nearest surface wins; without it later
-  // batches overwrite earlier ones (used to draw a patch's neighbour ring under its faces).
+  // With depth_test the nearest surface wins everywhere. Without it, the first `underlay`
+  // batches are drawn first with the nearest winning among them (a patch's neighbour ring), and
+  // the rest are drawn over them unconditionally (a patch's own faces, which do not overlap one
+  // another). The order of batches within either part does not change the result, so an
+  // implementation may group them by texture.
   bool depth_test = true;
+  size_t underlay = 0;
   // Re-projection into a new patch: sample with an interpolating cubic (Catmull-Rom) rather than
   // bilinear, so that resampling a patch at about its own density keeps its edges.
   bool resample = false;
@@ -58,6 +62,15 @@ class Renderer {
   // Unlit ("bright light") render, no culling, background (0,0,0,0); returns width x height
   // pixels, top row first. Texture colour is written as sampled, straight alpha.
   virtual Image render(const RenderRequest& request) = 0;
+  // Several renders at once (a stroke's new patches): what render() of each would draw, in
+  // order, up to the rounding of clipping; an implementation may draw them in one pass. The
+  // same list always gives the same images.
+  virtual std::vector<Image> render_all(const std::vector<RenderRequest>& requests) {
+    std::vector<Image> out;
+    out.reserve(requests.size());
+    for (const RenderRequest& r : requests) out.push_back(render(r));
+    return out;
+  }
   // Drops any cached texture of a patch (by Patch::texture_key) that no longer exists.
   virtual void forget_patch(uint64_t texture_key) {}
 };

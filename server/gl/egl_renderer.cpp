@@ -5,9 +5,12 @@
 #include <GL/gl.h>
 #include <GL/glext.h>
 
+#include <algorithm>
+#include <cmath>
 #include <cstdlib>
 #include <cstring>
 #include <list>
+#include <tuple>
 #include <unordered_map>
 #include <vector>
 
@@ -56,14 +59,40 @@ using Framebuffer = GlName<del_fbo>;
 using Renderbuffer = GlName<del_rbo>;
 using VertexArray = GlName<del_vao>;
 
+// Every patch is sampled through its "frame": a texel coordinate p inside the patch (0..w,
+// 0..h) reads the GL texture at (frame.xy + p) * frame.zw. A patch with a texture of its own
+// has frame (0, 0, 1/w, 1/h); a small patch shares an atlas page (power-of-two sized) with
+// others and has frame (its corner inside the page, 1/page size). Coordinates are rounded to
+// 1/256 texel first, so that the sum and the power-of-two scale are exact in float: a patch
+// samples the same wherever the cache put it (renders stay deterministic, a replay equals the
+// original). p is clamped to one texel past the patch; atlas copies repeat their edge texels
+// far enough beyond that (kBorder) that every tap reads what CLAMP_TO_EDGE would.
+// Several targets can be drawn in one pass (render_all): each has its own matrix and a region
+// of the framebuffer; clip distances keep its triangles inside its region, as its viewport
+// would.
 const char* kVertexShader = R"(#version 330 core
 layout(location = 0) in vec3 position;
 layout(location = 1) in vec3 uvq;
-uniform mat4 view_proj;
+layout(location = 2) in vec4 frame;
+layout(location = 3) in vec2 size;
+layout(location = 4) in float target;
+uniform mat4 view_proj[32];
+uniform vec4 region[32];  // the target's region in normalised device coordinates: scale, offset (x, y)
 out vec3 v_uvq;
+flat out vec4 v_frame;
+flat out vec2 v_size;
 void main() {
   v_uvq = uvq;
-  gl_Position = view_proj * vec4(position, 1.0);
+  v_frame = frame;
+  v_size = size;
+  int t = int(target);
+  vec4 c = view_proj[t] * vec4(position, 1.0);
+  vec4 r = region[t];
+  gl_ClipDistance[0] = c.w + c.x;
+  gl_ClipDistance[1] = c.w - c.x;
+  gl_ClipDistance[2] = c.w + c.y;
+  gl_ClipDistance[3] = c.w - c.y;
+  gl_Position = vec4(c.x * r.x + c.w * r.y, c.y * r.z + c.w * r.w, c.z, c.w);
 })";
 
 // Bright-light rendering (paper 4.1): texture colour only, no shading. Views sample bilinear;
@@ -76,17 +105,26 @@ void main() {
 // 9) even when the branch skipped it. One-texel patches (flat colour) always take the plain one.
 const char* kFragmentShader = R"(#version 330 core
 in vec3 v_uvq;
+flat in vec4 v_frame;
+flat in vec2 v_size;
 uniform sampler2D tex;
 out vec4 colour;
-void main() { colour = texture(tex, v_uvq.xy / v_uvq.z); })";
+void main() {
+  vec2 p = clamp(v_uvq.xy / v_uvq.z * v_size, vec2(-1.0), v_size + 1.0);
+  p = floor(p * 256.0 + 0.5) / 256.0;
+  colour = texture(tex, (v_frame.xy + p) * v_frame.zw);
+})";
 
 const char* kCubicFragmentShader = R"(#version 330 core
 in vec3 v_uvq;
+flat in vec4 v_frame;
+flat in vec2 v_size;
 uniform sampler2D tex;
 out vec4 colour;
-vec4 catmull_rom(vec2 uv) {
-  vec2 size = vec2(textureSize(tex, 0));
-  vec2 p = uv * size;
+vec4 tap(vec2 c) { return texture(tex, (v_frame.xy + c) * v_frame.zw); }
+void main() {
+  vec2 p = clamp(v_uvq.xy / v_uvq.z * v_size, vec2(-1.0), v_size + 1.0);
+  p = floor(p * 256.0 + 0.5) / 256.0;
   vec2 t1 = floor(p - 0.5) + 0.5;
   vec2 f = p - t1;
   vec2 w0 = f * (-0.5 + f * (1.0 - 0.5 * f));
@@ -94,15 +132,14 @@ vec4 catmull_rom(vec2 uv) {
   vec2 w2 = f * (0.5 + f * (2.0 - 1.5 * f));
   vec2 w3 = f * f * (-0.5 + 0.5 * f);
   vec2 w12 = w1 + w2;
-  vec2 c0 = (t1 - 1.0) / size, c3 = (t1 + 2.0) / size, c12 = (t1 + w2 / w12) / size;
+  vec2 c0 = t1 - 1.0, c3 = t1 + 2.0, c12 = t1 + floor(w2 / w12 * 256.0 + 0.5) / 256.0;
   // The four corner taps carry weights of at most 1/64 and are left out (five bilinear taps,
   // renormalised), as real-time renderers do for their temporal resolve.
   float a = w12.x * w0.y, b = w0.x * w12.y, c = w12.x * w12.y, d = w3.x * w12.y, e = w12.x * w3.y;
-  vec4 r = texture(tex, vec2(c12.x, c0.y)) * a + texture(tex, vec2(c0.x, c12.y)) * b +
-           texture(tex, c12) * c + texture(tex, vec2(c3.x, c12.y)) * d + texture(tex, vec2(c12.x, c3.y)) * e;
-  return clamp(r / (a + b + c + d + e), 0.0, 1.0);
-}
-void main() { colour = catmull_rom(v_uvq.xy / v_uvq.z); })";
+  vec4 r = tap(vec2(c12.x, c0.y)) * a + tap(vec2(c0.x, c12.y)) * b + tap(c12) * c +
+           tap(vec2(c3.x, c12.y)) * d + tap(vec2(c12.x, c3.y)) * e;
+  colour = clamp(r / (a + b + c + d + e), 0.0, 1.0);
+})";
 
 GLuint compile(GLenum type, const char* src, std::string* error) {
   GLuint s = glCreateShader(type);
@@ -133,26 +170,45 @@ struct EglRenderer::Impl {
   EGLContext context = EGL_NO_CONTEXT;
   std::string renderer_name, platform_name;
   GLuint program = 0, cubic_program = 0;
-  GLint loc_view_proj = -1, loc_cubic_view_proj = -1;
+  GLint loc_view_proj = -1, loc_cubic_view_proj = -1, loc_region = -1, loc_cubic_region = -1;
   VertexArray vao;
   Buffer vbo;
   Framebuffer fbo;
   Renderbuffer color_rb, depth_rb;
   int fb_w = 0, fb_h = 0;
 
-  // Patch textures, least recently used at the back.
-  struct Cached {
+  // GPU copies of patches. A "unit" is one GL texture: an atlas page shared by small patches,
+  // or a large patch's own texture. One draw call covers every batch of a unit (llvmpipe pays
+  // ~20 us a draw for texture and state changes, which was most of a long session's
+  // re-projection time). Units are evicted least recently used first, never one the current
+  // render has used.
+  struct Unit {
     Texture tex;
-    size_t bytes;
-    std::list<PatchId>::iterator lru;
+    size_t bytes = 0;
+    bool page = false;
+    struct Shelf {
+      int y, h, x;
+    };
+    std::vector<Shelf> shelves;
+    int next_y = 0;
+    std::vector<uint64_t> keys;  // patches placed in it (some may be forgotten since)
+    size_t live = 0;             // of which still placed
+    uint64_t used_in = 0;        // the render that last used it
+    std::list<uint64_t>::iterator lru;
   };
-  std::unordered_map<uint64_t, Cached> textures;
-  std::list<uint64_t> lru;
+  struct Placed {
+    uint64_t unit;
+    float ox, oy, sx, sy;  // the patch's frame (see the shaders)
+  };
+  std::unordered_map<uint64_t, Unit> units;
+  std::unordered_map<uint64_t, Placed> placed;  // texture_key -> where
+  std::list<uint64_t> lru;                      // unit ids, most recent first
+  uint64_t next_unit = 1, render_id = 0;
   size_t texture_bytes = 0, texture_budget = size_t(128) << 20;
 
   ~Impl() {
     if (display != EGL_NO_DISPLAY) {
-      textures.clear();
+      units.clear();
       vao.reset(0);
       vbo.reset(0);
       fbo.reset(0);
@@ -254,6 +310,8 @@ struct EglRenderer::Impl {
     if (!cubic_program) return false;
     loc_view_proj = glGetUniformLocation(program, "view_proj");
     loc_cubic_view_proj = glGetUniformLocation(cubic_program, "view_proj");
+    loc_region = glGetUniformLocation(program, "region");
+    loc_cubic_region = glGetUniformLocation(cubic_program, "region");
 
     GLuint n = 0;
     glGenVertexArrays(1, &n);
@@ -262,11 +320,14 @@ struct EglRenderer::Impl {
     vbo.reset(n);
     glBindVertexArray(vao.get());
     glBindBuffer(GL_ARRAY_BUFFER, vbo.get());
-    glEnableVertexAttribArray(0);
-    glEnableVertexAttribArray(1);
-    glVertexAttribPointer(0, 3, GL_FLOAT, GL_FALSE, 6 * sizeof(float), nullptr);
-    glVertexAttribPointer(1, 3, GL_FLOAT, GL_FALSE, 6 * sizeof(float),
-                          reinterpret_cast<void*>(3 * sizeof(float)));
+    // Per corner: position (3), u*q v*q q (3), the patch's frame (4) and size (2), target (1).
+    for (GLuint a = 0; a < 5; ++a) glEnableVertexAttribArray(a);
+    const GLsizei stride = kVertexFloats * sizeof(float);
+    glVertexAttribPointer(0, 3, GL_FLOAT, GL_FALSE, stride, nullptr);
+    glVertexAttribPointer(1, 3, GL_FLOAT, GL_FALSE, stride, reinterpret_cast<void*>(3 * sizeof(float)));
+    glVertexAttribPointer(2, 4, GL_FLOAT, GL_FALSE, stride, reinterpret_cast<void*>(6 * sizeof(float)));
+    glVertexAttribPointer(3, 2, GL_FLOAT, GL_FALSE, stride, reinterpret_cast<void*>(10 * sizeof(float)));
+    glVertexAttribPointer(4, 1, GL_FLOAT, GL_FALSE, stride, reinterpret_cast<void*>(12 * sizeof(float)));
     glGenFramebuffers(1, &n);
     fbo.reset(n);
     glPixelStorei(GL_UNPACK_ALIGNMENT, 1);
@@ -274,13 +335,15 @@ struct EglRenderer::Impl {
     glDisable(GL_CULL_FACE);  // both sides of every face
     glDisable(GL_BLEND);
     glDisable(GL_DITHER);
+    warm_pages();
     return glGetError() == GL_NO_ERROR || (*error = "GL setup failed", false);
   }
 
   void ensure_framebuffer(int w, int h) {
     if (w <= fb_w && h <= fb_h) return;
-    fb_w = std::max(w, fb_w);
-    fb_h = std::max(h, fb_h);
+    // Grown in steps of 512: each new size is a fresh allocation the driver faults in.
+    fb_w = std::max((w + 511) & ~511, fb_w);
+    fb_h = std::max((h + 511) & ~511, fb_h);
     GLuint n = 0;
     glGenRenderbuffers(1, &n);
     color_rb.reset(n);
@@ -295,49 +358,341 @@ struct EglRenderer::Impl {
     glFramebufferRenderbuffer(GL_FRAMEBUFFER, GL_DEPTH_ATTACHMENT, GL_RENDERBUFFER, depth_rb.get());
   }
 
-  GLuint texture_for(const PatchPtr& patch) {
-    auto it = textures.find(patch->texture_key);
-    if (it != textures.end()) {
-      lru.splice(lru.begin(), lru, it->second.lru);
-      return it->second.tex.get();
-    }
-    const Image& img = patch->image;
+  static constexpr int kVertexFloats = 13;
+  static constexpr int kMaxTargets = 32;  // the shaders' array size
+  static constexpr int kPage = 1024;   // atlas page side, texels (4 MiB)
+  static constexpr int kBorder = 4;    // repeated edge texels around an atlas copy
+  static constexpr int kMaxAtlas = 256 - 2 * kBorder;  // larger patches get a texture of their own
+  static constexpr int kWarmPages = 4, kMaxPages = 16;
+  int pages = 0;
+
+  void warm_pages() {
+    for (int i = 0; i < kWarmPages; ++i) create_page();
+  }
+
+  void touch(uint64_t id, Unit& u) {
+    lru.splice(lru.begin(), lru, u.lru);
+    u.used_in = render_id;
+  }
+
+  Unit& new_unit(uint64_t* id, bool page, size_t bytes) {
+    *id = next_unit++;
+    Unit& u = units[*id];
     GLuint n = 0;
     glGenTextures(1, &n);
+    u.tex.reset(n);
+    u.page = page;
+    u.bytes = bytes;
+    lru.push_front(*id);
+    u.lru = lru.begin();
+    texture_bytes += bytes;
     glBindTexture(GL_TEXTURE_2D, n);
     glTexParameteri(GL_TEXTURE_2D, GL_TEXTURE_MIN_FILTER, GL_LINEAR);
     glTexParameteri(GL_TEXTURE_2D, GL_TEXTURE_MAG_FILTER, GL_LINEAR);
     glTexParameteri(GL_TEXTURE_2D, GL_TEXTURE_WRAP_S, GL_CLAMP_TO_EDGE);
     glTexParameteri(GL_TEXTURE_2D, GL_TEXTURE_WRAP_T, GL_CLAMP_TO_EDGE);
-    // Image rows are top first and v = 0 is the top row, so row 0 uploads at t = 0 as is.
-    glTexImage2D(GL_TEXTURE_2D, 0, GL_RGBA8, img.width, img.height, 0, GL_RGBA, GL_UNSIGNED_BYTE,
-                 img.pixels.data());
-    const size_t bytes = size_t(img.width) * size_t(img.height) * 4;
-    lru.push_front(patch->texture_key);
-    textures.emplace(patch->texture_key, Cached{Texture(n), bytes, lru.begin()});
-    texture_bytes += bytes;
+    return u;
+  }
+
+  void drop_unit(uint64_t id) {
+    auto it = units.find(id);
+    if (it == units.end()) return;
+    for (uint64_t k : it->second.keys) {
+      auto p = placed.find(k);
+      if (p != placed.end() && p->second.unit == id) placed.erase(p);
+    }
+    lru.erase(it->second.lru);
+    texture_bytes -= it->second.bytes;
+    units.erase(it);
+  }
+
+  // Shelf packing inside a page: the lowest shelf that fits, else a new shelf.
+  static bool shelf_alloc(Unit& u, int w, int h, int* x, int* y) {
+    Unit::Shelf* best = nullptr;
+    for (Unit::Shelf& sh : u.shelves)
+      if (sh.h >= h && sh.h <= h + h / 2 + 8 && sh.x + w <= kPage && (!best || sh.h < best->h)) best = &sh;
+    if (!best) {
+      const int sh_h = (h + 3) & ~3;
+      if (u.next_y + sh_h > kPage) return false;
+      u.shelves.push_back({u.next_y, sh_h, 0});
+      u.next_y += sh_h;
+      best = &u.shelves.back();
+    }
+    *x = best->x;
+    *y = best->y;
+    best->x += w;
+    return true;
+  }
+
+  // A page with room for a w x h block (a fresh one, or the least recently used one emptied,
+  // when none has room), or 0 when every page is in use by this render and the budget is spent.
+  uint64_t page_for(int w, int h, int* x, int* y) {
+    for (uint64_t id : lru) {
+      Unit& u = units.at(id);
+      if (u.page && shelf_alloc(u, w, h, x, y)) return id;
+    }
+    // A new page is a fresh allocation the driver zeroes (llvmpipe: ~11 ms for 4 MiB, page
+    // faults): the first kWarmPages are made with the context, and past kMaxPages (or the
+    // budget) the least recently used page is emptied and reused instead.
+    if (pages >= kMaxPages || texture_bytes + size_t(kPage) * kPage * 4 > texture_budget) {
+      for (auto it = lru.rbegin(); it != lru.rend(); ++it) {
+        Unit& u = units.at(*it);
+        if (!u.page || u.used_in == render_id) continue;
+        const uint64_t id = *it;
+        for (uint64_t k : u.keys) {
+          auto p = placed.find(k);
+          if (p != placed.end() && p->second.unit == id) placed.erase(p);
+        }
+        empty_page(u);
+        shelf_alloc(u, w, h, x, y);
+        return id;
+      }
+    }
+    const uint64_t id = create_page();
+    shelf_alloc(units.at(id), w, h, x, y);
+    return id;
+  }
+
+  uint64_t create_page() {
+    uint64_t id = 0;
+    new_unit(&id, true, size_t(kPage) * kPage * 4);
+    glTexImage2D(GL_TEXTURE_2D, 0, GL_RGBA8, kPage, kPage, 0, GL_RGBA, GL_UNSIGNED_BYTE, nullptr);
+    ++pages;
+    return id;
+  }
+
+  // The GL texture and frame a patch samples through, uploading it if it is not resident.
+  std::pair<GLuint, Placed> texture_for(const PatchPtr& patch) {
+    auto it = placed.find(patch->texture_key);
+    if (it != placed.end()) {
+      Unit& u = units.at(it->second.unit);
+      touch(it->second.unit, u);
+      return {u.tex.get(), it->second};
+    }
+    const Image& img = patch->image;
+    Placed pl{};
+    if (img.width <= kMaxAtlas && img.height <= kMaxAtlas) {
+      const int bw = img.width + 2 * kBorder, bh = img.height + 2 * kBorder;
+      int x = 0, y = 0;
+      pl.unit = page_for(bw, bh, &x, &y);
+      // The copy with its edge texels repeated kBorder times on every side.
+      scratch.resize(size_t(bw) * bh);
+      for (int r = 0; r < bh; ++r) {
+        const int sr = std::clamp(r - kBorder, 0, img.height - 1);
+        const Rgba8* src = img.pixels.data() + size_t(sr) * img.width;
+        Rgba8* dst = scratch.data() + size_t(r) * bw;
+        std::fill(dst, dst + kBorder, src[0]);
+        std::copy(src, src + img.width, dst + kBorder);
+        std::fill(dst + kBorder + img.width, dst + bw, src[img.width - 1]);
+      }
+      Unit& u = units.at(pl.unit);
+      glBindTexture(GL_TEXTURE_2D, u.tex.get());
+      glTexSubImage2D(GL_TEXTURE_2D, 0, x, y, bw, bh, GL_RGBA, GL_UNSIGNED_BYTE, scratch.data());
+      pl.ox = float(x + kBorder), pl.oy = float(y + kBorder);
+      pl.sx = pl.sy = 1.0f / float(kPage);
+      u.keys.push_back(patch->texture_key);
+      ++u.live;
+    } else {
+      Unit& u = new_unit(&pl.unit, false, size_t(img.width) * size_t(img.height) * 4);
+      // Image rows are top first and v = 0 is the top row, so row 0 uploads at t = 0 as is.
+      glTexImage2D(GL_TEXTURE_2D, 0, GL_RGBA8, img.width, img.height, 0, GL_RGBA, GL_UNSIGNED_BYTE,
+                   img.pixels.data());
+      pl.ox = pl.oy = 0;
+      pl.sx = 1.0f / float(img.width), pl.sy = 1.0f / float(img.height);
+      u.keys.push_back(patch->texture_key);
+    }
+    placed[patch->texture_key] = pl;
+    Unit& u = units.at(pl.unit);
+    touch(pl.unit, u);
     evict();
-    return n;
+    return {u.tex.get(), pl};
   }
 
   void evict() {
-    // Keep at least the most recent few so a single large draw never thrashes its own textures.
-    while (texture_bytes > texture_budget && lru.size() > 64) {
-      uint64_t id = lru.back();
-      lru.pop_back();
-      auto it = textures.find(id);
-      texture_bytes -= it->second.bytes;
-      textures.erase(it);
+    // Never a unit the current render uses: a single large draw never thrashes its own textures.
+    std::vector<uint64_t> victims;
+    size_t bytes = texture_bytes;
+    for (auto it = lru.rbegin(); bytes > texture_budget && it != lru.rend(); ++it) {
+      const Unit& u = units.at(*it);
+      if (u.used_in == render_id || u.page) continue;  // pages are reused, not dropped
+      victims.push_back(*it);
+      bytes -= u.bytes;
     }
+    for (uint64_t id : victims) drop_unit(id);
   }
 
-  void forget(uint64_t id) {
-    auto it = textures.find(id);
-    if (it == textures.end()) return;
-    lru.erase(it->second.lru);
-    texture_bytes -= it->second.bytes;
-    textures.erase(it);
+  void forget(uint64_t key) {
+    auto it = placed.find(key);
+    if (it == placed.end()) return;
+    const uint64_t unit = it->second.unit;
+    placed.erase(it);
+    Unit& u = units.at(unit);
+    if (!u.page) {
+      drop_unit(unit);
+      return;
+    }
+    // A page whose patches are all gone is emptied for reuse.
+    if (--u.live == 0) empty_page(u);
   }
+
+  static void empty_page(Unit& u) {
+    u.keys.clear();
+    u.shelves.clear();
+    u.next_y = 0;
+    u.live = 0;
+  }
+  // Draws targets side by side in one pass (regions packed in shelves, tallest first; the layout
+  // depends only on the targets' sizes, so a pass is reproducible) and reads each one back.
+  std::vector<Image> draw(const std::vector<const RenderRequest*>& ts, bool regions) {
+    std::vector<Image> out;
+    out.reserve(ts.size());
+    for (const RenderRequest* t : ts) out.emplace_back(std::max(0, t->width), std::max(0, t->height));
+    struct Region {
+      int x = 0, y = 0;
+    };
+    std::vector<Region> at(ts.size());
+    int fw = 0, fh = 0;
+    if (!regions) {
+      fw = ts[0]->width, fh = ts[0]->height;
+    } else {
+      std::vector<size_t> order(ts.size());
+      size_t area = 0;
+      int widest = 0;
+      for (size_t i = 0; i < ts.size(); ++i) {
+        order[i] = i;
+        area += size_t(ts[i]->width) * size_t(ts[i]->height);
+        widest = std::max(widest, ts[i]->width);
+      }
+      std::stable_sort(order.begin(), order.end(), [&](size_t a, size_t b) { return ts[a]->height > ts[b]->height; });
+      fw = std::max(widest, int(std::ceil(std::sqrt(double(area) * 1.25))));
+      int x = 0, y = 0, row_h = 0;
+      for (size_t i : order) {
+        if (x + ts[i]->width > fw) x = 0, y += row_h, row_h = 0;
+        at[i] = {x, y};
+        x += ts[i]->width;
+        row_h = std::max(row_h, ts[i]->height);
+      }
+      fh = y + row_h;
+    }
+    if (fw <= 0 || fh <= 0) return out;
+    ensure_framebuffer(fw, fh);
+    glBindFramebuffer(GL_FRAMEBUFFER, fbo.get());
+    glViewport(0, 0, fw, fh);
+    // The framebuffer is as large as the largest render so far: clear only this pass's corner
+    // (an unscissored clear of a 4096² buffer for every small patch cost more than the patch).
+    glEnable(GL_SCISSOR_TEST);
+    glScissor(0, 0, fw, fh);
+    glClearColor(0, 0, 0, 0);
+    glClearDepth(1.0);
+    glClear(GL_COLOR_BUFFER_BIT | GL_DEPTH_BUFFER_BIT);
+    for (GLenum c = 0; c < 4; ++c) regions ? glEnable(GL_CLIP_DISTANCE0 + c) : glDisable(GL_CLIP_DISTANCE0 + c);
+
+    std::vector<float> mats(ts.size() * 16), regs(ts.size() * 4);
+    for (size_t i = 0; i < ts.size(); ++i) {
+      const glm::mat4 vp = ts[i]->proj * ts[i]->view;
+      std::memcpy(&mats[i * 16], glm::value_ptr(vp), 16 * sizeof(float));
+      const float sx = float(ts[i]->width) / float(fw), sy = float(ts[i]->height) / float(fh);
+      const float ox = float(2 * at[i].x + ts[i]->width) / float(fw) - 1.0f;
+      const float oy = float(2 * at[i].y + ts[i]->height) / float(fh) - 1.0f;
+      const float r[4] = {sx, ox, sy, oy};
+      std::memcpy(&regs[i * 4], r, sizeof r);
+    }
+    const GLsizei n = GLsizei(ts.size());
+    glUseProgram(cubic_program);
+    glUniformMatrix4fv(loc_cubic_view_proj, n, GL_FALSE, mats.data());
+    glUniform4fv(loc_cubic_region, n, regs.data());
+    glUseProgram(program);
+    glUniformMatrix4fv(loc_view_proj, n, GL_FALSE, mats.data());
+    glUniform4fv(loc_region, n, regs.data());
+    GLuint bound = program;
+    glBindVertexArray(vao.get());
+    glBindBuffer(GL_ARRAY_BUFFER, vbo.get());
+
+    // Resolve every batch to its GL texture, then draw each part (underlays, the rest) one call
+    // per texture and program.
+    ++render_id;
+    struct Draw {
+      unsigned part;
+      GLuint tex;
+      bool cubic;
+      size_t target, batch;
+      Placed frame;
+    };
+    std::vector<Draw> draws;
+    bool any_underlay = false;
+    for (size_t t = 0; t < ts.size(); ++t) {
+      const RenderRequest& req = *ts[t];
+      const size_t underlay = req.depth_test ? req.batches.size() : std::min(req.underlay, req.batches.size());
+      any_underlay |= underlay > 0;
+      for (size_t i = 0; i < req.batches.size(); ++i) {
+        const RenderBatch& b = req.batches[i];
+        if (b.corners.size() < 18 || !b.patch) continue;
+        auto [tex, frame] = texture_for(b.patch);
+        const bool flat = size_t(b.patch->image.width) * size_t(b.patch->image.height) <= 1;
+        draws.push_back({i < underlay ? 0u : 1u, tex, req.resample && !flat, t, i, frame});
+      }
+    }
+    std::stable_sort(draws.begin(), draws.end(), [](const Draw& a, const Draw& b) {
+      return std::tie(a.part, a.tex, a.cubic) < std::tie(b.part, b.tex, b.cubic);
+    });
+    std::vector<float>& v = vertices;
+    v.clear();
+    struct Run {
+      unsigned part;
+      GLuint tex;
+      bool cubic;
+      GLint first;
+      GLsizei count;
+    };
+    std::vector<Run> runs;
+    for (const Draw& d : draws) {
+      const RenderBatch& b = ts[d.target]->batches[d.batch];
+      const Placed& f = d.frame;
+      const float w = float(b.patch->image.width), h = float(b.patch->image.height), tf = float(d.target);
+      const GLint first = GLint(v.size() / kVertexFloats);
+      for (size_t c = 0; c + 6 <= b.corners.size(); c += 6) {
+        v.insert(v.end(), b.corners.begin() + ptrdiff_t(c), b.corners.begin() + ptrdiff_t(c + 6));
+        v.insert(v.end(), {f.ox, f.oy, f.sx, f.sy, w, h, tf});
+      }
+      const GLsizei count = GLint(v.size() / kVertexFloats) - first;
+      if (!runs.empty() && runs.back().part == d.part && runs.back().tex == d.tex && runs.back().cubic == d.cubic)
+        runs.back().count += count;
+      else
+        runs.push_back({d.part, d.tex, d.cubic, first, count});
+    }
+    glBufferData(GL_ARRAY_BUFFER, GLsizeiptr(v.size() * sizeof(float)), v.data(), GL_STREAM_DRAW);
+    glActiveTexture(GL_TEXTURE0);
+    for (size_t r = 0; r < runs.size(); ++r) {
+      const Run& run = runs[r];
+      if (r == 0 || runs[r - 1].part != run.part) {
+        if (run.part == 0 && (ts[0]->depth_test || any_underlay)) {
+          glEnable(GL_DEPTH_TEST);
+          glDepthFunc(GL_LEQUAL);
+        } else {
+          glDisable(GL_DEPTH_TEST);
+        }
+      }
+      const GLuint want = run.cubic ? cubic_program : program;
+      if (want != bound) glUseProgram(bound = want);
+      glBindTexture(GL_TEXTURE_2D, run.tex);
+      glDrawArrays(GL_TRIANGLES, run.first, run.count);
+    }
+    for (size_t t = 0; t < ts.size(); ++t) {
+      Image& img = out[t];
+      if (img.width <= 0 || img.height <= 0) continue;
+      glReadPixels(at[t].x, at[t].y, img.width, img.height, GL_RGBA, GL_UNSIGNED_BYTE, img.pixels.data());
+      // glReadPixels returns the bottom row first; images are top row first.
+      const size_t row = size_t(img.width);
+      for (int y = 0; y < img.height / 2; ++y)
+        std::swap_ranges(img.pixels.begin() + ptrdiff_t(size_t(y) * row),
+                         img.pixels.begin() + ptrdiff_t(size_t(y + 1) * row),
+                         img.pixels.begin() + ptrdiff_t(size_t(img.height - 1 - y) * row));
+    }
+    return out;
+  }
+
+  std::vector<Rgba8> scratch;
+  std::vector<float> vertices;
 };
 
 EglRenderer::EglRenderer() : impl_(std::make_unique<Impl>()) {}
@@ -365,62 +720,39 @@ void EglRenderer::set_texture_budget(size_t bytes) {
 void EglRenderer::forget_patch(uint64_t key) { impl_->forget(key); }
 
 Image EglRenderer::render(const RenderRequest& req) {
-  Impl& m = *impl_;
-  Image out(req.width, req.height);
-  if (req.width <= 0 || req.height <= 0) return out;
-  m.ensure_framebuffer(req.width, req.height);
-  glBindFramebuffer(GL_FRAMEBUFFER, m.fbo.get());
-  glViewport(0, 0, req.width, req.height);
-  // The framebuffer is as large as the largest render so far: clear only this render's corner
-  // (an unscissored clear of a 4096² buffer for every small patch cost more than the patch).
-  glEnable(GL_SCISSOR_TEST);
-  glScissor(0, 0, req.width, req.height);
-  glClearColor(0, 0, 0, 0);
-  glClearDepth(1.0);
-  glClear(GL_COLOR_BUFFER_BIT | GL_DEPTH_BUFFER_BIT);
-  if (req.depth_test) {
-    glEnable(GL_DEPTH_TEST);
-    glDepthFunc(GL_LEQUAL);
-  } else {
-    glDisable(GL_DEPTH_TEST);
-  }
-  const glm::mat4 vp = req.proj * req.view;
-  glUseProgram(m.cubic_program);
-  glUniformMatrix4fv(m.loc_cubic_view_proj, 1, GL_FALSE, glm::value_ptr(vp));
-  glUseProgram(m.program);
-  glUniformMatrix4fv(m.loc_view_proj, 1, GL_FALSE, glm::value_ptr(vp));
-  GLuint bound = m.program;
-  glBindVertexArray(m.vao.get());
-  glBindBuffer(GL_ARRAY_BUFFER, m.vbo.get());
-  size_t total = 0;
-  for (const RenderBatch& b : req.batches) total += b.corners.size();
-  glBufferData(GL_ARRAY_BUFFER, GLsizeiptr(total * sizeof(float)), nullptr, GL_STREAM_DRAW);
-  size_t offset = 0;
-  for (const RenderBatch& b : req.batches) {
-    glBufferSubData(GL_ARRAY_BUFFER, GLintptr(offset * sizeof(float)),
-                    GLsizeiptr(b.corners.size() * sizeof(float)), b.corners.data());
-    offset += b.corners.size();
-  }
-  glActiveTexture(GL_TEXTURE0);
-  offset = 0;
-  for (const RenderBatch& b : req.batches) {
-    const GLsizei count = GLsizei(b.corners.size() / 6);
-    if (count > 0 && b.patch) {
-      const bool flat = size_t(b.patch->image.width) * size_t(b.patch->image.height) <= 1;
-      const GLuint want = req.resample && !flat ? m.cubic_program : m.program;
-      if (want != bound) glUseProgram(bound = want);
-      glBindTexture(GL_TEXTURE_2D, m.texture_for(b.patch));
-      glDrawArrays(GL_TRIANGLES, GLint(offset / 6), count);
+  std::vector<Image> out = impl_->draw({&req}, false);
+  return std::move(out[0]);
+}
+
+std::vector<Image> EglRenderer::render_all(const std::vector<RenderRequest>& reqs) {
+  // Small targets share one pass (one clear, one synchronisation, a few draws: on llvmpipe a
+  // pass has a fixed cost of ~60 us, and a stroke's patches are many and small); a large one
+  // or a lone one has a pass of its own.
+  std::vector<Image> out(reqs.size());
+  std::vector<const RenderRequest*> group;
+  std::vector<size_t> where;
+  auto flush = [&] {
+    if (group.empty()) return;
+    std::vector<Image> got = impl_->draw(group, group.size() > 1);
+    for (size_t k = 0; k < got.size(); ++k) out[where[k]] = std::move(got[k]);
+    group.clear();
+    where.clear();
+  };
+  size_t area = 0;
+  for (size_t i = 0; i < reqs.size(); ++i) {
+    const size_t a = size_t(std::max(0, reqs[i].width)) * size_t(std::max(0, reqs[i].height));
+    const bool alone = a > size_t(512) * 512 || reqs[i].resample != reqs[0].resample ||
+                       reqs[i].depth_test != reqs[0].depth_test;
+    if (alone) {
+      out[i] = render(reqs[i]);
+      continue;
     }
-    offset += b.corners.size();
+    if (group.size() == size_t(Impl::kMaxTargets) || area + a > size_t(2048) * 1024) flush(), area = 0;
+    group.push_back(&reqs[i]);
+    where.push_back(i);
+    area += a;
   }
-  glReadPixels(0, 0, req.width, req.height, GL_RGBA, GL_UNSIGNED_BYTE, out.pixels.data());
-  // glReadPixels returns the bottom row first; images are top row first.
-  const size_t row = size_t(req.width);
-  for (int y = 0; y < req.height / 2; ++y)
-    std::swap_ranges(out.pixels.begin() + ptrdiff_t(size_t(y) * row),
-                     out.pixels.begin() + ptrdiff_t(size_t(y + 1) * row),
-                     out.pixels.begin() + ptrdiff_t(size_t(req.height - 1 - y) * row));
+  flush();
   return out;
 }
 

@@ -21,6 +21,7 @@ class EglRenderer final : public Renderer {
   EglRenderer& operator=(const EglRenderer&) = delete;
 
   Image render(const RenderRequest& request) override;
+  std::vector<Image> render_all(const std::vector<RenderRequest>& requests) override;
   void forget_patch(uint64_t texture_key) override;
 
   // "llvmpipe (LLVM 15.0.6, 256 bits)" or the NVIDIA renderer string; and the platform used.
