@@ -635,3 +635,122 @@ TEST(Stroke, OverlappingLayersKeepTheirOwnTexture) {
   }
   EXPECT_GT(checked, 20u);
 }
+
+// An imported texture is read as the file's sampler says (glTF's default is REPEAT): a quad whose
+// UVs run over [-1, 2] shows the texture three times across, as any glTF viewer would, and a
+// stroke on it leaves the tiles around it as they were.
+namespace {
+Rgba8 tile_texel(int x, int y) {
+  return Rgba8{uint8_t(40 + 25 * x), uint8_t(230 - 20 * y), uint8_t((x + y) % 2 ? 210 : 30), 255};
+}
+int wrap_ref(int i, int n, Mesh::Wrap w) {
+  if (w == Mesh::Wrap::clamp_to_edge) return std::clamp(i, 0, n - 1);
+  const int m = ((i % (2 * n)) + 2 * n) % (2 * n);
+  if (w == Mesh::Wrap::repeat) return m % n;
+  return m < n ? m : 2 * n - 1 - m;
+}
+// The reference a viewer draws: the texture sampled bilinear at uv with the sampler's wrap.
+Rgba8 sample_ref(const Image& t, glm::vec2 uv, Mesh::Wrap w) {
+  const float x = uv.x * float(t.width) - 0.5f, y = uv.y * float(t.height) - 0.5f;
+  const int x0 = int(std::floor(x)), y0 = int(std::floor(y));
+  const float fx = x - float(x0), fy = y - float(y0);
+  glm::vec4 acc(0.0f);
+  for (int j = 0; j < 2; ++j)
+    for (int i = 0; i < 2; ++i) {
+      const Rgba8 c = t.at(wrap_ref(x0 + i, t.width, w), wrap_ref(y0 + j, t.height, w));
+      acc += glm::vec4(c.r, c.g, c.b, c.a) * ((i ? fx : 1 - fx) * (j ? fy : 1 - fy));
+    }
+  return Rgba8{uint8_t(acc.r + 0.5f), uint8_t(acc.g + 0.5f), uint8_t(acc.b + 0.5f), uint8_t(acc.a + 0.5f)};
+}
+Mesh tiled_quad(Mesh::Wrap wrap, int subdivisions) {
+  Mesh m;
+  const int n = subdivisions;
+  for (int j = 0; j <= n; ++j)
+    for (int i = 0; i <= n; ++i) m.positions.push_back({-1.0f + 2.0f * float(i) / float(n), 1.0f - 2.0f * float(j) / float(n), 0.0f});
+  auto uv_of = [&](int i, int j) { return glm::vec2(-1.0f + 3.0f * float(i) / float(n), -1.0f + 3.0f * float(j) / float(n)); };
+  for (int j = 0; j < n; ++j)
+    for (int i = 0; i < n; ++i) {
+      const uint32_t a = uint32_t(j * (n + 1) + i), b = a + 1, c = a + uint32_t(n + 1), d = c + 1;
+      m.faces.push_back({a, c, b});
+      m.faces.push_back({b, c, d});
+      for (auto [ii, jj] : {std::pair{i, j}, {i, j + 1}, {i + 1, j}, {i + 1, j}, {i, j + 1}, {i + 1, j + 1}})
+        m.corner_uvs.push_back(uv_of(ii, jj));
+    }
+  m.face_group.assign(m.faces.size(), 0);
+  Image tex(6, 5);
+  for (int y = 0; y < tex.height; ++y)
+    for (int x = 0; x < tex.width; ++x) tex.at(x, y) = tile_texel(x, y);
+  m.texture = tex;
+  m.wrap_u = m.wrap_v = wrap;
+  return m;
+}
+}  // namespace
+
+TEST(ImportedTexture, RepeatingSamplersTileAsTheFileSays) {
+  for (Mesh::Wrap wrap : {Mesh::Wrap::repeat, Mesh::Wrap::mirrored_repeat})
+    for (int sub : {1, 3}) {  // one quad crossing every tile seam, and faces inside one tile each
+      SCOPED_TRACE(std::string(wrap == Mesh::Wrap::repeat ? "repeat" : "mirrored") + ", " + std::to_string(sub) + "x" + std::to_string(sub));
+      Mesh m = tiled_quad(wrap, sub);
+      const Image tex = *m.texture;
+      auto doc = open_document(std::move(m));
+      const int W = 640, H = 480;
+      const Camera cam = look_at_camera({0, 0, 3}, {0, 0, 0}, {0, 1, 0}, 45.0f, W, H, 0.1f, 100.0f);
+      const Image live = doc->render(cam);
+      // The quad is parallel to the image plane: screen to UV is affine. Corners on screen:
+      const glm::mat4 vp = cam.proj * cam.view;
+      auto screen = [&](glm::vec3 p) {
+        const glm::vec4 c = vp * glm::vec4(p, 1.0f);
+        return glm::vec2((c.x / c.w * 0.5f + 0.5f) * float(W), (0.5f - c.y / c.w * 0.5f) * float(H));
+      };
+      const glm::vec2 tl = screen({-1, 1, 0}), br = screen({1, -1, 0});
+      Image ref(W, H);
+      double se = 0;
+      size_t n = 0;
+      for (int y = int(tl.y) + 2; y < int(br.y) - 2; ++y)
+        for (int x = int(tl.x) + 2; x < int(br.x) - 2; ++x) {
+          const glm::vec2 t((float(x) + 0.5f - tl.x) / (br.x - tl.x), (float(y) + 0.5f - tl.y) / (br.y - tl.y));
+          const Rgba8 want = sample_ref(tex, glm::vec2(-1.0f) + 3.0f * t, wrap), got = live.at(x, y);
+          ref.at(x, y) = want;
+          for (int k = 0; k < 3; ++k) {
+            const double dd = double((&got.r)[k]) - double((&want.r)[k]);
+            se += dd * dd;
+          }
+          ++n;
+        }
+      ASSERT_GT(n, 50000u);
+      const double psnr = 10.0 * std::log10(255.0 * 255.0 / std::max(1e-9, se / double(3 * n)));
+      std::printf("%s %dx%d: live vs the file's sampler %.1f dB over %zu px\n", wrap == Mesh::Wrap::repeat ? "repeat" : "mirrored", sub, sub, psnr, n);
+      if (sub == 1) save(live, wrap == Mesh::Wrap::repeat ? "tiled_quad_repeat.png" : "tiled_quad_mirrored.png");
+      EXPECT_GE(psnr, 30.0);
+
+      // A dot in the middle tile changes pixels near it only; the other tiles stay as they were.
+      const glm::vec2 c = (tl + br) * 0.5f;
+      apply_ok(*doc, stroke(cam, {c}, 6, Rgba8{255, 0, 0, 255}));
+      const Image after = doc->render(cam);
+      if (sub == 1) save(after, wrap == Mesh::Wrap::repeat ? "tiled_quad_repeat_dot.png" : "tiled_quad_mirrored_dot.png");
+      size_t changed_far = 0, far = 0;
+      for (int y = int(tl.y) + 2; y < int(br.y) - 2; ++y)
+        for (int x = int(tl.x) + 2; x < int(br.x) - 2; ++x) {
+          if (glm::length(glm::vec2(x + 0.5f, y + 0.5f) - c) < 10.0f) continue;
+          ++far;
+          changed_far += max_channel_diff(after.at(x, y), live.at(x, y)) > 24;
+        }
+      EXPECT_EQ(changed_far, 0u) << "of " << far;
+      EXPECT_TRUE(same_rgb(after.at(int(c.x), int(c.y)), Rgba8{255, 0, 0, 255}, 8));
+    }
+}
+
+TEST(ImportedTexture, GltfSamplerWrapIsRead) {
+  const Mesh box = load("gltf/BoxTextured-draco.glb");
+  EXPECT_EQ(box.wrap_u, Mesh::Wrap::repeat);
+  EXPECT_EQ(box.wrap_v, Mesh::Wrap::repeat);
+  auto doc = open_document("gltf/BoxTextured-draco.glb");
+  // Every face now reads its texels inside [0, 1] (the box's UVs run to 6).
+  for (const FaceEntry& e : doc->entries())
+    for (const glm::vec2& uv : e.uv) {
+      EXPECT_GE(uv.x, -1e-4f);
+      EXPECT_LE(uv.x, 1.0f + 1e-4f);
+      EXPECT_GE(uv.y, -1e-4f);
+      EXPECT_LE(uv.y, 1.0f + 1e-4f);
+    }
+}

@@ -110,6 +110,96 @@ Document::Document(Mesh mesh, DocumentOptions options, Renderer& renderer)
       e.detail = metric_of(glm::mat2((e.uv[1] - e.uv[0]) * size, (e.uv[2] - e.uv[0]) * size));
     }
     mesh_.texture.reset();  // the patch owns the pixels now
+    unwrap_imported_texture();
+  }
+}
+
+namespace {
+int wrap_index(int i, int n, Mesh::Wrap w) {
+  switch (w) {
+    case Mesh::Wrap::repeat:
+      return ((i % n) + n) % n;
+    case Mesh::Wrap::mirrored_repeat: {
+      const int m = ((i % (2 * n)) + 2 * n) % (2 * n);
+      return m < n ? m : 2 * n - 1 - m;
+    }
+    case Mesh::Wrap::clamp_to_edge:
+      break;
+  }
+  return std::clamp(i, 0, n - 1);
+}
+}  // namespace
+
+// The file's sampler says how UVs outside [0, 1] read the texture (glTF: REPEAT unless it says
+// otherwise); every patch of the document is read clamped, inside [0, 1]. So, once, from the
+// mesh alone: a face inside one tile of a repeating axis has its UVs moved into [0, 1] (a shift,
+// or a reflection in a mirrored tile: exact), and a face that crosses tiles gets a copy of its
+// texels as the sampler addresses them (one patch for all such faces, shelf-packed, two texels
+// of margin for the filters). Detail is unchanged: the texture's own density.
+void Document::unwrap_imported_texture() {
+  const Image& timg = patches_.at(texture_patch_)->image;
+  const glm::vec2 size(float(timg.width), float(timg.height));
+  const Mesh::Wrap wrap[2] = {mesh_.wrap_u, mesh_.wrap_v};
+  std::vector<TexelBox> boxes;
+  for (uint32_t f = 0; f < entries_.size(); ++f) {
+    FaceEntry& e = entries_[f];
+    std::array<glm::vec2, 3> uv = e.uv;
+    bool cross = false;
+    for (int a = 0; a < 2; ++a) {
+      if (wrap[a] == Mesh::Wrap::clamp_to_edge) continue;
+      const float lo = std::min({uv[0][a], uv[1][a], uv[2][a]}), hi = std::max({uv[0][a], uv[1][a], uv[2][a]});
+      if (!std::isfinite(lo) || !std::isfinite(hi)) continue;
+      const float k = std::floor(lo);
+      // Inside one tile but within a texel and a half of its edge, REPEAT's filter blends in
+      // the opposite edge's texels: such a face needs a copy too (MIRRORED_REPEAT's neighbour is
+      // the same texel, which clamping reproduces).
+      const float n = a == 0 ? size.x : size.y, margin = 1.5f / n;
+      const bool seam = wrap[a] == Mesh::Wrap::repeat && (lo - k < margin || (k + 1.0f) - hi < margin);
+      if (hi > k + 1.0f || seam) {
+        cross = true;
+        continue;
+      }
+      const bool reflect = wrap[a] == Mesh::Wrap::mirrored_repeat && std::fmod(std::abs(k), 2.0f) == 1.0f;
+      for (glm::vec2& c : uv) c[a] = reflect ? (k + 1.0f) - c[a] : c[a] - k;
+    }
+    if (!cross) {
+      e.uv = uv;
+      continue;
+    }
+    glm::vec2 lo = glm::min(glm::min(e.uv[0], e.uv[1]), e.uv[2]) * size, hi = glm::max(glm::max(e.uv[0], e.uv[1]), e.uv[2]) * size;
+    TexelBox b;
+    b.src = &timg;
+    b.x0 = int(std::floor(lo.x)) - 2, b.y0 = int(std::floor(lo.y)) - 2;
+    b.x1 = int(std::ceil(hi.x)) + 2, b.y1 = int(std::ceil(hi.y)) + 2;
+    // A face spanning more than a patch may hold stays clamped (a limitation, in README).
+    if (b.x1 - b.x0 > options_.max_patch_size || b.y1 - b.y0 > options_.max_patch_size) continue;
+    b.faces = {f};
+    b.wrap_x = wrap[0], b.wrap_y = wrap[1];
+    boxes.push_back(std::move(b));
+  }
+  // Packed in patches of at most 8 M texels each.
+  std::sort(boxes.begin(), boxes.end(), [](const TexelBox& a, const TexelBox& b) { return a.faces[0] < b.faces[0]; });
+  for (size_t i = 0; i < boxes.size();) {
+    std::vector<TexelBox> chunk;
+    size_t area = 0;
+    while (i < boxes.size()) {
+      const size_t a = size_t(boxes[i].x1 - boxes[i].x0) * size_t(boxes[i].y1 - boxes[i].y0);
+      if (!chunk.empty() && area + a > (size_t(8) << 20)) break;
+      area += a;
+      chunk.push_back(std::move(boxes[i++]));
+    }
+    std::vector<glm::ivec2> at;
+    PatchPtr np = add_patch(pack_texel_boxes(chunk, at));
+    import_patches_.push_back(np->id);
+    const glm::vec2 nsize(float(np->image.width), float(np->image.height));
+    for (size_t k = 0; k < chunk.size(); ++k) {
+      const glm::vec2 shift(float(at[k].x - chunk[k].x0), float(at[k].y - chunk[k].y0));
+      for (uint32_t f : chunk[k].faces) {
+        FaceEntry& e = entries_[f];
+        e.patch = np->id;
+        for (glm::vec2& uv : e.uv) uv = (uv * size + shift) / nsize;
+      }
+    }
   }
 }
 
@@ -317,13 +407,13 @@ Image Document::pack_texel_boxes(std::vector<TexelBox>& boxes, std::vector<glm::
     const TexelBox& b = boxes[i];
     const Image& src = *b.src;
     for (int yy = b.y0; yy < b.y1; ++yy) {
-      const int sy = std::clamp(yy, 0, src.height - 1);
+      const int sy = wrap_index(yy, src.height, b.wrap_y);
       Rgba8* out = &img.at(at[i].x, at[i].y + yy - b.y0);
       if (b.x0 >= 0 && b.x1 <= src.width) {
         std::copy(&src.at(b.x0, sy), &src.at(b.x0, sy) + (b.x1 - b.x0), out);
         continue;
       }
-      for (int xx = b.x0; xx < b.x1; ++xx) out[xx - b.x0] = src.at(std::clamp(xx, 0, src.width - 1), sy);
+      for (int xx = b.x0; xx < b.x1; ++xx) out[xx - b.x0] = src.at(wrap_index(xx, src.width, b.wrap_x), sy);
     }
   }
   dilate_uncovered(img, 1);  // the space between boxes is never sampled; keep it opaque
@@ -1179,6 +1269,7 @@ std::vector<uint64_t> Document::held_seqs() const {
 std::vector<PatchId> Document::reachable_patches() const {
   std::unordered_set<PatchId> live{base_patch_};
   if (texture_patch_) live.insert(texture_patch_);
+  live.insert(import_patches_.begin(), import_patches_.end());
   for (const FaceEntry& e : entries_) live.insert(e.patch);
   // An operation on an undo or redo stack can be toggled any number of times (undo, redo, undo
   // ...), each bringing back its `before` or its `after`: both stay alive while it is held.
@@ -1271,6 +1362,7 @@ bool Document::make_resident(PatchId id) {
 
 size_t Document::held_only_bytes(std::vector<PatchId>* held_only) const {
   std::unordered_set<PatchId> shown{base_patch_, texture_patch_};
+  shown.insert(import_patches_.begin(), import_patches_.end());
   for (const FaceEntry& e : entries_) shown.insert(e.patch);
   size_t bytes = 0;
   for (PatchId id : reachable_patches()) {
@@ -1464,7 +1556,9 @@ uint64_t Document::state_hash() const {
 
 size_t Document::painted_face_count() const {
   size_t n = 0;
-  for (const FaceEntry& e : entries_) n += (e.patch != base_patch_ && e.patch != texture_patch_);
+  for (const FaceEntry& e : entries_)
+    n += (e.patch != base_patch_ && e.patch != texture_patch_ &&
+          std::find(import_patches_.begin(), import_patches_.end(), e.patch) == import_patches_.end());
   return n;
 }
 

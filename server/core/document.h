@@ -209,6 +209,9 @@ class Document {
     const Image* src = nullptr;
     int x0 = 0, y0 = 0, x1 = 0, y1 = 0;
     std::vector<uint32_t> faces;
+    // How texels outside src are read (edge texels repeated, unless the src is a texture the
+    // file samples with a repeating sampler).
+    Mesh::Wrap wrap_x = Mesh::Wrap::clamp_to_edge, wrap_y = Mesh::Wrap::clamp_to_edge;
   };
   // Copies the boxes into one new image (shelf-packed; `at` receives each box's corner, in the
   // order the boxes are left in) and points their faces at the patch made of it.
@@ -235,6 +238,10 @@ class Document {
   PatchId next_patch_ = 1;
   PatchId base_patch_ = 0;
   PatchId texture_patch_ = 0;
+  // Copies of the imported texture for faces whose UVs cross a tile of a repeating sampler
+  // (made with the document from the mesh alone; kept, like the texture, for undo).
+  std::vector<PatchId> import_patches_;
+  void unwrap_imported_texture();
   Rgba8 base_color_{255, 255, 255, 255};
   uint64_t seq_ = 0;
   std::vector<Delta> history_;

@@ -25,6 +25,10 @@ struct Mesh {
   // row) and the base-colour texture they address. Empty when the file has none.
   std::vector<glm::vec2> corner_uvs;
   std::optional<Image> texture;
+  // How the texture is addressed outside [0, 1] along u and v (glTF sampler wrapS / wrapT,
+  // REPEAT by default; OBJ's map_Kd repeats unless "-clamp on").
+  enum class Wrap : uint8_t { repeat, mirrored_repeat, clamp_to_edge };
+  Wrap wrap_u = Wrap::repeat, wrap_v = Wrap::repeat;
 
   size_t face_count() const { return faces.size(); }
   bool has_texture() const { return texture.has_value() && corner_uvs.size() == faces.size() * 3; }

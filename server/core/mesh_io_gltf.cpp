@@ -517,7 +517,17 @@ class GltfReader {
   }
 
   int base_color_image(int material, int& texcoord) const {
+    Mesh::Wrap u, v;
+    return base_color_image(material, texcoord, u, v);
+  }
+
+  static Mesh::Wrap wrap_mode(int gl) {
+    return gl == 33071 ? Mesh::Wrap::clamp_to_edge : gl == 33648 ? Mesh::Wrap::mirrored_repeat : Mesh::Wrap::repeat;
+  }
+
+  int base_color_image(int material, int& texcoord, Mesh::Wrap& wrap_u, Mesh::Wrap& wrap_v) const {
     texcoord = 0;
+    wrap_u = wrap_v = Mesh::Wrap::repeat;
     if (material < 0) return -1;
     const json& mat = element("materials", material, "material");
     const json& tex = member(member(mat, "pbrMetallicRoughness"), "baseColorTexture");
@@ -526,6 +536,11 @@ class GltfReader {
     texcoord = std::max(integer(tex, "texCoord", 0), 0);
     if (ti < 0) return -1;
     const json& t = element("textures", ti, "texture");
+    if (int si = integer(t, "sampler", -1); si >= 0) {
+      const json& sm = element("samplers", si, "sampler");
+      wrap_u = wrap_mode(integer(sm, "wrapS", 10497));
+      wrap_v = wrap_mode(integer(sm, "wrapT", 10497));
+    }
     int src = integer(t, "source", -1);
     if (src < 0) return -1;
     element("images", src, "image");
@@ -544,7 +559,8 @@ class GltfReader {
       int mode = integer(prim, "mode", 4);
       if (mode != 4 && mode != 5 && mode != 6) continue;  // points and lines carry no surface
       int texcoord = 0;
-      int image = base_color_image(integer(prim, "material", -1), texcoord);
+      Mesh::Wrap wrap_u, wrap_v;
+      int image = base_color_image(integer(prim, "material", -1), texcoord, wrap_u, wrap_v);
       const std::string uv_name = "TEXCOORD_" + std::to_string(texcoord);
       const json& attrs = member(prim, "attributes");
 
@@ -643,7 +659,7 @@ class GltfReader {
       }
       if (image != image_) {
         if (image_ == -2)
-          image_ = image;
+          image_ = image, mesh_.wrap_u = wrap_u, mesh_.wrap_v = wrap_v;
         else
           same_image_ = false;
       }

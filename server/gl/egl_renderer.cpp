@@ -138,7 +138,12 @@ void main() {
   float a = w12.x * w0.y, b = w0.x * w12.y, c = w12.x * w12.y, d = w3.x * w12.y, e = w12.x * w3.y;
   vec4 r = tap(vec2(c12.x, c0.y)) * a + tap(vec2(c0.x, c12.y)) * b + tap(c12) * c +
            tap(vec2(c3.x, c12.y)) * d + tap(vec2(c12.x, c3.y)) * e;
-  colour = clamp(r / (a + b + c + d + e), 0.0, 1.0);
+  vec4 cubic = clamp(r / (a + b + c + d + e), 0.0, 1.0);
+  // Magnifying a coarse patch (a source texel over more than two target texels), bilinear is what
+  // every view of it showed: keep that look rather than the cubic's (which differs by up to a
+  // tenth of the contrast between texels there).
+  float m = max(length(dFdx(p)), length(dFdy(p)));
+  colour = mix(tap(p), cubic, smoothstep(0.3, 0.5, m));
 })";
 
 GLuint compile(GLenum type, const char* src, std::string* error) {
@@ -363,11 +368,11 @@ struct EglRenderer::Impl {
   static constexpr int kPage = 1024;   // atlas page side, texels (4 MiB)
   static constexpr int kBorder = 4;    // repeated edge texels around an atlas copy
   static constexpr int kMaxAtlas = 256 - 2 * kBorder;  // larger patches get a texture of their own
-  static constexpr int kWarmPages = 4, kMaxPages = 16;
+  static constexpr int kPages = 6;
   int pages = 0;
 
   void warm_pages() {
-    for (int i = 0; i < kWarmPages; ++i) create_page();
+    for (int i = 0; i < kPages; ++i) create_page();
   }
 
   void touch(uint64_t id, Unit& u) {
@@ -432,9 +437,10 @@ struct EglRenderer::Impl {
       if (u.page && shelf_alloc(u, w, h, x, y)) return id;
     }
     // A new page is a fresh allocation the driver zeroes (llvmpipe: ~11 ms for 4 MiB, page
-    // faults): the first kWarmPages are made with the context, and past kMaxPages (or the
-    // budget) the least recently used page is emptied and reused instead.
-    if (pages >= kMaxPages || texture_bytes + size_t(kPage) * kPage * 4 > texture_budget) {
+    // faults), where emptying one costs only the re-upload of what is still drawn from it: the
+    // kPages pages are made with the context, and when all are full the least recently used one
+    // is emptied and reused. Only a pass that draws from every page makes one more.
+    {
       for (auto it = lru.rbegin(); it != lru.rend(); ++it) {
         Unit& u = units.at(*it);
         if (!u.page || u.used_in == render_id) continue;
@@ -629,7 +635,8 @@ struct EglRenderer::Impl {
         if (b.corners.size() < 18 || !b.patch) continue;
         auto [tex, frame] = texture_for(b.patch);
         const bool flat = size_t(b.patch->image.width) * size_t(b.patch->image.height) <= 1;
-        draws.push_back({i < underlay ? 0u : 1u, tex, req.resample && !flat, t, i, frame});
+        // The underlay (a neighbour ring) only fills a patch's gutter: one bilinear tap is enough.
+        draws.push_back({i < underlay ? 0u : 1u, tex, req.resample && !flat && i >= underlay, t, i, frame});
       }
     }
     std::stable_sort(draws.begin(), draws.end(), [](const Draw& a, const Draw& b) {
