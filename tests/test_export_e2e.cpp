@@ -48,7 +48,31 @@ std::unique_ptr<Document> textured(const Mesh& base, const Atlas& atlas) {
   m.corner_uvs.clear();
   for (const auto& t : atlas.uvs) m.corner_uvs.insert(m.corner_uvs.end(), t.begin(), t.end());
   m.texture = atlas.image;
+  m.wrap_u = m.wrap_v = Mesh::Wrap::clamp_to_edge;  // the sampler the GLB writes
   return open_document(std::move(m));
+}
+
+// A 2 x 2 x 2 cube of 12 faces: big faces, seen obliquely, where q varies most across a face.
+Mesh cube() {
+  Mesh m;
+  for (int i = 0; i < 8; ++i) m.positions.push_back({i & 1 ? 1.f : -1.f, i & 2 ? 1.f : -1.f, i & 4 ? 1.f : -1.f});
+  const uint32_t quads[6][4] = {{0, 2, 3, 1}, {4, 5, 7, 6}, {0, 1, 5, 4}, {2, 6, 7, 3}, {0, 4, 6, 2}, {1, 3, 7, 5}};
+  for (const auto& q : quads) {
+    m.faces.push_back({q[0], q[1], q[2]});
+    m.faces.push_back({q[0], q[2], q[3]});
+  }
+  m.face_group.assign(m.faces.size(), 0);
+  return m;
+}
+
+// Painted pixels (near red) in a render.
+std::vector<bool> red_mask(const Image& im) {
+  std::vector<bool> m(im.pixels.size());
+  for (size_t i = 0; i < m.size(); ++i) {
+    const Rgba8 p = im.pixels[i];
+    m[i] = p.a > 0 && p.r > 180 && p.g < 90 && p.b < 90;
+  }
+  return m;
 }
 
 double worst_psnr(const Document& live, const Document& exported, const std::string& tag) {
@@ -141,4 +165,63 @@ TEST(ExportE2E, DownscaledExportStaysClose) {
   std::printf("half-size export (scale %.3f, %dx%d): worst PSNR %.2f dB\n", half.scale, half.image.width,
               half.image.height, p);
   EXPECT_GE(p, 25.0);
+}
+
+// The export looks like the live document where q varies (issue: exports move paint). 25 dots on
+// a cube seen from three-quarters at 35 degrees: the exported model, drawn as any viewer draws a
+// glTF (plain UVs, perspective-correct), against the live render of the same camera.
+TEST(ExportE2E, DotsOnBigObliqueFacesStayWhereTheyWerePainted) {
+  auto doc = open_document(cube());
+  apply_ok(*doc, DunkOp{Rgba8{235, 235, 235, 255}});
+  const int W = 800, H = 600;
+  const glm::vec3 eye = glm::normalize(glm::vec3(1.0f, 0.75f, 1.3f)) * 6.1f;
+  const Camera cam = look_at_camera(eye, {0, 0, 0}, {0, 1, 0}, 35.0f, W, H, 0.1f, 100.0f);
+  const Image before = doc->render(cam);
+  int dots = 0;
+  for (int j = 0; j < 5; ++j)
+    for (int i = 0; i < 5; ++i) {
+      const glm::vec2 p(260.0f + 70.0f * i, 160.0f + 70.0f * j);
+      if (before.at(int(p.x), int(p.y)).a == 0) continue;
+      auto r = doc->apply(stroke(cam, {p}, 5, kRed));
+      dots += std::holds_alternative<Delta>(r);
+    }
+  ASSERT_GE(dots, 20);
+  auto built = build_atlas(export_input(*doc), {});
+  ASSERT_TRUE(std::holds_alternative<Atlas>(built)) << std::get<std::string>(built);
+  auto exported = textured(doc->mesh(), std::get<Atlas>(built));
+  const Image live = doc->render(cam), ex = exported->render(cam);
+  const double psnr = psnr_covered(live, ex);
+  const auto a = red_mask(live), b = red_mask(ex);
+  size_t both = 0, either = 0;
+  for (size_t i = 0; i < a.size(); ++i) both += a[i] && b[i], either += a[i] || b[i];
+  const double overlap = either ? double(both) / double(either) : 0.0;
+  std::printf("cube, %d dots: export vs live %.1f dB, painted pixels overlap %.3f (%zu px)\n", dots, psnr, overlap, either);
+  save(live, "cube_dots_live.png");
+  save(ex, "cube_dots_export.png");
+  EXPECT_GE(psnr, 40.0);
+  EXPECT_GE(overlap, 0.9);
+}
+
+// A grid of 1 px lines every 8 px painted at 8x zoom on a dense mesh, then exported.
+TEST(ExportE2E, FineGridPaintedZoomedInExportsInPlace) {
+  auto doc = open_document("bunny-npm-lowres.obj");
+  apply_ok(*doc, DunkOp{Rgba8{235, 235, 235, 255}});
+  const Camera cam = view(*doc, "front", 640, 480, 8.0f);
+  const Image before = doc->render(cam);
+  int lines = 0;
+  for (int k = 0; k < 24; ++k) {
+    const float c = 224.0f + 8.0f * float(k) - 96.0f;
+    lines += std::holds_alternative<Delta>(doc->apply(stroke(cam, line_points({c, 144}, {c, 336}, 40), 0.6f, kRed)));
+    lines += std::holds_alternative<Delta>(doc->apply(stroke(cam, line_points({224, c + 112}, {416, c + 112}, 40), 0.6f, kBlue)));
+  }
+  ASSERT_GE(lines, 40);
+  auto built = build_atlas(export_input(*doc), {});
+  ASSERT_TRUE(std::holds_alternative<Atlas>(built)) << std::get<std::string>(built);
+  auto exported = textured(doc->mesh(), std::get<Atlas>(built));
+  const Image live = doc->render(cam), ex = exported->render(cam);
+  const double psnr = psnr_covered(live, ex);
+  std::printf("bunny grid at 8x zoom, %d lines: export vs live %.1f dB\n", lines, psnr);
+  save(live, "grid8x_live.png");
+  save(ex, "grid8x_export.png");
+  EXPECT_GE(psnr, 30.0);
 }

@@ -18,6 +18,7 @@
 #include <limits>
 #include <new>
 #include <unordered_map>
+#include <unordered_set>
 
 #pragma GCC diagnostic push
 #pragma GCC diagnostic ignored "-Wunused-function"
@@ -467,9 +468,12 @@ class ObjParser {
             auto r = std::from_chars(q, s.data() + s.size(), f);
             return r.ec == std::errc() && r.ptr == s.data() + s.size();
           };
+          bool clamp_on = false;
           while (t < toks.size() && toks[t].size() > 1 && toks[t][0] == '-') {
             std::string opt = toks[t++];
-            if (opt == "-o" || opt == "-s" || opt == "-t" || opt == "-mm") {
+            if (opt == "-clamp" && t + 1 < toks.size()) {
+              clamp_on = toks[t++] == "on";
+            } else if (opt == "-o" || opt == "-s" || opt == "-t" || opt == "-mm") {
               int maxn = opt == "-mm" ? 2 : 3;
               for (int c = 0; c < maxn && t + 1 < toks.size() && is_num(toks[t]); ++c) ++t;
             } else if (t + 1 < toks.size()) {
@@ -482,6 +486,7 @@ class ObjParser {
           std::string full = join_path(mtl_dir, file);
           if (first_kd.empty()) first_kd = full;
           if (!current.empty() && !kd.count(current)) kd[current] = full;
+          if (clamp_on) clamped_maps_.insert(full);
         }
       }
     }
@@ -534,6 +539,8 @@ class ObjParser {
           Image img;
           std::string why;
           if (load_image_file(tex, img, why)) m.texture = std::move(img);
+          // MTL maps repeat unless "-clamp on".
+          if (clamped_maps_.count(tex)) m.wrap_u = m.wrap_v = Mesh::Wrap::clamp_to_edge;
           // An unreadable map_Kd leaves the mesh untextured (or uses options.texture_path).
         }
       }
@@ -548,6 +555,7 @@ class ObjParser {
 
   std::vector<glm::vec3> positions_;
   std::vector<glm::vec2> uvs_;
+  std::unordered_set<std::string> clamped_maps_;
   size_t normals_ = 0;
   std::vector<glm::uvec3> faces_;
   std::vector<uint32_t> face_group_;

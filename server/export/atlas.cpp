@@ -221,6 +221,84 @@ glm::dvec2 to_atlas(const pack::Placement& p, int ph, glm::dvec2 local) {
 
 }  // namespace
 
+// glTF and OBJ carry plain UVs: a viewer interpolates them perspective-correctly over the face in
+// 3D, where the live document interpolates (u q, v q, q) (FaceEntry::q). So the atlas holds, at
+// each texel inside a face's exported UV triangle, what the live document shows at the surface
+// point those UVs name: the texel's barycentrics b in the exported triangle give the patch
+// coordinate sum(b q uv) / sum(b q), sampled Catmull-Rom. Faces whose corners share one q are
+// already exact and keep the copied texels. Two passes: first 1.5 texels past every baked
+// face's edges (the texels a bilinear tap at the edge also reads), then the faces' insides, so
+// a texel inside one face never keeps a neighbour's extrapolation.
+template <class SourceOf>
+void bake_perspective(const ExportInput& in, Atlas& atlas, const std::vector<int>& face_item, SourceOf source_of) {
+  const auto& entries = *in.entries;
+  const int W = atlas.image.width, H = atlas.image.height;
+  for (int pass = 0; pass < 2; ++pass) {
+    const double margin = pass == 0 ? 1.5 : 0.0;
+    for (size_t f = 0; f < entries.size(); ++f) {
+      if (face_item[f] < 0) continue;
+      const FaceEntry& e = entries[f];
+      const double qmin = std::min({e.q[0], e.q[1], e.q[2]}), qmax = std::max({e.q[0], e.q[1], e.q[2]});
+      if (!(qmin > 0) || qmax / qmin - 1.0 < 1e-4) continue;
+      const Image& src = *source_of(size_t(face_item[f]));
+      glm::dvec2 A[3];
+      for (int k = 0; k < 3; ++k) A[k] = glm::dvec2(double(atlas.uvs[f][size_t(k)].x) * W, double(atlas.uvs[f][size_t(k)].y) * H);
+      const double area = (A[1].x - A[0].x) * (A[2].y - A[0].y) - (A[1].y - A[0].y) * (A[2].x - A[0].x);
+      if (std::abs(area) < 1e-9) continue;
+      // Altitudes: b_k * h_k is the distance to the edge opposite corner k.
+      double h[3];
+      for (int k = 0; k < 3; ++k) {
+        const glm::dvec2 a = A[(k + 1) % 3], b = A[(k + 2) % 3];
+        h[k] = std::abs(area) / std::max(1e-12, glm::length(b - a));
+      }
+      const int x0 = std::max(0, int(std::floor(std::min({A[0].x, A[1].x, A[2].x}) - margin))),
+                x1 = std::min(W - 1, int(std::ceil(std::max({A[0].x, A[1].x, A[2].x}) + margin))),
+                y0 = std::max(0, int(std::floor(std::min({A[0].y, A[1].y, A[2].y}) - margin))),
+                y1 = std::min(H - 1, int(std::ceil(std::max({A[0].y, A[1].y, A[2].y}) + margin)));
+      for (int y = y0; y <= y1; ++y)
+        for (int x = x0; x <= x1; ++x) {
+          const glm::dvec2 t(x + 0.5, y + 0.5);
+          double b[3];
+          b[0] = ((A[1].x - t.x) * (A[2].y - t.y) - (A[1].y - t.y) * (A[2].x - t.x)) / area;
+          b[1] = ((A[2].x - t.x) * (A[0].y - t.y) - (A[2].y - t.y) * (A[0].x - t.x)) / area;
+          b[2] = 1.0 - b[0] - b[1];
+          bool keep = true;
+          for (int k = 0; k < 3; ++k) keep &= b[k] * h[k] >= -margin - 1e-9;
+          if (!keep) continue;
+          glm::dvec2 num(0.0);
+          double den = 0;
+          for (int k = 0; k < 3; ++k) {
+            num += b[k] * double(e.q[k]) * glm::dvec2(e.uv[size_t(k)]);
+            den += b[k] * double(e.q[k]);
+          }
+          if (!(den > 0)) continue;
+          const glm::dvec2 p = num / den * glm::dvec2(src.width, src.height) - 0.5;
+          const int px = int(std::floor(p.x)), py = int(std::floor(p.y));
+          const double fx = p.x - px, fy = p.y - py;
+          // Catmull-Rom, as re-projection samples: the viewer filters the baked texels once more,
+          // and an interpolating cubic keeps the edges that a second bilinear pass would soften.
+          auto cr = [](double t, double w[4]) {
+            w[0] = t * (-0.5 + t * (1.0 - 0.5 * t));
+            w[1] = 1.0 + t * t * (-2.5 + 1.5 * t);
+            w[2] = t * (0.5 + t * (2.0 - 1.5 * t));
+            w[3] = t * t * (-0.5 + 0.5 * t);
+          };
+          double wx[4], wy[4];
+          cr(fx, wx);
+          cr(fy, wy);
+          glm::dvec4 acc(0.0);
+          for (int j = 0; j < 4; ++j)
+            for (int i = 0; i < 4; ++i) {
+              const Rgba8 c = src.at(std::clamp(px - 1 + i, 0, src.width - 1), std::clamp(py - 1 + j, 0, src.height - 1));
+              acc += glm::dvec4(c.r, c.g, c.b, c.a) * (wx[i] * wy[j]);
+            }
+          auto q8 = [](double v) { return uint8_t(std::clamp(std::lround(v), 0l, 255l)); };
+          atlas.image.at(x, y) = Rgba8{q8(acc.r), q8(acc.g), q8(acc.b), q8(acc.a)};
+        }
+    }
+  }
+}
+
 std::variant<Atlas, std::string> build_atlas(const ExportInput& in, const ExportOptions& opts) {
   if (!in.mesh || !in.entries || !in.patches) return std::string("export input incomplete");
   const Mesh& mesh = *in.mesh;
@@ -417,6 +495,7 @@ std::variant<Atlas, std::string> build_atlas(const ExportInput& in, const Export
       out[size_t(k)] = glm::vec2(float(a.x / W), float(a.y / H));
     }
   }
+  bake_perspective(in, atlas, face_item, [&](size_t i) { return sources[i].image; });
   return atlas;
 }
 

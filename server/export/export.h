@@ -20,7 +20,8 @@
 // patches are resampled at a lower scale, re-packed and re-dilated (never the finished atlas
 // shrunk), so seams stay clean. UVs use glTF's convention: v = 0 at the top row.
 // Exports carry plain per-corner uv: FaceEntry::q (perspective-correct interpolation in the live
-// render) has no glTF / OBJ equivalent and is not baked.
+// render) has no glTF / OBJ equivalent, so the texels inside each face with varying q are baked
+// in its exported parametrisation (the atlas holds what the live document shows there).
 #pragma once
 #include <array>
 #include <optional>
