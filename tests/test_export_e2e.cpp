@@ -43,8 +43,8 @@ std::unique_ptr<Document> painted_bunny() {
 }
 
 // Renders a mesh carrying the atlas as its imported texture: a fresh document shows it as is.
-std::unique_ptr<Document> textured(const Mesh& base, const Atlas& atlas) {
-  Mesh m = base;
+std::unique_ptr<Document> textured(const Document& doc, const Atlas& atlas) {
+  Mesh m = *export_input(doc).mesh;  // the exported faces (a refined document's, retired ones left out)
   m.corner_uvs.clear();
   for (const auto& t : atlas.uvs) m.corner_uvs.insert(m.corner_uvs.end(), t.begin(), t.end());
   m.texture = atlas.image;
@@ -108,7 +108,7 @@ TEST(ExportE2E, PaintedBunnyMatchesLiveRender) {
   RecordProperty("atlas_efficiency", std::to_string(atlas.efficiency));
 
   // The atlas itself (the UVs as exported) against the live document.
-  auto exported = textured(doc->mesh(), atlas);
+  auto exported = textured(*doc, atlas);
   EXPECT_GE(worst_psnr(*doc, *exported, "atlas"), 35.0);
 
   // The files, read back through the project's own loaders.
@@ -160,7 +160,7 @@ TEST(ExportE2E, DownscaledExportStaysClose) {
   ASSERT_TRUE(std::holds_alternative<Atlas>(built));
   const Atlas& half = std::get<Atlas>(built);
   EXPECT_LE(std::max(half.image.width, half.image.height), o.max_size);
-  auto exported = textured(doc->mesh(), half);
+  auto exported = textured(*doc, half);
   double p = worst_psnr(*doc, *exported, "half");
   std::printf("half-size export (scale %.3f, %dx%d): worst PSNR %.2f dB\n", half.scale, half.image.width,
               half.image.height, p);
@@ -188,7 +188,7 @@ TEST(ExportE2E, DotsOnBigObliqueFacesStayWhereTheyWerePainted) {
   ASSERT_GE(dots, 20);
   auto built = build_atlas(export_input(*doc), {});
   ASSERT_TRUE(std::holds_alternative<Atlas>(built)) << std::get<std::string>(built);
-  auto exported = textured(doc->mesh(), std::get<Atlas>(built));
+  auto exported = textured(*doc, std::get<Atlas>(built));
   const Image live = doc->render(cam), ex = exported->render(cam);
   const double psnr = psnr_covered(live, ex);
   const auto a = red_mask(live), b = red_mask(ex);
@@ -217,7 +217,7 @@ TEST(ExportE2E, FineGridPaintedZoomedInExportsInPlace) {
   ASSERT_GE(lines, 40);
   auto built = build_atlas(export_input(*doc), {});
   ASSERT_TRUE(std::holds_alternative<Atlas>(built)) << std::get<std::string>(built);
-  auto exported = textured(doc->mesh(), std::get<Atlas>(built));
+  auto exported = textured(*doc, std::get<Atlas>(built));
   const Image live = doc->render(cam), ex = exported->render(cam);
   const double psnr = psnr_covered(live, ex);
   std::printf("bunny grid at 8x zoom, %d lines: export vs live %.1f dB\n", lines, psnr);

@@ -754,3 +754,116 @@ TEST(ImportedTexture, GltfSamplerWrapIsRead) {
       EXPECT_LE(uv.y, 1.0f + 1e-4f);
     }
 }
+
+// Refinement: big faces are halved where a stroke needs it (the paper's "subdividing big faces").
+namespace {
+Mesh cube12() {
+  Mesh m;
+  for (int i = 0; i < 8; ++i) m.positions.push_back({i & 1 ? 1.f : -1.f, i & 2 ? 1.f : -1.f, i & 4 ? 1.f : -1.f});
+  const uint32_t quads[6][4] = {{0, 2, 3, 1}, {4, 5, 7, 6}, {0, 1, 5, 4}, {2, 6, 7, 3}, {0, 4, 6, 2}, {1, 3, 7, 5}};
+  for (const auto& q : quads) {
+    m.faces.push_back({q[0], q[1], q[2]});
+    m.faces.push_back({q[0], q[2], q[3]});
+  }
+  m.face_group.assign(m.faces.size(), 0);
+  return m;
+}
+size_t texels_of(const Delta& d) {
+  size_t t = 0;
+  for (const PatchPtr& p : d.new_patches) t += size_t(p->image.width) * size_t(p->image.height);
+  return t;
+}
+// Of the pixels within r - 1 of the dot's centre, the share painted; and pixels painted farther
+// than r + 2 from it.
+std::pair<double, size_t> dot_coverage(const Image& im, glm::vec2 c, float r, Rgba8 colour) {
+  size_t in = 0, painted_in = 0, out = 0;
+  for (int y = 0; y < im.height; ++y)
+    for (int x = 0; x < im.width; ++x) {
+      const float dd = glm::length(glm::vec2(x + 0.5f, y + 0.5f) - c);
+      const bool p = same_rgb(im.at(x, y), colour, 24);
+      if (dd <= r - 1.0f) ++in, painted_in += p;
+      else if (dd > r + 2.0f) out += p;
+    }
+  return {in ? double(painted_in) / double(in) : 0.0, out};
+}
+}  // namespace
+
+TEST(Refinement, DotOnAHugeFaceCostsWhatItPaints) {
+  // Camera 2 units from a face, 4 degree field of view: the face spans ~14 viewports.
+  auto doc = open_document(cube12());
+  apply_ok(*doc, DunkOp{Rgba8{230, 230, 230, 255}});
+  const int W = 800, H = 600;
+  const Camera cam = look_at_camera({0.1f, 0.05f, 3.0f}, {0.1f, 0.05f, 0.0f}, {0, 1, 0}, 4.0f, W, H, 0.1f, 100.0f);
+  const glm::vec2 c(400, 300);
+  const Delta d = apply_ok(*doc, stroke(cam, {c}, 5, kRed));
+  const size_t texels = texels_of(d);
+  const auto [cover, outside] = dot_coverage(doc->render(cam), c, 5, kRed);
+  std::printf("5 px dot on a face 14x the viewport: %zu refinements, %zu faces now, %zu new texels, %.1f %% of the dot painted, %zu px outside, %.1f ms\n",
+              d.refinements.size(), doc->mesh().faces.size(), texels, 100 * cover, outside, d.times.total);
+  EXPECT_GT(d.refinements.size(), 0u);
+  EXPECT_LE(texels, size_t(512) * 512);
+  // A second dot beside it (the renderer warm): its cost is the figure bench_paint reports.
+  const Delta d2 = apply_ok(*doc, stroke(cam, {c + glm::vec2(60, 20)}, 5, kRed));
+  std::printf("  a second dot: %zu refinements, %zu new texels, %.1f ms (search %.1f)\n", d2.refinements.size(), texels_of(d2),
+              d2.times.total, d2.times.face_search);
+  EXPECT_LE(texels_of(d2), size_t(512) * 512);
+  EXPECT_GE(cover, 0.99);
+  EXPECT_EQ(outside, 0u);
+  // The rest of the face looks as it did.
+  const Camera wide = look_at_camera({0.5f, 0.7f, 5.0f}, {0, 0, 0}, {0, 1, 0}, 40.0f, W, H, 0.1f, 100.0f);
+  const Image far_view = doc->render(wide);
+  size_t grey = 0, other = 0;
+  for (const Rgba8& p : far_view.pixels)
+    if (p.a) (same_rgb(p, Rgba8{230, 230, 230, 255}, 3) ? grey : other) += 1;
+  EXPECT_LT(other, 40u) << "of " << grey + other;
+}
+
+TEST(Refinement, ReplayUndoAndRedoAcrossRefinedFaces) {
+  auto doc = open_document(cube12());
+  auto copy = open_document(cube12());
+  const int W = 800, H = 600;
+  const Camera close = look_at_camera({0.1f, 0.05f, 3.0f}, {0.1f, 0.05f, 0.0f}, {0, 1, 0}, 4.0f, W, H, 0.1f, 100.0f);
+  const Camera wide = look_at_camera({0.5f, 0.7f, 5.0f}, {0, 0, 0}, {0, 1, 0}, 40.0f, W, H, 0.1f, 100.0f);
+  std::vector<Delta> log;
+  auto run = [&](const Operation& op) { log.push_back(apply_ok(*doc, op)); };
+  run(DunkOp{Rgba8{230, 230, 230, 255}});
+  const Image plain = doc->render(wide);
+  run(stroke(wide, line_points({300, 250}, {500, 330}, 20), 12, kBlue));  // before any refinement
+  const Image blue = doc->render(wide);
+  run(stroke(close, {glm::vec2(400, 300)}, 5, kRed));                    // refines the blue faces
+  ASSERT_GT(log.back().refinements.size(), 0u);
+  run(stroke(close, line_points({300, 200}, {500, 400}, 20), 3, kGreen));
+  for (const Delta& dl : log) ASSERT_FALSE(copy->replay(dl).has_value());
+  EXPECT_EQ(copy->state_hash(), doc->state_hash());
+  EXPECT_EQ(copy->mesh().faces.size(), doc->mesh().faces.size());
+  // Undo the two close strokes, then the blue one that was painted on the faces before they
+  // were halved: the halves go back too.
+  run(UndoOp{});
+  run(UndoOp{});
+  EXPECT_GT(psnr_covered(doc->render(wide), blue), 45.0);
+  run(UndoOp{});
+  EXPECT_GT(psnr_covered(doc->render(wide), plain), 45.0) << "the blue stroke survived its undo on refined faces";
+  run(RedoOp{});
+  EXPECT_GT(psnr_covered(doc->render(wide), blue), 45.0);
+  for (size_t i = 4; i < log.size(); ++i) ASSERT_FALSE(copy->replay(log[i]).has_value());
+  EXPECT_EQ(copy->state_hash(), doc->state_hash());
+}
+
+TEST(Refinement, CloseObliqueDotReachingBehindTheEyePaints) {
+  // Face z = 1 of the cube; the eye just in front of it at a 20 degree grazing angle: two of
+  // the face's corners are behind the eye.
+  auto doc = open_document(cube12());
+  apply_ok(*doc, DunkOp{Rgba8{230, 230, 230, 255}});
+  const int W = 800, H = 600;
+  const Camera cam = look_at_camera({0, 0.1f, 1.25f}, {0.7f, 0.1f, 1.0f}, {0, 1, 0}, 60.0f, W, H, 0.01f, 100.0f);
+  const glm::vec2 c(400, 300);
+  ASSERT_GT(doc->render(cam).at(400, 300).a, 0) << "the face is under the screen centre";
+  auto r = doc->apply(stroke(cam, {c}, 6, kRed));
+  ASSERT_TRUE(std::holds_alternative<Delta>(r)) << std::get<OpError>(r).reason;
+  const Delta& d = std::get<Delta>(r);
+  const auto [cover, outside] = dot_coverage(doc->render(cam), c, 6, kRed);
+  std::printf("close oblique dot: %zu refinements, %zu new texels, %.1f %% painted, %zu px outside\n", d.refinements.size(),
+              texels_of(d), 100 * cover, outside);
+  EXPECT_GE(cover, 0.99);
+  EXPECT_LE(outside, 8u);
+}

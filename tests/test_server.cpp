@@ -118,6 +118,8 @@ struct Painter {
   std::vector<json> texts;          // every text message, in order
   std::vector<uint64_t> delta_seqs;  // seqs of the deltas seen
   std::optional<DecodedFaces> pending_faces;
+  std::vector<RefineRecord> records;  // refinements so far (PROTOCOL.md §9.9)
+  std::vector<uint8_t> retired;
   int next_id = 1;
 
   static std::unique_ptr<Painter> join(const std::string& doc, const std::string& extra = "", int rcvbuf = 0,
@@ -156,7 +158,10 @@ struct Painter {
         auto f = decode_faces(m->data);
         EXPECT_TRUE(f);
         if (f && f->snapshot) {
-          entries.assign(f->faces.size(), FaceEntry{});
+          uint32_t n = 0;
+          for (uint32_t face : f->faces) n = std::max(n, face + 1);
+          entries.assign(n, FaceEntry{});
+          retired.resize(std::max(retired.size(), size_t(n)));
           for (size_t i = 0; i < f->faces.size(); ++i) entries[f->faces[i]] = f->entries[i];
           seq = f->seq;
         } else if (f) {
@@ -170,6 +175,21 @@ struct Painter {
     texts.push_back(j);
     const std::string type = j.value("type", "");
     if (type == "welcome") welcome = j;
+    if (type == "refine") {
+      // Before the snapshot's FACES the entries come later; live, the halves show their face's.
+      for (const json& r : j["records"]) {
+        RefineRecord rr{r[0].get<uint32_t>(), r[1].get<uint32_t>(), r[2].get<uint32_t>(),
+                        {r[3].get<float>(), r[4].get<float>(), r[5].get<float>()}};
+        records.push_back(rr);
+        if (rr.face < entries.size()) {
+          const FaceEntry parent = entries[rr.face];
+          entries.push_back(refined_half(parent, int(rr.edge), 0));
+          entries.push_back(refined_half(parent, int(rr.edge), 1));
+        }
+        retired.resize(std::max(retired.size(), std::max(size_t(rr.face) + 1, entries.size())));
+        retired[rr.face] = 1;
+      }
+    }
     if (type == "delta") {
       EXPECT_TRUE(pending_faces) << "delta without FACES";
       EXPECT_EQ(j["seq"].get<uint64_t>(), seq + 1) << "deltas out of order";
@@ -223,7 +243,8 @@ struct Painter {
 
   std::string local_hash() const {
     std::vector<PatchId> used;
-    for (const FaceEntry& e : entries) used.push_back(e.patch);
+    for (size_t f = 0; f < entries.size(); ++f)
+      if (f >= retired.size() || !retired[f]) used.push_back(entries[f].patch);
     std::sort(used.begin(), used.end());
     used.erase(std::unique(used.begin(), used.end()), used.end());
     std::vector<std::pair<PatchId, const Image*>> u;
@@ -232,7 +253,7 @@ struct Painter {
       if (it == patches.end()) return "missing patch " + std::to_string(id);
       u.emplace_back(id, &it->second);
     }
-    return hash_hex(state_hash(entries, u));
+    return hash_hex(state_hash(entries, u, records, retired));
   }
   std::string server_hash() {
     const int id = send({{"type", "hash"}});
@@ -319,7 +340,7 @@ TEST(ServerSession, SnapshotCarriesTheMeshInOrderAndTheState) {
   auto a = Painter::join("sample");
   a->snapshot();
   ASSERT_FALSE(a->welcome.is_null());
-  EXPECT_EQ(a->welcome["v"], 1);
+  EXPECT_EQ(a->welcome["v"], 2);
   EXPECT_EQ(a->welcome["doc"], "sample");
   Mesh m = load(kBunny);
   ASSERT_TRUE(a->mesh);
@@ -775,4 +796,44 @@ TEST(ServerSession, UndoBeyondTheMemoryBudgetIsExact) {
     srv.reset();
     fs::remove_all(data);
   }
+}
+
+// Refinement over the wire (PROTOCOL.md §9.9): a dot on a big face of a 12-face box halves it;
+// every client gets the records before the FACES that name the new faces, a late joiner gets
+// them in its snapshot, and all hold the server's state (equal hashes).
+TEST(ServerSession, RefinementReachesEveryClient) {
+  const std::string path = kMeshDir + "/gltf/Box-draco.glb";
+  const std::string doc = upload(path, "box.glb");
+  const Mesh mesh = load(path);
+  auto a = Painter::join(doc), b = Painter::join(doc);
+  a->snapshot();
+  b->snapshot();
+  ASSERT_EQ(a->welcome["v"], 2);
+  // Close to one face: it covers the view, far more than a 4 px dot needs.
+  const Bounds bb = mesh_bounds(mesh);
+  const glm::vec3 mid = bb.centre(), size = bb.hi - bb.lo;
+  const Camera close = look_at_camera(mid + glm::vec3(0.03f, 0.02f, 1.2f * size.z), mid + glm::vec3(0.03f, 0.02f, 0.0f), {0, 1, 0},
+                                      30.0f, 640, 480, 0.01f, 100.0f);
+  const int id = a->op({{"op", "stroke"}, {"camera", protocol::encode_camera(close)}, {"points", json::array({{320, 240}})},
+                        {"radius", 4}, {"color", "#ff0000"}});
+  json r = a->reply_to(id);
+  ASSERT_EQ(r.value("type", ""), "ack") << r.dump();
+  b->until([&](const json& j) { return j.value("type", "") == "delta" && j["seq"] == r["seq"]; });
+  ASSERT_FALSE(a->records.empty()) << "no refinement on a box face";
+  EXPECT_EQ(b->records.size(), a->records.size());
+  EXPECT_EQ(a->entries.size(), mesh.faces.size() + 2 * a->records.size());
+  const std::string h = a->server_hash();
+  EXPECT_EQ(a->local_hash(), h);
+  EXPECT_EQ(b->local_hash(), h);
+  auto c = Painter::join(doc);
+  c->snapshot();
+  EXPECT_EQ(c->records.size(), a->records.size());
+  EXPECT_EQ(c->local_hash(), h);
+  // Undo goes back to the look before (the refinement stays): the clients agree again.
+  const int u = a->op({{"op", "undo"}});
+  ASSERT_EQ(a->reply_to(u).value("type", ""), "ack");
+  c->until_type("delta");
+  const std::string h2 = a->server_hash();
+  EXPECT_EQ(a->local_hash(), h2);
+  EXPECT_EQ(c->local_hash(), h2);
 }

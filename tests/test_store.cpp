@@ -626,3 +626,40 @@ TEST(Store, KeepsBeforePatchesOfRedoableOperations) {
   ASSERT_TRUE(back);
   EXPECT_EQ(back->state_hash(), doc->state_hash());
 }
+
+// A refined document (strokes on the big faces of a 12-face box, close up) comes back from the
+// store with the same mesh, state and undo: refinements are stored with their delta (schema 3).
+TEST(Store, RefinedDocumentRestores) {
+  TempDir dir;
+  const std::string id = "fedcba9876543210fedcba9876543210";
+  const std::string file = "gltf/Box-draco.glb";
+  auto s = open_ok(dir.str());
+  ASSERT_TRUE(s);
+  std::string err;
+  ASSERT_TRUE(s->create_document(record_for(id, file), &err)) << err;
+  auto doc = open_document(file);
+  const Bounds bb = mesh_bounds(doc->mesh());
+  const glm::vec3 mid = bb.centre(), size = bb.hi - bb.lo;
+  const Camera close = look_at_camera(mid + glm::vec3(0.03f, 0.02f, 1.2f * size.z), mid + glm::vec3(0.03f, 0.02f, 0.0f),
+                                      {0, 1, 0}, 30.0f, W, H, 0.01f, 100.0f);
+  apply_store(*doc, *s, id, DunkOp{Rgba8{200, 200, 200, 255}}, 1);
+  const Delta d = apply_store(*doc, *s, id, stroke(close, {glm::vec2(W / 2.0f, H / 2.0f)}, 4, kRed), 1);
+  ASSERT_FALSE(d.refinements.empty());
+  apply_store(*doc, *s, id, stroke(close, line_points({100, 100}, {500, 380}, 30), 3, kBlue), 2);
+  apply_store(*doc, *s, id, UndoOp{}, 1);
+  s.reset();
+  auto s2 = open_ok(dir.str());
+  ASSERT_TRUE(s2);
+  auto all = s2->load_all(&err);
+  ASSERT_TRUE(all) << err;
+  ASSERT_EQ(all->size(), 1u);
+  auto back = restore_ok((*all)[0]);
+  ASSERT_TRUE(back);
+  EXPECT_EQ(back->mesh().faces.size(), doc->mesh().faces.size());
+  EXPECT_EQ(back->refinements(), doc->refinements());
+  EXPECT_EQ(back->state_hash(), doc->state_hash());
+  EXPECT_EQ(back->render(close), doc->render(close));
+  apply_ok(*doc, UndoOp{}, 2);
+  apply_ok(*back, UndoOp{}, 2);
+  EXPECT_EQ(back->state_hash(), doc->state_hash());
+}

@@ -88,6 +88,8 @@ Document::Document(Mesh mesh, DocumentOptions options, Renderer& renderer)
     : mesh_(std::move(mesh)), options_(options), renderer_(&renderer) {
   if (std::string why = validate_mesh(mesh_); !why.empty()) throw std::invalid_argument(why);
   if (mesh_.face_group.empty()) mesh_.face_group.assign(mesh_.faces.size(), 0);
+  base_faces_ = mesh_.faces.size();
+  base_vertices_ = mesh_.positions.size();
   topology_ = Topology(mesh_, options_.topology);
   rays_ = std::make_unique<RayCaster>(mesh_);
   stamp_.assign(mesh_.faces.size(), 0);
@@ -302,7 +304,7 @@ void Document::repack_sources(Delta& d) {
     if (total < kMinRepackTexels) continue;
     std::vector<uint32_t> rest;
     for (uint32_t f : pf->second)
-      if (entries_[f].patch == pid) rest.push_back(f);
+      if (entries_[f].patch == pid && !retired(f)) rest.push_back(f);  // a retired face shows nothing
     std::sort(rest.begin(), rest.end());
     rest.erase(std::unique(rest.begin(), rest.end()), rest.end());
     if (rest.empty() || rest.size() > kMaxRepackFaces) continue;
@@ -453,12 +455,241 @@ std::variant<Delta, OpError> Document::apply(const Operation& op, UserId user) {
         else return apply_boundary(o, d);
       },
       op);
-  if (err) return *err;
+  // Refinement changes the mesh even when the stroke then paints nothing: that is kept (and
+  // sent, and stored) as an operation that paints nothing.
+  if (err && d.refinements.empty()) return *err;
   commit(d);
   update_stacks(history_.back());
   history_.back().times.total = ms_since(t0);
   Delta out = history_.back();
   return out;
+}
+
+// ---------------------------------------------------------------------------------------------
+// Faces that cross the near or far plane: the part inside the view volume, on the screen.
+
+namespace {
+// The face clipped to the depth range (z between -w and w, w > 0) in clip space, projected.
+std::vector<glm::vec2> clipped_polygon(const Mesh& m, uint32_t f, const glm::mat4& vp, int width, int height) {
+  std::vector<glm::vec4> poly;
+  for (int k = 0; k < 3; ++k) poly.push_back(vp * glm::vec4(m.positions[m.faces[f][k]], 1.0f));
+  auto clip = [&](auto dist) {
+    std::vector<glm::vec4> out;
+    for (size_t i = 0; i < poly.size(); ++i) {
+      const glm::vec4 a = poly[i], b = poly[(i + 1) % poly.size()];
+      const float da = dist(a), db = dist(b);
+      if (da >= 0) out.push_back(a);
+      if ((da >= 0) != (db >= 0)) out.push_back(a + (b - a) * (da / (da - db)));
+    }
+    poly.swap(out);
+  };
+  clip([](const glm::vec4& c) { return c.z + c.w; });          // near
+  clip([](const glm::vec4& c) { return c.w - c.z; });          // far
+  clip([](const glm::vec4& c) { return c.w - 1e-6f; });        // in front of the eye
+  std::vector<glm::vec2> s;
+  for (const glm::vec4& c : poly)
+    s.push_back({(c.x / c.w + 1.0f) * 0.5f * float(width), (1.0f - c.y / c.w) * 0.5f * float(height)});
+  return s;
+}
+
+bool clipped_box(const Mesh& m, uint32_t f, const glm::mat4& vp, int width, int height, glm::vec2& lo, glm::vec2& hi) {
+  const std::vector<glm::vec2> s = clipped_polygon(m, f, vp, width, height);
+  if (s.size() < 3) return false;
+  lo = glm::vec2(1e30f), hi = glm::vec2(-1e30f);
+  for (const glm::vec2& p : s) lo = glm::min(lo, p), hi = glm::max(hi, p);
+  return std::isfinite(lo.x) && std::isfinite(hi.x) && std::isfinite(lo.y) && std::isfinite(hi.y);
+}
+
+// Front-facing as ScreenTri::front() decides it, from the visible part.
+bool clip_facing(const Mesh& m, uint32_t f, const glm::mat4& vp) {
+  const std::vector<glm::vec2> s = clipped_polygon(m, f, vp, 2, 2);
+  double a = 0;
+  for (size_t i = 0; i < s.size(); ++i) {
+    const glm::vec2 p = s[i], q = s[(i + 1) % s.size()];
+    a += double(p.x) * q.y - double(p.y) * q.x;
+  }
+  return a < 0;
+}
+}  // namespace
+
+// ---------------------------------------------------------------------------------------------
+// Refinement (Refinement in document.h; PROTOCOL.md §4.6).
+
+// A half of a face's entry: the same patch, UVs and q at the half's corners. (u q, v q, q) is
+// linear over the face in 3D, so the midpoint's values are the mean of the edge's ends, and the
+// half shows exactly what the face showed.
+FaceEntry refined_half(const FaceEntry& e, int k, int which) {
+  auto P = [&](int i) { return glm::vec3(e.uv[size_t(i)] * e.q[size_t(i)], e.q[size_t(i)]); };
+  const int k1 = (k + 1) % 3, k2 = (k + 2) % 3;
+  const glm::vec3 mid = (P(k) + P(k1)) * 0.5f;
+  const glm::vec3 c[3] = {which == 0 ? P(k) : mid, which == 0 ? mid : P(k1), P(k2)};
+  FaceEntry out = e;
+  for (size_t j = 0; j < 3; ++j) {
+    out.q[j] = c[j].z;
+    out.uv[j] = glm::vec2(c[j].x, c[j].y) / c[j].z;
+  }
+  // Detail is a metric in the face's own parameter (detail.h): the half's parameter maps into
+  // the face's by A (columns: the half's edges in the face's parameter), so K' = A^T K A.
+  const glm::vec2 par[3] = {{0, 0}, {1, 0}, {0, 1}};
+  const glm::vec2 pm = (par[k] + par[k1]) * 0.5f;
+  const glm::vec2 h0 = which == 0 ? par[k] : pm, h1 = which == 0 ? pm : par[k1], h2 = par[k2];
+  const glm::mat2 A(h1 - h0, h2 - h0);
+  const glm::mat2 K(e.detail.xx, e.detail.xy, e.detail.xy, e.detail.yy);
+  const glm::mat2 R = glm::transpose(A) * K * A;
+  out.detail = Detail{R[0][0], 0.5f * (R[0][1] + R[1][0]), R[1][1]};
+  return out;
+}
+
+namespace {
+
+double edge_len2(const Mesh& m, uint32_t f, int k) {
+  const glm::dvec3 a(m.positions[m.faces[f][k]]), b(m.positions[m.faces[f][(k + 1) % 3]]);
+  const glm::dvec3 d = b - a;
+  return glm::dot(d, d);
+}
+
+int longest_edge(const Mesh& m, uint32_t f) {
+  int best = 0;
+  double l = edge_len2(m, f, 0);
+  for (int k = 1; k < 3; ++k)
+    if (const double lk = edge_len2(m, f, k); lk > l * (1.0 + 1e-9)) best = k, l = lk;
+  return best;
+}
+}  // namespace
+
+void Document::apply_refinement(const Refinement& r) {
+  const glm::uvec3 F = mesh_.faces[r.face];
+  const int k = r.edge, k1 = (k + 1) % 3, k2 = (k + 2) % 3;
+  if (r.vertex == mesh_.positions.size()) mesh_.positions.push_back(r.position);
+  const uint32_t m = r.vertex;
+  mesh_.faces.push_back({F[k], m, F[k2]});
+  mesh_.faces.push_back({m, F[k1], F[k2]});
+  const uint32_t g = mesh_.face_group[r.face];
+  mesh_.face_group.push_back(g);
+  mesh_.face_group.push_back(g);
+  if (mesh_.corner_uvs.size() == size_t(r.first_child) * 3) {
+    const size_t o = size_t(r.face) * 3;
+    const glm::vec2 ua = mesh_.corner_uvs[o + k], ub = mesh_.corner_uvs[o + k1], uc = mesh_.corner_uvs[o + k2];
+    const glm::vec2 um = (ua + ub) * 0.5f;
+    mesh_.corner_uvs.insert(mesh_.corner_uvs.end(), {ua, um, uc, um, ub, uc});
+  }
+  const FaceEntry parent = entries_[r.face];
+  entries_.push_back(refined_half(parent, k, 0));
+  entries_.push_back(refined_half(parent, k, 1));
+  stamp_.push_back(0);
+  stamp_.push_back(0);
+  if (auto it = patch_faces_.find(parent.patch); it != patch_faces_.end()) {
+    it->second.push_back(r.first_child);
+    it->second.push_back(r.first_child + 1);
+  }
+  retired_[r.face] = {r.first_child, uint8_t(k), F};
+  mesh_.faces[r.face] = {F[k], F[k], F[k]};
+  refinement_log_.push_back(r);
+}
+
+Mesh Document::base_mesh() const {
+  Mesh m;
+  m.positions.assign(mesh_.positions.begin(), mesh_.positions.begin() + ptrdiff_t(base_vertices_));
+  m.faces.assign(mesh_.faces.begin(), mesh_.faces.begin() + ptrdiff_t(base_faces_));
+  for (const auto& [f, s] : retired_)
+    if (f < base_faces_) m.faces[f] = s.triangle;
+  m.face_group.assign(mesh_.face_group.begin(), mesh_.face_group.begin() + ptrdiff_t(base_faces_));
+  m.group_names = mesh_.group_names;
+  if (mesh_.corner_uvs.size() >= base_faces_ * 3)
+    m.corner_uvs.assign(mesh_.corner_uvs.begin(), mesh_.corner_uvs.begin() + ptrdiff_t(base_faces_ * 3));
+  m.wrap_u = mesh_.wrap_u, m.wrap_v = mesh_.wrap_v;
+  return m;
+}
+
+void Document::apply_refinements(const std::vector<Refinement>& rs) {
+  for (size_t i = 0; i < rs.size();) {
+    const Refinement& r = rs[i];
+    apply_refinement(r);
+    if (r.twin != kNoFace && i + 1 < rs.size()) {
+      const Refinement& t = rs[i + 1];
+      apply_refinement(t);
+      topology_.bisect(mesh_, r.face, r.edge, r.first_child, t.face, t.edge, t.first_child);
+      i += 2;
+    } else {
+      topology_.bisect(mesh_, r.face, r.edge, r.first_child, kNoFace, 0, 0);
+      i += 1;
+    }
+  }
+}
+
+// Rivara's longest-edge bisection: a face is halved across its longest edge together with the
+// face across that edge, once that edge is the neighbour's longest too (else the neighbour is
+// refined first). The mesh stays conforming (no T-junctions: the surface walk, flood fill and
+// boundary edges see the halves as ordinary faces) and the angles stay bounded.
+bool Document::bisect_lepp(uint32_t f, Delta& d, size_t& budget, int depth) {
+  for (int guard = 0; !retired(f); ++guard) {
+    if (budget < 4 || depth > 64 || guard > 64) return false;
+    const int e = longest_edge(mesh_, f);
+    const uint32_t n = topology_.raw_neighbour(f, e);
+    int en = -1;
+    if (n != kNoFace)
+      for (int j = 0; j < 3; ++j)
+        if (topology_.raw_neighbour(n, j) == f) en = j;
+    if (n != kNoFace && en >= 0 && longest_edge(mesh_, n) != en) {
+      if (!bisect_lepp(n, d, budget, depth + 1)) return false;
+      continue;
+    }
+    const glm::uvec3 F = mesh_.faces[f];
+    const glm::vec3 mid = (mesh_.positions[F[e]] + mesh_.positions[F[(e + 1) % 3]]) * 0.5f;
+    std::vector<Refinement> rs;
+    Refinement r;
+    r.face = f, r.edge = uint8_t(e), r.position = mid;
+    r.vertex = uint32_t(mesh_.positions.size());
+    r.first_child = uint32_t(mesh_.faces.size());
+    r.twin = (n != kNoFace && en >= 0) ? n : kNoFace;
+    rs.push_back(r);
+    if (r.twin != kNoFace) {
+      const glm::uvec3 N = mesh_.faces[n];
+      Refinement t;
+      t.face = n, t.edge = uint8_t(en), t.position = mid;
+      // The twin shares the midpoint when it uses the same two vertices; a seam (the file split
+      // its vertices there) gets a second vertex at the same position.
+      const bool shared = (N[en] == F[(e + 1) % 3] && N[(en + 1) % 3] == F[e]) || (N[en] == F[e] && N[(en + 1) % 3] == F[(e + 1) % 3]);
+      t.vertex = shared ? r.vertex : r.vertex + 1;
+      t.first_child = r.first_child + 2;
+      rs.push_back(t);
+    }
+    apply_refinements(rs);
+    d.refinements.insert(d.refinements.end(), rs.begin(), rs.end());
+    budget -= 2 * rs.size();
+  }
+  return true;
+}
+
+RayCaster::Hit Document::leaf_of(RayCaster::Hit h) const {
+  for (auto it = retired_.find(h.face); it != retired_.end(); it = retired_.find(h.face)) {
+    const int k = it->second.edge, k1 = (k + 1) % 3, k2 = (k + 2) % 3;
+    const float la = h.bary[k], lb = h.bary[k1], lc = h.bary[k2];
+    if (la >= lb) {
+      h.face = it->second.first_child;
+      h.bary = {la - lb, 2.0f * lb, lc};
+    } else {
+      h.face = it->second.first_child + 1;
+      h.bary = {2.0f * la, lb - la, lc};
+    }
+  }
+  return h;
+}
+
+void Document::restore_where(Delta& d, uint32_t f, const FaceEntry& expect, const FaceEntry& value, bool dry,
+                             PatchId* need) {
+  if (auto it = retired_.find(f); it != retired_.end()) {
+    for (int which = 0; which < 2; ++which)
+      restore_where(d, it->second.first_child + uint32_t(which), refined_half(expect, it->second.edge, which),
+                    refined_half(value, it->second.edge, which), dry, need);
+    return;
+  }
+  if (!(entries_[f] == expect)) return;
+  if (dry) {
+    if (need) *need = value.patch;
+    return;
+  }
+  set_entry(d, f, value);
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -481,23 +712,6 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
 
   // 1. Painted faces: walk the adjacency from the seed face(s), keeping faces whose projection
   //    comes within the radius of the stroke, never crossing a boundary edge.
-  std::vector<uint32_t> seeds;
-  if (!op.laser) {
-    for (const glm::vec2& p : op.points)
-      if (auto hit = rays_->first_hit(ray_through(cam, p))) {
-        seeds.push_back(hit->face);
-        break;
-      }
-  } else {
-    // Laser: every surface the rays through the stroke's points cross seeds the walk.
-    std::unordered_set<uint32_t> seen;
-    const size_t step = std::max<size_t>(1, op.points.size() / 256);
-    for (size_t i = 0; i < op.points.size(); i += step)
-      for (const RayCaster::Hit& h : rays_->all_hits(ray_through(cam, op.points[i])))
-        if (seen.insert(h.face).second) seeds.push_back(h.face);
-  }
-  if (seeds.empty()) return OpError{"off_model", "the stroke does not touch the model"};
-
   struct Painted {
     uint32_t face;
     ScreenTri st;
@@ -507,30 +721,97 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
     int layer = 0;
   };
   std::vector<Painted> painted;
-  const uint32_t cur = next_stamp();
-  std::deque<uint32_t> queue;
-  for (uint32_t s : seeds)
-    if (stamp_[s] != cur) stamp_[s] = cur, queue.push_back(s);
-  // Normal mode keeps faces facing the viewer the way the seed does (front-facing on a closed
-  // model; the visible inside of an open one, such as a cup's, works the same way).
-  bool seed_front = true;
-  if (!op.laser) {
-    ScreenTri st;
-    if (project_face(mesh_, seeds[0], vp, cam.width, cam.height, st)) seed_front = st.front();
-  }
+  std::vector<uint32_t> seeds, clipped;  // clipped: faces near the stroke crossing the near or far plane
   const float reach = op.radius + 1.0f;  // the brush's anti-aliased rim reaches one pixel out
-  while (!queue.empty()) {
-    const uint32_t f = queue.front();
-    queue.pop_front();
-    ScreenTri st;
-    if (!project_face(mesh_, f, vp, cam.width, cam.height, st)) continue;
-    if (std::abs(st.area2) < 1e-6f) continue;  // edge-on or degenerate: nothing to paint
-    if (!op.laser && st.front() != seed_front) continue;
-    if (!triangle_within(st.s, line, reach)) continue;
-    painted.push_back({f, st});
-    for (int k = 0; k < 3; ++k) {
-      const uint32_t n = topology_.neighbour(f, k);
-      if (n != kNoFace && stamp_[n] != cur) stamp_[n] = cur, queue.push_back(n);
+  glm::vec2 line_lo(1e30f), line_hi(-1e30f);
+  for (const glm::vec2& p : op.points) line_lo = glm::min(line_lo, p - reach), line_hi = glm::max(line_hi, p + reach);
+  auto search = [&]() {
+    seeds.clear();
+    painted.clear();
+    clipped.clear();
+    if (!op.laser) {
+      for (const glm::vec2& p : op.points)
+        if (auto hit = rays_->first_hit(ray_through(cam, p))) {
+          seeds.push_back(leaf_of(*hit).face);
+          break;
+        }
+    } else {
+      // Laser: every surface the rays through the stroke's points cross seeds the walk.
+      std::unordered_set<uint32_t> seen;
+      const size_t step = std::max<size_t>(1, op.points.size() / 256);
+      for (size_t i = 0; i < op.points.size(); i += step)
+        for (const RayCaster::Hit& h : rays_->all_hits(ray_through(cam, op.points[i])))
+          if (const uint32_t f = leaf_of(h).face; seen.insert(f).second) seeds.push_back(f);
+    }
+    if (seeds.empty()) return;
+    const uint32_t cur = next_stamp();
+    std::deque<uint32_t> queue;
+    for (uint32_t s : seeds)
+      if (stamp_[s] != cur) stamp_[s] = cur, queue.push_back(s);
+    // Normal mode keeps faces facing the viewer the way the seed does (front-facing on a closed
+    // model; the visible inside of an open one, such as a cup's, works the same way).
+    bool seed_front = true;
+    if (!op.laser) {
+      ScreenTri st;
+      if (project_face(mesh_, seeds[0], vp, cam.width, cam.height, st)) seed_front = st.front();
+      else if (options_.refine) seed_front = clip_facing(mesh_, seeds[0], vp);
+    }
+    while (!queue.empty()) {
+      const uint32_t f = queue.front();
+      queue.pop_front();
+      ScreenTri st;
+      if (!project_face(mesh_, f, vp, cam.width, cam.height, st)) {
+        // Reaching behind the eye (or past the far plane): its part inside the view may be
+        // under the brush; refinement splits it there.
+        glm::vec2 lo, hi;
+        if (options_.refine && clipped_box(mesh_, f, vp, cam.width, cam.height, lo, hi) &&
+            lo.x <= line_hi.x && hi.x >= line_lo.x && lo.y <= line_hi.y && hi.y >= line_lo.y &&
+            (op.laser || clip_facing(mesh_, f, vp) == seed_front))
+          clipped.push_back(f);
+        continue;
+      }
+      if (std::abs(st.area2) < 1e-6f) continue;  // edge-on or degenerate: nothing to paint
+      if (!op.laser && st.front() != seed_front) continue;
+      if (!triangle_within(st.s, line, reach)) continue;
+      painted.push_back({f, st});
+      for (int k = 0; k < 3; ++k) {
+        const uint32_t n = topology_.neighbour(f, k);
+        if (n != kNoFace && stamp_[n] != cur) stamp_[n] = cur, queue.push_back(n);
+      }
+    }
+  };
+  search();
+  if (seeds.empty()) return OpError{"off_model", "the stroke does not touch the model"};
+  // 1b. Refinement (the paper's future work, "subdividing big faces"): a face much larger on the
+  //     screen than the part of it the stroke needs, or one crossing the near or far plane, is
+  //     halved (longest edge first) and the search runs again on the halves, until every face
+  //     painted is about the stroke's size or the budget is spent. The new patch then covers what
+  //     the stroke paints, not the whole face.
+  if (options_.refine) {
+    size_t budget = options_.refine_budget;
+    for (int round = 0; round < 40; ++round) {
+      std::vector<uint32_t> big = clipped;
+      for (const Painted& p : painted) {
+        // Texels a patch of the face needs at its detail in this view (one per pixel at least).
+        glm::vec2 dens(1.0f);
+        if (!entries_[p.face].detail.empty()) {
+          const glm::vec2 sd = screen_density(entries_[p.face].detail, screen_edges(p.st));
+          if (sd.x > 0.0f) dens = glm::clamp(sd, glm::vec2(1.0f), glm::vec2(kMaxDensity));
+        }
+        const double per_px = double(dens.x) * double(dens.y);
+        const double texels = 0.5 * std::abs(double(p.st.area2)) * per_px;
+        if (texels <= options_.refine_min_texels) continue;
+        glm::vec2 lo = glm::min(glm::min(p.st.s[0], p.st.s[1]), p.st.s[2]), hi = glm::max(glm::max(p.st.s[0], p.st.s[1]), p.st.s[2]);
+        lo = glm::max(lo, line_lo), hi = glm::min(hi, line_hi);
+        const double need = std::max(16.0 * 16.0, double(std::max(0.0f, hi.x - lo.x)) * double(std::max(0.0f, hi.y - lo.y))) * per_px;
+        if (texels > options_.refine_ratio * need) big.push_back(p.face);
+      }
+      if (big.empty()) break;
+      const size_t before = d.refinements.size();
+      for (uint32_t f : big)
+        if (!retired(f) && !bisect_lepp(f, d, budget, 0)) break;
+      if (d.refinements.size() == before) break;
+      search();
     }
   }
   if (painted.empty()) return OpError{"off_model", "the stroke does not touch any paintable face"};
@@ -883,7 +1164,7 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
 uint32_t Document::pick_face(const Camera& camera, glm::vec2 point) const {
   if (!camera_problem(camera).empty()) return kNoFace;
   auto hit = rays_->first_hit(ray_through(camera, point));
-  return hit ? hit->face : kNoFace;
+  return hit ? leaf_of(*hit).face : kNoFace;
 }
 
 namespace {
@@ -902,6 +1183,7 @@ std::optional<Rgba8> Document::pick_color(const Camera& camera, glm::vec2 point)
   if (!camera_problem(camera).empty()) return std::nullopt;
   auto hit = rays_->first_hit(ray_through(camera, point));
   if (!hit) return std::nullopt;
+  hit = leaf_of(*hit);
   const FaceEntry& e = entries_[hit->face];
   return sample_nearest(*patches_.at(e.patch), e.uv_at(hit->bary));
 }
@@ -939,6 +1221,7 @@ std::optional<OpError> Document::apply_fill(const FillOp& op, Delta& d) {
   if (!std::isfinite(op.point.x) || !std::isfinite(op.point.y)) return OpError{"bad_value", "point must be finite"};
   auto hit = rays_->first_hit(ray_through(op.camera, op.point));
   if (!hit) return OpError{"off_model", "nothing of the model under the fill point"};
+  hit = leaf_of(*hit);
   const uint32_t seed = hit->face;
   const FaceEntry& se = entries_[seed];
   const Rgba8 clicked = sample_nearest(*patches_.at(se.patch), se.uv_at(hit->bary));
@@ -1174,7 +1457,8 @@ std::optional<OpError> Document::apply_dunk(const DunkOp& op, Delta& d) {
   base_color_ = c;
   const FaceEntry e = flat_entry(p->id);
   d.faces.reserve(entries_.size());
-  for (uint32_t f = 0; f < entries_.size(); ++f) set_entry(d, f, e);
+  for (uint32_t f = 0; f < entries_.size(); ++f)
+    if (!retired(f)) set_entry(d, f, e);
   return std::nullopt;
 }
 
@@ -1197,7 +1481,7 @@ void Document::update_stacks(const Delta& d) {
   }
 }
 
-std::optional<OpError> Document::replay(const Delta& stored) {
+std::optional<OpError> Document::replay(const Delta& stored, bool derive_befores) {
   // A delta from before faces carried their detail: each face's detail is what its patch holds
   // (texel metric of its UVs), the old rule's estimate.
   std::optional<Delta> derived;
@@ -1236,9 +1520,26 @@ std::optional<OpError> Document::replay(const Delta& stored) {
   auto known = [&](PatchId id) {
     return patches_.count(id) || std::any_of(d.new_patches.begin(), d.new_patches.end(), [&](const PatchPtr& p) { return p->id == id; });
   };
-  for (const FaceChange& c : d.faces)
-    if (c.face >= entries_.size() || !known(c.after.patch))
-      return bad("delta " + std::to_string(d.seq) + " sets face " + std::to_string(c.face) + " to an unknown patch or past the last face");
+  {
+    // Refinements: each halves a live face at a midpoint that is appended or already exists,
+    // its halves appended next; a twin record follows its pair.
+    size_t nf = mesh_.faces.size(), nv = mesh_.positions.size();
+    std::unordered_set<uint32_t> halved;
+    for (size_t i = 0; i < d.refinements.size(); ++i) {
+      const Refinement& r = d.refinements[i];
+      const bool ok = r.face < nf && !retired(r.face) && !halved.count(r.face) && r.edge < 3 && r.vertex <= nv &&
+                      r.first_child == nf && std::isfinite(r.position.x) && std::isfinite(r.position.y) &&
+                      std::isfinite(r.position.z) &&
+                      (r.twin == kNoFace || (i + 1 < d.refinements.size() && d.refinements[i + 1].face == r.twin));
+      if (!ok) return bad("delta " + std::to_string(d.seq) + " has an invalid refinement of face " + std::to_string(r.face));
+      halved.insert(r.face);
+      nv += r.vertex == nv;
+      nf += 2;
+    }
+    for (const FaceChange& c : d.faces)
+      if (c.face >= nf || !known(c.after.patch))
+        return bad("delta " + std::to_string(d.seq) + " sets face " + std::to_string(c.face) + " to an unknown patch or past the last face");
+  }
   for (const BoundaryChange& b : d.boundaries)
     if (b.a >= mesh_.positions.size() || b.b >= mesh_.positions.size())
       return bad("delta " + std::to_string(d.seq) + " names a vertex past the last");
@@ -1246,14 +1547,18 @@ std::optional<OpError> Document::replay(const Delta& stored) {
     insert_patch(p);
     next_patch_ = std::max(next_patch_, p->id + 1);
   }
-  note_patch_faces(d);
-  for (const FaceChange& c : d.faces) entries_[c.face] = c.after;
-  for (const BoundaryChange& b : d.boundaries)
-    topology_.set_user_boundary(edge_key(topology_.weld(b.a), topology_.weld(b.b)), b.after);
-  if (d.base_after) base_color_ = *d.base_after;
-  seq_ = d.seq;
+  apply_refinements(d.refinements);
   history_.push_back(d);
-  update_stacks(d);
+  Delta& kept = history_.back();
+  if (derive_befores)
+    for (FaceChange& c : kept.faces) c.before = entries_[c.face];
+  note_patch_faces(kept);
+  for (const FaceChange& c : kept.faces) entries_[c.face] = c.after;
+  for (const BoundaryChange& b : kept.boundaries)
+    topology_.set_user_boundary(edge_key(topology_.weld(b.a), topology_.weld(b.b)), b.after);
+  if (kept.base_after) base_color_ = *kept.base_after;
+  seq_ = kept.seq;
+  update_stacks(kept);
   return std::nullopt;
 }
 
@@ -1270,7 +1575,8 @@ std::vector<PatchId> Document::reachable_patches() const {
   std::unordered_set<PatchId> live{base_patch_};
   if (texture_patch_) live.insert(texture_patch_);
   live.insert(import_patches_.begin(), import_patches_.end());
-  for (const FaceEntry& e : entries_) live.insert(e.patch);
+  for (uint32_t f = 0; f < entries_.size(); ++f)
+    if (!retired(f)) live.insert(entries_[f].patch);
   // An operation on an undo or redo stack can be toggled any number of times (undo, redo, undo
   // ...), each bringing back its `before` or its `after`: both stay alive while it is held.
   for (const auto* stacks : {&undo_, &redo_})
@@ -1363,7 +1669,8 @@ bool Document::make_resident(PatchId id) {
 size_t Document::held_only_bytes(std::vector<PatchId>* held_only) const {
   std::unordered_set<PatchId> shown{base_patch_, texture_patch_};
   shown.insert(import_patches_.begin(), import_patches_.end());
-  for (const FaceEntry& e : entries_) shown.insert(e.patch);
+  for (uint32_t f = 0; f < entries_.size(); ++f)
+    if (!retired(f)) shown.insert(entries_[f].patch);
   size_t bytes = 0;
   for (PatchId id : reachable_patches()) {
     if (shown.count(id)) continue;
@@ -1450,11 +1757,15 @@ std::optional<OpError> Document::apply_undo(UserId user, Delta& d) {
   // Only faces still as the undone operation left them go back: paint laid since, by anyone,
   // is never damaged. Nothing is re-rendered; the earlier entries and patches still exist
   // (in memory, or read back from the store first).
-  for (const FaceChange& c : t.faces)
-    if (entries_[c.face] == c.after && !make_resident(c.before.patch))
-      return OpError{"undo_unavailable", "patch " + std::to_string(c.before.patch) + " of the state to go back to cannot be read back"};
-  for (const FaceChange& c : t.faces)
-    if (entries_[c.face] == c.after) set_entry(d, c.face, c.before);
+  // A face refined since shows through its halves: they go back where they still show what
+  // the operation left (restore_where).
+  for (const FaceChange& c : t.faces) {
+    PatchId need = 0;
+    restore_where(d, c.face, c.after, c.before, true, &need);
+    if (need && !make_resident(need))
+      return OpError{"undo_unavailable", "patch " + std::to_string(need) + " of the state to go back to cannot be read back"};
+  }
+  for (const FaceChange& c : t.faces) restore_where(d, c.face, c.after, c.before, false, nullptr);
   for (const BoundaryChange& b : t.boundaries) {
     const uint64_t key = edge_key(topology_.weld(b.a), topology_.weld(b.b));
     if (topology_.user_boundary(key) == b.after) {
@@ -1476,11 +1787,13 @@ std::optional<OpError> Document::apply_redo(UserId user, Delta& d) {
   const uint64_t target = stack.back();
   const Delta& t = history_[target - 1];
   d.target_seq = target;
-  for (const FaceChange& c : t.faces)
-    if (entries_[c.face] == c.before && !make_resident(c.after.patch))
-      return OpError{"undo_unavailable", "patch " + std::to_string(c.after.patch) + " of the state to go back to cannot be read back"};
-  for (const FaceChange& c : t.faces)
-    if (entries_[c.face] == c.before) set_entry(d, c.face, c.after);
+  for (const FaceChange& c : t.faces) {
+    PatchId need = 0;
+    restore_where(d, c.face, c.before, c.after, true, &need);
+    if (need && !make_resident(need))
+      return OpError{"undo_unavailable", "patch " + std::to_string(need) + " of the state to go back to cannot be read back"};
+  }
+  for (const FaceChange& c : t.faces) restore_where(d, c.face, c.before, c.after, false, nullptr);
   for (const BoundaryChange& b : t.boundaries) {
     const uint64_t key = edge_key(topology_.weld(b.a), topology_.weld(b.b));
     if (topology_.user_boundary(key) == b.before) {
@@ -1525,6 +1838,7 @@ Image Document::render(const Camera& camera) const {
   req.depth_test = true;
   std::unordered_map<PatchId, size_t> idx;
   for (uint32_t f = 0; f < entries_.size(); ++f) {
+    if (retired(f)) continue;
     const FaceEntry& e = entries_[f];
     auto [it, fresh] = idx.try_emplace(e.patch, req.batches.size());
     if (fresh) req.batches.push_back({patches_.at(e.patch), {}});
@@ -1535,8 +1849,15 @@ Image Document::render(const Camera& camera) const {
 
 uint64_t Document::state_hash() const {
   uint64_t h = 0xcbf29ce484222325ull;
+  for (const Refinement& r : refinement_log_) {  // the refined mesh (PROTOCOL.md §9.4)
+    const uint32_t w[3] = {r.face, r.edge, r.vertex};
+    h = fnv(h, w, sizeof w);
+    h = fnv(h, &r.position, sizeof r.position);
+  }
   std::vector<PatchId> used;
-  for (const FaceEntry& e : entries_) {
+  for (uint32_t f = 0; f < entries_.size(); ++f) {
+    if (retired(f)) continue;  // shows nothing (its halves are hashed)
+    const FaceEntry& e = entries_[f];
     h = fnv(h, &e.patch, sizeof e.patch);
     h = fnv(h, e.uv.data(), sizeof e.uv);
     h = fnv(h, e.q.data(), sizeof e.q);
@@ -1556,7 +1877,8 @@ uint64_t Document::state_hash() const {
 
 size_t Document::painted_face_count() const {
   size_t n = 0;
-  for (const FaceEntry& e : entries_)
+  for (uint32_t f = 0; f < entries_.size(); ++f)
+    if (const FaceEntry& e = entries_[f]; !retired(f))
     n += (e.patch != base_patch_ && e.patch != texture_patch_ &&
           std::find(import_patches_.begin(), import_patches_.end(), e.patch) == import_patches_.end());
   return n;
@@ -1564,13 +1886,15 @@ size_t Document::painted_face_count() const {
 
 size_t Document::live_patch_count() const {
   std::unordered_set<PatchId> used;
-  for (const FaceEntry& e : entries_) used.insert(e.patch);
+  for (uint32_t f = 0; f < entries_.size(); ++f)
+    if (!retired(f)) used.insert(entries_[f].patch);
   return used.size();
 }
 
 size_t Document::live_texel_count() const {
   std::unordered_set<PatchId> used;
-  for (const FaceEntry& e : entries_) used.insert(e.patch);
+  for (uint32_t f = 0; f < entries_.size(); ++f)
+    if (!retired(f)) used.insert(entries_[f].patch);
   size_t n = 0;
   for (PatchId id : used) {
     const Image& img = patches_.at(id)->image;

@@ -19,10 +19,11 @@
 #include "mesh.h"
 #include "ops.h"
 #include "render_api.h"
+#include "raycast.h"
 
 namespace chameleon {
 
-class RayCaster;
+
 
 // (patch, three UVs) of one face. UVs are in [0,1] of the patch, v = 0 at its top row.
 //
@@ -68,6 +69,27 @@ struct PhaseTimes {
 
 using UserId = uint32_t;
 
+// One bisection of a face (refinement; PROTOCOL.md §4.6): face `face` = (v0, v1, v2) is halved
+// across its edge `edge` (corners edge, edge + 1) at vertex `vertex` (appended with `position`
+// when it equals the vertex count, else an existing vertex there). Its two halves are appended
+// as faces `first_child` = (v_e, m, v_e+2) and `first_child` + 1 = (m, v_e+1, v_e+2) and show
+// exactly what the face showed; the face is retired (its triangle becomes (v_e, v_e, v_e)).
+// `twin` is the face across the edge, halved by the next record (kNoFace on an open edge).
+// Refinement is never undone (an undo that coarsened would destroy later paint).
+struct Refinement {
+  uint32_t face = 0;
+  uint8_t edge = 0;
+  uint32_t vertex = 0;
+  glm::vec3 position{0.0f};
+  uint32_t first_child = 0;
+  uint32_t twin = kNoFace;
+  bool operator==(const Refinement&) const = default;
+};
+
+// The entry a half of a face gets when refinement splits the face across its edge `edge`
+// (which 0: the half at corner edge, 1: the half at corner edge + 1): what the face showed there.
+FaceEntry refined_half(const FaceEntry& e, int edge, int which);
+
 // What one operation changed. Applying `after` of every FaceChange to the state before gives the
 // state after; new_patches are the patches the operation created (immutable from now on).
 struct Delta {
@@ -76,6 +98,7 @@ struct Delta {
   UserId user = 0;
   std::optional<uint64_t> target_seq;  // for undo / redo: the operation undone or redone
   std::vector<PatchPtr> new_patches;
+  std::vector<Refinement> refinements;  // applied first, in order (a stroke on big faces)
   std::vector<FaceChange> faces;       // sorted by face index
   std::vector<BoundaryChange> boundaries;
   std::optional<Rgba8> base_before, base_after;
@@ -106,6 +129,15 @@ struct DocumentOptions {
   // holds every committed patch), the oldest of them leave memory and are read back when an
   // undo or redo needs them; without one, the oldest undo steps are dropped. Undo stays exact.
   size_t undo_bytes = size_t(256) << 20;
+  // Refinement: a stroke halves the faces it touches (longest edge first, keeping the mesh
+  // conforming) while a face's patch would need over refine_min_texels texels and over
+  // refine_ratio times what the part of the screen the stroke covers needs, and faces that
+  // cross the near or far plane near the stroke; at most refine_budget new faces per stroke.
+  // false: the paper's behaviour (a face is re-projected whole).
+  bool refine = true;
+  double refine_ratio = 4.0;
+  double refine_min_texels = 256.0 * 256.0;
+  size_t refine_budget = 4096;
 };
 
 // Reads back a patch that left memory (Document::enforce_undo_budget); null if it cannot.
@@ -137,7 +169,9 @@ class Document {
   // `after`, and rebuilds history and the undo / redo stacks exactly as apply() left them.
   // Deltas must come in seq order, starting from a fresh document; a delta that does not fit
   // (wrong seq, unknown patch, face out of range) is refused with the reason and changes nothing.
-  std::optional<OpError> replay(const Delta& delta);
+  // derive_befores: the delta's `before` entries were not stored; each is what the face holds
+  // when the delta is replayed (after the delta's refinements).
+  std::optional<OpError> replay(const Delta& delta, bool derive_befores = false);
 
   // Seqs of the operations some user can still undo or redo (on an undo or redo stack).
   std::vector<uint64_t> held_seqs() const;
@@ -165,6 +199,14 @@ class Document {
   uint32_t pick_face(const Camera& camera, glm::vec2 point) const;
 
   const Mesh& mesh() const { return mesh_; }
+  // Every refinement so far, in order (the mesh is the loaded one plus these).
+  const std::vector<Refinement>& refinements() const { return refinement_log_; }
+  size_t base_face_count() const { return base_faces_; }
+  size_t base_vertex_count() const { return base_vertices_; }
+  // A face halved by a refinement (its triangle is degenerate; its halves show it now).
+  bool retired(uint32_t f) const { return retired_.count(f) != 0; }
+  // The mesh as loaded (before any refinement): what a client receives before the records.
+  Mesh base_mesh() const;
   const Topology& topology() const { return topology_; }
   const std::vector<FaceEntry>& entries() const { return entries_; }
   const std::unordered_map<PatchId, PatchPtr>& patches() const { return patches_; }
@@ -241,6 +283,22 @@ class Document {
   // Copies of the imported texture for faces whose UVs cross a tile of a repeating sampler
   // (made with the document from the mesh alone; kept, like the texture, for undo).
   std::vector<PatchId> import_patches_;
+  // Refinement (Refinement above): retired face -> its first child and the edge it was split at.
+  struct Split {
+    uint32_t first_child;
+    uint8_t edge;
+    glm::uvec3 triangle;  // the face's vertices before it was retired
+  };
+  std::unordered_map<uint32_t, Split> retired_;
+  std::vector<Refinement> refinement_log_;
+  size_t base_faces_ = 0, base_vertices_ = 0;
+  void apply_refinement(const Refinement& r);
+  void apply_refinements(const std::vector<Refinement>& rs);  // records and topology
+  bool bisect_lepp(uint32_t f, Delta& d, size_t& budget, int depth);
+  // A ray hit on the loaded mesh (the ray caster's) moved down to the face that shows the point now.
+  RayCaster::Hit leaf_of(RayCaster::Hit h) const;
+  // Sets `value` on f where f still shows `expect` (undo / redo), through a retired face's halves.
+  void restore_where(Delta& d, uint32_t f, const FaceEntry& expect, const FaceEntry& value, bool dry, PatchId* need);
   void unwrap_imported_texture();
   Rgba8 base_color_{255, 255, 255, 255};
   uint64_t seq_ = 0;

@@ -97,6 +97,89 @@ Topology::Topology(const Mesh& mesh, Options options) {
   }
 }
 
+namespace {
+uint64_t pos_hash(const glm::vec3& p) {
+  PosKey k{float_bits(p.x), float_bits(p.y), float_bits(p.z)};
+  return uint64_t(PosHash{}(k));
+}
+}  // namespace
+
+uint32_t Topology::weld_new(const Mesh& mesh, uint32_t vertex) {
+  // A new midpoint welds to a vertex at exactly the same position (the twin's midpoint, or a
+  // file vertex), found by position hash among all vertices (indexed on first use).
+  if (vertex < weld_.size() && weld_[vertex] != ~0u) return weld_[vertex];
+  if (by_pos_.empty())
+    for (uint32_t i = 0; i < weld_.size(); ++i) by_pos_.emplace(pos_hash(mesh.positions[i]), i);
+  if (weld_.size() < mesh.positions.size()) weld_.resize(mesh.positions.size(), ~0u);
+  const glm::vec3& p = mesh.positions[vertex];
+  const uint64_t h = pos_hash(p);
+  uint32_t id = ~0u;
+  auto range = by_pos_.equal_range(h);
+  for (auto it = range.first; it != range.second && id == ~0u; ++it) {
+    const glm::vec3& q = mesh.positions[it->second];
+    if (float_bits(q.x) == float_bits(p.x) && float_bits(q.y) == float_bits(p.y) && float_bits(q.z) == float_bits(p.z))
+      id = weld_[it->second];
+  }
+  if (id == ~0u) id = uint32_t(welded_count_++);
+  weld_[vertex] = id;
+  by_pos_.emplace(h, vertex);
+  return id;
+}
+
+void Topology::bisect(const Mesh& mesh, uint32_t f, int k, uint32_t first, uint32_t twin, int twin_k,
+                      uint32_t twin_first) {
+  const size_t nf = mesh.faces.size();
+  wfaces_.resize(nf, glm::uvec3(0));
+  adj_.resize(nf * 3, kNoFace);
+  group_edge_.resize(nf * 3, 0);
+  // One side: the parent's outer edges go to its children; its split edge's halves pair with
+  // the twin's children (the twin's edge runs the other way: its first child holds our second
+  // half).
+  auto side = [&](uint32_t p, int pk, uint32_t c0) {
+    const uint32_t c1 = c0 + 1;
+    for (uint32_t c : {c0, c1})
+      wfaces_[c] = {weld_new(mesh, mesh.faces[c][0]), weld_new(mesh, mesh.faces[c][1]), weld_new(mesh, mesh.faces[c][2])};
+    const size_t P = size_t(p) * 3;
+    const int k1 = (pk + 1) % 3, k2 = (pk + 2) % 3;
+    // child 0 = (v_k, m, v_k2): edge 1 (m, v_k2) is internal, edge 2 (v_k2, v_k) is the parent's edge k2.
+    // child 1 = (m, v_k1, v_k2): edge 1 (v_k1, v_k2) is the parent's edge k1, edge 2 (v_k2, m) internal.
+    adj_[size_t(c0) * 3 + 1] = c1, adj_[size_t(c1) * 3 + 2] = c0;
+    auto hand_over = [&](int parent_edge, uint32_t child, int child_edge) {
+      const uint32_t n = adj_[P + size_t(parent_edge)];
+      adj_[size_t(child) * 3 + size_t(child_edge)] = n;
+      group_edge_[size_t(child) * 3 + size_t(child_edge)] = group_edge_[P + size_t(parent_edge)];
+      if (n != kNoFace)
+        for (int j = 0; j < 3; ++j)
+          if (adj_[size_t(n) * 3 + size_t(j)] == p) adj_[size_t(n) * 3 + size_t(j)] = child;
+    };
+    hand_over(k2, c0, 2);
+    hand_over(k1, c1, 1);
+    group_edge_[size_t(c0) * 3] = group_edge_[size_t(c1) * 3] = group_edge_[P + size_t(pk)];
+    // A marked edge's halves are marked.
+    const glm::uvec3& w = wfaces_[p];
+    if (user_.count(edge_key(w[pk], w[k1]))) {
+      user_.insert(edge_key(wfaces_[c0][0], wfaces_[c0][1]));
+      user_.insert(edge_key(wfaces_[c1][0], wfaces_[c1][1]));
+    }
+  };
+  const bool same_way = twin != kNoFace && wfaces_[twin][twin_k] == wfaces_[f][k];  // inconsistently oriented pair
+  side(f, k, first);
+  if (twin != kNoFace) {
+    side(twin, twin_k, twin_first);
+    const uint32_t a = same_way ? twin_first : twin_first + 1, b = same_way ? twin_first + 1 : twin_first;
+    adj_[size_t(first) * 3] = a, adj_[size_t(a) * 3] = first;
+    adj_[size_t(first + 1) * 3] = b, adj_[size_t(b) * 3] = first + 1;
+  } else {
+    adj_[size_t(first) * 3] = adj_[size_t(first + 1) * 3] = kNoFace;
+  }
+  for (uint32_t p : {f, twin}) {
+    if (p == kNoFace) continue;
+    for (int j = 0; j < 3; ++j) adj_[size_t(p) * 3 + size_t(j)] = kNoFace;
+    const uint32_t w0 = wfaces_[p][0];
+    wfaces_[p] = {w0, w0, w0};
+  }
+}
+
 uint32_t Topology::neighbour(uint32_t f, int k) const {
   const size_t i = size_t(f) * 3 + size_t(k);
   const uint32_t n = adj_[i];

@@ -3,6 +3,7 @@
 #include <cstdint>
 #include <optional>
 #include <string>
+#include <unordered_map>
 #include <unordered_set>
 #include <vector>
 
@@ -73,7 +74,17 @@ class Topology {
   size_t welded_vertex_count() const { return welded_count_; }
   const glm::uvec3& welded_face(uint32_t f) const { return wfaces_[f]; }
 
+  // Face refinement (Document::refine): `mesh` has just had face f split across its edge k
+  // (corners k, k+1) at vertex m into the faces `first` = (v_k, m, v_k+2) and `first + 1` =
+  // (m, v_k+1, v_k+2), and, when twin != kNoFace, the face across that edge split the same way
+  // (across its edge twin_k, into twin_first and twin_first + 1). Updates welding, adjacency,
+  // group edges and user marks (a marked edge's halves are marked) for the new faces; f and twin
+  // lose all adjacency (they are retired).
+  void bisect(const Mesh& mesh, uint32_t f, int k, uint32_t first, uint32_t twin, int twin_k, uint32_t twin_first);
+
  private:
+  uint32_t weld_new(const Mesh& mesh, uint32_t vertex);
+  std::unordered_multimap<uint64_t, uint32_t> by_pos_;  // position hash -> a vertex there (new vertices)
   std::vector<uint32_t> weld_;
   std::vector<glm::uvec3> wfaces_;    // faces over welded ids
   std::vector<uint32_t> adj_;         // 3 per face; kNoFace for open / non-manifold

@@ -24,6 +24,7 @@
 // in its exported parametrisation (the atlas holds what the live document shows there).
 #pragma once
 #include <array>
+#include <memory>
 #include <optional>
 #include <string>
 #include <unordered_map>
@@ -45,8 +46,27 @@ struct ExportInput {
   const Mesh* mesh = nullptr;
   const std::vector<FaceEntry>* entries = nullptr;                   // one per face
   const std::unordered_map<PatchId, PatchPtr>* patches = nullptr;
+  // Set when the input is a refined document's faces without the retired ones (export_input).
+  std::shared_ptr<const Mesh> owned_mesh;
+  std::shared_ptr<const std::vector<FaceEntry>> owned_entries;
 };
-inline ExportInput export_input(const Document& d) { return {&d.mesh(), &d.entries(), &d.patches()}; }
+// A document's faces as exported: the refined mesh (refinements kept), without the faces that
+// refinement retired (their halves are exported in their place).
+inline ExportInput export_input(const Document& d) {
+  if (d.refinements().empty()) return {&d.mesh(), &d.entries(), &d.patches(), nullptr, nullptr};
+  auto m = std::make_shared<Mesh>();
+  auto e = std::make_shared<std::vector<FaceEntry>>();
+  const Mesh& src = d.mesh();
+  m->positions = src.positions;
+  m->group_names = src.group_names;
+  for (uint32_t f = 0; f < src.faces.size(); ++f) {
+    if (d.retired(f)) continue;
+    m->faces.push_back(src.faces[f]);
+    if (!src.face_group.empty()) m->face_group.push_back(src.face_group[f]);
+    e->push_back(d.entries()[f]);
+  }
+  return {m.get(), e.get(), &d.patches(), m, e};
+}
 
 struct ExportOptions {
   int max_size = 4096;        // atlas width and height limit, texels

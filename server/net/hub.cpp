@@ -99,6 +99,15 @@ json error_json(const json& id, const std::string& code, const std::string& reas
   return json{{"type", "error"}, {"id", id}, {"code", code}, {"reason", reason}};
 }
 
+// The refinement records of an operation (or all of them, in a snapshot): [face, edge, vertex,
+// x, y, z] each, applied in order (PROTOCOL.md §9.9).
+json refine_json(uint32_t seq, const std::vector<Refinement>& rs) {
+  json a = json::array();
+  for (const Refinement& r : rs)
+    a.push_back(json::array({r.face, int(r.edge), r.vertex, r.position.x, r.position.y, r.position.z}));
+  return json{{"type", "refine"}, {"seq", seq}, {"records", std::move(a)}};
+}
+
 std::string dump(const json& j) { return j.dump(-1, ' ', false, json::error_handler_t::replace); }
 
 std::string extension_of(const std::string& name) {
@@ -281,6 +290,14 @@ struct Hub::Impl {
     push_slot(d, s, {});
   }
 
+  // Faces per patch, from the document (faces that refinement retired show nothing).
+  static void recount_live(Channel::Doc& d) {
+    d.live.clear();
+    const std::vector<FaceEntry>& es = d.doc->entries();
+    for (uint32_t f = 0; f < es.size(); ++f)
+      if (!d.doc->retired(f)) ++d.live[es[f].patch];
+  }
+
   void update_counters(Channel::Doc& d) {
     d.seq.store(d.doc->seq());
     size_t n = 0;
@@ -355,13 +372,17 @@ struct Hub::Impl {
     welcome["limits"]["undo_steps"] = hub->options_.document.max_undo_steps;
     s->outs.push_back({Out::One, client, text_frame(dump(welcome))});
     s->outs.push_back({Out::One, client, binary_frame(mesh_message(seq, d->faces, d->vertices, *d->draco))});
+    if (!doc.refinements().empty())
+      s->outs.push_back({Out::One, client, text_frame(dump(refine_json(seq, doc.refinements())))});
     std::vector<PatchId> ids;
     for (auto& [id, c] : d->live)
       if (c > 0) ids.push_back(id);
     std::sort(ids.begin(), ids.end());
     for (PatchId id : ids) add_patch_out(d, *s, Out::One, client, id, encode);
-    std::vector<uint32_t> all(doc.entries().size());
-    for (uint32_t f = 0; f < all.size(); ++f) all[f] = f;
+    std::vector<uint32_t> all;  // every face but those refinement retired
+    all.reserve(doc.entries().size());
+    for (uint32_t f = 0; f < doc.entries().size(); ++f)
+      if (!doc.retired(f)) all.push_back(f);
     s->outs.push_back({Out::One, client, binary_frame(faces_message(seq, true, all, doc.entries()))});
     s->outs.push_back({Out::One, client,
                        text_frame(dump({{"type", "snapshot"}, {"seq", seq}, {"patches", ids.size()}}))});
@@ -406,10 +427,14 @@ struct Hub::Impl {
       }
     }
     std::sort(send.begin(), send.end());
+    // Refined faces: their halves show the retired faces' patches (no face change says so).
+    if (!delta.refinements.empty()) recount_live(*d);
     update_counters(*d);
     auto s = std::make_shared<Slot>();
     std::vector<std::pair<size_t, PatchPtr>> encode;
     for (PatchId p : send) add_patch_out(d, *s, Out::All, 0, p, encode);
+    // Records before the FACES frame that names the new faces (session version 2, PROTOCOL.md §9.9).
+    if (!delta.refinements.empty()) s->outs.push_back({Out::All, 0, text_frame(dump(refine_json(seq, delta.refinements)))});
     s->outs.push_back({Out::All, 0, binary_frame(faces_message(seq, delta.faces))});
     json dj = {{"type", "delta"}, {"seq", seq},     {"op", delta.op},         {"user", user},
                {"client", client}, {"faces", delta.faces.size()}, {"patches", send}};
@@ -675,12 +700,12 @@ std::unique_ptr<Hub> Hub::create(HubOptions options, std::string* error) {
         d->stored = true;
         d->doc = std::move(std::get<std::unique_ptr<Document>>(r));
         impl->attach_history_memory(d);
-        d->mesh = std::make_shared<const Mesh>(d->doc->mesh());
+        d->mesh = std::make_shared<const Mesh>(d->doc->base_mesh());  // refinements go as records
         d->faces = uint32_t(d->mesh->faces.size());
         d->vertices = uint32_t(d->mesh->positions.size());
         std::string derr;
         d->draco = std::make_shared<const std::string>(encode_draco(*d->mesh, 16, &derr));
-        for (const FaceEntry& e : d->doc->entries()) ++d->live[e.patch];
+        Impl::recount_live(*d);
         uint32_t max_user = 0;
         for (const Delta& delta : sd.deltas) {
           for (const PatchPtr& p : delta.new_patches) d->born[p->id] = uint32_t(delta.seq);
@@ -784,7 +809,7 @@ void Hub::create_document(std::string bytes, std::string filename, std::string n
       } catch (const std::exception& e) {
         return done(HubError{400, "bad_mesh", filename + ": " + e.what()});
       }
-      for (const FaceEntry& e : d->doc->entries()) ++d->live[e.patch];
+      Impl::recount_live(*d);
       impl->update_counters(*d);
       if (persist) {
         store::DocumentRecord rec;
@@ -931,11 +956,19 @@ void Hub::export_document(const std::string& id, const std::string& format, Expo
       impl->bulk_jobs.fetch_sub(1);
       return done(HubError{404, "not_found", "no such document"});
     }
-    auto entries = std::make_shared<std::vector<FaceEntry>>(d->doc->entries());
     auto patches = std::make_shared<std::unordered_map<PatchId, PatchPtr>>(d->doc->patches());
-    impl->bulk.push([d, entries, patches, format, done = std::move(done)] {
+    // A refined document exports its refined mesh (export_input copies it); else the loaded mesh
+    // with a copy of the entries.
+    ExportInput copied = export_input(*d->doc);
+    std::shared_ptr<std::vector<FaceEntry>> entries;
+    if (!copied.owned_mesh) {
+      entries = std::make_shared<std::vector<FaceEntry>>(d->doc->entries());
+      copied = ExportInput{d->mesh.get(), entries.get(), nullptr, nullptr, nullptr};
+    }
+    copied.patches = patches.get();
+    impl->bulk.push([d, entries, patches, copied, format, done = std::move(done)] {
       try {
-        ExportInput in{d->mesh.get(), entries.get(), patches.get()};
+        const ExportInput& in = copied;
         ExportOptions eo;
         auto atlas = build_atlas(in, eo);
         if (auto* e = std::get_if<std::string>(&atlas)) return done(HubError{500, "export_failed", *e});

@@ -202,9 +202,17 @@ std::optional<DecodedFaces> decode_faces(std::string_view message) {
 }
 
 uint64_t state_hash(const std::vector<FaceEntry>& entries,
-                    const std::vector<std::pair<PatchId, const Image*>>& used) {
+                    const std::vector<std::pair<PatchId, const Image*>>& used,
+                    const std::vector<RefineRecord>& records, const std::vector<uint8_t>& retired) {
   uint64_t h = 0xcbf29ce484222325ull;
-  for (const FaceEntry& e : entries) {
+  for (const RefineRecord& r : records) {
+    const uint32_t w[3] = {r.face, r.edge, r.vertex};
+    h = fnv(h, w, sizeof w);
+    h = fnv(h, &r.position, sizeof r.position);
+  }
+  for (size_t f = 0; f < entries.size(); ++f) {
+    if (f < retired.size() && retired[f]) continue;
+    const FaceEntry& e = entries[f];
     const uint64_t id = e.patch;
     h = fnv(h, &id, sizeof id);
     h = fnv(h, e.uv.data(), sizeof e.uv);

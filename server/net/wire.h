@@ -19,7 +19,7 @@
 
 namespace chameleon::net {
 
-constexpr int kSessionVersion = 1;     // "v" of the welcome message
+constexpr int kSessionVersion = 2;     // "v" of the welcome message
 constexpr uint8_t kBinaryVersion = 1;  // byte 2 of every binary header
 constexpr size_t kHeaderBytes = 16;
 constexpr size_t kFaceBytes = 44;  // per face in FACES: u32 face, u32 patch, 6 f32 uv, 3 f32 q
@@ -71,9 +71,16 @@ struct DecodedFaces {
 };
 std::optional<DecodedFaces> decode_faces(std::string_view message);
 
-// State hash of PROTOCOL.md §9.4 (equal to Document::state_hash) over client-side state.
+// A refinement record as a client receives it (PROTOCOL.md §9.9).
+struct RefineRecord {
+  uint32_t face = 0, edge = 0, vertex = 0;
+  glm::vec3 position{0.0f};
+};
+// State hash of PROTOCOL.md §9.4 (equal to Document::state_hash) over client-side state: the
+// refinement records so far, the entries of faces not retired (retired[f] != 0), the patches.
 uint64_t state_hash(const std::vector<FaceEntry>& entries,
-                    const std::vector<std::pair<PatchId, const Image*>>& used_patches_sorted);
+                    const std::vector<std::pair<PatchId, const Image*>>& used_patches_sorted,
+                    const std::vector<RefineRecord>& records = {}, const std::vector<uint8_t>& retired = {});
 std::string hash_hex(uint64_t h);
 
 }  // namespace chameleon::net

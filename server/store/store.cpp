@@ -56,6 +56,7 @@ CREATE TABLE deltas (
   base_before INTEGER,
   base_after  INTEGER,
   total_ms    REAL,
+  refinements BLOB,  -- schema 3: face refinements, applied before the faces
   PRIMARY KEY (doc, seq)
 );
 CREATE TABLE users (
@@ -161,6 +162,39 @@ std::string encode_boundaries(const std::vector<BoundaryChange>& b) {
     o.push_back(char(c.after));
   }
   return o;
+}
+
+// Refinements (schema 3): per record face u32, edge u8, vertex u32, position 3 x f32,
+// first_child u32, twin u32 (29 bytes, little-endian as the rest).
+std::string encode_refinements(const std::vector<Refinement>& rs) {
+  std::string o;
+  for (const Refinement& r : rs) {
+    put_u32(o, r.face);
+    o.push_back(char(r.edge));
+    put_u32(o, r.vertex);
+    o.append(reinterpret_cast<const char*>(&r.position), 12);
+    put_u32(o, r.first_child);
+    put_u32(o, r.twin);
+  }
+  return o;
+}
+
+bool decode_refinements(std::string_view s, std::vector<Refinement>& out) {
+  if (s.size() % 29) return false;
+  Reader r{s};
+  while (r.at < s.size()) {
+    Refinement x;
+    x.face = r.get<uint32_t>();
+    x.edge = r.get<uint8_t>();
+    x.vertex = r.get<uint32_t>();
+    x.position.x = r.get<float>();
+    x.position.y = r.get<float>();
+    x.position.z = r.get<float>();
+    x.first_child = r.get<uint32_t>();
+    x.twin = r.get<uint32_t>();
+    out.push_back(x);
+  }
+  return !r.fail;
 }
 
 bool decode_boundaries(std::string_view s, std::vector<BoundaryChange>& out) {
@@ -401,17 +435,19 @@ std::unique_ptr<Store> Store::open(const std::string& data_dir, const StoreOptio
     Stmt st(s->db_, "PRAGMA user_version");
     if (!st.ok() || st.step() != SQLITE_ROW) return fail(s->err("cannot read the schema version"));
     const int64_t v = st.i64(0);
-    if (v != kSchemaVersion && v != 1)
+    if (v < 1 || v > kSchemaVersion)
       return fail(path + ": schema version " + std::to_string(v) + ", this server reads versions 1.." +
                   std::to_string(kSchemaVersion) + (v == 0 ? " (not a chameleon store?)" : ""));
     st.reset();
-    // Version 1 differs only inside face blobs, which say which form they are in (decode_faces).
-    if (v == 1 && !s->exec(("PRAGMA user_version=" + std::to_string(kSchemaVersion)).c_str(), &e)) return fail(e);
+    // Version 1 differs only inside face blobs, which say which form they are in (decode_faces);
+    // versions 1 and 2 lack the refinements column (none of their deltas refine).
+    if (v < 3 && !s->exec("BEGIN; ALTER TABLE deltas ADD COLUMN refinements BLOB; COMMIT;", &e)) return fail(e);
+    if (v < kSchemaVersion && !s->exec(("PRAGMA user_version=" + std::to_string(kSchemaVersion)).c_str(), &e)) return fail(e);
   }
   {
     // The tables this version needs, with the columns it uses.
     Stmt st(s->db_, "SELECT doc, seq, user, op, target_seq, new_patches, faces, nfaces, folded, boundaries, "
-                    "base_before, base_after, total_ms FROM deltas LIMIT 0");
+                    "base_before, base_after, total_ms, refinements FROM deltas LIMIT 0");
     Stmt st2(s->db_, "SELECT doc, id, seq, width, height, png FROM patches LIMIT 0");
     Stmt st3(s->db_, "SELECT id, name, mesh_name, mesh_format, mesh, options, created, seq FROM documents LIMIT 0");
     Stmt st4(s->db_, "SELECT doc, token, user FROM users LIMIT 0");
@@ -492,6 +528,7 @@ bool Store::append(const std::string& doc_id, const Delta& d, std::string* error
   const std::string faces = encode_faces(d.faces, dup);
   const std::string bounds = encode_boundaries(d.boundaries);
   const std::string ids = encode_ids(d.new_patches);
+  const std::string refinements = encode_refinements(d.refinements);
 
   std::lock_guard lock(mu_);
   auto fail = [&](const std::string& what) {
@@ -502,7 +539,7 @@ bool Store::append(const std::string& doc_id, const Delta& d, std::string* error
   if (sqlite3_exec(db_, "BEGIN IMMEDIATE", nullptr, nullptr, nullptr) != SQLITE_OK) return fail("begin");
   {
     Stmt st(db_, "INSERT INTO deltas(doc, seq, user, op, target_seq, new_patches, faces, nfaces, boundaries, "
-                 "base_before, base_after, total_ms) VALUES (?,?,?,?,?,?,?,?,?,?,?,?)");
+                 "base_before, base_after, total_ms, refinements) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?)");
     if (!st.ok()) return fail("prepare delta");
     st.bind(1, doc_id);
     st.bind(2, int64_t(d.seq));
@@ -516,6 +553,7 @@ bool Store::append(const std::string& doc_id, const Delta& d, std::string* error
     if (d.base_before) st.bind(10, int64_t(pack(*d.base_before))); else st.bind_null(10);
     if (d.base_after) st.bind(11, int64_t(pack(*d.base_after))); else st.bind_null(11);
     st.bind(12, d.times.total);
+    if (d.refinements.empty()) st.bind_null(13); else st.bind_blob(13, refinements);
     if (st.step() != SQLITE_DONE) return fail("cannot store delta " + std::to_string(d.seq) + " of " + doc_id);
   }
   {
@@ -604,8 +642,8 @@ std::optional<StoredDocument> Store::load_locked(const std::string& doc_id, std:
     if (rc != SQLITE_DONE) return fail(std::string("reading patches: ") + sqlite3_errmsg(db_));
   }
   {
-    Stmt st(db_, "SELECT seq, user, op, target_seq, new_patches, faces, boundaries, base_before, base_after, total_ms "
-                 "FROM deltas WHERE doc = ? ORDER BY seq");
+    Stmt st(db_, "SELECT seq, user, op, target_seq, new_patches, faces, boundaries, base_before, base_after, total_ms, "
+                 "refinements FROM deltas WHERE doc = ? ORDER BY seq");
     st.bind(1, doc_id);
     if (!st.ok()) return fail(sqlite3_errmsg(db_));
     int rc;
@@ -643,6 +681,8 @@ std::optional<StoredDocument> Store::load_locked(const std::string& doc_id, std:
       if (!st.null(7)) d.base_before = unpack(uint32_t(st.i64(7)));
       if (!st.null(8)) d.base_after = unpack(uint32_t(st.i64(8)));
       d.times.total = sqlite3_column_double(st.get(), 9);
+      if (!st.null(10) && !decode_refinements(st.blob(10), d.refinements))
+        return fail("delta " + std::to_string(d.seq) + ": bad refinements");
       out.deltas.push_back(std::move(d));
     }
     if (rc != SQLITE_DONE) return fail(std::string("reading the operation log: ") + sqlite3_errmsg(db_));
@@ -845,14 +885,9 @@ std::variant<std::unique_ptr<Document>, std::string> restore_document(const Stor
   for (size_t i = 0; i < s.deltas.size(); ++i) {
     const Delta& stored = s.deltas[i];
     std::optional<OpError> e;
-    if (i < s.befores_stored.size() && !s.befores_stored[i]) {
-      Delta d = stored;
-      for (FaceChange& c : d.faces)
-        if (c.face < doc->entries().size()) c.before = doc->entries()[c.face];
-      e = doc->replay(d);
-    } else {
-      e = doc->replay(stored);
-    }
+    // Befores not stored are what each face holds when its delta is replayed (after the
+    // delta's refinements, for the halves they make).
+    e = doc->replay(stored, i < s.befores_stored.size() && !s.befores_stored[i]);
     if (e) return who + ": cannot replay seq " + std::to_string(stored.seq) + ": " + e->reason;
   }
   if (!s.placeholders.empty()) {

@@ -196,7 +196,9 @@ const session = new Session(docId, userToken, {
   },
   async onMesh(h, bytes) {
     const same = meshBuilt && meshBuilt.doc === docId && meshBuilt.faces === h.a && meshBuilt.vertices === h.b;
-    if (same) return;   // a reconnect: same mesh, the snapshot's FACES re-point every face
+    // A reconnect: the same mesh; back to it as loaded (the snapshot sends every refinement
+    // again), and the snapshot's FACES re-point every face.
+    if (same) { model.reset(); return; }
     const { positions, index } = await decodeMesh(bytes, h.a, h.b);
     const mesh = model.build(positions, index);
     if (!mesh.parent) scene.add(mesh);
@@ -244,6 +246,8 @@ const session = new Session(docId, userToken, {
     updateStats();
     render();
   },
+  // Faces halved where a stroke needed it (big faces): the mesh grows, nothing looks different.
+  onRefine(j) { model.refine(j.records); app.faces = model.faces; },
   onPresence(j) { presence.set(j); render(); },
   onLeave(j) { presence.remove(j.client); render(); },
   onRenamed(j) { setName(j.name); docs.remember(docId, j.name); },

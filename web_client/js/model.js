@@ -73,6 +73,67 @@ export class Model {
 
   // positions: Float32Array(3N); index: Uint32Array(3F) in the server's face order.
   build(positions, index) {
+    this.basePoints = positions.slice();
+    this.baseIndex = index.slice();
+    this.retired = new Uint8Array(index.length / 3);
+    this.refined = 0;
+    return this.buildGeometry(positions, index, null);
+  }
+
+  // Back to the mesh as loaded (a reconnect: the snapshot sends every refinement again).
+  reset() {
+    if (!this.baseIndex) return;
+    if (this.refined) this.build(this.basePoints, this.baseIndex);
+  }
+
+  // Refinement records (PROTOCOL.md §9.9): [face, edge, vertex, x, y, z], in order. Face f =
+  // (v0, v1, v2) is halved across its edge (v_e, v_e+1) at vertex m: (v_e, m, v_e+2) and
+  // (m, v_e+1, v_e+2) are appended and show what f showed; f is retired (degenerate).
+  refine(records) {
+    if (!records.length) return;
+    let F = this.faces;
+    const add = 2 * records.length;
+    let points = this.points;
+    let nv = points.length / 3;
+    for (const r of records) if (r[2] >= nv) nv = r[2] + 1;
+    if (nv * 3 > points.length) { const p = new Float32Array(nv * 3); p.set(points); points = p; }
+    const index = new Uint32Array(this.index.length + 3 * add); index.set(this.index);
+    const keep = { uvq: new Float32Array(9 * (F + add)), slot: new Float32Array(12 * (F + add)), layer: new Float32Array(3 * (F + add)),
+                   facePatch: new Uint32Array(F + add).fill(0xffffffff) };
+    keep.uvq.set(this.uvq.array); keep.slot.set(this.slot.array); keep.layer.set(this.layer.array); keep.facePatch.set(this.facePatch);
+    const retired = new Uint8Array(F + add); retired.set(this.retired);
+    for (const [f, e, m, x, y, z] of records) {
+      points[3 * m] = x; points[3 * m + 1] = y; points[3 * m + 2] = z;
+      const k = [e, (e + 1) % 3, (e + 2) % 3];
+      const v = k.map((i) => index[3 * f + i]);
+      const kids = [[v[0], m, v[2]], [m, v[1], v[2]]];
+      // (u q, v q, q) is linear over the face: the midpoint's is the mean of the edge's ends.
+      const c = (i) => keep.uvq.subarray(9 * f + 3 * k[i], 9 * f + 3 * k[i] + 3);
+      const mid = [0, 1, 2].map((j) => 0.5 * (c(0)[j] + c(1)[j]));
+      const corners = [[c(0), mid, c(2)], [mid, c(1), c(2)]];
+      for (let w = 0; w < 2; w++) {
+        const g = F + w;
+        index.set(kids[w], 3 * g);
+        for (let j = 0; j < 3; j++) keep.uvq.set(corners[w][j], 9 * g + 3 * j);
+        keep.slot.set(keep.slot.subarray(12 * f, 12 * f + 12), 12 * g);
+        keep.layer.set(keep.layer.subarray(3 * f, 3 * f + 3), 3 * g);
+        keep.facePatch[g] = keep.facePatch[f];
+      }
+      const p = keep.facePatch[f];
+      if (p !== 0xffffffff) this.refs.set(p, (this.refs.get(p) || 0) + 1);   // two halves, one face gone
+      keep.facePatch[f] = 0xffffffff;
+      index.set([v[0], v[0], v[0]], 3 * f);
+      retired[f] = 1;
+      F += 2;
+    }
+    const refs = new Map(this.refs);
+    this.buildGeometry(points, index, keep);
+    this.refs = refs;
+    this.retired = retired;
+    this.refined += records.length;
+  }
+
+  buildGeometry(positions, index, keep) {
     const F = index.length / 3;
     this.faces = F;
     this.index = index;
@@ -89,17 +150,17 @@ export class Model {
     const g = new THREE.BufferGeometry();
     g.setAttribute('position', new THREE.BufferAttribute(pos, 3));
     g.setAttribute('normal', new THREE.BufferAttribute(smoothNormals(positions, index), 3));
-    this.uvq = new THREE.BufferAttribute(new Float32Array(9 * F).fill(0.5), 3);
-    this.slot = new THREE.BufferAttribute(new Float32Array(12 * F), 4);
-    this.layer = new THREE.BufferAttribute(new Float32Array(3 * F), 1);
+    this.uvq = new THREE.BufferAttribute(keep ? keep.uvq : new Float32Array(9 * F).fill(0.5), 3);
+    this.slot = new THREE.BufferAttribute(keep ? keep.slot : new Float32Array(12 * F), 4);
+    this.layer = new THREE.BufferAttribute(keep ? keep.layer : new Float32Array(3 * F), 1);
     for (const a of [this.uvq, this.slot, this.layer]) a.setUsage(THREE.DynamicDrawUsage);
-    for (let i = 0; i < 3 * F; i++) this.uvq.array[3 * i + 2] = 1;
+    if (!keep) for (let i = 0; i < 3 * F; i++) this.uvq.array[3 * i + 2] = 1;
     g.setAttribute('uvq', this.uvq);
     g.setAttribute('slot', this.slot);
     g.setAttribute('layer', this.layer);
     g.computeBoundingBox();
     g.computeBoundingSphere();
-    this.facePatch = new Uint32Array(F).fill(0xffffffff);
+    this.facePatch = keep ? keep.facePatch : new Uint32Array(F).fill(0xffffffff);
     if (this.mesh) { this.mesh.geometry.dispose(); this.mesh.geometry = g; } else {
       this.mesh = new THREE.Mesh(g, this.material);
       this.mesh.frustumCulled = false;
@@ -125,7 +186,7 @@ export class Model {
     for (let i = 0; i < n; i++) this.atlas.ensure(patch[i], live);
     for (let i = 0; i < n; i++) {
       const f = face[i];
-      if (f >= this.faces) continue;
+      if (f >= this.faces || this.retired[f]) continue;
       const old = this.facePatch[f];
       const p = patch[i];
       if (old !== p) {

@@ -159,6 +159,7 @@ export class Session {
         this.seq = j.seq;
         return this.h.onDelta?.(j, f);
       }
+      case 'refine': this.h.onRefine?.(j); break;   // before the FACES that name the new faces
       case 'presence': this.h.onPresence?.(j); break;
       case 'leave': this.h.onLeave?.(j); break;
       case 'renamed': this.h.onRenamed?.(j); break;
