@@ -51,8 +51,13 @@ export const tests = [
         if (Math.max(...[0, 1, 2].map((k) => Math.abs(after.data[i + k] - before.data[i + k]))) > 10) changed++;
       }
       check(changed < 30, `${changed} pixels changed away from the dot`);
-      // A second client joins: same picture.
+      // A second client joins: same picture. (The painter's cursor leaves the model first: the
+      // joiner would draw it as a marker over the dot.)
+      await page.mouse.move(box.x + 4, box.y + 4, { steps: 2 });
+      await page.waitForTimeout(300);
       const late = await openDoc(browser, doc.id);
+      await late.waitForTimeout(300);
+      await settle(late);
       const seen = await shot(late, 'refine-2-late-joiner');
       const p1 = psnr(after, seen);
       check(p1 >= 45, `the late joiner's view is ${p1.toFixed(1)} dB from the painter's`);
