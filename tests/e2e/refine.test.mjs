@@ -51,26 +51,24 @@ export const tests = [
         if (Math.max(...[0, 1, 2].map((k) => Math.abs(after.data[i + k] - before.data[i + k]))) > 10) changed++;
       }
       check(changed < 30, `${changed} pixels changed away from the dot`);
-      // A second client joins: same picture. (The painter's cursor leaves the model first: the
-      // joiner would draw it as a marker over the dot.)
-      await page.mouse.move(box.x + 4, box.y + 4, { steps: 2 });
-      await page.waitForTimeout(300);
-      const late = await openDoc(browser, doc.id);
-      await late.waitForTimeout(300);
-      await settle(late);
-      const seen = await shot(late, 'refine-2-late-joiner');
-      const p1 = psnr(after, seen);
-      check(p1 >= 45, `the late joiner's view is ${p1.toFixed(1)} dB from the painter's`);
       // The painter reloads: same picture.
       await page.reload();
       await page.waitForFunction(() => window.chameleon && window.chameleon.ready, null, { timeout: 30000 });
       await page.addStyleTag({ content: '#brush-cursor, #hint, #labels, #toasts { display: none !important; }' });
       await settle(page);
-      const reloaded = await shot(page, 'refine-3-reloaded');
+      const reloaded = await shot(page, 'refine-2-reloaded');
       const p2 = psnr(after, reloaded);
       check(p2 >= 45, `after a reload the view is ${p2.toFixed(1)} dB from before`);
       check((await page.evaluate(() => window.chameleon.faces)) === faces1, 'the reloaded client has the refined faces');
-      check(page.errors.length === 0 && late.errors.length === 0, 'page errors: ' + [...page.errors, ...late.errors].join(' | '));
+      const errors = [...page.errors];
+      // A second client joins once the painter has left (its cursor would be drawn over the model).
+      await page.context().close();
+      const late = await openDoc(browser, doc.id);
+      const seen = await shot(late, 'refine-3-late-joiner');
+      const p1 = psnr(after, seen);
+      check(p1 >= 45, `the late joiner's view is ${p1.toFixed(1)} dB from the painter's`);
+      check((await late.evaluate(() => window.chameleon.faces)) === faces1, 'the late joiner has the refined faces');
+      check(errors.length === 0 && late.errors.length === 0, 'page errors: ' + [...errors, ...late.errors].join(' | '));
     },
   },
 ];
