@@ -225,3 +225,21 @@ TEST(ExportE2E, FineGridPaintedZoomedInExportsInPlace) {
   save(ex, "grid8x_export.png");
   EXPECT_GE(psnr, 30.0);
 }
+
+// A texture the file tiles 3x3 (REPEAT, UVs over [-1, 2]): the export, drawn as a viewer draws a
+// glTF, looks like the live document, before and after a stroke across tiles.
+TEST(ExportE2E, RepeatingTextureExportsAsShown) {
+  for (int sub : {1, 3}) {
+    auto doc = open_document(tiled_quad(Mesh::Wrap::repeat, sub));
+    const Camera cam = look_at_camera({0.3f, 0.2f, 3.2f}, {0, 0, 0}, {0, 1, 0}, 45.0f, 640, 480, 0.1f, 100.0f);
+    for (int pass = 0; pass < 2; ++pass) {
+      if (pass == 1) apply_ok(*doc, stroke(cam, line_points({200, 150}, {450, 330}, 20), 7, kRed));
+      auto built = build_atlas(export_input(*doc), {});
+      ASSERT_TRUE(std::holds_alternative<Atlas>(built)) << std::get<std::string>(built);
+      auto exported = textured(*doc, std::get<Atlas>(built));
+      const double p = psnr_covered(doc->render(cam), exported->render(cam));
+      std::printf("tiled quad %dx%d%s: export vs live %.1f dB\n", sub, sub, pass ? " after a stroke" : "", p);
+      EXPECT_GE(p, pass ? 35.0 : 30.0);
+    }
+  }
+}

@@ -640,9 +640,6 @@ TEST(Stroke, OverlappingLayersKeepTheirOwnTexture) {
 // UVs run over [-1, 2] shows the texture three times across, as any glTF viewer would, and a
 // stroke on it leaves the tiles around it as they were.
 namespace {
-Rgba8 tile_texel(int x, int y) {
-  return Rgba8{uint8_t(40 + 25 * x), uint8_t(230 - 20 * y), uint8_t((x + y) % 2 ? 210 : 30), 255};
-}
 int wrap_ref(int i, int n, Mesh::Wrap w) {
   if (w == Mesh::Wrap::clamp_to_edge) return std::clamp(i, 0, n - 1);
   const int m = ((i % (2 * n)) + 2 * n) % (2 * n);
@@ -661,28 +658,6 @@ Rgba8 sample_ref(const Image& t, glm::vec2 uv, Mesh::Wrap w) {
       acc += glm::vec4(c.r, c.g, c.b, c.a) * ((i ? fx : 1 - fx) * (j ? fy : 1 - fy));
     }
   return Rgba8{uint8_t(acc.r + 0.5f), uint8_t(acc.g + 0.5f), uint8_t(acc.b + 0.5f), uint8_t(acc.a + 0.5f)};
-}
-Mesh tiled_quad(Mesh::Wrap wrap, int subdivisions) {
-  Mesh m;
-  const int n = subdivisions;
-  for (int j = 0; j <= n; ++j)
-    for (int i = 0; i <= n; ++i) m.positions.push_back({-1.0f + 2.0f * float(i) / float(n), 1.0f - 2.0f * float(j) / float(n), 0.0f});
-  auto uv_of = [&](int i, int j) { return glm::vec2(-1.0f + 3.0f * float(i) / float(n), -1.0f + 3.0f * float(j) / float(n)); };
-  for (int j = 0; j < n; ++j)
-    for (int i = 0; i < n; ++i) {
-      const uint32_t a = uint32_t(j * (n + 1) + i), b = a + 1, c = a + uint32_t(n + 1), d = c + 1;
-      m.faces.push_back({a, c, b});
-      m.faces.push_back({b, c, d});
-      for (auto [ii, jj] : {std::pair{i, j}, {i, j + 1}, {i + 1, j}, {i + 1, j}, {i, j + 1}, {i + 1, j + 1}})
-        m.corner_uvs.push_back(uv_of(ii, jj));
-    }
-  m.face_group.assign(m.faces.size(), 0);
-  Image tex(6, 5);
-  for (int y = 0; y < tex.height; ++y)
-    for (int x = 0; x < tex.width; ++x) tex.at(x, y) = tile_texel(x, y);
-  m.texture = tex;
-  m.wrap_u = m.wrap_v = wrap;
-  return m;
 }
 }  // namespace
 

@@ -331,8 +331,11 @@ std::string encode_glb(const ExportInput& in, const Atlas& atlas, const ExportOp
   root["bufferViews"] = std::move(views);
   root["accessors"] = std::move(accessors);
   root["images"] = json::array({{{"bufferView", png_view}, {"mimeType", "image/png"}}});
+  // No mipmaps: the atlas packs unrelated patches edge to edge, and a viewer's mip levels
+  // would average them together (seams that bleed when zoomed out); the live document samples
+  // without mipmaps too, so this keeps the export looking as it did while painting.
   root["samplers"] = json::array({{{"magFilter", 9729},     // LINEAR
-                                   {"minFilter", 9987},     // LINEAR_MIPMAP_LINEAR
+                                   {"minFilter", 9729},     // LINEAR (no mipmaps)
                                    {"wrapS", 33071},        // CLAMP_TO_EDGE
                                    {"wrapT", 33071}}});
   root["textures"] = json::array({{{"source", 0}, {"sampler", 0}}});

@@ -113,4 +113,33 @@ void save(const Image& img, const std::string& name) {
   write_file((dir / name).string(), encode_png(img, 3));
 }
 
+namespace {
+Rgba8 tile_texel(int x, int y) {
+  return Rgba8{uint8_t(40 + 25 * x), uint8_t(230 - 20 * y), uint8_t((x + y) % 2 ? 210 : 30), 255};
+}
+}  // namespace
+
+Mesh tiled_quad(Mesh::Wrap wrap, int subdivisions) {
+  Mesh m;
+  const int n = subdivisions;
+  for (int j = 0; j <= n; ++j)
+    for (int i = 0; i <= n; ++i) m.positions.push_back({-1.0f + 2.0f * float(i) / float(n), 1.0f - 2.0f * float(j) / float(n), 0.0f});
+  auto uv_of = [&](int i, int j) { return glm::vec2(-1.0f + 3.0f * float(i) / float(n), -1.0f + 3.0f * float(j) / float(n)); };
+  for (int j = 0; j < n; ++j)
+    for (int i = 0; i < n; ++i) {
+      const uint32_t a = uint32_t(j * (n + 1) + i), b = a + 1, c = a + uint32_t(n + 1), d = c + 1;
+      m.faces.push_back({a, c, b});
+      m.faces.push_back({b, c, d});
+      for (auto [ii, jj] : {std::pair{i, j}, {i, j + 1}, {i + 1, j}, {i + 1, j}, {i, j + 1}, {i + 1, j + 1}})
+        m.corner_uvs.push_back(uv_of(ii, jj));
+    }
+  m.face_group.assign(m.faces.size(), 0);
+  Image tex(6, 5);
+  for (int y = 0; y < tex.height; ++y)
+    for (int x = 0; x < tex.width; ++x) tex.at(x, y) = tile_texel(x, y);
+  m.texture = tex;
+  m.wrap_u = m.wrap_v = wrap;
+  return m;
+}
+
 }  // namespace chameleon::test

@@ -36,6 +36,10 @@ double psnr_covered(const Image& a, const Image& b);
 // Writes a PNG next to the test binary (build/test-output/NAME) for looking at by hand.
 void save(const Image& img, const std::string& name);
 
+// A square of side 2 in the z = 0 plane, facing +z, made of sub x sub quads, whose UVs run over
+// [-1, 2] (a small 6x5 texture tiled 3x3) under the given sampler wrap.
+Mesh tiled_quad(Mesh::Wrap wrap, int subdivisions);
+
 constexpr Rgba8 kRed{255, 0, 0, 255};
 constexpr Rgba8 kBlue{0, 0, 255, 255};
 constexpr Rgba8 kGreen{0, 200, 0, 255};
