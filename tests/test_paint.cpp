@@ -7,7 +7,10 @@
 #include <sstream>
 
 #include <glm/gtc/matrix_transform.hpp>
+#include <nlohmann/json.hpp>
 
+#include "mesh_io.h"
+#include "png_codec.h"
 #include "test_support.h"
 
 using namespace chameleon;
@@ -841,4 +844,80 @@ TEST(Refinement, CloseObliqueDotReachingBehindTheEyePaints) {
               texels_of(d), 100 * cover, outside);
   EXPECT_GE(cover, 0.99);
   EXPECT_LE(outside, 8u);
+}
+
+// A glTF whose two primitives use different base-colour images keeps both (each face shows its
+// own image, in the live document and in the export).
+namespace {
+std::string two_image_glb(Rgba8 ca, Rgba8 cb) {
+  std::string bin;
+  auto put = [&](const void* p, size_t n) {
+    const size_t at = bin.size();
+    bin.append(static_cast<const char*>(p), n);
+    while (bin.size() % 4) bin.push_back('\0');
+    return std::pair<size_t, size_t>{at, n};
+  };
+  const float pa[12] = {-1, -1, 0, 0, -1, 0, 0, 1, 0, -1, 1, 0}, pb[12] = {0, -1, 0, 1, -1, 0, 1, 1, 0, 0, 1, 0};
+  const float uv[8] = {0, 1, 1, 1, 1, 0, 0, 0};
+  const uint16_t idx[6] = {0, 1, 2, 0, 2, 3};
+  auto png_of = [](Rgba8 c) {
+    Image im(4, 4, c);
+    im.at(0, 0) = Rgba8{255, 255, 255, 255};  // not flat: a real texture
+    return encode_png(im, 3);
+  };
+  const std::string ia = png_of(ca), ib = png_of(cb);
+  std::vector<std::pair<size_t, size_t>> v = {put(pa, 48), put(pb, 48), put(uv, 32), put(uv, 32), put(idx, 12),
+                                              put(idx, 12), put(ia.data(), ia.size()), put(ib.data(), ib.size())};
+  nlohmann::json views = nlohmann::json::array();
+  for (auto [o, n] : v) views.push_back({{"buffer", 0}, {"byteOffset", o}, {"byteLength", n}});
+  nlohmann::json acc = nlohmann::json::array();
+  for (int i = 0; i < 2; ++i)
+    acc.push_back({{"bufferView", i}, {"componentType", 5126}, {"count", 4}, {"type", "VEC3"},
+                   {"min", {i ? 0 : -1, -1, 0}}, {"max", {i ? 1 : 0, 1, 0}}});
+  for (int i = 0; i < 2; ++i) acc.push_back({{"bufferView", 2 + i}, {"componentType", 5126}, {"count", 4}, {"type", "VEC2"}});
+  for (int i = 0; i < 2; ++i) acc.push_back({{"bufferView", 4 + i}, {"componentType", 5123}, {"count", 6}, {"type", "SCALAR"}});
+  nlohmann::json j = {
+      {"asset", {{"version", "2.0"}}},
+      {"buffers", {{{"byteLength", bin.size()}}}},
+      {"bufferViews", views},
+      {"accessors", acc},
+      {"images", {{{"bufferView", 6}, {"mimeType", "image/png"}}, {{"bufferView", 7}, {"mimeType", "image/png"}}}},
+      {"textures", {{{"source", 0}}, {{"source", 1}}}},
+      {"materials", {{{"pbrMetallicRoughness", {{"baseColorTexture", {{"index", 0}}}}}},
+                     {{"pbrMetallicRoughness", {{"baseColorTexture", {{"index", 1}}}}}}}},
+      {"meshes", {{{"primitives", {{{"attributes", {{"POSITION", 0}, {"TEXCOORD_0", 2}}}, {"indices", 4}, {"material", 0}},
+                                   {{"attributes", {{"POSITION", 1}, {"TEXCOORD_0", 3}}}, {"indices", 5}, {"material", 1}}}}}}},
+      {"nodes", {{{"mesh", 0}}}},
+      {"scenes", {{{"nodes", {0}}}}},
+      {"scene", 0}};
+  std::string js = j.dump();
+  while (js.size() % 4) js.push_back(' ');
+  std::string glb = "glTF";
+  auto u32 = [&](uint32_t x) { glb.append(reinterpret_cast<const char*>(&x), 4); };
+  u32(2);
+  u32(uint32_t(12 + 8 + js.size() + 8 + bin.size()));
+  u32(uint32_t(js.size()));
+  u32(0x4E4F534Au);
+  glb += js;
+  u32(uint32_t(bin.size()));
+  u32(0x004E4942u);
+  glb += bin;
+  return glb;
+}
+}  // namespace
+
+TEST(ImportedTexture, PrimitivesWithDifferentImagesKeepThemAll) {
+  const Rgba8 ca{200, 40, 40, 255}, cb{40, 60, 210, 255};
+  LoadResult r = load_mesh_bytes(two_image_glb(ca, cb), "two.glb", "");
+  ASSERT_TRUE(std::holds_alternative<Mesh>(r)) << std::get<MeshError>(r).message();
+  Mesh m = std::get<Mesh>(std::move(r));
+  ASSERT_TRUE(m.has_texture());
+  ASSERT_EQ(m.extra_textures.size(), 1u);
+  ASSERT_EQ(m.face_texture.size(), 4u);
+  auto doc = open_document(std::move(m));
+  const Camera cam = look_at_camera({0, 0, 3}, {0, 0, 0}, {0, 1, 0}, 45.0f, 640, 480, 0.1f, 100.0f);
+  const Image live = doc->render(cam);
+  // Left quad shows image A, right quad image B (away from their one white texel).
+  EXPECT_TRUE(same_rgb(live.at(250, 300), ca, 12)) << int(live.at(250, 300).r) << "," << int(live.at(250, 300).b);
+  EXPECT_TRUE(same_rgb(live.at(390, 300), cb, 12)) << int(live.at(390, 300).r) << "," << int(live.at(390, 300).b);
 }

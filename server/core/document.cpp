@@ -102,16 +102,26 @@ Document::Document(Mesh mesh, DocumentOptions options, Renderer& renderer)
     Image tex = *mesh_.texture;
     for (Rgba8& p : tex.pixels) p.a = 255;
     texture_patch_ = add_patch(std::move(tex))->id;
-    const Image& timg = patches_.at(texture_patch_)->image;
-    const glm::vec2 size(float(timg.width), float(timg.height));
+    // Further images (a glTF whose primitives use different ones): a patch each.
+    texture_slots_ = {texture_patch_};
+    for (Image& extra : mesh_.extra_textures) {
+      for (Rgba8& p : extra.pixels) p.a = 255;
+      texture_slots_.push_back(add_patch(std::move(extra))->id);
+      import_patches_.push_back(texture_slots_.back());
+    }
+    mesh_.extra_textures.clear();
     for (size_t f = 0; f < mesh_.faces.size(); ++f) {
+      const uint16_t slot = mesh_.face_texture.empty() ? 0 : mesh_.face_texture[f];
+      if (slot >= texture_slots_.size()) continue;  // a primitive without an image: the base colour
       FaceEntry& e = entries_[f];
-      e.patch = texture_patch_;
+      e.patch = texture_slots_[slot];
+      const Image& timg = patches_.at(e.patch)->image;
+      const glm::vec2 size(float(timg.width), float(timg.height));
       e.uv = {mesh_.corner_uvs[f * 3], mesh_.corner_uvs[f * 3 + 1], mesh_.corner_uvs[f * 3 + 2]};
       // An imported texture counts as painted at its own density (detail.h).
       e.detail = metric_of(glm::mat2((e.uv[1] - e.uv[0]) * size, (e.uv[2] - e.uv[0]) * size));
     }
-    mesh_.texture.reset();  // the patch owns the pixels now
+    mesh_.texture.reset();  // the patches own the pixels now
     unwrap_imported_texture();
   }
 }
@@ -139,12 +149,15 @@ int wrap_index(int i, int n, Mesh::Wrap w) {
 // texels as the sampler addresses them (one patch for all such faces, shelf-packed, two texels
 // of margin for the filters). Detail is unchanged: the texture's own density.
 void Document::unwrap_imported_texture() {
-  const Image& timg = patches_.at(texture_patch_)->image;
-  const glm::vec2 size(float(timg.width), float(timg.height));
-  const Mesh::Wrap wrap[2] = {mesh_.wrap_u, mesh_.wrap_v};
   std::vector<TexelBox> boxes;
   for (uint32_t f = 0; f < entries_.size(); ++f) {
     FaceEntry& e = entries_[f];
+    const auto slot = std::find(texture_slots_.begin(), texture_slots_.end(), e.patch);
+    if (slot == texture_slots_.end()) continue;  // not textured
+    const size_t k = size_t(slot - texture_slots_.begin());
+    const Image& timg = patches_.at(e.patch)->image;
+    const glm::vec2 size(float(timg.width), float(timg.height));
+    const Mesh::Wrap wrap[2] = {k == 0 ? mesh_.wrap_u : mesh_.extra_wraps[k - 1][0], k == 0 ? mesh_.wrap_v : mesh_.extra_wraps[k - 1][1]};
     std::array<glm::vec2, 3> uv = e.uv;
     bool cross = false;
     for (int a = 0; a < 2; ++a) {
@@ -196,6 +209,7 @@ void Document::unwrap_imported_texture() {
     const glm::vec2 nsize(float(np->image.width), float(np->image.height));
     for (size_t k = 0; k < chunk.size(); ++k) {
       const glm::vec2 shift(float(at[k].x - chunk[k].x0), float(at[k].y - chunk[k].y0));
+      const glm::vec2 size(float(chunk[k].src->width), float(chunk[k].src->height));
       for (uint32_t f : chunk[k].faces) {
         FaceEntry& e = entries_[f];
         e.patch = np->id;

@@ -283,6 +283,7 @@ class Document {
   // Copies of the imported texture for faces whose UVs cross a tile of a repeating sampler
   // (made with the document from the mesh alone; kept, like the texture, for undo).
   std::vector<PatchId> import_patches_;
+  std::vector<PatchId> texture_slots_;  // the file's images: texture_patch_, then further ones
   // Refinement (Refinement above): retired face -> its first child and the edge it was split at.
   struct Split {
     uint32_t first_child;

@@ -1,5 +1,6 @@
 // The triangle mesh a document paints on, and its topology (welded adjacency, boundary edges).
 #pragma once
+#include <array>
 #include <cstdint>
 #include <optional>
 #include <string>
@@ -30,6 +31,13 @@ struct Mesh {
   // REPEAT by default; OBJ's map_Kd repeats unless "-clamp on").
   enum class Wrap : uint8_t { repeat, mirrored_repeat, clamp_to_edge };
   Wrap wrap_u = Wrap::repeat, wrap_v = Wrap::repeat;
+  // A glTF whose primitives use different base-colour images keeps them all: face f uses image
+  // face_texture[f] (0: `texture`, k > 0: extra_textures[k - 1] with extra_wraps[k - 1],
+  // kNoTexture: none). Empty face_texture: every face uses `texture`.
+  static constexpr uint16_t kNoTexture = 0xffff;
+  std::vector<Image> extra_textures;
+  std::vector<std::array<Wrap, 2>> extra_wraps;
+  std::vector<uint16_t> face_texture;
 
   size_t face_count() const { return faces.size(); }
   bool has_texture() const { return texture.has_value() && corner_uvs.size() == faces.size() * 3; }

@@ -289,7 +289,35 @@ class GltfReader {
     }
     if (mesh_.faces.empty()) fail(name_, "", "no faces (no triangle primitives in the scene)");
     if (uv_complete_ && mesh_.corner_uvs.size() == mesh_.faces.size() * 3) {
-      if (same_image_ && image_ >= 0) load_texture(image_);
+      if (same_image_ && image_ >= 0) {
+        load_texture(image_);
+      } else if (!same_image_) {
+        // Primitives with different images: every image is kept, each face names its own.
+        std::vector<int> images;  // slot -> glTF image
+        std::vector<std::array<Mesh::Wrap, 2>> wraps;
+        for (const auto& [img, w] : prim_images_)
+          if (img >= 0 && std::find(images.begin(), images.end(), img) == images.end()) images.push_back(img), wraps.push_back(w);
+        std::vector<std::optional<Image>> decoded(images.size());
+        for (size_t k = 0; k < images.size(); ++k) decoded[k] = decode_texture(images[k]);
+        if (!images.empty() && decoded[0]) {
+          mesh_.texture = std::move(*decoded[0]);
+          mesh_.wrap_u = wraps[0][0], mesh_.wrap_v = wraps[0][1];
+          std::vector<uint16_t> slot_of(images.size(), Mesh::kNoTexture);
+          slot_of[0] = 0;
+          for (size_t k = 1; k < images.size() && k < Mesh::kNoTexture; ++k)
+            if (decoded[k]) {
+              mesh_.extra_textures.push_back(std::move(*decoded[k]));
+              mesh_.extra_wraps.push_back(wraps[k]);
+              slot_of[k] = uint16_t(mesh_.extra_textures.size());
+            }
+          mesh_.face_texture.reserve(mesh_.faces.size());
+          for (size_t f = 0; f < mesh_.faces.size(); ++f) {
+            const int img = prim_images_[face_prim_[f]].first;
+            const auto it = std::find(images.begin(), images.end(), img);
+            mesh_.face_texture.push_back(it == images.end() ? Mesh::kNoTexture : slot_of[size_t(it - images.begin())]);
+          }
+        }
+      }
     } else {
       mesh_.corner_uvs.clear();
     }
@@ -663,6 +691,8 @@ class GltfReader {
         else
           same_image_ = false;
       }
+      prim_images_.push_back({image, {wrap_u, wrap_v}});
+      face_prim_.insert(face_prim_.end(), tris.size(), uint32_t(prim_images_.size() - 1));
       for (glm::uvec3 t : tris) {
         if (flip) std::swap(t.y, t.z);
         mesh_.faces.emplace_back(t.x + base, t.y + base, t.z + base);
@@ -676,6 +706,9 @@ class GltfReader {
   // The base-colour image (PNG or JPEG, in a buffer view, a data URI or a file beside the model).
   // One that cannot be read or decoded leaves the mesh untextured.
   void load_texture(int image) {
+    if (auto img = decode_texture(image)) mesh_.texture = std::move(*img);
+  }
+  std::optional<Image> decode_texture(int image) {
     const json& img = element("images", image, "image");
     std::string owned;
     std::string_view bytes;
@@ -684,12 +717,13 @@ class GltfReader {
       bytes = view_bytes(bv, "image " + std::to_string(image));
     } else {
       std::string uri = str(img, "uri", ""), why;
-      if (uri.empty() || !load_uri(uri, owned, why)) return;
+      if (uri.empty() || !load_uri(uri, owned, why)) return std::nullopt;
       bytes = owned;
     }
     Image decoded;
     std::string why;
-    if (decode_image(bytes, decoded, why)) mesh_.texture = std::move(decoded);
+    if (decode_image(bytes, decoded, why)) return decoded;
+    return std::nullopt;
   }
 
   const json& doc_;
@@ -705,6 +739,8 @@ class GltfReader {
   bool uv_complete_ = true;
   int image_ = -2;  // -2: no primitive yet; -1: untextured
   bool same_image_ = true;
+  std::vector<std::pair<int, std::array<Mesh::Wrap, 2>>> prim_images_;  // per primitive added
+  std::vector<uint32_t> face_prim_;                                    // per face: its primitive
 };
 
 // "line N" for a .gltf, "byte N" (file offset) for a GLB's JSON chunk.
