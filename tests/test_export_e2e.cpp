@@ -10,6 +10,7 @@
 #include <nlohmann/json.hpp>
 
 #include "export.h"
+#include "raycast.h"
 #include "test_support.h"
 
 using namespace chameleon;
@@ -241,5 +242,73 @@ TEST(ExportE2E, RepeatingTextureExportsAsShown) {
       std::printf("tiled quad %dx%d%s: export vs live %.1f dB\n", sub, sub, pass ? " after a stroke" : "", p);
       EXPECT_GE(p, pass ? 35.0 : 30.0);
     }
+  }
+}
+
+// Imported textures against a render of the original file made without the engine: a ray cast
+// per pixel, the file's own UVs interpolated at the hit (3D barycentrics: perspective-correct)
+// and its texture sampled bilinear with the file's sampler (REPEAT here). The live document,
+// its GLB export, and that export after a stroke (against live) are compared.
+namespace {
+int wrap_i(int i, int n, Mesh::Wrap w) {
+  if (w == Mesh::Wrap::clamp_to_edge) return std::clamp(i, 0, n - 1);
+  const int m = ((i % (2 * n)) + 2 * n) % (2 * n);
+  return w == Mesh::Wrap::repeat ? m % n : (m < n ? m : 2 * n - 1 - m);
+}
+Image reference_render(const Mesh& m, const Camera& cam) {
+  RayCaster rays(m);
+  Image out(cam.width, cam.height, Rgba8{0, 0, 0, 0});
+  const Image& t = *m.texture;
+  for (int y = 0; y < cam.height; ++y)
+    for (int x = 0; x < cam.width; ++x) {
+      auto hit = rays.first_hit(ray_through(cam, {x + 0.5f, y + 0.5f}));
+      if (!hit) continue;
+      glm::vec2 uv(0.0f);
+      for (int k = 0; k < 3; ++k) uv += hit->bary[k] * m.corner_uvs[size_t(hit->face) * 3 + size_t(k)];
+      const float px = uv.x * float(t.width) - 0.5f, py = uv.y * float(t.height) - 0.5f;
+      const int x0 = int(std::floor(px)), y0 = int(std::floor(py));
+      const float fx = px - float(x0), fy = py - float(y0);
+      glm::vec4 acc(0.0f);
+      for (int j = 0; j < 2; ++j)
+        for (int i = 0; i < 2; ++i) {
+          const Rgba8 c = t.at(wrap_i(x0 + i, t.width, m.wrap_u), wrap_i(y0 + j, t.height, m.wrap_v));
+          acc += glm::vec4(c.r, c.g, c.b, 255) * ((i ? fx : 1 - fx) * (j ? fy : 1 - fy));
+        }
+      out.at(x, y) = Rgba8{uint8_t(acc.r + 0.5f), uint8_t(acc.g + 0.5f), uint8_t(acc.b + 0.5f), 255};
+    }
+  return out;
+}
+}  // namespace
+
+TEST(ExportE2E, ImportedTexturesLookAsTheFileSays) {
+  for (const char* name : {"gltf/BoxTextured-draco.glb", "gltf/DamagedHelmet.glb"}) {
+    const Mesh original = load(name);
+    ASSERT_TRUE(original.has_texture()) << name;
+    auto doc = open_document(name);
+    for (const char* v : {"front", "left"}) {
+      const Camera cam = view(*doc, v, 480, 360);
+      const Image ref = reference_render(original, cam), live = doc->render(cam);
+      auto built = build_atlas(export_input(*doc), {});
+      ASSERT_TRUE(std::holds_alternative<Atlas>(built)) << std::get<std::string>(built);
+      const Image exported = textured(*doc, std::get<Atlas>(built))->render(cam);
+      const double pl = psnr_covered(live, ref), pe = psnr_covered(exported, ref);
+      std::printf("%s %s: live vs original %.1f dB, export vs original %.1f dB\n", name, v, pl, pe);
+      if (pl < 30) save(live, std::string("imported_live_") + v + ".png"), save(ref, std::string("imported_ref_") + v + ".png");
+      EXPECT_GE(pl, 30.0) << name << " " << v;
+      EXPECT_GE(pe, 30.0) << name << " " << v;
+    }
+    // After a stroke the export still matches the live document.
+    const Camera cam = view(*doc, "front", 480, 360);
+    auto r = doc->apply(stroke(cam, line_points({228, 172}, {252, 184}, 10), 5, kRed));
+    ASSERT_TRUE(std::holds_alternative<Delta>(r)) << name;
+    auto built = build_atlas(export_input(*doc), {});
+    ASSERT_TRUE(std::holds_alternative<Atlas>(built));
+    const Image painted = doc->render(cam);
+    const auto red = red_mask(painted);
+    const size_t n_red = size_t(std::count(red.begin(), red.end(), true));
+    EXPECT_GT(n_red, 120u) << name << ": the stroke does not show";
+    const double ps = psnr_covered(painted, textured(*doc, std::get<Atlas>(built))->render(cam));
+    std::printf("%s after a stroke (%zu px red): export vs live %.1f dB\n", name, n_red, ps);
+    EXPECT_GE(ps, 35.0) << name;
   }
 }
