@@ -110,12 +110,13 @@ int main(int argc, char** argv) {
     // Texel density of the painted faces (atlas texels per unit of surface area), and what the
     // whole surface would need at that density.
     double painted_uv = 0, painted_area = 0, total_area = 0;
-    const auto& m = doc.mesh();
-    for (size_t f = 0; f < nf; ++f) {
+    const ExportInput in = export_input(doc);  // the exported faces (a refined mesh's leaves)
+    const auto& m = *in.mesh;
+    for (size_t f = 0; f < m.faces.size(); ++f) {
       glm::vec3 p0 = m.positions[m.faces[f][0]], p1 = m.positions[m.faces[f][1]], p2 = m.positions[m.faces[f][2]];
       double area = 0.5 * glm::length(glm::cross(p1 - p0, p2 - p0));
       total_area += area;
-      const Image& im = doc.patches().at(doc.entries()[f].patch)->image;
+      const Image& im = doc.patches().at((*in.entries)[f].patch)->image;
       if (im.width == 1 && im.height == 1) continue;
       glm::vec2 s(atlas.image.width, atlas.image.height);
       painted_uv += 0.5 * tri_area2(atlas.uvs[f][0] * s, atlas.uvs[f][1] * s, atlas.uvs[f][2] * s);

@@ -255,10 +255,11 @@ int main(int argc, char** argv) {
         const double bound = session::surface_bound(doc.mesh(), so, s.finest_zoom());
         const double live = double(doc.live_texel_count());
         double required = 0;  // texels the faces' detail asks for if each were sampled exactly
-        for (const FaceEntry& e : doc.entries())
+        double used = 0;      // texels the faces cover in their patches
+        for (uint32_t f = 0; f < doc.entries().size(); ++f) {
+          if (doc.retired(f)) continue;  // refined: its halves count
+          const FaceEntry& e = doc.entries()[f];
           required += 0.5 * std::sqrt(std::max(0.0, double(e.detail.xx) * e.detail.yy - double(e.detail.xy) * e.detail.xy));
-        double used = 0;  // texels the faces cover in their patches
-        for (const FaceEntry& e : doc.entries()) {
           const Image& im = doc.patch(e.patch)->image;
           if (im.width * im.height <= 1) continue;
           const glm::vec2 sz(im.width, im.height);

@@ -369,7 +369,6 @@ struct EglRenderer::Impl {
   static constexpr int kBorder = 4;    // repeated edge texels around an atlas copy
   static constexpr int kMaxAtlas = 256 - 2 * kBorder;  // larger patches get a texture of their own
   static constexpr int kPages = 6;
-  int pages = 0;
 
   void warm_pages() {
     for (int i = 0; i < kPages; ++i) create_page();
@@ -429,30 +428,27 @@ struct EglRenderer::Impl {
     return true;
   }
 
-  // A page with room for a w x h block (a fresh one, or the least recently used one emptied,
-  // when none has room), or 0 when every page is in use by this render and the budget is spent.
+  // A page with room for a w x h block. A new page is a fresh allocation the driver zeroes
+  // (llvmpipe: ~11 ms for 4 MiB, page faults), where emptying one costs only the re-upload of
+  // what is still drawn from it: the kPages pages are made with the context, and when all are
+  // full the least recently used one this pass does not draw from is emptied and reused. Only a
+  // pass that draws from every page makes one more.
   uint64_t page_for(int w, int h, int* x, int* y) {
     for (uint64_t id : lru) {
       Unit& u = units.at(id);
       if (u.page && shelf_alloc(u, w, h, x, y)) return id;
     }
-    // A new page is a fresh allocation the driver zeroes (llvmpipe: ~11 ms for 4 MiB, page
-    // faults), where emptying one costs only the re-upload of what is still drawn from it: the
-    // kPages pages are made with the context, and when all are full the least recently used one
-    // is emptied and reused. Only a pass that draws from every page makes one more.
-    {
-      for (auto it = lru.rbegin(); it != lru.rend(); ++it) {
-        Unit& u = units.at(*it);
-        if (!u.page || u.used_in == render_id) continue;
-        const uint64_t id = *it;
-        for (uint64_t k : u.keys) {
-          auto p = placed.find(k);
-          if (p != placed.end() && p->second.unit == id) placed.erase(p);
-        }
-        empty_page(u);
-        shelf_alloc(u, w, h, x, y);
-        return id;
+    for (auto it = lru.rbegin(); it != lru.rend(); ++it) {
+      Unit& u = units.at(*it);
+      if (!u.page || u.used_in == render_id) continue;
+      const uint64_t id = *it;
+      for (uint64_t k : u.keys) {
+        auto p = placed.find(k);
+        if (p != placed.end() && p->second.unit == id) placed.erase(p);
       }
+      empty_page(u);
+      shelf_alloc(u, w, h, x, y);
+      return id;
     }
     const uint64_t id = create_page();
     shelf_alloc(units.at(id), w, h, x, y);
@@ -463,7 +459,6 @@ struct EglRenderer::Impl {
     uint64_t id = 0;
     new_unit(&id, true, size_t(kPage) * kPage * 4);
     glTexImage2D(GL_TEXTURE_2D, 0, GL_RGBA8, kPage, kPage, 0, GL_RGBA, GL_UNSIGNED_BYTE, nullptr);
-    ++pages;
     return id;
   }
 
