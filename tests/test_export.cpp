@@ -591,6 +591,12 @@ TEST(Writers, GlbLayout) {
     EXPECT_EQ(mat["roughnessFactor"].get<double>(), 1.0);
     EXPECT_EQ(j["textures"][0]["source"], 0);
     EXPECT_EQ(j["textures"][0]["sampler"], 0);
+    // Clamped and without mipmaps: the atlas packs unrelated patches edge to edge, so a viewer's
+    // mip levels would mix them (the live document samples without mipmaps too).
+    EXPECT_EQ(j["samplers"][0]["minFilter"], 9729);
+    EXPECT_EQ(j["samplers"][0]["magFilter"], 9729);
+    EXPECT_EQ(j["samplers"][0]["wrapS"], 33071);
+    EXPECT_EQ(j["samplers"][0]["wrapT"], 33071);
     EXPECT_EQ(j["images"][0]["mimeType"], "image/png");
     EXPECT_EQ(j["scenes"][0]["nodes"], nlohmann::json::array({0}));
     EXPECT_EQ(j["nodes"][0]["mesh"], 0);
