@@ -30,7 +30,7 @@ struct Synth {
   std::vector<FaceEntry> entries;
   std::unordered_map<PatchId, PatchPtr> patches;
   std::vector<Rgba8> solid;  // per patch id (when solid_patches): its colour
-  ExportInput input() const { return {&mesh, &entries, &patches}; }
+  ExportInput input() const { return {&mesh, &entries, &patches, nullptr, nullptr}; }
 };
 
 PatchPtr make_patch(PatchId id, Image im) {
