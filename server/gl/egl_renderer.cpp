@@ -127,10 +127,15 @@ void main() {
   p = floor(p * 256.0 + 0.5) / 256.0;
   vec2 t1 = floor(p - 0.5) + 0.5;
   vec2 f = p - t1;
-  vec2 w0 = f * (-0.5 + f * (1.0 - 0.5 * f));
-  vec2 w1 = 1.0 + f * f * (-2.5 + 1.5 * f);
-  vec2 w2 = f * (0.5 + f * (2.0 - 1.5 * f));
-  vec2 w3 = f * f * (-0.5 + 0.5 * f);
+  // Magnifying a coarse patch (a source texel over more than two target texels), bilinear is what
+  // every view of it showed: keep that look rather than the cubic's (which differs by up to a
+  // tenth of the contrast between texels there). The weights blend towards the linear ones
+  // (0, 1 - f, f, 0), so it costs no extra tap.
+  float s = smoothstep(0.3, 0.5, max(length(dFdx(p)), length(dFdy(p))));
+  vec2 w0 = s * (f * (-0.5 + f * (1.0 - 0.5 * f)));
+  vec2 w1 = mix(1.0 - f, 1.0 + f * f * (-2.5 + 1.5 * f), s);
+  vec2 w2 = mix(f, f * (0.5 + f * (2.0 - 1.5 * f)), s);
+  vec2 w3 = s * (f * f * (-0.5 + 0.5 * f));
   vec2 w12 = w1 + w2;
   vec2 c0 = t1 - 1.0, c3 = t1 + 2.0, c12 = t1 + floor(w2 / w12 * 256.0 + 0.5) / 256.0;
   // The four corner taps carry weights of at most 1/64 and are left out (five bilinear taps,
@@ -138,12 +143,7 @@ void main() {
   float a = w12.x * w0.y, b = w0.x * w12.y, c = w12.x * w12.y, d = w3.x * w12.y, e = w12.x * w3.y;
   vec4 r = tap(vec2(c12.x, c0.y)) * a + tap(vec2(c0.x, c12.y)) * b + tap(c12) * c +
            tap(vec2(c3.x, c12.y)) * d + tap(vec2(c12.x, c3.y)) * e;
-  vec4 cubic = clamp(r / (a + b + c + d + e), 0.0, 1.0);
-  // Magnifying a coarse patch (a source texel over more than two target texels), bilinear is what
-  // every view of it showed: keep that look rather than the cubic's (which differs by up to a
-  // tenth of the contrast between texels there).
-  float m = max(length(dFdx(p)), length(dFdy(p)));
-  colour = mix(tap(p), cubic, smoothstep(0.3, 0.5, m));
+  colour = clamp(r / (a + b + c + d + e), 0.0, 1.0);
 })";
 
 GLuint compile(GLenum type, const char* src, std::string* error) {
