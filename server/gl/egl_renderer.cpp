@@ -710,7 +710,34 @@ std::unique_ptr<EglRenderer> EglRenderer::create(std::string* error) {
   ::setenv("LP_NUM_THREADS", "0", 0);
   std::unique_ptr<EglRenderer> r(new EglRenderer());
   if (!r->impl_->init(error)) return nullptr;
+  r->warm_up();
   return r;
+}
+
+void EglRenderer::warm_up() {
+  // Drivers compile shader variants on first use of each state (llvmpipe: 5-15 ms each): draw
+  // what strokes and views draw once, with throwaway patches, so that a document's first
+  // stroke costs what later ones do.
+  auto patch = [](int w, int h) {
+    auto p = std::make_shared<Patch>();
+    p->image = Image(w, h, Rgba8{128, 128, 128, 255});
+    return PatchPtr(p);
+  };
+  const PatchPtr flat = patch(1, 1), small = patch(8, 8), large = patch(300, 2);
+  auto tri = [](float z) { return std::vector<float>{-1, -1, z, 0, 0, 1, 1, -1, z, 1, 0, 1, -1, 1, z, 0, 1, 1}; };
+  RenderRequest a;
+  a.width = a.height = 16;
+  a.depth_test = false;
+  a.resample = true;
+  a.underlay = 1;
+  a.batches = {{small, tri(0.1f)}, {flat, tri(0.0f)}, {small, tri(0.0f)}, {large, tri(0.0f)}};
+  render_all({a, a});  // a stroke's patches: one pass, regions
+  render(a);           // a lone patch
+  RenderRequest v = a;
+  v.depth_test = true;
+  v.resample = false;
+  render(v);           // a view
+  for (const PatchPtr& p : {flat, small, large}) forget_patch(p->texture_key);
 }
 
 const std::string& EglRenderer::gl_renderer() const { return impl_->renderer_name; }

@@ -33,6 +33,7 @@ class EglRenderer final : public Renderer {
 
  private:
   EglRenderer();
+  void warm_up();
   struct Impl;
   std::unique_ptr<Impl> impl_;
 };
