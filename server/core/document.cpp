@@ -157,7 +157,8 @@ void Document::unwrap_imported_texture() {
     const size_t k = size_t(slot - texture_slots_.begin());
     const Image& timg = patches_.at(e.patch)->image;
     const glm::vec2 size(float(timg.width), float(timg.height));
-    const Mesh::Wrap wrap[2] = {k == 0 ? mesh_.wrap_u : mesh_.extra_wraps[k - 1][0], k == 0 ? mesh_.wrap_v : mesh_.extra_wraps[k - 1][1]};
+    const bool own = k == 0 || k - 1 >= mesh_.extra_wraps.size();
+    const Mesh::Wrap wrap[2] = {own ? mesh_.wrap_u : mesh_.extra_wraps[k - 1][0], own ? mesh_.wrap_v : mesh_.extra_wraps[k - 1][1]};
     std::array<glm::vec2, 3> uv = e.uv;
     bool cross = false;
     for (int a = 0; a < 2; ++a) {
