@@ -53,18 +53,6 @@ std::unique_ptr<Document> textured(const Document& doc, const Atlas& atlas) {
   return open_document(std::move(m));
 }
 
-// A 2 x 2 x 2 cube of 12 faces: big faces, seen obliquely, where q varies most across a face.
-Mesh cube() {
-  Mesh m;
-  for (int i = 0; i < 8; ++i) m.positions.push_back({i & 1 ? 1.f : -1.f, i & 2 ? 1.f : -1.f, i & 4 ? 1.f : -1.f});
-  const uint32_t quads[6][4] = {{0, 2, 3, 1}, {4, 5, 7, 6}, {0, 1, 5, 4}, {2, 6, 7, 3}, {0, 4, 6, 2}, {1, 3, 7, 5}};
-  for (const auto& q : quads) {
-    m.faces.push_back({q[0], q[1], q[2]});
-    m.faces.push_back({q[0], q[2], q[3]});
-  }
-  m.face_group.assign(m.faces.size(), 0);
-  return m;
-}
 
 // Painted pixels (near red) in a render.
 std::vector<bool> red_mask(const Image& im) {
@@ -172,7 +160,7 @@ TEST(ExportE2E, DownscaledExportStaysClose) {
 // a cube seen from three-quarters at 35 degrees: the exported model, drawn as any viewer draws a
 // glTF (plain UVs, perspective-correct), against the live render of the same camera.
 TEST(ExportE2E, DotsOnBigObliqueFacesStayWhereTheyWerePainted) {
-  auto doc = open_document(cube());
+  auto doc = open_document(cube_mesh());
   apply_ok(*doc, DunkOp{Rgba8{235, 235, 235, 255}});
   const int W = 800, H = 600;
   const glm::vec3 eye = glm::normalize(glm::vec3(1.0f, 0.75f, 1.3f)) * 6.1f;

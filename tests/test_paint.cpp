@@ -735,17 +735,6 @@ TEST(ImportedTexture, GltfSamplerWrapIsRead) {
 
 // Refinement: big faces are halved where a stroke needs it (the paper's "subdividing big faces").
 namespace {
-Mesh cube12() {
-  Mesh m;
-  for (int i = 0; i < 8; ++i) m.positions.push_back({i & 1 ? 1.f : -1.f, i & 2 ? 1.f : -1.f, i & 4 ? 1.f : -1.f});
-  const uint32_t quads[6][4] = {{0, 2, 3, 1}, {4, 5, 7, 6}, {0, 1, 5, 4}, {2, 6, 7, 3}, {0, 4, 6, 2}, {1, 3, 7, 5}};
-  for (const auto& q : quads) {
-    m.faces.push_back({q[0], q[1], q[2]});
-    m.faces.push_back({q[0], q[2], q[3]});
-  }
-  m.face_group.assign(m.faces.size(), 0);
-  return m;
-}
 size_t texels_of(const Delta& d) {
   size_t t = 0;
   for (const PatchPtr& p : d.new_patches) t += size_t(p->image.width) * size_t(p->image.height);
@@ -768,7 +757,7 @@ std::pair<double, size_t> dot_coverage(const Image& im, glm::vec2 c, float r, Rg
 
 TEST(Refinement, DotOnAHugeFaceCostsWhatItPaints) {
   // Camera 2 units from a face, 4 degree field of view: the face spans ~14 viewports.
-  auto doc = open_document(cube12());
+  auto doc = open_document(cube_mesh());
   apply_ok(*doc, DunkOp{Rgba8{230, 230, 230, 255}});
   const int W = 800, H = 600;
   const Camera cam = look_at_camera({0.1f, 0.05f, 3.0f}, {0.1f, 0.05f, 0.0f}, {0, 1, 0}, 4.0f, W, H, 0.1f, 100.0f);
@@ -780,7 +769,7 @@ TEST(Refinement, DotOnAHugeFaceCostsWhatItPaints) {
               d.refinements.size(), doc->mesh().faces.size(), texels, 100 * cover, outside, d.times.total);
   EXPECT_GT(d.refinements.size(), 0u);
   EXPECT_LE(texels, size_t(512) * 512);
-  // A second dot beside it (the renderer warm): its cost is the figure bench_paint reports.
+  // A second dot beside it, on faces the first one refined already.
   const Delta d2 = apply_ok(*doc, stroke(cam, {c + glm::vec2(60, 20)}, 5, kRed));
   std::printf("  a second dot: %zu refinements, %zu new texels, %.1f ms (search %.1f)\n", d2.refinements.size(), texels_of(d2),
               d2.times.total, d2.times.face_search);
@@ -797,8 +786,8 @@ TEST(Refinement, DotOnAHugeFaceCostsWhatItPaints) {
 }
 
 TEST(Refinement, ReplayUndoAndRedoAcrossRefinedFaces) {
-  auto doc = open_document(cube12());
-  auto copy = open_document(cube12());
+  auto doc = open_document(cube_mesh());
+  auto copy = open_document(cube_mesh());
   const int W = 800, H = 600;
   const Camera close = look_at_camera({0.1f, 0.05f, 3.0f}, {0.1f, 0.05f, 0.0f}, {0, 1, 0}, 4.0f, W, H, 0.1f, 100.0f);
   const Camera wide = look_at_camera({0.5f, 0.7f, 5.0f}, {0, 0, 0}, {0, 1, 0}, 40.0f, W, H, 0.1f, 100.0f);
@@ -830,7 +819,7 @@ TEST(Refinement, ReplayUndoAndRedoAcrossRefinedFaces) {
 TEST(Refinement, CloseObliqueDotReachingBehindTheEyePaints) {
   // Face z = 1 of the cube; the eye just in front of it at a 20 degree grazing angle: two of
   // the face's corners are behind the eye.
-  auto doc = open_document(cube12());
+  auto doc = open_document(cube_mesh());
   apply_ok(*doc, DunkOp{Rgba8{230, 230, 230, 255}});
   const int W = 800, H = 600;
   const Camera cam = look_at_camera({0, 0.1f, 1.25f}, {0.7f, 0.1f, 1.0f}, {0, 1, 0}, 60.0f, W, H, 0.01f, 100.0f);

@@ -142,4 +142,16 @@ Mesh tiled_quad(Mesh::Wrap wrap, int subdivisions) {
   return m;
 }
 
+Mesh cube_mesh() {
+  Mesh m;
+  for (int i = 0; i < 8; ++i) m.positions.push_back({i & 1 ? 1.f : -1.f, i & 2 ? 1.f : -1.f, i & 4 ? 1.f : -1.f});
+  const uint32_t quads[6][4] = {{0, 2, 3, 1}, {4, 5, 7, 6}, {0, 1, 5, 4}, {2, 6, 7, 3}, {0, 4, 6, 2}, {1, 3, 7, 5}};
+  for (const auto& q : quads) {
+    m.faces.push_back({q[0], q[1], q[2]});
+    m.faces.push_back({q[0], q[2], q[3]});
+  }
+  m.face_group.assign(m.faces.size(), 0);
+  return m;
+}
+
 }  // namespace chameleon::test

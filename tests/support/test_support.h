@@ -39,6 +39,8 @@ void save(const Image& img, const std::string& name);
 // A square of side 2 in the z = 0 plane, facing +z, made of sub x sub quads, whose UVs run over
 // [-1, 2] (a small 6x5 texture tiled 3x3) under the given sampler wrap.
 Mesh tiled_quad(Mesh::Wrap wrap, int subdivisions);
+// A 2 x 2 x 2 cube centred on the origin, 12 faces: big faces (refinement, oblique exports).
+Mesh cube_mesh();
 
 constexpr Rgba8 kRed{255, 0, 0, 255};
 constexpr Rgba8 kBlue{0, 0, 255, 255};
