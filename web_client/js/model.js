@@ -183,7 +183,11 @@ export class Model {
     const uvq = this.uvq.array, slot = this.slot.array, layer = this.layer.array;
     const live = (id) => this.live(id);
     const freed = new Set();
-    for (let i = 0; i < n; i++) this.atlas.ensure(patch[i], live);
+    // A relayout (the atlas compacted or grew) rewrites every face's slot: the whole attribute
+    // must go to the GPU then, not only this message's ranges (which would leave the other faces
+    // pointing at where their patches used to be: scrambled triangles, black blocks).
+    let relaid = false;
+    for (let i = 0; i < n; i++) if (!this.atlas.ensure(patch[i], live)) relaid = true;
     for (let i = 0; i < n; i++) {
       const f = face[i];
       if (f >= this.faces || this.retired[f]) continue;
@@ -207,7 +211,7 @@ export class Model {
     }
     for (const id of freed) if (!this.refs.has(id)) this.atlas.free(id);
     for (let i = 0; i < n; i++) { const p = this.atlas.get(patch[i]); if (p) p.fresh = false; }
-    if (m.snapshot || n > this.faces / 4) {
+    if (m.snapshot || relaid || n > this.faces / 4) {
       for (const a of [this.uvq, this.slot, this.layer]) { a.clearUpdateRanges(); a.needsUpdate = true; }
     } else if (n > 0) {
       // Face indices ascend: one update range per run of nearby faces.
