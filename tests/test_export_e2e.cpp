@@ -238,11 +238,6 @@ TEST(ExportE2E, RepeatingTextureExportsAsShown) {
 // and its texture sampled bilinear with the file's sampler (REPEAT here). The live document,
 // its GLB export, and that export after a stroke (against live) are compared.
 namespace {
-int wrap_i(int i, int n, Mesh::Wrap w) {
-  if (w == Mesh::Wrap::clamp_to_edge) return std::clamp(i, 0, n - 1);
-  const int m = ((i % (2 * n)) + 2 * n) % (2 * n);
-  return w == Mesh::Wrap::repeat ? m % n : (m < n ? m : 2 * n - 1 - m);
-}
 Image reference_render(const Mesh& m, const Camera& cam) {
   RayCaster rays(m);
   Image out(cam.width, cam.height, Rgba8{0, 0, 0, 0});
@@ -253,16 +248,8 @@ Image reference_render(const Mesh& m, const Camera& cam) {
       if (!hit) continue;
       glm::vec2 uv(0.0f);
       for (int k = 0; k < 3; ++k) uv += hit->bary[k] * m.corner_uvs[size_t(hit->face) * 3 + size_t(k)];
-      const float px = uv.x * float(t.width) - 0.5f, py = uv.y * float(t.height) - 0.5f;
-      const int x0 = int(std::floor(px)), y0 = int(std::floor(py));
-      const float fx = px - float(x0), fy = py - float(y0);
-      glm::vec4 acc(0.0f);
-      for (int j = 0; j < 2; ++j)
-        for (int i = 0; i < 2; ++i) {
-          const Rgba8 c = t.at(wrap_i(x0 + i, t.width, m.wrap_u), wrap_i(y0 + j, t.height, m.wrap_v));
-          acc += glm::vec4(c.r, c.g, c.b, 255) * ((i ? fx : 1 - fx) * (j ? fy : 1 - fy));
-        }
-      out.at(x, y) = Rgba8{uint8_t(acc.r + 0.5f), uint8_t(acc.g + 0.5f), uint8_t(acc.b + 0.5f), 255};
+      out.at(x, y) = sample_wrapped(t, uv, m.wrap_u, m.wrap_v);
+      out.at(x, y).a = 255;
     }
   return out;
 }

@@ -643,25 +643,6 @@ TEST(Stroke, OverlappingLayersKeepTheirOwnTexture) {
 // UVs run over [-1, 2] shows the texture three times across, as any glTF viewer would, and a
 // stroke on it leaves the tiles around it as they were.
 namespace {
-int wrap_ref(int i, int n, Mesh::Wrap w) {
-  if (w == Mesh::Wrap::clamp_to_edge) return std::clamp(i, 0, n - 1);
-  const int m = ((i % (2 * n)) + 2 * n) % (2 * n);
-  if (w == Mesh::Wrap::repeat) return m % n;
-  return m < n ? m : 2 * n - 1 - m;
-}
-// The reference a viewer draws: the texture sampled bilinear at uv with the sampler's wrap.
-Rgba8 sample_ref(const Image& t, glm::vec2 uv, Mesh::Wrap w) {
-  const float x = uv.x * float(t.width) - 0.5f, y = uv.y * float(t.height) - 0.5f;
-  const int x0 = int(std::floor(x)), y0 = int(std::floor(y));
-  const float fx = x - float(x0), fy = y - float(y0);
-  glm::vec4 acc(0.0f);
-  for (int j = 0; j < 2; ++j)
-    for (int i = 0; i < 2; ++i) {
-      const Rgba8 c = t.at(wrap_ref(x0 + i, t.width, w), wrap_ref(y0 + j, t.height, w));
-      acc += glm::vec4(c.r, c.g, c.b, c.a) * ((i ? fx : 1 - fx) * (j ? fy : 1 - fy));
-    }
-  return Rgba8{uint8_t(acc.r + 0.5f), uint8_t(acc.g + 0.5f), uint8_t(acc.b + 0.5f), uint8_t(acc.a + 0.5f)};
-}
 }  // namespace
 
 TEST(ImportedTexture, RepeatingSamplersTileAsTheFileSays) {
@@ -687,7 +668,7 @@ TEST(ImportedTexture, RepeatingSamplersTileAsTheFileSays) {
       for (int y = int(tl.y) + 2; y < int(br.y) - 2; ++y)
         for (int x = int(tl.x) + 2; x < int(br.x) - 2; ++x) {
           const glm::vec2 t((float(x) + 0.5f - tl.x) / (br.x - tl.x), (float(y) + 0.5f - tl.y) / (br.y - tl.y));
-          const Rgba8 want = sample_ref(tex, glm::vec2(-1.0f) + 3.0f * t, wrap), got = live.at(x, y);
+          const Rgba8 want = sample_wrapped(tex, glm::vec2(-1.0f) + 3.0f * t, wrap, wrap), got = live.at(x, y);
           ref.at(x, y) = want;
           for (int k = 0; k < 3; ++k) {
             const double dd = double((&got.r)[k]) - double((&want.r)[k]);

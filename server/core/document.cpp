@@ -807,6 +807,9 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
     for (int round = 0; round < 40; ++round) {
       std::vector<uint32_t> big = clipped;
       for (const Painted& p : painted) {
+        // Most faces are small on the screen: too small to need refining at any density.
+        const double px = 0.5 * std::abs(double(p.st.area2));
+        if (px * double(kMaxDensity) * double(kMaxDensity) <= options_.refine_min_texels) continue;
         // Texels a patch of the face needs at its detail in this view (one per pixel at least).
         glm::vec2 dens(1.0f);
         if (!entries_[p.face].detail.empty()) {
@@ -814,7 +817,7 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
           if (sd.x > 0.0f) dens = glm::clamp(sd, glm::vec2(1.0f), glm::vec2(kMaxDensity));
         }
         const double per_px = double(dens.x) * double(dens.y);
-        const double texels = 0.5 * std::abs(double(p.st.area2)) * per_px;
+        const double texels = px * per_px;
         if (texels <= options_.refine_min_texels) continue;
         glm::vec2 lo = glm::min(glm::min(p.st.s[0], p.st.s[1]), p.st.s[2]), hi = glm::max(glm::max(p.st.s[0], p.st.s[1]), p.st.s[2]);
         lo = glm::max(lo, line_lo), hi = glm::min(hi, line_hi);

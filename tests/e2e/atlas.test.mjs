@@ -1,15 +1,7 @@
 // A small client atlas (?atlas=256) fills up many times over a session: the live view must stay
 // what a fresh load of the document shows (no scrambled triangles, no black blocks).
-import { createDoc, openDoc, shot, drag, settle, check } from './lib.mjs';
+import { createDoc, openDoc, shot, drag, settle, check, psnr } from './lib.mjs';
 
-function psnr(a, b) {
-  let se = 0, n = 0;
-  for (let i = 0; i < a.data.length; i += 4) {
-    for (let k = 0; k < 3; k++) { const d = a.data[i + k] - b.data[i + k]; se += d * d; }
-    n += 3;
-  }
-  return se === 0 ? 99 : 10 * Math.log10(255 * 255 * n / se);
-}
 
 export const tests = [
   {

@@ -143,3 +143,14 @@ export async function lineOnModel(page, { y = null, half = 90 } = {}) {
   }
   throw new AssertionError('found no line on the model');
 }
+
+// PSNR (dB, RGB) of two screenshots over the pixels either covers; 99 when identical.
+export function psnr(a, b) {
+  let se = 0, n = 0;
+  for (let i = 0; i < a.data.length; i += 4) {
+    if (a.data[i + 3] === 0 && b.data[i + 3] === 0) continue;
+    for (let k = 0; k < 3; k++) { const d = a.data[i + k] - b.data[i + k]; se += d * d; }
+    n += 3;
+  }
+  return se === 0 ? 99 : 10 * Math.log10(255 * 255 * n / se);
+}

@@ -2,19 +2,10 @@
 // is (PROTOCOL.md §9.9). The painter sees the dot and nothing else change; a second client that
 // joins afterwards (snapshot: the base mesh and every refinement) and the painter after a
 // reload show the same picture, pixel for pixel.
-import { createDoc, openDoc, shot, pixel, hex, near, fmt, drag, settle, check } from './lib.mjs';
+import { createDoc, openDoc, shot, pixel, hex, near, fmt, drag, settle, check, psnr } from './lib.mjs';
 
 const RED = '#e02020';
 
-function psnr(a, b) {
-  let se = 0, n = 0;
-  for (let i = 0; i < a.data.length; i += 4) {
-    if (a.data[i + 3] === 0 && b.data[i + 3] === 0) continue;
-    for (let k = 0; k < 3; k++) { const d = a.data[i + k] - b.data[i + k]; se += d * d; }
-    n += 3;
-  }
-  return se === 0 ? 99 : 10 * Math.log10(255 * 255 * n / se);
-}
 
 export const tests = [
   {

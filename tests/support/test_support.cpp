@@ -2,6 +2,7 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <filesystem>
 #include <limits>
@@ -140,6 +141,28 @@ Mesh tiled_quad(Mesh::Wrap wrap, int subdivisions) {
   m.texture = tex;
   m.wrap_u = m.wrap_v = wrap;
   return m;
+}
+
+namespace {
+int wrap_ref(int i, int n, Mesh::Wrap w) {
+  if (w == Mesh::Wrap::clamp_to_edge) return std::clamp(i, 0, n - 1);
+  const int m = ((i % (2 * n)) + 2 * n) % (2 * n);
+  if (w == Mesh::Wrap::repeat) return m % n;
+  return m < n ? m : 2 * n - 1 - m;
+}
+}  // namespace
+
+Rgba8 sample_wrapped(const Image& t, glm::vec2 uv, Mesh::Wrap wrap_u, Mesh::Wrap wrap_v) {
+  const float x = uv.x * float(t.width) - 0.5f, y = uv.y * float(t.height) - 0.5f;
+  const int x0 = int(std::floor(x)), y0 = int(std::floor(y));
+  const float fx = x - float(x0), fy = y - float(y0);
+  glm::vec4 acc(0.0f);
+  for (int j = 0; j < 2; ++j)
+    for (int i = 0; i < 2; ++i) {
+      const Rgba8 c = t.at(wrap_ref(x0 + i, t.width, wrap_u), wrap_ref(y0 + j, t.height, wrap_v));
+      acc += glm::vec4(c.r, c.g, c.b, c.a) * ((i ? fx : 1 - fx) * (j ? fy : 1 - fy));
+    }
+  return Rgba8{uint8_t(acc.r + 0.5f), uint8_t(acc.g + 0.5f), uint8_t(acc.b + 0.5f), uint8_t(acc.a + 0.5f)};
 }
 
 Mesh cube_mesh() {

@@ -39,6 +39,9 @@ void save(const Image& img, const std::string& name);
 // A square of side 2 in the z = 0 plane, facing +z, made of sub x sub quads, whose UVs run over
 // [-1, 2] (a small 6x5 texture tiled 3x3) under the given sampler wrap.
 Mesh tiled_quad(Mesh::Wrap wrap, int subdivisions);
+// What a viewer shows of texture t at uv: bilinear, addressed as a sampler with these wraps does
+// (the reference imported textures are checked against).
+Rgba8 sample_wrapped(const Image& t, glm::vec2 uv, Mesh::Wrap wrap_u, Mesh::Wrap wrap_v);
 // A 2 x 2 x 2 cube centred on the origin, 12 faces: big faces (refinement, oblique exports).
 Mesh cube_mesh();
 
