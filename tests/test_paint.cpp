@@ -9,6 +9,7 @@
 #include <glm/gtc/matrix_transform.hpp>
 #include <nlohmann/json.hpp>
 
+#include "export.h"
 #include "mesh_io.h"
 #include "png_codec.h"
 #include "test_support.h"
@@ -819,7 +820,8 @@ TEST(Refinement, CloseObliqueDotReachingBehindTheEyePaints) {
 // A glTF whose two primitives use different base-colour images keeps both (each face shows its
 // own image, in the live document and in the export).
 namespace {
-std::string two_image_glb(Rgba8 ca, Rgba8 cb) {
+// mag_filter: the samplers' magFilter (0: no sampler, glTF's default).
+std::string two_image_glb(Rgba8 ca, Rgba8 cb, int mag_filter = 0) {
   std::string bin;
   auto put = [&](const void* p, size_t n) {
     const size_t at = bin.size();
@@ -852,7 +854,8 @@ std::string two_image_glb(Rgba8 ca, Rgba8 cb) {
       {"bufferViews", views},
       {"accessors", acc},
       {"images", {{{"bufferView", 6}, {"mimeType", "image/png"}}, {{"bufferView", 7}, {"mimeType", "image/png"}}}},
-      {"textures", {{{"source", 0}}, {{"source", 1}}}},
+      {"textures", mag_filter ? nlohmann::json{{{"source", 0}, {"sampler", 0}}, {{"source", 1}, {"sampler", 0}}}
+                              : nlohmann::json{{{"source", 0}}, {{"source", 1}}}},
       {"materials", {{{"pbrMetallicRoughness", {{"baseColorTexture", {{"index", 0}}}}}},
                      {{"pbrMetallicRoughness", {{"baseColorTexture", {{"index", 1}}}}}}}},
       {"meshes", {{{"primitives", {{{"attributes", {{"POSITION", 0}, {"TEXCOORD_0", 2}}}, {"indices", 4}, {"material", 0}},
@@ -860,6 +863,7 @@ std::string two_image_glb(Rgba8 ca, Rgba8 cb) {
       {"nodes", {{{"mesh", 0}}}},
       {"scenes", {{{"nodes", {0}}}}},
       {"scene", 0}};
+  if (mag_filter) j["samplers"] = {{{"magFilter", mag_filter}}};
   std::string js = j.dump();
   while (js.size() % 4) js.push_back(' ');
   std::string glb = "glTF";
@@ -890,4 +894,49 @@ TEST(ImportedTexture, PrimitivesWithDifferentImagesKeepThemAll) {
   // Left quad shows image A, right quad image B (away from their one white texel).
   EXPECT_TRUE(same_rgb(live.at(250, 300), ca, 12)) << int(live.at(250, 300).r) << "," << int(live.at(250, 300).b);
   EXPECT_TRUE(same_rgb(live.at(390, 300), cb, 12)) << int(live.at(390, 300).r) << "," << int(live.at(390, 300).b);
+}
+
+// A sampler that magnifies NEAREST (pixel art) shows its texels as sharp blocks, live, after a
+// stroke elsewhere, and in the export; the default (LINEAR) blends them.
+TEST(ImportedTexture, NearestMagnificationShowsBlocks) {
+  const Rgba8 ca{200, 40, 40, 255}, cb{40, 60, 210, 255}, white{255, 255, 255, 255};
+  const Camera cam = look_at_camera({0, 0, 3}, {0, 0, 0}, {0, 1, 0}, 45.0f, 640, 480, 0.1f, 100.0f);
+  auto pixel = [&](glm::vec3 p) {
+    const glm::vec4 c = cam.proj * cam.view * glm::vec4(p, 1.0f);
+    return glm::ivec2(int((c.x / c.w * 0.5f + 0.5f) * 640.0f), int((0.5f - c.y / c.w * 0.5f) * 480.0f));
+  };
+  // Texel (0, 0) of the left image (white) is x in [-1, -0.75], y in [0.5, 1]; one texel is ~48 px.
+  const glm::ivec2 inside = pixel({-0.8125f, 0.75f, 0.0f}), beside = pixel({-0.72f, 0.75f, 0.0f});
+  for (int mag : {9728, 9729}) {
+    auto doc = open_document(std::get<Mesh>(load_mesh_bytes(two_image_glb(ca, cb, mag), "two.glb", "")));
+    for (int pass = 0; pass < 2; ++pass) {
+      const Image live = doc->render(cam);
+      const Rgba8 a = live.at(inside.x, inside.y), b = live.at(beside.x, beside.y);
+      std::printf("magFilter %d%s: inside the white texel (%d,%d,%d), beside it (%d,%d,%d)\n", mag,
+                  pass ? " after a stroke beside it" : "", a.r, a.g, a.b, b.r, b.g, b.b);
+      if (mag == 9728) {
+        EXPECT_TRUE(same_rgb(a, white, 12)) << pass;
+        EXPECT_TRUE(same_rgb(b, ca, 12)) << pass;
+      } else {
+        EXPECT_FALSE(same_rgb(a, white, 24)) << "LINEAR blends the texel with its neighbours";
+        EXPECT_FALSE(same_rgb(b, ca, 24));
+      }
+      // A stroke on the white texel's face (the upper-left triangle, below the texel) re-projects it.
+      const PatchId before = doc->entries()[doc->pick_face(cam, glm::vec2(inside) + 0.5f)].patch;
+      apply_ok(*doc, stroke(cam, {glm::vec2(pixel({-0.95f, -0.2f, 0.0f})), glm::vec2(pixel({-0.6f, 0.2f, 0.0f}))}, 6, kBlue));
+      if (pass == 0) ASSERT_NE(doc->entries()[doc->pick_face(cam, glm::vec2(inside) + 0.5f)].patch, before);
+    }
+    if (mag != 9728) continue;
+    // The exported GLB (its sampler is LINEAR), read back: the same blocks.
+    auto atlas = build_atlas(export_input(*doc), {});
+    ASSERT_TRUE(std::holds_alternative<Atlas>(atlas)) << std::get<std::string>(atlas);
+    const std::string glb = encode_glb(export_input(*doc), std::get<Atlas>(atlas), {});
+    LoadResult back = load_mesh_bytes(glb, "export.glb", "");
+    ASSERT_TRUE(std::holds_alternative<Mesh>(back)) << std::get<MeshError>(back).message();
+    const Image shown = open_document(std::get<Mesh>(std::move(back)))->render(cam);
+    const Rgba8 a = shown.at(inside.x, inside.y), b = shown.at(beside.x, beside.y);
+    std::printf("exported: inside (%d,%d,%d), beside (%d,%d,%d)\n", a.r, a.g, a.b, b.r, b.g, b.b);
+    EXPECT_TRUE(same_rgb(a, white, 12));
+    EXPECT_TRUE(same_rgb(b, ca, 12));
+  }
 }

@@ -568,6 +568,7 @@ class GltfReader {
       const json& sm = element("samplers", si, "sampler");
       wrap_u = wrap_mode(integer(sm, "wrapS", 10497));
       wrap_v = wrap_mode(integer(sm, "wrapT", 10497));
+      if (integer(sm, "magFilter", 9729) == 9728) nearest_images_.insert(integer(t, "source", -1));
     }
     int src = integer(t, "source", -1);
     if (src < 0) return -1;
@@ -722,8 +723,26 @@ class GltfReader {
     }
     Image decoded;
     std::string why;
-    if (decode_image(bytes, decoded, why)) return decoded;
-    return std::nullopt;
+    if (!decode_image(bytes, decoded, why)) return std::nullopt;
+    if (nearest_images_.count(image)) return magnify_nearest(decoded);
+    return decoded;
+  }
+
+  // A sampler whose magFilter is NEAREST shows texels as sharp blocks (pixel art); every patch
+  // of the document, live and exported, is sampled bilinear. The image is enlarged by a whole
+  // factor, each texel repeated (blocks of k x k, up to 16 and at most 2048 texels a side), so that
+  // bilinear sampling shows the same blocks: blurred over one k-th of a block at its edges
+  // instead of across it. The texture's density (its detail, kept like painted detail) is the
+  // enlarged one. UVs are unchanged: they are normalised.
+  static Image magnify_nearest(const Image& im) {
+    const int side = std::max(im.width, im.height);
+    int k = 1;
+    while (k < 16 && side * k * 2 <= 2048) k *= 2;
+    if (k == 1) return im;
+    Image out(im.width * k, im.height * k);
+    for (int y = 0; y < out.height; ++y)
+      for (int x = 0; x < out.width; ++x) out.at(x, y) = im.at(x / k, y / k);
+    return out;
   }
 
   const json& doc_;
@@ -735,6 +754,7 @@ class GltfReader {
   std::list<std::string> owned_;
   Mesh mesh_;
   std::unordered_set<int> on_stack_;
+  mutable std::unordered_set<int> nearest_images_;  // images a NEAREST-magnifying sampler reads
   size_t visits_ = 0;
   bool uv_complete_ = true;
   int image_ = -2;  // -2: no primitive yet; -1: untextured
