@@ -940,3 +940,36 @@ TEST(ImportedTexture, NearestMagnificationShowsBlocks) {
     EXPECT_TRUE(same_rgb(b, ca, 12));
   }
 }
+
+// A target larger than the renderer's framebuffer (1024²) is drawn in tiles: the picture is the
+// same as one pass would draw, with no seam or offset where the tiles meet.
+TEST(Renderer, LargeTargetsAreDrawnInTiles) {
+  auto p = std::make_shared<Patch>();
+  p->image = Image(640, 320);
+  for (int y = 0; y < 320; ++y)
+    for (int x = 0; x < 640; ++x)
+      p->image.at(x, y) = Rgba8{uint8_t((x * 37 + y * 11) & 255), uint8_t((x * 5 + y * 53) & 255), uint8_t((x ^ y) & 255), 255};
+  RenderRequest req;
+  req.width = 2600, req.height = 1300;  // 3 x 2 tiles
+  req.depth_test = false;
+  // A quad over the whole target (identity camera), v = 0 at the top.
+  const float c[6][6] = {{-1, -1, 0, 0, 1, 1}, {1, -1, 0, 1, 1, 1}, {1, 1, 0, 1, 0, 1},
+                         {-1, -1, 0, 0, 1, 1}, {1, 1, 0, 1, 0, 1}, {-1, 1, 0, 0, 0, 1}};
+  RenderBatch b{p, {}};
+  for (const auto& corner : c) b.corners.insert(b.corners.end(), corner, corner + 6);
+  req.batches.push_back(b);
+  const Image got = renderer().render(req);
+  ASSERT_EQ(got.width, 2600);
+  ASSERT_EQ(got.height, 1300);
+  int worst = 0;
+  glm::ivec2 at(0);
+  for (int y = 0; y < got.height; ++y)
+    for (int x = 0; x < got.width; ++x) {
+      const glm::vec2 uv((x + 0.5f) / float(got.width), (y + 0.5f) / float(got.height));
+      const int d = max_channel_diff(got.at(x, y), sample_wrapped(p->image, uv, Mesh::Wrap::clamp_to_edge, Mesh::Wrap::clamp_to_edge));
+      if (d > worst) worst = d, at = {x, y};
+    }
+  std::printf("2600 x 1300 target in tiles: worst difference from a bilinear reference %d at (%d, %d)\n", worst, at.x, at.y);
+  EXPECT_LE(worst, 3);
+  renderer().forget_patch(p->texture_key);
+}

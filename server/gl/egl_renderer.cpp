@@ -341,12 +341,17 @@ struct EglRenderer::Impl {
     glDisable(GL_BLEND);
     glDisable(GL_DITHER);
     warm_pages();
+    ensure_framebuffer(kFramebuffer, kFramebuffer);
     return glGetError() == GL_NO_ERROR || (*error = "GL setup failed", false);
   }
 
+  // The framebuffer is made with the context (kFramebuffer square) and a larger target is drawn
+  // in tiles of it: a new size is a fresh allocation the driver faults in (~25 ms for 1024² on
+  // these machines, 50 ms and more past it), which once set a long session's p99. Only a pass
+  // of several targets whose layout does not fit grows it (rare: render_all keeps its passes
+  // inside it).
   void ensure_framebuffer(int w, int h) {
     if (w <= fb_w && h <= fb_h) return;
-    // Grown in steps of 512: each new size is a fresh allocation the driver faults in.
     fb_w = std::max((w + 511) & ~511, fb_w);
     fb_h = std::max((h + 511) & ~511, fb_h);
     GLuint n = 0;
@@ -369,6 +374,7 @@ struct EglRenderer::Impl {
   static constexpr int kBorder = 4;    // repeated edge texels around an atlas copy
   static constexpr int kMaxAtlas = 256 - 2 * kBorder;  // larger patches get a texture of their own
   static constexpr int kPages = 6;
+  static constexpr int kFramebuffer = 1024;
 
   void warm_pages() {
     for (int i = 0; i < kPages; ++i) create_page();
@@ -433,7 +439,14 @@ struct EglRenderer::Impl {
   // what is still drawn from it: the kPages pages are made with the context, and when all are
   // full the least recently used one this pass does not draw from is emptied and reused. Only a
   // pass that draws from every page makes one more.
-  uint64_t page_for(int w, int h, int* x, int* y) {
+  // A pass that draws from every page (late in a session a stroke's faces come from dozens of
+  // patches) puts the copy in a texture of its own instead, a power of two on each side with the
+  // copy at its corner: sampled exactly as a page copy is (the coordinates stay binary fractions,
+  // the same edge texels around it), so the result never depends on where a patch is resident,
+  // and it costs the copy's own bytes rather than a fresh 4 MiB page (11 ms of page faults).
+  // Returns the unit and its scale (1 / side).
+  uint64_t page_for(int w, int h, int* x, int* y, float* sx, float* sy) {
+    *sx = *sy = 1.0f / float(kPage);
     for (uint64_t id : lru) {
       Unit& u = units.at(id);
       if (u.page && shelf_alloc(u, w, h, x, y)) return id;
@@ -450,8 +463,14 @@ struct EglRenderer::Impl {
       shelf_alloc(u, w, h, x, y);
       return id;
     }
-    const uint64_t id = create_page();
-    shelf_alloc(units.at(id), w, h, x, y);
+    int pw = 1, ph = 1;
+    while (pw < w) pw *= 2;
+    while (ph < h) ph *= 2;
+    uint64_t id = 0;
+    new_unit(&id, false, size_t(pw) * size_t(ph) * 4);
+    glTexImage2D(GL_TEXTURE_2D, 0, GL_RGBA8, pw, ph, 0, GL_RGBA, GL_UNSIGNED_BYTE, nullptr);
+    *x = *y = 0;
+    *sx = 1.0f / float(pw), *sy = 1.0f / float(ph);
     return id;
   }
 
@@ -475,7 +494,8 @@ struct EglRenderer::Impl {
     if (img.width <= kMaxAtlas && img.height <= kMaxAtlas) {
       const int bw = img.width + 2 * kBorder, bh = img.height + 2 * kBorder;
       int x = 0, y = 0;
-      pl.unit = page_for(bw, bh, &x, &y);
+      float sx = 0, sy = 0;
+      pl.unit = page_for(bw, bh, &x, &y, &sx, &sy);
       // The copy with its edge texels repeated kBorder times on every side.
       scratch.resize(size_t(bw) * bh);
       for (int r = 0; r < bh; ++r) {
@@ -490,7 +510,7 @@ struct EglRenderer::Impl {
       glBindTexture(GL_TEXTURE_2D, u.tex.get());
       glTexSubImage2D(GL_TEXTURE_2D, 0, x, y, bw, bh, GL_RGBA, GL_UNSIGNED_BYTE, scratch.data());
       pl.ox = float(x + kBorder), pl.oy = float(y + kBorder);
-      pl.sx = pl.sy = 1.0f / float(kPage);
+      pl.sx = sx, pl.sy = sy;
       u.keys.push_back(patch->texture_key);
       ++u.live;
     } else {
@@ -576,36 +596,47 @@ struct EglRenderer::Impl {
       fh = y + row_h;
     }
     if (fw <= 0 || fh <= 0) return out;
-    ensure_framebuffer(fw, fh);
+    // One target larger than the framebuffer is drawn in tiles of it (each tile the same
+    // triangles with the target's region moved by a whole number of pixels); a pass of several
+    // targets is one tile.
+    const bool tiled = !regions && (fw > fb_w || fh > fb_h);
+    if (!tiled) ensure_framebuffer(fw, fh);
+    const int vw = tiled ? std::min(fw, fb_w) : fw, vh = tiled ? std::min(fh, fb_h) : fh;
     glBindFramebuffer(GL_FRAMEBUFFER, fbo.get());
-    glViewport(0, 0, fw, fh);
-    // The framebuffer is as large as the largest render so far: clear only this pass's corner
-    // (an unscissored clear of a 4096² buffer for every small patch cost more than the patch).
+    glViewport(0, 0, vw, vh);
+    // Clear only this pass's corner of the framebuffer (an unscissored clear of a large buffer
+    // for every small patch cost more than the patch).
     glEnable(GL_SCISSOR_TEST);
-    glScissor(0, 0, fw, fh);
+    glScissor(0, 0, vw, vh);
     glClearColor(0, 0, 0, 0);
     glClearDepth(1.0);
-    glClear(GL_COLOR_BUFFER_BIT | GL_DEPTH_BUFFER_BIT);
     for (GLenum c = 0; c < 4; ++c) regions ? glEnable(GL_CLIP_DISTANCE0 + c) : glDisable(GL_CLIP_DISTANCE0 + c);
 
     std::vector<float> mats(ts.size() * 16), regs(ts.size() * 4);
     for (size_t i = 0; i < ts.size(); ++i) {
       const glm::mat4 vp = ts[i]->proj * ts[i]->view;
       std::memcpy(&mats[i * 16], glm::value_ptr(vp), 16 * sizeof(float));
-      const float sx = float(ts[i]->width) / float(fw), sy = float(ts[i]->height) / float(fh);
-      const float ox = float(2 * at[i].x + ts[i]->width) / float(fw) - 1.0f;
-      const float oy = float(2 * at[i].y + ts[i]->height) / float(fh) - 1.0f;
-      const float r[4] = {sx, ox, sy, oy};
-      std::memcpy(&regs[i * 4], r, sizeof r);
     }
+    // Target i's pixels land at (at[i].x, at[i].y) of the viewport (GL's rows, bottom first).
+    auto set_regions = [&] {
+      for (size_t i = 0; i < ts.size(); ++i) {
+        const float sx = float(ts[i]->width) / float(vw), sy = float(ts[i]->height) / float(vh);
+        const float ox = float(2 * at[i].x + ts[i]->width) / float(vw) - 1.0f;
+        const float oy = float(2 * at[i].y + ts[i]->height) / float(vh) - 1.0f;
+        const float r[4] = {sx, ox, sy, oy};
+        std::memcpy(&regs[i * 4], r, sizeof r);
+      }
+      const GLsizei n = GLsizei(ts.size());
+      glUseProgram(cubic_program);
+      glUniform4fv(loc_cubic_region, n, regs.data());
+      glUseProgram(program);
+      glUniform4fv(loc_region, n, regs.data());
+    };
     const GLsizei n = GLsizei(ts.size());
     glUseProgram(cubic_program);
     glUniformMatrix4fv(loc_cubic_view_proj, n, GL_FALSE, mats.data());
-    glUniform4fv(loc_cubic_region, n, regs.data());
     glUseProgram(program);
     glUniformMatrix4fv(loc_view_proj, n, GL_FALSE, mats.data());
-    glUniform4fv(loc_region, n, regs.data());
-    GLuint bound = program;
     glBindVertexArray(vao.get());
     glBindBuffer(GL_ARRAY_BUFFER, vbo.get());
 
@@ -664,32 +695,56 @@ struct EglRenderer::Impl {
     }
     glBufferData(GL_ARRAY_BUFFER, GLsizeiptr(v.size() * sizeof(float)), v.data(), GL_STREAM_DRAW);
     glActiveTexture(GL_TEXTURE0);
-    for (size_t r = 0; r < runs.size(); ++r) {
-      const Run& run = runs[r];
-      if (r == 0 || runs[r - 1].part != run.part) {
-        if (run.part == 0 && (ts[0]->depth_test || any_underlay)) {
-          glEnable(GL_DEPTH_TEST);
-          glDepthFunc(GL_LEQUAL);
-        } else {
-          glDisable(GL_DEPTH_TEST);
+    auto draw_runs = [&] {
+      GLuint bound = 0;
+      for (size_t r = 0; r < runs.size(); ++r) {
+        const Run& run = runs[r];
+        if (r == 0 || runs[r - 1].part != run.part) {
+          if (run.part == 0 && (ts[0]->depth_test || any_underlay)) {
+            glEnable(GL_DEPTH_TEST);
+            glDepthFunc(GL_LEQUAL);
+          } else {
+            glDisable(GL_DEPTH_TEST);
+          }
         }
+        const GLuint want = run.cubic ? cubic_program : program;
+        if (want != bound) glUseProgram(bound = want);
+        glBindTexture(GL_TEXTURE_2D, run.tex);
+        glDrawArrays(GL_TRIANGLES, run.first, run.count);
       }
-      const GLuint want = run.cubic ? cubic_program : program;
-      if (want != bound) glUseProgram(bound = want);
-      glBindTexture(GL_TEXTURE_2D, run.tex);
-      glDrawArrays(GL_TRIANGLES, run.first, run.count);
+    };
+    if (!tiled) {
+      set_regions();
+      glClear(GL_COLOR_BUFFER_BIT | GL_DEPTH_BUFFER_BIT);
+      draw_runs();
+      for (size_t t = 0; t < ts.size(); ++t) {
+        Image& img = out[t];
+        if (img.width <= 0 || img.height <= 0) continue;
+        glReadPixels(at[t].x, at[t].y, img.width, img.height, GL_RGBA, GL_UNSIGNED_BYTE, img.pixels.data());
+        // glReadPixels returns the bottom row first; images are top row first.
+        const size_t row = size_t(img.width);
+        for (int y = 0; y < img.height / 2; ++y)
+          std::swap_ranges(img.pixels.begin() + ptrdiff_t(size_t(y) * row),
+                           img.pixels.begin() + ptrdiff_t(size_t(y + 1) * row),
+                           img.pixels.begin() + ptrdiff_t(size_t(img.height - 1 - y) * row));
+      }
+      return out;
     }
-    for (size_t t = 0; t < ts.size(); ++t) {
-      Image& img = out[t];
-      if (img.width <= 0 || img.height <= 0) continue;
-      glReadPixels(at[t].x, at[t].y, img.width, img.height, GL_RGBA, GL_UNSIGNED_BYTE, img.pixels.data());
-      // glReadPixels returns the bottom row first; images are top row first.
-      const size_t row = size_t(img.width);
-      for (int y = 0; y < img.height / 2; ++y)
-        std::swap_ranges(img.pixels.begin() + ptrdiff_t(size_t(y) * row),
-                         img.pixels.begin() + ptrdiff_t(size_t(y + 1) * row),
-                         img.pixels.begin() + ptrdiff_t(size_t(img.height - 1 - y) * row));
-    }
+    Image& img = out[0];
+    std::vector<Rgba8>& tile = scratch;
+    tile.resize(size_t(vw) * size_t(vh));
+    for (int y0 = 0; y0 < fh; y0 += vh)
+      for (int x0 = 0; x0 < fw; x0 += vw) {
+        at[0] = {-x0, -y0};
+        set_regions();
+        glClear(GL_COLOR_BUFFER_BIT | GL_DEPTH_BUFFER_BIT);
+        draw_runs();
+        const int tw = std::min(vw, fw - x0), th = std::min(vh, fh - y0);
+        glReadPixels(0, 0, tw, th, GL_RGBA, GL_UNSIGNED_BYTE, tile.data());
+        for (int k = 0; k < th; ++k)  // GL row y0 + k is image row fh - 1 - (y0 + k)
+          std::copy(tile.begin() + ptrdiff_t(size_t(k) * size_t(tw)), tile.begin() + ptrdiff_t(size_t(k + 1) * size_t(tw)),
+                    img.pixels.begin() + ptrdiff_t(size_t(fh - 1 - y0 - k) * size_t(fw) + size_t(x0)));
+      }
     return out;
   }
 
@@ -770,13 +825,17 @@ std::vector<Image> EglRenderer::render_all(const std::vector<RenderRequest>& req
   size_t area = 0;
   for (size_t i = 0; i < reqs.size(); ++i) {
     const size_t a = size_t(std::max(0, reqs[i].width)) * size_t(std::max(0, reqs[i].height));
-    const bool alone = a > size_t(512) * 512 || reqs[i].resample != reqs[0].resample ||
+    // A pass's layout stays inside the framebuffer made with the context (no target wider or
+    // taller than half of it, at most 0.6 of its area in all).
+    const int half = Impl::kFramebuffer / 2;
+    const bool alone = reqs[i].width > half || reqs[i].height > half || reqs[i].resample != reqs[0].resample ||
                        reqs[i].depth_test != reqs[0].depth_test;
     if (alone) {
       out[i] = render(reqs[i]);
       continue;
     }
-    if (group.size() == size_t(Impl::kMaxTargets) || area + a > size_t(2048) * 1024) flush(), area = 0;
+    const size_t budget = size_t(Impl::kFramebuffer) * Impl::kFramebuffer * 3 / 5;
+    if (group.size() == size_t(Impl::kMaxTargets) || area + a > budget) flush(), area = 0;
     group.push_back(&reqs[i]);
     where.push_back(i);
     area += a;
