@@ -939,7 +939,8 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
     glm::vec2 s{1.0f};
     double texels = 0;
   };
-  auto frame_at = [&](const std::vector<uint32_t>& members, float angle) {
+  // dens (indexed like painted), when given, holds each member's density in this frame already.
+  auto frame_at = [&](const std::vector<uint32_t>& members, float angle, const glm::vec2* dens = nullptr) {
     Framed f;
     f.frame.ax = {std::cos(angle), std::sin(angle)};
     const glm::vec2 ay = f.frame.ay();
@@ -950,7 +951,7 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
         const glm::vec2 u = R * c;
         lo = glm::min(lo, u), hi = glm::max(hi, u);
       }
-      f.s = glm::max(f.s, member_density(painted[i], R));
+      f.s = glm::max(f.s, dens ? dens[i] : member_density(painted[i], R));
     }
     // Densities in steps of 1/8 and boxes on the lattice of texel centres (k + 1/2) / s of
     // their frame: patches of the same density from the same camera and frame angle share one
@@ -1000,14 +1001,73 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
   // readback, PNG, upload and atlas slot; on llvmpipe a small render costs what ~2k texels do).
   constexpr double kPatchCost = 1024.0;
   auto cost = [&](const Framed& f) { return f.texels + kPatchCost; };
+  const int max_size = options_.max_patch_size;
+  // Boxes: a group's faces are split into the boxes that cost least in all, by the cheapest
+  // tree of halvings (each box halved across its longer side, recursively, and a box kept whole
+  // wherever that costs less than the best of its halves), evaluated in the group's frame. A box
+  // over the size limit is always halved (rather than lowering the density). Every node of the
+  // tree is evaluated, not only while halving pays at once: a few dense faces scattered along a
+  // stroke (faces seen edge-on here that were painted face-on, closer) end in small boxes of
+  // their own instead of setting the density of one box over the whole stroke (that was a
+  // 2055 x 864 patch at 16 texels a pixel for 30 such faces late in a long session).
+  struct Split {
+    double cost = 0;
+    std::vector<std::vector<uint32_t>> leaves;
+  };
+  std::vector<glm::vec2> dens(painted.size());
+  auto partition = [&](const std::vector<uint32_t>& members, float angle) {
+    PatchFrame probe;
+    probe.ax = {std::cos(angle), std::sin(angle)};
+    const glm::vec2 ay = probe.ay();
+    const glm::mat2 R(probe.ax.x, ay.x, probe.ax.y, ay.y);
+    for (uint32_t i : members) dens[i] = member_density(painted[i], R);
+    Split out;
+    auto node = [&](auto&& self, std::vector<uint32_t> m, int depth) -> double {
+      const Framed f = frame_at(m, angle, dens.data());
+      const float bw = f.frame.x1 - f.frame.x0, bh = f.frame.y1 - f.frame.y0;
+      float face_area = 0;
+      for (uint32_t i : m) face_area += std::abs(painted[i].st.area2) * 0.5f;
+      const bool too_big = bw * f.s.x > float(max_size) || bh * f.s.y > float(max_size);
+      const bool wasteful = bw * bh > kMaxBoxWaste * face_area;
+      // Halves cost at least two patches' fixed price: a box cheaper than that stays whole.
+      if (m.size() <= 1 || (!too_big && (!wasteful || cost(f) <= 2.0 * kPatchCost)) || depth >= 32) {
+        out.leaves.push_back(std::move(m));
+        return cost(f);
+      }
+      const glm::vec2 axis = bw >= bh ? f.frame.ax : f.frame.ay();
+      auto key = [&](uint32_t i) {
+        const ScreenTri& st = painted[i].st;
+        return glm::dot(st.s[0] + st.s[1] + st.s[2], axis);
+      };
+      std::sort(m.begin(), m.end(), [&](uint32_t x, uint32_t y) { return key(x) < key(y); });
+      const size_t at = out.leaves.size(), half = m.size() / 2;
+      const double halves = self(self, std::vector<uint32_t>(m.begin(), m.begin() + ptrdiff_t(half)), depth + 1) +
+                            self(self, std::vector<uint32_t>(m.begin() + ptrdiff_t(half), m.end()), depth + 1);
+      if (too_big || halves < cost(f)) return halves;
+      out.leaves.resize(at);  // whole is cheaper: drop what the halves added
+      out.leaves.push_back(std::move(m));
+      return cost(f);
+    };
+    out.cost = node(node, members, 0);
+    return out;
+  };
+  auto angle_of = [](const Framed& f) { return std::atan2(f.frame.ax.y, f.frame.ax.x); };
   struct Group {
     std::vector<uint32_t> members;  // indices into painted
-    Framed frame;
+    float angle = 0;
+    Split split;
+  };
+  auto make_group = [&](std::vector<uint32_t> members) {
+    Group g;
+    g.members = std::move(members);
+    g.angle = angle_of(best_frame(g.members));
+    g.split = partition(g.members, g.angle);
+    return g;
   };
   // Layers first (faces that overlap on screen never share a patch), then density levels in
   // half powers of two (a patch samples all its faces at its densest member's density, so a
   // coarser member pays at most sqrt(2) per axis); neighbouring levels merge back together
-  // whenever one patch costs less than two.
+  // whenever their boxes together cost less than apart.
   std::map<std::pair<int, int>, std::vector<uint32_t>> by_key;
   for (uint32_t i = 0; i < painted.size(); ++i) {
     if (painted[i].solid) continue;  // no texels of its own (below)
@@ -1015,77 +1075,46 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
     const int level = int(std::ceil(2.0f * std::log2(std::max(d0.x, d0.y)) - 1e-4f));
     by_key[{painted[i].layer, level}].push_back(i);
   }
-  std::vector<Group> work;
-  {
-    std::vector<std::pair<int, Group>> row;  // (layer, group) in key order
-    for (auto& [key, members] : by_key) {
-      Group g;
-      g.members = std::move(members);
-      g.frame = best_frame(g.members);
-      row.emplace_back(key.first, std::move(g));
+  std::vector<std::pair<int, Group>> row;  // (layer, group) in key order
+  for (auto& [key, members] : by_key) row.emplace_back(key.first, make_group(std::move(members)));
+  // The leftmost pair that pays merges first; pairs left of it were weighed already and stay as
+  // they are, so only the merged group's left neighbour is weighed again.
+  for (size_t i = 0; i + 1 < row.size();) {
+    if (row[i].first != row[i + 1].first) {
+      ++i;
+      continue;
     }
-    for (bool merged = true; merged;) {
-      merged = false;
-      for (size_t i = 0; i + 1 < row.size(); ++i) {
-        if (row[i].first != row[i + 1].first) continue;
-        std::vector<uint32_t> both = row[i].second.members;
-        both.insert(both.end(), row[i + 1].second.members.begin(), row[i + 1].second.members.end());
-        Framed f = best_frame(both);
-        if (cost(f) < cost(row[i].second.frame) + cost(row[i + 1].second.frame)) {
-          row[i].second.members = std::move(both);
-          row[i].second.frame = f;
-          row.erase(row.begin() + ptrdiff_t(i) + 1);
-          merged = true;
-          break;
-        }
-      }
+    std::vector<uint32_t> both = row[i].second.members;
+    both.insert(both.end(), row[i + 1].second.members.begin(), row[i + 1].second.members.end());
+    Group g = make_group(std::move(both));
+    if (g.split.cost < row[i].second.split.cost + row[i + 1].second.split.cost) {
+      row[i].second = std::move(g);
+      row.erase(row.begin() + ptrdiff_t(i) + 1);
+      if (i > 0) --i;
+    } else {
+      ++i;
     }
-    for (auto& [layer, g] : row) work.push_back(std::move(g));
   }
-  // Boxes: the group's box in its frame plus the gutter, rounded out to whole texels. A box over
-  // the size limit is split in two along its longer side rather than lowering the density; a
-  // box much larger than its faces (a curved or diagonal stroke) is split when the halves cost
-  // less.
+  // Each box then takes whichever frame angle needs the fewest texels for its own faces.
   struct Planned {
     std::vector<uint32_t> members;
     PatchFrame frame;
   };
   std::vector<Planned> plans;
-  const int max_size = options_.max_patch_size;
-  while (!work.empty()) {
-    Group g = std::move(work.back());
-    work.pop_back();
-    const Framed& f = g.frame;
-    PatchFrame fr = f.frame;
-    const float bw = fr.x1 - fr.x0, bh = fr.y1 - fr.y0;
-    float face_area = 0;
-    for (uint32_t i : g.members) face_area += std::abs(painted[i].st.area2) * 0.5f;
-    const bool too_big = bw * f.s.x > float(max_size) || bh * f.s.y > float(max_size);
-    const bool wasteful = bw * bh > kMaxBoxWaste * face_area;
-    if ((too_big || wasteful) && g.members.size() > 1) {
-      const glm::vec2 axis = bw >= bh ? fr.ax : fr.ay();
-      auto key = [&](uint32_t i) {
-        const ScreenTri& st = painted[i].st;
-        return glm::dot(st.s[0] + st.s[1] + st.s[2], axis);
+  for (auto& [layer, g] : row)
+    for (std::vector<uint32_t>& leaf : g.split.leaves) {
+      Framed f = frame_at(leaf, g.angle);
+      const Framed b = best_frame(leaf);
+      auto fits = [&](const Framed& x) {
+        return (x.frame.x1 - x.frame.x0) * x.s.x <= float(max_size) && (x.frame.y1 - x.frame.y0) * x.s.y <= float(max_size);
       };
-      std::sort(g.members.begin(), g.members.end(), [&](uint32_t a, uint32_t b) { return key(a) < key(b); });
-      Group a, b;
-      const size_t half = g.members.size() / 2;
-      a.members.assign(g.members.begin(), g.members.begin() + ptrdiff_t(half));
-      b.members.assign(g.members.begin() + ptrdiff_t(half), g.members.end());
-      a.frame = best_frame(a.members);
-      b.frame = best_frame(b.members);
-      if (too_big || cost(a.frame) + cost(b.frame) < cost(f)) {
-        work.push_back(std::move(a));
-        work.push_back(std::move(b));
-        continue;
-      }
+      if (cost(b) < cost(f) && fits(b)) f = b;
+      PatchFrame fr = f.frame;
+      // A single face larger than the limit keeps the limit (it cannot be split without re-meshing).
+      fr.width = std::clamp(int(std::lround((fr.x1 - fr.x0) * f.s.x)), 1, max_size);
+      fr.height = std::clamp(int(std::lround((fr.y1 - fr.y0) * f.s.y)), 1, max_size);
+      plans.push_back({std::move(leaf), fr});
     }
-    // A single face larger than the limit keeps the limit (it cannot be split without re-meshing).
-    fr.width = std::clamp(int(std::lround(bw * f.s.x)), 1, max_size);
-    fr.height = std::clamp(int(std::lround(bh * f.s.y)), 1, max_size);
-    plans.push_back({std::move(g.members), fr});
-  }
   d.times.patch_allocation = ms_since(t);
 
   // 2c. Re-projection: render what the faces look like now, unlit, from the stroke's camera into
