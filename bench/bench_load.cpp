@@ -38,6 +38,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include "egl_renderer.h"
 #include "camera.h"
 #include "mesh_io.h"
 #include "ops_json.h"
@@ -46,6 +47,8 @@
 
 using namespace chameleon;
 using namespace chameleon::net;
+using namespace chameleon::protocol;
+using namespace chameleon::service;
 using nlohmann::json;
 using Clock = std::chrono::steady_clock;
 
@@ -219,6 +222,7 @@ int main(int argc, char** argv) {
 
   // The server, in a child: fork first, before this process has any thread.
   ServerOptions o;
+  o.renderer = EglRenderer::factory();
   o.port = 0;
   o.io_threads = threads;
   o.hub.data_dir = data_dir;

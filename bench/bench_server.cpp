@@ -19,6 +19,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include "egl_renderer.h"
 #include "camera.h"
 #include "mesh_io.h"
 #include "ops_json.h"
@@ -28,6 +29,8 @@
 
 using namespace chameleon;
 using namespace chameleon::net;
+using namespace chameleon::protocol;
+using namespace chameleon::service;
 using nlohmann::json;
 using Clock = std::chrono::steady_clock;
 
@@ -203,6 +206,7 @@ int main(int argc, char** argv) {
   const std::string armadillo = mesh_dir + "/armadillo-50k.obj";
 
   ServerOptions o;
+  o.renderer = EglRenderer::factory();
   o.port = 0;
   o.hub.limits.ops_per_second = 1000;
   o.hub.data_dir = data_dir;
@@ -241,7 +245,7 @@ int main(int argc, char** argv) {
   const Mesh bunny_mesh = load(bunny);
   auto make_doc = [&](const std::string& path) {
     auto r = srv->hub().create_document_from_file(path);
-    if (auto* e = std::get_if<HubError>(&r)) {
+    if (auto* e = std::get_if<ServiceError>(&r)) {
       std::fprintf(stderr, "bench_server: %s\n", e->reason.c_str());
       std::exit(1);
     }

@@ -57,8 +57,10 @@ std::string read_all(const std::string& path) {
 int run_server(const std::string& mesh_path, int painters, int strokes, int block, uint32_t seed,
                const std::string& data_dir, long undo_mib) {
   using namespace chameleon::net;
+  using namespace chameleon::protocol;
   using nlohmann::json;
   ServerOptions o;
+  o.renderer = EglRenderer::factory();
   o.port = 0;
   o.hub.data_dir = data_dir;
   o.hub.limits.ops_per_second = 1e6;  // painters send as fast as deltas come back

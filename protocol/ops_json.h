@@ -18,7 +18,7 @@
 
 namespace chameleon::protocol {
 
-constexpr int kProtocolVersion = 1;
+// The session's version ("v" of welcome) is kSessionVersion in wire.h: one constant for the wire.
 
 // Limits of the wire format (the engine's own limits, kMaxRadius, kMaxStrokePoints and
 // kMaxViewport, live in ops.h).

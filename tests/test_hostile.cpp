@@ -29,6 +29,7 @@
 #include <sys/socket.h>
 #include <unistd.h>
 
+#include "egl_renderer.h"
 #include "camera.h"
 #include "mesh_io.h"
 #include "ops_json.h"
@@ -37,6 +38,8 @@
 
 using namespace chameleon;
 using namespace chameleon::net;
+using namespace chameleon::protocol;
+using namespace chameleon::service;
 using nlohmann::json;
 namespace fs = std::filesystem;
 using namespace std::chrono_literals;
@@ -57,6 +60,7 @@ Env* g_env = nullptr;
 
 ServerOptions base_options() {
   ServerOptions o;
+  o.renderer = EglRenderer::factory();
   o.port = 0;
   o.hub.limits.ops_per_second = 1000;  // the corpus sends many requests quickly
   return o;
@@ -770,6 +774,7 @@ TEST(HostileAccess, OriginsOtherThanTheServersOwnAreRefused) {
 
 TEST(HostileAccess, TheDefaultBindIsLoopback) {
   ServerOptions o;
+  o.renderer = EglRenderer::factory();
   EXPECT_EQ(o.host, "127.0.0.1");
   EXPECT_TRUE(o.check_origin);
   EXPECT_TRUE(o.allowed_origins.empty());

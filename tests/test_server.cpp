@@ -20,6 +20,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include "egl_renderer.h"
 #include "camera.h"
 #include "mesh_io.h"
 #include "ops_json.h"
@@ -30,6 +31,8 @@
 
 using namespace chameleon;
 using namespace chameleon::net;
+using namespace chameleon::protocol;
+using namespace chameleon::service;
 using nlohmann::json;
 namespace fs = std::filesystem;
 using namespace std::chrono_literals;
@@ -60,6 +63,7 @@ class ServerEnvironment : public ::testing::Environment {
     fs::create_symlink(g_env->web.parent_path(), g_env->web / "escape", ec);
 
     ServerOptions o;
+    o.renderer = EglRenderer::factory();
     o.port = 0;
     o.web_root = g_env->web.string();
     o.sample_path = kBunny;
@@ -742,6 +746,7 @@ TEST(ServerSession, UndoBeyondTheMemoryBudgetIsExact) {
     const fs::path data = fs::temp_directory_path() / ("chameleon-undo-" + std::to_string(::getpid()));
     fs::remove_all(data);
     ServerOptions o;
+    o.renderer = EglRenderer::factory();
     o.port = 0;
     o.hub.limits.ops_per_second = 1000;
     o.hub.document.undo_bytes = 192 << 10;

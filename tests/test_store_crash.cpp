@@ -32,6 +32,7 @@
 
 using namespace chameleon;
 using namespace chameleon::net;
+using namespace chameleon::protocol;
 using nlohmann::json;
 namespace fs = std::filesystem;
 using namespace std::chrono_literals;

@@ -8,6 +8,7 @@
 #include <string>
 
 #include "cli.h"
+#include "egl_renderer.h"
 #include "server.h"
 
 namespace chameleon {
@@ -68,6 +69,7 @@ int serve_main(int argc, char** argv) {
   // server must not die for printing "stopped" into a pipe nobody reads.
   std::signal(SIGPIPE, SIG_IGN);
   net::ServerOptions o;
+  o.renderer = EglRenderer::factory();
   o.handle_signals = true;
   bool web_given = false;
   for (int i = 1; i < argc; ++i) {

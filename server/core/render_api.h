@@ -4,6 +4,8 @@
 #pragma once
 #include <atomic>
 #include <cstdint>
+#include <functional>
+#include <string>
 #include <memory>
 #include <vector>
 
@@ -73,6 +75,12 @@ class Renderer {
   }
   // Drops any cached texture of a patch (by Patch::texture_key) that no longer exists.
   virtual void forget_patch(uint64_t texture_key) {}
+  // What renders ("llvmpipe (LLVM 15.0.6, 256 bits)", the GPU's name), for logs and /api.
+  virtual std::string name() const { return {}; }
 };
+
+// Makes a renderer on the calling thread (which then owns it); null + *error when none can be
+// made. The service takes one so that it needs no GL itself (EglRenderer::factory()).
+using RendererFactory = std::function<std::unique_ptr<Renderer>(std::string* error)>;
 
 }  // namespace chameleon

@@ -769,6 +769,10 @@ std::unique_ptr<EglRenderer> EglRenderer::create(std::string* error) {
   return r;
 }
 
+RendererFactory EglRenderer::factory() {
+  return [](std::string* error) -> std::unique_ptr<Renderer> { return create(error); };
+}
+
 void EglRenderer::warm_up() {
   // Drivers compile shader variants on first use of each state (llvmpipe: 5-15 ms each): draw
   // what strokes and views draw once, with throwaway patches, so that a document's first

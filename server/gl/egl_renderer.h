@@ -16,6 +16,8 @@ class EglRenderer final : public Renderer {
  public:
   // Returns null and sets *error (the failing EGL/GL call) when no context can be made.
   static std::unique_ptr<EglRenderer> create(std::string* error);
+  // create() as a RendererFactory (what the service is given).
+  static RendererFactory factory();
   ~EglRenderer() override;
   EglRenderer(const EglRenderer&) = delete;
   EglRenderer& operator=(const EglRenderer&) = delete;
@@ -26,6 +28,7 @@ class EglRenderer final : public Renderer {
 
   // "llvmpipe (LLVM 15.0.6, 256 bits)" or the NVIDIA renderer string; and the platform used.
   const std::string& gl_renderer() const;
+  std::string name() const override { return gl_renderer(); }
   const std::string& platform() const;
 
   // Limit on cached patch textures, bytes (least recently used are evicted).

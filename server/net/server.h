@@ -2,8 +2,8 @@
 // the HTTP document API (PROTOCOL.md §9). This header has no Beast in it; Beast lives in
 // server_beast.cpp alone (each Beast translation unit costs ~20 s and 1 GB to compile).
 //
-// Threads: Asio runs on `io_threads` threads (every connection on its own strand); the Hub owns
-// the GL thread and the encoder pool. Server is created, run and stopped from one thread;
+// Threads: Asio runs on `io_threads` threads (every connection on its own strand); the service's
+// Hub (server/service) owns the GL thread, the encoders, the store and bulk threads. Server is created, run and stopped from one thread;
 // stop() may be called from any thread (and from a signal handler's Asio wake-up).
 #pragma once
 #include <cstdint>
@@ -37,19 +37,21 @@ struct ServerOptions {
   // A loopback server never trusts the Host header for this (DNS rebinding would defeat it).
   bool check_origin = true;              // false: no Origin check at all (same as "*")
   std::vector<std::string> allowed_origins;  // extra origins, e.g. "https://paint.example.org"
-  HubOptions hub;
+  service::HubOptions hub;
+  // Makes the renderer on the GL thread (EglRenderer::factory() in `chameleon serve`).
+  RendererFactory renderer;
 };
 
 class Server {
  public:
-  // Binds, starts the Hub (GL thread) and loads the sample; null + *error on failure.
+  // Binds, starts the service (GL thread) and loads the sample; null + *error on failure.
   static std::unique_ptr<Server> create(ServerOptions options, std::string* error);
   ~Server();  // stops and joins everything
   Server(const Server&) = delete;
   Server& operator=(const Server&) = delete;
 
   uint16_t port() const;
-  Hub& hub();
+  service::Hub& hub();
 
   void start();  // runs the Asio threads in the background and returns
   void wait();   // blocks until stop() (or a signal) has shut the server down

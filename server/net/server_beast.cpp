@@ -28,6 +28,15 @@
 
 namespace chameleon::net {
 
+using namespace protocol;
+using service::Channel;
+using service::DocInfo;
+using service::ErrorCode;
+using service::Hub;
+using service::Limits;
+using service::Peer;
+using service::ServiceError;
+
 namespace beast = boost::beast;
 namespace http = beast::http;
 namespace websocket = beast::websocket;
@@ -47,6 +56,21 @@ void fail(beast::error_code ec, const char* what) {
 }
 
 std::string dump(const json& j) { return j.dump(-1, ' ', false, json::error_handler_t::replace); }
+
+// The service's error codes as HTTP statuses (the service itself knows no HTTP).
+int http_status(ErrorCode c) {
+  switch (c) {
+    case ErrorCode::bad_request:
+    case ErrorCode::bad_mesh: return 400;
+    case ErrorCode::forbidden: return 403;
+    case ErrorCode::not_found: return 404;
+    case ErrorCode::not_implemented: return 501;
+    case ErrorCode::unavailable: return 503;
+    case ErrorCode::internal:
+    case ErrorCode::export_failed: return 500;
+  }
+  return 500;
+}
 
 json error_json(const json& id, const std::string& code, const std::string& reason) {
   return json{{"type", "error"}, {"id", id}, {"code", code}, {"reason", reason}};
@@ -627,9 +651,9 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
       std::string title = t.query.count("title") ? t.query["title"] : fs::path(filename).stem().string();
       if (title.size() > 200 || !valid_utf8(title)) title = fs::path(filename).stem().string();
       hub.create_document(std::move(req_.body()), filename, title, "",
-                          [self = shared_from_this()](std::variant<DocInfo, HubError> r) {
-                            if (auto* e = std::get_if<HubError>(&r))
-                              return self->respond_later(self->error(e->http_status, e->code, e->reason));
+                          [self = shared_from_this()](std::variant<DocInfo, ServiceError> r) {
+                            if (auto* e = std::get_if<ServiceError>(&r))
+                              return self->respond_later(self->error(http_status(e->code), service::code_name(e->code), e->reason));
                             self->respond_later(self->make(201, dump(std::get<DocInfo>(r).to_json()), "application/json"));
                           });
       return;
@@ -659,9 +683,7 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
           return send(make(200, dump(i->to_json()), "application/json"));
         }
         case http::verb::delete_: {
-          const int r = hub.remove(id);
-          if (r == 404) return send(error(404, "not_found", "no such document"));
-          if (r == 403) return send(error(403, "forbidden", "the sample cannot be deleted"));
+          if (auto e = hub.remove(id)) return send(error(http_status(e->code), service::code_name(e->code), e->reason));
           return send(make(204, "", "application/json"));
         }
         default:
@@ -672,9 +694,9 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
       if (req_.method() != http::verb::get) return send(error(405, "method_not_allowed", "GET only"));
       if (!hub.info(id)) return send(error(404, "not_found", "no such document"));
       const std::string fmt = sub == "export.glb" ? "glb" : "zip";
-      hub.export_document(id, fmt, [self = shared_from_this(), fmt](std::variant<std::string, HubError> r) {
-        if (auto* e = std::get_if<HubError>(&r))
-          return self->respond_later(self->error(e->http_status, e->code, e->reason));
+      hub.export_document(id, fmt, [self = shared_from_this(), fmt](std::variant<std::string, ServiceError> r) {
+        if (auto* e = std::get_if<ServiceError>(&r))
+          return self->respond_later(self->error(http_status(e->code), service::code_name(e->code), e->reason));
         Response res = self->make(200, std::move(std::get<std::string>(r)),
                                   fmt == "glb" ? "model/gltf-binary" : "application/zip");
         res.set(http::field::content_disposition,
@@ -810,14 +832,14 @@ std::unique_ptr<Server> Server::create(ServerOptions options, std::string* error
     }
   }
   std::string why;
-  impl.hub = Hub::create(impl.options.hub, &why);
+  impl.hub = Hub::create(impl.options.hub, impl.options.renderer, &why);
   if (!impl.hub) {
     if (error) *error = why;
     return nullptr;
   }
   if (!impl.options.sample_path.empty()) {
     auto r = impl.hub->create_document_from_file(impl.options.sample_path, "sample");
-    if (auto* e = std::get_if<HubError>(&r)) {
+    if (auto* e = std::get_if<ServiceError>(&r)) {
       if (error) *error = "--sample " + impl.options.sample_path + ": " + e->reason;
       return nullptr;
     }
@@ -850,7 +872,7 @@ std::unique_ptr<Server> Server::create(ServerOptions options, std::string* error
 }
 
 uint16_t Server::port() const { return impl_->port; }
-Hub& Server::hub() { return *impl_->hub; }
+service::Hub& Server::hub() { return *impl_->hub; }
 
 void Server::start() {
   Impl& impl = *impl_;

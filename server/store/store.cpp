@@ -787,26 +787,37 @@ PatchPtr Store::load_patch(const std::string& doc_id, PatchId id, std::string* e
   return p;
 }
 
-std::optional<CompactStats> Store::compact(const std::string& doc_id, const Document& doc, std::string* error) {
+CompactionPlan plan_compaction(const Document& doc) {
+  CompactionPlan plan;
+  plan.seq = doc.seq();
+  plan.live = doc.reachable_patches();
   // Which deltas an undo / redo may still read, and which delta set each face last.
-  std::unordered_set<uint64_t> held;
-  simulate_stacks(doc, held);
+  simulate_stacks(doc, plan.held);
   const auto& hist = doc.history();
   // A folded delta keeps the change of face f only when the next delta that sets f is held
   // (its `before`, rebuilt at restore, must be right) or when there is none (the current state).
   std::vector<uint64_t> next(doc.entries().size(), 0);
-  std::vector<std::vector<FaceChange>> kept_of(hist.size() + 1);
+  plan.kept_of.resize(hist.size() + 1);
   for (size_t i = hist.size(); i-- > 0;) {
     const Delta& d = hist[i];
-    const bool is_held = held.count(d.seq) > 0;
+    const bool is_held = plan.held.count(d.seq) > 0;
     for (const FaceChange& c : d.faces) {
       if (c.face >= next.size()) continue;
       const uint64_t ns = next[c.face];
-      if (!is_held && (ns == 0 || held.count(ns))) kept_of[d.seq].push_back(c);
+      if (!is_held && (ns == 0 || plan.held.count(ns))) plan.kept_of[d.seq].push_back(c);
       next[c.face] = d.seq;
     }
   }
+  return plan;
+}
 
+std::optional<CompactStats> Store::compact(const std::string& doc_id, const Document& doc, std::string* error) {
+  return compact(doc_id, plan_compaction(doc), error);
+}
+
+std::optional<CompactStats> Store::compact(const std::string& doc_id, const CompactionPlan& plan, std::string* error) {
+  const std::unordered_set<uint64_t>& held = plan.held;
+  const std::vector<std::vector<FaceChange>>& kept_of = plan.kept_of;
   std::lock_guard lock(mu_);
   auto fail = [&](const std::string& what) -> std::optional<CompactStats> {
     if (error) *error = err(what);
@@ -819,7 +830,7 @@ std::optional<CompactStats> Store::compact(const std::string& doc_id, const Docu
   {
     Stmt st(db_, "SELECT seq, nfaces, folded FROM deltas WHERE doc = ? AND seq <= ?");
     st.bind(1, doc_id);
-    st.bind(2, int64_t(doc.seq()));
+    st.bind(2, int64_t(plan.seq));
     if (!st.ok()) return fail("compact");
     while (st.step() == SQLITE_ROW) rows.push_back({uint64_t(st.i64(0)), st.i64(1), st.i64(2) != 0});
   }
@@ -827,7 +838,7 @@ std::optional<CompactStats> Store::compact(const std::string& doc_id, const Docu
   Stmt up(db_, "UPDATE deltas SET faces = ?, nfaces = ?, folded = 1 WHERE doc = ? AND seq = ?");
   if (!up.ok()) return fail("compact");
   for (const Row& r : rows) {
-    if (held.count(r.seq) || r.seq == 0 || r.seq > hist.size()) continue;
+    if (held.count(r.seq) || r.seq == 0 || r.seq >= kept_of.size()) continue;
     const std::vector<FaceChange>& kept = kept_of[r.seq];
     if (r.folded && int64_t(kept.size()) == r.nfaces) continue;
     up.reset();
@@ -844,9 +855,13 @@ std::optional<CompactStats> Store::compact(const std::string& doc_id, const Docu
 }
 
 bool Store::collect_and_compact(const std::string& doc_id, const Document& doc, std::string* error) {
+  return collect_and_compact(doc_id, plan_compaction(doc), error);
+}
+
+bool Store::collect_and_compact(const std::string& doc_id, const CompactionPlan& plan, std::string* error) {
   // reachable_patches() counts both sides of every operation an undo / redo stack holds.
-  if (collect(doc_id, doc.reachable_patches(), error) < 0) return false;
-  return compact(doc_id, doc, error).has_value();
+  if (collect(doc_id, plan.live, error) < 0) return false;
+  return compact(doc_id, plan, error).has_value();
 }
 
 StoreStats Store::stats(std::string* error) {

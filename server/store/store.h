@@ -41,6 +41,7 @@
 #include <optional>
 #include <string>
 #include <string_view>
+#include <unordered_set>
 #include <utility>
 #include <variant>
 #include <vector>
@@ -103,6 +104,16 @@ struct CompactStats {
   size_t faces_dropped = 0;     // face changes removed from them
 };
 
+// What collect + compact need from the document, taken on the thread that owns it (cheap: no
+// pixels) so that the database work can run on the store's own thread while painting goes on.
+struct CompactionPlan {
+  uint64_t seq = 0;                        // the document's seq when the plan was made
+  std::vector<PatchId> live;               // patches the document may still show
+  std::unordered_set<uint64_t> held;       // deltas an undo / redo may still read
+  std::vector<std::vector<FaceChange>> kept_of;  // by seq: the face changes a folded delta keeps
+};
+CompactionPlan plan_compaction(const Document& doc);
+
 class Store {
  public:
   // Opens (or creates, with the schema) data_dir/chameleon.db. Refuses, with an error naming the
@@ -143,6 +154,9 @@ class Store {
   // collect() of Document::reachable_patches() and of both sides of every delta still on an
   // undo / redo stack (a little more than reachable_patches(): see the .cpp), then compact().
   bool collect_and_compact(const std::string& doc_id, const Document& doc, std::string* error = nullptr);
+  // The same from a plan made earlier (plan_compaction), after the appends up to plan.seq.
+  bool collect_and_compact(const std::string& doc_id, const CompactionPlan& plan, std::string* error = nullptr);
+  std::optional<CompactStats> compact(const std::string& doc_id, const CompactionPlan& plan, std::string* error = nullptr);
 
   StoreStats stats(std::string* error = nullptr);
   // Moves the WAL into the database file (PRAGMA wal_checkpoint(TRUNCATE)).

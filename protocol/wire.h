@@ -17,7 +17,7 @@
 #include "mesh.h"
 #include "render_api.h"
 
-namespace chameleon::net {
+namespace chameleon::protocol {
 
 constexpr int kSessionVersion = 2;     // "v" of the welcome message
 constexpr uint8_t kBinaryVersion = 1;  // byte 2 of every binary header
@@ -83,4 +83,4 @@ uint64_t state_hash(const std::vector<FaceEntry>& entries,
                     const std::vector<RefineRecord>& records = {}, const std::vector<uint8_t>& retired = {});
 std::string hash_hex(uint64_t h);
 
-}  // namespace chameleon::net
+}  // namespace chameleon::protocol

@@ -14,7 +14,7 @@
 
 #include "png_codec.h"
 
-namespace chameleon::net {
+namespace chameleon::protocol {
 namespace {
 
 void put_u32(std::string& out, uint32_t v) {
@@ -234,4 +234,4 @@ std::string hash_hex(uint64_t h) {
   return buf;
 }
 
-}  // namespace chameleon::net
+}  // namespace chameleon::protocol

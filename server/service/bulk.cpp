@@ -1,0 +1,75 @@
+#include "bulk.h"
+
+#include "mesh_io.h"
+#include "wire.h"
+#if __has_include("export.h")
+#include "export.h"
+#define CHAMELEON_SERVICE_EXPORT 1
+#endif
+
+namespace chameleon::service {
+
+BulkJobs::BulkJobs() : thread_([this] { queue_.run(); }) {}
+
+BulkJobs::~BulkJobs() {
+  queue_.stop();
+  if (thread_.joinable()) thread_.join();
+}
+
+bool BulkJobs::reserve() {
+  if (jobs_.fetch_add(1) >= kMaxJobs) {
+    jobs_.fetch_sub(1);
+    return false;
+  }
+  return true;
+}
+
+void BulkJobs::run(std::function<void()> job) {
+  queue_.push([this, job = std::move(job)] {
+    job();
+    jobs_.fetch_sub(1);
+  });
+}
+
+std::variant<ParsedUpload, ServiceError> parse_upload(const std::string& bytes, const std::string& filename) {
+  LoadResult loaded = load_mesh_bytes(bytes, filename, "");
+  if (auto* e = std::get_if<MeshError>(&loaded)) return ServiceError{ErrorCode::bad_mesh, e->message()};
+  ParsedUpload up;
+  up.mesh = std::move(std::get<Mesh>(loaded));
+  if (std::string why = validate_mesh(up.mesh); !why.empty()) return ServiceError{ErrorCode::bad_mesh, filename + ": " + why};
+  if (up.mesh.faces.empty()) return ServiceError{ErrorCode::bad_mesh, filename + ": the mesh has no faces"};
+  std::string err;
+  up.draco = std::make_shared<const std::string>(protocol::encode_draco(up.mesh, 16, &err));
+  if (up.draco->empty()) return ServiceError{ErrorCode::internal, err};
+  return up;
+}
+
+bool export_available() {
+#ifdef CHAMELEON_SERVICE_EXPORT
+  return true;
+#else
+  return false;
+#endif
+}
+
+std::variant<std::string, ServiceError> export_package(const ExportInput& in, const std::string& format) {
+#ifdef CHAMELEON_SERVICE_EXPORT
+  try {
+    ExportOptions eo;
+    auto atlas = build_atlas(in, eo);
+    if (auto* e = std::get_if<std::string>(&atlas)) return ServiceError{ErrorCode::export_failed, *e};
+    const Atlas& a = std::get<Atlas>(atlas);
+    if (format == "glb") return encode_glb(in, a, eo);
+    ObjFiles files = encode_obj(in, a, "model", eo);
+    return encode_obj_zip(files, "model");
+  } catch (const std::exception& e) {
+    return ServiceError{ErrorCode::export_failed, e.what()};
+  }
+#else
+  (void)in;
+  (void)format;
+  return ServiceError{ErrorCode::not_implemented, "this build has no exporter"};
+#endif
+}
+
+}  // namespace chameleon::service

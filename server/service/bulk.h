@@ -1,0 +1,52 @@
+// Bulk jobs: uploads (parse, validate, Draco-encode a mesh) and exports (pack, encode). They run
+// on a thread of their own, at most kMaxJobs queued, so that a stream of them (the sample's
+// export is public) never delays anyone's deltas.
+#pragma once
+#include <atomic>
+#include <functional>
+#include <memory>
+#include <string>
+#include <thread>
+#include <variant>
+
+#include "errors.h"
+#include "mesh.h"
+#include "task_queue.h"
+
+namespace chameleon {
+struct ExportInput;
+}
+
+namespace chameleon::service {
+
+class BulkJobs {
+ public:
+  static constexpr int kMaxJobs = 8;
+  BulkJobs();
+  ~BulkJobs();  // runs what is queued, then stops
+  // Takes a place in the queue; false when kMaxJobs are queued already.
+  bool reserve();
+  // Runs a job on the bulk thread in a place reserved before; the place is freed after it.
+  void run(std::function<void()> job);
+  // Frees a reserved place whose job will not run.
+  void release() { jobs_.fetch_sub(1); }
+
+ private:
+  TaskQueue queue_;
+  std::thread thread_;
+  std::atomic<int> jobs_{0};
+};
+
+// An upload, parsed: the mesh and its Draco bitstream for the MESH message.
+struct ParsedUpload {
+  Mesh mesh;
+  std::shared_ptr<const std::string> draco;
+};
+// `filename`'s extension names the format. A broken file is refused with the reason.
+std::variant<ParsedUpload, ServiceError> parse_upload(const std::string& bytes, const std::string& filename);
+
+// The painted model packed into one atlas: "glb", or "zip" (OBJ + MTL + PNG).
+bool export_available();
+std::variant<std::string, ServiceError> export_package(const ExportInput& in, const std::string& format);
+
+}  // namespace chameleon::service

@@ -1,0 +1,419 @@
+#include "host.h"
+
+#include <algorithm>
+#include <cassert>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <unordered_set>
+
+#include "persistence.h"
+#include "store.h"
+#include "wire.h"
+#if __has_include("export.h")
+#include "export.h"
+#define CHAMELEON_SERVICE_EXPORT 1
+#endif
+
+namespace chameleon::service {
+
+using nlohmann::json;
+using protocol::binary_frame;
+using protocol::text_frame;
+
+namespace {
+
+std::string dump(const json& j) { return j.dump(-1, ' ', false, json::error_handler_t::replace); }
+
+json error_json(const json& id, const std::string& code, const std::string& reason) {
+  return json{{"type", "error"}, {"id", id}, {"code", code}, {"reason", reason}};
+}
+
+// The refinement records of an operation (or all of them, in a snapshot): [face, edge, vertex,
+// x, y, z] each, applied in order (PROTOCOL.md §9.9).
+json refine_json(uint32_t seq, const std::vector<Refinement>& rs) {
+  json a = json::array();
+  for (const Refinement& r : rs)
+    a.push_back(json::array({r.face, int(r.edge), r.vertex, r.position.x, r.position.y, r.position.z}));
+  return json{{"type", "refine"}, {"seq", seq}, {"records", std::move(a)}};
+}
+
+}  // namespace
+
+DocHost::DocHost(HostContext ctx, std::string id, std::string name, std::string filename, bool is_sample)
+    : ctx_(ctx), id_(std::move(id)), is_sample_(is_sample), name_(std::move(name)), filename_(std::move(filename)) {}
+
+void DocHost::check_gl_thread() const {
+  // Every Document call runs on the GL thread (the EGL context is bound to it). A contract, so
+  // checked in every build: a violation corrupts GL state silently.
+  if (std::this_thread::get_id() != ctx_.gl_thread) {
+    std::fprintf(stderr, "chameleon: document %s used off the GL thread\n", id_.c_str());
+    std::abort();
+  }
+}
+
+std::string DocHost::name() const {
+  std::lock_guard<std::mutex> lk(meta_mu_);
+  return name_;
+}
+
+void DocHost::set_name(std::string name) {
+  {
+    std::lock_guard<std::mutex> lk(meta_mu_);
+    name_ = name;
+  }
+  if (stored_ && ctx_.persistence)
+    ctx_.persistence->later([id = id_, name = std::move(name)](store::Store& st) {
+      std::string why;
+      if (!st.rename_document(id, name, &why)) std::fprintf(stderr, "chameleon serve: store: %s\n", why.c_str());
+    });
+}
+
+void DocHost::set_mesh(std::shared_ptr<const Mesh> mesh, std::shared_ptr<const std::string> draco) {
+  mesh_ = std::move(mesh);
+  draco_ = std::move(draco);
+  faces_ = uint32_t(mesh_->faces.size());
+  vertices_ = uint32_t(mesh_->positions.size());
+}
+
+uint32_t DocHost::new_user() {
+  std::lock_guard<std::mutex> lk(meta_mu_);
+  return next_user_++;
+}
+
+uint32_t DocHost::user_for(const std::string& token) {
+  if (token.empty()) return new_user();
+  std::lock_guard<std::mutex> lk(meta_mu_);
+  auto [it, fresh] = users_.emplace(token, 0);
+  if (fresh) {
+    it->second = next_user_++;
+    if (stored_ && ctx_.persistence)
+      ctx_.persistence->later([id = id_, token, u = it->second](store::Store& st) {
+        std::string why;
+        if (!st.put_user(id, token, u, &why)) std::fprintf(stderr, "chameleon serve: store: %s\n", why.c_str());
+      });
+  }
+  return it->second;
+}
+
+bool DocHost::try_queue_op() {
+  if (pending_ops_.fetch_add(1) >= ctx_.options->limits.pending_ops_per_document) {
+    pending_ops_.fetch_sub(1);
+    return false;
+  }
+  return true;
+}
+
+// ---- GL thread -----------------------------------------------------------------------------
+
+void DocHost::attach(std::unique_ptr<Document> doc, bool stored) {
+  check_gl_thread();
+  doc_ = std::move(doc);
+  stored_ = stored;
+  recount_live();
+  update_counters();
+  attach_history_memory();
+}
+
+void DocHost::restore(std::unique_ptr<Document> doc, const store::StoredDocument& sd) {
+  check_gl_thread();
+  doc_ = std::move(doc);
+  stored_ = true;
+  attach_history_memory();
+  recount_live();
+  uint32_t max_user = 0;
+  for (const Delta& delta : sd.deltas) {
+    for (const PatchPtr& p : delta.new_patches) born_[p->id] = uint32_t(delta.seq);
+    max_user = std::max(max_user, delta.user);
+  }
+  {
+    std::lock_guard<std::mutex> lk(meta_mu_);
+    for (const store::StoredUser& u : sd.users) {
+      users_[u.token] = u.user;
+      max_user = std::max(max_user, u.user);
+    }
+    next_user_ = max_user + 1;
+  }
+  update_counters();
+}
+
+void DocHost::close() {
+  check_gl_thread();
+  doc_.reset();
+  live_.clear();
+}
+
+// GL thread: appends a slot in document order, then hands its encodings to the encoders. With
+// `durable_later` the slot also waits for the commit the caller queues next (one pending part).
+void DocHost::push_slot(std::shared_ptr<Slot> s, std::vector<std::pair<size_t, PatchPtr>> encode, bool durable_later) {
+  s->pending.store(int(encode.size()) + (durable_later ? 1 : 0), std::memory_order_release);
+  outbox_.push(s);
+  const int level = ctx_.options->png_level;
+  for (auto& [index, patch] : encode) {
+    const uint32_t born = born_.count(patch->id) ? born_[patch->id] : 0;
+    ctx_.encoders->push([this, s, index = index, patch = patch, born, level] {
+      FramePtr f = binary_frame(protocol::patch_message(*patch, born, level));
+      {
+        std::lock_guard<std::mutex> lk(frames_mu_);
+        patch_frames_.emplace(patch->id, f);
+      }
+      s->outs[index].frame = std::move(f);
+      outbox_.settle(*s);
+    });
+  }
+}
+
+// GL thread: an Out for patch `id`, from the cache or queued for encoding.
+void DocHost::add_patch_out(Slot& s, Out::Kind kind, uint32_t client, PatchId id,
+                            std::vector<std::pair<size_t, PatchPtr>>& encode) {
+  Out o{kind, client, nullptr};
+  {
+    std::lock_guard<std::mutex> lk(frames_mu_);
+    auto it = patch_frames_.find(id);
+    if (it != patch_frames_.end()) o.frame = it->second;
+  }
+  if (!o.frame) {
+    PatchPtr p = doc_->patch(id);
+    if (!p) return;  // not expected: every entry names a patch the document holds
+    encode.emplace_back(s.outs.size(), std::move(p));
+  }
+  s.outs.push_back(std::move(o));
+}
+
+void DocHost::one(uint32_t client, const json& j) {
+  auto s = std::make_shared<Slot>();
+  s->outs.push_back({Out::One, client, text_frame(dump(j))});
+  push_slot(s, {}, false);
+}
+
+// Faces per patch, from the document (faces that refinement retired show nothing).
+void DocHost::recount_live() {
+  live_.clear();
+  const std::vector<FaceEntry>& es = doc_->entries();
+  for (uint32_t f = 0; f < es.size(); ++f)
+    if (!doc_->retired(f)) ++live_[es[f].patch];
+}
+
+void DocHost::update_counters() {
+  seq_.store(doc_->seq());
+  size_t n = 0;
+  for (auto& [id, c] : live_) n += c > 0;
+  live_patches_.store(n);
+}
+
+// History's memory (DocumentOptions::undo_bytes): a stored document reads evicted patches back
+// from the store (after the writes queued so far, so that the patch is committed).
+void DocHost::attach_history_memory() {
+  doc_->set_undo_bytes(ctx_.options->document.undo_bytes);
+  if (!ctx_.persistence || !stored_) return;
+  doc_->set_patch_source([p = ctx_.persistence, id = id_](PatchId pid) { return p->load_patch(id, pid); });
+  // A restored document replayed its whole history into memory: within budget from the start.
+  doc_->enforce_undo_budget();
+}
+
+// After each operation: keep history's pixels within the budget. Evicted and collected patches
+// leave the PNG cache too; users whose oldest undo steps were dropped are told how deep their
+// undo now goes.
+void DocHost::enforce_history_memory() {
+  const UndoBudgetResult r = doc_->enforce_undo_budget();
+  if (r.empty()) return;
+  {
+    std::lock_guard<std::mutex> lk(frames_mu_);
+    for (PatchId p : r.evicted) patch_frames_.erase(p);
+    for (PatchId p : r.collected) patch_frames_.erase(p), born_.erase(p);
+  }
+  if (r.undo_depth.empty()) return;
+  auto s = std::make_shared<Slot>();
+  for (const auto& [user, depth] : r.undo_depth)
+    s->outs.push_back({Out::All, 0, text_frame(dump({{"type", "undo_depth"}, {"user", user}, {"depth", depth},
+                                                       {"reason", "memory"}}))});
+  push_slot(s, {}, false);
+}
+
+void DocHost::join(uint32_t client, uint32_t user) {
+  check_gl_thread();
+  if (!doc_) {
+    // The document was deleted between the join and now: say so rather than leave the client
+    // waiting for a snapshot that will never come.
+    auto s = std::make_shared<Slot>();
+    s->outs.push_back({Out::One, client, text_frame(dump({{"type", "closed"}, {"reason", "deleted"}}))});
+    s->outs.push_back({Out::CloseAll, 0, nullptr, 4410, "document deleted"});
+    push_slot(s, {}, false);
+    return;
+  }
+  const Document& doc = *doc_;
+  const uint32_t seq = uint32_t(doc.seq());
+  auto s = std::make_shared<Slot>();
+  std::vector<std::pair<size_t, PatchPtr>> encode;
+  json welcome = {{"type", "welcome"}, {"v", protocol::kSessionVersion}, {"doc", id_}, {"name", name()},
+                  {"client", client},  {"user", user},         {"seq", seq},       {"faces", faces_},
+                  {"vertices", vertices_}, {"base", protocol::color_to_hex(doc.base_color())},
+                  {"limits", ctx_.options->limits.to_json()}};
+  welcome["limits"]["undo_bytes"] = ctx_.options->document.undo_bytes;  // 0: no limit
+  welcome["limits"]["undo_steps"] = ctx_.options->document.max_undo_steps;
+  s->outs.push_back({Out::One, client, text_frame(dump(welcome))});
+  s->outs.push_back({Out::One, client, binary_frame(protocol::mesh_message(seq, faces_, vertices_, *draco_))});
+  if (!doc.refinements().empty())
+    s->outs.push_back({Out::One, client, text_frame(dump(refine_json(seq, doc.refinements())))});
+  std::vector<PatchId> ids;
+  for (auto& [id, c] : live_)
+    if (c > 0) ids.push_back(id);
+  std::sort(ids.begin(), ids.end());
+  for (PatchId id : ids) add_patch_out(*s, Out::One, client, id, encode);
+  std::vector<uint32_t> all;  // every face but those refinement retired
+  all.reserve(doc.entries().size());
+  for (uint32_t f = 0; f < doc.entries().size(); ++f)
+    if (!doc.retired(f)) all.push_back(f);
+  s->outs.push_back({Out::One, client, binary_frame(protocol::faces_message(seq, true, all, doc.entries()))});
+  s->outs.push_back({Out::One, client, text_frame(dump({{"type", "snapshot"}, {"seq", seq}, {"patches", ids.size()}}))});
+  s->outs.push_back({Out::Subscribe, client, nullptr});
+  push_slot(s, std::move(encode), false);
+}
+
+void DocHost::op(uint32_t client, uint32_t user, json id, Operation op, std::chrono::steady_clock::time_point queued) {
+  check_gl_thread();
+  pending_ops_.fetch_sub(1);
+  if (!doc_) return;
+  const auto t0 = std::chrono::steady_clock::now();
+  const double queue_ms = std::chrono::duration<double, std::milli>(t0 - queued).count();
+  std::variant<Delta, OpError> r;
+  try {
+    r = doc_->apply(op, user);
+  } catch (const std::exception& e) {
+    r = OpError{"internal", std::string("the engine failed: ") + e.what()};
+  }
+  const double apply_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+  if (auto* e = std::get_if<OpError>(&r)) return one(client, error_json(id, e->code, e->reason));
+  const Delta& delta = std::get<Delta>(r);
+  const uint32_t seq = uint32_t(delta.seq);
+  for (const PatchPtr& p : delta.new_patches) born_[p->id] = seq;
+  // Patches the faces now use that were not in use before the operation: the clients may not
+  // hold them (new ones, or old ones an undo brings back).
+  std::vector<PatchId> send;
+  {
+    std::unordered_set<PatchId> seen;
+    for (const FaceChange& c : delta.faces) {
+      auto it = live_.find(c.after.patch);
+      if ((it == live_.end() || it->second == 0) && seen.insert(c.after.patch).second) send.push_back(c.after.patch);
+    }
+    for (const FaceChange& c : delta.faces) {
+      auto it = live_.find(c.before.patch);
+      if (it != live_.end() && it->second > 0 && --it->second == 0) live_.erase(it);
+      ++live_[c.after.patch];
+    }
+  }
+  std::sort(send.begin(), send.end());
+  // Refined faces: their halves show the retired faces' patches (no face change says so).
+  if (!delta.refinements.empty()) recount_live();
+  update_counters();
+  auto s = std::make_shared<Slot>();
+  std::vector<std::pair<size_t, PatchPtr>> encode;
+  for (PatchId p : send) add_patch_out(*s, Out::All, 0, p, encode);
+  // Records before the FACES frame that names the new faces (session version 2, PROTOCOL.md §9.9).
+  if (!delta.refinements.empty()) s->outs.push_back({Out::All, 0, text_frame(dump(refine_json(seq, delta.refinements)))});
+  s->outs.push_back({Out::All, 0, binary_frame(protocol::faces_message(seq, delta.faces))});
+  json dj = {{"type", "delta"}, {"seq", seq},     {"op", delta.op},         {"user", user},
+             {"client", client}, {"faces", delta.faces.size()}, {"patches", send}};
+  dj["apply_ms"] = std::round(apply_ms * 1000.0) / 1000.0;
+  dj["queue_ms"] = std::round(queue_ms * 1000.0) / 1000.0;
+  if (delta.target_seq) dj["target_seq"] = *delta.target_seq;
+  if (delta.base_after) dj["base"] = protocol::color_to_hex(*delta.base_after);
+  if (!delta.boundaries.empty()) {
+    json b = json::array();
+    for (const BoundaryChange& c : delta.boundaries) b.push_back(json::array({c.a, c.b, c.after}));
+    dj["boundaries"] = std::move(b);
+  }
+  s->outs.push_back({Out::All, 0, text_frame(dump(dj))});
+  s->outs.push_back({Out::One, client, text_frame(dump({{"type", "ack"}, {"id", id}, {"seq", seq}}))});
+  const bool durable = ctx_.persistence && stored_;
+  push_slot(s, std::move(encode), durable);
+  if (durable)
+    ctx_.persistence->append(id_, std::make_shared<const Delta>(delta), [this, s] { outbox_.settle(*s); });
+  enforce_history_memory();
+  collect_now_and_then();
+}
+
+// Keeps memory and the database bounded now and then: patches that no face and no possible
+// undo / redo reaches go, from the document, the renderer, the PNG cache and the store. The
+// store's part is planned here (what is reachable now) and runs on the store thread, behind
+// this operation's append.
+void DocHost::collect_now_and_then() {
+  if (++ops_since_collect_ < std::max<size_t>(1, ctx_.options->collect_every_ops)) return;
+  ops_since_collect_ = 0;
+  if (ctx_.persistence && stored_) ctx_.persistence->compact(id_, store::plan_compaction(*doc_));
+  const std::vector<PatchId> gone = doc_->collect_garbage();
+  std::lock_guard<std::mutex> lk(frames_mu_);
+  for (PatchId p : gone) {
+    patch_frames_.erase(p);
+    born_.erase(p);
+  }
+}
+
+void DocHost::pick(uint32_t client, json id, const protocol::PickQuery& q) {
+  check_gl_thread();
+  if (!doc_) return;
+  json j = {{"type", "pick"}, {"id", id}};
+  const auto c = doc_->pick_color(q.camera, q.point);
+  j["hit"] = c.has_value();
+  if (c) {
+    j["color"] = protocol::color_to_hex(*c);
+    const uint32_t f = doc_->pick_face(q.camera, q.point);
+    if (f != kNoFace) j["face"] = f;
+  }
+  one(client, j);
+}
+
+void DocHost::hash(uint32_t client, json id) {
+  check_gl_thread();
+  if (!doc_) return;
+  one(client, {{"type", "hash"}, {"id", id}, {"seq", doc_->seq()}, {"hash", protocol::hash_hex(doc_->state_hash())}});
+}
+
+void DocHost::renamed(uint32_t client, json id, const std::string& name) {
+  check_gl_thread();
+  if (!doc_) return;
+  auto s = std::make_shared<Slot>();
+  s->outs.push_back({Out::All, 0, text_frame(dump({{"type", "renamed"}, {"name", name}}))});
+  if (client) s->outs.push_back({Out::One, client, text_frame(dump({{"type", "ack"}, {"id", id}}))});
+  push_slot(s, {}, false);
+}
+
+void DocHost::remove() {
+  check_gl_thread();
+  auto s = std::make_shared<Slot>();
+  s->outs.push_back({Out::All, 0, text_frame(dump({{"type", "closed"}, {"reason", "deleted"}}))});
+  s->outs.push_back({Out::CloseAll, 0, nullptr, 4410, "document deleted"});
+  push_slot(s, {}, false);
+  close();
+  // Queued from here, the removal comes after the appends of every operation applied before it
+  // (this thread queued them); queued from the caller's thread it could overtake them, and a
+  // late append would then fail and stop the server.
+  if (stored_ && ctx_.persistence)
+    ctx_.persistence->later([id = id_](store::Store& st) {
+      std::string why;
+      if (!st.remove_document(id, &why)) std::fprintf(stderr, "chameleon serve: store: %s\n", why.c_str());
+    });
+}
+
+std::function<void()> DocHost::export_copy(ExportJob job) {
+  check_gl_thread();
+#ifdef CHAMELEON_SERVICE_EXPORT
+  if (!doc_) return {};
+  auto patches = std::make_shared<std::unordered_map<PatchId, PatchPtr>>(doc_->patches());
+  // A refined document exports its refined mesh (export_input copies it); else the loaded mesh
+  // with a copy of the entries.
+  auto copied = std::make_shared<ExportInput>(export_input(*doc_));
+  std::shared_ptr<std::vector<FaceEntry>> entries;
+  if (!copied->owned_mesh) {
+    entries = std::make_shared<std::vector<FaceEntry>>(doc_->entries());
+    *copied = ExportInput{mesh_.get(), entries.get(), nullptr, nullptr, nullptr};
+  }
+  copied->patches = patches.get();
+  return [mesh = mesh_, entries, patches, copied, job = std::move(job)] { job(*copied); };
+#else
+  (void)job;
+  return {};
+#endif
+}
+
+}  // namespace chameleon::service

@@ -1,0 +1,129 @@
+// One document in the service: its identity and counters (any thread), its clients and outbox,
+// and the tasks the GL thread runs on it (join's snapshot, operations, picks, hashes, renames,
+// deletion). Every Document call happens in those tasks, on the GL thread, which owns the EGL
+// context; the host checks that it is on that thread.
+#pragma once
+#include <atomic>
+#include <chrono>
+#include <cstdint>
+#include <memory>
+#include <mutex>
+#include <string>
+#include <thread>
+#include <unordered_map>
+
+#include <nlohmann/json.hpp>
+
+#include "document.h"
+#include "ops.h"
+#include "ops_json.h"
+#include "options.h"
+#include "outbox.h"
+#include "task_queue.h"
+
+namespace chameleon {
+struct ExportInput;
+namespace store {
+struct StoredDocument;
+}
+}  // namespace chameleon
+
+namespace chameleon::service {
+
+class Persistence;
+
+// What a host uses of the service around it.
+struct HostContext {
+  const HubOptions* options = nullptr;
+  TaskQueue* encoders = nullptr;         // PNG encoding of patches
+  Persistence* persistence = nullptr;    // null: memory only
+  std::thread::id gl_thread;             // where every Document call must run
+};
+
+class DocHost {
+ public:
+  DocHost(HostContext ctx, std::string id, std::string name, std::string filename, bool is_sample);
+
+  // ---- any thread ----------------------------------------------------------------------------
+  const std::string& id() const { return id_; }
+  void set_id(std::string id) { id_ = std::move(id); }  // before it is registered
+  bool is_sample() const { return is_sample_; }
+  bool stored() const { return stored_; }
+  std::string name() const;
+  void set_name(std::string name);
+  const std::string& filename() const { return filename_; }
+  uint32_t faces() const { return faces_; }
+  uint32_t vertices() const { return vertices_; }
+  uint64_t seq() const { return seq_.load(); }
+  size_t live_patches() const { return live_patches_.load(); }
+  Outbox& outbox() { return outbox_; }
+  // The loaded mesh (for exports of unrefined documents off the GL thread) and its Draco bytes.
+  void set_mesh(std::shared_ptr<const Mesh> mesh, std::shared_ptr<const std::string> draco);
+  // The user number a token stands for: a fresh one the first time (stored with --data).
+  uint32_t user_for(const std::string& token);
+  uint32_t new_user();
+  // Operations queued on the GL thread and not yet applied ("busy" past the limit).
+  bool try_queue_op();
+
+  std::atomic<bool> deleted{false};
+
+  // ---- GL thread only ------------------------------------------------------------------------
+  // A new document (uploaded or the sample); `stored` when it is kept in the store.
+  void attach(std::unique_ptr<Document> doc, bool stored);
+  // A document rebuilt from the store, with the users and patch births its deltas name.
+  void restore(std::unique_ptr<Document> doc, const store::StoredDocument& sd);
+  bool open() const { return doc_ != nullptr; }
+  void join(uint32_t client, uint32_t user);
+  void op(uint32_t client, uint32_t user, nlohmann::json id, Operation op,
+          std::chrono::steady_clock::time_point queued);
+  void pick(uint32_t client, nlohmann::json id, const protocol::PickQuery& q);
+  void hash(uint32_t client, nlohmann::json id);
+  void renamed(uint32_t client, nlohmann::json id, const std::string& name);
+  // Tells the clients, closes them (4410) and drops the document (and its stored copy).
+  void remove();
+  // The state an export needs, copied (entries by value, patches by shared pointer): the
+  // callback gets an input that stays valid while it runs, off the GL thread.
+  using ExportJob = std::function<void(const ExportInput&)>;
+  std::function<void()> export_copy(ExportJob job);
+  void close();  // drops the Document (shutdown)
+
+ private:
+  void check_gl_thread() const;
+  void push_slot(std::shared_ptr<Slot> s, std::vector<std::pair<size_t, PatchPtr>> encode, bool durable_later);
+  void add_patch_out(Slot& s, Out::Kind kind, uint32_t client, PatchId id,
+                     std::vector<std::pair<size_t, PatchPtr>>& encode);
+  void one(uint32_t client, const nlohmann::json& j);
+  void recount_live();
+  void update_counters();
+  void attach_history_memory();
+  void enforce_history_memory();
+  void collect_now_and_then();
+
+  HostContext ctx_;
+  std::string id_;
+  const bool is_sample_;
+  bool stored_ = false;
+  mutable std::mutex meta_mu_;  // name_, users_
+  std::string name_;
+  const std::string filename_;  // as uploaded; its extension names the stored mesh file
+  std::unordered_map<std::string, uint32_t> users_;  // token -> user
+  uint32_t next_user_ = 1;
+  std::shared_ptr<const Mesh> mesh_;
+  std::shared_ptr<const std::string> draco_;
+  uint32_t faces_ = 0, vertices_ = 0;
+  std::atomic<uint64_t> seq_{0};
+  std::atomic<size_t> live_patches_{0}, pending_ops_{0};
+  Outbox outbox_;
+
+  // Encoded PATCH messages, shared by every delta and snapshot that sends them (encoders fill it).
+  std::mutex frames_mu_;
+  std::unordered_map<PatchId, FramePtr> patch_frames_;
+
+  // GL thread only.
+  std::unique_ptr<Document> doc_;
+  std::unordered_map<PatchId, uint32_t> live_;  // faces per patch in use
+  std::unordered_map<PatchId, uint32_t> born_;  // seq of the operation that made a patch
+  uint64_t ops_since_collect_ = 0;
+};
+
+}  // namespace chameleon::service

@@ -1,0 +1,122 @@
+// The service: the documents, and the threads everything runs on (PROTOCOL.md §9). No sockets
+// and no GL here: a connection is a Peer (peer.h), and the renderer comes from a factory the
+// caller gives (EGL in `chameleon serve`).
+//
+// Rooms (server/service):
+//   outbox       - a document's clients and its messages in document order
+//   host         - one document: its GL-thread tasks (snapshot, operations, picks, ...)
+//   persistence  - the store and its thread: durable appends, compaction, restore
+//   bulk         - uploads and exports, on a thread of their own
+//   hub (here)   - the registry of documents, the threads, the entry points
+// Threads:
+//  - ONE GL thread owns the renderer and runs every Document call (construction, operations,
+//    snapshots, destruction): the EGL context is bound to it.
+//  - a small encoder pool makes PNG patches; the store thread writes; the bulk thread parses
+//    uploads and packs exports.
+//  - callers (the Asio threads) only enqueue.
+#pragma once
+#include <cstdint>
+#include <functional>
+#include <memory>
+#include <optional>
+#include <string>
+#include <variant>
+
+#include <nlohmann/json.hpp>
+
+#include "errors.h"
+#include "ops.h"
+#include "ops_json.h"
+#include "options.h"
+#include "peer.h"
+#include "render_api.h"
+
+namespace chameleon::service {
+
+struct DocInfo {
+  std::string id, name;
+  size_t faces = 0, vertices = 0, patches = 0, clients = 0;
+  uint64_t seq = 0;
+  nlohmann::json to_json() const;
+};
+
+class Hub;
+class DocHost;
+
+// One connection's membership in one document. Thread-safe; every reply goes to the peer.
+class Channel {
+ public:
+  ~Channel();  // leaves the document
+  uint32_t client() const { return client_; }
+  uint32_t user() const { return user_; }
+  const std::string& doc_id() const;
+  void op(nlohmann::json id, Operation op);
+  void pick(nlohmann::json id, protocol::PickQuery q);
+  void hash(nlohmann::json id);
+  void rename(nlohmann::json id, std::string name);
+  // Forwards this client's presence (already validated and merged by the caller) to the others.
+  void presence(nlohmann::json state);
+  void leave();
+
+ private:
+  friend class Hub;
+  Channel(std::shared_ptr<DocHost> doc, Hub* hub, uint32_t client, uint32_t user);
+  std::shared_ptr<DocHost> doc_;
+  Hub* hub_;
+  uint32_t client_, user_;
+  bool left_ = false;
+};
+
+class Hub {
+ public:
+  // Starts the GL thread (making the renderer there with `renderer`), the encoders, the bulk
+  // thread and, with a data folder, the store (restoring every stored document); null + *error
+  // when no renderer can be made or the store cannot be read.
+  static std::unique_ptr<Hub> create(HubOptions options, RendererFactory renderer, std::string* error);
+  ~Hub();  // closes every client (1001), finishes the queues, destroys documents on the GL thread
+  Hub(const Hub&) = delete;
+  Hub& operator=(const Hub&) = delete;
+
+  const HubOptions& options() const { return options_; }
+  std::string gl_renderer() const;
+
+  using CreateDone = std::function<void(std::variant<DocInfo, ServiceError>)>;
+  // Parses `bytes` (format from the extension of `filename`) on the bulk thread, builds the
+  // document on the GL thread and calls `done` (on some service thread). `id` empty: a fresh
+  // random id.
+  void create_document(std::string bytes, std::string filename, std::string name, std::string id, CreateDone done);
+  // The same, blocking; for the sample, the store and tests.
+  std::variant<DocInfo, ServiceError> create_document_from_file(const std::string& path, std::string id = {},
+                                                                std::string name = {});
+
+  std::optional<DocInfo> info(const std::string& id);
+  std::optional<DocInfo> rename(const std::string& id, std::string name);
+  // nullopt: removed; else not_found or forbidden (the sample).
+  std::optional<ServiceError> remove(const std::string& id);
+
+  // Export: format "glb" or "zip". Calls done with the bytes or an error (on some service thread).
+  using ExportDone = std::function<void(std::variant<std::string, ServiceError>)>;
+  void export_document(const std::string& id, const std::string& format, ExportDone done);
+  static bool export_available();
+
+  // Joins document `id` as a new client; the snapshot (welcome, mesh, patches, faces, snapshot,
+  // others' presence) is sent to `peer` in order, then every later delta. Null when the document
+  // is unknown. `user_token` empty: a user of its own.
+  std::shared_ptr<Channel> join(const std::string& id, const std::string& user_token, PeerPtr peer);
+
+  // Blocks until every task queued so far on the GL thread has run and the outboxes have been
+  // delivered that far (tests, benchmarks).
+  void drain();
+
+  // A random 128-bit id as 32 hex digits (std::random_device).
+  static std::string random_id();
+
+ private:
+  friend class Channel;
+  struct Impl;
+  explicit Hub(HubOptions options);
+  HubOptions options_;
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace chameleon::service

@@ -1,0 +1,184 @@
+#include "outbox.h"
+
+namespace chameleon::service {
+
+using nlohmann::json;
+
+namespace {
+std::string dump(const json& j) { return j.dump(-1, ' ', false, json::error_handler_t::replace); }
+}  // namespace
+
+FramePtr Outbox::presence_frame(uint32_t client, const Client& c) {
+  json j = {{"type", "presence"}, {"client", client}, {"user", c.user}};
+  for (auto& [k, v] : c.presence.items()) j[k] = v;
+  return protocol::text_frame(dump(j));
+}
+
+std::vector<PeerPtr> Outbox::subscribed_except(uint32_t client) const {
+  std::vector<PeerPtr> to;
+  for (auto& [id, c] : clients_)
+    if (id != client && c.subscribed) to.push_back(c.peer);
+  return to;
+}
+
+uint32_t Outbox::add_client(PeerPtr peer, uint32_t user) {
+  std::lock_guard<std::mutex> lk(mu_);
+  const uint32_t id = next_client_++;
+  clients_[id] = Client{std::move(peer), user, false, nullptr};
+  return id;
+}
+
+void Outbox::remove_client(uint32_t client) {
+  std::vector<PeerPtr> to;
+  {
+    std::lock_guard<std::mutex> lk(mu_);
+    auto me = clients_.find(client);
+    if (me == clients_.end()) return;
+    const bool announce = !me->second.presence.is_null();
+    clients_.erase(me);
+    if (!announce) return;
+    to = subscribed_except(client);
+  }
+  FramePtr f = protocol::text_frame(dump({{"type", "leave"}, {"client", client}}));
+  for (const PeerPtr& p : to) p->send(f);
+}
+
+void Outbox::presence(uint32_t client, const json& state) {
+  std::vector<PeerPtr> to;
+  FramePtr f;
+  {
+    std::lock_guard<std::mutex> lk(mu_);
+    auto me = clients_.find(client);
+    if (me == clients_.end()) return;
+    if (me->second.presence.is_null()) me->second.presence = json::object();
+    for (auto& [k, v] : state.items()) me->second.presence[k] = v;
+    f = presence_frame(client, me->second);
+    to = subscribed_except(client);
+  }
+  for (const PeerPtr& p : to) p->send(f);
+}
+
+void Outbox::send_now(uint32_t client, FramePtr frame) {
+  PeerPtr p;
+  {
+    std::lock_guard<std::mutex> lk(mu_);
+    auto it = clients_.find(client);
+    if (it == clients_.end()) return;
+    p = it->second.peer;
+  }
+  p->send(std::move(frame));
+}
+
+void Outbox::close_all(uint16_t code, const std::string& reason) {
+  std::vector<PeerPtr> to;
+  {
+    std::lock_guard<std::mutex> lk(mu_);
+    for (auto& [id, c] : clients_) to.push_back(c.peer);
+  }
+  for (const PeerPtr& p : to) p->close(code, reason);
+}
+
+void Outbox::clear() {
+  std::lock_guard<std::mutex> lk(mu_);
+  clients_.clear();
+  slots_.clear();
+  idle_.notify_all();
+}
+
+size_t Outbox::client_count() const {
+  std::lock_guard<std::mutex> lk(mu_);
+  return clients_.size();
+}
+
+void Outbox::push(std::shared_ptr<Slot> slot) {
+  const bool ready = slot->pending.load(std::memory_order_acquire) == 0;
+  {
+    std::lock_guard<std::mutex> lk(mu_);
+    slots_.push_back(std::move(slot));
+  }
+  if (ready) flush();
+}
+
+void Outbox::settle(Slot& slot) {
+  if (slot.pending.fetch_sub(1, std::memory_order_acq_rel) == 1) flush();
+}
+
+void Outbox::flush() {
+  {
+    std::lock_guard<std::mutex> lk(mu_);
+    if (delivering_) {
+      look_again_ = true;  // the thread delivering now will see what became complete
+      return;
+    }
+    delivering_ = true;
+  }
+  for (;;) {
+    std::shared_ptr<Slot> s;
+    {
+      std::lock_guard<std::mutex> lk(mu_);
+      if (!slots_.empty() && slots_.front()->pending.load(std::memory_order_acquire) == 0) {
+        s = std::move(slots_.front());
+        slots_.pop_front();
+      } else if (look_again_) {
+        look_again_ = false;
+        continue;
+      } else {
+        delivering_ = false;
+        if (slots_.empty()) idle_.notify_all();
+        return;
+      }
+    }
+    for (const Out& o : s->outs) deliver(o);
+  }
+}
+
+void Outbox::deliver(const Out& o) {
+  std::vector<PeerPtr> to;
+  std::vector<FramePtr> others;  // Subscribe: the others' presence, for the new subscriber
+  {
+    std::lock_guard<std::mutex> lk(mu_);
+    switch (o.kind) {
+      case Out::All:
+        for (auto& [id, c] : clients_)
+          if (c.subscribed) to.push_back(c.peer);
+        break;
+      case Out::One: {
+        auto it = clients_.find(o.client);
+        if (it != clients_.end()) to.push_back(it->second.peer);
+        break;
+      }
+      case Out::Subscribe: {
+        auto it = clients_.find(o.client);
+        if (it == clients_.end()) break;
+        it->second.subscribed = true;
+        to.push_back(it->second.peer);
+        for (auto& [id, c] : clients_)
+          if (id != o.client && !c.presence.is_null()) others.push_back(presence_frame(id, c));
+        break;
+      }
+      case Out::CloseAll:
+        for (auto& [id, c] : clients_) to.push_back(c.peer);
+        break;
+    }
+  }
+  switch (o.kind) {
+    case Out::All:
+    case Out::One:
+      for (const PeerPtr& p : to) p->send(o.frame);
+      break;
+    case Out::Subscribe:
+      for (const PeerPtr& p : to)
+        for (const FramePtr& f : others) p->send(f);
+      break;
+    case Out::CloseAll:
+      for (const PeerPtr& p : to) p->close(o.code, o.reason);
+      break;
+  }
+}
+
+void Outbox::wait_idle() {
+  std::unique_lock<std::mutex> lk(mu_);
+  idle_.wait(lk, [&] { return slots_.empty() && !delivering_; });
+}
+
+}  // namespace chameleon::service

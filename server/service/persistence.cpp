@@ -1,0 +1,74 @@
+#include "persistence.h"
+
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <future>
+
+namespace chameleon::service {
+
+std::unique_ptr<Persistence> Persistence::open(const std::string& data_dir, const store::StoreOptions& options,
+                                               std::string* error) {
+  std::error_code ec;
+  std::filesystem::create_directories(data_dir, ec);
+  std::unique_ptr<Persistence> p(new Persistence());
+  std::string why;
+  p->store_ = store::Store::open(data_dir, options, &why);
+  if (!p->store_) {
+    if (error) *error = why;
+    return nullptr;
+  }
+  p->thread_ = std::thread([q = &p->queue_] { q->run(); });
+  return p;
+}
+
+Persistence::~Persistence() {
+  queue_.stop();
+  if (thread_.joinable()) thread_.join();
+}
+
+std::optional<std::vector<store::StoredDocument>> Persistence::load_all(std::string* error) {
+  return store_->load_all(error);
+}
+
+void Persistence::later(std::function<void(store::Store&)> f) {
+  queue_.push([this, f = std::move(f)] { f(*store_); });
+}
+
+void Persistence::append(std::string doc_id, std::shared_ptr<const Delta> delta, std::function<void()> committed) {
+  queue_.push([this, doc_id = std::move(doc_id), delta = std::move(delta), committed = std::move(committed)] {
+    std::string why;
+    if (!store_->append(doc_id, *delta, &why)) {
+      std::fprintf(stderr, "chameleon serve: store: %s: seq %llu: %s; stopping (nothing that is not stored was sent)\n",
+                   doc_id.c_str(), static_cast<unsigned long long>(delta->seq), why.c_str());
+      std::fflush(stderr);
+      std::_Exit(70);
+    }
+    if (committed) committed();
+  });
+}
+
+void Persistence::compact(std::string doc_id, store::CompactionPlan plan) {
+  queue_.push([this, doc_id = std::move(doc_id), plan = std::move(plan)] {
+    std::string why;
+    if (!store_->collect_and_compact(doc_id, plan, &why))
+      std::fprintf(stderr, "chameleon serve: store: compact %s: %s\n", doc_id.c_str(), why.c_str());
+  });
+}
+
+void Persistence::barrier() {
+  std::promise<void> done;
+  auto f = done.get_future();
+  queue_.push([&done] { done.set_value(); });
+  f.wait();
+}
+
+PatchPtr Persistence::load_patch(const std::string& doc_id, PatchId id) {
+  barrier();
+  std::string why;
+  PatchPtr p = store_->load_patch(doc_id, id, &why);
+  if (!p) std::fprintf(stderr, "chameleon serve: store: %s: %s\n", doc_id.c_str(), why.c_str());
+  return p;
+}
+
+}  // namespace chameleon::service

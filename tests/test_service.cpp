@@ -1,0 +1,226 @@
+// The service without a socket: the ordered outbox alone with fake peers, and a whole session
+// (join, snapshot, operations from three peers, undo, delete) driven through the Hub directly.
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <mutex>
+#include <random>
+#include <thread>
+
+#include <nlohmann/json.hpp>
+
+#include "hub.h"
+#include "outbox.h"
+#include "test_support.h"
+#include "wire.h"
+
+using namespace chameleon;
+using namespace chameleon::service;
+using namespace chameleon::test;
+using nlohmann::json;
+
+namespace {
+
+// A connection that records what the service sends it.
+class FakePeer : public Peer {
+ public:
+  void send(FramePtr f) override {
+    std::lock_guard<std::mutex> lk(mu_);
+    frames_.push_back(std::move(f));
+  }
+  void close(uint16_t code, std::string reason) override {
+    std::lock_guard<std::mutex> lk(mu_);
+    close_code_ = code;
+  }
+  std::vector<FramePtr> frames() const {
+    std::lock_guard<std::mutex> lk(mu_);
+    return frames_;
+  }
+  // The text messages received, parsed.
+  std::vector<json> texts() const {
+    std::vector<json> out;
+    for (const FramePtr& f : frames())
+      if (!f->binary) out.push_back(json::parse(f->bytes));
+    return out;
+  }
+  std::vector<json> of_type(const std::string& type) const {
+    std::vector<json> out;
+    for (json& j : texts())
+      if (j.value("type", "") == type) out.push_back(std::move(j));
+    return out;
+  }
+  size_t binary_count(protocol::Kind k) const {
+    size_t n = 0;
+    for (const FramePtr& f : frames())
+      if (f->binary) {
+        auto h = protocol::parse_header(f->bytes);
+        n += h && h->kind == k;
+      }
+    return n;
+  }
+  uint16_t close_code() const {
+    std::lock_guard<std::mutex> lk(mu_);
+    return close_code_;
+  }
+
+ private:
+  mutable std::mutex mu_;
+  std::vector<FramePtr> frames_;
+  uint16_t close_code_ = 0;
+};
+
+std::shared_ptr<Slot> slot_with(std::vector<Out> outs, int pending) {
+  auto s = std::make_shared<Slot>();
+  s->outs = std::move(outs);
+  s->pending.store(pending);
+  return s;
+}
+
+FramePtr text(const std::string& s) { return protocol::text_frame(json{{"type", "t"}, {"n", s}}.dump()); }
+
+std::vector<std::string> numbers(const FakePeer& p) {
+  std::vector<std::string> out;
+  for (const json& j : p.of_type("t")) out.push_back(j["n"]);
+  return out;
+}
+
+}  // namespace
+
+TEST(Outbox, SlotsGoOutInOrderWhateverOrderTheyComplete) {
+  Outbox box;
+  auto a = std::make_shared<FakePeer>(), b = std::make_shared<FakePeer>();
+  const uint32_t ca = box.add_client(a, 1), cb = box.add_client(b, 2);
+  // Before its Subscribe a client gets only what is addressed to it.
+  box.push(slot_with({{Out::All, 0, text("early")}, {Out::One, ca, text("a only")}}, 0));
+  box.push(slot_with({{Out::Subscribe, ca}, {Out::Subscribe, cb}}, 0));
+  auto s1 = slot_with({{Out::All, 0, text("1")}}, 1);
+  auto s2 = slot_with({{Out::All, 0, text("2")}}, 0);
+  auto s3 = slot_with({{Out::One, cb, text("3")}}, 2);
+  box.push(s1), box.push(s2), box.push(s3);
+  EXPECT_EQ(numbers(*a), (std::vector<std::string>{"a only"}));  // 1 is not complete: nothing after it
+  box.settle(*s3), box.settle(*s3);
+  EXPECT_EQ(numbers(*b), (std::vector<std::string>{}));
+  box.settle(*s1);
+  EXPECT_EQ(numbers(*a), (std::vector<std::string>{"a only", "1", "2"}));
+  EXPECT_EQ(numbers(*b), (std::vector<std::string>{"1", "2", "3"}));
+  box.wait_idle();
+}
+
+TEST(Outbox, ManyThreadsCompletingSlotsKeepTheOrder) {
+  Outbox box;
+  std::vector<std::shared_ptr<FakePeer>> peers;
+  std::vector<Out> subscribe;
+  for (int i = 0; i < 3; ++i) {
+    peers.push_back(std::make_shared<FakePeer>());
+    subscribe.push_back({Out::Subscribe, box.add_client(peers.back(), uint32_t(i + 1))});
+  }
+  box.push(slot_with(subscribe, 0));
+  constexpr int kSlots = 400;
+  std::vector<std::shared_ptr<Slot>> slots;
+  for (int i = 0; i < kSlots; ++i) {
+    slots.push_back(slot_with({{Out::All, 0, text(std::to_string(i))}}, 1));
+    box.push(slots.back());
+  }
+  // Settled in a random order from four threads at once.
+  std::vector<int> order(kSlots);
+  for (int i = 0; i < kSlots; ++i) order[size_t(i)] = i;
+  std::shuffle(order.begin(), order.end(), std::mt19937(7));
+  std::vector<std::thread> threads;
+  for (int t = 0; t < 4; ++t)
+    threads.emplace_back([&, t] {
+      for (size_t k = size_t(t); k < order.size(); k += 4) box.settle(*slots[size_t(order[k])]);
+    });
+  for (auto& th : threads) th.join();
+  box.wait_idle();
+  std::vector<std::string> want;
+  for (int i = 0; i < kSlots; ++i) want.push_back(std::to_string(i));
+  for (auto& p : peers) EXPECT_EQ(numbers(*p), want);
+}
+
+TEST(Outbox, PresenceReachesTheOthersAndALateSubscriber) {
+  Outbox box;
+  auto a = std::make_shared<FakePeer>(), b = std::make_shared<FakePeer>();
+  const uint32_t ca = box.add_client(a, 1);
+  box.push(slot_with({{Out::Subscribe, ca}}, 0));
+  box.presence(ca, {{"cursor", {1, 2}}});
+  const uint32_t cb = box.add_client(b, 2);
+  EXPECT_TRUE(b->of_type("presence").empty());  // not subscribed yet
+  box.push(slot_with({{Out::Subscribe, cb}}, 0));
+  auto seen = b->of_type("presence");
+  ASSERT_EQ(seen.size(), 1u);  // a's state, on subscribing
+  EXPECT_EQ(seen[0]["client"], ca);
+  EXPECT_EQ(seen[0]["cursor"], json::array({1, 2}));
+  box.remove_client(ca);
+  ASSERT_EQ(b->of_type("leave").size(), 1u);
+  EXPECT_EQ(box.client_count(), 1u);
+}
+
+// Three painters on one document through the Hub, with no socket: each gets the snapshot, then
+// every operation's delta in document order, its own acks, an undo, and the deletion.
+TEST(Service, AWholeSessionWithoutASocket) {
+  std::string err;
+  auto hub = Hub::create(HubOptions{}, EglRenderer::factory(), &err);
+  ASSERT_TRUE(hub) << err;
+  auto made = hub->create_document_from_file(mesh_path("spot/spot_triangulated.obj"));
+  ASSERT_TRUE(std::holds_alternative<DocInfo>(made));
+  const std::string id = std::get<DocInfo>(made).id;
+  std::vector<std::shared_ptr<FakePeer>> peers;
+  std::vector<std::shared_ptr<Channel>> chans;
+  for (int i = 0; i < 3; ++i) {
+    peers.push_back(std::make_shared<FakePeer>());
+    chans.push_back(hub->join(id, "user-" + std::to_string(i), peers.back()));
+    ASSERT_TRUE(chans.back());
+  }
+  EXPECT_FALSE(hub->join("no-such-document", "", std::make_shared<FakePeer>()));
+  hub->drain();
+  for (auto& p : peers) {
+    ASSERT_EQ(p->of_type("welcome").size(), 1u);
+    EXPECT_EQ(p->of_type("welcome")[0]["v"], protocol::kSessionVersion);
+    EXPECT_EQ(p->binary_count(protocol::Kind::Mesh), 1u);
+    EXPECT_EQ(p->binary_count(protocol::Kind::Faces), 1u);
+    EXPECT_EQ(p->of_type("snapshot").size(), 1u);
+  }
+  const Camera cam = look_at_camera({0, 0.3f, 3.0f}, {0, 0.3f, 0}, {0, 1, 0}, 35.0f, 640, 480, 0.1f, 100.0f);
+  chans[0]->op(1, stroke(cam, line_points({260, 200}, {380, 260}, 12), 8, kRed));
+  chans[1]->op(2, FillOp{cam, {320, 240}, Rgba8{20, 200, 40, 255}});
+  chans[2]->op(3, stroke(cam, line_points({280, 300}, {360, 180}, 12), 5, kBlue));
+  hub->drain();
+  chans[0]->op(4, UndoOp{});
+  hub->drain();
+  for (size_t i = 0; i < peers.size(); ++i) {
+    auto deltas = peers[i]->of_type("delta");
+    ASSERT_EQ(deltas.size(), 4u) << i;
+    for (size_t k = 0; k < deltas.size(); ++k) EXPECT_EQ(deltas[k]["seq"], k + 1) << i;
+    EXPECT_EQ(deltas[0]["op"], "stroke");
+    EXPECT_EQ(deltas[1]["op"], "fill");
+    EXPECT_EQ(deltas[3]["op"], "undo");
+    EXPECT_EQ(deltas[3]["target_seq"], 1);
+    EXPECT_EQ(deltas[3]["user"], deltas[0]["user"]);
+    EXPECT_EQ(peers[i]->binary_count(protocol::Kind::Faces), 5u);  // the snapshot's, one per delta
+    // Each painter's acks, for its own operations only.
+    const auto acks = peers[i]->of_type("ack");
+    ASSERT_EQ(acks.size(), i == 0 ? 2u : 1u);
+    EXPECT_EQ(acks[0]["id"], i + 1);
+  }
+  // A late joiner's snapshot is the state after all of it.
+  auto late = std::make_shared<FakePeer>();
+  auto late_chan = hub->join(id, "", late);
+  chans[1]->hash("h");
+  late_chan->hash("h");
+  hub->drain();
+  ASSERT_EQ(late->of_type("hash").size(), 1u);
+  EXPECT_EQ(late->of_type("hash")[0]["hash"], peers[1]->of_type("hash")[0]["hash"]);
+  EXPECT_EQ(late->of_type("welcome")[0]["seq"], 4);
+  // Deletion: everyone is told, then closed with 4410; the document is gone.
+  EXPECT_FALSE(hub->remove(id).has_value());
+  hub->drain();
+  for (auto& p : {peers[0], peers[1], peers[2], late}) {
+    EXPECT_EQ(p->of_type("closed").size(), 1u);
+    EXPECT_EQ(p->close_code(), 4410);
+  }
+  EXPECT_FALSE(hub->info(id).has_value());
+  ASSERT_TRUE(hub->remove(id).has_value());
+  EXPECT_EQ(hub->remove(id)->code, ErrorCode::not_found);
+  chans.clear();
+  late_chan.reset();
+}
