@@ -310,6 +310,11 @@ TEST(ServerHttp, ServesStaticFilesWithMimeTypesAndNeverEscapesTheRoot) {
     EXPECT_EQ(r.body.find("secret"), std::string::npos) << bad;
   }
   EXPECT_EQ(http("POST", "/index.html").status, 405);
+  // PROTOCOL.md §9.1: a path with %00 names nothing (404), as one with ".." does; a malformed
+  // escape is a bad request.
+  EXPECT_EQ(http("GET", "/index.html%00.png").status, 404);
+  EXPECT_EQ(http("GET", "/api/documents/sample%00").status, 404);
+  EXPECT_EQ(http("GET", "/index.html%zz").status, 400);
 }
 
 TEST(ServerHttp, DocumentsAreCreatedRenamedDeletedAndNeverListed) {
@@ -549,6 +554,14 @@ TEST(ServerSession, AClientThatNeverReadsIsDroppedWhileAnotherKeepsPainting) {
   const int op = fast->op(stroke(m, "front", line({250, 240}, {390, 240}, 20), 10, "#00ffff"));
   EXPECT_EQ(fast->reply_to(op).value("type", ""), "ack");
   EXPECT_EQ(fast->local_hash(), fast->server_hash());
+  // When it reads again, what reached it are whole messages, then a close frame 1008 "too slow"
+  // (PROTOCOL.md §9.1), not a stream cut in the middle of a frame.
+  std::string err;
+  size_t whole = 0;
+  while (slow->ws->read(10s, &err)) ++whole;
+  std::printf("the stalled client read %zu whole messages, then: %s (close code %u)\n", whole, err.c_str(),
+              unsigned(slow->ws->close_code()));
+  EXPECT_EQ(slow->ws->close_code(), 1008) << err;
 }
 
 TEST(ServerHttp, ExportsGlbAndZip) {

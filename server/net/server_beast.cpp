@@ -110,14 +110,17 @@ struct Target {
   std::string path;
   std::map<std::string, std::string> query;
   bool ok = true;
+  bool nul = false;  // the path holds a NUL, raw or as %00: a path that names nothing (404)
 };
 
 Target split_target(std::string_view t) {
   Target out;
   const size_t q = t.find('?');
-  auto p = url_decode(t.substr(0, q), false);
+  const std::string_view raw = t.substr(0, q);
+  auto p = url_decode(raw, false);
   if (!p) {
     out.ok = false;
+    out.nul = raw.find('\0') != std::string_view::npos || raw.find("%00") != std::string_view::npos;
     return out;
   }
   out.path = *p;
@@ -262,8 +265,7 @@ class WsSession : public Peer, public std::enable_shared_from_this<WsSession> {
     if (dead_.load()) return;
     const size_t q = queued_.fetch_add(f->bytes.size()) + f->bytes.size();
     if (q > srv_.options.hub.limits.queue_bytes) {
-      if (!dead_.exchange(true))
-        asio::post(ws_.get_executor(), [self = shared_from_this()] { self->cut("send queue overflow"); });
+      if (!dead_.exchange(true)) asio::post(ws_.get_executor(), [self = shared_from_this()] { self->too_slow(); });
       return;
     }
     asio::post(ws_.get_executor(), [self = shared_from_this(), f = std::move(f)] { self->on_send(f); });
@@ -479,7 +481,31 @@ class WsSession : public Peer, public std::enable_shared_from_this<WsSession> {
                     });
   }
 
-  // Drops the connection at once (a client that stopped reading cannot take a close frame).
+  // A client that does not read what it is sent (its queue passed queue_bytes): what is queued
+  // and not yet on the wire is dropped, the frame being written ends whole, and a close frame
+  // 1008 "too slow" follows it (PROTOCOL.md §9.1). A client that does not take even that within
+  // kCloseGrace is cut off.
+  void too_slow() {
+    std::fprintf(stderr, "chameleon serve: closing a client of %s: send queue over %zu bytes\n", doc_.c_str(),
+                 srv_.options.hub.limits.queue_bytes);
+    while (queue_.size() > (writing_ ? 1u : 0u)) {
+      queued_.fetch_sub(queue_.back()->bytes.size());
+      queue_.pop_back();
+    }
+    if (!close_code_) close_code_ = 1008, close_reason_ = "too slow";
+    if (channel_) {  // no longer a member: the document and its other clients go on without it
+      channel_->leave();
+      channel_.reset();
+    }
+    close_timer_.expires_after(kCloseGrace);
+    close_timer_.async_wait([self = shared_from_this()](beast::error_code ec) {
+      if (!ec && !self->ended_) self->cut("too slow: the close frame was not taken");
+    });
+    if (!writing_ && !closing_) start_close();
+  }
+  static constexpr std::chrono::seconds kCloseGrace{5};
+
+  // Drops the connection at once.
   void cut(const char* why) {
     dead_ = true;
     if (why) std::fprintf(stderr, "chameleon serve: dropping a client of %s: %s\n", doc_.c_str(), why);
@@ -491,6 +517,8 @@ class WsSession : public Peer, public std::enable_shared_from_this<WsSession> {
   }
 
   void end() {
+    ended_ = true;
+    close_timer_.cancel();
     presence_timer_.cancel();
     if (channel_) {
       channel_->leave();
@@ -515,6 +543,8 @@ class WsSession : public Peer, public std::enable_shared_from_this<WsSession> {
   double tokens_ = 0;
   std::chrono::steady_clock::time_point last_refill_;
   asio::steady_timer presence_timer_;
+  asio::steady_timer close_timer_{ws_.get_executor()};
+  bool ended_ = false;
   json presence_pending_;
   bool presence_armed_ = false;
   std::chrono::steady_clock::time_point last_presence_{};
@@ -625,6 +655,8 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
 
   void route() {
     Target t = split_target(req_.target());
+    // PROTOCOL.md §9.1: a path with NUL or %00 is not found; any other malformed target is 400.
+    if (!t.ok && t.nul) return send(error(404, "not_found", "no such resource"));
     if (!t.ok) return send(error(400, "bad_request", "malformed request target"));
     const std::string& p = t.path;
     const std::string api = "/api/documents";

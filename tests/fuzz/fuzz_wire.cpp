@@ -1,4 +1,4 @@
-// libFuzzer harness: the binary wire decoders (server/net/wire.h, PROTOCOL.md §9.3) and the PNG
+// libFuzzer harness: the binary wire decoders (protocol/wire.h, PROTOCOL.md §9.3) and the PNG
 // codec behind PATCH messages (server/codec/png_codec.h). The input is one binary WebSocket
 // message as a client receives it: parse_header, then by kind decode_draco (MESH payload),
 // decode_png (PATCH payload) or decode_faces (FACES). Also each decoder on the raw bytes.
@@ -12,7 +12,7 @@
 #include "wire.h"
 
 using namespace chameleon;
-using namespace chameleon::net;
+using namespace chameleon::protocol;
 
 namespace {
 
