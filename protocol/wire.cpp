@@ -11,6 +11,7 @@
 #include <draco/compression/decode.h>
 #include <draco/compression/encode.h>
 #include <draco/mesh/mesh.h>
+#include <zlib.h>
 
 #include "png_codec.h"
 
@@ -109,36 +110,115 @@ std::string patch_message(const Patch& patch, uint32_t seq, int png_level) {
   return out;
 }
 
-std::string faces_message(uint32_t seq, bool snapshot, const std::vector<uint32_t>& faces,
-                          const std::vector<FaceEntry>& entries) {
+namespace {
+
+// The plain FACES body (44 n bytes): face[n], patch[n], uv[6n], q[3n].
+std::string faces_body(size_t n, const auto& face_of, const auto& entry_of) {
   std::string out;
-  out.reserve(kHeaderBytes + faces.size() * kFaceBytes);
-  put_header(out, {Kind::Faces, seq, uint32_t(faces.size()), snapshot ? 1u : 0u});
-  for (uint32_t f : faces) put_u32(out, f);
-  for (uint32_t f : faces) put_u32(out, uint32_t(entries[f].patch));
-  for (uint32_t f : faces)
-    for (const glm::vec2& uv : entries[f].uv) {
-      put_f32(out, uv.x);
-      put_f32(out, uv.y);
-    }
-  for (uint32_t f : faces)
-    for (float q : entries[f].q) put_f32(out, q);
+  out.reserve(n * kFaceBytes);
+  for (size_t i = 0; i < n; ++i) put_u32(out, face_of(i));
+  for (size_t i = 0; i < n; ++i) put_u32(out, uint32_t(entry_of(i).patch));
+  for (size_t i = 0; i < n; ++i)
+    for (const glm::vec2& uv : entry_of(i).uv) put_f32(out, uv.x), put_f32(out, uv.y);
+  for (size_t i = 0; i < n; ++i)
+    for (float q : entry_of(i).q) put_f32(out, q);
   return out;
 }
 
-std::string faces_message(uint32_t seq, const std::vector<FaceChange>& changes) {
-  std::string out;
-  out.reserve(kHeaderBytes + changes.size() * kFaceBytes);
-  put_header(out, {Kind::Faces, seq, uint32_t(changes.size()), 0u});
-  for (const FaceChange& c : changes) put_u32(out, c.face);
-  for (const FaceChange& c : changes) put_u32(out, uint32_t(c.after.patch));
-  for (const FaceChange& c : changes)
-    for (const glm::vec2& uv : c.after.uv) {
-      put_f32(out, uv.x);
-      put_f32(out, uv.y);
+// Packed FACES (flag bit 1, PROTOCOL.md §9.3): the plain body rearranged, losslessly, so that
+// deflate finds its repetitions: face and patch ids as differences from the previous one (u32,
+// wrapping), the uv and q floats as four byte planes each (every float's byte 0, then every
+// byte 1, ...); then zlib (RFC 1950). Unpacking gives back the plain body byte for byte.
+std::string pack_faces(std::string_view plain, size_t n, int level) {
+  std::string t(plain.size(), '\0');
+  const auto* p = reinterpret_cast<const unsigned char*>(plain.data());
+  auto* o = reinterpret_cast<unsigned char*>(t.data());
+  for (size_t a = 0; a < 2; ++a) {  // face, patch
+    uint32_t prev = 0;
+    for (size_t i = 0; i < n; ++i) {
+      const uint32_t v = get_u32(p + 4 * (a * n + i)), d = v - prev;
+      prev = v;
+      std::memcpy(o + 4 * (a * n + i), &d, 4);  // little-endian hosts (x86, ARM)
     }
-  for (const FaceChange& c : changes)
-    for (float q : c.after.q) put_f32(out, q);
+  }
+  auto planes = [&](size_t offset, size_t floats) {
+    for (size_t i = 0; i < floats; ++i)
+      for (size_t b = 0; b < 4; ++b) o[offset + b * floats + i] = p[offset + 4 * i + b];
+  };
+  planes(8 * n, 6 * n);
+  planes(32 * n, 3 * n);
+  uLongf cap = compressBound(uLong(t.size()));
+  std::string z(cap, '\0');
+  if (compress2(reinterpret_cast<Bytef*>(z.data()), &cap, reinterpret_cast<const Bytef*>(t.data()), uLong(t.size()),
+                level) != Z_OK)
+    return {};
+  z.resize(cap);
+  return z;
+}
+
+std::optional<std::string> unpack_faces(std::string_view packed, size_t n) {
+  // Deflate expands at most ~1032:1; a count beyond that (or beyond 16 M faces) is a lie, refused
+  // before anything is allocated for it.
+  if (n > (size_t(1) << 24) || n * kFaceBytes > packed.size() * 1032 + 64) return std::nullopt;
+  std::string t(n * kFaceBytes, '\0');
+  uLongf len = uLongf(t.size());
+  if (uncompress(reinterpret_cast<Bytef*>(t.data()), &len, reinterpret_cast<const Bytef*>(packed.data()),
+                 uLong(packed.size())) != Z_OK ||
+      len != t.size())
+    return std::nullopt;
+  std::string plain(t.size(), '\0');
+  const auto* p = reinterpret_cast<const unsigned char*>(t.data());
+  auto* o = reinterpret_cast<unsigned char*>(plain.data());
+  for (size_t a = 0; a < 2; ++a) {
+    uint32_t prev = 0;
+    for (size_t i = 0; i < n; ++i) {
+      prev += get_u32(p + 4 * (a * n + i));
+      std::memcpy(o + 4 * (a * n + i), &prev, 4);
+    }
+  }
+  auto planes = [&](size_t offset, size_t floats) {
+    for (size_t i = 0; i < floats; ++i)
+      for (size_t b = 0; b < 4; ++b) o[offset + 4 * i + b] = p[offset + b * floats + i];
+  };
+  planes(8 * n, 6 * n);
+  planes(32 * n, 3 * n);
+  return plain;
+}
+
+std::string faces_frame(uint32_t seq, size_t n, bool snapshot, const std::string& body) {
+  std::string out;
+  out.reserve(kHeaderBytes + body.size());
+  put_header(out, {Kind::Faces, seq, uint32_t(n), snapshot ? 1u : 0u});
+  out += body;
+  return out;
+}
+
+}  // namespace
+
+std::string faces_message(uint32_t seq, bool snapshot, const std::vector<uint32_t>& faces,
+                          const std::vector<FaceEntry>& entries) {
+  return faces_frame(seq, faces.size(), snapshot,
+                     faces_body(faces.size(), [&](size_t i) { return faces[i]; },
+                                [&](size_t i) -> const FaceEntry& { return entries[faces[i]]; }));
+}
+
+std::string faces_message(uint32_t seq, const std::vector<FaceChange>& changes) {
+  return faces_frame(seq, changes.size(), false,
+                     faces_body(changes.size(), [&](size_t i) { return changes[i].face; },
+                                [&](size_t i) -> const FaceEntry& { return changes[i].after; }));
+}
+
+std::string pack_faces_message(std::string message, int level, size_t min_faces) {
+  auto h = parse_header(message);
+  if (!h || h->kind != Kind::Faces || (h->b & 2u) || h->a < min_faces || level <= 0 ||
+      message.size() != kHeaderBytes + size_t(h->a) * kFaceBytes)
+    return message;
+  std::string z = pack_faces(std::string_view(message).substr(kHeaderBytes), h->a, level);
+  if (z.empty() || z.size() >= message.size() - kHeaderBytes) return message;
+  std::string out;
+  out.reserve(kHeaderBytes + z.size());
+  put_header(out, {Kind::Faces, h->seq, h->a, h->b | 2u});
+  out += z;
   return out;
 }
 
@@ -180,8 +260,15 @@ std::optional<DecodedFaces> decode_faces(std::string_view message) {
   auto h = parse_header(message);
   if (!h || h->kind != Kind::Faces) return std::nullopt;
   const uint64_t n = h->a;
-  if (message.size() != kHeaderBytes + n * kFaceBytes) return std::nullopt;
-  const auto* p = reinterpret_cast<const unsigned char*>(message.data()) + kHeaderBytes;
+  std::optional<std::string> plain;
+  if (h->b & 2u) {
+    plain = unpack_faces(message.substr(kHeaderBytes), size_t(n));
+    if (!plain) return std::nullopt;
+  } else if (message.size() != kHeaderBytes + n * kFaceBytes) {
+    return std::nullopt;
+  }
+  const auto* p = plain ? reinterpret_cast<const unsigned char*>(plain->data())
+                        : reinterpret_cast<const unsigned char*>(message.data()) + kHeaderBytes;
   DecodedFaces out;
   out.seq = h->seq;
   out.snapshot = (h->b & 1u) != 0;

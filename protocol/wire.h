@@ -56,6 +56,10 @@ std::string patch_message(const Patch& patch, uint32_t seq, int png_level);
 std::string faces_message(uint32_t seq, bool snapshot, const std::vector<uint32_t>& faces,
                           const std::vector<FaceEntry>& entries);
 std::string faces_message(uint32_t seq, const std::vector<FaceChange>& changes);
+// The same message packed (flag bit 1, §9.3: the same bytes rearranged and deflated at zlib
+// `level`) when it has at least `min_faces` faces and packing makes it smaller; else as it is.
+// decode_faces() reads both.
+std::string pack_faces_message(std::string message, int level, size_t min_faces = 256);
 
 // Decoders, for tests, benchmarks and tools.
 struct DecodedMesh {

@@ -14,6 +14,7 @@
 #include <nlohmann/json.hpp>
 
 #include "ops_json.h"
+#include "wire.h"
 
 using nlohmann::json;
 using namespace chameleon;
@@ -652,4 +653,59 @@ TEST(ProtocolRobustness, MutatedOpsNeverThrow) {
     (void)decode_pick(std::string_view(s));
   }
   EXPECT_GT(ok, 0);
+}
+
+// Packed FACES (PROTOCOL.md §9.3, flag bit 1) give back the plain message byte for byte, whatever
+// the floats hold (every bit pattern: the state hash is over these exact bytes), and a packed
+// message that lies about its count or is corrupt is refused.
+TEST(Wire, PackedFacesUnpackToTheSameBytes) {
+  std::mt19937 rng(3);
+  for (size_t n : {size_t(256), size_t(1000), size_t(20000)}) {
+    std::vector<FaceEntry> entries(n * 2);
+    std::vector<uint32_t> faces;
+    for (uint32_t f = 0; f < entries.size(); ++f) {
+      FaceEntry& e = entries[f];
+      e.patch = rng() % 7 == 0 ? rng() : 1000 + f / 50;  // runs, with jumps
+      for (int k = 0; k < 3; ++k) {
+        uint32_t bits = rng();
+        float x;
+        std::memcpy(&x, &bits, 4);  // any pattern, NaNs and denormals included
+        e.uv[k] = {rng() % 3 ? float(f % 97) / 97.0f : x, float(rng() % 1000) / 1000.0f};
+        e.q[k] = rng() % 5 ? 1.0f : x;
+      }
+      if (f % 2 == 0) faces.push_back(f);
+    }
+    const std::string plain = faces_message(9, true, faces, entries);
+    const std::string packed = pack_faces_message(plain, 6);
+    ASSERT_NE(packed, plain);
+    auto h = parse_header(packed);
+    ASSERT_TRUE(h);
+    EXPECT_EQ(h->b, 3u);  // snapshot + packed
+    std::printf("%zu faces: %zu bytes plain, %zu packed (%.1fx)\n", n, plain.size(), packed.size(),
+                double(plain.size()) / double(packed.size()));
+    auto a = decode_faces(plain), b = decode_faces(packed);
+    ASSERT_TRUE(a && b);
+    EXPECT_EQ(a->faces, b->faces);
+    ASSERT_EQ(a->entries.size(), b->entries.size());
+    for (size_t i = 0; i < a->entries.size(); ++i) {
+      EXPECT_EQ(a->entries[i].patch, b->entries[i].patch);
+      EXPECT_EQ(std::memcmp(&a->entries[i].uv, &b->entries[i].uv, sizeof(a->entries[i].uv)), 0) << i;
+      EXPECT_EQ(std::memcmp(&a->entries[i].q, &b->entries[i].q, sizeof(a->entries[i].q)), 0) << i;
+    }
+    // Corrupt or lying packed messages are refused.
+    std::string bad = packed;
+    bad[bad.size() / 2] ^= 0x5a;
+    EXPECT_FALSE(decode_faces(bad).has_value());
+    std::string lie = packed;
+    const uint32_t more = uint32_t(n + 1);
+    std::memcpy(lie.data() + 8, &more, 4);
+    EXPECT_FALSE(decode_faces(lie).has_value());
+    const uint32_t huge = 0xffffffffu;
+    std::memcpy(lie.data() + 8, &huge, 4);
+    EXPECT_FALSE(decode_faces(lie).has_value());
+  }
+  // Small messages stay plain.
+  std::vector<FaceEntry> few(10);
+  const std::string small = faces_message(1, false, {0, 1, 2}, few);
+  EXPECT_EQ(pack_faces_message(small, 6), small);
 }

@@ -544,8 +544,11 @@ TEST(ServerSession, AClientThatNeverReadsIsDroppedWhileAnotherKeepsPainting) {
   // fills and it is cut off (latency under load is bench_server's and bench_load's to measure:
   // tests make no timed assertions).
   bool dropped = false;
-  for (int i = 0; i < 40 && !dropped; ++i) {
-    const int op = fast->op({{"op", "dunk"}, {"color", colours[i % 4]}});  // ~160 KB of FACES each
+  for (int i = 0; i < 400 && !dropped; ++i) {
+    // Strokes over each other in turning colours: PNG patches and FACES of ~10 KB an operation
+    // (a dunk's FACES pack to almost nothing).
+    const float y = 180.0f + float((i * 37) % 140), x0 = 200.0f + float((i * 53) % 80);
+    const int op = fast->op(stroke(m, "front", line({x0, y}, {x0 + 200, 420 - y}, 20), 30, colours[i % 4]));
     ASSERT_EQ(fast->reply_to(op).value("type", ""), "ack");
     auto info = http("GET", "/api/documents/" + id);
     dropped = json::parse(info.body)["clients"] == 1;

@@ -145,27 +145,18 @@ void DocHost::close() {
 
 // GL thread: appends a slot in document order, then hands its encodings to the encoders. With
 // `durable_later` the slot also waits for the commit the caller queues next (one pending part).
-void DocHost::push_slot(std::shared_ptr<Slot> s, std::vector<std::pair<size_t, PatchPtr>> encode, bool durable_later) {
+void DocHost::push_slot(std::shared_ptr<Slot> s, std::vector<Encode> encode, bool durable_later) {
   s->pending.store(int(encode.size()) + (durable_later ? 1 : 0), std::memory_order_release);
   outbox_.push(s);
-  const int level = ctx_.options->png_level;
-  for (auto& [index, patch] : encode) {
-    const uint32_t born = born_.count(patch->id) ? born_[patch->id] : 0;
-    ctx_.encoders->push([this, s, index = index, patch = patch, born, level] {
-      FramePtr f = binary_frame(protocol::patch_message(*patch, born, level));
-      {
-        std::lock_guard<std::mutex> lk(frames_mu_);
-        patch_frames_.emplace(patch->id, f);
-      }
-      s->outs[index].frame = std::move(f);
+  for (Encode& e : encode)
+    ctx_.encoders->push([this, s, index = e.index, make = std::move(e.make)] {
+      s->outs[index].frame = make();
       outbox_.settle(*s);
     });
-  }
 }
 
-// GL thread: an Out for patch `id`, from the cache or queued for encoding.
-void DocHost::add_patch_out(Slot& s, Out::Kind kind, uint32_t client, PatchId id,
-                            std::vector<std::pair<size_t, PatchPtr>>& encode) {
+// GL thread: an Out for patch `id`, from the cache or encoded (PNG) for it.
+void DocHost::add_patch_out(Slot& s, Out::Kind kind, uint32_t client, PatchId id, std::vector<Encode>& encode) {
   Out o{kind, client, nullptr};
   {
     std::lock_guard<std::mutex> lk(frames_mu_);
@@ -175,9 +166,28 @@ void DocHost::add_patch_out(Slot& s, Out::Kind kind, uint32_t client, PatchId id
   if (!o.frame) {
     PatchPtr p = doc_->patch(id);
     if (!p) return;  // not expected: every entry names a patch the document holds
-    encode.emplace_back(s.outs.size(), std::move(p));
+    const uint32_t born = born_.count(id) ? born_[id] : 0;
+    encode.push_back({s.outs.size(), [this, p = std::move(p), born, level = ctx_.options->png_level] {
+                        FramePtr f = binary_frame(protocol::patch_message(*p, born, level));
+                        std::lock_guard<std::mutex> lk(frames_mu_);
+                        patch_frames_.emplace(p->id, f);
+                        return f;
+                      }});
   }
   s.outs.push_back(std::move(o));
+}
+
+// GL thread: an Out for a FACES message, packed by an encoder when that makes it smaller.
+void DocHost::add_faces_out(Slot& s, Out::Kind kind, uint32_t client, std::string plain, std::vector<Encode>& encode) {
+  const int level = ctx_.options->faces_level;
+  if (level <= 0) {
+    s.outs.push_back({kind, client, binary_frame(std::move(plain))});
+    return;
+  }
+  encode.push_back({s.outs.size(), [plain = std::move(plain), level]() mutable {
+                      return binary_frame(protocol::pack_faces_message(std::move(plain), level));
+                    }});
+  s.outs.push_back({kind, client, nullptr});
 }
 
 void DocHost::one(uint32_t client, const json& j) {
@@ -244,17 +254,21 @@ void DocHost::join(uint32_t client, uint32_t user) {
   const Document& doc = *doc_;
   const uint32_t seq = uint32_t(doc.seq());
   auto s = std::make_shared<Slot>();
-  std::vector<std::pair<size_t, PatchPtr>> encode;
+  std::vector<Encode> encode;
   json welcome = {{"type", "welcome"}, {"v", protocol::kSessionVersion}, {"doc", id_}, {"name", name()},
                   {"client", client},  {"user", user},         {"seq", seq},       {"faces", faces_},
                   {"vertices", vertices_}, {"base", protocol::color_to_hex(doc.base_color())},
                   {"limits", ctx_.options->limits.to_json()}};
   welcome["limits"]["undo_bytes"] = ctx_.options->document.undo_bytes;  // 0: no limit
   welcome["limits"]["undo_steps"] = ctx_.options->document.max_undo_steps;
+  // The welcome and the mesh go at once, in a slot of their own; the patches and FACES follow
+  // in the next as their encoders finish (a large snapshot's FACES take tens of ms to pack).
   s->outs.push_back({Out::One, client, text_frame(dump(welcome))});
   s->outs.push_back({Out::One, client, binary_frame(protocol::mesh_message(seq, faces_, vertices_, *draco_))});
   if (!doc.refinements().empty())
     s->outs.push_back({Out::One, client, text_frame(dump(refine_json(seq, doc.refinements())))});
+  push_slot(s, {}, false);
+  s = std::make_shared<Slot>();
   std::vector<PatchId> ids;
   for (auto& [id, c] : live_)
     if (c > 0) ids.push_back(id);
@@ -264,7 +278,7 @@ void DocHost::join(uint32_t client, uint32_t user) {
   all.reserve(doc.entries().size());
   for (uint32_t f = 0; f < doc.entries().size(); ++f)
     if (!doc.retired(f)) all.push_back(f);
-  s->outs.push_back({Out::One, client, binary_frame(protocol::faces_message(seq, true, all, doc.entries()))});
+  add_faces_out(*s, Out::One, client, protocol::faces_message(seq, true, all, doc.entries()), encode);
   s->outs.push_back({Out::One, client, text_frame(dump({{"type", "snapshot"}, {"seq", seq}, {"patches", ids.size()}}))});
   s->outs.push_back({Out::Subscribe, client, nullptr});
   push_slot(s, std::move(encode), false);
@@ -307,11 +321,11 @@ void DocHost::op(uint32_t client, uint32_t user, json id, Operation op, std::chr
   if (!delta.refinements.empty()) recount_live();
   update_counters();
   auto s = std::make_shared<Slot>();
-  std::vector<std::pair<size_t, PatchPtr>> encode;
+  std::vector<Encode> encode;
   for (PatchId p : send) add_patch_out(*s, Out::All, 0, p, encode);
   // Records before the FACES frame that names the new faces (session version 2, PROTOCOL.md §9.9).
   if (!delta.refinements.empty()) s->outs.push_back({Out::All, 0, text_frame(dump(refine_json(seq, delta.refinements)))});
-  s->outs.push_back({Out::All, 0, binary_frame(protocol::faces_message(seq, delta.faces))});
+  add_faces_out(*s, Out::All, 0, protocol::faces_message(seq, delta.faces), encode);
   json dj = {{"type", "delta"}, {"seq", seq},     {"op", delta.op},         {"user", user},
              {"client", client}, {"faces", delta.faces.size()}, {"patches", send}};
   dj["apply_ms"] = std::round(apply_ms * 1000.0) / 1000.0;

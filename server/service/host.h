@@ -89,9 +89,14 @@ class DocHost {
 
  private:
   void check_gl_thread() const;
-  void push_slot(std::shared_ptr<Slot> s, std::vector<std::pair<size_t, PatchPtr>> encode, bool durable_later);
-  void add_patch_out(Slot& s, Out::Kind kind, uint32_t client, PatchId id,
-                     std::vector<std::pair<size_t, PatchPtr>>& encode);
+  // A frame of a slot made by an encoder (PNG patches, packed FACES), off the GL thread.
+  struct Encode {
+    size_t index;  // into the slot's outs
+    std::function<FramePtr()> make;
+  };
+  void push_slot(std::shared_ptr<Slot> s, std::vector<Encode> encode, bool durable_later);
+  void add_patch_out(Slot& s, Out::Kind kind, uint32_t client, PatchId id, std::vector<Encode>& encode);
+  void add_faces_out(Slot& s, Out::Kind kind, uint32_t client, std::string plain, std::vector<Encode>& encode);
   void one(uint32_t client, const nlohmann::json& j);
   void recount_live();
   void update_counters();

@@ -26,6 +26,7 @@ struct HubOptions {
   DocumentOptions document;
   int workers = 2;       // PNG / Draco encoders
   int png_level = 1;     // zlib level of streamed patches
+  int faces_level = 6;   // zlib level of packed FACES (PROTOCOL.md §9.3); 0: FACES go plain
   std::string data_dir;  // empty: memory only; else DIR/chameleon.db (server/store)
   size_t collect_every_ops = 500;  // per document: collect unreachable patches (+ compact the store)
   bool store_synchronous_full = true;  // false: synchronous=NORMAL (a power loss may drop the

@@ -37,6 +37,26 @@ function header(ab) {
   return { kind: d.getUint8(3), seq: d.getUint32(4, true), a: d.getUint32(8, true), b: d.getUint32(12, true) };
 }
 
+// Packed FACES (flag bit 1): zlib of the 44 n bytes with face and patch ids as differences and
+// the uv and q floats as four byte planes each; unpacked here to the plain layout.
+async function unpackFaces(ab, h) {
+  const n = h.a;
+  const z = new Uint8Array(ab, 16);
+  const t = new Uint8Array(await new Response(new Blob([z]).stream().pipeThrough(new DecompressionStream('deflate'))).arrayBuffer());
+  if (t.length !== 44 * n) fail(`packed FACES unpacks to ${t.length} bytes, not 44*${n}`);
+  const out = new ArrayBuffer(16 + 44 * n);
+  const o = new Uint8Array(out);
+  o.set(new Uint8Array(ab, 0, 16));
+  const s = new DataView(t.buffer, t.byteOffset), d = new DataView(out, 16);
+  for (let a = 0; a < 2; ++a) {
+    let prev = 0;
+    for (let i = 0; i < n; ++i) { prev = (prev + s.getUint32(4 * (a * n + i), true)) >>> 0; d.setUint32(4 * (a * n + i), prev, true); }
+  }
+  for (const [offset, floats] of [[8 * n, 6 * n], [32 * n, 3 * n]])
+    for (let i = 0; i < floats; ++i) for (let b = 0; b < 4; ++b) o[16 + offset + 4 * i + b] = t[offset + b * floats + i];
+  return out;
+}
+
 function decodeFaces(ab, h) {
   const n = h.a;
   if (ab.byteLength !== 16 + 44 * n) fail(`FACES size ${ab.byteLength} != 16 + 44*${n}`);
@@ -99,7 +119,10 @@ const ws = new WebSocket(`ws://127.0.0.1:${port}/ws?doc=${docId}`);
 const texts = [];
 let waiter = null;
 ws.on('error', (e) => fail('ws: ' + e.message));
-ws.on('message', (data, isBinary) => {
+// Messages are handled one after another, in arrival order (unpacking FACES is asynchronous).
+let chain = Promise.resolve();
+ws.on('message', (data, isBinary) => { chain = chain.then(() => handle(data, isBinary)).catch((e) => fail(String(e))); });
+async function handle(data, isBinary) {
   if (isBinary) {
     const ab = copy(data);  // ws hands out a Buffer that may be a slice: copy so arrays are aligned
     const h = header(ab);
@@ -120,7 +143,7 @@ ws.on('message', (data, isBinary) => {
       if (png.width !== (h.b & 0xffff) || png.height !== (h.b >>> 16)) fail('patch size mismatch');
       state.patches.set(h.a, { width: png.width, height: png.height, data: new Uint8Array(png.data) });
     } else if (h.kind === 3) {
-      const f = decodeFaces(ab, h);
+      const f = (h.b & 2) ? decodeFaces(await unpackFaces(ab, h), { ...h, b: h.b & ~2 }) : decodeFaces(ab, h);
       if (f.snapshot) { applyFaces(f); state.seq = f.seq; } else state.pending = f;
     } else fail('unknown kind ' + h.kind);
     return;
@@ -136,7 +159,7 @@ ws.on('message', (data, isBinary) => {
   }
   texts.push(j);
   if (waiter && waiter.pred(j)) { const w = waiter; waiter = null; w.resolve(j); }
-});
+}
 const wait = (pred) => new Promise((resolve) => {
   const hit = texts.find(pred);
   if (hit) { texts.splice(texts.indexOf(hit), 1); return resolve(hit); }

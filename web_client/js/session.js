@@ -25,6 +25,36 @@ export function parseFaces(ab, h) {
   };
 }
 
+// Packed FACES (§9.3, flag bit 1): zlib of the same 44 n bytes rearranged (ids as differences,
+// floats as byte planes). Returns the plain message (header + body), byte for byte.
+export async function unpackFaces(ab, h) {
+  const n = h.a;
+  const stream = new Blob([new Uint8Array(ab, 16)]).stream().pipeThrough(new DecompressionStream('deflate'));
+  const t = new Uint8Array(await new Response(stream).arrayBuffer());
+  if (t.byteLength !== 44 * n) throw new Error(`packed FACES of ${n} faces unpacks to ${t.byteLength} bytes`);
+  const out = new ArrayBuffer(16 + 44 * n);
+  const o = new Uint8Array(out);
+  o.set(new Uint8Array(ab, 0, 16));
+  new DataView(out).setUint32(12, h.b & ~2, true);
+  const src = new DataView(t.buffer, t.byteOffset, t.byteLength), dst = new DataView(out, 16);
+  for (let a = 0; a < 2; ++a) {  // face, patch: running sums of the differences (mod 2^32)
+    let prev = 0;
+    for (let i = 0; i < n; ++i) {
+      prev = (prev + src.getUint32(4 * (a * n + i), true)) >>> 0;
+      dst.setUint32(4 * (a * n + i), prev, true);
+    }
+  }
+  const planes = (offset, floats) => {
+    for (let b = 0; b < 4; ++b) {
+      const plane = t.subarray(offset + b * floats, offset + (b + 1) * floats);
+      for (let i = 0; i < floats; ++i) o[16 + offset + 4 * i + b] = plane[i];
+    }
+  };
+  planes(8 * n, 6 * n);
+  planes(32 * n, 3 * n);
+  return out;
+}
+
 const CLOSE_TEXT = {
   1000: 'closed', 1001: 'the server is shutting down', 1006: 'the connection was lost',
   1008: 'the connection was too slow to keep up', 4404: 'no such document', 4410: 'this document was deleted',
@@ -126,7 +156,7 @@ export class Session {
       if (h.kind === KIND_MESH) return this.h.onMesh?.(h, new Int8Array(data, 16));
       if (h.kind === KIND_PATCH) return this.h.onPatch?.(h, new Uint8Array(data, 16));
       if (h.kind === KIND_FACES) {
-        const f = parseFaces(data, h);
+        const f = (h.b & 2) ? parseFaces(await unpackFaces(data, h), { ...h, b: h.b & ~2 }) : parseFaces(data, h);
         if (f.snapshot) { this.h.onFaces?.(f); return; }
         this.pendingFaces = f;
         return;
