@@ -189,6 +189,16 @@ std::variant<Operation, DecodeError> decode_stroke(const json& j) {
     op.opacity = float(od);
   }
   if (auto e = read_optional_bool(j, "laser", op.laser)) return *e;
+  if (const json* g = field(j, "gesture")) {
+    if (!g->is_number_integer() && !g->is_number_unsigned())
+      return err(code::kBadType, "gesture must be an integer id, got " + type_of(*g));
+    const double gd = g->get<double>();
+    if (!(gd >= 1.0 && gd <= 4294967295.0))
+      return err(code::kBadValue, "gesture must be an id in 1..4294967295, got " + fmt_num(gd));
+    op.gesture = uint64_t(gd);
+  }
+  if (auto e = read_optional_bool(j, "end", op.gesture_end)) return *e;
+  if (op.gesture_end && !op.gesture) return err(code::kBadValue, "\"end\" needs a \"gesture\"");
   return Operation{std::move(op)};
 }
 
@@ -441,13 +451,16 @@ nlohmann::json encode_operation(const Operation& op) {
     json operator()(const StrokeOp& s) const {
       json pts = json::array();
       for (auto p : s.points) pts.push_back(point_json(p));
-      return json{{"op", "stroke"},
+      json j{{"op", "stroke"},
                   {"camera", encode_camera(s.camera)},
                   {"points", std::move(pts)},
                   {"radius", nice_double(s.radius)},
                   {"color", color_to_hex(s.color)},
                   {"opacity", nice_double(s.opacity)},
                   {"laser", s.laser}};
+      if (s.gesture) j["gesture"] = s.gesture;
+      if (s.gesture_end) j["end"] = true;
+      return j;
     }
     json operator()(const FillOp& f) const {
       return json{{"op", "fill"},

@@ -266,3 +266,126 @@ TEST(UndoBudget, WithoutAStoreTheOldestStepsGo) {
   ASSERT_TRUE(std::holds_alternative<OpError>(r));
   EXPECT_EQ(std::get<OpError>(r).code, "nothing_to_undo");
 }
+
+// Gestures (PROTOCOL.md §4.1): the pieces of one drag are one stroke.
+namespace {
+// An n x n grid of quads (2 triangles each) in the plane z, over [x0, x1] x [-1, 1].
+void add_grid(Mesh& m, int n, float x0, float x1, float z) {
+  const uint32_t base = uint32_t(m.positions.size());
+  for (int j = 0; j <= n; ++j)
+    for (int i = 0; i <= n; ++i)
+      m.positions.push_back({x0 + (x1 - x0) * float(i) / float(n), -1.0f + 2.0f * float(j) / float(n), z});
+  const uint32_t group = uint32_t(m.group_names.size());
+  m.group_names.push_back("grid" + std::to_string(group));
+  for (int j = 0; j < n; ++j)
+    for (int i = 0; i < n; ++i) {
+      const uint32_t a = base + uint32_t(j * (n + 1) + i), b = a + 1, c = a + uint32_t(n + 1), d = c + 1;
+      m.faces.push_back({a, b, d});
+      m.faces.push_back({a, d, c});
+      m.face_group.push_back(group);
+      m.face_group.push_back(group);
+    }
+}
+StrokeOp piece(const Camera& cam, glm::vec2 a, glm::vec2 b, float r, Rgba8 c, uint64_t gesture, bool end = false,
+               float opacity = 1.0f) {
+  StrokeOp op = stroke(cam, line_points(a, b, 12), r, c, false, opacity);
+  op.gesture = gesture;
+  op.gesture_end = end;
+  return op;
+}
+const Camera kFront = look_at_camera({0, 0, 4}, {0, 0, 0}, {0, 1, 0}, 40.0f, W, H, 0.1f, 100.0f);
+glm::vec2 on_screen(glm::vec3 p) {
+  const glm::vec4 c = kFront.proj * kFront.view * glm::vec4(p, 1.0f);
+  return {(c.x / c.w * 0.5f + 0.5f) * float(W), (0.5f - c.y / c.w * 0.5f) * float(H)};
+}
+}  // namespace
+
+// A drag that starts on a front sheet and goes on over a sheet behind it stays on the front
+// sheet (the smart brush): its next piece, beginning over the back sheet, continues the front
+// sheet's surface and paints nothing there. Sent as separate strokes, that piece paints the back.
+TEST(Gesture, ALaterPieceContinuesTheSurfaceTheDragIsOn) {
+  for (bool as_gesture : {true, false}) {
+    Mesh m;
+    add_grid(m, 8, -1.5f, 0.0f, 0.5f);  // front sheet, left half
+    add_grid(m, 8, -2.0f, 2.0f, 0.0f);  // back sheet, wider
+    auto doc = open_document(std::move(m));
+    apply_ok(*doc, DunkOp{kWhite});
+    const glm::vec2 a = on_screen({-0.8f, 0.0f, 0.5f}), mid = on_screen({0.3f, 0.0f, 0.0f}), b = on_screen({1.2f, 0.0f, 0.0f});
+    apply_ok(*doc, piece(kFront, a, mid, 6, kRed, as_gesture ? 7 : 0), 1);
+    auto second = doc->apply(piece(kFront, mid, b, 6, kRed, as_gesture ? 7 : 0, true), 1);
+    const Image im = doc->render(kFront);
+    const glm::vec2 back_px = on_screen({0.9f, 0.0f, 0.0f});
+    const bool back_painted = same_rgb(im.at(int(back_px.x), int(back_px.y)), kRed, 24);
+    std::printf("%s: second piece %s, back sheet %s\n", as_gesture ? "one gesture" : "two strokes",
+                std::holds_alternative<Delta>(second) ? "painted" : std::get<OpError>(second).code.c_str(),
+                back_painted ? "painted" : "not painted");
+    EXPECT_EQ(back_painted, !as_gesture);
+    EXPECT_TRUE(same_rgb(im.at(int(on_screen({-0.5f, 0, 0.5f}).x), int(on_screen({-0.5f, 0, 0.5f}).y)), kRed, 24));
+    EXPECT_EQ(doc->open_gestures(), 0u) << "the last piece ends the gesture";
+  }
+}
+
+// Undo and redo take a whole gesture, as one operation, and a replay (a restart) agrees.
+TEST(Gesture, UndoAndRedoTakeTheWholeGesture) {
+  Mesh m;
+  add_grid(m, 12, -2.0f, 2.0f, 0.0f);
+  auto doc = open_document(m);
+  apply_ok(*doc, DunkOp{kWhite}, 1);
+  const uint64_t before = doc->state_hash();
+  std::vector<Delta> log;
+  for (const Delta& d : {apply_ok(*doc, piece(kFront, {150, 240}, {250, 240}, 8, kRed, 3), 1),
+                         apply_ok(*doc, piece(kFront, {250, 240}, {350, 260}, 8, kRed, 3), 1),
+                         apply_ok(*doc, piece(kFront, {350, 260}, {450, 240}, 8, kRed, 3, true), 1)})
+    log.push_back(d);
+  EXPECT_EQ(log[0].gesture, log[0].seq);
+  EXPECT_EQ(log[1].gesture, log[0].seq);
+  EXPECT_EQ(log[2].gesture, log[0].seq);
+  const uint64_t painted = doc->state_hash();
+  // Another gesture right after: an undo takes only the last one.
+  apply_ok(*doc, piece(kFront, {200, 100}, {300, 120}, 6, kBlue, 4), 1);
+  apply_ok(*doc, piece(kFront, {300, 120}, {400, 100}, 6, kBlue, 4, true), 1);
+  const Delta u1 = apply_ok(*doc, UndoOp{}, 1);
+  EXPECT_EQ(u1.targets.size(), 2u);
+  EXPECT_EQ(doc->state_hash(), painted);
+  const Delta u2 = apply_ok(*doc, UndoOp{}, 1);
+  ASSERT_EQ(u2.targets.size(), 3u);
+  EXPECT_EQ(u2.targets.front(), log[2].seq);  // the last piece first
+  EXPECT_EQ(doc->state_hash(), before);
+  for (size_t i = 1; i < u2.faces.size(); ++i) EXPECT_LT(u2.faces[i - 1].face, u2.faces[i].face) << "one change per face";
+  const Delta r = apply_ok(*doc, RedoOp{}, 1);
+  EXPECT_EQ(r.targets, (std::vector<uint64_t>{log[0].seq, log[1].seq, log[2].seq}));
+  EXPECT_EQ(doc->state_hash(), painted);
+  // Replayed from its deltas, the document undoes the same way.
+  std::vector<Delta> all;
+  auto copy = open_document(m);
+  // (the history as the store would hand it back)
+  for (const Delta& d : doc->history()) ASSERT_FALSE(copy->replay(d).has_value()) << d.seq;
+  EXPECT_EQ(copy->state_hash(), doc->state_hash());
+  const Delta cu = apply_ok(*copy, UndoOp{}, 1);
+  EXPECT_EQ(cu.targets.size(), 3u);
+  EXPECT_EQ(copy->state_hash(), before);
+}
+
+// Opacity composites once over the whole gesture: where two pieces meet (and overlap) the paint
+// is no darker than along either piece; two separate strokes leave a darker bead there.
+TEST(Gesture, TranslucentPiecesCompositeOnce) {
+  for (bool as_gesture : {true, false}) {
+    Mesh m;
+    add_grid(m, 12, -2.0f, 2.0f, 0.0f);
+    auto doc = open_document(std::move(m));
+    apply_ok(*doc, DunkOp{kWhite});
+    const Rgba8 c{40, 60, 200, 255};
+    apply_ok(*doc, piece(kFront, {150, 240}, {320, 240}, 10, c, as_gesture ? 9 : 0, false, 0.5f));
+    apply_ok(*doc, piece(kFront, {320, 240}, {490, 240}, 10, c, as_gesture ? 9 : 0, true, 0.5f));
+    const Image im = doc->render(kFront);
+    const Rgba8 joint = im.at(320, 240), along = im.at(230, 240), later = im.at(410, 240);
+    std::printf("%s: along (%d,%d,%d), at the joint (%d,%d,%d), later (%d,%d,%d)\n", as_gesture ? "one gesture" : "two strokes",
+                along.r, along.g, along.b, joint.r, joint.g, joint.b, later.r, later.g, later.b);
+    if (as_gesture) {
+      EXPECT_LE(max_channel_diff(joint, along), 3);
+      EXPECT_LE(max_channel_diff(later, along), 3);
+    } else {
+      EXPECT_GT(max_channel_diff(joint, along), 20) << "separate strokes composite twice where they overlap";
+    }
+  }
+}

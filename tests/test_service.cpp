@@ -224,3 +224,47 @@ TEST(Service, AWholeSessionWithoutASocket) {
   chans.clear();
   late_chan.reset();
 }
+
+// The pieces of one drag (one gesture id) are one stroke for everyone: their deltas name the
+// gesture, one undo takes them all, and the sender leaving ends the gesture (the same id from a
+// new connection is a new gesture).
+TEST(Service, GesturesAreOneStrokeAndEndWithTheirSender) {
+  std::string err;
+  auto hub = Hub::create(HubOptions{}, EglRenderer::factory(), &err);
+  ASSERT_TRUE(hub) << err;
+  auto made = hub->create_document_from_file(mesh_path("bunny-npm-lowres.obj"));
+  ASSERT_TRUE(std::holds_alternative<DocInfo>(made));
+  const std::string id = std::get<DocInfo>(made).id;
+  auto a = std::make_shared<FakePeer>(), watcher = std::make_shared<FakePeer>();
+  auto ca = hub->join(id, "painter", a);
+  auto cw = hub->join(id, "", watcher);
+  const Camera cam = look_at_camera({0, 0.1f, 0.4f}, {0, 0.1f, 0}, {0, 1, 0}, 35.0f, 640, 480, 0.01f, 10.0f);
+  auto piece = [&](glm::vec2 p, glm::vec2 q, bool end) {
+    StrokeOp op = stroke(cam, line_points(p, q, 8), 6, kRed);
+    op.gesture = 1;
+    op.gesture_end = end;
+    return op;
+  };
+  ca->op(1, piece({250, 240}, {300, 250}, false));
+  ca->op(2, piece({300, 250}, {350, 240}, false));
+  hub->drain();
+  ca.reset();  // the sender leaves mid-gesture
+  hub->drain();
+  auto ca2 = hub->join(id, "painter", a);  // the same user again, a new connection
+  ca2->op(3, piece({350, 240}, {390, 250}, true));
+  ca2->op(4, UndoOp{});
+  hub->drain();
+  auto deltas = watcher->of_type("delta");
+  ASSERT_EQ(deltas.size(), 4u);
+  EXPECT_EQ(deltas[0]["gesture"], deltas[0]["seq"]);
+  EXPECT_EQ(deltas[1]["gesture"], deltas[0]["seq"]);
+  EXPECT_EQ(deltas[2]["gesture"], deltas[2]["seq"]) << "a new connection's gesture is a new one";
+  EXPECT_EQ(deltas[3]["op"], "undo");
+  EXPECT_FALSE(deltas[3].contains("targets")) << "the undo takes the last gesture only (one piece)";
+  EXPECT_EQ(deltas[3]["target_seq"], deltas[2]["seq"]);
+  ca2->op(5, UndoOp{});
+  hub->drain();
+  deltas = watcher->of_type("delta");
+  ASSERT_EQ(deltas.size(), 5u);
+  EXPECT_EQ(deltas[4]["targets"], json::array({deltas[1]["seq"], deltas[0]["seq"]}));
+}

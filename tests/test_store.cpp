@@ -663,3 +663,40 @@ TEST(Store, RefinedDocumentRestores) {
   apply_ok(*back, UndoOp{}, 2);
   EXPECT_EQ(back->state_hash(), doc->state_hash());
 }
+
+// A gesture's pieces and an undo of the whole gesture survive a restart: the restored document
+// undoes and redoes the same groups (schema 4: deltas carry their gesture and targets).
+TEST(Store, GesturesRestoreAsGestures) {
+  TempDir dir;
+  const std::string id = "0123456789abcdef0123456789abcdef";
+  const std::string file = "bunny-npm-lowres.obj";
+  auto s = open_ok(dir.str());
+  ASSERT_TRUE(s);
+  std::string err;
+  ASSERT_TRUE(s->create_document(record_for(id, file), &err)) << err;
+  auto doc = open_document(file);
+  const Camera front = view(*doc, "front", W, H);
+  auto piece = [&](glm::vec2 a, glm::vec2 b, bool end) {
+    StrokeOp op = stroke(front, line_points(a, b, 10), 8, kRed);
+    op.gesture = 5;
+    op.gesture_end = end;
+    return op;
+  };
+  apply_store(*doc, *s, id, piece({250, 240}, {300, 250}, false), 1);
+  apply_store(*doc, *s, id, piece({300, 250}, {350, 240}, false), 1);
+  apply_store(*doc, *s, id, piece({350, 240}, {390, 250}, true), 1);
+  const uint64_t painted = doc->state_hash();
+  const Delta u = apply_store(*doc, *s, id, UndoOp{}, 1);
+  ASSERT_EQ(u.targets.size(), 3u);
+  s.reset();
+  auto s2 = open_ok(dir.str());
+  ASSERT_TRUE(s2);
+  auto all = s2->load_all(&err);
+  ASSERT_TRUE(all) << err;
+  auto back = restore_ok((*all)[0]);
+  ASSERT_TRUE(back);
+  EXPECT_EQ(back->state_hash(), doc->state_hash());
+  const Delta r = apply_ok(*back, RedoOp{}, 1);
+  EXPECT_EQ(r.targets.size(), 3u);
+  EXPECT_EQ(back->state_hash(), painted);
+}

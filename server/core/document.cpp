@@ -470,6 +470,8 @@ std::variant<Delta, OpError> Document::apply(const Operation& op, UserId user) {
         else return apply_boundary(o, d);
       },
       op);
+  // A gesture's last piece ends it, whether it painted or not.
+  if (const auto* s = std::get_if<StrokeOp>(&op); s && s->gesture && s->gesture_end) gestures_.erase(s->gesture);
   // Refinement changes the mesh even when the stroke then paints nothing: that is kept (and
   // sent, and stored) as an operation that paints nothing.
   if (err && d.refinements.empty()) return *err;
@@ -737,14 +739,30 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
   };
   std::vector<Painted> painted;
   std::vector<uint32_t> seeds, clipped;  // clipped: faces near the stroke crossing the near or far plane
+  bool walk_front = true;  // which side the walk kept (a gesture's later pieces keep it too)
   const float reach = op.radius + 1.0f;  // the brush's anti-aliased rim reaches one pixel out
   glm::vec2 line_lo(1e30f), line_hi(-1e30f);
   for (const glm::vec2& p : op.points) line_lo = glm::min(line_lo, p - reach), line_hi = glm::max(line_hi, p + reach);
+  // A later piece of a gesture from the same view continues the surface the gesture is on: its
+  // walk starts from what the last piece painted (the faces under the point where that piece
+  // ended and this one begins), not from whatever its own first point hits.
+  Gesture* gesture = nullptr;
+  if (op.gesture) {
+    auto it = gestures_.find(op.gesture);
+    if (it != gestures_.end() && it->second.user == d.user) gesture = &it->second;
+  }
+  const bool same_view = gesture && gesture->laser == op.laser && gesture->camera.view == cam.view &&
+                         gesture->camera.proj == cam.proj && gesture->camera.width == cam.width &&
+                         gesture->camera.height == cam.height;
+  const bool continues = same_view && !gesture->faces.empty() && !op.laser;
   auto search = [&]() {
     seeds.clear();
     painted.clear();
     clipped.clear();
-    if (!op.laser) {
+    if (continues) {
+      for (uint32_t f : gesture->faces)
+        if (f < mesh_.faces.size() && !retired(f)) seeds.push_back(f);
+    } else if (!op.laser) {
       for (const glm::vec2& p : op.points)
         if (auto hit = rays_->first_hit(ray_through(cam, p))) {
           seeds.push_back(leaf_of(*hit).face);
@@ -766,7 +784,9 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
     // Normal mode keeps faces facing the viewer the way the seed does (front-facing on a closed
     // model; the visible inside of an open one, such as a cup's, works the same way).
     bool seed_front = true;
-    if (!op.laser) {
+    if (continues) {
+      seed_front = gesture->seed_front;
+    } else if (!op.laser) {
       ScreenTri st;
       if (project_face(mesh_, seeds[0], vp, cam.width, cam.height, st)) seed_front = st.front();
       else if (options_.refine) seed_front = clip_facing(mesh_, seeds[0], vp);
@@ -788,6 +808,7 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
       if (std::abs(st.area2) < 1e-6f) continue;  // edge-on or degenerate: nothing to paint
       if (!op.laser && st.front() != seed_front) continue;
       if (!triangle_within(st.s, line, reach)) continue;
+      if (painted.empty()) walk_front = seed_front;
       painted.push_back({f, st});
       for (int k = 0; k < 3; ++k) {
         const uint32_t n = topology_.neighbour(f, k);
@@ -1165,8 +1186,11 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
 
   // 3. The stroke, drawn with an ordinary anti-aliased 2D brush into every new patch.
   t = Clock::now();
+  // A gesture composites once: the earlier pieces from this view in the same colour and opacity.
+  std::span<const PriorPiece> prior;
+  if (same_view && gesture->color == op.color && gesture->opacity == op.opacity) prior = gesture->pieces;
   for (size_t pi = 0; pi < plans.size(); ++pi)
-    paint_capsule(images[pi], plans[pi].frame, line, op.radius, op.color, op.opacity);
+    paint_capsule(images[pi], plans[pi].frame, line, op.radius, op.color, op.opacity, prior);
   brush_ms = ms_since(t);
   d.times.brush = brush_ms;
 
@@ -1201,8 +1225,44 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
     set_entry(d, p.face, flat_entry(solid->id));
   }
   repack_sources(d);
+  if (op.gesture) {
+    // What the next piece of this gesture continues from.
+    Gesture& g = gesture ? *gesture : gestures_[op.gesture];
+    if (!gesture) g.user = d.user, g.first_seq = seq_ + 1;  // this operation's seq (commit follows)
+    if (!same_view || g.color != op.color || g.opacity != op.opacity) g.pieces.clear();
+    g.camera = cam;
+    g.laser = op.laser;
+    g.color = op.color;
+    g.opacity = op.opacity;
+    g.seed_front = walk_front;
+    g.faces.clear();
+    for (const Painted& p : painted) g.faces.push_back(p.face);
+    g.pieces.push_back({op.points, op.radius});
+    // A very long drag keeps its last few thousand points for compositing (a drag that crosses
+    // itself further back than that composites twice there).
+    size_t points = 0;
+    for (const PriorPiece& pp : g.pieces) points += pp.points.size();
+    while (g.pieces.size() > 1 && points > 8192) points -= g.pieces.front().points.size(), g.pieces.erase(g.pieces.begin());
+    d.gesture = g.first_seq;
+    if (op.gesture_end) gestures_.erase(op.gesture);
+  }
   d.times.uv_update = ms_since(t);
   return std::nullopt;
+}
+
+void Document::end_gestures_of(UserId user) {
+  for (auto it = gestures_.begin(); it != gestures_.end();)
+    it = it->second.user == user ? gestures_.erase(it) : std::next(it);
+}
+
+std::vector<uint64_t> Document::group_on(const std::vector<uint64_t>& stack) const {
+  std::vector<uint64_t> group;
+  if (stack.empty()) return group;
+  group.push_back(stack.back());
+  const uint64_t g = history_[stack.back() - 1].gesture;
+  if (g == 0) return group;
+  for (size_t i = stack.size() - 1; i-- > 0 && history_[stack[i] - 1].gesture == g;) group.push_back(stack[i]);
+  return group;
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -1515,12 +1575,11 @@ std::optional<OpError> Document::apply_dunk(const DunkOp& op, Delta& d) {
 void Document::update_stacks(const Delta& d) {
   auto& undo = undo_[d.user];
   auto& redo = redo_[d.user];
+  const std::vector<uint64_t> targets = d.targets.empty() && d.target_seq ? std::vector<uint64_t>{*d.target_seq} : d.targets;
   if (d.op == "undo") {
-    undo.pop_back();
-    redo.push_back(*d.target_seq);
+    for (uint64_t t : targets) undo.pop_back(), redo.push_back(t);
   } else if (d.op == "redo") {
-    redo.pop_back();
-    undo.push_back(*d.target_seq);
+    for (uint64_t t : targets) redo.pop_back(), undo.push_back(t);
   } else {
     undo.push_back(d.seq);
     redo.clear();
@@ -1558,7 +1617,10 @@ std::optional<OpError> Document::replay(const Delta& stored, bool derive_befores
     return bad("unknown operation '" + d.op + "'");
   if (d.op == "undo" || d.op == "redo") {
     const auto& stack = d.op == "undo" ? undo_[d.user] : redo_[d.user];
-    if (!d.target_seq || stack.empty() || stack.back() != *d.target_seq)
+    const std::vector<uint64_t> targets = d.targets.empty() && d.target_seq ? std::vector<uint64_t>{*d.target_seq} : d.targets;
+    bool ok = d.target_seq && !targets.empty() && targets.front() == *d.target_seq && targets.size() <= stack.size();
+    for (size_t i = 0; ok && i < targets.size(); ++i) ok = stack[stack.size() - 1 - i] == targets[i];
+    if (!ok)
       return bad(d.op + " of seq " + (d.target_seq ? std::to_string(*d.target_seq) : "?") + " does not match the user's history");
   }
   for (const PatchPtr& p : d.new_patches)
@@ -1795,64 +1857,96 @@ UndoBudgetResult Document::enforce_undo_budget() {
   return r;
 }
 
+// Undo / redo take a whole gesture (its pieces, consecutive on the user's stack), as one
+// operation: each piece is reverted in turn (the last first), and a face two pieces changed is
+// one change in the delta (from its entry before to its entry after).
+namespace {
+void merge_face_changes(std::vector<FaceChange>& faces) {
+  std::stable_sort(faces.begin(), faces.end(), [](const FaceChange& a, const FaceChange& b) { return a.face < b.face; });
+  size_t out = 0;
+  for (size_t i = 0; i < faces.size(); ++i) {
+    if (out && faces[out - 1].face == faces[i].face) {
+      faces[out - 1].after = faces[i].after;  // applied later: its after wins, the first before stays
+      continue;
+    }
+    faces[out++] = faces[i];
+  }
+  faces.resize(out);
+}
+}  // namespace
+
 std::optional<OpError> Document::apply_undo(UserId user, Delta& d) {
+  end_gestures_of(user);  // an undo mid-gesture ends it first
   auto& stack = undo_[user];
   if (stack.empty()) return OpError{"nothing_to_undo", "there is no operation of yours to undo"};
-  const uint64_t target = stack.back();
-  const Delta& t = history_[target - 1];
-  d.target_seq = target;
+  const std::vector<uint64_t> group = group_on(stack);
+  d.target_seq = group.front();
+  if (group.size() > 1) d.targets = group;
   // Only faces still as the undone operation left them go back: paint laid since, by anyone,
   // is never damaged. Nothing is re-rendered; the earlier entries and patches still exist
   // (in memory, or read back from the store first).
   // A face refined since shows through its halves: they go back where they still show what
   // the operation left (restore_where).
-  for (const FaceChange& c : t.faces) {
-    PatchId need = 0;
-    restore_where(d, c.face, c.after, c.before, true, &need);
-    if (need && !make_resident(need))
-      return OpError{"undo_unavailable", "patch " + std::to_string(need) + " of the state to go back to cannot be read back"};
-  }
-  for (const FaceChange& c : t.faces) restore_where(d, c.face, c.after, c.before, false, nullptr);
-  for (const BoundaryChange& b : t.boundaries) {
-    const uint64_t key = edge_key(topology_.weld(b.a), topology_.weld(b.b));
-    if (topology_.user_boundary(key) == b.after) {
-      topology_.set_user_boundary(key, b.before);
-      d.boundaries.push_back({b.a, b.b, b.after, b.before});
+  for (uint64_t target : group)
+    for (const FaceChange& c : history_[target - 1].faces) {
+      PatchId need = 0;
+      restore_where(d, c.face, c.after, c.before, true, &need);
+      if (group.size() > 1 && !need && !patches_.count(c.before.patch)) need = c.before.patch;
+      if (need && !make_resident(need))
+        return OpError{"undo_unavailable", "patch " + std::to_string(need) + " of the state to go back to cannot be read back"};
+    }
+  for (uint64_t target : group) {
+    const Delta& t = history_[target - 1];
+    for (const FaceChange& c : t.faces) restore_where(d, c.face, c.after, c.before, false, nullptr);
+    for (const BoundaryChange& b : t.boundaries) {
+      const uint64_t key = edge_key(topology_.weld(b.a), topology_.weld(b.b));
+      if (topology_.user_boundary(key) == b.after) {
+        topology_.set_user_boundary(key, b.before);
+        d.boundaries.push_back({b.a, b.b, b.after, b.before});
+      }
+    }
+    if (t.base_before && base_color_ == *t.base_after) {
+      if (!d.base_before) d.base_before = base_color_;
+      d.base_after = *t.base_before;
+      base_color_ = *t.base_before;
     }
   }
-  if (t.base_before && base_color_ == *t.base_after) {
-    d.base_before = base_color_;
-    d.base_after = *t.base_before;
-    base_color_ = *t.base_before;
-  }
+  if (group.size() > 1) merge_face_changes(d.faces);
   return std::nullopt;
 }
 
 std::optional<OpError> Document::apply_redo(UserId user, Delta& d) {
+  end_gestures_of(user);
   auto& stack = redo_[user];
   if (stack.empty()) return OpError{"nothing_to_redo", "there is no undone operation of yours to redo"};
-  const uint64_t target = stack.back();
-  const Delta& t = history_[target - 1];
-  d.target_seq = target;
-  for (const FaceChange& c : t.faces) {
-    PatchId need = 0;
-    restore_where(d, c.face, c.before, c.after, true, &need);
-    if (need && !make_resident(need))
-      return OpError{"undo_unavailable", "patch " + std::to_string(need) + " of the state to go back to cannot be read back"};
-  }
-  for (const FaceChange& c : t.faces) restore_where(d, c.face, c.before, c.after, false, nullptr);
-  for (const BoundaryChange& b : t.boundaries) {
-    const uint64_t key = edge_key(topology_.weld(b.a), topology_.weld(b.b));
-    if (topology_.user_boundary(key) == b.before) {
-      topology_.set_user_boundary(key, b.after);
-      d.boundaries.push_back(b);
+  const std::vector<uint64_t> group = group_on(stack);  // the first piece first: undo left it on top
+  d.target_seq = group.front();
+  if (group.size() > 1) d.targets = group;
+  for (uint64_t target : group)
+    for (const FaceChange& c : history_[target - 1].faces) {
+      PatchId need = 0;
+      restore_where(d, c.face, c.before, c.after, true, &need);
+      if (group.size() > 1 && !need && !patches_.count(c.after.patch)) need = c.after.patch;
+      if (need && !make_resident(need))
+        return OpError{"undo_unavailable", "patch " + std::to_string(need) + " of the state to go back to cannot be read back"};
+    }
+  for (uint64_t target : group) {
+    const Delta& t = history_[target - 1];
+    for (const FaceChange& c : t.faces) restore_where(d, c.face, c.before, c.after, false, nullptr);
+    for (const BoundaryChange& b : t.boundaries) {
+      const uint64_t key = edge_key(topology_.weld(b.a), topology_.weld(b.b));
+      if (topology_.user_boundary(key) == b.before) {
+        topology_.set_user_boundary(key, b.after);
+        d.boundaries.push_back(b);
+      }
+    }
+    if (t.base_after && base_color_ == *t.base_before) {
+      if (!d.base_before) d.base_before = base_color_;
+      d.base_after = *t.base_after;
+      base_color_ = *t.base_after;
     }
   }
-  if (t.base_after && base_color_ == *t.base_before) {
-    d.base_before = base_color_;
-    d.base_after = *t.base_after;
-    base_color_ = *t.base_after;
-  }
+  if (group.size() > 1) merge_face_changes(d.faces);
   return std::nullopt;
 }
 

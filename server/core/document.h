@@ -18,6 +18,7 @@
 #include "detail.h"
 #include "mesh.h"
 #include "ops.h"
+#include "paint.h"
 #include "render_api.h"
 #include "raycast.h"
 
@@ -97,6 +98,11 @@ struct Delta {
   std::string op;            // "stroke", "fill", "dunk", "undo", "redo", "boundary"
   UserId user = 0;
   std::optional<uint64_t> target_seq;  // for undo / redo: the operation undone or redone
+  // Undo / redo of a gesture: every piece undone or redone, in the order it was (the undo of a
+  // gesture takes its last piece first); target_seq is the first of them. Empty: target_seq alone.
+  std::vector<uint64_t> targets;
+  // A stroke that is a piece of a gesture: the seq of the gesture's first piece (0: none).
+  uint64_t gesture = 0;
   std::vector<PatchPtr> new_patches;
   std::vector<Refinement> refinements;  // applied first, in order (a stroke on big faces)
   std::vector<FaceChange> faces;       // sorted by face index
@@ -228,6 +234,12 @@ class Document {
   size_t live_patch_count() const;   // patches some face uses now
   size_t live_texel_count() const;   // texels of those patches
 
+  // Ends a gesture (StrokeOp::gesture): its next piece starts a new one. The service ends a
+  // sender's gesture when it disconnects, after an idle time, or when it starts another; an undo
+  // or redo ends the user's gestures itself. Unknown keys are ignored.
+  void end_gesture(uint64_t key) { gestures_.erase(key); }
+  size_t open_gestures() const { return gestures_.size(); }
+
  private:
   std::optional<OpError> apply_stroke(const StrokeOp& op, Delta& d);
   std::optional<OpError> apply_fill(const FillOp& op, Delta& d);
@@ -306,6 +318,23 @@ class Document {
   std::vector<Delta> history_;
   // Per user: seqs of their undoable operations (undo stack) and of undone ones (redo stack).
   std::unordered_map<UserId, std::vector<uint64_t>> undo_, redo_;
+  // The seqs an undo (redo) of `user` takes now: the top of the stack, and the pieces of the same
+  // gesture below it.
+  std::vector<uint64_t> group_on(const std::vector<uint64_t>& stack) const;
+  // Gestures being drawn (by StrokeOp::gesture): what the next piece continues. Not stored:
+  // a gesture ends with its sender's connection, and a restart ends every one.
+  struct Gesture {
+    UserId user = 0;
+    uint64_t first_seq = 0;        // Delta::gesture of every piece
+    Camera camera;                 // of the last piece: a piece from another view starts afresh
+    bool laser = false, seed_front = true;
+    Rgba8 color{};
+    float opacity = 1.0f;
+    std::vector<uint32_t> faces;   // what the last piece painted: the next one's walk starts there
+    std::vector<PriorPiece> pieces;  // painted so far from this camera (for compositing once)
+  };
+  std::unordered_map<uint64_t, Gesture> gestures_;
+  void end_gestures_of(UserId user);
   // Scratch for walks over faces: stamp_[f] == stamp_counter_ marks "seen in this walk", so no
   // per-operation clearing is needed and the cost follows the painted area, not the mesh.
   mutable std::vector<uint32_t> stamp_;

@@ -28,8 +28,14 @@ struct StrokeOp {
   std::vector<glm::vec2> points;  // one polyline
   float radius = 10.0f;           // screen pixels, 0 < r <= 4096
   Rgba8 color{0, 0, 0, 255};
-  float opacity = 1.0f;           // 0..1, composited once per stroke
+  float opacity = 1.0f;           // 0..1, composited once per stroke (once per gesture)
   bool laser = false;             // paint through the model (both sides, every layer)
+  // A gesture: the pieces of one drag, sent as they are drawn, are one stroke (PROTOCOL.md §4.1):
+  // a later piece's walk continues the surface the gesture is on, its opacity composites once
+  // over the whole gesture, and undo / redo take the whole gesture. 0: a stroke of its own. The
+  // wire's id is the sender's; the service makes it a key unique in the document.
+  uint64_t gesture = 0;
+  bool gesture_end = false;       // the drag's last piece
 };
 
 struct FillOp {

@@ -91,27 +91,14 @@ glm::mat4 frame_projection(const PatchFrame& fr, int view_width, int view_height
   return M;
 }
 
-void paint_capsule(Image& img, const PatchFrame& fr, std::span<const glm::vec2> screen_line, float radius,
-                   Rgba8 colour, float opacity) {
-  if (img.empty() || screen_line.empty() || opacity <= 0.0f) return;
-  // Work in frame coordinates (a rotation of the screen: distances are unchanged).
-  std::vector<glm::vec2> frame_line(screen_line.size());
-  for (size_t i = 0; i < screen_line.size(); ++i) frame_line[i] = fr.to_frame(screen_line[i]);
-  const std::span<const glm::vec2> line(frame_line);
+namespace {
+// Coverage of the capsule around `line` (frame coordinates) over the texel rectangle
+// [ri0, ri0 + rw) x [rj0, rj0 + rh), maxed into `cover`.
+void cover_capsule(std::vector<float>& cover, const PatchFrame& fr, std::span<const glm::vec2> line, float radius,
+                   float ramp, int ri0, int rj0, int rw, int rh) {
   const float sx = fr.sx(), sy = fr.sy();
-  // Coverage ramps over one texel (in the denser direction) around the radius.
-  const float ramp = 1.0f / std::max(sx, sy);
   const float reach = radius + ramp;
-  // Coverage is kept only over the stroke's own rectangle of texels, not the whole patch.
-  glm::vec2 slo(1e30f), shi(-1e30f);
-  for (const glm::vec2& p : line) slo = glm::min(slo, p), shi = glm::max(shi, p);
-  const int ri0 = std::max(0, int(std::floor((slo.x - reach - fr.x0) * sx)));
-  const int ri1 = std::min(img.width - 1, int(std::ceil((shi.x + reach - fr.x0) * sx)));
-  const int rj0 = std::max(0, int(std::floor((slo.y - reach - fr.y0) * sy)));
-  const int rj1 = std::min(img.height - 1, int(std::ceil((shi.y + reach - fr.y0) * sy)));
-  if (ri0 > ri1 || rj0 > rj1) return;
-  const int rw = ri1 - ri0 + 1, rh = rj1 - rj0 + 1;
-  std::vector<float> cover(size_t(rw) * size_t(rh), 0.0f);
+  const int ri1 = ri0 + rw - 1, rj1 = rj0 + rh - 1;
   const size_t nseg = line.size() == 1 ? 1 : line.size() - 1;
   for (size_t i = 0; i < nseg; ++i) {
     const glm::vec2 a = line[i], b = line.size() == 1 ? line[0] : line[i + 1];
@@ -120,6 +107,7 @@ void paint_capsule(Image& img, const PatchFrame& fr, std::span<const glm::vec2> 
     const int i1 = std::min(ri1, int(std::ceil((hi.x - fr.x0) * sx)));
     const int j0 = std::max(rj0, int(std::floor((lo.y - fr.y0) * sy)));
     const int j1 = std::min(rj1, int(std::ceil((hi.y - fr.y0) * sy)));
+    if (i0 > i1 || j0 > j1) continue;
     const glm::vec2 ab = b - a;
     const float len2 = glm::dot(ab, ab);
     const float inv_len2 = len2 > 0.0f ? 1.0f / len2 : 0.0f;
@@ -140,6 +128,53 @@ void paint_capsule(Image& img, const PatchFrame& fr, std::span<const glm::vec2> 
       }
     }
   }
+}
+}  // namespace
+
+void paint_capsule(Image& img, const PatchFrame& fr, std::span<const glm::vec2> screen_line, float radius,
+                   Rgba8 colour, float opacity, std::span<const PriorPiece> prior) {
+  if (img.empty() || screen_line.empty() || opacity <= 0.0f) return;
+  // Work in frame coordinates (a rotation of the screen: distances are unchanged).
+  std::vector<glm::vec2> frame_line(screen_line.size());
+  for (size_t i = 0; i < screen_line.size(); ++i) frame_line[i] = fr.to_frame(screen_line[i]);
+  const std::span<const glm::vec2> line(frame_line);
+  const float sx = fr.sx(), sy = fr.sy();
+  // Coverage ramps over one texel (in the denser direction) around the radius.
+  const float ramp = 1.0f / std::max(sx, sy);
+  const float reach = radius + ramp;
+  // Coverage is kept only over the stroke's own rectangle of texels, not the whole patch.
+  glm::vec2 slo(1e30f), shi(-1e30f);
+  for (const glm::vec2& p : line) slo = glm::min(slo, p), shi = glm::max(shi, p);
+  const int ri0 = std::max(0, int(std::floor((slo.x - reach - fr.x0) * sx)));
+  const int ri1 = std::min(img.width - 1, int(std::ceil((shi.x + reach - fr.x0) * sx)));
+  const int rj0 = std::max(0, int(std::floor((slo.y - reach - fr.y0) * sy)));
+  const int rj1 = std::min(img.height - 1, int(std::ceil((shi.y + reach - fr.y0) * sy)));
+  if (ri0 > ri1 || rj0 > rj1) return;
+  const int rw = ri1 - ri0 + 1, rh = rj1 - rj0 + 1;
+  std::vector<float> cover(size_t(rw) * size_t(rh), 0.0f);
+  cover_capsule(cover, fr, line, radius, ramp, ri0, rj0, rw, rh);
+  // Earlier pieces of the gesture, where they reach this rectangle.
+  std::vector<float> before;
+  for (const PriorPiece& pp : prior) {
+    std::vector<glm::vec2> fl;
+    fl.reserve(pp.points.size());
+    for (const glm::vec2& q : pp.points) fl.push_back(fr.to_frame(q));
+    glm::vec2 lo(1e30f), hi(-1e30f);
+    for (const glm::vec2& q : fl) lo = glm::min(lo, q), hi = glm::max(hi, q);
+    const float r = pp.radius + ramp;
+    if (fl.empty() || (hi.x + r - fr.x0) * sx < float(ri0) || (lo.x - r - fr.x0) * sx > float(ri1 + 1) ||
+        (hi.y + r - fr.y0) * sy < float(rj0) || (lo.y - r - fr.y0) * sy > float(rj1 + 1))
+      continue;
+    if (before.empty()) before.assign(cover.size(), 0.0f);
+    cover_capsule(before, fr, fl, pp.radius, ramp, ri0, rj0, rw, rh);
+  }
+  if (!before.empty())
+    for (size_t i = 0; i < cover.size(); ++i) {
+      const float a0 = opacity * before[i], a1 = opacity * std::max(before[i], cover[i]);
+      // cover[] becomes the blend weight itself, opacity folded in below as 1.
+      cover[i] = a0 >= 1.0f ? 0.0f : (a1 - a0) / (1.0f - a0);
+    }
+  if (!before.empty()) opacity = 1.0f;
   auto mix = [](uint8_t d, uint8_t s, float a) {
     return uint8_t(float(d) + (float(s) - float(d)) * a + 0.5f);
   };

@@ -56,11 +56,21 @@ struct PatchFrame {
 // exactly the frame's box into a width x height target (row 0 at the box's y0 side).
 glm::mat4 frame_projection(const PatchFrame& frame, int view_width, int view_height);
 
+// A piece of the same gesture painted before, in the same screen space (the same camera).
+struct PriorPiece {
+  std::vector<glm::vec2> points;
+  float radius = 0;
+};
+
 // Composites the capsule of radius `radius` px around `line` over the image with the given
 // colour and opacity, once: coverage is the anti-aliased distance field (one texel ramp), the
 // maximum over segments, not accumulated dab by dab.
+// With `prior` (the earlier pieces of one gesture, in this colour and opacity), the gesture
+// composites once as a whole: where they covered a texel by c0 and this piece covers it by c1,
+// the texel (which holds their result) ends as if painted once with coverage max(c0, c1):
+// blended by (a max(c0, c1) - a c0) / (1 - a c0) for opacity a. No beads where pieces meet.
 void paint_capsule(Image& image, const PatchFrame& frame, std::span<const glm::vec2> line, float radius,
-                   Rgba8 colour, float opacity);
+                   Rgba8 colour, float opacity, std::span<const PriorPiece> prior = {});
 
 // Fills texels with alpha 0 from their covered neighbours, ring by ring (up to `rings`), then
 // any still empty with the mean covered colour; leaves every texel opaque. Keeps bilinear

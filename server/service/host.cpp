@@ -290,6 +290,7 @@ void DocHost::op(uint32_t client, uint32_t user, json id, Operation op, std::chr
   if (!doc_) return;
   const auto t0 = std::chrono::steady_clock::now();
   const double queue_ms = std::chrono::duration<double, std::milli>(t0 - queued).count();
+  track_gesture(client, op, t0, true);
   std::variant<Delta, OpError> r;
   try {
     r = doc_->apply(op, user);
@@ -297,6 +298,7 @@ void DocHost::op(uint32_t client, uint32_t user, json id, Operation op, std::chr
     r = OpError{"internal", std::string("the engine failed: ") + e.what()};
   }
   const double apply_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+  track_gesture(client, op, t0, false);
   if (auto* e = std::get_if<OpError>(&r)) return one(client, error_json(id, e->code, e->reason));
   const Delta& delta = std::get<Delta>(r);
   const uint32_t seq = uint32_t(delta.seq);
@@ -331,6 +333,8 @@ void DocHost::op(uint32_t client, uint32_t user, json id, Operation op, std::chr
   dj["apply_ms"] = std::round(apply_ms * 1000.0) / 1000.0;
   dj["queue_ms"] = std::round(queue_ms * 1000.0) / 1000.0;
   if (delta.target_seq) dj["target_seq"] = *delta.target_seq;
+  if (!delta.targets.empty()) dj["targets"] = delta.targets;
+  if (delta.gesture) dj["gesture"] = delta.gesture;
   if (delta.base_after) dj["base"] = protocol::color_to_hex(*delta.base_after);
   if (!delta.boundaries.empty()) {
     json b = json::array();
@@ -361,6 +365,37 @@ void DocHost::collect_now_and_then() {
     patch_frames_.erase(p);
     born_.erase(p);
   }
+}
+
+// Gesture ends the service decides (the document ends one at its last piece and at an undo):
+// the client starts another gesture or sends something else, falls idle for kGestureIdle, or
+// leaves. Before an operation: end what it ends; after: remember the gesture it continues.
+void DocHost::track_gesture(uint32_t client, const Operation& op, std::chrono::steady_clock::time_point now, bool before) {
+  const auto* s = std::get_if<StrokeOp>(&op);
+  const uint64_t key = s ? s->gesture : 0;
+  auto it = gestures_.find(client);
+  if (before) {
+    if (it == gestures_.end()) return;
+    if (it->second.key != key || now - it->second.last > kGestureIdle) {
+      doc_->end_gesture(it->second.key);
+      gestures_.erase(it);
+    }
+    return;
+  }
+  if (!key) return;
+  if (s->gesture_end) {
+    gestures_.erase(client);
+    return;
+  }
+  gestures_[client] = {key, now};
+}
+
+void DocHost::client_left(uint32_t client) {
+  check_gl_thread();
+  auto it = gestures_.find(client);
+  if (it == gestures_.end()) return;
+  if (doc_) doc_->end_gesture(it->second.key);
+  gestures_.erase(it);
 }
 
 void DocHost::pick(uint32_t client, json id, const protocol::PickQuery& q) {

@@ -79,6 +79,10 @@ class DocHost {
   void pick(uint32_t client, nlohmann::json id, const protocol::PickQuery& q);
   void hash(uint32_t client, nlohmann::json id);
   void renamed(uint32_t client, nlohmann::json id, const std::string& name);
+  // The client left: its gesture (if one is being drawn) ends.
+  void client_left(uint32_t client);
+  // A gesture whose sender sends nothing for this long ends (PROTOCOL.md §4.1).
+  static constexpr std::chrono::seconds kGestureIdle{5};
   // Tells the clients, closes them (4410) and drops the document (and its stored copy).
   void remove();
   // The state an export needs, copied (entries by value, patches by shared pointer): the
@@ -129,6 +133,12 @@ class DocHost {
   std::unordered_map<PatchId, uint32_t> live_;  // faces per patch in use
   std::unordered_map<PatchId, uint32_t> born_;  // seq of the operation that made a patch
   uint64_t ops_since_collect_ = 0;
+  struct OpenGesture {
+    uint64_t key = 0;
+    std::chrono::steady_clock::time_point last;
+  };
+  std::unordered_map<uint32_t, OpenGesture> gestures_;  // by client: the gesture it is drawing
+  void track_gesture(uint32_t client, const Operation& op, std::chrono::steady_clock::time_point now, bool before);
 };
 
 }  // namespace chameleon::service

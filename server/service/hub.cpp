@@ -85,6 +85,8 @@ Channel::~Channel() { leave(); }
 const std::string& Channel::doc_id() const { return doc_->id(); }
 
 void Channel::op(nlohmann::json id, Operation op) {
+  // A gesture id is the sender's: the key is unique in the document (client << 32 | id).
+  if (auto* s = std::get_if<StrokeOp>(&op); s && s->gesture) s->gesture = (uint64_t(client_) << 32) | (s->gesture & 0xffffffffu);
   if (!doc_->try_queue_op()) {
     doc_->outbox().send_now(client_, protocol::text_frame(dump({{"type", "error"}, {"id", id}, {"code", "busy"},
                                                                {"reason", "the document's operation queue is full; try again"}})));
@@ -113,6 +115,8 @@ void Channel::leave() {
   if (left_) return;
   left_ = true;
   doc_->outbox().remove_client(client_);
+  // The sender's disconnect (or reload) ends its gesture.
+  hub_->impl_->gl.push([d = doc_, c = client_] { d->client_left(c); });
 }
 
 // ---- Hub -------------------------------------------------------------------------------------

@@ -57,6 +57,8 @@ CREATE TABLE deltas (
   base_after  INTEGER,
   total_ms    REAL,
   refinements BLOB,  -- schema 3: face refinements, applied before the faces
+  gesture     INTEGER,  -- schema 4: a gesture's piece: the seq of its first piece
+  targets     BLOB,     -- schema 4: undo / redo of a gesture: every seq it took (u64 each)
   PRIMARY KEY (doc, seq)
 );
 CREATE TABLE users (
@@ -442,12 +444,15 @@ std::unique_ptr<Store> Store::open(const std::string& data_dir, const StoreOptio
     // Version 1 differs only inside face blobs, which say which form they are in (decode_faces);
     // versions 1 and 2 lack the refinements column (none of their deltas refine).
     if (v < 3 && !s->exec("BEGIN; ALTER TABLE deltas ADD COLUMN refinements BLOB; COMMIT;", &e)) return fail(e);
+    // version 3 lacks the gesture columns (none of its strokes is a gesture's piece).
+    if (v < 4 && !s->exec("BEGIN; ALTER TABLE deltas ADD COLUMN gesture INTEGER; ALTER TABLE deltas ADD COLUMN targets BLOB; COMMIT;", &e))
+      return fail(e);
     if (v < kSchemaVersion && !s->exec(("PRAGMA user_version=" + std::to_string(kSchemaVersion)).c_str(), &e)) return fail(e);
   }
   {
     // The tables this version needs, with the columns it uses.
     Stmt st(s->db_, "SELECT doc, seq, user, op, target_seq, new_patches, faces, nfaces, folded, boundaries, "
-                    "base_before, base_after, total_ms, refinements FROM deltas LIMIT 0");
+                    "base_before, base_after, total_ms, refinements, gesture, targets FROM deltas LIMIT 0");
     Stmt st2(s->db_, "SELECT doc, id, seq, width, height, png FROM patches LIMIT 0");
     Stmt st3(s->db_, "SELECT id, name, mesh_name, mesh_format, mesh, options, created, seq FROM documents LIMIT 0");
     Stmt st4(s->db_, "SELECT doc, token, user FROM users LIMIT 0");
@@ -539,7 +544,7 @@ bool Store::append(const std::string& doc_id, const Delta& d, std::string* error
   if (sqlite3_exec(db_, "BEGIN IMMEDIATE", nullptr, nullptr, nullptr) != SQLITE_OK) return fail("begin");
   {
     Stmt st(db_, "INSERT INTO deltas(doc, seq, user, op, target_seq, new_patches, faces, nfaces, boundaries, "
-                 "base_before, base_after, total_ms, refinements) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?)");
+                 "base_before, base_after, total_ms, refinements, gesture, targets) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)");
     if (!st.ok()) return fail("prepare delta");
     st.bind(1, doc_id);
     st.bind(2, int64_t(d.seq));
@@ -554,6 +559,10 @@ bool Store::append(const std::string& doc_id, const Delta& d, std::string* error
     if (d.base_after) st.bind(11, int64_t(pack(*d.base_after))); else st.bind_null(11);
     st.bind(12, d.times.total);
     if (d.refinements.empty()) st.bind_null(13); else st.bind_blob(13, refinements);
+    if (d.gesture) st.bind(14, int64_t(d.gesture)); else st.bind_null(14);
+    std::string targets;
+    for (uint64_t t : d.targets) targets.append(reinterpret_cast<const char*>(&t), 8);
+    if (targets.empty()) st.bind_null(15); else st.bind_blob(15, targets);
     if (st.step() != SQLITE_DONE) return fail("cannot store delta " + std::to_string(d.seq) + " of " + doc_id);
   }
   {
@@ -643,7 +652,7 @@ std::optional<StoredDocument> Store::load_locked(const std::string& doc_id, std:
   }
   {
     Stmt st(db_, "SELECT seq, user, op, target_seq, new_patches, faces, boundaries, base_before, base_after, total_ms, "
-                 "refinements FROM deltas WHERE doc = ? ORDER BY seq");
+                 "refinements, gesture, targets FROM deltas WHERE doc = ? ORDER BY seq");
     st.bind(1, doc_id);
     if (!st.ok()) return fail(sqlite3_errmsg(db_));
     int rc;
@@ -683,6 +692,16 @@ std::optional<StoredDocument> Store::load_locked(const std::string& doc_id, std:
       d.times.total = sqlite3_column_double(st.get(), 9);
       if (!st.null(10) && !decode_refinements(st.blob(10), d.refinements))
         return fail("delta " + std::to_string(d.seq) + ": bad refinements");
+      if (!st.null(11)) d.gesture = uint64_t(st.i64(11));
+      if (!st.null(12)) {
+        const std::string t = st.blob(12);
+        if (t.size() % 8) return fail("delta " + std::to_string(d.seq) + ": bad targets");
+        for (size_t i = 0; i < t.size(); i += 8) {
+          uint64_t v;
+          std::memcpy(&v, t.data() + i, 8);
+          d.targets.push_back(v);
+        }
+      }
       out.deltas.push_back(std::move(d));
     }
     if (rc != SQLITE_DONE) return fail(std::string("reading the operation log: ") + sqlite3_errmsg(db_));

@@ -55,7 +55,7 @@ namespace chameleon::store {
 
 // 2: face entries in delta blobs carry their detail requirement (detail.h). Version 1 files are
 // read (their faces' detail is derived from the patches they show) and marked 2 on open.
-constexpr int kSchemaVersion = 3;
+constexpr int kSchemaVersion = 4;
 constexpr const char* kDatabaseFile = "chameleon.db";
 
 struct StoreOptions {

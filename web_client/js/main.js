@@ -269,31 +269,20 @@ function updateStats() {
 }
 
 // ---- operations -----------------------------------------------------------------------------
-const undoGroups = [];   // ops per gesture, so that one Ctrl+Z undoes one gesture
-const redoGroups = [];
-let gestureOps = null;   // {count, sent} of the gesture being drawn
+// A drag is one gesture (PROTOCOL.md §4.1): its pieces share an id, the last says "end", and the
+// server makes them one stroke (one walk, one compositing, one undo step for every client).
+let gestureSeq = 0;
 
 function sendOp(op) {
   app.pending++;
   return session.request({ type: 'op', op }).then((ack) => { app.acks++; return ack; }).finally(() => { app.pending--; });
 }
 
-async function runGroup(kind, n) {
-  let done = 0;
-  for (let i = 0; i < n; i++) {
-    try { await sendOp({ op: kind }); done++; } catch (e) { reportError(e, done > 0 ? ['nothing_to_undo', 'nothing_to_redo'] : []); break; }
-  }
-  return done;
-}
 async function undo() {
-  const n = undoGroups.pop() || 1;
-  const done = await runGroup('undo', n);
-  if (done) redoGroups.push(done);
+  try { await sendOp({ op: 'undo' }); } catch (e) { reportError(e); }
 }
 async function redo() {
-  const n = redoGroups.pop() || 1;
-  const done = await runGroup('redo', n);
-  if (done) undoGroups.push(done);
+  try { await sendOp({ op: 'redo' }); } catch (e) { reportError(e); }
 }
 
 // ---- tools ---------------------------------------------------------------------------------------
@@ -336,7 +325,7 @@ $('btn-undo').onclick = undo;
 $('btn-redo').onclick = redo;
 $('btn-dunk').onclick = async () => {
   if (!app.ready) return;
-  try { await sendOp({ op: 'dunk', color: color() }); undoGroups.push(1); } catch (e) { reportError(e); }
+  try { await sendOp({ op: 'dunk', color: color() }); } catch (e) { reportError(e); }
 };
 for (const b of document.querySelectorAll('[data-view]')) b.addEventListener('click', () => { if (model.mesh) rig.preset(b.dataset.view); });
 $('shade').checked = !flat;
@@ -411,9 +400,8 @@ canvas.addEventListener('pointerdown', (e) => {
   stroke = {
     points: [[p.x, p.y]], radius: Math.max(0.5, size() / 2), color: color(), opacity: opacity(), laser: tool === 'laser',
     pressure, pen: e.pointerType === 'pen', lastMove: performance.now(), started: performance.now(), view: rig.version,
-    wireCamera: rig.wire(),
+    wireCamera: rig.wire(), gesture: (gestureSeq = gestureSeq % 4294967295 + 1),
   };
-  gestureOps = { count: 0, pending: [] };
   overlay.setCurrent(stroke);
   armPause();
   render();
@@ -480,9 +468,6 @@ function finishStroke() {
   flushStroke('up');
   stroke = null;
   overlay.setCurrent(null);
-  const g = gestureOps;
-  gestureOps = null;
-  if (g) Promise.allSettled(g.pending).then(() => { if (g.count > 0) undoGroups.push(g.count); });
 }
 
 // Sends the stroke drawn so far as one operation; drawing goes on from its last point.
@@ -493,12 +478,12 @@ function flushStroke(why) {
   if (stroke.sentAny && stroke.points.length === 1) { if (why === 'up' || why === 'view') stroke.points = []; return; }
   const s = stroke;
   const radius = s.pen ? Math.max(0.5, s.radius * s.pressure) : s.radius;
-  const op = { op: 'stroke', camera: s.wireCamera, points: s.points, radius, color: s.color, opacity: s.opacity, laser: s.laser };
+  const op = { op: 'stroke', camera: s.wireCamera, points: s.points, radius, color: s.color, opacity: s.opacity, laser: s.laser,
+               gesture: s.gesture };
+  if (why === 'up') op.end = true;
   const shown = overlay.addPending({ points: s.points, radius, color: s.color, opacity: s.opacity, view: s.view });
-  const g = gestureOps;
   const quiet = s.sentAny ? ['off_model'] : [];   // a later piece of a stroke may leave the model
-  const req = sendOp(op).then(() => { if (g) g.count++; }, (e) => reportError(e, quiet)).finally(() => { overlay.removePending(shown); render(); });
-  if (g) g.pending.push(req);
+  sendOp(op).catch((e) => reportError(e, quiet)).finally(() => { overlay.removePending(shown); render(); });
   const last = s.points[s.points.length - 1];
   // The next piece starts where this one ended, in the current view.
   stroke = { ...s, points: why === 'up' ? [] : [last], started: performance.now(), view: rig.version, wireCamera: rig.wire(), sentAny: true, pressure: s.pen ? 0.1 : 1 };
@@ -508,7 +493,7 @@ function flushStroke(why) {
 }
 
 async function doFill(p) {
-  try { await sendOp({ op: 'fill', camera: rig.wire(), point: [p.x, p.y], color: color() }); undoGroups.push(1); } catch (e) { reportError(e); }
+  try { await sendOp({ op: 'fill', camera: rig.wire(), point: [p.x, p.y], color: color() }); } catch (e) { reportError(e); }
 }
 async function doPick(p) {
   try {
