@@ -33,5 +33,7 @@ fi
 sh web_client/vendor.sh
 
 BUILD_DIR=${BUILD_DIR:-build}
-cmake -S . -B "$BUILD_DIR" -DCMAKE_BUILD_TYPE=RelWithDebInfo -DCHAMELEON_WITH_NET=ON -DCHAMELEON_WITH_EXPORT=ON > /dev/null
+# Warnings are errors in this build (gcc 12 on Debian 12); CHAMELEON_WERROR=OFF turns that off.
+cmake -S . -B "$BUILD_DIR" -DCMAKE_BUILD_TYPE=RelWithDebInfo -DCHAMELEON_WITH_NET=ON -DCHAMELEON_WITH_EXPORT=ON \
+  -DCHAMELEON_WERROR="${CHAMELEON_WERROR:-ON}" > /dev/null
 cmake --build "$BUILD_DIR" -j2

@@ -565,9 +565,10 @@ TEST(HostileFrames, EachMalformedFrameEndsOnlyItsConnection) {
     ASSERT_TRUE(send_all(raw->fd, c.bytes));
     const Ending e = read_until_end(*raw);
     EXPECT_TRUE(e.ended) << c.name << ": the server kept the connection open";
-    if (e.close_frame)
+    if (e.close_frame) {
       EXPECT_NE(std::find(c.codes.begin(), c.codes.end(), e.code), c.codes.end())
           << c.name << ": close code " << e.code;
+    }
     std::printf("[frames] %-50s -> %s%s\n", c.name, e.close_frame ? "close " : "dropped",
                 e.close_frame ? std::to_string(e.code).c_str() : "");
     // The other client of the document is not affected.
@@ -809,12 +810,12 @@ TEST(HostileAccess, UnknownAndPathLikeDocumentIdsAreRefusedWithoutTouchingTheDis
     EXPECT_EQ(ws->close_code(), 4404);
     for (const char* sub : {"", "/export.glb", "/export.zip"}) {
       auto r = http_request("127.0.0.1", g_env->port, "GET", "/api/documents/" + id + sub, {}, {}, &err);
-      if (r) EXPECT_TRUE(r->status == 404 || r->status == 400) << sub << ": " << r->status;
+      if (r) { EXPECT_TRUE(r->status == 404 || r->status == 400) << sub << ": " << r->status; }
     }
     auto r = http_request("127.0.0.1", g_env->port, "DELETE", "/api/documents/" + id, {}, {}, &err);
-    if (r) EXPECT_TRUE(r->status == 404 || r->status == 400 || r->status == 405) << r->status;
+    if (r) { EXPECT_TRUE(r->status == 404 || r->status == 400 || r->status == 405) << r->status; }
     r = http_request("127.0.0.1", g_env->port, "PATCH", "/api/documents/" + id, R"({"name":"x"})", {}, &err);
-    if (r) EXPECT_TRUE(r->status == 404 || r->status == 400 || r->status == 405) << r->status;
+    if (r) { EXPECT_TRUE(r->status == 404 || r->status == 400 || r->status == 405) << r->status; }
   }
   // Upload names are never paths either: the upload goes to the store, not to ../x.obj.
   HttpResult up = http("POST", "/api/documents?name=..%2f..%2fescaped.obj", read_all(kBunny));

@@ -165,8 +165,8 @@ INSTANTIATE_TEST_SUITE_P(
                       Expect{"gltf/Box-draco.glb", 0, 12, false},
                       Expect{"gltf/DamagedHelmet.glb", 14556, 15452, true},
                       Expect{"draco/bunny.drc", 0, 69451, false}),
-    [](const auto& info) {
-      std::string n = info.param.file;
+    [](const auto& param_info) {
+      std::string n = param_info.param.file;
       for (char& c : n)
         if (!std::isalnum(static_cast<unsigned char>(c))) c = '_';
       return n;

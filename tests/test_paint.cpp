@@ -153,7 +153,7 @@ TEST(Stroke, BoundaryOperationStopsPaintAndUndoReopensIt) {
   apply_ok(*doc, stroke(cam, pts, 12, kRed));
   Image after = doc->render(cam);
   for (size_t i = 0; i < groups.size(); ++i)
-    if (groups[i] == 1) ASSERT_EQ(max_channel_diff(after.pixels[i], before.pixels[i]), 0);
+    if (groups[i] == 1) { ASSERT_EQ(max_channel_diff(after.pixels[i], before.pixels[i]), 0); }
   // Undo the stroke and the cut: now the same stroke paints both sides.
   apply_ok(*doc, UndoOp{});
   apply_ok(*doc, UndoOp{});
@@ -270,7 +270,7 @@ TEST(Fill, FillsOnePartAndLeavesTheRestFromEveryPresetView) {
     const auto groups = group_map(*doc, cam);
     const Image after = doc->render(cam);
     for (size_t i = 0; i < groups.size(); ++i) {
-      if (groups[i] == 1) ASSERT_EQ(max_channel_diff(after.pixels[i], before[vi].pixels[i]), 0) << kPresetViews[vi];
+      if (groups[i] == 1) { ASSERT_EQ(max_channel_diff(after.pixels[i], before[vi].pixels[i]), 0) << kPresetViews[vi]; }
       if (groups[i] == 0) {
         ASSERT_TRUE(same_rgb(after.pixels[i], kGreen, 0)) << kPresetViews[vi];
         ++green;
@@ -295,8 +295,9 @@ TEST(Fill, ByColourFillsOnlyTheClickedColour) {
   // Far from the stroke nothing changes; the filled faces are inside the red band.
   for (int y = 0; y < H; ++y)
     for (int x = 0; x < W; ++x)
-      if (img.at(x, y).a && distance_to_polyline({x + 0.5f, y + 0.5f}, pts) > 17)
+      if (img.at(x, y).a && distance_to_polyline({x + 0.5f, y + 0.5f}, pts) > 17) {
         ASSERT_TRUE(same_rgb(img.at(x, y), kWhite, 0)) << x << "," << y;
+      }
   EXPECT_GT(count_rgb(img, kBlue, 0), 300u);
 }
 
@@ -924,7 +925,7 @@ TEST(ImportedTexture, NearestMagnificationShowsBlocks) {
       // A stroke on the white texel's face (the upper-left triangle, below the texel) re-projects it.
       const PatchId before = doc->entries()[doc->pick_face(cam, glm::vec2(inside) + 0.5f)].patch;
       apply_ok(*doc, stroke(cam, {glm::vec2(pixel({-0.95f, -0.2f, 0.0f})), glm::vec2(pixel({-0.6f, 0.2f, 0.0f}))}, 6, kBlue));
-      if (pass == 0) ASSERT_NE(doc->entries()[doc->pick_face(cam, glm::vec2(inside) + 0.5f)].patch, before);
+      if (pass == 0) { ASSERT_NE(doc->entries()[doc->pick_face(cam, glm::vec2(inside) + 0.5f)].patch, before); }
     }
     if (mag != 9728) continue;
     // The exported GLB (its sampler is LINEAR), read back: the same blocks.

@@ -506,7 +506,7 @@ TEST(Store, RandomSessionsWithCompactionRestoreExactly) {
     ASSERT_TRUE(back);
     EXPECT_EQ(back->state_hash(), doc->state_hash());
     size_t undos = 0, redos = 0;
-    for (const Delta& d : doc->history()) undos += d.op == "undo", redos += d.op == "redo";
+    for (const Delta& d : doc->history()) undos += d.op == OpKind::undo, redos += d.op == OpKind::redo;
     std::printf("  seed %u: %llu operations (%zu undo, %zu redo), %zu collected patches restored as stand-ins\n",
                 seed, (unsigned long long)doc->seq(), undos, redos, sd->placeholders.size());
     EXPECT_GT(undos, 5u);

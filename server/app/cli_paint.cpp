@@ -209,7 +209,7 @@ int paint_main(int argc, char** argv) {
     const Delta& d = std::get<Delta>(result);
     size_t texels = 0;
     for (const PatchPtr& p : d.new_patches) texels += size_t(p->image.width) * size_t(p->image.height);
-    op_stats.push_back({{"line", lineno}, {"op", d.op}, {"seq", d.seq}, {"faces", d.faces.size()},
+    op_stats.push_back({{"line", lineno}, {"op", op_name(d.op)}, {"seq", d.seq}, {"faces", d.faces.size()},
                         {"new_patches", d.new_patches.size()}, {"new_texels", texels}, {"times", times_json(d.times)}});
   }
 

@@ -15,9 +15,17 @@
 
 namespace chameleon {
 
-const char* op_name(const Operation& op) {
-  static const char* names[] = {"stroke", "fill", "dunk", "undo", "redo", "boundary"};
-  return names[op.index()];
+namespace {
+constexpr const char* kOpNames[] = {"stroke", "fill", "dunk", "undo", "redo", "boundary"};
+static_assert(std::size(kOpNames) == std::variant_size_v<Operation>);
+}  // namespace
+
+const char* op_name(OpKind kind) { return kOpNames[size_t(kind)]; }
+
+std::optional<OpKind> op_kind_named(std::string_view name) {
+  for (size_t i = 0; i < std::size(kOpNames); ++i)
+    if (name == kOpNames[i]) return OpKind(i);
+  return std::nullopt;
 }
 
 namespace {
@@ -165,18 +173,18 @@ void Document::unwrap_imported_texture() {
       if (wrap[a] == Mesh::Wrap::clamp_to_edge) continue;
       const float lo = std::min({uv[0][a], uv[1][a], uv[2][a]}), hi = std::max({uv[0][a], uv[1][a], uv[2][a]});
       if (!std::isfinite(lo) || !std::isfinite(hi)) continue;
-      const float k = std::floor(lo);
+      const float tile = std::floor(lo);
       // Inside one tile but within a texel and a half of its edge, REPEAT's filter blends in
       // the opposite edge's texels: such a face needs a copy too (MIRRORED_REPEAT's neighbour is
       // the same texel, which clamping reproduces).
       const float n = a == 0 ? size.x : size.y, margin = 1.5f / n;
-      const bool seam = wrap[a] == Mesh::Wrap::repeat && (lo - k < margin || (k + 1.0f) - hi < margin);
-      if (hi > k + 1.0f || seam) {
+      const bool seam = wrap[a] == Mesh::Wrap::repeat && (lo - tile < margin || (tile + 1.0f) - hi < margin);
+      if (hi > tile + 1.0f || seam) {
         cross = true;
         continue;
       }
-      const bool reflect = wrap[a] == Mesh::Wrap::mirrored_repeat && std::fmod(std::abs(k), 2.0f) == 1.0f;
-      for (glm::vec2& c : uv) c[a] = reflect ? (k + 1.0f) - c[a] : c[a] - k;
+      const bool reflect = wrap[a] == Mesh::Wrap::mirrored_repeat && std::fmod(std::abs(tile), 2.0f) == 1.0f;
+      for (glm::vec2& c : uv) c[a] = reflect ? (tile + 1.0f) - c[a] : c[a] - tile;
     }
     if (!cross) {
       e.uv = uv;
@@ -457,7 +465,7 @@ void Document::remap_to_packed(Delta& d, const std::vector<TexelBox>& boxes, con
 std::variant<Delta, OpError> Document::apply(const Operation& op, UserId user) {
   const auto t0 = Clock::now();
   Delta d;
-  d.op = op_name(op);
+  d.op = op_kind(op);
   d.user = user;
   std::optional<OpError> err = std::visit(
       [&](const auto& o) -> std::optional<OpError> {
@@ -1031,7 +1039,7 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
   // stroke (faces seen edge-on here that were painted face-on, closer) end in small boxes of
   // their own instead of setting the density of one box over the whole stroke (that was a
   // 2055 x 864 patch at 16 texels a pixel for 30 such faces late in a long session).
-  struct Split {
+  struct BoxSplit {
     double cost = 0;
     std::vector<std::vector<uint32_t>> leaves;
   };
@@ -1042,7 +1050,7 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
     const glm::vec2 ay = probe.ay();
     const glm::mat2 R(probe.ax.x, ay.x, probe.ax.y, ay.y);
     for (uint32_t i : members) dens[i] = member_density(painted[i], R);
-    Split out;
+    BoxSplit out;
     auto node = [&](auto&& self, std::vector<uint32_t> m, int depth) -> double {
       const Framed f = frame_at(m, angle, dens.data());
       const float bw = f.frame.x1 - f.frame.x0, bh = f.frame.y1 - f.frame.y0;
@@ -1076,7 +1084,7 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
   struct Group {
     std::vector<uint32_t> members;  // indices into painted
     float angle = 0;
-    Split split;
+    BoxSplit split;
   };
   auto make_group = [&](std::vector<uint32_t> members) {
     Group g;
@@ -1576,9 +1584,9 @@ void Document::update_stacks(const Delta& d) {
   auto& undo = undo_[d.user];
   auto& redo = redo_[d.user];
   const std::vector<uint64_t> targets = d.targets.empty() && d.target_seq ? std::vector<uint64_t>{*d.target_seq} : d.targets;
-  if (d.op == "undo") {
+  if (d.op == OpKind::undo) {
     for (uint64_t t : targets) undo.pop_back(), redo.push_back(t);
-  } else if (d.op == "redo") {
+  } else if (d.op == OpKind::redo) {
     for (uint64_t t : targets) redo.pop_back(), undo.push_back(t);
   } else {
     undo.push_back(d.seq);
@@ -1612,16 +1620,14 @@ std::optional<OpError> Document::replay(const Delta& stored, bool derive_befores
   const Delta& d = derived ? *derived : stored;
   auto bad = [](std::string why) { return OpError{"bad_delta", std::move(why)}; };
   if (d.seq != seq_ + 1) return bad("delta " + std::to_string(d.seq) + " does not follow " + std::to_string(seq_));
-  static const char* kOps[] = {"stroke", "fill", "dunk", "undo", "redo", "boundary"};
-  if (std::find_if(std::begin(kOps), std::end(kOps), [&](const char* o) { return d.op == o; }) == std::end(kOps))
-    return bad("unknown operation '" + d.op + "'");
-  if (d.op == "undo" || d.op == "redo") {
-    const auto& stack = d.op == "undo" ? undo_[d.user] : redo_[d.user];
+  if (size_t(d.op) >= std::size(kOpNames)) return bad("unknown operation " + std::to_string(int(d.op)));
+  if (d.op == OpKind::undo || d.op == OpKind::redo) {
+    const auto& stack = d.op == OpKind::undo ? undo_[d.user] : redo_[d.user];
     const std::vector<uint64_t> targets = d.targets.empty() && d.target_seq ? std::vector<uint64_t>{*d.target_seq} : d.targets;
     bool ok = d.target_seq && !targets.empty() && targets.front() == *d.target_seq && targets.size() <= stack.size();
     for (size_t i = 0; ok && i < targets.size(); ++i) ok = stack[stack.size() - 1 - i] == targets[i];
     if (!ok)
-      return bad(d.op + " of seq " + (d.target_seq ? std::to_string(*d.target_seq) : "?") + " does not match the user's history");
+      return bad(std::string(op_name(d.op)) + " of seq " + (d.target_seq ? std::to_string(*d.target_seq) : "?") + " does not match the user's history");
   }
   for (const PatchPtr& p : d.new_patches)
     if (!p || p->id == 0 || patches_.count(p->id) || p->image.empty())

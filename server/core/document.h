@@ -95,7 +95,7 @@ FaceEntry refined_half(const FaceEntry& e, int edge, int which);
 // state after; new_patches are the patches the operation created (immutable from now on).
 struct Delta {
   uint64_t seq = 0;          // 1, 2, 3 ... in the document's order
-  std::string op;            // "stroke", "fill", "dunk", "undo", "redo", "boundary"
+  OpKind op = OpKind::stroke;
   UserId user = 0;
   std::optional<uint64_t> target_seq;  // for undo / redo: the operation undone or redone
   // Undo / redo of a gesture: every piece undone or redone, in the order it was (the undo of a

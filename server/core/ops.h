@@ -6,6 +6,8 @@
 #include <string>
 #include <utility>
 #include <variant>
+#include <optional>
+#include <string_view>
 #include <vector>
 
 #include <glm/glm.hpp>
@@ -58,7 +60,13 @@ struct BoundaryOp {
 
 using Operation = std::variant<StrokeOp, FillOp, DunkOp, UndoOp, RedoOp, BoundaryOp>;
 
-const char* op_name(const Operation& op);
+// The kind of an operation, as history and the store keep it ("op" of a delta on the wire).
+enum class OpKind : uint8_t { stroke, fill, dunk, undo, redo, boundary };
+inline OpKind op_kind(const Operation& op) { return OpKind(op.index()); }  // Operation's order
+const char* op_name(OpKind kind);
+inline const char* op_name(const Operation& op) { return op_name(op_kind(op)); }
+// The kind a name stands for; nullopt for a name that is none.
+std::optional<OpKind> op_kind_named(std::string_view name);
 
 // Limits shared by the protocol decoder and the engine.
 constexpr float kMaxRadius = 4096.0f;

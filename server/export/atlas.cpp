@@ -277,11 +277,11 @@ void bake_perspective(const ExportInput& in, Atlas& atlas, const std::vector<int
           const double fx = p.x - px, fy = p.y - py;
           // Catmull-Rom, as re-projection samples: the viewer filters the baked texels once more,
           // and an interpolating cubic keeps the edges that a second bilinear pass would soften.
-          auto cr = [](double t, double w[4]) {
-            w[0] = t * (-0.5 + t * (1.0 - 0.5 * t));
-            w[1] = 1.0 + t * t * (-2.5 + 1.5 * t);
-            w[2] = t * (0.5 + t * (2.0 - 1.5 * t));
-            w[3] = t * t * (-0.5 + 0.5 * t);
+          auto cr = [](double u, double w[4]) {
+            w[0] = u * (-0.5 + u * (1.0 - 0.5 * u));
+            w[1] = 1.0 + u * u * (-2.5 + 1.5 * u);
+            w[2] = u * (0.5 + u * (2.0 - 1.5 * u));
+            w[3] = u * u * (-0.5 + 0.5 * u);
           };
           double wx[4], wy[4];
           cr(fx, wx);

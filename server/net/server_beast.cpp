@@ -227,7 +227,7 @@ struct Server::Impl {
   void set_origins(const asio::ip::address& addr);
   bool origin_allowed(std::string_view origin, std::string_view host_header) const;
 
-  explicit Impl(int threads) : ioc(std::max(1, threads)) {}
+  explicit Impl(int io_threads) : ioc(std::max(1, io_threads)) {}
   void do_accept();
   void on_accept(beast::error_code ec, tcp::socket socket);
   void register_session(const std::shared_ptr<WsSession>& s);
@@ -896,8 +896,8 @@ std::unique_ptr<Server> Server::create(ServerOptions options, std::string* error
   impl.set_origins(addr);
   if (impl.options.handle_signals) {
     impl.signals.emplace(impl.ioc, SIGINT, SIGTERM);
-    impl.signals->async_wait([&impl](beast::error_code ec, int) {
-      if (!ec) impl.stop();
+    impl.signals->async_wait([&impl](beast::error_code sig_ec, int) {
+      if (!sig_ec) impl.stop();
     });
   }
   return s;

@@ -328,7 +328,7 @@ void DocHost::op(uint32_t client, uint32_t user, json id, Operation op, std::chr
   // Records before the FACES frame that names the new faces (session version 2, PROTOCOL.md §9.9).
   if (!delta.refinements.empty()) s->outs.push_back({Out::All, 0, text_frame(dump(refine_json(seq, delta.refinements)))});
   add_faces_out(*s, Out::All, 0, protocol::faces_message(seq, delta.faces), encode);
-  json dj = {{"type", "delta"}, {"seq", seq},     {"op", delta.op},         {"user", user},
+  json dj = {{"type", "delta"}, {"seq", seq},     {"op", op_name(delta.op)},         {"user", user},
              {"client", client}, {"faces", delta.faces.size()}, {"patches", send}};
   dj["apply_ms"] = std::round(apply_ms * 1000.0) / 1000.0;
   dj["queue_ms"] = std::round(queue_ms * 1000.0) / 1000.0;

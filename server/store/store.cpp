@@ -549,7 +549,7 @@ bool Store::append(const std::string& doc_id, const Delta& d, std::string* error
     st.bind(1, doc_id);
     st.bind(2, int64_t(d.seq));
     st.bind(3, int64_t(d.user));
-    st.bind(4, d.op);
+    st.bind(4, std::string(op_name(d.op)));
     if (d.target_seq) st.bind(5, int64_t(*d.target_seq)); else st.bind_null(5);
     st.bind_blob(6, ids);
     st.bind_blob(7, faces);
@@ -662,7 +662,9 @@ std::optional<StoredDocument> Store::load_locked(const std::string& doc_id, std:
       if (d.seq != out.deltas.size() + 1)
         return fail("the operation log jumps from seq " + std::to_string(out.deltas.size()) + " to " + std::to_string(d.seq));
       d.user = UserId(st.i64(1));
-      d.op = st.text(2);
+      const auto kind = op_kind_named(st.text(2));
+      if (!kind) return fail("delta " + std::to_string(d.seq) + ": unknown operation '" + st.text(2) + "'");
+      d.op = *kind;
       if (!st.null(3)) d.target_seq = uint64_t(st.i64(3));
       const std::string ids = st.blob(4);
       if (ids.size() % 8) return fail("delta " + std::to_string(d.seq) + ": bad patch list");
