@@ -25,6 +25,7 @@
 #include <boost/beast/websocket.hpp>
 
 #include "png_codec.h"
+#include "session.h"
 
 namespace chameleon::net {
 
@@ -72,9 +73,6 @@ int http_status(ErrorCode c) {
   return 500;
 }
 
-json error_json(const json& id, const std::string& code, const std::string& reason) {
-  return json{{"type", "error"}, {"id", id}, {"code", code}, {"reason", reason}};
-}
 
 int hex_digit(char c) {
   if (c >= '0' && c <= '9') return c - '0';
@@ -341,87 +339,32 @@ class WsSession : public Peer, public std::enable_shared_from_this<WsSession> {
     if (!text) return reply(error_json(nullptr, "binary_not_expected", "clients send text messages only"));
     if (!channel_) return;
     const auto data = buf_.data();
-    std::string_view sv(static_cast<const char*>(data.data()), data.size());
-    auto parsed = protocol::parse_json(sv);
-    if (auto* e = std::get_if<protocol::DecodeError>(&parsed)) return reply(protocol::encode_error(*e, nullptr));
-    json& j = std::get<json>(parsed);
-    if (!j.is_object()) return reply(error_json(nullptr, "bad_type", "a message must be a JSON object, got " + std::string(j.type_name())));
-    json id = nullptr;
-    if (auto it = j.find("id"); it != j.end() && (it->is_number() || it->is_string())) id = *it;
-    auto t = j.find("type");
-    if (t == j.end()) return reply(error_json(id, "missing_field", "missing field \"type\""));
-    if (!t->is_string()) return reply(error_json(id, "bad_type", "type must be a string"));
-    const std::string& type = t->get_ref<const std::string&>();
     const Limits& lim = srv_.options.hub.limits;
-    if (type == "op") {
-      if (!take_token())
-        return reply(error_json(id, "rate_limited", "more than " + std::to_string(int(lim.ops_per_second)) +
-                                                        " requests per second; operation dropped"));
-      auto o = j.find("op");
-      if (o == j.end()) return reply(error_json(id, "missing_field", "missing field \"op\" (the operation)"));
-      auto op = protocol::decode_operation(*o);
-      if (auto* e = std::get_if<protocol::DecodeError>(&op)) return reply(protocol::encode_error(*e, id));
-      Operation& opv = std::get<Operation>(op);
-      if (auto* s = std::get_if<StrokeOp>(&opv); s && s->points.size() > lim.stroke_points)
-        return reply(error_json(id, "too_many_points",
-                                "a stroke may have at most " + std::to_string(lim.stroke_points) + " points"));
-      return channel_->op(std::move(id), std::move(opv));
-    }
-    if (type == "pick") {
-      if (!take_token()) return reply(error_json(id, "rate_limited", "too many requests per second"));
-      auto q = protocol::decode_pick(j);
-      if (auto* e = std::get_if<protocol::DecodeError>(&q)) return reply(protocol::encode_error(*e, id));
-      return channel_->pick(std::move(id), std::get<protocol::PickQuery>(q));
-    }
-    if (type == "hash") {
-      if (!take_token()) return reply(error_json(id, "rate_limited", "too many requests per second"));
-      return channel_->hash(std::move(id));
-    }
-    if (type == "ping") return reply(json{{"type", "pong"}, {"id", id}});
-    if (type == "rename") {
-      auto n = j.find("name");
-      if (n == j.end()) return reply(error_json(id, "missing_field", "missing field \"name\""));
-      if (!n->is_string()) return reply(error_json(id, "bad_type", "name must be a string"));
-      const std::string& name = n->get_ref<const std::string&>();
-      if (name.empty() || name.size() > 200) return reply(error_json(id, "bad_value", "name must be 1..200 bytes"));
+    protocol::DecodedMessage m = protocol::decode_client_message(
+        std::string_view(static_cast<const char*>(data.data()), data.size()), lim.stroke_points);
+    json& id = m.id;
+    // Requests that cost the document work count against the rate, even when malformed (a rename
+    // only once it is valid).
+    if ((m.type == "op" || m.type == "pick" || m.type == "hash") && !take_token())
+      return reply(error_json(id, "rate_limited",
+                              m.type == "op" ? "more than " + std::to_string(int(lim.ops_per_second)) +
+                                                   " requests per second; operation dropped"
+                                             : std::string("too many requests per second")));
+    if (auto* e = std::get_if<protocol::DecodeError>(&m.body)) return reply(protocol::encode_error(*e, id));
+    auto& msg = std::get<protocol::ClientMessage>(m.body);
+    if (auto* o = std::get_if<protocol::OpMessage>(&msg)) return channel_->op(std::move(id), std::move(o->op));
+    if (auto* p = std::get_if<protocol::PickMessage>(&msg)) return channel_->pick(std::move(id), p->query);
+    if (std::holds_alternative<protocol::HashMessage>(msg)) return channel_->hash(std::move(id));
+    if (std::holds_alternative<protocol::PingMessage>(msg)) return reply(json{{"type", "pong"}, {"id", id}});
+    if (auto* r = std::get_if<protocol::RenameMessage>(&msg)) {
       // A rename is a durable commit and a broadcast: it counts against the request rate too.
       if (!take_token()) return reply(error_json(id, "rate_limited", "too many requests per second"));
-      return channel_->rename(std::move(id), name);
+      return channel_->rename(std::move(id), r->name);
     }
-    if (type == "presence") return on_presence(j, id);
-    return reply(error_json(id, "unknown_type", "unknown message type \"" + type.substr(0, 40) + "\""));
+    if (auto* pr = std::get_if<protocol::PresenceMessage>(&msg)) return on_presence(std::move(pr->state));
   }
 
-  void on_presence(const json& j, const json& id) {
-    json state = json::object();
-    if (auto it = j.find("name"); it != j.end()) {
-      if (!it->is_string()) return reply(error_json(id, "bad_type", "presence name must be a string"));
-      if (it->get_ref<const std::string&>().size() > 64)
-        return reply(error_json(id, "bad_value", "presence name may be at most 64 bytes"));
-      state["name"] = *it;
-    }
-    if (auto it = j.find("color"); it != j.end()) {
-      if (!it->is_string()) return reply(error_json(id, "bad_type", "presence color must be a string \"#rrggbb\""));
-      auto c = protocol::color_from_hex(it->get_ref<const std::string&>());
-      if (!c) return reply(error_json(id, "bad_value", "presence color must be \"#rrggbb\""));
-      state["color"] = protocol::color_to_hex(*c);
-    }
-    if (auto it = j.find("cursor"); it != j.end()) {
-      if (it->is_null()) {
-        state["cursor"] = nullptr;
-      } else {
-        if (!it->is_array() || it->size() != 3)
-          return reply(error_json(id, "bad_type", "presence cursor must be [x,y,z] or null"));
-        json c = json::array();
-        for (const json& v : *it) {
-          if (!v.is_number()) return reply(error_json(id, "bad_type", "presence cursor must hold numbers"));
-          const double d = v.get<double>();
-          if (!std::isfinite(d) || std::fabs(d) > 3.0e38) return reply(error_json(id, "bad_value", "presence cursor must be finite"));
-          c.push_back(d);
-        }
-        state["cursor"] = std::move(c);
-      }
-    }
+  void on_presence(json state) {
     if (presence_pending_.is_null()) presence_pending_ = json::object();
     for (auto& [k, v] : state.items()) presence_pending_[k] = v;
     const auto interval = std::chrono::duration_cast<std::chrono::steady_clock::duration>(

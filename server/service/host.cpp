@@ -8,6 +8,7 @@
 #include <unordered_set>
 
 #include "persistence.h"
+#include "session.h"
 #include "store.h"
 #include "wire.h"
 #if __has_include("export.h")
@@ -25,9 +26,6 @@ namespace {
 
 std::string dump(const json& j) { return j.dump(-1, ' ', false, json::error_handler_t::replace); }
 
-json error_json(const json& id, const std::string& code, const std::string& reason) {
-  return json{{"type", "error"}, {"id", id}, {"code", code}, {"reason", reason}};
-}
 
 // The refinement records of an operation (or all of them, in a snapshot): [face, edge, vertex,
 // x, y, z] each, applied in order (PROTOCOL.md §9.9).
@@ -299,7 +297,7 @@ void DocHost::op(uint32_t client, uint32_t user, json id, Operation op, std::chr
   }
   const double apply_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
   track_gesture(client, op, t0, false);
-  if (auto* e = std::get_if<OpError>(&r)) return one(client, error_json(id, e->code, e->reason));
+  if (auto* e = std::get_if<OpError>(&r)) return one(client, protocol::error_json(id, e->code, e->reason));
   const Delta& delta = std::get<Delta>(r);
   const uint32_t seq = uint32_t(delta.seq);
   for (const PatchPtr& p : delta.new_patches) born_[p->id] = seq;

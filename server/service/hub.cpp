@@ -14,6 +14,7 @@
 #include "mesh_io.h"
 #include "png_codec.h"
 #include "persistence.h"
+#include "session.h"
 #include "store.h"
 #include "task_queue.h"
 #include "wire.h"
@@ -88,8 +89,8 @@ void Channel::op(nlohmann::json id, Operation op) {
   // A gesture id is the sender's: the key is unique in the document (client << 32 | id).
   if (auto* s = std::get_if<StrokeOp>(&op); s && s->gesture) s->gesture = (uint64_t(client_) << 32) | (s->gesture & 0xffffffffu);
   if (!doc_->try_queue_op()) {
-    doc_->outbox().send_now(client_, protocol::text_frame(dump({{"type", "error"}, {"id", id}, {"code", "busy"},
-                                                               {"reason", "the document's operation queue is full; try again"}})));
+    doc_->outbox().send_now(client_, protocol::text_frame(dump(protocol::error_json(
+                                         id, "busy", "the document's operation queue is full; try again"))));
     return;
   }
   hub_->impl_->gl.push([d = doc_, c = client_, u = user_, id = std::move(id), op = std::move(op),
