@@ -58,7 +58,7 @@ file(GLOB PROTOCOL_SOURCES CONFIGURE_DEPENDS protocol/*.cpp)
 add_library(chameleon_protocol STATIC ${PROTOCOL_SOURCES})
 target_include_directories(chameleon_protocol PUBLIC protocol)
 find_package(ZLIB REQUIRED)
-target_link_libraries(chameleon_protocol PUBLIC chameleon_core nlohmann_json::nlohmann_json PRIVATE draco::draco ZLIB::ZLIB)
+target_link_libraries(chameleon_protocol PUBLIC chameleon_core nlohmann_json::nlohmann_json PRIVATE ZLIB::ZLIB)
 
 file(GLOB EXPORT_SOURCES CONFIGURE_DEPENDS server/export/*.cpp)
 if(EXPORT_SOURCES AND CHAMELEON_WITH_EXPORT)

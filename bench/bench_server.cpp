@@ -24,6 +24,7 @@
 #include "mesh_io.h"
 #include "ops_json.h"
 #include "server.h"
+#include "draco_codec.h"
 #include "wire.h"
 #include "ws_client.h"
 

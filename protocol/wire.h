@@ -1,5 +1,6 @@
 // Wire framing of the session protocol (protocol/PROTOCOL.md §9.3): the 16-byte binary header and
-// the MESH (Draco), PATCH (PNG) and FACES (face entries) messages. No sockets here, no Beast.
+// the MESH (Draco bytes from server/codec/draco_codec.h), PATCH (PNG) and FACES (face entries)
+// messages. No sockets here, no Beast.
 //
 // Encoders assert on misuse only; the decoders (parse_header, decode_*) are safe on untrusted
 // input: they return nullopt / an error string and never read out of bounds.
@@ -43,11 +44,6 @@ struct Header {
 void put_header(std::string& out, const Header& h);  // appends 16 bytes
 std::optional<Header> parse_header(std::string_view bytes);
 
-// Draco bitstream of the mesh's positions and faces, MESH_SEQUENTIAL_ENCODING (face i and point j
-// keep their indices), positions quantised to `quantization_bits`. Empty string + *error on failure.
-std::string encode_draco(const Mesh& mesh, int quantization_bits, std::string* error,
-                         bool sequential = true);
-
 // MESH message: header (seq, faces, points) + the cached Draco bytes.
 std::string mesh_message(uint32_t seq, uint32_t faces, uint32_t points, const std::string& draco);
 // PATCH message: header (seq of the operation that made it, id, width | height << 16) + PNG.
@@ -62,11 +58,7 @@ std::string faces_message(uint32_t seq, const std::vector<FaceChange>& changes);
 std::string pack_faces_message(std::string message, int level, size_t min_faces = 256);
 
 // Decoders, for tests, benchmarks and tools.
-struct DecodedMesh {
-  std::vector<glm::vec3> positions;
-  std::vector<glm::uvec3> faces;
-};
-std::optional<DecodedMesh> decode_draco(std::string_view bytes, std::string* error);
+
 struct DecodedFaces {
   uint32_t seq = 0;
   bool snapshot = false;

@@ -26,6 +26,7 @@
 #include "ops_json.h"
 #include "png_codec.h"
 #include "server.h"
+#include "draco_codec.h"
 #include "wire.h"
 #include "ws_client.h"
 

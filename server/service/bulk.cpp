@@ -1,6 +1,7 @@
 #include "bulk.h"
 
 #include "mesh_io.h"
+#include "draco_codec.h"
 #include "wire.h"
 #if __has_include("export.h")
 #include "export.h"
@@ -39,7 +40,7 @@ std::variant<ParsedUpload, ServiceError> parse_upload(const std::string& bytes, 
   if (std::string why = validate_mesh(up.mesh); !why.empty()) return ServiceError{ErrorCode::bad_mesh, filename + ": " + why};
   if (up.mesh.faces.empty()) return ServiceError{ErrorCode::bad_mesh, filename + ": the mesh has no faces"};
   std::string err;
-  up.draco = std::make_shared<const std::string>(protocol::encode_draco(up.mesh, 16, &err));
+  up.draco = std::make_shared<const std::string>(encode_draco(up.mesh, 16, &err));
   if (up.draco->empty()) return ServiceError{ErrorCode::internal, err};
   return up;
 }

@@ -17,6 +17,7 @@
 #include "session.h"
 #include "store.h"
 #include "task_queue.h"
+#include "draco_codec.h"
 #include "wire.h"
 
 namespace chameleon::service {
@@ -181,7 +182,7 @@ std::unique_ptr<Hub> Hub::create(HubOptions options, RendererFactory make_render
         auto d = std::make_shared<DocHost>(impl->context, sd.record.id, sd.record.name, sd.record.mesh_name, false);
         auto mesh = std::make_shared<const Mesh>(doc->base_mesh());  // refinements go as records
         std::string derr;
-        d->set_mesh(mesh, std::make_shared<const std::string>(protocol::encode_draco(*mesh, 16, &derr)));
+        d->set_mesh(mesh, std::make_shared<const std::string>(encode_draco(*mesh, 16, &derr)));
         d->restore(std::move(doc), sd);
         std::lock_guard<std::mutex> lk(impl->docs_mu);
         impl->docs[d->id()] = d;

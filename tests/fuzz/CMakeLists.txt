@@ -62,7 +62,7 @@ foreach(fmt obj ply gltf stl)
 endforeach()
 
 # Binary wire decoders + PNG codec (client side of MESH / PATCH / FACES messages).
-add_library(fuzz_wire_lib STATIC ${ROOT}/protocol/wire.cpp ${ROOT}/server/codec/png_codec.cpp)
+add_library(fuzz_wire_lib STATIC ${ROOT}/protocol/wire.cpp ${ROOT}/server/codec/png_codec.cpp ${ROOT}/server/codec/draco_codec.cpp)
 target_include_directories(fuzz_wire_lib PUBLIC ${ROOT}/protocol ${ROOT}/server/core ${ROOT}/server/codec)
 target_link_libraries(fuzz_wire_lib PUBLIC glm::glm PRIVATE PNG::PNG ${DRACO_LIB})
 fuzz_harness(fuzz_wire fuzz_wire_lib)

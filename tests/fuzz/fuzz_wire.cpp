@@ -9,6 +9,7 @@
 #include <string_view>
 
 #include "png_codec.h"
+#include "draco_codec.h"
 #include "wire.h"
 
 using namespace chameleon;
