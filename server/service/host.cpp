@@ -176,14 +176,15 @@ void DocHost::add_patch_out(Slot& s, Out::Kind kind, uint32_t client, PatchId id
 }
 
 // GL thread: an Out for a FACES message, packed by an encoder when that makes it smaller.
-void DocHost::add_faces_out(Slot& s, Out::Kind kind, uint32_t client, std::string plain, std::vector<Encode>& encode) {
+void DocHost::add_faces_out(Slot& s, Out::Kind kind, uint32_t client, std::string plain, std::vector<Encode>& encode,
+                            size_t min_faces) {
   const int level = ctx_.options->faces_level;
-  if (level <= 0) {
+  if (level <= 0 || plain.size() < protocol::kHeaderBytes + min_faces * protocol::kFaceBytes) {
     s.outs.push_back({kind, client, binary_frame(std::move(plain))});
     return;
   }
-  encode.push_back({s.outs.size(), [plain = std::move(plain), level]() mutable {
-                      return binary_frame(protocol::pack_faces_message(std::move(plain), level));
+  encode.push_back({s.outs.size(), [plain = std::move(plain), level, min_faces]() mutable {
+                      return binary_frame(protocol::pack_faces_message(std::move(plain), level, min_faces));
                     }});
   s.outs.push_back({kind, client, nullptr});
 }
@@ -276,7 +277,7 @@ void DocHost::join(uint32_t client, uint32_t user) {
   all.reserve(doc.entries().size());
   for (uint32_t f = 0; f < doc.entries().size(); ++f)
     if (!doc.retired(f)) all.push_back(f);
-  add_faces_out(*s, Out::One, client, protocol::faces_message(seq, true, all, doc.entries()), encode);
+  add_faces_out(*s, Out::One, client, protocol::faces_message(seq, true, all, doc.entries()), encode, 256);
   s->outs.push_back({Out::One, client, text_frame(dump({{"type", "snapshot"}, {"seq", seq}, {"patches", ids.size()}}))});
   s->outs.push_back({Out::Subscribe, client, nullptr});
   push_slot(s, std::move(encode), false);
@@ -325,7 +326,9 @@ void DocHost::op(uint32_t client, uint32_t user, json id, Operation op, std::chr
   for (PatchId p : send) add_patch_out(*s, Out::All, 0, p, encode);
   // Records before the FACES frame that names the new faces (session version 2, PROTOCOL.md §9.9).
   if (!delta.refinements.empty()) s->outs.push_back({Out::All, 0, text_frame(dump(refine_json(seq, delta.refinements)))});
-  add_faces_out(*s, Out::All, 0, protocol::faces_message(seq, delta.faces), encode);
+  // A delta's FACES are packed only when large (a dunk, a big fill): packing a stroke's few
+  // hundred faces would add a millisecond or two to its round trip for a few kilobytes.
+  add_faces_out(*s, Out::All, 0, protocol::faces_message(seq, delta.faces), encode, 4096);
   json dj = {{"type", "delta"}, {"seq", seq},     {"op", op_name(delta.op)},         {"user", user},
              {"client", client}, {"faces", delta.faces.size()}, {"patches", send}};
   dj["apply_ms"] = std::round(apply_ms * 1000.0) / 1000.0;

@@ -100,7 +100,8 @@ class DocHost {
   };
   void push_slot(std::shared_ptr<Slot> s, std::vector<Encode> encode, bool durable_later);
   void add_patch_out(Slot& s, Out::Kind kind, uint32_t client, PatchId id, std::vector<Encode>& encode);
-  void add_faces_out(Slot& s, Out::Kind kind, uint32_t client, std::string plain, std::vector<Encode>& encode);
+  void add_faces_out(Slot& s, Out::Kind kind, uint32_t client, std::string plain, std::vector<Encode>& encode,
+                     size_t min_faces);
   void one(uint32_t client, const nlohmann::json& j);
   void recount_live();
   void update_counters();
