@@ -1881,75 +1881,53 @@ void merge_face_changes(std::vector<FaceChange>& faces) {
 }
 }  // namespace
 
-std::optional<OpError> Document::apply_undo(UserId user, Delta& d) {
-  end_gestures_of(user);  // an undo mid-gesture ends it first
-  auto& stack = undo_[user];
-  if (stack.empty()) return OpError{"nothing_to_undo", "there is no operation of yours to undo"};
+std::optional<OpError> Document::apply_undo(UserId user, Delta& d) { return apply_history(user, d, true); }
+std::optional<OpError> Document::apply_redo(UserId user, Delta& d) { return apply_history(user, d, false); }
+
+// Undo (back = true) or redo of the user's latest operation, or latest gesture, on that stack.
+// Only faces still as the operation left them (undo) or as the undo left them (redo) change:
+// paint laid since, by anyone, is never damaged. Nothing is re-rendered; the earlier entries and
+// patches still exist (in memory, or read back from the store first). A face refined since shows
+// through its halves: they change where they still show that state (restore_where).
+std::optional<OpError> Document::apply_history(UserId user, Delta& d, bool back) {
+  end_gestures_of(user);  // an undo or redo mid-gesture ends it first
+  auto& stack = back ? undo_[user] : redo_[user];
+  if (stack.empty())
+    return back ? OpError{"nothing_to_undo", "there is no operation of yours to undo"}
+                : OpError{"nothing_to_redo", "there is no undone operation of yours to redo"};
+  // Undo takes a gesture's last piece first; redo its first (the undo left it on top).
   const std::vector<uint64_t> group = group_on(stack);
   d.target_seq = group.front();
   if (group.size() > 1) d.targets = group;
-  // Only faces still as the undone operation left them go back: paint laid since, by anyone,
-  // is never damaged. Nothing is re-rendered; the earlier entries and patches still exist
-  // (in memory, or read back from the store first).
-  // A face refined since shows through its halves: they go back where they still show what
-  // the operation left (restore_where).
+  auto from = [&](const FaceChange& c) -> const FaceEntry& { return back ? c.after : c.before; };
+  auto to = [&](const FaceChange& c) -> const FaceEntry& { return back ? c.before : c.after; };
   for (uint64_t target : group)
     for (const FaceChange& c : history_[target - 1].faces) {
       PatchId need = 0;
-      restore_where(d, c.face, c.after, c.before, true, &need);
-      if (group.size() > 1 && !need && !patches_.count(c.before.patch)) need = c.before.patch;
+      restore_where(d, c.face, from(c), to(c), true, &need);
+      // Across a gesture a face may show an earlier piece's state only once a later piece is
+      // reverted: every state it may go to is made resident.
+      if (group.size() > 1 && !need && !patches_.count(to(c).patch)) need = to(c).patch;
       if (need && !make_resident(need))
         return OpError{"undo_unavailable", "patch " + std::to_string(need) + " of the state to go back to cannot be read back"};
     }
   for (uint64_t target : group) {
     const Delta& t = history_[target - 1];
-    for (const FaceChange& c : t.faces) restore_where(d, c.face, c.after, c.before, false, nullptr);
+    for (const FaceChange& c : t.faces) restore_where(d, c.face, from(c), to(c), false, nullptr);
     for (const BoundaryChange& b : t.boundaries) {
       const uint64_t key = edge_key(topology_.weld(b.a), topology_.weld(b.b));
-      if (topology_.user_boundary(key) == b.after) {
-        topology_.set_user_boundary(key, b.before);
-        d.boundaries.push_back({b.a, b.b, b.after, b.before});
+      const bool was = back ? b.after : b.before, now = back ? b.before : b.after;
+      if (topology_.user_boundary(key) == was) {
+        topology_.set_user_boundary(key, now);
+        d.boundaries.push_back({b.a, b.b, was, now});
       }
     }
-    if (t.base_before && base_color_ == *t.base_after) {
+    const std::optional<Rgba8>& base_was = back ? t.base_after : t.base_before;
+    const std::optional<Rgba8>& base_now = back ? t.base_before : t.base_after;
+    if (base_now && base_was && base_color_ == *base_was) {
       if (!d.base_before) d.base_before = base_color_;
-      d.base_after = *t.base_before;
-      base_color_ = *t.base_before;
-    }
-  }
-  if (group.size() > 1) merge_face_changes(d.faces);
-  return std::nullopt;
-}
-
-std::optional<OpError> Document::apply_redo(UserId user, Delta& d) {
-  end_gestures_of(user);
-  auto& stack = redo_[user];
-  if (stack.empty()) return OpError{"nothing_to_redo", "there is no undone operation of yours to redo"};
-  const std::vector<uint64_t> group = group_on(stack);  // the first piece first: undo left it on top
-  d.target_seq = group.front();
-  if (group.size() > 1) d.targets = group;
-  for (uint64_t target : group)
-    for (const FaceChange& c : history_[target - 1].faces) {
-      PatchId need = 0;
-      restore_where(d, c.face, c.before, c.after, true, &need);
-      if (group.size() > 1 && !need && !patches_.count(c.after.patch)) need = c.after.patch;
-      if (need && !make_resident(need))
-        return OpError{"undo_unavailable", "patch " + std::to_string(need) + " of the state to go back to cannot be read back"};
-    }
-  for (uint64_t target : group) {
-    const Delta& t = history_[target - 1];
-    for (const FaceChange& c : t.faces) restore_where(d, c.face, c.before, c.after, false, nullptr);
-    for (const BoundaryChange& b : t.boundaries) {
-      const uint64_t key = edge_key(topology_.weld(b.a), topology_.weld(b.b));
-      if (topology_.user_boundary(key) == b.before) {
-        topology_.set_user_boundary(key, b.after);
-        d.boundaries.push_back(b);
-      }
-    }
-    if (t.base_after && base_color_ == *t.base_before) {
-      if (!d.base_before) d.base_before = base_color_;
-      d.base_after = *t.base_after;
-      base_color_ = *t.base_after;
+      d.base_after = *base_now;
+      base_color_ = *base_now;
     }
   }
   if (group.size() > 1) merge_face_changes(d.faces);

@@ -246,6 +246,7 @@ class Document {
   std::optional<OpError> apply_dunk(const DunkOp& op, Delta& d);
   std::optional<OpError> apply_undo(UserId user, Delta& d);
   std::optional<OpError> apply_redo(UserId user, Delta& d);
+  std::optional<OpError> apply_history(UserId user, Delta& d, bool back);
   std::optional<OpError> apply_boundary(const BoundaryOp& op, Delta& d);
   bool face_is_colour(uint32_t face, Rgba8 colour) const;
   PatchPtr add_patch(Image image);
