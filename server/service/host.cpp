@@ -146,10 +146,11 @@ void DocHost::close() {
 void DocHost::push_slot(std::shared_ptr<Slot> s, std::vector<Encode> encode, bool durable_later) {
   s->pending.store(int(encode.size()) + (durable_later ? 1 : 0), std::memory_order_release);
   outbox_.push(s);
+  // The tasks hold the host: a deleted document's host lives until its last frame is made.
   for (Encode& e : encode)
-    ctx_.encoders->push([this, s, index = e.index, make = std::move(e.make)] {
+    ctx_.encoders->push([self = shared_from_this(), s, index = e.index, make = std::move(e.make)] {
       s->outs[index].frame = make();
-      outbox_.settle(*s);
+      self->outbox_.settle(*s);
     });
 }
 
@@ -165,10 +166,10 @@ void DocHost::add_patch_out(Slot& s, Out::Kind kind, uint32_t client, PatchId id
     PatchPtr p = doc_->patch(id);
     if (!p) return;  // not expected: every entry names a patch the document holds
     const uint32_t born = born_.count(id) ? born_[id] : 0;
-    encode.push_back({s.outs.size(), [this, p = std::move(p), born, level = ctx_.options->png_level] {
+    encode.push_back({s.outs.size(), [self = shared_from_this(), p = std::move(p), born, level = ctx_.options->png_level] {
                         FramePtr f = binary_frame(protocol::patch_message(*p, born, level));
-                        std::lock_guard<std::mutex> lk(frames_mu_);
-                        patch_frames_.emplace(p->id, f);
+                        std::lock_guard<std::mutex> lk(self->frames_mu_);
+                        self->patch_frames_.emplace(p->id, f);
                         return f;
                       }});
   }
@@ -287,6 +288,7 @@ void DocHost::op(uint32_t client, uint32_t user, json id, Operation op, std::chr
   check_gl_thread();
   pending_ops_.fetch_sub(1);
   if (!doc_) return;
+  end_departed_gestures();
   const auto t0 = std::chrono::steady_clock::now();
   const double queue_ms = std::chrono::duration<double, std::milli>(t0 - queued).count();
   track_gesture(client, op, t0, true);
@@ -347,7 +349,7 @@ void DocHost::op(uint32_t client, uint32_t user, json id, Operation op, std::chr
   const bool durable = ctx_.persistence && stored_;
   push_slot(s, std::move(encode), durable);
   if (durable)
-    ctx_.persistence->append(id_, std::make_shared<const Delta>(delta), [this, s] { outbox_.settle(*s); });
+    ctx_.persistence->append(id_, std::make_shared<const Delta>(delta), [self = shared_from_this(), s] { self->outbox_.settle(*s); });
   enforce_history_memory();
   collect_now_and_then();
 }
@@ -391,12 +393,23 @@ void DocHost::track_gesture(uint32_t client, const Operation& op, std::chrono::s
   gestures_[client] = {key, now};
 }
 
-void DocHost::client_left(uint32_t client) {
-  check_gl_thread();
-  auto it = gestures_.find(client);
-  if (it == gestures_.end()) return;
-  if (doc_) doc_->end_gesture(it->second.key);
-  gestures_.erase(it);
+void DocHost::note_client_left(uint32_t client) {
+  std::lock_guard<std::mutex> lk(meta_mu_);
+  departed_.push_back(client);
+}
+
+void DocHost::end_departed_gestures() {
+  std::vector<uint32_t> gone;
+  {
+    std::lock_guard<std::mutex> lk(meta_mu_);
+    gone.swap(departed_);
+  }
+  for (uint32_t client : gone) {
+    auto it = gestures_.find(client);
+    if (it == gestures_.end()) continue;
+    if (doc_) doc_->end_gesture(it->second.key);
+    gestures_.erase(it);
+  }
 }
 
 void DocHost::pick(uint32_t client, json id, const protocol::PickQuery& q) {

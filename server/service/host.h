@@ -11,6 +11,7 @@
 #include <string>
 #include <thread>
 #include <unordered_map>
+#include <vector>
 
 #include <nlohmann/json.hpp>
 
@@ -40,7 +41,7 @@ struct HostContext {
   std::thread::id gl_thread;             // where every Document call must run
 };
 
-class DocHost {
+class DocHost : public std::enable_shared_from_this<DocHost> {
  public:
   DocHost(HostContext ctx, std::string id, std::string name, std::string filename, bool is_sample);
 
@@ -64,6 +65,8 @@ class DocHost {
   uint32_t new_user();
   // Operations queued on the GL thread and not yet applied ("busy" past the limit).
   bool try_queue_op();
+  // A client left (any thread): the gesture it was drawing ends at the host's next GL task.
+  void note_client_left(uint32_t client);
 
   std::atomic<bool> deleted{false};
 
@@ -79,8 +82,6 @@ class DocHost {
   void pick(uint32_t client, nlohmann::json id, const protocol::PickQuery& q);
   void hash(uint32_t client, nlohmann::json id);
   void renamed(uint32_t client, nlohmann::json id, const std::string& name);
-  // The client left: its gesture (if one is being drawn) ends.
-  void client_left(uint32_t client);
   // A gesture whose sender sends nothing for this long ends (PROTOCOL.md §4.1).
   static constexpr std::chrono::seconds kGestureIdle{5};
   // Tells the clients, closes them (4410) and drops the document (and its stored copy).
@@ -139,6 +140,8 @@ class DocHost {
     std::chrono::steady_clock::time_point last;
   };
   std::unordered_map<uint32_t, OpenGesture> gestures_;  // by client: the gesture it is drawing
+  std::vector<uint32_t> departed_;                       // clients gone since (meta_mu_)
+  void end_departed_gestures();
   void track_gesture(uint32_t client, const Operation& op, std::chrono::steady_clock::time_point now, bool before);
 };
 

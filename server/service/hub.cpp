@@ -117,8 +117,9 @@ void Channel::leave() {
   if (left_) return;
   left_ = true;
   doc_->outbox().remove_client(client_);
-  // The sender's disconnect (or reload) ends its gesture.
-  hub_->impl_->gl.push([d = doc_, c = client_] { d->client_left(c); });
+  // The sender's disconnect (or reload) ends its gesture (at the document's next task on the GL
+  // thread; a channel may outlive the hub's queues at shutdown, so nothing is queued here).
+  doc_->note_client_left(client_);
 }
 
 // ---- Hub -------------------------------------------------------------------------------------
