@@ -113,7 +113,7 @@ class DocHost : public std::enable_shared_from_this<DocHost> {
   HostContext ctx_;
   std::string id_;
   const bool is_sample_;
-  bool stored_ = false;
+  std::atomic<bool> stored_{false};  // set on the GL thread before the id is handed out
   mutable std::mutex meta_mu_;  // name_, users_
   std::string name_;
   const std::string filename_;  // as uploaded; its extension names the stored mesh file
