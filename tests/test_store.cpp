@@ -700,3 +700,42 @@ TEST(Store, GesturesRestoreAsGestures) {
   EXPECT_EQ(r.targets.size(), 3u);
   EXPECT_EQ(back->state_hash(), painted);
 }
+
+// A schema-3 file (before gestures) is read and upgraded in place: its strokes are no gesture's
+// pieces, and the document restores as it was.
+TEST(Store, UpgradesASchema3File) {
+  TempDir dir;
+  const std::string id = "00112233445566778899aabbccddeeff";
+  const std::string file = "bunny-npm-lowres.obj";
+  auto doc = open_document(file);
+  {
+    auto s = open_ok(dir.str());
+    ASSERT_TRUE(s);
+    std::string err;
+    ASSERT_TRUE(s->create_document(record_for(id, file), &err)) << err;
+    const Camera front = view(*doc, "front", W, H);
+    apply_store(*doc, *s, id, stroke(front, line_points({250, 240}, {390, 250}, 10), 8, kRed), 1);
+    apply_store(*doc, *s, id, UndoOp{}, 1);
+  }
+  const std::string path = (dir.path / "chameleon.db").string();
+  sqlite3* db = nullptr;
+  ASSERT_EQ(sqlite3_open(path.c_str(), &db), SQLITE_OK);
+  ASSERT_EQ(sqlite3_exec(db, "ALTER TABLE deltas DROP COLUMN gesture; ALTER TABLE deltas DROP COLUMN targets; PRAGMA user_version=3",
+                         nullptr, nullptr, nullptr), SQLITE_OK);
+  sqlite3_close(db);
+  auto s = open_ok(dir.str());
+  ASSERT_TRUE(s);
+  std::string err;
+  auto all = s->load_all(&err);
+  ASSERT_TRUE(all) << err;
+  auto back = restore_ok((*all)[0]);
+  ASSERT_TRUE(back);
+  EXPECT_EQ(back->state_hash(), doc->state_hash());
+  for (const Delta& d : back->history()) EXPECT_EQ(d.gesture, 0u);
+  ASSERT_EQ(sqlite3_open(path.c_str(), &db), SQLITE_OK);
+  int version = 0;
+  sqlite3_exec(db, "PRAGMA user_version", [](void* v, int, char** row, char**) { *static_cast<int*>(v) = std::atoi(row[0]); return 0; },
+               &version, nullptr);
+  sqlite3_close(db);
+  EXPECT_EQ(version, store::kSchemaVersion);
+}
