@@ -40,7 +40,7 @@ else()
   include_directories(${DRACO_INCLUDE_DIRS})
 endif()
 
-add_library(fuzz_protocol_lib STATIC ${ROOT}/protocol/ops_json.cpp)
+add_library(fuzz_protocol_lib STATIC ${ROOT}/protocol/ops_json.cpp ${ROOT}/protocol/session.cpp)
 target_include_directories(fuzz_protocol_lib PUBLIC ${ROOT}/protocol ${ROOT}/server/core)
 target_link_libraries(fuzz_protocol_lib PUBLIC glm::glm nlohmann_json::nlohmann_json)
 

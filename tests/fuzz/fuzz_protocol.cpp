@@ -1,4 +1,5 @@
-// libFuzzer harness: protocol decoding (protocol/ops_json.h).
+// libFuzzer harness: protocol decoding (protocol/ops_json.h, and the whole client message as the
+// server decodes it: protocol/session.h).
 // The input is one WebSocket text message. Every decoder must be total (no throw, no crash); a
 // successfully decoded operation / pick must survive encode -> decode unchanged in kind, and every
 // error must encode to an error reply the server can send.
@@ -9,6 +10,7 @@
 #include <string_view>
 
 #include "ops_json.h"
+#include "session.h"
 
 using namespace chameleon;
 using namespace chameleon::protocol;
@@ -67,6 +69,16 @@ void check_camera(const json& j) {
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   const std::string_view text(reinterpret_cast<const char*>(data), size);
 
+  // The server's decoder of one client message: total, and every refusal an error it can send.
+  {
+    DecodedMessage m = decode_client_message(text, kMaxStrokePoints);
+    if (auto* e = std::get_if<DecodeError>(&m.body)) {
+      check_error(*e);
+      (void)dump(encode_error(*e, m.id));
+    } else if (auto* pr = std::get_if<PresenceMessage>(&std::get<ClientMessage>(m.body))) {
+      (void)dump(pr->state);
+    }
+  }
   // The string_view entry points parse on their own.
   if (auto r = decode_operation(text); auto* e = std::get_if<DecodeError>(&r)) check_error(*e);
   if (auto r = decode_pick(text); auto* e = std::get_if<DecodeError>(&r)) check_error(*e);
