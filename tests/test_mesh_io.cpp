@@ -14,8 +14,10 @@
 #include <unistd.h>
 
 #include "mesh_io.h"
+#include "test_support.h"
 
 using namespace chameleon;
+using chameleon::test::TempDir;
 namespace fs = std::filesystem;
 
 namespace {
@@ -74,27 +76,6 @@ void expect_sane(const Mesh& m) {
   }
 }
 
-struct TempDir {
-  fs::path path;
-  TempDir() {
-    path = fs::temp_directory_path() /
-           ("chameleon_mesh_io_" + std::to_string(::getpid()) + "_" + std::to_string(counter()++));
-    fs::create_directories(path);
-  }
-  ~TempDir() {
-    std::error_code ec;
-    fs::remove_all(path, ec);
-  }
-  std::string write(const std::string& name, std::string_view bytes) const {
-    std::string p = (path / name).string();
-    std::ofstream(p, std::ios::binary).write(bytes.data(), std::streamsize(bytes.size()));
-    return p;
-  }
-  static int& counter() {
-    static int c = 0;
-    return c;
-  }
-};
 
 template <typename T>
 void put(std::string& s, T v, bool big = false) {

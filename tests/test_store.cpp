@@ -24,19 +24,6 @@ namespace {
 constexpr int W = 640, H = 480;
 const char* kMesh = "bunny-npm-lowres.obj";
 
-struct TempDir {
-  fs::path path;
-  TempDir() {
-    std::random_device rd;
-    path = fs::temp_directory_path() / ("chameleon-store-test-" + std::to_string(rd()) + std::to_string(rd()));
-    fs::create_directories(path);
-  }
-  ~TempDir() {
-    std::error_code ec;
-    fs::remove_all(path, ec);
-  }
-  std::string str() const { return path.string(); }
-};
 
 std::unique_ptr<store::Store> open_ok(const std::string& dir, store::StoreOptions o = {}) {
   std::string err;

@@ -28,9 +28,11 @@
 #include "ops_json.h"
 #include "png_codec.h"
 #include "wire.h"
+#include "test_support.h"
 #include "ws_client.h"
 
 using namespace chameleon;
+using chameleon::test::TempDir;
 using namespace chameleon::net;
 using namespace chameleon::protocol;
 using nlohmann::json;
@@ -228,26 +230,20 @@ void paint(uint16_t port, std::string doc, std::string token, int seed, const Ca
   }
 }
 
-struct TempDir {
-  fs::path path;
-  TempDir() {
-    std::random_device rd;
-    path = fs::temp_directory_path() / ("chameleon-crash-" + std::to_string(rd()) + std::to_string(::getpid()));
-    fs::create_directories(path / "web");
-    std::ofstream(path / "web" / "index.html") << "<!doctype html><title>chameleon</title>";
-  }
-  ~TempDir() {
-    std::error_code ec;
-    fs::remove_all(path, ec);
-  }
-};
+
+// A web root with an index page, as `chameleon serve --web` needs.
+void with_web(const TempDir& tmp) {
+  fs::create_directories(tmp.path / "web");
+  std::ofstream(tmp.path / "web" / "index.html") << "<!doctype html><title>chameleon</title>";
+}
 
 }  // namespace
 
 TEST(StoreCrash, SigkillMidRunLosesNoAcknowledgedOperation) {
   if (!fs::exists(kBin)) GTEST_SKIP() << kBin << " not built";
-  TempDir tmp;
+  TempDir tmp("chameleon-crash-");
   const fs::path data = tmp.path / "data", web = tmp.path / "web", log = tmp.path / "serve.log";
+  with_web(tmp);
   auto lr = load_mesh_file(kBunny);
   ASSERT_TRUE(std::holds_alternative<Mesh>(lr));
   const Camera cam = *preset_view("front", mesh_bounds(std::get<Mesh>(lr)), 640, 480);
@@ -375,8 +371,9 @@ TEST(StoreCrash, SigkillMidRunLosesNoAcknowledgedOperation) {
 
 TEST(StoreCrash, CorruptOrTruncatedDatabaseStopsTheServerWithTheReason) {
   if (!fs::exists(kBin)) GTEST_SKIP() << kBin << " not built";
-  TempDir tmp;
+  TempDir tmp("chameleon-crash-");
   const fs::path data = tmp.path / "data", web = tmp.path / "web";
+  with_web(tmp);
   // A real database with a document in it.
   {
     Server srv = start(data, web, tmp.path / "ok.log");

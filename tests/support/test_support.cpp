@@ -1,4 +1,8 @@
 #include "test_support.h"
+#include <atomic>
+#include <fstream>
+#include <random>
+#include <unistd.h>
 
 #include <gtest/gtest.h>
 
@@ -175,6 +179,25 @@ Mesh cube_mesh() {
   }
   m.face_group.assign(m.faces.size(), 0);
   return m;
+}
+
+TempDir::TempDir(const std::string& prefix) {
+  static std::atomic<unsigned> counter{0};
+  std::random_device rd;
+  path = std::filesystem::temp_directory_path() /
+         (prefix + std::to_string(::getpid()) + "-" + std::to_string(rd()) + "-" + std::to_string(counter++));
+  std::filesystem::create_directories(path);
+}
+
+TempDir::~TempDir() {
+  std::error_code ec;
+  std::filesystem::remove_all(path, ec);
+}
+
+std::string TempDir::write(const std::string& name, std::string_view bytes) const {
+  const std::string p = (path / name).string();
+  std::ofstream(p, std::ios::binary).write(bytes.data(), std::streamsize(bytes.size()));
+  return p;
 }
 
 }  // namespace chameleon::test

@@ -1,7 +1,9 @@
 // Shared helpers for engine tests: one EGL renderer per test process, real meshes, cameras.
 #pragma once
+#include <filesystem>
 #include <memory>
 #include <string>
+#include <string_view>
 #include <vector>
 
 #include "camera.h"
@@ -10,6 +12,18 @@
 #include "mesh_io.h"
 
 namespace chameleon::test {
+
+// A fresh folder under the system's temporary directory, removed with all it holds at scope exit.
+struct TempDir {
+  explicit TempDir(const std::string& prefix = "chameleon-test-");
+  ~TempDir();
+  TempDir(const TempDir&) = delete;
+  TempDir& operator=(const TempDir&) = delete;
+  std::string str() const { return path.string(); }
+  // Writes `bytes` to path / name; returns that path.
+  std::string write(const std::string& name, std::string_view bytes) const;
+  std::filesystem::path path;
+};
 
 // The process's renderer (EGL on llvmpipe here); created on first use, on the calling thread.
 EglRenderer& renderer();
