@@ -293,6 +293,7 @@ function setColor(c) {
   for (const i of colorInputs) i.value = c;
   $('color-hex').textContent = c;
   overlay.redraw();
+  saveBrush();
 }
 for (const i of colorInputs) i.addEventListener('input', () => setColor(i.value));
 const SWATCHES = ['#e8463c', '#f08a24', '#f4d03f', '#7bc043', '#34c38f', '#2e9fd8', '#4b5fd6', '#9b59b6',
@@ -308,10 +309,34 @@ function setSize(v) {
   v = Math.max(1, Math.min(120, Math.round(v)));
   $('size').value = v; $('size-out').textContent = v;
   updateBrushCursor();
+  saveBrush();
 }
 $('size').addEventListener('input', () => setSize(size()));
 function opacity() { return Number($('opacity').value) / 100; }
-$('opacity').addEventListener('input', () => { $('opacity-out').textContent = $('opacity').value + '%'; });
+function setOpacity(v) {
+  $('opacity').value = String(Math.max(1, Math.min(100, Math.round(v))));
+  $('opacity-out').textContent = $('opacity').value + '%';
+  saveBrush();
+}
+$('opacity').addEventListener('input', () => setOpacity(Number($('opacity').value)));
+
+// Brush settings persist per browser (colour, size, opacity).
+const BRUSH_KEY = 'chameleon.brush';
+let brushReady = false;   // nothing is saved before the stored settings are read
+function saveBrush() {
+  if (!brushReady) return;
+  try { localStorage.setItem(BRUSH_KEY, JSON.stringify({ color: color(), size: size(), opacity: Number($('opacity').value) })); } catch (e) { /* private mode */ }
+}
+function loadBrush() {
+  let b = null;
+  try { b = JSON.parse(localStorage.getItem(BRUSH_KEY) || 'null'); } catch (e) { return; }
+  if (!b || typeof b !== 'object') return;
+  if (typeof b.color === 'string' && /^#[0-9a-f]{6}$/i.test(b.color)) setColor(b.color);
+  if (Number.isFinite(b.size)) setSize(b.size);
+  if (Number.isFinite(b.opacity)) setOpacity(b.opacity);
+}
+loadBrush();
+brushReady = true;
 
 function setTool(t) {
   tool = t;
@@ -371,7 +396,11 @@ function local(e) { return { x: e.offsetX, y: e.offsetY }; }
 
 canvas.addEventListener('contextmenu', (e) => e.preventDefault());
 canvas.addEventListener('pointerdown', (e) => {
-  if (!app.ready) return;
+  if (!app.ready) {
+    // Offline (or still loading): a stroke drawn now could not be sent; say so rather than drop it.
+    if (e.button === 0 && meshBuilt) toast('Not connected: strokes are not sent until the connection is back.', 'error');
+    return;
+  }
   try { canvas.setPointerCapture(e.pointerId); } catch (err) { /* a synthetic or vanished pointer */ }
   const p = local(e);
   pointers.set(e.pointerId, p);
