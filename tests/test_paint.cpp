@@ -974,3 +974,29 @@ TEST(Renderer, LargeTargetsAreDrawnInTiles) {
   EXPECT_LE(worst, 3);
   renderer().forget_patch(p->texture_key);
 }
+
+// A drag across a huge face, sent in pieces: each piece refines the face where it paints, and a
+// later piece's walk (which starts from what the last piece painted) still finds the surface
+// when the faces it starts from are halved again.
+TEST(Refinement, AGestureAcrossAHugeFacePaintsEveryPiece) {
+  auto doc = open_document(cube_mesh());
+  apply_ok(*doc, DunkOp{Rgba8{230, 230, 230, 255}});
+  const int W = 800, H = 600;
+  const Camera cam = look_at_camera({0.1f, 0.05f, 3.0f}, {0.1f, 0.05f, 0.0f}, {0, 1, 0}, 4.0f, W, H, 0.1f, 100.0f);
+  std::vector<glm::vec2> all;
+  for (int k = 0; k < 4; ++k) {
+    const glm::vec2 a(150.0f + 130.0f * float(k), 300), b(150.0f + 130.0f * float(k + 1), 300);
+    // The pen's pressure changes: a thin piece after a thick one halves the thick one's faces.
+    StrokeOp op = stroke(cam, line_points(a, b, 10), k % 2 ? 1.5f : 10.0f, kRed);
+    op.gesture = 1;
+    op.gesture_end = k == 3;
+    auto r = doc->apply(op);
+    ASSERT_TRUE(std::holds_alternative<Delta>(r)) << "piece " << k << ": " << std::get<OpError>(r).reason;
+    EXPECT_GT(std::get<Delta>(r).faces.size(), 0u) << k;
+    for (const glm::vec2& p : op.points) all.push_back(p);
+  }
+  const Image im = doc->render(cam);
+  int missing = 0;
+  for (float x = 160; x <= 660; x += 4) missing += !same_rgb(im.at(int(x), 300), kRed, 24);
+  EXPECT_EQ(missing, 0) << "points along the drag not painted";
+}

@@ -768,8 +768,14 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
     painted.clear();
     clipped.clear();
     if (continues) {
-      for (uint32_t f : gesture->faces)
+      // The last piece's faces, or their halves where this piece has refined them (a retired
+      // face is no seed; records come in order, so halves of halves follow).
+      std::unordered_set<uint32_t> from(gesture->faces.begin(), gesture->faces.end());
+      for (const Refinement& r : d.refinements)
+        if (from.count(r.face)) from.insert(r.first_child), from.insert(r.first_child + 1);
+      for (uint32_t f : from)
         if (f < mesh_.faces.size() && !retired(f)) seeds.push_back(f);
+      std::sort(seeds.begin(), seeds.end());  // the walk's order must not depend on the set's
     } else if (!op.laser) {
       for (const glm::vec2& p : op.points)
         if (auto hit = rays_->first_hit(ray_through(cam, p))) {
@@ -1195,8 +1201,14 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
   // 3. The stroke, drawn with an ordinary anti-aliased 2D brush into every new patch.
   t = Clock::now();
   // A gesture composites once: the earlier pieces from this view in the same colour and opacity.
-  std::span<const PriorPiece> prior;
-  if (same_view && gesture->color == op.color && gesture->opacity == op.opacity) prior = gesture->pieces;
+  // Only pieces that come near this one matter (a long drag has many).
+  std::vector<PriorPiece> prior;
+  if (same_view && gesture->color == op.color && gesture->opacity == op.opacity)
+    for (const PriorPiece& pp : gesture->pieces) {
+      glm::vec2 lo(1e30f), hi(-1e30f);
+      for (const glm::vec2& q : pp.points) lo = glm::min(lo, q - pp.radius - 1.0f), hi = glm::max(hi, q + pp.radius + 1.0f);
+      if (lo.x <= line_hi.x && hi.x >= line_lo.x && lo.y <= line_hi.y && hi.y >= line_lo.y) prior.push_back(pp);
+    }
   for (size_t pi = 0; pi < plans.size(); ++pi)
     paint_capsule(images[pi], plans[pi].frame, line, op.radius, op.color, op.opacity, prior);
   brush_ms = ms_since(t);
