@@ -189,6 +189,8 @@ std::variant<Operation, DecodeError> decode_stroke(const json& j) {
     op.opacity = float(od);
   }
   if (auto e = read_optional_bool(j, "laser", op.laser)) return *e;
+  if (auto e = read_optional_bool(j, "under", op.under)) return *e;
+  if (op.laser && op.under) return err(code::kBadValue, "a stroke is either laser or under, not both");
   if (const json* g = field(j, "gesture")) {
     if (!g->is_number_integer() && !g->is_number_unsigned())
       return err(code::kBadType, "gesture must be an integer id, got " + type_of(*g));
@@ -458,6 +460,7 @@ nlohmann::json encode_operation(const Operation& op) {
                   {"color", color_to_hex(s.color)},
                   {"opacity", nice_double(s.opacity)},
                   {"laser", s.laser}};
+      if (s.under) j["under"] = true;
       if (s.gesture) j["gesture"] = s.gesture;
       if (s.gesture_end) j["end"] = true;
       return j;

@@ -54,7 +54,7 @@ std::optional<Header> parse_header(std::string_view bytes) {
   if (bytes.size() < kHeaderBytes) return std::nullopt;
   const auto* p = reinterpret_cast<const unsigned char*>(bytes.data());
   if (p[0] != 'C' || p[1] != 'H' || p[2] != kBinaryVersion) return std::nullopt;
-  if (p[3] < 1 || p[3] > 3) return std::nullopt;
+  if (p[3] < 1 || p[3] > 4) return std::nullopt;
   return Header{Kind(p[3]), get_u32(p + 4), get_u32(p + 8), get_u32(p + 12)};
 }
 
@@ -187,6 +187,34 @@ std::string pack_faces_message(std::string message, int level, size_t min_faces)
   put_header(out, {Kind::Faces, h->seq, h->a, h->b | 2u});
   out += z;
   return out;
+}
+
+std::string edges_message(uint32_t seq, const std::vector<uint8_t>& masks) {
+  uLongf cap = compressBound(uLong(masks.size()));
+  std::string z(cap, '\0');
+  const int rc = compress2(reinterpret_cast<Bytef*>(z.data()), &cap, masks.data(), uLong(masks.size()), 6);
+  assert(rc == Z_OK);
+  (void)rc;
+  z.resize(cap);
+  std::string out;
+  put_header(out, {Kind::Edges, seq, uint32_t(masks.size()), 2u});
+  out += z;
+  return out;
+}
+
+std::optional<std::vector<uint8_t>> decode_edges(std::string_view message) {
+  auto h = parse_header(message);
+  if (!h || h->kind != Kind::Edges || h->b != 2u) return std::nullopt;
+  const std::string_view z = message.substr(kHeaderBytes);
+  if (h->a > (1u << 26) || size_t(h->a) > z.size() * 1032 + 64) return std::nullopt;
+  std::vector<uint8_t> masks(h->a);
+  uLongf len = uLongf(masks.size());
+  if (uncompress(masks.data(), &len, reinterpret_cast<const Bytef*>(z.data()), uLong(z.size())) != Z_OK ||
+      len != masks.size())
+    return std::nullopt;
+  for (uint8_t m : masks)
+    if (m > 7) return std::nullopt;
+  return masks;
 }
 
 std::optional<DecodedFaces> decode_faces(std::string_view message) {

@@ -25,7 +25,7 @@ constexpr uint8_t kBinaryVersion = 1;  // byte 2 of every binary header
 constexpr size_t kHeaderBytes = 16;
 constexpr size_t kFaceBytes = 44;  // per face in FACES: u32 face, u32 patch, 6 f32 uv, 3 f32 q
 
-enum class Kind : uint8_t { Mesh = 1, Patch = 2, Faces = 3 };
+enum class Kind : uint8_t { Mesh = 1, Patch = 2, Faces = 3, Edges = 4 };
 
 // One outgoing WebSocket message, shared immutable between every connection it goes to.
 struct Frame {
@@ -57,7 +57,14 @@ std::string faces_message(uint32_t seq, const std::vector<FaceChange>& changes);
 // decode_faces() reads both.
 std::string pack_faces_message(std::string message, int level, size_t min_faces = 256);
 
+// EDGES message (session 2): `a` = face count, `b` = 2 (deflated); then a zlib stream of one byte
+// per face (faces 0..a-1, retired ones included), bit k set when edge k is a boundary edge.
+std::string edges_message(uint32_t seq, const std::vector<uint8_t>& masks);
+
 // Decoders, for tests, benchmarks and tools.
+
+// The per-face boundary masks of an EDGES message; nullopt when it is not one or is malformed.
+std::optional<std::vector<uint8_t>> decode_edges(std::string_view message);
 
 struct DecodedFaces {
   uint32_t seq = 0;

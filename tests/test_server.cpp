@@ -125,6 +125,7 @@ struct Painter {
   std::optional<DecodedFaces> pending_faces;
   std::vector<RefineRecord> records;  // refinements so far (PROTOCOL.md §9.9)
   std::vector<uint8_t> retired;
+  std::vector<uint8_t> edges;         // the snapshot's boundary masks (EDGES)
   int next_id = 1;
 
   static std::unique_ptr<Painter> join(const std::string& doc, const std::string& extra = "", int rcvbuf = 0,
@@ -159,6 +160,10 @@ struct Painter {
           EXPECT_EQ(uint32_t(i->height), h->b >> 16);
           patches[h->a] = std::move(*i);
         }
+      } else if (h->kind == Kind::Edges) {
+        auto e = decode_edges(m->data);
+        EXPECT_TRUE(e);
+        if (e) edges = std::move(*e);
       } else {
         auto f = decode_faces(m->data);
         EXPECT_TRUE(f);

@@ -762,11 +762,12 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
   const bool same_view = gesture && gesture->laser == op.laser && gesture->camera.view == cam.view &&
                          gesture->camera.proj == cam.proj && gesture->camera.width == cam.width &&
                          gesture->camera.height == cam.height;
-  const bool continues = same_view && !gesture->faces.empty() && !op.laser;
+  const bool continues = same_view && !gesture->faces.empty() && !op.laser && !op.under;
   auto search = [&]() {
     seeds.clear();
     painted.clear();
     clipped.clear();
+    std::vector<uint32_t> back_seeds;  // "under": seeds facing away, walked on their own side
     if (continues) {
       // The last piece's faces, or their halves where this piece has refined them (a retired
       // face is no seed; records come in order, so halves of halves follow).
@@ -776,6 +777,20 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
       for (uint32_t f : from)
         if (f < mesh_.faces.size() && !retired(f)) seeds.push_back(f);
       std::sort(seeds.begin(), seeds.end());  // the walk's order must not depend on the set's
+    } else if (op.under) {
+      // Everything under the brush: the surface under every sample of the centre line seeds
+      // the walk, each on the side it shows (a cup's inside and outside alike).
+      std::unordered_set<uint32_t> seen;
+      for (const glm::vec2& p : centre_samples(line, op.radius))
+        if (auto hit = rays_->first_hit(ray_through(cam, p)))
+          if (const uint32_t f = leaf_of(*hit).face; seen.insert(f).second) {
+            ScreenTri st;
+            const bool front = project_face(mesh_, f, vp, cam.width, cam.height, st)
+                                   ? st.front()
+                                   : (!options_.refine || clip_facing(mesh_, f, vp));
+            (front ? seeds : back_seeds).push_back(f);
+          }
+      if (seeds.empty()) seeds.swap(back_seeds);
     } else if (!op.laser) {
       for (const glm::vec2& p : op.points)
         if (auto hit = rays_->first_hit(ray_through(cam, p))) {
@@ -791,44 +806,53 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
           if (const uint32_t f = leaf_of(h).face; seen.insert(f).second) seeds.push_back(f);
     }
     if (seeds.empty()) return;
-    const uint32_t cur = next_stamp();
-    std::deque<uint32_t> queue;
-    for (uint32_t s : seeds)
-      if (stamp_[s] != cur) stamp_[s] = cur, queue.push_back(s);
     // Normal mode keeps faces facing the viewer the way the seed does (front-facing on a closed
     // model; the visible inside of an open one, such as a cup's, works the same way).
     bool seed_front = true;
     if (continues) {
       seed_front = gesture->seed_front;
+    } else if (op.under) {
+      ScreenTri st;
+      seed_front = project_face(mesh_, seeds[0], vp, cam.width, cam.height, st)
+                       ? st.front()
+                       : (!options_.refine || clip_facing(mesh_, seeds[0], vp));
     } else if (!op.laser) {
       ScreenTri st;
       if (project_face(mesh_, seeds[0], vp, cam.width, cam.height, st)) seed_front = st.front();
       else if (options_.refine) seed_front = clip_facing(mesh_, seeds[0], vp);
     }
-    while (!queue.empty()) {
-      const uint32_t f = queue.front();
-      queue.pop_front();
-      ScreenTri st;
-      if (!project_face(mesh_, f, vp, cam.width, cam.height, st)) {
-        // Reaching behind the eye (or past the far plane): its part inside the view may be
-        // under the brush; refinement splits it there.
-        glm::vec2 lo, hi;
-        if (options_.refine && clipped_box(mesh_, f, vp, cam.width, cam.height, lo, hi) &&
-            lo.x <= line_hi.x && hi.x >= line_lo.x && lo.y <= line_hi.y && hi.y >= line_lo.y &&
-            (op.laser || clip_facing(mesh_, f, vp) == seed_front))
-          clipped.push_back(f);
-        continue;
+    auto walk = [&](const std::vector<uint32_t>& from, bool front) {
+      const uint32_t cur = next_stamp();
+      std::deque<uint32_t> queue;
+      for (uint32_t s : from)
+        if (stamp_[s] != cur) stamp_[s] = cur, queue.push_back(s);
+      while (!queue.empty()) {
+        const uint32_t f = queue.front();
+        queue.pop_front();
+        ScreenTri st;
+        if (!project_face(mesh_, f, vp, cam.width, cam.height, st)) {
+          // Reaching behind the eye (or past the far plane): its part inside the view may be
+          // under the brush; refinement splits it there.
+          glm::vec2 lo, hi;
+          if (options_.refine && clipped_box(mesh_, f, vp, cam.width, cam.height, lo, hi) &&
+              lo.x <= line_hi.x && hi.x >= line_lo.x && lo.y <= line_hi.y && hi.y >= line_lo.y &&
+              (op.laser || clip_facing(mesh_, f, vp) == front))
+            clipped.push_back(f);
+          continue;
+        }
+        if (std::abs(st.area2) < 1e-6f) continue;  // edge-on or degenerate: nothing to paint
+        if (!op.laser && st.front() != front) continue;
+        if (!triangle_within(st.s, line, reach)) continue;
+        if (painted.empty()) walk_front = front;
+        painted.push_back({f, st});
+        for (int k = 0; k < 3; ++k) {
+          const uint32_t n = topology_.neighbour(f, k);
+          if (n != kNoFace && stamp_[n] != cur) stamp_[n] = cur, queue.push_back(n);
+        }
       }
-      if (std::abs(st.area2) < 1e-6f) continue;  // edge-on or degenerate: nothing to paint
-      if (!op.laser && st.front() != seed_front) continue;
-      if (!triangle_within(st.s, line, reach)) continue;
-      if (painted.empty()) walk_front = seed_front;
-      painted.push_back({f, st});
-      for (int k = 0; k < 3; ++k) {
-        const uint32_t n = topology_.neighbour(f, k);
-        if (n != kNoFace && stamp_[n] != cur) stamp_[n] = cur, queue.push_back(n);
-      }
-    }
+    };
+    walk(seeds, seed_front);
+    if (!back_seeds.empty()) walk(back_seeds, !seed_front);
   };
   search();
   if (seeds.empty()) return OpError{"off_model", "the stroke does not touch the model"};
@@ -1186,8 +1210,12 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
         const uint32_t n = topology_.raw_neighbour(f, k);
         if (n == kNoFace || stamp_[n] == ring_stamp) continue;
         stamp_[n] = ring_stamp;
+        // A neighbour turned the other way (across a silhouette) would put the far side's colour
+        // into the gutter, and the face's silhouette pixels would change where nothing was
+        // painted: such gutters are dilated from the face's own texels instead.
         ScreenTri st;
-        if (project_face(mesh_, n, vp, cam.width, cam.height, st)) add(ring_batch, ring, n);
+        if (project_face(mesh_, n, vp, cam.width, cam.height, st) && st.front() == painted[i].st.front())
+          add(ring_batch, ring, n);
       }
     }
     req.underlay = ring.size();

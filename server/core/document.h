@@ -211,6 +211,15 @@ class Document {
   size_t base_vertex_count() const { return base_vertices_; }
   // A face halved by a refinement (its triangle is degenerate; its halves show it now).
   bool retired(uint32_t f) const { return retired_.count(f) != 0; }
+  // Which edges of face f paint never crosses (bit k: edge k, corners k and k + 1): open
+  // borders, non-manifold edges, group changes, user marks. Clients get these (EDGES, §9.3) so
+  // that stroke feedback walks the surface as the engine does.
+  uint8_t boundary_mask(uint32_t f) const {
+    uint8_t m = 0;
+    for (int k = 0; k < 3; ++k)
+      if (topology_.is_boundary(f, k)) m = uint8_t(m | (1u << k));
+    return m;
+  }
   // The mesh as loaded (before any refinement): what a client receives before the records.
   Mesh base_mesh() const;
   const Topology& topology() const { return topology_; }

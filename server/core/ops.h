@@ -32,6 +32,10 @@ struct StrokeOp {
   Rgba8 color{0, 0, 0, 255};
   float opacity = 1.0f;           // 0..1, composited once per stroke (once per gesture)
   bool laser = false;             // paint through the model (both sides, every layer)
+  // "Paint everything under the brush" (PROTOCOL.md §4.1): every surface the stroke's centre line
+  // passes over seeds the walk (not only the one under its first point); the walk still never
+  // crosses a boundary edge. Off: the smart brush, paint stays on the surface it started on.
+  bool under = false;
   // A gesture: the pieces of one drag, sent as they are drawn, are one stroke (PROTOCOL.md §4.1):
   // a later piece's walk continues the surface the gesture is on, its opacity composites once
   // over the whole gesture, and undo / redo take the whole gesture. 0: a stroke of its own. The

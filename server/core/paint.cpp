@@ -74,6 +74,22 @@ bool triangle_within(const glm::vec2 t[3], std::span<const glm::vec2> line, floa
   return false;
 }
 
+std::vector<glm::vec2> centre_samples(std::span<const glm::vec2> line, float radius) {
+  std::vector<glm::vec2> out;
+  if (line.empty()) return out;
+  double total = 0.0;
+  for (size_t i = 0; i + 1 < line.size(); ++i) total += double(glm::length(line[i + 1] - line[i]));
+  const double step = std::max({1.0, double(radius) * 0.5, total / 4096.0});
+  for (size_t i = 0; i < line.size(); ++i) {
+    out.push_back(line[i]);
+    if (i + 1 == line.size()) break;
+    const glm::vec2 a = line[i], b = line[i + 1];
+    const double len = double(glm::length(b - a));
+    for (double t = step; t < len; t += step) out.push_back(a + (b - a) * float(t / len));
+  }
+  return out;
+}
+
 glm::mat4 frame_projection(const PatchFrame& fr, int view_width, int view_height) {
   // Camera NDC -> screen pixels -> frame coordinates -> patch NDC, all affine in (x, y):
   // [X, Y] = L [x, y] + t, applied to clip coordinates as X_c = L00 x_c + L01 y_c + t0 w_c.

@@ -31,6 +31,11 @@ float triangle_segment_distance(const glm::vec2 t[3], glm::vec2 a, glm::vec2 b);
 // does and skips segments whose boxes are farther than reach (the face walk's hot test).
 bool triangle_within(const glm::vec2 t[3], std::span<const glm::vec2> line, float reach);
 
+// Where "paint everything under the brush" looks for surfaces (PROTOCOL.md §4.1): every point of
+// the polyline, and along each segment every `step` px from its start (its end excluded), with
+// step = max(1, radius / 2, total length / 4096). Clients run the same sampling for feedback.
+std::vector<glm::vec2> centre_samples(std::span<const glm::vec2> line, float radius);
+
 // Where a patch lies on the screen: box [x0, x1] x [y0, y1] in pixels covered by image.width x
 // image.height texels (so sx = width / (x1 - x0) texels per pixel).
 // A patch's frame on the screen: axes ax and ay = ax rotated a quarter turn (screen y points

@@ -27,6 +27,13 @@ namespace {
 std::string dump(const json& j) { return j.dump(-1, ' ', false, json::error_handler_t::replace); }
 
 
+// EDGES (§9.3): every face's boundary mask, faces 0..F'-1.
+FramePtr edges_frame(const Document& doc, uint32_t seq) {
+  std::vector<uint8_t> masks(doc.entries().size());
+  for (uint32_t f = 0; f < masks.size(); ++f) masks[f] = doc.boundary_mask(f);
+  return binary_frame(protocol::edges_message(seq, masks));
+}
+
 // The refinement records of an operation (or all of them, in a snapshot): [face, edge, vertex,
 // x, y, z] each, applied in order (PROTOCOL.md §9.9).
 json refine_json(uint32_t seq, const std::vector<Refinement>& rs) {
@@ -267,6 +274,8 @@ void DocHost::join(uint32_t client, uint32_t user) {
   s->outs.push_back({Out::One, client, binary_frame(protocol::mesh_message(seq, faces_, vertices_, *draco_))});
   if (!doc.refinements().empty())
     s->outs.push_back({Out::One, client, text_frame(dump(refine_json(seq, doc.refinements())))});
+  // Boundary edges (open borders, groups, user marks): clients walk the surface for feedback.
+  s->outs.push_back({Out::One, client, edges_frame(doc, seq)});
   push_slot(s, {}, false);
   s = std::make_shared<Slot>();
   std::vector<PatchId> ids;
@@ -328,6 +337,8 @@ void DocHost::op(uint32_t client, uint32_t user, json id, Operation op, std::chr
   for (PatchId p : send) add_patch_out(*s, Out::All, 0, p, encode);
   // Records before the FACES frame that names the new faces (session version 2, PROTOCOL.md §9.9).
   if (!delta.refinements.empty()) s->outs.push_back({Out::All, 0, text_frame(dump(refine_json(seq, delta.refinements)))});
+  // Marked or cleared boundary edges (the operation, its undo or redo): every face's masks again.
+  if (!delta.boundaries.empty()) s->outs.push_back({Out::All, 0, edges_frame(*doc_, seq)});
   // A delta's FACES are packed only when large (a dunk, a big fill): packing a stroke's few
   // hundred faces would add a millisecond or two to its round trip for a few kilobytes.
   add_faces_out(*s, Out::All, 0, protocol::faces_message(seq, delta.faces), encode, 4096);

@@ -5,6 +5,7 @@
 //
 //   node tests/node/snapshot_client.mjs PORT [MESH.obj|-] [DOC]   (needs: npm install ws draco3d pngjs)
 import fs from 'node:fs';
+import zlib from 'node:zlib';
 import WebSocket from 'ws';
 import draco3d from 'draco3d';
 import pngjs from 'pngjs';
@@ -145,6 +146,10 @@ async function handle(data, isBinary) {
     } else if (h.kind === 3) {
       const f = (h.b & 2) ? decodeFaces(await unpackFaces(ab, h), { ...h, b: h.b & ~2 }) : decodeFaces(ab, h);
       if (f.snapshot) { applyFaces(f); state.seq = f.seq; } else state.pending = f;
+    } else if (h.kind === 4) {
+      const t = zlib.inflateSync(Buffer.from(ab, 16));
+      if (t.length !== h.a) fail(`EDGES of ${h.a} faces inflates to ${t.length} bytes`);
+      state.edges = t;
     } else fail('unknown kind ' + h.kind);
     return;
   }

@@ -8,6 +8,7 @@ import { Model } from './model.js';
 import { CameraRig, PRESETS } from './camera.js';
 import { decodeMesh, dracoModule } from './draco.js';
 import { Overlay } from './overlay.js';
+import { Topology, PieceWalk, centreSamples } from './walk.js';
 import { Presence } from './presence.js';
 import * as docs from './docs.js';
 
@@ -53,7 +54,7 @@ const scene = new THREE.Scene();
 const camera = new THREE.PerspectiveCamera(35, 1, 0.01, 100);
 const rig = new CameraRig(camera);
 const atlas = new Atlas(renderer, { size: Number(params.get('atlas')) || 2048, layers: 1 });
-const overlay = new Overlay($('overlay'));
+const overlay = new Overlay(renderer);
 const model = new Model(atlas, overlay.texture, { flat });
 const presence = new Presence(scene, $('labels'), $('people'), $('people-count'));
 presence.setMe(myName, myColor);
@@ -85,7 +86,8 @@ function frame() {
   if (!needRender) return;
   needRender = false;
   if (overlay.dirty) overlay.upload();
-  model.material.uniforms.overlayOn.value = overlay.active ? 1 : 0;
+  // 1: feedback on the faces the walks keep; 2: everywhere under the brush (the laser).
+  model.material.uniforms.overlayOn.value = !overlay.active ? 0 : overlay.anyLaser() ? 2 : 1;
   presence.update(camera, rig, model.radius || 1);
   renderer.render(scene, camera);
 }
@@ -248,6 +250,7 @@ const session = new Session(docId, userToken, {
   },
   // Faces halved where a stroke needed it (big faces): the mesh grows, nothing looks different.
   onRefine(j) { model.refine(j.records); app.faces = model.faces; },
+  onEdges(masks) { model.setEdges(masks); },
   onPresence(j) { presence.set(j); render(); },
   onLeave(j) { presence.remove(j.client); render(); },
   onRenamed(j) { setName(j.name); docs.remember(docId, j.name); },
@@ -325,7 +328,7 @@ const BRUSH_KEY = 'chameleon.brush';
 let brushReady = false;   // nothing is saved before the stored settings are read
 function saveBrush() {
   if (!brushReady) return;
-  try { localStorage.setItem(BRUSH_KEY, JSON.stringify({ color: color(), size: size(), opacity: Number($('opacity').value) })); } catch (e) { /* private mode */ }
+  try { localStorage.setItem(BRUSH_KEY, JSON.stringify({ color: color(), size: size(), opacity: Number($('opacity').value), under: $('under').checked })); } catch (e) { /* private mode */ }
 }
 function loadBrush() {
   let b = null;
@@ -334,7 +337,9 @@ function loadBrush() {
   if (typeof b.color === 'string' && /^#[0-9a-f]{6}$/i.test(b.color)) setColor(b.color);
   if (Number.isFinite(b.size)) setSize(b.size);
   if (Number.isFinite(b.opacity)) setOpacity(b.opacity);
+  if (typeof b.under === 'boolean') $('under').checked = b.under;
 }
+$('under').addEventListener('change', () => saveBrush());
 loadBrush();
 brushReady = true;
 
@@ -406,7 +411,7 @@ canvas.addEventListener('pointerdown', (e) => {
   pointers.set(e.pointerId, p);
   if (pointers.size === 2) {
     // A second finger: the gesture is a pinch; a stroke just begun is dropped.
-    if (drag && drag.kind === 'paint' && stroke && !stroke.sentAny) { stroke = null; overlay.setCurrent(null); }
+    if (drag && drag.kind === 'paint' && stroke && !stroke.sentAny) { dropWalk(stroke); stroke = null; overlay.setCurrent(null); }
     else if (drag && drag.kind === 'paint') finishStroke();
     const [a, b] = [...pointers.values()];
     drag = { kind: 'pinch', dist: Math.hypot(a.x - b.x, a.y - b.y), mid: { x: (a.x + b.x) / 2, y: (a.y + b.y) / 2 } };
@@ -429,8 +434,10 @@ canvas.addEventListener('pointerdown', (e) => {
   stroke = {
     points: [[p.x, p.y]], radius: Math.max(0.5, size() / 2), color: color(), opacity: opacity(), laser: tool === 'laser',
     pressure, pen: e.pointerType === 'pen', lastMove: performance.now(), started: performance.now(), view: rig.version,
-    wireCamera: rig.wire(), gesture: (gestureSeq = gestureSeq % 4294967295 + 1),
+    wireCamera: rig.wire(), gesture: (gestureSeq = gestureSeq % 4294967295 + 1), under: $('under').checked,
   };
+  startWalk(stroke, null);
+  walkAdd(stroke, stroke.points);
   overlay.setCurrent(stroke);
   armPause();
   render();
@@ -443,13 +450,16 @@ canvas.addEventListener('pointermove', (e) => {
   if (!drag) { hoverPresence(p); return; }
   if (drag.kind === 'paint' && stroke) {
     const evs = e.getCoalescedEvents ? e.getCoalescedEvents() : [e];
+    const added = [];
     for (const ce of (evs.length ? evs : [e])) {
       const q = [ce.offsetX, ce.offsetY];
       const last = stroke.points[stroke.points.length - 1];
-      if (Math.hypot(q[0] - last[0], q[1] - last[1]) < 0.75) continue;
+      if (last && Math.hypot(q[0] - last[0], q[1] - last[1]) < 0.75) continue;
       stroke.points.push(q);
+      added.push(q);
       if (stroke.pen && $('pressure').checked) stroke.pressure = Math.max(stroke.pressure, ce.pressure || 0.5);
     }
+    walkAdd(stroke, added);
     stroke.lastMove = performance.now();
     overlay.setCurrent(stroke);
     armPause();
@@ -504,21 +514,83 @@ function flushStroke(why) {
   if (!stroke || stroke.points.length === 0) return;
   if (app.holdStrokes && why !== 'up') return;   // test hook: keep the stroke local (feedback only)
   if (why === 'view' && stroke.view === rig.version) return;
-  if (stroke.sentAny && stroke.points.length === 1) { if (why === 'up' || why === 'view') stroke.points = []; return; }
+  if (stroke.sentAny && stroke.points.length === 1) {
+    // Only the joint with the piece before: nothing new to send.
+    if (why === 'up' || why === 'view') { dropWalk(stroke); stroke.points = []; }
+    return;
+  }
   const s = stroke;
   const radius = s.pen ? Math.max(0.5, s.radius * s.pressure) : s.radius;
   const op = { op: 'stroke', camera: s.wireCamera, points: s.points, radius, color: s.color, opacity: s.opacity, laser: s.laser,
                gesture: s.gesture };
+  if (s.under) op.under = true;
   if (why === 'up') op.end = true;
-  const shown = overlay.addPending({ points: s.points, radius, color: s.color, opacity: s.opacity, view: s.view });
+  const w = s.walk;
+  const shown = overlay.addPending({ points: s.points, radius, color: s.color, opacity: s.opacity, view: s.view, laser: s.laser,
+                                     faces: w ? w.kept : [] });
   const quiet = s.sentAny ? ['off_model'] : [];   // a later piece of a stroke may leave the model
-  sendOp(op).catch((e) => reportError(e, quiet)).finally(() => { overlay.removePending(shown); render(); });
+  sendOp(op).catch((e) => reportError(e, quiet)).finally(() => { model.markFeedback(shown.faces, -1); overlay.removePending(shown); render(); });
   const last = s.points[s.points.length - 1];
+  // What the next piece's walk continues from (the server keeps the last piece that painted).
+  const prev = w && w.kept.length ? { view: s.view, faces: w.kept, front: w.front } : s.prevPiece;
   // The next piece starts where this one ended, in the current view.
-  stroke = { ...s, points: why === 'up' ? [] : [last], started: performance.now(), view: rig.version, wireCamera: rig.wire(), sentAny: true, pressure: s.pen ? 0.1 : 1 };
+  stroke = { ...s, points: why === 'up' ? [] : [last], started: performance.now(), view: rig.version, wireCamera: rig.wire(), sentAny: true,
+             pressure: s.pen ? 0.1 : 1, walk: null, prevPiece: prev };
   if (why === 'view') { stroke.points = []; }
+  if (why !== 'up') { startWalk(stroke, prev); walkAdd(stroke, stroke.points); }
   overlay.setCurrent(stroke.points.length ? stroke : null);
   render();
+}
+
+// ---- the feedback walk: the faces the server will paint (walk.js) -----------------------------
+let topo = null;
+function topology() {
+  if (!topo || topo.version !== model.topoVersion) topo = new Topology(model);
+  return topo;
+}
+// A stroke piece's walk, continuing `prev` (the gesture's last piece that painted) when drawn
+// from the same view with the smart brush. The laser paints through everything under the brush:
+// its feedback is not masked.
+function startWalk(s, prev) {
+  s.walk = null;
+  if (s.laser || !model.mesh) return;
+  const w = new PieceWalk(model, topology(), s.wireCamera, Math.max(0.5, s.radius));
+  w.marked = 0;
+  w.continued = !s.under && !!prev && prev.view === s.view && prev.faces.length > 0;
+  if (w.continued) {
+    const seeds = [];
+    for (const f of prev.faces) model.leaves(f, seeds);
+    w.seed(seeds, prev.front);
+  }
+  s.walk = w;
+}
+function walkAdd(s, pts) {
+  const w = s.walk;
+  if (!w || !pts.length) return;
+  const from = w.line.length;
+  w.extend(pts);
+  if (s.under) {
+    // Every surface the centre line passes over seeds the walk, each on the side it shows.
+    const seg = w.line.slice(Math.max(0, from - 1));
+    const fronts = [], backs = [];
+    for (const [x, y] of centreSamples(seg, w.reach - 1)) {
+      const hit = hitTest(x, y);
+      if (!hit) continue;
+      const f = hit.faceIndex;
+      (w.facing(f) === false ? backs : fronts).push(f);
+    }
+    if (fronts.length) w.seed(fronts, true);
+    if (backs.length) w.seed(backs, false);
+  } else if (w.front === null && !w.continued) {
+    for (const [x, y] of pts) {
+      const hit = hitTest(x, y);
+      if (hit) { const f = hit.faceIndex; w.seed([f], w.facing(f) !== false); break; }
+    }
+  }
+  if (w.kept.length > w.marked) { model.markFeedback(w.kept.slice(w.marked), 1); w.marked = w.kept.length; }
+}
+function dropWalk(s) {
+  if (s && s.walk) { model.markFeedback(s.walk.kept, -1); s.walk = null; }
 }
 
 async function doFill(p) {
@@ -661,6 +733,8 @@ window.addEventListener('drop', (e) => {
 Object.assign(app, {
   camera: () => rig.wire(),
   hit: (x, y) => !!hitTest(x, y),
+  hitDistance: (x, y) => { const h = hitTest(x, y); return h ? h.distance : 0; },
+  feedbackFaces: () => { let n = 0; for (const c of model.fbCount) n += c > 0; return n; },
   overlayActive: () => overlay.active,
   preset: (n) => rig.preset(n),
   bounds: () => model.centre ? { centre: model.centre.toArray(), radius: model.radius } : null,

@@ -8,7 +8,9 @@ const vertexShader = /* glsl */`
 attribute vec3 uvq;
 attribute vec4 slot;
 attribute float layer;
+attribute float fb;
 varying vec3 vUvq;
+flat varying float vFb;
 flat varying vec4 vSlot;
 flat varying float vLayer;
 varying vec3 vNormal;
@@ -16,6 +18,7 @@ void main() {
   vUvq = uvq;
   vSlot = slot;
   vLayer = layer;
+  vFb = fb;
   vNormal = normalMatrix * normal;
   gl_Position = projectionMatrix * modelViewMatrix * vec4(position, 1.0);
 }`;
@@ -32,14 +35,17 @@ uniform float flatShade;
 varying vec3 vUvq;
 flat varying vec4 vSlot;
 flat varying float vLayer;
+flat varying float vFb;
 varying vec3 vNormal;
 void main() {
   vec2 uv = vUvq.xy / vUvq.z;
   vec2 t = vSlot.xy + clamp(uv * vSlot.zw, vec2(0.5), max(vSlot.zw - 0.5, vec2(0.5)));
   vec3 c = texture(atlas, vec3(t / atlasSize, vLayer)).rgb;
-  if (overlayOn > 0.5) {
-    vec4 o = texture(overlay, gl_FragCoord.xy / viewport);
-    c = mix(c, o.rgb, o.a);
+  // Feedback shows on the faces the stroke's walk keeps (the faces the server will paint), or on
+  // every face under the brush for the laser (overlayOn 2).
+  if (overlayOn > 1.5 || (overlayOn > 0.5 && vFb > 0.5)) {
+    vec4 o = texture(overlay, gl_FragCoord.xy / viewport);   // premultiplied
+    c = c * (1.0 - o.a) + o.rgb;
   }
   if (flatShade < 0.5) {
     vec3 n = normalize(vNormal);
@@ -56,6 +62,9 @@ export class Model {
     this.faces = 0;
     this.mesh = null;
     this.refs = new Map();   // patch id -> number of faces using it
+    this.edgeMasks = null;   // per face, bit k: edge k is a boundary edge (EDGES, §9.3)
+    this.topoVersion = 0;    // bumped when faces or boundary edges change (the walk's topology)
+    this.fbCount = new Uint16Array(0);   // per face: strokes in flight whose walk keeps it
     this.material = new THREE.ShaderMaterial({
       vertexShader, fragmentShader,
       uniforms: {
@@ -76,6 +85,7 @@ export class Model {
     this.basePoints = positions.slice();
     this.baseIndex = index.slice();
     this.retired = new Uint8Array(index.length / 3);
+    this.children = new Map();   // retired face -> its first half (the second is first + 1)
     this.refined = 0;
     return this.buildGeometry(positions, index, null);
   }
@@ -102,6 +112,9 @@ export class Model {
                    facePatch: new Uint32Array(F + add).fill(0xffffffff) };
     keep.uvq.set(this.uvq.array); keep.slot.set(this.slot.array); keep.layer.set(this.layer.array); keep.facePatch.set(this.facePatch);
     const retired = new Uint8Array(F + add); retired.set(this.retired);
+    const masks = this.edgeMasks && new Uint8Array(F + add);
+    if (masks) masks.set(this.edgeMasks.subarray(0, Math.min(this.edgeMasks.length, F)));
+    const fb = new Uint16Array(F + add); fb.set(this.fbCount.subarray(0, Math.min(this.fbCount.length, F)));
     for (const [f, e, m, x, y, z] of records) {
       points[3 * m] = x; points[3 * m + 1] = y; points[3 * m + 2] = z;
       const k = [e, (e + 1) % 3, (e + 2) % 3];
@@ -122,14 +135,25 @@ export class Model {
       const p = keep.facePatch[f];
       if (p !== 0xffffffff) this.refs.set(p, (this.refs.get(p) || 0) + 1);   // two halves, one face gone
       keep.facePatch[f] = 0xffffffff;
+      // Boundary edges: a half keeps its parent's on the halves of the split edge and on the
+      // edge it keeps whole; the new edge between the halves is none (Topology::bisect).
+      if (masks) {
+        const bit = (i) => (masks[f] >> k[i]) & 1;
+        masks[F] = bit(0) | bit(2) << 2;
+        masks[F + 1] = bit(0) | bit(1) << 1;
+      }
+      fb[F] = fb[F + 1] = fb[f];
+      this.children.set(f, F);
       index.set([v[0], v[0], v[0]], 3 * f);
       retired[f] = 1;
       F += 2;
     }
     const refs = new Map(this.refs);
+    this.retired = retired;
+    if (masks) this.edgeMasks = masks;
+    this.fbCount = fb;
     this.buildGeometry(points, index, keep);
     this.refs = refs;
-    this.retired = retired;
     this.refined += records.length;
   }
 
@@ -158,6 +182,12 @@ export class Model {
     g.setAttribute('uvq', this.uvq);
     g.setAttribute('slot', this.slot);
     g.setAttribute('layer', this.layer);
+    if (this.fbCount.length !== F) { const c = new Uint16Array(F); c.set(this.fbCount.subarray(0, Math.min(F, this.fbCount.length))); this.fbCount = c; }
+    this.fb = new THREE.BufferAttribute(new Float32Array(3 * F), 1);
+    this.fb.setUsage(THREE.DynamicDrawUsage);
+    for (let f = 0; f < F; f++) if (this.fbCount[f]) this.fb.array[3 * f] = this.fb.array[3 * f + 1] = this.fb.array[3 * f + 2] = 1;
+    g.setAttribute('fb', this.fb);
+    this.topoVersion++;
     g.computeBoundingBox();
     g.computeBoundingSphere();
     this.facePatch = keep ? keep.facePatch : new Uint32Array(F).fill(0xffffffff);
@@ -170,6 +200,39 @@ export class Model {
     this.centre = bb.getCenter(new THREE.Vector3());
     this.radius = Math.max(bb.getSize(new THREE.Vector3()).length() / 2, 1e-6);
     return this.mesh;
+  }
+
+  // EDGES (§9.3): the boundary masks of faces 0..F'-1 (the snapshot's, or all again after a
+  // boundary operation).
+  setEdges(masks) {
+    const m = new Uint8Array(this.faces);
+    m.set(masks.subarray(0, Math.min(masks.length, this.faces)));
+    this.edgeMasks = m;
+    this.topoVersion++;
+  }
+
+  // The faces that show what face f showed: f itself, or the halves it was refined into.
+  leaves(f, out = []) {
+    const c = this.children && this.children.get(f);
+    if (c === undefined) out.push(f); else { this.leaves(c, out); this.leaves(c + 1, out); }
+    return out;
+  }
+
+  // Feedback marks: a stroke in flight adds its walk's faces (+1) and takes them off (-1) when
+  // its delta has been shown; the shader shows the overlay on marked faces only.
+  markFeedback(faces, delta) {
+    if (!this.fb || !faces.length) return;
+    const a = this.fb.array, c = this.fbCount;
+    let lo = Infinity, hi = -1;
+    for (const f0 of faces) {
+      for (const f of (this.children && this.children.has(f0) ? this.leaves(f0) : [f0])) {
+        if (f >= c.length) continue;
+        const was = c[f] > 0;
+        c[f] = Math.max(0, c[f] + delta);
+        if ((c[f] > 0) !== was) { a[3 * f] = a[3 * f + 1] = a[3 * f + 2] = c[f] > 0 ? 1 : 0; lo = Math.min(lo, f); hi = Math.max(hi, f); }
+      }
+    }
+    if (hi >= 0) { this.fb.addUpdateRange(3 * lo, 3 * (hi - lo + 1)); this.fb.needsUpdate = true; }
   }
 
   live(id) {

@@ -1,8 +1,8 @@
 // The WebSocket session of one document (protocol/PROTOCOL.md §9): handshake, snapshot, binary
-// frames (MESH, PATCH, FACES), deltas, presence, requests with ids, automatic reconnect.
+// frames (MESH, PATCH, FACES, EDGES), deltas, presence, requests with ids, automatic reconnect.
 // It decodes frames and hands them to the callbacks; it computes no paint.
 
-export const KIND_MESH = 1, KIND_PATCH = 2, KIND_FACES = 3;
+export const KIND_MESH = 1, KIND_PATCH = 2, KIND_FACES = 3, KIND_EDGES = 4;
 
 export function parseHeader(ab) {
   if (ab.byteLength < 16) throw new Error('binary message shorter than its header');
@@ -161,7 +161,14 @@ export class Session {
         this.pendingFaces = f;
         return;
       }
-      throw new Error('unknown binary kind ' + h.kind);
+      if (h.kind === KIND_EDGES) {
+        // Boundary edges of every face (§9.3): one byte per face, bit k for edge k, deflated.
+        const stream = new Blob([new Uint8Array(data, 16)]).stream().pipeThrough(new DecompressionStream('deflate'));
+        const masks = new Uint8Array(await new Response(stream).arrayBuffer());
+        if (masks.length !== h.a) throw new Error(`EDGES of ${h.a} faces inflates to ${masks.length} bytes`);
+        return this.h.onEdges?.(masks);
+      }
+      return;   // a binary kind this client does not know: ignored (§1)
     }
     let j;
     try { j = JSON.parse(data); } catch (e) { throw new Error('the server sent text that is not JSON'); }

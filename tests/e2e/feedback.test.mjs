@@ -1,0 +1,102 @@
+// Feedback equals result (issue: one drag is one stroke): while a stroke is drawn, the client
+// shows it on exactly the faces the server will paint — it runs the engine's surface walk on its
+// copy of the mesh with the snapshot's boundary edges (EDGES). Measured as the issue asks: of the
+// pixels the held feedback changed by more than 24 levels from the unpainted view, at least 97 %
+// are so changed in the result, and the other way round; for the smart brush (paint stays on the
+// surface it started on) and "paint everything under the brush", on the sample's paw-to-body drag,
+// a drag over a silhouette, and across the parts of DamagedHelmet.
+import { createDoc, openDoc, shot, drag, settle, check, canvasBox } from './lib.mjs';
+
+const changedMask = (a, b, tol = 24) => {
+  const m = new Uint8Array(a.width * a.height);
+  for (let i = 0, p = 0; p < m.length; i += 4, p++) {
+    const d = Math.max(Math.abs(a.data[i] - b.data[i]), Math.abs(a.data[i + 1] - b.data[i + 1]), Math.abs(a.data[i + 2] - b.data[i + 2]));
+    m[p] = d > tol ? 1 : 0;
+  }
+  return m;
+};
+
+// Draws `pts` (fractions of the canvas) held, screenshots the feedback, lets go, screenshots the
+// result; returns the agreement both ways.
+async function feedbackVsResult(page, frac, { under, size = 14, name }) {
+  const box = await canvasBox(page);
+  const pts = frac.map(([fx, fy]) => [Math.round(fx * box.width), Math.round(fy * box.height)]);
+  await page.locator('#under').evaluate((el, v) => { el.checked = v; el.dispatchEvent(new Event('change', { bubbles: true })); }, under);
+  await page.locator('#size').evaluate((el, v) => { el.value = String(v); el.dispatchEvent(new Event('input', { bubbles: true })); }, size);
+  await page.locator('#color').evaluate((el) => { el.value = '#1060f0'; el.dispatchEvent(new Event('input', { bubbles: true })); });
+  await settle(page);
+  const before = await shot(page, name + '-0-before');
+  await page.evaluate(() => { window.chameleon.holdStrokes = true; });
+  await drag(page, pts, { steps: 24, hold: true });
+  await page.evaluate(() => new Promise((r) => { window.chameleon.renderNow(); requestAnimationFrame(() => requestAnimationFrame(r)); }));
+  const fb = await shot(page, name + '-1-feedback');
+  const seq0 = await page.evaluate(() => window.chameleon.seq);
+  await page.evaluate(() => { window.chameleon.holdStrokes = false; });
+  await page.mouse.up();
+  await page.waitForFunction((s) => window.chameleon.seq > s || window.chameleon.pending === 0, seq0, { timeout: 20000 });
+  await settle(page);
+  const res = await shot(page, name + '-2-result');
+  const F = changedMask(fb, before), R = changedMask(res, before);
+  let f = 0, r = 0, both = 0;
+  for (let i = 0; i < F.length; i++) { f += F[i]; r += R[i]; both += F[i] & R[i]; }
+  const fr = f ? both / f : 1, rf = r ? both / r : 1;
+  console.log(`  ${name} (${under ? 'under the brush' : 'smart brush'}): feedback changed ${f} px, result ${r} px; ` +
+    `${(100 * fr).toFixed(1)} % of the feedback's in the result, ${(100 * rf).toFixed(1)} % of the result's in the feedback`);
+  return { f, r, fr, rf };
+}
+
+function agree(m, what) {
+  check(m.fr >= 0.97 && m.rf >= 0.97,
+    `${what}: ${(100 * m.fr).toFixed(1)} % of the ${m.f} pixels the feedback changed are changed in the result, ` +
+    `${(100 * m.rf).toFixed(1)} % of the result's ${m.r} in the feedback (need 97 % both ways)`);
+}
+
+// The sample in its front view (the bunny seen from its side, facing left): a drag from the near
+// front paw up over the chest, and a drag from the head up across the far ear behind it.
+const PAW_TO_BODY = [[0.345, 0.79], [0.37, 0.72], [0.42, 0.64], [0.47, 0.58]];
+const HEAD_TO_EAR = [[0.30, 0.42], [0.33, 0.33], [0.36, 0.27], [0.40, 0.24]];
+
+export const tests = [
+  {
+    name: 'feedback equals result: paw to body and over a silhouette, both brush modes',
+    async run(browser) {
+      const out = {};
+      for (const under of [false, true]) {
+        for (const [label, pts] of [['paw-to-body', PAW_TO_BODY], ['over-silhouette', HEAD_TO_EAR]]) {
+          const doc = await createDoc('bunny-npm-lowres.obj');
+          const page = await openDoc(browser, doc.id);
+          const m = await feedbackVsResult(page, pts, { under, name: `fb-${label}-${under ? 'under' : 'smart'}` });
+          check(m.r > 200, `${label}: the result painted only ${m.r} pixels`);
+          agree(m, `${label}, ${under ? 'under the brush' : 'smart brush'}`);
+          out[label + (under ? '-under' : '-smart')] = m.r;
+          check(page.errors.length === 0, 'page errors: ' + page.errors.join(' | '));
+          await page.context().close();
+        }
+      }
+      // The modes differ where they should: under the brush paints the surfaces the smart brush
+      // leaves alone (the body past the paw).
+      check(out['paw-to-body-under'] > out['paw-to-body-smart'] * 1.2,
+        `under the brush painted ${out['paw-to-body-under']} px on the paw-to-body drag, the smart brush ${out['paw-to-body-smart']}`);
+    },
+  },
+  {
+    name: 'feedback equals result across the parts of DamagedHelmet, both brush modes',
+    async run(browser) {
+      const painted = {};
+      for (const under of [false, true]) {
+        const doc = await createDoc('gltf/DamagedHelmet.glb');
+        const page = await openDoc(browser, doc.id);
+        // From the left side piece across the visor and the dome to the right side piece.
+        const m = await feedbackVsResult(page, [[0.33, 0.45], [0.45, 0.47], [0.55, 0.43], [0.67, 0.45]],
+          { under, size: 12, name: `fb-helmet-${under ? 'under' : 'smart'}` });
+        check(m.r > 60, `the result painted only ${m.r} pixels`);
+        painted[under ? 'under' : 'smart'] = m.r;
+        agree(m, `DamagedHelmet, ${under ? 'under the brush' : 'smart brush'}`);
+        check(page.errors.length === 0, 'page errors: ' + page.errors.join(' | '));
+        await page.context().close();
+      }
+      // The smart brush stays on the part the drag started on; under the brush paints them all.
+      check(painted.under > 2 * painted.smart, `under the brush painted ${painted.under} px, the smart brush ${painted.smart}`);
+    },
+  },
+];
