@@ -389,3 +389,45 @@ TEST(Gesture, TranslucentPiecesCompositeOnce) {
     }
   }
 }
+
+// "Paint everything under the brush" (StrokeOp::under, PROTOCOL.md §4.1): every surface the
+// centre line passes over is painted, where the smart brush stays on the one it started on; a
+// boundary edge still stops the paint's spread.
+TEST(Under, PaintsEverySurfaceTheCentrePassesOver) {
+  for (bool under : {false, true}) {
+    Mesh m;
+    add_grid(m, 8, -1.5f, 0.0f, 0.5f);  // front sheet, left half
+    add_grid(m, 8, -2.0f, 2.0f, 0.0f);  // back sheet, wider
+    auto doc = open_document(std::move(m));
+    apply_ok(*doc, DunkOp{kWhite});
+    StrokeOp op = stroke(kFront, line_points(on_screen({-0.8f, 0.0f, 0.5f}), on_screen({1.2f, 0.0f, 0.0f}), 24), 6, kRed);
+    op.under = under;
+    apply_ok(*doc, op);
+    const Image im = doc->render(kFront);
+    const glm::vec2 front_px = on_screen({-0.5f, 0.0f, 0.5f}), back_px = on_screen({0.9f, 0.0f, 0.0f});
+    EXPECT_TRUE(same_rgb(im.at(int(front_px.x), int(front_px.y)), kRed, 24)) << "under " << under;
+    EXPECT_EQ(same_rgb(im.at(int(back_px.x), int(back_px.y)), kRed, 24), under)
+        << (under ? "under the brush paints the sheet behind" : "the smart brush stays on the front sheet");
+  }
+}
+
+TEST(Under, StopsAtABoundaryEdge) {
+  Mesh m;
+  add_grid(m, 8, -2.0f, 2.0f, 0.0f);
+  // Mark the grid's middle column line (x = 0: vertex column 4) as a boundary.
+  BoundaryOp cut;
+  for (uint32_t j = 0; j < 8; ++j) cut.edges.push_back({j * 9 + 4, (j + 1) * 9 + 4});
+  auto doc = open_document(std::move(m));
+  apply_ok(*doc, DunkOp{kWhite});
+  apply_ok(*doc, cut);
+  // A vertical stroke just left of the cut, its brush reaching well across it.
+  const glm::vec2 top = on_screen({-0.06f, 0.6f, 0.0f}), bottom = on_screen({-0.06f, -0.6f, 0.0f});
+  const float r = 3.0f * (on_screen({0.0f, 0.0f, 0.0f}).x - on_screen({-0.06f, 0.0f, 0.0f}).x);
+  StrokeOp op = stroke(kFront, line_points(top, bottom, 24), r, kRed);
+  op.under = true;
+  apply_ok(*doc, op);
+  const Image im = doc->render(kFront);
+  const glm::vec2 left = on_screen({-0.1f, 0.0f, 0.0f}), right = on_screen({0.05f, 0.0f, 0.0f});
+  EXPECT_TRUE(same_rgb(im.at(int(left.x), int(left.y)), kRed, 24));
+  EXPECT_TRUE(same_rgb(im.at(int(right.x), int(right.y)), kWhite, 8)) << "paint crossed the marked edge";
+}

@@ -658,6 +658,24 @@ TEST(ProtocolRobustness, MutatedOpsNeverThrow) {
 // Packed FACES (PROTOCOL.md §9.3, flag bit 1) give back the plain message byte for byte, whatever
 // the floats hold (every bit pattern: the state hash is over these exact bytes), and a packed
 // message that lies about its count or is corrupt is refused.
+TEST(Wire, EdgesRoundTripAndRefuseWhatIsNotOne) {
+  std::vector<uint8_t> masks(5000, 0);
+  for (size_t i = 0; i < masks.size(); i += 7) masks[i] = uint8_t(i % 8);
+  const std::string msg = protocol::edges_message(12, masks);
+  EXPECT_LT(msg.size(), 16 + masks.size() / 4) << "deflated";
+  auto back = protocol::decode_edges(msg);
+  ASSERT_TRUE(back);
+  EXPECT_EQ(*back, masks);
+  EXPECT_EQ(protocol::parse_header(msg)->seq, 12u);
+  std::string cut = msg.substr(0, msg.size() - 3);
+  EXPECT_FALSE(protocol::decode_edges(cut));
+  std::string lie = msg;
+  lie[8] = char(lie[8] + 1);  // a count the stream does not inflate to
+  EXPECT_FALSE(protocol::decode_edges(lie));
+  std::vector<uint8_t> bad(10, 9);  // a mask with a bit past edge 2
+  EXPECT_FALSE(protocol::decode_edges(protocol::edges_message(1, bad)));
+}
+
 TEST(Wire, PackedFacesUnpackToTheSameBytes) {
   std::mt19937 rng(3);
   for (size_t n : {size_t(256), size_t(1000), size_t(20000)}) {

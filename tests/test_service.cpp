@@ -49,6 +49,15 @@ class FakePeer : public Peer {
       if (j.value("type", "") == type) out.push_back(std::move(j));
     return out;
   }
+  // The boundary masks of the latest EDGES message (PROTOCOL.md §9.3), empty if none came.
+  std::vector<uint8_t> last_edges() const {
+    std::vector<uint8_t> out;
+    for (const FramePtr& f : frames())
+      if (f->binary)
+        if (auto h = protocol::parse_header(f->bytes); h && h->kind == protocol::Kind::Edges)
+          if (auto e = protocol::decode_edges(f->bytes)) out = std::move(*e);
+    return out;
+  }
   size_t binary_count(protocol::Kind k) const {
     size_t n = 0;
     for (const FramePtr& f : frames())
@@ -178,6 +187,8 @@ TEST(Service, AWholeSessionWithoutASocket) {
     EXPECT_EQ(p->of_type("welcome")[0]["v"], protocol::kSessionVersion);
     EXPECT_EQ(p->binary_count(protocol::Kind::Mesh), 1u);
     EXPECT_EQ(p->binary_count(protocol::Kind::Faces), 1u);
+    EXPECT_EQ(p->binary_count(protocol::Kind::Edges), 1u);
+    EXPECT_EQ(p->last_edges().size(), p->of_type("welcome")[0]["faces"].get<size_t>()) << "a mask per face";
     EXPECT_EQ(p->of_type("snapshot").size(), 1u);
   }
   const Camera cam = look_at_camera({0, 0.3f, 3.0f}, {0, 0.3f, 0}, {0, 1, 0}, 35.0f, 640, 480, 0.1f, 100.0f);
@@ -202,6 +213,26 @@ TEST(Service, AWholeSessionWithoutASocket) {
     ASSERT_EQ(acks.size(), i == 0 ? 2u : 1u);
     EXPECT_EQ(acks[0]["id"], i + 1);
   }
+  // A marked edge: every client gets the masks again, with that edge cut on both its faces.
+  {
+    const Mesh mesh = std::get<Mesh>(load_mesh_file(mesh_path("spot/spot_triangulated.obj")));
+    const auto before = peers[1]->last_edges();
+    ASSERT_FALSE(before.empty());
+    uint32_t f = 0;
+    while (f < before.size() && before[f] != 0) ++f;  // a face with no boundary edge yet
+    ASSERT_LT(f, before.size());
+    chans[0]->op(5, BoundaryOp{{{mesh.faces[f][0], mesh.faces[f][1]}}, true});
+    hub->drain();
+    const auto after = peers[1]->last_edges();
+    ASSERT_EQ(after.size(), before.size());
+    EXPECT_EQ(after[f], 1u) << "edge 0 of face " << f << " is a boundary now";
+    size_t changed = 0;
+    for (size_t i = 0; i < after.size(); ++i) changed += after[i] != before[i];
+    EXPECT_EQ(changed, 2u) << "the face and its neighbour across the edge";
+    chans[0]->op(6, UndoOp{});
+    hub->drain();
+    EXPECT_EQ(peers[1]->last_edges(), before) << "the undo clears it again";
+  }
   // A late joiner's snapshot is the state after all of it.
   auto late = std::make_shared<FakePeer>();
   auto late_chan = hub->join(id, "", late);
@@ -210,7 +241,7 @@ TEST(Service, AWholeSessionWithoutASocket) {
   hub->drain();
   ASSERT_EQ(late->of_type("hash").size(), 1u);
   EXPECT_EQ(late->of_type("hash")[0]["hash"], peers[1]->of_type("hash")[0]["hash"]);
-  EXPECT_EQ(late->of_type("welcome")[0]["seq"], 4);
+  EXPECT_EQ(late->of_type("welcome")[0]["seq"], 6);
   // Deletion: everyone is told, then closed with 4410; the document is gone.
   EXPECT_FALSE(hub->remove(id).has_value());
   hub->drain();

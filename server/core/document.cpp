@@ -1176,6 +1176,27 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
     }
   d.times.patch_allocation = ms_since(t);
 
+  // A neighbour across a seam of one texture (the same patch, other UVs along the shared edge:
+  // an imported texture's island border) shows other texels there: in the gutter they would
+  // bleed into the face's edge pixels, which showed the face's own island before. Such gutters
+  // are dilated from the face's own texels.
+  auto uv_seam = [&](uint32_t f, int k, uint32_t n) {
+    const FaceEntry& a = entries_[f];
+    const FaceEntry& b = entries_[n];
+    if (a.patch != b.patch) return false;
+    const glm::uvec3& wf = topology_.welded_face(f);
+    const glm::uvec3& wn = topology_.welded_face(n);
+    for (int c : {k, (k + 1) % 3}) {
+      int m = -1;
+      for (int j = 0; j < 3; ++j)
+        if (wn[j] == wf[c]) m = j;
+      if (m < 0) return true;
+      if (glm::any(glm::greaterThan(glm::abs(a.uv[size_t(c)] - b.uv[size_t(m)]), glm::vec2(1e-5f))))
+        return true;
+    }
+    return false;
+  };
+
   // 2c. Re-projection: render what the faces look like now, unlit, from the stroke's camera into
   //     each patch (paper 4.1 "bright light rendering"), with one ring of neighbours underneath
   //     so that the gutter holds real colour.
@@ -1214,7 +1235,8 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
         // into the gutter, and the face's silhouette pixels would change where nothing was
         // painted: such gutters are dilated from the face's own texels instead.
         ScreenTri st;
-        if (project_face(mesh_, n, vp, cam.width, cam.height, st) && st.front() == painted[i].st.front())
+        if (project_face(mesh_, n, vp, cam.width, cam.height, st) && st.front() == painted[i].st.front() &&
+            !uv_seam(f, k, n))
           add(ring_batch, ring, n);
       }
     }

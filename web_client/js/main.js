@@ -527,7 +527,7 @@ function flushStroke(why) {
   if (why === 'up') op.end = true;
   const w = s.walk;
   const shown = overlay.addPending({ points: s.points, radius, color: s.color, opacity: s.opacity, view: s.view, laser: s.laser,
-                                     faces: w ? w.kept : [] });
+                                     faces: w ? w.kept : [], ramp: s.ramp });
   const quiet = s.sentAny ? ['off_model'] : [];   // a later piece of a stroke may leave the model
   sendOp(op).catch((e) => reportError(e, quiet)).finally(() => { model.markFeedback(shown.faces, -1); overlay.removePending(shown); render(); });
   const last = s.points[s.points.length - 1];
@@ -535,7 +535,7 @@ function flushStroke(why) {
   const prev = w && w.kept.length ? { view: s.view, faces: w.kept, front: w.front } : s.prevPiece;
   // The next piece starts where this one ended, in the current view.
   stroke = { ...s, points: why === 'up' ? [] : [last], started: performance.now(), view: rig.version, wireCamera: rig.wire(), sentAny: true,
-             pressure: s.pen ? 0.1 : 1, walk: null, prevPiece: prev };
+             pressure: s.pen ? 0.1 : 1, walk: null, prevPiece: prev, ramp: undefined };
   if (why === 'view') { stroke.points = []; }
   if (why !== 'up') { startWalk(stroke, prev); walkAdd(stroke, stroke.points); }
   overlay.setCurrent(stroke.points.length ? stroke : null);
@@ -587,7 +587,27 @@ function walkAdd(s, pts) {
       if (hit) { const f = hit.faceIndex; w.seed([f], w.facing(f) !== false); break; }
     }
   }
-  if (w.kept.length > w.marked) { model.markFeedback(w.kept.slice(w.marked), 1); w.marked = w.kept.length; }
+  if (w.kept.length > w.marked) {
+    const fresh = w.kept.slice(w.marked);
+    model.markFeedback(fresh, 1);
+    w.marked = w.kept.length;
+    // Texel density the new patch will have (at least what the faces show now, one a pixel at
+    // least): the brush's edge is as soft as one texel resampled, 1.5 / density px.
+    w.texels = w.texels || 0; w.pixels = w.pixels || 0;
+    const uvq = model.uvq.array;
+    for (const f of fresh) {
+      if (!w.project(f)) continue;
+      const px = Math.abs(w.area2()) / 2;
+      const p = atlas.get(model.facePatch[f]);
+      let tx = 0;
+      if (p) {
+        const uv = [0, 1, 2].map((k) => [uvq[9 * f + 3 * k] / uvq[9 * f + 3 * k + 2], uvq[9 * f + 3 * k + 1] / uvq[9 * f + 3 * k + 2]]);
+        tx = Math.abs((uv[1][0] - uv[0][0]) * (uv[2][1] - uv[0][1]) - (uv[1][1] - uv[0][1]) * (uv[2][0] - uv[0][0])) / 2 * p.srcW * p.srcH;
+      }
+      w.texels += Math.max(tx, px); w.pixels += px;
+    }
+    s.ramp = w.pixels > 0 ? 1.5 / Math.min(8, Math.max(1, Math.sqrt(w.texels / w.pixels))) : 1.5;
+  }
 }
 function dropWalk(s) {
   if (s && s.walk) { model.markFeedback(s.walk.kept, -1); s.walk = null; }

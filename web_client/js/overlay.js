@@ -139,9 +139,9 @@ export class Overlay {
       mesh.frustumCulled = false;
       const u = this.segMaterial.uniforms;
       u.radius.value = s.radius * k;
-      // The engine ramps over one texel, then the view resamples the patch bilinearly (about a
-      // texel a pixel when painted at this zoom): the edge seen is about 1.5 px soft.
-      u.ramp.value = 1.5 * k;
+      // The engine ramps over one texel, then the view resamples the patch bilinearly: the edge
+      // seen is about 1.5 texels soft (s.ramp: 1.5 / the patch's texels per pixel).
+      u.ramp.value = (s.ramp || 1.5) * k;
       u.reach.value = s.radius * k + 2 * k;
       r.setRenderTarget(this.cover);
       r.clear(true, false, false);
