@@ -1,3 +1,5 @@
+// Where feedback and result disagree (changed > 24 levels from BEFORE): red feedback only, green result only, blue both.
+//   node mismatch.mjs BEFORE.png FEEDBACK.png RESULT.png OUT.png
 import fs from 'node:fs'; import pngjs from 'pngjs';
 const [b, f, r, out] = process.argv.slice(2);
 const [B, F, R] = [b, f, r].map((x) => pngjs.PNG.sync.read(fs.readFileSync(x)));

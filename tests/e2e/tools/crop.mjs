@@ -1,3 +1,4 @@
+// Crops screenshots side by side, enlarged: node crop.mjs OUT.png X Y W H SCALE A.png [B.png ...]
 import fs from 'node:fs'; import pngjs from 'pngjs';
 const [out, x0, y0, w, h, k, ...files] = process.argv.slice(2);
 const imgs = files.map((f) => pngjs.PNG.sync.read(fs.readFileSync(f)));

@@ -1,3 +1,4 @@
+// Prints pixels of screenshots: node pixels.mjs A.png,B.png '[[x,y],...]'
 import fs from 'node:fs'; import pngjs from 'pngjs';
 const files = process.argv[2].split(','); const pts = JSON.parse(process.argv[3]);
 const imgs = files.map((f) => pngjs.PNG.sync.read(fs.readFileSync(f)));
