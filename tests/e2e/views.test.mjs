@@ -137,4 +137,45 @@ export const tests = [
       check((await page.evaluate(() => window.chameleon.seq)) === 0, 'a pinch paints nothing');
     },
   },
+  {
+    name: 'wheel zoom keeps the face under the cursor under it; two fingers turn the model',
+    async run(browser) {
+      const doc = await createDoc('bunny-npm-lowres.obj');
+      const page = await openDoc(browser, doc.id);
+      const box = await page.locator('#view').boundingBox();
+      // Off-centre points on the model (the head, the back, the tail side).
+      const spots = [[0.3, 0.42], [0.6, 0.5], [0.7, 0.7]].map(([fx, fy]) => [Math.round(fx * box.width), Math.round(fy * box.height)]);
+      let tried = 0;
+      for (const [x, y] of spots) {
+        const f0 = await page.evaluate(([x, y]) => window.chameleon.faceAt(x, y), [x, y]);
+        if (f0 < 0) continue;
+        tried++;
+        await page.mouse.move(box.x + x, box.y + y);
+        for (let i = 0; i < 6; i++) { await page.mouse.wheel(0, -240); await page.waitForTimeout(20); }
+        const f1 = await page.evaluate(([x, y]) => window.chameleon.faceAt(x, y), [x, y]);
+        for (let i = 0; i < 6; i++) { await page.mouse.wheel(0, 240); await page.waitForTimeout(20); }
+        const f2 = await page.evaluate(([x, y]) => window.chameleon.faceAt(x, y), [x, y]);
+        console.log(`  at (${x}, ${y}): face ${f0}, zoomed in ${f1}, out again ${f2}`);
+        check(f1 === f0 && f2 === f0, `the face under the cursor changed while zooming at (${x}, ${y}): ${f0} -> ${f1} -> ${f2}`);
+        await page.evaluate(() => window.chameleon.preset('front'));
+      }
+      check(tried >= 2, 'too few spots on the model');
+      // Two fingers moved together turn the model (and paint nothing).
+      const c0 = await page.evaluate(() => window.chameleon.camera());
+      await page.evaluate(({ w, h }) => {
+        const cv = document.getElementById('view');
+        const ev = (type, id, x, y) => cv.dispatchEvent(new PointerEvent(type, { pointerId: id, pointerType: 'touch', isPrimary: id === 21, clientX: x, clientY: y, bubbles: true, button: 0, buttons: type === 'pointerup' ? 0 : 1 }));
+        const r = cv.getBoundingClientRect();
+        const cx = r.left + w / 2, cy = r.top + h / 2;
+        ev('pointerdown', 21, cx - 40, cy); ev('pointerdown', 22, cx + 40, cy);
+        for (let i = 1; i <= 6; i++) { ev('pointermove', 21, cx - 40 + 15 * i, cy); ev('pointermove', 22, cx + 40 + 15 * i, cy); }
+        ev('pointerup', 21, cx + 50, cy); ev('pointerup', 22, cx + 130, cy);
+      }, { w: box.width, h: box.height });
+      const c1 = await page.evaluate(() => window.chameleon.camera());
+      const rot = Math.max(...[0, 1, 2, 4, 5, 6, 8, 9, 10].map((i) => Math.abs(c1.view[i] - c0.view[i])));
+      check(rot > 0.1, `a two-finger drag did not turn the model (${rot.toFixed(3)})`);
+      check((await page.evaluate(() => window.chameleon.seq)) === 0, 'a two-finger drag paints nothing');
+      check(page.errors.length === 0, 'page errors: ' + page.errors.join(' | '));
+    },
+  },
 ];

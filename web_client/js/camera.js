@@ -119,11 +119,23 @@ export class CameraRig {
     this.place();
   }
 
-  // Zooms by `factor` (< 1 closer) keeping the point under (x, y) in place on screen.
-  zoom(factor, x = this.width / 2, y = this.height / 2) {
+  // Zooms by `factor` (< 1 closer) keeping the point under (x, y) in place on screen: `at`, the
+  // model point there when there is one (the camera moves along the ray through it, so it stays
+  // exactly under the cursor), else the point of the target's plane.
+  zoom(factor, x = this.width / 2, y = this.height / 2, at = null) {
     const nd = THREE.MathUtils.clamp(this.distance * factor, this.radius * 0.02, this.radius * 40);
     const s = nd / this.distance;
     if (s === 1) return;
+    if (at) {
+      const c = this.camera;
+      c.position.sub(at).multiplyScalar(s).add(at);
+      this.target.sub(at).multiplyScalar(s).add(at);
+      this.distance = nd;
+      this.updateClip();
+      c.updateMatrixWorld(true);
+      this.changed();
+      return;
+    }
     const k = this.worldPerPixel();
     const q = this.camera.quaternion;
     const right = new THREE.Vector3(1, 0, 0).applyQuaternion(q), up = new THREE.Vector3(0, 1, 0).applyQuaternion(q);

@@ -473,8 +473,9 @@ canvas.addEventListener('pointermove', (e) => {
   } else if (drag.kind === 'pinch' && pointers.size >= 2) {
     const [a, b] = [...pointers.values()];
     const dist = Math.hypot(a.x - b.x, a.y - b.y), mid = { x: (a.x + b.x) / 2, y: (a.y + b.y) / 2 };
-    if (dist > 0 && drag.dist > 0) rig.zoom(drag.dist / dist, mid.x, mid.y);
-    rig.pan(mid.x - drag.mid.x, mid.y - drag.mid.y);
+    // Two fingers: pinching zooms about their midpoint, moving them together turns the model.
+    if (dist > 0 && drag.dist > 0) rig.zoom(drag.dist / dist, mid.x, mid.y, hitTest(mid.x, mid.y)?.point);
+    rig.rotate(drag.mid.x, drag.mid.y, mid.x, mid.y);
     drag.dist = dist; drag.mid = mid;
   }
 });
@@ -494,7 +495,8 @@ canvas.addEventListener('wheel', (e) => {
   e.preventDefault();
   if (!model.mesh) return;
   const dy = e.deltaMode === 1 ? e.deltaY * 16 : e.deltaY;
-  rig.zoom(Math.exp(dy * 0.0015), e.offsetX, e.offsetY);
+  // Toward the point under the cursor, which stays under it (the background: the target's plane).
+  rig.zoom(Math.exp(dy * 0.0015), e.offsetX, e.offsetY, hitTest(e.offsetX, e.offsetY)?.point);
 }, { passive: false });
 
 function armPause() {
@@ -680,6 +682,14 @@ function toggleMenu(menu, show) {
   menu.hidden = show === undefined ? !menu.hidden : !show;
 }
 document.addEventListener('pointerdown', (e) => { if (!e.target.closest('.menu-wrap')) for (const m of document.querySelectorAll('.menu')) m.hidden = true; });
+// Small screens: the panel is a sheet over the model, opened and closed from the header.
+function showPanel(open) {
+  $('panel').classList.toggle('open', open);
+  $('btn-panel').classList.toggle('on', open);
+  $('btn-panel').setAttribute('aria-expanded', String(open));
+}
+$('btn-panel').onclick = () => showPanel(!$('panel').classList.contains('open'));
+canvas.addEventListener('pointerdown', () => { if ($('panel').classList.contains('open')) showPanel(false); }, true);
 $('btn-docs').onclick = () => { docs.renderList($('docs-list'), docId); toggleMenu($('docs-menu')); };
 $('btn-open-sample').onclick = () => { location.href = '/?doc=sample'; };
 $('btn-export').onclick = () => toggleMenu($('export-menu'));
@@ -753,6 +763,7 @@ window.addEventListener('drop', (e) => {
 Object.assign(app, {
   camera: () => rig.wire(),
   hit: (x, y) => !!hitTest(x, y),
+  faceAt: (x, y) => { const h = hitTest(x, y); return h ? h.faceIndex : -1; },
   hitDistance: (x, y) => { const h = hitTest(x, y); return h ? h.distance : 0; },
   feedbackFaces: () => { let n = 0; for (const c of model.fbCount) n += c > 0; return n; },
   overlayActive: () => overlay.active,
