@@ -763,6 +763,8 @@ window.addEventListener('drop', (e) => {
 Object.assign(app, {
   camera: () => rig.wire(),
   hit: (x, y) => !!hitTest(x, y),
+  turn: (dx, dy) => rig.rotate(rig.width / 2, rig.height / 2, rig.width / 2 + dx, rig.height / 2 + dy),
+  setMinify: (on) => { model.material.uniforms.minify.value = on ? 1 : 0; render(); },
   faceAt: (x, y) => { const h = hitTest(x, y); return h ? h.faceIndex : -1; },
   hitDistance: (x, y) => { const h = hitTest(x, y); return h ? h.distance : 0; },
   feedbackFaces: () => { let n = 0; for (const c of model.fbCount) n += c > 0; return n; },

@@ -32,6 +32,7 @@ uniform sampler2D overlay;
 uniform vec2 viewport;
 uniform float overlayOn;
 uniform float flatShade;
+uniform float minify;
 varying vec3 vUvq;
 flat varying vec4 vSlot;
 flat varying float vLayer;
@@ -39,8 +40,30 @@ flat varying float vFb;
 varying vec3 vNormal;
 void main() {
   vec2 uv = vUvq.xy / vUvq.z;
-  vec2 t = vSlot.xy + clamp(uv * vSlot.zw, vec2(0.5), max(vSlot.zw - 0.5, vec2(0.5)));
-  vec3 c = texture(atlas, vec3(t / atlasSize, vLayer)).rgb;
+  vec2 lo = vec2(0.5), hi = max(vSlot.zw - 0.5, vec2(0.5));
+  vec2 p = uv * vSlot.zw;   // texels inside the patch
+  // Zoomed out, a pixel covers several texels: the atlas has no mipmaps (patches are packed a
+  // texel apart, so coarser levels would mix neighbours), so the pixel's footprint is sampled
+  // with up to 4 x 4 bilinear taps spread across it, each kept inside the patch: no shimmer.
+  vec2 dx = dFdx(p), dy = dFdy(p);
+  float foot = max(length(dx), length(dy));
+  vec3 c;
+  if (foot <= 1.25 || minify < 0.5) {
+    c = texture(atlas, vec3((vSlot.xy + clamp(p, lo, hi)) / atlasSize, vLayer)).rgb;
+  } else {
+    float n = min(4.0, ceil(foot / 1.25));
+    c = vec3(0.0);
+    for (float i = 0.0; i < 4.0; i++) {
+      if (i >= n) break;
+      for (float j = 0.0; j < 4.0; j++) {
+        if (j >= n) break;
+        vec2 o = (vec2(i, j) + 0.5) / n - 0.5;
+        vec2 q = clamp(p + o.x * dx + o.y * dy, lo, hi);
+        c += texture(atlas, vec3((vSlot.xy + q) / atlasSize, vLayer)).rgb;
+      }
+    }
+    c /= n * n;
+  }
   // Feedback shows on the faces the stroke's walk keeps (the faces the server will paint), or on
   // every face under the brush for the laser (overlayOn 2).
   if (overlayOn > 1.5 || (overlayOn > 0.5 && vFb > 0.5)) {
@@ -74,6 +97,7 @@ export class Model {
         viewport: { value: new THREE.Vector2(1, 1) },
         overlayOn: { value: 0 },
         flatShade: { value: flat ? 1 : 0 },
+        minify: { value: 1 },
       },
       side: THREE.DoubleSide,
     });
