@@ -104,6 +104,13 @@ DecodedMessage decode_client_message(std::string_view text, size_t max_stroke_po
     else if (const std::string& name = n->get_ref<const std::string&>(); name.empty() || name.size() > 200)
       out.body = fail("bad_value", "name must be 1..200 bytes");
     else out.body = ClientMessage{RenameMessage{name}};
+  } else if (type == "settings") {
+    auto u = j.find("up");
+    if (u == j.end()) out.body = fail("missing_field", "missing field \"up\"");
+    else if (!u->is_string()) out.body = fail("bad_type", "up must be a string");
+    else if (const std::string& up = u->get_ref<const std::string&>(); up != "y" && up != "z")
+      out.body = fail("bad_value", "up must be \"y\" or \"z\"");
+    else out.body = ClientMessage{SettingsMessage{up}};
   } else if (type == "presence") {
     out.body = decode_presence(j);
   } else {

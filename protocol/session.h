@@ -24,12 +24,18 @@ struct PingMessage {};
 struct RenameMessage {
   std::string name;  // 1..200 bytes
 };
+// Document settings, the same for every client and stored (PROTOCOL.md §9.4): today "up", the
+// axis the preset views keep up ("y" or "z").
+struct SettingsMessage {
+  std::string up;  // "y" or "z"
+};
 // Presence: the fields it sets, validated ("name" <= 64 bytes, "color" as "#rrggbb" lower-case,
 // "cursor" [x,y,z] finite or null); fields it does not name are absent.
 struct PresenceMessage {
   nlohmann::json state = nlohmann::json::object();
 };
-using ClientMessage = std::variant<OpMessage, PickMessage, HashMessage, PingMessage, RenameMessage, PresenceMessage>;
+using ClientMessage =
+    std::variant<OpMessage, PickMessage, HashMessage, PingMessage, RenameMessage, SettingsMessage, PresenceMessage>;
 
 struct DecodedMessage {
   nlohmann::json id = nullptr;  // the request id (number or string) when the message has one

@@ -14,6 +14,7 @@
 #include <nlohmann/json.hpp>
 
 #include "ops_json.h"
+#include "session.h"
 #include "wire.h"
 
 using nlohmann::json;
@@ -658,6 +659,24 @@ TEST(ProtocolRobustness, MutatedOpsNeverThrow) {
 // Packed FACES (PROTOCOL.md §9.3, flag bit 1) give back the plain message byte for byte, whatever
 // the floats hold (every bit pattern: the state hash is over these exact bytes), and a packed
 // message that lies about its count or is corrupt is refused.
+TEST(Session, SettingsMessagesNameTheUpAxis) {
+  auto ok = decode_client_message(R"({"type":"settings","id":3,"up":"z"})", 100000);
+  ASSERT_TRUE(std::holds_alternative<ClientMessage>(ok.body));
+  const auto* m = std::get_if<SettingsMessage>(&std::get<ClientMessage>(ok.body));
+  ASSERT_TRUE(m);
+  EXPECT_EQ(m->up, "z");
+  EXPECT_EQ(ok.id, 3);
+  for (const auto& [text, code] : std::vector<std::pair<std::string, std::string>>{
+           {R"({"type":"settings"})", "missing_field"},
+           {R"({"type":"settings","up":1})", "bad_type"},
+           {R"({"type":"settings","up":"x"})", "bad_value"},
+           {R"({"type":"settings","up":"Z"})", "bad_value"}}) {
+    auto r = decode_client_message(text, 100000);
+    ASSERT_TRUE(std::holds_alternative<DecodeError>(r.body)) << text;
+    EXPECT_EQ(std::get<DecodeError>(r.body).code, code) << text;
+  }
+}
+
 TEST(Wire, EdgesRoundTripAndRefuseWhatIsNotOne) {
   std::vector<uint8_t> masks(5000, 0);
   for (size_t i = 0; i < masks.size(); i += 7) masks[i] = uint8_t(i % 8);

@@ -707,7 +707,8 @@ TEST(Store, UpgradesASchema3File) {
   const std::string path = (dir.path / "chameleon.db").string();
   sqlite3* db = nullptr;
   ASSERT_EQ(sqlite3_open(path.c_str(), &db), SQLITE_OK);
-  ASSERT_EQ(sqlite3_exec(db, "ALTER TABLE deltas DROP COLUMN gesture; ALTER TABLE deltas DROP COLUMN targets; PRAGMA user_version=3",
+  ASSERT_EQ(sqlite3_exec(db, "ALTER TABLE deltas DROP COLUMN gesture; ALTER TABLE deltas DROP COLUMN targets; "
+                         "ALTER TABLE documents DROP COLUMN settings; PRAGMA user_version=3",
                          nullptr, nullptr, nullptr), SQLITE_OK);
   sqlite3_close(db);
   auto s = open_ok(dir.str());
@@ -725,4 +726,40 @@ TEST(Store, UpgradesASchema3File) {
                &version, nullptr);
   sqlite3_close(db);
   EXPECT_EQ(version, store::kSchemaVersion);
+}
+
+// Document settings (schema 5): kept with the document, and a version-4 file (no settings column)
+// opens with the defaults and is upgraded.
+TEST(Store, KeepsDocumentSettingsAndUpgradesASchema4File) {
+  TempDir dir;
+  const std::string id = "00112233445566778899aabbccddeef0";
+  const std::string file = "bunny-npm-lowres.obj";
+  {
+    auto s = open_ok(dir.str());
+    ASSERT_TRUE(s);
+    std::string err;
+    ASSERT_TRUE(s->create_document(record_for(id, file), &err)) << err;
+    ASSERT_TRUE(s->set_document_settings(id, R"({"up":"z"})", &err)) << err;
+  }
+  {
+    auto s = open_ok(dir.str());
+    std::string err;
+    auto all = s->load_all(&err);
+    ASSERT_TRUE(all) << err;
+    ASSERT_EQ(all->size(), 1u);
+    EXPECT_EQ((*all)[0].record.settings, R"({"up":"z"})");
+  }
+  const std::string path = (dir.path / "chameleon.db").string();
+  sqlite3* db = nullptr;
+  ASSERT_EQ(sqlite3_open(path.c_str(), &db), SQLITE_OK);
+  ASSERT_EQ(sqlite3_exec(db, "ALTER TABLE documents DROP COLUMN settings; PRAGMA user_version=4", nullptr, nullptr, nullptr),
+            SQLITE_OK);
+  sqlite3_close(db);
+  auto s = open_ok(dir.str());
+  ASSERT_TRUE(s);
+  std::string err;
+  auto all = s->load_all(&err);
+  ASSERT_TRUE(all) << err;
+  EXPECT_EQ((*all)[0].record.settings, "{}") << "a version-4 document shows Y up";
+  EXPECT_TRUE(s->set_document_settings(id, R"({"up":"y"})", &err)) << err;
 }

@@ -361,6 +361,10 @@ class WsSession : public Peer, public std::enable_shared_from_this<WsSession> {
       if (!take_token()) return reply(error_json(id, "rate_limited", "too many requests per second"));
       return channel_->rename(std::move(id), r->name);
     }
+    if (auto* st = std::get_if<protocol::SettingsMessage>(&msg)) {
+      if (!take_token()) return reply(error_json(id, "rate_limited", "too many requests per second"));
+      return channel_->set_up(std::move(id), st->up);
+    }
     if (auto* pr = std::get_if<protocol::PresenceMessage>(&msg)) return on_presence(std::move(pr->state));
   }
 

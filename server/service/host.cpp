@@ -74,6 +74,40 @@ void DocHost::set_name(std::string name) {
     });
 }
 
+json DocHost::settings() const {
+  std::lock_guard<std::mutex> lk(meta_mu_);
+  return json{{"up", up_}};
+}
+
+void DocHost::load_settings(const std::string& text) {
+  const json j = json::parse(text, nullptr, false);
+  std::lock_guard<std::mutex> lk(meta_mu_);
+  if (j.is_object() && j.contains("up") && (j["up"] == "y" || j["up"] == "z")) up_ = j["up"].get<std::string>();
+}
+
+void DocHost::set_up(const std::string& up) {
+  {
+    std::lock_guard<std::mutex> lk(meta_mu_);
+    up_ = up;
+  }
+  if (stored_ && ctx_.persistence)
+    ctx_.persistence->later([id = id_, s = dump(settings())](store::Store& st) {
+      std::string why;
+      if (!st.set_document_settings(id, s, &why)) std::fprintf(stderr, "chameleon serve: store: %s\n", why.c_str());
+    });
+}
+
+void DocHost::settings_changed(uint32_t client, json id) {
+  check_gl_thread();
+  if (!doc_) return;
+  auto s = std::make_shared<Slot>();
+  json m = settings();
+  m["type"] = "settings";
+  s->outs.push_back({Out::All, 0, text_frame(dump(m))});
+  if (client) s->outs.push_back({Out::One, client, text_frame(dump({{"type", "ack"}, {"id", id}}))});
+  push_slot(s, {}, false);
+}
+
 void DocHost::set_mesh(std::shared_ptr<const Mesh> mesh, std::shared_ptr<const std::string> draco) {
   mesh_ = std::move(mesh);
   draco_ = std::move(draco);
@@ -265,7 +299,7 @@ void DocHost::join(uint32_t client, uint32_t user) {
   json welcome = {{"type", "welcome"}, {"v", protocol::kSessionVersion}, {"doc", id_}, {"name", name()},
                   {"client", client},  {"user", user},         {"seq", seq},       {"faces", faces_},
                   {"vertices", vertices_}, {"base", protocol::color_to_hex(doc.base_color())},
-                  {"limits", ctx_.options->limits.to_json()}};
+                  {"limits", ctx_.options->limits.to_json()}, {"settings", settings()}};
   welcome["limits"]["undo_bytes"] = ctx_.options->document.undo_bytes;  // 0: no limit
   welcome["limits"]["undo_steps"] = ctx_.options->document.max_undo_steps;
   // The welcome and the mesh go at once, in a slot of their own; the patches and FACES follow

@@ -52,6 +52,10 @@ class DocHost : public std::enable_shared_from_this<DocHost> {
   bool stored() const { return stored_; }
   std::string name() const;
   void set_name(std::string name);
+  // Document settings (stored; PROTOCOL.md §9.4): {"up": "y" | "z"}.
+  nlohmann::json settings() const;
+  void set_up(const std::string& up);             // stores it (when stored)
+  void load_settings(const std::string& json);    // as the store kept them (bad ones: defaults)
   const std::string& filename() const { return filename_; }
   uint32_t faces() const { return faces_; }
   uint32_t vertices() const { return vertices_; }
@@ -82,6 +86,7 @@ class DocHost : public std::enable_shared_from_this<DocHost> {
   void pick(uint32_t client, nlohmann::json id, const protocol::PickQuery& q);
   void hash(uint32_t client, nlohmann::json id);
   void renamed(uint32_t client, nlohmann::json id, const std::string& name);
+  void settings_changed(uint32_t client, nlohmann::json id);
   // A gesture whose sender sends nothing for this long ends (PROTOCOL.md §4.1).
   static constexpr std::chrono::seconds kGestureIdle{5};
   // Tells the clients, closes them (4410) and drops the document (and its stored copy).
@@ -116,6 +121,7 @@ class DocHost : public std::enable_shared_from_this<DocHost> {
   std::atomic<bool> stored_{false};  // set on the GL thread before the id is handed out
   mutable std::mutex meta_mu_;  // name_, users_
   std::string name_;
+  std::string up_ = "y";        // under meta_mu_, as name_
   const std::string filename_;  // as uploaded; its extension names the stored mesh file
   std::unordered_map<std::string, uint32_t> users_;  // token -> user
   uint32_t next_user_ = 1;

@@ -111,6 +111,11 @@ void Channel::rename(nlohmann::json id, std::string name) {
   hub_->impl_->gl.push([d = doc_, c = client_, id = std::move(id), name = std::move(name)] { d->renamed(c, id, name); });
 }
 
+void Channel::set_up(nlohmann::json id, std::string up) {
+  doc_->set_up(up);
+  hub_->impl_->gl.push([d = doc_, c = client_, id = std::move(id)] { d->settings_changed(c, id); });
+}
+
 void Channel::presence(nlohmann::json state) { doc_->outbox().presence(client_, state); }
 
 void Channel::leave() {
@@ -181,6 +186,7 @@ std::unique_ptr<Hub> Hub::create(HubOptions options, RendererFactory make_render
         }
         auto doc = std::move(std::get<std::unique_ptr<Document>>(r));
         auto d = std::make_shared<DocHost>(impl->context, sd.record.id, sd.record.name, sd.record.mesh_name, false);
+        d->load_settings(sd.record.settings);
         auto mesh = std::make_shared<const Mesh>(doc->base_mesh());  // refinements go as records
         std::string derr;
         d->set_mesh(mesh, std::make_shared<const std::string>(encode_draco(*mesh, 16, &derr)));

@@ -54,6 +54,8 @@ class Channel {
   void pick(nlohmann::json id, protocol::PickQuery q);
   void hash(nlohmann::json id);
   void rename(nlohmann::json id, std::string name);
+  // Document settings (PROTOCOL.md §9.4): stored, then told to every client.
+  void set_up(nlohmann::json id, std::string up);
   // Forwards this client's presence (already validated and merged by the caller) to the others.
   void presence(nlohmann::json state);
   void leave();

@@ -31,7 +31,8 @@ CREATE TABLE documents (
   mesh        BLOB NOT NULL,
   options     TEXT NOT NULL,
   created     INTEGER NOT NULL,
-  seq         INTEGER NOT NULL DEFAULT 0  -- last appended delta: a log that ends early is damage
+  seq         INTEGER NOT NULL DEFAULT 0,  -- last appended delta: a log that ends early is damage
+  settings    TEXT NOT NULL DEFAULT '{}'  -- how it is shown, e.g. {"up":"z"} (schema 5)
 );
 CREATE TABLE patches (
   doc    TEXT NOT NULL REFERENCES documents(id) ON DELETE CASCADE,
@@ -447,6 +448,9 @@ std::unique_ptr<Store> Store::open(const std::string& data_dir, const StoreOptio
     // version 3 lacks the gesture columns (none of its strokes is a gesture's piece).
     if (v < 4 && !s->exec("BEGIN; ALTER TABLE deltas ADD COLUMN gesture INTEGER; ALTER TABLE deltas ADD COLUMN targets BLOB; COMMIT;", &e))
       return fail(e);
+    // version 4 lacks the document settings (every document shows Y up).
+    if (v < 5 && !s->exec("BEGIN; ALTER TABLE documents ADD COLUMN settings TEXT NOT NULL DEFAULT '{}'; COMMIT;", &e))
+      return fail(e);
     if (v < kSchemaVersion && !s->exec(("PRAGMA user_version=" + std::to_string(kSchemaVersion)).c_str(), &e)) return fail(e);
   }
   {
@@ -454,7 +458,7 @@ std::unique_ptr<Store> Store::open(const std::string& data_dir, const StoreOptio
     Stmt st(s->db_, "SELECT doc, seq, user, op, target_seq, new_patches, faces, nfaces, folded, boundaries, "
                     "base_before, base_after, total_ms, refinements, gesture, targets FROM deltas LIMIT 0");
     Stmt st2(s->db_, "SELECT doc, id, seq, width, height, png FROM patches LIMIT 0");
-    Stmt st3(s->db_, "SELECT id, name, mesh_name, mesh_format, mesh, options, created, seq FROM documents LIMIT 0");
+    Stmt st3(s->db_, "SELECT id, name, mesh_name, mesh_format, mesh, options, created, seq, settings FROM documents LIMIT 0");
     Stmt st4(s->db_, "SELECT doc, token, user FROM users LIMIT 0");
     if (!st.ok() || !st2.ok() || !st3.ok() || !st4.ok()) return fail(s->err("wrong schema"));
   }
@@ -470,7 +474,7 @@ Store::~Store() {
 
 bool Store::create_document(const DocumentRecord& r, std::string* error) {
   std::lock_guard lock(mu_);
-  Stmt st(db_, "INSERT INTO documents(id, name, mesh_name, mesh_format, mesh, options, created) VALUES (?,?,?,?,?,?,?)");
+  Stmt st(db_, "INSERT INTO documents(id, name, mesh_name, mesh_format, mesh, options, created, settings) VALUES (?,?,?,?,?,?,?,?)");
   if (!st.ok()) return error && (*error = err("prepare"), false);
   st.bind(1, r.id);
   st.bind(2, r.name);
@@ -479,6 +483,7 @@ bool Store::create_document(const DocumentRecord& r, std::string* error) {
   st.bind_blob(5, r.mesh_bytes);
   st.bind(6, options_to_json(r.options));
   st.bind(7, int64_t(r.created_unix_ms));
+  st.bind(8, r.settings);
   if (st.step() != SQLITE_DONE) {
     if (error) *error = err("cannot store document " + r.id);
     return false;
@@ -493,6 +498,18 @@ bool Store::rename_document(const std::string& doc_id, const std::string& name, 
   st.bind(2, doc_id);
   if (!st.ok() || st.step() != SQLITE_DONE) {
     if (error) *error = err("cannot rename document " + doc_id);
+    return false;
+  }
+  return true;
+}
+
+bool Store::set_document_settings(const std::string& doc_id, const std::string& settings_json, std::string* error) {
+  std::lock_guard lock(mu_);
+  Stmt st(db_, "UPDATE documents SET settings = ? WHERE id = ?");
+  st.bind(1, settings_json);
+  st.bind(2, doc_id);
+  if (!st.ok() || st.step() != SQLITE_DONE) {
+    if (error) *error = err("cannot change the settings of document " + doc_id);
     return false;
   }
   return true;
@@ -612,7 +629,7 @@ std::optional<StoredDocument> Store::load_locked(const std::string& doc_id, std:
   StoredDocument out;
   uint64_t last_seq = 0;
   {
-    Stmt st(db_, "SELECT id, name, mesh_name, mesh_format, mesh, options, created, seq FROM documents WHERE id = ?");
+    Stmt st(db_, "SELECT id, name, mesh_name, mesh_format, mesh, options, created, seq, settings FROM documents WHERE id = ?");
     st.bind(1, doc_id);
     if (!st.ok()) return fail(sqlite3_errmsg(db_));
     const int rc = st.step();
@@ -625,6 +642,7 @@ std::optional<StoredDocument> Store::load_locked(const std::string& doc_id, std:
     r.mesh_bytes = st.blob(4);
     r.created_unix_ms = st.i64(6);
     last_seq = uint64_t(st.i64(7));
+    r.settings = st.text(8);
     std::string e;
     if (!options_from_json(st.text(5), r.options, &e)) return fail(e);
   }

@@ -55,7 +55,7 @@ namespace chameleon::store {
 
 // 2: face entries in delta blobs carry their detail requirement (detail.h). Version 1 files are
 // read (their faces' detail is derived from the patches they show) and marked 2 on open.
-constexpr int kSchemaVersion = 4;
+constexpr int kSchemaVersion = 5;
 constexpr const char* kDatabaseFile = "chameleon.db";
 
 struct StoreOptions {
@@ -74,6 +74,9 @@ struct DocumentRecord {
   std::string mesh_bytes;  // the uploaded file, byte for byte
   DocumentOptions options;
   int64_t created_unix_ms = 0;
+  // How the document is shown, the same for every client (schema 5, PROTOCOL.md §9.8): a JSON
+  // object, today {"up":"y"|"z"} (the axis the preset views keep up).
+  std::string settings = "{}";
 };
 
 struct StoredUser {
@@ -131,6 +134,7 @@ class Store {
 
   bool create_document(const DocumentRecord& record, std::string* error = nullptr);
   bool rename_document(const std::string& doc_id, const std::string& name, std::string* error = nullptr);
+  bool set_document_settings(const std::string& doc_id, const std::string& settings_json, std::string* error = nullptr);
   bool remove_document(const std::string& doc_id, std::string* error = nullptr);
   std::vector<std::string> document_ids(std::string* error = nullptr);
 

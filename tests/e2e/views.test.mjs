@@ -178,4 +178,40 @@ export const tests = [
       check(page.errors.length === 0, 'page errors: ' + page.errors.join(' | '));
     },
   },
+  {
+    name: 'the up axis is the document\'s: Z up turns the preset views, for every client, after a reload too',
+    async run(browser) {
+      const doc = await createDoc('bunny-npm-lowres.obj');
+      const a = await openDoc(browser, doc.id);
+      const b = await openDoc(browser, doc.id);
+      // Where the camera looks from (unit vector from the model's centre), and its up vector.
+      const pose = (page) => page.evaluate(() => {
+        const v = window.chameleon.camera().view, c = window.chameleon.bounds().centre;
+        const t = [v[12], v[13], v[14]];
+        const p = [0, 1, 2].map((i) => -(v[4 * i] * t[0] + v[4 * i + 1] * t[1] + v[4 * i + 2] * t[2]));
+        const d = p.map((x, i) => x - c[i]), l = Math.hypot(...d);
+        return { from: d.map((x) => Math.round(100 * x / l) / 100), up: [v[1], v[5], v[9]].map((x) => Math.round(100 * x) / 100) };
+      });
+      const same = (x, y) => x.every((v, i) => Math.abs(v - y[i]) < 0.02);
+      check(same((await pose(a)).from, [0, 0, 1]), 'a Y-up document opens looking along -Z');
+      await a.locator('#up-axis').selectOption('z');
+      await a.waitForFunction(() => window.chameleon.up === 'z', null, { timeout: 10000 });
+      await b.waitForFunction(() => window.chameleon.up === 'z', null, { timeout: 10000 });
+      for (const page of [a, b]) {
+        await page.evaluate(() => window.chameleon.preset('front'));
+        const p = await pose(page);
+        check(same(p.from, [0, -1, 0]) && same(p.up, [0, 0, 1]), `Z up: Front looks from -Y with Z up, got from ${p.from} up ${p.up}`);
+        await page.evaluate(() => window.chameleon.preset('top'));
+        const t = await pose(page);
+        check(same(t.from, [0, 0, 1]), `Z up: Top looks down from +Z, got ${t.from}`);
+      }
+      await b.context().close();
+      await a.reload();
+      await a.waitForFunction(() => window.chameleon && window.chameleon.ready, null, { timeout: 30000 });
+      const r = await pose(a);
+      check((await a.evaluate(() => window.chameleon.up)) === 'z' && (await a.locator('#up-axis').inputValue()) === 'z', 'after a reload the document is still Z up');
+      check(same(r.from, [0, -1, 0]), `after a reload the first view is Z-up Front, got from ${r.from}`);
+      check(a.errors.length === 0, 'page errors: ' + a.errors.join(' | '));
+    },
+  },
 ];

@@ -12,6 +12,15 @@ export const PRESETS = {
   top: { dir: [0, 1, 0], up: [0, 0, -1] },
   bottom: { dir: [0, -1, 0], up: [0, 0, 1] },
 };
+// The same views of a Z-up model (a document's "up" setting, §6): front looks along +Y.
+export const PRESETS_Z = {
+  front: { dir: [0, -1, 0], up: [0, 0, 1] },
+  back: { dir: [0, 1, 0], up: [0, 0, 1] },
+  left: { dir: [-1, 0, 0], up: [0, 0, 1] },
+  right: { dir: [1, 0, 0], up: [0, 0, 1] },
+  top: { dir: [0, 0, 1], up: [0, 1, 0] },
+  bottom: { dir: [0, 0, -1], up: [0, -1, 0] },
+};
 
 // PROTOCOL.md §6: a PerspectiveCamera(35°, W/H, near, far) at c + d dir looking at c, with
 // d = r / sin(θ/2), θ = min(vertical, horizontal fov); near = max(d − 1.5 r, 0.01 d), far = d + 1.5 r.
@@ -32,6 +41,7 @@ export class CameraRig {
     this.height = 1;
     this.onChange = null;
     this.version = 0;   // bumped on every change of view (or size)
+    this.up = 'y';      // the document's up axis: which preset table applies
   }
 
   setModel(centre, radius) { this.centre.copy(centre); this.radius = radius; }
@@ -45,7 +55,7 @@ export class CameraRig {
   }
 
   preset(name) {
-    const p = PRESETS[name];
+    const p = (this.up === 'z' ? PRESETS_Z : PRESETS)[name];
     if (!p) return false;
     const c = this.camera;
     const d = presetDistance(this.radius, this.width, this.height);

@@ -184,6 +184,7 @@ const session = new Session(docId, userToken, {
     if (code === 4404) { docs.forget(docId); setName('Unknown document'); }
   },
   onWelcome(j) {
+    setUp(j.settings && j.settings.up, false);
     app.client = j.client; app.user = j.user; app.seq = j.seq; app.faces = j.faces;
     setName(j.name);
     docs.remember(docId, j.name);
@@ -254,11 +255,28 @@ const session = new Session(docId, userToken, {
   onPresence(j) { presence.set(j); render(); },
   onLeave(j) { presence.remove(j.client); render(); },
   onRenamed(j) { setName(j.name); docs.remember(docId, j.name); },
+  // Another client (or this one) chose the document's up axis: the preset views follow it.
+  onSettings(j) { if (setUp(j.up, true) && model.mesh) rig.preset('front'); },
   // The server dropped our oldest undo steps to stay within its memory budget (no --data).
   onUndoDepth(j) { if (j.user === app.user) toast(`Undo now goes back ${j.depth} step${j.depth === 1 ? '' : 's'} (server memory limit).`); },
   onError(j) { if (j.code !== 'unknown_document') reportError({ code: j.code, message: j.reason }); },
 });
 session.connect();
+
+// The document's up axis ("y" or "z", stored with it): which way the preset views keep up.
+function setUp(up, announce) {
+  up = up === 'z' ? 'z' : 'y';
+  $('up-axis').value = up;
+  app.up = up;
+  if (rig.up === up) return false;
+  rig.up = up;
+  if (announce) toast(up === 'z' ? 'Z is up: the views follow.' : 'Y is up: the views follow.', 'ok');
+  return true;
+}
+$('up-axis').addEventListener('change', async () => {
+  const want = $('up-axis').value;
+  try { await session.request({ type: 'settings', up: want }); } catch (e) { reportError(e); $('up-axis').value = rig.up; }
+});
 
 function setName(n) {
   app.name = n;

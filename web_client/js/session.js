@@ -200,6 +200,7 @@ export class Session {
       case 'presence': this.h.onPresence?.(j); break;
       case 'leave': this.h.onLeave?.(j); break;
       case 'renamed': this.h.onRenamed?.(j); break;
+      case 'settings': this.h.onSettings?.(j); break;
       case 'undo_depth': this.h.onUndoDepth?.(j); break;
       case 'closed': this.h.onStatus?.({ state: 'closed', text: 'This document was deleted' }); break;
       case 'error':
