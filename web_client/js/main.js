@@ -90,7 +90,9 @@ function frame() {
   model.material.uniforms.overlayOn.value = !overlay.active ? 0 : overlay.anyLaser() ? 2 : 1;
   presence.update(camera, rig, model.radius || 1);
   renderer.render(scene, camera);
+  if (deltaUnshown) { deltaUnshown = false; app.shownSeq = app.seq; app.shownAt = performance.now(); }
 }
+let deltaUnshown = false;   // a delta applied since the last frame (app.shownAt: when it was drawn)
 requestAnimationFrame(frame);
 
 // ---- UI helpers ---------------------------------------------------------------------------------
@@ -158,16 +160,17 @@ function setStatus(s) {
 
 // ---- the session ----------------------------------------------------------------------------
 let docInfo = null;
-let patchesExpected = 0, patchesSeen = 0;
+let patchesExpected = 0, patchesSeen = 0, patchBytes = 0;
 let decodes = [];          // pending patch decodes of the message being assembled
 let snapshotFaces = null;
 let firstSnapshot = true;
 
-function loadProgress() {
+function loadProgress(stage) {
   if (app.ready) return;
   const total = Math.max(1, patchesExpected);
-  setLoading(`Loading ${app.name || 'model'}… ${meshBuilt ? `${Math.min(patchesSeen, total)} / ${total} patches` : 'mesh'}`,
-    (meshBuilt ? 0.25 : 0.05) + 0.75 * Math.min(1, patchesSeen / total));
+  const mb = patchBytes > 262144 ? ` (${(patchBytes / 1048576).toFixed(1)} MB)` : '';
+  const what = stage || (meshBuilt ? `${Math.min(patchesSeen, total)} / ${total} patches${mb}` : 'mesh');
+  setLoading(`Loading ${app.name || 'model'}… ${what}`, (meshBuilt ? 0.25 : 0.05) + 0.7 * Math.min(1, patchesSeen / total) + (stage ? 0.05 : 0));
 }
 
 const session = new Session(docId, userToken, {
@@ -188,7 +191,7 @@ const session = new Session(docId, userToken, {
     app.client = j.client; app.user = j.user; app.seq = j.seq; app.faces = j.faces;
     setName(j.name);
     docs.remember(docId, j.name);
-    patchesSeen = 0;
+    patchesSeen = 0; patchBytes = 0;
     decodes = [];
     snapshotFaces = null;
     presence.clear();
@@ -211,7 +214,8 @@ const session = new Session(docId, userToken, {
   },
   onPatch(h, png) {
     patchesSeen++;
-    if (patchesSeen % 16 === 0) loadProgress();
+    patchBytes += png.byteLength;
+    if (patchesSeen % 16 === 0 || png.byteLength > 262144) loadProgress();
     const id = h.a;
     if (atlas.has(id)) { atlas.get(id).fresh = true; return; }   // immutable: cached by id
     const w = h.b & 0xffff, hh = h.b >>> 16;
@@ -224,6 +228,7 @@ const session = new Session(docId, userToken, {
   onFaces(f) { snapshotFaces = f; },
   async onSnapshot(j) {
     const d = decodes; decodes = [];
+    if (d.length) loadProgress(`decoding ${d.length} patch${d.length === 1 ? '' : 'es'}…`);
     await Promise.all(d);
     if (snapshotFaces) model.applyFaces(snapshotFaces);
     snapshotFaces = null;
@@ -239,11 +244,15 @@ const session = new Session(docId, userToken, {
     render();
   },
   async onDelta(j, f) {
+    app.deltaAt = performance.now();
+    app.lastDelta = { apply_ms: j.apply_ms, queue_ms: j.queue_ms };
     const d = decodes; decodes = [];
     await Promise.all(d);
+    app.decodedAt = performance.now();
     if (f) model.applyFaces(f);
     app.seq = j.seq;
     app.deltas++;
+    deltaUnshown = true;
     if (j.base) app.base = j.base;
     if (j.client !== app.client) presence.flash(j.client);
     updateStats();
@@ -296,7 +305,25 @@ let gestureSeq = 0;
 
 function sendOp(op) {
   app.pending++;
-  return session.request({ type: 'op', op }).then((ack) => { app.acks++; return ack; }).finally(() => { app.pending--; });
+  busyStart(op.op);
+  return session.request({ type: 'op', op }).then((ack) => { app.acks++; return ack; }).finally(() => { app.pending--; busyEnd(); });
+}
+
+// Waits over 300 ms say so: a pill over the model while operations are unanswered.
+const BUSY_TEXT = { stroke: 'Painting', fill: 'Filling', dunk: 'Dunking', undo: 'Undoing', redo: 'Redoing', boundary: 'Marking edges' };
+let busyTimer = 0, busyWhat = '';
+function busyStart(what) {
+  busyWhat = BUSY_TEXT[what] || 'Working';
+  if (!busyTimer && $('busy').hidden) busyTimer = setTimeout(() => { busyTimer = 0; if (app.pending > 0) showBusy(); }, 300);
+}
+function showBusy() {
+  $('busy-text').textContent = `${busyWhat}… waiting for the server${app.pending > 1 ? ` (${app.pending} operations)` : ''}`;
+  $('busy').hidden = false;
+}
+function busyEnd() {
+  if (app.pending > 0) { if (!$('busy').hidden) showBusy(); return; }
+  clearTimeout(busyTimer); busyTimer = 0;
+  $('busy').hidden = true;
 }
 
 async function undo() {
@@ -559,7 +586,9 @@ function flushStroke(why) {
   if (why === 'view') { stroke.points = []; }
   if (why !== 'up') { startWalk(stroke, prev); walkAdd(stroke, stroke.points); }
   overlay.setCurrent(stroke.points.length ? stroke : null);
-  render();
+  // At the last piece the picture is the same (the stroke moved from "current" to "in flight"):
+  // no frame now, so that the one showing the server's result is not queued behind it.
+  if (why !== 'up') render();
 }
 
 // ---- the feedback walk: the faces the server will paint (walk.js) -----------------------------

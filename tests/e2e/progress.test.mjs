@@ -1,0 +1,96 @@
+// Waits and latency (issue: one drag is one stroke, items 4 and 7): the page shell shows within a
+// second of navigation; an operation the server takes more than 300 ms to answer puts up a
+// "waiting" pill that goes away with the answer; and the latency budget from pointerup to the
+// server's result on screen, median and p95, on the sample and on armadillo-50k.
+import { BASE, VIEWPORT, createDoc, openDoc, check, canvasBox, settle, waitReady } from './lib.mjs';
+
+const median = (a) => { const s = [...a].sort((x, y) => x - y); return s[Math.floor((s.length - 1) / 2)]; };
+const pct = (a, p) => { const s = [...a].sort((x, y) => x - y); return s[Math.min(s.length - 1, Math.ceil(p * s.length) - 1)]; };
+
+export const tests = [
+  {
+    name: 'the page shell shows within a second; a slow answer puts up a waiting pill',
+    async run(browser) {
+      // A context that has started once (the browser's own first start is not the page's).
+      const warm = await browser.newContext();
+      const wp = await warm.newPage();
+      await wp.goto(`${BASE}/?doc=sample`);
+      await waitReady(wp);
+      await warm.close();
+      const ctx = await browser.newContext({ viewport: VIEWPORT });
+      const page = await ctx.newPage();
+      // Every server message reaches this page 900 ms late.
+      await page.routeWebSocket(/\/ws/, (ws) => {
+        const server = ws.connectToServer();
+        let slow = false;
+        ws.onMessage((m) => server.send(m));
+        server.onMessage((m) => { if (slow) setTimeout(() => ws.send(m), 900); else ws.send(m); });
+        page.slowDown = () => { slow = true; };
+      });
+      await page.goto(`${BASE}/?doc=sample`);
+      const shell = await page.evaluate(() => new Promise((r) => {
+        const done = () => { const p = performance.getEntriesByName('first-contentful-paint')[0]; if (p) r(p.startTime); else setTimeout(done, 20); };
+        done();
+      }));
+      const visible = await page.evaluate(() => document.getElementById('topbar').getBoundingClientRect().height > 0 &&
+        (!document.getElementById('loading').classList.contains('done') || !!(window.chameleon && window.chameleon.ready)));
+      console.log(`  first contentful paint ${shell.toFixed(0)} ms after navigation`);
+      check(shell <= 1000, `the page shell took ${shell.toFixed(0)} ms to show`);
+      check(visible, 'the header and the loading card are not shown');
+      await waitReady(page);
+      page.slowDown();
+      const box = await canvasBox(page);
+      const y = Math.round(box.height * 0.6), x = Math.round(box.width * 0.5);
+      check(await page.evaluate(([a, b]) => window.chameleon.hit(a, b), [x, y]), 'no model in the middle');
+      const seq = await page.evaluate(() => window.chameleon.seq);
+      await page.mouse.move(box.x + x - 30, box.y + y);
+      await page.mouse.down();
+      await page.mouse.move(box.x + x + 30, box.y + y, { steps: 6 });
+      await page.mouse.up();
+      await page.waitForTimeout(550);
+      const pill = await page.evaluate(() => !document.getElementById('busy').hidden && document.getElementById('busy-text').textContent);
+      check(pill, 'no waiting pill 550 ms into an unanswered stroke');
+      await page.waitForFunction((s) => window.chameleon.seq > s && window.chameleon.pending === 0, seq, { timeout: 20000 });
+      await page.waitForTimeout(50);
+      const gone = await page.evaluate(() => document.getElementById('busy').hidden);
+      console.log(`  550 ms into a slow stroke: "${pill}"; gone with the answer: ${gone}`);
+      check(gone, 'the waiting pill stays after the answer');
+      await ctx.close();
+    },
+  },
+  {
+    name: 'latency budget: pointerup to the result on screen (sample, armadillo-50k)',
+    async run(browser) {
+      const out = [];
+      for (const [label, file] of [['sample', null], ['armadillo-50k', 'armadillo-50k.obj']]) {
+        const id = file ? (await createDoc(file)).id : 'sample';
+        const page = await openDoc(browser, id);
+        const box = await canvasBox(page);
+        const ms = [];
+        let seed = 3;
+        const rnd = () => { seed = (seed * 1103515245 + 12345) & 0x7fffffff; return seed / 0x7fffffff; };
+        for (let i = 0; i < 24 && ms.length < 15; i++) {
+          const x = box.width * (0.35 + 0.3 * rnd()), y = box.height * (0.35 + 0.3 * rnd());
+          if (!(await page.evaluate(([a, b]) => window.chameleon.hit(a, b) && window.chameleon.hit(a + 40, b), [x, y]))) continue;
+          const seq = await page.evaluate(() => window.chameleon.seq);
+          await page.evaluate(() => { window.__up = 0; document.getElementById('view').addEventListener('pointerup', () => { window.__up = performance.now(); }, { once: true }); });
+          await page.mouse.move(box.x + x, box.y + y);
+          await page.mouse.down();
+          await page.mouse.move(box.x + x + 40, box.y + y + 10, { steps: 5 });
+          await page.mouse.up();
+          // The drag's last piece answered and drawn (a long drag's earlier pieces come back sooner).
+          await page.waitForFunction((s) => { const a = window.chameleon; return a.pending === 0 && a.seq > s && a.shownSeq === a.seq && a.shownAt > window.__up; }, seq, { timeout: 20000 });
+          ms.push(await page.evaluate(() => window.chameleon.shownAt - window.__up));
+          if (process.env.LAT_DEBUG) console.log(await page.evaluate(() => { const a = window.chameleon; return [a.deltaAt - window.__up, a.decodedAt - window.__up, a.shownAt - window.__up].map((v) => v.toFixed(0)).join(' ') + ' ' + JSON.stringify(a.lastDelta); }));
+          await settle(page);
+        }
+        check(ms.length >= 10, `${label}: only ${ms.length} strokes landed`);
+        const m = median(ms), p95 = pct(ms, 0.95);
+        out.push(`${label} median ${m.toFixed(0)} ms, p95 ${p95.toFixed(0)} ms (${ms.length} strokes)`);
+        if (label === 'sample') check(m <= 100, `the sample's median pointerup-to-result is ${m.toFixed(0)} ms (budget 100 ms)`);
+        await page.context().close();
+      }
+      console.log('  latency budget, pointerup to result on screen: ' + out.join('; '));
+    },
+  },
+];
