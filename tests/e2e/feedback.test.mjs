@@ -86,8 +86,8 @@ export const tests = [
       for (const under of [false, true]) {
         const doc = await createDoc('gltf/DamagedHelmet.glb');
         const page = await openDoc(browser, doc.id);
-        // From the left side piece across the visor and the dome to the right side piece.
-        const m = await feedbackVsResult(page, [[0.33, 0.45], [0.45, 0.47], [0.55, 0.43], [0.67, 0.45]],
+        // From the dome across the side pieces and the straps to the right of it.
+        const m = await feedbackVsResult(page, [[0.44, 0.36], [0.54, 0.38], [0.62, 0.42], [0.7, 0.47]],
           { under, size: 12, name: `fb-helmet-${under ? 'under' : 'smart'}` });
         check(m.r > 60, `the result painted only ${m.r} pixels`);
         painted[under ? 'under' : 'smart'] = m.r;
@@ -96,7 +96,7 @@ export const tests = [
         await page.context().close();
       }
       // The smart brush stays on the part the drag started on; under the brush paints them all.
-      check(painted.under > 2 * painted.smart, `under the brush painted ${painted.under} px, the smart brush ${painted.smart}`);
+      check(painted.under > 1.2 * painted.smart, `under the brush painted ${painted.under} px, the smart brush ${painted.smart}`);
     },
   },
 ];

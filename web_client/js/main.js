@@ -641,7 +641,7 @@ function walkAdd(s, pts) {
     model.markFeedback(fresh, 1);
     w.marked = w.kept.length;
     // Texel density the new patch will have (at least what the faces show now, one a pixel at
-    // least): the brush's edge is as soft as one texel resampled, 1.5 / density px.
+    // least): the brush's edge on screen is about as soft as that gives.
     w.texels = w.texels || 0; w.pixels = w.pixels || 0;
     const uvq = model.uvq.array;
     for (const f of fresh) {
@@ -655,7 +655,9 @@ function walkAdd(s, pts) {
       }
       w.texels += Math.max(tx, px); w.pixels += px;
     }
-    s.ramp = w.pixels > 0 ? 1.5 / Math.min(8, Math.max(1, Math.sqrt(w.texels / w.pixels))) : 1.5;
+    // A texel's ramp, then the view's sampling of the patch (bilinear at one texel a pixel; over
+    // a pixel's footprint when denser): about 1 px + half a texel.
+    s.ramp = w.pixels > 0 ? 1 + 0.5 / Math.min(16, Math.max(1, Math.sqrt(w.texels / w.pixels))) : 1.5;
   }
 }
 function dropWalk(s) {

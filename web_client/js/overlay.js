@@ -139,8 +139,8 @@ export class Overlay {
       mesh.frustumCulled = false;
       const u = this.segMaterial.uniforms;
       u.radius.value = s.radius * k;
-      // The engine ramps over one texel, then the view resamples the patch bilinearly: the edge
-      // seen is about 1.5 texels soft (s.ramp: 1.5 / the patch's texels per pixel).
+      // The engine ramps over one texel, then the view resamples the patch: the edge seen is
+      // about 1 px + half a texel soft (s.ramp, from the patch density the stroke will get).
       u.ramp.value = (s.ramp || 1.5) * k;
       u.reach.value = s.radius * k + 2 * k;
       r.setRenderTarget(this.cover);
