@@ -188,6 +188,13 @@ std::variant<Operation, DecodeError> decode_stroke(const json& j) {
       return err(code::kBadValue, "opacity must be in 0..1, got " + fmt_num(od));
     op.opacity = float(od);
   }
+  if (const json* h = field(j, "hardness")) {
+    if (!h->is_number()) return err(code::kBadType, "hardness must be a number, got " + type_of(*h));
+    const double hd = h->get<double>();
+    if (!(std::isfinite(hd) && hd >= 0.0 && hd <= 1.0))
+      return err(code::kBadValue, "hardness must be in 0..1, got " + fmt_num(hd));
+    op.hardness = float(hd);
+  }
   if (auto e = read_optional_bool(j, "laser", op.laser)) return *e;
   if (auto e = read_optional_bool(j, "under", op.under)) return *e;
   if (op.laser && op.under) return err(code::kBadValue, "a stroke is either laser or under, not both");
@@ -460,6 +467,7 @@ nlohmann::json encode_operation(const Operation& op) {
                   {"color", color_to_hex(s.color)},
                   {"opacity", nice_double(s.opacity)},
                   {"laser", s.laser}};
+      if (s.hardness != 1.0f) j["hardness"] = nice_double(s.hardness);
       if (s.under) j["under"] = true;
       if (s.gesture) j["gesture"] = s.gesture;
       if (s.gesture_end) j["end"] = true;

@@ -431,3 +431,37 @@ TEST(Under, StopsAtABoundaryEdge) {
   EXPECT_TRUE(same_rgb(im.at(int(left.x), int(left.y)), kRed, 24));
   EXPECT_TRUE(same_rgb(im.at(int(right.x), int(right.y)), kWhite, 8)) << "paint crossed the marked edge";
 }
+
+// Brush hardness (StrokeOp::hardness, PROTOCOL.md §4.1): the rim's profile softens monotonically
+// as hardness falls; hardness 1 is the hard brush of before; the centre is full colour always.
+TEST(Hardness, SoftensTheRimMonotonically) {
+  const float r = 16.0f;
+  const glm::vec2 a = on_screen({-1.0f, 0.0f, 0.0f}), b = on_screen({1.0f, 0.0f, 0.0f});
+  std::vector<std::vector<float>> profiles;  // per hardness: red amount at distances from the line
+  const std::vector<float> at = {0.0f, 0.3f, 0.5f, 0.7f, 0.85f};
+  for (float h : {1.0f, 0.6f, 0.2f, 0.0f}) {
+    Mesh m;
+    add_grid(m, 12, -2.0f, 2.0f, 0.0f);
+    auto doc = open_document(std::move(m));
+    apply_ok(*doc, DunkOp{kWhite});
+    StrokeOp op = stroke(kFront, line_points(a, b, 16), r, kRed);
+    op.hardness = h;
+    apply_ok(*doc, op);
+    const Image im = doc->render(kFront);
+    std::vector<float> prof;
+    for (float f : at) {
+      const glm::vec2 p = (a + b) * 0.5f + glm::vec2(0.0f, f * r);
+      const Rgba8 c = im.at(int(std::lround(p.x)), int(std::lround(p.y)));
+      prof.push_back(float(255 - int(c.g)) / float(255 - int(kRed.g)));  // 1: red, 0: white
+    }
+    std::printf("hardness %.1f: red at 0, .3, .5, .7, .85 r: %.2f %.2f %.2f %.2f %.2f\n", double(h), double(prof[0]),
+                double(prof[1]), double(prof[2]), double(prof[3]), double(prof[4]));
+    profiles.push_back(prof);
+  }
+  for (const auto& p : profiles) EXPECT_GT(p[0], 0.95f) << "the centre is full colour";
+  for (size_t k = 0; k < at.size(); ++k) EXPECT_GT(profiles[0][k], 0.95f) << "hardness 1 is hard out to 0.85 r";
+  for (size_t i = 1; i < profiles.size(); ++i)
+    for (size_t k = 0; k < at.size(); ++k) EXPECT_LE(profiles[i][k], profiles[i - 1][k] + 0.02f) << i << " " << k;
+  EXPECT_LT(profiles[3][3], 0.3f) << "hardness 0: little colour at 0.7 r";
+  EXPECT_LT(profiles[2][2], profiles[1][2] - 0.1f) << "softer is visibly softer inside the rim";
+}

@@ -970,7 +970,8 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
   //     as densely as that requirement asks, along screen x and y. The requirement, not the
   //     density a patch happened to get, is what later patches must keep, so nothing compounds.
   //     Faces of very different density go to different patches (by power of two).
-  const float core = op.radius - 1.0f;
+  // The opaque core: full coverage (inside the hardness falloff and the anti-aliased edge).
+  const float core = std::min(op.radius - 1.0f, op.hardness * op.radius);
   for (Painted& p : painted) {
     const glm::mat2 S = screen_edges(p.st);
     Detail k = entries_[p.face].detail;
@@ -1254,13 +1255,13 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
   // Only pieces that come near this one matter (a long drag has many).
   std::vector<PriorPiece> prior;
   if (same_view && gesture->color == op.color && gesture->opacity == op.opacity)
-    for (const PriorPiece& pp : gesture->pieces) {
+    for (const PriorPiece& pp : gesture->pieces) {  // (pieces of another hardness composite as theirs)
       glm::vec2 lo(1e30f), hi(-1e30f);
       for (const glm::vec2& q : pp.points) lo = glm::min(lo, q - pp.radius - 1.0f), hi = glm::max(hi, q + pp.radius + 1.0f);
       if (lo.x <= line_hi.x && hi.x >= line_lo.x && lo.y <= line_hi.y && hi.y >= line_lo.y) prior.push_back(pp);
     }
   for (size_t pi = 0; pi < plans.size(); ++pi)
-    paint_capsule(images[pi], plans[pi].frame, line, op.radius, op.color, op.opacity, prior);
+    paint_capsule(images[pi], plans[pi].frame, line, op.radius, op.color, op.opacity, prior, op.hardness);
   brush_ms = ms_since(t);
   d.times.brush = brush_ms;
 
@@ -1307,7 +1308,7 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
     g.seed_front = walk_front;
     g.faces.clear();
     for (const Painted& p : painted) g.faces.push_back(p.face);
-    g.pieces.push_back({op.points, op.radius});
+    g.pieces.push_back({op.points, op.radius, op.hardness});
     // A very long drag keeps its last few thousand points for compositing (a drag that crosses
     // itself further back than that composites twice there).
     size_t points = 0;

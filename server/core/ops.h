@@ -31,6 +31,7 @@ struct StrokeOp {
   float radius = 10.0f;           // screen pixels, 0 < r <= 4096
   Rgba8 color{0, 0, 0, 255};
   float opacity = 1.0f;           // 0..1, composited once per stroke (once per gesture)
+  float hardness = 1.0f;          // 0..1: where the falloff starts, a fraction of the radius (1: hard)
   bool laser = false;             // paint through the model (both sides, every layer)
   // "Paint everything under the brush" (PROTOCOL.md §4.1): every surface the stroke's centre line
   // passes over seeds the walk (not only the one under its first point); the walk still never

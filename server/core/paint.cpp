@@ -111,7 +111,7 @@ namespace {
 // Coverage of the capsule around `line` (frame coordinates) over the texel rectangle
 // [ri0, ri0 + rw) x [rj0, rj0 + rh), maxed into `cover`.
 void cover_capsule(std::vector<float>& cover, const PatchFrame& fr, std::span<const glm::vec2> line, float radius,
-                   float ramp, int ri0, int rj0, int rw, int rh) {
+                   float ramp, float hardness, int ri0, int rj0, int rw, int rh) {
   const float sx = fr.sx(), sy = fr.sy();
   const float reach = radius + ramp;
   const int ri1 = ri0 + rw - 1, rj1 = rj0 + rh - 1;
@@ -139,8 +139,7 @@ void cover_capsule(std::vector<float>& cover, const PatchFrame& fr, std::span<co
         const glm::vec2 off = ap - ab * t;
         const float d2 = glm::dot(off, off);
         if (d2 >= reach2) continue;
-        const float c = std::clamp((radius - std::sqrt(d2)) / ramp + 0.5f, 0.0f, 1.0f);
-        cv = std::max(cv, c);
+        cv = std::max(cv, brush_coverage(std::sqrt(d2), radius, ramp, hardness));
       }
     }
   }
@@ -148,7 +147,7 @@ void cover_capsule(std::vector<float>& cover, const PatchFrame& fr, std::span<co
 }  // namespace
 
 void paint_capsule(Image& img, const PatchFrame& fr, std::span<const glm::vec2> screen_line, float radius,
-                   Rgba8 colour, float opacity, std::span<const PriorPiece> prior) {
+                   Rgba8 colour, float opacity, std::span<const PriorPiece> prior, float hardness) {
   if (img.empty() || screen_line.empty() || opacity <= 0.0f) return;
   // Work in frame coordinates (a rotation of the screen: distances are unchanged).
   std::vector<glm::vec2> frame_line(screen_line.size());
@@ -168,7 +167,7 @@ void paint_capsule(Image& img, const PatchFrame& fr, std::span<const glm::vec2> 
   if (ri0 > ri1 || rj0 > rj1) return;
   const int rw = ri1 - ri0 + 1, rh = rj1 - rj0 + 1;
   std::vector<float> cover(size_t(rw) * size_t(rh), 0.0f);
-  cover_capsule(cover, fr, line, radius, ramp, ri0, rj0, rw, rh);
+  cover_capsule(cover, fr, line, radius, ramp, hardness, ri0, rj0, rw, rh);
   // Earlier pieces of the gesture, where they reach this rectangle.
   std::vector<float> before;
   for (const PriorPiece& pp : prior) {
@@ -182,7 +181,7 @@ void paint_capsule(Image& img, const PatchFrame& fr, std::span<const glm::vec2> 
         (hi.y + r - fr.y0) * sy < float(rj0) || (lo.y - r - fr.y0) * sy > float(rj1 + 1))
       continue;
     if (before.empty()) before.assign(cover.size(), 0.0f);
-    cover_capsule(before, fr, fl, pp.radius, ramp, ri0, rj0, rw, rh);
+    cover_capsule(before, fr, fl, pp.radius, ramp, pp.hardness, ri0, rj0, rw, rh);
   }
   if (!before.empty())
     for (size_t i = 0; i < cover.size(); ++i) {

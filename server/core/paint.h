@@ -65,17 +65,36 @@ glm::mat4 frame_projection(const PatchFrame& frame, int view_width, int view_hei
 struct PriorPiece {
   std::vector<glm::vec2> points;
   float radius = 0;
+  float hardness = 1.0f;
 };
 
+// The brush's coverage at distance d px from the polyline: the anti-aliased edge
+// clamp((r - d) / ramp + 0.5, 0, 1), and for hardness h < 1 a falloff that starts at h r and
+// reaches 0 at r, 1 - smoothstep(h r, r, d) (PROTOCOL.md §4.1). Hardness 1 is the hard brush.
+inline float brush_coverage(float d, float radius, float ramp, float hardness) {
+  float c = (radius - d) / ramp + 0.5f;
+  c = c < 0.0f ? 0.0f : (c > 1.0f ? 1.0f : c);
+  if (hardness < 1.0f) {
+    const float inner = hardness * radius;
+    if (d > inner) {
+      float t = (d - inner) / (radius - inner);
+      t = t < 0.0f ? 0.0f : (t > 1.0f ? 1.0f : t);
+      const float f = 1.0f - t * t * (3.0f - 2.0f * t);
+      c = c < f ? c : f;
+    }
+  }
+  return c;
+}
+
 // Composites the capsule of radius `radius` px around `line` over the image with the given
-// colour and opacity, once: coverage is the anti-aliased distance field (one texel ramp), the
+// colour and opacity, once: coverage is brush_coverage() (one texel ramp, `hardness`), the
 // maximum over segments, not accumulated dab by dab.
 // With `prior` (the earlier pieces of one gesture, in this colour and opacity), the gesture
 // composites once as a whole: where they covered a texel by c0 and this piece covers it by c1,
 // the texel (which holds their result) ends as if painted once with coverage max(c0, c1):
 // blended by (a max(c0, c1) - a c0) / (1 - a c0) for opacity a. No beads where pieces meet.
 void paint_capsule(Image& image, const PatchFrame& frame, std::span<const glm::vec2> line, float radius,
-                   Rgba8 colour, float opacity, std::span<const PriorPiece> prior = {});
+                   Rgba8 colour, float opacity, std::span<const PriorPiece> prior = {}, float hardness = 1.0f);
 
 // Fills texels with alpha 0 from their covered neighbours, ring by ring (up to `rings`), then
 // any still empty with the mean covered colour; leaves every texel opaque. Keeps bilinear

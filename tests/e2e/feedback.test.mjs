@@ -18,12 +18,13 @@ const changedMask = (a, b, tol = 24) => {
 
 // Draws `pts` (fractions of the canvas) held, screenshots the feedback, lets go, screenshots the
 // result; returns the agreement both ways.
-async function feedbackVsResult(page, frac, { under, size = 14, name }) {
+async function feedbackVsResult(page, frac, { under, size = 14, name, hardness = 100 }) {
   const box = await canvasBox(page);
   const pts = frac.map(([fx, fy]) => [Math.round(fx * box.width), Math.round(fy * box.height)]);
   await page.locator('#under').evaluate((el, v) => { el.checked = v; el.dispatchEvent(new Event('change', { bubbles: true })); }, under);
   await page.locator('#size').evaluate((el, v) => { el.value = String(v); el.dispatchEvent(new Event('input', { bubbles: true })); }, size);
   await page.locator('#color').evaluate((el) => { el.value = '#1060f0'; el.dispatchEvent(new Event('input', { bubbles: true })); });
+  await page.locator('#hardness').evaluate((el, v) => { el.value = String(v); el.dispatchEvent(new Event('input', { bubbles: true })); }, hardness);
   await settle(page);
   const before = await shot(page, name + '-0-before');
   await page.evaluate(() => { window.chameleon.holdStrokes = true; });
@@ -40,7 +41,7 @@ async function feedbackVsResult(page, frac, { under, size = 14, name }) {
   let f = 0, r = 0, both = 0;
   for (let i = 0; i < F.length; i++) { f += F[i]; r += R[i]; both += F[i] & R[i]; }
   const fr = f ? both / f : 1, rf = r ? both / r : 1;
-  console.log(`  ${name} (${under ? 'under the brush' : 'smart brush'}): feedback changed ${f} px, result ${r} px; ` +
+  console.log(`  ${name} (${under ? 'under the brush' : 'smart brush'}${hardness < 100 ? `, hardness ${hardness} %` : ''}): feedback changed ${f} px, result ${r} px; ` +
     `${(100 * fr).toFixed(1)} % of the feedback's in the result, ${(100 * rf).toFixed(1)} % of the result's in the feedback`);
   return { f, r, fr, rf };
 }
@@ -97,6 +98,17 @@ export const tests = [
       }
       // The smart brush stays on the part the drag started on; under the brush paints them all.
       check(painted.under > 1.2 * painted.smart, `under the brush painted ${painted.under} px, the smart brush ${painted.smart}`);
+    },
+  },
+  {
+    name: 'a soft brush: the feedback fades as the result does',
+    async run(browser) {
+      const doc = await createDoc('bunny-npm-lowres.obj');
+      const page = await openDoc(browser, doc.id);
+      const m = await feedbackVsResult(page, [[0.45, 0.5], [0.52, 0.55], [0.6, 0.56]], { under: false, size: 30, hardness: 20, name: 'fb-soft' });
+      check(m.r > 500, `the result painted only ${m.r} pixels`);
+      agree(m, 'hardness 20 %');
+      check(page.errors.length === 0, 'page errors: ' + page.errors.join(' | '));
     },
   },
 ];

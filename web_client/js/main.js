@@ -360,6 +360,14 @@ function setSize(v) {
   saveBrush();
 }
 $('size').addEventListener('input', () => setSize(size()));
+function hardness() { return Number($('hardness').value) / 100; }
+function setHardness(v) {
+  $('hardness').value = String(Math.max(0, Math.min(100, Math.round(v))));
+  $('hardness-out').textContent = $('hardness').value + '%';
+  overlay.redraw();
+  saveBrush();
+}
+$('hardness').addEventListener('input', () => setHardness(Number($('hardness').value)));
 function opacity() { return Number($('opacity').value) / 100; }
 function setOpacity(v) {
   $('opacity').value = String(Math.max(1, Math.min(100, Math.round(v))));
@@ -373,7 +381,7 @@ const BRUSH_KEY = 'chameleon.brush';
 let brushReady = false;   // nothing is saved before the stored settings are read
 function saveBrush() {
   if (!brushReady) return;
-  try { localStorage.setItem(BRUSH_KEY, JSON.stringify({ color: color(), size: size(), opacity: Number($('opacity').value), under: $('under').checked })); } catch (e) { /* private mode */ }
+  try { localStorage.setItem(BRUSH_KEY, JSON.stringify({ color: color(), size: size(), opacity: Number($('opacity').value), hardness: Number($('hardness').value), under: $('under').checked })); } catch (e) { /* private mode */ }
 }
 function loadBrush() {
   let b = null;
@@ -383,6 +391,7 @@ function loadBrush() {
   if (Number.isFinite(b.size)) setSize(b.size);
   if (Number.isFinite(b.opacity)) setOpacity(b.opacity);
   if (typeof b.under === 'boolean') $('under').checked = b.under;
+  if (Number.isFinite(b.hardness)) setHardness(b.hardness);
 }
 $('under').addEventListener('change', () => saveBrush());
 loadBrush();
@@ -477,7 +486,7 @@ canvas.addEventListener('pointerdown', (e) => {
   drag = { kind: 'paint' };
   const pressure = e.pointerType === 'pen' && $('pressure').checked ? Math.max(0.1, e.pressure || 0.5) : 1;
   stroke = {
-    points: [[p.x, p.y]], radius: Math.max(0.5, size() / 2), color: color(), opacity: opacity(), laser: tool === 'laser',
+    points: [[p.x, p.y]], radius: Math.max(0.5, size() / 2), color: color(), opacity: opacity(), hardness: hardness(), laser: tool === 'laser',
     pressure, pen: e.pointerType === 'pen', lastMove: performance.now(), started: performance.now(), view: rig.version,
     wireCamera: rig.wire(), gesture: (gestureSeq = gestureSeq % 4294967295 + 1), under: $('under').checked,
   };
@@ -571,9 +580,10 @@ function flushStroke(why) {
   const op = { op: 'stroke', camera: s.wireCamera, points: s.points, radius, color: s.color, opacity: s.opacity, laser: s.laser,
                gesture: s.gesture };
   if (s.under) op.under = true;
+  if (s.hardness < 1) op.hardness = s.hardness;
   if (why === 'up') op.end = true;
   const w = s.walk;
-  const shown = overlay.addPending({ points: s.points, radius, color: s.color, opacity: s.opacity, view: s.view, laser: s.laser,
+  const shown = overlay.addPending({ points: s.points, radius, color: s.color, opacity: s.opacity, hardness: s.hardness, view: s.view, laser: s.laser,
                                      faces: w ? w.kept : [], ramp: s.ramp });
   const quiet = s.sentAny ? ['off_model'] : [];   // a later piece of a stroke may leave the model
   sendOp(op).catch((e) => reportError(e, quiet)).finally(() => { model.markFeedback(shown.faces, -1); overlay.removePending(shown); render(); });

@@ -25,6 +25,7 @@ precision highp float;
 uniform vec2 viewport;
 uniform float radius;
 uniform float ramp;
+uniform float hardness;
 varying vec4 vSeg;
 void main() {
   vec2 p = vec2(gl_FragCoord.x, viewport.y - gl_FragCoord.y);   // pixel centre, y down
@@ -33,6 +34,8 @@ void main() {
   float t = l2 > 0.0 ? clamp(dot(p - a, ab) / l2, 0.0, 1.0) : 0.0;
   float d = length(p - a - ab * t);
   float c = clamp((radius - d) / ramp + 0.5, 0.0, 1.0);
+  // The engine's falloff (brush_coverage): from hardness * radius to the rim.
+  if (hardness < 1.0 && d > hardness * radius) c = min(c, 1.0 - smoothstep(hardness * radius, radius, d));
   gl_FragColor = vec4(c, c, c, c);
 }`;
 const compVertex = /* glsl */`
@@ -65,7 +68,7 @@ export class Overlay {
     this.camera = new THREE.OrthographicCamera(-1, 1, 1, -1, 0, 1);
     this.segMaterial = new THREE.ShaderMaterial({
       vertexShader: segVertex, fragmentShader: segFragment,
-      uniforms: { viewport: { value: new THREE.Vector2(1, 1) }, reach: { value: 1 }, radius: { value: 1 }, ramp: { value: 1 } },
+      uniforms: { viewport: { value: new THREE.Vector2(1, 1) }, reach: { value: 1 }, radius: { value: 1 }, ramp: { value: 1 }, hardness: { value: 1 } },
       blending: THREE.CustomBlending, blendEquation: THREE.MaxEquation, blendSrc: THREE.OneFactor, blendDst: THREE.OneFactor,
       depthTest: false, depthWrite: false, side: THREE.DoubleSide,
     });
@@ -143,6 +146,7 @@ export class Overlay {
       // about 1 px + half a texel soft (s.ramp, from the patch density the stroke will get).
       u.ramp.value = (s.ramp || 1.5) * k;
       u.reach.value = s.radius * k + 2 * k;
+      u.hardness.value = s.hardness === undefined ? 1 : s.hardness;
       r.setRenderTarget(this.cover);
       r.clear(true, false, false);
       this.scene.add(mesh);
