@@ -213,7 +213,7 @@ std::optional<std::vector<uint8_t>> decode_edges(std::string_view message) {
       len != masks.size())
     return std::nullopt;
   for (uint8_t m : masks)
-    if (m > 7) return std::nullopt;
+    if (m > 63) return std::nullopt;
   return masks;
 }
 

@@ -58,7 +58,8 @@ std::string faces_message(uint32_t seq, const std::vector<FaceChange>& changes);
 std::string pack_faces_message(std::string message, int level, size_t min_faces = 256);
 
 // EDGES message (session 2): `a` = face count, `b` = 2 (deflated); then a zlib stream of one byte
-// per face (faces 0..a-1, retired ones included), bit k set when edge k is a boundary edge.
+// per face (faces 0..a-1, retired ones included), bit k set when edge k is a boundary edge, bit
+// 3 + k when a user marked it.
 std::string edges_message(uint32_t seq, const std::vector<uint8_t>& masks);
 
 // Decoders, for tests, benchmarks and tools.

@@ -679,7 +679,7 @@ TEST(Session, SettingsMessagesNameTheUpAxis) {
 
 TEST(Wire, EdgesRoundTripAndRefuseWhatIsNotOne) {
   std::vector<uint8_t> masks(5000, 0);
-  for (size_t i = 0; i < masks.size(); i += 7) masks[i] = uint8_t(i % 8);
+  for (size_t i = 0; i < masks.size(); i += 7) masks[i] = uint8_t(i % 64);
   const std::string msg = protocol::edges_message(12, masks);
   EXPECT_LT(msg.size(), 16 + masks.size() / 4) << "deflated";
   auto back = protocol::decode_edges(msg);
@@ -691,7 +691,7 @@ TEST(Wire, EdgesRoundTripAndRefuseWhatIsNotOne) {
   std::string lie = msg;
   lie[8] = char(lie[8] + 1);  // a count the stream does not inflate to
   EXPECT_FALSE(protocol::decode_edges(lie));
-  std::vector<uint8_t> bad(10, 9);  // a mask with a bit past edge 2
+  std::vector<uint8_t> bad(10, 64);  // a bit past the user marks
   EXPECT_FALSE(protocol::decode_edges(protocol::edges_message(1, bad)));
 }
 

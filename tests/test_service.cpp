@@ -225,7 +225,7 @@ TEST(Service, AWholeSessionWithoutASocket) {
     hub->drain();
     const auto after = peers[1]->last_edges();
     ASSERT_EQ(after.size(), before.size());
-    EXPECT_EQ(after[f], 1u) << "edge 0 of face " << f << " is a boundary now";
+    EXPECT_EQ(after[f], 1u | 8u) << "edge 0 of face " << f << " is a boundary now, marked by a user";
     size_t changed = 0;
     for (size_t i = 0; i < after.size(); ++i) changed += after[i] != before[i];
     EXPECT_EQ(changed, 2u) << "the face and its neighbour across the edge";

@@ -214,10 +214,15 @@ class Document {
   // Which edges of face f paint never crosses (bit k: edge k, corners k and k + 1): open
   // borders, non-manifold edges, group changes, user marks. Clients get these (EDGES, §9.3) so
   // that stroke feedback walks the surface as the engine does.
+  // Bit 3 + k: edge k was marked by a user (a boundary operation), which clients draw.
   uint8_t boundary_mask(uint32_t f) const {
     uint8_t m = 0;
-    for (int k = 0; k < 3; ++k)
+    const glm::uvec3& w = topology_.welded_face(f);
+    for (int k = 0; k < 3; ++k) {
       if (topology_.is_boundary(f, k)) m = uint8_t(m | (1u << k));
+      if (w[k] != w[(k + 1) % 3] && topology_.user_boundary(edge_key(w[k], w[(k + 1) % 3])))
+        m = uint8_t(m | (8u << k));
+    }
     return m;
   }
   // The mesh as loaded (before any refinement): what a client receives before the records.

@@ -100,6 +100,8 @@ export class Model {
         minify: { value: 1 },
       },
       side: THREE.DoubleSide,
+      // Marked edges are drawn as lines over the surface.
+      polygonOffset: true, polygonOffsetFactor: 1, polygonOffsetUnits: 1,
     });
     atlas.onRelayout = () => this.refreshSlots();
   }
@@ -162,9 +164,9 @@ export class Model {
       // Boundary edges: a half keeps its parent's on the halves of the split edge and on the
       // edge it keeps whole; the new edge between the halves is none (Topology::bisect).
       if (masks) {
-        const bit = (i) => (masks[f] >> k[i]) & 1;
-        masks[F] = bit(0) | bit(2) << 2;
-        masks[F + 1] = bit(0) | bit(1) << 1;
+        const bit = (i) => (masks[f] >> k[i]) & 1, mark = (i) => (masks[f] >> (3 + k[i])) & 1;
+        masks[F] = bit(0) | bit(2) << 2 | mark(0) << 3 | mark(2) << 5;
+        masks[F + 1] = bit(0) | bit(1) << 1 | mark(0) << 3 | mark(1) << 4;
       }
       fb[F] = fb[F + 1] = fb[f];
       this.children.set(f, F);

@@ -41,6 +41,55 @@ export class Topology {
       }
     }
     this.version = model.topoVersion;
+    this.weld = weld;
+    this.rep = new Uint32Array(nw);   // a vertex of each welded position
+    for (let v = nv - 1; v >= 0; v--) this.rep[weld[v]] = v;
+    this.model = model;
+    this.vgraph = null;
+  }
+
+  // The shortest path along mesh edges between two vertices (welded positions), as vertex ids,
+  // or null when it is not found within `limit` steps (Dijkstra over edge lengths).
+  path(a, b, limit = 20000) {
+    const { points, index, faces } = this.model;
+    if (!this.vgraph) {
+      const g = new Map();
+      const add = (u, v) => { let l = g.get(u); if (!l) g.set(u, l = new Set()); l.add(v); };
+      for (let f = 0; f < faces; f++) {
+        if (this.model.retired[f]) continue;
+        for (let k = 0; k < 3; k++) {
+          const u = this.weld[index[3 * f + k]], v = this.weld[index[3 * f + (k + 1) % 3]];
+          if (u !== v) { add(u, v); add(v, u); }
+        }
+      }
+      this.vgraph = g;
+    }
+    const wa = this.weld[a], wb = this.weld[b];
+    if (wa === wb) return [a];
+    const len = (u, v) => {
+      const p = this.rep[u], q = this.rep[v];
+      return Math.hypot(points[3 * p] - points[3 * q], points[3 * p + 1] - points[3 * q + 1], points[3 * p + 2] - points[3 * q + 2]);
+    };
+    const dist = new Map([[wa, 0]]), prev = new Map(), done = new Set();
+    const heap = [[0, wa]];
+    let steps = 0;
+    while (heap.length && steps++ < limit) {
+      let bi = 0;
+      for (let i = 1; i < heap.length; i++) if (heap[i][0] < heap[bi][0]) bi = i;
+      const [d, u] = heap[bi];
+      heap[bi] = heap[heap.length - 1]; heap.pop();
+      if (done.has(u)) continue;
+      done.add(u);
+      if (u === wb) break;
+      for (const v of this.vgraph.get(u) || []) {
+        const nd = d + len(u, v);
+        if (nd < (dist.has(v) ? dist.get(v) : Infinity)) { dist.set(v, nd); prev.set(v, u); heap.push([nd, v]); }
+      }
+    }
+    if (!done.has(wb)) return null;
+    const out = [];
+    for (let u = wb; u !== undefined; u = prev.get(u)) out.push(this.rep[u]);
+    return out.reverse();
   }
 }
 

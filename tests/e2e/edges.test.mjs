@@ -1,0 +1,68 @@
+// Boundary edges marked in the browser (the paper: boundaries "explicitly specified by the
+// user"): the Edges tool marks a loop of mesh edges around a region, every client draws it, a
+// stroke from inside the loop paints only inside it, and undo takes the marks away again.
+import { createDoc, openDoc, shot, pixel, hex, near, fmt, drag, settle, check, canvasBox } from './lib.mjs';
+
+const RED = '#e02020';
+
+export const tests = [
+  {
+    name: 'a marked loop of edges keeps a stroke inside it, for every client',
+    async run(browser) {
+      const doc = await createDoc('bunny-npm-lowres.obj');
+      const page = await openDoc(browser, doc.id);
+      const box = await canvasBox(page);
+      // A centre on the body with the whole loop (and the stroke past it) on the model.
+      const R = 45;
+      let c = null;
+      for (const [fx, fy] of [[0.6, 0.55], [0.55, 0.6], [0.62, 0.62], [0.5, 0.58]]) {
+        const p = [Math.round(box.width * fx), Math.round(box.height * fy)];
+        const ring = Array.from({ length: 24 }, (_, i) => [p[0] + (R + 25) * Math.cos(i * Math.PI / 12), p[1] + (R + 25) * Math.sin(i * Math.PI / 12)]);
+        if (await page.evaluate((pts) => pts.every(([x, y]) => window.chameleon.hit(x, y)), [p, ...ring])) { c = p; break; }
+      }
+      check(c, 'no room on the model for the loop');
+      const loop = Array.from({ length: 49 }, (_, i) => [c[0] + R * Math.cos(i * Math.PI / 24), c[1] + R * Math.sin(i * Math.PI / 24)]);
+      await page.keyboard.press('e');
+      const seq0 = await page.evaluate(() => window.chameleon.seq);
+      await drag(page, loop, { steps: 3 });
+      await page.waitForFunction((s) => window.chameleon.seq > s, seq0, { timeout: 20000 });
+      await settle(page);
+      const marked = await page.evaluate(() => window.chameleon.markedEdges);
+      await shot(page, 'edges-0-loop');
+      check(marked >= 12, `only ${marked} edges marked along the loop`);
+      // Paint from the centre out across the loop.
+      await page.keyboard.press('b');
+      await page.locator('#color').evaluate((el, v) => { el.value = v; el.dispatchEvent(new Event('input', { bubbles: true })); }, RED);
+      await page.locator('#size').evaluate((el) => { el.value = '10'; el.dispatchEvent(new Event('input', { bubbles: true })); });
+      const seq1 = await page.evaluate(() => window.chameleon.seq);
+      await drag(page, [c, [c[0] + R + 40, c[1]]], { steps: 12 });
+      await page.waitForFunction((s) => window.chameleon.seq > s, seq1, { timeout: 20000 });
+      await settle(page);
+      const img = await shot(page, 'edges-1-stroke');
+      const inside = [], outside = [];
+      for (let d = 0; d <= R + 40; d += 3) {
+        const col = pixel(img, c[0] + d, c[1]);
+        if (d < R - 12) inside.push([d, col]);
+        if (d > R + 12) outside.push([d, col]);
+      }
+      const badIn = inside.filter(([, col]) => !near(col, hex(RED), 16));
+      const badOut = outside.filter(([, col]) => near(col, hex(RED), 60));
+      console.log(`  ${marked} edges marked; inside the loop ${inside.length - badIn.length}/${inside.length} samples red, outside ${badOut.length}/${outside.length}`);
+      check(badIn.length === 0, `inside the loop not painted at ${badIn.map(([d, col]) => `${d} px ${fmt(col)}`).join(', ')}`);
+      check(badOut.length === 0, `paint crossed the loop at ${badOut.map(([d]) => d + ' px').join(', ')}`);
+      // Another client draws the same marks.
+      const other = await openDoc(browser, doc.id);
+      check((await other.evaluate(() => window.chameleon.markedEdges)) === marked, 'a second client does not show the marked edges');
+      await other.context().close();
+      // Undo the stroke, then the marks.
+      for (let i = 0; i < 2; i++) {
+        const s = await page.evaluate(() => window.chameleon.seq);
+        await page.keyboard.press('Control+z');
+        await page.waitForFunction((x) => window.chameleon.seq > x, s, { timeout: 20000 });
+      }
+      await settle(page);
+      check((await page.evaluate(() => window.chameleon.markedEdges)) === 0, 'undo left marked edges');
+      check(page.errors.length === 0, 'page errors: ' + page.errors.join(' | '));
+    },
+  },
+];
