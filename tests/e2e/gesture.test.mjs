@@ -76,4 +76,40 @@ export const tests = [
       check(page.errors.length === 0, 'page errors: ' + page.errors.join(' | '));
     },
   },
+  {
+    name: 'a reload in the middle of a drag: one undo takes what the drag had painted',
+    async run(browser) {
+      const doc = await createDoc('bunny-npm-lowres.obj');
+      const page = await openDoc(browser, doc.id);
+      await setInput(page, 'color', '#20a040');
+      await setInput(page, 'size', 14);
+      const pts = await lineOnModel(page);
+      const before = await shot(page, 'gesture-mid-0-before');
+      const box = await canvasBox(page);
+      const seq0 = await page.evaluate(() => window.chameleon.seq);
+      await page.mouse.move(box.x + pts[0][0], box.y + pts[0][1]);
+      await page.mouse.down();
+      for (let i = 1; i < 3; i++) {
+        await page.mouse.move(box.x + pts[i][0], box.y + pts[i][1], { steps: 12 });
+        await page.waitForTimeout(450);   // a pause: the piece so far is sent
+      }
+      await page.waitForFunction((s) => window.chameleon.seq >= s + 2, seq0, { timeout: 20000 });
+      // Reload with the button still down: the server ends the gesture when the page goes.
+      await page.reload();
+      await page.mouse.up();
+      await waitReady(page);
+      await page.addStyleTag({ content: '#brush-cursor, #hint, #labels, #toasts { display: none !important; }' });
+      const painted = await shot(page, 'gesture-mid-1-reloaded');
+      check(diffAway(before, painted, null, 0, 3).changed > 100, 'the pieces sent before the reload are not painted');
+      const seq1 = await page.evaluate(() => window.chameleon.seq);
+      await page.keyboard.press('Control+z');
+      await page.waitForFunction((s) => window.chameleon.seq > s, seq1, { timeout: 20000 });
+      await settle(page);
+      const undone = await shot(page, 'gesture-mid-2-undone');
+      const d = diffAway(before, undone, null, 0, 3);
+      console.log(`  ${seq1 - seq0} pieces before the reload; one undo after it leaves ${d.changed} pixels different`);
+      check(d.changed === 0, `after one undo ${d.changed} pixels differ from before the drag (largest ${d.maxd})`);
+      check(page.errors.length === 0, 'page errors: ' + page.errors.join(' | '));
+    },
+  },
 ];
