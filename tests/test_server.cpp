@@ -589,6 +589,27 @@ TEST(ServerHttp, ExportsGlbAndZip) {
   ASSERT_EQ(r.status, 200) << r.body.substr(0, 200);
   EXPECT_EQ(r.headers["content-type"], "model/gltf-binary");
   EXPECT_EQ(r.body.substr(0, 4), "glTF");
+  // The atlas's side in a GLB: its first image's PNG header.
+  auto atlas_side = [](const std::string& glb) -> int {
+    auto u32 = [&](size_t o) { return uint32_t(uint8_t(glb[o])) | uint32_t(uint8_t(glb[o + 1])) << 8 | uint32_t(uint8_t(glb[o + 2])) << 16 | uint32_t(uint8_t(glb[o + 3])) << 24; };
+    const uint32_t jlen = u32(12);
+    const json j = json::parse(glb.substr(20, jlen), nullptr, false);
+    if (!j.is_object() || !j.contains("images")) return 0;
+    const json& bv = j["bufferViews"][j["images"][0]["bufferView"].get<size_t>()];
+    const size_t png = 20 + jlen + 8 + bv.value("byteOffset", size_t(0));
+    const std::string w = glb.substr(png + 16, 4);
+    return int(uint8_t(w[0])) << 24 | int(uint8_t(w[1])) << 16 | int(uint8_t(w[2])) << 8 | int(uint8_t(w[3]));
+  };
+  const int full = atlas_side(r.body);
+  EXPECT_GT(full, 16);
+  // ?max_size=N limits the atlas (seam-safe downscaling); a bad value is refused.
+  r = http("GET", "/api/documents/" + id + "/export.glb?max_size=16");
+  ASSERT_EQ(r.status, 200) << r.body.substr(0, 200);
+  std::printf("atlas side %d, with max_size=16: %d\n", full, atlas_side(r.body));
+  EXPECT_LE(atlas_side(r.body), 16);
+  EXPECT_GT(atlas_side(r.body), 0);
+  for (const char* bad : {"abc", "8", "99999", ""})
+    EXPECT_EQ(http("GET", "/api/documents/" + id + "/export.glb?max_size=" + bad).status, 400) << bad;
   r = http("GET", "/api/documents/" + id + "/export.zip");
   ASSERT_EQ(r.status, 200) << r.body.substr(0, 200);
   EXPECT_EQ(r.body.substr(0, 2), "PK");

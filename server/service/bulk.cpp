@@ -53,10 +53,11 @@ bool export_available() {
 #endif
 }
 
-std::variant<std::string, ServiceError> export_package(const ExportInput& in, const std::string& format) {
+std::variant<std::string, ServiceError> export_package(const ExportInput& in, const std::string& format, int max_size) {
 #ifdef CHAMELEON_SERVICE_EXPORT
   try {
     ExportOptions eo;
+    if (max_size > 0) eo.max_size = max_size;
     auto atlas = build_atlas(in, eo);
     if (auto* e = std::get_if<std::string>(&atlas)) return ServiceError{ErrorCode::export_failed, *e};
     const Atlas& a = std::get<Atlas>(atlas);
@@ -69,6 +70,7 @@ std::variant<std::string, ServiceError> export_package(const ExportInput& in, co
 #else
   (void)in;
   (void)format;
+  (void)max_size;
   return ServiceError{ErrorCode::not_implemented, "this build has no exporter"};
 #endif
 }

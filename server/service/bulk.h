@@ -47,6 +47,6 @@ std::variant<ParsedUpload, ServiceError> parse_upload(const std::string& bytes, 
 
 // The painted model packed into one atlas: "glb", or "zip" (OBJ + MTL + PNG).
 bool export_available();
-std::variant<std::string, ServiceError> export_package(const ExportInput& in, const std::string& format);
+std::variant<std::string, ServiceError> export_package(const ExportInput& in, const std::string& format, int max_size);
 
 }  // namespace chameleon::service

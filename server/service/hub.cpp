@@ -346,7 +346,7 @@ std::optional<ServiceError> Hub::remove(const std::string& id) {
 
 bool Hub::export_available() { return service::export_available(); }
 
-void Hub::export_document(const std::string& id, const std::string& format, ExportDone done) {
+void Hub::export_document(const std::string& id, const std::string& format, ExportDone done, int max_size) {
   if (!export_available()) return done(ServiceError{ErrorCode::not_implemented, "this build has no exporter"});
   HostPtr d = impl_->find(id);
   if (!d) return done(ServiceError{ErrorCode::not_found, "no such document"});
@@ -354,9 +354,9 @@ void Hub::export_document(const std::string& id, const std::string& format, Expo
   if (!impl->bulk->reserve())
     return done(ServiceError{ErrorCode::unavailable, "too many uploads and exports in progress; try again shortly"});
   // Copy the state on the GL thread, pack and encode on the bulk thread so painting goes on.
-  impl->gl.push([impl, d, format, done = std::move(done)]() mutable {
+  impl->gl.push([impl, d, format, max_size, done = std::move(done)]() mutable {
     auto shared_done = std::make_shared<ExportDone>(std::move(done));
-    auto job = d->export_copy([format, shared_done](const ExportInput& in) { (*shared_done)(export_package(in, format)); });
+    auto job = d->export_copy([format, max_size, shared_done](const ExportInput& in) { (*shared_done)(export_package(in, format, max_size)); });
     if (!job) {
       impl->bulk->release();
       return (*shared_done)(ServiceError{ErrorCode::not_found, "no such document"});

@@ -22,7 +22,7 @@ function ago(t) {
   return Math.round(s / 86400) + ' d ago';
 }
 
-export function renderList(el, current) {
+export function renderList(el, current, onDelete = null) {
   el.innerHTML = '';
   const l = list();
   if (!l.length) {
@@ -41,6 +41,16 @@ export function renderList(el, current) {
     when.textContent = d.id === 'sample' ? 'sample' : ago(d.at);
     b.append(name, when);
     b.onclick = () => { location.href = '/?doc=' + encodeURIComponent(d.id) + location.search.replace(/^\?/, '&').replace(/&doc=[^&]*/g, ''); };
+    if (d.id !== 'sample' && onDelete) {
+      // Delete, after a confirmation (the sample cannot be deleted).
+      const x = document.createElement('span');
+      x.className = 'del';
+      x.title = 'Delete this document';
+      x.textContent = '×';
+      x.setAttribute('role', 'button');
+      x.onclick = (e) => { e.stopPropagation(); onDelete(d); };
+      b.append(x);
+    }
     el.appendChild(b);
   }
 }

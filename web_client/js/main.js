@@ -304,6 +304,7 @@ function updateStats() {
 let gestureSeq = 0;
 
 function sendOp(op) {
+  if (op.color && (op.op === 'stroke' || op.op === 'fill' || op.op === 'dunk')) useColor(op.color);
   app.pending++;
   busyStart(op.op);
   return session.request({ type: 'op', op }).then((ack) => { app.acks++; return ack; }).finally(() => { app.pending--; busyEnd(); });
@@ -339,7 +340,8 @@ function color() { return $('color').value.toLowerCase(); }
 function setColor(c) {
   c = c.toLowerCase();
   for (const i of colorInputs) i.value = c;
-  $('color-hex').textContent = c;
+  if (document.activeElement !== $('hex')) $('hex').value = c;
+  $('hex').classList.remove('bad');
   overlay.redraw();
   saveBrush();
 }
@@ -360,6 +362,32 @@ function setSize(v) {
   saveBrush();
 }
 $('size').addEventListener('input', () => setSize(size()));
+$('hex').addEventListener('input', () => {
+  let v = $('hex').value.trim().toLowerCase();
+  if (!v.startsWith('#')) v = '#' + v;
+  if (/^#[0-9a-f]{6}$/.test(v)) setColor(v); else $('hex').classList.add('bad');
+});
+$('hex').addEventListener('blur', () => { $('hex').value = color(); $('hex').classList.remove('bad'); });
+// The last 8 colours painted with (per browser).
+const RECENT_KEY = 'chameleon.recent';
+let recent = [];
+try { recent = (JSON.parse(localStorage.getItem(RECENT_KEY) || '[]') || []).filter((c) => /^#[0-9a-f]{6}$/.test(c)).slice(0, 8); } catch (e) { recent = []; }
+function showRecent() {
+  const el = $('recent');
+  el.innerHTML = '';
+  for (const c of recent) {
+    const b = document.createElement('button');
+    b.style.background = c; b.title = c;
+    b.onclick = () => setColor(c);
+    el.appendChild(b);
+  }
+}
+function useColor(c) {
+  recent = [c, ...recent.filter((x) => x !== c)].slice(0, 8);
+  try { localStorage.setItem(RECENT_KEY, JSON.stringify(recent)); } catch (e) { /* private mode */ }
+  showRecent();
+}
+showRecent();
 function hardness() { return Number($('hardness').value) / 100; }
 function setHardness(v) {
   $('hardness').value = String(Math.max(0, Math.min(100, Math.round(v))));
@@ -420,7 +448,8 @@ let spaceDown = false;
 window.addEventListener('keydown', (e) => {
   const t = e.target;
   if (t instanceof HTMLInputElement && (t.type === 'text' || t.type === 'search' || !t.type)) return;
-  if (e.key === 'Escape') { for (const m of document.querySelectorAll('.menu')) m.hidden = true; return; }
+  if (e.key === 'Escape') { for (const m of document.querySelectorAll('.menu')) m.hidden = true; $('keys').hidden = true; return; }
+  if (e.key === '?') { $('keys').hidden = !$('keys').hidden; e.preventDefault(); return; }
   const mod = e.ctrlKey || e.metaKey;
   const k = e.key.toLowerCase();
   if (mod && k === 'z') { e.preventDefault(); if (e.shiftKey) redo(); else undo(); return; }
@@ -485,6 +514,7 @@ canvas.addEventListener('pointerdown', (e) => {
   if (tool === 'fill') { doFill(p); return; }
   if (tool === 'edges') { startEdges(p, e.shiftKey); drag = { kind: 'edges' }; return; }
   if (tool === 'dropper') { doPick(p); return; }
+  if (e.shiftKey && lastEnd) { straightLine(p); return; }
   drag = { kind: 'paint' };
   const pressure = e.pointerType === 'pen' && $('pressure').checked ? Math.max(0.1, e.pressure || 0.5) : 1;
   stroke = {
@@ -563,8 +593,35 @@ function armPause() {
   pauseTimer = setTimeout(() => { if (stroke && drag && drag.kind === 'paint') flushStroke('pause'); }, PAUSE_MS);
 }
 
+// Shift+click with the brush: a straight line from where the last stroke ended (the model point
+// there, seen from the current view) to the click, as a stroke of its own.
+let lastEnd = null;
+function rememberEnd(pt) {
+  const hit = pt && hitTest(pt[0], pt[1]);
+  if (hit) lastEnd = hit.point.clone();
+}
+function straightLine(p) {
+  const a3 = lastEnd.clone().project(camera);
+  if (!(a3.z > -1 && a3.z < 1)) { lastEnd = null; return; }
+  const a = [(a3.x + 1) / 2 * rig.width, (1 - a3.y) / 2 * rig.height];
+  const n = Math.max(1, Math.ceil(Math.hypot(p.x - a[0], p.y - a[1]) / 2));
+  const points = [];
+  for (let i = 0; i <= n; i++) points.push([a[0] + (p.x - a[0]) * i / n, a[1] + (p.y - a[1]) * i / n]);
+  stroke = {
+    points, radius: Math.max(0.5, size() / 2), color: color(), opacity: opacity(), hardness: hardness(), laser: tool === 'laser',
+    pressure: 1, pen: false, lastMove: performance.now(), started: performance.now(), view: rig.version,
+    wireCamera: rig.wire(), gesture: (gestureSeq = gestureSeq % 4294967295 + 1), under: $('under').checked,
+  };
+  startWalk(stroke, null);
+  walkAdd(stroke, stroke.points);
+  overlay.setCurrent(stroke);
+  finishStroke();
+  render();
+}
+
 function finishStroke() {
   clearTimeout(pauseTimer);
+  if (stroke && stroke.points.length) rememberEnd(stroke.points[stroke.points.length - 1]);
   flushStroke('up');
   stroke = null;
   overlay.setCurrent(null);
@@ -867,7 +924,18 @@ function showPanel(open) {
 }
 $('btn-panel').onclick = () => showPanel(!$('panel').classList.contains('open'));
 canvas.addEventListener('pointerdown', () => { if ($('panel').classList.contains('open')) showPanel(false); }, true);
-$('btn-docs').onclick = () => { docs.renderList($('docs-list'), docId); toggleMenu($('docs-menu')); };
+$('keys').addEventListener('click', () => { $('keys').hidden = true; });
+async function deleteDoc(d) {
+  if (!window.confirm(`Delete “${d.name}”? Its paint is gone for everyone; this cannot be undone.`)) return;
+  try {
+    const r = await fetch(`/api/documents/${encodeURIComponent(d.id)}`, { method: 'DELETE' });
+    if (!r.ok && r.status !== 404) throw new Error(`HTTP ${r.status}`);
+    docs.forget(d.id);
+    toast(`Deleted “${d.name}”.`, 'ok');
+    docs.renderList($('docs-list'), docId, deleteDoc);
+  } catch (e) { toast(`Could not delete “${d.name}”: ${e.message}`, 'error'); }
+}
+$('btn-docs').onclick = () => { docs.renderList($('docs-list'), docId, deleteDoc); toggleMenu($('docs-menu')); };
 $('btn-open-sample').onclick = () => { location.href = '/?doc=sample'; };
 $('btn-export').onclick = () => toggleMenu($('export-menu'));
 $('btn-export-glb').onclick = () => { toggleMenu($('export-menu'), false); exportDoc('glb'); };
@@ -890,7 +958,7 @@ async function exportDoc(fmt) {
   const label = fmt === 'glb' ? 'GLB' : 'OBJ zip';
   progressBox(`Exporting ${label}…`, 0);
   try {
-    const blob = await docs.download(`/api/documents/${encodeURIComponent(docId)}/export.${fmt}`, (loaded, total) => {
+    const blob = await docs.download(`/api/documents/${encodeURIComponent(docId)}/export.${fmt}?max_size=${encodeURIComponent($('export-size').value)}`, (loaded, total) => {
       progressBox(total ? `Downloading ${label}… ${(loaded / 1048576).toFixed(1)} of ${(total / 1048576).toFixed(1)} MB` : `Preparing ${label}…`, total ? loaded / total : 0.05);
     });
     const a = document.createElement('a');
