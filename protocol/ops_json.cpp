@@ -198,6 +198,12 @@ std::variant<Operation, DecodeError> decode_stroke(const json& j) {
   if (auto e = read_optional_bool(j, "laser", op.laser)) return *e;
   if (auto e = read_optional_bool(j, "under", op.under)) return *e;
   if (op.laser && op.under) return err(code::kBadValue, "a stroke is either laser or under, not both");
+  if (const json* m = field(j, "mirror")) {
+    if (!m->is_string()) return err(code::kBadType, "mirror must be a string, got " + type_of(*m));
+    const std::string& a = m->get_ref<const std::string&>();
+    if (a != "x" && a != "y" && a != "z") return err(code::kBadValue, "mirror must be \"x\", \"y\" or \"z\"");
+    op.mirror = a[0];
+  }
   if (const json* g = field(j, "gesture")) {
     if (!g->is_number_integer() && !g->is_number_unsigned())
       return err(code::kBadType, "gesture must be an integer id, got " + type_of(*g));
@@ -469,6 +475,7 @@ nlohmann::json encode_operation(const Operation& op) {
                   {"laser", s.laser}};
       if (s.hardness != 1.0f) j["hardness"] = nice_double(s.hardness);
       if (s.under) j["under"] = true;
+      if (s.mirror) j["mirror"] = std::string(1, s.mirror);
       if (s.gesture) j["gesture"] = s.gesture;
       if (s.gesture_end) j["end"] = true;
       return j;

@@ -465,3 +465,38 @@ TEST(Hardness, SoftensTheRimMonotonically) {
   EXPECT_LT(profiles[3][3], 0.3f) << "hardness 0: little colour at 0.7 r";
   EXPECT_LT(profiles[2][2], profiles[1][2] - 0.1f) << "softer is visibly softer inside the rim";
 }
+
+// Symmetry (StrokeOp::mirror, PROTOCOL.md §4.1): one operation paints the stroke and its mirror
+// image across the model's centre plane, in one delta and one undo step.
+TEST(Mirror, PaintsTheMirrorImageInTheSameDelta) {
+  Mesh m;
+  add_grid(m, 12, -2.0f, 2.0f, 0.0f);  // symmetric across x = 0
+  auto doc = open_document(std::move(m));
+  apply_ok(*doc, DunkOp{kWhite});
+  const uint64_t before = doc->state_hash();
+  const glm::vec2 a = on_screen({-1.4f, -0.5f, 0.0f}), b = on_screen({-0.4f, 0.6f, 0.0f});
+  StrokeOp op = stroke(kFront, line_points(a, b, 20), 7, kRed);
+  op.mirror = 'x';
+  const Delta d = apply_ok(*doc, op);
+  for (size_t i = 1; i < d.faces.size(); ++i) EXPECT_LT(d.faces[i - 1].face, d.faces[i].face) << "one change per face";
+  const Image im = doc->render(kFront);
+  // Screen x of the plane x = 0 is the middle of the view: the picture is its own mirror image.
+  size_t red = 0, unmatched = 0;
+  for (int y = 0; y < H; ++y)
+    for (int x = 0; x < W / 2; ++x) {
+      if (!same_rgb(im.at(x, y), kRed, 40)) continue;
+      ++red;
+      bool found = false;
+      for (int dx = -1; dx <= 1 && !found; ++dx)
+        for (int dy = -1; dy <= 1 && !found; ++dy) {
+          const int mx = W - 1 - x + dx, my = y + dy;
+          found = mx >= 0 && mx < W && my >= 0 && my < H && same_rgb(im.at(mx, my), kRed, 40);
+        }
+      unmatched += !found;
+    }
+  std::printf("mirror: %zu red pixels on the left, %zu without a red pixel within 1 px of their mirror image\n", red, unmatched);
+  EXPECT_GT(red, 500u);
+  EXPECT_EQ(unmatched, 0u);
+  apply_ok(*doc, UndoOp{});
+  EXPECT_EQ(doc->state_hash(), before) << "one undo takes both";
+}

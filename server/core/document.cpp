@@ -470,7 +470,7 @@ std::variant<Delta, OpError> Document::apply(const Operation& op, UserId user) {
   std::optional<OpError> err = std::visit(
       [&](const auto& o) -> std::optional<OpError> {
         using T = std::decay_t<decltype(o)>;
-        if constexpr (std::is_same_v<T, StrokeOp>) return apply_stroke(o, d);
+        if constexpr (std::is_same_v<T, StrokeOp>) return o.mirror ? apply_mirrored(o, d) : apply_stroke(o, d);
         else if constexpr (std::is_same_v<T, FillOp>) return apply_fill(o, d);
         else if constexpr (std::is_same_v<T, DunkOp>) return apply_dunk(o, d);
         else if constexpr (std::is_same_v<T, UndoOp>) return apply_undo(user, d);
@@ -478,8 +478,9 @@ std::variant<Delta, OpError> Document::apply(const Operation& op, UserId user) {
         else return apply_boundary(o, d);
       },
       op);
-  // A gesture's last piece ends it, whether it painted or not.
-  if (const auto* s = std::get_if<StrokeOp>(&op); s && s->gesture && s->gesture_end) gestures_.erase(s->gesture);
+  // A gesture's last piece ends it, whether it painted or not (its mirror image's too).
+  if (const auto* s = std::get_if<StrokeOp>(&op); s && s->gesture && s->gesture_end)
+    gestures_.erase(s->gesture), gestures_.erase(s->gesture | kMirrorGesture);
   // Refinement changes the mesh even when the stroke then paints nothing: that is kept (and
   // sent, and stored) as an operation that paints nothing.
   if (err && d.refinements.empty()) return *err;
@@ -715,6 +716,42 @@ void Document::restore_where(Delta& d, uint32_t f, const FaceEntry& expect, cons
     return;
   }
   set_entry(d, f, value);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Symmetry: the stroke, then its mirror image, in one delta.
+
+std::optional<OpError> Document::apply_mirrored(const StrokeOp& op, Delta& d) {
+  // The mirror image of a stroke is the same stroke drawn in the camera of the mirrored world:
+  // view' = view * S, S the reflection across the plane through the bounding box's centre.
+  if (!mirror_centre_) {
+    const Bounds b = mesh_bounds(mesh_);
+    mirror_centre_ = (b.lo + b.hi) * 0.5f;
+  }
+  const int axis = op.mirror == 'x' ? 0 : op.mirror == 'y' ? 1 : 2;
+  glm::mat4 S(1.0f);
+  S[axis][axis] = -1.0f;
+  S[3][axis] = 2.0f * (*mirror_centre_)[axis];
+  StrokeOp plain = op;
+  plain.mirror = 0;
+  std::optional<OpError> first = apply_stroke(plain, d);
+  if (first && first->code != "off_model") return first;  // refused as it stands: nothing changed
+  StrokeOp image = plain;
+  image.camera.view = op.camera.view * S;
+  if (image.gesture) image.gesture |= kMirrorGesture;  // its own walk and compositing
+  std::optional<OpError> second = apply_stroke(image, d);
+  if (first && second) return first;
+  // A face both painted: one change, from what it held before to what it holds now.
+  std::unordered_map<uint32_t, size_t> at;
+  std::vector<FaceChange> folded;
+  folded.reserve(d.faces.size());
+  for (const FaceChange& c : d.faces) {
+    auto [it, fresh] = at.try_emplace(c.face, folded.size());
+    if (fresh) folded.push_back(c);
+    else folded[it->second].after = c.after;
+  }
+  d.faces = std::move(folded);
+  return std::nullopt;
 }
 
 // ---------------------------------------------------------------------------------------------

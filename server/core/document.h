@@ -262,6 +262,9 @@ class Document {
   std::optional<OpError> apply_redo(UserId user, Delta& d);
   std::optional<OpError> apply_history(UserId user, Delta& d, bool back);
   std::optional<OpError> apply_boundary(const BoundaryOp& op, Delta& d);
+  std::optional<OpError> apply_mirrored(const StrokeOp& op, Delta& d);
+  static constexpr uint64_t kMirrorGesture = uint64_t(1) << 63;  // a gesture's mirror image's key
+  std::optional<glm::vec3> mirror_centre_;  // of the base mesh's bounding box
   bool face_is_colour(uint32_t face, Rgba8 colour) const;
   PatchPtr add_patch(Image image);
   void insert_patch(PatchPtr p);

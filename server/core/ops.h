@@ -37,6 +37,10 @@ struct StrokeOp {
   // passes over seeds the walk (not only the one under its first point); the walk still never
   // crosses a boundary edge. Off: the smart brush, paint stays on the surface it started on.
   bool under = false;
+  // Symmetry (PROTOCOL.md §4.1): 0 none, else 'x', 'y' or 'z': the stroke is also painted mirrored
+  // across that axis's plane through the centre of the model's bounding box, in the same delta
+  // (one undo step).
+  char mirror = 0;
   // A gesture: the pieces of one drag, sent as they are drawn, are one stroke (PROTOCOL.md §4.1):
   // a later piece's walk continues the surface the gesture is on, its opacity composites once
   // over the whole gesture, and undo / redo take the whole gesture. 0: a stroke of its own. The

@@ -18,13 +18,14 @@ const changedMask = (a, b, tol = 24) => {
 
 // Draws `pts` (fractions of the canvas) held, screenshots the feedback, lets go, screenshots the
 // result; returns the agreement both ways.
-async function feedbackVsResult(page, frac, { under, size = 14, name, hardness = 100 }) {
+async function feedbackVsResult(page, frac, { under, size = 14, name, hardness = 100, mirror = '' }) {
   const box = await canvasBox(page);
   const pts = frac.map(([fx, fy]) => [Math.round(fx * box.width), Math.round(fy * box.height)]);
   await page.locator('#under').evaluate((el, v) => { el.checked = v; el.dispatchEvent(new Event('change', { bubbles: true })); }, under);
   await page.locator('#size').evaluate((el, v) => { el.value = String(v); el.dispatchEvent(new Event('input', { bubbles: true })); }, size);
   await page.locator('#color').evaluate((el) => { el.value = '#1060f0'; el.dispatchEvent(new Event('input', { bubbles: true })); });
   await page.locator('#hardness').evaluate((el, v) => { el.value = String(v); el.dispatchEvent(new Event('input', { bubbles: true })); }, hardness);
+  await page.locator('#mirror').selectOption(mirror);
   await settle(page);
   const before = await shot(page, name + '-0-before');
   await page.evaluate(() => { window.chameleon.holdStrokes = true; });
@@ -43,7 +44,7 @@ async function feedbackVsResult(page, frac, { under, size = 14, name, hardness =
   const fr = f ? both / f : 1, rf = r ? both / r : 1;
   console.log(`  ${name} (${under ? 'under the brush' : 'smart brush'}${hardness < 100 ? `, hardness ${hardness} %` : ''}): feedback changed ${f} px, result ${r} px; ` +
     `${(100 * fr).toFixed(1)} % of the feedback's in the result, ${(100 * rf).toFixed(1)} % of the result's in the feedback`);
-  return { f, r, fr, rf };
+  return { f, r, fr, rf, res };
 }
 
 function agree(m, what) {
@@ -108,6 +109,33 @@ export const tests = [
       const m = await feedbackVsResult(page, [[0.45, 0.5], [0.52, 0.55], [0.6, 0.56]], { under: false, size: 30, hardness: 20, name: 'fb-soft' });
       check(m.r > 500, `the result painted only ${m.r} pixels`);
       agree(m, 'hardness 20 %');
+      check(page.errors.length === 0, 'page errors: ' + page.errors.join(' | '));
+    },
+  },
+  {
+    name: 'symmetry: a stroke and its mirror image, in the feedback as in the result',
+    async run(browser) {
+      const doc = await createDoc('suzanne.obj');
+      const page = await openDoc(browser, doc.id);
+      const m = await feedbackVsResult(page, [[0.36, 0.45], [0.42, 0.52], [0.46, 0.62]], { under: false, size: 10, mirror: 'x', name: 'fb-mirror' });
+      agree(m, 'symmetry X');
+      // The front view looks straight at the centre: the plane x = centre is the middle column.
+      const img = m.res, W = img.width, H = img.height;
+      const red = (x, y) => { const i = 4 * (y * W + x); return img.data[i + 2] > 150 && img.data[i] < 90; };
+      let left = 0, unmatched = 0;
+      for (let y = 0; y < H; y++) for (let x = 0; x < W / 2; x++) {
+        if (!red(x, y)) continue;
+        left++;
+        let found = false;
+        for (let dx = -1; dx <= 1 && !found; dx++) for (let dy = -1; dy <= 1 && !found; dy++) {
+          const mx = W - 1 - x + dx, my = y + dy;
+          found = mx >= 0 && mx < W && my >= 0 && my < H && red(mx, my);
+        }
+        unmatched += !found;
+      }
+      console.log(`  symmetry: ${left} painted pixels left of the centre, ${unmatched} without one within 1 px of their mirror image`);
+      check(left > 300, `only ${left} painted pixels on the left`);
+      check(unmatched <= left * 0.01, `${unmatched} of ${left} painted pixels have no mirror image within 1 px`);
       check(page.errors.length === 0, 'page errors: ' + page.errors.join(' | '));
     },
   },

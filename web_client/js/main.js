@@ -409,7 +409,7 @@ const BRUSH_KEY = 'chameleon.brush';
 let brushReady = false;   // nothing is saved before the stored settings are read
 function saveBrush() {
   if (!brushReady) return;
-  try { localStorage.setItem(BRUSH_KEY, JSON.stringify({ color: color(), size: size(), opacity: Number($('opacity').value), hardness: Number($('hardness').value), under: $('under').checked })); } catch (e) { /* private mode */ }
+  try { localStorage.setItem(BRUSH_KEY, JSON.stringify({ color: color(), size: size(), opacity: Number($('opacity').value), hardness: Number($('hardness').value), under: $('under').checked, mirror: $('mirror').value })); } catch (e) { /* private mode */ }
 }
 function loadBrush() {
   let b = null;
@@ -420,8 +420,10 @@ function loadBrush() {
   if (Number.isFinite(b.opacity)) setOpacity(b.opacity);
   if (typeof b.under === 'boolean') $('under').checked = b.under;
   if (Number.isFinite(b.hardness)) setHardness(b.hardness);
+  if (['', 'x', 'y', 'z'].includes(b.mirror)) $('mirror').value = b.mirror;
 }
 $('under').addEventListener('change', () => saveBrush());
+$('mirror').addEventListener('change', () => saveBrush());
 loadBrush();
 brushReady = true;
 
@@ -520,7 +522,7 @@ canvas.addEventListener('pointerdown', (e) => {
   stroke = {
     points: [[p.x, p.y]], radius: Math.max(0.5, size() / 2), color: color(), opacity: opacity(), hardness: hardness(), laser: tool === 'laser',
     pressure, pen: e.pointerType === 'pen', lastMove: performance.now(), started: performance.now(), view: rig.version,
-    wireCamera: rig.wire(), gesture: (gestureSeq = gestureSeq % 4294967295 + 1), under: $('under').checked,
+    wireCamera: rig.wire(), gesture: (gestureSeq = gestureSeq % 4294967295 + 1), under: $('under').checked, mirror: $('mirror').value,
   };
   startWalk(stroke, null);
   walkAdd(stroke, stroke.points);
@@ -610,7 +612,7 @@ function straightLine(p) {
   stroke = {
     points, radius: Math.max(0.5, size() / 2), color: color(), opacity: opacity(), hardness: hardness(), laser: tool === 'laser',
     pressure: 1, pen: false, lastMove: performance.now(), started: performance.now(), view: rig.version,
-    wireCamera: rig.wire(), gesture: (gestureSeq = gestureSeq % 4294967295 + 1), under: $('under').checked,
+    wireCamera: rig.wire(), gesture: (gestureSeq = gestureSeq % 4294967295 + 1), under: $('under').checked, mirror: $('mirror').value,
   };
   startWalk(stroke, null);
   walkAdd(stroke, stroke.points);
@@ -643,20 +645,24 @@ function flushStroke(why) {
                gesture: s.gesture };
   if (s.under) op.under = true;
   if (s.hardness < 1) op.hardness = s.hardness;
+  if (s.mirror) op.mirror = s.mirror;
   if (why === 'up') op.end = true;
-  const w = s.walk;
+  const w = s.walk, wm = s.walkM;
   const shown = overlay.addPending({ points: s.points, radius, color: s.color, opacity: s.opacity, hardness: s.hardness, view: s.view, laser: s.laser,
-                                     faces: w ? w.kept : [], ramp: s.ramp });
+                                     faces: w ? w.kept : [], facesM: wm ? wm.kept : [], ramp: s.ramp });
   const quiet = s.sentAny ? ['off_model'] : [];   // a later piece of a stroke may leave the model
-  sendOp(op).catch((e) => reportError(e, quiet)).finally(() => { model.markFeedback(shown.faces, -1); overlay.removePending(shown); render(); });
+  sendOp(op).catch((e) => reportError(e, quiet)).finally(() => {
+    model.markFeedback(shown.faces, -1); model.markFeedback(shown.facesM, -1, true); overlay.removePending(shown); render();
+  });
   const last = s.points[s.points.length - 1];
-  // What the next piece's walk continues from (the server keeps the last piece that painted).
+  // What the next piece's walks continue from (the server keeps the last piece that painted).
   const prev = w && w.kept.length ? { view: s.view, faces: w.kept, front: w.front } : s.prevPiece;
+  const prevM = wm && wm.kept.length ? { view: s.view, faces: wm.kept, front: wm.front } : s.prevMirror;
   // The next piece starts where this one ended, in the current view.
   stroke = { ...s, points: why === 'up' ? [] : [last], started: performance.now(), view: rig.version, wireCamera: rig.wire(), sentAny: true,
-             pressure: s.pen ? 0.1 : 1, walk: null, prevPiece: prev, ramp: undefined };
+             pressure: s.pen ? 0.1 : 1, walk: null, walkM: null, prevPiece: prev, prevMirror: prevM, ramp: undefined };
   if (why === 'view') { stroke.points = []; }
-  if (why !== 'up') { startWalk(stroke, prev); walkAdd(stroke, stroke.points); }
+  if (why !== 'up') { startWalk(stroke, prev, prevM); walkAdd(stroke, stroke.points); }
   overlay.setCurrent(stroke.points.length ? stroke : null);
   // At the last piece the picture is the same (the stroke moved from "current" to "in flight"):
   // no frame now, so that the one showing the server's result is not queued behind it.
@@ -670,12 +676,19 @@ function topology() {
   return topo;
 }
 // A stroke piece's walk, continuing `prev` (the gesture's last piece that painted) when drawn
-// from the same view with the smart brush. The laser paints through everything under the brush:
-// its feedback is not masked.
-function startWalk(s, prev) {
-  s.walk = null;
-  if (s.laser || !model.mesh) return;
-  const w = new PieceWalk(model, topology(), s.wireCamera, Math.max(0.5, s.radius));
+// from the same view with the smart brush; with symmetry a second walk, of its mirror image (the
+// stroke in the mirrored world's camera, PROTOCOL.md §4.1), continuing `prevM`. The laser paints
+// through everything under the brush: its feedback is not masked.
+function mirrorMatrix(axis) {
+  const m = new THREE.Matrix4();
+  if (!axis || !model.centre) return m;
+  const i = { x: 0, y: 1, z: 2 }[axis], e = m.elements;
+  e[5 * i] = -1;
+  e[12 + i] = 2 * model.centre.getComponent(i);
+  return m;
+}
+function newWalk(s, camera, prev) {
+  const w = new PieceWalk(model, topology(), camera, Math.max(0.5, s.radius));
   w.marked = 0;
   w.continued = !s.under && !!prev && prev.view === s.view && prev.faces.length > 0;
   if (w.continued) {
@@ -683,11 +696,37 @@ function startWalk(s, prev) {
     for (const f of prev.faces) model.leaves(f, seeds);
     w.seed(seeds, prev.front);
   }
-  s.walk = w;
+  return w;
+}
+function startWalk(s, prev, prevM = null) {
+  s.walk = s.walkM = null;
+  if (s.laser || !model.mesh) return;
+  s.walk = newWalk(s, s.wireCamera, prev);
+  if (s.mirror) {
+    const S = mirrorMatrix(s.mirror);
+    const view = new THREE.Matrix4().fromArray(s.wireCamera.view).multiply(S);
+    s.walkM = newWalk(s, { ...s.wireCamera, view: view.elements.slice() }, prevM);
+    s.walkM.S = S;
+    model.material.uniforms.mirrorMat.value.copy(S);
+  }
+}
+// The model under a screen point for the mirror image's walk: the ray through it, reflected.
+function hitMirrored(x, y, S) {
+  if (!model.mesh) return null;
+  raycaster.setFromCamera(new THREE.Vector2(2 * x / rig.width - 1, 1 - 2 * y / rig.height), camera);
+  const o = raycaster.ray.origin.clone().applyMatrix4(S);
+  const d = raycaster.ray.origin.clone().add(raycaster.ray.direction).applyMatrix4(S).sub(o).normalize();
+  raycaster.ray.set(o, d);
+  const hits = raycaster.intersectObject(model.mesh, false);
+  return hits.length ? hits[0] : null;
 }
 function walkAdd(s, pts) {
-  const w = s.walk;
-  if (!w || !pts.length) return;
+  if (!pts.length) return;
+  walkOne(s, s.walk, pts, hitTest, false);
+  if (s.walkM) walkOne(s, s.walkM, pts, (x, y) => hitMirrored(x, y, s.walkM.S), true);
+}
+function walkOne(s, w, pts, hit, mirrored) {
+  if (!w) return;
   const from = w.line.length;
   w.extend(pts);
   if (s.under) {
@@ -695,23 +734,24 @@ function walkAdd(s, pts) {
     const seg = w.line.slice(Math.max(0, from - 1));
     const fronts = [], backs = [];
     for (const [x, y] of centreSamples(seg, w.reach - 1)) {
-      const hit = hitTest(x, y);
-      if (!hit) continue;
-      const f = hit.faceIndex;
+      const h = hit(x, y);
+      if (!h) continue;
+      const f = h.faceIndex;
       (w.facing(f) === false ? backs : fronts).push(f);
     }
     if (fronts.length) w.seed(fronts, true);
     if (backs.length) w.seed(backs, false);
   } else if (w.front === null && !w.continued) {
     for (const [x, y] of pts) {
-      const hit = hitTest(x, y);
-      if (hit) { const f = hit.faceIndex; w.seed([f], w.facing(f) !== false); break; }
+      const h = hit(x, y);
+      if (h) { const f = h.faceIndex; w.seed([f], w.facing(f) !== false); break; }
     }
   }
   if (w.kept.length > w.marked) {
     const fresh = w.kept.slice(w.marked);
-    model.markFeedback(fresh, 1);
+    model.markFeedback(fresh, 1, mirrored);
     w.marked = w.kept.length;
+    if (mirrored) return;
     // Texel density the new patch will have (at least what the faces show now, one a pixel at
     // least): the brush's edge on screen is about as soft as that gives.
     w.texels = w.texels || 0; w.pixels = w.pixels || 0;
@@ -734,6 +774,7 @@ function walkAdd(s, pts) {
 }
 function dropWalk(s) {
   if (s && s.walk) { model.markFeedback(s.walk.kept, -1); s.walk = null; }
+  if (s && s.walkM) { model.markFeedback(s.walkM.kept, -1, true); s.walkM = null; }
 }
 
 async function doFill(p) {

@@ -9,8 +9,10 @@ attribute vec3 uvq;
 attribute vec4 slot;
 attribute float layer;
 attribute float fb;
+uniform mat4 mirrorMat;
 varying vec3 vUvq;
 flat varying float vFb;
+varying vec4 vMirrorClip;
 flat varying vec4 vSlot;
 flat varying float vLayer;
 varying vec3 vNormal;
@@ -19,6 +21,8 @@ void main() {
   vSlot = slot;
   vLayer = layer;
   vFb = fb;
+  // Where the mirror image of this point is on the screen: symmetry feedback reads the overlay there.
+  vMirrorClip = projectionMatrix * viewMatrix * mirrorMat * vec4(position, 1.0);
   vNormal = normalMatrix * normal;
   gl_Position = projectionMatrix * modelViewMatrix * vec4(position, 1.0);
 }`;
@@ -37,6 +41,7 @@ varying vec3 vUvq;
 flat varying vec4 vSlot;
 flat varying float vLayer;
 flat varying float vFb;
+varying vec4 vMirrorClip;
 varying vec3 vNormal;
 void main() {
   vec2 uv = vUvq.xy / vUvq.z;
@@ -66,8 +71,13 @@ void main() {
   }
   // Feedback shows on the faces the stroke's walk keeps (the faces the server will paint), or on
   // every face under the brush for the laser (overlayOn 2).
-  if (overlayOn > 1.5 || (overlayOn > 0.5 && vFb > 0.5)) {
+  // vFb: 1 the stroke's walk keeps the face, 2 its mirror image's walk does (symmetry), 3 both.
+  if (overlayOn > 1.5 || (overlayOn > 0.5 && mod(vFb, 2.0) > 0.5)) {
     vec4 o = texture(overlay, gl_FragCoord.xy / viewport);   // premultiplied
+    c = c * (1.0 - o.a) + o.rgb;
+  }
+  if (overlayOn > 0.5 && vFb > 1.5) {
+    vec4 o = texture(overlay, vMirrorClip.xy / vMirrorClip.w * 0.5 + 0.5);
     c = c * (1.0 - o.a) + o.rgb;
   }
   if (flatShade < 0.5) {
@@ -88,6 +98,7 @@ export class Model {
     this.edgeMasks = null;   // per face, bit k: edge k is a boundary edge (EDGES, §9.3)
     this.topoVersion = 0;    // bumped when faces or boundary edges change (the walk's topology)
     this.fbCount = new Uint16Array(0);   // per face: strokes in flight whose walk keeps it
+    this.fbMirror = new Uint16Array(0);  // ... whose mirror image's walk keeps it
     this.material = new THREE.ShaderMaterial({
       vertexShader, fragmentShader,
       uniforms: {
@@ -98,6 +109,7 @@ export class Model {
         overlayOn: { value: 0 },
         flatShade: { value: flat ? 1 : 0 },
         minify: { value: 1 },
+        mirrorMat: { value: new THREE.Matrix4() },
       },
       side: THREE.DoubleSide,
       // Marked edges are drawn as lines over the surface.
@@ -141,6 +153,7 @@ export class Model {
     const masks = this.edgeMasks && new Uint8Array(F + add);
     if (masks) masks.set(this.edgeMasks.subarray(0, Math.min(this.edgeMasks.length, F)));
     const fb = new Uint16Array(F + add); fb.set(this.fbCount.subarray(0, Math.min(this.fbCount.length, F)));
+    const fbm = new Uint16Array(F + add); fbm.set(this.fbMirror.subarray(0, Math.min(this.fbMirror.length, F)));
     for (const [f, e, m, x, y, z] of records) {
       points[3 * m] = x; points[3 * m + 1] = y; points[3 * m + 2] = z;
       const k = [e, (e + 1) % 3, (e + 2) % 3];
@@ -169,6 +182,7 @@ export class Model {
         masks[F + 1] = bit(0) | bit(1) << 1 | mark(0) << 3 | mark(1) << 4;
       }
       fb[F] = fb[F + 1] = fb[f];
+      fbm[F] = fbm[F + 1] = fbm[f];
       this.children.set(f, F);
       index.set([v[0], v[0], v[0]], 3 * f);
       retired[f] = 1;
@@ -178,6 +192,7 @@ export class Model {
     this.retired = retired;
     if (masks) this.edgeMasks = masks;
     this.fbCount = fb;
+    this.fbMirror = fbm;
     this.buildGeometry(points, index, keep);
     this.refs = refs;
     this.refined += records.length;
@@ -208,10 +223,15 @@ export class Model {
     g.setAttribute('uvq', this.uvq);
     g.setAttribute('slot', this.slot);
     g.setAttribute('layer', this.layer);
-    if (this.fbCount.length !== F) { const c = new Uint16Array(F); c.set(this.fbCount.subarray(0, Math.min(F, this.fbCount.length))); this.fbCount = c; }
+    const fit = (a) => { if (a.length === F) return a; const c = new Uint16Array(F); c.set(a.subarray(0, Math.min(F, a.length))); return c; };
+    this.fbCount = fit(this.fbCount);
+    this.fbMirror = fit(this.fbMirror);
     this.fb = new THREE.BufferAttribute(new Float32Array(3 * F), 1);
     this.fb.setUsage(THREE.DynamicDrawUsage);
-    for (let f = 0; f < F; f++) if (this.fbCount[f]) this.fb.array[3 * f] = this.fb.array[3 * f + 1] = this.fb.array[3 * f + 2] = 1;
+    for (let f = 0; f < F; f++) {
+      const v = (this.fbCount[f] ? 1 : 0) + (this.fbMirror[f] ? 2 : 0);
+      if (v) this.fb.array[3 * f] = this.fb.array[3 * f + 1] = this.fb.array[3 * f + 2] = v;
+    }
     g.setAttribute('fb', this.fb);
     this.topoVersion++;
     g.computeBoundingBox();
@@ -246,16 +266,19 @@ export class Model {
 
   // Feedback marks: a stroke in flight adds its walk's faces (+1) and takes them off (-1) when
   // its delta has been shown; the shader shows the overlay on marked faces only.
-  markFeedback(faces, delta) {
-    if (!this.fb || !faces.length) return;
-    const a = this.fb.array, c = this.fbCount;
+  markFeedback(faces, delta, mirrored = false) {
+    if (!this.fb || !faces || !faces.length) return;
+    const a = this.fb.array, c = mirrored ? this.fbMirror : this.fbCount;
     let lo = Infinity, hi = -1;
     for (const f0 of faces) {
       for (const f of (this.children && this.children.has(f0) ? this.leaves(f0) : [f0])) {
         if (f >= c.length) continue;
         const was = c[f] > 0;
         c[f] = Math.max(0, c[f] + delta);
-        if ((c[f] > 0) !== was) { a[3 * f] = a[3 * f + 1] = a[3 * f + 2] = c[f] > 0 ? 1 : 0; lo = Math.min(lo, f); hi = Math.max(hi, f); }
+        if ((c[f] > 0) !== was) {
+          a[3 * f] = a[3 * f + 1] = a[3 * f + 2] = (this.fbCount[f] ? 1 : 0) + (this.fbMirror[f] ? 2 : 0);
+          lo = Math.min(lo, f); hi = Math.max(hi, f);
+        }
       }
     }
     if (hi >= 0) { this.fb.addUpdateRange(3 * lo, 3 * (hi - lo + 1)); this.fb.needsUpdate = true; }
