@@ -40,6 +40,27 @@ export const tests = [
       check(first === '#2050e0', `the first recent colour is ${first}`);
       await page.locator('#recent button').first().click();
       check((await page.locator('#color').inputValue()) === '#2050e0', 'a recent colour did not pick');
+      // The eye dropper: the paint colour, or the colour as seen (shaded: darker at the rim).
+      const picked = async () => {
+        await page.locator('.tool[data-tool="dropper"]').click();
+        await page.mouse.click(box.x + b[0], box.y + b[1]);
+        await page.waitForFunction(() => document.getElementById('color').value !== '#888888', null, { timeout: 10000 });
+      };
+      await page.locator('#hex').fill('#888888');
+      await picked();
+      const painted = await page.locator('#color').inputValue();
+      check(painted === '#2050e0', `the dropper picked ${painted}, not the paint colour #2050e0`);
+      await page.locator('#pick-mode').selectOption('seen');
+      await page.locator('#shade').check();
+      await settle(page);
+      const shaded = await shot(page, 'tools-shaded');
+      await page.locator('#hex').fill('#888888');
+      await picked();
+      const seen = await page.locator('#color').inputValue();
+      const shown = pixel(shaded, b[0], b[1]);
+      console.log(`  eye dropper: paint colour ${painted}, as seen (shaded) ${seen}, on screen ${fmt(shown)}`);
+      check(near(hex(seen), shown, 6), `"as seen" picked ${seen}, the screen shows ${fmt(shown)}`);
+      await page.locator('#pick-mode').selectOption('paint');
       // The shortcut sheet.
       await page.keyboard.press('?');
       check(await page.locator('#keys').isVisible(), '"?" does not show the shortcuts');

@@ -781,6 +781,20 @@ async function doFill(p) {
   try { await sendOp({ op: 'fill', camera: rig.wire(), point: [p.x, p.y], color: color() }); } catch (e) { reportError(e); }
 }
 async function doPick(p) {
+  if ($('pick-mode').value === 'seen') {
+    // What you see: the pixel as drawn (shading included), read right after drawing the frame.
+    if (!hitTest(p.x, p.y)) { toast('Nothing there to pick.'); return; }
+    const was = model.material.uniforms.overlayOn.value;
+    model.material.uniforms.overlayOn.value = 0;
+    renderer.render(scene, camera);
+    model.material.uniforms.overlayOn.value = was;
+    const gl = renderer.getContext(), k = renderer.getPixelRatio(), px = new Uint8Array(4);
+    gl.readPixels(Math.floor(p.x * k), Math.floor((rig.height - p.y) * k), 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, px);
+    const c = '#' + [px[0], px[1], px[2]].map((v) => v.toString(16).padStart(2, '0')).join('');
+    setColor(c); toast('Picked ' + c + ' (as seen)', 'ok'); setTool(prevPaintTool);
+    render();
+    return;
+  }
   try {
     const r = await session.request({ type: 'pick', camera: rig.wire(), point: [p.x, p.y] });
     if (r.hit) { setColor(r.color); toast('Picked ' + r.color, 'ok'); setTool(prevPaintTool); } else toast('Nothing there to pick.');
