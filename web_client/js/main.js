@@ -9,6 +9,7 @@ import { CameraRig, PRESETS } from './camera.js';
 import { decodeMesh, dracoModule } from './draco.js';
 import { Overlay } from './overlay.js';
 import { Topology, PieceWalk, centreSamples } from './walk.js';
+import { EdgeTool } from './edges.js';
 import { Presence } from './presence.js';
 import * as docs from './docs.js';
 
@@ -259,8 +260,8 @@ const session = new Session(docId, userToken, {
     render();
   },
   // Faces halved where a stroke needed it (big faces): the mesh grows, nothing looks different.
-  onRefine(j) { model.refine(j.records); app.faces = model.faces; drawMarkedEdges(); },
-  onEdges(masks) { model.setEdges(masks); drawMarkedEdges(); },
+  onRefine(j) { model.refine(j.records); app.faces = model.faces; edges.redraw(); },
+  onEdges(masks) { model.setEdges(masks); edges.redraw(); },
   onPresence(j) { presence.set(j); render(); },
   onLeave(j) { presence.remove(j.client); render(); },
   onRenamed(j) { setName(j.name); docs.remember(docId, j.name); },
@@ -514,7 +515,7 @@ canvas.addEventListener('pointerdown', (e) => {
   }
   if (e.button !== 0) return;
   if (tool === 'fill') { doFill(p); return; }
-  if (tool === 'edges') { startEdges(p, e.shiftKey); drag = { kind: 'edges' }; return; }
+  if (tool === 'edges') { edges.start(p, e.shiftKey); drag = { kind: 'edges' }; return; }
   if (tool === 'dropper') { doPick(p); return; }
   if (e.shiftKey && lastEnd) { straightLine(p); return; }
   drag = { kind: 'paint' };
@@ -555,7 +556,7 @@ canvas.addEventListener('pointermove', (e) => {
     hoverPresence(p);
     render();
   } else if (drag.kind === 'edges') {
-    moveEdges(p);
+    edges.move(p);
   } else if (drag.kind === 'rotate') {
     rig.rotate(drag.x, drag.y, p.x, p.y); drag.x = p.x; drag.y = p.y;
   } else if (drag.kind === 'pan') {
@@ -574,7 +575,7 @@ function endPointer(e) {
   pointers.delete(e.pointerId);
   if (!drag) return;
   if (drag.kind === 'paint') { if (stroke) stroke.points.length && finishStroke(); }
-  if (drag.kind === 'edges') finishEdges();
+  if (drag.kind === 'edges') edges.finish();
   if (drag.kind === 'pinch' && pointers.size > 0) { drag = { kind: 'idle' }; return; }
   drag = null;
   canvas.classList.remove('dragging');
@@ -801,118 +802,9 @@ async function doPick(p) {
   } catch (e) { reportError(e); }
 }
 
-// ---- boundary edges: the Edges tool (PROTOCOL.md §4.5) ------------------------------------------
-// A drag picks, at each point, the corner of the face under it nearest on screen, and joins the
-// corners by the shortest path along mesh edges; on release the path's edges are marked (Shift:
-// cleared) as one boundary operation. A drag that ends near its start closes the loop. Marked
-// edges (EDGES bit 3 + k) are drawn as lines for everyone.
-let edgeDrag = null;
-const edgeLines = new THREE.LineSegments(new THREE.BufferGeometry(), new THREE.LineBasicMaterial({ color: 0xffc83d }));
-const edgePreview = new THREE.LineSegments(new THREE.BufferGeometry(), new THREE.LineBasicMaterial({ color: 0x34c38f }));
-edgeLines.frustumCulled = edgePreview.frustumCulled = false;
-edgePreview.renderOrder = 2;
-scene.add(edgeLines, edgePreview);
-function cornerAt(p) {
-  const hit = hitTest(p.x, p.y);
-  if (!hit) return -1;
-  const f = hit.faceIndex, v3 = new THREE.Vector3();
-  let best = -1, bd = Infinity;
-  for (let k = 0; k < 3; k++) {
-    const v = model.index[3 * f + k];
-    v3.set(model.points[3 * v], model.points[3 * v + 1], model.points[3 * v + 2]).project(camera);
-    const d = Math.hypot((v3.x + 1) / 2 * rig.width - p.x, (1 - v3.y) / 2 * rig.height - p.y);
-    if (d < bd) { bd = d; best = v; }
-  }
-  return best;
-}
-function linesOf(pairs) {
-  const pos = new Float32Array(6 * pairs.length);
-  pairs.forEach(([a, b], i) => {
-    for (const [j, v] of [[0, a], [1, b]]) pos.set(model.points.subarray(3 * v, 3 * v + 3), 6 * i + 3 * j);
-  });
-  const g = new THREE.BufferGeometry();
-  g.setAttribute('position', new THREE.BufferAttribute(pos, 3));
-  return g;
-}
-function startEdges(p, clear) {
-  edgeDrag = { start: p, verts: [], pairs: [], clear, last: p };
-  edgePreview.material.color.set(clear ? 0xef5d5d : 0x34c38f);
-  moveEdges(p);
-}
-function extendEdges(d, v) {
-  if (v < 0) return;
-  const last = d.verts[d.verts.length - 1];
-  if (last === undefined) { d.verts.push(v); return; }
-  if (last === v) return;
-  const path = topology().path(last, v);
-  if (!path) return;
-  for (let i = 1; i < path.length; i++) { d.pairs.push([path[i - 1], path[i]]); d.verts.push(path[i]); }
-}
-function moveEdges(p) {
-  if (!edgeDrag) return;
-  // Every 3 px along the drag (a fast drag still follows the path drawn).
-  const a = edgeDrag.last, n = Math.max(1, Math.ceil(Math.hypot(p.x - a.x, p.y - a.y) / 3));
-  for (let i = 1; i <= n; i++) extendEdges(edgeDrag, cornerAt({ x: a.x + (p.x - a.x) * i / n, y: a.y + (p.y - a.y) * i / n }));
-  if (edgeDrag.verts.length === 0) extendEdges(edgeDrag, cornerAt(p));
-  edgeDrag.last = p;
-  edgePreview.geometry.dispose();
-  edgePreview.geometry = linesOf(edgeDrag.pairs);
-  render();
-}
-async function finishEdges() {
-  const d = edgeDrag;
-  edgeDrag = null;
-  if (!d) return;
-  if (d.verts.length > 2 && Math.hypot(d.last.x - d.start.x, d.last.y - d.start.y) < 12) extendEdges(d, d.verts[0]);   // a loop
-  if (!d.pairs.length) {
-    // A click: the edge of the face under it nearest the pointer.
-    const hit = hitTest(d.start.x, d.start.y);
-    if (hit) {
-      const f = hit.faceIndex, v3 = new THREE.Vector3(), s = [];
-      for (let k = 0; k < 3; k++) {
-        const v = model.index[3 * f + k];
-        v3.set(model.points[3 * v], model.points[3 * v + 1], model.points[3 * v + 2]).project(camera);
-        s.push([(v3.x + 1) / 2 * rig.width, (1 - v3.y) / 2 * rig.height, v]);
-      }
-      let best = null, bd = Infinity;
-      for (let k = 0; k < 3; k++) {
-        const [ax, ay, va] = s[k], [bx, by, vb] = s[(k + 1) % 3];
-        const dx = bx - ax, dy = by - ay, t = Math.max(0, Math.min(1, ((d.start.x - ax) * dx + (d.start.y - ay) * dy) / (dx * dx + dy * dy || 1)));
-        const dd = Math.hypot(d.start.x - ax - t * dx, d.start.y - ay - t * dy);
-        if (dd < bd) { bd = dd; best = [va, vb]; }
-      }
-      if (best) d.pairs.push(best);
-    }
-  }
-  edgePreview.geometry.dispose();
-  edgePreview.geometry = new THREE.BufferGeometry();
-  render();
-  if (!d.pairs.length) return;
-  try {
-    await sendOp({ op: 'boundary', edges: d.pairs, on: !d.clear });
-    toast(`${d.clear ? 'Cleared' : 'Marked'} ${d.pairs.length} edge${d.pairs.length === 1 ? '' : 's'}: paint ${d.clear ? 'crosses them again' : 'stops there'}.`, 'ok');
-  } catch (e) { reportError(e); }
-}
-// The edges users marked, from the latest EDGES (and refinements since).
-function drawMarkedEdges() {
-  const m = model.edgeMasks;
-  if (!m || !model.index) return;
-  const seen = new Set(), pairs = [];
-  const weld = topology().weld;
-  for (let f = 0; f < model.faces; f++) {
-    if (model.retired[f] || !(m[f] & 56)) continue;
-    for (let k = 0; k < 3; k++) {
-      if (!((m[f] >> (3 + k)) & 1)) continue;
-      const a = model.index[3 * f + k], b = model.index[3 * f + (k + 1) % 3];
-      const wa = weld[a], wb = weld[b], key = wa < wb ? wa + ',' + wb : wb + ',' + wa;
-      if (!seen.has(key)) { seen.add(key); pairs.push([a, b]); }
-    }
-  }
-  edgeLines.geometry.dispose();
-  edgeLines.geometry = linesOf(pairs);
-  app.markedEdges = pairs.length;
-  render();
-}
+// ---- boundary edges: the Edges tool (edges.js) -------------------------------------------------
+const edges = new EdgeTool({ model, scene, camera, rig, hitTest, topology, sendOp, toast, reportError, render });
+Object.defineProperty(app, 'markedEdges', { get: () => edges.marked });   // test hook: edges drawn
 
 // ---- brush cursor ------------------------------------------------------------------------------
 let cursorPos = null;

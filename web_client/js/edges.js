@@ -1,0 +1,138 @@
+// The Edges tool (PROTOCOL.md §4.5): a drag picks, at each point, the corner of the face under it
+// nearest on screen, and joins the corners by the shortest path along mesh edges; on release the
+// path's edges are marked (Shift: cleared) as one boundary operation. A drag that ends near its
+// start closes the loop; a click marks the nearest edge. Marked edges (EDGES bit 3 + k) are drawn
+// as lines for every client.
+import * as THREE from 'three';
+
+export class EdgeTool {
+  // ctx: {model, scene, camera, rig, hitTest(x, y), topology(), sendOp(op), toast(text, kind),
+  //       reportError(e), render()}
+  constructor(ctx) {
+    this.ctx = ctx;
+    this.drag = null;
+    this.marked = 0;
+    this.lines = new THREE.LineSegments(new THREE.BufferGeometry(), new THREE.LineBasicMaterial({ color: 0xffc83d }));
+    this.preview = new THREE.LineSegments(new THREE.BufferGeometry(), new THREE.LineBasicMaterial({ color: 0x34c38f }));
+    this.lines.frustumCulled = this.preview.frustumCulled = false;
+    this.preview.renderOrder = 2;
+    ctx.scene.add(this.lines, this.preview);
+  }
+
+  // Screen position of vertex v.
+  screen(v) {
+    const { model, camera, rig } = this.ctx;
+    const p = new THREE.Vector3(model.points[3 * v], model.points[3 * v + 1], model.points[3 * v + 2]).project(camera);
+    return [(p.x + 1) / 2 * rig.width, (1 - p.y) / 2 * rig.height];
+  }
+
+  cornerAt(p) {
+    const hit = this.ctx.hitTest(p.x, p.y);
+    if (!hit) return -1;
+    const { model } = this.ctx;
+    let best = -1, bd = Infinity;
+    for (let k = 0; k < 3; k++) {
+      const v = model.index[3 * hit.faceIndex + k], [x, y] = this.screen(v);
+      const d = Math.hypot(x - p.x, y - p.y);
+      if (d < bd) { bd = d; best = v; }
+    }
+    return best;
+  }
+
+  linesOf(pairs) {
+    const { model } = this.ctx;
+    const pos = new Float32Array(6 * pairs.length);
+    pairs.forEach(([a, b], i) => {
+      pos.set(model.points.subarray(3 * a, 3 * a + 3), 6 * i);
+      pos.set(model.points.subarray(3 * b, 3 * b + 3), 6 * i + 3);
+    });
+    const g = new THREE.BufferGeometry();
+    g.setAttribute('position', new THREE.BufferAttribute(pos, 3));
+    return g;
+  }
+
+  showPreview(pairs) {
+    this.preview.geometry.dispose();
+    this.preview.geometry = this.linesOf(pairs);
+    this.ctx.render();
+  }
+
+  start(p, clear) {
+    this.drag = { start: p, verts: [], pairs: [], clear, last: p };
+    this.preview.material.color.set(clear ? 0xef5d5d : 0x34c38f);
+    this.move(p);
+  }
+
+  extend(d, v) {
+    if (v < 0) return;
+    const last = d.verts[d.verts.length - 1];
+    if (last === undefined) { d.verts.push(v); return; }
+    if (last === v) return;
+    const path = this.ctx.topology().path(last, v);
+    if (!path) return;
+    for (let i = 1; i < path.length; i++) { d.pairs.push([path[i - 1], path[i]]); d.verts.push(path[i]); }
+  }
+
+  move(p) {
+    const d = this.drag;
+    if (!d) return;
+    // Every 3 px along the drag (a fast drag still follows the path drawn).
+    const a = d.last, n = Math.max(1, Math.ceil(Math.hypot(p.x - a.x, p.y - a.y) / 3));
+    for (let i = 1; i <= n; i++) this.extend(d, this.cornerAt({ x: a.x + (p.x - a.x) * i / n, y: a.y + (p.y - a.y) * i / n }));
+    if (d.verts.length === 0) this.extend(d, this.cornerAt(p));
+    d.last = p;
+    this.showPreview(d.pairs);
+  }
+
+  // The edge of the face under p nearest to it.
+  nearestEdge(p) {
+    const { model } = this.ctx;
+    const hit = this.ctx.hitTest(p.x, p.y);
+    if (!hit) return null;
+    const s = [0, 1, 2].map((k) => { const v = model.index[3 * hit.faceIndex + k]; return [...this.screen(v), v]; });
+    let best = null, bd = Infinity;
+    for (let k = 0; k < 3; k++) {
+      const [ax, ay, va] = s[k], [bx, by, vb] = s[(k + 1) % 3];
+      const dx = bx - ax, dy = by - ay, t = Math.max(0, Math.min(1, ((p.x - ax) * dx + (p.y - ay) * dy) / (dx * dx + dy * dy || 1)));
+      const dd = Math.hypot(p.x - ax - t * dx, p.y - ay - t * dy);
+      if (dd < bd) { bd = dd; best = [va, vb]; }
+    }
+    return best;
+  }
+
+  async finish() {
+    const d = this.drag;
+    this.drag = null;
+    if (!d) return;
+    if (d.verts.length > 2 && Math.hypot(d.last.x - d.start.x, d.last.y - d.start.y) < 12) this.extend(d, d.verts[0]);   // a loop
+    if (!d.pairs.length) { const e = this.nearestEdge(d.start); if (e) d.pairs.push(e); }   // a click
+    this.showPreview([]);
+    if (!d.pairs.length) return;
+    try {
+      await this.ctx.sendOp({ op: 'boundary', edges: d.pairs, on: !d.clear });
+      this.ctx.toast(`${d.clear ? 'Cleared' : 'Marked'} ${d.pairs.length} edge${d.pairs.length === 1 ? '' : 's'}: paint ${d.clear ? 'crosses them again' : 'stops there'}.`, 'ok');
+    } catch (e) { this.ctx.reportError(e); }
+  }
+
+  // The edges users marked, from the latest EDGES (and refinements since).
+  redraw() {
+    const { model } = this.ctx;
+    const m = model.edgeMasks;
+    if (!m || !model.index) return;
+    const seen = new Set(), pairs = [];
+    const weld = this.ctx.topology().weld;
+    for (let f = 0; f < model.faces; f++) {
+      if (model.retired[f] || !(m[f] & 56)) continue;
+      for (let k = 0; k < 3; k++) {
+        if (!((m[f] >> (3 + k)) & 1)) continue;
+        const a = model.index[3 * f + k], b = model.index[3 * f + (k + 1) % 3];
+        const wa = weld[a], wb = weld[b], key = wa < wb ? wa + ',' + wb : wb + ',' + wa;
+        if (!seen.has(key)) { seen.add(key); pairs.push([a, b]); }
+      }
+    }
+    this.lines.geometry.dispose();
+    this.lines.geometry = this.linesOf(pairs);
+    this.marked = pairs.length;
+    this.ctx.render();
+  }
+}
