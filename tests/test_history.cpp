@@ -500,3 +500,22 @@ TEST(Mirror, PaintsTheMirrorImageInTheSameDelta) {
   apply_ok(*doc, UndoOp{});
   EXPECT_EQ(doc->state_hash(), before) << "one undo takes both";
 }
+
+TEST(Mirror, AMirroredDragInPiecesIsOneUndoStep) {
+  Mesh m;
+  add_grid(m, 12, -2.0f, 2.0f, 0.0f);
+  auto doc = open_document(std::move(m));
+  apply_ok(*doc, DunkOp{kWhite}, 1);
+  const uint64_t before = doc->state_hash();
+  // A mirrored drag sent in two pieces: the drag and its mirror image are one gesture.
+  const glm::vec2 a = on_screen({-1.0f, 0.2f, 0.0f}), b = on_screen({-0.6f, 0.2f, 0.0f}), c = on_screen({-0.2f, -0.3f, 0.0f});
+  StrokeOp p1 = piece(kFront, a, b, 6, kRed, 9), p2 = piece(kFront, b, c, 6, kRed, 9, true);
+  p1.mirror = p2.mirror = 'x';
+  const Delta d1 = apply_ok(*doc, p1, 1);
+  const Delta d2 = apply_ok(*doc, p2, 1);
+  EXPECT_EQ(d1.gesture, d1.seq);
+  EXPECT_EQ(d2.gesture, d1.seq) << "both pieces, and their mirror images, are one gesture";
+  const Delta u = apply_ok(*doc, UndoOp{}, 1);
+  EXPECT_EQ(u.targets.size(), 2u);
+  EXPECT_EQ(doc->state_hash(), before) << "one undo takes the drag and its mirror image";
+}

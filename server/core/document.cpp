@@ -741,6 +741,17 @@ std::optional<OpError> Document::apply_mirrored(const StrokeOp& op, Delta& d) {
   if (image.gesture) image.gesture |= kMirrorGesture;  // its own walk and compositing
   std::optional<OpError> second = apply_stroke(image, d);
   if (first && second) return first;
+  // The stroke and its mirror image are one gesture for undo: the seq of the first piece either
+  // of them painted (one of them may have missed the model at first).
+  if (plain.gesture) {
+    auto a = gestures_.find(plain.gesture), b = gestures_.find(image.gesture);
+    uint64_t g = 0;
+    for (auto it : {a, b})
+      if (it != gestures_.end()) g = g ? std::min(g, it->second.first_seq) : it->second.first_seq;
+    for (auto it : {a, b})
+      if (it != gestures_.end()) it->second.first_seq = g;
+    if (g) d.gesture = g;
+  }
   // A face both painted: one change, from what it held before to what it holds now.
   std::unordered_map<uint32_t, size_t> at;
   std::vector<FaceChange> folded;
