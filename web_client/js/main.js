@@ -21,6 +21,7 @@ const flat = params.get('flat') === '1';
 
 // ---- app state, exposed for tests and debugging -------------------------------------------------
 const app = window.chameleon = {
+  moduleStart: performance.now(),   // when the client's code began to run (after the shell painted)
   doc: docId, ready: false, seq: 0, name: '', client: null, user: null, flat,
   acks: 0, deltas: 0, errors: [], lastError: null, pending: 0, status: 'connecting', faces: 0,
 };
