@@ -83,9 +83,21 @@ rig.onChange = () => {
   overlay.setView(rig.version);
 };
 
-function frame() {
+// A GPU slower than the display (software WebGL: ~50 ms to present a frame) would let a drag's
+// feedback frames queue up, and the server's result would wait behind them. `frameGap` follows
+// how long the GPU takes to accept the next frame (rAF to rAF while drawing every one); while
+// painting on such a GPU, frames are drawn at half that pace. On a real GPU nothing changes.
+let lastRaf = 0, lastRafDrew = false, lastDrawAt = 0, frameGap = 16, forceFrame = false;
+function frame(now) {
   requestAnimationFrame(frame);
+  if (lastRafDrew) frameGap = 0.8 * frameGap + 0.2 * Math.min(200, now - lastRaf);
+  lastRaf = now;
+  lastRafDrew = false;
   if (!needRender) return;
+  if (!forceFrame && drag && drag.kind === 'paint' && frameGap > 30 && now - lastDrawAt < 2 * frameGap) return;
+  forceFrame = false;
+  lastRafDrew = true;
+  lastDrawAt = now;
   needRender = false;
   if (overlay.dirty) overlay.upload();
   // 1: feedback on the faces the walks keep; 2: everywhere under the brush (the laser).
@@ -968,7 +980,7 @@ Object.assign(app, {
   patchesInUse: () => model.refs.size,
   hash: () => session.request({ type: 'hash' }),
   others: () => presence.list(),
-  renderNow: () => { needRender = true; },
+  renderNow: () => { needRender = true; forceFrame = true; },
   session,
 });
 dracoModule().catch((e) => toast(e.message, 'error'));
