@@ -218,9 +218,10 @@ class Document {
   uint8_t boundary_mask(uint32_t f) const {
     uint8_t m = 0;
     const glm::uvec3& w = topology_.welded_face(f);
+    const bool marks = !topology_.user_boundaries().empty();  // most documents have none: no look-ups
     for (int k = 0; k < 3; ++k) {
       if (topology_.is_boundary(f, k)) m = uint8_t(m | (1u << k));
-      if (w[k] != w[(k + 1) % 3] && topology_.user_boundary(edge_key(w[k], w[(k + 1) % 3])))
+      if (marks && w[k] != w[(k + 1) % 3] && topology_.user_boundary(edge_key(w[k], w[(k + 1) % 3])))
         m = uint8_t(m | (8u << k));
     }
     return m;

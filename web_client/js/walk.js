@@ -71,19 +71,41 @@ export class Topology {
       return Math.hypot(points[3 * p] - points[3 * q], points[3 * p + 1] - points[3 * q + 1], points[3 * p + 2] - points[3 * q + 2]);
     };
     const dist = new Map([[wa, 0]]), prev = new Map(), done = new Set();
+    // A binary heap of [distance, vertex]: a drag across disconnected parts explores up to
+    // `limit` vertices before giving up, which a linear scan would make quadratic.
     const heap = [[0, wa]];
+    const push = (e) => {
+      heap.push(e);
+      for (let i = heap.length - 1; i > 0;) {
+        const p = (i - 1) >> 1;
+        if (heap[p][0] <= heap[i][0]) break;
+        [heap[p], heap[i]] = [heap[i], heap[p]]; i = p;
+      }
+    };
+    const pop = () => {
+      const top = heap[0], last = heap.pop();
+      if (heap.length) {
+        heap[0] = last;
+        for (let i = 0; ;) {
+          const l = 2 * i + 1, r = l + 1;
+          let m = i;
+          if (l < heap.length && heap[l][0] < heap[m][0]) m = l;
+          if (r < heap.length && heap[r][0] < heap[m][0]) m = r;
+          if (m === i) break;
+          [heap[m], heap[i]] = [heap[i], heap[m]]; i = m;
+        }
+      }
+      return top;
+    };
     let steps = 0;
     while (heap.length && steps++ < limit) {
-      let bi = 0;
-      for (let i = 1; i < heap.length; i++) if (heap[i][0] < heap[bi][0]) bi = i;
-      const [d, u] = heap[bi];
-      heap[bi] = heap[heap.length - 1]; heap.pop();
+      const [d, u] = pop();
       if (done.has(u)) continue;
       done.add(u);
       if (u === wb) break;
       for (const v of this.vgraph.get(u) || []) {
         const nd = d + len(u, v);
-        if (nd < (dist.has(v) ? dist.get(v) : Infinity)) { dist.set(v, nd); prev.set(v, u); heap.push([nd, v]); }
+        if (nd < (dist.has(v) ? dist.get(v) : Infinity)) { dist.set(v, nd); prev.set(v, u); push([nd, v]); }
       }
     }
     if (!done.has(wb)) return null;
