@@ -150,6 +150,16 @@ std::optional<DecodeError> read_camera_field(const json& obj, Camera& out) {
   return std::nullopt;
 }
 
+std::optional<DecodeError> read_mirror(const json& obj, char& out) {
+  const json* m = field(obj, "mirror");
+  if (!m) return std::nullopt;
+  if (!m->is_string()) return err(code::kBadType, "mirror must be a string, got " + type_of(*m));
+  const std::string& a = m->get_ref<const std::string&>();
+  if (a != "x" && a != "y" && a != "z") return err(code::kBadValue, "mirror must be \"x\", \"y\" or \"z\"");
+  out = a[0];
+  return std::nullopt;
+}
+
 // ---------------------------------------------------------------------------------------------
 // Operations
 
@@ -166,8 +176,37 @@ std::variant<Operation, DecodeError> decode_stroke(const json& j) {
     return err(code::kTooManyPoints, "points must hold at most " + std::to_string(kMaxStrokePoints) +
                                          " points, got " + std::to_string(pts->size()));
   op.points.resize(pts->size());
-  for (size_t i = 0; i < pts->size(); ++i)
-    if (auto e = read_point((*pts)[i], "points[" + std::to_string(i) + "]", op.points[i])) return *e;
+  // A point is [x, y], or [x, y, pressure] from a pen (pressure 0..1), or with further numbers
+  // (a pen's tilt), which are ignored. Points without pressure in a stroke with some count as 1.
+  bool any_pressure = false;
+  std::vector<float> pressure(pts->size(), 1.0f);
+  for (size_t i = 0; i < pts->size(); ++i) {
+    const json& v = (*pts)[i];
+    const std::string what = "points[" + std::to_string(i) + "]";
+    if (v.is_array() && v.size() >= 3 && v.size() <= 5) {
+      for (size_t k = 2; k < v.size(); ++k)
+        if (!v[k].is_number())
+          return err(code::kBadType, what + " is not an array of 2 numbers, or of x, y, pressure (and tilt) (got " +
+                                         show(v) + ")");
+      if (auto e = read_point(json::array({v[0], v[1]}), what, op.points[i])) return *e;
+      const double pd = v[2].get<double>();
+      if (!(std::isfinite(pd) && pd >= 0.0 && pd <= 1.0))
+        return err(code::kBadValue, what + "'s pressure must be in 0..1, got " + fmt_num(pd));
+      pressure[i] = float(pd);
+      any_pressure = true;
+    } else if (auto e = read_point(v, what, op.points[i])) {
+      return *e;
+    }
+  }
+  if (any_pressure) op.pressure = std::move(pressure);
+  if (const json* pm = field(j, "pen")) {
+    if (!pm->is_string()) return err(code::kBadType, "pen must be a string, got " + type_of(*pm));
+    const std::string& a = pm->get_ref<const std::string&>();
+    if (a == "size") op.pressure_drives = StrokeOp::kPressureSize;
+    else if (a == "opacity") op.pressure_drives = StrokeOp::kPressureOpacity;
+    else if (a == "both") op.pressure_drives = StrokeOp::kPressureSize | StrokeOp::kPressureOpacity;
+    else return err(code::kBadValue, "pen must be \"size\", \"opacity\" or \"both\" (what pressure drives)");
+  }
 
   const json* r = field(j, "radius");
   if (!r) return err(code::kMissingField, "missing field \"radius\" (pixels, > 0 and <= 4096)");
@@ -198,12 +237,7 @@ std::variant<Operation, DecodeError> decode_stroke(const json& j) {
   if (auto e = read_optional_bool(j, "laser", op.laser)) return *e;
   if (auto e = read_optional_bool(j, "under", op.under)) return *e;
   if (op.laser && op.under) return err(code::kBadValue, "a stroke is either laser or under, not both");
-  if (const json* m = field(j, "mirror")) {
-    if (!m->is_string()) return err(code::kBadType, "mirror must be a string, got " + type_of(*m));
-    const std::string& a = m->get_ref<const std::string&>();
-    if (a != "x" && a != "y" && a != "z") return err(code::kBadValue, "mirror must be \"x\", \"y\" or \"z\"");
-    op.mirror = a[0];
-  }
+  if (auto e = read_mirror(j, op.mirror)) return *e;
   if (const json* g = field(j, "gesture")) {
     if (!g->is_number_integer() && !g->is_number_unsigned())
       return err(code::kBadType, "gesture must be an integer id, got " + type_of(*g));
@@ -214,6 +248,7 @@ std::variant<Operation, DecodeError> decode_stroke(const json& j) {
   }
   if (auto e = read_optional_bool(j, "end", op.gesture_end)) return *e;
   if (op.gesture_end && !op.gesture) return err(code::kBadValue, "\"end\" needs a \"gesture\"");
+  if (auto e = read_optional_bool(j, "erase", op.erase)) return *e;
   return Operation{std::move(op)};
 }
 
@@ -223,7 +258,11 @@ std::variant<Operation, DecodeError> decode_fill(const json& j) {
   const json* p = field(j, "point");
   if (!p) return err(code::kMissingField, "missing field \"point\" ([x,y])");
   if (auto e = read_point(*p, "point", op.point)) return *e;
-  if (auto e = read_color(j, op.color)) return *e;
+  if (auto e = read_optional_bool(j, "erase", op.erase)) return *e;
+  // An eraser's fill needs no colour (it paints the base back).
+  if (!op.erase || field(j, "color"))
+    if (auto e = read_color(j, op.color)) return *e;
+  if (auto e = read_mirror(j, op.mirror)) return *e;
   return Operation{op};
 }
 
@@ -465,7 +504,11 @@ nlohmann::json encode_operation(const Operation& op) {
   struct V {
     json operator()(const StrokeOp& s) const {
       json pts = json::array();
-      for (auto p : s.points) pts.push_back(point_json(p));
+      for (size_t i = 0; i < s.points.size(); ++i) {
+        json p = point_json(s.points[i]);
+        if (i < s.pressure.size()) p.push_back(nice_double(s.pressure[i]));
+        pts.push_back(std::move(p));
+      }
       json j{{"op", "stroke"},
                   {"camera", encode_camera(s.camera)},
                   {"points", std::move(pts)},
@@ -478,13 +521,19 @@ nlohmann::json encode_operation(const Operation& op) {
       if (s.mirror) j["mirror"] = std::string(1, s.mirror);
       if (s.gesture) j["gesture"] = s.gesture;
       if (s.gesture_end) j["end"] = true;
+      if (s.erase) j["erase"] = true;
+      if (!s.pressure.empty() && s.pressure_drives != StrokeOp::kPressureSize)
+        j["pen"] = s.pressure_drives == StrokeOp::kPressureOpacity ? "opacity" : "both";
       return j;
     }
     json operator()(const FillOp& f) const {
-      return json{{"op", "fill"},
-                  {"camera", encode_camera(f.camera)},
-                  {"point", point_json(f.point)},
-                  {"color", color_to_hex(f.color)}};
+      json j{{"op", "fill"},
+             {"camera", encode_camera(f.camera)},
+             {"point", point_json(f.point)},
+             {"color", color_to_hex(f.color)}};
+      if (f.erase) j["erase"] = true;
+      if (f.mirror) j["mirror"] = std::string(1, f.mirror);
+      return j;
     }
     json operator()(const DunkOp& d) const { return json{{"op", "dunk"}, {"color", color_to_hex(d.color)}}; }
     json operator()(const UndoOp&) const { return json{{"op", "undo"}}; }

@@ -519,3 +519,217 @@ TEST(Mirror, AMirroredDragInPiecesIsOneUndoStep) {
   EXPECT_EQ(u.targets.size(), 2u);
   EXPECT_EQ(doc->state_hash(), before) << "one undo takes the drag and its mirror image";
 }
+
+// ---------------------------------------------------------------------------------------------
+// Eraser (StrokeOp::erase, FillOp::erase; PROTOCOL.md §4.1, §4.2): the document's base comes
+// back under the brush: the imported texture, or the latest dunk's colour.
+
+namespace {
+// PSNR (dB, RGB) of b against a over the pixels where `mask` is set; +inf when equal there.
+double psnr_where(const Image& a, const Image& b, const std::vector<uint8_t>& mask) {
+  double se = 0;
+  size_t n = 0;
+  for (size_t i = 0; i < a.pixels.size(); ++i) {
+    if (!mask[i]) continue;
+    for (int k = 0; k < 3; ++k) {
+      const double dd = double((&a.pixels[i].r)[k]) - double((&b.pixels[i].r)[k]);
+      se += dd * dd;
+    }
+    n += 3;
+  }
+  if (!n || se == 0) return std::numeric_limits<double>::infinity();
+  return 10.0 * std::log10(255.0 * 255.0 / (se / double(n)));
+}
+std::vector<uint8_t> changed_mask(const Image& a, const Image& b, int tol) {
+  std::vector<uint8_t> m(a.pixels.size(), 0);
+  for (size_t i = 0; i < a.pixels.size(); ++i) m[i] = max_channel_diff(a.pixels[i], b.pixels[i]) > tol;
+  return m;
+}
+size_t count_set(const std::vector<uint8_t>& m) { return size_t(std::count(m.begin(), m.end(), uint8_t(1))); }
+
+std::unique_ptr<Document> textured_spot() {
+  LoadOptions lo;
+  lo.texture_path = mesh_path("spot/spot_texture.png");
+  return open_document(load("spot/spot_triangulated.obj", lo));
+}
+}  // namespace
+
+TEST(Eraser, BringsTheImportedTextureBack) {
+  auto doc = textured_spot();
+  const Camera cam = view(*doc, "left", W, H);
+  const Image textured = doc->render(cam);
+  const std::vector<glm::vec2> path = line_points({200, 230}, {440, 250}, 30);
+  apply_ok(*doc, stroke(cam, path, 14, kRed));
+  const uint64_t painted_hash = doc->state_hash();
+  const Image painted = doc->render(cam);
+  const std::vector<uint8_t> red = changed_mask(textured, painted, 24);
+  // A soft eraser over the first half of the stroke only, wider than the stroke.
+  StrokeOp erase = stroke(cam, line_points({190, 229}, {320, 240}, 16), 22, kBlue);
+  erase.erase = true;
+  const Delta d = apply_ok(*doc, erase);
+  EXPECT_EQ(d.op, OpKind::stroke);
+  const Image erased = doc->render(cam);
+  save(erased, "eraser_spot.png");
+  std::vector<uint8_t> back(red.size(), 0), kept(red.size(), 0);
+  for (int y = 0; y < H; ++y)
+    for (int x = 0; x < W; ++x) {
+      const size_t i = size_t(y) * W + size_t(x);
+      if (!red[i]) continue;
+      const glm::vec2 p(float(x) + 0.5f, float(y) + 0.5f);
+      if (distance_to_polyline(p, line_points({190, 229}, {320, 240}, 16)) < 22 - 2) back[i] = 1;
+      else if (distance_to_polyline(p, line_points({190, 229}, {320, 240}, 16)) > 22 + 2) kept[i] = 1;
+    }
+  const double db = psnr_where(textured, erased, back);
+  size_t still_red = 0;
+  for (size_t i = 0; i < kept.size(); ++i) still_red += kept[i] && same_rgb(erased.pixels[i], kRed, 30);
+  std::printf("eraser: %zu painted pixels under it come back at %.1f dB; %zu of %zu beyond it are still red\n",
+              count_set(back), db, still_red, count_set(kept));
+  ASSERT_GT(count_set(back), 1500u);
+  EXPECT_GE(db, 35.0) << "the imported texture comes back";
+  EXPECT_GT(still_red, count_set(kept) * 95 / 100) << "beyond the eraser the paint stays";
+  // Nothing the eraser did not reach changed, and one undo brings the paint back.
+  const std::vector<uint8_t> moved = changed_mask(painted, erased, 24);
+  size_t stray = 0;
+  for (int y = 0; y < H; ++y)
+    for (int x = 0; x < W; ++x)
+      if (moved[size_t(y) * W + size_t(x)] &&
+          distance_to_polyline({float(x) + 0.5f, float(y) + 0.5f}, line_points({190, 229}, {320, 240}, 16)) > 22 + 2)
+        ++stray;
+  std::printf("eraser: %zu pixels changed beyond its reach\n", stray);
+  // Faces the eraser touched are re-projected at the imported texture's density (finer than the
+  // stroke's): the red edge beyond the eraser is resampled, which moves a few of its pixels.
+  EXPECT_LE(stray, count_set(kept) / 100);
+  apply_ok(*doc, UndoOp{});
+  EXPECT_EQ(doc->state_hash(), painted_hash);
+}
+
+TEST(Eraser, AfterADunkPaintsTheDunkColourAndAfterItsUndoTheTexture) {
+  auto doc = textured_spot();
+  const Camera cam = view(*doc, "left", W, H);
+  const Image textured = doc->render(cam);
+  apply_ok(*doc, DunkOp{kGreen});
+  const std::vector<glm::vec2> path = line_points({220, 240}, {420, 240}, 20);
+  apply_ok(*doc, stroke(cam, path, 12, kRed));
+  StrokeOp erase = stroke(cam, path, 20, kBlue);
+  erase.erase = true;
+  apply_ok(*doc, erase);
+  const Image green = doc->render(cam);
+  size_t red = 0, under = 0, wrong = 0;
+  for (int y = 0; y < H; ++y)
+    for (int x = 0; x < W; ++x) {
+      const Rgba8 c = green.at(x, y);
+      if (!c.a) continue;
+      red += same_rgb(c, kRed, 60);
+      if (distance_to_polyline({float(x) + 0.5f, float(y) + 0.5f}, path) < 10) ++under, wrong += !same_rgb(c, kGreen, 2);
+    }
+  EXPECT_EQ(red, 0u);
+  EXPECT_GT(under, 1000u);
+  EXPECT_EQ(wrong, 0u) << "after a dunk the base is the dunk's colour";
+  // Undo the eraser, the stroke and the dunk: with no dunk in effect the base is the texture.
+  for (int i = 0; i < 3; ++i) apply_ok(*doc, UndoOp{});
+  apply_ok(*doc, stroke(cam, path, 12, kRed));
+  apply_ok(*doc, erase);
+  const double db = psnr_covered(textured, doc->render(cam));
+  std::printf("eraser after the dunk's undo: %.1f dB against the imported texture\n", db);
+  EXPECT_GE(db, 35.0);
+}
+
+TEST(Eraser, AsAFillBringsTheRegionBack) {
+  auto doc = textured_spot();
+  const Camera cam = view(*doc, "left", W, H);
+  const Image textured = doc->render(cam);
+  apply_ok(*doc, stroke(cam, line_points({240, 220}, {400, 260}, 20), 30, kRed));
+  const Image painted = doc->render(cam);
+  // The fill takes the clicked colour's texels (the stroke's anti-aliased rim is other colours).
+  std::vector<uint8_t> red(painted.pixels.size(), 0);
+  for (size_t i = 0; i < red.size(); ++i) red[i] = painted.pixels[i].a && same_rgb(painted.pixels[i], kRed, 8);
+  FillOp fill;
+  fill.camera = cam;
+  fill.point = {320, 240};
+  fill.erase = true;
+  const uint64_t before = doc->state_hash();
+  apply_ok(*doc, fill);
+  const Image erased = doc->render(cam);
+  save(erased, "eraser_fill_spot.png");
+  const double db = psnr_where(textured, erased, red);
+  std::printf("fill eraser: %zu painted pixels back at %.1f dB\n", count_set(red), db);
+  EXPECT_GT(count_set(red), 5000u);
+  EXPECT_GE(db, 35.0);
+  apply_ok(*doc, UndoOp{});
+  EXPECT_EQ(doc->state_hash(), before);
+}
+
+// Symmetry works with fill: one operation fills the clicked region and its mirror image.
+TEST(Mirror, AFillFillsTheMirrorImageInOneUndoStep) {
+  Mesh m;
+  add_grid(m, 12, -2.0f, 2.0f, 0.0f);
+  auto doc = open_document(std::move(m));
+  apply_ok(*doc, DunkOp{kWhite});
+  StrokeOp blob = stroke(kFront, line_points(on_screen({-1.2f, 0.0f, 0.0f}), on_screen({-0.6f, 0.3f, 0.0f}), 10), 12, kRed);
+  blob.mirror = 'x';
+  apply_ok(*doc, blob);
+  const uint64_t before = doc->state_hash();
+  FillOp fill;
+  fill.camera = kFront;
+  fill.point = on_screen({-0.9f, 0.15f, 0.0f});
+  fill.color = kBlue;
+  fill.mirror = 'x';
+  apply_ok(*doc, fill);
+  const Image im = doc->render(kFront);
+  size_t left = 0, right = 0, red = 0;
+  for (int y = 0; y < H; ++y)
+    for (int x = 0; x < W; ++x) {
+      if (same_rgb(im.at(x, y), kRed, 40)) ++red;
+      if (!same_rgb(im.at(x, y), kBlue, 40)) continue;
+      (x < W / 2 ? left : right)++;
+    }
+  std::printf("mirrored fill: %zu blue pixels left, %zu right, %zu red left\n", left, right, red);
+  EXPECT_GT(left, 1000u);
+  EXPECT_GT(right, left * 9 / 10);
+  EXPECT_LT(right, left * 11 / 10);
+  EXPECT_LT(red, 50u) << "both blobs filled";
+  apply_ok(*doc, UndoOp{});
+  EXPECT_EQ(doc->state_hash(), before);
+}
+
+// Pen pressure ([x, y, p] points): it scales the radius ("size") or the opacity ("opacity").
+TEST(Pressure, TapersTheSizeOrTheOpacityAlongTheStroke) {
+  const glm::vec2 a = on_screen({-1.4f, 0.0f, 0.0f}), b = on_screen({1.4f, 0.0f, 0.0f});
+  const std::vector<glm::vec2> pts = line_points(a, b, 29);
+  std::vector<float> p(pts.size());
+  for (size_t i = 0; i < p.size(); ++i) p[i] = 1.0f - 0.8f * float(i) / float(p.size() - 1);  // 1 -> 0.2
+  for (uint8_t drives : {StrokeOp::kPressureSize, StrokeOp::kPressureOpacity}) {
+    Mesh m;
+    add_grid(m, 12, -2.0f, 2.0f, 0.0f);
+    auto doc = open_document(std::move(m));
+    apply_ok(*doc, DunkOp{kWhite});
+    StrokeOp op = stroke(kFront, pts, 16, kRed);
+    op.pressure = p;
+    op.pressure_drives = drives;
+    apply_ok(*doc, op);
+    const Image im = doc->render(kFront);
+    // Across the stroke at a quarter and at three quarters of its length: painted width and the
+    // red at the centre.
+    auto across = [&](float t) {
+      const glm::vec2 c = a + (b - a) * t;
+      int width = 0;
+      for (int dy = -24; dy <= 24; ++dy) width += !same_rgb(im.at(int(c.x), int(c.y) + dy), kWhite, 24);
+      const Rgba8 mid = im.at(int(c.x), int(c.y));
+      return std::pair<int, float>(width, float(255 - int(mid.g)) / 255.0f);
+    };
+    const auto [w1, r1] = across(0.25f);
+    const auto [w3, r3] = across(0.75f);
+    std::printf("pressure %s: width %d -> %d px, centre red %.2f -> %.2f\n",
+                drives == StrokeOp::kPressureSize ? "size" : "opacity", w1, w3, double(r1), double(r3));
+    if (drives == StrokeOp::kPressureSize) {
+      // Radius 16 x 0.8 and 16 x 0.4: widths about 25.6 and 12.8 px.
+      EXPECT_NEAR(w1, 26, 3);
+      EXPECT_NEAR(w3, 13, 3);
+      EXPECT_GT(r3, 0.95f) << "full opacity";
+    } else {
+      EXPECT_NEAR(w1, w3, 2) << "same size";
+      EXPECT_NEAR(r1, 0.8f, 0.05f);
+      EXPECT_NEAR(r3, 0.4f, 0.05f);
+    }
+  }
+}

@@ -293,6 +293,57 @@ TEST(ProtocolOps, RoundTripEveryOp) {
   EXPECT_EQ(encode_operation(UndoOp{}), json({{"op", "undo"}}));
 }
 
+// Pen pressure ([x, y, p] points, "pen"), the eraser ("erase") and a mirrored fill.
+TEST(ProtocolOps, PressureEraserAndMirroredFill) {
+  json j = stroke_json();
+  j["points"] = json::parse("[[10,20,0.5],[30,40],[50,60,1,0.2,-0.3]]");  // tilt ignored
+  j["pen"] = "both";
+  j["erase"] = true;
+  StrokeOp s = std::get<StrokeOp>(op_ok(j));
+  EXPECT_EQ(s.points, (std::vector<glm::vec2>{{10, 20}, {30, 40}, {50, 60}}));
+  EXPECT_EQ(s.pressure, (std::vector<float>{0.5f, 1.0f, 1.0f})) << "a point without pressure counts as 1";
+  EXPECT_EQ(s.pressure_drives, StrokeOp::kPressureSize | StrokeOp::kPressureOpacity);
+  EXPECT_TRUE(s.erase);
+  const StrokeOp back = std::get<StrokeOp>(std::get<Operation>(decode_operation(encode_operation(s))));
+  EXPECT_EQ(back.pressure, s.pressure);
+  EXPECT_EQ(back.pressure_drives, s.pressure_drives);
+  EXPECT_TRUE(back.erase);
+  EXPECT_TRUE(std::get<StrokeOp>(op_ok(stroke_json())).pressure.empty()) << "no pressure, no list";
+  for (const char* pen : {"size", "opacity"}) {
+    j["pen"] = pen;
+    EXPECT_EQ(std::get<StrokeOp>(op_ok(j)).pressure_drives,
+              std::string(pen) == "size" ? StrokeOp::kPressureSize : StrokeOp::kPressureOpacity);
+  }
+  j["pen"] = "tilt";
+  EXPECT_EQ(op_error(j).code, "bad_value");
+  j["pen"] = 1;
+  EXPECT_EQ(op_error(j).code, "bad_type");
+  j["pen"] = "size";
+  j["points"] = json::parse("[[10,20,1.5]]");
+  DecodeError e = op_error(j);
+  EXPECT_EQ(e.code, "bad_value");
+  EXPECT_NE(e.reason.find("points[0]'s pressure must be in 0..1"), std::string::npos) << e.reason;
+  j["points"] = json::parse("[[10,20,0.5,\"x\"]]");
+  EXPECT_EQ(op_error(j).code, "bad_type");
+  j["points"] = json::parse("[[10,20]]");
+  j["erase"] = "yes";
+  EXPECT_EQ(op_error(j).code, "bad_type");
+
+  json fill = json::parse(R"({"op":"fill","point":[5,6],"erase":true,"mirror":"x"})");
+  fill["camera"] = stroke_json()["camera"];
+  const FillOp f = std::get<FillOp>(op_ok(fill));
+  EXPECT_TRUE(f.erase) << "an eraser's fill needs no colour";
+  EXPECT_EQ(f.mirror, 'x');
+  const FillOp f2 = std::get<FillOp>(std::get<Operation>(decode_operation(encode_operation(f))));
+  EXPECT_TRUE(f2.erase);
+  EXPECT_EQ(f2.mirror, 'x');
+  fill.erase("erase");
+  EXPECT_EQ(op_error(fill).code, "missing_field") << "a colour fill needs its colour";
+  fill["color"] = "#102030";
+  fill["mirror"] = "w";
+  EXPECT_EQ(op_error(fill).code, "bad_value");
+}
+
 TEST(ProtocolOps, FillDunkUndoRedoBoundary) {
   Operation fill = op_ok(json{{"op", "fill"}, {"camera", camera_json()}, {"point", {3, 4}}, {"color", "#00FF7f"}});
   ASSERT_TRUE(std::holds_alternative<FillOp>(fill));
@@ -384,7 +435,7 @@ TEST(ProtocolOps, StrokePoints) {
   EXPECT_EQ(op_error(j).code, "missing_field");
 
   // One bad point among good ones: its index is named.
-  for (json bad : {json(7), json::array({1}), json::array({1, 2, 3}), json::array({1, "2"}),
+  for (json bad : {json(7), json::array({1}), json::array({1, 2, "3"}), json::array({1, 2, 3, 4, 5, 6}), json::array({1, "2"}),
                    json::array({nullptr, 2}), json::object()}) {
     j = stroke_json();
     json p = json::array();

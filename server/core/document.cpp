@@ -102,7 +102,7 @@ Document::Document(Mesh mesh, DocumentOptions options, Renderer& renderer)
   rays_ = std::make_unique<RayCaster>(mesh_);
   stamp_.assign(mesh_.faces.size(), 0);
   // A fresh model points every face at one 1x1 patch of the base colour, UV (0.5, 0.5) (paper 4.1).
-  base_patch_ = add_patch(Image(1, 1, base_color_))->id;
+  base_patch_ = add_patch(Image(1, 1, base_color()))->id;
   entries_.assign(mesh_.faces.size(), flat_entry(base_patch_));
   if (mesh_.has_texture()) {
     // The file's own texture starts out as a patch like any other. Paint is opaque, so its
@@ -132,6 +132,7 @@ Document::Document(Mesh mesh, DocumentOptions options, Renderer& renderer)
     mesh_.texture.reset();  // the patches own the pixels now
     unwrap_imported_texture();
   }
+  import_entries_ = entries_;
 }
 
 namespace {
@@ -471,7 +472,7 @@ std::variant<Delta, OpError> Document::apply(const Operation& op, UserId user) {
       [&](const auto& o) -> std::optional<OpError> {
         using T = std::decay_t<decltype(o)>;
         if constexpr (std::is_same_v<T, StrokeOp>) return o.mirror ? apply_mirrored(o, d) : apply_stroke(o, d);
-        else if constexpr (std::is_same_v<T, FillOp>) return apply_fill(o, d);
+        else if constexpr (std::is_same_v<T, FillOp>) return o.mirror ? apply_mirrored_fill(o, d) : apply_fill(o, d);
         else if constexpr (std::is_same_v<T, DunkOp>) return apply_dunk(o, d);
         else if constexpr (std::is_same_v<T, UndoOp>) return apply_undo(user, d);
         else if constexpr (std::is_same_v<T, RedoOp>) return apply_redo(user, d);
@@ -602,6 +603,9 @@ void Document::apply_refinement(const Refinement& r) {
   const FaceEntry parent = entries_[r.face];
   entries_.push_back(refined_half(parent, k, 0));
   entries_.push_back(refined_half(parent, k, 1));
+  const FaceEntry imported = import_entries_[r.face];
+  import_entries_.push_back(refined_half(imported, k, 0));
+  import_entries_.push_back(refined_half(imported, k, 1));
   stamp_.push_back(0);
   stamp_.push_back(0);
   if (auto it = patch_faces_.find(parent.patch); it != patch_faces_.end()) {
@@ -721,17 +725,60 @@ void Document::restore_where(Delta& d, uint32_t f, const FaceEntry& expect, cons
 // ---------------------------------------------------------------------------------------------
 // Symmetry: the stroke, then its mirror image, in one delta.
 
-std::optional<OpError> Document::apply_mirrored(const StrokeOp& op, Delta& d) {
-  // The mirror image of a stroke is the same stroke drawn in the camera of the mirrored world:
-  // view' = view * S, S the reflection across the plane through the bounding box's centre.
+// The reflection across the plane of `axis` ('x', 'y', 'z') through the bounding box's centre.
+glm::mat4 Document::mirror_matrix(char mirror) {
   if (!mirror_centre_) {
     const Bounds b = mesh_bounds(mesh_);
     mirror_centre_ = (b.lo + b.hi) * 0.5f;
   }
-  const int axis = op.mirror == 'x' ? 0 : op.mirror == 'y' ? 1 : 2;
+  const int axis = mirror == 'x' ? 0 : mirror == 'y' ? 1 : 2;
   glm::mat4 S(1.0f);
   S[axis][axis] = -1.0f;
   S[3][axis] = 2.0f * (*mirror_centre_)[axis];
+  return S;
+}
+
+namespace {
+// A face an operation changed twice (an operation and its mirror image): one change, from what
+// it held before to what it holds now.
+void fold_face_changes(Delta& d) {
+  std::unordered_map<uint32_t, size_t> at;
+  std::vector<FaceChange> folded;
+  folded.reserve(d.faces.size());
+  for (const FaceChange& c : d.faces) {
+    auto [it, fresh] = at.try_emplace(c.face, folded.size());
+    if (fresh) folded.push_back(c);
+    else folded[it->second].after = c.after;
+  }
+  d.faces = std::move(folded);
+}
+}  // namespace
+
+std::optional<OpError> Document::apply_mirrored_fill(const FillOp& op, Delta& d) {
+  // The fill, then the same fill clicked in the mirrored world's camera (the mirror image of the
+  // point). A mirror image the first fill already reached (a region that crosses the plane) is
+  // not filled again: it would flood whatever touches the new colour.
+  FillOp plain = op;
+  plain.mirror = 0;
+  FillOp image = plain;
+  image.camera.view = op.camera.view * mirror_matrix(op.mirror);
+  const std::optional<Rgba8> mirrored_before = pick_color(image.camera, image.point);
+  std::optional<OpError> first = apply_fill(plain, d);
+  if (first && first->code != "off_model") return first;
+  if (!first && mirrored_before && pick_color(image.camera, image.point) != mirrored_before) {
+    fold_face_changes(d);
+    return std::nullopt;
+  }
+  std::optional<OpError> second = apply_fill(image, d);
+  if (first && second) return first;
+  fold_face_changes(d);
+  return std::nullopt;
+}
+
+std::optional<OpError> Document::apply_mirrored(const StrokeOp& op, Delta& d) {
+  // The mirror image of a stroke is the same stroke drawn in the camera of the mirrored world:
+  // view' = view * S, S the reflection across the plane through the bounding box's centre.
+  const glm::mat4 S = mirror_matrix(op.mirror);
   StrokeOp plain = op;
   plain.mirror = 0;
   std::optional<OpError> first = apply_stroke(plain, d);
@@ -752,16 +799,7 @@ std::optional<OpError> Document::apply_mirrored(const StrokeOp& op, Delta& d) {
       if (it != gestures_.end()) it->second.first_seq = g;
     if (g) d.gesture = g;
   }
-  // A face both painted: one change, from what it held before to what it holds now.
-  std::unordered_map<uint32_t, size_t> at;
-  std::vector<FaceChange> folded;
-  folded.reserve(d.faces.size());
-  for (const FaceChange& c : d.faces) {
-    auto [it, fresh] = at.try_emplace(c.face, folded.size());
-    if (fresh) folded.push_back(c);
-    else folded[it->second].after = c.after;
-  }
-  d.faces = std::move(folded);
+  fold_face_changes(d);
   return std::nullopt;
 }
 
@@ -777,6 +815,19 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
   if (!(op.opacity >= 0.0f && op.opacity <= 1.0f)) return OpError{"bad_value", "opacity must be in 0..1"};
   for (const glm::vec2& p : op.points)
     if (!std::isfinite(p.x) || !std::isfinite(p.y)) return OpError{"bad_value", "stroke points must be finite"};
+  if (!op.pressure.empty() && op.pressure.size() != op.points.size())
+    return OpError{"bad_value", "pressure needs one value per point"};
+  for (float v : op.pressure)
+    if (!(v >= 0.0f && v <= 1.0f)) return OpError{"bad_value", "pressure must be in 0..1"};
+  // The brush as painted (pen pressure scales radius and / or opacity per point).
+  BrushPiece brush{op.points, op.radius, op.hardness, {}, {}};
+  if (!op.pressure.empty()) {
+    if (op.pressure_drives & StrokeOp::kPressureSize) brush.rscale = op.pressure;
+    if (op.pressure_drives & StrokeOp::kPressureOpacity) brush.oscale = op.pressure;
+  }
+  // The eraser's base (StrokeOp::erase): the imported look face by face, or one colour.
+  const bool erase_flat = op.erase && dunked();
+  const bool erase_imported = op.erase && !dunked();
 
   const Camera& cam = op.camera;
   const glm::mat4 vp = cam.proj * cam.view;
@@ -1019,13 +1070,20 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
   //     density a patch happened to get, is what later patches must keep, so nothing compounds.
   //     Faces of very different density go to different patches (by power of two).
   // The opaque core: full coverage (inside the hardness falloff and the anti-aliased edge).
-  const float core = std::min(op.radius - 1.0f, op.hardness * op.radius);
+  // With pen pressure the radius and opacity vary along the stroke: no face is taken as solid.
+  const float core = op.pressure.empty() ? std::min(op.radius - 1.0f, op.hardness * op.radius) : 0.0f;
   for (Painted& p : painted) {
     const glm::mat2 S = screen_edges(p.st);
     Detail k = entries_[p.face].detail;
     if (op.opacity > 0.0f) {
-      if (op.opacity >= 1.0f && core > 0.0f && inside_core(p.st, line, core)) k = Detail{}, p.solid = true;
-      else k = intersect(k, metric_of(S));
+      if (op.opacity >= 1.0f && core > 0.0f && inside_core(p.st, line, core)) {
+        // One colour afterwards; the eraser's face is its imported entry again, at its density.
+        k = erase_imported ? import_entries_[p.face].detail : Detail{}, p.solid = true;
+      } else {
+        k = intersect(k, metric_of(S));
+        // Erased texels show the imported texture: its density counts as painted there.
+        if (erase_imported) k = intersect(k, import_entries_[p.face].detail);
+      }
     }
     p.detail = k;
     p.grazing = grazing(p.st);
@@ -1252,6 +1310,8 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
   double brush_ms = 0;
   t = Clock::now();
   std::vector<RenderRequest> reqs(plans.size());
+  // The eraser renders the same boxes a second time from the faces' imported entries.
+  std::vector<RenderRequest> base_reqs(erase_imported ? plans.size() : 0);
   for (size_t pi = 0; pi < plans.size(); ++pi) {
     const Planned& plan = plans[pi];
     const PatchFrame& fr = plan.frame;
@@ -1263,13 +1323,19 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
     req.height = fr.height;
     req.depth_test = false;
     req.resample = true;
-    std::unordered_map<PatchId, size_t> ring_batch, face_batch;
-    std::vector<RenderBatch> ring, own;
-    auto add = [&](std::unordered_map<PatchId, size_t>& idx, std::vector<RenderBatch>& list, uint32_t f) {
-      const FaceEntry& e = entries_[f];
+    std::unordered_map<PatchId, size_t> ring_batch, face_batch, base_ring_batch, base_face_batch;
+    std::vector<RenderBatch> ring, own, base_ring, base_own;
+    auto add_entry = [&](std::unordered_map<PatchId, size_t>& idx, std::vector<RenderBatch>& list, uint32_t f,
+                         const FaceEntry& e) {
       auto [it, fresh] = idx.try_emplace(e.patch, list.size());
       if (fresh) list.push_back({patches_.at(e.patch), {}});
       append_corners(list[it->second].corners, mesh_, f, e);
+    };
+    auto add = [&](std::unordered_map<PatchId, size_t>& idx, std::vector<RenderBatch>& list, uint32_t f) {
+      add_entry(idx, list, f, entries_[f]);
+      if (!erase_imported) return;
+      const bool is_ring = &list == &ring;
+      add_entry(is_ring ? base_ring_batch : base_face_batch, is_ring ? base_ring : base_own, f, import_entries_[f]);
     };
     const uint32_t ring_stamp = next_stamp();
     for (uint32_t i : plan.members) stamp_[painted[i].face] = ring_stamp;
@@ -1289,12 +1355,24 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
           add(ring_batch, ring, n);
       }
     }
+    if (erase_imported) {
+      RenderRequest& br = base_reqs[pi];
+      br = req;
+      br.underlay = base_ring.size();
+      br.batches = std::move(base_ring);
+      for (RenderBatch& b : base_own) br.batches.push_back(std::move(b));
+    }
     req.underlay = ring.size();
     req.batches = std::move(ring);
     for (RenderBatch& b : own) req.batches.push_back(std::move(b));
   }
   std::vector<Image> images = renderer_->render_all(reqs);
   for (Image& im : images) dilate_uncovered(im, 4);
+  std::vector<Image> base_images;
+  if (erase_imported) {
+    base_images = renderer_->render_all(base_reqs);
+    for (Image& im : base_images) dilate_uncovered(im, 4);
+  }
   d.times.reprojection = ms_since(t);
 
   // 3. The stroke, drawn with an ordinary anti-aliased 2D brush into every new patch.
@@ -1302,14 +1380,16 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
   // A gesture composites once: the earlier pieces from this view in the same colour and opacity.
   // Only pieces that come near this one matter (a long drag has many).
   std::vector<PriorPiece> prior;
-  if (same_view && gesture->color == op.color && gesture->opacity == op.opacity)
+  if (same_view && gesture->color == op.color && gesture->opacity == op.opacity && gesture->erase == op.erase)
     for (const PriorPiece& pp : gesture->pieces) {  // (pieces of another hardness composite as theirs)
       glm::vec2 lo(1e30f), hi(-1e30f);
       for (const glm::vec2& q : pp.points) lo = glm::min(lo, q - pp.radius - 1.0f), hi = glm::max(hi, q + pp.radius + 1.0f);
       if (lo.x <= line_hi.x && hi.x >= line_lo.x && lo.y <= line_hi.y && hi.y >= line_lo.y) prior.push_back(pp);
     }
+  const Rgba8 paint_colour = erase_flat ? base_color() : op.color;
   for (size_t pi = 0; pi < plans.size(); ++pi)
-    paint_capsule(images[pi], plans[pi].frame, line, op.radius, op.color, op.opacity, prior, op.hardness);
+    paint_capsule(images[pi], plans[pi].frame, brush, paint_colour, op.opacity, prior,
+                  erase_imported ? &base_images[pi] : nullptr);
   brush_ms = ms_since(t);
   d.times.brush = brush_ms;
 
@@ -1337,8 +1417,12 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
   PatchPtr solid;
   for (const Painted& p : painted) {
     if (!p.solid) continue;
+    if (erase_imported) {  // erased whole: the face shows exactly what it showed when imported
+      set_entry(d, p.face, import_entries_[p.face]);
+      continue;
+    }
     if (!solid) {
-      solid = add_patch(Image(1, 1, Rgba8{op.color.r, op.color.g, op.color.b, 255}));
+      solid = add_patch(Image(1, 1, Rgba8{paint_colour.r, paint_colour.g, paint_colour.b, 255}));
       d.new_patches.push_back(solid);
     }
     set_entry(d, p.face, flat_entry(solid->id));
@@ -1348,7 +1432,8 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
     // What the next piece of this gesture continues from.
     Gesture& g = gesture ? *gesture : gestures_[op.gesture];
     if (!gesture) g.user = d.user, g.first_seq = seq_ + 1;  // this operation's seq (commit follows)
-    if (!same_view || g.color != op.color || g.opacity != op.opacity) g.pieces.clear();
+    if (!same_view || g.color != op.color || g.opacity != op.opacity || g.erase != op.erase) g.pieces.clear();
+    g.erase = op.erase;
     g.camera = cam;
     g.laser = op.laser;
     g.color = op.color;
@@ -1356,7 +1441,7 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
     g.seed_front = walk_front;
     g.faces.clear();
     for (const Painted& p : painted) g.faces.push_back(p.face);
-    g.pieces.push_back({op.points, op.radius, op.hardness});
+    g.pieces.push_back(std::move(brush));
     // A very long drag keeps its last few thousand points for compositing (a drag that crosses
     // itself further back than that composites twice there).
     size_t points = 0;
@@ -1394,6 +1479,20 @@ uint32_t Document::pick_face(const Camera& camera, glm::vec2 point) const {
 }
 
 namespace {
+// Bilinear, texel centres at half integers, edges clamped (how a view samples a patch).
+Rgba8 sample_bilinear(const Image& im, glm::vec2 uv) {
+  const float x = uv.x * float(im.width) - 0.5f, y = uv.y * float(im.height) - 0.5f;
+  const float fx = std::floor(x), fy = std::floor(y), ax = x - fx, ay = y - fy;
+  auto px = [&](int i, int j) { return im.at(std::clamp(i, 0, im.width - 1), std::clamp(j, 0, im.height - 1)); };
+  const int i = int(fx), j = int(fy);
+  const Rgba8 a = px(i, j), b = px(i + 1, j), c = px(i, j + 1), e = px(i + 1, j + 1);
+  auto mix = [&](uint8_t p00, uint8_t p10, uint8_t p01, uint8_t p11) {
+    const float top = float(p00) + (float(p10) - float(p00)) * ax, bottom = float(p01) + (float(p11) - float(p01)) * ax;
+    return uint8_t(std::clamp(top + (bottom - top) * ay + 0.5f, 0.0f, 255.0f));
+  };
+  return {mix(a.r, b.r, c.r, e.r), mix(a.g, b.g, c.g, e.g), mix(a.b, b.b, c.b, e.b), 255};
+}
+
 Rgba8 sample_nearest(const Patch& p, glm::vec2 uv) {
   const int x = std::clamp(int(std::floor(uv.x * float(p.image.width))), 0, p.image.width - 1);
   const int y = std::clamp(int(std::floor(uv.y * float(p.image.height))), 0, p.image.height - 1);
@@ -1638,7 +1737,28 @@ std::optional<OpError> Document::apply_fill(const FillOp& op, Delta& d) {
     chunk_texels += texels;
     chunks.back().push_back(std::move(b));
   }
-  const Rgba8 colour{op.color.r, op.color.g, op.color.b, 255};
+  // The eraser (FillOp::erase): the base colour after a dunk, else the imported look: a whole
+  // face takes its imported entry back, a part of one the imported texture at each texel.
+  const bool erase_imported = op.erase && !dunked();
+  const Rgba8 colour = op.erase ? base_color() : Rgba8{op.color.r, op.color.g, op.color.b, 255};
+  // The imported colour at the centre of texel (x, y) of face f's current patch.
+  auto imported_at = [&](uint32_t f, int x, int y) {
+    const FaceEntry& e = entries_[f];
+    const Image& im = patches_.at(e.patch)->image;
+    const glm::vec2 size(float(im.width), float(im.height));
+    const glm::vec2 t0 = e.uv[0] * size, t1 = e.uv[1] * size, t2 = e.uv[2] * size;
+    const glm::vec2 p(float(x) + 0.5f, float(y) + 0.5f);
+    const float den = (t1.x - t0.x) * (t2.y - t0.y) - (t2.x - t0.x) * (t1.y - t0.y);
+    if (std::abs(den) < 1e-12f) return sample_nearest(*patches_.at(import_entries_[f].patch), import_entries_[f].uv[0]);
+    const float l1 = ((p.x - t0.x) * (t2.y - t0.y) - (t2.x - t0.x) * (p.y - t0.y)) / den;
+    const float l2 = ((t1.x - t0.x) * (p.y - t0.y) - (p.x - t0.x) * (t1.y - t0.y)) / den;
+    // Affine in the patch is perspective on the surface (FaceEntry::q): b_k ~ l_k / q_k.
+    glm::vec3 b(std::clamp(1.0f - l1 - l2, 0.0f, 1.0f) / e.q[0], std::clamp(l1, 0.0f, 1.0f) / e.q[1],
+                std::clamp(l2, 0.0f, 1.0f) / e.q[2]);
+    b /= std::max(1e-12f, b.x + b.y + b.z);
+    const FaceEntry& be = import_entries_[f];
+    return sample_bilinear(patches_.at(be.patch)->image, be.uv_at(b));
+  };
   std::vector<std::pair<Image, std::vector<glm::ivec2>>> made;  // per chunk: image, box corners
   for (std::vector<TexelBox>& partial : chunks) {
     if (partial.empty()) continue;
@@ -1650,12 +1770,15 @@ std::optional<OpError> Document::apply_fill(const FillOp& op, Delta& d) {
       for (int y = ff.y0; y < ff.y1; ++y)
         for (int x = ff.x0; x < ff.x1; ++x)
           if (ff.state[size_t(y - ff.y0) * size_t(ff.w()) + size_t(x - ff.x0)] == 2)
-            img.at(at[i].x + x - partial[i].x0, at[i].y + y - partial[i].y0) = colour;
+            img.at(at[i].x + x - partial[i].x0, at[i].y + y - partial[i].y0) =
+                erase_imported ? imported_at(partial[i].faces[0], x, y) : colour;
     }
     made.emplace_back(std::move(img), std::move(at));
   }
   d.faces.reserve(d.faces.size() + order.size());
-  if (!whole.empty()) {
+  if (!whole.empty() && erase_imported) {
+    for (uint32_t f : whole) set_entry(d, f, import_entries_[f]);
+  } else if (!whole.empty()) {
     PatchPtr flat = add_patch(Image(1, 1, colour));
     d.new_patches.push_back(flat);
     for (uint32_t f : whole) set_entry(d, f, flat_entry(flat->id));

@@ -232,7 +232,7 @@ class Document {
   const std::vector<FaceEntry>& entries() const { return entries_; }
   const std::unordered_map<PatchId, PatchPtr>& patches() const { return patches_; }
   PatchPtr patch(PatchId id) const;
-  Rgba8 base_color() const { return base_color_; }
+  Rgba8 base_color() const { return Rgba8{base_color_.r, base_color_.g, base_color_.b, 255}; }
   uint64_t seq() const { return seq_; }
   const std::vector<Delta>& history() const { return history_; }
   const DocumentOptions& options() const { return options_; }
@@ -264,6 +264,8 @@ class Document {
   std::optional<OpError> apply_history(UserId user, Delta& d, bool back);
   std::optional<OpError> apply_boundary(const BoundaryOp& op, Delta& d);
   std::optional<OpError> apply_mirrored(const StrokeOp& op, Delta& d);
+  std::optional<OpError> apply_mirrored_fill(const FillOp& op, Delta& d);
+  glm::mat4 mirror_matrix(char mirror);
   static constexpr uint64_t kMirrorGesture = uint64_t(1) << 63;  // a gesture's mirror image's key
   std::optional<glm::vec3> mirror_centre_;  // of the base mesh's bounding box
   bool face_is_colour(uint32_t face, Rgba8 colour) const;
@@ -332,7 +334,13 @@ class Document {
   // Sets `value` on f where f still shows `expect` (undo / redo), through a retired face's halves.
   void restore_where(Delta& d, uint32_t f, const FaceEntry& expect, const FaceEntry& value, bool dry, PatchId* need);
   void unwrap_imported_texture();
-  Rgba8 base_color_{255, 255, 255, 255};
+  // The latest dunk's colour; alpha 0 while no dunk is in effect (a fresh document, or every
+  // dunk undone): then the eraser's base is the imported look (import_entries_).
+  Rgba8 base_color_{255, 255, 255, 0};
+  // Each face's entry as the document was made (the imported texture, or the base patch); a
+  // refined face's halves get the halves of its entry. The eraser paints these back.
+  std::vector<FaceEntry> import_entries_;
+  bool dunked() const { return base_color_.a != 0; }
   uint64_t seq_ = 0;
   std::vector<Delta> history_;
   // Per user: seqs of their undoable operations (undo stack) and of undone ones (redo stack).
@@ -346,7 +354,7 @@ class Document {
     UserId user = 0;
     uint64_t first_seq = 0;        // Delta::gesture of every piece
     Camera camera;                 // of the last piece: a piece from another view starts afresh
-    bool laser = false, seed_front = true;
+    bool laser = false, seed_front = true, erase = false;
     Rgba8 color{};
     float opacity = 1.0f;
     std::vector<uint32_t> faces;   // what the last piece painted: the next one's walk starts there

@@ -41,6 +41,15 @@ struct StrokeOp {
   // across that axis's plane through the centre of the model's bounding box, in the same delta
   // (one undo step).
   char mirror = 0;
+  // Eraser (PROTOCOL.md §4.1): under the brush the document's base comes back instead of a
+  // colour: the imported texture where no dunk has replaced it, else the latest dunk's colour.
+  bool erase = false;
+  // Pen pressure (PROTOCOL.md §4.1): empty, or one value in 0..1 per point. It scales the radius
+  // at each point (kPressureSize), the opacity (kPressureOpacity) or both, linearly along each
+  // segment; `radius` and `opacity` are then the values at pressure 1.
+  std::vector<float> pressure;
+  uint8_t pressure_drives = 1;  // bits: kPressureSize, kPressureOpacity
+  static constexpr uint8_t kPressureSize = 1, kPressureOpacity = 2;
   // A gesture: the pieces of one drag, sent as they are drawn, are one stroke (PROTOCOL.md §4.1):
   // a later piece's walk continues the surface the gesture is on, its opacity composites once
   // over the whole gesture, and undo / redo take the whole gesture. 0: a stroke of its own. The
@@ -53,6 +62,8 @@ struct FillOp {
   Camera camera;
   glm::vec2 point{0.0f};
   Rgba8 color{0, 0, 0, 255};
+  bool erase = false;  // the region gets the document's base back (StrokeOp::erase), not a colour
+  char mirror = 0;     // also fills at the mirror image of the point (StrokeOp::mirror)
 };
 
 struct DunkOp {

@@ -108,16 +108,21 @@ glm::mat4 frame_projection(const PatchFrame& fr, int view_width, int view_height
 }
 
 namespace {
-// Coverage of the capsule around `line` (frame coordinates) over the texel rectangle
-// [ri0, ri0 + rw) x [rj0, rj0 + rh), maxed into `cover`.
-void cover_capsule(std::vector<float>& cover, const PatchFrame& fr, std::span<const glm::vec2> line, float radius,
-                   float ramp, float hardness, int ri0, int rj0, int rw, int rh) {
+// Coverage of the brush piece (its points mapped into frame coordinates: `line`) over the texel
+// rectangle [ri0, ri0 + rw) x [rj0, rj0 + rh), maxed into `cover`.
+void cover_capsule(std::vector<float>& cover, const PatchFrame& fr, std::span<const glm::vec2> line,
+                   const BrushPiece& piece, float ramp, int ri0, int rj0, int rw, int rh) {
   const float sx = fr.sx(), sy = fr.sy();
-  const float reach = radius + ramp;
   const int ri1 = ri0 + rw - 1, rj1 = rj0 + rh - 1;
   const size_t nseg = line.size() == 1 ? 1 : line.size() - 1;
+  const bool rs = piece.rscale.size() == line.size(), os = piece.oscale.size() == line.size();
   for (size_t i = 0; i < nseg; ++i) {
-    const glm::vec2 a = line[i], b = line.size() == 1 ? line[0] : line[i + 1];
+    const size_t ib = line.size() == 1 ? 0 : i + 1;
+    const glm::vec2 a = line[i], b = line[ib];
+    const float ra = piece.radius * (rs ? piece.rscale[i] : 1.0f), rb = piece.radius * (rs ? piece.rscale[ib] : 1.0f);
+    const float oa = os ? piece.oscale[i] : 1.0f, ob = os ? piece.oscale[ib] : 1.0f;
+    if (std::max(ra, rb) <= 0.0f || std::max(oa, ob) <= 0.0f) continue;
+    const float reach = std::max(ra, rb) + ramp;
     const glm::vec2 lo = glm::min(a, b) - reach, hi = glm::max(a, b) + reach;
     const int i0 = std::max(ri0, int(std::floor((lo.x - fr.x0) * sx)));
     const int i1 = std::min(ri1, int(std::ceil((hi.x - fr.x0) * sx)));
@@ -128,6 +133,7 @@ void cover_capsule(std::vector<float>& cover, const PatchFrame& fr, std::span<co
     const float len2 = glm::dot(ab, ab);
     const float inv_len2 = len2 > 0.0f ? 1.0f / len2 : 0.0f;
     const float reach2 = reach * reach;
+    const bool even = ra == rb && oa == ob;
     for (int j = j0; j <= j1; ++j) {
       const float y = fr.y0 + (float(j) + 0.5f) / sy;
       float* row = &cover[size_t(j - rj0) * size_t(rw)];
@@ -139,24 +145,35 @@ void cover_capsule(std::vector<float>& cover, const PatchFrame& fr, std::span<co
         const glm::vec2 off = ap - ab * t;
         const float d2 = glm::dot(off, off);
         if (d2 >= reach2) continue;
-        cv = std::max(cv, brush_coverage(std::sqrt(d2), radius, ramp, hardness));
+        if (even) {
+          cv = std::max(cv, oa * brush_coverage(std::sqrt(d2), ra, ramp, piece.hardness));
+        } else {
+          const float r = ra + (rb - ra) * t, o = oa + (ob - oa) * t;
+          if (r > 0.0f) cv = std::max(cv, o * brush_coverage(std::sqrt(d2), r, ramp, piece.hardness));
+        }
       }
     }
   }
 }
+
+float max_scale(const std::vector<float>& s) {
+  float m = s.empty() ? 1.0f : 0.0f;
+  for (float v : s) m = std::max(m, v);
+  return m;
+}
 }  // namespace
 
-void paint_capsule(Image& img, const PatchFrame& fr, std::span<const glm::vec2> screen_line, float radius,
-                   Rgba8 colour, float opacity, std::span<const PriorPiece> prior, float hardness) {
-  if (img.empty() || screen_line.empty() || opacity <= 0.0f) return;
+void paint_capsule(Image& img, const PatchFrame& fr, const BrushPiece& piece, Rgba8 colour, float opacity,
+                   std::span<const PriorPiece> prior, const Image* source) {
+  if (img.empty() || piece.points.empty() || opacity <= 0.0f) return;
   // Work in frame coordinates (a rotation of the screen: distances are unchanged).
-  std::vector<glm::vec2> frame_line(screen_line.size());
-  for (size_t i = 0; i < screen_line.size(); ++i) frame_line[i] = fr.to_frame(screen_line[i]);
+  std::vector<glm::vec2> frame_line(piece.points.size());
+  for (size_t i = 0; i < piece.points.size(); ++i) frame_line[i] = fr.to_frame(piece.points[i]);
   const std::span<const glm::vec2> line(frame_line);
   const float sx = fr.sx(), sy = fr.sy();
   // Coverage ramps over one texel (in the denser direction) around the radius.
   const float ramp = 1.0f / std::max(sx, sy);
-  const float reach = radius + ramp;
+  const float reach = piece.radius * max_scale(piece.rscale) + ramp;
   // Coverage is kept only over the stroke's own rectangle of texels, not the whole patch.
   glm::vec2 slo(1e30f), shi(-1e30f);
   for (const glm::vec2& p : line) slo = glm::min(slo, p), shi = glm::max(shi, p);
@@ -167,7 +184,7 @@ void paint_capsule(Image& img, const PatchFrame& fr, std::span<const glm::vec2> 
   if (ri0 > ri1 || rj0 > rj1) return;
   const int rw = ri1 - ri0 + 1, rh = rj1 - rj0 + 1;
   std::vector<float> cover(size_t(rw) * size_t(rh), 0.0f);
-  cover_capsule(cover, fr, line, radius, ramp, hardness, ri0, rj0, rw, rh);
+  cover_capsule(cover, fr, line, piece, ramp, ri0, rj0, rw, rh);
   // Earlier pieces of the gesture, where they reach this rectangle.
   std::vector<float> before;
   for (const PriorPiece& pp : prior) {
@@ -176,12 +193,12 @@ void paint_capsule(Image& img, const PatchFrame& fr, std::span<const glm::vec2> 
     for (const glm::vec2& q : pp.points) fl.push_back(fr.to_frame(q));
     glm::vec2 lo(1e30f), hi(-1e30f);
     for (const glm::vec2& q : fl) lo = glm::min(lo, q), hi = glm::max(hi, q);
-    const float r = pp.radius + ramp;
+    const float r = pp.radius * max_scale(pp.rscale) + ramp;
     if (fl.empty() || (hi.x + r - fr.x0) * sx < float(ri0) || (lo.x - r - fr.x0) * sx > float(ri1 + 1) ||
         (hi.y + r - fr.y0) * sy < float(rj0) || (lo.y - r - fr.y0) * sy > float(rj1 + 1))
       continue;
     if (before.empty()) before.assign(cover.size(), 0.0f);
-    cover_capsule(before, fr, fl, pp.radius, ramp, pp.hardness, ri0, rj0, rw, rh);
+    cover_capsule(before, fr, fl, pp, ramp, ri0, rj0, rw, rh);
   }
   if (!before.empty())
     for (size_t i = 0; i < cover.size(); ++i) {
@@ -193,14 +210,16 @@ void paint_capsule(Image& img, const PatchFrame& fr, std::span<const glm::vec2> 
   auto mix = [](uint8_t d, uint8_t s, float a) {
     return uint8_t(float(d) + (float(s) - float(d)) * a + 0.5f);
   };
+  const bool from_source = source && source->width == img.width && source->height == img.height;
   for (int j = 0; j < rh; ++j)
     for (int ii = 0; ii < rw; ++ii) {
       const float a = cover[size_t(j) * size_t(rw) + size_t(ii)] * opacity;
       if (a <= 0.0f) continue;
       Rgba8& p = img.at(ri0 + ii, rj0 + j);
-      p.r = mix(p.r, colour.r, a);
-      p.g = mix(p.g, colour.g, a);
-      p.b = mix(p.b, colour.b, a);
+      const Rgba8 c = from_source ? source->at(ri0 + ii, rj0 + j) : colour;
+      p.r = mix(p.r, c.r, a);
+      p.g = mix(p.g, c.g, a);
+      p.b = mix(p.b, c.b, a);
       p.a = 255;
     }
 }

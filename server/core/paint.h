@@ -61,12 +61,17 @@ struct PatchFrame {
 // exactly the frame's box into a width x height target (row 0 at the box's y0 side).
 glm::mat4 frame_projection(const PatchFrame& frame, int view_width, int view_height);
 
-// A piece of the same gesture painted before, in the same screen space (the same camera).
-struct PriorPiece {
+// One polyline of the brush in a camera's screen space: the stroke being painted, or a piece of
+// the same gesture painted before (same camera).
+struct BrushPiece {
   std::vector<glm::vec2> points;
   float radius = 0;
   float hardness = 1.0f;
+  // Pen pressure (StrokeOp::pressure), per point: the radius and the opacity there are radius x
+  // rscale[i] and opacity x oscale[i], linear along each segment. Empty: 1 everywhere.
+  std::vector<float> rscale, oscale;
 };
+using PriorPiece = BrushPiece;
 
 // The brush's coverage at distance d px from the polyline: the anti-aliased edge
 // clamp((r - d) / ramp + 0.5, 0, 1), and for hardness h < 1 a falloff that starts at h r and
@@ -86,15 +91,18 @@ inline float brush_coverage(float d, float radius, float ramp, float hardness) {
   return c;
 }
 
-// Composites the capsule of radius `radius` px around `line` over the image with the given
-// colour and opacity, once: coverage is brush_coverage() (one texel ramp, `hardness`), the
-// maximum over segments, not accumulated dab by dab.
+// Composites the brush piece over the image with the given colour and opacity, once: coverage
+// is brush_coverage() (one texel ramp, the piece's hardness; with pressure, the radius and
+// opacity at the nearest point of the segment), the maximum over segments, not accumulated dab
+// by dab.
 // With `prior` (the earlier pieces of one gesture, in this colour and opacity), the gesture
 // composites once as a whole: where they covered a texel by c0 and this piece covers it by c1,
 // the texel (which holds their result) ends as if painted once with coverage max(c0, c1):
 // blended by (a max(c0, c1) - a c0) / (1 - a c0) for opacity a. No beads where pieces meet.
-void paint_capsule(Image& image, const PatchFrame& frame, std::span<const glm::vec2> line, float radius,
-                   Rgba8 colour, float opacity, std::span<const PriorPiece> prior = {}, float hardness = 1.0f);
+// With `source` (an image of the same size: the eraser's base), each texel blends towards the
+// source's texel there instead of towards `colour`.
+void paint_capsule(Image& image, const PatchFrame& frame, const BrushPiece& piece, Rgba8 colour, float opacity,
+                   std::span<const PriorPiece> prior = {}, const Image* source = nullptr);
 
 // Fills texels with alpha 0 from their covered neighbours, ring by ring (up to `rings`), then
 // any still empty with the mean covered colour; leaves every texel opaque. Keeps bilinear
