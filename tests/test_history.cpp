@@ -733,3 +733,27 @@ TEST(Pressure, TapersTheSizeOrTheOpacityAlongTheStroke) {
     }
   }
 }
+
+TEST(Eraser, AsAFillOnAFinelyTexturedModel) {
+  auto doc = open_document(load("gltf/DamagedHelmet.glb"));
+  const Camera cam = view(*doc, "front", W, H);
+  const Image textured = doc->render(cam);
+  // Inside one panel of the dome (its panel lines are boundary edges, which a fill stops at).
+  const std::vector<glm::vec2> path = line_points({272, 198}, {332, 208}, 12);
+  apply_ok(*doc, stroke(cam, path, 7, kRed));
+  const Image painted = doc->render(cam);
+  std::vector<uint8_t> red(painted.pixels.size(), 0);
+  for (size_t i = 0; i < red.size(); ++i) red[i] = painted.pixels[i].a && same_rgb(painted.pixels[i], kRed, 8);
+  FillOp fill;
+  fill.camera = cam;
+  fill.point = path[6];
+  fill.erase = true;
+  apply_ok(*doc, fill);
+  const Image erased = doc->render(cam);
+  save(painted, "eraser_fill_helmet_0.png");
+  save(erased, "eraser_fill_helmet.png");
+  const double db = psnr_where(textured, erased, red);
+  std::printf("fill eraser on DamagedHelmet: %zu painted pixels back at %.1f dB\n", count_set(red), db);
+  EXPECT_GT(count_set(red), 500u);
+  EXPECT_GE(db, 35.0);
+}

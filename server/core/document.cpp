@@ -1711,6 +1711,27 @@ std::optional<OpError> Document::apply_fill(const FillOp& op, Delta& d) {
     for (uint32_t f : faces) sweep_edges(f);
   }
 
+  // The eraser also takes the stroke's anti-aliased rim: a texel of a face's footprint next to
+  // (8-connected) a filled one and not of the clicked colour is filled too, once; painted edges
+  // are one texel soft, so no fringe of the old paint is left around the region.
+  if (op.erase)
+    for (auto& [f, ff] : fills) {
+      if (!ff.filled) continue;
+      const int w = ff.w(), h = ff.y1 - ff.y0;
+      std::vector<uint32_t> rim;
+      for (int y = 0; y < h; ++y)
+        for (int x = 0; x < w; ++x) {
+          if (ff.state[size_t(y) * size_t(w) + size_t(x)] != 1) continue;
+          bool next = false;
+          for (int dy = -1; dy <= 1 && !next; ++dy)
+            for (int dx = -1; dx <= 1 && !next; ++dx) {
+              const int xx = x + dx, yy = y + dy;
+              next = xx >= 0 && yy >= 0 && xx < w && yy < h && ff.state[size_t(yy) * size_t(w) + size_t(xx)] == 2;
+            }
+          if (next) rim.push_back(uint32_t(y) * uint32_t(w) + uint32_t(x));
+        }
+      for (uint32_t i : rim) ff.state[i] = 2, ++ff.filled;
+    }
   // Every new patch is made before any face changes (an allocation that fails leaves the
   // document as it was); partial copies go in patches of at most max_patch_size² texels each.
   std::vector<uint32_t> order = flat_filled, whole;
@@ -1772,6 +1793,34 @@ std::optional<OpError> Document::apply_fill(const FillOp& op, Delta& d) {
           if (ff.state[size_t(y - ff.y0) * size_t(ff.w()) + size_t(x - ff.x0)] == 2)
             img.at(at[i].x + x - partial[i].x0, at[i].y + y - partial[i].y0) =
                 erase_imported ? imported_at(partial[i].faces[0], x, y) : colour;
+      if (!op.erase) continue;
+      // Texels just outside the footprint (and the copy's margin) are read only by filtering at
+      // the face's edge, by a client's wider minification footprint most: next to erased texels
+      // they get the base too, or a line of the old paint would show along the face's edges.
+      const int bx0 = partial[i].x0, by0 = partial[i].y0, bw = partial[i].x1 - bx0, bh = partial[i].y1 - by0;
+      std::vector<uint8_t> mask(size_t(bw) * size_t(bh), 0);  // 2: erased, 1: in the footprint
+      for (int y = ff.y0; y < ff.y1; ++y)
+        for (int x = ff.x0; x < ff.x1; ++x)
+          mask[size_t(y - by0) * size_t(bw) + size_t(x - bx0)] = ff.state[size_t(y - ff.y0) * size_t(ff.w()) + size_t(x - ff.x0)] == 2 ? 2 : ff.state[size_t(y - ff.y0) * size_t(ff.w()) + size_t(x - ff.x0)] == 1 ? 1 : 0;
+      for (int ring = 0; ring < 2; ++ring) {
+        std::vector<uint32_t> grow;
+        for (int y = 0; y < bh; ++y)
+          for (int x = 0; x < bw; ++x) {
+            if (mask[size_t(y) * size_t(bw) + size_t(x)] != 0) continue;
+            bool next = false;
+            for (int dy = -1; dy <= 1 && !next; ++dy)
+              for (int dx = -1; dx <= 1 && !next; ++dx) {
+                const int xx = x + dx, yy = y + dy;
+                next = xx >= 0 && yy >= 0 && xx < bw && yy < bh && mask[size_t(yy) * size_t(bw) + size_t(xx)] == 2;
+              }
+            if (next) grow.push_back(uint32_t(y) * uint32_t(bw) + uint32_t(x));
+          }
+        for (uint32_t g : grow) {
+          mask[g] = 2;
+          const int x = bx0 + int(g % uint32_t(bw)), y = by0 + int(g / uint32_t(bw));
+          img.at(at[i].x + x - bx0, at[i].y + y - by0) = erase_imported ? imported_at(partial[i].faces[0], x, y) : colour;
+        }
+      }
     }
     made.emplace_back(std::move(img), std::move(at));
   }

@@ -233,6 +233,12 @@ class Document {
   const std::unordered_map<PatchId, PatchPtr>& patches() const { return patches_; }
   PatchPtr patch(PatchId id) const;
   Rgba8 base_color() const { return Rgba8{base_color_.r, base_color_.g, base_color_.b, 255}; }
+  // What the eraser paints back when it is one colour (a dunk is in effect, or nothing was
+  // imported: the base patch); nullopt when it is the imported texture.
+  std::optional<Rgba8> eraser_colour() const {
+    if (dunked() || texture_slots_.empty()) return base_color();
+    return std::nullopt;
+  }
   uint64_t seq() const { return seq_; }
   const std::vector<Delta>& history() const { return history_; }
   const DocumentOptions& options() const { return options_; }

@@ -23,6 +23,12 @@ using protocol::binary_frame;
 using protocol::text_frame;
 
 namespace {
+// welcome.eraser and delta.eraser (PROTOCOL.md §9.2): what the eraser paints back, "#rrggbb"
+// when it is one colour, "texture" when it is the imported texture.
+json eraser_json(const Document& doc) {
+  const std::optional<Rgba8> c = doc.eraser_colour();
+  return c ? json(protocol::color_to_hex(*c)) : json("texture");
+}
 
 std::string dump(const json& j) { return j.dump(-1, ' ', false, json::error_handler_t::replace); }
 
@@ -299,7 +305,8 @@ void DocHost::join(uint32_t client, uint32_t user) {
   json welcome = {{"type", "welcome"}, {"v", protocol::kSessionVersion}, {"doc", id_}, {"name", name()},
                   {"client", client},  {"user", user},         {"seq", seq},       {"faces", faces_},
                   {"vertices", vertices_}, {"base", protocol::color_to_hex(doc.base_color())},
-                  {"limits", ctx_.options->limits.to_json()}, {"settings", settings()}};
+                  {"limits", ctx_.options->limits.to_json()}, {"settings", settings()},
+                  {"eraser", eraser_json(doc)}};
   welcome["limits"]["undo_bytes"] = ctx_.options->document.undo_bytes;  // 0: no limit
   welcome["limits"]["undo_steps"] = ctx_.options->document.max_undo_steps;
   // The welcome and the mesh go at once, in a slot of their own; the patches and FACES follow
@@ -383,7 +390,7 @@ void DocHost::op(uint32_t client, uint32_t user, json id, Operation op, std::chr
   if (delta.target_seq) dj["target_seq"] = *delta.target_seq;
   if (!delta.targets.empty()) dj["targets"] = delta.targets;
   if (delta.gesture) dj["gesture"] = delta.gesture;
-  if (delta.base_after) dj["base"] = protocol::color_to_hex(*delta.base_after);
+  if (delta.base_after) dj["base"] = protocol::color_to_hex(*delta.base_after), dj["eraser"] = eraser_json(*doc_);
   if (!delta.boundaries.empty()) {
     json b = json::array();
     for (const BoundaryChange& c : delta.boundaries) b.push_back(json::array({c.a, c.b, c.after}));

@@ -1,9 +1,10 @@
 // The painter's smaller tools: Shift+click draws a straight line from where the last stroke
 // ended; a hex field and the recent colours; the export's atlas size; deleting a document from
-// the list (not the sample); the shortcut sheet on "?".
+// the list (not the sample); the shortcut sheet on "?"; the eraser (a brush and a fill mode) on a
+// textured model; pen pressure along a stroke.
 import fs from 'node:fs';
 import pngjs from 'pngjs';
-import { createDoc, openDoc, shot, pixel, hex, near, fmt, drag, settle, check, canvasBox, along } from './lib.mjs';
+import { createDoc, openDoc, shot, pixel, hex, near, fmt, drag, settle, check, canvasBox, along, lineOnModel, distToPolyline } from './lib.mjs';
 
 const setInput = (page, id, v) => page.locator('#' + id).evaluate((el, v) => { el.value = String(v); el.dispatchEvent(new Event('input', { bubbles: true })); }, v);
 
@@ -101,6 +102,121 @@ export const tests = [
       await page.waitForFunction(async (id) => (await fetch(`/api/documents/${id}`)).status === 404, doc.id, { timeout: 10000 });
       const sampleDel = await page.evaluate(() => [...document.querySelectorAll('#docs-list .menu-item')].some((b) => b.textContent.includes('sample') && b.querySelector('.del')));
       check(!sampleDel, 'the sample offers a delete');
+    },
+  },
+  {
+    name: 'the eraser brings the imported texture back (as a brush, then as a fill); one undo each',
+    async run(browser) {
+      const doc = await createDoc('gltf/DamagedHelmet.glb');
+      const page = await openDoc(browser, doc.id);
+      // Across the dome (the helmet's largest surface from the default view).
+      const box0 = await canvasBox(page);
+      const pts = await lineOnModel(page, { y: Math.round(box0.height * 0.4), half: 60 });
+      const before = await shot(page, 'eraser-0-textured');
+      await page.locator('#hex').fill('#e01010');
+      await setInput(page, 'size', 16);
+      let seq = await page.evaluate(() => window.chameleon.seq);
+      await drag(page, pts, { steps: 8 });
+      await page.waitForFunction((s) => window.chameleon.seq > s, seq, { timeout: 20000 });
+      await settle(page);
+      const painted = await shot(page, 'eraser-1-painted');
+      // Pixels the stroke changed, and of them those well inside a wider eraser's path.
+      const under = [];
+      for (let y = 0; y < before.height; y++)
+        for (let x = 0; x < before.width; x++) {
+          const a = pixel(before, x, y), b = pixel(painted, x, y);
+          if (!near(a, b, 24) && distToPolyline(x + 0.5, y + 0.5, pts) < 8) under.push([x, y]);
+        }
+      check(under.length > 300, `the stroke changed only ${under.length} pixels`);
+      const psnrAt = (img) => {
+        let se = 0;
+        for (const [x, y] of under) { const a = pixel(before, x, y), b = pixel(img, x, y); for (let k = 0; k < 3; k++) se += (a[k] - b[k]) ** 2; }
+        return se === 0 ? 99 : 10 * Math.log10(255 * 255 * 3 * under.length / se);
+      };
+      await page.keyboard.press('x');
+      check(await page.locator('.tool[data-tool="eraser"]').evaluate((b) => b.classList.contains('active')), 'X does not pick the eraser');
+      await setInput(page, 'size', 30);
+      seq = await page.evaluate(() => window.chameleon.seq);
+      await drag(page, pts, { steps: 8 });
+      await page.waitForFunction((s) => window.chameleon.seq > s, seq, { timeout: 20000 });
+      await settle(page);
+      const erased = await shot(page, 'eraser-2-erased');
+      const db = psnrAt(erased);
+      console.log(`  eraser: ${under.length} painted pixels come back at ${db.toFixed(1)} dB against the imported texture`);
+      check(db >= 35, `the eraser brings the texture back at ${db.toFixed(1)} dB`);
+      // One undo: the paint is back.
+      seq = await page.evaluate(() => window.chameleon.seq);
+      await page.keyboard.press('Control+z');
+      await page.waitForFunction((s) => window.chameleon.seq > s, seq, { timeout: 20000 });
+      await settle(page);
+      const undone = await shot(page, 'eraser-3-undone');
+      const redBack = under.filter(([x, y]) => near(pixel(undone, x, y), pixel(painted, x, y), 8)).length;
+      check(redBack >= under.length * 0.98, `undo of the eraser brought back ${redBack} of ${under.length} painted pixels`);
+      // The fill in its eraser mode, clicked on the paint: the painted region comes back.
+      await page.locator('#fill-mode').selectOption('erase');
+      await page.keyboard.press('f');
+      // The fill takes the clicked colour's texels: the stroke's solid core, not its soft rim.
+      const core = under.filter(([x, y]) => distToPolyline(x + 0.5, y + 0.5, pts) < 5 && near(pixel(painted, x, y), hex('#e01010'), 40));
+      check(core.length > 100, `only ${core.length} pixels of the stroke's core are red`);
+      const mid = core[Math.floor(core.length / 2)];
+      seq = await page.evaluate(() => window.chameleon.seq);
+      const box = await canvasBox(page);
+      await page.mouse.click(box.x + mid[0] + 0.5, box.y + mid[1] + 0.5);
+      await page.waitForFunction((s) => window.chameleon.seq > s, seq, { timeout: 20000 });
+      await settle(page);
+      const filled = await shot(page, 'eraser-4-fill');
+      // A fill stops at boundary edges (the dome's panel lines): the clicked panel's part of the
+      // stroke is what it takes.
+      const cleared = core.filter(([x, y]) => !near(pixel(filled, x, y), hex('#e01010'), 60));
+      let se = 0;
+      for (const [x, y] of cleared) { const a = pixel(before, x, y), b = pixel(filled, x, y); for (let k = 0; k < 3; k++) se += (a[k] - b[k]) ** 2; }
+      const fdb = se === 0 ? 99 : 10 * Math.log10(255 * 255 * 3 * cleared.length / se);
+      console.log(`  eraser fill: ${cleared.length} of ${core.length} pixels of the stroke's core cleared, back at ${fdb.toFixed(1)} dB`);
+      check(cleared.length >= core.length * 0.3 && fdb >= 35, `the eraser fill brings the texture back at ${fdb.toFixed(1)} dB over ${cleared.length} of ${core.length} pixels`);
+      check(page.errors.length === 0, 'page errors: ' + page.errors.join(' | '));
+    },
+  },
+  {
+    name: 'pen pressure narrows the stroke where the pen is light, in the feedback and in the result',
+    async run(browser) {
+      const doc = await createDoc('bunny-npm-lowres.obj');
+      const page = await openDoc(browser, doc.id);
+      const box = await canvasBox(page);
+      const y = Math.round(box.height * 0.62);
+      const x0 = Math.round(box.width * 0.5 - 60), x1 = Math.round(box.width * 0.5 + 60);
+      for (let x = x0; x <= x1; x += 6) check(await page.evaluate(([a, b]) => window.chameleon.hit(a, b), [x, y]), `(${x}, ${y}) is not on the model`);
+      await page.locator('#hex').fill('#1030d0');
+      await setInput(page, 'size', 24);
+      await page.locator('#pressure').selectOption('size');
+      // A pen drag from full pressure down to 0.2 (Playwright's mouse has no pressure: pen events).
+      const pen = (type, x, p) => page.evaluate(([type, x, y, p, bx, by]) => {
+        const c = document.getElementById('view');
+        c.dispatchEvent(new PointerEvent(type, { pointerId: 7, pointerType: 'pen', isPrimary: true, pressure: p, button: type === 'pointermove' ? -1 : 0,
+          buttons: type === 'pointerup' ? 0 : 1, clientX: bx + x, clientY: by + y, bubbles: true, cancelable: true, composed: true }));
+      }, [type, x, y, p, box.x, box.y]);
+      await page.evaluate(() => { window.chameleon.holdStrokes = true; });
+      const seq = await page.evaluate(() => window.chameleon.seq);
+      await pen('pointerdown', x0, 1);
+      for (let i = 1; i <= 30; i++) await pen('pointermove', x0 + (x1 - x0) * i / 30, 1 - 0.8 * i / 30);
+      await settle(page);
+      const feedback = await shot(page, 'pressure-0-feedback');
+      await page.evaluate(() => { window.chameleon.holdStrokes = false; });
+      await pen('pointerup', x1, 0.2);
+      await page.waitForFunction((s) => window.chameleon.seq > s, seq, { timeout: 20000 });
+      await settle(page);
+      const result = await shot(page, 'pressure-1-result');
+      const width = (img, x) => {
+        let n = 0;
+        for (let dy = -20; dy <= 20; dy++) n += near(pixel(img, x, y + dy), hex('#1030d0'), 60) ? 1 : 0;
+        return n;
+      };
+      const xa = Math.round(x0 + (x1 - x0) * 0.2), xb = Math.round(x0 + (x1 - x0) * 0.8);
+      const fa = width(feedback, xa), fb = width(feedback, xb), ra = width(result, xa), rb = width(result, xb);
+      console.log(`  pressure: painted width ${ra} px at pressure 0.84, ${rb} px at 0.36 (feedback ${fa}, ${fb})`);
+      // Radius 12 px at pressure 1: widths about 20 and 9 px.
+      check(ra >= 16 && rb <= 12 && rb >= 5, `the result is ${ra} px then ${rb} px wide`);
+      check(Math.abs(fa - ra) <= 2 && Math.abs(fb - rb) <= 2, `the feedback (${fa}, ${fb} px) differs from the result (${ra}, ${rb} px)`);
+      check(page.errors.length === 0, 'page errors: ' + page.errors.join(' | '));
     },
   },
 ];

@@ -28,6 +28,7 @@ const app = window.chameleon = {
 
 // ---- input state ----------------------------------------------------------------------------
 let tool = 'brush', prevPaintTool = 'brush';
+const PAINT_TOOLS = new Set(['brush', 'laser', 'eraser']);   // tools that drag a brush
 const pointers = new Map();   // pointerId -> {x, y}
 let drag = null;              // {kind: 'paint'|'rotate'|'pan'|'pinch', ...}
 let stroke = null;            // {points, radius, color, opacity, laser, view, wireCamera, ...}
@@ -203,6 +204,7 @@ const session = new Session(docId, userToken, {
   onWelcome(j) {
     setUp(j.settings && j.settings.up, false);
     app.client = j.client; app.user = j.user; app.seq = j.seq; app.faces = j.faces;
+    app.eraser = j.eraser || 'texture';   // what the eraser brings back: '#rrggbb' or the imported texture
     setName(j.name);
     docs.remember(docId, j.name);
     patchesSeen = 0; patchBytes = 0;
@@ -268,6 +270,7 @@ const session = new Session(docId, userToken, {
     app.deltas++;
     deltaUnshown = true;
     if (j.base) app.base = j.base;
+    if (j.eraser) app.eraser = j.eraser;
     if (j.client !== app.client) presence.flash(j.client);
     updateStats();
     render();
@@ -476,6 +479,7 @@ window.addEventListener('keydown', (e) => {
   else if (k === 'b') setTool('brush');
   else if (k === 'l') setTool('laser');
   else if (k === 'f') setTool('fill');
+  else if (k === 'x') setTool('eraser');
   else if (k === 'i') setTool('dropper');
   else if (k === 'e') setTool('edges');
   else if (k === 'd') $('btn-dunk').click();
@@ -532,12 +536,9 @@ canvas.addEventListener('pointerdown', (e) => {
   if (tool === 'dropper') { doPick(p); return; }
   if (e.shiftKey && lastEnd) { straightLine(p); return; }
   drag = { kind: 'paint' };
-  const pressure = e.pointerType === 'pen' && $('pressure').checked ? Math.max(0.1, e.pressure || 0.5) : 1;
-  stroke = {
-    points: [[p.x, p.y]], radius: Math.max(0.5, size() / 2), color: color(), opacity: opacity(), hardness: hardness(), laser: tool === 'laser',
-    pressure, pen: e.pointerType === 'pen', lastMove: performance.now(), started: performance.now(), view: rig.version,
-    wireCamera: rig.wire(), gesture: (gestureSeq = gestureSeq % 4294967295 + 1), under: $('under').checked, mirror: $('mirror').value,
-  };
+  // A pen's pressure rides on each point ([x, y, p], PROTOCOL.md §4.1); a mouse has none.
+  const pen = e.pointerType === 'pen' && $('pressure').value ? $('pressure').value : '';
+  stroke = newStroke([pen ? [p.x, p.y, penPressure(e)] : [p.x, p.y]], pen);
   startWalk(stroke, null);
   walkAdd(stroke, stroke.points);
   overlay.setCurrent(stroke);
@@ -557,9 +558,9 @@ canvas.addEventListener('pointermove', (e) => {
       const q = [ce.offsetX, ce.offsetY];
       const last = stroke.points[stroke.points.length - 1];
       if (last && Math.hypot(q[0] - last[0], q[1] - last[1]) < 0.75) continue;
+      if (stroke.pen) q.push(penPressure(ce));
       stroke.points.push(q);
       added.push(q);
-      if (stroke.pen && $('pressure').checked) stroke.pressure = Math.max(stroke.pressure, ce.pressure || 0.5);
     }
     walkAdd(stroke, added);
     stroke.lastMove = performance.now();
@@ -623,16 +624,26 @@ function straightLine(p) {
   const n = Math.max(1, Math.ceil(Math.hypot(p.x - a[0], p.y - a[1]) / 2));
   const points = [];
   for (let i = 0; i <= n; i++) points.push([a[0] + (p.x - a[0]) * i / n, a[1] + (p.y - a[1]) * i / n]);
-  stroke = {
-    points, radius: Math.max(0.5, size() / 2), color: color(), opacity: opacity(), hardness: hardness(), laser: tool === 'laser',
-    pressure: 1, pen: false, lastMove: performance.now(), started: performance.now(), view: rig.version,
-    wireCamera: rig.wire(), gesture: (gestureSeq = gestureSeq % 4294967295 + 1), under: $('under').checked, mirror: $('mirror').value,
-  };
+  stroke = newStroke(points, '');
   startWalk(stroke, null);
   walkAdd(stroke, stroke.points);
   overlay.setCurrent(stroke);
   finishStroke();
   render();
+}
+
+// A stroke of the current tool and brush settings; `pen`: what pressure drives ('' none).
+function newStroke(points, pen) {
+  return {
+    points, radius: Math.max(0.5, size() / 2), color: color(), opacity: opacity(), hardness: hardness(), laser: tool === 'laser',
+    erase: tool === 'eraser', eraser: app.eraser || 'texture', pen, lastMove: performance.now(), started: performance.now(),
+    view: rig.version, wireCamera: rig.wire(), gesture: (gestureSeq = gestureSeq % 4294967295 + 1), under: $('under').checked,
+    mirror: $('mirror').value,
+  };
+}
+function penPressure(e) {
+  const v = Number(e.pressure);
+  return Number.isFinite(v) && v > 0 ? Math.min(1, Math.round(v * 1000) / 1000) : 0.5;
 }
 
 function finishStroke() {
@@ -654,15 +665,18 @@ function flushStroke(why) {
     return;
   }
   const s = stroke;
-  const radius = s.pen ? Math.max(0.5, s.radius * s.pressure) : s.radius;
+  const radius = s.radius;
   const op = { op: 'stroke', camera: s.wireCamera, points: s.points, radius, color: s.color, opacity: s.opacity, laser: s.laser,
                gesture: s.gesture };
+  if (s.pen && s.pen !== 'size') op.pen = s.pen;
+  if (s.erase) op.erase = true;
   if (s.under) op.under = true;
   if (s.hardness < 1) op.hardness = s.hardness;
   if (s.mirror) op.mirror = s.mirror;
   if (why === 'up') op.end = true;
   const w = s.walk, wm = s.walkM;
   const shown = overlay.addPending({ points: s.points, radius, color: s.color, opacity: s.opacity, hardness: s.hardness, view: s.view, laser: s.laser,
+                                     pen: s.pen, erase: s.erase, eraser: s.eraser,
                                      faces: w ? w.kept : [], facesM: wm ? wm.kept : [], ramp: s.ramp });
   const quiet = s.sentAny ? ['off_model'] : [];   // a later piece of a stroke may leave the model
   sendOp(op).catch((e) => reportError(e, quiet)).finally(() => {
@@ -674,7 +688,7 @@ function flushStroke(why) {
   const prevM = wm && wm.kept.length ? { view: s.view, faces: wm.kept, front: wm.front } : s.prevMirror;
   // The next piece starts where this one ended, in the current view.
   stroke = { ...s, points: why === 'up' ? [] : [last], started: performance.now(), view: rig.version, wireCamera: rig.wire(), sentAny: true,
-             pressure: s.pen ? 0.1 : 1, walk: null, walkM: null, prevPiece: prev, prevMirror: prevM, ramp: undefined };
+             walk: null, walkM: null, prevPiece: prev, prevMirror: prevM, ramp: undefined };
   if (why === 'view') { stroke.points = []; }
   if (why !== 'up') { startWalk(stroke, prev, prevM); walkAdd(stroke, stroke.points); }
   overlay.setCurrent(stroke.points.length ? stroke : null);
@@ -792,7 +806,10 @@ function dropWalk(s) {
 }
 
 async function doFill(p) {
-  try { await sendOp({ op: 'fill', camera: rig.wire(), point: [p.x, p.y], color: color() }); } catch (e) { reportError(e); }
+  const op = { op: 'fill', camera: rig.wire(), point: [p.x, p.y], color: color() };
+  if ($('fill-mode').value === 'erase') op.erase = true;
+  if ($('mirror').value) op.mirror = $('mirror').value;
+  try { await sendOp(op); } catch (e) { reportError(e); }
 }
 async function doPick(p) {
   if ($('pick-mode').value === 'seen') {
@@ -824,15 +841,15 @@ let cursorPos = null;
 function moveBrushCursor(p, type) {
   cursorPos = p;
   const el = $('brush-cursor');
-  el.hidden = !(tool === 'brush' || tool === 'laser') || type === 'touch';
+  el.hidden = !PAINT_TOOLS.has(tool) || type === 'touch';
   el.style.left = p.x + 'px'; el.style.top = p.y + 'px';
 }
 function updateBrushCursor() {
   const el = $('brush-cursor');
   const d = Math.max(4, size());
   el.style.width = d + 'px'; el.style.height = d + 'px';
-  if (!(tool === 'brush' || tool === 'laser')) el.hidden = true;
-  if (tool === 'brush' || tool === 'laser') prevPaintTool = tool;
+  if (!PAINT_TOOLS.has(tool)) el.hidden = true;
+  if (PAINT_TOOLS.has(tool)) prevPaintTool = tool;
 }
 
 // ---- presence: rate-limited to 20 per second (the server coalesces too) ---------------------------

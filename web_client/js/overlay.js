@@ -10,11 +10,14 @@ import * as THREE from 'three';
 
 const segVertex = /* glsl */`
 attribute vec4 seg;      // a.xy, b.xy in device pixels, y down
+attribute vec4 scale;    // pen pressure at a and b: radius factors (xy), opacity factors (zw)
 uniform vec2 viewport;   // device pixels
 uniform float reach;
 varying vec4 vSeg;
+varying vec4 vScale;
 void main() {
   vSeg = seg;
+  vScale = scale;
   // position.xy in 0..1 across the segment's box grown by reach.
   vec2 lo = min(seg.xy, seg.zw) - reach, hi = max(seg.xy, seg.zw) + reach;
   vec2 p = mix(lo, hi, position.xy);
@@ -27,15 +30,20 @@ uniform float radius;
 uniform float ramp;
 uniform float hardness;
 varying vec4 vSeg;
+varying vec4 vScale;
 void main() {
   vec2 p = vec2(gl_FragCoord.x, viewport.y - gl_FragCoord.y);   // pixel centre, y down
   vec2 a = vSeg.xy, ab = vSeg.zw - vSeg.xy;
   float l2 = dot(ab, ab);
   float t = l2 > 0.0 ? clamp(dot(p - a, ab) / l2, 0.0, 1.0) : 0.0;
   float d = length(p - a - ab * t);
-  float c = clamp((radius - d) / ramp + 0.5, 0.0, 1.0);
+  // Pen pressure: the radius and opacity at the nearest point of the segment (cover_capsule).
+  float r = radius * mix(vScale.x, vScale.y, t), o = mix(vScale.z, vScale.w, t);
+  if (r <= 0.0) discard;
+  float c = clamp((r - d) / ramp + 0.5, 0.0, 1.0);
   // The engine's falloff (brush_coverage): from hardness * radius to the rim.
-  if (hardness < 1.0 && d > hardness * radius) c = min(c, 1.0 - smoothstep(hardness * radius, radius, d));
+  if (hardness < 1.0 && d > hardness * r) c = min(c, 1.0 - smoothstep(hardness * r, r, d));
+  c *= o;
   gl_FragColor = vec4(c, c, c, c);
 }`;
 const compVertex = /* glsl */`
@@ -46,10 +54,18 @@ precision highp float;
 uniform sampler2D cover;
 uniform vec3 color;
 uniform float opacity;
+uniform float checker;   // the eraser over an imported texture (which this client does not hold)
 varying vec2 vUv;
 void main() {
   float a = texture2D(cover, vUv).r * opacity;
-  gl_FragColor = vec4(color * a, a);   // premultiplied: composited "over" by the blending
+  vec3 c = color;
+  if (checker > 0.5) {
+    // A light checkerboard, the usual picture of "erased": the texture comes back with the result.
+    vec2 q = floor(gl_FragCoord.xy / 6.0);
+    c = mod(q.x + q.y, 2.0) < 1.0 ? vec3(0.93) : vec3(0.72);
+    a *= 0.75;
+  }
+  gl_FragColor = vec4(c * a, a);   // premultiplied: composited "over" by the blending
 }`;
 
 export class Overlay {
@@ -74,7 +90,7 @@ export class Overlay {
     });
     this.compMaterial = new THREE.ShaderMaterial({
       vertexShader: compVertex, fragmentShader: compFragment,
-      uniforms: { cover: { value: this.cover.texture }, color: { value: new THREE.Vector3() }, opacity: { value: 1 } },
+      uniforms: { cover: { value: this.cover.texture }, color: { value: new THREE.Vector3() }, opacity: { value: 1 }, checker: { value: 0 } },
       blending: THREE.CustomBlending, blendEquation: THREE.AddEquation, blendSrc: THREE.OneFactor, blendDst: THREE.OneMinusSrcAlphaFactor,
       depthTest: false, depthWrite: false, side: THREE.DoubleSide,
     });
@@ -126,18 +142,24 @@ export class Overlay {
       // 1. Coverage of this stroke, maxed over its segments.
       const k = this.dpr, pts = s.points;
       const n = pts.length === 1 ? 1 : pts.length - 1;
-      const seg = new Float32Array(24 * n), pos = new Float32Array(18 * n);
+      const seg = new Float32Array(24 * n), scale = new Float32Array(24 * n), pos = new Float32Array(18 * n);
       const corners = [0, 0, 1, 0, 1, 1, 0, 0, 1, 1, 0, 1];
+      // Pen pressure (a third number per point) drives size, opacity or both, as s.pen says.
+      const bySize = s.pen === 'size' || s.pen === 'both', byOpacity = s.pen === 'opacity' || s.pen === 'both';
+      const pr = (q) => (q.length > 2 ? q[2] : 1);
       for (let i = 0; i < n; i++) {
         const a = pts[i], b = pts.length === 1 ? pts[0] : pts[i + 1];
+        const sc = [bySize ? pr(a) : 1, bySize ? pr(b) : 1, byOpacity ? pr(a) : 1, byOpacity ? pr(b) : 1];
         for (let v = 0; v < 6; v++) {
           seg.set([a[0] * k, a[1] * k, b[0] * k, b[1] * k], 24 * i + 4 * v);
+          scale.set(sc, 24 * i + 4 * v);
           pos.set([corners[2 * v], corners[2 * v + 1], 0], 18 * i + 3 * v);
         }
       }
       const g = new THREE.BufferGeometry();
       g.setAttribute('position', new THREE.BufferAttribute(pos, 3));
       g.setAttribute('seg', new THREE.BufferAttribute(seg, 4));
+      g.setAttribute('scale', new THREE.BufferAttribute(scale, 4));
       const mesh = new THREE.Mesh(g, this.segMaterial);
       mesh.frustumCulled = false;
       const u = this.segMaterial.uniforms;
@@ -155,8 +177,11 @@ export class Overlay {
       g.dispose();
       // 2. Composited over what is drawn already, with its colour and opacity.
       // The colour as sent (no colour management: the atlas holds sRGB bytes as they are).
-      const hex = parseInt(s.color.slice(1), 16);
+      // The eraser shows what it brings back: the base colour when that is one colour.
+      const shownColor = s.erase ? (s.eraser && s.eraser[0] === '#' ? s.eraser : '#ffffff') : s.color;
+      const hex = parseInt(shownColor.slice(1), 16);
       this.compMaterial.uniforms.color.value.set((hex >> 16 & 255) / 255, (hex >> 8 & 255) / 255, (hex & 255) / 255);
+      this.compMaterial.uniforms.checker.value = s.erase && !(s.eraser && s.eraser[0] === '#') ? 1 : 0;
       this.compMaterial.uniforms.opacity.value = s.opacity;
       r.setRenderTarget(this.target);
       this.scene.add(this.quad);
