@@ -198,7 +198,7 @@ export const tests = [
       const seq = await page.evaluate(() => window.chameleon.seq);
       await pen('pointerdown', x0, 1);
       for (let i = 1; i <= 30; i++) await pen('pointermove', x0 + (x1 - x0) * i / 30, 1 - 0.8 * i / 30);
-      await settle(page);
+      await page.evaluate(() => new Promise((r) => { window.chameleon.renderNow(); requestAnimationFrame(() => requestAnimationFrame(r)); }));
       const feedback = await shot(page, 'pressure-0-feedback');
       await page.evaluate(() => { window.chameleon.holdStrokes = false; });
       await pen('pointerup', x1, 0.2);
