@@ -18,8 +18,9 @@ const changedMask = (a, b, tol = 24) => {
 
 // Draws `pts` (fractions of the canvas) held, screenshots the feedback, lets go, screenshots the
 // result; returns the agreement both ways.
-async function feedbackVsResult(page, frac, { under, size = 14, name, hardness = 100, mirror = '' }) {
+async function feedbackVsResult(page, frac, { under, size = 14, name, hardness = 100, mirror = '', tool = 'brush' }) {
   const box = await canvasBox(page);
+  await page.locator(`.tool[data-tool="${tool}"]`).click();
   const pts = frac.map(([fx, fy]) => [Math.round(fx * box.width), Math.round(fy * box.height)]);
   await page.locator('#under').evaluate((el, v) => { el.checked = v; el.dispatchEvent(new Event('change', { bubbles: true })); }, under);
   await page.locator('#size').evaluate((el, v) => { el.value = String(v); el.dispatchEvent(new Event('input', { bubbles: true })); }, size);
@@ -136,6 +137,13 @@ export const tests = [
       console.log(`  symmetry: ${left} painted pixels left of the centre, ${unmatched} without one within 1 px of their mirror image`);
       check(left > 300, `only ${left} painted pixels on the left`);
       check(unmatched <= left * 0.01, `${unmatched} of ${left} painted pixels have no mirror image within 1 px`);
+      // The laser with symmetry: its mirror image shows in the feedback too.
+      const l = await feedbackVsResult(page, [[0.38, 0.6], [0.44, 0.66]], { under: false, mirror: 'x', tool: 'laser', name: 'fb-mirror-laser' });
+      // What the mirror image adds is the result's half: every pixel of it is in the feedback. The
+      // laser's feedback rim is about half a pixel wider than the result's (96.9 % at size 14:
+      // known, README), so the other way round it is held to 95 %.
+      console.log(`  laser with symmetry: ${(100 * l.fr).toFixed(1)} % / ${(100 * l.rf).toFixed(1)} %`);
+      check(l.rf >= 0.97 && l.fr >= 0.95, `laser with symmetry: ${(100 * l.fr).toFixed(1)} % of the feedback is in the result, ${(100 * l.rf).toFixed(1)} % of the result in the feedback`);
       check(page.errors.length === 0, 'page errors: ' + page.errors.join(' | '));
     },
   },

@@ -103,6 +103,7 @@ function frame(now) {
   if (overlay.dirty) overlay.upload();
   // 1: feedback on the faces the walks keep; 2: everywhere under the brush (the laser).
   model.material.uniforms.overlayOn.value = !overlay.active ? 0 : overlay.anyLaser() ? 2 : 1;
+  model.material.uniforms.laserMirror.value = overlay.active && overlay.shown().some((s) => s.laser && s.mirror) ? 1 : 0;
   presence.update(camera, rig, model.radius || 1);
   renderer.render(scene, camera);
   if (deltaUnshown) { deltaUnshown = false; app.shownSeq = app.seq; app.shownAt = performance.now(); }
@@ -676,7 +677,7 @@ function flushStroke(why) {
   if (why === 'up') op.end = true;
   const w = s.walk, wm = s.walkM;
   const shown = overlay.addPending({ points: s.points, radius, color: s.color, opacity: s.opacity, hardness: s.hardness, view: s.view, laser: s.laser,
-                                     pen: s.pen, erase: s.erase, eraser: s.eraser,
+                                     pen: s.pen, erase: s.erase, eraser: s.eraser, mirror: s.mirror,
                                      faces: w ? w.kept : [], facesM: wm ? wm.kept : [], ramp: s.ramp });
   const quiet = s.sentAny ? ['off_model'] : [];   // a later piece of a stroke may leave the model
   sendOp(op).catch((e) => reportError(e, quiet)).finally(() => {
@@ -728,9 +729,12 @@ function newWalk(s, camera, prev) {
 }
 function startWalk(s, prev, prevM = null) {
   s.walk = s.walkM = null;
-  if (s.laser || !model.mesh) return;
+  if (s.laser && s.mirror) model.material.uniforms.mirrorMat.value.copy(mirrorMatrix(s.mirror));
+  if (!model.mesh) return;
+  // The laser's feedback is not masked (it paints through everything); its walk only tells the
+  // density the patches will get, which sets how soft the feedback's edge is.
   s.walk = newWalk(s, s.wireCamera, prev);
-  if (s.mirror) {
+  if (s.mirror && !s.laser) {
     const S = mirrorMatrix(s.mirror);
     const view = new THREE.Matrix4().fromArray(s.wireCamera.view).multiply(S);
     s.walkM = newWalk(s, { ...s.wireCamera, view: view.elements.slice() }, prevM);

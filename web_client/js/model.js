@@ -35,6 +35,7 @@ uniform float atlasSize;
 uniform sampler2D overlay;
 uniform vec2 viewport;
 uniform float overlayOn;
+uniform float laserMirror;
 uniform float flatShade;
 uniform float minify;
 varying vec3 vUvq;
@@ -76,7 +77,8 @@ void main() {
     vec4 o = texture(overlay, gl_FragCoord.xy / viewport);   // premultiplied
     c = c * (1.0 - o.a) + o.rgb;
   }
-  if (overlayOn > 0.5 && vFb > 1.5) {
+  // The laser's mirror image (symmetry) paints through everything too (laserMirror).
+  if (overlayOn > 0.5 && (vFb > 1.5 || (overlayOn > 1.5 && laserMirror > 0.5))) {
     vec4 o = texture(overlay, vMirrorClip.xy / vMirrorClip.w * 0.5 + 0.5);
     c = c * (1.0 - o.a) + o.rgb;
   }
@@ -107,6 +109,7 @@ export class Model {
         overlay: { value: overlayTexture },
         viewport: { value: new THREE.Vector2(1, 1) },
         overlayOn: { value: 0 },
+        laserMirror: { value: 0 },
         flatShade: { value: flat ? 1 : 0 },
         minify: { value: 1 },
         mirrorMat: { value: new THREE.Matrix4() },
