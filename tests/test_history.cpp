@@ -757,3 +757,40 @@ TEST(Eraser, AsAFillOnAFinelyTexturedModel) {
   EXPECT_GT(count_set(red), 500u);
   EXPECT_GE(db, 35.0);
 }
+
+// The imported UV layout's seams as boundary edges (Topology::Options::uv_seam_boundaries, the
+// upload's ?seams=1): a grid whose left and right halves are two UV islands.
+TEST(UvSeams, AStrokeStopsAtAUvSeamWhenAsked) {
+  const glm::vec2 a = on_screen({-1.2f, 0.1f, 0.0f}), b = on_screen({1.2f, -0.1f, 0.0f});
+  size_t right_painted[2] = {0, 0};
+  for (bool seams : {false, true}) {
+    Mesh m;
+    add_grid(m, 12, -2.0f, 2.0f, 0.0f);
+    for (const glm::uvec3& f : m.faces)
+      for (int k = 0; k < 3; ++k) {
+        const glm::vec3 p = m.positions[f[k]];
+        // Each face is wholly on one side of x = 0; its island is by the face's centroid.
+        const float cx = (m.positions[f[0]].x + m.positions[f[1]].x + m.positions[f[2]].x) / 3.0f;
+        const float u = (p.x + 2.0f) / 4.0f * 0.45f + (cx > 0.0f ? 0.5f : 0.0f), v = (p.y + 1.0f) / 2.0f;
+        m.corner_uvs.push_back({u, v});
+      }
+    DocumentOptions o;
+    o.topology.uv_seam_boundaries = seams;
+    auto doc = open_document(std::move(m), o);
+    size_t seam_edges = 0;
+    for (uint32_t f = 0; f < doc->mesh().faces.size(); ++f)
+      for (int k = 0; k < 3; ++k) seam_edges += doc->topology().is_boundary(f, k) && doc->topology().raw_neighbour(f, k) != kNoFace;
+    EXPECT_EQ(seam_edges, seams ? 24u : 0u) << "the 12 edges along x = 0, seen from both sides";
+    apply_ok(*doc, DunkOp{kWhite});
+    apply_ok(*doc, stroke(kFront, line_points(a, b, 20), 8, kRed));
+    const Image im = doc->render(kFront);
+    size_t left = 0;
+    for (int y = 0; y < H; ++y)
+      for (int x = 0; x < W; ++x)
+        if (same_rgb(im.at(x, y), kRed, 40)) (x < W / 2 ? left : right_painted[seams])++;
+    EXPECT_GT(left, 1000u);
+  }
+  std::printf("uv seams: right of the seam %zu red pixels without the option, %zu with it\n", right_painted[0], right_painted[1]);
+  EXPECT_GT(right_painted[0], 1000u) << "without the option the stroke crosses";
+  EXPECT_EQ(right_painted[1], 0u) << "with it the stroke stops at the seam";
+}

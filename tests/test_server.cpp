@@ -349,6 +349,11 @@ TEST(ServerHttp, DocumentsAreCreatedRenamedDeletedAndNeverListed) {
   EXPECT_EQ(http("POST", "/api/documents", read_all(kBunny), {{"X-Filename", "b.obj"}}).status, 201);
   r = http("POST", "/api/documents?name=big.obj", std::string(9u << 20, ' '));
   EXPECT_EQ(r.status, 413);
+  // ?seams=1: the model's UV seams are boundary edges; anything but 0 or 1 is refused.
+  EXPECT_EQ(http("POST", "/api/documents?name=bunny.obj&seams=1", read_all(kBunny)).status, 201);
+  r = http("POST", "/api/documents?name=bunny.obj&seams=yes", read_all(kBunny));
+  EXPECT_EQ(r.status, 400);
+  EXPECT_NE(r.body.find("seams"), std::string::npos) << r.body;
 }
 
 TEST(ServerSession, SnapshotCarriesTheMeshInOrderAndTheState) {
@@ -610,6 +615,17 @@ TEST(ServerHttp, ExportsGlbAndZip) {
   EXPECT_GT(atlas_side(r.body), 0);
   for (const char* bad : {"abc", "8", "99999", ""})
     EXPECT_EQ(http("GET", "/api/documents/" + id + "/export.glb?max_size=" + bad).status, 400) << bad;
+  // …/atlas?max_size=N: the atlas an export at that size gets, without the export.
+  for (const int n : {16, 16384}) {
+    r = http("GET", "/api/documents/" + id + "/atlas?max_size=" + std::to_string(n));
+    ASSERT_EQ(r.status, 200) << r.body.substr(0, 200);
+    const json a = json::parse(r.body, nullptr, false);
+    ASSERT_TRUE(a.is_object()) << r.body;
+    const int side = a.value("width", 0);  // atlas_side reads the PNG's width
+    EXPECT_EQ(side, n == 16 ? atlas_side(http("GET", "/api/documents/" + id + "/export.glb?max_size=16").body) : full)
+        << "the size the export gets";
+  }
+  EXPECT_EQ(http("GET", "/api/documents/" + id + "/atlas?max_size=8").status, 400);
   r = http("GET", "/api/documents/" + id + "/export.zip");
   ASSERT_EQ(r.status, 200) << r.body.substr(0, 200);
   EXPECT_EQ(r.body.substr(0, 2), "PK");

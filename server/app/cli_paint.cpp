@@ -40,6 +40,7 @@ Options:
   --max-size N                   atlas size limit for --export (default 4096)
   --texture PNG                  base-colour texture for a mesh whose file names none
   --no-group-boundaries          edges between groups/materials are not boundary edges
+  --uv-seam-boundaries           edges along the file's UV seams are boundary edges
   --stats                        print JSON: faces, painted faces, patches, texels, time per
                                  operation and per phase
   -h, --help                     this text
@@ -87,7 +88,7 @@ int paint_main(int argc, char** argv) {
   std::vector<RenderJob> renders;
   std::string export_path, texture;
   int max_size = 4096;
-  bool stats = false, group_boundaries = true;
+  bool stats = false, group_boundaries = true, uv_seams = false;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
     auto need = [&](int n) {
@@ -124,6 +125,8 @@ int paint_main(int argc, char** argv) {
       stats = true;
     } else if (a == "--no-group-boundaries") {
       group_boundaries = false;
+    } else if (a == "--uv-seam-boundaries") {
+      uv_seams = true;
     } else if (!a.empty() && a[0] == '-') {
       std::fprintf(stderr, "chameleon paint: unknown option %s (see --help)\n", a.c_str());
       return 2;
@@ -156,6 +159,7 @@ int paint_main(int argc, char** argv) {
   }
   DocumentOptions dopt;
   dopt.topology.group_boundaries = group_boundaries;
+  dopt.topology.uv_seam_boundaries = uv_seams;
   std::unique_ptr<Document> doc;
   try {
     doc = std::make_unique<Document>(std::move(std::get<Mesh>(loaded)), dopt, *renderer);

@@ -51,6 +51,25 @@ uint32_t float_bits(float f) {
 }
 }  // namespace
 
+namespace {
+// Half-edges a (face a / 3, edge a % 3) and b of the same edge: do the two faces' UVs differ at
+// either shared corner? (A seam of the imported UV layout.)
+bool uv_seam(const Mesh& mesh, uint32_t a, uint32_t b) {
+  const uint32_t fa = a / 3, fb = b / 3;
+  const int ka = int(a % 3), kb = int(b % 3);
+  // The edge runs (ka, ka + 1) in face a and, the other way, (kb + 1, kb) in face b.
+  auto uv = [&](uint32_t f, int k) { return mesh.corner_uvs[size_t(f) * 3 + size_t(k % 3)]; };
+  auto differ = [](glm::vec2 p, glm::vec2 q) { return std::abs(p.x - q.x) > 1e-6f || std::abs(p.y - q.y) > 1e-6f; };
+  const glm::uvec3& A = mesh.faces[fa];
+  const glm::uvec3& B = mesh.faces[fb];
+  // Match corners by position (welding may join split vertices).
+  const glm::vec3 pa0 = mesh.positions[A[size_t(ka)]];
+  const bool same_dir = mesh.positions[B[size_t(kb)]] == pa0;
+  const int b0 = same_dir ? kb : (kb + 1) % 3, b1 = same_dir ? (kb + 1) % 3 : kb;
+  return differ(uv(fa, ka), uv(fb, b0)) || differ(uv(fa, ka + 1), uv(fb, b1));
+}
+}  // namespace
+
 Topology::Topology(const Mesh& mesh, Options options) {
   // Weld exactly coincident positions: adjacency is a property of the surface, not of how the
   // file split its vertices (UV seams, normals).
@@ -92,6 +111,8 @@ Topology::Topology(const Mesh& mesh, Options options) {
           mesh.face_group[a / 3] != mesh.face_group[b / 3]) {
         group_edge_[a] = group_edge_[b] = 1;
       }
+      if (options.uv_seam_boundaries && mesh.corner_uvs.size() == nf * 3 && uv_seam(mesh, a, b))
+        group_edge_[a] = group_edge_[b] = 1;
     }
     i = j;
   }

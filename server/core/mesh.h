@@ -60,6 +60,9 @@ class Topology {
  public:
   struct Options {
     bool group_boundaries = true;  // edges between different face_group values are boundaries
+    // Edges along the imported UV layout's seams (the faces on either side have different UVs at
+    // the shared corners) are boundaries too: the islands the file's author unwrapped.
+    bool uv_seam_boundaries = false;
   };
   Topology() = default;
   Topology(const Mesh& mesh, Options options);

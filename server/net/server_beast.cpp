@@ -629,12 +629,17 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
         return send(error(400, "bad_request", "name the file: POST /api/documents?name=FILE.obj (or X-Filename)"));
       std::string title = t.query.count("title") ? t.query["title"] : fs::path(filename).stem().string();
       if (title.size() > 200 || !valid_utf8(title)) title = fs::path(filename).stem().string();
-      hub.create_document(std::move(req_.body()), filename, title, "",
-                          [self = shared_from_this()](std::variant<DocInfo, ServiceError> r) {
-                            if (auto* e = std::get_if<ServiceError>(&r))
-                              return self->respond_later(self->error(http_status(e->code), service::code_name(e->code), e->reason));
-                            self->respond_later(self->make(201, dump(std::get<DocInfo>(r).to_json()), "application/json"));
-                          });
+      // ?seams=1: the imported UV layout's seams are boundary edges (PROTOCOL.md §9.1).
+      const std::string seams = t.query.count("seams") ? t.query["seams"] : "0";
+      if (seams != "0" && seams != "1") return send(error(400, "bad_request", "seams must be 0 or 1"));
+      hub.create_document(
+          std::move(req_.body()), filename, title, "",
+          [self = shared_from_this()](std::variant<DocInfo, ServiceError> r) {
+            if (auto* e = std::get_if<ServiceError>(&r))
+              return self->respond_later(self->error(http_status(e->code), service::code_name(e->code), e->reason));
+            self->respond_later(self->make(201, dump(std::get<DocInfo>(r).to_json()), "application/json"));
+          },
+          seams == "1");
       return;
     }
     rest = rest.substr(1);
@@ -669,10 +674,10 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
           return send(error(405, "method_not_allowed", "GET, PATCH or DELETE"));
       }
     }
-    if (sub == "export.glb" || sub == "export.zip") {
+    if (sub == "export.glb" || sub == "export.zip" || sub == "atlas") {
       if (req_.method() != http::verb::get) return send(error(405, "method_not_allowed", "GET only"));
       if (!hub.info(id)) return send(error(404, "not_found", "no such document"));
-      const std::string fmt = sub == "export.glb" ? "glb" : "zip";
+      const std::string fmt = sub == "export.glb" ? "glb" : sub == "atlas" ? "atlas" : "zip";
       // ?max_size=N: the atlas's side limit (16..16384; seam-safe downscaling past it).
       int max_size = 0;
       if (t.query.count("max_size")) {
@@ -686,6 +691,7 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
       hub.export_document(id, fmt, [self = shared_from_this(), fmt](std::variant<std::string, ServiceError> r) {
         if (auto* e = std::get_if<ServiceError>(&r))
           return self->respond_later(self->error(http_status(e->code), service::code_name(e->code), e->reason));
+        if (fmt == "atlas") return self->respond_later(self->make(200, std::move(std::get<std::string>(r)), "application/json"));
         Response res = self->make(200, std::move(std::get<std::string>(r)),
                                   fmt == "glb" ? "model/gltf-binary" : "application/zip");
         res.set(http::field::content_disposition,

@@ -3,6 +3,8 @@
 #include "mesh_io.h"
 #include "draco_codec.h"
 #include "wire.h"
+
+#include <nlohmann/json.hpp>
 #if __has_include("export.h")
 #include "export.h"
 #define CHAMELEON_SERVICE_EXPORT 1
@@ -62,6 +64,10 @@ std::variant<std::string, ServiceError> export_package(const ExportInput& in, co
     if (auto* e = std::get_if<std::string>(&atlas)) return ServiceError{ErrorCode::export_failed, *e};
     const Atlas& a = std::get<Atlas>(atlas);
     if (format == "glb") return encode_glb(in, a, eo);
+    if (format == "atlas")  // what an export at this size gets (PROTOCOL.md §9.1)
+      return nlohmann::json{{"width", a.image.width}, {"height", a.image.height}, {"max_size", eo.max_size},
+                            {"scale", a.scale}, {"patches", a.patch_count}, {"efficiency", a.efficiency}}
+          .dump();
     ObjFiles files = encode_obj(in, a, "model", eo);
     return encode_obj_zip(files, "model");
   } catch (const std::exception& e) {

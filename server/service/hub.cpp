@@ -241,12 +241,13 @@ std::string Hub::random_id() {
   return s;
 }
 
-void Hub::create_document(std::string bytes, std::string filename, std::string name, std::string id, CreateDone done) {
+void Hub::create_document(std::string bytes, std::string filename, std::string name, std::string id, CreateDone done,
+                          bool uv_seams) {
   Impl* impl = impl_.get();
   if (!impl->bulk->reserve())
     return done(ServiceError{ErrorCode::unavailable, "too many uploads and exports in progress; try again shortly"});
   impl->bulk->run([this, impl, bytes = std::move(bytes), filename = std::move(filename), name = std::move(name),
-                   id = std::move(id), done = std::move(done)]() mutable {
+                   id = std::move(id), done = std::move(done), uv_seams]() mutable {
     auto parsed = parse_upload(bytes, filename);
     if (auto* e = std::get_if<ServiceError>(&parsed)) return done(*e);
     ParsedUpload& up = std::get<ParsedUpload>(parsed);
@@ -256,10 +257,12 @@ void Hub::create_document(std::string bytes, std::string filename, std::string n
     d->set_mesh(std::make_shared<const Mesh>(up.mesh), up.draco);
     const bool persist = impl->persistence && !is_sample && id.empty();
     impl->gl.push([this, impl, d, mesh = std::move(up.mesh), bytes = persist ? std::move(bytes) : std::string(),
-                   filename, persist, done = std::move(done)]() mutable {
+                   filename, persist, done = std::move(done), uv_seams]() mutable {
       std::unique_ptr<Document> doc;
+      DocumentOptions dopt = options_.document;
+      dopt.topology.uv_seam_boundaries = uv_seams;
       try {
-        doc = std::make_unique<Document>(std::move(mesh), options_.document, *impl->renderer);
+        doc = std::make_unique<Document>(std::move(mesh), dopt, *impl->renderer);
       } catch (const std::exception& e) {
         return done(ServiceError{ErrorCode::bad_mesh, filename + ": " + e.what()});
       }
@@ -272,7 +275,7 @@ void Hub::create_document(std::string bytes, std::string filename, std::string n
       rec.mesh_name = filename;
       rec.mesh_format = extension_of(filename).substr(std::min<size_t>(1, extension_of(filename).size()));
       rec.mesh_bytes = std::move(bytes);
-      rec.options = options_.document;
+      rec.options = dopt;
       rec.created_unix_ms = std::chrono::duration_cast<std::chrono::milliseconds>(
                                 std::chrono::system_clock::now().time_since_epoch()).count();
       // The upload is answered (201, the id) only once the document and its mesh bytes are

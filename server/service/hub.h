@@ -86,7 +86,9 @@ class Hub {
   // Parses `bytes` (format from the extension of `filename`) on the bulk thread, builds the
   // document on the GL thread and calls `done` (on some service thread). `id` empty: a fresh
   // random id.
-  void create_document(std::string bytes, std::string filename, std::string name, std::string id, CreateDone done);
+  // uv_seams: the imported UV layout's seams are boundary edges (Topology::Options).
+  void create_document(std::string bytes, std::string filename, std::string name, std::string id, CreateDone done,
+                       bool uv_seams = false);
   // The same, blocking; for the sample, the store and tests.
   std::variant<DocInfo, ServiceError> create_document_from_file(const std::string& path, std::string id = {},
                                                                 std::string name = {});

@@ -323,6 +323,7 @@ bool decode_faces(std::string_view blob, std::vector<FaceChange>& out, std::stri
 
 std::string options_to_json(const DocumentOptions& o) {
   return nlohmann::json{{"group_boundaries", o.topology.group_boundaries},
+                        {"uv_seam_boundaries", o.topology.uv_seam_boundaries},
                         {"fill_tolerance", o.fill_tolerance},
                         {"max_patch_size", o.max_patch_size},
                         {"gutter", o.gutter},
@@ -338,6 +339,7 @@ bool options_from_json(const std::string& s, DocumentOptions& o, std::string* er
   }
   try {
     o.topology.group_boundaries = j.value("group_boundaries", o.topology.group_boundaries);
+    o.topology.uv_seam_boundaries = j.value("uv_seam_boundaries", o.topology.uv_seam_boundaries);
     o.fill_tolerance = j.value("fill_tolerance", o.fill_tolerance);
     o.max_patch_size = j.value("max_patch_size", o.max_patch_size);
     o.gutter = j.value("gutter", o.gutter);

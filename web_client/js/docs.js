@@ -63,10 +63,11 @@ function errorOf(xhr) {
   return xhr.status ? `HTTP ${xhr.status} ${xhr.statusText}` : 'the server could not be reached';
 }
 
-export function upload(file, onProgress) {
+// seams: the model's UV seams become boundary edges (PROTOCOL.md §9.1, ?seams=1).
+export function upload(file, onProgress, { seams = false } = {}) {
   return new Promise((resolve, reject) => {
     const xhr = new XMLHttpRequest();
-    xhr.open('POST', '/api/documents?name=' + encodeURIComponent(file.name));
+    xhr.open('POST', '/api/documents?name=' + encodeURIComponent(file.name) + (seams ? '&seams=1' : ''));
     xhr.setRequestHeader('Content-Type', 'application/octet-stream');
     xhr.upload.onprogress = (e) => onProgress?.(e.loaded, e.lengthComputable ? e.total : file.size);
     xhr.upload.onload = () => onProgress?.(file.size, file.size);

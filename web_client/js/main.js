@@ -918,7 +918,25 @@ async function deleteDoc(d) {
 }
 $('btn-docs').onclick = () => { docs.renderList($('docs-list'), docId, deleteDoc); toggleMenu($('docs-menu')); };
 $('btn-open-sample').onclick = () => { location.href = '/?doc=sample'; };
-$('btn-export').onclick = () => toggleMenu($('export-menu'));
+$('btn-export').onclick = () => { toggleMenu($('export-menu')); if (!$('export-menu').hidden) atlasSizes(); };
+// The export menu's sizes, each with the atlas an export at that size gets (GET …/atlas, which
+// packs as the export does), asked one after the other while the menu is open.
+let atlasAsked = -1;
+async function atlasSizes() {
+  if (atlasAsked === app.seq) return;
+  atlasAsked = app.seq;
+  const asked = app.seq;
+  for (const o of $('export-size').options) {
+    if ($('export-menu').hidden || atlasAsked !== asked) return;
+    const label = o.value === '16384' ? 'as painted' : `${o.value}²`;
+    try {
+      const r = await fetch(`/api/documents/${encodeURIComponent(docId)}/atlas?max_size=${o.value}`);
+      if (!r.ok) { o.textContent = label; continue; }
+      const a = await r.json();
+      o.textContent = `${label} → ${a.width} × ${a.height}${a.scale < 0.999 ? ` (${Math.round(100 * a.scale)} %)` : ''}`;
+    } catch (e) { o.textContent = label; }
+  }
+}
 $('btn-export-glb').onclick = () => { toggleMenu($('export-menu'), false); exportDoc('glb'); };
 $('btn-export-zip').onclick = () => { toggleMenu($('export-menu'), false); exportDoc('zip'); };
 $('btn-share').onclick = async () => {
@@ -963,7 +981,7 @@ async function uploadFile(file) {
     const r = await docs.upload(file, (loaded, total) => {
       const f = total ? loaded / total : 0;
       progressBox(f < 1 ? `Uploading ${file.name}… ${Math.round(100 * f)}%` : `Unwrapping ${file.name} on the server…`, f);
-    });
+    }, { seams: $('upload-seams').checked });
     docs.remember(r.id, r.name);
     progressBox(`Opening ${r.name}…`, 1);
     location.href = `/?doc=${r.id}${flat ? '&flat=1' : ''}`;
