@@ -422,6 +422,45 @@ TEST(ServerSession, TwoPaintersSeeEachOthersStrokesAndConvergeAndALateJoinerMatc
   EXPECT_EQ(c->local_hash(), h2);
 }
 
+// The painter's tools through the server: pen pressure, the eraser (stroke and fill) and a
+// mirrored fill from two painters: both see the same state, and each undo is one step.
+TEST(ServerSession, PainterToolsConvergeAndUndoOneStepEach) {
+  const std::string id = upload(kBunny, "bunny.obj");
+  Mesh m = load(kBunny);
+  auto a = Painter::join(id);
+  auto b = Painter::join(id);
+  a->snapshot();
+  b->snapshot();
+  auto ok = [](Painter& p, const json& op) {
+    const json r = p.reply_to(p.op(op));
+    EXPECT_EQ(r.value("type", ""), "ack") << r.dump() << " for " << op.dump().substr(0, 200);
+  };
+  json pen = stroke(m, "front", line({250, 200}, {390, 260}, 20), 14, "#ff0000");
+  for (size_t i = 0; i < pen["points"].size(); ++i) pen["points"][i].push_back(1.0 - 0.04 * double(i));
+  pen["pen"] = "both";
+  ok(*a, pen);
+  const std::string after_pen = a->server_hash();
+  json erase = stroke(m, "front", line({260, 205}, {320, 230}, 10), 18, "#000000");
+  erase["erase"] = true;
+  ok(*b, erase);
+  json fill = {{"op", "fill"}, {"camera", pen["camera"]}, {"point", {300, 222}}, {"erase", true}, {"mirror", "x"}};
+  ok(*a, fill);
+  json colour_fill = {{"op", "fill"}, {"camera", pen["camera"]}, {"point", {370, 252}}, {"color", "#00ff00"}, {"mirror", "z"}};
+  ok(*b, colour_fill);
+  const std::string ha = a->server_hash(), hb = b->server_hash();
+  EXPECT_EQ(ha, hb);
+  EXPECT_EQ(a->local_hash(), ha) << "a's copy is the server's";
+  EXPECT_EQ(b->local_hash(), ha) << "b's copy is the server's";
+  // Undone latest first (b's fill, a's eraser fill, b's eraser stroke): back to the pen stroke.
+  ok(*b, {{"op", "undo"}});
+  ok(*a, {{"op", "undo"}});
+  ok(*b, {{"op", "undo"}});
+  EXPECT_EQ(a->server_hash(), after_pen) << "each tool's operation is one undo step";
+  EXPECT_EQ(a->local_hash(), after_pen);
+  b->server_hash();
+  EXPECT_EQ(b->local_hash(), after_pen);
+}
+
 TEST(ServerSession, UndoIsPerUserAndTokensShareAUser) {
   const std::string id = upload(kBunny, "bunny.obj");
   Mesh m = load(kBunny);
