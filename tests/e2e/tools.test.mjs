@@ -94,6 +94,16 @@ export const tests = [
       }
       console.log(`  atlas side: ${sides['512']} at 512, ${sides['16384']} as painted`);
       check(sides['512'] <= 512, `an export at 512 has a ${sides['512']}-texel atlas`);
+      // The menu tells each size's atlas before exporting: the sizes the exports got.
+      await page.locator('#btn-export').click();
+      await page.waitForFunction(() => [...document.querySelectorAll('#export-size option')].every((o) => o.textContent.includes('→')), null, { timeout: 20000 });
+      const labels = await page.locator('#export-size option').allTextContents();
+      console.log(`  export menu: ${labels.join(' | ')}`);
+      for (const [size, i] of [['512', 0], ['16384', 4]]) {
+        const m = /→ (\d+) × (\d+)/.exec(labels[i]);
+        check(m && Number(m[1]) === sides[size], `the menu says "${labels[i]}", the export's atlas is ${sides[size]} wide`);
+      }
+      await page.locator('#btn-export').click();
       // Delete: the document goes from the list and from the server; the sample has no delete.
       page.on('dialog', (d) => d.accept());
       await page.locator('#btn-docs').click();
