@@ -9,6 +9,7 @@
 #include <zlib.h>
 
 #include "png_codec.h"
+#include "state_hash.h"
 
 namespace chameleon::protocol {
 namespace {
@@ -32,11 +33,6 @@ float get_f32(const unsigned char* p) {
   return f;
 }
 
-uint64_t fnv(uint64_t h, const void* data, size_t n) {
-  const auto* p = static_cast<const unsigned char*>(data);
-  for (size_t i = 0; i < n; ++i) h = (h ^ p[i]) * 0x100000001b3ull;
-  return h;
-}
 
 }  // namespace
 
@@ -252,28 +248,12 @@ std::optional<DecodedFaces> decode_faces(std::string_view message) {
 uint64_t state_hash(const std::vector<FaceEntry>& entries,
                     const std::vector<std::pair<PatchId, const Image*>>& used,
                     const std::vector<RefineRecord>& records, const std::vector<uint8_t>& retired) {
-  uint64_t h = 0xcbf29ce484222325ull;
-  for (const RefineRecord& r : records) {
-    const uint32_t w[3] = {r.face, r.edge, r.vertex};
-    h = fnv(h, w, sizeof w);
-    h = fnv(h, &r.position, sizeof r.position);
-  }
-  for (size_t f = 0; f < entries.size(); ++f) {
-    if (f < retired.size() && retired[f]) continue;
-    const FaceEntry& e = entries[f];
-    const uint64_t id = e.patch;
-    h = fnv(h, &id, sizeof id);
-    h = fnv(h, e.uv.data(), sizeof e.uv);
-    h = fnv(h, e.q.data(), sizeof e.q);
-  }
-  for (const auto& [id, img] : used) {
-    const uint64_t id64 = id;
-    h = fnv(h, &id64, sizeof id64);
-    const int32_t wh[2] = {img->width, img->height};
-    h = fnv(h, wh, sizeof wh);
-    h = fnv(h, img->pixels.data(), img->pixels.size() * sizeof(Rgba8));
-  }
-  return h;
+  StateHasher h;  // the engine's own (server/core/state_hash.h)
+  for (const RefineRecord& r : records) h.refinement(r.face, r.edge, r.vertex, r.position);
+  for (size_t f = 0; f < entries.size(); ++f)
+    if (!(f < retired.size() && retired[f])) h.face(entries[f].patch, entries[f].uv, entries[f].q);
+  for (const auto& [id, img] : used) h.patch(id, *img);
+  return h.value();
 }
 
 std::string hash_hex(uint64_t h) {

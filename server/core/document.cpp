@@ -1,4 +1,5 @@
 #include "document.h"
+#include "state_hash.h"
 
 #include <algorithm>
 #include <chrono>
@@ -75,12 +76,6 @@ bool inside_core(const ScreenTri& st, std::span<const glm::vec2> line, float cor
     if (all) return true;
   }
   return false;
-}
-
-uint64_t fnv(uint64_t h, const void* data, size_t n) {
-  const auto* p = static_cast<const unsigned char*>(data);
-  for (size_t i = 0; i < n; ++i) h = (h ^ p[i]) * 0x100000001b3ull;
-  return h;
 }
 
 void append_corners(std::vector<float>& out, const Mesh& m, uint32_t f, const FaceEntry& e) {
@@ -2256,31 +2251,19 @@ Image Document::render(const Camera& camera) const {
 }
 
 uint64_t Document::state_hash() const {
-  uint64_t h = 0xcbf29ce484222325ull;
-  for (const Refinement& r : refinement_log_) {  // the refined mesh (PROTOCOL.md §9.4)
-    const uint32_t w[3] = {r.face, r.edge, r.vertex};
-    h = fnv(h, w, sizeof w);
-    h = fnv(h, &r.position, sizeof r.position);
-  }
+  StateHasher h;
+  for (const Refinement& r : refinement_log_) h.refinement(r.face, r.edge, r.vertex, r.position);  // the refined mesh
   std::vector<PatchId> used;
   for (uint32_t f = 0; f < entries_.size(); ++f) {
     if (retired(f)) continue;  // shows nothing (its halves are hashed)
     const FaceEntry& e = entries_[f];
-    h = fnv(h, &e.patch, sizeof e.patch);
-    h = fnv(h, e.uv.data(), sizeof e.uv);
-    h = fnv(h, e.q.data(), sizeof e.q);
+    h.face(e.patch, e.uv, e.q);
     used.push_back(e.patch);
   }
   std::sort(used.begin(), used.end());
   used.erase(std::unique(used.begin(), used.end()), used.end());
-  for (PatchId id : used) {
-    const Image& img = patches_.at(id)->image;
-    h = fnv(h, &id, sizeof id);
-    const int32_t wh[2] = {img.width, img.height};
-    h = fnv(h, wh, sizeof wh);
-    h = fnv(h, img.pixels.data(), img.pixels.size() * sizeof(Rgba8));
-  }
-  return h;
+  for (PatchId id : used) h.patch(id, patches_.at(id)->image);
+  return h.value();
 }
 
 size_t Document::painted_face_count() const {
