@@ -28,6 +28,8 @@
 #include "server.h"
 #include "draco_codec.h"
 #include "wire.h"
+#include "client_copy.h"
+#include "serve_process.h"
 #include "ws_client.h"
 
 using namespace chameleon;
@@ -112,20 +114,12 @@ std::string upload(const std::string& path, const std::string& name) {
   return j.is_object() ? j.value("id", "") : "";
 }
 
-// What a client holds: face entries, patches, the mesh; updated from the server's messages.
-struct Painter {
+// A client: its copy of the document (ClientCopy, updated from the server's messages) and the
+// text messages it got, in order.
+struct Painter : chameleon::test::ClientCopy {
   std::unique_ptr<WsClient> ws;
   json welcome;
-  std::optional<DecodedMesh> mesh;
-  std::vector<FaceEntry> entries;
-  std::map<PatchId, Image> patches;
-  uint64_t seq = 0;
-  std::vector<json> texts;          // every text message, in order
-  std::vector<uint64_t> delta_seqs;  // seqs of the deltas seen
-  std::optional<DecodedFaces> pending_faces;
-  std::vector<RefineRecord> records;  // refinements so far (PROTOCOL.md §9.9)
-  std::vector<uint8_t> retired;
-  std::vector<uint8_t> edges;         // the snapshot's boundary masks (EDGES)
+  std::vector<json> texts;  // every text message, in order
   int next_id = 1;
 
   static std::unique_ptr<Painter> join(const std::string& doc, const std::string& extra = "", int rcvbuf = 0,
@@ -142,80 +136,12 @@ struct Painter {
     std::string err;
     auto m = ws->read(timeout, &err);
     if (!m) return false;
-    if (m->binary) {
-      auto h = parse_header(m->data);
-      EXPECT_TRUE(h);
-      if (!h) return true;
-      if (h->kind == Kind::Mesh) {
-        mesh = decode_draco(std::string_view(m->data).substr(kHeaderBytes), &err);
-        EXPECT_TRUE(mesh) << err;
-        if (mesh) {
-          EXPECT_EQ(mesh->faces.size(), h->a);
-        }
-      } else if (h->kind == Kind::Patch) {
-        auto img = decode_png(std::string_view(m->data).substr(kHeaderBytes));
-        EXPECT_TRUE(std::holds_alternative<Image>(img));
-        if (auto* i = std::get_if<Image>(&img)) {
-          EXPECT_EQ(uint32_t(i->width), h->b & 0xffff);
-          EXPECT_EQ(uint32_t(i->height), h->b >> 16);
-          patches[h->a] = std::move(*i);
-        }
-      } else if (h->kind == Kind::Edges) {
-        auto e = decode_edges(m->data);
-        EXPECT_TRUE(e);
-        if (e) edges = std::move(*e);
-      } else {
-        auto f = decode_faces(m->data);
-        EXPECT_TRUE(f);
-        if (f && f->snapshot) {
-          uint32_t n = 0;
-          for (uint32_t face : f->faces) n = std::max(n, face + 1);
-          entries.assign(n, FaceEntry{});
-          retired.resize(std::max(retired.size(), size_t(n)));
-          for (size_t i = 0; i < f->faces.size(); ++i) entries[f->faces[i]] = f->entries[i];
-          seq = f->seq;
-        } else if (f) {
-          pending_faces = std::move(f);
-        }
-      }
-      return true;
-    }
-    json j = json::parse(m->data, nullptr, false);
-    EXPECT_TRUE(j.is_object()) << m->data;
-    texts.push_back(j);
-    const std::string type = j.value("type", "");
-    if (type == "welcome") welcome = j;
-    if (type == "refine") {
-      // Before the snapshot's FACES the entries come later; live, the halves show their face's.
-      for (const json& r : j["records"]) {
-        RefineRecord rr{r[0].get<uint32_t>(), r[1].get<uint32_t>(), r[2].get<uint32_t>(),
-                        {r[3].get<float>(), r[4].get<float>(), r[5].get<float>()}};
-        records.push_back(rr);
-        if (rr.face < entries.size()) {
-          const FaceEntry parent = entries[rr.face];
-          entries.push_back(refined_half(parent, int(rr.edge), 0));
-          entries.push_back(refined_half(parent, int(rr.edge), 1));
-        }
-        retired.resize(std::max(retired.size(), std::max(size_t(rr.face) + 1, entries.size())));
-        retired[rr.face] = 1;
-      }
-    }
-    if (type == "delta") {
-      EXPECT_TRUE(pending_faces) << "delta without FACES";
-      EXPECT_EQ(j["seq"].get<uint64_t>(), seq + 1) << "deltas out of order";
-      if (pending_faces) {
-        EXPECT_EQ(pending_faces->seq, j["seq"].get<uint32_t>());
-        for (size_t i = 0; i < pending_faces->faces.size(); ++i) {
-          const uint32_t f = pending_faces->faces[i];
-          EXPECT_LT(f, entries.size());
-          if (f < entries.size()) entries[f] = pending_faces->entries[i];
-          EXPECT_TRUE(patches.count(pending_faces->entries[i].patch))
-              << "face " << f << " points at patch " << pending_faces->entries[i].patch << " never sent";
-        }
-        pending_faces.reset();
-      }
-      seq = j["seq"].get<uint64_t>();
-      delta_seqs.push_back(seq);
+    const size_t before = problems.size();
+    json j = take(*m);
+    for (size_t i = before; i < problems.size(); ++i) ADD_FAILURE() << problems[i];
+    if (j.is_object()) {
+      texts.push_back(j);
+      if (j.value("type", "") == "welcome") welcome = j;
     }
     return true;
   }
@@ -251,20 +177,7 @@ struct Painter {
   }
   int op(const json& op) { return send({{"type", "op"}, {"op", op}}); }
 
-  std::string local_hash() const {
-    std::vector<PatchId> used;
-    for (size_t f = 0; f < entries.size(); ++f)
-      if (f >= retired.size() || !retired[f]) used.push_back(entries[f].patch);
-    std::sort(used.begin(), used.end());
-    used.erase(std::unique(used.begin(), used.end()), used.end());
-    std::vector<std::pair<PatchId, const Image*>> u;
-    for (PatchId id : used) {
-      auto it = patches.find(id);
-      if (it == patches.end()) return "missing patch " + std::to_string(id);
-      u.emplace_back(id, &it->second);
-    }
-    return hash_hex(state_hash(entries, u, records, retired));
-  }
+  std::string local_hash() const { return hash(); }
   std::string server_hash() {
     const int id = send({{"type", "hash"}});
     json r = reply_to(id);
@@ -705,47 +618,11 @@ TEST(ServerNode, NodeClientDecodesTheSnapshot) {
 // The real binary: SIGTERM shuts it down with status 0, and with --data a document (mesh, name,
 // operations) survives a restart with the same state hash.
 namespace {
-struct Child {
-  pid_t pid = -1;
-  uint16_t port = 0;
-};
+using Child = chameleon::test::ServeProcess;
 Child start_server(const std::string& bin, const std::string& data, const std::string& web) {
-  int fds[2];
-  if (::pipe(fds) != 0) return {};
-  Child c;
-  c.pid = ::fork();
-  if (c.pid == 0) {
-    ::dup2(fds[1], 1);
-    ::close(fds[0]);
-    ::close(fds[1]);
-    ::execl(bin.c_str(), "chameleon", "serve", "--port", "0", "--data", data.c_str(), "--web", web.c_str(),
-            static_cast<char*>(nullptr));
-    ::_exit(127);
-  }
-  ::close(fds[1]);
-  std::FILE* f = ::fdopen(fds[0], "r");
-  char line[512];
-  while (f && std::fgets(line, sizeof line, f)) {
-    unsigned port = 0;
-    if (std::sscanf(line, "chameleon serve: listening on http://127.0.0.1:%u/", &port) == 1) {
-      c.port = uint16_t(port);
-      break;
-    }
-  }
-  if (f) std::fclose(f);
-  return c;
+  return chameleon::test::start_serve(bin, {"--data", data, "--web", web});
 }
-int stop_server(const Child& c) {
-  ::kill(c.pid, SIGTERM);
-  int status = 0;
-  for (int i = 0; i < 200; ++i) {
-    if (::waitpid(c.pid, &status, WNOHANG) == c.pid) return WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
-    std::this_thread::sleep_for(50ms);
-  }
-  ::kill(c.pid, SIGKILL);
-  ::waitpid(c.pid, &status, 0);
-  return -1;  // did not stop within 10 s
-}
+int stop_server(const Child& c) { return chameleon::test::stop_serve(c); }
 }  // namespace
 
 TEST(ServerProcess, SigtermStopsCleanlyAndDataSurvivesARestart) {

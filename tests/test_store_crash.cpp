@@ -29,6 +29,8 @@
 #include "png_codec.h"
 #include "wire.h"
 #include "test_support.h"
+#include "client_copy.h"
+#include "serve_process.h"
 #include "ws_client.h"
 
 using namespace chameleon;
@@ -45,53 +47,15 @@ const std::string kBunny = std::string(CHAMELEON_MESH_DIR) + "/bunny-npm-lowres.
 const std::string kBin = std::string(CHAMELEON_BINARY_DIR) + "/chameleon";
 constexpr int kPainters = 8;
 
-struct Server {
-  pid_t pid = -1;
-  uint16_t port = 0;
-};
+using chameleon::test::wait_exit;
+using Server = chameleon::test::ServeProcess;
 
-// Starts `chameleon serve --port 0 --data DATA` (collecting every 40 operations, so that restarts
-// also read compacted logs); the port is read from its first stdout line.
-// stderr goes to `log`.
+// `chameleon serve --data DATA` (collecting every 40 operations, so that restarts also read
+// compacted logs); stderr goes to `log`.
 Server start(const fs::path& data, const fs::path& web, const fs::path& log) {
-  int fds[2];
-  if (::pipe(fds) != 0) return {};
-  Server s;
-  s.pid = ::fork();
-  if (s.pid == 0) {
-    ::dup2(fds[1], 1);
-    ::close(fds[0]);
-    ::close(fds[1]);
-    std::FILE* e = std::fopen(log.c_str(), "a");
-    if (e) ::dup2(::fileno(e), 2);
-    ::execl(kBin.c_str(), "chameleon", "serve", "--port", "0", "--data", data.c_str(), "--web", web.c_str(),
-            "--ops-per-second", "1000", "--collect-every", "40", static_cast<char*>(nullptr));
-    ::_exit(127);
-  }
-  ::close(fds[1]);
-  std::FILE* f = ::fdopen(fds[0], "r");
-  char line[512];
-  while (f && std::fgets(line, sizeof line, f)) {
-    unsigned port = 0;
-    if (std::sscanf(line, "chameleon serve: listening on http://127.0.0.1:%u/", &port) == 1) {
-      s.port = uint16_t(port);
-      break;
-    }
-  }
-  if (f) std::fclose(f);
-  return s;
-}
-
-int wait_exit(pid_t pid, std::chrono::milliseconds timeout = 20s) {
-  int status = 0;
-  const auto end = std::chrono::steady_clock::now() + timeout;
-  while (std::chrono::steady_clock::now() < end) {
-    if (::waitpid(pid, &status, WNOHANG) == pid) return WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
-    std::this_thread::sleep_for(20ms);
-  }
-  ::kill(pid, SIGKILL);
-  ::waitpid(pid, &status, 0);
-  return -1;
+  return chameleon::test::start_serve(kBin, {"--data", data.string(), "--web", web.string(), "--ops-per-second", "1000",
+                                             "--collect-every", "40"},
+                                      log.string());
 }
 
 std::string slurp(const fs::path& p) {
@@ -99,61 +63,8 @@ std::string slurp(const fs::path& p) {
   return std::string(std::istreambuf_iterator<char>(f), {});
 }
 
-// A client's copy of the document, from the snapshot and every delta; hash per seq.
-struct Copy {
-  std::vector<FaceEntry> entries;
-  std::map<PatchId, Image> patches;
-  std::optional<DecodedFaces> pending;
-  uint64_t seq = 0;
-  bool have_snapshot = false;
-
-  // Applies one message; returns the parsed text (null for binary).
-  json take(const WsClient::Message& m) {
-    if (m.binary) {
-      auto h = parse_header(m.data);
-      if (!h) return nullptr;
-      if (h->kind == Kind::Patch) {
-        auto img = decode_png(std::string_view(m.data).substr(kHeaderBytes));
-        if (auto* i = std::get_if<Image>(&img)) patches[h->a] = std::move(*i);
-      } else if (h->kind == Kind::Faces) {
-        auto f = decode_faces(m.data);
-        if (f && f->snapshot) {
-          entries.assign(f->faces.size(), FaceEntry{});
-          for (size_t i = 0; i < f->faces.size(); ++i) entries[f->faces[i]] = f->entries[i];
-          seq = f->seq;
-        } else if (f) {
-          pending = std::move(f);
-        }
-      }
-      return nullptr;
-    }
-    json j = json::parse(m.data, nullptr, false);
-    if (!j.is_object()) return nullptr;
-    const std::string type = j.value("type", "");
-    if (type == "snapshot") have_snapshot = true;
-    if (type == "delta" && pending) {
-      for (size_t i = 0; i < pending->faces.size(); ++i)
-        if (pending->faces[i] < entries.size()) entries[pending->faces[i]] = pending->entries[i];
-      pending.reset();
-      seq = j.value("seq", uint64_t(0));
-    }
-    return j;
-  }
-
-  std::string hash() const {
-    std::vector<PatchId> used;
-    for (const FaceEntry& e : entries) used.push_back(e.patch);
-    std::sort(used.begin(), used.end());
-    used.erase(std::unique(used.begin(), used.end()), used.end());
-    std::vector<std::pair<PatchId, const Image*>> u;
-    for (PatchId id : used) {
-      auto it = patches.find(id);
-      if (it == patches.end()) return "missing patch " + std::to_string(id);
-      u.emplace_back(id, &it->second);
-    }
-    return hash_hex(state_hash(entries, u));
-  }
-};
+// A client's copy of the document, from the snapshot and every delta (tests/support).
+using Copy = chameleon::test::ClientCopy;
 
 std::unique_ptr<WsClient> join(uint16_t port, const std::string& doc, const std::string& token, Copy& copy,
                                json* welcome = nullptr) {
