@@ -1788,12 +1788,12 @@ std::optional<OpError> Document::apply_fill(const FillOp& op, Delta& d) {
           if (ff.state[size_t(y - ff.y0) * size_t(ff.w()) + size_t(x - ff.x0)] == 2)
             img.at(at[i].x + x - partial[i].x0, at[i].y + y - partial[i].y0) =
                 erase_imported ? imported_at(partial[i].faces[0], x, y) : colour;
-      if (!op.erase) continue;
       // Texels just outside the footprint (and the copy's margin) are read only by filtering at
-      // the face's edge, by a client's wider minification footprint most: next to erased texels
-      // they get the base too, or a line of the old paint would show along the face's edges.
+      // the face's edge, by a client's wider minification footprint most: next to filled texels
+      // they get the fill too (the base, for the eraser), or a line of the old paint would show
+      // along the face's edges.
       const int bx0 = partial[i].x0, by0 = partial[i].y0, bw = partial[i].x1 - bx0, bh = partial[i].y1 - by0;
-      std::vector<uint8_t> mask(size_t(bw) * size_t(bh), 0);  // 2: erased, 1: in the footprint
+      std::vector<uint8_t> mask(size_t(bw) * size_t(bh), 0);  // 2: filled, 1: in the footprint
       for (int y = ff.y0; y < ff.y1; ++y)
         for (int x = ff.x0; x < ff.x1; ++x)
           mask[size_t(y - by0) * size_t(bw) + size_t(x - bx0)] = ff.state[size_t(y - ff.y0) * size_t(ff.w()) + size_t(x - ff.x0)] == 2 ? 2 : ff.state[size_t(y - ff.y0) * size_t(ff.w()) + size_t(x - ff.x0)] == 1 ? 1 : 0;
