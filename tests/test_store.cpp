@@ -763,3 +763,30 @@ TEST(Store, KeepsDocumentSettingsAndUpgradesASchema4File) {
   EXPECT_EQ((*all)[0].record.settings, "{}") << "a version-4 document shows Y up";
   EXPECT_TRUE(s->set_document_settings(id, R"({"up":"y"})", &err)) << err;
 }
+
+// A document uploaded with its UV seams as boundary edges (?seams=1) keeps them after a restart.
+TEST(Store, KeepsTheUvSeamOption) {
+  TempDir dir;
+  const std::string id = "00112233445566778899aabbccddeef1";
+  DocumentOptions o;
+  o.topology.uv_seam_boundaries = true;
+  {
+    auto s = open_ok(dir.str());
+    ASSERT_TRUE(s);
+    std::string err;
+    ASSERT_TRUE(s->create_document(record_for(id, "spot/spot_triangulated.obj", o), &err)) << err;
+  }
+  auto s = open_ok(dir.str());
+  std::string err;
+  auto all = s->load_all(&err);
+  ASSERT_TRUE(all) << err;
+  ASSERT_EQ(all->size(), 1u);
+  EXPECT_TRUE((*all)[0].record.options.topology.uv_seam_boundaries);
+  auto doc = restore_ok((*all)[0]);
+  ASSERT_TRUE(doc);
+  size_t seams = 0;
+  for (uint32_t f = 0; f < doc->mesh().faces.size(); ++f)
+    for (int k = 0; k < 3; ++k) seams += doc->topology().is_boundary(f, k) && doc->topology().raw_neighbour(f, k) != kNoFace;
+  std::printf("spot with its UV seams as boundaries: %zu seam half-edges\n", seams);
+  EXPECT_GT(seams, 100u) << "spot's UV layout has islands";
+}
