@@ -2,7 +2,7 @@
 // patch allocation, re-projection, brush, UV update) for a 50-point stroke of radius 10 px in a
 // 1280x720 view, and the cost per painted face and per new texel (meshes of different density
 // paint different numbers of faces under the same stroke). Prints JSON.
-//   build/bench_paint [--strokes N] [MESH ...]      (default: spot with and without its texture,
+//   build/bench_paint [--strokes N] [--eraser] [MESH ...]      (default: spot with and without its texture,
 //                                                    armadillo-50k, igea-tris)
 // A MESH ending in "+texture" loads spot's texture (spot_texture.png beside it).
 #include <algorithm>
@@ -30,9 +30,11 @@ using bench::summary;
 int main(int argc, char** argv) {
   tune_allocator();  // as chameleon itself does
   int strokes = 100;
+  bool eraser = false;  // --eraser: each stroke is painted, then erased along the same path (timed)
   std::vector<std::string> meshes;
   for (int i = 1; i < argc; ++i) {
     if (!std::strcmp(argv[i], "--strokes") && i + 1 < argc) strokes = std::atoi(argv[++i]);
+    else if (!std::strcmp(argv[i], "--eraser")) eraser = true;
     else meshes.push_back(argv[i]);
   }
   const std::string dir = CHAMELEON_MESH_DIR;
@@ -66,6 +68,10 @@ int main(int argc, char** argv) {
       op.color = {uint8_t(rng() & 255), uint8_t(rng() & 255), uint8_t(rng() & 255), 255};
       for (int k = 0; k < 50; ++k)  // a gentle curve about 150 px long
         op.points.push_back(start + 3.0f * float(k) * glm::vec2(std::cos(a + 0.01f * k), std::sin(a + 0.01f * k)));
+      if (eraser) {  // paint it, then time its erasing (the imported texture or the base back)
+        if (!std::holds_alternative<Delta>(doc.apply(op))) continue;
+        op.erase = true;
+      }
       auto res = doc.apply(op);
       if (!std::holds_alternative<Delta>(res) || i < 3) continue;  // the first strokes pay shader JIT
       const Delta& d = std::get<Delta>(res);
@@ -83,7 +89,7 @@ int main(int argc, char** argv) {
       per_face_us.push_back(1000.0 * d.times.total / double(std::max<size_t>(1, d.faces.size())));
       per_texel_ns.push_back(1e6 * d.times.total / double(std::max<size_t>(1, t)));
     }
-    out["results"].push_back({{"mesh", bm->label},
+    out["results"].push_back({{"mesh", bm->label + (eraser ? " (eraser)" : "")},
                               {"faces", doc.mesh().faces.size()},
                               {"strokes", total.size()},
                               {"total_ms", summary(total)},
