@@ -927,11 +927,11 @@ async function atlasSizes() {
   atlasAsked = app.seq;
   const asked = app.seq;
   for (const o of $('export-size').options) {
-    if ($('export-menu').hidden || atlasAsked !== asked) return;
+    if ($('export-menu').hidden || atlasAsked !== asked) { if (atlasAsked === asked) atlasAsked = -1; return; }   // ask again next time
     const label = o.value === '16384' ? 'as painted' : `${o.value}²`;
     try {
       const r = await fetch(`/api/documents/${encodeURIComponent(docId)}/atlas?max_size=${o.value}`);
-      if (!r.ok) { o.textContent = label; continue; }
+      if (!r.ok) { o.textContent = label; atlasAsked = -1; continue; }
       const a = await r.json();
       o.textContent = `${label} → ${a.width} × ${a.height}${a.scale < 0.999 ? ` (${Math.round(100 * a.scale)} %)` : ''}`;
     } catch (e) { o.textContent = label; }
