@@ -924,18 +924,19 @@ $('btn-export').onclick = () => { toggleMenu($('export-menu')); if (!$('export-m
 let atlasAsked = -1;
 async function atlasSizes() {
   if (atlasAsked === app.seq) return;
-  atlasAsked = app.seq;
-  const asked = app.seq;
+  const asked = atlasAsked = app.seq;
+  let complete = true;
   for (const o of $('export-size').options) {
-    if ($('export-menu').hidden || atlasAsked !== asked) { if (atlasAsked === asked) atlasAsked = -1; return; }   // ask again next time
+    if ($('export-menu').hidden || atlasAsked !== asked) { complete = false; break; }
     const label = o.value === '16384' ? 'as painted' : `${o.value}²`;
     try {
       const r = await fetch(`/api/documents/${encodeURIComponent(docId)}/atlas?max_size=${o.value}`);
-      if (!r.ok) { o.textContent = label; atlasAsked = -1; continue; }
+      if (!r.ok) throw new Error(`HTTP ${r.status}`);
       const a = await r.json();
       o.textContent = `${label} → ${a.width} × ${a.height}${a.scale < 0.999 ? ` (${Math.round(100 * a.scale)} %)` : ''}`;
-    } catch (e) { o.textContent = label; }
+    } catch (e) { o.textContent = label; complete = false; }
   }
+  if (!complete && atlasAsked === asked) atlasAsked = -1;   // ask again when the menu reopens
 }
 $('btn-export-glb').onclick = () => { toggleMenu($('export-menu'), false); exportDoc('glb'); };
 $('btn-export-zip').onclick = () => { toggleMenu($('export-menu'), false); exportDoc('zip'); };
