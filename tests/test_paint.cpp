@@ -768,6 +768,43 @@ TEST(Refinement, DotOnAHugeFaceCostsWhatItPaints) {
   EXPECT_LT(other, 40u) << "of " << grey + other;
 }
 
+// The eraser on a huge face of a finely textured model: it needs the texture's own density, and
+// refinement keeps its patch to what the brush covers.
+TEST(Refinement, AnEraserDotOnAHugeTexturedFaceCostsWhatItErases) {
+  Mesh m = tiled_quad(Mesh::Wrap::clamp_to_edge, 1);  // two faces
+  Image tex(1024, 1024);
+  for (int y = 0; y < tex.height; ++y)
+    for (int x = 0; x < tex.width; ++x)
+      tex.at(x, y) = Rgba8{uint8_t(x * 7), uint8_t(y * 5), uint8_t((x ^ y) & 255), 255};
+  m.texture = tex;
+  for (glm::vec2& uv : m.corner_uvs) uv = (uv + 1.0f) / 3.0f;  // the texture once over the quad
+  auto doc = open_document(std::move(m));
+  const int W = 800, H = 600;
+  const Camera cam = look_at_camera({0.1f, 0.05f, 3.0f}, {0.1f, 0.05f, 0.0f}, {0, 1, 0}, 4.0f, W, H, 0.1f, 100.0f);
+  const Image before = doc->render(cam);
+  const glm::vec2 c(400, 300);
+  apply_ok(*doc, stroke(cam, {c}, 6, kRed));
+  StrokeOp erase = stroke(cam, {c}, 12, kBlue);
+  erase.erase = true;
+  const Delta d = apply_ok(*doc, erase);
+  const Image after = doc->render(cam);
+  double se = 0;
+  size_t n = 0;
+  for (int y = 290; y <= 310; ++y)
+    for (int x = 390; x <= 410; ++x) {
+      for (int k = 0; k < 3; ++k) {
+        const double dd = double((&before.at(x, y).r)[k]) - double((&after.at(x, y).r)[k]);
+        se += dd * dd;
+      }
+      n += 3;
+    }
+  const double db = se == 0 ? 99.0 : 10.0 * std::log10(255.0 * 255.0 * double(n) / se);
+  std::printf("eraser dot on a huge textured face: %zu refinements, %zu new texels, %.1f dB, %.1f ms\n", d.refinements.size(),
+              texels_of(d), db, d.times.total);
+  EXPECT_LE(texels_of(d), size_t(512) * 512);
+  EXPECT_GE(db, 35.0);
+}
+
 TEST(Refinement, ReplayUndoAndRedoAcrossRefinedFaces) {
   auto doc = open_document(cube_mesh());
   auto copy = open_document(cube_mesh());

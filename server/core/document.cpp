@@ -965,8 +965,11 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
         if (px * double(kMaxDensity) * double(kMaxDensity) <= options_.refine_min_texels) continue;
         // Texels a patch of the face needs at its detail in this view (one per pixel at least).
         glm::vec2 dens(1.0f);
-        if (!entries_[p.face].detail.empty()) {
-          const glm::vec2 sd = screen_density(entries_[p.face].detail, screen_edges(p.st));
+        // The eraser's patch keeps the imported texture's detail too (below).
+        const Detail kept = erase_imported ? intersect(entries_[p.face].detail, import_entries_[p.face].detail)
+                                           : entries_[p.face].detail;
+        if (!kept.empty()) {
+          const glm::vec2 sd = screen_density(kept, screen_edges(p.st));
           if (sd.x > 0.0f) dens = glm::clamp(sd, glm::vec2(1.0f), glm::vec2(kMaxDensity));
         }
         const double per_px = double(dens.x) * double(dens.y);
