@@ -471,6 +471,7 @@ TEST(Hardness, SoftensTheRimMonotonically) {
 TEST(Mirror, PaintsTheMirrorImageInTheSameDelta) {
   Mesh m;
   add_grid(m, 12, -2.0f, 2.0f, 0.0f);  // symmetric across x = 0
+  m.positions.push_back({9.0f, 0.0f, 0.0f});  // a stray vertex no face uses: it does not move the plane
   auto doc = open_document(std::move(m));
   apply_ok(*doc, DunkOp{kWhite});
   const uint64_t before = doc->state_hash();

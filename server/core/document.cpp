@@ -2,6 +2,7 @@
 #include "state_hash.h"
 
 #include <algorithm>
+#include <limits>
 #include <chrono>
 #include <cmath>
 #include <cstring>
@@ -723,8 +724,13 @@ void Document::restore_where(Delta& d, uint32_t f, const FaceEntry& expect, cons
 // The reflection across the plane of `axis` ('x', 'y', 'z') through the bounding box's centre.
 glm::mat4 Document::mirror_matrix(char mirror) {
   if (!mirror_centre_) {
-    const Bounds b = mesh_bounds(mesh_);
-    mirror_centre_ = (b.lo + b.hi) * 0.5f;
+    // Over the vertices faces use (a file's stray vertices do not move the plane), as a client
+    // computes it from the mesh it draws.
+    glm::vec3 lo(std::numeric_limits<float>::max()), hi(-std::numeric_limits<float>::max());
+    for (const glm::uvec3& f : mesh_.faces)
+      for (int k = 0; k < 3; ++k) lo = glm::min(lo, mesh_.positions[f[k]]), hi = glm::max(hi, mesh_.positions[f[k]]);
+    if (mesh_.faces.empty()) lo = hi = glm::vec3(0.0f);
+    mirror_centre_ = (lo + hi) * 0.5f;
   }
   const int axis = mirror == 'x' ? 0 : mirror == 'y' ? 1 : 2;
   glm::mat4 S(1.0f);
