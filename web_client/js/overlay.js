@@ -63,7 +63,6 @@ void main() {
     // A light checkerboard, the usual picture of "erased": the texture comes back with the result.
     vec2 q = floor(gl_FragCoord.xy / 6.0);
     c = mod(q.x + q.y, 2.0) < 1.0 ? vec3(0.93) : vec3(0.72);
-    a *= 0.75;
   }
   gl_FragColor = vec4(c * a, a);   // premultiplied: composited "over" by the blending
 }`;
