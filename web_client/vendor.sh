@@ -16,3 +16,9 @@ put "$src/LICENSE" "$dst/LICENSE"
 for f in draco_decoder.wasm draco_wasm_wrapper.js; do
   put "$src/examples/jsm/libs/draco/$f" "$dst/examples/jsm/libs/draco/$f"
 done
+# three-mesh-bvh: bounding-volume hierarchies for the client's ray casts (one ES module file).
+bvh=${BVH_DIR:-$here/../node_modules/three-mesh-bvh}
+[ -f "$bvh/build/index.module.js" ] || { echo "vendor.sh: $bvh has no three-mesh-bvh (run npm install)" >&2; exit 1; }
+mkdir -p "$here/vendor/three-mesh-bvh"
+put "$bvh/build/index.module.js" "$here/vendor/three-mesh-bvh/index.module.js"
+put "$bvh/LICENSE" "$here/vendor/three-mesh-bvh/LICENSE"

@@ -17,6 +17,19 @@ export const tests = [
       const box = await canvasBox(page);
       const a = [Math.round(box.width * 0.5), Math.round(box.height * 0.6)], b = [a[0] + 30, a[1] + 4], c = [a[0] + 110, a[1] - 50];
       for (const p of [a, b, c]) check(await page.evaluate(([x, y]) => window.chameleon.hit(x, y), p), `(${p}) is not on the model`);
+      // Ray casts go through a BVH (three-mesh-bvh): the face under each point is brute force's.
+      const rays = await page.evaluate(([w, h]) => {
+        let same = 0, hits = 0;
+        for (let i = 0; i < 400; i++) {
+          const x = w * (0.2 + 0.6 * (i % 20) / 20), y = h * (0.2 + 0.6 * Math.floor(i / 20) / 20);
+          const f = window.chameleon.hitFace(x, y);
+          same += f === window.chameleon.hitFace(x, y, true);
+          hits += f >= 0;
+        }
+        return { same, hits };
+      }, [box.width, box.height]);
+      console.log(`  ray casts: ${rays.same} / 400 hit the same face as brute force (${rays.hits} on the model)`);
+      check(rays.same === 400 && rays.hits > 50, `the BVH ray casts differ from brute force: ${rays.same} / 400 agree`);
       // The hex field sets the colour.
       await page.locator('#hex').fill('#2050e0');
       check((await page.locator('#color').inputValue()) === '#2050e0', 'the hex field did not set the colour');

@@ -839,6 +839,7 @@ async function doPick(p) {
 // ---- boundary edges: the Edges tool (edges.js) -------------------------------------------------
 const edges = new EdgeTool({ model, scene, camera, rig, hitTest, topology, sendOp, toast, reportError, render });
 Object.defineProperty(app, 'markedEdges', { get: () => edges.marked });   // test hook: edges drawn
+Object.defineProperty(app, 'bvhMs', { get: () => model.bvhMs });   // the last BVH build (three-mesh-bvh), ms
 
 // ---- brush cursor ------------------------------------------------------------------------------
 let cursorPos = null;
@@ -1008,6 +1009,12 @@ window.addEventListener('drop', (e) => {
 Object.assign(app, {
   camera: () => rig.wire(),
   hit: (x, y) => !!hitTest(x, y),
+  // The face under a point, through the BVH and (brute force) without it: the two must agree.
+  hitFace: (x, y, brute = false) => {
+    const g = model.mesh && model.mesh.geometry, bt = g && g.boundsTree;
+    if (brute && g) g.boundsTree = null;
+    try { const h = hitTest(x, y); return h ? h.faceIndex : -1; } finally { if (brute && g) g.boundsTree = bt; }
+  },
   turn: (dx, dy) => rig.rotate(rig.width / 2, rig.height / 2, rig.width / 2 + dx, rig.height / 2 + dy),
   setMinify: (on) => { model.material.uniforms.minify.value = on ? 1 : 0; render(); },
   faceAt: (x, y) => { const h = hitTest(x, y); return h ? h.faceIndex : -1; },

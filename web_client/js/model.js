@@ -3,6 +3,15 @@
 // ShaderMaterial sampling the atlas with perspective-correct (u q, v q, q), and a screen-space
 // overlay term that shows strokes in flight on the model's surface only.
 import * as THREE from 'three';
+import { acceleratedRaycast, computeBoundsTree, disposeBoundsTree } from 'three-mesh-bvh';
+
+// Ray casts (picking, the feedback walk's seeds, "paint everything under the brush") go through a
+// bounding-volume hierarchy of the model (three-mesh-bvh): ~6 ms a ray on a 50k-face model and
+// 22 ms on 270k faces by brute force. "indirect" keeps the geometry's own triangle order, so a
+// hit's faceIndex is the document's face.
+THREE.BufferGeometry.prototype.computeBoundsTree = computeBoundsTree;
+THREE.BufferGeometry.prototype.disposeBoundsTree = disposeBoundsTree;
+THREE.Mesh.prototype.raycast = acceleratedRaycast;
 
 const vertexShader = /* glsl */`
 attribute vec3 uvq;
@@ -239,8 +248,11 @@ export class Model {
     this.topoVersion++;
     g.computeBoundingBox();
     g.computeBoundingSphere();
+    const t0 = performance.now();
+    g.computeBoundsTree({ indirect: true });
+    this.bvhMs = performance.now() - t0;
     this.facePatch = keep ? keep.facePatch : new Uint32Array(F).fill(0xffffffff);
-    if (this.mesh) { this.mesh.geometry.dispose(); this.mesh.geometry = g; } else {
+    if (this.mesh) { this.mesh.geometry.disposeBoundsTree(); this.mesh.geometry.dispose(); this.mesh.geometry = g; } else {
       this.mesh = new THREE.Mesh(g, this.material);
       this.mesh.frustumCulled = false;
     }
