@@ -23,8 +23,8 @@ export CHAMELEON_MESH_DIR=${CHAMELEON_MESH_DIR:-$root/../shared/meshes}
 sample=$CHAMELEON_MESH_DIR/bunny-npm-lowres.obj
 [ -f "$sample" ] || fail "no test meshes at $CHAMELEON_MESH_DIR (set CHAMELEON_MESH_DIR)"
 [ -x "${CHROMIUM:-/usr/bin/chromium}" ] || fail "no Chromium at ${CHROMIUM:-/usr/bin/chromium}"
-if [ ! -d node_modules/playwright-core ] || [ ! -d node_modules/three ] || [ ! -d node_modules/pngjs ]; then
-  npm install --no-audit --no-fund >/dev/null 2>&1 || fail "npm install failed (playwright-core, three, pngjs are needed)"
+if [ ! -d node_modules/playwright-core ] || [ ! -d node_modules/three ] || [ ! -d node_modules/pngjs ] || [ ! -d node_modules/three-mesh-bvh ]; then
+  npm install --no-audit --no-fund >/dev/null 2>&1 || fail "npm install failed (playwright-core, three, three-mesh-bvh, pngjs are needed)"
 fi
 web_client/vendor.sh || fail "could not put three.js under web_client/vendor"
 
