@@ -288,13 +288,25 @@ TEST(ServerSession, SnapshotCarriesTheMeshInOrderAndTheState) {
   EXPECT_EQ(a->local_hash(), a->server_hash());
 }
 
+namespace {
+// A fresh bunny document and two painters who have its snapshot.
+struct TwoPainters {
+  std::string id;
+  Mesh mesh;
+  std::unique_ptr<Painter> a, b;
+};
+TwoPainters two_painters_on_a_fresh_bunny() {
+  TwoPainters t{upload(kBunny, "bunny.obj"), load(kBunny), nullptr, nullptr};
+  t.a = Painter::join(t.id);
+  t.b = Painter::join(t.id);
+  t.a->snapshot();
+  t.b->snapshot();
+  return t;
+}
+}  // namespace
+
 TEST(ServerSession, TwoPaintersSeeEachOthersStrokesAndConvergeAndALateJoinerMatches) {
-  const std::string id = upload(kBunny, "bunny.obj");
-  Mesh m = load(kBunny);
-  auto a = Painter::join(id);
-  auto b = Painter::join(id);
-  a->snapshot();
-  b->snapshot();
+  auto [id, m, a, b] = two_painters_on_a_fresh_bunny();
   const int ia = a->op(stroke(m, "front", line({250, 200}, {390, 260}, 40), 12, "#ff0000"));
   const int ib = b->op(stroke(m, "front", line({300, 150}, {330, 330}, 40), 9, "#0000ff"));
   json acka = a->reply_to(ia);
@@ -338,12 +350,7 @@ TEST(ServerSession, TwoPaintersSeeEachOthersStrokesAndConvergeAndALateJoinerMatc
 // The painter's tools through the server: pen pressure, the eraser (stroke and fill) and a
 // mirrored fill from two painters: both see the same state, and each undo is one step.
 TEST(ServerSession, PainterToolsConvergeAndUndoOneStepEach) {
-  const std::string id = upload(kBunny, "bunny.obj");
-  Mesh m = load(kBunny);
-  auto a = Painter::join(id);
-  auto b = Painter::join(id);
-  a->snapshot();
-  b->snapshot();
+  auto [id, m, a, b] = two_painters_on_a_fresh_bunny();
   auto ok = [](Painter& p, const json& op) {
     const json r = p.reply_to(p.op(op));
     EXPECT_EQ(r.value("type", ""), "ack") << r.dump() << " for " << op.dump().substr(0, 200);

@@ -151,10 +151,11 @@ export const tests = [
           if (!near(a, b, 24) && distToPolyline(x + 0.5, y + 0.5, pts) < 8) under.push([x, y]);
         }
       check(under.length > 300, `the stroke changed only ${under.length} pixels`);
-      const psnrAt = (img) => {
+      // PSNR (dB) of img against the textured model over the given pixels.
+      const psnrOver = (img, pixels) => {
         let se = 0;
-        for (const [x, y] of under) { const a = pixel(before, x, y), b = pixel(img, x, y); for (let k = 0; k < 3; k++) se += (a[k] - b[k]) ** 2; }
-        return se === 0 ? 99 : 10 * Math.log10(255 * 255 * 3 * under.length / se);
+        for (const [x, y] of pixels) { const a = pixel(before, x, y), b = pixel(img, x, y); for (let k = 0; k < 3; k++) se += (a[k] - b[k]) ** 2; }
+        return se === 0 ? 99 : 10 * Math.log10(255 * 255 * 3 * pixels.length / se);
       };
       await page.keyboard.press('x');
       check(await page.locator('.tool[data-tool="eraser"]').evaluate((b) => b.classList.contains('active')), 'X does not pick the eraser');
@@ -164,7 +165,7 @@ export const tests = [
       await page.waitForFunction((s) => window.chameleon.seq > s, seq, { timeout: 20000 });
       await settle(page);
       const erased = await shot(page, 'eraser-2-erased');
-      const db = psnrAt(erased);
+      const db = psnrOver(erased, under);
       console.log(`  eraser: ${under.length} painted pixels come back at ${db.toFixed(1)} dB against the imported texture`);
       check(db >= 35, `the eraser brings the texture back at ${db.toFixed(1)} dB`);
       // One undo: the paint is back.
@@ -191,9 +192,7 @@ export const tests = [
       // A fill stops at boundary edges (the dome's panel lines): the clicked panel's part of the
       // stroke is what it takes.
       const cleared = core.filter(([x, y]) => !near(pixel(filled, x, y), hex('#e01010'), 60));
-      let se = 0;
-      for (const [x, y] of cleared) { const a = pixel(before, x, y), b = pixel(filled, x, y); for (let k = 0; k < 3; k++) se += (a[k] - b[k]) ** 2; }
-      const fdb = se === 0 ? 99 : 10 * Math.log10(255 * 255 * 3 * cleared.length / se);
+      const fdb = psnrOver(filled, cleared);
       console.log(`  eraser fill: ${cleared.length} of ${core.length} pixels of the stroke's core cleared, back at ${fdb.toFixed(1)} dB`);
       check(cleared.length >= core.length * 0.3 && fdb >= 35, `the eraser fill brings the texture back at ${fdb.toFixed(1)} dB over ${cleared.length} of ${core.length} pixels`);
       check(page.errors.length === 0, 'page errors: ' + page.errors.join(' | '));
