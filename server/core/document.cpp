@@ -1483,6 +1483,23 @@ uint32_t Document::pick_face(const Camera& camera, glm::vec2 point) const {
 }
 
 namespace {
+// Cells of a w x h grid whose value is `from` and that touch (8-connected) a cell of value 2.
+std::vector<uint32_t> touching_filled(const std::vector<uint8_t>& m, int w, int h, uint8_t from) {
+  std::vector<uint32_t> out;
+  for (int y = 0; y < h; ++y)
+    for (int x = 0; x < w; ++x) {
+      if (m[size_t(y) * size_t(w) + size_t(x)] != from) continue;
+      bool next = false;
+      for (int dy = -1; dy <= 1 && !next; ++dy)
+        for (int dx = -1; dx <= 1 && !next; ++dx) {
+          const int xx = x + dx, yy = y + dy;
+          next = xx >= 0 && yy >= 0 && xx < w && yy < h && m[size_t(yy) * size_t(w) + size_t(xx)] == 2;
+        }
+      if (next) out.push_back(uint32_t(y) * uint32_t(w) + uint32_t(x));
+    }
+  return out;
+}
+
 // Bilinear, texel centres at half integers, edges clamped (how a view samples a patch).
 Rgba8 sample_bilinear(const Image& im, glm::vec2 uv) {
   const float x = uv.x * float(im.width) - 0.5f, y = uv.y * float(im.height) - 0.5f;
@@ -1719,23 +1736,9 @@ std::optional<OpError> Document::apply_fill(const FillOp& op, Delta& d) {
   // (8-connected) a filled one and not of the clicked colour is filled too, once; painted edges
   // are one texel soft, so no fringe of the old paint is left around the region.
   if (op.erase)
-    for (auto& [f, ff] : fills) {
-      if (!ff.filled) continue;
-      const int w = ff.w(), h = ff.y1 - ff.y0;
-      std::vector<uint32_t> rim;
-      for (int y = 0; y < h; ++y)
-        for (int x = 0; x < w; ++x) {
-          if (ff.state[size_t(y) * size_t(w) + size_t(x)] != 1) continue;
-          bool next = false;
-          for (int dy = -1; dy <= 1 && !next; ++dy)
-            for (int dx = -1; dx <= 1 && !next; ++dx) {
-              const int xx = x + dx, yy = y + dy;
-              next = xx >= 0 && yy >= 0 && xx < w && yy < h && ff.state[size_t(yy) * size_t(w) + size_t(xx)] == 2;
-            }
-          if (next) rim.push_back(uint32_t(y) * uint32_t(w) + uint32_t(x));
-        }
-      for (uint32_t i : rim) ff.state[i] = 2, ++ff.filled;
-    }
+    for (auto& [f, ff] : fills)
+      if (ff.filled)
+        for (uint32_t i : touching_filled(ff.state, ff.w(), ff.y1 - ff.y0, 1)) ff.state[i] = 2, ++ff.filled;
   // Every new patch is made before any face changes (an allocation that fails leaves the
   // document as it was); partial copies go in patches of at most max_patch_size² texels each.
   std::vector<uint32_t> order = flat_filled, whole;
@@ -1766,65 +1769,54 @@ std::optional<OpError> Document::apply_fill(const FillOp& op, Delta& d) {
   // face takes its imported entry back, a part of one the imported texture at each texel.
   const bool erase_imported = op.erase && !dunked();
   const Rgba8 colour = op.erase ? base_color() : Rgba8{op.color.r, op.color.g, op.color.b, 255};
-  // The imported colour at the centre of texel (x, y) of face f's current patch.
-  auto imported_at = [&](uint32_t f, int x, int y) {
+  // What a filled texel (x, y) of face f's current patch becomes: the colour, or for the eraser
+  // the imported texture at the centre of that texel on the surface (bilinear). Set up per face.
+  auto fill_of_face = [&](uint32_t f) {
     const FaceEntry& e = entries_[f];
-    const Image& im = patches_.at(e.patch)->image;
-    const glm::vec2 size(float(im.width), float(im.height));
-    const glm::vec2 t0 = e.uv[0] * size, t1 = e.uv[1] * size, t2 = e.uv[2] * size;
-    const glm::vec2 p(float(x) + 0.5f, float(y) + 0.5f);
-    const float den = (t1.x - t0.x) * (t2.y - t0.y) - (t2.x - t0.x) * (t1.y - t0.y);
-    if (std::abs(den) < 1e-12f) return sample_nearest(*patches_.at(import_entries_[f].patch), import_entries_[f].uv[0]);
-    const float l1 = ((p.x - t0.x) * (t2.y - t0.y) - (t2.x - t0.x) * (p.y - t0.y)) / den;
-    const float l2 = ((t1.x - t0.x) * (p.y - t0.y) - (p.x - t0.x) * (t1.y - t0.y)) / den;
-    // Affine in the patch is perspective on the surface (FaceEntry::q): b_k ~ l_k / q_k.
-    glm::vec3 b(std::clamp(1.0f - l1 - l2, 0.0f, 1.0f) / e.q[0], std::clamp(l1, 0.0f, 1.0f) / e.q[1],
-                std::clamp(l2, 0.0f, 1.0f) / e.q[2]);
-    b /= std::max(1e-12f, b.x + b.y + b.z);
     const FaceEntry& be = import_entries_[f];
-    return sample_bilinear(patches_.at(be.patch)->image, be.uv_at(b));
+    const Image& im = patches_.at(e.patch)->image;
+    const Image* base = erase_imported ? &patches_.at(be.patch)->image : nullptr;
+    const glm::vec2 size(float(im.width), float(im.height));
+    const glm::vec2 t0 = e.uv[0] * size, e1 = e.uv[1] * size - t0, e2 = e.uv[2] * size - t0;
+    const float den = e1.x * e2.y - e2.x * e1.y;
+    return [=, &e, &be](int x, int y) {
+      if (!base) return colour;
+      if (std::abs(den) < 1e-12f) return sample_bilinear(*base, be.uv[0]);
+      const glm::vec2 p = glm::vec2(float(x) + 0.5f, float(y) + 0.5f) - t0;
+      const float l1 = (p.x * e2.y - e2.x * p.y) / den, l2 = (e1.x * p.y - p.x * e1.y) / den;
+      // Affine in the patch is perspective on the surface (FaceEntry::q): b_k ~ l_k / q_k.
+      glm::vec3 b(std::clamp(1.0f - l1 - l2, 0.0f, 1.0f) / e.q[0], std::clamp(l1, 0.0f, 1.0f) / e.q[1],
+                  std::clamp(l2, 0.0f, 1.0f) / e.q[2]);
+      b /= std::max(1e-12f, b.x + b.y + b.z);
+      return sample_bilinear(*base, be.uv_at(b));
+    };
   };
   std::vector<std::pair<Image, std::vector<glm::ivec2>>> made;  // per chunk: image, box corners
   for (std::vector<TexelBox>& partial : chunks) {
     if (partial.empty()) continue;
     std::vector<glm::ivec2> at;
     Image img = pack_texel_boxes(partial, at);
-    // Recolour each face's filled texels in its copy.
+    // Recolour each face's filled texels in its copy. Texels just outside the footprint (and the
+    // copy's margin) are read only by filtering at the face's edge, by a client's wider
+    // minification footprint most: next to filled texels they get the fill too (two rings), or a
+    // line of the old colour would show along the face's edges.
     for (size_t i = 0; i < partial.size(); ++i) {
-      const FaceFill& ff = fills.at(partial[i].faces[0]);
-      for (int y = ff.y0; y < ff.y1; ++y)
-        for (int x = ff.x0; x < ff.x1; ++x)
-          if (ff.state[size_t(y - ff.y0) * size_t(ff.w()) + size_t(x - ff.x0)] == 2)
-            img.at(at[i].x + x - partial[i].x0, at[i].y + y - partial[i].y0) =
-                erase_imported ? imported_at(partial[i].faces[0], x, y) : colour;
-      // Texels just outside the footprint (and the copy's margin) are read only by filtering at
-      // the face's edge, by a client's wider minification footprint most: next to filled texels
-      // they get the fill too (the base, for the eraser), or a line of the old paint would show
-      // along the face's edges.
+      const uint32_t f = partial[i].faces[0];
+      const FaceFill& ff = fills.at(f);
+      const auto fill_at = fill_of_face(f);
       const int bx0 = partial[i].x0, by0 = partial[i].y0, bw = partial[i].x1 - bx0, bh = partial[i].y1 - by0;
-      std::vector<uint8_t> mask(size_t(bw) * size_t(bh), 0);  // 2: filled, 1: in the footprint
+      std::vector<uint8_t> mask(size_t(bw) * size_t(bh), 0);  // the copy's box: FaceFill::state's values
       for (int y = ff.y0; y < ff.y1; ++y)
         for (int x = ff.x0; x < ff.x1; ++x)
-          mask[size_t(y - by0) * size_t(bw) + size_t(x - bx0)] = ff.state[size_t(y - ff.y0) * size_t(ff.w()) + size_t(x - ff.x0)] == 2 ? 2 : ff.state[size_t(y - ff.y0) * size_t(ff.w()) + size_t(x - ff.x0)] == 1 ? 1 : 0;
-      for (int ring = 0; ring < 2; ++ring) {
-        std::vector<uint32_t> grow;
-        for (int y = 0; y < bh; ++y)
-          for (int x = 0; x < bw; ++x) {
-            if (mask[size_t(y) * size_t(bw) + size_t(x)] != 0) continue;
-            bool next = false;
-            for (int dy = -1; dy <= 1 && !next; ++dy)
-              for (int dx = -1; dx <= 1 && !next; ++dx) {
-                const int xx = x + dx, yy = y + dy;
-                next = xx >= 0 && yy >= 0 && xx < bw && yy < bh && mask[size_t(yy) * size_t(bw) + size_t(xx)] == 2;
-              }
-            if (next) grow.push_back(uint32_t(y) * uint32_t(bw) + uint32_t(x));
-          }
-        for (uint32_t g : grow) {
-          mask[g] = 2;
-          const int x = bx0 + int(g % uint32_t(bw)), y = by0 + int(g / uint32_t(bw));
-          img.at(at[i].x + x - bx0, at[i].y + y - by0) = erase_imported ? imported_at(partial[i].faces[0], x, y) : colour;
-        }
-      }
+          mask[size_t(y - by0) * size_t(bw) + size_t(x - bx0)] = ff.state[size_t(y - ff.y0) * size_t(ff.w()) + size_t(x - ff.x0)];
+      auto paint = [&](uint32_t cell) {
+        const int cx = int(cell % uint32_t(bw)), cy = int(cell / uint32_t(bw));
+        img.at(at[i].x + cx, at[i].y + cy) = fill_at(bx0 + cx, by0 + cy);
+      };
+      for (uint32_t cell = 0; cell < mask.size(); ++cell)
+        if (mask[cell] == 2) paint(cell);
+      for (int ring = 0; ring < 2; ++ring)
+        for (uint32_t cell : touching_filled(mask, bw, bh, 0)) mask[cell] = 2, paint(cell);
     }
     made.emplace_back(std::move(img), std::move(at));
   }

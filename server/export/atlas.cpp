@@ -426,6 +426,13 @@ std::variant<Atlas, std::string> build_atlas(const ExportInput& in, const Export
   atlas.rect_count = sources.size();
   atlas.colour_count = colours.size();
   const int W = std::max(1, packed.width), H = std::max(1, packed.height);
+  atlas.width = W, atlas.height = H;
+  if (opts.layout_only) {
+    for (const auto& c : content) atlas.content_texels += size_t(c.w) * size_t(c.h);
+    atlas.content_texels += colours.size();
+    atlas.efficiency = double(atlas.content_texels) / (double(W) * H);
+    return atlas;
+  }
   atlas.image = Image(W, H, Rgba8{0, 0, 0, 0});
   auto put = [&](int x, int y, Rgba8 c) {
     if (x >= 0 && y >= 0 && x < W && y < H) atlas.image.at(x, y) = c;

@@ -77,6 +77,9 @@ struct ExportOptions {
   pack::Method method = pack::Method::MaxRects;
   int png_level = 6;          // zlib level of the atlas PNG
   bool split_patches = true;  // trim each patch into several rectangles (false: one box per patch)
+  // Only the layout's size and figures (width, height, scale, counts, efficiency): no pixels, no
+  // items, no UVs. What an export at these options would get, for a fraction of its work.
+  bool layout_only = false;
 };
 
 // Where one rectangle of a patch (or the colour block) went.
@@ -89,7 +92,8 @@ struct AtlasItem {
 };
 
 struct Atlas {
-  Image image;
+  Image image;               // empty with ExportOptions::layout_only
+  int width = 0, height = 0;  // the atlas's size (the image's, when it has one)
   std::vector<std::array<glm::vec2, 3>> uvs;  // per face, into image, v = 0 at the top row
   double efficiency = 0;     // content texels / (width * height)
   double scale = 1;          // texel scale applied to the patches (< 1 when over max_size)

@@ -60,12 +60,13 @@ std::variant<std::string, ServiceError> export_package(const ExportInput& in, co
   try {
     ExportOptions eo;
     if (max_size > 0) eo.max_size = max_size;
+    eo.layout_only = format == "atlas";
     auto atlas = build_atlas(in, eo);
     if (auto* e = std::get_if<std::string>(&atlas)) return ServiceError{ErrorCode::export_failed, *e};
     const Atlas& a = std::get<Atlas>(atlas);
     if (format == "glb") return encode_glb(in, a, eo);
     if (format == "atlas")  // what an export at this size gets (PROTOCOL.md §9.1)
-      return nlohmann::json{{"width", a.image.width}, {"height", a.image.height}, {"max_size", eo.max_size},
+      return nlohmann::json{{"width", a.width}, {"height", a.height}, {"max_size", eo.max_size},
                             {"scale", a.scale}, {"patches", a.patch_count}, {"efficiency", a.efficiency}}
           .dump();
     ObjFiles files = encode_obj(in, a, "model", eo);
