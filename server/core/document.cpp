@@ -1335,17 +1335,18 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
       if (fresh) list.push_back({patches_.at(e.patch), {}});
       append_corners(list[it->second].corners, mesh_, f, e);
     };
-    auto add = [&](std::unordered_map<PatchId, size_t>& idx, std::vector<RenderBatch>& list, uint32_t f) {
-      add_entry(idx, list, f, entries_[f]);
-      if (!erase_imported) return;
-      const bool is_ring = &list == &ring;
-      add_entry(is_ring ? base_ring_batch : base_face_batch, is_ring ? base_ring : base_own, f, import_entries_[f]);
+    // A face (or, ring = true, a neighbour for the gutter), from its entry now and, for the
+    // eraser, from its imported entry.
+    auto add = [&](bool is_ring, uint32_t f) {
+      add_entry(is_ring ? ring_batch : face_batch, is_ring ? ring : own, f, entries_[f]);
+      if (erase_imported)
+        add_entry(is_ring ? base_ring_batch : base_face_batch, is_ring ? base_ring : base_own, f, import_entries_[f]);
     };
     const uint32_t ring_stamp = next_stamp();
     for (uint32_t i : plan.members) stamp_[painted[i].face] = ring_stamp;
     for (uint32_t i : plan.members) {
       const uint32_t f = painted[i].face;
-      add(face_batch, own, f);
+      add(false, f);
       for (int k = 0; k < 3; ++k) {
         const uint32_t n = topology_.raw_neighbour(f, k);
         if (n == kNoFace || stamp_[n] == ring_stamp) continue;
@@ -1356,7 +1357,7 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
         ScreenTri st;
         if (project_face(mesh_, n, vp, cam.width, cam.height, st) && st.front() == painted[i].st.front() &&
             !uv_seam(f, k, n))
-          add(ring_batch, ring, n);
+          add(true, n);
       }
     }
     if (erase_imported) {

@@ -177,10 +177,10 @@ export class Overlay {
       // 2. Composited over what is drawn already, with its colour and opacity.
       // The colour as sent (no colour management: the atlas holds sRGB bytes as they are).
       // The eraser shows what it brings back: the base colour when that is one colour.
-      const shownColor = s.erase ? (s.eraser && s.eraser[0] === '#' ? s.eraser : '#ffffff') : s.color;
-      const hex = parseInt(shownColor.slice(1), 16);
+      const flatBase = s.erase && typeof s.eraser === 'string' && s.eraser[0] === '#';
+      const hex = parseInt((s.erase ? (flatBase ? s.eraser : '#ffffff') : s.color).slice(1), 16);
       this.compMaterial.uniforms.color.value.set((hex >> 16 & 255) / 255, (hex >> 8 & 255) / 255, (hex & 255) / 255);
-      this.compMaterial.uniforms.checker.value = s.erase && !(s.eraser && s.eraser[0] === '#') ? 1 : 0;
+      this.compMaterial.uniforms.checker.value = s.erase && !flatBase ? 1 : 0;
       this.compMaterial.uniforms.opacity.value = s.opacity;
       r.setRenderTarget(this.target);
       this.scene.add(this.quad);
