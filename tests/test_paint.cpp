@@ -698,6 +698,25 @@ TEST(ImportedTexture, RepeatingSamplersTileAsTheFileSays) {
         }
       EXPECT_EQ(changed_far, 0u) << "of " << far;
       EXPECT_TRUE(same_rgb(after.at(int(c.x), int(c.y)), Rgba8{255, 0, 0, 255}, 8));
+
+      // The eraser over the dot brings the tiled texture back, as the file's sampler shows it.
+      StrokeOp erase = stroke(cam, {c}, 14, Rgba8{0, 0, 255, 255});
+      erase.erase = true;
+      apply_ok(*doc, erase);
+      const Image erased = doc->render(cam);
+      double ese = 0;
+      size_t en = 0;
+      for (int y = int(c.y) - 10; y <= int(c.y) + 10; ++y)
+        for (int x = int(c.x) - 10; x <= int(c.x) + 10; ++x) {
+          for (int k = 0; k < 3; ++k) {
+            const double dd = double((&erased.at(x, y).r)[k]) - double((&live.at(x, y).r)[k]);
+            ese += dd * dd;
+          }
+          en += 3;
+        }
+      const double edb = ese == 0 ? 99.0 : 10.0 * std::log10(255.0 * 255.0 * double(en) / ese);
+      std::printf("  erased: %.1f dB against the imported look around the dot\n", edb);
+      EXPECT_GE(edb, 35.0);
     }
 }
 
