@@ -1,5 +1,7 @@
 // `chameleon serve`: the paint server (server/net, PROTOCOL.md §9).
 #ifdef CHAMELEON_HAVE_NET
+#include <unistd.h>
+
 #include <csignal>
 #include <cstdio>
 #include <cstdlib>
@@ -26,6 +28,15 @@ Options:
   --data DIR         keep documents in DIR/chameleon.db (SQLite: mesh, name, patches, operation
                      log, user tokens) and restore them at start; a damaged database stops the
                      server with the reason (exit 1)
+  --data postgres://USER@HOST:PORT/DB
+                     share documents with other servers (PROTOCOL.md section 9.10): rows in
+                     PostgreSQL, patch PNGs in --blobs; a document is loaded when first asked
+                     for, by one server at a time (an epoch fences the others), and its clients
+                     are closed with "moved" (4307) when another server takes it over
+  --blobs DIR        with postgres://: the folder every server keeps patch PNGs in
+  --server-name S    this server in PostgreSQL's ownership rows (default HOST:PID)
+  --lease-ms N       with postgres://: how often this server checks that it still owns its
+                     documents, ms (default 1000)
   --sync full|normal SQLite synchronous mode of --data (default full: an operation is
                      acknowledged once it survives a power loss; normal: once it survives a crash
                      of the server)
@@ -100,6 +111,12 @@ int serve_main(int argc, char** argv) {
       o.port = uint16_t(number(0, 65535));
     } else if (a == "--data") {
       o.hub.data_dir = value();
+    } else if (a == "--blobs") {
+      o.hub.blobs = value();
+    } else if (a == "--server-name") {
+      o.hub.server_name = value();
+    } else if (a == "--lease-ms") {
+      o.hub.lease_check_ms = int(number(50, 600000));
     } else if (a == "--sync") {
       const std::string v = value();
       if (v != "full" && v != "normal") {
@@ -132,6 +149,11 @@ int serve_main(int argc, char** argv) {
     }
   }
   if (!web_given) o.web_root = default_web_root(argv[0]);
+  if (o.hub.server_name.empty()) {
+    char host[256] = {};
+    gethostname(host, sizeof host - 1);
+    o.hub.server_name = std::string(host) + ":" + std::to_string(getpid());
+  }
 
   std::string error;
   auto server = net::Server::create(o, &error);

@@ -290,11 +290,12 @@ void DocHost::enforce_history_memory() {
 void DocHost::join(uint32_t client, uint32_t user) {
   check_gl_thread();
   if (!doc_) {
-    // The document was deleted between the join and now: say so rather than leave the client
-    // waiting for a snapshot that will never come.
+    // The document was deleted (or moved to another server) between the join and now: say so
+    // rather than leave the client waiting for a snapshot that will never come.
+    const bool moved = moved_away.load();
     auto s = std::make_shared<Slot>();
-    s->outs.push_back({Out::One, client, text_frame(dump({{"type", "closed"}, {"reason", "deleted"}}))});
-    s->outs.push_back({Out::CloseAll, 0, nullptr, 4410, "document deleted"});
+    s->outs.push_back({Out::One, client, text_frame(dump({{"type", "closed"}, {"reason", moved ? "moved" : "deleted"}}))});
+    s->outs.push_back({Out::CloseAll, 0, nullptr, uint16_t(moved ? 4307 : 4410), moved ? "document moved" : "document deleted"});
     push_slot(s, {}, false);
     return;
   }
@@ -401,7 +402,8 @@ void DocHost::op(uint32_t client, uint32_t user, json id, Operation op, std::chr
   const bool durable = ctx_.persistence && stored_;
   push_slot(s, std::move(encode), durable);
   if (durable)
-    ctx_.persistence->append(id_, std::make_shared<const Delta>(delta), [self = shared_from_this(), s] { self->outbox_.settle(*s); });
+    ctx_.persistence->append(id_, epoch_.load(), std::make_shared<const Delta>(delta),
+                             [self = shared_from_this(), s] { self->outbox_.settle(*s); });
   enforce_history_memory();
   collect_now_and_then();
 }
@@ -413,7 +415,11 @@ void DocHost::op(uint32_t client, uint32_t user, json id, Operation op, std::chr
 void DocHost::collect_now_and_then() {
   if (++ops_since_collect_ < std::max<size_t>(1, ctx_.options->collect_every_ops)) return;
   ops_since_collect_ = 0;
-  if (ctx_.persistence && stored_) ctx_.persistence->compact(id_, store::plan_compaction(*doc_));
+  if (ctx_.persistence && stored_) {
+    store::CompactionPlan plan = store::plan_compaction(*doc_);
+    plan.epoch = epoch_.load();
+    ctx_.persistence->compact(id_, std::move(plan));
+  }
   const std::vector<PatchId> gone = doc_->collect_garbage();
   std::lock_guard<std::mutex> lk(frames_mu_);
   for (PatchId p : gone) {
@@ -508,6 +514,14 @@ void DocHost::remove() {
       std::string why;
       if (!st.remove_document(id, &why)) std::fprintf(stderr, "chameleon serve: store: %s\n", why.c_str());
     });
+}
+
+void DocHost::move_away() {
+  check_gl_thread();
+  moved_away = true;
+  // Not through the ordered slots: those after a fenced append wait on a commit that never comes.
+  outbox_.abandon(text_frame(dump({{"type", "closed"}, {"reason", "moved"}})), 4307, "document moved");
+  close();
 }
 
 std::function<void()> DocHost::export_copy(ExportJob job) {

@@ -73,6 +73,10 @@ class DocHost : public std::enable_shared_from_this<DocHost> {
   void note_client_left(uint32_t client);
 
   std::atomic<bool> deleted{false};
+  // Shared store: the epoch this server holds the document under (PROTOCOL.md §9.10).
+  uint64_t epoch() const { return epoch_.load(); }
+  void set_epoch(uint64_t e) { epoch_.store(e); }
+  std::atomic<bool> moved_away{false};
 
   // ---- GL thread only ------------------------------------------------------------------------
   // A new document (uploaded or the sample); `stored` when it is kept in the store.
@@ -91,6 +95,9 @@ class DocHost : public std::enable_shared_from_this<DocHost> {
   static constexpr std::chrono::seconds kGestureIdle{5};
   // Tells the clients, closes them (4410) and drops the document (and its stored copy).
   void remove();
+  // Another server owns the document now: tells the clients "moved", closes them (4307) and
+  // drops the document here (its stored copy stays: the new owner has it).
+  void move_away();
   // The state an export needs, copied (entries by value, patches by shared pointer): the
   // callback gets an input that stays valid while it runs, off the GL thread.
   using ExportJob = std::function<void(const ExportInput&)>;
@@ -128,7 +135,7 @@ class DocHost : public std::enable_shared_from_this<DocHost> {
   std::shared_ptr<const Mesh> mesh_;
   std::shared_ptr<const std::string> draco_;
   uint32_t faces_ = 0, vertices_ = 0;
-  std::atomic<uint64_t> seq_{0};
+  std::atomic<uint64_t> seq_{0}, epoch_{1};
   std::atomic<size_t> live_patches_{0}, pending_ops_{0};
   Outbox outbox_;
 

@@ -1,6 +1,7 @@
 #include "hub.h"
 
 #include <chrono>
+#include <condition_variable>
 #include <cstdio>
 #include <filesystem>
 #include <future>
@@ -63,6 +64,97 @@ struct Hub::Impl {
 
   std::mutex docs_mu;
   std::unordered_map<std::string, HostPtr> docs;
+
+  // Shared store (PROTOCOL.md §9.10): documents load on first use, one at a time; the lease
+  // thread checks the epochs of the ones held here.
+  std::mutex load_mu;
+  std::thread lease_thread;
+  std::mutex lease_mu;
+  std::condition_variable lease_cv;
+  bool stopping = false;
+
+  // GL thread: a host for a document rebuilt from the store; empty + *error when it cannot be.
+  HostPtr restored_host(const store::StoredDocument& sd, uint64_t epoch, std::string* error) {
+    auto r = store::restore_document(sd, *renderer);
+    if (auto* e = std::get_if<std::string>(&r)) {
+      *error = *e;
+      return nullptr;
+    }
+    auto doc = std::move(std::get<std::unique_ptr<Document>>(r));
+    auto d = std::make_shared<DocHost>(context, sd.record.id, sd.record.name, sd.record.mesh_name, false);
+    d->load_settings(sd.record.settings);
+    d->set_epoch(epoch);
+    auto mesh = std::make_shared<const Mesh>(doc->base_mesh());  // refinements go as records
+    std::string derr;
+    d->set_mesh(mesh, std::make_shared<const std::string>(encode_draco(*mesh, 16, &derr)));
+    d->restore(std::move(doc), sd);
+    return d;
+  }
+
+  // The document held here, or (shared store) taken over and loaded from the store now.
+  HostPtr find_or_load(const std::string& id) {
+    if (HostPtr d = find(id)) return d;
+    if (!persistence || !persistence->shared() || id.empty() || id == "sample") return nullptr;
+    std::lock_guard<std::mutex> one(load_mu);
+    if (HostPtr d = find(id)) return d;
+    std::string why;
+    auto got = persistence->acquire(id, &why);
+    if (!got) {
+      if (!why.empty()) std::fprintf(stderr, "chameleon serve: store: %s\n", why.c_str());
+      return nullptr;
+    }
+    std::promise<HostPtr> made;
+    auto f = made.get_future();
+    gl.push([this, &got, &made, &why] { made.set_value(restored_host(got->doc, got->epoch, &why)); });
+    HostPtr d = f.get();
+    if (!d) {
+      std::fprintf(stderr, "chameleon serve: %s: %s\n", persistence->path().c_str(), why.c_str());
+      return nullptr;
+    }
+    std::lock_guard<std::mutex> lk(docs_mu);
+    docs[d->id()] = d;
+    return d;
+  }
+
+  // Another server took `id` over (its epoch is past `epoch`, or the document is gone): its
+  // clients here are told "moved" and the document leaves this server.
+  void moved(const std::string& id, uint64_t epoch) {
+    HostPtr d;
+    {
+      std::lock_guard<std::mutex> lk(docs_mu);
+      auto it = docs.find(id);
+      if (it == docs.end() || it->second->epoch() != epoch) return;
+      d = it->second;
+      docs.erase(it);
+    }
+    gl.push([d] { d->move_away(); });
+  }
+
+  // Every lease_check_ms: compares the epochs of the documents held here with the store's.
+  void check_leases(int every_ms) {
+    std::unique_lock<std::mutex> lk(lease_mu);
+    while (!lease_cv.wait_for(lk, std::chrono::milliseconds(every_ms), [this] { return stopping; })) {
+      std::vector<std::pair<std::string, uint64_t>> mine;
+      {
+        std::lock_guard<std::mutex> dl(docs_mu);
+        for (auto& [id, d] : docs)
+          if (d->stored()) mine.emplace_back(id, d->epoch());
+      }
+      if (mine.empty()) continue;
+      persistence->later([this, mine = std::move(mine)](store::Store& st) {
+        std::vector<std::string> ids;
+        for (auto& m : mine) ids.push_back(m.first);
+        std::string why;
+        auto now = st.epochs(ids, &why);
+        if (!now) return (void)std::fprintf(stderr, "chameleon serve: lease check: %s\n", why.c_str());
+        std::unordered_map<std::string, uint64_t> have(now->begin(), now->end());
+        for (auto& [id, epoch] : mine) {
+          auto it = have.find(id);
+          if (it == have.end() || it->second != epoch) moved(id, epoch);
+        }
+      });
+    }
+  }
 
   HostPtr find(const std::string& id) {
     std::lock_guard<std::mutex> lk(docs_mu);
@@ -163,12 +255,21 @@ std::unique_ptr<Hub> Hub::create(HubOptions options, RendererFactory make_render
     std::string why;
     store::StoreOptions so;
     so.synchronous_full = hub->options_.store_synchronous_full;
+    so.blobs = hub->options_.blobs;
+    so.owner = hub->options_.server_name;
     impl->persistence = Persistence::open(hub->options_.data_dir, so, &why);
     if (!impl->persistence) {
       if (error) *error = "--data " + hub->options_.data_dir + ": " + why;
       return nullptr;  // ~Hub stops the threads
     }
     impl->context.persistence = impl->persistence.get();
+    if (impl->persistence->shared()) {
+      // Nothing is loaded now: a document is taken over when it is first asked for.
+      impl->persistence->on_fenced([impl](const std::string& id, uint64_t epoch) { impl->moved(id, epoch); });
+      const int every = std::max(50, hub->options_.lease_check_ms);
+      impl->lease_thread = std::thread([impl, every] { impl->check_leases(every); });
+      return hub;
+    }
     auto all = impl->persistence->load_all(&why);
     if (!all) {
       if (error) *error = "--data " + hub->options_.data_dir + ": " + why;
@@ -178,19 +279,10 @@ std::unique_ptr<Hub> Hub::create(HubOptions options, RendererFactory make_render
     auto restored = done.get_future();
     impl->gl.push([impl, all = std::move(*all), &done]() mutable {
       for (store::StoredDocument& sd : all) {
-        auto r = store::restore_document(sd, *impl->renderer);
-        if (auto* e = std::get_if<std::string>(&r)) {
-          // Never a silently missing document: the server does not start.
-          done.set_value(impl->persistence->path() + ": " + *e);
-          return;
-        }
-        auto doc = std::move(std::get<std::unique_ptr<Document>>(r));
-        auto d = std::make_shared<DocHost>(impl->context, sd.record.id, sd.record.name, sd.record.mesh_name, false);
-        d->load_settings(sd.record.settings);
-        auto mesh = std::make_shared<const Mesh>(doc->base_mesh());  // refinements go as records
-        std::string derr;
-        d->set_mesh(mesh, std::make_shared<const std::string>(encode_draco(*mesh, 16, &derr)));
-        d->restore(std::move(doc), sd);
+        std::string e;
+        HostPtr d = impl->restored_host(sd, 1, &e);
+        // Never a silently missing document: the server does not start.
+        if (!d) return done.set_value(impl->persistence->path() + ": " + e);
         std::lock_guard<std::mutex> lk(impl->docs_mu);
         impl->docs[d->id()] = d;
       }
@@ -206,6 +298,14 @@ std::unique_ptr<Hub> Hub::create(HubOptions options, RendererFactory make_render
 
 Hub::~Hub() {
   Impl* impl = impl_.get();
+  if (impl->lease_thread.joinable()) {
+    {
+      std::lock_guard<std::mutex> lk(impl->lease_mu);
+      impl->stopping = true;
+    }
+    impl->lease_cv.notify_all();
+    impl->lease_thread.join();
+  }
   std::vector<HostPtr> docs;
   {
     std::lock_guard<std::mutex> lk(impl->docs_mu);
@@ -311,7 +411,7 @@ std::variant<DocInfo, ServiceError> Hub::create_document_from_file(const std::st
 }
 
 std::optional<DocInfo> Hub::info(const std::string& id) {
-  HostPtr d = impl_->find(id);
+  HostPtr d = impl_->find_or_load(id);
   if (!d) return std::nullopt;
   DocInfo i;
   i.id = d->id();
@@ -325,7 +425,7 @@ std::optional<DocInfo> Hub::info(const std::string& id) {
 }
 
 std::optional<DocInfo> Hub::rename(const std::string& id, std::string name) {
-  HostPtr d = impl_->find(id);
+  HostPtr d = impl_->find_or_load(id);
   if (!d) return std::nullopt;
   d->set_name(name);
   impl_->gl.push([d, name] { d->renamed(0, nullptr, name); });
@@ -333,6 +433,7 @@ std::optional<DocInfo> Hub::rename(const std::string& id, std::string name) {
 }
 
 std::optional<ServiceError> Hub::remove(const std::string& id) {
+  impl_->find_or_load(id);  // a shared store's document is taken over to be removed
   HostPtr d;
   {
     std::lock_guard<std::mutex> lk(impl_->docs_mu);
@@ -351,7 +452,7 @@ bool Hub::export_available() { return service::export_available(); }
 
 void Hub::export_document(const std::string& id, const std::string& format, ExportDone done, int max_size) {
   if (!export_available()) return done(ServiceError{ErrorCode::not_implemented, "this build has no exporter"});
-  HostPtr d = impl_->find(id);
+  HostPtr d = impl_->find_or_load(id);
   if (!d) return done(ServiceError{ErrorCode::not_found, "no such document"});
   Impl* impl = impl_.get();
   if (!impl->bulk->reserve())
@@ -369,7 +470,7 @@ void Hub::export_document(const std::string& id, const std::string& format, Expo
 }
 
 std::shared_ptr<Channel> Hub::join(const std::string& id, const std::string& user_token, PeerPtr peer) {
-  HostPtr d = impl_->find(id);
+  HostPtr d = impl_->find_or_load(id);
   if (!d) return nullptr;
   const uint32_t user = d->user_for(user_token);
   const uint32_t client = d->outbox().add_client(std::move(peer), user);

@@ -27,7 +27,10 @@ struct HubOptions {
   int workers = 2;       // PNG / Draco encoders
   int png_level = 1;     // zlib level of streamed patches
   int faces_level = 6;   // zlib level of packed FACES (PROTOCOL.md §9.3); 0: FACES go plain
-  std::string data_dir;  // empty: memory only; else DIR/chameleon.db (server/store)
+  std::string data_dir;  // empty: memory only; DIR: DIR/chameleon.db; postgres://...: shared (server/store)
+  std::string blobs;        // with postgres://: the blob store (a folder every server shares)
+  std::string server_name;  // this server in the ownership rows (default: host name + pid)
+  int lease_check_ms = 1000;  // shared store: how often owners check their documents' epochs
   size_t collect_every_ops = 500;  // per document: collect unreachable patches (+ compact the store)
   bool store_synchronous_full = true;  // false: synchronous=NORMAL (a power loss may drop the
                                        // last acknowledged operations; a process crash does not)

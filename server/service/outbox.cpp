@@ -78,6 +78,20 @@ void Outbox::close_all(uint16_t code, const std::string& reason) {
   for (const PeerPtr& p : to) p->close(code, reason);
 }
 
+void Outbox::abandon(FramePtr last, uint16_t code, const std::string& reason) {
+  std::vector<PeerPtr> to;
+  {
+    std::lock_guard<std::mutex> lk(mu_);
+    for (auto& [id, c] : clients_) to.push_back(c.peer);
+    slots_.clear();  // what waits on a commit that will never come goes nowhere
+    idle_.notify_all();
+  }
+  for (const PeerPtr& p : to) {
+    p->send(last);
+    p->close(code, reason);
+  }
+}
+
 void Outbox::clear() {
   std::lock_guard<std::mutex> lk(mu_);
   clients_.clear();

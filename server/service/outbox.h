@@ -60,6 +60,9 @@ class Outbox {
   void send_now(uint32_t client, FramePtr frame);
   // Closes every connection (server shutdown).
   void close_all(uint16_t code, const std::string& reason);
+  // The document has gone elsewhere (PROTOCOL.md §9.10): every client gets `last` now, out of
+  // order, and is closed; slots still waiting (on commits that will never come) are dropped.
+  void abandon(FramePtr last, uint16_t code, const std::string& reason);
   // Forgets clients and slots (after close_all, at shutdown: breaks the peer <-> document cycle).
   void clear();
   size_t client_count() const;

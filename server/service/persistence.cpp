@@ -7,13 +7,11 @@
 
 namespace chameleon::service {
 
-std::unique_ptr<Persistence> Persistence::open(const std::string& data_dir, const store::StoreOptions& options,
+std::unique_ptr<Persistence> Persistence::open(const std::string& location, const store::StoreOptions& options,
                                                std::string* error) {
-  std::error_code ec;
-  std::filesystem::create_directories(data_dir, ec);
   std::unique_ptr<Persistence> p(new Persistence());
   std::string why;
-  p->store_ = store::Store::open(data_dir, options, &why);
+  p->store_ = store::Store::open(location, options, &why);
   if (!p->store_) {
     if (error) *error = why;
     return nullptr;
@@ -35,10 +33,20 @@ void Persistence::later(std::function<void(store::Store&)> f) {
   queue_.push([this, f = std::move(f)] { f(*store_); });
 }
 
-void Persistence::append(std::string doc_id, std::shared_ptr<const Delta> delta, std::function<void()> committed) {
-  queue_.push([this, doc_id = std::move(doc_id), delta = std::move(delta), committed = std::move(committed)] {
+void Persistence::append(std::string doc_id, uint64_t epoch, std::shared_ptr<const Delta> delta,
+                         std::function<void()> committed) {
+  queue_.push([this, doc_id = std::move(doc_id), epoch, delta = std::move(delta), committed = std::move(committed)] {
     std::string why;
-    if (!store_->append(doc_id, *delta, &why)) {
+    const store::AppendResult r = store_->append(doc_id, store_->shared() ? epoch : 0, *delta, &why);
+    if (r == store::AppendResult::fenced && fenced_) {
+      // Not an error of this server: the document moved. Nothing of it was written, sent or
+      // acknowledged; its clients are closed with "moved" and reconnect to the new owner.
+      std::fprintf(stderr, "chameleon serve: %s moved to another server (%s); closing it here\n", doc_id.c_str(),
+                   why.c_str());
+      fenced_(doc_id, epoch);
+      return;
+    }
+    if (r != store::AppendResult::ok) {
       std::fprintf(stderr, "chameleon serve: store: %s: seq %llu: %s; stopping (nothing that is not stored was sent)\n",
                    doc_id.c_str(), static_cast<unsigned long long>(delta->seq), why.c_str());
       std::fflush(stderr);
@@ -54,6 +62,26 @@ void Persistence::compact(std::string doc_id, store::CompactionPlan plan) {
     if (!store_->collect_and_compact(doc_id, plan, &why))
       std::fprintf(stderr, "chameleon serve: store: compact %s: %s\n", doc_id.c_str(), why.c_str());
   });
+}
+
+std::optional<Persistence::Acquired> Persistence::acquire(const std::string& doc_id, std::string* error) {
+  std::promise<std::optional<Acquired>> done;
+  auto f = done.get_future();
+  queue_.push([&] {
+    std::string why;
+    auto epoch = store_->acquire(doc_id, &why);
+    if (!epoch) {
+      if (error) *error = why;
+      return done.set_value(std::nullopt);
+    }
+    auto sd = store_->load(doc_id, &why);
+    if (!sd) {
+      if (error) *error = why;
+      return done.set_value(std::nullopt);
+    }
+    done.set_value(Acquired{*epoch, std::move(*sd)});
+  });
+  return f.get();
 }
 
 void Persistence::barrier() {

@@ -18,14 +18,27 @@ namespace chameleon::service {
 
 class Persistence {
  public:
-  // Opens (or creates) DIR/chameleon.db and starts the store thread; null + *error on failure.
-  static std::unique_ptr<Persistence> open(const std::string& data_dir, const store::StoreOptions& options,
+  // Opens (or creates) DIR/chameleon.db, or the postgres:// store, and starts the store thread;
+  // null + *error on failure.
+  static std::unique_ptr<Persistence> open(const std::string& location, const store::StoreOptions& options,
                                            std::string* error);
   ~Persistence();  // finishes every queued write
   Persistence(const Persistence&) = delete;
   Persistence& operator=(const Persistence&) = delete;
 
   const std::string& path() const { return store_->path(); }
+  // Several servers share the store: documents load on first use, appends are fenced.
+  bool shared() const { return store_->shared(); }
+  // Called (on the store thread) when an append of `doc_id` under `epoch` was fenced: another
+  // server owns the document now. Without one a fenced append stops the process like a failure.
+  void on_fenced(std::function<void(const std::string& doc_id, uint64_t epoch)> f) { fenced_ = std::move(f); }
+  // Takes the document over and loads it (blocks the caller; behind every write queued so far).
+  struct Acquired {
+    uint64_t epoch = 0;
+    store::StoredDocument doc;
+  };
+  // nullopt with *error empty: no such document.
+  std::optional<Acquired> acquire(const std::string& doc_id, std::string* error);
   // Every stored document (at start, before any write is queued).
   std::optional<std::vector<store::StoredDocument>> load_all(std::string* error);
 
@@ -34,7 +47,8 @@ class Persistence {
   // The delta and its new patches in one transaction, then `committed` (on the store thread).
   // An append that fails stops the process: memory would be ahead of the database, and the
   // operation was neither sent nor acknowledged; a restart comes back at the last commit.
-  void append(std::string doc_id, std::shared_ptr<const Delta> delta, std::function<void()> committed);
+  // `epoch`: the owner's (0 in a store that is not shared).
+  void append(std::string doc_id, uint64_t epoch, std::shared_ptr<const Delta> delta, std::function<void()> committed);
   // Collect + compact from a plan (queued behind the appends up to plan.seq).
   void compact(std::string doc_id, store::CompactionPlan plan);
   // A committed patch, read back once every write queued so far is done (blocks the caller).
@@ -45,6 +59,7 @@ class Persistence {
  private:
   Persistence() = default;
   std::unique_ptr<store::Store> store_;
+  std::function<void(const std::string&, uint64_t)> fenced_;
   TaskQueue queue_;
   std::thread thread_;
 };

@@ -8,12 +8,14 @@
 #include <cstring>
 #include <filesystem>
 #include <fstream>
+#include <mutex>
 #include <unordered_map>
 #include <unordered_set>
 
 #include <nlohmann/json.hpp>
 
 #include "png_codec.h"
+#include "store_rows.h"
 
 namespace chameleon::store {
 
@@ -264,6 +266,155 @@ void simulate_stacks(const Document& doc, std::unordered_set<uint64_t>& held) {
 
 // ---------------------------------------------------------------------------------------------
 
+namespace rows {
+
+DeltaRow encode(const Delta& d) {
+  DeltaRow r;
+  r.seq = d.seq;
+  r.user = int64_t(d.user);
+  r.op = std::string(op_name(d.op));
+  if (d.target_seq) r.target_seq = int64_t(*d.target_seq);
+  r.new_patches = encode_ids(d.new_patches);
+  // `before` of a face is what the state held just before the delta, so restore_document()
+  // rebuilds it while replaying; it is stored only if a face appears twice in one delta.
+  bool dup = false;
+  for (size_t i = 1; i < d.faces.size() && !dup; ++i) dup = d.faces[i].face == d.faces[i - 1].face;
+  r.faces = encode_faces(d.faces, dup);
+  r.nfaces = int64_t(d.faces.size());
+  r.boundaries = encode_boundaries(d.boundaries);
+  if (d.base_before) r.base_before = int64_t(pack(*d.base_before));
+  if (d.base_after) r.base_after = int64_t(pack(*d.base_after));
+  r.total_ms = d.times.total;
+  if (!d.refinements.empty()) r.refinements = encode_refinements(d.refinements);
+  if (d.gesture) r.gesture = int64_t(d.gesture);
+  if (!d.targets.empty()) {
+    std::string t;
+    for (uint64_t v : d.targets) t.append(reinterpret_cast<const char*>(&v), 8);
+    r.targets = std::move(t);
+  }
+  return r;
+}
+
+bool decode(const DeltaRow& r, const std::unordered_map<PatchId, PatchPtr>& patches, StoredDocument& out,
+            std::string& error) {
+  const std::string at = "delta " + std::to_string(r.seq) + ": ";
+  Delta d;
+  d.seq = r.seq;
+  if (d.seq != out.deltas.size() + 1) {
+    error = "the operation log jumps from seq " + std::to_string(out.deltas.size()) + " to " + std::to_string(d.seq);
+    return false;
+  }
+  d.user = UserId(r.user);
+  const auto kind = op_kind_named(r.op);
+  if (!kind) return error = at + "unknown operation '" + r.op + "'", false;
+  d.op = *kind;
+  if (r.target_seq) d.target_seq = uint64_t(*r.target_seq);
+  if (r.new_patches.size() % 8) return error = at + "bad patch list", false;
+  for (size_t i = 0; i < r.new_patches.size(); i += 8) {
+    PatchId id;
+    std::memcpy(&id, r.new_patches.data() + i, 8);
+    auto it = patches.find(id);
+    if (it != patches.end()) {
+      d.new_patches.push_back(it->second);
+    } else {
+      // Collected: no face and no possible undo / redo reaches it; a stand-in keeps the id.
+      auto p = std::make_shared<Patch>();
+      p->id = id;
+      p->image = Image(1, 1, Rgba8{255, 0, 255, 255});
+      d.new_patches.push_back(std::move(p));
+      out.placeholders.push_back(id);
+    }
+  }
+  std::string e;
+  bool had_before = false, had_detail = true;
+  if (!decode_faces(r.faces, d.faces, &e, &had_before, &had_detail)) return error = at + e, false;
+  d.detail_stored = had_detail || r.faces.empty();
+  if (!decode_boundaries(r.boundaries, d.boundaries)) return error = at + "bad boundaries", false;
+  if (r.base_before) d.base_before = unpack(uint32_t(*r.base_before));
+  if (r.base_after) d.base_after = unpack(uint32_t(*r.base_after));
+  d.times.total = r.total_ms;
+  if (r.refinements && !decode_refinements(*r.refinements, d.refinements)) return error = at + "bad refinements", false;
+  if (r.gesture) d.gesture = uint64_t(*r.gesture);
+  if (r.targets) {
+    if (r.targets->size() % 8) return error = at + "bad targets", false;
+    for (size_t i = 0; i < r.targets->size(); i += 8) {
+      uint64_t v;
+      std::memcpy(&v, r.targets->data() + i, 8);
+      d.targets.push_back(v);
+    }
+  }
+  out.befores_stored.push_back(had_before);
+  out.deltas.push_back(std::move(d));
+  return true;
+}
+
+bool check(const StoredDocument& out, uint64_t last_seq, const std::unordered_map<PatchId, uint64_t>& patch_seq,
+           std::string& error) {
+  if (out.deltas.size() != last_seq) {
+    error = "the operation log ends at seq " + std::to_string(out.deltas.size()) + " but the document was at seq " +
+            std::to_string(last_seq) + " (deltas lost)";
+    return false;
+  }
+  // Every stored patch belongs to a delta that lists it.
+  std::unordered_set<PatchId> listed;
+  for (const Delta& d : out.deltas)
+    for (const PatchPtr& p : d.new_patches) listed.insert(p->id);
+  for (const auto& [id, seq] : patch_seq)
+    if (!listed.count(id)) {
+      error = "patch " + std::to_string(id) + " of seq " + std::to_string(seq) + " belongs to no stored delta";
+      return false;
+    }
+  return true;
+}
+
+PatchPtr decode_patch(PatchId id, std::string_view png, int64_t width, int64_t height, std::string& error) {
+  auto img = decode_png(std::string(png));
+  if (auto* e = std::get_if<std::string>(&img)) {
+    error = "patch " + std::to_string(id) + ": " + *e;
+    return nullptr;
+  }
+  auto p = std::make_shared<Patch>();
+  p->id = id;
+  p->image = std::move(std::get<Image>(img));
+  if (p->image.width != width || p->image.height != height) {
+    error = "patch " + std::to_string(id) + " is not the size recorded";
+    return nullptr;
+  }
+  return p;
+}
+
+}  // namespace rows
+
+class SqliteStore final : public Store {
+ public:
+  static std::unique_ptr<Store> open(const std::string& data_dir, const StoreOptions& options, std::string* error);
+  ~SqliteStore() override;
+  bool create_document(const DocumentRecord& record, std::string* error) override;
+  bool rename_document(const std::string& doc_id, const std::string& name, std::string* error) override;
+  bool set_document_settings(const std::string& doc_id, const std::string& settings_json, std::string* error) override;
+  bool remove_document(const std::string& doc_id, std::string* error) override;
+  std::vector<std::string> document_ids(std::string* error) override;
+  using Store::append;
+  AppendResult append(const std::string& doc_id, uint64_t epoch, const Delta& delta, std::string* error) override;
+  bool put_user(const std::string& doc_id, const std::string& token, UserId user, std::string* error) override;
+  std::optional<StoredDocument> load(const std::string& doc_id, std::string* error) override;
+  PatchPtr load_patch(const std::string& doc_id, PatchId id, std::string* error) override;
+  long collect(const std::string& doc_id, const std::vector<PatchId>& live, std::string* error, uint64_t epoch) override;
+  using Store::compact;
+  std::optional<CompactStats> compact(const std::string& doc_id, const CompactionPlan& plan, std::string* error) override;
+  StoreStats stats(std::string* error) override;
+  bool checkpoint(std::string* error) override;
+
+ private:
+  SqliteStore() = default;
+  bool exec(const char* sql, std::string* error);
+  std::optional<StoredDocument> load_locked(const std::string& doc_id, std::string* error);
+  std::string err(const std::string& what) const;  // "PATH: WHAT: sqlite message"
+
+  sqlite3* db_ = nullptr;
+  std::mutex mu_;
+};
+
 std::string encode_faces(const std::vector<FaceChange>& faces, bool with_before) {
   std::string raw;
   raw.reserve(faces.size() * (with_before ? 116 : 60) + 8);
@@ -353,11 +504,11 @@ bool options_from_json(const std::string& s, DocumentOptions& o, std::string* er
 
 // ---------------------------------------------------------------------------------------------
 
-std::string Store::err(const std::string& what) const {
+std::string SqliteStore::err(const std::string& what) const {
   return path_ + ": " + what + (db_ ? std::string(": ") + sqlite3_errmsg(db_) : std::string());
 }
 
-bool Store::exec(const char* sql, std::string* error) {
+bool SqliteStore::exec(const char* sql, std::string* error) {
   char* msg = nullptr;
   if (sqlite3_exec(db_, sql, nullptr, nullptr, &msg) != SQLITE_OK) {
     if (error) *error = path_ + ": " + (msg ? msg : "error") + " (in: " + std::string(sql).substr(0, 60) + ")";
@@ -367,7 +518,7 @@ bool Store::exec(const char* sql, std::string* error) {
   return true;
 }
 
-std::unique_ptr<Store> Store::open(const std::string& data_dir, const StoreOptions& options, std::string* error) {
+std::unique_ptr<Store> SqliteStore::open(const std::string& data_dir, const StoreOptions& options, std::string* error) {
   auto fail = [&](std::string why) -> std::unique_ptr<Store> {
     if (error) *error = std::move(why);
     return nullptr;
@@ -377,7 +528,7 @@ std::unique_ptr<Store> Store::open(const std::string& data_dir, const StoreOptio
   const std::string path = (fs::path(data_dir) / kDatabaseFile).string();
   const bool exists = fs::exists(path, ec);
 
-  std::unique_ptr<Store> s(new Store());
+  std::unique_ptr<SqliteStore> s(new SqliteStore());
   s->options_ = options;
   s->options_.png_level = std::clamp(options.png_level, 1, 3);
 
@@ -470,11 +621,11 @@ std::unique_ptr<Store> Store::open(const std::string& data_dir, const StoreOptio
   return s;
 }
 
-Store::~Store() {
+SqliteStore::~SqliteStore() {
   if (db_) sqlite3_close(db_);
 }
 
-bool Store::create_document(const DocumentRecord& r, std::string* error) {
+bool SqliteStore::create_document(const DocumentRecord& r, std::string* error) {
   std::lock_guard lock(mu_);
   Stmt st(db_, "INSERT INTO documents(id, name, mesh_name, mesh_format, mesh, options, created, settings) VALUES (?,?,?,?,?,?,?,?)");
   if (!st.ok()) return error && (*error = err("prepare"), false);
@@ -493,7 +644,7 @@ bool Store::create_document(const DocumentRecord& r, std::string* error) {
   return true;
 }
 
-bool Store::rename_document(const std::string& doc_id, const std::string& name, std::string* error) {
+bool SqliteStore::rename_document(const std::string& doc_id, const std::string& name, std::string* error) {
   std::lock_guard lock(mu_);
   Stmt st(db_, "UPDATE documents SET name = ? WHERE id = ?");
   st.bind(1, name);
@@ -505,7 +656,7 @@ bool Store::rename_document(const std::string& doc_id, const std::string& name, 
   return true;
 }
 
-bool Store::set_document_settings(const std::string& doc_id, const std::string& settings_json, std::string* error) {
+bool SqliteStore::set_document_settings(const std::string& doc_id, const std::string& settings_json, std::string* error) {
   std::lock_guard lock(mu_);
   Stmt st(db_, "UPDATE documents SET settings = ? WHERE id = ?");
   st.bind(1, settings_json);
@@ -517,7 +668,7 @@ bool Store::set_document_settings(const std::string& doc_id, const std::string& 
   return true;
 }
 
-bool Store::remove_document(const std::string& doc_id, std::string* error) {
+bool SqliteStore::remove_document(const std::string& doc_id, std::string* error) {
   std::lock_guard lock(mu_);
   Stmt st(db_, "DELETE FROM documents WHERE id = ?");  // cascades to patches, deltas, users
   st.bind(1, doc_id);
@@ -528,7 +679,7 @@ bool Store::remove_document(const std::string& doc_id, std::string* error) {
   return true;
 }
 
-std::vector<std::string> Store::document_ids(std::string* error) {
+std::vector<std::string> SqliteStore::document_ids(std::string* error) {
   std::lock_guard lock(mu_);
   std::vector<std::string> ids;
   Stmt st(db_, "SELECT id FROM documents ORDER BY created, rowid");
@@ -540,48 +691,41 @@ std::vector<std::string> Store::document_ids(std::string* error) {
   return ids;
 }
 
-bool Store::append(const std::string& doc_id, const Delta& d, std::string* error) {
+AppendResult SqliteStore::append(const std::string& doc_id, uint64_t, const Delta& d, std::string* error) {
   // Encoding happens outside the lock and before BEGIN: the transaction only writes.
   std::vector<std::string> pngs;
   pngs.reserve(d.new_patches.size());
   for (const PatchPtr& p : d.new_patches) pngs.push_back(encode_png(p->image, options_.png_level));
-  // `before` of a face is what the state held just before the delta, so restore_document()
-  // rebuilds it while replaying; it is stored only if a face appears twice in one delta.
-  bool dup = false;
-  for (size_t i = 1; i < d.faces.size() && !dup; ++i) dup = d.faces[i].face == d.faces[i - 1].face;
-  const std::string faces = encode_faces(d.faces, dup);
-  const std::string bounds = encode_boundaries(d.boundaries);
-  const std::string ids = encode_ids(d.new_patches);
-  const std::string refinements = encode_refinements(d.refinements);
+  const rows::DeltaRow row = rows::encode(d);
 
   std::lock_guard lock(mu_);
   auto fail = [&](const std::string& what) {
     if (error) *error = err(what);
     sqlite3_exec(db_, "ROLLBACK", nullptr, nullptr, nullptr);
-    return false;
+    return AppendResult::failed;
   };
   if (sqlite3_exec(db_, "BEGIN IMMEDIATE", nullptr, nullptr, nullptr) != SQLITE_OK) return fail("begin");
   {
     Stmt st(db_, "INSERT INTO deltas(doc, seq, user, op, target_seq, new_patches, faces, nfaces, boundaries, "
                  "base_before, base_after, total_ms, refinements, gesture, targets) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)");
     if (!st.ok()) return fail("prepare delta");
+    auto bind_opt = [&](int i, const std::optional<int64_t>& v) { if (v) st.bind(i, *v); else st.bind_null(i); };
+    auto bind_opt_blob = [&](int i, const std::optional<std::string>& v) { if (v) st.bind_blob(i, *v); else st.bind_null(i); };
     st.bind(1, doc_id);
-    st.bind(2, int64_t(d.seq));
-    st.bind(3, int64_t(d.user));
-    st.bind(4, std::string(op_name(d.op)));
-    if (d.target_seq) st.bind(5, int64_t(*d.target_seq)); else st.bind_null(5);
-    st.bind_blob(6, ids);
-    st.bind_blob(7, faces);
-    st.bind(8, int64_t(d.faces.size()));
-    st.bind_blob(9, bounds);
-    if (d.base_before) st.bind(10, int64_t(pack(*d.base_before))); else st.bind_null(10);
-    if (d.base_after) st.bind(11, int64_t(pack(*d.base_after))); else st.bind_null(11);
-    st.bind(12, d.times.total);
-    if (d.refinements.empty()) st.bind_null(13); else st.bind_blob(13, refinements);
-    if (d.gesture) st.bind(14, int64_t(d.gesture)); else st.bind_null(14);
-    std::string targets;
-    for (uint64_t t : d.targets) targets.append(reinterpret_cast<const char*>(&t), 8);
-    if (targets.empty()) st.bind_null(15); else st.bind_blob(15, targets);
+    st.bind(2, int64_t(row.seq));
+    st.bind(3, row.user);
+    st.bind(4, row.op);
+    bind_opt(5, row.target_seq);
+    st.bind_blob(6, row.new_patches);
+    st.bind_blob(7, row.faces);
+    st.bind(8, row.nfaces);
+    st.bind_blob(9, row.boundaries);
+    bind_opt(10, row.base_before);
+    bind_opt(11, row.base_after);
+    st.bind(12, row.total_ms);
+    bind_opt_blob(13, row.refinements);
+    bind_opt(14, row.gesture);
+    bind_opt_blob(15, row.targets);
     if (st.step() != SQLITE_DONE) return fail("cannot store delta " + std::to_string(d.seq) + " of " + doc_id);
   }
   {
@@ -607,10 +751,10 @@ bool Store::append(const std::string& doc_id, const Delta& d, std::string* error
     }
   }
   if (sqlite3_exec(db_, "COMMIT", nullptr, nullptr, nullptr) != SQLITE_OK) return fail("commit");
-  return true;
+  return AppendResult::ok;
 }
 
-bool Store::put_user(const std::string& doc_id, const std::string& token, UserId user, std::string* error) {
+bool SqliteStore::put_user(const std::string& doc_id, const std::string& token, UserId user, std::string* error) {
   std::lock_guard lock(mu_);
   Stmt st(db_, "INSERT INTO users(doc, token, user) VALUES (?,?,?) ON CONFLICT(doc, token) DO UPDATE SET user = excluded.user");
   st.bind(1, doc_id);
@@ -623,7 +767,7 @@ bool Store::put_user(const std::string& doc_id, const std::string& token, UserId
   return true;
 }
 
-std::optional<StoredDocument> Store::load_locked(const std::string& doc_id, std::string* error) {
+std::optional<StoredDocument> SqliteStore::load_locked(const std::string& doc_id, std::string* error) {
   auto fail = [&](const std::string& why) -> std::optional<StoredDocument> {
     if (error) *error = path_ + ": document " + doc_id + ": " + why;
     return std::nullopt;
@@ -658,13 +802,9 @@ std::optional<StoredDocument> Store::load_locked(const std::string& doc_id, std:
     int rc;
     while ((rc = st.step()) == SQLITE_ROW) {
       const PatchId id = PatchId(st.i64(0));
-      auto img = decode_png(st.blob(3));
-      if (auto* e = std::get_if<std::string>(&img)) return fail("patch " + std::to_string(id) + ": " + *e);
-      auto p = std::make_shared<Patch>();
-      p->id = id;
-      p->image = std::move(std::get<Image>(img));
-      if (p->image.width != st.i64(1) || p->image.height != st.i64(2))
-        return fail("patch " + std::to_string(id) + " is not the size recorded");
+      std::string e;
+      PatchPtr p = rows::decode_patch(id, st.blob(3), st.i64(1), st.i64(2), e);
+      if (!p) return fail(e);
       patches.emplace(id, std::move(p));
       patch_seq[id] = uint64_t(st.i64(4));
     }
@@ -677,68 +817,28 @@ std::optional<StoredDocument> Store::load_locked(const std::string& doc_id, std:
     if (!st.ok()) return fail(sqlite3_errmsg(db_));
     int rc;
     while ((rc = st.step()) == SQLITE_ROW) {
-      Delta d;
-      d.seq = uint64_t(st.i64(0));
-      if (d.seq != out.deltas.size() + 1)
-        return fail("the operation log jumps from seq " + std::to_string(out.deltas.size()) + " to " + std::to_string(d.seq));
-      d.user = UserId(st.i64(1));
-      const auto kind = op_kind_named(st.text(2));
-      if (!kind) return fail("delta " + std::to_string(d.seq) + ": unknown operation '" + st.text(2) + "'");
-      d.op = *kind;
-      if (!st.null(3)) d.target_seq = uint64_t(st.i64(3));
-      const std::string ids = st.blob(4);
-      if (ids.size() % 8) return fail("delta " + std::to_string(d.seq) + ": bad patch list");
-      for (size_t i = 0; i < ids.size(); i += 8) {
-        PatchId id;
-        std::memcpy(&id, ids.data() + i, 8);
-        auto it = patches.find(id);
-        if (it != patches.end()) {
-          d.new_patches.push_back(it->second);
-        } else {
-          // Collected: no face and no possible undo / redo reaches it; a stand-in keeps the id.
-          auto p = std::make_shared<Patch>();
-          p->id = id;
-          p->image = Image(1, 1, Rgba8{255, 0, 255, 255});
-          d.new_patches.push_back(std::move(p));
-          out.placeholders.push_back(id);
-        }
-      }
+      rows::DeltaRow r;
+      r.seq = uint64_t(st.i64(0));
+      r.user = st.i64(1);
+      r.op = st.text(2);
+      if (!st.null(3)) r.target_seq = st.i64(3);
+      r.new_patches = st.blob(4);
+      r.faces = st.blob(5);
+      r.boundaries = st.blob(6);
+      if (!st.null(7)) r.base_before = st.i64(7);
+      if (!st.null(8)) r.base_after = st.i64(8);
+      r.total_ms = sqlite3_column_double(st.get(), 9);
+      if (!st.null(10)) r.refinements = st.blob(10);
+      if (!st.null(11)) r.gesture = st.i64(11);
+      if (!st.null(12)) r.targets = st.blob(12);
       std::string e;
-      bool had_before = false, had_detail = true;
-      if (!decode_faces(st.blob(5), d.faces, &e, &had_before, &had_detail)) return fail("delta " + std::to_string(d.seq) + ": " + e);
-      d.detail_stored = had_detail || st.blob(5).empty();
-      out.befores_stored.push_back(had_before);
-      if (!decode_boundaries(st.blob(6), d.boundaries)) return fail("delta " + std::to_string(d.seq) + ": bad boundaries");
-      if (!st.null(7)) d.base_before = unpack(uint32_t(st.i64(7)));
-      if (!st.null(8)) d.base_after = unpack(uint32_t(st.i64(8)));
-      d.times.total = sqlite3_column_double(st.get(), 9);
-      if (!st.null(10) && !decode_refinements(st.blob(10), d.refinements))
-        return fail("delta " + std::to_string(d.seq) + ": bad refinements");
-      if (!st.null(11)) d.gesture = uint64_t(st.i64(11));
-      if (!st.null(12)) {
-        const std::string t = st.blob(12);
-        if (t.size() % 8) return fail("delta " + std::to_string(d.seq) + ": bad targets");
-        for (size_t i = 0; i < t.size(); i += 8) {
-          uint64_t v;
-          std::memcpy(&v, t.data() + i, 8);
-          d.targets.push_back(v);
-        }
-      }
-      out.deltas.push_back(std::move(d));
+      if (!rows::decode(r, patches, out, e)) return fail(e);
     }
     if (rc != SQLITE_DONE) return fail(std::string("reading the operation log: ") + sqlite3_errmsg(db_));
   }
-  if (out.deltas.size() != last_seq)
-    return fail("the operation log ends at seq " + std::to_string(out.deltas.size()) + " but the document was at seq " +
-                std::to_string(last_seq) + " (deltas lost)");
   {
-    // Every stored patch belongs to a delta that lists it.
-    std::unordered_set<PatchId> listed;
-    for (const Delta& d : out.deltas)
-      for (const PatchPtr& p : d.new_patches) listed.insert(p->id);
-    for (const auto& [id, seq] : patch_seq)
-      if (!listed.count(id))
-        return fail("patch " + std::to_string(id) + " of seq " + std::to_string(seq) + " belongs to no stored delta");
+    std::string e;
+    if (!rows::check(out, last_seq, patch_seq, e)) return fail(e);
   }
   {
     Stmt st(db_, "SELECT token, user FROM users WHERE doc = ? ORDER BY user");
@@ -749,12 +849,47 @@ std::optional<StoredDocument> Store::load_locked(const std::string& doc_id, std:
   return out;
 }
 
-std::optional<StoredDocument> Store::load(const std::string& doc_id, std::string* error) {
+std::optional<StoredDocument> SqliteStore::load(const std::string& doc_id, std::string* error) {
   std::lock_guard lock(mu_);
   sqlite3_exec(db_, "BEGIN", nullptr, nullptr, nullptr);  // one consistent snapshot
   auto r = load_locked(doc_id, error);
   sqlite3_exec(db_, "COMMIT", nullptr, nullptr, nullptr);
   return r;
+}
+
+std::unique_ptr<Store> Store::open(const std::string& location, const StoreOptions& options, std::string* error) {
+  if (location.rfind("postgres://", 0) == 0 || location.rfind("postgresql://", 0) == 0)
+    return rows::open_postgres(location, options, error);
+  return SqliteStore::open(location, options, error);
+}
+
+std::optional<uint64_t> Store::acquire(const std::string& doc_id, std::string* error) {
+  std::string e;
+  const auto ids = document_ids(&e);
+  if (!e.empty()) {
+    if (error) *error = e;
+    return std::nullopt;
+  }
+  if (std::find(ids.begin(), ids.end(), doc_id) == ids.end()) {
+    if (error) error->clear();
+    return std::nullopt;
+  }
+  return 1;
+}
+
+std::optional<std::vector<std::pair<std::string, uint64_t>>> Store::epochs(const std::vector<std::string>& doc_ids,
+                                                                           std::string* error) {
+  std::string e;
+  const auto ids = document_ids(&e);
+  if (!e.empty()) {
+    if (error) *error = e;
+    return std::nullopt;
+  }
+  const std::unordered_set<std::string> have(ids.begin(), ids.end());
+  std::vector<std::pair<std::string, uint64_t>> out;
+  for (const std::string& id : doc_ids)
+    if (have.count(id)) out.emplace_back(id, 1);
+  return out;
 }
 
 std::optional<std::vector<StoredDocument>> Store::load_all(std::string* error) {
@@ -773,7 +908,7 @@ std::optional<std::vector<StoredDocument>> Store::load_all(std::string* error) {
   return out;
 }
 
-long Store::collect(const std::string& doc_id, const std::vector<PatchId>& live, std::string* error) {
+long SqliteStore::collect(const std::string& doc_id, const std::vector<PatchId>& live, std::string* error, uint64_t) {
   std::unordered_set<PatchId> keep(live.begin(), live.end());
   std::lock_guard lock(mu_);
   auto fail = [&](const std::string& what) {
@@ -804,7 +939,7 @@ long Store::collect(const std::string& doc_id, const std::vector<PatchId>& live,
   return long(dead.size());
 }
 
-PatchPtr Store::load_patch(const std::string& doc_id, PatchId id, std::string* error) {
+PatchPtr SqliteStore::load_patch(const std::string& doc_id, PatchId id, std::string* error) {
   std::lock_guard lock(mu_);
   Stmt st(db_, "SELECT width, height, png FROM patches WHERE doc = ? AND id = ?");
   st.bind(1, doc_id);
@@ -813,18 +948,9 @@ PatchPtr Store::load_patch(const std::string& doc_id, PatchId id, std::string* e
     if (error) *error = err("patch " + std::to_string(id) + " is not in the store");
     return nullptr;
   }
-  auto img = decode_png(st.blob(2));
-  if (auto* e = std::get_if<std::string>(&img)) {
-    if (error) *error = "patch " + std::to_string(id) + ": " + *e;
-    return nullptr;
-  }
-  auto p = std::make_shared<Patch>();
-  p->id = id;
-  p->image = std::move(std::get<Image>(img));
-  if (p->image.width != st.i64(0) || p->image.height != st.i64(1)) {
-    if (error) *error = "patch " + std::to_string(id) + " is not the size recorded";
-    return nullptr;
-  }
+  std::string e;
+  PatchPtr p = rows::decode_patch(id, st.blob(2), st.i64(0), st.i64(1), e);
+  if (!p && error) *error = e;
   return p;
 }
 
@@ -856,7 +982,7 @@ std::optional<CompactStats> Store::compact(const std::string& doc_id, const Docu
   return compact(doc_id, plan_compaction(doc), error);
 }
 
-std::optional<CompactStats> Store::compact(const std::string& doc_id, const CompactionPlan& plan, std::string* error) {
+std::optional<CompactStats> SqliteStore::compact(const std::string& doc_id, const CompactionPlan& plan, std::string* error) {
   const std::unordered_set<uint64_t>& held = plan.held;
   const std::vector<std::vector<FaceChange>>& kept_of = plan.kept_of;
   std::lock_guard lock(mu_);
@@ -901,11 +1027,11 @@ bool Store::collect_and_compact(const std::string& doc_id, const Document& doc, 
 
 bool Store::collect_and_compact(const std::string& doc_id, const CompactionPlan& plan, std::string* error) {
   // reachable_patches() counts both sides of every operation an undo / redo stack holds.
-  if (collect(doc_id, plan.live, error) < 0) return false;
+  if (collect(doc_id, plan.live, error, plan.epoch) < 0) return false;
   return compact(doc_id, plan, error).has_value();
 }
 
-StoreStats Store::stats(std::string* error) {
+StoreStats SqliteStore::stats(std::string* error) {
   std::lock_guard lock(mu_);
   StoreStats s;
   std::error_code ec;
@@ -925,7 +1051,7 @@ StoreStats Store::stats(std::string* error) {
   return s;
 }
 
-bool Store::checkpoint(std::string* error) {
+bool SqliteStore::checkpoint(std::string* error) {
   std::lock_guard lock(mu_);
   return exec("PRAGMA wal_checkpoint(TRUNCATE)", error);
 }

@@ -49,8 +49,6 @@
 #include "document.h"
 #include "mesh_io.h"
 
-struct sqlite3;
-
 namespace chameleon::store {
 
 // 2: face entries in delta blobs carry their detail requirement (detail.h). Version 1 files are
@@ -59,6 +57,10 @@ constexpr int kSchemaVersion = 5;
 constexpr const char* kDatabaseFile = "chameleon.db";
 
 struct StoreOptions {
+  // PostgreSQL only: where patch PNGs go (a folder every server shares), and this server's name
+  // in the ownership rows (informational).
+  std::string blobs;
+  std::string owner;
   bool synchronous_full = true;  // false: synchronous=NORMAL (WAL: durable against process
                                  // crashes, a power loss may drop the last commits)
   int png_level = 1;             // zlib level of stored patches, clamped to 1..3
@@ -111,71 +113,98 @@ struct CompactStats {
 // pixels) so that the database work can run on the store's own thread while painting goes on.
 struct CompactionPlan {
   uint64_t seq = 0;                        // the document's seq when the plan was made
+  uint64_t epoch = 0;                      // the owner's epoch (a stale owner compacts nothing)
   std::vector<PatchId> live;               // patches the document may still show
   std::unordered_set<uint64_t> held;       // deltas an undo / redo may still read
   std::vector<std::vector<FaceChange>> kept_of;  // by seq: the face changes a folded delta keeps
 };
 CompactionPlan plan_compaction(const Document& doc);
 
+// What an append did. `fenced`: the document has another owner now (a newer epoch, another
+// server opened it): nothing was written, and the caller must give the document up (its clients
+// are closed with "moved", PROTOCOL.md §9.8). Only a shared store (PostgreSQL) fences.
+enum class AppendResult { ok, fenced, failed };
+
+// The document store: where documents, their operation logs, patches and users are kept.
+// Two backends, one contract (the tests run against both where a PostgreSQL server is at hand):
+//  - SQLite (the embedded default): DIR/chameleon.db, one process; every epoch is 1.
+//  - PostgreSQL + a blob store (several servers, PROTOCOL.md §9.10): rows in PostgreSQL, patch
+//    PNGs in the blob store (written before the delta commits, under keys that include the
+//    writer's epoch), and one ownership row per document: acquire() bumps the epoch, and an
+//    append commits only while the epoch and the previous seq still match (fencing).
 class Store {
  public:
-  // Opens (or creates, with the schema) data_dir/chameleon.db. Refuses, with an error naming the
-  // file and the problem, a file that is not a SQLite database, a truncated or damaged one
-  // (header size check + PRAGMA quick_check / integrity_check), an empty file, and a database of
-  // another schema version or of something else.
-  static std::unique_ptr<Store> open(const std::string& data_dir, const StoreOptions& options,
+  // `location`: a folder (SQLite, DIR/chameleon.db) or a postgres:// / postgresql:// URI, which
+  // needs options.blobs. Refuses, with an error naming the file or server and the problem, a
+  // file that is not a SQLite database, a truncated or damaged one (header size check + PRAGMA
+  // quick_check / integrity_check), an empty file, a database of another schema version or of
+  // something else, and a PostgreSQL server that cannot be reached.
+  static std::unique_ptr<Store> open(const std::string& location, const StoreOptions& options,
                                      std::string* error);
-  ~Store();
+  virtual ~Store() = default;
   Store(const Store&) = delete;
   Store& operator=(const Store&) = delete;
 
-  const std::string& path() const { return path_; }
+  const std::string& path() const { return path_; }  // the file, or the server (no password)
   const StoreOptions& options() const { return options_; }
+  // Several servers share it: documents are loaded when first asked for (acquire + load), every
+  // append is fenced, and owners check their epochs (epochs()) to learn they are stale.
+  virtual bool shared() const { return false; }
 
-  bool create_document(const DocumentRecord& record, std::string* error = nullptr);
-  bool rename_document(const std::string& doc_id, const std::string& name, std::string* error = nullptr);
-  bool set_document_settings(const std::string& doc_id, const std::string& settings_json, std::string* error = nullptr);
-  bool remove_document(const std::string& doc_id, std::string* error = nullptr);
-  std::vector<std::string> document_ids(std::string* error = nullptr);
+  virtual bool create_document(const DocumentRecord& record, std::string* error = nullptr) = 0;
+  virtual bool rename_document(const std::string& doc_id, const std::string& name, std::string* error = nullptr) = 0;
+  virtual bool set_document_settings(const std::string& doc_id, const std::string& settings_json,
+                                     std::string* error = nullptr) = 0;
+  virtual bool remove_document(const std::string& doc_id, std::string* error = nullptr) = 0;
+  virtual std::vector<std::string> document_ids(std::string* error = nullptr) = 0;
 
-  // One transaction: the delta row and its new patches (PNG). Returns after COMMIT.
-  bool append(const std::string& doc_id, const Delta& delta, std::string* error = nullptr);
+  // Takes the document over: its epoch goes up by one and is returned (SQLite: always 1).
+  // nullopt with *error empty: no such document.
+  virtual std::optional<uint64_t> acquire(const std::string& doc_id, std::string* error = nullptr);
+  // The current epoch of each document asked for that still exists (a lease check).
+  virtual std::optional<std::vector<std::pair<std::string, uint64_t>>> epochs(const std::vector<std::string>& doc_ids,
+                                                                              std::string* error = nullptr);
+
+  // One transaction: the delta row and its new patches (PNG). Returns after COMMIT. `epoch` 0
+  // appends whoever owns the document (single-process use, tests); else the append is fenced.
+  virtual AppendResult append(const std::string& doc_id, uint64_t epoch, const Delta& delta,
+                              std::string* error = nullptr) = 0;
+  bool append(const std::string& doc_id, const Delta& delta, std::string* error = nullptr) {
+    return append(doc_id, 0, delta, error) == AppendResult::ok;
+  }
   // Records that `token` stands for `user` in the document (idempotent).
-  bool put_user(const std::string& doc_id, const std::string& token, UserId user, std::string* error = nullptr);
+  virtual bool put_user(const std::string& doc_id, const std::string& token, UserId user,
+                        std::string* error = nullptr) = 0;
 
   // Every document, ordered by creation; nullopt + *error on a read or decode failure.
   std::optional<std::vector<StoredDocument>> load_all(std::string* error = nullptr);
-  std::optional<StoredDocument> load(const std::string& doc_id, std::string* error = nullptr);
+  virtual std::optional<StoredDocument> load(const std::string& doc_id, std::string* error = nullptr) = 0;
   // One committed patch (PNG decoded); null + *error if it is not there or does not decode.
-  PatchPtr load_patch(const std::string& doc_id, PatchId id, std::string* error = nullptr);
+  virtual PatchPtr load_patch(const std::string& doc_id, PatchId id, std::string* error = nullptr) = 0;
 
   // Deletes the document's patch rows whose ids are not in `live` (sorted or not). Returns how
-  // many were deleted, or -1 on error.
-  long collect(const std::string& doc_id, const std::vector<PatchId>& live, std::string* error = nullptr);
+  // many were deleted, or -1 on error. `epoch` as for append (a stale owner deletes nothing).
+  virtual long collect(const std::string& doc_id, const std::vector<PatchId>& live, std::string* error = nullptr,
+                       uint64_t epoch = 0) = 0;
   // Folds deltas no undo / redo can reach any more (see the header comment); `doc` is the
   // document the deltas were appended from, at its current seq.
   std::optional<CompactStats> compact(const std::string& doc_id, const Document& doc, std::string* error = nullptr);
+  virtual std::optional<CompactStats> compact(const std::string& doc_id, const CompactionPlan& plan,
+                                              std::string* error = nullptr) = 0;
   // collect() of Document::reachable_patches() and of both sides of every delta still on an
   // undo / redo stack (a little more than reachable_patches(): see the .cpp), then compact().
   bool collect_and_compact(const std::string& doc_id, const Document& doc, std::string* error = nullptr);
   // The same from a plan made earlier (plan_compaction), after the appends up to plan.seq.
   bool collect_and_compact(const std::string& doc_id, const CompactionPlan& plan, std::string* error = nullptr);
-  std::optional<CompactStats> compact(const std::string& doc_id, const CompactionPlan& plan, std::string* error = nullptr);
 
-  StoreStats stats(std::string* error = nullptr);
-  // Moves the WAL into the database file (PRAGMA wal_checkpoint(TRUNCATE)).
-  bool checkpoint(std::string* error = nullptr);
+  virtual StoreStats stats(std::string* error = nullptr) = 0;
+  // SQLite: moves the WAL into the database file (PRAGMA wal_checkpoint(TRUNCATE)).
+  virtual bool checkpoint(std::string* /*error*/ = nullptr) { return true; }
 
- private:
+ protected:
   Store() = default;
-  bool exec(const char* sql, std::string* error);
-  std::optional<StoredDocument> load_locked(const std::string& doc_id, std::string* error);
-  std::string err(const std::string& what) const;  // "PATH: WHAT: sqlite message"
-
-  sqlite3* db_ = nullptr;
   std::string path_;
   StoreOptions options_;
-  std::mutex mu_;
 };
 
 // Builds the document from a stored one: parses the mesh bytes (load_mesh_bytes, no external
