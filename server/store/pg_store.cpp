@@ -265,7 +265,18 @@ class PgStore final : public Store {
       return fail(error, blobs_->describe() + ": " + why), AppendResult::failed;
     auto undo = [&](AppendResult res, const std::string& what) {
       simple("ROLLBACK", nullptr);
-      blobs_->remove(keys, nullptr);
+      // The objects written for nothing go, except any a committed row names (the same seq
+      // appended twice writes the same keys).
+      std::string e;
+      std::vector<std::string> unnamed = keys;
+      if (Result named = query("SELECT blob FROM patches WHERE doc = $1 AND blob = ANY($2::text[])",
+                               {doc_id, array_literal(keys)}, &e)) {
+        std::unordered_set<std::string> keep;
+        for (int i = 0; i < PQntuples(named.get()); ++i) keep.insert(text(named, i, 0));
+        unnamed.erase(std::remove_if(unnamed.begin(), unnamed.end(), [&](const std::string& k) { return keep.count(k) > 0; }),
+                      unnamed.end());
+        blobs_->remove(unnamed, nullptr);
+      }
       if (res == AppendResult::failed) fail(error, what);
       else if (error) *error = what;
       return res;

@@ -1,0 +1,241 @@
+// The shared store (PostgreSQL + a blob folder, PROTOCOL.md §9.10) against a throwaway
+// PostgreSQL: it keeps what the embedded SQLite store keeps (the same session restores to the
+// same state hash, renders and undo stacks from both), collection and compaction stay exact,
+// and ownership is fenced: a server that lost a document writes nothing more into it.
+#include <gtest/gtest.h>
+
+#include <filesystem>
+#include <limits>
+
+#include "blob_store.h"
+#include "pg_server.h"
+#include "store.h"
+#include "store_session.h"
+#include "test_support.h"
+
+using namespace chameleon;
+using namespace chameleon::test;
+namespace fs = std::filesystem;
+
+namespace {
+
+const std::string kId = "0123456789abcdef0123456789abcdef";
+
+struct Shared {
+  TempDir blobs{"chameleon-blobs-"};
+  std::string uri;
+  store::StoreOptions options(const std::string& owner = "test") const {
+    store::StoreOptions o;
+    o.blobs = blobs.str();
+    o.owner = owner;
+    return o;
+  }
+  std::unique_ptr<store::Store> open(const std::string& owner = "test") const {
+    std::string err;
+    auto s = store::Store::open(uri, options(owner), &err);
+    EXPECT_TRUE(s) << err;
+    return s;
+  }
+  size_t blob_files() const {
+    size_t n = 0;
+    for (const auto& e : fs::recursive_directory_iterator(blobs.path))
+      if (e.is_regular_file()) ++n;
+    return n;
+  }
+};
+
+std::unique_ptr<Shared> shared_store() {
+  PgServer& pg = PgServer::shared();
+  if (!pg.ok()) {
+    ADD_FAILURE() << pg.error();
+    return nullptr;
+  }
+  auto s = std::make_unique<Shared>();
+  s->uri = pg.fresh_database();
+  if (s->uri.empty()) {
+    ADD_FAILURE() << pg.error();
+    return nullptr;
+  }
+  return s;
+}
+
+std::unique_ptr<Document> restore_ok(const store::StoredDocument& sd) {
+  auto r = store::restore_document(sd, renderer());
+  if (auto* e = std::get_if<std::string>(&r)) {
+    ADD_FAILURE() << *e;
+    return nullptr;
+  }
+  return std::move(std::get<std::unique_ptr<Document>>(r));
+}
+
+}  // namespace
+
+TEST(SharedStore, RestoresTheSameDocumentAsTheEmbeddedStore) {
+  auto sh = shared_store();
+  ASSERT_TRUE(sh);
+  TempDir dir;
+  std::string err;
+  auto pg = sh->open();
+  auto lite = store::Store::open(dir.str(), {}, &err);
+  ASSERT_TRUE(pg && lite) << err;
+  EXPECT_TRUE(pg->shared());
+  EXPECT_FALSE(lite->shared());
+  EXPECT_EQ(pg->path().find("postgres@"), std::string::npos) << "the user name is not shown: " << pg->path();
+  for (store::Store* s : {pg.get(), lite.get()}) {
+    ASSERT_TRUE(s->create_document(record_for(kId, kMesh), &err)) << err;
+    ASSERT_TRUE(s->put_user(kId, "token-of-alice", 1, &err)) << err;
+    ASSERT_TRUE(s->put_user(kId, "token-of-bob", 2, &err)) << err;
+  }
+  // The same operations into both stores.
+  auto doc = open_document(kMesh);
+  {
+    auto copy = open_document(kMesh);
+    paint_session(*doc, *pg, kId);
+    paint_session(*copy, *lite, kId);
+    ASSERT_EQ(doc->state_hash(), copy->state_hash());
+  }
+  EXPECT_GT(sh->blob_files(), 0u) << "patches are objects in the blob folder";
+  const Image painted = doc->render(view(*doc, "front", W, H));
+
+  auto from_pg = pg->load(kId, &err);
+  ASSERT_TRUE(from_pg) << err;
+  auto from_lite = lite->load(kId, &err);
+  ASSERT_TRUE(from_lite) << err;
+  ASSERT_EQ(from_pg->deltas.size(), from_lite->deltas.size());
+  EXPECT_EQ(from_pg->users.size(), 2u);
+  EXPECT_EQ(from_pg->record.mesh_bytes, from_lite->record.mesh_bytes);
+  auto a = restore_ok(*from_pg), b = restore_ok(*from_lite);
+  ASSERT_TRUE(a && b);
+  EXPECT_EQ(a->state_hash(), doc->state_hash());
+  EXPECT_EQ(b->state_hash(), doc->state_hash());
+  EXPECT_EQ(psnr_covered(a->render(view(*a, "front", W, H)), painted),
+            std::numeric_limits<double>::infinity());
+  // Undo goes on exactly from the restored copy.
+  Delta u1 = apply_ok(*doc, UndoOp{}, 2), u2 = apply_ok(*a, UndoOp{}, 2);
+  EXPECT_EQ(u1.seq, u2.seq);
+  EXPECT_EQ(a->state_hash(), doc->state_hash());
+}
+
+TEST(SharedStore, CollectAndCompactKeepTheRestoreExactAndDropTheObjects) {
+  auto sh = shared_store();
+  ASSERT_TRUE(sh);
+  auto s = sh->open();
+  ASSERT_TRUE(s);
+  std::string err;
+  DocumentOptions o;
+  o.max_undo_steps = 4;  // most of the log folds
+  ASSERT_TRUE(s->create_document(record_for(kId, kMesh, o), &err)) << err;
+  auto doc = open_document(kMesh, o);
+  const Camera front = view(*doc, "front", W, H);
+  for (int i = 0; i < 24; ++i) {
+    const float y = 220.0f + float(i % 8) * 15.0f;
+    apply_store(*doc, *s, kId, stroke(front, line_points({250, y}, {410, y + 10}, 20), 12,
+                                      Rgba8{uint8_t(40 * i), 90, uint8_t(255 - 9 * i), 255}), 1);
+  }
+  const size_t before = sh->blob_files();
+  doc->collect_garbage();
+  ASSERT_TRUE(s->collect_and_compact(kId, *doc, &err)) << err;
+  const size_t after = sh->blob_files();
+  EXPECT_LT(after, before) << "collected patches leave the blob folder";
+  EXPECT_EQ(after, s->stats(&err).patches) << "one object per patch row";
+  auto sd = s->load(kId, &err);
+  ASSERT_TRUE(sd) << err;
+  auto back = restore_ok(*sd);
+  ASSERT_TRUE(back);
+  EXPECT_EQ(back->state_hash(), doc->state_hash());
+}
+
+TEST(SharedStore, AStaleOwnerIsFencedAndWritesNothing) {
+  auto sh = shared_store();
+  ASSERT_TRUE(sh);
+  auto a = sh->open("server-a"), b = sh->open("server-b");
+  ASSERT_TRUE(a && b);
+  std::string err;
+  ASSERT_TRUE(a->create_document(record_for(kId, kMesh), &err)) << err;
+  EXPECT_FALSE(a->acquire("no-such-document", &err));
+  EXPECT_TRUE(err.empty()) << err;
+
+  auto ea = a->acquire(kId, &err);
+  ASSERT_TRUE(ea) << err;
+  auto doc = open_document(kMesh);
+  const Camera front = view(*doc, "front", W, H);
+  Delta d1 = apply_ok(*doc, stroke(front, line_points({260, 300}, {400, 300}, 30), 10, kRed), 1);
+  ASSERT_EQ(a->append(kId, *ea, d1, &err), store::AppendResult::ok) << err;
+
+  // Server b takes the document over: a is stale from here on.
+  auto eb = b->acquire(kId, &err);
+  ASSERT_TRUE(eb) << err;
+  EXPECT_GT(*eb, *ea);
+  auto ep = a->epochs({kId, "gone"}, &err);
+  ASSERT_TRUE(ep) << err;
+  ASSERT_EQ(ep->size(), 1u);
+  EXPECT_EQ(ep->front().second, *eb) << "the lease check sees the new epoch";
+
+  const size_t objects = sh->blob_files();
+  Delta d2a = apply_ok(*doc, stroke(front, line_points({260, 250}, {400, 250}, 30), 10, kBlue), 1);
+  EXPECT_EQ(a->append(kId, *ea, d2a, &err), store::AppendResult::fenced);
+  EXPECT_EQ(sh->blob_files(), objects) << "a fenced append leaves no objects behind";
+  EXPECT_EQ(a->collect(kId, {}, &err, *ea), 0) << "a stale owner collects nothing";
+
+  // b replays what a committed and goes on from there.
+  auto sd = b->load(kId, &err);
+  ASSERT_TRUE(sd) << err;
+  ASSERT_EQ(sd->deltas.size(), 1u);
+  auto docb = restore_ok(*sd);
+  ASSERT_TRUE(docb);
+  Delta d2b = apply_ok(*docb, stroke(front, line_points({260, 320}, {400, 330}, 30), 9, kGreen), 2);
+  EXPECT_EQ(d2b.seq, 2u);
+  ASSERT_EQ(b->append(kId, *eb, d2b, &err), store::AppendResult::ok) << err;
+  // The same seq again (a second writer that did not acquire) is refused, not doubled.
+  EXPECT_NE(b->append(kId, *eb, d2b, &err), store::AppendResult::ok);
+  auto end = a->load(kId, &err);
+  ASSERT_TRUE(end) << err;
+  ASSERT_EQ(end->deltas.size(), 2u);
+  EXPECT_EQ(end->deltas[1].user, 2u) << "seq 2 is b's operation, not a's fenced one";
+  auto again = restore_ok(*end);
+  ASSERT_TRUE(again);
+  EXPECT_EQ(again->state_hash(), docb->state_hash());
+}
+
+TEST(SharedStore, RemovingADocumentRemovesItsObjectsAndAMissingObjectIsNamed) {
+  auto sh = shared_store();
+  ASSERT_TRUE(sh);
+  auto s = sh->open();
+  ASSERT_TRUE(s);
+  std::string err;
+  ASSERT_TRUE(s->create_document(record_for(kId, kMesh), &err)) << err;
+  auto doc = open_document(kMesh);
+  const Camera front = view(*doc, "front", W, H);
+  Delta d = apply_store(*doc, *s, kId, stroke(front, line_points({260, 300}, {400, 300}, 30), 10, kRed), 1);
+  ASSERT_FALSE(d.new_patches.empty());
+  ASSERT_TRUE(s->load_patch(kId, d.new_patches[0]->id, &err)) << err;
+  // An object lost from the blob folder: loading says which patch and which file.
+  std::vector<fs::path> files;
+  for (const auto& e : fs::recursive_directory_iterator(sh->blobs.path))
+    if (e.is_regular_file()) files.push_back(e.path());
+  ASSERT_FALSE(files.empty());
+  fs::remove(files[0]);
+  EXPECT_FALSE(s->load(kId, &err));
+  EXPECT_NE(err.find("patch"), std::string::npos) << err;
+  EXPECT_NE(err.find(files[0].filename().string()), std::string::npos) << err;
+
+  ASSERT_TRUE(s->remove_document(kId, &err)) << err;
+  EXPECT_EQ(sh->blob_files(), 0u);
+  EXPECT_TRUE(s->document_ids(&err).empty());
+  EXPECT_FALSE(store::BlobStore::valid_key("../x.png"));
+  EXPECT_FALSE(store::BlobStore::valid_key("/etc/passwd"));
+  EXPECT_TRUE(store::BlobStore::valid_key("0123abcd/2-17.png"));
+}
+
+TEST(SharedStore, AServerThatCannotReachPostgresSaysSo) {
+  std::string err;
+  store::StoreOptions o;
+  TempDir blobs;
+  o.blobs = blobs.str();
+  EXPECT_FALSE(store::Store::open("postgresql://nobody:secret@127.0.0.1:1/none", o, &err));
+  EXPECT_NE(err.find("cannot connect"), std::string::npos) << err;
+  EXPECT_EQ(err.find("secret"), std::string::npos) << "no password in the message: " << err;
+  o.blobs.clear();
+  EXPECT_FALSE(store::Store::open("postgresql://127.0.0.1:1/none", o, &err));
+  EXPECT_NE(err.find("--blobs"), std::string::npos) << err;
+}
