@@ -137,7 +137,7 @@ if(CHAMELEON_TESTS)
   # One executable per test file: test_<name>, run by ctest as one test each.
   file(GLOB TEST_SOURCES CONFIGURE_DEPENDS tests/test_*.cpp)
   if(NOT CHAMELEON_HAVE_NET)
-    list(FILTER TEST_SOURCES EXCLUDE REGEX "tests/test_(server|store|service|hostile)[^/]*$")
+    list(FILTER TEST_SOURCES EXCLUDE REGEX "tests/test_(server|store|service|hostile|cluster)[^/]*$")
   endif()
   if(NOT CHAMELEON_HAVE_EXPORT)
     list(FILTER TEST_SOURCES EXCLUDE REGEX "tests/test_export[^/]*$")

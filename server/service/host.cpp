@@ -310,6 +310,8 @@ void DocHost::join(uint32_t client, uint32_t user) {
                   {"eraser", eraser_json(doc)}};
   welcome["limits"]["undo_bytes"] = ctx_.options->document.undo_bytes;  // 0: no limit
   welcome["limits"]["undo_steps"] = ctx_.options->document.max_undo_steps;
+  // Which server holds the document (a cluster: the one the router sent this client to).
+  if (!ctx_.options->server_name.empty()) welcome["server"] = ctx_.options->server_name;
   // The welcome and the mesh go at once, in a slot of their own; the patches and FACES follow
   // in the next as their encoders finish (a large snapshot's FACES take tens of ms to pack).
   s->outs.push_back({Out::One, client, text_frame(dump(welcome))});
