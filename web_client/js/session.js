@@ -58,6 +58,7 @@ export async function unpackFaces(ab, h) {
 const CLOSE_TEXT = {
   1000: 'closed', 1001: 'the server is shutting down', 1006: 'the connection was lost',
   1008: 'the connection was too slow to keep up', 4404: 'no such document', 4410: 'this document was deleted',
+  4307: 'the document moved to another server',
 };
 
 export class Session {
@@ -118,6 +119,14 @@ export class Session {
         return;
       }
       if (this.stopped) return;
+      // Moved (PROTOCOL.md §9.10): another server holds the document now; the router sends the
+      // new connection there, so reconnect at once (the snapshot brings everything back).
+      if (code === 4307) {
+        this.attempt = 0;
+        this.h.onStatus?.({ state: 'connecting', text: 'The document moved to another server; reconnecting…' });
+        this.retryTimer = setTimeout(() => this.connect(), 50);
+        return;
+      }
       const delay = Math.min(10000, 500 * Math.pow(2, this.attempt));
       this.attempt++;
       const why = CLOSE_TEXT[code] || `the connection closed (${code})`;
