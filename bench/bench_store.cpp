@@ -1,8 +1,9 @@
-// The SQLite store on a painted 50k-face document (armadillo-50k): append latency (one
+// The store on a painted 50k-face document (armadillo-50k): append latency (one
 // transaction per delta, returning after COMMIT) with synchronous=FULL and NORMAL, database
 // bytes per stroke with and without collection (collect + compact every 10 strokes), and the
-// time to open + load + restore (replay, no rendering) the painted document. Prints JSON.
-//   build/bench_store [--strokes N] [--undo-steps K] [--dir DIR] [MESH]
+// time to open + load + restore (replay, no rendering) the painted document; with --postgres the
+// same for the shared store (fenced appends into PostgreSQL, patches into a blob folder). JSON.
+//   build/bench_store [--strokes N] [--undo-steps K] [--dir DIR] [--postgres URI --blobs DIR] [MESH]
 // Strokes: 50 points, radius 10 px, 1280x720, a random walk over the middle of the front view,
 // so later strokes paint over earlier ones as a long session does; every 8th operation an undo.
 #include <algorithm>
@@ -49,24 +50,31 @@ struct Run {
   double collect_ms_total = 0;
 };
 
+bool is_postgres(const std::string& location) { return location.rfind("postgres", 0) == 0; }
+
+// `dir`: a folder (SQLite) or a postgres:// URI (with `blobs`).
 Run paint(Renderer& renderer, const store::DocumentRecord& rec, const Mesh& mesh, const std::string& dir,
-          bool full, bool gc, int strokes) {
+          bool full, bool gc, int strokes, const std::string& blobs = {}) {
   Run run;
   std::string err;
-  fs::remove_all(dir);
+  if (!is_postgres(dir)) fs::remove_all(dir);
   store::StoreOptions so;
   so.synchronous_full = full;
+  so.blobs = blobs;
   auto s = store::Store::open(dir, so, &err);
   if (!s) {
     std::fprintf(stderr, "bench_store: %s\n", err.c_str());
     std::exit(1);
   }
+  if (is_postgres(dir)) s->remove_document(rec.id, &err);
   if (!s->create_document(rec, &err)) {
     std::fprintf(stderr, "bench_store: %s\n", err.c_str());
     std::exit(1);
   }
   s->checkpoint(&err);
   run.empty_doc_bytes = s->stats().used_bytes;
+  // A shared store's appends are fenced by the owner's epoch, taken once as a server does.
+  const uint64_t epoch = s->shared() ? s->acquire(rec.id, &err).value_or(0) : 0;
   Document doc(mesh, rec.options, renderer);
   const Camera cam = *preset_view("front", mesh_bounds(mesh), 1280, 720);
   std::mt19937 rng(42);
@@ -93,7 +101,7 @@ Run paint(Renderer& renderer, const store::DocumentRecord& rec, const Mesh& mesh
     if (!std::holds_alternative<Delta>(r)) continue;
     const Delta& d = std::get<Delta>(r);
     const auto t = Clock::now();
-    if (!s->append(rec.id, d, &err)) {
+    if (s->append(rec.id, epoch, d, &err) != store::AppendResult::ok) {
       std::fprintf(stderr, "bench_store: %s\n", err.c_str());
       std::exit(1);
     }
@@ -121,13 +129,16 @@ int main(int argc, char** argv) {
   int strokes = 200;
   size_t undo_steps = 50;
   std::string dir = (fs::temp_directory_path() / "chameleon-bench-store").string();
+  std::string postgres, blobs;  // --postgres URI --blobs DIR: the shared store too
   std::string mesh_file = std::string(CHAMELEON_MESH_DIR) + "/armadillo-50k.obj";
   for (int i = 1; i < argc; ++i) {
     if (!std::strcmp(argv[i], "--strokes") && i + 1 < argc) strokes = std::atoi(argv[++i]);
     else if (!std::strcmp(argv[i], "--undo-steps") && i + 1 < argc) undo_steps = size_t(std::atol(argv[++i]));
     else if (!std::strcmp(argv[i], "--dir") && i + 1 < argc) dir = argv[++i];
+    else if (!std::strcmp(argv[i], "--postgres") && i + 1 < argc) postgres = argv[++i];
+    else if (!std::strcmp(argv[i], "--blobs") && i + 1 < argc) blobs = argv[++i];
     else if (argv[i][0] == '-') {
-      std::fprintf(stderr, "usage: bench_store [--strokes N] [--undo-steps N] [--dir DIR] [MESH]\n");
+      std::fprintf(stderr, "usage: bench_store [--strokes N] [--undo-steps N] [--dir DIR] [--postgres URI --blobs DIR] [MESH]\n");
       return 2;
     } else mesh_file = argv[i];
   }
@@ -181,7 +192,7 @@ int main(int argc, char** argv) {
     std::fprintf(stderr, "bench_store: %s\n", e->c_str());
     return 1;
   }
-  const bool same = std::get<std::unique_ptr<Document>>(restored)->state_hash() == full.hash;
+  bool same = std::get<std::unique_ptr<Document>>(restored)->state_hash() == full.hash;
   // The collected one restores too.
   auto sg = store::Store::open(d_gc, {}, &err);
   auto t3 = Clock::now();
@@ -226,6 +237,29 @@ int main(int argc, char** argv) {
         {"same_state_hash", same},
         {"collected_store_load_restore_ms", gc_load_restore_ms},
         {"collected_store_same_state_hash", same_gc}}}};
+  if (!postgres.empty()) {
+    // The shared store: PostgreSQL rows + patch PNGs in the blob folder (PROTOCOL.md §9.10).
+    const Run pg = paint(*renderer, rec, mesh, postgres, true, false, strokes, blobs);
+    store::StoreOptions so;
+    so.blobs = blobs;
+    auto t4 = Clock::now();
+    auto sp = store::Store::open(postgres, so, &err);
+    auto sdp = sp ? sp->load(rec.id, &err) : std::nullopt;
+    const double pg_load_ms = ms_since(t4);
+    auto t5 = Clock::now();
+    auto rp = sdp ? store::restore_document(*sdp, *renderer) : std::variant<std::unique_ptr<Document>, std::string>(err);
+    const double pg_restore_ms = ms_since(t5);
+    const bool same_pg = std::holds_alternative<std::unique_ptr<Document>>(rp) &&
+                         std::get<std::unique_ptr<Document>>(rp)->state_hash() == pg.hash;
+    out["postgres"] = {{"append_fenced", summary(pg.append_ms)},
+                       {"patch_rows", pg.stats.patches},
+                       {"patch_png_bytes", pg.stats.patch_bytes},
+                       {"load_rows_and_objects_ms", pg_load_ms},
+                       {"parse_mesh_and_replay_ms", pg_restore_ms},
+                       {"same_state_hash", same_pg}};
+    if (sp) sp->remove_document(rec.id, &err);
+    same = same && same_pg;
+  }
   std::printf("%s\n", out.dump(2).c_str());
   fs::remove_all(dir);
   return same && same_gc ? 0 : 2;

@@ -137,7 +137,8 @@ TEST(SharedStore, CollectAndCompactKeepTheRestoreExactAndDropTheObjects) {
   ASSERT_TRUE(s->collect_and_compact(kId, *doc, &err)) << err;
   const size_t after = sh->blob_files();
   EXPECT_LT(after, before) << "collected patches leave the blob folder";
-  EXPECT_EQ(after, s->stats(&err).patches) << "one object per patch row";
+  EXPECT_GT(after, 0u);
+  EXPECT_LE(after, s->stats(&err).patches) << "one object per delta, holding its patches";
   auto sd = s->load(kId, &err);
   ASSERT_TRUE(sd) << err;
   auto back = restore_ok(*sd);

@@ -3,7 +3,8 @@
 // append / collect / compact run in one transaction that first locks the row and goes on only
 // while the epoch is the caller's (fencing), so a server that lost a document can never write
 // into its log. Blobs are written (and synced) before the delta commits, under keys that include
-// the writer's epoch; a fenced or failed append removes the ones it wrote.
+// the writer's epoch (one object per delta, its PNGs back to back: one file sync, not one per
+// patch); a fenced or failed append removes what it wrote.
 #include <libpq-fe.h>
 
 #include <algorithm>
@@ -68,8 +69,9 @@ CREATE TABLE IF NOT EXISTS patches (
   epoch  BIGINT NOT NULL,
   width  BIGINT NOT NULL,
   height BIGINT NOT NULL,
+  blob   TEXT NOT NULL,                      -- the object that holds its PNG (one per delta)
+  at     BIGINT NOT NULL,                    -- where in the object
   bytes  BIGINT NOT NULL,
-  blob   TEXT NOT NULL,                      -- its key in the blob store
   PRIMARY KEY (doc, id)
 );
 CREATE TABLE IF NOT EXISTS users (
@@ -164,6 +166,14 @@ class PgStore final : public Store {
     if (v != kPgSchemaVersion)
       return fail(s->path_ + ": schema version " + std::to_string(v) + ", this server reads version " +
                   std::to_string(kPgSchemaVersion));
+    // The columns this version uses (a database made by another version says so here).
+    for (const char* probe : {"SELECT id, name, mesh_name, mesh_format, mesh, options, created, seq, settings, epoch, owner, ord "
+                              "FROM documents LIMIT 0",
+                              "SELECT doc, seq, epoch, user_id, op, target_seq, new_patches, faces, nfaces, folded, "
+                              "boundaries, base_before, base_after, total_ms, refinements, gesture, targets FROM deltas LIMIT 0",
+                              "SELECT doc, id, seq, epoch, width, height, blob, at, bytes FROM patches LIMIT 0",
+                              "SELECT doc, token, user_id FROM users LIMIT 0"})
+      if (!s->query(probe, {}, &why)) return fail(s->path_ + ": wrong schema: " + why);
     return s;
   }
 
@@ -196,7 +206,7 @@ class PgStore final : public Store {
   bool remove_document(const std::string& doc_id, std::string* error) override {
     std::lock_guard lock(mu_);
     std::string why;
-    Result r = query("WITH gone AS (DELETE FROM patches WHERE doc = $1 RETURNING blob) SELECT blob FROM gone", {doc_id}, &why);
+    Result r = query("WITH gone AS (DELETE FROM patches WHERE doc = $1 RETURNING blob) SELECT DISTINCT blob FROM gone", {doc_id}, &why);
     if (!r) return fail(error, "cannot remove " + doc_id + ": " + why);
     std::vector<std::string> keys;
     for (int i = 0; i < PQntuples(r.get()); ++i) keys.push_back(text(r, i, 0));
@@ -245,8 +255,14 @@ class PgStore final : public Store {
   using Store::append;
   AppendResult append(const std::string& doc_id, uint64_t epoch, const Delta& d, std::string* error) override {
     const rows::DeltaRow row = rows::encode(d);
-    std::vector<std::pair<std::string, std::string>> objects;
-    for (const PatchPtr& p : d.new_patches) objects.emplace_back(std::string(), encode_png(p->image, options_.png_level));
+    // The delta's patches as one object (PNGs back to back): one file and one sync per delta.
+    std::string object;
+    std::vector<std::pair<uint64_t, uint64_t>> spans;  // (at, bytes) of each patch
+    for (const PatchPtr& p : d.new_patches) {
+      const std::string png = encode_png(p->image, options_.png_level);
+      spans.emplace_back(object.size(), png.size());
+      object += png;
+    }
     std::lock_guard lock(mu_);
     std::string why;
     uint64_t key_epoch = epoch;
@@ -256,12 +272,9 @@ class PgStore final : public Store {
       key_epoch = uint64_t(i64(r, 0, 0));
     }
     std::vector<std::string> keys;
-    for (size_t i = 0; i < objects.size(); ++i) {
-      objects[i].first = blob_key(doc_id, key_epoch, d.new_patches[i]->id);
-      keys.push_back(objects[i].first);
-    }
-    // The objects first: once the delta commits, every patch it names is there.
-    if (!objects.empty() && !blobs_->put(objects, &why))
+    if (!spans.empty()) keys.push_back(blob_key(doc_id, key_epoch, d.seq));
+    // The object first: once the delta commits, every patch it names is there.
+    if (!keys.empty() && !blobs_->put({{keys[0], object}}, &why))
       return fail(error, blobs_->describe() + ": " + why), AppendResult::failed;
     auto undo = [&](AppendResult res, const std::string& what) {
       simple("ROLLBACK", nullptr);
@@ -278,7 +291,7 @@ class PgStore final : public Store {
         blobs_->remove(unnamed, nullptr);
       }
       if (res == AppendResult::failed) fail(error, what);
-      else if (error) *error = what;
+      else if (error) *error = what;  // fenced: not an error of this server
       return res;
     };
     if (!simple("BEGIN", &why)) return undo(AppendResult::failed, "begin: " + why);
@@ -303,9 +316,10 @@ class PgStore final : public Store {
       return undo(AppendResult::failed, why);
     for (size_t i = 0; i < d.new_patches.size(); ++i) {
       const Patch& p = *d.new_patches[i];
-      if (!command("INSERT INTO patches(doc, id, seq, epoch, width, height, bytes, blob) VALUES ($1,$2,$3,$4,$5,$6,$7,$8)",
-                   {doc_id, uint64_t(p.id), d.seq, key_epoch, int64_t(p.image.width), int64_t(p.image.height),
-                    int64_t(objects[i].second.size()), keys[i]},
+      if (!command("INSERT INTO patches(doc, id, seq, epoch, width, height, blob, at, bytes) "
+                   "VALUES ($1,$2,$3,$4,$5,$6,$7,$8,$9)",
+                   {doc_id, uint64_t(p.id), d.seq, key_epoch, int64_t(p.image.width), int64_t(p.image.height), keys[0],
+                    spans[i].first, spans[i].second},
                    &why, "cannot store patch " + std::to_string(p.id)))
         return undo(AppendResult::failed, why);
     }
@@ -334,9 +348,11 @@ class PgStore final : public Store {
   PatchPtr load_patch(const std::string& doc_id, PatchId id, std::string* error) override {
     std::lock_guard lock(mu_);
     std::string why;
-    Result r = query("SELECT width, height, blob FROM patches WHERE doc = $1 AND id = $2", {doc_id, uint64_t(id)}, &why);
+    Result r = query("SELECT width, height, blob, at, bytes FROM patches WHERE doc = $1 AND id = $2",
+                     {doc_id, uint64_t(id)}, &why);
     if (!r || PQntuples(r.get()) != 1) return fail(error, "patch " + std::to_string(id) + " is not in the store " + why), nullptr;
-    auto png = blobs_->get(text(r, 0, 2), &why);
+    auto object = blobs_->get(text(r, 0, 2), &why);
+    auto png = object ? slice(*object, i64(r, 0, 3), i64(r, 0, 4), &why) : std::nullopt;
     if (!png) return fail(error, "patch " + std::to_string(id) + ": " + why), nullptr;
     std::string e;
     PatchPtr p = rows::decode_patch(id, *png, i64(r, 0, 0), i64(r, 0, 1), e);
@@ -358,24 +374,25 @@ class PgStore final : public Store {
       simple("ROLLBACK", nullptr);
       return why.empty() ? 0L : bad(why);  // a stale owner collects nothing
     }
-    Result r = query("SELECT id, blob FROM patches WHERE doc = $1", {doc_id}, &why);
+    Result r = query("SELECT id FROM patches WHERE doc = $1", {doc_id}, &why);
     if (!r) return bad(why);
-    std::vector<std::string> dead_ids, dead_keys;
+    std::string dead = "{";
+    long n = 0;
     for (int i = 0; i < PQntuples(r.get()); ++i)
-      if (!keep.count(PatchId(i64(r, i, 0)))) {
-        dead_ids.push_back(std::to_string(i64(r, i, 0)));
-        dead_keys.push_back(text(r, i, 1));
-      }
-    if (!dead_ids.empty()) {
-      std::string arr = "{";
-      for (size_t i = 0; i < dead_ids.size(); ++i) arr += (i ? "," : "") + dead_ids[i];
-      arr += "}";
-      if (!command("DELETE FROM patches WHERE doc = $1 AND id = ANY($2::bigint[])", {doc_id, arr}, &why, "delete"))
-        return bad(why);
+      if (!keep.count(PatchId(i64(r, i, 0)))) dead += (n++ ? "," : "") + std::to_string(i64(r, i, 0));
+    dead += "}";
+    std::vector<std::string> gone;  // objects none of whose patches is left
+    if (n) {
+      Result g = query("WITH d AS (DELETE FROM patches WHERE doc = $1 AND id = ANY($2::bigint[]) RETURNING blob) "
+                       "SELECT DISTINCT blob FROM d WHERE NOT EXISTS "
+                       "(SELECT 1 FROM patches p WHERE p.doc = $1 AND p.blob = d.blob AND NOT p.id = ANY($2::bigint[]))",
+                       {doc_id, dead}, &why);
+      if (!g) return bad(why);
+      for (int i = 0; i < PQntuples(g.get()); ++i) gone.push_back(text(g, i, 0));
     }
     if (!simple("COMMIT", &why)) return bad(why);
-    blobs_->remove(dead_keys, nullptr);
-    return long(dead_ids.size());
+    blobs_->remove(gone, nullptr);
+    return n;
   }
 
   using Store::compact;
@@ -436,12 +453,22 @@ class PgStore final : public Store {
  private:
   PgStore() = default;
 
-  static std::string blob_key(const std::string& doc_id, uint64_t epoch, PatchId id) {
-    return doc_id + "/" + std::to_string(epoch) + "-" + std::to_string(id) + ".png";
+  // The object of one delta's patches: DOC/EPOCH-SEQ.pngs (PNGs back to back).
+  static std::string blob_key(const std::string& doc_id, uint64_t epoch, uint64_t seq) {
+    return doc_id + "/" + std::to_string(epoch) + "-" + std::to_string(seq) + ".pngs";
+  }
+
+  // One patch's PNG out of its object; nullopt + *why when the object is short or missing.
+  static std::optional<std::string_view> slice(const std::string& object, int64_t at, int64_t bytes, std::string* why) {
+    if (at < 0 || bytes < 0 || uint64_t(at) + uint64_t(bytes) > object.size()) {
+      *why = "the object is shorter than the patch recorded in it";
+      return std::nullopt;
+    }
+    return std::string_view(object).substr(size_t(at), size_t(bytes));
   }
 
   bool fail(std::string* error, const std::string& why) const {
-    if (error) *error = path_ + ": " + why;
+    if (error) *error = why.rfind(path_ + ": ", 0) == 0 ? why : path_ + ": " + why;
     return false;
   }
 
@@ -526,12 +553,19 @@ class PgStore final : public Store {
     std::unordered_map<PatchId, PatchPtr> patches;
     std::unordered_map<PatchId, uint64_t> patch_seq;
     {
-      Result r = query("SELECT id, width, height, blob, seq FROM patches WHERE doc = $1", {doc_id}, &why);
+      Result r = query("SELECT id, width, height, blob, seq, at, bytes FROM patches WHERE doc = $1 ORDER BY blob", {doc_id}, &why);
       if (!r) return bad(why);
+      std::string key, object;  // the object read last (rows come grouped by object)
       for (int i = 0; i < PQntuples(r.get()); ++i) {
         const PatchId id = PatchId(i64(r, i, 0));
-        auto png = blobs_->get(text(r, i, 3), &why);
-        if (!png) return bad("patch " + std::to_string(id) + ": " + why);
+        if (text(r, i, 3) != key) {
+          key = text(r, i, 3);
+          auto got = blobs_->get(key, &why);
+          if (!got) return bad("patch " + std::to_string(id) + ": " + why);
+          object = std::move(*got);
+        }
+        auto png = slice(object, i64(r, i, 5), i64(r, i, 6), &why);
+        if (!png) return bad("patch " + std::to_string(id) + ": " + key + ": " + why);
         std::string e;
         PatchPtr p = rows::decode_patch(id, *png, i64(r, i, 1), i64(r, i, 2), e);
         if (!p) return bad(e);
