@@ -3,6 +3,8 @@
 #include <gtest/gtest.h>
 
 #include <algorithm>
+#include <chrono>
+#include <cstdio>
 #include <mutex>
 #include <random>
 #include <thread>
@@ -10,6 +12,8 @@
 #include <nlohmann/json.hpp>
 
 #include "hub.h"
+#include "pg_server.h"
+#include "store.h"
 #include "outbox.h"
 #include "test_support.h"
 #include "wire.h"
@@ -298,4 +302,88 @@ TEST(Service, GesturesAreOneStrokeAndEndWithTheirSender) {
   deltas = watcher->of_type("delta");
   ASSERT_EQ(deltas.size(), 5u);
   EXPECT_EQ(deltas[4]["targets"], json::array({deltas[1]["seq"], deltas[0]["seq"]}));
+}
+
+// Two services on one shared store (PROTOCOL.md §9.10), as two servers behind a router: a join
+// on the second takes the document over; the first learns it from its lease check and closes its
+// client with "moved" (4307). Taken back, the second learns it from its next append, which the
+// store fences: that operation is neither acknowledged nor stored.
+TEST(Service, ADocumentTakenOverByAnotherServerMovesItsClients) {
+  PgServer& pg = PgServer::shared();
+  ASSERT_TRUE(pg.ok()) << pg.error();
+  const std::string uri = pg.fresh_database("service");
+  ASSERT_FALSE(uri.empty()) << pg.error();
+  TempDir blobs("chameleon-blobs-");
+  auto options = [&](const char* name, int lease_ms) {
+    HubOptions o;
+    o.data_dir = uri;
+    o.blobs = blobs.str();
+    o.server_name = name;
+    o.lease_check_ms = lease_ms;
+    return o;
+  };
+  std::string err;
+  auto a = Hub::create(options("a", 100), EglRenderer::factory(), &err);
+  ASSERT_TRUE(a) << err;
+  auto b = Hub::create(options("b", 600000), EglRenderer::factory(), &err);  // b checks no lease here
+  ASSERT_TRUE(b) << err;
+  auto made = a->create_document_from_file(mesh_path("spot/spot_triangulated.obj"));
+  ASSERT_TRUE(std::holds_alternative<DocInfo>(made));
+  const std::string id = std::get<DocInfo>(made).id;
+  const Camera cam = look_at_camera({0, 0.3f, 3.0f}, {0, 0.3f, 0}, {0, 1, 0}, 35.0f, 640, 480, 0.1f, 100.0f);
+  auto wait_close = [](const FakePeer& p) {
+    for (int i = 0; i < 500 && !p.close_code(); ++i) std::this_thread::sleep_for(std::chrono::milliseconds(10));
+    return p.close_code();
+  };
+
+  auto pa = std::make_shared<FakePeer>();
+  auto ca = a->join(id, "alice", pa);
+  ASSERT_TRUE(ca);
+  ca->op(1, stroke(cam, line_points({260, 200}, {380, 260}, 12), 8, kRed));
+  a->drain();
+  ASSERT_EQ(pa->of_type("ack").size(), 1u);
+  EXPECT_EQ(pa->of_type("welcome")[0].value("server", ""), "a");
+
+  // b is asked for the document: it takes it over and has the committed state.
+  auto pb = std::make_shared<FakePeer>();
+  auto cb = b->join(id, "bob", pb);
+  ASSERT_TRUE(cb);
+  b->drain();
+  ASSERT_EQ(pb->of_type("welcome").size(), 1u);
+  EXPECT_EQ(pb->of_type("welcome")[0]["seq"], 1);
+  EXPECT_EQ(pb->of_type("welcome")[0].value("server", ""), "b");
+  // a's lease check sees the new epoch: its client is told and closed.
+  EXPECT_EQ(wait_close(*pa), 4307);
+  ASSERT_FALSE(pa->of_type("closed").empty());
+  EXPECT_EQ(pa->of_type("closed").back()["reason"], "moved");
+
+  // a takes it back (a client of it arrives there); b does not check its lease, so it learns it
+  // from its next append: fenced, not acknowledged, not stored.
+  auto pa2 = std::make_shared<FakePeer>();
+  auto ca2 = a->join(id, "alice", pa2);
+  ASSERT_TRUE(ca2);
+  a->drain();
+  cb->op(7, stroke(cam, line_points({270, 300}, {370, 200}, 12), 6, kBlue));
+  EXPECT_EQ(wait_close(*pb), 4307);
+  EXPECT_TRUE(pb->of_type("ack").empty()) << "a fenced operation is never acknowledged";
+  EXPECT_TRUE(pb->of_type("delta").empty());
+  ca2->op(2, stroke(cam, line_points({280, 300}, {360, 180}, 12), 5, kGreen));
+  ca2->hash(3);
+  a->drain();
+  ASSERT_EQ(pa2->of_type("ack").size(), 1u);
+  EXPECT_EQ(pa2->of_type("ack")[0]["seq"], 2) << "seq 2 is a's, b's fenced operation left no gap";
+  ASSERT_EQ(pa2->of_type("hash").size(), 1u);
+  // What PostgreSQL holds replays to the hash a's client was given.
+  store::StoreOptions so;
+  so.blobs = blobs.str();
+  auto st = store::Store::open(uri, so, &err);
+  ASSERT_TRUE(st) << err;
+  auto sd = st->load(id, &err);
+  ASSERT_TRUE(sd) << err;
+  ASSERT_EQ(sd->deltas.size(), 2u);
+  auto doc = store::restore_document(*sd, renderer());
+  ASSERT_TRUE(std::holds_alternative<std::unique_ptr<Document>>(doc));
+  char hex[17];
+  std::snprintf(hex, sizeof hex, "%016llx", (unsigned long long)std::get<std::unique_ptr<Document>>(doc)->state_hash());
+  EXPECT_EQ(pa2->of_type("hash")[0]["hash"], hex);
 }
