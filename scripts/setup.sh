@@ -8,7 +8,7 @@ APT_PACKAGES=(
   build-essential cmake pkg-config git
   libboost-dev nlohmann-json3-dev libglm-dev libdraco-dev libembree-dev
   libegl-dev libgl-dev libgles-dev libopengl-dev libgl1-mesa-dri libegl-mesa0
-  libpng-dev libstb-dev libsqlite3-dev libgtest-dev libpq-dev
+  libpng-dev libstb-dev libsqlite3-dev libgtest-dev libpq-dev libcurl4-openssl-dev
   postgresql nginx-light
   chromium assimp-utils clang libclang-rt-14-dev
 )

@@ -4,6 +4,15 @@
 // and ownership is fenced: a server that lost a document writes nothing more into it.
 #include <gtest/gtest.h>
 
+#include <netinet/in.h>
+#include <sys/socket.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <csignal>
+#include <thread>
+
 #include <filesystem>
 #include <limits>
 
@@ -239,4 +248,92 @@ TEST(SharedStore, AServerThatCannotReachPostgresSaysSo) {
   o.blobs.clear();
   EXPECT_FALSE(store::Store::open("postgresql://127.0.0.1:1/none", o, &err));
   EXPECT_NE(err.find("--blobs"), std::string::npos) << err;
+}
+
+namespace {
+
+// s3rver (npm, an S3 look-alike) in a child process on a free loopback port.
+struct S3rver {
+  pid_t pid = -1;
+  uint16_t port = 0;
+  TempDir dir{"chameleon-s3-"};
+  S3rver() {
+    const std::string bin = std::string(CHAMELEON_SOURCE_DIR) + "/node_modules/.bin/s3rver";
+    if (!fs::exists(bin)) return;
+    const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
+    sockaddr_in a{};
+    a.sin_family = AF_INET;
+    a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+    socklen_t len = sizeof a;
+    ::bind(fd, reinterpret_cast<sockaddr*>(&a), sizeof a);
+    ::getsockname(fd, reinterpret_cast<sockaddr*>(&a), &len);
+    port = ntohs(a.sin_port);
+    ::close(fd);
+    pid = ::fork();
+    if (pid == 0) {
+      const std::string p = std::to_string(port), d = dir.str();
+      ::execl(bin.c_str(), bin.c_str(), "-d", d.c_str(), "-a", "127.0.0.1", "-p", p.c_str(), "--configure-bucket",
+              "chameleon", "--silent", static_cast<char*>(nullptr));
+      std::_Exit(127);
+    }
+  }
+  ~S3rver() {
+    if (pid > 0) {
+      ::kill(pid, SIGTERM);
+      ::waitpid(pid, nullptr, 0);
+    }
+  }
+  std::string location() const {
+    return "s3://chameleon/docs?endpoint=http://127.0.0.1:" + std::to_string(port) + "&region=us-east-1";
+  }
+};
+
+}  // namespace
+
+// The same store with its objects on S3 (signed with SigV4 by libcurl), against s3rver.
+TEST(SharedStore, ObjectsOnS3RestoreAndFenceTheSame) {
+  S3rver s3;
+  ASSERT_GT(s3.pid, 0) << "node_modules/.bin/s3rver is missing (scripts/setup.sh runs npm install)";
+  ::setenv("AWS_ACCESS_KEY_ID", "S3RVER", 1);
+  ::setenv("AWS_SECRET_ACCESS_KEY", "S3RVER", 1);
+  PgServer& pg = PgServer::shared();
+  ASSERT_TRUE(pg.ok()) << pg.error();
+  const std::string uri = pg.fresh_database("s3");
+  store::StoreOptions o;
+  o.blobs = s3.location();
+  std::string err;
+  std::unique_ptr<store::Store> s;
+  for (int i = 0; i < 100 && !s; ++i) {  // s3rver takes a moment to listen
+    s = store::Store::open(uri, o, &err);
+    if (!s) std::this_thread::sleep_for(std::chrono::milliseconds(100));
+  }
+  ASSERT_TRUE(s) << err;
+  ASSERT_TRUE(s->create_document(record_for(kId, kMesh), &err)) << err;
+  auto doc = open_document(kMesh);
+  paint_session(*doc, *s, kId);
+  size_t objects = 0;
+  for (const auto& e : fs::recursive_directory_iterator(s3.dir.path)) objects += e.is_regular_file();
+  EXPECT_GT(objects, 0u) << "the patches went to the object store";
+  auto sd = s->load(kId, &err);
+  ASSERT_TRUE(sd) << err;
+  auto back = restore_ok(*sd);
+  ASSERT_TRUE(back);
+  EXPECT_EQ(back->state_hash(), doc->state_hash());
+  // Fencing is the database's: the same with objects on S3.
+  auto other = store::Store::open(uri, o, &err);
+  ASSERT_TRUE(other) << err;
+  ASSERT_TRUE(other->acquire(kId, &err)) << err;
+  Delta late = apply_ok(*doc, stroke(view(*doc, "front", W, H), line_points({260, 240}, {400, 250}, 20), 9, kBlue), 1);
+  EXPECT_EQ(s->append(kId, 1, late, &err), store::AppendResult::fenced);
+  // Credentials the store does not know are refused with the reason (s3rver checks the key id,
+  // not the signature), and so is a missing endpoint.
+  ::setenv("AWS_ACCESS_KEY_ID", "NOBODY", 1);
+  {
+    auto bad = store::BlobStore::open(s3.location(), &err);
+    EXPECT_FALSE(bad && bad->put({{"x/1-1.pngs", "bytes"}}, &err)) << "a write with unknown credentials went through";
+    EXPECT_NE(err.find("403"), std::string::npos) << err;
+  }
+  ::setenv("AWS_ACCESS_KEY_ID", "S3RVER", 1);
+  EXPECT_FALSE(store::BlobStore::open("s3://chameleon", &err));
+  EXPECT_NE(err.find("endpoint"), std::string::npos) << err;
 }

@@ -5,7 +5,7 @@
 version: "3.7"
 services:
   postgres:
-    build: { context: ../.., dockerfile: docker/cluster/Dockerfile.postgres }
+    build: { context: ../.., dockerfile: docker/cluster/Dockerfile.postgres, network: host }
     image: chameleon-postgres:15
     network_mode: host
     environment: { PGPORT: "5433" }
@@ -25,7 +25,7 @@ services:
                "--data", "postgres://chameleon@127.0.0.1:5433/chameleon", "--blobs", "/var/lib/chameleon/blobs",
                "--web", "/usr/share/chameleon/web_client" ]
   router:
-    build: { context: ../.., dockerfile: docker/cluster/Dockerfile.router }
+    build: { context: ../.., dockerfile: docker/cluster/Dockerfile.router, network: host }
     image: chameleon-router:1
     network_mode: host
     depends_on: [ s1, s2 ]

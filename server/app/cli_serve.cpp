@@ -33,7 +33,9 @@ Options:
                      PostgreSQL, patch PNGs in --blobs; a document is loaded when first asked
                      for, by one server at a time (an epoch fences the others), and its clients
                      are closed with "moved" (4307) when another server takes it over
-  --blobs DIR        with postgres://: the folder every server keeps patch PNGs in
+  --blobs DIR|s3://BUCKET[/PREFIX]?endpoint=URL[&region=R]
+                     with postgres://: where every server keeps patch PNGs: a shared folder,
+                     or S3 (credentials from AWS_ACCESS_KEY_ID / AWS_SECRET_ACCESS_KEY)
   --server-name S    this server in PostgreSQL's ownership rows (default HOST:PID)
   --lease-ms N       with postgres://: how often this server checks that it still owns its
                      documents, ms (default 1000)

@@ -128,8 +128,9 @@ std::unique_ptr<BlobStore> BlobStore::open(const std::string& location, std::str
     if (error) *error = "no blob store given (--blobs DIR)";
     return nullptr;
   }
+  if (location.rfind("s3://", 0) == 0) return open_s3_blob_store(location, error);
   if (location.find("://") != std::string::npos) {
-    if (error) *error = location + ": only a folder is supported as a blob store in this build";
+    if (error) *error = location + ": a blob store is a folder or s3://BUCKET[/PREFIX]?endpoint=URL";
     return nullptr;
   }
   std::error_code ec;
