@@ -1,0 +1,184 @@
+// The document as the server sends it (session.js): the snapshot (welcome, mesh, patches, faces)
+// and every delta applied to the model; operations sent and their acknowledgements; the up
+// axis; our presence (cursor and name), rate-limited.
+import { $, app, docId, params } from './state.js';
+import { Session } from './session.js';
+import { decodePatch } from './atlas.js';
+import { PRESETS } from './camera.js';
+import { decodeMesh } from './draco.js';
+import * as docs from './docs.js';
+import { atlas, model, presence, rig, scene, render, hitTest } from './view.js';
+import { toast, reportError, setLoading, setStatus, setName, updateStats, busyStart, busyEnd } from './ui.js';
+import { edges, useColor } from './tools.js';
+
+function loadProgress(stage) {
+  if (app.ready) return;
+  const l = app.load;
+  const total = Math.max(1, l.patchesExpected);
+  const mb = l.patchBytes > 262144 ? ` (${(l.patchBytes / 1048576).toFixed(1)} MB)` : '';
+  const what = stage || (l.meshBuilt ? `${Math.min(l.patchesSeen, total)} / ${total} patches${mb}` : 'mesh');
+  setLoading(`Loading ${app.name || 'model'}… ${what}`, (l.meshBuilt ? 0.25 : 0.05) + 0.7 * Math.min(1, l.patchesSeen / total) + (stage ? 0.05 : 0));
+}
+
+export const session = new Session(docId, app.me.token, {
+  onStatus(s) {
+    setStatus(s, () => session.retryNow());
+    if (s.state === 'offline' || s.state === 'connecting') app.ready = false;
+    if (!app.ready && s.state !== 'closed' && s.state !== 'offline') setLoading(s.text, 0.02);
+    if (s.state === 'offline' && !app.load.meshBuilt) setLoading(s.text, 0);
+  },
+  onClosed(code, text) {
+    app.ready = false;
+    setLoading(null);
+    toast(text.charAt(0).toUpperCase() + text.slice(1) + '.', 'error');
+    if (code === 4404) { docs.forget(docId); setName('Unknown document'); }
+  },
+  onWelcome(j) {
+    const l = app.load;
+    setUp(j.settings && j.settings.up, false);
+    app.client = j.client; app.user = j.user; app.seq = j.seq; app.faces = j.faces;
+    app.eraser = j.eraser || 'texture';   // what the eraser brings back: '#rrggbb' or the imported texture
+    app.server = j.server || '';          // which server holds the document (several servers)
+    setName(j.name);
+    docs.remember(docId, j.name);
+    l.patchesSeen = 0; l.patchBytes = 0;
+    l.decodes = [];
+    l.snapshotFaces = null;
+    presence.clear();
+    fetch(`/api/documents/${encodeURIComponent(docId)}`).then((r) => r.ok ? r.json() : null).then((i) => {
+      if (i) { l.docInfo = i; l.patchesExpected = i.patches; loadProgress(); }
+    }).catch(() => {});
+    loadProgress();
+  },
+  async onMesh(h, bytes) {
+    const l = app.load;
+    const same = l.meshBuilt && l.meshBuilt.doc === docId && l.meshBuilt.faces === h.a && l.meshBuilt.vertices === h.b;
+    // A reconnect: the same mesh; back to it as loaded (the snapshot sends every refinement
+    // again), and the snapshot's FACES re-point every face.
+    if (same) { model.reset(); return; }
+    const { positions, index } = await decodeMesh(bytes, h.a, h.b);
+    const mesh = model.build(positions, index);
+    if (!mesh.parent) scene.add(mesh);
+    rig.setModel(model.centre, model.radius);
+    l.meshBuilt = { doc: docId, faces: h.a, vertices: h.b };
+    loadProgress();
+  },
+  onPatch(h, png) {
+    const l = app.load;
+    l.patchesSeen++;
+    l.patchBytes += png.byteLength;
+    if (l.patchesSeen % 16 === 0 || png.byteLength > 262144) loadProgress();
+    const id = h.a;
+    if (atlas.has(id)) { atlas.get(id).fresh = true; return; }   // immutable: cached by id
+    const w = h.b & 0xffff, hh = h.b >>> 16;
+    const bytes = png.slice();
+    l.decodes.push(decodePatch(bytes, w, hh, atlas.maxSide).then((bmp) => {
+      if (!atlas.has(id)) atlas.add(id, bmp, w, hh);
+      atlas.get(id).fresh = true;
+    }, (e) => { throw new Error(`patch ${id}: could not decode its PNG (${e.message || e})`); }));
+  },
+  onFaces(f) { app.load.snapshotFaces = f; },
+  async onSnapshot(j) {
+    const l = app.load;
+    const d = l.decodes; l.decodes = [];
+    if (d.length) loadProgress(`decoding ${d.length} patch${d.length === 1 ? '' : 'es'}…`);
+    await Promise.all(d);
+    if (l.snapshotFaces) model.applyFaces(l.snapshotFaces);
+    l.snapshotFaces = null;
+    app.seq = j.seq;
+    app.ready = true;
+    setLoading(null);
+    if (l.firstSnapshot) {
+      l.firstSnapshot = false;
+      rig.preset(params.get('view') && PRESETS[params.get('view')] ? params.get('view') : 'front');
+    }
+    sendPresence(true);
+    updateStats();
+    render();
+  },
+  async onDelta(j, f) {
+    app.deltaAt = performance.now();
+    app.lastDelta = { apply_ms: j.apply_ms, queue_ms: j.queue_ms };
+    const d = app.load.decodes; app.load.decodes = [];
+    await Promise.all(d);
+    app.decodedAt = performance.now();
+    if (f) model.applyFaces(f);
+    app.seq = j.seq;
+    app.deltas++;
+    app.frame.deltaUnshown = true;
+    if (j.base) app.base = j.base;
+    if (j.eraser) app.eraser = j.eraser;
+    if (j.client !== app.client) presence.flash(j.client);
+    updateStats();
+    render();
+  },
+  // Faces halved where a stroke needed it (big faces): the mesh grows, nothing looks different.
+  onRefine(j) { model.refine(j.records); app.faces = model.faces; edges.redraw(); },
+  onEdges(masks) { model.setEdges(masks); edges.redraw(); },
+  onPresence(j) { presence.set(j); render(); },
+  onLeave(j) { presence.remove(j.client); render(); },
+  onRenamed(j) { setName(j.name); docs.remember(docId, j.name); },
+  // Another client (or this one) chose the document's up axis: the preset views follow it.
+  onSettings(j) { if (setUp(j.up, true) && model.mesh) rig.preset('front'); },
+  // The server dropped our oldest undo steps to stay within its memory budget (no --data).
+  onUndoDepth(j) { if (j.user === app.user) toast(`Undo now goes back ${j.depth} step${j.depth === 1 ? '' : 's'} (server memory limit).`); },
+  onError(j) { if (j.code !== 'unknown_document') reportError({ code: j.code, message: j.reason }); },
+});
+
+// The document's up axis ("y" or "z", stored with it): which way the preset views keep up.
+function setUp(up, announce) {
+  up = up === 'z' ? 'z' : 'y';
+  $('up-axis').value = up;
+  app.up = up;
+  if (rig.up === up) return false;
+  rig.up = up;
+  if (announce) toast(up === 'z' ? 'Z is up: the views follow.' : 'Y is up: the views follow.', 'ok');
+  return true;
+}
+$('up-axis').addEventListener('change', async () => {
+  const want = $('up-axis').value;
+  try { await session.request({ type: 'settings', up: want }); } catch (e) { reportError(e); $('up-axis').value = rig.up; }
+});
+
+// ---- operations -----------------------------------------------------------------------------
+export function sendOp(op) {
+  if (op.color && (op.op === 'stroke' || op.op === 'fill' || op.op === 'dunk')) useColor(op.color);
+  app.pending++;
+  busyStart(op.op);
+  return session.request({ type: 'op', op }).then((ack) => { app.acks++; return ack; }).finally(() => { app.pending--; busyEnd(); });
+}
+export async function undo() {
+  try { await sendOp({ op: 'undo' }); } catch (e) { reportError(e); }
+}
+export async function redo() {
+  try { await sendOp({ op: 'redo' }); } catch (e) { reportError(e); }
+}
+
+// ---- presence: rate-limited to 20 per second (the server coalesces too) ---------------------------
+function sendPresence(full) {
+  const o = app.presenceOut;
+  const msg = { type: 'presence' };
+  if (full) { msg.name = app.me.name; msg.color = app.me.color; }
+  if (o.due !== null) msg.cursor = o.due;
+  else if (full) msg.cursor = null;
+  o.due = null;
+  o.lastAt = performance.now();
+  session.send(msg);
+}
+export function hoverPresence(p) {
+  if (!app.ready) return;
+  const o = app.presenceOut;
+  const hit = p ? hitTest(p.x, p.y) : null;
+  o.due = hit ? [hit.point.x, hit.point.y, hit.point.z].map((v) => Math.round(v * 1e5) / 1e5) : null;
+  const wait = 50 - (performance.now() - o.lastAt);
+  if (wait <= 0) sendPresence(false);
+  else if (!o.timer) o.timer = setTimeout(() => { o.timer = 0; sendPresence(false); }, wait);
+}
+$('my-name').value = app.me.name;
+$('my-name').addEventListener('change', () => {
+  app.me.name = $('my-name').value.trim().slice(0, 40) || app.me.name;
+  $('my-name').value = app.me.name;
+  try { localStorage.setItem('chameleon.name', app.me.name); } catch (e) { /* ignore */ }
+  presence.setMe(app.me.name, app.me.color);
+  session.send({ type: 'presence', name: app.me.name });
+});

@@ -1,0 +1,167 @@
+// The painter's tools and brush: colour (swatches, hex, recent), size, hardness, opacity, their
+// storage per browser; the tool in hand and the brush cursor; fill, eye dropper, dunk, undo and
+// redo buttons, preset views, shading; the Edges tool (edges.js).
+import { $, app, flat } from './state.js';
+import { EdgeTool } from './edges.js';
+import { camera, canvas, model, overlay, renderer, rig, scene, render, hitTest, topology } from './view.js';
+import { toast, reportError } from './ui.js';
+import { session, sendOp, undo, redo } from './session_view.js';
+
+export const PAINT_TOOLS = new Set(['brush', 'laser', 'eraser']);   // tools that drag a brush
+
+// ---- colour ---------------------------------------------------------------------------------
+const colorInputs = [$('color'), $('color2')];
+export function color() { return $('color').value.toLowerCase(); }
+export function setColor(c) {
+  c = c.toLowerCase();
+  for (const i of colorInputs) i.value = c;
+  if (document.activeElement !== $('hex')) $('hex').value = c;
+  $('hex').classList.remove('bad');
+  overlay.redraw();
+  saveBrush();
+}
+for (const i of colorInputs) i.addEventListener('input', () => setColor(i.value));
+const SWATCHES = ['#e8463c', '#f08a24', '#f4d03f', '#7bc043', '#34c38f', '#2e9fd8', '#4b5fd6', '#9b59b6',
+  '#ec7ab8', '#8b5a2b', '#f5e6cf', '#ffffff', '#bfc5cf', '#7f8793', '#3d434f', '#111111'];
+for (const c of SWATCHES) {
+  const b = document.createElement('button');
+  b.style.background = c; b.title = c;
+  b.onclick = () => setColor(c);
+  $('swatches').appendChild(b);
+}
+$('hex').addEventListener('input', () => {
+  let v = $('hex').value.trim().toLowerCase();
+  if (!v.startsWith('#')) v = '#' + v;
+  if (/^#[0-9a-f]{6}$/.test(v)) setColor(v); else $('hex').classList.add('bad');
+});
+$('hex').addEventListener('blur', () => { $('hex').value = color(); $('hex').classList.remove('bad'); });
+// The last 8 colours painted with (per browser).
+const RECENT_KEY = 'chameleon.recent';
+try { app.brush.recent = (JSON.parse(localStorage.getItem(RECENT_KEY) || '[]') || []).filter((c) => /^#[0-9a-f]{6}$/.test(c)).slice(0, 8); } catch (e) { app.brush.recent = []; }
+function showRecent() {
+  const el = $('recent');
+  el.innerHTML = '';
+  for (const c of app.brush.recent) {
+    const b = document.createElement('button');
+    b.style.background = c; b.title = c;
+    b.onclick = () => setColor(c);
+    el.appendChild(b);
+  }
+}
+export function useColor(c) {
+  app.brush.recent = [c, ...app.brush.recent.filter((x) => x !== c)].slice(0, 8);
+  try { localStorage.setItem(RECENT_KEY, JSON.stringify(app.brush.recent)); } catch (e) { /* private mode */ }
+  showRecent();
+}
+showRecent();
+
+// ---- size, hardness, opacity ----------------------------------------------------------------
+export function size() { return Number($('size').value); }
+export function setSize(v) {
+  v = Math.max(1, Math.min(120, Math.round(v)));
+  $('size').value = v; $('size-out').textContent = v;
+  updateBrushCursor();
+  saveBrush();
+}
+$('size').addEventListener('input', () => setSize(size()));
+export function hardness() { return Number($('hardness').value) / 100; }
+function setHardness(v) {
+  $('hardness').value = String(Math.max(0, Math.min(100, Math.round(v))));
+  $('hardness-out').textContent = $('hardness').value + '%';
+  overlay.redraw();
+  saveBrush();
+}
+$('hardness').addEventListener('input', () => setHardness(Number($('hardness').value)));
+export function opacity() { return Number($('opacity').value) / 100; }
+function setOpacity(v) {
+  $('opacity').value = String(Math.max(1, Math.min(100, Math.round(v))));
+  $('opacity-out').textContent = $('opacity').value + '%';
+  saveBrush();
+}
+$('opacity').addEventListener('input', () => setOpacity(Number($('opacity').value)));
+
+// Brush settings persist per browser (colour, size, opacity, hardness, under, symmetry).
+const BRUSH_KEY = 'chameleon.brush';
+function saveBrush() {
+  if (!app.brush.ready) return;
+  try { localStorage.setItem(BRUSH_KEY, JSON.stringify({ color: color(), size: size(), opacity: Number($('opacity').value), hardness: Number($('hardness').value), under: $('under').checked, mirror: $('mirror').value })); } catch (e) { /* private mode */ }
+}
+function loadBrush() {
+  let b = null;
+  try { b = JSON.parse(localStorage.getItem(BRUSH_KEY) || 'null'); } catch (e) { return; }
+  if (!b || typeof b !== 'object') return;
+  if (typeof b.color === 'string' && /^#[0-9a-f]{6}$/i.test(b.color)) setColor(b.color);
+  if (Number.isFinite(b.size)) setSize(b.size);
+  if (Number.isFinite(b.opacity)) setOpacity(b.opacity);
+  if (typeof b.under === 'boolean') $('under').checked = b.under;
+  if (Number.isFinite(b.hardness)) setHardness(b.hardness);
+  if (['', 'x', 'y', 'z'].includes(b.mirror)) $('mirror').value = b.mirror;
+}
+$('under').addEventListener('change', () => saveBrush());
+$('mirror').addEventListener('change', () => saveBrush());
+loadBrush();
+app.brush.ready = true;
+
+// ---- the tool in hand and the brush cursor ----------------------------------------------------
+export function setTool(t) {
+  app.input.tool = t;
+  for (const b of document.querySelectorAll('.tool[data-tool]')) b.classList.toggle('active', b.dataset.tool === t);
+  canvas.className = 'tool-' + t;
+  updateBrushCursor();
+}
+for (const b of document.querySelectorAll('.tool[data-tool]')) b.addEventListener('click', () => setTool(b.dataset.tool));
+
+export function moveBrushCursor(p, type) {
+  app.input.cursorPos = p;
+  const el = $('brush-cursor');
+  el.hidden = !PAINT_TOOLS.has(app.input.tool) || type === 'touch';
+  el.style.left = p.x + 'px'; el.style.top = p.y + 'px';
+}
+function updateBrushCursor() {
+  const el = $('brush-cursor'), tool = app.input.tool;
+  const d = Math.max(4, size());
+  el.style.width = d + 'px'; el.style.height = d + 'px';
+  if (!PAINT_TOOLS.has(tool)) el.hidden = true;
+  if (PAINT_TOOLS.has(tool)) app.input.prevPaintTool = tool;
+}
+setTool('brush');
+
+// ---- one-click tools ----------------------------------------------------------------------------
+export async function doFill(p) {
+  const op = { op: 'fill', camera: rig.wire(), point: [p.x, p.y], color: color() };
+  if ($('fill-mode').value === 'erase') op.erase = true;
+  if ($('mirror').value) op.mirror = $('mirror').value;
+  try { await sendOp(op); } catch (e) { reportError(e); }
+}
+export async function doPick(p) {
+  if ($('pick-mode').value === 'seen') {
+    // What you see: the pixel as drawn (shading included), read right after drawing the frame.
+    if (!hitTest(p.x, p.y)) { toast('Nothing there to pick.'); return; }
+    const was = model.material.uniforms.overlayOn.value;
+    model.material.uniforms.overlayOn.value = 0;
+    renderer.render(scene, camera);
+    model.material.uniforms.overlayOn.value = was;
+    const gl = renderer.getContext(), k = renderer.getPixelRatio(), px = new Uint8Array(4);
+    gl.readPixels(Math.floor(p.x * k), Math.floor((rig.height - p.y) * k), 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, px);
+    const c = '#' + [px[0], px[1], px[2]].map((v) => v.toString(16).padStart(2, '0')).join('');
+    setColor(c); toast('Picked ' + c + ' (as seen)', 'ok'); setTool(app.input.prevPaintTool);
+    render();
+    return;
+  }
+  try {
+    const r = await session.request({ type: 'pick', camera: rig.wire(), point: [p.x, p.y] });
+    if (r.hit) { setColor(r.color); toast('Picked ' + r.color, 'ok'); setTool(app.input.prevPaintTool); } else toast('Nothing there to pick.');
+  } catch (e) { reportError(e); }
+}
+$('btn-undo').onclick = undo;
+$('btn-redo').onclick = redo;
+$('btn-dunk').onclick = async () => {
+  if (!app.ready) return;
+  try { await sendOp({ op: 'dunk', color: color() }); } catch (e) { reportError(e); }
+};
+for (const b of document.querySelectorAll('[data-view]')) b.addEventListener('click', () => { if (model.mesh) rig.preset(b.dataset.view); });
+$('shade').checked = !flat;
+$('shade').addEventListener('change', () => { model.material.uniforms.flatShade.value = $('shade').checked ? 0 : 1; render(); });
+
+// ---- boundary edges: the Edges tool (edges.js) -------------------------------------------------
+export const edges = new EdgeTool({ model, scene, camera, rig, hitTest, topology, sendOp, toast, reportError, render });

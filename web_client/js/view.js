@@ -1,0 +1,94 @@
+// The view: the WebGL renderer, the scene with the model, the camera rig, and the frame loop;
+// picking the model under a screen point. Everything else asks for a frame with render().
+import * as THREE from 'three';
+import { $, app, params, flat } from './state.js';
+import { Atlas } from './atlas.js';
+import { Model } from './model.js';
+import { CameraRig } from './camera.js';
+import { Overlay } from './overlay.js';
+import { Topology } from './walk.js';
+import { Presence } from './presence.js';
+
+export const stage = $('stage');
+export const canvas = $('view');
+export const renderer = new THREE.WebGLRenderer({ canvas, antialias: params.get('aa') !== '0', alpha: true });
+renderer.setPixelRatio(Math.min(window.devicePixelRatio || 1, 2));
+renderer.setClearColor(0x000000, 0);
+export const scene = new THREE.Scene();
+export const camera = new THREE.PerspectiveCamera(35, 1, 0.01, 100);
+export const rig = new CameraRig(camera);
+export const atlas = new Atlas(renderer, { size: Number(params.get('atlas')) || 2048, layers: 1 });
+export const overlay = new Overlay(renderer);
+export const model = new Model(atlas, overlay.texture, { flat });
+export const presence = new Presence(scene, $('labels'), $('people'), $('people-count'));
+presence.setMe(app.me.name, app.me.color);
+
+export function render() { app.frame.needRender = true; }
+
+function resize() {
+  const w = Math.max(1, Math.floor(stage.clientWidth)), h = Math.max(1, Math.floor(stage.clientHeight));
+  canvas.style.width = w + 'px';
+  canvas.style.height = h + 'px';
+  renderer.setSize(w, h, false);
+  rig.setSize(w, h);
+  overlay.setSize(w, h, renderer.getPixelRatio());
+  model.material.uniforms.viewport.value.set(w * renderer.getPixelRatio(), h * renderer.getPixelRatio());
+  render();
+}
+new ResizeObserver(resize).observe(stage);
+resize();
+
+// A GPU slower than the display (software WebGL: ~50 ms to present a frame) would let a drag's
+// feedback frames queue up, and the server's result would wait behind them. `frameGap` follows
+// how long the GPU takes to accept the next frame (rAF to rAF while drawing every one); while
+// painting on such a GPU, frames are drawn at half that pace. On a real GPU nothing changes.
+function frame(now) {
+  requestAnimationFrame(frame);
+  const f = app.frame, drag = app.input.drag;
+  if (f.lastRafDrew) f.frameGap = 0.8 * f.frameGap + 0.2 * Math.min(200, now - f.lastRaf);
+  f.lastRaf = now;
+  f.lastRafDrew = false;
+  if (!f.needRender) return;
+  if (!f.forceFrame && drag && drag.kind === 'paint' && f.frameGap > 30 && now - f.lastDrawAt < 2 * f.frameGap) return;
+  f.forceFrame = false;
+  f.lastRafDrew = true;
+  f.lastDrawAt = now;
+  f.needRender = false;
+  if (overlay.dirty) overlay.upload();
+  // 1: feedback on the faces the walks keep; 2: everywhere under the brush (the laser).
+  model.material.uniforms.overlayOn.value = !overlay.active ? 0 : overlay.anyLaser() ? 2 : 1;
+  model.material.uniforms.laserMirror.value = overlay.active && overlay.shown().some((s) => s.laser && s.mirror) ? 1 : 0;
+  presence.update(camera, rig, model.radius || 1);
+  renderer.render(scene, camera);
+  if (f.deltaUnshown) { f.deltaUnshown = false; app.shownSeq = app.seq; app.shownAt = performance.now(); }
+}
+requestAnimationFrame(frame);
+
+// A frame now, even while painting on a slow GPU (tests).
+export function renderNow() { app.frame.needRender = true; app.frame.forceFrame = true; }
+
+// ---- picking the model under a screen point --------------------------------------------------
+const raycaster = new THREE.Raycaster();
+export function hitTest(x, y) {
+  if (!model.mesh) return null;
+  const ndc = new THREE.Vector2(2 * x / rig.width - 1, 1 - 2 * y / rig.height);
+  raycaster.setFromCamera(ndc, camera);
+  const hits = raycaster.intersectObject(model.mesh, false);
+  return hits.length ? hits[0] : null;
+}
+// The model under a screen point for a mirror image's walk: the ray through it, reflected by S.
+export function hitMirrored(x, y, S) {
+  if (!model.mesh) return null;
+  raycaster.setFromCamera(new THREE.Vector2(2 * x / rig.width - 1, 1 - 2 * y / rig.height), camera);
+  const o = raycaster.ray.origin.clone().applyMatrix4(S);
+  const d = raycaster.ray.origin.clone().add(raycaster.ray.direction).applyMatrix4(S).sub(o).normalize();
+  raycaster.ray.set(o, d);
+  const hits = raycaster.intersectObject(model.mesh, false);
+  return hits.length ? hits[0] : null;
+}
+
+// The mesh's topology for the feedback walks (walk.js), rebuilt when the mesh changes.
+export function topology() {
+  if (!app.topology || app.topology.version !== model.topoVersion) app.topology = new Topology(model);
+  return app.topology;
+}
