@@ -95,6 +95,8 @@ struct Hub::Impl {
   HostPtr find_or_load(const std::string& id) {
     if (HostPtr d = find(id)) return d;
     if (!persistence || !persistence->shared() || id.empty() || id == "sample") return nullptr;
+    // Loading waits on the store thread and then the GL thread: never from either of them.
+    if (std::this_thread::get_id() == gl_thread.get_id() || persistence->on_store_thread()) return nullptr;
     std::lock_guard<std::mutex> one(load_mu);
     if (HostPtr d = find(id)) return d;
     std::string why;

@@ -53,6 +53,7 @@ class Persistence {
   void compact(std::string doc_id, store::CompactionPlan plan);
   // A committed patch, read back once every write queued so far is done (blocks the caller).
   PatchPtr load_patch(const std::string& doc_id, PatchId id);
+  bool on_store_thread() const { return std::this_thread::get_id() == thread_.get_id(); }
   // Waits for every write queued so far (tests, shutdown).
   void barrier();
 

@@ -64,7 +64,7 @@ const CLOSE_TEXT = {
 export class Session {
   // handlers: onWelcome(j), onMesh(h, bytes), onPatch(h, pngBytes) -> Promise|void, onFaces(faces),
   // onSnapshot(j), onDelta(j, faces), onPresence(j), onLeave(j), onRenamed(j), onError(j),
-  // onStatus({state, text, retryIn}), onClosed(code, reason)
+  // onStatus({state, text, retryIn}), onClosed(code, reason), onMoved() (another server holds the document now)
   constructor(doc, user, handlers) {
     this.doc = doc;
     this.user = user;
@@ -123,6 +123,7 @@ export class Session {
       // new connection there, so reconnect at once (the snapshot brings everything back).
       if (code === 4307) {
         this.attempt = 0;
+        this.h.onMoved?.();
         this.h.onStatus?.({ state: 'connecting', text: 'The document moved to another server; reconnecting…' });
         this.retryTimer = setTimeout(() => this.connect(), 50);
         return;

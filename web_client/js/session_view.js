@@ -33,12 +33,15 @@ export const session = new Session(docId, app.me.token, {
     toast(text.charAt(0).toUpperCase() + text.slice(1) + '.', 'error');
     if (code === 4404) { docs.forget(docId); setName('Unknown document'); }
   },
+  // Another server holds the document now (PROTOCOL.md §9.10): the session reconnects at once.
+  onMoved() { app.moves = (app.moves || 0) + 1; },
   onWelcome(j) {
     const l = app.load;
     setUp(j.settings && j.settings.up, false);
     app.client = j.client; app.user = j.user; app.seq = j.seq; app.faces = j.faces;
     app.eraser = j.eraser || 'texture';   // what the eraser brings back: '#rrggbb' or the imported texture
     app.server = j.server || '';          // which server holds the document (several servers)
+    app.joins = (app.joins || 0) + 1;     // snapshots begun: 1, then one per reconnect
     setName(j.name);
     docs.remember(docId, j.name);
     l.patchesSeen = 0; l.patchBytes = 0;
