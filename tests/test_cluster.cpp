@@ -114,6 +114,18 @@ struct PainterState {
   std::vector<std::string> problems;
 };
 
+// One connection's deltas came in seq order, one after the other from its snapshot's seq.
+void check_order(PainterState& st, const ClientCopy& copy, uint64_t snapshot_seq) {
+  uint64_t want = snapshot_seq + 1;
+  for (uint64_t s : copy.delta_seqs) {
+    if (s != want) {
+      st.problems.push_back("deltas out of order: seq " + std::to_string(s) + " where " + std::to_string(want) + " was due");
+      return;
+    }
+    ++want;
+  }
+}
+
 // Joins (retrying while the document moves or a server restarts) and returns the connection.
 std::unique_ptr<WsClient> join(uint16_t port, PainterState& st, ClientCopy& copy) {
   for (int attempt = 0; attempt < 100; ++attempt) {
@@ -149,6 +161,7 @@ void paint(uint16_t port, PainterState& st, int seed, const Camera& cam, std::at
   std::uniform_real_distribution<float> x(220, 420), y(200, 330);
   ClientCopy copy;
   auto ws = join(port, st, copy);
+  uint64_t snapshot_seq = copy.seq;
   int id = 0;
   while (ws && !stop.load()) {
     ++id;
@@ -182,7 +195,9 @@ void paint(uint16_t port, PainterState& st, int seed, const Camera& cam, std::at
     }
     // The connection ended: the document moved (4307) or its server died. Join again.
     if (ws->close_code() == 4307) ++st.moved; else ++st.dropped;
+    check_order(st, copy, snapshot_seq);
     ws = join(port, st, copy);
+    snapshot_seq = copy.seq;
   }
   // The end, once every painter has stopped: the server's hash beside this copy's.
   done_painting.fetch_add(1);
@@ -203,10 +218,13 @@ void paint(uint16_t port, PainterState& st, int seed, const Camera& cam, std::at
       }
     }
     if (st.final_server_hash.empty()) {
+      check_order(st, copy, snapshot_seq);
       ws = join(port, st, copy);
       if (!ws) return;
+      snapshot_seq = copy.seq;
     }
   }
+  check_order(st, copy, snapshot_seq);
   for (const std::string& p : copy.problems) st.problems.push_back(p);
 }
 
