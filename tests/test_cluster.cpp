@@ -37,6 +37,7 @@
 #include "serve_process.h"
 #include "store.h"
 #include "test_support.h"
+#include "wire.h"
 #include "ws_client.h"
 
 using namespace chameleon;
@@ -329,21 +330,38 @@ TEST(Cluster, ThreeServersBehindNginxReshardAndSurviveAKill) {
   // Reshard: nginx onto all three servers, reloaded while painting. Old connections stay on
   // their old owners until a client of the same document arrives through the new routing (a
   // watcher per document): then the new owner takes over and the old one is fenced.
-  nx.write({srv[0].port, srv[1].port, srv[2].port});
-  run(nx.cmd("-s reload"));
-  std::this_thread::sleep_for(300ms);
-  for (const std::string& d : docs) {
-    PainterState w;
-    w.doc = d;
-    w.token = "watcher";
-    ClientCopy c;
-    auto ws = join(nx.port, w, c);
-    EXPECT_TRUE(ws) << "a watcher could not join " << d;
+  auto reshard = [&](const std::vector<uint16_t>& backends) {
+    nx.write(backends);
+    run(nx.cmd("-s reload"));
+    std::this_thread::sleep_for(300ms);
+    for (const std::string& d : docs) {
+      PainterState w;
+      w.doc = d;
+      w.token = "watcher";
+      ClientCopy c;
+      auto ws = join(nx.port, w, c);
+      EXPECT_TRUE(ws) << "a watcher could not join " << d;
+    }
+    wait_acks(300);
+  };
+  auto moved_since = [&](const std::map<std::string, std::string>& before) {
+    int n = 0;
+    for (const auto& [d, o] : owners()) n += before.count(d) && before.at(d) != o;
+    return n;
+  };
+  reshard({srv[0].port, srv[1].port, srv[2].port});
+  int moved_by_reload = moved_since(owners_before);
+  if (moved_by_reload == 0) {
+    // The ring gave the third server none of the 8 ids (about 4 % of runs): reshard again without
+    // the server that holds the most, so that documents do move.
+    std::map<std::string, int> n;
+    for (const auto& [d, o] : owners_before) ++n[o];
+    const int busiest = n[names[0]] >= n[names[1]] ? 0 : 1;
+    const auto before_second = owners();
+    reshard({srv[1 - busiest].port, srv[2].port});
+    moved_by_reload = moved_since(before_second);
   }
-  wait_acks(300);
   const auto owners_after_reload = owners();
-  int moved_by_reload = 0;
-  for (const auto& [d, o] : owners_after_reload) moved_by_reload += owners_before.count(d) && owners_before.at(d) != o;
 
   // Kill -9 the server that owns the most documents, while painting.
   std::map<std::string, int> held;
@@ -388,9 +406,8 @@ TEST(Cluster, ThreeServersBehindNginxReshardAndSurviveAKill) {
     EXPECT_TRUE(sd->placeholders.empty()) << d << ": a delta names a patch that is not stored";
     auto r = store::restore_document(*sd, chameleon::test::renderer());
     ASSERT_TRUE(std::holds_alternative<std::unique_ptr<Document>>(r)) << std::get<std::string>(r);
-    char hex[17];
-    std::snprintf(hex, sizeof hex, "%016llx", (unsigned long long)std::get<std::unique_ptr<Document>>(r)->state_hash());
-    EXPECT_EQ(hex, *hashes[d].begin()) << d << ": the replay from PostgreSQL differs from the clients";
+    EXPECT_EQ(protocol::hash_hex(std::get<std::unique_ptr<Document>>(r)->state_hash()), *hashes[d].begin())
+        << d << ": the replay from PostgreSQL differs from the clients";
   }
   // No acknowledged operation lost: each is in the log at its seq, by its painter.
   std::map<std::pair<std::string, uint64_t>, std::string> by_seq;  // (doc, seq) -> token
@@ -432,9 +449,8 @@ TEST(Cluster, ThreeServersBehindNginxReshardAndSurviveAKill) {
               dropped);
   EXPECT_GT(held[names[victim]], 0);
   EXPECT_GE(acked, 900);
-  if (moved_by_reload > 0) {
-    EXPECT_GT(moved, 0) << "documents moved but no client was told";
-  }
+  EXPECT_GT(moved_by_reload, 0) << "no document moved when nginx was resharded";
+  EXPECT_GT(moved, 0) << "documents moved but no client was told";
   for (int i = 0; i < 3; ++i) {
     if (i == victim) continue;
     EXPECT_EQ(chameleon::test::stop_serve(srv[i]), 0) << slurp(tmp.path / (names[i] + ".log"));

@@ -383,7 +383,5 @@ TEST(Service, ADocumentTakenOverByAnotherServerMovesItsClients) {
   ASSERT_EQ(sd->deltas.size(), 2u);
   auto doc = store::restore_document(*sd, renderer());
   ASSERT_TRUE(std::holds_alternative<std::unique_ptr<Document>>(doc));
-  char hex[17];
-  std::snprintf(hex, sizeof hex, "%016llx", (unsigned long long)std::get<std::unique_ptr<Document>>(doc)->state_hash());
-  EXPECT_EQ(pa2->of_type("hash")[0]["hash"], hex);
+  EXPECT_EQ(pa2->of_type("hash")[0]["hash"], protocol::hash_hex(std::get<std::unique_ptr<Document>>(doc)->state_hash()));
 }

@@ -31,15 +31,6 @@ std::unique_ptr<store::Store> open_ok(const std::string& dir, store::StoreOption
   return s;
 }
 
-std::unique_ptr<Document> restore_ok(const store::StoredDocument& sd) {
-  auto r = store::restore_document(sd, renderer());
-  if (auto* e = std::get_if<std::string>(&r)) {
-    ADD_FAILURE() << *e;
-    return nullptr;
-  }
-  return std::move(std::get<std::unique_ptr<Document>>(r));
-}
-
 std::string open_error(const std::string& dir) {
   std::string err;
   auto s = store::Store::open(dir, {}, &err);

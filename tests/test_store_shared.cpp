@@ -68,15 +68,6 @@ std::unique_ptr<Shared> shared_store() {
   return s;
 }
 
-std::unique_ptr<Document> restore_ok(const store::StoredDocument& sd) {
-  auto r = store::restore_document(sd, renderer());
-  if (auto* e = std::get_if<std::string>(&r)) {
-    ADD_FAILURE() << *e;
-    return nullptr;
-  }
-  return std::move(std::get<std::unique_ptr<Document>>(r));
-}
-
 }  // namespace
 
 TEST(SharedStore, RestoresTheSameDocumentAsTheEmbeddedStore) {

@@ -8,7 +8,7 @@ import os from 'node:os';
 import path from 'node:path';
 import net from 'node:net';
 import { spawn, execFileSync } from 'node:child_process';
-import { ROOT, MESHES, VIEWPORT, along, check, drag, fmt, hex, lineOnModel, near, pixel, settle, shot } from './lib.mjs';
+import { ROOT, MESHES, VIEWPORT, check, colourAlong, drag, lineOnModel, settle, shot } from './lib.mjs';
 
 const BIN = process.env.CHAMELEON_BIN || path.join(ROOT, 'build/chameleon');
 
@@ -56,11 +56,6 @@ async function paintLine(page, pts, c) {
   await drag(page, pts);
   await page.waitForFunction((s) => window.chameleon.seq > s, seq, { timeout: 20000 });
   await settle(page);
-}
-function colourAlong(img, pts, c, label) {
-  const bad = [];
-  for (const [x, y] of along(pts, 6, 12)) { const p = pixel(img, x, y); if (!near(p, hex(c), 12)) bad.push(`${fmt(p)} at (${x | 0}, ${y | 0})`); }
-  check(bad.length === 0, `${label}: not ${c} along the stroke: ${bad.slice(0, 4).join('; ')}`);
 }
 
 export const tests = [

@@ -1,7 +1,7 @@
 // Two browser contexts (two users) on one document: each sees the other's strokes, name, 3D cursor
 // and the list of who is here; a client that loses its connection reconnects and shows the strokes
 // painted meanwhile.
-import { VIEWPORT, createDoc, openDoc, shot, pixel, hex, near, fmt, drag, along, lineOnModel, settle, check, pageShot } from './lib.mjs';
+import { VIEWPORT, createDoc, openDoc, shot, pixel, hex, near, fmt, drag, along, lineOnModel, settle, check, pageShot, colourAlong } from './lib.mjs';
 
 async function colour(page, c) {
   await page.locator('#color').evaluate((el, c) => { el.value = c; el.dispatchEvent(new Event('input', { bubbles: true })); }, c);
@@ -12,11 +12,6 @@ async function paint(page, pts) {
   await page.waitForFunction((s) => window.chameleon.seq > s, seq, { timeout: 20000 });
   await settle(page);
   return page.evaluate(() => window.chameleon.seq);
-}
-function colourAlong(img, pts, c, label) {
-  const bad = [];
-  for (const [x, y] of along(pts, 6, 12)) { const p = pixel(img, x, y); if (!near(p, hex(c), 12)) bad.push(`${fmt(p)} at (${x | 0}, ${y | 0})`); }
-  check(bad.length === 0, `${label}: not ${c} along the stroke: ${bad.slice(0, 4).join('; ')}`);
 }
 
 export const tests = [

@@ -88,6 +88,13 @@ export async function drag(page, pts, { steps = 6, button = 'left', hold = false
   if (!hold) await page.mouse.up({ button });
 }
 
+// Fails unless every pixel along the polyline (every 6 px, 12 px from its ends) shows colour `c`.
+export function colourAlong(img, pts, c, label, tol = 12) {
+  const bad = [];
+  for (const [x, y] of along(pts, 6, 12)) { const p = pixel(img, x, y); if (!near(p, hex(c), tol)) bad.push(`${fmt(p)} at (${x | 0}, ${y | 0})`); }
+  check(bad.length === 0, `${label}: not ${c} along the stroke: ${bad.slice(0, 4).join('; ')}`);
+}
+
 // Points along a polyline, every `step` px, at least `margin` px from its ends.
 export function along(pts, step = 6, margin = 0) {
   const out = [];

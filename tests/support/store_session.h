@@ -66,4 +66,14 @@ inline void paint_session(Document& doc, store::Store& s, const std::string& id)
   apply_store(doc, s, id, stroke(front, line_points({300, 250}, {330, 330}, 20), 14, {200, 100, 0, 255}, false, 0.6f), 2);
 }
 
+// Rebuilds a stored document; fails the test (returning null) if it cannot be.
+inline std::unique_ptr<Document> restore_ok(const store::StoredDocument& sd) {
+  auto r = store::restore_document(sd, renderer());
+  if (auto* e = std::get_if<std::string>(&r)) {
+    ADD_FAILURE() << *e;
+    return nullptr;
+  }
+  return std::move(std::get<std::unique_ptr<Document>>(r));
+}
+
 }  // namespace chameleon::test
