@@ -385,3 +385,41 @@ TEST(Service, ADocumentTakenOverByAnotherServerMovesItsClients) {
   ASSERT_TRUE(std::holds_alternative<std::unique_ptr<Document>>(doc));
   EXPECT_EQ(pa2->of_type("hash")[0]["hash"], protocol::hash_hex(std::get<std::unique_ptr<Document>>(doc)->state_hash()));
 }
+
+// A shared store that cannot answer is no "unknown document": the join says the store is
+// unavailable (the server closes with 1013, try again), and once PostgreSQL is back it works.
+TEST(Service, AJoinWhilePostgresIsDownIsUnavailableNotUnknown) {
+  PgServer& pg = PgServer::shared();
+  ASSERT_TRUE(pg.ok()) << pg.error();
+  const std::string uri = pg.fresh_database("down");
+  ASSERT_FALSE(uri.empty()) << pg.error();
+  TempDir blobs("chameleon-blobs-");
+  HubOptions o;
+  o.data_dir = uri;
+  o.blobs = blobs.str();
+  o.server_name = "a";
+  std::string err;
+  auto a = Hub::create(o, EglRenderer::factory(), &err);
+  ASSERT_TRUE(a) << err;
+  o.server_name = "b";
+  auto b = Hub::create(o, EglRenderer::factory(), &err);
+  ASSERT_TRUE(b) << err;
+  auto made = a->create_document_from_file(mesh_path("spot/spot_triangulated.obj"));
+  ASSERT_TRUE(std::holds_alternative<DocInfo>(made));
+  const std::string id = std::get<DocInfo>(made).id;
+  bool unavailable = false;
+  EXPECT_FALSE(b->join("0123456789abcdef0123456789abcdef", "", std::make_shared<FakePeer>(), &unavailable));
+  EXPECT_FALSE(unavailable) << "a document that is not in the store is unknown";
+
+  ASSERT_TRUE(pg.stop());
+  EXPECT_FALSE(b->join(id, "bob", std::make_shared<FakePeer>(), &unavailable));
+  EXPECT_TRUE(unavailable);
+  ASSERT_TRUE(pg.start());
+  auto peer = std::make_shared<FakePeer>();
+  auto ch = b->join(id, "bob", peer, &unavailable);
+  ASSERT_TRUE(ch);
+  EXPECT_FALSE(unavailable);
+  b->drain();
+  ASSERT_EQ(peer->of_type("welcome").size(), 1u);
+  EXPECT_EQ(peer->of_type("welcome")[0].value("server", ""), "b");
+}

@@ -228,6 +228,33 @@ TEST(SharedStore, RemovingADocumentRemovesItsObjectsAndAMissingObjectIsNamed) {
   EXPECT_TRUE(store::BlobStore::valid_key("0123abcd/2-17.png"));
 }
 
+// PostgreSQL restarts under an open store: the next call outside a transaction connects again.
+TEST(SharedStore, KeepsWorkingAfterPostgresRestarts) {
+  auto sh = shared_store();
+  ASSERT_TRUE(sh);
+  auto s = sh->open();
+  ASSERT_TRUE(s);
+  std::string err;
+  ASSERT_TRUE(s->create_document(record_for(kId, kMesh), &err)) << err;
+  auto doc = open_document(kMesh);
+  const Camera front = view(*doc, "front", W, H);
+  apply_store(*doc, *s, kId, stroke(front, line_points({260, 300}, {400, 300}, 30), 10, kRed), 1);
+  PgServer& pg = PgServer::shared();
+  ASSERT_TRUE(pg.stop());
+  EXPECT_FALSE(s->acquire(kId, &err)) << "PostgreSQL is down";
+  EXPECT_FALSE(err.empty()) << "a store that cannot answer says so (it is not \"no such document\")";
+  ASSERT_TRUE(pg.start());
+  auto epoch = s->acquire(kId, &err);
+  ASSERT_TRUE(epoch) << err;
+  Delta d = apply_ok(*doc, stroke(front, line_points({260, 250}, {400, 260}, 30), 8, kBlue), 1);
+  EXPECT_EQ(s->append(kId, *epoch, d, &err), store::AppendResult::ok) << err;
+  auto sd = s->load(kId, &err);
+  ASSERT_TRUE(sd) << err;
+  auto back = restore_ok(*sd);
+  ASSERT_TRUE(back);
+  EXPECT_EQ(back->state_hash(), doc->state_hash());
+}
+
 TEST(SharedStore, AServerThatCannotReachPostgresSaysSo) {
   std::string err;
   store::StoreOptions o;

@@ -283,14 +283,18 @@ class WsSession : public Peer, public std::enable_shared_from_this<WsSession> {
     if (ec) return fail(ec, "websocket accept");
     accepted_ = true;
     srv_.register_session(shared_from_this());
-    if (valid_doc_id(doc_)) channel_ = srv_.hub->join(doc_, user_, shared_from_this());
+    bool unavailable = false;
+    if (valid_doc_id(doc_)) channel_ = srv_.hub->join(doc_, user_, shared_from_this(), &unavailable);
     if (!channel_) {
       // Queued now (before the close starts) and counted, as on_write() subtracts what it sent.
-      FramePtr f = text_frame(dump(error_json(nullptr, "unknown_document", "no document with that id")));
+      // A shared store that could not load the document now is no "unknown document": 1013,
+      // try again later (the client reconnects).
+      FramePtr f = text_frame(dump(unavailable ? error_json(nullptr, "unavailable", "the document cannot be loaded now; try again")
+                                               : error_json(nullptr, "unknown_document", "no document with that id")));
       queued_.fetch_add(f->bytes.size());
       on_send(f);
-      close_code_ = 4404;
-      close_reason_ = "unknown document";
+      close_code_ = unavailable ? 1013 : 4404;
+      close_reason_ = unavailable ? "try again later" : "unknown document";
       if (!writing_) start_close();
     }
     do_read();

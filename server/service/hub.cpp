@@ -91,8 +91,10 @@ struct Hub::Impl {
     return d;
   }
 
-  // The document held here, or (shared store) taken over and loaded from the store now.
-  HostPtr find_or_load(const std::string& id) {
+  // The document held here, or (shared store) taken over and loaded from the store now. Null
+  // when there is no such document, or (with *failed set) when the store could not say.
+  HostPtr find_or_load(const std::string& id, bool* failed = nullptr) {
+    if (failed) *failed = false;
     if (HostPtr d = find(id)) return d;
     if (!persistence || !persistence->shared() || id.empty() || id == "sample") return nullptr;
     // Loading waits on the store thread and then the GL thread: never from either of them.
@@ -102,7 +104,10 @@ struct Hub::Impl {
     std::string why;
     auto got = persistence->acquire(id, &why);
     if (!got) {
-      if (!why.empty()) std::fprintf(stderr, "chameleon serve: store: %s\n", why.c_str());
+      if (!why.empty()) {
+        std::fprintf(stderr, "chameleon serve: store: %s\n", why.c_str());
+        if (failed) *failed = true;
+      }
       return nullptr;
     }
     std::promise<HostPtr> made;
@@ -111,6 +116,7 @@ struct Hub::Impl {
     HostPtr d = f.get();
     if (!d) {
       std::fprintf(stderr, "chameleon serve: %s: %s\n", persistence->path().c_str(), why.c_str());
+      if (failed) *failed = true;
       return nullptr;
     }
     std::lock_guard<std::mutex> lk(docs_mu);
@@ -471,8 +477,9 @@ void Hub::export_document(const std::string& id, const std::string& format, Expo
   });
 }
 
-std::shared_ptr<Channel> Hub::join(const std::string& id, const std::string& user_token, PeerPtr peer) {
-  HostPtr d = impl_->find_or_load(id);
+std::shared_ptr<Channel> Hub::join(const std::string& id, const std::string& user_token, PeerPtr peer,
+                                   bool* unavailable) {
+  HostPtr d = impl_->find_or_load(id, unavailable);
   if (!d) return nullptr;
   const uint32_t user = d->user_for(user_token);
   const uint32_t client = d->outbox().add_client(std::move(peer), user);

@@ -105,8 +105,10 @@ class Hub {
 
   // Joins document `id` as a new client; the snapshot (welcome, mesh, patches, faces, snapshot,
   // others' presence) is sent to `peer` in order, then every later delta. Null when the document
-  // is unknown. `user_token` empty: a user of its own.
-  std::shared_ptr<Channel> join(const std::string& id, const std::string& user_token, PeerPtr peer);
+  // is unknown, or (*unavailable set) when a shared store could not load it now. `user_token`
+  // empty: a user of its own.
+  std::shared_ptr<Channel> join(const std::string& id, const std::string& user_token, PeerPtr peer,
+                                bool* unavailable = nullptr);
 
   // Blocks until every task queued so far on the GL thread has run and the outboxes have been
   // delivered that far (tests, benchmarks).

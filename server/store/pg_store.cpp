@@ -481,15 +481,29 @@ class PgStore final : public Store {
     return PQntuples(r.get()) == 1 && (epoch == 0 || uint64_t(i64(r, 0, 0)) == epoch);
   }
 
+  // A connection PostgreSQL dropped (a restart, a failover) is made again before a statement
+  // that is not inside a transaction; inside one the transaction is lost and the caller fails.
+  void reconnect_if_lost() {
+    if (in_tx_ || PQstatus(conn_) == CONNECTION_OK) return;
+    PQreset(conn_);
+    if (PQstatus(conn_) == CONNECTION_OK) PQsetNoticeProcessor(conn_, [](void*, const char*) {}, nullptr);
+  }
+
   bool simple(const std::string& sql, std::string* why) {
+    reconnect_if_lost();
     Result r(PQexec(conn_, sql.c_str()));
     const auto st = r ? PQresultStatus(r.get()) : PGRES_FATAL_ERROR;
-    if (st == PGRES_COMMAND_OK || st == PGRES_TUPLES_OK) return true;
+    const bool ok = st == PGRES_COMMAND_OK || st == PGRES_TUPLES_OK;
+    const bool begin = sql.rfind("BEGIN", 0) == 0 && sql.find("COMMIT") == std::string::npos;
+    if (begin) in_tx_ = ok;
+    if (sql == "COMMIT" || sql == "ROLLBACK") in_tx_ = false;
+    if (ok) return true;
     if (why) *why = PQerrorMessage(conn_);
     return false;
   }
 
   Result query(const std::string& sql, const std::vector<Param>& params, std::string* why) {
+    reconnect_if_lost();
     std::vector<const char*> values(params.size());
     std::vector<int> lengths(params.size()), formats(params.size());
     for (size_t i = 0; i < params.size(); ++i) {
@@ -609,6 +623,7 @@ class PgStore final : public Store {
   }
 
   PGconn* conn_ = nullptr;
+  bool in_tx_ = false;  // between BEGIN and COMMIT / ROLLBACK
   std::unique_ptr<BlobStore> blobs_;
   std::mutex mu_;
 };

@@ -87,7 +87,7 @@ PgServer::PgServer() {
                                        " -c listen_addresses=127.0.0.1 -c fsync=off -c synchronous_commit=off"
                                        " -c full_page_writes=off -c max_connections=200\" start") +
                               " > /dev/null 2>&1";
-    if (std::system(start.c_str()) == 0) port_ = port;
+    if (std::system(start.c_str()) == 0) port_ = port, start_cmd_ = start;
   }
   if (!port_) error_ = "PostgreSQL did not start (see " + log + ")";
 }
@@ -100,6 +100,13 @@ PgServer::~PgServer() {
   std::error_code ec;
   if (!root_.empty()) fs::remove_all(root_, ec);
 }
+
+bool PgServer::stop() {
+  const std::string cmd = as_owner(bin_ + "/pg_ctl -D " + root_ + "/data -m fast -w stop") + " > /dev/null 2>&1";
+  return ok() && std::system(cmd.c_str()) == 0;
+}
+
+bool PgServer::start() { return ok() && std::system(start_cmd_.c_str()) == 0; }
 
 std::string PgServer::fresh_database(const std::string& prefix) {
   if (!ok()) return {};

@@ -17,11 +17,14 @@ class PgServer {
   uint16_t port() const { return port_; }
   // A fresh, empty database on it: its postgresql:// URI ("" + error() on failure).
   std::string fresh_database(const std::string& prefix = "t");
+  // Stops the server (fast shutdown: connections are cut) and starts it again on the same port.
+  bool stop();
+  bool start();
   ~PgServer();
 
  private:
   PgServer();
-  std::string root_, bin_, error_;
+  std::string root_, bin_, error_, start_cmd_;
   uint16_t port_ = 0;
   int next_db_ = 0;
 };

@@ -58,7 +58,7 @@ export async function unpackFaces(ab, h) {
 const CLOSE_TEXT = {
   1000: 'closed', 1001: 'the server is shutting down', 1006: 'the connection was lost',
   1008: 'the connection was too slow to keep up', 4404: 'no such document', 4410: 'this document was deleted',
-  4307: 'the document moved to another server',
+  4307: 'the document moved to another server', 1013: 'the server cannot load the document just now',
 };
 
 export class Session {
