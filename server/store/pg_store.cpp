@@ -206,12 +206,17 @@ class PgStore final : public Store {
   bool remove_document(const std::string& doc_id, std::string* error) override {
     std::lock_guard lock(mu_);
     std::string why;
+    auto bad = [&](const std::string& what) {
+      simple("ROLLBACK", nullptr);
+      return fail(error, "cannot remove " + doc_id + ": " + what);
+    };
+    if (!simple("BEGIN", &why)) return bad(why);
     Result r = query("WITH gone AS (DELETE FROM patches WHERE doc = $1 RETURNING blob) SELECT DISTINCT blob FROM gone", {doc_id}, &why);
-    if (!r) return fail(error, "cannot remove " + doc_id + ": " + why);
+    if (!r) return bad(why);
     std::vector<std::string> keys;
     for (int i = 0; i < PQntuples(r.get()); ++i) keys.push_back(text(r, i, 0));
-    if (!command("DELETE FROM documents WHERE id = $1", {doc_id}, error, "cannot remove " + doc_id)) return false;
-    blobs_->remove(keys, nullptr);  // after the rows: an object nothing names is only litter
+    if (!query("DELETE FROM documents WHERE id = $1", {doc_id}, &why) || !simple("COMMIT", &why)) return bad(why);
+    blobs_->remove(keys, nullptr);  // after the commit: an object nothing names is only litter
     return true;
   }
 
