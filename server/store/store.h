@@ -1,6 +1,9 @@
-// Durable documents: one SQLite database (WAL) under the data dir holds every document's mesh
-// file, its patches (PNG), its operation log (deltas with face entries before / after) and the
-// user tokens that own undo history. See PROTOCOL.md §9.8.
+// Durable documents: every document's mesh file, its patches (PNG), its operation log (deltas
+// with face entries before / after) and the user tokens that own undo history. The embedded
+// default is one SQLite database (WAL) under the data dir (this file's SqliteStore, store.cpp;
+// PROTOCOL.md §9.8); several servers share PostgreSQL + a blob store instead (pg_store.cpp,
+// blob_store.h; §9.10). What follows is said of the SQLite store; the shared one keeps the
+// same rules, with patches as objects and an epoch per document (class Store below).
 //
 // Restoring: load() gives the mesh bytes and the deltas in seq order with their patches decoded;
 // restore_document() builds a Document from the mesh and Document::replay()s each delta (nothing
