@@ -352,6 +352,12 @@ TEST(SharedStore, ObjectsOnS3RestoreAndFenceTheSame) {
     EXPECT_NE(err.find("403"), std::string::npos) << err;
   }
   ::setenv("AWS_ACCESS_KEY_ID", "S3RVER", 1);
+  ::unsetenv("AWS_ENDPOINT_URL");
+  ::unsetenv("AWS_ENDPOINT_URL_S3");
   EXPECT_FALSE(store::BlobStore::open("s3://chameleon", &err));
   EXPECT_NE(err.find("endpoint"), std::string::npos) << err;
+  // The address where AWS tools look for it works as well as one in the URI.
+  ::setenv("AWS_ENDPOINT_URL", ("http://127.0.0.1:" + std::to_string(s3.port)).c_str(), 1);
+  EXPECT_TRUE(store::BlobStore::open("s3://chameleon/docs", &err)) << err;
+  ::unsetenv("AWS_ENDPOINT_URL");
 }

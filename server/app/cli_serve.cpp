@@ -35,7 +35,8 @@ Options:
                      are closed with "moved" (4307) when another server takes it over
   --blobs DIR|s3://BUCKET[/PREFIX]?endpoint=URL[&region=R]
                      with postgres://: where every server keeps patch PNGs: a shared folder,
-                     or S3 (credentials from AWS_ACCESS_KEY_ID / AWS_SECRET_ACCESS_KEY)
+                     or S3 (credentials from AWS_ACCESS_KEY_ID / AWS_SECRET_ACCESS_KEY; the
+                     endpoint may also come from AWS_ENDPOINT_URL, the region from AWS_REGION)
   --server-name S    this server in PostgreSQL's ownership rows (default HOST:PID)
   --lease-ms N       with postgres://: how often this server checks that it still owns its
                      documents, ms (default 1000)

@@ -1,7 +1,8 @@
 // The blob store on S3 (or anything that speaks its API: radosgw, s3rver in the tests), through
 // libcurl, which signs requests with AWS Signature V4 itself (CURLOPT_AWS_SIGV4). Path-style
 // addresses: ENDPOINT/BUCKET/PREFIX/KEY. Credentials from the environment, as AWS tools read them
-// (AWS_ACCESS_KEY_ID, AWS_SECRET_ACCESS_KEY). An object is durable once the PUT is answered 200.
+// (AWS_ACCESS_KEY_ID, AWS_SECRET_ACCESS_KEY; the address and region may come from
+// AWS_ENDPOINT_URL(_S3) and AWS_REGION too). An object is durable once the PUT is answered 200.
 //   --blobs 's3://BUCKET[/PREFIX]?endpoint=http://HOST:PORT[&region=us-east-1]'
 #include <curl/curl.h>
 
@@ -154,12 +155,19 @@ std::unique_ptr<BlobStore> open_s3_blob_store(const std::string& location, std::
   const std::string bucket = rest.substr(0, slash);
   std::string prefix = slash == std::string::npos ? std::string() : rest.substr(slash + 1);
   while (!prefix.empty() && prefix.back() == '/') prefix.pop_back();
+  // The address and region: in the URI, else where AWS tools read them from the environment.
+  auto env = [](const char* name) { const char* v = std::getenv(name); return std::string(v ? v : ""); };
   std::string endpoint = query_value(query, "endpoint");
+  if (endpoint.empty()) endpoint = env("AWS_ENDPOINT_URL_S3");
+  if (endpoint.empty()) endpoint = env("AWS_ENDPOINT_URL");
   std::string region = query_value(query, "region");
+  if (region.empty()) region = env("AWS_REGION");
+  if (region.empty()) region = env("AWS_DEFAULT_REGION");
   if (region.empty()) region = "us-east-1";
   while (!endpoint.empty() && endpoint.back() == '/') endpoint.pop_back();
   if (bucket.empty()) return fail(location + ": no bucket (s3://BUCKET[/PREFIX]?endpoint=URL)");
-  if (endpoint.empty()) return fail(location + ": give the service's address: ?endpoint=https://HOST[:PORT]");
+  if (endpoint.empty())
+    return fail(location + ": give the service's address: ?endpoint=https://HOST[:PORT] (or AWS_ENDPOINT_URL)");
   if (!prefix.empty() && !BlobStore::valid_key(prefix)) return fail(location + ": bad prefix '" + prefix + "'");
   const char* id = std::getenv("AWS_ACCESS_KEY_ID");
   const char* secret = std::getenv("AWS_SECRET_ACCESS_KEY");
