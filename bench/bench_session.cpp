@@ -4,7 +4,7 @@
 // and p99 stroke cost, cost per painted face and per new texel, new texels, live texels against
 // the surface bound, resident memory. Prints JSON.
 //   build/bench_session [--strokes N] [--seed S] [--block B] [MESH[+texture] ...]
-//   build/bench_session --server [--painters N] [--strokes N] [--data DIR] [--undo-mib N] [MESH]
+//   build/bench_session --server [--painters N] [--strokes N] [--data DIR|postgres://… --blobs DIR] [--undo-mib N] [MESH]
 // Default meshes: armadillo-50k, spot with its texture, igea-tris (engine); spot (server).
 // --server runs `chameleon serve`'s server in a child process (forked before any thread) and N
 // painters over WebSocket on one document, each painting its own seeded session, one stroke at
@@ -55,7 +55,7 @@ std::string read_all(const std::string& path) {
 
 // The same session through the server: N painters on one document.
 int run_server(const std::string& mesh_path, int painters, int strokes, int block, uint32_t seed,
-               const std::string& data_dir, long undo_mib) {
+               const std::string& data_dir, const std::string& blobs, long undo_mib) {
   using namespace chameleon::net;
   using namespace chameleon::protocol;
   using nlohmann::json;
@@ -63,6 +63,7 @@ int run_server(const std::string& mesh_path, int painters, int strokes, int bloc
   o.renderer = EglRenderer::factory();
   o.port = 0;
   o.hub.data_dir = data_dir;
+  o.hub.blobs = blobs;  // with --data postgres://: the shared store's objects
   o.hub.limits.ops_per_second = 1e6;  // painters send as fast as deltas come back
   if (undo_mib >= 0) o.hub.document.undo_bytes = size_t(undo_mib) << 20;
   bench::ServerChild child = bench::start_server_child(o, "bench_session", [] { tune_allocator(); });
@@ -175,7 +176,7 @@ int main(int argc, char** argv) {
   bool server = false;
   int painters = 1;
   long undo_mib = -1;
-  std::string data_dir;
+  std::string data_dir, blobs;
   std::vector<std::string> meshes;
   for (int i = 1; i < argc; ++i) {
     if (!std::strcmp(argv[i], "--strokes") && i + 1 < argc) strokes = std::atoi(argv[++i]);
@@ -184,6 +185,7 @@ int main(int argc, char** argv) {
     else if (!std::strcmp(argv[i], "--server")) server = true;
     else if (!std::strcmp(argv[i], "--painters") && i + 1 < argc) painters = std::max(1, std::atoi(argv[++i]));
     else if (!std::strcmp(argv[i], "--data") && i + 1 < argc) data_dir = argv[++i];
+    else if (!std::strcmp(argv[i], "--blobs") && i + 1 < argc) blobs = argv[++i];
     else if (!std::strcmp(argv[i], "--undo-mib") && i + 1 < argc) undo_mib = std::atol(argv[++i]);
     else if (argv[i][0] == '-') {
       std::fprintf(stderr, "bench_session: unknown option %s\n", argv[i]);
@@ -191,7 +193,7 @@ int main(int argc, char** argv) {
     } else meshes.push_back(argv[i]);
   }
   const std::string dir = CHAMELEON_MESH_DIR;
-  if (server) return run_server(meshes.empty() ? dir + "/spot/spot_triangulated.obj" : meshes[0], painters, strokes, block, seed, data_dir, undo_mib);
+  if (server) return run_server(meshes.empty() ? dir + "/spot/spot_triangulated.obj" : meshes[0], painters, strokes, block, seed, data_dir, blobs, undo_mib);
   if (meshes.empty())
     meshes = {dir + "/armadillo-50k.obj", dir + "/spot/spot_triangulated.obj+texture", dir + "/igea-tris.ply"};
   std::string err;

@@ -263,13 +263,8 @@ TEST(Cluster, ThreeServersBehindNginxReshardAndSurviveAKill) {
   nx.dir = tmp.path / "nginx";
   fs::create_directories(nx.dir);
   fs::permissions(nx.dir, fs::perms::all);
-  // A free port for nginx: one a server was given and gave back (start and stop a fourth).
-  {
-    auto probe = chameleon::test::start_serve(kBin, {"--web", web.string()});
-    ASSERT_NE(probe.port, 0);
-    nx.port = probe.port;
-    chameleon::test::stop_serve(probe);
-  }
+  nx.port = chameleon::test::free_loopback_port();
+  ASSERT_NE(nx.port, 0);
   nx.write({srv[0].port, srv[1].port});
   {
     const std::string out = run(nx.cmd());

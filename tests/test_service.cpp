@@ -304,6 +304,16 @@ TEST(Service, GesturesAreOneStrokeAndEndWithTheirSender) {
   EXPECT_EQ(deltas[4]["targets"], json::array({deltas[1]["seq"], deltas[0]["seq"]}));
 }
 
+// A service on a shared store (PostgreSQL at `uri`, objects in `blobs`), named as a server.
+static HubOptions shared_options(const std::string& uri, const TempDir& blobs, const char* name, int lease_ms = 1000) {
+  HubOptions o;
+  o.data_dir = uri;
+  o.blobs = blobs.str();
+  o.server_name = name;
+  o.lease_check_ms = lease_ms;
+  return o;
+}
+
 // Two services on one shared store (PROTOCOL.md §9.10), as two servers behind a router: a join
 // on the second takes the document over; the first learns it from its lease check and closes its
 // client with "moved" (4307). Taken back, the second learns it from its next append, which the
@@ -314,18 +324,10 @@ TEST(Service, ADocumentTakenOverByAnotherServerMovesItsClients) {
   const std::string uri = pg.fresh_database("service");
   ASSERT_FALSE(uri.empty()) << pg.error();
   TempDir blobs("chameleon-blobs-");
-  auto options = [&](const char* name, int lease_ms) {
-    HubOptions o;
-    o.data_dir = uri;
-    o.blobs = blobs.str();
-    o.server_name = name;
-    o.lease_check_ms = lease_ms;
-    return o;
-  };
   std::string err;
-  auto a = Hub::create(options("a", 100), EglRenderer::factory(), &err);
+  auto a = Hub::create(shared_options(uri, blobs, "a", 100), EglRenderer::factory(), &err);
   ASSERT_TRUE(a) << err;
-  auto b = Hub::create(options("b", 600000), EglRenderer::factory(), &err);  // b checks no lease here
+  auto b = Hub::create(shared_options(uri, blobs, "b", 600000), EglRenderer::factory(), &err);  // b checks no lease here
   ASSERT_TRUE(b) << err;
   auto made = a->create_document_from_file(mesh_path("spot/spot_triangulated.obj"));
   ASSERT_TRUE(std::holds_alternative<DocInfo>(made));
@@ -394,15 +396,10 @@ TEST(Service, AJoinWhilePostgresIsDownIsUnavailableNotUnknown) {
   const std::string uri = pg.fresh_database("down");
   ASSERT_FALSE(uri.empty()) << pg.error();
   TempDir blobs("chameleon-blobs-");
-  HubOptions o;
-  o.data_dir = uri;
-  o.blobs = blobs.str();
-  o.server_name = "a";
   std::string err;
-  auto a = Hub::create(o, EglRenderer::factory(), &err);
+  auto a = Hub::create(shared_options(uri, blobs, "a"), EglRenderer::factory(), &err);
   ASSERT_TRUE(a) << err;
-  o.server_name = "b";
-  auto b = Hub::create(o, EglRenderer::factory(), &err);
+  auto b = Hub::create(shared_options(uri, blobs, "b"), EglRenderer::factory(), &err);
   ASSERT_TRUE(b) << err;
   auto made = a->create_document_from_file(mesh_path("spot/spot_triangulated.obj"));
   ASSERT_TRUE(std::holds_alternative<DocInfo>(made));

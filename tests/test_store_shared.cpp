@@ -4,8 +4,6 @@
 // and ownership is fenced: a server that lost a document writes nothing more into it.
 #include <gtest/gtest.h>
 
-#include <netinet/in.h>
-#include <sys/socket.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -18,6 +16,7 @@
 
 #include "blob_store.h"
 #include "pg_server.h"
+#include "serve_process.h"
 #include "store.h"
 #include "store_session.h"
 #include "test_support.h"
@@ -278,15 +277,7 @@ struct S3rver {
   S3rver() {
     const std::string bin = std::string(CHAMELEON_SOURCE_DIR) + "/node_modules/.bin/s3rver";
     if (!fs::exists(bin)) return;
-    const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
-    sockaddr_in a{};
-    a.sin_family = AF_INET;
-    a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-    socklen_t len = sizeof a;
-    ::bind(fd, reinterpret_cast<sockaddr*>(&a), sizeof a);
-    ::getsockname(fd, reinterpret_cast<sockaddr*>(&a), &len);
-    port = ntohs(a.sin_port);
-    ::close(fd);
+    port = free_loopback_port();
     pid = ::fork();
     if (pid == 0) {
       const std::string p = std::to_string(port), d = dir.str();

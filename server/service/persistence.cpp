@@ -37,7 +37,7 @@ void Persistence::append(std::string doc_id, uint64_t epoch, std::shared_ptr<con
                          std::function<void()> committed) {
   queue_.push([this, doc_id = std::move(doc_id), epoch, delta = std::move(delta), committed = std::move(committed)] {
     std::string why;
-    const store::AppendResult r = store_->append(doc_id, store_->shared() ? epoch : 0, *delta, &why);
+    const store::AppendResult r = store_->append(doc_id, epoch, *delta, &why);  // SQLite ignores the epoch
     if (r == store::AppendResult::fenced && fenced_) {
       // Not an error of this server: the document moved. Nothing of it was written, sent or
       // acknowledged; its clients are closed with "moved" and reconnect to the new owner.

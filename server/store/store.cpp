@@ -368,7 +368,7 @@ bool check(const StoredDocument& out, uint64_t last_seq, const std::unordered_ma
 }
 
 PatchPtr decode_patch(PatchId id, std::string_view png, int64_t width, int64_t height, std::string& error) {
-  auto img = decode_png(std::string(png));
+  auto img = decode_png(png);
   if (auto* e = std::get_if<std::string>(&img)) {
     error = "patch " + std::to_string(id) + ": " + *e;
     return nullptr;

@@ -1,8 +1,8 @@
 #include "pg_server.h"
 
-#include <netinet/in.h>
+#include "serve_process.h"
+
 #include <pwd.h>
-#include <sys/socket.h>
 #include <unistd.h>
 
 #include <cstdio>
@@ -14,20 +14,6 @@ namespace chameleon::test {
 namespace fs = std::filesystem;
 
 namespace {
-
-uint16_t free_port() {
-  const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
-  sockaddr_in a{};
-  a.sin_family = AF_INET;
-  a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-  socklen_t len = sizeof a;
-  uint16_t port = 0;
-  if (::bind(fd, reinterpret_cast<sockaddr*>(&a), sizeof a) == 0 &&
-      ::getsockname(fd, reinterpret_cast<sockaddr*>(&a), &len) == 0)
-    port = ntohs(a.sin_port);
-  ::close(fd);
-  return port;
-}
 
 std::string find_bin() {
   std::error_code ec;
@@ -80,7 +66,7 @@ PgServer::PgServer() {
     return;
   }
   for (int attempt = 0; attempt < 3 && !port_; ++attempt) {
-    const uint16_t port = free_port();
+    const uint16_t port = free_loopback_port();
     // Durability of PostgreSQL itself is not what these tests check: fsync off keeps them quick.
     const std::string start = as_owner(bin_ + "/pg_ctl -D " + data + " -l " + log + " -w -t 30 -o \"-p " +
                                        std::to_string(port) + " -k " + root_ +

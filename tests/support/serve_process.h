@@ -15,6 +15,9 @@ struct ServeProcess {
   uint16_t port = 0;  // 0: it did not start
 };
 
+// A TCP port free on 127.0.0.1 just now (bound to 0 and released), for a server a test starts.
+uint16_t free_loopback_port();
+
 // Runs `BIN serve --port 0 ARGS...`; its stderr goes to `log` when given (appended).
 ServeProcess start_serve(const std::string& bin, const std::vector<std::string>& args, const std::string& log = "");
 // Waits for the process to exit: its exit status, 128 + the signal that ended it, or -1 when it
