@@ -3,8 +3,10 @@
 // colours; untextured meshes are dunked first) on real meshes. Per block of 50 strokes: median
 // and p99 stroke cost, cost per painted face and per new texel, new texels, live texels against
 // the surface bound, resident memory. Prints JSON.
-//   build/bench_session [--strokes N] [--seed S] [--block B] [MESH[+texture] ...]
+//   build/bench_session [--strokes N] [--seed S] [--block B] [--no-in-place] [--refine-min T] [--refine-ratio R] [MESH[+texture] ...]
 //   build/bench_session --server [--painters N] [--strokes N] [--data DIR|postgres://… --blobs DIR] [--undo-mib N] [MESH]
+// --no-in-place re-projects every painted face (DocumentOptions::paint_in_place off), for A/B runs;
+// --refine-min / --refine-ratio set DocumentOptions' refinement rule.
 // Default meshes: armadillo-50k, spot with its texture, igea-tris (engine); spot (server).
 // --server runs `chameleon serve`'s server in a child process (forked before any thread) and N
 // painters over WebSocket on one document, each painting its own seeded session, one stroke at
@@ -176,6 +178,7 @@ int main(int argc, char** argv) {
   bool server = false;
   int painters = 1;
   long undo_mib = -1;
+  DocumentOptions doc_options;  // --refine-min / --refine-ratio: the refinement rule (document.h)
   std::string data_dir, blobs;
   std::vector<std::string> meshes;
   for (int i = 1; i < argc; ++i) {
@@ -187,6 +190,9 @@ int main(int argc, char** argv) {
     else if (!std::strcmp(argv[i], "--data") && i + 1 < argc) data_dir = argv[++i];
     else if (!std::strcmp(argv[i], "--blobs") && i + 1 < argc) blobs = argv[++i];
     else if (!std::strcmp(argv[i], "--undo-mib") && i + 1 < argc) undo_mib = std::atol(argv[++i]);
+    else if (!std::strcmp(argv[i], "--refine-min") && i + 1 < argc) doc_options.refine_min_texels = std::atof(argv[++i]);
+    else if (!std::strcmp(argv[i], "--refine-ratio") && i + 1 < argc) doc_options.refine_ratio = std::atof(argv[++i]);
+    else if (!std::strcmp(argv[i], "--no-in-place")) doc_options.paint_in_place = false;
     else if (argv[i][0] == '-') {
       std::fprintf(stderr, "bench_session: unknown option %s\n", argv[i]);
       return 2;
@@ -214,7 +220,7 @@ int main(int argc, char** argv) {
     // A model with a texture of its own keeps it (painting keeps its density); one without is
     // dunked first, as a painter would start.
     const bool textured = bm->mesh.has_texture();
-    Document doc(std::move(bm->mesh), {}, *renderer);
+    Document doc(std::move(bm->mesh), doc_options, *renderer);
     {
       // Warm-up on a throwaway copy: the first strokes pay llvmpipe's shader compilation (as in
       // bench_paint, which drops its first three), which is not the session's cost.

@@ -83,29 +83,21 @@ TEST(Session, ReprojectionCarriesTheRequirementUnchanged) {
 }
 
 // Detail painted at 6x zoom, then zoomed-out strokes beside it whose faces overlap it: the
-// detail looks the same close up after one, six and twenty such re-projections from one view
-// (after the first, later ones copy texels: the patch lattice is shared), and after one and six
-// from views a few degrees apart each time (each one resamples; Catmull-Rom keeps the edges).
+// detail looks the same close up after one, six and twenty such strokes, from one view and from
+// views a few degrees apart each time. The line's faces carry finer detail than the zoomed-out
+// strokes paint, so they are painted in place (their texels copied, never resampled).
 void zoomed_detail(bool vary_views) {
   constexpr int W = 800, H = 600;
   auto doc = open_document("beetle.obj");
   // The close-up: the eye moved to a sixth of its distance from the surface point at the far
-  // view's centre (a real zoom: perspective changes, pixel grids do not line up).
+  // view's centre.
   const Camera far_cam = view(*doc, "front", W, H, 1.0f);
+  Camera close_cam;
+  ASSERT_TRUE(zoomed_in(*doc, far_cam, 6.0f, close_cam));
   const glm::vec3 eye = glm::vec3(glm::inverse(far_cam.view)[3]);
-  const glm::vec3 centre = mesh_bounds(doc->mesh()).centre();
-  const Ray ray = ray_through(far_cam, {W * 0.5f, H * 0.5f});
-  auto hit = doc->pick_face(far_cam, {W * 0.5f, H * 0.5f});
-  ASSERT_NE(hit, kNoFace);
-  // Depth of the hit along the ray: intersect with the hit face's plane.
-  const glm::uvec3 tri = doc->mesh().faces[hit];
-  const glm::vec3 p0 = doc->mesh().positions[tri[0]];
-  const glm::vec3 n = glm::cross(doc->mesh().positions[tri[1]] - p0, doc->mesh().positions[tri[2]] - p0);
-  const glm::vec3 target = ray.origin + ray.dir * (glm::dot(p0 - ray.origin, n) / glm::dot(ray.dir, n));
+  // The surface point both look at (the close eye is a sixth of the way from it to the far one).
+  const glm::vec3 target = (6.0f * glm::vec3(glm::inverse(close_cam.view)[3]) - eye) / 5.0f;
   const float dist = glm::length(eye - target);
-  const Camera close_cam = look_at_camera(target + (eye - target) / 6.0f, target, {0, 1, 0}, 35.0f, W, H,
-                                          dist * 0.01f, dist * 3.0f);
-  (void)centre;
   // A thin line through the middle of the close view, kept on the model.
   std::vector<glm::vec2> line;
   for (int k = 0; k <= 40; ++k) {
@@ -148,7 +140,6 @@ void zoomed_detail(bool vary_views) {
       std::printf("%s views, after %2d zoomed-out re-projections: %.2f %% changed > 24 levels, %.1f dB over %zu px\n",
                   vary_views ? "varied" : "one", done, 100.0 * r.changed, r.psnr, r.pixels);
       EXPECT_GT(r.pixels, 1000u);
-      if (vary_views && done == 20) continue;  // reported, not a goal (see README "How painting works")
       EXPECT_LE(r.changed, 0.01) << done;
       EXPECT_GE(r.psnr, 35.0) << done;
     }

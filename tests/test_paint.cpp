@@ -1056,3 +1056,138 @@ TEST(Refinement, AGestureAcrossAHugeFacePaintsEveryPiece) {
   for (float x = 160; x <= 660; x += 4) missing += !same_rgb(im.at(int(x), 300), kRed, 24);
   EXPECT_EQ(missing, 0) << "points along the drag not painted";
 }
+
+// Painting in place (DocumentOptions::paint_in_place): a zoomed-out stroke over faces that carry
+// finer detail keeps their texels (copied, not resampled) and draws the brush on them through
+// each face's own mapping to the screen.
+namespace {
+struct InPlaceScene {
+  std::unique_ptr<Document> doc;
+  Camera far_cam, close_cam;
+  std::vector<glm::vec2> far_line;
+};
+
+// Five thin close-up lines (6x zoom) across the middle of the far view, then nothing else.
+InPlaceScene in_place_scene(bool in_place) {
+  constexpr int SW = 800, SH = 600;
+  DocumentOptions o;
+  o.paint_in_place = in_place;
+  InPlaceScene s;
+  s.doc = open_document("beetle.obj", o);
+  apply_ok(*s.doc, DunkOp{Rgba8{230, 230, 230, 255}});
+  s.far_cam = view(*s.doc, "front", SW, SH, 1.0f);
+  EXPECT_TRUE(zoomed_in(*s.doc, s.far_cam, 6.0f, s.close_cam));
+  for (int k = -2; k <= 2; ++k) {
+    std::vector<glm::vec2> line;
+    for (int i = 0; i <= 40; ++i) {
+      const glm::vec2 p(SW * 0.5f - 200.0f + 10.0f * float(i), SH * 0.5f + 14.0f * float(k));
+      if (s.doc->pick_face(s.close_cam, p) != kNoFace) line.push_back(p);
+    }
+    EXPECT_GT(line.size(), 10u);
+    apply_ok(*s.doc, stroke(s.close_cam, line, 1.5f, k % 2 ? kRed : kGreen));
+  }
+  s.far_line = line_points({SW * 0.5f - 25.0f, SH * 0.5f + 1.0f}, {SW * 0.5f + 25.0f, SH * 0.5f - 1.0f}, 20);
+  return s;
+}
+
+// Faces of the delta that kept their texels: the same texel area under them before and after.
+size_t kept_in_place(const Document& doc, const Delta& d) {
+  size_t n = 0;
+  for (const FaceChange& c : d.faces) {
+    const Image& a = doc.patch(c.before.patch)->image;
+    const Image& b = doc.patch(c.after.patch)->image;
+    if (size_t(a.width) * size_t(a.height) <= 1 || c.before.patch == c.after.patch) continue;
+    auto area = [](const FaceEntry& e, const Image& im) {
+      const glm::vec2 sz(float(im.width), float(im.height));
+      const glm::vec2 u = (e.uv[1] - e.uv[0]) * sz, v = (e.uv[2] - e.uv[0]) * sz;
+      return 0.5 * std::abs(double(u.x) * v.y - double(u.y) * v.x);
+    };
+    const double before = area(c.before, a), after = area(c.after, b);
+    n += before > 0.0 && std::abs(after - before) <= 1e-3 * before;
+  }
+  return n;
+}
+}  // namespace
+
+TEST(InPlace, AStrokeOverFinerDetailPaintsWhereItWentAndNowhereElse) {
+  InPlaceScene s = in_place_scene(true);
+  InPlaceScene ref = in_place_scene(false);
+  const float R = 4.0f;
+  const Image before = s.doc->render(s.far_cam);
+  const Image close_before = s.doc->render(s.close_cam);
+  const Delta d = apply_ok(*s.doc, stroke(s.far_cam, s.far_line, R, kBlue));
+  const Delta dr = apply_ok(*ref.doc, stroke(ref.far_cam, ref.far_line, R, kBlue));
+  const size_t kept = kept_in_place(*s.doc, d);
+  std::printf("in place: %zu of %zu faces kept their texels (re-projecting: %zu)\n", kept, d.faces.size(), kept_in_place(*ref.doc, dr));
+  EXPECT_GT(kept, 5u) << "the lines' faces must be painted in place";
+  EXPECT_EQ(kept_in_place(*ref.doc, dr), 0u);
+
+  const Image after = s.doc->render(s.far_cam), ref_after = ref.doc->render(ref.far_cam);
+  save(after, "in_place_far_after.png");
+  size_t inside = 0, inside_wrong = 0, outside = 0, outside_changed = 0;
+  for (int y = 0; y < after.height; ++y)
+    for (int x = 0; x < after.width; ++x) {
+      if (!before.at(x, y).a) continue;
+      const double dist = distance_to_polyline({x + 0.5f, y + 0.5f}, s.far_line);
+      if (dist <= R - 1.0) ++inside, inside_wrong += !same_rgb(after.at(x, y), kBlue, 24);
+      if (dist >= R + 2.0) ++outside, outside_changed += max_channel_diff(after.at(x, y), before.at(x, y)) > 2;
+    }
+  std::printf("under the brush %zu px (%zu not blue); beyond it %zu px (%zu changed)\n", inside, inside_wrong, outside, outside_changed);
+  EXPECT_GT(inside, 100u);
+  EXPECT_EQ(inside_wrong, 0u);
+  EXPECT_LE(double(outside_changed), 1e-3 * double(outside));
+  // Both paths paint the same stroke.
+  const double agree = psnr_covered(after, ref_after);
+  std::printf("in place against re-projected: %.1f dB\n", agree);
+  EXPECT_GE(agree, 35.0);
+  // Close up, the lines are exactly what they were away from the brush.
+  const Image close_after = s.doc->render(s.close_cam);
+  size_t far_px = 0, far_changed = 0;
+  const glm::mat4 to_far = s.far_cam.proj * s.far_cam.view;
+  for (int y = 0; y < close_after.height; ++y)
+    for (int x = 0; x < close_after.width; ++x) {
+      if (!close_before.at(x, y).a) continue;
+      // Where this close-up pixel lies in the far view: through the surface under it.
+      const auto hit = s.doc->pick_face(s.close_cam, {x + 0.5f, y + 0.5f});
+      if (hit == kNoFace || (x % 4) || (y % 4)) continue;
+      const Ray ray = ray_through(s.close_cam, {x + 0.5f, y + 0.5f});
+      const glm::uvec3 tri = s.doc->mesh().faces[hit];
+      const glm::vec3 p0 = s.doc->mesh().positions[tri[0]];
+      const glm::vec3 n = glm::cross(s.doc->mesh().positions[tri[1]] - p0, s.doc->mesh().positions[tri[2]] - p0);
+      const glm::vec3 p = ray.origin + ray.dir * (glm::dot(p0 - ray.origin, n) / glm::dot(ray.dir, n));
+      const glm::vec4 c = to_far * glm::vec4(p, 1.0f);
+      const glm::vec2 f((c.x / c.w * 0.5f + 0.5f) * float(s.far_cam.width), (0.5f - c.y / c.w * 0.5f) * float(s.far_cam.height));
+      if (distance_to_polyline(f, s.far_line) < R + 2.0) continue;
+      ++far_px, far_changed += max_channel_diff(close_after.at(x, y), close_before.at(x, y)) > 2;
+    }
+  std::printf("close up, away from the brush: %zu px sampled, %zu changed\n", far_px, far_changed);
+  EXPECT_GT(far_px, 1000u);
+  EXPECT_LE(double(far_changed), 1e-3 * double(far_px));
+}
+
+// A translucent drag over finer detail, sent in two pieces, composites once: it looks as the
+// same drag sent whole does (no darker bead where the pieces meet).
+TEST(InPlace, ATranslucentGestureOverFinerDetailCompositesOnce) {
+  InPlaceScene whole = in_place_scene(true);
+  InPlaceScene pieces = in_place_scene(true);
+  StrokeOp one = stroke(whole.far_cam, whole.far_line, 4.0f, kBlue, false, 0.5f);
+  const Delta dw = apply_ok(*whole.doc, one);
+  EXPECT_GT(kept_in_place(*whole.doc, dw), 5u);
+  const size_t half = pieces.far_line.size() / 2;
+  for (int k = 0; k < 2; ++k) {
+    std::vector<glm::vec2> part(pieces.far_line.begin() + (k ? ptrdiff_t(half) - 1 : 0),
+                                k ? pieces.far_line.end() : pieces.far_line.begin() + ptrdiff_t(half));
+    StrokeOp op = stroke(pieces.far_cam, part, 4.0f, kBlue, false, 0.5f);
+    op.gesture = 7;
+    op.gesture_end = k == 1;
+    apply_ok(*pieces.doc, op);
+  }
+  const Image a = whole.doc->render(whole.far_cam), b = pieces.doc->render(pieces.far_cam);
+  save(b, "in_place_gesture.png");
+  const double db = psnr_covered(a, b);
+  int worst = 0;
+  for (size_t i = 0; i < a.pixels.size(); ++i) worst = std::max(worst, max_channel_diff(a.pixels[i], b.pixels[i]));
+  std::printf("a translucent drag in two pieces against one: %.1f dB, worst %d levels\n", db, worst);
+  EXPECT_GE(db, 45.0);
+  EXPECT_LE(worst, 8);
+}

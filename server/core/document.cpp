@@ -378,25 +378,7 @@ void Document::repack_sources(Delta& d) {
         b.faces.push_back(f);
       }
     }
-    for (bool merged = boxes.size() <= 64; merged;) {
-      merged = false;
-      for (size_t i = 0; i < boxes.size() && !merged; ++i)
-        for (size_t j = i + 1; j < boxes.size(); ++j) {
-          Box &a = boxes[i], &b = boxes[j];
-          // Merge only where it costs nothing: the union is no bigger than the two apart (faces
-          // that share texels get one copy; a chain of faces does not become its bounding box).
-          auto area = [](int x0, int y0, int x1, int y1) { return int64_t(x1 - x0) * int64_t(y1 - y0); };
-          if (area(std::min(a.x0, b.x0), std::min(a.y0, b.y0), std::max(a.x1, b.x1), std::max(a.y1, b.y1)) >
-              area(a.x0, a.y0, a.x1, a.y1) + area(b.x0, b.y0, b.x1, b.y1))
-            continue;
-          a.x0 = std::min(a.x0, b.x0), a.y0 = std::min(a.y0, b.y0);
-          a.x1 = std::max(a.x1, b.x1), a.y1 = std::max(a.y1, b.y1);
-          a.faces.insert(a.faces.end(), b.faces.begin(), b.faces.end());
-          boxes.erase(boxes.begin() + ptrdiff_t(j));
-          merged = true;
-          break;
-        }
-    }
+    if (boxes.size() <= 64) merge_free_boxes(boxes);
     size_t kept = 0;
     for (const Box& b : boxes) kept += size_t(b.x1 - b.x0) * size_t(b.y1 - b.y0);
     if (double(kept) > kRepackRatio * double(total)) continue;
@@ -404,6 +386,29 @@ void Document::repack_sources(Delta& d) {
     PatchPtr np = add_patch(pack_texel_boxes(boxes, at));
     d.new_patches.push_back(np);
     remap_to_packed(d, boxes, at, *np);
+  }
+}
+
+void Document::merge_free_boxes(std::vector<TexelBox>& boxes) {
+  for (bool merged = true; merged;) {
+    merged = false;
+    for (size_t i = 0; i < boxes.size() && !merged; ++i)
+      for (size_t j = i + 1; j < boxes.size(); ++j) {
+        TexelBox &a = boxes[i], &b = boxes[j];
+        // Merge only where it costs nothing: the union is no bigger than the two apart (faces
+        // that share texels get one copy; a chain of faces does not become its bounding box).
+        if (a.src != b.src) continue;
+        auto area = [](int x0, int y0, int x1, int y1) { return int64_t(x1 - x0) * int64_t(y1 - y0); };
+        if (area(std::min(a.x0, b.x0), std::min(a.y0, b.y0), std::max(a.x1, b.x1), std::max(a.y1, b.y1)) >
+            area(a.x0, a.y0, a.x1, a.y1) + area(b.x0, b.y0, b.x1, b.y1))
+          continue;
+        a.x0 = std::min(a.x0, b.x0), a.y0 = std::min(a.y0, b.y0);
+        a.x1 = std::max(a.x1, b.x1), a.y1 = std::max(a.y1, b.y1);
+        a.faces.insert(a.faces.end(), b.faces.begin(), b.faces.end());
+        boxes.erase(boxes.begin() + ptrdiff_t(j));
+        merged = true;
+        break;
+      }
   }
 }
 
@@ -424,7 +429,9 @@ Image Document::pack_texel_boxes(std::vector<TexelBox>& boxes, std::vector<glm::
     at[i] = {x, y};
     x += w, row_h = std::max(row_h, h), used_w = std::max(used_w, x);
   }
-  Image img(used_w, y + row_h);
+  // The space between boxes is never sampled (each box carries the margin its faces' filtering
+  // reads): one opaque grey.
+  Image img(used_w, y + row_h, Rgba8{128, 128, 128, 255});
   for (size_t i = 0; i < boxes.size(); ++i) {
     const TexelBox& b = boxes[i];
     const Image& src = *b.src;
@@ -438,7 +445,6 @@ Image Document::pack_texel_boxes(std::vector<TexelBox>& boxes, std::vector<glm::
       for (int xx = b.x0; xx < b.x1; ++xx) out[xx - b.x0] = src.at(wrap_index(xx, src.width, b.wrap_x), sy);
     }
   }
-  dilate_uncovered(img, 1);  // the space between boxes is never sampled; keep it opaque
   return img;
 }
 
@@ -804,6 +810,57 @@ std::optional<OpError> Document::apply_mirrored(const StrokeOp& op, Delta& d) {
   return std::nullopt;
 }
 
+namespace {
+// Painting in place (DocumentOptions::paint_in_place): a face keeps its texels while its patch
+// samples it at least one texel per pixel here and at most this many times the texels its
+// detail needs (more would hold surplus the detail rule does not ask for: re-projection sheds it).
+constexpr double kInPlaceSurplus = 2.0;
+// Only faces whose detail asks for at least this many texels per square pixel here (twice the
+// stroke's own density along each axis): finer detail than the stroke paints, which
+// re-projection would have to resample at that density. Others are re-projected at the
+// stroke's density, where they share boxes and gutters with their neighbours.
+constexpr double kInPlaceDetail = 4.0;
+
+// The projective map from a face's texels in its patch (texel units; centres at i + 0.5) to the
+// screen of a camera that sees it as `st`: (u q, v q, q) and (x w, y w, w) are both linear over
+// the face, so texel (x, y, 1) -> screen (homogeneous) is one 3x3 matrix, S U^-1.
+bool texel_to_screen(const FaceEntry& e, glm::vec2 size, const ScreenTri& st, glm::dmat3& H) {
+  glm::dmat3 U(1.0), S(1.0);
+  for (int k = 0; k < 3; ++k) {
+    if (!(e.q[k] > 0.0f) || !(st.w[k] > 0.0f)) return false;
+    const glm::dvec2 t = glm::dvec2(e.uv[k]) * glm::dvec2(size);
+    U[k] = glm::dvec3(t * double(e.q[k]), double(e.q[k]));
+    S[k] = glm::dvec3(glm::dvec2(st.s[k]) * double(st.w[k]), double(st.w[k]));
+  }
+  const double det = glm::determinant(U);
+  if (!std::isfinite(det) || std::abs(det) < 1e-12) return false;
+  H = S * glm::inverse(U);
+  return true;
+}
+
+// How the texels stretch under the face on the screen: over its corners, the least and the
+// most texels per pixel along any direction, and the most texels per square pixel.
+struct Stretch {
+  double least = 1e30, most = 0, area = 0;
+};
+bool texel_stretch(const glm::dmat3& H, const ScreenTri& st, Stretch& out) {
+  const glm::dmat3 T = glm::inverse(H);  // screen -> texel
+  for (int k = 0; k < 3; ++k) {
+    const glm::dvec3 h = T * glm::dvec3(glm::dvec2(st.s[k]), 1.0);
+    if (!(h.z > 0.0) || !std::isfinite(h.z)) return false;
+    const glm::dvec2 t(h.x / h.z, h.y / h.z);
+    const glm::dvec2 jx = (glm::dvec2(T[0].x, T[0].y) - t * T[0].z) / h.z;
+    const glm::dvec2 jy = (glm::dvec2(T[1].x, T[1].y) - t * T[1].z) / h.z;
+    const double a = glm::dot(jx, jx), b = glm::dot(jx, jy), c = glm::dot(jy, jy);
+    const double mid = 0.5 * (a + c), r = std::sqrt(0.25 * (a - c) * (a - c) + b * b);
+    out.least = std::min(out.least, std::sqrt(std::max(0.0, mid - r)));
+    out.most = std::max(out.most, std::sqrt(mid + r));
+    out.area = std::max(out.area, std::abs(jx.x * jy.y - jx.y * jy.x));
+  }
+  return std::isfinite(out.most) && out.most > 0.0;
+}
+}  // namespace
+
 // ---------------------------------------------------------------------------------------------
 // Stroke (paper 4.1; DESIGN.md steps 1-4).
 
@@ -963,6 +1020,10 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
   //     the stroke paints, not the whole face.
   if (options_.refine) {
     size_t budget = options_.refine_budget;
+    // The brush's footprint on the screen, px²: the capsule swept along the line.
+    double footprint = 3.14159265 * double(reach) * double(reach);
+    for (size_t i = 1; i < op.points.size(); ++i)
+      footprint += 2.0 * double(reach) * double(glm::length(op.points[i] - op.points[i - 1]));
     for (int round = 0; round < 40; ++round) {
       std::vector<uint32_t> big = clipped;
       for (const Painted& p : painted) {
@@ -983,7 +1044,10 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
         if (texels <= options_.refine_min_texels) continue;
         glm::vec2 lo = glm::min(glm::min(p.st.s[0], p.st.s[1]), p.st.s[2]), hi = glm::max(glm::max(p.st.s[0], p.st.s[1]), p.st.s[2]);
         lo = glm::max(lo, line_lo), hi = glm::min(hi, line_hi);
-        const double need = std::max(16.0 * 16.0, double(std::max(0.0f, hi.x - lo.x)) * double(std::max(0.0f, hi.y - lo.y))) * per_px;
+        // What the stroke can paint of it: its part of the stroke's box, and no more than the
+        // brush's whole footprint (a capsule along the line).
+        const double part = double(std::max(0.0f, hi.x - lo.x)) * double(std::max(0.0f, hi.y - lo.y));
+        const double need = std::max(16.0 * 16.0, std::min(part, footprint)) * per_px;
         if (texels > options_.refine_ratio * need) big.push_back(p.face);
       }
       if (big.empty()) break;
@@ -1103,6 +1167,41 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
     if (dens.x < 0.0f) return glm::vec2(1.0f);
     return glm::clamp(dens, glm::vec2(1.0f), glm::vec2(kMaxDensity));
   };
+  // 2b'. Painting in place (DocumentOptions::paint_in_place): a face whose patch already samples
+  //      it densely enough in this view (at least one texel per pixel in every direction, so
+  //      the brush keeps its detail) and not wastefully (at most kInPlaceSurplus times the
+  //      texels its detail needs) keeps its own texels: they are copied, exactly, into the
+  //      stroke's new patch and the brush is drawn on them through the face's own mapping (step
+  //      3). Nothing is resampled, so detail painted closer survives any number of later strokes
+  //      over it, and a stroke costs what it paints, not what its faces hold. The other faces
+  //      are re-projected. The eraser of an imported texture re-renders its base, so it is
+  //      always re-projected.
+  const int max_size = options_.max_patch_size;
+  auto keeps_own_texels = [&](const Painted& p) {
+    if (p.grazing || p.solid) return false;
+    const FaceEntry& e = entries_[p.face];
+    const auto it = patches_.find(e.patch);
+    if (it == patches_.end() || !it->second) return false;
+    const Image& im = it->second->image;
+    if (size_t(im.width) * size_t(im.height) <= 1) return false;  // one colour: nothing to keep
+    const glm::vec2 size(float(im.width), float(im.height));
+    glm::vec2 lo(1e30f), hi(-1e30f);
+    for (const glm::vec2& uv : e.uv) lo = glm::min(lo, uv * size), hi = glm::max(hi, uv * size);
+    if (hi.x - lo.x > float(max_size / 2) || hi.y - lo.y > float(max_size / 2)) return false;
+    glm::dmat3 H;
+    Stretch sg;
+    if (!texel_to_screen(e, size, p.st, H) || !texel_stretch(H, p.st, sg)) return false;
+    const glm::vec2 need = member_density(p, glm::mat2(1.0f));
+    const double needed = double(need.x) * double(need.y);
+    return needed >= kInPlaceDetail && sg.least >= 0.999 && sg.area <= kInPlaceSurplus * needed;
+  };
+  std::vector<Painted> in_place;
+  if (options_.paint_in_place && !erase_imported) {
+    std::vector<Painted> rest;
+    rest.reserve(painted.size());
+    for (Painted& p : painted) (keeps_own_texels(p) ? in_place : rest).push_back(std::move(p));
+    painted.swap(rest);
+  }
   const float gutter = float(options_.gutter);
   struct Framed {
     PatchFrame frame;
@@ -1171,7 +1270,6 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
   // readback, PNG, upload and atlas slot; on llvmpipe a small render costs what ~2k texels do).
   constexpr double kPatchCost = 1024.0;
   auto cost = [&](const Framed& f) { return f.texels + kPatchCost; };
-  const int max_size = options_.max_patch_size;
   // Boxes: a group's faces are split into the boxes that cost least in all, by the cheapest
   // tree of halvings (each box halved across its longer side, recursively, and a box kept whole
   // wherever that costs less than the best of its halves), evaluated in the group's frame. A box
@@ -1395,6 +1493,67 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
   for (size_t pi = 0; pi < plans.size(); ++pi)
     paint_capsule(images[pi], plans[pi].frame, brush, paint_colour, op.opacity, prior,
                   erase_imported ? &base_images[pi] : nullptr);
+  // The faces painted in place: each face's texels (with a gutter of the margin its filtering
+  // reads) copied from its patch, boxes of one patch merged where that costs nothing, into one
+  // new patch; then the brush, texel by texel, through each face's mapping to the screen.
+  std::vector<std::pair<uint32_t, FaceEntry>> kept_entries;
+  PatchPtr kept_patch;
+  if (!in_place.empty()) {
+    const int m = std::max(2, options_.gutter);
+    std::vector<TexelBox> boxes;
+    std::unordered_map<uint32_t, size_t> which;  // face -> index in in_place
+    for (size_t i = 0; i < in_place.size(); ++i) {
+      const uint32_t f = in_place[i].face;
+      which[f] = i;
+      const FaceEntry& e = entries_[f];
+      const Image& src = patches_.at(e.patch)->image;
+      const glm::vec2 size(float(src.width), float(src.height));
+      glm::vec2 lo(1e30f), hi(-1e30f);
+      for (const glm::vec2& uv : e.uv) lo = glm::min(lo, uv * size), hi = glm::max(hi, uv * size);
+      boxes.push_back(TexelBox{&src, int(std::floor(lo.x)) - m, int(std::floor(lo.y)) - m, int(std::ceil(hi.x)) + m,
+                               int(std::ceil(hi.y)) + m, {f}});
+    }
+    // Merged per source patch (the faces of one patch share texels along their edges).
+    std::stable_sort(boxes.begin(), boxes.end(), [](const TexelBox& a, const TexelBox& b) { return a.src < b.src; });
+    std::vector<TexelBox> merged;
+    for (size_t i = 0; i < boxes.size();) {
+      size_t j = i;
+      while (j < boxes.size() && boxes[j].src == boxes[i].src) ++j;
+      std::vector<TexelBox> run(std::make_move_iterator(boxes.begin() + ptrdiff_t(i)), std::make_move_iterator(boxes.begin() + ptrdiff_t(j)));
+      if (run.size() <= 64) merge_free_boxes(run);
+      for (TexelBox& b : run) merged.push_back(std::move(b));
+      i = j;
+    }
+    std::vector<glm::ivec2> at;
+    Image img = pack_texel_boxes(merged, at);
+    const glm::vec2 nsize(float(img.width), float(img.height));
+    for (size_t bi = 0; bi < merged.size(); ++bi) {
+      std::vector<MappedFace> mapped;
+      const glm::vec2 size(float(merged[bi].src->width), float(merged[bi].src->height));
+      const glm::vec2 shift(float(at[bi].x - merged[bi].x0), float(at[bi].y - merged[bi].y0));
+      for (uint32_t f : merged[bi].faces) {
+        const Painted& p = in_place[which.at(f)];
+        FaceEntry e = entries_[f];
+        MappedFace mf;
+        for (int k = 0; k < 3; ++k) {
+          mf.corner[k] = e.uv[size_t(k)] * size + shift;  // a whole number of texels: exact
+          e.uv[size_t(k)] = mf.corner[k] / nsize;
+        }
+        e.detail = p.detail;
+        Stretch sg;
+        if (texel_to_screen(e, nsize, p.st, mf.to_screen) && texel_stretch(mf.to_screen, p.st, sg)) {
+          mf.ramp = float(1.0 / sg.most);
+          mapped.push_back(mf);
+        }
+        kept_entries.push_back({f, e});
+      }
+      // Box by box: faces of different boxes share no texels.
+      const glm::ivec4 box(at[bi].x, at[bi].y, at[bi].x + merged[bi].x1 - merged[bi].x0, at[bi].y + merged[bi].y1 - merged[bi].y0);
+      paint_mapped(img, mapped, box, m, brush, paint_colour, op.opacity, prior);
+    }
+    kept_patch = add_patch(std::move(img));
+    d.new_patches.push_back(kept_patch);
+  }
   brush_ms = ms_since(t);
   d.times.brush = brush_ms;
 
@@ -1416,6 +1575,10 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
       }
       set_entry(d, painted[i].face, e);
     }
+  }
+  for (auto& [f, e] : kept_entries) {
+    e.patch = kept_patch->id;
+    set_entry(d, f, e);
   }
   // Faces wholly under the opaque core are the brush colour everywhere: they share one 1x1
   // patch, as a fill's faces do, and hold no texels of the stroke's boxes.
@@ -1446,6 +1609,7 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
     g.seed_front = walk_front;
     g.faces.clear();
     for (const Painted& p : painted) g.faces.push_back(p.face);
+    for (const Painted& p : in_place) g.faces.push_back(p.face);
     g.pieces.push_back(std::move(brush));
     // A very long drag keeps its last few thousand points for compositing (a drag that crosses
     // itself further back than that composites twice there).

@@ -144,6 +144,12 @@ struct DocumentOptions {
   double refine_ratio = 4.0;
   double refine_min_texels = 256.0 * 256.0;
   size_t refine_budget = 4096;
+  // Painting in place (README "How painting works"): a face whose patch already samples it at
+  // least one texel per pixel in the stroke's view, and at most kInPlaceSurplus times the
+  // texels its detail needs there, keeps its own texels (copied exactly into the stroke's new
+  // patch, the brush drawn through the face's own mapping) instead of being re-projected.
+  // false: every painted face is re-projected (the paper's behaviour).
+  bool paint_in_place = true;
 };
 
 // Reads back a patch that left memory (Document::enforce_undo_budget); null if it cannot.
@@ -297,6 +303,8 @@ class Document {
   // Copies the boxes into one new image (shelf-packed; `at` receives each box's corner, in the
   // order the boxes are left in) and points their faces at the patch made of it.
   static Image pack_texel_boxes(std::vector<TexelBox>& boxes, std::vector<glm::ivec2>& at);
+  // Merges boxes of one source where the union costs no more texels than the two apart.
+  static void merge_free_boxes(std::vector<TexelBox>& boxes);
   void remap_to_packed(Delta& d, const std::vector<TexelBox>& boxes, const std::vector<glm::ivec2>& at,
                        const Patch& packed);
   void update_stacks(const Delta& d);

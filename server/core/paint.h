@@ -104,6 +104,24 @@ inline float brush_coverage(float d, float radius, float ramp, float hardness) {
 void paint_capsule(Image& image, const PatchFrame& frame, const BrushPiece& piece, Rgba8 colour, float opacity,
                    std::span<const PriorPiece> prior = {}, const Image* source = nullptr);
 
+// A face as it lies in a patch image, for painting it where it is (Document's in-place path):
+// its corners in texel units (texel (i, j) has its centre at (i + 0.5, j + 0.5)) and the
+// projective map from texel coordinates to the stroke's screen, homogeneous: screen =
+// (H t).xy / (H t).z for t = (x, y, 1). Both are exact for a planar face seen by two cameras.
+struct MappedFace {
+  glm::vec2 corner[3];
+  glm::dmat3 to_screen{1.0};
+  float ramp = 1.0f;  // the brush's anti-aliased edge, px: one texel here
+};
+
+// paint_capsule for faces that keep their own texels: every texel inside a face, or within
+// `margin` texels of one (the gutter its filtering reads), takes the brush as seen at its own
+// point on the screen (the nearest face's mapping for gutter texels). `box` limits the work to
+// texels [x0, x1) x [y0, y1) of the image (those the stroke's reach can touch). Coverage,
+// gesture compositing (`prior`) and blending are paint_capsule's.
+void paint_mapped(Image& image, std::span<const MappedFace> faces, const glm::ivec4& box, int margin,
+                  const BrushPiece& piece, Rgba8 colour, float opacity, std::span<const PriorPiece> prior = {});
+
 // Fills texels with alpha 0 from their covered neighbours, ring by ring (up to `rings`), then
 // any still empty with the mean covered colour; leaves every texel opaque. Keeps bilinear
 // filtering at a patch's edge from reading undefined colour.

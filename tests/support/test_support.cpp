@@ -51,6 +51,23 @@ Camera view(const Document& doc, const char* name, int w, int h, float zoom) {
   return *preset_view(name, mesh_bounds(doc.mesh()), w, h, zoom);
 }
 
+bool zoomed_in(const Document& doc, const Camera& far, float factor, Camera& close) {
+  const glm::vec2 c(float(far.width) * 0.5f, float(far.height) * 0.5f);
+  const uint32_t hit = doc.pick_face(far, c);
+  if (hit == kNoFace) return false;
+  const glm::vec3 eye = glm::vec3(glm::inverse(far.view)[3]);
+  const Ray ray = ray_through(far, c);
+  // Depth of the hit along the ray: intersect with the hit face's plane.
+  const glm::uvec3 tri = doc.mesh().faces[hit];
+  const glm::vec3 p0 = doc.mesh().positions[tri[0]];
+  const glm::vec3 n = glm::cross(doc.mesh().positions[tri[1]] - p0, doc.mesh().positions[tri[2]] - p0);
+  const glm::vec3 target = ray.origin + ray.dir * (glm::dot(p0 - ray.origin, n) / glm::dot(ray.dir, n));
+  const float dist = glm::length(eye - target);
+  close = look_at_camera(target + (eye - target) / factor, target, {0, 1, 0}, 35.0f, far.width, far.height, dist * 0.01f,
+                         dist * 3.0f);
+  return true;
+}
+
 StrokeOp stroke(const Camera& cam, std::vector<glm::vec2> points, float radius, Rgba8 colour, bool laser,
                 float opacity) {
   StrokeOp s;

@@ -34,6 +34,10 @@ std::unique_ptr<Document> open_document(const std::string& name, DocumentOptions
 std::unique_ptr<Document> open_document(Mesh mesh, DocumentOptions options = {});
 
 Camera view(const Document& doc, const char* name, int w = 640, int h = 480, float zoom = 1.0f);
+// A real zoom into the surface point under the centre of `far`: the eye moved to 1/factor of its
+// distance from that point (perspective changes; pixel grids do not line up). False if the
+// centre misses the model.
+bool zoomed_in(const Document& doc, const Camera& far, float factor, Camera& close);
 
 StrokeOp stroke(const Camera& cam, std::vector<glm::vec2> points, float radius, Rgba8 colour,
                 bool laser = false, float opacity = 1.0f);
