@@ -137,7 +137,8 @@ struct DocumentOptions {
   size_t undo_bytes = size_t(256) << 20;
   // Refinement: a stroke halves the faces it touches (longest edge first, keeping the mesh
   // conforming) while a face's patch would need over refine_min_texels texels and over
-  // refine_ratio times what the part of the screen the stroke covers needs, and faces that
+  // refine_ratio times what the stroke can paint of it (its part of the stroke's box, at most the
+  // brush's footprint), and faces that
   // cross the near or far plane near the stroke; at most refine_budget new faces per stroke.
   // false: the paper's behaviour (a face is re-projected whole).
   bool refine = true;
