@@ -1527,8 +1527,9 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
     std::vector<glm::ivec2> at;
     Image img = pack_texel_boxes(merged, at);
     const glm::vec2 nsize(float(img.width), float(img.height));
+    std::vector<MappedBox> mapped_boxes(merged.size());
     for (size_t bi = 0; bi < merged.size(); ++bi) {
-      std::vector<MappedFace> mapped;
+      std::vector<MappedFace>& mapped = mapped_boxes[bi].faces;
       const glm::vec2 size(float(merged[bi].src->width), float(merged[bi].src->height));
       const glm::vec2 shift(float(at[bi].x - merged[bi].x0), float(at[bi].y - merged[bi].y0));
       for (uint32_t f : merged[bi].faces) {
@@ -1547,10 +1548,9 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
         }
         kept_entries.push_back({f, e});
       }
-      // Box by box: faces of different boxes share no texels.
-      const glm::ivec4 box(at[bi].x, at[bi].y, at[bi].x + merged[bi].x1 - merged[bi].x0, at[bi].y + merged[bi].y1 - merged[bi].y0);
-      paint_mapped(img, mapped, box, m, brush, paint_colour, op.opacity, prior);
+      mapped_boxes[bi].box = {at[bi].x, at[bi].y, at[bi].x + merged[bi].x1 - merged[bi].x0, at[bi].y + merged[bi].y1 - merged[bi].y0};
     }
+    paint_mapped(img, mapped_boxes, m, brush, paint_colour, op.opacity, prior);
     kept_patch = add_patch(std::move(img));
     d.new_patches.push_back(kept_patch);
   }

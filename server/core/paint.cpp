@@ -237,7 +237,10 @@ struct SegmentGrid {
   glm::vec2 origin{0.0f};
   float cell = 8.0f;
   int nx = 0, ny = 0;
-  std::vector<std::vector<uint32_t>> bins;
+  // Segment ids by cell, compressed: cell c's are ids[start[c] .. start[c + 1]) once finish()ed.
+  std::vector<std::pair<uint32_t, uint32_t>> pairs;  // (cell, segment) while adding
+  std::vector<uint32_t> start, ids;
+  std::vector<uint8_t> solid;  // cells the brush covers wholly at full strength
 
   void layout(glm::vec2 lo, glm::vec2 hi, float reach) {
     cell = std::max(4.0f, 0.5f * reach);
@@ -246,7 +249,39 @@ struct SegmentGrid {
     origin = lo;
     nx = std::max(1, int(std::ceil((hi.x - lo.x) / cell)));
     ny = std::max(1, int(std::ceil((hi.y - lo.y) / cell)));
-    bins.assign(size_t(nx) * size_t(ny), {});
+  }
+  // Drops the segments that cannot reach any point of their cell and marks the cells some
+  // segment covers wholly at full strength (the distance to a segment is convex, so its largest
+  // value over a cell is at a corner).
+  void finish(float ramp_max) {
+    const float half_diag = cell * 0.70710678f;
+    auto dist = [](glm::vec2 q, const Seg& g) {
+      const glm::vec2 ap = q - g.a;
+      const float t = std::clamp(glm::dot(ap, g.ab) * g.inv_len2, 0.0f, 1.0f);
+      return glm::length(ap - g.ab * t);
+    };
+    solid.assign(size_t(nx) * size_t(ny), 0);
+    std::vector<std::pair<uint32_t, uint32_t>> kept;
+    kept.reserve(pairs.size());
+    for (const auto& [c, id] : pairs) {
+      const Seg& g = segs[id];
+      const glm::vec2 lo = origin + cell * glm::vec2(float(c % uint32_t(nx)), float(c / uint32_t(nx)));
+      if (dist(lo + 0.5f * cell, g) - half_diag >= std::max(g.ra, g.rb) + ramp_max) continue;
+      kept.push_back({c, id});
+      if (!g.even || g.oa < 1.0f) continue;
+      const float fr = std::min(g.ra - 0.5f * ramp_max, g.hardness < 1.0f ? g.hardness * g.ra : g.ra);
+      if (fr > 0.0f && dist(lo, g) <= fr && dist(lo + glm::vec2(cell, 0.0f), g) <= fr &&
+          dist(lo + glm::vec2(0.0f, cell), g) <= fr && dist(lo + glm::vec2(cell), g) <= fr)
+        solid[c] = 1;
+    }
+    pairs.swap(kept);
+    start.assign(size_t(nx) * size_t(ny) + 1, 0);
+    for (const auto& [c, id] : pairs) ++start[c + 1];
+    for (size_t c = 1; c < start.size(); ++c) start[c] += start[c - 1];
+    ids.resize(pairs.size());
+    std::vector<uint32_t> at(start.begin(), start.end() - 1);
+    for (const auto& [c, id] : pairs) ids[at[c]++] = id;  // segments stay in order within a cell
+    pairs.clear();
   }
   void add(const BrushPiece& piece, float ramp_max) {
     const std::vector<glm::vec2>& line = piece.points;
@@ -272,7 +307,7 @@ struct SegmentGrid {
       const uint32_t id = uint32_t(segs.size());
       segs.push_back(g);
       for (int cy = cy0; cy <= cy1; ++cy)
-        for (int cx = cx0; cx <= cx1; ++cx) bins[size_t(cy) * size_t(nx) + size_t(cx)].push_back(id);
+        for (int cx = cx0; cx <= cx1; ++cx) pairs.push_back({uint32_t(cy * nx + cx), id});
     }
   }
   // The brush's coverage at screen point q (the maximum over segments), as cover_capsule has it.
@@ -280,8 +315,10 @@ struct SegmentGrid {
     const int cx = int(std::floor((q.x - origin.x) / cell)), cy = int(std::floor((q.y - origin.y) / cell));
     if (cx < 0 || cy < 0 || cx >= nx || cy >= ny) return 0.0f;
     float cv = 0.0f;
-    for (uint32_t id : bins[size_t(cy) * size_t(nx) + size_t(cx)]) {
-      const Seg& g = segs[id];
+    const size_t c = size_t(cy) * size_t(nx) + size_t(cx);
+    if (solid[c]) return 1.0f;
+    for (uint32_t k = start[c]; k < start[c + 1]; ++k) {
+      const Seg& g = segs[ids[k]];
       const glm::vec2 ap = q - g.a;
       const float t = std::clamp(glm::dot(ap, g.ab) * g.inv_len2, 0.0f, 1.0f);
       const glm::vec2 off = ap - g.ab * t;
@@ -308,112 +345,119 @@ struct SegmentGrid {
 };
 }  // namespace
 
-void paint_mapped(Image& img, std::span<const MappedFace> faces, const glm::ivec4& box, int margin,
-                  const BrushPiece& piece, Rgba8 colour, float opacity, std::span<const PriorPiece> prior) {
-  if (img.empty() || faces.empty() || piece.points.empty() || opacity <= 0.0f) return;
-  const int bx0 = std::max(0, box.x), by0 = std::max(0, box.y);
-  const int bx1 = std::min(img.width, box.z), by1 = std::min(img.height, box.w);
-  if (bx0 >= bx1 || by0 >= by1) return;
+void paint_mapped(Image& img, std::span<const MappedBox> boxes, int margin, const BrushPiece& piece, Rgba8 colour,
+                  float opacity, std::span<const PriorPiece> prior) {
+  if (img.empty() || boxes.empty() || piece.points.empty() || opacity <= 0.0f) return;
   float ramp_max = 0.0f;
-  for (const MappedFace& f : faces) ramp_max = std::max(ramp_max, f.ramp);
+  for (const MappedBox& mb : boxes)
+    for (const MappedFace& f : mb.faces) ramp_max = std::max(ramp_max, f.ramp);
   glm::vec2 slo(1e30f), shi(-1e30f);
   for (const glm::vec2& p : piece.points) slo = glm::min(slo, p), shi = glm::max(shi, p);
   const float reach = piece.radius * max_scale(piece.rscale) + ramp_max;
   const glm::dvec2 reach_lo(glm::vec2(slo - reach)), reach_hi(glm::vec2(shi + reach));
-  // Which face each texel belongs to: the one it lies inside, else the nearest within the margin
-  // (distance outside a triangle taken as the largest distance past one of its edge lines).
-  // First each face's texels the brush can reach: its box with the margin, cut to the stroke's
-  // box on the screen mapped into the patch (the box of its four corners bounds the image of
-  // the rectangle while none of them is past the face plane's horizon).
-  struct FaceRect {
-    glm::vec3 edge[3];
-    int x0, y0, x1, y1;
-  };
-  std::vector<FaceRect> rects(faces.size());
-  glm::ivec2 ulo(bx1, by1), uhi(bx0 - 1, by0 - 1);
-  for (size_t fi = 0; fi < faces.size(); ++fi) {
-    FaceRect& fr = rects[fi];
-    fr.x0 = 0, fr.x1 = -1, fr.y0 = 0, fr.y1 = -1;
-    const glm::vec2* c = faces[fi].corner;
-    const float area2 = (c[1].x - c[0].x) * (c[2].y - c[0].y) - (c[1].y - c[0].y) * (c[2].x - c[0].x);
-    if (std::abs(area2) < 1e-12f) continue;
-    const float sgn = area2 > 0.0f ? 1.0f : -1.0f;
-    // Edge k runs from corner k to k + 1; (nx, ny, off): signed distance, positive inside.
-    for (int k = 0; k < 3; ++k) {
-      const glm::vec2 a = c[k], b = c[(k + 1) % 3];
-      glm::vec2 n(-(b.y - a.y), b.x - a.x);
-      const float len = glm::length(n);
-      fr.edge[k] = glm::vec3(0.0f);
-      if (len <= 0.0f) continue;
-      n *= sgn / len;
-      fr.edge[k] = {n.x, n.y, -glm::dot(n, a)};
-    }
-    glm::vec2 lo = glm::min(glm::min(c[0], c[1]), c[2]) - float(margin), hi = glm::max(glm::max(c[0], c[1]), c[2]) + float(margin);
-    const glm::dmat3 T = glm::inverse(faces[fi].to_screen);
-    glm::vec2 rlo(1e30f), rhi(-1e30f);
-    bool ok = true;
-    for (int k = 0; k < 4 && ok; ++k) {
-      const glm::dvec3 h = T * glm::dvec3(k & 1 ? reach_hi.x : reach_lo.x, k & 2 ? reach_hi.y : reach_lo.y, 1.0);
-      ok = h.z > 0.0 && std::isfinite(h.x / h.z) && std::isfinite(h.y / h.z);
-      if (ok) {
-        const glm::vec2 t(float(h.x / h.z), float(h.y / h.z));
-        rlo = glm::min(rlo, t), rhi = glm::max(rhi, t);
-      }
-    }
-    if (ok) lo = glm::max(lo, rlo - 1.0f), hi = glm::min(hi, rhi + 1.0f);
-    fr.x0 = std::max(bx0, int(std::floor(lo.x))), fr.x1 = std::min(bx1 - 1, int(std::ceil(hi.x)));
-    fr.y0 = std::max(by0, int(std::floor(lo.y))), fr.y1 = std::min(by1 - 1, int(std::ceil(hi.y)));
-    if (fr.x0 > fr.x1 || fr.y0 > fr.y1) continue;
-    ulo = glm::min(ulo, glm::ivec2(fr.x0, fr.y0)), uhi = glm::max(uhi, glm::ivec2(fr.x1, fr.y1));
-  }
-  if (ulo.x > uhi.x || ulo.y > uhi.y) return;
-  const int ux0 = ulo.x, uy0 = ulo.y, uw = uhi.x - ulo.x + 1, uh = uhi.y - ulo.y + 1;
-  std::vector<float> best(size_t(uw) * size_t(uh), float(margin) + 1e-3f);
-  std::vector<int32_t> owner(best.size(), -1);
-  for (size_t fi = 0; fi < faces.size(); ++fi) {
-    const FaceRect& fr = rects[fi];
-    for (int y = fr.y0; y <= fr.y1; ++y) {
-      const float py = float(y) + 0.5f;
-      for (int x = fr.x0; x <= fr.x1; ++x) {
-        const float px = float(x) + 0.5f;
-        float out = 0.0f;
-        for (const glm::vec3& e : fr.edge) out = std::max(out, -(e.x * px + e.y * py + e.z));
-        const size_t k = size_t(y - uy0) * size_t(uw) + size_t(x - ux0);
-        if (out < best[k]) best[k] = out, owner[k] = int32_t(fi);
-      }
-    }
-  }
   // The brush and the gesture's earlier pieces, binned over the stroke's part of the screen.
   SegmentGrid now, before;
   now.layout(slo - reach, shi + reach, reach);
   now.add(piece, ramp_max);
   before.layout(slo - reach, shi + reach, reach);
   for (const PriorPiece& pp : prior) before.add(pp, ramp_max);
+  now.finish(ramp_max), before.finish(ramp_max);
   const bool composite = !before.segs.empty();
   auto mix = [](uint8_t d, uint8_t s, float a) { return uint8_t(float(d) + (float(s) - float(d)) * a + 0.5f); };
-  for (int y = uy0; y < uy0 + uh; ++y)
-    for (int x = ux0; x < ux0 + uw; ++x) {
-      const int32_t o = owner[size_t(y - uy0) * size_t(uw) + size_t(x - ux0)];
-      if (o < 0) continue;
-      const MappedFace& f = faces[size_t(o)];
-      const glm::dvec3 h = f.to_screen * glm::dvec3(double(x) + 0.5, double(y) + 0.5, 1.0);
-      if (!(h.z > 0.0)) continue;
-      const glm::vec2 q(float(h.x / h.z), float(h.y / h.z));
-      const float c1 = now.coverage(q, f.ramp);
-      if (c1 <= 0.0f) continue;
-      float a = c1 * opacity;
-      if (composite) {
-        const float c0 = before.coverage(q, f.ramp);
-        const float a0 = opacity * c0, a1 = opacity * std::max(c0, c1);
-        a = a0 >= 1.0f ? 0.0f : (a1 - a0) / (1.0f - a0);
+  std::vector<float> best;
+  std::vector<int32_t> owner;
+  for (const MappedBox& mb : boxes) {
+    const std::span<const MappedFace> faces(mb.faces);
+    const int bx0 = std::max(0, mb.box.x), by0 = std::max(0, mb.box.y);
+    const int bx1 = std::min(img.width, mb.box.z), by1 = std::min(img.height, mb.box.w);
+    if (bx0 >= bx1 || by0 >= by1 || faces.empty()) continue;
+    // Which face each texel belongs to: the one it lies inside, else the nearest within the margin
+    // (distance outside a triangle taken as the largest distance past one of its edge lines).
+    // First each face's texels the brush can reach: its box with the margin, cut to the stroke's
+    // box on the screen mapped into the patch (the box of its four corners bounds the image of
+    // the rectangle while none of them is past the face plane's horizon).
+    struct FaceRect {
+      glm::vec3 edge[3];
+      int x0, y0, x1, y1;
+    };
+    std::vector<FaceRect> rects(faces.size());
+    glm::ivec2 ulo(bx1, by1), uhi(bx0 - 1, by0 - 1);
+    for (size_t fi = 0; fi < faces.size(); ++fi) {
+      FaceRect& fr = rects[fi];
+      fr.x0 = 0, fr.x1 = -1, fr.y0 = 0, fr.y1 = -1;
+      const glm::vec2* c = faces[fi].corner;
+      const float area2 = (c[1].x - c[0].x) * (c[2].y - c[0].y) - (c[1].y - c[0].y) * (c[2].x - c[0].x);
+      if (std::abs(area2) < 1e-12f) continue;
+      const float sgn = area2 > 0.0f ? 1.0f : -1.0f;
+      // Edge k runs from corner k to k + 1; (nx, ny, off): signed distance, positive inside.
+      for (int k = 0; k < 3; ++k) {
+        const glm::vec2 a = c[k], b = c[(k + 1) % 3];
+        glm::vec2 n(-(b.y - a.y), b.x - a.x);
+        const float len = glm::length(n);
+        fr.edge[k] = glm::vec3(0.0f);
+        if (len <= 0.0f) continue;
+        n *= sgn / len;
+        fr.edge[k] = {n.x, n.y, -glm::dot(n, a)};
       }
-      if (a <= 0.0f) continue;
-      Rgba8& p = img.at(x, y);
-      p.r = mix(p.r, colour.r, a);
-      p.g = mix(p.g, colour.g, a);
-      p.b = mix(p.b, colour.b, a);
-      p.a = 255;
+      glm::vec2 lo = glm::min(glm::min(c[0], c[1]), c[2]) - float(margin), hi = glm::max(glm::max(c[0], c[1]), c[2]) + float(margin);
+      const glm::dmat3 T = glm::inverse(faces[fi].to_screen);
+      glm::vec2 rlo(1e30f), rhi(-1e30f);
+      bool ok = true;
+      for (int k = 0; k < 4 && ok; ++k) {
+        const glm::dvec3 h = T * glm::dvec3(k & 1 ? reach_hi.x : reach_lo.x, k & 2 ? reach_hi.y : reach_lo.y, 1.0);
+        ok = h.z > 0.0 && std::isfinite(h.x / h.z) && std::isfinite(h.y / h.z);
+        if (ok) {
+          const glm::vec2 t(float(h.x / h.z), float(h.y / h.z));
+          rlo = glm::min(rlo, t), rhi = glm::max(rhi, t);
+        }
+      }
+      if (ok) lo = glm::max(lo, rlo - 1.0f), hi = glm::min(hi, rhi + 1.0f);
+      fr.x0 = std::max(bx0, int(std::floor(lo.x))), fr.x1 = std::min(bx1 - 1, int(std::ceil(hi.x)));
+      fr.y0 = std::max(by0, int(std::floor(lo.y))), fr.y1 = std::min(by1 - 1, int(std::ceil(hi.y)));
+      if (fr.x0 > fr.x1 || fr.y0 > fr.y1) continue;
+      ulo = glm::min(ulo, glm::ivec2(fr.x0, fr.y0)), uhi = glm::max(uhi, glm::ivec2(fr.x1, fr.y1));
     }
+    if (ulo.x > uhi.x || ulo.y > uhi.y) continue;
+    const int ux0 = ulo.x, uy0 = ulo.y, uw = uhi.x - ulo.x + 1, uh = uhi.y - ulo.y + 1;
+    best.assign(size_t(uw) * size_t(uh), float(margin) + 1e-3f);
+    owner.assign(best.size(), -1);
+    for (size_t fi = 0; fi < faces.size(); ++fi) {
+      const FaceRect& fr = rects[fi];
+      for (int y = fr.y0; y <= fr.y1; ++y) {
+        const float py = float(y) + 0.5f;
+        for (int x = fr.x0; x <= fr.x1; ++x) {
+          const float px = float(x) + 0.5f;
+          float out = 0.0f;
+          for (const glm::vec3& e : fr.edge) out = std::max(out, -(e.x * px + e.y * py + e.z));
+          const size_t k = size_t(y - uy0) * size_t(uw) + size_t(x - ux0);
+          if (out < best[k]) best[k] = out, owner[k] = int32_t(fi);
+        }
+      }
+    }
+    for (int y = uy0; y < uy0 + uh; ++y)
+      for (int x = ux0; x < ux0 + uw; ++x) {
+        const int32_t o = owner[size_t(y - uy0) * size_t(uw) + size_t(x - ux0)];
+        if (o < 0) continue;
+        const MappedFace& f = faces[size_t(o)];
+        const glm::dvec3 h = f.to_screen * glm::dvec3(double(x) + 0.5, double(y) + 0.5, 1.0);
+        if (!(h.z > 0.0)) continue;
+        const glm::vec2 q(float(h.x / h.z), float(h.y / h.z));
+        const float c1 = now.coverage(q, f.ramp);
+        if (c1 <= 0.0f) continue;
+        float a = c1 * opacity;
+        if (composite) {
+          const float c0 = before.coverage(q, f.ramp);
+          const float a0 = opacity * c0, a1 = opacity * std::max(c0, c1);
+          a = a0 >= 1.0f ? 0.0f : (a1 - a0) / (1.0f - a0);
+        }
+        if (a <= 0.0f) continue;
+        Rgba8& p = img.at(x, y);
+        p.r = mix(p.r, colour.r, a);
+        p.g = mix(p.g, colour.g, a);
+        p.b = mix(p.b, colour.b, a);
+        p.a = 255;
+      }
+  }
 }
 
 void dilate_uncovered(Image& img, int rings) {
