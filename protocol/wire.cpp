@@ -63,8 +63,11 @@ std::string mesh_message(uint32_t seq, uint32_t faces, uint32_t points, const st
 }
 
 std::string patch_message(const Patch& patch, uint32_t seq, int png_level) {
+  return patch_message(patch, seq, encode_png(patch.image, png_level));
+}
+
+std::string patch_message(const Patch& patch, uint32_t seq, const std::string& png) {
   assert(patch.id <= 0xffffffffu && "patch_message(): patch id over 32 bits");
-  std::string png = encode_png(patch.image, png_level);
   std::string out;
   out.reserve(kHeaderBytes + png.size());
   put_header(out, {Kind::Patch, seq, uint32_t(patch.id),

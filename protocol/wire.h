@@ -48,6 +48,8 @@ std::optional<Header> parse_header(std::string_view bytes);
 std::string mesh_message(uint32_t seq, uint32_t faces, uint32_t points, const std::string& draco);
 // PATCH message: header (seq of the operation that made it, id, width | height << 16) + PNG.
 std::string patch_message(const Patch& patch, uint32_t seq, int png_level);
+// The same with the patch's PNG already encoded.
+std::string patch_message(const Patch& patch, uint32_t seq, const std::string& png);
 // FACES message for the listed faces (ascending) with their entries taken from `entries`.
 std::string faces_message(uint32_t seq, bool snapshot, const std::vector<uint32_t>& faces,
                           const std::vector<FaceEntry>& entries);

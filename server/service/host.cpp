@@ -202,7 +202,8 @@ void DocHost::push_slot(std::shared_ptr<Slot> s, std::vector<Encode> encode, boo
 }
 
 // GL thread: an Out for patch `id`, from the cache or encoded (PNG) for it.
-void DocHost::add_patch_out(Slot& s, Out::Kind kind, uint32_t client, PatchId id, std::vector<Encode>& encode) {
+void DocHost::add_patch_out(Slot& s, Out::Kind kind, uint32_t client, PatchId id, std::vector<Encode>& encode,
+                            std::shared_ptr<PngOnce> png) {
   Out o{kind, client, nullptr};
   {
     std::lock_guard<std::mutex> lk(frames_mu_);
@@ -213,8 +214,10 @@ void DocHost::add_patch_out(Slot& s, Out::Kind kind, uint32_t client, PatchId id
     PatchPtr p = doc_->patch(id);
     if (!p) return;  // not expected: every entry names a patch the document holds
     const uint32_t born = born_.count(id) ? born_[id] : 0;
-    encode.push_back({s.outs.size(), [self = shared_from_this(), p = std::move(p), born, level = ctx_.options->png_level] {
-                        FramePtr f = binary_frame(protocol::patch_message(*p, born, level));
+    encode.push_back({s.outs.size(), [self = shared_from_this(), p = std::move(p), born, level = ctx_.options->png_level,
+                                      png = std::move(png)] {
+                        FramePtr f = binary_frame(png ? protocol::patch_message(*p, born, png->get(p->image, level))
+                                                      : protocol::patch_message(*p, born, level));
                         std::lock_guard<std::mutex> lk(self->frames_mu_);
                         self->patch_frames_.emplace(p->id, f);
                         return f;
@@ -378,7 +381,16 @@ void DocHost::op(uint32_t client, uint32_t user, json id, Operation op, std::chr
   update_counters();
   auto s = std::make_shared<Slot>();
   std::vector<Encode> encode;
-  for (PatchId p : send) add_patch_out(*s, Out::All, 0, p, encode);
+  const bool durable = ctx_.persistence && stored_;
+  // A new patch is encoded once, by the wire's encoder or the store's append, whichever asks
+  // first; the other reuses the bytes.
+  auto shared = std::make_shared<std::unordered_map<PatchId, std::shared_ptr<PngOnce>>>();
+  if (durable)
+    for (const PatchPtr& p : delta.new_patches) shared->emplace(p->id, std::make_shared<PngOnce>());
+  for (PatchId p : send) {
+    auto it = shared->find(p);
+    add_patch_out(*s, Out::All, 0, p, encode, it == shared->end() ? nullptr : it->second);
+  }
   // Records before the FACES frame that names the new faces (session version 2, PROTOCOL.md §9.9).
   if (!delta.refinements.empty()) s->outs.push_back({Out::All, 0, text_frame(dump(refine_json(seq, delta.refinements)))});
   // Marked or cleared boundary edges (the operation, its undo or redo): every face's masks again.
@@ -401,11 +413,14 @@ void DocHost::op(uint32_t client, uint32_t user, json id, Operation op, std::chr
   }
   s->outs.push_back({Out::All, 0, text_frame(dump(dj))});
   s->outs.push_back({Out::One, client, text_frame(dump({{"type", "ack"}, {"id", id}, {"seq", seq}}))});
-  const bool durable = ctx_.persistence && stored_;
   push_slot(s, std::move(encode), durable);
   if (durable)
-    ctx_.persistence->append(id_, epoch_.load(), std::make_shared<const Delta>(delta),
-                             [self = shared_from_this(), s] { self->outbox_.settle(*s); });
+    ctx_.persistence->append(
+        id_, epoch_.load(), std::make_shared<const Delta>(delta), [self = shared_from_this(), s] { self->outbox_.settle(*s); },
+        [shared, level = ctx_.options->png_level](const Patch& p) {
+          auto it = shared->find(p.id);
+          return it == shared->end() ? encode_png(p.image, level) : it->second->get(p.image, level);
+        });
   enforce_history_memory();
   collect_now_and_then();
 }

@@ -20,6 +20,7 @@
 #include "ops_json.h"
 #include "options.h"
 #include "outbox.h"
+#include "png_codec.h"
 #include "task_queue.h"
 
 namespace chameleon {
@@ -112,7 +113,9 @@ class DocHost : public std::enable_shared_from_this<DocHost> {
     std::function<FramePtr()> make;
   };
   void push_slot(std::shared_ptr<Slot> s, std::vector<Encode> encode, bool durable_later);
-  void add_patch_out(Slot& s, Out::Kind kind, uint32_t client, PatchId id, std::vector<Encode>& encode);
+  // `png`: the patch's PNG, shared with the store's append of the same new patch.
+  void add_patch_out(Slot& s, Out::Kind kind, uint32_t client, PatchId id, std::vector<Encode>& encode,
+                     std::shared_ptr<PngOnce> png = nullptr);
   void add_faces_out(Slot& s, Out::Kind kind, uint32_t client, std::string plain, std::vector<Encode>& encode,
                      size_t min_faces);
   void one(uint32_t client, const nlohmann::json& j);

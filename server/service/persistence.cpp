@@ -34,10 +34,11 @@ void Persistence::later(std::function<void(store::Store&)> f) {
 }
 
 void Persistence::append(std::string doc_id, uint64_t epoch, std::shared_ptr<const Delta> delta,
-                         std::function<void()> committed) {
-  queue_.push([this, doc_id = std::move(doc_id), epoch, delta = std::move(delta), committed = std::move(committed)] {
+                         std::function<void()> committed, store::PngFor png) {
+  queue_.push([this, doc_id = std::move(doc_id), epoch, delta = std::move(delta), committed = std::move(committed),
+               png = std::move(png)] {
     std::string why;
-    const store::AppendResult r = store_->append(doc_id, epoch, *delta, &why);  // SQLite ignores the epoch
+    const store::AppendResult r = store_->append(doc_id, epoch, *delta, &why, png);  // SQLite ignores the epoch
     if (r == store::AppendResult::fenced && fenced_) {
       // Not an error of this server: the document moved. Nothing of it was written, sent or
       // acknowledged; its clients are closed with "moved" and reconnect to the new owner.

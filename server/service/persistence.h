@@ -48,7 +48,9 @@ class Persistence {
   // An append that fails stops the process: memory would be ahead of the database, and the
   // operation was neither sent nor acknowledged; a restart comes back at the last commit.
   // `epoch`: the owner's (0 in a store that is not shared).
-  void append(std::string doc_id, uint64_t epoch, std::shared_ptr<const Delta> delta, std::function<void()> committed);
+  // `png` makes the new patches' PNGs (the ones the wire streams), else the store encodes.
+  void append(std::string doc_id, uint64_t epoch, std::shared_ptr<const Delta> delta, std::function<void()> committed,
+              store::PngFor png = {});
   // Collect + compact from a plan (queued behind the appends up to plan.seq).
   void compact(std::string doc_id, store::CompactionPlan plan);
   // A committed patch, read back once every write queued so far is done (blocks the caller).

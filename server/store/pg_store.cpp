@@ -258,13 +258,14 @@ class PgStore final : public Store {
   }
 
   using Store::append;
-  AppendResult append(const std::string& doc_id, uint64_t epoch, const Delta& d, std::string* error) override {
+  AppendResult append(const std::string& doc_id, uint64_t epoch, const Delta& d, std::string* error,
+                      const PngFor& png_for) override {
     const rows::DeltaRow row = rows::encode(d);
     // The delta's patches as one object (PNGs back to back): one file and one sync per delta.
     std::string object;
     std::vector<std::pair<uint64_t, uint64_t>> spans;  // (at, bytes) of each patch
     for (const PatchPtr& p : d.new_patches) {
-      const std::string png = encode_png(p->image, options_.png_level);
+      const std::string png = png_for ? png_for(*p) : encode_png(p->image, options_.png_level);
       spans.emplace_back(object.size(), png.size());
       object += png;
     }

@@ -395,7 +395,8 @@ class SqliteStore final : public Store {
   bool remove_document(const std::string& doc_id, std::string* error) override;
   std::vector<std::string> document_ids(std::string* error) override;
   using Store::append;
-  AppendResult append(const std::string& doc_id, uint64_t epoch, const Delta& delta, std::string* error) override;
+  AppendResult append(const std::string& doc_id, uint64_t epoch, const Delta& delta, std::string* error,
+                      const PngFor& png) override;
   bool put_user(const std::string& doc_id, const std::string& token, UserId user, std::string* error) override;
   std::optional<StoredDocument> load(const std::string& doc_id, std::string* error) override;
   PatchPtr load_patch(const std::string& doc_id, PatchId id, std::string* error) override;
@@ -691,11 +692,12 @@ std::vector<std::string> SqliteStore::document_ids(std::string* error) {
   return ids;
 }
 
-AppendResult SqliteStore::append(const std::string& doc_id, uint64_t, const Delta& d, std::string* error) {
+AppendResult SqliteStore::append(const std::string& doc_id, uint64_t, const Delta& d, std::string* error,
+                                 const PngFor& png) {
   // Encoding happens outside the lock and before BEGIN: the transaction only writes.
   std::vector<std::string> pngs;
   pngs.reserve(d.new_patches.size());
-  for (const PatchPtr& p : d.new_patches) pngs.push_back(encode_png(p->image, options_.png_level));
+  for (const PatchPtr& p : d.new_patches) pngs.push_back(png ? png(*p) : encode_png(p->image, options_.png_level));
   const rows::DeltaRow row = rows::encode(d);
 
   std::lock_guard lock(mu_);

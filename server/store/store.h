@@ -39,6 +39,7 @@
 // Threads: every method takes an internal mutex; one Store can be used from several threads.
 #pragma once
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <mutex>
 #include <optional>
@@ -127,6 +128,8 @@ CompactionPlan plan_compaction(const Document& doc);
 // server opened it): nothing was written, and the caller must give the document up (its clients
 // are closed with "moved", PROTOCOL.md §9.8). Only a shared store (PostgreSQL) fences.
 enum class AppendResult { ok, fenced, failed };
+// Makes the PNG of a delta's new patch (Store::append).
+using PngFor = std::function<std::string(const Patch&)>;
 
 // The document store: where documents, their operation logs, patches and users are kept.
 // Two backends, one contract (the tests run against both where a PostgreSQL server is at hand):
@@ -170,8 +173,10 @@ class Store {
 
   // One transaction: the delta row and its new patches (PNG). Returns after COMMIT. `epoch` 0
   // appends whoever owns the document (single-process use, tests); else the append is fenced.
+  // `png`, when given, makes each new patch's PNG (a server shares the one it streams);
+  // otherwise the store encodes at its own level.
   virtual AppendResult append(const std::string& doc_id, uint64_t epoch, const Delta& delta,
-                              std::string* error = nullptr) = 0;
+                              std::string* error = nullptr, const PngFor& png = {}) = 0;
   bool append(const std::string& doc_id, const Delta& delta, std::string* error = nullptr) {
     return append(doc_id, 0, delta, error) == AppendResult::ok;
   }
