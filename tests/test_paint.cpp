@@ -1163,6 +1163,10 @@ TEST(InPlace, AStrokeOverFinerDetailPaintsWhereItWentAndNowhereElse) {
   std::printf("close up, away from the brush: %zu px sampled, %zu changed\n", far_px, far_changed);
   EXPECT_GT(far_px, 1000u);
   EXPECT_LE(double(far_changed), 1e-3 * double(far_px));
+  // Undo puts the faces back on their own patches: the look before the stroke, exactly.
+  apply_ok(*s.doc, UndoOp{});
+  EXPECT_EQ(s.doc->render(s.far_cam).pixels, before.pixels);
+  EXPECT_EQ(s.doc->render(s.close_cam).pixels, close_before.pixels);
 }
 
 // A translucent drag over finer detail, sent in two pieces, composites once: it looks as the
