@@ -174,6 +174,7 @@ TEST(Garbage, TrimmedHistoryBehavesLikeTheFullOne) {
 TEST(UndoBudget, EvictedPatchesComeBackOnUndo) {
   DocumentOptions o;
   o.undo_bytes = 256 << 10;
+  o.refine = false;  // refinement is never undone: the whole session's undo would keep its halves
   auto doc = open_document("spot/spot_triangulated.obj", o);
   std::unordered_map<PatchId, PatchPtr> store;  // stands for the store: every committed patch
   int reads = 0;

@@ -965,7 +965,11 @@ TEST(ImportedTexture, NearestMagnificationShowsBlocks) {
   // Texel (0, 0) of the left image (white) is x in [-1, -0.75], y in [0.5, 1]; one texel is ~48 px.
   const glm::ivec2 inside = pixel({-0.8125f, 0.75f, 0.0f}), beside = pixel({-0.72f, 0.75f, 0.0f});
   for (int mag : {9728, 9729}) {
-    auto doc = open_document(std::get<Mesh>(load_mesh_bytes(two_image_glb(ca, cb, mag), "two.glb", "")));
+    // Unrefined: the stroke below re-projects the white texel's whole face from the enlarged
+    // texture (refinement would leave that part of the face on the texture itself).
+    DocumentOptions o;
+    o.refine = false;
+    auto doc = open_document(std::get<Mesh>(load_mesh_bytes(two_image_glb(ca, cb, mag), "two.glb", "")), o);
     for (int pass = 0; pass < 2; ++pass) {
       const Image live = doc->render(cam);
       const Rgba8 a = live.at(inside.x, inside.y), b = live.at(beside.x, beside.y);

@@ -143,7 +143,7 @@ struct DocumentOptions {
   // false: the paper's behaviour (a face is re-projected whole).
   bool refine = true;
   double refine_ratio = 4.0;
-  double refine_min_texels = 256.0 * 256.0;
+  double refine_min_texels = 64.0 * 64.0;
   size_t refine_budget = 4096;
   // Painting in place (README "How painting works"): a face whose patch already samples it at
   // least one texel per pixel in the stroke's view, and at most kInPlaceSurplus times the
