@@ -1199,3 +1199,30 @@ TEST(InPlace, ATranslucentGestureOverFinerDetailCompositesOnce) {
   EXPECT_GE(db, 45.0);
   EXPECT_LE(worst, 8);
 }
+// DamagedHelmet's texture maps the two halves of its dome onto the same texels, mirrored: painted
+// in place, each half is painted on a copy of its own (one shared copy painted twice lost half
+// the stroke and drew it mirrored on the other side). The stroke looks as re-projecting it does.
+TEST(InPlace, AMirroredTextureIsPaintedOnEachHalf) {
+  Image result[2];
+  size_t kept[2] = {0, 0};
+  const int SW = 876, SH = 732;
+  for (int mode = 0; mode < 2; ++mode) {
+    DocumentOptions o;
+    o.paint_in_place = mode == 1;
+    auto doc = open_document("gltf/DamagedHelmet.glb", o);
+    const Camera cam = view(*doc, "front", SW, SH, 1.0f);
+    const Delta d = apply_ok(*doc, stroke(cam, line_points({SW * 0.44f, SH * 0.36f}, {SW * 0.7f, SH * 0.47f}, 40), 6, kBlue));
+    kept[mode] = kept_in_place(*doc, d);
+    result[mode] = doc->render(cam);
+  }
+  save(result[1], "in_place_helmet.png");
+  size_t blue[2] = {0, 0};
+  for (int mode = 0; mode < 2; ++mode)
+    for (const Rgba8& p : result[mode].pixels) blue[mode] += same_rgb(p, kBlue, 30);
+  const double db = psnr_covered(result[0], result[1]);
+  std::printf("helmet: %zu faces in place; blue pixels %zu in place, %zu re-projected; %.1f dB apart\n", kept[1], blue[1],
+              blue[0], db);
+  EXPECT_GT(kept[1], 20u);
+  EXPECT_NEAR(double(blue[1]), double(blue[0]), 0.02 * double(blue[0]));
+  EXPECT_GE(db, 35.0);
+}

@@ -1493,36 +1493,58 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
   for (size_t pi = 0; pi < plans.size(); ++pi)
     paint_capsule(images[pi], plans[pi].frame, brush, paint_colour, op.opacity, prior,
                   erase_imported ? &base_images[pi] : nullptr);
-  // The faces painted in place: each face's texels (with a gutter of the margin its filtering
-  // reads) copied from its patch, boxes of one patch merged where that costs nothing, into one
-  // new patch; then the brush, texel by texel, through each face's mapping to the screen.
+  // The faces painted in place: their texels (with a gutter of the margin their filtering
+  // reads) copied from their patches into one new patch, one box per piece (faces of one patch
+  // joined across edges along which the patch is continuous: the same UVs on both sides, and no
+  // fold, both faces wound the same way in texel space); then
+  // the brush, texel by texel, through each face's mapping to the screen. Pieces are never
+  // merged: two pieces may share texels (an imported texture that maps mirrored parts onto the
+  // same texels), and each must be painted on a copy of its own.
   std::vector<std::pair<uint32_t, FaceEntry>> kept_entries;
   PatchPtr kept_patch;
   if (!in_place.empty()) {
     const int m = std::max(2, options_.gutter);
-    std::vector<TexelBox> boxes;
     std::unordered_map<uint32_t, size_t> which;  // face -> index in in_place
-    for (size_t i = 0; i < in_place.size(); ++i) {
-      const uint32_t f = in_place[i].face;
-      which[f] = i;
-      const FaceEntry& e = entries_[f];
+    std::unordered_map<uint32_t, uint32_t> parent;
+    for (size_t i = 0; i < in_place.size(); ++i) which[in_place[i].face] = i, parent[in_place[i].face] = in_place[i].face;
+    // A mirrored texture maps the two halves of a symmetric part onto the same texels, wound
+    // opposite ways: such neighbours are different pieces (each painted on its own copy).
+    auto uv_winding = [](const FaceEntry& e) {
+      const glm::vec2 a = e.uv[1] - e.uv[0], b = e.uv[2] - e.uv[0];
+      return a.x * b.y - a.y * b.x;
+    };
+    auto root = [&](uint32_t f) {
+      while (parent[f] != f) f = parent[f] = parent[parent[f]];
+      return f;
+    };
+    for (const Painted& p : in_place)
+      for (int k = 0; k < 3; ++k) {
+        const uint32_t n = topology_.raw_neighbour(p.face, k);
+        if (n == kNoFace || !parent.count(n) || entries_[n].patch != entries_[p.face].patch || uv_seam(p.face, k, n) ||
+            (uv_winding(entries_[n]) > 0.0f) != (uv_winding(entries_[p.face]) > 0.0f))
+          continue;
+        const uint32_t ra = root(p.face), rb = root(n);
+        if (ra != rb) parent[std::max(ra, rb)] = std::min(ra, rb);  // the smallest face is the root
+      }
+    std::vector<TexelBox> merged;
+    std::unordered_map<uint32_t, size_t> piece;  // root -> box
+    for (const Painted& p : in_place) {
+      const FaceEntry& e = entries_[p.face];
       const Image& src = patches_.at(e.patch)->image;
       const glm::vec2 size(float(src.width), float(src.height));
       glm::vec2 lo(1e30f), hi(-1e30f);
       for (const glm::vec2& uv : e.uv) lo = glm::min(lo, uv * size), hi = glm::max(hi, uv * size);
-      boxes.push_back(TexelBox{&src, int(std::floor(lo.x)) - m, int(std::floor(lo.y)) - m, int(std::ceil(hi.x)) + m,
-                               int(std::ceil(hi.y)) + m, {f}});
-    }
-    // Merged per source patch (the faces of one patch share texels along their edges).
-    std::stable_sort(boxes.begin(), boxes.end(), [](const TexelBox& a, const TexelBox& b) { return a.src < b.src; });
-    std::vector<TexelBox> merged;
-    for (size_t i = 0; i < boxes.size();) {
-      size_t j = i;
-      while (j < boxes.size() && boxes[j].src == boxes[i].src) ++j;
-      std::vector<TexelBox> run(std::make_move_iterator(boxes.begin() + ptrdiff_t(i)), std::make_move_iterator(boxes.begin() + ptrdiff_t(j)));
-      if (run.size() <= 64) merge_free_boxes(run);
-      for (TexelBox& b : run) merged.push_back(std::move(b));
-      i = j;
+      const TexelBox fb{&src, int(std::floor(lo.x)) - m, int(std::floor(lo.y)) - m, int(std::ceil(hi.x)) + m,
+                        int(std::ceil(hi.y)) + m, {p.face}};
+      auto [it, fresh] = piece.try_emplace(root(p.face), merged.size());
+      if (fresh) {
+        merged.push_back(fb);
+        continue;
+      }
+      TexelBox& bx = merged[it->second];
+      bx.x0 = std::min(bx.x0, fb.x0), bx.y0 = std::min(bx.y0, fb.y0);
+      bx.x1 = std::max(bx.x1, fb.x1), bx.y1 = std::max(bx.y1, fb.y1);
+      bx.faces.push_back(p.face);
     }
     std::vector<glm::ivec2> at;
     Image img = pack_texel_boxes(merged, at);
