@@ -340,15 +340,7 @@ void Document::repack_sources(Delta& d) {
       covered += 0.5 * std::abs(double(a.x) * b.y - double(a.y) * b.x);
     }
     if (covered > kRepackRatio * double(total)) continue;
-    auto face_box = [&](uint32_t f) {
-      const FaceEntry& e = entries_[f];
-      glm::vec2 lo(1e30f), hi(-1e30f);
-      for (const glm::vec2& uv : e.uv) lo = glm::min(lo, uv * size), hi = glm::max(hi, uv * size);
-      // Not clipped to the image: past its edge the copy repeats the edge texels, as the
-      // source's clamp-to-edge sampling did.
-      return Box{&src, int(std::floor(lo.x)) - m, int(std::floor(lo.y)) - m, int(std::ceil(hi.x)) + m,
-                 int(std::ceil(hi.y)) + m, {f}};
-    };
+    auto face_box = [&](uint32_t f) { return face_texel_box(entries_[f], src, f, m); };
     if (rest.size() <= 32) {
       for (uint32_t f : rest) boxes.push_back(face_box(f));
     } else {
@@ -365,18 +357,7 @@ void Document::repack_sources(Delta& d) {
           if (n != kNoFace && parent.count(n)) parent[root(f)] = root(n);
         }
       std::unordered_map<uint32_t, size_t> piece;
-      for (uint32_t f : rest) {
-        const Box fb = face_box(f);
-        auto [it, fresh] = piece.try_emplace(root(f), boxes.size());
-        if (fresh) {
-          boxes.push_back(fb);
-          continue;
-        }
-        Box& b = boxes[it->second];
-        b.x0 = std::min(b.x0, fb.x0), b.y0 = std::min(b.y0, fb.y0);
-        b.x1 = std::max(b.x1, fb.x1), b.y1 = std::max(b.y1, fb.y1);
-        b.faces.push_back(f);
-      }
+      for (uint32_t f : rest) grow_piece(boxes, piece, root(f), face_box(f));
     }
     if (boxes.size() <= 64) merge_free_boxes(boxes);
     size_t kept = 0;
@@ -387,6 +368,29 @@ void Document::repack_sources(Delta& d) {
     d.new_patches.push_back(np);
     remap_to_packed(d, boxes, at, *np);
   }
+}
+
+Document::TexelBox Document::face_texel_box(const FaceEntry& e, const Image& src, uint32_t face, int margin) {
+  const glm::vec2 size(float(src.width), float(src.height));
+  glm::vec2 lo(1e30f), hi(-1e30f);
+  for (const glm::vec2& uv : e.uv) lo = glm::min(lo, uv * size), hi = glm::max(hi, uv * size);
+  // Not clipped to the image: past its edge the copy repeats the edge texels, as the source's
+  // clamp-to-edge sampling did.
+  return TexelBox{&src, int(std::floor(lo.x)) - margin, int(std::floor(lo.y)) - margin, int(std::ceil(hi.x)) + margin,
+                  int(std::ceil(hi.y)) + margin, {face}};
+}
+
+void Document::grow_piece(std::vector<TexelBox>& boxes, std::unordered_map<uint32_t, size_t>& piece, uint32_t root,
+                          const TexelBox& fb) {
+  auto [it, fresh] = piece.try_emplace(root, boxes.size());
+  if (fresh) {
+    boxes.push_back(fb);
+    return;
+  }
+  TexelBox& b = boxes[it->second];
+  b.x0 = std::min(b.x0, fb.x0), b.y0 = std::min(b.y0, fb.y0);
+  b.x1 = std::max(b.x1, fb.x1), b.y1 = std::max(b.y1, fb.y1);
+  b.faces.insert(b.faces.end(), fb.faces.begin(), fb.faces.end());
 }
 
 void Document::merge_free_boxes(std::vector<TexelBox>& boxes) {
@@ -1173,9 +1177,9 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
   //      texels its detail needs) keeps its own texels: they are copied, exactly, into the
   //      stroke's new patch and the brush is drawn on them through the face's own mapping (step
   //      3). Nothing is resampled, so detail painted closer survives any number of later strokes
-  //      over it, and a stroke costs what it paints, not what its faces hold. The other faces
-  //      are re-projected. The eraser of an imported texture re-renders its base, so it is
-  //      always re-projected.
+  //      over it; copying costs a fraction of rendering and resampling. The other faces are
+  //      re-projected. The eraser of an imported texture re-renders its base, so it is always
+  //      re-projected.
   const int max_size = options_.max_patch_size;
   auto keeps_own_texels = [&](const Painted& p) {
     if (p.grazing || p.solid) return false;
@@ -1496,10 +1500,10 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
   // The faces painted in place: their texels (with a gutter of the margin their filtering
   // reads) copied from their patches into one new patch, one box per piece (faces of one patch
   // joined across edges along which the patch is continuous: the same UVs on both sides, and no
-  // fold, both faces wound the same way in texel space); then
-  // the brush, texel by texel, through each face's mapping to the screen. Pieces are never
-  // merged: two pieces may share texels (an imported texture that maps mirrored parts onto the
-  // same texels), and each must be painted on a copy of its own.
+  // fold: both faces wound the same way in texel space); then the brush, texel by texel,
+  // through each face's mapping to the screen. Pieces are never merged: two pieces may share
+  // texels (an imported texture that maps mirrored parts onto the same texels), and each must
+  // be painted on a copy of its own.
   std::vector<std::pair<uint32_t, FaceEntry>> kept_entries;
   PatchPtr kept_patch;
   if (!in_place.empty()) {
@@ -1530,21 +1534,7 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
     std::unordered_map<uint32_t, size_t> piece;  // root -> box
     for (const Painted& p : in_place) {
       const FaceEntry& e = entries_[p.face];
-      const Image& src = patches_.at(e.patch)->image;
-      const glm::vec2 size(float(src.width), float(src.height));
-      glm::vec2 lo(1e30f), hi(-1e30f);
-      for (const glm::vec2& uv : e.uv) lo = glm::min(lo, uv * size), hi = glm::max(hi, uv * size);
-      const TexelBox fb{&src, int(std::floor(lo.x)) - m, int(std::floor(lo.y)) - m, int(std::ceil(hi.x)) + m,
-                        int(std::ceil(hi.y)) + m, {p.face}};
-      auto [it, fresh] = piece.try_emplace(root(p.face), merged.size());
-      if (fresh) {
-        merged.push_back(fb);
-        continue;
-      }
-      TexelBox& bx = merged[it->second];
-      bx.x0 = std::min(bx.x0, fb.x0), bx.y0 = std::min(bx.y0, fb.y0);
-      bx.x1 = std::max(bx.x1, fb.x1), bx.y1 = std::max(bx.y1, fb.y1);
-      bx.faces.push_back(p.face);
+      grow_piece(merged, piece, root(p.face), face_texel_box(e, patches_.at(e.patch)->image, p.face, m));
     }
     std::vector<glm::ivec2> at;
     Image img = pack_texel_boxes(merged, at);
@@ -1563,7 +1553,7 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
           e.uv[size_t(k)] = mf.corner[k] / nsize;
         }
         e.detail = p.detail;
-        Stretch sg;
+        Stretch sg;  // as when the face was chosen (the copy only moved its texels by whole texels)
         if (texel_to_screen(e, nsize, p.st, mf.to_screen) && texel_stretch(mf.to_screen, p.st, sg)) {
           mf.ramp = float(1.0 / sg.most);
           mapped.push_back(mf);

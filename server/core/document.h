@@ -304,6 +304,11 @@ class Document {
   // Copies the boxes into one new image (shelf-packed; `at` receives each box's corner, in the
   // order the boxes are left in) and points their faces at the patch made of it.
   static Image pack_texel_boxes(std::vector<TexelBox>& boxes, std::vector<glm::ivec2>& at);
+  // A face's texel box in its patch image, with a margin of texels around it.
+  static TexelBox face_texel_box(const FaceEntry& e, const Image& src, uint32_t face, int margin);
+  // Grows the box of the piece `root` (one box per piece, in `boxes`) by a face's box.
+  static void grow_piece(std::vector<TexelBox>& boxes, std::unordered_map<uint32_t, size_t>& piece, uint32_t root,
+                         const TexelBox& fb);
   // Merges boxes of one source where the union costs no more texels than the two apart.
   static void merge_free_boxes(std::vector<TexelBox>& boxes);
   void remap_to_packed(Delta& d, const std::vector<TexelBox>& boxes, const std::vector<glm::ivec2>& at,
