@@ -3,6 +3,7 @@
 
 #include <algorithm>
 #include <limits>
+#include <map>
 #include <chrono>
 #include <cmath>
 #include <cstring>
@@ -1498,14 +1499,12 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
     paint_capsule(images[pi], plans[pi].frame, brush, paint_colour, op.opacity, prior,
                   erase_imported ? &base_images[pi] : nullptr);
   // The faces painted in place: their texels (with a gutter of the margin their filtering
-  // reads) copied from their patches into one new patch, one box per piece (faces of one patch
-  // joined across edges along which the patch is continuous: the same UVs on both sides, and no
-  // fold: both faces wound the same way in texel space); then the brush, texel by texel,
-  // through each face's mapping to the screen. Pieces are never merged: two pieces may share
-  // texels (an imported texture that maps mirrored parts onto the same texels), and each must
-  // be painted on a copy of its own.
+  // reads) copied from their patches into new patches, in boxes that never mix pieces (faces
+  // of one patch joined across edges along which the patch is continuous: the same UVs on both
+  // sides, and no fold: both faces wound the same way in texel space); then the brush, texel by
+  // texel, through each face's mapping to the screen. Two pieces may share texels (an imported
+  // texture that maps mirrored parts onto the same texels): each is painted on a copy of its own.
   std::vector<std::pair<uint32_t, FaceEntry>> kept_entries;
-  PatchPtr kept_patch;
   if (!in_place.empty()) {
     const int m = std::max(2, options_.gutter);
     std::unordered_map<uint32_t, size_t> which;  // face -> index in in_place
@@ -1530,21 +1529,39 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
         const uint32_t ra = root(p.face), rb = root(n);
         if (ra != rb) parent[std::max(ra, rb)] = std::min(ra, rb);  // the smallest face is the root
       }
-    std::vector<TexelBox> merged;
-    std::unordered_map<uint32_t, size_t> piece;  // root -> box
+    // Within a piece, each face's own box, merged with another where the union costs no more
+    // texels than the two apart (as repacking does; a piece's bounding box can be mostly waste:
+    // a strip of faces along a curved stroke). A large piece takes its bounding box.
+    std::map<uint32_t, std::vector<TexelBox>> by_piece;  // root -> its faces' boxes
     for (const Painted& p : in_place) {
       const FaceEntry& e = entries_[p.face];
-      grow_piece(merged, piece, root(p.face), face_texel_box(e, patches_.at(e.patch)->image, p.face, m));
+      by_piece[root(p.face)].push_back(face_texel_box(e, patches_.at(e.patch)->image, p.face, m));
     }
-    std::vector<glm::ivec2> at;
-    Image img = pack_texel_boxes(merged, at);
-    const glm::vec2 nsize(float(img.width), float(img.height));
-    std::vector<MappedBox> mapped_boxes(merged.size());
-    for (size_t bi = 0; bi < merged.size(); ++bi) {
-      std::vector<MappedFace>& mapped = mapped_boxes[bi].faces;
-      const glm::vec2 size(float(merged[bi].src->width), float(merged[bi].src->height));
-      const glm::vec2 shift(float(at[bi].x - merged[bi].x0), float(at[bi].y - merged[bi].y0));
-      for (uint32_t f : merged[bi].faces) {
+    std::vector<TexelBox> merged;
+    for (auto& [r, boxes] : by_piece) {
+      if (boxes.size() > 64) {
+        std::unordered_map<uint32_t, size_t> one;
+        std::vector<TexelBox> whole;
+        for (const TexelBox& b : boxes) grow_piece(whole, one, r, b);
+        boxes.swap(whole);
+      } else {
+        merge_free_boxes(boxes);
+      }
+      for (TexelBox& b : boxes) merged.push_back(std::move(b));
+    }
+    // A patch per box, as re-projection makes a patch per plan (one packed image would add its
+    // shelves' waste to every copy).
+    for (TexelBox& box : merged) {
+      std::vector<TexelBox> one{box};
+      std::vector<glm::ivec2> at;
+      Image img = pack_texel_boxes(one, at);  // the box itself, at (0, 0)
+      const glm::vec2 size(float(box.src->width), float(box.src->height));
+      const glm::vec2 nsize(float(img.width), float(img.height));
+      const glm::vec2 shift(float(-box.x0), float(-box.y0));
+      MappedBox mb;
+      mb.box = {0, 0, img.width, img.height};
+      const size_t first = kept_entries.size();
+      for (uint32_t f : box.faces) {
         const Painted& p = in_place[which.at(f)];
         FaceEntry e = entries_[f];
         MappedFace mf;
@@ -1556,15 +1573,15 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
         Stretch sg;  // as when the face was chosen (the copy only moved its texels by whole texels)
         if (texel_to_screen(e, nsize, p.st, mf.to_screen) && texel_stretch(mf.to_screen, p.st, sg)) {
           mf.ramp = float(1.0 / sg.most);
-          mapped.push_back(mf);
+          mb.faces.push_back(mf);
         }
         kept_entries.push_back({f, e});
       }
-      mapped_boxes[bi].box = {at[bi].x, at[bi].y, at[bi].x + merged[bi].x1 - merged[bi].x0, at[bi].y + merged[bi].y1 - merged[bi].y0};
+      paint_mapped(img, std::span<const MappedBox>(&mb, 1), m, brush, paint_colour, op.opacity, prior);
+      PatchPtr patch = add_patch(std::move(img));
+      d.new_patches.push_back(patch);
+      for (size_t k = first; k < kept_entries.size(); ++k) kept_entries[k].second.patch = patch->id;
     }
-    paint_mapped(img, mapped_boxes, m, brush, paint_colour, op.opacity, prior);
-    kept_patch = add_patch(std::move(img));
-    d.new_patches.push_back(kept_patch);
   }
   brush_ms = ms_since(t);
   d.times.brush = brush_ms;
@@ -1588,10 +1605,7 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
       set_entry(d, painted[i].face, e);
     }
   }
-  for (auto& [f, e] : kept_entries) {
-    e.patch = kept_patch->id;
-    set_entry(d, f, e);
-  }
+  for (const auto& [f, e] : kept_entries) set_entry(d, f, e);
   // Faces wholly under the opaque core are the brush colour everywhere: they share one 1x1
   // patch, as a fill's faces do, and hold no texels of the stroke's boxes.
   PatchPtr solid;
