@@ -114,17 +114,18 @@ struct MappedFace {
   float ramp = 1.0f;  // the brush's anti-aliased edge, px: one texel here
 };
 
-// paint_capsule for faces that keep their own texels: every texel inside a face, or within
-// `margin` texels of one (the gutter its filtering reads), takes the brush as seen at its own
-// point on the screen (the nearest face's mapping for gutter texels), box by box; only texels
-// the stroke's reach can touch are visited. Coverage,
-// gesture compositing (`prior`) and blending are paint_capsule's.
-// Faces of one box of texels [x0, x1) x [y0, y1) (box = (x0, y0, x1, y1)): faces of different
-// boxes share no texels.
+// The faces of one box of texels [x0, x1) x [y0, y1) of an image (box = (x0, y0, x1, y1)):
+// faces of different boxes share no texels.
 struct MappedBox {
   glm::ivec4 box{0};
   std::vector<MappedFace> faces;
 };
+
+// paint_capsule for faces that keep their own texels: every texel inside a face, or within
+// `margin` texels of one (the gutter its filtering reads), takes the brush as seen at its own
+// point on the screen (the nearest face's mapping for gutter texels), box by box; only texels
+// the stroke's reach can touch are visited. Coverage, gesture compositing (`prior`) and
+// blending are paint_capsule's.
 void paint_mapped(Image& image, std::span<const MappedBox> boxes, int margin, const BrushPiece& piece, Rgba8 colour,
                   float opacity, std::span<const PriorPiece> prior = {});
 
