@@ -67,6 +67,26 @@ std::unique_ptr<Shared> shared_store() {
   return s;
 }
 
+// The test document made in a fresh shared store, with one stroke painted and stored.
+struct OneStroke {
+  std::unique_ptr<Shared> sh;
+  std::unique_ptr<store::Store> s;
+  std::unique_ptr<Document> doc;
+  Camera front;
+  Delta first;
+};
+void one_stroke(OneStroke& o) {
+  o.sh = shared_store();
+  ASSERT_TRUE(o.sh);
+  o.s = o.sh->open();
+  ASSERT_TRUE(o.s);
+  std::string err;
+  ASSERT_TRUE(o.s->create_document(record_for(kId, kMesh), &err)) << err;
+  o.doc = open_document(kMesh);
+  o.front = view(*o.doc, "front", W, H);
+  o.first = apply_store(*o.doc, *o.s, kId, stroke(o.front, line_points({260, 300}, {400, 300}, 30), 10, kRed), 1);
+}
+
 }  // namespace
 
 TEST(SharedStore, RestoresTheSameDocumentAsTheEmbeddedStore) {
@@ -198,15 +218,10 @@ TEST(SharedStore, AStaleOwnerIsFencedAndWritesNothing) {
 }
 
 TEST(SharedStore, RemovingADocumentRemovesItsObjectsAndAMissingObjectIsNamed) {
-  auto sh = shared_store();
-  ASSERT_TRUE(sh);
-  auto s = sh->open();
-  ASSERT_TRUE(s);
+  OneStroke o;
+  ASSERT_NO_FATAL_FAILURE(one_stroke(o));
+  auto& [sh, s, doc, front, d] = o;
   std::string err;
-  ASSERT_TRUE(s->create_document(record_for(kId, kMesh), &err)) << err;
-  auto doc = open_document(kMesh);
-  const Camera front = view(*doc, "front", W, H);
-  Delta d = apply_store(*doc, *s, kId, stroke(front, line_points({260, 300}, {400, 300}, 30), 10, kRed), 1);
   ASSERT_FALSE(d.new_patches.empty());
   ASSERT_TRUE(s->load_patch(kId, d.new_patches[0]->id, &err)) << err;
   // An object lost from the blob folder: loading says which patch and which file.
@@ -229,15 +244,10 @@ TEST(SharedStore, RemovingADocumentRemovesItsObjectsAndAMissingObjectIsNamed) {
 
 // PostgreSQL restarts under an open store: the next call outside a transaction connects again.
 TEST(SharedStore, KeepsWorkingAfterPostgresRestarts) {
-  auto sh = shared_store();
-  ASSERT_TRUE(sh);
-  auto s = sh->open();
-  ASSERT_TRUE(s);
+  OneStroke o;
+  ASSERT_NO_FATAL_FAILURE(one_stroke(o));
+  auto& [sh, s, doc, front, first] = o;
   std::string err;
-  ASSERT_TRUE(s->create_document(record_for(kId, kMesh), &err)) << err;
-  auto doc = open_document(kMesh);
-  const Camera front = view(*doc, "front", W, H);
-  apply_store(*doc, *s, kId, stroke(front, line_points({260, 300}, {400, 300}, 30), 10, kRed), 1);
   PgServer& pg = PgServer::shared();
   ASSERT_TRUE(pg.stop());
   EXPECT_FALSE(s->acquire(kId, &err)) << "PostgreSQL is down";
