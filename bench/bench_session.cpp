@@ -2,7 +2,9 @@
 // tests/support/random_session.h (zoom 1-3, 30 points, radius 4-20 px, 1280x720, random
 // colours; untextured meshes are dunked first) on real meshes. Per block of 50 strokes: median
 // and p99 stroke cost, cost per painted face and per new texel, new texels, live texels against
-// the surface bound, resident memory. Prints JSON.
+// the surface bound, resident memory. Beside new texels, two floors that show where growth comes
+// from (floors() below): what the painted faces' detail asks for, and what the texels under the
+// brush alone ask for; and the new patches a stroke makes. Prints JSON.
 //   build/bench_session [--strokes N] [--seed S] [--block B] [--no-in-place] [--refine-min T] [--refine-ratio R] [MESH[+texture] ...]
 //   build/bench_session --server [--painters N] [--strokes N] [--data DIR|postgres://… --blobs DIR] [--undo-mib N] [MESH]
 // --no-in-place re-projects every painted face (DocumentOptions::paint_in_place off), for A/B runs;
@@ -48,6 +50,57 @@ double rss_mib() {
   while (std::getline(f, line))
     if (line.rfind("VmRSS:", 0) == 0) return std::atof(line.c_str() + 6) / 1024.0;
   return 0.0;
+}
+
+// What the detail rule alone makes a stroke write, whatever the patches are made of: `faces`,
+// the texels its painted faces' detail asks for if each were sampled exactly (the least any
+// design that gives a painted face a new patch of its own must write); `brush`, the texels
+// under the brush alone, each at the density its face's detail asks for there (never below
+// one texel per pixel, the brush's own detail): the least a design that rewrites only the
+// texels the brush touches (tiles, copy-on-write) must write. Faces wholly under the opaque
+// core (one colour afterwards) count for nothing.
+struct Floors {
+  double faces = 0, brush = 0;
+};
+Floors floors(const Document& doc, const StrokeOp& op, const Delta& d) {
+  Floors out;
+  const glm::mat4 vp = op.camera.proj * op.camera.view;
+  auto dist2 = [&](glm::vec2 q) {
+    float best = 1e30f;
+    for (size_t i = 0; i < op.points.size(); ++i) {
+      const glm::vec2 a = op.points[i], b = op.points[std::min(i + 1, op.points.size() - 1)];
+      const glm::vec2 ab = b - a;
+      const float l2 = glm::dot(ab, ab);
+      const float t = l2 > 0.0f ? std::clamp(glm::dot(q - a, ab) / l2, 0.0f, 1.0f) : 0.0f;
+      const glm::vec2 o = q - a - ab * t;
+      best = std::min(best, glm::dot(o, o));
+    }
+    return best;
+  };
+  const float r2 = op.radius * op.radius;
+  for (const FaceChange& c : d.faces) {
+    const Detail& k = c.after.detail;
+    if (k.empty() || (c.after.detail == c.before.detail && c.before.patch == c.after.patch)) continue;
+    const double need = 0.5 * std::sqrt(std::max(0.0, double(k.xx) * k.yy - double(k.xy) * k.xy));
+    ScreenTri st;
+    if (c.face >= doc.mesh().faces.size() || !project_face(doc.mesh(), c.face, vp, op.camera.width, op.camera.height, st))
+      continue;
+    const double area = 0.5 * std::abs(double(st.area2));
+    if (!(area > 0.0)) continue;
+    // The part of the face under the brush, from a lattice of points over the triangle.
+    constexpr int n = 8;
+    int in = 0, all = 0;
+    for (int i = 0; i < n; ++i)
+      for (int j = 0; i + j < n; ++j, ++all) {
+        const float u = (float(i) + 1.0f / 3.0f) / float(n), v = (float(j) + 1.0f / 3.0f) / float(n);
+        const glm::vec2 q = st.s[0] + (st.s[1] - st.s[0]) * u + (st.s[2] - st.s[0]) * v;
+        in += dist2(q) <= r2;
+      }
+    if (in == 0) continue;  // moved by repacking, not painted
+    out.faces += need;
+    out.brush += area * double(in) / double(all) * std::max(1.0, need / area);
+  }
+  return out;
 }
 
 std::string read_all(const std::string& path) {
@@ -234,11 +287,17 @@ int main(int argc, char** argv) {
     session::RandomSession s(doc, so);
     nlohmann::json blocks = nlohmann::json::array();
     std::vector<double> fill, cost, per_face_us, per_texel_ns, texels, reproj, search, alloc, brush, uvs;
+    std::vector<double> face_floor, brush_floor, npatches;
     std::vector<double> all_cost;
     double first_median = 0, last_median = 0, worst_p99 = 0, worst_ratio = 0;
     for (int i = 0; i < strokes; ++i) {
-      auto res = doc.apply(s.next());
+      const StrokeOp op = s.next();
+      auto res = doc.apply(op);
       if (const auto* d = std::get_if<Delta>(&res)) {
+        const Floors fl = floors(doc, op, *d);
+        face_floor.push_back(fl.faces);
+        brush_floor.push_back(fl.brush);
+        npatches.push_back(double(d->new_patches.size()));
         size_t t = 0;
         for (const PatchPtr& p : d->new_patches) t += size_t(p->image.width) * size_t(p->image.height);
         double cov = 0;
@@ -291,6 +350,9 @@ int main(int argc, char** argv) {
                           {"us_per_painted_face", summary(per_face_us)},
                           {"ns_per_new_texel", summary(per_texel_ns)},
                           {"new_texels", summary(texels)},
+                          {"face_floor_texels", summary(face_floor)},
+                          {"brush_floor_texels", summary(brush_floor)},
+                          {"new_patches", summary(npatches)},
                           {"new_patch_fill", summary(fill)},
                           {"live_texels", live},
                           {"surface_bound", bound},
@@ -300,7 +362,7 @@ int main(int argc, char** argv) {
                           {"rss_mib", rss_mib()}});
         all_cost.insert(all_cost.end(), cost.begin(), cost.end());
         fill.clear(), cost.clear(), per_face_us.clear(), per_texel_ns.clear(), texels.clear(), reproj.clear();
-        search.clear(), alloc.clear(), brush.clear(), uvs.clear();
+        search.clear(), alloc.clear(), brush.clear(), uvs.clear(), face_floor.clear(), brush_floor.clear(), npatches.clear();
       }
     }
     out["results"].push_back({{"mesh", bm->label}, {"textured", textured},
