@@ -86,9 +86,11 @@ TEST(Session, ReprojectionCarriesTheRequirementUnchanged) {
 // detail looks the same close up after one, six and twenty such strokes, from one view and from
 // views a few degrees apart each time. The line's faces carry finer detail than the zoomed-out
 // strokes paint, so they are painted in place (their texels copied, never resampled).
-void zoomed_detail(bool vary_views) {
+void zoomed_detail(const char* mesh, bool vary_views) {
+  SCOPED_TRACE(mesh);
+  const std::string m(mesh), shot_name = "zoomed_detail_" + m.substr(0, m.find('.')) + "_";
   constexpr int W = 800, H = 600;
-  auto doc = open_document("beetle.obj");
+  auto doc = open_document(mesh);
   // The close-up: the eye moved to a sixth of its distance from the surface point at the far
   // view's centre.
   const Camera far_cam = view(*doc, "front", W, H, 1.0f);
@@ -135,7 +137,7 @@ void zoomed_detail(bool vary_views) {
     ++done;
     if (done == 1 || done == 6 || done == 20) {
       const Image after = doc->render(close_cam);
-      save(after, std::string("zoomed_detail_") + (vary_views ? "varied" : "same") + "_after_" + std::to_string(done) + ".png");
+      save(after, shot_name + (vary_views ? "varied" : "same") + "_after_" + std::to_string(done) + ".png");
       const BandDiff r = compare(detail, after, band);
       std::printf("%s views, after %2d zoomed-out re-projections: %.2f %% changed > 24 levels, %.1f dB over %zu px\n",
                   vary_views ? "varied" : "one", done, 100.0 * r.changed, r.psnr, r.pixels);
@@ -144,13 +146,20 @@ void zoomed_detail(bool vary_views) {
       EXPECT_GE(r.psnr, 35.0) << done;
     }
   }
-  save(detail, std::string("zoomed_detail_") + (vary_views ? "varied" : "same") + "_before.png");
+  save(detail, shot_name + (vary_views ? "varied" : "same") + "_before.png");
   std::printf("%zu re-projections of the line's %zu faces\n", overlapping, thin_faces.size());
   EXPECT_GT(overlapping, 20u) << "the zoomed-out strokes must re-project the detail's faces";
 }
 
-TEST(Session, ZoomedDetailSurvivesZoomedOutReprojectionsFromOneView) { zoomed_detail(false); }
-TEST(Session, ZoomedDetailSurvivesZoomedOutReprojectionsFromNearbyViews) { zoomed_detail(true); }
+TEST(Session, ZoomedDetailSurvivesZoomedOutReprojectionsFromOneView) { zoomed_detail("beetle.obj", false); }
+TEST(Session, ZoomedDetailSurvivesZoomedOutReprojectionsFromNearbyViews) { zoomed_detail("beetle.obj", true); }
+// Dense meshes: the line's faces are small and the zoomed-out strokes re-project their
+// neighbours at a sixth of the line's density. Those neighbours' gutters once averaged the
+// line into their coarse texels and pulled it over their edges: a faded copy of the line a few
+// close-up pixels beside it (bunny: 5.6 % of the band changed, 26.8 dB after six strokes).
+TEST(Session, ZoomedDetailSurvivesBesideCoarseNeighboursOnDenseMeshes) {
+  for (const char* mesh : {"stanford-bunny.obj", "armadillo-50k.obj", "igea-tris.ply"}) zoomed_detail(mesh, true);
+}
 
 // The requirement is stored with the deltas: a document rebuilt by replay paints the next
 // strokes exactly as the original does (same patches, same state hash).

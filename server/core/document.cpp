@@ -825,6 +825,9 @@ constexpr double kInPlaceSurplus = 2.0;
 // re-projection would have to resample at that density. Others are re-projected at the
 // stroke's density, where they share boxes and gutters with their neighbours.
 constexpr double kInPlaceDetail = 4.0;
+// Re-projection's gutter: a neighbour whose detail asks for more than this many times the
+// patch's density along either of its axes is not drawn into it (see `finer` in step 2c).
+constexpr float kFinerNeighbour = 2.0f;
 
 // The projective map from a face's texels in its patch (texel units; centres at i + 0.5) to the
 // screen of a camera that sees it as `st`: (u q, v q, q) and (x w, y w, w) are both linear over
@@ -1447,6 +1450,19 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
     };
     const uint32_t ring_stamp = next_stamp();
     for (uint32_t i : plan.members) stamp_[painted[i].face] = ring_stamp;
+    const glm::vec2 fay = fr.ay();
+    const glm::mat2 R(fr.ax.x, fay.x, fr.ax.y, fay.y);  // rows ax, ay: screen -> this frame
+    // A neighbour whose detail is finer than this patch samples (a thin line painted close up,
+    // beside faces painted from far away) would be averaged into the gutter's coarse texels,
+    // and the face's filtering would pull that average over its own edge: a faded copy of the
+    // detail, a texel wide, beside it (and compounding with every re-projection from a new
+    // view). Such gutters are dilated from the face's own texels too.
+    auto finer = [&](uint32_t n, const ScreenTri& st) {
+      const Detail& k = entries_[n].detail;
+      if (k.empty()) return false;
+      const glm::vec2 need = screen_density(k, R * screen_edges(st));
+      return need.x > kFinerNeighbour * fr.sx() || need.y > kFinerNeighbour * fr.sy();
+    };
     for (uint32_t i : plan.members) {
       const uint32_t f = painted[i].face;
       add(false, f);
@@ -1459,7 +1475,7 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
         // painted: such gutters are dilated from the face's own texels instead.
         ScreenTri st;
         if (project_face(mesh_, n, vp, cam.width, cam.height, st) && st.front() == painted[i].st.front() &&
-            !uv_seam(f, k, n))
+            !uv_seam(f, k, n) && !finer(n, st))
           add(true, n);
       }
     }
