@@ -5,7 +5,7 @@
 // the surface bound, resident memory. Beside new texels, two floors that show where growth comes
 // from (floors() below): what the painted faces' detail asks for, and what the texels under the
 // brush alone ask for; and the new patches a stroke makes. Prints JSON.
-//   build/bench_session [--strokes N] [--seed S] [--block B] [--no-in-place] [--refine-min T] [--refine-ratio R] [MESH[+texture] ...]
+//   build/bench_session [--strokes N] [--seed S] [--seeds K] [--block B] [--no-in-place] [--refine-min T] [--refine-ratio R] [MESH[+texture] ...]
 //   build/bench_session --server [--painters N] [--strokes N] [--data DIR|postgres://… --blobs DIR] [--undo-mib N] [MESH]
 // --no-in-place re-projects every painted face (DocumentOptions::paint_in_place off), for A/B runs;
 // --refine-min / --refine-ratio set DocumentOptions' refinement rule.
@@ -228,6 +228,7 @@ int main(int argc, char** argv) {
   tune_allocator();
   int strokes = 300, block = 50;
   uint32_t seed = 1;
+  int seeds = 1;
   bool server = false;
   int painters = 1;
   long undo_mib = -1;
@@ -237,6 +238,7 @@ int main(int argc, char** argv) {
   for (int i = 1; i < argc; ++i) {
     if (!std::strcmp(argv[i], "--strokes") && i + 1 < argc) strokes = std::atoi(argv[++i]);
     else if (!std::strcmp(argv[i], "--seed") && i + 1 < argc) seed = uint32_t(std::atoi(argv[++i]));
+    else if (!std::strcmp(argv[i], "--seeds") && i + 1 < argc) seeds = std::max(1, std::atoi(argv[++i]));
     else if (!std::strcmp(argv[i], "--block") && i + 1 < argc) block = std::max(1, std::atoi(argv[++i]));
     else if (!std::strcmp(argv[i], "--server")) server = true;
     else if (!std::strcmp(argv[i], "--painters") && i + 1 < argc) painters = std::max(1, std::atoi(argv[++i]));
@@ -262,12 +264,18 @@ int main(int argc, char** argv) {
     return 1;
   }
   session::SessionOptions so;
-  so.seed = seed;
   nlohmann::json out = {{"bench", "paint_session"}, {"gl_renderer", renderer->gl_renderer()},
-                        {"viewport", "1280x720"}, {"strokes", strokes}, {"seed", seed},
+                        {"viewport", "1280x720"}, {"strokes", strokes}, {"seed", seed}, {"seeds", seeds},
                         {"session", "random directions, zoom 1-3, 30 points, radius 4-20 px"},
                         {"results", nlohmann::json::array()}};
-  for (std::string path : meshes) {
+  // Each mesh with seeds seed .. seed + seeds - 1: the last-over-first ratio is a median of 50
+  // strokes of very different sizes against another such median, so one seed's ratio moves
+  // by 10-15 % from the strokes drawn alone.
+  std::vector<std::pair<std::string, uint32_t>> runs;
+  for (const std::string& path : meshes)
+    for (int k = 0; k < seeds; ++k) runs.push_back({path, seed + uint32_t(k)});
+  for (const auto& [path, run_seed] : runs) {
+    so.seed = run_seed;
     std::optional<bench::BenchMesh> bm = bench::load_bench_mesh(path, "bench_session");
     if (!bm) return 1;
     // A model with a texture of its own keeps it (painting keeps its density); one without is
@@ -365,13 +373,31 @@ int main(int argc, char** argv) {
         search.clear(), alloc.clear(), brush.clear(), uvs.clear(), face_floor.clear(), brush_floor.clear(), npatches.clear();
       }
     }
-    out["results"].push_back({{"mesh", bm->label}, {"textured", textured},
+    out["results"].push_back({{"mesh", bm->label}, {"seed", run_seed}, {"textured", textured},
                               {"faces", doc.mesh().faces.size()},
                               {"ms", summary(all_cost)},
                               {"last_over_first_median", first_median > 0 ? last_median / first_median : 0.0},
                               {"worst_block_p99_ms", worst_p99},
                               {"worst_live_over_bound", worst_ratio},
                               {"blocks", blocks}});
+  }
+  if (seeds > 1) {  // per mesh over its seeds
+    nlohmann::json by_mesh = nlohmann::json::array();
+    for (size_t i = 0; i < out["results"].size(); i += size_t(seeds)) {
+      std::vector<double> ratio;
+      double live = 0, p99 = 0;
+      for (size_t k = i; k < i + size_t(seeds); ++k) {
+        const nlohmann::json& r = out["results"][k];
+        ratio.push_back(r["last_over_first_median"].get<double>());
+        live = std::max(live, r["worst_live_over_bound"].get<double>());
+        p99 = std::max(p99, r["worst_block_p99_ms"].get<double>());
+      }
+      std::sort(ratio.begin(), ratio.end());
+      by_mesh.push_back({{"mesh", out["results"][i]["mesh"]}, {"seeds", seeds},
+                         {"last_over_first_median", {{"min", ratio.front()}, {"median", quantile(ratio, 0.5)}, {"max", ratio.back()}}},
+                         {"worst_live_over_bound", live}, {"worst_block_p99_ms", p99}});
+    }
+    out["by_mesh"] = by_mesh;
   }
   std::printf("%s\n", out.dump(2).c_str());
   return 0;

@@ -4,6 +4,7 @@
 
 #include <cmath>
 #include <fstream>
+#include <set>
 #include <sstream>
 
 #include <glm/gtc/matrix_transform.hpp>
@@ -420,6 +421,39 @@ TEST(Fill, PartialCopiesKeepTheirEdgesAndLeaveNoSeam) {
   EXPECT_GT(white, 20000u);
   EXPECT_EQ(kept_changed, 0u) << "texels of other colours changed (bleeding at a copied box's edge)";
   EXPECT_EQ(white_left, 0u) << "white left inside the filled region (a seam)";
+}
+
+// A model's imported texture reaches the renderer while the model loads, not with the first
+// stroke that samples it (that stroke paid the upload: 15-18 ms on spot's 1024² texture, where
+// strokes take 1-5 ms).
+TEST(Texture, GoesToTheRendererWhenTheModelLoads) {
+  struct Counting final : Renderer {
+    Renderer& real;
+    std::vector<PatchPtr> prepared;
+    explicit Counting(Renderer& r) : real(r) {}
+    Image render(const RenderRequest& r) override { return real.render(r); }
+    std::vector<Image> render_all(const std::vector<RenderRequest>& r) override { return real.render_all(r); }
+    void forget_patch(uint64_t key) override { real.forget_patch(key); }
+    void prepare(const std::vector<PatchPtr>& p) override {
+      prepared.insert(prepared.end(), p.begin(), p.end());
+      real.prepare(p);
+    }
+  } counting(renderer());
+  LoadOptions lo;
+  lo.texture_path = mesh_path("spot/spot_texture.png");
+  Document textured(load("spot/spot_triangulated.obj", lo), {}, counting);
+  // Every patch a face shows (the texture, and the copy of the faces that cross its edge, whose
+  // UVs repeat), each once.
+  std::set<PatchId> shown, prepared;
+  for (const FaceEntry& e : textured.entries())
+    if (textured.patch(e.patch)->image.width > 1) shown.insert(e.patch);
+  for (const PatchPtr& p : counting.prepared) EXPECT_TRUE(prepared.insert(p->id).second) << "prepared twice";
+  EXPECT_EQ(prepared, shown);
+  EXPECT_TRUE(std::any_of(counting.prepared.begin(), counting.prepared.end(),
+                          [](const PatchPtr& p) { return p->image.width == 1024 && p->image.height == 1024; }));
+  counting.prepared.clear();
+  Document plain(load("spot/spot_triangulated.obj"), {}, counting);  // one colour: nothing to send
+  EXPECT_TRUE(counting.prepared.empty());
 }
 
 TEST(Dunk, ReplacesEverythingAndUndoBringsTheTextureBack) {

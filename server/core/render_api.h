@@ -75,6 +75,10 @@ class Renderer {
   }
   // Drops any cached texture of a patch (by Patch::texture_key) that no longer exists.
   virtual void forget_patch(uint64_t texture_key) {}
+  // Makes these patches' textures resident ahead of their first use: a model's imported
+  // texture at load, whose upload would otherwise fall on the first stroke (15 ms for spot's
+  // 1024² texture on llvmpipe). A hint: an implementation may do nothing.
+  virtual void prepare(const std::vector<PatchPtr>& patches) {}
   // What renders ("llvmpipe (LLVM 15.0.6, 256 bits)", the GPU's name), for logs and /api.
   virtual std::string name() const { return {}; }
 };

@@ -806,6 +806,10 @@ void EglRenderer::set_texture_budget(size_t bytes) {
   impl_->evict();
 }
 void EglRenderer::forget_patch(uint64_t key) { impl_->forget(key); }
+void EglRenderer::prepare(const std::vector<PatchPtr>& patches) {
+  for (const PatchPtr& p : patches)
+    if (p && !p->image.empty()) impl_->texture_for(p);
+}
 
 Image EglRenderer::render(const RenderRequest& req) {
   std::vector<Image> out = impl_->draw({&req}, false);

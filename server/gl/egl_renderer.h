@@ -25,6 +25,7 @@ class EglRenderer final : public Renderer {
   Image render(const RenderRequest& request) override;
   std::vector<Image> render_all(const std::vector<RenderRequest>& requests) override;
   void forget_patch(uint64_t texture_key) override;
+  void prepare(const std::vector<PatchPtr>& patches) override;
 
   // "llvmpipe (LLVM 15.0.6, 256 bits)" or the NVIDIA renderer string; and the platform used.
   const std::string& gl_renderer() const;
