@@ -132,11 +132,13 @@ Document::Document(Mesh mesh, DocumentOptions options, Renderer& renderer)
   import_entries_ = entries_;
   // The imported textures go to the renderer now, while the model loads, rather than with the
   // first stroke that samples them.
-  std::vector<PatchPtr> shown;
+  std::vector<PatchId> ids;
   for (const FaceEntry& e : entries_)
-    if (e.patch != base_patch_ && (shown.empty() || shown.back()->id != e.patch)) shown.push_back(patches_.at(e.patch));
-  std::sort(shown.begin(), shown.end(), [](const PatchPtr& a, const PatchPtr& b) { return a->id < b->id; });
-  shown.erase(std::unique(shown.begin(), shown.end()), shown.end());
+    if (e.patch != base_patch_) ids.push_back(e.patch);
+  std::sort(ids.begin(), ids.end());
+  ids.erase(std::unique(ids.begin(), ids.end()), ids.end());
+  std::vector<PatchPtr> shown;
+  for (PatchId id : ids) shown.push_back(patches_.at(id));
   if (!shown.empty()) renderer_->prepare(shown);
 }
 
