@@ -44,6 +44,12 @@ namespace {
 using bench::quantile;
 using bench::summary;
 
+std::string hex64(uint64_t v) {
+  char buf[17];
+  std::snprintf(buf, sizeof buf, "%016llx", static_cast<unsigned long long>(v));
+  return buf;
+}
+
 double rss_mib() {
   std::ifstream f("/proc/self/status");
   std::string line;
@@ -379,6 +385,9 @@ int main(int argc, char** argv) {
                               {"last_over_first_median", first_median > 0 ? last_median / first_median : 0.0},
                               {"worst_block_p99_ms", worst_p99},
                               {"worst_live_over_bound", worst_ratio},
+                              // What the session painted, for A/B runs of changes that must not
+                              // change it (Document::state_hash, hex).
+                              {"state_hash", hex64(doc.state_hash())},
                               {"blocks", blocks}});
   }
   if (seeds > 1) {  // per mesh over its seeds
