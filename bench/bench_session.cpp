@@ -31,6 +31,7 @@
 #include "bench_util.h"
 #include "mesh_io.h"
 #include "ops_json.h"
+#include "wire.h"
 #include "server_child.h"
 #include "tune.h"
 #include "ws_client.h"
@@ -43,12 +44,6 @@ using namespace chameleon;
 namespace {
 using bench::quantile;
 using bench::summary;
-
-std::string hex64(uint64_t v) {
-  char buf[17];
-  std::snprintf(buf, sizeof buf, "%016llx", static_cast<unsigned long long>(v));
-  return buf;
-}
 
 double rss_mib() {
   std::ifstream f("/proc/self/status");
@@ -387,7 +382,7 @@ int main(int argc, char** argv) {
                               {"worst_live_over_bound", worst_ratio},
                               // What the session painted, for A/B runs of changes that must not
                               // change it (Document::state_hash, hex).
-                              {"state_hash", hex64(doc.state_hash())},
+                              {"state_hash", protocol::hash_hex(doc.state_hash())},
                               {"blocks", blocks}});
   }
   if (seeds > 1) {  // per mesh over its seeds
