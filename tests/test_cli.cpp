@@ -113,6 +113,33 @@ TEST(Cli, ABrokenMeshIsRefusedWithTheReason) {
   EXPECT_NE(r.out.find("line 3"), std::string::npos) << r.out;
 }
 
+// `chameleon view` prints a preset camera; a size or zoom it cannot frame with is refused with
+// the option named (a 0x0 size used to abort in GLM, and a huge or unreadable zoom printed null
+// matrices or a camera a thousand times too far).
+TEST(Cli, ViewRefusesSizesAndZoomsItCannotFrame) {
+  const std::string mesh = mesh_path("beetle.obj");
+  Result r = run("view front " + mesh + " --size 800x600 --zoom 2.5");
+  ASSERT_EQ(r.status, 0) << r.out;
+  const nlohmann::json cam = nlohmann::json::parse(r.out);
+  EXPECT_EQ(cam["width"], 800);
+  EXPECT_EQ(cam["height"], 600);
+  for (const char* m : {"view", "proj"})
+    for (const auto& v : cam[m]) EXPECT_TRUE(v.is_number()) << r.out;
+  for (const char* bad : {"--size 0x0", "--size 0x100", "--size -5x10", "--size 1280x720x3", "--size 20000x10"}) {
+    r = run("view front " + mesh + " " + bad);
+    EXPECT_EQ(r.status, 2) << bad << ": " << r.out;
+    EXPECT_NE(r.out.find("--size must be WxH"), std::string::npos) << bad << ": " << r.out;
+  }
+  for (const char* bad : {"--zoom nan", "--zoom 1e9", "--zoom abc", "--zoom 0.5", "--zoom"}) {
+    r = run("view front " + mesh + " " + bad);
+    EXPECT_EQ(r.status, 2) << bad << ": " << r.out;
+    EXPECT_NE(r.out.find("--zoom"), std::string::npos) << bad << ": " << r.out;
+  }
+  r = run("view front " + mesh + " --bogus 1");
+  EXPECT_EQ(r.status, 2);
+  EXPECT_NE(r.out.find("bad option --bogus"), std::string::npos) << r.out;
+}
+
 TEST(Cli, ExportsAGlb) {
   const fs::path dir = temp_dir();
   const std::string mesh = mesh_path("bunny-npm-lowres.obj");

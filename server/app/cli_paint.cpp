@@ -272,6 +272,10 @@ int paint_main(int argc, char** argv) {
   return 0;
 }
 
+// The largest zoom `view` takes: a thousandth of the framed extent is past any use for framing
+// (and 1e9 gave matrices with infinities, written as null).
+constexpr float kMaxPresetZoom = 1000.0f;
+
 int view_main(int argc, char** argv) {
   if (argc < 3 || !std::strcmp(argv[1], "--help")) {
     std::fputs("Usage: chameleon view NAME MESH [--size WxH] [--zoom Z]\n"
@@ -281,14 +285,34 @@ int view_main(int argc, char** argv) {
   }
   int w = 1280, h = 720;
   float zoom = 1.0f;
-  for (int i = 3; i + 1 < argc; i += 2) {
-    if (!std::strcmp(argv[i], "--size") && std::sscanf(argv[i + 1], "%dx%d", &w, &h) == 2) continue;
-    if (!std::strcmp(argv[i], "--zoom")) {
-      zoom = std::strtof(argv[i + 1], nullptr);
-      continue;
+  for (int i = 3; i < argc; i += 2) {
+    const bool size = !std::strcmp(argv[i], "--size"), zoom_opt = !std::strcmp(argv[i], "--zoom");
+    if (!size && !zoom_opt) {
+      std::fprintf(stderr, "chameleon view: bad option %s\n", argv[i]);
+      return 2;
     }
-    std::fprintf(stderr, "chameleon view: bad option %s\n", argv[i]);
-    return 2;
+    if (i + 1 >= argc) {
+      std::fprintf(stderr, "chameleon view: %s needs a value\n", argv[i]);
+      return 2;
+    }
+    const char* v = argv[i + 1];
+    if (size) {
+      // WxH, each 1..kMaxViewport (what a camera on the wire may have), nothing after.
+      int n = 0;
+      if (std::sscanf(v, "%dx%d%n", &w, &h, &n) != 2 || v[n] != '\0' || w < 1 || h < 1 || w > kMaxViewport ||
+          h > kMaxViewport) {
+        std::fprintf(stderr, "chameleon view: --size must be WxH with W and H in 1..%d, got '%s'\n", kMaxViewport, v);
+        return 2;
+      }
+    } else {
+      // A factor z >= 1 that divides the framing distance (PROTOCOL.md, preset views).
+      char* end = nullptr;
+      zoom = std::strtof(v, &end);
+      if (end == v || *end != '\0' || !(zoom >= 1.0f && zoom <= kMaxPresetZoom)) {
+        std::fprintf(stderr, "chameleon view: --zoom must be a number in 1..%g, got '%s'\n", double(kMaxPresetZoom), v);
+        return 2;
+      }
+    }
   }
   LoadResult loaded = load_mesh_file(argv[2]);
   if (auto* e = std::get_if<MeshError>(&loaded)) {
