@@ -105,6 +105,36 @@ TEST(Stroke, PaintsInsideTheCapsuleAndNowhereElse) {
   EXPECT_GT(outside, 50000u);
 }
 
+// A quick flick sends few points: here both lie off the model, on either side of it. The smart
+// brush starts from the first point of the centre line over the model, so the band across the
+// body is painted as the same line sent with many points paints it (it was refused as
+// off_model, though the feedback of a slower drag showed it).
+TEST(Stroke, AFlickWhosePointsAllMissTheModelPaintsAcrossIt) {
+  auto flicked = open_document("bunny-npm-lowres.obj");
+  auto dragged = open_document("bunny-npm-lowres.obj");
+  const Camera cam = view(*flicked, "front", W, H);
+  const glm::vec2 a{8, 300}, b{W - 8.0f, 300};
+  ASSERT_EQ(flicked->pick_face(cam, a), kNoFace);
+  ASSERT_EQ(flicked->pick_face(cam, b), kNoFace);
+  const float R = 8;
+  const Delta d = apply_ok(*flicked, stroke(cam, {a, b}, R, kRed));
+  EXPECT_GT(d.faces.size(), 10u);
+  apply_ok(*dragged, stroke(cam, line_points(a, b, 200), R, kRed));
+  const Image fl = flicked->render(cam), dr = dragged->render(cam);
+  save(fl, "stroke_flick.png");
+  const size_t red = count_rgb(fl, kRed, 2);
+  EXPECT_GT(red, 1500u);
+  size_t differ = 0;
+  for (int y = 0; y < H; ++y)
+    for (int x = 0; x < W; ++x) {
+      differ += max_channel_diff(fl.at(x, y), dr.at(x, y)) > 8;
+      if (same_rgb(fl.at(x, y), kRed, 2)) {
+        ASSERT_LE(distance_to_polyline({x + 0.5f, y + 0.5f}, {a, b}), R + 1.0) << "paint off the line at " << x << "," << y;
+      }
+    }
+  EXPECT_LE(differ, red / 100) << "the flick paints what the same line with many points paints";
+}
+
 TEST(Stroke, NeverCrossesAGroupBoundary) {
   auto doc = open_document(std::get<Mesh>(load_mesh_file(write_two_group_bunny())));
   const Camera cam = view(*doc, "front", W, H);

@@ -967,7 +967,9 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
           }
       if (seeds.empty()) seeds.swap(back_seeds);
     } else if (!op.laser) {
-      for (const glm::vec2& p : op.points)
+      // The smart brush starts from the first point of the centre line over the model, sampled
+      // along it as "under" does: a quick flick across the model sends only points off it.
+      for (const glm::vec2& p : centre_samples(line, op.radius))
         if (auto hit = rays_->first_hit(ray_through(cam, p))) {
           seeds.push_back(leaf_of(*hit).face);
           break;
@@ -1030,7 +1032,7 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
     if (!back_seeds.empty()) walk(back_seeds, !seed_front);
   };
   search();
-  if (seeds.empty()) return OpError{"off_model", "the stroke does not touch the model"};
+  if (seeds.empty()) return OpError{"off_model", "the stroke's centre line does not pass over the model"};
   // 1b. Refinement (the paper's future work, "subdividing big faces"): a face much larger on the
   //     screen than the part of it the stroke needs, or one crossing the near or far plane, is
   //     halved (longest edge first) and the search runs again on the halves, until every face

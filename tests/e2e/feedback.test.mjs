@@ -5,7 +5,7 @@
 // are so changed in the result, and the other way round; for the smart brush (paint stays on the
 // surface it started on) and "paint everything under the brush", on the sample's paw-to-body drag,
 // a drag over a silhouette, and across the parts of DamagedHelmet.
-import { createDoc, openDoc, shot, drag, settle, check, canvasBox } from './lib.mjs';
+import { createDoc, openDoc, shot, drag, settle, check, canvasBox, pixel } from './lib.mjs';
 
 const changedMask = (a, b, tol = 24) => {
   const m = new Uint8Array(a.width * a.height);
@@ -18,7 +18,7 @@ const changedMask = (a, b, tol = 24) => {
 
 // Draws `pts` (fractions of the canvas) held, screenshots the feedback, lets go, screenshots the
 // result; returns the agreement both ways.
-async function feedbackVsResult(page, frac, { under, size = 14, name, hardness = 100, mirror = '', tool = 'brush' }) {
+async function feedbackVsResult(page, frac, { under, size = 14, name, hardness = 100, mirror = '', tool = 'brush', steps = 24 }) {
   const box = await canvasBox(page);
   await page.locator(`.tool[data-tool="${tool}"]`).click();
   const pts = frac.map(([fx, fy]) => [Math.round(fx * box.width), Math.round(fy * box.height)]);
@@ -30,7 +30,7 @@ async function feedbackVsResult(page, frac, { under, size = 14, name, hardness =
   await settle(page);
   const before = await shot(page, name + '-0-before');
   await page.evaluate(() => { window.chameleon.holdStrokes = true; });
-  await drag(page, pts, { steps: 24, hold: true });
+  await drag(page, pts, { steps, hold: true });
   await page.evaluate(() => new Promise((r) => { window.chameleon.renderNow(); requestAnimationFrame(() => requestAnimationFrame(r)); }));
   const fb = await shot(page, name + '-1-feedback');
   const seq0 = await page.evaluate(() => window.chameleon.seq);
@@ -45,7 +45,7 @@ async function feedbackVsResult(page, frac, { under, size = 14, name, hardness =
   const fr = f ? both / f : 1, rf = r ? both / r : 1;
   console.log(`  ${name} (${under ? 'under the brush' : 'smart brush'}${hardness < 100 ? `, hardness ${hardness} %` : ''}): feedback changed ${f} px, result ${r} px; ` +
     `${(100 * fr).toFixed(1)} % of the feedback's in the result, ${(100 * rf).toFixed(1)} % of the result's in the feedback`);
-  return { f, r, fr, rf, res };
+  return { f, r, fr, rf, res, before, pts };
 }
 
 function agree(m, what) {
@@ -100,6 +100,26 @@ export const tests = [
       }
       // The smart brush stays on the part the drag started on; under the brush paints them all.
       check(painted.under > 1.2 * painted.smart, `under the brush painted ${painted.under} px, the smart brush ${painted.smart}`);
+    },
+  },
+  {
+    // A quick flick: the mouse jumps from the background on one side of the body to the other,
+    // so the stroke's only points are off the model (slightly slanted: a line along pixel rows
+    // puts two whole rows of its anti-aliased rim either side of the 24-level threshold). The smart brush starts from the first
+    // point of the centre line over the model, in the feedback as on the server.
+    name: 'a flick whose points all miss the model paints across it, as its feedback showed',
+    async run(browser) {
+      const doc = await createDoc('bunny-npm-lowres.obj');
+      const page = await openDoc(browser, doc.id);
+      const m = await feedbackVsResult(page, [[0.03, 0.60], [0.97, 0.66]], { under: false, name: 'fb-flick', steps: 1 });
+      for (const [x, y] of m.pts) {  // background there: as the canvas's edge on that row
+        const p = pixel(m.before, x, y), bg = pixel(m.before, x < m.before.width / 2 ? 1 : m.before.width - 2, y);
+        check(p.every((v, i) => Math.abs(v - bg[i]) <= 2), `the flick's point (${x}, ${y}) is on the model (${p} against the background ${bg})`);
+      }
+      check(m.r > 500, `the flick painted only ${m.r} pixels`);
+      agree(m, 'a flick across the body');
+      check(page.errors.length === 0, 'page errors: ' + page.errors.join(' | '));
+      await page.context().close();
     },
   },
   {

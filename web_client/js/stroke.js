@@ -189,7 +189,9 @@ function walkOne(s, w, pts, hit, mirrored) {
     if (fronts.length) w.seed(fronts, true);
     if (backs.length) w.seed(backs, false);
   } else if (w.front === null && !w.continued) {
-    for (const [x, y] of pts) {
+    // The smart brush starts from the first centre sample over the model (the engine's rule):
+    // a quick flick across the model may send no point on it.
+    for (const [x, y] of centreSamples(w.line.slice(Math.max(0, from - 1)), w.reach - 1)) {
       const h = hit(x, y);
       if (h) { const f = h.faceIndex; w.seed([f], w.facing(f) !== false); break; }
     }

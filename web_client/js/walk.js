@@ -2,9 +2,9 @@
 // the server will paint (PROTOCOL.md §4.1; server/core/document.cpp, Document::apply_stroke,
 // step 1). From its seeds the walk visits neighbouring faces, never across a boundary edge
 // (EDGES, §9.3), keeping a face while its projection comes within radius + 1 px of the stroke and
-// it faces the viewer as its seed does. Smart brush: the seed is the face under the first point
-// on the model, or, for a later piece of a drag, the faces the last piece kept. "Under": every
-// surface the centre line passes over seeds it (centreSamples, the engine's sampling).
+// it faces the viewer as its seed does. Smart brush: the seed is the face under the first centre
+// sample on the model, or, for a later piece of a drag, the faces the last piece kept. "Under":
+// every surface the centre line passes over seeds it (centreSamples, the engine's sampling).
 //
 // A walk grows as points arrive: faces it has turned away only for being too far from the line
 // so far are tried again against each new segment.
