@@ -321,8 +321,8 @@ TEST(Obj, MixedTexturesGiveNoTexture) {
 }
 
 TEST(Obj, DegenerateFacesKept) {
-  Mesh m = bytes_ok("v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 1 2\nf 1 2 3\n", "degenerate.obj");
-  EXPECT_EQ(m.face_count(), 2u);
+  Mesh m = bytes_ok("v 0 0 0\nv 1 0 0\nv 2 0 0\nv 0 1 0\nf 1 1 2\nf 1 2 3\nf 1 2 4\n", "degenerate.obj");
+  EXPECT_EQ(m.face_count(), 3u);  // face numbering stays the file's
 }
 
 TEST(Obj, ForwardReferenceAllowed) {
@@ -536,6 +536,30 @@ TEST(Errors, EmptyFile) {
   }
   MeshError e = load_err("# just a comment\nv 1 2 3\n", "novert.obj");
   EXPECT_EQ(e.reason, "no faces");
+}
+
+// A mesh whose every triangle is degenerate (points repeated, or all in a line) has nothing to
+// paint: refused with the reason, in every format.
+TEST(Errors, NoFaceWithAnyArea) {
+  MeshError e = load_err("v 0 0 0\nv 0 0 0\nv 0 0 0\nf 1 2 3\n", "zero.obj");
+  EXPECT_TRUE(contains(e.reason, "no face has any area")) << e.message();
+  e = load_err("v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\nf 3 2 1\n", "line.obj");
+  EXPECT_TRUE(contains(e.reason, "no face has any area")) << e.message();
+  e = load_err("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
+               "element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n0 0 0\n0 0 0\n3 0 1 2\n",
+               "zero.ply");
+  EXPECT_TRUE(contains(e.reason, "no face has any area")) << e.message();
+}
+
+// The magic of a binary format names the content, whatever the file is called: a GLB saved as
+// .obj loads as the GLB it is (it was read as OBJ text and refused with "no faces").
+TEST(Errors, ABinaryFileWithTheWrongExtensionLoadsAsWhatItIs) {
+  const std::string glb = read_bytes(path_of("gltf/Duck.glb"));
+  const Mesh real = bytes_ok(glb, "Duck.glb");
+  const Mesh misnamed = bytes_ok(glb, "duck.obj");
+  EXPECT_EQ(misnamed.face_count(), real.face_count());
+  const std::string drc = read_bytes(path_of("draco/bunny.drc"));
+  EXPECT_EQ(bytes_ok(drc, "bunny.stl").face_count(), bytes_ok(drc, "bunny.drc").face_count());
 }
 
 TEST(Errors, ObjOutOfRangeIndex) {

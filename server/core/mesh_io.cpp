@@ -156,6 +156,13 @@ void finish_mesh(Mesh& m, const std::string& file, const LoadOptions& opt) {
       if (m.faces[f][k] >= nv)
         fail(file, "", "face " + std::to_string(f) + " index " + std::to_string(m.faces[f][k]) +
                            " out of range (file has " + std::to_string(nv) + " vertices)");
+  // A mesh whose every triangle is degenerate has nothing to paint or to show.
+  bool any_area = false;
+  for (size_t f = 0; f < m.faces.size() && !any_area; ++f) {
+    const glm::dvec3 a(m.positions[m.faces[f][0]]), b(m.positions[m.faces[f][1]]), c(m.positions[m.faces[f][2]]);
+    any_area = glm::length(glm::cross(b - a, c - a)) > 0.0;
+  }
+  if (!any_area) fail(file, "", "no face has any area (all " + std::to_string(m.faces.size()) + " are degenerate)");
   if (m.face_group.size() != m.faces.size()) m.face_group.assign(m.faces.size(), 0);
   uint32_t max_group = 0;
   for (uint32_t g : m.face_group) max_group = std::max(max_group, g);
@@ -1199,8 +1206,11 @@ Format format_from_magic(std::string_view d) {
 LoadResult load_mesh_bytes(std::string_view bytes, const std::string& name,
                            const std::string& base_dir, const LoadOptions& options) {
   try {
+    // A binary format's magic names the content whatever the file is called (a GLB saved as
+    // .obj); otherwise the extension decides, and the content when there is none.
     Format f = format_from_extension(name);
-    if (f == Format::unknown) f = format_from_magic(bytes);
+    const Format magic = format_from_magic(bytes);
+    if (magic == Format::glb || magic == Format::drc || magic == Format::ply || f == Format::unknown) f = magic;
     if (bytes.empty()) fail(name, "", "empty file (no faces)");
     Mesh m;
     switch (f) {
