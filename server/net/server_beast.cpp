@@ -51,7 +51,8 @@ namespace {
 void fail(beast::error_code ec, const char* what) {
   if (ec == asio::error::operation_aborted || ec == websocket::error::closed || ec == asio::error::eof ||
       ec == http::error::end_of_stream || ec == asio::error::connection_reset ||
-      ec == asio::error::broken_pipe || ec == beast::error::timeout || ec == asio::error::bad_descriptor)
+      ec == asio::error::broken_pipe || ec == beast::error::timeout || ec == asio::error::bad_descriptor ||
+      ec == asio::error::not_connected)  // a read still pending when a closed tab's socket shut down
     return;
   std::fprintf(stderr, "chameleon serve: %s: %s\n", what, ec.message().c_str());
 }
