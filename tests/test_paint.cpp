@@ -384,6 +384,43 @@ TEST(Fill, BesideAStrokeReachesItsEdgeAndOnItRecoloursItOnly) {
   }
 }
 
+// A stroke's anti-aliased edge is a mix of its colour and what it was painted over. A fill of
+// that old colour around the stroke takes its share of the edge too: no light line of the old
+// colour is left along the stroke (it was: a stair-stepped white rim, one texel wide, between
+// the red stroke and the blue fill). Along the stroke's edge band every pixel is a mix of red and
+// blue: its green channel (0 in both, 255 in the white) stays low.
+TEST(Fill, LeavesNoRimOfTheOldColourAlongAStroke) {
+  for (const float zoom : {1.0f, 3.0f}) {
+    auto doc = open_document("bunny-npm-lowres.obj");
+    const Camera cam = view(*doc, "front", W, H, zoom);
+    const auto pts = line_points({250, 300}, {400, 280}, 40);
+    const float R = 9;
+    apply_ok(*doc, stroke(cam, pts, R, kRed));
+    FillOp fill;
+    fill.camera = cam;
+    fill.point = {325, 250};  // beside the stroke, on the white
+    ASSERT_NE(doc->pick_face(cam, fill.point), kNoFace);
+    fill.color = kBlue;
+    apply_ok(*doc, fill);
+    const Image img = doc->render(cam);
+    save(img, zoom > 1 ? "fill_rim_zoomed.png" : "fill_rim.png");
+    size_t band = 0, light = 0;
+    for (int y = 0; y < H; ++y)
+      for (int x = 0; x < W; ++x) {
+        const Rgba8 p = img.at(x, y);
+        if (p.a == 0) continue;
+        const double d = distance_to_polyline({x + 0.5f, y + 0.5f}, pts);
+        if (d < R - 2.0 || d > R + 2.0) continue;
+        if (p.b < 100 && p.r < 100) continue;  // not the stroke's surface (another part, unfilled)
+        ++band;
+        light += p.g > 60;
+      }
+    std::printf("zoom %.0f: %zu of %zu pixels along the stroke's edge keep the old colour\n", zoom, light, band);
+    EXPECT_GT(band, 800u);
+    EXPECT_LE(light, band / 100) << "a rim of the old colour along the stroke";
+  }
+}
+
 // The fill follows the clicked colour's texels from patch to patch: two red strokes that cross,
 // painted from different views (so in different patches), fill as one.
 TEST(Fill, CrossesFromPatchToPatchAlongTheColour) {

@@ -1719,6 +1719,65 @@ std::vector<uint32_t> touching_filled(const std::vector<uint8_t>& m, int w, int 
   return out;
 }
 
+// A colour fill's rim: the unfilled texels of a face's footprint, two rings deep, around the
+// filled ones (PROTOCOL.md §4.2). Anti-aliased paint there is a mix of the clicked colour S and
+// the paint next to it, so recolouring only the texels of S left a light, stair-stepped line of
+// the old colour along every stroke the fill met. Each rim texel P takes the fill F in place of
+// its share of S: P + a (F - S), where a is P's position between the most different colour C
+// near it (within two texels, in the footprint and unfilled: the stroke's core) and S,
+// projected on C..S. Texels with none of S (a = 0: the stroke itself) and texels off the line
+// from C to S (a colour of their own) are unchanged. `mask` is the copy's box (0 outside the
+// footprint, 1 unfilled, 2 filled), `src` the face's patch, (bx0, by0) the box's corner in it;
+// the result goes to `out` at `at`.
+void unmix_rim(const std::vector<uint8_t>& mask, int bw, int bh, const Image& src, int bx0, int by0, Rgba8 s,
+               Rgba8 f, Image& out, glm::ivec2 at) {
+  std::vector<uint8_t> ring = mask;
+  std::vector<uint32_t> rim = touching_filled(ring, bw, bh, 1);
+  for (uint32_t c : rim) ring[c] = 3;
+  std::vector<uint32_t> second;
+  for (uint32_t c : rim) {  // the second ring: unfilled footprint texels next to the first
+    const int x = int(c % uint32_t(bw)), y = int(c / uint32_t(bw));
+    for (int dy = -1; dy <= 1; ++dy)
+      for (int dx = -1; dx <= 1; ++dx) {
+        const int xx = x + dx, yy = y + dy;
+        if (xx < 0 || yy < 0 || xx >= bw || yy >= bh) continue;
+        uint8_t& v = ring[size_t(yy) * size_t(bw) + size_t(xx)];
+        if (v == 1) v = 4, second.push_back(uint32_t(yy) * uint32_t(bw) + uint32_t(xx));
+      }
+  }
+  rim.insert(rim.end(), second.begin(), second.end());
+  const glm::vec3 S(s.r, s.g, s.b), F(f.r, f.g, f.b);
+  auto colour_at = [&](int x, int y) {
+    const Rgba8& p = src.at(std::clamp(bx0 + x, 0, src.width - 1), std::clamp(by0 + y, 0, src.height - 1));
+    return glm::vec3(p.r, p.g, p.b);
+  };
+  for (uint32_t c : rim) {
+    const int x = int(c % uint32_t(bw)), y = int(c / uint32_t(bw));
+    const glm::vec3 P = colour_at(x, y);
+    glm::vec3 C = P;
+    float far = glm::dot(P - S, P - S);
+    for (int dy = -2; dy <= 2; ++dy)
+      for (int dx = -2; dx <= 2; ++dx) {
+        const int xx = x + dx, yy = y + dy;
+        if (xx < 0 || yy < 0 || xx >= bw || yy >= bh || mask[size_t(yy) * size_t(bw) + size_t(xx)] != 1) continue;
+        const glm::vec3 q = colour_at(xx, yy);
+        if (const float d2 = glm::dot(q - S, q - S); d2 > far) far = d2, C = q;
+      }
+    const glm::vec3 cs = S - C;
+    const float len2 = glm::dot(cs, cs);
+    if (len2 < 1.0f) continue;  // nothing near differs from S: not a rim
+    const float a = std::clamp(glm::dot(P - C, cs) / len2, 0.0f, 1.0f);
+    if (a <= 0.0f) continue;
+    // Only a texel on the way from C to S is a mix of the two (a pure colour of its own, green
+    // beside black and white, is not a third of white).
+    const glm::vec3 off = P - (C + a * cs);
+    if (glm::dot(off, off) > 0.04f * len2 + 64.0f) continue;
+    const glm::vec3 r = glm::clamp(P + a * (F - S), glm::vec3(0.0f), glm::vec3(255.0f));
+    Rgba8& o = out.at(at.x + x, at.y + y);
+    o = Rgba8{uint8_t(r.x + 0.5f), uint8_t(r.y + 0.5f), uint8_t(r.z + 0.5f), o.a};
+  }
+}
+
 // Bilinear, texel centres at half integers, edges clamped (how a view samples a patch).
 Rgba8 sample_bilinear(const Image& im, glm::vec2 uv) {
   const float x = uv.x * float(im.width) - 0.5f, y = uv.y * float(im.height) - 0.5f;
@@ -2034,6 +2093,7 @@ std::optional<OpError> Document::apply_fill(const FillOp& op, Delta& d) {
       };
       for (uint32_t cell = 0; cell < mask.size(); ++cell)
         if (mask[cell] == 2) paint(cell);
+      if (!op.erase) unmix_rim(mask, bw, bh, ff.patch->image, bx0, by0, clicked, colour, img, at[i]);
       for (int ring = 0; ring < 2; ++ring)
         for (uint32_t cell : touching_filled(mask, bw, bh, 0)) mask[cell] = 2, paint(cell);
     }
