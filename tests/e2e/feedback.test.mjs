@@ -4,7 +4,7 @@
 // pixels the held feedback changed by more than 24 levels from the unpainted view, at least 97 %
 // are so changed in the result, and the other way round; for the smart brush (paint stays on the
 // surface it started on) and "paint everything under the brush", on the sample's paw-to-body drag,
-// a drag over a silhouette, and across the parts of DamagedHelmet.
+// a drag over a silhouette, a flick across the body, and across the parts of DamagedHelmet.
 import { createDoc, openDoc, shot, drag, settle, check, canvasBox, pixel } from './lib.mjs';
 
 const changedMask = (a, b, tol = 24) => {
@@ -105,8 +105,9 @@ export const tests = [
   {
     // A quick flick: the mouse jumps from the background on one side of the body to the other,
     // so the stroke's only points are off the model (slightly slanted: a line along pixel rows
-    // puts two whole rows of its anti-aliased rim either side of the 24-level threshold). The smart brush starts from the first
-    // point of the centre line over the model, in the feedback as on the server.
+    // puts two whole rows of its anti-aliased rim either side of the 24-level threshold). The
+    // smart brush starts from the first point of the centre line over the model, in the feedback
+    // as on the server.
     name: 'a flick whose points all miss the model paints across it, as its feedback showed',
     async run(browser) {
       const doc = await createDoc('bunny-npm-lowres.obj');
