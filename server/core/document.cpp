@@ -1731,20 +1731,11 @@ std::vector<uint32_t> touching_filled(const std::vector<uint8_t>& m, int w, int 
 // the result goes to `out` at `at`.
 void unmix_rim(const std::vector<uint8_t>& mask, int bw, int bh, const Image& src, int bx0, int by0, Rgba8 s,
                Rgba8 f, Image& out, glm::ivec2 at) {
-  std::vector<uint8_t> ring = mask;
-  std::vector<uint32_t> rim = touching_filled(ring, bw, bh, 1);
-  for (uint32_t c : rim) ring[c] = 3;
-  std::vector<uint32_t> second;
-  for (uint32_t c : rim) {  // the second ring: unfilled footprint texels next to the first
-    const int x = int(c % uint32_t(bw)), y = int(c / uint32_t(bw));
-    for (int dy = -1; dy <= 1; ++dy)
-      for (int dx = -1; dx <= 1; ++dx) {
-        const int xx = x + dx, yy = y + dy;
-        if (xx < 0 || yy < 0 || xx >= bw || yy >= bh) continue;
-        uint8_t& v = ring[size_t(yy) * size_t(bw) + size_t(xx)];
-        if (v == 1) v = 4, second.push_back(uint32_t(yy) * uint32_t(bw) + uint32_t(xx));
-      }
-  }
+  // Two rings: the first counted as filled while the second is found.
+  std::vector<uint8_t> grown = mask;
+  std::vector<uint32_t> rim = touching_filled(grown, bw, bh, 1);
+  for (uint32_t c : rim) grown[c] = 2;
+  const std::vector<uint32_t> second = touching_filled(grown, bw, bh, 1);
   rim.insert(rim.end(), second.begin(), second.end());
   const glm::vec3 S(s.r, s.g, s.b), F(f.r, f.g, f.b);
   auto colour_at = [&](int x, int y) {
