@@ -18,6 +18,7 @@
 #include <random>
 #include <set>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include <nlohmann/json.hpp>
@@ -859,4 +860,258 @@ TEST(HostileAccess, DeletingADocumentMidPaintingKeepsTheServerUp) {
   EXPECT_TRUE(c->paint());
   EXPECT_EQ(http("GET", "/api/documents/sample").status, 200);
   EXPECT_EQ(http("GET", "/api/documents/" + doc).status, 404);
+}
+
+// ---- A server you can put on a network: what an input may cost (README "Limits") --------------
+
+namespace {
+
+uint32_t crc32_of(std::string_view bytes) {
+  uint32_t c = 0xffffffffu;
+  for (unsigned char b : bytes) {
+    c ^= b;
+    for (int k = 0; k < 8; ++k) c = (c >> 1) ^ (0xedb88320u & (0u - (c & 1u)));
+  }
+  return ~c;
+}
+
+std::string be32(uint32_t v) {
+  return {char(v >> 24), char(v >> 16), char(v >> 8), char(v)};
+}
+
+std::string png_chunk(const std::string& type, const std::string& data) {
+  return be32(uint32_t(data.size())) + type + data + be32(crc32_of(type + data));
+}
+
+// A PNG whose header announces width x height RGB pixels, and whose one IDAT holds a few bytes:
+// what a decompression bomb looks like up to its first pixel.
+std::string png_header_only(uint32_t width, uint32_t height) {
+  const std::string sig = "\x89PNG\r\n\x1a\n";
+  const std::string ihdr = be32(width) + be32(height) + std::string("\x08\x02\x00\x00\x00", 5);
+  return sig + png_chunk("IHDR", ihdr) + png_chunk("IDAT", std::string("\x78\x9c\x03\x00\x00\x00\x00\x01", 8)) +
+         png_chunk("IEND", "");
+}
+
+// A GLB: one textured triangle whose base-colour image is `image` (in the binary chunk).
+std::string textured_triangle_glb(const std::string& image) {
+  std::string bin;
+  const float pos[9] = {0, 0, 0, 1, 0, 0, 0, 1, 0};
+  const float uv[6] = {0, 0, 1, 0, 0, 1};
+  bin.append(reinterpret_cast<const char*>(pos), sizeof pos);
+  bin.append(reinterpret_cast<const char*>(uv), sizeof uv);
+  const size_t img_at = bin.size();
+  bin += image;
+  while (bin.size() % 4) bin.push_back('\0');
+  json g = {{"asset", {{"version", "2.0"}}},
+            {"buffers", {{{"byteLength", bin.size()}}}},
+            {"bufferViews",
+             {{{"buffer", 0}, {"byteOffset", 0}, {"byteLength", 36}},
+              {{"buffer", 0}, {"byteOffset", 36}, {"byteLength", 24}},
+              {{"buffer", 0}, {"byteOffset", img_at}, {"byteLength", image.size()}}}},
+            {"accessors",
+             {{{"bufferView", 0}, {"componentType", 5126}, {"count", 3}, {"type", "VEC3"},
+               {"min", {0, 0, 0}}, {"max", {1, 1, 0}}},
+              {{"bufferView", 1}, {"componentType", 5126}, {"count", 3}, {"type", "VEC2"}}}},
+            {"images", {{{"bufferView", 2}, {"mimeType", "image/png"}}}},
+            {"textures", {{{"source", 0}}}},
+            {"materials", {{{"pbrMetallicRoughness", {{"baseColorTexture", {{"index", 0}}}}}}}},
+            {"meshes", {{{"primitives", {{{"attributes", {{"POSITION", 0}, {"TEXCOORD_0", 1}}}, {"material", 0}}}}}}},
+            {"nodes", {{{"mesh", 0}}}},
+            {"scenes", {{{"nodes", {0}}}}},
+            {"scene", 0}};
+  std::string js = g.dump();
+  while (js.size() % 4) js.push_back(' ');
+  auto le32 = [](uint32_t v) { return std::string{char(v), char(v >> 8), char(v >> 16), char(v >> 24)}; };
+  const uint32_t total = uint32_t(12 + 8 + js.size() + 8 + bin.size());
+  return "glTF" + le32(2) + le32(total) + le32(uint32_t(js.size())) + "JSON" + js + le32(uint32_t(bin.size())) +
+         std::string("BIN\0", 4) + bin;
+}
+
+json error_body(const HttpResult& r) { return json::parse(r.body, nullptr, false); }
+
+}  // namespace
+
+TEST(HostileFiles, CoordinatesNearTheFloatRangeAreRefusedNotACrash) {
+  // Every coordinate finite, the bounding box's extent infinite in float: it crashed the Draco
+  // encoder (and with it the server) before.
+  for (const char* big : {"3e38", "1.8e38", "1e10"}) {
+    const std::string obj = std::string("v ") + big + " 0 0\nv -" + big + " 0 0\nv 0 " + big + " 0\nf 1 2 3\n";
+    HttpResult r = http("POST", "/api/documents?name=far.obj", obj);
+    EXPECT_EQ(r.status, 413) << big << ": " << r.body;
+    EXPECT_EQ(error_body(r).value("code", ""), "too_large") << r.body;
+    EXPECT_NE(r.body.find("the limit is 1e+09"), std::string::npos) << r.body;
+  }
+  // A model that is merely big (1e8 across) is a model.
+  HttpResult ok = http("POST", "/api/documents?name=big.obj", "v 1e8 0 0\nv -1e8 0 0\nv 0 1e8 0\nf 1 2 3\n");
+  EXPECT_EQ(ok.status, 201) << ok.body;
+  EXPECT_EQ(http("GET", "/api/documents/sample").status, 200);
+}
+
+TEST(HostileFiles, ATextureBombIsRefusedFromItsHeaderBeforeAnyPixelIsDecoded) {
+  // 16384 x 8192 announced, a few bytes of data: refused at the header (413, naming the limit),
+  // in milliseconds, whatever the pixels would have been.
+  const std::string glb = textured_triangle_glb(png_header_only(16384, 8192));
+  ASSERT_LT(glb.size(), 2000u);
+  const auto t0 = Clock::now();
+  HttpResult r = http("POST", "/api/documents?name=bomb.glb", glb);
+  EXPECT_LT(Clock::now() - t0, 5s);
+  EXPECT_EQ(r.status, 413) << r.body;
+  EXPECT_NE(r.body.find("134217728 pixels; the limit is 67108864"), std::string::npos) << r.body;
+  // Within the limit the same file loads (its truncated pixels make it untextured, not refused).
+  HttpResult small = http("POST", "/api/documents?name=ok.glb", textured_triangle_glb(png_header_only(64, 64)));
+  EXPECT_EQ(small.status, 201) << small.body;
+}
+
+TEST(HostileFiles, AnAccessorWithoutDataCannotAskForGigabytes) {
+  // 1.5 M zero positions from ~250 bytes of JSON (under the vertex limit): what is present is
+  // what counts.
+  const std::string gltf =
+      R"({"asset":{"version":"2.0"},"meshes":[{"primitives":[{"attributes":{"POSITION":0}}]}],)"
+      R"("accessors":[{"componentType":5126,"count":1500000,"type":"VEC3"}],"nodes":[{"mesh":0}],)"
+      R"("scenes":[{"nodes":[0]}],"scene":0})";
+  const auto t0 = Clock::now();
+  HttpResult r = http("POST", "/api/documents?name=zeros.gltf", gltf);
+  EXPECT_LT(Clock::now() - t0, 5s);
+  EXPECT_EQ(r.status, 413) << r.body;
+  EXPECT_NE(r.body.find("without a buffer view"), std::string::npos) << r.body;
+  // Past the vertex limit, the count alone refuses it.
+  std::string huge = gltf;
+  huge.replace(huge.find("1500000"), 7, "20000000");
+  r = http("POST", "/api/documents?name=zeros.gltf", huge);
+  EXPECT_EQ(r.status, 413) << r.body;
+  EXPECT_NE(r.body.find("over the limit of 2000000"), std::string::npos) << r.body;
+}
+
+TEST(HostileFiles, FaceAndVertexLimitsAreTheServersAndToldInWelcome) {
+  ServerOptions o = base_options();
+  o.hub.limits.max_faces = 1000;  // the low-res bunny has ~5k
+  std::string e;
+  auto small = Server::create(o, &e);
+  ASSERT_TRUE(small) << e;
+  small->start();
+  std::string err;
+  auto r = http_request("127.0.0.1", small->port(), "POST", "/api/documents?name=bunny.obj", read_all(kBunny), {}, &err);
+  ASSERT_TRUE(r) << err;
+  EXPECT_EQ(r->status, 413) << r->body;
+  EXPECT_NE(r->body.find("more than 1000 faces"), std::string::npos) << r->body;
+  small.reset();
+  // The default server tells its limits to every client.
+  auto c = Client::join("sample");
+  json w = c->until_type("welcome");
+  ASSERT_TRUE(w.is_object());
+  for (const char* k : {"max_faces", "max_vertices", "max_texture_pixels", "max_coordinate", "max_viewport_pixels",
+                        "max_brush_pixels", "max_connections", "max_documents"})
+    EXPECT_TRUE(w["limits"].contains(k)) << k << " missing from " << w["limits"].dump();
+  EXPECT_EQ(w["limits"]["max_faces"], 2000000);
+}
+
+TEST(HostileCost, AnOperationBeyondTheCostLimitsIsRefusedAndTheConnectionGoesOn) {
+  const std::string doc = upload_bunny();
+  ASSERT_FALSE(doc.empty());
+  auto c = Client::join(doc);
+  ASSERT_TRUE(c->snapshot());
+  const std::string before = c->hash();
+  // A 16384 x 16384 viewport: every pass of the operation would render 268 M pixels.
+  json huge_view = stroke_op();
+  huge_view["camera"]["width"] = 16384;
+  huge_view["camera"]["height"] = 16384;
+  // A dab of radius 4096 at a normal viewport: 105 M pixels of brush.
+  json huge_brush = stroke_op();
+  huge_brush["radius"] = 4096;
+  huge_brush["points"] = json::array({json::array({320, 240})});
+  // A fill from a huge viewport too.
+  json huge_fill = {{"op", "fill"}, {"camera", huge_view["camera"]}, {"point", {320, 240}}, {"color", "#00ff00"}};
+  for (const json& op : {huge_view, huge_brush, huge_fill}) {
+    const int id = c->send({{"type", "op"}, {"op", op}});
+    json r = c->until([&](const json& j) { return j.contains("id") && j["id"] == id; });
+    EXPECT_EQ(r.value("type", ""), "error") << r.dump();
+    EXPECT_EQ(r.value("code", ""), "over_limit") << r.dump();
+    EXPECT_NE(r.value("reason", "").find("the limit is"), std::string::npos) << r.dump();
+  }
+  // A pick from a huge viewport as well.
+  const int pid = c->send({{"type", "pick"}, {"camera", huge_view["camera"]}, {"point", {320, 240}}});
+  json pr = c->until([&](const json& j) { return j.contains("id") && j["id"] == pid; });
+  EXPECT_EQ(pr.value("code", ""), "over_limit") << pr.dump();
+  // Nothing changed, and the connection paints on.
+  EXPECT_EQ(c->hash(), before);
+  EXPECT_TRUE(c->paint());
+}
+
+TEST(HostileAccess, APageOnAnotherSiteCannotChangeAnything) {
+  const std::string doc = upload_bunny();
+  ASSERT_FALSE(doc.empty());
+  const std::string evil = "http://evil.example";
+  const std::string own = "http://127.0.0.1:" + std::to_string(g_env->port);
+  // Cross-site writes (browsers send Origin on every one): refused, nothing done.
+  HttpResult up = http("POST", "/api/documents?name=bunny.obj", read_all(kBunny), {{"Origin", evil}});
+  EXPECT_EQ(up.status, 403) << up.body;
+  EXPECT_EQ(error_body(up).value("code", ""), "forbidden_origin");
+  HttpResult ren = http("PATCH", "/api/documents/" + doc, R"({"name":"pwned"})", {{"Origin", evil}});
+  EXPECT_EQ(ren.status, 403) << ren.body;
+  HttpResult del = http("DELETE", "/api/documents/" + doc, "", {{"Origin", "null"}});
+  EXPECT_EQ(del.status, 403) << del.body;
+  HttpResult info = http("GET", "/api/documents/" + doc);
+  EXPECT_EQ(info.status, 200);
+  EXPECT_EQ(error_body(info).value("name", ""), "bunny");
+  // A body any page may send without a preflight is no upload.
+  for (const char* type : {"text/plain", "text/plain;charset=UTF-8", "application/x-www-form-urlencoded",
+                           "multipart/form-data; boundary=x"}) {
+    HttpResult r = http("POST", "/api/documents?name=bunny.obj", read_all(kBunny), {{"Content-Type", type}});
+    EXPECT_EQ(r.status, 415) << type << ": " << r.body;
+  }
+  // DNS rebinding: the attacker's name resolving to 127.0.0.1 carries its own Host.
+  const std::string rebound = "evil.example:" + std::to_string(g_env->port);
+  HttpResult rb = http("POST", "/api/documents?name=bunny.obj", read_all(kBunny), {{"Host", rebound}, {"Origin", "http://" + rebound}});
+  EXPECT_EQ(rb.status, 403) << rb.body;
+  EXPECT_EQ(error_body(rb).value("code", ""), "forbidden_host");
+  HttpResult rg = http("GET", "/api/documents/" + doc, "", {{"Host", rebound}});
+  EXPECT_EQ(rg.status, 403) << rg.body;
+  // The server's own page may, under any loopback name.
+  HttpResult mine = http("PATCH", "/api/documents/" + doc, R"({"name":"renamed"})", {{"Origin", own}});
+  EXPECT_EQ(mine.status, 200) << mine.body;
+  HttpResult local = http("GET", "/api/documents/" + doc, "", {{"Host", "localhost:" + std::to_string(g_env->port)}});
+  EXPECT_EQ(local.status, 200);
+  EXPECT_EQ(error_body(local).value("name", ""), "renamed");
+  HttpResult typed = http("POST", "/api/documents?name=bunny.obj", read_all(kBunny),
+                          {{"Content-Type", "application/octet-stream"}, {"Origin", own}});
+  EXPECT_EQ(typed.status, 201) << typed.body;
+}
+
+TEST(HostileAccess, TheSampleCannotBeRenamed) {
+  HttpResult r = http("PATCH", "/api/documents/sample", R"({"name":"mine now"})");
+  EXPECT_EQ(r.status, 403) << r.body;
+  auto c = Client::join("sample");
+  ASSERT_TRUE(c->snapshot());
+  const int id = c->send({{"type", "rename"}, {"name", "mine now"}});
+  json e = c->until([&](const json& j) { return j.contains("id") && j["id"] == id; });
+  EXPECT_EQ(e.value("code", ""), "forbidden") << e.dump();
+  EXPECT_NE(error_body(http("GET", "/api/documents/sample")).value("name", ""), "mine now");
+}
+
+TEST(HostileAccess, ConnectionsAreBoundedAndTheServerRecovers) {
+  ServerOptions o = base_options();
+  o.hub.limits.max_connections = 4;
+  std::string e;
+  auto small = Server::create(o, &e);
+  ASSERT_TRUE(small) << e;
+  small->start();
+  std::vector<int> held;
+  for (int i = 0; i < 4; ++i) {
+    held.push_back(raw_connect(small->port()));
+    ASSERT_GE(held.back(), 0);
+  }
+  std::this_thread::sleep_for(200ms);  // accepted
+  std::string err;
+  auto r = http_request("127.0.0.1", small->port(), "GET", "/api/documents/nothing", {}, {}, &err);
+  ASSERT_TRUE(r) << err;
+  EXPECT_EQ(r->status, 503) << r->body;
+  EXPECT_NE(r->body.find("connections open"), std::string::npos) << r->body;
+  for (int fd : held) ::close(fd);
+  bool served = false;
+  for (int i = 0; i < 50 && !served; ++i) {
+    std::this_thread::sleep_for(50ms);
+    auto again = http_request("127.0.0.1", small->port(), "GET", "/api/documents/nothing", {}, {}, &err);
+    served = again && again->status == 404;
+  }
+  EXPECT_TRUE(served);
 }

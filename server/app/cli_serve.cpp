@@ -1,5 +1,6 @@
 // `chameleon serve`: the paint server (server/net, PROTOCOL.md §9).
 #ifdef CHAMELEON_HAVE_NET
+#include <sys/resource.h>
 #include <unistd.h>
 
 #include <csignal>
@@ -8,6 +9,8 @@
 #include <cstring>
 #include <filesystem>
 #include <string>
+#include <thread>
+#include <algorithm>
 
 #include "cli.h"
 #include "egl_renderer.h"
@@ -52,9 +55,27 @@ Options:
   --web DIR          web client to serve (default: web_client/ beside the binary's source tree)
   --sample MESH      mesh of the public document "sample"
   --threads N        network threads (default 2)
+  --gl-threads N     GL workers, each with an EGL context of its own; documents are spread over
+                     them and never wait for one another's work (default: the number of cores)
   --ops-per-second N operations per second per connection (default 60)
   --queue-mib N      bytes queued per client before it is cut off, MiB (default 64)
   --upload-mib N     largest upload, MiB (default 256)
+  --uploads-mib N    upload bodies being received at once, all together, MiB (default 512;
+                     past it new uploads get 503)
+  --max-faces N      faces an uploaded model may have (default 2000000; 413 beyond)
+  --max-vertices N   vertices an uploaded model may have (default 2000000)
+  --max-texture-pixels N
+                     decoded texture pixels per uploaded model (default 67108864 = 8192 x 8192;
+                     checked from the image headers before anything is decoded)
+  --max-coordinate X largest coordinate magnitude of an uploaded model (default 1e9)
+  --max-viewport-pixels N
+                     pixels of an operation's camera (width x height; default 8294400 = 4K)
+  --max-brush-pixels N
+                     screen pixels a stroke's brush may sweep (2 x radius x its length + end
+                     caps; default 8294400); a longer stroke is refused: send it in pieces
+  --max-connections N
+                     open connections (HTTP and WebSocket; default 1024; 503 beyond)
+  --max-documents N  documents held in memory at once (default 1000; uploads 503 beyond)
   --allow-origin O   also accept WebSocket upgrades from browser origin O (e.g.
                      https://paint.example.org; repeatable; * allows any). By default only the
                      server's own origin (http://HOST:PORT, and 127.0.0.1/localhost on loopback);
@@ -84,6 +105,13 @@ int serve_main(int argc, char** argv) {
   std::signal(SIGPIPE, SIG_IGN);
   net::ServerOptions o;
   o.renderer = EglRenderer::factory();
+  o.hub.gl_threads = int(std::clamp(std::thread::hardware_concurrency(), 1u, 16u));
+  // Every connection is a descriptor: the soft limit (often 1024) goes up to the hard one, so
+  // that --max-connections, not the kernel, is what refuses connections.
+  if (rlimit rl{}; getrlimit(RLIMIT_NOFILE, &rl) == 0 && rl.rlim_cur < rl.rlim_max) {
+    rl.rlim_cur = rl.rlim_max;
+    setrlimit(RLIMIT_NOFILE, &rl);
+  }
   o.handle_signals = true;
   bool web_given = false;
   for (int i = 1; i < argc; ++i) {
@@ -136,6 +164,8 @@ int serve_main(int argc, char** argv) {
       web_given = true;
     } else if (a == "--sample") {
       o.sample_path = value();
+    } else if (a == "--gl-threads") {
+      o.hub.gl_threads = int(number(1, 64));
     } else if (a == "--threads") {
       o.io_threads = int(number(1, 64));
     } else if (a == "--ops-per-second") {
@@ -144,6 +174,31 @@ int serve_main(int argc, char** argv) {
       o.hub.limits.queue_bytes = size_t(number(1, 4096)) << 20;
     } else if (a == "--upload-mib") {
       o.hub.limits.upload_bytes = size_t(number(1, 4096)) << 20;
+    } else if (a == "--uploads-mib") {
+      o.hub.limits.uploads_in_flight_bytes = uint64_t(number(1, 1 << 20)) << 20;
+    } else if (a == "--max-faces") {
+      o.hub.limits.max_faces = size_t(number(1, 1L << 30));
+    } else if (a == "--max-vertices") {
+      o.hub.limits.max_vertices = size_t(number(3, 1L << 30));
+    } else if (a == "--max-texture-pixels") {
+      o.hub.limits.max_texture_pixels = uint64_t(number(1, 1L << 30));
+    } else if (a == "--max-coordinate") {
+      const std::string v = value();
+      char* end = nullptr;
+      const double x = std::strtod(v.c_str(), &end);
+      if (v.empty() || *end || !(x >= 1 && x <= 1e15)) {
+        std::fprintf(stderr, "chameleon serve: --max-coordinate must be a number in 1..1e15, got %s\n", v.c_str());
+        return 2;
+      }
+      o.hub.limits.max_coordinate = x;
+    } else if (a == "--max-viewport-pixels") {
+      o.hub.limits.max_viewport_pixels = uint64_t(number(1, 1L << 28));
+    } else if (a == "--max-brush-pixels") {
+      o.hub.limits.max_brush_pixels = uint64_t(number(1, 1L << 40));
+    } else if (a == "--max-connections") {
+      o.hub.limits.max_connections = size_t(number(1, 1 << 20));
+    } else if (a == "--max-documents") {
+      o.hub.limits.max_documents = size_t(number(1, 1 << 24));
     } else if (a == "--allow-origin") {
       o.allowed_origins.push_back(value());
     } else {

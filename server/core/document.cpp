@@ -90,6 +90,11 @@ void append_corners(std::vector<float>& out, const Mesh& m, uint32_t f, const Fa
 }  // namespace
 
 Document::Document(Mesh mesh, DocumentOptions options, Renderer& renderer)
+    : Document(std::move(mesh), options, renderer, NoGl{}) {
+  prepare_renderer();
+}
+
+Document::Document(Mesh mesh, DocumentOptions options, Renderer& renderer, NoGl)
     : mesh_(std::move(mesh)), options_(options), renderer_(&renderer) {
   if (std::string why = validate_mesh(mesh_); !why.empty()) throw std::invalid_argument(why);
   if (mesh_.face_group.empty()) mesh_.face_group.assign(mesh_.faces.size(), 0);
@@ -130,6 +135,9 @@ Document::Document(Mesh mesh, DocumentOptions options, Renderer& renderer)
     unwrap_imported_texture();
   }
   import_entries_ = entries_;
+}
+
+void Document::prepare_renderer() {
   // The imported textures go to the renderer now, while the model loads, rather than with the
   // first stroke that samples them.
   std::vector<PatchId> ids;

@@ -168,6 +168,13 @@ class Document {
  public:
   // The renderer must outlive the document; it may be shared by several documents (one thread).
   Document(Mesh mesh, DocumentOptions options, Renderer& renderer);
+  // The same without a GL call, so that it may run on any thread (the unwrap of a big upload
+  // stays off the painting threads): prepare_renderer() then runs on the renderer's thread
+  // before anything else.
+  struct NoGl {};
+  Document(Mesh mesh, DocumentOptions options, Renderer& renderer, NoGl);
+  // Hands the imported textures to the renderer (the constructor without NoGl does it).
+  void prepare_renderer();
   ~Document();
   Document(const Document&) = delete;
   Document& operator=(const Document&) = delete;

@@ -73,9 +73,19 @@ bool read_whole_file(const std::string& path, std::string& out, std::string* why
   return true;
 }
 
+std::string over_limit(const std::string& what) { return MeshError::kOverLimit + what; }
+
+namespace {
+// The refusal of an image over the pixel limit, from its header's size.
+[[noreturn]] void image_over_limit(const std::string& file, uint64_t w, uint64_t h, uint64_t max_pixels) {
+  fail(file, "", over_limit("a " + std::to_string(w) + "x" + std::to_string(h) + " texture is " +
+                            std::to_string(w * h) + " pixels; the limit is " + std::to_string(max_pixels) +
+                            " decoded texture pixels per model"));
+}
+}  // namespace
+
 // Decodes PNG (libpng) or JPEG / BMP / TGA (stb_image) into RGBA8, top row first.
-bool decode_image(std::string_view bytes, Image& out, std::string& why) {
-  constexpr uint64_t kMaxPixels = uint64_t(1) << 27;  // 128 Mpixel (512 MiB RGBA)
+bool decode_image(std::string_view bytes, Image& out, std::string& why, uint64_t max_pixels, const std::string& file) {
   constexpr int kMaxSide = 32768;
   static const unsigned char kPngSig[8] = {0x89, 'P', 'N', 'G', '\r', '\n', 0x1a, '\n'};
   if (bytes.size() >= 8 && std::memcmp(bytes.data(), kPngSig, 8) == 0) {
@@ -87,9 +97,13 @@ bool decode_image(std::string_view bytes, Image& out, std::string& why) {
       png_image_free(&img);
       return false;
     }
-    if (img.width == 0 || img.height == 0 || img.width > uint32_t(kMaxSide) ||
-        img.height > uint32_t(kMaxSide) || uint64_t(img.width) * img.height > kMaxPixels) {
-      why = "PNG too large (" + std::to_string(img.width) + "x" + std::to_string(img.height) + ")";
+    const uint64_t w = img.width, h = img.height;
+    if (w * h > max_pixels) {
+      png_image_free(&img);
+      image_over_limit(file, w, h, max_pixels);
+    }
+    if (w == 0 || h == 0 || w > uint32_t(kMaxSide) || h > uint32_t(kMaxSide)) {
+      why = "PNG too large (" + std::to_string(w) + "x" + std::to_string(h) + ")";
       png_image_free(&img);
       return false;
     }
@@ -114,7 +128,8 @@ bool decode_image(std::string_view bytes, Image& out, std::string& why) {
     why = std::string("unsupported or bad image: ") + stbi_failure_reason();
     return false;
   }
-  if (w <= 0 || h <= 0 || w > kMaxSide || h > kMaxSide || uint64_t(w) * uint64_t(h) > kMaxPixels) {
+  if (w > 0 && h > 0 && uint64_t(w) * uint64_t(h) > max_pixels) image_over_limit(file, uint64_t(w), uint64_t(h), max_pixels);
+  if (w <= 0 || h <= 0 || w > kMaxSide || h > kMaxSide) {
     why = "image too large (" + std::to_string(w) + "x" + std::to_string(h) + ")";
     return false;
   }
@@ -130,25 +145,32 @@ bool decode_image(std::string_view bytes, Image& out, std::string& why) {
   return true;
 }
 
-bool load_image_file(const std::string& path, Image& out, std::string& why) {
+bool load_image_file(const std::string& path, Image& out, std::string& why, uint64_t max_pixels) {
   std::string bytes;
   if (!read_whole_file(path, bytes, &why)) return false;
-  return decode_image(bytes, out, why);
+  return decode_image(bytes, out, why, max_pixels, path);
 }
 
 // Final checks shared by every loader: a returned mesh is always safe to use.
 void finish_mesh(Mesh& m, const std::string& file, const LoadOptions& opt) {
   if (m.faces.empty()) fail(file, "", "no faces");
   if (m.faces.size() > opt.max_faces)
-    fail(file, "", "more than " + std::to_string(opt.max_faces) + " faces (" +
-                       std::to_string(m.faces.size()) + ")");
+    fail(file, "", over_limit("more than " + std::to_string(opt.max_faces) + " faces (" +
+                              std::to_string(m.faces.size()) + ")"));
   if (m.positions.size() > opt.max_vertices)
-    fail(file, "", "more than " + std::to_string(opt.max_vertices) + " vertices (" +
-                       std::to_string(m.positions.size()) + ")");
+    fail(file, "", over_limit("more than " + std::to_string(opt.max_vertices) + " vertices (" +
+                              std::to_string(m.positions.size()) + ")"));
   for (size_t i = 0; i < m.positions.size(); ++i) {
     const glm::vec3& p = m.positions[i];
     if (!std::isfinite(p.x) || !std::isfinite(p.y) || !std::isfinite(p.z))
       fail(file, "", "vertex " + std::to_string(i) + " has a non-finite coordinate");
+    const double a = std::max({std::fabs(double(p.x)), std::fabs(double(p.y)), std::fabs(double(p.z))});
+    if (a > opt.max_coordinate) {
+      char buf[160];
+      std::snprintf(buf, sizeof buf, "vertex %zu has a coordinate of magnitude %.3g; the limit is %.3g", i, a,
+                    opt.max_coordinate);
+      fail(file, "", over_limit(buf));
+    }
   }
   const size_t nv = m.positions.size();
   for (size_t f = 0; f < m.faces.size(); ++f)
@@ -184,7 +206,7 @@ void finish_mesh(Mesh& m, const std::string& file, const LoadOptions& opt) {
   if (!m.texture && opt.texture_path) {
     Image img;
     std::string why;
-    if (!load_image_file(*opt.texture_path, img, why))
+    if (!load_image_file(*opt.texture_path, img, why, opt.max_texture_pixels))
       fail(file, "", "texture '" + *opt.texture_path + "': " + why);
     m.texture = std::move(img);
   }
@@ -298,7 +320,7 @@ class ObjParser {
           error(line, std::string(std::isnan(v[i]) ? "NaN" : "infinite") + " coordinate");
       }
       if (positions_.size() >= opt_.max_vertices)
-        error(line, "more than " + std::to_string(opt_.max_vertices) + " vertices");
+        error(line, over_limit("more than " + std::to_string(opt_.max_vertices) + " vertices"));
       positions_.push_back(v);
     } else if (key == "vt") {
       glm::vec2 t(0.0f);
@@ -309,7 +331,7 @@ class ObjParser {
         number_error(r, p, e, line, "texture coordinate");
       if (!std::isfinite(t.x) || !std::isfinite(t.y)) error(line, "non-finite texture coordinate");
       if (uvs_.size() >= opt_.max_vertices)
-        error(line, "more than " + std::to_string(opt_.max_vertices) + " texture coordinates");
+        error(line, over_limit("more than " + std::to_string(opt_.max_vertices) + " texture coordinates"));
       uvs_.push_back(t);
     } else if (key == "vn") {
       ++normals_;
@@ -389,7 +411,7 @@ class ObjParser {
     const size_t n = corner_v_.size();
     if (n < 3) error(line, "face with " + std::to_string(n) + " vertices (needs at least 3)");
     if (faces_.size() + (n - 2) > opt_.max_faces)
-      error(line, "more than " + std::to_string(opt_.max_faces) + " faces");
+      error(line, over_limit("more than " + std::to_string(opt_.max_faces) + " faces"));
     if (group_dirty_) {
       std::string key = object_ + '\x1f' + group_ + '\x1f' + material_;
       auto it = group_ids_.find(key);
@@ -545,7 +567,7 @@ class ObjParser {
         if (!tex.empty()) {
           Image img;
           std::string why;
-          if (load_image_file(tex, img, why)) m.texture = std::move(img);
+          if (load_image_file(tex, img, why, opt_.max_texture_pixels)) m.texture = std::move(img);
           // MTL maps repeat unless "-clamp on".
           if (clamped_maps_.count(tex)) m.wrap_u = m.wrap_v = Mesh::Wrap::clamp_to_edge;
           // An unreadable map_Kd leaves the mesh untextured (or uses options.texture_path).
@@ -643,8 +665,8 @@ class PlyParser {
         if (have_vertex_) fail(name_, "", "more than one vertex element");
         have_vertex_ = true;
         if (el.count > opt_.max_vertices)
-          fail(name_, "", "more than " + std::to_string(opt_.max_vertices) + " vertices (" +
-                              std::to_string(el.count) + ")");
+          fail(name_, "", over_limit("more than " + std::to_string(opt_.max_vertices) + " vertices (" +
+                                     std::to_string(el.count) + ")"));
         vertex_count_ = el.count;
       }
     if (!have_vertex_) fail(name_, "", "no vertex element");
@@ -957,7 +979,7 @@ class PlyParser {
 
   void add_face(uint32_t a, uint32_t b, uint32_t c) {
     if (faces_.size() >= opt_.max_faces)
-      error_here("more than " + std::to_string(opt_.max_faces) + " faces");
+      error_here(over_limit("more than " + std::to_string(opt_.max_faces) + " faces"));
     faces_.emplace_back(a, b, c);
   }
 
@@ -1070,9 +1092,9 @@ Mesh load_stl_binary(std::string_view d, const std::string& name, const LoadOpti
              std::to_string(need) + " bytes), file has " + std::to_string(d.size()) + " bytes");
   }
   if (n == 0) fail(name, "", "no faces");
-  if (n > opt.max_faces) fail(name, byte_pos(80), "more than " + std::to_string(opt.max_faces) + " faces");
+  if (n > opt.max_faces) fail(name, byte_pos(80), over_limit("more than " + std::to_string(opt.max_faces) + " faces"));
   if (uint64_t(n) * 3 > opt.max_vertices)
-    fail(name, byte_pos(80), "more than " + std::to_string(opt.max_vertices) + " vertices");
+    fail(name, byte_pos(80), over_limit("more than " + std::to_string(opt.max_vertices) + " vertices"));
   Mesh m;
   m.positions.resize(size_t(n) * 3);
   m.faces.resize(n);
@@ -1144,9 +1166,9 @@ Mesh load_stl_ascii(std::string_view d, const std::string& name, const LoadOptio
       if (poly.size() < 3)
         fail(name, line_pos(facet_line), "facet with " + std::to_string(poly.size()) + " vertices (needs 3)");
       if (m.faces.size() + poly.size() - 2 > opt.max_faces)
-        fail(name, line_pos(line), "more than " + std::to_string(opt.max_faces) + " faces");
+        fail(name, line_pos(line), over_limit("more than " + std::to_string(opt.max_faces) + " faces"));
       if (m.positions.size() + poly.size() > opt.max_vertices)
-        fail(name, line_pos(line), "more than " + std::to_string(opt.max_vertices) + " vertices");
+        fail(name, line_pos(line), over_limit("more than " + std::to_string(opt.max_vertices) + " vertices"));
       uint32_t b = uint32_t(m.positions.size());
       m.positions.insert(m.positions.end(), poly.begin(), poly.end());
       for (uint32_t i = 1; i + 1 < poly.size(); ++i) {

@@ -21,14 +21,25 @@ struct MeshError {
   std::string position;  // "line 12", "byte 4096", or "" when the whole file is at fault
   std::string reason;    // "face index 7 out of range (file has 5 vertices)"
   std::string message() const;  // "FILE: POSITION: REASON"
+  // The file is well formed but over one of LoadOptions' limits (HTTP 413 rather than 400):
+  // its reason starts with kOverLimit.
+  bool over_limit() const { return reason.rfind(kOverLimit, 0) == 0; }
+  static constexpr const char* kOverLimit = "too large: ";
 };
 
 struct LoadOptions {
   // Base-colour texture for a mesh whose file names none (for instance an OBJ without MTL).
   std::optional<std::string> texture_path;
-  // Upper bound on faces and vertices accepted (hostile input guard).
-  size_t max_faces = 20'000'000;
-  size_t max_vertices = 20'000'000;
+  // Hostile-input guards, each checked before what it bounds is allocated (accessor and
+  // element counts against the bytes really present, image sizes from their headers). The
+  // defaults fit a 2-core, 24 GiB server (`chameleon serve --max-faces` etc. set them there).
+  size_t max_faces = 2'000'000;
+  size_t max_vertices = 2'000'000;
+  // Decoded texture pixels per file (every image it holds together): 8192 x 8192.
+  uint64_t max_texture_pixels = uint64_t(1) << 26;
+  // Every coordinate's magnitude, after the file's transforms: Draco's quantisation, the GL
+  // camera and the packer work in float, and an extent near FLT_MAX overflows there.
+  double max_coordinate = 1e9;
 };
 
 using LoadResult = std::variant<Mesh, MeshError>;

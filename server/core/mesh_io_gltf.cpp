@@ -463,10 +463,22 @@ class GltfReader {
     if (comp_type) *comp_type = ct;
     const bool normalized = member(acc, "normalized").is_boolean() && member(acc, "normalized").get<bool>();
     const size_t count = size_value(acc, "count", 0);
-    if (count > max_count) error(label + ": count " + std::to_string(count) + " exceeds the limit");
+    if (count > max_count)
+      error(over_limit(label + ": count " + std::to_string(count) + " is over the limit of " + std::to_string(max_count)));
     const size_t elem = size_t(cs) * size_t(ncomp);
-    std::vector<double> out(count * size_t(ncomp), 0.0);
     const int bv = integer(acc, "bufferView", -1);
+    const json& sparse = member(acc, "sparse");
+    // An accessor without a buffer view is zeros (plus its sparse values): its count is checked
+    // against the bytes that are really there before anything is allocated, so that a few bytes
+    // of JSON cannot ask for gigabytes. Zeros beyond that describe no surface anyway.
+    if (bv < 0) {
+      const uint64_t sc = sparse.is_object() ? size_value(sparse, "count", 0) : 0;
+      const uint64_t present = std::max<uint64_t>(kZeroAccessorElements, 64 * sc);
+      if (count > present)
+        error(over_limit(label + ": count " + std::to_string(count) + " without a buffer view (at most " +
+                         std::to_string(present) + " for the data present)"));
+    }
+    std::vector<double> out(count * size_t(ncomp), 0.0);
     if (bv >= 0) {
       size_t stride = 0;
       std::string_view data = view_bytes(bv, label, &stride);
@@ -482,7 +494,6 @@ class GltfReader {
         for (int k = 0; k < ncomp; ++k)
           out[i * size_t(ncomp) + size_t(k)] = read_component(base + i * stride + size_t(k) * size_t(cs), ct, normalized);
     }
-    const json& sparse = member(acc, "sparse");
     if (sparse.is_object()) {
       size_t sc = size_value(sparse, "count", 0);
       const json& si = member(sparse, "indices");
@@ -605,8 +616,10 @@ class GltfReader {
         std::string_view data = view_bytes(integer(draco_ext, "bufferView", -1), what + " (Draco)");
         std::unique_ptr<draco::Mesh> dm =
             decode_draco(reinterpret_cast<const uint8_t*>(data.data()), data.size(), name_, what);
-        if (dm->num_points() > opt_.max_vertices) error(what + ": too many vertices");
-        if (dm->num_faces() > opt_.max_faces) error(what + ": too many faces");
+        if (dm->num_points() > opt_.max_vertices)
+          error(over_limit(what + ": more than " + std::to_string(opt_.max_vertices) + " vertices"));
+        if (dm->num_faces() > opt_.max_faces)
+          error(over_limit(what + ": more than " + std::to_string(opt_.max_faces) + " faces"));
         auto att_of = [&](const char* key) -> const draco::PointAttribute* {
           int id = integer(dattrs, key, -1);
           return id < 0 ? nullptr : dm->GetAttributeByUniqueId(uint32_t(id));
@@ -673,9 +686,9 @@ class GltfReader {
       }
       if (tris.empty()) continue;
       if (mesh_.faces.size() + tris.size() > opt_.max_faces)
-        error("more than " + std::to_string(opt_.max_faces) + " faces");
+        error(over_limit("more than " + std::to_string(opt_.max_faces) + " faces"));
       if (mesh_.positions.size() + pos.size() > opt_.max_vertices)
-        error("more than " + std::to_string(opt_.max_vertices) + " vertices");
+        error(over_limit("more than " + std::to_string(opt_.max_vertices) + " vertices"));
 
       const bool flip = glm::determinant(world) < 0;  // mirrored instance: keep outward winding
       const uint32_t base = uint32_t(mesh_.positions.size());
@@ -723,7 +736,10 @@ class GltfReader {
     }
     Image decoded;
     std::string why;
-    if (!decode_image(bytes, decoded, why)) return std::nullopt;
+    // The pixel budget is the file's: every image decoded so far counts against it.
+    if (!decode_image(bytes, decoded, why, opt_.max_texture_pixels - std::min(opt_.max_texture_pixels, texture_pixels_), name_))
+      return std::nullopt;
+    texture_pixels_ += uint64_t(decoded.width) * uint64_t(decoded.height);
     if (nearest_images_.count(image)) return magnify_nearest(decoded);
     return decoded;
   }
@@ -755,6 +771,9 @@ class GltfReader {
   Mesh mesh_;
   std::unordered_set<int> on_stack_;
   mutable std::unordered_set<int> nearest_images_;  // images a NEAREST-magnifying sampler reads
+  uint64_t texture_pixels_ = 0;                      // decoded so far (LoadOptions::max_texture_pixels)
+  // Elements an accessor without a buffer view (all zeros) may have, beyond 64 per sparse value.
+  static constexpr uint64_t kZeroAccessorElements = 65536;
   size_t visits_ = 0;
   bool uv_complete_ = true;
   int image_ = -2;  // -2: no primitive yet; -1: untextured
@@ -796,9 +815,9 @@ Mesh load_drc(std::string_view bytes, const std::string& name, const LoadOptions
   std::unique_ptr<draco::Mesh> dm =
       decode_draco(reinterpret_cast<const uint8_t*>(bytes.data()), bytes.size(), name, "Draco");
   if (dm->num_points() > opt.max_vertices)
-    fail(name, "", "more than " + std::to_string(opt.max_vertices) + " vertices");
+    fail(name, "", over_limit("more than " + std::to_string(opt.max_vertices) + " vertices"));
   if (dm->num_faces() > opt.max_faces)
-    fail(name, "", "more than " + std::to_string(opt.max_faces) + " faces");
+    fail(name, "", over_limit("more than " + std::to_string(opt.max_faces) + " faces"));
   Mesh m;
   const draco::PointAttribute* pa = dm->GetNamedAttribute(draco::GeometryAttribute::POSITION);
   if (!pa) fail(name, "", "Draco mesh has no POSITION attribute");

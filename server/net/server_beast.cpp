@@ -64,6 +64,7 @@ int http_status(ErrorCode c) {
   switch (c) {
     case ErrorCode::bad_request:
     case ErrorCode::bad_mesh: return 400;
+    case ErrorCode::too_large: return 413;
     case ErrorCode::forbidden: return 403;
     case ErrorCode::not_found: return 404;
     case ErrorCode::not_implemented: return 501;
@@ -223,8 +224,23 @@ struct Server::Impl {
   bool any_origin = false;
   bool wildcard_bind = false;
 
+  bool loopback_bind = false;
+  std::vector<std::string> extra_hosts;  // host names of --allow-origin entries (lower case)
+
   void set_origins(const asio::ip::address& addr);
   bool origin_allowed(std::string_view origin, std::string_view host_header) const;
+  // DNS rebinding: a loopback server answers only requests whose Host names a loopback address
+  // (127.0.0.0/8, localhost, [::1], any port: a proxy on this machine may forward its own) or
+  // the host of an --allow-origin entry. A request with no Host (HTTP/1.0) is a local tool's.
+  bool host_allowed(std::string_view host_header) const;
+
+  // Open connections (HTTP and WebSocket), against Limits::max_connections.
+  std::atomic<size_t> connections{0};
+  // Upload bodies being received, against Limits::uploads_in_flight_bytes.
+  std::atomic<uint64_t> upload_bytes_in_flight{0};
+  // Accept errors (EMFILE ...): the loop backs off instead of spinning, and says so once.
+  std::optional<asio::steady_timer> accept_timer;
+  bool accept_failing = false;
 
   explicit Impl(int io_threads) : ioc(std::max(1, io_threads)) {}
   void do_accept();
@@ -233,12 +249,39 @@ struct Server::Impl {
   void stop();
 };
 
+// One connection's place under Limits::max_connections, held by its session (and handed on to
+// the WebSocket session an upgrade makes).
+class ConnectionSlot {
+ public:
+  explicit ConnectionSlot(std::atomic<size_t>& n) : n_(n) {}
+  ~ConnectionSlot() { n_.fetch_sub(1); }
+  ConnectionSlot(const ConnectionSlot&) = delete;
+  ConnectionSlot& operator=(const ConnectionSlot&) = delete;
+
+ private:
+  std::atomic<size_t>& n_;
+};
+
+// Bytes reserved under Limits::uploads_in_flight_bytes while an upload's body is received and
+// parsed; given back when its answer is made.
+class UploadReservation {
+ public:
+  UploadReservation(std::atomic<uint64_t>& n, uint64_t bytes) : n_(n), bytes_(bytes) {}
+  ~UploadReservation() { n_.fetch_sub(bytes_); }
+  UploadReservation(const UploadReservation&) = delete;
+  UploadReservation& operator=(const UploadReservation&) = delete;
+
+ private:
+  std::atomic<uint64_t>& n_;
+  uint64_t bytes_;
+};
+
 // ---- WebSocket session -----------------------------------------------------------------------
 
 class WsSession : public Peer, public std::enable_shared_from_this<WsSession> {
  public:
-  WsSession(tcp::socket&& socket, Server::Impl& srv)
-      : ws_(std::move(socket)), srv_(srv), presence_timer_(ws_.get_executor()) {
+  WsSession(tcp::socket&& socket, Server::Impl& srv, std::shared_ptr<ConnectionSlot> slot)
+      : ws_(std::move(socket)), srv_(srv), slot_(std::move(slot)), presence_timer_(ws_.get_executor()) {
     const Limits& lim = srv_.options.hub.limits;
     tokens_ = lim.ops_per_second;
     last_refill_ = std::chrono::steady_clock::now();
@@ -480,6 +523,7 @@ class WsSession : public Peer, public std::enable_shared_from_this<WsSession> {
 
   websocket::stream<beast::tcp_stream> ws_;
   Server::Impl& srv_;
+  std::shared_ptr<ConnectionSlot> slot_;
   std::string doc_, user_;
   std::shared_ptr<Channel> channel_;
   beast::flat_buffer buf_;
@@ -507,42 +551,140 @@ class WsSession : public Peer, public std::enable_shared_from_this<WsSession> {
 
 class HttpSession : public std::enable_shared_from_this<HttpSession> {
  public:
-  HttpSession(tcp::socket&& socket, Server::Impl& srv) : stream_(std::move(socket)), srv_(srv) {}
+  HttpSession(tcp::socket&& socket, Server::Impl& srv, std::shared_ptr<ConnectionSlot> slot)
+      : stream_(std::move(socket)), srv_(srv), slot_(std::move(slot)) {}
 
   void run() {
     asio::dispatch(stream_.get_executor(), beast::bind_front_handler(&HttpSession::do_read, shared_from_this()));
   }
 
+  // Over the connection limit: one 503 and the connection closes (nothing is read).
+  void refuse_busy() {
+    asio::dispatch(stream_.get_executor(), [self = shared_from_this()] {
+      self->keep_alive_ = false;
+      self->send(self->error(503, "unavailable",
+                             "the server has " + std::to_string(self->srv_.options.hub.limits.max_connections) +
+                                 " connections open (its limit); try again shortly"));
+    });
+  }
+
  private:
   using Response = http::response<http::string_body>;
   static constexpr uint32_t kHeaderLimit = 16 * 1024;  // request line + headers
+  static constexpr uint64_t kSmallBody = 64 * 1024;     // any request but an upload (a rename's JSON)
 
   void do_read() {
     parser_.emplace();
+    // Beast checks a Content-Length against this as the header ends; on_header narrows it for
+    // anything but an upload.
     parser_->body_limit(srv_.options.hub.limits.upload_bytes);
     parser_->header_limit(kHeaderLimit);
     stream_.expires_after(std::chrono::seconds(300));
-    http::async_read(stream_, buf_, *parser_, beast::bind_front_handler(&HttpSession::on_read, shared_from_this()));
+    http::async_read_header(stream_, buf_, *parser_,
+                            beast::bind_front_handler(&HttpSession::on_header, shared_from_this()));
   }
 
-  void on_read(beast::error_code ec, std::size_t) {
-    if (ec == http::error::end_of_stream) return shutdown();
+  template <class Header>
+  static bool is_upload(const Header& h) {
+    if (h.method() != http::verb::post) return false;
+    const Target t = split_target(h.target());
+    return t.ok && (t.path == "/api/documents" || t.path == "/api/documents/");
+  }
+
+  bool read_error(beast::error_code ec) {
+    if (ec == http::error::end_of_stream) return shutdown(), true;
     if (ec == http::error::body_limit) {
       keep_alive_ = false;
-      return send(error(413, "too_large",
-                        "an upload may be at most " + std::to_string(srv_.options.hub.limits.upload_bytes) + " bytes"));
+      const bool upload = reservation_ != nullptr || is_upload(parser_->get());
+      send(error(413, "too_large",
+                 upload ? "an upload may be at most " + std::to_string(srv_.options.hub.limits.upload_bytes) + " bytes"
+                        : "this request's body may be at most " + std::to_string(kSmallBody) + " bytes"));
+      return true;
     }
     if (ec == http::error::header_limit) {
       keep_alive_ = false;
-      return send(error(431, "headers_too_large",
-                        "the request line and headers may be at most " + std::to_string(kHeaderLimit) + " bytes"));
+      send(error(431, "headers_too_large",
+                 "the request line and headers may be at most " + std::to_string(kHeaderLimit) + " bytes"));
+      return true;
     }
     if (ec && ec != http::error::partial_message &&
         ec.category() == http::make_error_code(http::error::bad_version).category()) {
       keep_alive_ = false;  // any other malformed request: 400, then close
-      return send(error(400, "bad_request", "malformed HTTP request: " + ec.message()));
+      send(error(400, "bad_request", "malformed HTTP request: " + ec.message()));
+      return true;
     }
-    if (ec) return fail(ec, "http read");
+    if (ec) return fail(ec, "http read"), true;
+    return false;
+  }
+
+  // The header is in: requests that must not be served are answered before any body is read,
+  // and only an upload may have a big body (reserved under the in-flight budget first).
+  void on_header(beast::error_code ec, std::size_t) {
+    if (read_error(ec)) return;
+    const auto& h = parser_->get();
+    keep_alive_ = h.keep_alive();
+    reservation_.reset();
+    if (auto host = h.find(http::field::host); host != h.end() && !srv_.host_allowed(host->value())) {
+      keep_alive_ = false;
+      return send(error(403, "forbidden_host",
+                        "this server answers to its own address only, not to the host name " +
+                            std::string(host->value().substr(0, 200)) +
+                            " (a page on another site may have resolved its name to this machine)"));
+    }
+    const bool writes = h.method() != http::verb::get && h.method() != http::verb::head &&
+                        h.method() != http::verb::options;
+    if (auto origin = h.find(http::field::origin); writes && origin != h.end()) {
+      auto host = h.find(http::field::host);
+      if (!srv_.origin_allowed(origin->value(), host == h.end() ? std::string_view() : host->value())) {
+        keep_alive_ = false;
+        return send(error(403, "forbidden_origin",
+                          "a request from origin " + std::string(origin->value().substr(0, 200)) +
+                              " may not change anything here: not this server's origin (start the server with "
+                              "--allow-origin ORIGIN to allow it)"));
+      }
+    }
+    if (is_upload(h)) {
+      // A body a page on any site may send without asking first (a form, text/plain) is never
+      // a model: uploads say what they are (application/octet-stream, model/...).
+      if (auto ct = h.find(http::field::content_type); ct != h.end()) {
+        std::string essence = lower(ct->value().substr(0, ct->value().find(';')));
+        while (!essence.empty() && essence.back() == ' ') essence.pop_back();
+        if (essence == "text/plain" || essence == "application/x-www-form-urlencoded" ||
+            essence == "multipart/form-data") {
+          keep_alive_ = false;
+          return send(error(415, "unsupported_media_type",
+                            "an upload is the model file's bytes with Content-Type application/octet-stream (or "
+                            "model/...), not " + essence));
+        }
+      }
+      const Limits& lim = srv_.options.hub.limits;
+      const auto length = parser_->content_length();
+      if (length && *length > lim.upload_bytes) {
+        keep_alive_ = false;
+        return send(error(413, "too_large", "an upload may be at most " + std::to_string(lim.upload_bytes) +
+                                                " bytes; this one is " + std::to_string(*length)));
+      }
+      // A chunked body may grow to the limit: it reserves the limit.
+      const uint64_t want = length ? *length : lim.upload_bytes;
+      if (srv_.upload_bytes_in_flight.fetch_add(want) + want > lim.uploads_in_flight_bytes) {
+        srv_.upload_bytes_in_flight.fetch_sub(want);
+        keep_alive_ = false;
+        return send(error(503, "unavailable", "too many uploads are being received at once; try again shortly"));
+      }
+      reservation_ = std::make_shared<UploadReservation>(srv_.upload_bytes_in_flight, want);
+    } else {
+      const auto length = parser_->content_length();
+      if (length && *length > kSmallBody) {
+        keep_alive_ = false;
+        return send(error(413, "too_large", "this request's body may be at most " + std::to_string(kSmallBody) + " bytes"));
+      }
+      parser_->body_limit(kSmallBody);  // a chunked one
+    }
+    http::async_read(stream_, buf_, *parser_, beast::bind_front_handler(&HttpSession::on_read, shared_from_this()));
+  }
+
+  void on_read(beast::error_code ec, std::size_t) {
+    if (read_error(ec)) return;
     req_ = parser_->release();
     keep_alive_ = req_.keep_alive();
     if (websocket::is_upgrade(req_)) return upgrade();
@@ -601,7 +743,7 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
     std::string user = t.query.count("user") ? t.query["user"] : "";
     if (!user.empty() && !valid_user_token(user)) user.clear();
     stream_.expires_never();
-    auto ws = std::make_shared<WsSession>(stream_.release_socket(), srv_);
+    auto ws = std::make_shared<WsSession>(stream_.release_socket(), srv_, slot_);
     ws->run(std::move(req_), t.query.count("doc") ? t.query["doc"] : "", std::move(user));
   }
 
@@ -639,7 +781,8 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
       if (seams != "0" && seams != "1") return send(error(400, "bad_request", "seams must be 0 or 1"));
       hub.create_document(
           std::move(req_.body()), filename, title, "",
-          [self = shared_from_this()](std::variant<DocInfo, ServiceError> r) {
+          [self = shared_from_this(), held = std::move(reservation_)](std::variant<DocInfo, ServiceError> r) {
+            (void)held;  // the body's bytes count as in flight until the answer is made
             if (auto* e = std::get_if<ServiceError>(&r))
               return self->respond_later(self->error(http_status(e->code), service::code_name(e->code), e->reason));
             self->respond_later(self->make(201, dump(std::get<DocInfo>(r).to_json()), "application/json"));
@@ -667,13 +810,19 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
             return send(error(400, "bad_request", "body must be {\"name\":...}"));
           std::string name = j["name"].get<std::string>();
           if (name.empty() || name.size() > 200) return send(error(400, "bad_request", "name must be 1..200 bytes"));
-          auto i = hub.rename(id, std::move(name));
-          if (!i) return send(error(404, "not_found", "no such document"));
-          return send(make(200, dump(i->to_json()), "application/json"));
+          // Answered once the new name is stored (PROTOCOL.md §9.1).
+          return hub.rename(id, std::move(name), [self = shared_from_this()](std::variant<DocInfo, ServiceError> r) {
+            if (auto* e = std::get_if<ServiceError>(&r))
+              return self->respond_later(self->error(http_status(e->code), service::code_name(e->code), e->reason));
+            self->respond_later(self->make(200, dump(std::get<DocInfo>(r).to_json()), "application/json"));
+          });
         }
         case http::verb::delete_: {
-          if (auto e = hub.remove(id)) return send(error(http_status(e->code), service::code_name(e->code), e->reason));
-          return send(make(204, "", "application/json"));
+          // 204 once the deletion is committed: a document acknowledged deleted never comes back.
+          return hub.remove(id, [self = shared_from_this()](std::optional<ServiceError> e) {
+            if (e) return self->respond_later(self->error(http_status(e->code), service::code_name(e->code), e->reason));
+            self->respond_later(self->make(204, "", "application/json"));
+          });
         }
         default:
           return send(error(405, "method_not_allowed", "GET, PATCH or DELETE"));
@@ -729,6 +878,8 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
 
   beast::tcp_stream stream_;
   Server::Impl& srv_;
+  std::shared_ptr<ConnectionSlot> slot_;
+  std::shared_ptr<UploadReservation> reservation_;  // the upload being received, if any
   beast::flat_buffer buf_;
   std::optional<http::request_parser<http::string_body>> parser_;
   http::request<http::string_body> req_;
@@ -736,6 +887,29 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
 };
 
 // ---- Listener and Server ---------------------------------------------------------------------
+
+namespace {
+// The host name of a Host header value or of an origin's authority: lower case, without port
+// (an IPv6 literal keeps its brackets).
+std::string host_name_of(std::string_view authority) {
+  std::string a = lower(authority);
+  while (!a.empty() && (a.back() == ' ' || a.back() == '\t')) a.pop_back();
+  while (!a.empty() && (a.front() == ' ' || a.front() == '\t')) a.erase(a.begin());
+  if (!a.empty() && a.front() == '[') {
+    const size_t close = a.find(']');
+    return close == std::string::npos ? a : a.substr(0, close + 1);
+  }
+  const size_t colon = a.find(':');
+  return colon == std::string::npos ? a : a.substr(0, colon);
+}
+
+bool is_loopback_name(const std::string& name) {
+  if (name == "localhost" || name == "[::1]") return true;
+  beast::error_code ec;
+  const auto v4 = asio::ip::make_address_v4(name, ec);
+  return !ec && v4.is_loopback();
+}
+}  // namespace
 
 void Server::Impl::set_origins(const asio::ip::address& addr) {
   any_origin = !options.check_origin;
@@ -749,11 +923,23 @@ void Server::Impl::set_origins(const asio::ip::address& addr) {
   };
   origins.push_back(normal_origin("http://" + host_of(addr) + p));
   wildcard_bind = addr.is_unspecified();
+  loopback_bind = addr.is_loopback();
+  for (const std::string& o : origins) {
+    const size_t scheme = o.find("://");
+    if (scheme != std::string::npos) extra_hosts.push_back(host_name_of(std::string_view(o).substr(scheme + 3)));
+  }
   if (addr.is_loopback() || wildcard_bind) {
     origins.push_back("http://127.0.0.1" + p);
     origins.push_back("http://localhost" + p);
     origins.push_back("http://[::1]" + p);
   }
+}
+
+bool Server::Impl::host_allowed(std::string_view host_header) const {
+  if (!loopback_bind || any_origin) return true;
+  const std::string name = host_name_of(host_header);
+  if (is_loopback_name(name)) return true;
+  return std::find(extra_hosts.begin(), extra_hosts.end(), name) != extra_hosts.end();
 }
 
 bool Server::Impl::origin_allowed(std::string_view origin, std::string_view host_header) const {
@@ -775,13 +961,30 @@ void Server::Impl::do_accept() {
 void Server::Impl::on_accept(beast::error_code ec, tcp::socket socket) {
   if (ec) {
     if (stopping) return;
-    fail(ec, "accept");
-  } else {
-    beast::error_code e2;
-    socket.set_option(tcp::no_delay(true), e2);  // deltas are ~20 KB: Nagle + delayed ACK adds 40 ms
-    if (options.socket_send_buffer > 0) socket.set_option(asio::socket_base::send_buffer_size(options.socket_send_buffer), e2);
-    std::make_shared<HttpSession>(std::move(socket), *this)->run();
+    // Out of file descriptors (or another resource): the pending connection stays in the
+    // backlog, so accepting again at once fails again at once. Wait, and say so once per spell.
+    if (!accept_failing)
+      std::fprintf(stderr, "chameleon serve: accept: %s; pausing new connections until it clears\n",
+                   ec.message().c_str());
+    accept_failing = true;
+    if (!accept_timer) accept_timer.emplace(acceptor->get_executor());
+    accept_timer->expires_after(std::chrono::milliseconds(200));
+    accept_timer->async_wait([this](beast::error_code tec) {
+      if (!tec && !stopping) do_accept();
+    });
+    return;
   }
+  if (accept_failing) {
+    std::fprintf(stderr, "chameleon serve: accepting connections again\n");
+    accept_failing = false;
+  }
+  beast::error_code e2;
+  socket.set_option(tcp::no_delay(true), e2);  // deltas are ~20 KB: Nagle + delayed ACK adds 40 ms
+  if (options.socket_send_buffer > 0) socket.set_option(asio::socket_base::send_buffer_size(options.socket_send_buffer), e2);
+  const bool over = connections.fetch_add(1) >= options.hub.limits.max_connections;
+  auto session = std::make_shared<HttpSession>(std::move(socket), *this, std::make_shared<ConnectionSlot>(connections));
+  if (over) session->refuse_busy();
+  else session->run();
   if (!stopping) do_accept();
 }
 
@@ -796,6 +999,7 @@ void Server::Impl::stop() {
   asio::post(ioc, [this] {
     beast::error_code ec;
     if (acceptor) acceptor->close(ec);
+    if (accept_timer) accept_timer->cancel();
     if (signals) signals->cancel(ec);
     std::vector<std::shared_ptr<WsSession>> live;
     {

@@ -34,9 +34,11 @@ void BulkJobs::run(std::function<void()> job) {
   });
 }
 
-std::variant<ParsedUpload, ServiceError> parse_upload(const std::string& bytes, const std::string& filename) {
-  LoadResult loaded = load_mesh_bytes(bytes, filename, "");
-  if (auto* e = std::get_if<MeshError>(&loaded)) return ServiceError{ErrorCode::bad_mesh, e->message()};
+std::variant<ParsedUpload, ServiceError> parse_upload(const std::string& bytes, const std::string& filename,
+                                                      const LoadOptions& limits) {
+  LoadResult loaded = load_mesh_bytes(bytes, filename, "", limits);
+  if (auto* e = std::get_if<MeshError>(&loaded))
+    return ServiceError{e->over_limit() ? ErrorCode::too_large : ErrorCode::bad_mesh, e->message()};
   ParsedUpload up;
   up.mesh = std::move(std::get<Mesh>(loaded));
   if (std::string why = validate_mesh(up.mesh); !why.empty()) return ServiceError{ErrorCode::bad_mesh, filename + ": " + why};

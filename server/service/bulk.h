@@ -11,6 +11,7 @@
 
 #include "errors.h"
 #include "mesh.h"
+#include "mesh_io.h"
 #include "task_queue.h"
 
 namespace chameleon {
@@ -42,8 +43,10 @@ struct ParsedUpload {
   Mesh mesh;
   std::shared_ptr<const std::string> draco;
 };
-// `filename`'s extension names the format. A broken file is refused with the reason.
-std::variant<ParsedUpload, ServiceError> parse_upload(const std::string& bytes, const std::string& filename);
+// `filename`'s extension names the format. A broken file is refused with the reason
+// (bad_mesh), one over a limit of `limits` with the limit (too_large).
+std::variant<ParsedUpload, ServiceError> parse_upload(const std::string& bytes, const std::string& filename,
+                                                      const LoadOptions& limits);
 
 // The painted model packed into one atlas: "glb", or "zip" (OBJ + MTL + PNG).
 bool export_available();

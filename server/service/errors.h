@@ -5,12 +5,23 @@
 
 namespace chameleon::service {
 
-enum class ErrorCode { bad_request, bad_mesh, not_found, forbidden, unavailable, internal, export_failed, not_implemented };
+enum class ErrorCode {
+  bad_request,
+  bad_mesh,
+  too_large,  // over a limit the server sets (HTTP 413); the reason names it
+  not_found,
+  forbidden,
+  unavailable,
+  internal,
+  export_failed,
+  not_implemented
+};
 
 inline const char* code_name(ErrorCode c) {
   switch (c) {
     case ErrorCode::bad_request: return "bad_request";
     case ErrorCode::bad_mesh: return "bad_mesh";
+    case ErrorCode::too_large: return "too_large";
     case ErrorCode::not_found: return "not_found";
     case ErrorCode::forbidden: return "forbidden";
     case ErrorCode::unavailable: return "unavailable";

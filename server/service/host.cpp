@@ -68,18 +68,6 @@ std::string DocHost::name() const {
   return name_;
 }
 
-void DocHost::set_name(std::string name) {
-  {
-    std::lock_guard<std::mutex> lk(meta_mu_);
-    name_ = name;
-  }
-  if (stored_ && ctx_.persistence)
-    ctx_.persistence->later([id = id_, name = std::move(name)](store::Store& st) {
-      std::string why;
-      if (!st.rename_document(id, name, &why)) std::fprintf(stderr, "chameleon serve: store: %s\n", why.c_str());
-    });
-}
-
 json DocHost::settings() const {
   std::lock_guard<std::mutex> lk(meta_mu_);
   return json{{"up", up_}};
@@ -89,29 +77,6 @@ void DocHost::load_settings(const std::string& text) {
   const json j = json::parse(text, nullptr, false);
   std::lock_guard<std::mutex> lk(meta_mu_);
   if (j.is_object() && j.contains("up") && (j["up"] == "y" || j["up"] == "z")) up_ = j["up"].get<std::string>();
-}
-
-void DocHost::set_up(const std::string& up) {
-  {
-    std::lock_guard<std::mutex> lk(meta_mu_);
-    up_ = up;
-  }
-  if (stored_ && ctx_.persistence)
-    ctx_.persistence->later([id = id_, s = dump(settings())](store::Store& st) {
-      std::string why;
-      if (!st.set_document_settings(id, s, &why)) std::fprintf(stderr, "chameleon serve: store: %s\n", why.c_str());
-    });
-}
-
-void DocHost::settings_changed(uint32_t client, json id) {
-  check_gl_thread();
-  if (!doc_) return;
-  auto s = std::make_shared<Slot>();
-  json m = settings();
-  m["type"] = "settings";
-  s->outs.push_back({Out::All, 0, text_frame(dump(m))});
-  if (client) s->outs.push_back({Out::One, client, text_frame(dump({{"type", "ack"}, {"id", id}}))});
-  push_slot(s, {}, false);
 }
 
 void DocHost::set_mesh(std::shared_ptr<const Mesh> mesh, std::shared_ptr<const std::string> draco) {
@@ -344,6 +309,11 @@ void DocHost::op(uint32_t client, uint32_t user, json id, Operation op, std::chr
   check_gl_thread();
   pending_ops_.fetch_sub(1);
   if (!doc_) return;
+  if (removing) return one(client, protocol::error_json(id, "unavailable", "the document is being deleted"));
+  if (stored_ && ctx_.persistence && !ctx_.persistence->writable())
+    return one(client, protocol::error_json(id, "unavailable",
+                                            "the store takes no writes now (" + ctx_.persistence->unwritable_reason() +
+                                                "); the operation was not applied: try again shortly"));
   end_departed_gestures();
   const auto t0 = std::chrono::steady_clock::now();
   const double queue_ms = std::chrono::duration<double, std::milli>(t0 - queued).count();
@@ -507,37 +477,101 @@ void DocHost::hash(uint32_t client, json id) {
   one(client, {{"type", "hash"}, {"id", id}, {"seq", doc_->seq()}, {"hash", protocol::hash_hex(doc_->state_hash())}});
 }
 
-void DocHost::renamed(uint32_t client, json id, const std::string& name) {
+void DocHost::commit_meta(uint32_t client, const json& id, std::shared_ptr<Slot> s,
+                          std::function<bool(store::Store&, std::string*)> write, std::function<void()> apply, Done done) {
+  const bool durable = stored_ && ctx_.persistence;
+  push_slot(s, {}, durable);
+  if (!durable) {
+    apply();
+    if (done) done(std::nullopt);
+    return;
+  }
+  ctx_.persistence->later([self = shared_from_this(), s, client, id, write = std::move(write), apply = std::move(apply),
+                           done = std::move(done)](store::Store& st) {
+    std::string why;
+    if (write(st, &why)) {
+      apply();
+      self->outbox_.settle(*s);
+      if (done) done(std::nullopt);
+      return;
+    }
+    std::fprintf(stderr, "chameleon serve: store: %s: %s\n", self->id_.c_str(), why.c_str());
+    self->ctx_.persistence->write_failed(why.empty() ? "a change could not be stored" : why);
+    ServiceError e{ErrorCode::unavailable, "the change could not be stored (" + why + "); nothing changed"};
+    s->outs.clear();  // nobody is told of a change that did not happen; the requester gets why
+    if (client) s->outs.push_back({Out::One, client, text_frame(dump(protocol::error_json(id, "unavailable", e.reason)))});
+    self->outbox_.settle(*s);
+    if (done) done(e);
+  });
+}
+
+void DocHost::rename(uint32_t client, json id, std::string name, Done done) {
   check_gl_thread();
-  if (!doc_) return;
+  if (!doc_) return done ? done(ServiceError{ErrorCode::not_found, "no such document"}) : void();
   auto s = std::make_shared<Slot>();
   s->outs.push_back({Out::All, 0, text_frame(dump({{"type", "renamed"}, {"name", name}}))});
   if (client) s->outs.push_back({Out::One, client, text_frame(dump({{"type", "ack"}, {"id", id}}))});
-  push_slot(s, {}, false);
+  commit_meta(
+      client, id, s, [doc = id_, name](store::Store& st, std::string* why) { return st.rename_document(doc, name, why); },
+      [self = shared_from_this(), name] {
+        std::lock_guard<std::mutex> lk(self->meta_mu_);
+        self->name_ = name;
+      },
+      std::move(done));
 }
 
-void DocHost::remove() {
+void DocHost::change_up(uint32_t client, json id, std::string up, Done done) {
+  check_gl_thread();
+  if (!doc_) return done ? done(ServiceError{ErrorCode::not_found, "no such document"}) : void();
+  json m = {{"up", up}};
+  const std::string stored = dump(m);
+  m["type"] = "settings";
+  auto s = std::make_shared<Slot>();
+  s->outs.push_back({Out::All, 0, text_frame(dump(m))});
+  if (client) s->outs.push_back({Out::One, client, text_frame(dump({{"type", "ack"}, {"id", id}}))});
+  commit_meta(
+      client, id, s,
+      [doc = id_, stored](store::Store& st, std::string* why) { return st.set_document_settings(doc, stored, why); },
+      [self = shared_from_this(), up] {
+        std::lock_guard<std::mutex> lk(self->meta_mu_);
+        self->up_ = up;
+      },
+      std::move(done));
+}
+
+void DocHost::remove(Done done) {
+  check_gl_thread();
+  if (!stored_ || !ctx_.persistence) return done(std::nullopt);
+  removing = true;
+  // Queued from here, the removal comes after the appends of every operation applied before it
+  // (this thread queued them), and no operation is applied after it (removing).
+  ctx_.persistence->later([self = shared_from_this(), done = std::move(done)](store::Store& st) {
+    std::string why;
+    if (st.remove_document(self->id_, &why)) return done(std::nullopt);
+    std::fprintf(stderr, "chameleon serve: store: %s\n", why.c_str());
+    self->ctx_.persistence->write_failed(why.empty() ? "a deletion could not be stored" : why);
+    self->removing = false;
+    done(ServiceError{ErrorCode::unavailable, "the deletion could not be stored (" + why + "); the document is kept"});
+  });
+}
+
+void DocHost::finish_remove() {
   check_gl_thread();
   auto s = std::make_shared<Slot>();
   s->outs.push_back({Out::All, 0, text_frame(dump({{"type", "closed"}, {"reason", "deleted"}}))});
   s->outs.push_back({Out::CloseAll, 0, nullptr, 4410, "document deleted"});
   push_slot(s, {}, false);
   close();
-  // Queued from here, the removal comes after the appends of every operation applied before it
-  // (this thread queued them); queued from the caller's thread it could overtake them, and a
-  // late append would then fail and stop the server.
-  if (stored_ && ctx_.persistence)
-    ctx_.persistence->later([id = id_](store::Store& st) {
-      std::string why;
-      if (!st.remove_document(id, &why)) std::fprintf(stderr, "chameleon serve: store: %s\n", why.c_str());
-    });
 }
 
-void DocHost::move_away() {
+void DocHost::move_away(bool failed) {
   check_gl_thread();
   moved_away = true;
   // Not through the ordered slots: those after a fenced append wait on a commit that never comes.
-  outbox_.abandon(text_frame(dump({{"type", "closed"}, {"reason", "moved"}})), 4307, "document moved");
+  if (failed)
+    outbox_.abandon(text_frame(dump({{"type", "closed"}, {"reason", "unavailable"}})), 1013, "try again later");
+  else
+    outbox_.abandon(text_frame(dump({{"type", "closed"}, {"reason", "moved"}})), 4307, "document moved");
   close();
 }
 

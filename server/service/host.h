@@ -7,7 +7,9 @@
 #include <chrono>
 #include <cstdint>
 #include <memory>
+#include <functional>
 #include <mutex>
+#include <optional>
 #include <string>
 #include <thread>
 #include <unordered_map>
@@ -16,6 +18,7 @@
 #include <nlohmann/json.hpp>
 
 #include "document.h"
+#include "errors.h"
 #include "ops.h"
 #include "ops_json.h"
 #include "options.h"
@@ -27,6 +30,7 @@ namespace chameleon {
 struct ExportInput;
 namespace store {
 struct StoredDocument;
+class Store;
 }
 }  // namespace chameleon
 
@@ -39,7 +43,8 @@ struct HostContext {
   const HubOptions* options = nullptr;
   TaskQueue* encoders = nullptr;         // PNG encoding of patches
   Persistence* persistence = nullptr;    // null: memory only
-  std::thread::id gl_thread;             // where every Document call must run
+  std::thread::id gl_thread;             // where every Document call must run (its GL worker's)
+  int worker = 0;                        // which of the hub's GL workers that is
 };
 
 class DocHost : public std::enable_shared_from_this<DocHost> {
@@ -50,12 +55,11 @@ class DocHost : public std::enable_shared_from_this<DocHost> {
   const std::string& id() const { return id_; }
   void set_id(std::string id) { id_ = std::move(id); }  // before it is registered
   bool is_sample() const { return is_sample_; }
+  int worker() const { return ctx_.worker; }
   bool stored() const { return stored_; }
   std::string name() const;
-  void set_name(std::string name);
   // Document settings (stored; PROTOCOL.md §9.4): {"up": "y" | "z"}.
   nlohmann::json settings() const;
-  void set_up(const std::string& up);             // stores it (when stored)
   void load_settings(const std::string& json);    // as the store kept them (bad ones: defaults)
   const std::string& filename() const { return filename_; }
   uint32_t faces() const { return faces_; }
@@ -73,7 +77,8 @@ class DocHost : public std::enable_shared_from_this<DocHost> {
   // A client left (any thread): the gesture it was drawing ends at the host's next GL task.
   void note_client_left(uint32_t client);
 
-  std::atomic<bool> deleted{false};
+  // A deletion is being committed: operations are refused meanwhile (none may follow it).
+  std::atomic<bool> removing{false};
   // Shared store: the epoch this server holds the document under (PROTOCOL.md §9.10).
   uint64_t epoch() const { return epoch_.load(); }
   void set_epoch(uint64_t e) { epoch_.store(e); }
@@ -90,15 +95,24 @@ class DocHost : public std::enable_shared_from_this<DocHost> {
           std::chrono::steady_clock::time_point queued);
   void pick(uint32_t client, nlohmann::json id, const protocol::PickQuery& q);
   void hash(uint32_t client, nlohmann::json id);
-  void renamed(uint32_t client, nlohmann::json id, const std::string& name);
-  void settings_changed(uint32_t client, nlohmann::json id);
+  // A rename or a settings change (`client` 0: through the HTTP API): committed to the store
+  // first, then set, told to every client and acknowledged; `done` gets nullopt, or the error
+  // the requester is answered (the store takes no writes: nothing changed).
+  using Done = std::function<void(std::optional<ServiceError>)>;
+  void rename(uint32_t client, nlohmann::json id, std::string name, Done done);
+  void change_up(uint32_t client, nlohmann::json id, std::string up, Done done);
   // A gesture whose sender sends nothing for this long ends (PROTOCOL.md §4.1).
   static constexpr std::chrono::seconds kGestureIdle{5};
-  // Tells the clients, closes them (4410) and drops the document (and its stored copy).
-  void remove();
+  // Deletion, in two steps: remove() commits the stored copy's removal (operations are refused
+  // meanwhile) and calls `done` (on the store thread); the caller then runs finish_remove() on
+  // the GL worker: the clients are told, closed (4410), and the document dropped.
+  void remove(Done done);
+  void finish_remove();
   // Another server owns the document now: tells the clients "moved", closes them (4307) and
-  // drops the document here (its stored copy stays: the new owner has it).
-  void move_away();
+  // drops the document here (its stored copy stays: the new owner has it). `failed`: the store
+  // could not take this copy's last operation: "unavailable", 1013 (the clients reconnect to
+  // the document as last committed).
+  void move_away(bool failed = false);
   // The state an export needs, copied (entries by value, patches by shared pointer): the
   // callback gets an input that stays valid while it runs, off the GL thread.
   using ExportJob = std::function<void(const ExportInput&)>;
@@ -119,6 +133,9 @@ class DocHost : public std::enable_shared_from_this<DocHost> {
   void add_faces_out(Slot& s, Out::Kind kind, uint32_t client, std::string plain, std::vector<Encode>& encode,
                      size_t min_faces);
   void one(uint32_t client, const nlohmann::json& j);
+  // The slot of a metadata change: stored first when the document is (see rename()).
+  void commit_meta(uint32_t client, const nlohmann::json& id, std::shared_ptr<Slot> s,
+                   std::function<bool(store::Store&, std::string*)> write, std::function<void()> apply, Done done);
   void recount_live();
   void update_counters();
   void attach_history_memory();

@@ -10,6 +10,7 @@
 #include <thread>
 #include <unordered_map>
 
+#include "admission.h"
 #include "bulk.h"
 #include "host.h"
 #include "mesh_io.h"
@@ -27,9 +28,29 @@ using nlohmann::json;
 namespace fs = std::filesystem;
 
 nlohmann::json Limits::to_json() const {
-  return json{{"message_bytes", message_bytes},   {"stroke_points", stroke_points},
-              {"ops_per_second", ops_per_second}, {"queue_bytes", queue_bytes},
-              {"upload_bytes", upload_bytes},     {"presence_per_second", presence_per_second}};
+  return json{{"message_bytes", message_bytes},
+              {"stroke_points", stroke_points},
+              {"ops_per_second", ops_per_second},
+              {"queue_bytes", queue_bytes},
+              {"upload_bytes", upload_bytes},
+              {"presence_per_second", presence_per_second},
+              {"max_faces", max_faces},
+              {"max_vertices", max_vertices},
+              {"max_texture_pixels", max_texture_pixels},
+              {"max_coordinate", max_coordinate},
+              {"max_viewport_pixels", max_viewport_pixels},
+              {"max_brush_pixels", max_brush_pixels},
+              {"max_connections", max_connections},
+              {"max_documents", max_documents}};
+}
+
+LoadOptions Limits::load_options() const {
+  LoadOptions o;
+  o.max_faces = max_faces;
+  o.max_vertices = max_vertices;
+  o.max_texture_pixels = max_texture_pixels;
+  o.max_coordinate = max_coordinate;
+  return o;
 }
 
 nlohmann::json DocInfo::to_json() const {
@@ -51,16 +72,47 @@ std::string extension_of(const std::string& name) {
 
 using HostPtr = std::shared_ptr<DocHost>;
 
+// One GL worker: a thread, its EGL context (in its renderer) and the fair queue of the
+// documents assigned to it.
+struct GlWorker {
+  FairQueue queue;
+  std::thread thread;
+  std::unique_ptr<Renderer> renderer;  // made, used and destroyed on `thread` only
+  std::string name;
+  std::promise<void> finished;         // its queue is done (shutdown)
+};
+
 struct Hub::Impl {
-  TaskQueue gl;
-  std::thread gl_thread;
+  std::vector<std::unique_ptr<GlWorker>> workers;
+  std::promise<void> release_gate;  // set once every worker has finished: renderers go then
   TaskQueue encoders;  // PNG encoding of deltas and snapshots: the painting path
   std::vector<std::thread> encoder_threads;
   std::unique_ptr<BulkJobs> bulk;
   std::unique_ptr<Persistence> persistence;  // --data
-  std::unique_ptr<Renderer> renderer;        // GL thread only
-  std::string gl_name;
-  HostContext context;
+  HostContext context;  // the hub's part; context_for() adds a worker's
+
+  HostContext context_for(int w) const {
+    HostContext c = context;
+    c.worker = w;
+    c.gl_thread = workers[size_t(w)]->thread.get_id();
+    return c;
+  }
+  // Runs `f` on document `d`'s GL worker, in turn with the worker's other documents.
+  void push(const HostPtr& d, std::function<void()> f) { workers[size_t(d->worker())]->queue.push(d.get(), std::move(f)); }
+  bool on_gl_thread() const {
+    for (const auto& w : workers)
+      if (std::this_thread::get_id() == w->thread.get_id()) return true;
+    return false;
+  }
+  // The worker for a new document: the one holding the fewest now.
+  int pick_worker() {
+    std::vector<size_t> n(workers.size(), 0);
+    {
+      std::lock_guard<std::mutex> lk(docs_mu);
+      for (auto& [id, d] : docs) ++n[size_t(d->worker())];
+    }
+    return int(std::min_element(n.begin(), n.end()) - n.begin());
+  }
 
   std::mutex docs_mu;
   std::unordered_map<std::string, HostPtr> docs;
@@ -74,14 +126,19 @@ struct Hub::Impl {
   bool stopping = false;
 
   // GL thread: a host for a document rebuilt from the store; empty + *error when it cannot be.
-  HostPtr restored_host(const store::StoredDocument& sd, uint64_t epoch, std::string* error) {
-    auto r = store::restore_document(sd, *renderer);
+  HostPtr restored_host(int w, const store::StoredDocument& sd, uint64_t epoch, std::string* error) {
+    // A stored mesh was accepted under the limits of its day: today's may be lower, and the
+    // document must still open. Only the pipeline's own bounds (coordinates) stay.
+    LoadOptions stored_limits;
+    stored_limits.max_faces = stored_limits.max_vertices = size_t(1) << 28;
+    stored_limits.max_texture_pixels = uint64_t(1) << 30;
+    auto r = store::restore_document(sd, *workers[size_t(w)]->renderer, stored_limits);
     if (auto* e = std::get_if<std::string>(&r)) {
       *error = *e;
       return nullptr;
     }
     auto doc = std::move(std::get<std::unique_ptr<Document>>(r));
-    auto d = std::make_shared<DocHost>(context, sd.record.id, sd.record.name, sd.record.mesh_name, false);
+    auto d = std::make_shared<DocHost>(context_for(w), sd.record.id, sd.record.name, sd.record.mesh_name, false);
     d->load_settings(sd.record.settings);
     d->set_epoch(epoch);
     auto mesh = std::make_shared<const Mesh>(doc->base_mesh());  // refinements go as records
@@ -91,14 +148,25 @@ struct Hub::Impl {
     return d;
   }
 
-  // The document held here, or (shared store) taken over and loaded from the store now. Null
+  // Writes are refused while the store takes none (a full disk, PostgreSQL away).
+  std::optional<ServiceError> write_refusal() const {
+    if (!persistence || persistence->writable()) return std::nullopt;
+    return ServiceError{ErrorCode::unavailable,
+                        "the store takes no writes now (" + persistence->unwritable_reason() + "); try again shortly"};
+  }
+  void store_failed(const std::string& why) {
+    if (persistence) persistence->write_failed(why);
+  }
+
+  // The document held here, or taken over (shared store) or loaded again (after its copy here
+  // was dropped when the store failed) from the store now. Null
   // when there is no such document, or (with *failed set) when the store could not say.
   HostPtr find_or_load(const std::string& id, bool* failed = nullptr) {
     if (failed) *failed = false;
     if (HostPtr d = find(id)) return d;
-    if (!persistence || !persistence->shared() || id.empty() || id == "sample") return nullptr;
+    if (!persistence || id.empty() || id == "sample") return nullptr;
     // Loading waits on the store thread and then the GL thread: never from either of them.
-    if (std::this_thread::get_id() == gl_thread.get_id() || persistence->on_store_thread()) return nullptr;
+    if (on_gl_thread() || persistence->on_store_thread()) return nullptr;
     std::lock_guard<std::mutex> one(load_mu);
     if (HostPtr d = find(id)) return d;
     std::string why;
@@ -112,7 +180,8 @@ struct Hub::Impl {
     }
     std::promise<HostPtr> made;
     auto f = made.get_future();
-    gl.push([this, &got, &made, &why] { made.set_value(restored_host(got->doc, got->epoch, &why)); });
+    const int w = pick_worker();
+    workers[size_t(w)]->queue.push(&made, [this, w, &got, &made, &why] { made.set_value(restored_host(w, got->doc, got->epoch, &why)); });
     HostPtr d = f.get();
     if (!d) {
       std::fprintf(stderr, "chameleon serve: %s: %s\n", persistence->path().c_str(), why.c_str());
@@ -125,8 +194,10 @@ struct Hub::Impl {
   }
 
   // Another server took `id` over (its epoch is past `epoch`, or the document is gone): its
-  // clients here are told "moved" and the document leaves this server.
-  void moved(const std::string& id, uint64_t epoch) {
+  // clients here are told "moved" and the document leaves this server. With `failed`, an
+  // append of this copy could not be stored: its clients are told "unavailable" (1013) and the
+  // document is loaded again, from its last commit, when next asked for.
+  void moved(const std::string& id, uint64_t epoch, bool failed = false) {
     HostPtr d;
     {
       std::lock_guard<std::mutex> lk(docs_mu);
@@ -135,7 +206,7 @@ struct Hub::Impl {
       d = it->second;
       docs.erase(it);
     }
-    gl.push([d] { d->move_away(); });
+    push(d, [d, failed] { d->move_away(failed); });
   }
 
   // Every lease_check_ms: compares the epochs of the documents held here with the store's.
@@ -189,31 +260,45 @@ const std::string& Channel::doc_id() const { return doc_->id(); }
 void Channel::op(nlohmann::json id, Operation op) {
   // A gesture id is the sender's: the key is unique in the document (client << 32 | id).
   if (auto* s = std::get_if<StrokeOp>(&op); s && s->gesture) s->gesture = (uint64_t(client_) << 32) | (s->gesture & 0xffffffffu);
+  if (auto why = over_cost(op, hub_->options_.limits)) {
+    doc_->outbox().send_now(client_, protocol::text_frame(dump(protocol::error_json(id, "over_limit", *why))));
+    return;
+  }
   if (!doc_->try_queue_op()) {
     doc_->outbox().send_now(client_, protocol::text_frame(dump(protocol::error_json(
                                          id, "busy", "the document's operation queue is full; try again"))));
     return;
   }
-  hub_->impl_->gl.push([d = doc_, c = client_, u = user_, id = std::move(id), op = std::move(op),
+  hub_->impl_->push(doc_, [d = doc_, c = client_, u = user_, id = std::move(id), op = std::move(op),
                         t = std::chrono::steady_clock::now()]() mutable { d->op(c, u, std::move(id), std::move(op), t); });
 }
 
 void Channel::pick(nlohmann::json id, protocol::PickQuery q) {
-  hub_->impl_->gl.push([d = doc_, c = client_, id = std::move(id), q] { d->pick(c, id, q); });
+  if (auto why = over_cost(q.camera, hub_->options_.limits)) {
+    doc_->outbox().send_now(client_, protocol::text_frame(dump(protocol::error_json(id, "over_limit", *why))));
+    return;
+  }
+  hub_->impl_->push(doc_, [d = doc_, c = client_, id = std::move(id), q] { d->pick(c, id, q); });
 }
 
 void Channel::hash(nlohmann::json id) {
-  hub_->impl_->gl.push([d = doc_, c = client_, id = std::move(id)] { d->hash(c, id); });
+  hub_->impl_->push(doc_, [d = doc_, c = client_, id = std::move(id)] { d->hash(c, id); });
 }
 
 void Channel::rename(nlohmann::json id, std::string name) {
-  doc_->set_name(name);
-  hub_->impl_->gl.push([d = doc_, c = client_, id = std::move(id), name = std::move(name)] { d->renamed(c, id, name); });
+  if (doc_->is_sample()) {
+    doc_->outbox().send_now(client_, protocol::text_frame(dump(protocol::error_json(id, "forbidden", "the sample cannot be renamed"))));
+    return;
+  }
+  hub_->impl_->push(doc_, [d = doc_, c = client_, id = std::move(id), name = std::move(name)]() mutable {
+    d->rename(c, std::move(id), std::move(name), nullptr);
+  });
 }
 
 void Channel::set_up(nlohmann::json id, std::string up) {
-  doc_->set_up(up);
-  hub_->impl_->gl.push([d = doc_, c = client_, id = std::move(id)] { d->settings_changed(c, id); });
+  hub_->impl_->push(doc_, [d = doc_, c = client_, id = std::move(id), up = std::move(up)]() mutable {
+    d->change_up(c, std::move(id), std::move(up), nullptr);
+  });
 }
 
 void Channel::presence(nlohmann::json state) { doc_->outbox().presence(client_, state); }
@@ -238,25 +323,42 @@ std::unique_ptr<Hub> Hub::create(HubOptions options, RendererFactory make_render
   }
   std::unique_ptr<Hub> hub(new Hub(std::move(options)));
   Impl* impl = hub->impl_.get();
-  std::promise<std::string> started;
-  auto fut = started.get_future();
-  impl->gl_thread = std::thread([impl, &started, make_renderer] {
-    std::string why;
-    impl->renderer = make_renderer(&why);
-    if (impl->renderer) impl->gl_name = impl->renderer->name();
-    const bool ok = impl->renderer != nullptr;
-    started.set_value(ok ? std::string() : (why.empty() ? std::string("EGL failed") : why));
-    if (ok) impl->gl.run();
-  });
-  if (std::string why = fut.get(); !why.empty()) {
-    impl->gl_thread.join();
-    if (error) *error = "no OpenGL through EGL: " + why;
-    return nullptr;
+  // The GL workers, each making its renderer (EGL context) on its own thread.
+  std::shared_future<void> gate = impl->release_gate.get_future().share();
+  const int n_gl = std::max(1, hub->options_.gl_threads);
+  std::vector<std::future<std::string>> started;
+  for (int i = 0; i < n_gl; ++i) {
+    auto w = std::make_unique<GlWorker>();
+    GlWorker* wp = w.get();
+    auto ready = std::make_shared<std::promise<std::string>>();
+    started.push_back(ready->get_future());
+    wp->thread = std::thread([wp, ready, make_renderer, gate] {
+      std::string why;
+      wp->renderer = make_renderer(&why);
+      if (wp->renderer) wp->name = wp->renderer->name();
+      const bool ok = wp->renderer != nullptr;
+      ready->set_value(ok ? std::string() : (why.empty() ? std::string("EGL failed") : why));
+      if (ok) wp->queue.run();
+      wp->finished.set_value();
+      // Contexts share the EGL display: none is torn down while another worker still draws.
+      gate.wait();
+      static std::mutex one_at_a_time;
+      std::lock_guard<std::mutex> lk(one_at_a_time);
+      wp->renderer.reset();
+    });
+    impl->workers.push_back(std::move(w));
+  }
+  std::string gl_error;
+  for (auto& f : started)
+    if (std::string why = f.get(); !why.empty() && gl_error.empty()) gl_error = why;
+  if (!gl_error.empty()) {
+    if (error) *error = "no OpenGL through EGL: " + gl_error;
+    return nullptr;  // ~Hub stops the workers
   }
   for (int i = 0; i < std::max(1, hub->options_.workers); ++i)
     impl->encoder_threads.emplace_back([impl] { impl->encoders.run(); });
   impl->bulk = std::make_unique<BulkJobs>();
-  impl->context = HostContext{&hub->options_, &impl->encoders, nullptr, impl->gl_thread.get_id()};
+  impl->context = HostContext{&hub->options_, &impl->encoders, nullptr, {}, 0};
 
   // Reload the store: every document, rebuilt on the GL thread by replaying its deltas.
   if (!hub->options_.data_dir.empty()) {
@@ -271,6 +373,7 @@ std::unique_ptr<Hub> Hub::create(HubOptions options, RendererFactory make_render
       return nullptr;  // ~Hub stops the threads
     }
     impl->context.persistence = impl->persistence.get();
+    impl->persistence->on_failed([impl](const std::string& id, uint64_t epoch) { impl->moved(id, epoch, true); });
     if (impl->persistence->shared()) {
       // Nothing is loaded now: a document is taken over when it is first asked for.
       impl->persistence->on_fenced([impl](const std::string& id, uint64_t epoch) { impl->moved(id, epoch); });
@@ -283,22 +386,29 @@ std::unique_ptr<Hub> Hub::create(HubOptions options, RendererFactory make_render
       if (error) *error = "--data " + hub->options_.data_dir + ": " + why;
       return nullptr;
     }
-    std::promise<std::string> done;
-    auto restored = done.get_future();
-    impl->gl.push([impl, all = std::move(*all), &done]() mutable {
-      for (store::StoredDocument& sd : all) {
-        std::string e;
-        HostPtr d = impl->restored_host(sd, 1, &e);
-        // Never a silently missing document: the server does not start.
-        if (!d) return done.set_value(impl->persistence->path() + ": " + e);
-        std::lock_guard<std::mutex> lk(impl->docs_mu);
-        impl->docs[d->id()] = d;
-      }
-      done.set_value({});
-    });
-    if (std::string bad = restored.get(); !bad.empty()) {
+    // Restored on every worker at once, each document on the worker it will live on.
+    const size_t nw = impl->workers.size();
+    std::vector<std::vector<store::StoredDocument>> share(nw);
+    for (size_t i = 0; i < all->size(); ++i) share[i % nw].push_back(std::move((*all)[i]));
+    std::vector<std::promise<std::string>> done(nw);
+    for (size_t w = 0; w < nw; ++w)
+      impl->workers[w]->queue.push(nullptr, [impl, w, docs = std::move(share[w]), &done]() mutable {
+        for (store::StoredDocument& sd : docs) {
+          std::string e;
+          HostPtr d = impl->restored_host(int(w), sd, 1, &e);
+          // Never a silently missing document: the server does not start.
+          if (!d) return done[w].set_value(impl->persistence->path() + ": " + e);
+          std::lock_guard<std::mutex> lk(impl->docs_mu);
+          impl->docs[d->id()] = d;
+        }
+        done[w].set_value({});
+      });
+    std::string bad;
+    for (auto& p : done)
+      if (std::string b = p.get_future().get(); !b.empty() && bad.empty()) bad = b;
+    if (!bad.empty()) {
       if (error) *error = "--data " + hub->options_.data_dir + ": " + bad;
-      return nullptr;  // ~Hub destroys the documents restored so far on the GL thread
+      return nullptr;  // ~Hub destroys the documents restored so far on their workers
     }
   }
   return hub;
@@ -321,14 +431,13 @@ Hub::~Hub() {
     impl->docs.clear();
   }
   for (auto& d : docs) d->outbox().close_all(1001, "server shutting down");
-  if (impl->gl_thread.joinable()) {
-    impl->gl.push([impl, docs] {
-      for (auto& d : docs) d->close();
-      impl->renderer.reset();
-    });
-    impl->gl.stop();
-    impl->gl_thread.join();
-  }
+  for (auto& d : docs) impl->push(d, [d] { d->close(); });
+  for (auto& w : impl->workers) w->queue.stop();
+  for (auto& w : impl->workers)
+    if (w->thread.joinable()) w->finished.get_future().wait();
+  impl->release_gate.set_value();
+  for (auto& w : impl->workers)
+    if (w->thread.joinable()) w->thread.join();
   impl->persistence.reset();  // after the GL thread (it queues the appends): finishes them
   impl->encoders.stop();
   for (auto& t : impl->encoder_threads) t.join();
@@ -336,7 +445,11 @@ Hub::~Hub() {
   for (auto& d : docs) d->outbox().clear();  // breaks the peer <-> document cycle
 }
 
-std::string Hub::gl_renderer() const { return impl_->gl_name; }
+std::string Hub::gl_renderer() const {
+  const auto& w = impl_->workers;
+  if (w.empty()) return {};
+  return w.size() == 1 ? w[0]->name : w[0]->name + " x" + std::to_string(w.size());
+}
 
 std::string Hub::random_id() {
   std::random_device rd;
@@ -352,30 +465,42 @@ std::string Hub::random_id() {
 void Hub::create_document(std::string bytes, std::string filename, std::string name, std::string id, CreateDone done,
                           bool uv_seams) {
   Impl* impl = impl_.get();
+  if (auto busy = impl->write_refusal()) return done(*busy);
+  {
+    std::lock_guard<std::mutex> lk(impl->docs_mu);
+    if (impl->docs.size() >= options_.limits.max_documents)
+      return done(ServiceError{ErrorCode::unavailable, "the server holds " + std::to_string(impl->docs.size()) +
+                                                           " documents (its limit); try again later"});
+  }
   if (!impl->bulk->reserve())
     return done(ServiceError{ErrorCode::unavailable, "too many uploads and exports in progress; try again shortly"});
+  // Parsing, validation, Draco and the unwrap (the Document without its GL part) run on the
+  // bulk thread; the document's GL worker only hands its textures to GL.
   impl->bulk->run([this, impl, bytes = std::move(bytes), filename = std::move(filename), name = std::move(name),
                    id = std::move(id), done = std::move(done), uv_seams]() mutable {
-    auto parsed = parse_upload(bytes, filename);
+    auto parsed = parse_upload(bytes, filename, options_.limits.load_options());
     if (auto* e = std::get_if<ServiceError>(&parsed)) return done(*e);
     ParsedUpload& up = std::get<ParsedUpload>(parsed);
     const bool is_sample = id == "sample";
-    auto d = std::make_shared<DocHost>(impl->context, id.empty() ? random_id() : id, name.empty() ? filename : name,
-                                       filename, is_sample);
+    const int w = impl->pick_worker();
+    auto d = std::make_shared<DocHost>(impl->context_for(w), id.empty() ? random_id() : id,
+                                       name.empty() ? filename : name, filename, is_sample);
     d->set_mesh(std::make_shared<const Mesh>(up.mesh), up.draco);
     const bool persist = impl->persistence && !is_sample && id.empty();
-    impl->gl.push([this, impl, d, mesh = std::move(up.mesh), bytes = persist ? std::move(bytes) : std::string(),
-                   filename, persist, done = std::move(done), uv_seams]() mutable {
-      std::unique_ptr<Document> doc;
-      DocumentOptions dopt = options_.document;
-      dopt.topology.uv_seam_boundaries = uv_seams;
-      try {
-        doc = std::make_unique<Document>(std::move(mesh), dopt, *impl->renderer);
-      } catch (const std::exception& e) {
-        return done(ServiceError{ErrorCode::bad_mesh, filename + ": " + e.what()});
-      }
+    DocumentOptions dopt = options_.document;
+    dopt.topology.uv_seam_boundaries = uv_seams;
+    // Carried to the worker in a shared holder (a task must be copyable); the host owns it there.
+    auto doc = std::make_shared<std::unique_ptr<Document>>();
+    try {
+      *doc = std::make_unique<Document>(std::move(up.mesh), dopt, *impl->workers[size_t(w)]->renderer, Document::NoGl{});
+    } catch (const std::exception& e) {
+      return done(ServiceError{ErrorCode::bad_mesh, filename + ": " + e.what()});
+    }
+    impl->push(d, [this, impl, d, doc, dopt, bytes = persist ? std::move(bytes) : std::string(), filename, persist,
+                   done = std::move(done)]() mutable {
+      (*doc)->prepare_renderer();
       impl->add(d);
-      d->attach(std::move(doc), persist);
+      d->attach(std::move(*doc), persist);
       if (!persist) return done(*info(d->id()));
       store::DocumentRecord rec;
       rec.id = d->id();
@@ -393,12 +518,13 @@ void Hub::create_document(std::string bytes, std::string filename, std::string n
         std::string why;
         if (!st.create_document(rec, &why)) {
           std::fprintf(stderr, "chameleon serve: store: %s\n", why.c_str());
+          impl->store_failed(why);
           {
             std::lock_guard<std::mutex> lk(impl->docs_mu);
             impl->docs.erase(d->id());
           }
-          impl->gl.push([d] { d->close(); });
-          return done(ServiceError{ErrorCode::unavailable, "the document could not be stored"});
+          impl->push(d, [d] { d->close(); });
+          return done(ServiceError{ErrorCode::unavailable, "the document could not be stored: " + why});
         }
         done(*info(d->id()));
       });
@@ -432,28 +558,47 @@ std::optional<DocInfo> Hub::info(const std::string& id) {
   return i;
 }
 
-std::optional<DocInfo> Hub::rename(const std::string& id, std::string name) {
+void Hub::rename(const std::string& id, std::string name, RenameDone done) {
   HostPtr d = impl_->find_or_load(id);
-  if (!d) return std::nullopt;
-  d->set_name(name);
-  impl_->gl.push([d, name] { d->renamed(0, nullptr, name); });
-  return info(id);
+  if (!d) return done(ServiceError{ErrorCode::not_found, "no such document"});
+  if (d->is_sample()) return done(ServiceError{ErrorCode::forbidden, "the sample cannot be renamed"});
+  if (auto refused = impl_->write_refusal()) return done(*refused);
+  impl_->push(d, [this, d, name = std::move(name), done = std::move(done)]() mutable {
+    d->rename(0, nullptr, std::move(name), [this, d, done = std::move(done)](std::optional<ServiceError> e) {
+      if (e) return done(*e);
+      auto i = info(d->id());
+      if (!i) return done(ServiceError{ErrorCode::not_found, "no such document"});
+      done(*i);
+    });
+  });
+}
+
+void Hub::remove(const std::string& id, RemoveDone done) {
+  HostPtr d = impl_->find_or_load(id);  // a stored document not in memory is loaded to be removed
+  if (!d) return done(ServiceError{ErrorCode::not_found, "no such document"});
+  if (d->is_sample()) return done(ServiceError{ErrorCode::forbidden, "the sample cannot be deleted"});
+  if (auto refused = impl_->write_refusal()) return done(*refused);
+  Impl* impl = impl_.get();
+  impl->push(d, [impl, d, done = std::move(done)]() mutable {
+    if (!d->open()) return done(ServiceError{ErrorCode::not_found, "no such document"});
+    d->remove([impl, d, done = std::move(done)](std::optional<ServiceError> e) {
+      if (e) return done(e);
+      {
+        std::lock_guard<std::mutex> lk(impl->docs_mu);
+        auto it = impl->docs.find(d->id());
+        if (it != impl->docs.end() && it->second == d) impl->docs.erase(it);
+      }
+      impl->push(d, [d] { d->finish_remove(); });
+      done(std::nullopt);
+    });
+  });
 }
 
 std::optional<ServiceError> Hub::remove(const std::string& id) {
-  impl_->find_or_load(id);  // a shared store's document is taken over to be removed
-  HostPtr d;
-  {
-    std::lock_guard<std::mutex> lk(impl_->docs_mu);
-    auto it = impl_->docs.find(id);
-    if (it == impl_->docs.end()) return ServiceError{ErrorCode::not_found, "no such document"};
-    if (it->second->is_sample()) return ServiceError{ErrorCode::forbidden, "the sample cannot be deleted"};
-    d = it->second;
-    impl_->docs.erase(it);
-  }
-  d->deleted = true;
-  impl_->gl.push([d] { d->remove(); });
-  return std::nullopt;
+  std::promise<std::optional<ServiceError>> p;
+  auto f = p.get_future();
+  remove(id, [&p](std::optional<ServiceError> e) { p.set_value(std::move(e)); });
+  return f.get();
 }
 
 bool Hub::export_available() { return service::export_available(); }
@@ -466,7 +611,7 @@ void Hub::export_document(const std::string& id, const std::string& format, Expo
   if (!impl->bulk->reserve())
     return done(ServiceError{ErrorCode::unavailable, "too many uploads and exports in progress; try again shortly"});
   // Copy the state on the GL thread, pack and encode on the bulk thread so painting goes on.
-  impl->gl.push([impl, d, format, max_size, done = std::move(done)]() mutable {
+  impl->push(d, [impl, d, format, max_size, done = std::move(done)]() mutable {
     auto shared_done = std::make_shared<ExportDone>(std::move(done));
     auto job = d->export_copy([format, max_size, shared_done](const ExportInput& in) { (*shared_done)(export_package(in, format, max_size)); });
     if (!job) {
@@ -483,15 +628,12 @@ std::shared_ptr<Channel> Hub::join(const std::string& id, const std::string& use
   if (!d) return nullptr;
   const uint32_t user = d->user_for(user_token);
   const uint32_t client = d->outbox().add_client(std::move(peer), user);
-  impl_->gl.push([d, client, user] { d->join(client, user); });
+  impl_->push(d, [d, client, user] { d->join(client, user); });
   return std::shared_ptr<Channel>(new Channel(d, this, client, user));
 }
 
 void Hub::drain() {
-  std::promise<void> p;
-  auto f = p.get_future();
-  impl_->gl.push([&p] { p.set_value(); });
-  f.wait();
+  for (auto& w : impl_->workers) w->queue.wait_idle();
   std::vector<HostPtr> docs;
   {
     std::lock_guard<std::mutex> lk(impl_->docs_mu);

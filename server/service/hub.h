@@ -94,8 +94,16 @@ class Hub {
                                                                 std::string name = {});
 
   std::optional<DocInfo> info(const std::string& id);
-  std::optional<DocInfo> rename(const std::string& id, std::string name);
-  // nullopt: removed; else not_found or forbidden (the sample).
+  // Acknowledged means stored: `done` is called (on some service thread) once the new name is
+  // committed, with the document's info; or with not_found, forbidden (the sample), or
+  // unavailable (the store takes no writes: nothing changed).
+  using RenameDone = std::function<void(std::variant<DocInfo, ServiceError>)>;
+  void rename(const std::string& id, std::string name, RenameDone done);
+  // nullopt once the removal is committed (the document never comes back); else not_found,
+  // forbidden (the sample) or unavailable (nothing was removed).
+  using RemoveDone = std::function<void(std::optional<ServiceError>)>;
+  void remove(const std::string& id, RemoveDone done);
+  // The same, blocking (tests; never from a service thread).
   std::optional<ServiceError> remove(const std::string& id);
 
   // Export: format "glb" or "zip". Calls done with the bytes or an error (on some service thread).

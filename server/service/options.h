@@ -6,6 +6,7 @@
 #include <nlohmann/json.hpp>
 
 #include "document.h"
+#include "mesh_io.h"
 #include "ops_json.h"
 
 namespace chameleon::service {
@@ -18,6 +19,20 @@ struct Limits {
   size_t upload_bytes = 256u << 20;
   double presence_per_second = 20;
   size_t pending_ops_per_document = 512;  // GL queue depth per document, then "busy"
+  // What one uploaded file may cost (LoadOptions): refused with 413 past any of them.
+  size_t max_faces = LoadOptions{}.max_faces;
+  size_t max_vertices = LoadOptions{}.max_vertices;
+  uint64_t max_texture_pixels = LoadOptions{}.max_texture_pixels;
+  double max_coordinate = LoadOptions{}.max_coordinate;
+  // What one operation may cost, so that no operation holds a GL worker for long: the
+  // camera's pixels (every pass renders the whole viewport), and the brush's reach in screen
+  // pixels (2 x radius x the centre line's length + the end caps, clipped to the viewport).
+  uint64_t max_viewport_pixels = 3840u * 2160u;
+  uint64_t max_brush_pixels = 3840u * 2160u;
+  uint64_t uploads_in_flight_bytes = 512u << 20;  // upload bodies being received, all together
+  size_t max_connections = 1024;                  // open TCP connections, then 503
+  size_t max_documents = 1000;                    // documents held in memory, then 503
+  LoadOptions load_options() const;
   nlohmann::json to_json() const;
 };
 
@@ -25,6 +40,10 @@ struct HubOptions {
   Limits limits;
   DocumentOptions document;
   int workers = 2;       // PNG / Draco encoders
+  // GL workers: each a thread with an EGL context of its own; every document lives on one
+  // (chosen at load: the one holding fewest), so one document's work never waits for
+  // another's on a different worker, and documents sharing one take turns (FairQueue).
+  int gl_threads = 2;
   int png_level = 1;     // zlib level of streamed patches
   int faces_level = 6;   // zlib level of packed FACES (PROTOCOL.md §9.3); 0: FACES go plain
   std::string data_dir;  // empty: memory only; DIR: DIR/chameleon.db; postgres://...: shared (server/store)

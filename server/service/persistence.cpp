@@ -4,6 +4,7 @@
 #include <cstdlib>
 #include <filesystem>
 #include <future>
+#include <mutex>
 
 namespace chameleon::service {
 
@@ -21,8 +22,57 @@ std::unique_ptr<Persistence> Persistence::open(const std::string& location, cons
 }
 
 Persistence::~Persistence() {
+  {
+    std::lock_guard<std::mutex> lk(state_mu_);
+    stopping_ = true;
+  }
+  probe_cv_.notify_all();
+  if (probe_thread_.joinable()) probe_thread_.join();
   queue_.stop();
   if (thread_.joinable()) thread_.join();
+}
+
+std::string Persistence::unwritable_reason() const {
+  std::lock_guard<std::mutex> lk(state_mu_);
+  return reason_;
+}
+
+void Persistence::write_failed(const std::string& why) {
+  {
+    std::lock_guard<std::mutex> lk(state_mu_);
+    reason_ = why;
+    if (stopping_) return;
+    if (!writable_.exchange(false)) return;  // already probing
+    std::fprintf(stderr, "chameleon serve: store: %s; refusing writes until the store takes them again\n", why.c_str());
+  }
+  // The previous probe thread, if any, ended when the store became writable (it leaves its loop
+  // holding state_mu_, so it is past it now).
+  if (probe_thread_.joinable()) probe_thread_.join();
+  probe_thread_ = std::thread([this] { probe_until_writable(); });
+}
+
+// Every kProbeEvery, a probe write on the store thread (behind what is queued), until one works.
+void Persistence::probe_until_writable() {
+  std::unique_lock<std::mutex> lk(state_mu_);
+  while (!stopping_ && !writable_.load()) {
+    if (probe_cv_.wait_for(lk, kProbeEvery, [this] { return stopping_; })) return;
+    lk.unlock();
+    std::promise<std::string> p;
+    auto f = p.get_future();
+    queue_.push([this, &p] {
+      std::string why;
+      p.set_value(store_->probe_write(&why) ? std::string() : (why.empty() ? std::string("write failed") : why));
+    });
+    const std::string why = f.get();
+    lk.lock();
+    if (why.empty()) {
+      writable_.store(true);
+      reason_.clear();
+      std::fprintf(stderr, "chameleon serve: store: writable again\n");
+    } else {
+      reason_ = why;
+    }
+  }
 }
 
 std::optional<std::vector<store::StoredDocument>> Persistence::load_all(std::string* error) {
@@ -37,6 +87,8 @@ void Persistence::append(std::string doc_id, uint64_t epoch, std::shared_ptr<con
                          std::function<void()> committed, store::PngFor png) {
   queue_.push([this, doc_id = std::move(doc_id), epoch, delta = std::move(delta), committed = std::move(committed),
                png = std::move(png)] {
+    if (auto it = min_epoch_.find(doc_id); it != min_epoch_.end() && epoch < it->second)
+      return;  // a copy dropped after a failed append: what it did after that is not stored
     std::string why;
     const store::AppendResult r = store_->append(doc_id, epoch, *delta, &why, png);  // SQLite ignores the epoch
     if (r == store::AppendResult::fenced && fenced_) {
@@ -48,10 +100,14 @@ void Persistence::append(std::string doc_id, uint64_t epoch, std::shared_ptr<con
       return;
     }
     if (r != store::AppendResult::ok) {
-      std::fprintf(stderr, "chameleon serve: store: %s: seq %llu: %s; stopping (nothing that is not stored was sent)\n",
-                   doc_id.c_str(), static_cast<unsigned long long>(delta->seq), why.c_str());
-      std::fflush(stderr);
-      std::_Exit(70);
+      // Nothing of it was sent or acknowledged. The copy in memory is ahead of the store: it
+      // goes, and the document comes back from its last commit.
+      std::fprintf(stderr, "chameleon serve: store: %s: seq %llu not stored: %s\n", doc_id.c_str(),
+                   static_cast<unsigned long long>(delta->seq), why.c_str());
+      min_epoch_[doc_id] = std::max(min_epoch_[doc_id], epoch + 1);
+      write_failed(why.empty() ? "an operation could not be stored" : why);
+      if (failed_) failed_(doc_id, epoch);
+      return;
     }
     if (committed) committed();
   });
@@ -80,7 +136,10 @@ std::optional<Persistence::Acquired> Persistence::acquire(const std::string& doc
       if (error) *error = why;
       return done.set_value(std::nullopt);
     }
-    done.set_value(Acquired{*epoch, std::move(*sd)});
+    uint64_t e = *epoch;
+    if (auto it = min_epoch_.find(doc_id); it != min_epoch_.end()) e = std::max(e, it->second);
+    min_epoch_[doc_id] = e;
+    done.set_value(Acquired{e, std::move(*sd)});
   });
   return f.get();
 }

@@ -4,7 +4,12 @@
 // durable". Compaction runs here too, from a plan the GL thread made (store::plan_compaction),
 // so the GL thread never waits on the database.
 #pragma once
+#include <atomic>
+#include <chrono>
+#include <condition_variable>
 #include <functional>
+#include <mutex>
+#include <unordered_map>
 #include <memory>
 #include <optional>
 #include <string>
@@ -32,7 +37,22 @@ class Persistence {
   // Called (on the store thread) when an append of `doc_id` under `epoch` was fenced: another
   // server owns the document now. Without one a fenced append stops the process like a failure.
   void on_fenced(std::function<void(const std::string& doc_id, uint64_t epoch)> f) { fenced_ = std::move(f); }
+  // Called (on the store thread) when an append of `doc_id` under `epoch` failed (a full disk,
+  // a lost database): memory is ahead of the store, so the service drops that copy (its
+  // clients are told "unavailable") and loads the document again from what was committed.
+  // Later appends of the same copy are skipped, never committed out of order.
+  void on_failed(std::function<void(const std::string& doc_id, uint64_t epoch)> f) { failed_ = std::move(f); }
+
+  // Whether the store takes writes now. After a failed write it does not, until a probe write
+  // (every kProbeEvery) succeeds: meanwhile the service refuses every write with
+  // `unavailable` and this reason, and goes on serving what it holds.
+  bool writable() const { return writable_.load(); }
+  std::string unwritable_reason() const;
+  // A write failed with `why` (any thread): writes are refused until the store takes one again.
+  void write_failed(const std::string& why);
+  static constexpr std::chrono::milliseconds kProbeEvery{1000};
   // Takes the document over and loads it (blocks the caller; behind every write queued so far).
+  // The epoch is past that of any copy whose append failed.
   struct Acquired {
     uint64_t epoch = 0;
     store::StoredDocument doc;
@@ -45,8 +65,8 @@ class Persistence {
   // Queued behind everything queued so far; runs on the store thread.
   void later(std::function<void(store::Store&)> f);
   // The delta and its new patches in one transaction, then `committed` (on the store thread).
-  // An append that fails stops the process: memory would be ahead of the database, and the
-  // operation was neither sent nor acknowledged; a restart comes back at the last commit.
+  // An append that fails is neither sent nor acknowledged: on_failed, and writes are refused
+  // until the store takes them again (writable()).
   // `epoch`: the owner's (0 in a store that is not shared).
   // `png` makes the new patches' PNGs (the ones the wire streams), else the store encodes.
   void append(std::string doc_id, uint64_t epoch, std::shared_ptr<const Delta> delta, std::function<void()> committed,
@@ -62,9 +82,19 @@ class Persistence {
  private:
   Persistence() = default;
   std::unique_ptr<store::Store> store_;
-  std::function<void(const std::string&, uint64_t)> fenced_;
+  std::function<void(const std::string&, uint64_t)> fenced_, failed_;
   TaskQueue queue_;
   std::thread thread_;
+  std::atomic<bool> writable_{true};
+  mutable std::mutex state_mu_;  // reason_, stopping_
+  std::string reason_;
+  bool stopping_ = false;
+  std::condition_variable probe_cv_;
+  std::thread probe_thread_;
+  // Store thread only: the oldest epoch of each document whose appends may still be committed
+  // (a failed append's copy and everything it queued after it are older).
+  std::unordered_map<std::string, uint64_t> min_epoch_;
+  void probe_until_writable();
 };
 
 }  // namespace chameleon::service

@@ -183,6 +183,17 @@ class PgStore final : public Store {
 
   bool shared() const override { return true; }
 
+  bool probe_write(std::string* error) override {
+    std::lock_guard lock(mu_);
+    // A transaction that writes and is rolled back: PostgreSQL is reachable and takes writes.
+    if (simple("BEGIN; CREATE TEMP TABLE IF NOT EXISTS write_probe (b BYTEA); INSERT INTO write_probe VALUES "
+               "('x'); ROLLBACK",
+               error))
+      return true;
+    simple("ROLLBACK", nullptr);
+    return false;
+  }
+
   bool create_document(const DocumentRecord& r, std::string* error) override {
     std::lock_guard lock(mu_);
     return command("INSERT INTO documents(id, name, mesh_name, mesh_format, mesh, options, created, settings, owner) "

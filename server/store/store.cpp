@@ -405,6 +405,7 @@ class SqliteStore final : public Store {
   std::optional<CompactStats> compact(const std::string& doc_id, const CompactionPlan& plan, std::string* error) override;
   StoreStats stats(std::string* error) override;
   bool checkpoint(std::string* error) override;
+  bool probe_write(std::string* error) override;
 
  private:
   SqliteStore() = default;
@@ -1051,6 +1052,17 @@ StoreStats SqliteStore::stats(std::string* error) {
   s.deltas = uint64_t(one("SELECT count(*) FROM deltas"));
   s.delta_bytes = uint64_t(one("SELECT coalesce(sum(length(faces) + length(new_patches) + length(boundaries) + 40), 0) FROM deltas"));
   return s;
+}
+
+bool SqliteStore::probe_write(std::string* error) {
+  std::lock_guard lock(mu_);
+  // 64 KiB, so that a disk with a few pages free does not pass for one with room for a stroke.
+  if (exec("BEGIN IMMEDIATE; CREATE TABLE IF NOT EXISTS write_probe (b BLOB);"
+           "INSERT INTO write_probe VALUES (zeroblob(65536)); DELETE FROM write_probe; COMMIT;",
+           error))
+    return true;
+  exec("ROLLBACK", nullptr);
+  return false;
 }
 
 bool SqliteStore::checkpoint(std::string* error) {

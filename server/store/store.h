@@ -208,6 +208,9 @@ class Store {
   virtual StoreStats stats(std::string* error = nullptr) = 0;
   // SQLite: moves the WAL into the database file (PRAGMA wal_checkpoint(TRUNCATE)).
   virtual bool checkpoint(std::string* /*error*/ = nullptr) { return true; }
+  // A small real write (and its removal) in one transaction: whether the store takes writes
+  // now (after a full disk or a lost database connection). Changes nothing that is stored.
+  virtual bool probe_write(std::string* error = nullptr) = 0;
 
  protected:
   Store() = default;
