@@ -86,7 +86,7 @@ run_server
 wait_http $port || { docker logs chameleon-smoke; exit 1; }
 say "serving: $(docker logs chameleon-smoke 2>&1 | head -1)"
 node tests/node/snapshot_client.mjs $port "$mesh_dir/bunny-npm-lowres.obj"
-id=$(curl -sf -X POST --data-binary @"$mesh_dir/bunny-npm-lowres.obj" "http://127.0.0.1:$port/api/documents?name=bunny.obj" |
+id=$(curl -sf -X POST -H "Content-Type: application/octet-stream" --data-binary @"$mesh_dir/bunny-npm-lowres.obj" "http://127.0.0.1:$port/api/documents?name=bunny.obj" |
   sed -n 's/.*"id":"\([0-9a-f]*\)".*/\1/p')
 [ -n "$id" ] || { echo "upload failed"; exit 1; }
 node tests/node/snapshot_client.mjs $port "$mesh_dir/bunny-npm-lowres.obj" "$id"   # paints: a dunk, its undo
@@ -105,7 +105,7 @@ t=$(date +%s)
 docker-compose -f docker/cluster/compose.yml up -d --build > "$state/compose.log" 2>&1 || { tail -30 "$state/compose.log"; exit 1; }
 wait_http 8090 || { docker-compose -f docker/cluster/compose.yml logs | tail -40; exit 1; }
 for _ in $(seq 1 60); do
-  id=$(curl -sf -X POST --data-binary @"$mesh_dir/bunny-npm-lowres.obj" "http://127.0.0.1:8090/api/documents?name=bunny.obj" |
+  id=$(curl -sf -X POST -H "Content-Type: application/octet-stream" --data-binary @"$mesh_dir/bunny-npm-lowres.obj" "http://127.0.0.1:8090/api/documents?name=bunny.obj" |
     sed -n 's/.*"id":"\([0-9a-f]*\)".*/\1/p') && [ -n "$id" ] && break
   sleep 1
 done

@@ -90,6 +90,7 @@ struct Nginx {
     c << "  }\n  server {\n    listen 127.0.0.1:" << port << ";\n    location / {\n"
          "      proxy_pass http://chameleon;\n      proxy_http_version 1.1;\n"
          "      proxy_set_header Upgrade $http_upgrade;\n      proxy_set_header Connection $connection_upgrade;\n"
+         "      proxy_set_header Host $host;\n"
          "      proxy_read_timeout 3600s;\n      proxy_buffering off;\n"
          "      proxy_next_upstream error timeout;\n    }\n  }\n}\n";
     std::ofstream(dir / "nginx.conf") << c.str();

@@ -8,6 +8,7 @@
 #include <chrono>
 #include <csignal>
 #include <cstdio>
+#include <cstring>
 #include <filesystem>
 #include <fstream>
 #include <map>
@@ -18,6 +19,7 @@
 #include <vector>
 
 #include <sqlite3.h>
+#include <sys/resource.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -357,4 +359,143 @@ TEST(StoreCrash, CorruptOrTruncatedDatabaseStopsTheServerWithTheReason) {
   // Empty.
   { std::ofstream f(db, std::ios::binary | std::ios::trunc); }
   refused("empty", "empty");
+}
+
+namespace {
+std::string upload(uint16_t port, const std::string& name) {
+  std::string err;
+  auto up = http_request("127.0.0.1", port, "POST", "/api/documents?name=" + name, slurp(kBunny), {}, &err);
+  EXPECT_TRUE(up) << err;
+  if (!up || up->status != 201) return {};
+  return json::parse(up->body)["id"];
+}
+int status_of(uint16_t port, const std::string& method, const std::string& target, const std::string& body = {}) {
+  std::string err;
+  auto r = http_request("127.0.0.1", port, method, target, body, {}, &err);
+  return r ? r->status : 0;
+}
+}  // namespace
+
+// Acknowledged means stored, for what is no operation too (PROTOCOL.md §9.1): a SIGKILL right
+// after the answer to a rename, a settings change or a deletion keeps what was answered.
+TEST(StoreCrash, RenamesSettingsAndDeletionsAnsweredBeforeAKillAreKept) {
+  if (!fs::exists(kBin)) GTEST_SKIP() << kBin << " not built";
+  TempDir tmp("chameleon-crash-");
+  const fs::path data = tmp.path / "data", web = tmp.path / "web", log = tmp.path / "serve.log";
+  with_web(tmp);
+  Server srv = start(data, web, log);
+  ASSERT_NE(srv.port, 0) << slurp(log);
+  std::vector<std::string> docs;
+  for (int i = 0; i < 4; ++i) docs.push_back(upload(srv.port, "bunny.obj"));
+  for (const auto& d : docs) ASSERT_FALSE(d.empty());
+  for (int round = 0; round < 4; ++round) {
+    const std::string& doc = docs[size_t(round)];
+    const std::string name = "round " + std::to_string(round);
+    if (round % 2 == 0) {
+      // A rename, then at once a deletion of the next round's neighbour... the kill follows the
+      // last answer immediately.
+      ASSERT_EQ(status_of(srv.port, "PATCH", "/api/documents/" + doc, json{{"name", name}}.dump()), 200);
+    } else {
+      // A settings change over the session, then a deletion over HTTP.
+      Copy copy;
+      auto ws = join(srv.port, doc, "", copy);
+      ASSERT_TRUE(ws);
+      json r = request(*ws, copy, {{"type", "settings"}, {"up", "z"}}, 1);
+      ASSERT_EQ(r.value("type", ""), "ack") << r.dump();
+      ASSERT_EQ(status_of(srv.port, "DELETE", "/api/documents/" + doc), 204);
+    }
+    ASSERT_EQ(::kill(srv.pid, SIGKILL), 0);
+    EXPECT_EQ(wait_exit(srv.pid), 128 + SIGKILL);
+    srv = start(data, web, log);
+    ASSERT_NE(srv.port, 0) << slurp(log);
+    std::string err;
+    auto info = http_request("127.0.0.1", srv.port, "GET", "/api/documents/" + doc, {}, {}, &err);
+    ASSERT_TRUE(info) << err;
+    if (round % 2 == 0) {
+      ASSERT_EQ(info->status, 200);
+      EXPECT_EQ(json::parse(info->body).value("name", ""), name) << "an answered rename came back undone";
+    } else {
+      EXPECT_EQ(info->status, 404) << "a document answered as deleted came back";
+    }
+  }
+  ::kill(srv.pid, SIGTERM);
+  EXPECT_EQ(wait_exit(srv.pid), 0) << slurp(log);
+}
+
+// A full disk (here: a file-size limit of one byte on the running server) is a refusal, not a
+// crash loop: the operation that could not be stored is not acknowledged, its document comes
+// back as last committed, every later write gets "unavailable" while reads go on, and once the
+// disk takes writes again the server resumes by itself, having lost nothing it acknowledged.
+TEST(StoreCrash, AFullDiskRefusesWritesKeepsServingAndResumesByItself) {
+  if (!fs::exists(kBin)) GTEST_SKIP() << kBin << " not built";
+  TempDir tmp("chameleon-crash-");
+  const fs::path data = tmp.path / "data", web = tmp.path / "web", log = tmp.path / "serve.log";
+  with_web(tmp);
+  auto lr = load_mesh_file(kBunny);
+  ASSERT_TRUE(std::holds_alternative<Mesh>(lr));
+  const Camera cam = *preset_view("front", mesh_bounds(std::get<Mesh>(lr)), 640, 480);
+  auto stroke = [&](float y) {
+    StrokeOp s;
+    s.camera = cam;
+    for (int k = 0; k < 12; ++k) s.points.push_back({250.0f + 12.0f * float(k), y});
+    s.radius = 6;
+    s.color = {200, 30, 30, 255};
+    return json{{"type", "op"}, {"op", protocol::encode_operation(s)}};
+  };
+  Server srv = start(data, web, log);
+  ASSERT_NE(srv.port, 0) << slurp(log);
+  const std::string doc = upload(srv.port, "bunny.obj");
+  ASSERT_FALSE(doc.empty());
+  Copy copy;
+  auto ws = join(srv.port, doc, "painter", copy);
+  ASSERT_TRUE(ws);
+  for (int i = 0; i < 3; ++i) ASSERT_EQ(request(*ws, copy, stroke(220.0f + 10.0f * float(i)), 10 + i).value("type", ""), "ack");
+  const std::string committed = request(*ws, copy, {{"type", "hash"}}, 20).value("hash", "");
+
+  // The disk fills.
+  // Only the soft limit moves (raising a hard one needs a capability a container may not give).
+  rlimit was{};
+  ASSERT_EQ(::prlimit(srv.pid, RLIMIT_FSIZE, nullptr, &was), 0) << std::strerror(errno);
+  rlimit one{1, was.rlim_max};
+  ASSERT_EQ(::prlimit(srv.pid, RLIMIT_FSIZE, &one, nullptr), 0) << std::strerror(errno);
+  // The next stroke cannot be stored: no ack; the connection is closed with 1013.
+  json r = request(*ws, copy, stroke(270.0f), 30, 20s);
+  EXPECT_TRUE(r.is_null() || r.value("type", "") != "ack") << r.dump();
+  EXPECT_EQ(ws->close_code(), 1013);
+  // Reconnecting shows the document as committed; writes are refused with the reason, reads work.
+  Copy again;
+  ws = join(srv.port, doc, "painter", again);
+  ASSERT_TRUE(ws);
+  EXPECT_EQ(request(*ws, again, {{"type", "hash"}}, 40).value("hash", ""), committed);
+  json refused = request(*ws, again, stroke(280.0f), 41);
+  EXPECT_EQ(refused.value("code", ""), "unavailable") << refused.dump();
+  EXPECT_EQ(status_of(srv.port, "POST", "/api/documents?name=bunny.obj", slurp(kBunny)), 503);
+  EXPECT_EQ(status_of(srv.port, "PATCH", "/api/documents/" + doc, R"({"name":"x"})"), 503);
+  EXPECT_EQ(status_of(srv.port, "DELETE", "/api/documents/" + doc), 503);
+  EXPECT_EQ(status_of(srv.port, "GET", "/api/documents/" + doc), 200);
+  EXPECT_EQ(::kill(srv.pid, 0), 0) << "the server stopped";
+
+  // Space again: within a few probe intervals the same request is acknowledged.
+  ASSERT_EQ(::prlimit(srv.pid, RLIMIT_FSIZE, &was, nullptr), 0) << std::strerror(errno);
+  bool acked = false;
+  for (int i = 0; i < 40 && !acked; ++i) {
+    json a = request(*ws, again, stroke(280.0f), 50 + i);
+    acked = a.value("type", "") == "ack";
+    if (!acked) std::this_thread::sleep_for(250ms);
+  }
+  EXPECT_TRUE(acked) << slurp(log);
+  const std::string after = request(*ws, again, {{"type", "hash"}}, 100).value("hash", "");
+  ws.reset();
+  // Nothing acknowledged was lost: a restart shows exactly that.
+  ::kill(srv.pid, SIGTERM);
+  EXPECT_EQ(wait_exit(srv.pid), 0) << slurp(log);
+  srv = start(data, web, log);
+  ASSERT_NE(srv.port, 0) << slurp(log);
+  Copy restarted;
+  ws = join(srv.port, doc, "", restarted);
+  ASSERT_TRUE(ws);
+  EXPECT_EQ(request(*ws, restarted, {{"type", "hash"}}, 1).value("hash", ""), after);
+  ws.reset();
+  ::kill(srv.pid, SIGTERM);
+  EXPECT_EQ(wait_exit(srv.pid), 0) << slurp(log);
 }

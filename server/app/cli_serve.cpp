@@ -103,6 +103,8 @@ int serve_main(int argc, char** argv) {
   // Sockets never raise SIGPIPE (Asio sends with MSG_NOSIGNAL), but a closed stdout would: a
   // server must not die for printing "stopped" into a pipe nobody reads.
   std::signal(SIGPIPE, SIG_IGN);
+  // A file-size limit reached is a failed write (EFBIG), refused like a full disk, not a kill.
+  std::signal(SIGXFSZ, SIG_IGN);
   net::ServerOptions o;
   o.renderer = EglRenderer::factory();
   o.hub.gl_threads = int(std::clamp(std::thread::hardware_concurrency(), 1u, 16u));
