@@ -404,13 +404,14 @@ TEST(Service, AJoinWhilePostgresIsDownIsUnavailableNotUnknown) {
   auto made = a->create_document_from_file(mesh_path("spot/spot_triangulated.obj"));
   ASSERT_TRUE(std::holds_alternative<DocInfo>(made));
   const std::string id = std::get<DocInfo>(made).id;
-  bool unavailable = false;
+  std::optional<ServiceError> unavailable;
   EXPECT_FALSE(b->join("0123456789abcdef0123456789abcdef", "", std::make_shared<FakePeer>(), &unavailable));
   EXPECT_FALSE(unavailable) << "a document that is not in the store is unknown";
 
   ASSERT_TRUE(pg.stop());
   EXPECT_FALSE(b->join(id, "bob", std::make_shared<FakePeer>(), &unavailable));
-  EXPECT_TRUE(unavailable);
+  ASSERT_TRUE(unavailable);
+  EXPECT_EQ(unavailable->code, ErrorCode::unavailable);
   ASSERT_TRUE(pg.start());
   auto peer = std::make_shared<FakePeer>();
   auto ch = b->join(id, "bob", peer, &unavailable);
@@ -419,4 +420,90 @@ TEST(Service, AJoinWhilePostgresIsDownIsUnavailableNotUnknown) {
   b->drain();
   ASSERT_EQ(peer->of_type("welcome").size(), 1u);
   EXPECT_EQ(peer->of_type("welcome")[0].value("server", ""), "b");
+}
+
+// Memory (PROTOCOL.md §9.8): stored documents load when first opened and leave memory when
+// nobody has had them open for a while; what comes back is exactly what left.
+TEST(Service, StoredDocumentsLoadWhenOpenedAndLeaveMemoryWhenIdle) {
+  TempDir tmp("chameleon-idle-");
+  HubOptions o;
+  o.data_dir = tmp.path.string();
+  o.idle_unload_ms = 300;
+  std::string err;
+  std::string id, painted;
+  const Camera cam = look_at_camera({0, 0.3f, 3.0f}, {0, 0.3f, 0}, {0, 1, 0}, 35.0f, 640, 480, 0.1f, 100.0f);
+  {
+    auto hub = Hub::create(o, EglRenderer::factory(), &err);
+    ASSERT_TRUE(hub) << err;
+    auto made = hub->create_document_from_file(mesh_path("spot/spot_triangulated.obj"));
+    ASSERT_TRUE(std::holds_alternative<DocInfo>(made));
+    id = std::get<DocInfo>(made).id;
+    auto peer = std::make_shared<FakePeer>();
+    auto ch = hub->join(id, "u", peer);
+    ASSERT_TRUE(ch);
+    ch->op(1, stroke(cam, line_points({260, 200}, {380, 260}, 12), 8, kRed));
+    ch->hash("h");
+    hub->drain();
+    ASSERT_EQ(peer->of_type("ack").size(), 1u);
+    painted = peer->of_type("hash").at(0)["hash"];
+    // While someone is in it, it stays.
+    std::this_thread::sleep_for(std::chrono::milliseconds(1200));
+    EXPECT_EQ(hub->documents_in_memory(), 1u);
+    ch.reset();  // leaves
+    bool gone = false;
+    for (int i = 0; i < 60 && !gone; ++i) {
+      std::this_thread::sleep_for(std::chrono::milliseconds(100));
+      gone = hub->documents_in_memory() == 0;
+    }
+    EXPECT_TRUE(gone) << "an idle stored document stayed in memory";
+    // Opened again: loaded from the store, the same pixels.
+    auto again = std::make_shared<FakePeer>();
+    auto ch2 = hub->join(id, "u", again);
+    ASSERT_TRUE(ch2);
+    ch2->hash("h");
+    hub->drain();
+    EXPECT_EQ(again->of_type("hash").at(0)["hash"], painted);
+    EXPECT_EQ(hub->documents_in_memory(), 1u);
+  }
+  // A restart loads nothing until asked.
+  auto hub = Hub::create(o, EglRenderer::factory(), &err);
+  ASSERT_TRUE(hub) << err;
+  EXPECT_EQ(hub->documents_in_memory(), 0u);
+  ASSERT_TRUE(hub->info(id).has_value());
+  EXPECT_EQ(hub->documents_in_memory(), 1u);
+}
+
+TEST(Service, PastTheMemoryBudgetIdleDocumentsLeaveThenNewWorkIsRefused) {
+  TempDir tmp("chameleon-budget-");
+  HubOptions o;
+  o.data_dir = tmp.path.string();
+  o.idle_unload_ms = 3600'000;  // only the budget unloads here
+  o.memory_bytes = size_t(5) << 19;  // 2.5 MiB; the low-res bunny: 3674 faces x 400 B, 1.5 MB: one fits
+  std::string err;
+  auto hub = Hub::create(o, EglRenderer::factory(), &err);
+  ASSERT_TRUE(hub) << err;
+  const std::string mesh = mesh_path("bunny-npm-lowres.obj");
+  auto a = hub->create_document_from_file(mesh);
+  ASSERT_TRUE(std::holds_alternative<DocInfo>(a)) << std::get<ServiceError>(a).reason;
+  // A second one fits once the first, idle, has left memory.
+  auto b = hub->create_document_from_file(mesh);
+  ASSERT_TRUE(std::holds_alternative<DocInfo>(b)) << std::get<ServiceError>(b).reason;
+  hub->drain();
+  EXPECT_EQ(hub->documents_in_memory(), 1u);
+  // With the one in memory held open, nothing can leave: the next upload is refused, clearly.
+  auto peer = std::make_shared<FakePeer>();
+  auto ch = hub->join(std::get<DocInfo>(b).id, "", peer);
+  ASSERT_TRUE(ch);
+  auto c = hub->create_document_from_file(mesh);
+  ASSERT_TRUE(std::holds_alternative<ServiceError>(c));
+  EXPECT_EQ(std::get<ServiceError>(c).code, ErrorCode::unavailable);
+  EXPECT_NE(std::get<ServiceError>(c).reason.find("memory budget"), std::string::npos) << std::get<ServiceError>(c).reason;
+  // And so is loading the one that left (its open would not fit either).
+  std::optional<ServiceError> why;
+  EXPECT_FALSE(hub->info(std::get<DocInfo>(a).id, &why));
+  ASSERT_TRUE(why);
+  EXPECT_EQ(why->code, ErrorCode::unavailable);
+  // Once the open one is closed, the other opens again.
+  ch.reset();
+  EXPECT_TRUE(hub->info(std::get<DocInfo>(a).id).has_value());
 }

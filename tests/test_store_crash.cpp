@@ -54,10 +54,11 @@ using Server = chameleon::test::ServeProcess;
 
 // `chameleon serve --data DATA` (collecting every 40 operations, so that restarts also read
 // compacted logs); stderr goes to `log`.
-Server start(const fs::path& data, const fs::path& web, const fs::path& log) {
-  return chameleon::test::start_serve(kBin, {"--data", data.string(), "--web", web.string(), "--ops-per-second", "1000",
-                                             "--collect-every", "40"},
-                                      log.string());
+Server start(const fs::path& data, const fs::path& web, const fs::path& log, std::vector<std::string> extra = {}) {
+  std::vector<std::string> args = {"--data", data.string(), "--web", web.string(), "--ops-per-second", "1000",
+                                   "--collect-every", "40"};
+  args.insert(args.end(), extra.begin(), extra.end());
+  return chameleon::test::start_serve(kBin, args, log.string());
 }
 
 std::string slurp(const fs::path& p) {
@@ -288,6 +289,7 @@ TEST(StoreCrash, CorruptOrTruncatedDatabaseStopsTheServerWithTheReason) {
   const fs::path data = tmp.path / "data", web = tmp.path / "web";
   with_web(tmp);
   // A real database with a document in it.
+  std::string doc_id;
   {
     Server srv = start(data, web, tmp.path / "ok.log");
     ASSERT_NE(srv.port, 0) << slurp(tmp.path / "ok.log");
@@ -303,7 +305,8 @@ TEST(StoreCrash, CorruptOrTruncatedDatabaseStopsTheServerWithTheReason) {
     st.radius = 10;
     st.color = {255, 0, 0, 255};
     Copy copy;
-    auto ws = join(srv.port, json::parse(up->body)["id"], "", copy);
+    doc_id = json::parse(up->body)["id"];
+    auto ws = join(srv.port, doc_id, "", copy);
     ASSERT_TRUE(ws);
     json r = request(*ws, copy, {{"type", "op"}, {"op", protocol::encode_operation(st)}}, 1);
     ASSERT_EQ(r.value("type", ""), "ack") << r.dump();
@@ -317,7 +320,7 @@ TEST(StoreCrash, CorruptOrTruncatedDatabaseStopsTheServerWithTheReason) {
   ASSERT_GT(good.size(), 4096u);
   auto refused = [&](const std::string& what, const std::string& expect) {
     const fs::path log = tmp.path / (what + ".log");
-    Server srv = start(data, web, log);
+    Server srv = start(data, web, log, {"--check-at-start"});
     EXPECT_EQ(srv.port, 0) << what << ": the server started on a bad database";
     const int rc = wait_exit(srv.pid);
     const std::string msg = slurp(log);
@@ -338,11 +341,30 @@ TEST(StoreCrash, CorruptOrTruncatedDatabaseStopsTheServerWithTheReason) {
     fs::remove(data / "chameleon.db-shm");
   };
   // A sound database whose document cannot be rebuilt: a patch in use is gone, or a delta.
+  // With --check-at-start the server does not start; by default it starts (loading documents
+  // when first opened) and refuses that document, with the reason, while serving the others.
+  auto refused_when_opened = [&](const std::string& what, const std::string& expect) {
+    const fs::path log = tmp.path / (what + "-lazy.log");
+    Server srv = start(data, web, log);
+    ASSERT_NE(srv.port, 0) << what << ": " << slurp(log);
+    std::string err;
+    auto r = http_request("127.0.0.1", srv.port, "GET", "/api/documents/" + doc_id, {}, {}, &err);
+    ASSERT_TRUE(r) << err;
+    EXPECT_EQ(r->status, 500) << what << ": " << r->body;
+    EXPECT_NE(r->body.find(expect), std::string::npos) << what << ": " << r->body;
+    auto other = http_request("127.0.0.1", srv.port, "POST", "/api/documents?name=bunny.obj", slurp(kBunny), {}, &err);
+    ASSERT_TRUE(other) << err;
+    EXPECT_EQ(other->status, 201) << other->body;
+    ::kill(srv.pid, SIGTERM);
+    EXPECT_EQ(wait_exit(srv.pid), 0);
+  };
   edit("DELETE FROM patches");
   refused("lost-patch", "still on a face");
+  refused_when_opened("lost-patch", "still on a face");
   put_back();
   edit("DELETE FROM deltas WHERE seq = 1");
   refused("lost-delta", "deltas lost");
+  refused_when_opened("lost-delta", "deltas lost");
   put_back();
   // Truncated to half.
   fs::remove(data / "chameleon.db-wal");

@@ -29,8 +29,9 @@ Options:
   --host ADDR        address to listen on (default 127.0.0.1)
   --port N           TCP port (default 8080; 0 picks a free one)
   --data DIR         keep documents in DIR/chameleon.db (SQLite: mesh, name, patches, operation
-                     log, user tokens) and restore them at start; a damaged database stops the
-                     server with the reason (exit 1)
+                     log, user tokens); each is loaded when first opened. A damaged database file
+                     stops the server with the reason (exit 1); a damaged document is refused
+                     with the reason when opened (see --check-at-start)
   --data postgres://USER@HOST:PORT/DB
                      share documents with other servers (PROTOCOL.md section 9.10): rows in
                      PostgreSQL, patch PNGs in --blobs; a document is loaded when first asked
@@ -76,6 +77,13 @@ Options:
   --max-connections N
                      open connections (HTTP and WebSocket; default 1024; 503 beyond)
   --max-documents N  documents held in memory at once (default 1000; uploads 503 beyond)
+  --memory-mib N     one memory budget for documents, send queues and uploads being received,
+                     MiB (default 12288; 0: none). Stored documents load when first opened and
+                     leave memory when idle; past the budget idle ones leave first, then new
+                     work is refused (503) with the reason
+  --idle-unload-s N  a stored document nobody has open leaves memory after N seconds (default 300)
+  --check-at-start   SQLite: rebuild every stored document at start, so that a damaged one stops
+                     the server (default: each is loaded, and checked, when first opened)
   --allow-origin O   also accept WebSocket upgrades from browser origin O (e.g.
                      https://paint.example.org; repeatable; * allows any). By default only the
                      server's own origin (http://HOST:PORT, and 127.0.0.1/localhost on loopback);
@@ -201,6 +209,12 @@ int serve_main(int argc, char** argv) {
       o.hub.limits.max_connections = size_t(number(1, 1 << 20));
     } else if (a == "--max-documents") {
       o.hub.limits.max_documents = size_t(number(1, 1 << 24));
+    } else if (a == "--memory-mib") {
+      o.hub.memory_bytes = size_t(number(0, 1L << 24)) << 20;
+    } else if (a == "--idle-unload-s") {
+      o.hub.idle_unload_ms = int64_t(number(0, 86400 * 30)) * 1000;
+    } else if (a == "--check-at-start") {
+      o.hub.restore_at_start = true;
     } else if (a == "--allow-origin") {
       o.allowed_origins.push_back(value());
     } else {

@@ -266,14 +266,20 @@ class ConnectionSlot {
 // parsed; given back when its answer is made.
 class UploadReservation {
  public:
-  UploadReservation(std::atomic<uint64_t>& n, uint64_t bytes) : n_(n), bytes_(bytes) {}
-  ~UploadReservation() { n_.fetch_sub(bytes_); }
+  UploadReservation(std::atomic<uint64_t>& n, uint64_t bytes, Hub& hub) : n_(n), bytes_(bytes), hub_(hub) {
+    hub_.charge_memory(size_t(bytes));
+  }
+  ~UploadReservation() {
+    n_.fetch_sub(bytes_);
+    hub_.release_memory(size_t(bytes_));
+  }
   UploadReservation(const UploadReservation&) = delete;
   UploadReservation& operator=(const UploadReservation&) = delete;
 
  private:
   std::atomic<uint64_t>& n_;
   uint64_t bytes_;
+  Hub& hub_;
 };
 
 // ---- WebSocket session -----------------------------------------------------------------------
@@ -302,11 +308,16 @@ class WsSession : public Peer, public std::enable_shared_from_this<WsSession> {
     ws_.async_accept(req, beast::bind_front_handler(&WsSession::on_accept, shared_from_this()));
   }
 
+  ~WsSession() override {
+    if (srv_.hub) srv_.hub->release_memory(queued_.load());  // frames never written
+  }
+
   // Peer: any thread.
   void send(FramePtr f) override {
     if (dead_.load()) return;
-    const size_t q = queued_.fetch_add(f->bytes.size()) + f->bytes.size();
+    const size_t q = add_queued(f->bytes.size());
     if (q > srv_.options.hub.limits.queue_bytes) {
+      sub_queued(f->bytes.size());
       if (!dead_.exchange(true)) asio::post(ws_.get_executor(), [self = shared_from_this()] { self->too_slow(); });
       return;
     }
@@ -327,18 +338,19 @@ class WsSession : public Peer, public std::enable_shared_from_this<WsSession> {
     if (ec) return fail(ec, "websocket accept");
     accepted_ = true;
     srv_.register_session(shared_from_this());
-    bool unavailable = false;
-    if (valid_doc_id(doc_)) channel_ = srv_.hub->join(doc_, user_, shared_from_this(), &unavailable);
+    std::optional<ServiceError> why;
+    if (valid_doc_id(doc_)) channel_ = srv_.hub->join(doc_, user_, shared_from_this(), &why);
     if (!channel_) {
       // Queued now (before the close starts) and counted, as on_write() subtracts what it sent.
-      // A shared store that could not load the document now is no "unknown document": 1013,
-      // try again later (the client reconnects).
-      FramePtr f = text_frame(dump(unavailable ? error_json(nullptr, "unavailable", "the document cannot be loaded now; try again")
-                                               : error_json(nullptr, "unknown_document", "no document with that id")));
-      queued_.fetch_add(f->bytes.size());
+      // A document that cannot be loaded now (the store, the memory budget) is no "unknown
+      // document": 1013, try again later (the client reconnects); a damaged one is 1011.
+      const bool damaged = why && why->code == ErrorCode::internal;
+      FramePtr f = text_frame(dump(why ? error_json(nullptr, service::code_name(why->code), why->reason)
+                                       : error_json(nullptr, "unknown_document", "no document with that id")));
+      add_queued(f->bytes.size());
       on_send(f);
-      close_code_ = unavailable ? 1013 : 4404;
-      close_reason_ = unavailable ? "try again later" : "unknown document";
+      close_code_ = !why ? 4404 : damaged ? 1011 : 1013;
+      close_reason_ = !why ? "unknown document" : damaged ? "document damaged" : "try again later";
       if (!writing_) start_close();
     }
     do_read();
@@ -371,6 +383,17 @@ class WsSession : public Peer, public std::enable_shared_from_this<WsSession> {
   }
 
   void reply(const json& j) { send(text_frame(dump(j))); }
+
+  // Bytes queued for this client, counted here (Limits::queue_bytes) and in the service's
+  // memory budget. Returns the new total.
+  size_t add_queued(size_t n) {
+    srv_.hub->charge_memory(n);
+    return queued_.fetch_add(n) + n;
+  }
+  void sub_queued(size_t n) {
+    srv_.hub->release_memory(n);
+    queued_.fetch_sub(n);
+  }
 
   bool take_token() {
     const Limits& lim = srv_.options.hub.limits;
@@ -455,7 +478,7 @@ class WsSession : public Peer, public std::enable_shared_from_this<WsSession> {
 
   void on_write(beast::error_code ec, std::size_t) {
     if (!queue_.empty()) {
-      queued_.fetch_sub(queue_.front()->bytes.size());
+      sub_queued(queue_.front()->bytes.size());
       queue_.pop_front();
     }
     if (ec) {
@@ -484,7 +507,7 @@ class WsSession : public Peer, public std::enable_shared_from_this<WsSession> {
     std::fprintf(stderr, "chameleon serve: closing a client of %s: send queue over %zu bytes\n", doc_.c_str(),
                  srv_.options.hub.limits.queue_bytes);
     while (queue_.size() > (writing_ ? 1u : 0u)) {
-      queued_.fetch_sub(queue_.back()->bytes.size());
+      sub_queued(queue_.back()->bytes.size());
       queue_.pop_back();
     }
     if (!close_code_) close_code_ = 1008, close_reason_ = "too slow";
@@ -671,7 +694,7 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
         keep_alive_ = false;
         return send(error(503, "unavailable", "too many uploads are being received at once; try again shortly"));
       }
-      reservation_ = std::make_shared<UploadReservation>(srv_.upload_bytes_in_flight, want);
+      reservation_ = std::make_shared<UploadReservation>(srv_.upload_bytes_in_flight, want, *srv_.hub);
     } else {
       const auto length = parser_->content_length();
       if (length && *length > kSmallBody) {
@@ -798,7 +821,9 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
     if (sub.empty()) {
       switch (req_.method()) {
         case http::verb::get: {
-          auto i = hub.info(id);
+          std::optional<ServiceError> why;
+          auto i = hub.info(id, &why);
+          if (!i && why) return send(error(http_status(why->code), service::code_name(why->code), why->reason));
           if (!i) return send(error(404, "not_found", "no such document"));
           return send(make(200, dump(i->to_json()), "application/json"));
         }
@@ -830,7 +855,10 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
     }
     if (sub == "export.glb" || sub == "export.zip" || sub == "atlas") {
       if (req_.method() != http::verb::get) return send(error(405, "method_not_allowed", "GET only"));
-      if (!hub.info(id)) return send(error(404, "not_found", "no such document"));
+      std::optional<ServiceError> why;
+      if (!hub.info(id, &why))
+        return why ? send(error(http_status(why->code), service::code_name(why->code), why->reason))
+                   : send(error(404, "not_found", "no such document"));
       const std::string fmt = sub == "export.glb" ? "glb" : sub == "atlas" ? "atlas" : "zip";
       // ?max_size=N: the atlas's side limit (16..16384; seam-safe downscaling past it).
       int max_size = 0;

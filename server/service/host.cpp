@@ -149,6 +149,7 @@ void DocHost::restore(std::unique_ptr<Document> doc, const store::StoredDocument
 
 void DocHost::close() {
   check_gl_thread();
+  memory_.store(0);
   doc_.reset();
   live_.clear();
 }
@@ -219,8 +220,13 @@ void DocHost::recount_live() {
     if (!doc_->retired(f)) ++live_[es[f].patch];
 }
 
+int64_t DocHost::now_ms() {
+  return std::chrono::duration_cast<std::chrono::milliseconds>(std::chrono::steady_clock::now().time_since_epoch()).count();
+}
+
 void DocHost::update_counters() {
   seq_.store(doc_->seq());
+  memory_.store(size_t(faces_) * kBytesPerFace + 2 * doc_->resident_patch_bytes());
   size_t n = 0;
   for (auto& [id, c] : live_) n += c > 0;
   live_patches_.store(n);

@@ -67,6 +67,7 @@ class DocHost : public std::enable_shared_from_this<DocHost> {
   uint64_t seq() const { return seq_.load(); }
   size_t live_patches() const { return live_patches_.load(); }
   Outbox& outbox() { return outbox_; }
+  const Outbox& outbox() const { return outbox_; }
   // The loaded mesh (for exports of unrefined documents off the GL thread) and its Draco bytes.
   void set_mesh(std::shared_ptr<const Mesh> mesh, std::shared_ptr<const std::string> draco);
   // The user number a token stands for: a fresh one the first time (stored with --data).
@@ -74,6 +75,15 @@ class DocHost : public std::enable_shared_from_this<DocHost> {
   uint32_t new_user();
   // Operations queued on the GL thread and not yet applied ("busy" past the limit).
   bool try_queue_op();
+  // Memory held (an estimate: faces x kBytesPerFace + twice the resident patch pixels, once in
+  // memory and once in GL), and when it was last used; for the hub's memory budget.
+  static constexpr size_t kBytesPerFace = 400;  // measured: armadillo 50k faces ~17 MiB RSS
+  size_t memory_bytes() const { return memory_.load(); }
+  static int64_t now_ms();
+  void touch() { last_active_ms_.store(now_ms()); }
+  int64_t last_active_ms() const { return last_active_ms_.load(); }
+  // Nobody is in it and nothing is queued for it.
+  bool open_for_eviction() const { return outbox_.client_count() == 0 && pending_ops_.load() == 0; }
   // A client left (any thread): the gesture it was drawing ends at the host's next GL task.
   void note_client_left(uint32_t client);
 
@@ -156,7 +166,8 @@ class DocHost : public std::enable_shared_from_this<DocHost> {
   std::shared_ptr<const std::string> draco_;
   uint32_t faces_ = 0, vertices_ = 0;
   std::atomic<uint64_t> seq_{0}, epoch_{1};
-  std::atomic<size_t> live_patches_{0}, pending_ops_{0};
+  std::atomic<size_t> live_patches_{0}, pending_ops_{0}, memory_{0};
+  std::atomic<int64_t> last_active_ms_{now_ms()};
   Outbox outbox_;
 
   // Encoded PATCH messages, shared by every delta and snapshot that sends them (encoders fill it).

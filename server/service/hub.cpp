@@ -158,23 +158,28 @@ struct Hub::Impl {
     if (persistence) persistence->write_failed(why);
   }
 
-  // The document held here, or taken over (shared store) or loaded again (after its copy here
-  // was dropped when the store failed) from the store now. Null
-  // when there is no such document, or (with *failed set) when the store could not say.
-  HostPtr find_or_load(const std::string& id, bool* failed = nullptr) {
-    if (failed) *failed = false;
-    if (HostPtr d = find(id)) return d;
+  // The document held here, or loaded from the store now (on first use since the start, after
+  // it left memory idle, or after its copy here was dropped when the store failed; with a
+  // shared store, taken over from another server). Null when there is no such document, or
+  // (with *error set) when the store cannot say now (unavailable), the memory budget is spent
+  // (unavailable), or the stored document cannot be rebuilt (internal, with the reason).
+  HostPtr find_or_load(const std::string& id, std::optional<ServiceError>* error = nullptr) {
+    if (error) error->reset();
+    if (HostPtr d = find(id)) return touch(d);
     if (!persistence || id.empty() || id == "sample") return nullptr;
     // Loading waits on the store thread and then the GL thread: never from either of them.
     if (on_gl_thread() || persistence->on_store_thread()) return nullptr;
     std::lock_guard<std::mutex> one(load_mu);
-    if (HostPtr d = find(id)) return d;
+    if (HostPtr d = find(id)) return touch(d);
     std::string why;
-    auto got = persistence->acquire(id, &why);
+    bool damaged = false;
+    auto got = persistence->acquire(id, &why, &damaged);
     if (!got) {
       if (!why.empty()) {
         std::fprintf(stderr, "chameleon serve: store: %s\n", why.c_str());
-        if (failed) *failed = true;
+        if (error)
+          *error = damaged ? ServiceError{ErrorCode::internal, "the stored document cannot be read: " + why}
+                           : ServiceError{ErrorCode::unavailable, "the document cannot be loaded now; try again"};
       }
       return nullptr;
     }
@@ -185,12 +190,81 @@ struct Hub::Impl {
     HostPtr d = f.get();
     if (!d) {
       std::fprintf(stderr, "chameleon serve: %s: %s\n", persistence->path().c_str(), why.c_str());
-      if (failed) *failed = true;
+      if (error) *error = ServiceError{ErrorCode::internal, "the stored document cannot be rebuilt: " + why};
       return nullptr;
     }
-    std::lock_guard<std::mutex> lk(docs_mu);
-    docs[d->id()] = d;
+    touch(d);
+    {
+      std::lock_guard<std::mutex> lk(docs_mu);
+      docs[d->id()] = d;
+    }
+    // Its size is known now: idle others leave memory for it, or it does not stay.
+    if (auto full = memory_refusal(0, d.get())) {
+      unload(d);
+      if (error) *error = full;
+      return nullptr;
+    }
     return d;
+  }
+
+  static HostPtr touch(const HostPtr& d) {
+    d->touch();
+    return d;
+  }
+
+  // ---- memory (HubOptions::memory_bytes) ----
+  std::atomic<size_t> other_bytes{0};  // send queues and uploads being received (the network's)
+  size_t document_bytes() {
+    size_t n = 0;
+    std::lock_guard<std::mutex> lk(docs_mu);
+    for (auto& [id, d] : docs) n += d->memory_bytes();
+    return n;
+  }
+  // Documents that may leave memory now: stored ones nobody is in, with nothing queued, idle
+  // for `idle_ms` (0: any), the longest idle first.
+  std::vector<HostPtr> idle_documents(int64_t idle_ms) {
+    std::vector<HostPtr> out;
+    const int64_t now = DocHost::now_ms();
+    std::lock_guard<std::mutex> lk(docs_mu);
+    for (auto& [id, d] : docs)
+      if (d->stored() && !d->is_sample() && d->open_for_eviction() && now - d->last_active_ms() >= idle_ms)
+        out.push_back(d);
+    std::sort(out.begin(), out.end(), [](const HostPtr& a, const HostPtr& b) { return a->last_active_ms() < b->last_active_ms(); });
+    return out;
+  }
+  // Drops a document from memory (it is in the store; the next request loads it again).
+  void unload(const HostPtr& d) {
+    {
+      std::lock_guard<std::mutex> lk(docs_mu);
+      auto it = docs.find(d->id());
+      if (it == docs.end() || it->second != d) return;
+      docs.erase(it);
+    }
+    // A join that raced the unload is told "unavailable" (1013) and comes back to a fresh load.
+    push(d, [d] { d->move_away(true); });
+  }
+  // Makes room for `need` more bytes by unloading idle documents; the refusal when that is not
+  // enough.
+  std::optional<ServiceError> memory_refusal(size_t need, const DocHost* keep = nullptr) {
+    const size_t budget = context.options->memory_bytes;
+    if (budget == 0) return std::nullopt;
+    size_t used = document_bytes() + other_bytes.load();
+    if (used + need <= budget) return std::nullopt;
+    for (const HostPtr& d : idle_documents(0)) {
+      if (d.get() == keep) continue;
+      used -= std::min(used, d->memory_bytes());
+      unload(d);
+      if (used + need <= budget) return std::nullopt;
+    }
+    return ServiceError{ErrorCode::unavailable, "the server's memory budget (" + std::to_string(budget >> 20) +
+                                                    " MiB) is in use; try again later"};
+  }
+  // Every housekeeping tick: documents idle past HubOptions::idle_unload_ms leave memory, and
+  // more of them (longest idle first) while the budget is exceeded.
+  void housekeeping() {
+    if (!persistence) return;
+    for (const HostPtr& d : idle_documents(context.options->idle_unload_ms)) unload(d);
+    memory_refusal(0);
   }
 
   // Another server took `id` over (its epoch is past `epoch`, or the document is gone): its
@@ -209,10 +283,15 @@ struct Hub::Impl {
     push(d, [d, failed] { d->move_away(failed); });
   }
 
-  // Every lease_check_ms: compares the epochs of the documents held here with the store's.
+  // Every `every_ms`: housekeeping, and (shared store) compares the epochs of the documents held
+  // here with the store's.
   void check_leases(int every_ms) {
     std::unique_lock<std::mutex> lk(lease_mu);
     while (!lease_cv.wait_for(lk, std::chrono::milliseconds(every_ms), [this] { return stopping; })) {
+      lk.unlock();
+      housekeeping();
+      lk.lock();
+      if (!persistence->shared()) continue;
       std::vector<std::pair<std::string, uint64_t>> mine;
       {
         std::lock_guard<std::mutex> dl(docs_mu);
@@ -264,6 +343,7 @@ void Channel::op(nlohmann::json id, Operation op) {
     doc_->outbox().send_now(client_, protocol::text_frame(dump(protocol::error_json(id, "over_limit", *why))));
     return;
   }
+  doc_->touch();
   if (!doc_->try_queue_op()) {
     doc_->outbox().send_now(client_, protocol::text_frame(dump(protocol::error_json(
                                          id, "busy", "the document's operation queue is full; try again"))));
@@ -307,6 +387,7 @@ void Channel::leave() {
   if (left_) return;
   left_ = true;
   doc_->outbox().remove_client(client_);
+  doc_->touch();  // idle from now
   // The sender's disconnect (or reload) ends its gesture (at the document's next task on the GL
   // thread; a channel may outlive the hub's queues at shutdown, so nothing is queued here).
   doc_->note_client_left(client_);
@@ -374,13 +455,14 @@ std::unique_ptr<Hub> Hub::create(HubOptions options, RendererFactory make_render
     }
     impl->context.persistence = impl->persistence.get();
     impl->persistence->on_failed([impl](const std::string& id, uint64_t epoch) { impl->moved(id, epoch, true); });
-    if (impl->persistence->shared()) {
-      // Nothing is loaded now: a document is taken over when it is first asked for.
+    // Nothing is loaded now: a document is loaded (with a shared store, taken over) when it is
+    // first asked for, so start-up costs the same with 10 000 stored documents as with one.
+    if (impl->persistence->shared())
       impl->persistence->on_fenced([impl](const std::string& id, uint64_t epoch) { impl->moved(id, epoch); });
-      const int every = std::max(50, hub->options_.lease_check_ms);
-      impl->lease_thread = std::thread([impl, every] { impl->check_leases(every); });
-      return hub;
-    }
+    const int every = impl->persistence->shared() ? std::max(50, hub->options_.lease_check_ms) : 500;
+    impl->lease_thread = std::thread([impl, every] { impl->check_leases(every); });
+    if (impl->persistence->shared() || !hub->options_.restore_at_start) return hub;
+    // --check-at-start: every document rebuilt now, so that a damaged one stops the start.
     auto all = impl->persistence->load_all(&why);
     if (!all) {
       if (error) *error = "--data " + hub->options_.data_dir + ": " + why;
@@ -472,6 +554,8 @@ void Hub::create_document(std::string bytes, std::string filename, std::string n
       return done(ServiceError{ErrorCode::unavailable, "the server holds " + std::to_string(impl->docs.size()) +
                                                            " documents (its limit); try again later"});
   }
+  // What the new document will hold, roughly: its bytes again as faces and patches.
+  if (auto full = impl->memory_refusal(bytes.size() * 4)) return done(*full);
   if (!impl->bulk->reserve())
     return done(ServiceError{ErrorCode::unavailable, "too many uploads and exports in progress; try again shortly"});
   // Parsing, validation, Draco and the unwrap (the Document without its GL part) run on the
@@ -481,6 +565,9 @@ void Hub::create_document(std::string bytes, std::string filename, std::string n
     auto parsed = parse_upload(bytes, filename, options_.limits.load_options());
     if (auto* e = std::get_if<ServiceError>(&parsed)) return done(*e);
     ParsedUpload& up = std::get<ParsedUpload>(parsed);
+    size_t texels = up.mesh.texture ? up.mesh.texture->pixels.size() : 0;
+    for (const Image& t : up.mesh.extra_textures) texels += t.pixels.size();
+    if (auto full = impl->memory_refusal(up.mesh.faces.size() * DocHost::kBytesPerFace + texels * 8)) return done(*full);
     const bool is_sample = id == "sample";
     const int w = impl->pick_worker();
     auto d = std::make_shared<DocHost>(impl->context_for(w), id.empty() ? random_id() : id,
@@ -544,8 +631,8 @@ std::variant<DocInfo, ServiceError> Hub::create_document_from_file(const std::st
   return f.get();
 }
 
-std::optional<DocInfo> Hub::info(const std::string& id) {
-  HostPtr d = impl_->find_or_load(id);
+std::optional<DocInfo> Hub::info(const std::string& id, std::optional<ServiceError>* error) {
+  HostPtr d = impl_->find_or_load(id, error);
   if (!d) return std::nullopt;
   DocInfo i;
   i.id = d->id();
@@ -559,8 +646,9 @@ std::optional<DocInfo> Hub::info(const std::string& id) {
 }
 
 void Hub::rename(const std::string& id, std::string name, RenameDone done) {
-  HostPtr d = impl_->find_or_load(id);
-  if (!d) return done(ServiceError{ErrorCode::not_found, "no such document"});
+  std::optional<ServiceError> err;
+  HostPtr d = impl_->find_or_load(id, &err);
+  if (!d) return done(err ? *err : ServiceError{ErrorCode::not_found, "no such document"});
   if (d->is_sample()) return done(ServiceError{ErrorCode::forbidden, "the sample cannot be renamed"});
   if (auto refused = impl_->write_refusal()) return done(*refused);
   impl_->push(d, [this, d, name = std::move(name), done = std::move(done)]() mutable {
@@ -574,8 +662,9 @@ void Hub::rename(const std::string& id, std::string name, RenameDone done) {
 }
 
 void Hub::remove(const std::string& id, RemoveDone done) {
-  HostPtr d = impl_->find_or_load(id);  // a stored document not in memory is loaded to be removed
-  if (!d) return done(ServiceError{ErrorCode::not_found, "no such document"});
+  std::optional<ServiceError> err;
+  HostPtr d = impl_->find_or_load(id, &err);  // a stored document not in memory is loaded to be removed
+  if (!d) return done(err ? *err : ServiceError{ErrorCode::not_found, "no such document"});
   if (d->is_sample()) return done(ServiceError{ErrorCode::forbidden, "the sample cannot be deleted"});
   if (auto refused = impl_->write_refusal()) return done(*refused);
   Impl* impl = impl_.get();
@@ -601,12 +690,16 @@ std::optional<ServiceError> Hub::remove(const std::string& id) {
   return f.get();
 }
 
+void Hub::charge_memory(size_t bytes) { impl_->other_bytes.fetch_add(bytes); }
+void Hub::release_memory(size_t bytes) { impl_->other_bytes.fetch_sub(bytes); }
+
 bool Hub::export_available() { return service::export_available(); }
 
 void Hub::export_document(const std::string& id, const std::string& format, ExportDone done, int max_size) {
   if (!export_available()) return done(ServiceError{ErrorCode::not_implemented, "this build has no exporter"});
-  HostPtr d = impl_->find_or_load(id);
-  if (!d) return done(ServiceError{ErrorCode::not_found, "no such document"});
+  std::optional<ServiceError> err;
+  HostPtr d = impl_->find_or_load(id, &err);
+  if (!d) return done(err ? *err : ServiceError{ErrorCode::not_found, "no such document"});
   Impl* impl = impl_.get();
   if (!impl->bulk->reserve())
     return done(ServiceError{ErrorCode::unavailable, "too many uploads and exports in progress; try again shortly"});
@@ -623,13 +716,18 @@ void Hub::export_document(const std::string& id, const std::string& format, Expo
 }
 
 std::shared_ptr<Channel> Hub::join(const std::string& id, const std::string& user_token, PeerPtr peer,
-                                   bool* unavailable) {
-  HostPtr d = impl_->find_or_load(id, unavailable);
+                                   std::optional<ServiceError>* error) {
+  HostPtr d = impl_->find_or_load(id, error);
   if (!d) return nullptr;
   const uint32_t user = d->user_for(user_token);
   const uint32_t client = d->outbox().add_client(std::move(peer), user);
   impl_->push(d, [d, client, user] { d->join(client, user); });
   return std::shared_ptr<Channel>(new Channel(d, this, client, user));
+}
+
+size_t Hub::documents_in_memory() {
+  std::lock_guard<std::mutex> lk(impl_->docs_mu);
+  return impl_->docs.size();
 }
 
 void Hub::drain() {

@@ -93,7 +93,12 @@ class Hub {
   std::variant<DocInfo, ServiceError> create_document_from_file(const std::string& path, std::string id = {},
                                                                 std::string name = {});
 
-  std::optional<DocInfo> info(const std::string& id);
+  // nullopt: no such document, or (with *error set) it cannot be loaded now (unavailable: the
+  // store or the memory budget; internal: the stored document is damaged, with the reason).
+  std::optional<DocInfo> info(const std::string& id, std::optional<ServiceError>* error = nullptr);
+  // Memory the network holds for the service's budget (send queues, upload bodies): any thread.
+  void charge_memory(size_t bytes);
+  void release_memory(size_t bytes);
   // Acknowledged means stored: `done` is called (on some service thread) once the new name is
   // committed, with the document's info; or with not_found, forbidden (the sample), or
   // unavailable (the store takes no writes: nothing changed).
@@ -113,10 +118,13 @@ class Hub {
 
   // Joins document `id` as a new client; the snapshot (welcome, mesh, patches, faces, snapshot,
   // others' presence) is sent to `peer` in order, then every later delta. Null when the document
-  // is unknown, or (*unavailable set) when a shared store could not load it now. `user_token`
+  // is unknown, or (*error set, as info() says) when it cannot be loaded now. `user_token`
   // empty: a user of its own.
   std::shared_ptr<Channel> join(const std::string& id, const std::string& user_token, PeerPtr peer,
-                                bool* unavailable = nullptr);
+                                std::optional<ServiceError>* error = nullptr);
+
+  // Documents held in memory now (the sample included): tests and benchmarks.
+  size_t documents_in_memory();
 
   // Blocks until every task queued so far on the GL thread has run and the outboxes have been
   // delivered that far (tests, benchmarks).

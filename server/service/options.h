@@ -51,6 +51,11 @@ struct HubOptions {
   std::string server_name;  // this server in the ownership rows (default: host name + pid)
   int lease_check_ms = 1000;  // shared store: how often owners check their documents' epochs
   size_t collect_every_ops = 500;  // per document: collect unreachable patches (+ compact the store)
+  // One memory budget for the process (documents, send queues, uploads being received): past
+  // it, idle documents leave memory first, then new work is refused (503). 0: none.
+  size_t memory_bytes = size_t(12) << 30;
+  int64_t idle_unload_ms = 300'000;  // a stored document nobody is in leaves memory after this
+  bool restore_at_start = false;     // SQLite: rebuild every document at start (a damaged one stops it)
   bool store_synchronous_full = true;  // false: synchronous=NORMAL (a power loss may drop the
                                        // last acknowledged operations; a process crash does not)
 };

@@ -121,7 +121,9 @@ void Persistence::compact(std::string doc_id, store::CompactionPlan plan) {
   });
 }
 
-std::optional<Persistence::Acquired> Persistence::acquire(const std::string& doc_id, std::string* error) {
+std::optional<Persistence::Acquired> Persistence::acquire(const std::string& doc_id, std::string* error,
+                                                          bool* damaged) {
+  if (damaged) *damaged = false;
   std::promise<std::optional<Acquired>> done;
   auto f = done.get_future();
   queue_.push([&] {
@@ -134,6 +136,7 @@ std::optional<Persistence::Acquired> Persistence::acquire(const std::string& doc
     auto sd = store_->load(doc_id, &why);
     if (!sd) {
       if (error) *error = why;
+      if (damaged) *damaged = true;
       return done.set_value(std::nullopt);
     }
     uint64_t e = *epoch;

@@ -58,7 +58,8 @@ class Persistence {
     store::StoredDocument doc;
   };
   // nullopt with *error empty: no such document.
-  std::optional<Acquired> acquire(const std::string& doc_id, std::string* error);
+  // *damaged: the store has the document but its rows cannot make one (error says why).
+  std::optional<Acquired> acquire(const std::string& doc_id, std::string* error, bool* damaged = nullptr);
   // Every stored document (at start, before any write is queued).
   std::optional<std::vector<store::StoredDocument>> load_all(std::string* error);
 
