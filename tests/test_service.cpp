@@ -507,3 +507,38 @@ TEST(Service, PastTheMemoryBudgetIdleDocumentsLeaveThenNewWorkIsRefused) {
   ch.reset();
   EXPECT_TRUE(hub->info(std::get<DocInfo>(a).id).has_value());
 }
+
+// A server started while PostgreSQL is down waits for it (it does not exit), and the first
+// request after a PostgreSQL restart succeeds (the dead connection is replaced, not reported).
+TEST(Service, AServerWaitsForPostgresAndItsFirstRequestAfterARestartSucceeds) {
+  PgServer& pg = PgServer::shared();
+  ASSERT_TRUE(pg.ok()) << pg.error();
+  const std::string uri = pg.fresh_database("wait");
+  ASSERT_FALSE(uri.empty()) << pg.error();
+  TempDir blobs("chameleon-blobs-");
+  std::string err, id;
+  {
+    auto a = Hub::create(shared_options(uri, blobs, "a"), EglRenderer::factory(), &err);
+    ASSERT_TRUE(a) << err;
+    auto made = a->create_document_from_file(mesh_path("bunny-npm-lowres.obj"));
+    ASSERT_TRUE(std::holds_alternative<DocInfo>(made));
+    id = std::get<DocInfo>(made).id;
+  }
+  ASSERT_TRUE(pg.stop());
+  std::thread later([&] {
+    std::this_thread::sleep_for(std::chrono::milliseconds(1500));
+    pg.start();
+  });
+  const auto t0 = std::chrono::steady_clock::now();
+  auto b = Hub::create(shared_options(uri, blobs, "b"), EglRenderer::factory(), &err);
+  const auto waited = std::chrono::steady_clock::now() - t0;
+  later.join();
+  ASSERT_TRUE(b) << err;
+  EXPECT_GE(waited, std::chrono::milliseconds(1000)) << "it cannot have connected while PostgreSQL was down";
+  // A restart with no request in between: the first one after it is answered.
+  ASSERT_TRUE(pg.stop());
+  ASSERT_TRUE(pg.start());
+  std::optional<ServiceError> why;
+  auto info = b->info(id, &why);
+  EXPECT_TRUE(info.has_value()) << (why ? why->reason : "not found");
+}

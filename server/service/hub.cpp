@@ -449,6 +449,17 @@ std::unique_ptr<Hub> Hub::create(HubOptions options, RendererFactory make_render
     so.blobs = hub->options_.blobs;
     so.owner = hub->options_.server_name;
     impl->persistence = Persistence::open(hub->options_.data_dir, so, &why);
+    // PostgreSQL not up yet (started together with this server, or restarting): wait for it,
+    // saying so once, rather than exit.
+    const bool postgres = hub->options_.data_dir.rfind("postgres", 0) == 0;
+    for (bool said = false; !impl->persistence && postgres && why.find("cannot connect") != std::string::npos;) {
+      if (!said) std::fprintf(stderr, "chameleon serve: waiting for PostgreSQL (%s)\n", why.c_str());
+      said = true;
+      std::this_thread::sleep_for(std::chrono::seconds(1));
+      why.clear();
+      impl->persistence = Persistence::open(hub->options_.data_dir, so, &why);
+      if (impl->persistence) std::fprintf(stderr, "chameleon serve: PostgreSQL is up\n");
+    }
     if (!impl->persistence) {
       if (error) *error = "--data " + hub->options_.data_dir + ": " + why;
       return nullptr;  // ~Hub stops the threads

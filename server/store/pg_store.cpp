@@ -506,9 +506,20 @@ class PgStore final : public Store {
     if (PQstatus(conn_) == CONNECTION_OK) PQsetNoticeProcessor(conn_, [](void*, const char*) {}, nullptr);
   }
 
+  // A statement outside a transaction that failed because the connection was found dead only
+  // now (PostgreSQL restarted since the last one) is sent once more on a new connection, so
+  // that the first request after a restart succeeds.
+  bool lost_just_now(PGresult* r) {
+    const auto st = r ? PQresultStatus(r) : PGRES_FATAL_ERROR;
+    if (in_tx_ || st == PGRES_COMMAND_OK || st == PGRES_TUPLES_OK || PQstatus(conn_) == CONNECTION_OK) return false;
+    reconnect_if_lost();
+    return PQstatus(conn_) == CONNECTION_OK;
+  }
+
   bool simple(const std::string& sql, std::string* why) {
     reconnect_if_lost();
     Result r(PQexec(conn_, sql.c_str()));
+    if (lost_just_now(r.get())) r.reset(PQexec(conn_, sql.c_str()));
     const auto st = r ? PQresultStatus(r.get()) : PGRES_FATAL_ERROR;
     const bool ok = st == PGRES_COMMAND_OK || st == PGRES_TUPLES_OK;
     const bool begin = sql.rfind("BEGIN", 0) == 0 && sql.find("COMMIT") == std::string::npos;
@@ -530,6 +541,9 @@ class PgStore final : public Store {
     }
     Result r(PQexecParams(conn_, sql.c_str(), int(params.size()), nullptr, values.data(), lengths.data(),
                           formats.data(), 1));
+    if (lost_just_now(r.get()))
+      r.reset(PQexecParams(conn_, sql.c_str(), int(params.size()), nullptr, values.data(), lengths.data(),
+                           formats.data(), 1));
     const auto st = r ? PQresultStatus(r.get()) : PGRES_FATAL_ERROR;
     if (st == PGRES_COMMAND_OK || st == PGRES_TUPLES_OK) return r;
     if (why) *why = PQerrorMessage(conn_);
