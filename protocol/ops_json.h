@@ -24,7 +24,7 @@ namespace chameleon::protocol {
 // kMaxViewport, live in ops.h).
 constexpr size_t kMaxJsonDepth = 512;              // nesting of arrays/objects in one text
 constexpr size_t kMaxMessageBytes = 4u << 20;      // one WebSocket text message (server enforces)
-constexpr size_t kMaxBoundaryEdges = 1u << 20;     // edges in one boundary operation
+constexpr size_t kMaxBoundaryEdges = 1u << 17;     // edges in one boundary operation (fits one message)
 constexpr double kMaxScreenCoordinate = 1e6;       // |x|, |y| of a screen point, in pixels
 
 // Error codes (DecodeError::code).

@@ -20,7 +20,7 @@
 
 namespace chameleon::protocol {
 
-constexpr int kSessionVersion = 2;     // "v" of the welcome message
+constexpr int kSessionVersion = 3;     // "v" of the welcome message
 constexpr uint8_t kBinaryVersion = 1;  // byte 2 of every binary header
 constexpr size_t kHeaderBytes = 16;
 constexpr size_t kFaceBytes = 44;  // per face in FACES: u32 face, u32 patch, 6 f32 uv, 3 f32 q

@@ -273,7 +273,7 @@ TEST(ServerSession, SnapshotCarriesTheMeshInOrderAndTheState) {
   auto a = Painter::join("sample");
   a->snapshot();
   ASSERT_FALSE(a->welcome.is_null());
-  EXPECT_EQ(a->welcome["v"], 2);
+  EXPECT_EQ(a->welcome["v"], protocol::kSessionVersion);
   EXPECT_EQ(a->welcome["doc"], "sample");
   Mesh m = load(kBunny);
   ASSERT_TRUE(a->mesh);
@@ -795,7 +795,7 @@ TEST(ServerSession, RefinementReachesEveryClient) {
   auto a = Painter::join(doc), b = Painter::join(doc);
   a->snapshot();
   b->snapshot();
-  ASSERT_EQ(a->welcome["v"], 2);
+  ASSERT_EQ(a->welcome["v"], protocol::kSessionVersion);
   // Close to one face: it covers the view, far more than a 4 px dot needs.
   const Bounds bb = mesh_bounds(mesh);
   const glm::vec3 mid = bb.centre(), size = bb.hi - bb.lo;

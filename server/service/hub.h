@@ -9,8 +9,10 @@
 //   bulk         - uploads and exports, on a thread of their own
 //   hub (here)   - the registry of documents, the threads, the entry points
 // Threads:
-//  - ONE GL thread owns the renderer and runs every Document call (construction, operations,
-//    snapshots, destruction): the EGL context is bound to it.
+//  - GL workers (HubOptions::gl_threads), each with a renderer of its own (its EGL context is
+//    bound to it). Every document lives on one worker, which runs all its Document calls
+//    (operations, snapshots, destruction; uploads are built on the bulk thread and handed over);
+//    documents sharing a worker take turns (FairQueue), so no document's queue holds another's.
 //  - a small encoder pool makes PNG patches; the store thread writes; the bulk thread parses
 //    uploads and packs exports.
 //  - callers (the Asio threads) only enqueue.
@@ -71,9 +73,10 @@ class Channel {
 
 class Hub {
  public:
-  // Starts the GL thread (making the renderer there with `renderer`), the encoders, the bulk
-  // thread and, with a data folder, the store (restoring every stored document); null + *error
-  // when no renderer can be made or the store cannot be read.
+  // Starts the GL workers (each making its renderer with `renderer`), the encoders, the bulk
+  // thread and, with a data folder, the store (documents load when first asked for; with
+  // HubOptions::restore_at_start every one is rebuilt now); null + *error when no renderer can
+  // be made or the store cannot be read.
   static std::unique_ptr<Hub> create(HubOptions options, RendererFactory renderer, std::string* error);
   ~Hub();  // closes every client (1001), finishes the queues, destroys documents on the GL thread
   Hub(const Hub&) = delete;

@@ -174,7 +174,7 @@ const request = async (msg) => { ws.send(JSON.stringify(msg)); return wait((j) =
 
 await new Promise((r) => ws.once('open', r));
 const welcome = await wait((j) => j.type === 'welcome');
-if (welcome.v !== 2) fail('session version ' + welcome.v);
+if (welcome.v !== 3) fail('session version ' + welcome.v);
 await wait((j) => j.type === 'snapshot');
 let h = await request({ type: 'hash', id: 1 });
 if (h.hash !== localHash()) fail(`snapshot hash ${localHash()} != server ${h.hash}`);

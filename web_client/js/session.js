@@ -58,7 +58,8 @@ export async function unpackFaces(ab, h) {
 const CLOSE_TEXT = {
   1000: 'closed', 1001: 'the server is shutting down', 1006: 'the connection was lost',
   1008: 'the connection was too slow to keep up', 4404: 'no such document', 4410: 'this document was deleted',
-  4307: 'the document moved to another server', 1013: 'the server cannot load the document just now',
+  4307: 'the document moved to another server', 1013: 'the server cannot load or store the document just now',
+  1011: 'the stored document is damaged (the server says why in its log)',
 };
 
 export class Session {
@@ -212,7 +213,9 @@ export class Session {
       case 'renamed': this.h.onRenamed?.(j); break;
       case 'settings': this.h.onSettings?.(j); break;
       case 'undo_depth': this.h.onUndoDepth?.(j); break;
-      case 'closed': this.h.onStatus?.({ state: 'closed', text: 'This document was deleted' }); break;
+      // "moved" and "unavailable" (PROTOCOL.md §9.8, §9.10) are followed by their close code,
+      // which reconnects; only a deletion ends the session here.
+      case 'closed': if (j.reason === 'deleted') this.h.onStatus?.({ state: 'closed', text: 'This document was deleted' }); break;
       case 'error':
       case 'ack':
       case 'pick':
