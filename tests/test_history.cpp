@@ -367,6 +367,45 @@ TEST(Gesture, UndoAndRedoTakeTheWholeGesture) {
   EXPECT_EQ(copy->state_hash(), before);
 }
 
+// Two tabs of one user (one token, so one user for undo): tab B paints between the pieces of tab
+// A's drag. A's undo takes its whole gesture (PROTOCOL.md §4.1), B's stroke stays; the next undo
+// takes B's; redo brings them back in turn, and a replay agrees.
+TEST(Gesture, UndoTakesTheWholeGestureWhenAnotherTabPaintedBetweenItsPieces) {
+  Mesh m;
+  add_grid(m, 12, -2.0f, 2.0f, 0.0f);
+  auto doc = open_document(m);
+  auto only_b = open_document(m);
+  apply_ok(*doc, DunkOp{kWhite}, 9);  // another user's: not on user 1's stack
+  apply_ok(*only_b, DunkOp{kWhite}, 9);
+  const uint64_t before = doc->state_hash();
+  const uint64_t tab_a = (uint64_t(1) << 32) | 5, tab_b = (uint64_t(2) << 32) | 1;
+  const Delta a1 = apply_ok(*doc, piece(kFront, {150, 300}, {300, 300}, 8, kRed, tab_a), 1);
+  const StrokeOp b = piece(kFront, {150, 120}, {450, 110}, 6, kBlue, tab_b, true);
+  apply_ok(*doc, b, 1);
+  apply_ok(*only_b, b, 1);
+  const Delta a2 = apply_ok(*doc, piece(kFront, {300, 300}, {450, 320}, 8, kRed, tab_a, true), 1);
+  const uint64_t painted = doc->state_hash();
+  const Delta u1 = apply_ok(*doc, UndoOp{}, 1);
+  EXPECT_EQ(u1.targets, (std::vector<uint64_t>{a2.seq, a1.seq})) << "the whole gesture, the last piece first";
+  const Image left = doc->render(kFront), want = only_b->render(kFront);
+  int differ = 0;
+  for (size_t i = 0; i < left.pixels.size(); ++i) differ += !same_rgb(left.pixels[i], want.pixels[i], 0);
+  EXPECT_EQ(differ, 0) << "after A's undo only B's stroke is left";
+  const Delta u2 = apply_ok(*doc, UndoOp{}, 1);
+  EXPECT_TRUE(u2.targets.empty());
+  EXPECT_EQ(u2.target_seq, std::optional<uint64_t>(a1.seq + 1)) << "then B's stroke";
+  EXPECT_EQ(doc->state_hash(), before);
+  auto none = doc->apply(UndoOp{}, 1);
+  EXPECT_TRUE(std::holds_alternative<OpError>(none)) << "everything is undone";
+  apply_ok(*doc, RedoOp{}, 1);                 // B's stroke
+  const Delta r2 = apply_ok(*doc, RedoOp{}, 1);  // A's gesture, the first piece first
+  EXPECT_EQ(r2.targets, (std::vector<uint64_t>{a1.seq, a2.seq}));
+  EXPECT_EQ(doc->state_hash(), painted);
+  auto copy = open_document(m);
+  for (const Delta& d : doc->history()) ASSERT_FALSE(copy->replay(d).has_value()) << d.seq;
+  EXPECT_EQ(copy->state_hash(), doc->state_hash());
+}
+
 // Opacity composites once over the whole gesture: where two pieces meet (and overlap) the paint
 // is no darker than along either piece; two separate strokes leave a darker bead there.
 TEST(Gesture, TranslucentPiecesCompositeOnce) {

@@ -1690,15 +1690,31 @@ void Document::end_gestures_of(UserId user) {
     it = it->second.user == user ? gestures_.erase(it) : std::next(it);
 }
 
+// The operation on top of the stack and, when it is a gesture's piece, every other piece of that
+// gesture still on the stack, top first. Pieces need not be consecutive: two tabs of one user
+// (one token) are one user, and the other tab's strokes may land between a gesture's pieces
+// (PROTOCOL.md §4.1: undo takes the whole gesture); they stay where they are.
 std::vector<uint64_t> Document::group_on(const std::vector<uint64_t>& stack) const {
   std::vector<uint64_t> group;
   if (stack.empty()) return group;
   group.push_back(stack.back());
   const uint64_t g = history_[stack.back() - 1].gesture;
   if (g == 0) return group;
-  for (size_t i = stack.size() - 1; i-- > 0 && history_[stack[i] - 1].gesture == g;) group.push_back(stack[i]);
+  for (size_t i = stack.size() - 1; i-- > 0;)
+    if (history_[stack[i] - 1].gesture == g) group.push_back(stack[i]);
   return group;
 }
+
+namespace {
+// Removes `seq` from a stack, looking from the top (where it nearly always is).
+void take_from(std::vector<uint64_t>& stack, uint64_t seq) {
+  for (size_t i = stack.size(); i-- > 0;)
+    if (stack[i] == seq) {
+      stack.erase(stack.begin() + ptrdiff_t(i));
+      return;
+    }
+}
+}  // namespace
 
 // ---------------------------------------------------------------------------------------------
 // Picking, fill, dunk.
@@ -2142,9 +2158,9 @@ void Document::update_stacks(const Delta& d) {
   auto& redo = redo_[d.user];
   const std::vector<uint64_t> targets = d.targets.empty() && d.target_seq ? std::vector<uint64_t>{*d.target_seq} : d.targets;
   if (d.op == OpKind::undo) {
-    for (uint64_t t : targets) undo.pop_back(), redo.push_back(t);
+    for (uint64_t t : targets) take_from(undo, t), redo.push_back(t);
   } else if (d.op == OpKind::redo) {
-    for (uint64_t t : targets) redo.pop_back(), undo.push_back(t);
+    for (uint64_t t : targets) take_from(redo, t), undo.push_back(t);
   } else {
     undo.push_back(d.seq);
     redo.clear();
@@ -2181,8 +2197,10 @@ std::optional<OpError> Document::replay(const Delta& stored, bool derive_befores
   if (d.op == OpKind::undo || d.op == OpKind::redo) {
     const auto& stack = d.op == OpKind::undo ? undo_[d.user] : redo_[d.user];
     const std::vector<uint64_t> targets = d.targets.empty() && d.target_seq ? std::vector<uint64_t>{*d.target_seq} : d.targets;
-    bool ok = d.target_seq && !targets.empty() && targets.front() == *d.target_seq && targets.size() <= stack.size();
-    for (size_t i = 0; ok && i < targets.size(); ++i) ok = stack[stack.size() - 1 - i] == targets[i];
+    // The first target is on top; a gesture's other pieces anywhere below (group_on).
+    bool ok = d.target_seq && !targets.empty() && targets.front() == *d.target_seq && targets.size() <= stack.size() &&
+              stack.back() == targets.front();
+    for (size_t i = 1; ok && i < targets.size(); ++i) ok = std::find(stack.begin(), stack.end(), targets[i]) != stack.end();
     if (!ok)
       return bad(std::string(op_name(d.op)) + " of seq " + (d.target_seq ? std::to_string(*d.target_seq) : "?") + " does not match the user's history");
   }
@@ -2420,7 +2438,7 @@ UndoBudgetResult Document::enforce_undo_budget() {
   return r;
 }
 
-// Undo / redo take a whole gesture (its pieces, consecutive on the user's stack), as one
+// Undo / redo take a whole gesture (its pieces on the user's stack, group_on), as one
 // operation: each piece is reverted in turn (the last first), and a face two pieces changed is
 // one change in the delta (from its entry before to its entry after).
 namespace {
