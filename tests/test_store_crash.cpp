@@ -366,6 +366,15 @@ TEST(StoreCrash, CorruptOrTruncatedDatabaseStopsTheServerWithTheReason) {
   refused("lost-delta", "deltas lost");
   refused_when_opened("lost-delta", "deltas lost");
   put_back();
+  // A delta whose faces were emptied (or otherwise changed) is found by its checksum, not
+  // replayed into another picture.
+  edit("UPDATE deltas SET faces = X'' WHERE seq = 1");
+  refused("emptied-faces", "damaged: its faces do not match their checksum");
+  refused_when_opened("emptied-faces", "damaged: its faces do not match their checksum");
+  put_back();
+  edit("UPDATE deltas SET user = user + 1 WHERE seq = 1");
+  refused_when_opened("changed-user", "damaged: its data does not match its checksum");
+  put_back();
   // Truncated to half.
   fs::remove(data / "chameleon.db-wal");
   fs::remove(data / "chameleon.db-shm");

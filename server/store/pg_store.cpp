@@ -80,6 +80,9 @@ CREATE TABLE IF NOT EXISTS users (
   user_id BIGINT NOT NULL,
   PRIMARY KEY (doc, token)
 );
+-- Row checksums (store_rows.h), added to databases made before them; NULL in older rows.
+ALTER TABLE deltas ADD COLUMN IF NOT EXISTS faces_crc BIGINT;
+ALTER TABLE deltas ADD COLUMN IF NOT EXISTS rest_crc BIGINT;
 )SQL";
 
 struct ResultFree {
@@ -170,7 +173,8 @@ class PgStore final : public Store {
     for (const char* probe : {"SELECT id, name, mesh_name, mesh_format, mesh, options, created, seq, settings, epoch, owner, ord "
                               "FROM documents LIMIT 0",
                               "SELECT doc, seq, epoch, user_id, op, target_seq, new_patches, faces, nfaces, folded, "
-                              "boundaries, base_before, base_after, total_ms, refinements, gesture, targets FROM deltas LIMIT 0",
+                              "boundaries, base_before, base_after, total_ms, refinements, gesture, targets, faces_crc, rest_crc "
+                              "FROM deltas LIMIT 0",
                               "SELECT doc, id, seq, epoch, width, height, blob, at, bytes FROM patches LIMIT 0",
                               "SELECT doc, token, user_id FROM users LIMIT 0"})
       if (!s->query(probe, {}, &why)) return fail(s->path_ + ": wrong schema: " + why);
@@ -323,12 +327,13 @@ class PgStore final : public Store {
       return undo(epoch != 0 ? AppendResult::fenced : AppendResult::failed,
                   doc_id + ": seq " + std::to_string(d.seq) + " does not follow the stored " + std::to_string(now_seq));
     if (!command("INSERT INTO deltas(doc, seq, epoch, user_id, op, target_seq, new_patches, faces, nfaces, boundaries, "
-                 "base_before, base_after, total_ms, refinements, gesture, targets) "
-                 "VALUES ($1,$2,$3,$4,$5,$6,$7,$8,$9,$10,$11,$12,$13,$14,$15,$16)",
+                 "base_before, base_after, total_ms, refinements, gesture, targets, faces_crc, rest_crc) "
+                 "VALUES ($1,$2,$3,$4,$5,$6,$7,$8,$9,$10,$11,$12,$13,$14,$15,$16,$17,$18)",
                  {doc_id, row.seq, key_epoch, row.user, row.op, Param::opt(row.target_seq), Param(row.new_patches, true),
                   Param(row.faces, true), row.nfaces, Param(row.boundaries, true), Param::opt(row.base_before),
                   Param::opt(row.base_after), Param(exact(row.total_ms)), Param::opt_blob(row.refinements),
-                  Param::opt(row.gesture), Param::opt_blob(row.targets)},
+                  Param::opt(row.gesture), Param::opt_blob(row.targets), Param::opt(row.faces_crc),
+                  Param::opt(row.rest_crc)},
                  &why, "cannot store delta " + std::to_string(d.seq)))
       return undo(AppendResult::failed, why);
     for (size_t i = 0; i < d.new_patches.size(); ++i) {
@@ -436,8 +441,9 @@ class PgStore final : public Store {
       if (plan.held.count(seq) || seq == 0 || seq >= plan.kept_of.size()) continue;
       const std::vector<FaceChange>& kept = plan.kept_of[seq];
       if (folded && int64_t(kept.size()) == nfaces) continue;
-      if (!command("UPDATE deltas SET faces = $3, nfaces = $4, folded = true WHERE doc = $1 AND seq = $2",
-                   {doc_id, seq, Param(kept.empty() ? std::string() : encode_faces(kept, false), true), int64_t(kept.size())},
+      const std::string faces = kept.empty() ? std::string() : encode_faces(kept, false);
+      if (!command("UPDATE deltas SET faces = $3, nfaces = $4, folded = true, faces_crc = $5 WHERE doc = $1 AND seq = $2",
+                   {doc_id, seq, Param(faces, true), int64_t(kept.size()), rows::faces_crc_of(faces)},
                    &why, "fold"))
         return bad(why);
       ++stats.deltas_folded;
@@ -620,7 +626,7 @@ class PgStore final : public Store {
     }
     {
       Result r = query("SELECT seq, user_id, op, target_seq, new_patches, faces, boundaries, base_before, base_after, "
-                       "total_ms, refinements, gesture, targets FROM deltas WHERE doc = $1 ORDER BY seq", {doc_id}, &why);
+                       "total_ms, refinements, gesture, targets, faces_crc, rest_crc FROM deltas WHERE doc = $1 ORDER BY seq", {doc_id}, &why);
       if (!r) return bad(why);
       for (int i = 0; i < PQntuples(r.get()); ++i) {
         rows::DeltaRow row;
@@ -637,6 +643,8 @@ class PgStore final : public Store {
         if (!null(r, i, 10)) row.refinements = text(r, i, 10);
         if (!null(r, i, 11)) row.gesture = i64(r, i, 11);
         if (!null(r, i, 12)) row.targets = text(r, i, 12);
+        if (!null(r, i, 13)) row.faces_crc = i64(r, i, 13);
+        if (!null(r, i, 14)) row.rest_crc = i64(r, i, 14);
         std::string e;
         if (!rows::decode(row, patches, out, e)) return bad(e);
       }

@@ -62,6 +62,8 @@ CREATE TABLE deltas (
   refinements BLOB,  -- schema 3: face refinements, applied before the faces
   gesture     INTEGER,  -- schema 4: a gesture's piece: the seq of its first piece
   targets     BLOB,     -- schema 4: undo / redo of a gesture: every seq it took (u64 each)
+  faces_crc   INTEGER,  -- schema 6: CRC-32 of faces (store_rows.h)
+  rest_crc    INTEGER,  -- schema 6: CRC-32 of the other columns
   PRIMARY KEY (doc, seq)
 );
 CREATE TABLE users (
@@ -292,12 +294,44 @@ DeltaRow encode(const Delta& d) {
     for (uint64_t v : d.targets) t.append(reinterpret_cast<const char*>(&v), 8);
     r.targets = std::move(t);
   }
+  r.faces_crc = faces_crc_of(r.faces);
+  r.rest_crc = rest_crc_of(r);
   return r;
+}
+
+int64_t faces_crc_of(const std::string& faces) {
+  return int64_t(crc32(0L, reinterpret_cast<const Bytef*>(faces.data()), uInt(faces.size())));
+}
+
+int64_t rest_crc_of(const DeltaRow& r) {
+  uLong c = crc32(0L, nullptr, 0);
+  auto add = [&](const std::string& b) {
+    const uint64_t n = b.size();
+    c = crc32(c, reinterpret_cast<const Bytef*>(&n), sizeof n);
+    c = crc32(c, reinterpret_cast<const Bytef*>(b.data()), uInt(b.size()));
+  };
+  auto num = [&](const std::optional<int64_t>& v) { add(v ? std::to_string(*v) : std::string("-")); };
+  add(std::to_string(r.seq));
+  num(r.user);
+  add(r.op);
+  num(r.target_seq);
+  add(r.new_patches);
+  add(r.boundaries);
+  num(r.base_before);
+  num(r.base_after);
+  add(r.refinements ? *r.refinements : std::string("-"));
+  num(r.gesture);
+  add(r.targets ? *r.targets : std::string("-"));
+  return int64_t(c);
 }
 
 bool decode(const DeltaRow& r, const std::unordered_map<PatchId, PatchPtr>& patches, StoredDocument& out,
             std::string& error) {
   const std::string at = "delta " + std::to_string(r.seq) + ": ";
+  if (r.faces_crc && *r.faces_crc != faces_crc_of(r.faces))
+    return error = at + "damaged: its faces do not match their checksum", false;
+  if (r.rest_crc && *r.rest_crc != rest_crc_of(r))
+    return error = at + "damaged: its data does not match its checksum", false;
   Delta d;
   d.seq = r.seq;
   if (d.seq != out.deltas.size() + 1) {
@@ -606,12 +640,23 @@ std::unique_ptr<Store> SqliteStore::open(const std::string& data_dir, const Stor
     // version 4 lacks the document settings (every document shows Y up).
     if (v < 5 && !s->exec("BEGIN; ALTER TABLE documents ADD COLUMN settings TEXT NOT NULL DEFAULT '{}'; COMMIT;", &e))
       return fail(e);
+    // version 5 lacks the row checksums (its rows are read unchecked).
+    if (v < 6) {
+      bool have = false;
+      {
+        Stmt cols(s->db_, "SELECT 1 FROM pragma_table_info('deltas') WHERE name = 'faces_crc'");
+        have = cols.ok() && cols.step() == SQLITE_ROW;
+      }
+      if (!have && !s->exec("BEGIN; ALTER TABLE deltas ADD COLUMN faces_crc INTEGER; "
+                            "ALTER TABLE deltas ADD COLUMN rest_crc INTEGER; COMMIT;", &e))
+        return fail(e);
+    }
     if (v < kSchemaVersion && !s->exec(("PRAGMA user_version=" + std::to_string(kSchemaVersion)).c_str(), &e)) return fail(e);
   }
   {
     // The tables this version needs, with the columns it uses.
     Stmt st(s->db_, "SELECT doc, seq, user, op, target_seq, new_patches, faces, nfaces, folded, boundaries, "
-                    "base_before, base_after, total_ms, refinements, gesture, targets FROM deltas LIMIT 0");
+                    "base_before, base_after, total_ms, refinements, gesture, targets, faces_crc, rest_crc FROM deltas LIMIT 0");
     Stmt st2(s->db_, "SELECT doc, id, seq, width, height, png FROM patches LIMIT 0");
     Stmt st3(s->db_, "SELECT id, name, mesh_name, mesh_format, mesh, options, created, seq, settings FROM documents LIMIT 0");
     Stmt st4(s->db_, "SELECT doc, token, user FROM users LIMIT 0");
@@ -710,7 +755,8 @@ AppendResult SqliteStore::append(const std::string& doc_id, uint64_t, const Delt
   if (sqlite3_exec(db_, "BEGIN IMMEDIATE", nullptr, nullptr, nullptr) != SQLITE_OK) return fail("begin");
   {
     Stmt st(db_, "INSERT INTO deltas(doc, seq, user, op, target_seq, new_patches, faces, nfaces, boundaries, "
-                 "base_before, base_after, total_ms, refinements, gesture, targets) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)");
+                 "base_before, base_after, total_ms, refinements, gesture, targets, faces_crc, rest_crc) "
+                 "VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)");
     if (!st.ok()) return fail("prepare delta");
     auto bind_opt = [&](int i, const std::optional<int64_t>& v) { if (v) st.bind(i, *v); else st.bind_null(i); };
     auto bind_opt_blob = [&](int i, const std::optional<std::string>& v) { if (v) st.bind_blob(i, *v); else st.bind_null(i); };
@@ -729,6 +775,8 @@ AppendResult SqliteStore::append(const std::string& doc_id, uint64_t, const Delt
     bind_opt_blob(13, row.refinements);
     bind_opt(14, row.gesture);
     bind_opt_blob(15, row.targets);
+    bind_opt(16, row.faces_crc);
+    bind_opt(17, row.rest_crc);
     if (st.step() != SQLITE_DONE) return fail("cannot store delta " + std::to_string(d.seq) + " of " + doc_id);
   }
   {
@@ -815,7 +863,7 @@ std::optional<StoredDocument> SqliteStore::load_locked(const std::string& doc_id
   }
   {
     Stmt st(db_, "SELECT seq, user, op, target_seq, new_patches, faces, boundaries, base_before, base_after, total_ms, "
-                 "refinements, gesture, targets FROM deltas WHERE doc = ? ORDER BY seq");
+                 "refinements, gesture, targets, faces_crc, rest_crc FROM deltas WHERE doc = ? ORDER BY seq");
     st.bind(1, doc_id);
     if (!st.ok()) return fail(sqlite3_errmsg(db_));
     int rc;
@@ -834,6 +882,8 @@ std::optional<StoredDocument> SqliteStore::load_locked(const std::string& doc_id
       if (!st.null(10)) r.refinements = st.blob(10);
       if (!st.null(11)) r.gesture = st.i64(11);
       if (!st.null(12)) r.targets = st.blob(12);
+      if (!st.null(13)) r.faces_crc = st.i64(13);
+      if (!st.null(14)) r.rest_crc = st.i64(14);
       std::string e;
       if (!rows::decode(r, patches, out, e)) return fail(e);
     }
@@ -1005,17 +1055,19 @@ std::optional<CompactStats> SqliteStore::compact(const std::string& doc_id, cons
     while (st.step() == SQLITE_ROW) rows.push_back({uint64_t(st.i64(0)), st.i64(1), st.i64(2) != 0});
   }
   CompactStats stats;
-  Stmt up(db_, "UPDATE deltas SET faces = ?, nfaces = ?, folded = 1 WHERE doc = ? AND seq = ?");
+  Stmt up(db_, "UPDATE deltas SET faces = ?, nfaces = ?, folded = 1, faces_crc = ? WHERE doc = ? AND seq = ?");
   if (!up.ok()) return fail("compact");
   for (const Row& r : rows) {
     if (held.count(r.seq) || r.seq == 0 || r.seq >= kept_of.size()) continue;
     const std::vector<FaceChange>& kept = kept_of[r.seq];
     if (r.folded && int64_t(kept.size()) == r.nfaces) continue;
     up.reset();
-    up.bind_blob(1, kept.empty() ? std::string() : encode_faces(kept, false));
+    const std::string faces = kept.empty() ? std::string() : encode_faces(kept, false);
+    up.bind_blob(1, faces);
     up.bind(2, int64_t(kept.size()));
-    up.bind(3, doc_id);
-    up.bind(4, int64_t(r.seq));
+    up.bind(3, rows::faces_crc_of(faces));
+    up.bind(4, doc_id);
+    up.bind(5, int64_t(r.seq));
     if (up.step() != SQLITE_DONE) return fail("compact");
     ++stats.deltas_folded;
     stats.faces_dropped += size_t(std::max<int64_t>(0, r.nfaces - int64_t(kept.size())));

@@ -57,7 +57,7 @@ namespace chameleon::store {
 
 // 2: face entries in delta blobs carry their detail requirement (detail.h). Version 1 files are
 // read (their faces' detail is derived from the patches they show) and marked 2 on open.
-constexpr int kSchemaVersion = 5;
+constexpr int kSchemaVersion = 6;
 constexpr const char* kDatabaseFile = "chameleon.db";
 
 struct StoreOptions {

@@ -25,7 +25,15 @@ struct DeltaRow {
   double total_ms = 0;
   std::optional<std::string> refinements, targets;
   std::optional<int64_t> gesture;
+  // Checksums (CRC-32; schema 6): of the faces blob (rewritten by compaction, which rewrites
+  // this with it), and of every other column that says what the delta did. A row whose data no
+  // longer matches is refused when the document loads ("damaged"), never replayed into another
+  // picture. Rows written before schema 6 have none.
+  std::optional<int64_t> faces_crc, rest_crc;
 };
+
+int64_t faces_crc_of(const std::string& faces);
+int64_t rest_crc_of(const DeltaRow& r);
 
 // The row of a delta (PNG encoding of its patches is the caller's).
 DeltaRow encode(const Delta& d);
