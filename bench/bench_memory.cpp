@@ -86,17 +86,7 @@ int main(int argc, char** argv) {
   fs::remove_all(root);
   json out;
   out["mesh_for_startup"] = "bunny-npm-lowres.obj";
-  json startup = json::array();
-  for (int count : {1, n}) {
-    const fs::path dir = root / ("store" + std::to_string(count));
-    fs::create_directories(dir);
-    fill(dir, mesh_dir + "/bunny-npm-lowres.obj", count);
-    double lazy = 0, all = 0;
-    open(dir, false, &lazy).reset();
-    open(dir, true, &all).reset();
-    startup.push_back({{"stored_documents", count}, {"startup_ms", lazy}, {"startup_check_at_start_ms", all}});
-  }
-  out["startup"] = startup;
+  // Memory first, in a process that has not yet freed anything (freed heap is reused and hides growth).
   // Resident memory per open document: K stored copies opened one after the other.
   json per = json::array();
   for (const char* mesh : {"armadillo-50k.obj", "gltf/DamagedHelmet.glb"}) {
@@ -117,6 +107,17 @@ int main(int argc, char** argv) {
                    {"documents_in_memory", hub->documents_in_memory()}});
   }
   out["rss"] = per;
+  json startup = json::array();
+  for (int count : {1, n}) {
+    const fs::path dir = root / ("store" + std::to_string(count));
+    fs::create_directories(dir);
+    fill(dir, mesh_dir + "/bunny-npm-lowres.obj", count);
+    double lazy = 0, all = 0;
+    open(dir, false, &lazy).reset();
+    open(dir, true, &all).reset();
+    startup.push_back({{"stored_documents", count}, {"startup_ms", lazy}, {"startup_check_at_start_ms", all}});
+  }
+  out["startup"] = startup;
   fs::remove_all(root);
   std::printf("%s\n", out.dump(2).c_str());
   return 0;

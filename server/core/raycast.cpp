@@ -16,9 +16,20 @@ struct RayCaster::Impl {
   }
 };
 
+namespace {
+// One Embree device for the process, shared by every document's scene (Embree objects may be
+// used from several threads): a device per document cost a few MB and, past about a thousand
+// documents, could not be made at all.
+RTCDevice shared_device() {
+  static RTCDevice device = rtcNewDevice("threads=1");
+  return device;
+}
+}  // namespace
+
 RayCaster::RayCaster(const Mesh& mesh) : impl_(std::make_unique<Impl>()) {
-  impl_->device = rtcNewDevice("threads=1");
+  impl_->device = shared_device();
   if (!impl_->device) throw std::runtime_error("Embree: rtcNewDevice failed");
+  rtcRetainDevice(impl_->device);
   impl_->scene = rtcNewScene(impl_->device);
   rtcSetSceneFlags(impl_->scene, RTC_SCENE_FLAG_ROBUST);
   RTCGeometry geom = rtcNewGeometry(impl_->device, RTC_GEOMETRY_TYPE_TRIANGLE);

@@ -132,7 +132,12 @@ struct Hub::Impl {
     LoadOptions stored_limits;
     stored_limits.max_faces = stored_limits.max_vertices = size_t(1) << 28;
     stored_limits.max_texture_pixels = uint64_t(1) << 30;
-    auto r = store::restore_document(sd, *workers[size_t(w)]->renderer, stored_limits);
+    std::variant<std::unique_ptr<Document>, std::string> r;
+    try {
+      r = store::restore_document(sd, *workers[size_t(w)]->renderer, stored_limits);
+    } catch (const std::exception& e) {
+      r = std::string("document ") + sd.record.id + ": " + e.what();
+    }
     if (auto* e = std::get_if<std::string>(&r)) {
       *error = *e;
       return nullptr;
@@ -199,7 +204,9 @@ struct Hub::Impl {
       docs[d->id()] = d;
     }
     // Its size is known now: idle others leave memory for it, or it does not stay.
-    if (auto full = memory_refusal(0, d.get())) {
+    std::optional<ServiceError> full = memory_refusal(0, d.get());
+    if (!full) full = count_refusal(0, d.get());
+    if (full) {
       unload(d);
       if (error) *error = full;
       return nullptr;
@@ -259,6 +266,24 @@ struct Hub::Impl {
     return ServiceError{ErrorCode::unavailable, "the server's memory budget (" + std::to_string(budget >> 20) +
                                                     " MiB) is in use; try again later"};
   }
+  // Room for `adding` more documents under Limits::max_documents, unloading the longest idle
+  // stored ones (not `keep`) if need be; the refusal when nothing can leave.
+  std::optional<ServiceError> count_refusal(size_t adding, const DocHost* keep = nullptr) {
+    const size_t limit = context.options->limits.max_documents;
+    auto held = [&] {
+      std::lock_guard<std::mutex> lk(docs_mu);
+      return docs.size();
+    };
+    if (held() + adding <= limit) return std::nullopt;
+    for (const HostPtr& d : idle_documents(0)) {
+      if (d.get() == keep) continue;
+      unload(d);
+      if (held() + adding <= limit) return std::nullopt;
+    }
+    return ServiceError{ErrorCode::unavailable, "the server holds " + std::to_string(held()) +
+                                                    " documents open (its limit); try again later"};
+  }
+
   // Every housekeeping tick: documents idle past HubOptions::idle_unload_ms leave memory, and
   // more of them (longest idle first) while the budget is exceeded.
   void housekeeping() {
@@ -448,6 +473,9 @@ std::unique_ptr<Hub> Hub::create(HubOptions options, RendererFactory make_render
     so.synchronous_full = hub->options_.store_synchronous_full;
     so.blobs = hub->options_.blobs;
     so.owner = hub->options_.server_name;
+    // Start-up reads no more than it must: the whole file is checked only when every document
+    // is rebuilt now too (--check-at-start).
+    so.check_whole_file = hub->options_.restore_at_start;
     impl->persistence = Persistence::open(hub->options_.data_dir, so, &why);
     // PostgreSQL not up yet (started together with this server, or restarting): wait for it,
     // saying so once, rather than exit.
@@ -559,12 +587,7 @@ void Hub::create_document(std::string bytes, std::string filename, std::string n
                           bool uv_seams) {
   Impl* impl = impl_.get();
   if (auto busy = impl->write_refusal()) return done(*busy);
-  {
-    std::lock_guard<std::mutex> lk(impl->docs_mu);
-    if (impl->docs.size() >= options_.limits.max_documents)
-      return done(ServiceError{ErrorCode::unavailable, "the server holds " + std::to_string(impl->docs.size()) +
-                                                           " documents (its limit); try again later"});
-  }
+  if (auto full = impl->count_refusal(1)) return done(*full);
   // What the new document will hold, roughly: its bytes again as faces and patches.
   if (auto full = impl->memory_refusal(bytes.size() * 4)) return done(*full);
   if (!impl->bulk->reserve())

@@ -428,6 +428,8 @@ class SqliteStore final : public Store {
   bool set_document_settings(const std::string& doc_id, const std::string& settings_json, std::string* error) override;
   bool remove_document(const std::string& doc_id, std::string* error) override;
   std::vector<std::string> document_ids(std::string* error) override;
+  // One indexed look-up, not a listing: documents load when first asked for.
+  std::optional<uint64_t> acquire(const std::string& doc_id, std::string* error) override;
   using Store::append;
   AppendResult append(const std::string& doc_id, uint64_t epoch, const Delta& delta, std::string* error,
                       const PngFor& png) override;
@@ -610,7 +612,7 @@ std::unique_ptr<Store> SqliteStore::open(const std::string& data_dir, const Stor
     if (!st.ok() || st.step() != SQLITE_ROW) return fail(s->err("not a usable SQLite database"));
     if (st.text(0) != "wal") return fail(path + ": cannot switch to WAL mode (got " + st.text(0) + ")");
   }
-  {
+  if (options.check_whole_file) {
     Stmt st(s->db_, options.full_integrity_check ? "PRAGMA integrity_check" : "PRAGMA quick_check");
     if (!st.ok()) return fail(s->err("integrity check failed"));
     std::string problems;
@@ -736,6 +738,20 @@ std::vector<std::string> SqliteStore::document_ids(std::string* error) {
   }
   while (st.step() == SQLITE_ROW) ids.push_back(st.text(0));
   return ids;
+}
+
+std::optional<uint64_t> SqliteStore::acquire(const std::string& doc_id, std::string* error) {
+  std::lock_guard lock(mu_);
+  Stmt st(db_, "SELECT 1 FROM documents WHERE id = ?");
+  st.bind(1, doc_id);
+  if (!st.ok()) {
+    if (error) *error = err("cannot look the document up");
+    return std::nullopt;
+  }
+  const int rc = st.step();
+  if (rc == SQLITE_ROW) return 1;
+  if (error) *error = rc == SQLITE_DONE ? std::string() : err("cannot look the document up");
+  return std::nullopt;
 }
 
 AppendResult SqliteStore::append(const std::string& doc_id, uint64_t, const Delta& d, std::string* error,

@@ -69,6 +69,10 @@ struct StoreOptions {
                                  // crashes, a power loss may drop the last commits)
   int png_level = 1;             // zlib level of stored patches, clamped to 1..3
   bool full_integrity_check = false;  // integrity_check at open instead of quick_check
+  // quick_check (or integrity_check) at open: it reads the whole file, so a server that loads
+  // documents lazily skips it (each document is checked when it loads: SQLite reports a damaged
+  // page it reads, the row checksums a changed row); the header checks always run.
+  bool check_whole_file = true;
 };
 
 // A document's fixed part, written once by create_document().
