@@ -5,7 +5,7 @@
 // ack). Reports the painter's median and p99 with and without the load, and what one of the
 // attacker's operations costs the server (apply_ms). Prints one JSON object.
 //
-//   bench_starve [--seconds S] [--gl-threads N] [--mesh-dir DIR]
+//   bench_starve [--seconds S] [--gl-threads N] [--max-brush-pixels N] [--mesh-dir DIR]
 #include <algorithm>
 #include <atomic>
 #include <chrono>
@@ -82,12 +82,14 @@ int main(int argc, char** argv) {
   double seconds = 10;
   int gl_threads = int(std::max(1u, std::thread::hardware_concurrency()));
   std::string mesh_dir = CHAMELEON_MESH_DIR;
+  uint64_t brush = 0;  // 0: the server's default
   for (int i = 1; i < argc; ++i) {
     if (!std::strcmp(argv[i], "--seconds") && i + 1 < argc) seconds = std::atof(argv[++i]);
     else if (!std::strcmp(argv[i], "--gl-threads") && i + 1 < argc) gl_threads = std::atoi(argv[++i]);
     else if (!std::strcmp(argv[i], "--mesh-dir") && i + 1 < argc) mesh_dir = argv[++i];
+    else if (!std::strcmp(argv[i], "--max-brush-pixels") && i + 1 < argc) brush = std::strtoull(argv[++i], nullptr, 10);
     else {
-      std::fprintf(stderr, "usage: bench_starve [--seconds S] [--gl-threads N] [--mesh-dir DIR]\n");
+      std::fprintf(stderr, "usage: bench_starve [--seconds S] [--gl-threads N] [--max-brush-pixels N] [--mesh-dir DIR]\n");
       return 2;
     }
   }
@@ -95,6 +97,7 @@ int main(int argc, char** argv) {
   o.renderer = EglRenderer::factory();
   o.port = 0;
   o.hub.gl_threads = gl_threads;
+  if (brush) o.hub.limits.max_brush_pixels = brush;
   std::string err;
   auto srv = Server::create(o, &err);
   if (!srv) {
@@ -116,7 +119,7 @@ int main(int argc, char** argv) {
                                 {"color", n % 8 == 3 ? "#ff0000" : "#0000ff"}};
     StrokeOp s;
     s.camera = big;
-    s.radius = 600;
+    s.radius = float(std::min(600.0, std::sqrt(double(lim.max_brush_pixels) * 0.4 / (2 * 3.14159265))));
     const double caps = 2 * 3.14159265 * s.radius * s.radius;
     const double len = (double(lim.max_brush_pixels) * 0.98 - caps) / (2 * s.radius);
     const float y = 700.0f + float(n % 7) * 100.0f;

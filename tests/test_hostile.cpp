@@ -1015,7 +1015,7 @@ TEST(HostileCost, AnOperationBeyondTheCostLimitsIsRefusedAndTheConnectionGoesOn)
   json huge_view = stroke_op();
   huge_view["camera"]["width"] = 16384;
   huge_view["camera"]["height"] = 16384;
-  // A dab of radius 4096 at a normal viewport: 105 M pixels of brush.
+  // A dab of radius 4096 at a normal viewport: 105 M pixels of brush (the limit is 2 M).
   json huge_brush = stroke_op();
   huge_brush["radius"] = 4096;
   huge_brush["points"] = json::array({json::array({320, 240})});

@@ -73,7 +73,8 @@ Options:
                      pixels of an operation's camera (width x height; default 8294400 = 4K)
   --max-brush-pixels N
                      screen pixels a stroke's brush may sweep (2 x radius x its length + end
-                     caps; default 8294400); a longer stroke is refused: send it in pieces
+                     caps; default 2073600 = 1920 x 1080); a longer stroke is refused: send it
+                     as a gesture of pieces
   --max-connections N
                      open connections (HTTP and WebSocket; default 1024; 503 beyond)
   --max-documents N  documents held in memory at once (default 1000; uploads 503 beyond)

@@ -28,7 +28,9 @@ struct Limits {
   // camera's pixels (every pass renders the whole viewport), and the brush's reach in screen
   // pixels (2 x radius x the centre line's length + the end caps, clipped to the viewport).
   uint64_t max_viewport_pixels = 3840u * 2160u;
-  uint64_t max_brush_pixels = 3840u * 2160u;
+  // 1920 x 1080: measured, the costliest stroke then takes ~29 ms (p99) on 2 llvmpipe cores,
+  // so a painter sharing the worker keeps a p99 under 50 ms (bench_starve --gl-threads 1).
+  uint64_t max_brush_pixels = 1920u * 1080u;
   uint64_t uploads_in_flight_bytes = 512u << 20;  // upload bodies being received, all together
   size_t max_connections = 1024;                  // open TCP connections, then 503
   size_t max_documents = 1000;                    // documents held in memory, then 503
