@@ -602,7 +602,9 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
     // anything but an upload.
     parser_->body_limit(srv_.options.hub.limits.upload_bytes);
     parser_->header_limit(kHeaderLimit);
-    stream_.expires_after(std::chrono::seconds(300));
+    // A request line and headers come within 30 s (a connection that trickles them holds a
+    // place under --max-connections); the body then has 300 s.
+    stream_.expires_after(std::chrono::seconds(30));
     http::async_read_header(stream_, buf_, *parser_,
                             beast::bind_front_handler(&HttpSession::on_header, shared_from_this()));
   }
@@ -703,6 +705,7 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
       }
       parser_->body_limit(kSmallBody);  // a chunked one
     }
+    stream_.expires_after(std::chrono::seconds(300));
     http::async_read(stream_, buf_, *parser_, beast::bind_front_handler(&HttpSession::on_read, shared_from_this()));
   }
 
