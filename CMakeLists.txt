@@ -180,7 +180,7 @@ if(CHAMELEON_TESTS)
   if(EXISTS ${CMAKE_SOURCE_DIR}/tests/e2e/run.sh AND CHAMELEON_HAVE_NET)
     add_test(NAME e2e_browser COMMAND bash ${CMAKE_SOURCE_DIR}/tests/e2e/run.sh
              WORKING_DIRECTORY ${CMAKE_SOURCE_DIR})
-    set_tests_properties(e2e_browser PROPERTIES TIMEOUT 900
+    set_tests_properties(e2e_browser PROPERTIES TIMEOUT 2400
       ENVIRONMENT "CHAMELEON_BIN=$<TARGET_FILE:chameleon>;CHAMELEON_MESH_DIR=${CHAMELEON_MESH_DIR}")
   endif()
   set(CHAMELEON_FUZZ_SECONDS 30 CACHE STRING "Seconds per fuzz harness in the test run (0: skip)")

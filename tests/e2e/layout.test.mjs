@@ -61,14 +61,20 @@ export const tests = [
         check(viewW >= 0.6 * w, `${w}x${h}: the view is only ${viewW} px wide`);
         if (touch) {
           // The panel opens as a sheet from the header and closes again.
+          // (The sheet slides in 0.18 s; on a loaded machine a frame can take longer: wait for
+          // the end of the slide, not for a fixed time.)
           await page.locator('#btn-panel').tap();
-          await page.waitForTimeout(300);
+          let inPanel = [];
+          for (const t0 = Date.now(); Date.now() - t0 < 10000;) {
+            inPanel = await reachable(page, ['size', 'opacity', 'under']);
+            if (inPanel.length === 0) break;
+            await page.waitForTimeout(100);
+          }
           await pageShot(page, `layout-${w}x${h}-panel`);
-          const inPanel = await reachable(page, ['size', 'opacity', 'under']);
           check(inPanel.length === 0, `${w}x${h}: in the open panel not reachable: ${inPanel.join(', ')}`);
           await page.locator('#btn-panel').tap();
-          await page.waitForTimeout(300);
-          const closed = await page.evaluate(() => document.getElementById('panel').getBoundingClientRect().top >= innerHeight - 1);
+          const closed = await page.waitForFunction(() => document.getElementById('panel').getBoundingClientRect().top >= innerHeight - 1,
+                                                    null, { timeout: 10000 }).then(() => true, () => false);
           check(closed, `${w}x${h}: the panel did not close`);
           // One finger paints.
           const box = await page.locator('#view').boundingBox();

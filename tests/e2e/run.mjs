@@ -12,6 +12,7 @@ const files = fs.readdirSync(here).filter((f) => f.endsWith('.test.mjs')).sort()
 const browser = await launch();
 let passed = 0, failed = 0;
 const t0 = Date.now();
+const kTestSeconds = 180;
 for (const f of files) {
   const mod = await import(pathToFileURL(path.join(here, f)).href);
   for (const t of mod.tests) {
@@ -21,7 +22,9 @@ for (const f of files) {
     try {
       await Promise.race([
         t.run(browser),
-        new Promise((_, rej) => setTimeout(() => rej(new Error('timed out after 60 s')), 60000)),
+        // Software WebGL on 2 cores that something else keeps busy: the slowest tests took
+        // 50-60 s there (against 15-25 s idle); 180 s is 3x that, never a bound on normal work.
+        new Promise((_, rej) => setTimeout(() => rej(new Error(`timed out after ${kTestSeconds} s`)), kTestSeconds * 1000)),
       ]);
       passed++;
       console.log(`PASS ${name} (${((Date.now() - t1) / 1000).toFixed(1)} s)`);
