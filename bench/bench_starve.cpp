@@ -2,10 +2,10 @@
 // the most expensive operations the server's limits admit (a 4K viewport, a brush sweeping the
 // most pixels allowed; fills from a 4K viewport), as fast as its rate limit lets it; a painter
 // on document B sends an ordinary stroke every 100 ms and times each round trip (sent -> its
-// ack). Reports the painter's median and p99 with and without the load, and what one of the
-// attacker's operations costs the server (apply_ms). Prints one JSON object.
+// ack). Reports the painter's median and p99 (ms) with and without the load, and what one of
+// the attacker's operations costs the server (apply_ms). Prints one JSON object.
 //
-//   bench_starve [--seconds S] [--gl-threads N] [--max-brush-pixels N] [--mesh-dir DIR]
+//   bench_starve [--seconds S] [--gl-threads N] [--max-brush-pixels N] [--data DIR] [--mesh-dir DIR]
 #include <algorithm>
 #include <atomic>
 #include <chrono>
@@ -19,6 +19,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include "bench_util.h"
 #include "camera.h"
 #include "egl_renderer.h"
 #include "mesh_io.h"
@@ -33,11 +34,11 @@ using Clock = std::chrono::steady_clock;
 
 namespace {
 
-json stats(std::vector<double> v) {
-  if (v.empty()) return json{{"n", 0}};
-  std::sort(v.begin(), v.end());
-  auto q = [&](double p) { return v[std::min(v.size() - 1, size_t(p * double(v.size() - 1) + 0.5))]; };
-  return json{{"n", v.size()}, {"median_ms", q(0.5)}, {"p90_ms", q(0.9)}, {"p99_ms", q(0.99)}, {"max_ms", v.back()}};
+// Median, p99, max, mean (bench_util.h) and the count, in milliseconds.
+json stats(const std::vector<double>& v) {
+  json s = bench::summary(v);
+  s["n"] = v.size();
+  return s;
 }
 
 std::unique_ptr<WsClient> join(uint16_t port, const std::string& doc) {
@@ -82,14 +83,16 @@ int main(int argc, char** argv) {
   double seconds = 10;
   int gl_threads = int(std::max(1u, std::thread::hardware_concurrency()));
   std::string mesh_dir = CHAMELEON_MESH_DIR;
-  uint64_t brush = 0;  // 0: the server's default
+  uint64_t brush = 0;    // 0: the server's default
+  std::string data_dir;  // --data: documents in a SQLite store (what `scripts/run.sh` serves)
   for (int i = 1; i < argc; ++i) {
     if (!std::strcmp(argv[i], "--seconds") && i + 1 < argc) seconds = std::atof(argv[++i]);
     else if (!std::strcmp(argv[i], "--gl-threads") && i + 1 < argc) gl_threads = std::atoi(argv[++i]);
     else if (!std::strcmp(argv[i], "--mesh-dir") && i + 1 < argc) mesh_dir = argv[++i];
     else if (!std::strcmp(argv[i], "--max-brush-pixels") && i + 1 < argc) brush = std::strtoull(argv[++i], nullptr, 10);
+    else if (!std::strcmp(argv[i], "--data") && i + 1 < argc) data_dir = argv[++i];
     else {
-      std::fprintf(stderr, "usage: bench_starve [--seconds S] [--gl-threads N] [--max-brush-pixels N] [--mesh-dir DIR]\n");
+      std::fprintf(stderr, "usage: bench_starve [--seconds S] [--gl-threads N] [--max-brush-pixels N] [--data DIR] [--mesh-dir DIR]\n");
       return 2;
     }
   }
@@ -98,6 +101,7 @@ int main(int argc, char** argv) {
   o.port = 0;
   o.hub.gl_threads = gl_threads;
   if (brush) o.hub.limits.max_brush_pixels = brush;
+  o.hub.data_dir = data_dir;
   std::string err;
   auto srv = Server::create(o, &err);
   if (!srv) {
@@ -192,12 +196,13 @@ int main(int argc, char** argv) {
   out["gl_threads"] = gl_threads;
   out["hardware_threads"] = std::thread::hardware_concurrency();
   out["mesh"] = "armadillo-50k.obj (both documents)";
+  out["store"] = data_dir.empty() ? "none (memory only: history past --undo-mib drops undo steps on the worker)" : "SQLite in " + data_dir;
   out["limits"] = {{"max_viewport_pixels", lim.max_viewport_pixels}, {"max_brush_pixels", lim.max_brush_pixels},
                    {"ops_per_second", lim.ops_per_second}};
   out["victim_alone"] = stats(victim_run(false, none_apply, none_sent, none_refused));
   out["victim_under_load"] = stats(victim_run(true, apply, sent, refused));
   out["attacker"] = {{"sent", sent}, {"refused", refused}, {"apply", stats(apply)}};
-  const double alone = out["victim_alone"]["p99_ms"], loaded_p99 = out["victim_under_load"]["p99_ms"];
+  const double alone = out["victim_alone"]["p99"], loaded_p99 = out["victim_under_load"]["p99"];
   out["p99_ratio"] = loaded_p99 / std::max(1e-9, alone);
   std::printf("%s\n", out.dump(2).c_str());
   return 0;
