@@ -77,7 +77,7 @@ class DocHost : public std::enable_shared_from_this<DocHost> {
   bool try_queue_op();
   // Memory held (an estimate: faces x kBytesPerFace + twice the resident patch pixels, once in
   // memory and once in GL), and when it was last used; for the hub's memory budget.
-  static constexpr size_t kBytesPerFace = 400;  // measured: armadillo 50k faces ~17 MiB RSS
+  static constexpr size_t kBytesPerFace = 400;  // measured (bench_memory): armadillo, 50k faces, 14.9 MiB RSS
   size_t memory_bytes() const { return memory_.load(); }
   static int64_t now_ms();
   void touch() { last_active_ms_.store(now_ms()); }

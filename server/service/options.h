@@ -26,10 +26,11 @@ struct Limits {
   double max_coordinate = LoadOptions{}.max_coordinate;
   // What one operation may cost, so that no operation holds a GL worker for long: the
   // camera's pixels (every pass renders the whole viewport), and the brush's reach in screen
-  // pixels (2 x radius x the centre line's length + the end caps, clipped to the viewport).
+  // pixels (2 x radius x the centre line's length + the end caps; admission.h).
   uint64_t max_viewport_pixels = 3840u * 2160u;
-  // 1920 x 1080: measured, the costliest stroke then takes ~29 ms (p99) on 2 llvmpipe cores,
-  // so a painter sharing the worker keeps a p99 under 50 ms (bench_starve --gl-threads 1).
+  // 1920 x 1080: measured, the costliest stroke then takes ~30 ms (p99) on 2 llvmpipe cores
+  // (bench_starve); at 4K it was ~45 ms. (A painter sharing the worker with a busy document
+  // also waits out that document's housekeeping: README "Measured".)
   uint64_t max_brush_pixels = 1920u * 1080u;
   uint64_t uploads_in_flight_bytes = 512u << 20;  // upload bodies being received, all together
   size_t max_connections = 1024;                  // open TCP connections, then 503
