@@ -606,7 +606,18 @@ void Hub::create_document(std::string bytes, std::string filename, std::string n
     const int w = impl->pick_worker();
     auto d = std::make_shared<DocHost>(impl->context_for(w), id.empty() ? random_id() : id,
                                        name.empty() ? filename : name, filename, is_sample);
-    d->set_mesh(std::make_shared<const Mesh>(up.mesh), up.draco);
+    {
+      // The host keeps the geometry for exports off the GL thread; the pixels go to the
+      // document's patches (exports read those), so the copy holds none: a texture at the
+      // pixel limit is 256 MiB that was kept twice.
+      std::optional<Image> texture;
+      std::vector<Image> extra;
+      texture.swap(up.mesh.texture);
+      extra.swap(up.mesh.extra_textures);
+      d->set_mesh(std::make_shared<const Mesh>(up.mesh), up.draco);
+      texture.swap(up.mesh.texture);
+      extra.swap(up.mesh.extra_textures);
+    }
     const bool persist = impl->persistence && !is_sample && id.empty();
     DocumentOptions dopt = options_.document;
     dopt.topology.uv_seam_boundaries = uv_seams;
