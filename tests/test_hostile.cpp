@@ -956,7 +956,7 @@ TEST(HostileFiles, ATextureBombIsRefusedFromItsHeaderBeforeAnyPixelIsDecoded) {
   HttpResult r = http("POST", "/api/documents?name=bomb.glb", glb);
   EXPECT_LT(Clock::now() - t0, 5s);
   EXPECT_EQ(r.status, 413) << r.body;
-  EXPECT_NE(r.body.find("134217728 pixels; the limit is 67108864"), std::string::npos) << r.body;
+  EXPECT_NE(r.body.find("134217728 pixels; the limit is 16777216"), std::string::npos) << r.body;
   // Within the limit the same file loads (its truncated pixels make it untextured, not refused).
   HttpResult small = http("POST", "/api/documents?name=ok.glb", textured_triangle_glb(png_header_only(64, 64)));
   EXPECT_EQ(small.status, 201) << small.body;

@@ -66,7 +66,7 @@ Options:
   --max-faces N      faces an uploaded model may have (default 2000000; 413 beyond)
   --max-vertices N   vertices an uploaded model may have (default 2000000)
   --max-texture-pixels N
-                     decoded texture pixels per uploaded model (default 67108864 = 8192 x 8192;
+                     decoded texture pixels per uploaded model (default 16777216 = 4096 x 4096;
                      checked from the image headers before anything is decoded)
   --max-coordinate X largest coordinate magnitude of an uploaded model (default 1e9)
   --max-viewport-pixels N

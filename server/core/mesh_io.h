@@ -35,8 +35,11 @@ struct LoadOptions {
   // defaults fit a 2-core, 24 GiB server (`chameleon serve --max-faces` etc. set them there).
   size_t max_faces = 2'000'000;
   size_t max_vertices = 2'000'000;
-  // Decoded texture pixels per file (every image it holds together): 8192 x 8192.
-  uint64_t max_texture_pixels = uint64_t(1) << 26;
+  // Decoded texture pixels per file (every image it holds together): 4096 x 4096. Measured on
+  // llvmpipe: an 8192 x 8192 texture took ~600 ms to hand to GL (on its document's worker, so
+  // every document sharing it waited), ~440 MiB of RSS, and overflowed the renderer's 128 MiB
+  // texture budget, so each render uploaded it again.
+  uint64_t max_texture_pixels = uint64_t(1) << 24;
   // Every coordinate's magnitude, after the file's transforms: Draco's quantisation, the GL
   // camera and the packer work in float, and an extent near FLT_MAX overflows there.
   double max_coordinate = 1e9;
