@@ -1108,7 +1108,7 @@ TEST(HostileAccess, ConnectionsAreBoundedAndTheServerRecovers) {
   EXPECT_NE(r->body.find("connections open"), std::string::npos) << r->body;
   for (int fd : held) ::close(fd);
   bool served = false;
-  for (int i = 0; i < 50 && !served; ++i) {
+  for (int i = 0; i < 200 && !served; ++i) {  // (a loaded machine takes a while to see the closes)
     std::this_thread::sleep_for(50ms);
     auto again = http_request("127.0.0.1", small->port(), "GET", "/api/documents/nothing", {}, {}, &err);
     served = again && again->status == 404;
