@@ -43,9 +43,9 @@ find_package(OpenGL REQUIRED COMPONENTS OpenGL EGL)
 find_package(Boost 1.74 REQUIRED)
 
 # Sources are picked up per folder so a new file needs no edit here.
-file(GLOB CORE_SOURCES CONFIGURE_DEPENDS server/core/*.cpp server/codec/*.cpp)
+file(GLOB_RECURSE CORE_SOURCES CONFIGURE_DEPENDS server/base/*.cpp server/core/*.cpp server/codec/*.cpp)
 add_library(chameleon_core STATIC ${CORE_SOURCES})
-target_include_directories(chameleon_core PUBLIC server/core server/codec)
+target_include_directories(chameleon_core PUBLIC server/base server/core server/codec)
 target_link_libraries(chameleon_core PUBLIC glm::glm PRIVATE PNG::PNG embree draco::draco Threads::Threads)
 
 file(GLOB GL_SOURCES CONFIGURE_DEPENDS server/gl/*.cpp)

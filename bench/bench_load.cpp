@@ -70,7 +70,7 @@ std::string read_all(const std::string& path) {
   return std::string(std::istreambuf_iterator<char>(f), std::istreambuf_iterator<char>());
 }
 
-struct Result {
+struct ClientTally {
   std::vector<double> rtt;
   long sent = 0, acked = 0, error_replies = 0, off_model = 0, lost = 0, connect_failures = 0, drops = 0;
   std::map<std::string, long> error_codes;
@@ -94,7 +94,7 @@ std::string stroke_message(const Camera& cam, std::mt19937& rng, int id) {
 // One connection: a stroke every `period` (phase-shifted at random), pipelined: the next one goes
 // out on time whether or not the previous delta came. RTT = send -> own delta.
 void painter(uint16_t port, const std::string& doc, const std::vector<Camera>& cams, int seed, Clock::time_point start,
-             Clock::time_point end, std::chrono::milliseconds period, Result& out, std::atomic<int>& ready) {
+             Clock::time_point end, std::chrono::milliseconds period, ClientTally& out, std::atomic<int>& ready) {
   std::string err;
   auto ws = WsClient::connect("127.0.0.1", port, "/ws?doc=" + doc, &err);
   if (!ws) {
@@ -259,7 +259,7 @@ int main(int argc, char** argv) {
   }
   const long rss_docs_kb = child.status_kb("VmRSS");
 
-  std::vector<Result> results(static_cast<size_t>(clients));
+  std::vector<ClientTally> results(static_cast<size_t>(clients));
   std::vector<std::thread> ts;
   std::atomic<int> ready{0};
   // Everyone starts painting together, a few seconds from now (time to connect and take snapshots).
@@ -279,8 +279,8 @@ int main(int argc, char** argv) {
 
   const int server_exit = child.stop();
 
-  Result all;
-  for (Result& r : results) {
+  ClientTally all;
+  for (ClientTally& r : results) {
     all.rtt.insert(all.rtt.end(), r.rtt.begin(), r.rtt.end());
     all.sent += r.sent;
     all.acked += r.acked;

@@ -14,6 +14,7 @@
 #include <glm/glm.hpp>
 #include <nlohmann/json.hpp>
 
+#include "error.h"
 #include "ops.h"
 
 namespace chameleon::protocol {
@@ -39,10 +40,7 @@ inline constexpr const char* kTooManyEdges = "too_many_edges";
 inline constexpr const char* kBadCamera = "bad_camera";       // matrices malformed or singular
 }  // namespace code
 
-struct DecodeError {
-  std::string code;
-  std::string reason;
-};
+using DecodeError = Error;
 
 // Eye dropper: {"op":"pick","camera":…,"point":[x,y]} -> the colour under the point.
 struct PickQuery {

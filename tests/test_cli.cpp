@@ -18,14 +18,14 @@ using namespace chameleon::test;
 namespace fs = std::filesystem;
 
 namespace {
-struct Result {
+struct RunResult {
   int status = -1;
   std::string out;  // stdout and stderr together
 };
 
-Result run(const std::string& args) {
+RunResult run(const std::string& args) {
   const std::string cmd = std::string(CHAMELEON_BINARY_DIR) + "/chameleon " + args + " 2>&1";
-  Result r;
+  RunResult r;
   FILE* p = popen(cmd.c_str(), "r");
   if (!p) return r;
   char buf[4096];
@@ -49,7 +49,7 @@ std::string write(const fs::path& p, const std::string& text) {
 }  // namespace
 
 TEST(Cli, HelpDescribesTheCommands) {
-  Result r = run("--help");
+  RunResult r = run("--help");
   EXPECT_EQ(r.status, 0);
   EXPECT_NE(r.out.find("chameleon paint"), std::string::npos);
   r = run("paint --help");
@@ -61,7 +61,7 @@ TEST(Cli, HelpDescribesTheCommands) {
 TEST(Cli, PaintsRendersAndReportsStats) {
   const fs::path dir = temp_dir();
   const std::string mesh = mesh_path("bunny-npm-lowres.obj");
-  Result v = run("view front " + mesh + " --size 640x480");
+  RunResult v = run("view front " + mesh + " --size 640x480");
   ASSERT_EQ(v.status, 0) << v.out;
   const std::string cam_path = write(dir / "front.json", v.out);
   const nlohmann::json cam = nlohmann::json::parse(v.out);
@@ -71,7 +71,7 @@ TEST(Cli, PaintsRendersAndReportsStats) {
   const nlohmann::json pick = {{"op", "pick"}, {"camera", cam}, {"point", {330, 300}}};
   const std::string ops = write(dir / "ops.jsonl", stroke.dump() + "\n\n" + pick.dump() + "\n");
   const fs::path png = dir / "out.png";
-  Result r = run("paint " + mesh + " " + ops + " --render " + cam_path + " " + png.string() + " --stats");
+  RunResult r = run("paint " + mesh + " " + ops + " --render " + cam_path + " " + png.string() + " --stats");
   ASSERT_EQ(r.status, 0) << r.out;
   EXPECT_NE(r.out.find("{\"color\":\"#ff0000\",\"line\":3}"), std::string::npos) << r.out;
   const auto stats = nlohmann::json::parse(r.out.substr(r.out.find("{\n")));
@@ -94,7 +94,7 @@ TEST(Cli, ABadLineIsReportedWithItsNumber) {
   const fs::path dir = temp_dir();
   const std::string mesh = mesh_path("bunny-npm-lowres.obj");
   const std::string ops = write(dir / "bad.jsonl", "{\"op\":\"dunk\",\"color\":\"#00ff00\"}\n{\"op\":\"stroke\",\"radius\":-1}\n");
-  Result r = run("paint " + mesh + " " + ops);
+  RunResult r = run("paint " + mesh + " " + ops);
   EXPECT_NE(r.status, 0);
   EXPECT_NE(r.out.find("bad.jsonl:2:"), std::string::npos) << r.out;
   const std::string garbage = write(dir / "garbage.jsonl", "{\"op\":\"undo\"}\n{not json\n");
@@ -107,7 +107,7 @@ TEST(Cli, ABrokenMeshIsRefusedWithTheReason) {
   const fs::path dir = temp_dir();
   const std::string bad = write(dir / "broken.obj", "v 0 0 0\nv 1 0 0\nf 1 2 7\n");
   const std::string ops = write(dir / "none.jsonl", "");
-  Result r = run("paint " + bad + " " + ops);
+  RunResult r = run("paint " + bad + " " + ops);
   EXPECT_NE(r.status, 0);
   EXPECT_NE(r.out.find("broken.obj"), std::string::npos) << r.out;
   EXPECT_NE(r.out.find("line 3"), std::string::npos) << r.out;
@@ -118,7 +118,7 @@ TEST(Cli, ABrokenMeshIsRefusedWithTheReason) {
 // matrices or a camera a thousand times too far).
 TEST(Cli, ViewRefusesSizesAndZoomsItCannotFrame) {
   const std::string mesh = mesh_path("beetle.obj");
-  Result r = run("view front " + mesh + " --size 800x600 --zoom 2.5");
+  RunResult r = run("view front " + mesh + " --size 800x600 --zoom 2.5");
   ASSERT_EQ(r.status, 0) << r.out;
   const nlohmann::json cam = nlohmann::json::parse(r.out);
   EXPECT_EQ(cam["width"], 800);
@@ -146,7 +146,7 @@ TEST(Cli, ExportsAGlb) {
   const std::string ops = write(dir / "dunk.jsonl", "{\"op\":\"dunk\",\"color\":\"#3366cc\"}\n");
   const fs::path glb = dir / "out.glb";
   fs::remove(glb);
-  Result r = run("paint " + mesh + " " + ops + " --export " + glb.string() + " --max-size 1024");
+  RunResult r = run("paint " + mesh + " " + ops + " --export " + glb.string() + " --max-size 1024");
   ASSERT_EQ(r.status, 0) << r.out;
   ASSERT_TRUE(fs::exists(glb));
   std::string bytes;

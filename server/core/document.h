@@ -16,6 +16,7 @@
 #include <glm/glm.hpp>
 
 #include "detail.h"
+#include "error.h"
 #include "mesh.h"
 #include "ops.h"
 #include "paint.h"
@@ -115,10 +116,8 @@ struct Delta {
   size_t painted_faces() const { return faces.size(); }
 };
 
-struct OpError {
-  std::string code;    // "bad_camera", "nothing_to_undo", ...
-  std::string reason;  // human-readable
-};
+// An operation's error: code "bad_camera", "nothing_to_undo", ... (PROTOCOL.md §7).
+using OpError = Error;
 
 struct DocumentOptions {
   Topology::Options topology;
