@@ -1,0 +1,436 @@
+// Eye dropper and flood fill (the paper's section 4.1; PROTOCOL.md §4.2): the fill is
+// texel-exact, across faces and patches, within boundary edges.
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <map>
+#include <unordered_map>
+#include <unordered_set>
+
+#include "document.h"
+#include "face_geometry.h"
+#include "camera.h"
+#include "raycast.h"
+
+namespace chameleon {
+
+// ---------------------------------------------------------------------------------------------
+// Picking, fill, dunk.
+
+uint32_t Document::pick_face(const Camera& camera, glm::vec2 point) const {
+  if (!camera_problem(camera).empty()) return kNoFace;
+  auto hit = rays_->first_hit(ray_through(camera, point));
+  return hit ? leaf_of(*hit).face : kNoFace;
+}
+
+namespace {
+// Cells of a w x h grid whose value is `from` and that touch (8-connected) a cell of value 2.
+std::vector<uint32_t> touching_filled(const std::vector<uint8_t>& m, int w, int h, uint8_t from) {
+  std::vector<uint32_t> out;
+  for (int y = 0; y < h; ++y)
+    for (int x = 0; x < w; ++x) {
+      if (m[size_t(y) * size_t(w) + size_t(x)] != from) continue;
+      bool next = false;
+      for (int dy = -1; dy <= 1 && !next; ++dy)
+        for (int dx = -1; dx <= 1 && !next; ++dx) {
+          const int xx = x + dx, yy = y + dy;
+          next = xx >= 0 && yy >= 0 && xx < w && yy < h && m[size_t(yy) * size_t(w) + size_t(xx)] == 2;
+        }
+      if (next) out.push_back(uint32_t(y) * uint32_t(w) + uint32_t(x));
+    }
+  return out;
+}
+
+// A colour fill's rim: the unfilled texels of a face's footprint, two rings deep, around the
+// filled ones (PROTOCOL.md §4.2). Anti-aliased paint there is a mix of the clicked colour S and
+// the paint next to it, so recolouring only the texels of S left a light, stair-stepped line of
+// the old colour along every stroke the fill met. Each rim texel P takes the fill F in place of
+// its share of S: P + a (F - S), where a is P's position between the most different colour C
+// near it (within two texels, in the footprint and unfilled: the stroke's core) and S,
+// projected on C..S. Texels with none of S (a = 0: the stroke itself) and texels off the line
+// from C to S (a colour of their own) are unchanged. `mask` is the copy's box (0 outside the
+// footprint, 1 unfilled, 2 filled), `src` the face's patch, (bx0, by0) the box's corner in it;
+// the result goes to `out` at `at`.
+void unmix_rim(const std::vector<uint8_t>& mask, int bw, int bh, const Image& src, int bx0, int by0, Rgba8 s,
+               Rgba8 f, Image& out, glm::ivec2 at) {
+  // Two rings: the first counted as filled while the second is found.
+  std::vector<uint8_t> grown = mask;
+  std::vector<uint32_t> rim = touching_filled(grown, bw, bh, 1);
+  for (uint32_t c : rim) grown[c] = 2;
+  const std::vector<uint32_t> second = touching_filled(grown, bw, bh, 1);
+  rim.insert(rim.end(), second.begin(), second.end());
+  const glm::vec3 S(s.r, s.g, s.b), F(f.r, f.g, f.b);
+  auto colour_at = [&](int x, int y) {
+    const Rgba8& p = src.at(std::clamp(bx0 + x, 0, src.width - 1), std::clamp(by0 + y, 0, src.height - 1));
+    return glm::vec3(p.r, p.g, p.b);
+  };
+  for (uint32_t c : rim) {
+    const int x = int(c % uint32_t(bw)), y = int(c / uint32_t(bw));
+    const glm::vec3 P = colour_at(x, y);
+    glm::vec3 C = P;
+    float far = glm::dot(P - S, P - S);
+    for (int dy = -2; dy <= 2; ++dy)
+      for (int dx = -2; dx <= 2; ++dx) {
+        const int xx = x + dx, yy = y + dy;
+        if (xx < 0 || yy < 0 || xx >= bw || yy >= bh || mask[size_t(yy) * size_t(bw) + size_t(xx)] != 1) continue;
+        const glm::vec3 q = colour_at(xx, yy);
+        if (const float d2 = glm::dot(q - S, q - S); d2 > far) far = d2, C = q;
+      }
+    const glm::vec3 cs = S - C;
+    const float len2 = glm::dot(cs, cs);
+    if (len2 < 1.0f) continue;  // nothing near differs from S: not a rim
+    const float a = std::clamp(glm::dot(P - C, cs) / len2, 0.0f, 1.0f);
+    if (a <= 0.0f) continue;
+    // Only a texel on the way from C to S is a mix of the two (a pure colour of its own, green
+    // beside black and white, is not a third of white).
+    const glm::vec3 off = P - (C + a * cs);
+    if (glm::dot(off, off) > 0.04f * len2 + 64.0f) continue;
+    const glm::vec3 r = glm::clamp(P + a * (F - S), glm::vec3(0.0f), glm::vec3(255.0f));
+    Rgba8& o = out.at(at.x + x, at.y + y);
+    o = Rgba8{uint8_t(r.x + 0.5f), uint8_t(r.y + 0.5f), uint8_t(r.z + 0.5f), o.a};
+  }
+}
+
+// Bilinear, texel centres at half integers, edges clamped (how a view samples a patch).
+Rgba8 sample_bilinear(const Image& im, glm::vec2 uv) {
+  const float x = uv.x * float(im.width) - 0.5f, y = uv.y * float(im.height) - 0.5f;
+  const float fx = std::floor(x), fy = std::floor(y), ax = x - fx, ay = y - fy;
+  auto px = [&](int i, int j) { return im.at(std::clamp(i, 0, im.width - 1), std::clamp(j, 0, im.height - 1)); };
+  const int i = int(fx), j = int(fy);
+  const Rgba8 a = px(i, j), b = px(i + 1, j), c = px(i, j + 1), e = px(i + 1, j + 1);
+  auto mix = [&](uint8_t p00, uint8_t p10, uint8_t p01, uint8_t p11) {
+    const float top = float(p00) + (float(p10) - float(p00)) * ax, bottom = float(p01) + (float(p11) - float(p01)) * ax;
+    return uint8_t(std::clamp(top + (bottom - top) * ay + 0.5f, 0.0f, 255.0f));
+  };
+  return {mix(a.r, b.r, c.r, e.r), mix(a.g, b.g, c.g, e.g), mix(a.b, b.b, c.b, e.b), 255};
+}
+
+Rgba8 sample_nearest(const Patch& p, glm::vec2 uv) {
+  const int x = std::clamp(int(std::floor(uv.x * float(p.image.width))), 0, p.image.width - 1);
+  const int y = std::clamp(int(std::floor(uv.y * float(p.image.height))), 0, p.image.height - 1);
+  return p.image.at(x, y);
+}
+bool close(Rgba8 a, Rgba8 b, int tol) {
+  return std::abs(int(a.r) - int(b.r)) <= tol && std::abs(int(a.g) - int(b.g)) <= tol &&
+         std::abs(int(a.b) - int(b.b)) <= tol;
+}
+}  // namespace
+
+std::optional<Rgba8> Document::pick_color(const Camera& camera, glm::vec2 point) const {
+  if (!camera_problem(camera).empty()) return std::nullopt;
+  auto hit = rays_->first_hit(ray_through(camera, point));
+  if (!hit) return std::nullopt;
+  hit = leaf_of(*hit);
+  const FaceEntry& e = entries_[hit->face];
+  return sample_nearest(*patches_.at(e.patch), e.uv_at(hit->bary));
+}
+
+bool Document::face_is_colour(uint32_t f, Rgba8 colour) const {
+  const FaceEntry& e = entries_[f];
+  const Patch& p = *patches_.at(e.patch);
+  const glm::vec2 size(float(p.image.width), float(p.image.height));
+  const glm::vec2 t[3] = {e.uv[0] * size, e.uv[1] * size, e.uv[2] * size};
+  const glm::vec2 lo = glm::min(glm::min(t[0], t[1]), t[2]), hi = glm::max(glm::max(t[0], t[1]), t[2]);
+  const int x0 = std::max(0, int(std::floor(lo.x))), x1 = std::min(p.image.width - 1, int(std::ceil(hi.x)));
+  const int y0 = std::max(0, int(std::floor(lo.y))), y1 = std::min(p.image.height - 1, int(std::ceil(hi.y)));
+  const float area = (t[1].x - t[0].x) * (t[2].y - t[0].y) - (t[1].y - t[0].y) * (t[2].x - t[0].x);
+  bool any = false;
+  if (std::abs(area) > 1e-9f) {
+    for (int y = y0; y <= y1; ++y)
+      for (int x = x0; x <= x1; ++x) {
+        const glm::vec2 q(float(x) + 0.5f, float(y) + 0.5f);
+        auto edge = [&](int a, int b) {
+          const glm::vec2 u = t[b] - t[a], v = q - t[a];
+          return (u.x * v.y - u.y * v.x) / area;
+        };
+        if (edge(1, 2) < -1e-4f || edge(2, 0) < -1e-4f || edge(0, 1) < -1e-4f) continue;
+        any = true;
+        if (!close(p.image.at(x, y), colour, options_.fill_tolerance)) return false;
+      }
+  }
+  // A face smaller than a texel: its centroid's texel decides.
+  if (!any) return close(sample_nearest(p, (e.uv[0] + e.uv[1] + e.uv[2]) / 3.0f), colour, options_.fill_tolerance);
+  return true;
+}
+
+std::optional<OpError> Document::apply_fill(const FillOp& op, Delta& d) {
+  if (std::string why = camera_problem(op.camera); !why.empty()) return OpError{"bad_camera", why};
+  if (!std::isfinite(op.point.x) || !std::isfinite(op.point.y)) return OpError{"bad_value", "point must be finite"};
+  auto hit = rays_->first_hit(ray_through(op.camera, op.point));
+  if (!hit) return OpError{"off_model", "nothing of the model under the fill point"};
+  hit = leaf_of(*hit);
+  const uint32_t seed = hit->face;
+  const FaceEntry& se = entries_[seed];
+  const Rgba8 clicked = sample_nearest(*patches_.at(se.patch), se.uv_at(hit->bary));
+
+  // Texel-exact (beyond the paper's per-face rule, PROTOCOL.md §4.2): the filled region is the
+  // clicked colour's connected texels, within the region bounded by boundary edges, across faces
+  // and patches. Each face's footprint is the texels of its patch within 3/4 of a texel of its UV
+  // triangle (every texel bilinear filtering reads for a point of the face); the flood runs 4-connected inside a footprint and crosses to a neighbour face
+  // along their shared edge (sampled perspective-correctly in both faces' UVs). A face whose
+  // whole footprint filled becomes one 1x1 patch of the colour; a face filled in part gets a
+  // copy of its texels with the filled ones recoloured (one new patch for all such faces).
+  const int tol = options_.fill_tolerance;
+  struct FaceFill {
+    int x0 = 0, y0 = 0, x1 = 0, y1 = 0;  // texel box [x0, x1) x [y0, y1) in its patch
+    std::vector<uint8_t> state;          // 0 outside the footprint, 1 unfilled, 2 filled
+    size_t footprint = 0, filled = 0;
+    bool dirty = false;                  // gained texels since its edges were last swept
+    const Patch* patch = nullptr;
+    int w() const { return x1 - x0; }
+  };
+  std::unordered_map<uint32_t, FaceFill> fills;
+  auto texel_of = [](const Patch& p, glm::vec2 uv) {
+    return glm::ivec2(std::clamp(int(std::floor(uv.x * float(p.image.width))), 0, p.image.width - 1),
+                      std::clamp(int(std::floor(uv.y * float(p.image.height))), 0, p.image.height - 1));
+  };
+  auto fill_of = [&](uint32_t f) -> FaceFill& {
+    auto [it, fresh] = fills.try_emplace(f);
+    FaceFill& ff = it->second;
+    if (!fresh) return ff;
+    const FaceEntry& e = entries_[f];
+    ff.patch = patches_.at(e.patch).get();
+    const Image& im = ff.patch->image;
+    const glm::vec2 size(float(im.width), float(im.height));
+    const glm::vec2 t[3] = {e.uv[0] * size, e.uv[1] * size, e.uv[2] * size};
+    const glm::vec2 lo = glm::min(glm::min(t[0], t[1]), t[2]), hi = glm::max(glm::max(t[0], t[1]), t[2]);
+    ff.x0 = std::clamp(int(std::floor(lo.x - 0.5f)), 0, im.width - 1);
+    ff.y0 = std::clamp(int(std::floor(lo.y - 0.5f)), 0, im.height - 1);
+    ff.x1 = std::clamp(int(std::ceil(hi.x + 0.5f)), ff.x0 + 1, im.width);
+    ff.y1 = std::clamp(int(std::ceil(hi.y + 0.5f)), ff.y0 + 1, im.height);
+    ff.state.assign(size_t(ff.w()) * size_t(ff.y1 - ff.y0), 0);
+    for (int y = ff.y0; y < ff.y1; ++y)
+      for (int x = ff.x0; x < ff.x1; ++x) {
+        const glm::vec2 c(float(x) + 0.5f, float(y) + 0.5f);
+        if (triangle_segment_distance(t, c, c) <= 0.75f)
+          ff.state[size_t(y - ff.y0) * size_t(ff.w()) + size_t(x - ff.x0)] = 1, ++ff.footprint;
+      }
+    if (ff.footprint == 0) {  // smaller than a texel: the texel at its centroid
+      const glm::ivec2 c = texel_of(*ff.patch, (e.uv[0] + e.uv[1] + e.uv[2]) / 3.0f);
+      ff.state[size_t(c.y - ff.y0) * size_t(ff.w()) + size_t(c.x - ff.x0)] = 1, ff.footprint = 1;
+    }
+    return ff;
+  };
+  std::vector<std::pair<uint32_t, uint32_t>> work;  // (face, texel index in its box)
+  std::vector<uint32_t> grew;                         // faces that gained texels: sweep their edges
+  // Faces on a 1x1 patch are one texel: filled or not, tracked by stamp (no per-face state), so
+  // a fill over a large plain region costs what the per-face rule did.
+  const uint32_t flat_stamp = next_stamp();
+  std::vector<uint32_t> flat_filled;
+  auto is_flat = [&](uint32_t f) {
+    const Image& im = patches_.at(entries_[f].patch)->image;
+    return size_t(im.width) * size_t(im.height) <= 1;
+  };
+  auto try_fill = [&](uint32_t f, glm::ivec2 texel) {
+    if (is_flat(f)) {
+      if (stamp_[f] == flat_stamp || !close(patches_.at(entries_[f].patch)->image.pixels[0], clicked, tol)) return;
+      stamp_[f] = flat_stamp;
+      flat_filled.push_back(f);
+      grew.push_back(f);
+      return;
+    }
+    FaceFill& ff = fill_of(f);
+    if (texel.x < ff.x0 || texel.y < ff.y0 || texel.x >= ff.x1 || texel.y >= ff.y1) return;
+    const uint32_t i = uint32_t(texel.y - ff.y0) * uint32_t(ff.w()) + uint32_t(texel.x - ff.x0);
+    if (ff.state[i] != 1 || !close(ff.patch->image.at(texel.x, texel.y), clicked, tol)) return;
+    ff.state[i] = 2;
+    ++ff.filled;
+    if (!ff.dirty) ff.dirty = true, grew.push_back(f);
+    work.emplace_back(f, i);
+  };
+  // The surface point at parameter m along edge (a, b) of face f, as a UV of f (perspective-correct).
+  auto edge_uv = [&](uint32_t f, int a, int b, float m) {
+    const FaceEntry& e = entries_[f];
+    const float wa = (1.0f - m) * e.q[size_t(a)], wb = m * e.q[size_t(b)];
+    return (e.uv[size_t(a)] * wa + e.uv[size_t(b)] * wb) / (wa + wb);
+  };
+  auto edge_texels = [&](uint32_t g, int a, int b) {
+    const Image& im = patches_.at(entries_[g].patch)->image;
+    const glm::vec2 size(float(im.width), float(im.height));
+    return glm::length((entries_[g].uv[size_t(b)] - entries_[g].uv[size_t(a)]) * size);
+  };
+  auto sweep_edges = [&](uint32_t f) {
+    const bool f_flat = is_flat(f);
+    const glm::uvec3 wf = topology_.welded_face(f);
+    for (int k = 0; k < 3; ++k) {
+      const uint32_t n = topology_.neighbour(f, k);
+      if (n == kNoFace) continue;
+      const bool n_flat = is_flat(n);
+      if (n_flat && stamp_[n] == flat_stamp) continue;
+      const glm::uvec3 wn = topology_.welded_face(n);
+      int na = -1, nb = -1;
+      for (int j = 0; j < 3; ++j) {
+        if (wn[j] == wf[k]) na = j;
+        if (wn[j] == wf[(k + 1) % 3]) nb = j;
+      }
+      if (na < 0 || nb < 0) continue;
+      if (f_flat && n_flat) {
+        try_fill(n, {0, 0});
+        continue;
+      }
+      // Enough samples for a texel step in either face.
+      const float len = std::max(f_flat ? 0.0f : edge_texels(f, k, (k + 1) % 3), n_flat ? 0.0f : edge_texels(n, na, nb));
+      // Samples are even in the surface parameter; under perspective (q) their UV spacing varies
+      // by up to the ratio of the corners' q, so take that many more.
+      auto q_ratio = [&](uint32_t g, int a, int b) {
+        const float qa = entries_[g].q[size_t(a)], qb = entries_[g].q[size_t(b)];
+        return std::max(qa, qb) / std::max(1e-6f, std::min(qa, qb));
+      };
+      const float stretch = std::max(q_ratio(f, k, (k + 1) % 3), q_ratio(n, na, nb));
+      const int steps = std::clamp(int(std::ceil(2.0f * len * std::min(stretch, 64.0f))) + 1, 2, 1 << 16);
+      const FaceFill* ff = f_flat ? nullptr : &fill_of(f);
+      for (int i = 0; i <= steps; ++i) {
+        const float m = float(i) / float(steps);
+        if (ff) {
+          const glm::ivec2 tf = texel_of(*ff->patch, edge_uv(f, k, (k + 1) % 3, m));
+          if (tf.x < ff->x0 || tf.y < ff->y0 || tf.x >= ff->x1 || tf.y >= ff->y1) continue;
+          if (ff->state[size_t(tf.y - ff->y0) * size_t(ff->w()) + size_t(tf.x - ff->x0)] != 2) continue;
+        }
+        if (n_flat) {
+          try_fill(n, {0, 0});
+          break;
+        }
+        try_fill(n, texel_of(*fill_of(n).patch, edge_uv(n, na, nb, m)));
+      }
+    }
+  };
+  const glm::ivec2 clicked_texel = texel_of(*patches_.at(se.patch), se.uv_at(hit->bary));
+  if (!is_flat(seed)) {
+    // The clicked texel belongs to the face even where it lies just past the footprint's
+    // half-texel margin (at a sharp corner).
+    FaceFill& ff = fill_of(seed);
+    if (clicked_texel.x >= ff.x0 && clicked_texel.y >= ff.y0 && clicked_texel.x < ff.x1 && clicked_texel.y < ff.y1) {
+      uint8_t& st = ff.state[size_t(clicked_texel.y - ff.y0) * size_t(ff.w()) + size_t(clicked_texel.x - ff.x0)];
+      if (st == 0) st = 1, ++ff.footprint;
+    }
+  }
+  try_fill(seed, clicked_texel);
+  while (!work.empty() || !grew.empty()) {
+    while (!work.empty()) {
+      const auto [f, i] = work.back();
+      work.pop_back();
+      const FaceFill& ff = fills.at(f);
+      const int x = ff.x0 + int(i % uint32_t(ff.w())), y = ff.y0 + int(i / uint32_t(ff.w()));
+      try_fill(f, {x + 1, y});
+      try_fill(f, {x - 1, y});
+      try_fill(f, {x, y + 1});
+      try_fill(f, {x, y - 1});
+    }
+    std::vector<uint32_t> faces;
+    faces.swap(grew);
+    for (uint32_t f : faces)
+      if (auto it = fills.find(f); it != fills.end()) it->second.dirty = false;
+    for (uint32_t f : faces) sweep_edges(f);
+  }
+
+  // The eraser also takes the stroke's anti-aliased rim: a texel of a face's footprint next to
+  // (8-connected) a filled one and not of the clicked colour is filled too, once; painted edges
+  // are one texel soft, so no fringe of the old paint is left around the region.
+  if (op.erase)
+    for (auto& [f, ff] : fills)
+      if (ff.filled)
+        for (uint32_t i : touching_filled(ff.state, ff.w(), ff.y1 - ff.y0, 1)) ff.state[i] = 2, ++ff.filled;
+  // Every new patch is made before any face changes (an allocation that fails leaves the
+  // document as it was); partial copies go in patches of at most max_patch_size² texels each.
+  std::vector<uint32_t> order = flat_filled, whole;
+  for (const auto& [f, ff] : fills)
+    if (ff.filled) order.push_back(f);
+  std::sort(order.begin(), order.end());
+  const int m = std::max(1, options_.gutter);
+  std::vector<std::vector<TexelBox>> chunks(1);
+  double chunk_texels = 0;
+  const double chunk_limit = double(options_.max_patch_size) * double(options_.max_patch_size);
+  for (uint32_t f : order) {
+    auto fit = fills.find(f);
+    if (fit == fills.end() || fit->second.filled == fit->second.footprint) {
+      whole.push_back(f);
+      continue;
+    }
+    const FaceFill& ff = fit->second;
+    TexelBox b;
+    b.src = &ff.patch->image;
+    b.x0 = ff.x0 - m, b.y0 = ff.y0 - m, b.x1 = ff.x1 + m, b.y1 = ff.y1 + m;  // edge texels repeat past the image
+    b.faces = {f};
+    const double texels = double(b.x1 - b.x0) * double(b.y1 - b.y0);
+    if (!chunks.back().empty() && chunk_texels + texels > chunk_limit) chunks.emplace_back(), chunk_texels = 0;
+    chunk_texels += texels;
+    chunks.back().push_back(std::move(b));
+  }
+  // The eraser (FillOp::erase): the base colour after a dunk, else the imported look: a whole
+  // face takes its imported entry back, a part of one the imported texture at each texel.
+  const bool erase_imported = op.erase && !dunked();
+  const Rgba8 colour = op.erase ? base_color() : Rgba8{op.color.r, op.color.g, op.color.b, 255};
+  // What a filled texel (x, y) of face f's current patch becomes: the colour, or for the eraser
+  // the imported texture at the centre of that texel on the surface (bilinear). Set up per face.
+  auto fill_of_face = [&](uint32_t f) {
+    const FaceEntry& e = entries_[f];
+    const FaceEntry& be = import_entries_[f];
+    const Image& im = patches_.at(e.patch)->image;
+    const Image* base = erase_imported ? &patches_.at(be.patch)->image : nullptr;
+    const glm::vec2 size(float(im.width), float(im.height));
+    const glm::vec2 t0 = e.uv[0] * size, e1 = e.uv[1] * size - t0, e2 = e.uv[2] * size - t0;
+    const float den = e1.x * e2.y - e2.x * e1.y;
+    return [=, &e, &be](int x, int y) {
+      if (!base) return colour;
+      if (std::abs(den) < 1e-12f) return sample_bilinear(*base, be.uv[0]);
+      const glm::vec2 p = glm::vec2(float(x) + 0.5f, float(y) + 0.5f) - t0;
+      const float l1 = (p.x * e2.y - e2.x * p.y) / den, l2 = (e1.x * p.y - p.x * e1.y) / den;
+      // Affine in the patch is perspective on the surface (FaceEntry::q): b_k ~ l_k / q_k.
+      glm::vec3 b(std::clamp(1.0f - l1 - l2, 0.0f, 1.0f) / e.q[0], std::clamp(l1, 0.0f, 1.0f) / e.q[1],
+                  std::clamp(l2, 0.0f, 1.0f) / e.q[2]);
+      b /= std::max(1e-12f, b.x + b.y + b.z);
+      return sample_bilinear(*base, be.uv_at(b));
+    };
+  };
+  std::vector<std::pair<Image, std::vector<glm::ivec2>>> made;  // per chunk: image, box corners
+  for (std::vector<TexelBox>& partial : chunks) {
+    if (partial.empty()) continue;
+    std::vector<glm::ivec2> at;
+    Image img = pack_texel_boxes(partial, at);
+    // Recolour each face's filled texels in its copy. Texels just outside the footprint (and the
+    // copy's margin) are read only by filtering at the face's edge, by a client's wider
+    // minification footprint most: next to filled texels they get the fill too (two rings), or a
+    // line of the old colour would show along the face's edges.
+    for (size_t i = 0; i < partial.size(); ++i) {
+      const uint32_t f = partial[i].faces[0];
+      const FaceFill& ff = fills.at(f);
+      const auto fill_at = fill_of_face(f);
+      const int bx0 = partial[i].x0, by0 = partial[i].y0, bw = partial[i].x1 - bx0, bh = partial[i].y1 - by0;
+      std::vector<uint8_t> mask(size_t(bw) * size_t(bh), 0);  // the copy's box: FaceFill::state's values
+      for (int y = ff.y0; y < ff.y1; ++y)
+        for (int x = ff.x0; x < ff.x1; ++x)
+          mask[size_t(y - by0) * size_t(bw) + size_t(x - bx0)] = ff.state[size_t(y - ff.y0) * size_t(ff.w()) + size_t(x - ff.x0)];
+      auto paint = [&](uint32_t cell) {
+        const int cx = int(cell % uint32_t(bw)), cy = int(cell / uint32_t(bw));
+        img.at(at[i].x + cx, at[i].y + cy) = fill_at(bx0 + cx, by0 + cy);
+      };
+      for (uint32_t cell = 0; cell < mask.size(); ++cell)
+        if (mask[cell] == 2) paint(cell);
+      if (!op.erase) unmix_rim(mask, bw, bh, ff.patch->image, bx0, by0, clicked, colour, img, at[i]);
+      for (int ring = 0; ring < 2; ++ring)
+        for (uint32_t cell : touching_filled(mask, bw, bh, 0)) mask[cell] = 2, paint(cell);
+    }
+    made.emplace_back(std::move(img), std::move(at));
+  }
+  d.faces.reserve(d.faces.size() + order.size());
+  if (!whole.empty() && erase_imported) {
+    for (uint32_t f : whole) set_entry(d, f, import_entries_[f]);
+  } else if (!whole.empty()) {
+    PatchPtr flat = add_patch(Image(1, 1, colour));
+    d.new_patches.push_back(flat);
+    for (uint32_t f : whole) set_entry(d, f, flat_entry(flat->id));
+  }
+  size_t ci = 0;
+  for (std::vector<TexelBox>& partial : chunks) {
+    if (partial.empty()) continue;
+    auto& [img, at] = made[ci++];
+    PatchPtr np = add_patch(std::move(img));
+    d.new_patches.push_back(np);
+    remap_to_packed(d, partial, at, *np);
+  }
+  if (d.faces.empty()) return OpError{"off_model", "nothing of the clicked colour to fill"};
+  repack_sources(d);
+  return std::nullopt;
+}
+
+}  // namespace chameleon

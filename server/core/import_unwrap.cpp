@@ -1,0 +1,94 @@
+// Import unwrap: a document made from a textured mesh shows the file's own texture, face by face
+// (DESIGN.md "Import"); faces whose UVs cross a tile of a repeating sampler get copies of the
+// texture unwrapped so that every face samples one patch with clamped UVs.
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <map>
+#include <unordered_map>
+#include <unordered_set>
+
+#include "document.h"
+#include "face_geometry.h"
+
+namespace chameleon {
+
+// The file's sampler says how UVs outside [0, 1] read the texture (glTF: REPEAT unless it says
+// otherwise); every patch of the document is read clamped, inside [0, 1]. So, once, from the
+// mesh alone: a face inside one tile of a repeating axis has its UVs moved into [0, 1] (a shift,
+// or a reflection in a mirrored tile: exact), and a face that crosses tiles gets a copy of its
+// texels as the sampler addresses them (one patch for all such faces, shelf-packed, two texels
+// of margin for the filters). Detail is unchanged: the texture's own density.
+void Document::unwrap_imported_texture() {
+  std::vector<TexelBox> boxes;
+  for (uint32_t f = 0; f < entries_.size(); ++f) {
+    FaceEntry& e = entries_[f];
+    const auto slot = std::find(texture_slots_.begin(), texture_slots_.end(), e.patch);
+    if (slot == texture_slots_.end()) continue;  // not textured
+    const size_t k = size_t(slot - texture_slots_.begin());
+    const Image& timg = patches_.at(e.patch)->image;
+    const glm::vec2 size(float(timg.width), float(timg.height));
+    const bool own = k == 0 || k - 1 >= mesh_.extra_wraps.size();
+    const Mesh::Wrap wrap[2] = {own ? mesh_.wrap_u : mesh_.extra_wraps[k - 1][0], own ? mesh_.wrap_v : mesh_.extra_wraps[k - 1][1]};
+    std::array<glm::vec2, 3> uv = e.uv;
+    bool cross = false;
+    for (int a = 0; a < 2; ++a) {
+      if (wrap[a] == Mesh::Wrap::clamp_to_edge) continue;
+      const float lo = std::min({uv[0][a], uv[1][a], uv[2][a]}), hi = std::max({uv[0][a], uv[1][a], uv[2][a]});
+      if (!std::isfinite(lo) || !std::isfinite(hi)) continue;
+      const float tile = std::floor(lo);
+      // Inside one tile but within a texel and a half of its edge, REPEAT's filter blends in
+      // the opposite edge's texels: such a face needs a copy too (MIRRORED_REPEAT's neighbour is
+      // the same texel, which clamping reproduces).
+      const float n = a == 0 ? size.x : size.y, margin = 1.5f / n;
+      const bool seam = wrap[a] == Mesh::Wrap::repeat && (lo - tile < margin || (tile + 1.0f) - hi < margin);
+      if (hi > tile + 1.0f || seam) {
+        cross = true;
+        continue;
+      }
+      const bool reflect = wrap[a] == Mesh::Wrap::mirrored_repeat && std::fmod(std::abs(tile), 2.0f) == 1.0f;
+      for (glm::vec2& c : uv) c[a] = reflect ? (tile + 1.0f) - c[a] : c[a] - tile;
+    }
+    if (!cross) {
+      e.uv = uv;
+      continue;
+    }
+    glm::vec2 lo = glm::min(glm::min(e.uv[0], e.uv[1]), e.uv[2]) * size, hi = glm::max(glm::max(e.uv[0], e.uv[1]), e.uv[2]) * size;
+    TexelBox b;
+    b.src = &timg;
+    b.x0 = int(std::floor(lo.x)) - 2, b.y0 = int(std::floor(lo.y)) - 2;
+    b.x1 = int(std::ceil(hi.x)) + 2, b.y1 = int(std::ceil(hi.y)) + 2;
+    // A face spanning more than a patch may hold stays clamped (a limitation, in README).
+    if (b.x1 - b.x0 > options_.max_patch_size || b.y1 - b.y0 > options_.max_patch_size) continue;
+    b.faces = {f};
+    b.wrap_x = wrap[0], b.wrap_y = wrap[1];
+    boxes.push_back(std::move(b));
+  }
+  // Packed in patches of at most 8 M texels each.
+  std::sort(boxes.begin(), boxes.end(), [](const TexelBox& a, const TexelBox& b) { return a.faces[0] < b.faces[0]; });
+  for (size_t i = 0; i < boxes.size();) {
+    std::vector<TexelBox> chunk;
+    size_t area = 0;
+    while (i < boxes.size()) {
+      const size_t a = size_t(boxes[i].x1 - boxes[i].x0) * size_t(boxes[i].y1 - boxes[i].y0);
+      if (!chunk.empty() && area + a > (size_t(8) << 20)) break;
+      area += a;
+      chunk.push_back(std::move(boxes[i++]));
+    }
+    std::vector<glm::ivec2> at;
+    PatchPtr np = add_patch(pack_texel_boxes(chunk, at));
+    import_patches_.push_back(np->id);
+    const glm::vec2 nsize(float(np->image.width), float(np->image.height));
+    for (size_t k = 0; k < chunk.size(); ++k) {
+      const glm::vec2 shift(float(at[k].x - chunk[k].x0), float(at[k].y - chunk[k].y0));
+      const glm::vec2 size(float(chunk[k].src->width), float(chunk[k].src->height));
+      for (uint32_t f : chunk[k].faces) {
+        FaceEntry& e = entries_[f];
+        e.patch = np->id;
+        for (glm::vec2& uv : e.uv) uv = (uv * size + shift) / nsize;
+      }
+    }
+  }
+}
+
+}  // namespace chameleon
