@@ -51,7 +51,7 @@ Document::Document(Mesh mesh, DocumentOptions options, Renderer& renderer, NoGl)
   base_vertices_ = mesh_.positions.size();
   topology_ = Topology(mesh_, options_.topology);
   rays_ = std::make_unique<RayCaster>(mesh_);
-  stamp_.assign(mesh_.faces.size(), 0);
+  marks_.stamp.assign(mesh_.faces.size(), 0);
   // A fresh model points every face at one 1x1 patch of the base colour, UV (0.5, 0.5) (paper 4.1).
   base_patch_ = add_patch(Image(1, 1, base_color()))->id;
   entries_.assign(mesh_.faces.size(), flat_entry(base_patch_));
@@ -100,14 +100,6 @@ void Document::prepare_renderer() {
 }
 
 Document::~Document() = default;
-
-uint32_t Document::next_stamp() const {
-  if (++stamp_counter_ == 0) {  // wrapped: start over from a clean slate
-    std::fill(stamp_.begin(), stamp_.end(), 0);
-    stamp_counter_ = 1;
-  }
-  return stamp_counter_;
-}
 
 PatchPtr Document::patch(PatchId id) const {
   auto it = patches_.find(id);

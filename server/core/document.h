@@ -2,6 +2,7 @@
 // DESIGN.md). apply() runs one operation and returns its delta; operations run one at a time
 // (the caller serialises them, and calls apply() on the thread that owns the Renderer).
 #pragma once
+#include <algorithm>
 #include <array>
 #include <functional>
 #include <cstdint>
@@ -21,9 +22,17 @@
 #include "ops.h"
 #include "paint.h"
 #include "render_api.h"
+#include "texel_box.h"
 #include "raycast.h"
 
 namespace chameleon {
+
+namespace stroke {
+struct Setup;
+struct Continuation;
+struct Found;
+struct PaintedFace;
+}  // namespace stroke
 
 
 
@@ -118,6 +127,21 @@ struct Delta {
 
 // An operation's error: code "bad_camera", "nothing_to_undo", ... (PROTOCOL.md §7).
 using OpError = Error;
+
+// Scratch for walks over faces: stamp[f] == the walk's mark means "seen in this walk", so no
+// per-operation clearing is needed and a walk costs what it visits, not the mesh.
+struct FaceMarks {
+  std::vector<uint32_t> stamp;  // one per face
+  uint32_t counter = 0;
+  // A mark no face carries yet.
+  uint32_t next() {
+    if (++counter == 0) {  // wrapped: start over from a clean slate
+      std::fill(stamp.begin(), stamp.end(), 0);
+      counter = 1;
+    }
+    return counter;
+  }
+};
 
 struct DocumentOptions {
   Topology::Options topology;
@@ -242,6 +266,11 @@ class Document {
   // The mesh as loaded (before any refinement): what a client receives before the records.
   Mesh base_mesh() const;
   const Topology& topology() const { return topology_; }
+  const RayCaster& rays() const { return *rays_; }
+  // Each face's entry as the document was made (import_entries_ below): what the eraser paints back.
+  const std::vector<FaceEntry>& import_entries() const { return import_entries_; }
+  // A ray hit on the loaded mesh (the ray caster's) moved down to the face that shows the point now.
+  RayCaster::Hit leaf_of(RayCaster::Hit h) const;
   const std::vector<FaceEntry>& entries() const { return entries_; }
   const std::unordered_map<PatchId, PatchPtr>& patches() const { return patches_; }
   PatchPtr patch(PatchId id) const;
@@ -252,6 +281,8 @@ class Document {
     if (dunked() || texture_slots_.empty()) return base_color();
     return std::nullopt;
   }
+  // A dunk is in effect (its colour is the eraser's base).
+  bool dunked() const { return base_color_.a != 0; }
   uint64_t seq() const { return seq_; }
   const std::vector<Delta>& history() const { return history_; }
   const DocumentOptions& options() const { return options_; }
@@ -298,25 +329,6 @@ class Document {
   void commit(Delta& d);
   void note_patch_faces(const Delta& d);
   void repack_sources(Delta& d);
-  // A rectangle of texels [x0, x1) x [y0, y1) of a patch image, and the faces that sample it.
-  struct TexelBox {
-    const Image* src = nullptr;
-    int x0 = 0, y0 = 0, x1 = 0, y1 = 0;
-    std::vector<uint32_t> faces;
-    // How texels outside src are read (edge texels repeated, unless the src is a texture the
-    // file samples with a repeating sampler).
-    Mesh::Wrap wrap_x = Mesh::Wrap::clamp_to_edge, wrap_y = Mesh::Wrap::clamp_to_edge;
-  };
-  // Copies the boxes into one new image (shelf-packed; `at` receives each box's corner, in the
-  // order the boxes are left in) and points their faces at the patch made of it.
-  static Image pack_texel_boxes(std::vector<TexelBox>& boxes, std::vector<glm::ivec2>& at);
-  // A face's texel box in its patch image, with a margin of texels around it.
-  static TexelBox face_texel_box(const FaceEntry& e, const Image& src, uint32_t face, int margin);
-  // Grows the box of the piece `root` (one box per piece, in `boxes`) by a face's box.
-  static void grow_piece(std::vector<TexelBox>& boxes, std::unordered_map<uint32_t, size_t>& piece, uint32_t root,
-                         const TexelBox& fb);
-  // Merges boxes of one source where the union costs no more texels than the two apart.
-  static void merge_free_boxes(std::vector<TexelBox>& boxes);
   void remap_to_packed(Delta& d, const std::vector<TexelBox>& boxes, const std::vector<glm::ivec2>& at,
                        const Patch& packed);
   void update_stacks(const Delta& d);
@@ -355,8 +367,6 @@ class Document {
   void apply_refinement(const Refinement& r);
   void apply_refinements(const std::vector<Refinement>& rs);  // records and topology
   bool bisect_lepp(uint32_t f, Delta& d, size_t& budget, int depth);
-  // A ray hit on the loaded mesh (the ray caster's) moved down to the face that shows the point now.
-  RayCaster::Hit leaf_of(RayCaster::Hit h) const;
   // Sets `value` on f where f still shows `expect` (undo / redo), through a retired face's halves.
   void restore_where(Delta& d, uint32_t f, const FaceEntry& expect, const FaceEntry& value, bool dry, PatchId* need);
   void unwrap_imported_texture();
@@ -366,7 +376,6 @@ class Document {
   // Each face's entry as the document was made (the imported texture, or the base patch); a
   // refined face's halves get the halves of its entry. The eraser paints these back.
   std::vector<FaceEntry> import_entries_;
-  bool dunked() const { return base_color_.a != 0; }
   uint64_t seq_ = 0;
   std::vector<Delta> history_;
   // Per user: seqs of their undoable operations (undo stack) and of undone ones (redo stack).
@@ -388,11 +397,14 @@ class Document {
   };
   std::unordered_map<uint64_t, Gesture> gestures_;
   void end_gestures_of(UserId user);
-  // Scratch for walks over faces: stamp_[f] == stamp_counter_ marks "seen in this walk", so no
-  // per-operation clearing is needed and the cost follows the painted area, not the mesh.
-  mutable std::vector<uint32_t> stamp_;
-  mutable uint32_t stamp_counter_ = 0;
-  uint32_t next_stamp() const;
+  // The stroke's own bookkeeping around its steps (stroke.cpp).
+  Gesture* gesture_of(const StrokeOp& op, UserId user);
+  void refine_for_stroke(const stroke::Setup& s, const stroke::Continuation& cont, stroke::Found& found, Delta& d);
+  void set_solid_entries(Delta& d, const stroke::Setup& s, const std::vector<stroke::PaintedFace>& painted);
+  void record_gesture_piece(const StrokeOp& op, Gesture* gesture, bool same_view, stroke::Setup& s, bool walk_front,
+                            const std::vector<stroke::PaintedFace>& painted,
+                            const std::vector<stroke::PaintedFace>& in_place, Delta& d);
+  FaceMarks marks_;  // scratch for walks over faces
   std::vector<int32_t> layer_owner_;
   std::vector<float> layer_depth_;
 };

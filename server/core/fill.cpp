@@ -215,7 +215,7 @@ std::optional<OpError> Document::apply_fill(const FillOp& op, Delta& d) {
   std::vector<uint32_t> grew;                         // faces that gained texels: sweep their edges
   // Faces on a 1x1 patch are one texel: filled or not, tracked by stamp (no per-face state), so
   // a fill over a large plain region costs what the per-face rule did.
-  const uint32_t flat_stamp = next_stamp();
+  const uint32_t flat_stamp = marks_.next();
   std::vector<uint32_t> flat_filled;
   auto is_flat = [&](uint32_t f) {
     const Image& im = patches_.at(entries_[f].patch)->image;
@@ -223,8 +223,8 @@ std::optional<OpError> Document::apply_fill(const FillOp& op, Delta& d) {
   };
   auto try_fill = [&](uint32_t f, glm::ivec2 texel) {
     if (is_flat(f)) {
-      if (stamp_[f] == flat_stamp || !close(patches_.at(entries_[f].patch)->image.pixels[0], clicked, tol)) return;
-      stamp_[f] = flat_stamp;
+      if (marks_.stamp[f] == flat_stamp || !close(patches_.at(entries_[f].patch)->image.pixels[0], clicked, tol)) return;
+      marks_.stamp[f] = flat_stamp;
       flat_filled.push_back(f);
       grew.push_back(f);
       return;
@@ -256,7 +256,7 @@ std::optional<OpError> Document::apply_fill(const FillOp& op, Delta& d) {
       const uint32_t n = topology_.neighbour(f, k);
       if (n == kNoFace) continue;
       const bool n_flat = is_flat(n);
-      if (n_flat && stamp_[n] == flat_stamp) continue;
+      if (n_flat && marks_.stamp[n] == flat_stamp) continue;
       const glm::uvec3 wn = topology_.welded_face(n);
       int na = -1, nb = -1;
       for (int j = 0; j < 3; ++j) {

@@ -80,8 +80,8 @@ void Document::apply_refinement(const Refinement& r) {
   const FaceEntry imported = import_entries_[r.face];
   import_entries_.push_back(refined_half(imported, k, 0));
   import_entries_.push_back(refined_half(imported, k, 1));
-  stamp_.push_back(0);
-  stamp_.push_back(0);
+  marks_.stamp.push_back(0);
+  marks_.stamp.push_back(0);
   if (auto it = patch_faces_.find(parent.patch); it != patch_faces_.end()) {
     it->second.push_back(r.first_child);
     it->second.push_back(r.first_child + 1);

@@ -106,7 +106,7 @@ void Document::repack_sources(Delta& d) {
   }
 }
 
-Document::TexelBox Document::face_texel_box(const FaceEntry& e, const Image& src, uint32_t face, int margin) {
+TexelBox face_texel_box(const FaceEntry& e, const Image& src, uint32_t face, int margin) {
   const glm::vec2 size(float(src.width), float(src.height));
   glm::vec2 lo(1e30f), hi(-1e30f);
   for (const glm::vec2& uv : e.uv) lo = glm::min(lo, uv * size), hi = glm::max(hi, uv * size);
@@ -116,7 +116,7 @@ Document::TexelBox Document::face_texel_box(const FaceEntry& e, const Image& src
                   int(std::ceil(hi.y)) + margin, {face}};
 }
 
-void Document::grow_piece(std::vector<TexelBox>& boxes, std::unordered_map<uint32_t, size_t>& piece, uint32_t root,
+void grow_piece(std::vector<TexelBox>& boxes, std::unordered_map<uint32_t, size_t>& piece, uint32_t root,
                           const TexelBox& fb) {
   auto [it, fresh] = piece.try_emplace(root, boxes.size());
   if (fresh) {
@@ -129,7 +129,7 @@ void Document::grow_piece(std::vector<TexelBox>& boxes, std::unordered_map<uint3
   b.faces.insert(b.faces.end(), fb.faces.begin(), fb.faces.end());
 }
 
-void Document::merge_free_boxes(std::vector<TexelBox>& boxes) {
+void merge_free_boxes(std::vector<TexelBox>& boxes) {
   for (bool merged = true; merged;) {
     merged = false;
     for (size_t i = 0; i < boxes.size() && !merged; ++i)
@@ -152,7 +152,7 @@ void Document::merge_free_boxes(std::vector<TexelBox>& boxes) {
   }
 }
 
-Image Document::pack_texel_boxes(std::vector<TexelBox>& boxes, std::vector<glm::ivec2>& at) {
+Image pack_texel_boxes(std::vector<TexelBox>& boxes, std::vector<glm::ivec2>& at) {
   // Shelves, tallest first; each box copied texel for texel.
   std::sort(boxes.begin(), boxes.end(), [](const TexelBox& a, const TexelBox& b) {
     return a.y1 - a.y0 != b.y1 - b.y0 ? a.y1 - a.y0 > b.y1 - b.y0 : a.faces.front() < b.faces.front();

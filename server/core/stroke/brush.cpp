@@ -1,0 +1,34 @@
+// Step 3, the brush (the paper's section 4.1): the stroke drawn with an ordinary anti-aliased 2D
+// brush (paint.h) into every re-projected patch, in the patch's frame. A gesture composites once:
+// its earlier pieces from this view in the same colour and opacity that come near this one are
+// drawn as one stroke with it.
+#include <algorithm>
+#include <cmath>
+#include <unordered_map>
+#include <unordered_set>
+#include <vector>
+
+#include "../face_geometry.h"
+#include "steps.h"
+
+namespace chameleon::stroke {
+
+std::vector<PriorPiece> nearby_pieces(const std::vector<PriorPiece>& pieces, const Setup& s) {
+  const glm::vec2 line_lo = s.line_lo, line_hi = s.line_hi;
+  std::vector<PriorPiece> prior;
+  for (const PriorPiece& pp : pieces) {  // (pieces of another hardness composite as theirs)
+    glm::vec2 lo(1e30f), hi(-1e30f);
+    for (const glm::vec2& q : pp.points) lo = glm::min(lo, q - pp.radius - 1.0f), hi = glm::max(hi, q + pp.radius + 1.0f);
+    if (lo.x <= line_hi.x && hi.x >= line_lo.x && lo.y <= line_hi.y && hi.y >= line_lo.y) prior.push_back(pp);
+  }
+  return prior;
+}
+
+void paint_brush(Reprojected& r, const std::vector<PatchPlan>& plans, const Setup& s,
+                 const std::vector<PriorPiece>& prior) {
+  for (size_t pi = 0; pi < plans.size(); ++pi)
+    paint_capsule(r.images[pi], plans[pi].frame, s.brush, s.paint_colour, s.op->opacity, prior,
+                  s.erase_imported ? &r.base_images[pi] : nullptr);
+}
+
+}  // namespace chameleon::stroke
