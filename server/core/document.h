@@ -27,12 +27,12 @@
 
 namespace chameleon {
 
-namespace stroke {
+namespace stroke_steps {
 struct Setup;
 struct Continuation;
 struct Found;
 struct PaintedFace;
-}  // namespace stroke
+}  // namespace stroke_steps
 
 
 
@@ -399,11 +399,11 @@ class Document {
   void end_gestures_of(UserId user);
   // The stroke's own bookkeeping around its steps (stroke.cpp).
   Gesture* gesture_of(const StrokeOp& op, UserId user);
-  void refine_for_stroke(const stroke::Setup& s, const stroke::Continuation& cont, stroke::Found& found, Delta& d);
-  void set_solid_entries(Delta& d, const stroke::Setup& s, const std::vector<stroke::PaintedFace>& painted);
-  void record_gesture_piece(const StrokeOp& op, Gesture* gesture, bool same_view, stroke::Setup& s, bool walk_front,
-                            const std::vector<stroke::PaintedFace>& painted,
-                            const std::vector<stroke::PaintedFace>& in_place, Delta& d);
+  void refine_for_stroke(const stroke_steps::Setup& s, const stroke_steps::Continuation& cont, stroke_steps::Found& found, Delta& d);
+  void set_solid_entries(Delta& d, const stroke_steps::Setup& s, const std::vector<stroke_steps::PaintedFace>& painted);
+  void record_gesture_piece(const StrokeOp& op, Gesture* gesture, bool same_view, stroke_steps::Setup& s, bool walk_front,
+                            const std::vector<stroke_steps::PaintedFace>& painted,
+                            const std::vector<stroke_steps::PaintedFace>& in_place, Delta& d);
   FaceMarks marks_;  // scratch for walks over faces
   std::vector<int32_t> layer_owner_;
   std::vector<float> layer_depth_;

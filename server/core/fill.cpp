@@ -114,6 +114,291 @@ bool close(Rgba8 a, Rgba8 b, int tol) {
   return std::abs(int(a.r) - int(b.r)) <= tol && std::abs(int(a.g) - int(b.g)) <= tol &&
          std::abs(int(a.b) - int(b.b)) <= tol;
 }
+struct FaceFill {
+  int x0 = 0, y0 = 0, x1 = 0, y1 = 0;  // texel box [x0, x1) x [y0, y1) in its patch
+  std::vector<uint8_t> state;          // 0 outside the footprint, 1 unfilled, 2 filled
+  size_t footprint = 0, filled = 0;
+  bool dirty = false;                  // gained texels since its edges were last swept
+  const Patch* patch = nullptr;
+  int w() const { return x1 - x0; }
+};
+
+glm::ivec2 texel_of(const Patch& p, glm::vec2 uv) {
+  return glm::ivec2(std::clamp(int(std::floor(uv.x * float(p.image.width))), 0, p.image.width - 1),
+                    std::clamp(int(std::floor(uv.y * float(p.image.height))), 0, p.image.height - 1));
+}
+
+// The flood (PROTOCOL.md §4.2): the clicked colour's connected texels, 4-connected inside each
+// face's footprint, crossing to a neighbour along their shared edge. Faces on a 1x1 patch are one
+// texel: filled or not, tracked by mark (no per-face state), so a fill over a large plain region
+// costs what the per-face rule did.
+struct Flood {
+  const std::vector<FaceEntry>& entries;
+  const std::unordered_map<PatchId, PatchPtr>& patches;
+  const Topology& topology;
+  FaceMarks& marks;
+  int tol;
+  Rgba8 clicked;
+  uint32_t flat_stamp;
+  std::unordered_map<uint32_t, FaceFill> fills;
+  std::vector<std::pair<uint32_t, uint32_t>> work;  // (face, texel index in its box)
+  std::vector<uint32_t> grew;                         // faces that gained texels: sweep their edges
+  std::vector<uint32_t> flat_filled;
+
+  FaceFill& fill_of(uint32_t f);
+  bool is_flat(uint32_t f) const;
+  void try_fill(uint32_t f, glm::ivec2 texel);
+  // The surface point at parameter m along edge (a, b) of face f, as a UV of f (perspective-correct).
+  glm::vec2 edge_uv(uint32_t f, int a, int b, float m) const;
+  float edge_texels(uint32_t g, int a, int b) const;
+  void sweep_edges(uint32_t f);
+  // From the clicked texel of the seed face until nothing more fills.
+  void run(uint32_t seed, glm::ivec2 clicked_texel);
+};
+
+FaceFill& Flood::fill_of(uint32_t f) {
+  auto [it, fresh] = fills.try_emplace(f);
+  FaceFill& ff = it->second;
+  if (!fresh) return ff;
+  const FaceEntry& e = entries[f];
+  ff.patch = patches.at(e.patch).get();
+  const Image& im = ff.patch->image;
+  const glm::vec2 size(float(im.width), float(im.height));
+  const glm::vec2 t[3] = {e.uv[0] * size, e.uv[1] * size, e.uv[2] * size};
+  const glm::vec2 lo = glm::min(glm::min(t[0], t[1]), t[2]), hi = glm::max(glm::max(t[0], t[1]), t[2]);
+  ff.x0 = std::clamp(int(std::floor(lo.x - 0.5f)), 0, im.width - 1);
+  ff.y0 = std::clamp(int(std::floor(lo.y - 0.5f)), 0, im.height - 1);
+  ff.x1 = std::clamp(int(std::ceil(hi.x + 0.5f)), ff.x0 + 1, im.width);
+  ff.y1 = std::clamp(int(std::ceil(hi.y + 0.5f)), ff.y0 + 1, im.height);
+  ff.state.assign(size_t(ff.w()) * size_t(ff.y1 - ff.y0), 0);
+  for (int y = ff.y0; y < ff.y1; ++y)
+    for (int x = ff.x0; x < ff.x1; ++x) {
+      const glm::vec2 c(float(x) + 0.5f, float(y) + 0.5f);
+      if (triangle_segment_distance(t, c, c) <= 0.75f)
+        ff.state[size_t(y - ff.y0) * size_t(ff.w()) + size_t(x - ff.x0)] = 1, ++ff.footprint;
+    }
+  if (ff.footprint == 0) {  // smaller than a texel: the texel at its centroid
+    const glm::ivec2 c = texel_of(*ff.patch, (e.uv[0] + e.uv[1] + e.uv[2]) / 3.0f);
+    ff.state[size_t(c.y - ff.y0) * size_t(ff.w()) + size_t(c.x - ff.x0)] = 1, ff.footprint = 1;
+  }
+  return ff;
+}
+
+bool Flood::is_flat(uint32_t f) const {
+  const Image& im = patches.at(entries[f].patch)->image;
+  return size_t(im.width) * size_t(im.height) <= 1;
+}
+
+void Flood::try_fill(uint32_t f, glm::ivec2 texel) {
+  if (is_flat(f)) {
+    if (marks.stamp[f] == flat_stamp || !close(patches.at(entries[f].patch)->image.pixels[0], clicked, tol)) return;
+    marks.stamp[f] = flat_stamp;
+    flat_filled.push_back(f);
+    grew.push_back(f);
+    return;
+  }
+  FaceFill& ff = fill_of(f);
+  if (texel.x < ff.x0 || texel.y < ff.y0 || texel.x >= ff.x1 || texel.y >= ff.y1) return;
+  const uint32_t i = uint32_t(texel.y - ff.y0) * uint32_t(ff.w()) + uint32_t(texel.x - ff.x0);
+  if (ff.state[i] != 1 || !close(ff.patch->image.at(texel.x, texel.y), clicked, tol)) return;
+  ff.state[i] = 2;
+  ++ff.filled;
+  if (!ff.dirty) ff.dirty = true, grew.push_back(f);
+  work.emplace_back(f, i);
+}
+
+glm::vec2 Flood::edge_uv(uint32_t f, int a, int b, float m) const {
+  const FaceEntry& e = entries[f];
+  const float wa = (1.0f - m) * e.q[size_t(a)], wb = m * e.q[size_t(b)];
+  return (e.uv[size_t(a)] * wa + e.uv[size_t(b)] * wb) / (wa + wb);
+}
+
+float Flood::edge_texels(uint32_t g, int a, int b) const {
+  const Image& im = patches.at(entries[g].patch)->image;
+  const glm::vec2 size(float(im.width), float(im.height));
+  return glm::length((entries[g].uv[size_t(b)] - entries[g].uv[size_t(a)]) * size);
+}
+
+void Flood::sweep_edges(uint32_t f) {
+  const bool f_flat = is_flat(f);
+  const glm::uvec3 wf = topology.welded_face(f);
+  for (int k = 0; k < 3; ++k) {
+    const uint32_t n = topology.neighbour(f, k);
+    if (n == kNoFace) continue;
+    const bool n_flat = is_flat(n);
+    if (n_flat && marks.stamp[n] == flat_stamp) continue;
+    const glm::uvec3 wn = topology.welded_face(n);
+    int na = -1, nb = -1;
+    for (int j = 0; j < 3; ++j) {
+      if (wn[j] == wf[k]) na = j;
+      if (wn[j] == wf[(k + 1) % 3]) nb = j;
+    }
+    if (na < 0 || nb < 0) continue;
+    if (f_flat && n_flat) {
+      try_fill(n, {0, 0});
+      continue;
+    }
+    // Enough samples for a texel step in either face.
+    const float len = std::max(f_flat ? 0.0f : edge_texels(f, k, (k + 1) % 3), n_flat ? 0.0f : edge_texels(n, na, nb));
+    // Samples are even in the surface parameter; under perspective (q) their UV spacing varies
+    // by up to the ratio of the corners' q, so take that many more.
+    auto q_ratio = [&](uint32_t g, int a, int b) {
+      const float qa = entries[g].q[size_t(a)], qb = entries[g].q[size_t(b)];
+      return std::max(qa, qb) / std::max(1e-6f, std::min(qa, qb));
+    };
+    const float stretch = std::max(q_ratio(f, k, (k + 1) % 3), q_ratio(n, na, nb));
+    const int steps = std::clamp(int(std::ceil(2.0f * len * std::min(stretch, 64.0f))) + 1, 2, 1 << 16);
+    const FaceFill* ff = f_flat ? nullptr : &fill_of(f);
+    for (int i = 0; i <= steps; ++i) {
+      const float m = float(i) / float(steps);
+      if (ff) {
+        const glm::ivec2 tf = texel_of(*ff->patch, edge_uv(f, k, (k + 1) % 3, m));
+        if (tf.x < ff->x0 || tf.y < ff->y0 || tf.x >= ff->x1 || tf.y >= ff->y1) continue;
+        if (ff->state[size_t(tf.y - ff->y0) * size_t(ff->w()) + size_t(tf.x - ff->x0)] != 2) continue;
+      }
+      if (n_flat) {
+        try_fill(n, {0, 0});
+        break;
+      }
+      try_fill(n, texel_of(*fill_of(n).patch, edge_uv(n, na, nb, m)));
+    }
+  }
+}
+
+void Flood::run(uint32_t seed, glm::ivec2 clicked_texel) {
+  if (!is_flat(seed)) {
+    // The clicked texel belongs to the face even where it lies just past the footprint's
+    // half-texel margin (at a sharp corner).
+    FaceFill& ff = fill_of(seed);
+    if (clicked_texel.x >= ff.x0 && clicked_texel.y >= ff.y0 && clicked_texel.x < ff.x1 && clicked_texel.y < ff.y1) {
+      uint8_t& st = ff.state[size_t(clicked_texel.y - ff.y0) * size_t(ff.w()) + size_t(clicked_texel.x - ff.x0)];
+      if (st == 0) st = 1, ++ff.footprint;
+    }
+  }
+  try_fill(seed, clicked_texel);
+  while (!work.empty() || !grew.empty()) {
+    while (!work.empty()) {
+      const auto [f, i] = work.back();
+      work.pop_back();
+      const FaceFill& ff = fills.at(f);
+      const int x = ff.x0 + int(i % uint32_t(ff.w())), y = ff.y0 + int(i / uint32_t(ff.w()));
+      try_fill(f, {x + 1, y});
+      try_fill(f, {x - 1, y});
+      try_fill(f, {x, y + 1});
+      try_fill(f, {x, y - 1});
+    }
+    std::vector<uint32_t> faces;
+    faces.swap(grew);
+    for (uint32_t f : faces)
+      if (auto it = fills.find(f); it != fills.end()) it->second.dirty = false;
+    for (uint32_t f : faces) sweep_edges(f);
+  }
+}
+
+// Every new patch is made before any face changes (an allocation that fails leaves the document
+// as it was): faces whose whole footprint filled (`whole`: one 1x1 patch), and boxes of the faces
+// filled in part, in chunks of at most max_patch_size² texels (a patch each).
+struct Chunks {
+  std::vector<uint32_t> order, whole;
+  std::vector<std::vector<TexelBox>> chunks;
+};
+Chunks chunk_partial_faces(const Flood& flood, const DocumentOptions& options) {
+  const std::unordered_map<uint32_t, FaceFill>& fills = flood.fills;
+  Chunks out;
+  std::vector<uint32_t>& order = out.order;
+  std::vector<uint32_t>& whole = out.whole;
+  std::vector<std::vector<TexelBox>>& chunks = out.chunks;
+  order = flood.flat_filled;
+  for (const auto& [f, ff] : fills)
+    if (ff.filled) order.push_back(f);
+  std::sort(order.begin(), order.end());
+  const int m = std::max(1, options.gutter);
+  chunks.resize(1);
+  double chunk_texels = 0;
+  const double chunk_limit = double(options.max_patch_size) * double(options.max_patch_size);
+  for (uint32_t f : order) {
+    auto fit = fills.find(f);
+    if (fit == fills.end() || fit->second.filled == fit->second.footprint) {
+      whole.push_back(f);
+      continue;
+    }
+    const FaceFill& ff = fit->second;
+    TexelBox b;
+    b.src = &ff.patch->image;
+    b.x0 = ff.x0 - m, b.y0 = ff.y0 - m, b.x1 = ff.x1 + m, b.y1 = ff.y1 + m;  // edge texels repeat past the image
+    b.faces = {f};
+    const double texels = double(b.x1 - b.x0) * double(b.y1 - b.y0);
+    if (!chunks.back().empty() && chunk_texels + texels > chunk_limit) chunks.emplace_back(), chunk_texels = 0;
+    chunk_texels += texels;
+    chunks.back().push_back(std::move(b));
+  }
+  return out;
+}
+
+// Each chunk's boxes copied into one image, each face's filled texels recoloured in its copy.
+std::vector<std::pair<Image, std::vector<glm::ivec2>>> recolour(const Document& doc, const Flood& flood,
+                                                               std::vector<std::vector<TexelBox>>& chunks,
+                                                               const FillOp& op, Rgba8 colour, bool erase_imported) {
+  const std::vector<FaceEntry>& entries = doc.entries();
+  const std::vector<FaceEntry>& imported = doc.import_entries();
+  const std::unordered_map<PatchId, PatchPtr>& patches = doc.patches();
+  const std::unordered_map<uint32_t, FaceFill>& fills = flood.fills;
+  const Rgba8 clicked = flood.clicked;
+  // What a filled texel (x, y) of face f's current patch becomes: the colour, or for the eraser
+  // the imported texture at the centre of that texel on the surface (bilinear). Set up per face.
+  auto fill_of_face = [&](uint32_t f) {
+    const FaceEntry& e = entries[f];
+    const FaceEntry& be = imported[f];
+    const Image& im = patches.at(e.patch)->image;
+    const Image* base = erase_imported ? &patches.at(be.patch)->image : nullptr;
+    const glm::vec2 size(float(im.width), float(im.height));
+    const glm::vec2 t0 = e.uv[0] * size, e1 = e.uv[1] * size - t0, e2 = e.uv[2] * size - t0;
+    const float den = e1.x * e2.y - e2.x * e1.y;
+    return [=, &e, &be](int x, int y) {
+      if (!base) return colour;
+      if (std::abs(den) < 1e-12f) return sample_bilinear(*base, be.uv[0]);
+      const glm::vec2 p = glm::vec2(float(x) + 0.5f, float(y) + 0.5f) - t0;
+      const float l1 = (p.x * e2.y - e2.x * p.y) / den, l2 = (e1.x * p.y - p.x * e1.y) / den;
+      // Affine in the patch is perspective on the surface (FaceEntry::q): b_k ~ l_k / q_k.
+      glm::vec3 b(std::clamp(1.0f - l1 - l2, 0.0f, 1.0f) / e.q[0], std::clamp(l1, 0.0f, 1.0f) / e.q[1],
+                  std::clamp(l2, 0.0f, 1.0f) / e.q[2]);
+      b /= std::max(1e-12f, b.x + b.y + b.z);
+      return sample_bilinear(*base, be.uv_at(b));
+    };
+  };
+  std::vector<std::pair<Image, std::vector<glm::ivec2>>> made;  // per chunk: image, box corners
+  for (std::vector<TexelBox>& partial : chunks) {
+    if (partial.empty()) continue;
+    std::vector<glm::ivec2> at;
+    Image img = pack_texel_boxes(partial, at);
+    // Recolour each face's filled texels in its copy. Texels just outside the footprint (and the
+    // copy's margin) are read only by filtering at the face's edge, by a client's wider
+    // minification footprint most: next to filled texels they get the fill too (two rings), or a
+    // line of the old colour would show along the face's edges.
+    for (size_t i = 0; i < partial.size(); ++i) {
+      const uint32_t f = partial[i].faces[0];
+      const FaceFill& ff = fills.at(f);
+      const auto fill_at = fill_of_face(f);
+      const int bx0 = partial[i].x0, by0 = partial[i].y0, bw = partial[i].x1 - bx0, bh = partial[i].y1 - by0;
+      std::vector<uint8_t> mask(size_t(bw) * size_t(bh), 0);  // the copy's box: FaceFill::state's values
+      for (int y = ff.y0; y < ff.y1; ++y)
+        for (int x = ff.x0; x < ff.x1; ++x)
+          mask[size_t(y - by0) * size_t(bw) + size_t(x - bx0)] = ff.state[size_t(y - ff.y0) * size_t(ff.w()) + size_t(x - ff.x0)];
+      auto paint = [&](uint32_t cell) {
+        const int cx = int(cell % uint32_t(bw)), cy = int(cell / uint32_t(bw));
+        img.at(at[i].x + cx, at[i].y + cy) = fill_at(bx0 + cx, by0 + cy);
+      };
+      for (uint32_t cell = 0; cell < mask.size(); ++cell)
+        if (mask[cell] == 2) paint(cell);
+      if (!op.erase) unmix_rim(mask, bw, bh, ff.patch->image, bx0, by0, clicked, colour, img, at[i]);
+      for (int ring = 0; ring < 2; ++ring)
+        for (uint32_t cell : touching_filled(mask, bw, bh, 0)) mask[cell] = 2, paint(cell);
+    }
+    made.emplace_back(std::move(img), std::move(at));
+  }
+  return made;
+}
+
 }  // namespace
 
 std::optional<Rgba8> Document::pick_color(const Camera& camera, glm::vec2 point) const {
@@ -170,258 +455,31 @@ std::optional<OpError> Document::apply_fill(const FillOp& op, Delta& d) {
   // along their shared edge (sampled perspective-correctly in both faces' UVs). A face whose
   // whole footprint filled becomes one 1x1 patch of the colour; a face filled in part gets a
   // copy of its texels with the filled ones recoloured (one new patch for all such faces).
-  const int tol = options_.fill_tolerance;
-  struct FaceFill {
-    int x0 = 0, y0 = 0, x1 = 0, y1 = 0;  // texel box [x0, x1) x [y0, y1) in its patch
-    std::vector<uint8_t> state;          // 0 outside the footprint, 1 unfilled, 2 filled
-    size_t footprint = 0, filled = 0;
-    bool dirty = false;                  // gained texels since its edges were last swept
-    const Patch* patch = nullptr;
-    int w() const { return x1 - x0; }
-  };
-  std::unordered_map<uint32_t, FaceFill> fills;
-  auto texel_of = [](const Patch& p, glm::vec2 uv) {
-    return glm::ivec2(std::clamp(int(std::floor(uv.x * float(p.image.width))), 0, p.image.width - 1),
-                      std::clamp(int(std::floor(uv.y * float(p.image.height))), 0, p.image.height - 1));
-  };
-  auto fill_of = [&](uint32_t f) -> FaceFill& {
-    auto [it, fresh] = fills.try_emplace(f);
-    FaceFill& ff = it->second;
-    if (!fresh) return ff;
-    const FaceEntry& e = entries_[f];
-    ff.patch = patches_.at(e.patch).get();
-    const Image& im = ff.patch->image;
-    const glm::vec2 size(float(im.width), float(im.height));
-    const glm::vec2 t[3] = {e.uv[0] * size, e.uv[1] * size, e.uv[2] * size};
-    const glm::vec2 lo = glm::min(glm::min(t[0], t[1]), t[2]), hi = glm::max(glm::max(t[0], t[1]), t[2]);
-    ff.x0 = std::clamp(int(std::floor(lo.x - 0.5f)), 0, im.width - 1);
-    ff.y0 = std::clamp(int(std::floor(lo.y - 0.5f)), 0, im.height - 1);
-    ff.x1 = std::clamp(int(std::ceil(hi.x + 0.5f)), ff.x0 + 1, im.width);
-    ff.y1 = std::clamp(int(std::ceil(hi.y + 0.5f)), ff.y0 + 1, im.height);
-    ff.state.assign(size_t(ff.w()) * size_t(ff.y1 - ff.y0), 0);
-    for (int y = ff.y0; y < ff.y1; ++y)
-      for (int x = ff.x0; x < ff.x1; ++x) {
-        const glm::vec2 c(float(x) + 0.5f, float(y) + 0.5f);
-        if (triangle_segment_distance(t, c, c) <= 0.75f)
-          ff.state[size_t(y - ff.y0) * size_t(ff.w()) + size_t(x - ff.x0)] = 1, ++ff.footprint;
-      }
-    if (ff.footprint == 0) {  // smaller than a texel: the texel at its centroid
-      const glm::ivec2 c = texel_of(*ff.patch, (e.uv[0] + e.uv[1] + e.uv[2]) / 3.0f);
-      ff.state[size_t(c.y - ff.y0) * size_t(ff.w()) + size_t(c.x - ff.x0)] = 1, ff.footprint = 1;
-    }
-    return ff;
-  };
-  std::vector<std::pair<uint32_t, uint32_t>> work;  // (face, texel index in its box)
-  std::vector<uint32_t> grew;                         // faces that gained texels: sweep their edges
-  // Faces on a 1x1 patch are one texel: filled or not, tracked by stamp (no per-face state), so
-  // a fill over a large plain region costs what the per-face rule did.
-  const uint32_t flat_stamp = marks_.next();
-  std::vector<uint32_t> flat_filled;
-  auto is_flat = [&](uint32_t f) {
-    const Image& im = patches_.at(entries_[f].patch)->image;
-    return size_t(im.width) * size_t(im.height) <= 1;
-  };
-  auto try_fill = [&](uint32_t f, glm::ivec2 texel) {
-    if (is_flat(f)) {
-      if (marks_.stamp[f] == flat_stamp || !close(patches_.at(entries_[f].patch)->image.pixels[0], clicked, tol)) return;
-      marks_.stamp[f] = flat_stamp;
-      flat_filled.push_back(f);
-      grew.push_back(f);
-      return;
-    }
-    FaceFill& ff = fill_of(f);
-    if (texel.x < ff.x0 || texel.y < ff.y0 || texel.x >= ff.x1 || texel.y >= ff.y1) return;
-    const uint32_t i = uint32_t(texel.y - ff.y0) * uint32_t(ff.w()) + uint32_t(texel.x - ff.x0);
-    if (ff.state[i] != 1 || !close(ff.patch->image.at(texel.x, texel.y), clicked, tol)) return;
-    ff.state[i] = 2;
-    ++ff.filled;
-    if (!ff.dirty) ff.dirty = true, grew.push_back(f);
-    work.emplace_back(f, i);
-  };
-  // The surface point at parameter m along edge (a, b) of face f, as a UV of f (perspective-correct).
-  auto edge_uv = [&](uint32_t f, int a, int b, float m) {
-    const FaceEntry& e = entries_[f];
-    const float wa = (1.0f - m) * e.q[size_t(a)], wb = m * e.q[size_t(b)];
-    return (e.uv[size_t(a)] * wa + e.uv[size_t(b)] * wb) / (wa + wb);
-  };
-  auto edge_texels = [&](uint32_t g, int a, int b) {
-    const Image& im = patches_.at(entries_[g].patch)->image;
-    const glm::vec2 size(float(im.width), float(im.height));
-    return glm::length((entries_[g].uv[size_t(b)] - entries_[g].uv[size_t(a)]) * size);
-  };
-  auto sweep_edges = [&](uint32_t f) {
-    const bool f_flat = is_flat(f);
-    const glm::uvec3 wf = topology_.welded_face(f);
-    for (int k = 0; k < 3; ++k) {
-      const uint32_t n = topology_.neighbour(f, k);
-      if (n == kNoFace) continue;
-      const bool n_flat = is_flat(n);
-      if (n_flat && marks_.stamp[n] == flat_stamp) continue;
-      const glm::uvec3 wn = topology_.welded_face(n);
-      int na = -1, nb = -1;
-      for (int j = 0; j < 3; ++j) {
-        if (wn[j] == wf[k]) na = j;
-        if (wn[j] == wf[(k + 1) % 3]) nb = j;
-      }
-      if (na < 0 || nb < 0) continue;
-      if (f_flat && n_flat) {
-        try_fill(n, {0, 0});
-        continue;
-      }
-      // Enough samples for a texel step in either face.
-      const float len = std::max(f_flat ? 0.0f : edge_texels(f, k, (k + 1) % 3), n_flat ? 0.0f : edge_texels(n, na, nb));
-      // Samples are even in the surface parameter; under perspective (q) their UV spacing varies
-      // by up to the ratio of the corners' q, so take that many more.
-      auto q_ratio = [&](uint32_t g, int a, int b) {
-        const float qa = entries_[g].q[size_t(a)], qb = entries_[g].q[size_t(b)];
-        return std::max(qa, qb) / std::max(1e-6f, std::min(qa, qb));
-      };
-      const float stretch = std::max(q_ratio(f, k, (k + 1) % 3), q_ratio(n, na, nb));
-      const int steps = std::clamp(int(std::ceil(2.0f * len * std::min(stretch, 64.0f))) + 1, 2, 1 << 16);
-      const FaceFill* ff = f_flat ? nullptr : &fill_of(f);
-      for (int i = 0; i <= steps; ++i) {
-        const float m = float(i) / float(steps);
-        if (ff) {
-          const glm::ivec2 tf = texel_of(*ff->patch, edge_uv(f, k, (k + 1) % 3, m));
-          if (tf.x < ff->x0 || tf.y < ff->y0 || tf.x >= ff->x1 || tf.y >= ff->y1) continue;
-          if (ff->state[size_t(tf.y - ff->y0) * size_t(ff->w()) + size_t(tf.x - ff->x0)] != 2) continue;
-        }
-        if (n_flat) {
-          try_fill(n, {0, 0});
-          break;
-        }
-        try_fill(n, texel_of(*fill_of(n).patch, edge_uv(n, na, nb, m)));
-      }
-    }
-  };
-  const glm::ivec2 clicked_texel = texel_of(*patches_.at(se.patch), se.uv_at(hit->bary));
-  if (!is_flat(seed)) {
-    // The clicked texel belongs to the face even where it lies just past the footprint's
-    // half-texel margin (at a sharp corner).
-    FaceFill& ff = fill_of(seed);
-    if (clicked_texel.x >= ff.x0 && clicked_texel.y >= ff.y0 && clicked_texel.x < ff.x1 && clicked_texel.y < ff.y1) {
-      uint8_t& st = ff.state[size_t(clicked_texel.y - ff.y0) * size_t(ff.w()) + size_t(clicked_texel.x - ff.x0)];
-      if (st == 0) st = 1, ++ff.footprint;
-    }
-  }
-  try_fill(seed, clicked_texel);
-  while (!work.empty() || !grew.empty()) {
-    while (!work.empty()) {
-      const auto [f, i] = work.back();
-      work.pop_back();
-      const FaceFill& ff = fills.at(f);
-      const int x = ff.x0 + int(i % uint32_t(ff.w())), y = ff.y0 + int(i / uint32_t(ff.w()));
-      try_fill(f, {x + 1, y});
-      try_fill(f, {x - 1, y});
-      try_fill(f, {x, y + 1});
-      try_fill(f, {x, y - 1});
-    }
-    std::vector<uint32_t> faces;
-    faces.swap(grew);
-    for (uint32_t f : faces)
-      if (auto it = fills.find(f); it != fills.end()) it->second.dirty = false;
-    for (uint32_t f : faces) sweep_edges(f);
-  }
-
+  Flood flood{entries_, patches_, topology_, marks_, options_.fill_tolerance, clicked, marks_.next(), {}, {}, {}, {}};
+  flood.run(seed, texel_of(*patches_.at(se.patch), se.uv_at(hit->bary)));
   // The eraser also takes the stroke's anti-aliased rim: a texel of a face's footprint next to
   // (8-connected) a filled one and not of the clicked colour is filled too, once; painted edges
   // are one texel soft, so no fringe of the old paint is left around the region.
   if (op.erase)
-    for (auto& [f, ff] : fills)
+    for (auto& [f, ff] : flood.fills)
       if (ff.filled)
         for (uint32_t i : touching_filled(ff.state, ff.w(), ff.y1 - ff.y0, 1)) ff.state[i] = 2, ++ff.filled;
-  // Every new patch is made before any face changes (an allocation that fails leaves the
-  // document as it was); partial copies go in patches of at most max_patch_size² texels each.
-  std::vector<uint32_t> order = flat_filled, whole;
-  for (const auto& [f, ff] : fills)
-    if (ff.filled) order.push_back(f);
-  std::sort(order.begin(), order.end());
-  const int m = std::max(1, options_.gutter);
-  std::vector<std::vector<TexelBox>> chunks(1);
-  double chunk_texels = 0;
-  const double chunk_limit = double(options_.max_patch_size) * double(options_.max_patch_size);
-  for (uint32_t f : order) {
-    auto fit = fills.find(f);
-    if (fit == fills.end() || fit->second.filled == fit->second.footprint) {
-      whole.push_back(f);
-      continue;
-    }
-    const FaceFill& ff = fit->second;
-    TexelBox b;
-    b.src = &ff.patch->image;
-    b.x0 = ff.x0 - m, b.y0 = ff.y0 - m, b.x1 = ff.x1 + m, b.y1 = ff.y1 + m;  // edge texels repeat past the image
-    b.faces = {f};
-    const double texels = double(b.x1 - b.x0) * double(b.y1 - b.y0);
-    if (!chunks.back().empty() && chunk_texels + texels > chunk_limit) chunks.emplace_back(), chunk_texels = 0;
-    chunk_texels += texels;
-    chunks.back().push_back(std::move(b));
-  }
+  Chunks c = chunk_partial_faces(flood, options_);
   // The eraser (FillOp::erase): the base colour after a dunk, else the imported look: a whole
   // face takes its imported entry back, a part of one the imported texture at each texel.
   const bool erase_imported = op.erase && !dunked();
   const Rgba8 colour = op.erase ? base_color() : Rgba8{op.color.r, op.color.g, op.color.b, 255};
-  // What a filled texel (x, y) of face f's current patch becomes: the colour, or for the eraser
-  // the imported texture at the centre of that texel on the surface (bilinear). Set up per face.
-  auto fill_of_face = [&](uint32_t f) {
-    const FaceEntry& e = entries_[f];
-    const FaceEntry& be = import_entries_[f];
-    const Image& im = patches_.at(e.patch)->image;
-    const Image* base = erase_imported ? &patches_.at(be.patch)->image : nullptr;
-    const glm::vec2 size(float(im.width), float(im.height));
-    const glm::vec2 t0 = e.uv[0] * size, e1 = e.uv[1] * size - t0, e2 = e.uv[2] * size - t0;
-    const float den = e1.x * e2.y - e2.x * e1.y;
-    return [=, &e, &be](int x, int y) {
-      if (!base) return colour;
-      if (std::abs(den) < 1e-12f) return sample_bilinear(*base, be.uv[0]);
-      const glm::vec2 p = glm::vec2(float(x) + 0.5f, float(y) + 0.5f) - t0;
-      const float l1 = (p.x * e2.y - e2.x * p.y) / den, l2 = (e1.x * p.y - p.x * e1.y) / den;
-      // Affine in the patch is perspective on the surface (FaceEntry::q): b_k ~ l_k / q_k.
-      glm::vec3 b(std::clamp(1.0f - l1 - l2, 0.0f, 1.0f) / e.q[0], std::clamp(l1, 0.0f, 1.0f) / e.q[1],
-                  std::clamp(l2, 0.0f, 1.0f) / e.q[2]);
-      b /= std::max(1e-12f, b.x + b.y + b.z);
-      return sample_bilinear(*base, be.uv_at(b));
-    };
-  };
-  std::vector<std::pair<Image, std::vector<glm::ivec2>>> made;  // per chunk: image, box corners
-  for (std::vector<TexelBox>& partial : chunks) {
-    if (partial.empty()) continue;
-    std::vector<glm::ivec2> at;
-    Image img = pack_texel_boxes(partial, at);
-    // Recolour each face's filled texels in its copy. Texels just outside the footprint (and the
-    // copy's margin) are read only by filtering at the face's edge, by a client's wider
-    // minification footprint most: next to filled texels they get the fill too (two rings), or a
-    // line of the old colour would show along the face's edges.
-    for (size_t i = 0; i < partial.size(); ++i) {
-      const uint32_t f = partial[i].faces[0];
-      const FaceFill& ff = fills.at(f);
-      const auto fill_at = fill_of_face(f);
-      const int bx0 = partial[i].x0, by0 = partial[i].y0, bw = partial[i].x1 - bx0, bh = partial[i].y1 - by0;
-      std::vector<uint8_t> mask(size_t(bw) * size_t(bh), 0);  // the copy's box: FaceFill::state's values
-      for (int y = ff.y0; y < ff.y1; ++y)
-        for (int x = ff.x0; x < ff.x1; ++x)
-          mask[size_t(y - by0) * size_t(bw) + size_t(x - bx0)] = ff.state[size_t(y - ff.y0) * size_t(ff.w()) + size_t(x - ff.x0)];
-      auto paint = [&](uint32_t cell) {
-        const int cx = int(cell % uint32_t(bw)), cy = int(cell / uint32_t(bw));
-        img.at(at[i].x + cx, at[i].y + cy) = fill_at(bx0 + cx, by0 + cy);
-      };
-      for (uint32_t cell = 0; cell < mask.size(); ++cell)
-        if (mask[cell] == 2) paint(cell);
-      if (!op.erase) unmix_rim(mask, bw, bh, ff.patch->image, bx0, by0, clicked, colour, img, at[i]);
-      for (int ring = 0; ring < 2; ++ring)
-        for (uint32_t cell : touching_filled(mask, bw, bh, 0)) mask[cell] = 2, paint(cell);
-    }
-    made.emplace_back(std::move(img), std::move(at));
-  }
-  d.faces.reserve(d.faces.size() + order.size());
-  if (!whole.empty() && erase_imported) {
-    for (uint32_t f : whole) set_entry(d, f, import_entries_[f]);
-  } else if (!whole.empty()) {
+  std::vector<std::pair<Image, std::vector<glm::ivec2>>> made = recolour(*this, flood, c.chunks, op, colour, erase_imported);
+  d.faces.reserve(d.faces.size() + c.order.size());
+  if (!c.whole.empty() && erase_imported) {
+    for (uint32_t f : c.whole) set_entry(d, f, import_entries_[f]);
+  } else if (!c.whole.empty()) {
     PatchPtr flat = add_patch(Image(1, 1, colour));
     d.new_patches.push_back(flat);
-    for (uint32_t f : whole) set_entry(d, f, flat_entry(flat->id));
+    for (uint32_t f : c.whole) set_entry(d, f, flat_entry(flat->id));
   }
   size_t ci = 0;
-  for (std::vector<TexelBox>& partial : chunks) {
+  for (std::vector<TexelBox>& partial : c.chunks) {
     if (partial.empty()) continue;
     auto& [img, at] = made[ci++];
     PatchPtr np = add_patch(std::move(img));

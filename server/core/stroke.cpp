@@ -11,8 +11,8 @@
 namespace chameleon {
 
 std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
-  if (std::optional<OpError> bad = stroke::check(op)) return bad;
-  stroke::Setup s = stroke::make_setup(op, *this);
+  if (std::optional<OpError> bad = stroke_steps::check(op)) return bad;
+  stroke_steps::Setup s = stroke_steps::make_setup(op, *this);
   Gesture* gesture = gesture_of(op, d.user);
   const bool same_view = gesture && gesture->laser == op.laser && gesture->camera.view == s.cam.view &&
                          gesture->camera.proj == s.cam.proj && gesture->camera.width == s.cam.width &&
@@ -20,13 +20,13 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
   // A later piece of a gesture from the same view continues the surface the gesture is on: its
   // walk starts from what the last piece painted (the faces under the point where that piece
   // ended and this one begins), not from whatever its own first point hits.
-  stroke::Continuation cont;
+  stroke_steps::Continuation cont;
   if (same_view && !gesture->faces.empty() && !op.laser && !op.under)
     cont = {true, &gesture->faces, gesture->seed_front};
   auto t = Clock::now();
 
   // 1. Which faces; 1b. refinement of those much bigger than the stroke needs.
-  stroke::Found found = stroke::find_faces(*this, marks_, s, cont, d.refinements);
+  stroke_steps::Found found = stroke_steps::find_faces(*this, marks_, s, cont, d.refinements);
   if (found.seeds.empty()) return OpError{"off_model", "the stroke's centre line does not pass over the model"};
   if (options_.refine) refine_for_stroke(s, cont, found, d);
   if (found.painted.empty()) return OpError{"off_model", "the stroke does not touch any paintable face"};
@@ -34,27 +34,27 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
   t = Clock::now();
 
   // 2a. Layers, 2b. detail, 2b'. faces painted in place, 2b. the new patches.
-  std::vector<stroke::PaintedFace>& painted = found.painted;
-  stroke::assign_layers(painted, s.cam, layer_owner_, layer_depth_);
-  stroke::set_detail(*this, s, painted);
-  const std::vector<stroke::PaintedFace> in_place = stroke::take_in_place(*this, s, painted);
-  const std::vector<stroke::PatchPlan> plans =
-      stroke::plan_patches(painted, options_.max_patch_size, float(options_.gutter));
+  std::vector<stroke_steps::PaintedFace>& painted = found.painted;
+  stroke_steps::assign_layers(painted, s.cam, layer_owner_, layer_depth_);
+  stroke_steps::set_detail(*this, s, painted);
+  const std::vector<stroke_steps::PaintedFace> in_place = stroke_steps::take_in_place(*this, s, painted);
+  const std::vector<stroke_steps::PatchPlan> plans =
+      stroke_steps::plan_patches(painted, options_.max_patch_size, float(options_.gutter));
   d.times.patch_allocation = ms_since(t);
   t = Clock::now();
 
   // 2c. Re-projection.
-  stroke::Reprojected images = stroke::reproject(*this, marks_, *renderer_, s, painted, plans);
+  stroke_steps::Reprojected images = stroke_steps::reproject(*this, marks_, *renderer_, s, painted, plans);
   d.times.reprojection = ms_since(t);
   t = Clock::now();
 
   // 3. The brush, into the re-projected patches and into copies of the in-place faces' texels.
   std::vector<PriorPiece> prior;
   if (same_view && gesture->color == op.color && gesture->opacity == op.opacity && gesture->erase == op.erase)
-    prior = stroke::nearby_pieces(gesture->pieces, s);
-  stroke::paint_brush(images, plans, s, prior);
-  std::vector<stroke::KeptBox> kept = stroke::paint_in_place(*this, s, in_place, prior);
-  for (stroke::KeptBox& box : kept) {
+    prior = stroke_steps::nearby_pieces(gesture->pieces, s);
+  stroke_steps::paint_brush(images, plans, s, prior);
+  std::vector<stroke_steps::KeptBox> kept = stroke_steps::paint_in_place(*this, s, in_place, prior);
+  for (stroke_steps::KeptBox& box : kept) {
     PatchPtr patch = add_patch(std::move(box.image));
     d.new_patches.push_back(patch);
     for (auto& [f, e] : box.entries) e.patch = patch->id;
@@ -66,9 +66,9 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
   for (size_t pi = 0; pi < plans.size(); ++pi) {
     PatchPtr patch = add_patch(std::move(images.images[pi]));
     d.new_patches.push_back(patch);
-    for (uint32_t i : plans[pi].members) set_entry(d, painted[i].face, stroke::projected_entry(patch->id, plans[pi].frame, painted[i]));
+    for (uint32_t i : plans[pi].members) set_entry(d, painted[i].face, stroke_steps::projected_entry(patch->id, plans[pi].frame, painted[i]));
   }
-  for (const stroke::KeptBox& box : kept)
+  for (const stroke_steps::KeptBox& box : kept)
     for (const auto& [f, e] : box.entries) set_entry(d, f, e);
   set_solid_entries(d, s, painted);
   repack_sources(d);
@@ -86,27 +86,27 @@ Document::Gesture* Document::gesture_of(const StrokeOp& op, UserId user) {
 // 1b. Refinement (stroke/refine.cpp): the faces to halve, halved, and the search run again on the
 // halves, until every face painted is about the stroke's size or the budget is spent. The new
 // patch then covers what the stroke paints, not the whole face.
-void Document::refine_for_stroke(const stroke::Setup& s, const stroke::Continuation& cont, stroke::Found& found,
+void Document::refine_for_stroke(const stroke_steps::Setup& s, const stroke_steps::Continuation& cont, stroke_steps::Found& found,
                                  Delta& d) {
   size_t budget = options_.refine_budget;
-  const double footprint = stroke::brush_footprint(s);
+  const double footprint = stroke_steps::brush_footprint(s);
   for (int round = 0; round < 40; ++round) {
-    const std::vector<uint32_t> big = stroke::faces_to_refine(*this, s, found, footprint);
+    const std::vector<uint32_t> big = stroke_steps::faces_to_refine(*this, s, found, footprint);
     if (big.empty()) break;
     const size_t before = d.refinements.size();
     for (uint32_t f : big)
       if (!retired(f) && !bisect_lepp(f, d, budget, 0)) break;
     if (d.refinements.size() == before) break;
-    found = stroke::find_faces(*this, marks_, s, cont, d.refinements);
+    found = stroke_steps::find_faces(*this, marks_, s, cont, d.refinements);
   }
 }
 
 // Faces wholly under the opaque core are the brush colour everywhere: they share one 1x1 patch, as
 // a fill's faces do, and hold no texels of the stroke's boxes. The eraser of an imported texture
 // gives them exactly what they showed when imported.
-void Document::set_solid_entries(Delta& d, const stroke::Setup& s, const std::vector<stroke::PaintedFace>& painted) {
+void Document::set_solid_entries(Delta& d, const stroke_steps::Setup& s, const std::vector<stroke_steps::PaintedFace>& painted) {
   PatchPtr solid;
-  for (const stroke::PaintedFace& p : painted) {
+  for (const stroke_steps::PaintedFace& p : painted) {
     if (!p.solid) continue;
     if (s.erase_imported) {
       set_entry(d, p.face, import_entries_[p.face]);
@@ -121,9 +121,9 @@ void Document::set_solid_entries(Delta& d, const stroke::Setup& s, const std::ve
 }
 
 // What the next piece of this gesture continues from.
-void Document::record_gesture_piece(const StrokeOp& op, Gesture* gesture, bool same_view, stroke::Setup& s,
-                                    bool walk_front, const std::vector<stroke::PaintedFace>& painted,
-                                    const std::vector<stroke::PaintedFace>& in_place, Delta& d) {
+void Document::record_gesture_piece(const StrokeOp& op, Gesture* gesture, bool same_view, stroke_steps::Setup& s,
+                                    bool walk_front, const std::vector<stroke_steps::PaintedFace>& painted,
+                                    const std::vector<stroke_steps::PaintedFace>& in_place, Delta& d) {
   Gesture& g = gesture ? *gesture : gestures_[op.gesture];
   if (!gesture) g.user = d.user, g.first_seq = seq_ + 1;  // this operation's seq (commit follows)
   if (!same_view || g.color != op.color || g.opacity != op.opacity || g.erase != op.erase) g.pieces.clear();
@@ -134,8 +134,8 @@ void Document::record_gesture_piece(const StrokeOp& op, Gesture* gesture, bool s
   g.opacity = op.opacity;
   g.seed_front = walk_front;
   g.faces.clear();
-  for (const stroke::PaintedFace& p : painted) g.faces.push_back(p.face);
-  for (const stroke::PaintedFace& p : in_place) g.faces.push_back(p.face);
+  for (const stroke_steps::PaintedFace& p : painted) g.faces.push_back(p.face);
+  for (const stroke_steps::PaintedFace& p : in_place) g.faces.push_back(p.face);
   g.pieces.push_back(std::move(s.brush));
   // A very long drag keeps its last few thousand points for compositing (a drag that crosses
   // itself further back than that composites twice there).

@@ -11,7 +11,7 @@
 #include "../face_geometry.h"
 #include "steps.h"
 
-namespace chameleon::stroke {
+namespace chameleon::stroke_steps {
 
 std::vector<PriorPiece> nearby_pieces(const std::vector<PriorPiece>& pieces, const Setup& s) {
   const glm::vec2 line_lo = s.line_lo, line_hi = s.line_hi;
@@ -31,4 +31,4 @@ void paint_brush(Reprojected& r, const std::vector<PatchPlan>& plans, const Setu
                   s.erase_imported ? &r.base_images[pi] : nullptr);
 }
 
-}  // namespace chameleon::stroke
+}  // namespace chameleon::stroke_steps

@@ -13,7 +13,7 @@
 #include "../face_geometry.h"
 #include "steps.h"
 
-namespace chameleon::stroke {
+namespace chameleon::stroke_steps {
 
 void set_detail(const Document& doc, const Setup& s, std::vector<PaintedFace>& painted) {
   const StrokeOp& op = *s.op;
@@ -52,4 +52,4 @@ glm::vec2 member_density(const PaintedFace& p, const glm::mat2& R) {
   return glm::clamp(dens, glm::vec2(1.0f), glm::vec2(kMaxDensity));
 }
 
-}  // namespace chameleon::stroke
+}  // namespace chameleon::stroke_steps

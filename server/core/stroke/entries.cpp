@@ -10,7 +10,7 @@
 #include "../face_geometry.h"
 #include "steps.h"
 
-namespace chameleon::stroke {
+namespace chameleon::stroke_steps {
 
 FaceEntry projected_entry(PatchId patch, const PatchFrame& fr, const PaintedFace& p) {
   const ScreenTri& st = p.st;
@@ -25,4 +25,4 @@ FaceEntry projected_entry(PatchId patch, const PatchFrame& fr, const PaintedFace
   return e;
 }
 
-}  // namespace chameleon::stroke
+}  // namespace chameleon::stroke_steps

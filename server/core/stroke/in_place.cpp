@@ -14,7 +14,7 @@
 #include <map>
 #include "../texel_box.h"
 
-namespace chameleon::stroke {
+namespace chameleon::stroke_steps {
 
 namespace {
 // Painting in place (DocumentOptions::paint_in_place): a face keeps its texels while its patch
@@ -203,4 +203,4 @@ std::vector<KeptBox> paint_in_place(const Document& doc, const Setup& s, const s
   return out;
 }
 
-}  // namespace chameleon::stroke
+}  // namespace chameleon::stroke_steps

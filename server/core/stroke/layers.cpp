@@ -11,7 +11,7 @@
 #include "../face_geometry.h"
 #include "steps.h"
 
-namespace chameleon::stroke {
+namespace chameleon::stroke_steps {
 
 void assign_layers(std::vector<PaintedFace>& painted, const Camera& cam, std::vector<int32_t>& owner,
                    std::vector<float>& depth) {
@@ -77,4 +77,4 @@ void assign_layers(std::vector<PaintedFace>& painted, const Camera& cam, std::ve
   }
 }
 
-}  // namespace chameleon::stroke
+}  // namespace chameleon::stroke_steps

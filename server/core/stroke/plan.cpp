@@ -15,7 +15,7 @@
 #include "steps.h"
 #include <map>
 
-namespace chameleon::stroke {
+namespace chameleon::stroke_steps {
 
 namespace {
 struct Framed {
@@ -221,4 +221,4 @@ std::vector<PatchPlan> plan_patches(const std::vector<PaintedFace>& painted, int
   return plans;
 }
 
-}  // namespace chameleon::stroke
+}  // namespace chameleon::stroke_steps

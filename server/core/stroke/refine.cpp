@@ -13,7 +13,7 @@
 #include "../face_geometry.h"
 #include "steps.h"
 
-namespace chameleon::stroke {
+namespace chameleon::stroke_steps {
 
 double brush_footprint(const Setup& s) {
   const StrokeOp& op = *s.op;
@@ -61,4 +61,4 @@ std::vector<uint32_t> faces_to_refine(const Document& doc, const Setup& s, const
   return big;
 }
 
-}  // namespace chameleon::stroke
+}  // namespace chameleon::stroke_steps

@@ -13,7 +13,7 @@
 #include "../face_geometry.h"
 #include "steps.h"
 
-namespace chameleon::stroke {
+namespace chameleon::stroke_steps {
 
 namespace {
 // Re-projection's gutter: a neighbour whose detail asks for more than this many times the
@@ -135,4 +135,4 @@ Reprojected reproject(const Document& doc, FaceMarks& marks, Renderer& renderer,
   return r;
 }
 
-}  // namespace chameleon::stroke
+}  // namespace chameleon::stroke_steps

@@ -14,7 +14,7 @@
 #include "steps.h"
 #include <deque>
 
-namespace chameleon::stroke {
+namespace chameleon::stroke_steps {
 
 Found find_faces(const Document& doc, FaceMarks& marks, const Setup& s, const Continuation& c,
                  const std::vector<Refinement>& refinements) {
@@ -123,4 +123,4 @@ Found find_faces(const Document& doc, FaceMarks& marks, const Setup& s, const Co
   return found;
 }
 
-}  // namespace chameleon::stroke
+}  // namespace chameleon::stroke_steps

@@ -11,7 +11,7 @@
 #include "steps.h"
 #include <string>
 
-namespace chameleon::stroke {
+namespace chameleon::stroke_steps {
 
 std::optional<OpError> check(const StrokeOp& op) {
   if (std::string why = camera_problem(op.camera); !why.empty()) return OpError{"bad_camera", why};
@@ -51,4 +51,4 @@ Setup make_setup(const StrokeOp& op, const Document& doc) {
   return s;
 }
 
-}  // namespace chameleon::stroke
+}  // namespace chameleon::stroke_steps

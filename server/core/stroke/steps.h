@@ -28,7 +28,7 @@
 #include "paint.h"
 #include "render_api.h"
 
-namespace chameleon::stroke {
+namespace chameleon::stroke_steps {
 
 // What the stroke asks, checked, and what every step derives from it.
 struct Setup {
@@ -135,4 +135,4 @@ std::vector<KeptBox> paint_in_place(const Document& doc, const Setup& s, const s
 //    (v from the top row), q from the corners' w.
 FaceEntry projected_entry(PatchId patch, const PatchFrame& fr, const PaintedFace& p);
 
-}  // namespace chameleon::stroke
+}  // namespace chameleon::stroke_steps
