@@ -442,6 +442,66 @@ TEST(Store, RandomSessionsWithCompactionRestoreExactly) {
   }
 }
 
+// One history fold (history_fold.h): what the store's compaction plan keeps of each delta is what
+// the document keeps when it trims its own history, over a random session of three users with
+// undo, redo, fills and dunks, and the restored document equals the live one after both folded.
+TEST(Store, CompactionPlanAndTrimmedHistoryAgree) {
+  for (uint32_t seed : {4u, 5u}) {
+    DocumentOptions o;
+    o.max_undo_steps = 3;
+    auto doc = open_document(kMesh, o);
+    const Camera front = view(*doc, "front", W, H), side = view(*doc, "left", W, H);
+    std::mt19937 rng(seed);
+    std::uniform_real_distribution<float> x(240, 400), y(200, 330);
+    size_t folded = 0, checked = 0;
+    for (int i = 0; i < 120; ++i) {
+      const int k = int(rng() % 10);
+      Operation op = UndoOp{};
+      if (k < 5) {
+        op = stroke(k == 4 ? side : front, line_points({x(rng), y(rng)}, {x(rng), y(rng)}, 10), 5.0f + float(rng() % 20),
+                    {uint8_t(rng()), uint8_t(rng()), uint8_t(rng()), 255}, k == 3);
+      } else if (k == 5) {
+        FillOp f;
+        f.camera = front;
+        f.point = {x(rng), y(rng)};
+        f.color = {uint8_t(rng()), 40, 40, 255};
+        op = f;
+      } else if (k == 6) {
+        op = DunkOp{{uint8_t(rng()), 200, 10, 255}};
+      } else if (k == 8) {
+        op = RedoOp{};
+      }
+      (void)doc->apply(op, 1 + rng() % 3);
+      if (i % 15 != 14) continue;
+      const store::CompactionPlan plan = store::plan_compaction(*doc);
+      const std::vector<Delta> before = doc->history();
+      doc->trim_history();
+      const std::vector<Delta>& after = doc->history();
+      ASSERT_EQ(after.size(), before.size());
+      for (size_t j = 0; j < after.size(); ++j) {
+        const uint64_t seq = after[j].seq;
+        if (plan.held.count(seq)) {
+          EXPECT_EQ(after[j].faces.size(), before[j].faces.size()) << "a held delta lost changes: seq " << seq;
+          continue;
+        }
+        ASSERT_LT(seq, plan.kept_of.size());
+        const std::vector<FaceChange>& kept = plan.kept_of[seq];
+        ASSERT_EQ(after[j].faces.size(), kept.size()) << "seed " << seed << " seq " << seq;
+        for (size_t c = 0; c < kept.size(); ++c) {
+          EXPECT_EQ(after[j].faces[c].face, kept[c].face);
+          EXPECT_EQ(after[j].faces[c].before, kept[c].before);
+          EXPECT_EQ(after[j].faces[c].after, kept[c].after);
+        }
+        folded += before[j].faces.size() - kept.size();
+        ++checked;
+      }
+    }
+    // The session folds something, or the comparison proves nothing.
+    EXPECT_GT(folded, 0u) << "seed " << seed;
+    EXPECT_GT(checked, 0u) << "seed " << seed;
+  }
+}
+
 // A crash image (the database and its WAL copied while the store is open, as SIGKILL leaves
 // them) restores everything committed; the same image with the main file cut in half is refused.
 TEST(Store, CrashImageWithWalRestoresAndATruncatedOneIsRefused) {

@@ -10,6 +10,7 @@
 
 #include "document.h"
 #include "face_geometry.h"
+#include "history_fold.h"
 
 namespace chameleon {
 
@@ -202,28 +203,14 @@ std::vector<PatchId> Document::collect_garbage() {
 }
 
 void Document::trim_history() {
-  // An operation no stack holds is never undone or redone again (it cannot return to a stack),
-  // so its face changes matter only as the record of the current state: keep the change of face
-  // f only where the next operation that sets f is held (its `before` must stay exact) or there
-  // is none. The store folds its deltas by the same rule (Store::compact), so memory stays
-  // bounded by the undo depth, not by the length of the painting.
+  // The fold's rule is in history_fold.h (the store folds its deltas by the same function).
   const std::vector<uint64_t> held = held_seqs();
-  auto is_held = [&](uint64_t seq) { return std::binary_search(held.begin(), held.end(), seq); };
-  std::vector<uint64_t> next(entries_.size(), 0);
-  for (size_t i = history_.size(); i-- > 0;) {
+  std::vector<std::vector<FaceChange>> kept = fold_history(history_, held, entries_.size());
+  for (size_t i = 0; i < history_.size(); ++i) {
     Delta& d = history_[i];
-    const bool keep_all = is_held(d.seq);
-    size_t w = 0;
-    for (size_t r = 0; r < d.faces.size(); ++r) {
-      const FaceChange& c = d.faces[r];
-      const uint64_t ns = next[c.face];
-      next[c.face] = d.seq;
-      if (keep_all || ns == 0 || is_held(ns)) d.faces[w++] = c;
-    }
-    if (w != d.faces.size()) {
-      d.faces.resize(w);
-      d.faces.shrink_to_fit();
-    }
+    if (std::binary_search(held.begin(), held.end(), d.seq) || kept[i].size() == d.faces.size()) continue;
+    d.faces = std::move(kept[i]);
+    d.faces.shrink_to_fit();
   }
 }
 

@@ -1,5 +1,6 @@
 // SQLite persistence of documents (see store.h and PROTOCOL.md §9.8).
 #include "store.h"
+#include "history_fold.h"
 
 #include <sqlite3.h>
 #include <zlib.h>
@@ -258,11 +259,6 @@ std::string check_header(const std::string& path) {
   return {};
 }
 
-// Operations some user can still undo or redo.
-void simulate_stacks(const Document& doc, std::unordered_set<uint64_t>& held) {
-  // The document's own stacks: one rule for what undo / redo can still reach.
-  for (uint64_t seq : doc.held_seqs()) held.insert(seq);
-}
 
 }  // namespace
 
@@ -1027,23 +1023,15 @@ CompactionPlan plan_compaction(const Document& doc) {
   CompactionPlan plan;
   plan.seq = doc.seq();
   plan.live = doc.reachable_patches();
-  // Which deltas an undo / redo may still read, and which delta set each face last.
-  simulate_stacks(doc, plan.held);
+  // Which deltas an undo / redo may still read, and what each other one keeps: the document's
+  // own fold (history_fold.h), so a restored document's history is the one it trimmed.
+  const std::vector<uint64_t> held = doc.held_seqs();
+  plan.held.insert(held.begin(), held.end());
   const auto& hist = doc.history();
-  // A folded delta keeps the change of face f only when the next delta that sets f is held
-  // (its `before`, rebuilt at restore, must be right) or when there is none (the current state).
-  std::vector<uint64_t> next(doc.entries().size(), 0);
+  std::vector<std::vector<FaceChange>> kept = fold_history(hist, held, doc.entries().size());
   plan.kept_of.resize(hist.size() + 1);
-  for (size_t i = hist.size(); i-- > 0;) {
-    const Delta& d = hist[i];
-    const bool is_held = plan.held.count(d.seq) > 0;
-    for (const FaceChange& c : d.faces) {
-      if (c.face >= next.size()) continue;
-      const uint64_t ns = next[c.face];
-      if (!is_held && (ns == 0 || plan.held.count(ns))) plan.kept_of[d.seq].push_back(c);
-      next[c.face] = d.seq;
-    }
-  }
+  for (size_t i = 0; i < hist.size(); ++i)
+    if (hist[i].seq < plan.kept_of.size() && !plan.held.count(hist[i].seq)) plan.kept_of[hist[i].seq] = std::move(kept[i]);
   return plan;
 }
 
