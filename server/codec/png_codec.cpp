@@ -51,7 +51,18 @@ std::string encode_png(const Image& image, int level) {
   return out;
 }
 
-std::variant<Image, std::string> decode_png(std::string_view bytes) {
+std::optional<ImageSize> png_size(std::string_view bytes) {
+  if (bytes.size() < 8 || png_sig_cmp(reinterpret_cast<png_const_bytep>(bytes.data()), 0, 8) != 0) return std::nullopt;
+  png_image image;
+  std::memset(&image, 0, sizeof image);
+  image.version = PNG_IMAGE_VERSION;
+  if (!png_image_begin_read_from_memory(&image, bytes.data(), bytes.size())) return std::nullopt;
+  const ImageSize size{image.width, image.height};
+  png_image_free(&image);
+  return size;
+}
+
+std::variant<Image, std::string> decode_png(std::string_view bytes, uint64_t max_pixels) {
   if (bytes.size() < 8 || png_sig_cmp(reinterpret_cast<png_const_bytep>(bytes.data()), 0, 8) != 0)
     return std::string("not a PNG file (bad signature)");
   // libpng's simplified API: no setjmp in our frames (a longjmp past C++ objects would skip
@@ -60,15 +71,17 @@ std::variant<Image, std::string> decode_png(std::string_view bytes) {
   std::memset(&image, 0, sizeof image);
   image.version = PNG_IMAGE_VERSION;
   if (!png_image_begin_read_from_memory(&image, bytes.data(), bytes.size()))
-    return std::string("PNG: ") + image.message;
-  if (image.width == 0 || image.height == 0 || image.width > 16384 || image.height > 16384) {
+    return std::string("bad PNG: ") + image.message;
+  const uint64_t w = image.width, h = image.height;
+  if (w == 0 || h == 0 || w > kMaxImageSide || h > kMaxImageSide || w * h > max_pixels) {
     png_image_free(&image);
-    return std::string("PNG: image size out of range (1..16384 per side)");
+    return "PNG too large (" + std::to_string(w) + "x" + std::to_string(h) + "; at most " +
+           std::to_string(kMaxImageSide) + " per side and " + std::to_string(max_pixels) + " pixels)";
   }
   image.format = PNG_FORMAT_RGBA;
   Image img(int(image.width), int(image.height));
   if (!png_image_finish_read(&image, nullptr, img.pixels.data(), 0, nullptr)) {
-    std::string why = std::string("PNG: ") + image.message;
+    std::string why = std::string("bad PNG: ") + image.message;
     png_image_free(&image);
     return why;
   }
@@ -76,24 +89,5 @@ std::variant<Image, std::string> decode_png(std::string_view bytes) {
   return img;
 }
 
-bool write_file(const std::string& path, std::string_view bytes, std::string* error) {
-  std::ofstream f(path, std::ios::binary | std::ios::trunc);
-  if (f) f.write(bytes.data(), std::streamsize(bytes.size()));
-  if (!f) {
-    if (error) *error = path + ": " + std::strerror(errno);
-    return false;
-  }
-  return true;
-}
-
-bool read_file(const std::string& path, std::string& out, std::string* error) {
-  std::ifstream f(path, std::ios::binary);
-  if (!f) {
-    if (error) *error = path + ": " + std::strerror(errno);
-    return false;
-  }
-  out.assign(std::istreambuf_iterator<char>(f), std::istreambuf_iterator<char>());
-  return true;
-}
 
 }  // namespace chameleon

@@ -1,18 +1,30 @@
 // PNG encoding and decoding (libpng). Safe on untrusted input: decode returns an error string.
 #pragma once
+#include <cstdint>
 #include <mutex>
+#include <optional>
 #include <string>
 #include <string_view>
 #include <variant>
 
+#include "file.h"  // read_file and write_file, which callers of this header used to find here
 #include "image.h"
 
 namespace chameleon {
 
 // RGBA8 PNG. level: zlib level 0..9 (1 is fast, for streaming patches; 6 for files).
 std::string encode_png(const Image& image, int level = 1);
-// Decodes any PNG (palette, grey, 16-bit ... all expanded) to RGBA8.
-std::variant<Image, std::string> decode_png(std::string_view bytes);
+// The one PNG decoder (patches from the store and the wire, textures of uploaded models): any PNG
+// (palette, grey, 16-bit ... all expanded) to RGBA8. Its limit: at most kMaxImageSide texels per
+// side and `max_pixels` in all, read from the header before any pixel is decoded (a small file
+// can announce gigabytes). Uploads pass their own, lower, pixel limit (LoadOptions).
+constexpr uint64_t kMaxImageSide = 16384;
+std::variant<Image, std::string> decode_png(std::string_view bytes, uint64_t max_pixels = kMaxImageSide * kMaxImageSide);
+// A PNG's size from its header (nullopt: not a PNG, or a bad header).
+struct ImageSize {
+  uint64_t width = 0, height = 0;
+};
+std::optional<ImageSize> png_size(std::string_view bytes);
 
 // One PNG of an image, encoded by whichever of several threads asks first (the wire's encoder
 // and the store's append of a new patch): the others wait for it and read the same bytes.
@@ -30,7 +42,5 @@ class PngOnce {
   std::string png_;
 };
 
-bool write_file(const std::string& path, std::string_view bytes, std::string* error = nullptr);
-bool read_file(const std::string& path, std::string& out, std::string* error = nullptr);
 
 }  // namespace chameleon

@@ -4,9 +4,9 @@
 // Every parser throws a MeshError (caught in load_mesh_bytes); reads are bounds-checked against
 // the input, allocations are bounded by what the input can actually hold.
 #include "mesh_io.h"
+#include "file.h"
+#include "png_codec.h"
 #include "mesh_io_detail.h"
-
-#include <png.h>
 
 #include <algorithm>
 #include <cerrno>
@@ -27,7 +27,6 @@
 #define STB_IMAGE_STATIC
 #define STB_IMAGE_IMPLEMENTATION
 #define STBI_ONLY_JPEG
-#define STBI_ONLY_PNG
 #define STBI_ONLY_BMP
 #define STBI_ONLY_TGA
 #define STBI_NO_STDIO
@@ -53,23 +52,12 @@ std::string line_pos(size_t line) { return "line " + std::to_string(line); }
 std::string byte_pos(size_t byte) { return "byte " + std::to_string(byte); }
 
 bool read_whole_file(const std::string& path, std::string& out, std::string* why) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) {
-    if (why) *why = std::strerror(errno);
+  Result<std::string> r = read_file(path);
+  if (!r) {
+    if (why) *why = r.error().reason;
     return false;
   }
-  in.seekg(0, std::ios::end);
-  std::streamoff size = in.tellg();
-  if (size < 0) {
-    if (why) *why = "cannot determine size";
-    return false;
-  }
-  in.seekg(0, std::ios::beg);
-  out.resize(size_t(size));
-  if (size > 0 && !in.read(out.data(), size)) {
-    if (why) *why = "read error";
-    return false;
-  }
+  out = std::move(*r);
   return true;
 }
 
@@ -86,36 +74,17 @@ namespace {
 
 // Decodes PNG (libpng) or JPEG / BMP / TGA (stb_image) into RGBA8, top row first.
 bool decode_image(std::string_view bytes, Image& out, std::string& why, uint64_t max_pixels, const std::string& file) {
-  constexpr int kMaxSide = 32768;
+  constexpr int kMaxSide = int(kMaxImageSide);
   static const unsigned char kPngSig[8] = {0x89, 'P', 'N', 'G', '\r', '\n', 0x1a, '\n'};
   if (bytes.size() >= 8 && std::memcmp(bytes.data(), kPngSig, 8) == 0) {
-    png_image img;
-    std::memset(&img, 0, sizeof img);
-    img.version = PNG_IMAGE_VERSION;
-    if (!png_image_begin_read_from_memory(&img, bytes.data(), bytes.size())) {
-      why = std::string("bad PNG: ") + img.message;
-      png_image_free(&img);
+    if (const std::optional<ImageSize> size = png_size(bytes); size && size->width * size->height > max_pixels)
+      image_over_limit(file, size->width, size->height, max_pixels);
+    std::variant<Image, std::string> r = decode_png(bytes, max_pixels);
+    if (auto* e = std::get_if<std::string>(&r)) {
+      why = *e;
       return false;
     }
-    const uint64_t w = img.width, h = img.height;
-    if (w * h > max_pixels) {
-      png_image_free(&img);
-      image_over_limit(file, w, h, max_pixels);
-    }
-    if (w == 0 || h == 0 || w > uint32_t(kMaxSide) || h > uint32_t(kMaxSide)) {
-      why = "PNG too large (" + std::to_string(w) + "x" + std::to_string(h) + ")";
-      png_image_free(&img);
-      return false;
-    }
-    img.format = PNG_FORMAT_RGBA;
-    Image result(int(img.width), int(img.height));
-    if (!png_image_finish_read(&img, nullptr, result.pixels.data(), 0, nullptr)) {
-      why = std::string("bad PNG: ") + img.message;
-      png_image_free(&img);
-      return false;
-    }
-    png_image_free(&img);
-    out = std::move(result);
+    out = std::move(std::get<Image>(r));
     return true;
   }
   if (bytes.empty() || bytes.size() > size_t(std::numeric_limits<int>::max())) {

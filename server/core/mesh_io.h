@@ -12,6 +12,7 @@
 #include <string_view>
 #include <variant>
 
+#include "error.h"
 #include "mesh.h"
 
 namespace chameleon {
@@ -21,6 +22,8 @@ struct MeshError {
   std::string position;  // "line 12", "byte 4096", or "" when the whole file is at fault
   std::string reason;    // "face index 7 out of range (file has 5 vertices)"
   std::string message() const;  // "FILE: POSITION: REASON"
+  // As the server's one error shape (error.h): code "too_large" past a limit, else "bad_mesh".
+  Error error() const { return Error{over_limit() ? "too_large" : "bad_mesh", message()}; }
   // The file is well formed but over one of LoadOptions' limits (HTTP 413 rather than 400):
   // its reason starts with kOverLimit.
   bool over_limit() const { return reason.rfind(kOverLimit, 0) == 0; }

@@ -22,6 +22,7 @@
 #include <glm/gtc/type_ptr.hpp>
 
 #include "mesh_io.h"
+#include "file.h"
 #include "mesh_io_detail.h"
 #include "draco_guard.h"
 
@@ -200,17 +201,6 @@ std::string percent_decode(const std::string& s) {
     }
   }
   return out;
-}
-
-bool read_file(const std::string& path, std::string& out) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) return false;
-  in.seekg(0, std::ios::end);
-  std::streamoff n = in.tellg();
-  if (n < 0) return false;
-  in.seekg(0, std::ios::beg);
-  out.resize(size_t(n));
-  return n == 0 || bool(in.read(out.data(), n));
 }
 
 // Checks the GLB container; returns the JSON chunk and the BIN chunk (empty when absent).

@@ -299,6 +299,44 @@ void bake_perspective(const ExportInput& in, Atlas& atlas, const std::vector<int
   }
 }
 
+// The colour block's layout: one texel per colour, each inside its own gutter.
+struct ColourBlock {
+  int cols = 0, rows = 0, cell = 1;
+};
+
+// Each face's UVs in the atlas: a one-colour face at its colour's texel, any other at its corners
+// moved from its patch into its rectangle (scaled, rotated where packing rotated it).
+static void set_atlas_uvs(const std::vector<FaceEntry>& entries, const std::vector<int>& face_colour,
+                          const std::vector<int>& face_item, const std::vector<Source>& sources, const pack::Result& packed,
+                          const std::vector<pack::Size>& content, ColourBlock cb, int g, Atlas& atlas) {
+  const size_t nf = entries.size();
+  const int W = atlas.width, H = atlas.height;
+  atlas.uvs.resize(nf);
+  for (size_t f = 0; f < nf; ++f) {
+    std::array<glm::vec2, 3>& out = atlas.uvs[f];
+    if (face_colour[f] >= 0) {
+      const pack::Placement& p = packed.rects.back();
+      int ci = face_colour[f];
+      glm::dvec2 local{(ci % cb.cols) * cb.cell + g + 0.5, (ci / cb.cols) * cb.cell + g + 0.5};
+      glm::dvec2 a = to_atlas(p, cb.rows * cb.cell, local);
+      out.fill(glm::vec2(float(a.x / W), float(a.y / H)));
+      continue;
+    }
+    size_t i = size_t(face_item[f]);
+    const Source& s = sources[i];
+    const pack::Placement& p = packed.rects[i];
+    const double sx = double(content[i].w) / s.w(), sy = double(content[i].h) / s.h();
+    for (int k = 0; k < 3; ++k) {
+      glm::vec2 uv = entries[f].uv[size_t(k)];
+      double px = std::isfinite(uv.x) ? double(uv.x) * s.image->width : 0.5 * s.image->width;
+      double py = std::isfinite(uv.y) ? double(uv.y) * s.image->height : 0.5 * s.image->height;
+      glm::dvec2 local{(px - s.x0) * sx + g, (py - s.y0) * sy + g};
+      glm::dvec2 a = to_atlas(p, content[i].h + 2 * g, local);
+      out[size_t(k)] = glm::vec2(float(a.x / W), float(a.y / H));
+    }
+  }
+}
+
 std::variant<Atlas, std::string> build_atlas(const ExportInput& in, const ExportOptions& opts) {
   if (!in.mesh || !in.entries || !in.patches) return std::string("export input incomplete");
   const Mesh& mesh = *in.mesh;
@@ -477,31 +515,7 @@ std::variant<Atlas, std::string> build_atlas(const ExportInput& in, const Export
   }
   atlas.efficiency = double(atlas.content_texels) / (double(W) * H);
 
-  // UVs.
-  atlas.uvs.resize(nf);
-  for (size_t f = 0; f < nf; ++f) {
-    std::array<glm::vec2, 3>& out = atlas.uvs[f];
-    if (face_colour[f] >= 0) {
-      const pack::Placement& p = packed.rects.back();
-      int ci = face_colour[f];
-      glm::dvec2 local{(ci % ccols) * cell + g + 0.5, (ci / ccols) * cell + g + 0.5};
-      glm::dvec2 a = to_atlas(p, crows * cell, local);
-      out.fill(glm::vec2(float(a.x / W), float(a.y / H)));
-      continue;
-    }
-    size_t i = size_t(face_item[f]);
-    const Source& s = sources[i];
-    const pack::Placement& p = packed.rects[i];
-    const double sx = double(content[i].w) / s.w(), sy = double(content[i].h) / s.h();
-    for (int k = 0; k < 3; ++k) {
-      glm::vec2 uv = entries[f].uv[size_t(k)];
-      double px = std::isfinite(uv.x) ? double(uv.x) * s.image->width : 0.5 * s.image->width;
-      double py = std::isfinite(uv.y) ? double(uv.y) * s.image->height : 0.5 * s.image->height;
-      glm::dvec2 local{(px - s.x0) * sx + g, (py - s.y0) * sy + g};
-      glm::dvec2 a = to_atlas(p, content[i].h + 2 * g, local);
-      out[size_t(k)] = glm::vec2(float(a.x / W), float(a.y / H));
-    }
-  }
+  set_atlas_uvs(entries, face_colour, face_item, sources, packed, content, {ccols, crows, cell}, g, atlas);
   bake_perspective(in, atlas, face_item, [&](size_t i) { return sources[i].image; });
   return atlas;
 }
