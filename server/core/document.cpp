@@ -1,4 +1,4 @@
-// The document (the paper's section 4.1; DESIGN.md "Document"): the state (mesh, face entries,
+// The document (the paper's section 4.1; DESIGN.md "Words"): the state (mesh, face entries,
 // patches, history) and the dispatch of operations to the files that carry them out: stroke.cpp
 // and stroke/ (the stroke's steps), fill.cpp, dunk.cpp, mirror.cpp, history.cpp (undo / redo,
 // replay, garbage collection), undo_budget.cpp, refinement.cpp, repack.cpp, import_unwrap.cpp.

@@ -1,4 +1,4 @@
-// The history fold (docs/painting.md "Undo"; the paper's "unlimited undo" kept bounded): an
+// The history fold (docs/painting.md "Memory for history"; the paper's "unlimited undo" kept bounded): an
 // operation no undo / redo stack holds is never undone or redone again (it cannot return to a
 // stack), so its face changes matter only as the record of the current state. Such an operation
 // keeps the change of face f only where the next operation that sets f is held (its `before`

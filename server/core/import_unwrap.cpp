@@ -1,5 +1,5 @@
 // Import unwrap: a document made from a textured mesh shows the file's own texture, face by face
-// (DESIGN.md "Import"); faces whose UVs cross a tile of a repeating sampler get copies of the
+// (docs/painting.md "Imported textures are read as the file says"); faces whose UVs cross a tile of a repeating sampler get copies of the
 // texture unwrapped so that every face samples one patch with clamped UVs.
 #include <algorithm>
 #include <cmath>

@@ -1,5 +1,5 @@
 // Repacking: the texels a patch's remaining faces use, copied into one compact patch when most of
-// the patch is dead (DESIGN.md "Packing"; the rule is below), and the texel-box helpers that
+// the patch is dead (docs/painting.md "The density rule", repacking; the rule is below), and the texel-box helpers that
 // painting in place and fill share.
 #include <algorithm>
 #include <cmath>

@@ -1,4 +1,4 @@
-// Painting in place (DocumentOptions::paint_in_place; README "How painting works"): steps 2b'
+// Painting in place (DocumentOptions::paint_in_place; docs/painting.md "Painting in place"): steps 2b'
 // and 3 for the faces whose patch already samples them densely enough in this view and not
 // wastefully: their own texels are copied, exactly, into new patches and the brush is drawn on
 // them through each face's own mapping, so nothing is resampled and detail painted closer

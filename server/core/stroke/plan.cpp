@@ -1,4 +1,4 @@
-// Step 2b, the patch plan (DESIGN.md "Patches"): which painted faces share a new patch, in which
+// Step 2b, the patch plan (DESIGN.md "The patch camera"; docs/painting.md "Patches and re-projection"): which painted faces share a new patch, in which
 // frame, at what size. Each patch is a box in a frame of its own, rotated on the screen to
 // whichever of a few angles needs the fewest texels, sampled along the frame's axes at the least
 // density that keeps every member's detail (never below one texel per pixel, at most
