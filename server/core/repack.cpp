@@ -1,6 +1,6 @@
-// Repacking: the texels a patch's remaining faces use, copied into one compact patch when most of
-// the patch is dead (docs/painting.md "The density rule", repacking; the rule is below), and the texel-box helpers that
-// painting in place and fill share.
+// Repacking (docs/painting.md "The density rule"; the rule is below): the texels a patch's
+// remaining faces use, copied into one compact patch when most of the patch is dead, and the
+// texel-box helpers that painting in place and fill share.
 #include <algorithm>
 #include <cmath>
 #include <cstring>
