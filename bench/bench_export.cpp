@@ -100,8 +100,8 @@ int main(int argc, char** argv) {
     auto t0 = std::chrono::steady_clock::now();
     auto built = build_atlas(export_input(doc), o);
     double atlas_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
-    if (auto* e = std::get_if<std::string>(&built)) { std::fprintf(stderr, "%s\n", e->c_str()); return 1; }
-    const Atlas& atlas = std::get<Atlas>(built);
+    if (!built) { std::fprintf(stderr, "%s\n", built.error().reason.c_str()); return 1; }
+    const Atlas& atlas = *built;
     const std::string png = encode_png(atlas.image, o.png_level);
     t0 = std::chrono::steady_clock::now();
     std::string glb = encode_glb(export_input(doc), atlas, o);

@@ -140,8 +140,8 @@ float max_diff(glm::vec4 a, glm::vec4 b) {
 
 Atlas build_ok(const ExportInput& in, const ExportOptions& o) {
   auto r = build_atlas(in, o);
-  if (auto* e = std::get_if<std::string>(&r)) ADD_FAILURE() << *e;
-  return std::get<Atlas>(std::move(r));
+  if (!r) ADD_FAILURE() << r.error().reason;
+  return std::move(r).value();
 }
 
 std::string out_dir() {
@@ -329,9 +329,9 @@ TEST(Atlas, Errors) {
   Synth s = make_synth(4, 2, 1, false);
   s.entries[0].patch = 999;
   auto r = build_atlas(s.input(), ExportOptions{});
-  ASSERT_TRUE(std::holds_alternative<std::string>(r));
+  ASSERT_TRUE(!r.has_value());
   Synth e;
-  EXPECT_TRUE(std::holds_alternative<std::string>(build_atlas(e.input(), ExportOptions{})));
+  EXPECT_FALSE(build_atlas(e.input(), ExportOptions{}).has_value());
 }
 
 namespace {

@@ -87,8 +87,8 @@ TEST(ExportE2E, PaintedBunnyMatchesLiveRender) {
   ASSERT_GT(doc->painted_face_count(), 50u);
   ExportOptions o;
   auto built = build_atlas(export_input(*doc), o);
-  ASSERT_TRUE(std::holds_alternative<Atlas>(built)) << std::get<std::string>(built);
-  const Atlas& atlas = std::get<Atlas>(built);
+  ASSERT_TRUE(built.has_value()) << built.error().reason;
+  const Atlas& atlas = built.value();
   std::printf("bunny: %zu faces, %zu painted, %zu live patches (%zu texels); atlas %dx%d, %zu patches (%zu rects) + %zu "
               "colours, efficiency %.3f\n",
               doc->mesh().faces.size(), doc->painted_face_count(), doc->live_patch_count(), doc->live_texel_count(),
@@ -143,11 +143,11 @@ TEST(ExportE2E, DownscaledExportStaysClose) {
   // neighbour colours (which would cost far more than this).
   auto doc = painted_bunny();
   ExportOptions o;
-  auto full = std::get<Atlas>(build_atlas(export_input(*doc), o));
+  auto full = build_atlas(export_input(*doc), o).value();
   o.max_size = std::max(full.image.width, full.image.height) / 2;
   auto built = build_atlas(export_input(*doc), o);
-  ASSERT_TRUE(std::holds_alternative<Atlas>(built));
-  const Atlas& half = std::get<Atlas>(built);
+  ASSERT_TRUE(built.has_value());
+  const Atlas& half = built.value();
   EXPECT_LE(std::max(half.image.width, half.image.height), o.max_size);
   auto exported = textured(*doc, half);
   double p = worst_psnr(*doc, *exported, "half");
@@ -176,8 +176,8 @@ TEST(ExportE2E, DotsOnBigObliqueFacesStayWhereTheyWerePainted) {
     }
   ASSERT_GE(dots, 20);
   auto built = build_atlas(export_input(*doc), {});
-  ASSERT_TRUE(std::holds_alternative<Atlas>(built)) << std::get<std::string>(built);
-  auto exported = textured(*doc, std::get<Atlas>(built));
+  ASSERT_TRUE(built.has_value()) << built.error().reason;
+  auto exported = textured(*doc, built.value());
   const Image live = doc->render(cam), ex = exported->render(cam);
   const double psnr = psnr_covered(live, ex);
   const auto a = red_mask(live), b = red_mask(ex);
@@ -205,8 +205,8 @@ TEST(ExportE2E, FineGridPaintedZoomedInExportsInPlace) {
   }
   ASSERT_GE(lines, 40);
   auto built = build_atlas(export_input(*doc), {});
-  ASSERT_TRUE(std::holds_alternative<Atlas>(built)) << std::get<std::string>(built);
-  auto exported = textured(*doc, std::get<Atlas>(built));
+  ASSERT_TRUE(built.has_value()) << built.error().reason;
+  auto exported = textured(*doc, built.value());
   const Image live = doc->render(cam), ex = exported->render(cam);
   const double psnr = psnr_covered(live, ex);
   std::printf("bunny grid at 8x zoom, %d lines: export vs live %.1f dB\n", lines, psnr);
@@ -224,8 +224,8 @@ TEST(ExportE2E, RepeatingTextureExportsAsShown) {
     for (int pass = 0; pass < 2; ++pass) {
       if (pass == 1) apply_ok(*doc, stroke(cam, line_points({200, 150}, {450, 330}, 20), 7, kRed));
       auto built = build_atlas(export_input(*doc), {});
-      ASSERT_TRUE(std::holds_alternative<Atlas>(built)) << std::get<std::string>(built);
-      auto exported = textured(*doc, std::get<Atlas>(built));
+      ASSERT_TRUE(built.has_value()) << built.error().reason;
+      auto exported = textured(*doc, built.value());
       const double p = psnr_covered(doc->render(cam), exported->render(cam));
       std::printf("tiled quad %dx%d%s: export vs live %.1f dB\n", sub, sub, pass ? " after a stroke" : "", p);
       EXPECT_GE(p, pass ? 35.0 : 30.0);
@@ -264,8 +264,8 @@ TEST(ExportE2E, ImportedTexturesLookAsTheFileSays) {
       const Camera cam = view(*doc, v, 480, 360);
       const Image ref = reference_render(original, cam), live = doc->render(cam);
       auto built = build_atlas(export_input(*doc), {});
-      ASSERT_TRUE(std::holds_alternative<Atlas>(built)) << std::get<std::string>(built);
-      const Image exported = textured(*doc, std::get<Atlas>(built))->render(cam);
+      ASSERT_TRUE(built.has_value()) << built.error().reason;
+      const Image exported = textured(*doc, built.value())->render(cam);
       const double pl = psnr_covered(live, ref), pe = psnr_covered(exported, ref);
       std::printf("%s %s: live vs original %.1f dB, export vs original %.1f dB\n", name, v, pl, pe);
       if (pl < 30) save(live, std::string("imported_live_") + v + ".png"), save(ref, std::string("imported_ref_") + v + ".png");
@@ -277,12 +277,12 @@ TEST(ExportE2E, ImportedTexturesLookAsTheFileSays) {
     auto r = doc->apply(stroke(cam, line_points({228, 172}, {252, 184}, 10), 5, kRed));
     ASSERT_TRUE(std::holds_alternative<Delta>(r)) << name;
     auto built = build_atlas(export_input(*doc), {});
-    ASSERT_TRUE(std::holds_alternative<Atlas>(built));
+    ASSERT_TRUE(built.has_value());
     const Image painted = doc->render(cam);
     const auto red = red_mask(painted);
     const size_t n_red = size_t(std::count(red.begin(), red.end(), true));
     EXPECT_GT(n_red, 120u) << name << ": the stroke does not show";
-    const double ps = psnr_covered(painted, textured(*doc, std::get<Atlas>(built))->render(cam));
+    const double ps = psnr_covered(painted, textured(*doc, built.value())->render(cam));
     std::printf("%s after a stroke (%zu px red): export vs live %.1f dB\n", name, n_red, ps);
     EXPECT_GE(ps, 35.0) << name;
   }

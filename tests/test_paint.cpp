@@ -1091,8 +1091,8 @@ TEST(ImportedTexture, NearestMagnificationShowsBlocks) {
     if (mag != 9728) continue;
     // The exported GLB (its sampler is LINEAR), read back: the same blocks.
     auto atlas = build_atlas(export_input(*doc), {});
-    ASSERT_TRUE(std::holds_alternative<Atlas>(atlas)) << std::get<std::string>(atlas);
-    const std::string glb = encode_glb(export_input(*doc), std::get<Atlas>(atlas), {});
+    ASSERT_TRUE(atlas.has_value()) << atlas.error().reason;
+    const std::string glb = encode_glb(export_input(*doc), atlas.value(), {});
     LoadResult back = load_mesh_bytes(glb, "export.glb", "");
     ASSERT_TRUE(std::holds_alternative<Mesh>(back)) << std::get<MeshError>(back).message();
     const Image shown = open_document(std::get<Mesh>(std::move(back)))->render(cam);

@@ -337,13 +337,13 @@ static void set_atlas_uvs(const std::vector<FaceEntry>& entries, const std::vect
   }
 }
 
-std::variant<Atlas, std::string> build_atlas(const ExportInput& in, const ExportOptions& opts) {
-  if (!in.mesh || !in.entries || !in.patches) return std::string("export input incomplete");
+Result<Atlas> build_atlas(const ExportInput& in, const ExportOptions& opts) {
+  if (!in.mesh || !in.entries || !in.patches) return Error{"export_failed", "export input incomplete"};
   const Mesh& mesh = *in.mesh;
   const auto& entries = *in.entries;
   const size_t nf = mesh.faces.size();
-  if (nf == 0) return std::string("mesh has no faces");
-  if (entries.size() != nf) return std::string("face entries do not match the faces");
+  if (nf == 0) return Error{"export_failed", "mesh has no faces"};
+  if (entries.size() != nf) return Error{"export_failed", "face entries do not match the faces"};
   const int g = std::max(0, opts.gutter);
   const int max_size = opts.max_size > 0 ? opts.max_size : 4096;
 
@@ -363,7 +363,7 @@ std::variant<Atlas, std::string> build_atlas(const ExportInput& in, const Export
   for (size_t f = 0; f < nf; ++f) {
     auto it = in.patches->find(entries[f].patch);
     if (it == in.patches->end() || !it->second || it->second->image.empty())
-      return "face " + std::to_string(f) + " uses missing patch " + std::to_string(entries[f].patch);
+      return Error{"export_failed", "face " + std::to_string(f) + " uses missing patch " + std::to_string(entries[f].patch)};
     const Image& im = it->second->image;
     if (im.width == 1 && im.height == 1) {
       auto [ci, fresh] = colour_index.emplace(key(im.pixels[0]), int(colours.size()));
@@ -449,7 +449,7 @@ std::variant<Atlas, std::string> build_atlas(const ExportInput& in, const Export
     packed = pack::pack(sizes, po);
     if (packed.ok) break;
     if (attempt >= 40 || scale < 1e-3)
-      return "patches do not fit in " + std::to_string(max_size) + "x" + std::to_string(max_size);
+      return Error{"export_failed", "patches do not fit in " + std::to_string(max_size) + "x" + std::to_string(max_size)};
     // Estimate the scale that fits at ~80 % packing density, then creep down.
     double area = 0;
     for (const auto& s : sizes) area += double(s.w) * s.h;

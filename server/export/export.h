@@ -2,7 +2,7 @@
 // remap the UVs, and write a standard textured model (GLB, or OBJ + MTL + PNG).
 //
 //   ExportInput in = export_input(doc);
-//   auto atlas = build_atlas(in, opts);                 // or an error string
+//   auto atlas = build_atlas(in, opts);                 // or its Error
 //   std::string glb = encode_glb(in, std::get<Atlas>(atlas), opts);
 //   auto err = export_to_file(in, "out.glb", opts);     // atomic; nullopt on success
 //
@@ -104,7 +104,8 @@ struct Atlas {
   std::vector<AtlasItem> items;
 };
 
-std::variant<Atlas, std::string> build_atlas(const ExportInput& in, const ExportOptions& opts);
+// The atlas, or Error{"export_failed", reason}.
+Result<Atlas> build_atlas(const ExportInput& in, const ExportOptions& opts);
 
 // GLB bytes: one mesh, one indexed primitive (corners with the same position, normal and UV
 // welded into one vertex; 16-bit indices below 65536 vertices), one material whose

@@ -494,9 +494,9 @@ std::optional<std::string> export_to_file(const ExportInput& in, const std::stri
   if (ext != ".glb" && ext != ".obj" && ext != ".zip")
     return "unknown export format '" + ext + "' (use .glb, .obj or .zip)";
   if (opts.draco && ext != ".glb") return std::string("Draco compression applies to .glb exports only");
-  auto built = build_atlas(in, opts);
-  if (auto* e = std::get_if<std::string>(&built)) return *e;
-  const Atlas& atlas = std::get<Atlas>(built);
+  const Result<Atlas> built = build_atlas(in, opts);
+  if (!built) return built.error().reason;
+  const Atlas& atlas = *built;
   if (ext == ".glb") {
     std::string glb = encode_glb(in, atlas, opts);
     if (glb.empty()) return std::string("GLB encoding failed");

@@ -63,9 +63,9 @@ std::variant<std::string, ServiceError> export_package(const ExportInput& in, co
     ExportOptions eo;
     if (max_size > 0) eo.max_size = max_size;
     eo.layout_only = format == "atlas";
-    auto atlas = build_atlas(in, eo);
-    if (auto* e = std::get_if<std::string>(&atlas)) return ServiceError{ErrorCode::export_failed, *e};
-    const Atlas& a = std::get<Atlas>(atlas);
+    const Result<Atlas> atlas = build_atlas(in, eo);
+    if (!atlas) return ServiceError{ErrorCode::export_failed, atlas.error().reason};
+    const Atlas& a = *atlas;
     if (format == "glb") return encode_glb(in, a, eo);
     if (format == "atlas")  // what an export at this size gets (PROTOCOL.md §9.1)
       return nlohmann::json{{"width", a.width}, {"height", a.height}, {"max_size", eo.max_size},
