@@ -575,8 +575,4 @@ nlohmann::json encode_pick(const PickQuery& q) {
   return json{{"op", "pick"}, {"camera", encode_camera(q.camera)}, {"point", point_json(q.point)}};
 }
 
-nlohmann::json encode_error(const DecodeError& e, const nlohmann::json& id) {
-  return json{{"type", "error"}, {"id", id}, {"code", e.code}, {"reason", e.reason}};
-}
-
 }  // namespace chameleon::protocol

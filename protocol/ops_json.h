@@ -71,9 +71,6 @@ nlohmann::json encode_pick(const PickQuery& q);
 std::optional<Rgba8> color_from_hex(std::string_view s);
 std::string color_to_hex(Rgba8 c);  // lower-case "#rrggbb"; alpha is not written
 
-// {"type":"error","id":id,"code":…,"reason":…}: the error shape of PROTOCOL.md.
-nlohmann::json encode_error(const DecodeError& e, const nlohmann::json& id = nullptr);
-
 // True when the camera would be rejected as singular (non-finite entries, or
 // |det(proj*view)| below 1e-9 of the product of its column lengths).
 bool camera_is_singular(const glm::mat4& view, const glm::mat4& proj);

@@ -1,14 +1,11 @@
 #include "session.h"
 
+#include <array>
 #include <cmath>
 
 namespace chameleon::protocol {
 
 using nlohmann::json;
-
-json error_json(const json& id, const std::string& code, const std::string& reason) {
-  return json{{"type", "error"}, {"id", id}, {"code", code}, {"reason", reason}};
-}
 
 namespace {
 
@@ -16,37 +13,48 @@ DecodeError fail(std::string code, std::string reason) { return DecodeError{std:
 
 std::variant<ClientMessage, DecodeError> decode_presence(const json& j) {
   PresenceMessage m;
-  json& state = m.state;
+  PresenceState& state = m.state;
   if (auto it = j.find("name"); it != j.end()) {
     if (!it->is_string()) return fail("bad_type", "presence name must be a string");
     if (it->get_ref<const std::string&>().size() > 64) return fail("bad_value", "presence name may be at most 64 bytes");
-    state["name"] = *it;
+    state.name = it->get<std::string>();
   }
   if (auto it = j.find("color"); it != j.end()) {
     if (!it->is_string()) return fail("bad_type", "presence color must be a string \"#rrggbb\"");
     auto c = color_from_hex(it->get_ref<const std::string&>());
     if (!c) return fail("bad_value", "presence color must be \"#rrggbb\"");
-    state["color"] = color_to_hex(*c);
+    state.color = color_to_hex(*c);
   }
   if (auto it = j.find("cursor"); it != j.end()) {
     if (it->is_null()) {
-      state["cursor"] = nullptr;
+      state.cursor.emplace(std::nullopt);
     } else {
       if (!it->is_array() || it->size() != 3) return fail("bad_type", "presence cursor must be [x,y,z] or null");
-      json c = json::array();
-      for (const json& v : *it) {
+      std::array<double, 3> c{};
+      for (size_t k = 0; k < 3; ++k) {
+        const json& v = (*it)[k];
         if (!v.is_number()) return fail("bad_type", "presence cursor must hold numbers");
         const double d = v.get<double>();
         if (!std::isfinite(d) || std::fabs(d) > 3.0e38) return fail("bad_value", "presence cursor must be finite");
-        c.push_back(d);
+        c[k] = d;
       }
-      state["cursor"] = std::move(c);
+      state.cursor.emplace(c);
     }
   }
   return ClientMessage{std::move(m)};
 }
 
 }  // namespace
+
+std::variant<std::string, DecodeError> decode_rename_body(std::string_view body) {
+  auto parsed = parse_json(body);
+  const json* j = std::get_if<json>(&parsed);
+  if (!j || !j->is_object() || !j->contains("name") || !(*j)["name"].is_string())
+    return fail("bad_request", "body must be {\"name\":...}");
+  std::string name = (*j)["name"].get<std::string>();
+  if (name.empty() || name.size() > 200) return fail("bad_request", "name must be 1..200 bytes");
+  return name;
+}
 
 DecodedMessage decode_client_message(std::string_view text, size_t max_stroke_points) {
   DecodedMessage out;
@@ -60,7 +68,7 @@ DecodedMessage decode_client_message(std::string_view text, size_t max_stroke_po
     out.body = fail("bad_type", "a message must be a JSON object, got " + std::string(j.type_name()));
     return out;
   }
-  if (auto it = j.find("id"); it != j.end() && (it->is_number() || it->is_string())) out.id = *it;
+  if (auto it = j.find("id"); it != j.end()) out.id = RequestId::from_json(*it);
   auto t = j.find("type");
   if (t == j.end()) {
     out.body = fail("missing_field", "missing field \"type\"");

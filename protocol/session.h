@@ -7,9 +7,8 @@
 #include <string_view>
 #include <variant>
 
-#include <nlohmann/json.hpp>
-
 #include "ops_json.h"
+#include "session_out.h"
 
 namespace chameleon::protocol {
 
@@ -32,22 +31,23 @@ struct SettingsMessage {
 // Presence: the fields it sets, validated ("name" <= 64 bytes, "color" as "#rrggbb" lower-case,
 // "cursor" [x,y,z] finite or null); fields it does not name are absent.
 struct PresenceMessage {
-  nlohmann::json state = nlohmann::json::object();
+  PresenceState state;
 };
 using ClientMessage =
     std::variant<OpMessage, PickMessage, HashMessage, PingMessage, RenameMessage, SettingsMessage, PresenceMessage>;
 
 struct DecodedMessage {
-  nlohmann::json id = nullptr;  // the request id (number or string) when the message has one
+  RequestId id;                 // the request id (number or string) when the message has one
   std::string type;             // "type", when it is a string ("" otherwise)
   std::variant<ClientMessage, DecodeError> body;
 };
 
+// The body of PATCH /api/documents/ID (§9.1), {"name":…}: the new name (1..200 bytes), or
+// a bad_request error.
+std::variant<std::string, DecodeError> decode_rename_body(std::string_view body);
+
 // One text message. `max_stroke_points`: the server's limit on a stroke's points
 // (too_many_points past it).
 DecodedMessage decode_client_message(std::string_view text, size_t max_stroke_points);
-
-// {"type":"error","id":…,"code":…,"reason":…}
-nlohmann::json error_json(const nlohmann::json& id, const std::string& code, const std::string& reason);
 
 }  // namespace chameleon::protocol

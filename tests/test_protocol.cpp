@@ -623,10 +623,120 @@ TEST(ProtocolPick, DecodeAndRoundTrip) {
 }
 
 TEST(ProtocolError, Shape) {
-  json e = encode_error(DecodeError{"bad_value", "radius must be > 0 and <= 4096, got -3"}, 17);
+  json e = error_json(DecodeError{"bad_value", "radius must be > 0 and <= 4096, got -3"}, 17);
   EXPECT_EQ(e, json::parse(R"({"type":"error","id":17,"code":"bad_value",
                                "reason":"radius must be > 0 and <= 4096, got -3"})"));
-  EXPECT_TRUE(encode_error(DecodeError{"bad_json", "x"})["id"].is_null());
+  EXPECT_TRUE(error_json(DecodeError{"bad_json", "x"})["id"].is_null());
+  EXPECT_EQ(encode(ErrorMessage{"a", {"busy", "try again"}}),
+            R"({"code":"busy","id":"a","reason":"try again","type":"error"})");
+  EXPECT_EQ(http_error_body({"not_found", "no such document"}), R"({"code":"not_found","reason":"no such document"})");
+}
+
+// Request ids come back as the client wrote them: numbers keep their kind, other types are no id.
+TEST(ProtocolSession, RequestIdsEchoByteExact) {
+  auto id_of = [](const char* text) { return decode_client_message(text, 10).id; };
+  EXPECT_EQ(encode(PongMessage{id_of(R"({"type":"ping","id":17})")}), R"({"id":17,"type":"pong"})");
+  EXPECT_EQ(encode(PongMessage{id_of(R"({"type":"ping","id":-3})")}), R"({"id":-3,"type":"pong"})");
+  EXPECT_EQ(encode(PongMessage{id_of(R"({"type":"ping","id":1.5})")}), R"({"id":1.5,"type":"pong"})");
+  EXPECT_EQ(encode(PongMessage{id_of(R"({"type":"ping","id":"x\u00e9"})")}), "{\"id\":\"x\xc3\xa9\",\"type\":\"pong\"}");
+  EXPECT_EQ(encode(PongMessage{id_of(R"({"type":"ping","id":true})")}), R"({"id":null,"type":"pong"})");
+  EXPECT_EQ(encode(PongMessage{id_of(R"({"type":"ping"})")}), R"({"id":null,"type":"pong"})");
+  EXPECT_EQ(encode(PongMessage{id_of(R"({"type":"ping","id":18446744073709551615})")}),
+            R"({"id":18446744073709551615,"type":"pong"})");
+  EXPECT_EQ(id_of(R"({"type":"hash","id":4})"), RequestId(4));
+}
+
+// The server's text messages, byte for byte as clients (and the e2e suite) read them.
+TEST(ProtocolSession, ServerMessagesAsOnTheWire) {
+  EXPECT_EQ(encode(AckMessage{5, 12}), R"({"id":5,"seq":12,"type":"ack"})");
+  EXPECT_EQ(encode(AckMessage{"r", std::nullopt}), R"({"id":"r","type":"ack"})");
+  EXPECT_EQ(encode(SnapshotMessage{3, 7}), R"({"patches":7,"seq":3,"type":"snapshot"})");
+  EXPECT_EQ(encode(ClosedMessage{ClosedReason::moved}), R"({"reason":"moved","type":"closed"})");
+  EXPECT_EQ(encode(ClosedMessage{ClosedReason::unavailable}), R"({"reason":"unavailable","type":"closed"})");
+  EXPECT_EQ(encode(RenamedMessage{"cow"}), R"({"name":"cow","type":"renamed"})");
+  EXPECT_EQ(encode(SettingsChangedMessage{{"z"}}), R"({"type":"settings","up":"z"})");
+  EXPECT_EQ(encode(DocumentSettings{"z"}), R"({"up":"z"})");
+  EXPECT_EQ(decode_settings(R"({"up":"z"})").up, "z");
+  EXPECT_EQ(decode_settings(R"({"up":"x"})").up, "y");
+  EXPECT_EQ(decode_settings("not json").up, "y");
+  EXPECT_EQ(encode(UndoDepthMessage{2, 9}), R"({"depth":9,"reason":"memory","type":"undo_depth","user":2})");
+  EXPECT_EQ(encode(LeaveMessage{4}), R"({"client":4,"type":"leave"})");
+  EXPECT_EQ(encode(HashReply{"h", 3, 0x0123456789abcdefull}), R"({"hash":"0123456789abcdef","id":"h","seq":3,"type":"hash"})");
+  EXPECT_EQ(encode(PickReply{1, Rgba8{255, 0, 16, 255}, 42u}), R"({"color":"#ff0010","face":42,"hit":true,"id":1,"type":"pick"})");
+  EXPECT_EQ(encode(PickReply{1, std::nullopt, std::nullopt}), R"({"hit":false,"id":1,"type":"pick"})");
+  const std::vector<Refinement> rs = {{7, 2, 100, {0.5f, -1.0f, 0.1f}}};
+  EXPECT_EQ(encode(RefineMessage{4, rs}), R"({"records":[[7,2,100,0.5,-1.0,0.10000000149011612]],"seq":4,"type":"refine"})");
+  const std::vector<PatchId> patches = {3, 9};
+  const std::vector<uint64_t> targets = {6, 5};
+  const std::vector<BoundaryChange> bounds = {{1, 2, false, true}};
+  DeltaMessage d;
+  d.seq = 8;
+  d.op = OpKind::undo;
+  d.user = 2;
+  d.client = 3;
+  d.faces = 11;
+  d.patches = patches;
+  d.apply_ms = 1.23456;
+  d.queue_ms = 0.0004;
+  d.target_seq = 6;
+  d.targets = targets;
+  d.base = Rgba8{1, 2, 3, 255};
+  d.boundaries = bounds;
+  EXPECT_EQ(encode(d), R"({"apply_ms":1.235,"base":"#010203","boundaries":[[1,2,true]],"client":3,"eraser":"texture",)"
+                       R"("faces":11,"op":"undo","patches":[3,9],"queue_ms":0.0,"seq":8,"target_seq":6,"targets":[6,5],)"
+                       R"("type":"delta","user":2})");
+  DeltaMessage plain;
+  plain.seq = 1;
+  plain.gesture = 1;
+  EXPECT_EQ(encode(plain), R"({"apply_ms":0.0,"client":0,"faces":0,"gesture":1,"op":"stroke","patches":[],"queue_ms":0.0,)"
+                           R"("seq":1,"type":"delta","user":0})");
+  PresenceState st;
+  st.name = "ann";
+  st.cursor.emplace(std::array<double, 3>{1, 2.5, 3});
+  PresenceState later;
+  later.color = "#00ff00";
+  st.merge(later);
+  EXPECT_EQ(encode(PeerPresenceMessage{2, 5, &st}),
+            R"({"client":2,"color":"#00ff00","cursor":[1.0,2.5,3.0],"name":"ann","type":"presence","user":5})");
+  later.cursor.emplace(std::nullopt);
+  st.merge(later);
+  EXPECT_EQ(encode(PeerPresenceMessage{2, 5, &st}),
+            R"({"client":2,"color":"#00ff00","cursor":null,"name":"ann","type":"presence","user":5})");
+  WelcomeMessage w;
+  w.doc = "d";
+  w.name = "n";
+  w.client = 1;
+  w.user = 2;
+  w.seq = 3;
+  w.faces = 4;
+  w.vertices = 5;
+  w.base = Rgba8{255, 255, 255, 255};
+  w.limits.ops_per_second = 60;
+  w.eraser.colour = Rgba8{0, 0, 0, 255};
+  EXPECT_EQ(encode(w), R"({"base":"#ffffff","client":1,"doc":"d","eraser":"#000000","faces":4,"limits":{)"
+                       R"("max_brush_pixels":0,"max_connections":0,"max_coordinate":0.0,"max_documents":0,"max_faces":0,)"
+                       R"("max_texture_pixels":0,"max_vertices":0,"max_viewport_pixels":0,"message_bytes":0,)"
+                       R"("ops_per_second":60.0,"presence_per_second":0.0,"queue_bytes":0,"stroke_points":0,)"
+                       R"("undo_bytes":0,"undo_steps":0,"upload_bytes":0},"name":"n","seq":3,"settings":{"up":"y"},)"
+                       R"("type":"welcome","user":2,"v":3,"vertices":5})");
+  w.server = "s:1";
+  EXPECT_NE(encode(w).find(R"("server":"s:1")"), std::string::npos);
+  EXPECT_EQ(encode(DocumentInfo{"i", "n", 1, 2, 3, 4, 5}),
+            R"({"clients":4,"faces":1,"id":"i","name":"n","patches":3,"seq":5,"vertices":2})");
+}
+
+TEST(ProtocolSession, CloseCodes) {
+  EXPECT_EQ(close_value(CloseCode::moved), 4307);
+  EXPECT_EQ(close_value(CloseCode::deleted), 4410);
+  EXPECT_EQ(close_value(CloseCode::unknown_document), 4404);
+  EXPECT_EQ(close_value(CloseCode::going_away), 1001);
+  EXPECT_EQ(close_value(CloseCode::try_again_later), 1013);
+  EXPECT_EQ(close_value(CloseCode::too_slow), 1008);
+  EXPECT_EQ(close_value(CloseCode::damaged), 1011);
+  EXPECT_EQ(close_value(CloseCode::message_too_big), 1009);
+  EXPECT_STREQ(close_reason(CloseCode::moved), "document moved");
+  EXPECT_STREQ(close_reason(CloseCode::deleted), "document deleted");
+  EXPECT_STREQ(close_reason(CloseCode::try_again_later), "try again later");
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -12,6 +12,7 @@
 #include <nlohmann/json.hpp>
 
 #include "hub.h"
+#include "log.h"
 #include "pg_server.h"
 #include "store.h"
 #include "outbox.h"
@@ -150,19 +151,56 @@ TEST(Outbox, ManyThreadsCompletingSlotsKeepTheOrder) {
   for (auto& p : peers) EXPECT_EQ(numbers(*p), want);
 }
 
+// The server's log lines (server/base/log.h): one format, and nothing below the level set.
+namespace {
+std::vector<std::string> g_logged;
+void keep_line(std::string_view line) { g_logged.emplace_back(line); }
+}  // namespace
+
+TEST(Log, OneLineFormatAndLevelFilter) {
+  using namespace std::chrono;
+  const sys_time<milliseconds> t = sys_days{year{2026} / 12 / 22} + hours(2) + minutes(40) + milliseconds(123);
+  EXPECT_EQ(log::format_line(t, log::Level::info, "abc123", "message"),
+            "2026-12-22T02:40:00.123Z info  doc=abc123 message\n");
+  EXPECT_EQ(log::format_line(t, log::Level::error, "", "store: disk full"), "2026-12-22T02:40:00.123Z error store: disk full\n");
+  EXPECT_EQ(log::format_line(t, log::Level::debug, "", "x"), "2026-12-22T02:40:00.123Z debug x\n");
+  EXPECT_EQ(log::format_line(t, log::Level::warn, "", "a\nb\n"), "2026-12-22T02:40:00.123Z warn  a b\n");
+  EXPECT_EQ(log::parse_level("warn"), log::Level::warn);
+  EXPECT_FALSE(log::parse_level("verbose").has_value());
+
+  g_logged.clear();
+  log::set_sink(&keep_line);
+  log::set_level(log::Level::warn);
+  log::info("not %s", "shown");
+  log::debug(log::Doc{"d"}, "not shown");
+  log::warn(log::Doc{"d1"}, "queue over %d bytes", 64);
+  log::error("store: %s", "gone");
+  log::set_level(log::Level::debug);
+  log::debug("now %d", 1);
+  log::set_level(log::Level::info);
+  log::set_sink(nullptr);
+  ASSERT_EQ(g_logged.size(), 3u);
+  EXPECT_NE(g_logged[0].find("Z warn  doc=d1 queue over 64 bytes\n"), std::string::npos) << g_logged[0];
+  EXPECT_EQ(g_logged[0].size(), std::string("2026-12-22T02:40:00.123Z warn  doc=d1 queue over 64 bytes\n").size());
+  EXPECT_NE(g_logged[1].find("Z error store: gone\n"), std::string::npos) << g_logged[1];
+  EXPECT_NE(g_logged[2].find("Z debug now 1\n"), std::string::npos) << g_logged[2];
+}
+
 TEST(Outbox, PresenceReachesTheOthersAndALateSubscriber) {
   Outbox box;
   auto a = std::make_shared<FakePeer>(), b = std::make_shared<FakePeer>();
   const uint32_t ca = box.add_client(a, 1);
   box.push(slot_with({{Out::Subscribe, ca}}, 0));
-  box.presence(ca, {{"cursor", {1, 2}}});
+  protocol::PresenceState st;
+  st.cursor.emplace(std::array<double, 3>{1, 2, 3});
+  box.presence(ca, st);
   const uint32_t cb = box.add_client(b, 2);
   EXPECT_TRUE(b->of_type("presence").empty());  // not subscribed yet
   box.push(slot_with({{Out::Subscribe, cb}}, 0));
   auto seen = b->of_type("presence");
   ASSERT_EQ(seen.size(), 1u);  // a's state, on subscribing
   EXPECT_EQ(seen[0]["client"], ca);
-  EXPECT_EQ(seen[0]["cursor"], json::array({1, 2}));
+  EXPECT_EQ(seen[0]["cursor"], json::array({1, 2, 3}));
   box.remove_client(ca);
   ASSERT_EQ(b->of_type("leave").size(), 1u);
   EXPECT_EQ(box.client_count(), 1u);

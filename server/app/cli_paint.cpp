@@ -1,4 +1,4 @@
-// `chameleon paint`: the engine from the command line (issue: paint engine, item 6).
+// `chameleon paint`: the engine from the command line.
 #include <chrono>
 #include <cstdio>
 #include <cstring>

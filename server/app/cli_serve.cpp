@@ -14,6 +14,7 @@
 
 #include "cli.h"
 #include "egl_renderer.h"
+#include "log.h"
 #include "server.h"
 
 namespace chameleon {
@@ -89,6 +90,8 @@ Options:
                      https://paint.example.org; repeatable; * allows any). By default only the
                      server's own origin (http://HOST:PORT, and 127.0.0.1/localhost on loopback);
                      a client that sends no Origin header is always accepted
+  --log-level L      what the server logs on stderr: error, warn, info (default) or debug; one
+                     line per event, "TIME LEVEL [doc=ID] message" (UTC)
   -h, --help         this text
 
 Ctrl-C or SIGTERM shuts the server down cleanly.
@@ -218,6 +221,14 @@ int serve_main(int argc, char** argv) {
       o.hub.restore_at_start = true;
     } else if (a == "--allow-origin") {
       o.allowed_origins.push_back(value());
+    } else if (a == "--log-level") {
+      const std::string v = value();
+      const auto l = log::parse_level(v);
+      if (!l) {
+        std::fprintf(stderr, "chameleon serve: --log-level must be error, warn, info or debug, got %s\n", v.c_str());
+        return 2;
+      }
+      log::set_level(*l);
     } else {
       std::fprintf(stderr, "chameleon serve: unknown option %s (see --help)\n", a.c_str());
       return 2;
@@ -233,7 +244,7 @@ int serve_main(int argc, char** argv) {
   std::string error;
   auto server = net::Server::create(o, &error);
   if (!server) {
-    std::fprintf(stderr, "chameleon serve: %s\n", error.c_str());
+    log::error("%s", error.c_str());
     return 1;
   }
   server->start();

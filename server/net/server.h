@@ -23,7 +23,7 @@ struct ServerOptions {
   int io_threads = 2;
   bool handle_signals = false;  // SIGINT / SIGTERM stop the server (the CLI sets it)
   int socket_send_buffer = 0;   // SO_SNDBUF of accepted sockets; 0: the kernel's (tests lower it)
-  // WebSocket Origin check (PROTOCOL.md §9.1; issue 6). An upgrade is refused with HTTP 403
+  // WebSocket Origin check (PROTOCOL.md §9.1). An upgrade is refused with HTTP 403
   // {"code":"forbidden_origin",...} unless
   //   - it has no Origin header (non-browser clients: tools, tests; a browser always sends one), or
   //   - its Origin (compared case-insensitively, a trailing "/" ignored) is one of the server's own:
@@ -55,7 +55,7 @@ class Server {
 
   void start();  // runs the Asio threads in the background and returns
   void wait();   // blocks until stop() (or a signal) has shut the server down
-  void stop();   // closes the listener and every connection (1001), then ends the Asio threads
+  void stop();   // closes the listener and every connection (going_away), then ends the Asio threads
 
   struct Impl;  // server_beast.cpp only
 

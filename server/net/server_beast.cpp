@@ -10,7 +10,6 @@
 #include <optional>
 #include <chrono>
 #include <cmath>
-#include <cstdio>
 #include <deque>
 #include <filesystem>
 #include <mutex>
@@ -24,8 +23,10 @@
 #include <boost/beast/http.hpp>
 #include <boost/beast/websocket.hpp>
 
+#include "log.h"
 #include "png_codec.h"
 #include "session.h"
+#include "session_out.h"
 
 namespace chameleon::net {
 
@@ -43,7 +44,6 @@ namespace http = beast::http;
 namespace websocket = beast::websocket;
 namespace asio = boost::asio;
 using tcp = asio::ip::tcp;
-using nlohmann::json;
 namespace fs = std::filesystem;
 
 namespace {
@@ -54,10 +54,8 @@ void fail(beast::error_code ec, const char* what) {
       ec == asio::error::broken_pipe || ec == beast::error::timeout || ec == asio::error::bad_descriptor ||
       ec == asio::error::not_connected)  // a read still pending when a closed tab's socket shut down
     return;
-  std::fprintf(stderr, "chameleon serve: %s: %s\n", what, ec.message().c_str());
+  log::warn("%s: %s", what, ec.message().c_str());
 }
-
-std::string dump(const json& j) { return j.dump(-1, ' ', false, json::error_handler_t::replace); }
 
 // The service's error codes as HTTP statuses (the service itself knows no HTTP).
 int http_status(ErrorCode c) {
@@ -302,7 +300,7 @@ class WsSession : public Peer, public std::enable_shared_from_this<WsSession> {
     // Sizes are enforced per message below (on_read), so that a message over the limit is skipped
     // with an error and the connection goes on. Beast's own bound is only a backstop: a message (or
     // a frame header announcing one) of more than 64 times the limit, up to 2^64 - 1 bytes, would
-    // keep the connection busy for ever, so it is closed with 1009 (message too big) at once.
+    // keep the connection busy for ever, so it is closed with CloseCode::message_too_big at once.
     ws_.read_message_max(std::max<uint64_t>(uint64_t(srv_.options.hub.limits.message_bytes) * 64, 64u << 20));
     ws_.auto_fragment(false);
     ws_.async_accept(req, beast::bind_front_handler(&WsSession::on_accept, shared_from_this()));
@@ -343,14 +341,15 @@ class WsSession : public Peer, public std::enable_shared_from_this<WsSession> {
     if (!channel_) {
       // Queued now (before the close starts) and counted, as on_write() subtracts what it sent.
       // A document that cannot be loaded now (the store, the memory budget) is no "unknown
-      // document": 1013, try again later (the client reconnects); a damaged one is 1011.
+      // document": try again later (the client reconnects); a damaged one is `damaged`.
       const bool damaged = why && why->code == ErrorCode::internal;
-      FramePtr f = text_frame(dump(why ? error_json(nullptr, service::code_name(why->code), why->reason)
-                                       : error_json(nullptr, "unknown_document", "no document with that id")));
+      FramePtr f = text_frame(encode(ErrorMessage{
+          {}, why ? why->to_error() : Error{"unknown_document", "no document with that id"}}));
       add_queued(f->bytes.size());
       on_send(f);
-      close_code_ = !why ? 4404 : damaged ? 1011 : 1013;
-      close_reason_ = !why ? "unknown document" : damaged ? "document damaged" : "try again later";
+      const CloseCode code = !why ? CloseCode::unknown_document : damaged ? CloseCode::damaged : CloseCode::try_again_later;
+      close_code_ = close_value(code);
+      close_reason_ = close_reason(code);
       if (!writing_) start_close();
     }
     do_read();
@@ -372,8 +371,7 @@ class WsSession : public Peer, public std::enable_shared_from_this<WsSession> {
     }
     if (ws_.is_message_done()) {
       if (oversize_)
-        reply(error_json(nullptr, "message_too_large",
-                         "a message may be at most " + std::to_string(lim.message_bytes) + " bytes"));
+        refuse({}, {"message_too_large", "a message may be at most " + std::to_string(lim.message_bytes) + " bytes"});
       else
         handle(ws_.got_text());
       buf_.consume(buf_.size());
@@ -382,7 +380,8 @@ class WsSession : public Peer, public std::enable_shared_from_this<WsSession> {
     if (!dead_) do_read();
   }
 
-  void reply(const json& j) { send(text_frame(dump(j))); }
+  void reply(std::string text) { send(text_frame(std::move(text))); }
+  void refuse(const RequestId& id, Error e) { reply(encode(ErrorMessage{id, std::move(e)})); }
 
   // Bytes queued for this client, counted here (Limits::queue_bytes) and in the service's
   // memory budget. Returns the new total.
@@ -407,41 +406,40 @@ class WsSession : public Peer, public std::enable_shared_from_this<WsSession> {
   }
 
   void handle(bool text) {
-    if (!text) return reply(error_json(nullptr, "binary_not_expected", "clients send text messages only"));
+    if (!text) return refuse({}, {"binary_not_expected", "clients send text messages only"});
     if (!channel_) return;
     const auto data = buf_.data();
     const Limits& lim = srv_.options.hub.limits;
     protocol::DecodedMessage m = protocol::decode_client_message(
         std::string_view(static_cast<const char*>(data.data()), data.size()), lim.stroke_points);
-    json& id = m.id;
+    RequestId& id = m.id;
     // Requests that cost the document work count against the rate, even when malformed (a rename
     // only once it is valid).
     if ((m.type == "op" || m.type == "pick" || m.type == "hash") && !take_token())
-      return reply(error_json(id, "rate_limited",
-                              m.type == "op" ? "more than " + std::to_string(int(lim.ops_per_second)) +
-                                                   " requests per second; operation dropped"
-                                             : std::string("too many requests per second")));
-    if (auto* e = std::get_if<protocol::DecodeError>(&m.body)) return reply(protocol::encode_error(*e, id));
+      return refuse(id, {"rate_limited", m.type == "op" ? "more than " + std::to_string(int(lim.ops_per_second)) +
+                                                              " requests per second; operation dropped"
+                                                        : std::string("too many requests per second")});
+    if (auto* e = std::get_if<protocol::DecodeError>(&m.body)) return refuse(id, std::move(*e));
     auto& msg = std::get<protocol::ClientMessage>(m.body);
     if (auto* o = std::get_if<protocol::OpMessage>(&msg)) return channel_->op(std::move(id), std::move(o->op));
     if (auto* p = std::get_if<protocol::PickMessage>(&msg)) return channel_->pick(std::move(id), p->query);
     if (std::holds_alternative<protocol::HashMessage>(msg)) return channel_->hash(std::move(id));
-    if (std::holds_alternative<protocol::PingMessage>(msg)) return reply(json{{"type", "pong"}, {"id", id}});
+    if (std::holds_alternative<protocol::PingMessage>(msg)) return reply(encode(PongMessage{id}));
     if (auto* r = std::get_if<protocol::RenameMessage>(&msg)) {
       // A rename is a durable commit and a broadcast: it counts against the request rate too.
-      if (!take_token()) return reply(error_json(id, "rate_limited", "too many requests per second"));
+      if (!take_token()) return refuse(id, {"rate_limited", "too many requests per second"});
       return channel_->rename(std::move(id), r->name);
     }
     if (auto* st = std::get_if<protocol::SettingsMessage>(&msg)) {
-      if (!take_token()) return reply(error_json(id, "rate_limited", "too many requests per second"));
+      if (!take_token()) return refuse(id, {"rate_limited", "too many requests per second"});
       return channel_->set_up(std::move(id), st->up);
     }
-    if (auto* pr = std::get_if<protocol::PresenceMessage>(&msg)) return on_presence(std::move(pr->state));
+    if (auto* pr = std::get_if<protocol::PresenceMessage>(&msg)) return on_presence(pr->state);
   }
 
-  void on_presence(json state) {
-    if (presence_pending_.is_null()) presence_pending_ = json::object();
-    for (auto& [k, v] : state.items()) presence_pending_[k] = v;
+  void on_presence(const PresenceState& state) {
+    if (!presence_pending_) presence_pending_.emplace();
+    presence_pending_->merge(state);
     const auto interval = std::chrono::duration_cast<std::chrono::steady_clock::duration>(
         std::chrono::duration<double>(1.0 / std::max(0.1, srv_.options.hub.limits.presence_per_second)));
     const auto now = std::chrono::steady_clock::now();
@@ -456,10 +454,10 @@ class WsSession : public Peer, public std::enable_shared_from_this<WsSession> {
   }
 
   void flush_presence() {
-    if (presence_pending_.is_null() || !channel_) return;
+    if (!presence_pending_ || !channel_) return;
     last_presence_ = std::chrono::steady_clock::now();
-    channel_->presence(std::move(presence_pending_));
-    presence_pending_ = nullptr;
+    channel_->presence(*presence_pending_);
+    presence_pending_.reset();
   }
 
   // Strand only.
@@ -501,16 +499,15 @@ class WsSession : public Peer, public std::enable_shared_from_this<WsSession> {
 
   // A client that does not read what it is sent (its queue passed queue_bytes): what is queued
   // and not yet on the wire is dropped, the frame being written ends whole, and a close frame
-  // 1008 "too slow" follows it (PROTOCOL.md §9.1). A client that does not take even that within
+  // CloseCode::too_slow follows it (PROTOCOL.md §9.6). A client that does not take even that within
   // kCloseGrace is cut off.
   void too_slow() {
-    std::fprintf(stderr, "chameleon serve: closing a client of %s: send queue over %zu bytes\n", doc_.c_str(),
-                 srv_.options.hub.limits.queue_bytes);
+    log::warn(log::Doc{doc_}, "closing a client: send queue over %zu bytes", srv_.options.hub.limits.queue_bytes);
     while (queue_.size() > (writing_ ? 1u : 0u)) {
       sub_queued(queue_.back()->bytes.size());
       queue_.pop_back();
     }
-    if (!close_code_) close_code_ = 1008, close_reason_ = "too slow";
+    if (!close_code_) close_code_ = close_value(CloseCode::too_slow), close_reason_ = close_reason(CloseCode::too_slow);
     if (channel_) {  // no longer a member: the document and its other clients go on without it
       channel_->leave();
       channel_.reset();
@@ -526,7 +523,7 @@ class WsSession : public Peer, public std::enable_shared_from_this<WsSession> {
   // Drops the connection at once.
   void cut(const char* why) {
     dead_ = true;
-    if (why) std::fprintf(stderr, "chameleon serve: dropping a client of %s: %s\n", doc_.c_str(), why);
+    if (why) log::warn(log::Doc{doc_}, "dropping a client: %s", why);
     beast::error_code ec;
     beast::get_lowest_layer(ws_).socket().shutdown(tcp::socket::shutdown_both, ec);
     beast::get_lowest_layer(ws_).socket().close(ec);
@@ -564,7 +561,7 @@ class WsSession : public Peer, public std::enable_shared_from_this<WsSession> {
   asio::steady_timer presence_timer_;
   asio::steady_timer close_timer_{ws_.get_executor()};
   bool ended_ = false;
-  json presence_pending_;
+  std::optional<PresenceState> presence_pending_;  // to forward when the window opens
   bool presence_armed_ = false;
   std::chrono::steady_clock::time_point last_presence_{};
   friend struct Server::Impl;
@@ -718,7 +715,10 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
   }
 
   Response error(int status, const std::string& code, const std::string& reason) {
-    return make(status, dump({{"code", code}, {"reason", reason}}), "application/json");
+    return make(status, http_error_body(Error{code, reason}), "application/json");
+  }
+  Response error(const ServiceError& e) {
+    return make(http_status(e.code), http_error_body(e.to_error()), "application/json");
   }
 
   Response make(int status, std::string body, std::string_view type) {
@@ -809,9 +809,8 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
           std::move(req_.body()), filename, title, "",
           [self = shared_from_this(), held = std::move(reservation_)](std::variant<DocInfo, ServiceError> r) {
             (void)held;  // the body's bytes count as in flight until the answer is made
-            if (auto* e = std::get_if<ServiceError>(&r))
-              return self->respond_later(self->error(http_status(e->code), service::code_name(e->code), e->reason));
-            self->respond_later(self->make(201, dump(std::get<DocInfo>(r).to_json()), "application/json"));
+            if (auto* e = std::get_if<ServiceError>(&r)) return self->respond_later(self->error(*e));
+            self->respond_later(self->make(201, encode(std::get<DocInfo>(r)), "application/json"));
           },
           seams == "1");
       return;
@@ -826,29 +825,25 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
         case http::verb::get: {
           std::optional<ServiceError> why;
           auto i = hub.info(id, &why);
-          if (!i && why) return send(error(http_status(why->code), service::code_name(why->code), why->reason));
+          if (!i && why) return send(error(*why));
           if (!i) return send(error(404, "not_found", "no such document"));
-          return send(make(200, dump(i->to_json()), "application/json"));
+          return send(make(200, encode(*i), "application/json"));
         }
         case http::verb::patch: {
-          auto pj = protocol::parse_json(req_.body());
-          if (!std::holds_alternative<json>(pj)) return send(error(400, "bad_request", "body must be {\"name\":...}"));
-          const json& j = std::get<json>(pj);
-          if (!j.is_object() || !j.contains("name") || !j["name"].is_string())
-            return send(error(400, "bad_request", "body must be {\"name\":...}"));
-          std::string name = j["name"].get<std::string>();
-          if (name.empty() || name.size() > 200) return send(error(400, "bad_request", "name must be 1..200 bytes"));
+          auto body = decode_rename_body(req_.body());
+          if (auto* e = std::get_if<DecodeError>(&body))
+            return send(make(400, http_error_body(*e), "application/json"));
+          std::string name = std::move(std::get<std::string>(body));
           // Answered once the new name is stored (PROTOCOL.md §9.1).
           return hub.rename(id, std::move(name), [self = shared_from_this()](std::variant<DocInfo, ServiceError> r) {
-            if (auto* e = std::get_if<ServiceError>(&r))
-              return self->respond_later(self->error(http_status(e->code), service::code_name(e->code), e->reason));
-            self->respond_later(self->make(200, dump(std::get<DocInfo>(r).to_json()), "application/json"));
+            if (auto* e = std::get_if<ServiceError>(&r)) return self->respond_later(self->error(*e));
+            self->respond_later(self->make(200, encode(std::get<DocInfo>(r)), "application/json"));
           });
         }
         case http::verb::delete_: {
           // 204 once the deletion is committed: a document acknowledged deleted never comes back.
           return hub.remove(id, [self = shared_from_this()](std::optional<ServiceError> e) {
-            if (e) return self->respond_later(self->error(http_status(e->code), service::code_name(e->code), e->reason));
+            if (e) return self->respond_later(self->error(*e));
             self->respond_later(self->make(204, "", "application/json"));
           });
         }
@@ -860,8 +855,7 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
       if (req_.method() != http::verb::get) return send(error(405, "method_not_allowed", "GET only"));
       std::optional<ServiceError> why;
       if (!hub.info(id, &why))
-        return why ? send(error(http_status(why->code), service::code_name(why->code), why->reason))
-                   : send(error(404, "not_found", "no such document"));
+        return why ? send(error(*why)) : send(error(404, "not_found", "no such document"));
       const std::string fmt = sub == "export.glb" ? "glb" : sub == "atlas" ? "atlas" : "zip";
       // ?max_size=N: the atlas's side limit (16..16384; seam-safe downscaling past it).
       int max_size = 0;
@@ -874,8 +868,7 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
         max_size = int(n);
       }
       hub.export_document(id, fmt, [self = shared_from_this(), fmt](std::variant<std::string, ServiceError> r) {
-        if (auto* e = std::get_if<ServiceError>(&r))
-          return self->respond_later(self->error(http_status(e->code), service::code_name(e->code), e->reason));
+        if (auto* e = std::get_if<ServiceError>(&r)) return self->respond_later(self->error(*e));
         if (fmt == "atlas") return self->respond_later(self->make(200, std::move(std::get<std::string>(r)), "application/json"));
         Response res = self->make(200, std::move(std::get<std::string>(r)),
                                   fmt == "glb" ? "model/gltf-binary" : "application/zip");
@@ -995,8 +988,7 @@ void Server::Impl::on_accept(beast::error_code ec, tcp::socket socket) {
     // Out of file descriptors (or another resource): the pending connection stays in the
     // backlog, so accepting again at once fails again at once. Wait, and say so once per spell.
     if (!accept_failing)
-      std::fprintf(stderr, "chameleon serve: accept: %s; pausing new connections until it clears\n",
-                   ec.message().c_str());
+      log::warn("accept: %s; pausing new connections until it clears", ec.message().c_str());
     accept_failing = true;
     if (!accept_timer) accept_timer.emplace(acceptor->get_executor());
     accept_timer->expires_after(std::chrono::milliseconds(200));
@@ -1006,7 +998,7 @@ void Server::Impl::on_accept(beast::error_code ec, tcp::socket socket) {
     return;
   }
   if (accept_failing) {
-    std::fprintf(stderr, "chameleon serve: accepting connections again\n");
+    log::info("accepting connections again");
     accept_failing = false;
   }
   beast::error_code e2;
@@ -1038,7 +1030,7 @@ void Server::Impl::stop() {
       for (auto& w : sessions)
         if (auto s = w.lock()) live.push_back(std::move(s));
     }
-    for (auto& s : live) s->close(1001, "server shutting down");
+    for (auto& s : live) s->close(close_value(CloseCode::going_away), close_reason(CloseCode::going_away));
     // Give the close handshakes a moment, then stop whatever is left.
     auto t = std::make_shared<asio::steady_timer>(ioc, std::chrono::milliseconds(300));
     t->async_wait([this, t](beast::error_code) { ioc.stop(); });

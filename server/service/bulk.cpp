@@ -2,9 +2,9 @@
 
 #include "mesh_io.h"
 #include "draco_codec.h"
+#include "session_out.h"
 #include "wire.h"
 
-#include <nlohmann/json.hpp>
 #if __has_include("export.h")
 #include "export.h"
 #define CHAMELEON_SERVICE_EXPORT 1
@@ -68,9 +68,7 @@ std::variant<std::string, ServiceError> export_package(const ExportInput& in, co
     const Atlas& a = std::get<Atlas>(atlas);
     if (format == "glb") return encode_glb(in, a, eo);
     if (format == "atlas")  // what an export at this size gets (PROTOCOL.md §9.1)
-      return nlohmann::json{{"width", a.width}, {"height", a.height}, {"max_size", eo.max_size},
-                            {"scale", a.scale}, {"patches", a.patch_count}, {"efficiency", a.efficiency}}
-          .dump();
+      return protocol::encode(protocol::AtlasInfo{a.width, a.height, eo.max_size, a.scale, a.patch_count, a.efficiency});
     ObjFiles files = encode_obj(in, a, "model", eo);
     return encode_obj_zip(files, "model");
   } catch (const std::exception& e) {

@@ -1,7 +1,10 @@
 // What the service answers when a request fails. Transport-free: net maps each code to an
-// HTTP status (server_beast.cpp); the name is the "code" of the JSON error body.
+// HTTP status (server_beast.cpp); the name is the "code" of the JSON error body. A ServiceError
+// is the server's one error shape (chameleon::Error, server/base/error.h) with its code typed.
 #pragma once
 #include <string>
+
+#include "error.h"
 
 namespace chameleon::service {
 
@@ -35,6 +38,8 @@ inline const char* code_name(ErrorCode c) {
 struct ServiceError {
   ErrorCode code = ErrorCode::internal;
   std::string reason;
+  Error to_error() const { return Error{code_name(code), reason}; }
+  operator Error() const { return to_error(); }
 };
 
 }  // namespace chameleon::service

@@ -3,12 +3,12 @@
 #include <algorithm>
 #include <cassert>
 #include <cmath>
-#include <cstdio>
 #include <cstdlib>
 #include <unordered_set>
 
+#include "log.h"
 #include "persistence.h"
-#include "session.h"
+#include "session_out.h"
 #include "store.h"
 #include "wire.h"
 #if __has_include("export.h")
@@ -18,19 +18,22 @@
 
 namespace chameleon::service {
 
-using nlohmann::json;
 using protocol::binary_frame;
+using protocol::CloseCode;
+using protocol::RequestId;
 using protocol::text_frame;
 
 namespace {
-// welcome.eraser and delta.eraser (PROTOCOL.md §9.2): what the eraser paints back, "#rrggbb"
-// when it is one colour, "texture" when it is the imported texture.
-json eraser_json(const Document& doc) {
-  const std::optional<Rgba8> c = doc.eraser_colour();
-  return c ? json(protocol::color_to_hex(*c)) : json("texture");
+// welcome.eraser and delta.eraser (PROTOCOL.md §9.2): what the eraser paints back.
+protocol::Eraser eraser_of(const Document& doc) { return {doc.eraser_colour()}; }
+
+template <class Message>
+FramePtr text(const Message& m) {
+  return text_frame(protocol::encode(m));
 }
 
-std::string dump(const json& j) { return j.dump(-1, ' ', false, json::error_handler_t::replace); }
+// A close of every client, with the reason the protocol gives the code.
+Out close_all(CloseCode c) { return {Out::CloseAll, 0, nullptr, protocol::close_value(c), protocol::close_reason(c)}; }
 
 
 // EDGES (§9.3): every face's boundary mask, faces 0..F'-1.
@@ -38,15 +41,6 @@ FramePtr edges_frame(const Document& doc, uint32_t seq) {
   std::vector<uint8_t> masks(doc.entries().size());
   for (uint32_t f = 0; f < masks.size(); ++f) masks[f] = doc.boundary_mask(f);
   return binary_frame(protocol::edges_message(seq, masks));
-}
-
-// The refinement records of an operation (or all of them, in a snapshot): [face, edge, vertex,
-// x, y, z] each, applied in order (PROTOCOL.md §9.9).
-json refine_json(uint32_t seq, const std::vector<Refinement>& rs) {
-  json a = json::array();
-  for (const Refinement& r : rs)
-    a.push_back(json::array({r.face, int(r.edge), r.vertex, r.position.x, r.position.y, r.position.z}));
-  return json{{"type", "refine"}, {"seq", seq}, {"records", std::move(a)}};
 }
 
 }  // namespace
@@ -58,7 +52,7 @@ void DocHost::check_gl_thread() const {
   // Every Document call runs on the GL thread (the EGL context is bound to it). A contract, so
   // checked in every build: a violation corrupts GL state silently.
   if (std::this_thread::get_id() != ctx_.gl_thread) {
-    std::fprintf(stderr, "chameleon: document %s used off the GL thread\n", id_.c_str());
+    log::error(log::Doc{id_}, "document used off the GL thread");
     std::abort();
   }
 }
@@ -68,15 +62,15 @@ std::string DocHost::name() const {
   return name_;
 }
 
-json DocHost::settings() const {
+protocol::DocumentSettings DocHost::settings() const {
   std::lock_guard<std::mutex> lk(meta_mu_);
-  return json{{"up", up_}};
+  return {up_};
 }
 
 void DocHost::load_settings(const std::string& text) {
-  const json j = json::parse(text, nullptr, false);
+  protocol::DocumentSettings s = protocol::decode_settings(text);
   std::lock_guard<std::mutex> lk(meta_mu_);
-  if (j.is_object() && j.contains("up") && (j["up"] == "y" || j["up"] == "z")) up_ = j["up"].get<std::string>();
+  up_ = std::move(s.up);
 }
 
 void DocHost::set_mesh(std::shared_ptr<const Mesh> mesh, std::shared_ptr<const std::string> draco) {
@@ -100,7 +94,7 @@ uint32_t DocHost::user_for(const std::string& token) {
     if (stored_ && ctx_.persistence)
       ctx_.persistence->later([id = id_, token, u = it->second](store::Store& st) {
         std::string why;
-        if (!st.put_user(id, token, u, &why)) std::fprintf(stderr, "chameleon serve: store: %s\n", why.c_str());
+        if (!st.put_user(id, token, u, &why)) log::error(log::Doc{id}, "store: %s", why.c_str());
       });
   }
   return it->second;
@@ -206,10 +200,14 @@ void DocHost::add_faces_out(Slot& s, Out::Kind kind, uint32_t client, std::strin
   s.outs.push_back({kind, client, nullptr});
 }
 
-void DocHost::one(uint32_t client, const json& j) {
+void DocHost::one(uint32_t client, std::string text) {
   auto s = std::make_shared<Slot>();
-  s->outs.push_back({Out::One, client, text_frame(dump(j))});
+  s->outs.push_back({Out::One, client, text_frame(std::move(text))});
   push_slot(s, {}, false);
+}
+
+void DocHost::refuse(uint32_t client, const RequestId& id, Error e) {
+  one(client, protocol::encode(protocol::ErrorMessage{id, std::move(e)}));
 }
 
 // Faces per patch, from the document (faces that refinement retired show nothing).
@@ -256,8 +254,7 @@ void DocHost::enforce_history_memory() {
   if (r.undo_depth.empty()) return;
   auto s = std::make_shared<Slot>();
   for (const auto& [user, depth] : r.undo_depth)
-    s->outs.push_back({Out::All, 0, text_frame(dump({{"type", "undo_depth"}, {"user", user}, {"depth", depth},
-                                                       {"reason", "memory"}}))});
+    s->outs.push_back({Out::All, 0, text(protocol::UndoDepthMessage{user, depth})});
   push_slot(s, {}, false);
 }
 
@@ -268,8 +265,9 @@ void DocHost::join(uint32_t client, uint32_t user) {
     // rather than leave the client waiting for a snapshot that will never come.
     const bool moved = moved_away.load();
     auto s = std::make_shared<Slot>();
-    s->outs.push_back({Out::One, client, text_frame(dump({{"type", "closed"}, {"reason", moved ? "moved" : "deleted"}}))});
-    s->outs.push_back({Out::CloseAll, 0, nullptr, uint16_t(moved ? 4307 : 4410), moved ? "document moved" : "document deleted"});
+    s->outs.push_back(
+        {Out::One, client, text(protocol::ClosedMessage{moved ? protocol::ClosedReason::moved : protocol::ClosedReason::deleted})});
+    s->outs.push_back(close_all(moved ? CloseCode::moved : CloseCode::deleted));
     push_slot(s, {}, false);
     return;
   }
@@ -277,21 +275,26 @@ void DocHost::join(uint32_t client, uint32_t user) {
   const uint32_t seq = uint32_t(doc.seq());
   auto s = std::make_shared<Slot>();
   std::vector<Encode> encode;
-  json welcome = {{"type", "welcome"}, {"v", protocol::kSessionVersion}, {"doc", id_}, {"name", name()},
-                  {"client", client},  {"user", user},         {"seq", seq},       {"faces", faces_},
-                  {"vertices", vertices_}, {"base", protocol::color_to_hex(doc.base_color())},
-                  {"limits", ctx_.options->limits.to_json()}, {"settings", settings()},
-                  {"eraser", eraser_json(doc)}};
-  welcome["limits"]["undo_bytes"] = ctx_.options->document.undo_bytes;  // 0: no limit
-  welcome["limits"]["undo_steps"] = ctx_.options->document.max_undo_steps;
+  protocol::WelcomeMessage welcome;
+  welcome.doc = id_;
+  welcome.name = name();
+  welcome.client = client;
+  welcome.user = user;
+  welcome.seq = seq;
+  welcome.faces = faces_;
+  welcome.vertices = vertices_;
+  welcome.base = doc.base_color();
+  welcome.limits = ctx_.options->session_limits();
+  welcome.settings = settings();
+  welcome.eraser = eraser_of(doc);
   // Which server holds the document (a cluster: the one the router sent this client to).
-  if (!ctx_.options->server_name.empty()) welcome["server"] = ctx_.options->server_name;
+  welcome.server = ctx_.options->server_name;
   // The welcome and the mesh go at once, in a slot of their own; the patches and FACES follow
   // in the next as their encoders finish (a large snapshot's FACES take tens of ms to pack).
-  s->outs.push_back({Out::One, client, text_frame(dump(welcome))});
+  s->outs.push_back({Out::One, client, text(welcome)});
   s->outs.push_back({Out::One, client, binary_frame(protocol::mesh_message(seq, faces_, vertices_, *draco_))});
   if (!doc.refinements().empty())
-    s->outs.push_back({Out::One, client, text_frame(dump(refine_json(seq, doc.refinements())))});
+    s->outs.push_back({Out::One, client, text(protocol::RefineMessage{seq, doc.refinements()})});
   // Boundary edges (open borders, groups, user marks): clients walk the surface for feedback.
   s->outs.push_back({Out::One, client, edges_frame(doc, seq)});
   push_slot(s, {}, false);
@@ -306,20 +309,20 @@ void DocHost::join(uint32_t client, uint32_t user) {
   for (uint32_t f = 0; f < doc.entries().size(); ++f)
     if (!doc.retired(f)) all.push_back(f);
   add_faces_out(*s, Out::One, client, protocol::faces_message(seq, true, all, doc.entries()), encode, 256);
-  s->outs.push_back({Out::One, client, text_frame(dump({{"type", "snapshot"}, {"seq", seq}, {"patches", ids.size()}}))});
+  s->outs.push_back({Out::One, client, text(protocol::SnapshotMessage{seq, ids.size()})});
   s->outs.push_back({Out::Subscribe, client, nullptr});
   push_slot(s, std::move(encode), false);
 }
 
-void DocHost::op(uint32_t client, uint32_t user, json id, Operation op, std::chrono::steady_clock::time_point queued) {
+void DocHost::op(uint32_t client, uint32_t user, RequestId id, Operation op, std::chrono::steady_clock::time_point queued) {
   check_gl_thread();
   pending_ops_.fetch_sub(1);
   if (!doc_) return;
-  if (removing) return one(client, protocol::error_json(id, "unavailable", "the document is being deleted"));
+  if (removing) return refuse(client, id, {"unavailable", "the document is being deleted"});
   if (stored_ && ctx_.persistence && !ctx_.persistence->writable())
-    return one(client, protocol::error_json(id, "unavailable",
-                                            "the store takes no writes now (" + ctx_.persistence->unwritable_reason() +
-                                                "); the operation was not applied: try again shortly"));
+    return refuse(client, id,
+                  {"unavailable", "the store takes no writes now (" + ctx_.persistence->unwritable_reason() +
+                                      "); the operation was not applied: try again shortly"});
   end_departed_gestures();
   const auto t0 = std::chrono::steady_clock::now();
   const double queue_ms = std::chrono::duration<double, std::milli>(t0 - queued).count();
@@ -332,7 +335,7 @@ void DocHost::op(uint32_t client, uint32_t user, json id, Operation op, std::chr
   }
   const double apply_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
   track_gesture(client, op, t0, false);
-  if (auto* e = std::get_if<OpError>(&r)) return one(client, protocol::error_json(id, e->code, e->reason));
+  if (auto* e = std::get_if<OpError>(&r)) return refuse(client, id, std::move(*e));
   const Delta& delta = std::get<Delta>(r);
   const uint32_t seq = uint32_t(delta.seq);
   for (const PatchPtr& p : delta.new_patches) born_[p->id] = seq;
@@ -368,27 +371,29 @@ void DocHost::op(uint32_t client, uint32_t user, json id, Operation op, std::chr
     add_patch_out(*s, Out::All, 0, p, encode, it == shared->end() ? nullptr : it->second);
   }
   // Records before the FACES frame that names the new faces (session version 2, PROTOCOL.md §9.9).
-  if (!delta.refinements.empty()) s->outs.push_back({Out::All, 0, text_frame(dump(refine_json(seq, delta.refinements)))});
+  if (!delta.refinements.empty()) s->outs.push_back({Out::All, 0, text(protocol::RefineMessage{seq, delta.refinements})});
   // Marked or cleared boundary edges (the operation, its undo or redo): every face's masks again.
   if (!delta.boundaries.empty()) s->outs.push_back({Out::All, 0, edges_frame(*doc_, seq)});
   // A delta's FACES are packed only when large (a dunk, a big fill): packing a stroke's few
   // hundred faces would add a millisecond or two to its round trip for a few kilobytes.
   add_faces_out(*s, Out::All, 0, protocol::faces_message(seq, delta.faces), encode, 4096);
-  json dj = {{"type", "delta"}, {"seq", seq},     {"op", op_name(delta.op)},         {"user", user},
-             {"client", client}, {"faces", delta.faces.size()}, {"patches", send}};
-  dj["apply_ms"] = std::round(apply_ms * 1000.0) / 1000.0;
-  dj["queue_ms"] = std::round(queue_ms * 1000.0) / 1000.0;
-  if (delta.target_seq) dj["target_seq"] = *delta.target_seq;
-  if (!delta.targets.empty()) dj["targets"] = delta.targets;
-  if (delta.gesture) dj["gesture"] = delta.gesture;
-  if (delta.base_after) dj["base"] = protocol::color_to_hex(*delta.base_after), dj["eraser"] = eraser_json(*doc_);
-  if (!delta.boundaries.empty()) {
-    json b = json::array();
-    for (const BoundaryChange& c : delta.boundaries) b.push_back(json::array({c.a, c.b, c.after}));
-    dj["boundaries"] = std::move(b);
-  }
-  s->outs.push_back({Out::All, 0, text_frame(dump(dj))});
-  s->outs.push_back({Out::One, client, text_frame(dump({{"type", "ack"}, {"id", id}, {"seq", seq}}))});
+  protocol::DeltaMessage dm;
+  dm.seq = seq;
+  dm.op = delta.op;
+  dm.user = user;
+  dm.client = client;
+  dm.faces = delta.faces.size();
+  dm.patches = send;
+  dm.apply_ms = apply_ms;
+  dm.queue_ms = queue_ms;
+  dm.target_seq = delta.target_seq;
+  dm.targets = delta.targets;
+  dm.gesture = delta.gesture;
+  dm.base = delta.base_after;
+  if (delta.base_after) dm.eraser = eraser_of(*doc_);
+  dm.boundaries = delta.boundaries;
+  s->outs.push_back({Out::All, 0, text(dm)});
+  s->outs.push_back({Out::One, client, text(protocol::AckMessage{id, seq})});
   push_slot(s, std::move(encode), durable);
   if (durable)
     ctx_.persistence->append(
@@ -463,27 +468,22 @@ void DocHost::end_departed_gestures() {
   }
 }
 
-void DocHost::pick(uint32_t client, json id, const protocol::PickQuery& q) {
+void DocHost::pick(uint32_t client, RequestId id, const protocol::PickQuery& q) {
   check_gl_thread();
   if (!doc_) return;
-  json j = {{"type", "pick"}, {"id", id}};
-  const auto c = doc_->pick_color(q.camera, q.point);
-  j["hit"] = c.has_value();
-  if (c) {
-    j["color"] = protocol::color_to_hex(*c);
-    const uint32_t f = doc_->pick_face(q.camera, q.point);
-    if (f != kNoFace) j["face"] = f;
-  }
-  one(client, j);
+  protocol::PickReply reply{std::move(id), doc_->pick_color(q.camera, q.point), std::nullopt};
+  if (reply.color)
+    if (const uint32_t f = doc_->pick_face(q.camera, q.point); f != kNoFace) reply.face = f;
+  one(client, protocol::encode(reply));
 }
 
-void DocHost::hash(uint32_t client, json id) {
+void DocHost::hash(uint32_t client, RequestId id) {
   check_gl_thread();
   if (!doc_) return;
-  one(client, {{"type", "hash"}, {"id", id}, {"seq", doc_->seq()}, {"hash", protocol::hash_hex(doc_->state_hash())}});
+  one(client, protocol::encode(protocol::HashReply{std::move(id), doc_->seq(), doc_->state_hash()}));
 }
 
-void DocHost::commit_meta(uint32_t client, const json& id, std::shared_ptr<Slot> s,
+void DocHost::commit_meta(uint32_t client, const RequestId& id, std::shared_ptr<Slot> s,
                           std::function<bool(store::Store&, std::string*)> write, std::function<void()> apply, Done done) {
   const bool durable = stored_ && ctx_.persistence;
   push_slot(s, {}, durable);
@@ -501,22 +501,22 @@ void DocHost::commit_meta(uint32_t client, const json& id, std::shared_ptr<Slot>
       if (done) done(std::nullopt);
       return;
     }
-    std::fprintf(stderr, "chameleon serve: store: %s: %s\n", self->id_.c_str(), why.c_str());
+    log::error(log::Doc{self->id_}, "store: %s", why.c_str());
     self->ctx_.persistence->write_failed(why.empty() ? "a change could not be stored" : why);
     ServiceError e{ErrorCode::unavailable, "the change could not be stored (" + why + "); nothing changed"};
     s->outs.clear();  // nobody is told of a change that did not happen; the requester gets why
-    if (client) s->outs.push_back({Out::One, client, text_frame(dump(protocol::error_json(id, "unavailable", e.reason)))});
+    if (client) s->outs.push_back({Out::One, client, text(protocol::ErrorMessage{id, e.to_error()})});
     self->outbox_.settle(*s);
     if (done) done(e);
   });
 }
 
-void DocHost::rename(uint32_t client, json id, std::string name, Done done) {
+void DocHost::rename(uint32_t client, RequestId id, std::string name, Done done) {
   check_gl_thread();
   if (!doc_) return done ? done(ServiceError{ErrorCode::not_found, "no such document"}) : void();
   auto s = std::make_shared<Slot>();
-  s->outs.push_back({Out::All, 0, text_frame(dump({{"type", "renamed"}, {"name", name}}))});
-  if (client) s->outs.push_back({Out::One, client, text_frame(dump({{"type", "ack"}, {"id", id}}))});
+  s->outs.push_back({Out::All, 0, text(protocol::RenamedMessage{name})});
+  if (client) s->outs.push_back({Out::One, client, text(protocol::AckMessage{id, std::nullopt})});
   commit_meta(
       client, id, s, [doc = id_, name](store::Store& st, std::string* why) { return st.rename_document(doc, name, why); },
       [self = shared_from_this(), name] {
@@ -526,15 +526,14 @@ void DocHost::rename(uint32_t client, json id, std::string name, Done done) {
       std::move(done));
 }
 
-void DocHost::change_up(uint32_t client, json id, std::string up, Done done) {
+void DocHost::change_up(uint32_t client, RequestId id, std::string up, Done done) {
   check_gl_thread();
   if (!doc_) return done ? done(ServiceError{ErrorCode::not_found, "no such document"}) : void();
-  json m = {{"up", up}};
-  const std::string stored = dump(m);
-  m["type"] = "settings";
+  const protocol::DocumentSettings settings{up};
+  const std::string stored = protocol::encode(settings);
   auto s = std::make_shared<Slot>();
-  s->outs.push_back({Out::All, 0, text_frame(dump(m))});
-  if (client) s->outs.push_back({Out::One, client, text_frame(dump({{"type", "ack"}, {"id", id}}))});
+  s->outs.push_back({Out::All, 0, text(protocol::SettingsChangedMessage{settings})});
+  if (client) s->outs.push_back({Out::One, client, text(protocol::AckMessage{id, std::nullopt})});
   commit_meta(
       client, id, s,
       [doc = id_, stored](store::Store& st, std::string* why) { return st.set_document_settings(doc, stored, why); },
@@ -554,7 +553,7 @@ void DocHost::remove(Done done) {
   ctx_.persistence->later([self = shared_from_this(), done = std::move(done)](store::Store& st) {
     std::string why;
     if (st.remove_document(self->id_, &why)) return done(std::nullopt);
-    std::fprintf(stderr, "chameleon serve: store: %s\n", why.c_str());
+    log::error(log::Doc{self->id_}, "store: %s", why.c_str());
     self->ctx_.persistence->write_failed(why.empty() ? "a deletion could not be stored" : why);
     self->removing = false;
     done(ServiceError{ErrorCode::unavailable, "the deletion could not be stored (" + why + "); the document is kept"});
@@ -564,8 +563,8 @@ void DocHost::remove(Done done) {
 void DocHost::finish_remove() {
   check_gl_thread();
   auto s = std::make_shared<Slot>();
-  s->outs.push_back({Out::All, 0, text_frame(dump({{"type", "closed"}, {"reason", "deleted"}}))});
-  s->outs.push_back({Out::CloseAll, 0, nullptr, 4410, "document deleted"});
+  s->outs.push_back({Out::All, 0, text(protocol::ClosedMessage{protocol::ClosedReason::deleted})});
+  s->outs.push_back(close_all(CloseCode::deleted));
   push_slot(s, {}, false);
   close();
 }
@@ -574,10 +573,9 @@ void DocHost::move_away(bool failed) {
   check_gl_thread();
   moved_away = true;
   // Not through the ordered slots: those after a fenced append wait on a commit that never comes.
-  if (failed)
-    outbox_.abandon(text_frame(dump({{"type", "closed"}, {"reason", "unavailable"}})), 1013, "try again later");
-  else
-    outbox_.abandon(text_frame(dump({{"type", "closed"}, {"reason", "moved"}})), 4307, "document moved");
+  const CloseCode code = failed ? CloseCode::try_again_later : CloseCode::moved;
+  outbox_.abandon(text(protocol::ClosedMessage{failed ? protocol::ClosedReason::unavailable : protocol::ClosedReason::moved}),
+                  protocol::close_value(code), protocol::close_reason(code));
   close();
 }
 

@@ -15,8 +15,6 @@
 #include <unordered_map>
 #include <vector>
 
-#include <nlohmann/json.hpp>
-
 #include "document.h"
 #include "errors.h"
 #include "ops.h"
@@ -24,6 +22,7 @@
 #include "options.h"
 #include "outbox.h"
 #include "png_codec.h"
+#include "session_out.h"
 #include "task_queue.h"
 
 namespace chameleon {
@@ -58,8 +57,8 @@ class DocHost : public std::enable_shared_from_this<DocHost> {
   int worker() const { return ctx_.worker; }
   bool stored() const { return stored_; }
   std::string name() const;
-  // Document settings (stored; PROTOCOL.md §9.4): {"up": "y" | "z"}.
-  nlohmann::json settings() const;
+  // Document settings (stored; PROTOCOL.md §9.4).
+  protocol::DocumentSettings settings() const;
   void load_settings(const std::string& json);    // as the store kept them (bad ones: defaults)
   const std::string& filename() const { return filename_; }
   uint32_t faces() const { return faces_; }
@@ -101,26 +100,26 @@ class DocHost : public std::enable_shared_from_this<DocHost> {
   void restore(std::unique_ptr<Document> doc, const store::StoredDocument& sd);
   bool open() const { return doc_ != nullptr; }
   void join(uint32_t client, uint32_t user);
-  void op(uint32_t client, uint32_t user, nlohmann::json id, Operation op,
+  void op(uint32_t client, uint32_t user, protocol::RequestId id, Operation op,
           std::chrono::steady_clock::time_point queued);
-  void pick(uint32_t client, nlohmann::json id, const protocol::PickQuery& q);
-  void hash(uint32_t client, nlohmann::json id);
+  void pick(uint32_t client, protocol::RequestId id, const protocol::PickQuery& q);
+  void hash(uint32_t client, protocol::RequestId id);
   // A rename or a settings change (`client` 0: through the HTTP API): committed to the store
   // first, then set, told to every client and acknowledged; `done` gets nullopt, or the error
   // the requester is answered (the store takes no writes: nothing changed).
   using Done = std::function<void(std::optional<ServiceError>)>;
-  void rename(uint32_t client, nlohmann::json id, std::string name, Done done);
-  void change_up(uint32_t client, nlohmann::json id, std::string up, Done done);
+  void rename(uint32_t client, protocol::RequestId id, std::string name, Done done);
+  void change_up(uint32_t client, protocol::RequestId id, std::string up, Done done);
   // A gesture whose sender sends nothing for this long ends (PROTOCOL.md §4.1).
   static constexpr std::chrono::seconds kGestureIdle{5};
   // Deletion, in two steps: remove() commits the stored copy's removal (operations are refused
   // meanwhile) and calls `done` (on the store thread); the caller then runs finish_remove() on
-  // the GL worker: the clients are told, closed (4410), and the document dropped.
+  // the GL worker: the clients are told, closed (CloseCode::deleted), and the document dropped.
   void remove(Done done);
   void finish_remove();
-  // Another server owns the document now: tells the clients "moved", closes them (4307) and
+  // Another server owns the document now: tells the clients "moved", closes them (CloseCode::moved) and
   // drops the document here (its stored copy stays: the new owner has it). `failed`: the store
-  // could not take this copy's last operation: "unavailable", 1013 (the clients reconnect to
+  // could not take this copy's last operation: "unavailable", try_again_later (the clients reconnect to
   // the document as last committed).
   void move_away(bool failed = false);
   // The state an export needs, copied (entries by value, patches by shared pointer): the
@@ -142,9 +141,10 @@ class DocHost : public std::enable_shared_from_this<DocHost> {
                      std::shared_ptr<PngOnce> png = nullptr);
   void add_faces_out(Slot& s, Out::Kind kind, uint32_t client, std::string plain, std::vector<Encode>& encode,
                      size_t min_faces);
-  void one(uint32_t client, const nlohmann::json& j);
+  void one(uint32_t client, std::string text);  // a text message to one client, in order
+  void refuse(uint32_t client, const protocol::RequestId& id, Error e);  // an error reply, in order
   // The slot of a metadata change: stored first when the document is (see rename()).
-  void commit_meta(uint32_t client, const nlohmann::json& id, std::shared_ptr<Slot> s,
+  void commit_meta(uint32_t client, const protocol::RequestId& id, std::shared_ptr<Slot> s,
                    std::function<bool(store::Store&, std::string*)> write, std::function<void()> apply, Done done);
   void recount_live();
   void update_counters();

@@ -2,7 +2,6 @@
 
 #include <chrono>
 #include <condition_variable>
-#include <cstdio>
 #include <filesystem>
 #include <future>
 #include <mutex>
@@ -13,10 +12,11 @@
 #include "admission.h"
 #include "bulk.h"
 #include "host.h"
+#include "log.h"
 #include "mesh_io.h"
 #include "png_codec.h"
 #include "persistence.h"
-#include "session.h"
+#include "session_out.h"
 #include "store.h"
 #include "task_queue.h"
 #include "draco_codec.h"
@@ -24,24 +24,28 @@
 
 namespace chameleon::service {
 
-using nlohmann::json;
+using protocol::RequestId;
 namespace fs = std::filesystem;
 
-nlohmann::json Limits::to_json() const {
-  return json{{"message_bytes", message_bytes},
-              {"stroke_points", stroke_points},
-              {"ops_per_second", ops_per_second},
-              {"queue_bytes", queue_bytes},
-              {"upload_bytes", upload_bytes},
-              {"presence_per_second", presence_per_second},
-              {"max_faces", max_faces},
-              {"max_vertices", max_vertices},
-              {"max_texture_pixels", max_texture_pixels},
-              {"max_coordinate", max_coordinate},
-              {"max_viewport_pixels", max_viewport_pixels},
-              {"max_brush_pixels", max_brush_pixels},
-              {"max_connections", max_connections},
-              {"max_documents", max_documents}};
+protocol::SessionLimits HubOptions::session_limits() const {
+  protocol::SessionLimits l;
+  l.message_bytes = limits.message_bytes;
+  l.stroke_points = limits.stroke_points;
+  l.ops_per_second = limits.ops_per_second;
+  l.queue_bytes = limits.queue_bytes;
+  l.upload_bytes = limits.upload_bytes;
+  l.presence_per_second = limits.presence_per_second;
+  l.undo_bytes = document.undo_bytes;  // 0: no limit
+  l.undo_steps = document.max_undo_steps;
+  l.max_faces = limits.max_faces;
+  l.max_vertices = limits.max_vertices;
+  l.max_texture_pixels = limits.max_texture_pixels;
+  l.max_coordinate = limits.max_coordinate;
+  l.max_viewport_pixels = limits.max_viewport_pixels;
+  l.max_brush_pixels = limits.max_brush_pixels;
+  l.max_connections = limits.max_connections;
+  l.max_documents = limits.max_documents;
+  return l;
 }
 
 LoadOptions Limits::load_options() const {
@@ -53,13 +57,7 @@ LoadOptions Limits::load_options() const {
   return o;
 }
 
-nlohmann::json DocInfo::to_json() const {
-  return json{{"id", id},           {"name", name},       {"faces", faces}, {"vertices", vertices},
-              {"seq", seq},         {"patches", patches}, {"clients", clients}};
-}
-
 namespace {
-std::string dump(const json& j) { return j.dump(-1, ' ', false, json::error_handler_t::replace); }
 
 std::string extension_of(const std::string& name) {
   const auto dot = name.rfind('.');
@@ -181,7 +179,7 @@ struct Hub::Impl {
     auto got = persistence->acquire(id, &why, &damaged);
     if (!got) {
       if (!why.empty()) {
-        std::fprintf(stderr, "chameleon serve: store: %s\n", why.c_str());
+        log::error(log::Doc{id}, "store: %s", why.c_str());
         if (error)
           *error = damaged ? ServiceError{ErrorCode::internal, "the stored document cannot be read: " + why}
                            : ServiceError{ErrorCode::unavailable, "the document cannot be loaded now; try again"};
@@ -194,7 +192,7 @@ struct Hub::Impl {
     workers[size_t(w)]->queue.push(&made, [this, w, &got, &made, &why] { made.set_value(restored_host(w, got->doc, got->epoch, &why)); });
     HostPtr d = f.get();
     if (!d) {
-      std::fprintf(stderr, "chameleon serve: %s: %s\n", persistence->path().c_str(), why.c_str());
+      log::error(log::Doc{id}, "%s: %s", persistence->path().c_str(), why.c_str());
       if (error) *error = ServiceError{ErrorCode::internal, "the stored document cannot be rebuilt: " + why};
       return nullptr;
     }
@@ -247,7 +245,7 @@ struct Hub::Impl {
       if (it == docs.end() || it->second != d) return;
       docs.erase(it);
     }
-    // A join that raced the unload is told "unavailable" (1013) and comes back to a fresh load.
+    // A join that raced the unload is told "unavailable" (try_again_later) and comes back to a fresh load.
     push(d, [d] { d->move_away(true); });
   }
   // Makes room for `need` more bytes by unloading idle documents; the refusal when that is not
@@ -294,7 +292,7 @@ struct Hub::Impl {
 
   // Another server took `id` over (its epoch is past `epoch`, or the document is gone): its
   // clients here are told "moved" and the document leaves this server. With `failed`, an
-  // append of this copy could not be stored: its clients are told "unavailable" (1013) and the
+  // append of this copy could not be stored: its clients are told "unavailable" (try_again_later) and the
   // document is loaded again, from its last commit, when next asked for.
   void moved(const std::string& id, uint64_t epoch, bool failed = false) {
     HostPtr d;
@@ -329,7 +327,7 @@ struct Hub::Impl {
         for (auto& m : mine) ids.push_back(m.first);
         std::string why;
         auto now = st.epochs(ids, &why);
-        if (!now) return (void)std::fprintf(stderr, "chameleon serve: lease check: %s\n", why.c_str());
+        if (!now) return log::warn("lease check: %s", why.c_str());
         std::unordered_map<std::string, uint64_t> have(now->begin(), now->end());
         for (auto& [id, epoch] : mine) {
           auto it = have.find(id);
@@ -361,52 +359,47 @@ Channel::~Channel() { leave(); }
 
 const std::string& Channel::doc_id() const { return doc_->id(); }
 
-void Channel::op(nlohmann::json id, Operation op) {
+void Channel::refuse(const RequestId& id, Error e) {
+  doc_->outbox().send_now(client_, protocol::text_frame(protocol::encode(protocol::ErrorMessage{id, std::move(e)})));
+}
+
+void Channel::op(RequestId id, Operation op) {
   // A gesture id is the sender's: the key is unique in the document (client << 32 | id).
   if (auto* s = std::get_if<StrokeOp>(&op); s && s->gesture) s->gesture = (uint64_t(client_) << 32) | (s->gesture & 0xffffffffu);
   if (auto why = over_cost(op, hub_->options_.limits)) {
-    doc_->outbox().send_now(client_, protocol::text_frame(dump(protocol::error_json(id, "over_limit", *why))));
-    return;
+    return refuse(id, {"over_limit", *why});
   }
   doc_->touch();
   if (!doc_->try_queue_op()) {
-    doc_->outbox().send_now(client_, protocol::text_frame(dump(protocol::error_json(
-                                         id, "busy", "the document's operation queue is full; try again"))));
-    return;
+    return refuse(id, {"busy", "the document's operation queue is full; try again"});
   }
   hub_->impl_->push(doc_, [d = doc_, c = client_, u = user_, id = std::move(id), op = std::move(op),
                         t = std::chrono::steady_clock::now()]() mutable { d->op(c, u, std::move(id), std::move(op), t); });
 }
 
-void Channel::pick(nlohmann::json id, protocol::PickQuery q) {
-  if (auto why = over_cost(q.camera, hub_->options_.limits)) {
-    doc_->outbox().send_now(client_, protocol::text_frame(dump(protocol::error_json(id, "over_limit", *why))));
-    return;
-  }
+void Channel::pick(RequestId id, protocol::PickQuery q) {
+  if (auto why = over_cost(q.camera, hub_->options_.limits)) return refuse(id, {"over_limit", *why});
   hub_->impl_->push(doc_, [d = doc_, c = client_, id = std::move(id), q] { d->pick(c, id, q); });
 }
 
-void Channel::hash(nlohmann::json id) {
+void Channel::hash(RequestId id) {
   hub_->impl_->push(doc_, [d = doc_, c = client_, id = std::move(id)] { d->hash(c, id); });
 }
 
-void Channel::rename(nlohmann::json id, std::string name) {
-  if (doc_->is_sample()) {
-    doc_->outbox().send_now(client_, protocol::text_frame(dump(protocol::error_json(id, "forbidden", "the sample cannot be renamed"))));
-    return;
-  }
+void Channel::rename(RequestId id, std::string name) {
+  if (doc_->is_sample()) return refuse(id, {"forbidden", "the sample cannot be renamed"});
   hub_->impl_->push(doc_, [d = doc_, c = client_, id = std::move(id), name = std::move(name)]() mutable {
     d->rename(c, std::move(id), std::move(name), nullptr);
   });
 }
 
-void Channel::set_up(nlohmann::json id, std::string up) {
+void Channel::set_up(RequestId id, std::string up) {
   hub_->impl_->push(doc_, [d = doc_, c = client_, id = std::move(id), up = std::move(up)]() mutable {
     d->change_up(c, std::move(id), std::move(up), nullptr);
   });
 }
 
-void Channel::presence(nlohmann::json state) { doc_->outbox().presence(client_, state); }
+void Channel::presence(const protocol::PresenceState& state) { doc_->outbox().presence(client_, state); }
 
 void Channel::leave() {
   if (left_) return;
@@ -481,12 +474,12 @@ std::unique_ptr<Hub> Hub::create(HubOptions options, RendererFactory make_render
     // saying so once, rather than exit.
     const bool postgres = hub->options_.data_dir.rfind("postgres", 0) == 0;
     for (bool said = false; !impl->persistence && postgres && why.find("cannot connect") != std::string::npos;) {
-      if (!said) std::fprintf(stderr, "chameleon serve: waiting for PostgreSQL (%s)\n", why.c_str());
+      if (!said) log::warn("waiting for PostgreSQL (%s)", why.c_str());
       said = true;
       std::this_thread::sleep_for(std::chrono::seconds(1));
       why.clear();
       impl->persistence = Persistence::open(hub->options_.data_dir, so, &why);
-      if (impl->persistence) std::fprintf(stderr, "chameleon serve: PostgreSQL is up\n");
+      if (impl->persistence) log::info("PostgreSQL is up");
     }
     if (!impl->persistence) {
       if (error) *error = "--data " + hub->options_.data_dir + ": " + why;
@@ -551,7 +544,9 @@ Hub::~Hub() {
     for (auto& [id, d] : impl->docs) docs.push_back(d);
     impl->docs.clear();
   }
-  for (auto& d : docs) d->outbox().close_all(1001, "server shutting down");
+  for (auto& d : docs)
+    d->outbox().close_all(protocol::close_value(protocol::CloseCode::going_away),
+                          protocol::close_reason(protocol::CloseCode::going_away));
   for (auto& d : docs) impl->push(d, [d] { d->close(); });
   for (auto& w : impl->workers) w->queue.stop();
   for (auto& w : impl->workers)
@@ -649,7 +644,7 @@ void Hub::create_document(std::string bytes, std::string filename, std::string n
       impl->persistence->later([this, impl, d, rec = std::move(rec), done = std::move(done)](store::Store& st) mutable {
         std::string why;
         if (!st.create_document(rec, &why)) {
-          std::fprintf(stderr, "chameleon serve: store: %s\n", why.c_str());
+          log::error(log::Doc{d->id()}, "store: %s", why.c_str());
           impl->store_failed(why);
           {
             std::lock_guard<std::mutex> lk(impl->docs_mu);
@@ -697,7 +692,7 @@ void Hub::rename(const std::string& id, std::string name, RenameDone done) {
   if (d->is_sample()) return done(ServiceError{ErrorCode::forbidden, "the sample cannot be renamed"});
   if (auto refused = impl_->write_refusal()) return done(*refused);
   impl_->push(d, [this, d, name = std::move(name), done = std::move(done)]() mutable {
-    d->rename(0, nullptr, std::move(name), [this, d, done = std::move(done)](std::optional<ServiceError> e) {
+    d->rename(0, {}, std::move(name), [this, d, done = std::move(done)](std::optional<ServiceError> e) {
       if (e) return done(*e);
       auto i = info(d->id());
       if (!i) return done(ServiceError{ErrorCode::not_found, "no such document"});

@@ -24,23 +24,18 @@
 #include <string>
 #include <variant>
 
-#include <nlohmann/json.hpp>
-
 #include "errors.h"
 #include "ops.h"
 #include "ops_json.h"
 #include "options.h"
 #include "peer.h"
 #include "render_api.h"
+#include "session_out.h"
 
 namespace chameleon::service {
 
-struct DocInfo {
-  std::string id, name;
-  size_t faces = 0, vertices = 0, patches = 0, clients = 0;
-  uint64_t seq = 0;
-  nlohmann::json to_json() const;
-};
+// A document as the HTTP API describes it (protocol::encode writes its body).
+using DocInfo = protocol::DocumentInfo;
 
 class Hub;
 class DocHost;
@@ -52,19 +47,20 @@ class Channel {
   uint32_t client() const { return client_; }
   uint32_t user() const { return user_; }
   const std::string& doc_id() const;
-  void op(nlohmann::json id, Operation op);
-  void pick(nlohmann::json id, protocol::PickQuery q);
-  void hash(nlohmann::json id);
-  void rename(nlohmann::json id, std::string name);
+  void op(protocol::RequestId id, Operation op);
+  void pick(protocol::RequestId id, protocol::PickQuery q);
+  void hash(protocol::RequestId id);
+  void rename(protocol::RequestId id, std::string name);
   // Document settings (PROTOCOL.md §9.4): stored, then told to every client.
-  void set_up(nlohmann::json id, std::string up);
+  void set_up(protocol::RequestId id, std::string up);
   // Forwards this client's presence (already validated and merged by the caller) to the others.
-  void presence(nlohmann::json state);
+  void presence(const protocol::PresenceState& state);
   void leave();
 
  private:
   friend class Hub;
   Channel(std::shared_ptr<DocHost> doc, Hub* hub, uint32_t client, uint32_t user);
+  void refuse(const protocol::RequestId& id, Error e);  // an error reply, now (no document event)
   std::shared_ptr<DocHost> doc_;
   Hub* hub_;
   uint32_t client_, user_;
@@ -78,7 +74,7 @@ class Hub {
   // HubOptions::restore_at_start every one is rebuilt now); null + *error when no renderer can
   // be made or the store cannot be read.
   static std::unique_ptr<Hub> create(HubOptions options, RendererFactory renderer, std::string* error);
-  ~Hub();  // closes every client (1001), finishes the queues, destroys documents on the GL thread
+  ~Hub();  // closes every client (going_away), finishes the queues, destroys documents on the GL thread
   Hub(const Hub&) = delete;
   Hub& operator=(const Hub&) = delete;
 

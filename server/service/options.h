@@ -3,11 +3,10 @@
 #include <cstddef>
 #include <string>
 
-#include <nlohmann/json.hpp>
-
 #include "document.h"
 #include "mesh_io.h"
 #include "ops_json.h"
+#include "session_out.h"
 
 namespace chameleon::service {
 
@@ -36,7 +35,6 @@ struct Limits {
   size_t max_connections = 1024;                  // open TCP connections, then 503
   size_t max_documents = 1000;                    // documents held in memory, then 503
   LoadOptions load_options() const;
-  nlohmann::json to_json() const;
 };
 
 struct HubOptions {
@@ -61,6 +59,8 @@ struct HubOptions {
   bool restore_at_start = false;     // SQLite: rebuild every document at start (a damaged one stops it)
   bool store_synchronous_full = true;  // false: synchronous=NORMAL (a power loss may drop the
                                        // last acknowledged operations; a process crash does not)
+  // The limits every client is told in its welcome (PROTOCOL.md §9.2).
+  protocol::SessionLimits session_limits() const;
 };
 
 }  // namespace chameleon::service

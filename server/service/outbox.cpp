@@ -2,16 +2,8 @@
 
 namespace chameleon::service {
 
-using nlohmann::json;
-
-namespace {
-std::string dump(const json& j) { return j.dump(-1, ' ', false, json::error_handler_t::replace); }
-}  // namespace
-
 FramePtr Outbox::presence_frame(uint32_t client, const Client& c) {
-  json j = {{"type", "presence"}, {"client", client}, {"user", c.user}};
-  for (auto& [k, v] : c.presence.items()) j[k] = v;
-  return protocol::text_frame(dump(j));
+  return protocol::text_frame(protocol::encode(protocol::PeerPresenceMessage{client, c.user, &*c.presence}));
 }
 
 std::vector<PeerPtr> Outbox::subscribed_except(uint32_t client) const {
@@ -24,7 +16,7 @@ std::vector<PeerPtr> Outbox::subscribed_except(uint32_t client) const {
 uint32_t Outbox::add_client(PeerPtr peer, uint32_t user) {
   std::lock_guard<std::mutex> lk(mu_);
   const uint32_t id = next_client_++;
-  clients_[id] = Client{std::move(peer), user, false, nullptr};
+  clients_[id] = Client{std::move(peer), user, false, std::nullopt};
   return id;
 }
 
@@ -34,24 +26,24 @@ void Outbox::remove_client(uint32_t client) {
     std::lock_guard<std::mutex> lk(mu_);
     auto me = clients_.find(client);
     if (me == clients_.end()) return;
-    const bool announce = !me->second.presence.is_null();
+    const bool announce = me->second.presence.has_value();
     clients_.erase(me);
     if (!announce) return;
     to = subscribed_except(client);
   }
-  FramePtr f = protocol::text_frame(dump({{"type", "leave"}, {"client", client}}));
+  FramePtr f = protocol::text_frame(protocol::encode(protocol::LeaveMessage{client}));
   for (const PeerPtr& p : to) p->send(f);
 }
 
-void Outbox::presence(uint32_t client, const json& state) {
+void Outbox::presence(uint32_t client, const protocol::PresenceState& state) {
   std::vector<PeerPtr> to;
   FramePtr f;
   {
     std::lock_guard<std::mutex> lk(mu_);
     auto me = clients_.find(client);
     if (me == clients_.end()) return;
-    if (me->second.presence.is_null()) me->second.presence = json::object();
-    for (auto& [k, v] : state.items()) me->second.presence[k] = v;
+    if (!me->second.presence) me->second.presence.emplace();
+    me->second.presence->merge(state);
     f = presence_frame(client, me->second);
     to = subscribed_except(client);
   }
@@ -167,7 +159,7 @@ void Outbox::deliver(const Out& o) {
         it->second.subscribed = true;
         to.push_back(it->second.peer);
         for (auto& [id, c] : clients_)
-          if (id != o.client && !c.presence.is_null()) others.push_back(presence_frame(id, c));
+          if (id != o.client && c.presence) others.push_back(presence_frame(id, c));
         break;
       }
       case Out::CloseAll:

@@ -19,9 +19,10 @@
 #include <string>
 #include <vector>
 
-#include <nlohmann/json.hpp>
+#include <optional>
 
 #include "peer.h"
+#include "session_out.h"
 
 namespace chameleon::service {
 
@@ -55,7 +56,7 @@ class Outbox {
   // Removes it; the others are told it left if it had shown presence.
   void remove_client(uint32_t client);
   // Merges a client's presence state and forwards it to the other subscribed clients.
-  void presence(uint32_t client, const nlohmann::json& state);
+  void presence(uint32_t client, const protocol::PresenceState& state);
   // Out of order, now: a refusal that is no event of the document ("busy").
   void send_now(uint32_t client, FramePtr frame);
   // Closes every connection (server shutdown).
@@ -79,7 +80,7 @@ class Outbox {
     PeerPtr peer;
     uint32_t user = 0;
     bool subscribed = false;
-    nlohmann::json presence;  // null until the client sends one
+    std::optional<protocol::PresenceState> presence;  // none until the client sends one
   };
   static FramePtr presence_frame(uint32_t client, const Client& c);
   std::vector<PeerPtr> subscribed_except(uint32_t client) const;  // mu_ held

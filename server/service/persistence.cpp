@@ -1,10 +1,11 @@
 #include "persistence.h"
 
-#include <cstdio>
 #include <cstdlib>
 #include <filesystem>
 #include <future>
 #include <mutex>
+
+#include "log.h"
 
 namespace chameleon::service {
 
@@ -43,7 +44,7 @@ void Persistence::write_failed(const std::string& why) {
     reason_ = why;
     if (stopping_) return;
     if (!writable_.exchange(false)) return;  // already probing
-    std::fprintf(stderr, "chameleon serve: store: %s; refusing writes until the store takes them again\n", why.c_str());
+    log::error("store: %s; refusing writes until the store takes them again", why.c_str());
   }
   // The previous probe thread, if any, ended when the store became writable (it leaves its loop
   // holding state_mu_, so it is past it now).
@@ -68,7 +69,7 @@ void Persistence::probe_until_writable() {
     if (why.empty()) {
       writable_.store(true);
       reason_.clear();
-      std::fprintf(stderr, "chameleon serve: store: writable again\n");
+      log::info("store: writable again");
     } else {
       reason_ = why;
     }
@@ -94,16 +95,15 @@ void Persistence::append(std::string doc_id, uint64_t epoch, std::shared_ptr<con
     if (r == store::AppendResult::fenced && fenced_) {
       // Not an error of this server: the document moved. Nothing of it was written, sent or
       // acknowledged; its clients are closed with "moved" and reconnect to the new owner.
-      std::fprintf(stderr, "chameleon serve: %s moved to another server (%s); closing it here\n", doc_id.c_str(),
-                   why.c_str());
+      log::warn(log::Doc{doc_id}, "moved to another server (%s); closing it here", why.c_str());
       fenced_(doc_id, epoch);
       return;
     }
     if (r != store::AppendResult::ok) {
       // Nothing of it was sent or acknowledged. The copy in memory is ahead of the store: it
       // goes, and the document comes back from its last commit.
-      std::fprintf(stderr, "chameleon serve: store: %s: seq %llu not stored: %s\n", doc_id.c_str(),
-                   static_cast<unsigned long long>(delta->seq), why.c_str());
+      log::error(log::Doc{doc_id}, "store: seq %llu not stored: %s", static_cast<unsigned long long>(delta->seq),
+                 why.c_str());
       min_epoch_[doc_id] = std::max(min_epoch_[doc_id], epoch + 1);
       write_failed(why.empty() ? "an operation could not be stored" : why);
       if (failed_) failed_(doc_id, epoch);
@@ -117,7 +117,7 @@ void Persistence::compact(std::string doc_id, store::CompactionPlan plan) {
   queue_.push([this, doc_id = std::move(doc_id), plan = std::move(plan)] {
     std::string why;
     if (!store_->collect_and_compact(doc_id, plan, &why))
-      std::fprintf(stderr, "chameleon serve: store: compact %s: %s\n", doc_id.c_str(), why.c_str());
+      log::error(log::Doc{doc_id}, "store: compact: %s", why.c_str());
   });
 }
 
@@ -158,7 +158,7 @@ PatchPtr Persistence::load_patch(const std::string& doc_id, PatchId id) {
   barrier();
   std::string why;
   PatchPtr p = store_->load_patch(doc_id, id, &why);
-  if (!p) std::fprintf(stderr, "chameleon serve: store: %s: %s\n", doc_id.c_str(), why.c_str());
+  if (!p) log::error(log::Doc{doc_id}, "store: %s", why.c_str());
   return p;
 }
 

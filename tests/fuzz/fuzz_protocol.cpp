@@ -23,13 +23,13 @@ namespace {
   std::abort();
 }
 
-// As the server writes replies (server_beast.cpp): invalid UTF-8 is replaced, never thrown.
-std::string dump(const json& j) { return j.dump(-1, ' ', false, json::error_handler_t::replace); }
+// As the server writes replies: invalid UTF-8 is replaced, never thrown.
+std::string dump(const json& j) { return dump_json(j); }
 
 void check_error(const DecodeError& e) {
   if (e.code.empty()) die("empty error code", e.reason);
   if (e.reason.empty()) die("empty error reason", e.code);
-  (void)dump(encode_error(e, json("id-1")));
+  (void)encode(ErrorMessage{"id-1", e});
 }
 
 void check_operation(const json& j) {
@@ -74,9 +74,9 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
     DecodedMessage m = decode_client_message(text, kMaxStrokePoints);
     if (auto* e = std::get_if<DecodeError>(&m.body)) {
       check_error(*e);
-      (void)dump(encode_error(*e, m.id));
+      (void)encode(ErrorMessage{m.id, *e});
     } else if (auto* pr = std::get_if<PresenceMessage>(&std::get<ClientMessage>(m.body))) {
-      (void)dump(pr->state);
+      (void)encode(PeerPresenceMessage{1, 1, &pr->state});
     }
   }
   // The string_view entry points parse on their own.
