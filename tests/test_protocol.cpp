@@ -644,6 +644,8 @@ TEST(ProtocolSession, RequestIdsEchoByteExact) {
   EXPECT_EQ(encode(PongMessage{id_of(R"({"type":"ping","id":18446744073709551615})")}),
             R"({"id":18446744073709551615,"type":"pong"})");
   EXPECT_EQ(id_of(R"({"type":"hash","id":4})"), RequestId(4));
+  EXPECT_FALSE(RequestId(nullptr).has_value());
+  EXPECT_EQ(encode(AckMessage{nullptr, 1}), R"({"id":null,"seq":1,"type":"ack"})");
 }
 
 // The server's text messages, byte for byte as clients (and the e2e suite) read them.
