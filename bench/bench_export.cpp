@@ -1,7 +1,8 @@
-// Export benchmark (issue 3): paint a real mesh until about a quarter of its faces are painted
-// (the paper's 24.3 %), export, and report the atlas's texel utilisation and the texture bytes
-// against covering the whole surface at the same texel density, for patches trimmed to one box
-// ("one_box", the earlier layout) and split into several rectangles ("split", the default). JSON.
+// Export benchmark (the paper's section 4.3): paint a real mesh until about a quarter of its faces
+// are painted (the paper's 24.3 %), export, and report the atlas's texel utilisation and the
+// texture bytes against covering the whole surface at the same texel density, for patches trimmed
+// to one box ("one_box", the earlier layout) and split into several rectangles ("split", the
+// default). JSON.
 //
 //   bench_export [MESH (default bunny-npm-lowres.obj)] [--target 0.25]
 #include <chrono>

@@ -1,9 +1,10 @@
-// Load benchmark (issue 6, item 5): 64 WebSocket connections on 8 documents (8 per document), each
-// sending a 50-point stroke every second for --seconds (default 60). Counts errors (error replies,
-// failed connects, dropped connections, strokes whose delta never came) and times every stroke from
-// send to the sender's own delta (median, p99). The server runs in a child process (forked before
-// any thread exists), so its peak memory (VmHWM of /proc/PID/status) is the server's alone; VmRSS
-// is sampled every second to show whether memory stays bounded. Prints one JSON object.
+// Load benchmark (docs/deploy.md "On a network"; figures in docs/measured.md): 64 WebSocket
+// connections on 8 documents (8 per document), each sending a 50-point stroke every second for
+// --seconds (default 60). Counts errors (error replies, failed connects, dropped connections,
+// strokes whose delta never came) and times every stroke from send to the sender's own delta
+// (median, p99). The server runs in a child process (forked before any thread exists), so its peak
+// memory (VmHWM of /proc/PID/status) is the server's alone; VmRSS is sampled every second to show
+// whether memory stays bounded. Prints one JSON object.
 //
 //   bench_load [--seconds N] [--clients N] [--documents N] [--mesh PATH] [--data DIR]
 //              [--period-ms N] [--threads N] [--undo-steps N] [--collect-every N]

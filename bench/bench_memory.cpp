@@ -1,7 +1,7 @@
-// Memory and start-up against the number of stored documents (README "Limits"): start-up time
-// of a Hub over a SQLite store holding 1 and N documents, lazily (the default) and rebuilding
-// every one (--check-at-start); resident memory per open document, and the service's estimate
-// of it (DocHost::memory_bytes). Prints one JSON object.
+// Memory and start-up against the number of stored documents (docs/deploy.md "On a network"):
+// start-up time of a Hub over a SQLite store holding 1 and N documents, lazily (the default) and
+// rebuilding every one (--check-at-start); resident memory per open document, and the service's
+// estimate of it (DocHost::memory_bytes). Prints one JSON object.
 //
 //   bench_memory [--documents N] [--mesh-dir DIR]
 #include <unistd.h>

@@ -1,7 +1,7 @@
-// Packing benchmark (issue 3): efficiency and time of our packer (MaxRects best-short-side-fit with
-// a width search), stb_rect_pack's skyline, and the paper's heuristic, on fixed-seed sets.
-// Efficiency = sum of rect areas without gutters / area of the smallest rectangle enclosing every
-// placed (gutter-padded) rect. Prints JSON on stdout.
+// Packing benchmark (the paper's section 4.3; docs/measured.md, packing): efficiency and time of
+// our packer (MaxRects best-short-side-fit with a width search), stb_rect_pack's skyline, and the
+// paper's heuristic, on fixed-seed sets. Efficiency = sum of rect areas without gutters / area of
+// the smallest rectangle enclosing every placed (gutter-padded) rect. Prints JSON on stdout.
 //
 //   bench_pack [--repeat N]
 #include <chrono>

@@ -104,7 +104,8 @@ int main(int argc, char** argv) {
                               {"ns_per_new_texel", summary(per_texel_ns)}});
   }
   const auto& res = out["results"];
-  // The scaling target: 270k faces within 1.5x of 6k (both untextured).
+  // The scaling target (docs/measured.md, one stroke): 270k faces within 1.5x of 6k (both
+  // untextured).
   if (res.size() >= 2)
     out["p99_ratio_last_vs_first"] = res.back()["total_ms"]["p99"].get<double>() / res.front()["total_ms"]["p99"].get<double>();
   std::printf("%s\n", out.dump(2).c_str());

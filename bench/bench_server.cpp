@@ -1,7 +1,7 @@
-// Paint server benchmark over loopback (issue 4): stroke round trip (sent -> own delta received),
-// median and p99, for 1 client and for 16 clients on 4 documents, each sending a 50-point stroke
-// every 250 ms; snapshot bytes and time for a painted 50k-face model; Draco bytes against raw
-// arrays. Prints one JSON object.
+// Paint server benchmark over loopback (figures in docs/measured.md): stroke round trip (sent ->
+// own delta received), median and p99, for 1 client and for 16 clients on 4 documents, each sending
+// a 50-point stroke every 250 ms; snapshot bytes and time for a painted 50k-face model; Draco bytes
+// against raw arrays. Prints one JSON object.
 //
 //   bench_server [--seconds S] [--mesh-dir DIR] [--strokes N] [--data DIR]
 #include <algorithm>

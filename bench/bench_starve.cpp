@@ -1,8 +1,8 @@
-// Fair painting under a starving load (README "Limits"): one connection sends, on document A,
-// the most expensive operations the server's limits admit (a 4K viewport, a brush sweeping the
-// most pixels allowed; fills from a 4K viewport), as fast as its rate limit lets it; a painter
-// on document B sends an ordinary stroke every 100 ms and times each round trip (sent -> its
-// ack). Reports the painter's median and p99 (ms) with and without the load, and what one of
+// Fair painting under a starving load (docs/deploy.md "On a network"): one connection sends, on
+// document A, the most expensive operations the server's limits admit (a 4K viewport, a brush
+// sweeping the most pixels allowed; fills from a 4K viewport), as fast as its rate limit lets it; a
+// painter on document B sends an ordinary stroke every 100 ms and times each round trip (sent ->
+// its ack). Reports the painter's median and p99 (ms) with and without the load, and what one of
 // the attacker's operations costs the server (apply_ms). Prints one JSON object.
 //
 //   bench_starve [--seconds S] [--gl-threads N] [--max-brush-pixels N] [--data DIR] [--mesh-dir DIR]

@@ -1,6 +1,6 @@
-// Export (issue 3): packing, atlas, gutters, size limit, UV convention, GLB / OBJ / zip writers,
-// atomic writes, the Khronos validator and assimp. Synthetic documents (plain data), so these run
-// without the paint engine.
+// Export (the paper's section 4.3): packing, atlas, gutters, size limit, UV convention, GLB / OBJ /
+// zip writers, atomic writes, the Khronos validator and assimp. Synthetic documents (plain data),
+// so these run without the paint engine.
 #include <gtest/gtest.h>
 
 #include <chrono>
@@ -191,7 +191,8 @@ TEST(Pack, NoOverlapInsideAllMethods) {
 }
 
 TEST(Pack, EfficiencyTargetWithGutters) {
-  // Issue 3: >= 0.84 with 2 px gutters on 500 to 2000 patches (lognormal sizes, ln 40, sigma 0.7).
+  // The packing target (docs/measured.md, packing): >= 0.84 with 2 px gutters on 500 to 2000
+  // patches (lognormal sizes, ln 40, sigma 0.7).
   for (int n : {500, 2000}) {
     auto padded = lognormal(n, 1000u + unsigned(n), 2);  // the bench's sets
     double content = 0;

@@ -1,6 +1,7 @@
-// Export end to end (issue 3): a real mesh painted with strokes through the engine, exported, the
-// export rendered unlit from the preset views and compared with the live document's render;
-// the GLB checked by the Khronos validator and assimp, GLB and OBJ read back by our own loader.
+// Export end to end (the paper's section 4.3): a real mesh painted with strokes through the engine,
+// exported, the export rendered unlit from the preset views and compared with the live document's
+// render; the GLB checked by the Khronos validator and assimp, GLB and OBJ read back by our own
+// loader.
 #include <gtest/gtest.h>
 
 #include <cmath>
@@ -156,9 +157,10 @@ TEST(ExportE2E, DownscaledExportStaysClose) {
   EXPECT_GE(p, 25.0);
 }
 
-// The export looks like the live document where q varies (issue: exports move paint). 25 dots on
-// a cube seen from three-quarters at 35 degrees: the exported model, drawn as any viewer draws a
-// glTF (plain UVs, perspective-correct), against the live render of the same camera.
+// The export looks like the live document where q varies (exports bake q: docs/painting.md
+// "Patches and re-projection"). 25 dots on a cube seen from three-quarters at 35 degrees: the
+// exported model, drawn as any viewer draws a glTF (plain UVs, perspective-correct), against the
+// live render of the same camera.
 TEST(ExportE2E, DotsOnBigObliqueFacesStayWhereTheyWerePainted) {
   auto doc = open_document(cube_mesh());
   apply_ok(*doc, DunkOp{Rgba8{235, 235, 235, 255}});

@@ -1,6 +1,7 @@
-// Hostile input and access (issue 6, items 3 and 4; PROTOCOL.md §7, §9): the JSONTestSuite corpus
-// sent as session messages, malformed WebSocket frames over a raw socket, oversized messages,
-// uploads and headers, the Origin check and document ids that look like paths.
+// Hostile input and access (PROTOCOL.md §7, §9; docs/deploy.md "On a network: what the server
+// refuses"): the JSONTestSuite corpus sent as session messages, malformed WebSocket frames over a
+// raw socket, oversized messages, uploads and headers, the Origin check and document ids that look
+// like paths.
 //
 // One in-process server (with --data, so that nothing but the store ever touches the disk) on an
 // ephemeral port for the whole binary. Good clients use the blocking Beast client (ws_client.h);
@@ -862,7 +863,7 @@ TEST(HostileAccess, DeletingADocumentMidPaintingKeepsTheServerUp) {
   EXPECT_EQ(http("GET", "/api/documents/" + doc).status, 404);
 }
 
-// ---- A server you can put on a network: what an input may cost (README "Limits") --------------
+// ---- A server you can put on a network: what an input may cost (docs/deploy.md "On a network") --
 
 namespace {
 

@@ -1,4 +1,5 @@
-// `chameleon paint`: the engine from the command line (issue: paint engine, item 6).
+// `chameleon paint`: the engine from the command line (docs/usage.md "The command line"; the
+// operations are PROTOCOL.md §4).
 #include <chrono>
 #include <cstdio>
 #include <cstring>

@@ -1,4 +1,4 @@
-// Export (issue 3; the paper's section 4.3): pack the patches that faces still use into one atlas,
+// Export (the paper's section 4.3): pack the patches that faces still use into one atlas,
 // remap the UVs, and write a standard textured model (GLB, or OBJ + MTL + PNG).
 //
 //   ExportInput in = export_input(doc);

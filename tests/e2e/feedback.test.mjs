@@ -1,10 +1,11 @@
-// Feedback equals result (issue: one drag is one stroke): while a stroke is drawn, the client
-// shows it on exactly the faces the server will paint — it runs the engine's surface walk on its
-// copy of the mesh with the snapshot's boundary edges (EDGES). Measured as the issue asks: of the
-// pixels the held feedback changed by more than 24 levels from the unpainted view, at least 97 %
-// are so changed in the result, and the other way round; for the smart brush (paint stays on the
-// surface it started on) and "paint everything under the brush", on the sample's paw-to-body drag,
-// a drag over a silhouette, a flick across the body, and across the parts of DamagedHelmet.
+// Feedback equals result (docs/painting.md "What you see while drawing is what you get"): while a
+// stroke is drawn, the client shows it on exactly the faces the server will paint — it runs the
+// engine's surface walk on its copy of the mesh with the snapshot's boundary edges (EDGES).
+// Measured as that section says: of the pixels the held feedback changed by more than 24 levels
+// from the unpainted view, at least 97 % are so changed in the result, and the other way round; for
+// the smart brush (paint stays on the surface it started on) and "paint everything under the
+// brush", on the sample's paw-to-body drag, a drag over a silhouette, a flick across the body, and
+// across the parts of DamagedHelmet.
 import { createDoc, openDoc, shot, drag, settle, check, canvasBox, pixel } from './lib.mjs';
 
 const changedMask = (a, b, tol = 24) => {
@@ -162,7 +163,7 @@ export const tests = [
       const l = await feedbackVsResult(page, [[0.38, 0.6], [0.44, 0.66]], { under: false, mirror: 'x', tool: 'laser', name: 'fb-mirror-laser' });
       // What the mirror image adds is the result's half: every pixel of it is in the feedback. The
       // laser's feedback rim is about half a pixel wider than the result's (96.9 % at size 14:
-      // known, README), so the other way round it is held to 95 %.
+      // known, docs/painting.md "Known limits"), so the other way round it is held to 95 %.
       console.log(`  laser with symmetry: ${(100 * l.fr).toFixed(1)} % / ${(100 * l.rf).toFixed(1)} %`);
       check(l.rf >= 0.97 && l.fr >= 0.95, `laser with symmetry: ${(100 * l.fr).toFixed(1)} % of the feedback is in the result, ${(100 * l.rf).toFixed(1)} % of the result in the feedback`);
       check(page.errors.length === 0, 'page errors: ' + page.errors.join(' | '));

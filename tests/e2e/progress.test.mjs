@@ -1,8 +1,8 @@
-// Waits and latency (issue: one drag is one stroke, items 4 and 7): the page shell shows within a
-// second of navigation; an operation the server takes more than 300 ms to answer puts up a
-// "waiting" pill that goes away with the answer; and the latency budget from pointerup to the
-// server's result on screen, median and p95, on the sample and on armadillo-50k, printed (a
-// measurement, not an assertion: the goal is a median of 100 ms or less on the sample).
+// Waits and latency (docs/usage.md "In the browser"; docs/measured.md, pointerup to the result):
+// the page shell shows within a second of navigation; an operation the server takes more than 300
+// ms to answer puts up a "waiting" pill that goes away with the answer; and the latency budget from
+// pointerup to the server's result on screen, median and p95, on the sample and on armadillo-50k,
+// printed (a measurement, not an assertion: the goal is a median of 100 ms or less on the sample).
 import { BASE, VIEWPORT, createDoc, openDoc, check, canvasBox, settle, waitReady } from './lib.mjs';
 
 const median = (a) => { const s = [...a].sort((x, y) => x - y); return s[Math.floor((s.length - 1) / 2)]; };

@@ -31,8 +31,9 @@ inline float framing_distance(const Bounds& b, const SessionOptions& o) {
   return std::max(b.radius(), 1e-6f) / std::sin(std::min(half_v, half_h));
 }
 
-// Surface bound (issue "long sessions"): the texels that cover the whole surface at the finest
-// zoom used, i.e. area x (pixels per world unit of that camera at its target distance)².
+// Surface bound (docs/painting.md "Known limits", long sessions): the texels that cover the whole
+// surface at the finest zoom used, i.e. area x (pixels per world unit of that camera at its target
+// distance)².
 inline double surface_area(const Mesh& m) {
   double a = 0;
   for (const glm::uvec3& f : m.faces)
