@@ -49,7 +49,7 @@ export const session = new Session(docId, app.me.token, {
     l.snapshotFaces = null;
     presence.clear();
     fetch(`/api/documents/${encodeURIComponent(docId)}`).then((r) => r.ok ? r.json() : null).then((i) => {
-      if (i) { l.docInfo = i; l.patchesExpected = i.patches; loadProgress(); }
+      if (i) { l.patchesExpected = i.patches; loadProgress(); }
     }).catch(() => {});
     loadProgress();
   },
@@ -107,9 +107,7 @@ export const session = new Session(docId, app.me.token, {
     app.decodedAt = performance.now();
     if (f) model.applyFaces(f);
     app.seq = j.seq;
-    app.deltas++;
     app.frame.deltaUnshown = true;
-    if (j.base) app.base = j.base;
     if (j.eraser) app.eraser = j.eraser;
     if (j.client !== app.client) presence.flash(j.client);
     updateStats();
@@ -148,7 +146,7 @@ export function sendOp(op) {
   if (op.color && (op.op === 'stroke' || op.op === 'fill' || op.op === 'dunk')) useColor(op.color);
   app.pending++;
   busyStart(op.op);
-  return session.request({ type: 'op', op }).then((ack) => { app.acks++; return ack; }).finally(() => { app.pending--; busyEnd(); });
+  return session.request({ type: 'op', op }).finally(() => { app.pending--; busyEnd(); });
 }
 export async function undo() {
   try { await sendOp({ op: 'undo' }); } catch (e) { reportError(e); }

@@ -24,7 +24,7 @@ export const app = window.chameleon = {
   // ---- what the page shows (read by tests) ----
   moduleStart: performance.now(),   // when the client's code began to run (after the shell painted)
   doc: docId, ready: false, seq: 0, name: '', client: null, user: null, flat,
-  acks: 0, deltas: 0, errors: [], lastError: null, pending: 0, status: 'connecting', faces: 0,
+  errors: [], pending: 0, status: 'connecting', faces: 0,
 
   // ---- who paints here (kept per browser) ----
   me: {
@@ -41,7 +41,7 @@ export const app = window.chameleon = {
     stroke: null,           // the stroke being drawn: {points, radius, color, opacity, laser, view, wireCamera, ...}
     pauseTimer: 0, spaceDown: false,
     lastEnd: null,          // the model point where the last stroke ended (Shift+click: a straight line)
-    cursorPos: null, gestureSeq: 0,
+    gestureSeq: 0,
   },
 
   // ---- drawing frames (view.js) ----
@@ -51,7 +51,7 @@ export const app = window.chameleon = {
 
   // ---- the snapshot being loaded (session_view.js) ----
   load: { meshBuilt: null,          // {doc, faces, vertices} of the geometry in the scene
-          docInfo: null, patchesExpected: 0, patchesSeen: 0, patchBytes: 0,
+          patchesExpected: 0, patchesSeen: 0, patchBytes: 0,
           decodes: [],              // pending patch decodes of the message being assembled
           snapshotFaces: null, firstSnapshot: true },
 

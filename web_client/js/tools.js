@@ -112,7 +112,6 @@ export function setTool(t) {
 for (const b of document.querySelectorAll('.tool[data-tool]')) b.addEventListener('click', () => setTool(b.dataset.tool));
 
 export function moveBrushCursor(p, type) {
-  app.input.cursorPos = p;
   const el = $('brush-cursor');
   el.hidden = !PAINT_TOOLS.has(app.input.tool) || type === 'touch';
   el.style.left = p.x + 'px'; el.style.top = p.y + 'px';

@@ -26,8 +26,7 @@ const ERROR_TEXT = {
 };
 export function reportError(e, quietCodes = []) {
   const code = e.code || 'client';
-  app.lastError = { code, reason: e.message };
-  app.errors.push(app.lastError);
+  app.errors.push({ code, reason: e.message });
   if (quietCodes.includes(code)) return;
   toast(ERROR_TEXT[code] || `Server error (${code}): ${e.message}`, 'error');
 }
