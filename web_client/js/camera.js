@@ -2,7 +2,7 @@
 // about a target point, pan, zoom (wheel, pinch) toward the cursor, and the preset views of §6.
 import * as THREE from 'three';
 
-export const FOV = 35;
+const FOV = 35;
 
 export const PRESETS = {
   front: { dir: [0, 0, 1], up: [0, 1, 0] },
@@ -13,7 +13,7 @@ export const PRESETS = {
   bottom: { dir: [0, -1, 0], up: [0, 0, 1] },
 };
 // The same views of a Z-up model (a document's "up" setting, §6): front looks along +Y.
-export const PRESETS_Z = {
+const PRESETS_Z = {
   front: { dir: [0, -1, 0], up: [0, 0, 1] },
   back: { dir: [0, 1, 0], up: [0, 0, 1] },
   left: { dir: [-1, 0, 0], up: [0, 0, 1] },
@@ -24,7 +24,7 @@ export const PRESETS_Z = {
 
 // PROTOCOL.md §6: a PerspectiveCamera(35°, W/H, near, far) at c + d dir looking at c, with
 // d = r / sin(θ/2), θ = min(vertical, horizontal fov); near = max(d − 1.5 r, 0.01 d), far = d + 1.5 r.
-export function presetDistance(radius, width, height, zoom = 1) {
+function presetDistance(radius, width, height, zoom = 1) {
   const halfV = THREE.MathUtils.degToRad(FOV) / 2;
   const halfH = Math.atan(Math.tan(halfV) * width / height);
   return radius / Math.sin(Math.min(halfV, halfH)) / Math.max(zoom, 1e-3);

@@ -2,7 +2,7 @@
 // listing), uploads with progress, downloads with progress.
 const KEY = 'chameleon.docs';
 
-export function list() {
+function list() {
   try { return JSON.parse(localStorage.getItem(KEY) || '[]').filter((d) => d && typeof d.id === 'string'); } catch (e) { return []; }
 }
 function save(l) { try { localStorage.setItem(KEY, JSON.stringify(l.slice(0, 50))); } catch (e) { /* ignore */ } }

@@ -2,9 +2,9 @@
 // frames (MESH, PATCH, FACES, EDGES), deltas, presence, requests with ids, automatic reconnect.
 // It decodes frames and hands them to the callbacks; it computes no paint.
 
-export const KIND_MESH = 1, KIND_PATCH = 2, KIND_FACES = 3, KIND_EDGES = 4;
+const KIND_MESH = 1, KIND_PATCH = 2, KIND_FACES = 3, KIND_EDGES = 4;
 
-export function parseHeader(ab) {
+function parseHeader(ab) {
   if (ab.byteLength < 16) throw new Error('binary message shorter than its header');
   const d = new DataView(ab);
   if (d.getUint8(0) !== 0x43 || d.getUint8(1) !== 0x48) throw new Error('binary message without the "CH" magic');
@@ -13,7 +13,7 @@ export function parseHeader(ab) {
 }
 
 // FACES (§9.3): u32 face[n], u32 patch[n], f32 uv[6n], f32 q[3n] from offset 16.
-export function parseFaces(ab, h) {
+function parseFaces(ab, h) {
   const n = h.a;
   if (ab.byteLength !== 16 + 44 * n) throw new Error(`FACES of ${n} faces has ${ab.byteLength} bytes`);
   return {
@@ -27,7 +27,7 @@ export function parseFaces(ab, h) {
 
 // Packed FACES (§9.3, flag bit 1): zlib of the same 44 n bytes rearranged (ids as differences,
 // floats as byte planes). Returns the plain message (header + body), byte for byte.
-export async function unpackFaces(ab, h) {
+async function unpackFaces(ab, h) {
   const n = h.a;
   const stream = new Blob([new Uint8Array(ab, 16)]).stream().pipeThrough(new DecompressionStream('deflate'));
   const t = new Uint8Array(await new Response(stream).arrayBuffer());

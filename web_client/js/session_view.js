@@ -9,7 +9,13 @@ import { decodeMesh } from './draco.js';
 import * as docs from './docs.js';
 import { atlas, model, presence, rig, scene, render, hitTest } from './view.js';
 import { toast, reportError, setLoading, setStatus, setName, updateStats, busyStart, busyEnd } from './ui.js';
-import { edges, useColor } from './tools.js';
+
+// What the tools (tools.js) hear from the session, set by tools.js when it loads: callbacks rather
+// than an import, because tools.js imports this module (sendOp, undo, redo, the session).
+export const toolHooks = {
+  colorUsed: (c) => {},    // an operation that paints with colour c is sent (the recent colours)
+  edgesChanged: () => {},  // faces refined or boundary edges changed: the Edges tool redraws
+};
 
 function loadProgress(stage) {
   if (app.ready) return;
@@ -114,8 +120,8 @@ export const session = new Session(docId, app.me.token, {
     render();
   },
   // Faces halved where a stroke needed it (big faces): the mesh grows, nothing looks different.
-  onRefine(j) { model.refine(j.records); app.faces = model.faces; edges.redraw(); },
-  onEdges(masks) { model.setEdges(masks); edges.redraw(); },
+  onRefine(j) { model.refine(j.records); app.faces = model.faces; toolHooks.edgesChanged(); },
+  onEdges(masks) { model.setEdges(masks); toolHooks.edgesChanged(); },
   onPresence(j) { presence.set(j); render(); },
   onLeave(j) { presence.remove(j.client); render(); },
   onRenamed(j) { setName(j.name); docs.remember(docId, j.name); },
@@ -143,7 +149,7 @@ $('up-axis').addEventListener('change', async () => {
 
 // ---- operations -----------------------------------------------------------------------------
 export function sendOp(op) {
-  if (op.color && (op.op === 'stroke' || op.op === 'fill' || op.op === 'dunk')) useColor(op.color);
+  if (op.color && (op.op === 'stroke' || op.op === 'fill' || op.op === 'dunk')) toolHooks.colorUsed(op.color);
   app.pending++;
   busyStart(op.op);
   return session.request({ type: 'op', op }).finally(() => { app.pending--; busyEnd(); });

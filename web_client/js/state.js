@@ -11,7 +11,7 @@ export const docId = params.get('doc') || fragment.get('doc') || 'sample';
 export const flat = params.get('flat') === '1';
 
 // A value kept per browser (localStorage), made the first time.
-export function stored(key, make) {
+function stored(key, make) {
   let v = null;
   try { v = localStorage.getItem(key); } catch (e) { /* private mode */ }
   if (!v) { v = make(); try { localStorage.setItem(key, v); } catch (e) { /* ignore */ } }

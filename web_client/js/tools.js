@@ -5,14 +5,14 @@ import { $, app, flat } from './state.js';
 import { EdgeTool } from './edges.js';
 import { camera, canvas, model, overlay, renderer, rig, scene, render, hitTest, topology } from './view.js';
 import { toast, reportError } from './ui.js';
-import { session, sendOp, undo, redo } from './session_view.js';
+import { session, sendOp, undo, redo, toolHooks } from './session_view.js';
 
-export const PAINT_TOOLS = new Set(['brush', 'laser', 'eraser']);   // tools that drag a brush
+const PAINT_TOOLS = new Set(['brush', 'laser', 'eraser']);   // tools that drag a brush
 
 // ---- colour ---------------------------------------------------------------------------------
 const colorInputs = [$('color'), $('color2')];
 export function color() { return $('color').value.toLowerCase(); }
-export function setColor(c) {
+function setColor(c) {
   c = c.toLowerCase();
   for (const i of colorInputs) i.value = c;
   if (document.activeElement !== $('hex')) $('hex').value = c;
@@ -48,12 +48,13 @@ function showRecent() {
     el.appendChild(b);
   }
 }
-export function useColor(c) {
+function useColor(c) {
   app.brush.recent = [c, ...app.brush.recent.filter((x) => x !== c)].slice(0, 8);
   try { localStorage.setItem(RECENT_KEY, JSON.stringify(app.brush.recent)); } catch (e) { /* private mode */ }
   showRecent();
 }
 showRecent();
+toolHooks.colorUsed = useColor;
 
 // ---- size, hardness, opacity ----------------------------------------------------------------
 export function size() { return Number($('size').value); }
@@ -164,3 +165,4 @@ $('shade').addEventListener('change', () => { model.material.uniforms.flatShade.
 
 // ---- boundary edges: the Edges tool (edges.js) -------------------------------------------------
 export const edges = new EdgeTool({ model, scene, camera, rig, hitTest, topology, sendOp, toast, reportError, render });
+toolHooks.edgesChanged = () => edges.redraw();

@@ -9,7 +9,7 @@ import { Overlay } from './overlay.js';
 import { Topology } from './walk.js';
 import { Presence } from './presence.js';
 
-export const stage = $('stage');
+const stage = $('stage');
 export const canvas = $('view');
 export const renderer = new THREE.WebGLRenderer({ canvas, antialias: params.get('aa') !== '0', alpha: true });
 renderer.setPixelRatio(Math.min(window.devicePixelRatio || 1, 2));
