@@ -230,7 +230,7 @@ export class Model {
     this.uvq = new THREE.BufferAttribute(keep ? keep.uvq : new Float32Array(9 * F).fill(0.5), 3);
     this.slot = new THREE.BufferAttribute(keep ? keep.slot : new Float32Array(12 * F), 4);
     this.layer = new THREE.BufferAttribute(keep ? keep.layer : new Float32Array(3 * F), 1);
-    for (const a of [this.uvq, this.slot, this.layer]) a.setUsage(THREE.DynamicDrawUsage);
+    for (const a of [this.uvq, this.slot, this.layer]) { a.setUsage(THREE.DynamicDrawUsage); a.onUpload(uploaded); }
     if (!keep) for (let i = 0; i < 3 * F; i++) this.uvq.array[3 * i + 2] = 1;
     g.setAttribute('uvq', this.uvq);
     g.setAttribute('slot', this.slot);
@@ -339,21 +339,20 @@ export class Model {
     for (const id of freed) if (!this.refs.has(id)) this.atlas.free(id);
     for (let i = 0; i < n; i++) { const p = this.atlas.get(patch[i]); if (p) p.fresh = false; }
     if (m.snapshot || relaid || n > this.faces / 4) {
-      for (const a of [this.uvq, this.slot, this.layer]) { a.clearUpdateRanges(); a.needsUpdate = true; }
+      for (const a of [this.uvq, this.slot, this.layer]) queueWhole(a);
     } else if (n > 0) {
       // Face indices ascend: one update range per run of nearby faces.
       let start = face[0], end = face[0];
       const flush = () => {
-        this.uvq.addUpdateRange(9 * start, 9 * (end - start + 1));
-        this.slot.addUpdateRange(12 * start, 12 * (end - start + 1));
-        this.layer.addUpdateRange(3 * start, 3 * (end - start + 1));
+        queueRange(this.uvq, 9 * start, 9 * (end - start + 1));
+        queueRange(this.slot, 12 * start, 12 * (end - start + 1));
+        queueRange(this.layer, 3 * start, 3 * (end - start + 1));
       };
       for (let i = 1; i < n; i++) {
         if (face[i] - end <= 64) end = face[i];
         else { flush(); start = end = face[i]; }
       }
       flush();
-      for (const a of [this.uvq, this.slot, this.layer]) a.needsUpdate = true;
     }
   }
 
@@ -376,9 +375,17 @@ export class Model {
     if (!this.mesh) return;
     const slot = this.slot.array, layer = this.layer.array;
     for (let f = 0; f < this.faces; f++) if (this.facePatch[f] !== 0xffffffff) this.writeSlot(f, this.facePatch[f], slot, layer);
-    for (const a of [this.slot, this.layer]) { a.clearUpdateRanges(); a.needsUpdate = true; }
+    for (const a of [this.slot, this.layer]) queueWhole(a);
   }
 }
+
+// A face attribute's upload to the GPU, queued for the next frame: whole, or only some ranges.
+// A whole upload still queued stays whole: three.js uploads only the ranges when an attribute has
+// any, so a second FACES message before the next frame would otherwise upload its own ranges and
+// leave the rest of a relayout's slots behind (scrambled triangles, black blocks).
+function queueWhole(a) { a.clearUpdateRanges(); a.wholeQueued = true; a.needsUpdate = true; }
+function queueRange(a, start, count) { if (!a.wholeQueued) a.addUpdateRange(start, count); a.needsUpdate = true; }
+function uploaded() { this.wholeQueued = false; }   // three.js calls it on the attribute
 
 // Area-weighted vertex normals, shared by points at the same position (seams, duplicated points).
 function smoothNormals(positions, index) {
