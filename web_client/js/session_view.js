@@ -9,7 +9,13 @@ import { decodeMesh } from './draco.js';
 import * as docs from './docs.js';
 import { atlas, model, presence, rig, scene, render, hitTest } from './view.js';
 import { toast, reportError, setLoading, setStatus, setName, updateStats, busyStart, busyEnd } from './ui.js';
-import { edges, useColor } from './tools.js';
+
+// What the tools (tools.js) hear from the session, set by tools.js when it loads: callbacks rather
+// than an import, because tools.js imports this module (sendOp, undo, redo, the session).
+export const toolHooks = {
+  colorUsed: (c) => {},    // an operation that paints with colour c is sent (the recent colours)
+  edgesChanged: () => {},  // faces refined or boundary edges changed: the Edges tool redraws
+};
 
 function loadProgress(stage) {
   if (app.ready) return;
@@ -49,7 +55,7 @@ export const session = new Session(docId, app.me.token, {
     l.snapshotFaces = null;
     presence.clear();
     fetch(`/api/documents/${encodeURIComponent(docId)}`).then((r) => r.ok ? r.json() : null).then((i) => {
-      if (i) { l.docInfo = i; l.patchesExpected = i.patches; loadProgress(); }
+      if (i) { l.patchesExpected = i.patches; loadProgress(); }
     }).catch(() => {});
     loadProgress();
   },
@@ -107,17 +113,15 @@ export const session = new Session(docId, app.me.token, {
     app.decodedAt = performance.now();
     if (f) model.applyFaces(f);
     app.seq = j.seq;
-    app.deltas++;
     app.frame.deltaUnshown = true;
-    if (j.base) app.base = j.base;
     if (j.eraser) app.eraser = j.eraser;
     if (j.client !== app.client) presence.flash(j.client);
     updateStats();
     render();
   },
   // Faces halved where a stroke needed it (big faces): the mesh grows, nothing looks different.
-  onRefine(j) { model.refine(j.records); app.faces = model.faces; edges.redraw(); },
-  onEdges(masks) { model.setEdges(masks); edges.redraw(); },
+  onRefine(j) { model.refine(j.records); app.faces = model.faces; toolHooks.edgesChanged(); },
+  onEdges(masks) { model.setEdges(masks); toolHooks.edgesChanged(); },
   onPresence(j) { presence.set(j); render(); },
   onLeave(j) { presence.remove(j.client); render(); },
   onRenamed(j) { setName(j.name); docs.remember(docId, j.name); },
@@ -145,10 +149,10 @@ $('up-axis').addEventListener('change', async () => {
 
 // ---- operations -----------------------------------------------------------------------------
 export function sendOp(op) {
-  if (op.color && (op.op === 'stroke' || op.op === 'fill' || op.op === 'dunk')) useColor(op.color);
+  if (op.color && (op.op === 'stroke' || op.op === 'fill' || op.op === 'dunk')) toolHooks.colorUsed(op.color);
   app.pending++;
   busyStart(op.op);
-  return session.request({ type: 'op', op }).then((ack) => { app.acks++; return ack; }).finally(() => { app.pending--; busyEnd(); });
+  return session.request({ type: 'op', op }).finally(() => { app.pending--; busyEnd(); });
 }
 export async function undo() {
   try { await sendOp({ op: 'undo' }); } catch (e) { reportError(e); }
