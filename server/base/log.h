@@ -1,4 +1,4 @@
-// The server's log (README "Errors"): one line per event on stderr, in one format,
+// The server's log (README "Errors" for the error shape): one line per event on stderr, in one format,
 //   2026-12-22T02:40:00.123Z info  doc=abc123 message
 // (UTC time to the millisecond, the level padded to five, the document when there is one). A
 // line is written with one call, so lines from different threads never interleave; a message

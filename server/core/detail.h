@@ -1,4 +1,4 @@
-// The density rule: what texel density a face must keep (README "How painting works", DESIGN.md
+// The density rule: what texel density a face must keep (docs/painting.md "The density rule", DESIGN.md
 // "Texel density").
 //
 // A face's *detail* is the finest detail that was actually put on it: a symmetric 2x2 metric K in

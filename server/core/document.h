@@ -168,7 +168,7 @@ struct DocumentOptions {
   double refine_ratio = 4.0;
   double refine_min_texels = 64.0 * 64.0;
   size_t refine_budget = 4096;
-  // Painting in place (README "How painting works"): a face whose patch already samples it at
+  // Painting in place (docs/painting.md "Painting in place"): a face whose patch already samples it at
   // least one texel per pixel in the stroke's view, and at most kInPlaceSurplus times the
   // texels its detail needs there, keeps its own texels (copied exactly into the stroke's new
   // patch, the brush drawn through the face's own mapping) instead of being re-projected.

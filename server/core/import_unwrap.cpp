@@ -58,7 +58,7 @@ void Document::unwrap_imported_texture() {
     b.src = &timg;
     b.x0 = int(std::floor(lo.x)) - 2, b.y0 = int(std::floor(lo.y)) - 2;
     b.x1 = int(std::ceil(hi.x)) + 2, b.y1 = int(std::ceil(hi.y)) + 2;
-    // A face spanning more than a patch may hold stays clamped (a limitation, in README).
+    // A face spanning more than a patch may hold stays clamped (a limitation: docs/painting.md "Known limits").
     if (b.x1 - b.x0 > options_.max_patch_size || b.y1 - b.y0 > options_.max_patch_size) continue;
     b.faces = {f};
     b.wrap_x = wrap[0], b.wrap_y = wrap[1];

@@ -29,7 +29,7 @@ struct Limits {
   uint64_t max_viewport_pixels = 3840u * 2160u;
   // 1920 x 1080: measured, the costliest stroke then takes ~30 ms (p99) on 2 llvmpipe cores
   // (bench_starve); at 4K it was ~45 ms. (A painter sharing the worker with a busy document
-  // also waits out that document's housekeeping: README "Measured".)
+  // also waits out that document's housekeeping: docs/measured.md.)
   uint64_t max_brush_pixels = 1920u * 1080u;
   uint64_t uploads_in_flight_bytes = 512u << 20;  // upload bodies being received, all together
   size_t max_connections = 1024;                  // open TCP connections, then 503
