@@ -1,16 +1,13 @@
-// Waits and latency (issue: one drag is one stroke, items 4 and 7): the page shell shows within a
-// second of navigation; an operation the server takes more than 300 ms to answer puts up a
-// "waiting" pill that goes away with the answer; and the latency budget from pointerup to the
-// server's result on screen, median and p95, on the sample and on armadillo-50k, printed (a
-// measurement, not an assertion: the goal is a median of 100 ms or less on the sample).
+// Waits (issue: one drag is one stroke, items 4 and 7): the page shell paints before the client's
+// code runs; an operation the server has not answered after 300 ms puts up a "waiting" pill that
+// goes away with the answer; and a short drag's result arrives and is drawn, one ack and one delta
+// per operation sent, one final piece per drag, on the sample and on armadillo-50k. Nothing here
+// is timed: the latency from pointerup to the result on screen is bench/bench_latency.mjs's.
 import { BASE, VIEWPORT, createDoc, openDoc, check, canvasBox, settle, waitReady } from './lib.mjs';
-
-const median = (a) => { const s = [...a].sort((x, y) => x - y); return s[Math.floor((s.length - 1) / 2)]; };
-const pct = (a, p) => { const s = [...a].sort((x, y) => x - y); return s[Math.min(s.length - 1, Math.ceil(p * s.length) - 1)]; };
 
 export const tests = [
   {
-    name: 'the page shell shows within a second; a slow answer puts up a waiting pill',
+    name: 'the page shell paints before the client\'s code runs; an unanswered stroke puts up a waiting pill',
     async run(browser) {
       // A context that has started once (the browser's own first start is not the page's).
       const warm = await browser.newContext();
@@ -20,13 +17,16 @@ export const tests = [
       await warm.close();
       const ctx = await browser.newContext({ viewport: VIEWPORT });
       const page = await ctx.newPage();
-      // Every server message reaches this page 2.5 s late once slowed down.
+      // Once held, the server's messages wait here until released: the stroke stays unanswered
+      // for as long as the test looks (a fixed delay would race a loaded machine's frames).
       await page.routeWebSocket(/\/ws/, (ws) => {
         const server = ws.connectToServer();
-        let slow = false;
+        let hold = false;
+        const held = [];
         ws.onMessage((m) => server.send(m));
-        server.onMessage((m) => { if (slow) setTimeout(() => ws.send(m), 2500); else ws.send(m); });
-        page.slowDown = () => { slow = true; };
+        server.onMessage((m) => { if (hold) held.push(m); else ws.send(m); });
+        page.holdAnswers = () => { hold = true; };
+        page.release = () => { hold = false; for (const m of held.splice(0)) ws.send(m); };
       });
       await page.goto(`${BASE}/?doc=sample`);
       const shell = await page.evaluate(() => new Promise((r) => {
@@ -43,7 +43,7 @@ export const tests = [
       check(frame > 0 && frame < start, `the client's code started (${start.toFixed(0)} ms) before the shell's first frame (${frame})`);
       check(visible, 'the header and the loading card are not shown');
       await waitReady(page);
-      page.slowDown();
+      page.holdAnswers();
       const box = await canvasBox(page);
       const y = Math.round(box.height * 0.6), x = Math.round(box.width * 0.5);
       check(await page.evaluate(([a, b]) => window.chameleon.hit(a, b), [x, y]), 'no model in the middle');
@@ -53,11 +53,13 @@ export const tests = [
       await page.mouse.move(box.x + x + 30, box.y + y, { steps: 6 });
       await page.mouse.up();
       // The pill comes up while the answer is held back (300 ms after the stroke went out).
-      await page.waitForFunction(() => !document.getElementById('busy').hidden, null, { timeout: 2000 }).catch(() => {});
+      await page.waitForFunction(() => !document.getElementById('busy').hidden, null, { timeout: 60000 }).catch(() => {});
       const pill = await page.evaluate(() => window.chameleon.pending > 0 && !document.getElementById('busy').hidden && document.getElementById('busy-text').textContent);
       check(pill, 'no waiting pill while the stroke is unanswered');
-      await page.waitForFunction((s) => window.chameleon.seq > s && window.chameleon.pending === 0, seq, { timeout: 20000 });
-      await page.waitForTimeout(50);
+      check(await page.evaluate((s) => window.chameleon.seq === s, seq), 'the stroke was answered while its answer was held back');
+      page.release();
+      // The pill goes in the same step as the last pending answer (ui.js busyEnd).
+      await page.waitForFunction((s) => window.chameleon.seq > s && window.chameleon.pending === 0, seq, { timeout: 60000 });
       const gone = await page.evaluate(() => document.getElementById('busy').hidden);
       console.log(`  an unanswered stroke: "${pill}"; gone with the answer: ${gone}`);
       check(gone, 'the waiting pill stays after the answer');
@@ -65,43 +67,59 @@ export const tests = [
     },
   },
   {
-    name: 'latency budget: pointerup to the result on screen (sample, armadillo-50k)',
+    name: 'a short drag: its result arrives and is drawn, one ack and one delta per operation (sample, armadillo-50k)',
     async run(browser) {
       const out = [];
       for (const [label, file] of [['sample', null], ['armadillo-50k', 'armadillo-50k.obj']]) {
         const id = file ? (await createDoc(file)).id : 'sample';
         const page = await openDoc(browser, id);
         const box = await canvasBox(page);
-        const ms = [];
-        let skipped = 0;
+        // Every message the page sends, by type (ops with their `end` flag).
+        await page.evaluate(() => {
+          const ws = window.chameleon.session.ws;
+          const orig = ws.send.bind(ws);
+          window.__sent = []; window.__other = [];
+          ws.send = (m) => {
+            const j = JSON.parse(m);
+            if (j.type === 'op') window.__sent.push(j.op.end ? 'op-end' : 'op');
+            else if (j.type !== 'presence') window.__other.push(j.type);
+            orig(m);
+          };
+        });
+        const count0 = await page.evaluate(() => ({ acks: window.chameleon.acks, deltas: window.chameleon.deltas }));
+        let drags = 0, ops = 0;
         let seed = 3;
         const rnd = () => { seed = (seed * 1103515245 + 12345) & 0x7fffffff; return seed / 0x7fffffff; };
-        for (let i = 0; i < 24 && ms.length < 15; i++) {
+        for (let i = 0; i < 24 && drags < 15; i++) {
           const x = box.width * (0.35 + 0.3 * rnd()), y = box.height * (0.35 + 0.3 * rnd());
-          if (!(await page.evaluate(([a, b]) => window.chameleon.hit(a, b) && window.chameleon.hit(a + 40, b), [x, y]))) continue;
-          const seq = await page.evaluate(() => window.chameleon.seq);
-          await page.evaluate(() => { window.__up = 0; document.getElementById('view').addEventListener('pointerup', () => { window.__up = performance.now(); }, { once: true }); });
+          if (!(await page.evaluate(([a, b]) => window.chameleon.hit(a, b) && window.chameleon.hit(a + 40, b) && window.chameleon.hit(a + 40, b + 10), [x, y]))) continue;
+          const seq = await page.evaluate(() => { window.__sent = []; return window.chameleon.seq; });
           await page.mouse.move(box.x + x, box.y + y);
           await page.mouse.down();
           await page.mouse.move(box.x + x + 40, box.y + y + 10, { steps: 5 });
           await page.mouse.up();
-          // The drag's last piece answered and drawn (a long drag's earlier pieces come back sooner).
-          // On a loaded machine the whole drag may be answered and drawn before the pointerup is
-          // handled, and then no later frame comes: such a sample has no pointerup-to-result
-          // time, and is skipped (not waited for).
-          const landed = await page.waitForFunction((s) => { const a = window.chameleon; return a.pending === 0 && a.seq > s && a.shownSeq === a.seq && a.shownAt > window.__up; }, seq, { timeout: 5000 })
-            .then(() => true, () => false);
-          if (!landed) { skipped++; await settle(page); continue; }
-          ms.push(await page.evaluate(() => window.chameleon.shownAt - window.__up));
-          if (process.env.LAT_DEBUG) console.log(await page.evaluate(() => { const a = window.chameleon; return [a.deltaAt - window.__up, a.decodedAt - window.__up, a.shownAt - window.__up].map((v) => v.toFixed(0)).join(' ') + ' ' + JSON.stringify(a.lastDelta); }));
+          // The drag's last piece answered and its result drawn (a loaded machine may send the
+          // drag in more than one piece: each is an operation of its own).
+          await page.waitForFunction((s) => { const a = window.chameleon; return a.pending === 0 && a.seq > s && a.shownSeq === a.seq; }, seq, { timeout: 60000 });
+          const sent = await page.evaluate(() => window.__sent);
+          check(sent.length >= 1 && sent.filter((t) => t === 'op-end').length === 1 && sent[sent.length - 1] === 'op-end',
+            `${label}: drag ${drags + 1} went as ${sent.join(', ') || 'nothing'} (one final piece, last, expected)`);
+          const seqNow = await page.evaluate(() => window.chameleon.seq);
+          check(seqNow === seq + sent.length, `${label}: drag ${drags + 1}: ${sent.length} operations took the document from seq ${seq} to ${seqNow}`);
+          drags++; ops += sent.length;
           await settle(page);
         }
-        check(ms.length >= 10, `${label}: only ${ms.length} strokes landed`);
-        const m = median(ms), p95 = pct(ms, 0.95);
-        out.push(`${label} median ${m.toFixed(0)} ms, p95 ${p95.toFixed(0)} ms (${ms.length} strokes${skipped ? `, ${skipped} drawn before their pointerup was handled` : ''})`);
+        check(drags >= 10, `${label}: only ${drags} short drags found on the model`);
+        const count = await page.evaluate(() => ({ acks: window.chameleon.acks, deltas: window.chameleon.deltas }));
+        const acks = count.acks - count0.acks, deltas = count.deltas - count0.deltas;
+        const other = await page.evaluate(() => window.__other);
+        check(acks === ops && deltas === ops, `${label}: ${ops} operations sent, ${acks} acks and ${deltas} deltas came back`);
+        check(other.length === 0, `${label}: the page sent ${other.join(', ')} besides its operations`);
+        check(page.errors.length === 0, `${label}: page errors: ` + page.errors.join(' | '));
+        out.push(`${label}: ${drags} drags as ${ops} operations, ${acks} acks, ${deltas} deltas`);
         await page.context().close();
       }
-      console.log('  latency budget, pointerup to result on screen: ' + out.join('; '));
+      console.log('  ' + out.join('; '));
     },
   },
 ];
