@@ -43,10 +43,13 @@ async function startServer(name, uri, blobs, logFile) {
   const log = fs.openSync(logFile, 'a');
   const child = spawn(BIN, ['serve', '--host', '127.0.0.1', '--port', String(port), '--data', uri, '--blobs', blobs,
     '--web', path.join(ROOT, 'web_client'), '--server-name', name, '--lease-ms', '200'], { stdio: ['ignore', log, log] });
-  for (let i = 0; i < 100; i++) {
-    try { if ((await fetch(`http://127.0.0.1:${port}/`)).ok) break; } catch (e) { /* not yet */ }
-    await new Promise((r) => setTimeout(r, 100));
+  // Up to a minute to come up (a loaded machine); not up by then is a failure, said as one.
+  let up = false;
+  for (let i = 0; i < 600 && !up; i++) {
+    try { up = (await fetch(`http://127.0.0.1:${port}/`)).ok; } catch (e) { /* not yet */ }
+    if (!up) await new Promise((r) => setTimeout(r, 100));
   }
+  check(up, `server ${name} did not come up on port ${port} (see ${logFile})`);
   return { port, url: `http://127.0.0.1:${port}`, stop: () => child.kill('SIGTERM') };
 }
 

@@ -70,8 +70,8 @@ export const tests = [
       const b = await openDoc(browser, doc.id);
       // Alice's connection drops; she keeps retrying.
       await a.evaluate(() => { window.chameleon.session.ws.close(); });
-      await a.waitForFunction(() => window.chameleon.status !== 'online', null, { timeout: 5000 });
-      await a.locator('#banner').waitFor({ state: 'visible', timeout: 5000 });  // the user is told
+      await a.waitForFunction(() => window.chameleon.status !== 'online', null, { timeout: 30000 });
+      await a.locator('#banner').waitFor({ state: 'visible', timeout: 30000 });  // the user is told
       await colour(b, '#e0a010');
       const pts = await lineOnModel(b);
       const seq = await paint(b, pts);

@@ -7,16 +7,23 @@ async function setInput(page, id, v) {
   await page.locator('#' + id).evaluate((el, v) => { el.value = String(v); el.dispatchEvent(new Event('input', { bubbles: true })); }, v);
 }
 
-// Draws pts with the mouse, pausing `pauseMs` at every inner point (the client sends a piece at
-// each pause), and waits until the server has applied at least `pieces` operations.
-async function pausedDrag(page, pts, pieces, pauseMs = 450) {
+// A pause of the held mouse: at least `ms`, and until the client has sent the piece drawn so far
+// (stroke.js, 250 ms without a move; on a loaded machine its timer may fire later than `ms`).
+async function pause(page, ms = 450) {
+  await page.waitForTimeout(ms);
+  await page.waitForFunction(() => { const s = window.chameleon.input.stroke; return s && s.sentAny && s.points.length === 1; }, null, { timeout: 60000 });
+}
+
+// Draws pts with the mouse, pausing at every inner point (the client sends a piece at each
+// pause), and waits until the server has applied at least `pieces` operations.
+async function pausedDrag(page, pts, pieces) {
   const box = await canvasBox(page);
   const seq0 = await page.evaluate(() => window.chameleon.seq);
   await page.mouse.move(box.x + pts[0][0], box.y + pts[0][1]);
   await page.mouse.down();
   for (let i = 1; i < pts.length; i++) {
     await page.mouse.move(box.x + pts[i][0], box.y + pts[i][1], { steps: 12 });
-    if (i < pts.length - 1) await page.waitForTimeout(pauseMs);
+    if (i < pts.length - 1) await pause(page);
   }
   await page.mouse.up();
   await page.waitForFunction(([s, n]) => window.chameleon.seq >= s + n, [seq0, pieces], { timeout: 20000 });
@@ -91,7 +98,7 @@ export const tests = [
       await page.mouse.down();
       for (let i = 1; i < 3; i++) {
         await page.mouse.move(box.x + pts[i][0], box.y + pts[i][1], { steps: 12 });
-        await page.waitForTimeout(450);   // a pause: the piece so far is sent
+        await pause(page);   // a pause: the piece so far is sent
       }
       await page.waitForFunction((s) => window.chameleon.seq >= s + 2, seq0, { timeout: 20000 });
       // Reload with the button still down: the server ends the gesture when the page goes.

@@ -81,10 +81,12 @@ export const tests = [
       await page.mouse.up({ button: 'right' });
       const c1 = await page.evaluate(() => window.chameleon.camera());
       check(Math.abs(c1.view[8] - c0.view[8]) > 0.1 || Math.abs(c1.view[0] - c0.view[0]) > 0.1, 'right-drag on the model rotates the view');
-      await page.mouse.wheel(0, -400);
-      await page.waitForTimeout(100);
-      const c2 = await page.evaluate(() => window.chameleon.camera());
       const dist = (c) => Math.hypot(c.view[12], c.view[13], c.view[14]);
+      await page.mouse.wheel(0, -400);
+      // The wheel event reaches the page on its own time (a loaded machine's frames): wait until
+      // the view moved, then check how.
+      await page.waitForFunction((v) => window.chameleon.camera().view.some((x, i) => x !== v[i]), c1.view, { timeout: 60000 }).catch(() => {});
+      const c2 = await page.evaluate(() => window.chameleon.camera());
       check(dist(c2) < dist(c1) * 0.9, `wheel up zooms in (${dist(c1).toFixed(3)} -> ${dist(c2).toFixed(3)})`);
       // The camera the stroke is sent with is the one on screen.
       const probe = page.evaluate(() => new Promise((resolve) => {
