@@ -10,6 +10,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
+#include <cstdlib>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
@@ -929,6 +930,21 @@ std::string textured_triangle_glb(const std::string& image) {
 
 json error_body(const HttpResult& r) { return json::parse(r.body, nullptr, false); }
 
+// This process's peak resident memory (VmHWM, KiB) since the last reset_peak_rss() (Linux:
+// writing 5 to clear_refs sets the peak to the current resident size).
+long peak_rss_kib() {
+  std::ifstream in("/proc/self/status");
+  for (std::string line; std::getline(in, line);)
+    if (line.rfind("VmHWM:", 0) == 0) return std::strtol(line.c_str() + 6, nullptr, 10);
+  return -1;
+}
+bool reset_peak_rss() {
+  std::ofstream out("/proc/self/clear_refs");
+  out << "5";
+  out.flush();
+  return bool(out) && peak_rss_kib() > 0;
+}
+
 }  // namespace
 
 TEST(HostileFiles, CoordinatesNearTheFloatRangeAreRefusedNotACrash) {
@@ -949,12 +965,17 @@ TEST(HostileFiles, CoordinatesNearTheFloatRangeAreRefusedNotACrash) {
 
 TEST(HostileFiles, ATextureBombIsRefusedFromItsHeaderBeforeAnyPixelIsDecoded) {
   // 16384 x 8192 announced, a few bytes of data: refused at the header (413, naming the limit),
-  // in milliseconds, whatever the pixels would have been.
+  // before any memory is taken for the pixels, whatever they would have been.
   const std::string glb = textured_triangle_glb(png_header_only(16384, 8192));
   ASSERT_LT(glb.size(), 2000u);
-  const auto t0 = Clock::now();
+  // Decoding it would take 512 MiB (16384 x 8192 RGBA): the server runs in this process, so a
+  // decode shows in its peak resident memory, whatever the machine's speed.
+  ASSERT_TRUE(reset_peak_rss()) << "/proc/self/clear_refs";
+  const long peak0 = peak_rss_kib();
   HttpResult r = http("POST", "/api/documents?name=bomb.glb", glb);
-  EXPECT_LT(Clock::now() - t0, 5s);
+  const long grew = peak_rss_kib() - peak0;
+  std::printf("[ memory ] the texture bomb's upload: peak RSS +%ld KiB\n", grew);
+  EXPECT_LT(grew, 64L * 1024) << "peak RSS grew by " << grew << " KiB: were pixels decoded?";
   EXPECT_EQ(r.status, 413) << r.body;
   EXPECT_NE(r.body.find("134217728 pixels; the limit is 16777216"), std::string::npos) << r.body;
   // Within the limit the same file loads (its truncated pixels make it untextured, not refused).
@@ -969,9 +990,13 @@ TEST(HostileFiles, AnAccessorWithoutDataCannotAskForGigabytes) {
       R"({"asset":{"version":"2.0"},"meshes":[{"primitives":[{"attributes":{"POSITION":0}}]}],)"
       R"("accessors":[{"componentType":5126,"count":1500000,"type":"VEC3"}],"nodes":[{"mesh":0}],)"
       R"("scenes":[{"nodes":[0]}],"scene":0})";
-  const auto t0 = Clock::now();
+  // Its 1.5 M positions alone would be 18 MB: refused before anything is allocated for them.
+  ASSERT_TRUE(reset_peak_rss()) << "/proc/self/clear_refs";
+  const long peak0 = peak_rss_kib();
   HttpResult r = http("POST", "/api/documents?name=zeros.gltf", gltf);
-  EXPECT_LT(Clock::now() - t0, 5s);
+  const long grew = peak_rss_kib() - peak0;
+  std::printf("[ memory ] the data-less accessor's upload: peak RSS +%ld KiB\n", grew);
+  EXPECT_LT(grew, 8L * 1024) << "peak RSS grew by " << grew << " KiB: were the positions allocated?";
   EXPECT_EQ(r.status, 413) << r.body;
   EXPECT_NE(r.body.find("without a buffer view"), std::string::npos) << r.body;
   // Past the vertex limit, the count alone refuses it.

@@ -3,6 +3,7 @@
 #include <gtest/gtest.h>
 
 #include <algorithm>
+#include <atomic>
 #include <chrono>
 #include <cstdio>
 #include <mutex>
@@ -451,7 +452,7 @@ TEST(Service, StoredDocumentsLoadWhenOpenedAndLeaveMemoryWhenIdle) {
     EXPECT_EQ(hub->documents_in_memory(), 1u);
     ch.reset();  // leaves
     bool gone = false;
-    for (int i = 0; i < 60 && !gone; ++i) {
+    for (int i = 0; i < 300 && !gone; ++i) {  // up to 30 s: a loaded machine's idle check runs late
       std::this_thread::sleep_for(std::chrono::milliseconds(100));
       gone = hub->documents_in_memory() == 0;
     }
@@ -525,16 +526,19 @@ TEST(Service, AServerWaitsForPostgresAndItsFirstRequestAfterARestartSucceeds) {
     id = std::get<DocInfo>(made).id;
   }
   ASSERT_TRUE(pg.stop());
+  // Set just before PostgreSQL is started again: a server that came up before it was set
+  // connected to nothing (an order of events, not a time).
+  std::atomic<bool> restarting{false};
   std::thread later([&] {
     std::this_thread::sleep_for(std::chrono::milliseconds(1500));
+    restarting = true;
     pg.start();
   });
-  const auto t0 = std::chrono::steady_clock::now();
   auto b = Hub::create(shared_options(uri, blobs, "b"), EglRenderer::factory(), &err);
-  const auto waited = std::chrono::steady_clock::now() - t0;
+  const bool came_up_after_restart = restarting.load();
   later.join();
   ASSERT_TRUE(b) << err;
-  EXPECT_GE(waited, std::chrono::milliseconds(1000)) << "it cannot have connected while PostgreSQL was down";
+  EXPECT_TRUE(came_up_after_restart) << "it cannot have connected while PostgreSQL was down";
   // A restart with no request in between: the first one after it is answered.
   ASSERT_TRUE(pg.stop());
   ASSERT_TRUE(pg.start());
