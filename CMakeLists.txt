@@ -184,7 +184,10 @@ if(CHAMELEON_TESTS)
   if(EXISTS ${CMAKE_SOURCE_DIR}/tests/e2e/run.sh AND CHAMELEON_HAVE_NET)
     add_test(NAME e2e_browser COMMAND bash ${CMAKE_SOURCE_DIR}/tests/e2e/run.sh
              WORKING_DIRECTORY ${CMAKE_SOURCE_DIR})
-    set_tests_properties(e2e_browser PROPERTIES TIMEOUT 2400
+    # The suite took 1407 s with two CPU-heavy processes and other builds on the 2 cores (load
+    # average 13; ~270 s idle); each test has its own limit against a hang (tests/e2e/run.mjs).
+    # 3000 s keeps a full scripts/test.sh on a loaded machine inside CI's 90 minutes.
+    set_tests_properties(e2e_browser PROPERTIES TIMEOUT 3000
       ENVIRONMENT "CHAMELEON_BIN=$<TARGET_FILE:chameleon>;CHAMELEON_MESH_DIR=${CHAMELEON_MESH_DIR}")
   endif()
   set(CHAMELEON_FUZZ_SECONDS 30 CACHE STRING "Seconds per fuzz harness in the test run (0: skip)")

@@ -1,8 +1,8 @@
-// Waits (issue: one drag is one stroke, items 4 and 7): the page shell paints before the client's
-// code runs; an operation the server has not answered after 300 ms puts up a "waiting" pill that
-// goes away with the answer; and a short drag's result arrives and is drawn, one ack and one delta
-// per operation sent, one final piece per drag, on the sample and on armadillo-50k. Nothing here
-// is timed: the latency from pointerup to the result on screen is bench/bench_latency.mjs's.
+// Waits: the page shell paints before the client's code runs; an operation the server has not
+// answered after 300 ms puts up a "waiting" pill that goes away with the answer; and a short
+// drag's result arrives and is drawn, every piece it is sent in answered once, one delta per ack,
+// on the sample and on armadillo-50k. Nothing here is timed: the latency from pointerup to the
+// result on screen is bench/bench_latency.mjs's.
 import { BASE, VIEWPORT, createDoc, openDoc, check, canvasBox, settle, waitReady } from './lib.mjs';
 
 export const tests = [
@@ -67,56 +67,69 @@ export const tests = [
     },
   },
   {
-    name: 'a short drag: its result arrives and is drawn, one ack and one delta per operation (sample, armadillo-50k)',
+    name: 'a short drag: its result arrives and is drawn, every piece answered once, one delta per ack (sample, armadillo-50k)',
     async run(browser) {
       const out = [];
       for (const [label, file] of [['sample', null], ['armadillo-50k', 'armadillo-50k.obj']]) {
         const id = file ? (await createDoc(file)).id : 'sample';
         const page = await openDoc(browser, id);
         const box = await canvasBox(page);
-        // Every message the page sends, by type (ops with their `end` flag).
+        // Every message the page sends, by type (ops with their `end` flag), and the operations
+        // the server refused (PROTOCOL.md §9.5: a later piece lying over another surface is
+        // `off_model`; a loaded machine sends a drag in more pieces, so there can be such).
         await page.evaluate(() => {
           const ws = window.chameleon.session.ws;
           const orig = ws.send.bind(ws);
-          window.__sent = []; window.__other = [];
+          window.__sent = []; window.__other = []; window.__refused = [];
           ws.send = (m) => {
             const j = JSON.parse(m);
             if (j.type === 'op') window.__sent.push(j.op.end ? 'op-end' : 'op');
             else if (j.type !== 'presence') window.__other.push(j.type);
             orig(m);
           };
+          ws.addEventListener('message', (e) => {
+            if (typeof e.data !== 'string') return;
+            const j = JSON.parse(e.data);
+            if (j.type === 'error') window.__refused.push(j.code);
+          });
         });
         const count0 = await page.evaluate(() => ({ acks: window.chameleon.acks, deltas: window.chameleon.deltas }));
-        let drags = 0, ops = 0;
+        let drags = 0, ops = 0, offModel = 0;
         let seed = 3;
         const rnd = () => { seed = (seed * 1103515245 + 12345) & 0x7fffffff; return seed / 0x7fffffff; };
         for (let i = 0; i < 24 && drags < 15; i++) {
           const x = box.width * (0.35 + 0.3 * rnd()), y = box.height * (0.35 + 0.3 * rnd());
           if (!(await page.evaluate(([a, b]) => window.chameleon.hit(a, b) && window.chameleon.hit(a + 40, b) && window.chameleon.hit(a + 40, b + 10), [x, y]))) continue;
-          const seq = await page.evaluate(() => { window.__sent = []; return window.chameleon.seq; });
+          const [seq, acks0] = await page.evaluate(() => { window.__sent = []; window.__refused = []; return [window.chameleon.seq, window.chameleon.acks]; });
           await page.mouse.move(box.x + x, box.y + y);
           await page.mouse.down();
           await page.mouse.move(box.x + x + 40, box.y + y + 10, { steps: 5 });
           await page.mouse.up();
-          // The drag's last piece answered and its result drawn (a loaded machine may send the
-          // drag in more than one piece: each is an operation of its own).
-          await page.waitForFunction((s) => { const a = window.chameleon; return a.pending === 0 && a.seq > s && a.shownSeq === a.seq; }, seq, { timeout: 60000 });
-          const sent = await page.evaluate(() => window.__sent);
-          check(sent.length >= 1 && sent.filter((t) => t === 'op-end').length === 1 && sent[sent.length - 1] === 'op-end',
-            `${label}: drag ${drags + 1} went as ${sent.join(', ') || 'nothing'} (one final piece, last, expected)`);
-          const seqNow = await page.evaluate(() => window.chameleon.seq);
-          check(seqNow === seq + sent.length, `${label}: drag ${drags + 1}: ${sent.length} operations took the document from seq ${seq} to ${seqNow}`);
-          drags++; ops += sent.length;
+          // The drag over (its pointerup handled), its pieces answered and the result drawn. A
+          // loaded machine may send the drag in more than one piece (stroke.js: on a pause of
+          // 250 ms), each an operation of its own; when a pause sent everything, the pointerup
+          // has nothing left to send.
+          await page.waitForFunction((s) => { const a = window.chameleon; return !a.input.stroke && !a.input.drag && a.pending === 0 && a.seq > s && a.shownSeq === a.seq; }, seq, { timeout: 60000 });
+          const [sent, refused, seqNow, acksNow] = await page.evaluate(() => [window.__sent, window.__refused, window.chameleon.seq, window.chameleon.acks]);
+          const what = `${label}: drag ${drags + 1} (${sent.join(', ') || 'nothing sent'}; refused: ${refused.join(', ') || 'none'})`;
+          const ends = sent.filter((t) => t === 'op-end').length;
+          check(sent.length >= 1 && (ends === 0 ? sent.length > 1 : ends === 1 && sent[sent.length - 1] === 'op-end'),
+            `${what}: one final piece, the last (or none after a pause that sent it all) expected`);
+          const acked = acksNow - acks0;
+          check(acked >= 1 && acked + refused.length === sent.length && refused.every((c) => c === 'off_model'),
+            `${what}: ${acked} acks; every piece is answered once, only a later piece over another surface refused`);
+          check(seqNow === seq + acked, `${what}: ${acked} acked operations took the document from seq ${seq} to ${seqNow}`);
+          drags++; ops += acked; offModel += refused.length;
           await settle(page);
         }
         check(drags >= 10, `${label}: only ${drags} short drags found on the model`);
         const count = await page.evaluate(() => ({ acks: window.chameleon.acks, deltas: window.chameleon.deltas }));
         const acks = count.acks - count0.acks, deltas = count.deltas - count0.deltas;
         const other = await page.evaluate(() => window.__other);
-        check(acks === ops && deltas === ops, `${label}: ${ops} operations sent, ${acks} acks and ${deltas} deltas came back`);
+        check(acks === ops && deltas === ops, `${label}: ${ops} operations acked one by one, ${acks} acks and ${deltas} deltas in all`);
         check(other.length === 0, `${label}: the page sent ${other.join(', ')} besides its operations`);
         check(page.errors.length === 0, `${label}: page errors: ` + page.errors.join(' | '));
-        out.push(`${label}: ${drags} drags as ${ops} operations, ${acks} acks, ${deltas} deltas`);
+        out.push(`${label}: ${drags} drags, ${ops} operations acked with ${deltas} deltas${offModel ? `, ${offModel} later pieces off the model` : ''}`);
         await page.context().close();
       }
       console.log('  ' + out.join('; '));

@@ -12,7 +12,11 @@ const files = fs.readdirSync(here).filter((f) => f.endsWith('.test.mjs')).sort()
 const browser = await launch();
 let passed = 0, failed = 0;
 const t0 = Date.now();
-const kTestSeconds = 180;
+// A limit per test against a hang, never a bound on normal work: with two CPU-heavy processes and
+// other builds on the 2 cores (load average 13), the slowest tests took 157 s (atlas: sixty
+// strokes) and 190 s (feedback: DamagedHelmet), against 23-28 s idle; 600 s is 3x that.
+// E2E_TEST_SECONDS overrides it (to measure a test on a slower machine).
+const kTestSeconds = Number(process.env.E2E_TEST_SECONDS) || 600;
 for (const f of files) {
   const mod = await import(pathToFileURL(path.join(here, f)).href);
   for (const t of mod.tests) {
@@ -22,8 +26,6 @@ for (const f of files) {
     try {
       await Promise.race([
         t.run(browser),
-        // Software WebGL on 2 cores that something else keeps busy: the slowest tests took
-        // 50-60 s there (against 15-25 s idle); 180 s is 3x that, never a bound on normal work.
         new Promise((_, rej) => setTimeout(() => rej(new Error(`timed out after ${kTestSeconds} s`)), kTestSeconds * 1000)),
       ]);
       passed++;
