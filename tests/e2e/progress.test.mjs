@@ -1,8 +1,8 @@
-// Waits (docs/usage.md "In the browser"): the page shell paints before the client's code runs; an operation the server has not
-// answered after 300 ms puts up a "waiting" pill that goes away with the answer; and a short
-// drag's result arrives and is drawn, every piece it is sent in answered once, one delta per ack,
-// on the sample and on armadillo-50k. Nothing here is timed: the latency from pointerup to the
-// result on screen is bench/bench_latency.mjs's.
+// Waits (docs/usage.md "In the browser"): the page shell paints before the client's code runs;
+// an operation the server has not answered after 300 ms puts up a "waiting" pill that goes away
+// with the answer; and a short drag's result arrives and is drawn, every piece it is sent in
+// answered once, one delta per ack, on the sample and on armadillo-50k. Nothing here is timed:
+// the latency from pointerup to the result on screen is bench/bench_latency.mjs's.
 import { BASE, VIEWPORT, createDoc, openDoc, check, canvasBox, settle, waitReady } from './lib.mjs';
 
 export const tests = [
