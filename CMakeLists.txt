@@ -190,6 +190,10 @@ if(CHAMELEON_TESTS)
     set_tests_properties(e2e_browser PROPERTIES TIMEOUT 3000
       ENVIRONMENT "CHAMELEON_BIN=$<TARGET_FILE:chameleon>;CHAMELEON_MESH_DIR=${CHAMELEON_MESH_DIR}")
   endif()
+  # The source's size bounds (docs/layout.md): no function in server/ or protocol/ over 200
+  # lines, no file over 1300.
+  add_test(NAME source_size COMMAND python3 ${CMAKE_SOURCE_DIR}/scripts/check_size.py
+           WORKING_DIRECTORY ${CMAKE_SOURCE_DIR})
   set(CHAMELEON_FUZZ_SECONDS 30 CACHE STRING "Seconds per fuzz harness in the test run (0: skip)")
   if(EXISTS ${CMAKE_SOURCE_DIR}/tests/fuzz/run.sh AND CHAMELEON_FUZZ_SECONDS GREATER 0)
     add_test(NAME fuzz_sanitized COMMAND bash ${CMAKE_SOURCE_DIR}/tests/fuzz/run.sh ${CHAMELEON_FUZZ_SECONDS}

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Size bounds of the source (docs/HOUSE.md "Size"): no function in server/ or protocol/ over
+"""Size bounds of the source (docs/layout.md): no function in server/ or protocol/ over
 200 lines, no source file over 1300. Functions are found by their braces: a body is a '{' at
 namespace depth that follows a ')' (optionally 'const', 'noexcept', '-> T', an initialiser list),
 counted to its matching '}'; lambdas and nested blocks count toward the function holding them.

@@ -10,7 +10,7 @@ APT_PACKAGES=(
   libegl-dev libgl-dev libgles-dev libopengl-dev libgl1-mesa-dri libegl-mesa0
   libpng-dev libstb-dev libsqlite3-dev libgtest-dev libpq-dev libcurl4-openssl-dev
   postgresql nginx-light
-  chromium assimp-utils clang libclang-rt-14-dev
+  chromium assimp-utils clang libclang-rt-14-dev python3
 )
 missing=()
 for p in "${APT_PACKAGES[@]}"; do
