@@ -16,6 +16,7 @@
 #include "egl_renderer.h"
 #include "mesh_io.h"
 #include "ops_json.h"
+#include "file.h"
 #include "png_codec.h"
 #if defined(CHAMELEON_HAVE_EXPORT) && __has_include("export.h")
 #include "export.h"

@@ -7,7 +7,7 @@
 #include <string_view>
 #include <variant>
 
-#include "file.h"  // read_file and write_file, which callers of this header used to find here
+#include "file.h"  // PNG files are read and written whole (read_file, write_file)
 #include "image.h"
 
 namespace chameleon {

@@ -5,10 +5,9 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <glm/glm.hpp>
 #include <span>
 #include <vector>
-
-#include <glm/glm.hpp>
 
 #include "document.h"
 #include "paint.h"
@@ -72,7 +71,6 @@ inline void append_corners(std::vector<float>& out, const Mesh& m, uint32_t f, c
   }
 }
 
-
 // Faces that cross the near or far plane: the part inside the view volume, on the screen.
 // The face clipped to the depth range (z between -w and w, w > 0) in clip space, projected.
 inline std::vector<glm::vec2> clipped_polygon(const Mesh& m, uint32_t f, const glm::mat4& vp, int width, int height) {
@@ -88,16 +86,17 @@ inline std::vector<glm::vec2> clipped_polygon(const Mesh& m, uint32_t f, const g
     }
     poly.swap(out);
   };
-  clip([](const glm::vec4& c) { return c.z + c.w; });          // near
-  clip([](const glm::vec4& c) { return c.w - c.z; });          // far
-  clip([](const glm::vec4& c) { return c.w - 1e-6f; });        // in front of the eye
+  clip([](const glm::vec4& c) { return c.z + c.w; });    // near
+  clip([](const glm::vec4& c) { return c.w - c.z; });    // far
+  clip([](const glm::vec4& c) { return c.w - 1e-6f; });  // in front of the eye
   std::vector<glm::vec2> s;
   for (const glm::vec4& c : poly)
     s.push_back({(c.x / c.w + 1.0f) * 0.5f * float(width), (1.0f - c.y / c.w) * 0.5f * float(height)});
   return s;
 }
 
-inline bool clipped_box(const Mesh& m, uint32_t f, const glm::mat4& vp, int width, int height, glm::vec2& lo, glm::vec2& hi) {
+inline bool clipped_box(const Mesh& m, uint32_t f, const glm::mat4& vp, int width, int height, glm::vec2& lo,
+                        glm::vec2& hi) {
   const std::vector<glm::vec2> s = clipped_polygon(m, f, vp, width, height);
   if (s.size() < 3) return false;
   lo = glm::vec2(1e30f), hi = glm::vec2(-1e30f);

@@ -7,9 +7,9 @@
 #include <unordered_map>
 #include <unordered_set>
 
+#include "camera.h"
 #include "document.h"
 #include "face_geometry.h"
-#include "camera.h"
 #include "raycast.h"
 
 namespace chameleon {

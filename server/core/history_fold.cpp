@@ -5,8 +5,8 @@
 
 namespace chameleon {
 
-std::vector<std::vector<FaceChange>> fold_history(const std::vector<Delta>& history,
-                                                  const std::vector<uint64_t>& held, size_t face_count) {
+std::vector<std::vector<FaceChange>> fold_history(const std::vector<Delta>& history, const std::vector<uint64_t>& held,
+                                                  size_t face_count) {
   auto is_held = [&](uint64_t seq) { return std::binary_search(held.begin(), held.end(), seq); };
   std::vector<std::vector<FaceChange>> kept(history.size());
   std::vector<uint64_t> next(face_count, 0);  // per face: the seq of the next operation that sets it

@@ -18,7 +18,7 @@ namespace chameleon {
 // For each operation of `history` (in seq order), the face changes it keeps, in its order; an
 // operation in `held` (sorted seqs) keeps all of them and gets an empty list here (nothing of it
 // folds). `face_count`: the document's face count (a change of a face past it is dropped).
-std::vector<std::vector<FaceChange>> fold_history(const std::vector<Delta>& history,
-                                                  const std::vector<uint64_t>& held, size_t face_count);
+std::vector<std::vector<FaceChange>> fold_history(const std::vector<Delta>& history, const std::vector<uint64_t>& held,
+                                                  size_t face_count);
 
 }  // namespace chameleon

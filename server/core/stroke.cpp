@@ -66,7 +66,8 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
   for (size_t pi = 0; pi < plans.size(); ++pi) {
     PatchPtr patch = add_patch(std::move(images.images[pi]));
     d.new_patches.push_back(patch);
-    for (uint32_t i : plans[pi].members) set_entry(d, painted[i].face, stroke_steps::projected_entry(patch->id, plans[pi].frame, painted[i]));
+    for (uint32_t i : plans[pi].members)
+      set_entry(d, painted[i].face, stroke_steps::projected_entry(patch->id, plans[pi].frame, painted[i]));
   }
   for (const stroke_steps::KeptBox& box : kept)
     for (const auto& [f, e] : box.entries) set_entry(d, f, e);
@@ -86,8 +87,8 @@ Document::Gesture* Document::gesture_of(const StrokeOp& op, UserId user) {
 // 1b. Refinement (stroke/refine.cpp): the faces to halve, halved, and the search run again on the
 // halves, until every face painted is about the stroke's size or the budget is spent. The new
 // patch then covers what the stroke paints, not the whole face.
-void Document::refine_for_stroke(const stroke_steps::Setup& s, const stroke_steps::Continuation& cont, stroke_steps::Found& found,
-                                 Delta& d) {
+void Document::refine_for_stroke(const stroke_steps::Setup& s, const stroke_steps::Continuation& cont,
+                                 stroke_steps::Found& found, Delta& d) {
   size_t budget = options_.refine_budget;
   const double footprint = stroke_steps::brush_footprint(s);
   for (int round = 0; round < 40; ++round) {
@@ -104,7 +105,8 @@ void Document::refine_for_stroke(const stroke_steps::Setup& s, const stroke_step
 // Faces wholly under the opaque core are the brush colour everywhere: they share one 1x1 patch, as
 // a fill's faces do, and hold no texels of the stroke's boxes. The eraser of an imported texture
 // gives them exactly what they showed when imported.
-void Document::set_solid_entries(Delta& d, const stroke_steps::Setup& s, const std::vector<stroke_steps::PaintedFace>& painted) {
+void Document::set_solid_entries(Delta& d, const stroke_steps::Setup& s,
+                                 const std::vector<stroke_steps::PaintedFace>& painted) {
   PatchPtr solid;
   for (const stroke_steps::PaintedFace& p : painted) {
     if (!p.solid) continue;
@@ -141,7 +143,8 @@ void Document::record_gesture_piece(const StrokeOp& op, Gesture* gesture, bool s
   // itself further back than that composites twice there).
   size_t points = 0;
   for (const PriorPiece& pp : g.pieces) points += pp.points.size();
-  while (g.pieces.size() > 1 && points > 8192) points -= g.pieces.front().points.size(), g.pieces.erase(g.pieces.begin());
+  while (g.pieces.size() > 1 && points > 8192)
+    points -= g.pieces.front().points.size(), g.pieces.erase(g.pieces.begin());
   d.gesture = g.first_seq;
   if (op.gesture_end) gestures_.erase(op.gesture);
 }

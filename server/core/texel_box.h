@@ -2,10 +2,9 @@
 // together, and packing boxes into one new image (shelf-packed). Repacking, painting in place
 // and fill copy texels with them, texel for texel at integer offsets (no resampling).
 #pragma once
+#include <glm/glm.hpp>
 #include <unordered_map>
 #include <vector>
-
-#include <glm/glm.hpp>
 
 #include "image.h"
 #include "mesh.h"

@@ -24,6 +24,7 @@
 #include <boost/beast/websocket.hpp>
 
 #include "log.h"
+#include "file.h"
 #include "png_codec.h"
 #include "session.h"
 #include "session_out.h"

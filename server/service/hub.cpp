@@ -14,6 +14,7 @@
 #include "host.h"
 #include "log.h"
 #include "mesh_io.h"
+#include "file.h"
 #include "png_codec.h"
 #include "persistence.h"
 #include "session_out.h"

@@ -18,7 +18,8 @@ std::vector<PriorPiece> nearby_pieces(const std::vector<PriorPiece>& pieces, con
   std::vector<PriorPiece> prior;
   for (const PriorPiece& pp : pieces) {  // (pieces of another hardness composite as theirs)
     glm::vec2 lo(1e30f), hi(-1e30f);
-    for (const glm::vec2& q : pp.points) lo = glm::min(lo, q - pp.radius - 1.0f), hi = glm::max(hi, q + pp.radius + 1.0f);
+    for (const glm::vec2& q : pp.points)
+      lo = glm::min(lo, q - pp.radius - 1.0f), hi = glm::max(hi, q + pp.radius + 1.0f);
     if (lo.x <= line_hi.x && hi.x >= line_lo.x && lo.y <= line_hi.y && hi.y >= line_lo.y) prior.push_back(pp);
   }
   return prior;

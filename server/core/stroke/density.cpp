@@ -1,9 +1,8 @@
-// Step 2b, density (detail.h; DESIGN.md "Texel density"; docs/painting.md "The density rule"): each face's detail requirement is raised by
-// what this stroke paints on it (one texel per pixel; nothing for a face wholly under the opaque
-// core, which is one colour afterwards, and nothing at opacity 0), and a new patch samples each
-// face at least as densely as that requirement asks, along the patch frame's axes. The
-// requirement, not the density a patch happened to get, is what later patches must keep, so
-// nothing compounds.
+// Step 2b, density (detail.h; DESIGN.md "Texel density"; docs/painting.md "The density rule"): each face's detail
+// requirement is raised by what this stroke paints on it (one texel per pixel; nothing for a face wholly under the
+// opaque core, which is one colour afterwards, and nothing at opacity 0), and a new patch samples each face at least as
+// densely as that requirement asks, along the patch frame's axes. The requirement, not the density a patch happened to
+// get, is what later patches must keep, so nothing compounds.
 #include <algorithm>
 #include <cmath>
 #include <unordered_map>

@@ -1,18 +1,18 @@
-// Painting in place (DocumentOptions::paint_in_place; docs/painting.md "Painting in place"): steps 2b'
-// and 3 for the faces whose patch already samples them densely enough in this view and not
+// Painting in place (DocumentOptions::paint_in_place; docs/painting.md "Painting in place"):
+// steps 2b' and 3 for the faces whose patch already samples them densely enough in this view and not
 // wastefully: their own texels are copied, exactly, into new patches and the brush is drawn on
 // them through each face's own mapping, so nothing is resampled and detail painted closer
 // survives any number of later strokes over it.
 #include <algorithm>
 #include <cmath>
+#include <map>
 #include <unordered_map>
 #include <unordered_set>
 #include <vector>
 
 #include "../face_geometry.h"
-#include "steps.h"
-#include <map>
 #include "../texel_box.h"
+#include "steps.h"
 
 namespace chameleon::stroke_steps {
 
@@ -67,14 +67,14 @@ bool texel_stretch(const glm::dmat3& H, const ScreenTri& st, Stretch& out) {
 }
 
 // Painting in place (DocumentOptions::paint_in_place): a face whose patch already samples
-//  it densely enough in this view (at least one texel per pixel in every direction, so
-//  the brush keeps its detail) and not wastefully (at most kInPlaceSurplus times the
-//  texels its detail needs) keeps its own texels: they are copied, exactly, into the
-//  stroke's new patch and the brush is drawn on them through the face's own mapping (step
-//  3). Nothing is resampled, so detail painted closer survives any number of later strokes
-//  over it; copying costs a fraction of rendering and resampling. The other faces are
-//  re-projected. The eraser of an imported texture re-renders its base, so it is always
-//  re-projected.
+// it densely enough in this view (at least one texel per pixel in every direction, so
+// the brush keeps its detail) and not wastefully (at most kInPlaceSurplus times the
+// texels its detail needs) keeps its own texels: they are copied, exactly, into the
+// stroke's new patch and the brush is drawn on them through the face's own mapping (step
+// 3). Nothing is resampled, so detail painted closer survives any number of later strokes
+// over it; copying costs a fraction of rendering and resampling. The other faces are
+// re-projected. The eraser of an imported texture re-renders its base, so it is always
+// re-projected.
 bool keeps_own_texels(const Document& doc, const PaintedFace& p) {
   const int max_size = doc.options().max_patch_size;
   const std::vector<FaceEntry>& entries = doc.entries();

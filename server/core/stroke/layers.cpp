@@ -65,8 +65,10 @@ void assign_layers(std::vector<PaintedFace>& painted, const Camera& cam, std::ve
     std::vector<uint32_t> next;
     bool progress = false;
     for (uint32_t i : remaining) {
-      if (loses[i]) next.push_back(i);
-      else painted[i].layer = layer, progress = true;
+      if (loses[i])
+        next.push_back(i);
+      else
+        painted[i].layer = layer, progress = true;
     }
     if (!progress) {  // faces that interpenetrate: give one its own layer and go on
       painted[next.front()].layer = layer;

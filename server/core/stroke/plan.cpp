@@ -1,19 +1,18 @@
-// Step 2b, the patch plan (DESIGN.md "The patch camera"; docs/painting.md "Patches and re-projection"): which painted faces share a new patch, in which
-// frame, at what size. Each patch is a box in a frame of its own, rotated on the screen to
-// whichever of a few angles needs the fewest texels, sampled along the frame's axes at the least
-// density that keeps every member's detail (never below one texel per pixel, at most
-// kMaxDensity). Faces of one layer are grouped by density level (half powers of two), groups
-// merge where that costs less, and each group is split into the boxes that cost least in all (a
-// patch costs its texels plus a fixed price for being one more patch).
+// Step 2b, the patch plan (DESIGN.md "The patch camera"; docs/painting.md "Patches and re-projection"): which painted
+// faces share a new patch, in which frame, at what size. Each patch is a box in a frame of its own, rotated on the
+// screen to whichever of a few angles needs the fewest texels, sampled along the frame's axes at the least density that
+// keeps every member's detail (never below one texel per pixel, at most kMaxDensity). Faces of one layer are grouped by
+// density level (half powers of two), groups merge where that costs less, and each group is split into the boxes that
+// cost least in all (a patch costs its texels plus a fixed price for being one more patch).
 #include <algorithm>
 #include <cmath>
+#include <map>
 #include <unordered_map>
 #include <unordered_set>
 #include <vector>
 
 #include "../face_geometry.h"
 #include "steps.h"
-#include <map>
 
 namespace chameleon::stroke_steps {
 
@@ -209,7 +208,8 @@ std::vector<PatchPlan> plan_patches(const std::vector<PaintedFace>& painted, int
       Framed f = frame_at(leaf, g.angle);
       const Framed b = best_frame(leaf);
       auto fits = [&](const Framed& x) {
-        return (x.frame.x1 - x.frame.x0) * x.s.x <= float(max_size) && (x.frame.y1 - x.frame.y0) * x.s.y <= float(max_size);
+        return (x.frame.x1 - x.frame.x0) * x.s.x <= float(max_size) &&
+               (x.frame.y1 - x.frame.y0) * x.s.y <= float(max_size);
       };
       if (cost(b) < cost(f) && fits(b)) f = b;
       PatchFrame fr = f.frame;

@@ -18,10 +18,10 @@ namespace chameleon::stroke_steps {
 double brush_footprint(const Setup& s) {
   const StrokeOp& op = *s.op;
   const float reach = s.reach;
-    // The brush's footprint on the screen, px²: the capsule swept along the line.
-    double footprint = 3.14159265 * double(reach) * double(reach);
-    for (size_t i = 1; i < op.points.size(); ++i)
-      footprint += 2.0 * double(reach) * double(glm::length(op.points[i] - op.points[i - 1]));
+  // The brush's footprint on the screen, px²: the capsule swept along the line.
+  double footprint = 3.14159265 * double(reach) * double(reach);
+  for (size_t i = 1; i < op.points.size(); ++i)
+    footprint += 2.0 * double(reach) * double(glm::length(op.points[i] - op.points[i - 1]));
   return footprint;
 }
 
@@ -41,8 +41,8 @@ std::vector<uint32_t> faces_to_refine(const Document& doc, const Setup& s, const
     // Texels a patch of the face needs at its detail in this view (one per pixel at least).
     glm::vec2 dens(1.0f);
     // The eraser's patch keeps the imported texture's detail too (below).
-    const Detail kept = erase_imported ? intersect(entries[p.face].detail, imported[p.face].detail)
-                                       : entries[p.face].detail;
+    const Detail kept =
+        erase_imported ? intersect(entries[p.face].detail, imported[p.face].detail) : entries[p.face].detail;
     if (!kept.empty()) {
       const glm::vec2 sd = screen_density(kept, screen_edges(p.st));
       if (sd.x > 0.0f) dens = glm::clamp(sd, glm::vec2(1.0f), glm::vec2(kMaxDensity));
@@ -50,7 +50,8 @@ std::vector<uint32_t> faces_to_refine(const Document& doc, const Setup& s, const
     const double per_px = double(dens.x) * double(dens.y);
     const double texels = px * per_px;
     if (texels <= options.refine_min_texels) continue;
-    glm::vec2 lo = glm::min(glm::min(p.st.s[0], p.st.s[1]), p.st.s[2]), hi = glm::max(glm::max(p.st.s[0], p.st.s[1]), p.st.s[2]);
+    glm::vec2 lo = glm::min(glm::min(p.st.s[0], p.st.s[1]), p.st.s[2]),
+              hi = glm::max(glm::max(p.st.s[0], p.st.s[1]), p.st.s[2]);
     lo = glm::max(lo, line_lo), hi = glm::min(hi, line_hi);
     // What the stroke can paint of it: its part of the stroke's box, and no more than the
     // brush's whole footprint (a capsule along the line).

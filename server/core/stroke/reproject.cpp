@@ -38,8 +38,7 @@ bool uv_seam(const Document& doc, uint32_t f, int k, uint32_t n) {
     for (int j = 0; j < 3; ++j)
       if (wn[j] == wf[c]) m = j;
     if (m < 0) return true;
-    if (glm::any(glm::greaterThan(glm::abs(a.uv[size_t(c)] - b.uv[size_t(m)]), glm::vec2(1e-5f))))
-      return true;
+    if (glm::any(glm::greaterThan(glm::abs(a.uv[size_t(c)] - b.uv[size_t(m)]), glm::vec2(1e-5f)))) return true;
   }
   return false;
 }

@@ -6,13 +6,13 @@
 // listed for refinement.
 #include <algorithm>
 #include <cmath>
+#include <deque>
 #include <unordered_map>
 #include <unordered_set>
 #include <vector>
 
 #include "../face_geometry.h"
 #include "steps.h"
-#include <deque>
 
 namespace chameleon::stroke_steps {
 
@@ -85,8 +85,10 @@ Found find_faces(const Document& doc, FaceMarks& marks, const Setup& s, const Co
                      : (!options.refine || clip_facing(mesh, seeds[0], vp));
   } else if (!op.laser) {
     ScreenTri st;
-    if (project_face(mesh, seeds[0], vp, cam.width, cam.height, st)) seed_front = st.front();
-    else if (options.refine) seed_front = clip_facing(mesh, seeds[0], vp);
+    if (project_face(mesh, seeds[0], vp, cam.width, cam.height, st))
+      seed_front = st.front();
+    else if (options.refine)
+      seed_front = clip_facing(mesh, seeds[0], vp);
   }
   auto walk = [&](const std::vector<uint32_t>& from, bool front) {
     const uint32_t cur = marks.next();
@@ -101,8 +103,8 @@ Found find_faces(const Document& doc, FaceMarks& marks, const Setup& s, const Co
         // Reaching behind the eye (or past the far plane): its part inside the view may be
         // under the brush; refinement splits it there.
         glm::vec2 lo, hi;
-        if (options.refine && clipped_box(mesh, f, vp, cam.width, cam.height, lo, hi) &&
-            lo.x <= line_hi.x && hi.x >= line_lo.x && lo.y <= line_hi.y && hi.y >= line_lo.y &&
+        if (options.refine && clipped_box(mesh, f, vp, cam.width, cam.height, lo, hi) && lo.x <= line_hi.x &&
+            hi.x >= line_lo.x && lo.y <= line_hi.y && hi.y >= line_lo.y &&
             (op.laser || clip_facing(mesh, f, vp) == front))
           clipped.push_back(f);
         continue;

@@ -3,13 +3,13 @@
 // as painted (pen pressure), the eraser's base and the opaque core.
 #include <algorithm>
 #include <cmath>
+#include <string>
 #include <unordered_map>
 #include <unordered_set>
 #include <vector>
 
 #include "../face_geometry.h"
 #include "steps.h"
-#include <string>
 
 namespace chameleon::stroke_steps {
 
@@ -17,8 +17,7 @@ std::optional<OpError> check(const StrokeOp& op) {
   if (std::string why = camera_problem(op.camera); !why.empty()) return OpError{"bad_camera", why};
   if (op.points.empty() || op.points.size() > kMaxStrokePoints)
     return OpError{"bad_value", "a stroke needs 1.." + std::to_string(kMaxStrokePoints) + " points"};
-  if (!(op.radius > 0.0f) || op.radius > kMaxRadius)
-    return OpError{"bad_value", "radius must be > 0 and <= 4096"};
+  if (!(op.radius > 0.0f) || op.radius > kMaxRadius) return OpError{"bad_value", "radius must be > 0 and <= 4096"};
   if (!(op.opacity >= 0.0f && op.opacity <= 1.0f)) return OpError{"bad_value", "opacity must be in 0..1"};
   for (const glm::vec2& p : op.points)
     if (!std::isfinite(p.x) || !std::isfinite(p.y)) return OpError{"bad_value", "stroke points must be finite"};
@@ -45,7 +44,8 @@ Setup make_setup(const StrokeOp& op, const Document& doc) {
   s.line = std::span<const glm::vec2>(op.points);
   s.reach = op.radius + 1.0f;
   s.line_lo = glm::vec2(1e30f), s.line_hi = glm::vec2(-1e30f);
-  for (const glm::vec2& p : op.points) s.line_lo = glm::min(s.line_lo, p - s.reach), s.line_hi = glm::max(s.line_hi, p + s.reach);
+  for (const glm::vec2& p : op.points)
+    s.line_lo = glm::min(s.line_lo, p - s.reach), s.line_hi = glm::max(s.line_hi, p + s.reach);
   s.paint_colour = s.erase_flat ? doc.base_color() : op.color;
   s.core = op.pressure.empty() ? std::min(op.radius - 1.0f, op.hardness * op.radius) : 0.0f;
   return s;

@@ -15,12 +15,11 @@
 //   new_entries              4. each face's entry on its new patch (entries.cpp)
 #pragma once
 #include <cstdint>
+#include <glm/glm.hpp>
 #include <optional>
 #include <span>
 #include <utility>
 #include <vector>
-
-#include <glm/glm.hpp>
 
 #include "camera.h"
 #include "detail.h"
@@ -34,15 +33,15 @@ namespace chameleon::stroke_steps {
 struct Setup {
   const StrokeOp* op = nullptr;
   Camera cam;
-  glm::mat4 vp{1.0f};                 // cam.proj * cam.view
-  std::span<const glm::vec2> line;    // the centre line (op->points)
-  float reach = 0;                    // the brush's anti-aliased rim reaches one pixel out
+  glm::mat4 vp{1.0f};                      // cam.proj * cam.view
+  std::span<const glm::vec2> line;         // the centre line (op->points)
+  float reach = 0;                         // the brush's anti-aliased rim reaches one pixel out
   glm::vec2 line_lo{0.0f}, line_hi{0.0f};  // the line's box, grown by reach
   // The eraser's base (StrokeOp::erase): one colour after a dunk, else the imported look face
   // by face.
   bool erase_flat = false, erase_imported = false;
-  BrushPiece brush;         // as painted (pen pressure scales radius and / or opacity per point)
-  Rgba8 paint_colour{};     // op->color, or the eraser's one colour
+  BrushPiece brush;      // as painted (pen pressure scales radius and / or opacity per point)
+  Rgba8 paint_colour{};  // op->color, or the eraser's one colour
   // The opaque core: full coverage, inside the hardness falloff and the anti-aliased edge (0
   // with pen pressure: then the radius and opacity vary and no face is taken as solid).
   float core = 0;
