@@ -24,20 +24,6 @@
 
 namespace chameleon {
 
-namespace {
-constexpr const char* kOpNames[] = {"stroke", "fill", "dunk", "undo", "redo", "boundary"};
-static_assert(std::size(kOpNames) == std::variant_size_v<Operation>);
-}  // namespace
-
-const char* op_name(OpKind kind) { return kOpNames[size_t(kind)]; }
-
-std::optional<OpKind> op_kind_named(std::string_view name) {
-  for (size_t i = 0; i < std::size(kOpNames); ++i)
-    if (name == kOpNames[i]) return OpKind(i);
-  return std::nullopt;
-}
-
-
 Document::Document(Mesh mesh, DocumentOptions options, Renderer& renderer)
     : Document(std::move(mesh), options, renderer, NoGl{}) {
   prepare_renderer();

@@ -40,13 +40,17 @@ else()
   include_directories(${DRACO_INCLUDE_DIRS})
 endif()
 
-add_library(fuzz_protocol_lib STATIC ${ROOT}/protocol/ops_json.cpp ${ROOT}/protocol/session.cpp)
-target_include_directories(fuzz_protocol_lib PUBLIC ${ROOT}/protocol ${ROOT}/server/core)
-target_link_libraries(fuzz_protocol_lib PUBLIC glm::glm nlohmann_json::nlohmann_json)
+add_library(fuzz_protocol_lib STATIC ${ROOT}/protocol/ops_json.cpp ${ROOT}/protocol/session.cpp
+            ${ROOT}/protocol/session_out.cpp ${ROOT}/protocol/wire.cpp ${ROOT}/server/core/ops.cpp
+            ${ROOT}/server/codec/png_codec.cpp ${ROOT}/server/codec/draco_codec.cpp ${ROOT}/server/base/file.cpp)
+target_include_directories(fuzz_protocol_lib PRIVATE ${ROOT}/server/codec ${DRACO_INCLUDE_DIRS})
+target_include_directories(fuzz_protocol_lib PUBLIC ${ROOT}/protocol ${ROOT}/server/base ${ROOT}/server/core)
+target_link_libraries(fuzz_protocol_lib PUBLIC glm::glm nlohmann_json::nlohmann_json PRIVATE PNG::PNG ${DRACO_LIB})
 
 add_library(fuzz_mesh_lib STATIC
-  ${ROOT}/server/core/mesh_io.cpp ${ROOT}/server/core/mesh_io_gltf.cpp ${ROOT}/server/core/mesh.cpp)
-target_include_directories(fuzz_mesh_lib PUBLIC ${ROOT}/server/core ${ROOT}/server/codec)
+  ${ROOT}/server/core/mesh_io.cpp ${ROOT}/server/core/mesh_io_gltf.cpp ${ROOT}/server/core/mesh.cpp
+  ${ROOT}/server/codec/png_codec.cpp ${ROOT}/server/base/file.cpp)
+target_include_directories(fuzz_mesh_lib PUBLIC ${ROOT}/server/base ${ROOT}/server/core ${ROOT}/server/codec)
 target_link_libraries(fuzz_mesh_lib PUBLIC glm::glm PRIVATE nlohmann_json::nlohmann_json PNG::PNG ${DRACO_LIB})
 
 function(fuzz_harness name)
@@ -62,7 +66,8 @@ foreach(fmt obj ply gltf stl)
 endforeach()
 
 # Binary wire decoders + PNG codec (client side of MESH / PATCH / FACES messages).
-add_library(fuzz_wire_lib STATIC ${ROOT}/protocol/wire.cpp ${ROOT}/server/codec/png_codec.cpp ${ROOT}/server/codec/draco_codec.cpp)
-target_include_directories(fuzz_wire_lib PUBLIC ${ROOT}/protocol ${ROOT}/server/core ${ROOT}/server/codec)
+add_library(fuzz_wire_lib STATIC ${ROOT}/protocol/wire.cpp ${ROOT}/server/codec/png_codec.cpp ${ROOT}/server/codec/draco_codec.cpp
+            ${ROOT}/server/base/file.cpp)
+target_include_directories(fuzz_wire_lib PUBLIC ${ROOT}/protocol ${ROOT}/server/base ${ROOT}/server/core ${ROOT}/server/codec)
 target_link_libraries(fuzz_wire_lib PUBLIC glm::glm PRIVATE PNG::PNG ${DRACO_LIB})
 fuzz_harness(fuzz_wire fuzz_wire_lib)

@@ -113,6 +113,7 @@ export const session = new Session(docId, app.me.token, {
     app.decodedAt = performance.now();
     if (f) model.applyFaces(f);
     app.seq = j.seq;
+    app.deltas++;
     app.frame.deltaUnshown = true;
     if (j.eraser) app.eraser = j.eraser;
     if (j.client !== app.client) presence.flash(j.client);
@@ -152,7 +153,7 @@ export function sendOp(op) {
   if (op.color && (op.op === 'stroke' || op.op === 'fill' || op.op === 'dunk')) toolHooks.colorUsed(op.color);
   app.pending++;
   busyStart(op.op);
-  return session.request({ type: 'op', op }).finally(() => { app.pending--; busyEnd(); });
+  return session.request({ type: 'op', op }).then((ack) => { app.acks++; return ack; }).finally(() => { app.pending--; busyEnd(); });
 }
 export async function undo() {
   try { await sendOp({ op: 'undo' }); } catch (e) { reportError(e); }

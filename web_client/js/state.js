@@ -24,6 +24,7 @@ export const app = window.chameleon = {
   // ---- what the page shows (read by tests) ----
   moduleStart: performance.now(),   // when the client's code began to run (after the shell painted)
   doc: docId, ready: false, seq: 0, name: '', client: null, user: null, flat,
+  acks: 0, deltas: 0,               // operations acknowledged, deltas applied (the e2e progress test counts them)
   errors: [], pending: 0, status: 'connecting', faces: 0,
 
   // ---- who paints here (kept per browser) ----
