@@ -55,11 +55,17 @@ async function unpackFaces(ab, h) {
   return out;
 }
 
+// WebSocket close codes, named as PROTOCOL.md §9.6 names them (protocol/session_out.h CloseCode).
+export const Close = {
+  normal: 1000, going_away: 1001, lost: 1006, too_slow: 1008, damaged: 1011, try_again_later: 1013,
+  moved: 4307, unknown_document: 4404, deleted: 4410,
+};
 const CLOSE_TEXT = {
-  1000: 'closed', 1001: 'the server is shutting down', 1006: 'the connection was lost',
-  1008: 'the connection was too slow to keep up', 4404: 'no such document', 4410: 'this document was deleted',
-  4307: 'the document moved to another server', 1013: 'the server cannot load or store the document just now',
-  1011: 'the stored document is damaged (the server says why in its log)',
+  [Close.normal]: 'closed', [Close.going_away]: 'the server is shutting down', [Close.lost]: 'the connection was lost',
+  [Close.too_slow]: 'the connection was too slow to keep up', [Close.unknown_document]: 'no such document',
+  [Close.deleted]: 'this document was deleted', [Close.moved]: 'the document moved to another server',
+  [Close.try_again_later]: 'the server cannot load or store the document just now',
+  [Close.damaged]: 'the stored document is damaged (the server says why in its log)',
 };
 
 export class Session {
@@ -113,7 +119,7 @@ export class Session {
       for (const [, w] of this.waiting) { clearTimeout(w.timer); w.reject(Object.assign(new Error('the connection closed before the server answered'), { code: 'offline' })); }
       this.waiting.clear();
       const code = ev.code;
-      if (code === 4404 || code === 4410) {
+      if (code === Close.unknown_document || code === Close.deleted) {
         this.stopped = true;
         this.h.onClosed?.(code, CLOSE_TEXT[code]);
         this.h.onStatus?.({ state: 'closed', text: CLOSE_TEXT[code] });
@@ -122,7 +128,7 @@ export class Session {
       if (this.stopped) return;
       // Moved (PROTOCOL.md §9.10): another server holds the document now; the router sends the
       // new connection there, so reconnect at once (the snapshot brings everything back).
-      if (code === 4307) {
+      if (code === Close.moved) {
         this.attempt = 0;
         this.h.onMoved?.();
         this.h.onStatus?.({ state: 'connecting', text: 'The document moved to another server; reconnecting…' });

@@ -2,7 +2,7 @@
 // and every delta applied to the model; operations sent and their acknowledgements; the up
 // axis; our presence (cursor and name), rate-limited.
 import { $, app, docId, params } from './state.js';
-import { Session } from './session.js';
+import { Close, Session } from './session.js';
 import { decodePatch } from './atlas.js';
 import { PRESETS } from './camera.js';
 import { decodeMesh } from './draco.js';
@@ -37,7 +37,7 @@ export const session = new Session(docId, app.me.token, {
     app.ready = false;
     setLoading(null);
     toast(text.charAt(0).toUpperCase() + text.slice(1) + '.', 'error');
-    if (code === 4404) { docs.forget(docId); setName('Unknown document'); }
+    if (code === Close.unknown_document) { docs.forget(docId); setName('Unknown document'); }
   },
   // Another server holds the document now (PROTOCOL.md §9.10): the session reconnects at once.
   onMoved() { app.moves = (app.moves || 0) + 1; },
