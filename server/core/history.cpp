@@ -205,11 +205,13 @@ std::vector<PatchId> Document::collect_garbage() {
 void Document::trim_history() {
   // The fold's rule is in history_fold.h (the store folds its deltas by the same function).
   const std::vector<uint64_t> held = held_seqs();
-  std::vector<std::vector<FaceChange>> kept = fold_history(history_, held, entries_.size());
+  const std::vector<std::vector<uint32_t>> kept = fold_history(history_, held, entries_.size());
   for (size_t i = 0; i < history_.size(); ++i) {
     Delta& d = history_[i];
     if (std::binary_search(held.begin(), held.end(), d.seq) || kept[i].size() == d.faces.size()) continue;
-    d.faces = std::move(kept[i]);
+    size_t w = 0;
+    for (uint32_t r : kept[i]) d.faces[w++] = d.faces[r];  // r >= w: compacts in place
+    d.faces.resize(w);
     d.faces.shrink_to_fit();
   }
 }

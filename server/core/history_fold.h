@@ -15,10 +15,11 @@
 
 namespace chameleon {
 
-// For each operation of `history` (in seq order), the face changes it keeps, in its order; an
-// operation in `held` (sorted seqs) keeps all of them and gets an empty list here (nothing of it
-// folds). `face_count`: the document's face count (a change of a face past it is dropped).
-std::vector<std::vector<FaceChange>> fold_history(const std::vector<Delta>& history, const std::vector<uint64_t>& held,
-                                                  size_t face_count);
+// For each operation of `history` (in seq order), the indices of the face changes it keeps, in
+// its order (indices, not copies: a trim compacts the history in place). An operation in `held`
+// (sorted seqs) keeps all of them and gets an empty list here (nothing of it folds).
+// `face_count`: the document's face count (a change of a face past it is dropped).
+std::vector<std::vector<uint32_t>> fold_history(const std::vector<Delta>& history, const std::vector<uint64_t>& held,
+                                                size_t face_count);
 
 }  // namespace chameleon

@@ -1028,10 +1028,14 @@ CompactionPlan plan_compaction(const Document& doc) {
   const std::vector<uint64_t> held = doc.held_seqs();
   plan.held.insert(held.begin(), held.end());
   const auto& hist = doc.history();
-  std::vector<std::vector<FaceChange>> kept = fold_history(hist, held, doc.entries().size());
+  const std::vector<std::vector<uint32_t>> kept = fold_history(hist, held, doc.entries().size());
   plan.kept_of.resize(hist.size() + 1);
-  for (size_t i = 0; i < hist.size(); ++i)
-    if (hist[i].seq < plan.kept_of.size() && !plan.held.count(hist[i].seq)) plan.kept_of[hist[i].seq] = std::move(kept[i]);
+  for (size_t i = 0; i < hist.size(); ++i) {
+    if (hist[i].seq >= plan.kept_of.size() || plan.held.count(hist[i].seq)) continue;
+    std::vector<FaceChange>& out = plan.kept_of[hist[i].seq];
+    out.reserve(kept[i].size());
+    for (uint32_t r : kept[i]) out.push_back(hist[i].faces[r]);
+  }
   return plan;
 }
 
