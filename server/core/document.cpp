@@ -69,6 +69,23 @@ Document::Document(Mesh mesh, DocumentOptions options, Renderer& renderer, NoGl)
     mesh_.texture.reset();  // the patches own the pixels now
     unwrap_imported_texture();
   }
+  // Faces without an image show their material's colour (a glTF's base colour factor): a 1x1
+  // patch per colour, imported like the textures.
+  if (mesh_.face_colour.size() == mesh_.faces.size()) {
+    std::map<uint32_t, PatchId> by_colour;
+    for (size_t f = 0; f < mesh_.faces.size(); ++f) {
+      if (entries_[f].patch != base_patch_) continue;
+      const Rgba8 c = mesh_.face_colour[f];
+      const uint32_t key = uint32_t(c.r) << 24 | uint32_t(c.g) << 16 | uint32_t(c.b) << 8 | c.a;
+      auto it = by_colour.find(key);
+      if (it == by_colour.end()) {
+        it = by_colour.emplace(key, add_patch(Image(1, 1, c))->id).first;
+        import_patches_.push_back(it->second);
+      }
+      entries_[f] = flat_entry(it->second);
+    }
+  }
+  mesh_.face_colour.clear();
   import_entries_ = entries_;
 }
 

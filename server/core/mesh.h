@@ -2,6 +2,7 @@
 #pragma once
 #include <array>
 #include <cstdint>
+#include <memory>
 #include <optional>
 #include <string>
 #include <unordered_map>
@@ -39,8 +40,35 @@ struct Mesh {
   std::vector<std::array<Wrap, 2>> extra_wraps;
   std::vector<uint16_t> face_texture;
 
+  // Faces without an image (a primitive with no base-colour texture or no UVs for it) show this
+  // colour when it is set: the material's base-colour factor. Empty: the document's base colour.
+  std::vector<Rgba8> face_colour;
+  // A glTF's own scene, kept so that an export writes the file back with its paint (GltfSource).
+  std::shared_ptr<const struct GltfSource> gltf;
+  // What the file holds that painting does not show (named in the upload's answer), and what the
+  // export keeps as it was: "normal maps (kept in the export, not shown while painting)".
+  std::vector<std::string> import_notes;
+
   size_t face_count() const { return faces.size(); }
   bool has_texture() const { return texture.has_value() && corner_uvs.size() == faces.size() * 3; }
+};
+
+// Where a glTF's faces came from. The loader flattens the scene into world space, one face group
+// per primitive of each node that shows it, in file order; the export (export/scene.cpp) maps
+// the paint back onto the file's own nodes, meshes and materials.
+struct GltfSource {
+  std::shared_ptr<const std::string> bytes;  // the file as loaded (GLB or .gltf JSON)
+  std::string name, base_dir;                 // as given to the loader
+  bool binary = false;
+  struct Primitive {
+    int node = -1;  // the node that shows it (-1: a file without nodes)
+    int mesh = 0, prim = 0, material = -1;
+    uint32_t first_face = 0, face_count = 0;      // its faces in the loaded mesh
+    uint32_t first_vertex = 0, vertex_count = 0;  // its vertices there (the primitive's own, in order)
+    bool flipped = false;  // the node mirrors it: corners 1 and 2 of its faces are swapped
+    bool textured = false; // its faces show the base-colour image through the file's UVs
+  };
+  std::vector<Primitive> prims;  // indexed by Mesh::face_group
 };
 
 // Result of checking a mesh for use by a document: faces that are unusable (an index out of range,

@@ -15,6 +15,7 @@
 #include <limits>
 #include <list>
 #include <map>
+#include <set>
 #include <unordered_set>
 
 #include <glm/gtc/matrix_transform.hpp>
@@ -23,6 +24,7 @@
 
 #include "mesh_io.h"
 #include "file.h"
+#include "gltf_file.h"
 #include "mesh_io_detail.h"
 #include "draco_guard.h"
 
@@ -245,6 +247,82 @@ class GltfReader {
              const LoadOptions& opt)
       : doc_(doc), bin_(bin), name_(name), base_dir_(base_dir), opt_(opt) {}
 
+  // The file's bytes go with the mesh (GltfSource) for the export.
+  void keep_source(std::string_view bytes, bool binary) {
+    source_->bytes = std::make_shared<const std::string>(bytes);
+    source_->name = name_, source_->base_dir = base_dir_, source_->binary = binary;
+  }
+
+  // For GltfFile: the buffers resolved, then primitives read on request.
+  void open_buffers() { load_buffers(); }
+  const std::vector<std::string_view>& buffers() const { return buffers_; }
+  std::string_view view_or_empty(int bv) const {
+    const json& a = member(doc_, "bufferViews");
+    if (bv < 0 || !a.is_array() || size_t(bv) >= a.size()) return {};
+    return view_bytes(bv, "buffer view " + std::to_string(bv));
+  }
+  GltfPrimitiveData read_primitive(int mi, int pi) const {
+    GltfPrimitiveData out;
+    const json& prims = member(element("meshes", mi, "mesh"), "primitives");
+    const std::string what = "mesh " + std::to_string(mi) + " primitive " + std::to_string(pi);
+    if (!prims.is_array() || pi < 0 || size_t(pi) >= prims.size()) error(what + " out of range");
+    const json& prim = prims[size_t(pi)];
+    auto read_set = [&](const json& attrs, std::map<std::string, GltfAttribute>& into) {
+      if (!attrs.is_object()) return;
+      for (const auto& [key, v] : attrs.items()) {
+        GltfAttribute a;
+        a.values = read_accessor(as_index(v, "attribute"), 1, opt_.max_vertices, a.ncomp, &a.component_type, what + " " + key);
+        const json& acc = element("accessors", as_index(v, "attribute"), "accessor");
+        a.normalized = member(acc, "normalized").is_boolean() && member(acc, "normalized").get<bool>();
+        into[key] = std::move(a);
+      }
+    };
+    const json& draco_ext = member(member(prim, "extensions"), "KHR_draco_mesh_compression");
+    if (draco_ext.is_object()) {
+      std::string_view data = view_bytes(integer(draco_ext, "bufferView", -1), what + " (Draco)");
+      std::unique_ptr<draco::Mesh> dm = decode_draco(reinterpret_cast<const uint8_t*>(data.data()), data.size(), name_, what);
+      const json& dattrs = member(draco_ext, "attributes");
+      const json& attrs = member(prim, "attributes");
+      for (const auto& [key, v] : dattrs.items()) {
+        const draco::PointAttribute* att = v.is_number_unsigned() ? dm->GetAttributeByUniqueId(v.get<uint32_t>()) : nullptr;
+        if (!att) error(what + ": Draco attribute " + key + " missing");
+        GltfAttribute a;
+        a.ncomp = att->num_components();
+        if (a.ncomp < 1 || a.ncomp > 4) error(what + ": Draco attribute " + key + " has " + std::to_string(a.ncomp) + " components");
+        a.component_type = kFloat;
+        if (attrs.is_object() && attrs.contains(key) && attrs[key].is_number_unsigned()) {
+          const json& acc = element("accessors", as_index(attrs[key], "attribute"), "accessor");
+          a.component_type = integer(acc, "componentType", kFloat);
+          a.normalized = member(acc, "normalized").is_boolean() && member(acc, "normalized").get<bool>();
+        }
+        a.values.resize(size_t(dm->num_points()) * size_t(a.ncomp));
+        for (uint32_t i = 0; i < dm->num_points(); ++i) {
+          draco::AttributeValueIndex avi = att->mapped_index(draco::PointIndex(i));
+          if (avi.value() >= att->size()) error(what + ": Draco attribute index out of range");
+          float val[4] = {0, 0, 0, 0};
+          if (!att->ConvertValue<float>(avi, int8_t(a.ncomp), val)) error(what + ": Draco attribute " + key + " is not numeric");
+          // Draco keeps normalized integers as integers: back to glTF's [0, 1] / [-1, 1].
+          if (a.normalized && att->normalized() == false && a.component_type != kFloat) {
+            const double scale = a.component_type == kUByte ? 255.0 : a.component_type == kUShort ? 65535.0
+                               : a.component_type == kByte ? 127.0 : 32767.0;
+            for (int k = 0; k < a.ncomp; ++k) val[k] = float(double(val[k]) / scale);
+          }
+          for (int k = 0; k < a.ncomp; ++k) a.values[size_t(i) * size_t(a.ncomp) + size_t(k)] = val[k];
+        }
+        out.attributes[key] = std::move(a);
+      }
+    } else {
+      read_set(member(prim, "attributes"), out.attributes);
+    }
+    const json& targets = member(prim, "targets");
+    if (targets.is_array())
+      for (const json& t : targets) {
+        out.targets.emplace_back();
+        read_set(t, out.targets.back());
+      }
+    return out;
+  }
+
   Mesh run() {
     if (!doc_.is_object()) error("glTF JSON is not an object");
     const json& asset = member(doc_, "asset");
@@ -278,39 +356,47 @@ class GltfReader {
           add_mesh(int(mi), glm::dmat4(1.0), "mesh " + std::to_string(mi));
     }
     if (mesh_.faces.empty()) fail(name_, "", "no faces (no triangle primitives in the scene)");
-    if (uv_complete_ && mesh_.corner_uvs.size() == mesh_.faces.size() * 3) {
-      if (same_image_ && image_ >= 0) {
-        load_texture(image_);
-      } else if (!same_image_) {
-        // Primitives with different images: every image is kept, each face names its own.
-        std::vector<int> images;  // slot -> glTF image
-        std::vector<std::array<Mesh::Wrap, 2>> wraps;
-        for (const auto& [img, w] : prim_images_)
-          if (img >= 0 && std::find(images.begin(), images.end(), img) == images.end()) images.push_back(img), wraps.push_back(w);
-        std::vector<std::optional<Image>> decoded(images.size());
-        for (size_t k = 0; k < images.size(); ++k) decoded[k] = decode_texture(images[k]);
-        if (!images.empty() && decoded[0]) {
-          mesh_.texture = std::move(*decoded[0]);
-          mesh_.wrap_u = wraps[0][0], mesh_.wrap_v = wraps[0][1];
-          std::vector<uint16_t> slot_of(images.size(), Mesh::kNoTexture);
-          slot_of[0] = 0;
-          for (size_t k = 1; k < images.size() && k < Mesh::kNoTexture; ++k)
-            if (decoded[k]) {
-              mesh_.extra_textures.push_back(std::move(*decoded[k]));
-              mesh_.extra_wraps.push_back(wraps[k]);
-              slot_of[k] = uint16_t(mesh_.extra_textures.size());
-            }
-          mesh_.face_texture.reserve(mesh_.faces.size());
-          for (size_t f = 0; f < mesh_.faces.size(); ++f) {
-            const int img = prim_images_[face_prim_[f]].first;
-            const auto it = std::find(images.begin(), images.end(), img);
-            mesh_.face_texture.push_back(it == images.end() ? Mesh::kNoTexture : slot_of[size_t(it - images.begin())]);
-          }
-        }
+    // Every primitive's look is its image times its colour factor: one patch ("slot") per pair,
+    // the first the mesh's texture and the others extra_textures; faces of a primitive without
+    // an image show their face_colour.
+    std::vector<std::pair<int, glm::vec3>> slots;
+    std::vector<std::array<Mesh::Wrap, 2>> wraps;
+    std::vector<uint16_t> slot_of_prim(prim_images_.size(), Mesh::kNoTexture);
+    std::map<int, std::optional<Image>> decoded;
+    for (size_t p = 0; p < prim_images_.size(); ++p) {
+      const PrimLook& look = prim_images_[p];
+      if (look.image < 0) continue;
+      auto it = std::find(slots.begin(), slots.end(), std::make_pair(look.image, look.factor));
+      if (it == slots.end()) {
+        if (!decoded.count(look.image)) decoded[look.image] = decode_texture(look.image);
+        if (!decoded[look.image] || slots.size() + 1 >= Mesh::kNoTexture) continue;
+        slots.emplace_back(look.image, look.factor);
+        wraps.push_back(look.wrap);
+        it = slots.end() - 1;
       }
-    } else {
-      mesh_.corner_uvs.clear();
+      slot_of_prim[p] = uint16_t(it - slots.begin());
     }
+    for (size_t k = 0; k < slots.size(); ++k) {
+      Image im = *decoded[slots[k].first];
+      tint(im, slots[k].second);
+      if (k == 0) {
+        mesh_.texture = std::move(im);
+        mesh_.wrap_u = wraps[0][0], mesh_.wrap_v = wraps[0][1];
+      } else {
+        mesh_.extra_textures.push_back(std::move(im));
+        mesh_.extra_wraps.push_back(wraps[k]);
+      }
+    }
+    if (slots.empty()) {
+      mesh_.corner_uvs.clear();
+    } else {
+      mesh_.face_texture.resize(mesh_.faces.size());
+      for (size_t f = 0; f < mesh_.faces.size(); ++f) mesh_.face_texture[f] = slot_of_prim[face_prim_[f]];
+    }
+    for (size_t p = 0; p < prim_images_.size(); ++p)
+      if (slot_of_prim[p] == Mesh::kNoTexture) source_->prims[p].textured = false;
+    mesh_.import_notes.assign(notes_.begin(), notes_.end());
+    mesh_.gltf = source_;
     return std::move(mesh_);
   }
 
@@ -538,7 +624,7 @@ class GltfReader {
     on_stack_.insert(n);
     glm::dmat4 world = parent * local_matrix(nd);
     int mesh = integer(nd, "mesh", -1);
-    if (mesh >= 0) add_mesh(mesh, world, str(nd, "name", "node " + std::to_string(n)));
+    if (mesh >= 0) add_mesh(mesh, world, str(nd, "name", "node " + std::to_string(n)), n);
     const json& ch = member(nd, "children");
     if (ch.is_array())
       for (const json& c : ch) visit(as_index(c, "child node"), world, depth + 1);
@@ -554,6 +640,41 @@ class GltfReader {
     return gl == 33071 ? Mesh::Wrap::clamp_to_edge : gl == 33648 ? Mesh::Wrap::mirrored_repeat : Mesh::Wrap::repeat;
   }
 
+  // The material's base colour factor (linear RGBA; white without one).
+  glm::vec4 base_color_factor(int material) const {
+    if (material < 0) return glm::vec4(1.0f);
+    std::vector<double> f = numbers(member(element("materials", material, "material"), "pbrMetallicRoughness"), "baseColorFactor");
+    if (f.size() != 4) return glm::vec4(1.0f);
+    glm::vec4 out;
+    for (int k = 0; k < 4; ++k) out[k] = std::isfinite(f[size_t(k)]) ? float(std::clamp(f[size_t(k)], 0.0, 1.0)) : 1.0f;
+    return out;
+  }
+
+  // The base colour texture's KHR_texture_transform (offset, rotation, scale) as a 2x3 affine map
+  // of UVs, and its texCoord override. Identity without one.
+  glm::dmat3 base_color_transform(int material, int& texcoord) const {
+    glm::dmat3 m(1.0);
+    if (material < 0) return m;
+    const json& tex = member(member(element("materials", material, "material"), "pbrMetallicRoughness"), "baseColorTexture");
+    const json& tt = member(member(tex, "extensions"), "KHR_texture_transform");
+    if (!tt.is_object()) return m;
+    std::vector<double> off = numbers(tt, "offset"), sc = numbers(tt, "scale");
+    const json& rot = member(tt, "rotation");
+    const double r = rot.is_number() ? rot.get<double>() : 0.0;
+    if (member(tt, "texCoord").is_number_unsigned()) texcoord = std::max(integer(tt, "texCoord", texcoord), 0);
+    // The extension's own order: translation * rotation * scale (column-major, as its GLSL).
+    glm::dmat3 T(1.0), R(1.0), S(1.0);
+    if (off.size() == 2) T[2] = glm::dvec3(off[0], off[1], 1.0);
+    R[0] = glm::dvec3(std::cos(r), std::sin(r), 0.0);
+    R[1] = glm::dvec3(-std::sin(r), std::cos(r), 0.0);
+    if (sc.size() == 2) S[0][0] = sc[0], S[1][1] = sc[1];
+    m = T * R * S;
+    for (int c = 0; c < 3; ++c)
+      for (int k = 0; k < 3; ++k)
+        if (!std::isfinite(m[c][k])) return glm::dmat3(1.0);
+    return m;
+  }
+
   int base_color_image(int material, int& texcoord, Mesh::Wrap& wrap_u, Mesh::Wrap& wrap_v) const {
     texcoord = 0;
     wrap_u = wrap_v = Mesh::Wrap::repeat;
@@ -563,6 +684,7 @@ class GltfReader {
     if (!tex.is_object()) return -1;
     int ti = integer(tex, "index", -1);
     texcoord = std::max(integer(tex, "texCoord", 0), 0);
+    base_color_transform(material, texcoord);
     if (ti < 0) return -1;
     const json& t = element("textures", ti, "texture");
     if (int si = integer(t, "sampler", -1); si >= 0) {
@@ -577,7 +699,7 @@ class GltfReader {
     return src;
   }
 
-  void add_mesh(int mi, const glm::dmat4& world, const std::string& node_label) {
+  void add_mesh(int mi, const glm::dmat4& world, const std::string& node_label, int node = -1) {
     const json& gm = element("meshes", mi, "mesh");
     const json& prims = member(gm, "primitives");
     if (!prims.is_array()) return;
@@ -590,7 +712,10 @@ class GltfReader {
       if (mode != 4 && mode != 5 && mode != 6) continue;  // points and lines carry no surface
       int texcoord = 0;
       Mesh::Wrap wrap_u, wrap_v;
-      int image = base_color_image(integer(prim, "material", -1), texcoord, wrap_u, wrap_v);
+      const int material = integer(prim, "material", -1);
+      int image = base_color_image(material, texcoord, wrap_u, wrap_v);
+      int transform_set = texcoord;
+      const glm::dmat3 uv_transform = base_color_transform(material, transform_set);
       const std::string uv_name = "TEXCOORD_" + std::to_string(texcoord);
       const json& attrs = member(prim, "attributes");
 
@@ -685,33 +810,75 @@ class GltfReader {
       for (const glm::dvec3& p : pos) mesh_.positions.push_back(glm::vec3(world * glm::dvec4(p, 1.0)));
       const uint32_t group = uint32_t(mesh_.group_names.size());
       mesh_.group_names.push_back(node_label + "/" + mname + "#" + std::to_string(pi));
-      if (uv.empty() || uv.size() != pos.size()) {
-        uv_complete_ = false;
-        mesh_.corner_uvs.clear();
+      // A primitive without the UVs its texture asks for shows its material's colour factor;
+      // the others keep their images.
+      if (image >= 0 && (uv.empty() || uv.size() != pos.size())) {
+        notes_.insert("a primitive without the UV set its base colour texture uses shows its colour factor");
+        image = -1;
       }
-      if (image != image_) {
-        if (image_ == -2)
-          image_ = image, mesh_.wrap_u = wrap_u, mesh_.wrap_v = wrap_v;
-        else
-          same_image_ = false;
-      }
-      prim_images_.push_back({image, {wrap_u, wrap_v}});
+      if (image >= 0 && uv_transform != glm::dmat3(1.0))
+        for (glm::vec2& c : uv) c = glm::vec2(glm::dvec2(uv_transform * glm::dvec3(glm::dvec2(c), 1.0)));
+      const glm::vec4 factor = base_color_factor(material);
+      prim_images_.push_back({image, {wrap_u, wrap_v}, glm::vec3(factor)});
       face_prim_.insert(face_prim_.end(), tris.size(), uint32_t(prim_images_.size() - 1));
+      GltfSource::Primitive sp;
+      sp.node = node, sp.mesh = mi, sp.prim = int(pi), sp.material = material;
+      sp.first_face = uint32_t(mesh_.faces.size()), sp.face_count = uint32_t(tris.size());
+      sp.first_vertex = base, sp.vertex_count = uint32_t(pos.size());
+      sp.flipped = flip, sp.textured = image >= 0;
+      source_->prims.push_back(sp);
+      const Rgba8 colour = linear_to_srgb8(factor);
       for (glm::uvec3 t : tris) {
         if (flip) std::swap(t.y, t.z);
         mesh_.faces.emplace_back(t.x + base, t.y + base, t.z + base);
         mesh_.face_group.push_back(group);
-        if (uv_complete_)
-          for (int k = 0; k < 3; ++k) mesh_.corner_uvs.push_back(uv[t[k]]);
+        mesh_.face_colour.push_back(colour);
+        for (int k = 0; k < 3; ++k) mesh_.corner_uvs.push_back(image >= 0 ? uv[t[k]] : glm::vec2(0.0f));
       }
+      note_unshown(prim, material);
     }
   }
 
-  // The base-colour image (PNG or JPEG, in a buffer view, a data URI or a file beside the model).
-  // One that cannot be read or decoded leaves the mesh untextured.
-  void load_texture(int image) {
-    if (auto img = decode_texture(image)) mesh_.texture = std::move(*img);
+  // What the live view does not show of a primitive and its material (the export keeps it).
+  void note_unshown(const json& prim, int material) {
+    const json& attrs = member(prim, "attributes");
+    if (attrs.is_object() && attrs.contains("COLOR_0"))
+      notes_.insert("vertex colours (COLOR_0): kept in the export, not shown while painting");
+    if (member(prim, "targets").is_array()) notes_.insert("morph targets: kept in the export, painted in the rest pose");
+    if (attrs.is_object() && attrs.contains("JOINTS_0")) notes_.insert("skins: kept in the export, painted in the bind pose");
+    if (material < 0) return;
+    const json& mat = element("materials", material, "material");
+    const json& pbr = member(mat, "pbrMetallicRoughness");
+    if (member(mat, "normalTexture").is_object()) notes_.insert("normal maps: kept in the export, not shown while painting");
+    if (member(pbr, "metallicRoughnessTexture").is_object() || member(mat, "occlusionTexture").is_object())
+      notes_.insert("metallic-roughness and occlusion maps: kept in the export, not shown while painting");
+    if (member(mat, "emissiveTexture").is_object() || !numbers(mat, "emissiveFactor").empty())
+      notes_.insert("emission: kept in the export, not shown while painting");
+    if (str(mat, "alphaMode", "OPAQUE") != "OPAQUE")
+      notes_.insert("transparency (alphaMode " + str(mat, "alphaMode", "") + "): kept in the export, painted opaque");
   }
+
+  static uint8_t to_srgb8(float linear) {
+    const float c = std::clamp(linear, 0.0f, 1.0f);
+    const float s = c <= 0.0031308f ? 12.92f * c : 1.055f * std::pow(c, 1.0f / 2.4f) - 0.055f;
+    return uint8_t(std::lround(std::clamp(s, 0.0f, 1.0f) * 255.0f));
+  }
+  static Rgba8 linear_to_srgb8(glm::vec4 f) { return Rgba8{to_srgb8(f.r), to_srgb8(f.g), to_srgb8(f.b), 255}; }
+  // An sRGB texel times a linear factor, back in sRGB (as a viewer's shader multiplies them).
+  static void tint(Image& im, glm::vec3 factor) {
+    if (factor == glm::vec3(1.0f)) return;
+    uint8_t lut[3][256];
+    for (int c = 0; c < 3; ++c)
+      for (int v = 0; v < 256; ++v) {
+        const float s = float(v) / 255.0f;
+        const float l = s <= 0.04045f ? s / 12.92f : std::pow((s + 0.055f) / 1.055f, 2.4f);
+        lut[c][v] = to_srgb8(l * factor[c]);
+      }
+    for (Rgba8& p : im.pixels) p.r = lut[0][p.r], p.g = lut[1][p.g], p.b = lut[2][p.b];
+  }
+
+  // The base-colour image (PNG or JPEG, in a buffer view, a data URI or a file beside the model).
+  // One that cannot be read or decoded leaves its primitives with their colour factor.
   std::optional<Image> decode_texture(int image) {
     const json& img = element("images", image, "image");
     std::string owned;
@@ -765,10 +932,14 @@ class GltfReader {
   // Elements an accessor without a buffer view (all zeros) may have, beyond 64 per sparse value.
   static constexpr uint64_t kZeroAccessorElements = 65536;
   size_t visits_ = 0;
-  bool uv_complete_ = true;
-  int image_ = -2;  // -2: no primitive yet; -1: untextured
-  bool same_image_ = true;
-  std::vector<std::pair<int, std::array<Mesh::Wrap, 2>>> prim_images_;  // per primitive added
+  struct PrimLook {
+    int image = -1;  // its base colour image, -1 for none
+    std::array<Mesh::Wrap, 2> wrap{};
+    glm::vec3 factor{1.0f};  // the material's base colour factor (linear)
+  };
+  std::vector<PrimLook> prim_images_;  // per primitive added
+  std::shared_ptr<GltfSource> source_ = std::make_shared<GltfSource>();
+  std::set<std::string> notes_;
   std::vector<uint32_t> face_prim_;                                    // per face: its primitive
 };
 
@@ -798,7 +969,9 @@ Mesh load_gltf(std::string_view bytes, const std::string& name, const std::strin
     fail(name, json_position(text, e.byte > 0 ? e.byte - 1 : 0, binary),
          "invalid glTF JSON: " + (p == std::string::npos ? what : what.substr(p + 2)));
   }
-  return GltfReader(doc, bin, name, base_dir, opt).run();
+  GltfReader reader(doc, bin, name, base_dir, opt);
+  reader.keep_source(bytes, binary);
+  return reader.run();
 }
 
 Mesh load_drc(std::string_view bytes, const std::string& name, const LoadOptions& opt) {
@@ -822,4 +995,56 @@ Mesh load_drc(std::string_view bytes, const std::string& name, const LoadOptions
 }
 
 }  // namespace meshio_detail
+
+struct GltfFile::Impl {
+  std::string name, base_dir;
+  std::shared_ptr<const std::string> bytes;
+  nlohmann::json doc;
+  LoadOptions opt;
+  std::unique_ptr<GltfReader> reader;
+};
+
+GltfFile::GltfFile() : impl_(std::make_unique<Impl>()) {}
+GltfFile::~GltfFile() = default;
+
+Result<std::shared_ptr<GltfFile>> GltfFile::open(const GltfSource& source) {
+  std::shared_ptr<GltfFile> f(new GltfFile());
+  Impl& m = *f->impl_;
+  m.name = source.name, m.base_dir = source.base_dir, m.bytes = source.bytes;
+  if (!m.bytes) return Error{"export_failed", source.name + ": the file's bytes were not kept"};
+  try {
+    std::string_view text = *m.bytes, bin;
+    if (source.binary) split_glb(*m.bytes, m.name, text, bin);
+    m.doc = nlohmann::json::parse(text.begin(), text.end());
+    m.reader = std::make_unique<GltfReader>(m.doc, bin, m.name, m.base_dir, m.opt);
+    m.reader->open_buffers();
+  } catch (const MeshError& e) {
+    return Error{"export_failed", e.message()};
+  } catch (const std::exception& e) {
+    return Error{"export_failed", source.name + ": " + e.what()};
+  }
+  return f;
+}
+
+const nlohmann::json& GltfFile::json() const { return impl_->doc; }
+size_t GltfFile::buffer_count() const { return impl_->reader->buffers().size(); }
+std::string_view GltfFile::buffer(size_t i) const { return impl_->reader->buffers().at(i); }
+std::string_view GltfFile::view(int bv) const {
+  try {
+    return impl_->reader->view_or_empty(bv);
+  } catch (const MeshError&) {
+    return {};
+  }
+}
+
+Result<GltfPrimitiveData> GltfFile::primitive(int mesh, int prim) const {
+  try {
+    return impl_->reader->read_primitive(mesh, prim);
+  } catch (const MeshError& e) {
+    return Error{"export_failed", e.message()};
+  } catch (const std::exception& e) {
+    return Error{"export_failed", impl_->name + ": " + e.what()};
+  }
+}
+
 }  // namespace chameleon

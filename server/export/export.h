@@ -43,30 +43,29 @@ namespace chameleon {
 
 // What an export reads: plain data, so tests and tools need no Document.
 struct ExportInput {
+  ExportInput(const Mesh* m = nullptr, const std::vector<FaceEntry>* e = nullptr,
+              const std::unordered_map<PatchId, PatchPtr>* p = nullptr, std::shared_ptr<const Mesh> om = {},
+              std::shared_ptr<const std::vector<FaceEntry>> oe = {})
+      : mesh(m), entries(e), patches(p), owned_mesh(std::move(om)), owned_entries(std::move(oe)) {}
   const Mesh* mesh = nullptr;
   const std::vector<FaceEntry>* entries = nullptr;                   // one per face
   const std::unordered_map<PatchId, PatchPtr>* patches = nullptr;
   // Set when the input is a refined document's faces without the retired ones (export_input).
   std::shared_ptr<const Mesh> owned_mesh;
   std::shared_ptr<const std::vector<FaceEntry>> owned_entries;
+  // A glTF document's faces (mesh->gltf set): where each came from, for the scene export.
+  struct Origin {
+    uint32_t face = 0;                  // the loaded face it is (part of)
+    std::array<glm::vec3, 3> bary{};    // its corners' barycentric weights in that face
+  };
+  std::shared_ptr<const std::vector<Origin>> origins;         // per face
+  std::shared_ptr<const std::vector<FaceEntry>> imported;     // per face: its entry as imported
+  std::shared_ptr<const std::vector<glm::uvec3>> base_faces;  // the loaded mesh's faces
 };
 // A document's faces as exported: the refined mesh (refinements kept), without the faces that
-// refinement retired (their halves are exported in their place).
-inline ExportInput export_input(const Document& d) {
-  if (d.refinements().empty()) return {&d.mesh(), &d.entries(), &d.patches(), nullptr, nullptr};
-  auto m = std::make_shared<Mesh>();
-  auto e = std::make_shared<std::vector<FaceEntry>>();
-  const Mesh& src = d.mesh();
-  m->positions = src.positions;
-  m->group_names = src.group_names;
-  for (uint32_t f = 0; f < src.faces.size(); ++f) {
-    if (d.retired(f)) continue;
-    m->faces.push_back(src.faces[f]);
-    if (!src.face_group.empty()) m->face_group.push_back(src.face_group[f]);
-    e->push_back(d.entries()[f]);
-  }
-  return {m.get(), e.get(), &d.patches(), m, e};
-}
+// refinement retired (their halves are exported in their place); a glTF document's with their
+// origins (export/scene.cpp).
+ExportInput export_input(const Document& d);
 
 struct ExportOptions {
   int max_size = 4096;        // atlas width and height limit, texels
@@ -80,6 +79,9 @@ struct ExportOptions {
   // Only the layout's size and figures (width, height, scale, counts, efficiency): no pixels, no
   // items, no UVs. What an export at these options would get, for a fraction of its work.
   bool layout_only = false;
+  int jpeg_quality = 90;      // a glTF export whose painted base colour was a JPEG writes a JPEG atlas
+  // A glTF document's GLB keeps the file's scene (encode_scene_glb); false: one flattened mesh.
+  bool keep_scene = true;
 };
 
 // Where one rectangle of a patch (or the colour block) went.
@@ -115,6 +117,12 @@ Result<Atlas> build_atlas(const ExportInput& in, const ExportOptions& opts);
 // hand (12-byte header, JSON chunk padded with spaces, BIN chunk padded with zeros), not through
 // tinygltf, whose symbols Debian's libdraco also exports. Empty on failure.
 std::string encode_glb(const ExportInput& in, const Atlas& atlas, const ExportOptions& opts);
+
+// A glTF document's GLB (export_input(d).mesh->gltf set): the file's own scene, nodes, meshes,
+// materials, animations, skins, cameras, extras and images, with the primitives the paint
+// changed written again from their faces and their base colour read from one atlas
+// (export/scene.cpp says how). Error{"export_failed", ...} when the file cannot be read again.
+Result<std::string> encode_scene_glb(const ExportInput& in, const ExportOptions& opts);
 
 // OBJ + MTL + PNG (OBJ's vt has v = 0 at the bottom: written as 1 - v; one vt per distinct UV,
 // one vn per distinct normal). basename names the

@@ -494,6 +494,11 @@ std::optional<std::string> export_to_file(const ExportInput& in, const std::stri
   if (ext != ".glb" && ext != ".obj" && ext != ".zip")
     return "unknown export format '" + ext + "' (use .glb, .obj or .zip)";
   if (opts.draco && ext != ".glb") return std::string("Draco compression applies to .glb exports only");
+  if (ext == ".glb" && opts.keep_scene && in.mesh && in.mesh->gltf) {
+    Result<std::string> glb = encode_scene_glb(in, opts);
+    if (!glb) return glb.error().reason;
+    return write_file_atomic(path, *glb);
+  }
   const Result<Atlas> built = build_atlas(in, opts);
   if (!built) return built.error().reason;
   const Atlas& atlas = *built;

@@ -63,6 +63,11 @@ std::variant<std::string, ServiceError> export_package(const ExportInput& in, co
     ExportOptions eo;
     if (max_size > 0) eo.max_size = max_size;
     eo.layout_only = format == "atlas";
+    if (format == "glb" && in.mesh && in.mesh->gltf) {
+      Result<std::string> glb = encode_scene_glb(in, eo);
+      if (!glb) return ServiceError{ErrorCode::export_failed, glb.error().reason};
+      return std::move(*glb);
+    }
     const Result<Atlas> atlas = build_atlas(in, eo);
     if (!atlas) return ServiceError{ErrorCode::export_failed, atlas.error().reason};
     const Atlas& a = *atlas;

@@ -1,0 +1,734 @@
+// The export of a document made from a glTF file: the file's own scene with its paint
+// (export.h, "A glTF comes back as it came in").
+//
+// The loader flattened the scene into world space, one face group per primitive of each node
+// that shows it (GltfSource). Here the file's JSON is taken as it was and only what the paint
+// changed is written again:
+//   - a primitive none of whose faces changed (same patch, same UVs, not refined) is the file's,
+//     byte for byte, Draco included;
+//   - a painted primitive is written from its faces: every attribute of the file (normals,
+//     tangents, every UV set, colours, joints and weights, morph targets) read at each corner's
+//     place in the loaded triangle it came from, plus one more UV set into the paint's atlas;
+//     a primitive shown by several nodes is written from the instance painted most;
+//   - its material's base colour texture becomes the atlas (through that UV set), and its base
+//     colour factor white, as the atlas holds the factor already; every other channel, factor,
+//     extension and extra stays. A material that unpainted primitives use too is copied first.
+// Then what nothing references any more (the painted primitives' old accessors, a replaced
+// image) is dropped, and every buffer view is laid out in the one BIN chunk.
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <map>
+#include <set>
+#include <unordered_map>
+
+#include <nlohmann/json.hpp>
+
+#define STB_IMAGE_WRITE_IMPLEMENTATION
+#define STBI_WRITE_NO_STDIO
+#include <stb/stb_image_write.h>
+
+#include "export.h"
+#include "gltf_file.h"
+#include "png_codec.h"
+
+namespace chameleon {
+
+ExportInput export_input(const Document& d) {
+  ExportInput in;
+  const Mesh& src = d.mesh();
+  if (d.refinements().empty() && !src.gltf) return {&src, &d.entries(), &d.patches(), nullptr, nullptr};
+  auto m = std::make_shared<Mesh>();
+  auto e = std::make_shared<std::vector<FaceEntry>>();
+  m->positions = src.positions;
+  m->group_names = src.group_names;
+  m->gltf = src.gltf;
+  // A glTF document's faces keep where they came from: the loaded face and each corner's
+  // barycentric weights in it (a refined half's, replayed from the refinement records).
+  std::vector<ExportInput::Origin> origin;
+  if (src.gltf) {
+    origin.resize(src.faces.size());
+    for (uint32_t f = 0; f < d.base_face_count() && f < origin.size(); ++f)
+      origin[f] = {f, {glm::vec3(1, 0, 0), glm::vec3(0, 1, 0), glm::vec3(0, 0, 1)}};
+    for (const Refinement& r : d.refinements()) {
+      if (r.face >= origin.size() || size_t(r.first_child) + 1 >= origin.size()) continue;
+      const ExportInput::Origin p = origin[r.face];
+      const int k = r.edge, k1 = (k + 1) % 3, k2 = (k + 2) % 3;
+      const glm::vec3 mid = (p.bary[size_t(k)] + p.bary[size_t(k1)]) * 0.5f;
+      origin[r.first_child] = {p.face, {p.bary[size_t(k)], mid, p.bary[size_t(k2)]}};
+      origin[r.first_child + 1] = {p.face, {mid, p.bary[size_t(k1)], p.bary[size_t(k2)]}};
+    }
+  }
+  auto origins = std::make_shared<std::vector<ExportInput::Origin>>();
+  auto imported = std::make_shared<std::vector<FaceEntry>>();
+  for (uint32_t f = 0; f < src.faces.size(); ++f) {
+    if (d.retired(f)) continue;
+    m->faces.push_back(src.faces[f]);
+    if (!src.face_group.empty()) m->face_group.push_back(src.face_group[f]);
+    e->push_back(d.entries()[f]);
+    if (src.gltf) {
+      origins->push_back(origin[f]);
+      imported->push_back(d.import_entries()[f]);
+    }
+  }
+  in = {m.get(), e.get(), &d.patches(), m, e};
+  if (src.gltf) {
+    in.origins = origins;
+    in.imported = imported;
+    auto base = std::make_shared<std::vector<glm::uvec3>>(d.base_mesh().faces);
+    in.base_faces = base;
+  }
+  return in;
+}
+
+namespace {
+
+using nlohmann::json;
+constexpr int kByte = 5120, kUByte = 5121, kShort = 5122, kUShort = 5123, kUInt = 5125, kFloat = 5126;
+constexpr int kArrayBuffer = 34962, kElementArrayBuffer = 34963;
+
+// A JSON index (written by us as a signed integer, read from the file as an unsigned one).
+bool is_index(const nlohmann::json& v) { return v.is_number_integer() && v.get<int64_t>() >= 0; }
+
+bool changed(const FaceEntry& a, const FaceEntry& b) {
+  if (a.patch != b.patch) return true;
+  for (size_t k = 0; k < 3; ++k)
+    if (a.uv[k] != b.uv[k] || a.q[k] != b.q[k]) return true;
+  return false;
+}
+
+bool identity(const ExportInput::Origin& o) {
+  return o.bary[0] == glm::vec3(1, 0, 0) && o.bary[1] == glm::vec3(0, 1, 0) && o.bary[2] == glm::vec3(0, 0, 1);
+}
+
+const char* type_name(int ncomp) {
+  switch (ncomp) {
+    case 1: return "SCALAR";
+    case 2: return "VEC2";
+    case 3: return "VEC3";
+    case 4: return "VEC4";
+  }
+  return "";
+}
+
+// Every textureInfo of a material (an object with an "index" under a key ending in "Texture",
+// extensions included).
+template <class F>
+void for_each_texture_info(json& j, F&& f) {
+  if (!j.is_object()) return;
+  for (auto it = j.begin(); it != j.end(); ++it) {
+    const std::string& key = it.key();
+    if (it->is_object()) {
+      if (key.size() > 7 && key.compare(key.size() - 7, 7, "Texture") == 0 && it->contains("index"))
+        f(*it);
+      else
+        for_each_texture_info(*it, f);
+    }
+  }
+}
+
+// The bytes of the BIN chunk under construction: views of the file (by reference) and new ones.
+struct Views {
+  std::vector<std::string_view> bytes;  // per buffer view of the output, in order
+  std::vector<std::string> owned;       // new data (kept alive; reserve() keeps views valid)
+};
+
+// One attribute as the rewritten primitive has it, per output vertex.
+struct OutAttribute {
+  std::string name;
+  const GltfAttribute* src = nullptr;
+  bool interpolate = true;  // floats and normalized integers; others (joints) from the nearest corner
+  bool unit = false;        // NORMAL: renormalised; TANGENT: xyz renormalised
+  std::vector<double> values;
+};
+
+struct Rewrite {
+  int mesh = 0, prim = 0, group = 0;
+  std::vector<uint32_t> faces;  // export faces of the chosen instance
+  int atlas_set = 0;            // TEXCOORD_n the atlas is read through
+};
+
+class SceneWriter {
+ public:
+  SceneWriter(const ExportInput& in, const ExportOptions& opts, const GltfFile& file)
+      : in_(in), opts_(opts), file_(file), src_(*in.mesh->gltf), doc_(file.json()) {}
+
+  Result<std::string> run() {
+    if (!doc_.is_object()) return fail("the file's JSON is not an object");
+    choose();
+    if (!rewrites_.empty()) {
+      if (auto e = paint(); !e.empty()) return fail(e);
+    }
+    compact();
+    return glb();
+  }
+
+ private:
+  static Error fail(const std::string& why) { return Error{"export_failed", why}; }
+
+  // Which primitives the paint changed, and from which instance each is written.
+  void choose() {
+    const Mesh& m = *in_.mesh;
+    std::vector<size_t> touched(src_.prims.size(), 0);
+    for (size_t f = 0; f < m.faces.size(); ++f) {
+      const uint32_t g = m.face_group[f];
+      if (g >= touched.size()) continue;
+      if (changed((*in_.entries)[f], (*in_.imported)[f]) || !identity((*in_.origins)[f])) ++touched[g];
+    }
+    std::map<std::pair<int, int>, int> best;  // (mesh, prim) -> group
+    for (size_t g = 0; g < touched.size(); ++g) {
+      if (!touched[g]) continue;
+      const auto key = std::make_pair(src_.prims[g].mesh, src_.prims[g].prim);
+      auto it = best.find(key);
+      if (it == best.end() || touched[size_t(it->second)] < touched[g]) best[key] = int(g);
+    }
+    std::unordered_map<int, size_t> slot;
+    for (const auto& [key, g] : best) {
+      slot[g] = rewrites_.size();
+      rewrites_.push_back({key.first, key.second, g, {}, 0});
+    }
+    for (uint32_t f = 0; f < m.faces.size(); ++f)
+      if (auto it = slot.find(int(m.face_group[f])); it != slot.end()) rewrites_[it->second].faces.push_back(f);
+  }
+
+  std::string paint() {
+    // The atlas of the painted primitives' faces.
+    const Mesh& m = *in_.mesh;
+    auto sub_mesh = std::make_shared<Mesh>();
+    auto sub_entries = std::make_shared<std::vector<FaceEntry>>();
+    sub_mesh->positions = m.positions;
+    for (const Rewrite& r : rewrites_)
+      for (uint32_t f : r.faces) {
+        sub_mesh->faces.push_back(m.faces[f]);
+        sub_mesh->face_group.push_back(m.face_group[f]);
+        sub_entries->push_back((*in_.entries)[f]);
+      }
+    ExportInput sub{sub_mesh.get(), sub_entries.get(), in_.patches, sub_mesh, sub_entries};
+    Result<Atlas> built = build_atlas(sub, opts_);
+    if (!built) return built.error().reason;
+    atlas_ = std::move(*built);
+
+    // The atlas image, in the format of the base colour it replaces (JPEG stays JPEG).
+    const bool jpeg = replaced_is_jpeg();
+    std::string image = jpeg ? encode_jpeg(atlas_.image, opts_.jpeg_quality) : encode_png(atlas_.image, opts_.png_level);
+    if (image.empty()) return "the atlas image could not be encoded";
+    const int image_view = add_view(std::move(image), 0);
+    json& images = array("images");
+    images.push_back({{"bufferView", image_view}, {"mimeType", jpeg ? "image/jpeg" : "image/png"}, {"name", "paint"}});
+    json& samplers = array("samplers");
+    // The atlas's rectangles are apart by their gutters only: no mipmaps (a zoomed-out viewer
+    // would average neighbours together), as the live document samples it.
+    samplers.push_back({{"magFilter", 9729}, {"minFilter", 9729}, {"wrapS", 33071}, {"wrapT", 33071}});
+    json& textures = array("textures");
+    textures.push_back({{"source", int(images.size() - 1)}, {"sampler", int(samplers.size() - 1)}});
+    atlas_texture_ = int(textures.size() - 1);
+
+    size_t first = 0;
+    for (Rewrite& r : rewrites_) {
+      if (auto e = write_primitive(r, first); !e.empty()) return e;
+      first += r.faces.size();
+    }
+    assign_materials();
+    // Draco stays declared only while a primitive still uses it.
+    bool draco = false;
+    for (const json& mesh : array("meshes"))
+      for (const json& p : mesh.value("primitives", json::array()))
+        if (p.contains("extensions") && p["extensions"].contains("KHR_draco_mesh_compression")) draco = true;
+    if (!draco) drop_extension("KHR_draco_mesh_compression");
+    return {};
+  }
+
+  bool replaced_is_jpeg() const {
+    const json& mats = doc_.value("materials", json::array());
+    const json& texs = doc_.value("textures", json::array());
+    const json& imgs = doc_.value("images", json::array());
+    for (const Rewrite& r : rewrites_) {
+      const int mat = src_.prims[size_t(r.group)].material;
+      if (mat < 0 || size_t(mat) >= mats.size()) continue;
+      const json* t = &mats[size_t(mat)];
+      for (const char* k : {"pbrMetallicRoughness", "baseColorTexture"}) t = t->is_object() && t->contains(k) ? &(*t)[k] : nullptr;
+      if (!t || !t->is_object() || !is_index((*t)["index"])) continue;
+      const size_t ti = (*t)["index"].get<size_t>();
+      if (ti >= texs.size() || !texs[ti].contains("source") || !is_index(texs[ti]["source"])) continue;
+      const size_t ii = texs[ti]["source"].get<size_t>();
+      if (ii < imgs.size() && imgs[ii].value("mimeType", "") == "image/jpeg") return true;
+    }
+    return false;
+  }
+
+  static std::string encode_jpeg(const Image& im, int quality) {
+    std::string out;
+    std::vector<uint8_t> rgb(size_t(im.width) * size_t(im.height) * 3);
+    for (size_t i = 0; i < im.pixels.size(); ++i) {
+      rgb[i * 3] = im.pixels[i].r, rgb[i * 3 + 1] = im.pixels[i].g, rgb[i * 3 + 2] = im.pixels[i].b;
+    }
+    auto sink = [](void* ctx, void* data, int size) { static_cast<std::string*>(ctx)->append(static_cast<const char*>(data), size_t(size)); };
+    if (!stbi_write_jpg_to_func(sink, &out, im.width, im.height, 3, rgb.data(), std::clamp(quality, 1, 100))) return {};
+    return out;
+  }
+
+  json& array(const char* key) {
+    if (!doc_.contains(key) || !doc_[key].is_array()) doc_[key] = json::array();
+    return doc_[key];
+  }
+
+  void drop_extension(const std::string& name) {
+    for (const char* key : {"extensionsUsed", "extensionsRequired"}) {
+      if (!doc_.contains(key) || !doc_[key].is_array()) continue;
+      json keep = json::array();
+      for (const json& e : doc_[key])
+        if (!(e.is_string() && e.get<std::string>() == name)) keep.push_back(e);
+      if (keep.empty())
+        doc_.erase(key);
+      else
+        doc_[key] = std::move(keep);
+    }
+  }
+
+  // A new buffer view over bytes of our own; returns its index in the output's numbering
+  // (appended after the file's views).
+  int add_view(std::string bytes, int target, int stride = 0) {
+    json& views = array("bufferViews");
+    json v = {{"buffer", 0}, {"byteLength", bytes.size()}};
+    if (target) v["target"] = target;
+    if (stride) v["byteStride"] = stride;
+    new_views_.emplace_back(int(views.size()), std::move(bytes));
+    views.push_back(std::move(v));
+    return int(views.size() - 1);
+  }
+
+  template <class T>
+  int add_accessor(const std::vector<T>& data, int component, int ncomp, size_t count, int target, bool normalized = false) {
+    std::string bytes(reinterpret_cast<const char*>(data.data()), data.size() * sizeof(T));
+    const int bv = add_view(std::move(bytes), target);
+    json a = {{"bufferView", bv}, {"componentType", component}, {"count", count}, {"type", type_name(ncomp)}};
+    if (normalized) a["normalized"] = true;
+    json& accessors = array("accessors");
+    accessors.push_back(std::move(a));
+    return int(accessors.size() - 1);
+  }
+
+  std::string write_primitive(Rewrite& r, size_t first) {
+    const GltfSource::Primitive& sp = src_.prims[size_t(r.group)];
+    Result<GltfPrimitiveData> read = file_.primitive(r.mesh, r.prim);
+    if (!read) return read.error().reason;
+    const GltfPrimitiveData& data = *read;
+    for (const auto& [name, a] : data.attributes)
+      if (a.count() != sp.vertex_count)
+        return "mesh " + std::to_string(r.mesh) + " primitive " + std::to_string(r.prim) + ": " + name + " has " +
+               std::to_string(a.count()) + " values for " + std::to_string(sp.vertex_count) + " vertices";
+    // The UV set the atlas is read through: the first the primitive does not have.
+    int sets = 0;
+    while (data.attributes.count("TEXCOORD_" + std::to_string(sets))) ++sets;
+    r.atlas_set = sets;
+
+    std::vector<OutAttribute> attrs;
+    for (const auto& [name, a] : data.attributes) {
+      OutAttribute o;
+      o.name = name, o.src = &a;
+      const bool joint = name.rfind("JOINTS_", 0) == 0 || name.rfind("WEIGHTS_", 0) == 0;
+      o.interpolate = !joint && (a.component_type == kFloat || a.normalized);
+      o.unit = name == "NORMAL" || name == "TANGENT";
+      attrs.push_back(std::move(o));
+    }
+    std::vector<std::vector<OutAttribute>> targets(data.targets.size());
+    for (size_t t = 0; t < data.targets.size(); ++t)
+      for (const auto& [name, a] : data.targets[t]) {
+        if (a.count() != sp.vertex_count) return "morph target " + std::to_string(t) + " " + name + " has the wrong count";
+        OutAttribute o;
+        o.name = name, o.src = &a;
+        targets[t].push_back(std::move(o));
+      }
+
+    // Corners, welded where every value is the same bit for bit.
+    std::unordered_map<std::string, uint32_t> weld;
+    std::vector<uint32_t> index;
+    std::vector<float> atlas_uv;
+    uint32_t vertices = 0;
+    std::string key;
+    std::vector<double> corner;
+    const glm::uvec3 none(0);
+    for (size_t i = 0; i < r.faces.size(); ++i) {
+      const uint32_t f = r.faces[i];
+      const ExportInput::Origin& o = (*in_.origins)[f];
+      const glm::uvec3 base = o.face < in_.base_faces->size() ? (*in_.base_faces)[o.face] : none;
+      uint32_t lv[3];
+      for (int j = 0; j < 3; ++j) {
+        if (base[j] < sp.first_vertex || base[j] - sp.first_vertex >= sp.vertex_count) return "a painted face is outside its primitive";
+        lv[j] = base[j] - sp.first_vertex;
+      }
+      uint32_t out[3];
+      for (int k = 0; k < 3; ++k) {
+        const glm::vec3 b = o.bary[size_t(k)];
+        const int near = b[0] >= b[1] && b[0] >= b[2] ? 0 : b[1] >= b[2] ? 1 : 2;
+        corner.clear();
+        auto sample = [&](const OutAttribute& a, bool interpolate) {
+          const int n = a.src->ncomp;
+          const size_t at = corner.size();
+          for (int c = 0; c < n; ++c) {
+            double v = 0;
+            if (interpolate) {
+              for (int j = 0; j < 3; ++j)
+                if (b[j] != 0.0f) v += double(b[j]) * a.src->values[size_t(lv[j]) * size_t(n) + size_t(c)];
+            } else {
+              v = a.src->values[size_t(lv[near]) * size_t(n) + size_t(c)];
+            }
+            corner.push_back(v);
+          }
+          if (a.unit && interpolate) {
+            double len = 0;
+            for (int c = 0; c < 3 && c < n; ++c) len += corner[at + size_t(c)] * corner[at + size_t(c)];
+            len = std::sqrt(len);
+            if (len > 1e-12)
+              for (int c = 0; c < 3 && c < n; ++c) corner[at + size_t(c)] /= len;
+            if (n == 4) corner[at + 3] = a.src->values[size_t(lv[near]) * 4 + 3];  // the tangent's handedness
+          }
+        };
+        for (const OutAttribute& a : attrs) sample(a, a.interpolate);
+        for (const auto& t : targets)
+          for (const OutAttribute& a : t) sample(a, true);
+        const glm::vec2 uv = atlas_.uvs[first + i][size_t(k)];
+        corner.push_back(double(uv.x));
+        corner.push_back(double(uv.y));
+        key.assign(reinterpret_cast<const char*>(corner.data()), corner.size() * sizeof(double));
+        auto [it, fresh] = weld.emplace(key, vertices);
+        if (fresh) {
+          ++vertices;
+          size_t at = 0;
+          for (OutAttribute& a : attrs)
+            for (int c = 0; c < a.src->ncomp; ++c) a.values.push_back(corner[at++]);
+          for (auto& t : targets)
+            for (OutAttribute& a : t)
+              for (int c = 0; c < a.src->ncomp; ++c) a.values.push_back(corner[at++]);
+          atlas_uv.push_back(uv.x);
+          atlas_uv.push_back(uv.y);
+        }
+        out[k] = it->second;
+      }
+      // The loader swapped corners 1 and 2 of a mirrored instance's faces: back to the file's winding.
+      if (sp.flipped) std::swap(out[1], out[2]);
+      index.insert(index.end(), {out[0], out[1], out[2]});
+    }
+
+    json& prim = doc_["meshes"][size_t(r.mesh)]["primitives"][size_t(r.prim)];
+    json attributes = json::object();
+    for (const OutAttribute& a : attrs) attributes[a.name] = write_attribute(a, vertices);
+    attributes["TEXCOORD_" + std::to_string(r.atlas_set)] = add_accessor(atlas_uv, kFloat, 2, vertices, kArrayBuffer);
+    prim["attributes"] = std::move(attributes);
+    if (!targets.empty()) {
+      json ts = json::array();
+      for (const auto& t : targets) {
+        json o = json::object();
+        for (const OutAttribute& a : t) o[a.name] = write_attribute(a, vertices);
+        ts.push_back(std::move(o));
+      }
+      prim["targets"] = std::move(ts);
+    }
+    if (vertices < 65536) {
+      std::vector<uint16_t> idx16(index.begin(), index.end());
+      prim["indices"] = add_accessor(idx16, kUShort, 1, idx16.size(), kElementArrayBuffer);
+    } else {
+      prim["indices"] = add_accessor(index, kUInt, 1, index.size(), kElementArrayBuffer);
+    }
+    prim["mode"] = 4;
+    if (prim.contains("extensions")) {
+      prim["extensions"].erase("KHR_draco_mesh_compression");
+      if (prim["extensions"].empty()) prim.erase("extensions");
+    }
+    return {};
+  }
+
+  // An attribute's values in its file's component type where glTF allows that for it, else float.
+  int write_attribute(const OutAttribute& a, uint32_t count) {
+    const int n = a.src->ncomp, ct = a.src->component_type;
+    const bool position = a.name == "POSITION";
+    int id;
+    if (!a.interpolate && ct != kFloat && !a.src->normalized) {
+      // Integers (joints, custom ids): as the file had them.
+      if (ct == kUByte || ct == kByte) {
+        std::vector<uint8_t> v(a.values.size());
+        for (size_t i = 0; i < v.size(); ++i) v[i] = uint8_t(std::lround(a.values[i]));
+        id = add_accessor(v, ct, n, count, kArrayBuffer);
+      } else if (ct == kUShort || ct == kShort) {
+        std::vector<uint16_t> v(a.values.size());
+        for (size_t i = 0; i < v.size(); ++i) v[i] = uint16_t(std::lround(a.values[i]));
+        id = add_accessor(v, ct, n, count, kArrayBuffer);
+      } else {
+        std::vector<uint32_t> v(a.values.size());
+        for (size_t i = 0; i < v.size(); ++i) v[i] = uint32_t(std::llround(a.values[i]));
+        id = add_accessor(v, ct, n, count, kArrayBuffer);
+      }
+    } else {
+      std::vector<float> v(a.values.begin(), a.values.end());
+      id = add_accessor(v, kFloat, n, count, kArrayBuffer);
+    }
+    if (position || !a.interpolate || a.name.rfind("POSITION", 0) == 0) {
+      // POSITION must carry its bounds (morph target positions too).
+      std::vector<double> lo(size_t(n), 1e300), hi(size_t(n), -1e300);
+      for (size_t i = 0; i < a.values.size(); ++i) {
+        const size_t c = i % size_t(n);
+        lo[c] = std::min(lo[c], double(float(a.values[i])));
+        hi[c] = std::max(hi[c], double(float(a.values[i])));
+      }
+      if (position && count > 0) {
+        doc_["accessors"][size_t(id)]["min"] = lo;
+        doc_["accessors"][size_t(id)]["max"] = hi;
+      }
+    }
+    return id;
+  }
+
+  // Every painted primitive's material reads its base colour from the atlas, through the
+  // primitive's atlas UV set; a material some unpainted primitive uses too is copied first.
+  void assign_materials() {
+    json& materials = array("materials");
+    std::set<std::pair<int, int>> rewritten;
+    for (const Rewrite& r : rewrites_) rewritten.insert({r.mesh, r.prim});
+    std::set<int> shared;  // materials an unpainted primitive uses
+    json& meshes = array("meshes");
+    for (size_t mi = 0; mi < meshes.size(); ++mi) {
+      const json& prims = meshes[mi].value("primitives", json::array());
+      for (size_t pi = 0; pi < prims.size(); ++pi)
+        if (!rewritten.count({int(mi), int(pi)}) && prims[pi].contains("material") && is_index(prims[pi]["material"]))
+          shared.insert(prims[pi]["material"].get<int>());
+    }
+    std::map<std::pair<int, int>, int> made;  // (material, atlas set) -> material written
+    std::set<int> in_place;
+    for (const Rewrite& r : rewrites_) {
+      json& prim = meshes[size_t(r.mesh)]["primitives"][size_t(r.prim)];
+      const int mat = prim.contains("material") && is_index(prim["material"]) ? prim["material"].get<int>() : -1;
+      const auto key = std::make_pair(mat, r.atlas_set);
+      auto it = made.find(key);
+      if (it == made.end()) {
+        int target;
+        if (mat >= 0 && size_t(mat) < materials.size() && !shared.count(mat) && !in_place.count(mat)) {
+          target = mat;
+          in_place.insert(mat);
+        } else {
+          json copy = mat >= 0 && size_t(mat) < materials.size() ? materials[size_t(mat)] : json{{"name", "painted"}};
+          materials.push_back(std::move(copy));
+          target = int(materials.size() - 1);
+        }
+        paint_material(materials[size_t(target)], r.atlas_set);
+        it = made.emplace(key, target).first;
+      }
+      prim["material"] = it->second;
+    }
+  }
+
+  void paint_material(json& mat, int set) {
+    json& pbr = mat["pbrMetallicRoughness"];
+    if (!pbr.is_object()) pbr = json::object();
+    json info = {{"index", atlas_texture_}};
+    if (set) info["texCoord"] = set;
+    pbr["baseColorTexture"] = std::move(info);
+    // The atlas holds the factor's colour already (the loader multiplied it in); its alpha stays.
+    double alpha = 1.0;
+    if (pbr.contains("baseColorFactor") && pbr["baseColorFactor"].is_array() && pbr["baseColorFactor"].size() == 4 &&
+        pbr["baseColorFactor"][3].is_number())
+      alpha = pbr["baseColorFactor"][3].get<double>();
+    if (alpha == 1.0)
+      pbr.erase("baseColorFactor");
+    else
+      pbr["baseColorFactor"] = {1.0, 1.0, 1.0, alpha};
+  }
+
+  // Drops the accessors, buffer views, textures and images nothing references any more, and
+  // renumbers the references. Only where every extension in use is one whose references are
+  // known here; otherwise all is kept.
+  void compact() {
+    static const std::set<std::string> known = {
+        "KHR_draco_mesh_compression", "KHR_materials_emissive_strength", "KHR_materials_transmission",
+        "KHR_materials_volume", "KHR_materials_ior", "KHR_materials_specular", "KHR_materials_clearcoat",
+        "KHR_materials_sheen", "KHR_materials_unlit", "KHR_materials_iridescence", "KHR_materials_anisotropy",
+        "KHR_materials_dispersion", "KHR_materials_variants", "KHR_texture_transform", "KHR_lights_punctual",
+        "KHR_mesh_quantization", "KHR_materials_pbrSpecularGlossiness", "EXT_mesh_gpu_instancing"};
+    safe_ = true;
+    if (doc_.contains("extensionsUsed") && doc_["extensionsUsed"].is_array())
+      for (const json& e : doc_["extensionsUsed"])
+        if (!e.is_string() || !known.count(e.get<std::string>())) safe_ = false;
+    if (!safe_) return;
+
+    // Textures and images.
+    json& textures = array("textures");
+    json& images = array("images");
+    std::vector<int> tex_map(textures.size(), -1), img_map(images.size(), -1);
+    for (json& mat : array("materials"))
+      for_each_texture_info(mat, [&](json& info) {
+        if (is_index(info["index"]) && info["index"].get<size_t>() < textures.size()) tex_map[info["index"].get<size_t>()] = 0;
+      });
+    json kept_textures = json::array();
+    for (size_t t = 0; t < textures.size(); ++t) {
+      if (tex_map[t] < 0) continue;
+      tex_map[t] = int(kept_textures.size());
+      kept_textures.push_back(textures[t]);
+    }
+    for (json& mat : array("materials"))
+      for_each_texture_info(mat, [&](json& info) {
+        if (is_index(info["index"]) && info["index"].get<size_t>() < tex_map.size()) info["index"] = tex_map[info["index"].get<size_t>()];
+      });
+    auto image_refs = [&](json& tex, auto&& f) {
+      if (tex.contains("source")) f(tex["source"]);
+      if (tex.contains("extensions") && tex["extensions"].is_object())
+        for (auto& [k, e] : tex["extensions"].items())
+          if (e.is_object() && e.contains("source")) f(e["source"]);
+    };
+    for (json& t : kept_textures)
+      image_refs(t, [&](json& s) { if (is_index(s) && s.get<size_t>() < images.size()) img_map[s.get<size_t>()] = 0; });
+    json kept_images = json::array();
+    for (size_t i = 0; i < images.size(); ++i) {
+      if (img_map[i] < 0) continue;
+      img_map[i] = int(kept_images.size());
+      kept_images.push_back(images[i]);
+    }
+    for (json& t : kept_textures)
+      image_refs(t, [&](json& s) { if (is_index(s) && s.get<size_t>() < img_map.size()) s = img_map[s.get<size_t>()]; });
+    doc_["textures"] = std::move(kept_textures);
+    doc_["images"] = std::move(kept_images);
+
+    // Accessors: every reference site glTF and the known extensions have.
+    json& accessors = array("accessors");
+    std::vector<int> acc_map(accessors.size(), -1);
+    auto acc_refs = [&](auto&& f) {
+      for (json& mesh : array("meshes"))
+        for (json& p : mesh["primitives"]) {
+          if (p.contains("indices")) f(p["indices"]);
+          if (p.contains("attributes"))
+            for (auto& [k, v] : p["attributes"].items()) f(v);
+          if (p.contains("targets"))
+            for (json& t : p["targets"])
+              for (auto& [k, v] : t.items()) f(v);
+        }
+      for (json& s : array("skins"))
+        if (s.contains("inverseBindMatrices")) f(s["inverseBindMatrices"]);
+      for (json& a : array("animations"))
+        if (a.contains("samplers"))
+          for (json& s : a["samplers"]) {
+            if (s.contains("input")) f(s["input"]);
+            if (s.contains("output")) f(s["output"]);
+          }
+      for (json& n : array("nodes")) {
+        json* inst = n.contains("extensions") && n["extensions"].contains("EXT_mesh_gpu_instancing")
+                         ? &n["extensions"]["EXT_mesh_gpu_instancing"] : nullptr;
+        if (inst && inst->contains("attributes"))
+          for (auto& [k, v] : (*inst)["attributes"].items()) f(v);
+      }
+    };
+    acc_refs([&](json& v) { if (is_index(v) && v.get<size_t>() < acc_map.size()) acc_map[v.get<size_t>()] = 0; });
+    json kept_acc = json::array();
+    for (size_t a = 0; a < accessors.size(); ++a) {
+      if (acc_map[a] < 0) continue;
+      acc_map[a] = int(kept_acc.size());
+      kept_acc.push_back(accessors[a]);
+    }
+    acc_refs([&](json& v) { if (is_index(v) && v.get<size_t>() < acc_map.size()) v = acc_map[v.get<size_t>()]; });
+    doc_["accessors"] = std::move(kept_acc);
+  }
+
+  // The GLB: every buffer view still referenced, laid out in one BIN chunk.
+  Result<std::string> glb() {
+    json& views = array("bufferViews");
+    std::vector<int> view_map(views.size(), -1);
+    auto view_refs = [&](auto&& f) {
+      for (json& a : array("accessors")) {
+        if (a.contains("bufferView")) f(a["bufferView"]);
+        if (a.contains("sparse")) {
+          if (a["sparse"].contains("indices")) f(a["sparse"]["indices"]["bufferView"]);
+          if (a["sparse"].contains("values")) f(a["sparse"]["values"]["bufferView"]);
+        }
+      }
+      for (json& i : array("images"))
+        if (i.contains("bufferView")) f(i["bufferView"]);
+      for (json& mesh : array("meshes"))
+        for (json& p : mesh["primitives"])
+          if (p.contains("extensions") && p["extensions"].contains("KHR_draco_mesh_compression"))
+            f(p["extensions"]["KHR_draco_mesh_compression"]["bufferView"]);
+    };
+    if (safe_) {
+      view_refs([&](json& v) { if (is_index(v) && v.get<size_t>() < view_map.size()) view_map[v.get<size_t>()] = 0; });
+    } else {
+      std::fill(view_map.begin(), view_map.end(), 0);
+    }
+    std::unordered_map<int, const std::string*> fresh;
+    for (const auto& [i, bytes] : new_views_) fresh[i] = &bytes;
+    std::string bin;
+    json kept = json::array();
+    for (size_t v = 0; v < views.size(); ++v) {
+      if (view_map[v] < 0) continue;
+      std::string_view bytes;
+      if (auto it = fresh.find(int(v)); it != fresh.end())
+        bytes = *it->second;
+      else
+        bytes = file_.view(int(v));
+      json out = views[v];
+      const size_t declared = out.value("byteLength", size_t(0));
+      if (bytes.size() < declared) return fail("buffer view " + std::to_string(v) + " is shorter than it says");
+      while (bin.size() % 8) bin += '\0';  // 8: any component type and stride keep their alignment
+      out["buffer"] = 0;
+      out["byteOffset"] = bin.size();
+      bin.append(bytes.data(), declared);
+      view_map[v] = int(kept.size());
+      kept.push_back(std::move(out));
+    }
+    view_refs([&](json& v) { if (is_index(v) && v.get<size_t>() < view_map.size()) v = view_map[v.get<size_t>()]; });
+    doc_["bufferViews"] = std::move(kept);
+    if (bin.empty())
+      doc_.erase("buffers");
+    else
+      doc_["buffers"] = json::array({{{"byteLength", bin.size()}}});
+    if (doc_.contains("asset") && doc_["asset"].is_object()) doc_["asset"]["generator"] = "Chameleon export";
+    // glTF has no empty top-level arrays (the look-ups above made some).
+    for (auto it = doc_.begin(); it != doc_.end();)
+      if (it->is_array() && it->empty())
+        it = doc_.erase(it);
+      else
+        ++it;
+    std::string js = doc_.dump();
+    while (js.size() % 4) js += ' ';
+    while (bin.size() % 4) bin += '\0';
+    const uint64_t total = 12 + 8 + js.size() + (bin.empty() ? 0 : 8 + bin.size());
+    if (total > 0xFFFFFFFFull) return fail("the GLB would be over 4 GiB");
+    std::string out;
+    out.reserve(size_t(total));
+    auto u32 = [&](uint32_t v) {
+      for (int i = 0; i < 4; ++i) out += char((v >> (8 * i)) & 0xFF);
+    };
+    u32(0x46546C67u);
+    u32(2);
+    u32(uint32_t(total));
+    u32(uint32_t(js.size()));
+    u32(0x4E4F534Au);
+    out += js;
+    if (!bin.empty()) {
+      u32(uint32_t(bin.size()));
+      u32(0x004E4942u);
+      out += bin;
+    }
+    return out;
+  }
+
+  const ExportInput& in_;
+  const ExportOptions& opts_;
+  const GltfFile& file_;
+  const GltfSource& src_;
+  json doc_;
+  std::vector<Rewrite> rewrites_;
+  Atlas atlas_;
+  int atlas_texture_ = -1;
+  bool safe_ = true;
+  std::vector<std::pair<int, std::string>> new_views_;  // output view index -> its bytes
+};
+
+}  // namespace
+
+Result<std::string> encode_scene_glb(const ExportInput& in, const ExportOptions& opts) {
+  if (!in.mesh || !in.mesh->gltf || !in.origins || !in.imported || !in.base_faces)
+    return Error{"export_failed", "not a glTF document"};
+  Result<std::shared_ptr<GltfFile>> file = GltfFile::open(*in.mesh->gltf);
+  if (!file) return file.error();
+  ExportOptions o = opts;
+  o.layout_only = false;
+  return SceneWriter(in, o, **file).run();
+}
+
+}  // namespace chameleon
