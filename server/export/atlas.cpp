@@ -337,6 +337,32 @@ static void set_atlas_uvs(const std::vector<FaceEntry>& entries, const std::vect
   }
 }
 
+// Every texel no rectangle covers takes the colour of the nearest covered one (breadth first,
+// 4-neighbours): a viewer's mip levels then average a rectangle with its own colours out to
+// where its neighbour's gutter begins, not with the atlas's empty black.
+static void fill_empty(Image& im) {
+  const int W = im.width, H = im.height;
+  std::vector<uint32_t> queue;
+  queue.reserve(size_t(W) * size_t(H));
+  for (int y = 0; y < H; ++y)
+    for (int x = 0; x < W; ++x)
+      if (im.at(x, y).a != 0) queue.push_back(uint32_t(y) * uint32_t(W) + uint32_t(x));
+  if (queue.empty()) return;
+  for (size_t head = 0; head < queue.size(); ++head) {
+    const int x = int(queue[head] % uint32_t(W)), y = int(queue[head] / uint32_t(W));
+    const Rgba8 c = im.at(x, y);
+    const int nx[4] = {x - 1, x + 1, x, x}, ny[4] = {y, y, y - 1, y + 1};
+    for (int k = 0; k < 4; ++k) {
+      if (nx[k] < 0 || ny[k] < 0 || nx[k] >= W || ny[k] >= H) continue;
+      Rgba8& n = im.at(nx[k], ny[k]);
+      if (n.a != 0) continue;
+      n = c;
+      n.a = c.a ? c.a : 255;
+      queue.push_back(uint32_t(ny[k]) * uint32_t(W) + uint32_t(nx[k]));
+    }
+  }
+}
+
 Result<Atlas> build_atlas(const ExportInput& in, const ExportOptions& opts) {
   if (!in.mesh || !in.entries || !in.patches) return Error{"export_failed", "export input incomplete"};
   const Mesh& mesh = *in.mesh;
@@ -344,7 +370,7 @@ Result<Atlas> build_atlas(const ExportInput& in, const ExportOptions& opts) {
   const size_t nf = mesh.faces.size();
   if (nf == 0) return Error{"export_failed", "mesh has no faces"};
   if (entries.size() != nf) return Error{"export_failed", "face entries do not match the faces"};
-  const int g = std::max(0, opts.gutter);
+  const int g = std::max(opts.mipmaps ? kMipGutter : 0, opts.gutter);
   const int max_size = opts.max_size > 0 ? opts.max_size : 4096;
 
   // Used patches, colours, and each face's sampled texel box.
@@ -391,8 +417,9 @@ Result<Atlas> build_atlas(const ExportInput& in, const ExportOptions& opts) {
   std::vector<std::vector<std::vector<uint32_t>>> groups(used.size());
   size_t total_rects = 0;
   for (size_t u = 0; u < used.size(); ++u) {
-    groups[u] = opts.split_patches ? split_patch(fbox, used[u].faces, g)
-                                   : std::vector<std::vector<uint32_t>>{used[u].faces};
+    const bool whole = std::find(opts.whole_patches.begin(), opts.whole_patches.end(), used[u].id) != opts.whole_patches.end();
+    groups[u] = opts.split_patches && !whole ? split_patch(fbox, used[u].faces, g)
+                                             : std::vector<std::vector<uint32_t>>{used[u].faces};
     total_rects += groups[u].size();
   }
   if (total_rects > kMaxRects) {
@@ -514,6 +541,7 @@ Result<Atlas> build_atlas(const ExportInput& in, const ExportOptions& opts) {
     atlas.content_texels += colours.size();
   }
   atlas.efficiency = double(atlas.content_texels) / (double(W) * H);
+  if (opts.mipmaps) fill_empty(atlas.image);
 
   set_atlas_uvs(entries, face_colour, face_item, sources, packed, content, {ccols, crows, cell}, g, atlas);
   bake_perspective(in, atlas, face_item, [&](size_t i) { return sources[i].image; });

@@ -67,6 +67,8 @@ struct ExportInput {
 // origins (export/scene.cpp).
 ExportInput export_input(const Document& d);
 
+constexpr int kMipGutter = 4;  // texels: neighbours stay apart through mip level 2 (8 texels)
+
 struct ExportOptions {
   int max_size = 4096;        // atlas width and height limit, texels
   bool power_of_two = false;  // round atlas sides up to powers of two
@@ -79,6 +81,12 @@ struct ExportOptions {
   // Only the layout's size and figures (width, height, scale, counts, efficiency): no pixels, no
   // items, no UVs. What an export at these options would get, for a fraction of its work.
   bool layout_only = false;
+  // Padded for a viewer's mip levels: gutters of at least kMipGutter texels and every empty
+  // texel filled from its nearest rectangle, so the sampler can ask for mipmaps.
+  bool mipmaps = false;
+  // Patches packed as one rectangle, never split (a glTF's own images: their layout, and so
+  // their mip levels, stay the file's).
+  std::vector<PatchId> whole_patches;
   int jpeg_quality = 90;      // a glTF export whose painted base colour was a JPEG writes a JPEG atlas
   // A glTF document's GLB keeps the file's scene (encode_scene_glb); false: one flattened mesh.
   bool keep_scene = true;

@@ -204,7 +204,11 @@ class SceneWriter {
         sub_entries->push_back((*in_.entries)[f]);
       }
     ExportInput sub{sub_mesh.get(), sub_entries.get(), in_.patches, sub_mesh, sub_entries};
-    Result<Atlas> built = build_atlas(sub, opts_);
+    ExportOptions o = opts_;
+    for (const FaceEntry& e : *in_.imported) o.whole_patches.push_back(e.patch);
+    std::sort(o.whole_patches.begin(), o.whole_patches.end());
+    o.whole_patches.erase(std::unique(o.whole_patches.begin(), o.whole_patches.end()), o.whole_patches.end());
+    Result<Atlas> built = build_atlas(sub, o);
     if (!built) return built.error().reason;
     atlas_ = std::move(*built);
 
@@ -216,9 +220,15 @@ class SceneWriter {
     json& images = array("images");
     images.push_back({{"bufferView", image_view}, {"mimeType", jpeg ? "image/jpeg" : "image/png"}, {"name", "paint"}});
     json& samplers = array("samplers");
-    // The atlas's rectangles are apart by their gutters only: no mipmaps (a zoomed-out viewer
-    // would average neighbours together), as the live document samples it.
-    samplers.push_back({{"magFilter", 9729}, {"minFilter", 9729}, {"wrapS", 33071}, {"wrapT", 33071}});
+    // Mipmapped (LINEAR_MIPMAP_LINEAR), as the atlas is padded for it (ExportOptions::mipmaps):
+    // a zoomed-out viewer averages texels instead of aliasing.
+    // The magnification filter of the sampler the replaced base colour had (NEAREST for pixel
+    // art); minification is always trilinear (measured: Duck's NEAREST_MIPMAP_LINEAR copied
+    // gave 33.6 dB lit against the original, trilinear 35.8 dB).
+    json sampler = {{"magFilter", 9729}, {"minFilter", 9987}, {"wrapS", 33071}, {"wrapT", 33071}};
+    if (const json* was = replaced_sampler())
+      if (was->contains("magFilter") && (*was)["magFilter"].is_number_integer()) sampler["magFilter"] = (*was)["magFilter"];
+    samplers.push_back(std::move(sampler));
     json& textures = array("textures");
     textures.push_back({{"source", int(images.size() - 1)}, {"sampler", int(samplers.size() - 1)}});
     atlas_texture_ = int(textures.size() - 1);
@@ -238,22 +248,40 @@ class SceneWriter {
     return {};
   }
 
-  bool replaced_is_jpeg() const {
-    const json& mats = doc_.value("materials", json::array());
-    const json& texs = doc_.value("textures", json::array());
-    const json& imgs = doc_.value("images", json::array());
+  // doc_[key] when it is an array, else an empty one (never a copy: pointers into it are kept).
+  const json& list(const char* key) const {
+    static const json empty = json::array();
+    auto it = doc_.find(key);
+    return it != doc_.end() && it->is_array() ? *it : empty;
+  }
+
+  // The base colour texture a painted primitive's material had (its textures[] entry), if any.
+  const json* replaced_texture() const {
+    const json& mats = list("materials");
+    const json& texs = list("textures");
     for (const Rewrite& r : rewrites_) {
       const int mat = src_.prims[size_t(r.group)].material;
       if (mat < 0 || size_t(mat) >= mats.size()) continue;
       const json* t = &mats[size_t(mat)];
       for (const char* k : {"pbrMetallicRoughness", "baseColorTexture"}) t = t->is_object() && t->contains(k) ? &(*t)[k] : nullptr;
-      if (!t || !t->is_object() || !is_index((*t)["index"])) continue;
+      if (!t || !t->is_object() || !t->contains("index") || !is_index((*t)["index"])) continue;
       const size_t ti = (*t)["index"].get<size_t>();
-      if (ti >= texs.size() || !texs[ti].contains("source") || !is_index(texs[ti]["source"])) continue;
-      const size_t ii = texs[ti]["source"].get<size_t>();
-      if (ii < imgs.size() && imgs[ii].value("mimeType", "") == "image/jpeg") return true;
+      if (ti < texs.size() && texs[ti].is_object()) return &texs[ti];
     }
-    return false;
+    return nullptr;
+  }
+  const json* replaced_sampler() const {
+    const json* t = replaced_texture();
+    const json& samplers = list("samplers");
+    if (!t || !t->contains("sampler") || !is_index((*t)["sampler"]) || (*t)["sampler"].get<size_t>() >= samplers.size()) return nullptr;
+    return &samplers[(*t)["sampler"].get<size_t>()];
+  }
+
+  bool replaced_is_jpeg() const {
+    const json* t = replaced_texture();
+    const json& imgs = list("images");
+    if (!t || !t->contains("source") || !is_index((*t)["source"]) || (*t)["source"].get<size_t>() >= imgs.size()) return false;
+    return imgs[(*t)["source"].get<size_t>()].value("mimeType", "") == "image/jpeg";
   }
 
   static std::string encode_jpeg(const Image& im, int quality) {
@@ -728,6 +756,7 @@ Result<std::string> encode_scene_glb(const ExportInput& in, const ExportOptions&
   if (!file) return file.error();
   ExportOptions o = opts;
   o.layout_only = false;
+  o.mipmaps = true;
   return SceneWriter(in, o, **file).run();
 }
 

@@ -2,7 +2,7 @@
 // GLTFLoader makes it, RoomEnvironment PMREM + one directional light, sRGB output, no tone mapping),
 // from the same cameras framed on the ORIGINAL, and reports how far the second is from the first.
 //   node tests/e2e/tools/lit_compare.mjs ORIGINAL.glb EXPORT.glb [--out DIR] [--size 512] [--views 4]
-//        [--mask-colour r,g,b --mask-tolerance N --mask-dilate PX]
+//        [--mask-colour r,g,b --mask-tolerance N --mask-dilate PX] [--mask-from SAME_PAINT_OTHER_COLOUR.glb]
 // Prints {views:[{view, psnr, diff_frac, compared_px, masked_px}], min_psnr, mean_psnr}: PSNR in dB over
 // RGB (8-bit) on the pixels where either render shows the model, 99 when they are identical; diff_frac is
 // the fraction of those pixels with a channel more than 10 levels off. --mask-colour leaves out the EXPORT's
@@ -198,10 +198,15 @@ function toPng(rgb, w, h) {
 
 // Compares one view. Returns the figures and a diff picture (RGB): compared pixels dimmed grey with the
 // difference in red (x4), masked pixels blue, background black.
-export function compareView(a, b, covA, covB, w, h, { maskColour = null, maskTolerance = 24, maskDilate = 4 } = {}) {
+export function compareView(a, b, covA, covB, w, h, { maskColour = null, maskTolerance = 24, maskDilate = 4, other = null } = {}) {
   const n = w * h;
   let mask = new Uint8Array(n);
-  if (maskColour) {
+  if (other) {
+    // The same paint in another colour: where the two exports' renders differ is the paint.
+    for (let i = 0; i < n; i++)
+      for (let k = 0; k < 3; k++) if (Math.abs(b[3 * i + k] - other[3 * i + k]) > 8) mask[i] = 1;
+    mask = dilate(mask, w, h, maskDilate);
+  } else if (maskColour) {
     for (let i = 0; i < n; i++) {
       if (!covB[i]) continue;
       const d = Math.max(Math.abs(b[3 * i] - maskColour[0]), Math.abs(b[3 * i + 1] - maskColour[1]), Math.abs(b[3 * i + 2] - maskColour[2]));
@@ -243,12 +248,14 @@ export async function litCompare(origBytes, exportBytes, opts = {}) {
     const errors = [];
     page.on('pageerror', (e) => errors.push(e.message));
     page.on('console', (m) => { if (m.type() === 'error') errors.push(m.text()); });
-    await routeFiles(page, { '/orig.glb': Buffer.from(origBytes), '/export.glb': Buffer.from(exportBytes) });
+    const files = { '/orig.glb': Buffer.from(origBytes), '/export.glb': Buffer.from(exportBytes) };
+    if (opts.maskFrom) files['/other.glb'] = Buffer.from(opts.maskFrom);
+    await routeFiles(page, files);
     await page.goto(ORIGIN + '/index.html');
     await page.waitForFunction(() => window.litReady === true, null, { timeout: 20000 }).catch((e) => { throw new Error(`lit_compare page did not start: ${errors.join('; ') || e.message}`); });
     await page.evaluate((n) => window.lit.setup(n), size);
     const info = {};
-    for (const name of ['orig', 'export']) {
+    for (const name of opts.maskFrom ? ['orig', 'export', 'other'] : ['orig', 'export']) {
       info[name] = await page.evaluate(([nm, u]) => window.lit.load(nm, u), [name, `${ORIGIN}/${name}.glb`])
         .catch((e) => { throw new Error(`loading the ${name === 'orig' ? 'original' : 'export'}: ${e.message.split('\n')[0]}`); });
     }
@@ -260,7 +267,8 @@ export async function litCompare(origBytes, exportBytes, opts = {}) {
       const [ra, rb] = [await page.evaluate((vw) => window.lit.render('orig', vw), view), await page.evaluate((vw) => window.lit.render('export', vw), view)];
       const dec = (s) => new Uint8Array(Buffer.from(s, 'base64'));
       const a = dec(ra.rgb), b = dec(rb.rgb), ca = dec(ra.cov), cb = dec(rb.cov);
-      const r = compareView(a, b, ca, cb, size, size, opts);
+      const other = opts.maskFrom ? dec((await page.evaluate((vw) => window.lit.render('other', vw), view)).rgb) : null;
+      const r = compareView(a, b, ca, cb, size, size, { ...opts, other });
       let covOrig = 0, covExport = 0;
       for (let i = 0; i < ca.length; i++) { if (ca[i]) covOrig++; if (cb[i]) covExport++; }
       if (opts.out) {
@@ -299,6 +307,7 @@ function parseArgs(argv) {
       if (o.maskColour.length !== 3 || o.maskColour.some((x) => !(x >= 0 && x <= 255))) throw new Error('--mask-colour wants r,g,b (0-255) or rrggbb');
     } else if (a === '--mask-tolerance') o.maskTolerance = Number(val());
     else if (a === '--mask-dilate') o.maskDilate = parseInt(val(), 10);
+    else if (a === '--mask-from') o.maskFrom = fs.readFileSync(val());
     else if (a === '-h' || a === '--help') o.help = true;
     else if (a.startsWith('--')) throw new Error(`unknown option ${a}`);
     else o.files.push(a);
