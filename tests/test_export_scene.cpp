@@ -1,0 +1,299 @@
+// A glTF comes back as it came in (export/scene.cpp): the file's scene, materials, animations and
+// images survive import, painting and export; the paint shows in the export; the Khronos
+// validator accepts it. Real assets from ../shared/meshes/gltf.
+#include <gtest/gtest.h>
+
+#include <cstdio>
+#include <cstring>
+#include <filesystem>
+#include <map>
+#include <set>
+
+#include <nlohmann/json.hpp>
+
+#include "export.h"
+#include "file.h"
+#include "gltf_file.h"
+#include "mesh_io.h"
+#include "test_support.h"
+
+using namespace chameleon;
+using namespace chameleon::test;
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+namespace {
+
+json glb_json(const std::string& glb) {
+  if (glb.size() < 20) return {};
+  uint32_t len;
+  std::memcpy(&len, glb.data() + 12, 4);
+  return json::parse(glb.substr(20, len));
+}
+
+std::string read(const std::string& path) {
+  std::string s;
+  EXPECT_TRUE(read_file(path, s)) << path;
+  return s;
+}
+
+std::vector<std::string> names(const json& doc, const char* key) {
+  std::vector<std::string> out;
+  if (doc.contains(key))
+    for (const json& e : doc[key]) out.push_back(e.value("name", ""));
+  return out;
+}
+
+size_t count(const json& doc, const char* key) { return doc.contains(key) ? doc[key].size() : 0; }
+
+// The bytes of image i of a GLB (from its buffer view).
+std::string image_bytes(const std::string& glb, const json& doc, size_t i) {
+  uint32_t jlen;
+  std::memcpy(&jlen, glb.data() + 12, 4);
+  const size_t bin = 20 + ((jlen + 3) & ~3u) + 8;
+  const json& view = doc["bufferViews"][doc["images"][i]["bufferView"].get<size_t>()];
+  return glb.substr(bin + view.value("byteOffset", size_t(0)), view["byteLength"].get<size_t>());
+}
+
+// The image a material's textureInfo at `path` ("normalTexture", "pbrMetallicRoughness/...") shows.
+std::string texture_image(const std::string& glb, const json& doc, const json& mat, const std::vector<std::string>& path) {
+  const json* t = &mat;
+  for (const std::string& k : path) {
+    if (!t->contains(k)) return {};
+    t = &(*t)[k];
+  }
+  const json& tex = doc["textures"][(*t)["index"].get<size_t>()];
+  return image_bytes(glb, doc, tex["source"].get<size_t>());
+}
+
+bool have_validator() {
+  return fs::exists(fs::path(CHAMELEON_SOURCE_DIR) / "node_modules" / "gltf-validator") &&
+         std::system("command -v node >/dev/null 2>&1") == 0;
+}
+
+json validate(const std::string& glb, const std::string& name) {
+  const std::string path = (fs::temp_directory_path() / ("scene_export_" + name)).string();
+  EXPECT_TRUE(write_file(path, glb));
+  std::string out;
+  FILE* p = popen(("node '" + std::string(CHAMELEON_SOURCE_DIR) + "/tests/validate_gltf.mjs' '" + path + "' 2>&1").c_str(), "r");
+  char buf[4096];
+  size_t n;
+  while (p && (n = fread(buf, 1, sizeof buf, p)) > 0) out.append(buf, n);
+  if (p) pclose(p);
+  try {
+    return json::parse(out);
+  } catch (...) {
+    ADD_FAILURE() << "validator output: " << out;
+    return {};
+  }
+}
+
+// The structure a user compares: nodes, meshes, materials (names), animations, skins, cameras.
+void expect_same_scene(const json& a, const json& b, const std::string& what) {
+  EXPECT_EQ(names(a, "nodes"), names(b, "nodes")) << what;
+  EXPECT_EQ(names(a, "meshes"), names(b, "meshes")) << what;
+  EXPECT_EQ(names(a, "animations"), names(b, "animations")) << what;
+  EXPECT_EQ(count(a, "skins"), count(b, "skins")) << what;
+  EXPECT_EQ(count(a, "cameras"), count(b, "cameras")) << what;
+  EXPECT_EQ(a.value("scene", 0), b.value("scene", 0)) << what;
+  ASSERT_EQ(count(a, "nodes"), count(b, "nodes")) << what;
+  for (size_t n = 0; n < count(a, "nodes"); ++n) {
+    for (const char* k : {"mesh", "children", "matrix", "translation", "rotation", "scale", "skin", "camera", "extras"})
+      EXPECT_EQ(a["nodes"][n].value(k, json()), b["nodes"][n].value(k, json())) << what << " node " << n << " " << k;
+  }
+  for (size_t m = 0; m < count(a, "meshes") && m < count(b, "meshes"); ++m)
+    EXPECT_EQ(a["meshes"][m]["primitives"].size(), b["meshes"][m]["primitives"].size()) << what << " mesh " << m;
+}
+
+const char* const kAssets[] = {"Duck", "DamagedHelmet", "Fox", "VertexColorTest", "NegativeScaleTest",
+                               "GlassVaseFlowers", "Box-draco", "BoxTextured-draco", "EmissiveStrengthTest"};
+
+}  // namespace
+
+// Nothing painted: the export is the file's scene, every image byte for byte, valid.
+TEST(SceneExport, UnpaintedIsTheFile) {
+  for (const char* name : kAssets) {
+    const std::string path = mesh_path(std::string("gltf/") + name + ".glb");
+    const std::string original = read(path);
+    auto doc = open_document(std::string("gltf/") + name + ".glb");
+    Result<std::string> glb = encode_scene_glb(export_input(*doc), {});
+    ASSERT_TRUE(glb.has_value()) << name << ": " << glb.error().reason;
+    const json a = glb_json(original), b = glb_json(*glb);
+    expect_same_scene(a, b, name);
+    EXPECT_EQ(a.value("materials", json()), b.value("materials", json())) << name;
+    EXPECT_EQ(a.value("meshes", json()), b.value("meshes", json())) << name;
+    EXPECT_EQ(a.value("animations", json()), b.value("animations", json())) << name;
+    ASSERT_EQ(count(a, "images"), count(b, "images")) << name;
+    for (size_t i = 0; i < count(a, "images"); ++i)
+      EXPECT_TRUE(image_bytes(original, a, i) == image_bytes(*glb, b, i)) << name << " image " << i;
+    EXPECT_LE(glb->size(), original.size() + 1024) << name;
+    if (have_validator()) {
+      EXPECT_EQ(validate(*glb, std::string(name) + ".glb")["errors"], 0) << name;
+    }
+  }
+}
+
+// A stroke: the painted primitive is written again with every attribute of the file and one more
+// UV set; the scene, the other channels' images and factors stay; the paint shows when the
+// export is opened again; the validator accepts it.
+TEST(SceneExport, PaintedKeepsSceneChannelsAndPaint) {
+  const Rgba8 magenta{255, 0, 255, 255};
+  for (const char* name : {"DamagedHelmet", "Fox", "NegativeScaleTest", "VertexColorTest", "Duck", "BoxTextured-draco"}) {
+    const std::string file = std::string("gltf/") + name + ".glb";
+    const std::string original = read(mesh_path(file));
+    auto doc = open_document(file);
+    const Camera cam = view(*doc, "front", 480, 360);
+    apply_ok(*doc, stroke(cam, line_points({200, 180}, {280, 180}, 12), 14, magenta));
+    Result<std::string> glb = encode_scene_glb(export_input(*doc), {});
+    ASSERT_TRUE(glb.has_value()) << name << ": " << glb.error().reason;
+    const json a = glb_json(original), b = glb_json(*glb);
+    expect_same_scene(a, b, name);
+
+    // Every material keeps its name and its channels other than the base colour: the same
+    // factors, and textures showing the very same image bytes.
+    const std::vector<std::string> material_names = names(a, "materials");
+    const std::set<std::string> before(material_names.begin(), material_names.end());
+    for (const std::string& n : names(b, "materials")) EXPECT_TRUE(before.count(n)) << name << ": material " << n;
+    int painted = 0;
+    for (const json& mesh : b["meshes"])
+      for (const json& p : mesh["primitives"]) {
+        const size_t m = p["material"].get<size_t>();
+        const json& mat = b["materials"][m];
+        // The original material of that name.
+        const json* orig = nullptr;
+        for (const json& om : a["materials"])
+          if (om.value("name", "") == mat.value("name", "")) orig = &om;
+        ASSERT_NE(orig, nullptr);
+        for (const char* k : {"normalTexture", "occlusionTexture", "emissiveTexture", "emissiveFactor", "alphaMode", "alphaCutoff", "doubleSided", "extensions", "extras"})
+          EXPECT_EQ(mat.value(k, json()).contains("index") ? json("texture") : mat.value(k, json()),
+                    orig->value(k, json()).contains("index") ? json("texture") : orig->value(k, json()))
+              << name << " " << k;
+        for (const auto& path : std::vector<std::vector<std::string>>{{"normalTexture"}, {"occlusionTexture"}, {"emissiveTexture"},
+                                                                      {"pbrMetallicRoughness", "metallicRoughnessTexture"}}) {
+          const std::string was = texture_image(original, a, *orig, path), now = texture_image(*glb, b, mat, path);
+          EXPECT_TRUE(was == now) << name << ": " << path.back() << " is not the file's image";
+        }
+        const json& pbr = mat["pbrMetallicRoughness"];
+        EXPECT_EQ(pbr.value("metallicFactor", json()), (*orig)["pbrMetallicRoughness"].value("metallicFactor", json())) << name;
+        EXPECT_EQ(pbr.value("roughnessFactor", json()), (*orig)["pbrMetallicRoughness"].value("roughnessFactor", json())) << name;
+        if (!pbr.contains("baseColorTexture")) continue;
+        const int set = pbr["baseColorTexture"].value("texCoord", 0);
+        ASSERT_TRUE(p["attributes"].contains("TEXCOORD_" + std::to_string(set))) << name;
+        const json& tex = b["textures"][pbr["baseColorTexture"]["index"].get<size_t>()];
+        if (b["images"][tex["source"].get<size_t>()].value("name", "") == "paint") {
+          ++painted;
+          // Every attribute the file had is still there.
+          for (const json& om : a["meshes"])
+            for (const json& op : om["primitives"])
+              if (op.value("material", -1) == int(m)) {
+                for (auto& [k, v] : op["attributes"].items()) {
+                  EXPECT_TRUE(p["attributes"].contains(k)) << name << " lost " << k;
+                }
+              }
+        }
+      }
+    EXPECT_GE(painted, 1) << name << ": no primitive reads the paint";
+
+    // Opened again, the export shows the paint where the live document does.
+    LoadResult back = load_mesh_bytes(*glb, "export.glb", "");
+    ASSERT_TRUE(std::holds_alternative<Mesh>(back)) << std::get<MeshError>(back).message();
+    const Image live = doc->render(cam);
+    const Image shown = open_document(std::get<Mesh>(std::move(back)))->render(cam);
+    const double ps = psnr_covered(live, shown);
+    size_t live_magenta = 0, both = 0;
+    for (size_t i = 0; i < live.pixels.size(); ++i)
+      if (same_rgb(live.pixels[i], magenta, 24)) {
+        ++live_magenta;
+        if (same_rgb(shown.pixels[i], magenta, 40)) ++both;
+      }
+    std::printf("%s: %zu -> %zu bytes, export vs live %.1f dB, %zu of %zu painted pixels painted in the export\n", name,
+                original.size(), glb->size(), ps, both, live_magenta);
+    EXPECT_GT(live_magenta, 200u) << name;
+    EXPECT_GE(double(both), 0.97 * double(live_magenta)) << name;
+    EXPECT_GE(ps, 30.0) << name;
+    if (have_validator()) {
+      const json v = validate(*glb, std::string("painted_") + name + ".glb");
+      EXPECT_EQ(v["errors"], 0) << name << " " << v.dump();
+      // What the original already warns of (a runtime tangent space) is all.
+      EXPECT_LE(v["warnings"].get<int>(), validate(original, std::string("original_") + name + ".glb")["warnings"].get<int>()) << v.dump();
+    }
+  }
+}
+
+// Authored normals travel with the paint: the painted Duck's NORMAL values at the file's own
+// corners are the file's (not recomputed with a crease angle).
+TEST(SceneExport, AuthoredNormalsAreKept) {
+  const std::string original = read(mesh_path("gltf/Duck.glb"));
+  auto doc = open_document("gltf/Duck.glb");
+  const Camera cam = view(*doc, "front", 480, 360);
+  apply_ok(*doc, stroke(cam, line_points({180, 180}, {300, 180}, 12), 30, Rgba8{0, 200, 0, 255}));
+  Result<std::string> glb = encode_scene_glb(export_input(*doc), {});
+  ASSERT_TRUE(glb.has_value());
+  GltfSource src_a, src_b;
+  src_a.bytes = std::make_shared<const std::string>(original), src_a.binary = true;
+  src_b.bytes = std::make_shared<const std::string>(*glb), src_b.binary = true;
+  auto fa = GltfFile::open(src_a), fb = GltfFile::open(src_b);
+  ASSERT_TRUE(fa.has_value() && fb.has_value());
+  auto pa = (*fa)->primitive(0, 0), pb = (*fb)->primitive(0, 0);
+  ASSERT_TRUE(pa.has_value() && pb.has_value());
+  const GltfAttribute& na = pa->attributes.at("NORMAL");
+  const GltfAttribute& pos_a = pa->attributes.at("POSITION");
+  const GltfAttribute& nb = pb->attributes.at("NORMAL");
+  const GltfAttribute& pos_b = pb->attributes.at("POSITION");
+  // Per position of the file, its normals; every exported vertex at a file position has one of them.
+  std::map<std::array<float, 3>, std::vector<std::array<float, 3>>> by_pos;
+  for (size_t i = 0; i < pos_a.count(); ++i)
+    by_pos[{float(pos_a.values[i * 3]), float(pos_a.values[i * 3 + 1]), float(pos_a.values[i * 3 + 2])}].push_back(
+        {float(na.values[i * 3]), float(na.values[i * 3 + 1]), float(na.values[i * 3 + 2])});
+  size_t at_file = 0, same = 0;
+  for (size_t i = 0; i < pos_b.count(); ++i) {
+    auto it = by_pos.find({float(pos_b.values[i * 3]), float(pos_b.values[i * 3 + 1]), float(pos_b.values[i * 3 + 2])});
+    if (it == by_pos.end()) continue;
+    ++at_file;
+    const glm::vec3 n(float(nb.values[i * 3]), float(nb.values[i * 3 + 1]), float(nb.values[i * 3 + 2]));
+    for (const auto& m : it->second)
+      if (glm::dot(n, glm::vec3(m[0], m[1], m[2])) > 0.9999f) {
+        ++same;
+        break;
+      }
+  }
+  std::printf("Duck: %zu exported vertices at file positions, %zu with the file's normal\n", at_file, same);
+  EXPECT_GT(at_file, pos_a.count() / 2);
+  EXPECT_EQ(same, at_file);
+}
+
+// Instancing stays instancing, and what the loader now reads: colour factors on untextured
+// primitives, textures beside primitives without UVs.
+TEST(SceneExport, InstancesAndFactors) {
+  {
+    auto doc = open_document("gltf/GlassVaseFlowers.glb");
+    const Camera cam = view(*doc, "front", 480, 360);
+    apply_ok(*doc, stroke(cam, line_points({200, 150}, {280, 150}, 12), 20, Rgba8{255, 0, 0, 255}));
+    Result<std::string> glb = encode_scene_glb(export_input(*doc), {});
+    ASSERT_TRUE(glb.has_value()) << glb.error().reason;
+    const json b = glb_json(*glb), a = glb_json(read(mesh_path("gltf/GlassVaseFlowers.glb")));
+    EXPECT_EQ(count(b, "meshes"), count(a, "meshes"));  // not one copy per instance
+    int users = 0;
+    for (const json& n : b["nodes"]) users += n.value("mesh", -1) == 0;
+    EXPECT_EQ(users, 2);
+  }
+  // Box-draco's material is a red factor (0.8, 0, 0): the model shows it (sRGB 231).
+  auto box = open_document("gltf/Box-draco.glb");
+  const Image im = box->render(view(*box, "front", 200, 200));
+  const Rgba8 c = im.at(100, 100);
+  std::printf("Box-draco centre (%d, %d, %d)\n", c.r, c.g, c.b);
+  EXPECT_TRUE(same_rgb(c, Rgba8{231, 0, 0, 255}, 6));
+  // NegativeScaleTest: its untextured background keeps its blue factor and the textured
+  // primitives their images (one primitive without UVs used to drop every texture).
+  const Mesh m = load("gltf/NegativeScaleTest.glb");
+  EXPECT_TRUE(m.has_texture());
+  EXPECT_EQ(m.extra_textures.size(), 1u);
+  bool blue = false;
+  for (const Rgba8& fc : m.face_colour) blue |= fc.b > 150 && fc.r < 100;
+  EXPECT_TRUE(blue);
+  // What painting does not show is named: VertexColorTest's vertex colours.
+  const Mesh vc = load("gltf/VertexColorTest.glb");
+  bool named = false;
+  for (const std::string& n : vc.import_notes) named |= n.find("COLOR_0") != std::string::npos;
+  EXPECT_TRUE(named);
+}
