@@ -196,8 +196,10 @@ std::string encode(const ErrorMessage& m) { return dump_json(error_json(m.error,
 // ---- HTTP API bodies -------------------------------------------------------------------------
 
 std::string encode(const DocumentInfo& d) {
-  return dump_json({{"id", d.id},   {"name", d.name},       {"faces", d.faces},     {"vertices", d.vertices},
-                    {"seq", d.seq}, {"patches", d.patches}, {"clients", d.clients}});
+  json j = {{"id", d.id},   {"name", d.name},       {"faces", d.faces},     {"vertices", d.vertices},
+            {"seq", d.seq}, {"patches", d.patches}, {"clients", d.clients}};
+  if (!d.notes.empty()) j["notes"] = d.notes;
+  return dump_json(j);
 }
 
 std::string encode(const AtlasInfo& a) {

@@ -13,6 +13,7 @@
 #include <string_view>
 #include <type_traits>
 #include <variant>
+#include <vector>
 
 #include <nlohmann/json.hpp>
 
@@ -210,6 +211,9 @@ struct DocumentInfo {
   std::string id, name;
   size_t faces = 0, vertices = 0, patches = 0, clients = 0;
   uint64_t seq = 0;
+  // The upload's answer only: what the file holds that painting does not show ("normal maps:
+  // kept in the export, not shown while painting"); written when there is any.
+  std::vector<std::string> notes;
 };
 std::string encode(const DocumentInfo& d);
 

@@ -723,8 +723,11 @@ TEST(ProtocolSession, ServerMessagesAsOnTheWire) {
                        R"("type":"welcome","user":2,"v":3,"vertices":5})");
   w.server = "s:1";
   EXPECT_NE(encode(w).find(R"("server":"s:1")"), std::string::npos);
-  EXPECT_EQ(encode(DocumentInfo{"i", "n", 1, 2, 3, 4, 5}),
+  EXPECT_EQ(encode(DocumentInfo{"i", "n", 1, 2, 3, 4, 5, {}}),
             R"({"clients":4,"faces":1,"id":"i","name":"n","patches":3,"seq":5,"vertices":2})");
+  // The upload's answer names what painting does not show.
+  EXPECT_EQ(encode(DocumentInfo{"i", "n", 1, 2, 3, 4, 5, {"normal maps: kept"}}),
+            R"({"clients":4,"faces":1,"id":"i","name":"n","notes":["normal maps: kept"],"patches":3,"seq":5,"vertices":2})");
 }
 
 TEST(ProtocolSession, CloseCodes) {

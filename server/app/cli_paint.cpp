@@ -38,7 +38,8 @@ Options:
                                  of every face, straight alpha, background alpha 0
   --render-view NAME OUT.png     the same from a preset view (front, back, left, right, top,
                                  bottom) at 1280x720
-  --export OUT.glb|OUT.obj       write the painted model with one packed atlas
+  --export OUT.glb|OUT.obj|OUT.zip  write the painted model (repeatable: each is written); a
+                                 glTF comes back as its own scene with the paint in one atlas
   --max-size N                   atlas size limit for --export (default 4096)
   --texture PNG                  base-colour texture for a mesh whose file names none
   --no-group-boundaries          edges between groups/materials are not boundary edges
@@ -88,7 +89,8 @@ int paint_main(int argc, char** argv) {
     std::string camera, view, out;
   };
   std::vector<RenderJob> renders;
-  std::string export_path, texture;
+  std::string texture;
+  std::vector<std::string> export_paths;  // every --export is written
   int max_size = 4096;
   bool stats = false, group_boundaries = true, uv_seams = false;
   for (int i = 1; i < argc; ++i) {
@@ -112,7 +114,7 @@ int paint_main(int argc, char** argv) {
       i += 2;
     } else if (a == "--export") {
       need(1);
-      export_path = argv[++i];
+      export_paths.push_back(argv[++i]);
     } else if (a == "--max-size") {
       need(1);
       max_size = std::atoi(argv[++i]);
@@ -243,12 +245,12 @@ int paint_main(int argc, char** argv) {
     }
   }
 
-  if (!export_path.empty()) {
+  for (const std::string& export_path : export_paths) {
 #ifdef CHAMELEON_CLI_EXPORT
     ExportOptions eo;
     eo.max_size = max_size;
     if (auto err = export_to_file(*doc, export_path, eo)) {
-      std::fprintf(stderr, "chameleon paint: export failed: %s\n", err->c_str());
+      std::fprintf(stderr, "chameleon paint: export of %s failed: %s\n", export_path.c_str(), err->c_str());
       return 1;
     }
 #else

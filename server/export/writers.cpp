@@ -408,8 +408,8 @@ ObjFiles encode_obj(const ExportInput& in, const Atlas& atlas, const std::string
                   m.faces[f][1] + 1, ti[c + 1] + 1, ni[c + 1] + 1, m.faces[f][2] + 1, ti[c + 2] + 1, ni[c + 2] + 1);
     s += line;
   }
-  out.mtl = "# Chameleon export\nnewmtl painted\nKa 0 0 0\nKd 1 1 1\nKs 0 0 0\nd 1\nillum 1\nmap_Kd -clamp on " +
-            basename + ".png\n";
+  out.mtl = "# Chameleon export\nnewmtl painted\nKa 0 0 0\nKd 1 1 1\nKs 0 0 0\nd 1\nillum 1\nmap_Kd " + basename +
+            ".png\n";  // no "-clamp on": three.js's MTLLoader reads options as the file name, and the atlas's UVs stay inside it
   out.png = encode_png(atlas.image, opts.png_level);
   return out;
 }

@@ -615,6 +615,11 @@ void Hub::create_document(std::string bytes, std::string filename, std::string n
       extra.swap(up.mesh.extra_textures);
     }
     const bool persist = impl->persistence && !is_sample && id.empty();
+    // The upload's answer names what the file holds that painting does not show (Mesh::import_notes).
+    done = [notes = up.mesh.import_notes, done = std::move(done)](std::variant<DocInfo, ServiceError> r) {
+      if (auto* i = std::get_if<DocInfo>(&r)) i->notes = notes;
+      done(std::move(r));
+    };
     DocumentOptions dopt = options_.document;
     dopt.topology.uv_seam_boundaries = uv_seams;
     // Carried to the worker in a shared holder (a task must be copyable); the host owns it there.
