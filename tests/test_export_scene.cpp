@@ -297,3 +297,63 @@ TEST(SceneExport, InstancesAndFactors) {
   for (const std::string& n : vc.import_notes) named |= n.find("COLOR_0") != std::string::npos;
   EXPECT_TRUE(named);
 }
+
+// Painting one instance of a mesh paints every node that shows it (the file shares it); faces
+// doubled over the same vertices are painted together.
+TEST(SceneExport, InstancesAndDuplicatesArePaintedTogether) {
+  auto doc = open_document("gltf/GlassVaseFlowers.glb");
+  const auto& prims = doc->mesh().gltf->prims;
+  std::vector<size_t> flowers;
+  for (size_t g = 0; g < prims.size(); ++g)
+    if (prims[g].mesh == 0) flowers.push_back(g);
+  ASSERT_EQ(flowers.size(), 2u);
+  const Camera cam = view(*doc, "front", 480, 360);
+  apply_ok(*doc, stroke(cam, line_points({160, 120}, {320, 240}, 16), 24, Rgba8{255, 0, 0, 255}));
+  const auto& a = prims[flowers[0]];
+  const auto& b = prims[flowers[1]];
+  size_t painted = 0, same = 0;
+  for (uint32_t k = 0; k < a.face_count; ++k) {
+    const FaceEntry& ea = doc->entries()[a.first_face + k];
+    const FaceEntry& eb = doc->entries()[b.first_face + k];
+    const bool pa = ea.patch != doc->import_entries()[a.first_face + k].patch;
+    const bool pb = eb.patch != doc->import_entries()[b.first_face + k].patch;
+    if (!pa && !pb) continue;
+    ++painted;
+    if (ea.patch == eb.patch) ++same;
+  }
+  std::printf("GlassVaseFlowers: %zu flower faces painted, %zu the same on both instances\n", painted, same);
+  EXPECT_GT(painted, 50u);
+  EXPECT_GE(double(same), 0.95 * double(painted));
+
+  // A grid and a copy of it over the same vertices (its corners in another order), faces small
+  // enough that the stroke refines none.
+  Mesh m;
+  const int n = 16;
+  for (int y = 0; y <= n; ++y)
+    for (int x = 0; x <= n; ++x) m.positions.push_back({-1.0f + 2.0f * x / n, -1.0f + 2.0f * y / n, 0.0f});
+  for (int y = 0; y < n; ++y)
+    for (int x = 0; x < n; ++x) {
+      const uint32_t v = uint32_t(y * (n + 1) + x);
+      m.faces.push_back({v, v + 1, v + n + 2});
+      m.faces.push_back({v, v + n + 2, v + n + 1});
+    }
+  const size_t half = m.faces.size();
+  for (size_t f = 0; f < half; ++f) m.faces.push_back({m.faces[f][1], m.faces[f][2], m.faces[f][0]});
+  auto grid = open_document(std::move(m));
+  const Camera front = view(*grid, "front", 320, 240);
+  apply_ok(*grid, stroke(front, line_points({60, 120}, {260, 120}, 10), 12, Rgba8{0, 0, 255, 255}));
+  size_t first = 0, copies = 0, matched = 0;
+  for (uint32_t f = 0; f < half; ++f) {
+    const FaceEntry& e = grid->entries()[f];
+    const FaceEntry& c = grid->entries()[half + f];  // corners (1, 2, 0) of face f
+    const bool pf = e.patch != grid->import_entries()[f].patch, pc = c.patch != grid->import_entries()[half + f].patch;
+    first += pf;
+    copies += pc;
+    if (pf && pc && c.patch == e.patch && c.uv[0] == e.uv[1] && c.uv[1] == e.uv[2] && c.uv[2] == e.uv[0]) ++matched;
+  }
+  std::printf("duplicated grid: %zu faces painted, %zu copies painted, %zu matched corner by corner\n", first, copies, matched);
+  EXPECT_GT(first, 20u);
+  EXPECT_EQ(first, copies);
+  EXPECT_EQ(matched, first);
+  EXPECT_TRUE(grid->refinements().empty());
+}

@@ -517,7 +517,8 @@ TEST(Texture, GoesToTheRendererWhenTheModelLoads) {
   for (const PatchPtr& p : counting.prepared) EXPECT_TRUE(prepared.insert(p->id).second) << "prepared twice";
   EXPECT_EQ(prepared, shown);
   EXPECT_TRUE(std::any_of(counting.prepared.begin(), counting.prepared.end(),
-                          [](const PatchPtr& p) { return p->image.width == 1024 && p->image.height == 1024; }));
+                          // The 1024² texture with its REPEAT border (2 texels a side, import_unwrap.cpp).
+                          [](const PatchPtr& p) { return p->image.width == 1028 && p->image.height == 1028; }));
   counting.prepared.clear();
   Document plain(load("spot/spot_triangulated.obj"), {}, counting);  // one colour: nothing to send
   EXPECT_TRUE(counting.prepared.empty());

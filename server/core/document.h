@@ -327,6 +327,15 @@ class Document {
   size_t held_only_bytes(std::vector<PatchId>* held_only = nullptr) const;
   void set_entry(Delta& d, uint32_t face, const FaceEntry& e);
   void commit(Delta& d);
+  // Faces showing one surface twice, instances of a glTF mesh and coincident duplicates
+  // (instances.cpp): per face, its twins and how their corners match its own.
+  struct Twin {
+    uint32_t face;
+    std::array<uint8_t, 3> perm;  // twin corner j is the face's corner perm[j]
+  };
+  std::unordered_map<uint32_t, std::vector<Twin>> twins_;
+  void find_twins();
+  void echo_twins(Delta& d);
   void note_patch_faces(const Delta& d);
   void repack_sources(Delta& d);
   void remap_to_packed(Delta& d, const std::vector<TexelBox>& boxes, const std::vector<glm::ivec2>& at,
@@ -370,6 +379,7 @@ class Document {
   // Sets `value` on f where f still shows `expect` (undo / redo), through a retired face's halves.
   void restore_where(Delta& d, uint32_t f, const FaceEntry& expect, const FaceEntry& value, bool dry, PatchId* need);
   void unwrap_imported_texture();
+  void pad_repeating_textures();
   // The latest dunk's colour; alpha 0 while no dunk is in effect (a fresh document, or every
   // dunk undone): then the eraser's base is the imported look (import_entries_).
   Rgba8 base_color_{255, 255, 255, 0};

@@ -36,13 +36,13 @@ void Document::unwrap_imported_texture() {
       if (wrap[a] == Mesh::Wrap::clamp_to_edge) continue;
       const float lo = std::min({uv[0][a], uv[1][a], uv[2][a]}), hi = std::max({uv[0][a], uv[1][a], uv[2][a]});
       if (!std::isfinite(lo) || !std::isfinite(hi)) continue;
-      const float tile = std::floor(lo);
-      // Inside one tile but within a texel and a half of its edge, REPEAT's filter blends in
-      // the opposite edge's texels: such a face needs a copy too (MIRRORED_REPEAT's neighbour is
-      // the same texel, which clamping reproduces).
-      const float n = a == 0 ? size.x : size.y, margin = 1.5f / n;
-      const bool seam = wrap[a] == Mesh::Wrap::repeat && (lo - tile < margin || (tile + 1.0f) - hi < margin);
-      if (hi > tile + 1.0f || seam) {
+      // A face whose UVs end exactly on a tile's edge (hi == tile + 1) is inside that tile.
+      const float tile = hi == std::floor(hi) && hi > lo ? hi - 1.0f : std::floor(lo);
+      // Only a face that really crosses a tile gets a copy. One inside a tile but within a texel
+      // of its edge is clamped there, where REPEAT's filter would blend in the opposite edge's
+      // texels: half a texel of difference along the seam, where copying every face that
+      // touches 0 or 1 grew a lantern's document and export 17 times.
+      if (lo < tile || hi > tile + 1.0f) {
         cross = true;
         continue;
       }
@@ -88,6 +88,44 @@ void Document::unwrap_imported_texture() {
         for (glm::vec2& uv : e.uv) uv = (uv * size + shift) / nsize;
       }
     }
+  }
+  pad_repeating_textures();
+}
+
+// Along a REPEAT axis the file's sampler blends a texture's last texels with its first ones.
+// Every patch is read clamped, so each imported texture that repeats gets a border of
+// kRepeatBorder texels taken from its opposite edge, and its faces' UVs move inside it: a face
+// that ends on the tile's edge samples there as the file's viewer does, without a copy of its
+// texels (which grew a lantern whose UVs touch 0 and 1 seventeen times).
+void Document::pad_repeating_textures() {
+  constexpr int kRepeatBorder = 2;
+  for (size_t k = 0; k < texture_slots_.size(); ++k) {
+    const bool own = k == 0 || k - 1 >= mesh_.extra_wraps.size();
+    const Mesh::Wrap wu = own ? mesh_.wrap_u : mesh_.extra_wraps[k - 1][0], wv = own ? mesh_.wrap_v : mesh_.extra_wraps[k - 1][1];
+    const int px = wu == Mesh::Wrap::repeat ? kRepeatBorder : 0, py = wv == Mesh::Wrap::repeat ? kRepeatBorder : 0;
+    if (px == 0 && py == 0) continue;
+    const PatchId old = texture_slots_[k];
+    auto it = patches_.find(old);
+    if (it == patches_.end()) continue;
+    const Image& src = it->second->image;
+    const int w = src.width, h = src.height;
+    if (w < 2 * px || h < 2 * py) continue;
+    Image padded(w + 2 * px, h + 2 * py);
+    for (int y = 0; y < padded.height; ++y)
+      for (int x = 0; x < padded.width; ++x) padded.at(x, y) = src.at(((x - px) % w + w) % w, ((y - py) % h + h) % h);
+    const PatchId id = add_patch(std::move(padded))->id;
+    const glm::vec2 size{float(w), float(h)}, shift{float(px), float(py)}, nsize{float(w + 2 * px), float(h + 2 * py)};
+    for (FaceEntry& e : entries_)
+      if (e.patch == old) {
+        e.patch = id;
+        for (glm::vec2& uv : e.uv) uv = (uv * size + shift) / nsize;
+      }
+    texture_slots_[k] = id;
+    if (texture_patch_ == old) texture_patch_ = id;
+    std::replace(import_patches_.begin(), import_patches_.end(), old, id);
+    // Never shown yet: no texture of it in the renderer to forget.
+    resident_bytes_ -= patch_bytes(*it->second);
+    patches_.erase(it);
   }
 }
 

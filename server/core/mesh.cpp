@@ -89,12 +89,35 @@ Topology::Topology(const Mesh& mesh, Options options) {
   for (size_t f = 0; f < nf; ++f)
     wfaces_[f] = {weld_[mesh.faces[f][0]], weld_[mesh.faces[f][1]], weld_[mesh.faces[f][2]]};
 
+  // A face over the same three vertices as an earlier one (a surface doubled in the file) takes
+  // no part in adjacency: its edges would be shared by four faces, boundaries for every walk, so
+  // a stroke would stop at its first face. The copy is painted with its original (Document's
+  // twins, instances.cpp).
+  std::vector<uint8_t> copy(nf, 0);
+  {
+    std::unordered_map<uint64_t, std::vector<uint32_t>> seen;
+    for (size_t f = 0; f < nf; ++f) {
+      glm::uvec3 w = wfaces_[f];
+      if (w[0] == w[1] || w[1] == w[2] || w[0] == w[2]) continue;
+      uint32_t t[3] = {w[0], w[1], w[2]};
+      std::sort(t, t + 3);
+      const uint64_t key = (uint64_t(t[0]) * 0x9E3779B97F4A7C15ull) ^ (uint64_t(t[1]) * 0xC2B2AE3D27D4EB4Full) ^ uint64_t(t[2]);
+      auto& list = seen[key];
+      for (uint32_t g : list) {
+        uint32_t u[3] = {wfaces_[g][0], wfaces_[g][1], wfaces_[g][2]};
+        std::sort(u, u + 3);
+        if (u[0] == t[0] && u[1] == t[1] && u[2] == t[2]) copy[f] = 1;
+      }
+      if (!copy[f]) list.push_back(uint32_t(f));
+    }
+  }
+
   // Sort half-edges by undirected key; a key shared by exactly two faces is a manifold edge.
   std::vector<std::pair<uint64_t, uint32_t>> half;  // key, face*3+k
   half.reserve(nf * 3);
   for (size_t f = 0; f < nf; ++f) {
     const glm::uvec3& w = wfaces_[f];
-    if (w[0] == w[1] || w[1] == w[2] || w[0] == w[2]) continue;  // degenerate: no adjacency
+    if (w[0] == w[1] || w[1] == w[2] || w[0] == w[2] || copy[f]) continue;  // degenerate or a copy: no adjacency
     for (int k = 0; k < 3; ++k) half.emplace_back(edge_key(w[k], w[(k + 1) % 3]), uint32_t(f * 3 + k));
   }
   std::sort(half.begin(), half.end());

@@ -444,6 +444,9 @@ Result<Atlas> build_atlas(const ExportInput& in, const ExportOptions& opts) {
         face_item[f] = int(sources.size());
       }
       s.x0 = b.x0; s.y0 = b.y0; s.x1 = b.x1; s.y1 = b.y1;
+      // A whole patch keeps all of its image (its layout, and so its mip levels, as it was).
+      if (std::find(opts.whole_patches.begin(), opts.whole_patches.end(), s.id) != opts.whole_patches.end())
+        s.x0 = 0, s.y0 = 0, s.x1 = s.image->width - 1, s.y1 = s.image->height - 1;
       sources.push_back(s);
     }
 

@@ -19,6 +19,7 @@
 #include <cmath>
 #include <cstring>
 #include <map>
+#include <optional>
 #include <set>
 #include <unordered_map>
 
@@ -30,6 +31,7 @@
 
 #include "export.h"
 #include "gltf_file.h"
+#include "mesh_io_detail.h"
 #include "png_codec.h"
 
 namespace chameleon {
@@ -212,8 +214,15 @@ class SceneWriter {
     if (!built) return built.error().reason;
     atlas_ = std::move(*built);
 
+    size_t first = 0;
+    for (Rewrite& r : rewrites_) {
+      if (auto e = write_primitive(r, first); !e.empty()) return e;
+      first += r.faces.size();
+    }
+    bake_alpha();
+
     // The atlas image, in the format of the base colour it replaces (JPEG stays JPEG).
-    const bool jpeg = replaced_is_jpeg();
+    const bool jpeg = replaced_is_jpeg() && alpha_faces_.empty();
     std::string image = jpeg ? encode_jpeg(atlas_.image, opts_.jpeg_quality) : encode_png(atlas_.image, opts_.png_level);
     if (image.empty()) return "the atlas image could not be encoded";
     const int image_view = add_view(std::move(image), 0);
@@ -233,11 +242,7 @@ class SceneWriter {
     textures.push_back({{"source", int(images.size() - 1)}, {"sampler", int(samplers.size() - 1)}});
     atlas_texture_ = int(textures.size() - 1);
 
-    size_t first = 0;
-    for (Rewrite& r : rewrites_) {
-      if (auto e = write_primitive(r, first); !e.empty()) return e;
-      first += r.faces.size();
-    }
+
     assign_materials();
     // Draco stays declared only while a primitive still uses it.
     bool draco = false;
@@ -368,6 +373,14 @@ class SceneWriter {
         targets[t].push_back(std::move(o));
       }
 
+    // A material with transparency keeps its image's alpha where it is painted (bake_alpha).
+    const AlphaSource alpha = alpha_source(sp.material);
+    const GltfAttribute* alpha_uv = nullptr;
+    if (alpha.image >= 0) {
+      auto it = data.attributes.find("TEXCOORD_" + std::to_string(alpha.set));
+      if (it != data.attributes.end() && it->second.ncomp >= 2) alpha_uv = &it->second;
+    }
+
     // Corners, welded where every value is the same bit for bit.
     std::unordered_map<std::string, uint32_t> weld;
     std::vector<uint32_t> index;
@@ -433,6 +446,20 @@ class SceneWriter {
         }
         out[k] = it->second;
       }
+      if (alpha_uv) {
+        AlphaFace af;
+        af.image = alpha.image, af.wrap = alpha.wrap;
+        for (int k = 0; k < 3; ++k) {
+          const glm::vec3 b = o.bary[size_t(k)];
+          glm::dvec2 uv(0.0);
+          for (int j = 0; j < 3; ++j)
+            uv += double(b[j]) * glm::dvec2(alpha_uv->values[size_t(lv[j]) * size_t(alpha_uv->ncomp)],
+                                            alpha_uv->values[size_t(lv[j]) * size_t(alpha_uv->ncomp) + 1]);
+          af.src[k] = glm::vec2(glm::dvec2(alpha.transform * glm::dvec3(uv, 1.0)));
+          af.atlas[k] = atlas_.uvs[first + i][size_t(k)];
+        }
+        alpha_faces_.push_back(af);
+      }
       // The loader swapped corners 1 and 2 of a mirrored instance's faces: back to the file's winding.
       if (sp.flipped) std::swap(out[1], out[2]);
       index.insert(index.end(), {out[0], out[1], out[2]});
@@ -464,6 +491,155 @@ class SceneWriter {
       if (prim["extensions"].empty()) prim.erase("extensions");
     }
     return {};
+  }
+
+  // Where a material's base colour alpha comes from, when its alphaMode is MASK or BLEND and it
+  // reads an image: that image, its sampler's wrap, its UV set and KHR_texture_transform.
+  struct AlphaSource {
+    int image = -1;
+    int set = 0;
+    std::array<int, 2> wrap{10497, 10497};
+    glm::dmat3 transform{1.0};
+  };
+  AlphaSource alpha_source(int material) const {
+    AlphaSource a;
+    const json& mats = list("materials");
+    if (material < 0 || size_t(material) >= mats.size()) return a;
+    const json& mat = mats[size_t(material)];
+    if (!mat.is_object() || mat.value("alphaMode", std::string("OPAQUE")) == "OPAQUE") return a;
+    auto pbr = mat.find("pbrMetallicRoughness");
+    if (pbr == mat.end() || !pbr->is_object() || !pbr->contains("baseColorTexture")) return a;
+    const json& info = (*pbr)["baseColorTexture"];
+    if (!info.is_object() || !info.contains("index") || !is_index(info["index"])) return a;
+    const json& texs = list("textures");
+    const size_t ti = info["index"].get<size_t>();
+    if (ti >= texs.size() || !texs[ti].is_object() || !texs[ti].contains("source") || !is_index(texs[ti]["source"])) return a;
+    a.set = info.contains("texCoord") && is_index(info["texCoord"]) ? info["texCoord"].get<int>() : 0;
+    if (texs[ti].contains("sampler") && is_index(texs[ti]["sampler"])) {
+      const json& sams = list("samplers");
+      const size_t si = texs[ti]["sampler"].get<size_t>();
+      if (si < sams.size() && sams[si].is_object()) {
+        if (sams[si].contains("wrapS") && sams[si]["wrapS"].is_number_integer()) a.wrap[0] = sams[si]["wrapS"].get<int>();
+        if (sams[si].contains("wrapT") && sams[si]["wrapT"].is_number_integer()) a.wrap[1] = sams[si]["wrapT"].get<int>();
+      }
+    }
+    if (info.contains("extensions") && info["extensions"].contains("KHR_texture_transform")) {
+      const json& tt = info["extensions"]["KHR_texture_transform"];
+      auto nums = [&](const char* k) {
+        std::vector<double> v;
+        if (tt.contains(k) && tt[k].is_array())
+          for (const json& x : tt[k]) v.push_back(x.is_number() ? x.get<double>() : 0.0);
+        return v;
+      };
+      const std::vector<double> off = nums("offset"), sc = nums("scale");
+      const double r = tt.contains("rotation") && tt["rotation"].is_number() ? tt["rotation"].get<double>() : 0.0;
+      if (tt.contains("texCoord") && is_index(tt["texCoord"])) a.set = tt["texCoord"].get<int>();
+      glm::dmat3 T(1.0), R(1.0), S(1.0);
+      if (off.size() == 2) T[2] = glm::dvec3(off[0], off[1], 1.0);
+      R[0] = glm::dvec3(std::cos(r), std::sin(r), 0.0);
+      R[1] = glm::dvec3(-std::sin(r), std::cos(r), 0.0);
+      if (sc.size() == 2) S[0][0] = sc[0], S[1][1] = sc[1];
+      a.transform = T * R * S;
+    }
+    a.image = texs[ti]["source"].get<int>();
+    return a;
+  }
+
+  // The painted atlas is opaque (paint is); a transparent material's faces get their image's
+  // alpha back: each face's atlas triangle is rasterised and every texel reads the alpha of the
+  // file's image where that texel's point of the face lies. The gutters then take the alpha of
+  // their rectangle's nearest texel.
+  void bake_alpha() {
+    if (alpha_faces_.empty()) return;
+    Image& A = atlas_.image;
+    const int W = A.width, H = A.height;
+    std::map<int, std::optional<Image>> decoded;
+    std::vector<uint8_t> covered(size_t(W) * size_t(H), 0);
+    for (const AlphaFace& af : alpha_faces_) {
+      auto it = decoded.find(af.image);
+      if (it == decoded.end()) it = decoded.emplace(af.image, decode_file_image(af.image)).first;
+      if (!it->second) continue;
+      const Image& im = *it->second;
+      glm::dvec2 p[3];
+      for (int k = 0; k < 3; ++k) p[k] = glm::dvec2(af.atlas[k]) * glm::dvec2(W, H);
+      const double area = (p[1].x - p[0].x) * (p[2].y - p[0].y) - (p[2].x - p[0].x) * (p[1].y - p[0].y);
+      if (!(std::abs(area) > 1e-12)) continue;
+      const int x0 = std::max(0, int(std::floor(std::min({p[0].x, p[1].x, p[2].x})))),
+                x1 = std::min(W - 1, int(std::ceil(std::max({p[0].x, p[1].x, p[2].x})))),
+                y0 = std::max(0, int(std::floor(std::min({p[0].y, p[1].y, p[2].y})))),
+                y1 = std::min(H - 1, int(std::ceil(std::max({p[0].y, p[1].y, p[2].y}))));
+      for (int y = y0; y <= y1; ++y)
+        for (int x = x0; x <= x1; ++x) {
+          const glm::dvec2 c(x + 0.5, y + 0.5);
+          double l[3];
+          for (int k = 0; k < 3; ++k) {
+            const glm::dvec2 a = p[(k + 1) % 3], b = p[(k + 2) % 3];
+            l[k] = ((b.x - a.x) * (c.y - a.y) - (c.x - a.x) * (b.y - a.y)) / area;
+          }
+          if (l[0] < -1e-9 || l[1] < -1e-9 || l[2] < -1e-9) continue;
+          const glm::dvec2 uv = l[0] * glm::dvec2(af.src[0]) + l[1] * glm::dvec2(af.src[1]) + l[2] * glm::dvec2(af.src[2]);
+          A.at(x, y).a = sample_alpha(im, uv, af.wrap);
+          covered[size_t(y) * size_t(W) + size_t(x)] = 1;
+        }
+    }
+    // The gutters (and texels between triangles): the alpha of the nearest covered texel, out to
+    // the gutter's width (not into a neighbour's rectangle).
+    std::vector<uint32_t> ring;
+    for (size_t i = 0; i < covered.size(); ++i)
+      if (covered[i]) ring.push_back(uint32_t(i));
+    for (int step = 0; step < kMipGutter + 1 && !ring.empty(); ++step) {
+      std::vector<uint32_t> next;
+      for (uint32_t i : ring) {
+        const int x = int(i % uint32_t(W)), y = int(i / uint32_t(W));
+        const int nx[4] = {x - 1, x + 1, x, x}, ny[4] = {y, y, y - 1, y + 1};
+        for (int k = 0; k < 4; ++k) {
+          if (nx[k] < 0 || ny[k] < 0 || nx[k] >= W || ny[k] >= H) continue;
+          const size_t j = size_t(ny[k]) * size_t(W) + size_t(nx[k]);
+          if (covered[j]) continue;
+          covered[j] = 1;
+          A.pixels[j].a = A.pixels[i].a;
+          next.push_back(uint32_t(j));
+        }
+      }
+      ring = std::move(next);
+    }
+  }
+
+  static uint8_t sample_alpha(const Image& im, glm::dvec2 uv, const std::array<int, 2>& wrap) {
+    auto wrapped = [](int i, int n, int mode) {
+      if (mode == 33071) return std::clamp(i, 0, n - 1);
+      if (mode == 33648) {
+        int m = ((i % (2 * n)) + 2 * n) % (2 * n);
+        return m < n ? m : 2 * n - 1 - m;
+      }
+      return ((i % n) + n) % n;
+    };
+    const double fx = uv.x * im.width - 0.5, fy = uv.y * im.height - 0.5;
+    if (!std::isfinite(fx) || !std::isfinite(fy)) return 255;
+    const int ix = int(std::floor(fx)), iy = int(std::floor(fy));
+    const double tx = fx - ix, ty = fy - iy;
+    double a = 0;
+    for (int dy = 0; dy < 2; ++dy)
+      for (int dx = 0; dx < 2; ++dx)
+        a += (dx ? tx : 1 - tx) * (dy ? ty : 1 - ty) *
+             im.at(wrapped(ix + dx, im.width, wrap[0]), wrapped(iy + dy, im.height, wrap[1])).a;
+    return uint8_t(std::clamp(std::lround(a), 0L, 255L));
+  }
+
+  std::optional<Image> decode_file_image(int index) const {
+    const json& imgs = list("images");
+    if (index < 0 || size_t(index) >= imgs.size() || !imgs[size_t(index)].contains("bufferView")) return std::nullopt;
+    const json& bv = imgs[size_t(index)]["bufferView"];
+    if (!is_index(bv)) return std::nullopt;
+    const std::string_view bytes = file_.view(bv.get<int>());
+    Image out;
+    std::string why;
+    try {
+      if (!meshio_detail::decode_image(bytes, out, why, uint64_t(1) << 26, src_.name)) return std::nullopt;
+    } catch (...) {
+      return std::nullopt;
+    }
+    return out;
   }
 
   // An attribute's values in its file's component type where glTF allows that for it, else float.
@@ -745,6 +921,13 @@ class SceneWriter {
   int atlas_texture_ = -1;
   bool safe_ = true;
   std::vector<std::pair<int, std::string>> new_views_;  // output view index -> its bytes
+  struct AlphaFace {
+    glm::vec2 atlas[3];  // the face's corners in the atlas
+    glm::vec2 src[3];    // and in its material's base colour image
+    int image = -1;
+    std::array<int, 2> wrap{};
+  };
+  std::vector<AlphaFace> alpha_faces_;  // painted faces whose material has transparency
 };
 
 }  // namespace

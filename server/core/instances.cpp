@@ -1,0 +1,99 @@
+// Faces that show one surface twice (docs/painting.md "A glTF comes back as it came in"):
+// - instancing: a glTF mesh that several nodes show is one primitive in the file, so painting
+//   one instance paints them all, as the export writes them. The loader flattened each instance
+//   into faces of its own (one face group per instance, GltfSource), in the file's order;
+// - coincident duplicates: faces over the same three (welded) vertices, common in exported
+//   assets (a surface doubled for its back side, a copy left behind). The brush sees only the
+//   one in front, so the others take what it is painted.
+// A face's twins take its entry after a stroke, fill or dunk, their corners matched to its own.
+#include <algorithm>
+#include <map>
+#include <unordered_map>
+#include <unordered_set>
+
+#include "document.h"
+
+namespace chameleon {
+
+void Document::find_twins() {
+  auto add = [&](uint32_t from, uint32_t to, std::array<uint8_t, 3> perm) { twins_[from].push_back({to, perm}); };
+  if (mesh_.gltf) {
+    const auto& prims = mesh_.gltf->prims;
+    std::map<std::pair<int, int>, std::vector<uint32_t>> shown;  // (mesh, primitive) -> its groups
+    for (uint32_t g = 0; g < prims.size(); ++g) shown[{prims[g].mesh, prims[g].prim}].push_back(g);
+    for (const auto& [key, groups] : shown)
+      for (uint32_t g : groups)
+        for (uint32_t s : groups) {
+          if (s == g || prims[s].face_count != prims[g].face_count) continue;
+          // A mirrored instance's corners 1 and 2 were swapped by the loader.
+          const std::array<uint8_t, 3> perm = prims[s].flipped == prims[g].flipped ? std::array<uint8_t, 3>{0, 1, 2}
+                                                                                     : std::array<uint8_t, 3>{0, 2, 1};
+          for (uint32_t k = 0; k < prims[g].face_count; ++k) add(prims[g].first_face + k, prims[s].first_face + k, perm);
+        }
+  }
+  // Coincident faces: the same welded vertices, in any order.
+  std::unordered_map<uint64_t, std::vector<uint32_t>> by_corners;
+  for (uint32_t f = 0; f < base_faces_; ++f) {
+    glm::uvec3 w = topology_.welded_face(f);
+    if (w.x == w.y || w.y == w.z || w.x == w.z) continue;
+    uint32_t s[3] = {w.x, w.y, w.z};
+    std::sort(s, s + 3);
+    const uint64_t key = (uint64_t(s[0]) * 0x9E3779B97F4A7C15ull) ^ (uint64_t(s[1]) * 0xC2B2AE3D27D4EB4Full) ^ uint64_t(s[2]);
+    by_corners[key].push_back(f);
+  }
+  for (const auto& [key, faces] : by_corners) {
+    if (faces.size() < 2 || faces.size() > 8) continue;
+    for (uint32_t a : faces)
+      for (uint32_t b : faces) {
+        if (a == b) continue;
+        const glm::uvec3 wa = topology_.welded_face(a), wb = topology_.welded_face(b);
+        std::array<uint8_t, 3> perm{};
+        bool ok = true;
+        for (int j = 0; j < 3 && ok; ++j) {
+          int k = 0;
+          while (k < 3 && wa[k] != wb[j]) ++k;
+          ok = k < 3;
+          perm[size_t(j)] = uint8_t(k);
+        }
+        if (ok) add(a, b, perm);
+      }
+  }
+}
+
+namespace {
+// `e` (a face's entry) as its twin shows it: twin corner j is the face's corner perm[j]. Detail is
+// a metric in the face's own parameter (detail.h): the twin's parameter maps into the face's by
+// A (columns: the twin's edges in the face's parameter), so K' = A^T K A.
+FaceEntry for_twin(const FaceEntry& e, const std::array<uint8_t, 3>& perm) {
+  if (perm == std::array<uint8_t, 3>{0, 1, 2}) return e;
+  FaceEntry out = e;
+  for (size_t j = 0; j < 3; ++j) out.uv[j] = e.uv[perm[j]], out.q[j] = e.q[perm[j]];
+  const glm::vec2 par[3] = {{0, 0}, {1, 0}, {0, 1}};
+  const glm::mat2 A(par[perm[1]] - par[perm[0]], par[perm[2]] - par[perm[0]]);
+  const glm::mat2 K(e.detail.xx, e.detail.xy, e.detail.xy, e.detail.yy);
+  const glm::mat2 R = glm::transpose(A) * K * A;
+  out.detail = Detail{R[0][0], 0.5f * (R[0][1] + R[1][0]), R[1][1]};
+  return out;
+}
+}  // namespace
+
+// Faces refinement split are left as they are (their twins no longer correspond), as are twins
+// the operation changed itself.
+void Document::echo_twins(Delta& d) {
+  if (twins_.empty()) return;
+  std::unordered_set<uint32_t> touched;
+  for (const FaceChange& c : d.faces) touched.insert(c.face);
+  const size_t n = d.faces.size();
+  for (size_t i = 0; i < n; ++i) {
+    const uint32_t f = d.faces[i].face;
+    if (f >= base_faces_ || retired(f)) continue;
+    auto it = twins_.find(f);
+    if (it == twins_.end()) continue;
+    for (const Twin& t : it->second) {
+      if (retired(t.face) || !touched.insert(t.face).second) continue;
+      set_entry(d, t.face, for_twin(d.faces[i].after, t.perm));
+    }
+  }
+}
+
+}  // namespace chameleon
