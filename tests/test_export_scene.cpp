@@ -101,8 +101,21 @@ void expect_same_scene(const json& a, const json& b, const std::string& what) {
     for (const char* k : {"mesh", "children", "matrix", "translation", "rotation", "scale", "skin", "camera", "extras"})
       EXPECT_EQ(a["nodes"][n].value(k, json()), b["nodes"][n].value(k, json())) << what << " node " << n << " " << k;
   }
-  for (size_t m = 0; m < count(a, "meshes") && m < count(b, "meshes"); ++m)
-    EXPECT_EQ(a["meshes"][m]["primitives"].size(), b["meshes"][m]["primitives"].size()) << what << " mesh " << m;
+  // A painted primitive's painted faces may be a primitive of their own beside the file's.
+  for (size_t m = 0; m < count(a, "meshes") && m < count(b, "meshes"); ++m) {
+    EXPECT_GE(b["meshes"][m]["primitives"].size(), a["meshes"][m]["primitives"].size()) << what << " mesh " << m;
+    EXPECT_LE(b["meshes"][m]["primitives"].size(), 2 * a["meshes"][m]["primitives"].size()) << what << " mesh " << m;
+  }
+}
+
+// The validator's warning codes ("MESH_PRIMITIVE_GENERATED_TANGENT_SPACE").
+std::set<std::string> warning_codes(const json& report) {
+  std::set<std::string> out;
+  for (const json& m : report.value("messages", json::array())) {
+    const std::string text = m.get<std::string>();
+    if (text.rfind("1 ", 0) == 0) out.insert(text.substr(2, text.find(' ', 2) - 2));
+  }
+  return out;
 }
 
 const char* const kAssets[] = {"Duck", "DamagedHelmet", "Fox", "VertexColorTest", "NegativeScaleTest",
@@ -122,6 +135,7 @@ TEST(SceneExport, UnpaintedIsTheFile) {
     expect_same_scene(a, b, name);
     EXPECT_EQ(a.value("materials", json()), b.value("materials", json())) << name;
     EXPECT_EQ(a.value("meshes", json()), b.value("meshes", json())) << name;
+    for (size_t m = 0; m < count(a, "meshes"); ++m) EXPECT_EQ(a["meshes"][m]["primitives"].size(), b["meshes"][m]["primitives"].size());
     EXPECT_EQ(a.value("animations", json()), b.value("animations", json())) << name;
     ASSERT_EQ(count(a, "images"), count(b, "images")) << name;
     for (size_t i = 0; i < count(a, "images"); ++i)
@@ -215,7 +229,8 @@ TEST(SceneExport, PaintedKeepsSceneChannelsAndPaint) {
       const json v = validate(*glb, std::string("painted_") + name + ".glb");
       EXPECT_EQ(v["errors"], 0) << name << " " << v.dump();
       // What the original already warns of (a runtime tangent space) is all.
-      EXPECT_LE(v["warnings"].get<int>(), validate(original, std::string("original_") + name + ".glb")["warnings"].get<int>()) << v.dump();
+      const std::set<std::string> ours = warning_codes(v), theirs = warning_codes(validate(original, std::string("original_") + name + ".glb"));
+      for (const std::string& w : ours) EXPECT_TRUE(theirs.count(w)) << name << ": " << v.dump();
     }
   }
 }
@@ -234,7 +249,10 @@ TEST(SceneExport, AuthoredNormalsAreKept) {
   src_b.bytes = std::make_shared<const std::string>(*glb), src_b.binary = true;
   auto fa = GltfFile::open(src_a), fb = GltfFile::open(src_b);
   ASSERT_TRUE(fa.has_value() && fb.has_value());
-  auto pa = (*fa)->primitive(0, 0), pb = (*fb)->primitive(0, 0);
+  // The painted faces' primitive: the mesh's last (the file's own keeps the faces left as they were).
+  const int painted = int(glb_json(*glb)["meshes"][0]["primitives"].size()) - 1;
+  ASSERT_EQ(painted, 1);
+  auto pa = (*fa)->primitive(0, 0), pb = (*fb)->primitive(0, painted);
   ASSERT_TRUE(pa.has_value() && pb.has_value());
   const GltfAttribute& na = pa->attributes.at("NORMAL");
   const GltfAttribute& pos_a = pa->attributes.at("POSITION");
@@ -258,7 +276,7 @@ TEST(SceneExport, AuthoredNormalsAreKept) {
       }
   }
   std::printf("Duck: %zu exported vertices at file positions, %zu with the file's normal\n", at_file, same);
-  EXPECT_GT(at_file, pos_a.count() / 2);
+  EXPECT_GT(at_file, 100u);
   EXPECT_EQ(same, at_file);
 }
 

@@ -417,9 +417,8 @@ Result<Atlas> build_atlas(const ExportInput& in, const ExportOptions& opts) {
   std::vector<std::vector<std::vector<uint32_t>>> groups(used.size());
   size_t total_rects = 0;
   for (size_t u = 0; u < used.size(); ++u) {
-    const bool whole = std::find(opts.whole_patches.begin(), opts.whole_patches.end(), used[u].id) != opts.whole_patches.end();
-    groups[u] = opts.split_patches && !whole ? split_patch(fbox, used[u].faces, g)
-                                             : std::vector<std::vector<uint32_t>>{used[u].faces};
+    groups[u] = opts.split_patches ? split_patch(fbox, used[u].faces, g)
+                                   : std::vector<std::vector<uint32_t>>{used[u].faces};
     total_rects += groups[u].size();
   }
   if (total_rects > kMaxRects) {
@@ -444,9 +443,6 @@ Result<Atlas> build_atlas(const ExportInput& in, const ExportOptions& opts) {
         face_item[f] = int(sources.size());
       }
       s.x0 = b.x0; s.y0 = b.y0; s.x1 = b.x1; s.y1 = b.y1;
-      // A whole patch keeps all of its image (its layout, and so its mip levels, as it was).
-      if (std::find(opts.whole_patches.begin(), opts.whole_patches.end(), s.id) != opts.whole_patches.end())
-        s.x0 = 0, s.y0 = 0, s.x1 = s.image->width - 1, s.y1 = s.image->height - 1;
       sources.push_back(s);
     }
 

@@ -84,9 +84,6 @@ struct ExportOptions {
   // Padded for a viewer's mip levels: gutters of at least kMipGutter texels and every empty
   // texel filled from its nearest rectangle, so the sampler can ask for mipmaps.
   bool mipmaps = false;
-  // Patches packed as one rectangle, never split (a glTF's own images: their layout, and so
-  // their mip levels, stay the file's).
-  std::vector<PatchId> whole_patches;
   int jpeg_quality = 90;      // a glTF export whose painted base colour was a JPEG writes a JPEG atlas
   // A glTF document's GLB keeps the file's scene (encode_scene_glb); false: one flattened mesh.
   bool keep_scene = true;

@@ -146,8 +146,10 @@ struct OutAttribute {
 
 struct Rewrite {
   int mesh = 0, prim = 0, group = 0;
-  std::vector<uint32_t> faces;  // export faces of the chosen instance
+  std::vector<uint32_t> faces;  // the chosen instance's painted faces (export faces)
+  std::vector<uint32_t> kept;   // its triangles the paint left as they were (the primitive's own order)
   int atlas_set = 0;            // TEXCOORD_n the atlas is read through
+  int out = -1;                 // the painted primitive's index in its mesh
 };
 
 class SceneWriter {
@@ -187,10 +189,22 @@ class SceneWriter {
     std::unordered_map<int, size_t> slot;
     for (const auto& [key, g] : best) {
       slot[g] = rewrites_.size();
-      rewrites_.push_back({key.first, key.second, g, {}, 0});
+      Rewrite r;
+      r.mesh = key.first, r.prim = key.second, r.group = g;
+      rewrites_.push_back(std::move(r));
     }
-    for (uint32_t f = 0; f < m.faces.size(); ++f)
-      if (auto it = slot.find(int(m.face_group[f])); it != slot.end()) rewrites_[it->second].faces.push_back(f);
+    // A face the paint changed (or refinement split) goes to the painted primitive; the others
+    // stay triangles of the file's, over its own vertices.
+    for (uint32_t f = 0; f < m.faces.size(); ++f) {
+      auto it = slot.find(int(m.face_group[f]));
+      if (it == slot.end()) continue;
+      Rewrite& r = rewrites_[it->second];
+      const ExportInput::Origin& o = (*in_.origins)[f];
+      if (changed((*in_.entries)[f], (*in_.imported)[f]) || !identity(o))
+        r.faces.push_back(f);
+      else
+        r.kept.push_back(o.face - src_.prims[size_t(r.group)].first_face);
+    }
   }
 
   std::string paint() {
@@ -206,11 +220,7 @@ class SceneWriter {
         sub_entries->push_back((*in_.entries)[f]);
       }
     ExportInput sub{sub_mesh.get(), sub_entries.get(), in_.patches, sub_mesh, sub_entries};
-    ExportOptions o = opts_;
-    for (const FaceEntry& e : *in_.imported) o.whole_patches.push_back(e.patch);
-    std::sort(o.whole_patches.begin(), o.whole_patches.end());
-    o.whole_patches.erase(std::unique(o.whole_patches.begin(), o.whole_patches.end()), o.whole_patches.end());
-    Result<Atlas> built = build_atlas(sub, o);
+    Result<Atlas> built = build_atlas(sub, opts_);
     if (!built) return built.error().reason;
     atlas_ = std::move(*built);
 
@@ -465,7 +475,18 @@ class SceneWriter {
       index.insert(index.end(), {out[0], out[1], out[2]});
     }
 
-    json& prim = doc_["meshes"][size_t(r.mesh)]["primitives"][size_t(r.prim)];
+    // The painted faces are a primitive of their own, after the mesh's others, unless the paint
+    // changed every face (then it takes the file's primitive's place). The faces it left keep
+    // the file's primitive: its vertices as they were, only its triangles fewer.
+    json& prims = doc_["meshes"][size_t(r.mesh)]["primitives"];
+    if (!r.kept.empty()) {
+      if (auto e = keep_triangles(r, data); !e.empty()) return e;
+      prims.push_back(prims[size_t(r.prim)]);
+      r.out = int(prims.size() - 1);
+    } else {
+      r.out = r.prim;
+    }
+    json& prim = prims[size_t(r.out)];
     json attributes = json::object();
     for (const OutAttribute& a : attrs) attributes[a.name] = write_attribute(a, vertices);
     attributes["TEXCOORD_" + std::to_string(r.atlas_set)] = add_accessor(atlas_uv, kFloat, 2, vertices, kArrayBuffer);
@@ -490,6 +511,44 @@ class SceneWriter {
       prim["extensions"].erase("KHR_draco_mesh_compression");
       if (prim["extensions"].empty()) prim.erase("extensions");
     }
+    return {};
+  }
+
+  // The file's primitive with only the triangles the paint left: a new index accessor over its
+  // own vertex accessors (a Draco primitive's decoded attributes are written out plain).
+  std::string keep_triangles(const Rewrite& r, const GltfPrimitiveData& data) {
+    const GltfSource::Primitive& sp = src_.prims[size_t(r.group)];
+    json& prim = doc_["meshes"][size_t(r.mesh)]["primitives"][size_t(r.prim)];
+    std::vector<uint32_t> index;
+    index.reserve(r.kept.size() * 3);
+    for (uint32_t k : r.kept) {
+      const uint32_t f = sp.first_face + k;
+      if (f >= in_.base_faces->size()) return "a kept face is outside the loaded mesh";
+      glm::uvec3 t = (*in_.base_faces)[f] - glm::uvec3(sp.first_vertex);
+      if (sp.flipped) std::swap(t.y, t.z);  // the file's winding
+      index.insert(index.end(), {t.x, t.y, t.z});
+    }
+    const bool draco = prim.contains("extensions") && prim["extensions"].contains("KHR_draco_mesh_compression");
+    if (draco) {
+      json attributes = json::object();
+      for (const auto& [name, a] : data.attributes) {
+        OutAttribute o;
+        o.name = name, o.src = &a, o.values = a.values;
+        const bool joint = name.rfind("JOINTS_", 0) == 0 || name.rfind("WEIGHTS_", 0) == 0;
+        o.interpolate = !joint && (a.component_type == kFloat || a.normalized);
+        attributes[name] = write_attribute(o, uint32_t(a.count()));
+      }
+      prim["attributes"] = std::move(attributes);
+      prim["extensions"].erase("KHR_draco_mesh_compression");
+      if (prim["extensions"].empty()) prim.erase("extensions");
+    }
+    if (sp.vertex_count <= 65536) {
+      std::vector<uint16_t> idx16(index.begin(), index.end());
+      prim["indices"] = add_accessor(idx16, kUShort, 1, idx16.size(), kElementArrayBuffer);
+    } else {
+      prim["indices"] = add_accessor(index, kUInt, 1, index.size(), kElementArrayBuffer);
+    }
+    prim["mode"] = 4;
     return {};
   }
 
@@ -686,8 +745,8 @@ class SceneWriter {
   // primitive's atlas UV set; a material some unpainted primitive uses too is copied first.
   void assign_materials() {
     json& materials = array("materials");
-    std::set<std::pair<int, int>> rewritten;
-    for (const Rewrite& r : rewrites_) rewritten.insert({r.mesh, r.prim});
+    std::set<std::pair<int, int>> rewritten;  // painted primitives
+    for (const Rewrite& r : rewrites_) rewritten.insert({r.mesh, r.out});
     std::set<int> shared;  // materials an unpainted primitive uses
     json& meshes = array("meshes");
     for (size_t mi = 0; mi < meshes.size(); ++mi) {
@@ -699,7 +758,7 @@ class SceneWriter {
     std::map<std::pair<int, int>, int> made;  // (material, atlas set) -> material written
     std::set<int> in_place;
     for (const Rewrite& r : rewrites_) {
-      json& prim = meshes[size_t(r.mesh)]["primitives"][size_t(r.prim)];
+      json& prim = meshes[size_t(r.mesh)]["primitives"][size_t(r.out)];
       const int mat = prim.contains("material") && is_index(prim["material"]) ? prim["material"].get<int>() : -1;
       const auto key = std::make_pair(mat, r.atlas_set);
       auto it = made.find(key);

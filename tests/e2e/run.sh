@@ -19,6 +19,7 @@ if [ -z "$bin" ]; then
   else bin=$(ls -t build*/chameleon 2>/dev/null | head -n 1); fi
 fi
 [ -n "$bin" ] && [ -x "$bin" ] || fail "no chameleon binary (build it, or set CHAMELEON_BIN)"
+export CHAMELEON_BIN="$bin"
 export CHAMELEON_MESH_DIR=${CHAMELEON_MESH_DIR:-$root/../shared/meshes}
 sample=$CHAMELEON_MESH_DIR/bunny-npm-lowres.obj
 [ -f "$sample" ] || fail "no test meshes at $CHAMELEON_MESH_DIR (set CHAMELEON_MESH_DIR)"
