@@ -289,3 +289,36 @@ TEST(ExportE2E, ImportedTexturesLookAsTheFileSays) {
     EXPECT_GE(ps, 35.0) << name;
   }
 }
+
+// Paintable UVs (?uv=paintable): every face has texture area of its own (one-colour faces share a
+// texel otherwise), at least a texel's worth; the export still looks as the live document does.
+TEST(ExportE2E, PaintableUvsGiveEveryFaceArea) {
+  auto doc = open_document("bunny-npm-lowres.obj");
+  const Camera cam = view(*doc, "front", 480, 360);
+  apply_ok(*doc, stroke(cam, line_points({200, 180}, {280, 180}, 12), 10, kRed));
+  ExportOptions o;
+  o.paintable_uvs = true;
+  auto built = build_atlas(export_input(*doc), o);
+  ASSERT_TRUE(built.has_value()) << built.error().reason;
+  const Atlas& atlas = built.value();
+  size_t small = 0;
+  double least = INFINITY;
+  for (const auto& t : atlas.uvs) {
+    const glm::vec2 a = (t[1] - t[0]) * glm::vec2(atlas.width, atlas.height), b = (t[2] - t[0]) * glm::vec2(atlas.width, atlas.height);
+    const double area = 0.5 * std::abs(double(a.x) * b.y - double(a.y) * b.x);
+    least = std::min(least, area);
+    small += area < 1.0;
+  }
+  ExportOptions plain;
+  auto shared = build_atlas(export_input(*doc), plain);
+  ASSERT_TRUE(shared.has_value());
+  size_t zero = 0;
+  for (const auto& t : shared.value().uvs) zero += t[0] == t[1] && t[1] == t[2];
+  std::printf("paintable: %zu faces, least %.2f texels, %zu under one texel (compact: %zu faces at one point); atlas %dx%d vs %dx%d\n",
+              atlas.uvs.size(), least, small, zero, atlas.width, atlas.height, shared.value().width, shared.value().height);
+  EXPECT_GT(zero, atlas.uvs.size() / 2);  // the compact layout: most faces on one texel
+  EXPECT_GT(least, 0.0);
+  EXPECT_LE(small, atlas.uvs.size() / 100);
+  const double ps = worst_psnr(*doc, *textured(*doc, atlas), "paintable");
+  EXPECT_GE(ps, 35.0);
+}

@@ -41,6 +41,9 @@ Options:
   --export OUT.glb|OUT.obj|OUT.zip  write the painted model (repeatable: each is written); a
                                  glTF comes back as its own scene with the paint in one atlas
   --max-size N                   atlas size limit for --export (default 4096)
+  --paintable-uvs                every face gets texture area of its own in the export (faces of
+                                 one colour otherwise share a texel): for painting or baking on
+                                 in other tools
   --texture PNG                  base-colour texture for a mesh whose file names none
   --no-group-boundaries          edges between groups/materials are not boundary edges
   --uv-seam-boundaries           edges along the file's UV seams are boundary edges
@@ -91,6 +94,7 @@ int paint_main(int argc, char** argv) {
   std::vector<RenderJob> renders;
   std::string texture;
   std::vector<std::string> export_paths;  // every --export is written
+  bool paintable_uvs = false;
   int max_size = 4096;
   bool stats = false, group_boundaries = true, uv_seams = false;
   for (int i = 1; i < argc; ++i) {
@@ -115,6 +119,8 @@ int paint_main(int argc, char** argv) {
     } else if (a == "--export") {
       need(1);
       export_paths.push_back(argv[++i]);
+    } else if (a == "--paintable-uvs") {
+      paintable_uvs = true;
     } else if (a == "--max-size") {
       need(1);
       max_size = std::atoi(argv[++i]);
@@ -249,6 +255,7 @@ int paint_main(int argc, char** argv) {
 #ifdef CHAMELEON_CLI_EXPORT
     ExportOptions eo;
     eo.max_size = max_size;
+    eo.paintable_uvs = paintable_uvs;
     if (auto err = export_to_file(*doc, export_path, eo)) {
       std::fprintf(stderr, "chameleon paint: export of %s failed: %s\n", export_path.c_str(), err->c_str());
       return 1;

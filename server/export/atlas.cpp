@@ -322,6 +322,7 @@ static void set_atlas_uvs(const std::vector<FaceEntry>& entries, const std::vect
       out.fill(glm::vec2(float(a.x / W), float(a.y / H)));
       continue;
     }
+    if (face_item[f] < 0) continue;  // a paintable face: its own triangle (build_atlas)
     size_t i = size_t(face_item[f]);
     const Source& s = sources[i];
     const pack::Placement& p = packed.rects[i];
@@ -335,6 +336,108 @@ static void set_atlas_uvs(const std::vector<FaceEntry>& entries, const std::vect
       out[size_t(k)] = glm::vec2(float(a.x / W), float(a.y / H));
     }
   }
+}
+
+// Paintable UVs (ExportOptions::paintable_uvs): each one-colour face laid out flat, its shape
+// kept, in a cell of its colour with a texel of margin, cells shelf-packed into one block.
+struct PaintableBlock {
+  int width = 0, height = 0;
+  std::vector<uint32_t> faces;
+  std::vector<std::array<glm::dvec2, 3>> tri;  // per face: its corners in the block, texels
+  std::vector<std::array<int, 4>> cell;        // per face: x, y, w, h of its cell
+};
+
+static PaintableBlock layout_paintable(const Mesh& mesh, const std::vector<uint32_t>& faces, double density, int max_side) {
+  PaintableBlock b;
+  b.faces = faces;
+  if (faces.empty()) return b;
+  std::vector<std::array<glm::dvec2, 3>> flat(faces.size());  // per face, in units of length
+  double area = 0;
+  for (size_t i = 0; i < faces.size(); ++i) {
+    const glm::uvec3 t = mesh.faces[faces[i]];
+    const glm::dvec3 p0(mesh.positions[t[0]]), p1(mesh.positions[t[1]]), p2(mesh.positions[t[2]]);
+    const double l01 = glm::length(p1 - p0);
+    const glm::dvec3 e02 = p2 - p0;
+    const double cx = l01 > 0 ? glm::dot(e02, p1 - p0) / l01 : 0.0;
+    const double cy = l01 > 0 ? glm::length(glm::cross(p1 - p0, e02)) / l01 : glm::length(e02);
+    flat[i] = {glm::dvec2(0, 0), glm::dvec2(l01, 0), glm::dvec2(cx, cy)};
+    area += 0.5 * l01 * cy;
+  }
+  if (!(density > 0)) density = std::sqrt(0.25 * double(max_side) * double(max_side) / std::max(2.0 * area, 1e-30));
+  for (int attempt = 0; attempt < 40; ++attempt, density *= 0.8) {
+    b.tri.assign(faces.size(), {});
+    b.cell.assign(faces.size(), {});
+    std::vector<size_t> order(faces.size());
+    double total = 0;
+    for (size_t i = 0; i < faces.size(); ++i) {
+      order[i] = i;
+      glm::dvec2 lo(1e300), hi(-1e300);
+      for (const glm::dvec2& c : flat[i]) lo = glm::min(lo, c * density), hi = glm::max(hi, c * density);
+      const int w = std::max(3, int(std::ceil(hi.x - lo.x)) + 2), h = std::max(3, int(std::ceil(hi.y - lo.y)) + 2);
+      b.cell[i] = {0, 0, w, h};
+      for (int k = 0; k < 3; ++k) b.tri[i][size_t(k)] = flat[i][size_t(k)] * density - lo + glm::dvec2(1.0);
+      total += double(w) * h;
+    }
+    std::sort(order.begin(), order.end(), [&](size_t a, size_t c) { return b.cell[a][3] > b.cell[c][3]; });
+    int width = int(std::ceil(std::sqrt(total) * 1.1));
+    for (const auto& c : b.cell) width = std::max(width, c[2]);
+    int x = 0, y = 0, row = 0;
+    for (size_t i : order) {
+      if (x + b.cell[i][2] > width) x = 0, y += row, row = 0;
+      b.cell[i][0] = x, b.cell[i][1] = y;
+      x += b.cell[i][2];
+      row = std::max(row, b.cell[i][3]);
+    }
+    b.width = width, b.height = y + row;
+    if (b.width <= max_side / 2 && b.height <= max_side / 2) return b;
+  }
+  return b;
+}
+
+// The colour block placed at p: one texel per colour inside its own gutter, which repeats it.
+static void draw_colours(const std::vector<Rgba8>& colours, ColourBlock cb, const pack::Placement& p, Atlas& atlas) {
+  const int bw = cb.cols * cb.cell, bh = cb.rows * cb.cell;
+  for (int j = 0; j < bh; ++j)
+    for (int k = 0; k < bw; ++k) {
+      const size_t ci = size_t(j / cb.cell) * size_t(cb.cols) + size_t(k / cb.cell);
+      const Rgba8 v = colours[std::min(ci, colours.size() - 1)];
+      const int x = p.rotated ? p.x + bh - 1 - j : p.x + k, y = p.rotated ? p.y + k : p.y + j;
+      if (x >= 0 && y >= 0 && x < atlas.image.width && y < atlas.image.height) atlas.image.at(x, y) = v;
+    }
+  AtlasItem item;
+  item.rotated = p.rotated;
+  item.x = p.x; item.y = p.y; item.w = bw; item.h = bh;
+  atlas.items.push_back(item);
+  atlas.content_texels += colours.size();
+}
+
+// The paintable block placed at p: each cell filled with its face's colour (gutter included).
+static void draw_paintable(const PaintableBlock& pb, const std::vector<Rgba8>& colour, const pack::Placement& p, int g, Atlas& atlas) {
+  const int bw = pb.width + 2 * g, bh = pb.height + 2 * g;
+  std::vector<int> owner(size_t(pb.width) * size_t(pb.height), -1);
+  for (size_t i = 0; i < pb.faces.size(); ++i)
+    for (int y = 0; y < pb.cell[i][3]; ++y)
+      for (int x = 0; x < pb.cell[i][2]; ++x) owner[size_t(pb.cell[i][1] + y) * size_t(pb.width) + size_t(pb.cell[i][0] + x)] = int(i);
+  auto put = [&](int x, int y, Rgba8 c) {
+    if (x >= 0 && y >= 0 && x < atlas.image.width && y < atlas.image.height) atlas.image.at(x, y) = c;
+  };
+  for (int j = 0; j < bh; ++j)
+    for (int k = 0; k < bw; ++k) {
+      const int o = owner[size_t(std::clamp(j - g, 0, pb.height - 1)) * size_t(pb.width) + size_t(std::clamp(k - g, 0, pb.width - 1))];
+      if (o < 0) continue;
+      if (!p.rotated) put(p.x + k, p.y + j, colour[size_t(o)]);
+      else put(p.x + bh - 1 - j, p.y + k, colour[size_t(o)]);
+    }
+  atlas.content_texels += size_t(pb.width) * size_t(pb.height);
+}
+
+static void paintable_atlas_uvs(const PaintableBlock& pb, const pack::Placement& p, int g, Atlas& atlas) {
+  for (size_t i = 0; i < pb.faces.size(); ++i)
+    for (int k = 0; k < 3; ++k) {
+      const glm::dvec2 local = glm::dvec2(pb.cell[i][0], pb.cell[i][1]) + pb.tri[i][size_t(k)] + glm::dvec2(g);
+      const glm::dvec2 a = to_atlas(p, pb.height + 2 * g, local);
+      atlas.uvs[pb.faces[i]][size_t(k)] = glm::vec2(float(a.x / atlas.width), float(a.y / atlas.height));
+    }
 }
 
 // Every texel no rectangle covers takes the colour of the nearest covered one (breadth first,
@@ -384,6 +487,8 @@ Result<Atlas> build_atlas(const ExportInput& in, const ExportOptions& opts) {
   std::vector<Box> fbox(nf);
   std::vector<Rgba8> colours;
   std::vector<int> face_item(nf, -1), face_colour(nf, -1);
+  std::vector<uint32_t> paintable_faces;  // ExportOptions::paintable_uvs: one-colour faces
+  std::vector<Rgba8> paintable_colour;
   std::map<uint32_t, int> colour_index;
   auto key = [](Rgba8 c) { return uint32_t(c.r) | uint32_t(c.g) << 8 | uint32_t(c.b) << 16 | uint32_t(c.a) << 24; };
   for (size_t f = 0; f < nf; ++f) {
@@ -391,6 +496,11 @@ Result<Atlas> build_atlas(const ExportInput& in, const ExportOptions& opts) {
     if (it == in.patches->end() || !it->second || it->second->image.empty())
       return Error{"export_failed", "face " + std::to_string(f) + " uses missing patch " + std::to_string(entries[f].patch)};
     const Image& im = it->second->image;
+    if (im.width == 1 && im.height == 1 && opts.paintable_uvs) {
+      paintable_faces.push_back(uint32_t(f));
+      paintable_colour.push_back(im.pixels[0]);
+      continue;
+    }
     if (im.width == 1 && im.height == 1) {
       auto [ci, fresh] = colour_index.emplace(key(im.pixels[0]), int(colours.size()));
       if (fresh) colours.push_back(im.pixels[0]);
@@ -446,6 +556,8 @@ Result<Atlas> build_atlas(const ExportInput& in, const ExportOptions& opts) {
       sources.push_back(s);
     }
 
+  const PaintableBlock pb = layout_paintable(mesh, paintable_faces, opts.paintable_density, max_size);
+
   // The colour block: one texel per colour, each inside its own gutter.
   const int cell = 1 + 2 * g;
   const int ccols = colours.empty() ? 0 : int(std::ceil(std::sqrt(double(colours.size()))));
@@ -462,6 +574,10 @@ Result<Atlas> build_atlas(const ExportInput& in, const ExportOptions& opts) {
       int h = std::max(1, int(std::ceil(s.h() * scale - 1e-9)));
       content.push_back({w, h});
       sizes.push_back({w + 2 * g, h + 2 * g});
+    }
+    if (!pb.faces.empty()) {  // before the colour block, which stays the last rectangle
+      content.push_back({0, 0});
+      sizes.push_back({pb.width + 2 * g, pb.height + 2 * g});
     }
     if (!colours.empty()) {
       content.push_back({0, 0});
@@ -493,7 +609,7 @@ Result<Atlas> build_atlas(const ExportInput& in, const ExportOptions& opts) {
   atlas.width = W, atlas.height = H;
   if (opts.layout_only) {
     for (const auto& c : content) atlas.content_texels += size_t(c.w) * size_t(c.h);
-    atlas.content_texels += colours.size();
+    atlas.content_texels += colours.size() + size_t(pb.width) * size_t(pb.height);
     atlas.efficiency = double(atlas.content_texels) / (double(W) * H);
     return atlas;
   }
@@ -523,26 +639,14 @@ Result<Atlas> build_atlas(const ExportInput& in, const ExportOptions& opts) {
     atlas.items.push_back(item);
     atlas.content_texels += size_t(cw) * size_t(ch);
   }
-  if (!colours.empty()) {
-    const pack::Placement& p = packed.rects.back();
-    const int bw = ccols * cell, bh = crows * cell;
-    for (int j = 0; j < bh; ++j)
-      for (int k = 0; k < bw; ++k) {
-        size_t ci = size_t(j / cell) * size_t(ccols) + size_t(k / cell);
-        Rgba8 v = colours[std::min(ci, colours.size() - 1)];
-        if (!p.rotated) put(p.x + k, p.y + j, v);
-        else put(p.x + bh - 1 - j, p.y + k, v);
-      }
-    AtlasItem item;
-    item.rotated = p.rotated;
-    item.x = p.x; item.y = p.y; item.w = bw; item.h = bh;
-    atlas.items.push_back(item);
-    atlas.content_texels += colours.size();
-  }
+  if (!colours.empty()) draw_colours(colours, {ccols, crows, cell}, packed.rects.back(), atlas);
+  const pack::Placement* pbp = pb.faces.empty() ? nullptr : &packed.rects[sources.size()];
+  if (pbp) draw_paintable(pb, paintable_colour, *pbp, g, atlas);
   atlas.efficiency = double(atlas.content_texels) / (double(W) * H);
   if (opts.mipmaps) fill_empty(atlas.image);
 
   set_atlas_uvs(entries, face_colour, face_item, sources, packed, content, {ccols, crows, cell}, g, atlas);
+  if (pbp) paintable_atlas_uvs(pb, *pbp, g, atlas);
   bake_perspective(in, atlas, face_item, [&](size_t i) { return sources[i].image; });
   return atlas;
 }

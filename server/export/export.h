@@ -84,6 +84,13 @@ struct ExportOptions {
   // Padded for a viewer's mip levels: gutters of at least kMipGutter texels and every empty
   // texel filled from its nearest rectangle, so the sampler can ask for mipmaps.
   bool mipmaps = false;
+  // Paintable UVs (`?uv=paintable`, `--paintable-uvs`): a face of one colour gets a triangle of
+  // its own in the atlas, its shape kept, at paintable_density texels per unit of length (0:
+  // chosen so that those faces take about a quarter of max_size²; at least 3 texels a side),
+  // instead of sharing one texel with every face of its colour: no zero-area UVs, so other tools
+  // have texture space to paint or bake into.
+  bool paintable_uvs = false;
+  double paintable_density = 0;
   int jpeg_quality = 90;      // a glTF export whose painted base colour was a JPEG writes a JPEG atlas
   // A glTF document's GLB keeps the file's scene (encode_scene_glb); false: one flattened mesh.
   bool keep_scene = true;

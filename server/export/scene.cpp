@@ -1,20 +1,22 @@
 // The export of a document made from a glTF file: the file's own scene with its paint
-// (export.h, "A glTF comes back as it came in").
+// (export.h; docs/painting.md "A glTF comes back as it came in").
 //
 // The loader flattened the scene into world space, one face group per primitive of each node
 // that shows it (GltfSource). Here the file's JSON is taken as it was and only what the paint
 // changed is written again:
 //   - a primitive none of whose faces changed (same patch, same UVs, not refined) is the file's,
 //     byte for byte, Draco included;
-//   - a painted primitive is written from its faces: every attribute of the file (normals,
-//     tangents, every UV set, colours, joints and weights, morph targets) read at each corner's
-//     place in the loaded triangle it came from, plus one more UV set into the paint's atlas;
-//     a primitive shown by several nodes is written from the instance painted most;
-//   - its material's base colour texture becomes the atlas (through that UV set), and its base
-//     colour factor white, as the atlas holds the factor already; every other channel, factor,
-//     extension and extra stays. A material that unpainted primitives use too is copied first.
-// Then what nothing references any more (the painted primitives' old accessors, a replaced
-// image) is dropped, and every buffer view is laid out in the one BIN chunk.
+//   - of a painted primitive (written from the instance painted most, when several nodes show
+//     it), the faces the paint left stay the file's primitive: its vertex accessors as they
+//     were, a new index accessor with those triangles only;
+//   - the painted faces become a primitive of their own in the same mesh: every attribute of
+//     the file (normals, tangents, every UV set, colours, joints and weights, morph targets)
+//     read at each corner's place in the loaded triangle it came from, plus one more UV set into
+//     the paint's atlas, and a copy of the material whose base colour texture is the atlas (its
+//     factor white: the atlas holds it; a transparent material's image alpha baked in); every
+//     other channel, factor, extension and extra stays.
+// Then what nothing references any more (the painted primitives' old indices, a replaced image)
+// is dropped, and every buffer view is laid out in the one BIN chunk.
 #include <algorithm>
 #include <cmath>
 #include <cstring>

@@ -859,14 +859,20 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
         return why ? send(error(*why)) : send(error(404, "not_found", "no such document"));
       const std::string fmt = sub == "export.glb" ? "glb" : sub == "atlas" ? "atlas" : "zip";
       // ?max_size=N: the atlas's side limit (16..16384; seam-safe downscaling past it).
-      int max_size = 0;
+      service::ExportRequest req;
       if (t.query.count("max_size")) {
         const std::string& v = t.query["max_size"];
         char* end = nullptr;
         const long n = std::strtol(v.c_str(), &end, 10);
         if (v.empty() || *end != '\0' || n < 16 || n > 16384)
           return send(error(400, "bad_request", "max_size must be an integer in 16..16384"));
-        max_size = int(n);
+        req.max_size = int(n);
+      }
+      // ?uv=paintable: every face gets texture area (no zero-area UVs), for other tools.
+      if (t.query.count("uv")) {
+        if (t.query["uv"] != "paintable" && t.query["uv"] != "compact")
+          return send(error(400, "bad_request", "uv must be paintable or compact"));
+        req.paintable_uvs = t.query["uv"] == "paintable";
       }
       hub.export_document(id, fmt, [self = shared_from_this(), fmt](std::variant<std::string, ServiceError> r) {
         if (auto* e = std::get_if<ServiceError>(&r)) return self->respond_later(self->error(*e));
@@ -876,7 +882,7 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
         res.set(http::field::content_disposition,
                 std::string("attachment; filename=\"model.") + fmt + "\"");
         self->respond_later(std::move(res));
-      }, max_size);
+      }, req);
       return;
     }
     return send(error(404, "not_found", "no such resource"));

@@ -57,11 +57,12 @@ bool export_available() {
 #endif
 }
 
-std::variant<std::string, ServiceError> export_package(const ExportInput& in, const std::string& format, int max_size) {
+std::variant<std::string, ServiceError> export_package(const ExportInput& in, const std::string& format, ExportRequest req) {
 #ifdef CHAMELEON_SERVICE_EXPORT
   try {
     ExportOptions eo;
-    if (max_size > 0) eo.max_size = max_size;
+    if (req.max_size > 0) eo.max_size = req.max_size;
+    eo.paintable_uvs = req.paintable_uvs;
     eo.layout_only = format == "atlas";
     if (format == "glb" && in.mesh && in.mesh->gltf) {
       Result<std::string> glb = encode_scene_glb(in, eo);
@@ -82,7 +83,7 @@ std::variant<std::string, ServiceError> export_package(const ExportInput& in, co
 #else
   (void)in;
   (void)format;
-  (void)max_size;
+  (void)req;
   return ServiceError{ErrorCode::not_implemented, "this build has no exporter"};
 #endif
 }

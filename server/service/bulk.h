@@ -50,6 +50,12 @@ std::variant<ParsedUpload, ServiceError> parse_upload(const std::string& bytes, 
 
 // The painted model packed into one atlas: "glb", or "zip" (OBJ + MTL + PNG).
 bool export_available();
-std::variant<std::string, ServiceError> export_package(const ExportInput& in, const std::string& format, int max_size);
+// What an export asks for besides its format (PROTOCOL.md §9.1): `?max_size=N` (0: the default)
+// and `?uv=paintable` (every face gets texture area: ExportOptions::paintable_uvs).
+struct ExportRequest {
+  int max_size = 0;
+  bool paintable_uvs = false;
+};
+std::variant<std::string, ServiceError> export_package(const ExportInput& in, const std::string& format, ExportRequest req);
 
 }  // namespace chameleon::service

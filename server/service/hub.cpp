@@ -741,7 +741,7 @@ void Hub::release_memory(size_t bytes) { impl_->other_bytes.fetch_sub(bytes); }
 
 bool Hub::export_available() { return service::export_available(); }
 
-void Hub::export_document(const std::string& id, const std::string& format, ExportDone done, int max_size) {
+void Hub::export_document(const std::string& id, const std::string& format, ExportDone done, ExportRequest req) {
   if (!export_available()) return done(ServiceError{ErrorCode::not_implemented, "this build has no exporter"});
   std::optional<ServiceError> err;
   HostPtr d = impl_->find_or_load(id, &err);
@@ -750,9 +750,9 @@ void Hub::export_document(const std::string& id, const std::string& format, Expo
   if (!impl->bulk->reserve())
     return done(ServiceError{ErrorCode::unavailable, "too many uploads and exports in progress; try again shortly"});
   // Copy the state on the GL thread, pack and encode on the bulk thread so painting goes on.
-  impl->push(d, [impl, d, format, max_size, done = std::move(done)]() mutable {
+  impl->push(d, [impl, d, format, req, done = std::move(done)]() mutable {
     auto shared_done = std::make_shared<ExportDone>(std::move(done));
-    auto job = d->export_copy([format, max_size, shared_done](const ExportInput& in) { (*shared_done)(export_package(in, format, max_size)); });
+    auto job = d->export_copy([format, req, shared_done](const ExportInput& in) { (*shared_done)(export_package(in, format, req)); });
     if (!job) {
       impl->bulk->release();
       return (*shared_done)(ServiceError{ErrorCode::not_found, "no such document"});

@@ -24,6 +24,7 @@
 #include <string>
 #include <variant>
 
+#include "bulk.h"
 #include "errors.h"
 #include "ops.h"
 #include "ops_json.h"
@@ -112,7 +113,7 @@ class Hub {
 
   // Export: format "glb" or "zip". Calls done with the bytes or an error (on some service thread).
   using ExportDone = std::function<void(std::variant<std::string, ServiceError>)>;
-  void export_document(const std::string& id, const std::string& format, ExportDone done, int max_size = 0);
+  void export_document(const std::string& id, const std::string& format, ExportDone done, ExportRequest req = {});
   static bool export_available();
 
   // Joins document `id` as a new client; the snapshot (welcome, mesh, patches, faces, snapshot,
