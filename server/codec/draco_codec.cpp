@@ -1,5 +1,7 @@
 #include "draco_codec.h"
 
+#include <cmath>
+
 #include <draco/compression/decode.h>
 #include <draco/compression/encode.h>
 #include <draco/mesh/mesh.h>
@@ -33,6 +35,76 @@ std::string encode_draco(const Mesh& mesh, int quantization_bits, std::string* e
     if (error) *error = std::string("draco: ") + st.error_msg();
     return {};
   }
+  return std::string(buf.data(), buf.size());
+}
+
+std::string encode_draco_primitive(const std::vector<DracoAttribute>& attrs, size_t points,
+                                   const std::vector<uint32_t>& index, std::vector<int>& ids, size_t& decoded_points, size_t& decoded_faces,
+                                   std::string* error) {
+  draco::Mesh dm;
+  const uint32_t n = uint32_t(points);
+  dm.set_num_points(n);
+  ids.clear();
+  std::vector<float> f;
+  std::vector<uint16_t> u;
+  for (const DracoAttribute& a : attrs) {
+    using GA = draco::GeometryAttribute;
+    const GA::Type type = a.name == "POSITION"                 ? GA::POSITION
+                          : a.name == "NORMAL"                 ? GA::NORMAL
+                          : a.name.rfind("TEXCOORD_", 0) == 0  ? GA::TEX_COORD
+                          : a.name.rfind("COLOR_", 0) == 0     ? GA::COLOR
+                                                               : GA::GENERIC;
+    if (a.ncomp < 1 || a.ncomp > 4 || !a.values || a.values->size() != size_t(n) * size_t(a.ncomp)) {
+      if (error) *error = "draco: attribute " + a.name + " has the wrong size";
+      return {};
+    }
+    GA ga;
+    if (a.integer)
+      ga.Init(type, nullptr, int8_t(a.ncomp), draco::DT_UINT16, false, sizeof(uint16_t) * size_t(a.ncomp), 0);
+    else
+      ga.Init(type, nullptr, int8_t(a.ncomp), draco::DT_FLOAT32, false, sizeof(float) * size_t(a.ncomp), 0);
+    const int att = dm.AddAttribute(ga, /*identity_mapping=*/true, n);
+    draco::PointAttribute* pa = dm.attribute(att);
+    for (uint32_t i = 0; i < n; ++i) {
+      if (a.integer) {
+        u.assign(size_t(a.ncomp), 0);
+        for (int k = 0; k < a.ncomp; ++k) u[size_t(k)] = uint16_t(std::lround((*a.values)[size_t(i) * size_t(a.ncomp) + size_t(k)]));
+        pa->SetAttributeValue(draco::AttributeValueIndex(i), u.data());
+      } else {
+        f.assign(size_t(a.ncomp), 0.0f);
+        for (int k = 0; k < a.ncomp; ++k) f[size_t(k)] = float((*a.values)[size_t(i) * size_t(a.ncomp) + size_t(k)]);
+        pa->SetAttributeValue(draco::AttributeValueIndex(i), f.data());
+      }
+    }
+    ids.push_back(int(pa->unique_id()));
+  }
+  dm.SetNumFaces(index.size() / 3);
+  for (size_t t = 0; t + 2 < index.size(); t += 3)
+    dm.SetFace(draco::FaceIndex(uint32_t(t / 3)),
+               {draco::PointIndex(index[t]), draco::PointIndex(index[t + 1]), draco::PointIndex(index[t + 2])});
+  draco::Encoder enc;
+  enc.SetAttributeQuantization(draco::GeometryAttribute::POSITION, 16);
+  enc.SetAttributeQuantization(draco::GeometryAttribute::NORMAL, 12);
+  enc.SetAttributeQuantization(draco::GeometryAttribute::TEX_COORD, 16);
+  enc.SetAttributeQuantization(draco::GeometryAttribute::COLOR, 10);
+  enc.SetAttributeQuantization(draco::GeometryAttribute::GENERIC, 12);
+  enc.SetSpeedOptions(5, 5);
+  draco::EncoderBuffer buf;
+  const draco::Status st = enc.EncodeMeshToBuffer(dm, &buf);
+  if (!st.ok()) {
+    if (error) *error = std::string("draco: ") + st.error_msg();
+    return {};
+  }
+  draco::DecoderBuffer back;
+  back.Init(buf.data(), buf.size());
+  draco::Decoder dec;
+  auto decoded = dec.DecodeMeshFromBuffer(&back);
+  if (!decoded.ok() || !decoded.value()) {
+    if (error) *error = "draco: the encoded primitive does not decode";
+    return {};
+  }
+  decoded_points = decoded.value()->num_points();
+  decoded_faces = decoded.value()->num_faces();
   return std::string(buf.data(), buf.size());
 }
 

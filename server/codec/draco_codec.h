@@ -16,6 +16,23 @@ namespace chameleon {
 // Empty string + *error on failure. `sequential` false: edgebreaker (reorders faces and points).
 std::string encode_draco(const Mesh& mesh, int quantization_bits, std::string* error, bool sequential = true);
 
+// A glTF primitive for KHR_draco_mesh_compression (export/scene.cpp): named attributes over
+// `points` points (values as doubles, ncomp per point; `integer`: JOINTS_n, kept exact as
+// unsigned 16-bit) and triangles. Edgebreaker; positions and UVs quantised to 16 bits, normals
+// to 12, colours to 10, other floats (tangents, weights) to 12. Returns the bitstream and, in
+// `ids`, each attribute's unique id in it, and in `decoded_points` the points a decoder gets
+// (edgebreaker may split a non-manifold vertex: glTF's accessor counts are those); empty +
+// *error on failure.
+struct DracoAttribute {
+  std::string name;  // glTF semantic: POSITION, NORMAL, TEXCOORD_n, COLOR_n, others generic
+  int ncomp = 0;
+  bool integer = false;
+  const std::vector<double>* values = nullptr;
+};
+std::string encode_draco_primitive(const std::vector<DracoAttribute>& attrs, size_t points,
+                                   const std::vector<uint32_t>& index, std::vector<int>& ids, size_t& decoded_points, size_t& decoded_faces,
+                                   std::string* error);
+
 struct DecodedMesh {
   std::vector<glm::vec3> positions;
   std::vector<glm::uvec3> faces;

@@ -34,6 +34,7 @@
 #include "export.h"
 #include "gltf_file.h"
 #include "mesh_io_detail.h"
+#include "draco_codec.h"
 #include "png_codec.h"
 
 namespace chameleon {
@@ -355,6 +356,9 @@ class SceneWriter {
 
   std::string write_primitive(Rewrite& r, size_t first) {
     const GltfSource::Primitive& sp = src_.prims[size_t(r.group)];
+    // Draco in, Draco out (or Draco for every painted primitive with ExportOptions::draco).
+    const json& file_prim = doc_["meshes"][size_t(r.mesh)]["primitives"][size_t(r.prim)];
+    const bool draco = opts_.draco || (file_prim.contains("extensions") && file_prim["extensions"].contains("KHR_draco_mesh_compression"));
     Result<GltfPrimitiveData> read = file_.primitive(r.mesh, r.prim);
     if (!read) return read.error().reason;
     const GltfPrimitiveData& data = *read;
@@ -482,13 +486,24 @@ class SceneWriter {
     // the file's primitive: its vertices as they were, only its triangles fewer.
     json& prims = doc_["meshes"][size_t(r.mesh)]["primitives"];
     if (!r.kept.empty()) {
-      if (auto e = keep_triangles(r, data); !e.empty()) return e;
+      if (auto e = keep_triangles(r, data, draco); !e.empty()) return e;
       prims.push_back(prims[size_t(r.prim)]);
       r.out = int(prims.size() - 1);
     } else {
       r.out = r.prim;
     }
     json& prim = prims[size_t(r.out)];
+    if (prim.contains("extensions")) {
+      prim["extensions"].erase("KHR_draco_mesh_compression");
+      if (prim["extensions"].empty()) prim.erase("extensions");
+    }
+    if (draco && targets.empty()) {
+      std::vector<DracoAttribute> list;
+      for (const OutAttribute& a : attrs) list.push_back({a.name, a.src->ncomp, !a.interpolate && a.src->component_type != kFloat && !a.src->normalized, &a.values});
+      const std::vector<double> uv(atlas_uv.begin(), atlas_uv.end());
+      list.push_back({"TEXCOORD_" + std::to_string(r.atlas_set), 2, false, &uv});
+      return write_draco(prim, list, vertices, index);
+    }
     json attributes = json::object();
     for (const OutAttribute& a : attrs) attributes[a.name] = write_attribute(a, vertices);
     attributes["TEXCOORD_" + std::to_string(r.atlas_set)] = add_accessor(atlas_uv, kFloat, 2, vertices, kArrayBuffer);
@@ -509,16 +524,48 @@ class SceneWriter {
       prim["indices"] = add_accessor(index, kUInt, 1, index.size(), kElementArrayBuffer);
     }
     prim["mode"] = 4;
-    if (prim.contains("extensions")) {
-      prim["extensions"].erase("KHR_draco_mesh_compression");
-      if (prim["extensions"].empty()) prim.erase("extensions");
+    return {};
+  }
+
+  // The primitive's attributes and triangles as one KHR_draco_mesh_compression bitstream; its
+  // accessors keep type, count (what a decoder gets) and POSITION's bounds, without views.
+  std::string write_draco(json& prim, const std::vector<DracoAttribute>& list, size_t points, const std::vector<uint32_t>& index) {
+    std::vector<int> ids;
+    size_t decoded_points = 0, decoded_faces = 0;
+    std::string why;
+    std::string bytes = encode_draco_primitive(list, points, index, ids, decoded_points, decoded_faces, &why);
+    if (bytes.empty()) return why;
+    json attributes = json::object(), ext_attributes = json::object();
+    json& accessors = array("accessors");
+    for (size_t i = 0; i < list.size(); ++i) {
+      json a = {{"componentType", list[i].integer ? kUShort : kFloat}, {"count", decoded_points}, {"type", type_name(list[i].ncomp)}};
+      if (list[i].name == "POSITION") {
+        std::vector<double> lo(3, 1e300), hi(3, -1e300);
+        for (size_t v = 0; v < list[i].values->size(); ++v) {
+          lo[v % 3] = std::min(lo[v % 3], double(float((*list[i].values)[v])));
+          hi[v % 3] = std::max(hi[v % 3], double(float((*list[i].values)[v])));
+        }
+        a["min"] = lo, a["max"] = hi;
+      }
+      accessors.push_back(std::move(a));
+      attributes[list[i].name] = int(accessors.size() - 1);
+      ext_attributes[list[i].name] = ids[i];
+    }
+    accessors.push_back({{"componentType", decoded_points < 65536 ? kUShort : kUInt}, {"count", decoded_faces * 3}, {"type", "SCALAR"}});
+    prim["indices"] = int(accessors.size() - 1);
+    prim["attributes"] = std::move(attributes);
+    prim["mode"] = 4;
+    prim["extensions"]["KHR_draco_mesh_compression"] = {{"bufferView", add_view(std::move(bytes), 0)}, {"attributes", std::move(ext_attributes)}};
+    for (const char* key : {"extensionsUsed", "extensionsRequired"}) {
+      json& used = array(key);
+      if (std::find(used.begin(), used.end(), json("KHR_draco_mesh_compression")) == used.end()) used.push_back("KHR_draco_mesh_compression");
     }
     return {};
   }
 
   // The file's primitive with only the triangles the paint left: a new index accessor over its
   // own vertex accessors (a Draco primitive's decoded attributes are written out plain).
-  std::string keep_triangles(const Rewrite& r, const GltfPrimitiveData& data) {
+  std::string keep_triangles(const Rewrite& r, const GltfPrimitiveData& data, bool draco_out) {
     const GltfSource::Primitive& sp = src_.prims[size_t(r.group)];
     json& prim = doc_["meshes"][size_t(r.mesh)]["primitives"][size_t(r.prim)];
     std::vector<uint32_t> index;
@@ -531,6 +578,16 @@ class SceneWriter {
       index.insert(index.end(), {t.x, t.y, t.z});
     }
     const bool draco = prim.contains("extensions") && prim["extensions"].contains("KHR_draco_mesh_compression");
+    if (draco && draco_out && !prim.contains("targets")) {
+      // Draco in, Draco out: the decoded attributes with the kept triangles, encoded again.
+      std::vector<DracoAttribute> list;
+      for (const auto& [name, a] : data.attributes) {
+        const bool joint = name.rfind("JOINTS_", 0) == 0;
+        list.push_back({name, a.ncomp, joint && a.component_type != kFloat && !a.normalized, &a.values});
+      }
+      prim["extensions"].erase("KHR_draco_mesh_compression");
+      return write_draco(prim, list, sp.vertex_count, index);
+    }
     if (draco) {
       json attributes = json::object();
       for (const auto& [name, a] : data.attributes) {
