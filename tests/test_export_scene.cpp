@@ -208,9 +208,11 @@ TEST(SceneExport, PaintedKeepsSceneChannelsAndPaint) {
       }
     EXPECT_GE(painted, 1) << name << ": no primitive reads the paint";
     // Draco in, Draco out.
-    if (a.contains("extensionsUsed") && a["extensionsUsed"].dump().find("KHR_draco_mesh_compression") != std::string::npos)
-      for (const json& p : b["meshes"][0]["primitives"])
+    if (a.contains("extensionsUsed") && a["extensionsUsed"].dump().find("KHR_draco_mesh_compression") != std::string::npos) {
+      for (const json& p : b["meshes"][0]["primitives"]) {
         EXPECT_TRUE(p.contains("extensions") && p["extensions"].contains("KHR_draco_mesh_compression")) << name;
+      }
+    }
 
     // Opened again, the export shows the paint where the live document does.
     LoadResult back = load_mesh_bytes(*glb, "export.glb", "");
