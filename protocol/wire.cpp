@@ -63,7 +63,7 @@ std::string mesh_message(uint32_t seq, uint32_t faces, uint32_t points, const st
 }
 
 std::string patch_message(const Patch& patch, uint32_t seq, int png_level) {
-  return patch_message(patch, seq, encode_png(patch.image, png_level));
+  return patch_message(patch, seq, patch.encoded ? *patch.encoded : encode_png(patch.image, png_level));
 }
 
 std::string patch_message(const Patch& patch, uint32_t seq, const std::string& png) {

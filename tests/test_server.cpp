@@ -824,3 +824,42 @@ TEST(ServerSession, RefinementReachesEveryClient) {
   EXPECT_EQ(a->local_hash(), h2);
   EXPECT_EQ(c->local_hash(), h2);
 }
+
+// An imported JPEG texture goes to clients as a JPEG (PROTOCOL.md §9.3), not as its PNG: the
+// helmet's snapshot is a few times smaller, and the client holds the texture it shows.
+TEST(ServerSession, ImportedJpegTexturesTravelAsJpeg) {
+  // A server with the default send queue (the shared one's 1 MiB is less than the texture).
+  ServerOptions o;
+  o.renderer = EglRenderer::factory();
+  o.port = 0;
+  std::string err;
+  auto srv = Server::create(o, &err);
+  ASSERT_TRUE(srv) << err;
+  srv->start();
+  const std::string path = kMeshDir + "/gltf/DamagedHelmet.glb";
+  HttpResult up = http("POST", "/api/documents?name=helmet.glb", read_all(path), {}, srv->port());
+  ASSERT_EQ(up.status, 201) << up.body;
+  auto a = Painter::join(json::parse(up.body)["id"], "", 0, srv->port());
+  a->snapshot();
+  EXPECT_TRUE(a->problems.empty()) << a->problems.front();
+  const Mesh mesh = load(path);
+  ASSERT_TRUE(mesh.has_texture());
+  // The base colour's patch: the texture with its REPEAT border, as the client decoded it.
+  bool found = false;
+  for (const auto& [id, img] : a->patches)
+    if (img.width == mesh.texture->width + 4 && img.height == mesh.texture->height + 4) {
+      found = true;
+      double se = 0;
+      for (int y = 0; y < mesh.texture->height; y += 7)
+        for (int x = 0; x < mesh.texture->width; x += 7) {
+          const Rgba8 p = img.at(x + 2, y + 2), q = mesh.texture->at(x, y);
+          se += (double(p.r) - q.r) * (double(p.r) - q.r) + (double(p.g) - q.g) * (double(p.g) - q.g) + (double(p.b) - q.b) * (double(p.b) - q.b);
+        }
+      const double n = 3.0 * double((mesh.texture->height + 6) / 7) * double((mesh.texture->width + 6) / 7);
+      const double psnr = 10.0 * std::log10(255.0 * 255.0 / std::max(se / n, 1e-9));
+      std::printf("helmet base colour on the wire: %.1f dB against the file's texture\n", psnr);
+      EXPECT_GE(psnr, 35.0);
+    }
+  EXPECT_TRUE(found);
+  EXPECT_GT(a->jpeg_patches, 0u);
+}

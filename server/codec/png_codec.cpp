@@ -1,7 +1,12 @@
 #include "png_codec.h"
 
+#define STB_IMAGE_WRITE_IMPLEMENTATION
+#define STBI_WRITE_NO_STDIO
+#include <stb/stb_image_write.h>
+
 #include <png.h>
 
+#include <algorithm>
 #include <cerrno>
 #include <csetjmp>
 #include <cstdio>
@@ -89,5 +94,17 @@ std::variant<Image, std::string> decode_png(std::string_view bytes, uint64_t max
   return img;
 }
 
+
+std::string encode_jpeg(const Image& im, int quality) {
+  std::string out;
+  if (im.width <= 0 || im.height <= 0) return out;
+  std::vector<uint8_t> rgb(size_t(im.width) * size_t(im.height) * 3);
+  for (size_t i = 0; i < im.pixels.size(); ++i) {
+    rgb[i * 3] = im.pixels[i].r, rgb[i * 3 + 1] = im.pixels[i].g, rgb[i * 3 + 2] = im.pixels[i].b;
+  }
+  auto sink = [](void* ctx, void* data, int size) { static_cast<std::string*>(ctx)->append(static_cast<const char*>(data), size_t(size)); };
+  if (!stbi_write_jpg_to_func(sink, &out, im.width, im.height, 3, rgb.data(), std::clamp(quality, 1, 100))) return {};
+  return out;
+}
 
 }  // namespace chameleon

@@ -14,6 +14,8 @@ namespace chameleon {
 
 // RGBA8 PNG. level: zlib level 0..9 (1 is fast, for streaming patches; 6 for files).
 std::string encode_png(const Image& image, int level = 1);
+// RGB JPEG (alpha dropped) at quality 1..100 (stb_image_write); empty on failure.
+std::string encode_jpeg(const Image& image, int quality);
 // The one PNG decoder (patches from the store and the wire, textures of uploaded models): any PNG
 // (palette, grey, 16-bit ... all expanded) to RGBA8. Its limit: at most kMaxImageSide texels per
 // side and `max_pixels` in all, read from the header before any pixel is decoded (a small file

@@ -86,6 +86,7 @@ Document::Document(Mesh mesh, DocumentOptions options, Renderer& renderer, NoGl)
     }
   }
   mesh_.face_colour.clear();
+  encode_imported_jpegs();
   find_twins();
   import_entries_ = entries_;
 }

@@ -380,6 +380,7 @@ class Document {
   void restore_where(Delta& d, uint32_t f, const FaceEntry& expect, const FaceEntry& value, bool dry, PatchId* need);
   void unwrap_imported_texture();
   void pad_repeating_textures();
+  void encode_imported_jpegs();
   // The latest dunk's colour; alpha 0 while no dunk is in effect (a fresh document, or every
   // dunk undone): then the eraser's base is the imported look (import_entries_).
   Rgba8 base_color_{255, 255, 255, 0};

@@ -10,6 +10,7 @@
 
 #include "document.h"
 #include "face_geometry.h"
+#include "png_codec.h"
 
 namespace chameleon {
 
@@ -90,6 +91,23 @@ void Document::unwrap_imported_texture() {
     }
   }
   pad_repeating_textures();
+}
+
+// A texture the file holds as a JPEG travels as one (Patch::encoded): the live wire would
+// otherwise send the helmet's 2048² JPEG as a 6 MB PNG. Quality 92 (stb_image_write), encoded
+// once when the document is made, on the thread that makes it.
+void Document::encode_imported_jpegs() {
+  for (size_t k = 0; k < texture_slots_.size() && k < mesh_.texture_jpeg.size(); ++k) {
+    if (!mesh_.texture_jpeg[k]) continue;
+    auto it = patches_.find(texture_slots_[k]);
+    if (it == patches_.end() || it->second->encoded) continue;
+    std::string jpeg = encode_jpeg(it->second->image, 92);
+    if (jpeg.empty()) continue;
+    // Never shown yet: the patch is replaced by one that carries its bytes, same id and pixels.
+    auto p = std::make_shared<Patch>(*it->second);
+    p->encoded = std::make_shared<const std::string>(std::move(jpeg));
+    it->second = p;
+  }
 }
 
 // Along a REPEAT axis the file's sampler blends a texture's last texels with its first ones.

@@ -39,6 +39,9 @@ struct Mesh {
   std::vector<Image> extra_textures;
   std::vector<std::array<Wrap, 2>> extra_wraps;
   std::vector<uint16_t> face_texture;
+  // Per image (0: `texture`, k: extra_textures[k - 1]): the file had it as a JPEG, so the live
+  // wire sends it as one (Patch::encoded).
+  std::vector<bool> texture_jpeg;
 
   // Faces without an image (a primitive with no base-colour texture or no UVs for it) show this
   // colour when it is set: the material's base-colour factor. Empty: the document's base colour.

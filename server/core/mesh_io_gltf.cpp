@@ -377,6 +377,7 @@ class GltfReader {
       slot_of_prim[p] = uint16_t(it - slots.begin());
     }
     for (size_t k = 0; k < slots.size(); ++k) {
+      mesh_.texture_jpeg.push_back(jpeg_images_.count(slots[k].first) != 0);
       Image im = *decoded[slots[k].first];
       tint(im, slots[k].second);
       if (k == 0) {
@@ -893,6 +894,8 @@ class GltfReader {
     }
     Image decoded;
     std::string why;
+    if (bytes.size() >= 3 && uint8_t(bytes[0]) == 0xFF && uint8_t(bytes[1]) == 0xD8 && uint8_t(bytes[2]) == 0xFF)
+      jpeg_images_.insert(image);
     // The pixel budget is the file's: every image decoded so far counts against it.
     if (!decode_image(bytes, decoded, why, opt_.max_texture_pixels - std::min(opt_.max_texture_pixels, texture_pixels_), name_))
       return std::nullopt;
@@ -927,7 +930,8 @@ class GltfReader {
   std::list<std::string> owned_;
   Mesh mesh_;
   std::unordered_set<int> on_stack_;
-  mutable std::unordered_set<int> nearest_images_;  // images a NEAREST-magnifying sampler reads
+  mutable std::unordered_set<int> nearest_images_;
+  std::unordered_set<int> jpeg_images_;  // images the file holds as JPEG  // images a NEAREST-magnifying sampler reads
   uint64_t texture_pixels_ = 0;                      // decoded so far (LoadOptions::max_texture_pixels)
   // Elements an accessor without a buffer view (all zeros) may have, beyond 64 per sparse value.
   static constexpr uint64_t kZeroAccessorElements = 65536;

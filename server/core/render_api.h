@@ -30,6 +30,9 @@ struct Patch {
   PatchId id = 0;
   Image image;
   uint64_t texture_key = next_texture_key();
+  // The image as the wire sends it when it is not a PNG made on demand: an imported JPEG
+  // texture goes as a JPEG (PROTOCOL.md §9.3), a few times smaller than its PNG.
+  std::shared_ptr<const std::string> encoded;
 };
 using PatchPtr = std::shared_ptr<const Patch>;
 

@@ -27,10 +27,6 @@
 
 #include <nlohmann/json.hpp>
 
-#define STB_IMAGE_WRITE_IMPLEMENTATION
-#define STBI_WRITE_NO_STDIO
-#include <stb/stb_image_write.h>
-
 #include "export.h"
 #include "gltf_file.h"
 #include "mesh_io_detail.h"
@@ -300,17 +296,6 @@ class SceneWriter {
     const json& imgs = list("images");
     if (!t || !t->contains("source") || !is_index((*t)["source"]) || (*t)["source"].get<size_t>() >= imgs.size()) return false;
     return imgs[(*t)["source"].get<size_t>()].value("mimeType", "") == "image/jpeg";
-  }
-
-  static std::string encode_jpeg(const Image& im, int quality) {
-    std::string out;
-    std::vector<uint8_t> rgb(size_t(im.width) * size_t(im.height) * 3);
-    for (size_t i = 0; i < im.pixels.size(); ++i) {
-      rgb[i * 3] = im.pixels[i].r, rgb[i * 3 + 1] = im.pixels[i].g, rgb[i * 3 + 2] = im.pixels[i].b;
-    }
-    auto sink = [](void* ctx, void* data, int size) { static_cast<std::string*>(ctx)->append(static_cast<const char*>(data), size_t(size)); };
-    if (!stbi_write_jpg_to_func(sink, &out, im.width, im.height, 3, rgb.data(), std::clamp(quality, 1, 100))) return {};
-    return out;
   }
 
   json& array(const char* key) {

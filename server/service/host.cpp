@@ -176,8 +176,8 @@ void DocHost::add_patch_out(Slot& s, Out::Kind kind, uint32_t client, PatchId id
     const uint32_t born = born_.count(id) ? born_[id] : 0;
     encode.push_back({s.outs.size(), [self = shared_from_this(), p = std::move(p), born, level = ctx_.options->png_level,
                                       png = std::move(png)] {
-                        FramePtr f = binary_frame(png ? protocol::patch_message(*p, born, png->get(p->image, level))
-                                                      : protocol::patch_message(*p, born, level));
+                        FramePtr f = binary_frame(png && !p->encoded ? protocol::patch_message(*p, born, png->get(p->image, level))
+                                                                     : protocol::patch_message(*p, born, level));
                         std::lock_guard<std::mutex> lk(self->frames_mu_);
                         self->patch_frames_.emplace(p->id, f);
                         return f;

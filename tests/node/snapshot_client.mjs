@@ -140,7 +140,9 @@ async function handle(data, isBinary) {
         for (let i = 0; i < ref.length; ++i) if (ref[i] !== faces[i]) fail(`face order differs at corner ${i}`);
       }
     } else if (h.kind === 2) {
-      const png = pngjs.PNG.sync.read(Buffer.from(ab, 16));
+      const bytes = Buffer.from(ab, 16);
+      if (bytes[0] === 0xff && bytes[1] === 0xd8) fail(`patch ${h.a} is a JPEG (an imported JPEG texture): this tool reads PNG patches only`);
+      const png = pngjs.PNG.sync.read(bytes);
       if (png.width !== (h.b & 0xffff) || png.height !== (h.b >>> 16)) fail('patch size mismatch');
       state.patches.set(h.a, { width: png.width, height: png.height, data: new Uint8Array(png.data) });
     } else if (h.kind === 3) {

@@ -1,5 +1,7 @@
 #include "client_copy.h"
 
+#include "mesh_io_detail.h"
+
 #include <algorithm>
 #include <string_view>
 #include <variant>
@@ -24,7 +26,17 @@ json ClientCopy::take(const net::WsClient::Message& m) {
       if (!mesh) problems.push_back("MESH does not decode: " + err);
       else if (mesh->faces.size() != h->a) problems.push_back("MESH holds another face count than its header says");
     } else if (h->kind == Kind::Patch) {
-      auto img = decode_png(std::string_view(m.data).substr(kHeaderBytes));
+      // A PNG, or a JPEG for an imported JPEG texture (PROTOCOL.md §9.3).
+      const std::string_view bytes = std::string_view(m.data).substr(kHeaderBytes);
+      std::variant<Image, std::string> img = std::string("not an image");
+      if (bytes.size() > 2 && uint8_t(bytes[0]) == 0xFF && uint8_t(bytes[1]) == 0xD8) {
+        Image jpeg;
+        std::string why;
+        if (meshio_detail::decode_image(bytes, jpeg, why, uint64_t(1) << 28, "patch")) img = std::move(jpeg);
+        ++jpeg_patches;
+      } else {
+        img = decode_png(bytes);
+      }
       if (auto* i = std::get_if<Image>(&img)) {
         if (uint32_t(i->width) != (h->b & 0xffff) || uint32_t(i->height) != (h->b >> 16))
           problems.push_back("PATCH " + std::to_string(h->a) + " has another size than its header says");

@@ -157,9 +157,11 @@ export class Atlas {
   }
 }
 
-// PNG bytes -> ImageBitmap, straight alpha, no colour conversion; scaled down to fit maxSide.
+// PNG (or, for an imported JPEG texture, JPEG: PROTOCOL.md §9.3) bytes -> ImageBitmap, straight
+// alpha, no colour conversion; scaled down to fit maxSide.
 export async function decodePatch(bytes, w, h, maxSide) {
-  const blob = new Blob([bytes], { type: 'image/png' });
+  const jpeg = bytes.length > 2 && bytes[0] === 0xff && bytes[1] === 0xd8;
+  const blob = new Blob([bytes], { type: jpeg ? 'image/jpeg' : 'image/png' });
   const opts = { premultiplyAlpha: 'none', colorSpaceConversion: 'none' };
   if (w > maxSide || h > maxSide) {
     const s = Math.min(maxSide / w, maxSide / h);
