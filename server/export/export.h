@@ -67,7 +67,7 @@ struct ExportInput {
 // origins (export/scene.cpp).
 ExportInput export_input(const Document& d);
 
-constexpr int kMipGutter = 4;  // texels: neighbours stay apart through mip level 2 (8 texels)
+constexpr int kMipGutter = 8;  // texels: neighbours stay apart through mip level 3 (16 texels)
 
 struct ExportOptions {
   int max_size = 4096;        // atlas width and height limit, texels
