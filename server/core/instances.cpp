@@ -32,16 +32,11 @@ void Document::find_twins() {
         }
   }
   // Coincident faces: the same welded vertices, in any order.
-  std::unordered_map<uint64_t, std::vector<uint32_t>> by_corners;
-  for (uint32_t f = 0; f < base_faces_; ++f) {
-    glm::uvec3 w = topology_.welded_face(f);
-    if (w.x == w.y || w.y == w.z || w.x == w.z) continue;
-    uint32_t s[3] = {w.x, w.y, w.z};
-    std::sort(s, s + 3);
-    const uint64_t key = (uint64_t(s[0]) * 0x9E3779B97F4A7C15ull) ^ (uint64_t(s[1]) * 0xC2B2AE3D27D4EB4Full) ^ uint64_t(s[2]);
-    by_corners[key].push_back(f);
-  }
-  for (const auto& [key, faces] : by_corners) {
+  const auto groups = coincident_faces(base_faces_, [&](uint32_t f) {
+    const glm::uvec3 w = topology_.welded_face(f);
+    return std::array<uint32_t, 3>{w.x, w.y, w.z};
+  });
+  for (const auto& faces : groups) {
     if (faces.size() < 2 || faces.size() > 8) continue;
     for (uint32_t a : faces)
       for (uint32_t b : faces) {

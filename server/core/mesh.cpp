@@ -94,23 +94,8 @@ Topology::Topology(const Mesh& mesh, Options options) {
   // a stroke would stop at its first face. The copy is painted with its original (Document's
   // twins, instances.cpp).
   std::vector<uint8_t> copy(nf, 0);
-  {
-    std::unordered_map<uint64_t, std::vector<uint32_t>> seen;
-    for (size_t f = 0; f < nf; ++f) {
-      glm::uvec3 w = wfaces_[f];
-      if (w[0] == w[1] || w[1] == w[2] || w[0] == w[2]) continue;
-      uint32_t t[3] = {w[0], w[1], w[2]};
-      std::sort(t, t + 3);
-      const uint64_t key = (uint64_t(t[0]) * 0x9E3779B97F4A7C15ull) ^ (uint64_t(t[1]) * 0xC2B2AE3D27D4EB4Full) ^ uint64_t(t[2]);
-      auto& list = seen[key];
-      for (uint32_t g : list) {
-        uint32_t u[3] = {wfaces_[g][0], wfaces_[g][1], wfaces_[g][2]};
-        std::sort(u, u + 3);
-        if (u[0] == t[0] && u[1] == t[1] && u[2] == t[2]) copy[f] = 1;
-      }
-      if (!copy[f]) list.push_back(uint32_t(f));
-    }
-  }
+  for (const auto& group : coincident_faces(nf, [&](uint32_t f) { return std::array<uint32_t, 3>{wfaces_[f][0], wfaces_[f][1], wfaces_[f][2]}; }))
+    for (size_t k = 1; k < group.size(); ++k) copy[group[k]] = 1;
 
   // Sort half-edges by undirected key; a key shared by exactly two faces is a manifold edge.
   std::vector<std::pair<uint64_t, uint32_t>> half;  // key, face*3+k

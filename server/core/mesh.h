@@ -1,5 +1,6 @@
 // The triangle mesh a document paints on, and its topology (welded adjacency, boundary edges).
 #pragma once
+#include <algorithm>
 #include <array>
 #include <cstdint>
 #include <memory>
@@ -78,6 +79,35 @@ struct GltfSource {
 // a NaN/inf coordinate) make the mesh invalid; degenerate faces (zero area) are kept but never
 // painted. Returns an empty string when the mesh is usable, else the reason.
 std::string validate_mesh(const Mesh& mesh);
+
+// Faces over the same three vertices (in any order) as an earlier face, in groups: for each group,
+// its faces in ascending order (the first is the original). `corners` gives a face's (welded)
+// vertices; degenerate faces are never grouped. Sorting, not hashing: 16 bytes a face.
+template <class Corners>
+std::vector<std::vector<uint32_t>> coincident_faces(size_t face_count, Corners corners) {
+  std::vector<std::pair<std::array<uint32_t, 3>, uint32_t>> keyed;
+  keyed.reserve(face_count);
+  for (size_t f = 0; f < face_count; ++f) {
+    std::array<uint32_t, 3> t = corners(uint32_t(f));
+    if (t[0] == t[1] || t[1] == t[2] || t[0] == t[2]) continue;
+    if (t[0] > t[1]) std::swap(t[0], t[1]);
+    if (t[1] > t[2]) std::swap(t[1], t[2]);
+    if (t[0] > t[1]) std::swap(t[0], t[1]);
+    keyed.push_back({t, uint32_t(f)});
+  }
+  std::sort(keyed.begin(), keyed.end());
+  std::vector<std::vector<uint32_t>> groups;
+  for (size_t i = 0; i < keyed.size();) {
+    size_t j = i + 1;
+    while (j < keyed.size() && keyed[j].first == keyed[i].first) ++j;
+    if (j - i > 1) {
+      groups.emplace_back();
+      for (size_t k = i; k < j; ++k) groups.back().push_back(keyed[k].second);
+    }
+    i = j;
+  }
+  return groups;
+}
 
 // Canonical undirected edge between two welded vertices, as a 64-bit key (min << 32 | max).
 inline uint64_t edge_key(uint32_t a, uint32_t b) {
