@@ -333,6 +333,8 @@ TEST(SceneExport, InstancesAndDuplicatesArePaintedTogether) {
   ASSERT_EQ(flowers.size(), 2u);
   const Camera cam = view(*doc, "front", 480, 360);
   apply_ok(*doc, stroke(cam, line_points({160, 120}, {320, 240}, 16), 24, Rgba8{255, 0, 0, 255}));
+  // Over the same faces again: the first stroke's patches are repacked, every instance alike.
+  apply_ok(*doc, stroke(cam, line_points({170, 130}, {300, 220}, 16), 10, Rgba8{0, 255, 0, 255}));
   const auto& a = prims[flowers[0]];
   const auto& b = prims[flowers[1]];
   size_t painted = 0, same = 0;
@@ -347,7 +349,7 @@ TEST(SceneExport, InstancesAndDuplicatesArePaintedTogether) {
   }
   std::printf("GlassVaseFlowers: %zu flower faces painted, %zu the same on both instances\n", painted, same);
   EXPECT_GT(painted, 50u);
-  EXPECT_GE(double(same), 0.95 * double(painted));
+  EXPECT_EQ(same, painted);
 
   // A grid and a copy of it over the same vertices (its corners in another order), faces small
   // enough that the stroke refines none.

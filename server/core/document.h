@@ -333,7 +333,8 @@ class Document {
     uint32_t face;
     std::array<uint8_t, 3> perm;  // twin corner j is the face's corner perm[j]
   };
-  std::unordered_map<uint32_t, std::vector<Twin>> twins_;
+  std::unordered_map<uint32_t, std::vector<Twin>> twins_;   // coincident faces
+  std::vector<std::vector<uint32_t>> instances_;            // per face group: its instances' groups
   void find_twins();
   void echo_twins(Delta& d);
   void note_patch_faces(const Delta& d);

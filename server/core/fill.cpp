@@ -487,6 +487,7 @@ std::optional<OpError> Document::apply_fill(const FillOp& op, Delta& d) {
     remap_to_packed(d, partial, at, *np);
   }
   if (d.faces.empty()) return OpError{"off_model", "nothing of the clicked colour to fill"};
+  echo_twins(d);  // before the repack, which would otherwise move a twin's old entry first
   repack_sources(d);
   return std::nullopt;
 }

@@ -17,19 +17,20 @@ namespace chameleon {
 
 void Document::find_twins() {
   auto add = [&](uint32_t from, uint32_t to, std::array<uint8_t, 3> perm) { twins_[from].push_back({to, perm}); };
+  // Instances: per face group, the other groups that show the same primitive (a face's twin
+  // there is found by its offset: no list per face, which would grow with the square of the
+  // instances).
   if (mesh_.gltf) {
     const auto& prims = mesh_.gltf->prims;
     std::map<std::pair<int, int>, std::vector<uint32_t>> shown;  // (mesh, primitive) -> its groups
     for (uint32_t g = 0; g < prims.size(); ++g) shown[{prims[g].mesh, prims[g].prim}].push_back(g);
-    for (const auto& [key, groups] : shown)
+    for (const auto& [key, groups] : shown) {
+      if (groups.size() < 2) continue;
+      if (instances_.empty()) instances_.resize(prims.size());
       for (uint32_t g : groups)
-        for (uint32_t s : groups) {
-          if (s == g || prims[s].face_count != prims[g].face_count) continue;
-          // A mirrored instance's corners 1 and 2 were swapped by the loader.
-          const std::array<uint8_t, 3> perm = prims[s].flipped == prims[g].flipped ? std::array<uint8_t, 3>{0, 1, 2}
-                                                                                     : std::array<uint8_t, 3>{0, 2, 1};
-          for (uint32_t k = 0; k < prims[g].face_count; ++k) add(prims[g].first_face + k, prims[s].first_face + k, perm);
-        }
+        for (uint32_t s : groups)
+          if (s != g && prims[s].face_count == prims[g].face_count) instances_[g].push_back(s);
+    }
   }
   // Coincident faces: the same welded vertices, in any order.
   const auto groups = coincident_faces(base_faces_, [&](uint32_t f) {
@@ -75,18 +76,27 @@ FaceEntry for_twin(const FaceEntry& e, const std::array<uint8_t, 3>& perm) {
 // Faces refinement split are left as they are (their twins no longer correspond), as are twins
 // the operation changed itself.
 void Document::echo_twins(Delta& d) {
-  if (twins_.empty()) return;
+  if (twins_.empty() && instances_.empty()) return;
   std::unordered_set<uint32_t> touched;
   for (const FaceChange& c : d.faces) touched.insert(c.face);
   const size_t n = d.faces.size();
+  auto echo = [&](size_t i, uint32_t twin, const std::array<uint8_t, 3>& perm) {
+    if (twin >= base_faces_ || retired(twin) || !touched.insert(twin).second) return;
+    set_entry(d, twin, for_twin(d.faces[i].after, perm));
+  };
   for (size_t i = 0; i < n; ++i) {
     const uint32_t f = d.faces[i].face;
     if (f >= base_faces_ || retired(f)) continue;
-    auto it = twins_.find(f);
-    if (it == twins_.end()) continue;
-    for (const Twin& t : it->second) {
-      if (retired(t.face) || !touched.insert(t.face).second) continue;
-      set_entry(d, t.face, for_twin(d.faces[i].after, t.perm));
+    if (auto it = twins_.find(f); it != twins_.end())
+      for (const Twin& t : it->second) echo(i, t.face, t.perm);
+    const uint32_t g = mesh_.face_group[f];
+    if (g >= instances_.size() || instances_[g].empty()) continue;
+    const auto& prims = mesh_.gltf->prims;
+    for (uint32_t s : instances_[g]) {
+      // A mirrored instance's corners 1 and 2 were swapped by the loader.
+      const std::array<uint8_t, 3> perm = prims[s].flipped == prims[g].flipped ? std::array<uint8_t, 3>{0, 1, 2}
+                                                                                 : std::array<uint8_t, 3>{0, 2, 1};
+      echo(i, prims[s].first_face + (f - prims[g].first_face), perm);
     }
   }
 }

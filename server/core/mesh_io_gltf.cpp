@@ -311,6 +311,17 @@ class GltfReader {
         }
         out.attributes[key] = std::move(a);
       }
+      // Attributes the Draco stream does not hold are plain accessors beside it.
+      const json& plain = member(prim, "attributes");
+      if (plain.is_object())
+        for (const auto& [key, v] : plain.items()) {
+          if (dattrs.contains(key)) continue;
+          GltfAttribute a;
+          a.values = read_accessor(as_index(v, "attribute"), 1, opt_.max_vertices, a.ncomp, &a.component_type, what + " " + key);
+          const json& acc = element("accessors", as_index(v, "attribute"), "accessor");
+          a.normalized = member(acc, "normalized").is_boolean() && member(acc, "normalized").get<bool>();
+          out.attributes[key] = std::move(a);
+        }
     } else {
       read_set(member(prim, "attributes"), out.attributes);
     }
@@ -1016,6 +1027,10 @@ Result<std::shared_ptr<GltfFile>> GltfFile::open(const GltfSource& source) {
   Impl& m = *f->impl_;
   m.name = source.name, m.base_dir = source.base_dir, m.bytes = source.bytes;
   if (!m.bytes) return Error{"export_failed", source.name + ": the file's bytes were not kept"};
+  // The file was read once under the server's limits: reading it again is not bounded by the
+  // defaults (a store's restore reads with wider ones).
+  m.opt.max_vertices = m.opt.max_faces = size_t(1) << 28;
+  m.opt.max_texture_pixels = uint64_t(1) << 28;
   try {
     std::string_view text = *m.bytes, bin;
     if (source.binary) split_glb(*m.bytes, m.name, text, bin);

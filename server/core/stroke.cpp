@@ -72,6 +72,7 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
   for (const stroke_steps::KeptBox& box : kept)
     for (const auto& [f, e] : box.entries) set_entry(d, f, e);
   set_solid_entries(d, s, painted);
+  echo_twins(d);  // before the repack, which would otherwise move a twin's old entry first
   repack_sources(d);
   if (op.gesture) record_gesture_piece(op, gesture, same_view, s, found.walk_front, painted, in_place, d);
   d.times.uv_update = ms_since(t);

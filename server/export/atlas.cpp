@@ -391,7 +391,8 @@ static PaintableBlock layout_paintable(const Mesh& mesh, const std::vector<uint3
     b.width = width, b.height = y + row;
     if (b.width <= max_side / 2 && b.height <= max_side / 2) return b;
   }
-  return b;
+  // Too many faces for a cell of 3 x 3 texels each in half the atlas: they share colour texels.
+  return PaintableBlock{};
 }
 
 // The colour block placed at p: one texel per colour inside its own gutter, which repeats it.
@@ -557,6 +558,12 @@ Result<Atlas> build_atlas(const ExportInput& in, const ExportOptions& opts) {
     }
 
   const PaintableBlock pb = layout_paintable(mesh, paintable_faces, opts.paintable_density, max_size);
+  if (pb.faces.empty())
+    for (size_t i = 0; i < paintable_faces.size(); ++i) {
+      auto [ci, fresh] = colour_index.emplace(key(paintable_colour[i]), int(colours.size()));
+      if (fresh) colours.push_back(paintable_colour[i]);
+      face_colour[paintable_faces[i]] = ci->second;
+    }
 
   // The colour block: one texel per colour, each inside its own gutter.
   const int cell = 1 + 2 * g;

@@ -143,6 +143,18 @@ struct OutAttribute {
   std::vector<double> values;
 };
 
+// Whether an attribute's values are interpolated at a corner's place in its triangle (and written
+// as float), or taken from the nearest corner as the file had them: joints and weights go
+// together, and integers of the file's own (`_ID`) are names, not quantities. The standard
+// semantics are quantities whatever their storage (KHR_mesh_quantization's integer positions).
+bool interpolated(const std::string& name, const GltfAttribute& a) {
+  if (name.rfind("JOINTS_", 0) == 0 || name.rfind("WEIGHTS_", 0) == 0) return false;
+  if (name == "POSITION" || name == "NORMAL" || name == "TANGENT" || name.rfind("TEXCOORD_", 0) == 0 ||
+      name.rfind("COLOR_", 0) == 0)
+    return true;
+  return a.component_type == kFloat || a.normalized;
+}
+
 struct Rewrite {
   int mesh = 0, prim = 0, group = 0;
   std::vector<uint32_t> faces;  // the chosen instance's painted faces (export faces)
@@ -360,8 +372,7 @@ class SceneWriter {
     for (const auto& [name, a] : data.attributes) {
       OutAttribute o;
       o.name = name, o.src = &a;
-      const bool joint = name.rfind("JOINTS_", 0) == 0 || name.rfind("WEIGHTS_", 0) == 0;
-      o.interpolate = !joint && (a.component_type == kFloat || a.normalized);
+      o.interpolate = interpolated(name, a);
       o.unit = name == "NORMAL" || name == "TANGENT";
       attrs.push_back(std::move(o));
     }
@@ -567,8 +578,7 @@ class SceneWriter {
       // Draco in, Draco out: the decoded attributes with the kept triangles, encoded again.
       std::vector<DracoAttribute> list;
       for (const auto& [name, a] : data.attributes) {
-        const bool joint = name.rfind("JOINTS_", 0) == 0;
-        list.push_back({name, a.ncomp, joint && a.component_type != kFloat && !a.normalized, &a.values});
+        list.push_back({name, a.ncomp, !interpolated(name, a) && a.component_type != kFloat && !a.normalized, &a.values});
       }
       prim["extensions"].erase("KHR_draco_mesh_compression");
       return write_draco(prim, list, sp.vertex_count, index);
@@ -578,15 +588,14 @@ class SceneWriter {
       for (const auto& [name, a] : data.attributes) {
         OutAttribute o;
         o.name = name, o.src = &a, o.values = a.values;
-        const bool joint = name.rfind("JOINTS_", 0) == 0 || name.rfind("WEIGHTS_", 0) == 0;
-        o.interpolate = !joint && (a.component_type == kFloat || a.normalized);
+        o.interpolate = interpolated(name, a);
         attributes[name] = write_attribute(o, uint32_t(a.count()));
       }
       prim["attributes"] = std::move(attributes);
       prim["extensions"].erase("KHR_draco_mesh_compression");
       if (prim["extensions"].empty()) prim.erase("extensions");
     }
-    if (sp.vertex_count <= 65536) {
+    if (sp.vertex_count < 65536) {  // 65535 would read as a primitive restart
       std::vector<uint16_t> idx16(index.begin(), index.end());
       prim["indices"] = add_accessor(idx16, kUShort, 1, idx16.size(), kElementArrayBuffer);
     } else {
@@ -717,8 +726,9 @@ class SceneWriter {
       }
       return ((i % n) + n) % n;
     };
-    const double fx = uv.x * im.width - 0.5, fy = uv.y * im.height - 0.5;
-    if (!std::isfinite(fx) || !std::isfinite(fy)) return 255;
+    if (!std::isfinite(uv.x) || !std::isfinite(uv.y)) return 255;
+    // Far outside the image a repeating sampler is periodic anyway: keep the integers small.
+    const double fx = std::clamp(uv.x, -1e6, 1e6) * im.width - 0.5, fy = std::clamp(uv.y, -1e6, 1e6) * im.height - 0.5;
     const int ix = int(std::floor(fx)), iy = int(std::floor(fy));
     const double tx = fx - ix, ty = fy - iy;
     double a = 0;
@@ -751,20 +761,21 @@ class SceneWriter {
     const bool position = a.name == "POSITION";
     int id;
     if (!a.interpolate && ct != kFloat && !a.src->normalized) {
-      // Integers (joints, custom ids): as the file had them.
-      if (ct == kUByte || ct == kByte) {
-        std::vector<uint8_t> v(a.values.size());
-        for (size_t i = 0; i < v.size(); ++i) v[i] = uint8_t(std::lround(a.values[i]));
-        id = add_accessor(v, ct, n, count, kArrayBuffer);
-      } else if (ct == kUShort || ct == kShort) {
-        std::vector<uint16_t> v(a.values.size());
-        for (size_t i = 0; i < v.size(); ++i) v[i] = uint16_t(std::lround(a.values[i]));
-        id = add_accessor(v, ct, n, count, kArrayBuffer);
-      } else {
-        std::vector<uint32_t> v(a.values.size());
-        for (size_t i = 0; i < v.size(); ++i) v[i] = uint32_t(std::llround(a.values[i]));
-        id = add_accessor(v, ct, n, count, kArrayBuffer);
-      }
+      // Integers (joints, custom ids): as the file had them, each element padded to 4 bytes
+      // (glTF's alignment for vertex attributes) with a byteStride when it is shorter.
+      const size_t cs = ct == kUByte || ct == kByte ? 1 : ct == kUShort || ct == kShort ? 2 : 4;
+      const size_t elem = cs * size_t(n), stride = (elem + 3) & ~size_t(3);
+      std::string bytes(stride * count, '\0');
+      for (size_t v = 0; v < count; ++v)
+        for (int c = 0; c < n; ++c) {
+          const int64_t x = std::llround(a.values[v * size_t(n) + size_t(c)]);
+          std::memcpy(&bytes[v * stride + size_t(c) * cs], &x, cs);  // little-endian: the low bytes
+        }
+      const int bv = add_view(std::move(bytes), kArrayBuffer, stride != elem ? int(stride) : 0);
+      json acc = {{"bufferView", bv}, {"componentType", ct}, {"count", count}, {"type", type_name(n)}};
+      json& accessors = array("accessors");
+      accessors.push_back(std::move(acc));
+      id = int(accessors.size() - 1);
     } else {
       std::vector<float> v(a.values.begin(), a.values.end());
       id = add_accessor(v, kFloat, n, count, kArrayBuffer);
@@ -1043,7 +1054,11 @@ Result<std::string> encode_scene_glb(const ExportInput& in, const ExportOptions&
   ExportOptions o = opts;
   o.layout_only = false;
   o.mipmaps = true;
-  return SceneWriter(in, o, **file).run();
+  try {
+    return SceneWriter(in, o, **file).run();
+  } catch (const std::exception& e) {  // a field of the wrong JSON type the loader never read
+    return Error{"export_failed", in.mesh->gltf->name + ": " + e.what()};
+  }
 }
 
 }  // namespace chameleon
