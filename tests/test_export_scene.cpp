@@ -101,10 +101,11 @@ void expect_same_scene(const json& a, const json& b, const std::string& what) {
     for (const char* k : {"mesh", "children", "matrix", "translation", "rotation", "scale", "skin", "camera", "extras"})
       EXPECT_EQ(a["nodes"][n].value(k, json()), b["nodes"][n].value(k, json())) << what << " node " << n << " " << k;
   }
-  // A painted primitive's painted faces may be a primitive of their own beside the file's.
+  // A painted primitive's painted faces, and the unpainted halves of faces refinement split, may
+  // be primitives of their own beside the file's.
   for (size_t m = 0; m < count(a, "meshes") && m < count(b, "meshes"); ++m) {
     EXPECT_GE(b["meshes"][m]["primitives"].size(), a["meshes"][m]["primitives"].size()) << what << " mesh " << m;
-    EXPECT_LE(b["meshes"][m]["primitives"].size(), 2 * a["meshes"][m]["primitives"].size()) << what << " mesh " << m;
+    EXPECT_LE(b["meshes"][m]["primitives"].size(), 3 * a["meshes"][m]["primitives"].size()) << what << " mesh " << m;
   }
 }
 

@@ -159,6 +159,7 @@ struct Rewrite {
   int mesh = 0, prim = 0, group = 0;
   std::vector<uint32_t> faces;  // the chosen instance's painted faces (export faces)
   std::vector<uint32_t> kept;   // its triangles the paint left as they were (the primitive's own order)
+  std::vector<uint32_t> halves; // halves of faces refinement split, that the paint left as they were
   int atlas_set = 0;            // TEXCOORD_n the atlas is read through
   int out = -1;                 // the painted primitive's index in its mesh
 };
@@ -211,8 +212,10 @@ class SceneWriter {
       if (it == slot.end()) continue;
       Rewrite& r = rewrites_[it->second];
       const ExportInput::Origin& o = (*in_.origins)[f];
-      if (changed((*in_.entries)[f], (*in_.imported)[f]) || !identity(o))
+      if (changed((*in_.entries)[f], (*in_.imported)[f]))
         r.faces.push_back(f);
+      else if (!identity(o))
+        r.halves.push_back(f);
       else
         r.kept.push_back(o.face - src_.prims[size_t(r.group)].first_face);
     }
@@ -230,16 +233,21 @@ class SceneWriter {
         sub_mesh->face_group.push_back(m.face_group[f]);
         sub_entries->push_back((*in_.entries)[f]);
       }
-    ExportInput sub{sub_mesh.get(), sub_entries.get(), in_.patches, sub_mesh, sub_entries};
-    Result<Atlas> built = build_atlas(sub, opts_);
-    if (!built) return built.error().reason;
-    atlas_ = std::move(*built);
+    // Nothing painted (refinement halves only, after an undo): no atlas.
+    const bool painted = !sub_mesh->faces.empty();
+    if (painted) {
+      ExportInput sub{sub_mesh.get(), sub_entries.get(), in_.patches, sub_mesh, sub_entries};
+      Result<Atlas> built = build_atlas(sub, opts_);
+      if (!built) return built.error().reason;
+      atlas_ = std::move(*built);
+    }
 
     size_t first = 0;
     for (Rewrite& r : rewrites_) {
       if (auto e = write_primitive(r, first); !e.empty()) return e;
       first += r.faces.size();
     }
+    if (!painted) return finish_extensions();
     bake_alpha();
 
     // The atlas image, in the format of the base colour it replaces (JPEG stays JPEG).
@@ -265,7 +273,11 @@ class SceneWriter {
 
 
     assign_materials();
-    // Draco stays declared only while a primitive still uses it.
+    return finish_extensions();
+  }
+
+  // Draco stays declared only while a primitive still uses it.
+  std::string finish_extensions() {
     bool draco = false;
     for (const json& mesh : array("meshes"))
       for (const json& p : mesh.value("primitives", json::array()))
@@ -351,6 +363,14 @@ class SceneWriter {
     return int(accessors.size() - 1);
   }
 
+  // Where a material's base colour alpha comes from, when its alphaMode is MASK or BLEND and it
+  // reads an image: that image, its sampler's wrap, its UV set and KHR_texture_transform.
+  struct AlphaSource {
+    int image = -1;
+    int set = 0;
+    std::array<int, 2> wrap{10497, 10497};
+    glm::dmat3 transform{1.0};
+  };
   std::string write_primitive(Rewrite& r, size_t first) {
     const GltfSource::Primitive& sp = src_.prims[size_t(r.group)];
     // Draco in, Draco out (or Draco for every painted primitive with ExportOptions::draco).
@@ -393,24 +413,79 @@ class SceneWriter {
       if (it != data.attributes.end() && it->second.ncomp >= 2) alpha_uv = &it->second;
     }
 
-    // Corners, welded where every value is the same bit for bit.
-    std::unordered_map<std::string, uint32_t> weld;
-    std::vector<uint32_t> index;
+    // The painted faces are a primitive of their own, after the mesh's others, and so are the
+    // halves of faces refinement split that the paint left as they were (they read the file's
+    // own material and images through the file's UVs). The faces the paint left whole keep the
+    // file's primitive: its vertices as they were, only its triangles fewer. When none are left,
+    // the first new primitive takes the file's primitive's place.
+    json& prims = doc_["meshes"][size_t(r.mesh)]["primitives"];
+    const json original = prims[size_t(r.prim)];
+    if (!r.kept.empty())
+      if (auto e = keep_triangles(r, data, draco); !e.empty()) return e;
+    bool slot_free = r.kept.empty();
+    auto place = [&]() -> size_t {
+      if (slot_free) {
+        slot_free = false;
+        prims[size_t(r.prim)] = original;
+        return size_t(r.prim);
+      }
+      prims.push_back(original);
+      return prims.size() - 1;
+    };
+    r.out = -1;
+    if (!r.faces.empty()) {
+      Built painted = build(r, sp, attrs, targets, r.faces, first, alpha, alpha_uv);
+      if (!painted.error.empty()) return painted.error;
+      const size_t at = place();
+      r.out = int(at);
+      if (auto e = emit(prims[at], painted, draco, r.atlas_set); !e.empty()) return e;
+    }
+    if (!r.halves.empty()) {
+      Built halves = build(r, sp, attrs, targets, r.halves, std::string::npos, alpha, nullptr);
+      if (!halves.error.empty()) return halves.error;
+      const size_t at = place();
+      if (auto e = emit(prims[at], halves, draco, -1); !e.empty()) return e;
+    }
+    if (slot_free) prims[size_t(r.prim)] = original;  // not expected: a rewrite changes some face
+    return {};
+  }
+
+  // A new primitive's vertices: every corner of `faces` with every attribute of the file read at
+  // its place in the loaded triangle it came from, welded where every value is the same bit for
+  // bit; with the atlas's UVs when `first` (the faces' place among the atlas's) is not npos.
+  struct Built {
+    std::vector<OutAttribute> attrs;
+    std::vector<std::vector<OutAttribute>> targets;
     std::vector<float> atlas_uv;
+    std::vector<uint32_t> index;
     uint32_t vertices = 0;
+    std::string error;
+  };
+  Built build(const Rewrite& r, const GltfSource::Primitive& sp, const std::vector<OutAttribute>& attrs,
+              const std::vector<std::vector<OutAttribute>>& targets, const std::vector<uint32_t>& faces, size_t first,
+              const AlphaSource& alpha, const GltfAttribute* alpha_uv) {
+    (void)r;
+    Built out;
+    out.attrs = attrs;
+    out.targets = targets;
+    const bool with_atlas = first != std::string::npos;
+    std::unordered_map<std::string, uint32_t> weld;
     std::string key;
     std::vector<double> corner;
     const glm::uvec3 none(0);
-    for (size_t i = 0; i < r.faces.size(); ++i) {
-      const uint32_t f = r.faces[i];
+    for (size_t i = 0; i < faces.size(); ++i) {
+      const uint32_t f = faces[i];
       const ExportInput::Origin& o = (*in_.origins)[f];
       const glm::uvec3 base = o.face < in_.base_faces->size() ? (*in_.base_faces)[o.face] : none;
       uint32_t lv[3];
       for (int j = 0; j < 3; ++j) {
-        if (base[j] < sp.first_vertex || base[j] - sp.first_vertex >= sp.vertex_count) return "a painted face is outside its primitive";
+        if (base[j] < sp.first_vertex || base[j] - sp.first_vertex >= sp.vertex_count) {
+          out.error = "a painted face is outside its primitive";
+          return out;
+        }
         lv[j] = base[j] - sp.first_vertex;
       }
-      uint32_t out[3];
+      uint32_t tri[3];
       for (int k = 0; k < 3; ++k) {
         const glm::vec3 b = o.bary[size_t(k)];
         const int near = b[0] >= b[1] && b[0] >= b[2] ? 0 : b[1] >= b[2] ? 1 : 2;
@@ -437,28 +512,30 @@ class SceneWriter {
             if (n == 4) corner[at + 3] = a.src->values[size_t(lv[near]) * 4 + 3];  // the tangent's handedness
           }
         };
-        for (const OutAttribute& a : attrs) sample(a, a.interpolate);
-        for (const auto& t : targets)
+        for (const OutAttribute& a : out.attrs) sample(a, a.interpolate);
+        for (const auto& t : out.targets)
           for (const OutAttribute& a : t) sample(a, true);
-        const glm::vec2 uv = atlas_.uvs[first + i][size_t(k)];
-        corner.push_back(double(uv.x));
-        corner.push_back(double(uv.y));
+        glm::vec2 uv(0.0f);
+        if (with_atlas) {
+          uv = atlas_.uvs[first + i][size_t(k)];
+          corner.push_back(double(uv.x));
+          corner.push_back(double(uv.y));
+        }
         key.assign(reinterpret_cast<const char*>(corner.data()), corner.size() * sizeof(double));
-        auto [it, fresh] = weld.emplace(key, vertices);
+        auto [it, fresh] = weld.emplace(key, out.vertices);
         if (fresh) {
-          ++vertices;
+          ++out.vertices;
           size_t at = 0;
-          for (OutAttribute& a : attrs)
+          for (OutAttribute& a : out.attrs)
             for (int c = 0; c < a.src->ncomp; ++c) a.values.push_back(corner[at++]);
-          for (auto& t : targets)
+          for (auto& t : out.targets)
             for (OutAttribute& a : t)
               for (int c = 0; c < a.src->ncomp; ++c) a.values.push_back(corner[at++]);
-          atlas_uv.push_back(uv.x);
-          atlas_uv.push_back(uv.y);
+          if (with_atlas) out.atlas_uv.insert(out.atlas_uv.end(), {uv.x, uv.y});
         }
-        out[k] = it->second;
+        tri[k] = it->second;
       }
-      if (alpha_uv) {
+      if (with_atlas && alpha_uv) {
         AlphaFace af;
         af.image = alpha.image, af.wrap = alpha.wrap;
         for (int k = 0; k < 3; ++k) {
@@ -473,51 +550,45 @@ class SceneWriter {
         alpha_faces_.push_back(af);
       }
       // The loader swapped corners 1 and 2 of a mirrored instance's faces: back to the file's winding.
-      if (sp.flipped) std::swap(out[1], out[2]);
-      index.insert(index.end(), {out[0], out[1], out[2]});
+      if (sp.flipped) std::swap(tri[1], tri[2]);
+      out.index.insert(out.index.end(), {tri[0], tri[1], tri[2]});
     }
+    return out;
+  }
 
-    // The painted faces are a primitive of their own, after the mesh's others, unless the paint
-    // changed every face (then it takes the file's primitive's place). The faces it left keep
-    // the file's primitive: its vertices as they were, only its triangles fewer.
-    json& prims = doc_["meshes"][size_t(r.mesh)]["primitives"];
-    if (!r.kept.empty()) {
-      if (auto e = keep_triangles(r, data, draco); !e.empty()) return e;
-      prims.push_back(prims[size_t(r.prim)]);
-      r.out = int(prims.size() - 1);
-    } else {
-      r.out = r.prim;
-    }
-    json& prim = prims[size_t(r.out)];
+  // Writes a built primitive into `prim` (a copy of the file's): its attributes, morph targets
+  // and triangles, plain or as Draco; with the atlas's UVs as TEXCOORD_atlas_set when >= 0.
+  std::string emit(json& prim, const Built& b, bool draco, int atlas_set) {
     if (prim.contains("extensions")) {
       prim["extensions"].erase("KHR_draco_mesh_compression");
       if (prim["extensions"].empty()) prim.erase("extensions");
     }
-    if (draco && targets.empty()) {
+    const std::vector<double> uv(b.atlas_uv.begin(), b.atlas_uv.end());
+    if (draco && b.targets.empty()) {
       std::vector<DracoAttribute> list;
-      for (const OutAttribute& a : attrs) list.push_back({a.name, a.src->ncomp, !a.interpolate && a.src->component_type != kFloat && !a.src->normalized, &a.values});
-      const std::vector<double> uv(atlas_uv.begin(), atlas_uv.end());
-      list.push_back({"TEXCOORD_" + std::to_string(r.atlas_set), 2, false, &uv});
-      return write_draco(prim, list, vertices, index);
+      for (const OutAttribute& a : b.attrs)
+        list.push_back({a.name, a.src->ncomp, !a.interpolate && a.src->component_type != kFloat && !a.src->normalized, &a.values});
+      if (atlas_set >= 0) list.push_back({"TEXCOORD_" + std::to_string(atlas_set), 2, false, &uv});
+      return write_draco(prim, list, b.vertices, b.index);
     }
     json attributes = json::object();
-    for (const OutAttribute& a : attrs) attributes[a.name] = write_attribute(a, vertices);
-    attributes["TEXCOORD_" + std::to_string(r.atlas_set)] = add_accessor(atlas_uv, kFloat, 2, vertices, kArrayBuffer);
+    for (const OutAttribute& a : b.attrs) attributes[a.name] = write_attribute(a, b.vertices);
+    if (atlas_set >= 0) attributes["TEXCOORD_" + std::to_string(atlas_set)] = add_accessor(b.atlas_uv, kFloat, 2, b.vertices, kArrayBuffer);
     prim["attributes"] = std::move(attributes);
-    if (!targets.empty()) {
+    if (!b.targets.empty()) {
       json ts = json::array();
-      for (const auto& t : targets) {
+      for (const auto& t : b.targets) {
         json o = json::object();
-        for (const OutAttribute& a : t) o[a.name] = write_attribute(a, vertices);
+        for (const OutAttribute& a : t) o[a.name] = write_attribute(a, b.vertices);
         ts.push_back(std::move(o));
       }
       prim["targets"] = std::move(ts);
     }
-    if (vertices < 65536) {
-      std::vector<uint16_t> idx16(index.begin(), index.end());
+    if (b.vertices < 65536) {
+      std::vector<uint16_t> idx16(b.index.begin(), b.index.end());
       prim["indices"] = add_accessor(idx16, kUShort, 1, idx16.size(), kElementArrayBuffer);
     } else {
-      prim["indices"] = add_accessor(index, kUInt, 1, index.size(), kElementArrayBuffer);
+      prim["indices"] = add_accessor(b.index, kUInt, 1, b.index.size(), kElementArrayBuffer);
     }
     prim["mode"] = 4;
     return {};
@@ -605,14 +676,6 @@ class SceneWriter {
     return {};
   }
 
-  // Where a material's base colour alpha comes from, when its alphaMode is MASK or BLEND and it
-  // reads an image: that image, its sampler's wrap, its UV set and KHR_texture_transform.
-  struct AlphaSource {
-    int image = -1;
-    int set = 0;
-    std::array<int, 2> wrap{10497, 10497};
-    glm::dmat3 transform{1.0};
-  };
   AlphaSource alpha_source(int material) const {
     AlphaSource a;
     const json& mats = list("materials");
@@ -801,7 +864,8 @@ class SceneWriter {
   void assign_materials() {
     json& materials = array("materials");
     std::set<std::pair<int, int>> rewritten;  // painted primitives
-    for (const Rewrite& r : rewrites_) rewritten.insert({r.mesh, r.out});
+    for (const Rewrite& r : rewrites_)
+      if (r.out >= 0) rewritten.insert({r.mesh, r.out});
     std::set<int> shared;  // materials an unpainted primitive uses
     json& meshes = array("meshes");
     for (size_t mi = 0; mi < meshes.size(); ++mi) {
@@ -813,6 +877,7 @@ class SceneWriter {
     std::map<std::pair<int, int>, int> made;  // (material, atlas set) -> material written
     std::set<int> in_place;
     for (const Rewrite& r : rewrites_) {
+      if (r.out < 0) continue;
       json& prim = meshes[size_t(r.mesh)]["primitives"][size_t(r.out)];
       const int mat = prim.contains("material") && is_index(prim["material"]) ? prim["material"].get<int>() : -1;
       const auto key = std::make_pair(mat, r.atlas_set);
