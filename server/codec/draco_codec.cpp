@@ -10,6 +10,19 @@
 
 namespace chameleon {
 
+namespace {
+// The bitstream of `dm`, or empty + *error.
+std::string encode_with(draco::Encoder& enc, const draco::Mesh& dm, std::string* error) {
+  draco::EncoderBuffer buf;
+  const draco::Status st = enc.EncodeMeshToBuffer(dm, &buf);
+  if (!st.ok()) {
+    if (error) *error = std::string("draco: ") + st.error_msg();
+    return {};
+  }
+  return std::string(buf.data(), buf.size());
+}
+}  // namespace
+
 std::string encode_draco(const Mesh& mesh, int quantization_bits, std::string* error, bool sequential) {
   draco::Mesh dm;
   const uint32_t n = uint32_t(mesh.positions.size());
@@ -29,13 +42,7 @@ std::string encode_draco(const Mesh& mesh, int quantization_bits, std::string* e
   if (quantization_bits > 0) enc.SetAttributeQuantization(draco::GeometryAttribute::POSITION, quantization_bits);
   enc.SetEncodingMethod(sequential ? draco::MESH_SEQUENTIAL_ENCODING : draco::MESH_EDGEBREAKER_ENCODING);
   enc.SetSpeedOptions(5, 5);
-  draco::EncoderBuffer buf;
-  const draco::Status st = enc.EncodeMeshToBuffer(dm, &buf);
-  if (!st.ok()) {
-    if (error) *error = std::string("draco: ") + st.error_msg();
-    return {};
-  }
-  return std::string(buf.data(), buf.size());
+  return encode_with(enc, dm, error);
 }
 
 std::string encode_draco_primitive(const std::vector<DracoAttribute>& attrs, size_t points,
@@ -89,14 +96,10 @@ std::string encode_draco_primitive(const std::vector<DracoAttribute>& attrs, siz
   enc.SetAttributeQuantization(draco::GeometryAttribute::COLOR, 10);
   enc.SetAttributeQuantization(draco::GeometryAttribute::GENERIC, 12);
   enc.SetSpeedOptions(5, 5);
-  draco::EncoderBuffer buf;
-  const draco::Status st = enc.EncodeMeshToBuffer(dm, &buf);
-  if (!st.ok()) {
-    if (error) *error = std::string("draco: ") + st.error_msg();
-    return {};
-  }
+  std::string bytes = encode_with(enc, dm, error);
+  if (bytes.empty()) return {};
   draco::DecoderBuffer back;
-  back.Init(buf.data(), buf.size());
+  back.Init(bytes.data(), bytes.size());
   draco::Decoder dec;
   auto decoded = dec.DecodeMeshFromBuffer(&back);
   if (!decoded.ok() || !decoded.value()) {
@@ -105,7 +108,7 @@ std::string encode_draco_primitive(const std::vector<DracoAttribute>& attrs, siz
   }
   decoded_points = decoded.value()->num_points();
   decoded_faces = decoded.value()->num_faces();
-  return std::string(buf.data(), buf.size());
+  return bytes;
 }
 
 std::optional<DecodedMesh> decode_draco(std::string_view bytes, std::string* error) {

@@ -183,8 +183,6 @@ std::variant<Delta, OpError> Document::apply(const Operation& op, UserId user) {
   // Refinement changes the mesh even when the stroke then paints nothing: that is kept (and
   // sent, and stored) as an operation that paints nothing.
   if (err && d.refinements.empty()) return *err;
-  if (!err && (std::holds_alternative<StrokeOp>(op) || std::holds_alternative<FillOp>(op) || std::holds_alternative<DunkOp>(op)))
-    echo_twins(d);
   commit(d);
   update_stacks(history_.back());
   history_.back().times.total = ms_since(t0);

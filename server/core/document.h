@@ -265,6 +265,9 @@ class Document {
   }
   // The mesh as loaded (before any refinement): what a client receives before the records.
   Mesh base_mesh() const;
+  // The loaded mesh's faces (a retired face as it was before refinement): base_mesh().faces
+  // without copying the rest of the mesh.
+  std::vector<glm::uvec3> base_faces() const;
   const Topology& topology() const { return topology_; }
   const RayCaster& rays() const { return *rays_; }
   // Each face's entry as the document was made (import_entries_ below): what the eraser paints back.

@@ -91,12 +91,17 @@ void Document::apply_refinement(const Refinement& r) {
   refinement_log_.push_back(r);
 }
 
+std::vector<glm::uvec3> Document::base_faces() const {
+  std::vector<glm::uvec3> faces(mesh_.faces.begin(), mesh_.faces.begin() + ptrdiff_t(base_faces_));
+  for (const auto& [f, s] : retired_)
+    if (f < base_faces_) faces[f] = s.triangle;
+  return faces;
+}
+
 Mesh Document::base_mesh() const {
   Mesh m;
   m.positions.assign(mesh_.positions.begin(), mesh_.positions.begin() + ptrdiff_t(base_vertices_));
-  m.faces.assign(mesh_.faces.begin(), mesh_.faces.begin() + ptrdiff_t(base_faces_));
-  for (const auto& [f, s] : retired_)
-    if (f < base_faces_) m.faces[f] = s.triangle;
+  m.faces = base_faces();
   m.face_group.assign(mesh_.face_group.begin(), mesh_.face_group.begin() + ptrdiff_t(base_faces_));
   m.group_names = mesh_.group_names;
   if (mesh_.corner_uvs.size() >= base_faces_ * 3)

@@ -76,7 +76,7 @@ ExportInput export_input(const Document& d) {
   if (src.gltf) {
     in.origins = origins;
     in.imported = imported;
-    auto base = std::make_shared<std::vector<glm::uvec3>>(d.base_mesh().faces);
+    auto base = std::make_shared<std::vector<glm::uvec3>>(d.base_faces());
     in.base_faces = base;
   }
   return in;
@@ -87,6 +87,14 @@ namespace {
 using nlohmann::json;
 constexpr int kByte = 5120, kUByte = 5121, kShort = 5122, kUShort = 5123, kUInt = 5125, kFloat = 5126;
 constexpr int kArrayBuffer = 34962, kElementArrayBuffer = 34963;
+
+// A string member of an object, or `def` when it is absent or not a string (json::value throws
+// on a wrong type, and a file may have one the loader never read).
+std::string text(const nlohmann::json& o, const char* key, const std::string& def) {
+  if (!o.is_object()) return def;
+  auto it = o.find(key);
+  return it != o.end() && it->is_string() ? it->get<std::string>() : def;
+}
 
 // A JSON index (written by us as a signed integer, read from the file as an unsigned one).
 bool is_index(const nlohmann::json& v) { return v.is_number_integer() && v.get<int64_t>() >= 0; }
@@ -319,7 +327,7 @@ class SceneWriter {
     const json* t = replaced_texture();
     const json& imgs = list("images");
     if (!t || !t->contains("source") || !is_index((*t)["source"]) || (*t)["source"].get<size_t>() >= imgs.size()) return false;
-    return imgs[(*t)["source"].get<size_t>()].value("mimeType", "") == "image/jpeg";
+    return text(imgs[(*t)["source"].get<size_t>()], "mimeType", "") == "image/jpeg";
   }
 
   json& array(const char* key) {
@@ -434,14 +442,14 @@ class SceneWriter {
     };
     r.out = -1;
     if (!r.faces.empty()) {
-      Built painted = build(r, sp, attrs, targets, r.faces, first, alpha, alpha_uv);
+      Built painted = build(sp, attrs, targets, r.faces, first, alpha, alpha_uv);
       if (!painted.error.empty()) return painted.error;
       const size_t at = place();
       r.out = int(at);
       if (auto e = emit(prims[at], painted, draco, r.atlas_set); !e.empty()) return e;
     }
     if (!r.halves.empty()) {
-      Built halves = build(r, sp, attrs, targets, r.halves, std::string::npos, alpha, nullptr);
+      Built halves = build(sp, attrs, targets, r.halves, std::string::npos, alpha, nullptr);
       if (!halves.error.empty()) return halves.error;
       const size_t at = place();
       if (auto e = emit(prims[at], halves, draco, -1); !e.empty()) return e;
@@ -461,10 +469,9 @@ class SceneWriter {
     uint32_t vertices = 0;
     std::string error;
   };
-  Built build(const Rewrite& r, const GltfSource::Primitive& sp, const std::vector<OutAttribute>& attrs,
+  Built build(const GltfSource::Primitive& sp, const std::vector<OutAttribute>& attrs,
               const std::vector<std::vector<OutAttribute>>& targets, const std::vector<uint32_t>& faces, size_t first,
               const AlphaSource& alpha, const GltfAttribute* alpha_uv) {
-    (void)r;
     Built out;
     out.attrs = attrs;
     out.targets = targets;
@@ -681,7 +688,7 @@ class SceneWriter {
     const json& mats = list("materials");
     if (material < 0 || size_t(material) >= mats.size()) return a;
     const json& mat = mats[size_t(material)];
-    if (!mat.is_object() || mat.value("alphaMode", std::string("OPAQUE")) == "OPAQUE") return a;
+    if (!mat.is_object() || text(mat, "alphaMode", "OPAQUE") == "OPAQUE") return a;
     auto pbr = mat.find("pbrMetallicRoughness");
     if (pbr == mat.end() || !pbr->is_object() || !pbr->contains("baseColorTexture")) return a;
     const json& info = (*pbr)["baseColorTexture"];
