@@ -62,6 +62,14 @@ std::string mesh_message(uint32_t seq, uint32_t faces, uint32_t points, const st
   return out;
 }
 
+std::string look_message(uint32_t seq, uint32_t materials, const std::string& glb) {
+  std::string out;
+  out.reserve(kHeaderBytes + glb.size());
+  put_header(out, {Kind::Look, seq, materials, 0});
+  out += glb;
+  return out;
+}
+
 std::string patch_message(const Patch& patch, uint32_t seq, int png_level) {
   return patch_message(patch, seq, patch.encoded ? *patch.encoded : encode_png(patch.image, png_level));
 }

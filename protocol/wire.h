@@ -25,7 +25,7 @@ constexpr uint8_t kBinaryVersion = 1;  // byte 2 of every binary header
 constexpr size_t kHeaderBytes = 16;
 constexpr size_t kFaceBytes = 44;  // per face in FACES: u32 face, u32 patch, 6 f32 uv, 3 f32 q
 
-enum class Kind : uint8_t { Mesh = 1, Patch = 2, Faces = 3, Edges = 4 };
+enum class Kind : uint8_t { Mesh = 1, Patch = 2, Faces = 3, Edges = 4, Look = 5 };
 
 // One outgoing WebSocket message, shared immutable between every connection it goes to.
 struct Frame {
@@ -46,6 +46,8 @@ std::optional<Header> parse_header(std::string_view bytes);
 
 // MESH message: header (seq, faces, points) + the cached Draco bytes.
 std::string mesh_message(uint32_t seq, uint32_t faces, uint32_t points, const std::string& draco);
+// LOOK message: header (seq, material count, 0) + the materials' GLB (codec/wire_mesh.h).
+std::string look_message(uint32_t seq, uint32_t materials, const std::string& glb);
 // PATCH message: header (seq of the operation that made it, id, width | height << 16) + PNG.
 std::string patch_message(const Patch& patch, uint32_t seq, int png_level);
 // The same with the patch's PNG already encoded.

@@ -16,6 +16,12 @@ put "$src/LICENSE" "$dst/LICENSE"
 for f in draco_decoder.wasm draco_wasm_wrapper.js; do
   put "$src/examples/jsm/libs/draco/$f" "$dst/examples/jsm/libs/draco/$f"
 done
+# The lit view (model.js): three.js's glTF loader makes a document's materials (LOOK) as it would
+# for the file; RoomEnvironment is the studio light.
+mkdir -p "$dst/examples/jsm/loaders" "$dst/examples/jsm/utils" "$dst/examples/jsm/environments"
+put "$src/examples/jsm/loaders/GLTFLoader.js" "$dst/examples/jsm/loaders/GLTFLoader.js"
+for f in BufferGeometryUtils.js SkeletonUtils.js; do put "$src/examples/jsm/utils/$f" "$dst/examples/jsm/utils/$f"; done
+put "$src/examples/jsm/environments/RoomEnvironment.js" "$dst/examples/jsm/environments/RoomEnvironment.js"
 # three-mesh-bvh: bounding-volume hierarchies for the client's ray casts (one ES module file).
 bvh=${BVH_DIR:-$here/../node_modules/three-mesh-bvh}
 [ -f "$bvh/build/index.module.js" ] || { echo "vendor.sh: $bvh has no three-mesh-bvh (run npm install)" >&2; exit 1; }

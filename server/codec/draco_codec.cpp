@@ -21,9 +21,53 @@ std::string encode_with(draco::Encoder& enc, const draco::Mesh& dm, std::string*
   }
   return std::string(buf.data(), buf.size());
 }
+
+// Adds `a` to `dm` (identity mapping over its points); its unique id, or -1 + *error.
+int add_attribute(draco::Mesh& dm, const DracoAttribute& a, std::string* error) {
+  using GA = draco::GeometryAttribute;
+  const uint32_t n = uint32_t(dm.num_points());
+  const GA::Type type = a.name == "POSITION"                 ? GA::POSITION
+                        : a.name == "NORMAL"                 ? GA::NORMAL
+                        : a.name.rfind("TEXCOORD_", 0) == 0  ? GA::TEX_COORD
+                        : a.name.rfind("COLOR_", 0) == 0     ? GA::COLOR
+                                                             : GA::GENERIC;
+  if (a.ncomp < 1 || a.ncomp > 4 || !a.values || a.values->size() != size_t(n) * size_t(a.ncomp)) {
+    if (error) *error = "draco: attribute " + a.name + " has the wrong size";
+    return -1;
+  }
+  GA ga;
+  if (a.integer)
+    ga.Init(type, nullptr, int8_t(a.ncomp), draco::DT_UINT16, false, sizeof(uint16_t) * size_t(a.ncomp), 0);
+  else
+    ga.Init(type, nullptr, int8_t(a.ncomp), draco::DT_FLOAT32, false, sizeof(float) * size_t(a.ncomp), 0);
+  const int att = dm.AddAttribute(ga, /*identity_mapping=*/true, n);
+  draco::PointAttribute* pa = dm.attribute(att);
+  std::vector<float> f(size_t(a.ncomp));
+  std::vector<uint16_t> u(size_t(a.ncomp));
+  for (uint32_t i = 0; i < n; ++i) {
+    const double* v = a.values->data() + size_t(i) * size_t(a.ncomp);
+    if (a.integer) {
+      for (int k = 0; k < a.ncomp; ++k) u[size_t(k)] = uint16_t(std::lround(v[k]));
+      pa->SetAttributeValue(draco::AttributeValueIndex(i), u.data());
+    } else {
+      for (int k = 0; k < a.ncomp; ++k) f[size_t(k)] = float(v[k]);
+      pa->SetAttributeValue(draco::AttributeValueIndex(i), f.data());
+    }
+  }
+  return int(pa->unique_id());
+}
+
+void set_quantization(draco::Encoder& enc, int position_bits) {
+  if (position_bits > 0) enc.SetAttributeQuantization(draco::GeometryAttribute::POSITION, position_bits);
+  enc.SetAttributeQuantization(draco::GeometryAttribute::NORMAL, 12);
+  enc.SetAttributeQuantization(draco::GeometryAttribute::TEX_COORD, 16);
+  enc.SetAttributeQuantization(draco::GeometryAttribute::COLOR, 10);
+  enc.SetAttributeQuantization(draco::GeometryAttribute::GENERIC, 12);
+}
 }  // namespace
 
-std::string encode_draco(const Mesh& mesh, int quantization_bits, std::string* error, bool sequential) {
+std::string encode_draco(const Mesh& mesh, int quantization_bits, std::string* error, bool sequential,
+                         const std::vector<DracoAttribute>& extra, std::vector<int>* extra_ids) {
   draco::Mesh dm;
   const uint32_t n = uint32_t(mesh.positions.size());
   dm.set_num_points(n);
@@ -32,6 +76,12 @@ std::string encode_draco(const Mesh& mesh, int quantization_bits, std::string* e
   const int att = dm.AddAttribute(ga, /*identity_mapping=*/true, n);
   draco::PointAttribute* pa = dm.attribute(att);
   for (uint32_t i = 0; i < n; ++i) pa->SetAttributeValue(draco::AttributeValueIndex(i), &mesh.positions[i][0]);
+  if (extra_ids) extra_ids->clear();
+  for (const DracoAttribute& a : extra) {
+    const int id = add_attribute(dm, a, error);
+    if (id < 0) return {};
+    if (extra_ids) extra_ids->push_back(id);
+  }
   dm.SetNumFaces(mesh.faces.size());
   for (size_t f = 0; f < mesh.faces.size(); ++f) {
     const glm::uvec3& t = mesh.faces[f];
@@ -39,11 +89,12 @@ std::string encode_draco(const Mesh& mesh, int quantization_bits, std::string* e
                {draco::PointIndex(t.x), draco::PointIndex(t.y), draco::PointIndex(t.z)});
   }
   draco::Encoder enc;
-  if (quantization_bits > 0) enc.SetAttributeQuantization(draco::GeometryAttribute::POSITION, quantization_bits);
+  set_quantization(enc, quantization_bits);
   enc.SetEncodingMethod(sequential ? draco::MESH_SEQUENTIAL_ENCODING : draco::MESH_EDGEBREAKER_ENCODING);
   enc.SetSpeedOptions(5, 5);
   return encode_with(enc, dm, error);
 }
+
 
 std::string encode_draco_primitive(const std::vector<DracoAttribute>& attrs, size_t points,
                                    const std::vector<uint32_t>& index, std::vector<int>& ids, size_t& decoded_points, size_t& decoded_faces,
@@ -52,49 +103,17 @@ std::string encode_draco_primitive(const std::vector<DracoAttribute>& attrs, siz
   const uint32_t n = uint32_t(points);
   dm.set_num_points(n);
   ids.clear();
-  std::vector<float> f;
-  std::vector<uint16_t> u;
   for (const DracoAttribute& a : attrs) {
-    using GA = draco::GeometryAttribute;
-    const GA::Type type = a.name == "POSITION"                 ? GA::POSITION
-                          : a.name == "NORMAL"                 ? GA::NORMAL
-                          : a.name.rfind("TEXCOORD_", 0) == 0  ? GA::TEX_COORD
-                          : a.name.rfind("COLOR_", 0) == 0     ? GA::COLOR
-                                                               : GA::GENERIC;
-    if (a.ncomp < 1 || a.ncomp > 4 || !a.values || a.values->size() != size_t(n) * size_t(a.ncomp)) {
-      if (error) *error = "draco: attribute " + a.name + " has the wrong size";
-      return {};
-    }
-    GA ga;
-    if (a.integer)
-      ga.Init(type, nullptr, int8_t(a.ncomp), draco::DT_UINT16, false, sizeof(uint16_t) * size_t(a.ncomp), 0);
-    else
-      ga.Init(type, nullptr, int8_t(a.ncomp), draco::DT_FLOAT32, false, sizeof(float) * size_t(a.ncomp), 0);
-    const int att = dm.AddAttribute(ga, /*identity_mapping=*/true, n);
-    draco::PointAttribute* pa = dm.attribute(att);
-    for (uint32_t i = 0; i < n; ++i) {
-      if (a.integer) {
-        u.assign(size_t(a.ncomp), 0);
-        for (int k = 0; k < a.ncomp; ++k) u[size_t(k)] = uint16_t(std::lround((*a.values)[size_t(i) * size_t(a.ncomp) + size_t(k)]));
-        pa->SetAttributeValue(draco::AttributeValueIndex(i), u.data());
-      } else {
-        f.assign(size_t(a.ncomp), 0.0f);
-        for (int k = 0; k < a.ncomp; ++k) f[size_t(k)] = float((*a.values)[size_t(i) * size_t(a.ncomp) + size_t(k)]);
-        pa->SetAttributeValue(draco::AttributeValueIndex(i), f.data());
-      }
-    }
-    ids.push_back(int(pa->unique_id()));
+    const int id = add_attribute(dm, a, error);
+    if (id < 0) return {};
+    ids.push_back(id);
   }
   dm.SetNumFaces(index.size() / 3);
   for (size_t t = 0; t + 2 < index.size(); t += 3)
     dm.SetFace(draco::FaceIndex(uint32_t(t / 3)),
                {draco::PointIndex(index[t]), draco::PointIndex(index[t + 1]), draco::PointIndex(index[t + 2])});
   draco::Encoder enc;
-  enc.SetAttributeQuantization(draco::GeometryAttribute::POSITION, 16);
-  enc.SetAttributeQuantization(draco::GeometryAttribute::NORMAL, 12);
-  enc.SetAttributeQuantization(draco::GeometryAttribute::TEX_COORD, 16);
-  enc.SetAttributeQuantization(draco::GeometryAttribute::COLOR, 10);
-  enc.SetAttributeQuantization(draco::GeometryAttribute::GENERIC, 12);
+  set_quantization(enc, 16);
   enc.SetSpeedOptions(5, 5);
   std::string bytes = encode_with(enc, dm, error);
   if (bytes.empty()) return {};

@@ -13,8 +13,6 @@
 
 namespace chameleon {
 
-// Empty string + *error on failure. `sequential` false: edgebreaker (reorders faces and points).
-std::string encode_draco(const Mesh& mesh, int quantization_bits, std::string* error, bool sequential = true);
 
 // A glTF primitive for KHR_draco_mesh_compression (export/scene.cpp): named attributes over
 // `points` points (values as doubles, ncomp per point; `integer`: JOINTS_n, kept exact as
@@ -32,6 +30,13 @@ struct DracoAttribute {
 std::string encode_draco_primitive(const std::vector<DracoAttribute>& attrs, size_t points,
                                    const std::vector<uint32_t>& index, std::vector<int>& ids, size_t& decoded_points, size_t& decoded_faces,
                                    std::string* error);
+
+// Empty string + *error on failure. `sequential` false: edgebreaker (reorders faces and points).
+// `extra`: more per-vertex attributes (one value set per mesh vertex; the MESH message's look
+// attributes, codec/wire_mesh.h), quantised as encode_draco_primitive's; their unique ids in
+// `extra_ids`.
+std::string encode_draco(const Mesh& mesh, int quantization_bits, std::string* error, bool sequential = true,
+                         const std::vector<DracoAttribute>& extra = {}, std::vector<int>* extra_ids = nullptr);
 
 struct DecodedMesh {
   std::vector<glm::vec3> positions;

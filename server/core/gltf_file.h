@@ -40,6 +40,9 @@ class GltfFile {
   std::string_view buffer(size_t i) const;
   // The bytes of buffer view `bv` (empty when it is out of range).
   std::string_view view(int bv) const;
+  // The encoded bytes (PNG, JPEG ...) of image `image`: its buffer view, data URI or file
+  // beside the glTF; empty when it has none that can be read.
+  std::string image_bytes(int image) const;
   // Every attribute of mesh `mesh`'s primitive `prim`, in the order of its vertices (a Draco
   // primitive's decoded points, as the loader read it).
   Result<GltfPrimitiveData> primitive(int mesh, int prim) const;

@@ -71,6 +71,7 @@ struct GltfSource {
     uint32_t first_vertex = 0, vertex_count = 0;  // its vertices there (the primitive's own, in order)
     bool flipped = false;  // the node mirrors it: corners 1 and 2 of its faces are swapped
     bool textured = false; // its faces show the base-colour image through the file's UVs
+    glm::mat4 world{1.0f}; // the node's world transform (the loaded positions are world * file's)
   };
   std::vector<Primitive> prims;  // indexed by Mesh::face_group
 };

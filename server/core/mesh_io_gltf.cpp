@@ -255,6 +255,15 @@ class GltfReader {
 
   // For GltfFile: the buffers resolved, then primitives read on request.
   void open_buffers() { load_buffers(); }
+  std::string image_bytes(int image) const {
+    const json& imgs = member(doc_, "images");
+    if (!imgs.is_array() || image < 0 || size_t(image) >= imgs.size() || !imgs[size_t(image)].is_object()) return {};
+    const json& img = imgs[size_t(image)];
+    if (int bv = integer(img, "bufferView", -1); bv >= 0) return std::string(view_or_empty(bv));
+    std::string out, why;
+    if (!load_uri(str(img, "uri", ""), out, why)) return {};
+    return out;
+  }
   const std::vector<std::string_view>& buffers() const { return buffers_; }
   std::string_view view_or_empty(int bv) const {
     const json& a = member(doc_, "bufferViews");
@@ -838,6 +847,7 @@ class GltfReader {
       sp.first_face = uint32_t(mesh_.faces.size()), sp.face_count = uint32_t(tris.size());
       sp.first_vertex = base, sp.vertex_count = uint32_t(pos.size());
       sp.flipped = flip, sp.textured = image >= 0;
+      sp.world = glm::mat4(world);
       source_->prims.push_back(sp);
       const Rgba8 colour = linear_to_srgb8(factor);
       for (glm::uvec3 t : tris) {
@@ -1052,6 +1062,14 @@ std::string_view GltfFile::view(int bv) const {
   try {
     return impl_->reader->view_or_empty(bv);
   } catch (const MeshError&) {
+    return {};
+  }
+}
+
+std::string GltfFile::image_bytes(int image) const {
+  try {
+    return impl_->reader->image_bytes(image);
+  } catch (const std::exception&) {
     return {};
   }
 }

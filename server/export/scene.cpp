@@ -28,6 +28,7 @@
 #include <nlohmann/json.hpp>
 
 #include "export.h"
+#include "glb.h"
 #include "gltf_file.h"
 #include "mesh_io_detail.h"
 #include "draco_codec.h"
@@ -1073,27 +1074,8 @@ class SceneWriter {
         it = doc_.erase(it);
       else
         ++it;
-    std::string js = doc_.dump();
-    while (js.size() % 4) js += ' ';
-    while (bin.size() % 4) bin += '\0';
-    const uint64_t total = 12 + 8 + js.size() + (bin.empty() ? 0 : 8 + bin.size());
-    if (total > 0xFFFFFFFFull) return fail("the GLB would be over 4 GiB");
-    std::string out;
-    out.reserve(size_t(total));
-    auto u32 = [&](uint32_t v) {
-      for (int i = 0; i < 4; ++i) out += char((v >> (8 * i)) & 0xFF);
-    };
-    u32(0x46546C67u);
-    u32(2);
-    u32(uint32_t(total));
-    u32(uint32_t(js.size()));
-    u32(0x4E4F534Au);
-    out += js;
-    if (!bin.empty()) {
-      u32(uint32_t(bin.size()));
-      u32(0x004E4942u);
-      out += bin;
-    }
+    std::string out = glb_container(doc_.dump(), bin);
+    if (out.empty()) return fail("the GLB would be over 4 GiB");
     return out;
   }
 

@@ -17,6 +17,7 @@
 #include <zlib.h>
 
 #include "export.h"
+#include "glb.h"
 #include "png_codec.h"
 
 namespace chameleon {
@@ -351,25 +352,7 @@ std::string encode_glb(const ExportInput& in, const Atlas& atlas, const ExportOp
   root["scenes"] = json::array({{{"nodes", json::array({0})}}});
   root["scene"] = 0;
 
-  std::string js = root.dump();
-  while (js.size() % 4) js += ' ';  // the JSON chunk is padded with spaces
-  const uint64_t total = 12 + 8 + js.size() + 8 + bin.size();
-  if (total > 0xFFFFFFFFull) return {};
-  std::string out;
-  out.reserve(size_t(total));
-  auto u32 = [&](uint32_t v) {
-    for (int i = 0; i < 4; ++i) out += char((v >> (8 * i)) & 0xFF);
-  };
-  u32(0x46546C67u);  // "glTF"
-  u32(2);
-  u32(uint32_t(total));
-  u32(uint32_t(js.size()));
-  u32(0x4E4F534Au);  // "JSON"
-  out += js;
-  u32(uint32_t(bin.size()));
-  u32(0x004E4942u);  // "BIN\0"
-  out.append(reinterpret_cast<const char*>(bin.data()), bin.size());
-  return out;
+  return glb_container(root.dump(), std::string_view(reinterpret_cast<const char*>(bin.data()), bin.size()));
 }
 
 ObjFiles encode_obj(const ExportInput& in, const Atlas& atlas, const std::string& basename,

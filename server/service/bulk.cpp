@@ -1,7 +1,8 @@
 #include "bulk.h"
 
 #include "mesh_io.h"
-#include "draco_codec.h"
+#include "log.h"
+#include "wire_mesh.h"
 #include "session_out.h"
 #include "wire.h"
 
@@ -44,8 +45,9 @@ std::variant<ParsedUpload, ServiceError> parse_upload(const std::string& bytes, 
   if (std::string why = validate_mesh(up.mesh); !why.empty()) return ServiceError{ErrorCode::bad_mesh, filename + ": " + why};
   if (up.mesh.faces.empty()) return ServiceError{ErrorCode::bad_mesh, filename + ": the mesh has no faces"};
   std::string err;
-  up.draco = std::make_shared<const std::string>(encode_draco(up.mesh, 16, &err));
-  if (up.draco->empty()) return ServiceError{ErrorCode::internal, err};
+  up.wire = encode_wire_mesh(up.mesh, &err);
+  if (up.wire.draco->empty()) return ServiceError{ErrorCode::internal, err};
+  if (!err.empty()) log::warn(log::Doc{filename}, "%s", err.c_str());
   return up;
 }
 

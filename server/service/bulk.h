@@ -13,6 +13,7 @@
 #include "mesh.h"
 #include "mesh_io.h"
 #include "task_queue.h"
+#include "wire_mesh.h"
 
 namespace chameleon {
 struct ExportInput;
@@ -41,7 +42,7 @@ class BulkJobs {
 // An upload, parsed: the mesh and its Draco bitstream for the MESH message.
 struct ParsedUpload {
   Mesh mesh;
-  std::shared_ptr<const std::string> draco;
+  WireMesh wire;  // MESH and LOOK
 };
 // `filename`'s extension names the format. A broken file is refused with the reason
 // (bad_mesh), one over a limit of `limits` with the limit (too_large).

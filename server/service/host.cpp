@@ -73,9 +73,9 @@ void DocHost::load_settings(const std::string& text) {
   up_ = std::move(s.up);
 }
 
-void DocHost::set_mesh(std::shared_ptr<const Mesh> mesh, std::shared_ptr<const std::string> draco) {
+void DocHost::set_mesh(std::shared_ptr<const Mesh> mesh, WireMesh wire) {
   mesh_ = std::move(mesh);
-  draco_ = std::move(draco);
+  wire_ = std::move(wire);
   faces_ = uint32_t(mesh_->faces.size());
   vertices_ = uint32_t(mesh_->positions.size());
 }
@@ -292,7 +292,9 @@ void DocHost::join(uint32_t client, uint32_t user) {
   // The welcome and the mesh go at once, in a slot of their own; the patches and FACES follow
   // in the next as their encoders finish (a large snapshot's FACES take tens of ms to pack).
   s->outs.push_back({Out::One, client, text(welcome)});
-  s->outs.push_back({Out::One, client, binary_frame(protocol::mesh_message(seq, faces_, vertices_, *draco_))});
+  s->outs.push_back({Out::One, client, binary_frame(protocol::mesh_message(seq, faces_, vertices_, *wire_.draco))});
+  if (wire_.look && !wire_.look->empty())
+    s->outs.push_back({Out::One, client, binary_frame(protocol::look_message(seq, wire_.materials, *wire_.look))});
   if (!doc.refinements().empty())
     s->outs.push_back({Out::One, client, text(protocol::RefineMessage{seq, doc.refinements()})});
   // Boundary edges (open borders, groups, user marks): clients walk the surface for feedback.

@@ -24,6 +24,7 @@
 #include "png_codec.h"
 #include "session_out.h"
 #include "task_queue.h"
+#include "wire_mesh.h"
 
 namespace chameleon {
 struct ExportInput;
@@ -68,7 +69,7 @@ class DocHost : public std::enable_shared_from_this<DocHost> {
   Outbox& outbox() { return outbox_; }
   const Outbox& outbox() const { return outbox_; }
   // The loaded mesh (for exports of unrefined documents off the GL thread) and its Draco bytes.
-  void set_mesh(std::shared_ptr<const Mesh> mesh, std::shared_ptr<const std::string> draco);
+  void set_mesh(std::shared_ptr<const Mesh> mesh, WireMesh wire);
   // The user number a token stands for: a fresh one the first time (stored with --data).
   uint32_t user_for(const std::string& token);
   uint32_t new_user();
@@ -163,7 +164,7 @@ class DocHost : public std::enable_shared_from_this<DocHost> {
   std::unordered_map<std::string, uint32_t> users_;  // token -> user
   uint32_t next_user_ = 1;
   std::shared_ptr<const Mesh> mesh_;
-  std::shared_ptr<const std::string> draco_;
+  WireMesh wire_;
   uint32_t faces_ = 0, vertices_ = 0;
   std::atomic<uint64_t> seq_{0}, epoch_{1};
   std::atomic<size_t> live_patches_{0}, pending_ops_{0}, memory_{0};

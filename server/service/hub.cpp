@@ -20,7 +20,7 @@
 #include "session_out.h"
 #include "store.h"
 #include "task_queue.h"
-#include "draco_codec.h"
+#include "wire_mesh.h"
 #include "wire.h"
 
 namespace chameleon::service {
@@ -147,7 +147,7 @@ struct Hub::Impl {
     d->set_epoch(epoch);
     auto mesh = std::make_shared<const Mesh>(doc->base_mesh());  // refinements go as records
     std::string derr;
-    d->set_mesh(mesh, std::make_shared<const std::string>(encode_draco(*mesh, 16, &derr)));
+    d->set_mesh(mesh, encode_wire_mesh(*mesh, &derr));
     d->restore(std::move(doc), sd);
     return d;
   }
@@ -610,7 +610,7 @@ void Hub::create_document(std::string bytes, std::string filename, std::string n
       std::vector<Image> extra;
       texture.swap(up.mesh.texture);
       extra.swap(up.mesh.extra_textures);
-      d->set_mesh(std::make_shared<const Mesh>(up.mesh), up.draco);
+      d->set_mesh(std::make_shared<const Mesh>(up.mesh), up.wire);
       texture.swap(up.mesh.texture);
       extra.swap(up.mesh.extra_textures);
     }

@@ -104,6 +104,21 @@ export const tests = [
     },
   },
   {
+    // The lit view (the material under the studio light): the feedback is drawn into the base
+    // colour before the light, as the paint will be.
+    name: 'feedback equals result in the lit view of DamagedHelmet',
+    async run(browser) {
+      const doc = await createDoc('gltf/DamagedHelmet.glb');
+      const page = await openDoc(browser, doc.id, { query: 'shading=lit' });
+      await page.waitForFunction(() => window.chameleon.lookShown, null, { timeout: 30000 });
+      const m = await feedbackVsResult(page, [[0.44, 0.36], [0.54, 0.38], [0.62, 0.42], [0.7, 0.47]],
+        { under: false, size: 12, name: 'fb-helmet-lit' });
+      check(m.r > 60, `the result painted only ${m.r} pixels`);
+      agree(m, 'DamagedHelmet lit, smart brush');
+      check(page.errors.length === 0, 'page errors: ' + page.errors.join(' | '));
+    },
+  },
+  {
     // A quick flick: the mouse jumps from the background on one side of the body to the other,
     // so the stroke's only points are off the model (slightly slanted: a line along pixel rows
     // puts two whole rows of its anti-aliased rim either side of the 24-level threshold). The

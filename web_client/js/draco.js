@@ -33,7 +33,9 @@ export function dracoModule() {
   return modulePromise;
 }
 
-// bytes: Int8Array of the Draco bitstream. Returns {positions: Float32Array(3N), index: Uint32Array(3F)}.
+// bytes: Int8Array of the Draco bitstream. Returns {positions: Float32Array(3N), index: Uint32Array(3F),
+// attributes: Map(unique id -> {array: Float32Array(nc N), nc})} (every attribute but POSITION:
+// a glTF's normals, tangents, UV sets and colours, which LOOK names, §9.3).
 export async function decodeMesh(bytes, faces, points) {
   const M = await dracoModule();
   const decoder = new M.Decoder();
@@ -53,7 +55,17 @@ export async function decodeMesh(bytes, faces, points) {
     decoder.GetAttributeDataArrayForAllPoints(mesh, attr, M.DT_FLOAT32, 12 * N, ptr);
     const positions = new Float32Array(M.HEAPF32.buffer, ptr, 3 * N).slice();
     M._free(ptr);
-    return { positions, index };
+    const attributes = new Map();
+    for (let i = 0; i < mesh.num_attributes(); i++) {
+      const a = decoder.GetAttribute(mesh, i);
+      if (a.attribute_type() === M.POSITION) continue;
+      const nc = a.num_components(), bytesN = 4 * nc * N;
+      ptr = M._malloc(bytesN);
+      decoder.GetAttributeDataArrayForAllPoints(mesh, a, M.DT_FLOAT32, bytesN, ptr);
+      attributes.set(a.unique_id(), { array: new Float32Array(M.HEAPF32.buffer, ptr, nc * N).slice(), nc });
+      M._free(ptr);
+    }
+    return { positions, index, attributes };
   } finally {
     M.destroy(mesh);
     M.destroy(decoder);

@@ -5,7 +5,7 @@ import { $, app } from './state.js';
 import { canvas, model, rig, render, hitTest } from './view.js';
 import { toast, closeMenus, showPanel } from './ui.js';
 import { hoverPresence, undo, redo } from './session_view.js';
-import { doFill, doPick, edges, moveBrushCursor, setSize, setTool, size } from './tools.js';
+import { cycleShading, doFill, doPick, edges, moveBrushCursor, setSize, setTool, size } from './tools.js';
 import { CHUNK_MS, armPause, beginStroke, dropStroke, extendStroke, finishStroke, flushStroke, newStroke, penPressure,
          straightLine } from './stroke.js';
 
@@ -31,6 +31,7 @@ window.addEventListener('keydown', (e) => {
   else if (k === 'i') setTool('dropper');
   else if (k === 'e') setTool('edges');
   else if (k === 'd') $('btn-dunk').click();
+  else if (k === 'm') cycleShading();
   else if (e.key >= '1' && e.key <= '6') rig.preset(['front', 'back', 'left', 'right', 'top', 'bottom'][Number(e.key) - 1]);
   else if (e.key === ' ') { input.spaceDown = true; canvas.classList.add('camera'); e.preventDefault(); }
 });

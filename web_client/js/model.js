@@ -4,6 +4,7 @@
 // overlay term that shows strokes in flight on the model's surface only.
 import * as THREE from 'three';
 import { acceleratedRaycast, computeBoundsTree, disposeBoundsTree } from 'three-mesh-bvh';
+import { GLTFLoader } from 'three/addons/loaders/GLTFLoader.js';
 
 // Ray casts (picking, the feedback walk's seeds, "paint everything under the brush") go through a
 // bounding-volume hierarchy of the model (three-mesh-bvh): ~6 ms a ray on a 50k-face model and
@@ -13,31 +14,31 @@ THREE.BufferGeometry.prototype.computeBoundsTree = computeBoundsTree;
 THREE.BufferGeometry.prototype.disposeBoundsTree = disposeBoundsTree;
 THREE.Mesh.prototype.raycast = acceleratedRaycast;
 
-const vertexShader = /* glsl */`
-attribute vec3 uvq;
-attribute vec4 slot;
-attribute float layer;
-attribute float fb;
-uniform mat4 mirrorMat;
+// What both of the model's materials share: the atlas (perspective-correct (u q, v q, q) into a
+// face's slot of the 2D-array atlas) and the stroke feedback drawn over it.
+const VARYINGS = /* glsl */`
 varying vec3 vUvq;
 flat varying float vFb;
 varying vec4 vMirrorClip;
 flat varying vec4 vSlot;
 flat varying float vLayer;
-varying vec3 vNormal;
-void main() {
+`;
+const VERTEX_PARS = /* glsl */`
+attribute vec3 uvq;
+attribute vec4 slot;
+attribute float layer;
+attribute float fb;
+uniform mat4 mirrorMat;
+` + VARYINGS;
+const VERTEX_MAIN = /* glsl */`
   vUvq = uvq;
   vSlot = slot;
   vLayer = layer;
   vFb = fb;
   // Where the mirror image of this point is on the screen: symmetry feedback reads the overlay there.
   vMirrorClip = projectionMatrix * viewMatrix * mirrorMat * vec4(position, 1.0);
-  vNormal = normalMatrix * normal;
-  gl_Position = projectionMatrix * modelViewMatrix * vec4(position, 1.0);
-}`;
-
-const fragmentShader = /* glsl */`
-precision highp float;
+`;
+const FRAGMENT_PARS = /* glsl */`
 precision highp sampler2DArray;
 uniform sampler2DArray atlas;
 uniform float atlasSize;
@@ -45,15 +46,10 @@ uniform sampler2D overlay;
 uniform vec2 viewport;
 uniform float overlayOn;
 uniform float laserMirror;
-uniform float flatShade;
 uniform float minify;
-varying vec3 vUvq;
-flat varying vec4 vSlot;
-flat varying float vLayer;
-flat varying float vFb;
-varying vec4 vMirrorClip;
-varying vec3 vNormal;
-void main() {
+` + VARYINGS + /* glsl */`
+// The painted surface's colour here (sRGB, straight alpha), the strokes in flight over it.
+vec4 chameleonColour() {
   vec2 uv = vUvq.xy / vUvq.z;
   vec2 lo = vec2(0.5), hi = max(vSlot.zw - 0.5, vec2(0.5));
   vec2 p = uv * vSlot.zw;   // texels inside the patch
@@ -62,19 +58,19 @@ void main() {
   // with up to 4 x 4 bilinear taps spread across it, each kept inside the patch: no shimmer.
   vec2 dx = dFdx(p), dy = dFdy(p);
   float foot = max(length(dx), length(dy));
-  vec3 c;
+  vec4 c;
   if (foot <= 1.25 || minify < 0.5) {
-    c = texture(atlas, vec3((vSlot.xy + clamp(p, lo, hi)) / atlasSize, vLayer)).rgb;
+    c = texture(atlas, vec3((vSlot.xy + clamp(p, lo, hi)) / atlasSize, vLayer));
   } else {
     float n = min(4.0, ceil(foot / 1.25));
-    c = vec3(0.0);
+    c = vec4(0.0);
     for (float i = 0.0; i < 4.0; i++) {
       if (i >= n) break;
       for (float j = 0.0; j < 4.0; j++) {
         if (j >= n) break;
         vec2 o = (vec2(i, j) + 0.5) / n - 0.5;
         vec2 q = clamp(p + o.x * dx + o.y * dy, lo, hi);
-        c += texture(atlas, vec3((vSlot.xy + q) / atlasSize, vLayer)).rgb;
+        c += texture(atlas, vec3((vSlot.xy + q) / atlasSize, vLayer));
       }
     }
     c /= n * n;
@@ -84,13 +80,35 @@ void main() {
   // vFb: 1 the stroke's walk keeps the face, 2 its mirror image's walk does (symmetry), 3 both.
   if (overlayOn > 1.5 || (overlayOn > 0.5 && mod(vFb, 2.0) > 0.5)) {
     vec4 o = texture(overlay, gl_FragCoord.xy / viewport);   // premultiplied
-    c = c * (1.0 - o.a) + o.rgb;
+    c.rgb = c.rgb * (1.0 - o.a) + o.rgb;
   }
   // The laser's mirror image (symmetry) paints through everything too (laserMirror).
   if (overlayOn > 0.5 && (vFb > 1.5 || (overlayOn > 1.5 && laserMirror > 0.5))) {
     vec4 o = texture(overlay, vMirrorClip.xy / vMirrorClip.w * 0.5 + 0.5);
-    c = c * (1.0 - o.a) + o.rgb;
+    c.rgb = c.rgb * (1.0 - o.a) + o.rgb;
   }
+  return c;
+}
+vec3 chameleonLinear(vec3 c) {
+  return mix(c / 12.92, pow((c + 0.055) / 1.055, vec3(2.4)), step(vec3(0.04045), c));
+}
+`;
+
+// "Colour only" and "soft shading": the painted colour as it is, or under a headlight.
+const vertexShader = VERTEX_PARS + /* glsl */`
+varying vec3 vNormal;
+void main() {` + VERTEX_MAIN + /* glsl */`
+  vNormal = normalMatrix * normal;
+  gl_Position = projectionMatrix * modelViewMatrix * vec4(position, 1.0);
+}`;
+
+const fragmentShader = /* glsl */`
+precision highp float;
+uniform float flatShade;
+varying vec3 vNormal;
+` + FRAGMENT_PARS + /* glsl */`
+void main() {
+  vec3 c = chameleonColour().rgb;
   if (flatShade < 0.5) {
     vec3 n = normalize(vNormal);
     if (!gl_FrontFacing) n = -n;
@@ -99,6 +117,20 @@ void main() {
   }
   gl_FragColor = vec4(c, 1.0);
 }`;
+
+// The lit view: three.js's own physically based material (the file's, as its glTF loader makes it,
+// or a plain one), its base colour read from the atlas with the feedback over it, in linear light.
+const SHARED_UNIFORMS = ['atlas', 'atlasSize', 'overlay', 'viewport', 'overlayOn', 'laserMirror', 'minify', 'mirrorMat'];
+function paintedMaterial(material, uniforms) {
+  material.onBeforeCompile = (shader) => {
+    for (const k of SHARED_UNIFORMS) shader.uniforms[k] = uniforms[k];
+    shader.vertexShader = VERTEX_PARS + shader.vertexShader.replace('#include <begin_vertex>', '#include <begin_vertex>\n' + VERTEX_MAIN);
+    shader.fragmentShader = FRAGMENT_PARS + shader.fragmentShader.replace('#include <map_fragment>',
+      'vec4 chC = chameleonColour();\n  diffuseColor *= vec4(chameleonLinear(chC.rgb), chC.a);');
+  };
+  material.customProgramCacheKey = () => 'chameleon-painted';
+  return material;
+}
 
 export class Model {
   constructor(atlas, overlayTexture, { flat = false } = {}) {
@@ -110,6 +142,10 @@ export class Model {
     this.topoVersion = 0;    // bumped when faces or boundary edges change (the walk's topology)
     this.fbCount = new Uint16Array(0);   // per face: strokes in flight whose walk keeps it
     this.fbMirror = new Uint16Array(0);  // ... whose mirror image's walk keeps it
+    this.shading = flat ? 'flat' : 'lit';   // 'lit' (the material), 'soft' (a headlight), 'flat' (colour only)
+    this.look = null;        // a glTF's materials (LOOK, §9.3): {materials, prims, attributes}
+    this.corners = new Map(); // MESH's other attributes per face corner: unique id -> {array, nc}
+    this.facePrim = new Int32Array(0);   // per face: the glTF primitive it came from (-1: none)
     this.material = new THREE.ShaderMaterial({
       vertexShader, fragmentShader,
       uniforms: {
@@ -128,12 +164,16 @@ export class Model {
       polygonOffset: true, polygonOffsetFactor: 1, polygonOffsetUnits: 1,
     });
     atlas.onRelayout = () => this.refreshSlots();
+    this.litMaterials = [];
   }
 
-  // positions: Float32Array(3N); index: Uint32Array(3F) in the server's face order.
-  build(positions, index) {
+  // positions: Float32Array(3N); index: Uint32Array(3F) in the server's face order; attributes:
+  // MESH's other attributes per vertex (Draco unique id -> {array, nc}), which LOOK names.
+  build(positions, index, attributes = new Map()) {
     this.basePoints = positions.slice();
     this.baseIndex = index.slice();
+    this.baseAttributes = attributes;
+    this.look = null;
     this.retired = new Uint8Array(index.length / 3);
     this.children = new Map();   // retired face -> its first half (the second is first + 1)
     this.refined = 0;
@@ -159,7 +199,12 @@ export class Model {
     if (nv * 3 > points.length) { const p = new Float32Array(nv * 3); p.set(points); points = p; }
     const index = new Uint32Array(this.index.length + 3 * add); index.set(this.index);
     const keep = { uvq: new Float32Array(9 * (F + add)), slot: new Float32Array(12 * (F + add)), layer: new Float32Array(3 * (F + add)),
-                   facePatch: new Uint32Array(F + add).fill(0xffffffff) };
+                   facePatch: new Uint32Array(F + add).fill(0xffffffff), facePrim: new Int32Array(F + add).fill(-1), corners: new Map() };
+    keep.facePrim.set(this.facePrim.subarray(0, Math.min(F, this.facePrim.length)));
+    for (const [id, { array, nc }] of this.corners) {
+      const a = new Float32Array(3 * nc * (F + add)); a.set(array.subarray(0, 3 * nc * F));
+      keep.corners.set(id, { array: a, nc });
+    }
     keep.uvq.set(this.uvq.array); keep.slot.set(this.slot.array); keep.layer.set(this.layer.array); keep.facePatch.set(this.facePatch);
     const retired = new Uint8Array(F + add); retired.set(this.retired);
     const masks = this.edgeMasks && new Uint8Array(F + add);
@@ -182,6 +227,17 @@ export class Model {
         keep.slot.set(keep.slot.subarray(12 * f, 12 * f + 12), 12 * g);
         keep.layer.set(keep.layer.subarray(3 * f, 3 * f + 3), 3 * g);
         keep.facePatch[g] = keep.facePatch[f];
+        keep.facePrim[g] = keep.facePrim[f];
+      }
+      // The material's attributes at the new vertex: along the split edge, where it lies on it.
+      const ax = points[3 * v[0]], ay = points[3 * v[0] + 1], az = points[3 * v[0] + 2];
+      const ex = points[3 * v[1]] - ax, ey = points[3 * v[1] + 1] - ay, ez = points[3 * v[1] + 2] - az;
+      const t = Math.min(1, Math.max(0, ((x - ax) * ex + (y - ay) * ey + (z - az) * ez) / (ex * ex + ey * ey + ez * ez || 1)));
+      for (const { array: a, nc } of keep.corners.values()) {
+        const at = (i) => a.slice(nc * (3 * f + k[i]), nc * (3 * f + k[i]) + nc);
+        const c0 = at(0), c1 = at(1), c2 = at(2), mid = c0.map((v0, j) => v0 + t * (c1[j] - v0));
+        a.set(c0, nc * 3 * F); a.set(mid, nc * (3 * F + 1)); a.set(c2, nc * (3 * F + 2));
+        a.set(mid, nc * 3 * (F + 1)); a.set(c1, nc * (3 * (F + 1) + 1)); a.set(c2, nc * (3 * (F + 1) + 2));
       }
       const p = keep.facePatch[f];
       if (p !== 0xffffffff) this.refs.set(p, (this.refs.get(p) || 0) + 1);   // two halves, one face gone
@@ -252,15 +308,131 @@ export class Model {
     g.computeBoundsTree({ indirect: true });
     this.bvhMs = performance.now() - t0;
     this.facePatch = keep ? keep.facePatch : new Uint32Array(F).fill(0xffffffff);
+    if (keep) {
+      this.corners = keep.corners;
+      this.facePrim = keep.facePrim;
+    } else {
+      this.corners = new Map();
+      for (const [id, { array, nc }] of this.baseAttributes || []) {
+        const a = new Float32Array(3 * nc * F);
+        for (let c = 0; c < 3 * F; c++) for (let j = 0; j < nc; j++) a[nc * c + j] = array[nc * index[c] + j];
+        this.corners.set(id, { array: a, nc });
+      }
+      this.facePrim = new Int32Array(F).fill(-1);
+      if (this.look) this.assignPrims();
+    }
     if (this.mesh) { this.mesh.geometry.disposeBoundsTree(); this.mesh.geometry.dispose(); this.mesh.geometry = g; } else {
       this.mesh = new THREE.Mesh(g, this.material);
       this.mesh.frustumCulled = false;
+      // Picking and the feedback walk see every face from both sides, whatever the view shows.
+      const model = this;
+      this.mesh.raycast = function (raycaster, hits) {
+        const m = this.material;
+        this.material = model.material;
+        try { acceleratedRaycast.call(this, raycaster, hits); } finally { this.material = m; }
+      };
     }
+    this.applyLook();
     this.refs.clear();
     const bb = g.boundingBox;
     this.centre = bb.getCenter(new THREE.Vector3());
     this.radius = Math.max(bb.getSize(new THREE.Vector3()).length() / 2, 1e-6);
     return this.mesh;
+  }
+
+  // LOOK (§9.3): a glTF's materials as a GLB of their own, parsed by three.js's glTF loader into
+  // the materials it would show for the file; its extras name MESH's attributes and give each
+  // primitive's faces.
+  async setLook(glb) {
+    const gltf = await new GLTFLoader().parseAsync(glb.slice().buffer, '');
+    const parser = gltf.parser, json = parser.json;
+    const info = (json.extras && json.extras.chameleon) || {};
+    const materials = await Promise.all((json.materials || []).map((_, i) => parser.getDependency('material', i)));
+    this.look = { materials, prims: info.prims || [], attributes: info.attributes || {} };
+    this.assignPrims();
+    this.applyLook();
+  }
+
+  // Each face's primitive: the loaded faces by the primitives' ranges, the halves refinement made
+  // after their parents (in the order they were made).
+  assignPrims() {
+    const fp = this.facePrim;
+    fp.fill(-1);
+    this.look.prims.forEach((p, i) => { const [first, n] = p.faces; fp.fill(i, first, Math.min(fp.length, first + n)); });
+    for (const [f, c] of this.children || []) if (c + 1 < fp.length) fp[c] = fp[c + 1] = fp[f];
+  }
+
+  // The lit view's materials and the geometry's attributes they read: one material per kind of
+  // primitive (the file's material; vertex colours or not; authored normals or flat; tangents
+  // given or derived, as three.js's glTF loader makes them), a draw group per run of faces.
+  applyLook() {
+    const g = this.mesh && this.mesh.geometry;
+    if (!g) return;
+    // Kept while the look is: refinement rebuilds the geometry, not the materials.
+    if (!this.kinds || this.kinds.look !== this.look) {
+      for (const m of this.litMaterials) m.dispose();
+      this.litMaterials = [];
+      this.kinds = { look: this.look, byKey: new Map() };
+    }
+    const F = this.faces, look = this.look;
+    const corner = (name) => look && look.attributes[name] !== undefined ? this.corners.get(look.attributes[name]) : null;
+    const prims = look ? look.prims : [];
+    const has = (p, name) => !!(p && p.attributes && p.attributes[name]);
+    const normals = corner('NORMAL');
+    if (normals) {
+      const n = g.attributes.normal.array;
+      for (let f = 0; f < F; f++) if (has(prims[this.facePrim[f]], 'NORMAL')) n.set(normals.array.subarray(9 * f, 9 * f + 9), 9 * f);
+    }
+    const tangents = corner('TANGENT');
+    const withTangents = !!tangents && prims.every((p) => has(p, 'TANGENT'));
+    if (withTangents) g.setAttribute('tangent', new THREE.BufferAttribute(tangents.array, 4));
+    ['uv', 'uv1', 'uv2', 'uv3'].forEach((name, i) => { const c = corner('TEXCOORD_' + i); if (c) g.setAttribute(name, new THREE.BufferAttribute(c.array, 2)); });
+    const colours = corner('COLOR_0');
+    if (colours) g.setAttribute('color', new THREE.BufferAttribute(colours.array, 4));
+    const kinds = this.kinds.byKey, byPrim = new Map();
+    const kindOf = (pi) => {
+      const known = byPrim.get(pi);
+      if (known !== undefined) return known;
+      const p = prims[pi];
+      const mi = p ? p.material : -1;
+      const key = `${mi}|${has(p, 'COLOR_0') && colours ? 1 : 0}|${has(p, 'NORMAL') || !p ? 1 : 0}`;
+      let k = kinds.get(key);
+      if (k === undefined) {
+        const base = look && mi >= 0 ? look.materials[mi] : null;
+        let m;
+        if (base) m = base.clone();
+        else if (look) m = new THREE.MeshStandardMaterial({ color: 0xffffff, metalness: 1, roughness: 1 });   // glTF's default material
+        else m = new THREE.MeshStandardMaterial({ color: 0xffffff, metalness: 0, roughness: 0.7, side: THREE.DoubleSide });
+        if (base && !withTangents) {   // as three.js's glTF loader does for derived tangents
+          if (m.normalScale) m.normalScale.y *= -1;
+          if (m.clearcoatNormalScale) m.clearcoatNormalScale.y *= -1;
+        }
+        if (p) { m.vertexColors = has(p, 'COLOR_0') && !!colours; m.flatShading = !has(p, 'NORMAL'); }
+        m.polygonOffset = true; m.polygonOffsetFactor = 1; m.polygonOffsetUnits = 1;
+        this.litMaterials.push(paintedMaterial(m, this.material.uniforms));
+        k = this.litMaterials.length - 1;
+        kinds.set(key, k);
+      }
+      byPrim.set(pi, k);
+      return k;
+    };
+    g.clearGroups();
+    for (let f = 0; f < F;) {
+      const k = kindOf(this.facePrim[f]);
+      let e = f + 1;
+      while (e < F && kindOf(this.facePrim[e]) === k) e++;
+      g.addGroup(3 * f, 3 * (e - f), k);
+      f = e;
+    }
+    this.setShading(this.shading);
+  }
+
+  // 'lit': the material under a studio environment; 'soft': the colour under a headlight;
+  // 'flat': the colour only.
+  setShading(mode) {
+    this.shading = mode;
+    this.material.uniforms.flatShade.value = mode === 'flat' ? 1 : 0;
+    if (this.mesh) this.mesh.material = mode === 'lit' && this.litMaterials.length ? this.litMaterials : this.material;
   }
 
   // EDGES (§9.3): the boundary masks of faces 0..F'-1 (the snapshot's, or all again after a

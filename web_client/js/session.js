@@ -2,7 +2,7 @@
 // frames (MESH, PATCH, FACES, EDGES), deltas, presence, requests with ids, automatic reconnect.
 // It decodes frames and hands them to the callbacks; it computes no paint.
 
-const KIND_MESH = 1, KIND_PATCH = 2, KIND_FACES = 3, KIND_EDGES = 4;
+const KIND_MESH = 1, KIND_PATCH = 2, KIND_FACES = 3, KIND_EDGES = 4, KIND_LOOK = 5;
 
 function parseHeader(ab) {
   if (ab.byteLength < 16) throw new Error('binary message shorter than its header');
@@ -172,6 +172,7 @@ export class Session {
       const h = parseHeader(data);
       if (h.kind === KIND_MESH) return this.h.onMesh?.(h, new Int8Array(data, 16));
       if (h.kind === KIND_PATCH) return this.h.onPatch?.(h, new Uint8Array(data, 16));
+      if (h.kind === KIND_LOOK) return this.h.onLook?.(h, new Uint8Array(data, 16));
       if (h.kind === KIND_FACES) {
         const f = (h.b & 2) ? parseFaces(await unpackFaces(data, h), { ...h, b: h.b & ~2 }) : parseFaces(data, h);
         if (f.snapshot) { this.h.onFaces?.(f); return; }

@@ -65,12 +65,25 @@ export const session = new Session(docId, app.me.token, {
     // A reconnect: the same mesh; back to it as loaded (the snapshot sends every refinement
     // again), and the snapshot's FACES re-point every face.
     if (same) { model.reset(); return; }
-    const { positions, index } = await decodeMesh(bytes, h.a, h.b);
-    const mesh = model.build(positions, index);
+    const { positions, index, attributes } = await decodeMesh(bytes, h.a, h.b);
+    const mesh = model.build(positions, index, attributes);
     if (!mesh.parent) scene.add(mesh);
     rig.setModel(model.centre, model.radius);
     l.meshBuilt = { doc: docId, faces: h.a, vertices: h.b };
     loadProgress();
+  },
+  // A glTF's materials (LOOK, §9.3): the lit view shows them once their images are decoded.
+  async onLook(h, glb) {
+    const l = app.load;
+    if (l.lookBuilt && l.lookBuilt.doc === docId && l.lookBuilt.bytes === glb.byteLength && model.look) return;
+    try {
+      await model.setLook(glb);
+      l.lookBuilt = { doc: docId, bytes: glb.byteLength };
+      app.lookShown = true;
+    } catch (e) {
+      toast('The material could not be shown: ' + (e.message || e));
+    }
+    render();
   },
   onPatch(h, png) {
     const l = app.load;

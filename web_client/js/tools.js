@@ -1,7 +1,7 @@
 // The painter's tools and brush: colour (swatches, hex, recent), size, hardness, opacity, their
 // storage per browser; the tool in hand and the brush cursor; fill, eye dropper, dunk, undo and
 // redo buttons, preset views, shading; the Edges tool (edges.js).
-import { $, app, flat } from './state.js';
+import { $, app, flat, params } from './state.js';
 import { EdgeTool } from './edges.js';
 import { camera, canvas, model, overlay, renderer, rig, scene, render, hitTest, topology } from './view.js';
 import { toast, reportError } from './ui.js';
@@ -160,8 +160,20 @@ $('btn-dunk').onclick = async () => {
   try { await sendOp({ op: 'dunk', color: color() }); } catch (e) { reportError(e); }
 };
 for (const b of document.querySelectorAll('[data-view]')) b.addEventListener('click', () => { if (model.mesh) rig.preset(b.dataset.view); });
-$('shade').checked = !flat;
-$('shade').addEventListener('change', () => { model.material.uniforms.flatShade.value = $('shade').checked ? 0 : 1; render(); });
+// How the model is shown: its material lit (the default), its colour under a headlight, or its
+// colour only (flat=1); kept per browser. Shortcut M goes round them.
+const SHADINGS = ['lit', 'soft', 'flat'];
+function showShading(mode) {
+  if (!SHADINGS.includes(mode)) mode = 'lit';
+  $('shading').value = mode;
+  model.setShading(mode);
+  try { localStorage.setItem('chameleon.shading', mode); } catch (e) { /* private mode */ }
+  render();
+}
+export function cycleShading() { showShading(SHADINGS[(SHADINGS.indexOf(model.shading) + 1) % SHADINGS.length]); }
+$('shading').value = model.shading = flat ? 'flat' : params.get('shading') || (() => { try { return localStorage.getItem('chameleon.shading'); } catch (e) { return null; } })() || 'lit';
+model.setShading($('shading').value || 'lit');
+$('shading').addEventListener('change', () => showShading($('shading').value));
 
 // ---- boundary edges: the Edges tool (edges.js) -------------------------------------------------
 export const edges = new EdgeTool({ model, scene, camera, rig, hitTest, topology, sendOp, toast, reportError, render });

@@ -1,6 +1,7 @@
 // The view: the WebGL renderer, the scene with the model, the camera rig, and the frame loop;
 // picking the model under a screen point. Everything else asks for a frame with render().
 import * as THREE from 'three';
+import { RoomEnvironment } from 'three/addons/environments/RoomEnvironment.js';
 import { $, app, params, flat } from './state.js';
 import { Atlas } from './atlas.js';
 import { Model } from './model.js';
@@ -16,6 +17,21 @@ renderer.setPixelRatio(Math.min(window.devicePixelRatio || 1, 2));
 renderer.setClearColor(0x000000, 0);
 export const scene = new THREE.Scene();
 export const camera = new THREE.PerspectiveCamera(35, 1, 0.01, 100);
+// The lit view's light (model.js 'lit'): a neutral studio environment (three.js's RoomEnvironment,
+// prefiltered for image-based lighting) and a key light from above the camera's left shoulder,
+// through Khronos' PBR Neutral tone mapping (made for showing an asset's colours as authored; the
+// colour-only and soft views are not tone mapped).
+renderer.toneMapping = THREE.NeutralToneMapping;
+{
+  const pmrem = new THREE.PMREMGenerator(renderer);
+  scene.environment = pmrem.fromScene(new RoomEnvironment(), 0.04).texture;
+  pmrem.dispose();
+  const key = new THREE.DirectionalLight(0xffffff, 1.0);
+  key.position.set(-1, 2, 0);
+  key.target.position.set(0, 0, -3.3);
+  camera.add(key, key.target);
+  scene.add(camera);
+}
 export const rig = new CameraRig(camera);
 export const atlas = new Atlas(renderer, { size: Number(params.get('atlas')) || 2048, layers: 1 });
 export const overlay = new Overlay(renderer);
