@@ -211,8 +211,8 @@ struct DocumentInfo {
   std::string id, name;
   size_t faces = 0, vertices = 0, patches = 0, clients = 0;
   uint64_t seq = 0;
-  // The upload's answer only: what the file holds that painting does not show ("normal maps:
-  // kept in the export, not shown while painting"); written when there is any.
+  // The upload's answer only: what the file holds that painting does not change ("normal maps:
+  // shown in the lit view and kept in the export; paint is colour only"); written when there is any.
   std::vector<std::string> notes;
 };
 std::string encode(const DocumentInfo& d);

@@ -50,7 +50,7 @@ std::optional<Header> parse_header(std::string_view bytes) {
   if (bytes.size() < kHeaderBytes) return std::nullopt;
   const auto* p = reinterpret_cast<const unsigned char*>(bytes.data());
   if (p[0] != 'C' || p[1] != 'H' || p[2] != kBinaryVersion) return std::nullopt;
-  if (p[3] < 1 || p[3] > 4) return std::nullopt;
+  if (p[3] < 1 || p[3] > 5) return std::nullopt;
   return Header{Kind(p[3]), get_u32(p + 4), get_u32(p + 8), get_u32(p + 12)};
 }
 

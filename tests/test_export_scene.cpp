@@ -9,13 +9,16 @@
 #include <map>
 #include <set>
 
+#include <draco/compression/decode.h>
 #include <nlohmann/json.hpp>
 
+#include "draco_codec.h"
 #include "export.h"
 #include "file.h"
 #include "gltf_file.h"
 #include "mesh_io.h"
 #include "test_support.h"
+#include "wire_mesh.h"
 
 using namespace chameleon;
 using namespace chameleon::test;
@@ -383,4 +386,128 @@ TEST(SceneExport, InstancesAndDuplicatesArePaintedTogether) {
   EXPECT_EQ(first, copies);
   EXPECT_EQ(matched, first);
   EXPECT_TRUE(grid->refinements().empty());
+}
+
+// ---- the live wire's MESH and LOOK (codec/wire_mesh.h): what the lit view shows ----
+
+namespace {
+struct DecodedAttributes {
+  std::unique_ptr<draco::Mesh> mesh;
+  std::vector<float> values(int unique_id, int& nc) const {
+    const draco::PointAttribute* a = mesh->GetAttributeByUniqueId(uint32_t(unique_id));
+    if (!a) return {};
+    nc = a->num_components();
+    std::vector<float> out(size_t(mesh->num_points()) * size_t(nc));
+    for (uint32_t i = 0; i < mesh->num_points(); ++i)
+      a->ConvertValue<float>(a->mapped_index(draco::PointIndex(i)), int8_t(nc), out.data() + size_t(i) * size_t(nc));
+    return out;
+  }
+};
+DecodedAttributes decode_wire(const std::string& bytes) {
+  draco::DecoderBuffer buf;
+  buf.Init(bytes.data(), bytes.size());
+  draco::Decoder dec;
+  auto r = dec.DecodeMeshFromBuffer(&buf);
+  EXPECT_TRUE(r.ok());
+  return {r.ok() ? std::move(r).value() : nullptr};
+}
+}  // namespace
+
+TEST(WireMesh, GltfLookCarriesTheMaterialsAndWhatTheyRead) {
+  const std::string path = mesh_path("gltf/DamagedHelmet.glb");
+  LoadResult loaded = load_mesh_file(path);
+  ASSERT_TRUE(std::holds_alternative<Mesh>(loaded));
+  const Mesh& mesh = std::get<Mesh>(loaded);
+  std::string err;
+  WireMesh w = encode_wire_mesh(mesh, &err);
+  ASSERT_TRUE(w.draco && !w.draco->empty()) << err;
+  EXPECT_TRUE(err.empty()) << err;
+  ASSERT_TRUE(w.look && !w.look->empty());
+  const json look = glb_json(*w.look);
+  const json file = glb_json(read(path));
+  EXPECT_EQ(w.materials, file["materials"].size());
+  ASSERT_EQ(look["materials"].size(), file["materials"].size());
+  const json& mat = look["materials"][0];
+  // The base colour is the paint; every other map the file's material reads stays.
+  EXPECT_FALSE(mat["pbrMetallicRoughness"].contains("baseColorTexture"));
+  for (const char* key : {"normalTexture", "occlusionTexture", "emissiveTexture"}) {
+    ASSERT_TRUE(mat.contains(key)) << key;
+    const size_t t = mat[key]["index"].get<size_t>();
+    ASSERT_LT(t, look["textures"].size()) << key;
+    ASSERT_LT(look["textures"][t]["source"].get<size_t>(), look["images"].size()) << key;
+  }
+  ASSERT_TRUE(mat["pbrMetallicRoughness"].contains("metallicRoughnessTexture"));
+  EXPECT_EQ(look["images"].size(), file["images"].size() - 1) << "the base colour image stays out";
+  EXPECT_FALSE(look.contains("meshes"));
+  for (const json& im : look["images"]) EXPECT_EQ(im["mimeType"], "image/jpeg");
+  // MESH: the positions and the file's normals and UVs, in world space.
+  const json& attrs = look["extras"]["chameleon"]["attributes"];
+  ASSERT_TRUE(attrs.contains("NORMAL") && attrs.contains("TEXCOORD_0"));
+  DecodedAttributes d = decode_wire(*w.draco);
+  ASSERT_TRUE(d.mesh);
+  ASSERT_EQ(d.mesh->num_points(), mesh.positions.size());
+  int nc = 0;
+  const std::vector<float> n = d.values(attrs["NORMAL"].get<int>(), nc);
+  ASSERT_EQ(nc, 3);
+  // Authored normals point out of their faces (the node's rotation applied): face normals of the
+  // loaded, world-space positions against the decoded corner normals.
+  size_t agree = 0, faces = 0;
+  for (const glm::uvec3& f : mesh.faces) {
+    const glm::vec3 fn = glm::cross(mesh.positions[f.y] - mesh.positions[f.x], mesh.positions[f.z] - mesh.positions[f.x]);
+    if (glm::length(fn) < 1e-12f) continue;
+    ++faces;
+    const glm::vec3 cn(n[3 * f.x], n[3 * f.x + 1], n[3 * f.x + 2]);
+    agree += glm::dot(glm::normalize(fn), cn) > 0.5f;
+  }
+  std::printf("DamagedHelmet: LOOK %zu bytes, MESH %zu bytes; %zu of %zu faces' normals agree with their faces\n",
+              w.look->size(), w.draco->size(), agree, faces);
+  EXPECT_GT(agree, faces * 95 / 100);
+  const std::vector<float> uv = d.values(attrs["TEXCOORD_0"].get<int>(), nc);
+  ASSERT_EQ(nc, 2);
+  const GltfSource::Primitive& sp = mesh.gltf->prims[0];
+  auto gf = GltfFile::open(*mesh.gltf);
+  ASSERT_TRUE(gf);
+  auto data = (*gf)->primitive(sp.mesh, sp.prim);
+  ASSERT_TRUE(data);
+  const GltfAttribute& fuv = data->attributes.at("TEXCOORD_0");
+  double worst = 0;
+  for (uint32_t i = 0; i < sp.vertex_count; ++i)
+    for (int k = 0; k < 2; ++k)
+      worst = std::max(worst, std::abs(double(uv[2 * (sp.first_vertex + i) + k]) - fuv.values[2 * i + k]));
+  EXPECT_LT(worst, 1e-4) << "the file's UVs, 16-bit";
+}
+
+TEST(WireMesh, VertexColoursWhereThePrimitiveHasThemAndNoLookForOtherFormats) {
+  LoadResult loaded = load_mesh_file(mesh_path("gltf/VertexColorTest.glb"));
+  ASSERT_TRUE(std::holds_alternative<Mesh>(loaded));
+  const Mesh& mesh = std::get<Mesh>(loaded);
+  std::string err;
+  WireMesh w = encode_wire_mesh(mesh, &err);
+  const json look = glb_json(*w.look);
+  const json& prims = look["extras"]["chameleon"]["prims"];
+  ASSERT_EQ(prims.size(), mesh.gltf->prims.size());
+  size_t with = 0;
+  for (const json& p : prims) with += p["attributes"].value("COLOR_0", false);
+  EXPECT_GT(with, 0u);
+  EXPECT_LT(with, prims.size()) << "VertexColorTest has primitives without vertex colours";
+  DecodedAttributes d = decode_wire(*w.draco);
+  int nc = 0;
+  const std::vector<float> c = d.values(look["extras"]["chameleon"]["attributes"]["COLOR_0"].get<int>(), nc);
+  ASSERT_EQ(nc, 4);
+  size_t coloured = 0;  // vertices of coloured primitives that are not white
+  for (size_t g = 0; g < prims.size(); ++g) {
+    const GltfSource::Primitive& sp = mesh.gltf->prims[g];
+    for (uint32_t i = sp.first_vertex; i < sp.first_vertex + sp.vertex_count; ++i) {
+      const bool white = c[4 * i] > 0.99f && c[4 * i + 1] > 0.99f && c[4 * i + 2] > 0.99f;
+      if (!prims[g]["attributes"].value("COLOR_0", false)) EXPECT_TRUE(white) << "primitive " << g;
+      else coloured += !white;
+    }
+  }
+  EXPECT_GT(coloured, 0u);
+
+  LoadResult bunny = load_mesh_file(mesh_path("bunny-npm-lowres.obj"));
+  ASSERT_TRUE(std::holds_alternative<Mesh>(bunny));
+  WireMesh b = encode_wire_mesh(std::get<Mesh>(bunny), &err);
+  EXPECT_TRUE(b.look->empty());
+  EXPECT_EQ(*b.draco, encode_draco(std::get<Mesh>(bunny), 16, &err)) << "positions alone, as before";
 }

@@ -842,6 +842,7 @@ TEST(ServerSession, ImportedJpegTexturesTravelAsJpeg) {
   auto a = Painter::join(json::parse(up.body)["id"], "", 0, srv->port());
   a->snapshot();
   EXPECT_TRUE(a->problems.empty()) << a->problems.front();
+  EXPECT_EQ(a->looks, 1u) << "a glTF's snapshot carries its materials (LOOK)";
   const Mesh mesh = load(path);
   ASSERT_TRUE(mesh.has_texture());
   // The base colour's patch: the texture with its REPEAT border, as the client decoded it.

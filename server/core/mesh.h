@@ -49,8 +49,8 @@ struct Mesh {
   std::vector<Rgba8> face_colour;
   // A glTF's own scene, kept so that an export writes the file back with its paint (GltfSource).
   std::shared_ptr<const struct GltfSource> gltf;
-  // What the file holds that painting does not show (named in the upload's answer), and what the
-  // export keeps as it was: "normal maps (kept in the export, not shown while painting)".
+  // What the file holds that painting does not change (named in the upload's answer): "normal
+  // maps: shown in the lit view and kept in the export; paint is colour only".
   std::vector<std::string> import_notes;
 
   size_t face_count() const { return faces.size(); }

@@ -861,21 +861,22 @@ class GltfReader {
     }
   }
 
-  // What the live view does not show of a primitive and its material (the export keeps it).
+  // What painting does not change of a primitive and its material (the lit view shows it, the
+  // export keeps it).
   void note_unshown(const json& prim, int material) {
     const json& attrs = member(prim, "attributes");
     if (attrs.is_object() && attrs.contains("COLOR_0"))
-      notes_.insert("vertex colours (COLOR_0): kept in the export, not shown while painting");
+      notes_.insert("vertex colours (COLOR_0): shown in the lit view and kept in the export; they tint the paint");
     if (member(prim, "targets").is_array()) notes_.insert("morph targets: kept in the export, painted in the rest pose");
     if (attrs.is_object() && attrs.contains("JOINTS_0")) notes_.insert("skins: kept in the export, painted in the bind pose");
     if (material < 0) return;
     const json& mat = element("materials", material, "material");
     const json& pbr = member(mat, "pbrMetallicRoughness");
-    if (member(mat, "normalTexture").is_object()) notes_.insert("normal maps: kept in the export, not shown while painting");
+    if (member(mat, "normalTexture").is_object()) notes_.insert("normal maps: shown in the lit view and kept in the export; paint is colour only");
     if (member(pbr, "metallicRoughnessTexture").is_object() || member(mat, "occlusionTexture").is_object())
-      notes_.insert("metallic-roughness and occlusion maps: kept in the export, not shown while painting");
+      notes_.insert("metallic-roughness and occlusion maps: shown in the lit view and kept in the export; paint is colour only");
     if (member(mat, "emissiveTexture").is_object() || !numbers(mat, "emissiveFactor").empty())
-      notes_.insert("emission: kept in the export, not shown while painting");
+      notes_.insert("emission: shown in the lit view and kept in the export; paint is colour only");
     if (str(mat, "alphaMode", "OPAQUE") != "OPAQUE")
       notes_.insert("transparency (alphaMode " + str(mat, "alphaMode", "") + "): kept in the export, painted opaque");
   }

@@ -315,7 +315,9 @@ class WsSession : public Peer, public std::enable_shared_from_this<WsSession> {
   void send(FramePtr f) override {
     if (dead_.load()) return;
     const size_t q = add_queued(f->bytes.size());
-    if (q > srv_.options.hub.limits.queue_bytes) {
+    // A message on its own is always taken (the frame is shared; a glTF's LOOK or its textures may
+    // be larger than the queue): what closes a client is a backlog past the limit.
+    if (q > srv_.options.hub.limits.queue_bytes && q > f->bytes.size()) {
       sub_queued(f->bytes.size());
       if (!dead_.exchange(true)) asio::post(ws_.get_executor(), [self = shared_from_this()] { self->too_slow(); });
       return;

@@ -44,6 +44,8 @@ json ClientCopy::take(const net::WsClient::Message& m) {
       } else {
         problems.push_back("PATCH " + std::to_string(h->a) + " does not decode");
       }
+    } else if (h->kind == Kind::Look) {
+      ++looks;  // a glTF's materials (the browser's lit view)
     } else if (h->kind == Kind::Edges) {
       auto e = decode_edges(m.data);
       if (e) edges = std::move(*e);

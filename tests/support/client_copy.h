@@ -22,6 +22,7 @@ struct ClientCopy {
   std::vector<FaceEntry> entries;
   std::map<PatchId, Image> patches;
   size_t jpeg_patches = 0;  // PATCH messages that carried a JPEG (an imported JPEG texture)
+  size_t looks = 0;  // LOOK messages (a glTF document's materials)
   std::vector<protocol::RefineRecord> records;  // refinements so far (§9.9)
   std::vector<uint8_t> retired;                 // 1: a refined face (its halves show it)
   std::vector<uint8_t> edges;                   // the latest EDGES masks
