@@ -45,6 +45,15 @@ export const tests = [
       await b.waitForFunction(() => window.chameleon.others().some((o) => o.name === 'Alice' && o.cursor), null, { timeout: 10000 });
       await b.waitForFunction(() => [...document.querySelectorAll('#labels .label')].some((l) => !l.hidden && l.textContent === 'Alice'), null, { timeout: 10000 });
       await pageShot(b, 'collab-1-bob-page');
+      // Off the model (the background beside it), her cursor goes, for Bob and for a page that
+      // joins after.
+      await a.mouse.move(box.x + 6, box.y + 6, { steps: 4 });
+      await b.waitForFunction(() => window.chameleon.others().some((o) => o.name === 'Alice' && !o.cursor), null, { timeout: 10000 });
+      const late = await openDoc(browser, doc.id, { query: 'flat=1&name=Late' });
+      await late.waitForFunction(() => window.chameleon.others().some((o) => o.name === 'Alice'), null, { timeout: 10000 });
+      const lateCursor = await late.evaluate(() => window.chameleon.others().find((o) => o.name === 'Alice').cursor);
+      check(!lateCursor, `a page that joins later shows Alice's cursor at ${JSON.stringify(lateCursor)} though her pointer is off the model`);
+      await late.context().close();
 
       // Bob paints back; Alice sees it.
       await colour(b, '#10b0c0');

@@ -54,7 +54,7 @@ export const tests = [
       check(first === '#2050e0', `the first recent colour is ${first}`);
       await page.locator('#recent button').first().click();
       check((await page.locator('#color').inputValue()) === '#2050e0', 'a recent colour did not pick');
-      // The eye dropper: the paint colour, or the colour as seen (shaded: darker at the rim).
+      // The eye dropper: the paint colour, or the colour as seen (lit: the material's light on it).
       const picked = async () => {
         await page.locator('.tool[data-tool="dropper"]').click();
         await page.mouse.click(box.x + b[0], box.y + b[1]);
@@ -65,16 +65,22 @@ export const tests = [
       const painted = await page.locator('#color').inputValue();
       check(painted === '#2050e0', `the dropper picked ${painted}, not the paint colour #2050e0`);
       await page.locator('#pick-mode').selectOption('seen');
-      await page.locator('#shade').check();
+      await page.locator('#shading').selectOption('lit');
       await settle(page);
       const shaded = await shot(page, 'tools-shaded');
       await page.locator('#hex').fill('#888888');
       await picked();
       const seen = await page.locator('#color').inputValue();
       const shown = pixel(shaded, b[0], b[1]);
-      console.log(`  eye dropper: paint colour ${painted}, as seen (shaded) ${seen}, on screen ${fmt(shown)}`);
+      console.log(`  eye dropper: paint colour ${painted}, as seen (lit) ${seen}, on screen ${fmt(shown)}`);
       check(near(hex(seen), shown, 6), `"as seen" picked ${seen}, the screen shows ${fmt(shown)}`);
       await page.locator('#pick-mode').selectOption('paint');
+      // It hands back the tool it was picked up from.
+      await page.locator('.tool[data-tool="fill"]').click();
+      await page.locator('#hex').fill('#888888');
+      await picked();
+      const back = await page.evaluate(() => window.chameleon.input.tool);
+      check(back === 'fill', `after picking, the tool in hand is ${back}, not the fill it was picked up from`);
       // The shortcut sheet.
       await page.keyboard.press('?');
       check(await page.locator('#keys').isVisible(), '"?" does not show the shortcuts');

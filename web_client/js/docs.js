@@ -55,12 +55,26 @@ export function renderList(el, current, onDelete = null) {
   }
 }
 
-function errorOf(xhr) {
-  try {
-    const j = JSON.parse(xhr.responseText || (xhr.response && typeof xhr.response === 'string' ? xhr.response : ''));
-    if (j && j.reason) return `${j.reason} (${j.code}, HTTP ${xhr.status})`;
-  } catch (e) { /* not JSON */ }
-  return xhr.status ? `HTTP ${xhr.status} ${xhr.statusText}` : 'the server could not be reached';
+// Byte counts in a reason read as sizes: "at most 268435456 bytes" -> "at most 256 MiB".
+const sized = (s) => s.replace(/(\d{6,}) bytes/g, (_, n) => {
+  const b = Number(n);
+  return b >= 1 << 30 ? `${+(b / 2 ** 30).toFixed(1)} GiB` : `${+(b / 2 ** 20).toFixed(1)} MiB`;
+});
+// An upload's refusal in words a painter reads; the code and status stay in `details`.
+function uploadError(xhr, file) {
+  let j = null;
+  try { j = JSON.parse(xhr.responseText || ''); } catch (e) { /* not JSON */ }
+  const reason = j && j.reason ? sized(j.reason) : '';
+  const code = (j && j.code) || '';
+  let words;
+  if (!xhr.status) words = 'the server could not be reached. Check the connection and try again.';
+  else if (code === 'too_large' || xhr.status === 413) words = `${file.name} is too large for this server${reason ? ': ' + reason : ''}.`;
+  else if (code === 'bad_mesh') words = `${file.name} could not be opened as a 3D model${reason ? ': ' + reason : ''}.`;
+  else if (xhr.status === 503 || code === 'unavailable') words = 'the server is busy or full just now. Try again in a moment.';
+  else words = reason || `the server answered ${xhr.status} ${xhr.statusText}.`;
+  const e = new Error(words.charAt(0).toUpperCase() + words.slice(1));
+  e.details = xhr.status ? `${code ? code + ', ' : ''}HTTP ${xhr.status}` : '';
+  return e;
 }
 
 // seams: the model's UV seams become boundary edges (PROTOCOL.md §9.1, ?seams=1).
@@ -74,9 +88,9 @@ export function upload(file, onProgress, { seams = false } = {}) {
     xhr.onload = () => {
       if (xhr.status === 201 || xhr.status === 200) {
         try { resolve(JSON.parse(xhr.responseText)); } catch (e) { reject(new Error('the server answered with something that is not JSON')); }
-      } else reject(new Error(errorOf(xhr)));
+      } else reject(uploadError(xhr, file));
     };
-    xhr.onerror = () => reject(new Error('the connection failed'));
+    xhr.onerror = () => reject(uploadError(xhr, file));
     xhr.send(file);
   });
 }

@@ -86,7 +86,7 @@ async function uploadFile(file) {
     location.href = `/?doc=${r.id}${flat ? '&flat=1' : ''}`;
   } catch (e) {
     progressBox(null);
-    toast(`Upload failed: ${e.message}`, 'error');
+    toast(`Upload failed. ${e.message}${e.details ? ` (details: ${e.details})` : ''}`, 'error');
   }
 }
 $('btn-upload').onclick = () => $('file').click();

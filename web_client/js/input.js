@@ -133,6 +133,8 @@ function endPointer(e) {
 }
 canvas.addEventListener('pointerup', endPointer);
 canvas.addEventListener('pointercancel', endPointer);
+// A page put away (another tab, a minimised window) leaves the model for the others too.
+document.addEventListener('visibilitychange', () => { if (document.hidden) hoverPresence(null); });
 canvas.addEventListener('pointerleave', () => { $('brush-cursor').hidden = true; if (!input.drag) hoverPresence(null); });
 canvas.addEventListener('wheel', (e) => {
   e.preventDefault();

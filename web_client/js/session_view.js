@@ -37,7 +37,13 @@ export const session = new Session(docId, app.me.token, {
     app.ready = false;
     setLoading(null);
     toast(text.charAt(0).toUpperCase() + text.slice(1) + '.', 'error');
-    if (code === Close.unknown_document) { docs.forget(docId); setName('Unknown document'); }
+    if (code === Close.unknown_document || code === Close.deleted) {
+      // Nothing here to export or paint with: say so where it shows.
+      if (code === Close.unknown_document) { docs.forget(docId); setName('Unknown document'); }
+      for (const id of ['btn-export', 'btn-undo', 'btn-redo', 'btn-dunk']) if ($(id)) $(id).disabled = true;
+      presence.clear();
+      $('people-count').textContent = '0';
+    }
   },
   // Another server holds the document now (PROTOCOL.md §9.10): the session reconnects at once.
   onMoved() { app.moves = (app.moves || 0) + 1; },
@@ -180,9 +186,12 @@ function sendPresence(full) {
   const o = app.presenceOut;
   const msg = { type: 'presence' };
   if (full) { msg.name = app.me.name; msg.color = app.me.color; }
-  if (o.due !== null) msg.cursor = o.due;
-  else if (full) msg.cursor = null;
-  o.due = null;
+  // The cursor when it changed, null included (the pointer left the model: the others stop
+  // showing it); a full message always has it, so a late joiner never sees a stale one.
+  if (o.due !== undefined) msg.cursor = o.due;
+  else if (full) msg.cursor = o.sent === undefined ? null : o.sent;
+  if ('cursor' in msg) o.sent = msg.cursor;
+  o.due = undefined;
   o.lastAt = performance.now();
   session.send(msg);
 }
@@ -190,12 +199,17 @@ export function hoverPresence(p) {
   if (!app.ready) return;
   const o = app.presenceOut;
   const hit = p ? hitTest(p.x, p.y) : null;
-  o.due = hit ? [hit.point.x, hit.point.y, hit.point.z].map((v) => Math.round(v * 1e5) / 1e5) : null;
+  const at = hit ? [hit.point.x, hit.point.y, hit.point.z].map((v) => Math.round(v * 1e5) / 1e5) : null;
+  if (at === null && o.due === undefined && o.sent === null) return;   // still off the model
+  o.due = at;
   const wait = 50 - (performance.now() - o.lastAt);
   if (wait <= 0) sendPresence(false);
   else if (!o.timer) o.timer = setTimeout(() => { o.timer = 0; sendPresence(false); }, wait);
 }
 $('my-name').value = app.me.name;
+// Enter commits the name and leaves the field, so the next key is a shortcut again, not a letter
+// of the name (renaming the painter for everyone).
+$('my-name').addEventListener('keydown', (e) => { if (e.key === 'Enter' || e.key === 'Escape') $('my-name').blur(); });
 $('my-name').addEventListener('change', () => {
   app.me.name = $('my-name').value.trim().slice(0, 40) || app.me.name;
   $('my-name').value = app.me.name;

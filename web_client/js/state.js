@@ -59,6 +59,6 @@ export const app = window.chameleon = {
   // ---- the panel and menus (tools.js, ui.js, documents.js) ----
   brush: { ready: false, recent: [] },   // ready: nothing is saved before the stored settings are read
   busy: { timer: 0, what: '' },
-  presenceOut: { timer: 0, due: null, lastAt: 0 },   // our cursor, rate-limited to 20 a second
+  presenceOut: { timer: 0, due: undefined, sent: undefined, lastAt: 0 },   // our cursor (null: off the model; undefined: nothing new), rate-limited to 20 a second
   menus: { atlasAsked: -1, dragDepth: 0 },
 };

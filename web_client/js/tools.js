@@ -105,6 +105,8 @@ app.brush.ready = true;
 
 // ---- the tool in hand and the brush cursor ----------------------------------------------------
 export function setTool(t) {
+  // The eye dropper hands back the tool it was picked up from (the fill, the eraser …).
+  if (t === 'dropper' && app.input.tool !== 'dropper') app.input.beforeDropper = app.input.tool;
   app.input.tool = t;
   for (const b of document.querySelectorAll('.tool[data-tool]')) b.classList.toggle('active', b.dataset.tool === t);
   canvas.className = 'tool-' + t;
@@ -144,13 +146,13 @@ export async function doPick(p) {
     const gl = renderer.getContext(), k = renderer.getPixelRatio(), px = new Uint8Array(4);
     gl.readPixels(Math.floor(p.x * k), Math.floor((rig.height - p.y) * k), 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, px);
     const c = '#' + [px[0], px[1], px[2]].map((v) => v.toString(16).padStart(2, '0')).join('');
-    setColor(c); toast('Picked ' + c + ' (as seen)', 'ok'); setTool(app.input.prevPaintTool);
+    setColor(c); toast('Picked ' + c + ' (as seen)', 'ok'); setTool(app.input.beforeDropper || app.input.prevPaintTool);
     render();
     return;
   }
   try {
     const r = await session.request({ type: 'pick', camera: rig.wire(), point: [p.x, p.y] });
-    if (r.hit) { setColor(r.color); toast('Picked ' + r.color, 'ok'); setTool(app.input.prevPaintTool); } else toast('Nothing there to pick.');
+    if (r.hit) { setColor(r.color); toast('Picked ' + r.color, 'ok'); setTool(app.input.beforeDropper || app.input.prevPaintTool); } else toast('Nothing there to pick.');
   } catch (e) { reportError(e); }
 }
 $('btn-undo').onclick = undo;
