@@ -3,6 +3,8 @@
 #include <gtest/gtest.h>
 
 #include <algorithm>
+#include <cmath>
+#include <set>
 #include <unordered_map>
 
 #include "random_session.h"
@@ -834,4 +836,90 @@ TEST(UvSeams, AStrokeStopsAtAUvSeamWhenAsked) {
   std::printf("uv seams: right of the seam %zu red pixels without the option, %zu with it\n", right_painted[0], right_painted[1]);
   EXPECT_GT(right_painted[0], 1000u) << "without the option the stroke crosses";
   EXPECT_EQ(right_painted[1], 0u) << "with it the stroke stops at the seam";
+}
+
+// Undo composes (PROTOCOL.md §9.7): painters whose strokes cross, each undoing all of theirs in
+// any order, leave the document exactly as it was before them (the state hash: every face entry
+// and every patch's pixels); an undo never changes what another painter's operation in effect
+// left, and redo brings each one back.
+namespace {
+struct Crossing {
+  std::unique_ptr<Document> doc;
+  decltype(std::declval<Document&>().state_hash()) start{};
+  std::vector<Delta> ops;  // per painter 0, 1, 2
+};
+Crossing cross(size_t painters) {
+  Crossing c{open_document("bunny-npm-lowres.obj"), {}, {}};
+  c.start = c.doc->state_hash();
+  const Camera front = view(*c.doc, "front", W, H);
+  // A red wave, a blue line across it, a green line across both.
+  std::vector<glm::vec2> wave;
+  for (int i = 0; i <= 40; ++i) wave.push_back({250.0f + 4.0f * float(i), 300.0f + 25.0f * std::sin(float(i) * 0.35f)});
+  c.ops.push_back(apply_ok(*c.doc, stroke(front, wave, 12, kRed), 1));
+  c.ops.push_back(apply_ok(*c.doc, stroke(front, line_points({330, 240}, {345, 360}, 30), 10, kBlue), 2));
+  if (painters > 2) c.ops.push_back(apply_ok(*c.doc, stroke(front, line_points({270, 330}, {400, 280}, 30), 9, kGreen), 3));
+  return c;
+}
+}  // namespace
+
+TEST(UndoComposes, TwoPaintersUndoingInEitherOrderLeaveNothingBehind) {
+  for (const bool a_first : {true, false}) {
+    Crossing c = cross(2);
+    // Blue re-painted faces that held red: those faces' patches hold both.
+    size_t shared = 0;
+    for (const FaceChange& b : c.ops[1].faces)
+      for (const FaceChange& a : c.ops[0].faces) shared += a.face == b.face;
+    ASSERT_GT(shared, 5u) << "the strokes do not cross";
+    apply_ok(*c.doc, UndoOp{}, a_first ? 1 : 2);
+    if (a_first) {
+      // Red's undo leaves blue's faces as blue's stroke left them.
+      for (const FaceChange& b : c.ops[1].faces) EXPECT_EQ(c.doc->entries()[b.face], b.after) << "face " << b.face;
+    }
+    apply_ok(*c.doc, UndoOp{}, a_first ? 2 : 1);
+    EXPECT_EQ(c.doc->state_hash(), c.start) << (a_first ? "red undone first" : "blue undone first");
+    auto nothing = c.doc->apply(UndoOp{}, 1);
+    ASSERT_TRUE(std::holds_alternative<OpError>(nothing));
+    // Redo in the other order: all of it back, as painted.
+    apply_ok(*c.doc, RedoOp{}, a_first ? 1 : 2);
+    apply_ok(*c.doc, RedoOp{}, a_first ? 2 : 1);
+    for (const FaceChange& b : c.ops[1].faces) EXPECT_EQ(c.doc->entries()[b.face], b.after) << "redone, face " << b.face;
+    // A restart (replaying the stored deltas) agrees, and so do its undos.
+    auto r = open_document("bunny-npm-lowres.obj");
+    for (const Delta& d : c.doc->history()) {
+      ASSERT_FALSE(r->replay(d).has_value());
+    }
+    EXPECT_EQ(r->state_hash(), c.doc->state_hash());
+    for (UserId u : {UserId(1), UserId(2)}) apply_ok(*r, UndoOp{}, u), apply_ok(*c.doc, UndoOp{}, u);
+    EXPECT_EQ(r->state_hash(), c.start);
+    EXPECT_EQ(c.doc->state_hash(), c.start);
+  }
+}
+
+TEST(UndoComposes, ThreePaintersInEveryOrder) {
+  std::vector<UserId> order = {1, 2, 3};
+  size_t orders = 0;
+  do {
+    Crossing c = cross(3);
+    for (UserId u : order) {
+      apply_ok(*c.doc, UndoOp{}, u);
+      // Whoever has not undone yet keeps every face their stroke left.
+      for (UserId v = 1; v <= 3; ++v) {
+        if (std::find(order.begin(), order.end(), v) <= std::find(order.begin(), order.end(), u)) continue;
+        // Faces a later stroke painted over show that later stroke, not v's.
+        std::set<uint32_t> later;
+        for (UserId w = v + 1; w <= 3; ++w) {
+          if (std::find(order.begin(), order.end(), w) > std::find(order.begin(), order.end(), u))
+            for (const FaceChange& x : c.ops[w - 1].faces) later.insert(x.face);
+        }
+        for (const FaceChange& x : c.ops[v - 1].faces) {
+          if (!later.count(x.face)) {
+            EXPECT_EQ(c.doc->entries()[x.face], x.after) << "painter " << v << " face " << x.face;
+          }
+        }
+      }
+    }
+    EXPECT_EQ(c.doc->state_hash(), c.start) << "undo order " << order[0] << order[1] << order[2];
+    ++orders;
+  } while (std::next_permutation(order.begin(), order.end()));
+  EXPECT_EQ(orders, 6u);
 }

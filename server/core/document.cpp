@@ -141,6 +141,7 @@ void Document::commit(Delta& d) {
   std::sort(d.faces.begin(), d.faces.end(), [](const FaceChange& a, const FaceChange& b) { return a.face < b.face; });
   d.seq = ++seq_;
   note_patch_faces(d);
+  note_face_ops(d);
   history_.push_back(std::move(d));
 }
 

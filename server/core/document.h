@@ -9,6 +9,7 @@
 #include <map>
 #include <memory>
 #include <optional>
+#include <set>
 #include <string>
 #include <unordered_map>
 #include <variant>
@@ -395,6 +396,16 @@ class Document {
   std::vector<Delta> history_;
   // Per user: seqs of their undoable operations (undo stack) and of undone ones (redo stack).
   std::unordered_map<UserId, std::vector<uint64_t>> undo_, redo_;
+  // Every operation undone and not redone, also once its redo was dropped (a new operation):
+  // an undo or redo of another operation looks through it (without_undone). Held like the stacks.
+  std::set<uint64_t> undone_;
+  // Per face: the operations (not undo / redo) that changed it, in seq order.
+  std::unordered_map<uint32_t, std::vector<uint64_t>> face_ops_;
+  void note_face_ops(const Delta& d);
+  // What face f would show before operation `seq` with every undone operation taken out: from
+  // `e` (its `before` there), while the operation that left f as `e` is undone, that one's
+  // `before` (PROTOCOL.md §9.7: undo composes).
+  FaceEntry without_undone(uint32_t f, FaceEntry e, uint64_t seq) const;
   // The seqs an undo (redo) of `user` takes now: the top of the stack, and the pieces of the same
   // gesture below it.
   std::vector<uint64_t> group_on(const std::vector<uint64_t>& stack) const;

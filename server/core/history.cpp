@@ -48,9 +48,9 @@ void Document::update_stacks(const Delta& d) {
   auto& redo = redo_[d.user];
   const std::vector<uint64_t> targets = d.targets.empty() && d.target_seq ? std::vector<uint64_t>{*d.target_seq} : d.targets;
   if (d.op == OpKind::undo) {
-    for (uint64_t t : targets) take_from(undo, t), redo.push_back(t);
+    for (uint64_t t : targets) take_from(undo, t), redo.push_back(t), undone_.insert(t);
   } else if (d.op == OpKind::redo) {
-    for (uint64_t t : targets) take_from(redo, t), undo.push_back(t);
+    for (uint64_t t : targets) take_from(redo, t), undo.push_back(t), undone_.erase(t);
   } else {
     undo.push_back(d.seq);
     redo.clear();
@@ -133,6 +133,7 @@ std::optional<OpError> Document::replay(const Delta& stored, bool derive_befores
   if (derive_befores)
     for (FaceChange& c : kept.faces) c.before = entries_[c.face];
   note_patch_faces(kept);
+  note_face_ops(kept);
   for (const FaceChange& c : kept.faces) entries_[c.face] = c.after;
   for (const BoundaryChange& b : kept.boundaries)
     topology_.set_user_boundary(edge_key(topology_.weld(b.a), topology_.weld(b.b)), b.after);
@@ -142,8 +143,28 @@ std::optional<OpError> Document::replay(const Delta& stored, bool derive_befores
   return std::nullopt;
 }
 
+void Document::note_face_ops(const Delta& d) {
+  if (d.op == OpKind::undo || d.op == OpKind::redo) return;
+  for (const FaceChange& c : d.faces) face_ops_[c.face].push_back(d.seq);
+}
+
+FaceEntry Document::without_undone(uint32_t f, FaceEntry e, uint64_t seq) const {
+  if (undone_.empty()) return e;
+  auto it = face_ops_.find(f);
+  if (it == face_ops_.end()) return e;
+  const std::vector<uint64_t>& ops = it->second;
+  for (size_t i = size_t(std::lower_bound(ops.begin(), ops.end(), seq) - ops.begin()); i-- > 0;) {
+    const std::vector<FaceChange>& faces = history_[ops[i] - 1].faces;  // sorted by face
+    auto c = std::lower_bound(faces.begin(), faces.end(), f, [](const FaceChange& a, uint32_t x) { return a.face < x; });
+    if (c == faces.end() || c->face != f || !(c->after == e)) continue;  // folded away, or not what left e
+    if (!undone_.count(ops[i])) return e;
+    e = c->before;
+  }
+  return e;
+}
+
 std::vector<uint64_t> Document::held_seqs() const {
-  std::vector<uint64_t> out;
+  std::vector<uint64_t> out(undone_.begin(), undone_.end());
   for (const auto* stacks : {&undo_, &redo_})
     for (const auto& [user, stack] : *stacks) out.insert(out.end(), stack.begin(), stack.end());
   std::sort(out.begin(), out.end());
@@ -159,13 +180,18 @@ std::vector<PatchId> Document::reachable_patches() const {
     if (!retired(f)) live.insert(entries_[f].patch);
   // An operation on an undo or redo stack can be toggled any number of times (undo, redo, undo
   // ...), each bringing back its `before` or its `after`: both stay alive while it is held.
+  auto hold = [&](uint64_t seq, bool after) {
+    for (const FaceChange& c : history_[seq - 1].faces) {
+      live.insert(c.before.patch);
+      if (after) live.insert(c.after.patch);
+    }
+  };
   for (const auto* stacks : {&undo_, &redo_})
     for (const auto& [user, stack] : *stacks)
-      for (uint64_t seq : stack)
-        for (const FaceChange& c : history_[seq - 1].faces) {
-          live.insert(c.before.patch);
-          live.insert(c.after.patch);
-        }
+      for (uint64_t seq : stack) hold(seq, true);
+  // An undone operation nobody can redo: another's undo may go back to the state before it
+  // (without_undone); what it painted can never come back.
+  for (uint64_t seq : undone_) hold(seq, false);
   std::vector<PatchId> out(live.begin(), live.end());
   std::sort(out.begin(), out.end());
   return out;
@@ -253,10 +279,22 @@ std::optional<OpError> Document::apply_history(UserId user, Delta& d, bool back)
   const std::vector<uint64_t> group = group_on(stack);
   d.target_seq = group.front();
   if (group.size() > 1) d.targets = group;
-  auto from = [&](const FaceChange& c) -> const FaceEntry& { return back ? c.after : c.before; };
-  auto to = [&](const FaceChange& c) -> const FaceEntry& { return back ? c.before : c.after; };
-  for (uint64_t target : group)
-    for (const FaceChange& c : history_[target - 1].faces) {
+  // The state before an operation, as it is now: with the operations undone since taken out
+  // (without_undone), the group counted as undone (undo) or in effect (redo). An undo goes back
+  // there, a redo starts from there, so undos compose: once everyone has undone everything, the
+  // document is as it was, whoever undid first (PROTOCOL.md §9.7).
+  const std::set<uint64_t> was_undone = undone_;
+  for (uint64_t t : group) back ? void(undone_.insert(t)) : void(undone_.erase(t));
+  std::vector<std::vector<FaceEntry>> before(group.size());
+  for (size_t g = 0; g < group.size(); ++g)
+    for (const FaceChange& c : history_[group[g] - 1].faces) before[g].push_back(without_undone(c.face, c.before, group[g]));
+  undone_ = was_undone;  // update_stacks sets it when the operation commits
+  size_t gi = 0, ci = 0;
+  auto from = [&](const FaceChange& c) -> const FaceEntry& { return back ? c.after : before[gi][ci]; };
+  auto to = [&](const FaceChange& c) -> const FaceEntry& { return back ? before[gi][ci] : c.after; };
+  for (gi = 0; gi < group.size(); ++gi)
+    for (ci = 0; ci < history_[group[gi] - 1].faces.size(); ++ci) {
+      const FaceChange& c = history_[group[gi] - 1].faces[ci];
       PatchId need = 0;
       restore_where(d, c.face, from(c), to(c), true, &need);
       // Across a gesture a face may show an earlier piece's state only once a later piece is
@@ -265,9 +303,9 @@ std::optional<OpError> Document::apply_history(UserId user, Delta& d, bool back)
       if (need && !make_resident(need))
         return OpError{"undo_unavailable", "patch " + std::to_string(need) + " of the state to go back to cannot be read back"};
     }
-  for (uint64_t target : group) {
-    const Delta& t = history_[target - 1];
-    for (const FaceChange& c : t.faces) restore_where(d, c.face, from(c), to(c), false, nullptr);
+  for (gi = 0; gi < group.size(); ++gi) {
+    const Delta& t = history_[group[gi] - 1];
+    for (ci = 0; ci < t.faces.size(); ++ci) restore_where(d, t.faces[ci].face, from(t.faces[ci]), to(t.faces[ci]), false, nullptr);
     for (const BoundaryChange& b : t.boundaries) {
       const uint64_t key = edge_key(topology_.weld(b.a), topology_.weld(b.b));
       const bool was = back ? b.after : b.before, now = back ? b.before : b.after;

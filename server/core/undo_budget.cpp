@@ -87,6 +87,17 @@ UndoBudgetResult Document::enforce_undo_budget() {
   // steps, until what they held is within the target.
   std::unordered_map<UserId, size_t> depth_before;
   for (const auto& [user, stack] : undo_) depth_before[user] = stack.size();
+  // Undone operations nobody can redo any more go first: they only let other undos look
+  // through them (without_undone), so an undo may then bring back what they had painted.
+  if (bytes > target) {
+    std::set<uint64_t> redoable;
+    for (const auto& [user, stack] : redo_) redoable.insert(stack.begin(), stack.end());
+    if (std::erase_if(undone_, [&](uint64_t s) { return !redoable.count(s); }) > 0) {
+      std::vector<PatchId> gone = collect_garbage();
+      r.collected.insert(r.collected.end(), gone.begin(), gone.end());
+      bytes = held_only_bytes();
+    }
+  }
   while (bytes > target) {
     size_t total = 0;
     for (const auto& [user, stack] : undo_) total += stack.size();
