@@ -111,6 +111,7 @@ std::string encode(const WelcomeMessage& m) {
             {"base", color_to_hex(m.base)}, {"limits", limits_json(m.limits)},
             {"settings", settings_json(m.settings)}, {"eraser", eraser_json(m.eraser)}};
   if (!m.server.empty()) j["server"] = m.server;
+  if (!m.sample.empty()) j["sample"] = m.sample;
   return dump_json(j);
 }
 

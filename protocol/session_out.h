@@ -121,6 +121,9 @@ struct WelcomeMessage {  // §9.2
   DocumentSettings settings;
   Eraser eraser;
   std::string server;  // empty: not written
+  // The sample only: "stored" (its paint is kept like any document's) or "memory" (each server's
+  // own, gone at a restart); empty: not written.
+  std::string sample;
 };
 // The refinement records of an operation, or all of them in a snapshot (§9.9).
 struct RefineMessage {

@@ -690,6 +690,64 @@ TEST(ServerProcess, SigtermStopsCleanlyAndDataSurvivesARestart) {
   fs::remove_all(data);
 }
 
+// The sample keeps its paint with --data (a store of the server's own): a restart shows the
+// same pixels; another mesh given as the sample starts afresh; the welcome says which it is.
+TEST(ServerProcess, TheSampleKeepsItsPaintAcrossARestart) {
+  const std::string bin = std::string(CHAMELEON_BINARY_DIR) + "/chameleon";
+  if (!fs::exists(bin)) GTEST_SKIP() << bin << " not built";
+  const fs::path data = fs::temp_directory_path() / ("chameleon-sample-" + std::to_string(::getpid()));
+  fs::remove_all(data);
+  const std::string web = g_env->web.string();
+  Child c = chameleon::test::start_serve(bin, {"--data", data.string(), "--web", web, "--sample", kBunny});
+  ASSERT_NE(c.port, 0);
+  Mesh m = load(kBunny);
+  std::string hash, fresh;
+  {
+    auto a = Painter::join("sample", "&user=p", 0, c.port);
+    a->snapshot();
+    EXPECT_EQ(a->welcome.value("sample", ""), "stored") << a->welcome.dump();
+    fresh = a->server_hash();
+    ASSERT_EQ(a->reply_to(a->op(stroke(m, "front", line({250, 240}, {390, 240}, 20), 10, "#ff00ff"))).value("type", ""), "ack");
+    hash = a->server_hash();
+    ASSERT_NE(hash, fresh);
+  }
+  EXPECT_EQ(stop_server(c), 0);
+  Child c2 = chameleon::test::start_serve(bin, {"--data", data.string(), "--web", web, "--sample", kBunny});
+  ASSERT_NE(c2.port, 0);
+  {
+    auto b = Painter::join("sample", "&user=p", 0, c2.port);
+    b->snapshot();
+    EXPECT_EQ(b->server_hash(), hash) << "the sample's paint is back";
+    EXPECT_EQ(b->local_hash(), hash);
+    // Its painter's undo came back with it.
+    EXPECT_EQ(b->reply_to(b->op({{"op", "undo"}})).value("type", ""), "ack");
+    EXPECT_EQ(b->server_hash(), fresh);
+    EXPECT_EQ(b->reply_to(b->op({{"op", "redo"}})).value("type", ""), "ack");
+  }
+  EXPECT_EQ(http("DELETE", "/api/documents/sample", {}, {}, c2.port).status, 403);
+  EXPECT_EQ(stop_server(c2), 0);
+  // Another mesh as the sample: it starts afresh.
+  Child c3 = chameleon::test::start_serve(bin, {"--data", data.string(), "--web", web, "--sample", kMeshDir + "/suzanne.obj"});
+  ASSERT_NE(c3.port, 0);
+  {
+    auto s = Painter::join("sample", "", 0, c3.port);
+    s->snapshot();
+    EXPECT_EQ(s->welcome.value("seq", -1), 0);
+    EXPECT_EQ(s->welcome.value("faces", 0), load(kMeshDir + "/suzanne.obj").faces.size());
+  }
+  EXPECT_EQ(stop_server(c3), 0);
+  // Without --data it is not kept, and says so.
+  Child c4 = chameleon::test::start_serve(bin, {"--web", web, "--sample", kBunny});
+  ASSERT_NE(c4.port, 0);
+  {
+    auto s = Painter::join("sample", "", 0, c4.port);
+    s->snapshot();
+    EXPECT_EQ(s->welcome.value("sample", ""), "memory");
+  }
+  EXPECT_EQ(stop_server(c4), 0);
+  fs::remove_all(data);
+}
+
 TEST(ServerSession, RequestsOverTheRateLimitAreRefusedAndTheConnectionGoesOn) {
   const std::string id = upload(kBunny, "bunny.obj");
   auto a = Painter::join(id);

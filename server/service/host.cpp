@@ -289,6 +289,7 @@ void DocHost::join(uint32_t client, uint32_t user) {
   welcome.eraser = eraser_of(doc);
   // Which server holds the document (a cluster: the one the router sent this client to).
   welcome.server = ctx_.options->server_name;
+  if (is_sample_) welcome.sample = stored_ ? "stored" : "memory";
   // The welcome and the mesh go at once, in a slot of their own; the patches and FACES follow
   // in the next as their encoders finish (a large snapshot's FACES take tens of ms to pack).
   s->outs.push_back({Out::One, client, text(welcome)});

@@ -142,7 +142,7 @@ struct Hub::Impl {
       return nullptr;
     }
     auto doc = std::move(std::get<std::unique_ptr<Document>>(r));
-    auto d = std::make_shared<DocHost>(context_for(w), sd.record.id, sd.record.name, sd.record.mesh_name, false);
+    auto d = std::make_shared<DocHost>(context_for(w), sd.record.id, sd.record.name, sd.record.mesh_name, sd.record.id == "sample");
     d->load_settings(sd.record.settings);
     d->set_epoch(epoch);
     auto mesh = std::make_shared<const Mesh>(doc->base_mesh());  // refinements go as records
@@ -170,7 +170,7 @@ struct Hub::Impl {
   HostPtr find_or_load(const std::string& id, std::optional<ServiceError>* error = nullptr) {
     if (error) error->reset();
     if (HostPtr d = find(id)) return touch(d);
-    if (!persistence || id.empty() || id == "sample") return nullptr;
+    if (!persistence || id.empty() || (id == "sample" && !sample_stored())) return nullptr;
     // Loading waits on the store thread and then the GL thread: never from either of them.
     if (on_gl_thread() || persistence->on_store_thread()) return nullptr;
     std::lock_guard<std::mutex> one(load_mu);
@@ -187,10 +187,20 @@ struct Hub::Impl {
       }
       return nullptr;
     }
+    return load_acquired(id, *got, error);
+  }
+
+  // The sample is stored like any document with a store of this server's own (--data DIR); with
+  // a shared one each server keeps its own in memory (it is never shared).
+  bool sample_stored() const { return persistence && !persistence->shared(); }
+
+  // A document taken from the store (acquire) made a host on a worker, and held.
+  HostPtr load_acquired(const std::string& id, Persistence::Acquired& got, std::optional<ServiceError>* error) {
+    std::string why;
     std::promise<HostPtr> made;
     auto f = made.get_future();
     const int w = pick_worker();
-    workers[size_t(w)]->queue.push(&made, [this, w, &got, &made, &why] { made.set_value(restored_host(w, got->doc, got->epoch, &why)); });
+    workers[size_t(w)]->queue.push(&made, [this, w, &got, &made, &why] { made.set_value(restored_host(w, got.doc, got.epoch, &why)); });
     HostPtr d = f.get();
     if (!d) {
       log::error(log::Doc{id}, "%s: %s", persistence->path().c_str(), why.c_str());
@@ -509,6 +519,7 @@ std::unique_ptr<Hub> Hub::create(HubOptions options, RendererFactory make_render
     for (size_t w = 0; w < nw; ++w)
       impl->workers[w]->queue.push(nullptr, [impl, w, docs = std::move(share[w]), &done]() mutable {
         for (store::StoredDocument& sd : docs) {
+          if (sd.record.id == "sample") continue;  // opened with --sample, when it is still that mesh
           std::string e;
           HostPtr d = impl->restored_host(int(w), sd, 1, &e);
           // Never a silently missing document: the server does not start.
@@ -614,7 +625,7 @@ void Hub::create_document(std::string bytes, std::string filename, std::string n
       texture.swap(up.mesh.texture);
       extra.swap(up.mesh.extra_textures);
     }
-    const bool persist = impl->persistence && !is_sample && id.empty();
+    const bool persist = impl->persistence && (id.empty() || (is_sample && impl->sample_stored()));
     // The upload's answer names what the file holds that painting does not show (Mesh::import_notes).
     done = [notes = up.mesh.import_notes, done = std::move(done)](std::variant<DocInfo, ServiceError> r) {
       if (auto* i = std::get_if<DocInfo>(&r)) i->notes = notes;
@@ -669,6 +680,23 @@ std::variant<DocInfo, ServiceError> Hub::create_document_from_file(const std::st
                                                                    std::string name) {
   std::string bytes, why;
   if (!read_file(path, bytes, &why)) return ServiceError{ErrorCode::not_found, why};
+  // The sample painted before a restart comes back with its paint, when it is still this mesh;
+  // another mesh given as the sample starts afresh (the old one's paint goes with it).
+  if (id == "sample" && impl_->sample_stored()) {
+    bool damaged = false;
+    auto got = impl_->persistence->acquire(id, &why, &damaged);
+    if (got && got->doc.record.mesh_bytes == bytes) {
+      std::optional<ServiceError> err;
+      if (impl_->load_acquired(id, *got, &err)) return *info(id);
+      if (err) return *err;
+    }
+    if (got || damaged) {
+      log::warn(log::Doc{id}, "the stored sample is %s: it starts afresh", damaged ? "damaged" : "another mesh");
+      std::promise<bool> gone;
+      impl_->persistence->later([&gone](store::Store& st) { gone.set_value(st.remove_document("sample")); });
+      if (!gone.get_future().get()) return ServiceError{ErrorCode::unavailable, "the stored sample could not be replaced"};
+    }
+  }
   std::promise<std::variant<DocInfo, ServiceError>> p;
   auto f = p.get_future();
   const std::string filename = fs::path(path).filename().string();

@@ -53,6 +53,13 @@ export const session = new Session(docId, app.me.token, {
     app.client = j.client; app.user = j.user; app.seq = j.seq; app.faces = j.faces;
     app.eraser = j.eraser || 'texture';   // what the eraser brings back: '#rrggbb' or the imported texture
     app.server = j.server || '';          // which server holds the document (several servers)
+    // The shared sample says whether its paint is kept (stored like any document) or not.
+    app.sample = j.sample || '';
+    const note = $('sample-note');
+    note.hidden = !app.sample;
+    note.classList.toggle('memory', app.sample === 'memory');
+    note.textContent = app.sample === 'stored' ? 'Shared sample: everyone here paints on it, and the paint is kept'
+      : app.sample === 'memory' ? 'Shared sample: the paint is not kept when the server restarts — upload your own model to keep yours' : '';
     app.joins = (app.joins || 0) + 1;     // snapshots begun: 1, then one per reconnect
     setName(j.name);
     docs.remember(docId, j.name);
