@@ -95,5 +95,52 @@ export const tests = [
       check((await b.locator('#doc-name').inputValue()) === 'Painted bunny', 'the other client shows the new name');
     },
   },
+  {
+    // Offline painting is queued (docs/usage.md): a connection that stays down while the painter
+    // draws keeps the strokes (pending on screen, in the browser's storage), sends them in order
+    // once it is back, and they apply to the document as it is then (another painter's stroke
+    // made meanwhile stays under them).
+    name: 'strokes painted offline are kept and sent when the connection is back',
+    async run(browser) {
+      const doc = await createDoc('bunny-npm-lowres.obj');
+      const a = await openDoc(browser, doc.id);
+      const b = await openDoc(browser, doc.id);
+      // Alice's connection goes down and stays down until let back.
+      await a.evaluate(() => {
+        const s = window.chameleon.session;
+        s.realConnect = s.connect;
+        s.connect = () => {};
+        s.ws.close();
+      });
+      await a.waitForFunction(() => window.chameleon.status !== 'online' && !window.chameleon.session.open, null, { timeout: 30000 });
+      const pts = await lineOnModel(a);
+      const low = pts.map(([x, y]) => [x, y + 30]);
+      await colour(a, '#20c040');
+      await drag(a, pts);
+      await colour(a, '#c02080');
+      await drag(a, low);
+      await a.waitForFunction(() => window.chameleon.queued >= 2, null, { timeout: 10000 });
+      const queued = await a.evaluate(() => window.chameleon.queued);
+      const stored = await a.evaluate((id) => JSON.parse(localStorage.getItem('chameleon.queue.' + id) || '[]').length, doc.id);
+      check(stored === queued, `${queued} operations queued, ${stored} kept in the browser's storage`);
+      check(await a.locator('#queue-note').isVisible(), 'the page does not say that strokes are waiting');
+      await a.evaluate(() => window.chameleon.renderNow());
+      colourAlong(await shot(a, 'offline-0-pending'), pts, '#20c040', 'the pending stroke while offline');
+      // Meanwhile Bob paints across the same place.
+      await colour(b, '#e0a010');
+      const seqB = await paint(b, [[pts[0][0] + 20, pts[0][1] - 40], [pts[0][0] + 20, pts[0][1] + 60]]);
+      // Back online: the queue goes out in order, after Bob's stroke.
+      await a.evaluate(() => { const s = window.chameleon.session; s.connect = s.realConnect; s.retryNow(); });
+      await a.waitForFunction((s) => window.chameleon.ready && window.chameleon.queued === 0 && window.chameleon.pending === 0 && window.chameleon.seq > s + 1, seqB, { timeout: 30000 });
+      await settle(a);
+      await b.waitForFunction((s) => window.chameleon.seq > s + 1, seqB, { timeout: 20000 });
+      await settle(b);
+      colourAlong(await shot(b, 'offline-1-bob-sees'), pts, '#20c040', 'Bob\'s view of the stroke painted offline');
+      colourAlong(await shot(b, 'offline-1-bob-sees'), low, '#c02080', 'Bob\'s view of the second stroke painted offline');
+      check(await a.evaluate((id) => localStorage.getItem('chameleon.queue.' + id), doc.id) === null, 'the queue was not emptied in storage');
+      check(await a.locator('#queue-note').isHidden(), 'the page still says strokes are waiting');
+      check(a.errors.length === 0 && b.errors.length === 0, 'page errors: ' + [...a.errors, ...b.errors].join(' | '));
+    },
+  },
 ];
 void VIEWPORT;

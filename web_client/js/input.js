@@ -4,7 +4,7 @@
 import { $, app } from './state.js';
 import { canvas, model, rig, render, hitTest } from './view.js';
 import { toast, closeMenus, showPanel } from './ui.js';
-import { hoverPresence, undo, redo } from './session_view.js';
+import { canPaint, hoverPresence, undo, redo } from './session_view.js';
 import { cycleShading, doFill, doPick, edges, moveBrushCursor, setSize, setTool, size } from './tools.js';
 import { CHUNK_MS, armPause, beginStroke, dropStroke, extendStroke, finishStroke, flushStroke, newStroke, penPressure,
          straightLine } from './stroke.js';
@@ -44,10 +44,11 @@ canvas.addEventListener('contextmenu', (e) => e.preventDefault());
 // Small screens: touching the model closes the panel's sheet.
 canvas.addEventListener('pointerdown', () => { if ($('panel').classList.contains('open')) showPanel(false); }, true);
 canvas.addEventListener('pointerdown', (e) => {
-  if (!app.ready) {
-    // Offline (or still loading): a stroke drawn now could not be sent; say so rather than drop it.
-    if (e.button === 0 && app.load.meshBuilt) toast('Not connected: strokes are not sent until the connection is back.', 'error');
-    return;
+  if (!canPaint()) return;   // still loading
+  if (!app.ready && e.button === 0 && !app.input.offlineSaid) {
+    // Offline: the stroke is kept and sent when the connection is back.
+    app.input.offlineSaid = true;
+    toast('Offline: what you paint now is kept and sent when the connection is back.', 'ok');
   }
   try { canvas.setPointerCapture(e.pointerId); } catch (err) { /* a synthetic or vanished pointer */ }
   const p = local(e);

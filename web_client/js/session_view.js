@@ -38,6 +38,7 @@ export const session = new Session(docId, app.me.token, {
     setLoading(null);
     toast(text.charAt(0).toUpperCase() + text.slice(1) + '.', 'error');
     if (code === Close.unknown_document || code === Close.deleted) {
+      dropQueue(code === Close.deleted ? 'the document was deleted' : 'there is no such document');
       // Nothing here to export or paint with: say so where it shows.
       if (code === Close.unknown_document) { docs.forget(docId); setName('Unknown document'); }
       for (const id of ['btn-export', 'btn-undo', 'btn-redo', 'btn-dunk']) if ($(id)) $(id).disabled = true;
@@ -123,6 +124,7 @@ export const session = new Session(docId, app.me.token, {
     app.seq = j.seq;
     app.ready = true;
     setLoading(null);
+    flushQueue();
     if (l.firstSnapshot) {
       l.firstSnapshot = false;
       rig.preset(params.get('view') && PRESETS[params.get('view')] ? params.get('view') : 'front');
@@ -174,12 +176,63 @@ $('up-axis').addEventListener('change', async () => {
   try { await session.request({ type: 'settings', up: want }); } catch (e) { reportError(e); $('up-axis').value = rig.up; }
 });
 
-// ---- operations -----------------------------------------------------------------------------
+// ---- operations: sent at once, or queued while offline ------------------------------------------
+// An operation made while the connection is down (or behind others still queued) waits here, in
+// order, and is sent once the next snapshot is in: it applies to the document as it is then, and
+// its delta replaces the pending paint the feedback shows. The queue is kept in this browser
+// (localStorage, per document), so a reload sends what a closed tab had queued.
+const QUEUE_KEY = 'chameleon.queue.' + docId;
+const queue = [];        // {op, resolve, reject}
+let flushing = false;
+function saveQueue() {
+  try {
+    if (queue.length) localStorage.setItem(QUEUE_KEY, JSON.stringify(queue.map((q) => q.op)));
+    else localStorage.removeItem(QUEUE_KEY);
+  } catch (e) { /* private mode: kept in this page only */ }
+  app.queued = queue.length;
+  const n = $('queue-note');
+  if (n) { n.hidden = !queue.length; n.textContent = `${queue.length} waiting to be sent`; }
+}
+try {
+  for (const op of JSON.parse(localStorage.getItem(QUEUE_KEY) || '[]'))
+    if (op && typeof op === 'object') queue.push({ op, resolve: () => {}, reject: (e) => reportError(e) });
+} catch (e) { /* a damaged entry: nothing to send */ }
+saveQueue();
+async function flushQueue() {
+  if (flushing) return;
+  flushing = true;
+  while (queue.length && app.ready && session.open) {
+    const q = queue[0];
+    let reply;
+    try {
+      reply = await session.request({ type: 'op', op: q.op });
+    } catch (e) {
+      // Offline again: it stays first in line (it may have been applied if the answer was lost).
+      if (e.code === 'offline' || e.code === 'timeout') break;
+      queue.shift(); saveQueue(); q.reject(e);
+      continue;
+    }
+    queue.shift(); saveQueue(); q.resolve(reply);
+  }
+  flushing = false;
+}
+// The document is gone: what is queued cannot be sent anywhere.
+function dropQueue(why) {
+  if (!queue.length) return;
+  const n = queue.length;
+  for (const q of queue.splice(0)) q.reject(Object.assign(new Error(why), { code: 'quiet' }));
+  saveQueue();
+  toast(`${n} operation${n === 1 ? '' : 's'} made offline could not be sent: ${why}.`, 'error');
+}
+// Whether an operation can be made now: connected, or offline with the model shown (queued).
+export function canPaint() { return app.ready || (!!app.load.meshBuilt && !session.open && !session.stopped); }
 export function sendOp(op) {
   if (op.color && (op.op === 'stroke' || op.op === 'fill' || op.op === 'dunk')) toolHooks.colorUsed(op.color);
   app.pending++;
   busyStart(op.op);
-  return session.request({ type: 'op', op }).then((ack) => { app.acks++; return ack; }).finally(() => { app.pending--; busyEnd(); });
+  const sent = app.ready && !queue.length && session.open ? session.request({ type: 'op', op })
+    : new Promise((resolve, reject) => { queue.push({ op, resolve, reject }); saveQueue(); });
+  return sent.then((ack) => { app.acks++; return ack; }).finally(() => { app.pending--; busyEnd(); });
 }
 export async function undo() {
   try { await sendOp({ op: 'undo' }); } catch (e) { reportError(e); }

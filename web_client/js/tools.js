@@ -5,7 +5,7 @@ import { $, app, flat, params } from './state.js';
 import { EdgeTool } from './edges.js';
 import { camera, canvas, model, overlay, renderer, rig, scene, render, hitTest, topology } from './view.js';
 import { toast, reportError } from './ui.js';
-import { session, sendOp, undo, redo, toolHooks } from './session_view.js';
+import { canPaint, session, sendOp, undo, redo, toolHooks } from './session_view.js';
 
 const PAINT_TOOLS = new Set(['brush', 'laser', 'eraser']);   // tools that drag a brush
 
@@ -158,7 +158,7 @@ export async function doPick(p) {
 $('btn-undo').onclick = undo;
 $('btn-redo').onclick = redo;
 $('btn-dunk').onclick = async () => {
-  if (!app.ready) return;
+  if (!canPaint()) return;
   try { await sendOp({ op: 'dunk', color: color() }); } catch (e) { reportError(e); }
 };
 for (const b of document.querySelectorAll('[data-view]')) b.addEventListener('click', () => { if (model.mesh) rig.preset(b.dataset.view); });

@@ -27,7 +27,7 @@ const ERROR_TEXT = {
 export function reportError(e, quietCodes = []) {
   const code = e.code || 'client';
   app.errors.push({ code, reason: e.message });
-  if (quietCodes.includes(code)) return;
+  if (quietCodes.includes(code) || code === 'quiet') return;   // 'quiet': said once already
   toast(ERROR_TEXT[code] || `Server error (${code}): ${e.message}`, 'error');
 }
 
