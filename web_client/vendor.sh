@@ -22,6 +22,9 @@ mkdir -p "$dst/examples/jsm/loaders" "$dst/examples/jsm/utils" "$dst/examples/js
 put "$src/examples/jsm/loaders/GLTFLoader.js" "$dst/examples/jsm/loaders/GLTFLoader.js"
 for f in BufferGeometryUtils.js SkeletonUtils.js; do put "$src/examples/jsm/utils/$f" "$dst/examples/jsm/utils/$f"; done
 put "$src/examples/jsm/environments/RoomEnvironment.js" "$dst/examples/jsm/environments/RoomEnvironment.js"
+# Marked edges as wide lines with an outline (edges.js).
+mkdir -p "$dst/examples/jsm/lines"
+for f in LineSegments2.js LineSegmentsGeometry.js LineMaterial.js; do put "$src/examples/jsm/lines/$f" "$dst/examples/jsm/lines/$f"; done
 # three-mesh-bvh: bounding-volume hierarchies for the client's ray casts (one ES module file).
 bvh=${BVH_DIR:-$here/../node_modules/three-mesh-bvh}
 [ -f "$bvh/build/index.module.js" ] || { echo "vendor.sh: $bvh has no three-mesh-bvh (run npm install)" >&2; exit 1; }

@@ -2,8 +2,23 @@
 // nearest on screen, and joins the corners by the shortest path along mesh edges; on release the
 // path's edges are marked (Shift: cleared) as one boundary operation. A drag that ends near its
 // start closes the loop; a click marks the nearest edge. Marked edges (EDGES bit 3 + k) are drawn
-// as lines for every client.
+// for every client as wide lines with a dark outline (three.js's LineSegments2: a 1-pixel GL line
+// vanished on yellow paint).
 import * as THREE from 'three';
+import { LineSegments2 } from 'three/addons/lines/LineSegments2.js';
+import { LineSegmentsGeometry } from 'three/addons/lines/LineSegmentsGeometry.js';
+import { LineMaterial } from 'three/addons/lines/LineMaterial.js';
+
+// Wide screen-space lines (px), their resolution kept to the drawing buffer's.
+function wideLines(color, width, order) {
+  const m = new LineMaterial({ color, linewidth: width, worldUnits: false });
+  const l = new LineSegments2(new LineSegmentsGeometry(), m);
+  const size = new THREE.Vector2();
+  l.onBeforeRender = (renderer) => { renderer.getDrawingBufferSize(size); m.resolution.copy(size); m.linewidth = width * renderer.getPixelRatio(); };
+  l.frustumCulled = false;
+  l.renderOrder = order;
+  return l;
+}
 
 export class EdgeTool {
   // ctx: {model, scene, camera, rig, hitTest(x, y), topology(), sendOp(op), toast(text, kind),
@@ -12,11 +27,13 @@ export class EdgeTool {
     this.ctx = ctx;
     this.drag = null;
     this.marked = 0;
-    this.lines = new THREE.LineSegments(new THREE.BufferGeometry(), new THREE.LineBasicMaterial({ color: 0xffc83d }));
-    this.preview = new THREE.LineSegments(new THREE.BufferGeometry(), new THREE.LineBasicMaterial({ color: 0x34c38f }));
-    this.lines.frustumCulled = this.preview.frustumCulled = false;
-    this.preview.renderOrder = 2;
-    ctx.scene.add(this.lines, this.preview);
+    // Marked edges: amber over a dark outline, visible on any paint; the drag's path in green
+    // (red while clearing) likewise.
+    this.outline = wideLines(0x14161a, 5, 1);
+    this.lines = wideLines(0xffc83d, 2.5, 2);
+    this.previewOutline = wideLines(0x14161a, 5, 3);
+    this.preview = wideLines(0x34c38f, 2.5, 4);
+    ctx.scene.add(this.outline, this.lines, this.previewOutline, this.preview);
   }
 
   // Screen position of vertex v.
@@ -39,21 +56,24 @@ export class EdgeTool {
     return best;
   }
 
-  linesOf(pairs) {
+  // Sets the segments of a line and its outline.
+  setLines(line, outline, pairs) {
     const { model } = this.ctx;
     const pos = new Float32Array(6 * pairs.length);
     pairs.forEach(([a, b], i) => {
       pos.set(model.points.subarray(3 * a, 3 * a + 3), 6 * i);
       pos.set(model.points.subarray(3 * b, 3 * b + 3), 6 * i + 3);
     });
-    const g = new THREE.BufferGeometry();
-    g.setAttribute('position', new THREE.BufferAttribute(pos, 3));
-    return g;
+    for (const l of [line, outline]) {
+      l.geometry.dispose();
+      l.geometry = new LineSegmentsGeometry();
+      if (pairs.length) l.geometry.setPositions(pos);
+      l.visible = pairs.length > 0;
+    }
   }
 
   showPreview(pairs) {
-    this.preview.geometry.dispose();
-    this.preview.geometry = this.linesOf(pairs);
+    this.setLines(this.preview, this.previewOutline, pairs);
     this.ctx.render();
   }
 
@@ -130,8 +150,7 @@ export class EdgeTool {
         if (!seen.has(key)) { seen.add(key); pairs.push([a, b]); }
       }
     }
-    this.lines.geometry.dispose();
-    this.lines.geometry = this.linesOf(pairs);
+    this.setLines(this.lines, this.outline, pairs);
     this.marked = pairs.length;
     this.ctx.render();
   }
