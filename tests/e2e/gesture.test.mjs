@@ -84,6 +84,43 @@ export const tests = [
     },
   },
   {
+    // Held still before letting go: the piece drawn so far is sent and painted while the button
+    // is still down. Neither the held view nor the one after release shows a darker (or lighter)
+    // bead at the end: the pieces of one gesture composite once in the feedback as in the engine.
+    name: 'a translucent drag held still before release: no bead at its end, held or released',
+    async run(browser) {
+      const doc = await createDoc('bunny-npm-lowres.obj');
+      const page = await openDoc(browser, doc.id);
+      await setInput(page, 'color', '#2040c0');
+      await setInput(page, 'size', 18);
+      await setInput(page, 'opacity', 50);
+      const pts = await lineOnModel(page);
+      const box = await canvasBox(page);
+      const seq0 = await page.evaluate(() => window.chameleon.seq);
+      await page.mouse.move(box.x + pts[0][0], box.y + pts[0][1]);
+      await page.mouse.down();
+      for (let i = 1; i < pts.length; i++) await page.mouse.move(box.x + pts[i][0], box.y + pts[i][1], { steps: 12 });
+      await pause(page);
+      // Its piece is painted (the delta shown) while the button is still held.
+      await page.waitForFunction((s) => window.chameleon.seq > s && window.chameleon.pending === 0, seq0, { timeout: 20000 });
+      await page.evaluate(() => new Promise((r) => { window.chameleon.renderNow(); requestAnimationFrame(() => requestAnimationFrame(r)); }));
+      const end = pts[pts.length - 1];
+      const measure = (img, label) => {
+        const mid = along(pts, 3, 14).map(([x, y]) => pixel(img, x, y));
+        const tip = pixel(img, end[0], end[1]);
+        let d = 0;
+        for (let k = 0; k < 3; k++) d = Math.max(d, Math.abs(tip[k] - mid[0][k]));
+        console.log(`  ${label}: along the drag ${fmt(mid[0])}, at its end ${fmt(tip)} (${d} levels apart)`);
+        check(d <= 8, `${label}: the end of the translucent drag is ${d} levels from its middle (a bead)`);
+      };
+      measure(await shot(page, 'gesture-hold-0-held'), 'held still');
+      await page.mouse.up();
+      await settle(page);
+      measure(await shot(page, 'gesture-hold-1-released'), 'released');
+      check(page.errors.length === 0, 'page errors: ' + page.errors.join(' | '));
+    },
+  },
+  {
     name: 'a reload in the middle of a drag: one undo takes what the drag had painted',
     async run(browser) {
       const doc = await createDoc('bunny-npm-lowres.obj');

@@ -5,7 +5,10 @@
 // coverage clamp((r − d) / ramp + 0.5, 0, 1) at each pixel centre, d the distance to the
 // polyline, maxed over its segments (a stroke composites once, however its segments overlap),
 // then composited over with the stroke's colour and opacity. A stroke stays until the server's
-// delta for it has been applied; strokes of another view are hidden.
+// delta for it has been applied; strokes of another view are hidden. The pieces of one gesture
+// composite once, as the engine does (paint.h, paint_capsule's `prior`): coverage C maxed over
+// every piece in flight, C0 over the pieces already painted (their deltas shown), and the
+// overlay adds (a C - a C0) / (1 - a C0): no bead where pieces meet or where a drag paused.
 import * as THREE from 'three';
 
 const segVertex = /* glsl */`
@@ -29,6 +32,7 @@ uniform vec2 viewport;
 uniform float radius;
 uniform float ramp;
 uniform float hardness;
+uniform float painted;   // 1: a piece already painted (its coverage also goes to G, the prior C0)
 varying vec4 vSeg;
 varying vec4 vScale;
 void main() {
@@ -44,7 +48,7 @@ void main() {
   // The engine's falloff (brush_coverage): from hardness * radius to the rim.
   if (hardness < 1.0 && d > hardness * r) c = min(c, 1.0 - smoothstep(hardness * r, r, d));
   c *= o;
-  gl_FragColor = vec4(c, c, c, c);
+  gl_FragColor = vec4(c, c * painted, 0.0, c);
 }`;
 const compVertex = /* glsl */`
 varying vec2 vUv;
@@ -57,7 +61,10 @@ uniform float opacity;
 uniform float checker;   // the eraser over an imported texture (which this client does not hold)
 varying vec2 vUv;
 void main() {
-  float a = texture2D(cover, vUv).r * opacity;
+  vec2 cov = texture2D(cover, vUv).rg;
+  float a1 = cov.r * opacity, a0 = cov.g * opacity;
+  // What the pieces in flight add over those of the same gesture already painted.
+  float a = a1 > a0 ? (a1 - a0) / max(1e-6, 1.0 - a0) : 0.0;
   vec3 c = color;
   if (checker > 0.5) {
     // A light checkerboard, the usual picture of "erased": the texture comes back with the result.
@@ -72,6 +79,7 @@ export class Overlay {
     this.renderer = renderer;
     this.current = null;
     this.pending = new Set();
+    this.painted = new Set();   // pieces whose delta is shown, kept while their gesture goes on
     this.view = 0;
     this.dpr = 1;
     this.active = false;
@@ -83,7 +91,7 @@ export class Overlay {
     this.camera = new THREE.OrthographicCamera(-1, 1, 1, -1, 0, 1);
     this.segMaterial = new THREE.ShaderMaterial({
       vertexShader: segVertex, fragmentShader: segFragment,
-      uniforms: { viewport: { value: new THREE.Vector2(1, 1) }, reach: { value: 1 }, radius: { value: 1 }, ramp: { value: 1 }, hardness: { value: 1 } },
+      uniforms: { viewport: { value: new THREE.Vector2(1, 1) }, reach: { value: 1 }, radius: { value: 1 }, ramp: { value: 1 }, hardness: { value: 1 }, painted: { value: 0 } },
       blending: THREE.CustomBlending, blendEquation: THREE.MaxEquation, blendSrc: THREE.OneFactor, blendDst: THREE.OneFactor,
       depthTest: false, depthWrite: false, side: THREE.DoubleSide,
     });
@@ -110,7 +118,8 @@ export class Overlay {
 
   setCurrent(stroke) { this.current = stroke; this.redraw(); }
   addPending(s) { this.pending.add(s); this.redraw(); return s; }
-  removePending(s) { this.pending.delete(s); this.redraw(); }
+  // Its delta is shown: it is part of the picture now, and the prior of its gesture's later pieces.
+  removePending(s) { this.pending.delete(s); if (s.gesture) this.painted.add(s); this.redraw(); }
   setView(v) { if (v !== this.view) { this.view = v; this.redraw(); } }
 
   shown() {
@@ -137,59 +146,82 @@ export class Overlay {
     r.setClearColor(0x000000, 0);
     r.setRenderTarget(this.target);
     r.clear(true, false, false);
+    // Strokes by gesture: each group composites once, over the pieces of it already painted.
+    const live = new Set(strokes.map((s) => s.gesture).filter((g) => g));
+    for (const p of this.painted) if (!live.has(p.gesture)) this.painted.delete(p);
+    const groups = new Map();
     for (const s of strokes) {
-      // 1. Coverage of this stroke, maxed over its segments.
-      const k = this.dpr, pts = s.points;
-      const n = pts.length === 1 ? 1 : pts.length - 1;
-      const seg = new Float32Array(24 * n), scale = new Float32Array(24 * n), pos = new Float32Array(18 * n);
-      const corners = [0, 0, 1, 0, 1, 1, 0, 0, 1, 1, 0, 1];
-      // Pen pressure (a third number per point) drives size, opacity or both, as s.pen says.
-      const bySize = s.pen === 'size' || s.pen === 'both', byOpacity = s.pen === 'opacity' || s.pen === 'both';
-      const pr = (q) => (q.length > 2 ? q[2] : 1);
-      for (let i = 0; i < n; i++) {
-        const a = pts[i], b = pts.length === 1 ? pts[0] : pts[i + 1];
-        const sc = [bySize ? pr(a) : 1, bySize ? pr(b) : 1, byOpacity ? pr(a) : 1, byOpacity ? pr(b) : 1];
-        for (let v = 0; v < 6; v++) {
-          seg.set([a[0] * k, a[1] * k, b[0] * k, b[1] * k], 24 * i + 4 * v);
-          scale.set(sc, 24 * i + 4 * v);
-          pos.set([corners[2 * v], corners[2 * v + 1], 0], 18 * i + 3 * v);
-        }
-      }
-      const g = new THREE.BufferGeometry();
-      g.setAttribute('position', new THREE.BufferAttribute(pos, 3));
-      g.setAttribute('seg', new THREE.BufferAttribute(seg, 4));
-      g.setAttribute('scale', new THREE.BufferAttribute(scale, 4));
-      const mesh = new THREE.Mesh(g, this.segMaterial);
-      mesh.frustumCulled = false;
-      const u = this.segMaterial.uniforms;
-      u.radius.value = s.radius * k;
-      // The engine ramps over one texel, then the view resamples the patch: the edge seen is
-      // about 1 px + half a texel soft (s.ramp, from the patch density the stroke will get).
-      u.ramp.value = (s.ramp || 1.5) * k;
-      u.reach.value = s.radius * k + 2 * k;
-      u.hardness.value = s.hardness === undefined ? 1 : s.hardness;
+      const key = s.gesture || s;
+      if (!groups.has(key)) groups.set(key, { first: s, pieces: [] });
+      groups.get(key).pieces.push(s);
+    }
+    for (const p of this.painted) if (p.view === this.view && groups.has(p.gesture)) groups.get(p.gesture).pieces.push({ ...p, isPainted: true });
+    for (const { first, pieces } of groups.values()) {
       r.setRenderTarget(this.cover);
       r.clear(true, false, false);
-      this.scene.add(mesh);
-      r.render(this.scene, this.camera);
-      this.scene.remove(mesh);
-      g.dispose();
-      // 2. Composited over what is drawn already, with its colour and opacity.
-      // The colour as sent (no colour management: the atlas holds sRGB bytes as they are).
-      // The eraser shows what it brings back: the base colour when that is one colour.
-      const flatBase = s.erase && typeof s.eraser === 'string' && s.eraser[0] === '#';
-      const hex = parseInt((s.erase ? (flatBase ? s.eraser : '#ffffff') : s.color).slice(1), 16);
-      this.compMaterial.uniforms.color.value.set((hex >> 16 & 255) / 255, (hex >> 8 & 255) / 255, (hex & 255) / 255);
-      this.compMaterial.uniforms.checker.value = s.erase && !flatBase ? 1 : 0;
-      this.compMaterial.uniforms.opacity.value = s.opacity;
-      r.setRenderTarget(this.target);
-      this.scene.add(this.quad);
-      r.render(this.scene, this.camera);
-      this.scene.remove(this.quad);
+      for (const s of pieces) this.coverPiece(s);
+      this.composite(first);
     }
     this.active = strokes.length > 0;
     r.setRenderTarget(prevTarget);
     r.setClearColor(prevColor, prevAlpha);
     r.autoClear = autoClear;
+  }
+
+  // 1. A piece's coverage into the cover target (R: every piece, G: painted ones), maxed over its
+  // segments and over the other pieces of its gesture.
+  coverPiece(s) {
+    const r = this.renderer;
+    const k = this.dpr, pts = s.points;
+    const n = pts.length === 1 ? 1 : pts.length - 1;
+    const seg = new Float32Array(24 * n), scale = new Float32Array(24 * n), pos = new Float32Array(18 * n);
+    const corners = [0, 0, 1, 0, 1, 1, 0, 0, 1, 1, 0, 1];
+    // Pen pressure (a third number per point) drives size, opacity or both, as s.pen says.
+    const bySize = s.pen === 'size' || s.pen === 'both', byOpacity = s.pen === 'opacity' || s.pen === 'both';
+    const pr = (q) => (q.length > 2 ? q[2] : 1);
+    for (let i = 0; i < n; i++) {
+      const a = pts[i], b = pts.length === 1 ? pts[0] : pts[i + 1];
+      const sc = [bySize ? pr(a) : 1, bySize ? pr(b) : 1, byOpacity ? pr(a) : 1, byOpacity ? pr(b) : 1];
+      for (let v = 0; v < 6; v++) {
+        seg.set([a[0] * k, a[1] * k, b[0] * k, b[1] * k], 24 * i + 4 * v);
+        scale.set(sc, 24 * i + 4 * v);
+        pos.set([corners[2 * v], corners[2 * v + 1], 0], 18 * i + 3 * v);
+      }
+    }
+    const g = new THREE.BufferGeometry();
+    g.setAttribute('position', new THREE.BufferAttribute(pos, 3));
+    g.setAttribute('seg', new THREE.BufferAttribute(seg, 4));
+    g.setAttribute('scale', new THREE.BufferAttribute(scale, 4));
+    const mesh = new THREE.Mesh(g, this.segMaterial);
+    mesh.frustumCulled = false;
+    const u = this.segMaterial.uniforms;
+    u.radius.value = s.radius * k;
+    // The engine ramps over one texel, then the view resamples the patch: the edge seen is
+    // about 1 px + half a texel soft (s.ramp, from the patch density the stroke will get).
+    u.ramp.value = (s.ramp || 1.5) * k;
+    u.reach.value = s.radius * k + 2 * k;
+    u.hardness.value = s.hardness === undefined ? 1 : s.hardness;
+    u.painted.value = s.isPainted ? 1 : 0;
+    this.scene.add(mesh);
+    r.render(this.scene, this.camera);
+    this.scene.remove(mesh);
+    g.dispose();
+  }
+
+  // 2. A gesture's pieces in flight composited over what is drawn already, with its colour and
+  // opacity.
+  composite(s) {
+    const r = this.renderer;
+    // The colour as sent (no colour management: the atlas holds sRGB bytes as they are).
+    // The eraser shows what it brings back: the base colour when that is one colour.
+    const flatBase = s.erase && typeof s.eraser === 'string' && s.eraser[0] === '#';
+    const hex = parseInt((s.erase ? (flatBase ? s.eraser : '#ffffff') : s.color).slice(1), 16);
+    this.compMaterial.uniforms.color.value.set((hex >> 16 & 255) / 255, (hex >> 8 & 255) / 255, (hex & 255) / 255);
+    this.compMaterial.uniforms.checker.value = s.erase && !flatBase ? 1 : 0;
+    this.compMaterial.uniforms.opacity.value = s.opacity;
+    r.setRenderTarget(this.target);
+    this.scene.add(this.quad);
+    r.render(this.scene, this.camera);
+    this.scene.remove(this.quad);
   }
 }

@@ -91,8 +91,9 @@ export function flushStroke(why) {
   if (app.holdStrokes && why !== 'up') return;   // test hook: keep the stroke local (feedback only)
   if (why === 'view' && s.view === rig.version) return;
   if (s.sentAny && s.points.length === 1) {
-    // Only the joint with the piece before: nothing new to send.
-    if (why === 'up' || why === 'view') { dropWalk(s); s.points = []; }
+    // Only the joint with the piece before: nothing new to send. Released after a pause: the
+    // frame is drawn again without the stroke being drawn (its pieces are the server's now).
+    if (why === 'up' || why === 'view') { dropWalk(s); s.points = []; render(); }
     return;
   }
   const radius = s.radius;
@@ -106,7 +107,7 @@ export function flushStroke(why) {
   if (why === 'up') op.end = true;
   const w = s.walk, wm = s.walkM;
   const shown = overlay.addPending({ points: s.points, radius, color: s.color, opacity: s.opacity, hardness: s.hardness, view: s.view, laser: s.laser,
-                                     pen: s.pen, erase: s.erase, eraser: s.eraser, mirror: s.mirror,
+                                     pen: s.pen, erase: s.erase, eraser: s.eraser, mirror: s.mirror, gesture: s.gesture,
                                      faces: w ? w.kept : [], facesM: wm ? wm.kept : [], ramp: s.ramp });
   const quiet = s.sentAny ? ['off_model'] : [];   // a later piece of a stroke may leave the model
   sendOp(op).catch((e) => reportError(e, quiet)).finally(() => {
