@@ -86,6 +86,13 @@ canvas.addEventListener('pointerdown', (e) => {
 });
 
 canvas.addEventListener('pointermove', (e) => {
+  const t0 = performance.now();
+  onMove(e);
+  // bench/bench_pointer.mjs: how long a move waited to be handled and how long handling took.
+  const perf = app.perf;
+  if (perf && perf.on) { perf.handle.push(performance.now() - t0); perf.wait.push(t0 - e.timeStamp); }
+});
+function onMove(e) {
   const p = local(e);
   moveBrushCursor(p, e.pointerType);
   if (input.pointers.has(e.pointerId)) input.pointers.set(e.pointerId, p);
@@ -120,7 +127,7 @@ canvas.addEventListener('pointermove', (e) => {
     rig.rotate(drag.mid.x, drag.mid.y, mid.x, mid.y);
     drag.dist = dist; drag.mid = mid;
   }
-});
+}
 
 function endPointer(e) {
   input.pointers.delete(e.pointerId);

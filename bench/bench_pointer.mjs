@@ -1,0 +1,82 @@
+// How the client keeps up with the pen on big models (issue: ≤ 30 ms median, ≤ 60 ms p95 to handle
+// a pointer move on a 97k-face model in software WebGL): drags over the model in headless Chromium,
+// and for every pointer move the time it waited before being handled (its event's timestamp to
+// the handler: frames drawn meanwhile count here) and the handler's own time; the time from one
+// drawn frame to the next while dragging. Starts its own `chameleon serve`. Prints JSON, asserts
+// nothing.
+//   node bench/bench_pointer.mjs [--drags N] [--shading flat|soft|lit] [MESH ...]
+//        (default: the sample, armadillo-50k, stanford-bunny (69k), igea-tris (269k))
+import { spawn } from 'node:child_process';
+import fs from 'node:fs';
+import net from 'node:net';
+import os from 'node:os';
+import path from 'node:path';
+import { fileURLToPath } from 'node:url';
+
+const root = path.resolve(path.dirname(fileURLToPath(import.meta.url)), '..');
+const args = process.argv.slice(2);
+const opt = (name, dflt) => { const i = args.indexOf(name); if (i < 0) return dflt; const v = args[i + 1]; args.splice(i, 2); return v; };
+const drags = Number(opt('--drags', 6));
+const shading = opt('--shading', 'flat');
+const files = args.length ? args : [null, 'armadillo-50k.obj', 'stanford-bunny.obj', 'igea-tris.ply'];
+const bin = process.env.CHAMELEON_BIN || path.join(root, 'build/chameleon');
+const meshes = process.env.CHAMELEON_MESH_DIR || path.resolve(root, '../shared/meshes');
+
+const port = await new Promise((r) => { const s = net.createServer(); s.listen(0, '127.0.0.1', () => { const p = s.address().port; s.close(() => r(p)); }); });
+const data = fs.mkdtempSync(path.join(os.tmpdir(), 'chameleon-bench-pointer-'));
+const server = spawn(bin, ['serve', '--host', '127.0.0.1', '--port', String(port), '--data', path.join(data, 'docs'),
+  '--web', path.join(root, 'web_client'), '--sample', path.join(meshes, 'bunny-npm-lowres.obj')], { stdio: ['ignore', 'ignore', 'inherit'] });
+const stop = () => { server.kill('SIGTERM'); fs.rmSync(data, { recursive: true, force: true }); };
+process.env.CHAMELEON_URL = `http://127.0.0.1:${port}`;
+for (let i = 0; ; i++) {
+  try { if ((await fetch(`${process.env.CHAMELEON_URL}/api/documents/sample`)).ok) break; } catch (e) { /* not up yet */ }
+  if (i > 600 || server.exitCode !== null) { stop(); throw new Error('the server did not come up'); }
+  await new Promise((r) => setTimeout(r, 100));
+}
+const { launch, createDoc, openDoc, canvasBox, settle } = await import('../tests/e2e/lib.mjs');
+const summary = (a) => {
+  const s = [...a].sort((x, y) => x - y), at = (p) => s[Math.min(s.length - 1, Math.max(0, Math.ceil(p * s.length) - 1))];
+  return s.length ? { n: s.length, median: +at(0.5).toFixed(1), p95: +at(0.95).toFixed(1), max: +s[s.length - 1].toFixed(1) } : null;
+};
+
+const browser = await launch();
+const results = [];
+try {
+  for (const file of files) {
+    const id = file ? (await createDoc(file)).id : 'sample';
+    const page = await openDoc(browser, id, { query: `shading=${shading}${shading === 'flat' ? '&flat=1' : ''}` });
+    const box = await canvasBox(page);
+    const faces = await page.evaluate(() => window.chameleon.faces);
+    await page.evaluate(() => {
+      const a = window.chameleon;
+      a.perf = { on: false, handle: [], wait: [], frames: [] };
+      let last = 0;
+      const tick = (t) => { if (a.perf.on && a.input.drag) { if (last) a.perf.frames.push(t - last); last = t; } else last = 0; requestAnimationFrame(tick); };
+      requestAnimationFrame(tick);
+    });
+    let seed = 7;
+    const rnd = () => { seed = (seed * 1103515245 + 12345) & 0x7fffffff; return seed / 0x7fffffff; };
+    let done = 0;
+    for (let i = 0; i < 4 * drags && done < drags; i++) {
+      const x = box.width * (0.35 + 0.2 * rnd()), y = box.height * (0.35 + 0.3 * rnd());
+      if (!(await page.evaluate(([a, b]) => window.chameleon.hit(a, b) && window.chameleon.hit(a + 120, b + 20), [x, y]))) continue;
+      await page.mouse.move(box.x + x, box.y + y);
+      await page.evaluate(() => { window.chameleon.perf.on = true; });
+      await page.mouse.down();
+      // A quick flick: 60 moves over 120 px, as fast as the page takes them.
+      for (let k = 1; k <= 60; k++) await page.mouse.move(box.x + x + 2 * k, box.y + y + k / 3);
+      await page.mouse.up();
+      await page.evaluate(() => { window.chameleon.perf.on = false; });
+      await settle(page);
+      done++;
+    }
+    const perf = await page.evaluate(() => window.chameleon.perf);
+    results.push({ mesh: file || 'sample (bunny-npm-lowres)', faces, drags: done, shading,
+                   move_wait_ms: summary(perf.wait), move_handle_ms: summary(perf.handle), frame_ms: summary(perf.frames) });
+    await page.context().close();
+  }
+} finally {
+  await browser.close();
+  stop();
+}
+console.log(JSON.stringify({ bench: 'pointer', what: 'pointer moves while dragging, headless Chromium, software WebGL', cpus: os.cpus().length, results }, null, 2));
