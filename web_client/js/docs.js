@@ -13,6 +13,12 @@ export function remember(id, name) {
   save(l);
 }
 export function forget(id) { save(list().filter((d) => d.id !== id)); }
+// A name for a new document that none of this browser's documents has: "Duck", then "Duck (2)" …
+export function freshName(name) {
+  const taken = new Set(list().map((d) => d.name));
+  if (!taken.has(name)) return name;
+  for (let i = 2; ; i++) if (!taken.has(`${name} (${i})`)) return `${name} (${i})`;
+}
 
 function ago(t) {
   const s = (Date.now() - t) / 1000;
@@ -81,7 +87,9 @@ function uploadError(xhr, file) {
 export function upload(file, onProgress, { seams = false } = {}) {
   return new Promise((resolve, reject) => {
     const xhr = new XMLHttpRequest();
-    xhr.open('POST', '/api/documents?name=' + encodeURIComponent(file.name) + (seams ? '&seams=1' : ''));
+    // The title: the file's name without its extension, numbered when this browser has it already.
+    const title = freshName(file.name.replace(/\.[^.]*$/, '') || file.name);
+    xhr.open('POST', '/api/documents?name=' + encodeURIComponent(file.name) + '&title=' + encodeURIComponent(title) + (seams ? '&seams=1' : ''));
     xhr.setRequestHeader('Content-Type', 'application/octet-stream');
     xhr.upload.onprogress = (e) => onProgress?.(e.loaded, e.lengthComputable ? e.total : file.size);
     xhr.upload.onload = () => onProgress?.(file.size, file.size);
