@@ -4,7 +4,7 @@
 // the handler: frames drawn meanwhile count here) and the handler's own time; the time from one
 // drawn frame to the next while dragging. Starts its own `chameleon serve`. Prints JSON, asserts
 // nothing.
-//   node bench/bench_pointer.mjs [--drags N] [--shading flat|soft|lit] [MESH ...]
+//   node bench/bench_pointer.mjs [--drags N] [--shading flat|soft|lit] [sample | MESH ...]
 //        (default: the sample, armadillo-50k, stanford-bunny (69k), igea-tris (269k))
 import { spawn } from 'node:child_process';
 import fs from 'node:fs';
@@ -18,7 +18,7 @@ const args = process.argv.slice(2);
 const opt = (name, dflt) => { const i = args.indexOf(name); if (i < 0) return dflt; const v = args[i + 1]; args.splice(i, 2); return v; };
 const drags = Number(opt('--drags', 6));
 const shading = opt('--shading', 'flat');
-const files = args.length ? args : [null, 'armadillo-50k.obj', 'stanford-bunny.obj', 'igea-tris.ply'];
+const files = (args.length ? args : ['sample', 'armadillo-50k.obj', 'stanford-bunny.obj', 'igea-tris.ply']).map((f) => (f === 'sample' ? null : f));
 const bin = process.env.CHAMELEON_BIN || path.join(root, 'build/chameleon');
 const meshes = process.env.CHAMELEON_MESH_DIR || path.resolve(root, '../shared/meshes');
 
@@ -44,7 +44,7 @@ const results = [];
 try {
   for (const file of files) {
     const id = file ? (await createDoc(file)).id : 'sample';
-    const page = await openDoc(browser, id, { query: `shading=${shading}${shading === 'flat' ? '&flat=1' : ''}` });
+    const page = await openDoc(browser, id, { query: `shading=${shading}${shading === 'flat' ? '&flat=1' : ''}${process.env.POINTER_QUERY ? '&' + process.env.POINTER_QUERY : ''}` });
     const box = await canvasBox(page);
     const faces = await page.evaluate(() => window.chameleon.faces);
     await page.evaluate(() => {

@@ -104,6 +104,58 @@ export const tests = [
     },
   },
   {
+    // A big model on a slow GPU draws the feedback over a picture of the model (fastframe.js)
+    // instead of the whole model each frame. Forced on the sample, in both colour views: the held
+    // feedback drawn that way against the same frame drawn whole.
+    name: 'held feedback drawn over the picture of the model is the frame drawn whole (fast frames)',
+    async run(browser) {
+      for (const query of ['flat=1&fastframes=1', 'shading=soft&fastframes=1']) {
+        const doc = await createDoc('bunny-npm-lowres.obj');
+        const page = await openDoc(browser, doc.id, { query });
+        const box = await canvasBox(page);
+        const before = await shot(page, null);
+        await page.evaluate(() => { window.chameleon.holdStrokes = true; });
+        await drag(page, PAW_TO_BODY.map(([fx, fy]) => [Math.round(fx * box.width), Math.round(fy * box.height)]), { steps: 24, hold: true });
+        const frame = () => page.evaluate(() => new Promise((r) => { window.chameleon.renderNow(); requestAnimationFrame(() => requestAnimationFrame(r)); }));
+        await frame();
+        const used = await page.evaluate(() => window.chameleon.fastFrames.used);
+        const fast = await shot(page, 'fb-fast-' + query.split('&')[0].replace('=', '-') + '-picture');
+        await page.evaluate(() => { window.chameleon.fastFrames.off = true; });
+        await frame();
+        const whole = await shot(page, 'fb-fast-' + query.split('&')[0].replace('=', '-') + '-whole');
+        const F = changedMask(fast, before), D = changedMask(fast, whole);
+        // The picture knows one face a pixel where the whole frame blends its samples (MSAA): at
+        // the edge of the faces the walk keeps, a pixel may show one side's colour instead of a
+        // blend (where two such edges meet, the colour two pixels away). Anything else (a colour
+        // the whole frame has nowhere within 2 px) is a defect.
+        const W = fast.width, H = fast.height;
+        const near24 = (i, j) => Math.max(...[0, 1, 2].map((k) => Math.abs(fast.data[4 * i + k] - whole.data[4 * j + k]))) <= 24;
+        let stroke = 0, off = 0, shifted = 0;
+        for (let i = 0; i < F.length; i++) {
+          stroke += F[i];
+          if (!D[i]) continue;
+          off++;
+          const x = i % W, y = (i - x) / W;
+          let ok = false;
+          for (let dy = -2; dy <= 2 && !ok; dy++) for (let dx = -2; dx <= 2 && !ok; dx++) {
+            const xx = x + dx, yy = y + dy;
+            ok = xx >= 0 && yy >= 0 && xx < W && yy < H && near24(i, yy * W + xx);
+          }
+          shifted += ok;
+        }
+        console.log(`  fast frames (${query}): ${used} frames from the picture; the held stroke changed ${stroke} px; ${off} px differ by more than 24 levels from the frame drawn whole, ${shifted} of them within 2 px of that colour in it (a face's edge)`);
+        check(used > 0, `${query}: no frame came from the picture`);
+        check(stroke > 200, `${query}: the held stroke shows on only ${stroke} pixels`);
+        check(off === shifted, `${query}: ${off - shifted} pixels differ from the frame drawn whole by more than a shift of 2 px`);
+        check(off <= 0.05 * stroke, `${query}: ${off} of the stroke's ${stroke} pixels differ from the frame drawn whole`);
+        await page.evaluate(() => { window.chameleon.holdStrokes = false; });
+        await page.mouse.up();
+        check(page.errors.length === 0, 'page errors: ' + page.errors.join(' | '));
+        await page.context().close();
+      }
+    },
+  },
+  {
     // The lit view (the material under the studio light): the feedback is drawn into the base
     // colour before the light, as the paint will be.
     name: 'feedback equals result in the lit view of DamagedHelmet',

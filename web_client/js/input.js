@@ -2,7 +2,7 @@
 // the camera with right / middle / Space / Alt, two fingers pinch and turn, the wheel zooms, and
 // the keyboard has shortcuts for tools, views, size, undo and redo.
 import { $, app } from './state.js';
-import { canvas, model, rig, render, hitTest } from './view.js';
+import { canvas, model, rig, render, renderFeedback, hitTest } from './view.js';
 import { toast, closeMenus, showPanel } from './ui.js';
 import { canPaint, hoverPresence, undo, redo } from './session_view.js';
 import { cycleShading, doFill, doPick, edges, moveBrushCursor, setSize, setTool, size } from './tools.js';
@@ -112,7 +112,7 @@ function onMove(e) {
     extendStroke(added);
     if (stroke.opacity >= 1 && performance.now() - stroke.started > CHUNK_MS) flushStroke('chunk');
     hoverPresence(p);
-    render();
+    renderFeedback();
   } else if (drag.kind === 'edges') {
     edges.move(p);
   } else if (drag.kind === 'rotate') {

@@ -5,7 +5,7 @@
 import * as THREE from 'three';
 import { $, app } from './state.js';
 import { PieceWalk, centreSamples } from './walk.js';
-import { atlas, camera, model, overlay, rig, render, hitTest, hitMirrored, topology } from './view.js';
+import { atlas, camera, model, overlay, rig, render, renderFeedback, whenShown, hitTest, hitMirrored, topology } from './view.js';
 import { reportError } from './ui.js';
 import { sendOp } from './session_view.js';
 import { color, size, opacity, hardness } from './tools.js';
@@ -110,9 +110,9 @@ export function flushStroke(why) {
                                      pen: s.pen, erase: s.erase, eraser: s.eraser, mirror: s.mirror, gesture: s.gesture,
                                      faces: w ? w.kept : [], facesM: wm ? wm.kept : [], ramp: s.ramp });
   const quiet = s.sentAny ? ['off_model'] : [];   // a later piece of a stroke may leave the model
-  sendOp(op).catch((e) => reportError(e, quiet)).finally(() => {
+  sendOp(op).catch((e) => reportError(e, quiet)).finally(() => whenShown(() => {
     model.markFeedback(shown.faces, -1); model.markFeedback(shown.facesM, -1, true); overlay.removePending(shown); render();
-  });
+  }));
   const last = s.points[s.points.length - 1];
   // What the next piece's walks continue from (the server keeps the last piece that painted).
   const prev = w && w.kept.length ? { view: s.view, faces: w.kept, front: w.front } : s.prevPiece;
@@ -126,7 +126,7 @@ export function flushStroke(why) {
   overlay.setCurrent(next.points.length ? next : null);
   // At the last piece the picture is the same (the stroke moved from "current" to "in flight"):
   // no frame now, so that the one showing the server's result is not queued behind it.
-  if (why !== 'up') render();
+  if (why !== 'up') renderFeedback();
 }
 
 // ---- the feedback walk: the faces the server will paint (walk.js) -----------------------------

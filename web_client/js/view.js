@@ -9,6 +9,7 @@ import { CameraRig } from './camera.js';
 import { Overlay } from './overlay.js';
 import { Topology } from './walk.js';
 import { Presence } from './presence.js';
+import { FastFrames } from './fastframe.js';
 
 const stage = $('stage');
 export const canvas = $('view');
@@ -39,7 +40,18 @@ export const model = new Model(atlas, overlay.texture, { flat });
 export const presence = new Presence(scene, $('labels'), $('people'), $('people-count'));
 presence.setMe(app.me.name, app.me.color);
 
-export function render() { app.frame.needRender = true; }
+// A frame: render() when anything may have changed; renderFeedback() when only the stroke being
+// drawn did (a big model on a slow GPU then draws it over the picture it has: fastframe.js).
+export function render() { app.frame.needRender = true; app.frame.sceneDirty = true; }
+export function renderFeedback() { app.frame.needRender = true; }
+// `fn` (a stroke piece's result taking the place of its feedback) now, or, while a drag on a big
+// model is drawn from a picture (fastframe.js), once the picture is drawn again.
+export function whenShown(fn) {
+  const drag = app.input.drag;
+  if (fast.valid && drag && drag.kind === 'paint') { fast.after.push(fn); app.frame.needRender = true; } else fn();
+}
+const fast = new FastFrames(renderer, model, overlay);
+app.fastFrames = fast;
 
 function resize() {
   const w = Math.max(1, Math.floor(stage.clientWidth)), h = Math.max(1, Math.floor(stage.clientHeight));
@@ -75,7 +87,26 @@ function frame(now) {
   model.material.uniforms.overlayOn.value = !overlay.active ? 0 : overlay.anyLaser() ? 2 : 1;
   model.material.uniforms.laserMirror.value = overlay.active && overlay.shown().some((s) => s.laser && s.mirror) ? 1 : 0;
   presence.update(camera, rig, model.radius || 1);
-  renderer.render(scene, camera);
+  if (fast.usable(params.get('fastframes') === '1', f.frameGap)) {
+    // While the pen moves, what else changed (the results of this stroke's earlier pieces,
+    // others' strokes) waits for the drag to end, its feedback shown meanwhile: a picture of the
+    // whole model costs a few hundred ms here. Faces changing (refinement) cannot wait.
+    const painting = drag && drag.kind === 'paint';
+    if (!fast.current() || (f.sceneDirty && !painting)) {
+      for (const fn of fast.after.splice(0)) fn();
+      if (overlay.dirty) overlay.upload();
+      model.material.uniforms.overlayOn.value = !overlay.active ? 0 : overlay.anyLaser() ? 2 : 1;
+      fast.redraw(scene, camera);
+      f.sceneDirty = false;
+    }
+    fast.show();
+  } else {
+    fast.valid = false;
+    for (const fn of fast.after.splice(0)) fn();
+    if (overlay.dirty) overlay.upload();
+    renderer.render(scene, camera);
+    f.sceneDirty = false;
+  }
   if (f.deltaUnshown) { f.deltaUnshown = false; app.shownSeq = app.seq; app.shownAt = performance.now(); }
 }
 requestAnimationFrame(frame);
