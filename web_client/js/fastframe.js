@@ -4,7 +4,9 @@
 // only the stroke's feedback changes, a frame is one full-screen pass that puts the feedback over
 // that picture on the pixels of the faces the stroke's walk keeps, as the model's own shader does
 // (model.js chameleonColour). Anything else that asks for a frame (the camera, a delta, another
-// painter's cursor) draws the model again. Not used for the lit view, symmetry or a fast GPU.
+// painter's cursor) draws the model again. Not used for symmetry or on a fast GPU. In the lit
+// view the feedback is put under the soft view's headlight, not the material's light (the
+// result shows it lit when it lands).
 import * as THREE from 'three';
 
 const idVertex = /* glsl */`
@@ -106,13 +108,13 @@ export class FastFrames {
   }
 
   // Whether a frame may come from the picture: a big model on a slow GPU (frames of the whole
-  // model seen taking over 30 ms; from then on for the page), or ?fastframes=1; the colour views,
-  // feedback shown, no symmetry.
+  // model seen taking over 30 ms; from then on for the page), or ?fastframes=1; feedback shown,
+  // no symmetry.
   usable(force, frameGap) {
     const m = this.model;
     if (!this.slow && m.faces >= 20000 && frameGap > 30) this.slow = true;
     if (this.off) return false;   // tests: the whole model every frame, to compare
-    if (!m.mesh || m.shading === 'lit' || !this.overlay.active && !this.overlay.shown().length) return false;
+    if (!m.mesh || !this.overlay.active && !this.overlay.shown().length) return false;
     if (this.overlay.shown().some((s) => s.mirror)) return false;
     return force || this.slow;
   }
