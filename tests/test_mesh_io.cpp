@@ -745,3 +745,28 @@ TEST(MeshIo, DracoStreamClaimingHugeCountsIsRefused) {
   EXPECT_EQ(load_ok(path_of("draco/bunny.drc")).face_count(), 69451u);
   EXPECT_EQ(load_ok(path_of("gltf/Box-draco.glb")).face_count(), 12u);
 }
+
+// The up axis a document starts with (its preset views): how the model rests, Y unless the
+// model clearly rests on its lowest Z (a Z-up file); the same model turned Z-up is guessed Z.
+TEST(UpAxis, GuessedFromHowTheModelRests) {
+  for (const char* name : {"bunny-npm-lowres.obj", "stanford-bunny.obj", "armadillo-50k.obj", "spot/spot_triangulated.obj",
+                           "teapot.obj", "suzanne.obj"}) {
+    LoadResult r = load_mesh_file(chameleon::test::mesh_path(name));
+    ASSERT_TRUE(std::holds_alternative<Mesh>(r)) << name;
+    Mesh m = std::get<Mesh>(std::move(r));
+    const char y = guess_up_axis(m);
+    for (glm::vec3& p : m.positions) p = {p.x, -p.z, p.y};  // turned a quarter about X: Y up becomes Z up
+    const char z = guess_up_axis(m);
+    std::printf("%s: as is %c, turned Z-up %c\n", name, y, z);
+    EXPECT_EQ(y, 'y') << name;
+    // Suzanne is a head with no base to rest on: no sign either way, so it stays Y (the default).
+    if (std::string(name) != "suzanne.obj") {
+      EXPECT_EQ(z, 'z') << name;
+    }
+  }
+  LoadResult duck = load_mesh_file(chameleon::test::mesh_path("gltf/Duck.glb"));
+  ASSERT_TRUE(std::holds_alternative<Mesh>(duck));
+  Mesh d = std::get<Mesh>(std::move(duck));
+  for (glm::vec3& p : d.positions) p = {p.x, -p.z, p.y};
+  EXPECT_EQ(guess_up_axis(d), 'y') << "a glTF is Y-up by its specification";
+}

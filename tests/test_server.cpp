@@ -748,6 +748,23 @@ TEST(ServerProcess, TheSampleKeepsItsPaintAcrossARestart) {
   fs::remove_all(data);
 }
 
+// A model that rests on its lowest Z opens with Z up (the preset views follow it), the same
+// model as it came Y up with Y; stored with the document.
+TEST(ServerSession, TheUpAxisIsGuessedAtUpload) {
+  const Mesh m = load(kBunny);
+  std::string obj;
+  for (const glm::vec3& p : m.positions) obj += "v " + std::to_string(p.x) + " " + std::to_string(-p.z) + " " + std::to_string(p.y) + "\n";
+  for (const glm::uvec3& f : m.faces) obj += "f " + std::to_string(f.x + 1) + " " + std::to_string(f.y + 1) + " " + std::to_string(f.z + 1) + "\n";
+  HttpResult up = http("POST", "/api/documents?name=zup.obj", obj);
+  ASSERT_EQ(up.status, 201) << up.body;
+  auto z = Painter::join(json::parse(up.body)["id"]);
+  z->snapshot();
+  EXPECT_EQ(z->welcome["settings"].value("up", ""), "z") << z->welcome.dump();
+  auto y = Painter::join(upload(kBunny, "bunny.obj"));
+  y->snapshot();
+  EXPECT_EQ(y->welcome["settings"].value("up", ""), "y");
+}
+
 TEST(ServerSession, RequestsOverTheRateLimitAreRefusedAndTheConnectionGoesOn) {
   const std::string id = upload(kBunny, "bunny.obj");
   auto a = Painter::join(id);

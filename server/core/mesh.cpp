@@ -3,10 +3,32 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
+#include <limits>
 #include <string>
 #include <unordered_map>
 
 namespace chameleon {
+
+char guess_up_axis(const Mesh& mesh) {
+  if (mesh.gltf || mesh.positions.empty()) return 'y';
+  glm::vec3 lo(std::numeric_limits<float>::max()), hi(-std::numeric_limits<float>::max());
+  for (const glm::vec3& p : mesh.positions) lo = glm::min(lo, p), hi = glm::max(hi, p);
+  double base[3] = {0, 0, 0}, total = 0;
+  for (const glm::uvec3& f : mesh.faces) {
+    if (f.x >= mesh.positions.size() || f.y >= mesh.positions.size() || f.z >= mesh.positions.size()) continue;
+    const glm::vec3 a = mesh.positions[f.x], b = mesh.positions[f.y], c = mesh.positions[f.z];
+    const glm::vec3 n = glm::cross(b - a, c - a);
+    const double area2 = glm::length(n);
+    if (!(area2 > 0)) continue;
+    total += area2;
+    const glm::vec3 centre = (a + b + c) / 3.0f;
+    for (int k : {1, 2}) {
+      const float h = hi[k] - lo[k];
+      if (h > 0 && centre[k] <= lo[k] + 0.02f * h && -n[k] >= 0.7071 * area2) base[k] += area2;
+    }
+  }
+  return base[2] > 2.0 * base[1] && base[2] > 0.002 * total ? 'z' : 'y';
+}
 
 std::string validate_mesh(const Mesh& mesh) {
   if (mesh.faces.empty()) return "the mesh has no faces";

@@ -81,6 +81,12 @@ struct GltfSource {
 // painted. Returns an empty string when the mesh is usable, else the reason.
 std::string validate_mesh(const Mesh& mesh);
 
+// Which axis a model stands up along, guessed from how it rests: 'z' when the faces that face
+// down (normal within 45° of -Z) in the lowest 2 % of its Z extent have at least twice the area of
+// those facing down at the bottom of its Y extent (and some area at all), else 'y'. A glTF is
+// Y-up by its specification: its files are never guessed Z-up.
+char guess_up_axis(const Mesh& mesh);
+
 // Faces over the same three vertices (in any order) as an earlier face, in groups: for each group,
 // its faces in ascending order (the first is the original). `corners` gives a face's (welded)
 // vertices; degenerate faces are never grouped. Sorting, not hashing: 16 bytes a face.

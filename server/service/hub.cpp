@@ -625,6 +625,9 @@ void Hub::create_document(std::string bytes, std::string filename, std::string n
       texture.swap(up.mesh.texture);
       extra.swap(up.mesh.extra_textures);
     }
+    // The up axis the preset views keep: guessed from how the model rests (glTF: Y, by its
+    // specification); anyone may change it (settings, §9.4).
+    d->load_settings(protocol::encode(protocol::DocumentSettings{std::string(1, guess_up_axis(up.mesh))}));
     const bool persist = impl->persistence && (id.empty() || (is_sample && impl->sample_stored()));
     // The upload's answer names what the file holds that painting does not show (Mesh::import_notes).
     done = [notes = up.mesh.import_notes, done = std::move(done)](std::variant<DocInfo, ServiceError> r) {
@@ -653,6 +656,7 @@ void Hub::create_document(std::string bytes, std::string filename, std::string n
       rec.mesh_format = extension_of(filename).substr(std::min<size_t>(1, extension_of(filename).size()));
       rec.mesh_bytes = std::move(bytes);
       rec.options = dopt;
+      rec.settings = protocol::encode(d->settings());
       rec.created_unix_ms = std::chrono::duration_cast<std::chrono::milliseconds>(
                                 std::chrono::system_clock::now().time_since_epoch()).count();
       // The upload is answered (201, the id) only once the document and its mesh bytes are
