@@ -65,4 +65,64 @@ export const tests = [
       check(page.errors.length === 0, 'page errors: ' + page.errors.join(' | '));
     },
   },
+  {
+    // Two arcs that do not meet (as halves marked from two views leave at a silhouette): the page
+    // says the region is open and where (the loose ends); "Close the loop" joins them along the
+    // surface, and a fill inside then stays inside.
+    name: 'loose ends of marked edges are shown, and Close the loop closes the region for a fill',
+    async run(browser) {
+      const doc = await createDoc('bunny-npm-lowres.obj');
+      const page = await openDoc(browser, doc.id);
+      const box = await canvasBox(page);
+      const R = 45;
+      let c = null;
+      for (const [fx, fy] of [[0.6, 0.55], [0.55, 0.6], [0.62, 0.62], [0.5, 0.58]]) {
+        const p = [Math.round(box.width * fx), Math.round(box.height * fy)];
+        const ring = Array.from({ length: 24 }, (_, i) => [p[0] + (R + 25) * Math.cos(i * Math.PI / 12), p[1] + (R + 25) * Math.sin(i * Math.PI / 12)]);
+        if (await page.evaluate((pts) => pts.every(([x, y]) => window.chameleon.hit(x, y)), [p, ...ring])) { c = p; break; }
+      }
+      check(c, 'no room on the model for the loop');
+      // Two arcs of about 150 degrees each, with gaps of about 30 degrees between them.
+      const arc = (from, to) => Array.from({ length: 16 }, (_, i) => { const a = from + (to - from) * i / 15; return [c[0] + R * Math.cos(a), c[1] + R * Math.sin(a)]; });
+      await page.keyboard.press('e');
+      for (const [from, to] of [[0.15, 2.95], [3.3, 6.1]]) {
+        const s = await page.evaluate(() => window.chameleon.seq);
+        await drag(page, arc(from, to), { steps: 3 });
+        await page.waitForFunction((x) => window.chameleon.seq > x, s, { timeout: 20000 });
+      }
+      await settle(page);
+      const open = await page.locator('#edges-status').textContent();
+      console.log(`  after two arcs: "${open}"`);
+      check(/4 loose ends/.test(open), `the page says "${open}", not that the two arcs leave 4 loose ends`);
+      check(await page.locator('#btn-close-loop').isEnabled(), 'Close the loop is not offered');
+      await shot(page, 'edges-2-loose');
+      const s = await page.evaluate(() => window.chameleon.seq);
+      await page.locator('#btn-close-loop').click();
+      await page.waitForFunction((x) => window.chameleon.seq > x, s, { timeout: 20000 });
+      await settle(page);
+      const closed = await page.locator('#edges-status').textContent();
+      await shot(page, 'edges-3-closed');
+      check(/every region closed/.test(closed), `after Close the loop the page says "${closed}"`);
+      // A fill inside stays inside.
+      await page.locator('.tool[data-tool="fill"]').click();
+      await page.locator('#color').evaluate((el, v) => { el.value = v; el.dispatchEvent(new Event('input', { bubbles: true })); }, RED);
+      const s2 = await page.evaluate(() => window.chameleon.seq);
+      await page.mouse.click(box.x + c[0], box.y + c[1]);
+      await page.waitForFunction((x) => window.chameleon.seq > x, s2, { timeout: 20000 });
+      await settle(page);
+      const img = await shot(page, 'edges-4-fill');
+      let inside = 0, outside = 0, nIn = 0, nOut = 0;
+      for (let i = 0; i < 36; i++) {
+        const a = i * Math.PI / 18;
+        for (const [r, isIn] of [[R - 14, true], [R + 16, false]]) {
+          const col = pixel(img, c[0] + r * Math.cos(a), c[1] + r * Math.sin(a));
+          if (isIn) { nIn++; inside += near(col, hex(RED), 16); } else { nOut++; outside += near(col, hex(RED), 60); }
+        }
+      }
+      console.log(`  fill inside the closed loop: ${inside}/${nIn} inside samples red, ${outside}/${nOut} outside`);
+      check(inside === nIn, `the fill left ${nIn - inside} of ${nIn} samples inside the loop unpainted`);
+      check(outside === 0, `the fill leaked out of the closed loop at ${outside} of ${nOut} samples`);
+      check(page.errors.length === 0, 'page errors: ' + page.errors.join(' | '));
+    },
+  },
 ];

@@ -34,6 +34,13 @@ export class EdgeTool {
     this.previewOutline = wideLines(0x14161a, 5, 3);
     this.preview = wideLines(0x34c38f, 2.5, 4);
     ctx.scene.add(this.outline, this.lines, this.previewOutline, this.preview);
+    // Loose ends of the marked edges (a chain that does not close: paint can go round it), as
+    // red dots; "Close the loop" joins them along the surface.
+    this.ends = [];
+    this.endDots = new THREE.Points(new THREE.BufferGeometry(), new THREE.PointsMaterial({ color: 0xef3d3d, size: 9, sizeAttenuation: false, depthTest: false }));
+    this.endDots.frustumCulled = false;
+    this.endDots.renderOrder = 5;
+    ctx.scene.add(this.endDots);
   }
 
   // Screen position of vertex v.
@@ -152,6 +159,45 @@ export class EdgeTool {
     }
     this.setLines(this.lines, this.outline, pairs);
     this.marked = pairs.length;
+    // Loose ends: welded vertices with an odd number of marked edges.
+    const degree = new Map();
+    for (const [a, b] of pairs) for (const v of [weld[a], weld[b]]) degree.set(v, (degree.get(v) || 0) + 1);
+    const rep = this.ctx.topology().rep;
+    this.ends = [...degree].filter(([, d]) => d % 2 === 1).map(([w]) => rep[w]);
+    const pos = new Float32Array(3 * this.ends.length);
+    this.ends.forEach((v, i) => pos.set(model.points.subarray(3 * v, 3 * v + 3), 3 * i));
+    this.endDots.geometry.dispose();
+    this.endDots.geometry = new THREE.BufferGeometry();
+    this.endDots.geometry.setAttribute('position', new THREE.BufferAttribute(pos, 3));
+    this.endDots.visible = this.ends.length > 0;
+    this.ctx.onLoose?.(this.ends.length, pairs.length);
     this.ctx.render();
+  }
+
+  // Joins the loose ends of the marked edges pairwise along the surface (the shortest path along
+  // mesh edges from each end to the nearest other one), as one boundary operation: a loop marked
+  // from two views whose halves do not meet at the silhouette becomes closed.
+  async closeLoops() {
+    const topo = this.ctx.topology();
+    const left = [...this.ends], pairs = [];
+    const length = (path) => {
+      let l = 0;
+      const p = this.ctx.model.points;
+      for (let i = 1; i < path.length; i++) l += Math.hypot(p[3 * path[i]] - p[3 * path[i - 1]], p[3 * path[i] + 1] - p[3 * path[i - 1] + 1], p[3 * path[i] + 2] - p[3 * path[i - 1] + 2]);
+      return l;
+    };
+    while (left.length >= 2) {
+      const a = left.shift();
+      let best = null, bi = -1;
+      left.forEach((b, i) => { const path = topo.path(a, b); if (path && (!best || length(path) < length(best))) { best = path; bi = i; } });
+      if (!best) continue;
+      left.splice(bi, 1);
+      for (let i = 1; i < best.length; i++) pairs.push([best[i - 1], best[i]]);
+    }
+    if (!pairs.length) { this.ctx.toast('No loose ends to join.', 'ok'); return; }
+    try {
+      await this.ctx.sendOp({ op: 'boundary', edges: pairs, on: true });
+      this.ctx.toast(`Joined the loose ends with ${pairs.length} edge${pairs.length === 1 ? '' : 's'}: the region is closed.`, 'ok');
+    } catch (e) { this.ctx.reportError(e); }
   }
 }

@@ -178,5 +178,12 @@ model.setShading($('shading').value || 'lit');
 $('shading').addEventListener('change', () => showShading($('shading').value));
 
 // ---- boundary edges: the Edges tool (edges.js) -------------------------------------------------
-export const edges = new EdgeTool({ model, scene, camera, rig, hitTest, topology, sendOp, toast, reportError, render });
+export const edges = new EdgeTool({ model, scene, camera, rig, hitTest, topology, sendOp, toast, reportError, render,
+  // Whether the marked edges close their regions: said beside the tools, with the way to close them.
+  onLoose: (ends, marked) => {
+    $('edges-row').hidden = marked === 0;
+    $('edges-status').textContent = ends ? `Open: ${ends} loose end${ends === 1 ? '' : 's'} (red) — paint can get round` : 'Marked edges: every region closed';
+    $('btn-close-loop').disabled = ends < 2;
+  } });
+$('btn-close-loop').onclick = () => edges.closeLoops();
 toolHooks.edgesChanged = () => edges.redraw();
