@@ -7,30 +7,13 @@
 //   node bench/bench_latency.mjs [--strokes N]
 // Environment: CHAMELEON_BIN (default build/chameleon), CHAMELEON_MESH_DIR (../shared/meshes),
 // CHROMIUM (/usr/bin/chromium); LAT_DEBUG=1 prints each stroke's delta / decoded / shown times.
-import { spawn } from 'node:child_process';
-import fs from 'node:fs';
-import net from 'node:net';
 import os from 'node:os';
-import path from 'node:path';
-import { fileURLToPath } from 'node:url';
+import { startServer } from './serve.mjs';
 
-const root = path.resolve(path.dirname(fileURLToPath(import.meta.url)), '..');
 const arg = (name, dflt) => { const i = process.argv.indexOf(name); return i > 0 ? process.argv[i + 1] : dflt; };
 const strokes = Number(arg('--strokes', 15));
-const bin = process.env.CHAMELEON_BIN || path.join(root, 'build/chameleon');
-const meshes = process.env.CHAMELEON_MESH_DIR || path.resolve(root, '../shared/meshes');
 
-const port = await new Promise((r) => { const s = net.createServer(); s.listen(0, '127.0.0.1', () => { const p = s.address().port; s.close(() => r(p)); }); });
-const data = fs.mkdtempSync(path.join(os.tmpdir(), 'chameleon-bench-latency-'));
-const server = spawn(bin, ['serve', '--host', '127.0.0.1', '--port', String(port), '--data', path.join(data, 'docs'),
-  '--web', path.join(root, 'web_client'), '--sample', path.join(meshes, 'bunny-npm-lowres.obj')], { stdio: ['ignore', 'ignore', 'inherit'] });
-const stop = () => { server.kill('SIGTERM'); fs.rmSync(data, { recursive: true, force: true }); };
-process.env.CHAMELEON_URL = `http://127.0.0.1:${port}`;
-for (let i = 0; ; i++) {
-  try { if ((await fetch(`${process.env.CHAMELEON_URL}/api/documents/sample`)).ok) break; } catch (e) { /* not up yet */ }
-  if (i > 600 || server.exitCode !== null) { stop(); throw new Error('the server did not come up'); }
-  await new Promise((r) => setTimeout(r, 100));
-}
+const { stop } = await startServer('latency');
 const { launch, createDoc, openDoc, canvasBox, settle } = await import('../tests/e2e/lib.mjs');
 
 const median = (a) => { const s = [...a].sort((x, y) => x - y); return s[Math.floor((s.length - 1) / 2)]; };

@@ -6,33 +6,16 @@
 // nothing.
 //   node bench/bench_pointer.mjs [--drags N] [--shading flat|soft|lit] [sample | MESH ...]
 //        (default: the sample, armadillo-50k, stanford-bunny (69k), igea-tris (269k))
-import { spawn } from 'node:child_process';
-import fs from 'node:fs';
-import net from 'node:net';
 import os from 'node:os';
-import path from 'node:path';
-import { fileURLToPath } from 'node:url';
+import { startServer } from './serve.mjs';
 
-const root = path.resolve(path.dirname(fileURLToPath(import.meta.url)), '..');
 const args = process.argv.slice(2);
 const opt = (name, dflt) => { const i = args.indexOf(name); if (i < 0) return dflt; const v = args[i + 1]; args.splice(i, 2); return v; };
 const drags = Number(opt('--drags', 6));
 const shading = opt('--shading', 'flat');
 const files = (args.length ? args : ['sample', 'armadillo-50k.obj', 'stanford-bunny.obj', 'igea-tris.ply']).map((f) => (f === 'sample' ? null : f));
-const bin = process.env.CHAMELEON_BIN || path.join(root, 'build/chameleon');
-const meshes = process.env.CHAMELEON_MESH_DIR || path.resolve(root, '../shared/meshes');
 
-const port = await new Promise((r) => { const s = net.createServer(); s.listen(0, '127.0.0.1', () => { const p = s.address().port; s.close(() => r(p)); }); });
-const data = fs.mkdtempSync(path.join(os.tmpdir(), 'chameleon-bench-pointer-'));
-const server = spawn(bin, ['serve', '--host', '127.0.0.1', '--port', String(port), '--data', path.join(data, 'docs'),
-  '--web', path.join(root, 'web_client'), '--sample', path.join(meshes, 'bunny-npm-lowres.obj')], { stdio: ['ignore', 'ignore', 'inherit'] });
-const stop = () => { server.kill('SIGTERM'); fs.rmSync(data, { recursive: true, force: true }); };
-process.env.CHAMELEON_URL = `http://127.0.0.1:${port}`;
-for (let i = 0; ; i++) {
-  try { if ((await fetch(`${process.env.CHAMELEON_URL}/api/documents/sample`)).ok) break; } catch (e) { /* not up yet */ }
-  if (i > 600 || server.exitCode !== null) { stop(); throw new Error('the server did not come up'); }
-  await new Promise((r) => setTimeout(r, 100));
-}
+const { stop } = await startServer('pointer');
 const { launch, createDoc, openDoc, canvasBox, settle } = await import('../tests/e2e/lib.mjs');
 const summary = (a) => {
   const s = [...a].sort((x, y) => x - y), at = (p) => s[Math.min(s.length - 1, Math.max(0, Math.ceil(p * s.length) - 1))];

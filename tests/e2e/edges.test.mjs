@@ -5,6 +5,17 @@ import { createDoc, openDoc, shot, pixel, hex, near, fmt, drag, settle, check, c
 
 const RED = '#e02020';
 
+// A centre on the body with a loop of radius R (and 25 px past it) all on the model.
+async function roomForLoop(page, box, R) {
+  for (const [fx, fy] of [[0.6, 0.55], [0.55, 0.6], [0.62, 0.62], [0.5, 0.58]]) {
+    const p = [Math.round(box.width * fx), Math.round(box.height * fy)];
+    const ring = Array.from({ length: 24 }, (_, i) => [p[0] + (R + 25) * Math.cos(i * Math.PI / 12), p[1] + (R + 25) * Math.sin(i * Math.PI / 12)]);
+    if (await page.evaluate((pts) => pts.every(([x, y]) => window.chameleon.hit(x, y)), [p, ...ring])) return p;
+  }
+  check(false, 'no room on the model for the loop');
+  return null;
+}
+
 export const tests = [
   {
     name: 'a marked loop of edges keeps a stroke inside it, for every client',
@@ -14,13 +25,7 @@ export const tests = [
       const box = await canvasBox(page);
       // A centre on the body with the whole loop (and the stroke past it) on the model.
       const R = 45;
-      let c = null;
-      for (const [fx, fy] of [[0.6, 0.55], [0.55, 0.6], [0.62, 0.62], [0.5, 0.58]]) {
-        const p = [Math.round(box.width * fx), Math.round(box.height * fy)];
-        const ring = Array.from({ length: 24 }, (_, i) => [p[0] + (R + 25) * Math.cos(i * Math.PI / 12), p[1] + (R + 25) * Math.sin(i * Math.PI / 12)]);
-        if (await page.evaluate((pts) => pts.every(([x, y]) => window.chameleon.hit(x, y)), [p, ...ring])) { c = p; break; }
-      }
-      check(c, 'no room on the model for the loop');
+      const c = await roomForLoop(page, box, R);
       const loop = Array.from({ length: 49 }, (_, i) => [c[0] + R * Math.cos(i * Math.PI / 24), c[1] + R * Math.sin(i * Math.PI / 24)]);
       await page.keyboard.press('e');
       const seq0 = await page.evaluate(() => window.chameleon.seq);
@@ -75,13 +80,7 @@ export const tests = [
       const page = await openDoc(browser, doc.id);
       const box = await canvasBox(page);
       const R = 45;
-      let c = null;
-      for (const [fx, fy] of [[0.6, 0.55], [0.55, 0.6], [0.62, 0.62], [0.5, 0.58]]) {
-        const p = [Math.round(box.width * fx), Math.round(box.height * fy)];
-        const ring = Array.from({ length: 24 }, (_, i) => [p[0] + (R + 25) * Math.cos(i * Math.PI / 12), p[1] + (R + 25) * Math.sin(i * Math.PI / 12)]);
-        if (await page.evaluate((pts) => pts.every(([x, y]) => window.chameleon.hit(x, y)), [p, ...ring])) { c = p; break; }
-      }
-      check(c, 'no room on the model for the loop');
+      const c = await roomForLoop(page, box, R);
       // Two arcs of about 150 degrees each, with gaps of about 30 degrees between them.
       const arc = (from, to) => Array.from({ length: 16 }, (_, i) => { const a = from + (to - from) * i / 15; return [c[0] + R * Math.cos(a), c[1] + R * Math.sin(a)]; });
       await page.keyboard.press('e');

@@ -8,6 +8,7 @@
 // view the feedback is put under the soft view's headlight, not the material's light (the
 // result shows it lit when it lands).
 import * as THREE from 'three';
+import { SOFT_SHADE } from './model.js';
 
 const idVertex = /* glsl */`
 flat varying float vFace;
@@ -22,14 +23,10 @@ precision highp float;
 uniform float flatShade;
 flat varying float vFace;
 varying vec3 vNormal;
+` + SOFT_SHADE + /* glsl */`
 void main() {
-  float s = 1.0;   // the soft view's headlight (model.js), kept to put the feedback under it
-  if (flatShade < 0.5) {
-    vec3 n = normalize(vNormal);
-    if (!gl_FrontFacing) n = -n;
-    float l = max(n.z, 0.0);
-    s = 0.5 + 0.5 * l + 0.08 * pow(1.0 - l, 3.0);
-  }
+  // The soft view's headlight (model.js), kept to put the feedback under it.
+  float s = flatShade < 0.5 ? softShade(normalize(vNormal)) : 1.0;
   float f = vFace;
   gl_FragColor = vec4(mod(f, 256.0), mod(floor(f / 256.0), 256.0), floor(f / 65536.0), 0.0) / 255.0 + vec4(0.0, 0.0, 0.0, s);
 }`;

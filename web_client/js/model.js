@@ -94,6 +94,15 @@ vec3 chameleonLinear(vec3 c) {
 }
 `;
 
+// The soft view's headlight: how much of the colour a surface facing `n` (view space) shows.
+export const SOFT_SHADE = /* glsl */`
+float softShade(vec3 n) {
+  if (!gl_FrontFacing) n = -n;
+  float l = max(n.z, 0.0);
+  return 0.5 + 0.5 * l + 0.08 * pow(1.0 - l, 3.0);
+}
+`;
+
 // "Colour only" and "soft shading": the painted colour as it is, or under a headlight.
 const vertexShader = VERTEX_PARS + /* glsl */`
 varying vec3 vNormal;
@@ -106,15 +115,10 @@ const fragmentShader = /* glsl */`
 precision highp float;
 uniform float flatShade;
 varying vec3 vNormal;
-` + FRAGMENT_PARS + /* glsl */`
+` + FRAGMENT_PARS + SOFT_SHADE + /* glsl */`
 void main() {
   vec3 c = chameleonColour().rgb;
-  if (flatShade < 0.5) {
-    vec3 n = normalize(vNormal);
-    if (!gl_FrontFacing) n = -n;
-    float l = max(n.z, 0.0);
-    c *= 0.5 + 0.5 * l + 0.08 * pow(1.0 - l, 3.0);
-  }
+  if (flatShade < 0.5) c *= softShade(normalize(vNormal));
   gl_FragColor = vec4(c, 1.0);
 }`;
 
