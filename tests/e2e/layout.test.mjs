@@ -9,7 +9,9 @@ async function open(browser, doc, w, h, touch) {
   page.errors = [];
   page.on('pageerror', (e) => page.errors.push(e.message));
   await page.goto(`${BASE}/?doc=${encodeURIComponent(doc)}`);
-  await page.waitForFunction(() => window.chameleon && window.chameleon.ready, null, { timeout: 30000 });
+  // A guard against a hang, not a bound on speed: with another busy process on the 2 cores a
+  // page took over 30 s to load here.
+  await page.waitForFunction(() => window.chameleon && window.chameleon.ready, null, { timeout: 90000 });
   await settle(page);
   return page;
 }
