@@ -692,7 +692,10 @@ std::variant<DocInfo, ServiceError> Hub::create_document_from_file(const std::st
     if (got && got->doc.record.mesh_bytes == bytes) {
       std::optional<ServiceError> err;
       if (impl_->load_acquired(id, *got, &err)) return *info(id);
-      if (err) return *err;
+      // Its rows do not make a document: a fresh sample rather than no server. Anything else
+      // (no memory for it now) keeps the stored one and says so.
+      if (err && err->code != ErrorCode::internal) return *err;
+      damaged = true;
     }
     if (got || damaged) {
       log::warn(log::Doc{id}, "the stored sample is %s: it starts afresh", damaged ? "damaged" : "another mesh");
