@@ -97,7 +97,7 @@ export const tests = [
   },
   {
     // Offline painting is queued (docs/usage.md): a connection that stays down while the painter
-    // draws keeps the strokes (pending on screen, in the browser's storage), sends them in order
+    // draws keeps the strokes (pending on screen, in the tab's storage), sends them in order
     // once it is back, and they apply to the document as it is then (another painter's stroke
     // made meanwhile stays under them).
     name: 'strokes painted offline are kept and sent when the connection is back',
@@ -121,7 +121,7 @@ export const tests = [
       await drag(a, low);
       await a.waitForFunction(() => window.chameleon.queued >= 2, null, { timeout: 10000 });
       const queued = await a.evaluate(() => window.chameleon.queued);
-      const stored = await a.evaluate((id) => JSON.parse(localStorage.getItem('chameleon.queue.' + id) || '[]').length, doc.id);
+      const stored = await a.evaluate((id) => JSON.parse(sessionStorage.getItem('chameleon.queue.' + id) || '[]').length, doc.id);
       check(stored === queued, `${queued} operations queued, ${stored} kept in the browser's storage`);
       check(await a.locator('#queue-note').isVisible(), 'the page does not say that strokes are waiting');
       await a.evaluate(() => window.chameleon.renderNow());
@@ -137,9 +137,23 @@ export const tests = [
       await settle(b);
       colourAlong(await shot(b, 'offline-1-bob-sees'), pts, '#20c040', 'Bob\'s view of the stroke painted offline');
       colourAlong(await shot(b, 'offline-1-bob-sees'), low, '#c02080', 'Bob\'s view of the second stroke painted offline');
-      check(await a.evaluate((id) => localStorage.getItem('chameleon.queue.' + id), doc.id) === null, 'the queue was not emptied in storage');
+      check(await a.evaluate((id) => sessionStorage.getItem('chameleon.queue.' + id), doc.id) === null, 'the queue was not emptied in storage');
       check(await a.locator('#queue-note').isHidden(), 'the page still says strokes are waiting');
       check(a.errors.length === 0 && b.errors.length === 0, 'page errors: ' + [...a.errors, ...b.errors].join(' | '));
+      // Offline again, a stroke, and a reload before the connection is back: the reloaded page
+      // sends it.
+      await a.evaluate(() => { const s = window.chameleon.session; s.connect = () => {}; s.ws.close(); });
+      await a.waitForFunction(() => !window.chameleon.session.open, null, { timeout: 30000 });
+      const third = pts.map(([x, y]) => [x, y - 30]);
+      await colour(a, '#2050e0');
+      await drag(a, third);
+      await a.waitForFunction(() => window.chameleon.queued >= 1, null, { timeout: 10000 });
+      const seq3 = await b.evaluate(() => window.chameleon.seq);
+      await a.reload();
+      await a.waitForFunction(() => window.chameleon && window.chameleon.ready, null, { timeout: 30000 });
+      await b.waitForFunction((s) => window.chameleon.seq > s, seq3, { timeout: 30000 });
+      await settle(b);
+      colourAlong(await shot(b, 'offline-2-after-reload'), third, '#2050e0', 'the stroke queued before a reload');
     },
   },
 ];

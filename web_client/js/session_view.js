@@ -179,22 +179,23 @@ $('up-axis').addEventListener('change', async () => {
 // ---- operations: sent at once, or queued while offline ------------------------------------------
 // An operation made while the connection is down (or behind others still queued) waits here, in
 // order, and is sent once the next snapshot is in: it applies to the document as it is then, and
-// its delta replaces the pending paint the feedback shows. The queue is kept in this browser
-// (localStorage, per document), so a reload sends what a closed tab had queued.
+// its delta replaces the pending paint the feedback shows. The queue is kept in this tab's
+// storage (sessionStorage, per document): a reload sends what was queued, and another tab of the
+// same document, with a queue of its own, never sends it twice.
 const QUEUE_KEY = 'chameleon.queue.' + docId;
 const queue = [];        // {op, resolve, reject}
 let flushing = false;
 function saveQueue() {
   try {
-    if (queue.length) localStorage.setItem(QUEUE_KEY, JSON.stringify(queue.map((q) => q.op)));
-    else localStorage.removeItem(QUEUE_KEY);
+    if (queue.length) sessionStorage.setItem(QUEUE_KEY, JSON.stringify(queue.map((q) => q.op)));
+    else sessionStorage.removeItem(QUEUE_KEY);
   } catch (e) { /* private mode: kept in this page only */ }
   app.queued = queue.length;
   const n = $('queue-note');
   if (n) { n.hidden = !queue.length; n.textContent = `${queue.length} waiting to be sent`; }
 }
 try {
-  for (const op of JSON.parse(localStorage.getItem(QUEUE_KEY) || '[]'))
+  for (const op of JSON.parse(sessionStorage.getItem(QUEUE_KEY) || '[]'))
     if (op && typeof op === 'object') queue.push({ op, resolve: () => {}, reject: (e) => reportError(e) });
 } catch (e) { /* a damaged entry: nothing to send */ }
 saveQueue();
