@@ -247,4 +247,37 @@ export const tests = [
       check(page.errors.length === 0, 'page errors: ' + page.errors.join(' | '));
     },
   },
+  {
+    // The eraser at the brush's size along the brush's path takes the stroke away whole, its
+    // anti-aliased rim included: no faint ghost of it is left (which a fill would then stop at).
+    name: 'the eraser at the same size leaves no ghost of the stroke\'s rim',
+    async run(browser) {
+      const doc = await createDoc('bunny-npm-lowres.obj');
+      const page = await openDoc(browser, doc.id);
+      const pts = await lineOnModel(page);
+      const before = await shot(page, 'ghost-0-before');
+      await page.locator('#color').evaluate((el) => { el.value = '#202020'; el.dispatchEvent(new Event('input', { bubbles: true })); });
+      await page.locator('#size').evaluate((el) => { el.value = '14'; el.dispatchEvent(new Event('input', { bubbles: true })); });
+      for (const key of ['b', 'x']) {
+        await page.keyboard.press(key);
+        const s = await page.evaluate(() => window.chameleon.seq);
+        await drag(page, pts);
+        await page.waitForFunction((x) => window.chameleon.seq > x && window.chameleon.pending === 0, s, { timeout: 20000 });
+        await settle(page);
+      }
+      const after = await shot(page, 'ghost-1-erased');
+      // Every pixel within 12 px of the line (the stroke and its rim), against the view before.
+      let worst = 0, n = 0;
+      for (const [x, y] of along(pts, 2, 0)) {
+        for (let dy = -12; dy <= 12; dy += 2) for (let dx = -12; dx <= 12; dx += 2) {
+          const a = pixel(before, x + dx, y + dy), b = pixel(after, x + dx, y + dy);
+          n++;
+          worst = Math.max(worst, ...[0, 1, 2].map((k) => Math.abs(a[k] - b[k])));
+        }
+      }
+      console.log(`  erased at the same size: ${n} samples around the stroke, the largest difference from before ${worst} levels`);
+      check(worst <= 4, `a ghost of the erased stroke is left: ${worst} levels from the model before it`);
+      check(page.errors.length === 0, 'page errors: ' + page.errors.join(' | '));
+    },
+  },
 ];

@@ -13,11 +13,15 @@ import { color, size, opacity, hardness } from './tools.js';
 const PAUSE_MS = 250;
 export const CHUNK_MS = 1000;
 
+// The eraser reaches a pixel past the brush of the same size: the anti-aliased rim of paint laid
+// at that size (its last pixel of partial cover) goes with it, rather than staying as a ghost.
+const ERASER_RIM_PX = 1;
+
 // A stroke of the current tool and brush settings; `pen`: what pressure drives ('' none).
 export function newStroke(points, pen) {
   const tool = app.input.tool;
   return {
-    points, radius: Math.max(0.5, size() / 2), color: color(), opacity: opacity(), hardness: hardness(), laser: tool === 'laser',
+    points, radius: Math.max(0.5, size() / 2) + (tool === 'eraser' ? ERASER_RIM_PX : 0), color: color(), opacity: opacity(), hardness: hardness(), laser: tool === 'laser',
     erase: tool === 'eraser', eraser: app.eraser || 'texture', pen, lastMove: performance.now(), started: performance.now(),
     view: rig.version, wireCamera: rig.wire(), gesture: (app.input.gestureSeq = app.input.gestureSeq % 4294967295 + 1),
     under: $('under').checked, mirror: $('mirror').value,
