@@ -475,6 +475,18 @@ TEST(WireMesh, GltfLookCarriesTheMaterialsAndWhatTheyRead) {
     for (int k = 0; k < 2; ++k)
       worst = std::max(worst, std::abs(double(uv[2 * (sp.first_vertex + i) + k]) - fuv.values[2 * i + k]));
   EXPECT_LT(worst, 1e-4) << "the file's UVs, 16-bit";
+
+  // Every browser decodes LOOK's images: past the pixel budget (their headers' sizes, 2048² each
+  // here) they stay out, and so do the slots that read them.
+  WireMesh small = encode_wire_mesh(mesh, &err, uint64_t(2048) * 2048 * 2);
+  const json lean = glb_json(*small.look);
+  EXPECT_EQ(lean["images"].size(), 2u);
+  size_t slots = 0;
+  for (const char* key : {"normalTexture", "occlusionTexture", "emissiveTexture"}) slots += lean["materials"][0].contains(key);
+  slots += lean["materials"][0]["pbrMetallicRoughness"].contains("metallicRoughnessTexture");
+  EXPECT_EQ(slots, 2u);
+  EXPECT_LT(small.look->size(), w.look->size() * 3 / 4);
+  EXPECT_FALSE(glb_json(*encode_wire_mesh(mesh, &err, 1000).look).contains("images"));
 }
 
 TEST(WireMesh, VertexColoursWhereThePrimitiveHasThemAndNoLookForOtherFormats) {

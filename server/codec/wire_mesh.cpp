@@ -1,13 +1,17 @@
 #include "wire_mesh.h"
 
+#include <limits>
 #include <map>
 #include <set>
 
 #include <nlohmann/json.hpp>
 
+#include <stb/stb_image.h>
+
 #include "draco_codec.h"
 #include "glb.h"
 #include "gltf_file.h"
+#include "png_codec.h"
 
 namespace chameleon {
 
@@ -36,8 +40,17 @@ void for_each_texture_info(json& j, F&& f) {
 const char* image_mime(std::string_view b) {
   if (b.size() >= 8 && b.substr(0, 8) == std::string_view("\x89PNG\r\n\x1a\n", 8)) return "image/png";
   if (b.size() >= 3 && uint8_t(b[0]) == 0xFF && uint8_t(b[1]) == 0xD8 && uint8_t(b[2]) == 0xFF) return "image/jpeg";
-  if (b.size() >= 12 && b.substr(0, 4) == "RIFF" && b.substr(8, 4) == "WEBP") return "image/webp";
   return nullptr;
+}
+
+// The pixels an image's header declares (0: not read).
+uint64_t declared_pixels(std::string_view b) {
+  if (const std::optional<ImageSize> s = png_size(b)) return s->width * s->height;
+  int w = 0, h = 0, comp = 0;
+  if (b.size() > size_t(std::numeric_limits<int>::max()) ||
+      !stbi_info_from_memory(reinterpret_cast<const stbi_uc*>(b.data()), int(b.size()), &w, &h, &comp) || w <= 0 || h <= 0)
+    return 0;
+  return uint64_t(w) * uint64_t(h);
 }
 
 bool index_of(const json& o, const char* key, size_t& out) {
@@ -122,7 +135,8 @@ std::string read_attributes(const Mesh& mesh, const GltfFile& file, LookAttribut
 // The LOOK GLB: the file's materials with the base colour image taken out (the patches show it,
 // its factor's colour included), the textures they still read and those images, and the
 // attribute ids of MESH and the primitives in extras.
-std::string look_glb(const GltfFile& file, const LookAttributes& la, const std::vector<int>& ids, uint32_t& count) {
+std::string look_glb(const GltfFile& file, const LookAttributes& la, const std::vector<int>& ids, uint32_t& count,
+                     uint64_t max_pixels) {
   const json& doc = file.json();
   json materials = doc.contains("materials") && doc["materials"].is_array() ? doc["materials"] : json::array();
   const json no = json::array();
@@ -135,7 +149,10 @@ std::string look_glb(const GltfFile& file, const LookAttributes& la, const std::
     if (auto it = img_map.find(i); it != img_map.end()) return it->second;
     int r = -1;
     const std::string bytes = i < images.size() ? file.image_bytes(int(i)) : std::string();
-    if (const char* mime = image_mime(bytes)) {
+    const uint64_t pixels = declared_pixels(bytes);
+    const char* mime = image_mime(bytes);
+    if (mime && pixels > 0 && pixels <= max_pixels) {
+      max_pixels -= pixels;
       while (bin.size() % 4) bin += '\0';
       views.push_back({{"buffer", 0}, {"byteOffset", bin.size()}, {"byteLength", bytes.size()}});
       bin += bytes;
@@ -206,7 +223,7 @@ std::string look_glb(const GltfFile& file, const LookAttributes& la, const std::
 }
 }  // namespace
 
-WireMesh encode_wire_mesh(const Mesh& mesh, std::string* error) {
+WireMesh encode_wire_mesh(const Mesh& mesh, std::string* error, uint64_t max_pixels) {
   WireMesh w;
   std::string why;
   if (mesh.gltf) {
@@ -221,7 +238,7 @@ WireMesh encode_wire_mesh(const Mesh& mesh, std::string* error) {
       std::string draco = encode_draco(mesh, 16, &why, true, extra, &ids);
       if (!draco.empty()) {
         w.draco = std::make_shared<const std::string>(std::move(draco));
-        w.look = std::make_shared<const std::string>(look_glb(**file, la, ids, w.materials));
+        w.look = std::make_shared<const std::string>(look_glb(**file, la, ids, w.materials, max_pixels));
         return w;
       }
     }

@@ -19,6 +19,9 @@ struct WireMesh {
 
 // Empty draco + *error when the mesh cannot be encoded. A glTF whose attributes cannot be read
 // again goes without them and without LOOK (*error says why; the draco is still good).
-WireMesh encode_wire_mesh(const Mesh& mesh, std::string* error);
+// `max_pixels`: what LOOK's images may declare together (their headers' sizes; every browser
+// decodes them): an image past it, or one whose size cannot be read (WebP), stays out, and the
+// material slots reading it are dropped.
+WireMesh encode_wire_mesh(const Mesh& mesh, std::string* error, uint64_t max_pixels = uint64_t(1) << 26);
 
 }  // namespace chameleon

@@ -45,7 +45,7 @@ std::variant<ParsedUpload, ServiceError> parse_upload(const std::string& bytes, 
   if (std::string why = validate_mesh(up.mesh); !why.empty()) return ServiceError{ErrorCode::bad_mesh, filename + ": " + why};
   if (up.mesh.faces.empty()) return ServiceError{ErrorCode::bad_mesh, filename + ": the mesh has no faces"};
   std::string err;
-  up.wire = encode_wire_mesh(up.mesh, &err);
+  up.wire = encode_wire_mesh(up.mesh, &err, limits.max_texture_pixels);
   if (up.wire.draco->empty()) return ServiceError{ErrorCode::internal, err};
   if (!err.empty()) log::warn(log::Doc{filename}, "%s", err.c_str());
   return up;

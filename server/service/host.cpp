@@ -224,7 +224,8 @@ int64_t DocHost::now_ms() {
 
 void DocHost::update_counters() {
   seq_.store(doc_->seq());
-  memory_.store(size_t(faces_) * kBytesPerFace + 2 * doc_->resident_patch_bytes());
+  memory_.store(size_t(faces_) * kBytesPerFace + 2 * doc_->resident_patch_bytes() + (wire_.draco ? wire_.draco->size() : 0) +
+                (wire_.look ? wire_.look->size() : 0));
   size_t n = 0;
   for (auto& [id, c] : live_) n += c > 0;
   live_patches_.store(n);

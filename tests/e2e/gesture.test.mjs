@@ -7,6 +7,16 @@ async function setInput(page, id, v) {
   await page.locator('#' + id).evaluate((el, v) => { el.value = String(v); el.dispatchEvent(new Event('input', { bubbles: true })); }, v);
 }
 
+// The sample, with a 50 % blue brush of size 18.
+async function translucentPage(browser) {
+  const doc = await createDoc('bunny-npm-lowres.obj');
+  const page = await openDoc(browser, doc.id);
+  await setInput(page, 'color', '#2040c0');
+  await setInput(page, 'size', 18);
+  await setInput(page, 'opacity', 50);
+  return page;
+}
+
 // A pause of the held mouse: at least `ms`, and until the client has sent the piece drawn so far
 // (stroke.js, 250 ms without a move; on a loaded machine its timer may fire later than `ms`).
 async function pause(page, ms = 450) {
@@ -63,11 +73,7 @@ export const tests = [
   {
     name: 'a translucent drag paused mid-way has no darker bead at the pause',
     async run(browser) {
-      const doc = await createDoc('bunny-npm-lowres.obj');
-      const page = await openDoc(browser, doc.id);
-      await setInput(page, 'color', '#2040c0');
-      await setInput(page, 'size', 18);
-      await setInput(page, 'opacity', 50);
+      const page = await translucentPage(browser);
       const pts = await lineOnModel(page);  // four points: paused at the two inner ones
       await pausedDrag(page, pts, 3);
       const m = pts[1];
@@ -89,11 +95,7 @@ export const tests = [
     // bead at the end: the pieces of one gesture composite once in the feedback as in the engine.
     name: 'a translucent drag held still before release: no bead at its end, held or released',
     async run(browser) {
-      const doc = await createDoc('bunny-npm-lowres.obj');
-      const page = await openDoc(browser, doc.id);
-      await setInput(page, 'color', '#2040c0');
-      await setInput(page, 'size', 18);
-      await setInput(page, 'opacity', 50);
+      const page = await translucentPage(browser);
       const pts = await lineOnModel(page);
       const box = await canvasBox(page);
       const seq0 = await page.evaluate(() => window.chameleon.seq);

@@ -89,19 +89,28 @@ export class FastFrames {
     this.used = 0;       // frames drawn from the picture (tests, the bench)
   }
 
-  // Per face, what model.fb says (1: the stroke's walk keeps it, 2: its mirror's), as a texture.
+  // Per face, what model.fb says (1: the stroke's walk keeps it, 2: its mirror's), as a texture:
+  // made again when the faces change, else only the faces markFeedback changed are copied.
   syncMarks() {
     const m = this.model, F = m.faces, W = 4096, H = Math.max(1, Math.ceil(F / W));
-    if (!this.marks || this.marks.image.width * this.marks.image.height < F || this.marks.image.height !== H) {
+    const mark = (f) => (m.fbCount[f] ? 1 : 0) + (m.fbMirror[f] ? 2 : 0);
+    if (!this.marks || this.marks.image.height !== H || this.marksVersion !== m.topoVersion || m.fbChanged.overflow) {
       if (this.marks) this.marks.dispose();
       this.marks = new THREE.DataTexture(new Uint8Array(W * H), W, H, THREE.RedFormat, THREE.UnsignedByteType);
       this.marks.minFilter = this.marks.magFilter = THREE.NearestFilter;
       this.comp.uniforms.marks.value = this.marks;
       this.comp.uniforms.marksSize.value.set(W, H);
+      const d = this.marks.image.data;
+      for (let f = 0; f < F; f++) d[f] = mark(f);
+      this.marks.needsUpdate = true;
+      this.marksVersion = m.topoVersion;
+    } else if (m.fbChanged.length) {
+      const d = this.marks.image.data;
+      for (const f of m.fbChanged) if (f < F) d[f] = mark(f);
+      this.marks.needsUpdate = true;
     }
-    const d = this.marks.image.data;
-    for (let f = 0; f < F; f++) d[f] = (m.fbCount[f] ? 1 : 0) + (m.fbMirror[f] ? 2 : 0);
-    this.marks.needsUpdate = true;
+    m.fbChanged.length = 0;
+    m.fbChanged.overflow = false;
   }
 
   // Whether a frame may come from the picture: a big model on a slow GPU (frames of the whole

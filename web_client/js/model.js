@@ -146,6 +146,7 @@ export class Model {
     this.topoVersion = 0;    // bumped when faces or boundary edges change (the walk's topology)
     this.fbCount = new Uint16Array(0);   // per face: strokes in flight whose walk keeps it
     this.fbMirror = new Uint16Array(0);  // ... whose mirror image's walk keeps it
+    this.fbChanged = [];   // faces whose marks changed since fastframe.js last read them
     this.shading = flat ? 'flat' : 'lit';   // 'lit' (the material), 'soft' (a headlight), 'flat' (colour only)
     this.look = null;        // a glTF's materials (LOOK, §9.3): {materials, prims, attributes}
     this.corners = new Map(); // MESH's other attributes per face corner: unique id -> {array, nc}
@@ -468,6 +469,8 @@ export class Model {
         c[f] = Math.max(0, c[f] + delta);
         if ((c[f] > 0) !== was) {
           a[3 * f] = a[3 * f + 1] = a[3 * f + 2] = (this.fbCount[f] ? 1 : 0) + (this.fbMirror[f] ? 2 : 0);
+          // fastframe.js copies only these (past a bound it reads them all, once).
+          if (this.fbChanged.length < 65536) this.fbChanged.push(f); else this.fbChanged.overflow = true;
           lo = Math.min(lo, f); hi = Math.max(hi, f);
         }
       }
