@@ -2,8 +2,10 @@
 // patch allocation, re-projection, brush, UV update) for a 50-point stroke of radius 10 px in a
 // 1280x720 view, and the cost per painted face and per new texel (meshes of different density
 // paint different numbers of faces under the same stroke). Prints JSON.
-//   build/bench_paint [--strokes N] [--eraser] [MESH ...]      (default: spot with and without its texture,
-//                                                    armadillo-50k, igea-tris)
+//   build/bench_paint [--strokes N] [--eraser] [--fill] [MESH ...]   (default: spot with and without its
+//                                                    texture, armadillo-50k, igea-tris)
+// --fill: each stroke is soft (hardness 3 %, radius 16 px), then a fill of another colour is
+// clicked 40 px beside it and timed (the fill that takes the stroke's falloff, PROTOCOL.md §4.2).
 // A MESH ending in "+texture" loads spot's texture (spot_texture.png beside it).
 #include <algorithm>
 #include <chrono>
@@ -31,10 +33,12 @@ int main(int argc, char** argv) {
   tune_allocator();  // as chameleon itself does
   int strokes = 100;
   bool eraser = false;  // --eraser: each stroke is painted, then erased along the same path (timed)
+  bool fill = false;
   std::vector<std::string> meshes;
   for (int i = 1; i < argc; ++i) {
     if (!std::strcmp(argv[i], "--strokes") && i + 1 < argc) strokes = std::atoi(argv[++i]);
     else if (!std::strcmp(argv[i], "--eraser")) eraser = true;
+    else if (!std::strcmp(argv[i], "--fill")) fill = true;
     else meshes.push_back(argv[i]);
   }
   const std::string dir = CHAMELEON_MESH_DIR;
@@ -72,6 +76,26 @@ int main(int argc, char** argv) {
         if (!std::holds_alternative<Delta>(doc.apply(op))) continue;
         op.erase = true;
       }
+      if (fill) {  // a soft stroke, then time a fill beside it
+        op.radius = 16, op.hardness = 0.03f;
+        if (!std::holds_alternative<Delta>(doc.apply(op))) continue;
+        FillOp f;
+        f.camera = cam;
+        f.point = op.points[25] + 40.0f * glm::vec2(-std::sin(a + 0.25f), std::cos(a + 0.25f));
+        f.color = {uint8_t(rng() & 255), uint8_t(rng() & 255), uint8_t(rng() & 255), 255};
+        if (doc.pick_face(cam, f.point) == kNoFace) continue;
+        const auto t0 = std::chrono::steady_clock::now();
+        auto res = doc.apply(f);
+        const double ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+        if (!std::holds_alternative<Delta>(res) || i < 3) continue;
+        const Delta& d = std::get<Delta>(res);
+        total.push_back(ms);
+        faces.push_back(double(d.faces.size()));
+        size_t t = 0;
+        for (const PatchPtr& p : d.new_patches) t += size_t(p->image.width) * size_t(p->image.height);
+        texels.push_back(double(t));
+        continue;
+      }
       auto res = doc.apply(op);
       if (!std::holds_alternative<Delta>(res) || i < 3) continue;  // the first strokes pay shader JIT
       const Delta& d = std::get<Delta>(res);
@@ -88,6 +112,12 @@ int main(int argc, char** argv) {
       // Cost per unit of what was painted: growth with the mesh (not with the painting) shows here.
       per_face_us.push_back(1000.0 * d.times.total / double(std::max<size_t>(1, d.faces.size())));
       per_texel_ns.push_back(1e6 * d.times.total / double(std::max<size_t>(1, t)));
+    }
+    if (fill) {
+      out["results"].push_back({{"mesh", bm->label + " (fill beside a soft stroke)"}, {"faces", doc.mesh().faces.size()},
+                                {"fills", total.size()}, {"total_ms", summary(total)},
+                                {"filled_faces", summary(faces)}, {"new_texels", summary(texels)}});
+      continue;
     }
     out["results"].push_back({{"mesh", bm->label + (eraser ? " (eraser)" : "")},
                               {"faces", doc.mesh().faces.size()},

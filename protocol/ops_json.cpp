@@ -263,6 +263,11 @@ std::variant<Operation, DecodeError> decode_fill(const json& j) {
   if (!op.erase || field(j, "color"))
     if (auto e = read_color(j, op.color)) return *e;
   if (auto e = read_mirror(j, op.mirror)) return *e;
+  if (const json* t = field(j, "tolerance")) {
+    int64_t tol = 0;
+    if (auto e = read_int(*t, "tolerance", 0, 255, tol)) return *e;
+    op.tolerance = int(tol);
+  }
   return Operation{op};
 }
 
@@ -533,6 +538,7 @@ nlohmann::json encode_operation(const Operation& op) {
              {"color", color_to_hex(f.color)}};
       if (f.erase) j["erase"] = true;
       if (f.mirror) j["mirror"] = std::string(1, f.mirror);
+      if (f.tolerance >= 0) j["tolerance"] = f.tolerance;
       return j;
     }
     json operator()(const DunkOp& d) const { return json{{"op", "dunk"}, {"color", color_to_hex(d.color)}}; }

@@ -421,6 +421,55 @@ TEST(Fill, LeavesNoRimOfTheOldColourAlongAStroke) {
   }
 }
 
+// A soft brush (hardness 3 %) fades from its colour to what it was painted over across most of
+// its radius. A fill of that old colour beside it takes the old colour's share of the whole
+// falloff: the fade then goes from red to blue with no halo of the old white between (it was a
+// band several texels wide, with a jagged outline where the tolerance cut the fade). In every
+// pixel of the fade green (0 in red and blue, 255 in the white) stays low, and the stroke's core
+// is still red. A tolerance on the fill (as painting programs offer) widens what counts as the
+// clicked colour and leaves the result as free of halos.
+TEST(Fill, BesideASoftStrokeTakesItsWholeFalloff) {
+  for (const int tolerance : {-1, 40}) {
+    auto doc = open_document("bunny-npm-lowres.obj");
+    const Camera cam = view(*doc, "front", W, H);
+    const auto pts = line_points({250, 300}, {400, 280}, 40);
+    const float R = 16;
+    StrokeOp soft = stroke(cam, pts, R, kRed);
+    soft.hardness = 0.03f;
+    apply_ok(*doc, soft);
+    const Image before = doc->render(cam);
+    FillOp fill;
+    fill.camera = cam;
+    fill.point = {325, 240};  // beside the stroke, on the white
+    fill.tolerance = tolerance;
+    ASSERT_NE(doc->pick_face(cam, fill.point), kNoFace);
+    fill.color = kBlue;
+    apply_ok(*doc, fill);
+    const Image img = doc->render(cam);
+    save(img, tolerance < 0 ? "fill_soft.png" : "fill_soft_tolerance.png");
+    size_t fade = 0, light = 0, core = 0, core_red = 0;
+    int worst = 0;
+    for (int y = 0; y < H; ++y)
+      for (int x = 0; x < W; ++x) {
+        const Rgba8 p = img.at(x, y), b = before.at(x, y);
+        if (p.a == 0) continue;
+        const double d = distance_to_polyline({x + 0.5f, y + 0.5f}, pts);
+        if (d <= 2.0) ++core, core_red += same_rgb(p, kRed, 12);
+        // The fade: where the stroke changed the white, and on the same surface as the stroke.
+        if (d > R + 1.0 || b.g > 250 || b.g < 5 || b.r < 200) continue;
+        ++fade;
+        worst = std::max(worst, int(p.g));
+        light += p.g > 40;
+      }
+    std::printf("tolerance %d: %zu of %zu pixels of the soft edge keep the old colour (worst green %d); "
+                "core %zu of %zu red\n",
+                tolerance, light, fade, worst, core_red, core);
+    EXPECT_GT(fade, 2000u);
+    EXPECT_LE(light, fade / 200) << "a halo of the old colour along the soft stroke";
+    EXPECT_GE(core_red, core * 95 / 100);
+  }
+}
+
 // The fill follows the clicked colour's texels from patch to patch: two red strokes that cross,
 // painted from different views (so in different patches), fill as one.
 TEST(Fill, CrossesFromPatchToPatchAlongTheColour) {

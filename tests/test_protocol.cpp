@@ -533,6 +533,22 @@ TEST(ProtocolOps, FillErrors) {
   j = base;
   j.erase("camera");
   EXPECT_EQ(op_error(j).code, "missing_field");
+  // The tolerance: levels 0..255, an integer; it goes to the engine and back.
+  for (const json& bad : {json(-1), json(256), json(2.5)}) {
+    j = base;
+    j["tolerance"] = bad;
+    EXPECT_EQ(op_error(j).code, "bad_value") << bad;
+  }
+  j = base;
+  j["tolerance"] = "8";
+  EXPECT_EQ(op_error(j).code, "bad_type");
+  j = base;
+  j["tolerance"] = 40;
+  const FillOp f = std::get<FillOp>(op_ok(j));
+  EXPECT_EQ(f.tolerance, 40);
+  EXPECT_EQ(encode_operation(Operation{f})["tolerance"], 40);
+  EXPECT_EQ(std::get<FillOp>(op_ok(base)).tolerance, -1);
+  EXPECT_FALSE(encode_operation(op_ok(base)).contains("tolerance"));
 }
 
 TEST(ProtocolOps, BoundaryErrors) {

@@ -41,56 +41,6 @@ std::vector<uint32_t> touching_filled(const std::vector<uint8_t>& m, int w, int 
   return out;
 }
 
-// A colour fill's rim: the unfilled texels of a face's footprint, two rings deep, around the
-// filled ones (PROTOCOL.md §4.2). Anti-aliased paint there is a mix of the clicked colour S and
-// the paint next to it, so recolouring only the texels of S left a light, stair-stepped line of
-// the old colour along every stroke the fill met. Each rim texel P takes the fill F in place of
-// its share of S: P + a (F - S), where a is P's position between the most different colour C
-// near it (within two texels, in the footprint and unfilled: the stroke's core) and S,
-// projected on C..S. Texels with none of S (a = 0: the stroke itself) and texels off the line
-// from C to S (a colour of their own) are unchanged. `mask` is the copy's box (0 outside the
-// footprint, 1 unfilled, 2 filled), `src` the face's patch, (bx0, by0) the box's corner in it;
-// the result goes to `out` at `at`.
-void unmix_rim(const std::vector<uint8_t>& mask, int bw, int bh, const Image& src, int bx0, int by0, Rgba8 s,
-               Rgba8 f, Image& out, glm::ivec2 at) {
-  // Two rings: the first counted as filled while the second is found.
-  std::vector<uint8_t> grown = mask;
-  std::vector<uint32_t> rim = touching_filled(grown, bw, bh, 1);
-  for (uint32_t c : rim) grown[c] = 2;
-  const std::vector<uint32_t> second = touching_filled(grown, bw, bh, 1);
-  rim.insert(rim.end(), second.begin(), second.end());
-  const glm::vec3 S(s.r, s.g, s.b), F(f.r, f.g, f.b);
-  auto colour_at = [&](int x, int y) {
-    const Rgba8& p = src.at(std::clamp(bx0 + x, 0, src.width - 1), std::clamp(by0 + y, 0, src.height - 1));
-    return glm::vec3(p.r, p.g, p.b);
-  };
-  for (uint32_t c : rim) {
-    const int x = int(c % uint32_t(bw)), y = int(c / uint32_t(bw));
-    const glm::vec3 P = colour_at(x, y);
-    glm::vec3 C = P;
-    float far = glm::dot(P - S, P - S);
-    for (int dy = -2; dy <= 2; ++dy)
-      for (int dx = -2; dx <= 2; ++dx) {
-        const int xx = x + dx, yy = y + dy;
-        if (xx < 0 || yy < 0 || xx >= bw || yy >= bh || mask[size_t(yy) * size_t(bw) + size_t(xx)] != 1) continue;
-        const glm::vec3 q = colour_at(xx, yy);
-        if (const float d2 = glm::dot(q - S, q - S); d2 > far) far = d2, C = q;
-      }
-    const glm::vec3 cs = S - C;
-    const float len2 = glm::dot(cs, cs);
-    if (len2 < 1.0f) continue;  // nothing near differs from S: not a rim
-    const float a = std::clamp(glm::dot(P - C, cs) / len2, 0.0f, 1.0f);
-    if (a <= 0.0f) continue;
-    // Only a texel on the way from C to S is a mix of the two (a pure colour of its own, green
-    // beside black and white, is not a third of white).
-    const glm::vec3 off = P - (C + a * cs);
-    if (glm::dot(off, off) > 0.04f * len2 + 64.0f) continue;
-    const glm::vec3 r = glm::clamp(P + a * (F - S), glm::vec3(0.0f), glm::vec3(255.0f));
-    Rgba8& o = out.at(at.x + x, at.y + y);
-    o = Rgba8{uint8_t(r.x + 0.5f), uint8_t(r.y + 0.5f), uint8_t(r.z + 0.5f), o.a};
-  }
-}
-
 // Bilinear, texel centres at half integers, edges clamped (how a view samples a patch).
 Rgba8 sample_bilinear(const Image& im, glm::vec2 uv) {
   const float x = uv.x * float(im.width) - 0.5f, y = uv.y * float(im.height) - 0.5f;
@@ -116,8 +66,9 @@ bool close(Rgba8 a, Rgba8 b, int tol) {
 }
 struct FaceFill {
   int x0 = 0, y0 = 0, x1 = 0, y1 = 0;  // texel box [x0, x1) x [y0, y1) in its patch
-  std::vector<uint8_t> state;          // 0 outside the footprint, 1 unfilled, 2 filled
-  size_t footprint = 0, filled = 0;
+  std::vector<uint8_t> state;          // 0 outside the footprint, 1 unfilled, 2 filled, 3 mixed
+  size_t footprint = 0, filled = 0, mixed = 0;
+  std::vector<uint32_t> slot;          // mixed texels' places in Flood::mixes (made at the first)
   bool dirty = false;                  // gained texels since its edges were last swept
   const Patch* patch = nullptr;
   int w() const { return x1 - x0; }
@@ -132,7 +83,28 @@ glm::ivec2 texel_of(const Patch& p, glm::vec2 uv) {
 // face's footprint, crossing to a neighbour along their shared edge. Faces on a 1x1 patch are one
 // texel: filled or not, tracked by mark (no per-face state), so a fill over a large plain region
 // costs what the per-face rule did.
+//
+// A colour fill (`soft`) also takes the soft edge of the paint it meets: a texel beside the
+// region that is not of the clicked colour S is **mixed**, and from a mixed texel P the flood
+// goes on to a neighbour Q further from S on the same line (Q - S along P - S), so it walks up
+// a brush's falloff, however wide, to the paint's core and stops there. Each mixed texel is
+// taken to be S mixed with the farthest colour reachable up its slope (`far`, its distance from
+// S), in the share t = 1 - |P - S| / far, and gets the fill colour in place of that share.
 struct Flood {
+  static constexpr uint32_t kNone = ~0u;
+  struct From {  // the texel the flood reached a texel from
+    uint32_t slot = kNone;  // in mixes, when mixed
+    uint8_t state = 2;
+    glm::vec3 colour{0.0f};
+    float d = 0.0f;  // |colour - S|
+  };
+  struct Mix {
+    float d = 0.0f, far = 0.0f;
+  };
+  struct Up {  // mixed texel `from` lies below mixed texel `to` on one slope (slots in mixes)
+    uint32_t from, to;
+    float d;
+  };
   const std::vector<FaceEntry>& entries;
   const std::unordered_map<PatchId, PatchPtr>& patches;
   const Topology& topology;
@@ -140,14 +112,29 @@ struct Flood {
   int tol;
   Rgba8 clicked;
   uint32_t flat_stamp;
+  bool soft = false;
   std::unordered_map<uint32_t, FaceFill> fills;
   std::vector<std::pair<uint32_t, uint32_t>> work;  // (face, texel index in its box)
   std::vector<uint32_t> grew;                         // faces that gained texels: sweep their edges
   std::vector<uint32_t> flat_filled;
+  std::vector<Mix> mixes;                             // the mixed texels
+  std::vector<Up> ups;
 
+  glm::vec3 s() const { return glm::vec3(clicked.r, clicked.g, clicked.b); }
   FaceFill& fill_of(uint32_t f);
   bool is_flat(uint32_t f) const;
-  void try_fill(uint32_t f, glm::ivec2 texel);
+  From from_texel(uint32_t f, uint32_t i);
+  // `across`: from a texel of the neighbour face at the same point of their shared edge.
+  void try_fill(uint32_t f, glm::ivec2 texel, const From* from, bool across = false);
+  // Each mixed texel's `far`: the farthest along the slopes above it (after run()); then the
+  // mixed texels the fill colour F would not change (a share of S under half a level of F - S,
+  // the paint's core) are left alone, and faces with nothing else are not copied.
+  void settle_mixes(Rgba8 f);
+  // The share of S in mixed texel i of face f (0..1).
+  float share(const FaceFill& ff, uint32_t i) const {
+    const Mix& m = mixes[ff.slot[i]];
+    return m.far > 0.0f ? std::clamp(1.0f - m.d / m.far, 0.0f, 1.0f) : 0.0f;
+  }
   // The surface point at parameter m along edge (a, b) of face f, as a UV of f (perspective-correct).
   glm::vec2 edge_uv(uint32_t f, int a, int b, float m) const;
   float edge_texels(uint32_t g, int a, int b) const;
@@ -189,8 +176,27 @@ bool Flood::is_flat(uint32_t f) const {
   return size_t(im.width) * size_t(im.height) <= 1;
 }
 
-void Flood::try_fill(uint32_t f, glm::ivec2 texel) {
+Flood::From Flood::from_texel(uint32_t f, uint32_t i) {
+  From from;
   if (is_flat(f)) {
+    const Rgba8 p = patches.at(entries[f].patch)->image.pixels[0];
+    from.colour = glm::vec3(p.r, p.g, p.b);
+    return from;
+  }
+  const FaceFill& ff = fill_of(f);
+  from.state = ff.state[i];
+  const Rgba8 p = ff.patch->image.at(ff.x0 + int(i % uint32_t(ff.w())), ff.y0 + int(i / uint32_t(ff.w())));
+  from.colour = glm::vec3(p.r, p.g, p.b);
+  if (from.state == 3) from.slot = ff.slot[i], from.d = mixes[from.slot].d;
+  return from;
+}
+
+void Flood::try_fill(uint32_t f, glm::ivec2 texel, const From* from, bool across) {
+  // Only filled texels spread the fill: a mixed one leads up its slope, never across a line of
+  // faint paint to the clicked colour beyond it.
+  const bool from_mixed = from && from->state == 3;
+  if (is_flat(f)) {
+    if (from_mixed) return;
     if (marks.stamp[f] == flat_stamp || !close(patches.at(entries[f].patch)->image.pixels[0], clicked, tol)) return;
     marks.stamp[f] = flat_stamp;
     flat_filled.push_back(f);
@@ -200,11 +206,68 @@ void Flood::try_fill(uint32_t f, glm::ivec2 texel) {
   FaceFill& ff = fill_of(f);
   if (texel.x < ff.x0 || texel.y < ff.y0 || texel.x >= ff.x1 || texel.y >= ff.y1) return;
   const uint32_t i = uint32_t(texel.y - ff.y0) * uint32_t(ff.w()) + uint32_t(texel.x - ff.x0);
-  if (ff.state[i] != 1 || !close(ff.patch->image.at(texel.x, texel.y), clicked, tol)) return;
-  ff.state[i] = 2;
-  ++ff.filled;
+  const uint8_t state = ff.state[i];
+  if (state == 0 || state == 2) return;
+  const Rgba8 c = ff.patch->image.at(texel.x, texel.y);
+  if (state == 1 && close(c, clicked, tol)) {
+    if (from_mixed) return;
+    ff.state[i] = 2;
+    ++ff.filled;
+    if (!ff.dirty) ff.dirty = true, grew.push_back(f);
+    work.emplace_back(f, i);
+    return;
+  }
+  if (!soft || !from) return;
+  const glm::vec3 S = s(), P(c.r, c.g, c.b);
+  const float d = glm::length(P - S);
+  if (from_mixed) {
+    // Up the slope: further from S, on the line from S through the texel it came from. Across
+    // a face's edge the two texels are one point of the surface, so one slope, whichever is
+    // further (the two patches' texels sit at different places along it).
+    if (!across && d < from->d + 0.5f) return;
+    const glm::vec3 u = (from->colour - S) / std::max(from->d, 1e-3f);
+    const glm::vec3 off = (P - S) - glm::dot(P - S, u) * u;
+    const float slack = std::max(4.0f, 0.2f * std::max(d, from->d));
+    if (glm::dot(off, off) > slack * slack || glm::dot(P - S, u) <= 0.0f) return;
+  }
+  if (state == 1) {
+    if (ff.slot.empty()) ff.slot.assign(ff.state.size(), kNone);
+    ff.slot[i] = uint32_t(mixes.size());
+    mixes.push_back(Mix{d, d});
+  }
+  const uint32_t k = ff.slot[i];
+  if (from_mixed) {
+    ups.push_back({from->slot, k, from->d});
+    if (across) ups.push_back({k, from->slot, d});
+  }
+  if (state == 3) return;
+  ff.state[i] = 3;
+  ++ff.mixed;
   if (!ff.dirty) ff.dirty = true, grew.push_back(f);
   work.emplace_back(f, i);
+}
+
+void Flood::settle_mixes(Rgba8 f) {
+  // A slope's texels in falling order of distance: each takes the farthest of those above it.
+  // Links across faces' edges go both ways, so passes repeat until nothing changes (one more,
+  // mostly).
+  std::sort(ups.begin(), ups.end(), [](const Up& a, const Up& b) { return a.d > b.d; });
+  for (int pass = 0; pass < 64; ++pass) {
+    bool changed = false;
+    for (const Up& u : ups) {
+      Mix& below = mixes[u.from];
+      const float far = mixes[u.to].far;
+      if (far > below.far) below.far = far, changed = true;
+    }
+    if (!changed) break;
+  }
+  const glm::vec3 fs = glm::vec3(f.r, f.g, f.b) - s();
+  const float step = std::max(std::abs(fs.x), std::max(std::abs(fs.y), std::abs(fs.z)));
+  for (auto& [face, ff] : fills) {
+    if (!ff.mixed) continue;
+    for (size_t i = 0; i < ff.state.size(); ++i)
+      if (ff.state[i] == 3 && share(ff, uint32_t(i)) * step < 0.5f) ff.state[i] = 1, --ff.mixed;
+  }
 }
 
 glm::vec2 Flood::edge_uv(uint32_t f, int a, int b, float m) const {
@@ -235,7 +298,8 @@ void Flood::sweep_edges(uint32_t f) {
     }
     if (na < 0 || nb < 0) continue;
     if (f_flat && n_flat) {
-      try_fill(n, {0, 0});
+      const From from = from_texel(f, 0);
+      try_fill(n, {0, 0}, &from);
       continue;
     }
     // Enough samples for a texel step in either face.
@@ -249,18 +313,22 @@ void Flood::sweep_edges(uint32_t f) {
     const float stretch = std::max(q_ratio(f, k, (k + 1) % 3), q_ratio(n, na, nb));
     const int steps = std::clamp(int(std::ceil(2.0f * len * std::min(stretch, 64.0f))) + 1, 2, 1 << 16);
     const FaceFill* ff = f_flat ? nullptr : &fill_of(f);
+    From from = f_flat ? from_texel(f, 0) : From{};
     for (int i = 0; i <= steps; ++i) {
       const float m = float(i) / float(steps);
       if (ff) {
         const glm::ivec2 tf = texel_of(*ff->patch, edge_uv(f, k, (k + 1) % 3, m));
         if (tf.x < ff->x0 || tf.y < ff->y0 || tf.x >= ff->x1 || tf.y >= ff->y1) continue;
-        if (ff->state[size_t(tf.y - ff->y0) * size_t(ff->w()) + size_t(tf.x - ff->x0)] != 2) continue;
+        const uint32_t ti = uint32_t(tf.y - ff->y0) * uint32_t(ff->w()) + uint32_t(tf.x - ff->x0);
+        if (ff->state[ti] != 2 && ff->state[ti] != 3) continue;
+        from = from_texel(f, ti);
       }
       if (n_flat) {
-        try_fill(n, {0, 0});
-        break;
+        try_fill(n, {0, 0}, &from);
+        if (from.state == 2) break;
+        continue;
       }
-      try_fill(n, texel_of(*fill_of(n).patch, edge_uv(n, na, nb, m)));
+      try_fill(n, texel_of(*fill_of(n).patch, edge_uv(n, na, nb, m)), &from, true);
     }
   }
 }
@@ -275,17 +343,18 @@ void Flood::run(uint32_t seed, glm::ivec2 clicked_texel) {
       if (st == 0) st = 1, ++ff.footprint;
     }
   }
-  try_fill(seed, clicked_texel);
+  try_fill(seed, clicked_texel, nullptr);
   while (!work.empty() || !grew.empty()) {
     while (!work.empty()) {
       const auto [f, i] = work.back();
       work.pop_back();
+      const From from = from_texel(f, i);
       const FaceFill& ff = fills.at(f);
       const int x = ff.x0 + int(i % uint32_t(ff.w())), y = ff.y0 + int(i / uint32_t(ff.w()));
-      try_fill(f, {x + 1, y});
-      try_fill(f, {x - 1, y});
-      try_fill(f, {x, y + 1});
-      try_fill(f, {x, y - 1});
+      try_fill(f, {x + 1, y}, &from);
+      try_fill(f, {x - 1, y}, &from);
+      try_fill(f, {x, y + 1}, &from);
+      try_fill(f, {x, y - 1}, &from);
     }
     std::vector<uint32_t> faces;
     faces.swap(grew);
@@ -310,7 +379,7 @@ Chunks chunk_partial_faces(const Flood& flood, const DocumentOptions& options) {
   std::vector<std::vector<TexelBox>>& chunks = out.chunks;
   order = flood.flat_filled;
   for (const auto& [f, ff] : fills)
-    if (ff.filled) order.push_back(f);
+    if (ff.filled || ff.mixed) order.push_back(f);
   std::sort(order.begin(), order.end());
   const int m = std::max(1, options.gutter);
   chunks.resize(1);
@@ -343,7 +412,7 @@ std::vector<std::pair<Image, std::vector<glm::ivec2>>> recolour(const Document& 
   const std::vector<FaceEntry>& imported = doc.import_entries();
   const std::unordered_map<PatchId, PatchPtr>& patches = doc.patches();
   const std::unordered_map<uint32_t, FaceFill>& fills = flood.fills;
-  const Rgba8 clicked = flood.clicked;
+  const glm::vec3 S = flood.s(), F(colour.r, colour.g, colour.b);
   // What a filled texel (x, y) of face f's current patch becomes: the colour, or for the eraser
   // the imported texture at the centre of that texel on the surface (bilinear). Set up per face.
   auto fill_of_face = [&](uint32_t f) {
@@ -388,11 +457,46 @@ std::vector<std::pair<Image, std::vector<glm::ivec2>>> recolour(const Document& 
         const int cx = int(cell % uint32_t(bw)), cy = int(cell / uint32_t(bw));
         img.at(at[i].x + cx, at[i].y + cy) = fill_at(bx0 + cx, by0 + cy);
       };
-      for (uint32_t cell = 0; cell < mask.size(); ++cell)
+      // A mixed texel P takes the fill in place of its share t of S: P + t (F - S).
+      std::vector<float> shares(mask.size(), -1.0f);
+      auto unmix = [&](uint32_t cell, float t) {
+        const int cx = int(cell % uint32_t(bw)), cy = int(cell / uint32_t(bw));
+        const Rgba8& p = ff.patch->image.at(std::clamp(bx0 + cx, 0, ff.patch->image.width - 1),
+                                            std::clamp(by0 + cy, 0, ff.patch->image.height - 1));
+        const glm::vec3 r = glm::clamp(glm::vec3(p.r, p.g, p.b) + t * (F - S), glm::vec3(0.0f), glm::vec3(255.0f));
+        Rgba8& o = img.at(at[i].x + cx, at[i].y + cy);
+        o = Rgba8{uint8_t(r.x + 0.5f), uint8_t(r.y + 0.5f), uint8_t(r.z + 0.5f), o.a};
+        shares[cell] = t;
+      };
+      for (uint32_t cell = 0; cell < mask.size(); ++cell) {
         if (mask[cell] == 2) paint(cell);
-      if (!op.erase) unmix_rim(mask, bw, bh, ff.patch->image, bx0, by0, clicked, colour, img, at[i]);
+        if (mask[cell] == 3) {
+          const int cx = int(cell % uint32_t(bw)), cy = int(cell / uint32_t(bw));
+          unmix(cell, flood.share(ff, uint32_t(by0 + cy - ff.y0) * uint32_t(ff.w()) + uint32_t(bx0 + cx - ff.x0)));
+        }
+      }
       for (int ring = 0; ring < 2; ++ring)
         for (uint32_t cell : touching_filled(mask, bw, bh, 0)) mask[cell] = 2, paint(cell);
+      // Outside the footprint next to mixed texels (only filtering reads there): the mean share
+      // of the mixed texels beside, two rings.
+      for (int ring = 0; ring < 2 && ff.mixed; ++ring) {
+        std::vector<std::pair<uint32_t, float>> next;
+        for (uint32_t cell = 0; cell < mask.size(); ++cell) {
+          if (mask[cell] != 0) continue;
+          const int cx = int(cell % uint32_t(bw)), cy = int(cell / uint32_t(bw));
+          float sum = 0.0f;
+          int n = 0;
+          for (int dy = -1; dy <= 1; ++dy)
+            for (int dx = -1; dx <= 1; ++dx) {
+              const int xx = cx + dx, yy = cy + dy;
+              if (xx < 0 || yy < 0 || xx >= bw || yy >= bh) continue;
+              const float t = shares[size_t(yy) * size_t(bw) + size_t(xx)];
+              if (t >= 0.0f) sum += t, ++n;
+            }
+          if (n) next.emplace_back(cell, sum / float(n));
+        }
+        for (auto [cell, t] : next) mask[cell] = 3, unmix(cell, t);
+      }
     }
     made.emplace_back(std::move(img), std::move(at));
   }
@@ -455,8 +559,10 @@ std::optional<OpError> Document::apply_fill(const FillOp& op, Delta& d) {
   // along their shared edge (sampled perspective-correctly in both faces' UVs). A face whose
   // whole footprint filled becomes one 1x1 patch of the colour; a face filled in part gets a
   // copy of its texels with the filled ones recoloured (one new patch for all such faces).
-  Flood flood{entries_, patches_, topology_, marks_, options_.fill_tolerance, clicked, marks_.next(), {}, {}, {}, {}};
+  const int tolerance = op.tolerance >= 0 ? op.tolerance : options_.fill_tolerance;
+  Flood flood{entries_, patches_, topology_, marks_, tolerance, clicked, marks_.next(), !op.erase, {}, {}, {}, {}, {}, {}};
   flood.run(seed, texel_of(*patches_.at(se.patch), se.uv_at(hit->bary)));
+  if (!op.erase) flood.settle_mixes(op.color);
   // The eraser also takes the stroke's anti-aliased rim: a texel of a face's footprint next to
   // (8-connected) a filled one and not of the clicked colour is filled too, once; painted edges
   // are one texel soft, so no fringe of the old paint is left around the region.

@@ -64,6 +64,7 @@ struct FillOp {
   Rgba8 color{0, 0, 0, 255};
   bool erase = false;  // the region gets the document's base back (StrokeOp::erase), not a colour
   char mirror = 0;     // also fills at the mirror image of the point (StrokeOp::mirror)
+  int tolerance = -1;  // 0..255 per channel from the clicked colour; -1: the document's (8)
 };
 
 struct DunkOp {

@@ -116,7 +116,10 @@ export const tests = [
         check(d <= 8, `${label}: the end of the translucent drag is ${d} levels from its middle (a bead)`);
       };
       measure(await shot(page, 'gesture-hold-0-held'), 'held still');
+      const seq1 = await page.evaluate(() => window.chameleon.seq);
       await page.mouse.up();
+      // The release sends the gesture's end piece (its one point), which the server applies.
+      await page.waitForFunction((s) => window.chameleon.seq > s && window.chameleon.pending === 0, seq1, { timeout: 20000 });
       await settle(page);
       measure(await shot(page, 'gesture-hold-1-released'), 'released');
       check(page.errors.length === 0, 'page errors: ' + page.errors.join(' | '));

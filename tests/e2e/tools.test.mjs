@@ -1,7 +1,7 @@
 // The painter's smaller tools: Shift+click draws a straight line from where the last stroke
 // ended; a hex field and the recent colours; the export's atlas size; deleting a document from
 // the list (not the sample); the shortcut sheet on "?"; the eraser (a brush and a fill mode) on a
-// textured model; pen pressure along a stroke.
+// textured model; pen pressure along a stroke; a fill beside a soft stroke (its tolerance).
 import fs from 'node:fs';
 import pngjs from 'pngjs';
 import { createDoc, openDoc, shot, pixel, hex, near, fmt, drag, settle, check, canvasBox, along, lineOnModel, distToPolyline } from './lib.mjs';
@@ -131,6 +131,55 @@ export const tests = [
       await page.waitForFunction(async (id) => (await fetch(`/api/documents/${id}`)).status === 404, doc.id, { timeout: 10000 });
       const sampleDel = await page.evaluate(() => [...document.querySelectorAll('#docs-list .menu-item')].some((b) => b.textContent.includes('sample') && b.querySelector('.del')));
       check(!sampleDel, 'the sample offers a delete');
+    },
+  },
+  {
+    name: 'a fill beside a soft stroke takes its soft edge (no halo of the old colour), at the tolerance set',
+    async run(browser) {
+      const doc = await createDoc('bunny-npm-lowres.obj');
+      const page = await openDoc(browser, doc.id);
+      await page.locator('#shading').selectOption('flat');
+      const pts = await lineOnModel(page);
+      await page.locator('#hex').fill('#e01010');
+      await setInput(page, 'size', 30);
+      await setInput(page, 'hardness', 3);
+      let seq = await page.evaluate(() => window.chameleon.seq);
+      await drag(page, pts, { steps: 10 });
+      await page.waitForFunction((s) => window.chameleon.seq > s, seq, { timeout: 20000 });
+      await settle(page);
+      const before = await shot(page, 'fill-soft-0-stroke');
+      // Beside the stroke on the white, 40 px above its middle.
+      const box = await canvasBox(page);
+      const at = [Math.round((pts[1][0] + pts[2][0]) / 2), Math.round((pts[1][1] + pts[2][1]) / 2) - 40];
+      check(await page.evaluate(([x, y]) => window.chameleon.hit(x, y), at), `(${at}) is not on the model`);
+      check(near(pixel(before, at[0], at[1]), hex('#ffffff'), 12), `(${at}) is not white: ${fmt(pixel(before, at[0], at[1]))}`);
+      await page.locator('#hex').fill('#1030e0');
+      await setInput(page, 'tolerance', 20);
+      check((await page.locator('#tolerance-out').textContent()) === '20', 'the tolerance slider does not say its value');
+      await page.locator('.tool[data-tool="fill"]').click();
+      seq = await page.evaluate(() => window.chameleon.seq);
+      await page.mouse.click(box.x + at[0] + 0.5, box.y + at[1] + 0.5);
+      await page.waitForFunction((s) => window.chameleon.seq > s, seq, { timeout: 20000 });
+      await settle(page);
+      const after = await shot(page, 'fill-soft-1-filled');
+      // The stroke's fade: pixels it changed from the white. After the fill each is a mix of red
+      // and blue (green, 255 in the white, stays low), and the stroke's core is still red.
+      let fade = 0, halo = 0, core = 0, red = 0;
+      for (let y = 0; y < before.height; y++)
+        for (let x = 0; x < before.width; x++) {
+          const d = distToPolyline(x + 0.5, y + 0.5, pts);
+          if (d > 16) continue;
+          const b = pixel(before, x, y), a = pixel(after, x, y);
+          if (d < 3) { core++; red += a[0] >= 150 && a[1] <= 60 && a[2] <= 120; }
+          if (b[1] > 245 || b[1] < 8 || b[0] < 200) continue;
+          fade++;
+          halo += a[1] > 72;   // red #e01010 and blue #1030e0 have green 16 and 48; the white 255
+        }
+      console.log(`  fill beside a soft stroke: ${halo} of ${fade} pixels of its fade keep the old white; core ${red} / ${core} still red`);
+      check(fade > 500, `the soft stroke's fade covers only ${fade} pixels`);
+      check(halo <= fade / 100, `${halo} of ${fade} pixels of the soft edge keep the old colour (a halo)`);
+      check(red >= core * 0.97, `the fill changed the stroke's core: ${red} of ${core} pixels still red`);
+      check(page.errors.length === 0, 'page errors: ' + page.errors.join(' | '));
     },
   },
   {

@@ -88,6 +88,18 @@ export function finishStroke() {
   overlay.setCurrent(null);
 }
 
+// The operation of a piece of stroke `s`: its points, brush and gesture.
+function pieceOp(s) {
+  const op = { op: 'stroke', camera: s.wireCamera, points: s.points, radius: s.radius, color: s.color, opacity: s.opacity, laser: s.laser,
+               gesture: s.gesture };
+  if (s.pen && s.pen !== 'size') op.pen = s.pen;
+  if (s.erase) op.erase = true;
+  if (s.under) op.under = true;
+  if (s.hardness < 1) op.hardness = s.hardness;
+  if (s.mirror) op.mirror = s.mirror;
+  return op;
+}
+
 // Sends the stroke drawn so far as one operation; drawing goes on from its last point.
 export function flushStroke(why) {
   const s = app.input.stroke;
@@ -95,19 +107,20 @@ export function flushStroke(why) {
   if (app.holdStrokes && why !== 'up') return;   // test hook: keep the stroke local (feedback only)
   if (why === 'view' && s.view === rig.version) return;
   if (s.sentAny && s.points.length === 1) {
-    // Only the joint with the piece before: nothing new to send. Released after a pause: the
-    // frame is drawn again without the stroke being drawn (its pieces are the server's now).
+    // Only the joint with the piece before: nothing new to draw. Released after a pause: the
+    // gesture's end piece is that one point (a dab the pieces before already cover, which
+    // composites once with them: nothing changes), and the frame is drawn again without the
+    // stroke being drawn (its pieces are the server's now).
+    if (why === 'up') {
+      const op = pieceOp(s);
+      op.end = true;
+      sendOp(op).catch((e) => reportError(e, ['off_model']));
+    }
     if (why === 'up' || why === 'view') { dropWalk(s); s.points = []; render(); }
     return;
   }
   const radius = s.radius;
-  const op = { op: 'stroke', camera: s.wireCamera, points: s.points, radius, color: s.color, opacity: s.opacity, laser: s.laser,
-               gesture: s.gesture };
-  if (s.pen && s.pen !== 'size') op.pen = s.pen;
-  if (s.erase) op.erase = true;
-  if (s.under) op.under = true;
-  if (s.hardness < 1) op.hardness = s.hardness;
-  if (s.mirror) op.mirror = s.mirror;
+  const op = pieceOp(s);
   if (why === 'up') op.end = true;
   const w = s.walk, wm = s.walkM;
   const shown = overlay.addPending({ points: s.points, radius, color: s.color, opacity: s.opacity, hardness: s.hardness, view: s.view, laser: s.laser,

@@ -80,12 +80,20 @@ function setOpacity(v) {
   saveBrush();
 }
 $('opacity').addEventListener('input', () => setOpacity(Number($('opacity').value)));
+// The fill's tolerance (PROTOCOL.md §4.2): levels per channel from the clicked colour.
+export function tolerance() { return Number($('tolerance').value); }
+function setTolerance(v) {
+  $('tolerance').value = String(Math.max(0, Math.min(255, Math.round(v))));
+  $('tolerance-out').textContent = $('tolerance').value;
+  saveBrush();
+}
+$('tolerance').addEventListener('input', () => setTolerance(tolerance()));
 
-// Brush settings persist per browser (colour, size, opacity, hardness, under, symmetry).
+// Brush settings persist per browser (colour, size, opacity, hardness, under, symmetry, the fill's tolerance).
 const BRUSH_KEY = 'chameleon.brush';
 function saveBrush() {
   if (!app.brush.ready) return;
-  try { localStorage.setItem(BRUSH_KEY, JSON.stringify({ color: color(), size: size(), opacity: Number($('opacity').value), hardness: Number($('hardness').value), under: $('under').checked, mirror: $('mirror').value })); } catch (e) { /* private mode */ }
+  try { localStorage.setItem(BRUSH_KEY, JSON.stringify({ color: color(), size: size(), opacity: Number($('opacity').value), hardness: Number($('hardness').value), under: $('under').checked, mirror: $('mirror').value, tolerance: tolerance() })); } catch (e) { /* private mode */ }
 }
 function loadBrush() {
   let b = null;
@@ -96,6 +104,7 @@ function loadBrush() {
   if (Number.isFinite(b.opacity)) setOpacity(b.opacity);
   if (typeof b.under === 'boolean') $('under').checked = b.under;
   if (Number.isFinite(b.hardness)) setHardness(b.hardness);
+  if (Number.isFinite(b.tolerance)) setTolerance(b.tolerance);
   if (['', 'x', 'y', 'z'].includes(b.mirror)) $('mirror').value = b.mirror;
 }
 $('under').addEventListener('change', () => saveBrush());
@@ -130,7 +139,7 @@ setTool('brush');
 
 // ---- one-click tools ----------------------------------------------------------------------------
 export async function doFill(p) {
-  const op = { op: 'fill', camera: rig.wire(), point: [p.x, p.y], color: color() };
+  const op = { op: 'fill', camera: rig.wire(), point: [p.x, p.y], color: color(), tolerance: tolerance() };
   if ($('fill-mode').value === 'erase') op.erase = true;
   if ($('mirror').value) op.mirror = $('mirror').value;
   try { await sendOp(op); } catch (e) { reportError(e); }
