@@ -1,7 +1,7 @@
 // The painter's smaller tools: Shift+click draws a straight line from where the last stroke
 // ended; a hex field and the recent colours; the export's atlas size; deleting a document from
 // the list (not the sample); the shortcut sheet on "?"; the eraser (a brush and a fill mode) on a
-// textured model; pen pressure along a stroke; a fill beside a soft stroke (its tolerance).
+// textured model; pen pressure along a stroke; a fill beside a soft stroke (its tolerance); smoothing.
 import fs from 'node:fs';
 import pngjs from 'pngjs';
 import { createDoc, openDoc, shot, pixel, hex, near, fmt, drag, settle, check, canvasBox, along, lineOnModel, distToPolyline } from './lib.mjs';
@@ -131,6 +131,55 @@ export const tests = [
       await page.waitForFunction(async (id) => (await fetch(`/api/documents/${id}`)).status === 404, doc.id, { timeout: 10000 });
       const sampleDel = await page.evaluate(() => [...document.querySelectorAll('#docs-list .menu-item')].some((b) => b.textContent.includes('sample') && b.querySelector('.del')));
       check(!sampleDel, 'the sample offers a delete');
+    },
+  },
+  {
+    name: 'smoothing (a pulled string) paints a shaky drag as a smooth line, the string length behind the pointer',
+    async run(browser) {
+      const doc = await createDoc('bunny-npm-lowres.obj');
+      const page = await openDoc(browser, doc.id);
+      await page.locator('#shading').selectOption('flat');
+      const box = await canvasBox(page);
+      // A zigzag 12 px either side of a line across the body, 20 px per tooth.
+      const y0 = Math.round(box.height * 0.62), x0 = Math.round(box.width * 0.5) - 100;
+      const zig = [];
+      for (let k = 0; k <= 10; k++) zig.push([x0 + 20 * k, y0 + (k % 2 ? 12 : -12)]);
+      check(await page.evaluate((ps) => ps.every(([x, y]) => window.chameleon.hit(x, y) && window.chameleon.hit(x, y + 12) && window.chameleon.hit(x, y - 12)), zig),
+            'the zigzag is not on the model');
+      await page.locator('#hex').fill('#2040d0');
+      await setInput(page, 'size', 6);
+      await setInput(page, 'smoothing', 40);
+      check((await page.locator('#smoothing-out').textContent()) === '40 px', 'the smoothing slider does not say its value');
+      const seq = await page.evaluate(() => window.chameleon.seq);
+      await page.mouse.move(box.x + zig[0][0], box.y + zig[0][1]);
+      await page.mouse.down();
+      let stringShown = false;
+      for (let i = 1; i < zig.length; i++) {
+        await page.mouse.move(box.x + zig[i][0], box.y + zig[i][1], { steps: 8 });
+        if (i === 5) stringShown = await page.locator('#lazy-string').isVisible();
+      }
+      await page.mouse.up();
+      await page.waitForFunction((s) => window.chameleon.seq > s && window.chameleon.pending === 0, seq, { timeout: 20000 });
+      await settle(page);
+      const img = await shot(page, 'smoothing');
+      check(stringShown, 'no string is drawn from the brush to the pointer while painting');
+      const blue = (x, y) => near(pixel(img, x, y), hex('#2040d0'), 40);
+      // The teeth's tips (12 px off the line) stay unpainted; the line between them is painted,
+      // up to about the string's length before the drag's end.
+      const tips = zig.slice(2, -2).filter(([x, y]) => blue(x, y)).length;
+      let onLine = 0, n = 0, tail = 0;
+      for (let x = x0 + 40; x <= x0 + 140; x += 4) {
+        n++;
+        let any = false;
+        for (let dy = -5; dy <= 5; dy++) any = any || blue(x, y0 + dy);
+        onLine += any;
+      }
+      for (let x = x0 + 185; x <= x0 + 200; x++) for (let dy = -14; dy <= 14; dy++) tail += blue(x, y0 + dy);
+      console.log(`  smoothing 40 px: ${tips} of ${zig.length - 4} zigzag tips painted, the middle line painted at ${onLine} of ${n} samples, ${tail} px painted in the last 15 px of the drag`);
+      check(tips === 0, `${tips} tips of the shaky drag were painted (the brush did not smooth it)`);
+      check(onLine >= n - 1, `the smoothed line is missing at ${n - onLine} of ${n} samples`);
+      check(tail === 0, `the brush reached the pointer at the drag's end (${tail} px painted there)`);
+      check(page.errors.length === 0, 'page errors: ' + page.errors.join(' | '));
     },
   },
   {

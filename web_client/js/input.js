@@ -5,7 +5,7 @@ import { $, app } from './state.js';
 import { canvas, model, rig, render, renderFeedback, hitTest } from './view.js';
 import { toast, closeMenus, showPanel } from './ui.js';
 import { canPaint, hoverPresence, undo, redo } from './session_view.js';
-import { cycleShading, doFill, doPick, edges, moveBrushCursor, setSize, setTool, size } from './tools.js';
+import { cycleShading, doFill, doPick, edges, moveBrushCursor, setSize, setTool, size, smoothing } from './tools.js';
 import { CHUNK_MS, armPause, beginStroke, dropStroke, extendStroke, finishStroke, flushStroke, newStroke, penPressure,
          straightLine } from './stroke.js';
 
@@ -92,23 +92,38 @@ canvas.addEventListener('pointermove', (e) => {
   const perf = app.perf;
   if (perf && perf.on) { perf.handle.push(performance.now() - t0); perf.wait.push(t0 - e.timeStamp); }
 });
+// With smoothing L (a pulled string), the brush stays where it is while the pointer is within L
+// of it, and is pulled along the string, L behind the pointer, when it goes further: the points
+// the stroke gets (its feedback and the operation sent alike).
+function pulled(stroke, x, y) {
+  const L = stroke.smoothing;
+  if (!L) return [x, y];
+  const b = stroke.brush || (stroke.brush = { x: stroke.points[0][0], y: stroke.points[0][1] });
+  const d = Math.hypot(x - b.x, y - b.y);
+  if (d <= L) return null;
+  b.x += (x - b.x) * (d - L) / d; b.y += (y - b.y) * (d - L) / d;
+  return [Math.round(b.x * 100) / 100, Math.round(b.y * 100) / 100];
+}
 function onMove(e) {
   const p = local(e);
-  moveBrushCursor(p, e.pointerType);
-  if (input.pointers.has(e.pointerId)) input.pointers.set(e.pointerId, p);
   const drag = input.drag, stroke = input.stroke;
+  const trailing = drag && drag.kind === 'paint' && stroke && stroke.smoothing;
+  if (!trailing) moveBrushCursor(p, e.pointerType);
+  if (input.pointers.has(e.pointerId)) input.pointers.set(e.pointerId, p);
   if (!drag) { hoverPresence(p); return; }
   if (drag.kind === 'paint' && stroke) {
     const evs = e.getCoalescedEvents ? e.getCoalescedEvents() : [e];
     const added = [];
     for (const ce of (evs.length ? evs : [e])) {
-      const q = [ce.offsetX, ce.offsetY];
+      const q = pulled(stroke, ce.offsetX, ce.offsetY);
+      if (!q) continue;
       const last = stroke.points[stroke.points.length - 1];
       if (last && Math.hypot(q[0] - last[0], q[1] - last[1]) < 0.75) continue;
       if (stroke.pen) q.push(penPressure(ce));
       stroke.points.push(q);
       added.push(q);
     }
+    if (trailing) moveBrushCursor(p, e.pointerType, stroke.brush);
     extendStroke(added);
     if (stroke.opacity >= 1 && performance.now() - stroke.started > CHUNK_MS) flushStroke('chunk');
     hoverPresence(p);
@@ -133,7 +148,7 @@ function endPointer(e) {
   input.pointers.delete(e.pointerId);
   const drag = input.drag;
   if (!drag) return;
-  if (drag.kind === 'paint') { if (input.stroke) input.stroke.points.length && finishStroke(); }
+  if (drag.kind === 'paint') { if (input.stroke) input.stroke.points.length && finishStroke(); $('lazy-string').style.display = 'none'; }
   if (drag.kind === 'edges') edges.finish();
   if (drag.kind === 'pinch' && input.pointers.size > 0) { input.drag = { kind: 'idle' }; return; }
   input.drag = null;

@@ -8,7 +8,7 @@ import { PieceWalk, centreSamples } from './walk.js';
 import { atlas, camera, model, overlay, rig, render, renderFeedback, whenShown, hitTest, hitMirrored, topology } from './view.js';
 import { reportError } from './ui.js';
 import { sendOp } from './session_view.js';
-import { color, size, opacity, hardness } from './tools.js';
+import { color, size, opacity, hardness, smoothing } from './tools.js';
 
 const PAUSE_MS = 250;
 export const CHUNK_MS = 1000;
@@ -24,7 +24,7 @@ export function newStroke(points, pen) {
     points, radius: Math.max(0.5, size() / 2) + (tool === 'eraser' ? ERASER_RIM_PX : 0), color: color(), opacity: opacity(), hardness: hardness(), laser: tool === 'laser',
     erase: tool === 'eraser', eraser: app.eraser || 'texture', pen, lastMove: performance.now(), started: performance.now(),
     view: rig.version, wireCamera: rig.wire(), gesture: (app.input.gestureSeq = app.input.gestureSeq % 4294967295 + 1),
-    under: $('under').checked, mirror: $('mirror').value,
+    under: $('under').checked, mirror: $('mirror').value, smoothing: smoothing(),
   };
 }
 export function penPressure(e) {

@@ -80,6 +80,14 @@ function setOpacity(v) {
   saveBrush();
 }
 $('opacity').addEventListener('input', () => setOpacity(Number($('opacity').value)));
+// Smoothing (a pulled string): the brush trails the pointer by this many pixels (0: off).
+export function smoothing() { return Number($('smoothing').value); }
+function setSmoothing(v) {
+  $('smoothing').value = String(Math.max(0, Math.min(120, Math.round(v))));
+  $('smoothing-out').textContent = smoothing() ? smoothing() + ' px' : 'off';
+  saveBrush();
+}
+$('smoothing').addEventListener('input', () => setSmoothing(smoothing()));
 // The fill's tolerance (PROTOCOL.md §4.2): levels per channel from the clicked colour.
 export function tolerance() { return Number($('tolerance').value); }
 function setTolerance(v) {
@@ -93,7 +101,7 @@ $('tolerance').addEventListener('input', () => setTolerance(tolerance()));
 const BRUSH_KEY = 'chameleon.brush';
 function saveBrush() {
   if (!app.brush.ready) return;
-  try { localStorage.setItem(BRUSH_KEY, JSON.stringify({ color: color(), size: size(), opacity: Number($('opacity').value), hardness: Number($('hardness').value), under: $('under').checked, mirror: $('mirror').value, tolerance: tolerance() })); } catch (e) { /* private mode */ }
+  try { localStorage.setItem(BRUSH_KEY, JSON.stringify({ color: color(), size: size(), opacity: Number($('opacity').value), hardness: Number($('hardness').value), under: $('under').checked, mirror: $('mirror').value, tolerance: tolerance(), smoothing: smoothing() })); } catch (e) { /* private mode */ }
 }
 function loadBrush() {
   let b = null;
@@ -105,6 +113,7 @@ function loadBrush() {
   if (typeof b.under === 'boolean') $('under').checked = b.under;
   if (Number.isFinite(b.hardness)) setHardness(b.hardness);
   if (Number.isFinite(b.tolerance)) setTolerance(b.tolerance);
+  if (Number.isFinite(b.smoothing)) setSmoothing(b.smoothing);
   if (['', 'x', 'y', 'z'].includes(b.mirror)) $('mirror').value = b.mirror;
 }
 $('under').addEventListener('change', () => saveBrush());
@@ -123,10 +132,19 @@ export function setTool(t) {
 }
 for (const b of document.querySelectorAll('.tool[data-tool]')) b.addEventListener('click', () => setTool(b.dataset.tool));
 
-export function moveBrushCursor(p, type) {
-  const el = $('brush-cursor');
+// The brush cursor at `p`; with smoothing while painting, at the brush (`brush`, where the
+// string pulls it) with the string drawn from it to the pointer `p`.
+export function moveBrushCursor(p, type, brush = null) {
+  const el = $('brush-cursor'), string = $('lazy-string');
   el.hidden = !PAINT_TOOLS.has(app.input.tool) || type === 'touch';
-  el.style.left = p.x + 'px'; el.style.top = p.y + 'px';
+  const at = brush || p;
+  el.style.left = at.x + 'px'; el.style.top = at.y + 'px';
+  string.style.display = !brush || el.hidden ? 'none' : '';
+  if (brush) {
+    const line = string.firstElementChild;
+    line.setAttribute('x1', brush.x); line.setAttribute('y1', brush.y);
+    line.setAttribute('x2', p.x); line.setAttribute('y2', p.y);
+  }
 }
 function updateBrushCursor() {
   const el = $('brush-cursor'), tool = app.input.tool;
