@@ -4,6 +4,8 @@
 // paint different numbers of faces under the same stroke). Prints JSON.
 //   build/bench_paint [--strokes N] [--eraser] [--fill] [MESH ...]   (default: spot with and without its
 //                                                    texture, armadillo-50k, igea-tris)
+// --floor N: the document's texel-density floor (PROTOCOL.md §9.4 `texel_floor`: at least an
+// N² atlas over the whole surface; 0, the default, paints as painted).
 // --fill: each stroke is soft (hardness 3 %, radius 16 px), then a fill of another colour is
 // clicked 40 px beside it and timed (the fill that takes the stroke's falloff, PROTOCOL.md §4.2).
 // A MESH ending in "+texture" loads spot's texture (spot_texture.png beside it).
@@ -34,11 +36,13 @@ int main(int argc, char** argv) {
   int strokes = 100;
   bool eraser = false;  // --eraser: each stroke is painted, then erased along the same path (timed)
   bool fill = false;
+  int floor = 0;
   std::vector<std::string> meshes;
   for (int i = 1; i < argc; ++i) {
     if (!std::strcmp(argv[i], "--strokes") && i + 1 < argc) strokes = std::atoi(argv[++i]);
     else if (!std::strcmp(argv[i], "--eraser")) eraser = true;
     else if (!std::strcmp(argv[i], "--fill")) fill = true;
+    else if (!std::strcmp(argv[i], "--floor") && i + 1 < argc) floor = std::atoi(argv[++i]);
     else meshes.push_back(argv[i]);
   }
   const std::string dir = CHAMELEON_MESH_DIR;
@@ -57,6 +61,7 @@ int main(int argc, char** argv) {
     std::optional<bench::BenchMesh> bm = bench::load_bench_mesh(path, "bench_paint");
     if (!bm) return 1;
     Document doc(std::move(bm->mesh), {}, *renderer);
+    doc.set_texel_floor(floor);
     const Camera cam = *preset_view("front", mesh_bounds(doc.mesh()), 1280, 720);
     std::mt19937 rng(1234);
     std::uniform_real_distribution<float> ux(0, 1280), uy(0, 720), ua(0, 6.2831853f);
@@ -120,6 +125,7 @@ int main(int argc, char** argv) {
       continue;
     }
     out["results"].push_back({{"mesh", bm->label + (eraser ? " (eraser)" : "")},
+                              {"texel_floor", floor},
                               {"faces", doc.mesh().faces.size()},
                               {"strokes", total.size()},
                               {"total_ms", summary(total)},

@@ -44,6 +44,26 @@ std::variant<ClientMessage, DecodeError> decode_presence(const json& j) {
   return ClientMessage{std::move(m)};
 }
 
+std::variant<ClientMessage, DecodeError> decode_settings_message(const json& j) {
+  SettingsMessage m;
+  if (auto u = j.find("up"); u != j.end()) {
+    if (!u->is_string()) return fail("bad_type", "up must be a string");
+    const std::string& up = u->get_ref<const std::string&>();
+    if (up != "y" && up != "z") return fail("bad_value", "up must be \"y\" or \"z\"");
+    m.up = up;
+  }
+  if (auto f = j.find("texel_floor"); f != j.end()) {
+    if (!f->is_number()) return fail("bad_type", "texel_floor must be a number (an atlas side in texels, or 0)");
+    const double v = f->get<double>();
+    if (!(v == 0.0 || (v >= kMinTexelFloor && v <= kMaxTexelFloor)) || v != std::floor(v))
+      return fail("bad_value", "texel_floor must be 0 (as painted) or an integer in " + std::to_string(kMinTexelFloor) +
+                                   ".." + std::to_string(kMaxTexelFloor));
+    m.texel_floor = int(v);
+  }
+  if (!m.up && !m.texel_floor) return fail("missing_field", "a settings message names \"up\" or \"texel_floor\"");
+  return ClientMessage{std::move(m)};
+}
+
 }  // namespace
 
 std::variant<std::string, DecodeError> decode_rename_body(std::string_view body) {
@@ -113,12 +133,7 @@ DecodedMessage decode_client_message(std::string_view text, size_t max_stroke_po
       out.body = fail("bad_value", "name must be 1..200 bytes");
     else out.body = ClientMessage{RenameMessage{name}};
   } else if (type == "settings") {
-    auto u = j.find("up");
-    if (u == j.end()) out.body = fail("missing_field", "missing field \"up\"");
-    else if (!u->is_string()) out.body = fail("bad_type", "up must be a string");
-    else if (const std::string& up = u->get_ref<const std::string&>(); up != "y" && up != "z")
-      out.body = fail("bad_value", "up must be \"y\" or \"z\"");
-    else out.body = ClientMessage{SettingsMessage{up}};
+    out.body = decode_settings_message(j);
   } else if (type == "presence") {
     out.body = decode_presence(j);
   } else {

@@ -3,6 +3,7 @@
 // DecodeError with the code and reason PROTOCOL.md names (the first problem found).
 #pragma once
 #include <cstddef>
+#include <optional>
 #include <string>
 #include <string_view>
 #include <variant>
@@ -23,10 +24,12 @@ struct PingMessage {};
 struct RenameMessage {
   std::string name;  // 1..200 bytes
 };
-// Document settings, the same for every client and stored (PROTOCOL.md §9.4): today "up", the
-// axis the preset views keep up ("y" or "z").
+// Document settings, the same for every client and stored (PROTOCOL.md §9.4): "up", the axis
+// the preset views keep up ("y" or "z"), and "texel_floor" (0, or 256..16384); a message
+// changes the ones it names (at least one).
 struct SettingsMessage {
-  std::string up;  // "y" or "z"
+  std::optional<std::string> up;
+  std::optional<int> texel_floor;
 };
 // Presence: the fields it sets, validated ("name" <= 64 bytes, "color" as "#rrggbb" lower-case,
 // "cursor" [x,y,z] finite or null); fields it does not name are absent.

@@ -53,7 +53,7 @@ const char* close_reason(CloseCode c) {
 
 namespace {
 
-json settings_json(const DocumentSettings& s) { return json{{"up", s.up}}; }
+json settings_json(const DocumentSettings& s) { return json{{"up", s.up}, {"texel_floor", s.texel_floor}}; }
 
 json eraser_json(const Eraser& e) { return e.colour ? json(color_to_hex(*e.colour)) : json("texture"); }
 
@@ -93,6 +93,10 @@ DocumentSettings decode_settings(std::string_view text) {
   DocumentSettings s;
   const json j = json::parse(text, nullptr, false);
   if (j.is_object() && j.contains("up") && (j["up"] == "y" || j["up"] == "z")) s.up = j["up"].get<std::string>();
+  if (j.is_object() && j.contains("texel_floor") && j["texel_floor"].is_number_integer()) {
+    const int64_t f = j["texel_floor"].get<int64_t>();
+    if (f == 0 || (f >= kMinTexelFloor && f <= kMaxTexelFloor)) s.texel_floor = int(f);
+  }
   return s;
 }
 

@@ -75,10 +75,14 @@ const char* close_reason(CloseCode c);
 // ---- shared parts ----------------------------------------------------------------------------
 
 // Document settings (§9.4), the same for every client and stored: "up", the axis the preset
-// views keep up. The stored text is encode()'s; decode_settings() reads it (bad: the defaults).
+// views keep up; "texel_floor", the texel density under which no stroke paints, as the side of
+// an atlas spread over the whole surface (0: as painted). The stored text is encode()'s;
+// decode_settings() reads it (bad values: the defaults).
 struct DocumentSettings {
   std::string up = "y";  // "y" or "z"
+  int texel_floor = 0;   // 0, or kMinTexelFloor..kMaxTexelFloor
 };
+constexpr int kMinTexelFloor = 256, kMaxTexelFloor = 16384;
 std::string encode(const DocumentSettings& s);
 DocumentSettings decode_settings(std::string_view text);
 

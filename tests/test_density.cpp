@@ -222,3 +222,69 @@ TEST(Detail, IntersectionAndScreenDensityDominate) {
     }
   }
 }
+
+// The texel-density floor (PROTOCOL.md §9.4 `texel_floor`): with "at least a 2048² atlas over the
+// whole model", a stroke painted at normal zoom samples its faces at least that finely, so
+// zoomed in later its edge is as sharp as the floor (the paint as painted blurs there). From
+// the stroke's own view the two look the same.
+TEST(TexelFloor, AStrokePaintsAtLeastTheFloorAndLooksTheSameFromItsView) {
+  constexpr int W = 640, H = 480;
+  auto plain = open_document("bunny-npm-lowres.obj");
+  auto floored = open_document("bunny-npm-lowres.obj");
+  floored->set_texel_floor(2048);
+  const float rho = floored->floor_density();
+  ASSERT_GT(rho, 0.0f);
+  const Camera cam = view(*plain, "front", W, H);
+  const StrokeOp op = stroke(cam, line_points({250, 250}, {390, 236}, 30), 6, Rgba8{220, 30, 30, 255});
+  struct Seen {
+    double median_density = 0;
+    size_t edge_pixels = 0;
+    Image at_view;
+  };
+  auto paint = [&](Document& doc) {
+    const Delta d = apply_ok(doc, op);
+    Seen s;
+    std::vector<double> dens;  // texels per unit of length of each painted face (not one-colour ones)
+    for (const FaceChange& c : d.faces) {
+      const PatchPtr p = doc.patch(c.after.patch);
+      if (!p || p->image.width * p->image.height <= 1) continue;
+      const glm::vec2 size(float(p->image.width), float(p->image.height));
+      const glm::vec2 a = c.after.uv[0] * size, b = c.after.uv[1] * size, e = c.after.uv[2] * size;
+      const double texel_area = 0.5 * std::abs(double((b - a).x) * (e - a).y - double((b - a).y) * (e - a).x);
+      const glm::uvec3& t = doc.mesh().faces[c.face];
+      const glm::vec3 p0 = doc.mesh().positions[t[0]];
+      const double area = 0.5 * glm::length(glm::cross(doc.mesh().positions[t[1]] - p0, doc.mesh().positions[t[2]] - p0));
+      if (area > 0) dens.push_back(std::sqrt(texel_area / area));
+    }
+    EXPECT_GT(dens.size(), 10u);
+    std::sort(dens.begin(), dens.end());
+    s.median_density = dens.empty() ? 0 : dens[dens.size() / 2];
+    s.at_view = doc.render(cam);
+    // Zoomed 8x on the stroke: its edge's anti-aliased pixels (neither the red nor the white).
+    const Image zoomed = doc.render(view(doc, "front", W, H, 8.0f));
+    for (const Rgba8& px : zoomed.pixels)
+      if (px.a && max_channel_diff(px, Rgba8{220, 30, 30, 255}) > 40 && max_channel_diff(px, Rgba8{255, 255, 255, 255}) > 40)
+        ++s.edge_pixels;
+    return s;
+  };
+  const Image unpainted = plain->render(cam);
+  const Seen a = paint(*plain), b = paint(*floored);
+  // From the stroke's view: the same pixels painted (the floored edge is crisper there, one
+  // finer texel of anti-aliasing, so edge pixels differ in shade, not in place).
+  size_t in_a = 0, in_b = 0, both = 0;
+  for (size_t i = 0; i < unpainted.pixels.size(); ++i) {
+    const bool pa = max_channel_diff(a.at_view.pixels[i], unpainted.pixels[i]) > 127;
+    const bool pb = max_channel_diff(b.at_view.pixels[i], unpainted.pixels[i]) > 127;
+    in_a += pa, in_b += pb, both += pa && pb;
+  }
+  const double iou = double(both) / double(std::max<size_t>(1, in_a + in_b - both));
+  std::printf("floor %.1f texels/unit: painted faces' median density %.1f as painted, %.1f with the floor; "
+              "zoomed 8x, %zu edge pixels as painted, %zu with the floor; at the stroke's view %zu / %zu px painted, "
+              "overlap %.3f\n",
+              rho, a.median_density, b.median_density, a.edge_pixels, b.edge_pixels, in_a, in_b, iou);
+  EXPECT_GE(b.median_density, 0.95 * rho);
+  EXPECT_LT(a.median_density, 0.6 * rho) << "the floor changes nothing at this zoom: pick a finer one";
+  EXPECT_LT(double(b.edge_pixels), 0.6 * double(a.edge_pixels)) << "zoomed in, the floored stroke is no sharper";
+  EXPECT_GT(in_a, 1000u);
+  EXPECT_GE(iou, 0.95);
+}

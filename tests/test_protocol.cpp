@@ -672,11 +672,14 @@ TEST(ProtocolSession, ServerMessagesAsOnTheWire) {
   EXPECT_EQ(encode(ClosedMessage{ClosedReason::moved}), R"({"reason":"moved","type":"closed"})");
   EXPECT_EQ(encode(ClosedMessage{ClosedReason::unavailable}), R"({"reason":"unavailable","type":"closed"})");
   EXPECT_EQ(encode(RenamedMessage{"cow"}), R"({"name":"cow","type":"renamed"})");
-  EXPECT_EQ(encode(SettingsChangedMessage{{"z"}}), R"({"type":"settings","up":"z"})");
-  EXPECT_EQ(encode(DocumentSettings{"z"}), R"({"up":"z"})");
+  EXPECT_EQ(encode(SettingsChangedMessage{{"z"}}), R"({"texel_floor":0,"type":"settings","up":"z"})");
+  EXPECT_EQ(encode(DocumentSettings{"z", 2048}), R"({"texel_floor":2048,"up":"z"})");
   EXPECT_EQ(decode_settings(R"({"up":"z"})").up, "z");
   EXPECT_EQ(decode_settings(R"({"up":"x"})").up, "y");
   EXPECT_EQ(decode_settings("not json").up, "y");
+  EXPECT_EQ(decode_settings(R"({"up":"z","texel_floor":4096})").texel_floor, 4096);
+  EXPECT_EQ(decode_settings(R"({"up":"z"})").texel_floor, 0);
+  EXPECT_EQ(decode_settings(R"({"texel_floor":100})").texel_floor, 0);
   EXPECT_EQ(encode(UndoDepthMessage{2, 9}), R"({"depth":9,"reason":"memory","type":"undo_depth","user":2})");
   EXPECT_EQ(encode(LeaveMessage{4}), R"({"client":4,"type":"leave"})");
   EXPECT_EQ(encode(HashReply{"h", 3, 0x0123456789abcdefull}), R"({"hash":"0123456789abcdef","id":"h","seq":3,"type":"hash"})");
@@ -735,7 +738,7 @@ TEST(ProtocolSession, ServerMessagesAsOnTheWire) {
                        R"("max_brush_pixels":0,"max_connections":0,"max_coordinate":0.0,"max_documents":0,"max_faces":0,)"
                        R"("max_texture_pixels":0,"max_vertices":0,"max_viewport_pixels":0,"message_bytes":0,)"
                        R"("ops_per_second":60.0,"presence_per_second":0.0,"queue_bytes":0,"stroke_points":0,)"
-                       R"("undo_bytes":0,"undo_steps":0,"upload_bytes":0},"name":"n","seq":3,"settings":{"up":"y"},)"
+                       R"("undo_bytes":0,"undo_steps":0,"upload_bytes":0},"name":"n","seq":3,"settings":{"texel_floor":0,"up":"y"},)"
                        R"("type":"welcome","user":2,"v":3,"vertices":5})");
   w.server = "s:1";
   EXPECT_NE(encode(w).find(R"("server":"s:1")"), std::string::npos);
@@ -847,12 +850,25 @@ TEST(Session, SettingsMessagesNameTheUpAxis) {
   const auto* m = std::get_if<SettingsMessage>(&std::get<ClientMessage>(ok.body));
   ASSERT_TRUE(m);
   EXPECT_EQ(m->up, "z");
+  EXPECT_FALSE(m->texel_floor);
   EXPECT_EQ(ok.id, 3);
+  // The texel-density floor alone: the up axis stays as it is.
+  auto floor = decode_client_message(R"({"type":"settings","id":4,"texel_floor":2048})", 100000);
+  ASSERT_TRUE(std::holds_alternative<ClientMessage>(floor.body));
+  const auto* f = std::get_if<SettingsMessage>(&std::get<ClientMessage>(floor.body));
+  ASSERT_TRUE(f);
+  EXPECT_FALSE(f->up);
+  EXPECT_EQ(f->texel_floor, 2048);
   for (const auto& [text, code] : std::vector<std::pair<std::string, std::string>>{
            {R"({"type":"settings"})", "missing_field"},
            {R"({"type":"settings","up":1})", "bad_type"},
            {R"({"type":"settings","up":"x"})", "bad_value"},
-           {R"({"type":"settings","up":"Z"})", "bad_value"}}) {
+           {R"({"type":"settings","up":"Z"})", "bad_value"},
+           {R"({"type":"settings","texel_floor":"2048"})", "bad_type"},
+           {R"({"type":"settings","texel_floor":100})", "bad_value"},
+           {R"({"type":"settings","texel_floor":2048.5})", "bad_value"},
+           {R"({"type":"settings","texel_floor":-2048})", "bad_value"},
+           {R"({"type":"settings","texel_floor":1e30})", "bad_value"}}) {
     auto r = decode_client_message(text, 100000);
     ASSERT_TRUE(std::holds_alternative<DecodeError>(r.body)) << text;
     EXPECT_EQ(std::get<DecodeError>(r.body).code, code) << text;

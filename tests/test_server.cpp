@@ -765,6 +765,49 @@ TEST(ServerSession, TheUpAxisIsGuessedAtUpload) {
   EXPECT_EQ(y->welcome["settings"].value("up", ""), "y");
 }
 
+// The texel-density floor is a document setting (PROTOCOL.md §9.4): set by one painter, told to
+// everyone, in a later joiner's welcome, and the strokes after it paint finer: the same stroke
+// on a copy of the document without it brings fewer texels. A bad value is refused and the
+// setting stays. The client copies and the server agree on every texel (hash).
+TEST(ServerSession, TheTexelFloorIsSetForEveryoneAndStrokesAfterItPaintFiner) {
+  const Mesh m = load(kBunny);
+  const json op = stroke(m, "front", line({250, 250}, {390, 236}, 30), 6, "#dc1e1e");
+  auto texels_of_stroke = [&](Painter& p) {
+    std::map<PatchId, Image> before = p.patches;
+    const int id = p.op(op);
+    EXPECT_EQ(p.reply_to(id).value("type", ""), "ack");  // after its delta and patches
+    size_t t = 0;
+    for (const auto& [pid, img] : p.patches)
+      if (!before.count(pid)) t += size_t(img.width) * size_t(img.height);
+    return t;
+  };
+  const std::string plain_id = upload(kBunny, "bunny.obj"), id = upload(kBunny, "bunny.obj");
+  auto plain = Painter::join(plain_id);
+  plain->snapshot();
+  const size_t as_painted = texels_of_stroke(*plain);
+  auto a = Painter::join(id), b = Painter::join(id);
+  a->snapshot();
+  b->snapshot();
+  EXPECT_EQ(a->welcome["settings"].value("texel_floor", -1), 0) << a->welcome.dump();
+  const int bad = a->send({{"type", "settings"}, {"texel_floor", 100}});
+  EXPECT_EQ(a->reply_to(bad).value("code", ""), "bad_value");
+  const int set = a->send({{"type", "settings"}, {"texel_floor", 2048}});
+  EXPECT_EQ(a->reply_to(set).value("type", ""), "ack");
+  json told = b->until_type("settings");
+  EXPECT_EQ(told.value("texel_floor", 0), 2048) << told.dump();
+  EXPECT_EQ(told.value("up", ""), "y") << "a floor alone keeps the up axis";
+  const size_t floored = texels_of_stroke(*a);
+  std::printf("the same stroke: %zu new texels as painted, %zu with a 2048 floor\n", as_painted, floored);
+  EXPECT_GT(floored, 4 * as_painted);
+  b->until_type("delta");
+  EXPECT_EQ(a->local_hash(), a->server_hash());
+  EXPECT_EQ(b->local_hash(), a->server_hash());
+  auto late = Painter::join(id);
+  late->snapshot();
+  EXPECT_EQ(late->welcome["settings"].value("texel_floor", 0), 2048);
+  EXPECT_EQ(late->local_hash(), a->server_hash());
+}
+
 TEST(ServerSession, RequestsOverTheRateLimitAreRefusedAndTheConnectionGoesOn) {
   const std::string id = upload(kBunny, "bunny.obj");
   auto a = Painter::join(id);

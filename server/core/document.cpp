@@ -106,6 +106,22 @@ void Document::prepare_renderer() {
 
 Document::~Document() = default;
 
+void Document::set_texel_floor(int atlas) {
+  if (atlas == texel_floor_) return;
+  texel_floor_ = atlas;
+  floor_density_ = 0.0f;
+  if (atlas <= 0) return;
+  // The surface's area (a face refinement retired is covered by its halves).
+  double area = 0.0;
+  for (uint32_t f = 0; f < mesh_.faces.size(); ++f) {
+    if (retired(f)) continue;
+    const glm::uvec3& t = mesh_.faces[f];
+    const glm::dvec3 a(mesh_.positions[t[0]]), b(mesh_.positions[t[1]]), c(mesh_.positions[t[2]]);
+    area += 0.5 * glm::length(glm::cross(b - a, c - a));
+  }
+  if (area > 0.0 && std::isfinite(area)) floor_density_ = float(double(atlas) / std::sqrt(area));
+}
+
 PatchPtr Document::patch(PatchId id) const {
   auto it = patches_.find(id);
   return it == patches_.end() ? nullptr : it->second;

@@ -287,6 +287,12 @@ class Document {
   }
   // A dunk is in effect (its colour is the eraser's base).
   bool dunked() const { return base_color_.a != 0; }
+  // The texel-density floor (PROTOCOL.md §9.4 `texel_floor`): no stroke paints a face coarser
+  // than an `atlas` x `atlas` atlas spread evenly over the whole surface would (0: as painted).
+  // A painted face's detail is raised to it (detail.h), so it keeps it afterwards.
+  void set_texel_floor(int atlas);
+  int texel_floor() const { return texel_floor_; }
+  float floor_density() const { return floor_density_; }  // texels per unit of length (0: none)
   uint64_t seq() const { return seq_; }
   const std::vector<Delta>& history() const { return history_; }
   const DocumentOptions& options() const { return options_; }
@@ -378,6 +384,8 @@ class Document {
   std::unordered_map<uint32_t, Split> retired_;
   std::vector<Refinement> refinement_log_;
   size_t base_faces_ = 0, base_vertices_ = 0;
+  int texel_floor_ = 0;
+  float floor_density_ = 0.0f;
   void apply_refinement(const Refinement& r);
   void apply_refinements(const std::vector<Refinement>& rs);  // records and topology
   bool bisect_lepp(uint32_t f, Delta& d, size_t& budget, int depth);

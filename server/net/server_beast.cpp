@@ -435,7 +435,7 @@ class WsSession : public Peer, public std::enable_shared_from_this<WsSession> {
     }
     if (auto* st = std::get_if<protocol::SettingsMessage>(&msg)) {
       if (!take_token()) return refuse(id, {"rate_limited", "too many requests per second"});
-      return channel_->set_up(std::move(id), st->up);
+      return channel_->set_settings(std::move(id), *st);
     }
     if (auto* pr = std::get_if<protocol::PresenceMessage>(&msg)) return on_presence(pr->state);
   }

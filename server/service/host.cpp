@@ -64,13 +64,14 @@ std::string DocHost::name() const {
 
 protocol::DocumentSettings DocHost::settings() const {
   std::lock_guard<std::mutex> lk(meta_mu_);
-  return {up_};
+  return {up_, texel_floor_};
 }
 
 void DocHost::load_settings(const std::string& text) {
   protocol::DocumentSettings s = protocol::decode_settings(text);
   std::lock_guard<std::mutex> lk(meta_mu_);
   up_ = std::move(s.up);
+  texel_floor_ = s.texel_floor;
 }
 
 void DocHost::set_mesh(std::shared_ptr<const Mesh> mesh, WireMesh wire) {
@@ -332,6 +333,7 @@ void DocHost::op(uint32_t client, uint32_t user, RequestId id, Operation op, std
   const double queue_ms = std::chrono::duration<double, std::milli>(t0 - queued).count();
   track_gesture(client, op, t0, true);
   std::variant<Delta, OpError> r;
+  doc_->set_texel_floor(settings().texel_floor);
   try {
     r = doc_->apply(op, user);
   } catch (const std::exception& e) {
@@ -530,10 +532,12 @@ void DocHost::rename(uint32_t client, RequestId id, std::string name, Done done)
       std::move(done));
 }
 
-void DocHost::change_up(uint32_t client, RequestId id, std::string up, Done done) {
+void DocHost::change_settings(uint32_t client, RequestId id, protocol::SettingsMessage change, Done done) {
   check_gl_thread();
   if (!doc_) return done ? done(ServiceError{ErrorCode::not_found, "no such document"}) : void();
-  const protocol::DocumentSettings settings{up};
+  protocol::DocumentSettings settings = this->settings();
+  if (change.up) settings.up = *change.up;
+  if (change.texel_floor) settings.texel_floor = *change.texel_floor;
   const std::string stored = protocol::encode(settings);
   auto s = std::make_shared<Slot>();
   s->outs.push_back({Out::All, 0, text(protocol::SettingsChangedMessage{settings})});
@@ -541,9 +545,11 @@ void DocHost::change_up(uint32_t client, RequestId id, std::string up, Done done
   commit_meta(
       client, id, s,
       [doc = id_, stored](store::Store& st, std::string* why) { return st.set_document_settings(doc, stored, why); },
-      [self = shared_from_this(), up] {
+      [self = shared_from_this(), settings] {
+        // Operations applied from here on take the new floor (DocHost::op).
         std::lock_guard<std::mutex> lk(self->meta_mu_);
-        self->up_ = up;
+        self->up_ = settings.up;
+        self->texel_floor_ = settings.texel_floor;
       },
       std::move(done));
 }

@@ -22,6 +22,7 @@
 #include "options.h"
 #include "outbox.h"
 #include "png_codec.h"
+#include "session.h"
 #include "session_out.h"
 #include "task_queue.h"
 #include "wire_mesh.h"
@@ -110,7 +111,8 @@ class DocHost : public std::enable_shared_from_this<DocHost> {
   // the requester is answered (the store takes no writes: nothing changed).
   using Done = std::function<void(std::optional<ServiceError>)>;
   void rename(uint32_t client, protocol::RequestId id, std::string name, Done done);
-  void change_up(uint32_t client, protocol::RequestId id, std::string up, Done done);
+  // Changes the settings the message names (the others stay).
+  void change_settings(uint32_t client, protocol::RequestId id, protocol::SettingsMessage change, Done done);
   // A gesture whose sender sends nothing for this long ends (PROTOCOL.md §4.1).
   static constexpr std::chrono::seconds kGestureIdle{5};
   // Deletion, in two steps: remove() commits the stored copy's removal (operations are refused
@@ -160,6 +162,7 @@ class DocHost : public std::enable_shared_from_this<DocHost> {
   mutable std::mutex meta_mu_;  // name_, users_
   std::string name_;
   std::string up_ = "y";        // under meta_mu_, as name_
+  int texel_floor_ = 0;         // under meta_mu_ (DocumentSettings::texel_floor)
   const std::string filename_;  // as uploaded; its extension names the stored mesh file
   std::unordered_map<std::string, uint32_t> users_;  // token -> user
   uint32_t next_user_ = 1;

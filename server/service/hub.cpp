@@ -404,9 +404,9 @@ void Channel::rename(RequestId id, std::string name) {
   });
 }
 
-void Channel::set_up(RequestId id, std::string up) {
-  hub_->impl_->push(doc_, [d = doc_, c = client_, id = std::move(id), up = std::move(up)]() mutable {
-    d->change_up(c, std::move(id), std::move(up), nullptr);
+void Channel::set_settings(RequestId id, protocol::SettingsMessage change) {
+  hub_->impl_->push(doc_, [d = doc_, c = client_, id = std::move(id), change = std::move(change)]() mutable {
+    d->change_settings(c, std::move(id), std::move(change), nullptr);
   });
 }
 
@@ -627,7 +627,7 @@ void Hub::create_document(std::string bytes, std::string filename, std::string n
     }
     // The up axis the preset views keep: guessed from how the model rests (glTF: Y, by its
     // specification); anyone may change it (settings, §9.4).
-    d->load_settings(protocol::encode(protocol::DocumentSettings{std::string(1, guess_up_axis(up.mesh))}));
+    d->load_settings(protocol::encode(protocol::DocumentSettings{std::string(1, guess_up_axis(up.mesh)), 0}));
     const bool persist = impl->persistence && (id.empty() || (is_sample && impl->sample_stored()));
     // The upload's answer names what the file holds that painting does not show (Mesh::import_notes).
     done = [notes = up.mesh.import_notes, done = std::move(done)](std::variant<DocInfo, ServiceError> r) {

@@ -31,6 +31,7 @@
 #include "options.h"
 #include "peer.h"
 #include "render_api.h"
+#include "session.h"
 #include "session_out.h"
 
 namespace chameleon::service {
@@ -53,7 +54,7 @@ class Channel {
   void hash(protocol::RequestId id);
   void rename(protocol::RequestId id, std::string name);
   // Document settings (PROTOCOL.md §9.4): stored, then told to every client.
-  void set_up(protocol::RequestId id, std::string up);
+  void set_settings(protocol::RequestId id, protocol::SettingsMessage change);
   // Forwards this client's presence (already validated and merged by the caller) to the others.
   void presence(const protocol::PresenceState& state);
   void leave();

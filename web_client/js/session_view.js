@@ -51,6 +51,7 @@ export const session = new Session(docId, app.me.token, {
   onWelcome(j) {
     const l = app.load;
     setUp(j.settings && j.settings.up, false);
+    setFloor(j.settings && j.settings.texel_floor, false);
     app.client = j.client; app.user = j.user; app.seq = j.seq; app.faces = j.faces;
     app.eraser = j.eraser || 'texture';   // what the eraser brings back: '#rrggbb' or the imported texture
     app.server = j.server || '';          // which server holds the document (several servers)
@@ -155,7 +156,7 @@ export const session = new Session(docId, app.me.token, {
   onLeave(j) { presence.remove(j.client); render(); },
   onRenamed(j) { setName(j.name); docs.remember(docId, j.name); },
   // Another client (or this one) chose the document's up axis: the preset views follow it.
-  onSettings(j) { if (setUp(j.up, true) && model.mesh) rig.preset('front'); },
+  onSettings(j) { setFloor(j.texel_floor, true); if (setUp(j.up, true) && model.mesh) rig.preset('front'); },
   // The server dropped our oldest undo steps to stay within its memory budget (no --data).
   onUndoDepth(j) { if (j.user === app.user) toast(`Undo now goes back ${j.depth} step${j.depth === 1 ? '' : 's'} (server memory limit).`); },
   onError(j) { if (j.code !== 'unknown_document') reportError({ code: j.code, message: j.reason }); },
@@ -171,6 +172,20 @@ function setUp(up, announce) {
   if (announce) toast(up === 'z' ? 'Z is up: the views follow.' : 'Y is up: the views follow.', 'ok');
   return true;
 }
+// The document's texel-density floor (0: as painted; else an atlas side, PROTOCOL.md §9.4).
+function setFloor(n, announce) {
+  n = Number.isInteger(n) ? n : 0;
+  const el = $('texel-floor');
+  if (![...el.options].some((o) => Number(o.value) === n)) el.add(new Option(`at least ${n}²`, String(n)));
+  const was = String(app.texelFloor || 0);
+  app.texelFloor = n;
+  el.value = String(n);
+  if (announce && was !== el.value) toast(n ? `Strokes now paint at least as finely as a ${n}² atlas over the model.` : 'Strokes now paint as finely as they are painted.', 'ok');
+}
+$('texel-floor').addEventListener('change', async () => {
+  const want = Number($('texel-floor').value);
+  try { await session.request({ type: 'settings', texel_floor: want }); } catch (e) { reportError(e); $('texel-floor').value = String(app.texelFloor || 0); }
+});
 $('up-axis').addEventListener('change', async () => {
   const want = $('up-axis').value;
   try { await session.request({ type: 'settings', up: want }); } catch (e) { reportError(e); $('up-axis').value = rig.up; }

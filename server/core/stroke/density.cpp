@@ -32,6 +32,15 @@ void set_detail(const Document& doc, const Setup& s, std::vector<PaintedFace>& p
         k = intersect(k, metric_of(S));
         // Erased texels show the imported texture: its density counts as painted there.
         if (erase_imported) k = intersect(k, imported[p.face].detail);
+        // The document's texel-density floor: rho texels per unit of length along the surface,
+        // in the face's parameter (E^T E, E its world edges, scaled by rho^2).
+        if (const float rho = doc.floor_density(); rho > 0.0f) {
+          const glm::uvec3& t = doc.mesh().faces[p.face];
+          const glm::vec3 p0 = doc.mesh().positions[t[0]];
+          const glm::vec3 e1 = doc.mesh().positions[t[1]] - p0, e2 = doc.mesh().positions[t[2]] - p0;
+          const float r2 = rho * rho;
+          k = intersect(k, Detail{r2 * glm::dot(e1, e1), r2 * glm::dot(e1, e2), r2 * glm::dot(e2, e2)});
+        }
       }
     }
     p.detail = k;
