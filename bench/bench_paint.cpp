@@ -6,6 +6,9 @@
 //                                                    texture, armadillo-50k, igea-tris)
 // --floor N: the document's texel-density floor (PROTOCOL.md §9.4 `texel_floor`: at least an
 // N² atlas over the whole surface; 0, the default, paints as painted).
+// --tool blur|smudge|clone: each stroke is that screen tool (blur 3 px; clone from 40 px left)
+// over the strokes painted before it (PROTOCOL.md §4.1 "Screen tools"); every other stroke
+// paints colour, so there is something to blur.
 // --fill: each stroke is soft (hardness 3 %, radius 16 px), then a fill of another colour is
 // clicked 40 px beside it and timed (the fill that takes the stroke's falloff, PROTOCOL.md §4.2).
 // A MESH ending in "+texture" loads spot's texture (spot_texture.png beside it).
@@ -37,12 +40,14 @@ int main(int argc, char** argv) {
   bool eraser = false;  // --eraser: each stroke is painted, then erased along the same path (timed)
   bool fill = false;
   int floor = 0;
+  std::string tool;
   std::vector<std::string> meshes;
   for (int i = 1; i < argc; ++i) {
     if (!std::strcmp(argv[i], "--strokes") && i + 1 < argc) strokes = std::atoi(argv[++i]);
     else if (!std::strcmp(argv[i], "--eraser")) eraser = true;
     else if (!std::strcmp(argv[i], "--fill")) fill = true;
     else if (!std::strcmp(argv[i], "--floor") && i + 1 < argc) floor = std::atoi(argv[++i]);
+    else if (!std::strcmp(argv[i], "--tool") && i + 1 < argc) tool = argv[++i];
     else meshes.push_back(argv[i]);
   }
   const std::string dir = CHAMELEON_MESH_DIR;
@@ -77,6 +82,12 @@ int main(int argc, char** argv) {
       op.color = {uint8_t(rng() & 255), uint8_t(rng() & 255), uint8_t(rng() & 255), 255};
       for (int k = 0; k < 50; ++k)  // a gentle curve about 150 px long
         op.points.push_back(start + 3.0f * float(k) * glm::vec2(std::cos(a + 0.01f * k), std::sin(a + 0.01f * k)));
+      if (!tool.empty()) {  // paint it, then time the tool along the same path
+        if (!std::holds_alternative<Delta>(doc.apply(op))) continue;
+        op.tool = tool == "blur" ? StrokeOp::Tool::blur : tool == "smudge" ? StrokeOp::Tool::smudge : StrokeOp::Tool::clone;
+        if (op.tool == StrokeOp::Tool::clone) op.offset = {-40.0f, 0.0f};
+        for (glm::vec2& p : op.points) p += glm::vec2(0.0f, 6.0f);  // across the painted edge
+      }
       if (eraser) {  // paint it, then time its erasing (the imported texture or the base back)
         if (!std::holds_alternative<Delta>(doc.apply(op))) continue;
         op.erase = true;
@@ -124,7 +135,7 @@ int main(int argc, char** argv) {
                                 {"filled_faces", summary(faces)}, {"new_texels", summary(texels)}});
       continue;
     }
-    out["results"].push_back({{"mesh", bm->label + (eraser ? " (eraser)" : "")},
+    out["results"].push_back({{"mesh", bm->label + (eraser ? " (eraser)" : "") + (tool.empty() ? "" : " (" + tool + ")")},
                               {"texel_floor", floor},
                               {"faces", doc.mesh().faces.size()},
                               {"strokes", total.size()},

@@ -163,6 +163,33 @@ std::optional<DecodeError> read_mirror(const json& obj, char& out) {
 // ---------------------------------------------------------------------------------------------
 // Operations
 
+// A stroke's screen tool (PROTOCOL.md §4.1): "tool" with its "blur" or "offset".
+std::optional<DecodeError> read_tool(const json& j, StrokeOp& op) {
+  if (const json* t = field(j, "tool")) {
+    if (!t->is_string()) return err(code::kBadType, "tool must be a string, got " + type_of(*t));
+    const std::string& name = t->get_ref<const std::string&>();
+    if (name == "paint") op.tool = StrokeOp::Tool::paint;
+    else if (name == "blur") op.tool = StrokeOp::Tool::blur;
+    else if (name == "smudge") op.tool = StrokeOp::Tool::smudge;
+    else if (name == "clone") op.tool = StrokeOp::Tool::clone;
+    else return err(code::kBadValue, "tool must be \"paint\", \"blur\", \"smudge\" or \"clone\"");
+  }
+  if (const json* b = field(j, "blur")) {
+    if (op.tool != StrokeOp::Tool::blur) return err(code::kBadValue, "\"blur\" goes with \"tool\":\"blur\"");
+    if (!b->is_number()) return err(code::kBadType, "blur must be a number (px), got " + type_of(*b));
+    const double v = b->get<double>();
+    if (!(std::isfinite(v) && v >= 0.5 && v <= 64.0)) return err(code::kBadValue, "blur must be in 0.5..64 px, got " + fmt_num(v));
+    op.blur = float(v);
+  }
+  if (const json* o = field(j, "offset")) {
+    if (op.tool != StrokeOp::Tool::clone) return err(code::kBadValue, "\"offset\" goes with \"tool\":\"clone\"");
+    if (auto e = read_point(*o, "offset", op.offset)) return *e;
+  } else if (op.tool == StrokeOp::Tool::clone) {
+    return err(code::kMissingField, "a clone needs \"offset\" ([dx,dy] px: where its source is)");
+  }
+  return std::nullopt;
+}
+
 std::variant<Operation, DecodeError> decode_stroke(const json& j) {
   StrokeOp op;
   if (auto e = read_camera_field(j, op.camera)) return *e;
@@ -218,7 +245,10 @@ std::variant<Operation, DecodeError> decode_stroke(const json& j) {
   op.radius = float(rd);
   if (!(op.radius > 0.0f)) op.radius = std::numeric_limits<float>::denorm_min();  // tiny doubles
 
-  if (auto e = read_color(j, op.color)) return *e;
+  if (auto e = read_tool(j, op)) return *e;
+  // The screen tools blend towards what the view shows: they need no colour.
+  if (op.tool == StrokeOp::Tool::paint || field(j, "color"))
+    if (auto e = read_color(j, op.color)) return *e;
 
   if (const json* o = field(j, "opacity")) {
     if (!o->is_number()) return err(code::kBadType, "opacity must be a number, got " + type_of(*o));
@@ -249,6 +279,8 @@ std::variant<Operation, DecodeError> decode_stroke(const json& j) {
   if (auto e = read_optional_bool(j, "end", op.gesture_end)) return *e;
   if (op.gesture_end && !op.gesture) return err(code::kBadValue, "\"end\" needs a \"gesture\"");
   if (auto e = read_optional_bool(j, "erase", op.erase)) return *e;
+  if (op.tool != StrokeOp::Tool::paint && (op.erase || op.laser))
+    return err(code::kBadValue, "blur, smudge and clone paint neither as the eraser nor as the laser");
   return Operation{std::move(op)};
 }
 
@@ -527,6 +559,9 @@ nlohmann::json encode_operation(const Operation& op) {
       if (s.gesture) j["gesture"] = s.gesture;
       if (s.gesture_end) j["end"] = true;
       if (s.erase) j["erase"] = true;
+      if (s.tool == StrokeOp::Tool::blur) j["tool"] = "blur", j["blur"] = nice_double(s.blur);
+      if (s.tool == StrokeOp::Tool::smudge) j["tool"] = "smudge";
+      if (s.tool == StrokeOp::Tool::clone) j["tool"] = "clone", j["offset"] = point_json(s.offset);
       if (!s.pressure.empty() && s.pressure_drives != StrokeOp::kPressureSize)
         j["pen"] = s.pressure_drives == StrokeOp::kPressureOpacity ? "opacity" : "both";
       return j;

@@ -551,6 +551,40 @@ TEST(ProtocolOps, FillErrors) {
   EXPECT_FALSE(encode_operation(op_ok(base)).contains("tolerance"));
 }
 
+// The screen tools (§4.1): "tool" with "blur" or "offset"; no colour needed; read back as sent.
+TEST(ProtocolOps, ScreenTools) {
+  json base{{"op", "stroke"}, {"camera", camera_json()}, {"points", {{1, 2}, {3, 4}}}, {"radius", 5}};
+  json j = base;
+  j["tool"] = "blur";
+  j["blur"] = 6;
+  const StrokeOp b = std::get<StrokeOp>(op_ok(j));
+  EXPECT_EQ(b.tool, StrokeOp::Tool::blur);
+  EXPECT_EQ(b.blur, 6.0f);
+  EXPECT_EQ(encode_operation(Operation{b})["tool"], "blur");
+  EXPECT_EQ(std::get<StrokeOp>(op_ok(encode_operation(Operation{b}))).blur, 6.0f);
+  j = base;
+  j["tool"] = "clone";
+  j["offset"] = {-40, 12.5};
+  const StrokeOp c = std::get<StrokeOp>(op_ok(j));
+  EXPECT_EQ(c.tool, StrokeOp::Tool::clone);
+  EXPECT_EQ(c.offset, glm::vec2(-40.0f, 12.5f));
+  EXPECT_EQ(std::get<StrokeOp>(op_ok(encode_operation(Operation{c}))).offset, c.offset);
+  j = base;
+  j["tool"] = "smudge";
+  EXPECT_EQ(std::get<StrokeOp>(op_ok(j)).tool, StrokeOp::Tool::smudge);
+  EXPECT_EQ(op_error(base).code, "missing_field") << "a colour stroke still needs its colour";
+  struct Case { json change; const char* code; };
+  for (const Case& k : {Case{{{"tool", 3}}, "bad_type"}, Case{{{"tool", "sharpen"}}, "bad_value"},
+                        Case{{{"tool", "clone"}}, "missing_field"}, Case{{{"tool", "clone"}, {"offset", {1}}}, "bad_type"},
+                        Case{{{"tool", "blur"}, {"blur", 0.1}}, "bad_value"}, Case{{{"tool", "blur"}, {"blur", "3"}}, "bad_type"},
+                        Case{{{"tool", "smudge"}, {"blur", 3}}, "bad_value"}, Case{{{"tool", "blur"}, {"offset", {1, 2}}}, "bad_value"},
+                        Case{{{"tool", "blur"}, {"erase", true}}, "bad_value"}, Case{{{"tool", "smudge"}, {"laser", true}}, "bad_value"}}) {
+    j = base;
+    for (auto it = k.change.begin(); it != k.change.end(); ++it) j[it.key()] = it.value();
+    EXPECT_EQ(op_error(j).code, k.code) << j.dump();
+  }
+}
+
 TEST(ProtocolOps, BoundaryErrors) {
   struct Case { const char* text; const char* code; };
   for (const Case& c : {Case{R"({"op":"boundary"})", "missing_field"},

@@ -299,6 +299,7 @@ class Document {
 
   // Unlit render of the whole document from a camera (both sides, background alpha 0).
   Image render(const Camera& camera) const;
+  Renderer& renderer() const { return *renderer_; }
 
   // Hash over face entries and patch bytes in canonical order (faces in index order; each
   // referenced patch's id, size and pixels in id order). Equal documents hash equal.
@@ -426,6 +427,7 @@ class Document {
     bool laser = false, seed_front = true, erase = false;
     Rgba8 color{};
     float opacity = 1.0f;
+    StrokeOp::Tool tool = StrokeOp::Tool::paint;
     std::vector<uint32_t> faces;   // what the last piece painted: the next one's walk starts there
     std::vector<PriorPiece> pieces;  // painted so far from this camera (for compositing once)
   };

@@ -56,6 +56,15 @@ struct StrokeOp {
   // wire's id is the sender's; the service makes it a key unique in the document.
   uint64_t gesture = 0;
   bool gesture_end = false;       // the drag's last piece
+  // Screen tools (PROTOCOL.md §4.1): instead of `color`, the brush blends towards what the view
+  // shows there, transformed: blurred (Gaussian of `blur` px), smudged (pulled along the stroke,
+  // `opacity` the share of colour it carries on), or cloned (what the view shows at the brush
+  // point + `offset`). Re-projected like any stroke; opacity, hardness, pressure and symmetry
+  // act as they do for colour.
+  enum class Tool : uint8_t { paint, blur, smudge, clone };
+  Tool tool = Tool::paint;
+  float blur = 3.0f;        // blur: the Gaussian's sigma, px (0.5..64)
+  glm::vec2 offset{0.0f};   // clone: the source, relative to the brush, px
 };
 
 struct FillOp {

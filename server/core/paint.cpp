@@ -163,8 +163,28 @@ float max_scale(const std::vector<float>& s) {
 }
 }  // namespace
 
+bool ScreenSource::sample(glm::vec2 p, Rgba8& out) const {
+  if (!image || image->empty()) return false;
+  const glm::vec2 q = p + shift - origin - 0.5f;
+  const float fx = std::floor(q.x), fy = std::floor(q.y), ax = q.x - fx, ay = q.y - fy;
+  const int x0 = int(fx), y0 = int(fy);
+  if (x0 < -1 || y0 < -1 || x0 >= image->width || y0 >= image->height) return false;
+  // Straight alpha: the colour is the alpha-weighted mean of the model's pixels among the four.
+  float r = 0, g = 0, b = 0, w = 0;
+  for (int k = 0; k < 4; ++k) {
+    const int x = std::clamp(x0 + (k & 1), 0, image->width - 1), y = std::clamp(y0 + (k >> 1), 0, image->height - 1);
+    const Rgba8 c = image->at(x, y);
+    const float wk = ((k & 1) ? ax : 1.0f - ax) * ((k >> 1) ? ay : 1.0f - ay) * float(c.a);
+    r += wk * float(c.r), g += wk * float(c.g), b += wk * float(c.b), w += wk;
+  }
+  if (w <= 0.0f) return false;
+  out = Rgba8{uint8_t(std::clamp(r / w + 0.5f, 0.0f, 255.0f)), uint8_t(std::clamp(g / w + 0.5f, 0.0f, 255.0f)),
+              uint8_t(std::clamp(b / w + 0.5f, 0.0f, 255.0f)), 255};
+  return true;
+}
+
 void paint_capsule(Image& img, const PatchFrame& fr, const BrushPiece& piece, Rgba8 colour, float opacity,
-                   std::span<const PriorPiece> prior, const Image* source) {
+                   std::span<const PriorPiece> prior, const Image* source, const ScreenSource* screen) {
   if (img.empty() || piece.points.empty() || opacity <= 0.0f) return;
   // Work in frame coordinates (a rotation of the screen: distances are unchanged).
   std::vector<glm::vec2> frame_line(piece.points.size());
@@ -213,10 +233,16 @@ void paint_capsule(Image& img, const PatchFrame& fr, const BrushPiece& piece, Rg
   const bool from_source = source && source->width == img.width && source->height == img.height;
   for (int j = 0; j < rh; ++j)
     for (int ii = 0; ii < rw; ++ii) {
-      const float a = cover[size_t(j) * size_t(rw) + size_t(ii)] * opacity;
+      float a = cover[size_t(j) * size_t(rw) + size_t(ii)] * opacity;
       if (a <= 0.0f) continue;
       Rgba8& p = img.at(ri0 + ii, rj0 + j);
-      const Rgba8 c = from_source ? source->at(ri0 + ii, rj0 + j) : colour;
+      Rgba8 c = from_source ? source->at(ri0 + ii, rj0 + j) : colour;
+      if (screen) {
+        // The texel's centre on the screen (frame coordinates rotated back).
+        const glm::vec2 f(fr.x0 + (float(ri0 + ii) + 0.5f) / sx, fr.y0 + (float(rj0 + j) + 0.5f) / sy);
+        if (!screen->sample(f.x * fr.ax + f.y * fr.ay(), c)) continue;
+        if (screen->weighted) a = 1.0f;
+      }
       p.r = mix(p.r, c.r, a);
       p.g = mix(p.g, c.g, a);
       p.b = mix(p.b, c.b, a);
@@ -346,7 +372,7 @@ struct SegmentGrid {
 }  // namespace
 
 void paint_mapped(Image& img, std::span<const MappedBox> boxes, int margin, const BrushPiece& piece, Rgba8 colour,
-                  float opacity, std::span<const PriorPiece> prior) {
+                  float opacity, std::span<const PriorPiece> prior, const ScreenSource* screen) {
   if (img.empty() || boxes.empty() || piece.points.empty() || opacity <= 0.0f) return;
   float ramp_max = 0.0f;
   for (const MappedBox& mb : boxes)
@@ -451,10 +477,15 @@ void paint_mapped(Image& img, std::span<const MappedBox> boxes, int margin, cons
           a = a0 >= 1.0f ? 0.0f : (a1 - a0) / (1.0f - a0);
         }
         if (a <= 0.0f) continue;
+        Rgba8 c = colour;
+        if (screen) {
+          if (!screen->sample(q, c)) continue;
+          if (screen->weighted) a = 1.0f;
+        }
         Rgba8& p = img.at(x, y);
-        p.r = mix(p.r, colour.r, a);
-        p.g = mix(p.g, colour.g, a);
-        p.b = mix(p.b, colour.b, a);
+        p.r = mix(p.r, c.r, a);
+        p.g = mix(p.g, c.g, a);
+        p.b = mix(p.b, c.b, a);
         p.a = 255;
       }
   }

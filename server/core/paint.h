@@ -102,7 +102,22 @@ inline float brush_coverage(float d, float radius, float ramp, float hardness) {
 // With `source` (an image of the same size: the eraser's base), each texel blends towards the
 // source's texel there instead of towards `colour`.
 void paint_capsule(Image& image, const PatchFrame& frame, const BrushPiece& piece, Rgba8 colour, float opacity,
-                   std::span<const PriorPiece> prior = {}, const Image* source = nullptr);
+                   std::span<const PriorPiece> prior = {}, const Image* source = nullptr,
+                   const struct ScreenSource* screen = nullptr);
+
+// A screen-space source (a stroke's screen tools, StrokeOp::Tool): each texel blends towards the
+// source's colour at the texel's point on the screen + `shift` (bilinear over pixel centres)
+// instead of towards a colour; where the source has alpha 0 (off the model) it is left alone.
+// `weighted`: the source carries the brush's falloff itself (a smudge): texels the brush reaches
+// take it whole.
+struct ScreenSource {
+  const Image* image = nullptr;
+  glm::vec2 origin{0.0f};  // the screen point of the image's top-left corner (px)
+  glm::vec2 shift{0.0f};
+  bool weighted = false;
+  // The colour at screen point p (px); false off the model.
+  bool sample(glm::vec2 p, Rgba8& out) const;
+};
 
 // A face as it lies in a patch image, for painting it where it is (Document's in-place path):
 // its corners in texel units (texel (i, j) has its centre at (i + 0.5, j + 0.5)) and the
@@ -127,7 +142,7 @@ struct MappedBox {
 // the stroke's reach can touch are visited. Coverage, gesture compositing (`prior`) and
 // blending are paint_capsule's.
 void paint_mapped(Image& image, std::span<const MappedBox> boxes, int margin, const BrushPiece& piece, Rgba8 colour,
-                  float opacity, std::span<const PriorPiece> prior = {});
+                  float opacity, std::span<const PriorPiece> prior = {}, const ScreenSource* screen = nullptr);
 
 // Fills texels with alpha 0 from their covered neighbours, ring by ring (up to `rings`), then
 // any still empty with the mean covered colour; leaves every texel opaque. Keeps bilinear

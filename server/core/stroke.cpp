@@ -13,6 +13,7 @@ namespace chameleon {
 std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
   if (std::optional<OpError> bad = stroke_steps::check(op)) return bad;
   stroke_steps::Setup s = stroke_steps::make_setup(op, *this);
+  if (op.tool != StrokeOp::Tool::paint) stroke_steps::screen_source(*this, s);  // the look before anything changes
   Gesture* gesture = gesture_of(op, d.user);
   const bool same_view = gesture && gesture->laser == op.laser && gesture->camera.view == s.cam.view &&
                          gesture->camera.proj == s.cam.proj && gesture->camera.width == s.cam.width &&
@@ -50,7 +51,8 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
 
   // 3. The brush, into the re-projected patches and into copies of the in-place faces' texels.
   std::vector<PriorPiece> prior;
-  if (same_view && gesture->color == op.color && gesture->opacity == op.opacity && gesture->erase == op.erase)
+  if (same_view && gesture->color == op.color && gesture->opacity == op.opacity && gesture->erase == op.erase &&
+      op.tool == StrokeOp::Tool::paint && gesture->tool == op.tool)
     prior = stroke_steps::nearby_pieces(gesture->pieces, s);
   stroke_steps::paint_brush(images, plans, s, prior);
   std::vector<stroke_steps::KeptBox> kept = stroke_steps::paint_in_place(*this, s, in_place, prior);
@@ -129,8 +131,10 @@ void Document::record_gesture_piece(const StrokeOp& op, Gesture* gesture, bool s
                                     const std::vector<stroke_steps::PaintedFace>& in_place, Delta& d) {
   Gesture& g = gesture ? *gesture : gestures_[op.gesture];
   if (!gesture) g.user = d.user, g.first_seq = seq_ + 1;  // this operation's seq (commit follows)
-  if (!same_view || g.color != op.color || g.opacity != op.opacity || g.erase != op.erase) g.pieces.clear();
+  if (!same_view || g.color != op.color || g.opacity != op.opacity || g.erase != op.erase || g.tool != op.tool)
+    g.pieces.clear();
   g.erase = op.erase;
+  g.tool = op.tool;
   g.camera = s.cam;
   g.laser = op.laser;
   g.color = op.color;

@@ -29,7 +29,7 @@ void paint_brush(Reprojected& r, const std::vector<PatchPlan>& plans, const Setu
                  const std::vector<PriorPiece>& prior) {
   for (size_t pi = 0; pi < plans.size(); ++pi)
     paint_capsule(r.images[pi], plans[pi].frame, s.brush, s.paint_colour, s.op->opacity, prior,
-                  s.erase_imported ? &r.base_images[pi] : nullptr);
+                  s.erase_imported ? &r.base_images[pi] : nullptr, s.screen.image ? &s.screen : nullptr);
 }
 
 }  // namespace chameleon::stroke_steps

@@ -197,7 +197,8 @@ std::vector<KeptBox> paint_in_place(const Document& doc, const Setup& s, const s
       }
       entriesof_box.push_back({f, e});
     }
-    paint_mapped(img, std::span<const MappedBox>(&mb, 1), m, brush, paint_colour, op.opacity, prior);
+    paint_mapped(img, std::span<const MappedBox>(&mb, 1), m, brush, paint_colour, op.opacity, prior,
+                 s.screen.image ? &s.screen : nullptr);
     out.push_back({std::move(img), std::move(entriesof_box)});
   }
   return out;

@@ -25,6 +25,12 @@ std::optional<OpError> check(const StrokeOp& op) {
     return OpError{"bad_value", "pressure needs one value per point"};
   for (float v : op.pressure)
     if (!(v >= 0.0f && v <= 1.0f)) return OpError{"bad_value", "pressure must be in 0..1"};
+  if (op.tool != StrokeOp::Tool::paint) {
+    if (op.erase || op.laser) return OpError{"bad_value", "blur, smudge and clone paint neither as the eraser nor as the laser"};
+    if (!(op.blur >= 0.5f && op.blur <= 64.0f)) return OpError{"bad_value", "blur must be in 0.5..64 px"};
+    if (!std::isfinite(op.offset.x) || !std::isfinite(op.offset.y) || std::abs(op.offset.x) > 1e5f || std::abs(op.offset.y) > 1e5f)
+      return OpError{"bad_value", "offset must be finite"};
+  }
   return std::nullopt;
 }
 
@@ -47,7 +53,7 @@ Setup make_setup(const StrokeOp& op, const Document& doc) {
   for (const glm::vec2& p : op.points)
     s.line_lo = glm::min(s.line_lo, p - s.reach), s.line_hi = glm::max(s.line_hi, p + s.reach);
   s.paint_colour = s.erase_flat ? doc.base_color() : op.color;
-  s.core = op.pressure.empty() ? std::min(op.radius - 1.0f, op.hardness * op.radius) : 0.0f;
+  s.core = op.pressure.empty() && op.tool == StrokeOp::Tool::paint ? std::min(op.radius - 1.0f, op.hardness * op.radius) : 0.0f;
   return s;
 }
 

@@ -16,6 +16,7 @@
 #pragma once
 #include <cstdint>
 #include <glm/glm.hpp>
+#include <memory>
 #include <optional>
 #include <span>
 #include <utility>
@@ -43,9 +44,18 @@ struct Setup {
   BrushPiece brush;      // as painted (pen pressure scales radius and / or opacity per point)
   Rgba8 paint_colour{};  // op->color, or the eraser's one colour
   // The opaque core: full coverage, inside the hardness falloff and the anti-aliased edge (0
-  // with pen pressure: then the radius and opacity vary and no face is taken as solid).
+  // with pen pressure: then the radius and opacity vary and no face is taken as solid; 0 for
+  // the screen tools, whose result is not one colour).
   float core = 0;
+  // The screen tools (StrokeOp::Tool): what the brush blends towards (screen_source()).
+  std::shared_ptr<const Image> screen_image;
+  ScreenSource screen;
 };
+
+// The screen tools' source: the view as it shows the document now (an unlit render of the
+// camera), blurred, smudged along the stroke, or as it is for a clone (shifted by the offset),
+// over the part of the screen the stroke can reach. Sets s.screen_image and s.screen.
+void screen_source(const Document& doc, Setup& s);
 
 // The stroke's values in range (bad_camera, bad_value otherwise).
 std::optional<OpError> check(const StrokeOp& op);
