@@ -19,7 +19,7 @@ const changedMask = (a, b, tol = 24) => {
 
 // Draws `pts` (fractions of the canvas) held, screenshots the feedback, lets go, screenshots the
 // result; returns the agreement both ways.
-async function feedbackVsResult(page, frac, { under, size = 14, name, hardness = 100, mirror = '', tool = 'brush', steps = 24 }) {
+export async function feedbackVsResult(page, frac, { under, size = 14, name, hardness = 100, mirror = '', tool = 'brush', steps = 24 }) {
   const box = await canvasBox(page);
   await page.locator(`.tool[data-tool="${tool}"]`).click();
   const pts = frac.map(([fx, fy]) => [Math.round(fx * box.width), Math.round(fy * box.height)]);
@@ -49,7 +49,7 @@ async function feedbackVsResult(page, frac, { under, size = 14, name, hardness =
   return { f, r, fr, rf, res, before, pts };
 }
 
-function agree(m, what) {
+export function agree(m, what) {
   check(m.fr >= 0.97 && m.rf >= 0.97,
     `${what}: ${(100 * m.fr).toFixed(1)} % of the ${m.f} pixels the feedback changed are changed in the result, ` +
     `${(100 * m.rf).toFixed(1)} % of the result's ${m.r} in the feedback (need 97 % both ways)`);

@@ -5,7 +5,7 @@ import { $, app } from './state.js';
 import { canvas, model, rig, render, renderFeedback, hitTest } from './view.js';
 import { toast, closeMenus, showPanel } from './ui.js';
 import { canPaint, hoverPresence, undo, redo } from './session_view.js';
-import { cycleShading, doFill, doPick, edges, moveBrushCursor, setSize, setTool, size, smoothing } from './tools.js';
+import { cycleShading, doFill, doPick, edges, moveBrushCursor, setCloneSource, setSize, setTool, showCloneReading, size, smoothing } from './tools.js';
 import { CHUNK_MS, armPause, beginStroke, dropStroke, extendStroke, finishStroke, flushStroke, newStroke, penPressure,
          straightLine } from './stroke.js';
 
@@ -30,6 +30,9 @@ window.addEventListener('keydown', (e) => {
   else if (k === 'x') setTool('eraser');
   else if (k === 'i') setTool('dropper');
   else if (k === 'e') setTool('edges');
+  else if (k === 'r') setTool('blur');
+  else if (k === 's') setTool('smudge');
+  else if (k === 'c') setTool('clone');
   else if (k === 'd') $('btn-dunk').click();
   else if (k === 'm') cycleShading();
   else if (e.key >= '1' && e.key <= '6') rig.preset(['front', 'back', 'left', 'right', 'top', 'bottom'][Number(e.key) - 1]);
@@ -76,6 +79,8 @@ canvas.addEventListener('pointerdown', (e) => {
   if (tool === 'fill') { doFill(p); return; }
   if (tool === 'edges') { edges.start(p, e.shiftKey); input.drag = { kind: 'edges' }; return; }
   if (tool === 'dropper') { doPick(p); return; }
+  if (tool === 'clone' && (e.ctrlKey || e.metaKey)) { setCloneSource(p); toast('Clone source set: paint where it should go.', 'ok'); return; }
+  if (tool === 'clone' && !app.clone) { toast('Ctrl+click where the clone should copy from first.'); return; }
   if (e.shiftKey && input.lastEnd) { straightLine(p); return; }
   input.drag = { kind: 'paint' };
   // A pen's pressure rides on each point ([x, y, p], PROTOCOL.md §4.1); a mouse has none.
@@ -124,6 +129,7 @@ function onMove(e) {
       added.push(q);
     }
     if (trailing) moveBrushCursor(p, e.pointerType, stroke.brush);
+    if (stroke.tool === 'clone') showCloneReading(stroke.brush || p);
     extendStroke(added);
     if (stroke.opacity >= 1 && performance.now() - stroke.started > CHUNK_MS) flushStroke('chunk');
     hoverPresence(p);

@@ -59,6 +59,10 @@ uniform sampler2D cover;
 uniform vec3 color;
 uniform float opacity;
 uniform float checker;   // the eraser over an imported texture (which this client does not hold)
+uniform sampler2D src;   // the screen tools (screen_tools.js): what the view shows, transformed
+uniform float srcOn;     // 1: blend towards src, 2: src carries the brush's falloff (smudge)
+uniform vec2 shift;      // where src is read, relative to the pixel (device px, GL's y up)
+uniform vec2 size;       // the target, device px
 varying vec2 vUv;
 void main() {
   vec2 cov = texture2D(cover, vUv).rg;
@@ -66,6 +70,12 @@ void main() {
   // What the pieces in flight add over those of the same gesture already painted.
   float a = a1 > a0 ? (a1 - a0) / max(1e-6, 1.0 - a0) : 0.0;
   vec3 c = color;
+  if (srcOn > 0.5) {
+    vec4 s = texture2D(src, (gl_FragCoord.xy + shift) / size);
+    if (s.a <= 0.0) a = 0.0;   // off the model there: left as it is
+    c = s.rgb;
+    if (srcOn > 1.5) a = cov.r > 0.0 && s.a > 0.0 ? 1.0 : 0.0;
+  }
   if (checker > 0.5) {
     // A light checkerboard, the usual picture of "erased": the texture comes back with the result.
     vec2 q = floor(gl_FragCoord.xy / 6.0);
@@ -97,7 +107,8 @@ export class Overlay {
     });
     this.compMaterial = new THREE.ShaderMaterial({
       vertexShader: compVertex, fragmentShader: compFragment,
-      uniforms: { cover: { value: this.cover.texture }, color: { value: new THREE.Vector3() }, opacity: { value: 1 }, checker: { value: 0 } },
+      uniforms: { cover: { value: this.cover.texture }, color: { value: new THREE.Vector3() }, opacity: { value: 1 }, checker: { value: 0 },
+                  src: { value: null }, srcOn: { value: 0 }, shift: { value: new THREE.Vector2() }, size: { value: new THREE.Vector2(1, 1) } },
       blending: THREE.CustomBlending, blendEquation: THREE.AddEquation, blendSrc: THREE.OneFactor, blendDst: THREE.OneMinusSrcAlphaFactor,
       depthTest: false, depthWrite: false, side: THREE.DoubleSide,
     });
@@ -219,6 +230,11 @@ export class Overlay {
     this.compMaterial.uniforms.color.value.set((hex >> 16 & 255) / 255, (hex >> 8 & 255) / 255, (hex & 255) / 255);
     this.compMaterial.uniforms.checker.value = s.erase && !flatBase ? 1 : 0;
     this.compMaterial.uniforms.opacity.value = s.opacity;
+    const u = this.compMaterial.uniforms, src = s.source;
+    u.srcOn.value = src ? (src.weighted ? 2 : 1) : 0;
+    u.src.value = src ? src.texture : null;
+    if (src) u.shift.value.set(src.shift[0], -src.shift[1]);
+    u.size.value.set(this.target.width, this.target.height);
     r.setRenderTarget(this.target);
     this.scene.add(this.quad);
     r.render(this.scene, this.camera);

@@ -8,7 +8,11 @@ import { PieceWalk, centreSamples } from './walk.js';
 import { atlas, camera, model, overlay, rig, render, renderFeedback, whenShown, hitTest, hitMirrored, topology } from './view.js';
 import { reportError } from './ui.js';
 import { sendOp } from './session_view.js';
-import { color, size, opacity, hardness, smoothing } from './tools.js';
+import { color, size, opacity, hardness, smoothing, blurSigma } from './tools.js';
+import { sourceFor } from './screen_tools.js';
+
+// The screen tools (PROTOCOL.md §4.1): strokes that blend towards what the view shows.
+export const SCREEN_TOOLS = new Set(['blur', 'smudge', 'clone']);
 
 const PAUSE_MS = 250;
 export const CHUNK_MS = 1000;
@@ -25,6 +29,10 @@ export function newStroke(points, pen) {
     erase: tool === 'eraser', eraser: app.eraser || 'texture', pen, lastMove: performance.now(), started: performance.now(),
     view: rig.version, wireCamera: rig.wire(), gesture: (app.input.gestureSeq = app.input.gestureSeq % 4294967295 + 1),
     under: $('under').checked, mirror: $('mirror').value, smoothing: smoothing(),
+    tool: SCREEN_TOOLS.has(tool) ? tool : undefined, blur: blurSigma(),
+    // The clone's offset: from the brush's first point to the source picked (Ctrl+click), kept
+    // along this stroke and the next ones until another source is picked.
+    offset: tool === 'clone' && app.clone ? cloneOffset(points[0]) : undefined,
   };
 }
 export function penPressure(e) {
@@ -32,8 +40,16 @@ export function penPressure(e) {
   return Number.isFinite(v) && v > 0 ? Math.min(1, Math.round(v * 1000) / 1000) : 0.5;
 }
 
+function cloneOffset(p0) {
+  const c = app.clone;
+  if (!c.offset) c.offset = [Math.round((c.source[0] - p0[0]) * 100) / 100, Math.round((c.source[1] - p0[1]) * 100) / 100];
+  return c.offset;
+}
+
 // Begins drawing `s` (its feedback and walks).
 export function beginStroke(s) {
+  if (s.tool) s.source = sourceFor(s);   // the view as it shows now, transformed
+  if (s.source && s.source.smudge) s.source.smudge.extend(s.points);
   app.input.stroke = s;
   startWalk(s, null);
   walkAdd(s, s.points);
@@ -43,6 +59,7 @@ export function beginStroke(s) {
 export function extendStroke(added) {
   const s = app.input.stroke;
   walkAdd(s, added);
+  if (s.source && s.source.smudge && added.length) s.source.smudge.extend(added);
   s.lastMove = performance.now();
   overlay.setCurrent(s);
   armPause();
@@ -92,6 +109,12 @@ export function finishStroke() {
 function pieceOp(s) {
   const op = { op: 'stroke', camera: s.wireCamera, points: s.points, radius: s.radius, color: s.color, opacity: s.opacity, laser: s.laser,
                gesture: s.gesture };
+  if (s.tool) {
+    op.tool = s.tool;
+    delete op.color;
+    if (s.tool === 'blur') op.blur = s.blur;
+    if (s.tool === 'clone') op.offset = s.offset;
+  }
   if (s.pen && s.pen !== 'size') op.pen = s.pen;
   if (s.erase) op.erase = true;
   if (s.under) op.under = true;
@@ -124,7 +147,7 @@ export function flushStroke(why) {
   if (why === 'up') op.end = true;
   const w = s.walk, wm = s.walkM;
   const shown = overlay.addPending({ points: s.points, radius, color: s.color, opacity: s.opacity, hardness: s.hardness, view: s.view, laser: s.laser,
-                                     pen: s.pen, erase: s.erase, eraser: s.eraser, mirror: s.mirror, gesture: s.gesture,
+                                     pen: s.pen, erase: s.erase, eraser: s.eraser, mirror: s.mirror, gesture: s.gesture, tool: s.tool, source: s.source,
                                      faces: w ? w.kept : [], facesM: wm ? wm.kept : [], ramp: s.ramp });
   const quiet = s.sentAny ? ['off_model'] : [];   // a later piece of a stroke may leave the model
   sendOp(op).catch((e) => reportError(e, quiet)).finally(() => whenShown(() => {
@@ -138,7 +161,7 @@ export function flushStroke(why) {
   const next = app.input.stroke = { ...s, points: why === 'up' ? [] : [last], started: performance.now(), view: rig.version,
                                     wireCamera: rig.wire(), sentAny: true, walk: null, walkM: null, prevPiece: prev,
                                     prevMirror: prevM, ramp: undefined };
-  if (why === 'view') { next.points = []; }
+  if (why === 'view') { next.points = []; if (next.tool) next.source = sourceFor(next); }
   if (why !== 'up') { startWalk(next, prev, prevM); walkAdd(next, next.points); }
   overlay.setCurrent(next.points.length ? next : null);
   // At the last piece the picture is the same (the stroke moved from "current" to "in flight"):

@@ -7,7 +7,7 @@ import { camera, canvas, model, overlay, renderer, rig, scene, render, hitTest, 
 import { toast, reportError } from './ui.js';
 import { canPaint, session, sendOp, undo, redo, toolHooks } from './session_view.js';
 
-const PAINT_TOOLS = new Set(['brush', 'laser', 'eraser']);   // tools that drag a brush
+const PAINT_TOOLS = new Set(['brush', 'laser', 'eraser', 'blur', 'smudge', 'clone']);   // tools that drag a brush
 
 // ---- colour ---------------------------------------------------------------------------------
 const colorInputs = [$('color'), $('color2')];
@@ -80,6 +80,23 @@ function setOpacity(v) {
   saveBrush();
 }
 $('opacity').addEventListener('input', () => setOpacity(Number($('opacity').value)));
+// The blur tool's Gaussian (sigma, CSS px).
+export function blurSigma() { return Number($('blur').value) / 2; }
+$('blur').addEventListener('input', () => { $('blur-out').textContent = blurSigma() + ' px'; });
+// The clone's source (Ctrl+click with the clone tool): a screen point; the offset from the next
+// stroke's first point to it is kept until another source is picked.
+export function setCloneSource(p) {
+  app.clone = { source: [p.x, p.y], offset: null };
+  const el = $('clone-source');
+  el.hidden = false;
+  el.style.left = p.x + 'px'; el.style.top = p.y + 'px';
+}
+// Where the clone reads while painting: the brush point plus the offset.
+export function showCloneReading(p) {
+  const c = app.clone, el = $('clone-source');
+  if (!c || !c.offset) return;
+  el.style.left = (p.x + c.offset[0]) + 'px'; el.style.top = (p.y + c.offset[1]) + 'px';
+}
 // Smoothing (a pulled string): the brush trails the pointer by this many pixels (0: off).
 export function smoothing() { return Number($('smoothing').value); }
 function setSmoothing(v) {

@@ -139,7 +139,7 @@ void smudge_box(Box& b, const Setup& s) {
         c = keep * c + (1.0f - keep) * under;
       }
   };
-  const std::vector<glm::vec2> centres = dabs(s.line, std::max(1.0f, 0.25f * r));
+  const std::vector<glm::vec2> centres = dabs(s.line, std::max(1.0f, 0.125f * r));
   pick_up(centres[0], 0.0f);
   for (size_t k = 1; k < centres.size(); ++k) {
     const glm::vec2 p = centres[k];
