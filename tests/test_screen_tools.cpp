@@ -144,3 +144,43 @@ TEST(ScreenTools, BadValuesAreRefused) {
   ASSERT_TRUE(std::holds_alternative<OpError>(r));
   EXPECT_EQ(doc->state_hash(), h);
 }
+
+// A smudge sent as a gesture of two pieces (the client sends one at a pause) smears as the same
+// drag in one piece does: the second piece goes on with what the brush carried.
+TEST(ScreenTools, ASmudgeInPiecesSmearsAsInOne) {
+  auto paint = [](bool pieces) {
+    auto doc = open_document("bunny-npm-lowres.obj");
+    const Camera cam = view(*doc, "front", W, H);
+    apply_ok(*doc, stroke(cam, line_points({300, 250}, {300, 330}, 20), 10, kRed));
+    const std::vector<glm::vec2> drag = line_points({300, 290}, {380, 290}, 41);
+    StrokeOp s = stroke(cam, drag, 8, kRed, false, 0.9f);
+    s.tool = StrokeOp::Tool::smudge;
+    if (!pieces) {
+      apply_ok(*doc, s);
+    } else {
+      s.gesture = 7;
+      StrokeOp a = s, b = s;
+      a.points.assign(drag.begin(), drag.begin() + 11);  // up to x = 320, just past the band
+      b.points.assign(drag.begin() + 10, drag.end());    // from the joint on
+      b.gesture_end = true;
+      apply_ok(*doc, a);
+      apply_ok(*doc, b);
+    }
+    return doc->render(cam);
+  };
+  const Image one = paint(false), two = paint(true);
+  double se = 0;
+  size_t n = 0;
+  for (int y = 270; y < 310; ++y)
+    for (int x = 300; x < 400; ++x) {
+      const Rgba8 p = one.at(x, y), q = two.at(x, y);
+      se += double((p.r - q.r) * (p.r - q.r) + (p.g - q.g) * (p.g - q.g) + (p.b - q.b) * (p.b - q.b));
+      ++n;
+    }
+  const double psnr = se == 0 ? 99.0 : 10.0 * std::log10(255.0 * 255.0 * 3.0 * double(n) / se);
+  std::printf("smudge in two pieces against one: %.1f dB over the smear; green at x 340: %d in one, %d in two\n", psnr,
+              one.at(340, 290).g, two.at(340, 290).g);
+  // (Starting the second piece afresh, picking up at the joint, gave 47 dB.)
+  EXPECT_GE(psnr, 60.0);
+  EXPECT_LT(two.at(340, 290).g, 250) << "the second piece carried no red on";
+}

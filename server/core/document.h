@@ -33,6 +33,7 @@ struct Setup;
 struct Continuation;
 struct Found;
 struct PaintedFace;
+struct SmudgeState;
 }  // namespace stroke_steps
 
 
@@ -428,6 +429,7 @@ class Document {
     Rgba8 color{};
     float opacity = 1.0f;
     StrokeOp::Tool tool = StrokeOp::Tool::paint;
+    std::shared_ptr<stroke_steps::SmudgeState> smudge;  // a smudge's brush, carried to the next piece
     std::vector<uint32_t> faces;   // what the last piece painted: the next one's walk starts there
     std::vector<PriorPiece> pieces;  // painted so far from this camera (for compositing once)
   };

@@ -13,11 +13,14 @@ namespace chameleon {
 std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
   if (std::optional<OpError> bad = stroke_steps::check(op)) return bad;
   stroke_steps::Setup s = stroke_steps::make_setup(op, *this);
-  if (op.tool != StrokeOp::Tool::paint) stroke_steps::screen_source(*this, s);  // the look before anything changes
   Gesture* gesture = gesture_of(op, d.user);
   const bool same_view = gesture && gesture->laser == op.laser && gesture->camera.view == s.cam.view &&
                          gesture->camera.proj == s.cam.proj && gesture->camera.width == s.cam.width &&
                          gesture->camera.height == s.cam.height;
+  if (op.tool != StrokeOp::Tool::paint) {  // the look before anything changes
+    if (same_view && gesture->tool == op.tool) s.smudge = gesture->smudge;
+    stroke_steps::screen_source(*this, s);
+  }
   // A later piece of a gesture from the same view continues the surface the gesture is on: its
   // walk starts from what the last piece painted (the faces under the point where that piece
   // ended and this one begins), not from whatever its own first point hits.
@@ -135,6 +138,7 @@ void Document::record_gesture_piece(const StrokeOp& op, Gesture* gesture, bool s
     g.pieces.clear();
   g.erase = op.erase;
   g.tool = op.tool;
+  g.smudge = op.tool == StrokeOp::Tool::smudge ? s.smudge : nullptr;
   g.camera = s.cam;
   g.laser = op.laser;
   g.color = op.color;

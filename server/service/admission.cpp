@@ -7,10 +7,15 @@ namespace chameleon::service {
 
 double brush_pixels(const StrokeOp& s) {
   double reach = s.radius;  // pressure scales the radius down from `radius`, never up
+  // A blur reads 3 sigma further and filters every pixel it reads with 6 sigma + 1 taps a pass:
+  // it counts as that many strokes of its reach (one for sigma 2).
+  const bool blur = s.tool == StrokeOp::Tool::blur;
+  if (blur) reach += 3.0 * double(s.blur);
   double length = 0;
   for (size_t i = 1; i < s.points.size(); ++i) length += double(glm::length(s.points[i] - s.points[i - 1]));
   const double caps = s.points.empty() ? 0.0 : 2.0 * 3.14159265358979 * reach * reach;
-  return (2.0 * reach * length + caps) * (s.mirror ? 2.0 : 1.0);
+  const double taps = blur ? std::max(1.0, (6.0 * double(s.blur) + 1.0) / 13.0) : 1.0;
+  return (2.0 * reach * length + caps) * (s.mirror ? 2.0 : 1.0) * taps;
 }
 
 std::optional<std::string> over_cost(const Camera& camera, const Limits& limits) {

@@ -106,13 +106,16 @@ void blur_box(Box& b, float sigma) {
     }
 }
 
-// Dab centres every `step` px along the polyline, its first point included.
-std::vector<glm::vec2> dabs(std::span<const glm::vec2> line, float step) {
-  std::vector<glm::vec2> out{line[0]};
-  float carry = 0.0f;
+// Dab centres every `step` px along the polyline: its first point too, unless the stroke goes
+// on from an earlier piece (`carry`: how far past that piece's last dab its end was). `carry`
+// becomes how far past the last dab this line's end is.
+std::vector<glm::vec2> dabs(std::span<const glm::vec2> line, float step, bool continues, float& carry) {
+  std::vector<glm::vec2> out;
+  if (!continues) out.push_back(line[0]), carry = 0.0f;
   for (size_t i = 1; i < line.size(); ++i) {
     const glm::vec2 a = line[i - 1], ab = line[i] - a;
     const float len = glm::length(ab);
+    if (len <= 0.0f) continue;
     float t = step - carry;
     for (; t <= len; t += step) out.push_back(a + ab * (t / len));
     carry = len - (t - step);
@@ -124,12 +127,15 @@ std::vector<glm::vec2> dabs(std::span<const glm::vec2> line, float step) {
 // down at the next dab: at each dab the carried colour first takes (1 - opacity) of what is
 // under it there (opacity: how much it carries on), then each pixel under the dab takes it by
 // the brush's coverage there times opacity. So a smear fades as it goes. The result carries the
-// brush's falloff itself (weighted).
-void smudge_box(Box& b, const Setup& s) {
+// brush's falloff itself (weighted). A later piece of the same gesture goes on with the brush as
+// the last one left it (s.smudge).
+void smudge_box(Box& b, Setup& s) {
   const StrokeOp& op = *s.op;
   const float r = op.radius;
   const int ir = int(std::ceil(r + 1.0f)), side = 2 * ir + 1;
-  std::vector<glm::vec4> carried(size_t(side) * size_t(side), glm::vec4(0.0f));
+  const bool continues = s.smudge && s.smudge->radius == r && s.smudge->carried.size() == size_t(side) * size_t(side);
+  std::vector<glm::vec4> carried = continues ? s.smudge->carried : std::vector<glm::vec4>(size_t(side) * size_t(side), glm::vec4(0.0f));
+  float carry = continues ? s.smudge->carry : 0.0f;
   auto pick_up = [&](glm::vec2 p, float keep) {
     const int cx = int(std::floor(p.x)), cy = int(std::floor(p.y));
     for (int dy = -ir; dy <= ir; ++dy)
@@ -139,9 +145,9 @@ void smudge_box(Box& b, const Setup& s) {
         c = keep * c + (1.0f - keep) * under;
       }
   };
-  const std::vector<glm::vec2> centres = dabs(s.line, std::max(1.0f, 0.125f * r));
-  pick_up(centres[0], 0.0f);
-  for (size_t k = 1; k < centres.size(); ++k) {
+  const std::vector<glm::vec2> centres = dabs(s.line, std::max(1.0f, 0.125f * r), continues, carry);
+  if (!continues) pick_up(centres[0], 0.0f);
+  for (size_t k = continues ? 0 : 1; k < centres.size(); ++k) {
     const glm::vec2 p = centres[k];
     pick_up(p, op.opacity);
     const int cx = int(std::floor(p.x)), cy = int(std::floor(p.y));
@@ -159,6 +165,7 @@ void smudge_box(Box& b, const Setup& s) {
         px = (1.0f - w) * px + w * (c * (px.a / c.a));
       }
   }
+  s.smudge = std::make_shared<SmudgeState>(SmudgeState{r, std::move(carried), carry});
 }
 
 }  // namespace

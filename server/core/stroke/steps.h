@@ -50,6 +50,17 @@ struct Setup {
   // The screen tools (StrokeOp::Tool): what the brush blends towards (screen_source()).
   std::shared_ptr<const Image> screen_image;
   ScreenSource screen;
+  // A smudge: the brush as the gesture's last piece from this view left it (null: a new one),
+  // then as this piece leaves it.
+  std::shared_ptr<struct SmudgeState> smudge;
+};
+
+// A smudge's brush between the pieces of a gesture: what it carries (premultiplied, its
+// footprint around the dab) and how far the stroke has gone past its last dab.
+struct SmudgeState {
+  float radius = 0.0f;
+  std::vector<glm::vec4> carried;
+  float carry = 0.0f;
 };
 
 // The screen tools' source: the view as it shows the document now (an unlit render of the
