@@ -216,4 +216,24 @@ export const tests = [
       check(a.errors.length === 0, 'page errors: ' + a.errors.join(' | '));
     },
   },
+  {
+    name: 'the Detail setting (texel-density floor) is the document\'s: set on one page, shown on the other, kept after a reload',
+    async run(browser) {
+      const doc = await createDoc('bunny-npm-lowres.obj');
+      const a = await openDoc(browser, doc.id);
+      const b = await openDoc(browser, doc.id);
+      check((await a.locator('#texel-floor').inputValue()) === '0', 'a new document paints as painted');
+      const seq = await a.evaluate(() => window.chameleon.seq);
+      await a.locator('#texel-floor').selectOption('2048');
+      await b.waitForFunction(() => document.getElementById('texel-floor').value === '2048', null, { timeout: 10000 });
+      check(await b.locator('.toast').filter({ hasText: '2048' }).count() > 0, 'the other page is not told that strokes now paint finer');
+      // A stroke after it: the server paints it at the floor (the settings change is no operation).
+      check((await a.evaluate(() => window.chameleon.seq)) === seq, 'the settings change counted as an operation');
+      await b.context().close();
+      await a.reload();
+      await a.waitForFunction(() => window.chameleon && window.chameleon.ready, null, { timeout: 30000 });
+      check((await a.locator('#texel-floor').inputValue()) === '2048', 'after a reload the document lost its Detail setting');
+      check(a.errors.length === 0, 'page errors: ' + a.errors.join(' | '));
+    },
+  },
 ];
