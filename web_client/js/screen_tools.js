@@ -101,6 +101,8 @@ class Smudge {
     this.carry = 0;       // distance along the polyline since the last dab
     this.last = null;
     this.out = new Uint8Array(this.w * this.h * 4);
+    this.dirty = null;
+    this.write([0, 0, this.w, this.h]);
     this.texture = new THREE.DataTexture(this.out, this.w, this.h, THREE.RGBAFormat);
     this.texture.needsUpdate = true;
   }
@@ -116,6 +118,9 @@ class Smudge {
   }
   lay(p) {
     const s = this.s, cx = Math.floor(p[0]), cy = Math.floor(p[1]), ir = this.ir, r = this.r;
+    // What changed, for write(): the dabs' boxes.
+    const box = [cx - ir, cy - ir, cx + ir + 1, cy + ir + 1], d = this.dirty;
+    this.dirty = d ? [Math.min(d[0], box[0]), Math.min(d[1], box[1]), Math.max(d[2], box[2]), Math.max(d[3], box[3])] : box;
     const h = s.hardness === undefined ? 1 : s.hardness;
     for (let dy = -ir; dy <= ir; dy++)
       for (let dx = -ir; dx <= ir; dx++) {
@@ -149,13 +154,20 @@ class Smudge {
       this.carry = len - (t - this.step);
       this.last = p;
     }
-    for (let i = 0; i < this.px.length; i += 4) {
-      const a = this.px[i + 3];
-      if (a <= 1e-4) { this.out[i + 3] = 0; continue; }
-      for (let q = 0; q < 3; q++) this.out[i + q] = Math.min(255, Math.round(this.px[i + q] / a * 255));
-      this.out[i + 3] = 255;
-    }
+    if (!this.dirty) return;
+    this.write(this.dirty);
+    this.dirty = null;
     this.texture.needsUpdate = true;
+  }
+  // Straight 8-bit colour of the pixels in box [x0, x1) x [y0, y1) (y down) into `out`.
+  write([x0, y0, x1, y1]) {
+    for (let y = Math.max(0, y0); y < Math.min(this.h, y1); y++)
+      for (let x = Math.max(0, x0); x < Math.min(this.w, x1); x++) {
+        const i = this.at(x, y), a = this.px[i + 3];
+        if (a <= 1e-4) { this.out[i + 3] = 0; continue; }
+        for (let q = 0; q < 3; q++) this.out[i + q] = Math.min(255, Math.round(this.px[i + q] / a * 255));
+        this.out[i + 3] = 255;
+      }
   }
 }
 
