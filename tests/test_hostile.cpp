@@ -1047,7 +1047,15 @@ TEST(HostileCost, AnOperationBeyondTheCostLimitsIsRefusedAndTheConnectionGoesOn)
   huge_brush["points"] = json::array({json::array({320, 240})});
   // A fill from a huge viewport too.
   json huge_fill = {{"op", "fill"}, {"camera", huge_view["camera"]}, {"point", {320, 240}}, {"color", "#00ff00"}};
-  for (const json& op : {huge_view, huge_brush, huge_fill}) {
+  // A blur of the widest sigma along a long line: a brush well inside the limit as a colour
+  // stroke, but the blur filters 3 sigma further with 385 taps a pass.
+  json huge_blur = stroke_op();
+  huge_blur.erase("color");
+  huge_blur["tool"] = "blur";
+  huge_blur["blur"] = 64;
+  huge_blur["radius"] = 60;
+  huge_blur["points"] = json::array({json::array({0, 240}), json::array({640, 240})});
+  for (const json& op : {huge_view, huge_brush, huge_fill, huge_blur}) {
     const int id = c->send({{"type", "op"}, {"op", op}});
     json r = c->until([&](const json& j) { return j.contains("id") && j["id"] == id; });
     EXPECT_EQ(r.value("type", ""), "error") << r.dump();
