@@ -1377,3 +1377,42 @@ TEST(InPlace, AMirroredTextureIsPaintedOnEachHalf) {
   EXPECT_NEAR(double(blue[1]), double(blue[0]), 0.02 * double(blue[0]));
   EXPECT_GE(db, 35.0);
 }
+
+// A render does not depend on what the renderer drew before: where two surfaces tie in depth,
+// the one later in the request wins, however the renderer's GL textures were made. (Draws were
+// grouped by GL texture name, which follows the order textures were first uploaded: a session
+// on igea-tris painted other bytes after the renderer had served armadillo-50k and Duck.)
+TEST(Renderer, SurfacesThatTieInDepthDrawTheSameWhateverTheRendererDrewBefore) {
+  // Patches too large for an atlas page, so that each has a GL texture of its own.
+  auto patch = [](Rgba8 c) {
+    auto p = std::make_shared<Patch>();
+    p->id = 1;
+    p->image = Image(300, 300, c);
+    return PatchPtr(p);
+  };
+  auto quad = [](const PatchPtr& p) {
+    RenderBatch b;
+    b.patch = p;
+    // Two triangles over the whole view at z = 0 (x y z, u q, v q, q).
+    b.corners = {-1, -1, 0, 0, 1, 1, 1, -1, 0, 1, 1, 1, 1, 1, 0, 1, 0, 1,
+                 -1, -1, 0, 0, 1, 1, 1, 1, 0, 1, 0, 1, -1, 1, 0, 0, 0, 1};
+    return b;
+  };
+  auto request = [&](std::vector<PatchPtr> ps) {
+    RenderRequest r;
+    r.proj = glm::ortho(-1.0f, 1.0f, -1.0f, 1.0f, -1.0f, 1.0f);
+    r.width = r.height = 32;
+    r.depth_test = true;
+    for (const PatchPtr& p : ps) r.batches.push_back(quad(p));
+    return r;
+  };
+  const Rgba8 red{255, 0, 0, 255}, blue{0, 0, 255, 255};
+  // Red uploaded before blue: red's texture is made first.
+  const Image first = renderer().render(request({patch(red), patch(blue)}));
+  // The same picture from new patches, blue's texture made first.
+  const PatchPtr blue2 = patch(blue), red2 = patch(red);
+  renderer().render(request({blue2}));
+  const Image second = renderer().render(request({red2, blue2}));
+  EXPECT_TRUE(same_rgb(first.at(16, 16), blue, 2)) << "the later surface in the request wins a tie";
+  EXPECT_EQ(first, second) << "the picture changed with the order the renderer made its textures";
+}

@@ -51,8 +51,9 @@ struct RenderRequest {
   // With depth_test the nearest surface wins everywhere. Without it, the first `underlay`
   // batches are drawn first with the nearest winning among them (a patch's neighbour ring), and
   // the rest are drawn over them unconditionally (a patch's own faces, which do not overlap one
-  // another). The order of batches within either part does not change the result, so an
-  // implementation may group them by texture.
+  // another). Where surfaces tie in depth the later batch wins, so an implementation that groups
+  // batches by texture orders the groups by their first batch in the request (never by anything
+  // that depends on what it drew before: the same request gives the same image in every process).
   bool depth_test = true;
   size_t underlay = 0;
   // Re-projection into a new patch: sample with an interpolating cubic (Catmull-Rom) rather than

@@ -665,9 +665,21 @@ struct EglRenderer::Impl {
         draws.push_back({i < underlay ? 0u : 1u, tex, req.resample && !flat && i >= underlay, t, i, frame});
       }
     }
-    std::stable_sort(draws.begin(), draws.end(), [](const Draw& a, const Draw& b) {
-      return std::tie(a.part, a.tex, a.cubic) < std::tie(b.part, b.tex, b.cubic);
-    });
+    // The depth-tested part is drawn in the request's order, batch by batch (consecutive batches
+    // of one texture in one call): where surfaces tie in depth the later batch wins, whatever GL
+    // texture each patch is resident in. Grouping by texture reordered them by GL name or by
+    // which patches shared an atlas page, both of which follow what the renderer drew before (a
+    // session on igea-tris painted other bytes after the renderer had served armadillo-50k and
+    // Duck). The rest (a patch's own faces, which never overlap) is one call per texture.
+    {
+      std::unordered_map<GLuint, size_t> first;
+      for (size_t k = 0; k < draws.size(); ++k) first.try_emplace(draws[k].tex, k);
+      std::stable_sort(draws.begin(), draws.end(), [&](const Draw& a, const Draw& b) {
+        if (a.part != b.part) return a.part < b.part;
+        if (a.part == 0) return false;
+        return std::make_tuple(first.at(a.tex), a.cubic) < std::make_tuple(first.at(b.tex), b.cubic);
+      });
+    }
     std::vector<float>& v = vertices;
     v.clear();
     struct Run {
