@@ -145,6 +145,8 @@ export function setTool(t) {
   app.input.tool = t;
   for (const b of document.querySelectorAll('.tool[data-tool]')) b.classList.toggle('active', b.dataset.tool === t);
   canvas.className = 'tool-' + t;
+  // The clone's source marker shows with the clone tool only (the source is kept).
+  $('clone-source').hidden = t !== 'clone' || !app.clone;
   updateBrushCursor();
 }
 for (const b of document.querySelectorAll('.tool[data-tool]')) b.addEventListener('click', () => setTool(b.dataset.tool));
