@@ -133,8 +133,10 @@ export function flushStroke(why) {
     // Only the joint with the piece before: nothing new to draw. Released after a pause: the
     // gesture's end piece is that one point (a dab the pieces before already cover, which
     // composites once with them: nothing changes), and the frame is drawn again without the
-    // stroke being drawn (its pieces are the server's now).
-    if (why === 'up') {
+    // stroke being drawn (its pieces are the server's now). A screen tool's dab would blur or
+    // clone its spot once more (its pieces do not composite): it sends none, and its gesture
+    // ends with the next operation.
+    if (why === 'up' && !s.tool) {
       const op = pieceOp(s);
       op.end = true;
       sendOp(op).catch((e) => reportError(e, ['off_model']));
