@@ -623,7 +623,7 @@ TEST(ServerNode, NodeClientDecodesTheSnapshot) {
 }
 
 // The real binary: SIGTERM shuts it down with status 0, and with --data a document (mesh, name,
-// operations) survives a restart with the same state hash.
+// settings, operations) survives a restart with the same state hash.
 namespace {
 using Child = chameleon::test::ServeProcess;
 Child start_server(const std::string& bin, const std::string& data, const std::string& web) {
@@ -654,6 +654,12 @@ TEST(ServerProcess, SigtermStopsCleanlyAndDataSurvivesARestart) {
     ASSERT_EQ(a->reply_to(a->op({{"op", "dunk"}, {"color", "#808000"}})).value("type", ""), "ack");
     ASSERT_EQ(a->reply_to(a->op({{"op", "undo"}})).value("type", ""), "ack");
     ASSERT_EQ(http("PATCH", "/api/documents/" + id, R"({"name":"kept"})", {}, c.port).status, 200);
+    // Two settings changes back to back, each naming one field: the second, applied while the
+    // first is still being stored, keeps the first's field.
+    const int s1 = a->send({{"type", "settings"}, {"up", "z"}});
+    const int s2 = a->send({{"type", "settings"}, {"texel_floor", 2048}});
+    EXPECT_EQ(a->reply_to(s1).value("type", ""), "ack");
+    EXPECT_EQ(a->reply_to(s2).value("type", ""), "ack");
     hash = a->server_hash();
     EXPECT_EQ(a->local_hash(), hash);
   }
@@ -669,6 +675,8 @@ TEST(ServerProcess, SigtermStopsCleanlyAndDataSurvivesARestart) {
   {
     auto b = Painter::join(id, "", 0, c2.port);
     b->snapshot();
+    EXPECT_EQ(b->welcome["settings"].value("up", ""), "z") << b->welcome["settings"].dump();
+    EXPECT_EQ(b->welcome["settings"].value("texel_floor", 0), 2048) << b->welcome["settings"].dump();
     EXPECT_EQ(b->local_hash(), hash);
     EXPECT_EQ(b->server_hash(), hash);
     // The token's undo history came back too: it undoes the stroke (seq 1).

@@ -70,6 +70,7 @@ protocol::DocumentSettings DocHost::settings() const {
 void DocHost::load_settings(const std::string& text) {
   protocol::DocumentSettings s = protocol::decode_settings(text);
   std::lock_guard<std::mutex> lk(meta_mu_);
+  asked_ = s;
   up_ = std::move(s.up);
   texel_floor_ = s.texel_floor;
 }
@@ -490,7 +491,8 @@ void DocHost::hash(uint32_t client, RequestId id) {
 }
 
 void DocHost::commit_meta(uint32_t client, const RequestId& id, std::shared_ptr<Slot> s,
-                          std::function<bool(store::Store&, std::string*)> write, std::function<void()> apply, Done done) {
+                          std::function<bool(store::Store&, std::string*)> write, std::function<void()> apply, Done done,
+                          std::function<void()> failed) {
   const bool durable = stored_ && ctx_.persistence;
   push_slot(s, {}, durable);
   if (!durable) {
@@ -499,7 +501,7 @@ void DocHost::commit_meta(uint32_t client, const RequestId& id, std::shared_ptr<
     return;
   }
   ctx_.persistence->later([self = shared_from_this(), s, client, id, write = std::move(write), apply = std::move(apply),
-                           done = std::move(done)](store::Store& st) {
+                           done = std::move(done), failed = std::move(failed)](store::Store& st) {
     std::string why;
     if (write(st, &why)) {
       apply();
@@ -508,6 +510,7 @@ void DocHost::commit_meta(uint32_t client, const RequestId& id, std::shared_ptr<
       return;
     }
     log::error(log::Doc{self->id_}, "store: %s", why.c_str());
+    if (failed) failed();
     self->ctx_.persistence->write_failed(why.empty() ? "a change could not be stored" : why);
     ServiceError e{ErrorCode::unavailable, "the change could not be stored (" + why + "); nothing changed"};
     s->outs.clear();  // nobody is told of a change that did not happen; the requester gets why
@@ -535,9 +538,14 @@ void DocHost::rename(uint32_t client, RequestId id, std::string name, Done done)
 void DocHost::change_settings(uint32_t client, RequestId id, protocol::SettingsMessage change, Done done) {
   check_gl_thread();
   if (!doc_) return done ? done(ServiceError{ErrorCode::not_found, "no such document"}) : void();
-  protocol::DocumentSettings settings = this->settings();
-  if (change.up) settings.up = *change.up;
-  if (change.texel_floor) settings.texel_floor = *change.texel_floor;
+  protocol::DocumentSettings settings;
+  {
+    std::lock_guard<std::mutex> lk(meta_mu_);
+    settings = asked_;
+    if (change.up) settings.up = *change.up;
+    if (change.texel_floor) settings.texel_floor = *change.texel_floor;
+    asked_ = settings;
+  }
   const std::string stored = protocol::encode(settings);
   auto s = std::make_shared<Slot>();
   s->outs.push_back({Out::All, 0, text(protocol::SettingsChangedMessage{settings})});
@@ -551,7 +559,11 @@ void DocHost::change_settings(uint32_t client, RequestId id, protocol::SettingsM
         self->up_ = settings.up;
         self->texel_floor_ = settings.texel_floor;
       },
-      std::move(done));
+      std::move(done),
+      [self = shared_from_this()] {  // not stored: the next change starts from what is
+        std::lock_guard<std::mutex> lk(self->meta_mu_);
+        self->asked_ = protocol::DocumentSettings{self->up_, self->texel_floor_};
+      });
 }
 
 void DocHost::remove(Done done) {

@@ -146,9 +146,11 @@ class DocHost : public std::enable_shared_from_this<DocHost> {
                      size_t min_faces);
   void one(uint32_t client, std::string text);  // a text message to one client, in order
   void refuse(uint32_t client, const protocol::RequestId& id, Error e);  // an error reply, in order
-  // The slot of a metadata change: stored first when the document is (see rename()).
+  // The slot of a metadata change: stored first when the document is (see rename()); `failed`
+  // runs (on the store's thread) when the write fails.
   void commit_meta(uint32_t client, const protocol::RequestId& id, std::shared_ptr<Slot> s,
-                   std::function<bool(store::Store&, std::string*)> write, std::function<void()> apply, Done done);
+                   std::function<bool(store::Store&, std::string*)> write, std::function<void()> apply, Done done,
+                   std::function<void()> failed = {});
   void recount_live();
   void update_counters();
   void attach_history_memory();
@@ -163,6 +165,9 @@ class DocHost : public std::enable_shared_from_this<DocHost> {
   std::string name_;
   std::string up_ = "y";        // under meta_mu_, as name_
   int texel_floor_ = 0;         // under meta_mu_ (DocumentSettings::texel_floor)
+  // Under meta_mu_: the settings as the latest change asked for them, committed or not, which
+  // the next change starts from (two changes in flight must not undo each other's field).
+  protocol::DocumentSettings asked_;
   const std::string filename_;  // as uploaded; its extension names the stored mesh file
   std::unordered_map<std::string, uint32_t> users_;  // token -> user
   uint32_t next_user_ = 1;
