@@ -163,6 +163,57 @@ std::optional<DecodeError> read_mirror(const json& obj, char& out) {
 // ---------------------------------------------------------------------------------------------
 // Operations
 
+// The material channels a stroke or fill paints (PROTOCOL.md §4.1 "Material"):
+// "material": {"color": bool, "roughness": 0..1, "metalness": 0..1, "emission": "#rrggbb",
+// "emission_strength": 0..8}, every member optional.
+std::optional<DecodeError> read_material(const json& j, MaterialPaint& m) {
+  const json* mj = field(j, "material");
+  if (!mj) return std::nullopt;
+  if (!mj->is_object()) return err(code::kBadType, "material must be an object, got " + type_of(*mj));
+  for (const auto& [k, v] : mj->items())
+    if (k != "color" && k != "roughness" && k != "metalness" && k != "emission" && k != "emission_strength")
+      return err(code::kBadValue, "material has no member \"" + k + "\" (color, roughness, metalness, emission, emission_strength)");
+  if (auto e = read_optional_bool(*mj, "color", m.color)) return *e;
+  auto unit = [&](const char* name, std::optional<float>& out) -> std::optional<DecodeError> {
+    const json* v = field(*mj, name);
+    if (!v) return std::nullopt;
+    if (!v->is_number()) return err(code::kBadType, std::string("material.") + name + " must be a number, got " + type_of(*v));
+    const double d = v->get<double>();
+    if (!(std::isfinite(d) && d >= 0.0 && d <= 1.0))
+      return err(code::kBadValue, std::string("material.") + name + " must be in 0..1, got " + fmt_num(d));
+    out = float(d);
+    return std::nullopt;
+  };
+  if (auto e = unit("roughness", m.roughness)) return *e;
+  if (auto e = unit("metalness", m.metalness)) return *e;
+  if (const json* c = field(*mj, "emission")) {
+    if (!c->is_string()) return err(code::kBadType, "material.emission must be a string \"#rrggbb\", got " + type_of(*c));
+    auto rgba = color_from_hex(c->get_ref<const std::string&>());
+    if (!rgba) return err(code::kBadValue, "material.emission must be \"#rrggbb\", got " + show(*c));
+    m.emission = *rgba;
+  }
+  if (const json* v = field(*mj, "emission_strength")) {
+    if (!v->is_number()) return err(code::kBadType, "material.emission_strength must be a number, got " + type_of(*v));
+    const double d = v->get<double>();
+    if (!(std::isfinite(d) && d >= 0.0 && d <= double(kEmissionRange)))
+      return err(code::kBadValue, "material.emission_strength must be in 0..8, got " + fmt_num(d));
+    if (!m.emission) return err(code::kBadValue, "material.emission_strength goes with material.emission");
+    m.emission_strength = float(d);
+  }
+  if (!m.color && !m.channels())
+    return err(code::kBadValue, "material paints nothing: colour off and no roughness, metalness or emission");
+  return std::nullopt;
+}
+
+json material_json(const MaterialPaint& m) {
+  json j = json::object();
+  if (!m.color) j["color"] = false;
+  if (m.roughness) j["roughness"] = nice_double(*m.roughness);
+  if (m.metalness) j["metalness"] = nice_double(*m.metalness);
+  if (m.emission) j["emission"] = color_to_hex(*m.emission), j["emission_strength"] = nice_double(m.emission_strength);
+  return j;
+}
+
 // A stroke's screen tool (PROTOCOL.md §4.1): "tool" with its "blur" or "offset".
 std::optional<DecodeError> read_tool(const json& j, StrokeOp& op) {
   if (const json* t = field(j, "tool")) {
@@ -246,8 +297,12 @@ std::variant<Operation, DecodeError> decode_stroke(const json& j) {
   if (!(op.radius > 0.0f)) op.radius = std::numeric_limits<float>::denorm_min();  // tiny doubles
 
   if (auto e = read_tool(j, op)) return *e;
-  // The screen tools blend towards what the view shows: they need no colour.
-  if (op.tool == StrokeOp::Tool::paint || field(j, "color"))
+  if (auto e = read_material(j, op.material)) return *e;
+  if (op.tool != StrokeOp::Tool::paint && !op.material.plain())
+    return err(code::kBadValue, "blur, smudge and clone act on the colour only (no \"material\")");
+  // The screen tools blend towards what the view shows, and a stroke of material alone paints
+  // no colour: they need none.
+  if ((op.tool == StrokeOp::Tool::paint && op.material.color) || field(j, "color"))
     if (auto e = read_color(j, op.color)) return *e;
 
   if (const json* o = field(j, "opacity")) {
@@ -291,8 +346,9 @@ std::variant<Operation, DecodeError> decode_fill(const json& j) {
   if (!p) return err(code::kMissingField, "missing field \"point\" ([x,y])");
   if (auto e = read_point(*p, "point", op.point)) return *e;
   if (auto e = read_optional_bool(j, "erase", op.erase)) return *e;
-  // An eraser's fill needs no colour (it paints the base back).
-  if (!op.erase || field(j, "color"))
+  if (auto e = read_material(j, op.material)) return *e;
+  // An eraser's fill needs no colour (it paints the base back), nor one of material alone.
+  if ((!op.erase && op.material.color) || field(j, "color"))
     if (auto e = read_color(j, op.color)) return *e;
   if (auto e = read_mirror(j, op.mirror)) return *e;
   if (const json* t = field(j, "tolerance")) {
@@ -562,6 +618,7 @@ nlohmann::json encode_operation(const Operation& op) {
       if (s.tool == StrokeOp::Tool::blur) j["tool"] = "blur", j["blur"] = nice_double(s.blur);
       if (s.tool == StrokeOp::Tool::smudge) j["tool"] = "smudge";
       if (s.tool == StrokeOp::Tool::clone) j["tool"] = "clone", j["offset"] = point_json(s.offset);
+      if (!s.material.plain()) j["material"] = material_json(s.material);
       if (!s.pressure.empty() && s.pressure_drives != StrokeOp::kPressureSize)
         j["pen"] = s.pressure_drives == StrokeOp::kPressureOpacity ? "opacity" : "both";
       return j;
@@ -574,6 +631,7 @@ nlohmann::json encode_operation(const Operation& op) {
       if (f.erase) j["erase"] = true;
       if (f.mirror) j["mirror"] = std::string(1, f.mirror);
       if (f.tolerance >= 0) j["tolerance"] = f.tolerance;
+      if (!f.material.plain()) j["material"] = material_json(f.material);
       return j;
     }
     json operator()(const DunkOp& d) const { return json{{"op", "dunk"}, {"color", color_to_hex(d.color)}}; }

@@ -37,6 +37,13 @@ class PngOnce {
     if (!done_) png_ = encode_png(image, level), done_ = true;
     return png_;
   }
+  // The same for an image made only when it is asked first (a patch's stacked_image).
+  template <class Make>
+  const std::string& get_made(Make&& make, int level) {
+    std::lock_guard lock(mu_);
+    if (!done_) png_ = encode_png(make(), level), done_ = true;
+    return png_;
+  }
 
  private:
   std::mutex mu_;

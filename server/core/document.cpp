@@ -127,10 +127,15 @@ PatchPtr Document::patch(PatchId id) const {
   return it == patches_.end() ? nullptr : it->second;
 }
 
-PatchPtr Document::add_patch(Image image) {
+PatchPtr Document::add_patch(Image image) { return add_patch(std::move(image), {}); }
+
+PatchPtr Document::add_patch(Image image, std::array<Image, kChannels> channels) {
   auto p = std::make_shared<Patch>();
   p->id = next_patch_++;
   p->image = std::move(image);
+  for (int k = 0; k < kChannels; ++k)
+    if (channels[size_t(k)].width == p->image.width && channels[size_t(k)].height == p->image.height)
+      p->channel[size_t(k)] = channel_patch(std::move(channels[size_t(k)]));
   PatchPtr cp = p;
   insert_patch(cp);
   return cp;
@@ -145,6 +150,8 @@ void Document::insert_patch(PatchPtr p) {
 void Document::erase_patch(std::unordered_map<PatchId, PatchPtr>::iterator it) {
   resident_bytes_ -= patch_bytes(*it->second);
   renderer_->forget_patch(it->second->texture_key);
+  for (const PatchPtr& c : it->second->channel)
+    if (c) renderer_->forget_patch(c->texture_key);
   patches_.erase(it);
 }
 
@@ -227,7 +234,14 @@ std::optional<OpError> Document::apply_boundary(const BoundaryOp& op, Delta& d) 
 // ---------------------------------------------------------------------------------------------
 // Queries.
 
-Image Document::render(const Camera& camera) const {
+Image Document::render(const Camera& camera) const { return render_channel(camera, -1); }
+
+Image Document::render_channel(const Camera& camera, int channel) const {
+  static const PatchPtr none = [] {
+    auto p = std::make_shared<Patch>();
+    p->image = Image(1, 1, Rgba8{0, 0, 0, 0});
+    return PatchPtr(p);
+  }();
   RenderRequest req;
   req.view = camera.view;
   req.proj = camera.proj;
@@ -239,7 +253,11 @@ Image Document::render(const Camera& camera) const {
     if (retired(f)) continue;
     const FaceEntry& e = entries_[f];
     auto [it, fresh] = idx.try_emplace(e.patch, req.batches.size());
-    if (fresh) req.batches.push_back({patches_.at(e.patch), {}});
+    if (fresh) {
+      PatchPtr p = patches_.at(e.patch);
+      if (channel >= 0) p = p->channel[size_t(channel)] ? p->channel[size_t(channel)] : none;
+      req.batches.push_back({p, {}});
+    }
     append_corners(req.batches[it->second].corners, mesh_, f, e);
   }
   return renderer_->render(req);
@@ -257,7 +275,11 @@ uint64_t Document::state_hash() const {
   }
   std::sort(used.begin(), used.end());
   used.erase(std::unique(used.begin(), used.end()), used.end());
-  for (PatchId id : used) h.patch(id, patches_.at(id)->image);
+  for (PatchId id : used) {
+    const Patch& p = *patches_.at(id);
+    if (p.has_channels()) h.patch(id, stacked_image(p));  // as the store and the wire carry it
+    else h.patch(id, p.image);
+  }
   return h.value();
 }
 

@@ -300,6 +300,9 @@ class Document {
 
   // Unlit render of the whole document from a camera (both sides, background alpha 0).
   Image render(const Camera& camera) const;
+  // The same for a material channel (render_api.h Channel): its premultiplied pairs as painted,
+  // 0 where nothing was painted in it (and off the model).
+  Image render_channel(const Camera& camera, int channel) const;
   Renderer& renderer() const { return *renderer_; }
 
   // Hash over face entries and patch bytes in canonical order (faces in index order; each
@@ -332,6 +335,8 @@ class Document {
   std::optional<glm::vec3> mirror_centre_;  // of the base mesh's bounding box
   bool face_is_colour(uint32_t face, Rgba8 colour) const;
   PatchPtr add_patch(Image image);
+  // The same with material channels (an empty image, or one that is all 0: none).
+  PatchPtr add_patch(Image image, std::array<Image, kChannels> channels);
   void insert_patch(PatchPtr p);
   void erase_patch(std::unordered_map<PatchId, PatchPtr>::iterator it);
   // Brings back an evicted patch through the patch source; false if it cannot.
@@ -427,6 +432,7 @@ class Document {
     Camera camera;                 // of the last piece: a piece from another view starts afresh
     bool laser = false, seed_front = true, erase = false;
     Rgba8 color{};
+    MaterialPaint material;
     float opacity = 1.0f;
     StrokeOp::Tool tool = StrokeOp::Tool::paint;
     std::shared_ptr<stroke_steps::SmudgeState> smudge;  // a smudge's brush, carried to the next piece

@@ -27,7 +27,11 @@ constexpr float kMaxBoxWaste = 1.5f;
 constexpr int kMaxLayers = 16;
 
 // Bytes of a patch's pixels.
-inline size_t patch_bytes(const Patch& p) { return size_t(p.image.width) * size_t(p.image.height) * sizeof(Rgba8); }
+inline size_t patch_bytes(const Patch& p) {
+  size_t n = 1;
+  for (const PatchPtr& c : p.channel) n += c ? 1 : 0;
+  return n * size_t(p.image.width) * size_t(p.image.height) * sizeof(Rgba8);
+}
 
 // A face on a 1x1 patch (one colour: no detail).
 inline FaceEntry flat_entry(PatchId patch) {

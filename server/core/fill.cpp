@@ -371,7 +371,9 @@ struct Chunks {
   std::vector<uint32_t> order, whole;
   std::vector<std::vector<TexelBox>> chunks;
 };
-Chunks chunk_partial_faces(const Flood& flood, const DocumentOptions& options) {
+// `keep_texels`: a face whose patch holds material channels keeps its texels (they are not one
+// value) unless `whole_anyway` (the eraser, which takes every channel back).
+Chunks chunk_partial_faces(const Flood& flood, const DocumentOptions& options, bool colour_on, bool whole_anyway) {
   const std::unordered_map<uint32_t, FaceFill>& fills = flood.fills;
   Chunks out;
   std::vector<uint32_t>& order = out.order;
@@ -387,7 +389,8 @@ Chunks chunk_partial_faces(const Flood& flood, const DocumentOptions& options) {
   const double chunk_limit = double(options.max_patch_size) * double(options.max_patch_size);
   for (uint32_t f : order) {
     auto fit = fills.find(f);
-    if (fit == fills.end() || fit->second.filled == fit->second.footprint) {
+    if (fit == fills.end() || (fit->second.filled == fit->second.footprint &&
+                               (whole_anyway || (colour_on && !fit->second.patch->has_channels())))) {
       whole.push_back(f);
       continue;
     }
@@ -405,9 +408,20 @@ Chunks chunk_partial_faces(const Flood& flood, const DocumentOptions& options) {
 }
 
 // Each chunk's boxes copied into one image, each face's filled texels recoloured in its copy.
-std::vector<std::pair<Image, std::vector<glm::ivec2>>> recolour(const Document& doc, const Flood& flood,
-                                                               std::vector<std::vector<TexelBox>>& chunks,
-                                                               const FillOp& op, Rgba8 colour, bool erase_imported) {
+// What the fill paints: the colour (unless off) and the material channels' lanes (paint.h
+// set_channels).
+struct FillPaint {
+  bool colour = true;
+  std::array<uint8_t, kChannels> lanes{};
+  std::array<Rgba8, kChannels> value{};
+};
+struct Made {
+  Image image;
+  std::array<Image, kChannels> channels;
+  std::vector<glm::ivec2> at;
+};
+std::vector<Made> recolour(const Document& doc, const Flood& flood, std::vector<std::vector<TexelBox>>& chunks,
+                           const FillOp& op, Rgba8 colour, bool erase_imported, const FillPaint& fp) {
   const std::vector<FaceEntry>& entries = doc.entries();
   const std::vector<FaceEntry>& imported = doc.import_entries();
   const std::unordered_map<PatchId, PatchPtr>& patches = doc.patches();
@@ -435,11 +449,20 @@ std::vector<std::pair<Image, std::vector<glm::ivec2>>> recolour(const Document& 
       return sample_bilinear(*base, be.uv_at(b));
     };
   };
-  std::vector<std::pair<Image, std::vector<glm::ivec2>>> made;  // per chunk: image, box corners
+  std::vector<Made> made;  // per chunk: image, channels, box corners
   for (std::vector<TexelBox>& partial : chunks) {
     if (partial.empty()) continue;
     std::vector<glm::ivec2> at;
     Image img = pack_texel_boxes(partial, at);
+    std::array<bool, kChannels> force{};
+    for (int k = 0; k < kChannels; ++k) force[size_t(k)] = fp.lanes[size_t(k)] && !op.erase;
+    std::array<Image, kChannels> ch = pack_channel_boxes(
+        partial, at, {img.width, img.height}, [&](const TexelBox& b) { return fills.at(b.faces[0]).patch; }, force);
+    auto channels_at = [&](int x, int y, float t) {
+      for (int k = 0; k < kChannels; ++k)
+        if (fp.lanes[size_t(k)] && !ch[size_t(k)].empty())
+          mix_lanes(ch[size_t(k)].at(x, y), fp.value[size_t(k)], t, fp.lanes[size_t(k)]);
+    };
     // Recolour each face's filled texels in its copy. Texels just outside the footprint (and the
     // copy's margin) are read only by filtering at the face's edge, by a client's wider
     // minification footprint most: next to filled texels they get the fill too (two rings), or a
@@ -455,7 +478,8 @@ std::vector<std::pair<Image, std::vector<glm::ivec2>>> recolour(const Document& 
           mask[size_t(y - by0) * size_t(bw) + size_t(x - bx0)] = ff.state[size_t(y - ff.y0) * size_t(ff.w()) + size_t(x - ff.x0)];
       auto paint = [&](uint32_t cell) {
         const int cx = int(cell % uint32_t(bw)), cy = int(cell / uint32_t(bw));
-        img.at(at[i].x + cx, at[i].y + cy) = fill_at(bx0 + cx, by0 + cy);
+        if (fp.colour) img.at(at[i].x + cx, at[i].y + cy) = fill_at(bx0 + cx, by0 + cy);
+        channels_at(at[i].x + cx, at[i].y + cy, 1.0f);
       };
       // A mixed texel P takes the fill in place of its share t of S: P + t (F - S).
       std::vector<float> shares(mask.size(), -1.0f);
@@ -465,7 +489,8 @@ std::vector<std::pair<Image, std::vector<glm::ivec2>>> recolour(const Document& 
                                             std::clamp(by0 + cy, 0, ff.patch->image.height - 1));
         const glm::vec3 r = glm::clamp(glm::vec3(p.r, p.g, p.b) + t * (F - S), glm::vec3(0.0f), glm::vec3(255.0f));
         Rgba8& o = img.at(at[i].x + cx, at[i].y + cy);
-        o = Rgba8{uint8_t(r.x + 0.5f), uint8_t(r.y + 0.5f), uint8_t(r.z + 0.5f), o.a};
+        if (fp.colour) o = Rgba8{uint8_t(r.x + 0.5f), uint8_t(r.y + 0.5f), uint8_t(r.z + 0.5f), o.a};
+        if (shares[cell] < 0.0f) channels_at(at[i].x + cx, at[i].y + cy, t);  // once per texel
         shares[cell] = t;
       };
       for (uint32_t cell = 0; cell < mask.size(); ++cell) {
@@ -498,7 +523,7 @@ std::vector<std::pair<Image, std::vector<glm::ivec2>>> recolour(const Document& 
         for (auto [cell, t] : next) mask[cell] = 3, unmix(cell, t);
       }
     }
-    made.emplace_back(std::move(img), std::move(at));
+    made.push_back({std::move(img), std::move(ch), std::move(at)});
   }
   return made;
 }
@@ -545,6 +570,13 @@ bool Document::face_is_colour(uint32_t f, Rgba8 colour) const {
 std::optional<OpError> Document::apply_fill(const FillOp& op, Delta& d) {
   if (std::string why = camera_problem(op.camera); !why.empty()) return OpError{"bad_camera", why};
   if (!std::isfinite(op.point.x) || !std::isfinite(op.point.y)) return OpError{"bad_value", "point must be finite"};
+  {
+    const MaterialPaint& m = op.material;
+    if (!m.color && !m.channels() && !op.erase) return OpError{"bad_value", "the fill paints no channel (colour off and no material value)"};
+    if ((m.roughness && !(*m.roughness >= 0.0f && *m.roughness <= 1.0f)) || (m.metalness && !(*m.metalness >= 0.0f && *m.metalness <= 1.0f)) ||
+        !(m.emission_strength >= 0.0f && m.emission_strength <= kEmissionRange))
+      return OpError{"bad_value", "roughness and metalness must be in 0..1, emission_strength in 0..8"};
+  }
   auto hit = rays_->first_hit(ray_through(op.camera, op.point));
   if (!hit) return OpError{"off_model", "nothing of the model under the fill point"};
   hit = leaf_of(*hit);
@@ -570,25 +602,49 @@ std::optional<OpError> Document::apply_fill(const FillOp& op, Delta& d) {
     for (auto& [f, ff] : flood.fills)
       if (ff.filled)
         for (uint32_t i : touching_filled(ff.state, ff.w(), ff.y1 - ff.y0, 1)) ff.state[i] = 2, ++ff.filled;
-  Chunks c = chunk_partial_faces(flood, options_);
+  FillPaint fp;
+  set_channels(op.material, op.erase, fp.colour, fp.lanes, fp.value);
+  Chunks c = chunk_partial_faces(flood, options_, fp.colour, op.erase);
   // The eraser (FillOp::erase): the base colour after a dunk, else the imported look: a whole
   // face takes its imported entry back, a part of one the imported texture at each texel.
   const bool erase_imported = op.erase && !dunked();
   const Rgba8 colour = op.erase ? base_color() : Rgba8{op.color.r, op.color.g, op.color.b, 255};
-  std::vector<std::pair<Image, std::vector<glm::ivec2>>> made = recolour(*this, flood, c.chunks, op, colour, erase_imported);
+  std::vector<Made> made = recolour(*this, flood, c.chunks, op, colour, erase_imported, fp);
   d.faces.reserve(d.faces.size() + c.order.size());
   if (!c.whole.empty() && erase_imported) {
     for (uint32_t f : c.whole) set_entry(d, f, import_entries_[f]);
   } else if (!c.whole.empty()) {
-    PatchPtr flat = add_patch(Image(1, 1, colour));
-    d.new_patches.push_back(flat);
-    for (uint32_t f : c.whole) set_entry(d, f, flat_entry(flat->id));
+    // One 1x1 patch per look: the colour (a one-texel face's own when the fill leaves the colour)
+    // and each channel's pair (a one-texel face's own, with the fill's lanes over it).
+    std::map<std::array<uint32_t, 1 + kChannels>, PatchPtr> flats;
+    auto word = [](Rgba8 t) { return uint32_t(t.r) | uint32_t(t.g) << 8 | uint32_t(t.b) << 16 | uint32_t(t.a) << 24; };
+    for (uint32_t f : c.whole) {
+      const Patch& old = *patches_.at(entries_[f].patch);
+      const bool one = old.image.width * old.image.height == 1;
+      const Rgba8 look = fp.colour || !one ? colour : old.image.pixels[0];
+      std::array<Rgba8, kChannels> ch{};
+      std::array<uint32_t, 1 + kChannels> key{word(look)};
+      for (int k = 0; k < kChannels; ++k) {
+        if (one && old.channel[size_t(k)]) ch[size_t(k)] = old.channel[size_t(k)]->image.pixels[0];
+        if (fp.lanes[size_t(k)]) mix_lanes(ch[size_t(k)], fp.value[size_t(k)], 1.0f, fp.lanes[size_t(k)]);
+        key[size_t(k) + 1] = word(ch[size_t(k)]);
+      }
+      PatchPtr& flat = flats[key];
+      if (!flat) {
+        std::array<Image, kChannels> images;
+        for (int k = 0; k < kChannels; ++k) images[size_t(k)] = Image(1, 1, ch[size_t(k)]);
+        flat = add_patch(Image(1, 1, look), std::move(images));
+        d.new_patches.push_back(flat);
+      }
+      set_entry(d, f, flat_entry(flat->id));
+    }
   }
   size_t ci = 0;
   for (std::vector<TexelBox>& partial : c.chunks) {
     if (partial.empty()) continue;
-    auto& [img, at] = made[ci++];
-    PatchPtr np = add_patch(std::move(img));
+    Made& mk = made[ci++];
+    auto& at = mk.at;
+    PatchPtr np = add_patch(std::move(mk.image), std::move(mk.channels));
     d.new_patches.push_back(np);
     remap_to_packed(d, partial, at, *np);
   }

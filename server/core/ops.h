@@ -25,6 +25,21 @@ struct Camera {
   int height = 0;
 };
 
+// What a painting operation puts into each of a material's channels (docs/painting.md
+// "Material"): the colour (the operation's `color`) unless `color` is false, and roughness,
+// metalness (0..1) and emission (an sRGB colour and a strength 0..kEmissionRange) where set.
+// The eraser takes every channel back to the material's own.
+constexpr float kEmissionRange = 8.0f;  // emission strengths 0..8 (KHR_materials_emissive_strength)
+struct MaterialPaint {
+  bool color = true;
+  std::optional<float> roughness, metalness;
+  std::optional<Rgba8> emission;
+  float emission_strength = 1.0f;
+  bool channels() const { return roughness || metalness || emission; }
+  bool plain() const { return color && !channels(); }
+  friend bool operator==(const MaterialPaint&, const MaterialPaint&) = default;
+};
+
 struct StrokeOp {
   Camera camera;
   std::vector<glm::vec2> points;  // one polyline
@@ -65,6 +80,7 @@ struct StrokeOp {
   Tool tool = Tool::paint;
   float blur = 3.0f;        // blur: the Gaussian's sigma, px (0.5..64)
   glm::vec2 offset{0.0f};   // clone: the source, relative to the brush, px
+  MaterialPaint material;   // the channels painted (the screen tools: colour only)
 };
 
 struct FillOp {
@@ -74,6 +90,7 @@ struct FillOp {
   bool erase = false;  // the region gets the document's base back (StrokeOp::erase), not a colour
   char mirror = 0;     // also fills at the mirror image of the point (StrokeOp::mirror)
   int tolerance = -1;  // 0..255 per channel from the clicked colour; -1: the document's (8)
+  MaterialPaint material;  // the channels filled
 };
 
 struct DunkOp {

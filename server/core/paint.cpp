@@ -184,7 +184,7 @@ bool ScreenSource::sample(glm::vec2 p, Rgba8& out) const {
 }
 
 void paint_capsule(Image& img, const PatchFrame& fr, const BrushPiece& piece, Rgba8 colour, float opacity,
-                   std::span<const PriorPiece> prior, const Image* source, const ScreenSource* screen) {
+                   std::span<const PriorPiece> prior, const Image* source, const ScreenSource* screen, uint8_t lanes) {
   if (img.empty() || piece.points.empty() || opacity <= 0.0f) return;
   // Work in frame coordinates (a rotation of the screen: distances are unchanged).
   std::vector<glm::vec2> frame_line(piece.points.size());
@@ -242,6 +242,10 @@ void paint_capsule(Image& img, const PatchFrame& fr, const BrushPiece& piece, Rg
         const glm::vec2 f(fr.x0 + (float(ri0 + ii) + 0.5f) / sx, fr.y0 + (float(rj0 + j) + 0.5f) / sy);
         if (!screen->sample(f.x * fr.ax + f.y * fr.ay(), c)) continue;
         if (screen->weighted) a = 1.0f;
+      }
+      if (lanes) {
+        mix_lanes(p, c, a, lanes);
+        continue;
       }
       p.r = mix(p.r, c.r, a);
       p.g = mix(p.g, c.g, a);
@@ -372,7 +376,7 @@ struct SegmentGrid {
 }  // namespace
 
 void paint_mapped(Image& img, std::span<const MappedBox> boxes, int margin, const BrushPiece& piece, Rgba8 colour,
-                  float opacity, std::span<const PriorPiece> prior, const ScreenSource* screen) {
+                  float opacity, std::span<const PriorPiece> prior, const ScreenSource* screen, uint8_t lanes) {
   if (img.empty() || boxes.empty() || piece.points.empty() || opacity <= 0.0f) return;
   float ramp_max = 0.0f;
   for (const MappedBox& mb : boxes)
@@ -483,6 +487,10 @@ void paint_mapped(Image& img, std::span<const MappedBox> boxes, int margin, cons
           if (screen->weighted) a = 1.0f;
         }
         Rgba8& p = img.at(x, y);
+        if (lanes) {
+          mix_lanes(p, c, a, lanes);
+          continue;
+        }
         p.r = mix(p.r, c.r, a);
         p.g = mix(p.g, c.g, a);
         p.b = mix(p.b, c.b, a);
@@ -563,6 +571,113 @@ void dilate_uncovered(Image& img, int rings) {
   const Rgba8 mean = sn ? Rgba8{uint8_t(sr / sn), uint8_t(sg / sn), uint8_t(sb / sn), 255} : Rgba8{255, 255, 255, 255};
   for (Rgba8& p : img.pixels)
     if (p.a == 0) p = mean;
+}
+
+void dilate_channel(Image& img, const Image& colour, int rings) {
+  const int w = img.width, h = img.height;
+  if (img.empty() || colour.width != w || colour.height != h) return;
+  // 0: no face drew here, 1: known (a face's texel or an earlier ring's).
+  std::vector<uint8_t> known(size_t(w) * size_t(h));
+  bool any_unknown = false;
+  for (size_t i = 0; i < known.size(); ++i) {
+    known[i] = colour.pixels[i].a ? 1 : 0;
+    any_unknown |= !known[i];
+  }
+  if (!any_unknown) return;
+  std::vector<std::pair<size_t, Rgba8>> filled;
+  for (int ring = 0; ring < rings; ++ring) {
+    filled.clear();
+    for (int y = 0; y < h; ++y)
+      for (int x = 0; x < w; ++x) {
+        const size_t i = size_t(y) * size_t(w) + size_t(x);
+        if (known[i]) continue;
+        int s[4] = {0, 0, 0, 0}, n = 0;
+        for (int dy = -1; dy <= 1; ++dy)
+          for (int dx = -1; dx <= 1; ++dx) {
+            const int xx = x + dx, yy = y + dy;
+            if (xx < 0 || yy < 0 || xx >= w || yy >= h) continue;
+            const size_t j = size_t(yy) * size_t(w) + size_t(xx);
+            if (known[j] != 1) continue;
+            const Rgba8& q = img.pixels[j];
+            s[0] += q.r, s[1] += q.g, s[2] += q.b, s[3] += q.a, ++n;
+          }
+        if (n) filled.push_back({i, Rgba8{uint8_t(s[0] / n), uint8_t(s[1] / n), uint8_t(s[2] / n), uint8_t(s[3] / n)}});
+      }
+    if (filled.empty()) break;
+    for (const auto& [i, c] : filled) img.pixels[i] = c, known[i] = 1;
+  }
+}
+
+namespace {
+float srgb_to_linear(float c) { return c <= 0.04045f ? c / 12.92f : std::pow((c + 0.055f) / 1.055f, 2.4f); }
+float linear_to_srgb(float c) { return c <= 0.0031308f ? c * 12.92f : 1.055f * std::pow(c, 1.0f / 2.4f) - 0.055f; }
+uint8_t unit8(float v) { return uint8_t(std::clamp(v, 0.0f, 1.0f) * 255.0f + 0.5f); }
+}  // namespace
+
+Rgba8 emission_texel(Rgba8 c, float strength) {
+  const float k = std::clamp(strength, 0.0f, kEmissionRange) / kEmissionRange;
+  auto lane = [k](uint8_t v) { return unit8(linear_to_srgb(srgb_to_linear(float(v) / 255.0f) * k)); };
+  return Rgba8{lane(c.r), lane(c.g), lane(c.b), 255};
+}
+
+void set_channels(const MaterialPaint& m, bool erase, bool& colour, std::array<uint8_t, kChannels>& lanes,
+                  std::array<Rgba8, kChannels>& value) {
+  lanes.fill(0);
+  value.fill(Rgba8{});
+  if (erase) {
+    colour = true;
+    lanes.fill(15);
+    return;
+  }
+  colour = m.color;
+  if (m.roughness) lanes[kSurface] |= 1 | 2, value[kSurface].r = unit8(*m.roughness), value[kSurface].g = 255;
+  if (m.metalness) lanes[kSurface] |= 4 | 8, value[kSurface].b = unit8(*m.metalness), value[kSurface].a = 255;
+  if (m.emission) lanes[kEmission] = 15, value[kEmission] = emission_texel(*m.emission, m.emission_strength);
+}
+
+Image stacked_image(const Patch& p) {
+  if (!p.has_channels()) return p.image;
+  const size_t n = p.image.pixels.size();
+  Image out(p.image.width, p.image.height * (kChannels + 1));
+  std::copy(p.image.pixels.begin(), p.image.pixels.end(), out.pixels.begin());
+  for (int k = 0; k < kChannels; ++k)
+    if (p.channel[size_t(k)] && p.channel[size_t(k)]->image.pixels.size() == n)
+      std::copy(p.channel[size_t(k)]->image.pixels.begin(), p.channel[size_t(k)]->image.pixels.end(),
+                out.pixels.begin() + std::ptrdiff_t(n * size_t(k + 1)));
+  return out;
+}
+
+bool unstack_image(Image stacked, int width, int height, Patch& p) {
+  if (stacked.width != width) return false;
+  if (stacked.height == height) {
+    p.image = std::move(stacked);
+    return true;
+  }
+  if (int64_t(stacked.height) != int64_t(height) * (kChannels + 1)) return false;
+  const size_t n = size_t(width) * size_t(height);
+  for (int k = 0; k < kChannels; ++k) {
+    Image c(width, height);
+    std::copy(stacked.pixels.begin() + std::ptrdiff_t(n * size_t(k + 1)),
+              stacked.pixels.begin() + std::ptrdiff_t(n * size_t(k + 2)), c.pixels.begin());
+    p.channel[size_t(k)] = channel_patch(std::move(c));
+  }
+  stacked.height = height;
+  stacked.pixels.resize(n);
+  p.image = std::move(stacked);
+  return true;
+}
+
+PatchPtr channel_patch(Image image) {
+  bool any = false;
+  for (const Rgba8& t : image.pixels)
+    if (t.r | t.g | t.b | t.a) {
+      any = true;
+      break;
+    }
+  if (!any) return nullptr;
+  auto c = std::make_shared<Patch>();
+  c->image = std::move(image);
+  return c;
 }
 
 }  // namespace chameleon

@@ -8,6 +8,8 @@
 
 #include "image.h"
 #include "mesh.h"
+#include "ops.h"
+#include "render_api.h"
 
 namespace chameleon {
 
@@ -103,7 +105,9 @@ inline float brush_coverage(float d, float radius, float ramp, float hardness) {
 // source's texel there instead of towards `colour`.
 void paint_capsule(Image& image, const PatchFrame& frame, const BrushPiece& piece, Rgba8 colour, float opacity,
                    std::span<const PriorPiece> prior = {}, const Image* source = nullptr,
-                   const struct ScreenSource* screen = nullptr);
+                   const struct ScreenSource* screen = nullptr, uint8_t lanes = 0);
+// `lanes` (bit 0 r ... bit 3 a), when not 0: only those lanes blend, alpha as one of them (a
+// material channel, render_api.h Channel); 0: colour, r g b blend and alpha becomes opaque.
 
 // A screen-space source (a stroke's screen tools, StrokeOp::Tool): each texel blends towards the
 // source's colour at the texel's point on the screen + `shift` (bilinear over pixel centres)
@@ -142,11 +146,36 @@ struct MappedBox {
 // the stroke's reach can touch are visited. Coverage, gesture compositing (`prior`) and
 // blending are paint_capsule's.
 void paint_mapped(Image& image, std::span<const MappedBox> boxes, int margin, const BrushPiece& piece, Rgba8 colour,
-                  float opacity, std::span<const PriorPiece> prior = {}, const ScreenSource* screen = nullptr);
+                  float opacity, std::span<const PriorPiece> prior = {}, const ScreenSource* screen = nullptr,
+                  uint8_t lanes = 0);
 
 // Fills texels with alpha 0 from their covered neighbours, ring by ring (up to `rings`), then
 // any still empty with the mean covered colour; leaves every texel opaque. Keeps bilinear
 // filtering at a patch's edge from reading undefined colour.
 void dilate_uncovered(Image& image, int rings);
+
+// Blends the lanes `lanes` (bit 0 r ... bit 3 a) of p towards c by a: a material channel's
+// premultiplied pairs (render_api.h Channel), alpha included.
+inline void mix_lanes(Rgba8& p, Rgba8 c, float a, uint8_t lanes) {
+  auto mix = [a](uint8_t& d, uint8_t v) { d = uint8_t(float(d) + (float(v) - float(d)) * a + 0.5f); };
+  if (lanes & 1) mix(p.r, c.r);
+  if (lanes & 2) mix(p.g, c.g);
+  if (lanes & 4) mix(p.b, c.b);
+  if (lanes & 8) mix(p.a, c.a);
+}
+
+// What an operation paints into the material channels (render_api.h Channel): per channel, the
+// lanes it blends (0: the channel is left as it is) and the premultiplied pair it blends them
+// towards; `colour`: whether the colour is painted. The eraser: every lane towards 0 (the
+// material's own again) and the colour.
+void set_channels(const MaterialPaint& m, bool erase, bool& colour, std::array<uint8_t, kChannels>& lanes,
+                  std::array<Rgba8, kChannels>& value);
+// The emission channel's texel for an sRGB colour at a strength (0..kEmissionRange), fully
+// covered, and back (the sRGB colour x strength / kEmissionRange as the texel holds it).
+Rgba8 emission_texel(Rgba8 srgb, float strength);
+// The same for a material channel rendered beside `colour` (its render before dilation): the
+// texels no face drew (alpha 0 in `colour`) take the mean of their known 8-neighbours, every
+// lane (cover included), ring by ring; what no ring reaches stays 0 (nothing painted).
+void dilate_channel(Image& image, const Image& colour, int rings);
 
 }  // namespace chameleon

@@ -2,6 +2,7 @@
 // an implementation (server/gl: EGL + OpenGL) rasterises them offscreen. Implementations own a
 // GL context bound to one thread: call render() from that thread only.
 #pragma once
+#include <array>
 #include <atomic>
 #include <cstdint>
 #include <functional>
@@ -24,6 +25,19 @@ inline uint64_t next_texture_key() {
   return next.fetch_add(1, std::memory_order_relaxed);
 }
 
+// Material channels a patch may hold beside its colour (docs/painting.md "Material"), each an
+// image of the colour's size in the same layout, as premultiplied (value x cover, cover) pairs
+// over the face's own material: where cover is 0 the material shows as the file has it, where
+// it is 1 the painted value replaces it. Plain interpolation and "mix towards" of such pairs is
+// exactly Porter-Duff "over", so re-projection, brushes and gestures need nothing new.
+//   kSurface:  r = roughness x cover_r, g = cover_r, b = metalness x cover_m, a = cover_m
+//   kEmission: rgb = emitted colour x strength / kEmissionRange x cover, a = cover
+enum Channel : int { kSurface = 0, kEmission = 1 };
+constexpr int kChannels = 2;
+
+struct Patch;
+using PatchPtr = std::shared_ptr<const Patch>;
+
 // An immutable RGBA8 bitmap that faces map into. Never edited after creation, so texture_key
 // is a valid cache key for its GPU texture.
 struct Patch {
@@ -33,8 +47,24 @@ struct Patch {
   // The image as the wire sends it when it is not a PNG made on demand: an imported JPEG
   // texture goes as a JPEG (PROTOCOL.md §9.3), a few times smaller than its PNG.
   std::shared_ptr<const std::string> encoded;
+  // Material channels (Channel): null where nothing was painted in that channel (cover 0
+  // everywhere); else a patch of its own (its texture key) whose image is `image`'s size.
+  std::array<PatchPtr, kChannels> channel{};
+  bool has_channels() const {
+    for (const PatchPtr& c : channel)
+      if (c) return true;
+    return false;
+  }
 };
-using PatchPtr = std::shared_ptr<const Patch>;
+
+// The image the store and the wire carry for a patch: `image` alone, or, when it has channels,
+// `image` above every channel (kChannels + 1 times its height; an absent channel as zeros).
+Image stacked_image(const Patch& p);
+// Splits a stacked image of a patch whose recorded size is width x height into p's image and
+// channels (an all-zero channel stays null); false when the image is neither size.
+bool unstack_image(Image stacked, int width, int height, Patch& p);
+// A channel image as a patch (null when every texel is 0: nothing painted).
+PatchPtr channel_patch(Image image);
 
 struct RenderBatch {
   PatchPtr patch;              // texture for these triangles (sampled bilinear, clamp to edge)

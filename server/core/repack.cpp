@@ -100,7 +100,11 @@ void Document::repack_sources(Delta& d) {
     for (const Box& b : boxes) kept += size_t(b.x1 - b.x0) * size_t(b.y1 - b.y0);
     if (double(kept) > kRepackRatio * double(total)) continue;
     std::vector<glm::ivec2> at;
-    PatchPtr np = add_patch(pack_texel_boxes(boxes, at));
+    Image packed = pack_texel_boxes(boxes, at);
+    const glm::ivec2 psize(packed.width, packed.height);
+    const Patch* from = pp->second.get();
+    PatchPtr np = add_patch(std::move(packed),
+                            pack_channel_boxes(boxes, at, psize, [from](const TexelBox&) { return from; }));
     d.new_patches.push_back(np);
     remap_to_packed(d, boxes, at, *np);
   }
@@ -186,6 +190,33 @@ Image pack_texel_boxes(std::vector<TexelBox>& boxes, std::vector<glm::ivec2>& at
     }
   }
   return img;
+}
+
+std::array<Image, kChannels> pack_channel_boxes(const std::vector<TexelBox>& boxes, const std::vector<glm::ivec2>& at,
+                                                glm::ivec2 size, const std::function<const Patch*(const TexelBox&)>& patch_of,
+                                                std::array<bool, kChannels> force) {
+  std::array<Image, kChannels> out;
+  static const Image none(1, 1, Rgba8{0, 0, 0, 0});  // read clamped: 0 everywhere
+  std::vector<const Patch*> src(boxes.size());
+  for (size_t i = 0; i < boxes.size(); ++i) src[i] = patch_of(boxes[i]);
+  for (int k = 0; k < kChannels; ++k) {
+    bool any = force[size_t(k)];
+    for (const Patch* p : src) any = any || (p && p->channel[size_t(k)]);
+    if (!any) continue;
+    std::vector<TexelBox> copy = boxes;
+    for (size_t i = 0; i < copy.size(); ++i)
+      copy[i].src = src[i] && src[i]->channel[size_t(k)] ? &src[i]->channel[size_t(k)]->image : &none;
+    Image img(size.x, size.y, Rgba8{0, 0, 0, 0});
+    for (size_t i = 0; i < copy.size(); ++i) {
+      const TexelBox& b = copy[i];
+      for (int yy = b.y0; yy < b.y1; ++yy)
+        for (int xx = b.x0; xx < b.x1; ++xx)
+          img.at(at[i].x + xx - b.x0, at[i].y + yy - b.y0) =
+              b.src->at(wrap_index(xx, b.src->width, b.wrap_x), wrap_index(yy, b.src->height, b.wrap_y));
+    }
+    out[size_t(k)] = std::move(img);
+  }
+  return out;
 }
 
 void Document::remap_to_packed(Delta& d, const std::vector<TexelBox>& boxes, const std::vector<glm::ivec2>& at,

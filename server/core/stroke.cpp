@@ -55,12 +55,12 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
   // 3. The brush, into the re-projected patches and into copies of the in-place faces' texels.
   std::vector<PriorPiece> prior;
   if (same_view && gesture->color == op.color && gesture->opacity == op.opacity && gesture->erase == op.erase &&
-      op.tool == StrokeOp::Tool::paint && gesture->tool == op.tool)
+      op.tool == StrokeOp::Tool::paint && gesture->tool == op.tool && gesture->material == op.material)
     prior = stroke_steps::nearby_pieces(gesture->pieces, s);
   stroke_steps::paint_brush(images, plans, s, prior);
   std::vector<stroke_steps::KeptBox> kept = stroke_steps::paint_in_place(*this, s, in_place, prior);
   for (stroke_steps::KeptBox& box : kept) {
-    PatchPtr patch = add_patch(std::move(box.image));
+    PatchPtr patch = add_patch(std::move(box.image), std::move(box.channels));
     d.new_patches.push_back(patch);
     for (auto& [f, e] : box.entries) e.patch = patch->id;
   }
@@ -69,7 +69,7 @@ std::optional<OpError> Document::apply_stroke(const StrokeOp& op, Delta& d) {
   // 4. New entries.
   t = Clock::now();
   for (size_t pi = 0; pi < plans.size(); ++pi) {
-    PatchPtr patch = add_patch(std::move(images.images[pi]));
+    PatchPtr patch = add_patch(std::move(images.images[pi]), std::move(images.channels[pi]));
     d.new_patches.push_back(patch);
     for (uint32_t i : plans[pi].members)
       set_entry(d, painted[i].face, stroke_steps::projected_entry(patch->id, plans[pi].frame, painted[i]));
@@ -134,8 +134,10 @@ void Document::record_gesture_piece(const StrokeOp& op, Gesture* gesture, bool s
                                     const std::vector<stroke_steps::PaintedFace>& in_place, Delta& d) {
   Gesture& g = gesture ? *gesture : gestures_[op.gesture];
   if (!gesture) g.user = d.user, g.first_seq = seq_ + 1;  // this operation's seq (commit follows)
-  if (!same_view || g.color != op.color || g.opacity != op.opacity || g.erase != op.erase || g.tool != op.tool)
+  if (!same_view || g.color != op.color || g.opacity != op.opacity || g.erase != op.erase || g.tool != op.tool ||
+      g.material != op.material)
     g.pieces.clear();
+  g.material = op.material;
   g.erase = op.erase;
   g.tool = op.tool;
   g.smudge = op.tool == StrokeOp::Tool::smudge ? s.smudge : nullptr;

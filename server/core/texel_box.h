@@ -2,6 +2,8 @@
 // together, and packing boxes into one new image (shelf-packed). Repacking, painting in place
 // and fill copy texels with them, texel for texel at integer offsets (no resampling).
 #pragma once
+#include <array>
+#include <functional>
 #include <glm/glm.hpp>
 #include <unordered_map>
 #include <vector>
@@ -25,6 +27,12 @@ struct TexelBox {
 // Copies the boxes into one new image (shelf-packed; `at` receives each box's corner, in the
 // order the boxes are left in) and points their faces at the patch made of it.
 Image pack_texel_boxes(std::vector<TexelBox>& boxes, std::vector<glm::ivec2>& at);
+// The material channels of boxes just packed by pack_texel_boxes (the same order and corners,
+// into an image of size `size`): channel k of each box's source patch (`patch_of`), 0 where it
+// has none; an empty image for a channel no source holds and `force` does not ask for.
+std::array<Image, kChannels> pack_channel_boxes(const std::vector<TexelBox>& boxes, const std::vector<glm::ivec2>& at,
+                                                glm::ivec2 size, const std::function<const Patch*(const TexelBox&)>& patch_of,
+                                                std::array<bool, kChannels> force = {});
 // A face's texel box in its patch image, with a margin of texels around it.
 TexelBox face_texel_box(const FaceEntry& e, const Image& src, uint32_t face, int margin);
 // Grows the box of the piece `root` (one box per piece, in `boxes`) by a face's box.

@@ -16,6 +16,7 @@ namespace {
 struct Source {
   PatchId id = 0;
   const Image* image = nullptr;
+  const Patch* patch = nullptr;
   int x0 = 0, y0 = 0, x1 = 0, y1 = 0;
   int w() const { return x1 - x0 + 1; }
   int h() const { return y1 - y0 + 1; }
@@ -230,9 +231,10 @@ glm::dvec2 to_atlas(const pack::Placement& p, int ph, glm::dvec2 local) {
 // face's edges (the texels a bilinear tap at the edge also reads), then the faces' insides, so
 // a texel inside one face never keeps a neighbour's extrapolation.
 template <class SourceOf>
-void bake_perspective(const ExportInput& in, Atlas& atlas, const std::vector<int>& face_item, SourceOf source_of) {
+void bake_perspective(const ExportInput& in, Atlas& atlas, const std::vector<int>& face_item, SourceOf source_of,
+                      Image& target) {
   const auto& entries = *in.entries;
-  const int W = atlas.image.width, H = atlas.image.height;
+  const int W = target.width, H = target.height;
   for (int pass = 0; pass < 2; ++pass) {
     const double margin = pass == 0 ? 1.5 : 0.0;
     for (size_t f = 0; f < entries.size(); ++f) {
@@ -293,7 +295,7 @@ void bake_perspective(const ExportInput& in, Atlas& atlas, const std::vector<int
               acc += glm::dvec4(c.r, c.g, c.b, c.a) * (wx[i] * wy[j]);
             }
           auto q8 = [](double v) { return uint8_t(std::clamp(std::lround(v), 0l, 255l)); };
-          atlas.image.at(x, y) = Rgba8{q8(acc.r), q8(acc.g), q8(acc.b), q8(acc.a)};
+          target.at(x, y) = Rgba8{q8(acc.r), q8(acc.g), q8(acc.b), q8(acc.a)};
         }
     }
   }
@@ -396,15 +398,17 @@ static PaintableBlock layout_paintable(const Mesh& mesh, const std::vector<uint3
 }
 
 // The colour block placed at p: one texel per colour inside its own gutter, which repeats it.
-static void draw_colours(const std::vector<Rgba8>& colours, ColourBlock cb, const pack::Placement& p, Atlas& atlas) {
+static void draw_colours(const std::vector<Rgba8>& colours, ColourBlock cb, const pack::Placement& p, Atlas& atlas,
+                         Image& target, bool record) {
   const int bw = cb.cols * cb.cell, bh = cb.rows * cb.cell;
   for (int j = 0; j < bh; ++j)
     for (int k = 0; k < bw; ++k) {
       const size_t ci = size_t(j / cb.cell) * size_t(cb.cols) + size_t(k / cb.cell);
       const Rgba8 v = colours[std::min(ci, colours.size() - 1)];
       const int x = p.rotated ? p.x + bh - 1 - j : p.x + k, y = p.rotated ? p.y + k : p.y + j;
-      if (x >= 0 && y >= 0 && x < atlas.image.width && y < atlas.image.height) atlas.image.at(x, y) = v;
+      if (x >= 0 && y >= 0 && x < target.width && y < target.height) target.at(x, y) = v;
     }
+  if (!record) return;
   AtlasItem item;
   item.rotated = p.rotated;
   item.x = p.x; item.y = p.y; item.w = bw; item.h = bh;
@@ -413,14 +417,15 @@ static void draw_colours(const std::vector<Rgba8>& colours, ColourBlock cb, cons
 }
 
 // The paintable block placed at p: each cell filled with its face's colour (gutter included).
-static void draw_paintable(const PaintableBlock& pb, const std::vector<Rgba8>& colour, const pack::Placement& p, int g, Atlas& atlas) {
+static void draw_paintable(const PaintableBlock& pb, const std::vector<Rgba8>& colour, const pack::Placement& p, int g, Atlas& atlas,
+                           Image& target, bool record) {
   const int bw = pb.width + 2 * g, bh = pb.height + 2 * g;
   std::vector<int> owner(size_t(pb.width) * size_t(pb.height), -1);
   for (size_t i = 0; i < pb.faces.size(); ++i)
     for (int y = 0; y < pb.cell[i][3]; ++y)
       for (int x = 0; x < pb.cell[i][2]; ++x) owner[size_t(pb.cell[i][1] + y) * size_t(pb.width) + size_t(pb.cell[i][0] + x)] = int(i);
   auto put = [&](int x, int y, Rgba8 c) {
-    if (x >= 0 && y >= 0 && x < atlas.image.width && y < atlas.image.height) atlas.image.at(x, y) = c;
+    if (x >= 0 && y >= 0 && x < target.width && y < target.height) target.at(x, y) = c;
   };
   for (int j = 0; j < bh; ++j)
     for (int k = 0; k < bw; ++k) {
@@ -429,7 +434,7 @@ static void draw_paintable(const PaintableBlock& pb, const std::vector<Rgba8>& c
       if (!p.rotated) put(p.x + k, p.y + j, colour[size_t(o)]);
       else put(p.x + bh - 1 - j, p.y + k, colour[size_t(o)]);
     }
-  atlas.content_texels += size_t(pb.width) * size_t(pb.height);
+  if (record) atlas.content_texels += size_t(pb.width) * size_t(pb.height);
 }
 
 static void paintable_atlas_uvs(const PaintableBlock& pb, const pack::Placement& p, int g, Atlas& atlas) {
@@ -467,6 +472,29 @@ static void fill_empty(Image& im) {
   }
 }
 
+// fill_empty for a channel image, whose alpha is a value: the texels `covered` (the colour
+// atlas before fill_empty) leaves empty take the nearest covered texel's value.
+static void fill_empty_like(Image& im, const Image& covered) {
+  const int W = im.width, H = im.height;
+  if (covered.width != W || covered.height != H) return;
+  std::vector<uint8_t> known(size_t(W) * size_t(H));
+  std::vector<uint32_t> queue;
+  for (uint32_t i = 0; i < known.size(); ++i)
+    if (covered.pixels[i].a != 0) known[i] = 1, queue.push_back(i);
+  for (size_t head = 0; head < queue.size(); ++head) {
+    const int x = int(queue[head] % uint32_t(W)), y = int(queue[head] / uint32_t(W));
+    const int nx[4] = {x - 1, x + 1, x, x}, ny[4] = {y, y, y - 1, y + 1};
+    for (int k = 0; k < 4; ++k) {
+      if (nx[k] < 0 || ny[k] < 0 || nx[k] >= W || ny[k] >= H) continue;
+      const uint32_t j = uint32_t(ny[k]) * uint32_t(W) + uint32_t(nx[k]);
+      if (known[j]) continue;
+      known[j] = 1;
+      im.pixels[j] = im.pixels[queue[head]];
+      queue.push_back(j);
+    }
+  }
+}
+
 Result<Atlas> build_atlas(const ExportInput& in, const ExportOptions& opts) {
   if (!in.mesh || !in.entries || !in.patches) return Error{"export_failed", "export input incomplete"};
   const Mesh& mesh = *in.mesh;
@@ -481,6 +509,7 @@ Result<Atlas> build_atlas(const ExportInput& in, const ExportOptions& opts) {
   struct Used {
     PatchId id = 0;
     const Image* image = nullptr;
+    const Patch* patch = nullptr;
     std::vector<uint32_t> faces;
   };
   std::vector<Used> used;
@@ -490,26 +519,44 @@ Result<Atlas> build_atlas(const ExportInput& in, const ExportOptions& opts) {
   std::vector<int> face_item(nf, -1), face_colour(nf, -1);
   std::vector<uint32_t> paintable_faces;  // ExportOptions::paintable_uvs: one-colour faces
   std::vector<Rgba8> paintable_colour;
-  std::map<uint32_t, int> colour_index;
-  auto key = [](Rgba8 c) { return uint32_t(c.r) | uint32_t(c.g) << 8 | uint32_t(c.b) << 16 | uint32_t(c.a) << 24; };
+  std::map<std::array<uint32_t, 1 + kChannels>, int> colour_index;
+  // A one-texel patch's look: its colour and each channel's pair (0: none).
+  using Look = std::array<Rgba8, 1 + kChannels>;
+  auto look_of = [](const Patch& p) {
+    Look l{p.image.pixels[0]};
+    for (int k = 0; k < kChannels; ++k)
+      if (p.channel[size_t(k)]) l[size_t(k) + 1] = p.channel[size_t(k)]->image.pixels[0];
+    return l;
+  };
+  auto key = [](const Look& l) {
+    std::array<uint32_t, 1 + kChannels> k{};
+    for (size_t i = 0; i < l.size(); ++i)
+      k[i] = uint32_t(l[i].r) | uint32_t(l[i].g) << 8 | uint32_t(l[i].b) << 16 | uint32_t(l[i].a) << 24;
+    return k;
+  };
+  std::vector<Look> colour_looks, paintable_looks;  // beside colours and paintable_colour
+  bool with_channel[kChannels] = {};
   for (size_t f = 0; f < nf; ++f) {
     auto it = in.patches->find(entries[f].patch);
     if (it == in.patches->end() || !it->second || it->second->image.empty())
       return Error{"export_failed", "face " + std::to_string(f) + " uses missing patch " + std::to_string(entries[f].patch)};
     const Image& im = it->second->image;
+    for (int k = 0; k < kChannels; ++k) with_channel[k] |= it->second->channel[size_t(k)] != nullptr;
     if (im.width == 1 && im.height == 1 && opts.paintable_uvs) {
       paintable_faces.push_back(uint32_t(f));
       paintable_colour.push_back(im.pixels[0]);
+      paintable_looks.push_back(look_of(*it->second));
       continue;
     }
     if (im.width == 1 && im.height == 1) {
-      auto [ci, fresh] = colour_index.emplace(key(im.pixels[0]), int(colours.size()));
-      if (fresh) colours.push_back(im.pixels[0]);
+      const Look l = look_of(*it->second);
+      auto [ci, fresh] = colour_index.emplace(key(l), int(colours.size()));
+      if (fresh) colours.push_back(im.pixels[0]), colour_looks.push_back(l);
       face_colour[f] = ci->second;
       continue;
     }
     auto [ui, fresh] = used_of.emplace(entries[f].patch, used.size());
-    if (fresh) used.push_back({entries[f].patch, &im, {}});
+    if (fresh) used.push_back({entries[f].patch, &im, it->second.get(), {}});
     used[ui->second].faces.push_back(uint32_t(f));
     Box& b = fbox[f];
     for (const glm::vec2& uv : entries[f].uv) {
@@ -548,6 +595,7 @@ Result<Atlas> build_atlas(const ExportInput& in, const ExportOptions& opts) {
       Source s;
       s.id = used[u].id;
       s.image = used[u].image;
+      s.patch = used[u].patch;
       Box b;
       for (uint32_t f : grp) {
         b.add(fbox[f]);
@@ -560,8 +608,8 @@ Result<Atlas> build_atlas(const ExportInput& in, const ExportOptions& opts) {
   const PaintableBlock pb = layout_paintable(mesh, paintable_faces, opts.paintable_density, max_size);
   if (pb.faces.empty())
     for (size_t i = 0; i < paintable_faces.size(); ++i) {
-      auto [ci, fresh] = colour_index.emplace(key(paintable_colour[i]), int(colours.size()));
-      if (fresh) colours.push_back(paintable_colour[i]);
+      auto [ci, fresh] = colour_index.emplace(key(paintable_looks[i]), int(colours.size()));
+      if (fresh) colours.push_back(paintable_colour[i]), colour_looks.push_back(paintable_looks[i]);
       face_colour[paintable_faces[i]] = ci->second;
     }
 
@@ -621,22 +669,28 @@ Result<Atlas> build_atlas(const ExportInput& in, const ExportOptions& opts) {
     return atlas;
   }
   atlas.image = Image(W, H, Rgba8{0, 0, 0, 0});
+  Image* target = &atlas.image;
   auto put = [&](int x, int y, Rgba8 c) {
-    if (x >= 0 && y >= 0 && x < W && y < H) atlas.image.at(x, y) = c;
+    if (x >= 0 && y >= 0 && x < W && y < H) target->at(x, y) = c;
   };
-
   // Patches: content resampled at the scale, gutter repeating the border.
-  for (size_t i = 0; i < sources.size(); ++i) {
+  auto draw_source = [&](size_t i, const Image& src) {
     const Source& s = sources[i];
     const pack::Placement& p = packed.rects[i];
     const int cw = content[i].w, ch = content[i].h, pw = cw + 2 * g, ph = ch + 2 * g;
-    Image c = resample(*s.image, s.x0, s.y0, s.w(), s.h(), cw, ch);
+    Image c = resample(src, s.x0, s.y0, s.w(), s.h(), cw, ch);
     for (int j = 0; j < ph; ++j)
       for (int k = 0; k < pw; ++k) {
         Rgba8 v = c.at(std::clamp(k - g, 0, cw - 1), std::clamp(j - g, 0, ch - 1));
         if (!p.rotated) put(p.x + k, p.y + j, v);
         else put(p.x + ph - 1 - j, p.y + k, v);
       }
+  };
+  for (size_t i = 0; i < sources.size(); ++i) {
+    const Source& s = sources[i];
+    const pack::Placement& p = packed.rects[i];
+    const int cw = content[i].w, ch = content[i].h;
+    draw_source(i, *s.image);
     AtlasItem item;
     item.patch = s.id;
     item.rotated = p.rotated;
@@ -646,16 +700,63 @@ Result<Atlas> build_atlas(const ExportInput& in, const ExportOptions& opts) {
     atlas.items.push_back(item);
     atlas.content_texels += size_t(cw) * size_t(ch);
   }
-  if (!colours.empty()) draw_colours(colours, {ccols, crows, cell}, packed.rects.back(), atlas);
+  if (!colours.empty()) draw_colours(colours, {ccols, crows, cell}, packed.rects.back(), atlas, atlas.image, true);
   const pack::Placement* pbp = pb.faces.empty() ? nullptr : &packed.rects[sources.size()];
-  if (pbp) draw_paintable(pb, paintable_colour, *pbp, g, atlas);
+  if (pbp) draw_paintable(pb, paintable_colour, *pbp, g, atlas, atlas.image, true);
   atlas.efficiency = double(atlas.content_texels) / (double(W) * H);
+  const Image covered = opts.mipmaps ? atlas.image : Image();  // before fill_empty
   if (opts.mipmaps) fill_empty(atlas.image);
 
   set_atlas_uvs(entries, face_colour, face_item, sources, packed, content, {ccols, crows, cell}, g, atlas);
   if (pbp) paintable_atlas_uvs(pb, *pbp, g, atlas);
-  bake_perspective(in, atlas, face_item, [&](size_t i) { return sources[i].image; });
+  bake_perspective(in, atlas, face_item, [&](size_t i) { return sources[i].image; }, atlas.image);
+
+  // Material channels in the same layout (a patch without one draws 0: nothing painted there).
+  static const Image none(1, 1, Rgba8{0, 0, 0, 0});
+  for (int k = 0; k < kChannels; ++k) {
+    if (!with_channel[k]) continue;
+    Image& ci = atlas.channels[size_t(k)];
+    ci = Image(W, H, Rgba8{0, 0, 0, 0});
+    target = &ci;
+    auto channel_of = [&](size_t i) -> const Image* {
+      const Patch* p = sources[i].patch;
+      return p && p->channel[size_t(k)] ? &p->channel[size_t(k)]->image : nullptr;
+    };
+    for (size_t i = 0; i < sources.size(); ++i)
+      if (const Image* src = channel_of(i)) draw_source(i, *src);
+    std::vector<Rgba8> cv, pv;
+    for (const Look& l : colour_looks) cv.push_back(l[size_t(k) + 1]);
+    for (const Look& l : paintable_looks) pv.push_back(l[size_t(k) + 1]);
+    if (!colours.empty()) draw_colours(cv, {ccols, crows, cell}, packed.rects.back(), atlas, ci, false);
+    if (pbp) draw_paintable(pb, pv, *pbp, g, atlas, ci, false);
+    if (opts.mipmaps) fill_empty_like(ci, covered);
+    bake_perspective(in, atlas, face_item, [&](size_t i) { const Image* c = channel_of(i); return c ? c : &none; }, ci);
+  }
   return atlas;
+}
+
+Image bake_surface(const Image& surface, float base_roughness, float base_metalness) {
+  Image out(surface.width, surface.height);
+  const float r0 = std::clamp(base_roughness, 0.0f, 1.0f) * 255.0f, m0 = std::clamp(base_metalness, 0.0f, 1.0f) * 255.0f;
+  auto q = [](float v) { return uint8_t(std::clamp(v, 0.0f, 255.0f) + 0.5f); };
+  for (size_t i = 0; i < surface.pixels.size(); ++i) {
+    const Rgba8 c = surface.pixels[i];
+    // value = own x (1 - cover) + premultiplied painted value
+    out.pixels[i] = Rgba8{255, q(r0 * (1.0f - float(c.g) / 255.0f) + float(c.r)), q(m0 * (1.0f - float(c.a) / 255.0f) + float(c.b)), 255};
+  }
+  return out;
+}
+
+Image bake_emission(const Image& emission, glm::vec3 base) {
+  Image out(emission.width, emission.height);
+  auto q = [](float v) { return uint8_t(std::clamp(v, 0.0f, 255.0f) + 0.5f); };
+  const glm::vec3 b = glm::clamp(base, glm::vec3(0.0f), glm::vec3(1.0f)) * 255.0f;
+  for (size_t i = 0; i < emission.pixels.size(); ++i) {
+    const Rgba8 c = emission.pixels[i];
+    const float keep = 1.0f - float(c.a) / 255.0f;
+    out.pixels[i] = Rgba8{q(b.x * keep + float(c.r)), q(b.y * keep + float(c.g)), q(b.z * keep + float(c.b)), 255};
+  }
+  return out;
 }
 
 }  // namespace chameleon

@@ -107,6 +107,9 @@ struct AtlasItem {
 
 struct Atlas {
   Image image;               // empty with ExportOptions::layout_only
+  // The material channels in the same layout (render_api.h Channel: premultiplied pairs over the
+  // material's own); empty where no face has the channel.
+  std::array<Image, kChannels> channels;
   int width = 0, height = 0;  // the atlas's size (the image's, when it has one)
   std::vector<std::array<glm::vec2, 3>> uvs;  // per face, into image, v = 0 at the top row
   double efficiency = 0;     // content texels / (width * height)
@@ -117,6 +120,14 @@ struct Atlas {
   size_t colour_count = 0;   // distinct colours of 1x1 patches
   std::vector<AtlasItem> items;
 };
+
+// A painted surface channel (Atlas::channels[kSurface]) over a material's own roughness and
+// metalness: glTF's metallic-roughness texture (g roughness, b metalness, r 255), to be used with
+// both factors 1.
+Image bake_surface(const Image& surface, float base_roughness, float base_metalness);
+// A painted emission channel over the material's own emitted colour (sRGB bytes / 255 of the
+// texture that kEmissionRange as the strength and a white factor reproduce).
+Image bake_emission(const Image& emission, glm::vec3 base);
 
 // The atlas, or Error{"export_failed", reason}.
 Result<Atlas> build_atlas(const ExportInput& in, const ExportOptions& opts);

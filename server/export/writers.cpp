@@ -325,6 +325,15 @@ std::string encode_glb(const ExportInput& in, const Atlas& atlas, const ExportOp
     root["extensionsRequired"] = json::array({"KHR_draco_mesh_compression"});
   }
   const int png_view = view(png.data(), png.size(), 0, 0);
+  // Painted material channels: a metallic-roughness and an emissive texture in the atlas's
+  // layout, over the painted look's own (fully rough, no metal, no emission).
+  std::string surface_png, emission_png;
+  if (!atlas.channels[kSurface].empty())
+    surface_png = encode_png(bake_surface(atlas.channels[kSurface], 1.0f, 0.0f), opts.png_level);
+  if (!atlas.channels[kEmission].empty())
+    emission_png = encode_png(bake_emission(atlas.channels[kEmission], glm::vec3(0.0f)), opts.png_level);
+  const int surface_view = surface_png.empty() ? -1 : view(surface_png.data(), surface_png.size(), 0, 0);
+  const int emission_view = emission_png.empty() ? -1 : view(emission_png.data(), emission_png.size(), 0, 0);
   const size_t bin_length = bin.size();
   pad4(bin);  // the BIN chunk is padded with zeros
 
@@ -340,13 +349,27 @@ std::string encode_glb(const ExportInput& in, const Atlas& atlas, const ExportOp
                                    {"wrapS", 33071},        // CLAMP_TO_EDGE
                                    {"wrapT", 33071}}});
   root["textures"] = json::array({{{"source", 0}, {"sampler", 0}}});
-  // A painted look: no metal, fully rough.
-  root["materials"] = json::array({{{"name", "painted"},
-                                    {"pbrMetallicRoughness",
-                                     {{"baseColorTexture", {{"index", 0}}},
-                                      {"metallicFactor", 0.0},
-                                      {"roughnessFactor", 1.0}}},
-                                    {"doubleSided", true}}});
+  // A painted look: no metal, fully rough (unless painted otherwise).
+  json material = {{"name", "painted"},
+                   {"pbrMetallicRoughness", {{"baseColorTexture", {{"index", 0}}}, {"metallicFactor", 0.0}, {"roughnessFactor", 1.0}}},
+                   {"doubleSided", true}};
+  auto add_texture = [&](int view_index) {
+    root["images"].push_back({{"bufferView", view_index}, {"mimeType", "image/png"}});
+    root["textures"].push_back({{"source", int(root["images"].size()) - 1}, {"sampler", 0}});
+    return int(root["textures"].size()) - 1;
+  };
+  if (surface_view >= 0) {
+    material["pbrMetallicRoughness"]["metallicRoughnessTexture"] = {{"index", add_texture(surface_view)}};
+    material["pbrMetallicRoughness"]["metallicFactor"] = 1.0;
+  }
+  if (emission_view >= 0) {
+    material["emissiveTexture"] = {{"index", add_texture(emission_view)}};
+    material["emissiveFactor"] = json::array({1.0, 1.0, 1.0});
+    material["extensions"]["KHR_materials_emissive_strength"] = {{"emissiveStrength", double(kEmissionRange)}};
+    if (!root.contains("extensionsUsed")) root["extensionsUsed"] = json::array();
+    root["extensionsUsed"].push_back("KHR_materials_emissive_strength");
+  }
+  root["materials"] = json::array({std::move(material)});
   root["meshes"] = json::array({{{"name", "painted"}, {"primitives", json::array({std::move(prim)})}}});
   root["nodes"] = json::array({{{"mesh", 0}}});
   root["scenes"] = json::array({{{"nodes", json::array({0})}}});

@@ -405,8 +405,7 @@ PatchPtr decode_patch(PatchId id, std::string_view png, int64_t width, int64_t h
   }
   auto p = std::make_shared<Patch>();
   p->id = id;
-  p->image = std::move(std::get<Image>(img));
-  if (p->image.width != width || p->image.height != height) {
+  if (!unstack_image(std::move(std::get<Image>(img)), int(width), int(height), *p)) {
     error = "patch " + std::to_string(id) + " is not the size recorded";
     return nullptr;
   }
@@ -755,7 +754,7 @@ AppendResult SqliteStore::append(const std::string& doc_id, uint64_t, const Delt
   // Encoding happens outside the lock and before BEGIN: the transaction only writes.
   std::vector<std::string> pngs;
   pngs.reserve(d.new_patches.size());
-  for (const PatchPtr& p : d.new_patches) pngs.push_back(png ? png(*p) : encode_png(p->image, options_.png_level));
+  for (const PatchPtr& p : d.new_patches) pngs.push_back(png ? png(*p) : encode_png(stacked_image(*p), options_.png_level));
   const rows::DeltaRow row = rows::encode(d);
 
   std::lock_guard lock(mu_);

@@ -27,9 +27,15 @@ std::vector<PriorPiece> nearby_pieces(const std::vector<PriorPiece>& pieces, con
 
 void paint_brush(Reprojected& r, const std::vector<PatchPlan>& plans, const Setup& s,
                  const std::vector<PriorPiece>& prior) {
-  for (size_t pi = 0; pi < plans.size(); ++pi)
-    paint_capsule(r.images[pi], plans[pi].frame, s.brush, s.paint_colour, s.op->opacity, prior,
-                  s.erase_imported ? &r.base_images[pi] : nullptr, s.screen.image ? &s.screen : nullptr);
+  for (size_t pi = 0; pi < plans.size(); ++pi) {
+    if (s.colour)
+      paint_capsule(r.images[pi], plans[pi].frame, s.brush, s.paint_colour, s.op->opacity, prior,
+                    s.erase_imported ? &r.base_images[pi] : nullptr, s.screen.image ? &s.screen : nullptr);
+    for (int k = 0; k < kChannels; ++k)
+      if (s.lanes[size_t(k)] && !r.channels[pi][size_t(k)].empty())
+        paint_capsule(r.channels[pi][size_t(k)], plans[pi].frame, s.brush, s.channel_value[size_t(k)], s.op->opacity,
+                      prior, nullptr, nullptr, s.lanes[size_t(k)]);
+  }
 }
 
 }  // namespace chameleon::stroke_steps

@@ -25,7 +25,9 @@ void set_detail(const Document& doc, const Setup& s, std::vector<PaintedFace>& p
     const glm::mat2 S = screen_edges(p.st);
     Detail k = entries[p.face].detail;
     if (op.opacity > 0.0f) {
-      if (op.opacity >= 1.0f && core > 0.0f && inside_core(p.st, line, core)) {
+      // (A face with material channels keeps them under a colour: it is no one colour.)
+      if (op.opacity >= 1.0f && core > 0.0f && inside_core(p.st, line, core) &&
+          (op.erase || !doc.patches().at(entries[p.face].patch)->has_channels())) {
         // One colour afterwards; the eraser's face is its imported entry again, at its density.
         k = erase_imported ? imported[p.face].detail : Detail{}, p.solid = true;
       } else {

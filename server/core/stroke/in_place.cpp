@@ -197,9 +197,19 @@ std::vector<KeptBox> paint_in_place(const Document& doc, const Setup& s, const s
       }
       entriesof_box.push_back({f, e});
     }
-    paint_mapped(img, std::span<const MappedBox>(&mb, 1), m, brush, paint_colour, op.opacity, prior,
-                 s.screen.image ? &s.screen : nullptr);
-    out.push_back({std::move(img), std::move(entriesof_box)});
+    std::array<bool, kChannels> force{};
+    for (int k = 0; k < kChannels; ++k) force[size_t(k)] = s.lanes[size_t(k)] && !op.erase;
+    const Patch* from = patches.at(entries[box.faces.front()].patch).get();
+    std::array<Image, kChannels> channels =
+        pack_channel_boxes(one, at, {img.width, img.height}, [from](const TexelBox&) { return from; }, force);
+    if (s.colour)
+      paint_mapped(img, std::span<const MappedBox>(&mb, 1), m, brush, paint_colour, op.opacity, prior,
+                   s.screen.image ? &s.screen : nullptr);
+    for (int k = 0; k < kChannels; ++k)
+      if (s.lanes[size_t(k)] && !channels[size_t(k)].empty())
+        paint_mapped(channels[size_t(k)], std::span<const MappedBox>(&mb, 1), m, brush, s.channel_value[size_t(k)],
+                     op.opacity, prior, nullptr, s.lanes[size_t(k)]);
+    out.push_back({std::move(img), std::move(channels), std::move(entriesof_box)});
   }
   return out;
 }

@@ -15,6 +15,15 @@
 
 namespace chameleon::stroke_steps {
 
+PatchPtr no_channel() {
+  static const PatchPtr none = [] {
+    auto p = std::make_shared<Patch>();
+    p->image = Image(1, 1, Rgba8{0, 0, 0, 0});
+    return PatchPtr(p);
+  }();
+  return none;
+}
+
 namespace {
 // Re-projection's gutter: a neighbour whose detail asks for more than this many times the
 // patch's density along either of its axes is not drawn into it (see `finer` in step 2c).
@@ -125,7 +134,31 @@ Reprojected reproject(const Document& doc, FaceMarks& marks, Renderer& renderer,
     req.batches = std::move(ring);
     for (RenderBatch& b : own) req.batches.push_back(std::move(b));
   }
-  r.images = renderer.render_all(reqs);
+  // The material channels a plan's patch holds: those its faces hold now and those the stroke
+  // paints (the eraser only clears what is there). Each is rendered like the colour, from the
+  // same faces' channel patches (a patch without the channel draws 0: nothing painted).
+  r.channels.resize(plans.size());
+  std::vector<std::pair<size_t, int>> which;
+  std::vector<RenderRequest> all = reqs;
+  for (size_t pi = 0; pi < plans.size(); ++pi)
+    for (int k = 0; k < kChannels; ++k) {
+      bool need = s.lanes[size_t(k)] && !s.op->erase;
+      for (uint32_t i : plans[pi].members)
+        need = need || patches.at(entries[painted[i].face].patch)->channel[size_t(k)] != nullptr;
+      if (!need) continue;
+      RenderRequest c = reqs[pi];
+      for (RenderBatch& b : c.batches) b.patch = b.patch->channel[size_t(k)] ? b.patch->channel[size_t(k)] : no_channel();
+      which.push_back({pi, k});
+      all.push_back(std::move(c));
+    }
+  std::vector<Image> drawn = renderer.render_all(all);
+  for (size_t i = 0; i < which.size(); ++i) {
+    Image& c = drawn[plans.size() + i];
+    dilate_channel(c, drawn[which[i].first], 4);
+    r.channels[which[i].first][size_t(which[i].second)] = std::move(c);
+  }
+  drawn.resize(plans.size());
+  r.images = std::move(drawn);
   for (Image& im : r.images) dilate_uncovered(im, 4);
   if (erase_imported) {
     r.base_images = renderer.render_all(base_reqs);

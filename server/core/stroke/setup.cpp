@@ -25,7 +25,14 @@ std::optional<OpError> check(const StrokeOp& op) {
     return OpError{"bad_value", "pressure needs one value per point"};
   for (float v : op.pressure)
     if (!(v >= 0.0f && v <= 1.0f)) return OpError{"bad_value", "pressure must be in 0..1"};
+  const MaterialPaint& m = op.material;
+  if (!m.color && !m.channels()) return OpError{"bad_value", "the stroke paints no channel (colour off and no material value)"};
+  if ((m.roughness && !(*m.roughness >= 0.0f && *m.roughness <= 1.0f)) || (m.metalness && !(*m.metalness >= 0.0f && *m.metalness <= 1.0f)))
+    return OpError{"bad_value", "roughness and metalness must be in 0..1"};
+  if (!(m.emission_strength >= 0.0f && m.emission_strength <= kEmissionRange))
+    return OpError{"bad_value", "emission_strength must be in 0..8"};
   if (op.tool != StrokeOp::Tool::paint) {
+    if (!m.plain()) return OpError{"bad_value", "blur, smudge and clone act on the colour only"};
     if (op.erase || op.laser) return OpError{"bad_value", "blur, smudge and clone paint neither as the eraser nor as the laser"};
     if (!(op.blur >= 0.5f && op.blur <= 64.0f)) return OpError{"bad_value", "blur must be in 0.5..64 px"};
     if (!std::isfinite(op.offset.x) || !std::isfinite(op.offset.y) || std::abs(op.offset.x) > 1e5f || std::abs(op.offset.y) > 1e5f)
@@ -54,6 +61,9 @@ Setup make_setup(const StrokeOp& op, const Document& doc) {
     s.line_lo = glm::min(s.line_lo, p - s.reach), s.line_hi = glm::max(s.line_hi, p + s.reach);
   s.paint_colour = s.erase_flat ? doc.base_color() : op.color;
   s.core = op.pressure.empty() && op.tool == StrokeOp::Tool::paint ? std::min(op.radius - 1.0f, op.hardness * op.radius) : 0.0f;
+  set_channels(op.material, op.erase, s.colour, s.lanes, s.channel_value);
+  // A stroke that leaves some channel as it was has no one-colour faces (the channel varies).
+  if (!op.erase && !op.material.plain()) s.core = 0.0f;
   return s;
 }
 

@@ -43,6 +43,12 @@ struct Setup {
   bool erase_flat = false, erase_imported = false;
   BrushPiece brush;      // as painted (pen pressure scales radius and / or opacity per point)
   Rgba8 paint_colour{};  // op->color, or the eraser's one colour
+  // Material channels (render_api.h Channel): the lanes the stroke paints in each (0: none) and
+  // the premultiplied pair it paints there; the eraser takes every lane towards 0. `colour`:
+  // whether it paints the colour at all.
+  bool colour = true;
+  std::array<uint8_t, kChannels> lanes{};
+  std::array<Rgba8, kChannels> channel_value{};
   // The opaque core: full coverage, inside the hardness falloff and the anti-aliased edge (0
   // with pen pressure: then the radius and opacity vary and no face is taken as solid; 0 for
   // the screen tools, whose result is not one colour).
@@ -132,9 +138,14 @@ std::vector<PatchPlan> plan_patches(const std::vector<PaintedFace>& painted, int
 //     texture, also as they were imported.
 struct Reprojected {
   std::vector<Image> images, base_images;
+  // Per plan, each material channel rendered the same way (empty: the patch has none: neither
+  // its faces had it nor does the stroke paint it).
+  std::vector<std::array<Image, kChannels>> channels;
 };
 Reprojected reproject(const Document& doc, FaceMarks& marks, Renderer& renderer, const Setup& s,
                       const std::vector<PaintedFace>& painted, const std::vector<PatchPlan>& plans);
+// What a patch without a material channel draws in that channel's render: 0 (nothing painted).
+PatchPtr no_channel();
 // Whether face f's edge k to neighbour n is a seam of one texture (same patch, other UVs).
 bool uv_seam(const Document& doc, uint32_t f, int k, uint32_t n);
 
@@ -146,6 +157,7 @@ void paint_brush(Reprojected& r, const std::vector<PatchPlan>& plans, const Setu
 // each entry's patch is set once the image is a patch.
 struct KeptBox {
   Image image;
+  std::array<Image, kChannels> channels;  // its material channels (empty: none)
   std::vector<std::pair<uint32_t, FaceEntry>> entries;
 };
 std::vector<KeptBox> paint_in_place(const Document& doc, const Setup& s, const std::vector<PaintedFace>& in_place,
