@@ -236,7 +236,7 @@ TEST(Service, AWholeSessionWithoutASocket) {
   }
   const Camera cam = look_at_camera({0, 0.3f, 3.0f}, {0, 0.3f, 0}, {0, 1, 0}, 35.0f, 640, 480, 0.1f, 100.0f);
   chans[0]->op(1, stroke(cam, line_points({260, 200}, {380, 260}, 12), 8, kRed));
-  chans[1]->op(2, FillOp{cam, {320, 240}, Rgba8{20, 200, 40, 255}});
+  chans[1]->op(2, FillOp{cam, {320, 240}, Rgba8{20, 200, 40, 255}, false, 0, -1, {}});
   chans[2]->op(3, stroke(cam, line_points({280, 300}, {360, 180}, 12), 5, kBlue));
   hub->drain();
   chans[0]->op(4, UndoOp{});

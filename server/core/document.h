@@ -300,7 +300,7 @@ class Document {
 
   // Unlit render of the whole document from a camera (both sides, background alpha 0).
   Image render(const Camera& camera) const;
-  // The same for a material channel (render_api.h Channel): its premultiplied pairs as painted,
+  // The same for a material channel (render_api.h MaterialChannel): its premultiplied pairs as painted,
   // 0 where nothing was painted in it (and off the model).
   Image render_channel(const Camera& camera, int channel) const;
   Renderer& renderer() const { return *renderer_; }

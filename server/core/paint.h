@@ -107,7 +107,7 @@ void paint_capsule(Image& image, const PatchFrame& frame, const BrushPiece& piec
                    std::span<const PriorPiece> prior = {}, const Image* source = nullptr,
                    const struct ScreenSource* screen = nullptr, uint8_t lanes = 0);
 // `lanes` (bit 0 r ... bit 3 a), when not 0: only those lanes blend, alpha as one of them (a
-// material channel, render_api.h Channel); 0: colour, r g b blend and alpha becomes opaque.
+// material channel, render_api.h MaterialChannel); 0: colour, r g b blend and alpha becomes opaque.
 
 // A screen-space source (a stroke's screen tools, StrokeOp::Tool): each texel blends towards the
 // source's colour at the texel's point on the screen + `shift` (bilinear over pixel centres)
@@ -155,7 +155,7 @@ void paint_mapped(Image& image, std::span<const MappedBox> boxes, int margin, co
 void dilate_uncovered(Image& image, int rings);
 
 // Blends the lanes `lanes` (bit 0 r ... bit 3 a) of p towards c by a: a material channel's
-// premultiplied pairs (render_api.h Channel), alpha included.
+// premultiplied pairs (render_api.h MaterialChannel), alpha included.
 inline void mix_lanes(Rgba8& p, Rgba8 c, float a, uint8_t lanes) {
   auto mix = [a](uint8_t& d, uint8_t v) { d = uint8_t(float(d) + (float(v) - float(d)) * a + 0.5f); };
   if (lanes & 1) mix(p.r, c.r);
@@ -164,7 +164,7 @@ inline void mix_lanes(Rgba8& p, Rgba8 c, float a, uint8_t lanes) {
   if (lanes & 8) mix(p.a, c.a);
 }
 
-// What an operation paints into the material channels (render_api.h Channel): per channel, the
+// What an operation paints into the material channels (render_api.h MaterialChannel): per channel, the
 // lanes it blends (0: the channel is left as it is) and the premultiplied pair it blends them
 // towards; `colour`: whether the colour is painted. The eraser: every lane towards 0 (the
 // material's own again) and the colour.

@@ -32,7 +32,7 @@ inline uint64_t next_texture_key() {
 // exactly Porter-Duff "over", so re-projection, brushes and gestures need nothing new.
 //   kSurface:  r = roughness x cover_r, g = cover_r, b = metalness x cover_m, a = cover_m
 //   kEmission: rgb = emitted colour x strength / kEmissionRange x cover, a = cover
-enum Channel : int { kSurface = 0, kEmission = 1 };
+enum MaterialChannel : int { kSurface = 0, kEmission = 1 };
 constexpr int kChannels = 2;
 
 struct Patch;
@@ -47,7 +47,7 @@ struct Patch {
   // The image as the wire sends it when it is not a PNG made on demand: an imported JPEG
   // texture goes as a JPEG (PROTOCOL.md §9.3), a few times smaller than its PNG.
   std::shared_ptr<const std::string> encoded;
-  // Material channels (Channel): null where nothing was painted in that channel (cover 0
+  // Material channels (MaterialChannel): null where nothing was painted in that channel (cover 0
   // everywhere); else a patch of its own (its texture key) whose image is `image`'s size.
   std::array<PatchPtr, kChannels> channel{};
   bool has_channels() const {

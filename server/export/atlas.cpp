@@ -472,6 +472,57 @@ static void fill_empty(Image& im) {
   }
 }
 
+// One source rectangle drawn at its placement: content resampled at the atlas's scale, the
+// gutter repeating its border.
+static void draw_source(Image& target, const Source& s, const pack::Placement& p, pack::Size content, int g,
+                        const Image& src) {
+  const int cw = content.w, ch = content.h, pw = cw + 2 * g, ph = ch + 2 * g;
+  auto put = [&](int x, int y, Rgba8 c) {
+    if (x >= 0 && y >= 0 && x < target.width && y < target.height) target.at(x, y) = c;
+  };
+  Image c = resample(src, s.x0, s.y0, s.w(), s.h(), cw, ch);
+  for (int j = 0; j < ph; ++j)
+    for (int k = 0; k < pw; ++k) {
+      Rgba8 v = c.at(std::clamp(k - g, 0, cw - 1), std::clamp(j - g, 0, ch - 1));
+      if (!p.rotated) put(p.x + k, p.y + j, v);
+      else put(p.x + ph - 1 - j, p.y + k, v);
+    }
+}
+
+// Where build_atlas placed everything.
+struct Layout {
+  const std::vector<Source>& sources;
+  const pack::Result& packed;
+  const std::vector<pack::Size>& content;
+  int g;
+  ColourBlock cb;
+  const pack::Placement* colour_at;  // null: no colour block
+  const PaintableBlock& pb;
+  const pack::Placement* paintable_at;
+};
+
+static void fill_empty_like(Image& im, const Image& covered);
+
+// Material channel k of every face, in the atlas's layout (Atlas::channels): each patch's
+// channel (0 where it has none), the one-texel looks' values, and the perspective bake.
+static void draw_channel(const ExportInput& in, Atlas& atlas, const Layout& lay, const std::vector<int>& face_item, int k,
+                         const std::vector<Rgba8>& colour_values, const std::vector<Rgba8>& paintable_values,
+                         const Image* covered) {
+  static const Image none(1, 1, Rgba8{0, 0, 0, 0});
+  Image& ci = atlas.channels[size_t(k)];
+  ci = Image(atlas.width, atlas.height, Rgba8{0, 0, 0, 0});
+  auto channel_of = [&](size_t i) -> const Image* {
+    const Patch* p = lay.sources[i].patch;
+    return p && p->channel[size_t(k)] ? &p->channel[size_t(k)]->image : nullptr;
+  };
+  for (size_t i = 0; i < lay.sources.size(); ++i)
+    if (const Image* src = channel_of(i)) draw_source(ci, lay.sources[i], lay.packed.rects[i], lay.content[i], lay.g, *src);
+  if (lay.colour_at) draw_colours(colour_values, lay.cb, *lay.colour_at, atlas, ci, false);
+  if (lay.paintable_at) draw_paintable(lay.pb, paintable_values, *lay.paintable_at, lay.g, atlas, ci, false);
+  if (covered) fill_empty_like(ci, *covered);
+  bake_perspective(in, atlas, face_item, [&](size_t i) { const Image* c = channel_of(i); return c ? c : &none; }, ci);
+}
+
 // fill_empty for a channel image, whose alpha is a value: the texels `covered` (the colour
 // atlas before fill_empty) leaves empty take the nearest covered texel's value.
 static void fill_empty_like(Image& im, const Image& covered) {
@@ -669,28 +720,11 @@ Result<Atlas> build_atlas(const ExportInput& in, const ExportOptions& opts) {
     return atlas;
   }
   atlas.image = Image(W, H, Rgba8{0, 0, 0, 0});
-  Image* target = &atlas.image;
-  auto put = [&](int x, int y, Rgba8 c) {
-    if (x >= 0 && y >= 0 && x < W && y < H) target->at(x, y) = c;
-  };
-  // Patches: content resampled at the scale, gutter repeating the border.
-  auto draw_source = [&](size_t i, const Image& src) {
-    const Source& s = sources[i];
-    const pack::Placement& p = packed.rects[i];
-    const int cw = content[i].w, ch = content[i].h, pw = cw + 2 * g, ph = ch + 2 * g;
-    Image c = resample(src, s.x0, s.y0, s.w(), s.h(), cw, ch);
-    for (int j = 0; j < ph; ++j)
-      for (int k = 0; k < pw; ++k) {
-        Rgba8 v = c.at(std::clamp(k - g, 0, cw - 1), std::clamp(j - g, 0, ch - 1));
-        if (!p.rotated) put(p.x + k, p.y + j, v);
-        else put(p.x + ph - 1 - j, p.y + k, v);
-      }
-  };
   for (size_t i = 0; i < sources.size(); ++i) {
     const Source& s = sources[i];
     const pack::Placement& p = packed.rects[i];
     const int cw = content[i].w, ch = content[i].h;
-    draw_source(i, *s.image);
+    draw_source(atlas.image, s, p, content[i], g, *s.image);
     AtlasItem item;
     item.patch = s.id;
     item.rotated = p.rotated;
@@ -712,25 +746,13 @@ Result<Atlas> build_atlas(const ExportInput& in, const ExportOptions& opts) {
   bake_perspective(in, atlas, face_item, [&](size_t i) { return sources[i].image; }, atlas.image);
 
   // Material channels in the same layout (a patch without one draws 0: nothing painted there).
-  static const Image none(1, 1, Rgba8{0, 0, 0, 0});
   for (int k = 0; k < kChannels; ++k) {
     if (!with_channel[k]) continue;
-    Image& ci = atlas.channels[size_t(k)];
-    ci = Image(W, H, Rgba8{0, 0, 0, 0});
-    target = &ci;
-    auto channel_of = [&](size_t i) -> const Image* {
-      const Patch* p = sources[i].patch;
-      return p && p->channel[size_t(k)] ? &p->channel[size_t(k)]->image : nullptr;
-    };
-    for (size_t i = 0; i < sources.size(); ++i)
-      if (const Image* src = channel_of(i)) draw_source(i, *src);
     std::vector<Rgba8> cv, pv;
-    for (const Look& l : colour_looks) cv.push_back(l[size_t(k) + 1]);
-    for (const Look& l : paintable_looks) pv.push_back(l[size_t(k) + 1]);
-    if (!colours.empty()) draw_colours(cv, {ccols, crows, cell}, packed.rects.back(), atlas, ci, false);
-    if (pbp) draw_paintable(pb, pv, *pbp, g, atlas, ci, false);
-    if (opts.mipmaps) fill_empty_like(ci, covered);
-    bake_perspective(in, atlas, face_item, [&](size_t i) { const Image* c = channel_of(i); return c ? c : &none; }, ci);
+    for (const auto& l : colour_looks) cv.push_back(l[size_t(k) + 1]);
+    for (const auto& l : paintable_looks) pv.push_back(l[size_t(k) + 1]);
+    Layout lay{sources, packed, content, g, {ccols, crows, cell}, colours.empty() ? nullptr : &packed.rects.back(), pb, pbp};
+    draw_channel(in, atlas, lay, face_item, k, cv, pv, opts.mipmaps ? &covered : nullptr);
   }
   return atlas;
 }

@@ -107,7 +107,7 @@ struct AtlasItem {
 
 struct Atlas {
   Image image;               // empty with ExportOptions::layout_only
-  // The material channels in the same layout (render_api.h Channel: premultiplied pairs over the
+  // The material channels in the same layout (render_api.h MaterialChannel: premultiplied pairs over the
   // material's own); empty where no face has the channel.
   std::array<Image, kChannels> channels;
   int width = 0, height = 0;  // the atlas's size (the image's, when it has one)

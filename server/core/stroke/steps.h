@@ -43,7 +43,7 @@ struct Setup {
   bool erase_flat = false, erase_imported = false;
   BrushPiece brush;      // as painted (pen pressure scales radius and / or opacity per point)
   Rgba8 paint_colour{};  // op->color, or the eraser's one colour
-  // Material channels (render_api.h Channel): the lanes the stroke paints in each (0: none) and
+  // Material channels (render_api.h MaterialChannel): the lanes the stroke paints in each (0: none) and
   // the premultiplied pair it paints there; the eraser takes every lane towards 0. `colour`:
   // whether it paints the colour at all.
   bool colour = true;
