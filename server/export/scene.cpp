@@ -281,8 +281,136 @@ class SceneWriter {
     atlas_texture_ = int(textures.size() - 1);
 
 
+    bake_channels(int(samplers.size() - 1));
     assign_materials();
     return finish_extensions();
+  }
+
+  struct AlphaFace {
+    glm::vec2 atlas[3];  // the face's corners in the atlas
+    glm::vec2 src[3];    // and in its material's base colour image (or channel's image)
+    int image = -1;
+    std::array<int, 2> wrap{};
+    int material = -1;
+  };
+
+  // The painted material channels as the file's own kind of map, in the atlas's layout through
+  // the atlas's UV set: each painted face's texels hold its material's own value (factor x its
+  // image there, read through the file's UVs) with the paint over it (bake_surface's and
+  // bake_emission's mix), the gutters the nearest texel's. Only materials with paint in a
+  // channel read its map (paint_material); the others keep theirs, byte for byte.
+  void bake_channels(int sampler) {
+    for (int k = 0; k < kChannels; ++k) {
+      const Image& P = atlas_.channels[size_t(k)];
+      if (P.empty() || channel_faces_[size_t(k)].empty()) continue;
+      const int W = P.width, H = P.height;
+      Image out(W, H, Rgba8{0, 0, 0, 0});
+      std::vector<uint8_t> covered(size_t(W) * size_t(H), 0);
+      std::map<int, std::optional<Image>> decoded;
+      for (const AlphaFace& af : channel_faces_[size_t(k)]) {
+        const Image* im = nullptr;
+        if (af.image >= 0) {
+          auto it = decoded.find(af.image);
+          if (it == decoded.end()) it = decoded.emplace(af.image, decode_file_image(af.image)).first;
+          if (it->second) im = &*it->second;
+        }
+        const json* mat = material_json(af.material);
+        const json pbr = mat && mat->contains("pbrMetallicRoughness") ? (*mat)["pbrMetallicRoughness"] : json::object();
+        const double rf = number(pbr, "roughnessFactor", 1.0), mf = number(pbr, "metallicFactor", 1.0);
+        glm::dvec3 ef(0.0);
+        if (mat && mat->contains("emissiveFactor") && (*mat)["emissiveFactor"].is_array() && (*mat)["emissiveFactor"].size() == 3)
+          for (int c = 0; c < 3; ++c) ef[c] = (*mat)["emissiveFactor"][size_t(c)].is_number() ? (*mat)["emissiveFactor"][size_t(c)].get<double>() : 0.0;
+        if (mat && mat->contains("extensions") && (*mat)["extensions"].contains("KHR_materials_emissive_strength"))
+          ef *= number((*mat)["extensions"]["KHR_materials_emissive_strength"], "emissiveStrength", 1.0);
+        raster(af, W, H, [&](int x, int y, glm::dvec2 uv) {
+          const glm::dvec4 t = im ? sample_rgba(*im, uv, af.wrap) : glm::dvec4(255.0);
+          const Rgba8 p = P.at(x, y);
+          auto q = [](double v) { return uint8_t(std::clamp(std::lround(v), 0L, 255L)); };
+          if (k == kSurface) {
+            const double own_r = rf * t.g, own_m = mf * t.b;
+            out.at(x, y) = Rgba8{255, q(own_r * (1.0 - p.g / 255.0) + p.r), q(own_m * (1.0 - p.a / 255.0) + p.b), 255};
+          } else {
+            Rgba8 o{0, 0, 0, 255};
+            uint8_t* lanes[3] = {&o.r, &o.g, &o.b};
+            for (int c = 0; c < 3; ++c) {
+              const double lin = ef[c] * srgb_linear(t[c] / 255.0) / double(kEmissionRange);
+              *lanes[c] = q(linear_srgb(std::min(1.0, lin)) * 255.0 * (1.0 - p.a / 255.0) + (c == 0 ? p.r : c == 1 ? p.g : p.b));
+            }
+            out.at(x, y) = o;
+          }
+          covered[size_t(y) * size_t(W) + size_t(x)] = 1;
+        });
+      }
+      grow_gutters(out, covered, false);
+      std::string png = encode_png(out, opts_.png_level);
+      if (png.empty()) continue;
+      const int view = add_view(std::move(png), 0);
+      json& images = array("images");
+      images.push_back({{"bufferView", view}, {"mimeType", "image/png"}, {"name", k == kSurface ? "paint metallic-roughness" : "paint emission"}});
+      json& textures = array("textures");
+      textures.push_back({{"source", int(images.size() - 1)}, {"sampler", sampler}});
+      channel_texture_[size_t(k)] = int(textures.size() - 1);
+    }
+  }
+
+  const json* material_json(int material) const {
+    const json& mats = list("materials");
+    return material >= 0 && size_t(material) < mats.size() && mats[size_t(material)].is_object() ? &mats[size_t(material)] : nullptr;
+  }
+  static double number(const json& o, const char* key, double def) {
+    return o.is_object() && o.contains(key) && o[key].is_number() ? o[key].get<double>() : def;
+  }
+  static double srgb_linear(double c) { return c <= 0.04045 ? c / 12.92 : std::pow((c + 0.055) / 1.055, 2.4); }
+  static double linear_srgb(double c) { return c <= 0.0031308 ? c * 12.92 : 1.055 * std::pow(c, 1.0 / 2.4) - 0.055; }
+
+  // Every texel centre inside a face's atlas triangle, with the face's point there in its image.
+  template <class F>
+  static void raster(const AlphaFace& af, int W, int H, F&& f) {
+    glm::dvec2 p[3];
+    for (int k = 0; k < 3; ++k) p[k] = glm::dvec2(af.atlas[k]) * glm::dvec2(W, H);
+    const double area = (p[1].x - p[0].x) * (p[2].y - p[0].y) - (p[2].x - p[0].x) * (p[1].y - p[0].y);
+    if (!(std::abs(area) > 1e-12)) return;
+    const int x0 = std::max(0, int(std::floor(std::min({p[0].x, p[1].x, p[2].x})))),
+              x1 = std::min(W - 1, int(std::ceil(std::max({p[0].x, p[1].x, p[2].x})))),
+              y0 = std::max(0, int(std::floor(std::min({p[0].y, p[1].y, p[2].y})))),
+              y1 = std::min(H - 1, int(std::ceil(std::max({p[0].y, p[1].y, p[2].y}))));
+    for (int y = y0; y <= y1; ++y)
+      for (int x = x0; x <= x1; ++x) {
+        const glm::dvec2 c(x + 0.5, y + 0.5);
+        double l[3];
+        for (int k = 0; k < 3; ++k) {
+          const glm::dvec2 a = p[(k + 1) % 3], b = p[(k + 2) % 3];
+          l[k] = ((b.x - a.x) * (c.y - a.y) - (c.x - a.x) * (b.y - a.y)) / area;
+        }
+        if (l[0] < -1e-9 || l[1] < -1e-9 || l[2] < -1e-9) continue;
+        f(x, y, l[0] * glm::dvec2(af.src[0]) + l[1] * glm::dvec2(af.src[1]) + l[2] * glm::dvec2(af.src[2]));
+      }
+  }
+
+  // The texels `covered` leaves out take the nearest covered texel's value (whole, or only its
+  // alpha), out to the mip gutter's width.
+  static void grow_gutters(Image& A, std::vector<uint8_t>& covered, bool alpha_only) {
+    const int W = A.width, H = A.height;
+    std::vector<uint32_t> ring;
+    for (size_t i = 0; i < covered.size(); ++i)
+      if (covered[i]) ring.push_back(uint32_t(i));
+    for (int step = 0; step < kMipGutter + 1 && !ring.empty(); ++step) {
+      std::vector<uint32_t> next;
+      for (uint32_t i : ring) {
+        const int x = int(i % uint32_t(W)), y = int(i / uint32_t(W));
+        const int nx[4] = {x - 1, x + 1, x, x}, ny[4] = {y, y, y - 1, y + 1};
+        for (int k = 0; k < 4; ++k) {
+          if (nx[k] < 0 || ny[k] < 0 || nx[k] >= W || ny[k] >= H) continue;
+          const size_t j = size_t(ny[k]) * size_t(W) + size_t(nx[k]);
+          if (covered[j]) continue;
+          covered[j] = 1;
+          if (alpha_only) A.pixels[j].a = A.pixels[i].a;
+          else A.pixels[j] = A.pixels[i];
+          next.push_back(uint32_t(j));
+        }
+      }
+      ring = std::move(next);
+    }
   }
 
   // Draco stays declared only while a primitive still uses it.
@@ -380,6 +508,13 @@ class SceneWriter {
     std::array<int, 2> wrap{10497, 10497};
     glm::dmat3 transform{1.0};
   };
+  // A painted primitive's material and its images for alpha, metallic-roughness and emission,
+  // with the UV set each is read through (null: none).
+  struct Sources {
+    int material = -1;
+    std::array<AlphaSource, 3> tex{};
+    std::array<const GltfAttribute*, 3> uv{};
+  };
   std::string write_primitive(Rewrite& r, size_t first) {
     const GltfSource::Primitive& sp = src_.prims[size_t(r.group)];
     // Draco in, Draco out (or Draco for every painted primitive with ExportOptions::draco).
@@ -415,12 +550,17 @@ class SceneWriter {
       }
 
     // A material with transparency keeps its image's alpha where it is painted (bake_alpha).
-    const AlphaSource alpha = alpha_source(sp.material);
-    const GltfAttribute* alpha_uv = nullptr;
-    if (alpha.image >= 0) {
-      auto it = data.attributes.find("TEXCOORD_" + std::to_string(alpha.set));
-      if (it != data.attributes.end() && it->second.ncomp >= 2) alpha_uv = &it->second;
-    }
+    // And painted material channels mix over the material's own maps (bake_channels).
+    Sources srcs;
+    srcs.material = sp.material;
+    srcs.tex[0] = alpha_source(sp.material);
+    srcs.tex[1] = texture_source(sp.material, Purpose::surface);
+    srcs.tex[2] = texture_source(sp.material, Purpose::emission);
+    for (int t = 0; t < 3; ++t)
+      if (srcs.tex[t].image >= 0) {
+        auto it = data.attributes.find("TEXCOORD_" + std::to_string(srcs.tex[t].set));
+        if (it != data.attributes.end() && it->second.ncomp >= 2) srcs.uv[t] = &it->second;
+      }
 
     // The painted faces are a primitive of their own, after the mesh's others, and so are the
     // halves of faces refinement split that the paint left as they were (they read the file's
@@ -443,14 +583,14 @@ class SceneWriter {
     };
     r.out = -1;
     if (!r.faces.empty()) {
-      Built painted = build(sp, attrs, targets, r.faces, first, alpha, alpha_uv);
+      Built painted = build(sp, attrs, targets, r.faces, first, srcs);
       if (!painted.error.empty()) return painted.error;
       const size_t at = place();
       r.out = int(at);
       if (auto e = emit(prims[at], painted, draco, r.atlas_set); !e.empty()) return e;
     }
     if (!r.halves.empty()) {
-      Built halves = build(sp, attrs, targets, r.halves, std::string::npos, alpha, nullptr);
+      Built halves = build(sp, attrs, targets, r.halves, std::string::npos, Sources{});
       if (!halves.error.empty()) return halves.error;
       const size_t at = place();
       if (auto e = emit(prims[at], halves, draco, -1); !e.empty()) return e;
@@ -472,7 +612,7 @@ class SceneWriter {
   };
   Built build(const GltfSource::Primitive& sp, const std::vector<OutAttribute>& attrs,
               const std::vector<std::vector<OutAttribute>>& targets, const std::vector<uint32_t>& faces, size_t first,
-              const AlphaSource& alpha, const GltfAttribute* alpha_uv) {
+              const Sources& srcs) {
     Built out;
     out.attrs = attrs;
     out.targets = targets;
@@ -543,19 +683,29 @@ class SceneWriter {
         }
         tri[k] = it->second;
       }
-      if (with_atlas && alpha_uv) {
+      if (with_atlas) {
+        const auto pit = in_.patches->find((*in_.entries)[f].patch);
+        if (pit != in_.patches->end())
+          for (int k = 0; k < kChannels; ++k)
+            if (pit->second->channel[size_t(k)]) channel_materials_[size_t(k)].insert(srcs.material);
+      }
+      // The face in the atlas and in each of its material's images that it keeps (bake_alpha,
+      // bake_channels): a channel's faces are kept whenever the atlas has it (own values from
+      // the factors alone where the material has no image for it).
+      for (int t = 0; t < 3 && with_atlas; ++t) {
+        if (t == 0 ? !srcs.uv[0] : atlas_.channels[size_t(t - 1)].empty()) continue;
         AlphaFace af;
-        af.image = alpha.image, af.wrap = alpha.wrap;
+        af.image = srcs.uv[t] ? srcs.tex[t].image : -1, af.wrap = srcs.tex[t].wrap, af.material = srcs.material;
         for (int k = 0; k < 3; ++k) {
           const glm::vec3 b = o.bary[size_t(k)];
           glm::dvec2 uv(0.0);
-          for (int j = 0; j < 3; ++j)
-            uv += double(b[j]) * glm::dvec2(alpha_uv->values[size_t(lv[j]) * size_t(alpha_uv->ncomp)],
-                                            alpha_uv->values[size_t(lv[j]) * size_t(alpha_uv->ncomp) + 1]);
-          af.src[k] = glm::vec2(glm::dvec2(alpha.transform * glm::dvec3(uv, 1.0)));
+          if (const GltfAttribute* a = srcs.uv[t])
+            for (int j = 0; j < 3; ++j)
+              uv += double(b[j]) * glm::dvec2(a->values[size_t(lv[j]) * size_t(a->ncomp)], a->values[size_t(lv[j]) * size_t(a->ncomp) + 1]);
+          af.src[k] = glm::vec2(glm::dvec2(srcs.tex[t].transform * glm::dvec3(uv, 1.0)));
           af.atlas[k] = atlas_.uvs[first + i][size_t(k)];
         }
-        alpha_faces_.push_back(af);
+        (t == 0 ? alpha_faces_ : channel_faces_[size_t(t - 1)]).push_back(af);
       }
       // The loader swapped corners 1 and 2 of a mirrored instance's faces: back to the file's winding.
       if (sp.flipped) std::swap(tri[1], tri[2]);
@@ -685,14 +835,30 @@ class SceneWriter {
   }
 
   AlphaSource alpha_source(int material) const {
+    const json& mats = list("materials");
+    if (material < 0 || size_t(material) >= mats.size()) return {};
+    const json& mat = mats[size_t(material)];
+    if (!mat.is_object() || text(mat, "alphaMode", "OPAQUE") == "OPAQUE") return {};
+    return texture_source(material, Purpose::base);
+  }
+
+  // A material's texture for a purpose, as AlphaSource describes it (image -1: none).
+  enum class Purpose { base, surface, emission };
+  AlphaSource texture_source(int material, Purpose purpose) const {
     AlphaSource a;
     const json& mats = list("materials");
-    if (material < 0 || size_t(material) >= mats.size()) return a;
+    if (material < 0 || size_t(material) >= mats.size() || !mats[size_t(material)].is_object()) return a;
     const json& mat = mats[size_t(material)];
-    if (!mat.is_object() || text(mat, "alphaMode", "OPAQUE") == "OPAQUE") return a;
-    auto pbr = mat.find("pbrMetallicRoughness");
-    if (pbr == mat.end() || !pbr->is_object() || !pbr->contains("baseColorTexture")) return a;
-    const json& info = (*pbr)["baseColorTexture"];
+    const json* holder = &mat;
+    const char* key = "emissiveTexture";
+    if (purpose != Purpose::emission) {
+      auto pbr = mat.find("pbrMetallicRoughness");
+      if (pbr == mat.end() || !pbr->is_object()) return a;
+      holder = &*pbr;
+      key = purpose == Purpose::base ? "baseColorTexture" : "metallicRoughnessTexture";
+    }
+    if (!holder->contains(key)) return a;
+    const json& info = (*holder)[key];
     if (!info.is_object() || !info.contains("index") || !is_index(info["index"])) return a;
     const json& texs = list("textures");
     const size_t ti = info["index"].get<size_t>();
@@ -743,52 +909,18 @@ class SceneWriter {
       if (it == decoded.end()) it = decoded.emplace(af.image, decode_file_image(af.image)).first;
       if (!it->second) continue;
       const Image& im = *it->second;
-      glm::dvec2 p[3];
-      for (int k = 0; k < 3; ++k) p[k] = glm::dvec2(af.atlas[k]) * glm::dvec2(W, H);
-      const double area = (p[1].x - p[0].x) * (p[2].y - p[0].y) - (p[2].x - p[0].x) * (p[1].y - p[0].y);
-      if (!(std::abs(area) > 1e-12)) continue;
-      const int x0 = std::max(0, int(std::floor(std::min({p[0].x, p[1].x, p[2].x})))),
-                x1 = std::min(W - 1, int(std::ceil(std::max({p[0].x, p[1].x, p[2].x})))),
-                y0 = std::max(0, int(std::floor(std::min({p[0].y, p[1].y, p[2].y})))),
-                y1 = std::min(H - 1, int(std::ceil(std::max({p[0].y, p[1].y, p[2].y}))));
-      for (int y = y0; y <= y1; ++y)
-        for (int x = x0; x <= x1; ++x) {
-          const glm::dvec2 c(x + 0.5, y + 0.5);
-          double l[3];
-          for (int k = 0; k < 3; ++k) {
-            const glm::dvec2 a = p[(k + 1) % 3], b = p[(k + 2) % 3];
-            l[k] = ((b.x - a.x) * (c.y - a.y) - (c.x - a.x) * (b.y - a.y)) / area;
-          }
-          if (l[0] < -1e-9 || l[1] < -1e-9 || l[2] < -1e-9) continue;
-          const glm::dvec2 uv = l[0] * glm::dvec2(af.src[0]) + l[1] * glm::dvec2(af.src[1]) + l[2] * glm::dvec2(af.src[2]);
-          A.at(x, y).a = sample_alpha(im, uv, af.wrap);
-          covered[size_t(y) * size_t(W) + size_t(x)] = 1;
-        }
+      raster(af, W, H, [&](int x, int y, glm::dvec2 uv) {
+        A.at(x, y).a = uint8_t(std::clamp(std::lround(sample_rgba(im, uv, af.wrap).a), 0L, 255L));
+        covered[size_t(y) * size_t(W) + size_t(x)] = 1;
+      });
     }
     // The gutters (and texels between triangles): the alpha of the nearest covered texel, out to
     // the gutter's width (not into a neighbour's rectangle).
-    std::vector<uint32_t> ring;
-    for (size_t i = 0; i < covered.size(); ++i)
-      if (covered[i]) ring.push_back(uint32_t(i));
-    for (int step = 0; step < kMipGutter + 1 && !ring.empty(); ++step) {
-      std::vector<uint32_t> next;
-      for (uint32_t i : ring) {
-        const int x = int(i % uint32_t(W)), y = int(i / uint32_t(W));
-        const int nx[4] = {x - 1, x + 1, x, x}, ny[4] = {y, y, y - 1, y + 1};
-        for (int k = 0; k < 4; ++k) {
-          if (nx[k] < 0 || ny[k] < 0 || nx[k] >= W || ny[k] >= H) continue;
-          const size_t j = size_t(ny[k]) * size_t(W) + size_t(nx[k]);
-          if (covered[j]) continue;
-          covered[j] = 1;
-          A.pixels[j].a = A.pixels[i].a;
-          next.push_back(uint32_t(j));
-        }
-      }
-      ring = std::move(next);
-    }
+    grow_gutters(A, covered, true);
   }
 
-  static uint8_t sample_alpha(const Image& im, glm::dvec2 uv, const std::array<int, 2>& wrap) {
+  // Bilinear, addressed as the sampler's wraps say (10497 REPEAT, 33071 CLAMP, 33648 MIRRORED).
+  static glm::dvec4 sample_rgba(const Image& im, glm::dvec2 uv, const std::array<int, 2>& wrap) {
     auto wrapped = [](int i, int n, int mode) {
       if (mode == 33071) return std::clamp(i, 0, n - 1);
       if (mode == 33648) {
@@ -797,17 +929,18 @@ class SceneWriter {
       }
       return ((i % n) + n) % n;
     };
-    if (!std::isfinite(uv.x) || !std::isfinite(uv.y)) return 255;
+    if (!std::isfinite(uv.x) || !std::isfinite(uv.y)) return glm::dvec4(255.0);
     // Far outside the image a repeating sampler is periodic anyway: keep the integers small.
     const double fx = std::clamp(uv.x, -1e6, 1e6) * im.width - 0.5, fy = std::clamp(uv.y, -1e6, 1e6) * im.height - 0.5;
     const int ix = int(std::floor(fx)), iy = int(std::floor(fy));
     const double tx = fx - ix, ty = fy - iy;
-    double a = 0;
+    glm::dvec4 a(0.0);
     for (int dy = 0; dy < 2; ++dy)
-      for (int dx = 0; dx < 2; ++dx)
-        a += (dx ? tx : 1 - tx) * (dy ? ty : 1 - ty) *
-             im.at(wrapped(ix + dx, im.width, wrap[0]), wrapped(iy + dy, im.height, wrap[1])).a;
-    return uint8_t(std::clamp(std::lround(a), 0L, 255L));
+      for (int dx = 0; dx < 2; ++dx) {
+        const Rgba8 t = im.at(wrapped(ix + dx, im.width, wrap[0]), wrapped(iy + dy, im.height, wrap[1]));
+        a += (dx ? tx : 1 - tx) * (dy ? ty : 1 - ty) * glm::dvec4(t.r, t.g, t.b, t.a);
+      }
+    return a;
   }
 
   std::optional<Image> decode_file_image(int index) const {
@@ -900,19 +1033,38 @@ class SceneWriter {
           materials.push_back(std::move(copy));
           target = int(materials.size() - 1);
         }
-        paint_material(materials[size_t(target)], r.atlas_set);
+        paint_material(materials[size_t(target)], r.atlas_set, mat);
         it = made.emplace(key, target).first;
       }
       prim["material"] = it->second;
     }
   }
 
-  void paint_material(json& mat, int set) {
+  void paint_material(json& mat, int set, int source) {
     json& pbr = mat["pbrMetallicRoughness"];
     if (!pbr.is_object()) pbr = json::object();
     json info = {{"index", atlas_texture_}};
     if (set) info["texCoord"] = set;
-    pbr["baseColorTexture"] = std::move(info);
+    pbr["baseColorTexture"] = info;
+    // Painted channels: the baked maps (which hold the factors) through the same UV set.
+    if (channel_texture_[kSurface] >= 0 && channel_materials_[kSurface].count(source)) {
+      json mr = info;
+      mr["index"] = channel_texture_[kSurface];
+      pbr["metallicRoughnessTexture"] = std::move(mr);
+      pbr["metallicFactor"] = 1.0;
+      pbr["roughnessFactor"] = 1.0;
+    }
+    if (channel_texture_[kEmission] >= 0 && channel_materials_[kEmission].count(source)) {
+      json em = info;
+      em["index"] = channel_texture_[kEmission];
+      mat["emissiveTexture"] = std::move(em);
+      mat["emissiveFactor"] = json::array({1.0, 1.0, 1.0});
+      mat["extensions"]["KHR_materials_emissive_strength"] = {{"emissiveStrength", double(kEmissionRange)}};
+      json& used = doc_["extensionsUsed"];
+      if (!used.is_array()) used = json::array();
+      if (std::find(used.begin(), used.end(), json("KHR_materials_emissive_strength")) == used.end())
+        used.push_back("KHR_materials_emissive_strength");
+    }
     // The atlas holds the factor's colour already (the loader multiplied it in); its alpha stays.
     double alpha = 1.0;
     if (pbr.contains("baseColorFactor") && pbr["baseColorFactor"].is_array() && pbr["baseColorFactor"].size() == 4 &&
@@ -1089,13 +1241,10 @@ class SceneWriter {
   int atlas_texture_ = -1;
   bool safe_ = true;
   std::vector<std::pair<int, std::string>> new_views_;  // output view index -> its bytes
-  struct AlphaFace {
-    glm::vec2 atlas[3];  // the face's corners in the atlas
-    glm::vec2 src[3];    // and in its material's base colour image
-    int image = -1;
-    std::array<int, 2> wrap{};
-  };
   std::vector<AlphaFace> alpha_faces_;  // painted faces whose material has transparency
+  std::array<std::vector<AlphaFace>, kChannels> channel_faces_;  // painted faces, for each channel the atlas has
+  std::array<int, kChannels> channel_texture_{-1, -1};        // the baked channel maps' textures
+  std::array<std::set<int>, kChannels> channel_materials_;     // materials with paint in each channel
 };
 
 }  // namespace

@@ -159,7 +159,14 @@ export class Atlas {
 
 // PNG (or, for an imported JPEG texture, JPEG: PROTOCOL.md §9.3) bytes -> ImageBitmap, straight
 // alpha, no colour conversion; scaled down to fit maxSide.
-export async function decodePatch(bytes, w, h, maxSide) {
+// A patch with material channels comes as one PNG of its colour above each channel (PROTOCOL.md
+// §9.3, "stacked"): the colour is the top w x h (the channels are read by channelsOf()).
+export function stackedHeight(bytes) {
+  const png = bytes.length > 24 && bytes[0] === 0x89 && bytes[1] === 0x50 && bytes[12] === 0x49 && bytes[13] === 0x48;
+  return png ? ((bytes[20] << 24) | (bytes[21] << 16) | (bytes[22] << 8) | bytes[23]) >>> 0 : 0;
+}
+
+export async function decodePatch(bytes, w, h, maxSide, top = 0) {
   const jpeg = bytes.length > 2 && bytes[0] === 0xff && bytes[1] === 0xd8;
   const blob = new Blob([bytes], { type: jpeg ? 'image/jpeg' : 'image/png' });
   const opts = { premultiplyAlpha: 'none', colorSpaceConversion: 'none' };
@@ -169,5 +176,6 @@ export async function decodePatch(bytes, w, h, maxSide) {
     opts.resizeHeight = Math.max(1, Math.floor(h * s));
     opts.resizeQuality = 'high';
   }
+  if (!jpeg && stackedHeight(bytes) > h) return createImageBitmap(blob, 0, top * h, w, h, opts);
   return createImageBitmap(blob, opts);
 }
