@@ -17,6 +17,7 @@
 #include "file.h"
 #include "gltf_file.h"
 #include "mesh_io.h"
+#include "png_codec.h"
 #include "test_support.h"
 #include "wire_mesh.h"
 
@@ -522,4 +523,47 @@ TEST(WireMesh, VertexColoursWhereThePrimitiveHasThemAndNoLookForOtherFormats) {
   WireMesh b = encode_wire_mesh(std::get<Mesh>(bunny), &err);
   EXPECT_TRUE(b.look->empty());
   EXPECT_EQ(*b.draco, encode_draco(std::get<Mesh>(bunny), 16, &err)) << "positions alone, as before";
+}
+
+// Roughness and metalness painted on the Duck (its material: metallic 0, rough 1, no map):
+// the painted primitive's material reads a metallic-roughness map through the atlas's UV set
+// (factors 1, the Duck's own values baked in), the map holds the paint where the stroke went
+// and the Duck's own values everywhere else; the unpainted primitive keeps the file's material.
+TEST(SceneExport, PaintedRoughnessAndMetalnessBecomeTheMaterialsMap) {
+  auto doc = open_document("gltf/Duck.glb");
+  const Camera cam = view(*doc, "front", 640, 480);
+  StrokeOp s = stroke(cam, line_points({250, 250}, {390, 250}, 20), 24, kRed);
+  s.material.color = false;
+  s.material.roughness = 0.1f;
+  s.material.metalness = 1.0f;
+  apply_ok(*doc, s);
+  Result<std::string> glb = encode_scene_glb(export_input(*doc), {});
+  ASSERT_TRUE(glb) << glb.error().reason;
+  const json j = glb_json(*glb);
+  const json* painted = nullptr;
+  size_t plain = 0;
+  for (const json& m : j["materials"]) {
+    if (m["pbrMetallicRoughness"].contains("metallicRoughnessTexture")) painted = &m;
+    else plain += m["pbrMetallicRoughness"].value("metallicFactor", 1.0) == 0.0;
+  }
+  ASSERT_TRUE(painted) << "no material reads the painted metallic-roughness map";
+  EXPECT_EQ((*painted)["pbrMetallicRoughness"]["metallicFactor"], 1.0);
+  EXPECT_EQ((*painted)["pbrMetallicRoughness"]["roughnessFactor"], 1.0);
+  EXPECT_EQ((*painted)["pbrMetallicRoughness"]["metallicRoughnessTexture"]["texCoord"],
+            (*painted)["pbrMetallicRoughness"]["baseColorTexture"]["texCoord"])
+      << "read through the atlas's UV set";
+  EXPECT_GE(plain, 1u) << "the primitive the paint left keeps the Duck's own material";
+  auto decoded = decode_png(texture_image(*glb, j, *painted, {"pbrMetallicRoughness", "metallicRoughnessTexture"}));
+  ASSERT_TRUE(std::holds_alternative<Image>(decoded));
+  const Image& mr = std::get<Image>(decoded);
+  size_t paint = 0, own = 0, other = 0;
+  for (const Rgba8& t : mr.pixels) {
+    if (std::abs(int(t.g) - 26) <= 2 && t.b >= 253) ++paint;
+    else if (t.g == 255 && t.b == 0) ++own;
+    else if (t.a) ++other;
+  }
+  std::printf("Duck's metallic-roughness map: %zu texels painted (0.1, 1), %zu its own (1, 0), %zu between (edges)\n", paint, own, other);
+  EXPECT_GT(paint, 500u);
+  EXPECT_GT(own, 500u) << "faces re-projected beside the stroke keep the Duck's own values";
+  EXPECT_LT(double(other), 0.1 * double(paint + own)) << "only the stroke's anti-aliased rim is in between";
 }
