@@ -8,7 +8,7 @@ import { PieceWalk, centreSamples } from './walk.js';
 import { atlas, camera, model, overlay, rig, render, renderFeedback, whenShown, hitTest, hitMirrored, topology } from './view.js';
 import { reportError } from './ui.js';
 import { sendOp } from './session_view.js';
-import { color, size, opacity, hardness, smoothing, blurSigma } from './tools.js';
+import { color, size, opacity, hardness, smoothing, blurSigma, materialPaint } from './tools.js';
 import { sourceFor } from './screen_tools.js';
 
 // The screen tools (PROTOCOL.md §4.1): strokes that blend towards what the view shows.
@@ -30,6 +30,8 @@ export function newStroke(points, pen) {
     view: rig.version, wireCamera: rig.wire(), gesture: (app.input.gestureSeq = app.input.gestureSeq % 4294967295 + 1),
     under: $('under').checked, mirror: $('mirror').value, smoothing: smoothing(),
     tool: SCREEN_TOOLS.has(tool) ? tool : undefined, blur: blurSigma(),
+    // The channels painted (the brush and laser; the eraser takes every channel back itself).
+    material: tool === 'brush' || tool === 'laser' ? materialPaint() : null,
     // The clone's offset: from the brush's first point to the source picked (Ctrl+click), kept
     // along this stroke and the next ones until another source is picked.
     offset: tool === 'clone' && app.clone ? cloneOffset(points[0]) : undefined,
@@ -120,6 +122,10 @@ function pieceOp(s) {
   if (s.under) op.under = true;
   if (s.hardness < 1) op.hardness = s.hardness;
   if (s.mirror) op.mirror = s.mirror;
+  if (s.material && !s.tool && !s.erase) {
+    op.material = s.material;
+    if (s.material.color === false) delete op.color;
+  }
   return op;
 }
 

@@ -114,11 +114,52 @@ function setTolerance(v) {
 }
 $('tolerance').addEventListener('input', () => setTolerance(tolerance()));
 
+// ---- material channels (PROTOCOL.md §4.1 "Material") -------------------------------------------
+// What a stroke or fill paints besides (or instead of) the colour: null for the colour alone.
+export function materialPaint() {
+  const m = {};
+  if (!$('ch-color').checked) m.color = false;
+  if ($('ch-rough').checked) m.roughness = Number($('rough').value) / 100;
+  if ($('ch-metal').checked) m.metalness = Number($('metal').value) / 100;
+  if ($('ch-emit').checked) { m.emission = $('emit').value.toLowerCase(); m.emission_strength = Number($('emit-strength').value) / 10; }
+  if (m.color === false && m.roughness === undefined && m.metalness === undefined && m.emission === undefined) return null;
+  return Object.keys(m).length ? m : null;
+}
+function showMaterial() {
+  $('rough-out').textContent = (Number($('rough').value) / 100).toFixed(2);
+  $('metal-out').textContent = (Number($('metal').value) / 100).toFixed(2);
+  $('emit-out').textContent = (Number($('emit-strength').value) / 10).toFixed(1);
+  // Colour off with nothing else ticked paints nothing: say so where it is set.
+  const none = !$('ch-color').checked && !$('ch-rough').checked && !$('ch-metal').checked && !$('ch-emit').checked;
+  $('ch-color').parentElement.title = none ? 'Nothing is ticked: strokes paint the colour until a channel is.' : 'Paint the colour (off: only the channels ticked below)';
+}
+const PRESETS = {
+  metal: { color: '#c8c8cc', rough: 20, metal: 100, emit: false },
+  rust: { color: '#8a3b12', rough: 90, metal: 30, emit: false },
+  rubber: { color: '#1e1e1e', rough: 75, metal: 0, emit: false },
+  glow: { color: '#ffb040', rough: 40, metal: 0, emit: true, emitColor: '#ffb040', strength: 40 },
+};
+$('mat-preset').addEventListener('change', () => {
+  const p = PRESETS[$('mat-preset').value];
+  $('mat-preset').value = '';
+  if (!p) return;
+  setColor(p.color);
+  $('ch-color').checked = true; $('ch-rough').checked = true; $('ch-metal').checked = true; $('ch-emit').checked = p.emit;
+  $('rough').value = String(p.rough); $('metal').value = String(p.metal);
+  if (p.emit) { $('emit').value = p.emitColor; $('emit-strength').value = String(p.strength); }
+  showMaterial();
+  saveBrush();
+});
+for (const id of ['ch-color', 'ch-rough', 'ch-metal', 'ch-emit', 'rough', 'metal', 'emit', 'emit-strength'])
+  $(id).addEventListener('input', () => { showMaterial(); saveBrush(); });
+
 // Brush settings persist per browser (colour, size, opacity, hardness, under, symmetry, the fill's tolerance).
 const BRUSH_KEY = 'chameleon.brush';
 function saveBrush() {
   if (!app.brush.ready) return;
-  try { localStorage.setItem(BRUSH_KEY, JSON.stringify({ color: color(), size: size(), opacity: Number($('opacity').value), hardness: Number($('hardness').value), under: $('under').checked, mirror: $('mirror').value, tolerance: tolerance(), smoothing: smoothing() })); } catch (e) { /* private mode */ }
+  try { localStorage.setItem(BRUSH_KEY, JSON.stringify({ color: color(), size: size(), opacity: Number($('opacity').value), hardness: Number($('hardness').value), under: $('under').checked, mirror: $('mirror').value, tolerance: tolerance(), smoothing: smoothing(),
+    material: { color: $('ch-color').checked, rough: $('ch-rough').checked, metal: $('ch-metal').checked, emit: $('ch-emit').checked,
+                roughness: Number($('rough').value), metalness: Number($('metal').value), emission: $('emit').value, strength: Number($('emit-strength').value) } })); } catch (e) { /* private mode */ }
 }
 function loadBrush() {
   let b = null;
@@ -132,6 +173,15 @@ function loadBrush() {
   if (Number.isFinite(b.tolerance)) setTolerance(b.tolerance);
   if (Number.isFinite(b.smoothing)) setSmoothing(b.smoothing);
   if (['', 'x', 'y', 'z'].includes(b.mirror)) $('mirror').value = b.mirror;
+  const m = b.material;
+  if (m && typeof m === 'object') {
+    for (const [id, k] of [['ch-color', 'color'], ['ch-rough', 'rough'], ['ch-metal', 'metal'], ['ch-emit', 'emit']])
+      if (typeof m[k] === 'boolean') $(id).checked = m[k];
+    for (const [id, k] of [['rough', 'roughness'], ['metal', 'metalness'], ['emit-strength', 'strength']])
+      if (Number.isFinite(m[k])) $(id).value = String(m[k]);
+    if (typeof m.emission === 'string' && /^#[0-9a-f]{6}$/i.test(m.emission)) $('emit').value = m.emission;
+  }
+  showMaterial();
 }
 $('under').addEventListener('change', () => saveBrush());
 $('mirror').addEventListener('change', () => saveBrush());
@@ -178,6 +228,7 @@ setTool('brush');
 export async function doFill(p) {
   const op = { op: 'fill', camera: rig.wire(), point: [p.x, p.y], color: color(), tolerance: tolerance() };
   if ($('fill-mode').value === 'erase') op.erase = true;
+  else if (materialPaint()) op.material = materialPaint();
   if ($('mirror').value) op.mirror = $('mirror').value;
   try { await sendOp(op); } catch (e) { reportError(e); }
 }
