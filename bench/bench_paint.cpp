@@ -41,6 +41,7 @@ int main(int argc, char** argv) {
   bool fill = false;
   int floor = 0;
   std::string tool;
+  bool material = false;  // --material: every stroke also paints roughness and metalness
   std::vector<std::string> meshes;
   for (int i = 1; i < argc; ++i) {
     if (!std::strcmp(argv[i], "--strokes") && i + 1 < argc) strokes = std::atoi(argv[++i]);
@@ -48,6 +49,7 @@ int main(int argc, char** argv) {
     else if (!std::strcmp(argv[i], "--fill")) fill = true;
     else if (!std::strcmp(argv[i], "--floor") && i + 1 < argc) floor = std::atoi(argv[++i]);
     else if (!std::strcmp(argv[i], "--tool") && i + 1 < argc) tool = argv[++i];
+    else if (!std::strcmp(argv[i], "--material")) material = true;
     else meshes.push_back(argv[i]);
   }
   const std::string dir = CHAMELEON_MESH_DIR;
@@ -80,6 +82,7 @@ int main(int argc, char** argv) {
       op.camera = cam;
       op.radius = 10;
       op.color = {uint8_t(rng() & 255), uint8_t(rng() & 255), uint8_t(rng() & 255), 255};
+      if (material) op.material.roughness = float(rng() % 256) / 255.0f, op.material.metalness = float(rng() % 256) / 255.0f;
       for (int k = 0; k < 50; ++k)  // a gentle curve about 150 px long
         op.points.push_back(start + 3.0f * float(k) * glm::vec2(std::cos(a + 0.01f * k), std::sin(a + 0.01f * k)));
       if (!tool.empty()) {  // paint it, then time the tool along the same path
@@ -135,7 +138,7 @@ int main(int argc, char** argv) {
                                 {"filled_faces", summary(faces)}, {"new_texels", summary(texels)}});
       continue;
     }
-    out["results"].push_back({{"mesh", bm->label + (eraser ? " (eraser)" : "") + (tool.empty() ? "" : " (" + tool + ")")},
+    out["results"].push_back({{"mesh", bm->label + (eraser ? " (eraser)" : "") + (material ? " (material)" : "") + (tool.empty() ? "" : " (" + tool + ")")},
                               {"texel_floor", floor},
                               {"faces", doc.mesh().faces.size()},
                               {"strokes", total.size()},

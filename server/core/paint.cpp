@@ -576,35 +576,50 @@ void dilate_uncovered(Image& img, int rings) {
 void dilate_channel(Image& img, const Image& colour, int rings) {
   const int w = img.width, h = img.height;
   if (img.empty() || colour.width != w || colour.height != h) return;
-  // 0: no face drew here, 1: known (a face's texel or an earlier ring's).
+  // 0: no face drew here, 1: known (a face's texel or an earlier ring's), 2: queued. Only the
+  // frontier is visited, ring by ring (as dilate_uncovered does).
   std::vector<uint8_t> known(size_t(w) * size_t(h));
-  bool any_unknown = false;
-  for (size_t i = 0; i < known.size(); ++i) {
-    known[i] = colour.pixels[i].a ? 1 : 0;
-    any_unknown |= !known[i];
-  }
-  if (!any_unknown) return;
-  std::vector<std::pair<size_t, Rgba8>> filled;
-  for (int ring = 0; ring < rings; ++ring) {
-    filled.clear();
-    for (int y = 0; y < h; ++y)
-      for (int x = 0; x < w; ++x) {
-        const size_t i = size_t(y) * size_t(w) + size_t(x);
-        if (known[i]) continue;
-        int s[4] = {0, 0, 0, 0}, n = 0;
-        for (int dy = -1; dy <= 1; ++dy)
-          for (int dx = -1; dx <= 1; ++dx) {
-            const int xx = x + dx, yy = y + dy;
-            if (xx < 0 || yy < 0 || xx >= w || yy >= h) continue;
-            const size_t j = size_t(yy) * size_t(w) + size_t(xx);
-            if (known[j] != 1) continue;
-            const Rgba8& q = img.pixels[j];
-            s[0] += q.r, s[1] += q.g, s[2] += q.b, s[3] += q.a, ++n;
-          }
-        if (n) filled.push_back({i, Rgba8{uint8_t(s[0] / n), uint8_t(s[1] / n), uint8_t(s[2] / n), uint8_t(s[3] / n)}});
+  for (size_t i = 0; i < known.size(); ++i) known[i] = colour.pixels[i].a ? 1 : 0;
+  std::vector<uint32_t> frontier;
+  auto queue_around = [&](int x, int y) {
+    for (int dy = -1; dy <= 1; ++dy)
+      for (int dx = -1; dx <= 1; ++dx) {
+        const int xx = x + dx, yy = y + dy;
+        if (xx < 0 || yy < 0 || xx >= w || yy >= h) continue;
+        uint8_t& m = known[size_t(yy) * size_t(w) + size_t(xx)];
+        if (m == 0) m = 2, frontier.push_back(uint32_t(yy) * uint32_t(w) + uint32_t(xx));
       }
-    if (filled.empty()) break;
+  };
+  for (int y = 0; y < h; ++y)
+    for (int x = 0; x < w; ++x)
+      if (known[size_t(y) * size_t(w) + size_t(x)] == 1) {
+        // Only texels of the covered set's border have unknown neighbours.
+        bool edge = false;
+        for (int dy = -1; dy <= 1 && !edge; ++dy)
+          for (int dx = -1; dx <= 1 && !edge; ++dx) {
+            const int xx = x + dx, yy = y + dy;
+            edge = xx >= 0 && yy >= 0 && xx < w && yy < h && known[size_t(yy) * size_t(w) + size_t(xx)] == 0;
+          }
+        if (edge) queue_around(x, y);
+      }
+  std::vector<std::pair<uint32_t, Rgba8>> filled;
+  for (int ring = 0; ring < rings && !frontier.empty(); ++ring) {
+    filled.clear();
+    for (uint32_t i : frontier) {
+      const int x = int(i % uint32_t(w)), y = int(i / uint32_t(w));
+      int s[4] = {0, 0, 0, 0}, n = 0;
+      for (int dy = -1; dy <= 1; ++dy)
+        for (int dx = -1; dx <= 1; ++dx) {
+          const int xx = x + dx, yy = y + dy;
+          if (xx < 0 || yy < 0 || xx >= w || yy >= h || known[size_t(yy) * size_t(w) + size_t(xx)] != 1) continue;
+          const Rgba8& q = img.pixels[size_t(yy) * size_t(w) + size_t(xx)];
+          s[0] += q.r, s[1] += q.g, s[2] += q.b, s[3] += q.a, ++n;
+        }
+      if (n) filled.push_back({i, Rgba8{uint8_t(s[0] / n), uint8_t(s[1] / n), uint8_t(s[2] / n), uint8_t(s[3] / n)}});
+    }
     for (const auto& [i, c] : filled) img.pixels[i] = c, known[i] = 1;
+    frontier.clear();
+    for (const auto& [i, c] : filled) queue_around(int(i % uint32_t(w)), int(i / uint32_t(w)));
   }
 }
 

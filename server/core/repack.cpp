@@ -209,10 +209,16 @@ std::array<Image, kChannels> pack_channel_boxes(const std::vector<TexelBox>& box
     Image img(size.x, size.y, Rgba8{0, 0, 0, 0});
     for (size_t i = 0; i < copy.size(); ++i) {
       const TexelBox& b = copy[i];
-      for (int yy = b.y0; yy < b.y1; ++yy)
-        for (int xx = b.x0; xx < b.x1; ++xx)
-          img.at(at[i].x + xx - b.x0, at[i].y + yy - b.y0) =
-              b.src->at(wrap_index(xx, b.src->width, b.wrap_x), wrap_index(yy, b.src->height, b.wrap_y));
+      if (b.src == &none) continue;  // zeros already
+      for (int yy = b.y0; yy < b.y1; ++yy) {
+        const int sy = wrap_index(yy, b.src->height, b.wrap_y);
+        Rgba8* row = &img.at(at[i].x, at[i].y + yy - b.y0);
+        if (b.x0 >= 0 && b.x1 <= b.src->width) {
+          std::copy(&b.src->at(b.x0, sy), &b.src->at(b.x0, sy) + (b.x1 - b.x0), row);
+          continue;
+        }
+        for (int xx = b.x0; xx < b.x1; ++xx) row[xx - b.x0] = b.src->at(wrap_index(xx, b.src->width, b.wrap_x), sy);
+      }
     }
     out[size_t(k)] = std::move(img);
   }
