@@ -472,6 +472,20 @@ static void fill_empty(Image& im) {
   }
 }
 
+// A one-texel patch's look: its colour and each channel's pair (0: none), and a key for it.
+using Look = std::array<Rgba8, 1 + kChannels>;
+static Look look_of(const Patch& p) {
+  Look l{p.image.pixels[0]};
+  for (int k = 0; k < kChannels; ++k)
+    if (p.channel[size_t(k)]) l[size_t(k) + 1] = p.channel[size_t(k)]->image.pixels[0];
+  return l;
+}
+static std::array<uint32_t, 1 + kChannels> look_key(const Look& l) {
+  std::array<uint32_t, 1 + kChannels> k{};
+  for (size_t i = 0; i < l.size(); ++i) k[i] = uint32_t(l[i].r) | uint32_t(l[i].g) << 8 | uint32_t(l[i].b) << 16 | uint32_t(l[i].a) << 24;
+  return k;
+}
+
 // One source rectangle drawn at its placement: content resampled at the atlas's scale, the
 // gutter repeating its border.
 static void draw_source(Image& target, const Source& s, const pack::Placement& p, pack::Size content, int g,
@@ -571,20 +585,7 @@ Result<Atlas> build_atlas(const ExportInput& in, const ExportOptions& opts) {
   std::vector<uint32_t> paintable_faces;  // ExportOptions::paintable_uvs: one-colour faces
   std::vector<Rgba8> paintable_colour;
   std::map<std::array<uint32_t, 1 + kChannels>, int> colour_index;
-  // A one-texel patch's look: its colour and each channel's pair (0: none).
-  using Look = std::array<Rgba8, 1 + kChannels>;
-  auto look_of = [](const Patch& p) {
-    Look l{p.image.pixels[0]};
-    for (int k = 0; k < kChannels; ++k)
-      if (p.channel[size_t(k)]) l[size_t(k) + 1] = p.channel[size_t(k)]->image.pixels[0];
-    return l;
-  };
-  auto key = [](const Look& l) {
-    std::array<uint32_t, 1 + kChannels> k{};
-    for (size_t i = 0; i < l.size(); ++i)
-      k[i] = uint32_t(l[i].r) | uint32_t(l[i].g) << 8 | uint32_t(l[i].b) << 16 | uint32_t(l[i].a) << 24;
-    return k;
-  };
+  auto key = look_key;
   std::vector<Look> colour_looks, paintable_looks;  // beside colours and paintable_colour
   bool with_channel[kChannels] = {};
   for (size_t f = 0; f < nf; ++f) {

@@ -41,7 +41,7 @@ else()
 endif()
 
 add_library(fuzz_protocol_lib STATIC ${ROOT}/protocol/ops_json.cpp ${ROOT}/protocol/session.cpp
-            ${ROOT}/protocol/session_out.cpp ${ROOT}/protocol/wire.cpp ${ROOT}/server/core/ops.cpp
+            ${ROOT}/protocol/session_out.cpp ${ROOT}/protocol/wire.cpp ${ROOT}/server/core/ops.cpp ${ROOT}/server/core/patch.cpp
             ${ROOT}/server/codec/png_codec.cpp ${ROOT}/server/codec/draco_codec.cpp ${ROOT}/server/base/file.cpp)
 target_include_directories(fuzz_protocol_lib PRIVATE ${ROOT}/server/codec ${DRACO_INCLUDE_DIRS})
 target_include_directories(fuzz_protocol_lib PUBLIC ${ROOT}/protocol ${ROOT}/server/base ${ROOT}/server/core)
@@ -66,7 +66,7 @@ foreach(fmt obj ply gltf stl)
 endforeach()
 
 # Binary wire decoders + PNG codec (client side of MESH / PATCH / FACES messages).
-add_library(fuzz_wire_lib STATIC ${ROOT}/protocol/wire.cpp ${ROOT}/server/codec/png_codec.cpp ${ROOT}/server/codec/draco_codec.cpp
+add_library(fuzz_wire_lib STATIC ${ROOT}/protocol/wire.cpp ${ROOT}/server/core/patch.cpp ${ROOT}/server/codec/png_codec.cpp ${ROOT}/server/codec/draco_codec.cpp
             ${ROOT}/server/base/file.cpp)
 target_include_directories(fuzz_wire_lib PUBLIC ${ROOT}/protocol ${ROOT}/server/base ${ROOT}/server/core ${ROOT}/server/codec)
 target_link_libraries(fuzz_wire_lib PUBLIC glm::glm PRIVATE PNG::PNG ${DRACO_LIB})

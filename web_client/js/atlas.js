@@ -62,7 +62,8 @@ export class Atlas {
   // The largest patch side the atlas keeps at full resolution; bigger ones are scaled down at decode.
   get maxSide() { return this.size - 2 * PAD; }
 
-  alloc(layers) {
+  // An array texture of the atlas's size and `layers` layers, storage only.
+  makeTexture(layers) {
     const tex = new THREE.DataArrayTexture(null, this.size, this.size, layers);
     tex.format = THREE.RGBAFormat;
     tex.type = THREE.UnsignedByteType;
@@ -76,6 +77,17 @@ export class Atlas {
     tex.source.dataReady = false;   // allocate storage only; patches arrive as sub-images
     tex.needsUpdate = true;
     this.renderer.initTexture(tex);
+    return tex;
+  }
+
+  alloc(layers) {
+    const tex = this.makeTexture(layers);
+    // The material channels (PROTOCOL.md §4.1 "Material"), in the same slots: made when the
+    // first patch that has them arrives, and again with the colour's layers.
+    if (this.channels) {
+      for (const t of this.channels) t.dispose();
+      this.channels = [this.makeTexture(layers), this.makeTexture(layers)];
+    }
     const old = this.texture;
     this.texture = tex;
     this.layers = layers;
@@ -87,8 +99,9 @@ export class Atlas {
   has(id) { return this.patches.has(id); }
   get(id) { return this.patches.get(id); }
 
-  add(id, bitmap, w, h) {
-    this.patches.set(id, { bitmap, w: bitmap.width, h: bitmap.height, srcW: w, srcH: h, slot: null });
+  // `channels`: the patch's surface and emission bitmaps, or null (it has none).
+  add(id, bitmap, w, h, channels = null) {
+    this.patches.set(id, { bitmap, w: bitmap.width, h: bitmap.height, srcW: w, srcH: h, slot: null, channels });
   }
 
   free(id) {
@@ -96,6 +109,7 @@ export class Atlas {
     if (!p) return;
     this.patches.delete(id);
     p.bitmap.close?.();
+    for (const c of p.channels || []) c.close?.();
   }
 
   tryPlace(p) {
@@ -110,9 +124,21 @@ export class Atlas {
   }
 
   upload(p) {
+    const at = new THREE.Vector3(p.slot.x, p.slot.y, p.slot.layer);
     const src = new THREE.Texture(p.bitmap);
     src.flipY = false;
-    this.renderer.copyTextureToTexture(src, this.texture, null, new THREE.Vector3(p.slot.x, p.slot.y, p.slot.layer));
+    this.renderer.copyTextureToTexture(src, this.texture, null, at);
+    if (p.channels) {
+      if (!this.channels) {
+        this.channels = [this.makeTexture(this.layers), this.makeTexture(this.layers)];
+        this.onChannels?.();
+      }
+      p.channels.forEach((b, k) => {
+        const c = new THREE.Texture(b);
+        c.flipY = false;
+        this.renderer.copyTextureToTexture(c, this.channels[k], null, at);
+      });
+    }
     this.uploads++;
   }
 

@@ -41,6 +41,8 @@ const VERTEX_MAIN = /* glsl */`
 const FRAGMENT_PARS = /* glsl */`
 precision highp sampler2DArray;
 uniform sampler2DArray atlas;
+uniform sampler2DArray chSurface;
+uniform sampler2DArray chEmission;
 uniform float atlasSize;
 uniform sampler2D overlay;
 uniform vec2 viewport;
@@ -48,6 +50,16 @@ uniform float overlayOn;
 uniform float laserMirror;
 uniform float minify;
 ` + VARYINGS + /* glsl */`
+// The face's layer of the atlas; past 1000 its patch has material channels (writeSlot).
+float chameleonLayer() { return mod(vLayer, 1000.0); }
+bool chameleonHasChannels() { return vLayer > 999.5; }
+// A material channel here (PROTOCOL.md §4.1 "Material": premultiplied pairs over the material's own).
+vec4 chameleonChannel(sampler2DArray t) {
+  if (!chameleonHasChannels()) return vec4(0.0);
+  vec2 uv = vUvq.xy / vUvq.z;
+  vec2 lo = vec2(0.5), hi = max(vSlot.zw - 0.5, vec2(0.5));
+  return texture(t, vec3((vSlot.xy + clamp(uv * vSlot.zw, lo, hi)) / atlasSize, chameleonLayer()));
+}
 // The painted surface's colour here (sRGB, straight alpha), the strokes in flight over it.
 vec4 chameleonColour() {
   vec2 uv = vUvq.xy / vUvq.z;
@@ -60,7 +72,7 @@ vec4 chameleonColour() {
   float foot = max(length(dx), length(dy));
   vec4 c;
   if (foot <= 1.25 || minify < 0.5) {
-    c = texture(atlas, vec3((vSlot.xy + clamp(p, lo, hi)) / atlasSize, vLayer));
+    c = texture(atlas, vec3((vSlot.xy + clamp(p, lo, hi)) / atlasSize, chameleonLayer()));
   } else {
     float n = min(4.0, ceil(foot / 1.25));
     c = vec4(0.0);
@@ -70,7 +82,7 @@ vec4 chameleonColour() {
         if (j >= n) break;
         vec2 o = (vec2(i, j) + 0.5) / n - 0.5;
         vec2 q = clamp(p + o.x * dx + o.y * dy, lo, hi);
-        c += texture(atlas, vec3((vSlot.xy + q) / atlasSize, vLayer));
+        c += texture(atlas, vec3((vSlot.xy + q) / atlasSize, chameleonLayer()));
       }
     }
     c /= n * n;
@@ -124,13 +136,19 @@ void main() {
 
 // The lit view: three.js's own physically based material (the file's, as its glTF loader makes it,
 // or a plain one), its base colour read from the atlas with the feedback over it, in linear light.
-const SHARED_UNIFORMS = ['atlas', 'atlasSize', 'overlay', 'viewport', 'overlayOn', 'laserMirror', 'minify', 'mirrorMat'];
+// Painted roughness, metalness and emission go over the material's own (its factors and maps)
+// as the export bakes them: own x (1 - cover) + painted (premultiplied).
+const SHARED_UNIFORMS = ['atlas', 'chSurface', 'chEmission', 'atlasSize', 'overlay', 'viewport', 'overlayOn', 'laserMirror', 'minify', 'mirrorMat'];
 function paintedMaterial(material, uniforms) {
   material.onBeforeCompile = (shader) => {
     for (const k of SHARED_UNIFORMS) shader.uniforms[k] = uniforms[k];
     shader.vertexShader = VERTEX_PARS + shader.vertexShader.replace('#include <begin_vertex>', '#include <begin_vertex>\n' + VERTEX_MAIN);
     shader.fragmentShader = FRAGMENT_PARS + shader.fragmentShader.replace('#include <map_fragment>',
-      'vec4 chC = chameleonColour();\n  diffuseColor *= vec4(chameleonLinear(chC.rgb), chC.a);');
+      'vec4 chC = chameleonColour();\n  diffuseColor *= vec4(chameleonLinear(chC.rgb), chC.a);')
+      .replace('#include <roughnessmap_fragment>', '#include <roughnessmap_fragment>\n  vec4 chS = chameleonChannel(chSurface);\n  roughnessFactor = roughnessFactor * (1.0 - chS.g) + chS.r;')
+      .replace('#include <metalnessmap_fragment>', '#include <metalnessmap_fragment>\n  metalnessFactor = metalnessFactor * (1.0 - chS.a) + chS.b;')
+      .replace('#include <emissivemap_fragment>', '#include <emissivemap_fragment>\n  vec4 chE = chameleonChannel(chEmission);\n' +
+        '  if (chE.a > 0.0) totalEmissiveRadiance = totalEmissiveRadiance * (1.0 - chE.a) + chameleonLinear(chE.rgb / chE.a) * chE.a * 8.0;');
   };
   material.customProgramCacheKey = () => 'chameleon-painted';
   return material;
@@ -155,6 +173,8 @@ export class Model {
       vertexShader, fragmentShader,
       uniforms: {
         atlas: { value: atlas.texture },
+        chSurface: { value: atlas.texture },   // the channels' textures once the atlas has them
+        chEmission: { value: atlas.texture },
         atlasSize: { value: atlas.size },
         overlay: { value: overlayTexture },
         viewport: { value: new THREE.Vector2(1, 1) },
@@ -169,6 +189,7 @@ export class Model {
       polygonOffset: true, polygonOffsetFactor: 1, polygonOffsetUnits: 1,
     });
     atlas.onRelayout = () => this.refreshSlots();
+    atlas.onChannels = () => this.refreshChannels();
     this.litMaterials = [];
   }
 
@@ -542,15 +563,22 @@ export class Model {
       if (s) {
         slot[12 * f + 4 * k] = s.x; slot[12 * f + 4 * k + 1] = s.y;
         slot[12 * f + 4 * k + 2] = s.w; slot[12 * f + 4 * k + 3] = s.h;
-        layer[3 * f + k] = s.layer;
+        layer[3 * f + k] = s.layer + (e.channels ? 1000 : 0);   // chameleonHasChannels()
       } else {
         slot[12 * f + 4 * k + 2] = 1; slot[12 * f + 4 * k + 3] = 1;
       }
     }
   }
 
+  refreshChannels() {
+    const c = this.atlas.channels;
+    this.material.uniforms.chSurface.value = c ? c[0] : this.atlas.texture;
+    this.material.uniforms.chEmission.value = c ? c[1] : this.atlas.texture;
+  }
+
   refreshSlots() {
     this.material.uniforms.atlas.value = this.atlas.texture;
+    this.refreshChannels();
     if (!this.mesh) return;
     const slot = this.slot.array, layer = this.layer.array;
     for (let f = 0; f < this.faces; f++) if (this.facePatch[f] !== 0xffffffff) this.writeSlot(f, this.facePatch[f], slot, layer);

@@ -3,7 +3,7 @@
 // axis; our presence (cursor and name), rate-limited.
 import { $, app, docId, params } from './state.js';
 import { Close, Session } from './session.js';
-import { decodePatch } from './atlas.js';
+import { decodePatch, stackedHeight } from './atlas.js';
 import { PRESETS } from './camera.js';
 import { decodeMesh } from './draco.js';
 import * as docs from './docs.js';
@@ -109,8 +109,11 @@ export const session = new Session(docId, app.me.token, {
     if (atlas.has(id)) { atlas.get(id).fresh = true; return; }   // immutable: cached by id
     const w = h.b & 0xffff, hh = h.b >>> 16;
     const bytes = png.slice();
-    l.decodes.push(decodePatch(bytes, w, hh, atlas.maxSide).then((bmp) => {
-      if (!atlas.has(id)) atlas.add(id, bmp, w, hh);
+    // A patch with material channels is its colour over its surface and emission channels.
+    const stacked = stackedHeight(bytes) === 3 * hh;
+    const parts = [0, ...(stacked ? [1, 2] : [])].map((top) => decodePatch(bytes, w, hh, atlas.maxSide, top));
+    l.decodes.push(Promise.all(parts).then(([bmp, ...channels]) => {
+      if (!atlas.has(id)) atlas.add(id, bmp, w, hh, stacked ? channels : null);
       atlas.get(id).fresh = true;
     }, (e) => { throw new Error(`patch ${id}: could not decode its PNG (${e.message || e})`); }));
   },

@@ -139,7 +139,7 @@ Reprojected reproject(const Document& doc, FaceMarks& marks, Renderer& renderer,
   // same faces' channel patches (a patch without the channel draws 0: nothing painted).
   r.channels.resize(plans.size());
   std::vector<std::pair<size_t, int>> which;
-  std::vector<RenderRequest> all = reqs;
+  std::vector<RenderRequest> extra;
   for (size_t pi = 0; pi < plans.size(); ++pi)
     for (int k = 0; k < kChannels; ++k) {
       bool need = s.lanes[size_t(k)] && !s.op->erase;
@@ -149,9 +149,10 @@ Reprojected reproject(const Document& doc, FaceMarks& marks, Renderer& renderer,
       RenderRequest c = reqs[pi];
       for (RenderBatch& b : c.batches) b.patch = b.patch->channel[size_t(k)] ? b.patch->channel[size_t(k)] : no_channel();
       which.push_back({pi, k});
-      all.push_back(std::move(c));
+      extra.push_back(std::move(c));
     }
-  std::vector<Image> drawn = renderer.render_all(all);
+  for (RenderRequest& c : extra) reqs.push_back(std::move(c));  // one pass for all
+  std::vector<Image> drawn = renderer.render_all(reqs);
   for (size_t i = 0; i < which.size(); ++i) {
     Image& c = drawn[plans.size() + i];
     dilate_channel(c, drawn[which[i].first], 4);
