@@ -3,6 +3,7 @@
 // order they are set in here.
 #include "session_out.h"
 
+#include <algorithm>
 #include <cmath>
 
 #include "ops_json.h"
@@ -158,6 +159,27 @@ std::string encode(const PickReply& m) {
   if (m.color) {
     j["color"] = color_to_hex(*m.color);
     if (m.face) j["face"] = *m.face;
+    // Painted material there (cover at least a half): the values a stroke would paint again.
+    json mat = json::object();
+    const Rgba8 s = m.channels[0], e = m.channels[1];
+    auto round2 = [](double v) { return std::round(v * 100.0) / 100.0; };
+    if (s.g >= 128) mat["roughness"] = round2(std::min(1.0, double(s.r) / double(s.g)));
+    if (s.a >= 128) mat["metalness"] = round2(std::min(1.0, double(s.b) / double(s.a)));
+    if (e.a >= 128) {
+      // rgb / cover is the sRGB encoding of the emitted linear colour x strength / 8.
+      auto lin = [](double c) { return c <= 0.04045 ? c / 12.92 : std::pow((c + 0.055) / 1.055, 2.4); };
+      auto enc = [](double c) { return c <= 0.0031308 ? c * 12.92 : 1.055 * std::pow(c, 1.0 / 2.4) - 0.055; };
+      const double l[3] = {lin(std::min(1.0, e.r / double(e.a))), lin(std::min(1.0, e.g / double(e.a))), lin(std::min(1.0, e.b / double(e.a)))};
+      const double top = std::max({l[0], l[1], l[2]});
+      Rgba8 c{0, 0, 0, 255};
+      if (top > 0) {
+        uint8_t* lanes[3] = {&c.r, &c.g, &c.b};
+        for (int k = 0; k < 3; ++k) *lanes[k] = uint8_t(std::lround(std::clamp(enc(l[k] / top), 0.0, 1.0) * 255.0));
+      }
+      mat["emission"] = color_to_hex(c);
+      mat["emission_strength"] = std::round(top * 8.0 * 10.0) / 10.0;
+    }
+    if (!mat.empty()) j["material"] = std::move(mat);
   }
   return dump_json(j);
 }

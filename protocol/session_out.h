@@ -160,6 +160,9 @@ struct PickReply {  // §5
   RequestId id;
   std::optional<Rgba8> color;    // nullopt: "hit":false
   std::optional<uint32_t> face;  // with a colour, when a face is under the point
+  // The material channels' texels there (surface, emission: premultiplied pairs, §4.1
+  // "Material"); the reply names a channel's value where it is mostly painted (cover >= 1/2).
+  std::array<Rgba8, 2> channels{};
 };
 struct HashReply {  // §9.4
   RequestId id;

@@ -9,6 +9,9 @@
 
 #include "export.h"
 #include "png_codec.h"
+#include "session_out.h"
+
+#include <nlohmann/json.hpp>
 #include "test_support.h"
 
 using namespace chameleon;
@@ -236,4 +239,32 @@ TEST(Material, BadValuesAreRefused) {
     EXPECT_EQ(std::get<OpError>(r).code, "bad_value") << std::get<OpError>(r).reason;
   }
   EXPECT_EQ(doc->state_hash(), h);
+}
+
+// The eye dropper picks every channel at a point: the painted values where they were painted
+// (as a stroke would paint them again), none where the material's own shows.
+TEST(Material, TheEyeDropperPicksThePaintedChannels) {
+  auto doc = open_document("bunny-npm-lowres.obj");
+  const Camera cam = view(*doc, "front", W, H);
+  StrokeOp s = material_stroke(cam, line_points({260, 250}, {380, 250}, 20), 16, 0.25f, 0.9f);
+  s.material.emission = Rgba8{255, 128, 0, 255};
+  s.material.emission_strength = 4.0f;
+  apply_ok(*doc, s);
+  const auto at = doc->pick_channels(cam, {320, 250}), away = doc->pick_channels(cam, {300, 285});
+  ASSERT_TRUE(at.has_value() && away.has_value());
+  EXPECT_NEAR((*at)[kSurface].r, 64, 1);
+  EXPECT_EQ((*at)[kSurface].g, 255);
+  EXPECT_TRUE((*away)[kSurface] == Rgba8{} && (*away)[kEmission] == Rgba8{}) << "nothing painted there";
+  EXPECT_FALSE(doc->pick_channels(cam, {5, 5}).has_value()) << "off the model";
+  const nlohmann::json j = nlohmann::json::parse(protocol::encode(protocol::PickReply{protocol::RequestId{}, kRed, 7u, *at}));
+  ASSERT_TRUE(j.contains("material")) << j.dump();
+  EXPECT_NEAR(j["material"]["roughness"].get<double>(), 0.25, 0.01);
+  EXPECT_NEAR(j["material"]["metalness"].get<double>(), 0.9, 0.01);
+  const std::string hex = j["material"]["emission"];
+  ASSERT_EQ(hex.size(), 7u);
+  const int rgb[3] = {std::stoi(hex.substr(1, 2), nullptr, 16), std::stoi(hex.substr(3, 2), nullptr, 16), std::stoi(hex.substr(5, 2), nullptr, 16)};
+  EXPECT_TRUE(rgb[0] == 255 && std::abs(rgb[1] - 128) <= 2 && rgb[2] <= 2) << hex << " (8-bit rounding of #ff8000 x 4 / 8)";
+  EXPECT_NEAR(j["material"]["emission_strength"].get<double>(), 4.0, 0.1);
+  const nlohmann::json none = nlohmann::json::parse(protocol::encode(protocol::PickReply{protocol::RequestId{}, kRed, 7u, *away}));
+  EXPECT_FALSE(none.contains("material"));
 }

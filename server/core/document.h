@@ -240,6 +240,9 @@ class Document {
 
   // Eye dropper: colour of the nearest surface under a screen point, nullopt off the model.
   std::optional<Rgba8> pick_color(const Camera& camera, glm::vec2 point) const;
+  // The material channels' texels there (render_api.h MaterialChannel; 0 where nothing was
+  // painted in one), or nullopt off the model.
+  std::optional<std::array<Rgba8, kChannels>> pick_channels(const Camera& camera, glm::vec2 point) const;
   // Face under a screen point (nearest hit), kNoFace off the model.
   uint32_t pick_face(const Camera& camera, glm::vec2 point) const;
 

@@ -539,6 +539,19 @@ std::optional<Rgba8> Document::pick_color(const Camera& camera, glm::vec2 point)
   return sample_nearest(*patches_.at(e.patch), e.uv_at(hit->bary));
 }
 
+std::optional<std::array<Rgba8, kChannels>> Document::pick_channels(const Camera& camera, glm::vec2 point) const {
+  if (!camera_problem(camera).empty()) return std::nullopt;
+  auto hit = rays_->first_hit(ray_through(camera, point));
+  if (!hit) return std::nullopt;
+  hit = leaf_of(*hit);
+  const FaceEntry& e = entries_[hit->face];
+  const Patch& p = *patches_.at(e.patch);
+  std::array<Rgba8, kChannels> out{};
+  for (int k = 0; k < kChannels; ++k)
+    if (p.channel[size_t(k)]) out[size_t(k)] = sample_nearest(*p.channel[size_t(k)], e.uv_at(hit->bary));
+  return out;
+}
+
 bool Document::face_is_colour(uint32_t f, Rgba8 colour) const {
   const FaceEntry& e = entries_[f];
   const Patch& p = *patches_.at(e.patch);

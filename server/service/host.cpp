@@ -479,8 +479,10 @@ void DocHost::pick(uint32_t client, RequestId id, const protocol::PickQuery& q) 
   check_gl_thread();
   if (!doc_) return;
   protocol::PickReply reply{std::move(id), doc_->pick_color(q.camera, q.point), std::nullopt};
-  if (reply.color)
+  if (reply.color) {
     if (const uint32_t f = doc_->pick_face(q.camera, q.point); f != kNoFace) reply.face = f;
+    if (auto ch = doc_->pick_channels(q.camera, q.point)) reply.channels = *ch;
+  }
   one(client, protocol::encode(reply));
 }
 

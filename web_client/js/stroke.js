@@ -24,14 +24,18 @@ const ERASER_RIM_PX = 1;
 // A stroke of the current tool and brush settings; `pen`: what pressure drives ('' none).
 export function newStroke(points, pen) {
   const tool = app.input.tool;
+  const material = tool === 'brush' || tool === 'laser' ? materialPaint() : null;
+  // A stroke of material alone sends no colour; its feedback draws the emitted colour, or a
+  // light grey, where it paints (the lit result then shows the material there).
+  const shownColour = material && material.color === false ? (material.emission || '#b4bcc4') : color();
   return {
-    points, radius: Math.max(0.5, size() / 2) + (tool === 'eraser' ? ERASER_RIM_PX : 0), color: color(), opacity: opacity(), hardness: hardness(), laser: tool === 'laser',
+    points, radius: Math.max(0.5, size() / 2) + (tool === 'eraser' ? ERASER_RIM_PX : 0), color: shownColour, opacity: opacity(), hardness: hardness(), laser: tool === 'laser',
     erase: tool === 'eraser', eraser: app.eraser || 'texture', pen, lastMove: performance.now(), started: performance.now(),
     view: rig.version, wireCamera: rig.wire(), gesture: (app.input.gestureSeq = app.input.gestureSeq % 4294967295 + 1),
     under: $('under').checked, mirror: $('mirror').value, smoothing: smoothing(),
     tool: SCREEN_TOOLS.has(tool) ? tool : undefined, blur: blurSigma(),
     // The channels painted (the brush and laser; the eraser takes every channel back itself).
-    material: tool === 'brush' || tool === 'laser' ? materialPaint() : null,
+    material,
     // The clone's offset: from the brush's first point to the source picked (Ctrl+click), kept
     // along this stroke and the next ones until another source is picked.
     offset: tool === 'clone' && app.clone ? cloneOffset(points[0]) : undefined,

@@ -249,7 +249,24 @@ export async function doPick(p) {
   }
   try {
     const r = await session.request({ type: 'pick', camera: rig.wire(), point: [p.x, p.y] });
-    if (r.hit) { setColor(r.color); toast('Picked ' + r.color, 'ok'); setTool(app.input.beforeDropper || app.input.prevPaintTool); } else toast('Nothing there to pick.');
+    if (r.hit) {
+      setColor(r.color);
+      // Painted material there (PROTOCOL.md §5): every channel as it is painted at that point.
+      const m = r.material;
+      if (m) {
+        $('ch-color').checked = true;
+        $('ch-rough').checked = m.roughness !== undefined; if (m.roughness !== undefined) $('rough').value = String(Math.round(100 * m.roughness));
+        $('ch-metal').checked = m.metalness !== undefined; if (m.metalness !== undefined) $('metal').value = String(Math.round(100 * m.metalness));
+        $('ch-emit').checked = m.emission !== undefined;
+        if (m.emission !== undefined) { $('emit').value = m.emission; $('emit-strength').value = String(Math.round(10 * m.emission_strength)); }
+        showMaterial();
+        saveBrush();
+      }
+      const what = m ? [m.roughness !== undefined && `roughness ${m.roughness}`, m.metalness !== undefined && `metalness ${m.metalness}`,
+        m.emission !== undefined && `emission ${m.emission} × ${m.emission_strength}`].filter(Boolean).join(', ') : '';
+      toast('Picked ' + r.color + (what ? ', ' + what : ''), 'ok');
+      setTool(app.input.beforeDropper || app.input.prevPaintTool);
+    } else toast('Nothing there to pick.');
   } catch (e) { reportError(e); }
 }
 $('btn-undo').onclick = undo;
