@@ -184,7 +184,8 @@ bool ScreenSource::sample(glm::vec2 p, Rgba8& out) const {
 }
 
 void paint_capsule(Image& img, const PatchFrame& fr, const BrushPiece& piece, Rgba8 colour, float opacity,
-                   std::span<const PriorPiece> prior, const Image* source, const ScreenSource* screen, uint8_t lanes) {
+                   std::span<const PriorPiece> prior, const Image* source, const ScreenSource* screen, uint8_t lanes,
+                   std::span<const LaneTarget> also) {
   if (img.empty() || piece.points.empty() || opacity <= 0.0f) return;
   // Work in frame coordinates (a rotation of the screen: distances are unchanged).
   std::vector<glm::vec2> frame_line(piece.points.size());
@@ -235,6 +236,7 @@ void paint_capsule(Image& img, const PatchFrame& fr, const BrushPiece& piece, Rg
     for (int ii = 0; ii < rw; ++ii) {
       float a = cover[size_t(j) * size_t(rw) + size_t(ii)] * opacity;
       if (a <= 0.0f) continue;
+      for (const LaneTarget& t : also) mix_lanes(t.image->at(ri0 + ii, rj0 + j), t.value, a, t.lanes);
       Rgba8& p = img.at(ri0 + ii, rj0 + j);
       Rgba8 c = from_source ? source->at(ri0 + ii, rj0 + j) : colour;
       if (screen) {
@@ -376,7 +378,8 @@ struct SegmentGrid {
 }  // namespace
 
 void paint_mapped(Image& img, std::span<const MappedBox> boxes, int margin, const BrushPiece& piece, Rgba8 colour,
-                  float opacity, std::span<const PriorPiece> prior, const ScreenSource* screen, uint8_t lanes) {
+                  float opacity, std::span<const PriorPiece> prior, const ScreenSource* screen, uint8_t lanes,
+                  std::span<const LaneTarget> also) {
   if (img.empty() || boxes.empty() || piece.points.empty() || opacity <= 0.0f) return;
   float ramp_max = 0.0f;
   for (const MappedBox& mb : boxes)
@@ -481,6 +484,7 @@ void paint_mapped(Image& img, std::span<const MappedBox> boxes, int margin, cons
           a = a0 >= 1.0f ? 0.0f : (a1 - a0) / (1.0f - a0);
         }
         if (a <= 0.0f) continue;
+        for (const LaneTarget& t : also) mix_lanes(t.image->at(x, y), t.value, a, t.lanes);
         Rgba8 c = colour;
         if (screen) {
           if (!screen->sample(q, c)) continue;
@@ -590,18 +594,19 @@ void dilate_channel(Image& img, const Image& colour, int rings) {
         if (m == 0) m = 2, frontier.push_back(uint32_t(yy) * uint32_t(w) + uint32_t(xx));
       }
   };
+  // The first ring: the texels no face drew with one that a face drew beside them.
   for (int y = 0; y < h; ++y)
-    for (int x = 0; x < w; ++x)
-      if (known[size_t(y) * size_t(w) + size_t(x)] == 1) {
-        // Only texels of the covered set's border have unknown neighbours.
-        bool edge = false;
-        for (int dy = -1; dy <= 1 && !edge; ++dy)
-          for (int dx = -1; dx <= 1 && !edge; ++dx) {
-            const int xx = x + dx, yy = y + dy;
-            edge = xx >= 0 && yy >= 0 && xx < w && yy < h && known[size_t(yy) * size_t(w) + size_t(xx)] == 0;
-          }
-        if (edge) queue_around(x, y);
-      }
+    for (int x = 0; x < w; ++x) {
+      if (known[size_t(y) * size_t(w) + size_t(x)] != 0) continue;
+      bool near = false;
+      for (int dy = -1; dy <= 1 && !near; ++dy)
+        for (int dx = -1; dx <= 1 && !near; ++dx) {
+          const int xx = x + dx, yy = y + dy;
+          near = xx >= 0 && yy >= 0 && xx < w && yy < h && known[size_t(yy) * size_t(w) + size_t(xx)] == 1;
+        }
+      if (near) frontier.push_back(uint32_t(y) * uint32_t(w) + uint32_t(x));
+    }
+  for (uint32_t i : frontier) known[i] = 2;
   std::vector<std::pair<uint32_t, Rgba8>> filled;
   for (int ring = 0; ring < rings && !frontier.empty(); ++ring) {
     filled.clear();

@@ -103,9 +103,16 @@ inline float brush_coverage(float d, float radius, float ramp, float hardness) {
 // blended by (a max(c0, c1) - a c0) / (1 - a c0) for opacity a. No beads where pieces meet.
 // With `source` (an image of the same size: the eraser's base), each texel blends towards the
 // source's texel there instead of towards `colour`.
+// More images painted in the same call with the same coverage (a stroke's material channels,
+// each the main image's size): each blends its lanes towards its value.
+struct LaneTarget {
+  Image* image = nullptr;
+  Rgba8 value{};
+  uint8_t lanes = 0;
+};
 void paint_capsule(Image& image, const PatchFrame& frame, const BrushPiece& piece, Rgba8 colour, float opacity,
                    std::span<const PriorPiece> prior = {}, const Image* source = nullptr,
-                   const struct ScreenSource* screen = nullptr, uint8_t lanes = 0);
+                   const struct ScreenSource* screen = nullptr, uint8_t lanes = 0, std::span<const LaneTarget> also = {});
 // `lanes` (bit 0 r ... bit 3 a), when not 0: only those lanes blend, alpha as one of them (a
 // material channel, render_api.h MaterialChannel); 0: colour, r g b blend and alpha becomes opaque.
 
@@ -147,7 +154,7 @@ struct MappedBox {
 // blending are paint_capsule's.
 void paint_mapped(Image& image, std::span<const MappedBox> boxes, int margin, const BrushPiece& piece, Rgba8 colour,
                   float opacity, std::span<const PriorPiece> prior = {}, const ScreenSource* screen = nullptr,
-                  uint8_t lanes = 0);
+                  uint8_t lanes = 0, std::span<const LaneTarget> also = {});
 
 // Fills texels with alpha 0 from their covered neighbours, ring by ring (up to `rings`), then
 // any still empty with the mean covered colour; leaves every texel opaque. Keeps bilinear

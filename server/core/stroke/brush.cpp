@@ -25,16 +25,25 @@ std::vector<PriorPiece> nearby_pieces(const std::vector<PriorPiece>& pieces, con
   return prior;
 }
 
+std::vector<LaneTarget> channel_targets(const Setup& s, std::array<Image, kChannels>& channels) {
+  std::vector<LaneTarget> out;
+  for (int k = 0; k < kChannels; ++k)
+    if (s.lanes[size_t(k)] && !channels[size_t(k)].empty())
+      out.push_back({&channels[size_t(k)], s.channel_value[size_t(k)], s.lanes[size_t(k)]});
+  return out;
+}
+
 void paint_brush(Reprojected& r, const std::vector<PatchPlan>& plans, const Setup& s,
                  const std::vector<PriorPiece>& prior) {
   for (size_t pi = 0; pi < plans.size(); ++pi) {
+    // The material channels painted with the colour's coverage, in the same pass.
+    std::vector<LaneTarget> also = channel_targets(s, r.channels[pi]);
     if (s.colour)
       paint_capsule(r.images[pi], plans[pi].frame, s.brush, s.paint_colour, s.op->opacity, prior,
-                    s.erase_imported ? &r.base_images[pi] : nullptr, s.screen.image ? &s.screen : nullptr);
-    for (int k = 0; k < kChannels; ++k)
-      if (s.lanes[size_t(k)] && !r.channels[pi][size_t(k)].empty())
-        paint_capsule(r.channels[pi][size_t(k)], plans[pi].frame, s.brush, s.channel_value[size_t(k)], s.op->opacity,
-                      prior, nullptr, nullptr, s.lanes[size_t(k)]);
+                    s.erase_imported ? &r.base_images[pi] : nullptr, s.screen.image ? &s.screen : nullptr, 0, also);
+    else if (!also.empty())
+      paint_capsule(*also[0].image, plans[pi].frame, s.brush, also[0].value, s.op->opacity, prior, nullptr, nullptr,
+                    also[0].lanes, std::span<const LaneTarget>(also).subspan(1));
   }
 }
 

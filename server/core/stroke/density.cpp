@@ -14,6 +14,20 @@
 
 namespace chameleon::stroke_steps {
 
+// Whether a face wholly under the opaque core is one look afterwards (a 1x1 patch): the eraser
+// always; else what the stroke leaves of it must be uniform: its colour when the stroke does
+// not paint colour, and each channel's lanes it does not paint (uniform when the face's patch
+// is one texel, or has no such channel: 0).
+bool one_look_under(const Document& doc, const Setup& s, uint32_t face) {
+  if (s.op->erase) return true;
+  const Patch& old = *doc.patches().at(doc.entries()[face].patch);
+  if (old.image.width * old.image.height == 1) return true;
+  if (!s.colour) return false;
+  for (int k = 0; k < kChannels; ++k)
+    if (s.lanes[size_t(k)] != 15 && old.channel[size_t(k)]) return false;
+  return true;
+}
+
 void set_detail(const Document& doc, const Setup& s, std::vector<PaintedFace>& painted) {
   const StrokeOp& op = *s.op;
   const std::span<const glm::vec2> line = s.line;
@@ -25,9 +39,7 @@ void set_detail(const Document& doc, const Setup& s, std::vector<PaintedFace>& p
     const glm::mat2 S = screen_edges(p.st);
     Detail k = entries[p.face].detail;
     if (op.opacity > 0.0f) {
-      // (A face with material channels keeps them under a colour: it is no one colour.)
-      if (op.opacity >= 1.0f && core > 0.0f && inside_core(p.st, line, core) &&
-          (op.erase || !doc.patches().at(entries[p.face].patch)->has_channels())) {
+      if (op.opacity >= 1.0f && core > 0.0f && inside_core(p.st, line, core) && one_look_under(doc, s, p.face)) {
         // One colour afterwards; the eraser's face is its imported entry again, at its density.
         k = erase_imported ? imported[p.face].detail : Detail{}, p.solid = true;
       } else {

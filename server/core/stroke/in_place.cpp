@@ -202,13 +202,13 @@ std::vector<KeptBox> paint_in_place(const Document& doc, const Setup& s, const s
     const Patch* from = patches.at(entries[box.faces.front()].patch).get();
     std::array<Image, kChannels> channels =
         pack_channel_boxes(one, at, {img.width, img.height}, [from](const TexelBox&) { return from; }, force);
+    const std::vector<LaneTarget> also = channel_targets(s, channels);
     if (s.colour)
       paint_mapped(img, std::span<const MappedBox>(&mb, 1), m, brush, paint_colour, op.opacity, prior,
-                   s.screen.image ? &s.screen : nullptr);
-    for (int k = 0; k < kChannels; ++k)
-      if (s.lanes[size_t(k)] && !channels[size_t(k)].empty())
-        paint_mapped(channels[size_t(k)], std::span<const MappedBox>(&mb, 1), m, brush, s.channel_value[size_t(k)],
-                     op.opacity, prior, nullptr, s.lanes[size_t(k)]);
+                   s.screen.image ? &s.screen : nullptr, 0, also);
+    else if (!also.empty())
+      paint_mapped(*also[0].image, std::span<const MappedBox>(&mb, 1), m, brush, also[0].value, op.opacity, prior, nullptr,
+                   also[0].lanes, std::span<const LaneTarget>(also).subspan(1));
     out.push_back({std::move(img), std::move(channels), std::move(entriesof_box)});
   }
   return out;

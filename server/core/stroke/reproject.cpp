@@ -146,6 +146,14 @@ Reprojected reproject(const Document& doc, FaceMarks& marks, Renderer& renderer,
       for (uint32_t i : plans[pi].members)
         need = need || patches.at(entries[painted[i].face].patch)->channel[size_t(k)] != nullptr;
       if (!need) continue;
+      // Nothing drawn would hold the channel (a first pass of material over fresh faces): it is
+      // all 0, with no render.
+      bool held = false;
+      for (const RenderBatch& b : reqs[pi].batches) held = held || b.patch->channel[size_t(k)] != nullptr;
+      if (!held) {
+        r.channels[pi][size_t(k)] = Image(reqs[pi].width, reqs[pi].height, Rgba8{0, 0, 0, 0});
+        continue;
+      }
       RenderRequest c = reqs[pi];
       for (RenderBatch& b : c.batches) b.patch = b.patch->channel[size_t(k)] ? b.patch->channel[size_t(k)] : no_channel();
       which.push_back({pi, k});

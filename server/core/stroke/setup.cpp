@@ -62,8 +62,6 @@ Setup make_setup(const StrokeOp& op, const Document& doc) {
   s.paint_colour = s.erase_flat ? doc.base_color() : op.color;
   s.core = op.pressure.empty() && op.tool == StrokeOp::Tool::paint ? std::min(op.radius - 1.0f, op.hardness * op.radius) : 0.0f;
   set_channels(op.material, op.erase, s.colour, s.lanes, s.channel_value);
-  // A stroke that leaves some channel as it was has no one-colour faces (the channel varies).
-  if (!op.erase && !op.material.plain()) s.core = 0.0f;
   return s;
 }
 

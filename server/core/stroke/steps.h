@@ -151,6 +151,8 @@ bool uv_seam(const Document& doc, uint32_t f, int k, uint32_t n);
 
 // 3. The brush. A gesture composites once: `prior` holds its earlier pieces near this one.
 std::vector<PriorPiece> nearby_pieces(const std::vector<PriorPiece>& pieces, const Setup& s);
+// The channel images a stroke paints (those whose lanes it names), as paint_capsule's `also`.
+std::vector<LaneTarget> channel_targets(const Setup& s, std::array<Image, kChannels>& channels);
 void paint_brush(Reprojected& r, const std::vector<PatchPlan>& plans, const Setup& s,
                  const std::vector<PriorPiece>& prior);
 // The faces painted in place: a new patch per box of their own texels, the brush drawn on it;
