@@ -361,6 +361,8 @@ std::variant<Operation, DecodeError> decode_fill(const json& j) {
 
 std::variant<Operation, DecodeError> decode_dunk(const json& j) {
   DunkOp op;
+  if (auto e = read_material(j, op.material)) return *e;
+  if (!op.material.color) return err(code::kBadValue, "a dunk paints the colour (material.color cannot be false)");
   if (auto e = read_color(j, op.color)) return *e;
   return Operation{op};
 }
@@ -634,7 +636,11 @@ nlohmann::json encode_operation(const Operation& op) {
       if (!f.material.plain()) j["material"] = material_json(f.material);
       return j;
     }
-    json operator()(const DunkOp& d) const { return json{{"op", "dunk"}, {"color", color_to_hex(d.color)}}; }
+    json operator()(const DunkOp& d) const {
+      json j{{"op", "dunk"}, {"color", color_to_hex(d.color)}};
+      if (!d.material.plain()) j["material"] = material_json(d.material);
+      return j;
+    }
     json operator()(const UndoOp&) const { return json{{"op", "undo"}}; }
     json operator()(const RedoOp&) const { return json{{"op", "redo"}}; }
     json operator()(const BoundaryOp& b) const {

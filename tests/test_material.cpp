@@ -268,3 +268,38 @@ TEST(Material, TheEyeDropperPicksThePaintedChannels) {
   const nlohmann::json none = nlohmann::json::parse(protocol::encode(protocol::PickReply{protocol::RequestId{}, kRed, 7u, *away}));
   EXPECT_FALSE(none.contains("material"));
 }
+
+// A dunk with material: the whole model one colour and one roughness and metalness; the eraser
+// afterwards brings back the dunk's colour and the material's own channels; undo the dunk and
+// nothing is painted in any channel.
+TEST(Material, ADunkPaintsMaterialOverTheWholeModel) {
+  auto doc = open_document("bunny-npm-lowres.obj");
+  const Camera cam = view(*doc, "front", W, H);
+  MaterialPaint m;
+  m.roughness = 0.3f;
+  m.metalness = 1.0f;
+  apply_ok(*doc, DunkOp{kBlue, m});
+  const Image colour = doc->render(cam), surface = doc->render_channel(cam, kSurface);
+  size_t on = 0, right = 0;
+  for (size_t i = 0; i < colour.pixels.size(); ++i) {
+    if (!colour.pixels[i].a) continue;
+    ++on;
+    const Rgba8 t = surface.pixels[i];
+    right += same_rgb(colour.pixels[i], kBlue, 0) && std::abs(int(t.r) - 77) <= 1 && t.g == 255 && t.b == 255 && t.a == 255;
+  }
+  EXPECT_GT(on, 10000u);
+  EXPECT_EQ(right, on) << "every pixel of the model blue, roughness 0.3, metalness 1";
+  StrokeOp erase = stroke(cam, line_points({260, 250}, {380, 250}, 20), 12, kRed);
+  erase.erase = true;
+  apply_ok(*doc, erase);
+  EXPECT_TRUE(same_rgb(doc->render(cam).at(320, 250), kBlue, 2)) << "the eraser brings back the dunk's colour";
+  EXPECT_TRUE(doc->render_channel(cam, kSurface).at(320, 250) == Rgba8{}) << "and the material's own channels";
+  apply_ok(*doc, UndoOp{});
+  apply_ok(*doc, UndoOp{});
+  EXPECT_TRUE(doc->render_channel(cam, kSurface).pixels == Image(W, H).pixels);
+  MaterialPaint off;
+  off.color = false;
+  off.roughness = 0.5f;
+  auto r = doc->apply(DunkOp{kBlue, off});
+  ASSERT_TRUE(std::holds_alternative<OpError>(r)) << "a dunk always paints the colour";
+}

@@ -586,9 +586,7 @@ std::optional<OpError> Document::apply_fill(const FillOp& op, Delta& d) {
   {
     const MaterialPaint& m = op.material;
     if (!m.color && !m.channels() && !op.erase) return OpError{"bad_value", "the fill paints no channel (colour off and no material value)"};
-    if ((m.roughness && !(*m.roughness >= 0.0f && *m.roughness <= 1.0f)) || (m.metalness && !(*m.metalness >= 0.0f && *m.metalness <= 1.0f)) ||
-        !(m.emission_strength >= 0.0f && m.emission_strength <= kEmissionRange))
-      return OpError{"bad_value", "roughness and metalness must be in 0..1, emission_strength in 0..8"};
+    if (std::string why = m.problem(); !why.empty()) return OpError{"bad_value", why};
   }
   auto hit = rays_->first_hit(ray_through(op.camera, op.point));
   if (!hit) return OpError{"off_model", "nothing of the model under the fill point"};

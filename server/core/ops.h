@@ -37,6 +37,13 @@ struct MaterialPaint {
   float emission_strength = 1.0f;
   bool channels() const { return roughness || metalness || emission; }
   bool plain() const { return color && !channels(); }
+  // Why the values cannot be painted (empty: they can).
+  std::string problem() const {
+    if ((roughness && !(*roughness >= 0.0f && *roughness <= 1.0f)) || (metalness && !(*metalness >= 0.0f && *metalness <= 1.0f)))
+      return "roughness and metalness must be in 0..1";
+    if (!(emission_strength >= 0.0f && emission_strength <= kEmissionRange)) return "emission_strength must be in 0..8";
+    return {};
+  }
   friend bool operator==(const MaterialPaint&, const MaterialPaint&) = default;
 };
 
@@ -94,7 +101,12 @@ struct FillOp {
 };
 
 struct DunkOp {
+  DunkOp() = default;
+  explicit DunkOp(Rgba8 c, MaterialPaint m = {}) : color(c), material(m) {}
   Rgba8 color{255, 255, 255, 255};
+  // Roughness, metalness and emission for the whole model too (the colour is always painted).
+  // The eraser afterwards brings back the dunk's colour and the material's own channels.
+  MaterialPaint material;
 };
 
 struct UndoOp {};

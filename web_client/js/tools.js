@@ -273,7 +273,10 @@ $('btn-undo').onclick = undo;
 $('btn-redo').onclick = redo;
 $('btn-dunk').onclick = async () => {
   if (!canPaint()) return;
-  try { await sendOp({ op: 'dunk', color: color() }); } catch (e) { reportError(e); }
+  // The dunk paints the colour always, and the material's channels ticked.
+  const op = { op: 'dunk', color: color() }, m = materialPaint();
+  if (m) { delete m.color; if (Object.keys(m).length) op.material = m; }
+  try { await sendOp(op); } catch (e) { reportError(e); }
 };
 for (const b of document.querySelectorAll('[data-view]')) b.addEventListener('click', () => { if (model.mesh) rig.preset(b.dataset.view); });
 // How the model is shown: its material lit (the default), its colour under a headlight, or its

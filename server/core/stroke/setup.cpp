@@ -27,10 +27,7 @@ std::optional<OpError> check(const StrokeOp& op) {
     if (!(v >= 0.0f && v <= 1.0f)) return OpError{"bad_value", "pressure must be in 0..1"};
   const MaterialPaint& m = op.material;
   if (!m.color && !m.channels()) return OpError{"bad_value", "the stroke paints no channel (colour off and no material value)"};
-  if ((m.roughness && !(*m.roughness >= 0.0f && *m.roughness <= 1.0f)) || (m.metalness && !(*m.metalness >= 0.0f && *m.metalness <= 1.0f)))
-    return OpError{"bad_value", "roughness and metalness must be in 0..1"};
-  if (!(m.emission_strength >= 0.0f && m.emission_strength <= kEmissionRange))
-    return OpError{"bad_value", "emission_strength must be in 0..8"};
+  if (std::string why = m.problem(); !why.empty()) return OpError{"bad_value", why};
   if (op.tool != StrokeOp::Tool::paint) {
     if (!m.plain()) return OpError{"bad_value", "blur, smudge and clone act on the colour only"};
     if (op.erase || op.laser) return OpError{"bad_value", "blur, smudge and clone paint neither as the eraser nor as the laser"};
