@@ -186,7 +186,7 @@ export class Atlas {
 // PNG (or, for an imported JPEG texture, JPEG: PROTOCOL.md §9.3) bytes -> ImageBitmap, straight
 // alpha, no colour conversion; scaled down to fit maxSide.
 // A patch with material channels comes as one PNG of its colour above each channel (PROTOCOL.md
-// §9.3, "stacked"): the colour is the top w x h (the channels are read by channelsOf()).
+// §9.3): the colour is the top w x h, the surface and emission channels the next two (`top`).
 export function stackedHeight(bytes) {
   const png = bytes.length > 24 && bytes[0] === 0x89 && bytes[1] === 0x50 && bytes[12] === 0x49 && bytes[13] === 0x48;
   return png ? ((bytes[20] << 24) | (bytes[21] << 16) | (bytes[22] << 8) | bytes[23]) >>> 0 : 0;
