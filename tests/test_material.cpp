@@ -303,3 +303,42 @@ TEST(Material, ADunkPaintsMaterialOverTheWholeModel) {
   auto r = doc->apply(DunkOp{kBlue, off});
   ASSERT_TRUE(std::holds_alternative<OpError>(r)) << "a dunk always paints the colour";
 }
+
+// Blur and clone act on the material channels as on the colour: across the edge of a painted
+// roughness band a blur makes a ramp of roughness, and a clone copies the band's roughness and
+// metalness to where it paints (onto faces that had none).
+TEST(Material, BlurAndCloneActOnTheChannels) {
+  auto doc = open_document("bunny-npm-lowres.obj");
+  const Camera cam = view(*doc, "front", W, H);
+  // A band of roughness 0.2 / metalness 1 (colour off), its lower edge along y = 262.
+  apply_ok(*doc, material_stroke(cam, line_points({250, 250}, {400, 250}, 30), 12, 0.2f, 1.0f));
+  const Image before = doc->render_channel(cam, kSurface);
+  StrokeOp blur = stroke(cam, line_points({300, 262}, {350, 262}, 20), 14, kRed);
+  blur.tool = StrokeOp::Tool::blur;
+  blur.blur = 4.0f;
+  apply_ok(*doc, blur);
+  const Image after = doc->render_channel(cam, kSurface);
+  // Cover of metalness (alpha) down across the edge at x = 325: a step before, a ramp after.
+  int ramp_before = 0, ramp_after = 0;
+  bool monotonic = true;
+  for (int y = 252; y <= 276; ++y) {
+    ramp_before += before.at(325, y).a > 30 && before.at(325, y).a < 225;
+    ramp_after += after.at(325, y).a > 30 && after.at(325, y).a < 225;
+    if (y > 252) monotonic = monotonic && after.at(325, y).a <= after.at(325, y - 1).a + 2;
+  }
+  std::printf("blur over the surface channel: ramp %d px before, %d px after; monotonic %d\n", ramp_before, ramp_after, int(monotonic));
+  EXPECT_LE(ramp_before, 3);
+  EXPECT_GE(ramp_after, 6) << "the blur did not soften the channel's edge";
+  EXPECT_TRUE(monotonic);
+  // Clone: from the band (60 px up) onto the bare surface below it.
+  StrokeOp clone = stroke(cam, line_points({280, 310}, {320, 310}, 10), 6, kRed);
+  clone.tool = StrokeOp::Tool::clone;
+  clone.offset = {0.0f, -60.0f};
+  apply_ok(*doc, clone);
+  const Rgba8 copied = doc->render_channel(cam, kSurface).at(300, 310);
+  std::printf("clone over the surface channel: (%d, %d, %d, %d) at the brush\n", copied.r, copied.g, copied.b, copied.a);
+  EXPECT_NEAR(copied.r, 51, 3) << "roughness 0.2 copied";
+  EXPECT_GE(copied.g, 250);
+  EXPECT_GE(copied.b, 250) << "metalness 1 copied";
+  EXPECT_TRUE(same_rgb(doc->render(cam).at(300, 310), kWhite, 3)) << "the bare white under the band copied too";
+}

@@ -183,6 +183,25 @@ bool ScreenSource::sample(glm::vec2 p, Rgba8& out) const {
   return true;
 }
 
+bool ScreenSource::sample_lanes(glm::vec2 p, Rgba8& out) const {
+  if (!image || !mask || image->empty() || mask->width != image->width || mask->height != image->height) return false;
+  const glm::vec2 q = p + shift - origin - 0.5f;
+  const float fx = std::floor(q.x), fy = std::floor(q.y), ax = q.x - fx, ay = q.y - fy;
+  const int x0 = int(fx), y0 = int(fy);
+  if (x0 < -1 || y0 < -1 || x0 >= image->width || y0 >= image->height) return false;
+  float v[4] = {0, 0, 0, 0}, w = 0;
+  for (int k = 0; k < 4; ++k) {
+    const int x = std::clamp(x0 + (k & 1), 0, image->width - 1), y = std::clamp(y0 + (k >> 1), 0, image->height - 1);
+    const Rgba8 c = image->at(x, y);
+    const float wk = ((k & 1) ? ax : 1.0f - ax) * ((k >> 1) ? ay : 1.0f - ay) * float(mask->at(x, y).a);
+    v[0] += wk * float(c.r), v[1] += wk * float(c.g), v[2] += wk * float(c.b), v[3] += wk * float(c.a), w += wk;
+  }
+  if (w <= 0.0f) return false;
+  auto q8 = [&](float t) { return uint8_t(std::clamp(t / w + 0.5f, 0.0f, 255.0f)); };
+  out = Rgba8{q8(v[0]), q8(v[1]), q8(v[2]), q8(v[3])};
+  return true;
+}
+
 void paint_capsule(Image& img, const PatchFrame& fr, const BrushPiece& piece, Rgba8 colour, float opacity,
                    std::span<const PriorPiece> prior, const Image* source, const ScreenSource* screen, uint8_t lanes,
                    std::span<const LaneTarget> also) {
@@ -236,7 +255,14 @@ void paint_capsule(Image& img, const PatchFrame& fr, const BrushPiece& piece, Rg
     for (int ii = 0; ii < rw; ++ii) {
       float a = cover[size_t(j) * size_t(rw) + size_t(ii)] * opacity;
       if (a <= 0.0f) continue;
-      for (const LaneTarget& t : also) mix_lanes(t.image->at(ri0 + ii, rj0 + j), t.value, a, t.lanes);
+      for (const LaneTarget& t : also) {
+        Rgba8 v = t.value;
+        if (t.screen) {
+          const glm::vec2 f(fr.x0 + (float(ri0 + ii) + 0.5f) / sx, fr.y0 + (float(rj0 + j) + 0.5f) / sy);
+          if (!t.screen->sample_lanes(f.x * fr.ax + f.y * fr.ay(), v)) continue;
+        }
+        mix_lanes(t.image->at(ri0 + ii, rj0 + j), v, a, t.lanes);
+      }
       Rgba8& p = img.at(ri0 + ii, rj0 + j);
       Rgba8 c = from_source ? source->at(ri0 + ii, rj0 + j) : colour;
       if (screen) {
@@ -484,7 +510,11 @@ void paint_mapped(Image& img, std::span<const MappedBox> boxes, int margin, cons
           a = a0 >= 1.0f ? 0.0f : (a1 - a0) / (1.0f - a0);
         }
         if (a <= 0.0f) continue;
-        for (const LaneTarget& t : also) mix_lanes(t.image->at(x, y), t.value, a, t.lanes);
+        for (const LaneTarget& t : also) {
+          Rgba8 v = t.value;
+          if (t.screen && !t.screen->sample_lanes(q, v)) continue;
+          mix_lanes(t.image->at(x, y), v, a, t.lanes);
+        }
         Rgba8 c = colour;
         if (screen) {
           if (!screen->sample(q, c)) continue;

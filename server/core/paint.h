@@ -109,6 +109,9 @@ struct LaneTarget {
   Image* image = nullptr;
   Rgba8 value{};
   uint8_t lanes = 0;
+  // A screen tool's source for this channel (ScreenSource::sample_lanes): the value there
+  // instead of `value`; where it has none the texel is left alone.
+  const struct ScreenSource* screen = nullptr;
 };
 void paint_capsule(Image& image, const PatchFrame& frame, const BrushPiece& piece, Rgba8 colour, float opacity,
                    std::span<const PriorPiece> prior = {}, const Image* source = nullptr,
@@ -128,6 +131,10 @@ struct ScreenSource {
   bool weighted = false;
   // The colour at screen point p (px); false off the model.
   bool sample(glm::vec2 p, Rgba8& out) const;
+  // A material channel's source (all four lanes are values): `mask` (an image of the same box,
+  // the colour's render) says where the model is, and weights the bilinear taps.
+  const Image* mask = nullptr;
+  bool sample_lanes(glm::vec2 p, Rgba8& out) const;
 };
 
 // A face as it lies in a patch image, for painting it where it is (Document's in-place path):

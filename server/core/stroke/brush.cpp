@@ -27,9 +27,12 @@ std::vector<PriorPiece> nearby_pieces(const std::vector<PriorPiece>& pieces, con
 
 std::vector<LaneTarget> channel_targets(const Setup& s, std::array<Image, kChannels>& channels) {
   std::vector<LaneTarget> out;
-  for (int k = 0; k < kChannels; ++k)
-    if (s.lanes[size_t(k)] && !channels[size_t(k)].empty())
-      out.push_back({&channels[size_t(k)], s.channel_value[size_t(k)], s.lanes[size_t(k)]});
+  for (int k = 0; k < kChannels; ++k) {
+    if (channels[size_t(k)].empty()) continue;
+    if (s.lanes[size_t(k)]) out.push_back({&channels[size_t(k)], s.channel_value[size_t(k)], s.lanes[size_t(k)], nullptr});
+    else if (s.screen_channels[size_t(k)].image)  // a screen tool over painted material
+      out.push_back({&channels[size_t(k)], Rgba8{}, 15, &s.screen_channels[size_t(k)]});
+  }
   return out;
 }
 

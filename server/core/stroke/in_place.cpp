@@ -198,7 +198,8 @@ std::vector<KeptBox> paint_in_place(const Document& doc, const Setup& s, const s
       entriesof_box.push_back({f, e});
     }
     std::array<bool, kChannels> force{};
-    for (int k = 0; k < kChannels; ++k) force[size_t(k)] = s.lanes[size_t(k)] && !op.erase;
+    for (int k = 0; k < kChannels; ++k)
+      force[size_t(k)] = (s.lanes[size_t(k)] && !op.erase) || s.screen_channels[size_t(k)].image != nullptr;
     const Patch* from = patches.at(entries[box.faces.front()].patch).get();
     std::array<Image, kChannels> channels =
         pack_channel_boxes(one, at, {img.width, img.height}, [from](const TexelBox&) { return from; }, force);

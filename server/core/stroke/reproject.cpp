@@ -142,7 +142,8 @@ Reprojected reproject(const Document& doc, FaceMarks& marks, Renderer& renderer,
   std::vector<RenderRequest> extra;
   for (size_t pi = 0; pi < plans.size(); ++pi)
     for (int k = 0; k < kChannels; ++k) {
-      bool need = s.lanes[size_t(k)] && !s.op->erase;
+      // (A blur or clone over painted material paints it here too.)
+      bool need = (s.lanes[size_t(k)] && !s.op->erase) || s.screen_channels[size_t(k)].image != nullptr;
       for (uint32_t i : plans[pi].members)
         need = need || patches.at(entries[painted[i].face].patch)->channel[size_t(k)] != nullptr;
       if (!need) continue;

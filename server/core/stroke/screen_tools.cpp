@@ -4,6 +4,7 @@
 // is drawn in the screen's image). The source covers the part of the screen the stroke can
 // reach; outside it (and off the model) it is transparent, and texels there are left alone.
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <vector>
 
@@ -51,7 +52,10 @@ Image write_box(const Box& b) {
 // The view as it shows the document now (unlit, nearest surface), over the screen box
 // [x0, x1) x [y0, y1) only: the faces whose projection reaches it, rendered into a target of
 // the box's size.
-Image render_box(const Document& doc, const Camera& cam, int x0, int y0, int x1, int y1) {
+// With `channel` >= 0, that material channel's render instead (0 where a face has none);
+// `held` says whether any face drawn has it.
+Image render_box(const Document& doc, const Camera& cam, int x0, int y0, int x1, int y1, int channel = -1,
+                 bool* held = nullptr) {
   PatchFrame fr;
   fr.x0 = float(x0), fr.y0 = float(y0), fr.x1 = float(x1), fr.y1 = float(y1);
   fr.width = x1 - x0, fr.height = y1 - y0;
@@ -72,10 +76,59 @@ Image render_box(const Document& doc, const Camera& cam, int x0, int y0, int x1,
     }
     const FaceEntry& e = doc.entries()[f];
     auto [it, fresh] = idx.try_emplace(e.patch, req.batches.size());
-    if (fresh) req.batches.push_back({doc.patches().at(e.patch), {}});
+    if (fresh) {
+      PatchPtr p = doc.patches().at(e.patch);
+      if (channel >= 0) {
+        if (p->channel[size_t(channel)] && held) *held = true;
+        p = p->channel[size_t(channel)] ? p->channel[size_t(channel)] : no_channel();
+      }
+      req.batches.push_back({p, {}});
+    }
     append_corners(req.batches[it->second].corners, mesh, f, e);
   }
+  if (held && !*held) return Image();  // nothing to draw
   return doc.renderer().render(req);
+}
+
+// A material channel's render blurred as blur_box blurs the colour: all four lanes are values,
+// weighted by `mask` (the colour's render: where the model is); off the model stays 0.
+Image blur_lanes(const Image& data, const Image& mask, float sigma) {
+  const int w = data.width, h = data.height, r = std::max(1, int(std::ceil(3.0f * sigma)));
+  std::vector<float> k(size_t(2 * r + 1));
+  float sum = 0.0f;
+  for (int i = -r; i <= r; ++i) sum += k[size_t(i + r)] = std::exp(-0.5f * float(i * i) / (sigma * sigma));
+  for (float& v : k) v /= sum;
+  // Lanes premultiplied by the mask, and the mask itself as a fifth.
+  std::vector<std::array<float, 5>> src(size_t(w) * size_t(h)), tmp(src.size());
+  for (size_t i = 0; i < src.size(); ++i) {
+    const float m = float(mask.pixels[i].a) / 255.0f;
+    const Rgba8 c = data.pixels[i];
+    src[i] = {float(c.r) * m, float(c.g) * m, float(c.b) * m, float(c.a) * m, m};
+  }
+  for (int y = 0; y < h; ++y)
+    for (int x = 0; x < w; ++x) {
+      std::array<float, 5> acc{};
+      for (int i = -r; i <= r; ++i) {
+        const auto& v = src[size_t(y) * size_t(w) + size_t(std::clamp(x + i, 0, w - 1))];
+        for (int l = 0; l < 5; ++l) acc[size_t(l)] += k[size_t(i + r)] * v[size_t(l)];
+      }
+      tmp[size_t(y) * size_t(w) + size_t(x)] = acc;
+    }
+  Image out(w, h, Rgba8{0, 0, 0, 0});
+  for (int y = 0; y < h; ++y)
+    for (int x = 0; x < w; ++x) {
+      const size_t at = size_t(y) * size_t(w) + size_t(x);
+      if (src[at][4] <= 0.0f) continue;
+      std::array<float, 5> acc{};
+      for (int i = -r; i <= r; ++i) {
+        const auto& v = tmp[size_t(std::clamp(y + i, 0, h - 1)) * size_t(w) + size_t(x)];
+        for (int l = 0; l < 5; ++l) acc[size_t(l)] += k[size_t(i + r)] * v[size_t(l)];
+      }
+      if (acc[4] <= 0.0f) continue;
+      auto q = [&](int l) { return uint8_t(std::clamp(acc[size_t(l)] / acc[4] + 0.5f, 0.0f, 255.0f)); };
+      out.pixels[at] = Rgba8{q(0), q(1), q(2), q(3)};
+    }
+  return out;
 }
 
 // Separable Gaussian of sigma px over premultiplied pixels (what is off the model does not bleed
@@ -178,7 +231,8 @@ void screen_source(const Document& doc, Setup& s) {
   if (op.tool == StrokeOp::Tool::clone) lo += op.offset, hi += op.offset;  // where it reads
   const int x0 = std::clamp(int(std::floor(lo.x)), 0, s.cam.width - 1), y0 = std::clamp(int(std::floor(lo.y)), 0, s.cam.height - 1);
   const int x1 = std::clamp(int(std::ceil(hi.x)) + 1, x0 + 1, s.cam.width), y1 = std::clamp(int(std::ceil(hi.y)) + 1, y0 + 1, s.cam.height);
-  Box b = read_box(render_box(doc, s.cam, x0, y0, x1, y1), x0, y0);
+  auto view = std::make_shared<const Image>(render_box(doc, s.cam, x0, y0, x1, y1));
+  Box b = read_box(*view, x0, y0);
   if (op.tool == StrokeOp::Tool::blur) blur_box(b, op.blur);
   if (op.tool == StrokeOp::Tool::smudge) smudge_box(b, s);
   s.screen_image = std::make_shared<const Image>(write_box(b));
@@ -186,6 +240,28 @@ void screen_source(const Document& doc, Setup& s) {
   s.screen.origin = glm::vec2(float(x0), float(y0));
   s.screen.shift = op.tool == StrokeOp::Tool::clone ? op.offset : glm::vec2(0.0f);
   s.screen.weighted = op.tool == StrokeOp::Tool::smudge;
+  // Blur and clone act on every material channel the box shows the same way (the smudge
+  // carries them as they are).
+  if (op.tool == StrokeOp::Tool::smudge) return;
+  for (int k = 0; k < kChannels; ++k) {
+    bool any = false;  // (a document nobody painted material on pays nothing more)
+    for (const auto& [id, p] : doc.patches())
+      if (p->channel[size_t(k)]) {
+        any = true;
+        break;
+      }
+    if (!any) continue;
+    bool held = false;
+    Image c = render_box(doc, s.cam, x0, y0, x1, y1, k, &held);
+    if (!held) continue;
+    if (op.tool == StrokeOp::Tool::blur) c = blur_lanes(c, *view, op.blur);
+    s.screen_mask = view;
+    s.screen_channel_images[size_t(k)] = std::make_shared<const Image>(std::move(c));
+    ScreenSource& src = s.screen_channels[size_t(k)];
+    src = s.screen;
+    src.image = s.screen_channel_images[size_t(k)].get();
+    src.mask = view.get();
+  }
 }
 
 }  // namespace chameleon::stroke_steps

@@ -56,6 +56,11 @@ struct Setup {
   // The screen tools (StrokeOp::Tool): what the brush blends towards (screen_source()).
   std::shared_ptr<const Image> screen_image;
   ScreenSource screen;
+  // The same for each material channel the box's faces hold (blur and clone; the smudge
+  // carries channels as they are): its render transformed alike, masked by the colour's render.
+  std::shared_ptr<const Image> screen_mask;
+  std::array<std::shared_ptr<const Image>, kChannels> screen_channel_images;
+  std::array<ScreenSource, kChannels> screen_channels;
   // A smudge: the brush as the gesture's last piece from this view left it (null: a new one),
   // then as this piece leaves it.
   std::shared_ptr<struct SmudgeState> smudge;
