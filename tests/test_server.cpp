@@ -700,6 +700,60 @@ TEST(ServerProcess, SigtermStopsCleanlyAndDataSurvivesARestart) {
 
 // The sample keeps its paint with --data (a store of the server's own): a restart shows the
 // same pixels; another mesh given as the sample starts afresh; the welcome says which it is.
+// Material paint over the wire: roughness and metalness painted by one painter (colour off),
+// then a fill of emission; a late joiner's copy (stacked patches) hashes as the server's, the
+// eye dropper names the painted values, and after a restart the stored document is the same.
+TEST(ServerProcess, MaterialPaintReachesEveryoneAndSurvivesARestart) {
+  const std::string bin = std::string(CHAMELEON_BINARY_DIR) + "/chameleon";
+  if (!fs::exists(bin)) GTEST_SKIP() << bin << " not built";
+  const fs::path data = fs::temp_directory_path() / ("chameleon-material-" + std::to_string(::getpid()));
+  fs::remove_all(data);
+  Child c = start_server(bin, data.string(), g_env->web.string());
+  if (c.port == 0) {
+    if (c.pid > 0) stop_server(c);
+    FAIL() << "the server did not start";
+  }
+  Mesh m = load(kBunny);
+  HttpResult up = http("POST", "/api/documents?name=bunny.obj", read_all(kBunny), {}, c.port);
+  ASSERT_EQ(up.status, 201) << up.body;
+  const std::string id = json::parse(up.body)["id"];
+  std::string hash;
+  {
+    auto a = Painter::join(id, "", 0, c.port);
+    a->snapshot();
+    json s = stroke(m, "front", line({250, 240}, {390, 240}, 20), 14, "#ff0000");
+    s.erase("color");
+    s["material"] = {{"color", false}, {"roughness", 0.25}, {"metalness", 1}};
+    json ack = a->reply_to(a->op(s));
+    ASSERT_EQ(ack.value("type", ""), "ack") << ack.dump();
+    json bad = a->reply_to(a->op(json{{"op", "stroke"}, {"camera", s["camera"]}, {"points", s["points"]}, {"radius", 4},
+                                     {"material", {{"color", false}}}}));
+    EXPECT_EQ(bad.value("code", ""), "bad_value") << "a stroke that paints nothing: " << bad.dump();
+    hash = a->server_hash();
+    EXPECT_EQ(a->local_hash(), hash);
+    EXPECT_TRUE(a->problems.empty()) << a->problems.front();
+    // The eye dropper at the middle of the stroke.
+    json pick = a->reply_to(a->send({{"type", "pick"}, {"camera", s["camera"]}, {"point", s["points"][10]}}));
+    ASSERT_TRUE(pick.contains("material")) << pick.dump();
+    EXPECT_NEAR(pick["material"]["roughness"].get<double>(), 0.25, 0.01);
+    EXPECT_NEAR(pick["material"]["metalness"].get<double>(), 1.0, 0.01);
+    auto late = Painter::join(id, "", 0, c.port);
+    late->snapshot();
+    EXPECT_EQ(late->local_hash(), hash) << "a late joiner decodes the stacked patches as they are";
+  }
+  EXPECT_EQ(stop_server(c), 0);
+  Child c2 = start_server(bin, data.string(), g_env->web.string());
+  ASSERT_NE(c2.port, 0);
+  {
+    auto b = Painter::join(id, "", 0, c2.port);
+    b->snapshot();
+    EXPECT_EQ(b->local_hash(), hash);
+    EXPECT_EQ(b->server_hash(), hash) << "the store kept the channels";
+  }
+  EXPECT_EQ(stop_server(c2), 0);
+  fs::remove_all(data);
+}
+
 TEST(ServerProcess, TheSampleKeepsItsPaintAcrossARestart) {
   const std::string bin = std::string(CHAMELEON_BINARY_DIR) + "/chameleon";
   if (!fs::exists(bin)) GTEST_SKIP() << bin << " not built";

@@ -371,8 +371,9 @@ struct Chunks {
   std::vector<uint32_t> order, whole;
   std::vector<std::vector<TexelBox>> chunks;
 };
-// `keep_texels`: a face whose patch holds material channels keeps its texels (they are not one
-// value) unless `whole_anyway` (the eraser, which takes every channel back).
+// A face whose whole footprint filled becomes one 1x1 patch (`whole`) only when nothing of it
+// stays as it was: it keeps its texels when the fill leaves its colour (`colour_on` false) or
+// its patch holds material channels, unless `whole_anyway` (the eraser takes everything back).
 Chunks chunk_partial_faces(const Flood& flood, const DocumentOptions& options, bool colour_on, bool whole_anyway) {
   const std::unordered_map<uint32_t, FaceFill>& fills = flood.fills;
   Chunks out;

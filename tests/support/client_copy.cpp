@@ -38,7 +38,9 @@ json ClientCopy::take(const net::WsClient::Message& m) {
         img = decode_png(bytes);
       }
       if (auto* i = std::get_if<Image>(&img)) {
-        if (uint32_t(i->width) != (h->b & 0xffff) || uint32_t(i->height) != (h->b >> 16))
+        // A patch with material channels is its colour stacked over them: three times as tall.
+        const uint32_t hh = h->b >> 16;
+        if (uint32_t(i->width) != (h->b & 0xffff) || (uint32_t(i->height) != hh && uint32_t(i->height) != 3 * hh))
           problems.push_back("PATCH " + std::to_string(h->a) + " has another size than its header says");
         patches[h->a] = std::move(*i);
       } else {
