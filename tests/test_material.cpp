@@ -188,6 +188,16 @@ TEST(Material, TheExportedMapsHoldThePaintAtThePaintedPointAndNowhereElse) {
   EXPECT_NEAR(glowing->r, want.r, 2);
   EXPECT_NEAR(glowing->g, want.g, 2);
   EXPECT_EQ(dark->r | dark->g | dark->b, 0) << "no emission away from the stroke";
+  // The OBJ's MTL names them as PBR maps (map_Pr, map_Pm, map_Ke), grey roughness and metalness.
+  const ObjFiles obj = encode_obj(in, atlas, "model");
+  ASSERT_EQ(obj.maps.size(), 3u);
+  for (const char* key : {"map_Pr model_roughness.png", "map_Pm model_metallic.png", "map_Ke model_emission.png"})
+    EXPECT_NE(obj.mtl.find(key), std::string::npos) << obj.mtl;
+  auto rough = decode_png(obj.maps[0].second);
+  ASSERT_TRUE(std::holds_alternative<Image>(rough));
+  const auto rough_at = export_at(in, atlas, std::get<Image>(rough), cam, {320, 250});
+  ASSERT_TRUE(rough_at.has_value());
+  EXPECT_NEAR(rough_at->r, 64, 2) << "roughness 0.25 in the OBJ's roughness map";
   // The GLB.
   const std::string glb = encode_glb(in, atlas, ExportOptions{});
   ASSERT_FALSE(glb.empty());

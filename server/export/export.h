@@ -152,6 +152,9 @@ Result<std::string> encode_scene_glb(const ExportInput& in, const ExportOptions&
 // mtllib and map_Kd files ("model" -> model.mtl, model.png).
 struct ObjFiles {
   std::string obj, mtl, png;
+  // Painted material channels as MTL's PBR maps (map_Pr roughness, map_Pm metalness, grey; map_Ke
+  // emission): (file name, PNG bytes), each named in the MTL.
+  std::vector<std::pair<std::string, std::string>> maps;
 };
 ObjFiles encode_obj(const ExportInput& in, const Atlas& atlas, const std::string& basename,
                     const ExportOptions& opts = {});

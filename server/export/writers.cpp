@@ -417,6 +417,26 @@ ObjFiles encode_obj(const ExportInput& in, const Atlas& atlas, const std::string
   out.mtl = "# Chameleon export\nnewmtl painted\nKa 0 0 0\nKd 1 1 1\nKs 0 0 0\nd 1\nillum 1\nmap_Kd " + basename +
             ".png\n";  // no "-clamp on": three.js's MTLLoader reads options as the file name, and the atlas's UVs stay inside it
   out.png = encode_png(atlas.image, opts.png_level);
+  // Painted material (the PBR extension of MTL, read by Blender's OBJ importer): roughness and
+  // metalness over the painted look's own (rough 1, metal 0), and emission with its strength in Ke.
+  if (!atlas.channels[kSurface].empty()) {
+    const Image mr = bake_surface(atlas.channels[kSurface], 1.0f, 0.0f);
+    Image rough(mr.width, mr.height), metal(mr.width, mr.height);
+    for (size_t i = 0; i < mr.pixels.size(); ++i) {
+      const uint8_t r = mr.pixels[i].g, mt = mr.pixels[i].b;
+      rough.pixels[i] = Rgba8{r, r, r, 255};
+      metal.pixels[i] = Rgba8{mt, mt, mt, 255};
+    }
+    out.maps.push_back({basename + "_roughness.png", encode_png(rough, opts.png_level)});
+    out.maps.push_back({basename + "_metallic.png", encode_png(metal, opts.png_level)});
+    out.mtl += "Pr 1\nPm 1\nmap_Pr " + basename + "_roughness.png\nmap_Pm " + basename + "_metallic.png\n";
+  }
+  if (!atlas.channels[kEmission].empty()) {
+    out.maps.push_back({basename + "_emission.png", encode_png(bake_emission(atlas.channels[kEmission], glm::vec3(0.0f)), opts.png_level)});
+    char ke[64];
+    std::snprintf(ke, sizeof ke, "Ke %g %g %g\n", double(kEmissionRange), double(kEmissionRange), double(kEmissionRange));
+    out.mtl += std::string(ke) + "map_Ke " + basename + "_emission.png\n";
+  }
   return out;
 }
 
@@ -487,7 +507,10 @@ std::string zip_archive(const std::vector<std::pair<std::string, std::string>>& 
 }
 
 std::string encode_obj_zip(const ObjFiles& files, const std::string& basename) {
-  return zip_archive({{basename + ".obj", files.obj}, {basename + ".mtl", files.mtl}, {basename + ".png", files.png}}, true);
+  std::vector<std::pair<std::string, std::string>> entries{
+      {basename + ".obj", files.obj}, {basename + ".mtl", files.mtl}, {basename + ".png", files.png}};
+  for (const auto& m : files.maps) entries.push_back(m);
+  return zip_archive(entries, true);
 }
 
 std::optional<std::string> write_file_atomic(const std::string& path, const std::string& bytes) {
@@ -518,9 +541,10 @@ std::optional<std::string> export_to_file(const ExportInput& in, const std::stri
   ObjFiles files = encode_obj(in, atlas, base, opts);
   if (ext == ".zip") return write_file_atomic(path, encode_obj_zip(files, base));
   std::filesystem::path dir = p.parent_path();
-  return write_all_atomic({{path, files.obj},
-                           {(dir / (base + ".mtl")).string(), files.mtl},
-                           {(dir / (base + ".png")).string(), files.png}});
+  std::vector<std::pair<std::string, std::string>> all{
+      {path, files.obj}, {(dir / (base + ".mtl")).string(), files.mtl}, {(dir / (base + ".png")).string(), files.png}};
+  for (const auto& [name, bytes] : files.maps) all.push_back({(dir / name).string(), bytes});
+  return write_all_atomic(all);
 }
 
 }  // namespace chameleon
