@@ -142,6 +142,29 @@ PatchPtr Document::add_patch(Image image, std::array<Image, kChannels> channels)
 }
 
 
+PatchPtr Document::one_texel_patch(Delta& d, std::map<LookKey, PatchPtr>& made, const Patch& old, bool colour_on,
+                                   Rgba8 colour, const std::array<uint8_t, kChannels>& lanes,
+                                   const std::array<Rgba8, kChannels>& value) {
+  auto word = [](Rgba8 t) { return uint32_t(t.r) | uint32_t(t.g) << 8 | uint32_t(t.b) << 16 | uint32_t(t.a) << 24; };
+  const bool one = old.image.width * old.image.height == 1;
+  const Rgba8 look = colour_on || !one ? colour : old.image.pixels[0];
+  std::array<Rgba8, kChannels> ch{};
+  LookKey key{word(look)};
+  for (int k = 0; k < kChannels; ++k) {
+    if (one && old.channel[size_t(k)]) ch[size_t(k)] = old.channel[size_t(k)]->image.pixels[0];
+    if (lanes[size_t(k)]) mix_lanes(ch[size_t(k)], value[size_t(k)], 1.0f, lanes[size_t(k)]);
+    key[size_t(k) + 1] = word(ch[size_t(k)]);
+  }
+  PatchPtr& p = made[key];
+  if (!p) {
+    std::array<Image, kChannels> images;
+    for (int k = 0; k < kChannels; ++k) images[size_t(k)] = Image(1, 1, ch[size_t(k)]);
+    p = add_patch(Image(1, 1, look), std::move(images));
+    d.new_patches.push_back(p);
+  }
+  return p;
+}
+
 void Document::insert_patch(PatchPtr p) {
   const PatchId id = p->id;
   if (patches_.emplace(id, p).second) resident_bytes_ += patch_bytes(*p);

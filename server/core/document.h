@@ -340,6 +340,13 @@ class Document {
   PatchPtr add_patch(Image image);
   // The same with material channels (an empty image, or one that is all 0: none).
   PatchPtr add_patch(Image image, std::array<Image, kChannels> channels);
+  // The one-texel patch a face becomes when an operation makes it one look (a stroke's opaque
+  // core, a fill's whole face): `colour`, or the face's own when the operation leaves the colour
+  // (`colour_on` false, `old` one texel), and each channel's lanes over what it had (0, or its
+  // one texel's). Patches of one look are made once per operation (`made`) and listed in d.
+  using LookKey = std::array<uint32_t, 1 + kChannels>;
+  PatchPtr one_texel_patch(Delta& d, std::map<LookKey, PatchPtr>& made, const Patch& old, bool colour_on, Rgba8 colour,
+                           const std::array<uint8_t, kChannels>& lanes, const std::array<Rgba8, kChannels>& value);
   void insert_patch(PatchPtr p);
   void erase_patch(std::unordered_map<PatchId, PatchPtr>::iterator it);
   // Brings back an evicted patch through the patch source; false if it cannot.

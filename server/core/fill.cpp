@@ -628,26 +628,9 @@ std::optional<OpError> Document::apply_fill(const FillOp& op, Delta& d) {
   } else if (!c.whole.empty()) {
     // One 1x1 patch per look: the colour (a one-texel face's own when the fill leaves the colour)
     // and each channel's pair (a one-texel face's own, with the fill's lanes over it).
-    std::map<std::array<uint32_t, 1 + kChannels>, PatchPtr> flats;
-    auto word = [](Rgba8 t) { return uint32_t(t.r) | uint32_t(t.g) << 8 | uint32_t(t.b) << 16 | uint32_t(t.a) << 24; };
+    std::map<LookKey, PatchPtr> flats;
     for (uint32_t f : c.whole) {
-      const Patch& old = *patches_.at(entries_[f].patch);
-      const bool one = old.image.width * old.image.height == 1;
-      const Rgba8 look = fp.colour || !one ? colour : old.image.pixels[0];
-      std::array<Rgba8, kChannels> ch{};
-      std::array<uint32_t, 1 + kChannels> key{word(look)};
-      for (int k = 0; k < kChannels; ++k) {
-        if (one && old.channel[size_t(k)]) ch[size_t(k)] = old.channel[size_t(k)]->image.pixels[0];
-        if (fp.lanes[size_t(k)]) mix_lanes(ch[size_t(k)], fp.value[size_t(k)], 1.0f, fp.lanes[size_t(k)]);
-        key[size_t(k) + 1] = word(ch[size_t(k)]);
-      }
-      PatchPtr& flat = flats[key];
-      if (!flat) {
-        std::array<Image, kChannels> images;
-        for (int k = 0; k < kChannels; ++k) images[size_t(k)] = Image(1, 1, ch[size_t(k)]);
-        flat = add_patch(Image(1, 1, look), std::move(images));
-        d.new_patches.push_back(flat);
-      }
+      const PatchPtr flat = one_texel_patch(d, flats, *patches_.at(entries_[f].patch), fp.colour, colour, fp.lanes, fp.value);
       set_entry(d, f, flat_entry(flat->id));
     }
   }

@@ -117,31 +117,15 @@ void Document::set_solid_entries(Delta& d, const stroke_steps::Setup& s,
   // One 1x1 patch per look: the brush's colour (or a one-texel face's own, when the stroke
   // paints no colour), and each channel's lanes painted over what the face had (0, or its
   // one texel's).
-  std::map<std::array<uint32_t, 1 + kChannels>, PatchPtr> solids;
-  auto word = [](Rgba8 t) { return uint32_t(t.r) | uint32_t(t.g) << 8 | uint32_t(t.b) << 16 | uint32_t(t.a) << 24; };
+  std::map<LookKey, PatchPtr> solids;
   for (const stroke_steps::PaintedFace& p : painted) {
     if (!p.solid) continue;
     if (s.erase_imported) {
       set_entry(d, p.face, import_entries_[p.face]);
       continue;
     }
-    const Patch& old = *patches_.at(entries_[p.face].patch);
-    const bool one = old.image.width * old.image.height == 1;
-    const Rgba8 look = s.colour || !one ? Rgba8{s.paint_colour.r, s.paint_colour.g, s.paint_colour.b, 255} : old.image.pixels[0];
-    std::array<Rgba8, kChannels> ch{};
-    std::array<uint32_t, 1 + kChannels> key{word(look)};
-    for (int k = 0; k < kChannels; ++k) {
-      if (one && old.channel[size_t(k)] && !s.op->erase) ch[size_t(k)] = old.channel[size_t(k)]->image.pixels[0];
-      if (s.lanes[size_t(k)]) mix_lanes(ch[size_t(k)], s.channel_value[size_t(k)], 1.0f, s.lanes[size_t(k)]);
-      key[size_t(k) + 1] = word(ch[size_t(k)]);
-    }
-    PatchPtr& solid = solids[key];
-    if (!solid) {
-      std::array<Image, kChannels> images;
-      for (int k = 0; k < kChannels; ++k) images[size_t(k)] = Image(1, 1, ch[size_t(k)]);
-      solid = add_patch(Image(1, 1, look), std::move(images));
-      d.new_patches.push_back(solid);
-    }
+    const Rgba8 colour{s.paint_colour.r, s.paint_colour.g, s.paint_colour.b, 255};
+    const PatchPtr solid = one_texel_patch(d, solids, *patches_.at(entries_[p.face].patch), s.colour, colour, s.lanes, s.channel_value);
     set_entry(d, p.face, flat_entry(solid->id));
   }
 }
