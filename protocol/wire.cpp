@@ -71,7 +71,7 @@ std::string look_message(uint32_t seq, uint32_t materials, const std::string& gl
 }
 
 std::string patch_message(const Patch& patch, uint32_t seq, int png_level) {
-  return patch_message(patch, seq, patch.encoded ? *patch.encoded : encode_png(stacked_image(patch), png_level));
+  return patch_message(patch, seq, patch.encoded ? *patch.encoded : encode_patch_png(patch, png_level));
 }
 
 std::string patch_message(const Patch& patch, uint32_t seq, const std::string& png) {

@@ -37,11 +37,11 @@ class PngOnce {
     if (!done_) png_ = encode_png(image, level), done_ = true;
     return png_;
   }
-  // The same for an image made only when it is asked first (a patch's stacked_image).
-  template <class Make>
-  const std::string& get_made(Make&& make, int level) {
+  // The same with the encoding given (a patch's encode_patch_png), run only by the first to ask.
+  template <class Encode>
+  const std::string& get_encoded(Encode&& encode) {
     std::lock_guard lock(mu_);
-    if (!done_) png_ = encode_png(make(), level), done_ = true;
+    if (!done_) png_ = encode(), done_ = true;
     return png_;
   }
 

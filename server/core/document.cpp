@@ -167,11 +167,12 @@ PatchPtr Document::one_texel_patch(Delta& d, std::map<LookKey, PatchPtr>& made, 
 
 void Document::insert_patch(PatchPtr p) {
   const PatchId id = p->id;
-  if (patches_.emplace(id, p).second) resident_bytes_ += patch_bytes(*p);
+  if (patches_.emplace(id, p).second) resident_bytes_ += patch_bytes(*p), channel_patches_ += p->has_channels();
 }
 
 void Document::erase_patch(std::unordered_map<PatchId, PatchPtr>::iterator it) {
   resident_bytes_ -= patch_bytes(*it->second);
+  channel_patches_ -= it->second->has_channels();
   renderer_->forget_patch(it->second->texture_key);
   for (const PatchPtr& c : it->second->channel)
     if (c) renderer_->forget_patch(c->texture_key);

@@ -235,6 +235,9 @@ class Document {
   void set_undo_bytes(size_t bytes) { options_.undo_bytes = bytes; }
   UndoBudgetResult enforce_undo_budget();
   size_t resident_patch_bytes() const { return resident_bytes_; }
+  // Whether any patch in memory holds material channels (a document nobody painted material on
+  // skips their work in every stroke).
+  bool has_channel_patches() const { return channel_patches_ > 0; }
   size_t evicted_patch_count() const { return evicted_.size(); }
   size_t undo_depth(UserId user) const;
 
@@ -381,6 +384,7 @@ class Document {
   // can ever show it. Lets a stroke find what is left on a patch it takes faces from.
   std::unordered_map<PatchId, std::vector<uint32_t>> patch_faces_;
   size_t resident_bytes_ = 0;                   // pixel bytes of patches_
+  size_t channel_patches_ = 0;                  // of patches_, those with material channels
   size_t next_budget_check_ = 0;                // enforce_undo_budget looks again past this
   size_t ops_since_budget_check_ = 0;
   std::unordered_map<PatchId, size_t> evicted_;  // reachable patches not in memory: bytes

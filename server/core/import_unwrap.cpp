@@ -143,6 +143,7 @@ void Document::pad_repeating_textures() {
     std::replace(import_patches_.begin(), import_patches_.end(), old, id);
     // Never shown yet: no texture of it in the renderer to forget.
     resident_bytes_ -= patch_bytes(*it->second);
+    channel_patches_ -= it->second->has_channels();
     patches_.erase(it);
   }
 }

@@ -2,9 +2,14 @@
 // (render_api.h). Kept apart from the painting code so that the wire's decoders link it alone.
 #include <algorithm>
 
+#include "png_codec.h"
 #include "render_api.h"
 
 namespace chameleon {
+
+std::string encode_patch_png(const Patch& p, int level) {
+  return p.has_channels() ? encode_png(stacked_image(p), level) : encode_png(p.image, level);  // no copy of a plain one
+}
 
 Image stacked_image(const Patch& p) {
   if (!p.has_channels()) return p.image;

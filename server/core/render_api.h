@@ -60,6 +60,8 @@ struct Patch {
 // The image the store and the wire carry for a patch: `image` alone, or, when it has channels,
 // `image` above every channel (kChannels + 1 times its height; an absent channel as zeros).
 Image stacked_image(const Patch& p);
+// Its PNG (the plain image's without a copy of it).
+std::string encode_patch_png(const Patch& p, int level);
 // Splits a stacked image of a patch whose recorded size is width x height into p's image and
 // channels (an all-zero channel stays null); false when the image is neither size.
 bool unstack_image(Image stacked, int width, int height, Patch& p);

@@ -178,7 +178,7 @@ void DocHost::add_patch_out(Slot& s, Out::Kind kind, uint32_t client, PatchId id
     const uint32_t born = born_.count(id) ? born_[id] : 0;
     encode.push_back({s.outs.size(), [self = shared_from_this(), p = std::move(p), born, level = ctx_.options->png_level,
                                       png = std::move(png)] {
-                        FramePtr f = binary_frame(png && !p->encoded ? protocol::patch_message(*p, born, png->get_made([&] { return stacked_image(*p); }, level))
+                        FramePtr f = binary_frame(png && !p->encoded ? protocol::patch_message(*p, born, png->get_encoded([&] { return encode_patch_png(*p, level); }))
                                                                      : protocol::patch_message(*p, born, level));
                         std::lock_guard<std::mutex> lk(self->frames_mu_);
                         self->patch_frames_.emplace(p->id, f);
@@ -407,7 +407,7 @@ void DocHost::op(uint32_t client, uint32_t user, RequestId id, Operation op, std
         id_, epoch_.load(), std::make_shared<const Delta>(delta), [self = shared_from_this(), s] { self->outbox_.settle(*s); },
         [shared, level = ctx_.options->png_level](const Patch& p) {
           auto it = shared->find(p.id);
-          return it == shared->end() ? encode_png(stacked_image(p), level) : it->second->get_made([&] { return stacked_image(p); }, level);
+          return it == shared->end() ? encode_patch_png(p, level) : it->second->get_encoded([&] { return encode_patch_png(p, level); });
         });
   enforce_history_memory();
   collect_now_and_then();

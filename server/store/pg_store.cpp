@@ -280,7 +280,7 @@ class PgStore final : public Store {
     std::string object;
     std::vector<std::pair<uint64_t, uint64_t>> spans;  // (at, bytes) of each patch
     for (const PatchPtr& p : d.new_patches) {
-      const std::string png = png_for ? png_for(*p) : encode_png(stacked_image(*p), options_.png_level);
+      const std::string png = png_for ? png_for(*p) : encode_patch_png(*p, options_.png_level);
       spans.emplace_back(object.size(), png.size());
       object += png;
     }

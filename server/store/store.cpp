@@ -754,7 +754,7 @@ AppendResult SqliteStore::append(const std::string& doc_id, uint64_t, const Delt
   // Encoding happens outside the lock and before BEGIN: the transaction only writes.
   std::vector<std::string> pngs;
   pngs.reserve(d.new_patches.size());
-  for (const PatchPtr& p : d.new_patches) pngs.push_back(png ? png(*p) : encode_png(stacked_image(*p), options_.png_level));
+  for (const PatchPtr& p : d.new_patches) pngs.push_back(png ? png(*p) : encode_patch_png(*p, options_.png_level));
   const rows::DeltaRow row = rows::encode(d);
 
   std::lock_guard lock(mu_);

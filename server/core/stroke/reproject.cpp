@@ -140,7 +140,8 @@ Reprojected reproject(const Document& doc, FaceMarks& marks, Renderer& renderer,
   r.channels.resize(plans.size());
   std::vector<std::pair<size_t, int>> which;
   std::vector<RenderRequest> extra;
-  for (size_t pi = 0; pi < plans.size(); ++pi)
+  const bool any_channels = doc.has_channel_patches() || s.lanes != std::array<uint8_t, kChannels>{};
+  for (size_t pi = 0; pi < plans.size() && any_channels; ++pi)
     for (int k = 0; k < kChannels; ++k) {
       // (A blur or clone over painted material paints it here too.)
       bool need = (s.lanes[size_t(k)] && !s.op->erase) || s.screen_channels[size_t(k)].image != nullptr;

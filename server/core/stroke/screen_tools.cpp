@@ -242,15 +242,9 @@ void screen_source(const Document& doc, Setup& s) {
   s.screen.weighted = op.tool == StrokeOp::Tool::smudge;
   // Blur and clone act on every material channel the box shows the same way (the smudge
   // carries them as they are).
-  if (op.tool == StrokeOp::Tool::smudge) return;
+  // (A document nobody painted material on pays nothing more.)
+  if (op.tool == StrokeOp::Tool::smudge || !doc.has_channel_patches()) return;
   for (int k = 0; k < kChannels; ++k) {
-    bool any = false;  // (a document nobody painted material on pays nothing more)
-    for (const auto& [id, p] : doc.patches())
-      if (p->channel[size_t(k)]) {
-        any = true;
-        break;
-      }
-    if (!any) continue;
     bool held = false;
     Image c = render_box(doc, s.cam, x0, y0, x1, y1, k, &held);
     if (!held) continue;
